@@ -1,0 +1,1 @@
+"""cavshield.env: vectorised multi-agent highway simulator, V2V layer, scenarios and metrics."""

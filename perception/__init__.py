@@ -1,0 +1,1 @@
+"""cavshield.perception: synthetic camera + LIDAR, lane net, pillar detector, fusion, pruning (torch)."""

@@ -1,0 +1,1 @@
+"""cavshield.planner: recurrent safe actor-critic, baselines, training / evaluation and the CLI."""

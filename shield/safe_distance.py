@@ -1,0 +1,148 @@
+"""Speed-dependent safe longitudinal distance and the admissible acceleration envelope.
+
+Model (one ego behind one forward neighbour, point masses on a lane, SI units)::
+
+    ego --->  gap  leader --->
+    s_e, v_e       s_l, v_l          gap = bumper-to-bumper headway [m]
+
+* The ego holds an acceleration ``accel`` for ``duration`` seconds (speed clamped at 0), then brakes
+  at ``brake_ego`` to a standstill.
+* The leader, worst case, brakes at ``brake_other`` from now to a standstill (Lemma L1: no admissible
+  behaviour reaches less far).
+
+With ``brake_ego <= brake_other`` the relative speed is non-increasing while both move, so the gap is
+unimodal and its minimum over all time is at t = 0 or at the final standstill (Lemmas L3/L4). Hence the
+headway stays > D_s for all time iff::
+
+    gap > D_s + max(0, d_ego(v_e, accel, duration) - v_l^2 / (2 b_other))
+
+where ``d_ego`` is the distance the ego covers to a standstill. For ``accel = accel_max`` and
+``duration = ρ`` this is the RSS safe longitudinal distance (Definition 1, Shalev-Shwartz et al.,
+arXiv:1708.06374v6) plus D_s; for ``duration = 0`` it is the Loos-Platzer invariant (Loos, Platzer,
+Nistor, "Adaptive cruise control: hybrid, distributed, and now formally verified", FM 2011).
+
+Every function takes an ``ops`` back-end (:mod:`shield.ops`) so that numpy, exact rationals and z3
+evaluate the very same code. Symbols map to arguments: ε/ρ → ``duration``, b_ego → ``params.brake_ego``,
+b_other → ``params.brake_other``, D_s → ``params.min_headway``.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from shield.ops import NUMPY, Ops
+from shield.params import ShieldParams
+
+
+def stopping_distance(speed: Any, brake: Any, ops: Ops = NUMPY) -> Any:
+    """Distance to a standstill from ``speed`` [m/s] braking at ``brake`` [m/s^2] > 0; returns [m].
+
+    Equation: d = v^2 / (2 b).
+
+    >>> round(float(stopping_distance(100 / 3.6, brake=6.0)), 1)  # 100 km/h at 6 m/s^2
+    64.3
+    """
+    return speed * speed / (2 * brake)
+
+
+def distance_accelerate_then_brake(speed: Any, accel: Any, duration: Any, brake: Any,
+                                   ops: Ops = NUMPY) -> Any:
+    """Distance [m] to a standstill when holding ``accel`` for ``duration``, then braking at ``brake``.
+
+    Args:
+        speed: initial speed v >= 0 [m/s].
+        accel: acceleration a held during the first phase (may be negative) [m/s^2].
+        duration: length τ >= 0 of the first phase [s].
+        brake: braking b > 0 of the second phase [m/s^2].
+
+    Returns:
+        If v + a τ >= 0: v τ + a τ^2 / 2 + (v + a τ)^2 / (2 b);
+        else the ego stops inside the first phase: v^2 / (2 |a|). [m]
+
+    >>> round(float(distance_accelerate_then_brake(20.0, 0.0, 2.0, 6.0)), 3)  # 40 m in 2 s + 400/12 m
+    73.333
+    """
+    speed_end = speed + accel * duration
+    still_moving = speed_end >= 0
+    moving_distance = duration * (speed + speed_end) / 2 + speed_end * speed_end / (2 * brake)
+    stopped_distance = ops.guarded_div(speed * speed, 2 * (0 - accel), ops.not_(still_moving))
+    return ops.where(still_moving, moving_distance, stopped_distance)
+
+
+def safe_distance(speed_ego: Any, speed_leader: Any, accel: Any, duration: Any, params: ShieldParams,
+                  ops: Ops = NUMPY) -> Any:
+    """Smallest headway [m] from which holding ``accel`` for ``duration`` keeps every future headway > D_s.
+
+    Equation: D_s + max(0, d_ego - v_l^2 / (2 b_other)), d_ego from
+    :func:`distance_accelerate_then_brake` with ``brake = b_ego`` (geometry and proof: module docstring).
+    The headway must be *strictly* greater than this value.
+
+    >>> p = ShieldParams()
+    >>> float(safe_distance(20.0, 20.0, 0.0, 0.0, p))  # equal speeds, equal braking: D_s
+    18.5
+    """
+    ego_distance = distance_accelerate_then_brake(speed_ego, accel, duration, params.brake_ego, ops)
+    leader_distance = stopping_distance(speed_leader, params.brake_other, ops)
+    return params.min_headway + ops.maximum(ego_distance - leader_distance, 0 * ego_distance)
+
+
+def is_safe_distance(gap: Any, speed_ego: Any, speed_leader: Any, accel: Any, duration: Any,
+                     params: ShieldParams, ops: Ops = NUMPY, margin: Any = 0) -> Any:
+    """Whether ``gap`` [m] exceeds :func:`safe_distance` by more than ``margin`` [m] (boolean)."""
+    return gap > safe_distance(speed_ego, speed_leader, accel, duration, params, ops) + margin
+
+
+def invariant_holds(gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams,
+                    ops: Ops = NUMPY, margin: Any = 0) -> Any:
+    """The shield's invariant: gap > D_s + max(0, v_e^2/(2 b_ego) - v_l^2/(2 b_other)) (+ margin).
+
+    It is :func:`is_safe_distance` with ``duration = 0``: from a state inside it, braking at b_ego keeps
+    every headway > D_s whatever the leader does (Lemma L5: emergency stop is always admissible).
+    """
+    return is_safe_distance(gap, speed_ego, speed_leader, 0 * gap, 0 * gap, params, ops, margin)
+
+
+def distance_budget(gap: Any, speed_leader: Any, params: ShieldParams, ops: Ops = NUMPY) -> Any:
+    """R = gap - D_s + v_l^2 / (2 b_other) [m]: how far the ego may travel to a standstill."""
+    return gap - params.min_headway + stopping_distance(speed_leader, params.brake_other, ops)
+
+
+def max_safe_acceleration(gap: Any, speed_ego: Any, speed_leader: Any, duration: Any,
+                          params: ShieldParams, ops: Ops = NUMPY) -> Any:
+    """Supremum a* [m/s^2] of the accelerations that are safe to hold for ``duration`` > 0 seconds.
+
+    ``is_safe_distance(gap, v_e, v_l, a, duration)`` holds exactly for ``a < a*`` when gap > D_s
+    (the distance to a standstill grows strictly with ``a``; Lemma L7). Closed form, with the budget
+    R = gap - D_s + v_l^2 / (2 b_other):
+
+    * R >= τ v_e / 2 (the ego can still be moving at the end of the period): solve
+      (v_1)^2 / (2 b_ego) + τ (v_e + v_1) / 2 = R for v_1 = v_e + a τ >= 0:
+      v_1 = -b_ego τ / 2 + sqrt((b_ego τ / 2)^2 + 2 b_ego (R - τ v_e / 2)), a* = (v_1 - v_e) / τ;
+    * 0 < R < τ v_e / 2 (it must stop inside the period): v_e^2 / (2 |a|) < R, a* = -v_e^2 / (2 R);
+    * R <= 0: no acceleration is safe; a* is returned as -(v_e + 1) / τ - b_ego, below every usable value.
+
+    It is not clipped to ``[-b_ego, a_max]``: :func:`acceleration_envelope` does that.
+    """
+    budget = distance_budget(gap, speed_leader, params, ops)
+    half_b_tau = params.brake_ego * duration / 2
+    can_keep_moving = budget >= duration * speed_ego / 2
+    speed_end = 0 - half_b_tau + ops.sqrt(
+        half_b_tau * half_b_tau + 2 * params.brake_ego * (budget - duration * speed_ego / 2))
+    moving_accel = (speed_end - speed_ego) / duration
+    stopping_accel = 0 - ops.guarded_div(speed_ego * speed_ego, 2 * budget, budget > 0)
+    none_accel = 0 - (speed_ego + 1) / duration - params.brake_ego
+    return ops.where(can_keep_moving, moving_accel,
+                     ops.where(budget > 0, stopping_accel, none_accel))
+
+
+def acceleration_envelope(gap: Any, speed_ego: Any, speed_leader: Any, duration: Any,
+                          params: ShieldParams, ops: Ops = NUMPY) -> tuple[Any, Any]:
+    """Admissible accelerations [-b_ego, upper) for one leader, and whether that set is non-empty.
+
+    Returns:
+        ``(upper, nonempty)``: ``upper = min(a_max, a*)`` [m/s^2] with a* from
+        :func:`max_safe_acceleration`; ``nonempty`` is ``gap > D_s and a* > -b_ego``. Inside the
+        invariant, ``nonempty`` is always true (Lemma L5).
+    """
+    sup_accel = max_safe_acceleration(gap, speed_ego, speed_leader, duration, params, ops)
+    nonempty = ops.and_(gap > params.min_headway, sup_accel > 0 - params.brake_ego)
+    return ops.minimum(sup_accel, 0 * sup_accel + params.accel_max), nonempty
