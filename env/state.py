@@ -1,0 +1,89 @@
+"""Batched simulator state: a frozen dataclass of ``(batch, vehicles)`` arrays (waymax style).
+
+Shapes: ``B`` independent episodes, ``N`` vehicle slots each. Absent vehicles are ``valid == False``.
+Frame: road-aligned (Frenet) on a ring road of length ``road_length``: ``s`` is the arc position of
+the vehicle's *centre*, ``d`` the lateral offset of its centre; lane ``k`` is centred at ``d = k * w``
+(``w = 4 m``), lane 0 leftmost. During a lane change a vehicle occupies both ``lane`` (source) and
+``target_lane``.
+
+``frozen=True`` does not freeze the arrays: the step functions never write in place, they return
+``dataclasses.replace(state, ...)``.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+#: Lane width. [m]
+LANE_WIDTH = 4.0
+#: Default vehicle footprint (DESIGN.md). [m]
+VEHICLE_LENGTH = 5.0
+VEHICLE_WIDTH = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class TrafficState:
+    """State of ``B`` ring-road episodes with ``N`` vehicle slots each.
+
+    Fields (all ``(B, N)`` unless noted):
+        s: float64, arc position of the vehicle centre in ``[0, road_length)``. [m]
+        d: float64, lateral offset of the vehicle centre. [m]
+        speed: float64, longitudinal speed, ``>= 0``. [m/s]
+        accel: float64, longitudinal acceleration applied during the last control period. [m/s^2]
+        lane: int64, current lane (the source lane while a lane change runs).
+        target_lane: int64, lane being changed to; equals ``lane`` when no lane change runs.
+        lane_change_elapsed: float64, time since the running lane change started, 0 if none. [s]
+        length: float64, footprint length. [m]
+        width: float64, footprint width. [m]
+        desired_speed: float64, desired (free-road) speed of the car-following model. [m/s]
+        behaviour: int64, behaviour action being executed (``shield.actions.Behaviour`` codes).
+        is_cav: bool, connected autonomous vehicle (else human-driven, IDM + MOBIL).
+        valid: bool, the slot holds a vehicle.
+        road_length: float64 ``(B,)``, ring length. [m]
+        time: float64 ``(B,)``, simulated time since reset. [s]
+    """
+
+    s: np.ndarray
+    d: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    lane: np.ndarray
+    target_lane: np.ndarray
+    lane_change_elapsed: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    desired_speed: np.ndarray
+    behaviour: np.ndarray
+    is_cav: np.ndarray
+    valid: np.ndarray
+    road_length: np.ndarray
+    time: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(B, N)``."""
+        return self.s.shape  # type: ignore[return-value]
+
+    @property
+    def changing_lane(self) -> np.ndarray:
+        """bool ``(B, N)``: a lane change is running (the vehicle occupies two lanes)."""
+        return self.target_lane != self.lane
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first field whose shape, dtype or values are wrong."""
+        batch_vehicle = self.s.shape
+        if len(batch_vehicle) != 2:
+            raise ValueError(f"TrafficState.s must have shape (B, N), got {self.s.shape}")
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            expected = batch_vehicle[:1] if field.name in ("road_length", "time") else batch_vehicle
+            if not isinstance(value, np.ndarray) or value.shape != expected:
+                shape = getattr(value, "shape", None)
+                raise ValueError(f"TrafficState.{field.name} must have shape {expected}, got {shape}")
+            if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+                raise ValueError(f"TrafficState.{field.name} holds non-finite values")
+        if np.any(self.speed[self.valid] < 0):
+            raise ValueError("TrafficState.speed must be >= 0 for valid vehicles")
+        if np.any(self.road_length <= 0):
+            raise ValueError("TrafficState.road_length must be > 0")
