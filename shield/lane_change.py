@@ -1,0 +1,109 @@
+"""Lane-change safety formulas: the leaders over the whole manoeuvre, and the RSS cut-in rule.
+
+Geometry of a lane change to the left (lane 0 is the leftmost lane)::
+
+    target lane:   follower --->  gap_f   [ego moves in] --->  gap_t  leader_t --->
+    source lane:                           ego --->            gap_s  leader_s --->
+
+While the lane change runs (``lane_change_duration`` T_lc seconds) the ego occupies both lanes, so its
+forward one-hop neighbours are the leaders of both lanes. A lane change is accepted only if
+
+1. w.r.t. each leader (source and target lane), braking at ``-brake_normal`` for the whole manoeuvre
+   plus the response time, then at ``brake_ego`` to a standstill, keeps every headway > D_s under the
+   leader's worst case (:func:`lane_change_leader_safe`). The distance to a standstill grows with the
+   acceleration profile, so this is the weakest requirement under which *some* normal-range profile
+   exists for the whole manoeuvre: the one that brakes at ``-brake_normal`` throughout;
+2. it does not cut in: the target lane's follower, reacting after ``follower_response_time`` with
+   acceleration at most ``accel_other_max`` and then braking at ``follower_brake``, keeps
+   ``follower_min_headway`` behind the ego, which may brake at ``brake_ego``
+   (:func:`is_safe_cut_in`, the RSS safe longitudinal distance of Shalev-Shwartz et al.);
+3. the target lane exists (checked in :mod:`shield.mapping`);
+4. an MPC plan exists that the exact per-step predicate accepts (:mod:`shield.mpc`).
+
+Every formula takes an ``ops`` back-end (:mod:`shield.ops`), as :mod:`shield.safe_distance` does.
+
+Relation to the follower's own invariant: if the follower is a shielded CAV with ``b_ego <= b_f``
+(``follower_brake``), ``follower_min_headway >= D_s`` and ``brake_ego = brake_other``, rule 2 implies the
+follower's invariant w.r.t. the ego (its stopping distance ``v_f^2 / (2 b_f)`` bounds
+``v_f^2 / (2 b_ego)`` from above only if ``b_f <= b_ego``; see :func:`cut_in_implies_follower_invariant`).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from shield.ops import NUMPY, Ops
+from shield.params import ShieldParams
+from shield.safe_distance import distance_accelerate_then_brake, is_safe_distance, stopping_distance
+
+
+def rss_safe_longitudinal_distance_same_direction(speed_rear: Any, speed_front: Any, response_time: Any,
+                                                  accel_max: Any, brake_min: Any, brake_max: Any,
+                                                  ops: Ops = NUMPY) -> Any:
+    """RSS safe longitudinal distance, same direction [m] (Definition 1, Shalev-Shwartz et al., arXiv:1708.06374v6).
+
+    Geometry: ``rear --->   d   front --->``. The rear vehicle accelerates at most ``accel_max`` during its
+    response time ρ, then brakes at least ``brake_min``; the front vehicle brakes at most ``brake_max``::
+
+        d_min = [ v_r ρ + a_max,accel ρ^2 / 2 + (v_r + ρ a_max,accel)^2 / (2 a_min,brake)
+                  - v_f^2 / (2 a_max,brake) ]_+
+
+    Symbols → arguments: v_r → ``speed_rear``, v_f → ``speed_front``, ρ → ``response_time``,
+    a_max,accel → ``accel_max``, a_min,brake → ``brake_min``, a_max,brake → ``brake_max``.
+    The minimum safety distance is *not* included: :func:`is_safe_cut_in` adds it explicitly, as
+    ad-rss-lib's ``RssFormulas.cpp`` does.
+
+    Example (20 m/s both; 20 + 1.5 + 23^2/8 - 20^2/12 = 21.5 + 66.125 - 33.333 = 54.292 m):
+
+    >>> round(float(rss_safe_longitudinal_distance_same_direction(20.0, 20.0, 1.0, 3.0, 4.0, 6.0)), 3)
+    54.292
+    """
+    rear = distance_accelerate_then_brake(speed_rear, accel_max, response_time, brake_min, ops)
+    front = stopping_distance(speed_front, brake_max, ops)
+    return ops.maximum(rear - front, 0 * rear)
+
+
+def is_safe_cut_in(follower_gap: Any, speed_ego: Any, speed_follower: Any, params: ShieldParams,
+                   ops: Ops = NUMPY, margin: Any = 0) -> Any:
+    """The RSS cut-in rule: the target lane's follower keeps its headway behind the cutting-in ego.
+
+    ``follower_gap > follower_min_headway + rss_safe_longitudinal_distance_same_direction(
+    v_f, v_e, ρ_f, a_other_max, b_f, b_ego) + margin``; worst case: the lowest gap and the highest
+    follower speed of their boxes.
+
+    Args:
+        follower_gap: headway from the follower's front bumper to the ego's rear bumper. [m]
+        speed_ego: the ego's speed. [m/s]
+        speed_follower: the follower's speed. [m/s]
+        params: ρ_f → ``follower_response_time``, b_f → ``follower_brake``, D_f → ``follower_min_headway``.
+        margin: numeric margin. [m]
+    """
+    distance = rss_safe_longitudinal_distance_same_direction(
+        speed_follower, speed_ego, params.follower_response_time, params.accel_other_max,
+        params.follower_brake, params.brake_ego, ops)
+    return follower_gap > params.follower_min_headway + distance + margin
+
+
+def lane_change_leader_safe(gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams,
+                            ops: Ops = NUMPY, margin: Any = 0) -> Any:
+    """Rule 1: braking at ``-brake_normal`` for ``T_lc + ρ``, then at ``brake_ego``, is safe w.r.t. a leader.
+
+    ``is_safe_distance(gap, v_e, v_l, -b_normal, lane_change_duration + response_time)``; worst case:
+    the lowest gap and the lowest leader speed of their boxes. Because the distance to a standstill is
+    non-decreasing in the hold time for accelerations >= -b_ego, this implies that ``-b_normal`` is
+    admissible (``a* > -b_normal``) at every control step of the manoeuvre if the ego keeps braking at
+    ``-b_normal``.
+    """
+    duration = params.lane_change_duration + params.response_time
+    return is_safe_distance(gap, speed_ego, speed_leader, 0 * gap - params.brake_normal, 0 * gap + duration,
+                            params, ops, margin)
+
+
+def cut_in_implies_follower_invariant(params: ShieldParams) -> bool:
+    """Whether, for these parameters, rule 2 implies a shielded CAV follower's invariant w.r.t. the ego.
+
+    Sufficient condition: ``follower_min_headway >= min_headway``, ``follower_brake <= brake_ego``,
+    ``brake_ego >= brake_other`` (then ``v_f^2/(2 b_ego) <= d_rss_rear`` and the subtracted ego term is the
+    follower's ``v_l^2 / (2 b_other)``, so the rule's right-hand side bounds the invariant's).
+    """
+    return (params.follower_min_headway >= params.min_headway and params.follower_brake <= params.brake_ego
+            and params.brake_ego >= params.brake_other)

@@ -1,0 +1,479 @@
+"""The safe action mapping Φ, batched over arrays of egos (DESIGN.md "Behaviour, control and the shield").
+
+Inputs per ego (any batch shape ``S``; neighbour boxes have a trailing role axis of length 5):
+
+==================  =====================================================================
+role                neighbour
+==================  =====================================================================
+``LEADER_SOURCE``   immediate leader in the ego's lane (the source lane of a running change)
+``LEADER_LEFT``     immediate leader in lane ``lane - 1`` (target of CL)
+``LEADER_RIGHT``    immediate leader in lane ``lane + 1`` (target of CR)
+``FOLLOWER_LEFT``   immediate follower in lane ``lane - 1``
+``FOLLOWER_RIGHT``  immediate follower in lane ``lane + 1``
+==================  =====================================================================
+
+Each neighbour is a gap box and a speed box (:class:`shield.reachability.Box`); an absent neighbour has
+``gap = [+inf, +inf]``. Worst cases: a leader is taken at its lowest gap and lowest speed, a follower at
+its lowest gap and highest speed (every predicate is monotone in these directions).
+
+Predicates (hold time of an acceleration: ``response_time`` ρ >= ε, conservative):
+
+* **KL** is safe iff for every forward one-hop neighbour (the leaders of all lanes the ego occupies) the
+  envelope is non-empty and admits the normal range: ``min_leaders a* - δ >= -b_normal``.
+* **CL / CR** (not during a running change) are safe iff (3) the target lane exists; the envelope over
+  the source and target leaders admits the normal range; (1) :func:`shield.lane_change.lane_change_leader_safe`
+  w.r.t. both leaders; (2) :func:`shield.lane_change.is_safe_cut_in` w.r.t. the target-lane follower;
+  (4) if an MPC verifier is given, it finds a plan that the per-step predicate accepts.
+* During a running lane change (``running = CL/CR``) new proposals are ignored: only the running action
+  is a candidate (others get ``BUSY``), and it is safe iff the envelope over both lanes' leaders admits
+  the normal range.
+
+Φ: the proposal if it is safe; else the other actions of A in the fixed order KL, CL, CR (skipping the
+proposal); none safe → ES. Applied acceleration: for an action of A,
+:func:`shield.emergency.normal_range_acceleration` over the leaders of the lanes that action occupies;
+for ES, :func:`shield.emergency.emergency_acceleration`. Every applied acceleration is then re-checked
+with the float predicate :func:`shield.safe_distance.is_safe_distance` plus ``numeric_margin`` against
+every such leader; an action whose acceleration fails the re-check becomes ES, an ES acceleration that
+fails it becomes ``-b_ego`` (so nothing is certified on round-off).
+
+Totality: every finite input gives an action. Non-finite or out-of-domain inputs raise ``ValueError`` on
+the checked API (:func:`map_actions`, ``check=True``); on the fast path (``check=False``) such rows are
+never certified: all actions are rejected with reason ``NON_FINITE`` and the ego gets ES at ``-b_ego``.
+
+Rejection reasons are ``int64`` codes ``constraint << 3 | role`` (role ``NO_ROLE`` = 7 when no neighbour
+is involved); :func:`decode_reason` turns one into text.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+from shield.actions import NUM_PROPOSABLE, Behaviour
+from shield.emergency import ACCEL_MARGIN, emergency_acceleration, normal_range_acceleration
+from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
+from shield.ops import NUMPY
+from shield.params import ShieldParams
+from shield.reachability import Box
+from shield.safe_distance import is_safe_distance, max_safe_acceleration
+
+
+class Role(enum.IntEnum):
+    """Neighbour roles along the trailing axis of the neighbour boxes."""
+
+    LEADER_SOURCE = 0
+    LEADER_LEFT = 1
+    LEADER_RIGHT = 2
+    FOLLOWER_LEFT = 3
+    FOLLOWER_RIGHT = 4
+
+
+#: Number of neighbour roles (length of the trailing axis of the boxes).
+NUM_ROLES = 5
+#: Role code meaning "no neighbour involved".
+NO_ROLE = 7
+
+
+class Constraint(enum.IntEnum):
+    """Which constraint rejected an action (high bits of a reason code)."""
+
+    OK = 0
+    """The action is safe."""
+    NON_FINITE = 1
+    """Non-finite or out-of-domain input (fast path only): nothing is certified."""
+    NO_LANE = 2
+    """The target lane does not exist."""
+    ENVELOPE = 3
+    """The acceleration envelope w.r.t. this leader does not admit the normal range."""
+    LANE_CHANGE_LEADER = 4
+    """Braking at -b_normal through the manoeuvre is not safe w.r.t. this leader (rule 1)."""
+    CUT_IN = 5
+    """The RSS cut-in rule fails w.r.t. this follower (rule 2)."""
+    MPC = 6
+    """The MPC found no plan that the per-step predicate accepts (rule 4)."""
+    BUSY = 7
+    """A lane change is running: only the running action is a candidate."""
+    ACCEL_RECHECK = 8
+    """The applied acceleration failed the float re-check (round-off guard)."""
+
+
+_ROLE_NAMES = {int(r): r.name for r in Role} | {NO_ROLE: "none"}
+
+
+def reason_code(constraint: Any, role: Any) -> Any:
+    """Pack a reason: ``constraint << 3 | role`` (int64)."""
+    return (np.asarray(constraint, dtype=np.int64) << 3) | np.asarray(role, dtype=np.int64)
+
+
+def decode_reason(code: int) -> str:
+    """Text of one reason code, e.g. ``'CUT_IN (FOLLOWER_LEFT)'``; ``'OK'`` for 0.
+
+    >>> decode_reason(int(reason_code(Constraint.CUT_IN, Role.FOLLOWER_LEFT)))
+    'CUT_IN (FOLLOWER_LEFT)'
+    >>> decode_reason(0)
+    'OK'
+    """
+    code = int(code)
+    constraint, role = Constraint(code >> 3), code & 7
+    if constraint is Constraint.OK:
+        return "OK"
+    return constraint.name if role == NO_ROLE else f"{constraint.name} ({_ROLE_NAMES[role]})"
+
+
+@dataclasses.dataclass(frozen=True)
+class ShieldInput:
+    """Everything Φ needs about a batch of egos (shape ``S``; boxes ``S + (5,)``).
+
+    Fields:
+        speed: float64 ``S``, the ego's speed, >= 0 (own odometry, exact). [m/s]
+        lane: int64 ``S``, current lane (the source lane of a running change); lane 0 is leftmost.
+        n_lanes: int64 ``S`` (or scalar), number of lanes of the road.
+        running: int64 ``S``, Behaviour code of a running lane change (CL / CR), KL if none.
+        gap: :class:`Box` ``S + (5,)``, bumper-to-bumper gap to each role's neighbour; +inf if absent. [m]
+        neighbour_speed: :class:`Box` ``S + (5,)``, each role's speed; ignored where absent. [m/s]
+        proposed: int64 ``S``, proposed Behaviour code in {KL, CL, CR}.
+        desired_accel: float64 ``S``, the car-following controller's acceleration. [m/s^2]
+    """
+
+    speed: Any
+    lane: Any
+    n_lanes: Any
+    running: Any
+    gap: Box
+    neighbour_speed: Box
+    proposed: Any
+    desired_accel: Any
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Batch shape ``S``."""
+        return np.shape(self.speed)
+
+
+@dataclasses.dataclass(frozen=True)
+class ShieldDecision:
+    """Φ's answer for a batch (all shape ``S`` unless noted).
+
+    Fields:
+        behaviour: int64, executed Behaviour code (KL / CL / CR / ES).
+        accel: float64, applied acceleration (held for one control period). [m/s^2]
+        emergency: bool, ``behaviour == ES``.
+        changed: bool, the executed behaviour differs from the proposal.
+        accel_lower: float64, lower end of the admissible interval used (-b_normal or -b_ego). [m/s^2]
+        accel_upper: float64, ``min(a_max, a*_min)`` over the executed lanes' leaders (open end). [m/s^2]
+        envelope_nonempty: bool, the ES envelope ``[-b_ego, a*_min)`` is non-empty (always, inside the
+            invariant; false after an HDV cut-in or on non-finite input).
+        safe: bool ``S + (3,)``, which of KL, CL, CR is safe.
+        reason: int64 ``S + (3,)``, why each action was rejected (0 if safe), see :func:`decode_reason`.
+    """
+
+    behaviour: np.ndarray
+    accel: np.ndarray
+    emergency: np.ndarray
+    changed: np.ndarray
+    accel_lower: np.ndarray
+    accel_upper: np.ndarray
+    envelope_nonempty: np.ndarray
+    safe: np.ndarray
+    reason: np.ndarray
+
+
+#: Placeholder gap for absent neighbours inside the formulas (their a* is then replaced by +inf). [m]
+_ABSENT_GAP = 1e9
+
+#: Signature of the optional lane-change verifier: ``(indices, inputs, action_code) -> accepted``;
+#: ``indices`` are flat indices into the batch of the egos to verify, ``accepted`` a bool array.
+LaneChangeVerifier = Callable[[np.ndarray, "ShieldInput", int], np.ndarray]
+
+
+def _as_float(name: str, value: Any) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"ShieldInput.{name} must be numeric: {exc}") from None
+
+
+def validate_input(inputs: ShieldInput) -> None:
+    """Raise ``ValueError`` naming the first bad field (shape, NaN / inf, negative speed, bad code)."""
+    shape = np.shape(inputs.speed)
+    speed = _as_float("speed", inputs.speed)
+    if not np.all(np.isfinite(speed)):
+        raise ValueError("ShieldInput.speed holds non-finite values")
+    if np.any(speed < 0):
+        raise ValueError("ShieldInput.speed must be >= 0")
+    for name in ("lane", "running", "proposed", "desired_accel"):
+        if np.shape(getattr(inputs, name)) != shape:
+            raise ValueError(f"ShieldInput.{name} must have shape {shape}, got {np.shape(getattr(inputs, name))}")
+    try:
+        np.broadcast_to(np.asarray(inputs.n_lanes), shape)
+    except ValueError:
+        raise ValueError(f"ShieldInput.n_lanes must broadcast to {shape}, got {np.shape(inputs.n_lanes)}") from None
+    for name in ("lane", "running", "proposed", "n_lanes"):
+        value = np.asarray(getattr(inputs, name))
+        if value.dtype.kind not in "iu":
+            raise ValueError(f"ShieldInput.{name} must be an integer array, got dtype {value.dtype}")
+    lane, n_lanes = np.asarray(inputs.lane), np.asarray(inputs.n_lanes)
+    if np.any(n_lanes < 1):
+        raise ValueError("ShieldInput.n_lanes must be >= 1")
+    if np.any((lane < 0) | (lane >= n_lanes)):
+        raise ValueError("ShieldInput.lane must lie in [0, n_lanes)")
+    proposed = np.asarray(inputs.proposed)
+    if np.any((proposed < 0) | (proposed >= NUM_PROPOSABLE)):
+        raise ValueError("ShieldInput.proposed must be a code of A = {KL, CL, CR}")
+    running = np.asarray(inputs.running)
+    if np.any((running < 0) | (running >= NUM_PROPOSABLE)):
+        raise ValueError("ShieldInput.running must be KL (none), CL or CR")
+    if not np.all(np.isfinite(_as_float("desired_accel", inputs.desired_accel))):
+        raise ValueError("ShieldInput.desired_accel holds non-finite values")
+    role_shape = shape + (NUM_ROLES,)
+    for name in ("gap", "neighbour_speed"):
+        box = getattr(inputs, name)
+        if not isinstance(box, Box):
+            raise ValueError(f"ShieldInput.{name} must be a Box, got {type(box).__name__}")
+        for side in ("lo", "hi"):
+            if np.shape(getattr(box, side)) != role_shape:
+                raise ValueError(f"ShieldInput.{name}.{side} must have shape {role_shape}, "
+                                 f"got {np.shape(getattr(box, side))}")
+            if np.any(np.isnan(_as_float(f"{name}.{side}", getattr(box, side)))):
+                raise ValueError(f"ShieldInput.{name}.{side} holds NaN")
+    gap_lo, gap_hi = _as_float("gap.lo", inputs.gap.lo), _as_float("gap.hi", inputs.gap.hi)
+    if np.any(gap_lo > gap_hi):
+        raise ValueError("ShieldInput.gap must have lo <= hi")
+    if np.any(np.isinf(gap_lo) & ~np.isposinf(gap_hi)) or np.any(np.isneginf(gap_lo)):
+        raise ValueError("ShieldInput.gap.lo must be finite, or +inf (absent neighbour) with hi = +inf")
+    present = np.isfinite(gap_lo)
+    v_lo = _as_float("neighbour_speed.lo", inputs.neighbour_speed.lo)
+    v_hi = _as_float("neighbour_speed.hi", inputs.neighbour_speed.hi)
+    if np.any(present & ~(np.isfinite(v_lo) & np.isfinite(v_hi))):
+        raise ValueError("ShieldInput.neighbour_speed holds non-finite values for a present neighbour")
+    if np.any(present & (v_lo < 0)):
+        raise ValueError("ShieldInput.neighbour_speed.lo must be >= 0")
+    if np.any(present & (v_lo > v_hi)):
+        raise ValueError("ShieldInput.neighbour_speed must have lo <= hi")
+
+
+def _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running) -> np.ndarray:
+    """Fast-path domain check: rows outside the domain are never certified (→ ES)."""
+    present = np.isfinite(gap_lo)
+    absent_ok = np.isposinf(gap_lo)
+    nb_ok = (present & (v_lo >= 0) & np.isfinite(v_hi) & (v_lo <= v_hi) & (gap_lo <= gap_hi)) | absent_ok
+    # A follower's worst case uses the speed's upper bound, a leader's the lower: both must be finite.
+    return (np.isfinite(speed) & (speed >= 0) & np.isfinite(desired) & np.all(nb_ok, axis=-1)
+            & (lane >= 0) & (lane < n_lanes) & (proposed >= 0) & (proposed < NUM_PROPOSABLE)
+            & (running >= 0) & (running < NUM_PROPOSABLE))
+
+
+def leader_sup_acceleration(gap_lo: np.ndarray, speed_ego: np.ndarray, speed_leader_lo: np.ndarray,
+                            params: ShieldParams) -> np.ndarray:
+    """a* per leader [m/s^2] (hold time ρ), +inf for an absent leader, -inf where gap <= D_s.
+
+    Args:
+        gap_lo: ``(..., L)`` lowest gaps. [m]
+        speed_ego: ``(...)`` ego speed. [m/s]
+        speed_leader_lo: ``(..., L)`` lowest leader speeds. [m/s]
+    """
+    absent = ~np.isfinite(gap_lo)
+    gap = np.where(absent, _ABSENT_GAP, gap_lo)
+    v_l = np.where(absent, 0.0, np.where(np.isfinite(speed_leader_lo), speed_leader_lo, 0.0))
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        sup = max_safe_acceleration(gap, speed_ego[..., None], v_l, params.response_time, params, NUMPY)
+    sup = np.where(gap > params.min_headway, sup, -np.inf)
+    return np.where(absent, np.inf, sup)
+
+
+def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True,
+                lane_change_verifier: Optional[LaneChangeVerifier] = None) -> ShieldDecision:
+    """Φ over a batch of egos (semantics: module docstring).
+
+    Args:
+        inputs: the egos, their neighbours' boxes and their proposals.
+        params: shield parameters.
+        check: validate ``inputs`` and raise ``ValueError`` naming the bad field (checked API); with
+            ``False`` (simulator fast path) bad rows are never certified and get ES.
+        lane_change_verifier: optional rule-4 verifier (e.g. :meth:`shield.mpc.LaneChangeMPC.verifier`),
+            called only for the lane changes that Φ would otherwise execute.
+
+    Returns:
+        :class:`ShieldDecision`.
+    """
+    if check:
+        validate_input(inputs)
+    shape = np.shape(inputs.speed)
+    speed = np.asarray(inputs.speed, dtype=np.float64)
+    desired = np.asarray(inputs.desired_accel, dtype=np.float64)
+    lane = np.asarray(inputs.lane, dtype=np.int64)
+    n_lanes = np.broadcast_to(np.asarray(inputs.n_lanes, dtype=np.int64), shape)
+    proposed = np.asarray(inputs.proposed, dtype=np.int64)
+    running = np.asarray(inputs.running, dtype=np.int64)
+    gap_lo = np.asarray(inputs.gap.lo, dtype=np.float64)
+    gap_hi = np.asarray(inputs.gap.hi, dtype=np.float64)
+    v_lo = np.asarray(inputs.neighbour_speed.lo, dtype=np.float64)
+    v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running)
+    # Sanitise bad rows so the formulas below stay finite; their results are discarded (ES).
+    speed_s = np.where(ok, speed, 0.0)
+    desired_s = np.where(ok, desired, 0.0)
+    okr = ok[..., None]
+    gap_s = np.where(okr, gap_lo, np.inf)
+    vl_s = np.where(okr & np.isfinite(v_lo), v_lo, 0.0)
+    vf_s = np.where(okr & np.isfinite(v_hi), v_hi, 0.0)
+    margin = params.numeric_margin
+
+    # --- per-leader envelopes (roles 0..2) ---------------------------------------------------------
+    sup = leader_sup_acceleration(gap_s[..., :3], speed_s, vl_s[..., :3], params)  # S + (3,)
+    sup_kl = sup[..., 0]
+    sup_left = np.minimum(sup[..., 0], sup[..., 1])
+    sup_right = np.minimum(sup[..., 0], sup[..., 2])
+    worst_left = np.where(sup[..., 1] < sup[..., 0], Role.LEADER_LEFT, Role.LEADER_SOURCE)
+    worst_right = np.where(sup[..., 2] < sup[..., 0], Role.LEADER_RIGHT, Role.LEADER_SOURCE)
+    floor = -params.brake_normal
+    normal_ok = {Behaviour.KL: sup_kl - ACCEL_MARGIN >= floor,
+                 Behaviour.CL: sup_left - ACCEL_MARGIN >= floor,
+                 Behaviour.CR: sup_right - ACCEL_MARGIN >= floor}
+
+    # --- rule 1 and rule 2 for new lane changes ----------------------------------------------------
+    lead_gap = np.where(np.isfinite(gap_s[..., :3]), gap_s[..., :3], _ABSENT_GAP)
+    with np.errstate(invalid="ignore", over="ignore"):
+        rule1 = lane_change_leader_safe(lead_gap, speed_s[..., None], vl_s[..., :3], params, NUMPY, margin)
+        rule1 = rule1 | ~np.isfinite(gap_s[..., :3])
+        f_gap = np.where(np.isfinite(gap_s[..., 3:]), gap_s[..., 3:], _ABSENT_GAP)
+        rule2 = is_safe_cut_in(f_gap, speed_s[..., None], vf_s[..., 3:], params, NUMPY, margin)
+        rule2 = rule2 | ~np.isfinite(gap_s[..., 3:])
+
+    safe = np.zeros(shape + (NUM_PROPOSABLE,), dtype=bool)
+    reason = np.zeros(shape + (NUM_PROPOSABLE,), dtype=np.int64)
+    changing = running != Behaviour.KL
+
+    def reject(action: int, mask: np.ndarray, code: Any) -> None:
+        """Record ``code`` where ``mask`` and no earlier reason exists."""
+        fresh = mask & (reason[..., action] == 0)
+        reason[..., action] = np.where(fresh, code, reason[..., action])
+
+    # KL
+    reject(Behaviour.KL, ~ok, reason_code(Constraint.NON_FINITE, NO_ROLE))
+    reject(Behaviour.KL, changing, reason_code(Constraint.BUSY, NO_ROLE))
+    reject(Behaviour.KL, ~normal_ok[Behaviour.KL], reason_code(Constraint.ENVELOPE, Role.LEADER_SOURCE))
+    # CL / CR
+    for action, offset, lead_role, fol_role, sup_min, worst in (
+            (Behaviour.CL, -1, Role.LEADER_LEFT, Role.FOLLOWER_LEFT, sup_left, worst_left),
+            (Behaviour.CR, +1, Role.LEADER_RIGHT, Role.FOLLOWER_RIGHT, sup_right, worst_right)):
+        reject(action, ~ok, reason_code(Constraint.NON_FINITE, NO_ROLE))
+        reject(action, changing & (running != action), reason_code(Constraint.BUSY, NO_ROLE))
+        target = lane + offset
+        reject(action, ~changing & ((target < 0) | (target >= n_lanes)), reason_code(Constraint.NO_LANE, NO_ROLE))
+        reject(action, ~normal_ok[action], reason_code(Constraint.ENVELOPE, worst))
+        new = ~changing
+        reject(action, new & ~rule1[..., Role.LEADER_SOURCE],
+               reason_code(Constraint.LANE_CHANGE_LEADER, Role.LEADER_SOURCE))
+        reject(action, new & ~rule1[..., lead_role], reason_code(Constraint.LANE_CHANGE_LEADER, lead_role))
+        reject(action, new & ~rule2[..., fol_role - 3], reason_code(Constraint.CUT_IN, fol_role))
+    safe = reason == 0
+
+    def select(safe_now: np.ndarray) -> np.ndarray:
+        """Proposal first, then KL, CL, CR; ES where none is safe."""
+        actions = np.arange(NUM_PROPOSABLE)
+        rank = np.where(actions == proposed[..., None], 0, 1 + actions)
+        rank = np.where(safe_now, rank, NUM_PROPOSABLE + 1)
+        choice = np.argmin(rank, axis=-1)
+        return np.where(np.any(safe_now, axis=-1), choice, Behaviour.ES).astype(np.int64)
+
+    behaviour = select(safe)
+    if lane_change_verifier is not None:
+        # Rule 4, only for the lane changes Φ would execute; a rejection re-runs the selection (at most
+        # twice: CL and CR are each verified at most once).
+        verified = np.zeros(shape + (NUM_PROPOSABLE,), dtype=bool)
+        for _ in range(2):
+            todo = ((behaviour == Behaviour.CL) | (behaviour == Behaviour.CR)) & ~changing
+            todo &= ~np.take_along_axis(verified, np.minimum(behaviour, 2)[..., None], -1)[..., 0]
+            if not np.any(todo):
+                break
+            for action in (Behaviour.CL, Behaviour.CR):
+                idx = np.flatnonzero(todo & (behaviour == action))
+                if idx.size == 0:
+                    continue
+                accepted = np.asarray(lane_change_verifier(idx, inputs, int(action)), dtype=bool)
+                flat_reason = reason[..., action].reshape(-1)
+                flat_reason[idx[~accepted]] = reason_code(Constraint.MPC, NO_ROLE)
+                reason[..., action] = flat_reason.reshape(shape)
+                flat_verified = verified[..., action].reshape(-1)
+                flat_verified[idx] = True
+                verified[..., action] = flat_verified.reshape(shape)
+            safe = reason == 0
+            behaviour = select(safe)
+
+    # --- applied acceleration ----------------------------------------------------------------------
+    # Leaders of the lanes the executed behaviour occupies: ES keeps the running change's lanes.
+    occupied_left = (behaviour == Behaviour.CL) | ((behaviour == Behaviour.ES) & (running == Behaviour.CL))
+    occupied_right = (behaviour == Behaviour.CR) | ((behaviour == Behaviour.ES) & (running == Behaviour.CR))
+    sup_exec = np.where(occupied_left, sup_left, np.where(occupied_right, sup_right, sup_kl))
+    emergency = behaviour == Behaviour.ES
+    accel = np.where(emergency, emergency_acceleration(desired_s, sup_exec, params),
+                     normal_range_acceleration(desired_s, sup_exec, params))
+
+    # Float re-check of the applied acceleration against every occupied lane's leader.
+    def recheck(a: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        lanes_used = np.stack([np.ones(shape, dtype=bool), left, right], axis=-1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            passes = is_safe_distance(lead_gap, speed_s[..., None], vl_s[..., :3], a[..., None],
+                                      params.response_time, params, NUMPY, margin)
+        passes |= ~np.isfinite(gap_s[..., :3]) | ~lanes_used
+        return np.all(passes, axis=-1) & (a >= -params.brake_ego)
+
+    passes = recheck(accel, occupied_left, occupied_right) & ok
+    demote = ~emergency & ~passes
+    if np.any(demote):
+        failed = np.minimum(behaviour, 2)
+        for action in range(NUM_PROPOSABLE):
+            reject(action, demote & (failed == action), reason_code(Constraint.ACCEL_RECHECK, NO_ROLE))
+        safe = reason == 0
+        behaviour = np.where(demote, Behaviour.ES, behaviour)
+        emergency = behaviour == Behaviour.ES
+        occupied_left = np.where(demote, running == Behaviour.CL, occupied_left)
+        occupied_right = np.where(demote, running == Behaviour.CR, occupied_right)
+        sup_exec = np.where(occupied_left, sup_left, np.where(occupied_right, sup_right, sup_kl))
+        accel = np.where(demote, emergency_acceleration(desired_s, sup_exec, params), accel)
+        passes = recheck(accel, occupied_left, occupied_right) & ok
+    envelope_nonempty = (sup_exec - ACCEL_MARGIN > -params.brake_ego) & ok
+    accel = np.where(emergency & ~(passes & envelope_nonempty), -params.brake_ego, accel)
+    behaviour = np.where(ok, behaviour, Behaviour.ES).astype(np.int64)
+    emergency = behaviour == Behaviour.ES
+    accel = np.where(ok, accel, -params.brake_ego)
+    return ShieldDecision(
+        behaviour=behaviour,
+        accel=accel.astype(np.float64),
+        emergency=emergency,
+        changed=behaviour != proposed,
+        accel_lower=np.where(emergency, -params.brake_ego, -params.brake_normal).astype(np.float64),
+        accel_upper=np.where(ok, np.minimum(params.accel_max, sup_exec), -np.inf).astype(np.float64),
+        envelope_nonempty=envelope_nonempty,
+        safe=safe & ok[..., None],
+        reason=reason,
+    )
+
+
+def make_input(speed: Any, proposed: Any, *, lane: Any = 1, n_lanes: Any = 3, running: Any = None,
+               desired_accel: Any = None, leader_gap: Any = np.inf, leader_speed: Any = 0.0,
+               left_leader_gap: Any = np.inf, left_leader_speed: Any = 0.0,
+               right_leader_gap: Any = np.inf, right_leader_speed: Any = 0.0,
+               left_follower_gap: Any = np.inf, left_follower_speed: Any = 0.0,
+               right_follower_gap: Any = np.inf, right_follower_speed: Any = 0.0) -> ShieldInput:
+    """Convenience constructor from exact (point) neighbour values, broadcast to one batch shape.
+
+    >>> d = map_actions(make_input(20.0, 1, leader_gap=60.0, leader_speed=20.0), ShieldParams())
+    >>> Behaviour(int(d.behaviour)).name
+    'CL'
+    """
+    gaps = [leader_gap, left_leader_gap, right_leader_gap, left_follower_gap, right_follower_gap]
+    speeds = [leader_speed, left_leader_speed, right_leader_speed, left_follower_speed, right_follower_speed]
+    shape = np.broadcast_shapes(*(np.shape(x) for x in [speed, proposed, lane] + gaps + speeds))
+    b = lambda x, dt=np.float64: np.broadcast_to(np.asarray(x, dtype=dt), shape).copy()  # noqa: E731
+    gap = np.stack([b(g) for g in gaps], axis=-1)
+    nspeed = np.stack([b(v) for v in speeds], axis=-1)
+    return ShieldInput(
+        speed=b(speed), lane=b(lane, np.int64), n_lanes=b(n_lanes, np.int64),
+        running=b(Behaviour.KL if running is None else running, np.int64), gap=Box(gap, gap.copy()),
+        neighbour_speed=Box(nspeed, nspeed.copy()), proposed=b(proposed, np.int64),
+        desired_accel=b(0.0 if desired_accel is None else desired_accel))
