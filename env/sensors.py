@@ -1,0 +1,337 @@
+"""Own sensors of every CAV: range-limited detections under the occlusion rule, KITTI-style features.
+
+Sensor model (DESIGN.md "Shared information (V2V)"):
+
+* **Occlusion rule.** In each lane only the nearest vehicle ahead and the nearest vehicle behind the
+  ego is visible. The sensor looks at the ego's own lane (its source lane ``state.lane`` while a lane
+  change runs) and at the two neighbouring lanes, so every ego has ``N_SLOTS = 6`` detection slots::
+
+      slot 0 ahead_own    slot 1 ahead_left    slot 2 ahead_right
+      slot 3 behind_own   slot 4 behind_left   slot 5 behind_right
+
+  "Nearest ahead/behind in lane k" is exactly the leader/follower of :func:`env.neighbours.find_neighbours`
+  (cyclic (s, slot) order on the ring; a vehicle changing lane occupies both lanes and can therefore
+  appear in two slots). The sensor reuses that table: no second neighbour search.
+* **Range.** A vehicle is detected iff it is the slot's candidate and its centre lies within
+  ``sensor_range`` (Euclidean centre-to-centre distance) of the ego's centre.
+* **Features** per detection (the paper's processed vision, Han et al. AAAI-23 Sec. "Information
+  sharing": {lane index, distance, observation angle, rotation} + relative speed), computed
+  geometrically from Cartesian poses (the road map's ``to_cartesian`` when the road has curved
+  sections, the unrolled straight road otherwise). Ego frame: ``x`` forward along the ego heading,
+  ``y`` to the left; angles counter-clockwise, wrapped to ``[-pi, pi)``::
+
+      p = R(-yaw_ego) (X_obj - X_ego)            relative centre position in the ego frame [m]
+      distance = |p|                              [m]
+      bearing  = atan2(p_y, p_x)                  direction of the ray ego -> object [rad]
+      rotation = wrap(yaw_obj - yaw_ego)          yaw relative to the ego heading [rad]
+      alpha    = wrap(rotation - bearing)         observation angle [rad]
+
+  This is KITTI's relation ``alpha = rotation_y - atan2(x, z)`` (Geiger et al., CVPR 2012, devkit
+  ``readme.txt``) written in a counter-clockwise, heading-referenced frame; :func:`to_kitti` converts
+  to KITTI's camera convention (``y`` down, ``rotation_y = 0`` facing the camera's ``x`` axis).
+  ``rel_speed = speed_obj - speed_ego`` (longitudinal speeds) [m/s]; ``gap`` is the bumper-to-bumper
+  headway along the road (leader gap for ahead slots, follower gap for behind slots) [m];
+  ``arc_offset`` the signed centre-to-centre offset along the road (> 0 ahead) [m]; ``lane`` the absolute
+  lane index of the slot.
+* **Yaw.** A vehicle's yaw is the road heading at its position plus ``atan2(-d_dot, v)`` (``d`` grows to
+  the right, so a lateral speed to the right turns the heading clockwise); pass the lateral speed of
+  the lane-change trajectory as ``lateral_speed`` (zero when omitted).
+* **Noise** (optional, :func:`perturb`): truncated Gaussian errors, so every reported value lies within
+  a known bound of the truth: ``|distance - true| <= distance_error_bound`` (the same range error is
+  applied to ``gap`` and ``arc_offset``), ``|alpha - true|, |rotation - true| <= angle_error_bound``
+  (before wrapping), ``|rel_speed - true| <= speed_error_bound``. Lane indices are exact; missed
+  detections and false positives are not modelled here (a learned source, issue "perception", adds
+  them through :class:`env.v2v.FeatureSource`).
+
+Values at entries whose ``present`` mask is False are unspecified (possibly ``inf`` for ``gap``); every
+consumer must use the mask (the observation zeroes them).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import numpy as np
+
+from env.neighbours import Neighbours
+from env.state import TrafficState
+
+#: Number of detection slots per ego: {ahead, behind} x {own, left, right} lane.
+N_SLOTS = 6
+#: Slot names, in slot order.
+SLOT_NAMES = ("ahead_own", "ahead_left", "ahead_right", "behind_own", "behind_left", "behind_right")
+#: Lane offset of every slot relative to the ego's lane (left = -1, lane 0 is leftmost).
+SLOT_LANE_OFFSET = np.array([0, -1, 1, 0, -1, 1], dtype=np.int64)
+#: True for the slots that look ahead.
+SLOT_AHEAD = np.array([True, True, True, False, False, False])
+#: Lane offsets of the three lane slots (own, left, right), in the order of the ahead / behind blocks.
+LANE_SLOT_OFFSET = SLOT_LANE_OFFSET[:3]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Wrap angles to ``[-pi, pi)``. [rad]
+
+    >>> float(wrap_angle(np.array(3 * np.pi / 2)))
+    -1.5707963267948966
+    """
+    return (np.asarray(angle) + math.pi) % _TWO_PI - math.pi
+
+
+def to_kitti(rotation: np.ndarray, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Convert (rotation, alpha) of this module to KITTI's camera convention ``(rotation_y, alpha)``.
+
+    KITTI's camera frame has ``x`` right, ``y`` down, ``z`` forward, angles about ``y`` (clockwise seen
+    from above) and ``rotation_y = 0`` for an object facing the camera's ``x`` axis, so
+    ``rotation_y = -rotation - pi/2`` and ``alpha_kitti = -alpha - pi/2`` (both wrapped). A car straight
+    ahead driving away from the camera has ``rotation_y = alpha = -pi/2`` in KITTI:
+
+    >>> ry, a = to_kitti(np.array(0.0), np.array(0.0))
+    >>> round(float(ry), 6), round(float(a), 6)
+    (-1.570796, -1.570796)
+    """
+    half_pi = 0.5 * math.pi
+    return wrap_angle(-np.asarray(rotation) - half_pi), wrap_angle(-np.asarray(alpha) - half_pi)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorConfig:
+    """Own-sensor model of a CAV (range, noise)."""
+
+    sensor_range: float = 100.0  # [m]
+    """Detection range: centre-to-centre Euclidean distance up to which a visible vehicle is detected."""
+    distance_noise_std: float = 0.0  # [m]
+    """Std of the range error (applied to distance, gap and arc offset alike)."""
+    angle_noise_std: float = 0.0  # [rad]
+    """Std of the error of the observation angle and of the rotation (independent draws)."""
+    speed_noise_std: float = 0.0  # [m/s]
+    """Std of the relative-speed error."""
+    noise_clip: float = 3.0  # [std]
+    """Truncation of every error at ``noise_clip`` standard deviations (makes the error bounded)."""
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"SensorConfig.{field.name} must be a finite number, got {value!r}")
+            if value < 0:
+                raise ValueError(f"SensorConfig.{field.name} must be >= 0, got {value!r}")
+        if self.sensor_range <= 0:
+            raise ValueError(f"SensorConfig.sensor_range must be > 0, got {self.sensor_range!r}")
+
+    @property
+    def noisy(self) -> bool:
+        """Some error std is positive."""
+        return (self.distance_noise_std > 0 or self.angle_noise_std > 0 or self.speed_noise_std > 0) \
+            and self.noise_clip > 0
+
+    @property
+    def distance_error_bound(self) -> float:
+        """Bound on ``|reported - true|`` of distance, gap and arc offset. [m]"""
+        return self.noise_clip * self.distance_noise_std
+
+    @property
+    def angle_error_bound(self) -> float:
+        """Bound on ``|reported - true|`` of alpha and rotation (before wrapping). [rad]"""
+        return self.noise_clip * self.angle_noise_std
+
+    @property
+    def speed_error_bound(self) -> float:
+        """Bound on ``|reported - true|`` of the relative speed. [m/s]"""
+        return self.noise_clip * self.speed_noise_std
+
+
+@dataclasses.dataclass(frozen=True)
+class Detections:
+    """Detections of ``E`` egos (the first ``E`` vehicle slots), ``S = N_SLOTS`` slots each.
+
+    Array fields are ``(B, E, S)``:
+        present: bool, a vehicle is detected in the slot (use it as the mask of every other field).
+        index: int64, ground-truth slot of the detected vehicle (``-1`` if none). Bookkeeping for the
+            V2V oracle, the shield audit and tests; never part of an agent's observation.
+        lane: int64, absolute lane index of the slot (``ego lane + SLOT_LANE_OFFSET``).
+        distance: float64, centre-to-centre Euclidean distance. [m]
+        alpha: float64, observation angle. [rad]
+        rotation: float64, yaw of the detected vehicle relative to the ego heading. [rad]
+        rel_speed: float64, ``speed_obj - speed_ego``. [m/s]
+        gap: float64, bumper-to-bumper headway along the road (>= 0 unless footprints overlap). [m]
+        arc_offset: float64, signed centre offset along the road, > 0 ahead. [m]
+    Scalar (or broadcastable) error bounds, ``|reported - true|`` for every present entry:
+        distance_error_bound [m] (distance, gap, arc_offset), angle_error_bound [rad] (alpha, rotation),
+        speed_error_bound [m/s] (rel_speed).
+    """
+
+    present: np.ndarray
+    index: np.ndarray
+    lane: np.ndarray
+    distance: np.ndarray
+    alpha: np.ndarray
+    rotation: np.ndarray
+    rel_speed: np.ndarray
+    gap: np.ndarray
+    arc_offset: np.ndarray
+    distance_error_bound: Any = 0.0
+    angle_error_bound: Any = 0.0
+    speed_error_bound: Any = 0.0
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """``(B, E, S)``."""
+        return self.present.shape  # type: ignore[return-value]
+
+
+def vehicle_poses(state: TrafficState, road: Optional[Any] = None,
+                  lateral_speed: Optional[np.ndarray] = None) -> Optional[tuple[np.ndarray, ...]]:
+    """Cartesian poses ``(x, y, yaw)`` of all vehicles, ``(B, N)`` each, or ``None`` for a straight road.
+
+    With ``road`` given (an object with ``to_cartesian(s, d) -> (x, y, heading)``, e.g. env-core's
+    road map with curved sections) the poses are the map's, with the yaw offset ``atan2(-d_dot, v)``
+    of a lateral motion added. With ``road=None`` (or a road whose ``has_curves`` is False) the road is
+    straight and the geometry is computed in the unrolled road frame by :func:`detections_from_neighbours`.
+    """
+    if road is None or not getattr(road, "has_curves", True):
+        return None
+    x, y, heading = road.to_cartesian(state.s, state.d)
+    yaw = np.asarray(heading, dtype=np.float64)
+    if lateral_speed is not None:
+        yaw = yaw + np.arctan2(-lateral_speed, np.maximum(state.speed, 1e-9))
+    return np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), yaw
+
+
+def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_egos: Optional[int] = None,
+                               road: Optional[Any] = None,
+                               lateral_speed: Optional[np.ndarray] = None) -> Detections:
+    """Ground-truth slot candidates of the occlusion rule with exact features, **before** the range limit.
+
+    ``present`` here means "the slot has a candidate" (a leader / follower exists in that lane); apply
+    :func:`apply_range` (and :func:`perturb`) to get what a sensor reports. The V2V layer uses this
+    unranged geometry to find its senders (its communication range differs from the sensor range).
+
+    Args:
+        state: ground-truth state ``(B, N)``.
+        neighbours: :func:`env.neighbours.find_neighbours` of ``state``.
+        n_egos: compute for the first ``n_egos`` slots only (the CAVs); default all ``N``.
+        road: optional road map with ``to_cartesian`` (see :func:`vehicle_poses`).
+        lateral_speed: optional ``(B, N)`` lateral speed ``d_dot`` of every vehicle. [m/s]
+
+    Returns:
+        :class:`Detections` ``(B, E, N_SLOTS)`` with zero error bounds.
+    """
+    batch, n_vehicles = state.shape
+    n_egos = n_vehicles if n_egos is None else int(n_egos)
+    if not 0 <= n_egos <= n_vehicles:
+        raise ValueError(f"detections_from_neighbours: n_egos must be in [0, {n_vehicles}], got {n_egos}")
+    n_lanes = neighbours.leader_index.shape[-1]
+    if neighbours.leader_index.shape[:2] != (batch, n_vehicles):
+        raise ValueError(f"detections_from_neighbours: neighbours shape {neighbours.leader_index.shape} "
+                         f"does not match the state {state.shape}")
+    if lateral_speed is not None and np.shape(lateral_speed) != state.shape:
+        raise ValueError(f"detections_from_neighbours: lateral_speed must have shape {state.shape}")
+    ego_lane = state.lane[:, :n_egos, None]
+    lanes = ego_lane + LANE_SLOT_OFFSET  # (B, E, 3): own, left, right
+    lane_ok = (lanes >= 0) & (lanes < n_lanes)
+    lane_c = np.clip(lanes, 0, n_lanes - 1)
+    take = lambda table: np.take_along_axis(table[:, :n_egos], lane_c, axis=2)  # noqa: E731
+    index = np.concatenate([take(neighbours.leader_index), take(neighbours.follower_index)], axis=2)
+    gap = np.concatenate([take(neighbours.leader_gap), take(neighbours.follower_gap)], axis=2)
+    lane = np.concatenate([lanes, lanes], axis=2)
+    lane_ok = np.concatenate([lane_ok, lane_ok], axis=2)
+    valid_ego = state.valid[:, :n_egos, None]
+    exists = lane_ok & (index >= 0) & valid_ego
+    index = np.where(exists, index, -1)
+
+    bidx = np.arange(batch)[:, None, None]
+    j = np.maximum(index, 0)
+    len_i = state.length[:, :n_egos, None]
+    len_j = state.length[bidx, j]
+    half = 0.5 * (len_i + len_j)
+    sign = np.where(SLOT_AHEAD, 1.0, -1.0)
+    finite_gap = np.where(exists, gap, 0.0)
+    arc_offset = sign * (finite_gap + half)  # centre-to-centre offset along the road, > 0 ahead
+    speed_i = state.speed[:, :n_egos, None]
+    rel_speed = state.speed[bidx, j] - speed_i
+
+    poses = vehicle_poses(state, road, lateral_speed)
+    if poses is None:  # straight road: forward = arc offset, left = -(d_j - d_i)
+        dx = arc_offset
+        dy = state.d[:, :n_egos, None] - state.d[bidx, j]
+        if lateral_speed is None:
+            yaw_rel = np.zeros_like(dx)
+        else:
+            v = np.maximum(state.speed, 1e-9)
+            yaw = np.arctan2(-lateral_speed, v)
+            yaw_rel = wrap_angle(yaw[bidx, j] - yaw[:, :n_egos, None])
+        px, py = dx, dy
+    else:
+        x, y, yaw = poses
+        yaw_i = yaw[:, :n_egos, None]
+        dx = x[bidx, j] - x[:, :n_egos, None]
+        dy = y[bidx, j] - y[:, :n_egos, None]
+        c, s = np.cos(yaw_i), np.sin(yaw_i)
+        px, py = c * dx + s * dy, -s * dx + c * dy
+        yaw_rel = wrap_angle(yaw[bidx, j] - yaw_i)
+    distance = np.hypot(px, py)
+    bearing = np.arctan2(py, px)
+    alpha = wrap_angle(yaw_rel - bearing)
+    return Detections(present=exists, index=index, lane=lane, distance=distance, alpha=alpha,
+                      rotation=yaw_rel, rel_speed=rel_speed, gap=gap, arc_offset=arc_offset)
+
+
+def apply_range(detections: Detections, sensor_range: float) -> Detections:
+    """Keep only the detections whose true centre distance is ``<= sensor_range``. [m]"""
+    if not sensor_range > 0:
+        raise ValueError(f"apply_range: sensor_range must be > 0, got {sensor_range!r}")
+    present = detections.present & (detections.distance <= sensor_range)
+    return dataclasses.replace(detections, present=present, index=np.where(present, detections.index, -1))
+
+
+def bounded_normal(rng: np.random.Generator, shape: tuple[int, ...], clip: float) -> np.ndarray:
+    """Standard normal draws truncated (clipped) to ``[-clip, clip]``."""
+    return np.clip(rng.standard_normal(shape), -clip, clip)
+
+
+def perturb(detections: Detections, config: SensorConfig, rng: np.random.Generator) -> Detections:
+    """Add the bounded perception noise of ``config`` (no random draws when ``config`` is noise-free).
+
+    Errors (each truncated at ``noise_clip`` std): one range error ``e_r`` shared by distance, gap and
+    arc offset (distance clamped at 0, which never increases the error), independent angle errors on
+    alpha and rotation (then wrapped), and a speed error on the relative speed. The returned detections
+    carry the bounds of ``config`` (added to any bounds ``detections`` already carried).
+    """
+    if not config.noisy:
+        return detections
+    shape = detections.shape
+    e = bounded_normal(rng, (4,) + shape, config.noise_clip)
+    e_range = config.distance_noise_std * e[0]
+    toward = np.where(detections.arc_offset >= 0, 1.0, -1.0)
+    return dataclasses.replace(
+        detections,
+        distance=np.maximum(detections.distance + e_range, 0.0),
+        gap=detections.gap + e_range,
+        arc_offset=detections.arc_offset + toward * e_range,
+        alpha=wrap_angle(detections.alpha + config.angle_noise_std * e[1]),
+        rotation=wrap_angle(detections.rotation + config.angle_noise_std * e[2]),
+        rel_speed=detections.rel_speed + config.speed_noise_std * e[3],
+        distance_error_bound=detections.distance_error_bound + config.distance_error_bound,
+        angle_error_bound=detections.angle_error_bound + config.angle_error_bound,
+        speed_error_bound=detections.speed_error_bound + config.speed_error_bound,
+    )
+
+
+def sense(state: TrafficState, neighbours: Neighbours, config: SensorConfig,
+          rng: Optional[np.random.Generator] = None, n_egos: Optional[int] = None, road: Optional[Any] = None,
+          lateral_speed: Optional[np.ndarray] = None) -> Detections:
+    """What the own sensors of the first ``n_egos`` vehicles report: occlusion rule, range, noise.
+
+    ``rng`` is needed only when ``config`` has noise.
+    """
+    geometry = detections_from_neighbours(state, neighbours, n_egos=n_egos, road=road,
+                                          lateral_speed=lateral_speed)
+    detections = apply_range(geometry, config.sensor_range)
+    if config.noisy:
+        if rng is None:
+            raise ValueError("sense: a noisy SensorConfig needs an rng")
+        detections = perturb(detections, config, rng)
+    return detections
