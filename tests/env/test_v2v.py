@@ -1,0 +1,175 @@
+"""V2V layer: who receives whom, latency, packet loss (hold-last + age), range, resets, packing."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from env.neighbours import find_neighbours
+from env.sensors import SensorConfig, detections_from_neighbours
+from env.v2v import (MESSAGE_SIZE, N_SENDERS, OracleFeatures, V2VChannel, V2VConfig, pack_messages,
+                     unpack_messages)
+from tests.env._states import make_state
+
+N_LANES = 3
+
+
+def platoon(s_values, lanes, is_cav, batch=1, speed=20.0):
+    """A state with the given (N,) positions / lanes / CAV flags repeated over the batch."""
+    s = np.tile(np.asarray(s_values, dtype=float), (batch, 1))
+    return make_state(s, np.tile(lanes, (batch, 1)), is_cav=np.tile(is_cav, (batch, 1)), speed=speed)
+
+
+def step(channel, state, n_cav, rng=None, source=OracleFeatures(), restart=None):
+    """One V2V step on ``state`` with the oracle feature source."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=n_cav)
+    channel.step(state, geometry, source(state, geometry, rng), rng, restart=restart)
+    return channel.received()
+
+
+def test_receives_own_and_side_cav_leaders_only():
+    """Receiver 0 gets its CAV leaders in own (slot 1) and left lane (slot 2); the HDV leader is ignored."""
+    # slot 0 ego lane 1 at 100; slot 1 CAV lane 1 at 130; slot 2 CAV lane 0 at 120; slot 3 HDV lane 2 at 110.
+    state = platoon([100.0, 130.0, 120.0, 110.0], [1, 1, 0, 2], [True, True, True, False])
+    channel = V2VChannel(V2VConfig(latency_steps=0), batch_size=1, n_cav=3)
+    rec = step(channel, state, 3)
+    np.testing.assert_array_equal(rec.sender[0, 0], [1, 2, -1])  # own, left, right (HDV)
+    np.testing.assert_array_equal(rec.age[0, 0], [0, 0, 0])
+    assert rec.s[0, 0, 0] == pytest.approx(130.0) and rec.s[0, 0, 1] == pytest.approx(120.0)
+    assert not rec.present[0, 0, 2]
+    # The sender's shared vision is its own detections: CAV 1 sees the ego 30 m behind in its lane.
+    vis = rec.vision
+    assert vis.present[0, 0, 0, 3] and vis.arc_offset[0, 0, 0, 3] == pytest.approx(-30.0)
+
+
+def test_latency_delivers_message_sent_l_steps_earlier():
+    """With latency 2 nothing arrives for two steps, then the message sent two steps earlier (age 2)."""
+    channel = V2VChannel(V2VConfig(latency_steps=2), batch_size=1, n_cav=2)
+    positions = [130.0, 131.0, 132.0, 133.0]
+    held = []
+    for t, lead in enumerate(positions):
+        rec = step(channel, platoon([100.0 + t, lead], [0, 0], [True, True]), 2)
+        held.append((bool(rec.present[0, 0, 0]), float(rec.s[0, 0, 0]), int(rec.age[0, 0, 0])))
+    assert held[0][0] is False and held[1][0] is False
+    assert held[2] == (True, pytest.approx(130.0), 2)  # sent at step 0
+    assert held[3] == (True, pytest.approx(131.0), 2)  # sent at step 1
+
+
+def test_comm_range():
+    """A CAV leader beyond comm_range (centre distance) is not heard; one within it is."""
+    channel = V2VChannel(V2VConfig(comm_range=50.0, latency_steps=0), batch_size=2, n_cav=2)
+    s = np.array([[0.0, 50.0], [0.0, 50.5]])
+    state = make_state(s, [[0, 0], [0, 0]], is_cav=True)
+    rec = step(channel, state, 2)
+    assert rec.present[0, 0, 0] and not rec.present[1, 0, 0]
+
+
+def test_total_loss_holds_last_message_until_max_age():
+    """After the link dies (loss 1) the last message is kept and ages by one per step, then dropped."""
+    cfg = V2VConfig(latency_steps=0, max_age_steps=3)
+    channel = V2VChannel(cfg, batch_size=1, n_cav=2)
+    step(channel, platoon([0.0, 40.0], [0, 0], [True, True]), 2)
+    channel.config = dataclasses.replace(cfg, loss_prob=1.0)  # the link dies from now on
+    ages, s_held = [], []
+    for t in range(1, 6):
+        rec = step(channel, platoon([0.0, 40.0 + t], [0, 0], [True, True]), 2)
+        ages.append(int(rec.age[0, 0, 0]) if rec.present[0, 0, 0] else None)
+        s_held.append(float(rec.s[0, 0, 0]))
+    assert ages == [1, 2, 3, None, None]
+    assert s_held[:3] == [40.0, 40.0, 40.0]  # the stale message, not the current position
+
+
+def test_sender_change_drops_held_message():
+    """When the leader changes and the new sender's packet is lost, the old sender's message is not kept."""
+    channel = V2VChannel(V2VConfig(latency_steps=0, loss_prob=0.0), batch_size=1, n_cav=3)
+    step(channel, platoon([0.0, 40.0, 80.0], [0, 0, 0], [True, True, True]), 3)
+    channel.config = V2VConfig(latency_steps=0, loss_prob=1.0)
+    # Vehicle 1 leaves to lane 2: the own-lane leader of vehicle 0 is now vehicle 2.
+    rec = step(channel, platoon([0.0, 40.0, 80.0], [0, 2, 0], [True, True, True]), 3)
+    assert not rec.present[0, 0, 0]
+
+
+def test_no_cross_episode_messages_after_reset():
+    """reset(rows) empties those episodes' slots and their first message obeys the latency again."""
+    channel = V2VChannel(V2VConfig(latency_steps=1), batch_size=2, n_cav=2)
+    state = platoon([0.0, 40.0], [0, 0], [True, True], batch=2)
+    for _ in range(3):
+        rec = step(channel, state, 2)
+    assert rec.present[:, 0, 0].all()
+    channel.reset(np.array([True, False]))
+    rec = step(channel, state, 2)
+    assert not rec.present[0, 0, 0] and rec.present[1, 0, 0]
+    rec = step(channel, state, 2)
+    assert rec.present[0, 0, 0] and rec.age[0, 0, 0] == 1
+
+
+def test_restart_redoes_current_step_for_rows_only():
+    """restart= makes the current step the first of the given episodes without advancing the others."""
+    channel = V2VChannel(V2VConfig(latency_steps=0), batch_size=2, n_cav=2)
+    step(channel, platoon([0.0, 40.0], [0, 0], [True, True], batch=2), 2)
+    moved = make_state([[0.0, 60.0], [0.0, 99.0]], [[0, 0], [0, 0]], is_cav=True)
+    rec = step(channel, moved, 2, restart=np.array([True, False]))
+    assert rec.s[0, 0, 0] == pytest.approx(60.0) and rec.age[0, 0, 0] == 0
+    assert rec.s[1, 0, 0] == pytest.approx(40.0)  # row 1 untouched
+
+
+def test_loss_rate_statistics():
+    """With loss p = 0.3 and latency 0 the fraction of fresh (age 0) receptions is 0.7 ± 5 sigma."""
+    p, batch, steps = 0.3, 64, 60
+    channel = V2VChannel(V2VConfig(latency_steps=0, loss_prob=p, max_age_steps=steps), batch, n_cav=2)
+    state = platoon([0.0, 40.0], [0, 0], [True, True], batch=batch)
+    rng = np.random.default_rng(123)
+    fresh = []
+    for _ in range(steps):
+        rec = step(channel, state, 2, rng=rng)
+        fresh.append(rec.present[:, 0, 0] & (rec.age[:, 0, 0] == 0))
+    rate = np.mean(fresh)
+    n = batch * steps
+    sigma = math.sqrt(p * (1 - p) / n)  # binomial std of the success fraction
+    assert abs(rate - (1 - p)) < 5 * sigma
+    # Age after loss is geometric: P(age >= 1 | present) = p (one more loss in a row each step).
+    aged = np.mean([~f for f in fresh[1:]])
+    assert abs(aged - p) < 5 * math.sqrt(p * (1 - p) / (batch * (steps - 1)))
+
+
+def test_disabled_channel_receives_nothing():
+    """enabled=False (no-sharing ablation) never delivers a message."""
+    channel = V2VChannel(V2VConfig(latency_steps=0, enabled=False), batch_size=1, n_cav=2)
+    rec = step(channel, platoon([0.0, 40.0], [0, 0], [True, True]), 2)
+    assert not rec.present.any()
+    assert np.all(rec.s == 0)
+
+
+def test_pack_unpack_round_trip():
+    """Unpacking a packed message gives back the state and the detections (float32 precision)."""
+    rng = np.random.default_rng(1)
+    s = np.sort(rng.uniform(0, 800, (2, 6)), axis=1)
+    state = make_state(s, rng.integers(0, N_LANES, (2, 6)), is_cav=True, speed=rng.uniform(5, 30, (2, 6)))
+    geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=4)
+    det = OracleFeatures(SensorConfig(sensor_range=300.0))(state, geometry, rng)
+    packed = pack_messages(state, det)
+    assert packed.shape == (2, 4, MESSAGE_SIZE) and packed.dtype == np.float32
+    rows = np.repeat(packed[:, :, None, :], N_SENDERS, axis=2)
+    present = np.ones((2, 4, N_SENDERS), dtype=bool)
+    rec = unpack_messages(rows, present, np.zeros_like(present, dtype=np.int64), np.zeros_like(present,
+                                                                                              dtype=np.int64))
+    np.testing.assert_allclose(rec.s[:, :, 0], state.s[:, :4], rtol=1e-6)
+    np.testing.assert_array_equal(rec.lane[:, :, 0], state.lane[:, :4])
+    np.testing.assert_array_equal(rec.vision.present[:, :, 0], det.present)
+    m = det.present
+    np.testing.assert_allclose(rec.vision.distance[:, :, 0][m], det.distance[m], rtol=1e-6)
+    np.testing.assert_array_equal(rec.vision.lane[:, :, 0][m], det.lane[m])
+
+
+@pytest.mark.parametrize("kwargs,field", [({"comm_range": 0.0}, "comm_range"),
+                                          ({"latency_steps": -1}, "latency_steps"),
+                                          ({"latency_steps": 1.5}, "latency_steps"),
+                                          ({"loss_prob": 1.5}, "loss_prob"),
+                                          ({"latency_steps": 5, "max_age_steps": 2}, "max_age_steps")])
+def test_config_validation(kwargs, field):
+    """Bad channel parameters raise ValueError naming the field."""
+    with pytest.raises(ValueError, match=field):
+        V2VConfig(**kwargs)
