@@ -16,8 +16,9 @@ Sensor model (DESIGN.md "Shared information (V2V)"):
   ``sensor_range`` (Euclidean centre-to-centre distance) of the ego's centre.
 * **Features** per detection (the paper's processed vision, Han et al. AAAI-23 Sec. "Information
   sharing": {lane index, distance, observation angle, rotation} + relative speed), computed
-  geometrically from Cartesian poses (the road map's ``to_cartesian`` when the road has curved
-  sections, the unrolled straight road otherwise). Ego frame: ``x`` forward along the ego heading,
+  geometrically from Cartesian poses (the road map's ``to_cartesian`` when the road is a closed loop
+  with curved sections, :func:`road_is_planar_loop`; the unrolled road frame otherwise, exact on
+  straight roads). Ego frame: ``x`` forward along the ego heading,
   ``y`` to the left; angles counter-clockwise, wrapped to ``[-pi, pi)``::
 
       p = R(-yaw_ego) (X_obj - X_ego)            relative centre position in the ego frame [m]
@@ -182,16 +183,40 @@ class Detections:
         return self.present.shape  # type: ignore[return-value]
 
 
+def road_is_planar_loop(road: Optional[Any]) -> bool:
+    """True when ``road`` has curved sections and its Cartesian map closes (a loop in the plane).
+
+    Only then are Cartesian differences valid across the ring's seam. A straight ring (no curved
+    sections: the periodic strip ``x = s``) and a ring whose curves do not add up to a closed loop use
+    the unrolled road frame instead (forward = arc offset, left = lateral offset difference), which is
+    exact on straight roads.
+    """
+    if road is None:
+        return False
+    if hasattr(road, "has_curves"):
+        curved = bool(road.has_curves)
+    else:
+        curved = bool(getattr(road, "curves", True))
+    if not curved:
+        return False
+    length = float(getattr(road, "length", 0.0) or 0.0)
+    if length <= 0:
+        return True  # no length to test closure with: trust the map
+    x, y, heading = road.to_cartesian(np.array([0.0, length * (1 - 1e-12)]), np.zeros(2))
+    closes = math.hypot(float(x[1] - x[0]), float(y[1] - y[0])) < 1e-6 * max(length, 1.0) + 1e-6
+    return closes and abs(float(wrap_angle(heading[1] - heading[0]))) < 1e-6
+
+
 def vehicle_poses(state: TrafficState, road: Optional[Any] = None,
                   lateral_speed: Optional[np.ndarray] = None) -> Optional[tuple[np.ndarray, ...]]:
-    """Cartesian poses ``(x, y, yaw)`` of all vehicles, ``(B, N)`` each, or ``None`` for a straight road.
+    """Cartesian poses ``(x, y, yaw)`` of all vehicles, ``(B, N)`` each, or ``None`` for the road frame.
 
-    With ``road`` given (an object with ``to_cartesian(s, d) -> (x, y, heading)``, e.g. env-core's
-    road map with curved sections) the poses are the map's, with the yaw offset ``atan2(-d_dot, v)``
-    of a lateral motion added. With ``road=None`` (or a road whose ``has_curves`` is False) the road is
-    straight and the geometry is computed in the unrolled road frame by :func:`detections_from_neighbours`.
+    With ``road`` a planar loop (:func:`road_is_planar_loop`; an object with ``to_cartesian(s, d) ->
+    (x, y, heading)``, e.g. :meth:`env.road.RingRoad.stadium`) the poses are the map's, with the yaw
+    offset ``atan2(-d_dot, v)`` of a lateral motion added. Otherwise ``None``: the geometry is computed
+    in the unrolled road frame by :func:`detections_from_neighbours`.
     """
-    if road is None or not getattr(road, "has_curves", True):
+    if not road_is_planar_loop(road):
         return None
     x, y, heading = road.to_cartesian(state.s, state.d)
     yaw = np.asarray(heading, dtype=np.float64)

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from env.neighbours import find_neighbours
 from env.sensors import (N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, SensorConfig, apply_range,
                          detections_from_neighbours, perturb, sense, to_kitti, wrap_angle)
+from env.road import RingRoad
 from env.state import LANE_WIDTH
 from tests.env._states import make_state, random_states
 
@@ -129,34 +130,39 @@ def test_left_lane_angles_anchor():
     assert float(alpha_k) == pytest.approx(float(wrap_angle(ry - math.atan2(-4.0, 20.0))))
 
 
-class CircleRoad:
-    """Test double of a curved road map: the ring is a circle of radius r0 travelled counter-clockwise.
-
-    Lane offset d grows to the right, i.e. outwards: a point (s, d) sits at radius r0 + d, angle s / r0.
-    """
-
-    has_curves = True
-
-    def __init__(self, r0):
-        self.r0 = r0
-
-    def to_cartesian(self, s, d):
-        theta = np.asarray(s) / self.r0
-        r = self.r0 + np.asarray(d)
-        return r * np.cos(theta), r * np.sin(theta), theta + math.pi / 2
-
-
 def test_curved_road_chord_geometry():
-    """On a circle, a car dθ ahead in the same lane is at chord 2 r sin(dθ/2), bearing dθ/2, rotation dθ."""
+    """On a circular ring, a car dθ ahead in the same lane is at chord 2 r sin(dθ/2), alpha dθ/2, rotation dθ."""
     r0, ds = 100.0, 40.0
-    state = make_state([[10.0, 10.0 + ds]], [[0, 0]], road_length=2 * math.pi * r0)
-    det = sense(state, find_neighbours(state, N_LANES), SensorConfig(), n_egos=1, road=CircleRoad(r0))
+    road = RingRoad.stadium(2 * math.pi * r0, straight_fraction=0.0, n_lanes=3)  # circle of radius r0
+    state = make_state([[10.0, 10.0 + ds]], [[0, 0]], road_length=road.length)
+    det = sense(state, find_neighbours(state, N_LANES), SensorConfig(), n_egos=1, road=road)
     dtheta = ds / r0  # 0.4 rad
     assert det.distance[0, 0, 0] == pytest.approx(2 * r0 * math.sin(dtheta / 2))
     assert det.rotation[0, 0, 0] == pytest.approx(dtheta)
-    # bearing of a chord from the tangent is dθ/2 (to the left), so alpha = dθ - dθ/2.
+    # The chord leaves the tangent at dθ/2 to the left (bearing), so alpha = dθ - dθ/2.
     assert det.alpha[0, 0, 0] == pytest.approx(dtheta / 2)
     assert det.gap[0, 0, 0] == pytest.approx(ds - 5.0)  # the road-frame headway is unchanged
+
+
+def test_curved_road_across_the_seam():
+    """On a closed loop the pair straddling s = 0 gets the same chord as any other pair dθ apart."""
+    r0 = 100.0
+    road = RingRoad.stadium(2 * math.pi * r0, straight_fraction=0.0, n_lanes=3)
+    state = make_state([[road.length - 20.0, 20.0]], [[1, 1]], road_length=road.length)
+    det = sense(state, find_neighbours(state, N_LANES), SensorConfig(), n_egos=1, road=road)
+    radius = r0 + 4.0  # lane 1 is 4 m outside the reference line (d grows to the right = outwards)
+    assert det.distance[0, 0, 0] == pytest.approx(2 * radius * math.sin(40.0 / r0 / 2))
+
+
+def test_straight_ring_road_equals_road_frame():
+    """A RingRoad without curves (periodic strip) gives exactly the road-frame geometry, seam included."""
+    road = RingRoad.straight(300.0)
+    state = make_state([[290.0, 15.0, 5.0]], [[0, 1, 0]], road_length=300.0)
+    nb = find_neighbours(state, N_LANES)
+    a = sense(state, nb, SensorConfig(), road=road)
+    b = sense(state, nb, SensorConfig())
+    np.testing.assert_array_equal(a.distance, b.distance)
+    assert a.present[0, 0, 0] and a.distance[0, 0, 0] == pytest.approx(15.0)  # 290 -> 5 across s = 0
 
 
 @settings(max_examples=40, deadline=None)
