@@ -1,0 +1,238 @@
+"""Fixed-size per-CAV observation vector: own state, own sensors, shared actions and shared vision.
+
+The paper's observation of a CAV (Han et al., AAAI-23, Sec. "Observation"): (i) its own onboard
+sensors, (ii) its position, velocity and acceleration, (iii) the processed shared vision and the
+actions of its immediate leaders in its current and neighbouring lanes, received over V2V. Here every
+part is a fixed block with explicit presence flags (masks), all values scaled to O(1) and clipped to
+``[-1, 1]`` (the observation space is ``Box(-1, 1, (obs_size,), float32)``). Absent entries are 0.
+
+Scales (fields of :class:`ObservationConfig`): speeds by ``speed_scale`` (40 m/s), accelerations by
+``accel_scale`` (6 m/s^2), own-sensor lengths by the sensor range ``R_s``, V2V lengths by
+``R_c + R_s`` (the comm range plus the sensor range: the farthest a shared detection can be), angles by
+pi, ages by ``max_age_steps``, lane differences by 2 (the farthest lane a shared detection can be in,
+relative to the receiver, on any road).
+
+Layout (``F = obs_size = 13 + 6*7 + 3*(11 + 6*7) = 214``):
+
+============  ====  ===========================================================================
+index         size  content
+============  ====  ===========================================================================
+0             1     own speed / speed_scale
+1             1     own acceleration / accel_scale
+2             1     lane / (K - 1) (0 leftmost, 1 rightmost; 0 on a one-lane road)
+3             1     lateral offset from the source lane centre / lane width
+4             1     lane-change progress, elapsed / lane_change_duration (0 when keeping lane)
+5, 6          2     changing left, changing right (0/1)
+7, 8          2     a lane exists to the left, to the right (0/1)
+9 .. 12       4     executed behaviour one-hot (KL, CL, CR, ES)
+13 .. 54      6x7   own sensors, slot ``k`` (``env.sensors.SLOT_NAMES``: ahead own/left/right, behind
+                    own/left/right) at ``13 + 7k``: present, distance / R_s, gap / R_s,
+                    arc_offset / R_s, rel_speed / speed_scale, alpha / pi, rotation / pi
+55 .. 213     3x53  V2V sender ``m`` (``env.v2v.SENDER_NAMES``: leader in own/left/right lane) at
+                    ``55 + 53m``:
+  +0          1       present (a message is held)
+  +1          1       age / max_age_steps
+  +2          1       sender's arc offset to the receiver (sent s - own s, wrapped) / (R_c + R_s)
+  +3          1       (sender lane - own lane) / 2
+  +4          1       (sender speed - own speed) / speed_scale
+  +5          1       sender acceleration / accel_scale
+  +6          1       sender lane-change progress
+  +7 .. +10   4       shared action one-hot (KL, CL, CR, ES), zeros if ``share_actions`` is False
+  +11 .. +52  6x7     shared detection ``k`` at ``+11 + 7k`` (zeros if ``share_vision`` is False):
+                      present, (lane - own lane) / 2, arc offset to the receiver / (R_c + R_s),
+                      distance from the sender / R_s, speed relative to the receiver / speed_scale,
+                      alpha / pi, rotation / pi
+============  ====  ===========================================================================
+
+Shared positions are as sent (``age`` steps ago), not extrapolated: the age is in the vector so the
+policy can discount them. Relative quantities towards the receiver are computed by the receiver from
+the message and its own state (e.g. a shared detection's arc offset to the receiver is the sender's
+offset plus the detection's offset from the sender).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from env.sensors import N_SLOTS, Detections, SensorConfig
+from env.state import LANE_WIDTH, TrafficState
+from env.v2v import N_SENDERS, Received, V2VConfig
+from shield.actions import Behaviour
+
+#: Own-state block size.
+OWN_SIZE = 13
+#: Features per own-sensor slot.
+SENSOR_FEATURES = 7
+#: Features of a sender's header (state + shared action).
+SENDER_HEADER = 11
+#: Features per shared detection.
+SHARED_FEATURES = 7
+#: Size of one sender block.
+SENDER_SIZE = SENDER_HEADER + N_SLOTS * SHARED_FEATURES
+#: Start of the own-sensor block.
+SENSOR_START = OWN_SIZE
+#: Start of the V2V block.
+V2V_START = SENSOR_START + N_SLOTS * SENSOR_FEATURES
+#: Observation size.
+OBS_SIZE = V2V_START + N_SENDERS * SENDER_SIZE
+#: Every feature is clipped to ``[-OBS_BOUND, OBS_BOUND]``.
+OBS_BOUND = 1.0
+#: Number of behaviour codes (KL, CL, CR, ES) in the one-hot blocks.
+N_BEHAVIOURS = len(Behaviour)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationConfig:
+    """What a CAV observes and how it is scaled (the sensor and V2V models live here too)."""
+
+    sensors: SensorConfig = SensorConfig()
+    """Own sensors (range, noise); also the default :class:`env.v2v.OracleFeatures` model."""
+    v2v: V2VConfig = V2VConfig()
+    """V2V channel (range, latency, loss)."""
+    share_vision: bool = True
+    """Include the received shared vision (False: zeros, the "no shared vision" ablation)."""
+    share_actions: bool = True
+    """Include the received shared actions (False: zeros)."""
+    speed_scale: float = 40.0  # [m/s]
+    """Speeds are divided by this (40 m/s = 89.5 mph, above every desired speed of the scenarios)."""
+    accel_scale: float = 6.0  # [m/s^2]
+    """Accelerations are divided by this (the physical clip of the simulator)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sensors, SensorConfig):
+            raise ValueError(f"ObservationConfig.sensors must be a SensorConfig, got {self.sensors!r}")
+        if not isinstance(self.v2v, V2VConfig):
+            raise ValueError(f"ObservationConfig.v2v must be a V2VConfig, got {self.v2v!r}")
+        for name in ("share_vision", "share_actions"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ObservationConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        for name in ("speed_scale", "accel_scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ValueError(f"ObservationConfig.{name} must be a finite number > 0, got {value!r}")
+
+    @property
+    def obs_size(self) -> int:
+        """Length ``F`` of the observation vector (independent of the flags: absent parts are zero)."""
+        return OBS_SIZE
+
+
+def obs_size(config: ObservationConfig | None = None) -> int:
+    """Length of the observation vector.
+
+    >>> obs_size()
+    214
+    """
+    return OBS_SIZE
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentObs:
+    """Observations of the ``C`` CAVs of ``B`` episodes.
+
+    Fields:
+        features: float32 ``(B, C, F)``, layout in the module docstring, values in ``[-1, 1]``.
+        mask: bool ``(B, C)``, the agent slot holds a live CAV.
+    """
+
+    features: np.ndarray
+    mask: np.ndarray
+
+
+def _wrap_offset(delta: np.ndarray, road_length: np.ndarray) -> np.ndarray:
+    """Signed ring offset in ``[-L/2, L/2)``. [m]"""
+    return (delta + 0.5 * road_length) % road_length - 0.5 * road_length
+
+
+def build_observation(state: TrafficState, detections: Detections, received: Received,
+                      config: ObservationConfig, n_lanes: int, lane_change_duration: float) -> AgentObs:
+    """Observation vectors of the ``C`` CAVs (the first ``C`` slots; ``C`` from ``detections``).
+
+    Args:
+        state: ground-truth state (the CAV's own state is known exactly: IMU / odometry).
+        detections: the CAVs' own processed vision ``(B, C, N_SLOTS)``.
+        received: :meth:`env.v2v.V2VChannel.received` ``(B, C, N_SENDERS)``.
+        config: scales and sharing flags.
+        n_lanes: number of lanes ``K``.
+        lane_change_duration: duration of a lane change. [s]
+
+    Returns:
+        :class:`AgentObs` with ``features`` ``(B, C, OBS_SIZE)`` float32.
+    """
+    batch, n_cav, n_slots = detections.shape
+    if n_slots != N_SLOTS or received.present.shape != (batch, n_cav, N_SENDERS):
+        raise ValueError(f"build_observation: detections {detections.shape} / received "
+                         f"{received.present.shape} do not fit (B, C) = {(batch, n_cav)}")
+    if n_lanes < 1 or not lane_change_duration > 0:
+        raise ValueError(f"build_observation: n_lanes must be >= 1 and lane_change_duration > 0, got "
+                         f"{n_lanes}, {lane_change_duration}")
+    v_scale, a_scale = config.speed_scale, config.accel_scale
+    r_s = config.sensors.sensor_range
+    r_v2v = config.v2v.comm_range + r_s
+    out = np.zeros((batch, n_cav, OBS_SIZE), dtype=np.float32)
+
+    # Own state.
+    c = slice(0, n_cav)
+    speed = state.speed[:, c]
+    lane = state.lane[:, c]
+    target = state.target_lane[:, c]
+    out[..., 0] = speed / v_scale
+    out[..., 1] = state.accel[:, c] / a_scale
+    out[..., 2] = lane / max(n_lanes - 1, 1)
+    out[..., 3] = (state.d[:, c] - lane * LANE_WIDTH) / LANE_WIDTH
+    out[..., 4] = state.lane_change_elapsed[:, c] / lane_change_duration
+    out[..., 5] = target < lane
+    out[..., 6] = target > lane
+    out[..., 7] = lane > 0
+    out[..., 8] = lane < n_lanes - 1
+    behaviour = np.clip(state.behaviour[:, c], 0, N_BEHAVIOURS - 1)
+    out[..., 9:9 + N_BEHAVIOURS] = np.eye(N_BEHAVIOURS, dtype=np.float32)[behaviour]
+
+    # Own sensors: (B, C, S, 7).
+    sensor = np.stack([np.ones_like(detections.distance), detections.distance / r_s, detections.gap / r_s,
+                       detections.arc_offset / r_s, detections.rel_speed / v_scale,
+                       detections.alpha / math.pi, detections.rotation / math.pi], axis=-1)
+    sensor = np.where(detections.present[..., None], sensor, 0.0)
+    out[..., SENSOR_START:V2V_START] = sensor.reshape(batch, n_cav, -1)
+
+    # V2V: sender headers (B, C, 3, 11) and shared detections (B, C, 3, S, 7).
+    present = received.present
+    own_s = state.s[:, c, None]
+    own_speed = speed[:, :, None]
+    road = state.road_length[:, None, None]
+    sender_offset = _wrap_offset(received.s - own_s, road)
+    header = np.zeros((batch, n_cav, N_SENDERS, SENDER_HEADER), dtype=np.float64)
+    header[..., 0] = 1.0
+    header[..., 1] = received.age / max(config.v2v.max_age_steps, 1)
+    header[..., 2] = sender_offset / r_v2v
+    header[..., 3] = (received.lane - lane[:, :, None]) / 2.0
+    header[..., 4] = (received.speed - own_speed) / v_scale
+    header[..., 5] = received.accel / a_scale
+    header[..., 6] = received.lane_change_elapsed / lane_change_duration
+    if config.share_actions:
+        code = np.clip(received.behaviour, 0, N_BEHAVIOURS - 1)
+        header[..., 7:7 + N_BEHAVIOURS] = np.eye(N_BEHAVIOURS)[code]
+    header = np.where(present[..., None], header, 0.0)
+    blocks = np.zeros((batch, n_cav, N_SENDERS, SENDER_SIZE), dtype=np.float64)
+    blocks[..., :SENDER_HEADER] = header
+    if config.share_vision:
+        vis = received.vision
+        shared = np.stack([
+            np.ones_like(vis.distance, dtype=np.float64),
+            (vis.lane - lane[:, :, None, None]) / 2.0,
+            (sender_offset[..., None] + vis.arc_offset) / r_v2v,
+            vis.distance / r_s,
+            (vis.rel_speed + received.speed[..., None] - own_speed[..., None]) / v_scale,
+            vis.alpha / math.pi,
+            vis.rotation / math.pi,
+        ], axis=-1)
+        shared = np.where(vis.present[..., None], shared, 0.0)
+        blocks[..., SENDER_HEADER:] = shared.reshape(batch, n_cav, N_SENDERS, -1)
+    out[..., V2V_START:] = blocks.reshape(batch, n_cav, -1)
+    np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
+    mask = state.valid[:, c] & state.is_cav[:, c]
+    out *= mask[..., None]
+    return AgentObs(features=out, mask=mask)

@@ -1,0 +1,116 @@
+"""Observation vector: size, layout anchors, masks, ranges, sharing flags."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from env.neighbours import find_neighbours
+from env.observation import (OBS_SIZE, SENDER_HEADER, SENDER_SIZE, SENSOR_FEATURES, SENSOR_START,
+                             SHARED_FEATURES, V2V_START, ObservationConfig, build_observation, obs_size)
+from env.sensors import SensorConfig, detections_from_neighbours
+from env.v2v import OracleFeatures, V2VChannel, V2VConfig
+from tests.env._states import make_state
+
+N_LANES = 3
+LC_DURATION = 2.0
+
+
+def observe(state, n_cav, config=ObservationConfig(), steps=1):
+    """Run the sensing + V2V pipeline ``steps`` times on a fixed state and build the observation."""
+    rng = np.random.default_rng(0)
+    channel = V2VChannel(config.v2v, state.shape[0], n_cav)
+    source = OracleFeatures(config.sensors)
+    for _ in range(steps):
+        geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=n_cav)
+        det = source(state, geometry, rng)
+        channel.step(state, geometry, det, rng)
+    return build_observation(state, det, channel.received(), config, N_LANES, LC_DURATION), det
+
+
+def test_size_and_layout_constants():
+    """obs_size = 13 own + 6 slots x 7 + 3 senders x (11 + 6 x 7) = 214 and the blocks tile it."""
+    assert OBS_SIZE == obs_size() == ObservationConfig().obs_size == 13 + 6 * 7 + 3 * (11 + 6 * 7) == 214
+    assert V2V_START == SENSOR_START + 6 * SENSOR_FEATURES
+    assert OBS_SIZE == V2V_START + 3 * SENDER_SIZE
+
+
+def test_own_state_and_sensor_anchors():
+    """Own speed 20 m/s -> 0.5, lane 1 of 3 -> 0.5; ahead-own slot: present, distance 30/100, gap 25/100."""
+    state = make_state([[100.0, 130.0]], [[1, 1]], is_cav=True, speed=[[20.0, 24.0]])
+    obs, _ = observe(state, 2, ObservationConfig(v2v=V2VConfig(latency_steps=0)))
+    f = obs.features[0, 0]
+    assert f[0] == pytest.approx(20.0 / 40.0) and f[2] == pytest.approx(0.5)
+    assert f[9] == 1.0 and f[10:13].sum() == 0  # behaviour KL one-hot
+    assert f[7] == 1.0 and f[8] == 1.0  # lanes exist on both sides of lane 1
+    slot = f[SENSOR_START:SENSOR_START + SENSOR_FEATURES]
+    np.testing.assert_allclose(slot[:5], [1.0, 0.3, 0.25, 0.3, 4.0 / 40.0], rtol=1e-6)
+    # V2V own-lane sender (vehicle 1): present, age 0, offset 30 / (200 + 100), same lane, +4 m/s.
+    sender = f[V2V_START:V2V_START + SENDER_HEADER]
+    np.testing.assert_allclose(sender[:5], [1.0, 0.0, 30.0 / 300.0, 0.0, 4.0 / 40.0], rtol=1e-6)
+    # Vehicle 1 sees the ego 30 m behind: shared detection slot 3 (behind own) at offset 30 - 30 = 0
+    # from the receiver, relative speed to the receiver (20 - 24) + 24 - 20 = 0.
+    shared = f[V2V_START + SENDER_HEADER + 3 * SHARED_FEATURES:][:SHARED_FEATURES]
+    np.testing.assert_allclose(shared[:5], [1.0, 0.0, 0.0, 0.3, 0.0], atol=1e-6)
+
+
+def test_masks_zero_and_range():
+    """Features are finite, within [-1, 1], zero for absent parts and for HDV / invalid agent slots."""
+    rng = np.random.default_rng(5)
+    shape = (4, 12)
+    s = np.sort(rng.uniform(0, 600, shape), axis=1)
+    is_cav = np.zeros(shape, dtype=bool)
+    is_cav[:, :6] = True
+    is_cav[0, 5] = False
+    valid = np.ones(shape, dtype=bool)
+    valid[1, 2] = False
+    state = make_state(s, rng.integers(0, N_LANES, shape), is_cav=is_cav, valid=valid,
+                       speed=rng.uniform(0, 35, shape), road_length=600.0)
+    config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.3, angle_noise_std=0.01))
+    obs, det = observe(state, 6, config, steps=3)
+    assert obs.features.shape == (4, 6, OBS_SIZE) and obs.features.dtype == np.float32
+    assert np.all(np.isfinite(obs.features)) and np.abs(obs.features).max() <= 1.0
+    assert not obs.mask[0, 5] and not obs.mask[1, 2] and obs.mask.sum() == 4 * 6 - 2
+    assert np.all(obs.features[~obs.mask] == 0)
+    presence = obs.features[..., SENSOR_START:V2V_START:SENSOR_FEATURES]
+    np.testing.assert_array_equal(presence.astype(bool), det.present & obs.mask[..., None])
+
+
+def test_sharing_flags_zero_their_blocks():
+    """share_vision / share_actions False zero the shared detections / the action one-hot only."""
+    state = make_state([[0.0, 30.0, 60.0]], [[0, 0, 0]], is_cav=True)
+    cfg = ObservationConfig(v2v=V2VConfig(latency_steps=0))
+    full, _ = observe(state, 3, cfg)
+    off, _ = observe(state, 3, ObservationConfig(v2v=cfg.v2v, share_vision=False, share_actions=False))
+    sender = slice(V2V_START, V2V_START + SENDER_SIZE)
+    a, b = full.features[0, 0, sender], off.features[0, 0, sender]
+    assert a[7] == 1.0 and b[7:11].sum() == 0  # KL one-hot of the shared action
+    assert np.any(a[SENDER_HEADER:] != 0) and np.all(b[SENDER_HEADER:] == 0)
+    np.testing.assert_array_equal(a[:7], b[:7])
+
+
+def test_no_v2v_when_disabled():
+    """With V2V disabled the whole V2V block is zero while the own-sensor block is unchanged."""
+    state = make_state([[0.0, 30.0]], [[0, 0]], is_cav=True)
+    on, _ = observe(state, 2, ObservationConfig(v2v=V2VConfig(latency_steps=0)))
+    off, _ = observe(state, 2, ObservationConfig(v2v=V2VConfig(latency_steps=0, enabled=False)))
+    assert np.any(on.features[..., V2V_START:] != 0) and np.all(off.features[..., V2V_START:] == 0)
+    np.testing.assert_array_equal(on.features[..., :V2V_START], off.features[..., :V2V_START])
+
+
+def test_lane_change_progress():
+    """Half-way through a CL lane change: progress 0.5, changing-left flag set, CL one-hot."""
+    state = make_state([[0.0]], [[2]], target_lane=[[1]], lane_change_elapsed=1.0, is_cav=True)
+    obs, _ = observe(state, 1)
+    f = obs.features[0, 0]
+    assert f[4] == pytest.approx(0.5) and f[5] == 1.0 and f[6] == 0.0
+    assert f[10] == 1.0  # behaviour CL one-hot
+
+
+@pytest.mark.parametrize("field,value", [("speed_scale", 0.0), ("accel_scale", math.inf),
+                                         ("share_vision", 1), ("sensors", None)])
+def test_config_validation(field, value):
+    """Bad observation parameters raise ValueError naming the field."""
+    with pytest.raises(ValueError, match=field):
+        ObservationConfig(**{field: value})
