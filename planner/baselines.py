@@ -1,0 +1,180 @@
+"""Rule-based behaviour planners in the same framework as the learned policy.
+
+Both read the ground-truth ``env.state`` (a :class:`env.state.TrafficState`) and return one behaviour
+action per CAV slot, ``(B, C)`` int64 in A = {KL, CL, CR}; like the learned policy's proposals these go
+through the environment, i.e. through the shield Φ when the environment is shielded. Longitudinal
+control is the simulator's CAV car-following controller in every case, so the baselines differ from the
+learned policy only in the lane behaviour they propose.
+
+* **IDM + MOBIL** (:class:`IDMMobilPolicy`): the lane-change decision of MOBIL (Kesting, Treiber,
+  Helbing, TRR 1999, 2007) exactly as the human drivers use it — :func:`env.mobil.mobil_decision` with
+  highway-env's parameters, not re-implemented here.
+* **IDM + gap acceptance** (:class:`IDMGapAcceptancePolicy`): the classic critical-gap lane-change model
+  used by the paper's IDM baseline, after V. A. Butakov and P. A. Ioannou, "Personalized Driver/Vehicle
+  Lane Change Models for ADAS", IEEE Trans. Vehicular Technology 64(10):4422-4431, 2015 (early access
+  2014), which models a lane change as the acceptance of a lead and a lag gap in the target lane whose
+  critical values grow with the relative speed (the form of Ahmed 1999 / Toledo et al. 2003):
+
+      g_lead ≥ G_lead = max(g_lead_min, g_lead_0 + t_lead · max(0, v_ego − v_lead'))
+      g_lag  ≥ G_lag  = max(g_lag_min,  g_lag_0  + t_lag  · max(0, v_lag' − v_ego))
+
+  with bumper-to-bumper gaps to the target lane's leader (lead) and follower (lag). A CAV *wants* to
+  change when its current leader is close (``gap < look_ahead``) and slower than its own desired speed
+  by at least ``speed_gain``, and the target lane offers at least ``speed_gain`` more anticipated speed
+  (the target leader's speed, or the desired speed when that leader is beyond ``look_ahead``). Of two
+  acceptable lanes the faster is chosen, the left one on a tie (overtaking on the left).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from env.idm import IDMParams
+from env.mobil import MOBILParams, mobil_decision
+from env.neighbours import find_neighbours, gather
+from env.state import TrafficState
+from shield.actions import Behaviour
+
+
+def offsets_to_actions(offset: np.ndarray) -> np.ndarray:
+    """Lane offset -1 / 0 / +1 → behaviour code CL / KL / CR (lane 0 is leftmost).
+
+    >>> offsets_to_actions(np.array([-1, 0, 1])).tolist()
+    [1, 0, 2]
+    """
+    return np.where(offset < 0, int(Behaviour.CL), np.where(offset > 0, int(Behaviour.CR), int(Behaviour.KL)))
+
+
+@dataclasses.dataclass(frozen=True)
+class GapAcceptanceParams:
+    """Critical-gap lane-change model parameters (module docstring; our choice of values)."""
+
+    lead_gap_min: float = 10.0  # [m]
+    """g_lead_min: smallest acceptable bumper-to-bumper gap to the target lane's leader."""
+    lead_gap_base: float = 15.0  # [m]
+    """g_lead_0: critical lead gap at zero closing speed."""
+    lead_gap_time: float = 1.0  # [s]
+    """t_lead: extra lead gap per m/s by which the ego is faster than the target leader."""
+    lag_gap_min: float = 10.0  # [m]
+    """g_lag_min: smallest acceptable gap to the target lane's follower."""
+    lag_gap_base: float = 15.0  # [m]
+    """g_lag_0: critical lag gap at zero closing speed."""
+    lag_gap_time: float = 1.5  # [s]
+    """t_lag: extra lag gap per m/s by which the target follower is faster than the ego."""
+    look_ahead: float = 60.0  # [m]
+    """A leader closer than this constrains the speed (incentive test)."""
+    speed_gain: float = 1.0  # [m/s]
+    """Anticipated speed advantage a lane change must bring."""
+    min_speed: float = 1.0  # [m/s]
+    """No lane change below this speed (as MOBIL's ``min_speed``)."""
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value < 0:
+                raise ValueError(f"GapAcceptanceParams.{field.name} must be a finite number >= 0, got {value!r}")
+
+
+def critical_lead_gap(ego_speed: np.ndarray, lead_speed: np.ndarray, params: GapAcceptanceParams) -> np.ndarray:
+    """G_lead [m] = max(g_lead_min, g_lead_0 + t_lead · max(0, v_ego − v_lead)).
+
+    >>> float(critical_lead_gap(30.0, 20.0, GapAcceptanceParams()))  # 15 + 1.0 * 10
+    25.0
+    """
+    return np.maximum(params.lead_gap_min,
+                      params.lead_gap_base + params.lead_gap_time * np.maximum(0.0, ego_speed - lead_speed))
+
+
+def critical_lag_gap(ego_speed: np.ndarray, lag_speed: np.ndarray, params: GapAcceptanceParams) -> np.ndarray:
+    """G_lag [m] = max(g_lag_min, g_lag_0 + t_lag · max(0, v_lag − v_ego)).
+
+    >>> float(critical_lag_gap(20.0, 30.0, GapAcceptanceParams()))  # 15 + 1.5 * 10
+    30.0
+    """
+    return np.maximum(params.lag_gap_min,
+                      params.lag_gap_base + params.lag_gap_time * np.maximum(0.0, lag_speed - ego_speed))
+
+
+def gap_acceptance_decision(state: TrafficState, n_agents: int, n_lanes: int,
+                            params: GapAcceptanceParams) -> np.ndarray:
+    """Lane offset int64 ``(B, C)`` (-1 left, 0 keep, +1 right) of the gap-acceptance model for CAV slots.
+
+    Vehicles that are absent, changing lane or slower than ``min_speed`` keep their lane.
+    """
+    neighbours = find_neighbours(state, n_lanes)
+    slots = np.arange(n_agents)
+    lane = state.lane[:, slots]
+    speed = state.speed[:, slots]
+    v0 = state.desired_speed[:, slots]
+    may_change = state.valid[:, slots] & (state.target_lane[:, slots] == lane) & (speed >= params.min_speed)
+
+    def column(array, k):
+        return np.take_along_axis(array[:, slots], np.clip(k, 0, n_lanes - 1)[..., None], axis=-1)[..., 0]
+
+    def anticipated_speed(k):
+        lead, gap = column(neighbours.leader_index, k), column(neighbours.leader_gap, k)
+        lead_speed = gather(state.speed, lead, np.inf)
+        constrained = (lead >= 0) & (gap < params.look_ahead)
+        return np.where(constrained, np.minimum(lead_speed, v0), v0)
+
+    own = anticipated_speed(lane)
+    wants = may_change & (own <= v0 - params.speed_gain)
+    best_offset = np.zeros_like(lane)
+    best_speed = own + params.speed_gain  # a change must beat the current lane by speed_gain
+    for offset in (-1, 1):  # left first: on a tie the left lane (overtaking) is kept
+        k = lane + offset
+        exists = (k >= 0) & (k < n_lanes)
+        lead, lead_gap = column(neighbours.leader_index, k), column(neighbours.leader_gap, k)
+        lag, lag_gap = column(neighbours.follower_index, k), column(neighbours.follower_gap, k)
+        lead_ok = (lead < 0) | (lead_gap >= critical_lead_gap(speed, gather(state.speed, lead, 0.0), params))
+        lag_ok = (lag < 0) | (lag_gap >= critical_lag_gap(speed, gather(state.speed, lag, 0.0), params))
+        target_speed = anticipated_speed(k)
+        better = target_speed > best_speed if offset == 1 else target_speed >= best_speed
+        accept = wants & exists & lead_ok & lag_ok & better
+        best_offset = np.where(accept, offset, best_offset)
+        best_speed = np.where(accept, target_speed, best_speed)
+    return best_offset.astype(np.int64)
+
+
+class IDMGapAcceptancePolicy:
+    """IDM car following + critical-gap lane changes (Butakov & Ioannou 2014) for the CAVs."""
+
+    name = "idm-gap"
+
+    def __init__(self, n_agents: int, n_lanes: int, params: GapAcceptanceParams = GapAcceptanceParams()) -> None:
+        self.n_agents, self.n_lanes, self.params = n_agents, n_lanes, params
+
+    def reset(self, batch_size: int) -> None:
+        """No internal state."""
+
+    def act(self, env, obs, start) -> np.ndarray:
+        """Actions ``(B, C)`` from the ground-truth state ``env.state``."""
+        return offsets_to_actions(gap_acceptance_decision(env.state, self.n_agents, self.n_lanes, self.params))
+
+
+class IDMMobilPolicy:
+    """IDM car following + MOBIL lane changes (``env.mobil.mobil_decision``) for the CAVs."""
+
+    name = "idm-mobil"
+
+    def __init__(self, n_agents: int, n_lanes: int, idm: IDMParams = IDMParams(),
+                 mobil: MOBILParams = MOBILParams()) -> None:
+        self.n_agents, self.n_lanes, self.idm, self.mobil = n_agents, n_lanes, idm, mobil
+
+    def reset(self, batch_size: int) -> None:
+        """No internal state."""
+
+    def act(self, env, obs, start) -> np.ndarray:
+        """Actions ``(B, C)``: MOBIL's lane offset for every CAV slot, as behaviour codes."""
+        state = env.state
+        neighbours = find_neighbours(state, self.n_lanes)
+        offset = mobil_decision(state, neighbours, np.arange(self.n_agents), self.n_lanes,
+                                state.desired_speed, self.idm, self.mobil)
+        return offsets_to_actions(offset)
+
+
+#: Baseline names accepted by ``cavshield evaluate --policy``.
+BASELINES = {"idm-gap": IDMGapAcceptancePolicy, "idm-mobil": IDMMobilPolicy}

@@ -1,0 +1,95 @@
+"""Atomic checkpoint files, loaded with ``torch.load(weights_only=True)``.
+
+A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts (nothing that needs pickle's
+arbitrary-object path), written to ``<path>.tmp-<pid>`` and moved over ``path`` with ``os.replace``, so
+a run killed mid-write leaves the previous checkpoint intact. numpy arrays are converted to tensors on
+save (``weights_only=True`` refuses numpy objects) and back on load by :func:`to_numpy_tree`.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+
+#: Format tag stored in every checkpoint; bumped when the layout changes incompatibly.
+CHECKPOINT_FORMAT = "cavshield-planner-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, unreadable or does not match the configuration it is loaded into."""
+
+
+def to_tensor_tree(tree: Any) -> Any:
+    """Replace every numpy array in a nested dict / list by a torch tensor (for ``weights_only`` files)."""
+    import torch
+
+    if isinstance(tree, np.ndarray):
+        return torch.from_numpy(tree if tree.flags.c_contiguous else np.array(tree, order="C"))
+    if isinstance(tree, dict):
+        return {key: to_tensor_tree(value) for key, value in tree.items()}
+    if isinstance(tree, (list, tuple)):
+        return type(tree)(to_tensor_tree(value) for value in tree)
+    if isinstance(tree, np.generic):
+        return tree.item()
+    return tree
+
+
+def to_numpy_tree(tree: Any) -> Any:
+    """Inverse of :func:`to_tensor_tree` (every tensor becomes a numpy array)."""
+    import torch
+
+    if isinstance(tree, torch.Tensor):
+        return tree.numpy()
+    if isinstance(tree, dict):
+        return {key: to_numpy_tree(value) for key, value in tree.items()}
+    if isinstance(tree, (list, tuple)):
+        return type(tree)(to_numpy_tree(value) for value in tree)
+    return tree
+
+
+def save_atomic(obj: dict, path: Union[str, Path]) -> None:
+    """``torch.save`` to a temporary file in the same directory, fsync, then ``os.replace`` onto ``path``."""
+    import torch
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as handle:
+            torch.save(obj, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def load_checkpoint(path: Union[str, Path]) -> dict:
+    """Load a checkpoint dict with ``weights_only=True``; raise :class:`CheckpointError` with the reason."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for truncated / foreign files
+        raise CheckpointError(f"checkpoint {path} is corrupt or not a cavshield checkpoint: {error}") from error
+    if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"checkpoint {path} is not a {CHECKPOINT_FORMAT} checkpoint")
+    return obj
+
+
+def write_text_atomic(text: str, path: Union[str, Path]) -> None:
+    """Write a text file atomically (temp file + ``os.replace``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w", encoding="utf-8") as handle:
+        handle.write(text)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)

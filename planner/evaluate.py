@@ -1,0 +1,234 @@
+"""Evaluate a behaviour planner — a trained checkpoint or a rule-based baseline — on the batched freeway.
+
+Every policy is run on the same scenarios (same reset seeds), ``episodes`` episodes of ``steps``
+decisions, stepped ``num_envs`` at a time. A trained policy acts greedily (argmax of π); a checkpoint
+trained with ``safe-ac`` runs shielded, one trained with ``maddpg`` unshielded (as it was trained);
+baselines run shielded by default (their lane choices pass Φ like the learner's, so all policies share
+the same shielded longitudinal controller) — ``shielded`` overrides either.
+
+Metrics (names as in the paper, DESIGN.md "Metrics"): average velocity (m/s and mph), comfort, reward,
+traffic flow ρ·v̄ (and in vehicles / hour), unsafe actions executed (ground-truth audit), minimum
+headway, collisions (any and CAV at fault), completed lane changes of CAVs, emergency stops (CAV decision
+periods in which Φ applied ES).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+#: 1 mph in m/s (DESIGN.md).
+MPH = 0.44704  # [m/s]
+
+
+class PlannerPolicy:
+    """Greedy recurrent actor from a training checkpoint."""
+
+    def __init__(self, actor, algo: str) -> None:
+        self.actor, self.algo, self.name = actor, algo, f"checkpoint:{algo}"
+        self.state = None
+
+    def reset(self, batch_size: int) -> None:
+        """Zero recurrent state."""
+        self.state = None
+
+    def act(self, env, obs, start, prev_action) -> np.ndarray:
+        """Greedy proposals ``(B, C)``."""
+        import torch
+
+        with torch.no_grad():
+            logits, self.state = self.actor(torch.from_numpy(obs.features)[None],
+                                            torch.from_numpy(prev_action)[None],
+                                            torch.from_numpy(start)[None], self.state)
+        return logits[0].argmax(-1).numpy().astype(np.int64)
+
+
+class BaselinePolicy:
+    """Adapter giving a baseline of ``planner.baselines`` the evaluation interface."""
+
+    def __init__(self, baseline) -> None:
+        self.baseline, self.name = baseline, baseline.name
+
+    def reset(self, batch_size: int) -> None:
+        self.baseline.reset(batch_size)
+
+    def act(self, env, obs, start, prev_action) -> np.ndarray:
+        return self.baseline.act(env, obs, start)
+
+
+def load_policy(path: str):
+    """``(PlannerPolicy, saved_args dict)`` from a run directory or checkpoint file (``CheckpointError``)."""
+    from planner.checkpoint import CheckpointError, load_checkpoint
+    from planner.networks import RecurrentActor
+    from planner.train_maddpg import CHECKPOINT_FILE
+
+    p = Path(path)
+    file = p / CHECKPOINT_FILE if p.is_dir() else p
+    saved = load_checkpoint(file)
+    try:
+        actor = RecurrentActor(int(saved["obs_size"]), int(saved["hidden_size"]))
+        actor.load_state_dict(saved["learner"]["actor"])
+    except (KeyError, RuntimeError, TypeError) as error:
+        raise CheckpointError(f"checkpoint {file} has no usable actor: {error}") from error
+    actor.eval()
+    return PlannerPolicy(actor, saved["args"]["algo"]), saved
+
+
+@dataclasses.dataclass
+class EvalConfig:
+    """What to evaluate and where."""
+
+    policy: str = "idm-mobil"
+    """Run directory / checkpoint file of a trained policy, or ``idm-gap`` / ``idm-mobil``."""
+    cav_ratio: Optional[float] = None
+    """CAV fraction; None = the checkpoint's (0.6 for baselines)."""
+    density: Optional[float] = None
+    """ρ [vehicles / 10 m]; None = the checkpoint's (0.3 for baselines)."""
+    episodes: int = 8
+    """Evaluation episodes."""
+    steps: int = 60
+    """Decision steps per episode."""
+    num_envs: int = 8
+    """Environments stepped together."""
+    seed: int = 12345
+    """Scenario seed (the same for every policy, so comparisons are paired)."""
+    shielded: Optional[bool] = None
+    """Override: run with / without Φ (None: safe-ac and baselines shielded, maddpg not)."""
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "steps", "num_envs"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"EvalConfig.{name} must be a positive int, got {value!r}")
+
+
+def evaluate(config: EvalConfig, env_factory=None) -> dict[str, Any]:
+    """Run the policy and return the metrics dict (module docstring)."""
+    import torch
+
+    from planner.baselines import BASELINES
+    from planner.checkpoint import CheckpointError
+    from planner.train_maddpg import Args, episode_seed, make_env
+
+    torch.set_num_threads(1)
+    if config.policy in BASELINES:
+        saved_args: dict[str, Any] = {}
+        algo = config.policy
+        policy = None
+    else:
+        if not Path(config.policy).exists():
+            raise ValueError(f"unknown policy {config.policy!r}: not a run directory or checkpoint, and not one "
+                             f"of the baselines {sorted(BASELINES)}")
+        policy, saved = load_policy(config.policy)
+        saved_args = dict(saved["args"])
+        algo = saved_args["algo"]
+    fields = {f.name for f in dataclasses.fields(Args)}
+    args_kwargs = {k: v for k, v in saved_args.items() if k in fields and k not in ("n_agents", "obs_size")}
+    args_kwargs.update(resume=False, progress=False, num_envs=config.num_envs, steps=config.steps,
+                       stop_after_episodes=None)
+    if config.cav_ratio is not None:
+        args_kwargs["cav_ratio"] = config.cav_ratio
+    if config.density is not None:
+        args_kwargs["density"] = config.density
+    if algo in BASELINES:
+        args_kwargs["algo"] = "safe-ac"
+    args = Args(**args_kwargs)
+    shielded = config.shielded if config.shielded is not None else algo != "maddpg"
+    env = (env_factory or make_env)(args, batch_size=config.num_envs, seed=config.seed, shielded=shielded)
+    n_agents, obs_size = int(env.n_agents), int(env.obs_size)
+    if policy is None:
+        policy = BaselinePolicy(BASELINES[config.policy](n_agents, args.n_lanes))
+    else:
+        if obs_size != int(saved["obs_size"]):
+            raise CheckpointError(f"incompatible checkpoint: it was trained on observations of {saved['obs_size']} "
+                                  f"features per CAV, this environment gives {obs_size}")
+
+    totals = {"speed": 0.0, "comfort": 0.0, "reward": 0.0, "unsafe": 0, "collisions": 0, "cav_at_fault": 0,
+              "lane_changes": 0, "emergency": 0, "min_headway": math.inf, "intervention": 0, "proposals": 0}
+    returns: list[float] = []
+    samples = 0
+    rounds = math.ceil(config.episodes / config.num_envs)
+    for round_index in range(rounds):
+        active = min(config.num_envs, config.episodes - round_index * config.num_envs)  # envs that count
+        obs = env.reset(seed=episode_seed(config.seed, 1_000_000 + round_index))
+        policy.reset(config.num_envs)
+        prev_action = np.full((config.num_envs, n_agents), -1, dtype=np.int64)
+        start = np.ones(config.num_envs, dtype=bool)
+        running = np.zeros(config.num_envs)
+        lane_before = _cav_lanes(env, n_agents)
+        for t in range(config.steps):
+            actions = np.asarray(policy.act(env, obs, start, prev_action), dtype=np.int64)
+            obs_next, reward, terminated, truncated, info = env.step(actions)
+            done = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+            rows = slice(0, active)
+            valid = np.asarray(obs.mask, bool)[rows]
+            totals["speed"] += float(np.sum(np.asarray(info["mean_speed"])[rows]))
+            totals["comfort"] += float(np.sum(np.asarray(info["comfort"])[rows]))
+            totals["reward"] += float(np.sum(np.asarray(reward)[rows]))
+            totals["unsafe"] += int(np.asarray(info["unsafe"])[rows][valid].sum())
+            totals["collisions"] += int(np.asarray(info["collision"])[rows].sum())
+            totals["cav_at_fault"] += int(np.asarray(info["cav_at_fault_collision"])[rows].sum())
+            totals["emergency"] += int(np.asarray(info["emergency"])[rows][valid].sum())
+            totals["intervention"] += int(np.asarray(info["shield_changed"])[rows][valid].sum())
+            totals["proposals"] += int(valid.sum())
+            totals["min_headway"] = min(totals["min_headway"], float(np.min(np.asarray(info["min_headway"])[rows])))
+            lane_after = _cav_lanes(env, n_agents)
+            if lane_before is not None and lane_after is not None:
+                moved = (lane_after != lane_before) & ~done[:, None]
+                totals["lane_changes"] += int(moved[rows].sum())
+            lane_before = lane_after
+            running += np.asarray(reward, dtype=np.float64)
+            finished = done | (t == config.steps - 1)
+            returns += running[:active][finished[:active]].tolist()
+            running[finished] = 0.0
+            executed = np.asarray(info["executed_action"], dtype=np.int64)
+            prev_action = np.where(done[:, None], -1, executed)
+            start = done.copy()
+            obs = obs_next
+            samples += active
+    v = totals["speed"] / samples
+    density = args.density
+    return {
+        "policy": policy.name, "algo": algo, "shielded": bool(shielded), "cav_ratio": args.cav_ratio,
+        "density": density, "episodes": config.episodes, "steps": config.steps, "n_agents": n_agents,
+        "average_velocity_mps": v, "average_velocity_mph": v / MPH,
+        "comfort": totals["comfort"] / samples, "reward": totals["reward"] / samples,
+        "episodic_return": float(np.mean(returns)) if returns else float("nan"),
+        "flow": density * v, "flow_veh_per_hour": density / 10.0 * v * 3600.0,
+        "unsafe_actions": totals["unsafe"], "min_headway_m": totals["min_headway"],
+        "collisions": totals["collisions"], "cav_at_fault_collisions": totals["cav_at_fault"],
+        "lane_changes": totals["lane_changes"], "emergency_stops": totals["emergency"],
+        "intervention_rate": totals["intervention"] / max(1, totals["proposals"]),
+    }
+
+
+def _cav_lanes(env, n_agents: int) -> Optional[np.ndarray]:
+    """Current lane ``(B, C)`` of the CAV slots, or None if the environment exposes no state."""
+    state = getattr(env, "state", None)
+    if state is None:
+        return None
+    return np.asarray(state.lane)[:, :n_agents].copy()
+
+
+def format_metrics(metrics: dict[str, Any]) -> str:
+    """Human-readable table of :func:`evaluate`'s result."""
+    lines = [f"policy {metrics['policy']} (shielded={metrics['shielded']}), ρ={metrics['density']}, "
+             f"CAV ratio {metrics['cav_ratio']}, {metrics['episodes']} episodes × {metrics['steps']} steps"]
+    order = ["average_velocity_mps", "average_velocity_mph", "comfort", "reward", "episodic_return", "flow",
+             "flow_veh_per_hour", "unsafe_actions", "min_headway_m", "collisions", "cav_at_fault_collisions",
+             "lane_changes", "emergency_stops", "intervention_rate"]
+    for key in order:
+        value = metrics[key]
+        lines.append(f"  {key:<26} {value:.3f}" if isinstance(value, float) else f"  {key:<26} {value}")
+    return "\n".join(lines)
+
+
+def write_json(metrics: dict[str, Any], path: str) -> None:
+    """Write the metrics atomically as JSON."""
+    from planner.checkpoint import write_text_atomic
+
+    write_text_atomic(json.dumps(metrics, indent=2) + "\n", path)

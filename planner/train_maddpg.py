@@ -1,0 +1,681 @@
+"""Safe actor-critic (Han et al., AAAI-23, Algorithm 1) and MADDPG, for CAV lane-behaviour planning.
+
+One file, read top to bottom (CleanRL ``dqn.py`` style): ``Args`` → pure math → ``main(args)``.
+
+Algorithm 1 made practical:
+- ``E`` environments (``env.batched.BatchedEnv``) are stepped as one batch; one step is one decision
+  period. Every CAV proposes a behaviour in A = {KL, CL, CR}: with probability ε a uniformly random one,
+  else the greedy action of the shared recurrent actor π(o^i). With ``--algo safe-ac`` the environment
+  passes *every* proposal, random or not, through the safe action mapping Φ (``shielded=True``), and the
+  replay buffer stores the proposed action, the executed action Φ(a) and whether Φ changed it.
+  ``--algo maddpg`` is the same learner without the shield (``shielded=False``): a collision is penalised
+  and ends the episode (as in the paper's MADDPG baseline).
+- Critic: centralised recurrent Q^i(o, a) (``planner.networks``), Bellman loss with target networks,
+  ``y = r + γ (1 - terminated) Q'(o', π'(o'))`` with the target actor's greedy actions.
+- Actor: decentralised recurrent π(o^i), updated through the critic with a straight-through
+  Gumbel-softmax relaxation of its discrete action (Lowe et al. 2017, MADDPG for discrete actions),
+  the other CAVs' actions taken from the buffer.
+- Sequences: minibatches are windows of consecutive steps of one environment (``planner.buffer``),
+  burn-in without loss, recurrent state reset as ``(1 - start) * h`` at episode boundaries.
+- Target networks: ``θ' ← τ θ + (1 - τ) θ'`` every ``target_update_frequency`` gradient steps
+  (paper: every 100; τ = 1 is the hard copy).
+
+Where this departs from the paper is listed in ``planner/LOGGING.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class Args:
+    """Training configuration; defaults follow the paper's Table "Safe Actor-Critic Hyperparameters"."""
+
+    algo: str = "safe-ac"
+    """``safe-ac`` (every executed action passes the shield Φ) or ``maddpg`` (no shield)."""
+    seed: int = 1
+    """Seed of the environments, the exploration and the network initialisation."""
+    out: Optional[str] = None
+    """Run directory (None: ``runs/<algo>-seed<seed>``): checkpoint, replay buffer, CSV logs, hyper-parameter table, reward-curve PNG."""
+    resume: bool = False
+    """Continue from ``out/checkpoint.pt`` exactly where the run that wrote it stopped."""
+    torch_threads: int = 1
+    """``torch.set_num_threads`` for the run (the CPU is shared; 1 leaves a core to the simulator)."""
+
+    # --- scenario (freeway ring road, env.scenarios.freeway) -------------------------------------
+    cav_ratio: float = 0.6
+    """Fraction of the vehicles that are CAVs."""
+    density: float = 0.3
+    """Traffic density ρ [vehicles / 10 m of road, all lanes] (DESIGN.md)."""
+    n_vehicles: int = 30
+    """Vehicles per environment (CAVs + HDVs)."""
+    n_lanes: int = 3
+    """Lanes of the freeway."""
+    decision_period: float = 1.0  # [s]
+    """Time between behaviour decisions (the shield runs every 0.1 s control step inside it)."""
+    reward_weight: Optional[float] = None
+    """w in r = w·v̄ + c̄ [1/(m/s)]; None keeps the environment's default."""
+    collision_penalty: float = 10.0
+    """Subtracted from the step reward of an environment in which a collision happened (both algorithms)."""
+    terminate_on_collision: bool = True
+    """A collision ends the episode (the paper's MADDPG baseline); the environment auto-resets."""
+
+    # --- length -------------------------------------------------------------------------------------
+    episodes: int = 20
+    """Training episodes; each steps all ``num_envs`` environments for ``steps`` decisions from a reset."""
+    steps: int = 60
+    """Decision steps per episode (60 × 1 s = one simulated minute)."""
+    num_envs: int = 8
+    """Environments stepped as one batch."""
+
+    # --- algorithm (paper table) ---------------------------------------------------------------------
+    learning_rate: float = 0.01
+    """Adam learning rate of actor and critic (paper: 0.01)."""
+    gamma: float = 0.9
+    """Discount factor (paper: 0.9)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions (one decision step of one environment; paper: 10^6)."""
+    hidden_size: int = 128
+    """Width of the FC and LSTM layers (paper: 128)."""
+    batch_size: int = 64
+    """Minibatch size in sequences (paper: 64)."""
+    target_update_frequency: int = 100
+    """Gradient steps between target-network updates (paper: 100)."""
+    tau: float = 1.0
+    """Target update rate θ' ← τθ + (1-τ)θ'; 1.0 = hard copy every ``target_update_frequency`` steps."""
+    sequence_length: int = 12
+    """Steps per sampled window, burn-in included."""
+    burn_in: int = 4
+    """Leading steps of each window used only to warm up the recurrent state (no loss)."""
+    max_grad_norm: float = 10.0
+    """Gradient-norm clip of both networks."""
+    gumbel_temperature: float = 1.0
+    """Temperature of the straight-through Gumbel-softmax relaxation in the actor update."""
+    actor_logit_penalty: float = 1e-3
+    """Weight of the mean squared logit penalty in the actor loss (MADDPG's regulariser)."""
+    critic_action: str = "proposed"
+    """Action the critic scores: ``proposed`` (Φ is part of the environment) or ``executed`` (after Φ)."""
+
+    # --- exploration and update schedule --------------------------------------------------------------
+    start_e: float = 1.0
+    """ε at the start of training."""
+    end_e: float = 0.05
+    """Final ε."""
+    exploration_fraction: float = 0.5
+    """Fraction of all decision steps over which ε decays linearly from ``start_e`` to ``end_e``."""
+    learning_starts: int = 60
+    """Batch decision steps collected before the first gradient update."""
+    train_frequency: int = 1
+    """Batch decision steps between gradient updates."""
+    updates_per_train: int = 1
+    """Gradient updates each time training is due."""
+
+    # --- checkpoints and logging ------------------------------------------------------------------------
+    checkpoint_every: int = 120
+    """Checkpoint at the first episode end after this many batch decision steps since the last one."""
+    save_buffer: bool = True
+    """Store the replay buffer with each checkpoint (needed for an exact ``--resume``)."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+    stop_after_episodes: Optional[int] = None
+    """Stop after this many episodes of this invocation (checkpoint first), as if killed; for tests."""
+
+    # computed at runtime
+    n_agents: int = 0
+    """Number of CAV slots C (from the environment)."""
+    obs_size: int = 0
+    """Observation features per CAV F (from the environment)."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"Args.algo must be one of {ALGORITHMS}, got {self.algo!r}")
+        if self.critic_action not in ("proposed", "executed"):
+            raise ValueError(f"Args.critic_action must be 'proposed' or 'executed', got {self.critic_action!r}")
+        if not 0.0 <= self.cav_ratio <= 1.0:
+            raise ValueError(f"Args.cav_ratio must be in [0, 1], got {self.cav_ratio}")
+        if not self.density > 0:
+            raise ValueError(f"Args.density must be > 0, got {self.density}")
+        for name in ("episodes", "steps", "num_envs", "buffer_size", "hidden_size", "batch_size",
+                     "target_update_frequency", "sequence_length", "train_frequency", "updates_per_train",
+                     "checkpoint_every", "n_vehicles", "n_lanes", "torch_threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"Args.{name} must be a positive int, got {value!r}")
+        if not 0 <= self.burn_in < self.sequence_length - 1:
+            raise ValueError(f"Args.burn_in must be in [0, sequence_length - 1), got {self.burn_in}")
+        if not 0 < self.gamma < 1:
+            raise ValueError(f"Args.gamma must be in (0, 1), got {self.gamma}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"Args.tau must be in (0, 1], got {self.tau}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"Args.learning_rate must be > 0, got {self.learning_rate}")
+        if not 0 <= self.end_e <= self.start_e <= 1:
+            raise ValueError(f"Args needs 0 <= end_e <= start_e <= 1, got {self.end_e}, {self.start_e}")
+        if not 0 < self.exploration_fraction <= 1:
+            raise ValueError(f"Args.exploration_fraction must be in (0, 1], got {self.exploration_fraction}")
+        if self.learning_starts < 0:
+            raise ValueError(f"Args.learning_starts must be >= 0, got {self.learning_starts}")
+        if self.decision_period <= 0:
+            raise ValueError(f"Args.decision_period must be > 0, got {self.decision_period}")
+        if self.collision_penalty < 0:
+            raise ValueError(f"Args.collision_penalty must be >= 0, got {self.collision_penalty}")
+        if self.out is None:
+            self.out = f"runs/{self.algo}-seed{self.seed}"
+        if self.buffer_size < self.num_envs * self.sequence_length:
+            raise ValueError(f"Args.buffer_size must hold at least one window per environment "
+                             f"({self.num_envs * self.sequence_length}), got {self.buffer_size}")
+
+    @property
+    def total_steps(self) -> int:
+        """Batch decision steps of the whole run."""
+        return self.episodes * self.steps
+
+    @property
+    def shielded(self) -> bool:
+        """Whether Φ filters every executed action."""
+        return self.algo == "safe-ac"
+
+
+#: Algorithms ``--algo`` accepts.
+ALGORITHMS = ("safe-ac", "maddpg")
+#: Fields that must agree between a checkpoint and the run that resumes it.
+RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_lanes", "decision_period",
+                       "reward_weight", "collision_penalty", "terminate_on_collision", "episodes", "steps",
+                       "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
+                       "critic_action", "learning_rate", "gamma", "tau", "target_update_frequency")
+CHECKPOINT_FILE = "checkpoint.pt"
+BUFFER_FILE = "buffer.pt"
+EPISODES_FILE = "episodes.csv"
+
+
+# ================================== pure math (imported by the tests) ===================================
+def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> float:
+    """ε decaying linearly from ``start_e`` to ``end_e`` over ``duration`` steps, then constant.
+
+    >>> linear_schedule(1.0, 0.0, 10, 5)
+    0.5
+    """
+    slope = (end_e - start_e) / max(1, duration)
+    return max(slope * t + start_e, end_e)
+
+
+def td_target(reward, terminated, next_q, gamma: float):
+    """Bellman target ``y = r + γ (1 - terminated) Q'(o', π'(o'))`` (no bootstrap after a collision).
+
+    Args:
+        reward: ``(...)`` step reward (broadcast over agents).
+        terminated: ``(...)`` bool, the step ended the episode by a collision.
+        next_q: ``(..., C)`` target critic at the next observation with the target actor's actions.
+        gamma: discount factor.
+
+    Returns:
+        ``(..., C)`` targets.
+    """
+    not_done = 1.0 - terminated.to(next_q.dtype)
+    return reward.unsqueeze(-1) + gamma * (not_done.unsqueeze(-1) * next_q)
+
+
+def soft_update(target, online, tau: float) -> None:
+    """``θ' ← τ θ + (1 - τ) θ'`` in place for every parameter and buffer (τ = 1: hard copy)."""
+    import torch
+
+    with torch.no_grad():
+        for t_param, param in zip(target.parameters(), online.parameters()):
+            t_param.mul_(1.0 - tau).add_(param, alpha=tau)
+        for t_buf, buf in zip(target.buffers(), online.buffers()):
+            t_buf.copy_(buf)
+
+
+def gumbel_softmax_action(logits, temperature: float):
+    """Straight-through Gumbel-softmax sample: a one-hot forward value with the relaxed gradient."""
+    import torch.nn.functional as F
+
+    return F.gumbel_softmax(logits, tau=temperature, hard=True, dim=-1)
+
+
+def loss_weights(mask, start_shape_time: int, burn_in: int, truncated, terminated):
+    """Weights ``(L-1, K, C)`` of the per-agent TD errors of a window of ``L`` steps.
+
+    A step t contributes iff t >= ``burn_in`` (burn-in steps only warm up the LSTM), the agent slot is
+    valid at t, and, unless the step terminated, also at t+1 (its bootstrap needs it), and the step is
+    not truncated (its successor row belongs to the next episode, so Q'(o') would use the wrong o').
+    """
+    import torch
+
+    length = start_shape_time
+    steps = torch.arange(length - 1).view(-1, 1, 1)
+    after_burn_in = (steps >= burn_in)
+    valid_now = mask[:-1]
+    valid_next = mask[1:] | terminated[:-1].unsqueeze(-1)
+    keep = after_burn_in & valid_now & valid_next & ~truncated[:-1].unsqueeze(-1)
+    return keep.to(torch.float32)
+
+
+def masked_mean(values, weights):
+    """``sum(w v) / max(1, sum(w))``."""
+    return (values * weights).sum() / weights.sum().clamp(min=1.0)
+
+
+def action_vectors(codes):
+    """One-hot ``(..., 4)`` of executable action codes (0..3; negative → zeros)."""
+    from planner.networks import NUM_EXECUTABLE, one_hot_or_zero
+
+    return one_hot_or_zero(codes, NUM_EXECUTABLE)
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Reset seed of training episode ``episode`` (independent streams per (seed, episode))."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+# ================================== environment =========================================================
+def make_env(args: Args, batch_size: Optional[int] = None, seed: Optional[int] = None,
+             shielded: Optional[bool] = None):
+    """The batched freeway environment of ``args`` (``env.batched.BatchedEnv``, TEAM.md U1)."""
+    from env.batched import BatchedEnv
+    from env.observation import ObservationConfig
+    from env.scenarios.freeway import FreewayConfig
+    from env.simulator import SimConfig
+
+    freeway = FreewayConfig(n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density,
+                            n_lanes=args.n_lanes)
+    sim = SimConfig(decision_period=args.decision_period, n_lanes=args.n_lanes)
+    kwargs: dict[str, Any] = dict(freeway=freeway, sim=sim, batch_size=batch_size or args.num_envs,
+                                  seed=args.seed if seed is None else seed,
+                                  shielded=args.shielded if shielded is None else shielded,
+                                  observation=ObservationConfig())
+    if args.reward_weight is not None:
+        kwargs["reward_weight"] = args.reward_weight
+    env = BatchedEnv(**kwargs)
+    if hasattr(env, "terminate_on_collision"):
+        env.terminate_on_collision = args.terminate_on_collision
+    return env
+
+
+# ================================== training ============================================================
+class Learner:
+    """Actor, critic, their targets and optimisers; ``update`` is one gradient step on a minibatch."""
+
+    def __init__(self, args: Args, obs_size: int) -> None:
+        import torch
+
+        from planner.networks import CentralisedCritic, RecurrentActor
+
+        self.args = args
+        self.actor = RecurrentActor(obs_size, args.hidden_size)
+        self.critic = CentralisedCritic(obs_size, args.hidden_size)
+        self.target_actor = RecurrentActor(obs_size, args.hidden_size)
+        self.target_critic = CentralisedCritic(obs_size, args.hidden_size)
+        self.target_actor.load_state_dict(self.actor.state_dict())
+        self.target_critic.load_state_dict(self.critic.state_dict())
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate)
+        self.updates = 0
+
+    def update(self, batch) -> dict[str, float]:
+        """One critic and one actor step on a :class:`planner.buffer.SequenceBatch`; returns the losses."""
+        import torch
+
+        from planner.networks import pad_proposal
+
+        args = self.args
+        features = torch.from_numpy(batch.features)
+        mask = torch.from_numpy(batch.mask)
+        start = torch.from_numpy(batch.start).clone()
+        start[0] = True  # the window begins from a zero state
+        prev_action = torch.from_numpy(batch.prev_action)
+        reward = torch.from_numpy(batch.reward)
+        terminated = torch.from_numpy(batch.terminated)
+        truncated = torch.from_numpy(batch.truncated)
+        stored = batch.proposed if args.critic_action == "proposed" else batch.executed
+        stored_action = action_vectors(torch.from_numpy(stored))
+        length = features.shape[0]
+        weights = loss_weights(mask, length, args.burn_in, truncated, terminated)
+
+        # ---- critic: Bellman loss against the target networks ------------------------------------------
+        with torch.no_grad():
+            next_logits, _ = self.target_actor(features, prev_action, start)
+            next_action = pad_proposal(torch.nn.functional.one_hot(next_logits.argmax(-1), 3).float())
+            t_hidden, t_embed, _ = self.target_critic.recurrent(features, mask, start)
+            next_q = self.target_critic.head(t_hidden, t_embed, next_action, next_action, mask)
+            target = td_target(reward[:-1], terminated[:-1], next_q[1:], args.gamma)
+        hidden, embed, _ = self.critic.recurrent(features, mask, start)
+        q = self.critic.head(hidden, embed, stored_action, stored_action, mask)
+        critic_loss = masked_mean((q[:-1] - target) ** 2, weights)
+        self.critic_optimizer.zero_grad()
+        critic_loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm)
+        self.critic_optimizer.step()
+
+        # ---- actor: through the critic with a Gumbel-softmax action, others' actions from the buffer -----
+        logits, _ = self.actor(features, prev_action, start)
+        own_action = pad_proposal(gumbel_softmax_action(logits, args.gumbel_temperature))
+        q_pi = self.critic.head(hidden.detach(), embed.detach(), own_action, stored_action, mask)
+        actor_weights = weights  # same steps as the critic: after burn-in, valid agent, not truncated
+        actor_loss = -masked_mean(q_pi[:-1], actor_weights)
+        actor_loss = actor_loss + args.actor_logit_penalty * masked_mean(
+            (logits[:-1] ** 2).mean(-1), actor_weights)
+        self.actor_optimizer.zero_grad()
+        actor_loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm)
+        self.actor_optimizer.step()
+        self.critic_optimizer.zero_grad()  # the actor loss also reached the critic head; discard that
+
+        self.updates += 1
+        if self.updates % args.target_update_frequency == 0:
+            soft_update(self.target_actor, self.actor, args.tau)
+            soft_update(self.target_critic, self.critic, args.tau)
+        return {"losses/critic_loss": float(critic_loss.detach()), "losses/actor_loss": float(actor_loss.detach()),
+                "losses/q_values": float(masked_mean(q[:-1].detach(), weights))}
+
+    def state_dict(self) -> dict:
+        """Weights and optimiser states."""
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "target_actor": self.target_actor.state_dict(), "target_critic": self.target_critic.state_dict(),
+                "actor_optimizer": self.actor_optimizer.state_dict(),
+                "critic_optimizer": self.critic_optimizer.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`state_dict`."""
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.target_actor.load_state_dict(state["target_actor"])
+        self.target_critic.load_state_dict(state["target_critic"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.updates = int(state["updates"])
+
+
+def select_actions(actor, obs_features, prev_action, start, state, epsilon: float, rng: np.random.Generator):
+    """ε-greedy proposals ``(E, C)`` int64 and the actor's next recurrent state.
+
+    The greedy action is ``argmax π(o^i)`` of the shared actor after its state was reset where
+    ``start``; with probability ε (independently per CAV) a uniform action of A replaces it. Both
+    kinds are *proposals*: the shielded environment maps every one through Φ before executing it.
+    """
+    import torch
+
+    with torch.no_grad():
+        logits, state = actor(torch.from_numpy(obs_features)[None], torch.from_numpy(prev_action)[None],
+                              torch.from_numpy(start)[None], state)
+    greedy = logits[0].argmax(-1).numpy().astype(np.int64)
+    random_action = rng.integers(0, 3, size=greedy.shape)
+    explore = rng.random(greedy.shape) < epsilon
+    return np.where(explore, random_action, greedy), state
+
+
+def checkpoint_payload(args: Args, learner: Learner, counters: dict, rng: np.random.Generator) -> dict:
+    """Everything an exact resume needs except the replay buffer (stored next to it)."""
+    import torch
+
+    from planner.checkpoint import CHECKPOINT_FORMAT
+
+    return {"format": CHECKPOINT_FORMAT, "kind": "train", "args": dataclasses.asdict(args),
+            "obs_size": args.obs_size, "n_agents": args.n_agents, "hidden_size": args.hidden_size,
+            "learner": learner.state_dict(), "counters": dict(counters),
+            "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state()}
+
+
+def save_checkpoint(run_dir: Path, args: Args, learner: Learner, buffer, counters: dict,
+                    rng: np.random.Generator) -> None:
+    """Write ``buffer.pt`` then ``checkpoint.pt`` atomically; both carry the step they belong to."""
+    from planner.checkpoint import CHECKPOINT_FORMAT, save_atomic, to_tensor_tree
+
+    if args.save_buffer:
+        save_atomic({"format": CHECKPOINT_FORMAT, "kind": "buffer", "global_step": counters["global_step"],
+                     "buffer": to_tensor_tree(buffer.state_dict())}, run_dir / BUFFER_FILE)
+    save_atomic(checkpoint_payload(args, learner, counters, rng), run_dir / CHECKPOINT_FILE)
+
+
+def check_resume_compatible(saved: dict, args: Args) -> None:
+    """Raise ``CheckpointError`` naming the first field on which a resumed run would differ."""
+    from planner.checkpoint import CheckpointError
+
+    for name in RESUME_FIXED_FIELDS:
+        if saved.get(name) != getattr(args, name):
+            raise CheckpointError(f"cannot resume: checkpoint has {name}={saved.get(name)!r}, "
+                                  f"this run has {name}={getattr(args, name)!r}")
+
+
+def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dict:
+    """Train; returns a summary dict (also written to ``out/summary.json``)."""
+    import torch
+    from tqdm import tqdm
+
+    from planner.buffer import SequenceReplayBuffer
+    from planner.checkpoint import CheckpointError, load_checkpoint, to_numpy_tree, write_text_atomic
+    from planner.logger import ScalarLogger, plot_reward_curve, truncate_scalars
+
+    torch.set_num_threads(args.torch_threads)
+    run_dir = Path(args.out)
+    if not args.resume and (run_dir / CHECKPOINT_FILE).exists():
+        raise ValueError(f"{run_dir} already holds a checkpoint; pass --resume or choose another --out")
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+    # ---- seeding -----------------------------------------------------------------------------------------
+    rng = np.random.default_rng(args.seed)
+    torch.manual_seed(args.seed)
+
+    # ---- environment -------------------------------------------------------------------------------------
+    env = (env_factory or make_env)(args)
+    args.n_agents, args.obs_size = int(env.n_agents), int(env.obs_size)
+    if args.n_agents == 0:
+        raise ValueError(f"the scenario has no CAV (cav_ratio={args.cav_ratio}, n_vehicles={args.n_vehicles})"
+                         ": nothing to train")
+
+    # ---- agent and replay buffer -------------------------------------------------------------------------
+    learner = Learner(args, args.obs_size)
+    buffer = SequenceReplayBuffer(args.buffer_size, args.num_envs, args.n_agents, args.obs_size)
+    counters = {"global_step": 0, "episode": 0, "wall_time": 0.0, "unsafe_total": 0, "collisions_total": 0}
+
+    if args.resume:
+        saved = load_checkpoint(run_dir / CHECKPOINT_FILE)
+        check_resume_compatible(saved["args"], args)
+        if saved["obs_size"] != args.obs_size or saved["n_agents"] != args.n_agents:
+            raise CheckpointError(f"cannot resume: checkpoint has obs_size={saved['obs_size']}, "
+                                  f"n_agents={saved['n_agents']}, the environment {args.obs_size}, {args.n_agents}")
+        learner.load_state_dict(saved["learner"])
+        counters = dict(saved["counters"])
+        rng.bit_generator.state = json.loads(saved["numpy_rng"])
+        torch.set_rng_state(saved["torch_rng"])
+        if args.save_buffer:
+            stored = load_checkpoint(run_dir / BUFFER_FILE)
+            if stored["global_step"] != counters["global_step"]:
+                raise CheckpointError("cannot resume: buffer.pt and checkpoint.pt belong to different steps")
+            buffer.load_state_dict(to_numpy_tree(stored["buffer"]))
+        truncate_scalars(run_dir, counters["global_step"])
+        truncate_episodes_csv(run_dir / EPISODES_FILE, counters["episode"])
+
+    logger = ScalarLogger(run_dir)
+    if counters["global_step"] == 0:
+        logger.hyperparameters(dataclasses.asdict(args))
+    episodes_csv = open(run_dir / EPISODES_FILE, "a", encoding="utf-8")
+    if counters["episode"] == 0:
+        episodes_csv.write(",".join(EPISODE_COLUMNS) + "\n")
+
+    exploration_steps = int(args.exploration_fraction * args.total_steps)
+    last_checkpoint = counters["global_step"]
+    episodes_this_run = 0
+    t_started = time.perf_counter() - counters["wall_time"]
+    bar = tqdm(total=args.episodes, initial=counters["episode"], disable=not args.progress,
+               desc=f"train {args.algo}", unit="ep", dynamic_ncols=True)
+    losses: dict[str, float] = {}
+    while counters["episode"] < args.episodes:
+        episode = counters["episode"]
+        # ---- one training episode: every environment from a reset, `steps` decisions -----------------------
+        obs = env.reset(seed=episode_seed(args.seed, episode))
+        state = learner.actor.initial_state(args.num_envs, args.n_agents)
+        prev_action = np.full((args.num_envs, args.n_agents), -1, dtype=np.int64)
+        start = np.ones(args.num_envs, dtype=bool)
+        running_return = np.zeros(args.num_envs)
+        finished_returns: list[float] = []
+        sums = {"speed": 0.0, "comfort": 0.0, "unsafe": 0, "changed": 0, "proposals": 0, "collisions": 0,
+                "emergency": 0, "min_headway": math.inf}
+        for t in range(args.steps):
+            epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
+            proposed, state = select_actions(learner.actor, obs.features, prev_action, start, state, epsilon, rng)
+            next_obs, reward, terminated, truncated, info = env.step(proposed)
+            collision = np.asarray(info["collision"], dtype=bool)
+            reward = np.asarray(reward, dtype=np.float64) - args.collision_penalty * collision
+            terminated = np.asarray(terminated, dtype=bool)
+            truncated = np.asarray(truncated, dtype=bool) | (t == args.steps - 1)
+            executed = np.asarray(info["executed_action"], dtype=np.int64)
+            changed = np.asarray(info["shield_changed"], dtype=bool)
+            unsafe = np.asarray(info["unsafe"], dtype=np.int64)
+            buffer.add(features=obs.features, mask=obs.mask, proposed=proposed, executed=executed,
+                       changed=changed, prev_action=prev_action, start=start, reward=reward,
+                       terminated=terminated, truncated=truncated, unsafe=unsafe)
+            done = terminated | truncated
+            # ---- statistics ------------------------------------------------------------------------------
+            valid = np.asarray(obs.mask, dtype=bool)
+            running_return += reward
+            finished_returns += running_return[done].tolist()
+            running_return[done] = 0.0
+            sums["speed"] += float(np.mean(info["mean_speed"]))
+            sums["comfort"] += float(np.mean(info["comfort"]))
+            sums["unsafe"] += int(unsafe[valid].sum())
+            sums["changed"] += int(changed[valid].sum())
+            sums["proposals"] += int(valid.sum())
+            sums["collisions"] += int(collision.sum())
+            sums["emergency"] += int(np.asarray(info["emergency"], dtype=bool)[valid].sum())
+            sums["min_headway"] = min(sums["min_headway"], float(np.min(info["min_headway"])))
+            # ---- next step: recurrent state reset where an episode ended ---------------------------------
+            prev_action = np.where(done[:, None], -1, executed)
+            start = done.copy()
+            obs = next_obs
+            counters["global_step"] += 1
+            # ---- learning --------------------------------------------------------------------------------
+            if (counters["global_step"] > args.learning_starts
+                    and counters["global_step"] % args.train_frequency == 0
+                    and buffer.can_sample(args.sequence_length)):
+                for _ in range(args.updates_per_train):
+                    losses = learner.update(buffer.sample(args.batch_size, args.sequence_length, rng))
+                if learner.updates % 10 == 0:
+                    for key, value in losses.items():
+                        logger.scalar(key, value, counters["global_step"])
+        # ---- end of episode: log, checkpoint ---------------------------------------------------------------
+        counters["episode"] += 1
+        counters["unsafe_total"] += sums["unsafe"]
+        counters["collisions_total"] += sums["collisions"]
+        step = counters["global_step"]
+        row = {
+            "episode": counters["episode"], "global_step": step,
+            "episodic_return": float(np.mean(finished_returns)) if finished_returns else float("nan"),
+            "mean_speed": sums["speed"] / args.steps, "comfort": sums["comfort"] / args.steps,
+            "unsafe": sums["unsafe"], "intervention_rate": sums["changed"] / max(1, sums["proposals"]),
+            "collisions": sums["collisions"], "emergency": sums["emergency"], "min_headway": sums["min_headway"],
+            "epsilon": epsilon,
+        }
+        logger.scalar("charts/episodic_return", row["episodic_return"], step)
+        logger.scalar("charts/mean_speed", row["mean_speed"], step)
+        logger.scalar("charts/comfort", row["comfort"], step)
+        logger.scalar("charts/epsilon", epsilon, step)
+        logger.scalar("shield/intervention_rate", row["intervention_rate"], step)
+        logger.scalar("shield/unsafe_actions", row["unsafe"], step)
+        logger.scalar("shield/emergency_stops", row["emergency"], step)
+        logger.scalar("safety/collisions", row["collisions"], step)
+        logger.scalar("safety/min_headway", row["min_headway"], step)
+        episodes_csv.write(",".join(repr(row[c]) if isinstance(row[c], float) else str(row[c])
+                                    for c in EPISODE_COLUMNS) + "\n")
+        episodes_csv.flush()
+        counters["wall_time"] = time.perf_counter() - t_started
+        logger.scalar("perf/steps_per_second", step * args.num_envs / max(1e-9, counters["wall_time"]), step)
+        bar.update(1)
+        bar.set_postfix(R=f"{row['episodic_return']:.2f}", v=f"{row['mean_speed']:.2f}",
+                        c=f"{row['comfort']:.2f}", unsafe=row["unsafe"], eps=f"{epsilon:.2f}")
+        episodes_this_run += 1
+        stopping = args.stop_after_episodes is not None and episodes_this_run >= args.stop_after_episodes
+        if step - last_checkpoint >= args.checkpoint_every or counters["episode"] == args.episodes or stopping:
+            logger.flush()
+            save_checkpoint(run_dir, args, learner, buffer, counters, rng)
+            last_checkpoint = step
+        if stopping:
+            break
+    bar.close()
+    logger.close()
+    episodes_csv.close()
+    summary = {"algo": args.algo, "episodes": counters["episode"], "global_step": counters["global_step"],
+               "transitions": counters["global_step"] * args.num_envs, "updates": learner.updates,
+               "unsafe_total": counters["unsafe_total"], "collisions_total": counters["collisions_total"],
+               "wall_time_s": counters["wall_time"], "obs_size": args.obs_size, "n_agents": args.n_agents}
+    plot_reward_curve(run_dir, title=f"{args.algo}: ρ={args.density}, CAV ratio {args.cav_ratio}")
+    write_text_atomic(json.dumps(summary, indent=2) + "\n", run_dir / "summary.json")
+    return summary
+
+
+#: Columns of ``episodes.csv`` (one row per training episode).
+EPISODE_COLUMNS = ("episode", "global_step", "episodic_return", "mean_speed", "comfort", "unsafe",
+                   "intervention_rate", "collisions", "emergency", "min_headway", "epsilon")
+
+
+def truncate_episodes_csv(path: Path, episodes: int) -> None:
+    """Keep the header and the first ``episodes`` rows (drop a killed run's tail past its checkpoint)."""
+    from planner.checkpoint import write_text_atomic
+
+    if not path.exists():
+        return
+    lines = path.read_text(encoding="utf-8").splitlines()
+    write_text_atomic("\n".join(lines[: 1 + episodes]) + "\n", path)
+
+
+# ================================== command line =========================================================
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """One ``--flag`` per ``Args`` field (``--cav-ratio`` for ``cav_ratio``), help from the docstrings."""
+    docs = field_docs()
+    for field in dataclasses.fields(Args):
+        if field.name in ("n_agents", "obs_size"):
+            continue
+        flag = "--" + field.name.replace("_", "-")
+        default = field.default
+        help_text = docs.get(field.name, "") + f" (default: {default})"
+        if field.type in ("bool", bool):
+            parser.add_argument(flag, default=default, action=argparse.BooleanOptionalAction, help=help_text)
+        elif field.type in ("int", int):
+            parser.add_argument(flag, type=int, default=default, help=help_text)
+        elif field.type in ("float", float):
+            parser.add_argument(flag, type=float, default=default, help=help_text)
+        elif field.type in ("Optional[float]",):
+            parser.add_argument(flag, type=float, default=default, help=help_text)
+        elif field.type in ("Optional[str]",):
+            parser.add_argument(flag, type=str, default=default, help=help_text)
+        elif field.type in ("Optional[int]",):
+            parser.add_argument(flag, type=int, default=default, help=help_text)
+        else:
+            parser.add_argument(flag, type=str, default=default, help=help_text)
+
+
+def args_from_namespace(namespace: argparse.Namespace) -> Args:
+    """``Args`` from a parsed namespace (unknown attributes such as ``func`` are ignored)."""
+    names = {f.name for f in dataclasses.fields(Args)} - {"n_agents", "obs_size"}
+    return Args(**{name: getattr(namespace, name) for name in names if hasattr(namespace, name)})
+
+
+def field_docs() -> dict[str, str]:
+    """Docstring under each ``Args`` field, read from this file's source."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(Args))
+    docs: dict[str, str] = {}
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    for node, following in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(following, ast.Expr) \
+                and isinstance(following.value, ast.Constant) and isinstance(following.value.value, str):
+            docs[node.target.id] = " ".join(following.value.value.split())  # type: ignore[union-attr]
+    return docs
+
+
+if __name__ == "__main__":
+    cli = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(cli)
+    result = main(args_from_namespace(cli.parse_args()))
+    print(json.dumps(result, indent=2))

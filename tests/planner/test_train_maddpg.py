@@ -1,0 +1,197 @@
+"""Pure math, target updates, checkpoints, exact resume and learning of planner.train_maddpg.
+
+The training-loop tests run on ``fake_env.SlowLeaderEnv`` (a decision task with the BatchedEnv interface
+whose optimum is known); ``test_env_integration.py`` runs the same loop on the real simulator.
+"""
+import copy
+import csv
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, os.path.dirname(__file__))
+from fake_env import FAST, factory  # noqa: E402
+
+from planner.checkpoint import CheckpointError, load_checkpoint, save_atomic  # noqa: E402
+from planner.evaluate import EvalConfig, evaluate  # noqa: E402
+from planner.train_maddpg import (Args, Learner, gumbel_softmax_action, linear_schedule,  # noqa: E402
+                                  loss_weights, main, soft_update, td_target)
+
+
+def tiny(tmp_path, name="run", **overrides):
+    """A configuration small enough for a unit test (seconds)."""
+    base = dict(out=str(tmp_path / name), episodes=4, steps=10, num_envs=4, hidden_size=16, batch_size=8,
+                sequence_length=6, burn_in=2, learning_starts=5, checkpoint_every=10, progress=False,
+                buffer_size=10_000, target_update_frequency=7)
+    base.update(overrides)
+    return Args(**base)
+
+
+def test_td_target_closed_form():
+    """y = r + γ (1 - terminated) Q': 1 + 0.9·2 = 2.8 when running, 1 after a collision."""
+    r = torch.tensor([1.0, 1.0])
+    term = torch.tensor([False, True])
+    next_q = torch.tensor([[2.0, 2.0], [2.0, 5.0]])
+    assert torch.allclose(td_target(r, term, next_q, 0.9), torch.tensor([[2.8, 2.8], [1.0, 1.0]]))
+
+
+def test_linear_schedule():
+    """ε goes 1 → 0.05 linearly over 100 steps (0.525 halfway) and stays at 0.05."""
+    assert linear_schedule(1.0, 0.05, 100, 0) == 1.0
+    assert linear_schedule(1.0, 0.05, 100, 50) == pytest.approx(0.525)
+    assert linear_schedule(1.0, 0.05, 100, 500) == 0.05
+
+
+def test_soft_update_rule():
+    """θ' ← τθ + (1-τ)θ': τ = 0.5 averages, τ = 1 copies."""
+    online, target = torch.nn.Linear(2, 2), torch.nn.Linear(2, 2)
+    before = copy.deepcopy(target.state_dict())
+    soft_update(target, online, 0.5)
+    assert torch.allclose(target.weight, 0.5 * online.weight + 0.5 * before["weight"])
+    soft_update(target, online, 1.0)
+    assert torch.equal(target.weight, online.weight)
+
+
+def test_loss_weights_mask_burn_in_truncation_and_absent_agents():
+    """Steps before burn-in, truncated steps and absent agents get weight 0; a terminated step needs no successor."""
+    L, K, C = 5, 1, 2
+    mask = torch.ones(L, K, C, dtype=torch.bool)
+    mask[3, 0, 1] = False  # agent 1 absent at t = 3 → its steps t = 2 (no successor) and 3 are dropped
+    truncated = torch.zeros(L, K, dtype=torch.bool)
+    truncated[1, 0] = True
+    terminated = torch.zeros(L, K, dtype=torch.bool)
+    w = loss_weights(mask, L, 1, truncated, terminated)
+    assert w.shape == (4, 1, 2)
+    assert w[:, 0, 0].tolist() == [0.0, 0.0, 1.0, 1.0]  # t=0 burn-in, t=1 truncated
+    assert w[:, 0, 1].tolist() == [0.0, 0.0, 0.0, 0.0]
+    terminated[2, 0] = True
+    assert loss_weights(mask, L, 1, truncated, terminated)[2, 0, 1] == 1.0
+
+
+def test_gumbel_softmax_is_one_hot_with_gradient():
+    """The straight-through sample is one-hot in the forward pass and passes a gradient to the logits."""
+    logits = torch.randn(6, 3, requires_grad=True)
+    sample = gumbel_softmax_action(logits, 1.0)
+    assert torch.all(sample.sum(-1) == 1) and set(sample.detach().unique().tolist()) <= {0.0, 1.0}
+    (sample * torch.tensor([1.0, 2.0, 3.0])).sum().backward()
+    assert logits.grad is not None and logits.grad.abs().sum() > 0
+
+
+def test_args_validation():
+    """Unknown algorithm, burn-in ≥ window and non-int counts raise ValueError naming the field."""
+    with pytest.raises(ValueError, match="algo"):
+        Args(algo="dqn")
+    with pytest.raises(ValueError, match="burn_in"):
+        Args(sequence_length=4, burn_in=3)
+    with pytest.raises(ValueError, match="episodes"):
+        Args(episodes=2.5)
+
+
+def test_target_networks_update_every_n_steps(tmp_path):
+    """Targets stay fixed for target_update_frequency - 1 gradient steps and equal the online nets after the n-th."""
+    torch.manual_seed(0)
+    args = tiny(tmp_path, target_update_frequency=3)
+    from planner.buffer import SequenceReplayBuffer
+    from fake_env import SlowLeaderEnv
+
+    env = SlowLeaderEnv(4)
+    obs = env.reset(seed=0)
+    buf = SequenceReplayBuffer(1000, 4, 2, env.obs_size)
+    rng = np.random.default_rng(0)
+    for t in range(12):
+        a = rng.integers(0, 3, (4, 2))
+        nxt, r, term, trunc, info = env.step(a)
+        buf.add(features=obs.features, mask=obs.mask, proposed=a, executed=info["executed_action"],
+                changed=info["shield_changed"], prev_action=np.full((4, 2), -1), start=np.full(4, t == 0),
+                reward=r, terminated=term, truncated=trunc, unsafe=info["unsafe"])
+        obs = nxt
+    learner = Learner(args, env.obs_size)
+    initial = copy.deepcopy(learner.target_critic.state_dict())
+    for _ in range(2):
+        learner.update(buf.sample(8, 6, rng))
+    assert all(torch.equal(initial[k], v) for k, v in learner.target_critic.state_dict().items())
+    learner.update(buf.sample(8, 6, rng))
+    online = learner.critic.state_dict()
+    assert all(torch.equal(online[k], v) for k, v in learner.target_critic.state_dict().items())
+    assert all(torch.equal(learner.actor.state_dict()[k], v) for k, v in learner.target_actor.state_dict().items())
+
+
+def test_checkpoint_round_trip_and_corruption(tmp_path):
+    """A training checkpoint reloads with weights_only=True to identical weights; corrupt/missing files raise."""
+    args = tiny(tmp_path, episodes=1)
+    main(args, factory())
+    ckpt = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert ckpt["obs_size"] == 4 and ckpt["counters"]["global_step"] == 10
+    assert not [p for p in os.listdir(tmp_path / "run") if ".tmp-" in p]  # atomic write left no temp file
+    save_atomic({"format": "cavshield-planner-v1", "x": torch.ones(2)}, tmp_path / "a.pt")
+    assert torch.equal(load_checkpoint(tmp_path / "a.pt")["x"], torch.ones(2))
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_resume_after_kill_equals_uninterrupted_run(tmp_path):
+    """Stopping after 2 of 5 episodes and resuming gives the same weights, logs and buffer as one run."""
+    full = tiny(tmp_path, "full", episodes=5)
+    main(full, factory())
+    part = tiny(tmp_path, "part", episodes=5, stop_after_episodes=2)
+    main(part, factory())
+    # a killed run may have logged past its checkpoint: simulate a stale tail that resume must drop
+    with open(tmp_path / "part" / "scalars.csv", "a") as handle:
+        handle.write("charts/episodic_return,999.0,35\n")
+    main(tiny(tmp_path, "part", episodes=5, resume=True), factory())
+    a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")
+    b = load_checkpoint(tmp_path / "part" / "checkpoint.pt")
+    assert a["counters"]["global_step"] == b["counters"]["global_step"] == 50
+    for name in ("actor", "critic", "target_actor", "target_critic"):
+        for key, value in a["learner"][name].items():
+            assert torch.equal(value, b["learner"][name][key]), (name, key)
+    assert (tmp_path / "full" / "episodes.csv").read_text() == (tmp_path / "part" / "episodes.csv").read_text()
+    def deterministic_rows(run):  # perf/ keys are wall-clock rates, everything else must match exactly
+        text = (tmp_path / run / "scalars.csv").read_text().splitlines()
+        return [line for line in text if not line.startswith("perf/")]
+
+    assert deterministic_rows("full") == deterministic_rows("part")
+    ba = load_checkpoint(tmp_path / "full" / "buffer.pt")["buffer"]
+    bb = load_checkpoint(tmp_path / "part" / "buffer.pt")["buffer"]
+    assert all(torch.equal(ba[k], bb[k]) for k in ba)
+
+
+def test_resume_refuses_a_different_configuration(tmp_path):
+    """Resuming with another learning rate is refused with the field named; a fresh run never overwrites."""
+    main(tiny(tmp_path, episodes=1), factory())
+    with pytest.raises(CheckpointError, match="learning_rate"):
+        main(tiny(tmp_path, episodes=1, resume=True, learning_rate=0.5), factory())
+    with pytest.raises(ValueError, match="--resume"):
+        main(tiny(tmp_path, episodes=1), factory())
+
+
+def test_buffer_audit_safe_ac_stores_no_unsafe_action_maddpg_does(tmp_path):
+    """With the shield every stored executed action passed Φ (0 unsafe); without it unsafe actions are stored."""
+    main(tiny(tmp_path, "safe", episodes=2), factory())
+    main(tiny(tmp_path, "mad", episodes=2, algo="maddpg"), factory())
+    safe = load_checkpoint(tmp_path / "safe" / "buffer.pt")["buffer"]
+    mad = load_checkpoint(tmp_path / "mad" / "buffer.pt")["buffer"]
+    assert int(safe["unsafe"].sum()) == 0 and bool(safe["changed"].any())
+    assert int(mad["unsafe"].sum()) > 0 and bool(mad["terminated"].any())
+    # executed differs from proposed exactly where Φ changed it
+    assert torch.equal(safe["executed"] != safe["proposed"], safe["changed"])
+
+
+def test_learns_to_overtake_the_slow_leader(tmp_path):
+    """On the slow-leader task (optimum: change to the free lane, then keep it) the greedy policy reaches ≥ 95 % of the free-lane speed."""
+    args = tiny(tmp_path, episodes=40, steps=10, num_envs=8, hidden_size=32, batch_size=32,
+                sequence_length=8, burn_in=2, learning_starts=20, checkpoint_every=1000, seed=3,
+                target_update_frequency=50)
+    main(args, factory())
+    metrics = evaluate(EvalConfig(policy=args.out, episodes=16, steps=10, num_envs=8, seed=99), factory())
+    # optimum: agents starting in lane 1 drive 20 m/s from step 1, those in lane 0 after their first change
+    assert metrics["average_velocity_mps"] >= 0.95 * FAST
+    assert metrics["unsafe_actions"] == 0
