@@ -1,0 +1,101 @@
+"""Batched collision detection between vehicle footprints, and the CAV-at-fault rule.
+
+Footprints are rectangles ``length × width`` aligned with the road in the Frenet frame, centred at
+``(s, d)`` (the heading of a lane change, a few degrees, is neglected). Two vehicles collide when the
+rectangles overlap with positive area::
+
+    |Δs|_ring < (L_i + L_j) / 2   and   |d_i - d_j| < (W_i + W_j) / 2
+
+where ``|Δs|_ring`` is the forward distance along the ring from the rear vehicle's centre to the front
+one's (the cyclic order of :mod:`env.neighbours`). Touching is not a collision.
+
+Search without an O(N²) pair table: if widths do not exceed the lane width, overlapping vehicles
+share a lane (lanes are ``w`` apart and a vehicle spans at most the lanes it occupies), and every
+vehicle between them in that lane's cyclic order is also within ``(L_i + L_max) / 2`` ahead. So from
+each vehicle we walk its leader chain in every lane it occupies while the centre distance is below
+``(L_i + L_max) / 2``; the walk is a loop over chain depth (usually 1-2), vectorised over (B, N, K).
+
+Fault (documented choice): in a colliding pair the rear vehicle is at fault, unless the front vehicle
+was cutting in — changing lane into a lane the rear vehicle was driving in while the rear one was not
+itself changing lane — then the front vehicle is at fault. ``cav_at_fault`` flags CAVs at fault.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from env.neighbours import Neighbours
+from env.state import LANE_WIDTH, TrafficState
+
+
+@dataclasses.dataclass(frozen=True)
+class Collisions:
+    """Collision flags, all ``(B, N)`` bool.
+
+    Fields:
+        collided: the vehicle's footprint overlaps another one.
+        at_fault: it is at fault in at least one of its collisions (module docstring).
+        cav_at_fault: ``at_fault & is_cav``.
+    """
+
+    collided: np.ndarray
+    at_fault: np.ndarray
+    cav_at_fault: np.ndarray
+
+
+def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: float = LANE_WIDTH) -> Collisions:
+    """Overlapping footprints and fault (module docstring), using the neighbour table of ``state``.
+
+    Args:
+        state: traffic state (widths must not exceed ``lane_width``).
+        neighbours: :func:`env.neighbours.find_neighbours` of the same state.
+        lane_width: lane width w [m].
+    """
+    batch, n_vehicles = state.s.shape
+    collided = np.zeros((batch, n_vehicles), dtype=bool)
+    at_fault = np.zeros((batch, n_vehicles), dtype=bool)
+    if n_vehicles == 0 or not state.valid.any():
+        return Collisions(collided, at_fault, at_fault.copy())
+    if np.any(state.width[state.valid] > lane_width):
+        raise ValueError("detect_collisions: vehicle widths must not exceed the lane width")
+    n_lanes = neighbours.n_lanes
+    bidx = np.arange(batch)[:, None, None]
+    lane_idx = np.arange(n_lanes)[None, None, :]
+    max_length = np.max(np.where(state.valid, state.length, 0.0), axis=1)[:, None, None]  # (B, 1, 1)
+    length_i = state.length[:, :, None]
+    width_i = state.width[:, :, None]
+    d_i = state.d[:, :, None]
+    reach = (length_i + max_length) / 2  # no overlap possible beyond this centre distance
+
+    current = neighbours.leader_index  # (B, N, K)
+    # centre distance from i to its leader: gap + (L_i + L_j) / 2
+    distance = neighbours.leader_gap + (length_i + state.length[bidx, np.maximum(current, 0)]) / 2
+    active = neighbours.occupies & (current >= 0) & (distance < reach)
+    self_index = np.arange(n_vehicles)[None, :, None]
+    rear_changing = (state.target_lane != state.lane)
+    while active.any():
+        j = np.maximum(current, 0)
+        overlap = active & (distance < (length_i + state.length[bidx, j]) / 2) & (
+            np.abs(d_i - state.d[bidx, j]) < (width_i + state.width[bidx, j]) / 2)
+        if overlap.any():
+            b, i, k = np.nonzero(overlap)
+            front = current[b, i, k]
+            collided[b, i] = True
+            collided[b, front] = True
+            # Cut-in: the front vehicle changes into a lane the rear one drives in; the rear one does not change.
+            front_cuts_in = ((state.target_lane[b, front] != state.lane[b, front])
+                             & ((state.target_lane[b, front] == state.lane[b, i])
+                                | (state.target_lane[b, front] == state.target_lane[b, i]))
+                             & ~rear_changing[b, i])
+            at_fault[b[front_cuts_in], front[front_cuts_in]] = True
+            at_fault[b[~front_cuts_in], i[~front_cuts_in]] = True
+        # Next vehicle of the chain in lane k: the leader of j in lane k.
+        nxt = neighbours.leader_index[bidx, j, lane_idx]
+        step_gap = neighbours.leader_gap[bidx, j, lane_idx]
+        nxt_len = state.length[bidx, np.maximum(nxt, 0)]
+        distance = distance + step_gap + (state.length[bidx, j] + nxt_len) / 2
+        current = nxt
+        active = active & (current >= 0) & (current != self_index) & (distance < reach)
+    at_fault &= state.valid
+    return Collisions(collided & state.valid, at_fault, at_fault & state.is_cav)

@@ -1,0 +1,1 @@
+"""Scenarios: configuration dataclasses and initial-state samplers (``freeway``)."""

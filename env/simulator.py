@@ -1,0 +1,356 @@
+"""The pure, batched simulator step: one control period of every episode in a batch.
+
+``step(state, proposed, config, rng, shield) -> (state', StepInfo)`` advances ``B`` ring-road episodes
+with ``N`` vehicle slots by one control period ``dt = ε`` (default 0.1 s). Everything is vectorised
+over ``(B, N)``; the only Python loops are over lanes' chain depth in collision detection. Order of
+operations:
+
+1. neighbours of the current state (``env.neighbours``; may be passed in, e.g. from the last step);
+2. IDM accelerations (``env.idm``) of every vehicle w.r.t. the leader in each lane it occupies, the
+   minimum over those lanes (highway-env's rule for vehicles mid-lane-change);
+3. HDVs: clip to ``[-accel_limit, accel_limit]`` (6 m/s², highway-env's ACC_MAX); optional stochastic
+   hard-braking events; MOBIL lane decisions (``env.mobil``) every ``mobil.decision_interval`` per
+   vehicle, the phase staggered by slot index (slot ``i`` decides when ``(step + i) % I == 0``, ``I`` the
+   interval in steps); simultaneous conflicting starts into the same lane are resolved below;
+4. CAVs: the car-following controller (IDM with ``cav_controller`` parameters) gives
+   ``desired_accel``; behaviour proposals count only at *decision steps* (every ``decision_period``,
+   i.e. when ``round(time / dt) % (decision_period / dt) == 0``); between decision steps the proposal is
+   KL, and for a vehicle mid-lane-change it is always its running CL/CR (proposals are ignored while a
+   change runs). The shield hook maps proposals and clips ``desired_accel`` — it runs every step;
+5. a lane change starts where the executed behaviour is CL/CR, no change runs and the target lane
+   exists (an executed CL in lane 0 or CR in the last lane is recorded as KL); HDV starts are cancelled
+   when another vehicle starts into the same lane in the same step closer than ``d0 + v T`` (IDM
+   jam distance plus time gap at the faster speed) — a stand-in for highway-env's abort rule;
+6. exact double-integrator update (``env.dynamics``) with the speed limit, lateral minimum-jerk
+   progress (``env.lane_change``), ``time += dt``;
+7. collisions of the new state (``env.collision``).
+
+The input state is never written (tests mark its arrays read-only); the result is
+``dataclasses.replace(state, ...)``. Randomness (hard braking only) comes from ``rng``.
+
+Hard braking (stress tests): every HDV not already braking starts an event with probability
+``hard_brake_rate * dt`` per step (a Poisson process of rate ``hard_brake_rate`` [1/s]); an event ends
+with probability ``dt / hard_brake_mean_duration`` per step (geometric duration). During an event the
+HDV's acceleration is ``min(IDM, -hard_brake_decel)`` and its ``behaviour`` is ES; ``hard_brake_decel``
+never exceeds the HDV acceleration bound (6 m/s² = the shield's b_other).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional
+
+import numpy as np
+
+from env.collision import detect_collisions
+from env.dynamics import advance_longitudinal
+from env.idm import IDMParams, idm_acceleration
+from env.lane_change import advance_lane_change
+from env.mobil import MOBILParams, mobil_decision
+from env.neighbours import Neighbours, find_neighbours, gather
+from env.shield_hook import ShieldHook, ShieldOutput
+from env.state import LANE_WIDTH, TrafficState
+from shield.actions import Behaviour
+
+_KL, _CL, _CR, _ES = int(Behaviour.KL), int(Behaviour.CL), int(Behaviour.CR), int(Behaviour.ES)
+#: Tolerance when checking that one period is an integer number of steps. []
+_PERIOD_TOLERANCE = 1e-9
+
+
+def _steps(period: float, dt: float) -> int:
+    """``period / dt`` as an int (the caller validated the ratio)."""
+    return int(round(period / dt))
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Simulator parameters (SI units); validated in ``__post_init__``."""
+
+    dt: float = 0.1  # [s]
+    """Control period ε = simulator step; the shield runs every step."""
+    decision_period: float = 1.0  # [s]
+    """Time between behaviour decisions of the CAVs (an integer number of steps)."""
+    lane_change_duration: float = 2.0  # [s]
+    """Fixed duration of a lane change (an integer number of steps)."""
+    n_lanes: int = 3
+    """Number of lanes K."""
+    lane_width: float = LANE_WIDTH  # [m]
+    """Lane width w."""
+    speed_limit: float = 40.0  # [m/s]
+    """Speed limit v_max of the double integrator (highway-env's Vehicle.MAX_SPEED); desired speeds are clipped to it."""
+    idm: IDMParams = IDMParams()
+    """IDM parameters of the human-driven vehicles (highway-env's)."""
+    mobil: MOBILParams = MOBILParams()
+    """MOBIL parameters of the human-driven vehicles (highway-env's)."""
+    cav_controller: IDMParams = IDMParams()
+    """Car-following controller of the CAVs (IDM form; its output is clipped by the shield hook)."""
+    hdv_lane_changes: bool = True
+    """HDVs change lane with MOBIL (False: they keep their lane)."""
+    hard_brake_rate: float = 0.0  # [1/s]
+    """Rate of stochastic hard-braking events per HDV (0 disables them)."""
+    hard_brake_decel: float = 6.0  # [m/s^2]
+    """Deceleration during a hard-braking event (<= idm.accel_limit, the shield's b_other)."""
+    hard_brake_mean_duration: float = 2.0  # [s]
+    """Mean duration of a hard-braking event."""
+
+    def __post_init__(self) -> None:
+        numbers = ("dt", "decision_period", "lane_change_duration", "lane_width", "speed_limit",
+                   "hard_brake_rate", "hard_brake_decel", "hard_brake_mean_duration")
+        for name in numbers:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"SimConfig.{name} must be a finite number, got {value!r}")
+        for name in ("dt", "decision_period", "lane_change_duration", "lane_width", "speed_limit",
+                     "hard_brake_decel", "hard_brake_mean_duration"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"SimConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.hard_brake_rate < 0:
+            raise ValueError(f"SimConfig.hard_brake_rate must be >= 0, got {self.hard_brake_rate!r}")
+        if isinstance(self.n_lanes, bool) or not isinstance(self.n_lanes, int) or self.n_lanes < 1:
+            raise ValueError(f"SimConfig.n_lanes must be an int >= 1, got {self.n_lanes!r}")
+        if not isinstance(self.idm, IDMParams) or not isinstance(self.cav_controller, IDMParams):
+            raise ValueError("SimConfig.idm and SimConfig.cav_controller must be IDMParams")
+        if not isinstance(self.mobil, MOBILParams):
+            raise ValueError("SimConfig.mobil must be MOBILParams")
+        if not isinstance(self.hdv_lane_changes, bool):
+            raise ValueError(f"SimConfig.hdv_lane_changes must be a bool, got {self.hdv_lane_changes!r}")
+        for name, period in (("decision_period", self.decision_period),
+                             ("lane_change_duration", self.lane_change_duration),
+                             ("mobil.decision_interval", self.mobil.decision_interval)):
+            ratio = period / self.dt
+            if ratio < 1 - _PERIOD_TOLERANCE or abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio):
+                raise ValueError(f"SimConfig.{name} ({period} s) must be a positive integer multiple of "
+                                 f"dt ({self.dt} s)")
+        if self.hard_brake_decel > self.idm.accel_limit:
+            raise ValueError(f"SimConfig.hard_brake_decel ({self.hard_brake_decel}) must not exceed the "
+                             f"HDV acceleration bound idm.accel_limit ({self.idm.accel_limit}) = b_other")
+        if self.hard_brake_rate * self.dt > 1:
+            raise ValueError(f"SimConfig.hard_brake_rate * dt must be <= 1, got {self.hard_brake_rate * self.dt}")
+
+    @property
+    def decision_steps(self) -> int:
+        """Control steps per CAV decision period."""
+        return _steps(self.decision_period, self.dt)
+
+    @property
+    def lane_change_steps(self) -> int:
+        """Control steps per lane change."""
+        return _steps(self.lane_change_duration, self.dt)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepInfo:
+    """What happened during one control step; arrays ``(B, N)`` unless noted.
+
+    Fields:
+        behaviour: int64, executed behaviour of every vehicle (CAVs: the hook's, sanitised; HDVs:
+            KL / running CL, CR / ES during a hard-braking event).
+        accel: float64, acceleration held during the step. [m/s^2]
+        changed: bool, the hook replaced the CAV's proposal (False for HDVs).
+        emergency: bool, the CAV executed ES (False for HDVs).
+        proposed: int64, the proposal passed to the hook (after the decision-step / running-change rule).
+        desired_accel: float64, the car-following controller's acceleration passed to the hook. [m/s^2]
+        shield_output: the hook's raw :class:`ShieldOutput`.
+        neighbours: neighbour table of the state *before* the step (the one the hook saw).
+        neighbours_after: neighbour table of the returned state (pass it to the next ``step``).
+        collision: bool, footprint overlaps another vehicle after the step.
+        at_fault: bool, at fault in a collision (``env.collision``).
+        cav_at_fault: bool, a CAV at fault in a collision.
+        lane_change_started: bool, a lane change started in this step.
+        lane_change_completed: bool, a lane change completed in this step.
+        hard_braking: bool, the HDV is in a hard-braking event.
+        realised_accel: float64, (v' - v) / dt (differs from ``accel`` when the speed clamps). [m/s^2]
+        decision_step: bool ``(B,)``, CAV proposals were taken into account in this step.
+    """
+
+    behaviour: np.ndarray
+    accel: np.ndarray
+    changed: np.ndarray
+    emergency: np.ndarray
+    proposed: np.ndarray
+    desired_accel: np.ndarray
+    shield_output: ShieldOutput
+    neighbours: Neighbours
+    neighbours_after: Neighbours
+    collision: np.ndarray
+    at_fault: np.ndarray
+    cav_at_fault: np.ndarray
+    lane_change_started: np.ndarray
+    lane_change_completed: np.ndarray
+    hard_braking: np.ndarray
+    realised_accel: np.ndarray
+    decision_step: np.ndarray
+
+
+def occupied_lane_idm(state: TrafficState, neighbours: Neighbours, desired_speed: np.ndarray,
+                      params: IDMParams) -> np.ndarray:
+    """IDM acceleration [m/s^2] ``(B, N)``: the minimum over the (one or two) lanes the vehicle occupies."""
+    lanes = np.stack([state.lane, state.target_lane], axis=-1)  # (B, N, 2)
+    lanes = np.clip(lanes, 0, neighbours.n_lanes - 1)
+    leader = np.take_along_axis(neighbours.leader_index, lanes, axis=-1)
+    gap = np.take_along_axis(neighbours.leader_gap, lanes, axis=-1)
+    leader_speed = gather(state.speed, leader, 0.0)
+    leader_length = gather(state.length, leader, 0.0)
+    distance = gap + (state.length[..., None] + leader_length) / 2  # centre to centre; inf if none
+    accel = idm_acceleration(state.speed[..., None], desired_speed[..., None], distance, leader_speed, params)
+    return np.min(accel, axis=-1)
+
+
+def running_behaviour(state: TrafficState) -> np.ndarray:
+    """int64 ``(B, N)``: CL / CR for vehicles mid-lane-change (from lane vs target lane), else KL."""
+    return np.where(state.target_lane < state.lane, _CL,
+                    np.where(state.target_lane > state.lane, _CR, _KL)).astype(np.int64)
+
+
+def _validate_inputs(state: TrafficState, proposed: np.ndarray, config: SimConfig) -> np.ndarray:
+    proposed = np.asarray(proposed)
+    if proposed.shape != state.shape:
+        raise ValueError(f"step: proposed must have the state's shape {state.shape}, got {proposed.shape}")
+    if not np.issubdtype(proposed.dtype, np.integer):
+        raise ValueError(f"step: proposed must hold integer behaviour codes, got dtype {proposed.dtype}")
+    bad = state.is_cav & state.valid & ((proposed < _KL) | (proposed > _ES))
+    if bad.any():
+        raise ValueError(f"step: proposed holds codes outside Behaviour (0..3): {np.unique(proposed[bad])}")
+    lanes_bad = state.valid & ((state.lane < 0) | (state.lane >= config.n_lanes)
+                               | (state.target_lane < 0) | (state.target_lane >= config.n_lanes))
+    if lanes_bad.any():
+        raise ValueError(f"step: state.lane / target_lane outside 0..{config.n_lanes - 1}")
+    return proposed.astype(np.int64, copy=False)
+
+
+def _hdv_mobil_starts(state: TrafficState, neighbours: Neighbours, config: SimConfig, step_index: np.ndarray,
+                      desired_speed: np.ndarray, eligible: np.ndarray) -> np.ndarray:
+    """int64 ``(B, N)`` lane offset started by MOBIL in this step (only the slots whose phase is due)."""
+    batch, n_vehicles = state.shape
+    interval = _steps(config.mobil.decision_interval, config.dt)
+    n_due = -(-n_vehicles // interval)  # ceil(N / I) slots share each phase
+    first = np.mod(-step_index, interval)  # (B,): slot i is due when (step + i) % I == 0
+    slots = first[:, None] + interval * np.arange(n_due)[None, :]  # (B, M)
+    in_range = slots < n_vehicles
+    slots_c = np.minimum(slots, n_vehicles - 1)
+    offset = mobil_decision(state, neighbours, slots_c, config.n_lanes, desired_speed, config.idm, config.mobil)
+    offset = np.where(in_range & np.take_along_axis(eligible, slots_c, 1), offset, 0)
+    out = np.zeros((batch, n_vehicles + 1), dtype=np.int64)  # last column absorbs out-of-range slots
+    np.put_along_axis(out, np.where(in_range, slots, n_vehicles), offset, axis=1)
+    return out[:, :n_vehicles]
+
+
+def _cancel_conflicting_hdv_starts(state: TrafficState, start_offset: np.ndarray, config: SimConfig) -> np.ndarray:
+    """Cancel HDV starts with another start into the same lane, in this step, closer than d0 + v T."""
+    starting = start_offset != 0
+    hdv_starting = starting & ~state.is_cav
+    if not hdv_starting.any():
+        return start_offset
+    b, i = np.nonzero(hdv_starting)  # few per step: O(starters x N)
+    target = state.lane + start_offset
+    same = starting[b] & (target[b] == target[b, i][:, None])  # (S, N)
+    same[np.arange(len(b)), i] = False
+    length = state.road_length[b][:, None]
+    ds = np.abs(state.s[b] - state.s[b, i][:, None])
+    ds = np.minimum(ds, length - ds)
+    threshold = config.idm.distance_wanted + config.idm.time_wanted * np.maximum(state.speed[b],
+                                                                                  state.speed[b, i][:, None])
+    conflict = (same & (ds < threshold)).any(axis=1)
+    out = start_offset.copy()
+    out[b[conflict], i[conflict]] = 0
+    return out
+
+
+def step(state: TrafficState, proposed: np.ndarray, config: SimConfig, rng: np.random.Generator,
+         shield: ShieldHook, neighbours: Optional[Neighbours] = None) -> tuple[TrafficState, StepInfo]:
+    """Advance every episode by one control period (module docstring). Pure: ``state`` is not modified.
+
+    Args:
+        state: current state (CAV slots ``0 .. n_cav-1`` by convention; only ``is_cav`` matters here).
+        proposed: int ``(B, N)`` behaviour proposals (``Behaviour`` codes; HDV entries are ignored).
+        config: :class:`SimConfig`.
+        rng: generator for the stochastic hard-braking events (unused when the rate is 0).
+        shield: the :class:`env.shield_hook.ShieldHook` applied to the CAVs.
+        neighbours: optional neighbour table of ``state`` (``StepInfo.neighbours_after`` of the previous
+            step) to skip recomputing it; it must belong to this very state.
+
+    Returns:
+        ``(new_state, info)``.
+    """
+    proposed = _validate_inputs(state, proposed, config)
+    if neighbours is None:
+        neighbours = find_neighbours(state, config.n_lanes)
+    dt = config.dt
+    is_cav, valid = state.is_cav, state.valid
+    hdv = valid & ~is_cav
+    step_index = np.rint(state.time / dt).astype(np.int64)  # (B,)
+    desired_speed = np.minimum(state.desired_speed, config.speed_limit)
+    changing = state.target_lane != state.lane
+
+    # --- human drivers: IDM (+ hard braking) and MOBIL ------------------------------------------------
+    idm_raw = occupied_lane_idm(state, neighbours, desired_speed, config.idm)
+    hdv_accel = np.clip(idm_raw, -config.idm.accel_limit, config.idm.accel_limit)
+    braking = hdv & (state.behaviour == _ES)
+    if config.hard_brake_rate > 0:
+        draws = rng.random((2,) + state.shape)
+        starts = hdv & ~braking & (draws[0] < config.hard_brake_rate * dt)
+        ends = braking & (draws[1] < dt / config.hard_brake_mean_duration)
+        braking = (braking & ~ends) | starts
+    hdv_accel = np.where(braking, np.minimum(hdv_accel, -config.hard_brake_decel), hdv_accel)
+    if config.hdv_lane_changes:
+        eligible = hdv & ~braking & ~changing
+        hdv_offset = _hdv_mobil_starts(state, neighbours, config, step_index, desired_speed, eligible)
+    else:
+        hdv_offset = np.zeros(state.shape, dtype=np.int64)
+
+    # --- CAVs: car following through the shield hook ---------------------------------------------------
+    if config.cav_controller == config.idm:
+        desired_accel = idm_raw
+    else:
+        desired_accel = occupied_lane_idm(state, neighbours, desired_speed, config.cav_controller)
+    desired_accel = np.where(is_cav & valid, desired_accel, 0.0)
+    decision = (np.mod(step_index, config.decision_steps) == 0)[:, None]
+    hook_proposed = np.where(changing, running_behaviour(state), np.where(decision, proposed, _KL))
+    hook_proposed = np.where(is_cav & valid, hook_proposed, _KL).astype(np.int64)
+    output = shield(state, neighbours, hook_proposed, desired_accel)
+    for field in ("behaviour", "accel", "changed", "emergency"):
+        if np.shape(getattr(output, field)) != state.shape:
+            raise ValueError(f"step: shield output {field} must have shape {state.shape}")
+    cav_behaviour = np.asarray(output.behaviour, dtype=np.int64)
+    cav_offset = np.where(changing, 0, np.where(cav_behaviour == _CL, -1, np.where(cav_behaviour == _CR, 1, 0)))
+    cav_target = state.lane + cav_offset
+    infeasible = (cav_offset != 0) & ((cav_target < 0) | (cav_target >= config.n_lanes))
+    cav_behaviour = np.where(infeasible, _KL, cav_behaviour)
+    cav_offset = np.where(infeasible, 0, cav_offset)
+
+    # --- merge and integrate ---------------------------------------------------------------------------
+    cav_mask = is_cav & valid
+    start_offset = np.where(cav_mask, cav_offset, np.where(hdv, hdv_offset, 0))
+    start_offset = _cancel_conflicting_hdv_starts(state, start_offset, config)
+    accel = np.where(cav_mask, np.asarray(output.accel, dtype=np.float64), np.where(hdv, hdv_accel, 0.0))
+    s_new, speed_new = advance_longitudinal(state.s, state.speed, accel, dt, config.speed_limit,
+                                            state.road_length)
+    s_new = np.where(valid, s_new, state.s)
+    speed_new = np.where(valid, speed_new, state.speed)
+    lane, target_lane, elapsed, d, started, completed = advance_lane_change(
+        state.lane, state.target_lane, state.lane_change_elapsed, start_offset, dt,
+        config.lane_change_duration, config.lane_width)
+    lane = np.where(valid, lane, state.lane)
+    target_lane = np.where(valid, target_lane, state.target_lane)
+    elapsed = np.where(valid, elapsed, state.lane_change_elapsed)
+    d = np.where(valid, d, state.d)
+    # What an HDV drove during the step: ES in a hard-braking event, else the change it started or ran.
+    during = np.where(start_offset < 0, _CL, np.where(start_offset > 0, _CR, running_behaviour(state)))
+    hdv_behaviour = np.where(braking, _ES, during)
+    behaviour = np.where(cav_mask, cav_behaviour, np.where(hdv, hdv_behaviour, state.behaviour)).astype(np.int64)
+    new_state = dataclasses.replace(
+        state, s=s_new, d=d, speed=speed_new, accel=accel, lane=lane, target_lane=target_lane,
+        lane_change_elapsed=elapsed, behaviour=behaviour, time=state.time + dt)
+    neighbours_after = find_neighbours(new_state, config.n_lanes)
+    collisions = detect_collisions(new_state, neighbours_after, config.lane_width)
+    info = StepInfo(
+        behaviour=behaviour, accel=accel,
+        changed=np.asarray(output.changed, dtype=bool) & cav_mask,
+        emergency=np.asarray(output.emergency, dtype=bool) & cav_mask,
+        proposed=hook_proposed, desired_accel=desired_accel, shield_output=output,
+        neighbours=neighbours, neighbours_after=neighbours_after,
+        collision=collisions.collided, at_fault=collisions.at_fault, cav_at_fault=collisions.cav_at_fault,
+        lane_change_started=started & valid, lane_change_completed=completed & valid,
+        hard_braking=braking, realised_accel=(speed_new - state.speed) / dt,
+        decision_step=decision[:, 0].copy())
+    return new_state, info
