@@ -119,3 +119,17 @@ def shield_inputs(draw, shape: tuple[int, ...] = (), absent_probability: float =
         n_lanes=n_lanes.astype(np.int64), running=np.asarray(running, dtype=np.int64),
         gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi),
         proposed=rng.integers(0, 3, shape).astype(np.int64), desired_accel=rng.uniform(-8.0, 5.0, shape))
+
+
+def exact_params(params: ShieldParams):
+    """A read-only view of ``params`` with every numeric field as an exact ``Fraction`` (for ``ops.EXACT``).
+
+    ``Fraction(x)`` of a float is the float's exact binary value, so the exact and the float evaluation
+    start from identical numbers; only the arithmetic differs.
+    """
+    import dataclasses
+    import types
+    from fractions import Fraction
+
+    values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
+    return types.SimpleNamespace(**{k: (v if isinstance(v, bool) else Fraction(v)) for k, v in values.items()})

@@ -1,0 +1,460 @@
+"""Lane-change MPC: a QP (OSQP) whose matrices casadi builds, and the per-step check that accepts a plan.
+
+The MPC is a *proposal*: :meth:`LaneChangeMPC.verify` accepts a lane change only after
+:func:`plan_is_safe` re-checks every planned step against the leaders' reachable boxes with the float
+predicate plus ``numeric_margin`` (and tests re-check accepted plans in exact rational arithmetic).
+
+Model (N = round(T_lc / ε) steps of ε, decision variables ``a_k`` longitudinal and ``u_k`` lateral
+acceleration, double integrators on both axes, lateral coordinate measured towards the target lane)::
+
+    s_{k+1} = s_k + ε v_k + ε^2 a_k / 2      v_{k+1} = v_k + ε a_k
+    d_{k+1} = d_k + ε w_k + ε^2 u_k / 2      w_{k+1} = w_k + ε u_k
+    d_0 = w_0 = 0,  d_N = lane_width,  w_N = 0,  0 <= d_k <= lane_width,  |u_k| <= lateral_accel_max
+    -b_normal <= a_k <= a_max,  v_k >= 0
+
+Safety constraints, for k = 0..N-1 against both leaders (source and target lane: the ego occupies both
+while the change lasts, :func:`shield.reachability.lane_change_occupancy`), with the leader's reachable
+lower bounds ``s_L(t) = g_0 + braking_travel(v_L, b_other, t)``, ``v_L(t) = max(0, v_L - b_other t)``:
+
+* gap:    ``s_k <= s_L(t_k) - D_s - backoff``
+* envelope (holding ``a_k`` for ρ, then braking at b_ego): with ``z_k = v_k + ρ a_k >= 0``,
+  ``s_k + ρ (v_k + z_k) / 2 + z_k^2 / (2 b_ego) <= g_0 + v_L^2 / (2 b_other) - D_s - backoff``
+  (the leader's worst-case stopping point ``s_L(t) + v_L(t)^2 / (2 b_other)`` is constant in t).
+
+``z_k^2`` is replaced by its secant over a box ``[lo_k, hi_k] ∋ z_k`` (``z^2 <= (lo + hi) z - lo hi``
+there), an *upper* bound, so every feasible point of the QP satisfies the nonlinear constraint. The
+first solve uses the box of all normal-range profiles; a second solve re-centres a box of half-width
+``refine_halfwidth`` on the first solution (sequential convexification; each step sound on its own).
+The terminal state must lie in the target lane's safe set (the invariant, with the same secant). Cost:
+``Σ w_track (a_k - a_desired)^2 + w_jerk (a_k - a_{k-1})^2 + w_lateral u_k^2``.
+
+The target-lane *follower* enters through the RSS cut-in rule at the start (:mod:`shield.lane_change`),
+not through the plan: under RSS it is the follower's duty to respond.
+
+casadi builds the condensed prediction matrices once per (N, ε) symbolically (the dynamics are written
+once as a casadi function and rolled out; the QP matrices are its Jacobians). OSQP is set up once per
+:class:`LaneChangeMPC`; each call only updates vectors and the secant coefficients (``Ax``) and warm
+starts. casadi and OSQP are imported here only, never by ``import shield``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Optional
+
+import numpy as np
+
+from shield.params import ShieldParams
+from shield.reachability import Box, braking_travel, reachable_box
+from shield.safe_distance import invariant_holds, is_safe_distance
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    """Lane-change MPC settings."""
+
+    lane_width: float = 4.0  # [m]
+    """Lateral distance between the source and target lane centres."""
+    lateral_accel_max: float = 6.0  # [m/s^2]
+    """Bound on the lateral acceleration; rest-to-rest over 4 m in 2 s needs at least 4 m/s^2."""
+    weight_track: float = 1.0  # [1/(m/s^2)^2]
+    """Weight of tracking the controller's desired acceleration."""
+    weight_jerk: float = 0.5  # [1/(m/s^2)^2]
+    """Weight of changes of the longitudinal acceleration between steps."""
+    weight_lateral: float = 0.1  # [1/(m/s^2)^2]
+    """Weight of the lateral acceleration."""
+    backoff: float = 0.05  # [m]
+    """Tightening of the position constraints, so OSQP's tolerance never breaks the exact re-check."""
+    speed_backoff: float = 1e-3  # [m/s]
+    """Tightening of the speed constraints (v_k >= backoff, z_k >= backoff)."""
+    refine_halfwidth: float = 0.5  # [m/s]
+    """Half-width of the secant box around the first solution in the second solve (0: one solve only)."""
+    eps: float = 1e-5
+    """OSQP absolute and relative tolerance."""
+    max_iter: int = 4000
+    """OSQP iteration limit."""
+
+    def __post_init__(self) -> None:
+        for name in ("lane_width", "lateral_accel_max", "eps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"MPCConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("weight_track", "weight_jerk", "weight_lateral", "backoff", "speed_backoff",
+                     "refine_halfwidth"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"MPCConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.max_iter < 1:
+            raise ValueError(f"MPCConfig.max_iter must be >= 1, got {self.max_iter!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LaneChangePlan:
+    """A planned lane change (N steps).
+
+    Fields:
+        accel: ``(N,)`` longitudinal accelerations. [m/s^2]
+        lateral_accel: ``(N,)`` lateral accelerations. [m/s^2]
+        position: ``(N + 1,)`` longitudinal positions relative to the start. [m]
+        speed: ``(N + 1,)`` longitudinal speeds. [m/s]
+        lateral: ``(N + 1,)`` lateral offsets towards the target lane. [m]
+        solved: the QP solver reported success.
+        accepted: the per-step check (:func:`plan_is_safe`) accepted the plan.
+        source: ``"qp"`` (first QP solve), ``"qp-refined"`` (second solve with re-centred secant boxes) or
+            ``"braking"`` (no QP plan passed: the rule-1 certificate, braking at ``-b_normal`` throughout,
+            with the minimum-effort rest-to-rest lateral profile).
+    """
+
+    accel: np.ndarray
+    lateral_accel: np.ndarray
+    position: np.ndarray
+    speed: np.ndarray
+    lateral: np.ndarray
+    solved: bool
+    accepted: bool
+    source: str
+
+
+def rollout(speed: float, accel: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact double integrator with the speed clamped at 0: positions and speeds ``(N + 1,)`` [m, m/s]."""
+    n = len(accel)
+    s = np.zeros(n + 1)
+    v = np.zeros(n + 1)
+    v[0] = speed
+    for k in range(n):
+        v_end = v[k] + accel[k] * dt
+        if v_end >= 0:
+            s[k + 1] = s[k] + dt * (v[k] + v_end) / 2
+            v[k + 1] = v_end
+        else:
+            s[k + 1] = s[k] + v[k] * v[k] / (2 * -accel[k])
+            v[k + 1] = 0.0
+    return s, v
+
+
+def plan_is_safe(position: Any, speed: Any, accel: Any, leader_gaps: list[Box], leader_speeds: list[Box],
+                 target_gap: Box, target_speed: Box, params: ShieldParams, ops: Any = None,
+                 margin: Any = None) -> bool:
+    """The per-step predicate on a plan: every step's acceleration is admissible w.r.t. every leader.
+
+    For every step k (time ``t_k = k ε``) and every leader box ``(g, v)`` (source and target lane), with the
+    reachable lower bounds ``g_L = g.lo + braking_travel(v.lo, b_other, t_k) - position[k]`` and
+    ``v_L = max(0, v.lo - b_other t_k)``: ``-b_normal <= accel[k] <= a_max`` and
+    ``is_safe_distance(g_L, speed[k], v_L, accel[k], ρ, margin)``; at the end, the invariant w.r.t. the
+    target leader. ``ops`` / ``margin`` default to numpy / ``numeric_margin``; pass ``ops.EXACT`` and
+    ``Fraction`` inputs for the exact re-check (then the reachable bounds are computed exactly too).
+    """
+    from shield import ops as ops_module
+
+    exact = ops is ops_module.EXACT
+    ops = ops_module.NUMPY if ops is None else ops
+    margin = params.numeric_margin if margin is None else margin
+    n = len(accel)
+    b_o, dt = params.brake_other, params.control_period
+    if not exact:
+        accel = np.asarray(accel, dtype=np.float64)
+        position = np.asarray(position, dtype=np.float64)
+        speed = np.asarray(speed, dtype=np.float64)
+        if not (np.all(np.isfinite(accel)) and np.all(accel >= -params.brake_normal)
+                and np.all(accel <= params.accel_max)):
+            return False
+        t = np.arange(n) * dt
+        for gap, vel in zip(leader_gaps, leader_speeds):
+            g0, v0 = float(gap.lo), float(vel.lo)
+            if not np.isfinite(g0):
+                continue
+            g_l = g0 + braking_travel(v0, b_o, t) - position[:n]
+            v_l = np.maximum(v0 - b_o * t, 0.0)
+            if not np.all(is_safe_distance(g_l, speed[:n], v_l, accel, params.response_time, params, ops,
+                                           margin)):
+                return False
+        g0, v0 = float(target_gap.lo), float(target_speed.lo)
+        if not np.isfinite(g0):
+            return True
+        g_l = g0 + float(braking_travel(v0, b_o, n * dt)) - position[n]
+        return bool(invariant_holds(g_l, speed[n], max(v0 - b_o * n * dt, 0.0), params, ops, margin))
+
+    # Exact rational re-check (Fractions in, Fractions throughout).
+    def lower_bounds(gap: Box, vel: Box, t: Any) -> tuple[Any, Any]:
+        g0, v0 = gap.lo, vel.lo
+        travel = v0 * t - b_o * t * t / 2 if t < v0 / b_o else v0 * v0 / (2 * b_o)
+        return g0 + travel, max(v0 - b_o * t, 0 * v0)
+
+    for k in range(n):
+        a = accel[k]
+        if not (-params.brake_normal <= a <= params.accel_max):
+            return False
+        t = k * dt
+        for gap, vel in zip(leader_gaps, leader_speeds):
+            if gap.lo is None:  # absent leader (exact callers pass None)
+                continue
+            g_l, v_l = lower_bounds(gap, vel, t)
+            if not is_safe_distance(g_l - position[k], speed[k], v_l, a, params.response_time + 0 * a,
+                                    params, ops, margin):
+                return False
+    if target_gap.lo is None:
+        return True
+    g_l, v_l = lower_bounds(target_gap, target_speed, n * dt)
+    return bool(invariant_holds(g_l - position[n], speed[n], v_l, params, ops, margin))
+
+
+def _condensed_matrices(n: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """casadi roll-out of the double integrator: ``s = S0 * v0 + Su @ a``, ``v = V0 * v0 + Vu @ a``.
+
+    Returns ``(S0, Su, V0, Vu)`` with ``S0, V0`` of shape ``(N + 1,)`` and ``Su, Vu`` of ``(N + 1, N)``.
+    """
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)  # (position, speed)
+    u = ca.SX.sym("u")
+    step = ca.Function("step", [x, u], [ca.vertcat(x[0] + dt * x[1] + dt * dt * u / 2, x[1] + dt * u)])
+    v0 = ca.SX.sym("v0")
+    us = ca.SX.sym("a", n)
+    state = ca.vertcat(0, v0)
+    positions, speeds = [state[0]], [state[1]]
+    for k in range(n):
+        state = step(state, us[k])
+        positions.append(state[0])
+        speeds.append(state[1])
+    pos, vel = ca.vertcat(*positions), ca.vertcat(*speeds)
+    jac = ca.Function("condensed", [v0, us], [ca.jacobian(pos, v0), ca.jacobian(pos, us),
+                                        ca.jacobian(vel, v0), ca.jacobian(vel, us)])
+    s0, su, vv0, vu = (np.asarray(m, dtype=np.float64) for m in jac(0.0, np.zeros(n)))
+    return s0.ravel(), su, vv0.ravel(), vu
+
+
+class LaneChangeMPC:
+    """Lane-change planner and verifier (QP via OSQP; matrices from casadi). Not thread-safe.
+
+    >>> from shield.params import ShieldParams
+    >>> mpc = LaneChangeMPC(ShieldParams())
+    >>> plan = mpc.plan(20.0, 0.0, Box.point(80.0), Box.point(20.0), Box.point(80.0), Box.point(20.0))
+    >>> plan.accepted
+    True
+    """
+
+    def __init__(self, params: ShieldParams, config: MPCConfig = MPCConfig()) -> None:
+        import osqp
+        from scipy import sparse
+
+        self.params = params
+        self.config = config
+        n = int(round(params.lane_change_duration / params.control_period))
+        if n < 1 or abs(n * params.control_period - params.lane_change_duration) > 1e-9:
+            raise ValueError("LaneChangeMPC needs lane_change_duration to be a whole number of control "
+                             f"periods, got {params.lane_change_duration} / {params.control_period}")
+        self.n = n
+        dt = params.control_period
+        rho = params.response_time
+        self._s0, self._su, self._v0, self._vu = _condensed_matrices(n, dt)
+        # Lateral: same double integrator, d0 = w0 = 0 (no free term).
+        _, self._du, _, self._wu = self._s0, self._su, self._v0, self._vu
+        nv = 2 * n  # [a_0..a_{n-1}, u_0..u_{n-1}]
+        ia, iu = slice(0, n), slice(n, 2 * n)
+        # Cost: w_t |a - a_des|^2 + w_j |D a|^2 + w_l |u|^2 (D: first differences, a_{-1} := a_des).
+        diff = np.eye(n) - np.eye(n, k=-1)
+        p_mat = np.zeros((nv, nv))
+        p_mat[ia, ia] = config.weight_track * np.eye(n) + config.weight_jerk * diff.T @ diff
+        p_mat[iu, iu] = config.weight_lateral * np.eye(n)
+        self._p = sparse.csc_matrix(2 * p_mat)
+        self._diff = diff
+        # z_k = v_k + rho a_k = v0 * V0[k] + (Vu[k] + rho e_k) @ a
+        self._zu = self._vu[:n] + rho * np.eye(n)
+        rows = []
+        rows.append(np.hstack([np.eye(n), np.zeros((n, n))]))                     # a bounds
+        rows.append(np.hstack([np.zeros((n, n)), np.eye(n)]))                     # u bounds
+        rows.append(np.hstack([self._vu[1:], np.zeros((n, n))]))                  # v_k >= 0, k = 1..n
+        rows.append(np.hstack([self._zu, np.zeros((n, n))]))                      # z_k in secant box
+        rows.append(np.hstack([self._su[:n], np.zeros((n, n))]))                  # gap, k = 0..n-1
+        rows.append(np.hstack([self._su[:n], np.zeros((n, n))]))                  # envelope (placeholder)
+        rows.append(np.hstack([self._su[n:], np.zeros((1, n))]))                  # terminal (placeholder)
+        rows.append(np.hstack([np.zeros((n + 1, n)), self._du]))                  # 0 <= d_k <= width
+        rows.append(np.hstack([np.zeros((1, n)), self._wu[n:]]))                  # w_N = 0
+        self._a_template = np.vstack(rows)
+        self._row = {}
+        start = 0
+        for name, count in (("a", n), ("u", n), ("v", n), ("z", n), ("gap", n), ("env", n), ("term", 1),
+                            ("d", n + 1), ("w", 1)):
+            self._row[name] = slice(start, start + count)
+            start += count
+        self._m = start
+        # Sparsity pattern: the template plus every entry the secant coefficients can touch.
+        pattern = self._a_template != 0
+        pattern[self._row["env"], ia] |= (np.abs(self._su[:n]) + np.abs(self._zu) + np.abs(self._vu[:n])) > 0
+        pattern[self._row["term"], ia] |= (np.abs(self._su[n:]) + np.abs(self._vu[n:])) > 0
+        self._pattern = pattern
+        self._pattern_t = pattern.T
+        a_dense = self._a_matrix(np.ones(n), 1.0)
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(self._p, np.zeros(nv), self._csc(a_dense, sparse), -np.ones(self._m),
+                         np.ones(self._m), verbose=False, eps_abs=config.eps, eps_rel=config.eps,
+                         max_iter=config.max_iter, polishing=True, warm_starting=True)
+        self._last_x: Optional[np.ndarray] = None
+        # Bang-bang rest-to-rest lateral profile (4 w / T^2 then -4 w / T^2) for the braking fallback.
+        half = n // 2
+        lateral_level = 4 * config.lane_width / (n * dt) ** 2
+        self._fallback_lateral = np.where(np.arange(n) < half, lateral_level, -lateral_level)
+        if n % 2:
+            self._fallback_lateral[half] = 0.0
+
+    # --- QP pieces ----------------------------------------------------------------------------------
+    def _csc(self, dense: np.ndarray, sparse: Any) -> Any:
+        rows, cols = np.nonzero(self._pattern)
+        mat = sparse.csc_matrix((dense[rows, cols], (rows, cols)), shape=dense.shape)
+        mat.sort_indices()
+        if mat.nnz != int(self._pattern.sum()):  # explicit zeros must stay in the pattern
+            mat = sparse.csc_matrix((dense[rows, cols] + 0.0, (rows, cols)), shape=dense.shape)
+        return mat
+
+    def _a_values(self, dense: np.ndarray) -> np.ndarray:
+        """CSC data vector (column-major over the fixed pattern)."""
+        return dense.T[self._pattern_t]
+
+    def _a_matrix(self, secant_sum: np.ndarray, terminal_secant_sum: float) -> np.ndarray:
+        """Constraint matrix for secant coefficients ``lo + hi`` of z_k and of v_N."""
+        n, rho, b_e = self.n, self.params.response_time, self.params.brake_ego
+        dense = self._a_template.copy()
+        ia = slice(0, n)
+        # s_k + rho (v_k + z_k)/2 + (lo+hi) z_k / (2 b_e)
+        dense[self._row["env"], ia] = (self._su[:n] + rho * (self._vu[:n] + self._zu) / 2
+                                       + (secant_sum / (2 * b_e))[:, None] * self._zu)
+        dense[self._row["term"], ia] = self._su[n:] + (terminal_secant_sum / (2 * b_e)) * self._vu[n:]
+        return dense
+
+    def _bounds(self, v0: float, leaders: list[tuple[float, float]], target: tuple[float, float],
+                z_lo: np.ndarray, z_hi: np.ndarray, vn_lo: float, vn_hi: float) -> tuple[np.ndarray, np.ndarray]:
+        p, c, n = self.params, self.config, self.n
+        big = 1e20
+        rho, b_e, b_o = p.response_time, p.brake_ego, p.brake_other
+        lo = np.full(self._m, -big)
+        hi = np.full(self._m, big)
+        r = self._row
+        lo[r["a"]], hi[r["a"]] = -p.brake_normal, p.accel_max
+        lo[r["u"]], hi[r["u"]] = -c.lateral_accel_max, c.lateral_accel_max
+        lo[r["v"]] = c.speed_backoff - v0 * self._v0[1:]
+        # v_N inside the terminal secant box.
+        lo[r["v"].stop - 1] = max(c.speed_backoff, vn_lo) - v0 * self._v0[n]
+        hi[r["v"].stop - 1] = vn_hi - v0 * self._v0[n]
+        lo[r["z"]] = z_lo - v0 * self._v0[:n]
+        hi[r["z"]] = z_hi - v0 * self._v0[:n]
+        t = np.arange(n) * p.control_period
+        gap_bound = np.full(n, big)
+        stop_bound = big
+        for g0, vl in leaders:
+            if not np.isfinite(g0):
+                continue
+            gap_bound = np.minimum(gap_bound, g0 + braking_travel(vl, b_o, t) - p.min_headway - c.backoff)
+            stop_bound = min(stop_bound, g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff)
+        hi[r["gap"]] = gap_bound - v0 * self._s0[:n]
+        # envelope: s_k + rho (v_k + z_k)/2 + ((lo+hi) z_k - lo hi)/(2 b_e) <= stop_bound
+        const_env = (v0 * self._s0[:n] + rho * (v0 * self._v0[:n] + v0 * self._v0[:n]) / 2
+                     + (z_lo + z_hi) * v0 * self._v0[:n] / (2 * b_e) - z_lo * z_hi / (2 * b_e))
+        hi[r["env"]] = stop_bound - const_env
+        g0, vl = target
+        if np.isfinite(g0):
+            term_bound = g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff
+            const_term = v0 * self._s0[n] + ((vn_lo + vn_hi) * v0 * self._v0[n] - vn_lo * vn_hi) / (2 * b_e)
+            hi[r["term"]] = term_bound - const_term
+        lo[r["d"]], hi[r["d"]] = 0.0, c.lane_width
+        lo[r["d"].stop - 1] = hi[r["d"].stop - 1] = c.lane_width  # d_N = width
+        lo[r["w"]] = hi[r["w"]] = 0.0
+        return lo, hi
+
+    def _solve(self, v0: float, desired: float, leaders, target, z_lo, z_hi, vn_lo, vn_hi):
+        n = self.n
+        q = np.zeros(2 * n)
+        a_des = np.clip(desired, -self.params.brake_normal, self.params.accel_max)
+        # w_t (a - a_des)^2 -> linear term -2 w_t a_des; jerk w.r.t. a_{-1} = a_des: -2 w_j a_des on a_0.
+        q[:n] = -2 * self.config.weight_track * a_des
+        q[0] += -2 * self.config.weight_jerk * a_des
+        lo, hi = self._bounds(v0, leaders, target, z_lo, z_hi, vn_lo, vn_hi)
+        if np.any(lo > hi):
+            return None
+        self._osqp.update(q=q, l=lo, u=hi, Ax=self._a_values(self._a_matrix(z_lo + z_hi, vn_lo + vn_hi)))
+        if self._last_x is not None:
+            self._osqp.warm_start(x=self._last_x)
+        res = self._osqp.solve(raise_error=False)
+        if res.info.status_val not in (1, 2) or res.x is None or not np.all(np.isfinite(res.x)):
+            return None
+        self._last_x = res.x
+        return res.x
+
+    # --- public API -----------------------------------------------------------------------------------
+    def plan(self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box,
+             target_gap: Box, target_speed: Box) -> LaneChangePlan:
+        """Plan a lane change starting now and check it (the plan is accepted only if :func:`plan_is_safe`).
+
+        Args:
+            speed: ego speed v_0 >= 0. [m/s]
+            desired_accel: the controller's desired acceleration (tracked by the cost). [m/s^2]
+            source_gap, source_speed: scalar boxes of the source-lane leader (gap +inf: none). [m, m/s]
+            target_gap, target_speed: scalar boxes of the target-lane leader. [m, m/s]
+        """
+        p, c, n = self.params, self.config, self.n
+        v0 = float(speed)
+        leaders = [(float(source_gap.lo), float(source_speed.lo)), (float(target_gap.lo), float(target_speed.lo))]
+        target = leaders[1]
+        horizon = (np.arange(n) * p.control_period + p.response_time)
+        z_lo = np.maximum(v0 - p.brake_normal * horizon, 0.0) + c.speed_backoff
+        z_hi = v0 + p.accel_max * horizon
+        z_lo = np.minimum(z_lo, z_hi)
+        vn_lo = max(v0 - p.brake_normal * n * p.control_period, 0.0)
+        vn_hi = v0 + p.accel_max * n * p.control_period
+        boxes = ([source_gap, target_gap], [source_speed, target_speed], target_gap, target_speed)
+
+        def candidate(x: Optional[np.ndarray], accel: Optional[np.ndarray], source: str) -> LaneChangePlan:
+            if accel is None:
+                accel = np.clip(x[:n], -p.brake_normal, p.accel_max)
+            lateral_accel = x[n:] if x is not None else self._fallback_lateral
+            position, vel = rollout(v0, accel, p.control_period)
+            lateral = np.concatenate([[0.0], self._du[1:] @ lateral_accel])
+            accepted = plan_is_safe(position, vel, accel, *boxes, p)
+            return LaneChangePlan(accel, lateral_accel, position, vel, lateral, x is not None, bool(accepted),
+                                  source)
+
+        x = self._solve(v0, desired_accel, leaders, target, z_lo, z_hi, vn_lo, vn_hi)
+        if x is not None:
+            plan = candidate(x, None, "qp")
+            if plan.accepted:
+                return plan
+            if c.refine_halfwidth > 0:
+                z = plan.speed[:n] + p.response_time * plan.accel
+                x2 = self._solve(v0, desired_accel, leaders, target,
+                                 np.maximum(z - c.refine_halfwidth, c.speed_backoff),
+                                 np.maximum(z + c.refine_halfwidth, c.speed_backoff),
+                                 max(plan.speed[n] - c.refine_halfwidth, 0.0), plan.speed[n] + c.refine_halfwidth)
+                if x2 is not None:
+                    plan = candidate(x2, None, "qp-refined")
+                    if plan.accepted:
+                        return plan
+        # Fallback: the certificate of rule 1 (brake at -b_normal throughout), checked the same way.
+        return candidate(None, np.full(n, -p.brake_normal), "braking")
+
+    def verify(self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box,
+               target_gap: Box, target_speed: Box) -> bool:
+        """Rule 4: whether a plan exists that the per-step predicate accepts."""
+        return self.plan(speed, desired_accel, source_gap, source_speed, target_gap, target_speed).accepted
+
+    def verifier(self):
+        """A :data:`shield.mapping.LaneChangeVerifier` for :func:`shield.mapping.map_actions`."""
+        from shield.actions import Behaviour
+        from shield.mapping import Role
+
+        def verify_batch(indices: np.ndarray, inputs: Any, action: int) -> np.ndarray:
+            role = Role.LEADER_LEFT if action == Behaviour.CL else Role.LEADER_RIGHT
+            speed = np.asarray(inputs.speed, dtype=np.float64).reshape(-1)
+            desired = np.asarray(inputs.desired_accel, dtype=np.float64).reshape(-1)
+            n_roles = np.shape(inputs.gap.lo)[-1]
+            g_lo = np.asarray(inputs.gap.lo, dtype=np.float64).reshape(-1, n_roles)
+            g_hi = np.asarray(inputs.gap.hi, dtype=np.float64).reshape(-1, n_roles)
+            v_lo = np.asarray(inputs.neighbour_speed.lo, dtype=np.float64).reshape(-1, n_roles)
+            v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64).reshape(-1, n_roles)
+            out = np.zeros(len(indices), dtype=bool)
+            for j, i in enumerate(indices):
+                out[j] = self.verify(speed[i], desired[i], Box(g_lo[i, 0], g_hi[i, 0]), Box(v_lo[i, 0], v_hi[i, 0]),
+                                     Box(g_lo[i, role], g_hi[i, role]), Box(v_lo[i, role], v_hi[i, role]))
+            return out
+
+        return verify_batch
+
+
+def reachable_leader_bounds(gap: Box, speed: Box, times: np.ndarray, params: ShieldParams) -> tuple[Box, Box]:
+    """The leader's reachable gap / speed boxes at ``times`` (relative to the ego's start position)."""
+    return reachable_box(gap, speed, times, params.brake_other, params.accel_other_max)
