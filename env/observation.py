@@ -81,6 +81,7 @@ OBS_SIZE = V2V_START + N_SENDERS * SENDER_SIZE
 OBS_BOUND = 1.0
 #: Number of behaviour codes (KL, CL, CR, ES) in the one-hot blocks.
 N_BEHAVIOURS = len(Behaviour)
+_EYE = np.eye(N_BEHAVIOURS, dtype=np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,8 +171,9 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
         raise ValueError(f"build_observation: n_lanes must be >= 1 and lane_change_duration > 0, got "
                          f"{n_lanes}, {lane_change_duration}")
     v_scale, a_scale = config.speed_scale, config.accel_scale
-    r_s = config.sensors.sensor_range
-    r_v2v = config.v2v.comm_range + r_s
+    inv_rs = 1.0 / config.sensors.sensor_range
+    inv_rv = 1.0 / (config.v2v.comm_range + config.sensors.sensor_range)
+    inv_pi = 1.0 / math.pi
     out = np.zeros((batch, n_cav, OBS_SIZE), dtype=np.float32)
 
     # Own state.
@@ -189,49 +191,48 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     out[..., 7] = lane > 0
     out[..., 8] = lane < n_lanes - 1
     behaviour = np.clip(state.behaviour[:, c], 0, N_BEHAVIOURS - 1)
-    out[..., 9:9 + N_BEHAVIOURS] = np.eye(N_BEHAVIOURS, dtype=np.float32)[behaviour]
+    out[..., 9:9 + N_BEHAVIOURS] = _EYE[behaviour]
 
-    # Own sensors: (B, C, S, 7).
-    sensor = np.stack([np.ones_like(detections.distance), detections.distance / r_s, detections.gap / r_s,
-                       detections.arc_offset / r_s, detections.rel_speed / v_scale,
-                       detections.alpha / math.pi, detections.rotation / math.pi], axis=-1)
-    sensor = np.where(detections.present[..., None], sensor, 0.0)
-    out[..., SENSOR_START:V2V_START] = sensor.reshape(batch, n_cav, -1)
+    # Own sensors, written straight into views of `out` (no stacked temporaries). Absent entries are
+    # finite (env.sensors contract), so multiplying by the mask zeroes them.
+    sensor = np.reshape(out[..., SENSOR_START:V2V_START], (batch, n_cav, N_SLOTS, SENSOR_FEATURES), copy=False)
+    m = detections.present
+    sensor[..., 0] = m
+    sensor[..., 1] = detections.distance * (m * inv_rs)
+    sensor[..., 2] = detections.gap * (m * inv_rs)
+    sensor[..., 3] = detections.arc_offset * (m * inv_rs)
+    sensor[..., 4] = detections.rel_speed * (m / v_scale)
+    sensor[..., 5] = detections.alpha * (m * inv_pi)
+    sensor[..., 6] = detections.rotation * (m * inv_pi)
 
-    # V2V: sender headers (B, C, 3, 11) and shared detections (B, C, 3, S, 7).
+    # V2V senders (received values are already zero where absent).
+    blocks = np.reshape(out[..., V2V_START:], (batch, n_cav, N_SENDERS, SENDER_SIZE), copy=False)
     present = received.present
-    own_s = state.s[:, c, None]
-    own_speed = speed[:, :, None]
-    road = state.road_length[:, None, None]
-    sender_offset = _wrap_offset(received.s - own_s, road)
-    header = np.zeros((batch, n_cav, N_SENDERS, SENDER_HEADER), dtype=np.float64)
-    header[..., 0] = 1.0
-    header[..., 1] = received.age / max(config.v2v.max_age_steps, 1)
-    header[..., 2] = sender_offset / r_v2v
-    header[..., 3] = (received.lane - lane[:, :, None]) / 2.0
-    header[..., 4] = (received.speed - own_speed) / v_scale
-    header[..., 5] = received.accel / a_scale
-    header[..., 6] = received.lane_change_elapsed / lane_change_duration
+    pf = present.astype(np.float32)
+    own_speed = speed[:, :, None].astype(np.float32)
+    sender_offset = _wrap_offset(received.s - state.s[:, c, None], state.road_length[:, None, None]) * pf
+    blocks[..., 0] = pf
+    blocks[..., 1] = received.age / max(config.v2v.max_age_steps, 1)
+    blocks[..., 2] = sender_offset * inv_rv
+    blocks[..., 3] = (received.lane - lane[:, :, None]) * (pf * 0.5)
+    blocks[..., 4] = (received.speed - own_speed) * (pf / v_scale)
+    blocks[..., 5] = received.accel / a_scale
+    blocks[..., 6] = received.lane_change_elapsed / lane_change_duration
     if config.share_actions:
         code = np.clip(received.behaviour, 0, N_BEHAVIOURS - 1)
-        header[..., 7:7 + N_BEHAVIOURS] = np.eye(N_BEHAVIOURS)[code]
-    header = np.where(present[..., None], header, 0.0)
-    blocks = np.zeros((batch, n_cav, N_SENDERS, SENDER_SIZE), dtype=np.float64)
-    blocks[..., :SENDER_HEADER] = header
+        blocks[..., 7:7 + N_BEHAVIOURS] = _EYE[code] * pf[..., None]
     if config.share_vision:
         vis = received.vision
-        shared = np.stack([
-            np.ones_like(vis.distance, dtype=np.float64),
-            (vis.lane - lane[:, :, None, None]) / 2.0,
-            (sender_offset[..., None] + vis.arc_offset) / r_v2v,
-            vis.distance / r_s,
-            (vis.rel_speed + received.speed[..., None] - own_speed[..., None]) / v_scale,
-            vis.alpha / math.pi,
-            vis.rotation / math.pi,
-        ], axis=-1)
-        shared = np.where(vis.present[..., None], shared, 0.0)
-        blocks[..., SENDER_HEADER:] = shared.reshape(batch, n_cav, N_SENDERS, -1)
-    out[..., V2V_START:] = blocks.reshape(batch, n_cav, -1)
+        shared = np.reshape(blocks[..., SENDER_HEADER:], (batch, n_cav, N_SENDERS, N_SLOTS, SHARED_FEATURES),
+                            copy=False)
+        vm = vis.present.astype(np.float32)
+        shared[..., 0] = vm
+        shared[..., 1] = (vis.lane - lane[:, :, None, None]) * (vm * 0.5)
+        shared[..., 2] = (sender_offset[..., None] + vis.arc_offset) * (vm * inv_rv)
+        shared[..., 3] = vis.distance * inv_rs
+        shared[..., 4] = (vis.rel_speed + (received.speed - own_speed)[..., None]) * (vm / v_scale)
+        shared[..., 5] = vis.alpha * inv_pi
+        shared[..., 6] = vis.rotation * inv_pi
     np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
     mask = state.valid[:, c] & state.is_cav[:, c]
     out *= mask[..., None]

@@ -19,7 +19,7 @@ Sensor model (DESIGN.md "Shared information (V2V)"):
   geometrically from Cartesian poses (the road map's ``to_cartesian`` when the road is a closed loop
   with curved sections, :func:`road_is_planar_loop`; the unrolled road frame otherwise, exact on
   straight roads). Ego frame: ``x`` forward along the ego heading,
-  ``y`` to the left; angles counter-clockwise, wrapped to ``[-pi, pi)``::
+  ``y`` to the left; angles counter-clockwise, wrapped to ``[-pi, pi]``::
 
       p = R(-yaw_ego) (X_obj - X_ego)            relative centre position in the ego frame [m]
       distance = |p|                              [m]
@@ -44,8 +44,8 @@ Sensor model (DESIGN.md "Shared information (V2V)"):
   detections and false positives are not modelled here (a learned source, issue "perception", adds
   them through :class:`env.v2v.FeatureSource`).
 
-Values at entries whose ``present`` mask is False are unspecified (possibly ``inf`` for ``gap``); every
-consumer must use the mask (the observation zeroes them).
+Values at entries whose ``present`` mask is False are unspecified but finite; every consumer must use
+the mask (the observation and the V2V packing zero them).
 """
 from __future__ import annotations
 
@@ -70,15 +70,19 @@ SLOT_AHEAD = np.array([True, True, True, False, False, False])
 LANE_SLOT_OFFSET = SLOT_LANE_OFFSET[:3]
 
 _TWO_PI = 2.0 * math.pi
+#: Finite stand-in for the +inf gap of an absent neighbour (keeps every feature finite). [m]
+_FAR = 1e9
+_SLOT_SIGN = np.where(SLOT_AHEAD, 1.0, -1.0)
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Wrap angles to ``[-pi, pi)``. [rad]
+    """Wrap angles to ``[-pi, pi]`` (``a - 2 pi rint(a / 2 pi)``; cheaper than a float modulo). [rad]
 
-    >>> float(wrap_angle(np.array(3 * np.pi / 2)))
-    -1.5707963267948966
+    >>> round(float(wrap_angle(np.array(3 * np.pi / 2))), 12)
+    -1.570796326795
     """
-    return (np.asarray(angle) + math.pi) % _TWO_PI - math.pi
+    angle = np.asarray(angle)
+    return angle - _TWO_PI * np.rint(angle * (1.0 / _TWO_PI))
 
 
 def to_kitti(rotation: np.ndarray, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -254,52 +258,52 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
                          f"does not match the state {state.shape}")
     if lateral_speed is not None and np.shape(lateral_speed) != state.shape:
         raise ValueError(f"detections_from_neighbours: lateral_speed must have shape {state.shape}")
-    ego_lane = state.lane[:, :n_egos, None]
-    lanes = ego_lane + LANE_SLOT_OFFSET  # (B, E, 3): own, left, right
-    lane_ok = (lanes >= 0) & (lanes < n_lanes)
-    lane_c = np.clip(lanes, 0, n_lanes - 1)
-    take = lambda table: np.take_along_axis(table[:, :n_egos], lane_c, axis=2)  # noqa: E731
-    index = np.concatenate([take(neighbours.leader_index), take(neighbours.follower_index)], axis=2)
-    gap = np.concatenate([take(neighbours.leader_gap), take(neighbours.follower_gap)], axis=2)
-    lane = np.concatenate([lanes, lanes], axis=2)
-    lane_ok = np.concatenate([lane_ok, lane_ok], axis=2)
-    valid_ego = state.valid[:, :n_egos, None]
-    exists = lane_ok & (index >= 0) & valid_ego
+    # Flat indexing (np.take on raveled arrays) is several times cheaper than 2-D fancy indexing.
+    rows = (np.arange(batch, dtype=np.int64)[:, None] * n_vehicles
+            + np.arange(n_egos, dtype=np.int64)[None, :])[:, :, None]  # (B, E, 1) flat ego slot
+    lanes3 = state.lane[:, :n_egos, None] + LANE_SLOT_OFFSET  # (B, E, 3): own, left, right
+    table_pos = rows * n_lanes + np.clip(lanes3, 0, n_lanes - 1)
+    index = np.concatenate([np.take(neighbours.leader_index, table_pos),
+                            np.take(neighbours.follower_index, table_pos)], axis=2)  # (B, E, 6)
+    gap = np.concatenate([np.take(neighbours.leader_gap, table_pos),
+                          np.take(neighbours.follower_gap, table_pos)], axis=2)
+    lanes = np.concatenate([lanes3, lanes3], axis=2)
+    exists = (lanes >= 0) & (lanes < n_lanes) & (index >= 0)  # invalid egos have no neighbours
     index = np.where(exists, index, -1)
+    gap = np.minimum(gap, _FAR)  # finite everywhere; absent entries are masked by `exists`
 
-    bidx = np.arange(batch)[:, None, None]
-    j = np.maximum(index, 0)
-    len_i = state.length[:, :n_egos, None]
-    len_j = state.length[bidx, j]
-    half = 0.5 * (len_i + len_j)
-    sign = np.where(SLOT_AHEAD, 1.0, -1.0)
-    finite_gap = np.where(exists, gap, 0.0)
-    arc_offset = sign * (finite_gap + half)  # centre-to-centre offset along the road, > 0 ahead
-    speed_i = state.speed[:, :n_egos, None]
-    rel_speed = state.speed[bidx, j] - speed_i
+    j_flat = (rows - np.arange(n_egos, dtype=np.int64)[None, :, None]) + np.maximum(index, 0)
+    ego = lambda field: field[:, :n_egos, None]  # noqa: E731
+    other = lambda field: np.take(field, j_flat)  # noqa: E731
+    half = 0.5 * (ego(state.length) + other(state.length))
+    arc_offset = (gap + half) * _SLOT_SIGN  # centre offset along the road, > 0 ahead
+    rel_speed = other(state.speed) - ego(state.speed)
 
     poses = vehicle_poses(state, road, lateral_speed)
-    if poses is None:  # straight road: forward = arc offset, left = -(d_j - d_i)
-        dx = arc_offset
-        dy = state.d[:, :n_egos, None] - state.d[bidx, j]
+    if poses is None:  # road frame: forward = arc offset, left = -(d_j - d_i)
+        px = arc_offset
+        py = ego(state.d) - other(state.d)
         if lateral_speed is None:
-            yaw_rel = np.zeros_like(dx)
+            yaw_rel = None
         else:
-            v = np.maximum(state.speed, 1e-9)
-            yaw = np.arctan2(-lateral_speed, v)
-            yaw_rel = wrap_angle(yaw[bidx, j] - yaw[:, :n_egos, None])
-        px, py = dx, dy
+            yaw = np.arctan2(-lateral_speed, np.maximum(state.speed, 1e-9))
+            yaw_rel = wrap_angle(other(yaw) - ego(yaw))
     else:
         x, y, yaw = poses
-        yaw_i = yaw[:, :n_egos, None]
-        dx = x[bidx, j] - x[:, :n_egos, None]
-        dy = y[bidx, j] - y[:, :n_egos, None]
+        yaw_i = ego(yaw)
+        dx = other(x) - ego(x)
+        dy = other(y) - ego(y)
         c, s = np.cos(yaw_i), np.sin(yaw_i)
         px, py = c * dx + s * dy, -s * dx + c * dy
-        yaw_rel = wrap_angle(yaw[bidx, j] - yaw_i)
-    distance = np.hypot(px, py)
+        yaw_rel = wrap_angle(other(yaw) - yaw_i)
+    distance = np.sqrt(px * px + py * py)
     bearing = np.arctan2(py, px)
-    alpha = wrap_angle(yaw_rel - bearing)
+    if yaw_rel is None:  # parallel headings: rotation 0, alpha = -bearing (already in [-pi, pi])
+        yaw_rel = np.zeros_like(bearing)
+        alpha = -bearing
+    else:
+        alpha = wrap_angle(yaw_rel - bearing)
+    lane = lanes
     return Detections(present=exists, index=index, lane=lane, distance=distance, alpha=alpha,
                       rotation=yaw_rel, rel_speed=rel_speed, gap=gap, arc_offset=arc_offset)
 

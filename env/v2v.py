@@ -178,11 +178,11 @@ def pack_messages(state: TrafficState, detections: Detections, out: Optional[np.
         out = np.empty((batch, n_cav, MESSAGE_SIZE), dtype=np.float32)
     for k, name in enumerate(MESSAGE_FIELDS):
         out[:, :, k] = getattr(state, name)[:, :n_cav]
-    vision = np.stack([detections.present, detections.lane, detections.distance, detections.alpha,
-                       detections.rotation, detections.rel_speed, detections.gap, detections.arc_offset],
-                      axis=-1)
-    vision = np.where(detections.present[..., None], vision, 0.0)
-    out[:, :, len(MESSAGE_FIELDS):] = vision.reshape(batch, n_cav, -1)
+    vision = np.reshape(out[:, :, len(MESSAGE_FIELDS):], (batch, n_cav, N_SLOTS, len(VISION_FIELDS)), copy=False)
+    present = detections.present
+    for k, name in enumerate(VISION_FIELDS):
+        value = getattr(detections, name)
+        vision[..., k] = present if k == 0 else value * present  # features are finite: zero when absent
     return out
 
 
@@ -243,9 +243,9 @@ class V2VChannel:
         leaders = geometry.index[:, :c, :N_SENDERS]
         in_range = geometry.present[:, :c, :N_SENDERS] & (geometry.distance[:, :c, :N_SENDERS]
                                                           <= self.config.comm_range)
-        bidx = np.arange(self.batch_size)[:, None, None]
-        j = np.clip(leaders, 0, max(c - 1, 0))
-        is_cav_sender = (leaders >= 0) & (leaders < c) & state.is_cav[bidx, j] & state.valid[bidx, j]
+        n_vehicles = state.shape[1]
+        flat = np.arange(self.batch_size)[:, None, None] * n_vehicles + np.maximum(leaders, 0)
+        is_cav_sender = (leaders < c) & np.take(state.is_cav & state.valid, flat)
         receiver_ok = (state.is_cav[:, :c] & state.valid[:, :c])[:, :, None]
         ok = in_range & is_cav_sender & receiver_ok
         if not self.config.enabled:
@@ -309,7 +309,8 @@ class V2VChannel:
         present = self._held_sender >= 0
         sender = self._held_sender
         age = np.where(present, self._tick - self._held_tick, 0)
-        bidx = np.arange(self.batch_size)[:, None, None]
-        rows = self._ring[self._held_tick % self.depth, bidx, np.maximum(sender, 0)]
-        rows = np.where(present[..., None], rows, np.float32(0.0))
+        b, c = self.batch_size, self.n_cav
+        flat = ((self._held_tick % self.depth) * b + np.arange(b)[:, None, None]) * c + np.maximum(sender, 0)
+        rows = np.take(self._ring.reshape(-1, MESSAGE_SIZE), flat, axis=0)  # (B, C, 3, M)
+        rows *= present[..., None]
         return unpack_messages(rows, present, sender, age, self._bounds)
