@@ -5,6 +5,9 @@ Storage is time-major and preallocated (numpy): row ``t`` holds one decision ste
 A *transition* is one decision step of one environment (all its CAVs together); capacity is given in
 transitions (paper: 10^6) and rounded down to whole rows (``rows = capacity // E``). ``np.zeros``
 reserves the memory lazily, so an unfilled 10^6 buffer costs only the rows actually written.
+Observations are stored as float16 (they are scaled to [-1, 1] by ``env.observation``; float16 keeps
+~3 significant digits, i.e. about 5 cm at a 100 m sensor range) and returned as float32: with
+F = 214 features and 18 CAVs a transition then costs 7.7 kB instead of 15.4 kB.
 
 Per row and environment it stores: observations ``features (C, F)`` and ``mask (C,)``, the
 ``proposed`` action (0..2, what the policy or the random exploration asked for), the ``executed`` action
@@ -70,7 +73,7 @@ class SequenceReplayBuffer:
         self.rows = capacity // num_envs
         e, c = num_envs, num_agents
         self._spec = {
-            "features": (np.float32, (e, c, obs_size)),
+            "features": (np.float16, (e, c, obs_size)),
             "mask": (np.bool_, (e, c)),
             "proposed": (np.int8, (e, c)),
             "executed": (np.int8, (e, c)),
@@ -132,6 +135,8 @@ class SequenceReplayBuffer:
             array = self.data[name][rows, envs[None, :]]
             if name in ("proposed", "executed", "prev_action", "unsafe"):
                 array = array.astype(np.int64)
+            elif name == "features":
+                array = array.astype(np.float32)
             out[name] = array
         return SequenceBatch(env_index=envs, rows=rows, **out)
 

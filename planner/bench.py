@@ -1,0 +1,131 @@
+"""Training-throughput benchmark: environment + shield + network steps/s and time per gradient update.
+
+    python -m planner.bench [--json PATH] [--num-envs 8] [--repeats 5] [--threads 1]
+
+Measured in one run, medians over ``repeats``:
+
+* ``env_unshielded``: one ``BatchedEnv.step`` (one decision period = 10 control steps of the
+  simulator, V2V and observations) without the shield — the baseline of the ratios;
+* ``env_shielded``: the same with Φ and the ground-truth audit at every control step;
+* ``act``: the recurrent actor choosing the proposals of all CAVs of the batch (ε-greedy);
+* ``update``: one critic + actor gradient step on a minibatch (paper sizes: 64 sequences, hidden 128);
+* ``train_step``: env_shielded + act + buffer insert + one update = one iteration of the training loop.
+
+Figures: seconds per call, decision steps per second (×``num_envs`` transitions), control steps per
+second, and ratios to ``env_unshielded``. ``torch.set_num_threads`` is set explicitly (default 1).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+
+
+def _median_time(fn, repeats: int, inner: int) -> float:
+    """Median over ``repeats`` of the mean wall time of ``inner`` calls of ``fn`` [s]."""
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        samples.append((time.perf_counter() - t0) / inner)
+    return statistics.median(samples)
+
+
+def run(num_envs: int = 8, repeats: int = 5, threads: int = 1, inner: int = 5) -> dict:
+    """Run the benchmark; return the figures as a dict."""
+    import torch
+
+    from planner.buffer import SequenceReplayBuffer
+    from planner.train_maddpg import Args, Learner, make_env, select_actions
+
+    torch.set_num_threads(threads)
+    args = Args(num_envs=num_envs, progress=False, out="/dev/null")
+    results: dict = {"num_envs": num_envs, "repeats": repeats, "torch_threads": threads,
+                     "cav_ratio": args.cav_ratio, "density": args.density, "n_vehicles": args.n_vehicles}
+    rng = np.random.default_rng(0)
+    envs = {}
+    for shielded in (False, True):
+        env = make_env(args, shielded=shielded)
+        env.reset(seed=0)
+        envs[shielded] = env
+        n_agents = env.n_agents
+
+        def env_step(env=env):
+            env.step(rng.integers(0, 3, size=(num_envs, n_agents)))
+
+        env_step()  # warm-up
+        results["env_shielded" if shielded else "env_unshielded"] = _median_time(env_step, repeats, inner)
+    env = envs[True]
+    args.n_agents, args.obs_size = env.n_agents, env.obs_size
+    learner = Learner(args, env.obs_size)
+    obs = env.reset(seed=1)
+    state = learner.actor.initial_state(num_envs, env.n_agents)
+    prev = np.full((num_envs, env.n_agents), -1, dtype=np.int64)
+    start = np.ones(num_envs, dtype=bool)
+
+    def act():
+        select_actions(learner.actor, obs.features, prev, start, state, 0.1, rng)
+
+    act()
+    results["act"] = _median_time(act, repeats, inner)
+
+    buffer = SequenceReplayBuffer(100_000, num_envs, env.n_agents, env.obs_size)
+    for t in range(args.sequence_length + 8):
+        proposed = rng.integers(0, 3, size=(num_envs, env.n_agents))
+        next_obs, reward, terminated, truncated, info = env.step(proposed)
+        buffer.add(features=obs.features, mask=obs.mask, proposed=proposed, executed=info["executed_action"],
+                   changed=info["shield_changed"], prev_action=prev, start=start, reward=reward,
+                   terminated=terminated, truncated=truncated, unsafe=info["unsafe"])
+        obs, start = next_obs, np.zeros(num_envs, dtype=bool)
+
+    def update():
+        learner.update(buffer.sample(args.batch_size, args.sequence_length, rng))
+
+    update()
+    results["update"] = _median_time(update, repeats, max(1, inner // 2))
+    results["train_step"] = results["env_shielded"] + results["act"] + results["update"]
+
+    base = results["env_unshielded"]
+    steps_per_decision = int(round(args.decision_period / 0.1))
+    for key in ("env_unshielded", "env_shielded", "act", "update", "train_step"):
+        results[f"{key}_ratio_to_env_unshielded"] = results[key] / base
+    for key in ("env_unshielded", "env_shielded", "train_step"):
+        results[f"{key}_decisions_per_s"] = 1.0 / results[key]
+        results[f"{key}_transitions_per_s"] = num_envs / results[key]
+        results[f"{key}_control_steps_per_s"] = num_envs * steps_per_decision / results[key]
+    results["n_agents"], results["obs_size"] = int(env.n_agents), int(env.obs_size)
+    return results
+
+
+def main(argv=None) -> int:
+    """Print the figures (and write them as JSON with ``--json``)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", default=None, metavar="PATH")
+    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=1)
+    ns = parser.parse_args(argv)
+    r = run(ns.num_envs, ns.repeats, ns.threads)
+    print(f"planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "
+          f"F={r['obs_size']}), torch threads {r['torch_threads']}, medians of {r['repeats']}")
+    for key, label in (("env_unshielded", "env step, no shield (baseline)"), ("env_shielded", "env step + shield + audit"),
+                       ("act", "actor proposals (all CAVs)"), ("update", "gradient update (64 seq)"),
+                       ("train_step", "training-loop iteration")):
+        line = f"  {label:<34} {1e3 * r[key]:9.2f} ms   ×{r[key + '_ratio_to_env_unshielded']:.2f} of baseline"
+        if key + "_transitions_per_s" in r:
+            line += (f"   {r[key + '_transitions_per_s']:8.1f} transitions/s"
+                     f"   {r[key + '_control_steps_per_s']:8.1f} env control steps/s")
+        print(line)
+    if ns.json:
+        from planner.checkpoint import write_text_atomic
+
+        write_text_atomic(json.dumps(r, indent=2) + "\n", ns.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,91 @@
+"""The planner on the real batched simulator (env.batched.BatchedEnv): audit, baselines, CLI smoke tests."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("env.batched", reason="env.batched (BatchedEnv) is not in the tree yet")
+
+from planner.baselines import IDMGapAcceptancePolicy, IDMMobilPolicy, gap_acceptance_decision  # noqa: E402
+from planner.checkpoint import load_checkpoint  # noqa: E402
+from planner.evaluate import EvalConfig, evaluate  # noqa: E402
+from planner.train_maddpg import Args, main, make_env  # noqa: E402
+
+CLI = [sys.executable, "-m", "planner.cli"]
+
+
+def tiny(tmp_path, name, **overrides):
+    base = dict(out=str(tmp_path / name), episodes=1, steps=6, num_envs=2, hidden_size=16, batch_size=4,
+                sequence_length=4, burn_in=1, learning_starts=2, checkpoint_every=100, progress=False,
+                buffer_size=1000, n_vehicles=10, density=0.3)
+    base.update(overrides)
+    return Args(**base)
+
+
+def test_no_unsafe_executed_action_is_stored_with_the_shield(tmp_path):
+    """Audit: with safe-ac every executed action stored in the buffer passed the ground-truth audit (0 unsafe)."""
+    main(tiny(tmp_path, "safe", steps=8, num_envs=3, density=0.6, n_vehicles=12), None)
+    stored = load_checkpoint(tmp_path / "safe" / "buffer.pt")["buffer"]
+    assert int(stored["unsafe"].sum()) == 0
+    assert stored["executed"].shape[0] == 8
+    # Φ changed exactly where executed != proposed, except ES (3) and running lane changes are reported as executed
+    changed = stored["changed"]
+    assert torch.all(~changed | (stored["executed"] != stored["proposed"]) | (stored["executed"] == 3))
+
+
+def test_baselines_return_behaviour_codes():
+    """Both baselines return (B, C) int codes in {KL, CL, CR} on the real freeway state."""
+    args = Args(num_envs=2, n_vehicles=12, progress=False, out="/dev/null")
+    env = make_env(args)
+    obs = env.reset(seed=0)
+    for policy in (IDMGapAcceptancePolicy(env.n_agents, args.n_lanes), IDMMobilPolicy(env.n_agents, args.n_lanes)):
+        actions = policy.act(env, obs, np.ones(2, bool))
+        assert actions.shape == (2, env.n_agents) and set(np.unique(actions)) <= {0, 1, 2}
+
+
+def test_cli_train_and_evaluate_smoke(tmp_path):
+    """`cavshield train` with a tiny --steps runs, writes its files, and `cavshield evaluate` reads them."""
+    out = tmp_path / "cli"
+    cmd = CLI + ["train", "--algo", "safe-ac", "--episodes", "1", "--steps", "4", "--num-envs", "2",
+                 "--n-vehicles", "10", "--hidden-size", "8", "--batch-size", "2", "--sequence-length", "3",
+                 "--burn-in", "0", "--learning-starts", "1", "--buffer-size", "1000", "--no-progress",
+                 "--out", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    for name in ("checkpoint.pt", "buffer.pt", "scalars.csv", "episodes.csv", "reward_curve.png",
+                 "hyperparameters.md", "summary.json"):
+        assert (out / name).is_file(), name
+    js = tmp_path / "m.json"
+    done = subprocess.run(CLI + ["evaluate", "--policy", str(out), "--episodes", "2", "--steps", "3",
+                                 "--num-envs", "2", "--json", str(js)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    metrics = json.loads(js.read_text())
+    assert metrics["unsafe_actions"] == 0 and "average_velocity_mph" in metrics
+
+
+def test_cli_bad_input_fails_clearly(tmp_path):
+    """Unknown algorithm / policy, corrupt and incompatible checkpoints give `error: ...` and exit 2."""
+    done = subprocess.run(CLI + ["train", "--algo", "ppo", "--out", str(tmp_path / "x")], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 2 and "algo" in done.stderr
+    done = subprocess.run(CLI + ["evaluate", "--policy", "idm-foo"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "unknown policy" in done.stderr
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "checkpoint.pt").write_bytes(b"garbage")
+    done = subprocess.run(CLI + ["evaluate", "--policy", str(bad)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "corrupt" in done.stderr
+    # a checkpoint whose actor expects another observation size
+    from planner.checkpoint import CHECKPOINT_FORMAT, save_atomic
+    from planner.networks import RecurrentActor
+
+    args = Args(out=str(tmp_path / "inc"), progress=False)
+    save_atomic({"format": CHECKPOINT_FORMAT, "args": __import__("dataclasses").asdict(args), "obs_size": 7,
+                 "hidden_size": 8, "learner": {"actor": RecurrentActor(7, 8).state_dict()}},
+                tmp_path / "inc.pt")
+    done = subprocess.run(CLI + ["evaluate", "--policy", str(tmp_path / "inc.pt"), "--episodes", "1",
+                                 "--steps", "1", "--num-envs", "1"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "incompatible" in done.stderr
