@@ -1,0 +1,165 @@
+"""`cavshield verify`: run the verification parts for one shield configuration and report.
+
+    cavshield verify [--config FILE] [--proofs] [--grid] [--properties [N]] [--falsify [N]]
+                     [--json PATH] [--workers K] [--quick] [--replay FILE]
+
+No part flag runs every part. Exit status: 0 if every selected part passes, 1 if any finds a violation
+(or cannot run), 2 for bad input (e.g. a configuration key that does not exist). Every violating part
+saves its worst counterexample as JSON (``--counterexample-dir``), which ``--replay FILE`` re-runs.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from typing import Any
+
+#: Default sizes of the campaigns (full run / --quick).
+DEFAULT_PROPERTIES = 2000
+QUICK_PROPERTIES = 150
+DEFAULT_FALSIFY = 384
+QUICK_FALSIFY = 48
+
+PARTS = ("proofs", "grid", "properties", "falsify")
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``verify`` sub-command."""
+    parser = subparsers.add_parser(
+        "verify", help="verify a shield configuration: proofs, grid check, property and falsification campaigns",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", metavar="FILE", help="shield configuration (.json or .toml); default: "
+                        "the shield's defaults")
+    parser.add_argument("--proofs", action="store_true", help="run the machine-checked proofs + side conditions")
+    parser.add_argument("--grid", action="store_true", help="run the exhaustive grid check")
+    parser.add_argument("--properties", type=int, nargs="?", const=-1, default=None, metavar="N",
+                        help=f"run the hypothesis campaign with N examples (default {DEFAULT_PROPERTIES}, "
+                             f"--quick {QUICK_PROPERTIES})")
+    parser.add_argument("--falsify", type=int, nargs="?", const=-1, default=None, metavar="N",
+                        help=f"run N falsification episodes (default {DEFAULT_FALSIFY}, --quick {QUICK_FALSIFY})")
+    parser.add_argument("--json", metavar="PATH", help="write the report as JSON (atomically)")
+    parser.add_argument("--workers", type=int, default=1, metavar="K",
+                        help="processes for the grid and the campaigns (results are identical for any K)")
+    parser.add_argument("--quick", action="store_true", help="small preset (CI): coarse grid, short campaigns")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the campaigns (default 0)")
+    parser.add_argument("--replay", metavar="FILE", help="re-run the counterexample saved in FILE and exit")
+    parser.add_argument("--counterexample-dir", metavar="DIR", default="verify-counterexamples",
+                        help="where violating parts save their counterexample (default ./verify-counterexamples)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.set_defaults(func=main)
+
+
+def _selected_parts(args: argparse.Namespace) -> list[str]:
+    chosen = [name for name, on in (("proofs", args.proofs), ("grid", args.grid),
+                                    ("properties", args.properties is not None),
+                                    ("falsify", args.falsify is not None)) if on]
+    return chosen or list(PARTS)
+
+
+def _campaign_size(value: int | None, default: int, quick: int, use_quick: bool, flag: str) -> int:
+    if value is None or value == -1:
+        return quick if use_quick else default
+    if value < 1:
+        raise ValueError(f"{flag} must be >= 1, got {value}")
+    return value
+
+
+def main(args: argparse.Namespace) -> int:
+    """Handler of ``cavshield verify``; returns the exit status."""
+    import dataclasses
+
+    from planner.verify import report
+    from planner.verify.config import load_config
+
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    progress = not args.no_progress
+    if args.replay:
+        from planner.verify.replay import replay_file
+
+        return replay_file(args.replay)
+    config = load_config(args.config)
+    if args.quick:
+        # A configuration's own grid table wins only for the keys it sets; --quick shrinks the rest.
+        config = dataclasses.replace(config, grid=_quick_grid(config.grid))
+    parts = _selected_parts(args)
+    n_properties = _campaign_size(args.properties, DEFAULT_PROPERTIES, QUICK_PROPERTIES, args.quick, "--properties")
+    n_falsify = _campaign_size(args.falsify, DEFAULT_FALSIFY, QUICK_FALSIFY, args.quick, "--falsify")
+
+    print(f"cavshield verify: parts {', '.join(parts)}; workers {args.workers}"
+          f"{'; --quick' if args.quick else ''}", file=sys.stderr)
+    if config.shield.allow_unsound:
+        print("warning: allow_unsound = true: the shield's side conditions are not enforced "
+              "(planted-bug run)", file=sys.stderr)
+    began = time.perf_counter()
+    results: list[report.PartResult] = []
+    for part in parts:
+        results.append(_run_part(part, config, args, n_properties, n_falsify, progress))
+    total = time.perf_counter() - began
+
+    print()
+    print(report.format_table(results))
+    print(f"total time {total:.1f} s")
+    for result in results:
+        if result.error:
+            print(f"{result.part}: ERROR: {result.error}")
+    saved = {}
+    for result in results:
+        if result.counterexample is not None:
+            os.makedirs(args.counterexample_dir, exist_ok=True)
+            path = os.path.join(args.counterexample_dir, f"{result.part}.json")
+            report.write_json_atomic(path, report.sanitize(result.counterexample))
+            saved[result.part] = path
+            print(f"{result.part}: counterexample saved to {path} "
+                  f"(reproduce: cavshield verify --replay {path})")
+            summary = result.details.get("counterexample_summary")
+            if summary:
+                print(f"  {summary}")
+    ok = all(result.ok for result in results)
+    if args.json:
+        report.write_json_atomic(args.json, report.sanitize({
+            "ok": ok, "parts": [r.to_dict() for r in results], "config": config.to_dict(),
+            "counterexample_files": saved, "total_seconds": total, "workers": args.workers,
+            "quick": bool(args.quick), "seed": args.seed}))
+    print("verify: PASS" if ok else "verify: FAIL")
+    return 0 if ok else 1
+
+
+def _quick_grid(grid: Any) -> Any:
+    import dataclasses
+
+    from planner.verify.config import QUICK_GRID, GridSpec
+
+    default = GridSpec()
+    changes = {f.name: getattr(QUICK_GRID, f.name) for f in dataclasses.fields(GridSpec)
+               if getattr(grid, f.name) == getattr(default, f.name)}
+    return dataclasses.replace(grid, **changes)
+
+
+def _run_part(part: str, config: Any, args: argparse.Namespace, n_properties: int, n_falsify: int,
+              progress: bool) -> Any:
+    from planner.verify.report import PartResult
+
+    began = time.perf_counter()
+    try:
+        if part == "proofs":
+            from planner.verify.proof_part import run_proofs_part
+
+            return run_proofs_part(config, quick=args.quick, progress=progress)
+        if part == "grid":
+            from planner.verify.grid import run_grid
+
+            return run_grid(config, workers=args.workers, progress=progress)
+        if part == "properties":
+            from planner.verify.properties import run_properties
+
+            return run_properties(config, n_properties, workers=args.workers, seed=args.seed, progress=progress)
+        if part == "falsify":
+            from planner.verify.falsify import run_falsify
+
+            return run_falsify(config, n_falsify, workers=args.workers, seed=args.seed, progress=progress)
+    except ImportError as error:
+        return PartResult(part, 0, 0, float("nan"), time.perf_counter() - began,
+                          error=f"cannot run: {error}")
+    raise ValueError(f"unknown part {part!r}")

@@ -1,0 +1,224 @@
+"""Configuration of a verification run: shield parameters, uncertainty bounds and the grid's extent.
+
+A configuration file is JSON (``.json``) or TOML (``.toml``). Its top-level keys are the fields of
+:class:`shield.params.ShieldParams` (``min_headway``, ``brake_ego``, ...), the uncertainty bounds
+(``perception_position_error`` [m], ``perception_speed_error`` [m/s], ``v2v_max_age`` [s]) and an
+optional ``grid`` table with the fields of :class:`GridSpec`. Every key is optional (defaults: the
+shield's defaults, no uncertainty, the default grid). An unknown key or a bad value raises
+``ValueError`` naming the key and the file. Example (TOML)::
+
+    min_headway = 18.5        # [m]
+    brake_ego = 6.0           # [m/s^2]
+    perception_position_error = 0.5   # [m]
+    [grid]
+    n_speed = 101
+
+Side conditions: the shield's own (:meth:`ShieldParams.side_condition_violations`) plus those of this
+module (:func:`side_condition_violations`). A configuration that violates one is refused with an error
+naming it, unless it sets ``allow_unsound = true`` -- which exists only for planted-bug runs, whose
+proofs part then fails.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tomllib
+from typing import Any, Mapping
+
+from shield.params import ShieldParams
+
+
+@dataclasses.dataclass(frozen=True)
+class UncertaintyBounds:
+    """Bounds on what the shield is told, which the shield must widen its reachable sets by."""
+
+    perception_position_error: float = 0.0  # [m]
+    """Largest error of a perceived headway (either sign)."""
+    perception_speed_error: float = 0.0  # [m/s]
+    """Largest error of a perceived neighbour speed (either sign)."""
+    v2v_max_age: float = 0.0  # [s]
+    """Largest age of a V2V message the shield still uses."""
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{field.name} must be a finite number, got {value!r}")
+            if value < 0:
+                raise ValueError(f"{field.name} must be >= 0, got {value!r}")
+
+    @property
+    def is_zero(self) -> bool:
+        """No perception error and no message age."""
+        return all(getattr(self, f.name) == 0 for f in dataclasses.fields(self))
+
+
+#: Offsets [m] added to each boundary gap of the grid (see :class:`GridSpec.boundary_offsets`).
+DEFAULT_BOUNDARY_OFFSETS = (-1e-3, -1e-6, 0.0, 1e-9, 1e-6, 1e-4, 1e-2, 1e-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class GridSpec:
+    """Extent and resolution of the exhaustive grid (defaults give >= 10^7 longitudinal points).
+
+    Longitudinal axes: ego speed and neighbour speed on ``n_speed`` uniform values in ``[0, speed_max]``;
+    gap on ``n_gap`` uniform values in ``[0, gap_max]`` plus, for every speed pair, each boundary gap
+    (the invariant's and the acceptance boundaries of the shield's formula) shifted by each of
+    ``boundary_offsets`` -- uniform gaps almost never land within 10^-6 m of a boundary, where float
+    round-off decides. Lane-change axes (ego speed, source leader, target leader and target follower
+    gap/speed) use the coarser ``lc_*`` resolutions.
+    """
+
+    speed_max: float = 40.0  # [m/s]
+    """Largest ego / neighbour speed on the grid (40 m/s = 89.5 mph)."""
+    n_speed: int = 213
+    """Number of uniform speed values (213^2 x 224 gaps = 1.02 x 10^7 points)."""
+    gap_max: float = 200.0  # [m]
+    """Largest uniform gap (beyond the invariant boundary at speed_max for brake_ego = 6: 151.8 m)."""
+    n_gap: int = 200
+    """Number of uniform gap values."""
+    boundary_offsets: tuple[float, ...] = DEFAULT_BOUNDARY_OFFSETS  # [m]
+    """Offsets added to each boundary gap."""
+    switch_fractions: tuple[float, ...] = (0.25, 0.5, 0.75)
+    """Fractions of the control period at which a bang-bang neighbour switches between its corners."""
+    substeps: int = 20
+    """Number of equally spaced instants inside a control period at which the headway is checked."""
+    chunk_points: int = 32768
+    """Grid points per work unit (memory per unit stays well below 2 GiB)."""
+    lc_n_speed: int = 9
+    """Lane-change grid: values of each speed axis (ego, source leader, target leader, target follower)."""
+    lc_n_gap: int = 9
+    """Lane-change grid: values of each gap axis (source leader, target leader, target follower)."""
+    lc_gap_max: float = 120.0  # [m]
+    """Lane-change grid: largest gap."""
+
+    def __post_init__(self) -> None:
+        for name in ("speed_max", "gap_max", "lc_gap_max"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ValueError(f"grid.{name} must be a finite number > 0, got {value!r}")
+        for name in ("n_speed", "n_gap", "substeps", "chunk_points", "lc_n_speed", "lc_n_gap"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"grid.{name} must be an integer >= 1, got {value!r}")
+        for name in ("n_speed", "n_gap", "lc_n_speed", "lc_n_gap"):
+            if getattr(self, name) < 2:
+                raise ValueError(f"grid.{name} must be >= 2, got {getattr(self, name)!r}")
+        for name in ("boundary_offsets", "switch_fractions"):
+            values = getattr(self, name)
+            if not isinstance(values, tuple) or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+                raise ValueError(f"grid.{name} must be a list of finite numbers, got {values!r}")
+        if not all(0 < f < 1 for f in self.switch_fractions):
+            raise ValueError(f"grid.switch_fractions must lie in (0, 1), got {self.switch_fractions!r}")
+
+
+#: The ``--quick`` grid (about 1.5 x 10^5 longitudinal points).
+QUICK_GRID = GridSpec(n_speed=41, n_gap=60, substeps=10, lc_n_speed=5, lc_n_gap=5)
+
+
+@dataclasses.dataclass(frozen=True)
+class VerifyConfig:
+    """Everything a verification run checks: the shield's parameters, the uncertainty bounds, the grid."""
+
+    shield: ShieldParams = ShieldParams()
+    bounds: UncertaintyBounds = UncertaintyBounds()
+    grid: GridSpec = GridSpec()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Flat JSON-serialisable form, the same shape as a configuration file."""
+        out: dict[str, Any] = dataclasses.asdict(self.shield)
+        out.update(dataclasses.asdict(self.bounds))
+        grid = dataclasses.asdict(self.grid)
+        out["grid"] = {k: list(v) if isinstance(v, tuple) else v for k, v in grid.items()}
+        return out
+
+
+_SHIELD_KEYS = tuple(f.name for f in dataclasses.fields(ShieldParams))
+_BOUND_KEYS = tuple(f.name for f in dataclasses.fields(UncertaintyBounds))
+_GRID_KEYS = tuple(f.name for f in dataclasses.fields(GridSpec))
+
+
+def side_condition_violations(config: VerifyConfig) -> list[str]:
+    """Every side condition of the shield's proof that ``config`` breaks, as readable sentences.
+
+    The shield's own (:meth:`ShieldParams.side_condition_violations`: b_ego <= b_other,
+    b_normal <= b_ego, response_time >= control_period) and the one the lane-change model needs as
+    well: lane_change_duration >= control_period (a lane change lasts at least one period).
+    """
+    params = config.shield
+    violations = list(params.side_condition_violations())
+    if params.lane_change_duration < params.control_period:
+        violations.append(f"lane_change_duration ({params.lane_change_duration}) < control_period "
+                          f"({params.control_period})")
+    return violations
+
+
+def config_from_mapping(data: Mapping[str, Any], source: str = "config") -> VerifyConfig:
+    """Build a :class:`VerifyConfig` from a parsed configuration file; errors name the key and ``source``."""
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{source}: the configuration must be a table/object, got {type(data).__name__}")
+    shield_kwargs: dict[str, Any] = {}
+    bound_kwargs: dict[str, Any] = {}
+    grid_kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in _SHIELD_KEYS:
+            if key == "allow_unsound":
+                if not isinstance(value, bool):
+                    raise ValueError(f"{source}: key 'allow_unsound' must be true or false, got {value!r}")
+            elif isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{source}: key {key!r} must be a number, got {value!r}")
+            shield_kwargs[key] = float(value) if key != "allow_unsound" else value
+        elif key in _BOUND_KEYS:
+            bound_kwargs[key] = value
+        elif key == "grid":
+            if not isinstance(value, Mapping):
+                raise ValueError(f"{source}: key 'grid' must be a table/object, got {value!r}")
+            for grid_key, grid_value in value.items():
+                if grid_key not in _GRID_KEYS:
+                    raise ValueError(f"{source}: unknown key 'grid.{grid_key}' (known: {', '.join(_GRID_KEYS)})")
+                grid_kwargs[grid_key] = tuple(grid_value) if isinstance(grid_value, list) else grid_value
+        else:
+            known = ", ".join(_SHIELD_KEYS + _BOUND_KEYS + ("grid",))
+            raise ValueError(f"{source}: unknown key {key!r} (known: {known})")
+    try:
+        shield = ShieldParams(**shield_kwargs)
+    except ValueError as error:
+        raise ValueError(f"{source}: {error}") from None
+    try:
+        bounds = UncertaintyBounds(**bound_kwargs)
+    except ValueError as error:
+        raise ValueError(f"{source}: key {error}") from None
+    try:
+        grid = GridSpec(**grid_kwargs)
+    except (ValueError, TypeError) as error:
+        raise ValueError(f"{source}: key {error}") from None
+    config = VerifyConfig(shield=shield, bounds=bounds, grid=grid)
+    extra = [v for v in side_condition_violations(config) if v not in shield.side_condition_violations()]
+    if extra and not shield.allow_unsound:
+        raise ValueError(f"{source}: side condition violated: " + "; ".join(extra))
+    return config
+
+
+def load_config(path: str | os.PathLike[str] | None) -> VerifyConfig:
+    """Read a JSON or TOML configuration file (``None``: the defaults)."""
+    if path is None:
+        return VerifyConfig()
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise ValueError(f"--config: no such file: {path}")
+    with open(path, "rb") as handle:
+        raw = handle.read()
+    try:
+        if path.endswith(".toml"):
+            data = tomllib.loads(raw.decode("utf-8"))
+        elif path.endswith(".json"):
+            data = json.loads(raw.decode("utf-8"))
+        else:
+            raise ValueError(f"--config: {path}: expected a .json or .toml file")
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"--config: {path}: not valid {path.rsplit('.', 1)[-1].upper()}: {error}") from None
+    return config_from_mapping(data, source=path)
