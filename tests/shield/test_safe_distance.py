@@ -1,0 +1,108 @@
+"""Tests of shield.safe_distance: hand anchors, closed-form sweeps, a* correctness, float vs exact."""
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+from shield import ops
+from shield.params import ShieldParams
+from shield.safe_distance import (acceleration_envelope, distance_accelerate_then_brake, invariant_holds,
+                                  is_safe_distance, max_safe_acceleration, safe_distance, stopping_distance)
+from tests.strategies import exact_params, finite_floats, gaps, invariant_states, shield_params, speeds
+
+P = ShieldParams()
+F = Fraction
+
+
+def test_stopping_distance_anchor():
+    """100 km/h at 6 m/s^2 stops in 64.3 m (ad-rss-lib's anchor: (100/3.6)^2 / 12)."""
+    assert float(stopping_distance(100 / 3.6, 6.0)) == pytest.approx(64.30, abs=0.005)
+
+
+def test_accelerate_then_brake_anchor():
+    """20 m/s held for 2 s covers 40 m, then 400/12 m to stop (highway-env style anchor)."""
+    assert float(distance_accelerate_then_brake(20.0, 0.0, 2.0, 6.0)) == pytest.approx(40 + 400 / 12)
+
+
+def test_stop_inside_phase():
+    """Braking at 10 m/s^2 for 5 s from 10 m/s stops inside the phase after 100/20 = 5 m."""
+    assert float(distance_accelerate_then_brake(10.0, -10.0, 5.0, 6.0)) == pytest.approx(5.0)
+
+
+@settings(max_examples=200)
+@given(speeds(), finite_floats(-8, 4), finite_floats(0, 3))
+def test_distance_closed_form_sweep(v, a, tau):
+    """distance_accelerate_then_brake equals a numeric integration of the two-phase profile."""
+    n = 4000
+    dt = tau / n if tau > 0 else 0.0
+    s, vel = 0.0, v
+    for _ in range(n):
+        v_end = max(vel + a * dt, 0.0)
+        if vel + a * dt >= 0:
+            s += dt * (vel + v_end) / 2
+        else:
+            s += vel * vel / (2 * -a)
+        vel = v_end
+    s += vel * vel / (2 * 6.0)
+    assert float(distance_accelerate_then_brake(v, a, tau, 6.0)) == pytest.approx(s, rel=1e-6, abs=1e-6)
+
+
+@settings(max_examples=300)
+@given(gaps(), speeds(40.0), speeds(40.0), shield_params())
+@example(19.0, 0.0, 0.0, ShieldParams())
+@example(18.5 + 1e-9, 30.0, 30.0, ShieldParams())
+def test_sup_acceleration_separates_safe_from_unsafe(gap, v_e, v_l, params):
+    """Accelerations a bit below a* are safe to hold for ρ, a bit above are not (Lemma L7)."""
+    tau = params.response_time
+    sup = float(max_safe_acceleration(gap, v_e, v_l, tau, params))
+    if gap <= params.min_headway:
+        assert not is_safe_distance(gap, v_e, v_l, sup - 1.0, tau, params)
+        return
+    below, above = sup - 1e-3, sup + 1e-3
+    assert bool(is_safe_distance(gap, v_e, v_l, below, tau, params))
+    assert not bool(is_safe_distance(gap, v_e, v_l, above, tau, params, margin=-1e-7))
+
+
+@settings(max_examples=300)
+@given(shield_params().flatmap(lambda p: st.tuples(st.just(p), invariant_states(p))))
+def test_invariant_implies_nonempty_envelope(case):
+    """Inside the invariant the envelope [-b_ego, a*) is non-empty (Lemma L5)."""
+    params, (gap, v_e, v_l) = case
+    upper, nonempty = acceleration_envelope(gap, v_e, v_l, params.response_time, params)
+    assert bool(nonempty)
+    assert bool(is_safe_distance(gap, v_e, v_l, -params.brake_ego, params.response_time, params))
+
+
+@settings(max_examples=400)
+@given(gaps(), speeds(), speeds(), finite_floats(-8, 4), st.sampled_from([0.0, 0.1, 0.2, 2.1]), shield_params())
+def test_float_predicate_never_accepts_what_exact_rejects(gap, v_e, v_l, a, tau, params):
+    """With ``numeric_margin`` the float safe-distance test is never true where exact rationals say false."""
+    m = params.numeric_margin
+    if bool(is_safe_distance(gap, v_e, v_l, a, tau, params, ops.NUMPY, m)):
+        assert is_safe_distance(F(gap), F(v_e), F(v_l), F(a), F(tau), exact_params(params), ops.EXACT)
+    if bool(invariant_holds(gap, v_e, v_l, params, ops.NUMPY, m)):
+        assert invariant_holds(F(gap), F(v_e), F(v_l), exact_params(params), ops.EXACT)
+
+
+@pytest.mark.parametrize("shape", [(), (3,), (2, 4)])
+def test_batch_shapes(shape):
+    """The formulas broadcast over any batch shape."""
+    g = np.full(shape, 50.0)
+    v = np.full(shape, 20.0)
+    assert np.shape(safe_distance(v, v, 0.0 * v, 0.1 + 0 * v, P)) == shape
+    upper, nonempty = acceleration_envelope(g, v, v, 0.1, P)
+    assert np.shape(upper) == shape and np.shape(nonempty) == shape
+
+
+def test_params_validation():
+    """Bad parameters raise ValueError naming the field."""
+    with pytest.raises(ValueError, match="brake_ego"):
+        ShieldParams(brake_ego=-1.0)
+    with pytest.raises(ValueError, match="response_time"):
+        ShieldParams(response_time=0.05)
+    with pytest.raises(ValueError, match="control_period"):
+        ShieldParams(control_period=float("nan"))
