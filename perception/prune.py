@@ -1,0 +1,230 @@
+"""Structured weight pruning of the pillar detector with ADMM (Zhang et al., ECCV 2018).
+
+The paper's problem: ``min F({W_i})`` subject to ``W_i ∈ S_i = {W | card(W) ≤ l_i}``. With a
+*structured* (filter) constraint ``S_i`` = "at most ``k_i`` non-zero output channels" the sparsity is
+removable, so the CPU speed-up is real. ADMM splits ``W_i = Z_i`` with scaled duals ``U_i`` and
+alternates (Zhang et al. 2018, Eq. 5–8)::
+
+    W ← argmin_W  F(W) + Σ_i ρ/2 ‖W_i − Z_i + U_i‖²     (a few SGD/Adam steps on the augmented loss)
+    Z_i ← Π_{S_i}(W_i + U_i)                            (Euclidean projection: keep the k_i channels
+                                                          with the largest L2 norm, zero the rest)
+    U_i ← U_i + W_i − Z_i
+
+with ``ρ`` raised by ``rho_growth`` at every Z/U update. A channel's parameters are its conv filter
+plus its BatchNorm scale and shift, so that a zeroed channel outputs exactly 0 after BN + ReLU.
+After ADMM the weights are hard-projected onto ``S_i`` (network output unchanged by the removal that
+follows), the zero channels are **physically removed** with ``torch-pruning``'s dependency graph
+(which also shrinks the BN layers, the consumers' input channels and the concatenation into the head),
+and the smaller network is fine-tuned (masked retraining is unnecessary: the channels are gone).
+
+Pruned layers: every conv of the backbone blocks and every up-sampling layer of :class:`DenseNet`;
+the pillar feature net (cheap) and the 1×1 head convs (their outputs are the predictions) are kept.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from perception.data import Frame
+from perception.detector import Detector, DetectorConfig, DenseNet, PointPillars
+from perception.train import DetectionBatcher, TrainConfig, run_epochs
+
+
+@dataclasses.dataclass(frozen=True)
+class PruneConfig:
+    """ADMM and fine-tuning settings."""
+
+    keep_ratio: float = 0.35
+    """Fraction of output channels kept in every pruned layer (l_i / n_i, channel cardinality)."""
+    rho: float = 1e-3
+    """Initial ADMM penalty ρ."""
+    rho_growth: float = 1.6
+    """Factor applied to ρ at every Z/U update."""
+    admm_epochs: int = 3
+    """Epochs of ADMM training on the unpruned network."""
+    updates_per_epoch: int = 2
+    """Z/U updates per epoch."""
+    finetune_epochs: int = 3
+    """Epochs of fine-tuning of the physically pruned network."""
+    lr: float = 1e-3
+    """Peak learning rate of both phases."""
+    threads: int = 1
+    """``torch.set_num_threads`` during training."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.keep_ratio <= 1.0:
+            raise ValueError(f"PruneConfig.keep_ratio must be in (0, 1], got {self.keep_ratio}")
+        if self.rho <= 0 or self.rho_growth < 1.0:
+            raise ValueError("PruneConfig.rho must be > 0 and rho_growth >= 1")
+        if self.admm_epochs < 0 or self.finetune_epochs < 0 or self.updates_per_epoch < 1:
+            raise ValueError("PruneConfig epochs must be >= 0 and updates_per_epoch >= 1")
+
+
+def prunable_layers(dense: DenseNet) -> list[tuple[nn.Module, nn.BatchNorm2d]]:
+    """(conv or transposed conv, its BatchNorm) of every pruned layer (module docstring)."""
+    out = []
+    for seq in list(dense.blocks) + list(dense.ups):
+        mods = list(seq)
+        for a, b in zip(mods, mods[1:]):
+            if isinstance(a, (nn.Conv2d, nn.ConvTranspose2d)) and isinstance(b, nn.BatchNorm2d):
+                out.append((a, b))
+    return out
+
+
+def _out_dim(conv: nn.Module) -> int:
+    return 1 if isinstance(conv, nn.ConvTranspose2d) else 0
+
+
+def channel_params(conv: nn.Module, bn: nn.BatchNorm2d) -> torch.Tensor:
+    """Parameters of each output channel as rows (C_out, n): filter, BN weight, BN bias."""
+    w = conv.weight.transpose(0, 1) if _out_dim(conv) == 1 else conv.weight
+    return torch.cat([w.reshape(w.shape[0], -1), bn.weight[:, None], bn.bias[:, None]], dim=1)
+
+
+def project_channels(rows: torch.Tensor, keep: int) -> torch.Tensor:
+    """Euclidean projection onto "at most ``keep`` non-zero rows": zero all but the largest-norm rows."""
+    norms = rows.norm(dim=1)
+    idx = torch.argsort(norms, descending=True, stable=True)[:keep]
+    out = torch.zeros_like(rows)
+    out[idx] = rows[idx]
+    return out
+
+
+def n_keep(channels: int, keep_ratio: float) -> int:
+    """Channels kept: ``max(1, round(keep_ratio · channels))``.
+
+    >>> n_keep(64, 0.35)
+    22
+    """
+    return max(1, int(round(keep_ratio * channels)))
+
+
+class ADMM:
+    """State ``Z_i, U_i`` of the ADMM splitting for the layers of a :class:`DenseNet`."""
+
+    def __init__(self, dense: DenseNet, keep_ratio: float, rho: float):
+        self.layers = prunable_layers(dense)
+        self.keep = [n_keep(channel_params(c, b).shape[0], keep_ratio) for c, b in self.layers]
+        self.rho = rho
+        with torch.no_grad():
+            self.Z = [project_channels(channel_params(c, b), k) for (c, b), k in zip(self.layers, self.keep)]
+        self.U = [torch.zeros_like(z) for z in self.Z]
+
+    def penalty(self) -> torch.Tensor:
+        """``Σ_i ρ/2 ‖W_i − Z_i + U_i‖²`` (differentiable in W)."""
+        total = 0.0
+        for (c, b), z, u in zip(self.layers, self.Z, self.U):
+            total = total + (channel_params(c, b) - z + u).pow(2).sum()
+        return 0.5 * self.rho * total
+
+    @torch.no_grad()
+    def update(self, rho_growth: float) -> None:
+        """Z ← Π(W + U); U ← U + W − Z; ρ ← growth · ρ."""
+        for i, ((c, b), k) in enumerate(zip(self.layers, self.keep)):
+            w = channel_params(c, b)
+            self.Z[i] = project_channels(w + self.U[i], k)
+            self.U[i] = self.U[i] + w - self.Z[i]
+        self.rho *= rho_growth
+
+    @torch.no_grad()
+    def primal_residual(self) -> float:
+        """``Σ ‖W_i − Z_i‖² / Σ ‖W_i‖²`` (0 when the weights satisfy the constraint)."""
+        num = den = 0.0
+        for (c, b), z in zip(self.layers, self.Z):
+            w = channel_params(c, b)
+            num += float((w - z).pow(2).sum())
+            den += float(w.pow(2).sum())
+        return num / max(den, 1e-12)
+
+
+@torch.no_grad()
+def hard_prune_indices(dense: DenseNet, keep_ratio: float) -> list[tuple[nn.Module, list[int]]]:
+    """Zero all but the largest-norm channels of every pruned layer; return the zeroed indices."""
+    out = []
+    for conv, bn in prunable_layers(dense):
+        rows = channel_params(conv, bn)
+        k = n_keep(rows.shape[0], keep_ratio)
+        order = torch.argsort(rows.norm(dim=1), descending=True, stable=True)
+        drop = sorted(int(i) for i in order[k:])
+        if drop:
+            if _out_dim(conv) == 1:
+                conv.weight[:, drop] = 0
+            else:
+                conv.weight[drop] = 0
+            bn.weight[drop] = 0
+            bn.bias[drop] = 0
+        out.append((conv, drop))
+    return out
+
+
+def remove_channels(model: PointPillars, drops: Sequence[tuple[nn.Module, list[int]]]) -> DetectorConfig:
+    """Physically remove channels from ``model.dense`` with torch-pruning; returns the new config."""
+    import torch_pruning as tp
+
+    dense = model.dense
+    ny, nx = model.config.pillars.grid_shape
+    example = torch.zeros(1, model.config.pfn_channels, ny, nx)
+    was_training = dense.training
+    dense.eval()
+    graph = tp.DependencyGraph().build_dependency(dense, example_inputs=example)
+    for conv, drop in drops:
+        if not drop:
+            continue
+        group = graph.get_pruning_group(conv, tp.prune_conv_out_channels, idxs=list(drop))
+        if not graph.check_pruning_group(group):
+            raise RuntimeError(f"torch-pruning refused to prune {conv}")
+        group.prune()
+    dense.train(was_training)
+    blocks = tuple(tuple(m.out_channels for m in block if isinstance(m, nn.Conv2d)) for block in dense.blocks)
+    ups = tuple(seq[0].out_channels for seq in dense.ups)
+    config = dataclasses.replace(model.config, block_channels=blocks, up_channels=ups)
+    model.config = config
+    return config
+
+
+def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneConfig = PruneConfig(),
+                   progress: bool = False) -> tuple[Detector, dict]:
+    """ADMM → hard projection → physical removal → fine-tuning (module docstring).
+
+    Returns the pruned detector (a new object; ``detector`` is untouched) and a report with the ADMM
+    loss history, the final primal residual, the widths before and after, and the fine-tune history.
+    """
+    torch.manual_seed(config.seed)
+    model = copy.deepcopy(detector.model)
+    batcher = DetectionBatcher(frames, detector.config)
+    report = {"widths_before": [list(b) for b in detector.config.block_channels] + [list(detector.config.up_channels)]}
+    if config.admm_epochs > 0:
+        admm = ADMM(model.dense, config.keep_ratio, config.rho)
+        steps_per_epoch = max(1, int(np.ceil(len(frames) / 4)))
+        every = max(1, steps_per_epoch // config.updates_per_epoch)
+        train = TrainConfig(epochs=config.admm_epochs, batch_size=4, lr=config.lr, seed=config.seed,
+                            threads=config.threads)
+
+        def after(step: int) -> None:
+            if (step + 1) % every == 0:
+                admm.update(config.rho_growth)
+        report["admm_history"] = run_epochs(model, len(frames), lambda idx: batcher.loss(model, idx), train,
+                                            progress, "admm", extra_loss=admm.penalty, after_step=after)
+        report["admm_primal_residual"] = admm.primal_residual()
+    drops = hard_prune_indices(model.dense, config.keep_ratio)
+    new_config = remove_channels(model, drops)
+    pruned = Detector(new_config, model)
+    report["widths_after"] = [list(b) for b in new_config.block_channels] + [list(new_config.up_channels)]
+    if config.finetune_epochs > 0:
+        train = TrainConfig(epochs=config.finetune_epochs, batch_size=4, lr=config.lr, seed=config.seed + 1,
+                            threads=config.threads)
+        batcher.config = new_config
+        report["finetune_history"] = run_epochs(model, len(frames), lambda idx: batcher.loss(model, idx),
+                                                train, progress, "finetune")
+    model.eval()
+    return pruned, report
+
+
+def count_parameters(model: nn.Module) -> int:
+    return int(sum(p.numel() for p in model.parameters()))

@@ -1,0 +1,120 @@
+"""Pillar voxelisation (Lang et al., PointPillars, CVPR 2019).
+
+The x–y plane of the detection range is cut into square pillars of ``pillar_size`` (paper: 0.16 m);
+each point falls into one pillar. At most ``max_pillars`` non-empty pillars are kept (paper: 12,000;
+when there are more, the ones with the most points are kept) and at most ``max_points`` points per
+pillar (paper: 100; the first ones in scan order). Each point gets PointPillars' 9 features::
+
+    x, y, z, r,  x - x̄, y - ȳ, z - z̄  (offset from the mean of its pillar's kept points),
+    x - x_p, y - y_p                   (offset from the pillar's x–y centre)
+
+The pillar feature net (in :mod:`perception.detector`) reduces them per pillar with a max, so the
+points are kept as a flat list with their pillar index instead of a padded (P, N, 9) tensor; the
+two are equivalent (padding rows are zeros that a ReLU + max ignores).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+#: Number of per-point features (module docstring).
+NUM_POINT_FEATURES = 9
+
+
+@dataclasses.dataclass(frozen=True)
+class PillarConfig:
+    """Detection range and pillar grid."""
+
+    x_range: tuple[float, float] = (0.0, 40.96)
+    """Forward extent of the detection range. [m]"""
+    y_range: tuple[float, float] = (-10.24, 10.24)
+    """Lateral extent (covers three 4 m lanes either side of any ego lane of a 3-lane road). [m]"""
+    z_range: tuple[float, float] = (-0.5, 3.0)
+    """Vertical extent, ego frame (ground at z = 0). [m]"""
+    pillar_size: float = 0.16
+    """Pillar edge (paper 0.16). [m]"""
+    max_pillars: int = 12000
+    """Most non-empty pillars kept (paper 12,000)."""
+    max_points: int = 100
+    """Most points kept per pillar (paper 100)."""
+
+    def __post_init__(self) -> None:
+        if self.pillar_size <= 0:
+            raise ValueError(f"PillarConfig.pillar_size must be > 0, got {self.pillar_size}")
+        for name in ("x_range", "y_range", "z_range"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"PillarConfig.{name} must be increasing, got {(lo, hi)}")
+        if self.max_pillars < 1 or self.max_points < 1:
+            raise ValueError("PillarConfig.max_pillars and max_points must be >= 1")
+        for name in ("x_range", "y_range"):
+            lo, hi = getattr(self, name)
+            cells = (hi - lo) / self.pillar_size
+            if abs(cells - round(cells)) > 1e-6:
+                raise ValueError(f"PillarConfig.{name} must be a whole number of pillars, got {cells:.3f}")
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """``(ny, nx)`` pillars of the pseudo-image (rows along y, columns along x)."""
+        ny = int(round((self.y_range[1] - self.y_range[0]) / self.pillar_size))
+        nx = int(round((self.x_range[1] - self.x_range[0]) / self.pillar_size))
+        return ny, nx
+
+
+@dataclasses.dataclass(frozen=True)
+class Pillars:
+    """Voxelised point cloud of one frame.
+
+    Fields:
+        features: float32 (Q, 9) features of the kept points (module docstring).
+        point_pillar: int64 (Q,) pillar index of each kept point, in ``[0, P)``.
+        coords: int64 (P, 2) ``(row, col)`` = ``(iy, ix)`` grid cell of each pillar.
+        num_points: int64 (P,) number of kept points per pillar.
+    """
+
+    features: np.ndarray
+    point_pillar: np.ndarray
+    coords: np.ndarray
+    num_points: np.ndarray
+
+
+def voxelize(points: np.ndarray, config: PillarConfig) -> Pillars:
+    """Group a point cloud (P, 4) ``x, y, z, r`` into pillars (module docstring)."""
+    if points.ndim != 2 or points.shape[1] < 4:
+        raise ValueError(f"points must have shape (P, 4), got {points.shape}")
+    ny, nx = config.grid_shape
+    (x0, _), (y0, _), (z0, z1) = config.x_range, config.y_range, config.z_range
+    ix = np.floor((points[:, 0] - x0) / config.pillar_size).astype(np.int64)
+    iy = np.floor((points[:, 1] - y0) / config.pillar_size).astype(np.int64)
+    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & (points[:, 2] >= z0) & (points[:, 2] < z1)
+    pts = points[ok].astype(np.float64)
+    cell = iy[ok] * nx + ix[ok]
+    # Stable sort keeps scan order within a pillar; rank within pillar → point cap.
+    order = np.argsort(cell, kind="stable")
+    pts, cell = pts[order], cell[order]
+    uniq, first, counts = np.unique(cell, return_index=True, return_counts=True)
+    rank = np.arange(len(cell)) - np.repeat(first, counts)
+    keep_pt = rank < config.max_points
+    counts = np.minimum(counts, config.max_points)
+    if len(uniq) > config.max_pillars:
+        chosen = np.sort(np.argsort(-counts, kind="stable")[:config.max_pillars])
+    else:
+        chosen = np.arange(len(uniq))
+    pillar_of_point = np.repeat(np.arange(len(uniq)), np.diff(np.append(first, len(cell))))
+    new_index = np.full(len(uniq), -1, np.int64)
+    new_index[chosen] = np.arange(len(chosen))
+    keep_pt &= new_index[pillar_of_point] >= 0
+    pts = pts[keep_pt]
+    pp = new_index[pillar_of_point[keep_pt]]
+    uniq, counts = uniq[chosen], counts[chosen]
+    sums = np.zeros((len(uniq), 3))
+    np.add.at(sums, pp, pts[:, :3])
+    mean = sums / counts[:, None]
+    row, col = uniq // nx, uniq % nx
+    centre_x = x0 + (col + 0.5) * config.pillar_size
+    centre_y = y0 + (row + 0.5) * config.pillar_size
+    feats = np.concatenate([pts[:, :4], pts[:, :3] - mean[pp],
+                            (pts[:, 0] - centre_x[pp])[:, None], (pts[:, 1] - centre_y[pp])[:, None]], axis=1)
+    return Pillars(features=feats.astype(np.float32), point_pillar=pp.astype(np.int64),
+                   coords=np.stack([row, col], axis=1).astype(np.int64), num_points=counts.astype(np.int64))
