@@ -7,7 +7,7 @@ Semantics (DESIGN.md "Shared information (V2V)"; Han et al., AAAI-23, Sec. "Info
   ``state.behaviour``: the *shared action*) and its processed vision, i.e. its :class:`Detections` as
   produced by a :class:`FeatureSource` (default :class:`OracleFeatures`: ground truth + bounded noise;
   the perception issue plugs a learned source into the same protocol). Messages are packed into one
-  float32 row (layout :data:`MESSAGE_FIELDS` + ``N_SLOTS`` x :data:`VISION_FIELDS`) and kept in a ring
+  float32 row (layout :data:`MESSAGE_FIELDS`, then :data:`VISION_FIELDS` x ``N_SLOTS``, field-major) and kept in a ring
   buffer of the last ``max_age_steps + 1`` steps.
 * **Who receives what.** Receiver ``i`` (a CAV) has three sender slots, (own, left, right) lane: its
   immediate leader in its own lane and in each neighbouring lane (``neighbours.leader_index``; the same
@@ -178,11 +178,13 @@ def pack_messages(state: TrafficState, detections: Detections, out: Optional[np.
         out = np.empty((batch, n_cav, MESSAGE_SIZE), dtype=np.float32)
     for k, name in enumerate(MESSAGE_FIELDS):
         out[:, :, k] = getattr(state, name)[:, :n_cav]
-    vision = np.reshape(out[:, :, len(MESSAGE_FIELDS):], (batch, n_cav, N_SLOTS, len(VISION_FIELDS)), copy=False)
+    # Field-major vision block (B, C, field, slot): each write moves contiguous runs of N_SLOTS values.
+    vision = np.reshape(out[:, :, len(MESSAGE_FIELDS):], (batch, n_cav, len(VISION_FIELDS), N_SLOTS), copy=False)
     present = detections.present
-    for k, name in enumerate(VISION_FIELDS):
-        value = getattr(detections, name)
-        vision[..., k] = present if k == 0 else value * present  # features are finite: zero when absent
+    vision[:, :, 0, :] = present
+    for k, name in enumerate(VISION_FIELDS[1:], start=1):
+        # Features are finite (env.sensors contract): multiplying by the mask zeroes absent ones.
+        np.multiply(getattr(detections, name), present, out=vision[:, :, k, :], casting="same_kind")
     return out
 
 
@@ -190,8 +192,8 @@ def unpack_messages(messages: np.ndarray, present: np.ndarray, sender: np.ndarra
                     bounds: tuple[Any, Any, Any] = (0.0, 0.0, 0.0)) -> Received:
     """Inverse of :func:`pack_messages` for gathered ``(B, C, N_SENDERS, MESSAGE_SIZE)`` rows."""
     col = {name: messages[..., k] for k, name in enumerate(MESSAGE_FIELDS)}
-    vision = messages[..., len(MESSAGE_FIELDS):].reshape(messages.shape[:-1] + (N_SLOTS, len(VISION_FIELDS)))
-    v = {name: vision[..., k] for k, name in enumerate(VISION_FIELDS)}
+    vision = messages[..., len(MESSAGE_FIELDS):].reshape(messages.shape[:-1] + (len(VISION_FIELDS), N_SLOTS))
+    v = {name: vision[..., k, :] for k, name in enumerate(VISION_FIELDS)}
     v_present = (v["present"] > 0.5) & present[..., None]
     shared = SharedVision(present=v_present, lane=np.rint(v["lane"]).astype(np.int64), distance=v["distance"],
                           alpha=v["alpha"], rotation=v["rotation"], rel_speed=v["rel_speed"], gap=v["gap"],
