@@ -4,15 +4,16 @@ Initial state (random but physically sensible):
 
 * ring length ``10 N / ρ`` (DESIGN.md); vehicles are dealt to lanes round-robin after a random
   permutation (lanes hold ⌈N/K⌉ or ⌊N/K⌋ vehicles), equally spaced within a lane with a random phase
-  per lane and a random jitter of ±``jitter`` of the free space between neighbours;
+  per lane and a random jitter of ±``jitter`` of the free space between neighbours (reduced so that
+  headways stay >= D_s + 1 m whenever equal spacing leaves more than that);
 * desired speeds from :class:`DesiredSpeed` (heterogeneous, CAVs and HDVs alike);
 * initial speed = ``min(v0, v_eq(gap)) * U(speed_factor_low, 1)`` where ``v_eq`` is the IDM equilibrium
   speed for the initial headway (so dense traffic starts slow); then every CAV's speed is lowered,
   where needed, until the shield's invariant ``gap > D_s + max(0, v_e²/(2 b_ego) - v_l²/(2 b_other))``
   holds towards its leader (a fixed-point iteration, speeds only decrease). This is possible exactly
-  when the headway exceeds D_s (18.5 m): for ``min_cav_headway`` violations (very high density) the
-  CAV starts at speed 0 outside the invariant and ``initial_state`` reports nothing — the shield then
-  has to act (ES) from the first step;
+  when the headway exceeds D_s (18.5 m), i.e. for every density whose equal spacing leaves more than
+  D_s + 1 m between bumpers (ρ < 10 N / (⌈N/K⌉ (L + D_s + 1)) ≈ 1.22 for the defaults). Above that a
+  CAV may start at speed 0 outside the invariant, and the shield has to act (ES) from the first step;
 * CAV slots first: slots ``0 .. n_cav - 1`` are CAVs, ``n_cav = round(cav_ratio * N)``.
 """
 from __future__ import annotations
@@ -33,6 +34,8 @@ _EQUILIBRIUM_ITERATIONS = 40
 #: Fixed-point passes that lower CAV speeds into the shield's invariant (speed changes propagate one
 #: vehicle per pass; a lane holds at most ~N/K vehicles). []
 _INVARIANT_PASSES = 64
+#: Headway kept above D_s by the placement jitter when the density allows it. [m]
+_INVARIANT_SLACK = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,7 +183,12 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
     spacing = road_length / count_in_lane  # (n,) per position
     free = spacing - config.vehicle_length
     phase = rng.uniform(0, road_length, size=(b, k))
-    jitter = rng.uniform(-config.jitter, config.jitter, size=(b, n)) * free[None, :]
+    # Jitter amplitude: a fraction of the free space, but never so large that two neighbours end up
+    # closer than D_s + 1 m when equal spacing leaves more than that (keeps CAVs' invariant reachable).
+    keep = config.shield.min_headway + _INVARIANT_SLACK
+    amplitude = np.minimum(config.jitter * free, np.maximum((free - keep) / 2, 0.0))
+    amplitude = np.where(free > keep, amplitude, config.jitter * free)
+    jitter = rng.uniform(-1.0, 1.0, size=(b, n)) * amplitude[None, :]
     s_pos = np.mod(phase[:, lane_of_pos] + rank_in_lane[None, :] * spacing[None, :] + jitter, road_length)
     lane_pos = np.broadcast_to(lane_of_pos, (b, n))
     s = np.empty((b, n))

@@ -1,0 +1,101 @@
+"""MOBIL: decisions equal highway-env's IDMVehicle.mobil on random neighbourhoods; parameter validation."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from env.idm import IDMParams
+from env.mobil import MOBILParams, mobil_accepts, mobil_decision
+from env.neighbours import find_neighbours
+from tests.env._highway import add_vehicle, highway_road
+from tests.env._states import make_state
+
+#: Ring length of the comparison states: long enough that a wrap-around "leader" 1e7 m away changes IDM
+#: by (d*/1e7)^2 * 3 < 1e-10 m/s^2, i.e. it acts as highway-env's "no vehicle". [m]
+FAR_RING = 1e7
+
+
+def straight_road_view(nb):
+    """Drop the ring's wrap-around neighbours (> FAR_RING / 2 away): highway-env's straight road has none."""
+    far_lead = nb.leader_gap > FAR_RING / 2
+    far_follow = nb.follower_gap > FAR_RING / 2
+    return dataclasses.replace(
+        nb, leader_index=np.where(far_lead, -1, nb.leader_index), leader_gap=np.where(far_lead, np.inf, nb.leader_gap),
+        follower_index=np.where(far_follow, -1, nb.follower_index),
+        follower_gap=np.where(far_follow, np.inf, nb.follower_gap))
+
+
+def random_neighbourhood(rng, n_lanes=3):
+    """Ego in the middle lane at x=1000 and 0-7 others within ±60 m in any lane (positions distinct)."""
+    n_others = rng.integers(0, 8)
+    xs = 1000.0 + rng.uniform(-60, 60, size=n_others)
+    lanes = rng.integers(0, n_lanes, size=n_others)
+    speeds = rng.uniform(0, 35, size=n_others + 1)
+    speeds[0] = rng.uniform(0.5, 35)  # sometimes below MOBIL's 1 m/s
+    targets = rng.uniform(15, 35, size=n_others + 1)
+    return (np.concatenate([[1000.0], xs]), np.concatenate([[1], lanes]), speeds, targets)
+
+
+@pytest.mark.parametrize("politeness", [0.0, 0.5])
+def test_matches_highway_env_mobil(politeness):
+    """On 250 random neighbourhoods, mobil_accepts(lane ± 1) equals highway-env's mobil() for each side."""
+    rng = np.random.default_rng(3 + int(politeness * 10))
+    road = highway_road()
+    mobil = MOBILParams(politeness=politeness)
+    agree = changes = 0
+    for _ in range(250):
+        xs, lanes, speeds, targets = random_neighbourhood(rng)
+        road.vehicles.clear()
+        vehicles = [add_vehicle(road, x, int(k), v, t) for x, k, v, t in zip(xs, lanes, speeds, targets)]
+        ego = vehicles[0]
+        ego.POLITENESS = politeness  # highway-env keeps it as a class constant
+        state = make_state([xs], [lanes], speed=[speeds], desired_speed=[targets], road_length=FAR_RING)
+        nb = straight_road_view(find_neighbours(state, 3))
+        for side in (0, 2):
+            expected = ego.mobil(("0", "1", side))
+            ours = mobil_accepts(state, nb, np.array([0]), np.array([[side]]), state.desired_speed,
+                                 IDMParams(), mobil)[0, 0]
+            assert bool(ours) == bool(expected), (xs, lanes, speeds, targets, side)
+            agree += 1
+            changes += bool(expected)
+    assert 0 < changes < agree  # both outcomes were exercised
+
+
+def test_decision_matches_highway_env_policy():
+    """mobil_decision equals highway-env's change_lane_policy loop (side lanes, speed >= 1, right wins)."""
+    rng = np.random.default_rng(11)
+    road = highway_road()
+    for _ in range(200):
+        xs, lanes, speeds, targets = random_neighbourhood(rng)
+        road.vehicles.clear()
+        vehicles = [add_vehicle(road, x, int(k), v, t) for x, k, v, t in zip(xs, lanes, speeds, targets)]
+        ego = vehicles[0]
+        chosen = ego.lane_index
+        for lane_index in road.network.side_lanes(ego.lane_index):  # highway-env's loop body
+            if np.abs(ego.speed) < 1:
+                continue
+            if ego.mobil(lane_index):
+                chosen = lane_index
+        state = make_state([xs], [lanes], speed=[speeds], desired_speed=[targets], road_length=FAR_RING)
+        ours = mobil_decision(state, straight_road_view(find_neighbours(state, 3)), np.array([0]), 3, state.desired_speed,
+                              IDMParams(), MOBILParams())
+        assert int(ours[0, 0]) == chosen[2] - 1
+
+
+def test_no_change_while_changing_or_at_road_edge():
+    """A vehicle mid-change never decides again; lane 0 cannot go left."""
+    state = make_state([[0.0, 500.0]], [[0, 1]], target_lane=[[0, 2]], speed=[[30.0, 30.0]],
+                       desired_speed=[[40.0, 40.0]], road_length=1000.0)
+    out = mobil_decision(state, find_neighbours(state, 3), np.array([0, 1]), 3, state.desired_speed,
+                         IDMParams(), MOBILParams())
+    assert out[0, 1] == 0 and out[0, 0] in (0, 1)
+
+
+@pytest.mark.parametrize("field,value", [("politeness", 1.5), ("decision_interval", 0.0),
+                                         ("max_braking_imposed", -1.0), ("min_accel_gain", float("inf"))])
+def test_params_validation(field, value):
+    """Out-of-range MOBIL parameters raise ValueError naming the field."""
+    with pytest.raises(ValueError, match=field):
+        MOBILParams(**{field: value})
