@@ -8,7 +8,7 @@ the same shielded longitudinal controller) — ``shielded`` overrides either.
 
 Metrics (names as in the paper, DESIGN.md "Metrics"): average velocity (m/s and mph), comfort, reward,
 traffic flow ρ·v̄ (and in vehicles / hour), unsafe actions executed (ground-truth audit), minimum
-headway, collisions (any and CAV at fault), completed lane changes of CAVs, emergency stops (CAV decision
+headway, collisions (any and CAV at fault), lane changes started by CAVs, emergency stops (CAV decision
 periods in which Φ applied ES).
 """
 from __future__ import annotations
@@ -159,7 +159,6 @@ def evaluate(config: EvalConfig, env_factory=None) -> dict[str, Any]:
         prev_action = np.full((config.num_envs, n_agents), -1, dtype=np.int64)
         start = np.ones(config.num_envs, dtype=bool)
         running = np.zeros(config.num_envs)
-        lane_before = _cav_lanes(env, n_agents)
         for t in range(config.steps):
             actions = np.asarray(policy.act(env, obs, start, prev_action), dtype=np.int64)
             obs_next, reward, terminated, truncated, info = env.step(actions)
@@ -176,11 +175,7 @@ def evaluate(config: EvalConfig, env_factory=None) -> dict[str, Any]:
             totals["intervention"] += int(np.asarray(info["shield_changed"])[rows][valid].sum())
             totals["proposals"] += int(valid.sum())
             totals["min_headway"] = min(totals["min_headway"], float(np.min(np.asarray(info["min_headway"])[rows])))
-            lane_after = _cav_lanes(env, n_agents)
-            if lane_before is not None and lane_after is not None:
-                moved = (lane_after != lane_before) & ~done[:, None]
-                totals["lane_changes"] += int(moved[rows].sum())
-            lane_before = lane_after
+            totals["lane_changes"] += int(np.asarray(info["lane_changes"])[rows].sum())
             running += np.asarray(reward, dtype=np.float64)
             finished = done | (t == config.steps - 1)
             returns += running[:active][finished[:active]].tolist()
@@ -204,14 +199,6 @@ def evaluate(config: EvalConfig, env_factory=None) -> dict[str, Any]:
         "lane_changes": totals["lane_changes"], "emergency_stops": totals["emergency"],
         "intervention_rate": totals["intervention"] / max(1, totals["proposals"]),
     }
-
-
-def _cav_lanes(env, n_agents: int) -> Optional[np.ndarray]:
-    """Current lane ``(B, C)`` of the CAV slots, or None if the environment exposes no state."""
-    state = getattr(env, "state", None)
-    if state is None:
-        return None
-    return np.asarray(state.lane)[:, :n_agents].copy()
 
 
 def format_metrics(metrics: dict[str, Any]) -> str:

@@ -65,7 +65,7 @@ class Args:
     reward_weight: Optional[float] = None
     """w in r = w·v̄ + c̄ [1/(m/s)]; None keeps the environment's default."""
     collision_penalty: float = 10.0
-    """Subtracted from the step reward of an environment in which a collision happened (both algorithms)."""
+    """Subtracted (by the environment) from the reward of a period with a collision (both algorithms)."""
     terminate_on_collision: bool = True
     """A collision ends the episode (the paper's MADDPG baseline); the environment auto-resets."""
 
@@ -87,7 +87,7 @@ class Args:
     hidden_size: int = 128
     """Width of the FC and LSTM layers (paper: 128)."""
     batch_size: int = 64
-    """Minibatch size in sequences (paper: 64)."""
+    """Minibatch size in agent sequences (paper: 64): ⌈batch_size / C⌉ windows, all C CAVs of each."""
     target_update_frequency: int = 100
     """Gradient steps between target-network updates (paper: 100)."""
     tau: float = 1.0
@@ -272,6 +272,18 @@ def action_vectors(codes):
     return one_hot_or_zero(codes, NUM_EXECUTABLE)
 
 
+def windows_per_batch(batch_size: int, n_agents: int) -> int:
+    """Windows (environments) sampled per minibatch so that it holds >= ``batch_size`` agent sequences.
+
+    Algorithm 1 samples a minibatch of K transitions *for each agent*; with parameter sharing one
+    window of one environment yields a sequence for each of its C CAVs, so ⌈K / C⌉ windows suffice.
+
+    >>> windows_per_batch(64, 18)
+    4
+    """
+    return max(1, -(-batch_size // max(1, n_agents)))
+
+
 def episode_seed(seed: int, episode: int) -> int:
     """Reset seed of training episode ``episode`` (independent streams per (seed, episode))."""
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
@@ -292,13 +304,12 @@ def make_env(args: Args, batch_size: Optional[int] = None, seed: Optional[int] =
     kwargs: dict[str, Any] = dict(freeway=freeway, sim=sim, batch_size=batch_size or args.num_envs,
                                   seed=args.seed if seed is None else seed,
                                   shielded=args.shielded if shielded is None else shielded,
-                                  observation=ObservationConfig())
+                                  observation=ObservationConfig(), episode_steps=args.steps,
+                                  terminate_on_collision=args.terminate_on_collision,
+                                  collision_penalty=args.collision_penalty)
     if args.reward_weight is not None:
         kwargs["reward_weight"] = args.reward_weight
-    env = BatchedEnv(**kwargs)
-    if hasattr(env, "terminate_on_collision"):
-        env.terminate_on_collision = args.terminate_on_collision
-    return env
+    return BatchedEnv(**kwargs)
 
 
 # ================================== training ============================================================
@@ -525,7 +536,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             proposed, state = select_actions(learner.actor, obs.features, prev_action, start, state, epsilon, rng)
             next_obs, reward, terminated, truncated, info = env.step(proposed)
             collision = np.asarray(info["collision"], dtype=bool)
-            reward = np.asarray(reward, dtype=np.float64) - args.collision_penalty * collision
+            reward = np.asarray(reward, dtype=np.float64)  # the env subtracts collision_penalty
             terminated = np.asarray(terminated, dtype=bool)
             truncated = np.asarray(truncated, dtype=bool) | (t == args.steps - 1)
             executed = np.asarray(info["executed_action"], dtype=np.int64)
@@ -558,7 +569,8 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
                     and counters["global_step"] % args.train_frequency == 0
                     and buffer.can_sample(args.sequence_length)):
                 for _ in range(args.updates_per_train):
-                    losses = learner.update(buffer.sample(args.batch_size, args.sequence_length, rng))
+                    losses = learner.update(buffer.sample(windows_per_batch(args.batch_size, args.n_agents),
+                                                          args.sequence_length, rng))
                 if learner.updates % 10 == 0:
                     for key, value in losses.items():
                         logger.scalar(key, value, counters["global_step"])

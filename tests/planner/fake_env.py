@@ -34,7 +34,8 @@ class SlowLeaderEnv:
     obs_size = 4
 
     def __init__(self, batch_size: int, n_agents: int = 2, seed: int = 0, shielded: bool = True,
-                 episode_length: int = 1000, drop_agent: bool = True) -> None:
+                 episode_length: int = 1000, drop_agent: bool = True, collision_penalty: float = 0.0) -> None:
+        self.collision_penalty = collision_penalty
         self.batch_size, self.n_agents, self.shielded = batch_size, n_agents, shielded
         self.episode_length = episode_length
         self.drop_agent = drop_agent
@@ -88,14 +89,14 @@ class SlowLeaderEnv:
         n_valid = np.maximum(1, self.valid.sum(1))
         mean_speed = (speed * self.valid).sum(1) / n_valid
         mean_comfort = (comfort * self.valid).sum(1) / n_valid
-        reward = (WEIGHT * mean_speed + mean_comfort).astype(np.float32)
+        reward = (WEIGHT * mean_speed + mean_comfort - self.collision_penalty * collision).astype(np.float32)
         self.t += 1
         terminated = collision.copy()
         truncated = (self.t >= self.episode_length) & ~terminated
         info = {"executed_action": executed, "shield_changed": changed,
                 "emergency": np.zeros(actions.shape, dtype=bool), "unsafe": unsafe, "collision": collision,
                 "cav_at_fault_collision": collision.copy(), "mean_speed": mean_speed, "comfort": mean_comfort,
-                "min_headway": np.full(self.batch_size, 50.0)}
+                "min_headway": np.full(self.batch_size, 50.0), "lane_changes": moves.astype(np.int64)}
         done = terminated | truncated
         info["final_obs"] = self._obs()
         if done.any():
@@ -109,6 +110,7 @@ def factory(n_agents: int = 2, drop_agent: bool = True):
     def make(args, batch_size=None, seed=None, shielded=None):
         return SlowLeaderEnv(batch_size or args.num_envs, n_agents=n_agents,
                              seed=args.seed if seed is None else seed,
-                             shielded=args.shielded if shielded is None else shielded, drop_agent=drop_agent)
+                             shielded=args.shielded if shielded is None else shielded, drop_agent=drop_agent,
+                             collision_penalty=args.collision_penalty)
 
     return make

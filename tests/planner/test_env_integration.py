@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("env.batched", reason="env.batched (BatchedEnv) is not in the tree yet")
+for _module in ("env.batched", "env.shielding", "env.metrics"):  # BatchedEnv and what it imports lazily
+    pytest.importorskip(_module, reason=f"{_module} is not in the tree yet")
 
 from planner.baselines import IDMGapAcceptancePolicy, IDMMobilPolicy, gap_acceptance_decision  # noqa: E402
 from planner.checkpoint import load_checkpoint  # noqa: E402

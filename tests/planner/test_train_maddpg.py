@@ -187,7 +187,7 @@ def test_buffer_audit_safe_ac_stores_no_unsafe_action_maddpg_does(tmp_path):
 
 def test_learns_to_overtake_the_slow_leader(tmp_path):
     """On the slow-leader task (optimum: change to the free lane, then keep it) the greedy policy reaches ≥ 95 % of the free-lane speed."""
-    args = tiny(tmp_path, episodes=40, steps=10, num_envs=8, hidden_size=32, batch_size=32,
+    args = tiny(tmp_path, episodes=40, steps=10, num_envs=8, hidden_size=32, batch_size=64,
                 sequence_length=8, burn_in=2, learning_starts=20, checkpoint_every=1000, seed=3,
                 target_update_frequency=50)
     main(args, factory())

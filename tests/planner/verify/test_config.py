@@ -1,0 +1,89 @@
+"""Configuration files of `cavshield verify`: keys, values, side conditions, formats."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from planner.verify.config import (GridSpec, UncertaintyBounds, VerifyConfig, config_from_mapping, load_config,
+                                   side_condition_violations)
+from shield.params import ShieldParams
+
+
+def test_unknown_key_is_named(tmp_path):
+    """An unknown top-level key raises ValueError naming the key and the file."""
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"min_headway": 20.0, "brake_egoo": 5.0}))
+    with pytest.raises(ValueError, match=r"unknown key 'brake_egoo'.*"):
+        load_config(path)
+
+
+def test_unknown_grid_key_is_named():
+    """An unknown key inside the grid table is named with its table."""
+    with pytest.raises(ValueError, match=r"grid\.n_speeed"):
+        config_from_mapping({"grid": {"n_speeed": 3}})
+
+
+@pytest.mark.parametrize("key, value, pattern", [
+    ("min_headway", "18.5", "min_headway"),        # a string, not a number
+    ("brake_ego", -1.0, "brake_ego"),              # must be > 0
+    ("control_period", float("nan"), "control_period"),
+    ("perception_position_error", -0.1, "perception_position_error"),
+    ("allow_unsound", 1, "allow_unsound"),         # must be a boolean
+])
+def test_bad_value_names_the_key(key, value, pattern):
+    """A bad value raises ValueError whose message names the offending key."""
+    with pytest.raises(ValueError, match=pattern):
+        config_from_mapping({key: value})
+
+
+def test_bad_grid_value_names_the_key():
+    """A grid resolution below 2 is refused, naming grid.n_speed."""
+    with pytest.raises(ValueError, match=r"grid\.n_speed"):
+        config_from_mapping({"grid": {"n_speed": 1}})
+
+
+def test_side_condition_violation_is_named():
+    """b_ego > b_other without allow_unsound is refused with both keys named."""
+    with pytest.raises(ValueError, match=r"brake_ego \(8\.0\) > brake_other \(6\.0\)"):
+        config_from_mapping({"brake_ego": 8.0})
+
+
+def test_planted_bug_configuration_reports_its_side_conditions():
+    """With allow_unsound the configuration loads, and its violated side conditions are listed."""
+    config = config_from_mapping({"brake_ego": 8.0, "response_time": 0.0, "allow_unsound": True})
+    violations = side_condition_violations(config)
+    assert any("brake_ego" in v for v in violations)
+    assert any("response_time" in v for v in violations)
+    assert side_condition_violations(VerifyConfig()) == []
+
+
+def test_toml_and_json_give_the_same_configuration(tmp_path):
+    """The same keys in TOML and JSON load to equal configurations."""
+    toml_path = tmp_path / "c.toml"
+    toml_path.write_text("min_headway = 20.0\nperception_speed_error = 0.5\n[grid]\nn_speed = 11\n"
+                         "switch_fractions = [0.5]\n")
+    json_path = tmp_path / "c.json"
+    json_path.write_text(json.dumps({"min_headway": 20.0, "perception_speed_error": 0.5,
+                                     "grid": {"n_speed": 11, "switch_fractions": [0.5]}}))
+    a, b = load_config(toml_path), load_config(json_path)
+    assert a == b
+    assert a.shield.min_headway == 20.0 and a.bounds.perception_speed_error == 0.5
+    assert a.grid.n_speed == 11 and a.grid.switch_fractions == (0.5,)
+
+
+def test_to_dict_round_trips():
+    """config_from_mapping(config.to_dict()) rebuilds the configuration (used by --replay)."""
+    config = VerifyConfig(shield=ShieldParams(response_time=0.0, allow_unsound=True),
+                          bounds=UncertaintyBounds(0.5, 0.2, 0.1), grid=GridSpec(n_speed=5, n_gap=7))
+    assert config_from_mapping(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def test_missing_file_and_bad_syntax(tmp_path):
+    """A missing file or invalid syntax raises ValueError naming the file."""
+    with pytest.raises(ValueError, match="no such file"):
+        load_config(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("min_headway = = 3\n")
+    with pytest.raises(ValueError, match="bad.toml"):
+        load_config(bad)
