@@ -1,0 +1,165 @@
+"""``cavshield simulate``: run a scenario with HDVs on IDM + MOBIL and CAVs keeping lane with car following.
+
+CAVs propose KL at every decision; their longitudinal car-following acceleration goes through the shield
+hook every control step: ``env.shielding.ShieldedHook`` (the proven shield) when that module is
+installed, else the :class:`env.shield_hook.Unshielded` pass-through, announced as ``UNSHIELDED``.
+When the shield is present its ground-truth audit counts unsafe executed actions every step.
+
+Prints a metrics table (episode means over the batch) and, with ``--json PATH``, writes the metrics
+atomically (temp file + ``os.replace``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+
+#: Default episode length: 60 s of traffic at dt = 0.1 s. [steps]
+DEFAULT_STEPS = 600
+
+
+def register(subparsers) -> None:
+    """Add the ``simulate`` sub-command."""
+    parser = subparsers.add_parser(
+        "simulate", help="run a traffic scenario (HDVs: IDM + MOBIL; CAVs: lane keeping through the shield)",
+        description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="freeway", choices=["freeway"], help="scenario name")
+    parser.add_argument("--cav-ratio", type=float, default=0.5, help="CAVs / all vehicles, in [0, 1]")
+    parser.add_argument("--density", type=float, default=0.3, help="vehicles per 10 m of road (all lanes)")
+    parser.add_argument("--n-vehicles", type=int, default=30, help="vehicles on the ring")
+    parser.add_argument("--lanes", type=int, default=3, help="number of lanes")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="control steps of 0.1 s")
+    parser.add_argument("--seed", type=int, default=0, help="random seed")
+    parser.add_argument("--batch", type=int, default=1, help="independent episodes run side by side")
+    parser.add_argument("--hard-brake-rate", type=float, default=0.0,
+                        help="stochastic HDV hard-braking events per vehicle and second (stress test)")
+    parser.add_argument("--unshielded", action="store_true",
+                        help="use the Unshielded pass-through even if the shield is installed")
+    parser.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.set_defaults(func=run_simulate)
+
+
+def _load_shield(force_unshielded: bool):
+    """(hook, audit function or None, label): the shield if installed, else the Unshielded pass-through."""
+    from env.shield_hook import Unshielded
+
+    if not force_unshielded:
+        try:
+            from env.shielding import ShieldedHook, audit_executed_actions
+        except ModuleNotFoundError as error:
+            if error.name != "env.shielding":
+                raise
+        else:
+            from shield.params import ShieldParams
+
+            params = ShieldParams()
+            return ShieldedHook(params), (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded"
+    return Unshielded(), None, "UNSHIELDED"
+
+
+def write_json_atomic(path: str, payload: dict) -> None:
+    """Write ``payload`` as JSON to ``path`` atomically (temp file in the same folder + os.replace)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as handle:
+            json.dump(payload, handle, indent=2, sort_keys=True)
+            handle.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_value(value):
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """Handler of ``cavshield simulate``; returns the exit status."""
+    import numpy as np
+    from tqdm import tqdm
+
+    from env.metrics import EpisodeAccumulator, step_metrics
+    from env.scenarios.freeway import FreewayConfig, initial_state
+    from env.simulator import SimConfig, step
+
+    if args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    if args.batch < 1:
+        raise ValueError(f"--batch must be >= 1, got {args.batch}")
+    if not 0.0 <= args.cav_ratio <= 1.0:
+        raise ValueError(f"--cav-ratio must be in [0, 1], got {args.cav_ratio}")
+    if not (math.isfinite(args.density) and args.density > 0):
+        raise ValueError(f"--density must be > 0, got {args.density}")
+    freeway = FreewayConfig(n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density,
+                            n_lanes=args.lanes)
+    sim = SimConfig(n_lanes=args.lanes, hard_brake_rate=args.hard_brake_rate)
+    hook, audit, label = _load_shield(args.unshielded)
+    rng = np.random.default_rng(args.seed)
+    state = initial_state(freeway, args.batch, rng)
+    proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0)
+    accumulator = EpisodeAccumulator(args.batch, freeway.n_vehicles)
+    print(f"cavshield simulate: {args.scenario}, N={freeway.n_vehicles} ({freeway.n_cav} CAVs), "
+          f"rho={freeway.density} veh/10 m, ring {freeway.road_length:.1f} m, {freeway.n_lanes} lanes, "
+          f"batch {args.batch}, {args.steps} steps of {sim.dt} s, seed {args.seed}, CAV hook: {label}")
+    if label == "UNSHIELDED":
+        print("WARNING: UNSHIELDED run - CAV actions are not checked by any shield (no safety claim).")
+    neighbours = None
+    started = time.perf_counter()
+    for _ in tqdm(range(args.steps), desc="simulate", unit="step", disable=args.no_progress, file=sys.stderr):
+        before = state
+        state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours)
+        neighbours = info.neighbours_after
+        unsafe = audit(before, info.neighbours, info.shield_output).unsafe if audit is not None else None
+        accumulator.add(step_metrics(state, info, unsafe=unsafe), collided=info.collision)
+    elapsed = time.perf_counter() - started
+    summary = accumulator.summary()
+    rows = [
+        ("average velocity [m/s]", summary["mean_speed"].mean()),
+        ("average velocity [mph]", summary["mean_speed_mph"].mean()),
+        ("average comfort [0-3]", summary["comfort"].mean()),
+        ("reward w*v+c (w=0.1 s/m)", summary["reward"].mean()),
+        ("traffic flow rho*v", summary["flow"].mean()),
+        ("min CAV headway [m]", summary["min_headway"].min()),
+        ("min headway, all [m]", summary["min_headway_all"].min()),
+        ("episodes with a collision", int(summary["collision"].sum())),
+        ("episodes with CAV-at-fault collision", int(summary["cav_at_fault_collision"].sum())),
+        ("collision onsets", int(summary["collision_onsets"].sum())),
+        ("lane changes", int(summary["lane_changes"].sum())),
+        ("CAV emergency stops (step count)", int(summary["es_count"].sum())),
+        ("shield interventions", int(summary["interventions"].sum())),
+        ("unsafe actions executed" + ("" if audit else " (no audit: UNSHIELDED)"), int(summary["unsafe"].sum())),
+    ]
+    width = max(len(name) for name, _ in rows)
+    print(f"{'metric':<{width}}  value")
+    for name, value in rows:
+        shown = f"{value:.3f}" if isinstance(value, float) else str(value)
+        print(f"{name:<{width}}  {shown}")
+    print(f"simulated {args.batch * args.steps * freeway.n_vehicles / elapsed:,.0f} vehicle-steps/s "
+          f"({elapsed:.2f} s wall)")
+    if args.json:
+        payload = {
+            "scenario": args.scenario, "cav_ratio": args.cav_ratio, "density": args.density,
+            "n_vehicles": freeway.n_vehicles, "n_cav": freeway.n_cav, "lanes": freeway.n_lanes,
+            "steps": args.steps, "dt": sim.dt, "seed": args.seed, "batch": args.batch, "hook": label,
+            "hard_brake_rate": args.hard_brake_rate,
+            "per_episode": {key: [_json_value(v) for v in np.asarray(val, dtype=float)]
+                            for key, val in summary.items()},
+            "batch_mean": {key: _json_value(np.mean(np.asarray(val, dtype=float)))
+                           for key, val in summary.items() if key not in ("min_headway", "min_headway_all")},
+            "min_headway": _json_value(summary["min_headway"].min()),
+            "min_headway_all": _json_value(summary["min_headway_all"].min()),
+            "table": {name: _json_value(value) for name, value in rows},
+        }
+        write_json_atomic(args.json, payload)
+        print(f"metrics written to {args.json}")
+    return 0

@@ -1,0 +1,234 @@
+"""Metrics of DESIGN.md / the paper (Han et al., AAAI-23, Eq. 5-6 and Sec. "Experiment"), per step and per episode.
+
+Per control step, for every episode of a batch (all ``(B,)`` arrays):
+
+* average velocity v̄ [m/s] (and mph, 1 mph = 0.44704 m/s) over all valid vehicles;
+* comfort c(v̇, a) per vehicle (paper Eq. 5): 3 if |v̇| < Θ and a = KL, 2 if |v̇| ≥ Θ and a = KL, 1 for
+  CL/CR, 0 in ES; v̇ is the realised acceleration (v' - v)/dt of the step, ``a`` the executed behaviour.
+  Θ = :data:`COMFORT_THRESHOLD` = 2 m/s² by default (≈ 0.2 g, the usual bound of comfortable
+  longitudinal acceleration). HDVs in a hard-braking event count as ES. c̄ is the mean over all valid
+  vehicles (the paper averages "among all the vehicles");
+* reward r = w · v̄ + c̄ (paper Eq. 6), ``w`` = :data:`REWARD_WEIGHT` = 0.1 s/m by default (so that
+  25 m/s weighs 2.5, comparable with c̄ ≤ 3);
+* traffic flow ρ · v̄ with ρ in vehicles per 10 m (DESIGN.md) — unit [vehicles / 10 m × m/s];
+* unsafe actions executed: the count of CAVs the ground-truth audit (``env.shielding``) flags;
+* minimum headway [m]: the smallest bumper-to-bumper headway of a CAV to a forward one-hop neighbour
+  (its leader in every lane it occupies), +inf without CAV leaders; also over all vehicles;
+* collisions: any vehicle overlapping (bool) and a CAV at fault (bool), from ``StepInfo``;
+* lane changes started, ES count (CAVs executing ES), shield interventions (CAVs whose proposal the
+  hook replaced).
+
+:class:`EpisodeAccumulator` sums these over an episode (per batch entry) and reports means, minima,
+counts, and collision *onsets* (a vehicle newly in contact).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+import numpy as np
+
+from env.neighbours import Neighbours
+from env.road import DENSITY_UNIT_LENGTH
+from env.state import TrafficState
+from shield.actions import Behaviour
+
+#: Metres per second in one mile per hour (exact). [m/s]
+MPH = 0.44704
+#: Default comfort threshold Θ on |v̇| (≈ 0.2 g, comfortable longitudinal acceleration). [m/s^2]
+COMFORT_THRESHOLD = 2.0
+#: Default reward trade-off weight w in r = w v̄ + c̄. [s/m]
+REWARD_WEIGHT = 0.1
+
+
+def to_mph(speed: np.ndarray) -> np.ndarray:
+    """Convert m/s to mph.
+
+    >>> round(float(to_mph(26.8224)), 6)
+    60.0
+    """
+    return np.asarray(speed) / MPH
+
+
+def average_velocity(state: TrafficState) -> np.ndarray:
+    """v̄ [m/s] ``(B,)``: mean speed of the valid vehicles (0 for an empty episode)."""
+    count = state.valid.sum(axis=1)
+    return np.where(count > 0, np.where(state.valid, state.speed, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
+
+
+def comfort(behaviour: np.ndarray, realised_accel: np.ndarray,
+            threshold: float = COMFORT_THRESHOLD) -> np.ndarray:
+    """Paper Eq. 5 per vehicle: 3 (KL, |v̇| < Θ), 2 (KL, |v̇| ≥ Θ), 1 (CL/CR), 0 (ES); int64 array.
+
+    >>> comfort(np.array([0, 0, 1, 2, 3]), np.array([0.5, 2.5, 0.0, 0.0, -6.0])).tolist()
+    [3, 2, 1, 1, 0]
+    """
+    keep = behaviour == int(Behaviour.KL)
+    change = (behaviour == int(Behaviour.CL)) | (behaviour == int(Behaviour.CR))
+    smooth = np.abs(realised_accel) < threshold
+    return np.where(keep, np.where(smooth, 3, 2), np.where(change, 1, 0)).astype(np.int64)
+
+
+def mean_comfort(state: TrafficState, behaviour: np.ndarray, realised_accel: np.ndarray,
+                 threshold: float = COMFORT_THRESHOLD) -> np.ndarray:
+    """c̄ ``(B,)``: mean of :func:`comfort` over the valid vehicles."""
+    values = np.where(state.valid, comfort(behaviour, realised_accel, threshold), 0)
+    return values.sum(axis=1) / np.maximum(state.valid.sum(axis=1), 1)
+
+
+def reward(mean_speed: np.ndarray, comfort_mean: np.ndarray, weight: float = REWARD_WEIGHT) -> np.ndarray:
+    """r = w v̄ + c̄ (paper Eq. 6); ``mean_speed`` [m/s], ``weight`` [s/m].
+
+    >>> float(reward(np.array(25.0), np.array(3.0), 0.1))
+    5.5
+    """
+    return weight * np.asarray(mean_speed) + np.asarray(comfort_mean)
+
+
+def density(state: TrafficState) -> np.ndarray:
+    """ρ ``(B,)`` [vehicles / 10 m]: valid vehicles per 10 m of ring (all lanes together)."""
+    return DENSITY_UNIT_LENGTH * state.valid.sum(axis=1) / state.road_length
+
+
+def traffic_flow(state: TrafficState) -> np.ndarray:
+    """ρ · v̄ ``(B,)`` [vehicles / 10 m × m/s] (the paper's flow)."""
+    return density(state) * average_velocity(state)
+
+
+def forward_headway(state: TrafficState, neighbours: Neighbours) -> np.ndarray:
+    """``(B, N)`` [m]: smallest headway to the leader in any lane the vehicle occupies (+inf if none)."""
+    gaps = np.where(neighbours.occupies, neighbours.leader_gap, np.inf)
+    return np.where(state.valid, gaps.min(axis=-1), np.inf)
+
+
+def min_headway(state: TrafficState, neighbours: Neighbours, cav_only: bool = True) -> np.ndarray:
+    """``(B,)`` [m]: minimum forward one-hop headway over the CAVs (or over all vehicles)."""
+    headway = forward_headway(state, neighbours)
+    mask = state.valid & (state.is_cav if cav_only else True)
+    return np.where(mask, headway, np.inf).min(axis=1, initial=np.inf)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepMetrics:
+    """Metrics of one control step; every field ``(B,)``.
+
+    Fields:
+        mean_speed: v̄ [m/s]; mean_speed_mph: v̄ [mph]; comfort: c̄ []; reward: w v̄ + c̄;
+        flow: ρ v̄ [veh/10 m × m/s]; min_headway: CAVs' minimum forward headway [m];
+        min_headway_all: all vehicles' [m]; collision: bool; cav_at_fault_collision: bool;
+        lane_changes: int, started this step; es_count: int, CAVs in ES; interventions: int, CAV
+        proposals replaced by the hook; unsafe: int, audit-flagged CAVs (0 when no audit was given).
+    """
+
+    mean_speed: np.ndarray
+    mean_speed_mph: np.ndarray
+    comfort: np.ndarray
+    reward: np.ndarray
+    flow: np.ndarray
+    min_headway: np.ndarray
+    min_headway_all: np.ndarray
+    collision: np.ndarray
+    cav_at_fault_collision: np.ndarray
+    lane_changes: np.ndarray
+    es_count: np.ndarray
+    interventions: np.ndarray
+    unsafe: np.ndarray
+
+
+def step_metrics(state_after: TrafficState, info, unsafe: Optional[np.ndarray] = None,
+                 comfort_threshold: float = COMFORT_THRESHOLD,
+                 reward_weight: float = REWARD_WEIGHT) -> StepMetrics:
+    """All per-step metrics from the state after a step and its ``env.simulator.StepInfo``.
+
+    Args:
+        state_after: the state returned by ``step``.
+        info: its ``StepInfo``.
+        unsafe: optional bool ``(B, N)`` audit flags (``env.shielding.audit_executed_actions(...).unsafe``).
+        comfort_threshold: Θ [m/s^2]; reward_weight: w [s/m].
+    """
+    speed = average_velocity(state_after)
+    comfort_mean = mean_comfort(state_after, info.behaviour, info.realised_accel, comfort_threshold)
+    cav = state_after.is_cav & state_after.valid
+    unsafe_count = (np.zeros(speed.shape, dtype=np.int64) if unsafe is None
+                    else (np.asarray(unsafe, dtype=bool) & cav).sum(axis=1))
+    return StepMetrics(
+        mean_speed=speed, mean_speed_mph=to_mph(speed), comfort=comfort_mean,
+        reward=reward(speed, comfort_mean, reward_weight), flow=density(state_after) * speed,
+        min_headway=min_headway(state_after, info.neighbours_after, cav_only=True),
+        min_headway_all=min_headway(state_after, info.neighbours_after, cav_only=False),
+        collision=info.collision.any(axis=1), cav_at_fault_collision=info.cav_at_fault.any(axis=1),
+        lane_changes=info.lane_change_started.sum(axis=1),
+        es_count=(cav & (info.behaviour == int(Behaviour.ES))).sum(axis=1),
+        interventions=(cav & info.changed).sum(axis=1), unsafe=unsafe_count)
+
+
+class EpisodeAccumulator:
+    """Running per-episode totals for a batch of ``B`` episodes (reset per entry on auto-reset)."""
+
+    _SUMS = ("mean_speed", "comfort", "reward", "flow")
+    _COUNTS = ("lane_changes", "es_count", "interventions", "unsafe")
+
+    def __init__(self, batch_size: int, n_vehicles: int):
+        if batch_size < 1 or n_vehicles < 0:
+            raise ValueError(f"EpisodeAccumulator: bad batch_size {batch_size} / n_vehicles {n_vehicles}")
+        self.batch_size = int(batch_size)
+        self.n_vehicles = int(n_vehicles)
+        self.reset()
+
+    def reset(self, mask: Optional[np.ndarray] = None) -> None:
+        """Zero the totals of the episodes where ``mask`` (bool ``(B,)``) is true (all when None)."""
+        b, n = self.batch_size, self.n_vehicles
+        mask = np.ones(b, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if not hasattr(self, "steps"):
+            self.steps = np.zeros(b, dtype=np.int64)
+            self.sums = {k: np.zeros(b) for k in self._SUMS}
+            self.counts = {k: np.zeros(b, dtype=np.int64) for k in self._COUNTS}
+            self.min_headway = np.full(b, np.inf)
+            self.min_headway_all = np.full(b, np.inf)
+            self.collision = np.zeros(b, dtype=bool)
+            self.cav_at_fault_collision = np.zeros(b, dtype=bool)
+            self.collision_onsets = np.zeros(b, dtype=np.int64)
+            self._in_contact = np.zeros((b, n), dtype=bool)
+        self.steps = np.where(mask, 0, self.steps)
+        for k in self._SUMS:
+            self.sums[k] = np.where(mask, 0.0, self.sums[k])
+        for k in self._COUNTS:
+            self.counts[k] = np.where(mask, 0, self.counts[k])
+        self.min_headway = np.where(mask, np.inf, self.min_headway)
+        self.min_headway_all = np.where(mask, np.inf, self.min_headway_all)
+        self.collision = np.where(mask, False, self.collision)
+        self.cav_at_fault_collision = np.where(mask, False, self.cav_at_fault_collision)
+        self.collision_onsets = np.where(mask, 0, self.collision_onsets)
+        self._in_contact = np.where(mask[:, None], False, self._in_contact)
+
+    def add(self, metrics: StepMetrics, collided: Optional[np.ndarray] = None) -> None:
+        """Add one step; ``collided`` bool ``(B, N)`` (``StepInfo.collision``) counts collision onsets."""
+        self.steps = self.steps + 1
+        for k in self._SUMS:
+            self.sums[k] = self.sums[k] + getattr(metrics, k)
+        for k in self._COUNTS:
+            self.counts[k] = self.counts[k] + getattr(metrics, k)
+        self.min_headway = np.minimum(self.min_headway, metrics.min_headway)
+        self.min_headway_all = np.minimum(self.min_headway_all, metrics.min_headway_all)
+        self.collision = self.collision | metrics.collision
+        self.cav_at_fault_collision = self.cav_at_fault_collision | metrics.cav_at_fault_collision
+        if collided is not None:
+            onset = collided & ~self._in_contact
+            # a pair is two vehicles; count vehicles newly in contact / 2, at least 1 per new contact step
+            self.collision_onsets = self.collision_onsets + (onset.sum(axis=1) + 1) // 2
+            self._in_contact = np.asarray(collided, dtype=bool).copy()
+
+    def summary(self) -> dict[str, np.ndarray]:
+        """Per-episode results ``(B,)``: means of the per-step values, minima, totals and flags."""
+        steps = np.maximum(self.steps, 1)
+        out = {f"{k}": self.sums[k] / steps for k in self._SUMS}
+        out["mean_speed_mph"] = to_mph(out["mean_speed"])
+        out["total_reward"] = self.sums["reward"].copy()
+        out.update({k: self.counts[k].copy() for k in self._COUNTS})
+        out["min_headway"] = self.min_headway.copy()
+        out["min_headway_all"] = self.min_headway_all.copy()
+        out["collision"] = self.collision.copy()
+        out["cav_at_fault_collision"] = self.cav_at_fault_collision.copy()
+        out["collision_onsets"] = self.collision_onsets.copy()
+        out["steps"] = self.steps.copy()
+        return out
