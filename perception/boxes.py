@@ -51,11 +51,11 @@ def polygon_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         t = _cross2(qp, s) / denom
         u = _cross2(qp, r) / denom
     cross_ok = (np.abs(denom) > _EPS) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-    cross_pts = (p + np.nan_to_num(t)[..., None] * r).reshape(P, 16, 2)
+    cross_pts = (p + np.where(cross_ok, t, 0.0)[..., None] * r).reshape(P, 16, 2)
     pts = np.concatenate([a, b, cross_pts], axis=1)                   # (P, 24, 2)
     valid = np.concatenate([a_in_b, b_in_a, cross_ok.reshape(P, 16)], axis=1)
     count = valid.sum(axis=1)
-    centre = (pts * valid[..., None]).sum(axis=1) / np.maximum(count, 1)[:, None]
+    centre = np.where(valid[..., None], pts, 0.0).sum(axis=1) / np.maximum(count, 1)[:, None]
     ang = np.arctan2(pts[..., 1] - centre[:, None, 1], pts[..., 0] - centre[:, None, 0])
     ang = np.where(valid, ang, np.inf)
     order = np.argsort(ang, axis=1)

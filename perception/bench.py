@@ -1,0 +1,189 @@
+"""Acceptance benchmark of the shared-vision stack: ``python -m perception.bench [--json PATH]``.
+
+Loads the three models from ``--models`` (``lanes.pt``, ``detector.pt``, ``detector_pruned.pt``),
+training any that is missing with the default recipes (:mod:`perception.recipes`; ``--retrain``
+forces it), then on ``--heldout`` frames of the held-out seed prints
+
+* lane accuracy (TuSimple rule, threshold 20 px scaled to the image width) — target ≥ 95 %;
+* detector BEV / 3D AP11 and AP_R40 at IoU 0.7, unpruned and pruned — target BEV AP_R40 ≥ 75,
+  drop ≤ 3 points;
+* fusion lane-index accuracy (pruned detector) — target ≥ 95 %, and the perception error quantiles;
+* speed with ``torch.set_num_threads(--threads)`` (default 2), medians over ``--repeats`` runs, the
+  variants interleaved round-robin so that a load change on the shared machine hits all alike:
+  detector network forward (pillar features → boxes' raw outputs) and end-to-end detection
+  (voxelisation + network + decoding + NMS), unpruned vs pruned — target ratio ≥ 3.5 on the network;
+  lane net; whole shared-vision step (lane net + pruned detector + fusion) — target ≥ 10 frames/s.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from perception import recipes
+from perception.data import atomic_write, generate_frames
+from perception.detector import collate_pillars
+from perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes, shared_vision_step
+from perception.prune import count_parameters, prune_detector
+from perception.train import (load_detector, load_lanes, save_detector, save_lanes, train_detector,
+                              train_lanes)
+from perception.voxel import voxelize
+
+TARGETS = {"lane_accuracy": 95.0, "bev_ap_r40": 75.0, "fusion_lane": 95.0, "speedup": 3.5,
+           "ap_drop": 3.0, "step_fps": 10.0}
+
+
+def interleaved_medians(fns: dict, repeats: int, warmup: int = 3) -> dict:
+    """Median wall time [s] of each callable, calls interleaved round-robin."""
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+def ensure_models(models: Path, retrain: bool, progress: bool) -> tuple:
+    """Load (or train and save) the lane net, the detector and the pruned detector; training times [s]."""
+    models.mkdir(parents=True, exist_ok=True)
+    timings = {}
+    lane_path, det_path, pruned_path = models / "lanes.pt", models / "detector.pt", models / "detector_pruned.pt"
+    if retrain or not lane_path.exists():
+        r = recipes.LANE_RECIPE
+        t = time.perf_counter()
+        frames = generate_frames(r.frames, r.seed, lidar=None, progress=progress)
+        lanes, hist = train_lanes(frames, recipes.LANE_CONFIG, r.train, progress=progress)
+        timings["lanes_train_s"] = time.perf_counter() - t
+        save_lanes(lane_path, lanes, {"history": hist, "train_s": timings["lanes_train_s"]})
+        del frames
+    det_frames = None
+    if retrain or not det_path.exists():
+        r = recipes.DETECTOR_RECIPE
+        t = time.perf_counter()
+        det_frames = generate_frames(r.frames, r.seed, camera=None, progress=progress)
+        det, hist = train_detector(det_frames, recipes.DETECTOR_CONFIG, r.train, progress=progress)
+        timings["detector_train_s"] = time.perf_counter() - t
+        save_detector(det_path, det, {"history": hist, "train_s": timings["detector_train_s"]})
+    detector = load_detector(det_path)
+    if retrain or not pruned_path.exists():
+        r = recipes.DETECTOR_RECIPE
+        t = time.perf_counter()
+        if det_frames is None:
+            det_frames = generate_frames(r.frames, r.seed, camera=None, progress=progress)
+        pruned, report = prune_detector(detector, det_frames, recipes.PRUNE_CONFIG, progress=progress)
+        timings["prune_s"] = time.perf_counter() - t
+        save_detector(pruned_path, pruned, {"prune_report": json.dumps(report), "prune_s": timings["prune_s"]})
+    return load_lanes(lane_path), detector, load_detector(pruned_path), timings
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m perception.bench", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--models", type=Path, default=Path("runs/perception"))
+    parser.add_argument("--retrain", action="store_true")
+    parser.add_argument("--heldout", type=int, default=200, help="held-out frames evaluated")
+    parser.add_argument("--repeats", type=int, default=30, help="timed runs per variant")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    progress = not args.no_progress
+    if args.json is not None and not args.json.parent.exists():
+        raise SystemExit(f"error: directory {args.json.parent} does not exist")
+
+    lanes, detector, pruned, train_times = ensure_models(args.models, args.retrain, progress)
+    frames = generate_frames(args.heldout, recipes.HELDOUT_SEED, progress=progress)
+
+    lane = evaluate_lanes(lanes, frames)
+    det = evaluate_detector(detector, frames)["ap"]
+    det_p = evaluate_detector(pruned, frames)["ap"]
+    fusion = evaluate_fusion(lanes, pruned, frames)
+
+    torch.set_num_threads(args.threads)
+    sample = frames[:10]
+    vox = [voxelize(f.cloud, detector.config.pillars) for f in sample]
+    inputs = [collate_pillars([v], detector.config) for v in vox]
+    counter = {"i": 0}
+
+    def nxt():
+        counter["i"] = (counter["i"] + 1) % len(sample)
+        return counter["i"]
+
+    detector.model.eval()
+    pruned.model.eval()
+    with torch.no_grad():
+        net = interleaved_medians({"unpruned": lambda: detector.model(*inputs[nxt()]),
+                                   "pruned": lambda: pruned.model(*inputs[nxt()])}, args.repeats)
+        e2e = interleaved_medians({"unpruned": lambda: detector.detect([sample[nxt()].cloud]),
+                                   "pruned": lambda: pruned.detect([sample[nxt()].cloud]),
+                                   "lanes": lambda: lanes.detect(sample[nxt()].image[None]),
+                                   "step": lambda: shared_vision_step(lanes, pruned, sample[nxt()].image,
+                                                                      sample[nxt()].cloud)}, args.repeats)
+
+    bev_drop = det["bev"]["AP_R40"] - det_p["bev"]["AP_R40"]
+    result = {
+        "threads": args.threads, "heldout_frames": len(frames), "train_times_s": train_times,
+        "lane_accuracy_pct": 100 * lane["accuracy"], "lane_threshold_px": lane["threshold_px"],
+        "detector_ap": det, "pruned_detector_ap": det_p, "bev_ap_r40_drop": bev_drop,
+        "fusion_lane_accuracy_pct": 100 * fusion["lane_accuracy"], "fusion_recall_pct": 100 * fusion["recall"],
+        "ego_lane_accuracy_pct": 100 * fusion["ego_lane_accuracy"], "perception_errors": fusion["errors"],
+        "params": {"lanes": count_parameters(lanes.model), "detector": count_parameters(detector.model),
+                   "pruned_detector": count_parameters(pruned.model)},
+        "pruned_widths": [list(b) for b in pruned.config.block_channels] + [list(pruned.config.up_channels)],
+        "latency_s": {"detector_net": net["unpruned"], "pruned_net": net["pruned"],
+                      "detector_e2e": e2e["unpruned"], "pruned_e2e": e2e["pruned"], "lanes": e2e["lanes"],
+                      "shared_vision_step": e2e["step"]},
+        "speedup_net": net["unpruned"] / net["pruned"], "speedup_e2e": e2e["unpruned"] / e2e["pruned"],
+        "fps": {"lanes": 1 / e2e["lanes"], "detector": 1 / e2e["unpruned"], "pruned_detector": 1 / e2e["pruned"],
+                "shared_vision_step": 1 / e2e["step"]},
+    }
+    checks = {
+        "lane accuracy >= 95 %": result["lane_accuracy_pct"] >= TARGETS["lane_accuracy"],
+        "detector BEV AP_R40@0.7 >= 75": det["bev"]["AP_R40"] >= TARGETS["bev_ap_r40"],
+        "fusion lane index >= 95 %": result["fusion_lane_accuracy_pct"] >= TARGETS["fusion_lane"],
+        "pruned net >= 3.5x faster": result["speedup_net"] >= TARGETS["speedup"],
+        "AP drop <= 3 points": bev_drop <= TARGETS["ap_drop"],
+        "shared-vision step >= 10 frames/s": result["fps"]["shared_vision_step"] >= TARGETS["step_fps"],
+    }
+    result["checks"] = checks
+
+    L = result["latency_s"]
+    print(f"perception bench — {len(frames)} held-out frames (seed {recipes.HELDOUT_SEED}), "
+          f"torch threads {args.threads}")
+    print(f"  lane accuracy          {result['lane_accuracy_pct']:6.2f} %  (TuSimple rule, {lane['threshold_px']:.1f} px)")
+    for name, ap in (("detector", det), ("pruned detector", det_p)):
+        print(f"  {name:<22} BEV AP11 {ap['bev']['AP11']:6.2f}  AP_R40 {ap['bev']['AP_R40']:6.2f} | "
+              f"3D AP11 {ap['3d']['AP11']:6.2f}  AP_R40 {ap['3d']['AP_R40']:6.2f}   (IoU 0.7)")
+    print(f"  BEV AP_R40 drop        {bev_drop:6.2f} points")
+    print(f"  fusion lane index      {result['fusion_lane_accuracy_pct']:6.2f} %  of {fusion['matched']} matched "
+          f"vehicles (recall {result['fusion_recall_pct']:.1f} %), ego lane {result['ego_lane_accuracy_pct']:.1f} %")
+    for name, s in fusion["errors"].items():
+        print(f"    |{name:<8} error| p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  max {s['max']:.3f}")
+    print(f"  parameters             lanes {result['params']['lanes']}, detector {result['params']['detector']}, "
+          f"pruned {result['params']['pruned_detector']}  widths {result['pruned_widths']}")
+    print(f"  detector net           {1e3 * L['detector_net']:7.1f} ms   pruned {1e3 * L['pruned_net']:7.1f} ms   "
+          f"speed-up {result['speedup_net']:.2f}x")
+    print(f"  detector end-to-end    {1e3 * L['detector_e2e']:7.1f} ms   pruned {1e3 * L['pruned_e2e']:7.1f} ms   "
+          f"speed-up {result['speedup_e2e']:.2f}x")
+    print(f"  lane net               {1e3 * L['lanes']:7.1f} ms   {result['fps']['lanes']:.1f} frames/s")
+    print(f"  shared-vision step     {1e3 * L['shared_vision_step']:7.1f} ms   "
+          f"{result['fps']['shared_vision_step']:.1f} frames/s  (lane net + pruned detector + fusion)")
+    for k, v in train_times.items():
+        print(f"  {k:<22} {v:7.0f} s")
+    for k, ok in checks.items():
+        print(f"  [{'PASS' if ok else 'MISS'}] {k}")
+    if args.json is not None:
+        atomic_write(args.json, lambda tmp: Path(tmp).write_text(json.dumps(result, indent=2)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""``cavshield perception generate|train|prune|evaluate``.
+
+* ``generate --out DATA.npz [--frames N] [--seed S] [--sensors camera,lidar]`` renders a data set.
+* ``train --model lanes|detector --out MODEL.pt [--data DATA.npz | --frames N --seed S] [--epochs E]``
+  trains from scratch (defaults: :mod:`perception.recipes`).
+* ``prune --detector MODEL.pt --out PRUNED.pt [--data ...] [--keep-ratio r]`` runs ADMM pruning,
+  physical channel removal and fine-tuning.
+* ``evaluate [--lanes L.pt] [--detector D.pt] [--data ...] [--json OUT.json]`` prints lane accuracy,
+  BEV/3D AP, fusion lane-index accuracy and the perception error bounds.
+
+Models are written atomically and read with ``torch.load(weights_only=True)``; a missing file, a
+file that is not a checkpoint or a checkpoint of the wrong kind raises ``ValueError`` (exit status 2
+with ``error: ...``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    """Add the ``perception`` command and its sub-commands."""
+    parser = subparsers.add_parser("perception", help="synthetic sensors, lane net, pillar detector, pruning",
+                                   description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="perception_command", metavar="ACTION")
+    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
+
+    def data_args(p, frames_default):
+        p.add_argument("--data", type=Path, help="data set written by `generate` (default: generate on the fly)")
+        p.add_argument("--frames", type=int, default=frames_default, help="frames to generate when --data is absent")
+        p.add_argument("--seed", type=int, default=None, help="data-set seed when --data is absent")
+        p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+    g = sub.add_parser("generate", help="render a synthetic camera + LIDAR data set")
+    g.add_argument("--out", type=Path, required=True)
+    g.add_argument("--frames", type=int, default=200)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--sensors", default="camera,lidar", help="comma-separated subset of camera,lidar")
+    g.add_argument("--no-progress", action="store_true")
+    g.set_defaults(func=_generate)
+
+    t = sub.add_parser("train", help="train the lane net or the detector from scratch")
+    t.add_argument("--model", choices=("lanes", "detector"), required=True)
+    t.add_argument("--out", type=Path, required=True)
+    t.add_argument("--epochs", type=int, default=None)
+    t.add_argument("--threads", type=int, default=1)
+    data_args(t, None)
+    t.set_defaults(func=_train)
+
+    p = sub.add_parser("prune", help="ADMM channel pruning + removal + fine-tuning of a detector")
+    p.add_argument("--detector", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--keep-ratio", type=float, default=None)
+    p.add_argument("--admm-epochs", type=int, default=None)
+    p.add_argument("--finetune-epochs", type=int, default=None)
+    p.add_argument("--threads", type=int, default=1)
+    data_args(p, None)
+    p.set_defaults(func=_prune)
+
+    e = sub.add_parser("evaluate", help="accuracy, AP, fusion lane index and error bounds on held-out frames")
+    e.add_argument("--lanes", type=Path)
+    e.add_argument("--detector", type=Path)
+    e.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    data_args(e, 200)
+    e.set_defaults(func=_evaluate)
+
+
+def _check_out(path: Path) -> None:
+    if not path.parent.exists():
+        raise ValueError(f"output directory {path.parent} does not exist")
+
+
+def _frames(args, default_frames: int, default_seed: int, camera: bool, lidar: bool):
+    from perception.data import generate_frames, load_frames
+    from perception.sensors import CameraConfig, LidarConfig
+
+    if args.data is not None:
+        frames = load_frames(args.data)
+        if camera and frames[0].image is None:
+            raise ValueError(f"{args.data} has no camera images")
+        if lidar and frames[0].cloud is None:
+            raise ValueError(f"{args.data} has no LIDAR clouds")
+        return frames
+    n = args.frames if args.frames is not None else default_frames
+    seed = args.seed if args.seed is not None else default_seed
+    if n < 1:
+        raise ValueError(f"--frames must be >= 1, got {n}")
+    return generate_frames(n, seed, camera=CameraConfig() if camera else None,
+                           lidar=LidarConfig() if lidar else None, progress=not args.no_progress)
+
+
+def _generate(args) -> int:
+    from perception.data import generate_frames, save_frames
+    from perception.sensors import CameraConfig, LidarConfig
+
+    sensors = {s.strip() for s in args.sensors.split(",") if s.strip()}
+    if not sensors or not sensors <= {"camera", "lidar"}:
+        raise ValueError(f"--sensors must be a subset of camera,lidar, got {args.sensors!r}")
+    if args.frames < 1:
+        raise ValueError(f"--frames must be >= 1, got {args.frames}")
+    _check_out(args.out)
+    frames = generate_frames(args.frames, args.seed, camera=CameraConfig() if "camera" in sensors else None,
+                             lidar=LidarConfig() if "lidar" in sensors else None, progress=not args.no_progress)
+    save_frames(args.out, frames)
+    print(f"wrote {len(frames)} frames to {args.out}")
+    return 0
+
+
+def _train(args) -> int:
+    import dataclasses
+    import time
+
+    from perception import recipes
+    from perception.train import save_detector, save_lanes, train_detector, train_lanes
+
+    _check_out(args.out)
+    recipe = recipes.LANE_RECIPE if args.model == "lanes" else recipes.DETECTOR_RECIPE
+    cfg = dataclasses.replace(recipe.train, threads=args.threads,
+                              epochs=args.epochs if args.epochs is not None else recipe.train.epochs)
+    frames = _frames(args, recipe.frames, recipe.seed, camera=args.model == "lanes", lidar=args.model == "detector")
+    start = time.perf_counter()
+    if args.model == "lanes":
+        model, history = train_lanes(frames, recipes.LANE_CONFIG, cfg, progress=not args.no_progress)
+        save_lanes(args.out, model, {"history": history, "frames": len(frames)})
+    else:
+        model, history = train_detector(frames, recipes.DETECTOR_CONFIG, cfg, progress=not args.no_progress)
+        save_detector(args.out, model, {"history": history, "frames": len(frames)})
+    print(f"trained {args.model} in {time.perf_counter() - start:.0f} s; loss per epoch "
+          + " ".join(f"{h:.3f}" for h in history) + f"; saved to {args.out}")
+    return 0
+
+
+def _prune(args) -> int:
+    import dataclasses
+
+    from perception import recipes
+    from perception.prune import count_parameters, prune_detector
+    from perception.train import load_detector, save_detector
+
+    _check_out(args.out)
+    detector = load_detector(args.detector)
+    cfg = recipes.PRUNE_CONFIG
+    changes = {"threads": args.threads}
+    for name in ("keep_ratio", "admm_epochs", "finetune_epochs"):
+        if getattr(args, name) is not None:
+            changes[name] = getattr(args, name)
+    cfg = dataclasses.replace(cfg, **changes)
+    frames = _frames(args, recipes.DETECTOR_RECIPE.frames, recipes.DETECTOR_RECIPE.seed, camera=False, lidar=True)
+    pruned, report = prune_detector(detector, frames, cfg, progress=not args.no_progress)
+    save_detector(args.out, pruned, {"prune_report": json.dumps(report)})
+    print(f"pruned {count_parameters(detector.model)} -> {count_parameters(pruned.model)} parameters; "
+          f"widths {report['widths_before']} -> {report['widths_after']}; saved to {args.out}")
+    return 0
+
+
+def _evaluate(args) -> int:
+    from perception import recipes
+    from perception.data import atomic_write
+    from perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes
+    from perception.train import load_detector, load_lanes
+
+    if args.lanes is None and args.detector is None:
+        raise ValueError("give --lanes and/or --detector")
+    if args.json is not None:
+        _check_out(args.json)
+    lanes = load_lanes(args.lanes) if args.lanes is not None else None
+    detector = load_detector(args.detector) if args.detector is not None else None
+    frames = _frames(args, 200, recipes.HELDOUT_SEED, camera=lanes is not None, lidar=detector is not None)
+    out = {"frames": len(frames)}
+    if lanes is not None:
+        r = evaluate_lanes(lanes, frames)
+        out["lane_accuracy"] = r["accuracy"]
+        print(f"lane accuracy {100 * r['accuracy']:.2f} % (threshold {r['threshold_px']:.1f} px)")
+    if detector is not None:
+        r = evaluate_detector(detector, frames)
+        out["detection_ap"] = r["ap"]
+        print(f"detector AP@0.7: BEV AP11 {r['ap']['bev']['AP11']:.2f} AP_R40 {r['ap']['bev']['AP_R40']:.2f}; "
+              f"3D AP11 {r['ap']['3d']['AP11']:.2f} AP_R40 {r['ap']['3d']['AP_R40']:.2f} ({r['n_gt']} vehicles)")
+    if lanes is not None and detector is not None:
+        r = evaluate_fusion(lanes, detector, frames)
+        out["fusion"] = r
+        print(f"fusion lane index {100 * r['lane_accuracy']:.2f} % of {r['matched']} matched vehicles "
+              f"(recall {100 * r['recall']:.1f} %); ego lane {100 * r['ego_lane_accuracy']:.1f} %")
+        for name, s in r["errors"].items():
+            print(f"  |{name} error|: p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  max {s['max']:.3f}")
+    if args.json is not None:
+        atomic_write(args.json, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2)))
+    return 0

@@ -1,0 +1,89 @@
+"""Box geometry: IoU against brute force, NMS against a reference, coding round trip."""
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from perception import boxes as bx
+
+
+def _random_boxes(rng, n):
+    return np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(0.5, 1, n),
+                            rng.uniform(1, 5, n), rng.uniform(0.8, 2.5, n), rng.uniform(1, 2, n),
+                            rng.uniform(-np.pi, np.pi, n)])
+
+
+def _raster_iou(a, b, res=0.02):
+    """Brute-force BEV IoU on a fine grid (reference)."""
+    xs = np.arange(-8, 8, res) + res / 2
+    X, Y = np.meshgrid(xs, xs)
+
+    def inside(box):
+        c, s = np.cos(box[6]), np.sin(box[6])
+        dx, dy = X - box[0], Y - box[1]
+        return (np.abs(c * dx + s * dy) <= box[3] / 2) & (np.abs(-s * dx + c * dy) <= box[4] / 2)
+    ia, ib = inside(a), inside(b)
+    return (ia & ib).sum() / max(1, (ia | ib).sum())
+
+
+def test_bev_iou_matches_rasterised_brute_force():
+    """Rotated BEV IoU agrees with a 2 cm raster to within 0.01."""
+    rng = np.random.default_rng(0)
+    a, b = _random_boxes(rng, 12), _random_boxes(rng, 12)
+    iou = bx.bev_iou(a, b)
+    for i in range(12):
+        assert iou[i, i] == pytest.approx(_raster_iou(a[i], b[i]), abs=0.01)
+
+
+def test_iou_identity_symmetry_and_axis_aligned_closed_form():
+    """IoU(a, a) = 1, IoU symmetric; two 4x2 boxes offset 1 m along x: 6/10; 3D halves with half height overlap."""
+    rng = np.random.default_rng(1)
+    a = _random_boxes(rng, 6)
+    assert np.allclose(np.diag(bx.bev_iou(a, a)), 1.0)
+    assert np.allclose(bx.bev_iou(a, a), bx.bev_iou(a, a).T)
+    p = np.array([[0.0, 0, 1, 4, 2, 2, 0]])
+    q = np.array([[1.0, 0, 1, 4, 2, 2, 0]])
+    assert bx.bev_iou(p, q)[0, 0] == pytest.approx(6 / 10)           # overlap 3x2, union 8+8-6
+    r = np.array([[0.0, 0, 2, 4, 2, 2, 0]])                          # z shifted by half the height
+    assert bx.iou_3d(p, r)[0, 0] == pytest.approx(8 / 24)            # overlap 4*2*1 = 8, union 16+16-8
+
+
+def _reference_nms(boxes, scores, thr):
+    keep = []
+    for i in np.argsort(-scores, kind="stable"):
+        if all(_raster_iou(boxes[i], boxes[j], 0.04) <= thr for j in keep):
+            keep.append(i)
+    return keep
+
+
+def test_nms_matches_brute_force_reference():
+    """Greedy NMS keeps the same boxes as a reference using rasterised IoU (clusters well separated from the threshold)."""
+    rng = np.random.default_rng(2)
+    centres = np.array([[0, 0], [5, 0], [0, 5]])
+    boxes = []
+    for c in centres:
+        for k in range(4):
+            boxes.append([c[0] + 0.2 * k, c[1], 1, 4, 2, 1.5, 0.05 * k])
+    boxes = np.array(boxes, float)
+    scores = rng.permutation(len(boxes)).astype(float)
+    keep = bx.nms_bev(boxes, scores, 0.5)
+    assert sorted(keep.tolist()) == sorted(_reference_nms(boxes, scores, 0.5))
+    assert len(keep) == 3
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-30, 30), st.floats(-10, 10), st.floats(-1, 2), st.floats(2, 8), st.floats(1, 3),
+       st.floats(1, 3), st.floats(-3, 3))
+def test_box_coding_round_trip(x, y, z, l, w, h, yaw):
+    """decode(encode(g, a), a) = g for any box and the detector's anchor."""
+    a = np.array([[10.0, 0.0, 0.775, 4.8, 1.95, 1.55, 0.0]])
+    g = np.array([[x, y, z, l, w, h, yaw]])
+    assert np.allclose(bx.decode_boxes(bx.encode_boxes(g, a), a), g, atol=1e-9)
+
+
+def test_direction_bin_resolves_pi_ambiguity():
+    """A yaw regressed modulo π plus its direction bin recovers the true yaw."""
+    yaw = np.linspace(-np.pi + 0.01, np.pi - 0.01, 50)
+    label = bx.direction_label(yaw, np.pi / 4)
+    ambiguous = yaw + np.pi * (np.arange(50) % 2)
+    rec = bx.wrap_angle(bx.apply_direction(ambiguous, label, np.pi / 4))
+    assert np.allclose(np.abs(bx.wrap_angle(rec - yaw)), 0.0, atol=1e-9)

@@ -1,0 +1,55 @@
+"""Pillar voxelisation invariants."""
+import numpy as np
+import pytest
+
+from perception.voxel import PillarConfig, voxelize
+
+
+def _cloud(n, seed=0):
+    rng = np.random.default_rng(seed)
+    pts = np.column_stack([rng.uniform(-2, 12, n), rng.uniform(-4, 4, n), rng.uniform(-1, 3, n), rng.uniform(0, 1, n)])
+    # a dense cluster to exceed the per-pillar cap
+    dense = np.column_stack([np.full(300, 5.05), np.full(300, 0.05), rng.uniform(0, 1, 300), rng.uniform(0, 1, 300)])
+    return np.concatenate([pts, dense]).astype(np.float32)
+
+
+CFG = PillarConfig(x_range=(0.0, 10.24), y_range=(-2.56, 2.56), z_range=(-0.5, 2.5), pillar_size=0.16,
+                   max_pillars=150, max_points=20)
+
+
+def test_points_lie_in_their_pillar_and_caps_hold():
+    """Every kept point lies inside its pillar's cell and range; caps on points and pillars hold."""
+    pts = _cloud(4000)
+    p = voxelize(pts, CFG)
+    ny, nx = CFG.grid_shape
+    assert len(p.coords) <= CFG.max_pillars and p.num_points.max() <= CFG.max_points
+    assert np.array_equal(np.bincount(p.point_pillar, minlength=len(p.coords)), p.num_points)
+    x, y = p.features[:, 0], p.features[:, 1]
+    row, col = p.coords[p.point_pillar, 0], p.coords[p.point_pillar, 1]
+    assert np.all(np.floor((x - CFG.x_range[0]) / CFG.pillar_size) == col)
+    assert np.all(np.floor((y - CFG.y_range[0]) / CFG.pillar_size) == row)
+    assert len(np.unique(row * nx + col)) == len(p.coords)
+
+
+def test_feature_offsets_sum_to_zero_per_pillar():
+    """The offsets from the pillar mean sum to 0 in every pillar; centre offsets lie within ±size/2."""
+    p = voxelize(_cloud(3000, 1), CFG)
+    sums = np.zeros((len(p.coords), 3))
+    np.add.at(sums, p.point_pillar, p.features[:, 4:7].astype(np.float64))
+    assert np.allclose(sums, 0.0, atol=1e-3)
+    assert np.all(np.abs(p.features[:, 7:9]) <= CFG.pillar_size / 2 + 1e-5)
+
+
+def test_densest_pillars_are_kept_when_over_the_cap():
+    """With more non-empty pillars than the cap, the kept ones have at least as many points as any dropped one."""
+    pts = _cloud(4000, 2)
+    full = voxelize(pts, PillarConfig(**{**CFG.__dict__, "max_pillars": 100000}))
+    kept = voxelize(pts, CFG)
+    assert len(full.coords) > CFG.max_pillars
+    assert kept.num_points.min() >= np.sort(full.num_points)[::-1][CFG.max_pillars]
+
+
+def test_bad_config_raises():
+    """A range that is not a whole number of pillars is rejected."""
+    with pytest.raises(ValueError, match="whole number"):
+        PillarConfig(x_range=(0.0, 10.0), pillar_size=0.16)
