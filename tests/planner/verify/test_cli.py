@@ -1,0 +1,83 @@
+"""`cavshield verify` end to end: exit codes, report table, JSON, counterexample files, --replay."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from planner.cli import main
+
+#: An even smaller grid than --quick, so that the CLI tests stay short on one core.
+TINY_GRID = {"n_speed": 11, "n_gap": 20, "substeps": 5}
+
+
+def _config(tmp_path, **keys):
+    path = tmp_path / "shield.json"
+    keys.setdefault("grid", TINY_GRID)
+    path.write_text(json.dumps(keys))
+    return str(path)
+
+
+def test_sound_configuration_passes_and_writes_json(tmp_path, capsys):
+    """The default shield: exit 0, a table row per part, and a JSON report with ok = true."""
+    report = tmp_path / "report.json"
+    status = main(["verify", "--config", _config(tmp_path), "--grid", "--properties", "3", "--json", str(report),
+                   "--no-progress", "--counterexample-dir", str(tmp_path / "cx")])
+    out = capsys.readouterr().out
+    assert status == 0, out
+    assert "verify: PASS" in out and "cases checked" in out
+    data = json.loads(report.read_text())
+    assert data["ok"] is True
+    assert [p["part"] for p in data["parts"]] == ["grid", "properties"]
+    assert all(p["violations"] == 0 for p in data["parts"])
+    assert not (tmp_path / "cx").exists()
+
+
+def test_planted_bug_fails_saves_and_replays(tmp_path, capsys):
+    """ε removed: exit 1, the grid counterexample is saved, and --replay reproduces it (exit 1)."""
+    cx = tmp_path / "cx"
+    status = main(["verify", "--config", _config(tmp_path, response_time=0.0, allow_unsound=True), "--grid",
+                   "--no-progress", "--counterexample-dir", str(cx)])
+    out = capsys.readouterr().out
+    assert status == 1 and "verify: FAIL" in out
+    saved = cx / "grid.json"
+    assert saved.is_file()
+    assert main(["verify", "--replay", str(saved)]) == 1
+    assert "REPRODUCED" in capsys.readouterr().out
+
+
+def test_proofs_part_names_violated_side_condition(tmp_path, capsys):
+    """b_ego > b_other (allow_unsound): the proofs part fails and names the side condition."""
+    status = main(["verify", "--config", _config(tmp_path, brake_ego=8.0, allow_unsound=True), "--proofs",
+                   "--no-progress", "--counterexample-dir", str(tmp_path / "cx")])
+    out = capsys.readouterr().out
+    assert status == 1
+    assert "brake_ego (8.0) > brake_other (6.0)" in out
+
+
+def test_unknown_key_exits_2_naming_it(tmp_path, capsys):
+    """A configuration with an unknown key is bad input: exit 2 and the key is named."""
+    status = main(["verify", "--config", _config(tmp_path, min_headwy=3.0), "--grid", "--no-progress"])
+    assert status == 2
+    assert "min_headwy" in capsys.readouterr().err
+
+
+def test_bad_workers_exits_2(capsys):
+    """--workers 0 is refused."""
+    assert main(["verify", "--workers", "0", "--grid"]) == 2
+
+
+@pytest.mark.slow
+def test_quick_preset_subprocess(tmp_path):
+    """`cavshield verify --quick` (full preset, every part) runs as a console command and writes its JSON."""
+    report = tmp_path / "quick.json"
+    env = dict(os.environ)
+    result = subprocess.run([sys.executable, "-m", "planner.cli", "verify", "--quick", "--json", str(report),
+                             "--no-progress", "--counterexample-dir", str(tmp_path / "cx")],
+                            capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
+    data = json.loads(report.read_text())
+    assert {p["part"] for p in data["parts"]} == {"proofs", "grid", "properties", "falsify"}
+    assert result.returncode == (0 if data["ok"] else 1), result.stdout + result.stderr

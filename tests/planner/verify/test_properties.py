@@ -1,0 +1,74 @@
+"""The hypothesis campaign of the closed-loop headway property."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.verify.closed_loop import Scenarios, run_closed_loop
+from planner.verify.config import UncertaintyBounds, VerifyConfig
+from planner.verify.properties import SHARD_EXAMPLES, run_properties, shard_sizes
+from planner.verify.replay import replay_properties
+from planner.verify.strategies import expand
+from shield.params import ShieldParams
+
+#: Short episodes keep the tests (and hypothesis's shrinking) fast; the campaign default is 200 steps.
+STEPS = 40
+
+
+def _spec(**changes):
+    spec = {"gap": 60.0, "speed_ego": 20.0, "speed_leader": 20.0, "leader": "hard_brake", "start": 5,
+            "fraction": 1.0, "brake_steps": 5, "release_steps": 5, "ego": "max", "errors": "corner",
+            "gap_sign": 1.0, "speed_sign": 1.0, "seed": 0}
+    spec.update(changes)
+    return spec
+
+
+def test_expand_respects_the_bounds():
+    """Every expanded leader acceleration lies in [-b_other, a_other_max], desired in [-b_normal, a_max]."""
+    params = ShieldParams()
+    for kind in ("random", "hard_brake", "brake_release", "accelerate_then_brake", "bang_bang"):
+        row = expand(_spec(leader=kind, ego="random", errors="random"), params, 100)
+        assert np.all(np.array(row["leader_accel"]) >= -params.brake_other)
+        assert np.all(np.array(row["leader_accel"]) <= params.accel_other_max)
+        assert np.all(np.abs(row["gap_error"]) <= 1.0)
+
+
+def test_hard_brake_to_a_stop_keeps_headway():
+    """A leader braking at b_other to a standstill in front of an aggressive ego: headway stays > D_s.
+
+    Both start at 20 m/s, 60 m apart (inside the invariant: 60 > 18.5 + 0).
+    """
+    params = ShieldParams()
+    rows = [expand(_spec(), params, 100)]
+    result = run_closed_loop(Scenarios.from_dicts(rows), params, UncertaintyBounds(0.5, 0.5, 0.0))
+    assert result.margin[0] > 0
+    assert result.min_headway[0] > params.min_headway
+    assert result.emergency_steps[0] > 0  # the shield had to act
+
+
+def test_shards_do_not_depend_on_workers():
+    """The examples are cut into fixed shards: 60 examples = 25 + 25 + 10 whatever --workers is."""
+    assert SHARD_EXAMPLES == 25
+    assert shard_sizes(60) == [25, 25, 10]
+    assert sum(shard_sizes(1000)) == 1000
+
+
+def test_sound_default_finds_no_violation():
+    """The default shield keeps the property on a short campaign (with perception bounds)."""
+    config = VerifyConfig(bounds=UncertaintyBounds(0.5, 0.3, 0.0))
+    result = run_properties(config, 10, progress=False, n_steps=STEPS)
+    assert result.violations == 0, result.counterexample
+    assert result.cases >= 10 and result.margin > 0
+
+
+@pytest.mark.parametrize("params", [ShieldParams(response_time=0.0, allow_unsound=True),
+                                    ShieldParams(brake_ego=8.0, allow_unsound=True)],
+                         ids=["no_epsilon", "brake_ego_above_brake_other"])
+def test_planted_bug_is_found_shrunk_and_replays(params):
+    """A planted bug makes the campaign fail; the worst scenario of the shrunk example replays on its own."""
+    config = VerifyConfig(shield=params)
+    result = run_properties(config, 25, progress=False, n_steps=STEPS)
+    assert result.violations >= 1 and result.margin <= 0
+    case = result.counterexample["case"]
+    assert case["margin"] <= 0
+    assert replay_properties(config, case) is True
