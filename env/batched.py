@@ -1,0 +1,383 @@
+"""Batched multi-agent array API over the simulator core (TEAM.md U1), used by the planner.
+
+::
+
+    env = BatchedEnv(freeway=FreewayConfig(...), sim=SimConfig(...), batch_size=B, seed=0,
+                     shielded=True, observation=ObservationConfig(...), reward_weight=w)
+    obs = env.reset(seed=None)                    # AgentObs(features float32 (B, C, F), mask bool (B, C))
+    obs, reward, terminated, truncated, info = env.step(actions)   # actions int64 (B, C) in {0, 1, 2}
+
+``C = env.n_agents`` CAVs (vehicle slots ``0 .. C-1``, the shield's priority order), ``F = env.obs_size``
+(layout: :mod:`env.observation`).
+
+One ``step`` is one decision period (``sim.decision_period``, default 1 s = 10 control steps of ε):
+
+1. the actions are the CAVs' behaviour proposals (KL / CL / CR); :func:`env.simulator.step` uses them at
+   the period's first control step (the decision step) and proposes KL afterwards; a CAV in the middle
+   of a lane change keeps its running CL / CR and its action is ignored;
+2. every control step the shield hook maps the proposals and clips the car-following acceleration
+   (``env.shielding.ShieldedHook`` when ``shielded``, else :class:`env.shield_hook.Unshielded`, which
+   claims no safety), and ``env.shielding.audit_executed_actions`` checks what was executed against the
+   exact predicate on the ground-truth state (counted in ``info["unsafe"]`` — for the unshielded
+   baseline too);
+3. every control step each CAV senses (:mod:`env.sensors`, through the :class:`env.v2v.FeatureSource`)
+   and broadcasts; the V2V channel (:mod:`env.v2v`) delivers with latency and loss in control steps;
+4. after the last control step the observation is built from the final state's sensing and the
+   messages held.
+
+Reward ``r = w v̄ + c̄`` (Han et al., AAAI-23, Eq. 6; :func:`env.metrics.reward`, default
+``w = env.metrics.REWARD_WEIGHT`` = 0.1 s/m), with ``v̄`` (all valid vehicles) and ``c̄`` (Eq. 5) from
+:func:`env.metrics.step_metrics` at every control step, averaged over the period, minus ``collision_penalty`` in a
+period with a collision (0 by default; the unshielded MADDPG baseline of the paper uses a penalty).
+Global: one value per episode, shared by all its agents.
+
+``terminated`` = a collision happened in the period and ``terminate_on_collision`` is set;
+``truncated`` = ``episode_steps`` decision steps reached without termination. Finished episodes are reset automatically
+(their rows only, Brax-style ``np.where`` merge); the observation returned for them is the first of
+the new episode, the last one of the old episode is ``info["final_obs"]`` (an :class:`AgentObs` over
+the whole batch; rows that did not finish hold the returned observation).
+
+``info`` arrays: ``executed_action`` (B, C) int64 — the behaviour the shield executed at the decision
+step, or ES (3) if an emergency stop happened at any control step of the period; ``shield_changed``
+(B, C) bool (Φ replaced the proposal at some control step); ``emergency`` (B, C) bool; ``unsafe`` (B, C)
+int64 (control steps of the period in which the CAV executed an action or acceleration the exact
+predicate rejects); ``cut_in`` (B, C) int64 (steps where the invariant was already broken by an HDV
+moving in front); ``collision`` (B,) bool; ``cav_at_fault_collision`` (B,) bool; ``mean_speed`` (B,)
+[m/s]; ``comfort`` (B,); ``min_headway`` (B,) [m] (CAVs' smallest forward one-hop headway over the period); ``lane_changes`` (B, C) int64 (lane changes started);
+``final_obs``; ``episode_step`` (B,) int64 (decision steps done in the returned episode).
+
+Determinism: every random draw (initial states, hard braking, perception noise, packet loss) comes
+from one ``numpy.random.Generator`` seeded by ``seed`` (or by ``reset(seed=...)``), in a fixed order,
+so the same seed and actions give the same run.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import numpy as np
+
+from env import metrics
+from env.lane_change import minimum_jerk_rate
+from env.metrics import REWARD_WEIGHT
+from env.neighbours import Neighbours, find_neighbours
+from env.observation import AgentObs, ObservationConfig, build_observation
+from env.scenarios.freeway import FreewayConfig, initial_state
+from env.sensors import detections_from_neighbours
+from env.shield_hook import ShieldOutput, Unshielded
+from env.simulator import SimConfig, StepInfo
+from env.simulator import step as simulator_step
+from env.state import TrafficState
+from env.v2v import FeatureSource, OracleFeatures, V2VChannel
+from shield.actions import NUM_PROPOSABLE, Behaviour
+from shield.params import ShieldParams
+
+_ES = int(Behaviour.ES)
+
+
+def lateral_speed(state: TrafficState, lane_change_duration: float, lane_width: float) -> np.ndarray:
+    """``d_dot`` [m/s] ``(B, N)`` of the minimum-jerk lane change (:mod:`env.lane_change`), 0 when keeping lane.
+
+    ``d(τ) = w l + w (l' - l) f(τ)`` with ``τ = elapsed / T`` gives ``d_dot = w (l' - l) f'(τ) / T``.
+    """
+    direction = state.target_lane - state.lane
+    return (lane_width / lane_change_duration) * direction * minimum_jerk_rate(
+        state.lane_change_elapsed / lane_change_duration)
+
+
+class SensingAndV2V:
+    """Per-control-step sensing + V2V broadcast of the CAVs, and the observation built from them.
+
+    This is the part of the full model that :mod:`env.bench` times on top of the simulator step:
+    ``layer.step(state, neighbours, rng)`` once per control step (reusing the simulator's
+    ``StepInfo.neighbours_after``), ``layer.observe(state)`` once per decision.
+    """
+
+    def __init__(self, config: ObservationConfig, batch_size: int, n_cav: int, n_lanes: int,
+                 lane_change_duration: float, lane_width: float, road: Optional[Any] = None,
+                 feature_source: Optional[FeatureSource] = None) -> None:
+        self.config = config
+        self.n_cav = int(n_cav)
+        self.n_lanes = int(n_lanes)
+        self.lane_change_duration = float(lane_change_duration)
+        self.lane_width = float(lane_width)
+        self.road = road
+        self.feature_source = OracleFeatures(config.sensors) if feature_source is None else feature_source
+        self.channel = V2VChannel(config.v2v, batch_size, n_cav)
+        self.detections = None
+
+    def reset(self, rows: Optional[np.ndarray] = None) -> None:
+        """Forget the V2V history of ``rows`` (all when None)."""
+        self.channel.reset(rows)
+
+    def step(self, state: TrafficState, neighbours: Neighbours, rng: np.random.Generator,
+             restart: Optional[np.ndarray] = None) -> None:
+        """Sense (own detections = processed vision) and run one V2V step at ``state``."""
+        lateral = lateral_speed(state, self.lane_change_duration, self.lane_width)
+        geometry = detections_from_neighbours(state, neighbours, n_egos=self.n_cav, road=self.road,
+                                              lateral_speed=lateral)
+        detections = self.feature_source(state, geometry, rng)
+        if restart is not None and self.detections is not None:
+            rows = np.asarray(restart, dtype=bool)
+            merged = {f.name: np.where(rows.reshape((-1,) + (1,) * (getattr(detections, f.name).ndim - 1)),
+                                       getattr(detections, f.name), getattr(self.detections, f.name))
+                      for f in dataclasses.fields(detections) if isinstance(getattr(detections, f.name), np.ndarray)
+                      and getattr(detections, f.name).ndim == 3}
+            detections = dataclasses.replace(detections, **merged)
+        self.detections = detections
+        self.channel.step(state, geometry, detections, rng, restart=restart)
+
+    def observe(self, state: TrafficState) -> AgentObs:
+        """Observation of the CAVs at ``state`` (after :meth:`step` at that state)."""
+        return build_observation(state, self.detections, self.channel.received(), self.config, self.n_lanes,
+                                 self.lane_change_duration)
+
+
+def _replace_rows(state: TrafficState, rows: np.ndarray, new: TrafficState) -> TrafficState:
+    """``state`` with the episodes ``rows`` (bool ``(B,)``) replaced by ``new`` (one row per True)."""
+    fields = {}
+    for field in dataclasses.fields(state):
+        value = np.array(getattr(state, field.name), copy=True)
+        value[rows] = getattr(new, field.name)
+        fields[field.name] = value
+    return TrafficState(**fields)
+
+
+class BatchedEnv:
+    """``B`` freeway episodes with ``C`` CAV agents each, stepped together (module docstring)."""
+
+    def __init__(self, freeway: FreewayConfig = FreewayConfig(), sim: SimConfig = SimConfig(),
+                 batch_size: int = 1, seed: Optional[int] = 0, shielded: bool = True,
+                 observation: ObservationConfig = ObservationConfig(), reward_weight: float = REWARD_WEIGHT,
+                 episode_steps: int = 100, terminate_on_collision: bool = False, collision_penalty: float = 0.0,
+                 shield_params: Optional[ShieldParams] = None, feature_source: Optional[FeatureSource] = None,
+                 road: Optional[Any] = None) -> None:
+        """Build the environment.
+
+        Args:
+            freeway: scenario (N vehicles, CAV ratio, density, lanes, ...).
+            sim: simulator parameters (dt = ε, decision period, lane-change duration, ...).
+            batch_size: number of independent episodes B.
+            seed: seed of the environment's generator (``None``: fresh OS entropy).
+            shielded: CAVs act through the proven shield (``env.shielding.ShieldedHook``, checked against
+                ``sim``; with noisy sensors it measures its neighbours within the sensors' error bounds);
+                False uses :class:`env.shield_hook.Unshielded` (no safety claimed).
+            observation: sensors, V2V and observation scaling.
+            reward_weight: w in ``r = w v̄ + c̄``. [s/m]
+            episode_steps: episode length in decision steps (truncation).
+            terminate_on_collision: end an episode in a period with a collision.
+            collision_penalty: subtracted from the reward of a period with a collision.
+            shield_params: bounds of the shield and of the audit (default ``freeway.shield``, which the
+                initial CAV speeds satisfy).
+            feature_source: processed-vision source (default :class:`env.v2v.OracleFeatures` with
+                ``observation.sensors``).
+            road: road map for the sensors' geometry (default: straight ring, the freeway scenario).
+        """
+        if not isinstance(freeway, FreewayConfig) or not isinstance(sim, SimConfig):
+            raise ValueError("BatchedEnv: freeway must be a FreewayConfig and sim a SimConfig")
+        if not isinstance(observation, ObservationConfig):
+            raise ValueError(f"BatchedEnv.observation must be an ObservationConfig, got {observation!r}")
+        if freeway.n_lanes != sim.n_lanes:
+            raise ValueError(f"BatchedEnv: freeway.n_lanes ({freeway.n_lanes}) != sim.n_lanes ({sim.n_lanes})")
+        if freeway.lane_width != sim.lane_width:
+            raise ValueError(f"BatchedEnv: freeway.lane_width ({freeway.lane_width}) != sim.lane_width "
+                             f"({sim.lane_width})")
+        if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+            raise ValueError(f"BatchedEnv.batch_size must be an int >= 1, got {batch_size!r}")
+        if isinstance(episode_steps, bool) or not isinstance(episode_steps, (int, np.integer)) or episode_steps < 1:
+            raise ValueError(f"BatchedEnv.episode_steps must be an int >= 1, got {episode_steps!r}")
+        for name, value in (("reward_weight", reward_weight), ("collision_penalty", collision_penalty)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"BatchedEnv.{name} must be a finite number, got {value!r}")
+        if collision_penalty < 0:
+            raise ValueError(f"BatchedEnv.collision_penalty must be >= 0, got {collision_penalty!r}")
+        params = freeway.shield if shield_params is None else shield_params
+        if not isinstance(params, ShieldParams):
+            raise ValueError(f"BatchedEnv.shield_params must be ShieldParams, got {params!r}")
+        if not math.isclose(params.control_period, sim.dt) or not math.isclose(params.lane_change_duration,
+                                                                              sim.lane_change_duration):
+            raise ValueError(f"BatchedEnv: shield_params.control_period / lane_change_duration "
+                             f"({params.control_period}, {params.lane_change_duration}) must equal sim.dt / "
+                             f"sim.lane_change_duration ({sim.dt}, {sim.lane_change_duration})")
+        self.freeway = freeway
+        self.sim = sim
+        self.batch_size = int(batch_size)
+        self.shielded = bool(shielded)
+        self.observation_config = observation
+        self.reward_weight = float(reward_weight)
+        self.episode_steps = int(episode_steps)
+        self.terminate_on_collision = bool(terminate_on_collision)
+        self.collision_penalty = float(collision_penalty)
+        self.shield_params = params
+        self.n_agents = freeway.n_cav
+        self.obs_size = observation.obs_size
+        self.n_vehicles = freeway.n_vehicles
+        if self.shielded:
+            from env.shielding import PerceptionBounds, ShieldedHook  # the shield helper's adapter
+
+            sensors = observation.sensors
+            if sensors.noisy:  # the shield measures its neighbours within the own sensors' error bounds
+                bounds = PerceptionBounds(position_error=sensors.distance_error_bound,
+                                          speed_error=sensors.speed_error_bound)
+                noise_seed = int(np.random.SeedSequence(seed).generate_state(1)[0]) if seed is not None else None
+                self.hook = ShieldedHook(params, bounds, sim_config=sim, noise_seed=noise_seed)
+            else:
+                self.hook = ShieldedHook(params, sim_config=sim)
+        else:
+            self.hook = Unshielded(brake_max=params.brake_ego, accel_max=params.accel_max)
+        self.layer = SensingAndV2V(observation, self.batch_size, self.n_agents, sim.n_lanes,
+                                   sim.lane_change_duration, sim.lane_width, road=road,
+                                   feature_source=feature_source)
+        self._rng = np.random.default_rng(seed)
+        self._state: Optional[TrafficState] = None
+        self._neighbours: Optional[Neighbours] = None
+        self._episode_step = np.zeros(self.batch_size, dtype=np.int64)
+
+    # ------------------------------------------------------------------------------------------------
+    @property
+    def state(self) -> TrafficState:
+        """Current ground-truth :class:`TrafficState` (for baselines and evaluation)."""
+        if self._state is None:
+            raise RuntimeError("BatchedEnv.state: call reset() first")
+        return self._state
+
+    @property
+    def neighbours(self) -> Neighbours:
+        """Neighbour table of :attr:`state`."""
+        if self._neighbours is None:
+            raise RuntimeError("BatchedEnv.neighbours: call reset() first")
+        return self._neighbours
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """The environment's generator (the only source of randomness)."""
+        return self._rng
+
+    def reset(self, seed: Optional[int] = None) -> AgentObs:
+        """Start ``B`` new episodes (reseeding the generator when ``seed`` is given)."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._state = initial_state(self.freeway, self.batch_size, self._rng)
+        self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
+        self._episode_step[:] = 0
+        self.layer.reset()
+        self.layer.step(self._state, self._neighbours, self._rng)
+        return self.layer.observe(self._state)
+
+    def _validate_actions(self, actions: Any) -> np.ndarray:
+        actions = np.asarray(actions)
+        if actions.shape != (self.batch_size, self.n_agents):
+            raise ValueError(f"BatchedEnv.step: actions must have shape (B, C) = "
+                             f"{(self.batch_size, self.n_agents)}, got {actions.shape}")
+        if actions.size and not np.issubdtype(actions.dtype, np.integer):
+            raise ValueError(f"BatchedEnv.step: actions must be integers, got dtype {actions.dtype}")
+        if actions.size and (actions.min() < 0 or actions.max() >= NUM_PROPOSABLE):
+            raise ValueError(f"BatchedEnv.step: actions must be in {{0, .., {NUM_PROPOSABLE - 1}}} (KL, CL, CR)")
+        return actions.astype(np.int64, copy=False)
+
+    def step(self, actions: Any) -> tuple[AgentObs, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Advance every episode by one decision period (module docstring)."""
+        from env.shielding import audit_executed_actions
+
+        if self._state is None:
+            raise RuntimeError("BatchedEnv.step: call reset() first")
+        actions = self._validate_actions(actions)
+        b, c, n = self.batch_size, self.n_agents, self.n_vehicles
+        proposed = np.zeros((b, n), dtype=np.int64)
+        proposed[:, :c] = actions
+        state, neighbours, rng = self._state, self._neighbours, self._rng
+        n_control = self.sim.decision_steps
+
+        executed = np.zeros((b, c), dtype=np.int64)
+        changed = np.zeros((b, c), dtype=bool)
+        emergency = np.zeros((b, c), dtype=bool)
+        unsafe = np.zeros((b, c), dtype=np.int64)
+        cut_in = np.zeros((b, c), dtype=np.int64)
+        lane_changes = np.zeros((b, c), dtype=np.int64)
+        collision = np.zeros(b, dtype=bool)
+        cav_fault = np.zeros(b, dtype=bool)
+        speed_sum = np.zeros(b)
+        comfort_sum = np.zeros(b)
+        min_headway = np.full(b, np.inf)
+        for k in range(n_control):
+            new_state, info = simulator_step(state, proposed, self.sim, rng, self.hook, neighbours=neighbours)
+            executed_out = ShieldOutput(behaviour=info.behaviour, accel=info.accel, changed=info.changed,
+                                        emergency=info.emergency)
+            audit = audit_executed_actions(state, info.neighbours, executed_out, self.shield_params)
+            unsafe += audit.unsafe[:, :c]
+            cut_in += audit.cut_in[:, :c]
+            if k == 0:
+                executed = info.behaviour[:, :c].copy()
+            changed |= info.changed[:, :c]
+            emergency |= info.emergency[:, :c]
+            lane_changes += info.lane_change_started[:, :c]
+            step_metrics = metrics.step_metrics(new_state, info, unsafe=audit.unsafe,
+                                                reward_weight=self.reward_weight)
+            speed_sum += step_metrics.mean_speed
+            comfort_sum += step_metrics.comfort
+            min_headway = np.minimum(min_headway, step_metrics.min_headway)
+            collision |= step_metrics.collision
+            cav_fault |= step_metrics.cav_at_fault_collision
+            state, neighbours = new_state, info.neighbours_after
+            self.layer.step(state, neighbours, rng)
+        executed = np.where(emergency, _ES, executed)
+        mean_speed = speed_sum / n_control
+        comfort = comfort_sum / n_control
+        reward = metrics.reward(mean_speed, comfort, self.reward_weight) - self.collision_penalty * collision
+        self._episode_step += 1
+        terminated = collision & self.terminate_on_collision
+        truncated = (self._episode_step >= self.episode_steps) & ~terminated
+        obs = self.layer.observe(state)
+        final_obs = obs
+        done = terminated | truncated
+        if done.any():
+            final_obs = AgentObs(features=obs.features.copy(), mask=obs.mask.copy())
+            fresh = initial_state(self.freeway, int(done.sum()), rng)
+            state = _replace_rows(state, done, fresh)
+            neighbours = find_neighbours(state, self.sim.n_lanes)
+            self._episode_step[done] = 0
+            self.layer.step(state, neighbours, rng, restart=done)
+            obs = self.layer.observe(state)
+        self._state, self._neighbours = state, neighbours
+        info_out: dict[str, Any] = {
+            "executed_action": executed, "shield_changed": changed, "emergency": emergency, "unsafe": unsafe,
+            "cut_in": cut_in, "collision": collision, "cav_at_fault_collision": cav_fault,
+            "mean_speed": mean_speed, "comfort": comfort, "min_headway": min_headway,
+            "lane_changes": lane_changes, "final_obs": final_obs, "episode_step": self._episode_step.copy(),
+        }
+        return obs, reward.astype(np.float32), terminated, truncated, info_out
+
+
+def sensors_v2v_step_cost(batch_size: int = 256, freeway: FreewayConfig = FreewayConfig(),
+                          sim: SimConfig = SimConfig(), observation: ObservationConfig = ObservationConfig(),
+                          repeats: int = 20, seed: int = 0) -> dict[str, float]:
+    """Median wall time [s] of the sensing + V2V layer on a freeway state (for ``env.bench``).
+
+    Returns ``{"layer_step": s per control step (sensors + feature source + V2V broadcast/links),
+    "observe": s per decision (V2V gather + observation vector), "per_control_step": layer_step +
+    observe / decision_steps}``, each the median over ``repeats`` calls. The neighbour table is
+    reused (the simulator's ``StepInfo.neighbours_after``), so it is not included.
+    """
+    import time
+
+    rng = np.random.default_rng(seed)
+    state = initial_state(freeway, batch_size, rng)
+    neighbours = find_neighbours(state, sim.n_lanes)
+    layer = SensingAndV2V(observation, batch_size, freeway.n_cav, sim.n_lanes, sim.lane_change_duration,
+                          sim.lane_width)
+    layer.reset()
+    layer.step(state, neighbours, rng)
+
+    def median_time(fn) -> float:
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+        return float(np.median(times))
+
+    step_s = median_time(lambda: layer.step(state, neighbours, rng))
+    observe_s = median_time(lambda: layer.observe(state))
+    return {"layer_step": step_s, "observe": observe_s,
+            "per_control_step": step_s + observe_s / sim.decision_steps}

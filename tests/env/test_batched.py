@@ -1,0 +1,195 @@
+"""BatchedEnv (TEAM.md U1): shapes, info keys, determinism, auto-reset, lane-change rule, reward, audit."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from env.batched import BatchedEnv, lateral_speed
+from env.observation import OBS_SIZE, V2V_START, ObservationConfig
+from env.scenarios.freeway import FreewayConfig
+from env.simulator import SimConfig
+from env.v2v import V2VConfig
+from shield.actions import Behaviour
+
+SMALL = FreewayConfig(n_vehicles=12, cav_ratio=0.5, density=0.3)
+INFO_KEYS = {"executed_action": ((2, 6), np.int64), "shield_changed": ((2, 6), bool),
+             "emergency": ((2, 6), bool), "unsafe": ((2, 6), np.int64), "collision": ((2,), bool),
+             "cav_at_fault_collision": ((2,), bool), "mean_speed": ((2,), np.float64),
+             "comfort": ((2,), np.float64), "min_headway": ((2,), np.float64)}
+
+
+def make_env(**kwargs):
+    kwargs.setdefault("freeway", SMALL)
+    kwargs.setdefault("batch_size", 2)
+    kwargs.setdefault("episode_steps", 50)
+    return BatchedEnv(**kwargs)
+
+
+def random_actions(rng, env):
+    return rng.integers(0, 3, (env.batch_size, env.n_agents))
+
+
+def run(env, seed, steps):
+    """Reset with ``seed`` and take ``steps`` seeded random actions; returns all outputs."""
+    rng = np.random.default_rng(seed + 1)
+    out = [env.reset(seed=seed).features]
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(random_actions(rng, env))
+        out += [obs.features, reward, terminated, truncated] + [np.asarray(info[k]) for k in sorted(INFO_KEYS)]
+    return out
+
+
+@pytest.mark.parametrize("shielded", [True, False])
+def test_shapes_dtypes_and_info_keys(shielded):
+    """reset/step return the U1 shapes and dtypes, and info holds every U1 key with its shape."""
+    env = make_env(shielded=shielded)
+    assert env.n_agents == 6 and env.obs_size == OBS_SIZE
+    obs = env.reset()
+    assert obs.features.shape == (2, 6, OBS_SIZE) and obs.features.dtype == np.float32
+    assert obs.mask.shape == (2, 6) and obs.mask.all()
+    obs, reward, terminated, truncated, info = env.step(np.zeros((2, 6), dtype=np.int64))
+    assert reward.shape == (2,) and reward.dtype == np.float32
+    assert terminated.shape == truncated.shape == (2,) and terminated.dtype == truncated.dtype == bool
+    for key, (shape, dtype) in INFO_KEYS.items():
+        value = np.asarray(info[key])
+        assert value.shape == shape, key
+        assert value.dtype == dtype, key
+    assert info["final_obs"].features.shape == obs.features.shape
+    assert np.all(np.isfinite(obs.features)) and np.abs(obs.features).max() <= 1.0
+    assert env.state.shape == (2, 12)
+    assert np.all(env.state.time == pytest.approx(1.0))  # one decision period = 10 x 0.1 s
+
+
+def test_deterministic_under_seed():
+    """Two envs with the same seed and actions give identical outputs; another seed differs."""
+    a = run(make_env(shielded=False, observation=ObservationConfig(v2v=V2VConfig(loss_prob=0.2))), 3, 4)
+    b = run(make_env(shielded=False, observation=ObservationConfig(v2v=V2VConfig(loss_prob=0.2))), 3, 4)
+    c = run(make_env(shielded=False, observation=ObservationConfig(v2v=V2VConfig(loss_prob=0.2))), 4, 4)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_auto_reset_and_final_obs():
+    """After episode_steps decisions every episode is truncated, reset to time 0, final_obs is the old one."""
+    env = make_env(shielded=False, episode_steps=2)
+    env.reset(seed=0)
+    zeros = np.zeros((2, 6), dtype=np.int64)
+    _, _, _, truncated, info = env.step(zeros)
+    assert not truncated.any() and np.all(info["episode_step"] == 1)
+    obs, _, terminated, truncated, info = env.step(zeros)
+    assert truncated.all() and not terminated.any()
+    assert np.all(env.state.time == 0.0) and np.all(info["episode_step"] == 0)
+    assert not np.array_equal(info["final_obs"].features, obs.features)
+    # The first observation of the new episode carries no V2V message yet (latency 1 step).
+    assert np.all(obs.features[..., V2V_START] == 0)
+    _, _, _, truncated, _ = env.step(zeros)
+    assert not truncated.any()
+
+
+def test_partial_reset_only_touches_finished_rows():
+    """A reset of some rows leaves the other rows' state untouched (row-wise merge)."""
+    env = make_env(shielded=False, episode_steps=3)
+    env.reset(seed=1)
+    env.step(np.zeros((2, 6), dtype=np.int64))
+    env._episode_step[1] = 0  # row 1 is one decision behind: only row 0 finishes below
+    env.step(np.zeros((2, 6), dtype=np.int64))
+    before = env.state
+    obs, _, _, truncated, info = env.step(np.zeros((2, 6), dtype=np.int64))
+    np.testing.assert_array_equal(truncated, [True, False])
+    assert env.state.time[0] == 0.0 and env.state.time[1] == pytest.approx(before.time[1] + 1.0)
+    # The running episode's observation is not disturbed by its neighbour's reset.
+    np.testing.assert_array_equal(obs.features[1], info["final_obs"].features[1])
+    assert not np.array_equal(obs.features[0], info["final_obs"].features[0])
+
+
+def test_actions_ignored_mid_lane_change():
+    """A CAV that started a 2 s lane change keeps executing it in the next 1 s period whatever it proposes."""
+    env = make_env(shielded=False)
+    env.reset(seed=2)
+    lane0 = env.state.lane[:, :6].copy()
+    cl_possible = lane0 > 0
+    actions = np.where(cl_possible, int(Behaviour.CL), int(Behaviour.CR))
+    _, _, _, _, info = env.step(actions)
+    started = info["lane_changes"] == 1
+    assert started.any()
+    changing = started & env.state.changing_lane[:, :6]
+    assert changing.any()
+    opposite = np.where(actions == int(Behaviour.CL), int(Behaviour.CR), int(Behaviour.CL))
+    _, _, _, _, info = env.step(opposite)
+    np.testing.assert_array_equal(info["executed_action"][changing], actions[changing])
+    assert np.all(info["lane_changes"][changing] == 0)
+
+
+@pytest.mark.parametrize("penalty", [0.0, 5.0])
+def test_reward_is_w_speed_plus_comfort(penalty):
+    """reward = w * mean_speed + comfort - penalty * collision, per episode."""
+    env = make_env(shielded=False, reward_weight=0.2, collision_penalty=penalty)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        _, reward, terminated, _, info = env.step(random_actions(rng, env))
+        expected = 0.2 * info["mean_speed"] + info["comfort"] - penalty * info["collision"]
+        np.testing.assert_allclose(reward, expected, rtol=1e-6)
+        assert not terminated.any() or env.terminate_on_collision
+
+
+def test_terminate_on_collision_follows_collision_flag():
+    """With terminate_on_collision, terminated equals the period's collision flag (dense unshielded run)."""
+    env = make_env(shielded=False, terminate_on_collision=True, batch_size=4,
+                   freeway=FreewayConfig(n_vehicles=12, cav_ratio=1.0, density=0.6))
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        _, _, terminated, _, info = env.step(rng.integers(0, 3, (4, 12)))
+        np.testing.assert_array_equal(terminated, info["collision"])
+
+
+def audited_run(shielded, steps=6):
+    """Totals of unsafe actions and shield interventions over a seeded random-action run."""
+    env = make_env(shielded=shielded, batch_size=3)
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    unsafe = changed = 0
+    for _ in range(steps):
+        _, _, _, _, info = env.step(random_actions(rng, env))
+        unsafe += int(info["unsafe"].sum())
+        changed += int(info["shield_changed"].sum())
+        assert set(np.unique(info["executed_action"])) <= {0, 1, 2, 3}
+    return unsafe, changed
+
+
+def test_shielded_executes_no_unsafe_action():
+    """Through the shield, random proposals never execute an action the ground-truth audit rejects,
+    while the same proposals without the shield do (the audit is not vacuous)."""
+    unsafe, changed = audited_run(shielded=True)
+    assert unsafe == 0 and changed > 0
+    unsafe_raw, changed_raw = audited_run(shielded=False)
+    assert unsafe_raw > 0 and changed_raw == 0
+
+
+def test_lateral_speed_of_minimum_jerk_change():
+    """Half-way through a change to the right, d_dot = w f'(1/2) / T = 4 * 1.875 / 2 = 3.75 m/s."""
+    from tests.env._states import make_state
+
+    state = make_state([[0.0, 50.0]], [[0, 1]], target_lane=[[1, 1]], lane_change_elapsed=1.0)
+    np.testing.assert_allclose(lateral_speed(state, 2.0, 4.0), [[3.75, 0.0]])
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"batch_size": 0}, "batch_size"), ({"episode_steps": 0}, "episode_steps"),
+    ({"collision_penalty": -1.0}, "collision_penalty"), ({"sim": SimConfig(n_lanes=2)}, "n_lanes"),
+    ({"reward_weight": float("nan")}, "reward_weight")])
+def test_constructor_validation(kwargs, match):
+    """Bad constructor arguments raise ValueError naming the argument."""
+    with pytest.raises(ValueError, match=match):
+        make_env(**kwargs)
+
+
+def test_step_validation():
+    """Actions of the wrong shape, dtype or range raise ValueError."""
+    env = make_env(shielded=False)
+    env.reset(seed=0)
+    for bad in (np.zeros((2, 5), dtype=np.int64), np.full((2, 6), 3), np.zeros((2, 6)) + 0.5):
+        with pytest.raises(ValueError, match="actions"):
+            env.step(bad)
