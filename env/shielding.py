@@ -1,0 +1,250 @@
+"""The proven shield as the simulator's :class:`env.shield_hook.ShieldHook`, and the ground-truth audit.
+
+:class:`ShieldedHook` builds the shield's inputs (:class:`shield.mapping.ShieldInput`) from the neighbour
+table of the state, for every vehicle slot at once: for vehicle ``i`` in lane ``l`` the roles are the
+leader in ``l`` (``LEADER_SOURCE``), the leaders in ``l - 1`` / ``l + 1`` and the followers there
+(absent where the lane does not exist). Gaps are bumper-to-bumper (:mod:`env.neighbours`), speeds are
+the neighbours' speeds. It then runs the scene-level Φ (:func:`shield.scene.map_scene`) over the slots
+in slot order with the valid CAVs participating (CAV slots come first: slot order = priority).
+
+Uncertainty (:class:`PerceptionBounds`): every neighbour's gap and speed become boxes widened by the
+perception error bounds; a V2V age ``message_age`` widens them further by the reachable spread of a
+neighbour over that age (the box a CAV would get from a measurement that old, propagated to now,
+contains the true state, and is contained in the truth widened by that spread on both sides). With
+``noise_seed`` the hook *measures*: it perturbs every gap / speed uniformly within the bounds (seeded,
+reproducible) and centres the boxes on the measurement, so the shield never sees the truth.
+
+:func:`audit_executed_actions` re-checks, on the ground-truth state before the step and with margin 0,
+what each CAV executed (the exact predicate, not what the CAV perceived): see :class:`Audit`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import numpy as np
+
+from env.neighbours import Neighbours, gather
+from env.shield_hook import ShieldOutput
+from env.state import TrafficState
+from shield.actions import Behaviour
+from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
+from shield.mapping import NUM_ROLES, Role, ShieldInput
+from shield.params import ShieldParams
+from shield.reachability import Box, braking_travel
+from shield.safe_distance import invariant_holds, is_safe_distance
+from shield.scene import SceneDecision, map_scene
+
+_KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
+#: Lane of each role relative to the vehicle's (source) lane.
+_ROLE_OFFSET = np.array([0, -1, +1, -1, +1], dtype=np.int64)
+#: Tolerance of the audit's comparisons of accelerations with their bounds (float noise only). [m/s^2]
+AUDIT_ACCEL_TOLERANCE = 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class PerceptionBounds:
+    """Bounds on what a CAV knows about its neighbours."""
+
+    position_error: float = 0.0  # [m]
+    """Bound on the error of a perceived gap."""
+    speed_error: float = 0.0  # [m/s]
+    """Bound on the error of a perceived speed."""
+    message_age: float = 0.0  # [s]
+    """Largest age of the information (V2V latency); the boxes are widened by the reachable spread."""
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value < 0:
+                raise ValueError(f"PerceptionBounds.{field.name} must be a finite number >= 0, got {value!r}")
+
+
+def running_code(state: TrafficState) -> np.ndarray:
+    """int64 ``(B, N)``: CL / CR for a running lane change (target below / above the lane), else KL."""
+    return np.where(state.target_lane < state.lane, _CL, np.where(state.target_lane > state.lane, _CR, _KL))
+
+
+def role_table(state: TrafficState, neighbours: Neighbours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gap ``(B, N, 5)`` [m], speed ``(B, N, 5)`` [m/s] and slot index ``(B, N, 5)`` of every role's neighbour.
+
+    Absent neighbours (no vehicle, or the lane does not exist) have gap +inf, speed 0 and index -1.
+    """
+    k = neighbours.n_lanes
+    role_lane = state.lane[..., None] + _ROLE_OFFSET
+    exists = (role_lane >= 0) & (role_lane < k)
+    lane_idx = np.clip(role_lane, 0, k - 1)
+    lead = np.take_along_axis(neighbours.leader_gap, lane_idx[..., :3], -1)
+    foll = np.take_along_axis(neighbours.follower_gap, lane_idx[..., 3:], -1)
+    lead_i = np.take_along_axis(neighbours.leader_index, lane_idx[..., :3], -1)
+    foll_i = np.take_along_axis(neighbours.follower_index, lane_idx[..., 3:], -1)
+    gap = np.where(exists, np.concatenate([lead, foll], -1), np.inf)
+    index = np.where(exists, np.concatenate([lead_i, foll_i], -1), -1)
+    gap = np.where(index >= 0, gap, np.inf)
+    speed = gather(state.speed, index, 0.0)
+    return gap, speed, index
+
+
+def build_inputs(state: TrafficState, neighbours: Neighbours, proposed: np.ndarray, desired_accel: np.ndarray,
+                 params: ShieldParams, bounds: PerceptionBounds = PerceptionBounds(),
+                 rng: Optional[np.random.Generator] = None) -> ShieldInput:
+    """The shield's inputs for every slot ``(B, N)`` (module docstring); ``rng`` perturbs the measurements."""
+    gap, speed, index = role_table(state, neighbours)
+    present = index >= 0
+    pos_err, spd_err, age = bounds.position_error, bounds.speed_error, bounds.message_age
+    if rng is not None and (pos_err > 0 or spd_err > 0):
+        gap = np.where(present, gap + rng.uniform(-pos_err, pos_err, gap.shape), gap)
+        speed = np.maximum(speed + rng.uniform(-spd_err, spd_err, speed.shape), 0.0)
+    v_lo = np.maximum(speed - spd_err, 0.0)
+    v_hi = speed + spd_err
+    spread = 0.0
+    if age > 0:
+        spread = (v_hi * age + params.accel_other_max * age * age / 2
+                  - braking_travel(v_lo, params.brake_other, age))
+        v_lo = np.maximum(v_lo - params.brake_other * age, 0.0)
+        v_hi = v_hi + params.accel_other_max * age
+    with np.errstate(invalid="ignore"):
+        gap_lo = np.where(present, gap - pos_err - spread, np.inf)
+        gap_hi = np.where(present, gap + pos_err + spread, np.inf)
+    proposed = np.asarray(proposed, dtype=np.int64)
+    proposed = np.where((proposed >= 0) & (proposed <= _CR), proposed, _KL)
+    return ShieldInput(speed=state.speed, lane=state.lane, n_lanes=np.int64(neighbours.n_lanes),
+                       running=running_code(state), gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi),
+                       proposed=proposed, desired_accel=np.asarray(desired_accel, dtype=np.float64))
+
+
+def check_sim_config(params: ShieldParams, sim_config: Any) -> None:
+    """Raise ``ValueError`` if the simulator's timing or HDV bounds break the shield's assumptions.
+
+    Checks ``dt == control_period``, ``lane_change_duration`` equal, HDV braking (``idm.accel_limit``,
+    ``hard_brake_decel``) ``<= brake_other`` and the HDV IDM's largest acceleration ``idm.accel_comfort``
+    (IDM never exceeds its ``a``) ``<= accel_other_max``.
+    """
+    def close(a: float, b: float) -> bool:
+        return abs(a - b) <= 1e-9 * max(1.0, abs(a), abs(b))
+
+    if not close(sim_config.dt, params.control_period):
+        raise ValueError(f"SimConfig.dt ({sim_config.dt}) != ShieldParams.control_period ({params.control_period})")
+    if not close(sim_config.lane_change_duration, params.lane_change_duration):
+        raise ValueError(f"SimConfig.lane_change_duration ({sim_config.lane_change_duration}) != "
+                         f"ShieldParams.lane_change_duration ({params.lane_change_duration})")
+    if sim_config.idm.accel_limit > params.brake_other or sim_config.hard_brake_decel > params.brake_other:
+        raise ValueError(f"HDV braking (SimConfig.idm.accel_limit={sim_config.idm.accel_limit}, hard_brake_decel="
+                         f"{sim_config.hard_brake_decel}) exceeds ShieldParams.brake_other ({params.brake_other})")
+    if sim_config.idm.accel_comfort > params.accel_other_max:
+        raise ValueError(f"SimConfig.idm.accel_comfort ({sim_config.idm.accel_comfort}) exceeds "
+                         f"ShieldParams.accel_other_max ({params.accel_other_max})")
+
+
+class ShieldedHook:
+    """The proven shield for every CAV, every control step (implements :class:`env.shield_hook.ShieldHook`).
+
+    Args:
+        params: shield parameters.
+        perception_bounds: error bounds / message age of the neighbours' information.
+        sim_config: optional :class:`env.simulator.SimConfig`, checked with :func:`check_sim_config`.
+        mpc: verify lane changes with :class:`shield.mpc.LaneChangeMPC` (rule 4); off by default because
+            rule 1 already exhibits a verified plan (braking at -b_normal) and the MPC costs ~1 ms per change.
+        noise_seed: perturb the measurements within the bounds (see the module docstring).
+
+    The attribute ``last`` holds the :class:`shield.scene.SceneDecision` of the latest call (diagnostics).
+    """
+
+    name = "SHIELDED"
+
+    def __init__(self, params: ShieldParams = ShieldParams(), perception_bounds: PerceptionBounds = PerceptionBounds(),
+                 *, sim_config: Any = None, mpc: bool = False, noise_seed: Optional[int] = None) -> None:
+        if not isinstance(params, ShieldParams):
+            raise ValueError(f"ShieldedHook: params must be ShieldParams, got {type(params).__name__}")
+        if not isinstance(perception_bounds, PerceptionBounds):
+            raise ValueError("ShieldedHook: perception_bounds must be PerceptionBounds")
+        if sim_config is not None:
+            check_sim_config(params, sim_config)
+        self.params = params
+        self.bounds = perception_bounds
+        self._rng = None if noise_seed is None else np.random.default_rng(noise_seed)
+        self._verifier = None
+        if mpc:
+            from shield.mpc import LaneChangeMPC
+            self._verifier = LaneChangeMPC(params).verifier()
+        self.last: Optional[SceneDecision] = None
+
+    def __call__(self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray,
+                 desired_accel: np.ndarray) -> ShieldOutput:
+        """Φ for every CAV (scene-level, slot order); non-CAV entries pass through unchanged."""
+        proposed = np.asarray(proposed, dtype=np.int64)
+        desired_accel = np.asarray(desired_accel, dtype=np.float64)
+        if proposed.shape != state.shape or desired_accel.shape != state.shape:
+            raise ValueError(f"ShieldedHook: proposed {proposed.shape} and desired_accel {desired_accel.shape} "
+                             f"must have the state's shape {state.shape}")
+        cav = state.is_cav & state.valid
+        inputs = build_inputs(state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng)
+        scene = map_scene(inputs, state.s, state.length, state.road_length, self.params, participates=cav,
+                          check=False, lane_change_verifier=self._verifier)
+        self.last = scene
+        d = scene.decision
+        behaviour = np.where(cav, d.behaviour, proposed).astype(np.int64)
+        accel = np.where(cav, d.accel, desired_accel)
+        return ShieldOutput(behaviour=behaviour, accel=accel, changed=cav & d.changed, emergency=cav & d.emergency)
+
+
+@dataclasses.dataclass(frozen=True)
+class Audit:
+    """Ground-truth re-check of one control step; all ``(B, N)`` bool, False for non-CAV slots.
+
+    Fields:
+        unsafe: the CAV executed an action of A that the exact predicate rejects on the true state (the
+            acceleration outside ``[-b_normal, a*)`` of the lanes it occupies, or a new lane change that
+            breaks rule 1 / rule 2 / a missing lane), or an ES acceleration outside ``[-b_ego, a*)``, except
+            when the invariant was already broken and the CAV brakes fully in ES (nothing better exists).
+        outside_invariant: the invariant w.r.t. some forward one-hop neighbour was already broken before
+            the step (HDV cut-in, or an initial state outside the safe set).
+        cut_in: ``outside_invariant`` where a violated neighbour is an HDV (an HDV moved in front).
+    """
+
+    unsafe: np.ndarray
+    outside_invariant: np.ndarray
+    cut_in: np.ndarray
+
+
+def audit_executed_actions(state_before: TrafficState, neighbours: Neighbours, output: ShieldOutput,
+                           params: ShieldParams) -> Audit:
+    """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`)."""
+    gap, speed, index = role_table(state_before, neighbours)
+    cav = state_before.is_cav & state_before.valid
+    behaviour = np.asarray(output.behaviour, dtype=np.int64)
+    accel = np.asarray(output.accel, dtype=np.float64)
+    v_e = state_before.speed
+    running = running_code(state_before)
+    new_change = (running == _KL) & ((behaviour == _CL) | (behaviour == _CR))
+    lane_code = np.where(running != _KL, running, np.where(new_change, behaviour, _KL))
+    occupied = np.stack([np.ones_like(cav), lane_code == _CL, lane_code == _CR], -1)  # leader roles 0..2
+    before = np.stack([np.ones_like(cav), running == _CL, running == _CR], -1)
+    lead_gap = gap[..., :3]
+    present = np.isfinite(lead_gap)
+    g = np.where(present, lead_gap, 1e9)
+    v_l = speed[..., :3]
+    inv = invariant_holds(g, v_e[..., None], v_l, params) | ~present | ~before
+    outside = cav & ~np.all(inv, -1)
+    hdv_leader = (index[..., :3] >= 0) & ~gather(state_before.is_cav, index[..., :3], 0).astype(bool)
+    cut_in = outside & np.any(~inv & hdv_leader, -1)
+    accel_safe = is_safe_distance(g, v_e[..., None], v_l, accel[..., None], params.response_time, params)
+    accel_ok = np.all(accel_safe | ~present | ~occupied, -1) & (accel >= -params.brake_ego - AUDIT_ACCEL_TOLERANCE)
+    in_a = behaviour != _ES
+    normal_ok = accel >= -params.brake_normal - AUDIT_ACCEL_TOLERANCE
+    # New lane changes: target lane exists, rule 1 (source and target leaders), rule 2 (target follower).
+    k = neighbours.n_lanes
+    target = state_before.lane + np.where(behaviour == _CL, -1, np.where(behaviour == _CR, 1, 0))
+    lane_ok = (target >= 0) & (target < k)
+    rule1 = lane_change_leader_safe(g, v_e[..., None], v_l, params) | ~present | ~occupied
+    f_gap = gap[..., 3:]
+    f_present = np.isfinite(f_gap)
+    rule2 = is_safe_cut_in(np.where(f_present, f_gap, 1e9), v_e[..., None], speed[..., 3:], params) | ~f_present
+    rule2_used = np.where(behaviour == _CL, rule2[..., 0], np.where(behaviour == _CR, rule2[..., 1], True))
+    change_ok = ~new_change | (lane_ok & np.all(rule1, -1) & rule2_used)
+    action_ok = np.where(in_a, accel_ok & normal_ok & change_ok, accel_ok)
+    best_effort = outside & (behaviour == _ES) & (accel <= -params.brake_ego + AUDIT_ACCEL_TOLERANCE)
+    unsafe = cav & ~action_ok & ~best_effort
+    return Audit(unsafe=unsafe, outside_invariant=outside, cut_in=cut_in)
