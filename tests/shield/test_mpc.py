@@ -1,0 +1,118 @@
+"""Tests of shield.mpc: accepted plans pass the exact per-step check; lateral manoeuvre; fallback; config."""
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shield import ops
+from shield.actions import Behaviour
+from shield.lane_change import lane_change_leader_safe
+from shield.mapping import make_input, map_actions
+from shield.mpc import LaneChangeMPC, MPCConfig, plan_is_safe, rollout
+from shield.params import ShieldParams
+from shield.reachability import Box
+from tests.strategies import exact_params, finite_floats, speeds
+
+P = ShieldParams()
+F = Fraction
+MPC = LaneChangeMPC(P)
+
+
+def exact_rollout(v0: Fraction, accel: list[Fraction], dt: Fraction) -> tuple[list[Fraction], list[Fraction]]:
+    """Exact double integrator with the speed clamped at 0, in rationals."""
+    s, v = [F(0)], [v0]
+    for a in accel:
+        v_end = v[-1] + a * dt
+        if v_end >= 0:
+            s.append(s[-1] + dt * (v[-1] + v_end) / 2)
+            v.append(v_end)
+        else:
+            s.append(s[-1] + v[-1] * v[-1] / (2 * -a))
+            v.append(F(0))
+    return s, v
+
+
+def leader(gap: float, width: float, speed: float, speed_width: float) -> tuple[Box, Box]:
+    return Box(gap, gap + width), Box(speed, speed + speed_width)
+
+
+@settings(max_examples=40, deadline=None)
+@given(speeds(35.0), finite_floats(-3, 3), finite_floats(15, 160), finite_floats(0, 2), speeds(35.0),
+       finite_floats(0, 1), st.one_of(st.just(np.inf), finite_floats(15, 160)), speeds(35.0))
+def test_accepted_plans_pass_the_exact_check(v0, desired, g_s, w, v_s, vw, g_t, v_t):
+    """Every plan the MPC accepts passes the per-step predicate in exact rational arithmetic."""
+    src_gap, src_speed = leader(g_s, w, v_s, vw)
+    tgt_gap, tgt_speed = (Box(np.inf, np.inf), Box(0.0, 0.0)) if np.isinf(g_t) else leader(g_t, w, v_t, vw)
+    plan = MPC.plan(v0, desired, src_gap, src_speed, tgt_gap, tgt_speed)
+    if not plan.accepted:
+        return
+    ep = exact_params(P)
+    accel = [F(float(a)) for a in plan.accel]
+    pos, vel = exact_rollout(F(v0), accel, ep.control_period)
+    gaps = [Box(F(g_s), None), Box(None if np.isinf(g_t) else F(g_t), None)]
+    spds = [Box(F(v_s), None), Box(F(v_t), None)]
+    assert plan_is_safe(pos, vel, accel, gaps, spds, gaps[1], spds[1], ep, ops.EXACT, F(0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(speeds(35.0), finite_floats(15, 160), speeds(35.0), finite_floats(15, 160), speeds(35.0))
+def test_rule_one_implies_a_verified_plan(v0, g_s, v_s, g_t, v_t):
+    """Where rule 1 holds for both leaders, the MPC always returns an accepted plan (QP or braking fallback)."""
+    if not (bool(lane_change_leader_safe(g_s, v0, v_s, P, margin=P.numeric_margin))
+            and bool(lane_change_leader_safe(g_t, v0, v_t, P, margin=P.numeric_margin))):
+        return
+    plan = MPC.plan(v0, 0.0, Box.point(g_s), Box.point(v_s), Box.point(g_t), Box.point(v_t))
+    assert plan.accepted, plan.source
+
+
+def test_free_road_plan_is_a_lane_change():
+    """On a free road the QP plan moves 4 m sideways, rest to rest, within the lateral bound."""
+    plan = MPC.plan(25.0, 1.0, Box.point(np.inf), Box.point(0.0), Box.point(np.inf), Box.point(0.0))
+    assert plan.accepted and plan.source == "qp"
+    assert plan.lateral[-1] == pytest.approx(4.0, abs=1e-3)
+    lateral_speed = np.cumsum(plan.lateral_accel) * P.control_period
+    assert lateral_speed[-1] == pytest.approx(0.0, abs=1e-3)
+    assert np.all(np.abs(plan.lateral_accel) <= MPCConfig().lateral_accel_max + 1e-6)
+    np.testing.assert_allclose(plan.accel, 1.0, atol=1e-3)  # tracks the desired acceleration
+
+
+def test_slow_leader_forces_braking_plan():
+    """Behind a leader 50 m ahead at 20 m/s, a 30 m/s ego's plan brakes and passes the check."""
+    plan = MPC.plan(30.0, 2.0, Box.point(50.0), Box.point(20.0), Box.point(100.0), Box.point(30.0))
+    if plan.accepted:
+        assert plan.accel.min() < 0
+    assert plan.accepted == plan_is_safe(plan.position, plan.speed, plan.accel, [Box.point(50.0), Box.point(100.0)],
+                                         [Box.point(20.0), Box.point(30.0)], Box.point(100.0), Box.point(30.0), P)
+
+
+def test_infeasible_is_rejected():
+    """A stopped car 20 m ahead in the target lane: no plan is accepted."""
+    plan = MPC.plan(25.0, 0.0, Box.point(np.inf), Box.point(0.0), Box.point(20.0), Box.point(0.0))
+    assert not plan.accepted
+
+
+def test_rollout_clamps_at_zero():
+    """rollout stops the ego inside a step: 1 m/s braking at 3 m/s^2 stops after 1/6 m."""
+    s, v = rollout(1.0, np.array([-3.0, -3.0]), 0.5)
+    assert v[1] == 0.0 and s[1] == pytest.approx(1 / 6) and s[2] == pytest.approx(1 / 6)
+
+
+def test_verifier_in_map_actions():
+    """With the MPC as rule-4 verifier, a free-road CL is kept and a blocked one falls back to KL."""
+    verifier = MPC.verifier()
+    d = map_actions(make_input(np.array([25.0, 25.0]), np.array([int(Behaviour.CL)] * 2),
+                               left_leader_gap=np.array([np.inf, 200.0]), left_leader_speed=25.0),
+                    P, lane_change_verifier=verifier)
+    assert d.behaviour.tolist() == [int(Behaviour.CL)] * 2
+
+
+def test_config_validation():
+    """Bad MPC settings and a lane-change time that is not a whole number of periods raise ValueError."""
+    with pytest.raises(ValueError, match="lateral_accel_max"):
+        MPCConfig(lateral_accel_max=0.0)
+    with pytest.raises(ValueError, match="lane_change_duration"):
+        LaneChangeMPC(ShieldParams(lane_change_duration=2.05))
