@@ -20,8 +20,9 @@ One ``step`` is one decision period (``sim.decision_period``, default 1 s = 10 c
    claims no safety), and ``env.shielding.audit_executed_actions`` checks what was executed against the
    exact predicate on the ground-truth state (counted in ``info["unsafe"]`` — for the unshielded
    baseline too);
-3. every control step each CAV senses (:mod:`env.sensors`, through the :class:`env.v2v.FeatureSource`)
-   and broadcasts; the V2V channel (:mod:`env.v2v`) delivers with latency and loss in control steps;
+3. every control step (every ``observation.v2v.period_steps`` control steps) each CAV senses
+   (:mod:`env.sensors`, through the :class:`env.v2v.FeatureSource`) and broadcasts; the V2V channel
+   (:mod:`env.v2v`) delivers with latency and loss counted in those V2V steps;
 4. after the last control step the observation is built from the final state's sensing and the
    messages held.
 
@@ -192,6 +193,9 @@ class BatchedEnv:
                 raise ValueError(f"BatchedEnv.{name} must be a finite number, got {value!r}")
         if collision_penalty < 0:
             raise ValueError(f"BatchedEnv.collision_penalty must be >= 0, got {collision_penalty!r}")
+        if sim.decision_steps % observation.v2v.period_steps != 0:
+            raise ValueError(f"BatchedEnv: observation.v2v.period_steps ({observation.v2v.period_steps}) must "
+                             f"divide the decision period's {sim.decision_steps} control steps")
         params = freeway.shield if shield_params is None else shield_params
         if not isinstance(params, ShieldParams):
             raise ValueError(f"BatchedEnv.shield_params must be ShieldParams, got {params!r}")
@@ -288,6 +292,7 @@ class BatchedEnv:
         proposed[:, :c] = actions
         state, neighbours, rng = self._state, self._neighbours, self._rng
         n_control = self.sim.decision_steps
+        comm_period = self.observation_config.v2v.period_steps
 
         executed = np.zeros((b, c), dtype=np.int64)
         changed = np.zeros((b, c), dtype=bool)
@@ -320,7 +325,8 @@ class BatchedEnv:
             collision |= step_metrics.collision
             cav_fault |= step_metrics.cav_at_fault_collision
             state, neighbours = new_state, info.neighbours_after
-            self.layer.step(state, neighbours, rng)
+            if (k + 1) % comm_period == 0:  # the decision state is always a V2V step (validated)
+                self.layer.step(state, neighbours, rng)
         executed = np.where(emergency, _ES, executed)
         mean_speed = speed_sum / n_control
         comfort = comfort_sum / n_control

@@ -22,8 +22,8 @@ Semantics (DESIGN.md "Shared information (V2V)"; Han et al., AAAI-23, Sec. "Info
 * **Age.** ``age = t - t_sent`` in V2V steps (``latency_steps`` for a fresh message). A message older
   than ``max_age_steps`` is dropped. The age is part of the output (and of the observation).
 
-The V2V step is the control step (period ε = 0.1 s, i.e. 10 Hz, the DSRC basic-safety-message rate)
-when driven by :class:`env.batched.BatchedEnv`. Everything is arrays: ``(B, C, 3)`` links, ``(R, B, C, M)``
+The V2V step is the control step by default (period ε = 0.1 s, i.e. 10 Hz, the DSRC basic-safety-message
+rate) when driven by :class:`env.batched.BatchedEnv`; ``period_steps`` makes it coarser. Everything is arrays: ``(B, C, 3)`` links, ``(R, B, C, M)``
 ring; no Python loop over vehicles. Cost per step: one packed write of ``(B, C, M)`` and the ``(B, C, 3)``
 link update; the ``(B, C, 3, M)`` gather happens only in :meth:`V2VChannel.received` (once per decision).
 """
@@ -65,11 +65,18 @@ class V2VConfig:
     """Messages older than this are discarded (must be >= latency_steps)."""
     enabled: bool = True
     """False disables all reception (the "no sharing" ablation); observations keep their size."""
+    period_steps: int = 1  # [control steps]
+    """Control steps per V2V step in :class:`env.batched.BatchedEnv` (1: broadcast every 0.1 s, the
+    DSRC rate; the decision period's step count: sense and broadcast once per decision, ~10x cheaper).
+    Latency and ages count V2V steps."""
 
     def __post_init__(self) -> None:
         if isinstance(self.comm_range, bool) or not isinstance(self.comm_range, (int, float)) \
                 or not math.isfinite(self.comm_range) or self.comm_range <= 0:
             raise ValueError(f"V2VConfig.comm_range must be a finite number > 0, got {self.comm_range!r}")
+        if isinstance(self.period_steps, bool) or not isinstance(self.period_steps, (int, np.integer)) \
+                or self.period_steps < 1:
+            raise ValueError(f"V2VConfig.period_steps must be an int >= 1, got {self.period_steps!r}")
         for name in ("latency_steps", "max_age_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:

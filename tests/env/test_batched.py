@@ -193,3 +193,26 @@ def test_step_validation():
     for bad in (np.zeros((2, 5), dtype=np.int64), np.full((2, 6), 3), np.zeros((2, 6)) + 0.5):
         with pytest.raises(ValueError, match="actions"):
             env.step(bad)
+
+
+def test_v2v_period_counts_latency_in_v2v_steps():
+    """With one V2V step per decision and latency 1, the first message arrives one decision after reset,
+    with age 1; with the default 10 Hz channel it is already there after the first decision."""
+    coarse = make_env(shielded=False, observation=ObservationConfig(v2v=V2VConfig(period_steps=10)))
+    fine = make_env(shielded=False)
+    for env in (coarse, fine):
+        obs = env.reset(seed=0)
+        assert np.all(obs.features[..., V2V_START] == 0)
+    zeros = np.zeros((2, 6), dtype=np.int64)
+    obs_c = coarse.step(zeros)[0]
+    obs_f = fine.step(zeros)[0]
+    held_c = obs_c.features[..., V2V_START] > 0
+    assert held_c.any() and held_c.sum() == (obs_f.features[..., V2V_START] > 0).sum()
+    # age / max_age: 1 V2V step of max 10 in both cases (messages are one V2V step old).
+    np.testing.assert_allclose(obs_c.features[..., V2V_START + 1][held_c], 0.1, rtol=1e-6)
+
+
+def test_v2v_period_must_divide_decision_period():
+    """A V2V period that does not divide the decision period is rejected."""
+    with pytest.raises(ValueError, match="period_steps"):
+        make_env(observation=ObservationConfig(v2v=V2VConfig(period_steps=3)))
