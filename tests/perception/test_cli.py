@@ -1,0 +1,48 @@
+"""`cavshield perception ...` smoke tests and clear errors."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from planner.cli import main
+
+
+def test_generate_train_prune_evaluate_smoke(tmp_path, capsys):
+    """The four sub-commands run end to end on tiny data and write their files."""
+    data = tmp_path / "d.npz"
+    assert main(["perception", "generate", "--out", str(data), "--frames", "2", "--seed", "3", "--no-progress"]) == 0
+    assert data.is_file()
+    lanes, det, pruned = tmp_path / "l.pt", tmp_path / "d.pt", tmp_path / "p.pt"
+    assert main(["perception", "train", "--model", "lanes", "--data", str(data), "--out", str(lanes),
+                 "--epochs", "1", "--no-progress"]) == 0
+    assert main(["perception", "train", "--model", "detector", "--data", str(data), "--out", str(det),
+                 "--epochs", "1", "--no-progress"]) == 0
+    assert main(["perception", "prune", "--detector", str(det), "--data", str(data), "--out", str(pruned),
+                 "--admm-epochs", "1", "--finetune-epochs", "1", "--no-progress"]) == 0
+    out = tmp_path / "r.json"
+    assert main(["perception", "evaluate", "--lanes", str(lanes), "--detector", str(pruned), "--data", str(data),
+                 "--json", str(out), "--no-progress"]) == 0
+    result = json.loads(out.read_text())
+    assert {"lane_accuracy", "detection_ap", "fusion"} <= set(result)
+    assert "lane accuracy" in capsys.readouterr().out
+
+
+def test_clear_errors(tmp_path, capsys):
+    """Bad paths and models of the wrong kind exit with status 2 and an `error:` line."""
+    assert main(["perception", "evaluate", "--detector", str(tmp_path / "missing.pt")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["perception", "generate", "--out", str(tmp_path / "no" / "x.npz"), "--frames", "1"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["perception", "generate", "--out", str(tmp_path / "x.npz"), "--sensors", "radar"]) == 2
+    bogus = tmp_path / "bogus.npz"
+    bogus.write_bytes(b"nope")
+    assert main(["perception", "train", "--model", "lanes", "--data", str(bogus), "--out", str(tmp_path / "m.pt")]) == 2
+    assert "not a perception data set" in capsys.readouterr().err
+
+
+def test_console_script_help():
+    """`python -m planner.cli perception --help` lists the four actions."""
+    r = subprocess.run([sys.executable, "-m", "planner.cli", "perception", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0
+    assert all(a in r.stdout for a in ("generate", "train", "prune", "evaluate"))
