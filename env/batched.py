@@ -193,6 +193,10 @@ class BatchedEnv:
                 raise ValueError(f"BatchedEnv.{name} must be a finite number, got {value!r}")
         if collision_penalty < 0:
             raise ValueError(f"BatchedEnv.collision_penalty must be >= 0, got {collision_penalty!r}")
+        if road is not None and not math.isclose(float(getattr(road, "length", freeway.road_length)),
+                                                 freeway.road_length):
+            raise ValueError(f"BatchedEnv.road: its length ({road.length}) must equal the freeway ring length "
+                             f"({freeway.road_length})")
         if sim.decision_steps % observation.v2v.period_steps != 0:
             raise ValueError(f"BatchedEnv: observation.v2v.period_steps ({observation.v2v.period_steps}) must "
                              f"divide the decision period's {sim.decision_steps} control steps")

@@ -216,3 +216,48 @@ def test_v2v_period_must_divide_decision_period():
     """A V2V period that does not divide the decision period is rejected."""
     with pytest.raises(ValueError, match="period_steps"):
         make_env(observation=ObservationConfig(v2v=V2VConfig(period_steps=3)))
+
+
+def test_feature_source_is_pluggable():
+    """A FeatureSource that detects nothing empties the own-sensor and shared-vision blocks, nothing else."""
+    import dataclasses
+
+    from env.observation import SENDER_HEADER, SENDER_SIZE, SENSOR_START
+
+    def blind(state, geometry, rng):
+        return dataclasses.replace(geometry, present=np.zeros_like(geometry.present))
+
+    env = make_env(shielded=False, feature_source=blind)
+    env.reset(seed=0)
+    obs = env.step(np.zeros((2, 6), dtype=np.int64))[0]
+    f = obs.features
+    assert np.all(f[..., SENSOR_START:V2V_START] == 0)
+    blocks = f[..., V2V_START:].reshape(2, 6, 3, SENDER_SIZE)
+    assert np.any(blocks[..., 0] > 0)  # messages still arrive (state and action) ...
+    assert np.all(blocks[..., SENDER_HEADER:] == 0)  # ... but carry no vision
+
+
+def test_curved_road_geometry_and_validation():
+    """On a closed stadium loop the env runs with Cartesian sensing; a road of the wrong length is rejected."""
+    from env.road import RingRoad
+
+    length = SMALL.road_length
+    env = make_env(shielded=False, road=RingRoad.stadium(length))
+    env.reset(seed=0)
+    obs = env.step(np.zeros((2, 6), dtype=np.int64))[0]
+    assert np.all(np.isfinite(obs.features))
+    with pytest.raises(ValueError, match="road"):
+        make_env(road=RingRoad.stadium(length + 10.0))
+
+
+def test_noisy_sensors_shielded_run():
+    """With noisy sensors the shield measures within their bounds and still executes nothing unsafe."""
+    from env.sensors import SensorConfig
+
+    sensors = SensorConfig(distance_noise_std=0.3, speed_noise_std=0.1)
+    env = make_env(shielded=True, observation=ObservationConfig(sensors=sensors), seed=3)
+    env.reset()
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        _, _, _, _, info = env.step(random_actions(rng, env))
+        assert info["unsafe"].sum() == 0
