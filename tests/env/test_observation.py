@@ -114,3 +114,17 @@ def test_config_validation(field, value):
     """Bad observation parameters raise ValueError naming the field."""
     with pytest.raises(ValueError, match=field):
         ObservationConfig(**{field: value})
+
+
+def test_module_doctests():
+    """The doctests of the env-comm modules pass (env/ is outside pytest's doctest paths)."""
+    import doctest
+
+    import env.batched
+    import env.sensors
+    import env.v2v
+
+    for module in (env.sensors, env.v2v, env.batched, __import__("env.observation", fromlist=["x"])):
+        result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+        assert result.failed == 0, module.__name__
+    assert doctest.testmod(env.sensors).attempted >= 3
