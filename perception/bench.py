@@ -91,23 +91,29 @@ def main(argv=None) -> int:
     parser.add_argument("--retrain", action="store_true")
     parser.add_argument("--heldout", type=int, default=200, help="held-out frames evaluated")
     parser.add_argument("--repeats", type=int, default=30, help="timed runs per variant")
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", default="2,1",
+                        help="comma-separated torch thread counts to time; the first one is checked")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     progress = not args.no_progress
+    try:
+        thread_counts = [int(t) for t in str(args.threads).split(",") if t.strip()]
+    except ValueError:
+        raise SystemExit(f"error: --threads must be comma-separated integers, got {args.threads!r}")
+    if not thread_counts or min(thread_counts) < 1:
+        raise SystemExit("error: --threads must list positive integers")
     if args.json is not None and not args.json.parent.exists():
         raise SystemExit(f"error: directory {args.json.parent} does not exist")
 
     lanes, detector, pruned, train_times = ensure_models(args.models, args.retrain, progress)
-    frames = generate_frames(args.heldout, recipes.HELDOUT_SEED, progress=progress)
+    frames = generate_frames(args.heldout, recipes.HELDOUT_SEED, camera=lanes.config.camera, progress=progress)
 
     lane = evaluate_lanes(lanes, frames)
     det = evaluate_detector(detector, frames)["ap"]
     det_p = evaluate_detector(pruned, frames)["ap"]
     fusion = evaluate_fusion(lanes, pruned, frames)
 
-    torch.set_num_threads(args.threads)
     sample = frames[:10]
     vox = [voxelize(f.cloud, detector.config.pillars) for f in sample]
     inputs = [collate_pillars([v], detector.config) for v in vox]
@@ -119,18 +125,23 @@ def main(argv=None) -> int:
 
     detector.model.eval()
     pruned.model.eval()
-    with torch.no_grad():
-        net = interleaved_medians({"unpruned": lambda: detector.model(*inputs[nxt()]),
-                                   "pruned": lambda: pruned.model(*inputs[nxt()])}, args.repeats)
-        e2e = interleaved_medians({"unpruned": lambda: detector.detect([sample[nxt()].cloud]),
-                                   "pruned": lambda: pruned.detect([sample[nxt()].cloud]),
-                                   "lanes": lambda: lanes.detect(sample[nxt()].image[None]),
-                                   "step": lambda: shared_vision_step(lanes, pruned, sample[nxt()].image,
-                                                                      sample[nxt()].cloud)}, args.repeats)
+    timings = {}
+    for threads in thread_counts:
+        torch.set_num_threads(threads)
+        with torch.no_grad():
+            net = interleaved_medians({"unpruned": lambda: detector.model(*inputs[nxt()]),
+                                       "pruned": lambda: pruned.model(*inputs[nxt()])}, args.repeats)
+            e2e = interleaved_medians({"unpruned": lambda: detector.detect([sample[nxt()].cloud]),
+                                       "pruned": lambda: pruned.detect([sample[nxt()].cloud]),
+                                       "lanes": lambda: lanes.detect(sample[nxt()].image[None]),
+                                       "step": lambda: shared_vision_step(lanes, pruned, sample[nxt()].image,
+                                                                          sample[nxt()].cloud)}, args.repeats)
+        timings[threads] = (net, e2e)
+    net, e2e = timings[thread_counts[0]]
 
     bev_drop = det["bev"]["AP_R40"] - det_p["bev"]["AP_R40"]
     result = {
-        "threads": args.threads, "heldout_frames": len(frames), "train_times_s": train_times,
+        "threads": thread_counts[0], "heldout_frames": len(frames), "train_times_s": train_times,
         "lane_accuracy_pct": 100 * lane["accuracy"], "lane_threshold_px": lane["threshold_px"],
         "detector_ap": det, "pruned_detector_ap": det_p, "bev_ap_r40_drop": bev_drop,
         "fusion_lane_accuracy_pct": 100 * fusion["lane_accuracy"], "fusion_recall_pct": 100 * fusion["recall"],
@@ -154,10 +165,14 @@ def main(argv=None) -> int:
         "shared-vision step >= 10 frames/s": result["fps"]["shared_vision_step"] >= TARGETS["step_fps"],
     }
     result["checks"] = checks
+    result["by_threads"] = {str(t): {"detector_net_s": n["unpruned"], "pruned_net_s": n["pruned"],
+                                     "speedup_net": n["unpruned"] / n["pruned"],
+                                     "speedup_e2e": e["unpruned"] / e["pruned"], "lanes_fps": 1 / e["lanes"],
+                                     "step_fps": 1 / e["step"]} for t, (n, e) in timings.items()}
 
     L = result["latency_s"]
     print(f"perception bench — {len(frames)} held-out frames (seed {recipes.HELDOUT_SEED}), "
-          f"torch threads {args.threads}")
+          f"torch threads {thread_counts[0]} (checked), also timed: {thread_counts[1:]}")
     print(f"  lane accuracy          {result['lane_accuracy_pct']:6.2f} %  (TuSimple rule, {lane['threshold_px']:.1f} px)")
     for name, ap in (("detector", det), ("pruned detector", det_p)):
         print(f"  {name:<22} BEV AP11 {ap['bev']['AP11']:6.2f}  AP_R40 {ap['bev']['AP_R40']:6.2f} | "
@@ -176,6 +191,10 @@ def main(argv=None) -> int:
     print(f"  lane net               {1e3 * L['lanes']:7.1f} ms   {result['fps']['lanes']:.1f} frames/s")
     print(f"  shared-vision step     {1e3 * L['shared_vision_step']:7.1f} ms   "
           f"{result['fps']['shared_vision_step']:.1f} frames/s  (lane net + pruned detector + fusion)")
+    for t, r in result["by_threads"].items():
+        print(f"  threads={t}: net {1e3 * r['detector_net_s']:.1f} -> {1e3 * r['pruned_net_s']:.1f} ms "
+              f"({r['speedup_net']:.2f}x), end-to-end {r['speedup_e2e']:.2f}x, lane net {r['lanes_fps']:.1f} "
+              f"frames/s, shared-vision step {r['step_fps']:.1f} frames/s")
     for k, v in train_times.items():
         print(f"  {k:<22} {v:7.0f} s")
     for k, ok in checks.items():

@@ -178,9 +178,9 @@ class PointPillars(nn.Module):
         pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype)
         pillar_feat = pillar_feat.scatter_reduce(0, point_pillar[:, None].expand(-1, C), h, "amax",
                                                  include_self=True)
-        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype)
-        canvas = canvas.index_copy(0, pillar_cell, pillar_feat)
-        return canvas.view(batch_size, ny, nx, C).permute(0, 3, 1, 2).contiguous()
+        canvas = torch.zeros(C, batch_size * ny * nx, dtype=h.dtype)
+        canvas = canvas.index_copy(1, pillar_cell, pillar_feat.t())
+        return canvas.view(C, batch_size, ny, nx).transpose(0, 1).contiguous()
 
     def forward(self, features, point_pillar, pillar_cell, batch_size: int):
         """Head outputs ``(cls (B, A), box (B, A, 7), dir (B, A, 2))`` in anchor order."""

@@ -42,3 +42,22 @@ def test_sampler_is_deterministic_and_valid():
     assert np.array_equal(a.boxes, b.boxes)
     assert np.all((a.lane >= 0) & (a.lane < 3))
     assert not np.any((np.abs(a.boxes[:, 0]) < 2.5) & (np.abs(a.boxes[:, 1]) < 1.0))
+
+
+def test_scene_from_env_freeway_scenario_renders():
+    """A scene converted from env's freeway scenario holds every other vehicle within range, with lanes matching d."""
+    from env.scenarios.freeway import FreewayConfig, initial_state
+    from perception.sensors import CameraConfig, LidarConfig, render_camera, scan_lidar
+
+    cfg = FreewayConfig()
+    state = initial_state(cfg, 2, np.random.default_rng(0))
+    scene = scene_from_traffic(state, 1, 0, n_lanes=cfg.n_lanes)
+    L = state.road_length[1]
+    ds = (state.s[1] - state.s[1, 0] + L / 2) % L - L / 2
+    expected = state.valid[1] & (np.abs(ds) <= 120.0)
+    expected[0] = False
+    assert len(scene.boxes) == int(expected.sum())
+    assert np.array_equal(np.sort(scene.boxes[:, 0]), np.sort(ds[expected]))
+    img = render_camera(scene, CameraConfig(height_px=48, width_px=128), np.random.default_rng(0))
+    pts = scan_lidar(scene, LidarConfig(n_beams=8, n_azimuth=128), np.random.default_rng(0))
+    assert img.shape == (3, 48, 128) and pts.shape[1] == 4
