@@ -68,10 +68,74 @@ def _batched_slots(slots: np.ndarray, batch: int) -> np.ndarray:
     return np.broadcast_to(slots, (batch, slots.shape[-1])) if slots.ndim == 1 else slots
 
 
-def _lane_column(array: np.ndarray, lane: np.ndarray) -> np.ndarray:
-    """``array[b, m, lane[b, m]]`` for a ``(B, M, K)`` array and a ``(B, M)`` lane index (clipped)."""
-    k = np.clip(lane, 0, array.shape[-1] - 1)
-    return np.take_along_axis(array, k[..., None], axis=-1)[..., 0]
+class _Deciders:
+    """Flat-index views of the deciding vehicles (B, M) into (B, N) fields and (B, N, K) neighbour tables."""
+
+    def __init__(self, state: TrafficState, neighbours: Neighbours, slots: np.ndarray):
+        batch, n_vehicles = state.s.shape
+        self.n_lanes = neighbours.n_lanes
+        self.row = (np.arange(batch, dtype=np.int64) * n_vehicles)[:, None]
+        self.flat = slots + self.row  # (B, M) flat slot index
+        self.state = state
+        self.neighbours = neighbours
+
+    def field(self, values: np.ndarray) -> np.ndarray:
+        """``values[b, slots[b, m]]``."""
+        return values.ravel()[self.flat]
+
+    def lane_entry(self, table: np.ndarray, lane: np.ndarray) -> np.ndarray:
+        """``table[b, slots[b, m], lane[b, m]]`` (lane clipped into range)."""
+        k = np.minimum(np.maximum(lane, 0), self.n_lanes - 1)
+        return table.ravel()[self.flat * self.n_lanes + k]
+
+    def lane_data(self, lane: np.ndarray):
+        nb = self.neighbours
+        return (self.lane_entry(nb.leader_index, lane), self.lane_entry(nb.leader_gap, lane),
+                self.lane_entry(nb.follower_index, lane), self.lane_entry(nb.follower_gap, lane))
+
+
+def _old_lane_terms(deciders: _Deciders, desired_speed: np.ndarray, idm: IDMParams):
+    """IDM terms of the current lane: (self_a, old_following_a, old_following_pred_a)."""
+    state = deciders.state
+    speed, length = state.speed, state.length
+    ego_speed, ego_length, ego_v0 = (deciders.field(speed), deciders.field(length), deciders.field(desired_speed))
+    p_old, gap_p_old, f_old, gap_f_old = deciders.lane_data(deciders.field(state.lane))
+    d_ego_p_old = np.where(p_old >= 0, centre_distance(gap_p_old, ego_length, gather(length, p_old, 0.0)), np.inf)
+    d_fold_ego = centre_distance(gap_f_old, gather(length, f_old, 0.0), ego_length)
+    speed_p_old = gather(speed, p_old, 0.0)
+    speed_f_old, v0_f_old = gather(speed, f_old, 0.0), gather(desired_speed, f_old, 1.0)
+    self_a = idm_acceleration(ego_speed, ego_v0, d_ego_p_old, speed_p_old, idm)
+    old_following_a = np.where(f_old >= 0, idm_acceleration(speed_f_old, v0_f_old, d_fold_ego, ego_speed, idm), 0.0)
+    old_following_pred_a = np.where(
+        f_old >= 0, idm_acceleration(speed_f_old, v0_f_old, d_fold_ego + d_ego_p_old, speed_p_old, idm), 0.0)
+    return self_a, old_following_a, old_following_pred_a
+
+
+def _accepts(deciders: _Deciders, target_lane: np.ndarray, desired_speed: np.ndarray, idm: IDMParams,
+             mobil: MOBILParams, old_terms) -> np.ndarray:
+    state = deciders.state
+    speed, length = state.speed, state.length
+    ego_speed, ego_length, ego_v0 = (deciders.field(speed), deciders.field(length), deciders.field(desired_speed))
+    p_new, gap_p_new, f_new, gap_f_new = deciders.lane_data(target_lane)
+    d_ego_p_new = np.where(p_new >= 0, centre_distance(gap_p_new, ego_length, gather(length, p_new, 0.0)), np.inf)
+    d_fnew_ego = centre_distance(gap_f_new, gather(length, f_new, 0.0), ego_length)
+    speed_p_new = gather(speed, p_new, 0.0)
+    speed_f_new, v0_f_new = gather(speed, f_new, 0.0), gather(desired_speed, f_new, 1.0)
+    has_f_new = f_new >= 0
+    # Safety: the new follower behind the ego must not brake harder than b_safe (missing follower: a = 0).
+    new_following_pred_a = np.where(has_f_new, idm_acceleration(speed_f_new, v0_f_new, d_fnew_ego, ego_speed, idm),
+                                    0.0)
+    safe = ~(new_following_pred_a < -mobil.max_braking_imposed)
+    self_pred_a = idm_acceleration(ego_speed, ego_v0, d_ego_p_new, speed_p_new, idm)
+    self_a, old_following_a, old_following_pred_a = old_terms
+    gain = self_pred_a - self_a
+    if mobil.politeness != 0.0:
+        new_following_a = np.where(
+            has_f_new, idm_acceleration(speed_f_new, v0_f_new, d_fnew_ego + d_ego_p_new, speed_p_new, idm), 0.0)
+        gain = gain + mobil.politeness * (new_following_pred_a - new_following_a
+                                          + old_following_pred_a - old_following_a)
+    incentive = ~(gain < mobil.min_accel_gain)
+    return safe & incentive
 
 
 def mobil_accepts(state: TrafficState, neighbours: Neighbours, slots: np.ndarray, target_lane: np.ndarray,
@@ -90,59 +154,9 @@ def mobil_accepts(state: TrafficState, neighbours: Neighbours, slots: np.ndarray
     Returns:
         bool ``(B, M)``: safety and incentive criteria both hold (the speed rule is not applied here).
     """
-    speed, length, v0 = state.speed, state.length, desired_speed
-    slots = _batched_slots(slots, speed.shape[0])
-    ego_speed = np.take_along_axis(speed, slots, 1)
-    ego_length = np.take_along_axis(length, slots, 1)
-    ego_v0 = np.take_along_axis(v0, slots, 1)
-    own_lane = np.take_along_axis(state.lane, slots, 1)
-
-    def lane_data(lane):
-        def column(table):
-            return _lane_column(np.take_along_axis(table, slots[..., None], 1), lane)
-        return (column(neighbours.leader_index), column(neighbours.leader_gap),
-                column(neighbours.follower_index), column(neighbours.follower_gap))
-
-    def acc(ego, ego_gap_speed, ego_gap_v0, distance, front_speed):
-        """a_IDM of a (possibly missing: index -1 → 0) vehicle."""
-        value = idm_acceleration(ego_gap_speed, ego_gap_v0, distance, front_speed, idm)
-        return np.where(ego >= 0, value, 0.0)
-
-    # New lane: preceding p', following f'.
-    p_new, gap_p_new, f_new, gap_f_new = lane_data(target_lane)
-    # Old lane: preceding p, following f.
-    p_old, gap_p_old, f_old, gap_f_old = lane_data(own_lane)
-
-    def dist_to_ego_front(lead, gap):
-        """Centre distance from the ego to its leader ``lead`` (inf if none)."""
-        return np.where(lead >= 0, centre_distance(gap, ego_length, gather(length, lead, 0.0)), np.inf)
-
-    def dist_behind(follow, gap):
-        """Centre distance from follower ``follow`` to the ego."""
-        return centre_distance(gap, gather(length, follow, 0.0), ego_length)
-
-    speed_p_new = gather(speed, p_new, 0.0)
-    speed_p_old = gather(speed, p_old, 0.0)
-    speed_f_new, v0_f_new = gather(speed, f_new, 0.0), gather(v0, f_new, 1.0)
-    speed_f_old, v0_f_old = gather(speed, f_old, 0.0), gather(v0, f_old, 1.0)
-
-    d_ego_p_new = dist_to_ego_front(p_new, gap_p_new)
-    d_ego_p_old = dist_to_ego_front(p_old, gap_p_old)
-    d_fnew_ego = dist_behind(f_new, gap_f_new)
-    d_fold_ego = dist_behind(f_old, gap_f_old)
-
-    new_following_a = acc(f_new, speed_f_new, v0_f_new, d_fnew_ego + d_ego_p_new, speed_p_new)
-    new_following_pred_a = acc(f_new, speed_f_new, v0_f_new, d_fnew_ego, ego_speed)
-    safe = ~(new_following_pred_a < -mobil.max_braking_imposed)
-
-    self_pred_a = idm_acceleration(ego_speed, ego_v0, d_ego_p_new, speed_p_new, idm)
-    self_a = idm_acceleration(ego_speed, ego_v0, d_ego_p_old, speed_p_old, idm)
-    old_following_a = acc(f_old, speed_f_old, v0_f_old, d_fold_ego, ego_speed)
-    old_following_pred_a = acc(f_old, speed_f_old, v0_f_old, d_fold_ego + d_ego_p_old, speed_p_old)
-    gain = self_pred_a - self_a + mobil.politeness * (
-        new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
-    incentive = ~(gain < mobil.min_accel_gain)
-    return safe & incentive
+    deciders = _Deciders(state, neighbours, _batched_slots(slots, state.s.shape[0]))
+    old_terms = _old_lane_terms(deciders, desired_speed, idm)
+    return _accepts(deciders, np.asarray(target_lane), desired_speed, idm, mobil, old_terms)
 
 
 def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarray, n_lanes: int,
@@ -152,13 +166,11 @@ def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarra
     Only vehicles that are valid, not changing lane and at least ``min_speed`` fast may change; a lane
     must exist; right wins over left when both are accepted (highway-env's order).
     """
-    slots = _batched_slots(slots, state.s.shape[0])
-    lane = np.take_along_axis(state.lane, slots, 1)
-    may_change = (np.take_along_axis(state.valid, slots, 1)
-                  & (np.take_along_axis(state.target_lane, slots, 1) == lane)
-                  & ~(np.abs(np.take_along_axis(state.speed, slots, 1)) < mobil.min_speed))
-    left_ok = may_change & (lane - 1 >= 0) & mobil_accepts(
-        state, neighbours, slots, lane - 1, desired_speed, idm, mobil)
-    right_ok = may_change & (lane + 1 < n_lanes) & mobil_accepts(
-        state, neighbours, slots, lane + 1, desired_speed, idm, mobil)
+    deciders = _Deciders(state, neighbours, _batched_slots(slots, state.s.shape[0]))
+    lane = deciders.field(state.lane)
+    may_change = (deciders.field(state.valid) & (deciders.field(state.target_lane) == lane)
+                  & ~(np.abs(deciders.field(state.speed)) < mobil.min_speed))
+    old_terms = _old_lane_terms(deciders, desired_speed, idm)
+    left_ok = may_change & (lane - 1 >= 0) & _accepts(deciders, lane - 1, desired_speed, idm, mobil, old_terms)
+    right_ok = may_change & (lane + 1 < n_lanes) & _accepts(deciders, lane + 1, desired_speed, idm, mobil, old_terms)
     return np.where(right_ok, 1, np.where(left_ok, -1, 0)).astype(np.int64)

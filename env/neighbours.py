@@ -25,7 +25,7 @@ Algorithm (no Python loop over vehicles): one stable ``argsort`` of ``s`` per ep
 vehicle its rank; for every lane, a reversed running minimum (``np.minimum.accumulate``) over the
 occupancy mask in rank order gives "the next occupied rank at or after r", a running maximum gives
 "the previous occupied rank at or before r"; the first / last occupied rank handles the wrap. Cost
-O(B N log N + B K N).
+O(B N log N + B K N), all flat gathers and integer arithmetic.
 """
 from __future__ import annotations
 
@@ -85,74 +85,75 @@ def find_neighbours(state: TrafficState, n_lanes: int) -> Neighbours:
     """
     if isinstance(n_lanes, bool) or not isinstance(n_lanes, (int, np.integer)) or n_lanes < 1:
         raise ValueError(f"find_neighbours: n_lanes must be an int >= 1, got {n_lanes!r}")
-    batch, n_vehicles = state.s.shape
-    occupies = lane_occupancy(state, n_lanes)  # (B, N, K)
-    if n_vehicles == 0:
-        empty_i = np.full((batch, 0, n_lanes), NO_VEHICLE, dtype=np.int64)
-        empty_g = np.full((batch, 0, n_lanes), np.inf)
-        return Neighbours(empty_i, empty_g, empty_i.copy(), empty_g.copy(), occupies)
+    batch, n = state.s.shape
+    k_lanes = int(n_lanes)
+    if n == 0:
+        empty_i = np.full((batch, 0, k_lanes), NO_VEHICLE, dtype=np.int64)
+        empty_g = np.full((batch, 0, k_lanes), np.inf)
+        return Neighbours(empty_i, empty_g, empty_i.copy(), empty_g.copy(), np.zeros((batch, 0, k_lanes), bool))
+    # Layout note: numpy is slow on (B, N, K) broadcasts (inner loops of length K = 3) and on np.where;
+    # the work is done in rank space with shape (N, K, B) (B innermost) using integer arithmetic, and
+    # only the final gathers produce the (B, N, K) contract arrays.
+    b_idx = np.arange(batch, dtype=np.int64)
+    k_idx = np.arange(k_lanes, dtype=np.int64)
+    lanes = k_idx[:, None, None]
+    occ_k = ((state.lane[None] == lanes) | (state.target_lane[None] == lanes)) & state.valid[None]  # (K, B, N)
 
-    # Rank of every vehicle in the (s, slot) order; invalid slots sort last and never occupy a lane.
+    # Ranks in the (s, slot) order; invalid slots sort last (key +inf).
     sort_key = np.where(state.valid, state.s, np.inf)
     order = np.argsort(sort_key, axis=1, kind="stable")  # (B, N): slot at each rank
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.arange(n_vehicles, dtype=np.int64)[None, :].repeat(batch, 0), axis=1)
+    rank = np.empty((batch, n), dtype=np.int64)
+    rank.ravel()[(order + (b_idx * n)[:, None]).ravel()] = np.tile(np.arange(n, dtype=np.int64), batch)
+    n_valid = state.valid.sum(axis=1)  # (B,)
 
-    # Occupancy in rank order, lanes first: (B, K, N).
-    occ_ranked = np.take_along_axis(occupies, order[:, :, None], axis=1).transpose(0, 2, 1)
-    ranks = np.arange(n_vehicles, dtype=np.int64)
-    big = np.int64(n_vehicles)  # "none" for the running minimum
-    # next_at_or_after[r] = min{r' >= r : occupied}; prev_at_or_before[r] = max{r' <= r : occupied}.
-    candidates_min = np.where(occ_ranked, ranks, big)
-    next_at_or_after = np.minimum.accumulate(candidates_min[..., ::-1], axis=-1)[..., ::-1]
-    candidates_max = np.where(occ_ranked, ranks, np.int64(-1))
-    prev_at_or_before = np.maximum.accumulate(candidates_max, axis=-1)
-    first_occupied = next_at_or_after[..., :1]  # (B, K, 1), == big if the lane is empty
-    last_occupied = prev_at_or_before[..., -1:]  # (B, K, 1), == -1 if empty
-
-    # Strictly after / before each rank r (shift by one).
-    next_strict = np.concatenate([next_at_or_after[..., 1:], np.full_like(first_occupied, big)], axis=-1)
-    prev_strict = np.concatenate([np.full_like(last_occupied, -1), prev_at_or_before[..., :-1]], axis=-1)
+    # Occupancy in rank space: occ_r[r, k, b] = occ_k[k, b, order[b, r]].
+    gather_occ = order.T[:, None, :] + (k_idx * (batch * n))[None, :, None] + (b_idx * n)[None, None, :]
+    occ_r = occ_k.ravel()[gather_occ].astype(np.int64)  # (N, K, B) 0/1
+    r_col = np.arange(n, dtype=np.int64)[:, None, None]  # (N, 1, 1)
+    big = np.int64(n)  # rank "none"
+    # next_at_or_after[r] = min{r' >= r occupied} (n if none); prev_at_or_before[r] = max{r' <= r occupied} (-1).
+    next_incl = np.minimum.accumulate((big - occ_r * (big - r_col))[::-1], axis=0)[::-1]
+    prev_incl = np.maximum.accumulate(occ_r * (r_col + 1) - 1, axis=0)
+    next_strict = np.concatenate([next_incl[1:], np.full((1, k_lanes, batch), big)], axis=0)
+    prev_strict = np.concatenate([np.full((1, k_lanes, batch), -1, dtype=np.int64), prev_incl[:-1]], axis=0)
     leader_wraps = next_strict == big
     follower_wraps = prev_strict == -1
-    leader_rank = np.where(leader_wraps, first_occupied, next_strict)
-    follower_rank = np.where(follower_wraps, last_occupied, prev_strict)
-    # No neighbour: the lane is empty, or the wrap comes back to the vehicle itself (only occupant).
-    leader_none = (leader_rank == big) | (leader_rank == ranks)
-    follower_none = (follower_rank == -1) | (follower_rank == ranks)
+    leader_rank = next_strict - leader_wraps * (big - next_incl[:1])  # wrap: the first occupied rank
+    follower_rank = prev_strict + follower_wraps * (prev_incl[-1:] + 1)  # wrap: the last occupied rank
+    # None: empty lane, the wrap returns to the vehicle itself, or the query vehicle is invalid.
+    query_invalid = r_col >= n_valid[None, None, :]  # (N, 1, B)
+    leader_none = (leader_rank == big) | (leader_rank == r_col) | query_invalid
+    follower_none = (follower_rank < 0) | (follower_rank == r_col) | query_invalid
+    leader_rank = leader_rank + leader_none * (big - leader_rank)
+    follower_rank = follower_rank + follower_none * (big - follower_rank)
 
-    # Back from "per rank" to "per slot": gather at each vehicle's own rank. -> (B, N, K)
-    rank_idx = np.broadcast_to(rank[:, None, :], (batch, n_lanes, n_vehicles))
+    # Per-rank fields with a sentinel rank n (slot -1, s = +inf, length 0).
+    stride = n + 1
+    order_ext = np.concatenate([order, np.full((batch, 1), NO_VEHICLE, dtype=np.int64)], axis=1).ravel()
+    s_sorted = np.concatenate([np.take_along_axis(state.s, order, 1), np.full((batch, 1), np.inf)], axis=1)
+    len_sorted = np.concatenate([np.take_along_axis(state.length, order, 1), np.zeros((batch, 1))], axis=1)
+    s_flat, len_flat = s_sorted.ravel(), len_sorted.ravel()
+    row_ext = (b_idx * stride)[None, None, :]
+    lead_at = leader_rank + row_ext
+    follow_at = follower_rank + row_ext
+    s_i = s_sorted[:, :n].T[:, None, :]  # (N, 1, B)
+    len_i = len_sorted[:, :n].T[:, None, :]
+    ring = state.road_length[None, None, :]
+    leader_gap_r = s_flat[lead_at] - s_i + leader_wraps * ring - (len_flat[lead_at] + len_i) / 2
+    follower_gap_r = s_i - s_flat[follow_at] + follower_wraps * ring - (len_i + len_flat[follow_at]) / 2
+    # s_flat is +inf at the sentinel: "none" gaps are +inf (inf - inf cannot occur: s_i is finite for
+    # valid queries; invalid queries are fixed below).
+    leader_gap_r = np.where(leader_none, np.inf, leader_gap_r)
+    follower_gap_r = np.where(follower_none, np.inf, follower_gap_r)
 
-    def per_slot(values: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(values, rank_idx, axis=-1).transpose(0, 2, 1)
-
-    leader_rank_s = per_slot(leader_rank)
-    follower_rank_s = per_slot(follower_rank)
-    leader_none_s = per_slot(leader_none) | ~state.valid[:, :, None]
-    follower_none_s = per_slot(follower_none) | ~state.valid[:, :, None]
-    leader_wraps_s = per_slot(leader_wraps)
-    follower_wraps_s = per_slot(follower_wraps)
-
-    bidx = np.arange(batch)[:, None, None]
-    leader_slot = order[bidx, np.clip(leader_rank_s, 0, n_vehicles - 1)]
-    follower_slot = order[bidx, np.clip(follower_rank_s, 0, n_vehicles - 1)]
-
-    length = state.road_length[:, None, None]
-    s_i = state.s[:, :, None]
-    len_i = state.length[:, :, None]
-    s_leader = state.s[bidx, leader_slot]
-    len_leader = state.length[bidx, leader_slot]
-    s_follower = state.s[bidx, follower_slot]
-    len_follower = state.length[bidx, follower_slot]
-    ahead = s_leader - s_i + np.where(leader_wraps_s, length, 0.0)
-    behind = s_i - s_follower + np.where(follower_wraps_s, length, 0.0)
-    leader_gap = np.where(leader_none_s, np.inf, ahead - (len_leader + len_i) / 2)
-    follower_gap = np.where(follower_none_s, np.inf, behind - (len_i + len_follower) / 2)
-    leader_index = np.where(leader_none_s, NO_VEHICLE, leader_slot).astype(np.int64)
-    follower_index = np.where(follower_none_s, NO_VEHICLE, follower_slot).astype(np.int64)
-    return Neighbours(leader_index=leader_index, leader_gap=leader_gap, follower_index=follower_index,
-                      follower_gap=follower_gap, occupies=occupies)
+    # Per slot: out[b, i, k] = table[rank[b, i], k, b].
+    to_slot = rank[:, :, None] * (k_lanes * batch) + (k_idx * batch)[None, None, :] + b_idx[:, None, None]
+    return Neighbours(
+        leader_index=order_ext[lead_at.ravel()[to_slot]],
+        leader_gap=leader_gap_r.ravel()[to_slot],
+        follower_index=order_ext[follow_at.ravel()[to_slot]],
+        follower_gap=follower_gap_r.ravel()[to_slot],
+        occupies=np.ascontiguousarray(occ_k.transpose(1, 2, 0)))
 
 
 def gather(values: np.ndarray, index: np.ndarray, fill: float = np.nan) -> np.ndarray:
@@ -161,6 +162,8 @@ def gather(values: np.ndarray, index: np.ndarray, fill: float = np.nan) -> np.nd
     Used to read a neighbour's speed, length, ... (e.g. ``gather(state.speed, nb.leader_index)``).
     """
     batch, n_vehicles = values.shape
-    bidx = np.arange(batch).reshape((batch,) + (1,) * (index.ndim - 1))
-    out = values[bidx, np.clip(index, 0, max(n_vehicles - 1, 0))]
+    if n_vehicles == 0:
+        return np.full(index.shape, fill)
+    row = (np.arange(batch, dtype=np.int64) * n_vehicles).reshape((batch,) + (1,) * (index.ndim - 1))
+    out = values.ravel()[np.maximum(index, 0) + row]
     return np.where(index >= 0, out, fill)

@@ -185,15 +185,26 @@ class StepInfo:
 def occupied_lane_idm(state: TrafficState, neighbours: Neighbours, desired_speed: np.ndarray,
                       params: IDMParams) -> np.ndarray:
     """IDM acceleration [m/s^2] ``(B, N)``: the minimum over the (one or two) lanes the vehicle occupies."""
-    lanes = np.stack([state.lane, state.target_lane], axis=-1)  # (B, N, 2)
-    lanes = np.clip(lanes, 0, neighbours.n_lanes - 1)
-    leader = np.take_along_axis(neighbours.leader_index, lanes, axis=-1)
-    gap = np.take_along_axis(neighbours.leader_gap, lanes, axis=-1)
-    leader_speed = gather(state.speed, leader, 0.0)
-    leader_length = gather(state.length, leader, 0.0)
-    distance = gap + (state.length[..., None] + leader_length) / 2  # centre to centre; inf if none
-    accel = idm_acceleration(state.speed[..., None], desired_speed[..., None], distance, leader_speed, params)
-    return np.min(accel, axis=-1)
+    batch, n_vehicles = state.shape
+    n_lanes = neighbours.n_lanes
+    base = (np.arange(batch * n_vehicles, dtype=np.int64) * n_lanes).reshape(batch, n_vehicles)
+    row = (np.arange(batch, dtype=np.int64) * n_vehicles)[:, None]
+    speed_flat, length_flat = state.speed.ravel(), state.length.ravel()
+    leader_flat, gap_flat = neighbours.leader_index.ravel(), neighbours.leader_gap.ravel()
+
+    def in_lane(lane: np.ndarray) -> np.ndarray:
+        at = base + np.minimum(np.maximum(lane, 0), n_lanes - 1)
+        leader = leader_flat[at]
+        safe = np.maximum(leader, 0) + row
+        # centre-to-centre distance; +inf without a leader (the gap is +inf there)
+        distance = gap_flat[at] + (state.length + length_flat[safe]) / 2
+        return idm_acceleration(state.speed, desired_speed, distance, speed_flat[safe], params)
+
+    accel = in_lane(state.lane)
+    changing = state.target_lane != state.lane
+    if changing.any():
+        accel = np.where(changing, np.minimum(accel, in_lane(state.target_lane)), accel)
+    return accel
 
 
 def running_behaviour(state: TrafficState) -> np.ndarray:

@@ -1,0 +1,248 @@
+"""Benchmark: vehicle-steps per second of our simulator vs highway-env, and peak memory.
+
+``python -m env.bench [--json PATH] [--quick]`` measures, in the same run:
+
+1. highway-env ``highway-v0`` with 30 vehicles (29 IDM/MOBIL + the controlled one), 3 lanes,
+   ``simulation_frequency = policy_frequency = 10`` Hz (one env step = one 0.1 s simulation step, as
+   ours), its observation reduced as far as its config allows (``Kinematics`` of 1 vehicle with the one
+   feature ``presence``), no rendering; episodes that end are reset outside the timed window;
+2. our core step (IDM + MOBIL + CAV car following through the ``Unshielded`` hook + collisions) at
+   batch 1, 256 and 1024, 30 vehicles, 3 lanes;
+3. our full model: core + sensors + V2V (``env.batched.SensingAndV2V``, env-comm's layer, when installed)
+   at batch 256, and the same with the shield (``env.shielding.ShieldedHook`` + ground-truth audit)
+   when installed;
+4. peak traced memory (``tracemalloc``: numpy registers its buffers) of the full model stepping at
+   batch 1024 x 30.
+
+Figures are medians over ``--repeats`` timed windows (wall clock, ``time.perf_counter``); CPU time
+(``time.process_time``) is printed too because the benchmark machine may be shared. A vehicle-step is
+one vehicle advanced by one 0.1 s step. Ratios are against highway-env measured in this run.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import tracemalloc
+from typing import Callable
+
+import numpy as np
+
+#: Vehicles in every configuration (issue 2: highway-v0 with 30 vehicles). []
+N_VEHICLES = 30
+#: Lanes in every configuration. []
+N_LANES = 3
+
+
+def _timed(fn: Callable[[], None], steps: int, repeats: int) -> tuple[float, float]:
+    """Median (wall, cpu) seconds per call of ``fn`` over ``repeats`` windows of ``steps`` calls."""
+    walls, cpus = [], []
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(steps):
+            fn()
+        walls.append((time.perf_counter() - wall) / steps)
+        cpus.append((time.process_time() - cpu) / steps)
+    return float(np.median(walls)), float(np.median(cpus))
+
+
+def bench_highway_env(steps: int, repeats: int, seed: int = 0) -> dict:
+    """highway-v0 at 10 Hz with 30 vehicles; returns seconds per simulation step (wall, cpu)."""
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the environments)
+
+    config = {
+        "lanes_count": N_LANES,
+        "vehicles_count": N_VEHICLES - 1,  # + the controlled vehicle = 30
+        "controlled_vehicles": 1,
+        "simulation_frequency": 10,
+        "policy_frequency": 10,
+        "duration": 10_000,
+        "observation": {"type": "Kinematics", "vehicles_count": 1, "features": ["presence"]},
+        "action": {"type": "DiscreteMetaAction"},
+        "offscreen_rendering": True,
+        "render_agent": False,
+    }
+    env = gym.make("highway-v0", config=config, render_mode=None)
+    env.reset(seed=seed)
+    idle = env.unwrapped.action_type.actions_indexes["IDLE"]
+    pending_reset = [False]
+
+    def one_step():
+        if pending_reset[0]:
+            return
+        _, _, terminated, truncated, _ = env.step(idle)
+        pending_reset[0] = terminated or truncated
+
+    walls, cpus = [], []
+    for _ in range(repeats):
+        env.reset(seed=seed)
+        pending_reset[0] = False
+        done_steps = 0
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(steps):
+            if pending_reset[0]:
+                break
+            one_step()
+            done_steps += 1
+        walls.append((time.perf_counter() - wall) / max(done_steps, 1))
+        cpus.append((time.process_time() - cpu) / max(done_steps, 1))
+    n_vehicles = len(env.unwrapped.road.vehicles)
+    env.close()
+    wall, cpu = float(np.median(walls)), float(np.median(cpus))
+    return {"seconds_per_step": wall, "cpu_seconds_per_step": cpu, "vehicles": n_vehicles,
+            "vehicle_steps_per_s": n_vehicles / wall, "cpu_vehicle_steps_per_s": n_vehicles / cpu}
+
+
+def _make(batch: int, seed: int):
+    from env.neighbours import find_neighbours
+    from env.scenarios.freeway import FreewayConfig, initial_state
+    from env.simulator import SimConfig
+
+    freeway = FreewayConfig(n_vehicles=N_VEHICLES, n_lanes=N_LANES)
+    sim = SimConfig(n_lanes=N_LANES)
+    rng = np.random.default_rng(seed)
+    state = initial_state(freeway, batch, rng)
+    return freeway, sim, rng, state, find_neighbours(state, N_LANES)
+
+
+def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool):
+    """A closure doing one full control step, and a label of the parts included."""
+    from env.shield_hook import Unshielded
+    from env.simulator import step
+
+    freeway, sim, rng, state, neighbours = _make(batch, seed)
+    parts = ["IDM", "MOBIL", "CAV car following", "collisions"]
+    hook, audit = Unshielded(), None
+    if shielded:
+        from env.shielding import ShieldedHook, audit_executed_actions
+        from shield.params import ShieldParams
+
+        params = ShieldParams()
+        hook = ShieldedHook(params, sim_config=sim)
+        audit = lambda s, nb, out: audit_executed_actions(s, nb, out, params)  # noqa: E731
+        parts.append("shield + audit")
+    layer = None
+    if with_layer:
+        from env.batched import SensingAndV2V
+        from env.observation import ObservationConfig
+
+        layer = SensingAndV2V(ObservationConfig(), batch, freeway.n_cav, sim.n_lanes, sim.lane_change_duration,
+                              sim.lane_width)
+        layer.reset()
+        parts += ["sensors", "V2V", "observation every decision"]
+    proposed = np.zeros(state.shape, dtype=np.int64)
+    box = {"state": state, "nb": neighbours, "k": 0}
+
+    def one_step():
+        before = box["state"]
+        new, info = step(before, proposed, sim, rng, hook, neighbours=box["nb"])
+        if audit is not None:
+            audit(before, info.neighbours, info.shield_output)
+        if layer is not None:
+            layer.step(new, info.neighbours_after, rng)
+            box["k"] += 1
+            if box["k"] % sim.decision_steps == 0:
+                layer.observe(new)
+        box["state"], box["nb"] = new, info.neighbours_after
+
+    return one_step, parts
+
+
+def bench_ours(batch: int, steps: int, repeats: int, with_layer=False, shielded=False, seed: int = 0) -> dict:
+    """Our step at ``batch`` x 30 vehicles; returns timings and the parts included."""
+    one_step, parts = _full_model_loop(batch, seed, with_layer, shielded)
+    for _ in range(3):  # warm-up
+        one_step()
+    wall, cpu = _timed(one_step, steps, repeats)
+    return {"batch": batch, "parts": parts, "seconds_per_step": wall, "cpu_seconds_per_step": cpu,
+            "vehicle_steps_per_s": batch * N_VEHICLES / wall, "cpu_vehicle_steps_per_s": batch * N_VEHICLES / cpu}
+
+
+def peak_memory(batch: int, steps: int, with_layer: bool, seed: int = 0) -> dict:
+    """Peak traced memory [MiB] while building and stepping the model at ``batch`` x 30."""
+    tracemalloc.start()
+    try:
+        one_step, parts = _full_model_loop(batch, seed, with_layer, shielded=False)
+        for _ in range(steps):
+            one_step()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return {"batch": batch, "parts": parts, "peak_mib": peak / 2 ** 20}
+
+
+def _module_available(name: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(name) is not None
+
+
+def run(quick: bool = False, repeats: int = 5) -> dict:
+    """All measurements; returns the JSON-ready results (and prints them)."""
+    steps_hw = 30 if quick else 100
+    steps_ours = 10 if quick else 40
+    have_layer = _module_available("env.batched")
+    have_shield = _module_available("env.shielding")
+    print(f"env.bench: {N_VEHICLES} vehicles, {N_LANES} lanes, 10 Hz; medians of {repeats} windows "
+          f"(wall clock; CPU time in brackets)")
+    results: dict = {"vehicles": N_VEHICLES, "lanes": N_LANES, "repeats": repeats}
+    hw = bench_highway_env(steps_hw, repeats)
+    results["highway_env"] = hw
+    print(f"  highway-env highway-v0 ({hw['vehicles']} vehicles): {hw['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s "
+          f"[{hw['cpu_vehicle_steps_per_s']:,.0f}]")
+    results["ours"] = []
+    configs = [(1, False, False), (256, False, False), (1024, False, False)]
+    if have_layer:
+        configs.append((256, True, False))
+    if have_layer and have_shield:
+        configs.append((256, True, True))
+    for batch, layer, shielded in configs:
+        steps = max(3, steps_ours * (4 if batch == 1 else 1) // (4 if batch >= 1024 else 1))
+        r = bench_ours(batch, steps, repeats, with_layer=layer, shielded=shielded)
+        r["ratio_vs_highway_env"] = r["vehicle_steps_per_s"] / hw["vehicle_steps_per_s"]
+        r["cpu_ratio_vs_highway_env"] = r["cpu_vehicle_steps_per_s"] / hw["cpu_vehicle_steps_per_s"]
+        results["ours"].append(r)
+        print(f"  ours batch {batch:>4} [{', '.join(r['parts'])}]:\n"
+              f"      {r['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s [{r['cpu_vehicle_steps_per_s']:,.0f}]  "
+              f"ratio {r['ratio_vs_highway_env']:,.0f}x [{r['cpu_ratio_vs_highway_env']:,.0f}x]")
+    mem = peak_memory(1024, 3 if quick else 10, with_layer=have_layer)
+    results["peak_memory"] = mem
+    print(f"  peak traced memory, batch 1024 x {N_VEHICLES} [{', '.join(mem['parts'])}]: {mem['peak_mib']:.1f} MiB")
+    full = [r for r in results["ours"] if r["batch"] >= 256 and "sensors" in r["parts"] and
+            "shield + audit" not in r["parts"]]
+    best = full[0] if full else results["ours"][1]
+    results["targets"] = {
+        "ratio_1000x": best["ratio_vs_highway_env"] >= 1000,
+        "full_model_1M_vehicle_steps_per_s": best["vehicle_steps_per_s"] >= 1e6,
+        "peak_memory_below_1GiB": mem["peak_mib"] < 1024,
+    }
+    print("  targets (full model, batch 256): "
+          f">=1000x highway-env: {'met' if results['targets']['ratio_1000x'] else 'NOT met'} "
+          f"({best['ratio_vs_highway_env']:,.0f}x); >=1e6 vehicle-steps/s: "
+          f"{'met' if results['targets']['full_model_1M_vehicle_steps_per_s'] else 'NOT met'} "
+          f"({best['vehicle_steps_per_s']:,.0f}); peak memory < 1 GiB: "
+          f"{'met' if results['targets']['peak_memory_below_1GiB'] else 'NOT met'}")
+    return results
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m env.bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--json", metavar="PATH", default=None, help="write the results as JSON")
+    parser.add_argument("--quick", action="store_true", help="short windows (smoke test)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed windows per configuration (median)")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        print("error: --repeats must be >= 1", file=sys.stderr)
+        return 2
+    results = run(quick=args.quick, repeats=args.repeats)
+    if args.json:
+        from env.cli import write_json_atomic
+
+        write_json_atomic(args.json, results)
+        print(f"results written to {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
