@@ -53,11 +53,11 @@ import numpy as np
 
 from shield.actions import NUM_PROPOSABLE, Behaviour
 from shield.emergency import ACCEL_MARGIN, emergency_acceleration, normal_range_acceleration
-from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
+from shield.lane_change import is_safe_cut_in
 from shield.ops import NUMPY
 from shield.params import ShieldParams
 from shield.reachability import Box
-from shield.safe_distance import is_safe_distance, max_safe_acceleration
+from shield.safe_distance import distance_accelerate_then_brake, max_safe_acceleration, stopping_distance
 
 
 class Role(enum.IntEnum):
@@ -283,6 +283,18 @@ def leader_sup_acceleration(gap_lo: np.ndarray, speed_ego: np.ndarray, speed_lea
     return np.where(absent, np.inf, sup)
 
 
+def gap_exceeds_safe_distance(gap: Any, ego_distance: Any, leader_stop: Any, params: ShieldParams,
+                              margin: Any = 0) -> Any:
+    """:func:`shield.safe_distance.is_safe_distance` with the ego's distance to a standstill precomputed.
+
+    ``gap > D_s + max(ego_distance - leader_stop, 0) + margin``: the same float operations in the same
+    order as ``is_safe_distance`` (so bit-identical results; tested), with ``ego_distance`` from
+    :func:`shield.safe_distance.distance_accelerate_then_brake` computed once per ego instead of once per
+    leader, and ``leader_stop = stopping_distance(v_l, b_other)``.
+    """
+    return gap > params.min_headway + np.maximum(ego_distance - leader_stop, 0 * ego_distance) + margin
+
+
 def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True,
                 lane_change_verifier: Optional[LaneChangeVerifier] = None) -> ShieldDecision:
     """Φ over a batch of egos (semantics: module docstring).
@@ -313,13 +325,17 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
     v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         ok = _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running)
-    # Sanitise bad rows so the formulas below stay finite; their results are discarded (ES).
-    speed_s = np.where(ok, speed, 0.0)
-    desired_s = np.where(ok, desired, 0.0)
-    okr = ok[..., None]
-    gap_s = np.where(okr, gap_lo, np.inf)
-    vl_s = np.where(okr & np.isfinite(v_lo), v_lo, 0.0)
-    vf_s = np.where(okr & np.isfinite(v_hi), v_hi, 0.0)
+    # Sanitise bad rows so the formulas below stay finite; their results are discarded (ES). Absent
+    # neighbours' speeds are ignored (every use is masked by the gap's +inf), so they are zeroed too.
+    if np.all(ok) and np.all(np.isfinite(v_lo)) and np.all(np.isfinite(v_hi)):
+        speed_s, desired_s, gap_s, vl_s, vf_s = speed, desired, gap_lo, v_lo, v_hi
+    else:
+        speed_s = np.where(ok, speed, 0.0)
+        desired_s = np.where(ok, desired, 0.0)
+        okr = ok[..., None]
+        gap_s = np.where(okr, gap_lo, np.inf)
+        vl_s = np.where(okr & np.isfinite(v_lo), v_lo, 0.0)
+        vf_s = np.where(okr & np.isfinite(v_hi), v_hi, 0.0)
     margin = params.numeric_margin
 
     # --- per-leader envelopes (roles 0..2) ---------------------------------------------------------
@@ -335,42 +351,46 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
                  Behaviour.CR: sup_right - ACCEL_MARGIN >= floor}
 
     # --- rule 1 and rule 2 for new lane changes ----------------------------------------------------
-    lead_gap = np.where(np.isfinite(gap_s[..., :3]), gap_s[..., :3], _ABSENT_GAP)
+    lead_present = np.isfinite(gap_s[..., :3])
+    lead_gap = np.where(lead_present, gap_s[..., :3], _ABSENT_GAP)
+    leader_stop = stopping_distance(vl_s[..., :3], params.brake_other, NUMPY)
     with np.errstate(invalid="ignore", over="ignore"):
-        rule1 = lane_change_leader_safe(lead_gap, speed_s[..., None], vl_s[..., :3], params, NUMPY, margin)
-        rule1 = rule1 | ~np.isfinite(gap_s[..., :3])
-        f_gap = np.where(np.isfinite(gap_s[..., 3:]), gap_s[..., 3:], _ABSENT_GAP)
+        lc_distance = distance_accelerate_then_brake(
+            speed_s, -params.brake_normal, params.lane_change_duration + params.response_time, params.brake_ego,
+            NUMPY)
+        rule1 = gap_exceeds_safe_distance(lead_gap, lc_distance[..., None], leader_stop, params, margin)
+        rule1 |= ~lead_present
+        f_present = np.isfinite(gap_s[..., 3:])
+        f_gap = np.where(f_present, gap_s[..., 3:], _ABSENT_GAP)
         rule2 = is_safe_cut_in(f_gap, speed_s[..., None], vf_s[..., 3:], params, NUMPY, margin)
-        rule2 = rule2 | ~np.isfinite(gap_s[..., 3:])
+        rule2 |= ~f_present
 
-    safe = np.zeros(shape + (NUM_PROPOSABLE,), dtype=bool)
-    reason = np.zeros(shape + (NUM_PROPOSABLE,), dtype=np.int64)
     changing = running != Behaviour.KL
+    new = ~changing
+    not_ok = ~ok
+    code = lambda c, r=NO_ROLE: int(reason_code(c, r))  # noqa: E731
+    # First failing constraint in a fixed order (np.select picks the first true condition).
+    reason = np.empty(shape + (NUM_PROPOSABLE,), dtype=np.int64)
+    reason[..., Behaviour.KL] = np.select(
+        [not_ok, changing, ~normal_ok[Behaviour.KL]],
+        [code(Constraint.NON_FINITE), code(Constraint.BUSY), code(Constraint.ENVELOPE, Role.LEADER_SOURCE)], 0)
+    for action, offset, lead_role, fol_role, worst in (
+            (Behaviour.CL, -1, Role.LEADER_LEFT, Role.FOLLOWER_LEFT, worst_left),
+            (Behaviour.CR, +1, Role.LEADER_RIGHT, Role.FOLLOWER_RIGHT, worst_right)):
+        target = lane + offset
+        reason[..., action] = np.select(
+            [not_ok, changing & (running != action), new & ((target < 0) | (target >= n_lanes)),
+             ~normal_ok[action], new & ~rule1[..., Role.LEADER_SOURCE], new & ~rule1[..., lead_role],
+             new & ~rule2[..., fol_role - 3]],
+            [code(Constraint.NON_FINITE), code(Constraint.BUSY), code(Constraint.NO_LANE),
+             reason_code(Constraint.ENVELOPE, worst), code(Constraint.LANE_CHANGE_LEADER, Role.LEADER_SOURCE),
+             code(Constraint.LANE_CHANGE_LEADER, lead_role), code(Constraint.CUT_IN, fol_role)], 0)
+    safe = reason == 0
 
     def reject(action: int, mask: np.ndarray, code: Any) -> None:
         """Record ``code`` where ``mask`` and no earlier reason exists."""
         fresh = mask & (reason[..., action] == 0)
         reason[..., action] = np.where(fresh, code, reason[..., action])
-
-    # KL
-    reject(Behaviour.KL, ~ok, reason_code(Constraint.NON_FINITE, NO_ROLE))
-    reject(Behaviour.KL, changing, reason_code(Constraint.BUSY, NO_ROLE))
-    reject(Behaviour.KL, ~normal_ok[Behaviour.KL], reason_code(Constraint.ENVELOPE, Role.LEADER_SOURCE))
-    # CL / CR
-    for action, offset, lead_role, fol_role, sup_min, worst in (
-            (Behaviour.CL, -1, Role.LEADER_LEFT, Role.FOLLOWER_LEFT, sup_left, worst_left),
-            (Behaviour.CR, +1, Role.LEADER_RIGHT, Role.FOLLOWER_RIGHT, sup_right, worst_right)):
-        reject(action, ~ok, reason_code(Constraint.NON_FINITE, NO_ROLE))
-        reject(action, changing & (running != action), reason_code(Constraint.BUSY, NO_ROLE))
-        target = lane + offset
-        reject(action, ~changing & ((target < 0) | (target >= n_lanes)), reason_code(Constraint.NO_LANE, NO_ROLE))
-        reject(action, ~normal_ok[action], reason_code(Constraint.ENVELOPE, worst))
-        new = ~changing
-        reject(action, new & ~rule1[..., Role.LEADER_SOURCE],
-               reason_code(Constraint.LANE_CHANGE_LEADER, Role.LEADER_SOURCE))
-        reject(action, new & ~rule1[..., lead_role], reason_code(Constraint.LANE_CHANGE_LEADER, lead_role))
-        reject(action, new & ~rule2[..., fol_role - 3], reason_code(Constraint.CUT_IN, fol_role))
-    safe = reason == 0
 
     def select(safe_now: np.ndarray) -> np.ndarray:
         """Proposal first, then KL, CL, CR; ES where none is safe."""
@@ -415,11 +435,12 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
 
     # Float re-check of the applied acceleration against every occupied lane's leader.
     def recheck(a: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        lanes_used = np.stack([np.ones(shape, dtype=bool), left, right], axis=-1)
         with np.errstate(invalid="ignore", over="ignore"):
-            passes = is_safe_distance(lead_gap, speed_s[..., None], vl_s[..., :3], a[..., None],
-                                      params.response_time, params, NUMPY, margin)
-        passes |= ~np.isfinite(gap_s[..., :3]) | ~lanes_used
+            distance = distance_accelerate_then_brake(speed_s, a, params.response_time, params.brake_ego, NUMPY)
+            passes = gap_exceeds_safe_distance(lead_gap, distance[..., None], leader_stop, params, margin)
+        passes[..., 0] |= ~lead_present[..., 0]
+        passes[..., 1] |= ~lead_present[..., 1] | ~left
+        passes[..., 2] |= ~lead_present[..., 2] | ~right
         return np.all(passes, axis=-1) & (a >= -params.brake_ego)
 
     passes = recheck(accel, occupied_left, occupied_right) & ok

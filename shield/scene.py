@@ -14,7 +14,8 @@ committed new lane changes of all earlier CAVs, re-evaluate Φ for all" until no
 induction on the priority rank, CAV ``r``'s decision is final after round ``r`` (CAV 0 never receives
 injections), so at most ``C`` rounds are needed; in practice one or two (a later CAV's decision only
 changes when an earlier one takes a gap it wanted). The loop over rounds is the only Python loop; each
-round costs one batched Φ and an O(B C² · 5) pair table.
+round costs one batched Φ and an O(B C M · 5) pair table, M the largest number of committing CAVs
+in one scene (packed with a stable sort, so the pair table is small when few CAVs change lane).
 
 Injected roles for ``j`` (lanes relative to ``j``'s lane): a CAV changing into ``lane_j`` ahead of ``j`` is
 ``j``'s source-lane leader; into ``lane_j - 1`` / ``lane_j + 1`` it is ``j``'s left / right leader or
@@ -69,28 +70,39 @@ def inject_commitments(inputs: ShieldInput, commits: np.ndarray, target_lane: np
         shared_position_error, shared_speed_error: widening of the shared state. [m, m/s]
     """
     b, c = np.shape(inputs.speed)
-    ring = np.asarray(road_length, dtype=np.float64)[:, None, None]
-    # Pair table over (B, j, i): i is the earlier, committing CAV, j the later one.
-    fwd = np.mod(position[:, None, :] - position[:, :, None], ring)  # from j forward to i
-    half_lengths = (length[:, None, :] + length[:, :, None]) / 2
-    gap_ahead = fwd - half_lengths - shared_position_error
-    gap_behind = (ring - fwd) - half_lengths - shared_position_error
-    earlier = np.tril(np.ones((c, c), dtype=bool), k=-1)[None]  # i < j
-    pair = earlier & commits[:, None, :] & participates[:, None, :] & participates[:, :, None]
-    lane_j = np.asarray(inputs.lane, dtype=np.int64)
-    role_lane = lane_j[:, :, None] + _ROLE_LANE_OFFSET  # (B, j, role)
-    speed_i = np.asarray(inputs.speed, dtype=np.float64)
+    commits = np.asarray(commits, dtype=bool) & np.asarray(participates, dtype=bool)
     gap_lo = np.array(inputs.gap.lo, dtype=np.float64, copy=True)
     gap_hi = np.array(inputs.gap.hi, dtype=np.float64, copy=True)
     v_lo = np.array(inputs.neighbour_speed.lo, dtype=np.float64, copy=True)
     v_hi = np.array(inputs.neighbour_speed.hi, dtype=np.float64, copy=True)
+    n_commit = commits.sum(axis=1)
+    m = int(n_commit.max()) if b else 0
+    if m == 0:
+        return inputs
+    # Pack the committing CAVs of every scene into the first m columns (slot order kept: stable sort).
+    order = np.argsort(~commits, axis=1, kind="stable")[:, :m]  # (B, m) slot of the k-th committer
+    real = np.arange(m)[None, :] < n_commit[:, None]  # (B, m) column holds a committer
+    bidx = np.arange(b)[:, None]
+    pos_i, len_i = position[bidx, order], length[bidx, order]  # (B, m)
+    speed_i = np.asarray(inputs.speed, dtype=np.float64)[bidx, order]
+    target_i = np.asarray(target_lane, dtype=np.int64)[bidx, order]
+    ring = np.asarray(road_length, dtype=np.float64)[:, None, None]
+    # Pair table over (B, j, k): committer k (slot order[k]) is earlier than CAV j.
+    fwd = np.mod(pos_i[:, None, :] - position[:, :, None], ring)  # from j forward to the committer
+    half_lengths = (len_i[:, None, :] + length[:, :, None]) / 2
+    pair = (real[:, None, :] & (order[:, None, :] < np.arange(c)[None, :, None])
+            & np.asarray(participates, dtype=bool)[:, :, None])
+    rel = np.where(pair, target_i[:, None, :] - np.asarray(inputs.lane, dtype=np.int64)[:, :, None], 99)
+    gap_ahead = fwd - half_lengths - shared_position_error
+    gap_behind = (ring - fwd) - half_lengths - shared_position_error
     for role in range(NUM_ROLES):
-        match = pair & (target_lane[:, None, :] == role_lane[:, :, role][:, :, None])  # (B, j, i)
-        cand = np.where(match, gap_ahead if _ROLE_IS_LEADER[role] else gap_behind, np.inf)
+        cand = np.where(rel == _ROLE_LANE_OFFSET[role], gap_ahead if _ROLE_IS_LEADER[role] else gap_behind, np.inf)
         nearest = np.argmin(cand, axis=-1)  # (B, j)
         best = np.take_along_axis(cand, nearest[..., None], -1)[..., 0]
         closer = best < gap_lo[..., role]
-        v_i = speed_i[np.arange(b)[:, None], nearest]
+        if not np.any(closer):
+            continue
+        v_i = np.take_along_axis(speed_i, nearest, -1)
         gap_lo[..., role] = np.where(closer, best, gap_lo[..., role])
         gap_hi[..., role] = np.where(closer, best + 2 * shared_position_error, gap_hi[..., role])
         v_lo[..., role] = np.where(closer, np.maximum(v_i - shared_speed_error, 0.0), v_lo[..., role])

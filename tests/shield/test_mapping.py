@@ -7,6 +7,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shield import ops
 from shield.actions import Behaviour
@@ -210,3 +211,22 @@ def test_verifier_rejection_falls_back():
     assert d.behaviour.tolist() == [KL, KL]
     assert decode_reason(int(d.reason[0, CL])) == "MPC"
     assert calls == [((0,), CL)]
+
+
+@settings(max_examples=100, deadline=None)
+@given(shield_inputs((16,)), st.floats(-6, 3))
+def test_hoisted_predicates_are_bit_identical(inputs, accel):
+    """Φ's hoisted checks equal lane_change_leader_safe / is_safe_distance bit for bit."""
+    from shield.mapping import gap_exceeds_safe_distance
+    from shield.safe_distance import distance_accelerate_then_brake, stopping_distance
+
+    g = np.where(np.isfinite(inputs.gap.lo[:, :3]), inputs.gap.lo[:, :3], 1e9)
+    v, vl = inputs.speed[:, None], inputs.neighbour_speed.lo[:, :3]
+    stop = stopping_distance(vl, P.brake_other)
+    d1 = distance_accelerate_then_brake(inputs.speed, -P.brake_normal, P.lane_change_duration + P.response_time,
+                                        P.brake_ego)
+    np.testing.assert_array_equal(gap_exceeds_safe_distance(g, d1[:, None], stop, P, P.numeric_margin),
+                                  lane_change_leader_safe(g, v, vl, P, ops.NUMPY, P.numeric_margin))
+    da = distance_accelerate_then_brake(inputs.speed, accel, P.response_time, P.brake_ego)
+    np.testing.assert_array_equal(gap_exceeds_safe_distance(g, da[:, None], stop, P, P.numeric_margin),
+                                  is_safe_distance(g, v, vl, accel, P.response_time, P, ops.NUMPY, P.numeric_margin))

@@ -1,0 +1,190 @@
+"""Shield benchmark: batched Φ throughput and single-decision latency, against the control period.
+
+Run ``python -m shield.bench [--json PATH] [--batch 10000] [--repeats 20]``. Printed figures:
+
+* batched Φ (:func:`shield.mapping.map_actions`, fast path and checked API) and scene-level Φ
+  (:func:`shield.scene.map_scene`, 30 CAVs per scene) throughput in decisions/s at the given batch, the
+  median over repeats, with the time of one batch as a fraction of the control period ε = 0.1 s, and the
+  ratio to a pass-through baseline measured in the same run (clipping the desired accelerations, what
+  ``env.shield_hook.Unshielded`` does);
+* single-decision latency (median, p99) of the analytic path (batch shape ``()``) and of the MPC
+  lane-change verification (:meth:`shield.mpc.LaneChangeMPC.verify`) on lane changes that pass rules 1–3
+  (the only ones Φ sends to the MPC), as fractions of ε.
+
+Targets (issue 3): >= 1e6 analytic decisions/s batched; MPC verification p99 <= 10 ms.
+Inputs are random but seeded (``--seed``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from typing import Callable
+
+import numpy as np
+
+from shield.actions import Behaviour
+from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
+from shield.mapping import NUM_ROLES, ShieldInput, map_actions
+from shield.params import ShieldParams
+from shield.reachability import Box
+from shield.scene import map_scene
+
+
+def random_inputs(shape: tuple[int, ...], rng: np.random.Generator) -> ShieldInput:
+    """Highway-like random inputs: speeds 0–35 m/s, gaps 0–200 m (30 % of roles absent), mixed proposals."""
+    role_shape = shape + (NUM_ROLES,)
+    gap = np.where(rng.random(role_shape) < 0.3, np.inf, rng.uniform(0.0, 200.0, role_shape))
+    width = rng.uniform(0.0, 2.0, role_shape)
+    v = rng.uniform(0.0, 35.0, role_shape)
+    running = np.where(rng.random(shape) < 0.1, rng.integers(1, 3, shape), int(Behaviour.KL))
+    return ShieldInput(speed=rng.uniform(0.0, 35.0, shape), lane=rng.integers(0, 3, shape),
+                       n_lanes=np.int64(3), running=np.asarray(running, dtype=np.int64),
+                       gap=Box(gap, gap + width), neighbour_speed=Box(v, v + rng.uniform(0, 1, role_shape)),
+                       proposed=rng.integers(0, 3, shape), desired_accel=rng.uniform(-4.0, 3.0, shape))
+
+
+#: Best (minimum) wall time and median CPU time (``time.process_time``) of each :func:`median_time` call,
+#: by call order: both are less sensitive than the wall-time median to other processes sharing the cores.
+_BEST: list[float] = []
+_CPU: list[float] = []
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time [s] of ``fn`` over ``repeats`` calls (after one warm-up call); the best goes to _BEST."""
+    fn()
+    times, cpu = [], []
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    _BEST.append(float(np.min(times)))
+    _CPU.append(float(np.median(cpu)))
+    return float(np.median(times))
+
+
+def latencies(fn: Callable[[int], object], count: int) -> np.ndarray:
+    """Wall times [s] of ``fn(i)`` for ``i < count`` (after one warm-up call)."""
+    fn(0)
+    out = np.empty(count)
+    for i in range(count):
+        t0 = time.perf_counter()
+        fn(i)
+        out[i] = time.perf_counter() - t0
+    return out
+
+
+def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc_samples: int = 300,
+        seed: int = 0) -> dict:
+    """Measure everything; returns the figures (seconds, decisions/s, ratios)."""
+    params = ShieldParams()
+    period = params.control_period
+    load = os.getloadavg()[0]
+    rng = np.random.default_rng(seed)
+    inputs = random_inputs((batch,), rng)
+    baseline = median_time(lambda: np.clip(inputs.desired_accel, -params.brake_ego, params.accel_max), repeats)
+    fast = median_time(lambda: map_actions(inputs, params, check=False), repeats)
+    fast_best, fast_cpu = _BEST[-1], _CPU[-1]
+    checked = median_time(lambda: map_actions(inputs, params, check=True), repeats)
+    n_cav = 30
+    scene_inputs = random_inputs((batch // n_cav, n_cav), rng)
+    positions = rng.uniform(0.0, 1000.0, (batch // n_cav, n_cav))
+    lengths = np.full((batch // n_cav, n_cav), 5.0)
+    ring = np.full(batch // n_cav, 1000.0)
+    scene = median_time(lambda: map_scene(scene_inputs, positions, lengths, ring, params, check=False), repeats)
+    scene_decisions = (batch // n_cav) * n_cav
+
+    singles = [random_inputs((), np.random.default_rng(seed + 1 + i)) for i in range(64)]
+    single = latencies(lambda i: map_actions(singles[i % 64], params, check=False), latency_samples)
+
+    from shield.mpc import LaneChangeMPC  # casadi / OSQP only here
+    mpc = LaneChangeMPC(params)
+    cases = []
+    case_rng = np.random.default_rng(seed + 7)
+    while len(cases) < 64:
+        v0, g_s, g_t, g_f = case_rng.uniform(0, 35), *case_rng.uniform(15, 200, 3)
+        v_s, v_t, v_f = case_rng.uniform(0, 35, 3)
+        if (lane_change_leader_safe(g_s, v0, v_s, params, margin=params.numeric_margin)
+                and lane_change_leader_safe(g_t, v0, v_t, params, margin=params.numeric_margin)
+                and is_safe_cut_in(g_f, v0, v_f, params, margin=params.numeric_margin)):
+            cases.append((v0, case_rng.uniform(-2, 2), Box.point(g_s), Box.point(v_s), Box.point(g_t), Box.point(v_t)))
+    accepted = [mpc.verify(*c) for c in cases]
+    mpc_times = latencies(lambda i: mpc.verify(*cases[i % len(cases)]), mpc_samples)
+
+    def ms(x: float) -> float:
+        return 1e3 * x
+
+    return {
+        "batch": batch, "control_period_s": period, "load_average_1min": load,
+        "cpu_count": os.cpu_count(),
+        "baseline_clip_s": baseline,
+        "phi_fast_s": fast, "phi_fast_decisions_per_s": batch / fast, "phi_fast_vs_baseline": fast / baseline,
+        "phi_fast_fraction_of_period": fast / period,
+        "phi_fast_best_decisions_per_s": batch / fast_best,
+        "phi_fast_cpu_decisions_per_s": batch / fast_cpu,
+        "phi_checked_s": checked, "phi_checked_decisions_per_s": batch / checked,
+        "phi_checked_fraction_of_period": checked / period,
+        "scene_s": scene, "scene_decisions_per_s": scene_decisions / scene, "scene_fraction_of_period": scene / period,
+        "single_median_ms": ms(float(np.median(single))), "single_p99_ms": ms(float(np.percentile(single, 99))),
+        "single_p99_fraction_of_period": float(np.percentile(single, 99)) / period,
+        "mpc_median_ms": ms(float(np.median(mpc_times))), "mpc_p99_ms": ms(float(np.percentile(mpc_times, 99))),
+        "mpc_p99_fraction_of_period": float(np.percentile(mpc_times, 99)) / period,
+        "mpc_accept_rate": float(np.mean(accepted)),
+    }
+
+
+def report(r: dict) -> str:
+    """Human-readable figures."""
+    lines = [
+        f"shield benchmark (batch {r['batch']}, control period ε = {r['control_period_s']} s; medians; "
+        f"{r['cpu_count']} cores, load average {r['load_average_1min']:.1f} at the start)",
+        f"  pass-through baseline (clip)      {r['baseline_clip_s'] * 1e3:9.3f} ms / batch",
+        f"  Φ fast path   {r['phi_fast_decisions_per_s']:12.3e} decisions/s  {r['phi_fast_s'] * 1e3:8.2f} ms/batch"
+        f" = {r['phi_fast_fraction_of_period']:.3f} ε  ({r['phi_fast_vs_baseline']:.0f}x baseline;"
+        f" best of repeats {r['phi_fast_best_decisions_per_s']:.3e}/s; by CPU time"
+        f" {r['phi_fast_cpu_decisions_per_s']:.3e}/s)",
+        f"  Φ checked     {r['phi_checked_decisions_per_s']:12.3e} decisions/s  {r['phi_checked_s'] * 1e3:8.2f} ms/batch"
+        f" = {r['phi_checked_fraction_of_period']:.3f} ε",
+        f"  scene Φ (30 CAVs/scene) {r['scene_decisions_per_s']:10.3e} decisions/s  {r['scene_s'] * 1e3:8.2f} ms"
+        f" = {r['scene_fraction_of_period']:.3f} ε",
+        f"  single decision (analytic)  median {r['single_median_ms']:.3f} ms  p99 {r['single_p99_ms']:.3f} ms"
+        f" = {r['single_p99_fraction_of_period']:.4f} ε",
+        f"  MPC lane-change verification  median {r['mpc_median_ms']:.3f} ms  p99 {r['mpc_p99_ms']:.3f} ms"
+        f" = {r['mpc_p99_fraction_of_period']:.4f} ε  (accepted {100 * r['mpc_accept_rate']:.0f} % of rule-1..3 cases)",
+        f"  targets (on medians): >= 1e6 decisions/s batched: "
+        f"{'met' if r['phi_fast_decisions_per_s'] >= 1e6 else 'NOT met'};"
+        f" MPC p99 <= 10 ms: {'met' if r['mpc_p99_ms'] <= 10 else 'NOT met'}",
+    ]
+    return "\n".join(lines)
+
+
+def write_json_atomic(path: str, data: dict) -> None:
+    """Write ``data`` as JSON to ``path`` via a temporary file and ``os.replace``."""
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=2)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    parser.add_argument("--batch", type=int, default=10_000, help="batch size of the throughput runs")
+    parser.add_argument("--repeats", type=int, default=20, help="repeats per throughput median")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random inputs")
+    args = parser.parse_args(argv)
+    if args.batch < 30 or args.repeats < 1:
+        raise SystemExit("--batch must be >= 30 and --repeats >= 1")
+    r = run(batch=args.batch, repeats=args.repeats, seed=args.seed)
+    print(report(r))
+    if args.json:
+        write_json_atomic(args.json, r)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
