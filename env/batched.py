@@ -382,9 +382,9 @@ def sensors_v2v_step_cost(batch_size: int = 256, freeway: FreewayConfig = Freewa
     def median_time(fn) -> float:
         times = []
         for _ in range(repeats):
-            start = time.perf_counter()
+            start = time.process_time()
             fn()
-            times.append(time.perf_counter() - start)
+            times.append(time.process_time() - start)
         return float(np.median(times))
 
     step_s = median_time(lambda: layer.step(state, neighbours, rng))

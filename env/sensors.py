@@ -229,6 +229,24 @@ def vehicle_poses(state: TrafficState, road: Optional[Any] = None,
     return np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), yaw
 
 
+_ROWS_CACHE: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _flat_rows(batch: int, n_vehicles: int, n_egos: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cached ``(b N + e, b N)`` index arrays of shape ``(B, E, 1)`` (read-only)."""
+    key = (batch, n_vehicles, n_egos)
+    if key not in _ROWS_CACHE:
+        if len(_ROWS_CACHE) > 64:
+            _ROWS_CACHE.clear()
+        base = np.arange(batch, dtype=np.int64)[:, None, None] * n_vehicles
+        rows = base + np.arange(n_egos, dtype=np.int64)[None, :, None]
+        base = np.broadcast_to(base, rows.shape).copy()
+        rows.flags.writeable = False
+        base.flags.writeable = False
+        _ROWS_CACHE[key] = (rows, base)
+    return _ROWS_CACHE[key]
+
+
 def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_egos: Optional[int] = None,
                                road: Optional[Any] = None,
                                lateral_speed: Optional[np.ndarray] = None) -> Detections:
@@ -259,20 +277,24 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
     if lateral_speed is not None and np.shape(lateral_speed) != state.shape:
         raise ValueError(f"detections_from_neighbours: lateral_speed must have shape {state.shape}")
     # Flat indexing (np.take on raveled arrays) is several times cheaper than 2-D fancy indexing.
-    rows = (np.arange(batch, dtype=np.int64)[:, None] * n_vehicles
-            + np.arange(n_egos, dtype=np.int64)[None, :])[:, :, None]  # (B, E, 1) flat ego slot
+    rows, row_base = _flat_rows(batch, n_vehicles, n_egos)  # (B, E, 1): flat ego slot, flat row start
     lanes3 = state.lane[:, :n_egos, None] + LANE_SLOT_OFFSET  # (B, E, 3): own, left, right
+    lane_ok3 = (lanes3 >= 0) & (lanes3 < n_lanes)
     table_pos = rows * n_lanes + np.clip(lanes3, 0, n_lanes - 1)
-    index = np.concatenate([np.take(neighbours.leader_index, table_pos),
-                            np.take(neighbours.follower_index, table_pos)], axis=2)  # (B, E, 6)
-    gap = np.concatenate([np.take(neighbours.leader_gap, table_pos),
-                          np.take(neighbours.follower_gap, table_pos)], axis=2)
+    index = np.empty(lanes3.shape[:2] + (N_SLOTS,), dtype=np.int64)
+    gap = np.empty(index.shape, dtype=np.float64)
+    np.take(neighbours.leader_index, table_pos, out=index[..., :3], mode="clip")
+    np.take(neighbours.follower_index, table_pos, out=index[..., 3:], mode="clip")
+    np.take(neighbours.leader_gap, table_pos, out=gap[..., :3], mode="clip")
+    np.take(neighbours.follower_gap, table_pos, out=gap[..., 3:], mode="clip")
     lanes = np.concatenate([lanes3, lanes3], axis=2)
-    exists = (lanes >= 0) & (lanes < n_lanes) & (index >= 0)  # invalid egos have no neighbours
-    index = np.where(exists, index, -1)
-    gap = np.minimum(gap, _FAR)  # finite everywhere; absent entries are masked by `exists`
+    exists = index >= 0  # invalid egos have no neighbours (find_neighbours contract)
+    exists[..., :3] &= lane_ok3
+    exists[..., 3:] &= lane_ok3
+    np.copyto(index, -1, where=~exists)
+    np.minimum(gap, _FAR, out=gap)  # finite everywhere; absent entries are masked by `exists`
 
-    j_flat = (rows - np.arange(n_egos, dtype=np.int64)[None, :, None]) + np.maximum(index, 0)
+    j_flat = row_base + np.maximum(index, 0)
     ego = lambda field: field[:, :n_egos, None]  # noqa: E731
     other = lambda field: np.take(field, j_flat)  # noqa: E731
     half = 0.5 * (ego(state.length) + other(state.length))
@@ -286,8 +308,8 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
         if lateral_speed is None:
             yaw_rel = None
         else:
-            yaw = np.arctan2(-lateral_speed, np.maximum(state.speed, 1e-9))
-            yaw_rel = wrap_angle(other(yaw) - ego(yaw))
+            yaw = np.arctan2(-lateral_speed, np.maximum(state.speed, 1e-9))  # in [-pi/2, pi/2]
+            yaw_rel = other(yaw) - ego(yaw)  # in [-pi, pi]: no wrap needed
     else:
         x, y, yaw = poses
         yaw_i = ego(yaw)
