@@ -25,9 +25,10 @@ index         size  content
 5, 6          2     changing left, changing right (0/1)
 7, 8          2     a lane exists to the left, to the right (0/1)
 9 .. 12       4     executed behaviour one-hot (KL, CL, CR, ES)
-13 .. 54      6x7   own sensors, slot ``k`` (``env.sensors.SLOT_NAMES``: ahead own/left/right, behind
-                    own/left/right) at ``13 + 7k``: present, distance / R_s, gap / R_s,
-                    arc_offset / R_s, rel_speed / speed_scale, alpha / pi, rotation / pi
+13 .. 54      7x6   own sensors, feature-major: feature ``f`` of slot ``k`` (``env.sensors.SLOT_NAMES``:
+                    ahead own/left/right, behind own/left/right) at ``13 + 6f + k``; features
+                    f = 0 present, 1 distance / R_s, 2 gap / R_s, 3 arc_offset / R_s,
+                    4 rel_speed / speed_scale, 5 alpha / pi, 6 rotation / pi
 55 .. 213     3x53  V2V sender ``m`` (``env.v2v.SENDER_NAMES``: leader in own/left/right lane) at
                     ``55 + 53m``:
   +0          1       present (a message is held)
@@ -38,10 +39,11 @@ index         size  content
   +5          1       sender acceleration / accel_scale
   +6          1       sender lane-change progress
   +7 .. +10   4       shared action one-hot (KL, CL, CR, ES), zeros if ``share_actions`` is False
-  +11 .. +52  6x7     shared detection ``k`` at ``+11 + 7k`` (zeros if ``share_vision`` is False):
-                      present, (lane - own lane) / 2, arc offset to the receiver / (R_c + R_s),
-                      distance from the sender / R_s, speed relative to the receiver / speed_scale,
-                      alpha / pi, rotation / pi
+  +11 .. +52  7x6     shared detections, feature-major: feature ``f`` of the sender's slot ``k`` at
+                      ``+11 + 6f + k`` (zeros if ``share_vision`` is False); f = 0 present,
+                      1 (lane - own lane) / 2, 2 arc offset to the receiver / (R_c + R_s),
+                      3 distance from the sender / R_s, 4 speed relative to the receiver /
+                      speed_scale, 5 alpha / pi, 6 rotation / pi
 ============  ====  ===========================================================================
 
 Shared positions are as sent (``age`` steps ago), not extrapolated: the age is in the vector so the
@@ -195,22 +197,26 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
 
     # Own sensors, written straight into views of `out` (no stacked temporaries). Absent entries are
     # finite (env.sensors contract), so multiplying by the mask zeroes them.
-    sensor = np.reshape(out[..., SENSOR_START:V2V_START], (batch, n_cav, N_SLOTS, SENSOR_FEATURES), copy=False)
+    # Feature-major blocks: every write below moves contiguous runs of N_SLOTS values.
+    sensor = np.reshape(out[..., SENSOR_START:V2V_START], (batch, n_cav, SENSOR_FEATURES, N_SLOTS), copy=False)
     m = detections.present
-    sensor[..., 0] = m
-    sensor[..., 1] = detections.distance * (m * inv_rs)
-    sensor[..., 2] = detections.gap * (m * inv_rs)
-    sensor[..., 3] = detections.arc_offset * (m * inv_rs)
-    sensor[..., 4] = detections.rel_speed * (m / v_scale)
-    sensor[..., 5] = detections.alpha * (m * inv_pi)
-    sensor[..., 6] = detections.rotation * (m * inv_pi)
+    sensor[:, :, 0] = m
+    scale = m * inv_rs
+    sensor[:, :, 1] = detections.distance * scale
+    sensor[:, :, 2] = detections.gap * scale
+    sensor[:, :, 3] = detections.arc_offset * scale
+    sensor[:, :, 4] = detections.rel_speed * (m / v_scale)
+    scale = m * inv_pi
+    sensor[:, :, 5] = detections.alpha * scale
+    sensor[:, :, 6] = detections.rotation * scale
 
     # V2V senders (received values are already zero where absent).
     blocks = np.reshape(out[..., V2V_START:], (batch, n_cav, N_SENDERS, SENDER_SIZE), copy=False)
     present = received.present
     pf = present.astype(np.float32)
     own_speed = speed[:, :, None].astype(np.float32)
-    sender_offset = _wrap_offset(received.s - state.s[:, c, None], state.road_length[:, None, None]) * pf
+    sender_offset = (_wrap_offset(received.s - state.s[:, c, None], state.road_length[:, None, None]) * pf
+                     ).astype(np.float32)
     blocks[..., 0] = pf
     blocks[..., 1] = received.age / max(config.v2v.max_age_steps, 1)
     blocks[..., 2] = sender_offset * inv_rv
@@ -223,17 +229,20 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
         blocks[..., 7:7 + N_BEHAVIOURS] = _EYE[code] * pf[..., None]
     if config.share_vision:
         vis = received.vision
-        shared = np.reshape(blocks[..., SENDER_HEADER:], (batch, n_cav, N_SENDERS, N_SLOTS, SHARED_FEATURES),
+        shared = np.reshape(blocks[..., SENDER_HEADER:], (batch, n_cav, N_SENDERS, SHARED_FEATURES, N_SLOTS),
                             copy=False)
         vm = vis.present.astype(np.float32)
-        shared[..., 0] = vm
-        shared[..., 1] = (vis.lane - lane[:, :, None, None]) * (vm * 0.5)
-        shared[..., 2] = (sender_offset[..., None] + vis.arc_offset) * (vm * inv_rv)
-        shared[..., 3] = vis.distance * inv_rs
-        shared[..., 4] = (vis.rel_speed + (received.speed - own_speed)[..., None]) * (vm / v_scale)
-        shared[..., 5] = vis.alpha * inv_pi
-        shared[..., 6] = vis.rotation * inv_pi
+        own_lane = lane[:, :, None, None].astype(np.float32)
+        shared[..., 0, :] = vm
+        shared[..., 1, :] = (vis.lane - own_lane) * (vm * 0.5)
+        shared[..., 2, :] = (sender_offset[..., None] + vis.arc_offset) * (vm * np.float32(inv_rv))
+        shared[..., 3, :] = vis.distance * np.float32(inv_rs)
+        rel = (received.speed - own_speed)[..., None]
+        shared[..., 4, :] = (vis.rel_speed + rel) * (vm * np.float32(1.0 / v_scale))
+        shared[..., 5, :] = vis.alpha * np.float32(inv_pi)
+        shared[..., 6, :] = vis.rotation * np.float32(inv_pi)
     np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
     mask = state.valid[:, c] & state.is_cav[:, c]
-    out *= mask[..., None]
+    if not mask.all():
+        out[~mask] = 0.0
     return AgentObs(features=out, mask=mask)

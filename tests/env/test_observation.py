@@ -44,14 +44,14 @@ def test_own_state_and_sensor_anchors():
     assert f[0] == pytest.approx(20.0 / 40.0) and f[2] == pytest.approx(0.5)
     assert f[9] == 1.0 and f[10:13].sum() == 0  # behaviour KL one-hot
     assert f[7] == 1.0 and f[8] == 1.0  # lanes exist on both sides of lane 1
-    slot = f[SENSOR_START:SENSOR_START + SENSOR_FEATURES]
+    slot = f[SENSOR_START:V2V_START].reshape(SENSOR_FEATURES, 6)[:, 0]  # feature-major, slot 0
     np.testing.assert_allclose(slot[:5], [1.0, 0.3, 0.25, 0.3, 4.0 / 40.0], rtol=1e-6)
     # V2V own-lane sender (vehicle 1): present, age 0, offset 30 / (200 + 100), same lane, +4 m/s.
     sender = f[V2V_START:V2V_START + SENDER_HEADER]
     np.testing.assert_allclose(sender[:5], [1.0, 0.0, 30.0 / 300.0, 0.0, 4.0 / 40.0], rtol=1e-6)
     # Vehicle 1 sees the ego 30 m behind: shared detection slot 3 (behind own) at offset 30 - 30 = 0
     # from the receiver, relative speed to the receiver (20 - 24) + 24 - 20 = 0.
-    shared = f[V2V_START + SENDER_HEADER + 3 * SHARED_FEATURES:][:SHARED_FEATURES]
+    shared = f[V2V_START + SENDER_HEADER:V2V_START + SENDER_SIZE].reshape(SHARED_FEATURES, 6)[:, 3]
     np.testing.assert_allclose(shared[:5], [1.0, 0.0, 0.0, 0.3, 0.0], atol=1e-6)
 
 
@@ -73,7 +73,7 @@ def test_masks_zero_and_range():
     assert np.all(np.isfinite(obs.features)) and np.abs(obs.features).max() <= 1.0
     assert not obs.mask[0, 5] and not obs.mask[1, 2] and obs.mask.sum() == 4 * 6 - 2
     assert np.all(obs.features[~obs.mask] == 0)
-    presence = obs.features[..., SENSOR_START:V2V_START:SENSOR_FEATURES]
+    presence = obs.features[..., SENSOR_START:SENSOR_START + 6]  # feature 0 (present) of the 6 slots
     np.testing.assert_array_equal(presence.astype(bool), det.present & obs.mask[..., None])
 
 
