@@ -44,7 +44,7 @@ def register(subparsers) -> None:
     parser.set_defaults(func=run_simulate)
 
 
-def _load_shield(force_unshielded: bool):
+def _load_shield(force_unshielded: bool, sim_config=None):
     """(hook, audit function or None, label): the shield if installed, else the Unshielded pass-through."""
     from env.shield_hook import Unshielded
 
@@ -58,7 +58,8 @@ def _load_shield(force_unshielded: bool):
             from shield.params import ShieldParams
 
             params = ShieldParams()
-            return ShieldedHook(params), (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded"
+            hook = ShieldedHook(params, sim_config=sim_config)
+            return hook, (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded (env.shielding.ShieldedHook)"
     return Unshielded(), None, "UNSHIELDED"
 
 
@@ -103,7 +104,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     freeway = FreewayConfig(n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density,
                             n_lanes=args.lanes)
     sim = SimConfig(n_lanes=args.lanes, hard_brake_rate=args.hard_brake_rate)
-    hook, audit, label = _load_shield(args.unshielded)
+    hook, audit, label = _load_shield(args.unshielded, sim)
     rng = np.random.default_rng(args.seed)
     state = initial_state(freeway, args.batch, rng)
     proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0)

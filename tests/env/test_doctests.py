@@ -1,0 +1,17 @@
+"""The doctests of the env-core modules pass (pytest's --doctest-modules does not collect env/)."""
+from __future__ import annotations
+
+import doctest
+import importlib
+
+import pytest
+
+MODULES = ["env.idm", "env.dynamics", "env.lane_change", "env.road", "env.metrics", "env.neighbours",
+           "env.mobil", "env.collision", "env.simulator", "env.scenarios.freeway"]
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_module_doctests(name):
+    """Every example in the module's docstrings reproduces its printed result."""
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.failed == 0
