@@ -195,20 +195,19 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     behaviour = np.clip(state.behaviour[:, c], 0, N_BEHAVIOURS - 1)
     out[..., 9:9 + N_BEHAVIOURS] = _EYE[behaviour]
 
-    # Own sensors, written straight into views of `out` (no stacked temporaries). Absent entries are
-    # finite (env.sensors contract), so multiplying by the mask zeroes them.
+    # Own sensors, written straight into views of `out` (no stacked temporaries).
     # Feature-major blocks: every write below moves contiguous runs of N_SLOTS values.
     sensor = np.reshape(out[..., SENSOR_START:V2V_START], (batch, n_cav, SENSOR_FEATURES, N_SLOTS), copy=False)
     m = detections.present
     sensor[:, :, 0] = m
-    scale = m * inv_rs
-    sensor[:, :, 1] = detections.distance * scale
-    sensor[:, :, 2] = detections.gap * scale
-    sensor[:, :, 3] = detections.arc_offset * scale
-    sensor[:, :, 4] = detections.rel_speed * (m / v_scale)
-    scale = m * inv_pi
-    sensor[:, :, 5] = detections.alpha * scale
-    sensor[:, :, 6] = detections.rotation * scale
+    # np.where, not a product with the mask: a learned FeatureSource may leave inf / NaN at absent entries.
+    masked = lambda value: np.where(m, value, 0.0)  # noqa: E731
+    sensor[:, :, 1] = masked(detections.distance) * inv_rs
+    sensor[:, :, 2] = masked(detections.gap) * inv_rs
+    sensor[:, :, 3] = masked(detections.arc_offset) * inv_rs
+    sensor[:, :, 4] = masked(detections.rel_speed) * (1.0 / v_scale)
+    sensor[:, :, 5] = masked(detections.alpha) * inv_pi
+    sensor[:, :, 6] = masked(detections.rotation) * inv_pi
 
     # V2V senders (received values are already zero where absent).
     blocks = np.reshape(out[..., V2V_START:], (batch, n_cav, N_SENDERS, SENDER_SIZE), copy=False)

@@ -176,7 +176,8 @@ class Received:
 def pack_messages(state: TrafficState, detections: Detections, out: Optional[np.ndarray] = None) -> np.ndarray:
     """Pack the broadcasts of the ``C`` CAVs of ``detections`` into float32 ``(B, C, MESSAGE_SIZE)``.
 
-    Detection columns of absent detections are zero.
+    Detection columns of absent detections hold whatever values the source left there;
+    :func:`unpack_messages` zeroes them (once per read instead of once per broadcast).
     """
     batch, n_cav, n_slots = detections.shape
     if n_slots != N_SLOTS:
@@ -187,11 +188,9 @@ def pack_messages(state: TrafficState, detections: Detections, out: Optional[np.
         out[:, :, k] = getattr(state, name)[:, :n_cav]
     # Field-major vision block (B, C, field, slot): each write moves contiguous runs of N_SLOTS values.
     vision = np.reshape(out[:, :, len(MESSAGE_FIELDS):], (batch, n_cav, len(VISION_FIELDS), N_SLOTS), copy=False)
-    present = detections.present
-    vision[:, :, 0, :] = present
+    vision[:, :, 0, :] = detections.present
     for k, name in enumerate(VISION_FIELDS[1:], start=1):
-        # Features are finite (env.sensors contract): multiplying by the mask zeroes absent ones.
-        np.multiply(getattr(detections, name), present, out=vision[:, :, k, :], casting="same_kind")
+        vision[:, :, k, :] = getattr(detections, name)  # absent entries are zeroed when unpacked
     return out
 
 
@@ -200,8 +199,10 @@ def unpack_messages(messages: np.ndarray, present: np.ndarray, sender: np.ndarra
     """Inverse of :func:`pack_messages` for gathered ``(B, C, N_SENDERS, MESSAGE_SIZE)`` rows."""
     col = {name: messages[..., k] for k, name in enumerate(MESSAGE_FIELDS)}
     vision = messages[..., len(MESSAGE_FIELDS):].reshape(messages.shape[:-1] + (len(VISION_FIELDS), N_SLOTS))
+    v_present = (vision[..., 0, :] > 0.5) & present[..., None]
+    # Zero the absent detections (np.where, not a product: a learned source may leave inf / NaN there).
+    vision = np.where(v_present[..., None, :], vision, np.float32(0.0))
     v = {name: vision[..., k, :] for k, name in enumerate(VISION_FIELDS)}
-    v_present = (v["present"] > 0.5) & present[..., None]
     shared = SharedVision(present=v_present, lane=np.rint(v["lane"]).astype(np.int64), distance=v["distance"],
                           alpha=v["alpha"], rotation=v["rotation"], rel_speed=v["rel_speed"], gap=v["gap"],
                           arc_offset=v["arc_offset"], distance_error_bound=bounds[0],

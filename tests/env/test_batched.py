@@ -261,3 +261,24 @@ def test_noisy_sensors_shielded_run():
     for _ in range(3):
         _, _, _, _, info = env.step(random_actions(rng, env))
         assert info["unsafe"].sum() == 0
+
+
+def test_absent_entries_may_hold_nan():
+    """A FeatureSource that leaves NaN / inf at absent detections still gives finite observations."""
+    import dataclasses
+
+    from env.v2v import OracleFeatures
+
+    oracle = OracleFeatures()
+
+    def sloppy(state, geometry, rng):
+        det = oracle(state, geometry, rng)
+        junk = lambda x: np.where(det.present, x, np.nan)  # noqa: E731
+        return dataclasses.replace(det, distance=junk(det.distance), gap=np.where(det.present, det.gap, np.inf),
+                                   alpha=junk(det.alpha), rel_speed=junk(det.rel_speed))
+
+    env = make_env(shielded=False, feature_source=sloppy)
+    env.reset(seed=0)
+    for _ in range(2):
+        obs = env.step(np.zeros((2, 6), dtype=np.int64))[0]
+        assert np.all(np.isfinite(obs.features))
