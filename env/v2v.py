@@ -322,5 +322,5 @@ class V2VChannel:
         b, c = self.batch_size, self.n_cav
         flat = ((self._held_tick % self.depth) * b + np.arange(b)[:, None, None]) * c + np.maximum(sender, 0)
         rows = np.take(self._ring.reshape(-1, MESSAGE_SIZE), flat, axis=0)  # (B, C, 3, M)
-        rows *= present[..., None]
+        rows = np.where(present[..., None], rows, np.float32(0.0))
         return unpack_messages(rows, present, sender, age, self._bounds)
