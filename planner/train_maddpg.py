@@ -486,7 +486,8 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     # ---- agent and replay buffer -------------------------------------------------------------------------
     learner = Learner(args, args.obs_size)
     buffer = SequenceReplayBuffer(args.buffer_size, args.num_envs, args.n_agents, args.obs_size)
-    counters = {"global_step": 0, "episode": 0, "wall_time": 0.0, "unsafe_total": 0, "collisions_total": 0}
+    counters = {"global_step": 0, "episode": 0, "wall_time": 0.0, "cpu_time": 0.0, "unsafe_total": 0,
+                "collisions_total": 0}
 
     if args.resume:
         saved = load_checkpoint(run_dir / CHECKPOINT_FILE)
@@ -517,6 +518,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     last_checkpoint = counters["global_step"]
     episodes_this_run = 0
     t_started = time.perf_counter() - counters["wall_time"]
+    cpu_started = time.process_time() - counters.get("cpu_time", 0.0)  # CPU seconds of this process (all threads)
     bar = tqdm(total=args.episodes, initial=counters["episode"], disable=not args.progress,
                desc=f"train {args.algo}", unit="ep", dynamic_ncols=True)
     losses: dict[str, float] = {}
@@ -600,6 +602,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
                                     for c in EPISODE_COLUMNS) + "\n")
         episodes_csv.flush()
         counters["wall_time"] = time.perf_counter() - t_started
+        counters["cpu_time"] = time.process_time() - cpu_started
         logger.scalar("perf/steps_per_second", step * args.num_envs / max(1e-9, counters["wall_time"]), step)
         bar.update(1)
         bar.set_postfix(R=f"{row['episodic_return']:.2f}", v=f"{row['mean_speed']:.2f}",
@@ -618,7 +621,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     summary = {"algo": args.algo, "episodes": counters["episode"], "global_step": counters["global_step"],
                "transitions": counters["global_step"] * args.num_envs, "updates": learner.updates,
                "unsafe_total": counters["unsafe_total"], "collisions_total": counters["collisions_total"],
-               "wall_time_s": counters["wall_time"], "obs_size": args.obs_size, "n_agents": args.n_agents}
+               "wall_time_s": counters["wall_time"], "cpu_time_s": counters["cpu_time"], "obs_size": args.obs_size, "n_agents": args.n_agents}
     plot_reward_curve(run_dir, title=f"{args.algo}: ρ={args.density}, CAV ratio {args.cav_ratio}")
     write_text_atomic(json.dumps(summary, indent=2) + "\n", run_dir / "summary.json")
     return summary
