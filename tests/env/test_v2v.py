@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from env.neighbours import find_neighbours
 from env.sensors import SensorConfig, detections_from_neighbours
@@ -173,3 +175,69 @@ def test_config_validation(kwargs, field):
     """Bad channel parameters raise ValueError naming the field."""
     with pytest.raises(ValueError, match=field):
         V2VConfig(**kwargs)
+
+
+def reference_channel(states, n_cav, cfg, seed):
+    """Scalar re-implementation of the channel semantics, link by link (Python loops)."""
+    rng = np.random.default_rng(seed)
+    batch = states[0].shape[0]
+    held = {}  # (b, i, m) -> (sender, sent_tick)
+    out = []
+    for t, state in enumerate(states, start=1):  # first broadcast of the episode at t = 1
+        geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=n_cav)
+        draws = rng.random((batch, n_cav, N_SENDERS)) if cfg.loss_prob > 0 else None
+        step_out = {}
+        for b in range(batch):
+            for i in range(n_cav):
+                for m in range(N_SENDERS):
+                    j = int(geometry.index[b, i, m])
+                    ok = (j >= 0 and geometry.present[b, i, m] and geometry.distance[b, i, m] <= cfg.comm_range
+                          and j < n_cav and state.is_cav[b, j] and state.is_cav[b, i])
+                    sender = j if ok else -1
+                    available = sender >= 0 and t - cfg.latency_steps >= 1
+                    success = available and (draws is None or draws[b, i, m] >= cfg.loss_prob)
+                    old = held.get((b, i, m))
+                    if success:
+                        held[(b, i, m)] = (sender, t - cfg.latency_steps)
+                    elif not (sender >= 0 and old is not None and old[0] == sender):
+                        held.pop((b, i, m), None)
+                    if (b, i, m) in held and t - held[(b, i, m)][1] > cfg.max_age_steps:
+                        held.pop((b, i, m))
+                    step_out[(b, i, m)] = held.get((b, i, m))
+        out.append(step_out)
+    return out
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(0, 3), st.sampled_from([0.0, 0.3, 0.8]), st.integers(3, 6),
+       st.floats(30.0, 300.0))
+def test_matches_scalar_reference(seed, latency, loss, max_age, comm_range):
+    """Held sender, age and the delivered content equal a scalar link-by-link reference on random traffic."""
+    max_age = max(max_age, latency)
+    cfg = V2VConfig(comm_range=comm_range, latency_steps=latency, loss_prob=loss, max_age_steps=max_age)
+    gen = np.random.default_rng(seed)
+    batch, n, n_cav, steps = 2, 7, 4, 10
+    states = []
+    lanes = gen.integers(0, N_LANES, (batch, n))
+    s = np.sort(gen.uniform(0, 400, (batch, n)), axis=1)
+    is_cav = np.zeros((batch, n), dtype=bool)
+    is_cav[:, :n_cav] = gen.random((batch, n_cav)) < 0.8
+    for _ in range(steps):  # vehicles jump around: the leader sets change often
+        s = np.mod(s + gen.uniform(-30, 60, (batch, n)), 400.0)
+        lanes = np.where(gen.random((batch, n)) < 0.3, gen.integers(0, N_LANES, (batch, n)), lanes)
+        states.append(make_state(s, lanes, is_cav=is_cav, road_length=400.0))
+    expected = reference_channel(states, n_cav, cfg, seed)
+    channel = V2VChannel(cfg, batch, n_cav)
+    rng = np.random.default_rng(seed)
+    for t, state in enumerate(states, start=1):
+        geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=n_cav)
+        channel.step(state, geometry, OracleFeatures()(state, geometry, rng), rng)
+        rec = channel.received()
+        for (b, i, m), held in expected[t - 1].items():
+            if held is None:
+                assert not rec.present[b, i, m], (t, b, i, m)
+                continue
+            sender, sent = held
+            assert rec.present[b, i, m] and rec.sender[b, i, m] == sender, (t, b, i, m)
+            assert rec.age[b, i, m] == t - sent
+            assert rec.s[b, i, m] == np.float32(states[sent - 1].s[b, sender])  # content sent at `sent`
