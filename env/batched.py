@@ -221,17 +221,16 @@ class BatchedEnv:
         self.n_agents = freeway.n_cav
         self.obs_size = observation.obs_size
         self.n_vehicles = freeway.n_vehicles
+        self._noisy_shield = False
         if self.shielded:
             from env.shielding import PerceptionBounds, ShieldedHook  # the shield helper's adapter
 
             sensors = observation.sensors
+            self._noisy_shield = sensors.noisy
             if sensors.noisy:  # the shield measures its neighbours within the own sensors' error bounds
-                bounds = PerceptionBounds(position_error=sensors.distance_error_bound,
-                                          speed_error=sensors.speed_error_bound)
-                noise_seed = int(np.random.SeedSequence(seed).generate_state(1)[0]) if seed is not None else None
-                self.hook = ShieldedHook(params, bounds, sim_config=sim, noise_seed=noise_seed)
-            else:
-                self.hook = ShieldedHook(params, sim_config=sim)
+                self._shield_bounds = PerceptionBounds(position_error=sensors.distance_error_bound,
+                                                       speed_error=sensors.speed_error_bound)
+            self.hook = ShieldedHook(params, sim_config=sim)  # replaced by a seeded noisy hook in reset()
         else:
             self.hook = Unshielded(brake_max=params.brake_ego, accel_max=params.accel_max)
         self.layer = SensingAndV2V(observation, self.batch_size, self.n_agents, sim.n_lanes,
@@ -266,6 +265,11 @@ class BatchedEnv:
         """Start ``B`` new episodes (reseeding the generator when ``seed`` is given)."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
+        if self._noisy_shield:  # its measurement noise is seeded from the env's generator: same seed, same run
+            from env.shielding import ShieldedHook
+
+            self.hook = ShieldedHook(self.shield_params, self._shield_bounds, sim_config=self.sim,
+                                     noise_seed=int(self._rng.integers(2**63 - 1)))
         self._state = initial_state(self.freeway, self.batch_size, self._rng)
         self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
         self._episode_step[:] = 0

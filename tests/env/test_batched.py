@@ -251,16 +251,24 @@ def test_curved_road_geometry_and_validation():
 
 
 def test_noisy_sensors_shielded_run():
-    """With noisy sensors the shield measures within their bounds and still executes nothing unsafe."""
+    """With noisy sensors the shield measures within their bounds, executes nothing unsafe, and the run
+    (sensor noise, shield measurement noise) is reproducible from the reset seed alone."""
     from env.sensors import SensorConfig
 
     sensors = SensorConfig(distance_noise_std=0.3, speed_noise_std=0.1)
-    env = make_env(shielded=True, observation=ObservationConfig(sensors=sensors), seed=3)
-    env.reset()
-    rng = np.random.default_rng(3)
-    for _ in range(3):
-        _, _, _, _, info = env.step(random_actions(rng, env))
-        assert info["unsafe"].sum() == 0
+    runs = []
+    for construct_seed in (None, 7):
+        env = make_env(shielded=True, observation=ObservationConfig(sensors=sensors), seed=construct_seed)
+        env.reset(seed=3)
+        rng = np.random.default_rng(3)
+        out = []
+        for _ in range(3):
+            obs, _, _, _, info = env.step(random_actions(rng, env))
+            assert info["unsafe"].sum() == 0
+            out += [obs.features, info["executed_action"], info["shield_changed"]]
+        runs.append(out)
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_absent_entries_may_hold_nan():
