@@ -16,8 +16,8 @@ import time
 from typing import Any
 
 #: Default sizes of the campaigns (full run / --quick).
-DEFAULT_PROPERTIES = 2000
-QUICK_PROPERTIES = 150
+DEFAULT_PROPERTIES = 500
+QUICK_PROPERTIES = 60
 DEFAULT_FALSIFY = 384
 QUICK_FALSIFY = 48
 

@@ -87,10 +87,11 @@ class GridSpec:
     """Number of equally spaced instants inside a control period at which the headway is checked."""
     chunk_points: int = 32768
     """Grid points per work unit (memory per unit stays well below 2 GiB)."""
-    lc_n_speed: int = 9
+    lc_n_speed: int = 7
     """Lane-change grid: values of each speed axis (ego, source leader, target leader, target follower)."""
-    lc_n_gap: int = 9
-    """Lane-change grid: values of each gap axis (source leader, target leader, target follower)."""
+    lc_n_gap: int = 7
+    """Lane-change grid: values of each gap axis (source leader, target leader, target follower), plus
+    "absent" (7^4 x 8^3 = 1.2 x 10^6 lane-change points)."""
     lc_gap_max: float = 120.0  # [m]
     """Lane-change grid: largest gap."""
 

@@ -284,15 +284,28 @@ def chunk_bounds(spec: GridSpec) -> list[tuple[int, int]]:
     return [(start, min(start + spec.chunk_points, total)) for start in range(0, total, spec.chunk_points)]
 
 
-def merge_chunks(chunks: list[dict[str, Any]]) -> dict[str, Any]:
-    """Sum the counts; keep the smallest margin and the worst violation (first in unit order on ties)."""
-    merged: dict[str, Any] = {"points": 0, "counts": {c: 0 for c in CHECKS}, "violations": {c: 0 for c in CHECKS},
+def check_unit(kind: str, config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
+    """One work unit: ``kind`` "longitudinal" (:func:`check_chunk`) or "lane_change"
+    (:func:`planner.verify.lane_grid.check_lane_chunk`)."""
+    if kind == "lane_change":
+        from planner.verify.lane_grid import check_lane_chunk
+
+        return check_lane_chunk(config, start, stop)
+    return check_chunk(config, start, stop)
+
+
+def merge_all(chunks: list[dict[str, Any]]) -> dict[str, Any]:
+    """Merge chunks whose check names may differ (longitudinal and lane-change units)."""
+    names: list[str] = []
+    for chunk in chunks:
+        names += [c for c in chunk["counts"] if c not in names]
+    merged: dict[str, Any] = {"points": 0, "counts": {c: 0 for c in names}, "violations": {c: 0 for c in names},
                               "min_margin": math.inf, "min_case": None, "worst": None, "worst_margin": math.inf,
                               "exact_rechecks": 0}
     for chunk in chunks:
         merged["points"] += chunk["points"]
-        merged["exact_rechecks"] += chunk["exact_rechecks"]
-        for check in CHECKS:
+        merged["exact_rechecks"] += chunk.get("exact_rechecks", 0)
+        for check in chunk["counts"]:
             merged["counts"][check] += chunk["counts"][check]
             merged["violations"][check] += chunk["violations"][check]
         if chunk["min_margin"] < merged["min_margin"]:
@@ -302,16 +315,22 @@ def merge_chunks(chunks: list[dict[str, Any]]) -> dict[str, Any]:
     return merged
 
 
-def run_grid(config: VerifyConfig, workers: int = 1, progress: bool = True) -> PartResult:
-    """The grid part: every chunk of the longitudinal grid, over ``workers`` processes."""
+def run_grid(config: VerifyConfig, workers: int = 1, progress: bool = True, lane_changes: bool = True) -> PartResult:
+    """The grid part: every chunk of the longitudinal and the lane-change grids, over ``workers`` processes."""
+    from planner.verify.lane_grid import lane_grid_size
+
     began = time.perf_counter()
-    units = [(config, start, stop) for start, stop in chunk_bounds(config.grid)]
-    chunks = run_units(check_chunk, units, workers, "grid", unit_weights=[stop - start for _, start, stop in units],
+    units = [("longitudinal", config, start, stop) for start, stop in chunk_bounds(config.grid)]
+    lane_points = lane_grid_size(config.grid) if lane_changes else 0
+    units += [("lane_change", config, start, min(start + config.grid.chunk_points, lane_points))
+              for start in range(0, lane_points, config.grid.chunk_points)]
+    chunks = run_units(check_unit, units, workers, "grid", unit_weights=[stop - start for _, _, start, stop in units],
                        progress=progress, unit="point")
-    merged = merge_chunks(chunks)
+    merged = merge_all(chunks)
     cases = sum(merged["counts"].values())
     violations = sum(merged["violations"].values())
-    details = {"points": merged["points"], "grid_shape": list(grid_shape(config.grid)),
+    details = {"points": merged["points"], "longitudinal_points": grid_size(config.grid),
+               "lane_change_points": lane_points, "grid_shape": list(grid_shape(config.grid)),
                "neighbour_behaviours": [p.name for p in neighbour_profiles(config.shield, config.grid)],
                "cases_by_check": merged["counts"], "violations_by_check": merged["violations"],
                "exact_rechecks": merged["exact_rechecks"], "smallest_margin_case": merged["min_case"],
@@ -319,5 +338,9 @@ def run_grid(config: VerifyConfig, workers: int = 1, progress: bool = True) -> P
     counterexample = None
     if merged["worst"] is not None:
         counterexample = {"part": "grid", "config": config.to_dict(), "case": merged["worst"]}
+        case = merged["worst"]
+        details["counterexample_summary"] = (
+            f"{case['check']}: gap {case.get('gap', case.get('gap_source'))!r} m, v_e {case['speed_ego']!r} m/s -> "
+            f"{case['behaviour']} at {case['accel']!r} m/s^2, margin {case['margin']:.6g} m")
     return PartResult("grid", cases, violations, merged["min_margin"], time.perf_counter() - began, details,
                       counterexample)

@@ -39,6 +39,10 @@ def replay_grid(config: VerifyConfig, case: dict[str, Any]) -> bool:
     from shield.actions import Behaviour
     from shield.safe_distance import acceleration_envelope
 
+    if case.get("lane_change"):
+        from planner.verify.lane_grid import replay_lane_case
+
+        return replay_lane_case(config, case)
     params = config.shield
     gap, v_e, v_l = case["gap"], case["speed_ego"], case["speed_leader"]
     print(f"grid case ({case['check']}): gap {gap!r} m, v_e {v_e!r} m/s, v_l {v_l!r} m/s")

@@ -1,0 +1,70 @@
+"""The lane-change grid: exact all-time minimum, soundness of Φ's lane changes, planted blind spots."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.verify import lane_grid
+from planner.verify.config import GridSpec, VerifyConfig
+from planner.verify.kinematics import advance, advance_bang_bang
+from planner.verify.lane_grid import check_lane_chunk, lane_grid_size, min_gap_all_time, replay_lane_case
+from shield.mapping import Role
+from shield.params import ShieldParams
+
+#: 5 speeds x 6 gaps (5 + absent) per axis: 5^4 x 6^3 = 135,000 points.
+SMALL = GridSpec(n_speed=5, n_gap=5, substeps=5, lc_n_speed=5, lc_n_gap=5, chunk_points=150_000)
+
+
+def test_min_gap_matches_dense_sampling():
+    """The exact piecewise minimum equals a 1 ms sampled minimum (to its resolution) on random cases."""
+    rng = np.random.default_rng(0)
+    n = 300
+    gap = rng.uniform(0, 80, n)
+    v_r, v_f = rng.uniform(0, 40, n), rng.uniform(0, 40, n)
+    a1 = rng.uniform(-3, 3, n)
+    switch = rng.uniform(0, 2.5, n)
+    exact = min_gap_all_time(gap, v_r, a1, switch, np.full(n, -6.0), v_f, 6.0)
+    t = np.arange(0.0, 25.0, 1e-3)[:, None]
+    x_r, _ = advance_bang_bang(v_r, a1, np.full(n, -6.0), switch, t)
+    x_f, _ = advance(v_f, -6.0, t)
+    sampled = np.min(gap + x_f - x_r, axis=0)
+    assert np.all(exact <= sampled + 1e-9)          # never above a sampled value: it is the minimum
+    np.testing.assert_allclose(exact, sampled, atol=2e-3)  # and within the sampling resolution of it
+
+
+def test_lane_grid_size():
+    """7 speeds and 7 + 1 gaps per axis by default: 7^4 x 8^3 points."""
+    assert lane_grid_size(GridSpec()) == 7 ** 4 * 8 ** 3
+
+
+def test_sound_default_lane_changes_pass():
+    """The default shield: every executed lane change passes the period, manoeuvre and follower checks."""
+    result = check_lane_chunk(VerifyConfig(grid=SMALL), 0, lane_grid_size(SMALL))
+    assert result["counts"]["lane_change_period"] > 0
+    assert sum(result["violations"].values()) == 0, result["worst"]
+
+
+@pytest.mark.parametrize("role, check", [(Role.LEADER_LEFT, "lane_change_manoeuvre"),
+                                         (Role.FOLLOWER_LEFT, "lane_change_follower")])
+def test_planted_blind_spot_is_found(monkeypatch, role, check):
+    """A shield that does not see the target lane's leader (or follower) makes unsafe lane changes."""
+    original = lane_grid.lane_change_input
+
+    def blind(points, desired):
+        inputs = original(points, desired)
+        inputs.gap.lo[:, role] = np.inf
+        inputs.gap.hi[:, role] = np.inf
+        return inputs
+
+    monkeypatch.setattr(lane_grid, "lane_change_input", blind)
+    config = VerifyConfig(grid=SMALL)
+    result = check_lane_chunk(config, 0, lane_grid_size(SMALL))
+    assert result["violations"][check] > 0
+    assert replay_lane_case(config, result["worst"]) is True
+
+
+def test_planted_epsilon_bug_in_lane_keeping_is_found():
+    """With the ε term removed the lane-keeping period check fails too."""
+    config = VerifyConfig(shield=ShieldParams(response_time=0.0, allow_unsound=True), grid=SMALL)
+    result = check_lane_chunk(config, 0, lane_grid_size(SMALL))
+    assert result["violations"]["lane_keep_period"] + result["violations"]["lane_change_period"] > 0
