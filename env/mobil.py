@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+from typing import Optional
 
 import numpy as np
 
@@ -160,13 +162,31 @@ def mobil_accepts(state: TrafficState, neighbours: Neighbours, slots: np.ndarray
 
 
 def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarray, n_lanes: int,
-                   desired_speed: np.ndarray, idm: IDMParams, mobil: MOBILParams) -> np.ndarray:
+                   desired_speed: np.ndarray, idm: IDMParams, mobil: MOBILParams,
+                   backend: Optional[str] = None) -> np.ndarray:
     """Lane offset int64 ``(B, M)`` chosen by MOBIL for vehicles ``slots``: -1 (left), 0, +1 (right).
 
     Only vehicles that are valid, not changing lane and at least ``min_speed`` fast may change; a lane
-    must exist; right wins over left when both are accepted (highway-env's order).
+    must exist; right wins over left when both are accepted (highway-env's order). ``backend``:
+    ``"numba"`` (compiled loop, same float expressions), ``"numpy"``, or None for :data:`DEFAULT_BACKEND`.
     """
-    deciders = _Deciders(state, neighbours, _batched_slots(slots, state.s.shape[0]))
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"mobil_decision: backend must be 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba" and _mobil_kernel is None:
+        raise ValueError("mobil_decision: backend 'numba' requested but numba is not installed")
+    slots_b = np.ascontiguousarray(_batched_slots(slots, state.s.shape[0]))
+    if backend == "numba":
+        out = np.zeros(slots_b.shape, dtype=np.int64)
+        _mobil_kernel(state.speed, state.length, np.ascontiguousarray(desired_speed, np.float64), state.lane,
+                      state.target_lane, state.valid, neighbours.leader_index, neighbours.leader_gap,
+                      neighbours.follower_index, neighbours.follower_gap, slots_b, int(n_lanes),
+                      float(idm.accel_comfort), float(idm.decel_comfort), float(idm.distance_wanted),
+                      float(idm.time_wanted), float(idm.delta), bool(idm.clamp_desired_gap),
+                      float(mobil.politeness), float(mobil.min_accel_gain), float(mobil.max_braking_imposed),
+                      float(mobil.min_speed), out)
+        return out
+    deciders = _Deciders(state, neighbours, slots_b)
     lane = deciders.field(state.lane)
     may_change = (deciders.field(state.valid) & (deciders.field(state.target_lane) == lane)
                   & ~(np.abs(deciders.field(state.speed)) < mobil.min_speed))
@@ -174,3 +194,101 @@ def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarra
     left_ok = may_change & (lane - 1 >= 0) & _accepts(deciders, lane - 1, desired_speed, idm, mobil, old_terms)
     right_ok = may_change & (lane + 1 < n_lanes) & _accepts(deciders, lane + 1, desired_speed, idm, mobil, old_terms)
     return np.where(right_ok, 1, np.where(left_ok, -1, 0)).astype(np.int64)
+
+
+# ----- compiled kernel (numba), the same float expressions as the numpy path -------------------------------
+def _not_zero_scalar(x):  # pragma: no cover - compiled
+    if abs(x) > 1e-2:
+        return x
+    return 1e-2 if x >= 0 else -1e-2
+
+
+def _make_kernel(njit):
+    not_zero_s = njit(_not_zero_scalar)
+
+    @njit
+    def idm_s(v, v0, d, vl, a, b, d0, t_wanted, delta, clamp):
+        ratio = max(v, 0.0) / abs(not_zero_s(v0))
+        if delta == 4.0:
+            squared = ratio * ratio
+            power = squared * squared
+        else:
+            power = ratio ** delta
+        free = a * (1 - power)
+        if not np.isfinite(d):
+            return free - 0.0
+        dynamic = v * t_wanted + v * (v - vl) / (2 * math.sqrt(a * b))
+        if clamp:
+            dynamic = max(dynamic, 0.0)
+        r = (d0 + dynamic) / not_zero_s(d)
+        return free - a * r * r
+
+    @njit(cache=True, nogil=True)
+    def kernel(speed, length, v0, lane, target, valid, lead_i, lead_g, foll_i, foll_g, slots, n_lanes,
+               a, b, d0, t_wanted, delta, clamp, politeness, min_gain, max_braking, min_speed, out):
+        n_batch, n_deciders = slots.shape
+        for bb in range(n_batch):
+            for m in range(n_deciders):
+                i = slots[bb, m]
+                own = lane[bb, i]
+                out[bb, m] = 0
+                if not valid[bb, i] or target[bb, i] != own or abs(speed[bb, i]) < min_speed:
+                    continue
+                v_e = speed[bb, i]
+                len_e = length[bb, i]
+                v0_e = v0[bb, i]
+                p_old = lead_i[bb, i, own]
+                f_old = foll_i[bb, i, own]
+                d_ego_p_old = lead_g[bb, i, own] + (len_e + length[bb, p_old]) / 2 if p_old >= 0 else np.inf
+                speed_p_old = speed[bb, p_old] if p_old >= 0 else 0.0
+                self_a = idm_s(v_e, v0_e, d_ego_p_old, speed_p_old, a, b, d0, t_wanted, delta, clamp)
+                of_a = 0.0
+                of_pred_a = 0.0
+                if f_old >= 0:
+                    d_fold_ego = foll_g[bb, i, own] + (length[bb, f_old] + len_e) / 2
+                    of_a = idm_s(speed[bb, f_old], v0[bb, f_old], d_fold_ego, v_e, a, b, d0, t_wanted, delta, clamp)
+                    of_pred_a = idm_s(speed[bb, f_old], v0[bb, f_old], d_fold_ego + d_ego_p_old, speed_p_old,
+                                      a, b, d0, t_wanted, delta, clamp)
+                for side in range(2):
+                    k = own - 1 if side == 0 else own + 1
+                    if k < 0 or k >= n_lanes:
+                        continue
+                    p_new = lead_i[bb, i, k]
+                    f_new = foll_i[bb, i, k]
+                    d_ego_p_new = lead_g[bb, i, k] + (len_e + length[bb, p_new]) / 2 if p_new >= 0 else np.inf
+                    speed_p_new = speed[bb, p_new] if p_new >= 0 else 0.0
+                    nf_pred_a = 0.0
+                    d_fnew_ego = np.inf
+                    if f_new >= 0:
+                        d_fnew_ego = foll_g[bb, i, k] + (length[bb, f_new] + len_e) / 2
+                        nf_pred_a = idm_s(speed[bb, f_new], v0[bb, f_new], d_fnew_ego, v_e, a, b, d0, t_wanted,
+                                          delta, clamp)
+                    if nf_pred_a < -max_braking:
+                        continue
+                    self_pred_a = idm_s(v_e, v0_e, d_ego_p_new, speed_p_new, a, b, d0, t_wanted, delta, clamp)
+                    gain = self_pred_a - self_a
+                    if politeness != 0.0:
+                        nf_a = 0.0
+                        if f_new >= 0:
+                            nf_a = idm_s(speed[bb, f_new], v0[bb, f_new], d_fnew_ego + d_ego_p_new, speed_p_new,
+                                         a, b, d0, t_wanted, delta, clamp)
+                        gain = gain + politeness * (nf_pred_a - nf_a + of_pred_a - of_a)
+                    if gain < min_gain:
+                        continue
+                    out[bb, m] = -1 if side == 0 else 1  # right (side 1) overrides left
+        return out
+
+    return kernel
+
+
+try:  # optional compiled kernel; the numpy path above is the fallback and the reference
+    if os.environ.get("CAVSHIELD_NO_NUMBA"):
+        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
+    import numba as _numba
+
+    _mobil_kernel = _make_kernel(_numba.njit)
+except ImportError:  # pragma: no cover - depends on the installation
+    _mobil_kernel = None
+
+#: Backend used when ``mobil_decision(..., backend=None)``: numba when installed, else numpy.
+DEFAULT_BACKEND = "numba" if _mobil_kernel is not None else "numpy"

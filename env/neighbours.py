@@ -30,6 +30,8 @@ O(B N log N + B K N), all flat gathers and integer arithmetic.
 from __future__ import annotations
 
 import dataclasses
+import os
+from typing import Optional
 
 import numpy as np
 
@@ -37,6 +39,70 @@ from env.state import TrafficState
 
 #: Sentinel index meaning "no neighbour".
 NO_VEHICLE = -1
+
+
+def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, leader_gap,
+            follower_index, follower_gap, occupies):  # pragma: no cover - compiled by numba
+    """Compiled neighbour search, one episode at a time: stable sort, then one sweep per lane.
+
+    The float expressions are written in the same order as the numpy path so that results are
+    bit-identical (numba does not use fast-math here).
+    """
+    batch, n = s.shape
+    key = np.empty(n)
+    occupied_ranks = np.empty(n, np.int64)
+    for b in range(batch):
+        for i in range(n):
+            key[i] = s[b, i] if valid[b, i] else np.inf
+            for k in range(n_lanes):
+                occupies[b, i, k] = valid[b, i] and (lane[b, i] == k or target[b, i] == k)
+        order = np.argsort(key, kind="mergesort")  # stable: ties by slot index
+        ring = road_length[b]
+        for k in range(n_lanes):
+            m = 0
+            for r in range(n):
+                if occupies[b, order[r], k]:
+                    occupied_ranks[m] = r
+                    m += 1
+            p = 0  # first position in occupied_ranks whose rank is > r
+            for r in range(n):
+                i = order[r]
+                leader_index[b, i, k] = -1
+                leader_gap[b, i, k] = np.inf
+                follower_index[b, i, k] = -1
+                follower_gap[b, i, k] = np.inf
+                while p < m and occupied_ranks[p] <= r:
+                    p += 1
+                if not valid[b, i] or m == 0:
+                    continue
+                wraps = p == m
+                lead_rank = occupied_ranks[0] if wraps else occupied_ranks[p]
+                if lead_rank != r:
+                    j = order[lead_rank]
+                    leader_index[b, i, k] = j
+                    leader_gap[b, i, k] = s[b, j] - s[b, i] + (ring if wraps else 0.0) - (length[b, j] + length[b, i]) / 2
+                q = p - 1
+                if q >= 0 and occupied_ranks[q] == r:
+                    q -= 1
+                wraps = q < 0
+                follow_rank = occupied_ranks[m - 1] if wraps else occupied_ranks[q]
+                if follow_rank != r:
+                    j = order[follow_rank]
+                    follower_index[b, i, k] = j
+                    follower_gap[b, i, k] = s[b, i] - s[b, j] + (ring if wraps else 0.0) - (length[b, i] + length[b, j]) / 2
+
+
+try:  # optional compiled kernel; the numpy path is the fallback and the reference
+    if os.environ.get("CAVSHIELD_NO_NUMBA"):
+        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
+    import numba as _numba
+
+    _numba_kernel = _numba.njit(cache=True, nogil=True)(_kernel)
+except ImportError:  # pragma: no cover - depends on the installation
+    _numba_kernel = None
+
+#: Backend used when ``find_neighbours(..., backend=None)``: numba when installed, else numpy.
+DEFAULT_BACKEND = "numba" if _numba_kernel is not None else "numpy"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,24 +139,48 @@ def lane_occupancy(state: TrafficState, n_lanes: int) -> np.ndarray:
     return (in_lane | in_target) & state.valid[..., None]
 
 
-def find_neighbours(state: TrafficState, n_lanes: int) -> Neighbours:
+def find_neighbours(state: TrafficState, n_lanes: int, backend: Optional[str] = None) -> Neighbours:
     """Immediate leader and follower of every vehicle in every lane (see the module docstring).
 
     Args:
         state: batched traffic state; ``s`` must lie in ``[0, road_length)``.
         n_lanes: number of lanes ``K >= 1``.
+        backend: ``"numba"`` (compiled kernel), ``"numpy"`` (pure numpy) or None for
+            :data:`DEFAULT_BACKEND`. Both give bit-identical results (tested).
 
     Returns:
         :class:`Neighbours` with ``(B, N, K)`` arrays; invalid vehicles get ``-1`` / ``+inf`` rows.
     """
     if isinstance(n_lanes, bool) or not isinstance(n_lanes, (int, np.integer)) or n_lanes < 1:
         raise ValueError(f"find_neighbours: n_lanes must be an int >= 1, got {n_lanes!r}")
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"find_neighbours: backend must be 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba" and _numba_kernel is None:
+        raise ValueError("find_neighbours: backend 'numba' requested but numba is not installed")
     batch, n = state.s.shape
     k_lanes = int(n_lanes)
     if n == 0:
         empty_i = np.full((batch, 0, k_lanes), NO_VEHICLE, dtype=np.int64)
         empty_g = np.full((batch, 0, k_lanes), np.inf)
         return Neighbours(empty_i, empty_g, empty_i.copy(), empty_g.copy(), np.zeros((batch, 0, k_lanes), bool))
+    if backend == "numba":
+        shape = (batch, n, k_lanes)
+        out_li, out_fi = np.empty(shape, np.int64), np.empty(shape, np.int64)
+        out_lg, out_fg = np.empty(shape), np.empty(shape)
+        occupies = np.empty(shape, np.bool_)
+        _numba_kernel(np.ascontiguousarray(state.s, np.float64), np.ascontiguousarray(state.lane, np.int64),
+                      np.ascontiguousarray(state.target_lane, np.int64), np.ascontiguousarray(state.valid, np.bool_),
+                      np.ascontiguousarray(state.length, np.float64),
+                      np.ascontiguousarray(state.road_length, np.float64), k_lanes,
+                      out_li, out_lg, out_fi, out_fg, occupies)
+        return Neighbours(out_li, out_lg, out_fi, out_fg, occupies)
+    return _find_neighbours_numpy(state, k_lanes)
+
+
+def _find_neighbours_numpy(state: TrafficState, k_lanes: int) -> Neighbours:
+    """The pure-numpy implementation of :func:`find_neighbours` (``n >= 1``)."""
+    batch, n = state.s.shape
     # Layout note: numpy is slow on (B, N, K) broadcasts (inner loops of length K = 3) and on np.where;
     # the work is done in rank space with shape (N, K, B) (B innermost) using integer arithmetic, and
     # only the final gathers produce the (B, N, K) contract arrays.

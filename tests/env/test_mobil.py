@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from env.idm import IDMParams
-from env.mobil import MOBILParams, mobil_accepts, mobil_decision
+from env.mobil import DEFAULT_BACKEND, MOBILParams, mobil_accepts, mobil_decision
+
+BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 from env.neighbours import find_neighbours
 from tests.env._highway import add_vehicle, highway_road
 from tests.env._states import make_state
@@ -63,7 +65,8 @@ def test_matches_highway_env_mobil(politeness):
     assert 0 < changes < agree  # both outcomes were exercised
 
 
-def test_decision_matches_highway_env_policy():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_decision_matches_highway_env_policy(backend):
     """mobil_decision equals highway-env's change_lane_policy loop (side lanes, speed >= 1, right wins)."""
     rng = np.random.default_rng(11)
     road = highway_road()
@@ -80,7 +83,7 @@ def test_decision_matches_highway_env_policy():
                 chosen = lane_index
         state = make_state([xs], [lanes], speed=[speeds], desired_speed=[targets], road_length=FAR_RING)
         ours = mobil_decision(state, straight_road_view(find_neighbours(state, 3)), np.array([0]), 3, state.desired_speed,
-                              IDMParams(), MOBILParams())
+                              IDMParams(), MOBILParams(), backend=backend)
         assert int(ours[0, 0]) == chosen[2] - 1
 
 
@@ -99,3 +102,27 @@ def test_params_validation(field, value):
     """Out-of-range MOBIL parameters raise ValueError naming the field."""
     with pytest.raises(ValueError, match=field):
         MOBILParams(**{field: value})
+
+
+@pytest.mark.skipif(DEFAULT_BACKEND != "numba", reason="numba not installed: only the numpy path exists")
+@pytest.mark.parametrize("politeness,delta,clamp", [(0.0, 4.0, False), (0.5, 3.5, True)])
+def test_backends_agree_on_random_ring_states(politeness, delta, clamp):
+    """The compiled MOBIL kernel and the numpy path take the same decisions on random dense/sparse rings."""
+    rng = np.random.default_rng(7)
+    idm, mobil = IDMParams(delta=delta, clamp_desired_gap=clamp), MOBILParams(politeness=politeness)
+    changes = 0
+    for _ in range(20):
+        n = int(rng.integers(2, 25))
+        road = float(rng.uniform(60, 600))
+        lanes = rng.integers(0, 3, size=(4, n))
+        state = make_state(rng.uniform(0, road, (4, n)), lanes, road_length=road, speed=rng.uniform(0, 35, (4, n)),
+                           desired_speed=rng.uniform(15, 35, (4, n)),
+                           target_lane=np.where(rng.random((4, n)) < 0.2, np.clip(lanes + 1, 0, 2), lanes),
+                           valid=rng.random((4, n)) < 0.9)
+        nb = find_neighbours(state, 3)
+        slots = np.tile(np.arange(n), (4, 1))
+        a = mobil_decision(state, nb, slots, 3, state.desired_speed, idm, mobil, backend="numba")
+        b = mobil_decision(state, nb, slots, 3, state.desired_speed, idm, mobil, backend="numpy")
+        np.testing.assert_array_equal(a, b)
+        changes += int((a != 0).sum())
+    assert changes > 0

@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 
-from env.neighbours import NO_VEHICLE, find_neighbours, gather
+from env.neighbours import DEFAULT_BACKEND, NO_VEHICLE, find_neighbours, gather
+
+BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 from tests.env._states import make_state, random_states
 
 
@@ -47,24 +49,37 @@ def brute_force(state, n_lanes):
     return out
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=150, deadline=None)
-@given(random_states())
-def test_matches_brute_force(state):
+@given(state=random_states())
+def test_matches_brute_force(backend, state):
     """Leader/follower index and gap equal the brute-force scan on random states (float positions)."""
-    nb = find_neighbours(state, 3)
+    nb = find_neighbours(state, 3, backend=backend)
     ref = brute_force(state, 3)
     for key, expected in ref.items():
         np.testing.assert_allclose(getattr(nb, key), expected, rtol=0, atol=1e-9, err_msg=key)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=100, deadline=None)
-@given(random_states(integer_positions=True))
-def test_matches_brute_force_with_ties(state):
+@given(state=random_states(integer_positions=True))
+def test_matches_brute_force_with_ties(backend, state):
     """With many exactly equal positions, ties are broken by slot index as the reference does."""
-    nb = find_neighbours(state, 3)
+    nb = find_neighbours(state, 3, backend=backend)
     ref = brute_force(state, 3)
     for key, expected in ref.items():
         np.testing.assert_allclose(getattr(nb, key), expected, rtol=0, atol=1e-9, err_msg=key)
+
+
+@pytest.mark.skipif(DEFAULT_BACKEND != "numba", reason="numba not installed: only the numpy path exists")
+@settings(max_examples=100, deadline=None)
+@given(state=random_states(max_vehicles=12))
+def test_backends_bit_identical(state):
+    """The compiled kernel and the numpy path return identical arrays (same float expressions)."""
+    a = find_neighbours(state, 3, backend="numba")
+    b = find_neighbours(state, 3, backend="numpy")
+    for key in ("leader_index", "leader_gap", "follower_index", "follower_gap", "occupies"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
 
 
 def test_ring_wrap_around_anchor():
@@ -104,8 +119,10 @@ def test_gather_fills_missing():
     assert speeds[0, 0].tolist() == [np.inf, 4.0] and speeds[0, 1].tolist() == [3.0, np.inf]
 
 
-def test_rejects_bad_lane_count():
-    """n_lanes must be a positive int."""
+def test_rejects_bad_lane_count_and_backend():
+    """n_lanes must be a positive int; the backend must be known."""
     state = make_state([[0.0]], [[0]])
     with pytest.raises(ValueError, match="n_lanes"):
         find_neighbours(state, 0)
+    with pytest.raises(ValueError, match="backend"):
+        find_neighbours(state, 1, backend="cuda")
