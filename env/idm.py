@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import numpy as np
 
@@ -133,3 +134,45 @@ def idm_acceleration(speed: np.ndarray, desired_speed: np.ndarray, distance: np.
     leader_speed = np.where(has_leader, leader_speed, 0.0)
     ratio = desired_gap(speed, leader_speed, params) / not_zero(np.where(has_leader, distance, 1.0))
     return acceleration - np.where(has_leader, params.accel_comfort * ratio * ratio, 0.0)
+
+
+# ----- scalar form for compiled kernels (numba), the same float expressions as idm_acceleration -------------
+def _not_zero_scalar(x):
+    """Scalar :func:`not_zero`."""
+    if abs(x) > NOT_ZERO_EPS:
+        return x
+    return NOT_ZERO_EPS if x >= 0 else -NOT_ZERO_EPS
+
+
+def _make_idm_scalar(njit):
+    not_zero_s = njit(_not_zero_scalar)
+
+    @njit
+    def idm_scalar(v, v0, d, vl, a, b, d0, t_wanted, delta, clamp):
+        """Scalar :func:`idm_acceleration` (d = inf: no leader); bit-identical to the numpy path."""
+        ratio = max(v, 0.0) / abs(not_zero_s(v0))
+        if delta == 4.0:
+            squared = ratio * ratio
+            power = squared * squared
+        else:
+            power = ratio ** delta
+        free = a * (1 - power)
+        if not np.isfinite(d):
+            return free - 0.0
+        dynamic = v * t_wanted + v * (v - vl) / (2 * math.sqrt(a * b))
+        if clamp:
+            dynamic = max(dynamic, 0.0)
+        r = (d0 + dynamic) / not_zero_s(d)
+        return free - a * r * r
+
+    return idm_scalar
+
+
+try:  # optional: used by the compiled kernels of env.mobil and env.simulator
+    if os.environ.get("CAVSHIELD_NO_NUMBA"):
+        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
+    import numba as _numba
+
+    idm_scalar_jit = _make_idm_scalar(_numba.njit)
+except ImportError:  # pragma: no cover - depends on the installation
+    idm_scalar_jit = None

@@ -197,32 +197,7 @@ def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarra
 
 
 # ----- compiled kernel (numba), the same float expressions as the numpy path -------------------------------
-def _not_zero_scalar(x):  # pragma: no cover - compiled
-    if abs(x) > 1e-2:
-        return x
-    return 1e-2 if x >= 0 else -1e-2
-
-
-def _make_kernel(njit):
-    not_zero_s = njit(_not_zero_scalar)
-
-    @njit
-    def idm_s(v, v0, d, vl, a, b, d0, t_wanted, delta, clamp):
-        ratio = max(v, 0.0) / abs(not_zero_s(v0))
-        if delta == 4.0:
-            squared = ratio * ratio
-            power = squared * squared
-        else:
-            power = ratio ** delta
-        free = a * (1 - power)
-        if not np.isfinite(d):
-            return free - 0.0
-        dynamic = v * t_wanted + v * (v - vl) / (2 * math.sqrt(a * b))
-        if clamp:
-            dynamic = max(dynamic, 0.0)
-        r = (d0 + dynamic) / not_zero_s(d)
-        return free - a * r * r
-
+def _make_kernel(njit, idm_s):
     @njit(cache=True, nogil=True)
     def kernel(speed, length, v0, lane, target, valid, lead_i, lead_g, foll_i, foll_g, slots, n_lanes,
                a, b, d0, t_wanted, delta, clamp, politeness, min_gain, max_braking, min_speed, out):
@@ -286,7 +261,11 @@ try:  # optional compiled kernel; the numpy path above is the fallback and the r
         raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
     import numba as _numba
 
-    _mobil_kernel = _make_kernel(_numba.njit)
+    from env.idm import idm_scalar_jit
+
+    if idm_scalar_jit is None:
+        raise ImportError("env.idm has no compiled IDM")
+    _mobil_kernel = _make_kernel(_numba.njit, idm_scalar_jit)
 except ImportError:  # pragma: no cover - depends on the installation
     _mobil_kernel = None
 

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from typing import Optional
 
 import numpy as np
@@ -183,8 +184,23 @@ class StepInfo:
 
 
 def occupied_lane_idm(state: TrafficState, neighbours: Neighbours, desired_speed: np.ndarray,
-                      params: IDMParams) -> np.ndarray:
-    """IDM acceleration [m/s^2] ``(B, N)``: the minimum over the (one or two) lanes the vehicle occupies."""
+                      params: IDMParams, backend: Optional[str] = None) -> np.ndarray:
+    """IDM acceleration [m/s^2] ``(B, N)``: the minimum over the (one or two) lanes the vehicle occupies.
+
+    ``backend``: ``"numba"`` (compiled loop, bit-identical), ``"numpy"`` or None (numba when installed).
+    """
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"occupied_lane_idm: backend must be 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba":
+        if _idm_kernel is None:
+            raise ValueError("occupied_lane_idm: backend 'numba' requested but numba is not installed")
+        out = np.empty(state.shape)
+        _idm_kernel(state.speed, state.length, np.ascontiguousarray(desired_speed, np.float64), state.lane,
+                    state.target_lane, neighbours.leader_index, neighbours.leader_gap, float(params.accel_comfort),
+                    float(params.decel_comfort), float(params.distance_wanted), float(params.time_wanted),
+                    float(params.delta), bool(params.clamp_desired_gap), out)
+        return out
     batch, n_vehicles = state.shape
     n_lanes = neighbours.n_lanes
     base = (np.arange(batch * n_vehicles, dtype=np.int64) * n_lanes).reshape(batch, n_vehicles)
@@ -205,6 +221,48 @@ def occupied_lane_idm(state: TrafficState, neighbours: Neighbours, desired_speed
     if changing.any():
         accel = np.where(changing, np.minimum(accel, in_lane(state.target_lane)), accel)
     return accel
+
+
+def _make_idm_kernel(njit, idm_s):
+    @njit(cache=True, nogil=True)
+    def kernel(speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_wanted, delta, clamp, out):
+        n_batch, n_vehicles = speed.shape
+        n_lanes = lead_i.shape[2]
+        for bb in range(n_batch):
+            for i in range(n_vehicles):
+                best = 0.0
+                for side in range(2):
+                    k = lane[bb, i] if side == 0 else target[bb, i]
+                    if side == 1 and k == lane[bb, i]:
+                        break
+                    k = min(max(k, 0), n_lanes - 1)
+                    j = lead_i[bb, i, k]
+                    jj = max(j, 0)
+                    distance = lead_g[bb, i, k] + (length[bb, i] + length[bb, jj]) / 2
+                    value = idm_s(speed[bb, i], v0[bb, i], distance, speed[bb, jj] if j >= 0 else 0.0,
+                                  a, b, d0, t_wanted, delta, clamp)
+                    best = value if side == 0 else min(best, value)
+                out[bb, i] = best
+        return out
+
+    return kernel
+
+
+try:  # optional compiled IDM over the neighbour table; the numpy path is the fallback and the reference
+    if os.environ.get("CAVSHIELD_NO_NUMBA"):
+        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
+    import numba as _numba
+
+    from env.idm import idm_scalar_jit
+
+    if idm_scalar_jit is None:
+        raise ImportError("env.idm has no compiled IDM")
+    _idm_kernel = _make_idm_kernel(_numba.njit, idm_scalar_jit)
+except ImportError:  # pragma: no cover - depends on the installation
+    _idm_kernel = None
+
+#: Backend of :func:`occupied_lane_idm` when None: numba when installed, else numpy.
+DEFAULT_BACKEND = "numba" if _idm_kernel is not None else "numpy"
 
 
 def running_behaviour(state: TrafficState) -> np.ndarray:

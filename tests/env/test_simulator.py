@@ -169,3 +169,29 @@ def test_platoon_trajectory_matches_highway_env():
         worst_s = max(worst_s, np.abs(np.array([v.position[0] for v in vehicles]) - state.s[0]).max())
         worst_v = max(worst_v, np.abs(np.array([v.speed for v in vehicles]) - state.speed[0]).max())
     assert worst_s < 0.75 and worst_v < 0.25
+
+
+@pytest.mark.parametrize("delta,clamp", [(4.0, False), (3.5, True)])
+def test_idm_backends_agree(delta, clamp):
+    """Compiled and numpy occupied-lane IDM agree: bit-identical for δ = 4, to 1e-14 relative otherwise (pow)."""
+    from env.idm import IDMParams
+    from env.neighbours import find_neighbours
+    from env.simulator import DEFAULT_BACKEND, occupied_lane_idm
+
+    if DEFAULT_BACKEND != "numba":
+        pytest.skip("numba not installed: only the numpy path exists")
+    rng = np.random.default_rng(4)
+    lanes = rng.integers(0, 3, size=(5, 20))
+    state = make_state(rng.uniform(0, 300, (5, 20)), lanes, road_length=300.0, speed=rng.uniform(0, 35, (5, 20)),
+                       desired_speed=rng.uniform(0, 35, (5, 20)),
+                       target_lane=np.where(rng.random((5, 20)) < 0.3, np.clip(lanes - 1, 0, 2), lanes),
+                       valid=rng.random((5, 20)) < 0.9)
+    nb = find_neighbours(state, 3)
+    params = IDMParams(delta=delta, clamp_desired_gap=clamp)
+    a = occupied_lane_idm(state, nb, state.desired_speed, params, backend="numba")
+    b = occupied_lane_idm(state, nb, state.desired_speed, params, backend="numpy")
+    valid = state.valid
+    if delta == 4.0:
+        np.testing.assert_array_equal(a[valid], b[valid])
+    else:
+        np.testing.assert_allclose(a[valid], b[valid], rtol=1e-14, atol=1e-12)
