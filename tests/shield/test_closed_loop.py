@@ -1,11 +1,17 @@
 """Closed-loop property: from the safe set, Φ keeps every forward headway > D_s for 200+ steps.
 
 A minimal exact simulator (not env/: the shield is standalone): one shielded ego on a multi-lane road
-and a few neighbours that never change lane, each driven by an acceleration profile within
+and at most one neighbour per lane, never changing lane, each driven by an acceleration profile within
 ``[-b_other, a_other_max]`` (random or adversarial: hard braking to a stop, brake–release cycles,
 bang-bang). The ego proposes random actions (or always a lane change) and a desired acceleration that
 pushes to the envelope's top. Headways are checked at every control instant *and* at 10 sub-samples of
 the exact trajectory inside every control period.
+
+The neighbours do not react to the ego. A neighbour that is *behind* the ego in a lane the ego occupies
+is the ego's follower: under the RSS cut-in rule it is responsible for keeping its distance, which a
+non-reacting profile does not do, so it may drive through the ego. Such a neighbour is excluded from the
+forward-headway check until it is in a lane the ego does not occupy (it is not a forward neighbour that
+the shield is responsible for). One neighbour per lane keeps neighbours from driving through each other.
 """
 from __future__ import annotations
 
@@ -47,7 +53,10 @@ def run_closed_loop(ego_v, others, profiles, n_lanes, ego_lane, rng, steps, alwa
     s_e, v_e = 0.0, float(ego_v)
     lane, target, elapsed = ego_lane, ego_lane, 0.0
     min_headway, n_es = np.inf, 0
+    follower = np.zeros(len(s_o), dtype=bool)  # behind the ego in a lane it occupies (see module docstring)
     for k in range(steps):
+        occupied_now = np.isin(lane_o, [lane, target])
+        follower = occupied_now & (follower | (s_o <= s_e))
         # Neighbour roles from the exact state (ring-free straight road).
         gap_lo = np.full(NUM_ROLES, np.inf)
         v_lo = np.zeros(NUM_ROLES)
@@ -80,7 +89,7 @@ def run_closed_loop(ego_v, others, profiles, n_lanes, ego_lane, rng, steps, alwa
         se, _ = advance(np.array(s_e), np.array(v_e), np.array(a_e), SUB)
         so, _ = advance(s_o[:, None], v_o[:, None], a_o[:, None], SUB[None, :])
         for j in range(len(s_o)):
-            if lane_o[j] in occupied and s_o[j] > s_e:
+            if lane_o[j] in occupied and s_o[j] > s_e and not follower[j]:
                 headway = so[j] - se - LENGTH
                 min_headway = min(min_headway, float(headway.min()))
         s_e, v_e = (float(x) for x in advance(np.array(s_e), np.array(v_e), np.array(a_e), np.array(DT)))
@@ -100,11 +109,9 @@ def scenes(draw):
     n_lanes = draw(st.integers(1, 3))
     ego_lane = draw(st.integers(0, n_lanes - 1))
     others = [(gap + LENGTH, v_l, ego_lane)]
-    for _ in range(draw(st.integers(0, 4))):
-        lane_k = draw(st.integers(0, n_lanes - 1))
-        if lane_k == ego_lane:
-            continue  # keep the ego's own lane: its leader alone (others there would be unchecked initially)
-        others.append((draw(st.floats(-150, 150)), draw(speeds(35.0)), lane_k))
+    for lane_k in range(n_lanes):
+        if lane_k != ego_lane and draw(st.booleans()):  # at most one neighbour per lane
+            others.append((draw(st.floats(-150, 150)), draw(speeds(35.0)), lane_k))
     profiles = np.stack([draw(leader_accel_profiles(steps, P)) for _ in others])
     return v_e, others, profiles, n_lanes, ego_lane, steps, draw(st.integers(0, 2**32 - 1))
 
