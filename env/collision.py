@@ -22,6 +22,8 @@ itself changing lane — then the front vehicle is at fault. ``cav_at_fault`` fl
 from __future__ import annotations
 
 import dataclasses
+import os
+from typing import Optional
 
 import numpy as np
 
@@ -44,14 +46,21 @@ class Collisions:
     cav_at_fault: np.ndarray
 
 
-def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: float = LANE_WIDTH) -> Collisions:
+def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: float = LANE_WIDTH,
+                      backend: Optional[str] = None) -> Collisions:
     """Overlapping footprints and fault (module docstring), using the neighbour table of ``state``.
 
     Args:
         state: traffic state (widths must not exceed ``lane_width``).
         neighbours: :func:`env.neighbours.find_neighbours` of the same state.
         lane_width: lane width w [m].
+        backend: ``"numba"`` (compiled chain walk), ``"numpy"`` or None (numba when installed); same result.
     """
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"detect_collisions: backend must be 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba" and _collision_kernel is None:
+        raise ValueError("detect_collisions: backend 'numba' requested but numba is not installed")
     batch, n_vehicles = state.s.shape
     collided = np.zeros((batch, n_vehicles), dtype=bool)
     at_fault = np.zeros((batch, n_vehicles), dtype=bool)
@@ -59,6 +68,10 @@ def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: f
         return Collisions(collided, at_fault, at_fault.copy())
     if np.any(state.width[state.valid] > lane_width):
         raise ValueError("detect_collisions: vehicle widths must not exceed the lane width")
+    if backend == "numba":
+        _collision_kernel(state.s, state.d, state.length, state.width, state.lane, state.target_lane, state.valid,
+                          neighbours.leader_index, neighbours.leader_gap, neighbours.occupies, collided, at_fault)
+        return Collisions(collided, at_fault, at_fault & state.is_cav)
     n_lanes = neighbours.n_lanes
     bidx = np.arange(batch)[:, None, None]
     lane_idx = np.arange(n_lanes)[None, None, :]
@@ -99,3 +112,57 @@ def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: f
         active = active & (current >= 0) & (current != self_index) & (distance < reach)
     at_fault &= state.valid
     return Collisions(collided & state.valid, at_fault, at_fault & state.is_cav)
+
+
+def _collision_kernel_py(s, d, length, width, lane, target, valid, lead_i, lead_g, occupies, collided,
+                         at_fault):  # pragma: no cover - compiled by numba
+    """Compiled chain walk: the numpy algorithm above, one (episode, vehicle, lane) at a time."""
+    n_batch, n_vehicles, n_lanes = lead_i.shape
+    for b in range(n_batch):
+        max_length = 0.0
+        for i in range(n_vehicles):
+            if valid[b, i] and length[b, i] > max_length:
+                max_length = length[b, i]
+        for i in range(n_vehicles):
+            if not valid[b, i]:
+                continue
+            reach = (length[b, i] + max_length) / 2
+            rear_changing = target[b, i] != lane[b, i]
+            for k in range(n_lanes):
+                if not occupies[b, i, k]:
+                    continue
+                cur = lead_i[b, i, k]
+                if cur < 0:
+                    continue
+                distance = lead_g[b, i, k] + (length[b, i] + length[b, cur]) / 2
+                while cur >= 0 and distance < reach:
+                    if distance < (length[b, i] + length[b, cur]) / 2 and \
+                            abs(d[b, i] - d[b, cur]) < (width[b, i] + width[b, cur]) / 2:
+                        collided[b, i] = True
+                        collided[b, cur] = True
+                        front_target = target[b, cur]
+                        cuts_in = (front_target != lane[b, cur]) and (
+                            front_target == lane[b, i] or front_target == target[b, i]) and not rear_changing
+                        if cuts_in:
+                            at_fault[b, cur] = valid[b, cur]
+                        else:
+                            at_fault[b, i] = True
+                    nxt = lead_i[b, cur, k]
+                    nxt_length = length[b, nxt] if nxt >= 0 else length[b, 0]
+                    distance = distance + lead_g[b, cur, k] + (length[b, cur] + nxt_length) / 2
+                    cur = nxt
+                    if cur == i:
+                        break
+
+
+try:  # optional compiled kernel; the numpy path is the fallback and the reference
+    if os.environ.get("CAVSHIELD_NO_NUMBA"):
+        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
+    import numba as _numba
+
+    _collision_kernel = _numba.njit(cache=True, nogil=True)(_collision_kernel_py)
+except ImportError:  # pragma: no cover - depends on the installation
+    _collision_kernel = None
+
+#: Backend of :func:`detect_collisions` when None: numba when installed, else numpy.
+DEFAULT_BACKEND = "numba" if _collision_kernel is not None else "numpy"

@@ -43,20 +43,28 @@ NO_VEHICLE = -1
 
 def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, leader_gap,
             follower_index, follower_gap, occupies):  # pragma: no cover - compiled by numba
-    """Compiled neighbour search, one episode at a time: stable sort, then one sweep per lane.
+    """Compiled neighbour search, one episode at a time: stable insertion sort, then one sweep per lane.
 
     The float expressions are written in the same order as the numpy path so that results are
     bit-identical (numba does not use fast-math here).
     """
     batch, n = s.shape
     key = np.empty(n)
+    order = np.empty(n, np.int64)
     occupied_ranks = np.empty(n, np.int64)
     for b in range(batch):
+        # Stable insertion sort of (key, slot): ties stay in slot order; N is a few dozen.
         for i in range(n):
-            key[i] = s[b, i] if valid[b, i] else np.inf
+            value = s[b, i] if valid[b, i] else np.inf
             for k in range(n_lanes):
                 occupies[b, i, k] = valid[b, i] and (lane[b, i] == k or target[b, i] == k)
-        order = np.argsort(key, kind="mergesort")  # stable: ties by slot index
+            pos = i
+            while pos > 0 and key[pos - 1] > value:
+                key[pos] = key[pos - 1]
+                order[pos] = order[pos - 1]
+                pos -= 1
+            key[pos] = value
+            order[pos] = i
         ring = road_length[b]
         for k in range(n_lanes):
             m = 0

@@ -4,10 +4,13 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from env.collision import detect_collisions
+from env.collision import DEFAULT_BACKEND, detect_collisions
+
+BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 from env.neighbours import find_neighbours
 from tests.env._states import freeze, make_state, random_states
 
@@ -45,11 +48,12 @@ def lateral_states(draw):
     return freeze(dataclasses.replace(state, d=d, width=width, is_cav=is_cav))
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=200, deadline=None)
-@given(lateral_states())
-def test_matches_brute_force(state):
+@given(state=lateral_states())
+def test_matches_brute_force(backend, state):
     """Collided and at-fault flags equal the all-pairs scan; cav_at_fault = at_fault & is_cav."""
-    out = detect_collisions(state, find_neighbours(state, 3))
+    out = detect_collisions(state, find_neighbours(state, 3), backend=backend)
     collided, at_fault = brute_force(state)
     np.testing.assert_array_equal(out.collided, collided)
     np.testing.assert_array_equal(out.at_fault, at_fault)
