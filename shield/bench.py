@@ -8,7 +8,7 @@ Run ``python -m shield.bench [--json PATH] [--batch 10000] [--repeats 20]``. Pri
   ratio to a pass-through baseline measured in the same run (clipping the desired accelerations, what
   ``env.shield_hook.Unshielded`` does);
 * single-decision latency (median, p99) of the analytic path (batch shape ``()``) and of the MPC
-  lane-change verification (:meth:`shield.mpc.LaneChangeMPC.verify`) on lane changes that pass rules 1–3
+  lane-change verification (QP form; the ipopt form is timed too, on fewer samples) (:meth:`shield.mpc.LaneChangeMPC.verify`) on lane changes that pass rules 1–3
   (the only ones Φ sends to the MPC), as fractions of ε.
 
 Targets (issue 3): >= 1e6 analytic decisions/s batched; MPC verification p99 <= 10 ms.
@@ -66,14 +66,21 @@ def median_time(fn: Callable[[], object], repeats: int) -> float:
     return float(np.median(times))
 
 
+#: CPU times (``time.process_time``) of the latest :func:`latencies` call.
+_LAST_CPU: list[np.ndarray] = []
+
+
 def latencies(fn: Callable[[int], object], count: int) -> np.ndarray:
-    """Wall times [s] of ``fn(i)`` for ``i < count`` (after one warm-up call)."""
+    """Wall times [s] of ``fn(i)`` for ``i < count`` (after one warm-up call); CPU times go to _LAST_CPU."""
     fn(0)
     out = np.empty(count)
+    cpu = np.empty(count)
     for i in range(count):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn(i)
         out[i] = time.perf_counter() - t0
+        cpu[i] = time.process_time() - c0
+    _LAST_CPU.append(cpu)
     return out
 
 
@@ -99,6 +106,7 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
 
     singles = [random_inputs((), np.random.default_rng(seed + 1 + i)) for i in range(64)]
     single = latencies(lambda i: map_actions(singles[i % 64], params, check=False), latency_samples)
+    single_cpu = _LAST_CPU[-1]
 
     from shield.mpc import LaneChangeMPC  # casadi / OSQP only here
     mpc = LaneChangeMPC(params)
@@ -113,6 +121,10 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
             cases.append((v0, case_rng.uniform(-2, 2), Box.point(g_s), Box.point(v_s), Box.point(g_t), Box.point(v_t)))
     accepted = [mpc.verify(*c) for c in cases]
     mpc_times = latencies(lambda i: mpc.verify(*cases[i % len(cases)]), mpc_samples)
+    mpc_cpu = _LAST_CPU[-1]
+    from shield.mpc import MPCConfig
+    nlp = LaneChangeMPC(params, MPCConfig(solver="ipopt"))
+    nlp_times = latencies(lambda i: nlp.verify(*cases[i % len(cases)]), max(mpc_samples // 10, 10))
 
     def ms(x: float) -> float:
         return 1e3 * x
@@ -130,9 +142,12 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
         "scene_s": scene, "scene_decisions_per_s": scene_decisions / scene, "scene_fraction_of_period": scene / period,
         "single_median_ms": ms(float(np.median(single))), "single_p99_ms": ms(float(np.percentile(single, 99))),
         "single_p99_fraction_of_period": float(np.percentile(single, 99)) / period,
+        "single_cpu_median_ms": ms(float(np.median(single_cpu))), "single_cpu_p99_ms": ms(float(np.percentile(single_cpu, 99))),
         "mpc_median_ms": ms(float(np.median(mpc_times))), "mpc_p99_ms": ms(float(np.percentile(mpc_times, 99))),
         "mpc_p99_fraction_of_period": float(np.percentile(mpc_times, 99)) / period,
+        "mpc_cpu_median_ms": ms(float(np.median(mpc_cpu))), "mpc_cpu_p99_ms": ms(float(np.percentile(mpc_cpu, 99))),
         "mpc_accept_rate": float(np.mean(accepted)),
+        "mpc_ipopt_median_ms": ms(float(np.median(nlp_times))), "mpc_ipopt_p99_ms": ms(float(np.percentile(nlp_times, 99))),
     }
 
 
@@ -151,9 +166,13 @@ def report(r: dict) -> str:
         f"  scene Φ (30 CAVs/scene) {r['scene_decisions_per_s']:10.3e} decisions/s  {r['scene_s'] * 1e3:8.2f} ms"
         f" = {r['scene_fraction_of_period']:.3f} ε",
         f"  single decision (analytic)  median {r['single_median_ms']:.3f} ms  p99 {r['single_p99_ms']:.3f} ms"
-        f" = {r['single_p99_fraction_of_period']:.4f} ε",
+        f" = {r['single_p99_fraction_of_period']:.4f} ε  (CPU time: median {r['single_cpu_median_ms']:.3f},"
+        f" p99 {r['single_cpu_p99_ms']:.3f} ms)",
         f"  MPC lane-change verification  median {r['mpc_median_ms']:.3f} ms  p99 {r['mpc_p99_ms']:.3f} ms"
-        f" = {r['mpc_p99_fraction_of_period']:.4f} ε  (accepted {100 * r['mpc_accept_rate']:.0f} % of rule-1..3 cases)",
+        f" = {r['mpc_p99_fraction_of_period']:.4f} ε  (accepted {100 * r['mpc_accept_rate']:.0f} % of rule-1..3 cases;"
+        f" CPU time: median {r['mpc_cpu_median_ms']:.3f}, p99 {r['mpc_cpu_p99_ms']:.3f} ms)",
+        f"  MPC verification, nonlinear form (casadi + ipopt)  median {r['mpc_ipopt_median_ms']:.2f} ms"
+        f"  p99 {r['mpc_ipopt_p99_ms']:.2f} ms",
         f"  targets (on medians): >= 1e6 decisions/s batched: "
         f"{'met' if r['phi_fast_decisions_per_s'] >= 1e6 else 'NOT met'};"
         f" MPC p99 <= 10 ms: {'met' if r['mpc_p99_ms'] <= 10 else 'NOT met'}",

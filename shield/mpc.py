@@ -31,6 +31,9 @@ The terminal state must lie in the target lane's safe set (the invariant, with t
 The target-lane *follower* enters through the RSS cut-in rule at the start (:mod:`shield.lane_change`),
 not through the plan: under RSS it is the follower's duty to respond.
 
+``MPCConfig(solver="ipopt")`` selects the nonlinear form instead: the same problem with the exact
+``z_k^2`` term, built with casadi and solved by ipopt (slower; same acceptance check).
+
 casadi builds the condensed prediction matrices once per (N, ε) symbolically (the dynamics are written
 once as a casadi function and rolled out; the QP matrices are its Jacobians). OSQP is set up once per
 :class:`LaneChangeMPC`; each call only updates vectors and the secant coefficients (``Ax``) and warm
@@ -72,6 +75,9 @@ class MPCConfig:
     """OSQP absolute and relative tolerance."""
     max_iter: int = 4000
     """OSQP iteration limit."""
+    solver: str = "osqp"
+    """``"osqp"``: the QP form (secant-linearised, OSQP); ``"ipopt"``: the nonlinear form (exact quadratic
+    envelope constraints) solved by casadi + ipopt (slower, ~10 ms; no second solve needed)."""
 
     def __post_init__(self) -> None:
         for name in ("lane_width", "lateral_accel_max", "eps"):
@@ -81,6 +87,8 @@ class MPCConfig:
                      "refine_halfwidth"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"MPCConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.solver not in ("osqp", "ipopt"):
+            raise ValueError(f"MPCConfig.solver must be 'osqp' or 'ipopt', got {self.solver!r}")
         if self.max_iter < 1:
             raise ValueError(f"MPCConfig.max_iter must be >= 1, got {self.max_iter!r}")
 
@@ -97,7 +105,8 @@ class LaneChangePlan:
         lateral: ``(N + 1,)`` lateral offsets towards the target lane. [m]
         solved: the QP solver reported success.
         accepted: the per-step check (:func:`plan_is_safe`) accepted the plan.
-        source: ``"qp"`` (first QP solve), ``"qp-refined"`` (second solve with re-centred secant boxes) or
+        source: ``"qp"`` (first QP solve), ``"qp-refined"`` (second solve with re-centred secant boxes),
+            ``"ipopt"`` (the nonlinear form) or
             ``"braking"`` (no QP plan passed: the rule-1 certificate, braking at ``-b_normal`` throughout,
             with the minimum-effort rest-to-rest lateral profile).
     """
@@ -287,6 +296,7 @@ class LaneChangeMPC:
                          np.ones(self._m), verbose=False, eps_abs=config.eps, eps_rel=config.eps,
                          max_iter=config.max_iter, polishing=True, warm_starting=True)
         self._last_x: Optional[np.ndarray] = None
+        self._nlp = self._build_ipopt() if config.solver == "ipopt" else None
         # Bang-bang rest-to-rest lateral profile (4 w / T^2 then -4 w / T^2) for the braking fallback.
         half = n // 2
         lateral_level = 4 * config.lane_width / (n * dt) ** 2
@@ -376,6 +386,64 @@ class LaneChangeMPC:
         self._last_x = res.x
         return res.x
 
+    def _build_ipopt(self):
+        """The nonlinear form: same dynamics, cost and constraints, with the exact ``z_k^2`` term (casadi)."""
+        import casadi as ca
+
+        p, c, n = self.params, self.config, self.n
+        rho, b_e = p.response_time, p.brake_ego
+        x = ca.SX.sym("x", 2 * n)
+        a, u = x[:n], x[n:]
+        # parameters: v0, a_des, stop_bound, term_bound, gap_bound (n)
+        par = ca.SX.sym("p", 4 + n)
+        v0, a_des, stop_bound, term_bound, gap_bound = par[0], par[1], par[2], par[3], par[4:]
+        s_pos = v0 * ca.DM(self._s0) + ca.DM(self._su) @ a
+        vel = v0 * ca.DM(self._v0) + ca.DM(self._vu) @ a
+        z = vel[:n] + rho * a
+        lat = ca.DM(self._du) @ u
+        lat_speed = ca.DM(self._wu) @ u
+        diff = ca.DM(self._diff)
+        jerk = diff @ a - ca.vertcat(a_des, ca.DM.zeros(n - 1))
+        cost = (c.weight_track * ca.sumsqr(a - a_des) + c.weight_jerk * ca.sumsqr(jerk)
+                + c.weight_lateral * ca.sumsqr(u))
+        g = ca.vertcat(vel[1:], z, s_pos[:n] - gap_bound,
+                       s_pos[:n] + rho * (vel[:n] + z) / 2 + z * z / (2 * b_e) - stop_bound,
+                       s_pos[n] + vel[n] * vel[n] / (2 * b_e) - term_bound, lat, lat_speed[n])
+        big = 1e20
+        lbg = np.concatenate([np.full(n, c.speed_backoff), np.full(n, c.speed_backoff), np.full(n, -big),
+                              np.full(n, -big), [-big], np.zeros(n + 1), [0.0]])
+        ubg = np.concatenate([np.full(n, big), np.full(n, big), np.zeros(n), np.zeros(n), [0.0],
+                              np.full(n + 1, c.lane_width), [0.0]])
+        lbg[4 * n + 1 + n] = c.lane_width  # d_N = width
+        solver = ca.nlpsol("lane_change", "ipopt", {"x": x, "p": par, "f": cost, "g": g},
+                           {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-9,
+                            "ipopt.max_iter": 200})
+        lbx = np.concatenate([np.full(n, -p.brake_normal), np.full(n, -c.lateral_accel_max)])
+        ubx = np.concatenate([np.full(n, p.accel_max), np.full(n, c.lateral_accel_max)])
+        return solver, lbg, ubg, lbx, ubx
+
+    def _solve_ipopt(self, v0: float, desired: float, leaders, target) -> Optional[np.ndarray]:
+        p, c, n = self.params, self.config, self.n
+        solver, lbg, ubg, lbx, ubx = self._nlp
+        b_o, big = p.brake_other, 1e20
+        t = np.arange(n) * p.control_period
+        gap_bound = np.full(n, big)
+        stop_bound = big
+        for g0, vl in leaders:
+            if np.isfinite(g0):
+                gap_bound = np.minimum(gap_bound, g0 + braking_travel(vl, b_o, t) - p.min_headway - c.backoff)
+                stop_bound = min(stop_bound, g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff)
+        g0, vl = target
+        term_bound = g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff if np.isfinite(g0) else big
+        a_des = float(np.clip(desired, -p.brake_normal, p.accel_max))
+        x0 = np.concatenate([np.full(n, min(a_des, 0.0)), self._fallback_lateral])
+        res = solver(x0=x0, p=np.concatenate([[v0, a_des, stop_bound, term_bound], gap_bound]),
+                     lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        if not solver.stats()["success"]:
+            return None
+        x = np.asarray(res["x"], dtype=np.float64).ravel()
+        return x if np.all(np.isfinite(x)) else None
+
     # --- public API -----------------------------------------------------------------------------------
     def plan(self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box,
              target_gap: Box, target_speed: Box) -> LaneChangePlan:
@@ -409,6 +477,13 @@ class LaneChangeMPC:
             return LaneChangePlan(accel, lateral_accel, position, vel, lateral, x is not None, bool(accepted),
                                   source)
 
+        if self._nlp is not None:
+            x = self._solve_ipopt(v0, desired_accel, leaders, target)
+            if x is not None:
+                plan = candidate(x, None, "ipopt")
+                if plan.accepted:
+                    return plan
+            return candidate(None, np.full(n, -p.brake_normal), "braking")
         x = self._solve(v0, desired_accel, leaders, target, z_lo, z_hi, vn_lo, vn_hi)
         if x is not None:
             plan = candidate(x, None, "qp")

@@ -116,3 +116,20 @@ def test_config_validation():
         MPCConfig(lateral_accel_max=0.0)
     with pytest.raises(ValueError, match="lane_change_duration"):
         LaneChangeMPC(ShieldParams(lane_change_duration=2.05))
+
+
+def test_ipopt_form_agrees_with_the_qp_form():
+    """The nonlinear (casadi + ipopt) form accepts the same lane changes, and its plans pass the exact check."""
+    nlp = LaneChangeMPC(P, MPCConfig(solver="ipopt"))
+    ep = exact_params(P)
+    cases = [(25.0, 1.0, 120.0, 25.0, 150.0, 25.0), (30.0, 0.0, 48.0, 30.0, 48.0, 30.0),
+             (20.0, 2.0, 60.0, 15.0, 80.0, 20.0), (25.0, 0.0, 30.0, 0.0, 200.0, 30.0)]
+    for v0, desired, g_s, v_s, g_t, v_t in cases:
+        boxes = (Box.point(g_s), Box.point(v_s), Box.point(g_t), Box.point(v_t))
+        qp, nl = MPC.plan(v0, desired, *boxes), nlp.plan(v0, desired, *boxes)
+        assert qp.accepted == nl.accepted, (v0, g_s, qp.source, nl.source)
+        if nl.accepted:
+            accel = [F(float(a)) for a in nl.accel]
+            pos, vel = exact_rollout(F(v0), accel, ep.control_period)
+            gaps, spds = [Box(F(g_s), None), Box(F(g_t), None)], [Box(F(v_s), None), Box(F(v_t), None)]
+            assert plan_is_safe(pos, vel, accel, gaps, spds, gaps[1], spds[1], ep, ops.EXACT, F(0))
