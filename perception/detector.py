@@ -118,7 +118,7 @@ def make_anchors(config: DetectorConfig) -> np.ndarray:
 
 
 def _conv_bn(cin: int, cout: int, stride: int) -> list:
-    return [nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU()]
+    return [nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
 
 
 class DenseNet(nn.Module):
@@ -140,7 +140,7 @@ class DenseNet(nn.Module):
                 upl = nn.Conv2d(cin, up, 1, bias=False)
             else:
                 upl = nn.ConvTranspose2d(cin, up, factor, stride=factor, bias=False)
-            self.ups.append(nn.Sequential(upl, nn.BatchNorm2d(up), nn.ReLU()))
+            self.ups.append(nn.Sequential(upl, nn.BatchNorm2d(up), nn.ReLU(inplace=True)))
         head_in = sum(config.up_channels)
         k = config.num_anchor_yaws
         self.cls = nn.Conv2d(head_in, k, 1)
@@ -178,9 +178,11 @@ class PointPillars(nn.Module):
         pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype)
         pillar_feat = pillar_feat.scatter_reduce(0, point_pillar[:, None].expand(-1, C), h, "amax",
                                                  include_self=True)
-        canvas = torch.zeros(C, batch_size * ny * nx, dtype=h.dtype)
-        canvas = canvas.index_copy(1, pillar_cell, pillar_feat.t())
-        return canvas.view(C, batch_size, ny, nx).transpose(0, 1).contiguous()
+        # Rows are (b, row, col) cells: the NCHW view of this buffer is in channels-last memory
+        # format (no transposing copy); the convolutions run channels-last.
+        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype)
+        canvas = canvas.index_copy(0, pillar_cell, pillar_feat)
+        return canvas.view(batch_size, ny, nx, C).permute(0, 3, 1, 2)
 
     def forward(self, features, point_pillar, pillar_cell, batch_size: int):
         """Head outputs ``(cls (B, A), box (B, A, 7), dir (B, A, 2))`` in anchor order."""

@@ -17,8 +17,10 @@ follows), the zero channels are **physically removed** with ``torch-pruning``'s 
 (which also shrinks the BN layers, the consumers' input channels and the concatenation into the head),
 and the smaller network is fine-tuned (masked retraining is unnecessary: the channels are gone).
 
-Pruned layers: every conv of the backbone blocks and every up-sampling layer of :class:`DenseNet`;
-the pillar feature net (cheap) and the 1×1 head convs (their outputs are the predictions) are kept.
+Pruned layers: the pillar feature net's Linear (its width is the pseudo-image depth, i.e. the input
+of the costliest conv; removed by hand since the scatter is not traceable), every conv of the
+backbone blocks and every up-sampling layer of :class:`DenseNet`; the 1×1 head convs (their outputs
+are the predictions) are kept.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ import torch
 from torch import nn
 
 from perception.data import Frame
-from perception.detector import Detector, DetectorConfig, DenseNet, PointPillars
+from perception.detector import Detector, DetectorConfig, PointPillars
 from perception.train import DetectionBatcher, TrainConfig, run_epochs
 
 
@@ -39,7 +41,7 @@ from perception.train import DetectionBatcher, TrainConfig, run_epochs
 class PruneConfig:
     """ADMM and fine-tuning settings."""
 
-    keep_ratio: float = 0.35
+    keep_ratio: float = 0.25
     """Fraction of output channels kept in every pruned layer (l_i / n_i, channel cardinality)."""
     rho: float = 1e-3
     """Initial ADMM penalty ρ."""
@@ -66,10 +68,11 @@ class PruneConfig:
             raise ValueError("PruneConfig epochs must be >= 0 and updates_per_epoch >= 1")
 
 
-def prunable_layers(dense: DenseNet) -> list[tuple[nn.Module, nn.BatchNorm2d]]:
-    """(conv or transposed conv, its BatchNorm) of every pruned layer (module docstring)."""
-    out = []
-    for seq in list(dense.blocks) + list(dense.ups):
+def prunable_layers(model: PointPillars) -> list[tuple[nn.Module, nn.Module]]:
+    """(layer, its BatchNorm) of every pruned layer: the pillar net's Linear, then every conv /
+    transposed conv of the backbone and up-sampling (module docstring)."""
+    out = [(model.pfn_linear, model.pfn_bn)]
+    for seq in list(model.dense.blocks) + list(model.dense.ups):
         mods = list(seq)
         for a, b in zip(mods, mods[1:]):
             if isinstance(a, (nn.Conv2d, nn.ConvTranspose2d)) and isinstance(b, nn.BatchNorm2d):
@@ -106,10 +109,10 @@ def n_keep(channels: int, keep_ratio: float) -> int:
 
 
 class ADMM:
-    """State ``Z_i, U_i`` of the ADMM splitting for the layers of a :class:`DenseNet`."""
+    """State ``Z_i, U_i`` of the ADMM splitting for the pruned layers of a :class:`PointPillars`."""
 
-    def __init__(self, dense: DenseNet, keep_ratio: float, rho: float):
-        self.layers = prunable_layers(dense)
+    def __init__(self, model: PointPillars, keep_ratio: float, rho: float):
+        self.layers = prunable_layers(model)
         self.keep = [n_keep(channel_params(c, b).shape[0], keep_ratio) for c, b in self.layers]
         self.rho = rho
         with torch.no_grad():
@@ -144,10 +147,10 @@ class ADMM:
 
 
 @torch.no_grad()
-def hard_prune_indices(dense: DenseNet, keep_ratio: float) -> list[tuple[nn.Module, list[int]]]:
+def hard_prune_indices(model: PointPillars, keep_ratio: float) -> list[tuple[nn.Module, list[int]]]:
     """Zero all but the largest-norm channels of every pruned layer; return the zeroed indices."""
     out = []
-    for conv, bn in prunable_layers(dense):
+    for conv, bn in prunable_layers(model):
         rows = channel_params(conv, bn)
         k = n_keep(rows.shape[0], keep_ratio)
         order = torch.argsort(rows.norm(dim=1), descending=True, stable=True)
@@ -163,18 +166,44 @@ def hard_prune_indices(dense: DenseNet, keep_ratio: float) -> list[tuple[nn.Modu
     return out
 
 
+@torch.no_grad()
+def _remove_pfn_channels(model: PointPillars, drop: list[int]) -> None:
+    """Remove pillar-net channels by hand (the scatter is not traceable): Linear rows, BN1d entries,
+    and the matching input channels of the first backbone conv."""
+    keep = [i for i in range(model.pfn_linear.out_features) if i not in set(drop)]
+    idx = torch.tensor(keep, dtype=torch.long)
+    lin = nn.Linear(model.pfn_linear.in_features, len(keep), bias=False)
+    lin.weight.copy_(model.pfn_linear.weight[idx])
+    bn = nn.BatchNorm1d(len(keep), eps=model.pfn_bn.eps, momentum=model.pfn_bn.momentum)
+    for name in ("weight", "bias"):
+        getattr(bn, name).copy_(getattr(model.pfn_bn, name)[idx])
+    for name in ("running_mean", "running_var"):
+        getattr(bn, name).copy_(getattr(model.pfn_bn, name)[idx])
+    bn.num_batches_tracked.copy_(model.pfn_bn.num_batches_tracked)
+    bn.train(model.pfn_bn.training)
+    first = model.dense.blocks[0][0]
+    first.weight = nn.Parameter(first.weight[:, idx].clone())
+    first.in_channels = len(keep)
+    model.pfn_linear, model.pfn_bn = lin, bn
+
+
 def remove_channels(model: PointPillars, drops: Sequence[tuple[nn.Module, list[int]]]) -> DetectorConfig:
-    """Physically remove channels from ``model.dense`` with torch-pruning; returns the new config."""
+    """Physically remove the zeroed channels (pillar net by hand, dense part with torch-pruning's
+    dependency graph); returns the new config (also set on ``model``)."""
     import torch_pruning as tp
 
+    drops = list(drops)
+    pfn_drop = [d for layer, d in drops if layer is model.pfn_linear]
+    if pfn_drop and pfn_drop[0]:
+        _remove_pfn_channels(model, pfn_drop[0])
     dense = model.dense
     ny, nx = model.config.pillars.grid_shape
-    example = torch.zeros(1, model.config.pfn_channels, ny, nx)
+    example = torch.zeros(1, model.pfn_linear.out_features, ny, nx)
     was_training = dense.training
     dense.eval()
     graph = tp.DependencyGraph().build_dependency(dense, example_inputs=example)
     for conv, drop in drops:
-        if not drop:
+        if not drop or isinstance(conv, nn.Linear):
             continue
         group = graph.get_pruning_group(conv, tp.prune_conv_out_channels, idxs=list(drop))
         if not graph.check_pruning_group(group):
@@ -183,7 +212,8 @@ def remove_channels(model: PointPillars, drops: Sequence[tuple[nn.Module, list[i
     dense.train(was_training)
     blocks = tuple(tuple(m.out_channels for m in block if isinstance(m, nn.Conv2d)) for block in dense.blocks)
     ups = tuple(seq[0].out_channels for seq in dense.ups)
-    config = dataclasses.replace(model.config, block_channels=blocks, up_channels=ups)
+    config = dataclasses.replace(model.config, pfn_channels=model.pfn_linear.out_features,
+                                 block_channels=blocks, up_channels=ups)
     model.config = config
     return config
 
@@ -198,9 +228,9 @@ def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneCon
     torch.manual_seed(config.seed)
     model = copy.deepcopy(detector.model)
     batcher = DetectionBatcher(frames, detector.config)
-    report = {"widths_before": [list(b) for b in detector.config.block_channels] + [list(detector.config.up_channels)]}
+    report = {"widths_before": _widths(detector.config)}
     if config.admm_epochs > 0:
-        admm = ADMM(model.dense, config.keep_ratio, config.rho)
+        admm = ADMM(model, config.keep_ratio, config.rho)
         steps_per_epoch = max(1, int(np.ceil(len(frames) / 4)))
         every = max(1, steps_per_epoch // config.updates_per_epoch)
         train = TrainConfig(epochs=config.admm_epochs, batch_size=4, lr=config.lr, seed=config.seed,
@@ -212,10 +242,10 @@ def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneCon
         report["admm_history"] = run_epochs(model, len(frames), lambda idx: batcher.loss(model, idx), train,
                                             progress, "admm", extra_loss=admm.penalty, after_step=after)
         report["admm_primal_residual"] = admm.primal_residual()
-    drops = hard_prune_indices(model.dense, config.keep_ratio)
+    drops = hard_prune_indices(model, config.keep_ratio)
     new_config = remove_channels(model, drops)
     pruned = Detector(new_config, model)
-    report["widths_after"] = [list(b) for b in new_config.block_channels] + [list(new_config.up_channels)]
+    report["widths_after"] = _widths(new_config)
     if config.finetune_epochs > 0:
         train = TrainConfig(epochs=config.finetune_epochs, batch_size=4, lr=config.lr, seed=config.seed + 1,
                             threads=config.threads)
@@ -224,6 +254,11 @@ def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneCon
                                                 train, progress, "finetune")
     model.eval()
     return pruned, report
+
+
+def _widths(config: DetectorConfig) -> list:
+    """``[[pfn], [block 1 widths], [block 2], [block 3], [up widths]]``."""
+    return [[config.pfn_channels]] + [list(b) for b in config.block_channels] + [list(config.up_channels)]
 
 
 def count_parameters(model: nn.Module) -> int:

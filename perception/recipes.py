@@ -33,6 +33,6 @@ class Recipe:
 
 LANE_RECIPE = Recipe(frames=1500, train=TrainConfig(epochs=8, batch_size=16, lr=2e-3), seed=TRAIN_SEED_LANES)
 DETECTOR_RECIPE = Recipe(frames=800, train=TrainConfig(epochs=8, batch_size=4, lr=2e-3), seed=TRAIN_SEED_DETECTOR)
-PRUNE_CONFIG = PruneConfig()
+PRUNE_CONFIG = PruneConfig(admm_epochs=2, finetune_epochs=3)
 LANE_CONFIG = LaneConfig()
 DETECTOR_CONFIG = DetectorConfig()

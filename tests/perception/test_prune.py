@@ -23,7 +23,7 @@ def _randomised_model():
     torch.manual_seed(0)
     m = PointPillars(TINY_DETECTOR)
     for mod in m.modules():
-        if isinstance(mod, torch.nn.BatchNorm2d):
+        if isinstance(mod, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)):
             mod.running_mean.uniform_(-0.1, 0.1)
             mod.running_var.uniform_(0.5, 2.0)
             mod.weight.data.uniform_(0.5, 1.5)
@@ -36,7 +36,7 @@ def test_removal_after_hard_projection_preserves_outputs():
     m = _randomised_model()
     frames = generate_frames(2, 5, camera=None, lidar=TINY_LIDAR)
     inputs = collate_pillars([voxelize(f.cloud, TINY_DETECTOR.pillars) for f in frames], TINY_DETECTOR)
-    drops = hard_prune_indices(m.dense, 0.5)
+    drops = hard_prune_indices(m, 0.5)
     with torch.no_grad():
         before = m(*inputs)
     n_before = count_parameters(m)
@@ -45,6 +45,7 @@ def test_removal_after_hard_projection_preserves_outputs():
         after = m(*inputs)
     assert count_parameters(m) < 0.5 * n_before
     assert config.block_channels == ((4, 4), (8,), (8,)) and config.up_channels == (4, 4, 4)
+    assert config.pfn_channels == 4 and m.pfn_linear.out_features == 4
     for a, b in zip(before, after):
         assert a.shape == b.shape and torch.allclose(a, b, atol=1e-5)
 
@@ -52,8 +53,8 @@ def test_removal_after_hard_projection_preserves_outputs():
 def test_admm_pulls_weights_onto_the_constraint_set():
     """The proximal term drives the primal residual ‖W − Z‖²/‖W‖² down while ρ grows."""
     m = _randomised_model()
-    admm = ADMM(m.dense, 0.5, rho=1.0)
-    opt = torch.optim.SGD(m.dense.parameters(), lr=0.05)
+    admm = ADMM(m, 0.5, rho=1.0)
+    opt = torch.optim.SGD(m.parameters(), lr=0.05)
     admm.update(1.0)
     r0 = admm.primal_residual()
     for _ in range(8):                  # W-step (descent on the augmented term), then Z/U updates
@@ -70,7 +71,7 @@ def test_prune_detector_end_to_end(tmp_path):
     frames = generate_frames(4, 6, camera=None, lidar=TINY_LIDAR)
     det = Detector(TINY_DETECTOR, _randomised_model())
     pruned, report = prune_detector(det, frames, PruneConfig(keep_ratio=0.5, admm_epochs=1, finetune_epochs=1))
-    assert report["widths_after"] == [[4, 4], [8], [8], [4, 4, 4]]
+    assert report["widths_after"] == [[4], [4, 4], [8], [8], [4, 4, 4]]
     inputs = collate_pillars([voxelize(frames[0].cloud, TINY_DETECTOR.pillars)], TINY_DETECTOR)
     with torch.no_grad():
         a, b = det.model(*inputs), pruned.model(*inputs)
@@ -78,4 +79,4 @@ def test_prune_detector_end_to_end(tmp_path):
     path = tmp_path / "p.pt"
     save_detector(path, pruned)
     again = load_detector(path)
-    assert again.config.block_channels == ((4, 4), (8,), (8,))
+    assert again.config.block_channels == ((4, 4), (8,), (8,)) and again.config.pfn_channels == 4
