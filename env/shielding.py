@@ -12,7 +12,9 @@ perception error bounds; a V2V age ``message_age`` widens them further by the re
 neighbour over that age (the box a CAV would get from a measurement that old, propagated to now,
 contains the true state, and is contained in the truth widened by that spread on both sides). With
 ``noise_seed`` the hook *measures*: it perturbs every gap / speed uniformly within the bounds (seeded,
-reproducible) and centres the boxes on the measurement, so the shield never sees the truth.
+reproducible) and centres the boxes on the measurement, so the shield never sees the truth. The state
+that an earlier CAV shares about its committed lane change (scene-level Φ) is widened by the same
+position / speed error bounds.
 
 :func:`audit_executed_actions` re-checks, on the ground-truth state before the step and with margin 0,
 what each CAV executed (the exact predicate, not what the CAV perceived): see :class:`Audit`.
@@ -182,7 +184,9 @@ class ShieldedHook:
         cav = state.is_cav & state.valid
         inputs = build_inputs(state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng)
         scene = map_scene(inputs, state.s, state.length, state.road_length, self.params, participates=cav,
-                          check=False, lane_change_verifier=self._verifier)
+                          check=False, lane_change_verifier=self._verifier,
+                          shared_position_error=self.bounds.position_error,
+                          shared_speed_error=self.bounds.speed_error)
         self.last = scene
         d = scene.decision
         behaviour = np.where(cav, d.behaviour, proposed).astype(np.int64)

@@ -138,3 +138,11 @@ def test_audit_is_not_vacuous_on_the_freeway():
     """The same closed loop with the unshielded hook does execute unsafe actions (the audit can fail)."""
     counts = run_freeway(0.3, 1.0, steps=100, batch=2, seed=3, hook=Unshielded())
     assert counts["unsafe"] > 0
+
+
+def test_freeway_with_mpc_verified_lane_changes():
+    """With the MPC as rule-4 verifier the closed loop changes lanes and still executes nothing unsafe."""
+    hook = ShieldedHook(P, sim_config=SimConfig(), mpc=True)
+    counts = run_freeway(0.1, 1.0, steps=100, batch=2, seed=1, hook=hook)
+    assert counts["lane_changes"] > 0
+    assert counts["unsafe"] == 0 and counts["cav_at_fault"] == 0 and counts["lost_invariant"] == 0
