@@ -146,3 +146,12 @@ def test_freeway_with_mpc_verified_lane_changes():
     counts = run_freeway(0.1, 1.0, steps=100, batch=2, seed=1, hook=hook)
     assert counts["lane_changes"] > 0
     assert counts["unsafe"] == 0 and counts["cav_at_fault"] == 0 and counts["lost_invariant"] == 0
+
+
+def test_hook_two_cavs_never_take_the_same_gap():
+    """Two CAVs side by side in lanes 0 and 2 both propose lane 1: the hook lets only slot 0 change."""
+    state = make_state([[100.0, 100.0]], [[0, 2]], speed=[[25.0, 25.0]], is_cav=[[True, True]])
+    nb = find_neighbours(state, 3)
+    out = ShieldedHook(P)(state, nb, np.array([[CR, CL]]), np.zeros((1, 2)))
+    assert out.behaviour.tolist() == [[CR, KL]]
+    assert out.changed.tolist() == [[False, True]]
