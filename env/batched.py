@@ -88,11 +88,15 @@ def lateral_speed(state: TrafficState, lane_change_duration: float, lane_width: 
 
 
 class SensingAndV2V:
-    """Per-control-step sensing + V2V broadcast of the CAVs, and the observation built from them.
+    """Per-control-step V2V bookkeeping of the CAVs, and the observation built from sensing + messages.
 
     This is the part of the full model that :mod:`env.bench` times on top of the simulator step:
-    ``layer.step(state, neighbours, rng)`` once per control step (reusing the simulator's
-    ``StepInfo.neighbours_after``), ``layer.observe(state)`` once per decision.
+    ``layer.step(state, neighbours, rng)`` once per V2V step (reusing the simulator's
+    ``StepInfo.neighbours_after``), ``layer.observe(state)`` once per decision. The processed vision
+    (geometry of :func:`env.sensors.detections_from_neighbours` + the feature source) of a V2V step is
+    computed lazily and cached: for the observing CAVs at the current step, and for every send time of
+    a message held by some receiver (:class:`env.v2v.V2VChannel`'s lazy evaluation), so a sender's
+    shared vision is exactly its own processed vision at the send time.
     """
 
     def __init__(self, config: ObservationConfig, batch_size: int, n_cav: int, n_lanes: int,
@@ -105,34 +109,66 @@ class SensingAndV2V:
         self.lane_width = float(lane_width)
         self.road = road
         self.feature_source = OracleFeatures(config.sensors) if feature_source is None else feature_source
-        self.channel = V2VChannel(config.v2v, batch_size, n_cav)
-        self.detections = None
+        self.channel = V2VChannel(config.v2v, batch_size, n_cav, road=road)
+        self._cache: dict[int, Any] = {}
+        self._pending_merge: Optional[tuple[int, Any, np.ndarray]] = None
+        self._rng: Optional[np.random.Generator] = None
+        self._live: Optional[tuple[TrafficState, Neighbours]] = None
 
     def reset(self, rows: Optional[np.ndarray] = None) -> None:
         """Forget the V2V history of ``rows`` (all when None)."""
         self.channel.reset(rows)
+        if rows is None:
+            self._cache.clear()
 
     def step(self, state: TrafficState, neighbours: Neighbours, rng: np.random.Generator,
              restart: Optional[np.ndarray] = None) -> None:
-        """Sense (own detections = processed vision) and run one V2V step at ``state``."""
+        """One V2V step at ``state`` (``restart``: redo the current step for the reset rows only)."""
+        self._rng = rng
+        tick = self.channel.tick
+        if restart is not None and tick in self._cache:
+            # Keep the running episodes' vision of this step; recompute the reset rows lazily.
+            self._pending_merge = (tick, self._cache.pop(tick), np.asarray(restart, dtype=bool))
+        self.channel.step(state, neighbours, rng, restart=restart)
+        self._live = (state, neighbours)
+        oldest = self.channel.tick - self.channel.depth
+        for old in [k for k in self._cache if k <= oldest]:
+            del self._cache[old]
+
+    def vision_at(self, tick: int):
+        """The CAVs' processed vision (:class:`env.sensors.Detections`) at V2V step ``tick`` (cached)."""
+        if tick in self._cache:
+            return self._cache[tick]
+        if tick == self.channel.tick and self._live is not None:
+            state, neighbours = self._live
+        else:
+            state, neighbours = self.channel.history(tick)
         lateral = lateral_speed(state, self.lane_change_duration, self.lane_width)
         geometry = detections_from_neighbours(state, neighbours, n_egos=self.n_cav, road=self.road,
                                               lateral_speed=lateral)
-        detections = self.feature_source(state, geometry, rng)
-        if restart is not None and self.detections is not None:
-            rows = np.asarray(restart, dtype=bool)
-            merged = {f.name: np.where(rows.reshape((-1,) + (1,) * (getattr(detections, f.name).ndim - 1)),
-                                       getattr(detections, f.name), getattr(self.detections, f.name))
-                      for f in dataclasses.fields(detections) if isinstance(getattr(detections, f.name), np.ndarray)
-                      and getattr(detections, f.name).ndim == 3}
+        detections = self.feature_source(state, geometry, self._rng)
+        if self._pending_merge is not None and self._pending_merge[0] == tick:
+            _, old, rows = self._pending_merge
+            merged = {}
+            for f in dataclasses.fields(detections):
+                value = getattr(detections, f.name)
+                if isinstance(value, np.ndarray) and value.ndim == 3:
+                    merged[f.name] = np.where(rows[:, None, None], value, getattr(old, f.name))
             detections = dataclasses.replace(detections, **merged)
-        self.detections = detections
-        self.channel.step(state, geometry, detections, rng, restart=restart)
+            self._pending_merge = None
+        self._cache[tick] = detections
+        return detections
+
+    @property
+    def detections(self):
+        """The CAVs' own processed vision at the current V2V step."""
+        return self.vision_at(self.channel.tick)
 
     def observe(self, state: TrafficState) -> AgentObs:
-        """Observation of the CAVs at ``state`` (after :meth:`step` at that state)."""
-        return build_observation(state, self.detections, self.channel.received(), self.config, self.n_lanes,
-                                 self.lane_change_duration)
+        """Observation of the CAVs at ``state`` (the state of the latest :meth:`step`)."""
+        own = self.vision_at(self.channel.tick)
+        received = self.channel.received(self.vision_at)
+        return build_observation(state, own, received, self.config, self.n_lanes, self.lane_change_duration)
 
 
 def _replace_rows(state: TrafficState, rows: np.ndarray, new: TrafficState) -> TrafficState:

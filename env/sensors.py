@@ -330,6 +330,36 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
                       rotation=yaw_rel, rel_speed=rel_speed, gap=gap, arc_offset=arc_offset)
 
 
+def ahead_candidates(state: TrafficState, neighbours: Neighbours, n_egos: int,
+                     road: Optional[Any] = None) -> tuple[np.ndarray, np.ndarray]:
+    """Leaders of the first ``n_egos`` vehicles in their (own, left, right) lane and their centre distance.
+
+    The cheap subset of :func:`detections_from_neighbours` (slots 0..2, index and distance only) that
+    the V2V layer needs at every step to know who it hears.
+
+    Returns:
+        ``(index int64 (B, E, 3), -1 if none; distance float64 (B, E, 3) [m], unspecified where -1)``.
+    """
+    batch, n_vehicles = state.shape
+    n_lanes = neighbours.leader_index.shape[-1]
+    rows, row_base = _flat_rows(batch, n_vehicles, n_egos)
+    lanes3 = state.lane[:, :n_egos, None] + LANE_SLOT_OFFSET
+    table_pos = rows * n_lanes + np.clip(lanes3, 0, n_lanes - 1)
+    index = np.take(neighbours.leader_index, table_pos, mode="clip")
+    index = np.where((lanes3 >= 0) & (lanes3 < n_lanes), index, -1)
+    j_flat = row_base + np.maximum(index, 0)
+    poses = vehicle_poses(state, road)
+    if poses is None:
+        gap = np.minimum(np.take(neighbours.leader_gap, table_pos, mode="clip"), _FAR)
+        forward = gap + 0.5 * (state.length[:, :n_egos, None] + np.take(state.length, j_flat))
+        left = state.d[:, :n_egos, None] - np.take(state.d, j_flat)
+    else:
+        x, y, _ = poses
+        forward = np.take(x, j_flat) - x[:, :n_egos, None]
+        left = np.take(y, j_flat) - y[:, :n_egos, None]
+    return index, np.sqrt(forward * forward + left * left)
+
+
 def apply_range(detections: Detections, sensor_range: float) -> Detections:
     """Keep only the detections whose true centre distance is ``<= sensor_range``. [m]"""
     if not sensor_range > 0:

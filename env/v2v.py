@@ -6,9 +6,14 @@ Semantics (DESIGN.md "Shared information (V2V)"; Han et al., AAAI-23, Sec. "Info
   ``d``, speed, acceleration, lane, target lane, lane-change time), its behaviour action (the executed
   ``state.behaviour``: the *shared action*) and its processed vision, i.e. its :class:`Detections` as
   produced by a :class:`FeatureSource` (default :class:`OracleFeatures`: ground truth + bounded noise;
-  the perception issue plugs a learned source into the same protocol). Messages are packed into one
-  float32 row (layout :data:`MESSAGE_FIELDS`, then :data:`VISION_FIELDS` x ``N_SLOTS``, field-major) and kept in a ring
-  buffer of the last ``max_age_steps + 1`` steps.
+  the perception issue plugs a learned source into the same protocol) on the state at ``t``.
+* **Lazy evaluation (same semantics, cheaper).** A message is a pure function of the world at its send
+  time, so the channel keeps a ring buffer of the last ``max_age_steps + 1`` ground-truth states and
+  neighbour tables instead of the messages. The processed vision of step ``τ`` is computed (once, by
+  the caller's ``vision_at(τ)``, cached: every receiver of the same message gets the same content) only
+  when a message sent at ``τ`` is actually read, at observation time. Per step the channel only copies
+  the state (a few ``(B, N)`` arrays) and updates the ``(B, C, 3)`` links; the feature source runs once
+  per distinct send time held at a decision (one when nothing is lost) instead of at every step.
 * **Who receives what.** Receiver ``i`` (a CAV) has three sender slots, (own, left, right) lane: its
   immediate leader in its own lane and in each neighbouring lane (``neighbours.leader_index``; the same
   candidates as the sensors' ahead slots), when that leader is a CAV and its centre is within
@@ -23,19 +28,19 @@ Semantics (DESIGN.md "Shared information (V2V)"; Han et al., AAAI-23, Sec. "Info
   than ``max_age_steps`` is dropped. The age is part of the output (and of the observation).
 
 The V2V step is the control step by default (period ε = 0.1 s, i.e. 10 Hz, the DSRC basic-safety-message
-rate) when driven by :class:`env.batched.BatchedEnv`; ``period_steps`` makes it coarser. Everything is arrays: ``(B, C, 3)`` links, ``(R, B, C, M)``
-ring; no Python loop over vehicles. Cost per step: one packed write of ``(B, C, M)`` and the ``(B, C, 3)``
-link update; the ``(B, C, 3, M)`` gather happens only in :meth:`V2VChannel.received` (once per decision).
+rate) when driven by :class:`env.batched.BatchedEnv`; ``period_steps`` makes it coarser. Everything is
+arrays (``(B, C, 3)`` links, ``(R, B, N)`` history); no Python loop over vehicles.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Optional, Protocol
+from typing import Any, Callable, Optional, Protocol
 
 import numpy as np
 
-from env.sensors import N_SLOTS, Detections, SensorConfig, apply_range, perturb
+from env.neighbours import Neighbours
+from env.sensors import N_SLOTS, Detections, SensorConfig, ahead_candidates, apply_range, perturb
 from env.state import TrafficState
 
 #: Number of sender slots per receiver: immediate leader in the (own, left, right) lane.
@@ -43,12 +48,12 @@ N_SENDERS = 3
 #: Sender slot names, in order (same lane order as the sensors' ahead slots 0, 1, 2).
 SENDER_NAMES = ("own", "left", "right")
 
-#: Columns of the state part of a message, in order.
+#: State fields of a message, in order.
 MESSAGE_FIELDS = ("s", "d", "speed", "accel", "lane", "target_lane", "lane_change_elapsed", "behaviour")
-#: Columns of one shared detection, in order (``N_SLOTS`` of them follow the state part).
+#: Fields of one shared detection, in order.
 VISION_FIELDS = ("present", "lane", "distance", "alpha", "rotation", "rel_speed", "gap", "arc_offset")
-#: Width of one packed message.
-MESSAGE_SIZE = len(MESSAGE_FIELDS) + N_SLOTS * len(VISION_FIELDS)
+#: Neighbour-table fields kept in the history.
+_NEIGHBOUR_FIELDS = ("leader_index", "leader_gap", "follower_index", "follower_gap", "occupies")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,7 +134,7 @@ class SharedVision:
 
     Same meaning as :class:`env.sensors.Detections` but *relative to the sender* (``distance``,
     ``alpha``, ``rotation``, ``rel_speed``, ``gap``, ``arc_offset``) and as sent (``age`` steps ago).
-    ``lane`` is the absolute lane index. float32 except ``present`` (bool) and ``lane`` (int64).
+    ``lane`` is the absolute lane index. Zero where ``present`` is False.
     """
 
     present: np.ndarray
@@ -153,7 +158,7 @@ class Received:
         present: bool, the slot holds a message (use as mask of everything else; zeros elsewhere).
         sender: int64, vehicle slot of the sender, ``-1`` if none (bookkeeping, not an observation).
         age: int64, steps since the held message was sent. [steps]
-        s, d, speed, accel, lane_change_elapsed: float32, the sender's state when sent. [m, m, m/s,
+        s, d, speed, accel, lane_change_elapsed: float64, the sender's state when sent. [m, m, m/s,
             m/s^2, s]
         lane, target_lane, behaviour: int64, the sender's lanes and shared behaviour action.
         vision: :class:`SharedVision` ``(B, C, N_SENDERS, N_SLOTS)``.
@@ -173,69 +178,36 @@ class Received:
     vision: SharedVision
 
 
-def pack_messages(state: TrafficState, detections: Detections, out: Optional[np.ndarray] = None) -> np.ndarray:
-    """Pack the broadcasts of the ``C`` CAVs of ``detections`` into float32 ``(B, C, MESSAGE_SIZE)``.
-
-    Detection columns of absent detections hold whatever values the source left there;
-    :func:`unpack_messages` zeroes them (once per read instead of once per broadcast).
-    """
-    batch, n_cav, n_slots = detections.shape
-    if n_slots != N_SLOTS:
-        raise ValueError(f"pack_messages: detections must have {N_SLOTS} slots, got {n_slots}")
-    if out is None:
-        out = np.empty((batch, n_cav, MESSAGE_SIZE), dtype=np.float32)
-    for k, name in enumerate(MESSAGE_FIELDS):
-        out[:, :, k] = getattr(state, name)[:, :n_cav]
-    # Field-major vision block (B, C, field, slot): each write moves contiguous runs of N_SLOTS values.
-    vision = np.reshape(out[:, :, len(MESSAGE_FIELDS):], (batch, n_cav, len(VISION_FIELDS), N_SLOTS), copy=False)
-    vision[:, :, 0, :] = detections.present
-    for k, name in enumerate(VISION_FIELDS[1:], start=1):
-        vision[:, :, k, :] = getattr(detections, name)  # absent entries are zeroed when unpacked
-    return out
-
-
-def unpack_messages(messages: np.ndarray, present: np.ndarray, sender: np.ndarray, age: np.ndarray,
-                    bounds: tuple[Any, Any, Any] = (0.0, 0.0, 0.0)) -> Received:
-    """Inverse of :func:`pack_messages` for gathered ``(B, C, N_SENDERS, MESSAGE_SIZE)`` rows."""
-    col = {name: messages[..., k] for k, name in enumerate(MESSAGE_FIELDS)}
-    vision = messages[..., len(MESSAGE_FIELDS):].reshape(messages.shape[:-1] + (len(VISION_FIELDS), N_SLOTS))
-    v_present = (vision[..., 0, :] > 0.5) & present[..., None]
-    # Zero the absent detections (np.where, not a product: a learned source may leave inf / NaN there).
-    vision = np.where(v_present[..., None, :], vision, np.float32(0.0))
-    v = {name: vision[..., k, :] for k, name in enumerate(VISION_FIELDS)}
-    shared = SharedVision(present=v_present, lane=np.rint(v["lane"]).astype(np.int64), distance=v["distance"],
-                          alpha=v["alpha"], rotation=v["rotation"], rel_speed=v["rel_speed"], gap=v["gap"],
-                          arc_offset=v["arc_offset"], distance_error_bound=bounds[0],
-                          angle_error_bound=bounds[1], speed_error_bound=bounds[2])
-    as_int = lambda x: np.rint(x).astype(np.int64)  # noqa: E731
-    return Received(present=present, sender=sender, age=age, s=col["s"], d=col["d"], speed=col["speed"],
-                    accel=col["accel"], lane=as_int(col["lane"]), target_lane=as_int(col["target_lane"]),
-                    lane_change_elapsed=col["lane_change_elapsed"], behaviour=as_int(col["behaviour"]),
-                    vision=shared)
+VisionAt = Callable[[int], Detections]
+"""``vision_at(tick)``: the CAVs' processed vision ``(B, C, N_SLOTS)`` at V2V step ``tick`` (cached)."""
 
 
 class V2VChannel:
     """Stateful V2V channel for ``B`` episodes with ``C`` CAVs (slots ``0 .. C-1``).
 
-    Call :meth:`reset` at episode start, :meth:`step` once per V2V step (broadcast + link update) and
+    Call :meth:`reset` at episode start, :meth:`step` once per V2V step (history + link update) and
     :meth:`received` whenever an observation is built.
     """
 
-    def __init__(self, config: V2VConfig, batch_size: int, n_cav: int) -> None:
+    def __init__(self, config: V2VConfig, batch_size: int, n_cav: int, road: Optional[Any] = None) -> None:
         if batch_size < 1 or n_cav < 0:
             raise ValueError(f"V2VChannel: batch_size must be >= 1 and n_cav >= 0, got {batch_size}, {n_cav}")
         self.config = config
         self.batch_size = int(batch_size)
         self.n_cav = int(n_cav)
+        self.road = road
         self.depth = config.max_age_steps + 1
-        self._ring = np.zeros((self.depth, batch_size, n_cav, MESSAGE_SIZE), dtype=np.float32)
+        self._history: Optional[dict[str, np.ndarray]] = None  # field -> (R, B, ...) ring of states
         self._tick = 0  # global V2V step counter (ring slot = tick % depth)
         self._episode_start = np.zeros(batch_size, dtype=np.int64)
         self._held_sender = np.full((batch_size, n_cav, N_SENDERS), -1, dtype=np.int64)
         self._held_tick = np.zeros((batch_size, n_cav, N_SENDERS), dtype=np.int64)
-        self._bounds: tuple[Any, Any, Any] = (0.0, 0.0, 0.0)
-        self._scratch = np.empty((batch_size, n_cav, MESSAGE_SIZE), dtype=np.float32)
         self.reset()
+
+    @property
+    def tick(self) -> int:
+        """Index of the current V2V step (global over episodes)."""
+        return self._tick
 
     def reset(self, rows: Optional[np.ndarray] = None) -> None:
         """Forget everything of the episodes in ``rows`` (bool ``(B,)``; all when None).
@@ -247,37 +219,68 @@ class V2VChannel:
         self._held_sender[rows] = -1
         self._held_tick[rows] = 0
 
-    def senders(self, state: TrafficState, geometry: Detections) -> np.ndarray:
+    def senders(self, state: TrafficState, neighbours: Neighbours) -> np.ndarray:
         """int64 ``(B, C, N_SENDERS)``: the CAV leader in (own, left, right) lane within range, else -1."""
         c = self.n_cav
-        leaders = geometry.index[:, :c, :N_SENDERS]
-        in_range = geometry.present[:, :c, :N_SENDERS] & (geometry.distance[:, :c, :N_SENDERS]
-                                                          <= self.config.comm_range)
+        leaders, distance = ahead_candidates(state, neighbours, c, self.road)
         n_vehicles = state.shape[1]
         flat = np.arange(self.batch_size)[:, None, None] * n_vehicles + np.maximum(leaders, 0)
-        is_cav_sender = (leaders < c) & np.take(state.is_cav & state.valid, flat)
-        receiver_ok = (state.is_cav[:, :c] & state.valid[:, :c])[:, :, None]
-        ok = in_range & is_cav_sender & receiver_ok
+        ok = (leaders >= 0) & (leaders < c) & np.take(state.is_cav & state.valid, flat)
+        ok &= distance <= self.config.comm_range
+        ok &= (state.is_cav[:, :c] & state.valid[:, :c])[:, :, None]
         if not self.config.enabled:
-            ok = np.zeros_like(ok)
+            ok[...] = False
         return np.where(ok, leaders, -1)
 
-    def step(self, state: TrafficState, geometry: Detections, detections: Detections,
-             rng: np.random.Generator, restart: Optional[np.ndarray] = None) -> None:
-        """One V2V step: every CAV broadcasts, every link receives (or loses) one packet.
+    def _record(self, state: TrafficState, neighbours: Neighbours, rows: Optional[np.ndarray]) -> None:
+        """Copy the world at the current tick into the history ring (only ``rows`` when given)."""
+        if self._history is None:
+            self._history = {}
+            for f in dataclasses.fields(state):
+                value = getattr(state, f.name)
+                self._history[f.name] = np.zeros((self.depth,) + value.shape, dtype=value.dtype)
+            for name in _NEIGHBOUR_FIELDS:
+                value = getattr(neighbours, name)
+                self._history["nb_" + name] = np.zeros((self.depth,) + value.shape, dtype=value.dtype)
+        slot = self._tick % self.depth
+        for f in dataclasses.fields(state):
+            target = self._history[f.name][slot]
+            if rows is None:
+                target[...] = getattr(state, f.name)
+            else:
+                target[rows] = getattr(state, f.name)[rows]
+        for name in _NEIGHBOUR_FIELDS:
+            target = self._history["nb_" + name][slot]
+            if rows is None:
+                target[...] = getattr(neighbours, name)
+            else:
+                target[rows] = getattr(neighbours, name)[rows]
+
+    def history(self, tick: int) -> tuple[TrafficState, Neighbours]:
+        """The ground-truth state and neighbour table recorded at V2V step ``tick`` (within the ring)."""
+        if self._history is None or not self._tick - self.depth < tick <= self._tick:
+            raise ValueError(f"V2VChannel.history: tick {tick} is not in the ring (now {self._tick}, depth "
+                             f"{self.depth})")
+        slot = tick % self.depth
+        h = self._history
+        state = TrafficState(**{f.name: h[f.name][slot] for f in dataclasses.fields(TrafficState)})
+        neighbours = Neighbours(**{name: h["nb_" + name][slot] for name in _NEIGHBOUR_FIELDS})
+        return state, neighbours
+
+    def step(self, state: TrafficState, neighbours: Neighbours, rng: np.random.Generator,
+             restart: Optional[np.ndarray] = None) -> None:
+        """One V2V step: every CAV broadcasts (recorded), every link receives (or loses) one packet.
 
         Args:
             state: ground-truth state at this step.
-            geometry: unranged exact candidates (:func:`env.sensors.detections_from_neighbours`) of the
-                ``C`` CAVs, used to find the senders and the communication distance.
-            detections: the CAVs' processed vision at this step (what they broadcast).
+            neighbours: its neighbour table (the senders are leaders; reused, not recomputed).
             rng: generator for the packet-loss draws (drawn only when ``loss_prob > 0``).
             restart: bool ``(B,)``: instead of advancing time, redo the current step for these episodes
                 only, as their first step after a reset (used by auto-reset). Other rows are untouched.
         """
-        if detections.shape[:2] != (self.batch_size, self.n_cav):
-            raise ValueError(f"V2VChannel.step: detections shape {detections.shape} does not match "
-                             f"(B, C) = {(self.batch_size, self.n_cav)}")
+        if state.shape[0] != self.batch_size or state.shape[1] < self.n_cav:
+            raise ValueError(f"V2VChannel.step: state shape {state.shape} does not fit B = {self.batch_size}, "
+                             f"C = {self.n_cav}")
         if restart is None:
             self._tick += 1
             rows = None
@@ -285,17 +288,10 @@ class V2VChannel:
             rows = np.asarray(restart, dtype=bool)
             self._episode_start[rows] = self._tick
             self._held_sender[rows] = -1
-        slot = self._tick % self.depth
-        messages = pack_messages(state, detections, out=self._scratch)
-        if rows is None:
-            self._ring[slot] = messages
-        else:
-            self._ring[slot, rows] = messages[rows]
-        self._bounds = (detections.distance_error_bound, detections.angle_error_bound,
-                        detections.speed_error_bound)
+        self._record(state, neighbours, rows)
 
         cfg = self.config
-        sender = self.senders(state, geometry)
+        sender = self.senders(state, neighbours)
         sent_tick = self._tick - cfg.latency_steps
         available = (sender >= 0) & (sent_tick >= self._episode_start)[:, None, None]
         if cfg.loss_prob > 0:
@@ -305,8 +301,7 @@ class V2VChannel:
         keep = ~success & (sender >= 0) & (sender == self._held_sender)
         new_sender = np.where(success, sender, np.where(keep, self._held_sender, -1))
         new_tick = np.where(success, sent_tick, self._held_tick)
-        too_old = (self._tick - new_tick) > cfg.max_age_steps
-        new_sender = np.where(too_old, -1, new_sender)
+        new_sender = np.where((self._tick - new_tick) > cfg.max_age_steps, -1, new_sender)
         if rows is None:
             self._held_sender = new_sender
             self._held_tick = new_tick
@@ -314,13 +309,58 @@ class V2VChannel:
             self._held_sender[rows] = new_sender[rows]
             self._held_tick[rows] = new_tick[rows]
 
-    def received(self) -> Received:
-        """Messages currently held by every CAV (zeros where ``present`` is False)."""
+    def held_ticks(self) -> list[int]:
+        """Distinct send times of the messages currently held (ascending)."""
+        present = self._held_sender >= 0
+        return [int(x) for x in np.unique(self._held_tick[present])]
+
+    def received(self, vision_at: VisionAt) -> Received:
+        """Messages currently held by every CAV (zeros where ``present`` is False).
+
+        Args:
+            vision_at: the CAVs' processed vision at a past V2V step (see :data:`VisionAt`); called once
+                per distinct send time held.
+        """
+        b, c = self.batch_size, self.n_cav
         present = self._held_sender >= 0
         sender = self._held_sender
+        j = np.maximum(sender, 0)
         age = np.where(present, self._tick - self._held_tick, 0)
-        b, c = self.batch_size, self.n_cav
-        flat = ((self._held_tick % self.depth) * b + np.arange(b)[:, None, None]) * c + np.maximum(sender, 0)
-        rows = np.take(self._ring.reshape(-1, MESSAGE_SIZE), flat, axis=0)  # (B, C, 3, M)
-        rows = np.where(present[..., None], rows, np.float32(0.0))
-        return unpack_messages(rows, present, sender, age, self._bounds)
+        h = self._history
+        fields: dict[str, np.ndarray] = {}
+        if h is None:
+            zeros = np.zeros(present.shape)
+            fields = {name: zeros for name in MESSAGE_FIELDS}
+        else:
+            n_vehicles = h["s"].shape[2]
+            flat = ((self._held_tick % self.depth) * b + np.arange(b)[:, None, None]) * n_vehicles + j
+            for name in MESSAGE_FIELDS:
+                fields[name] = np.where(present, np.take(h[name], flat), 0)
+        flat_det = ((np.arange(b)[:, None, None] * c + j) * N_SLOTS)[..., None] + np.arange(N_SLOTS)
+        ticks = self.held_ticks()
+        vision: dict[str, np.ndarray] = {}
+        bounds: list[Any] = [0.0, 0.0, 0.0]
+        for k, tick in enumerate(ticks):
+            det = vision_at(tick)
+            here = None if len(ticks) == 1 else (present & (self._held_tick == tick))[..., None]
+            for name in VISION_FIELDS:
+                value = np.take(getattr(det, name), flat_det)
+                vision[name] = value if k == 0 else np.where(here, value, vision[name])
+            bounds = [np.maximum(bounds[0], det.distance_error_bound),
+                      np.maximum(bounds[1], det.angle_error_bound),
+                      np.maximum(bounds[2], det.speed_error_bound)]
+        if not ticks:
+            shape = present.shape + (N_SLOTS,)
+            vision = {name: np.zeros(shape, dtype=bool if name == "present" else
+                                     (np.int64 if name == "lane" else np.float64)) for name in VISION_FIELDS}
+        v_present = vision["present"] & present[..., None]
+        for name in VISION_FIELDS[1:]:  # np.where: a learned source may leave inf / NaN at absent entries
+            vision[name] = np.where(v_present, vision[name], 0)
+        vision["present"] = v_present
+        shared = SharedVision(**vision, distance_error_bound=bounds[0], angle_error_bound=bounds[1],
+                              speed_error_bound=bounds[2])
+        return Received(present=present, sender=sender, age=age, s=fields["s"], d=fields["d"],
+                        speed=fields["speed"], accel=fields["accel"], lane=fields["lane"].astype(np.int64),
+                        target_lane=fields["target_lane"].astype(np.int64),
+                        lane_change_elapsed=fields["lane_change_elapsed"],
+                        behaviour=fields["behaviour"].astype(np.int64), vision=shared)

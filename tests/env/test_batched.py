@@ -290,3 +290,28 @@ def test_absent_entries_may_hold_nan():
     for _ in range(2):
         obs = env.step(np.zeros((2, 6), dtype=np.int64))[0]
         assert np.all(np.isfinite(obs.features))
+
+
+def test_shared_vision_is_the_senders_own_noisy_vision():
+    """With latency 0 a receiver's shared vision from sender j is exactly j's own (noisy) detections."""
+    from env.batched import SensingAndV2V
+    from env.neighbours import find_neighbours
+    from env.scenarios.freeway import initial_state
+    from env.sensors import SensorConfig
+
+    config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.5, angle_noise_std=0.01),
+                               v2v=V2VConfig(latency_steps=0))
+    rng = np.random.default_rng(4)
+    fw = FreewayConfig(n_vehicles=12, cav_ratio=1.0, density=0.3)
+    state = initial_state(fw, 3, rng)
+    layer = SensingAndV2V(config, 3, 12, 3, 2.0, 4.0)
+    layer.reset()
+    layer.step(state, find_neighbours(state, 3), rng)
+    layer.observe(state)
+    own = layer.detections
+    rec = layer.channel.received(layer.vision_at)
+    b, i, m = np.nonzero(rec.present)
+    assert len(b) > 0
+    j = rec.sender[b, i, m]
+    np.testing.assert_array_equal(rec.vision.distance[b, i, m], np.where(own.present[b, j], own.distance[b, j], 0))
+    np.testing.assert_array_equal(rec.vision.present[b, i, m], own.present[b, j])

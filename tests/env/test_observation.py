@@ -9,8 +9,9 @@ import pytest
 from env.neighbours import find_neighbours
 from env.observation import (OBS_SIZE, SENDER_HEADER, SENDER_SIZE, SENSOR_FEATURES, SENSOR_START,
                              SHARED_FEATURES, V2V_START, ObservationConfig, build_observation, obs_size)
-from env.sensors import SensorConfig, detections_from_neighbours
-from env.v2v import OracleFeatures, V2VChannel, V2VConfig
+from env.sensors import SensorConfig
+from env.state import LANE_WIDTH
+from env.v2v import V2VConfig
 from tests.env._states import make_state
 
 N_LANES = 3
@@ -18,15 +19,16 @@ LC_DURATION = 2.0
 
 
 def observe(state, n_cav, config=ObservationConfig(), steps=1):
-    """Run the sensing + V2V pipeline ``steps`` times on a fixed state and build the observation."""
+    """Run the sensing + V2V layer ``steps`` times on a fixed state and build the observation."""
+    from env.batched import SensingAndV2V
+
     rng = np.random.default_rng(0)
-    channel = V2VChannel(config.v2v, state.shape[0], n_cav)
-    source = OracleFeatures(config.sensors)
+    layer = SensingAndV2V(config, state.shape[0], n_cav, N_LANES, LC_DURATION, LANE_WIDTH)
+    layer.reset()
+    neighbours = find_neighbours(state, N_LANES)
     for _ in range(steps):
-        geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=n_cav)
-        det = source(state, geometry, rng)
-        channel.step(state, geometry, det, rng)
-    return build_observation(state, det, channel.received(), config, N_LANES, LC_DURATION), det
+        layer.step(state, neighbours, rng)
+    return layer.observe(state), layer.detections
 
 
 def test_size_and_layout_constants():

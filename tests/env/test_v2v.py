@@ -11,8 +11,7 @@ from hypothesis import strategies as st
 
 from env.neighbours import find_neighbours
 from env.sensors import SensorConfig, detections_from_neighbours
-from env.v2v import (MESSAGE_SIZE, N_SENDERS, OracleFeatures, V2VChannel, V2VConfig, pack_messages,
-                     unpack_messages)
+from env.v2v import N_SENDERS, OracleFeatures, V2VChannel, V2VConfig
 from tests.env._states import make_state
 
 N_LANES = 3
@@ -25,11 +24,15 @@ def platoon(s_values, lanes, is_cav, batch=1, speed=20.0):
 
 
 def step(channel, state, n_cav, rng=None, source=OracleFeatures(), restart=None):
-    """One V2V step on ``state`` with the oracle feature source."""
+    """One V2V step on ``state``; the vision of past steps comes from the channel's history + the source."""
     rng = np.random.default_rng(0) if rng is None else rng
-    geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=n_cav)
-    channel.step(state, geometry, source(state, geometry, rng), rng, restart=restart)
-    return channel.received()
+    channel.step(state, find_neighbours(state, N_LANES), rng, restart=restart)
+
+    def vision_at(tick):
+        past, neighbours = channel.history(tick)
+        return source(past, detections_from_neighbours(past, neighbours, n_egos=n_cav), rng)
+
+    return channel.received(vision_at)
 
 
 def test_receives_own_and_side_cav_leaders_only():
@@ -145,25 +148,23 @@ def test_disabled_channel_receives_nothing():
     assert np.all(rec.s == 0)
 
 
-def test_pack_unpack_round_trip():
-    """Unpacking a packed message gives back the state and the detections (float32 precision)."""
+def test_history_round_trip():
+    """history(t) gives back exactly the state and neighbour table recorded at step t."""
     rng = np.random.default_rng(1)
-    s = np.sort(rng.uniform(0, 800, (2, 6)), axis=1)
-    state = make_state(s, rng.integers(0, N_LANES, (2, 6)), is_cav=True, speed=rng.uniform(5, 30, (2, 6)))
-    geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=4)
-    det = OracleFeatures(SensorConfig(sensor_range=300.0))(state, geometry, rng)
-    packed = pack_messages(state, det)
-    assert packed.shape == (2, 4, MESSAGE_SIZE) and packed.dtype == np.float32
-    rows = np.repeat(packed[:, :, None, :], N_SENDERS, axis=2)
-    present = np.ones((2, 4, N_SENDERS), dtype=bool)
-    rec = unpack_messages(rows, present, np.zeros_like(present, dtype=np.int64), np.zeros_like(present,
-                                                                                              dtype=np.int64))
-    np.testing.assert_allclose(rec.s[:, :, 0], state.s[:, :4], rtol=1e-6)
-    np.testing.assert_array_equal(rec.lane[:, :, 0], state.lane[:, :4])
-    np.testing.assert_array_equal(rec.vision.present[:, :, 0], det.present)
-    m = det.present
-    np.testing.assert_allclose(rec.vision.distance[:, :, 0][m], det.distance[m], rtol=1e-6)
-    np.testing.assert_array_equal(rec.vision.lane[:, :, 0][m], det.lane[m])
+    channel = V2VChannel(V2VConfig(max_age_steps=3), batch_size=2, n_cav=4)
+    states = []
+    for _ in range(5):
+        s = np.sort(rng.uniform(0, 800, (2, 6)), axis=1)
+        states.append(make_state(s, rng.integers(0, N_LANES, (2, 6)), is_cav=True,
+                                 speed=rng.uniform(5, 30, (2, 6))))
+        channel.step(states[-1], find_neighbours(states[-1], N_LANES), rng)
+    for tick in (2, 3, 4, 5):  # the ring holds max_age + 1 = 4 steps
+        past, nb = channel.history(tick)
+        np.testing.assert_array_equal(past.s, states[tick - 1].s)
+        np.testing.assert_array_equal(past.lane, states[tick - 1].lane)
+        np.testing.assert_array_equal(nb.leader_index, find_neighbours(states[tick - 1], N_LANES).leader_index)
+    with pytest.raises(ValueError, match="ring"):
+        channel.history(1)
 
 
 @pytest.mark.parametrize("kwargs,field", [({"comm_range": 0.0}, "comm_range"),
@@ -230,9 +231,7 @@ def test_matches_scalar_reference(seed, latency, loss, max_age, comm_range):
     channel = V2VChannel(cfg, batch, n_cav)
     rng = np.random.default_rng(seed)
     for t, state in enumerate(states, start=1):
-        geometry = detections_from_neighbours(state, find_neighbours(state, N_LANES), n_egos=n_cav)
-        channel.step(state, geometry, OracleFeatures()(state, geometry, rng), rng)
-        rec = channel.received()
+        rec = step(channel, state, n_cav, rng=rng)
         for (b, i, m), held in expected[t - 1].items():
             if held is None:
                 assert not rec.present[b, i, m], (t, b, i, m)
@@ -240,4 +239,4 @@ def test_matches_scalar_reference(seed, latency, loss, max_age, comm_range):
             sender, sent = held
             assert rec.present[b, i, m] and rec.sender[b, i, m] == sender, (t, b, i, m)
             assert rec.age[b, i, m] == t - sent
-            assert rec.s[b, i, m] == np.float32(states[sent - 1].s[b, sender])  # content sent at `sent`
+            assert rec.s[b, i, m] == states[sent - 1].s[b, sender]  # the content sent at `sent`
