@@ -20,9 +20,10 @@ One ``step`` is one decision period (``sim.decision_period``, default 1 s = 10 c
    claims no safety), and ``env.shielding.audit_executed_actions`` checks what was executed against the
    exact predicate on the ground-truth state (counted in ``info["unsafe"]`` — for the unshielded
    baseline too);
-3. every control step (every ``observation.v2v.period_steps`` control steps) each CAV senses
-   (:mod:`env.sensors`, through the :class:`env.v2v.FeatureSource`) and broadcasts; the V2V channel
-   (:mod:`env.v2v`) delivers with latency and loss counted in those V2V steps;
+3. every control step (every ``observation.v2v.period_steps`` control steps) each CAV broadcasts and
+   the V2V channel (:mod:`env.v2v`) delivers with latency and loss counted in those V2V steps; the
+   processed vision in a message (:mod:`env.sensors` through the :class:`env.v2v.FeatureSource`) is
+   the sender's at the send time, evaluated lazily when the message is read;
 4. after the last control step the observation is built from the final state's sensing and the
    messages held.
 
