@@ -102,6 +102,9 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
     lengths = np.full((batch // n_cav, n_cav), 5.0)
     ring = np.full(batch // n_cav, 1000.0)
     scene = median_time(lambda: map_scene(scene_inputs, positions, lengths, ring, params, check=False), repeats)
+    scene_result = map_scene(scene_inputs, positions, lengths, ring, params, check=False)
+    beh = scene_result.decision.behaviour
+    commits_per_scene = float(np.mean(np.sum((beh == Behaviour.CL) | (beh == Behaviour.CR), axis=1)))
     scene_decisions = (batch // n_cav) * n_cav
 
     singles = [random_inputs((), np.random.default_rng(seed + 1 + i)) for i in range(64)]
@@ -139,7 +142,7 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
         "phi_fast_cpu_decisions_per_s": batch / fast_cpu,
         "phi_checked_s": checked, "phi_checked_decisions_per_s": batch / checked,
         "phi_checked_fraction_of_period": checked / period,
-        "scene_s": scene, "scene_decisions_per_s": scene_decisions / scene, "scene_fraction_of_period": scene / period,
+        "scene_s": scene, "scene_rounds": scene_result.rounds, "scene_lane_changes_per_scene": commits_per_scene, "scene_decisions_per_s": scene_decisions / scene, "scene_fraction_of_period": scene / period,
         "single_median_ms": ms(float(np.median(single))), "single_p99_ms": ms(float(np.percentile(single, 99))),
         "single_p99_fraction_of_period": float(np.percentile(single, 99)) / period,
         "single_cpu_median_ms": ms(float(np.median(single_cpu))), "single_cpu_p99_ms": ms(float(np.percentile(single_cpu, 99))),
@@ -164,7 +167,8 @@ def report(r: dict) -> str:
         f"  Φ checked     {r['phi_checked_decisions_per_s']:12.3e} decisions/s  {r['phi_checked_s'] * 1e3:8.2f} ms/batch"
         f" = {r['phi_checked_fraction_of_period']:.3f} ε",
         f"  scene Φ (30 CAVs/scene) {r['scene_decisions_per_s']:10.3e} decisions/s  {r['scene_s'] * 1e3:8.2f} ms"
-        f" = {r['scene_fraction_of_period']:.3f} ε",
+        f" = {r['scene_fraction_of_period']:.3f} ε  ({r['scene_rounds']} re-evaluation rounds,"
+        f" {r['scene_lane_changes_per_scene']:.1f} lane changes per scene: random proposals, a worst case)",
         f"  single decision (analytic)  median {r['single_median_ms']:.3f} ms  p99 {r['single_p99_ms']:.3f} ms"
         f" = {r['single_p99_fraction_of_period']:.4f} ε  (CPU time: median {r['single_cpu_median_ms']:.3f},"
         f" p99 {r['single_cpu_p99_ms']:.3f} ms)",

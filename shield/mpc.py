@@ -47,7 +47,7 @@ from typing import Any, Optional
 import numpy as np
 
 from shield.params import ShieldParams
-from shield.reachability import Box, braking_travel, reachable_box
+from shield.reachability import Box, braking_travel, lane_change_occupancy, reachable_box
 from shield.safe_distance import invariant_holds, is_safe_distance
 
 
@@ -165,14 +165,17 @@ def plan_is_safe(position: Any, speed: Any, accel: Any, leader_gaps: list[Box], 
                 and np.all(accel <= params.accel_max)):
             return False
         t = np.arange(n) * dt
-        for gap, vel in zip(leader_gaps, leader_speeds):
+        # Lanes occupied at each step: source and target while the change lasts (leader_gaps[0] is the
+        # source lane's leader, the others are target-lane leaders).
+        in_source, in_target = lane_change_occupancy(0.0, params.lane_change_duration, t)
+        for which, (gap, vel) in enumerate(zip(leader_gaps, leader_speeds)):
             g0, v0 = float(gap.lo), float(vel.lo)
             if not np.isfinite(g0):
                 continue
             g_l = g0 + braking_travel(v0, b_o, t) - position[:n]
             v_l = np.maximum(v0 - b_o * t, 0.0)
-            if not np.all(is_safe_distance(g_l, speed[:n], v_l, accel, params.response_time, params, ops,
-                                           margin)):
+            safe = is_safe_distance(g_l, speed[:n], v_l, accel, params.response_time, params, ops, margin)
+            if not np.all(safe | ~(in_source if which == 0 else in_target)):
                 return False
         g0, v0 = float(target_gap.lo), float(target_speed.lo)
         if not np.isfinite(g0):

@@ -10,7 +10,8 @@ neighbour already there (the immediate one-hop neighbour is what the predicates 
 never claim the same gap in one step: the later one sees the earlier one in it.
 
 Algorithm (vectorised over the batch and the CAVs): evaluate Φ for all CAVs; then repeat "inject the
-committed new lane changes of all earlier CAVs, re-evaluate Φ for all" until no decision changes. By
+committed new lane changes of all earlier CAVs, re-evaluate Φ for the CAVs whose inputs changed" until
+no decision changes. By
 induction on the priority rank, CAV ``r``'s decision is final after round ``r`` (CAV 0 never receives
 injections), so at most ``C`` rounds are needed; in practice one or two (a later CAV's decision only
 changes when an earlier one takes a gap it wanted). The loop over rounds is the only Python loop; each
@@ -110,6 +111,34 @@ def inject_commitments(inputs: ShieldInput, commits: np.ndarray, target_lane: np
     return dataclasses.replace(inputs, gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi))
 
 
+def take_rows(inputs: ShieldInput, rows: np.ndarray) -> ShieldInput:
+    """The flat rows ``rows`` of a ``(B, C)`` input, as a 1-D batch (boxes keep their role axis)."""
+    shape = np.shape(inputs.speed)
+
+    def flat(x: Any, trailing: tuple[int, ...] = ()) -> np.ndarray:
+        x = np.broadcast_to(np.asarray(x), shape + trailing)
+        return x.reshape((-1,) + trailing)[rows]
+
+    roles = (NUM_ROLES,)
+    return ShieldInput(speed=flat(inputs.speed), lane=flat(inputs.lane), n_lanes=flat(inputs.n_lanes),
+                       running=flat(inputs.running), gap=Box(flat(inputs.gap.lo, roles), flat(inputs.gap.hi, roles)),
+                       neighbour_speed=Box(flat(inputs.neighbour_speed.lo, roles),
+                                           flat(inputs.neighbour_speed.hi, roles)),
+                       proposed=flat(inputs.proposed), desired_accel=flat(inputs.desired_accel))
+
+
+def replace_rows(decision: ShieldDecision, rows: np.ndarray, sub: ShieldDecision) -> ShieldDecision:
+    """``decision`` with its flat rows ``rows`` replaced by the 1-D decision ``sub``."""
+    fields = {}
+    for field in dataclasses.fields(ShieldDecision):
+        full = np.array(getattr(decision, field.name), copy=True)
+        part = np.asarray(getattr(sub, field.name))
+        view = full.reshape((-1,) + full.shape[len(np.shape(decision.behaviour)):])
+        view[rows] = part
+        fields[field.name] = full
+    return ShieldDecision(**fields)
+
+
 def map_scene(inputs: ShieldInput, position: Any, length: Any, road_length: Any, params: ShieldParams, *,
               participates: Optional[Any] = None, check: bool = True, max_rounds: Optional[int] = None,
               shared_position_error: float = 0.0, shared_speed_error: float = 0.0,
@@ -149,7 +178,7 @@ def map_scene(inputs: ShieldInput, position: Any, length: Any, road_length: Any,
     running = np.asarray(inputs.running, dtype=np.int64)
     lane = np.asarray(inputs.lane, dtype=np.int64)
     base = inputs
-    decision = map_actions(base, params, check=False, lane_change_verifier=lane_change_verifier)
+    decision = first = map_actions(base, params, check=False, lane_change_verifier=lane_change_verifier)
     current = base
     limit = shape[1] if max_rounds is None else max_rounds
     rounds = 0
@@ -161,7 +190,13 @@ def map_scene(inputs: ShieldInput, position: Any, length: Any, road_length: Any,
         target = lane + LANE_OFFSET[np.minimum(decision.behaviour, 3)]
         current = inject_commitments(base, commits, target, position, length, road_length, participates,
                                      shared_position_error, shared_speed_error)
-        new = map_actions(current, params, check=False, lane_change_verifier=lane_change_verifier)
+        # Only CAVs whose inputs received an injection can decide differently from Φ(base).
+        touched = np.any((current.gap.lo != base.gap.lo) | (current.gap.hi != base.gap.hi)
+                         | (current.neighbour_speed.lo != base.neighbour_speed.lo)
+                         | (current.neighbour_speed.hi != base.neighbour_speed.hi), axis=-1)
+        rows = np.flatnonzero(touched)
+        sub = map_actions(take_rows(current, rows), params, check=False, lane_change_verifier=lane_change_verifier)
+        new = replace_rows(first, rows, sub)
         rounds += 1
         if np.array_equal(new.behaviour, decision.behaviour) and np.array_equal(new.accel, decision.accel):
             decision = new
