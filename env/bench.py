@@ -212,17 +212,31 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
     full = [r for r in results["ours"] if r["batch"] >= 256 and "sensors" in r["parts"] and
             "shield + audit" not in r["parts"]]
     best = full[0] if full else results["ours"][1]
+    core = results["ours"][1]
     results["targets"] = {
-        "ratio_1000x": best["ratio_vs_highway_env"] >= 1000,
-        "full_model_1M_vehicle_steps_per_s": best["vehicle_steps_per_s"] >= 1e6,
+        "ratio_1000x_wall": best["ratio_vs_highway_env"] >= 1000,
+        "ratio_1000x_cpu": best["cpu_ratio_vs_highway_env"] >= 1000,
+        "full_model_1M_vehicle_steps_per_s_wall": best["vehicle_steps_per_s"] >= 1e6,
+        "full_model_1M_vehicle_steps_per_s_cpu": best["cpu_vehicle_steps_per_s"] >= 1e6,
         "peak_memory_below_1GiB": mem["peak_mib"] < 1024,
     }
-    print("  targets (full model, batch 256): "
-          f">=1000x highway-env: {'met' if results['targets']['ratio_1000x'] else 'NOT met'} "
-          f"({best['ratio_vs_highway_env']:,.0f}x); >=1e6 vehicle-steps/s: "
-          f"{'met' if results['targets']['full_model_1M_vehicle_steps_per_s'] else 'NOT met'} "
-          f"({best['vehicle_steps_per_s']:,.0f}); peak memory < 1 GiB: "
-          f"{'met' if results['targets']['peak_memory_below_1GiB'] else 'NOT met'}")
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "NOT met"
+
+    tg = results["targets"]
+    print(f"  targets, model [{', '.join(best['parts'])}] at batch {best['batch']} (wall clock / CPU time):")
+    print(f"    >= 1000x highway-env: {verdict(tg['ratio_1000x_wall'])} ({best['ratio_vs_highway_env']:,.0f}x) / "
+          f"{verdict(tg['ratio_1000x_cpu'])} ({best['cpu_ratio_vs_highway_env']:,.0f}x); "
+          f"core alone {core['ratio_vs_highway_env']:,.0f}x / {core['cpu_ratio_vs_highway_env']:,.0f}x")
+    print(f"    >= 1e6 vehicle-steps/s: {verdict(tg['full_model_1M_vehicle_steps_per_s_wall'])} "
+          f"({best['vehicle_steps_per_s']:,.0f}) / {verdict(tg['full_model_1M_vehicle_steps_per_s_cpu'])} "
+          f"({best['cpu_vehicle_steps_per_s']:,.0f})")
+    print(f"    peak memory < 1 GiB: {verdict(tg['peak_memory_below_1GiB'])} ({mem['peak_mib']:.1f} MiB)")
+    from env.neighbours import DEFAULT_BACKEND
+
+    results["kernels"] = DEFAULT_BACKEND
+    print(f"  kernels: {DEFAULT_BACKEND} (neighbours, IDM, MOBIL, collisions; set CAVSHIELD_NO_NUMBA=1 for numpy)")
     return results
 
 
