@@ -68,7 +68,7 @@ from env.observation import AgentObs, ObservationConfig, build_observation
 from env.scenarios.freeway import FreewayConfig, initial_state
 from env.sensors import detections_from_neighbours
 from env.shield_hook import ShieldOutput, Unshielded
-from env.simulator import SimConfig, StepInfo
+from env.simulator import SimConfig
 from env.simulator import step as simulator_step
 from env.state import TrafficState
 from env.v2v import FeatureSource, OracleFeatures, V2VChannel

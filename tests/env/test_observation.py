@@ -8,7 +8,7 @@ import pytest
 
 from env.neighbours import find_neighbours
 from env.observation import (OBS_SIZE, SENDER_HEADER, SENDER_SIZE, SENSOR_FEATURES, SENSOR_START,
-                             SHARED_FEATURES, V2V_START, ObservationConfig, build_observation, obs_size)
+                             SHARED_FEATURES, V2V_START, ObservationConfig, obs_size)
 from env.sensors import SensorConfig
 from env.state import LANE_WIDTH
 from env.v2v import V2VConfig

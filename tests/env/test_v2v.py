@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from env.neighbours import find_neighbours
-from env.sensors import SensorConfig, detections_from_neighbours
+from env.sensors import detections_from_neighbours
 from env.v2v import N_SENDERS, OracleFeatures, V2VChannel, V2VConfig
 from tests.env._states import make_state
 
