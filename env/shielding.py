@@ -32,7 +32,7 @@ from env.shield_hook import ShieldOutput
 from env.state import TrafficState
 from shield.actions import Behaviour
 from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
-from shield.mapping import NUM_ROLES, Role, ShieldInput
+from shield.mapping import ShieldInput
 from shield.params import ShieldParams
 from shield.reachability import Box, braking_travel
 from shield.safe_distance import invariant_holds, is_safe_distance

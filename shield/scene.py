@@ -30,7 +30,7 @@ from typing import Any, Optional
 import numpy as np
 
 from shield.actions import LANE_OFFSET, Behaviour
-from shield.mapping import (NUM_ROLES, LaneChangeVerifier, Role, ShieldDecision, ShieldInput, map_actions,
+from shield.mapping import (NUM_ROLES, LaneChangeVerifier, ShieldDecision, ShieldInput, map_actions,
                             validate_input)
 from shield.params import ShieldParams
 from shield.reachability import Box
