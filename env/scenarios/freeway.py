@@ -144,6 +144,13 @@ class FreewayConfig:
         return ring_length_from_density(self.n_vehicles, self.density)
 
     @property
+    def road(self):
+        """The straight :class:`env.road.RingRoad` of this scenario (length, lanes, lane width)."""
+        from env.road import RingRoad
+
+        return RingRoad.straight(self.road_length, self.n_lanes, self.lane_width)
+
+    @property
     def n_cav(self) -> int:
         """Number of CAVs = round(cav_ratio * N)."""
         return int(round(self.cav_ratio * self.n_vehicles))

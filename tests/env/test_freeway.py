@@ -19,6 +19,7 @@ def test_initial_state_is_physical(density):
     state = initial_state(config, 8, np.random.default_rng(0))
     state.validate()
     assert state.road_length[0] == pytest.approx(10 * 30 / density)
+    assert config.road.length == pytest.approx(state.road_length[0]) and config.road.n_lanes == 3
     assert state.is_cav[:, :15].all() and not state.is_cav[:, 15:].any()
     nb = find_neighbours(state, 3)
     assert not detect_collisions(state, nb).collided.any()
