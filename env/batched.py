@@ -28,8 +28,8 @@ One ``step`` is one decision period (``sim.decision_period``, default 1 s = 10 c
    messages held.
 
 Reward ``r = w v̄ + c̄`` (Han et al., AAAI-23, Eq. 6; :func:`env.metrics.reward`, default
-``w = env.metrics.REWARD_WEIGHT`` = 0.1 s/m), with ``v̄`` (all valid vehicles) and ``c̄`` (Eq. 5) from
-:func:`env.metrics.step_metrics` at every control step, averaged over the period, minus ``collision_penalty`` in a
+``w = env.metrics.REWARD_WEIGHT`` = 0.1 s/m), with ``v̄`` (all valid vehicles, :func:`env.metrics.average_velocity`) and ``c̄`` (Eq. 5,
+:func:`env.metrics.mean_comfort`) at every control step, averaged over the period, minus ``collision_penalty`` in a
 period with a collision (0 by default; the unshielded MADDPG baseline of the paper uses a penalty).
 Global: one value per episode, shared by all its agents.
 
@@ -362,13 +362,12 @@ class BatchedEnv:
             changed |= info.changed[:, :c]
             emergency |= info.emergency[:, :c]
             lane_changes += info.lane_change_started[:, :c]
-            step_metrics = metrics.step_metrics(new_state, info, unsafe=audit.unsafe,
-                                                reward_weight=self.reward_weight)
-            speed_sum += step_metrics.mean_speed
-            comfort_sum += step_metrics.comfort
-            min_headway = np.minimum(min_headway, step_metrics.min_headway)
-            collision |= step_metrics.collision
-            cav_fault |= step_metrics.cav_at_fault_collision
+            # The metrics of env.metrics that the reward and info need (a subset of step_metrics).
+            speed_sum += metrics.average_velocity(new_state)
+            comfort_sum += metrics.mean_comfort(new_state, info.behaviour, info.realised_accel)
+            min_headway = np.minimum(min_headway, metrics.min_headway(new_state, info.neighbours_after))
+            collision |= info.collision.any(axis=1)
+            cav_fault |= info.cav_at_fault.any(axis=1)
             state, neighbours = new_state, info.neighbours_after
             if (k + 1) % comm_period == 0:  # the decision state is always a V2V step (validated)
                 self.layer.step(state, neighbours, rng)
