@@ -315,3 +315,31 @@ def test_shared_vision_is_the_senders_own_noisy_vision():
     j = rec.sender[b, i, m]
     np.testing.assert_array_equal(rec.vision.distance[b, i, m], np.where(own.present[b, j], own.distance[b, j], 0))
     np.testing.assert_array_equal(rec.vision.present[b, i, m], own.present[b, j])
+
+
+def test_one_step_is_one_decision_period_of_simulator_steps():
+    """env.step equals 10 simulator steps with the same proposals: final state, v̄, c̄ and min headway."""
+    from env import metrics
+    from env.shield_hook import Unshielded
+    from env.simulator import step as simulator_step
+
+    env = make_env(shielded=False)
+    env.reset(seed=8)
+    state = env.state
+    actions = np.random.default_rng(8).integers(0, 3, (2, 6))
+    proposed = np.zeros((2, 12), dtype=np.int64)
+    proposed[:, :6] = actions
+    _, _, _, _, info = env.step(actions)
+    hook = Unshielded(brake_max=env.shield_params.brake_ego, accel_max=env.shield_params.accel_max)
+    rng = np.random.default_rng(0)  # unused: no hard braking, no sensor noise, no packet loss
+    speeds, comforts, headways = [], [], []
+    for _ in range(env.sim.decision_steps):
+        state, step_info = simulator_step(state, proposed, env.sim, rng, hook)
+        speeds.append(metrics.average_velocity(state))
+        comforts.append(metrics.mean_comfort(state, step_info.behaviour, step_info.realised_accel))
+        headways.append(metrics.min_headway(state, step_info.neighbours_after))
+    np.testing.assert_array_equal(env.state.s, state.s)
+    np.testing.assert_array_equal(env.state.lane, state.lane)
+    np.testing.assert_allclose(info["mean_speed"], np.mean(speeds, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(info["comfort"], np.mean(comforts, axis=0), rtol=1e-12)
+    np.testing.assert_array_equal(info["min_headway"], np.min(headways, axis=0))
