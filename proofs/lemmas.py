@@ -1,0 +1,762 @@
+"""The lemmas behind the shield's guarantee, one function each, returning ``(premises, claim)``.
+
+Every lemma is built by *calling the shield's own functions* (:mod:`shield.safe_distance`,
+:mod:`shield.emergency`, :mod:`shield.lane_change`) with a symbolic back-end
+(:class:`proofs.z3_ops.SmtOps`) and symbolic (or concrete) parameters (:class:`proofs.model.ParamEnv`).
+The shield modules are looked up at call time (``sd.is_safe_distance``), so a test that replaces a shield
+formula by a broken variant changes what the lemmas prove.
+
+Signature of every lemma: ``lemma(ops, p) -> (premises, claim)``: the claim follows from the premises
+(and ``ops.side_constraints``) for all reals. A lemma whose single query is too hard for the solvers is
+proved through :class:`Step`s (:data:`LEMMAS`): case splits (always binary, ``c`` / ``¬c``, so they are
+exhaustive by construction) and *fact instances*: a proved formula ``∀x. H(x) ⇒ C(x)`` added as the
+premise ``H(t) ⇒ C(t)`` at particular terms ``t``. A fact is itself a lemma with its own steps, proved in
+the same run; facts ``F*`` hold for symbolic (free) physical constants, so they instantiate soundly at
+any parameter values. Combination steps marked ``linear`` are decided on the linear abstraction
+(:func:`proofs.prove.linear_abstraction`): sound, and a ``sat`` there is reported as ``unknown``.
+
+Statements in math: ``proofs/README.md``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+from typing import Any, Callable
+
+from shield import emergency as em
+from shield import lane_change as lc
+from shield import safe_distance as sd
+from proofs.model import (ParamEnv, ego_plan_travel, leader_reachable, phi_acceleration_one_leader,
+                          speed_after, travel)
+
+Obligation = tuple[list[Any], Any]
+
+
+def _vars(ops: Any, *names: str) -> list[Any]:
+    return [ops.real(n) for n in names]
+
+
+@dataclasses.dataclass(frozen=True)
+class Fact:
+    """A premise that is an instance of a proved (valid) formula.
+
+    Valid formulas do not change satisfiability, so :func:`proofs.prove.check` leaves them out of the
+    non-vacuity check (which would otherwise have to solve them) and uses them only to refute ``¬claim``.
+    """
+
+    term: Any
+
+
+def _inst(ops: Any, obligation: Obligation) -> Fact:
+    """A proved fact ``H ⇒ C`` instantiated at the terms it was built with, as one premise."""
+    hyps, concl = obligation
+    return Fact(ops.implies(ops.all_(*hyps), concl))
+
+
+def _brakes(brake_rear: Any, brake_front: Any, headway: Any) -> Any:
+    """A ShieldParams stand-in for :func:`shield.safe_distance.is_safe_distance` (the 3 fields it reads)."""
+    return SimpleNamespace(brake_ego=brake_rear, brake_other=brake_front, min_headway=headway)
+
+
+# =================================================================================================
+# Facts (generic kinematics; free physical constants)
+# =================================================================================================
+def f_braking_stop_point(ops: Any, b: Any, v: Any, t: Any) -> Obligation:
+    """F1: braking at b, travel(v, -b, t) + v(t)^2/(2b) = v^2/(2b): the stopping point never moves."""
+    hyps = [b > 0, v >= 0, t >= 0]
+    concl = travel(v, 0 - b, t, ops) + sd.stopping_distance(speed_after(v, 0 - b, t, ops), b, ops) \
+        == sd.stopping_distance(v, b, ops)
+    return hyps, concl
+
+
+def f_stopping_distance_order(ops: Any, b_rear: Any, b_front: Any, x: Any, y: Any) -> Obligation:
+    """F2: 0 < b_rear <= b_front and x >= y >= 0 ⇒ x^2/(2 b_rear) >= y^2/(2 b_front)."""
+    hyps = [b_rear > 0, b_rear <= b_front, y >= 0, x >= y]
+    return hyps, sd.stopping_distance(x, b_rear, ops) >= sd.stopping_distance(y, b_front, ops)
+
+
+def f_plan_stop_point(ops: Any, b: Any, v: Any, a: Any, h: Any, t: Any) -> Obligation:
+    """F3: on the plan (hold a for h, then brake at b), for t >= h the stopping point is d(v, a, h, b)."""
+    hyps = [b > 0, v >= 0, h >= 0, t >= h]
+    v_h = speed_after(v, a, h, ops)
+    speed_t = speed_after(v_h, 0 - b, t - h, ops)
+    concl = ego_plan_travel(v, a, h, b, t, ops) + sd.stopping_distance(speed_t, b, ops) \
+        == sd.distance_accelerate_then_brake(v, a, h, b, ops)
+    return hyps, concl
+
+
+def f_hold_semigroup(ops: Any, b: Any, v: Any, a: Any, t: Any, tau: Any) -> Obligation:
+    """F4: holding a for t then for τ is holding it for t + τ: travel(v,a,t) + d(v(t), a, τ) = d(v, a, t+τ)."""
+    hyps = [b > 0, v >= 0, t >= 0, tau >= 0]
+    concl = travel(v, a, t, ops) + sd.distance_accelerate_then_brake(speed_after(v, a, t, ops), a, tau, b, ops) \
+        == sd.distance_accelerate_then_brake(v, a, t + tau, b, ops)
+    return hyps, concl
+
+
+def f_slower_rear_travels_less(ops: Any, b_rear: Any, b_front: Any, vr: Any, vf: Any, a: Any, t: Any) -> Obligation:
+    """F6: a rear vehicle holding a >= -b_rear that is slower than the front one braking at b_front >= b_rear
+    at time t was slower all along (relative speed is monotone), so it travelled no further."""
+    hyps = [b_rear > 0, b_rear <= b_front, a >= 0 - b_rear, vr >= 0, vf >= 0, t >= 0,
+            speed_after(vr, a, t, ops) < speed_after(vf, 0 - b_front, t, ops)]
+    return hyps, travel(vr, a, t, ops) <= travel(vf, 0 - b_front, t, ops)
+
+
+def f_travel_semigroup(ops: Any, v: Any, u: Any, t1: Any, t2: Any) -> Obligation:
+    """F7: holding u for t1 then t2 is holding it for t1 + t2 (position and speed), for u <= 0."""
+    hyps = [v >= 0, u <= 0, t1 >= 0, t2 >= 0]
+    v1 = speed_after(v, u, t1, ops)
+    return hyps, ops.all_(travel(v, u, t1, ops) + travel(v1, u, t2, ops) == travel(v, u, t1 + t2, ops),
+                          speed_after(v1, u, t2, ops) == speed_after(v, u, t1 + t2, ops))
+
+
+def f_braking_speed_order(ops: Any, b_rear: Any, b_front: Any, x: Any, y: Any, t: Any) -> Obligation:
+    """F8: x >= y >= 0 and b_rear <= b_front ⇒ braking keeps the order: x(t) >= y(t) for t >= 0."""
+    hyps = [b_rear > 0, b_rear <= b_front, y >= 0, x >= y, t >= 0]
+    return hyps, speed_after(x, 0 - b_rear, t, ops) >= speed_after(y, 0 - b_front, t, ops)
+
+
+def f_safe_congruence(ops: Any, g: Any, ve: Any, vl: Any, a: Any, b: Any, tau: Any, q: Any) -> Obligation:
+    """F9: ``is_safe_distance`` is a function of the acceleration: a = b ⇒ safe(a) ⇔ safe(b)."""
+    return [a == b], sd.is_safe_distance(g, ve, vl, a, tau, q, ops) == sd.is_safe_distance(g, ve, vl, b, tau, q, ops)
+
+
+def f_safe_congruence_free(ops: Any, p: ParamEnv) -> Obligation:
+    """F9 with free variables and free brakes / headway / margin."""
+    g, ve, vl, a, b, tau = _vars(ops, "gap", "v_e", "v_l", "a", "b", "tau")
+    return f_safe_congruence(ops, g, ve, vl, a, b, tau, _brakes(*_vars(ops, "b_rear", "b_front", "D")))
+
+
+def _f_generic(build: Callable[..., Obligation], names: tuple[str, ...]) -> Callable[[Any, ParamEnv], Obligation]:
+    def lemma(ops: Any, p: ParamEnv) -> Obligation:
+        return build(ops, *_vars(ops, *names))
+    lemma.__doc__ = build.__doc__
+    lemma.__name__ = build.__name__
+    return lemma
+
+
+# =================================================================================================
+# L1 worst-case neighbour
+# =================================================================================================
+def l1_base_case(ops: Any, p: ParamEnv) -> Obligation:
+    """L1 (base): at T = 0 the neighbour's own state (x = 0, w = v0) satisfies the three bounds."""
+    (v0,) = _vars(ops, "v0")
+    premises = p.assumptions() + [v0 >= 0]
+    claim = ops.all_(*leader_reachable(ops, v0, 0 * v0, 0 * v0, v0, p.brake_other))
+    return premises, claim
+
+
+def l1_worst_case_neighbour(ops: Any, p: ParamEnv) -> Obligation:
+    """L1: one piece of any admissible behaviour preserves the braking-trajectory bounds (induction step).
+
+    A neighbour that started at speed v0 and, at time T >= 0, is at x >= travel(v0, -b, T) with speed
+    w >= speed_after(v0, -b, T) and worst-case stopping point x + w^2/(2b) >= v0^2/(2b), holding any
+    u ∈ [-b_other, a_other_max] for any τ >= 0 (speed clamped at 0), satisfies the same bounds at T + τ.
+    With the base case T = 0, by induction over the pieces every piecewise-constant behaviour stays at
+    or ahead of braking at b_other at every instant (τ is arbitrary, so every instant inside a piece is
+    covered), and never moves its worst-case stopping point backwards.
+    """
+    v0, t0, x, w, u, tau = _vars(ops, "v0", "T", "x", "w", "u", "tau")
+    b = p.brake_other
+    premises = p.assumptions() + [v0 >= 0, t0 >= 0, tau >= 0, u >= 0 - b, u <= p.accel_other_max] \
+        + leader_reachable(ops, v0, t0, x, w, b)
+    x1 = x + travel(w, u, tau, ops)
+    w1 = speed_after(w, u, tau, ops)
+    return premises, ops.all_(*leader_reachable(ops, v0, t0 + tau, x1, w1, b))
+
+
+# =================================================================================================
+# L2 the ego's stopping point within a period
+# =================================================================================================
+def _l2(ops: Any, b: Any, v: Any, a: Any, t: Any, tau: Any) -> Obligation:
+    hyps = [b > 0, v >= 0, a >= 0 - b, t >= 0, t <= tau]
+    position = travel(v, a, t, ops)
+    shield_t = sd.distance_accelerate_then_brake(v, a, t, b, ops)
+    shield_0 = sd.distance_accelerate_then_brake(v, a, 0 * t, b, ops)
+    concl = ops.all_(
+        position + sd.stopping_distance(speed_after(v, a, t, ops), b, ops) == shield_t,
+        sd.stopping_distance(v, b, ops) == shield_0,
+        shield_0 <= shield_t,
+        shield_t <= sd.distance_accelerate_then_brake(v, a, tau, b, ops),
+        position <= shield_t,
+    )
+    return hyps, concl
+
+
+def l2_stopping_point_within_period(ops: Any, p: ParamEnv) -> Obligation:
+    """L2: over a period, the ego's stopping point lies between its values at the period's ends.
+
+    Holding a >= -b_ego for τ >= 0 (speed clamped at 0), the stopping point at t ∈ [0, τ],
+    SP(t) = travel(v, a, t) + v(t)^2 / (2 b_ego) (where it stands still if it brakes at b_ego from t),
+    equals the shield's ``distance_accelerate_then_brake(v, a, t, b_ego)`` and is non-decreasing:
+    SP(0) = v^2/(2 b_ego) <= SP(t) <= SP(τ); and the ego's position travel(v, a, t) <= SP(t).
+    """
+    v, a, t, tau = _vars(ops, "v_e", "a", "t", "tau")
+    hyps, concl = _l2(ops, p.brake_ego, v, a, t, tau)
+    return p.assumptions() + hyps, concl
+
+
+# =================================================================================================
+# L4 headway at every instant (stated first: L3 uses it)
+# =================================================================================================
+def _l4(ops: Any, q: Any, g: Any, vr: Any, vf: Any, a: Any, h: Any, t: Any, xf: Any) -> Obligation:
+    """Generic L4 for a rear vehicle (brake q.brake_ego) behind a front one (worst braking q.brake_other)."""
+    hyps = [q.brake_ego > 0, q.brake_ego <= q.brake_other, vr >= 0, vf >= 0, h >= 0, t >= 0,
+            a >= 0 - q.brake_ego,
+            sd.is_safe_distance(g, vr, vf, a, h, q, ops),
+            xf >= travel(vf, 0 - q.brake_other, t, ops)]
+    concl = g + xf - ego_plan_travel(vr, a, h, q.brake_ego, t, ops) > q.min_headway
+    return hyps, concl
+
+
+_L4_NAMES = ("gap", "v_e", "v_l", "a", "hold", "t", "x_l")
+
+
+def _l4_generic(ops: Any) -> tuple[Any, list[Any]]:
+    q = _brakes(*_vars(ops, "b_rear", "b_front", "D"))
+    return q, _vars(ops, *_L4_NAMES)
+
+
+def l4_headway_every_instant(ops: Any, p: ParamEnv) -> Obligation:
+    """L4: a safe acceleration keeps the headway > D_s at every instant t >= 0, not only at samples.
+
+    If a >= -b_ego and ``is_safe_distance(gap, v_e, v_l, a, ρ)``, then for every real t >= 0, with the
+    ego on the predicate's plan (hold a for ρ, then brake at b_ego; exact, stopping inside either phase)
+    and the leader anywhere L1 allows (x_l(t) >= travel(v_l, -b_other, t)):
+    gap + x_l(t) - x_e(t) > D_s. The control period t ∈ [0, ε] ⊆ [0, ρ] is included.
+    """
+    g, ve, vl, a, t, xl = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l")
+    hyps, concl = _l4(ops, p, g, ve, vl, a, p.response_time, t, xl)
+    return p.assumptions() + hyps, concl
+
+
+def _l4_case(which: str) -> Callable[[Any, ParamEnv], Obligation]:
+    """Case steps of F5 = generic L4 (free brakes b_rear <= b_front, headway D, hold h)."""
+
+    def step(ops: Any, p: ParamEnv) -> Obligation:
+        q, (g, vr, vf, a, h, t, xf) = _l4_generic(ops)
+        hyps, concl = _l4(ops, q, g, vr, vf, a, h, t, xf)
+        br, bf = q.brake_ego, q.brake_other
+        v_front = speed_after(vf, 0 - bf, t, ops)
+        if which.startswith("hold"):
+            hyps = hyps + [t <= h]
+            v_rear = speed_after(vr, a, t, ops)
+        else:
+            hyps = hyps + [t > h]
+            v_rear = speed_after(speed_after(vr, a, h, ops), 0 - br, t - h, ops)
+        faster = v_rear >= v_front
+        if which == "hold/rear-faster":
+            hyps += [faster,
+                     _inst(ops, _l2(ops, br, vr, a, t, h)),
+                     _inst(ops, f_braking_stop_point(ops, bf, vf, t)),
+                     _inst(ops, f_stopping_distance_order(ops, br, bf, v_rear, v_front))]
+        elif which == "hold/rear-slower":
+            hyps += [ops.not_(faster), _inst(ops, f_slower_rear_travels_less(ops, br, bf, vr, vf, a, t))]
+        elif which == "brake/rear-faster":
+            hyps += [faster,
+                     _inst(ops, f_plan_stop_point(ops, br, vr, a, h, t)),
+                     _inst(ops, f_braking_stop_point(ops, bf, vf, t)),
+                     _inst(ops, f_stopping_distance_order(ops, br, bf, v_rear, v_front))]
+        elif which == "brake/rear-slower":
+            v_h = speed_after(vr, a, h, ops)
+            vf_h = speed_after(vf, 0 - bf, h, ops)
+            hyps += [ops.not_(faster),
+                     _inst(ops, f_travel_semigroup(ops, vf, 0 - bf, h, t - h)),
+                     _inst(ops, f_braking_speed_order(ops, br, bf, v_h, vf_h, t - h)),
+                     _inst(ops, f_slower_rear_travels_less(ops, br, bf, vr, vf, a, h)),
+                     _inst(ops, f_slower_rear_travels_less(ops, br, bf, v_h, vf_h, 0 - br, t - h))]
+        else:  # pragma: no cover
+            raise ValueError(which)
+        return hyps, concl
+
+    step.__name__ = f"l4_case_{which.replace('/', '_').replace('-', '_')}"
+    step.__doc__ = f"F5 (generic L4), case {which}."
+    return step
+
+
+def f_headway(ops: Any, p: ParamEnv) -> Obligation:
+    """F5: generic L4 for free brakes 0 < b_rear <= b_front, headway D and hold h >= 0 (L4, L8 use it)."""
+    q, (g, vr, vf, a, h, t, xf) = _l4_generic(ops)
+    return _l4(ops, q, g, vr, vf, a, h, t, xf)
+
+
+def l4_from_f5(ops: Any, p: ParamEnv) -> Obligation:
+    """L4 from F5 at b_rear = b_ego, b_front = b_other, D = D_s, h = ρ."""
+    premises, claim = l4_headway_every_instant(ops, p)
+    g, ve, vl, a, t, xl = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l")
+    return premises + [_inst(ops, _l4(ops, p, g, ve, vl, a, p.response_time, t, xl))], claim
+
+
+# =================================================================================================
+# L3 invariant at every instant of a period
+# =================================================================================================
+def _l3(ops: Any, p: Any, g: Any, ve: Any, vl: Any, a: Any, t: Any, xl: Any, w: Any,
+        leader_brake: Any = None) -> Obligation:
+    b_true = p.brake_other if leader_brake is None else leader_brake
+    hyps = [ve >= 0, vl >= 0, t >= 0, t <= p.control_period,
+            sd.invariant_holds(g, ve, vl, p, ops),
+            a >= 0 - p.brake_ego,
+            sd.is_safe_distance(g, ve, vl, a, 0 * g + p.response_time, p, ops)] \
+        + leader_reachable(ops, vl, t, xl, w, b_true)
+    gap_t = g + xl - travel(ve, a, t, ops)
+    return hyps, sd.invariant_holds(gap_t, speed_after(ve, a, t, ops), w, p, ops)
+
+
+def l3_invariant_within_period(ops: Any, p: ParamEnv, leader_brake: Any = None) -> Obligation:
+    """L3: invariant at the period's start + a Φ-accepted acceleration ⇒ invariant at every t ∈ [0, ε].
+
+    Φ accepts (re-checks) an applied acceleration a iff a >= -b_ego and
+    ``is_safe_distance(gap, v_e, v_l, a, ρ)``. The leader's state (x_l, w) at t is any state L1 allows;
+    the ego holds a (exact, clamped). Claim: ``invariant_holds(gap + x_l - travel(v_e, a, t), v_e(t), w)``.
+
+    ``leader_brake`` replaces the leader's true braking bound (negative control: harder than b_other).
+    """
+    g, ve, vl, a, t, xl, w = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l", "w_l")
+    hyps, concl = _l3(ops, p, g, ve, vl, a, t, xl, w, leader_brake)
+    return p.assumptions() + hyps, concl
+
+
+def l3_from_facts(ops: Any, p: ParamEnv) -> Obligation:
+    """L3 from L4 (headway part) and L2 (stopping point part) at the same terms."""
+    premises, claim = l3_invariant_within_period(ops, p)
+    g, ve, vl, a, t, xl, w = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l", "w_l")
+    premises = premises + [
+        _inst(ops, _l4(ops, p, g, ve, vl, a, p.response_time, t, xl)),
+        _inst(ops, _l2(ops, p.brake_ego, ve, a, t, p.response_time)),
+    ]
+    return premises, claim
+
+
+# =================================================================================================
+# L5 emergency stop admissible
+# =================================================================================================
+def _l5_brake(ops: Any, p: Any, g: Any, ve: Any, vl: Any) -> Obligation:
+    hyps = [ve >= 0, vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)]
+    return hyps, sd.is_safe_distance(g, ve, vl, 0 * g - p.brake_ego, 0 * g + p.response_time, p, ops)
+
+
+def l5_full_brake_safe(ops: Any, p: ParamEnv) -> Obligation:
+    """L5 (core): invariant ⇒ braking at -b_ego is safe to hold for ρ (d(v, -b_ego, ρ) = v^2/(2 b_ego))."""
+    g, ve, vl = _vars(ops, "gap", "v_e", "v_l")
+    hyps, concl = _l5_brake(ops, p, g, ve, vl)
+    return p.assumptions() + hyps, concl
+
+
+def l5_emergency_stop_admissible(ops: Any, p: ParamEnv) -> Obligation:
+    """L5: from every invariant state w.r.t. two leaders, ES's envelope is non-empty and its acceleration safe.
+
+    With a*_i = ``max_safe_acceleration(gap_i, v_e, v_l_i, ρ)`` and a*_min = min(a*_1, a*_2) (the shield's
+    ES over the leaders of both lanes of a running change), for any desired acceleration: both
+    ``acceleration_envelope``s are non-empty, -b_ego is safe w.r.t. each leader, and
+    a_ES = ``emergency_acceleration(desired, a*_min)`` has a_ES >= -b_ego and is safe w.r.t. each
+    leader; and the shield's own ``emergency_obligation_holds`` is true.
+    """
+    g1, g2, ve, v1, v2, desired = _vars(ops, "gap_1", "gap_2", "v_e", "v_l1", "v_l2", "desired")
+    rho = 0 * ve + p.response_time
+    premises = p.assumptions() + [ve >= 0, v1 >= 0, v2 >= 0,
+                                  sd.invariant_holds(g1, ve, v1, p, ops), sd.invariant_holds(g2, ve, v2, p, ops)]
+    sup1 = sd.max_safe_acceleration(g1, ve, v1, rho, p, ops)
+    sup2 = sd.max_safe_acceleration(g2, ve, v2, rho, p, ops)
+    a_es = em.emergency_acceleration(desired, ops.minimum(sup1, sup2), p, ops)
+    brake = 0 * ve - p.brake_ego
+    claim = ops.all_(
+        sd.acceleration_envelope(g1, ve, v1, rho, p, ops)[1],
+        sd.acceleration_envelope(g2, ve, v2, rho, p, ops)[1],
+        sd.is_safe_distance(g1, ve, v1, brake, rho, p, ops),
+        sd.is_safe_distance(g2, ve, v2, brake, rho, p, ops),
+        a_es >= brake,
+        sd.is_safe_distance(g1, ve, v1, a_es, rho, p, ops),
+        sd.is_safe_distance(g2, ve, v2, a_es, rho, p, ops),
+        em.emergency_obligation_holds(g1, ve, v1, desired, p, ops),
+    )
+    return premises, claim
+
+
+def l5_from_facts(ops: Any, p: ParamEnv) -> Obligation:
+    """L5 from its core (-b_ego safe) and L7 (safe ⇔ a < a*) at a = -b_ego and at both ES accelerations."""
+    premises, claim = l5_emergency_stop_admissible(ops, p)
+    g1, g2, ve, v1, v2, desired = _vars(ops, "gap_1", "gap_2", "v_e", "v_l1", "v_l2", "desired")
+    rho = 0 * ve + p.response_time
+    sup1 = sd.max_safe_acceleration(g1, ve, v1, rho, p, ops)
+    sup2 = sd.max_safe_acceleration(g2, ve, v2, rho, p, ops)
+    a_es = em.emergency_acceleration(desired, ops.minimum(sup1, sup2), p, ops)
+    a_es_1 = em.emergency_acceleration(desired, sup1, p, ops)
+    brake = 0 * ve - p.brake_ego
+    facts = [_inst(ops, _l5_brake(ops, p, g1, ve, v1)), _inst(ops, _l5_brake(ops, p, g2, ve, v2))]
+    for g, vl in ((g1, v1), (g2, v2)):
+        for a in (brake, a_es, a_es_1):
+            facts.append(_inst(ops, _l7_exact(ops, p, g, ve, vl, a, rho)))
+    return premises + facts, claim
+
+
+# =================================================================================================
+# L6 literature
+# =================================================================================================
+def rss_reference(v_rear: Any, v_front: Any, rho: Any, accel: Any, brake_min: Any, brake_max: Any,
+                  ops: Any) -> Any:
+    """RSS safe longitudinal distance, written independently of the shield (Def. 1, arXiv:1708.06374v6).
+
+    d_min = [v_r ρ + a ρ^2/2 + (v_r + ρ a)^2 / (2 b_min) - v_f^2 / (2 b_max)]_+ .
+    """
+    v_end = v_rear + rho * accel
+    d = v_rear * rho + accel * rho * rho / 2 + v_end * v_end / (2 * brake_min) \
+        - v_front * v_front / (2 * brake_max)
+    return ops.smt.If(d > 0, d, 0 * d)
+
+
+def l6_literature(ops: Any, p: ParamEnv) -> Obligation:
+    """L6: the shield's closed form is RSS + D_s, and its invariant / accel rule are Loos–Platzer's.
+
+    For v_e, v_l >= 0, every gap and every a with v_e + a ε >= 0:
+    (a) ``safe_distance(v_e, v_l, a_max, ρ) = D_s + d_RSS(v_e, v_l; ρ, a_max, b_ego, b_other)``;
+    (b) ``rss_safe_longitudinal_distance_same_direction`` = d_RSS for ρ_f, a_other_max, b_f, b_ego;
+    (c) ``invariant_holds`` ⇔ gap > D_s ∧ x_f + v_e^2/(2 b_ego) < x_l + v_l^2/(2 b_other), with
+        x_l - x_f = gap - D_s (Loos–Platzer's safe distance, FM 2011, shifted by D_s);
+    (d) ``is_safe_distance(gap, v_e, v_l, a, ε)`` ⇔ gap > D_s ∧ x_f + v_e^2/(2b) + (a/b + 1)(a ε^2/2 + ε v_e)
+        < x_l + v_l^2/(2B) (Loos–Platzer's acceleration condition, b = b_ego, B = b_other).
+    """
+    g, ve, vl, a = _vars(ops, "gap", "v_e", "v_l", "a")
+    eps, b, big_b, dsafe = p.control_period, p.brake_ego, p.brake_other, p.min_headway
+    premises = p.assumptions() + [ve >= 0, vl >= 0, ve + a * eps >= 0]
+    rss = rss_reference(ve, vl, p.response_time, p.accel_max, b, big_b, ops)
+    rss_f = rss_reference(ve, vl, p.follower_response_time, p.accel_other_max, p.follower_brake, b, ops)
+    lp_margin = g - dsafe  # x_l - x_f, measured past D_s
+    lp_invariant = ops.all_(g > dsafe, ve * ve / (2 * b) < lp_margin + vl * vl / (2 * big_b))
+    lp_accel = ops.all_(g > dsafe, ve * ve / (2 * b) + (a / b + 1) * (a * eps * eps / 2 + eps * ve)
+                        < lp_margin + vl * vl / (2 * big_b))
+    claim = ops.all_(
+        sd.safe_distance(ve, vl, 0 * ve + p.accel_max, 0 * ve + p.response_time, p, ops) == dsafe + rss,
+        lc.rss_safe_longitudinal_distance_same_direction(
+            ve, vl, p.follower_response_time, p.accel_other_max, p.follower_brake, b, ops) == rss_f,
+        sd.invariant_holds(g, ve, vl, p, ops) == lp_invariant,
+        sd.is_safe_distance(g, ve, vl, a, 0 * ve + eps, p, ops) == lp_accel,
+    )
+    return premises, claim
+
+
+# =================================================================================================
+# L7 the admissible accelerations are an interval, the envelope is exact
+# =================================================================================================
+def _l7_exact(ops: Any, p: Any, g: Any, ve: Any, vl: Any, a: Any, tau: Any) -> Obligation:
+    hyps = [g > p.min_headway, ve >= 0, vl >= 0, tau > 0]
+    sup = sd.max_safe_acceleration(g, ve, vl, tau, p, ops)
+    return hyps, sd.is_safe_distance(g, ve, vl, a, tau, p, ops) == (a < sup)
+
+
+def l7_safe_iff_below_sup(ops: Any, p: ParamEnv) -> Obligation:
+    """L7: for gap > D_s, v_e, v_l >= 0, τ > 0 and every real a: safe(a, τ) ⇔ a < a* (the closed form)."""
+    g, ve, vl, a, tau = _vars(ops, "gap", "v_e", "v_l", "a", "tau")
+    hyps, concl = _l7_exact(ops, p, g, ve, vl, a, tau)
+    return p.assumptions() + hyps, concl
+
+
+def l7_envelope_exact(ops: Any, p: ParamEnv) -> Obligation:
+    """L7 (envelope): for a ∈ [-b_ego, a_max): safe ⇔ (non-empty ∧ a < upper) of ``acceleration_envelope``;
+    for a ∈ [-b_ego, a_max]: (non-empty ∧ a < upper) ⇒ safe (the open end at a_max is conservative)."""
+    g, ve, vl, a, tau = _vars(ops, "gap", "v_e", "v_l", "a", "tau")
+    premises = p.assumptions() + [ve >= 0, vl >= 0, tau > 0, a >= 0 - p.brake_ego, a <= p.accel_max]
+    safe = sd.is_safe_distance(g, ve, vl, a, tau, p, ops)
+    upper, nonempty = sd.acceleration_envelope(g, ve, vl, tau, p, ops)
+    accepted = ops.all_(nonempty, a < upper)
+    claim = ops.all_(ops.implies(accepted, safe), ops.implies(a < p.accel_max, safe == accepted))
+    return premises, claim
+
+
+def l7_envelope_from_exact(ops: Any, p: ParamEnv) -> Obligation:
+    """L7 (envelope) from L7 (safe ⇔ a < a*) at a and at -b_ego, and from L7 (empty case)."""
+    premises, claim = l7_envelope_exact(ops, p)
+    g, ve, vl, a, tau = _vars(ops, "gap", "v_e", "v_l", "a", "tau")
+    return premises + [_inst(ops, _l7_exact(ops, p, g, ve, vl, a, tau)),
+                       _inst(ops, _l7_exact(ops, p, g, ve, vl, 0 * a - p.brake_ego, tau)),
+                       _inst(ops, _l7_empty(ops, p, g, ve, vl, a, tau))], claim
+
+
+def l7_monotone(ops: Any, p: ParamEnv) -> Obligation:
+    """L7 (monotonicity): a_1 <= a_2 and a_2 safe ⇒ a_1 safe, for any hold τ >= 0 (no square root)."""
+    g, ve, vl, a1, a2, tau = _vars(ops, "gap", "v_e", "v_l", "a_1", "a_2", "tau")
+    premises = p.assumptions() + [ve >= 0, vl >= 0, tau >= 0, a1 <= a2,
+                                  sd.is_safe_distance(g, ve, vl, a2, tau, p, ops)]
+    return premises, sd.is_safe_distance(g, ve, vl, a1, tau, p, ops)
+
+
+def _l7_empty(ops: Any, p: Any, g: Any, ve: Any, vl: Any, a: Any, tau: Any) -> Obligation:
+    hyps = [g <= p.min_headway, ve >= 0, vl >= 0, tau > 0]
+    return hyps, ops.all_(ops.not_(sd.is_safe_distance(g, ve, vl, a, tau, p, ops)),
+                          ops.not_(sd.acceleration_envelope(g, ve, vl, tau, p, ops)[1]))
+
+
+def l7_no_gap_no_action(ops: Any, p: ParamEnv) -> Obligation:
+    """L7 (empty case): gap <= D_s ⇒ no acceleration is safe and the envelope is empty."""
+    g, ve, vl, a, tau = _vars(ops, "gap", "v_e", "v_l", "a", "tau")
+    hyps, concl = _l7_empty(ops, p, g, ve, vl, a, tau)
+    return p.assumptions() + hyps, concl
+
+
+# =================================================================================================
+# L8 lane changes
+# =================================================================================================
+def l8_lane_change_leaders(ops: Any, p: ParamEnv) -> Obligation:
+    """L8 (leaders): rule 1 w.r.t. a leader ⇒ the invariant now, and -b_normal admissible all manoeuvre long.
+
+    ``lane_change_leader_safe(gap, v_e, v_l)`` (applied by Φ to the source- and the target-lane leader)
+    implies ``invariant_holds(gap, v_e, v_l)``, and, while the ego brakes at -b_normal for t ∈ [0, T_lc]
+    and the leader does anything L1 allows: ``is_safe_distance(gap(t), v_e(t), v_l(t), -b_normal, ρ)``,
+    so braking at -b_normal stays admissible (and, by L3/L4, the invariant and headway > D_s hold).
+    """
+    g, ve, vl, t, xl, w = _vars(ops, "gap", "v_e", "v_l", "t", "x_l", "w_l")
+    premises = p.assumptions() + [ve >= 0, vl >= 0, t >= 0, t <= p.lane_change_duration,
+                                  lc.lane_change_leader_safe(g, ve, vl, p, ops)] \
+        + leader_reachable(ops, vl, t, xl, w, p.brake_other)
+    bn = 0 * g - p.brake_normal
+    gap_t = g + xl - travel(ve, bn, t, ops)
+    claim = ops.all_(sd.invariant_holds(g, ve, vl, p, ops),
+                     sd.is_safe_distance(gap_t, speed_after(ve, bn, t, ops), w, bn, 0 * g + p.response_time,
+                                         p, ops))
+    return premises, claim
+
+
+def l8_leaders_from_facts(ops: Any, p: ParamEnv) -> Obligation:
+    """L8 (leaders) from L2, F4 (hold semigroup) and F5 (generic L4) at the manoeuvre's terms."""
+    premises, claim = l8_lane_change_leaders(ops, p)
+    g, ve, vl, t, xl, w = _vars(ops, "gap", "v_e", "v_l", "t", "x_l", "w_l")
+    bn = 0 * g - p.brake_normal
+    total = p.lane_change_duration + p.response_time
+    b = p.brake_ego
+    return premises + [
+        _inst(ops, _l2(ops, b, ve, bn, 0 * t, 0 * g + total)),
+        _inst(ops, _l2(ops, b, ve, bn, t + p.response_time, 0 * g + total)),
+        _inst(ops, f_hold_semigroup(ops, b, ve, bn, t, p.response_time)),
+        _inst(ops, _l4(ops, p, g, ve, vl, bn, 0 * g + total, t, xl)),
+    ], claim
+
+
+def _l8_follower(ops: Any, p: Any, gf: Any, ve: Any, vf: Any, t: Any, xe: Any) -> Obligation:
+    hyps = [ve >= 0, vf >= 0, t >= 0, p.follower_brake <= p.brake_ego,
+            lc.is_safe_cut_in(gf, ve, vf, p, ops),
+            xe >= travel(ve, 0 - p.brake_ego, t, ops)]
+    xf = ego_plan_travel(vf, 0 * vf + p.accel_other_max, p.follower_response_time, p.follower_brake, t, ops)
+    return hyps, gf + xe - xf > p.follower_min_headway
+
+
+def l8_cut_in_follower(ops: Any, p: ParamEnv) -> Obligation:
+    """L8 (follower): the RSS cut-in rule keeps the target-lane follower > D_f behind the ego at every t >= 0.
+
+    If ``is_safe_cut_in(gap_f, v_e, v_f)`` and b_f <= b_ego (RSS's b_min <= b_max), then for every t >= 0,
+    with the follower on RSS's worst case (a_other_max for ρ_f, then braking at b_f; exact) and the ego
+    anywhere L1 allows with braking <= b_ego (x_e(t) >= travel(v_e, -b_ego, t)):
+    gap_f + x_e(t) - x_f(t) > D_f.
+    """
+    gf, ve, vf, t, xe = _vars(ops, "gap_f", "v_e", "v_f", "t", "x_e")
+    hyps, concl = _l8_follower(ops, p, gf, ve, vf, t, xe)
+    return p.assumptions() + hyps, concl
+
+
+def l8_follower_from_f5(ops: Any, p: ParamEnv) -> Obligation:
+    """L8 (follower) from F5 with the follower as the rear vehicle (b_f, b_ego, D_f, hold ρ_f)."""
+    premises, claim = l8_cut_in_follower(ops, p)
+    gf, ve, vf, t, xe = _vars(ops, "gap_f", "v_e", "v_f", "t", "x_e")
+    q = _brakes(p.follower_brake, p.brake_ego, p.follower_min_headway)
+    fact = _l4(ops, q, gf, vf, ve, 0 * vf + p.accel_other_max, 0 * vf + p.follower_response_time, t, xe)
+    return premises + [_inst(ops, fact)], claim
+
+
+def l8_cut_in_follower_invariant(ops: Any, p: ParamEnv) -> Obligation:
+    """L8 (CAV follower): under ``cut_in_implies_follower_invariant``'s conditions the cut-in rule implies
+    the follower's own shield invariant w.r.t. the ego: D_f >= D_s, b_f <= b_ego, b_ego >= b_other ⇒
+    (``is_safe_cut_in(gap_f, v_e, v_f)`` ⇒ ``invariant_holds(gap_f, v_f, v_e)``)."""
+    gf, ve, vf = _vars(ops, "gap_f", "v_e", "v_f")
+    premises = p.assumptions() + [
+        ve >= 0, vf >= 0, p.follower_min_headway >= p.min_headway, p.follower_brake <= p.brake_ego,
+        p.brake_ego >= p.brake_other, lc.is_safe_cut_in(gf, ve, vf, p, ops)]
+    return premises, sd.invariant_holds(gf, vf, ve, p, ops)
+
+
+# =================================================================================================
+# L9 induction step with Φ
+# =================================================================================================
+def _phi_sound(ops: Any, p: Any, g: Any, ve: Any, vl: Any, desired: Any) -> Obligation:
+    hyps = [ve >= 0, vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)]
+    a = phi_acceleration_one_leader(g, ve, vl, desired, p, ops)
+    return hyps, ops.all_(a >= 0 - p.brake_ego,
+                          sd.is_safe_distance(g, ve, vl, a, 0 * g + p.response_time, p, ops))
+
+
+def l9_phi_accepts_safe(ops: Any, p: ParamEnv) -> Obligation:
+    """L9 (Φ): inside the invariant, the acceleration Φ applies is >= -b_ego and safe to hold for ρ."""
+    g, ve, vl, desired = _vars(ops, "gap", "v_e", "v_l", "desired")
+    hyps, concl = _phi_sound(ops, p, g, ve, vl, desired)
+    rho = 0 * g + p.response_time
+    sup = sd.max_safe_acceleration(g, ve, vl, rho, p, ops)
+    a = phi_acceleration_one_leader(g, ve, vl, desired, p, ops)
+    branches = (em.normal_range_acceleration(desired, sup, p, ops), em.emergency_acceleration(desired, sup, p, ops),
+                0 * g - p.brake_ego)
+    facts = [_inst(ops, _l5_brake(ops, p, g, ve, vl))]
+    facts += [_inst(ops, f_safe_congruence(ops, g, ve, vl, a, x, rho, p)) for x in branches]
+    return p.assumptions() + hyps + facts, concl
+
+
+def l9_induction_step(ops: Any, p: ParamEnv) -> Obligation:
+    """L9: invariant + Φ's applied acceleration + any admissible leader over ε ⇒ invariant at the next instant.
+
+    With a = Φ's acceleration for one leader (:func:`proofs.model.phi_acceleration_one_leader`, the
+    composition of ``map_actions``) held for ε and the leader anywhere L1 allows at ε:
+    ``invariant_holds(gap + x_l - travel(v_e, a, ε), v_e(ε), w)`` and a >= -b_ego. By induction over
+    control steps (L5 makes Φ total inside the invariant, L3/L4 cover the instants in between),
+    headway > D_s forever.
+    """
+    g, ve, vl, desired, xl, w = _vars(ops, "gap", "v_e", "v_l", "desired", "x_l", "w_l")
+    eps = p.control_period
+    premises = p.assumptions() + [ve >= 0, vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)] \
+        + leader_reachable(ops, vl, eps, xl, w, p.brake_other)
+    a = phi_acceleration_one_leader(g, ve, vl, desired, p, ops)
+    gap_next = g + xl - travel(ve, a, eps, ops)
+    claim = ops.all_(sd.invariant_holds(gap_next, speed_after(ve, a, eps, ops), w, p, ops), a >= 0 - p.brake_ego)
+    return premises, claim
+
+
+def l9_from_facts(ops: Any, p: ParamEnv) -> Obligation:
+    """L9 from L9 (Φ) and L3 at t = ε with Φ's acceleration."""
+    premises, claim = l9_induction_step(ops, p)
+    g, ve, vl, desired, xl, w = _vars(ops, "gap", "v_e", "v_l", "desired", "x_l", "w_l")
+    a = phi_acceleration_one_leader(g, ve, vl, desired, p, ops)
+    return premises + [_inst(ops, _phi_sound(ops, p, g, ve, vl, desired)),
+                       _inst(ops, _l3(ops, p, g, ve, vl, a, 0 * g + p.control_period, xl, w))], claim
+
+
+# =================================================================================================
+# Negative controls (must yield counterexamples)
+# =================================================================================================
+def nc_brake_order_violated(ops: Any, p: ParamEnv) -> Obligation:
+    """Negative control: L4 with b_ego > b_other (the ego out-brakes the worst-case leader) must fail."""
+    g, ve, vl, a, t, xl = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l")
+    b_ego = p.brake_ego if p.symbolic else ops.real("b_ego_unsound")
+    q = p.replace(brake_ego=b_ego)
+    hyps, concl = _l4(ops, q, g, ve, vl, a, q.response_time, t, xl)
+    hyps = [h for h in hyps if h is not hyps[1]]  # drop b_ego <= b_other ...
+    premises = q.assumptions(drop=("brake_order",)) + hyps + [b_ego > q.brake_other]  # ... assume the converse
+    return premises, concl
+
+
+def nc_neighbour_brakes_harder(ops: Any, p: ParamEnv) -> Obligation:
+    """Negative control: L3 with a leader braking harder than b_other (b_true > b_other) must fail."""
+    b_true = ops.real("b_true")
+    premises, claim = l3_invariant_within_period(ops, p, leader_brake=b_true)
+    return premises + [b_true > p.brake_other], claim
+
+
+def nc_no_period_term(ops: Any, p: ParamEnv) -> Obligation:
+    """Negative control: L3 when the shield's hold time is 0 (no ε term) while a is held for ε must fail."""
+    q = p.replace(response_time=0 * p.control_period)
+    g, ve, vl, a, t, xl, w = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l", "w_l")
+    hyps, concl = _l3(ops, q, g, ve, vl, a, t, xl, w)
+    return q.assumptions(drop=("response_covers_period",)) + hyps, concl
+
+
+# =================================================================================================
+# Registry
+# =================================================================================================
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """One solver query of a lemma's proof: ``build(ops, p) -> (premises, claim)``; ``linear``: decide it
+    on the linear abstraction (combination of fact instances)."""
+
+    name: str
+    build: Callable[[Any, ParamEnv], Obligation]
+    linear: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Lemma:
+    """A lemma: its statement (``statement`` builds it as one query), the steps that prove it, and whether
+    it is a negative control (``expect = "counterexample"``)."""
+
+    id: str
+    title: str
+    statement: Callable[[Any, ParamEnv], Obligation]
+    steps: tuple[Step, ...]
+    expect: str = "proved"
+    generic: bool = False
+    """Facts on free physical constants: proved once, independent of the configured parameters."""
+    uses: tuple[str, ...] = ()
+    """Lemmas whose instances the steps use as premises: this lemma is proved only if they are."""
+
+
+def _single(fn: Callable[[Any, ParamEnv], Obligation]) -> tuple[Step, ...]:
+    return (Step("direct", fn),)
+
+
+_L4_CASES = ("hold/rear-faster", "hold/rear-slower", "brake/rear-faster", "brake/rear-slower")
+
+LEMMAS: tuple[Lemma, ...] = (
+    Lemma("F0", "L2 with a free brake (for the generic facts)",
+          _f_generic(_l2, ("b", "v", "a", "t", "tau")), _single(_f_generic(_l2, ("b", "v", "a", "t", "tau"))),
+          generic=True),
+    Lemma("F1", "braking at b keeps the stopping point fixed",
+          _f_generic(f_braking_stop_point, ("b", "v", "t")),
+          _single(_f_generic(f_braking_stop_point, ("b", "v", "t"))), generic=True),
+    Lemma("F2", "x >= y >= 0, b_rear <= b_front => x^2/2b_rear >= y^2/2b_front",
+          _f_generic(f_stopping_distance_order, ("b_rear", "b_front", "x", "y")),
+          _single(_f_generic(f_stopping_distance_order, ("b_rear", "b_front", "x", "y"))), generic=True),
+    Lemma("F3", "after the hold, the plan's stopping point is d(v, a, h)",
+          _f_generic(f_plan_stop_point, ("b", "v", "a", "h", "t")),
+          _single(_f_generic(f_plan_stop_point, ("b", "v", "a", "h", "t"))), generic=True),
+    Lemma("F4", "holding a for t then tau = holding it for t + tau",
+          _f_generic(f_hold_semigroup, ("b", "v", "a", "t", "tau")),
+          _single(_f_generic(f_hold_semigroup, ("b", "v", "a", "t", "tau"))), generic=True),
+    Lemma("F5", "generic headway lemma (free brakes, headway, hold)", f_headway,
+          tuple(Step(c, _l4_case(c), linear=True) for c in _L4_CASES), generic=True,
+          uses=("F0", "F1", "F2", "F3", "F6", "F7", "F8")),
+    Lemma("F6", "a rear vehicle slower at t (relative speed monotone) travelled no further",
+          _f_generic(f_slower_rear_travels_less, ("b_rear", "b_front", "v_r", "v_f", "a", "t")),
+          _single(_f_generic(f_slower_rear_travels_less, ("b_rear", "b_front", "v_r", "v_f", "a", "t"))),
+          generic=True),
+    Lemma("F7", "braking for t1 then t2 = braking for t1 + t2 (position, speed)",
+          _f_generic(f_travel_semigroup, ("v", "u", "t1", "t2")),
+          _single(_f_generic(f_travel_semigroup, ("v", "u", "t1", "t2"))), generic=True),
+    Lemma("F8", "braking preserves the speed order when b_rear <= b_front",
+          _f_generic(f_braking_speed_order, ("b_rear", "b_front", "x", "y", "t")),
+          _single(_f_generic(f_braking_speed_order, ("b_rear", "b_front", "x", "y", "t"))), generic=True),
+    Lemma("F9", "is_safe_distance is a function of the acceleration (congruence)",
+          f_safe_congruence_free, _single(f_safe_congruence_free), generic=True),
+    Lemma("L1", "worst-case neighbour: braking at b_other reaches least far",
+          l1_worst_case_neighbour, (Step("base", l1_base_case), Step("step", l1_worst_case_neighbour))),
+    Lemma("L2", "ego stopping point within a period is monotone between its end values",
+          l2_stopping_point_within_period, _single(l2_stopping_point_within_period)),
+    Lemma("L3", "invariant + accepted accel => invariant at every t in [0, eps]",
+          l3_invariant_within_period, (Step("from L2, L4", l3_from_facts, linear=True),), uses=("F0", "F5")),
+    Lemma("L4", "headway > D_s at every instant t >= 0 (period and braking after)",
+          l4_headway_every_instant, (Step("from F5", l4_from_f5, linear=True),), uses=("F5",)),
+    Lemma("L5", "emergency stop admissible from every invariant state (2 leaders)",
+          l5_emergency_stop_admissible,
+          (Step("core: -b_ego safe", l5_full_brake_safe), Step("from core, L7", l5_from_facts, linear=True)),
+          uses=("L7",)),
+    Lemma("L6", "closed form = RSS (Def. 1) + D_s; invariant/accel rule = Loos-Platzer",
+          l6_literature, _single(l6_literature)),
+    Lemma("L7", "safe(a) <=> a < a*: interval [-b_ego, a*), exact envelope, monotone",
+          l7_safe_iff_below_sup,
+          (Step("safe <=> a < a*", l7_safe_iff_below_sup), Step("monotone", l7_monotone),
+           Step("gap <= D_s: empty", l7_no_gap_no_action),
+           Step("envelope exact", l7_envelope_from_exact, linear=True))),
+    Lemma("L8", "lane change: leaders (rule 1) and target follower (RSS cut-in)",
+          l8_lane_change_leaders,
+          (Step("leaders", l8_leaders_from_facts, linear=True),
+           Step("follower (RSS)", l8_follower_from_f5, linear=True),
+           Step("CAV follower invariant", l8_cut_in_follower_invariant)), uses=("F0", "F4", "F5")),
+    Lemma("L9", "induction: invariant + Phi + admissible leader => invariant at next instant",
+          l9_induction_step,
+          (Step("Phi applies a safe accel", l9_phi_accepts_safe, linear=True),
+           Step("from Phi, L3", l9_from_facts, linear=True)), uses=("L3", "L5", "F9")),
+    Lemma("NC1", "negative control: b_ego > b_other", nc_brake_order_violated,
+          _single(nc_brake_order_violated), expect="counterexample"),
+    Lemma("NC2", "negative control: neighbour brakes harder than b_other", nc_neighbour_brakes_harder,
+          _single(nc_neighbour_brakes_harder), expect="counterexample"),
+    Lemma("NC3", "negative control: shield without its eps term (rho = 0)", nc_no_period_term,
+          _single(nc_no_period_term), expect="counterexample"),
+)
+
+
+def lemma_by_id(lemma_id: str) -> Lemma:
+    """The :class:`Lemma` named ``lemma_id`` (``"L4"``, ``"NC1"``, ...)."""
+    for lemma in LEMMAS:
+        if lemma.id == lemma_id:
+            return lemma
+    raise ValueError(f"unknown lemma {lemma_id!r}; known: {[l.id for l in LEMMAS]}")

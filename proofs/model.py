@@ -1,0 +1,159 @@
+"""The world model the lemmas quantify over, and the parameters (symbolic or concrete).
+
+Everything here is written against :class:`shield.ops.Ops`, like the shield, so the numpy twin tests
+evaluate exactly the functions the lemmas use.
+
+World model (``proofs/README.md``): every vehicle is a point mass on a lane; over a piece of duration
+``t`` it holds a constant acceleration ``u``, with the speed clamped at 0 (the simulator's exact double
+integrator)::
+
+    travel(v, u, t) = v t + u t^2 / 2        if v + u t >= 0
+                    = v^2 / (2 |u|)          otherwise (it stops inside the piece)
+    speed_after(v, u, t) = max(0, v + u t)
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from shield import emergency as em
+from shield import safe_distance as sd
+from shield.ops import NUMPY, Ops
+from shield.params import ShieldParams
+
+#: ShieldParams fields that are numbers (the symbolic parameter set mirrors them).
+PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(ShieldParams) if f.name != "allow_unsound")
+
+#: Short symbol of each parameter in counterexample models.
+SYMBOL = {
+    "control_period": "eps", "response_time": "rho", "min_headway": "D_s", "brake_ego": "b_ego",
+    "brake_other": "b_other", "brake_normal": "b_normal", "accel_max": "a_max",
+    "accel_other_max": "a_other_max", "lane_change_duration": "T_lc", "follower_response_time": "rho_f",
+    "follower_brake": "b_f", "follower_min_headway": "D_f", "numeric_margin": "margin",
+}
+
+
+class ParamEnv:
+    """Duck-typed :class:`ShieldParams` whose fields are solver terms, plus the side conditions.
+
+    Symbolic: every field is a free real and :attr:`conditions` holds the proof's side conditions by
+    name (``"brake_order"``: b_ego <= b_other, ...). Concrete: every field is the exact rational value
+    of the float in a :class:`ShieldParams` and :attr:`conditions` only fixes nothing (the values are
+    what they are; a configuration that breaks a side condition then fails the lemmas that need it).
+    """
+
+    def __init__(self, ops: Any, params: ShieldParams | None = None) -> None:
+        self.symbolic = params is None
+        self.conditions: dict[str, Any] = {}
+        for name in PARAM_FIELDS:
+            value = ops.real(SYMBOL[name]) if params is None else ops.const(getattr(params, name))
+            setattr(self, name, value)
+        if params is None:
+            p = self
+            self.conditions = {
+                "period_positive": p.control_period > 0,
+                "response_covers_period": p.response_time >= p.control_period,
+                "min_headway_nonnegative": p.min_headway >= 0,
+                "brake_ego_positive": p.brake_ego > 0,
+                "brake_other_positive": p.brake_other > 0,
+                "brake_order": p.brake_ego <= p.brake_other,
+                "brake_normal_positive": p.brake_normal > 0,
+                "brake_normal_order": p.brake_normal <= p.brake_ego,
+                "accel_max_nonnegative": p.accel_max >= 0,
+                "accel_other_nonnegative": p.accel_other_max >= 0,
+                "lane_change_positive": p.lane_change_duration > 0,
+                "follower_response_nonnegative": p.follower_response_time >= 0,
+                "follower_brake_positive": p.follower_brake > 0,
+                "follower_headway_nonnegative": p.follower_min_headway >= 0,
+                "margin_nonnegative": p.numeric_margin >= 0,
+            }
+
+    def assumptions(self, *, drop: tuple[str, ...] = ()) -> list[Any]:
+        """The side conditions as premises, without those named in ``drop``."""
+        unknown = set(drop) - set(self.conditions) if self.symbolic else set()
+        if unknown:
+            raise ValueError(f"unknown side condition(s) {sorted(unknown)}")
+        return [c for name, c in self.conditions.items() if name not in drop]
+
+    def replace(self, **fields: Any) -> "ParamEnv":
+        """A copy with some fields replaced by other terms (conditions keep referring to the old ones)."""
+        new = object.__new__(ParamEnv)
+        new.__dict__.update(self.__dict__)
+        new.conditions = dict(self.conditions)
+        for name, value in fields.items():
+            if name not in PARAM_FIELDS:
+                raise ValueError(f"unknown parameter {name!r}")
+            setattr(new, name, value)
+        return new
+
+
+def travel(speed: Any, accel: Any, t: Any, ops: Ops = NUMPY) -> Any:
+    """Distance [m] covered in ``t`` >= 0 [s] from ``speed`` >= 0 [m/s] holding ``accel`` [m/s^2] (clamped at 0).
+
+    >>> float(travel(12.0, -6.0, 5.0))  # stops after 2 s: 144 / 12
+    12.0
+    """
+    still_moving = speed + accel * t >= 0
+    moving = speed * t + accel * t * t / 2
+    stopped = ops.guarded_div(speed * speed, 2 * (0 - accel), ops.not_(still_moving))
+    return ops.where(still_moving, moving, stopped)
+
+
+def speed_after(speed: Any, accel: Any, t: Any, ops: Ops = NUMPY) -> Any:
+    """Speed [m/s] after holding ``accel`` for ``t`` seconds from ``speed``: ``max(0, v + u t)``."""
+    return ops.maximum(speed + accel * t, 0 * speed)
+
+
+def ego_plan_travel(speed: Any, accel: Any, hold: Any, brake: Any, t: Any, ops: Ops = NUMPY) -> Any:
+    """Distance [m] after ``t`` >= 0 s of the safety predicate's plan: hold ``accel`` for ``hold``, then brake.
+
+    ``travel(v, a, t)`` for ``t <= hold``; ``travel(v, a, hold) + travel(v_1, -brake, t - hold)`` after,
+    with ``v_1 = speed_after(v, a, hold)``.
+    """
+    first = travel(speed, accel, t, ops)
+    v_1 = speed_after(speed, accel, hold, ops)
+    second = travel(speed, accel, hold, ops) + travel(v_1, 0 - brake, t - hold, ops)
+    return ops.where(t <= hold, first, second)
+
+
+def leader_reachable(ops: Any, speed0: Any, t: Any, x: Any, w: Any, brake: Any) -> list[Any]:
+    """Lemma L1's reachable-set facts for a neighbour at time ``t`` (position ``x`` from 0, speed ``w``).
+
+    Any piecewise-constant acceleration in ``[-brake, a_other_max]`` from speed ``speed0`` keeps
+    ``w >= 0``, ``x >= travel(v0, -brake, t)``, ``w >= speed_after(v0, -brake, t)`` and the worst-case
+    stopping point ``x + w^2/(2 brake) >= v0^2/(2 brake)`` (L1 proves these are preserved by every piece).
+    """
+    return [w >= 0,
+            x >= travel(speed0, 0 - brake, t, ops),
+            w >= speed_after(speed0, 0 - brake, t, ops),
+            x + sd.stopping_distance(w, brake, ops) >= sd.stopping_distance(speed0, brake, ops)]
+
+
+def phi_acceleration_one_leader(gap: Any, speed_ego: Any, speed_leader: Any, desired: Any, params: Any,
+                                ops: Ops = NUMPY, accel_margin: Any = em.ACCEL_MARGIN) -> Any:
+    """The acceleration [m/s^2] :func:`shield.mapping.map_actions` applies with one leader (source lane, KL).
+
+    The composition of ``map_actions`` restricted to one ego in its lane with one leader, written with
+    the shield's own functions (a twin test checks it against ``map_actions`` on samples):
+
+    1. a* = ``max_safe_acceleration(gap, v_e, v_l, ρ)``; KL is safe iff ``a* - δ >= -b_normal``;
+    2. candidate: ``normal_range_acceleration`` if KL is safe, else ``emergency_acceleration`` (ES);
+    3. re-check: ``is_safe_distance(gap, v_e, v_l, a, ρ, margin) and a >= -b_ego``; a KL candidate that
+       fails becomes the ES acceleration, which is re-checked again;
+    4. an ES acceleration that fails the re-check, or with an empty envelope (``a* - δ <= -b_ego``),
+       becomes ``-b_ego``.
+    """
+    rho = 0 * gap + params.response_time
+    sup = sd.max_safe_acceleration(gap, speed_ego, speed_leader, rho, params, ops)
+    brake = 0 * gap - params.brake_ego
+
+    def passes(a: Any) -> Any:
+        return ops.and_(sd.is_safe_distance(gap, speed_ego, speed_leader, a, rho, params, ops,
+                                            params.numeric_margin), a >= brake)
+
+    kl_safe = sup - accel_margin >= 0 * gap - params.brake_normal
+    normal = em.normal_range_acceleration(desired, sup, params, ops, accel_margin)
+    emergency = em.emergency_acceleration(desired, sup, params, ops, accel_margin)
+    kept_kl = ops.and_(kl_safe, passes(normal))
+    es_ok = ops.and_(passes(emergency), sup - accel_margin > brake)
+    return ops.where(kept_kl, normal, ops.where(es_ok, emergency, brake))
