@@ -402,12 +402,14 @@ class BatchedEnv:
 def sensors_v2v_step_cost(batch_size: int = 256, freeway: FreewayConfig = FreewayConfig(),
                           sim: SimConfig = SimConfig(), observation: ObservationConfig = ObservationConfig(),
                           repeats: int = 20, seed: int = 0) -> dict[str, float]:
-    """Median wall time [s] of the sensing + V2V layer on a freeway state (for ``env.bench``).
+    """Median CPU time [s] of the sensing + V2V layer on a freeway state (for ``env.bench``).
 
-    Returns ``{"layer_step": s per control step (sensors + feature source + V2V broadcast/links),
-    "observe": s per decision (V2V gather + observation vector), "per_control_step": layer_step +
-    observe / decision_steps}``, each the median over ``repeats`` calls. The neighbour table is
-    reused (the simulator's ``StepInfo.neighbours_after``), so it is not included.
+    Returns ``{"layer_step": CPU s per control step (history copy + V2V link update), "observe": CPU s
+    per decision (own sensing, the processed vision of the held send times, V2V gather, observation
+    vector), "per_control_step": layer_step + observe / decision_steps}``, medians over ``repeats``
+    decision periods of the real call pattern (``decision_steps`` layer steps, then one observation).
+    The neighbour table is reused (the simulator's ``StepInfo.neighbours_after``), so it is not
+    included; the state is held fixed (the simulator is not part of this figure).
     """
     import time
 
@@ -419,15 +421,16 @@ def sensors_v2v_step_cost(batch_size: int = 256, freeway: FreewayConfig = Freewa
     layer.reset()
     layer.step(state, neighbours, rng)
 
-    def median_time(fn) -> float:
-        times = []
-        for _ in range(repeats):
+    step_times, observe_times = [], []
+    for _ in range(repeats):  # the real pattern: decision_steps V2V steps, then one observation
+        for _ in range(sim.decision_steps):
             start = time.process_time()
-            fn()
-            times.append(time.process_time() - start)
-        return float(np.median(times))
-
-    step_s = median_time(lambda: layer.step(state, neighbours, rng))
-    observe_s = median_time(lambda: layer.observe(state))
+            layer.step(state, neighbours, rng)
+            step_times.append(time.process_time() - start)
+        start = time.process_time()
+        layer.observe(state)
+        observe_times.append(time.process_time() - start)
+    step_s = float(np.median(step_times))
+    observe_s = float(np.median(observe_times))
     return {"layer_step": step_s, "observe": observe_s,
             "per_control_step": step_s + observe_s / sim.decision_steps}
