@@ -400,7 +400,7 @@ def rss_reference(v_rear: Any, v_front: Any, rho: Any, accel: Any, brake_min: An
     v_end = v_rear + rho * accel
     d = v_rear * rho + accel * rho * rho / 2 + v_end * v_end / (2 * brake_min) \
         - v_front * v_front / (2 * brake_max)
-    return ops.smt.If(d > 0, d, 0 * d)
+    return ops.maximum(d, 0 * d)
 
 
 def l6_literature(ops: Any, p: ParamEnv) -> Obligation:

@@ -91,7 +91,7 @@ def _build(lemma: Lemma, step_build: Any, params: ShieldParams | None) -> tuple[
 
 def run_proofs(params: ShieldParams | None = None, symbolic: bool | None = None,
                solvers: Sequence[str] = SOLVERS, timeout_s: float | dict[str, float] | None = None,
-               lemmas: Sequence[str] | None = None, workers: int = 2) -> list[LemmaResult]:
+               lemmas: Sequence[str] | None = None, workers: int = 2, refute: bool = True) -> list[LemmaResult]:
     """Prove the shield's lemmas; returns one :class:`LemmaResult` per lemma (facts F*, L1–L9, NC1–NC3).
 
     Args:
@@ -107,6 +107,8 @@ def run_proofs(params: ShieldParams | None = None, symbolic: bool | None = None,
             :data:`DEFAULT_TIMEOUT_S`).
         lemmas: ids to run (default all); lemmas they ``use`` are added automatically.
         workers: concurrent cvc5 child processes.
+        refute: for every positive lemma left unproved, try z3 on its whole statement for a
+            counterexample (:data:`REFUTE_TIMEOUT_S`), so a broken configuration or formula reports a model.
     """
     if symbolic is True and params is not None:
         raise ValueError("run_proofs: give either params (concrete) or symbolic=True, not both")
@@ -143,7 +145,28 @@ def run_proofs(params: ShieldParams | None = None, symbolic: bool | None = None,
     if cvc5_jobs:
         for key, verdict in zip(cvc5_keys, cvc5_batch(cvc5_jobs, limits["cvc5"], workers)):
             verdicts[key] = verdict
-    return _summarise(selected, solvers, verdicts)
+    results = _summarise(selected, solvers, verdicts)
+    if refute and "z3" in solvers:
+        results = [_refute(r, params, limits["z3"]) for r in results]
+    return results
+
+
+#: Time limit of a refutation attempt on a lemma that was not proved. [s]
+REFUTE_TIMEOUT_S = 5.0
+
+
+def _refute(result: LemmaResult, params: ShieldParams | None, timeout_s: float) -> LemmaResult:
+    """For a positive lemma that was not proved through its steps (a linear step that fails only says
+    ``unknown``), look for a counterexample to its whole statement with z3 (bounded time)."""
+    if result.passed or result.expect != PROVED or result.status == COUNTEREXAMPLE or result.blocked_by:
+        return result
+    lemma = next(l for l in LEMMAS if l.id == result.id)
+    ops, plain, facts, claim = _build(lemma, lemma.statement, params)
+    verdict = check(plain, claim, ops, min(timeout_s, REFUTE_TIMEOUT_S), facts=facts)
+    if verdict.status != COUNTEREXAMPLE:
+        return result
+    steps = result.steps + (StepResult("refutation of the statement", "z3", verdict),)
+    return dataclasses.replace(result, status=COUNTEREXAMPLE, steps=steps)
 
 
 def _with_dependencies(ids: Sequence[str] | None) -> list[Lemma]:

@@ -1,0 +1,93 @@
+"""All lemmas, both solvers (the CI run of ``python -m proofs``), the CLI, and concrete parameters."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from shield.params import ShieldParams
+from proofs.lemmas import LEMMAS
+from proofs.runner import format_table, run_proofs
+
+
+@pytest.fixture(scope="module")
+def symbolic_results():
+    return run_proofs()
+
+
+def test_every_lemma_proved_and_every_negative_control_refuted(symbolic_results):
+    """With symbolic parameters every lemma is proved and each negative control yields a counterexample."""
+    failed = [(r.id, r.status) for r in symbolic_results if not r.passed]
+    assert not failed, format_table(symbolic_results)
+    assert {r.id for r in symbolic_results} == {lemma.id for lemma in LEMMAS}
+
+
+def test_z3_proves_every_step(symbolic_results):
+    """z3 (the primary prover) decides every step by itself; cvc5 re-checks (at least) the L3-L5, L9 combinations."""
+    for r in symbolic_results:
+        status, _ = r.per_solver["z3"]
+        assert status == ("counterexample" if r.expect == "counterexample" else "proved"), r.id
+    by_id = {r.id: r for r in symbolic_results}
+    for lemma_id in ("L3", "L4", "L5", "L9"):
+        assert by_id[lemma_id].per_solver["cvc5"][0] == "proved", lemma_id
+
+
+def test_negative_controls_have_models(symbolic_results):
+    """NC1: the counterexample has b_ego > b_other; NC2: b_true > b_other; NC3: it holds a for t > 0."""
+    from fractions import Fraction
+
+    def num(model, key):
+        text = model[key]
+        return Fraction(text) if "(" not in text else None
+
+    by_id = {r.id: r for r in symbolic_results}
+    m1 = by_id["NC1"].counterexample()
+    assert num(m1, "b_ego") > num(m1, "b_other")
+    m2 = by_id["NC2"].counterexample()
+    assert num(m2, "b_true") > num(m2, "b_other")
+    m3 = by_id["NC3"].counterexample()
+    assert num(m3, "t") > 0
+
+
+def test_unsound_configuration_fails_concretely():
+    """Concrete b_normal = 7 > b_ego = 6 (allow_unsound): the lane-change lemma L8 fails with a counterexample."""
+    params = ShieldParams(brake_normal=7.0, allow_unsound=True)
+    results = {r.id: r for r in run_proofs(params=params, solvers=("z3",), lemmas=["L8"])}
+    assert not results["L8"].passed and results["L8"].status == "counterexample"
+
+
+def test_default_parameters_concretely_for_the_induction():
+    """With the default ShieldParams substituted, L9 (and what it uses) is proved."""
+    results = {r.id: r for r in run_proofs(params=ShieldParams(), solvers=("z3",), lemmas=["L9"])}
+    assert results["L9"].passed, format_table(list(results.values()))
+
+
+def test_run_proofs_validates_arguments():
+    """Bad solver names, both params and symbolic=True, and unknown lemma ids raise ValueError."""
+    with pytest.raises(ValueError, match="solvers"):
+        run_proofs(solvers=("yices",))
+    with pytest.raises(ValueError, match="either"):
+        run_proofs(params=ShieldParams(), symbolic=True)
+    with pytest.raises(ValueError, match="unknown lemma"):
+        run_proofs(lemmas=["L42"])
+
+
+def test_cli_writes_json_and_exit_status(tmp_path):
+    """python -m proofs on one lemma prints the table, writes the JSON report and exits 0."""
+    out = tmp_path / "report.json"
+    proc = subprocess.run([sys.executable, "-m", "proofs", "--solvers", "z3", "--lemmas", "L2,NC3",
+                           "--json", str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "L2" in proc.stdout and "counterexample found" in proc.stdout
+    report = json.loads(out.read_text())
+    assert report["passed"] is True
+    assert {lemma["id"] for lemma in report["lemmas"]} == {"L2", "NC3"}
+
+
+def test_cli_exit_status_nonzero_on_bad_input():
+    """An unknown lemma id is a usage error (exit 2)."""
+    proc = subprocess.run([sys.executable, "-m", "proofs", "--lemmas", "L42"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2

@@ -1,0 +1,43 @@
+"""The proofs evaluate the shield's own code: a deliberately broken formula makes its lemma fail."""
+from __future__ import annotations
+
+import pytest
+
+from shield import safe_distance as sd
+from proofs.runner import run_proofs
+
+
+def _run(lemmas):
+    return {r.id: r for r in run_proofs(solvers=("z3",), lemmas=lemmas)}
+
+
+def test_dropping_the_period_term_breaks_l2_and_l3(monkeypatch):
+    """d_ego without its hold phase (duration ignored) contradicts the stopping-point identity (L2) and L3."""
+    original = sd.distance_accelerate_then_brake
+
+    def no_hold(speed, accel, duration, brake, ops=sd.NUMPY):
+        return original(speed, accel, 0 * duration, brake, ops)
+
+    monkeypatch.setattr(sd, "distance_accelerate_then_brake", no_hold)
+    results = _run(["L2", "L3"])
+    assert results["L2"].status == "counterexample"
+    assert not results["L3"].passed
+
+
+def test_swapping_the_brakes_breaks_the_headway_lemma(monkeypatch):
+    """safe_distance with b_ego and b_other swapped (ego brakes at b_other, leader at b_ego) fails L6 and L5."""
+    def swapped(speed_ego, speed_leader, accel, duration, params, ops=sd.NUMPY):
+        ego = sd.distance_accelerate_then_brake(speed_ego, accel, duration, params.brake_other, ops)
+        leader = sd.stopping_distance(speed_leader, params.brake_ego, ops)
+        return params.min_headway + ops.maximum(ego - leader, 0 * ego)
+
+    monkeypatch.setattr(sd, "safe_distance", swapped)
+    results = _run(["L6", "L5"])
+    assert results["L6"].status == "counterexample"
+    assert not results["L5"].passed
+
+
+def test_unmodified_shield_passes_the_same_lemmas():
+    """Control: without the mutation the same lemmas are proved."""
+    results = _run(["L2", "L3", "L5", "L6"])
+    assert all(r.passed for r in results.values())
