@@ -1,6 +1,6 @@
 """Training-throughput benchmark: environment + shield + network steps/s and time per gradient update.
 
-    python -m planner.bench [--json PATH] [--num-envs 8] [--repeats 5] [--threads 1]
+    python -m planner.bench [--json PATH] [--num-envs E] [--repeats 5] [--threads 1]
 
 Measured in one run, medians over ``repeats``:
 
@@ -17,9 +17,11 @@ second, and ratios to ``env_unshielded``. ``torch.set_num_threads`` is set expli
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import time
+from typing import Optional
 
 import numpy as np
 
@@ -35,15 +37,17 @@ def _median_time(fn, repeats: int, inner: int) -> float:
     return statistics.median(samples)
 
 
-def run(num_envs: int = 8, repeats: int = 5, threads: int = 1, inner: int = 5) -> dict:
-    """Run the benchmark; return the figures as a dict."""
+def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inner: int = 5) -> dict:
+    """Run the benchmark on the training defaults (``num_envs`` None: ``Args().num_envs``); return the figures."""
     import torch
 
     from planner.buffer import SequenceReplayBuffer
-    from planner.train_maddpg import Args, Learner, make_env, select_actions
+    from planner.train_maddpg import Args, Learner, make_env, select_actions, windows_per_batch
 
     torch.set_num_threads(threads)
-    args = Args(num_envs=num_envs, progress=False, out="/dev/null")
+    args = Args(progress=False, out="/dev/null")
+    num_envs = num_envs or args.num_envs
+    args = dataclasses.replace(args, num_envs=num_envs)
     results: dict = {"num_envs": num_envs, "repeats": repeats, "torch_threads": threads,
                      "cav_ratio": args.cav_ratio, "density": args.density, "n_vehicles": args.n_vehicles}
     rng = np.random.default_rng(0)
@@ -78,15 +82,27 @@ def run(num_envs: int = 8, repeats: int = 5, threads: int = 1, inner: int = 5) -
         proposed = rng.integers(0, 3, size=(num_envs, env.n_agents))
         next_obs, reward, terminated, truncated, info = env.step(proposed)
         buffer.add(features=obs.features, mask=obs.mask, proposed=proposed, executed=info["executed_action"],
-                   changed=info["shield_changed"], prev_action=prev, start=start, reward=reward,
+                   changed=info["shield_changed"], prev_action=prev, start=start,
+                   reward=np.repeat(reward[:, None], env.n_agents, axis=1),
                    terminated=terminated, truncated=truncated, unsafe=info["unsafe"])
         obs, start = next_obs, np.zeros(num_envs, dtype=bool)
 
+    windows = windows_per_batch(args.batch_size, env.n_agents)
+
     def update():
-        learner.update(buffer.sample(args.batch_size, args.sequence_length, rng))
+        learner.update(buffer.sample(windows, args.sequence_length, rng))
 
     update()
     results["update"] = _median_time(update, repeats, max(1, inner // 2))
+    results["hidden_size"] = args.hidden_size
+    for hidden in sorted({64, 128} - {args.hidden_size}):  # the other width, for the README's trade-off
+        other = Learner(dataclasses.replace(args, hidden_size=hidden), env.obs_size)
+
+        def update_other(other=other):
+            other.update(buffer.sample(windows, args.sequence_length, rng))
+
+        update_other()
+        results[f"update_hidden_{hidden}"] = _median_time(update_other, repeats, max(1, inner // 2))
     results["train_step"] = results["env_shielded"] + results["act"] + results["update"]
 
     base = results["env_unshielded"]
@@ -105,7 +121,7 @@ def main(argv=None) -> int:
     """Print the figures (and write them as JSON with ``--json``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", default=None, metavar="PATH")
-    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--num-envs", type=int, default=None, help="default: the training default")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
     ns = parser.parse_args(argv)
@@ -113,13 +129,16 @@ def main(argv=None) -> int:
     print(f"planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "
           f"F={r['obs_size']}), torch threads {r['torch_threads']}, medians of {r['repeats']}")
     for key, label in (("env_unshielded", "env step, no shield (baseline)"), ("env_shielded", "env step + shield + audit"),
-                       ("act", "actor proposals (all CAVs)"), ("update", "gradient update (64 seq)"),
+                       ("act", "actor proposals (all CAVs)"), ("update", "gradient update (≥64 agent seq)"),
                        ("train_step", "training-loop iteration")):
         line = f"  {label:<34} {1e3 * r[key]:9.2f} ms   ×{r[key + '_ratio_to_env_unshielded']:.2f} of baseline"
         if key + "_transitions_per_s" in r:
             line += (f"   {r[key + '_transitions_per_s']:8.1f} transitions/s"
                      f"   {r[key + '_control_steps_per_s']:8.1f} env control steps/s")
         print(line)
+    for key in sorted(k for k in r if k.startswith("update_hidden_")):
+        print(f"  gradient update, hidden {key.rsplit('_', 1)[1]:<17} {1e3 * r[key]:9.2f} ms   "
+              f"×{r[key] / r['update']:.2f} of the default (hidden {r['hidden_size']})")
     if ns.json:
         from planner.checkpoint import write_text_atomic
 

@@ -13,7 +13,7 @@ Per row and environment it stores: observations ``features (C, F)`` and ``mask (
 ``proposed`` action (0..2, what the policy or the random exploration asked for), the ``executed`` action
 (0..3 after the safe action mapping Φ; 3 = ES), ``changed`` (Φ replaced the proposal), the previous
 executed action (the actor's history input; -1 at an episode's first step), ``start`` (first step of an
-episode), ``reward``, ``terminated`` (collision: no bootstrap), ``truncated`` (time limit: the step's
+episode), the per-CAV training ``reward``, ``terminated`` (collision: no bootstrap), ``truncated`` (time limit: the step's
 successor belongs to the next episode, so its TD target is masked out of the loss instead of being
 bootstrapped from the wrong observation), and the per-CAV ``unsafe`` count the ground-truth audit gave.
 
@@ -38,7 +38,7 @@ class SequenceBatch:
 
     Fields: ``features`` float32 (L, K, C, F); ``mask``, ``changed`` bool (L, K, C); ``proposed``,
     ``executed``, ``prev_action`` int64 (L, K, C); ``start``, ``terminated``, ``truncated`` bool (L, K);
-    ``reward`` float32 (L, K); ``unsafe`` int64 (L, K, C); ``env_index`` int64 (K,); ``rows`` int64
+    ``reward`` float32 (L, K, C); ``unsafe`` int64 (L, K, C); ``env_index`` int64 (K,); ``rows`` int64
     (L, K) physical rows sampled.
     """
 
@@ -80,7 +80,7 @@ class SequenceReplayBuffer:
             "changed": (np.bool_, (e, c)),
             "prev_action": (np.int8, (e, c)),
             "start": (np.bool_, (e,)),
-            "reward": (np.float32, (e,)),
+            "reward": (np.float32, (e, c)),
             "terminated": (np.bool_, (e,)),
             "truncated": (np.bool_, (e,)),
             "unsafe": (np.int32, (e, c)),

@@ -64,6 +64,9 @@ class Args:
     """Time between behaviour decisions (the shield runs every 0.1 s control step inside it)."""
     reward_weight: Optional[float] = None
     """w in r = w·v̄ + c̄ [1/(m/s)]; None keeps the environment's default."""
+    reward_mix: float = 0.0
+    """λ in [0, 1]: each CAV learns from (1 - λ)·r + λ·(w·v_i + c_i), its own speed and comfort at the end of
+    the period mixed into the global reward r (credit assignment); 0 = the paper's global reward."""
     collision_penalty: float = 10.0
     """Subtracted (by the environment) from the reward of a period with a collision (both algorithms)."""
     terminate_on_collision: bool = True
@@ -164,6 +167,8 @@ class Args:
             raise ValueError(f"Args.exploration_fraction must be in (0, 1], got {self.exploration_fraction}")
         if self.learning_starts < 0:
             raise ValueError(f"Args.learning_starts must be >= 0, got {self.learning_starts}")
+        if not 0.0 <= self.reward_mix <= 1.0:
+            raise ValueError(f"Args.reward_mix must be in [0, 1], got {self.reward_mix}")
         if self.decision_period <= 0:
             raise ValueError(f"Args.decision_period must be > 0, got {self.decision_period}")
         if self.collision_penalty < 0:
@@ -189,7 +194,7 @@ class Args:
 ALGORITHMS = ("safe-ac", "maddpg")
 #: Fields that must agree between a checkpoint and the run that resumes it.
 RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_lanes", "decision_period",
-                       "reward_weight", "collision_penalty", "terminate_on_collision", "episodes", "steps",
+                       "reward_weight", "reward_mix", "collision_penalty", "terminate_on_collision", "episodes", "steps",
                        "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
                        "critic_action", "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -212,7 +217,7 @@ def td_target(reward, terminated, next_q, gamma: float):
     """Bellman target ``y = r + γ (1 - terminated) Q'(o', π'(o'))`` (no bootstrap after a collision).
 
     Args:
-        reward: ``(...)`` step reward (broadcast over agents).
+        reward: ``(..., C)`` per-agent step reward, or ``(...)`` shared by all agents.
         terminated: ``(...)`` bool, the step ended the episode by a collision.
         next_q: ``(..., C)`` target critic at the next observation with the target actor's actions.
         gamma: discount factor.
@@ -221,7 +226,9 @@ def td_target(reward, terminated, next_q, gamma: float):
         ``(..., C)`` targets.
     """
     not_done = 1.0 - terminated.to(next_q.dtype)
-    return reward.unsqueeze(-1) + gamma * (not_done.unsqueeze(-1) * next_q)
+    if reward.dim() < next_q.dim():
+        reward = reward.unsqueeze(-1)
+    return reward + gamma * (not_done.unsqueeze(-1) * next_q)
 
 
 def soft_update(target, online, tau: float) -> None:
@@ -282,6 +289,28 @@ def windows_per_batch(batch_size: int, n_agents: int) -> int:
     4
     """
     return max(1, -(-batch_size // max(1, n_agents)))
+
+
+def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: float) -> np.ndarray:
+    """Per-CAV training reward ``(E, C)``: ``(1 - λ) r + λ (w v_i + c_i)``.
+
+    ``v_i`` is CAV i's speed and ``c_i`` its comfort (``env.metrics.comfort`` of its executed action and
+    last acceleration) at the end of the period, read from ``env.state``; ``w = env.reward_weight``.
+    With λ = 0, or an environment without ``state``, every CAV gets the global reward ``r``. Rows that
+    were auto-reset hold the new episode's state: those steps end an episode (truncated steps are
+    masked out of the loss, terminated ones are not bootstrapped), so only collision steps are affected.
+    """
+    shared = np.repeat(np.asarray(reward, dtype=np.float32)[:, None], executed.shape[1], axis=1)
+    state = getattr(env, "state", None)
+    if reward_mix == 0.0 or state is None:
+        return shared
+    from env.metrics import comfort
+
+    c = executed.shape[1]
+    own_speed = np.asarray(state.speed)[:, :c]
+    own_comfort = comfort(executed, np.asarray(state.accel)[:, :c])
+    local = env.reward_weight * own_speed + own_comfort
+    return ((1.0 - reward_mix) * shared + reward_mix * local).astype(np.float32)
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -545,7 +574,8 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             changed = np.asarray(info["shield_changed"], dtype=bool)
             unsafe = np.asarray(info["unsafe"], dtype=np.int64)
             buffer.add(features=obs.features, mask=obs.mask, proposed=proposed, executed=executed,
-                       changed=changed, prev_action=prev_action, start=start, reward=reward,
+                       changed=changed, prev_action=prev_action, start=start,
+                       reward=agent_rewards(reward, env, executed, args.reward_mix),
                        terminated=terminated, truncated=truncated, unsafe=unsafe)
             done = terminated | truncated
             # ---- statistics ------------------------------------------------------------------------------

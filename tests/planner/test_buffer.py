@@ -14,7 +14,7 @@ def _row(t, e=E):
     features[..., 1] = np.arange(e)[:, None]
     return dict(features=features, mask=np.ones((e, C), bool), proposed=np.full((e, C), t % 3),
                 executed=np.full((e, C), t % 4), changed=np.zeros((e, C), bool),
-                prev_action=np.full((e, C), -1), start=np.full(e, t % 5 == 0), reward=np.full(e, float(t)),
+                prev_action=np.full((e, C), -1), start=np.full(e, t % 5 == 0), reward=np.full((e, C), float(t)),
                 terminated=np.zeros(e, bool), truncated=np.zeros(e, bool), unsafe=np.zeros((e, C), int))
 
 
@@ -30,7 +30,7 @@ def test_sample_shapes_and_dtypes():
         buf.add(**_row(t))
     batch = buf.sample(7, 5, np.random.default_rng(0))
     assert batch.features.shape == (5, 7, C, F) and batch.mask.shape == (5, 7, C)
-    assert batch.reward.shape == (5, 7) and batch.start.shape == (5, 7)
+    assert batch.reward.shape == (5, 7, C) and batch.start.shape == (5, 7)
     assert batch.executed.dtype == np.int64 and batch.env_index.shape == (7,)
 
 

@@ -39,6 +39,26 @@ def test_td_target_closed_form():
     assert torch.allclose(td_target(r, term, next_q, 0.9), torch.tensor([[2.8, 2.8], [1.0, 1.0]]))
 
 
+def test_td_target_per_agent_rewards():
+    """Per-agent rewards (..., C) are used as given: [1, 3] + 0.9·[2, 2] = [2.8, 4.8]."""
+    y = td_target(torch.tensor([[1.0, 3.0]]), torch.tensor([False]), torch.tensor([[2.0, 2.0]]), 0.9)
+    assert torch.allclose(y, torch.tensor([[2.8, 4.8]]))
+
+
+def test_agent_rewards_mix_global_and_own_terms():
+    """λ = 0.5 mixes r = 4 with w·v_i + c_i = 0.1·20 + 1 (a CAV changing lane) → 3.5; λ = 0 shares r."""
+    from types import SimpleNamespace
+
+    from planner.train_maddpg import agent_rewards
+
+    state = SimpleNamespace(speed=np.array([[20.0, 10.0, 30.0]]), accel=np.zeros((1, 3)))
+    env = SimpleNamespace(state=state, reward_weight=0.1)
+    executed = np.array([[1, 0]])  # CAV 0 changes left (comfort 1), CAV 1 keeps lane smoothly (3)
+    mixed = agent_rewards(np.array([4.0]), env, executed, 0.5)
+    assert np.allclose(mixed, [[0.5 * 4 + 0.5 * (2 + 1), 0.5 * 4 + 0.5 * (1 + 3)]])
+    assert np.allclose(agent_rewards(np.array([4.0]), env, executed, 0.0), [[4.0, 4.0]])
+
+
 def test_linear_schedule():
     """ε goes 1 → 0.05 linearly over 100 steps (0.525 halfway) and stays at 0.05."""
     assert linear_schedule(1.0, 0.05, 100, 0) == 1.0
@@ -107,7 +127,7 @@ def test_target_networks_update_every_n_steps(tmp_path):
         nxt, r, term, trunc, info = env.step(a)
         buf.add(features=obs.features, mask=obs.mask, proposed=a, executed=info["executed_action"],
                 changed=info["shield_changed"], prev_action=np.full((4, 2), -1), start=np.full(4, t == 0),
-                reward=r, terminated=term, truncated=trunc, unsafe=info["unsafe"])
+                reward=np.repeat(r[:, None], 2, axis=1), terminated=term, truncated=trunc, unsafe=info["unsafe"])
         obs = nxt
     learner = Learner(args, env.obs_size)
     initial = copy.deepcopy(learner.target_critic.state_dict())
