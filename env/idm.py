@@ -144,35 +144,30 @@ def _not_zero_scalar(x):
     return NOT_ZERO_EPS if x >= 0 else -NOT_ZERO_EPS
 
 
-def _make_idm_scalar(njit):
-    not_zero_s = njit(_not_zero_scalar)
-
-    @njit
-    def idm_scalar(v, v0, d, vl, a, b, d0, t_wanted, delta, clamp):
-        """Scalar :func:`idm_acceleration` (d = inf: no leader); bit-identical to the numpy path."""
-        ratio = max(v, 0.0) / abs(not_zero_s(v0))
-        if delta == 4.0:
-            squared = ratio * ratio
-            power = squared * squared
-        else:
-            power = ratio ** delta
-        free = a * (1 - power)
-        if not np.isfinite(d):
-            return free - 0.0
-        dynamic = v * t_wanted + v * (v - vl) / (2 * math.sqrt(a * b))
-        if clamp:
-            dynamic = max(dynamic, 0.0)
-        r = (d0 + dynamic) / not_zero_s(d)
-        return free - a * r * r
-
-    return idm_scalar
+def _idm_scalar(v, v0, d, vl, a, b, d0, t_wanted, delta, clamp):
+    """Scalar :func:`idm_acceleration` (d = inf: no leader); compiled, it is bit-identical to the numpy path."""
+    ratio = max(v, 0.0) / abs(_not_zero_jit(v0))
+    if delta == 4.0:
+        squared = ratio * ratio
+        power = squared * squared
+    else:
+        power = ratio ** delta
+    free = a * (1 - power)
+    if not np.isfinite(d):
+        return free - 0.0
+    dynamic = v * t_wanted + v * (v - vl) / (2 * math.sqrt(a * b))
+    if clamp:
+        dynamic = max(dynamic, 0.0)
+    r = (d0 + dynamic) / _not_zero_jit(d)
+    return free - a * r * r
 
 
-try:  # optional: used by the compiled kernels of env.mobil and env.simulator
+try:  # optional: used by the compiled kernels of env.mobil and env.simulator (module-level: cacheable)
     if os.environ.get("CAVSHIELD_NO_NUMBA"):
         raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
     import numba as _numba
 
-    idm_scalar_jit = _make_idm_scalar(_numba.njit)
+    _not_zero_jit = _numba.njit(cache=True)(_not_zero_scalar)
+    idm_scalar_jit = _numba.njit(cache=True)(_idm_scalar)
 except ImportError:  # pragma: no cover - depends on the installation
     idm_scalar_jit = None

@@ -197,66 +197,64 @@ def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarra
 
 
 # ----- compiled kernel (numba), the same float expressions as the numpy path -------------------------------
-def _make_kernel(njit, idm_s):
-    @njit(cache=True, nogil=True)
-    def kernel(speed, length, v0, lane, target, valid, lead_i, lead_g, foll_i, foll_g, slots, n_lanes,
-               a, b, d0, t_wanted, delta, clamp, politeness, min_gain, max_braking, min_speed, out):
-        n_batch, n_deciders = slots.shape
-        for bb in range(n_batch):
-            for m in range(n_deciders):
-                i = slots[bb, m]
-                own = lane[bb, i]
-                out[bb, m] = 0
-                if not valid[bb, i] or target[bb, i] != own or abs(speed[bb, i]) < min_speed:
+def _mobil_kernel_py(speed, length, v0, lane, target, valid, lead_i, lead_g, foll_i, foll_g, slots, n_lanes,
+                     a, b, d0, t_wanted, delta, clamp, politeness, min_gain, max_braking, min_speed,
+                     out):  # pragma: no cover - compiled by numba
+    """Compiled :func:`mobil_decision` for every (episode, decider): same rules and float expressions."""
+    n_batch, n_deciders = slots.shape
+    for bb in range(n_batch):
+        for m in range(n_deciders):
+            i = slots[bb, m]
+            own = lane[bb, i]
+            out[bb, m] = 0
+            if not valid[bb, i] or target[bb, i] != own or abs(speed[bb, i]) < min_speed:
+                continue
+            v_e = speed[bb, i]
+            len_e = length[bb, i]
+            v0_e = v0[bb, i]
+            p_old = lead_i[bb, i, own]
+            f_old = foll_i[bb, i, own]
+            d_ego_p_old = lead_g[bb, i, own] + (len_e + length[bb, p_old]) / 2 if p_old >= 0 else np.inf
+            speed_p_old = speed[bb, p_old] if p_old >= 0 else 0.0
+            self_a = idm_scalar_jit(v_e, v0_e, d_ego_p_old, speed_p_old, a, b, d0, t_wanted, delta, clamp)
+            of_a = 0.0
+            of_pred_a = 0.0
+            if f_old >= 0:
+                d_fold_ego = foll_g[bb, i, own] + (length[bb, f_old] + len_e) / 2
+                of_a = idm_scalar_jit(speed[bb, f_old], v0[bb, f_old], d_fold_ego, v_e, a, b, d0, t_wanted, delta, clamp)
+                of_pred_a = idm_scalar_jit(speed[bb, f_old], v0[bb, f_old], d_fold_ego + d_ego_p_old, speed_p_old,
+                                  a, b, d0, t_wanted, delta, clamp)
+            for side in range(2):
+                k = own - 1 if side == 0 else own + 1
+                if k < 0 or k >= n_lanes:
                     continue
-                v_e = speed[bb, i]
-                len_e = length[bb, i]
-                v0_e = v0[bb, i]
-                p_old = lead_i[bb, i, own]
-                f_old = foll_i[bb, i, own]
-                d_ego_p_old = lead_g[bb, i, own] + (len_e + length[bb, p_old]) / 2 if p_old >= 0 else np.inf
-                speed_p_old = speed[bb, p_old] if p_old >= 0 else 0.0
-                self_a = idm_s(v_e, v0_e, d_ego_p_old, speed_p_old, a, b, d0, t_wanted, delta, clamp)
-                of_a = 0.0
-                of_pred_a = 0.0
-                if f_old >= 0:
-                    d_fold_ego = foll_g[bb, i, own] + (length[bb, f_old] + len_e) / 2
-                    of_a = idm_s(speed[bb, f_old], v0[bb, f_old], d_fold_ego, v_e, a, b, d0, t_wanted, delta, clamp)
-                    of_pred_a = idm_s(speed[bb, f_old], v0[bb, f_old], d_fold_ego + d_ego_p_old, speed_p_old,
-                                      a, b, d0, t_wanted, delta, clamp)
-                for side in range(2):
-                    k = own - 1 if side == 0 else own + 1
-                    if k < 0 or k >= n_lanes:
-                        continue
-                    p_new = lead_i[bb, i, k]
-                    f_new = foll_i[bb, i, k]
-                    d_ego_p_new = lead_g[bb, i, k] + (len_e + length[bb, p_new]) / 2 if p_new >= 0 else np.inf
-                    speed_p_new = speed[bb, p_new] if p_new >= 0 else 0.0
-                    nf_pred_a = 0.0
-                    d_fnew_ego = np.inf
+                p_new = lead_i[bb, i, k]
+                f_new = foll_i[bb, i, k]
+                d_ego_p_new = lead_g[bb, i, k] + (len_e + length[bb, p_new]) / 2 if p_new >= 0 else np.inf
+                speed_p_new = speed[bb, p_new] if p_new >= 0 else 0.0
+                nf_pred_a = 0.0
+                d_fnew_ego = np.inf
+                if f_new >= 0:
+                    d_fnew_ego = foll_g[bb, i, k] + (length[bb, f_new] + len_e) / 2
+                    nf_pred_a = idm_scalar_jit(speed[bb, f_new], v0[bb, f_new], d_fnew_ego, v_e, a, b, d0, t_wanted,
+                                      delta, clamp)
+                if nf_pred_a < -max_braking:
+                    continue
+                self_pred_a = idm_scalar_jit(v_e, v0_e, d_ego_p_new, speed_p_new, a, b, d0, t_wanted, delta, clamp)
+                gain = self_pred_a - self_a
+                if politeness != 0.0:
+                    nf_a = 0.0
                     if f_new >= 0:
-                        d_fnew_ego = foll_g[bb, i, k] + (length[bb, f_new] + len_e) / 2
-                        nf_pred_a = idm_s(speed[bb, f_new], v0[bb, f_new], d_fnew_ego, v_e, a, b, d0, t_wanted,
-                                          delta, clamp)
-                    if nf_pred_a < -max_braking:
-                        continue
-                    self_pred_a = idm_s(v_e, v0_e, d_ego_p_new, speed_p_new, a, b, d0, t_wanted, delta, clamp)
-                    gain = self_pred_a - self_a
-                    if politeness != 0.0:
-                        nf_a = 0.0
-                        if f_new >= 0:
-                            nf_a = idm_s(speed[bb, f_new], v0[bb, f_new], d_fnew_ego + d_ego_p_new, speed_p_new,
-                                         a, b, d0, t_wanted, delta, clamp)
-                        gain = gain + politeness * (nf_pred_a - nf_a + of_pred_a - of_a)
-                    if gain < min_gain:
-                        continue
-                    out[bb, m] = -1 if side == 0 else 1  # right (side 1) overrides left
-        return out
-
-    return kernel
+                        nf_a = idm_scalar_jit(speed[bb, f_new], v0[bb, f_new], d_fnew_ego + d_ego_p_new, speed_p_new,
+                                     a, b, d0, t_wanted, delta, clamp)
+                    gain = gain + politeness * (nf_pred_a - nf_a + of_pred_a - of_a)
+                if gain < min_gain:
+                    continue
+                out[bb, m] = -1 if side == 0 else 1  # right (side 1) overrides left
+    return out
 
 
-try:  # optional compiled kernel; the numpy path above is the fallback and the reference
+try:  # optional compiled kernel (module level, so numba can cache it); the numpy path is the reference
     if os.environ.get("CAVSHIELD_NO_NUMBA"):
         raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
     import numba as _numba
@@ -265,7 +263,7 @@ try:  # optional compiled kernel; the numpy path above is the fallback and the r
 
     if idm_scalar_jit is None:
         raise ImportError("env.idm has no compiled IDM")
-    _mobil_kernel = _make_kernel(_numba.njit, idm_scalar_jit)
+    _mobil_kernel = _numba.njit(cache=True, nogil=True)(_mobil_kernel_py)
 except ImportError:  # pragma: no cover - depends on the installation
     _mobil_kernel = None
 

@@ -224,29 +224,27 @@ def occupied_lane_idm(state: TrafficState, neighbours: Neighbours, desired_speed
     return accel
 
 
-def _make_idm_kernel(njit, idm_s):
-    @njit(cache=True, nogil=True)
-    def kernel(speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_wanted, delta, clamp, out):
-        n_batch, n_vehicles = speed.shape
-        n_lanes = lead_i.shape[2]
-        for bb in range(n_batch):
-            for i in range(n_vehicles):
-                best = 0.0
-                for side in range(2):
-                    k = lane[bb, i] if side == 0 else target[bb, i]
-                    if side == 1 and k == lane[bb, i]:
-                        break
-                    k = min(max(k, 0), n_lanes - 1)
-                    j = lead_i[bb, i, k]
-                    jj = max(j, 0)
-                    distance = lead_g[bb, i, k] + (length[bb, i] + length[bb, jj]) / 2
-                    value = idm_s(speed[bb, i], v0[bb, i], distance, speed[bb, jj] if j >= 0 else 0.0,
-                                  a, b, d0, t_wanted, delta, clamp)
-                    best = value if side == 0 else min(best, value)
-                out[bb, i] = best
-        return out
-
-    return kernel
+def _idm_kernel_py(speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_wanted, delta, clamp,
+                   out):  # pragma: no cover - compiled by numba
+    """Compiled :func:`occupied_lane_idm`: IDM towards the leader in the lane and (if changing) the target lane."""
+    n_batch, n_vehicles = speed.shape
+    n_lanes = lead_i.shape[2]
+    for bb in range(n_batch):
+        for i in range(n_vehicles):
+            best = 0.0
+            for side in range(2):
+                k = lane[bb, i] if side == 0 else target[bb, i]
+                if side == 1 and k == lane[bb, i]:
+                    break
+                k = min(max(k, 0), n_lanes - 1)
+                j = lead_i[bb, i, k]
+                jj = max(j, 0)
+                distance = lead_g[bb, i, k] + (length[bb, i] + length[bb, jj]) / 2
+                value = idm_scalar_jit(speed[bb, i], v0[bb, i], distance, speed[bb, jj] if j >= 0 else 0.0,
+                                       a, b, d0, t_wanted, delta, clamp)
+                best = value if side == 0 else min(best, value)
+            out[bb, i] = best
+    return out
 
 
 try:  # optional compiled IDM over the neighbour table; the numpy path is the fallback and the reference
@@ -258,7 +256,7 @@ try:  # optional compiled IDM over the neighbour table; the numpy path is the fa
 
     if idm_scalar_jit is None:
         raise ImportError("env.idm has no compiled IDM")
-    _idm_kernel = _make_idm_kernel(_numba.njit, idm_scalar_jit)
+    _idm_kernel = _numba.njit(cache=True, nogil=True)(_idm_kernel_py)
 except ImportError:  # pragma: no cover - depends on the installation
     _idm_kernel = None
 
