@@ -29,7 +29,9 @@ Predicates (hold time of an acceleration: ``response_time`` ρ >= ε, conservati
   the normal range.
 
 Φ: the proposal if it is safe; else the other actions of A in the fixed order KL, CL, CR (skipping the
-proposal); none safe → ES. Applied acceleration: for an action of A,
+proposal); none safe → ES. (Every constraint of KL is also a constraint of CL and CR — a lane change
+occupies the source lane too — so when KL is unsafe no lane change is safe either: an unsafe proposal
+falls back to KL or to ES.) Applied acceleration: for an action of A,
 :func:`shield.emergency.normal_range_acceleration` over the leaders of the lanes that action occupies;
 for ES, :func:`shield.emergency.emergency_acceleration`. Every applied acceleration is then re-checked
 with the float predicate :func:`shield.safe_distance.is_safe_distance` plus ``numeric_margin`` against
