@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from typing import Any, Optional
 
 import numpy as np
@@ -247,9 +248,107 @@ def _flat_rows(batch: int, n_vehicles: int, n_egos: int) -> tuple[np.ndarray, np
     return _ROWS_CACHE[key]
 
 
+def _geometry_kernel(n_egos, lane, d, speed, length, x, y, yaw, use_poses, leader_index, leader_gap,
+                     follower_index, follower_gap, out_index, out_lane, out_present, out_gap, out_arc,
+                     out_distance, out_alpha, out_rotation, out_rel_speed):
+    """Scalar loop form of :func:`detections_from_neighbours` (compiled with numba when installed).
+
+    Same formulas as the numpy path; ``yaw`` is the vehicles' yaw (road-frame mode: the lateral yaw
+    ``atan2(-d_dot, v)``, zeros without lateral motion), ``x, y`` are used only with ``use_poses``.
+    """
+    batch = lane.shape[0]
+    n_lanes = leader_index.shape[2]
+    two_pi = 2.0 * math.pi
+    for b in range(batch):
+        for e in range(n_egos):
+            for slot in range(6):
+                offset = 0 if slot % 3 == 0 else (-1 if slot % 3 == 1 else 1)
+                lane_k = lane[b, e] + offset
+                out_lane[b, e, slot] = lane_k
+                j = -1
+                g = _FAR
+                if 0 <= lane_k < n_lanes:
+                    if slot < 3:
+                        j = leader_index[b, e, lane_k]
+                        g = leader_gap[b, e, lane_k]
+                    else:
+                        j = follower_index[b, e, lane_k]
+                        g = follower_gap[b, e, lane_k]
+                if not g < _FAR:
+                    g = _FAR
+                present = j >= 0
+                jj = j if present else 0
+                out_index[b, e, slot] = j
+                out_present[b, e, slot] = present
+                out_gap[b, e, slot] = g
+                half = 0.5 * (length[b, e] + length[b, jj])
+                arc = g + half if slot < 3 else -(g + half)
+                out_arc[b, e, slot] = arc
+                out_rel_speed[b, e, slot] = speed[b, jj] - speed[b, e]
+                rotation = yaw[b, jj] - yaw[b, e]
+                if use_poses:
+                    dx = x[b, jj] - x[b, e]
+                    dy = y[b, jj] - y[b, e]
+                    c = math.cos(yaw[b, e])
+                    s = math.sin(yaw[b, e])
+                    px = c * dx + s * dy
+                    py = -s * dx + c * dy
+                    rotation = rotation - two_pi * math.floor(rotation / two_pi + 0.5)
+                else:
+                    px = arc
+                    py = d[b, e] - d[b, jj]
+                out_distance[b, e, slot] = math.sqrt(px * px + py * py)
+                a = rotation - math.atan2(py, px)
+                out_alpha[b, e, slot] = a - two_pi * math.floor(a / two_pi + 0.5)
+                out_rotation[b, e, slot] = rotation
+
+
+try:  # optional compiled kernel; the numpy path is the fallback and the reference (tested equal)
+    if os.environ.get("CAVSHIELD_NO_NUMBA"):
+        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
+    import numba as _numba
+
+    _numba_geometry = _numba.njit(cache=True, nogil=True)(_geometry_kernel)
+except ImportError:  # pragma: no cover - depends on the installation
+    _numba_geometry = None
+
+#: Backend of :func:`detections_from_neighbours` when ``backend=None``: numba when installed, else numpy.
+DEFAULT_BACKEND = "numba" if _numba_geometry is not None else "numpy"
+
+
+def _detections_numba(state: TrafficState, neighbours: Neighbours, n_egos: int, road: Optional[Any],
+                      lateral_speed: Optional[np.ndarray]) -> Detections:
+    """:func:`detections_from_neighbours` through the compiled kernel."""
+    batch, n_vehicles = state.shape
+    poses = vehicle_poses(state, road, lateral_speed)
+    if poses is None:
+        x = y = state.d  # unused
+        yaw = (np.zeros(state.shape) if lateral_speed is None
+               else np.arctan2(-np.asarray(lateral_speed, dtype=np.float64), np.maximum(state.speed, 1e-9)))
+        use_poses = False
+    else:
+        x, y, yaw = poses
+        use_poses = True
+    shape = (batch, n_egos, N_SLOTS)
+    out_index = np.empty(shape, dtype=np.int64)
+    out_lane = np.empty(shape, dtype=np.int64)
+    out_present = np.empty(shape, dtype=np.bool_)
+    floats = [np.empty(shape) for _ in range(6)]
+    c = np.ascontiguousarray
+    _numba_geometry(n_egos, c(state.lane, dtype=np.int64), c(state.d, dtype=np.float64),
+                    c(state.speed, dtype=np.float64), c(state.length, dtype=np.float64), c(x, dtype=np.float64),
+                    c(y, dtype=np.float64), c(yaw, dtype=np.float64), use_poses,
+                    c(neighbours.leader_index, dtype=np.int64), c(neighbours.leader_gap, dtype=np.float64),
+                    c(neighbours.follower_index, dtype=np.int64), c(neighbours.follower_gap, dtype=np.float64),
+                    out_index, out_lane, out_present, *floats)
+    gap, arc, distance, alpha, rotation, rel_speed = floats
+    return Detections(present=out_present, index=out_index, lane=out_lane, distance=distance, alpha=alpha,
+                      rotation=rotation, rel_speed=rel_speed, gap=gap, arc_offset=arc)
+
+
 def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_egos: Optional[int] = None,
-                               road: Optional[Any] = None,
-                               lateral_speed: Optional[np.ndarray] = None) -> Detections:
+                               road: Optional[Any] = None, lateral_speed: Optional[np.ndarray] = None,
+                               backend: Optional[str] = None) -> Detections:
     """Ground-truth slot candidates of the occlusion rule with exact features, **before** the range limit.
 
     ``present`` here means "the slot has a candidate" (a leader / follower exists in that lane); apply
@@ -262,6 +361,8 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
         n_egos: compute for the first ``n_egos`` slots only (the CAVs); default all ``N``.
         road: optional road map with ``to_cartesian`` (see :func:`vehicle_poses`).
         lateral_speed: optional ``(B, N)`` lateral speed ``d_dot`` of every vehicle. [m/s]
+        backend: ``"numba"`` (compiled loop), ``"numpy"`` (vectorised) or None for
+            :data:`DEFAULT_BACKEND`; both give the same values at present entries (tested).
 
     Returns:
         :class:`Detections` ``(B, E, N_SLOTS)`` with zero error bounds.
@@ -276,6 +377,13 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
                          f"does not match the state {state.shape}")
     if lateral_speed is not None and np.shape(lateral_speed) != state.shape:
         raise ValueError(f"detections_from_neighbours: lateral_speed must have shape {state.shape}")
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"detections_from_neighbours: backend must be 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba":
+        if _numba_geometry is None:
+            raise ValueError("detections_from_neighbours: backend 'numba' requested but numba is not installed")
+        return _detections_numba(state, neighbours, n_egos, road, lateral_speed)
     # Flat indexing (np.take on raveled arrays) is several times cheaper than 2-D fancy indexing.
     rows, row_base = _flat_rows(batch, n_vehicles, n_egos)  # (B, E, 1): flat ego slot, flat row start
     lanes3 = state.lane[:, :n_egos, None] + LANE_SLOT_OFFSET  # (B, E, 3): own, left, right

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from env.neighbours import find_neighbours
-from env.sensors import (N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, SensorConfig, apply_range,
+from env.sensors import (DEFAULT_BACKEND, N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, SensorConfig, apply_range,
                          detections_from_neighbours, perturb, sense, to_kitti, wrap_angle)
 from env.road import RingRoad
 from env.state import LANE_WIDTH
@@ -76,13 +76,18 @@ def angle_close(a, b, atol):
     return np.abs(wrap_angle(np.asarray(a) - np.asarray(b))) <= atol
 
 
-@settings(max_examples=80, deadline=None)
-@given(random_states(max_vehicles=7), st.floats(10.0, 200.0), st.integers(0, 2**31 - 1), st.booleans())
-def test_matches_brute_force(state, sensor_range, seed, with_lateral):
+BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@settings(max_examples=60, deadline=None)
+@given(state=random_states(max_vehicles=7), sensor_range=st.floats(10.0, 200.0), seed=st.integers(0, 2**31 - 1),
+       with_lateral=st.booleans())
+def test_matches_brute_force(backend, state, sensor_range, seed, with_lateral):
     """Every slot's detection (who, and all features) equals the brute-force scan with scalar geometry."""
     lateral = np.random.default_rng(seed).uniform(-2, 2, state.shape) if with_lateral else None
     nb = find_neighbours(state, N_LANES)
-    det = sense(state, nb, SensorConfig(sensor_range=sensor_range), lateral_speed=lateral)
+    det = apply_range(detections_from_neighbours(state, nb, lateral_speed=lateral, backend=backend), sensor_range)
     present, index, feats = reference_detections(state, N_LANES, sensor_range, lateral)
     np.testing.assert_array_equal(det.present, present)
     np.testing.assert_array_equal(det.index, index)
@@ -238,3 +243,28 @@ def test_noisy_sense_needs_rng():
     state = make_state([[0.0, 30.0]], [[0, 0]])
     with pytest.raises(ValueError, match="rng"):
         sense(state, find_neighbours(state, N_LANES), SensorConfig(speed_noise_std=1.0))
+
+
+@pytest.mark.skipif(DEFAULT_BACKEND != "numba", reason="numba is not installed: only the numpy path exists")
+@pytest.mark.parametrize("curved", [False, True])
+def test_numba_backend_equals_numpy(curved):
+    """The compiled kernel gives the numpy path's detections (indices exact, features to 1e-12)."""
+    rng = np.random.default_rng(11)
+    shape = (4, 20)
+    road = RingRoad.stadium(600.0) if curved else None
+    s = rng.uniform(0, 600.0, shape)
+    state = make_state(s, rng.integers(0, N_LANES, shape), road_length=600.0, speed=rng.uniform(0, 30, shape),
+                       target_lane=np.clip(rng.integers(0, N_LANES, shape), 0, N_LANES - 1),
+                       valid=rng.random(shape) < 0.9)
+    nb = find_neighbours(state, N_LANES)
+    lateral = rng.uniform(-1.5, 1.5, shape)
+    a = detections_from_neighbours(state, nb, 12, road, lateral, backend="numpy")
+    b = detections_from_neighbours(state, nb, 12, road, lateral, backend="numba")
+    np.testing.assert_array_equal(a.present, b.present)
+    np.testing.assert_array_equal(a.index, b.index)
+    np.testing.assert_array_equal(a.lane, b.lane)
+    m = a.present
+    for key in ("distance", "gap", "arc_offset", "rel_speed"):
+        np.testing.assert_allclose(getattr(b, key)[m], getattr(a, key)[m], rtol=0, atol=1e-12, err_msg=key)
+    for key in ("alpha", "rotation"):
+        assert np.all(angle_close(getattr(b, key)[m], getattr(a, key)[m], 1e-12)), key
