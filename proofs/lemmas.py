@@ -623,6 +623,52 @@ def l9_from_facts(ops: Any, p: ParamEnv) -> Obligation:
 
 
 # =================================================================================================
+# L10 perception / V2V boxes: the worst-case corners are sound
+# =================================================================================================
+def l10_box_worst_case(ops: Any, p: ParamEnv) -> Obligation:
+    """L10: the worst-case corners of perception boxes are sound (the shield evaluates only the corners).
+
+    (a) ``is_safe_distance`` is monotone: safe at (gap, v_l) ⇒ safe at every (gap', v_l') with
+        gap' >= gap, v_l' >= v_l >= 0 (a leader's box is taken at its lowest gap and speed; this covers
+        ``invariant_holds`` and ``lane_change_leader_safe``, which are instances);
+    (b) ``is_safe_cut_in`` is monotone: true at (gap_f, v_f) ⇒ true at gap_f' >= gap_f, 0 <= v_f' <= v_f
+        (a follower's box is taken at its lowest gap and highest speed);
+    (c) the reachable box's upper bounds (``shield.reachability.reachable_box``) are sound: holding any
+        u <= a_other_max for τ >= 0 from speed w <= w_hi, travel <= w_hi τ + a_other_max τ^2/2 and
+        speed <= w_hi + a_other_max τ (its lower bounds are L1).
+    """
+    g, g2, ve, vl, vl2, a, tau = _vars(ops, "gap", "gap_2", "v_e", "v_l", "v_l2", "a", "tau")
+    gf, gf2, vf, vf2 = _vars(ops, "gap_f", "gap_f2", "v_f", "v_f2")
+    w, w_hi, u = _vars(ops, "w", "w_hi", "u")
+    premises = p.assumptions() + [ve >= 0, vl >= 0, vl2 >= vl, g2 >= g, tau >= 0,
+                                  vf2 >= 0, vf2 <= vf, gf2 >= gf,
+                                  w >= 0, w <= w_hi, u <= p.accel_other_max]
+    parts = _l10_parts(ops, p, g, g2, ve, vl, vl2, a, tau, gf, gf2, vf, vf2, w, w_hi, u)
+    return premises, ops.all_(*parts.values())
+
+
+def _l10_parts(ops, p, g, g2, ve, vl, vl2, a, tau, gf, gf2, vf, vf2, w, w_hi, u) -> dict[str, Any]:
+    return {
+        "leader box": ops.implies(sd.is_safe_distance(g, ve, vl, a, tau, p, ops),
+                                  sd.is_safe_distance(g2, ve, vl2, a, tau, p, ops)),
+        "follower box": ops.implies(lc.is_safe_cut_in(gf, ve, vf, p, ops), lc.is_safe_cut_in(gf2, ve, vf2, p, ops)),
+        "upper travel": travel(w, u, tau, ops) <= w_hi * tau + p.accel_other_max * tau * tau / 2,
+        "upper speed": speed_after(w, u, tau, ops) <= w_hi + p.accel_other_max * tau,
+    }
+
+
+def _l10_step(part: str) -> Callable[[Any, ParamEnv], Obligation]:
+    def step(ops: Any, p: ParamEnv) -> Obligation:
+        premises, _ = l10_box_worst_case(ops, p)
+        names = ("gap", "gap_2", "v_e", "v_l", "v_l2", "a", "tau", "gap_f", "gap_f2", "v_f", "v_f2", "w", "w_hi", "u")
+        return premises, _l10_parts(ops, p, *_vars(ops, *names))[part]
+
+    step.__name__ = "l10_" + part.replace(" ", "_")
+    step.__doc__ = f"L10, part {part!r}."
+    return step
+
+
+# =================================================================================================
 # Negative controls (must yield counterexamples)
 # =================================================================================================
 def nc_brake_order_violated(ops: Any, p: ParamEnv) -> Obligation:
@@ -745,6 +791,9 @@ LEMMAS: tuple[Lemma, ...] = (
           l9_induction_step,
           (Step("Phi applies a safe accel", l9_phi_accepts_safe, linear=True),
            Step("from Phi, L3", l9_from_facts, linear=True)), uses=("L3", "L5", "F9")),
+    Lemma("L10", "perception boxes: worst-case corners sound (monotone predicates, upper reach)",
+          l10_box_worst_case,
+          tuple(Step(part, _l10_step(part)) for part in ("leader box", "follower box", "upper travel", "upper speed"))),
     Lemma("NC1", "negative control: b_ego > b_other", nc_brake_order_violated,
           _single(nc_brake_order_violated), expect="counterexample"),
     Lemma("NC2", "negative control: neighbour brakes harder than b_other", nc_neighbour_brakes_harder,

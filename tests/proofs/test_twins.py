@@ -201,3 +201,28 @@ def test_nc3_no_period_term_counterexample_numerically():
     x_e, v = travel(v_e, p.accel_max, p.control_period), speed_after(v_e, p.accel_max, p.control_period)
     x_l, w = braking_travel(v_l, p.brake_other, p.control_period), v_l - p.brake_other * p.control_period
     assert not bool(sd.invariant_holds(gap + x_l - x_e, v, w, p))
+
+
+@SETTINGS
+@given(params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_l=speeds(TWIN_MAX_SPEED),
+       a=finite_floats(-6.0, 4.0), gap=finite_floats(0.0, 200.0), dg=finite_floats(0.0, 20.0),
+       dv=finite_floats(0.0, 10.0))
+def test_l10_leader_box_corner_is_worst_case(params, v_e, v_l, a, gap, dg, dv):
+    """L10 twin: safe at the box's lowest gap / leader speed ⇒ safe at any larger gap / speed."""
+    if bool(sd.is_safe_distance(gap, v_e, v_l, a, params.response_time, params)):
+        assert bool(sd.is_safe_distance(gap + dg, v_e, v_l + dv, a, params.response_time, params))
+
+
+@SETTINGS
+@given(data=st.data(), params=shield_params(), w=speeds(TWIN_MAX_SPEED), dw=finite_floats(0.0, 5.0))
+def test_l10_reachable_box_contains_every_admissible_trajectory(data, params, w, dw):
+    """L10/L1 twin: every admissible trajectory stays inside shield.reachability.reachable_box at every step."""
+    from shield.reachability import Box, reachable_box
+
+    n, dt = 30, 0.1
+    accels = data.draw(leader_accel_profiles(n, params))
+    x, v = _simulate(w, accels, dt)
+    t = dt * np.arange(n + 1)
+    pos, spd = reachable_box(Box(0.0, 0.0), Box(w, w + dw), t, params.brake_other, params.accel_other_max)
+    assert np.all(x >= pos.lo - TOL) and np.all(x <= pos.hi + TOL)
+    assert np.all(v >= spd.lo - TOL) and np.all(v <= spd.hi + TOL)
