@@ -37,6 +37,10 @@ def register(subparsers) -> None:
     parser.add_argument("--batch", type=int, default=1, help="independent episodes run side by side")
     parser.add_argument("--hard-brake-rate", type=float, default=0.0,
                         help="stochastic HDV hard-braking events per vehicle and second (stress test)")
+    parser.add_argument("--comfort-threshold", type=float, default=None,
+                        help="comfort threshold Θ on |dv/dt| [m/s^2] (default env.metrics.COMFORT_THRESHOLD = 2)")
+    parser.add_argument("--reward-weight", type=float, default=None,
+                        help="w in the reward w*v + c [s/m] (default env.metrics.REWARD_WEIGHT = 0.1)")
     parser.add_argument("--unshielded", action="store_true",
                         help="use the Unshielded pass-through even if the shield is installed")
     parser.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
@@ -89,7 +93,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from env.metrics import EpisodeAccumulator, step_metrics
+    from env.metrics import COMFORT_THRESHOLD, REWARD_WEIGHT, EpisodeAccumulator, step_metrics
     from env.scenarios.freeway import FreewayConfig, initial_state
     from env.simulator import SimConfig, step
 
@@ -101,6 +105,12 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise ValueError(f"--cav-ratio must be in [0, 1], got {args.cav_ratio}")
     if not (math.isfinite(args.density) and args.density > 0):
         raise ValueError(f"--density must be > 0, got {args.density}")
+    threshold = COMFORT_THRESHOLD if args.comfort_threshold is None else args.comfort_threshold
+    weight = REWARD_WEIGHT if args.reward_weight is None else args.reward_weight
+    if not (math.isfinite(threshold) and threshold > 0):
+        raise ValueError(f"--comfort-threshold must be > 0, got {threshold}")
+    if not math.isfinite(weight):
+        raise ValueError(f"--reward-weight must be finite, got {weight}")
     freeway = FreewayConfig(n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density,
                             n_lanes=args.lanes)
     sim = SimConfig(n_lanes=args.lanes, hard_brake_rate=args.hard_brake_rate)
@@ -121,14 +131,15 @@ def run_simulate(args: argparse.Namespace) -> int:
         state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours)
         neighbours = info.neighbours_after
         unsafe = audit(before, info.neighbours, info.shield_output).unsafe if audit is not None else None
-        accumulator.add(step_metrics(state, info, unsafe=unsafe), collided=info.collision)
+        accumulator.add(step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight),
+                        collided=info.collision)
     elapsed = time.perf_counter() - started
     summary = accumulator.summary()
     rows = [
         ("average velocity [m/s]", summary["mean_speed"].mean()),
         ("average velocity [mph]", summary["mean_speed_mph"].mean()),
-        ("average comfort [0-3]", summary["comfort"].mean()),
-        ("reward w*v+c (w=0.1 s/m)", summary["reward"].mean()),
+        (f"average comfort [0-3] (theta={threshold:g} m/s^2)", summary["comfort"].mean()),
+        (f"reward w*v+c (w={weight:g} s/m)", summary["reward"].mean()),
         ("traffic flow rho*v", summary["flow"].mean()),
         ("min CAV headway [m]", summary["min_headway"].min()),
         ("min headway, all [m]", summary["min_headway_all"].min()),
@@ -152,7 +163,7 @@ def run_simulate(args: argparse.Namespace) -> int:
             "scenario": args.scenario, "cav_ratio": args.cav_ratio, "density": args.density,
             "n_vehicles": freeway.n_vehicles, "n_cav": freeway.n_cav, "lanes": freeway.n_lanes,
             "steps": args.steps, "dt": sim.dt, "seed": args.seed, "batch": args.batch, "hook": label,
-            "hard_brake_rate": args.hard_brake_rate,
+            "hard_brake_rate": args.hard_brake_rate, "comfort_threshold": threshold, "reward_weight": weight,
             "per_episode": {key: [_json_value(v) for v in np.asarray(val, dtype=float)]
                             for key, val in summary.items()},
             "batch_mean": {key: _json_value(np.mean(np.asarray(val, dtype=float)))

@@ -25,7 +25,8 @@ def test_simulate_smoke(tmp_path):
 
 def test_simulate_bad_arguments():
     """Out-of-range arguments give a clear error and exit status 2."""
-    for args in (["--cav-ratio", "1.5"], ["--density", "-1"], ["--steps", "0"], ["--scenario", "city"]):
+    for args in (["--cav-ratio", "1.5"], ["--density", "-1"], ["--steps", "0"], ["--scenario", "city"],
+                 ["--comfort-threshold", "0"]):
         result = run_cli(*args, "--no-progress")
         assert result.returncode == 2, args
         assert "error" in result.stderr.lower()
