@@ -35,12 +35,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from typing import Any, Callable, Optional, Protocol
 
 import numpy as np
 
 from env.neighbours import Neighbours
-from env.sensors import N_SLOTS, Detections, SensorConfig, ahead_candidates, apply_range, perturb
+from env.sensors import (N_SLOTS, Detections, SensorConfig, ahead_candidates, apply_range, perturb,
+                         road_is_planar_loop)
 from env.state import TrafficState
 
 #: Number of sender slots per receiver: immediate leader in the (own, left, right) lane.
@@ -182,6 +184,58 @@ VisionAt = Callable[[int], Detections]
 """``vision_at(tick)``: the CAVs' processed vision ``(B, C, N_SLOTS)`` at V2V step ``tick`` (cached)."""
 
 
+def _link_kernel(n_cav, lane, d, length, connected, leader_index, leader_gap, comm_range, enabled, tick,
+                 latency, max_age, episode_start, draws, loss_prob, use_draws, rows, held_sender, held_tick):
+    """Scalar loop form of the sender search + link update of :meth:`V2VChannel.step` (road frame).
+
+    Updates ``held_sender`` / ``held_tick`` in place for the episodes in ``rows``; compiled with numba.
+    """
+    batch = lane.shape[0]
+    n_lanes = leader_index.shape[2]
+    sent = tick - latency
+    for b in range(batch):
+        if not rows[b]:
+            continue
+        for i in range(n_cav):
+            for m in range(3):
+                sender = -1
+                if enabled and connected[b, i]:
+                    lane_k = lane[b, i] + (0 if m == 0 else (-1 if m == 1 else 1))
+                    if 0 <= lane_k < n_lanes:
+                        j = leader_index[b, i, lane_k]
+                        if 0 <= j < n_cav and connected[b, j]:
+                            g = leader_gap[b, i, lane_k]
+                            if not g < 1e9:
+                                g = 1e9
+                            forward = g + 0.5 * (length[b, i] + length[b, j])
+                            left = d[b, i] - d[b, j]
+                            if math.sqrt(forward * forward + left * left) <= comm_range:
+                                sender = j
+                success = sender >= 0 and sent >= episode_start[b]
+                if success and use_draws:
+                    success = draws[b, i, m] >= loss_prob
+                if success:
+                    held_sender[b, i, m] = sender
+                    held_tick[b, i, m] = sent
+                elif not (sender >= 0 and sender == held_sender[b, i, m]):
+                    held_sender[b, i, m] = -1
+                if held_sender[b, i, m] >= 0 and tick - held_tick[b, i, m] > max_age:
+                    held_sender[b, i, m] = -1
+
+
+try:  # optional compiled kernel; the numpy path is the fallback and the reference (tested equal)
+    if os.environ.get("CAVSHIELD_NO_NUMBA"):
+        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
+    import numba as _numba
+
+    _numba_links = _numba.njit(cache=True, nogil=True)(_link_kernel)
+except ImportError:  # pragma: no cover - depends on the installation
+    _numba_links = None
+
+#: Backend of the link update when ``V2VChannel(backend=None)``: numba when installed, else numpy.
+DEFAULT_BACKEND = "numba" if _numba_links is not None else "numpy"
+
+
 class V2VChannel:
     """Stateful V2V channel for ``B`` episodes with ``C`` CAVs (slots ``0 .. C-1``).
 
@@ -189,9 +243,15 @@ class V2VChannel:
     :meth:`received` whenever an observation is built.
     """
 
-    def __init__(self, config: V2VConfig, batch_size: int, n_cav: int, road: Optional[Any] = None) -> None:
+    def __init__(self, config: V2VConfig, batch_size: int, n_cav: int, road: Optional[Any] = None,
+                 backend: Optional[str] = None) -> None:
         if batch_size < 1 or n_cav < 0:
             raise ValueError(f"V2VChannel: batch_size must be >= 1 and n_cav >= 0, got {batch_size}, {n_cav}")
+        backend = DEFAULT_BACKEND if backend is None else backend
+        if backend not in ("numba", "numpy") or (backend == "numba" and _numba_links is None):
+            raise ValueError(f"V2VChannel: backend must be 'numpy' or (with numba installed) 'numba', "
+                             f"got {backend!r}")
+        self.backend = backend
         self.config = config
         self.batch_size = int(batch_size)
         self.n_cav = int(n_cav)
@@ -291,13 +351,21 @@ class V2VChannel:
         self._record(state, neighbours, rows)
 
         cfg = self.config
+        draws = rng.random(self._held_sender.shape) if cfg.loss_prob > 0 else None
+        if self.backend == "numba" and not road_is_planar_loop(self.road):
+            c = np.ascontiguousarray
+            _numba_links(self.n_cav, c(state.lane, dtype=np.int64), c(state.d, dtype=np.float64),
+                         c(state.length, dtype=np.float64), c(state.is_cav & state.valid),
+                         c(neighbours.leader_index, dtype=np.int64), c(neighbours.leader_gap, dtype=np.float64),
+                         float(cfg.comm_range), bool(cfg.enabled), self._tick, cfg.latency_steps, cfg.max_age_steps,
+                         self._episode_start, np.zeros((1, 1, 1)) if draws is None else draws, float(cfg.loss_prob),
+                         draws is not None, np.ones(self.batch_size, dtype=np.bool_) if rows is None else rows,
+                         self._held_sender, self._held_tick)
+            return
         sender = self.senders(state, neighbours)
         sent_tick = self._tick - cfg.latency_steps
         available = (sender >= 0) & (sent_tick >= self._episode_start)[:, None, None]
-        if cfg.loss_prob > 0:
-            success = available & (rng.random(sender.shape) >= cfg.loss_prob)
-        else:
-            success = available
+        success = available if draws is None else available & (draws >= cfg.loss_prob)
         keep = ~success & (sender >= 0) & (sender == self._held_sender)
         new_sender = np.where(success, sender, np.where(keep, self._held_sender, -1))
         new_tick = np.where(success, sent_tick, self._held_tick)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from env.neighbours import find_neighbours
 from env.sensors import detections_from_neighbours
-from env.v2v import N_SENDERS, OracleFeatures, V2VChannel, V2VConfig
+from env.v2v import DEFAULT_BACKEND, N_SENDERS, OracleFeatures, V2VChannel, V2VConfig
 from tests.env._states import make_state
 
 N_LANES = 3
@@ -209,10 +209,11 @@ def reference_channel(states, n_cav, cfg, seed):
     return out
 
 
+@pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else []))
 @settings(max_examples=10, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.integers(0, 3), st.sampled_from([0.0, 0.3, 0.8]), st.integers(3, 6),
-       st.floats(30.0, 300.0))
-def test_matches_scalar_reference(seed, latency, loss, max_age, comm_range):
+@given(seed=st.integers(0, 2**31 - 1), latency=st.integers(0, 3), loss=st.sampled_from([0.0, 0.3, 0.8]),
+       max_age=st.integers(3, 6), comm_range=st.floats(30.0, 300.0))
+def test_matches_scalar_reference(backend, seed, latency, loss, max_age, comm_range):
     """Held sender, age and the delivered content equal a scalar link-by-link reference on random traffic."""
     max_age = max(max_age, latency)
     cfg = V2VConfig(comm_range=comm_range, latency_steps=latency, loss_prob=loss, max_age_steps=max_age)
@@ -228,7 +229,7 @@ def test_matches_scalar_reference(seed, latency, loss, max_age, comm_range):
         lanes = np.where(gen.random((batch, n)) < 0.3, gen.integers(0, N_LANES, (batch, n)), lanes)
         states.append(make_state(s, lanes, is_cav=is_cav, road_length=400.0))
     expected = reference_channel(states, n_cav, cfg, seed)
-    channel = V2VChannel(cfg, batch, n_cav)
+    channel = V2VChannel(cfg, batch, n_cav, backend=backend)
     rng = np.random.default_rng(seed)
     for t, state in enumerate(states, start=1):
         rec = step(channel, state, n_cav, rng=rng)
