@@ -9,8 +9,9 @@
 2. our core step (IDM + MOBIL + CAV car following through the ``Unshielded`` hook + collisions) at
    batch 1, 256 and 1024, 30 vehicles, 3 lanes;
 3. our full model: core + sensors + V2V (``env.batched.SensingAndV2V``, env-comm's layer, when installed)
-   at batch 256, and the same with the shield (``env.shielding.ShieldedHook`` + ground-truth audit)
-   when installed;
+   at batch 256, sensing and broadcasting every control step (the target's configuration) and, for
+   information, once per decision (``V2VConfig.period_steps = 10``); and the full model with the
+   shield (``env.shielding.ShieldedHook`` + ground-truth audit) when installed;
 4. peak traced memory (``tracemalloc``: numpy registers its buffers) of the full model stepping at
    batch 1024 x 30.
 
@@ -106,7 +107,7 @@ def _make(batch: int, seed: int):
     return freeway, sim, rng, state, find_neighbours(state, N_LANES)
 
 
-def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool):
+def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2v_period: int = 1):
     """A closure doing one full control step, and a label of the parts included."""
     from env.shield_hook import Unshielded
     from env.simulator import step
@@ -130,7 +131,8 @@ def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool):
         layer = SensingAndV2V(ObservationConfig(), batch, freeway.n_cav, sim.n_lanes, sim.lane_change_duration,
                               sim.lane_width)
         layer.reset()
-        parts += ["sensors", "V2V", "observation every decision"]
+        parts += ["sensors", "V2V" + (f" every {v2v_period} steps" if v2v_period > 1 else ""),
+                  "observation every decision"]
     proposed = np.zeros(state.shape, dtype=np.int64)
     box = {"state": state, "nb": neighbours, "k": 0}
 
@@ -140,7 +142,8 @@ def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool):
         if audit is not None:
             audit(before, info.neighbours, info.shield_output)
         if layer is not None:
-            layer.step(new, info.neighbours_after, rng)
+            if box["k"] % v2v_period == 0:
+                layer.step(new, info.neighbours_after, rng)
             box["k"] += 1
             if box["k"] % sim.decision_steps == 0:
                 layer.observe(new)
@@ -149,9 +152,10 @@ def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool):
     return one_step, parts
 
 
-def bench_ours(batch: int, steps: int, repeats: int, with_layer=False, shielded=False, seed: int = 0) -> dict:
+def bench_ours(batch: int, steps: int, repeats: int, with_layer=False, shielded=False, seed: int = 0,
+               v2v_period: int = 1) -> dict:
     """Our step at ``batch`` x 30 vehicles; returns timings and the parts included."""
-    one_step, parts = _full_model_loop(batch, seed, with_layer, shielded)
+    one_step, parts = _full_model_loop(batch, seed, with_layer, shielded, v2v_period)
     for _ in range(3):  # warm-up
         one_step()
     wall, cpu = _timed(one_step, steps, repeats)
@@ -192,14 +196,14 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
     print(f"  highway-env highway-v0 ({hw['vehicles']} vehicles): {hw['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s "
           f"[{hw['cpu_vehicle_steps_per_s']:,.0f}]")
     results["ours"] = []
-    configs = [(1, False, False), (256, False, False), (1024, False, False)]
+    configs = [(1, False, False, 1), (256, False, False, 1), (1024, False, False, 1)]
     if have_layer:
-        configs.append((256, True, False))
+        configs += [(256, True, False, 1), (256, True, False, 10)]
     if have_layer and have_shield:
-        configs.append((256, True, True))
-    for batch, layer, shielded in configs:
-        steps = max(3, steps_ours * (4 if batch == 1 else 1) // (4 if batch >= 1024 else 1))
-        r = bench_ours(batch, steps, repeats, with_layer=layer, shielded=shielded)
+        configs.append((256, True, True, 1))
+    for batch, layer, shielded, period in configs:
+        steps = max(10, steps_ours * (4 if batch == 1 else 1) // (4 if batch >= 1024 else 1))
+        r = bench_ours(batch, steps, repeats, with_layer=layer, shielded=shielded, v2v_period=period)
         r["ratio_vs_highway_env"] = r["vehicle_steps_per_s"] / hw["vehicle_steps_per_s"]
         r["cpu_ratio_vs_highway_env"] = r["cpu_vehicle_steps_per_s"] / hw["cpu_vehicle_steps_per_s"]
         results["ours"].append(r)
@@ -209,8 +213,8 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
     mem = peak_memory(1024, 3 if quick else 10, with_layer=have_layer)
     results["peak_memory"] = mem
     print(f"  peak traced memory, batch 1024 x {N_VEHICLES} [{', '.join(mem['parts'])}]: {mem['peak_mib']:.1f} MiB")
-    full = [r for r in results["ours"] if r["batch"] >= 256 and "sensors" in r["parts"] and
-            "shield + audit" not in r["parts"]]
+    full = [r for r in results["ours"] if r["batch"] >= 256 and "V2V" in r["parts"] and
+            "shield + audit" not in r["parts"]]  # sensing + V2V every control step
     best = full[0] if full else results["ours"][1]
     core = results["ours"][1]
     results["targets"] = {
