@@ -155,3 +155,18 @@ def test_hook_two_cavs_never_take_the_same_gap():
     out = ShieldedHook(P)(state, nb, np.array([[CR, CL]]), np.zeros((1, 2)))
     assert out.behaviour.tolist() == [[CR, KL]]
     assert out.changed.tolist() == [[False, True]]
+
+
+def test_hdv_cut_in_is_flagged_and_full_braking_is_not_unsafe():
+    """An HDV changing into the CAV's lane 10 m ahead breaks the invariant: cut_in, and ES at -b_ego is not unsafe."""
+    state = make_state([[100.0, 115.0]], [[1, 0]], target_lane=[[1, 1]], speed=[[25.0, 20.0]],
+                       is_cav=[[True, False]], lane_change_elapsed=[[0.0, 0.5]])
+    nb = find_neighbours(state, 3)
+    out = ShieldedHook(P)(state, nb, np.array([[KL, KL]]), np.array([[1.0, 0.0]]))
+    assert out.behaviour[0, 0] == ES and out.accel[0, 0] == -P.brake_ego
+    audit = audit_executed_actions(state, nb, out, P)
+    assert audit.cut_in[0, 0] and audit.outside_invariant[0, 0] and not audit.unsafe[0, 0]
+    # Keeping the lane at a comfortable -1 m/s^2 instead would be unsafe.
+    soft = ShieldOutput(behaviour=np.array([[KL, KL]]), accel=np.array([[-1.0, 0.0]]),
+                        changed=np.zeros((1, 2), bool), emergency=np.zeros((1, 2), bool))
+    assert audit_executed_actions(state, nb, soft, P).unsafe[0, 0]
