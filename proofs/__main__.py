@@ -23,7 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--solvers", default="z3,cvc5", help="comma-separated subset of z3,cvc5")
     parser.add_argument("--lemmas", default=None, help="comma-separated lemma ids (default: all)")
     parser.add_argument("--timeout", type=float, default=None, metavar="S",
-                        help="per-query limit for every solver [s] (default: z3 20, cvc5 2.5)")
+                        help="per-query limit for every solver [s] (default: z3 20, cvc5 3.5)")
     parser.add_argument("--concrete", action="store_true",
                         help="substitute the default ShieldParams instead of symbolic parameters")
     parser.add_argument("--workers", type=int, default=2, help="concurrent cvc5 processes (default 2)")

@@ -30,7 +30,7 @@ from proofs.z3_ops import SOLVERS, SmtOps
 
 #: Default per-query limits [s]: z3 decides every step in well under a second; cvc5 gets less because
 #: it times out on the steps it cannot do (each of its queries runs in a killed-on-timeout child).
-DEFAULT_TIMEOUT_S = {"z3": 20.0, "cvc5": 2.5}
+DEFAULT_TIMEOUT_S = {"z3": 20.0, "cvc5": 3.5}
 
 
 @dataclasses.dataclass(frozen=True)
