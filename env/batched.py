@@ -165,9 +165,24 @@ class SensingAndV2V:
         """The CAVs' own processed vision at the current V2V step."""
         return self.vision_at(self.channel.tick)
 
-    def observe(self, state: TrafficState) -> AgentObs:
-        """Observation of the CAVs at ``state`` (the state of the latest :meth:`step`)."""
+    def observe(self, state: TrafficState, backend: Optional[str] = None) -> AgentObs:
+        """Observation of the CAVs at ``state`` (the state of the latest :meth:`step`).
+
+        ``backend``: ``"numba"`` (one compiled pass, :func:`env.observation.fused_observation`),
+        ``"numpy"`` (:func:`env.observation.build_observation` over :meth:`env.v2v.V2VChannel.received`,
+        the reference) or None for :data:`env.observation.DEFAULT_BACKEND`; the two agree to float32
+        round-off (tested).
+        """
+        from env import observation as obs_module
+
+        backend = obs_module.DEFAULT_BACKEND if backend is None else backend
         own = self.vision_at(self.channel.tick)
+        history = self.channel.history_arrays
+        if backend == "numba" and history is not None:
+            sender, age, slot, ticks, tick_index = self.channel.links()
+            visions = [self.vision_at(tick) for tick in ticks]
+            return obs_module.fused_observation(state, own, sender, age, slot, history, visions, tick_index,
+                                                self.config, self.n_lanes, self.lane_change_duration)
         received = self.channel.received(self.vision_at)
         return build_observation(state, own, received, self.config, self.n_lanes, self.lane_change_duration)
 

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import numpy as np
 
@@ -245,3 +246,134 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     if not mask.all():
         out[~mask] = 0.0
     return AgentObs(features=out, mask=mask)
+
+
+def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale, inv_rs, inv_rv, age_scale,
+                        share_actions, share_vision, s, d, speed, accel, lane, target, elapsed, behaviour, alive,
+                        road_length, o_present, o_distance, o_gap, o_arc, o_rel, o_alpha, o_rot, held_sender,
+                        age, hist_slot, vision_k, h_s, h_speed, h_accel, h_lane, h_elapsed, h_behaviour,
+                        v_present, v_lane, v_distance, v_alpha, v_rot, v_rel, v_arc):
+    """Scalar loop form of :func:`build_observation` writing ``out`` (B, C, OBS_SIZE) (numba-compiled).
+
+    ``hist_slot`` / ``vision_k`` say where each held message's sender state (history ring slot) and
+    processed vision (index into the stacked ``v_*`` arrays of the distinct send times) are.
+    """
+    batch, n_cav = out.shape[0], out.shape[1]
+    inv_pi = 1.0 / math.pi
+    lane_norm = 1.0 / max(n_lanes - 1, 1)
+    for b in range(batch):
+        length = road_length[b]
+        for i in range(n_cav):
+            if not alive[b, i]:
+                continue
+            row = out[b, i]
+            v = speed[b, i]
+            ln = lane[b, i]
+            vals0 = (v / v_scale, accel[b, i] / a_scale, ln * lane_norm, (d[b, i] - ln * lane_width) / lane_width,
+                     elapsed[b, i] / lc_duration)
+            for k in range(5):
+                row[k] = min(max(vals0[k], -1.0), 1.0)
+            row[5] = 1.0 if target[b, i] < ln else 0.0
+            row[6] = 1.0 if target[b, i] > ln else 0.0
+            row[7] = 1.0 if ln > 0 else 0.0
+            row[8] = 1.0 if ln < n_lanes - 1 else 0.0
+            row[9 + min(max(behaviour[b, i], 0), 3)] = 1.0
+            for k in range(6):
+                if o_present[b, i, k]:
+                    base = SENSOR_START + k
+                    row[base] = 1.0
+                    f1 = o_distance[b, i, k] * inv_rs
+                    f2 = o_gap[b, i, k] * inv_rs
+                    f3 = o_arc[b, i, k] * inv_rs
+                    f4 = o_rel[b, i, k] / v_scale
+                    f5 = o_alpha[b, i, k] * inv_pi
+                    f6 = o_rot[b, i, k] * inv_pi
+                    row[base + 6] = min(max(f1, -1.0), 1.0)
+                    row[base + 12] = min(max(f2, -1.0), 1.0)
+                    row[base + 18] = min(max(f3, -1.0), 1.0)
+                    row[base + 24] = min(max(f4, -1.0), 1.0)
+                    row[base + 30] = min(max(f5, -1.0), 1.0)
+                    row[base + 36] = min(max(f6, -1.0), 1.0)
+            for m in range(3):
+                j = held_sender[b, i, m]
+                if j < 0:
+                    continue
+                base = V2V_START + SENDER_SIZE * m
+                slot = hist_slot[b, i, m]
+                offset = h_s[slot, b, j] - s[b, i]
+                offset = (offset + 0.5 * length) % length - 0.5 * length
+                speed_s = h_speed[slot, b, j]
+                hdr = (1.0, age[b, i, m] / age_scale, offset * inv_rv, (h_lane[slot, b, j] - ln) * 0.5,
+                       (speed_s - v) / v_scale, h_accel[slot, b, j] / a_scale, h_elapsed[slot, b, j] / lc_duration)
+                for k in range(7):
+                    row[base + k] = min(max(hdr[k], -1.0), 1.0)
+                if share_actions:
+                    row[base + 7 + min(max(h_behaviour[slot, b, j], 0), 3)] = 1.0
+                tk = vision_k[b, i, m]
+                if share_vision and tk >= 0:
+                    vbase = base + SENDER_HEADER
+                    for k in range(6):
+                        if v_present[tk, b, j, k]:
+                            vals = ((v_lane[tk, b, j, k] - ln) * 0.5, (offset + v_arc[tk, b, j, k]) * inv_rv,
+                                    v_distance[tk, b, j, k] * inv_rs,
+                                    (v_rel[tk, b, j, k] + speed_s - v) / v_scale,
+                                    v_alpha[tk, b, j, k] * inv_pi, v_rot[tk, b, j, k] * inv_pi)
+                            row[vbase + k] = 1.0
+                            for f in range(6):
+                                row[vbase + 6 * (f + 1) + k] = min(max(vals[f], -1.0), 1.0)
+
+
+try:  # optional compiled kernel; build_observation (numpy) stays the reference (tested equal)
+    if os.environ.get("CAVSHIELD_NO_NUMBA"):
+        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
+    import numba as _numba
+
+    _numba_observation = _numba.njit(cache=True, nogil=True)(_observation_kernel)
+except ImportError:  # pragma: no cover - depends on the installation
+    _numba_observation = None
+
+#: Backend of :meth:`env.batched.SensingAndV2V.observe` when None: numba when installed, else numpy.
+DEFAULT_BACKEND = "numba" if _numba_observation is not None else "numpy"
+
+
+def fused_observation(state: TrafficState, detections: Detections, held_sender: np.ndarray, age: np.ndarray,
+                      hist_slot: np.ndarray, history: dict, visions: list, vision_k: np.ndarray,
+                      config: ObservationConfig, n_lanes: int, lane_change_duration: float) -> AgentObs:
+    """:func:`build_observation` in one compiled pass (no intermediate :class:`env.v2v.Received`).
+
+    Args:
+        state, detections, config, n_lanes, lane_change_duration: as :func:`build_observation`.
+        held_sender, age, hist_slot: ``(B, C, 3)`` int64 sender slot (-1 none), age [steps] and history
+            ring slot of every held message.
+        history: the V2V history ring (field name -> ``(R, B, N)`` arrays).
+        visions: the processed vision (:class:`env.sensors.Detections`) of each distinct send time held.
+        vision_k: ``(B, C, 3)`` int64 index into ``visions`` of every held message (-1 none).
+    """
+    if _numba_observation is None:
+        raise ValueError("fused_observation: numba is not installed (use build_observation)")
+    batch, n_cav, _ = detections.shape
+    out = np.zeros((batch, n_cav, OBS_SIZE), dtype=np.float32)
+    c = np.ascontiguousarray
+    f64 = lambda x: c(x, dtype=np.float64)  # noqa: E731
+    i64 = lambda x: c(x, dtype=np.int64)  # noqa: E731
+    if visions:
+        stack = lambda name, dtype: c(np.stack([getattr(v, name) for v in visions]), dtype=dtype)  # noqa: E731
+        vis = [stack("present", np.bool_), stack("lane", np.int64)] + [
+            stack(name, np.float64) for name in ("distance", "alpha", "rotation", "rel_speed", "arc_offset")]
+    else:
+        vis = [np.zeros((1, 1, 1, 1), np.bool_), np.zeros((1, 1, 1, 1), np.int64)] + [
+            np.zeros((1, 1, 1, 1)) for _ in range(5)]
+    alive = c(state.valid[:, :n_cav] & state.is_cav[:, :n_cav])
+    _numba_observation(
+        out, int(n_lanes), float(LANE_WIDTH), float(lane_change_duration), float(config.speed_scale),
+        float(config.accel_scale), 1.0 / config.sensors.sensor_range,
+        1.0 / (config.v2v.comm_range + config.sensors.sensor_range), float(max(config.v2v.max_age_steps, 1)),
+        bool(config.share_actions), bool(config.share_vision),
+        f64(state.s), f64(state.d), f64(state.speed), f64(state.accel), i64(state.lane), i64(state.target_lane),
+        f64(state.lane_change_elapsed), i64(state.behaviour), alive, f64(state.road_length),
+        c(detections.present), f64(detections.distance), f64(detections.gap), f64(detections.arc_offset),
+        f64(detections.rel_speed), f64(detections.alpha), f64(detections.rotation),
+        i64(held_sender), i64(age), i64(hist_slot), i64(vision_k),
+        f64(history["s"]), f64(history["speed"]), f64(history["accel"]), i64(history["lane"]),
+        f64(history["lane_change_elapsed"]), i64(history["behaviour"]), *vis)
+    return AgentObs(features=out, mask=state.valid[:, :n_cav] & state.is_cav[:, :n_cav])

@@ -377,6 +377,26 @@ class V2VChannel:
             self._held_sender[rows] = new_sender[rows]
             self._held_tick[rows] = new_tick[rows]
 
+    def links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], np.ndarray]:
+        """Raw link table for compiled consumers (:func:`env.observation.fused_observation`).
+
+        Returns ``(sender, age, history_slot, ticks, tick_index)``: ``(B, C, 3)`` int64 held sender (-1
+        none), age [steps] and ring slot of its send time, the distinct send times held (ascending), and
+        ``(B, C, 3)`` the index of each link's send time in ``ticks`` (-1 none).
+        """
+        present = self._held_sender >= 0
+        ticks = self.held_ticks()
+        tick_index = np.full(present.shape, -1, dtype=np.int64)
+        for k, tick in enumerate(ticks):
+            tick_index[present & (self._held_tick == tick)] = k
+        age = np.where(present, self._tick - self._held_tick, 0)
+        return self._held_sender, age, self._held_tick % self.depth, ticks, tick_index
+
+    @property
+    def history_arrays(self) -> Optional[dict[str, np.ndarray]]:
+        """The history ring (field -> ``(R, B, ...)``), None before the first step. Read-only use."""
+        return self._history
+
     def held_ticks(self) -> list[int]:
         """Distinct send times of the messages currently held (ascending)."""
         present = self._held_sender >= 0

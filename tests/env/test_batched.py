@@ -343,3 +343,38 @@ def test_one_step_is_one_decision_period_of_simulator_steps():
     np.testing.assert_allclose(info["mean_speed"], np.mean(speeds, axis=0), rtol=1e-12)
     np.testing.assert_allclose(info["comfort"], np.mean(comforts, axis=0), rtol=1e-12)
     np.testing.assert_array_equal(info["min_headway"], np.min(headways, axis=0))
+
+
+@pytest.mark.parametrize("config", [
+    ObservationConfig(),
+    ObservationConfig(v2v=V2VConfig(loss_prob=0.4, latency_steps=2, max_age_steps=5)),
+    ObservationConfig(share_vision=False, share_actions=False)])
+def test_fused_observation_equals_numpy_reference(config):
+    """The compiled one-pass observation equals build_observation over received() (float32 round-off)."""
+    from env import observation
+    from env.batched import SensingAndV2V
+    from env.neighbours import find_neighbours
+    from env.scenarios.freeway import initial_state
+    from env.sensors import SensorConfig
+
+    if observation.DEFAULT_BACKEND != "numba":
+        pytest.skip("numba is not installed: only the numpy observation exists")
+    config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.4, angle_noise_std=0.02),
+                               v2v=config.v2v, share_vision=config.share_vision, share_actions=config.share_actions)
+    rng = np.random.default_rng(2)
+    fw = FreewayConfig(n_vehicles=20, cav_ratio=0.6, density=0.4)
+    layer = SensingAndV2V(config, 4, fw.n_cav, 3, 2.0, 4.0)
+    layer.reset()
+    state = initial_state(fw, 4, rng)
+    env = make_env(shielded=False, freeway=fw, batch_size=4)
+    env.reset(seed=2)
+    for t in range(12):  # a moving state, so that messages of different send times are held
+        if t % 3 == 0:
+            env.step(rng.integers(0, 3, (4, fw.n_cav)))
+        state = env.state
+        layer.step(state, find_neighbours(state, 3), rng)
+    a = layer.observe(state, backend="numpy")
+    b = layer.observe(state, backend="numba")
+    np.testing.assert_array_equal(a.mask, b.mask)
+    np.testing.assert_allclose(b.features, a.features, rtol=0, atol=1e-6)
+    assert np.count_nonzero(a.features[..., V2V_START:]) > 0
