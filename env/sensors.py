@@ -45,7 +45,11 @@ Sensor model (DESIGN.md "Shared information (V2V)"):
   them through :class:`env.v2v.FeatureSource`).
 
 Values at entries whose ``present`` mask is False are unspecified but finite; every consumer must use
-the mask (the observation and the V2V packing zero them).
+the mask (the observation and the V2V read zero them).
+
+Backends: :func:`detections_from_neighbours` has a vectorised numpy path (the reference) and a
+numba-compiled scalar loop of the same formulas (default when numba is installed;
+``CAVSHIELD_NO_NUMBA=1`` disables it); they agree exactly on indices and to round-off on values.
 """
 from __future__ import annotations
 
