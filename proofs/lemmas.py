@@ -26,8 +26,7 @@ from typing import Any, Callable
 from shield import emergency as em
 from shield import lane_change as lc
 from shield import safe_distance as sd
-from proofs.model import (ParamEnv, ego_plan_travel, leader_reachable, phi_acceleration_one_leader,
-                          speed_after, travel)
+from proofs.model import ParamEnv, ego_plan_travel, leader_reachable, phi_acceleration, speed_after, travel
 
 Obligation = tuple[list[Any], Any]
 
@@ -573,53 +572,66 @@ def l8_cut_in_follower_invariant(ops: Any, p: ParamEnv) -> Obligation:
 # =================================================================================================
 # L9 induction step with Φ
 # =================================================================================================
-def _phi_sound(ops: Any, p: Any, g: Any, ve: Any, vl: Any, desired: Any) -> Obligation:
-    hyps = [ve >= 0, vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)]
-    a = phi_acceleration_one_leader(g, ve, vl, desired, p, ops)
+def _phi_sound(ops: Any, p: Any, leaders: list, ve: Any, desired: Any) -> Obligation:
+    hyps = [ve >= 0] + [c for g, vl in leaders for c in (vl >= 0, sd.invariant_holds(g, ve, vl, p, ops))]
+    a = phi_acceleration(leaders, ve, desired, p, ops)
+    rho = 0 * ve + p.response_time
     return hyps, ops.all_(a >= 0 - p.brake_ego,
-                          sd.is_safe_distance(g, ve, vl, a, 0 * g + p.response_time, p, ops))
+                          *[sd.is_safe_distance(g, ve, vl, a, rho, p, ops) for g, vl in leaders])
+
+
+def _l9_vars(ops: Any) -> tuple[list, Any, Any, list]:
+    g1, v1, g2, v2, ve, desired, x1, w1, x2, w2 = _vars(
+        ops, "gap_1", "v_l1", "gap_2", "v_l2", "v_e", "desired", "x_l1", "w_l1", "x_l2", "w_l2")
+    return [(g1, v1), (g2, v2)], ve, desired, [(x1, w1), (x2, w2)]
 
 
 def l9_phi_accepts_safe(ops: Any, p: ParamEnv) -> Obligation:
-    """L9 (Φ): inside the invariant, the acceleration Φ applies is >= -b_ego and safe to hold for ρ."""
-    g, ve, vl, desired = _vars(ops, "gap", "v_e", "v_l", "desired")
-    hyps, concl = _phi_sound(ops, p, g, ve, vl, desired)
-    rho = 0 * g + p.response_time
-    sup = sd.max_safe_acceleration(g, ve, vl, rho, p, ops)
-    a = phi_acceleration_one_leader(g, ve, vl, desired, p, ops)
+    """L9 (Φ): inside the invariant w.r.t. both leaders, Φ's acceleration is >= -b_ego and safe w.r.t. each."""
+    leaders, ve, desired, _ = _l9_vars(ops)
+    hyps, concl = _phi_sound(ops, p, leaders, ve, desired)
+    rho = 0 * ve + p.response_time
+    sup = ops.minimum(*[sd.max_safe_acceleration(g, ve, vl, rho, p, ops) for g, vl in leaders])
+    a = phi_acceleration(leaders, ve, desired, p, ops)
     branches = (em.normal_range_acceleration(desired, sup, p, ops), em.emergency_acceleration(desired, sup, p, ops),
-                0 * g - p.brake_ego)
-    facts = [_inst(ops, _l5_brake(ops, p, g, ve, vl))]
-    facts += [_inst(ops, f_safe_congruence(ops, g, ve, vl, a, x, rho, p)) for x in branches]
+                0 * ve - p.brake_ego)
+    facts = [_inst(ops, _l5_brake(ops, p, g, ve, vl)) for g, vl in leaders]
+    facts += [_inst(ops, f_safe_congruence(ops, g, ve, vl, a, x, rho, p)) for g, vl in leaders for x in branches]
     return p.assumptions() + hyps + facts, concl
 
 
 def l9_induction_step(ops: Any, p: ParamEnv) -> Obligation:
-    """L9: invariant + Φ's applied acceleration + any admissible leader over ε ⇒ invariant at the next instant.
+    """L9: invariant + Φ's applied acceleration + any admissible leaders over ε ⇒ invariant at the next instant.
 
-    With a = Φ's acceleration for one leader (:func:`proofs.model.phi_acceleration_one_leader`, the
-    composition of ``map_actions``) held for ε and the leader anywhere L1 allows at ε:
-    ``invariant_holds(gap + x_l - travel(v_e, a, ε), v_e(ε), w)`` and a >= -b_ego. By induction over
-    control steps (L5 makes Φ total inside the invariant, L3/L4 cover the instants in between),
-    headway > D_s forever.
+    Two leaders (the lanes of a running lane change; one leader is the instance gap_1 = gap_2,
+    v_l1 = v_l2): with a = Φ's acceleration (:func:`proofs.model.phi_acceleration`, the composition of
+    ``map_actions`` incl. its re-check with margin >= 0 and the -b_ego fallback) held for ε and each leader
+    anywhere L1 allows at ε: a >= -b_ego and ``invariant_holds(gap_i + x_li - travel(v_e, a, ε), v_e(ε),
+    w_i)`` for both. By induction over control steps (L5: Φ always has an admissible acceleration inside
+    the invariant; L3/L4: every instant in between), headway > D_s forever.
     """
-    g, ve, vl, desired, xl, w = _vars(ops, "gap", "v_e", "v_l", "desired", "x_l", "w_l")
+    leaders, ve, desired, states = _l9_vars(ops)
     eps = p.control_period
-    premises = p.assumptions() + [ve >= 0, vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)] \
-        + leader_reachable(ops, vl, eps, xl, w, p.brake_other)
-    a = phi_acceleration_one_leader(g, ve, vl, desired, p, ops)
-    gap_next = g + xl - travel(ve, a, eps, ops)
-    claim = ops.all_(sd.invariant_holds(gap_next, speed_after(ve, a, eps, ops), w, p, ops), a >= 0 - p.brake_ego)
+    premises = p.assumptions() + [ve >= 0]
+    for (g, vl), (xl, w) in zip(leaders, states):
+        premises += [vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)] + leader_reachable(ops, vl, eps, xl, w, p.brake_other)
+    a = phi_acceleration(leaders, ve, desired, p, ops)
+    v_next = speed_after(ve, a, eps, ops)
+    claim = ops.all_(a >= 0 - p.brake_ego,
+                     *[sd.invariant_holds(g + xl - travel(ve, a, eps, ops), v_next, w, p, ops)
+                       for (g, vl), (xl, w) in zip(leaders, states)])
     return premises, claim
 
 
 def l9_from_facts(ops: Any, p: ParamEnv) -> Obligation:
-    """L9 from L9 (Φ) and L3 at t = ε with Φ's acceleration."""
+    """L9 from L9 (Φ) and L3 at t = ε with Φ's acceleration, for each leader."""
     premises, claim = l9_induction_step(ops, p)
-    g, ve, vl, desired, xl, w = _vars(ops, "gap", "v_e", "v_l", "desired", "x_l", "w_l")
-    a = phi_acceleration_one_leader(g, ve, vl, desired, p, ops)
-    return premises + [_inst(ops, _phi_sound(ops, p, g, ve, vl, desired)),
-                       _inst(ops, _l3(ops, p, g, ve, vl, a, 0 * g + p.control_period, xl, w))], claim
+    leaders, ve, desired, states = _l9_vars(ops)
+    a = phi_acceleration(leaders, ve, desired, p, ops)
+    facts = [_inst(ops, _phi_sound(ops, p, leaders, ve, desired))]
+    facts += [_inst(ops, _l3(ops, p, g, ve, vl, a, 0 * ve + p.control_period, xl, w))
+              for (g, vl), (xl, w) in zip(leaders, states)]
+    return premises + facts, claim
 
 
 # =================================================================================================
@@ -787,7 +799,7 @@ LEMMAS: tuple[Lemma, ...] = (
           (Step("leaders", l8_leaders_from_facts, linear=True),
            Step("follower (RSS)", l8_follower_from_f5, linear=True),
            Step("CAV follower invariant", l8_cut_in_follower_invariant)), uses=("F0", "F4", "F5")),
-    Lemma("L9", "induction: invariant + Phi + admissible leader => invariant at next instant",
+    Lemma("L9", "induction: invariant + Phi + admissible leaders (2 lanes) => invariant next",
           l9_induction_step,
           (Step("Phi applies a safe accel", l9_phi_accepts_safe, linear=True),
            Step("from Phi, L3", l9_from_facts, linear=True)), uses=("L3", "L5", "F9")),

@@ -129,31 +129,47 @@ def leader_reachable(ops: Any, speed0: Any, t: Any, x: Any, w: Any, brake: Any) 
             x + sd.stopping_distance(w, brake, ops) >= sd.stopping_distance(speed0, brake, ops)]
 
 
-def phi_acceleration_one_leader(gap: Any, speed_ego: Any, speed_leader: Any, desired: Any, params: Any,
-                                ops: Ops = NUMPY, accel_margin: Any = em.ACCEL_MARGIN) -> Any:
-    """The acceleration [m/s^2] :func:`shield.mapping.map_actions` applies with one leader (source lane, KL).
+def phi_acceleration(leaders: Any, speed_ego: Any, desired: Any, params: Any, ops: Ops = NUMPY,
+                     accel_margin: Any = em.ACCEL_MARGIN) -> Any:
+    """The acceleration [m/s^2] :func:`shield.mapping.map_actions` applies w.r.t. the leaders of the lanes
+    the executed behaviour occupies (one: KL; two: a running lane change, or ES during one).
 
-    The composition of ``map_actions`` restricted to one ego in its lane with one leader, written with
+    ``leaders`` is a sequence of ``(gap, speed_leader)``. The composition of ``map_actions`` written with
     the shield's own functions (a twin test checks it against ``map_actions`` on samples):
 
-    1. a* = ``max_safe_acceleration(gap, v_e, v_l, ρ)``; KL is safe iff ``a* - δ >= -b_normal``;
-    2. candidate: ``normal_range_acceleration`` if KL is safe, else ``emergency_acceleration`` (ES);
-    3. re-check: ``is_safe_distance(gap, v_e, v_l, a, ρ, margin) and a >= -b_ego``; a KL candidate that
-       fails becomes the ES acceleration, which is re-checked again;
-    4. an ES acceleration that fails the re-check, or with an empty envelope (``a* - δ <= -b_ego``),
+    1. a*_min = min over leaders of ``max_safe_acceleration(gap, v_e, v_l, ρ)``; the action is safe
+       (normal range) iff ``a*_min - δ >= -b_normal``;
+    2. candidate: ``normal_range_acceleration(desired, a*_min)`` if so, else ES's
+       ``emergency_acceleration(desired, a*_min)``;
+    3. re-check against every leader: ``is_safe_distance(gap, v_e, v_l, a, ρ, margin) and a >= -b_ego``;
+       a normal-range candidate that fails becomes the ES acceleration, re-checked again;
+    4. an ES acceleration that fails the re-check, or whose envelope is empty (``a*_min - δ <= -b_ego``),
        becomes ``-b_ego``.
     """
-    rho = 0 * gap + params.response_time
-    sup = sd.max_safe_acceleration(gap, speed_ego, speed_leader, rho, params, ops)
-    brake = 0 * gap - params.brake_ego
+    leaders = list(leaders)
+    zero = 0 * speed_ego
+    rho = zero + params.response_time
+    sup = None
+    for gap, v_l in leaders:
+        s = sd.max_safe_acceleration(gap, speed_ego, v_l, rho, params, ops)
+        sup = s if sup is None else ops.minimum(sup, s)
+    brake = zero - params.brake_ego
 
     def passes(a: Any) -> Any:
-        return ops.and_(sd.is_safe_distance(gap, speed_ego, speed_leader, a, rho, params, ops,
-                                            params.numeric_margin), a >= brake)
+        ok = a >= brake
+        for gap, v_l in leaders:
+            ok = ops.and_(ok, sd.is_safe_distance(gap, speed_ego, v_l, a, rho, params, ops, params.numeric_margin))
+        return ok
 
-    kl_safe = sup - accel_margin >= 0 * gap - params.brake_normal
+    normal_ok = sup - accel_margin >= zero - params.brake_normal
     normal = em.normal_range_acceleration(desired, sup, params, ops, accel_margin)
     emergency = em.emergency_acceleration(desired, sup, params, ops, accel_margin)
-    kept_kl = ops.and_(kl_safe, passes(normal))
+    kept = ops.and_(normal_ok, passes(normal))
     es_ok = ops.and_(passes(emergency), sup - accel_margin > brake)
-    return ops.where(kept_kl, normal, ops.where(es_ok, emergency, brake))
+    return ops.where(kept, normal, ops.where(es_ok, emergency, brake))
+
+
+def phi_acceleration_one_leader(gap: Any, speed_ego: Any, speed_leader: Any, desired: Any, params: Any,
+                                ops: Ops = NUMPY, accel_margin: Any = em.ACCEL_MARGIN) -> Any:
+    """:func:`phi_acceleration` with one leader (KL in the ego's lane)."""
+    return phi_acceleration([(gap, speed_leader)], speed_ego, desired, params, ops, accel_margin)

@@ -226,3 +226,31 @@ def test_l10_reachable_box_contains_every_admissible_trajectory(data, params, w,
     pos, spd = reachable_box(Box(0.0, 0.0), Box(w, w + dw), t, params.brake_other, params.accel_other_max)
     assert np.all(x >= pos.lo - TOL) and np.all(x <= pos.hi + TOL)
     assert np.all(v >= spd.lo - TOL) and np.all(v <= spd.hi + TOL)
+
+
+@SETTINGS
+@given(data=st.data(), params=shield_params(), desired=finite_floats(-8.0, 5.0))
+def test_l9_two_leaders_running_lane_change_with_map_actions(data, params, desired):
+    """L9 twin: during a running CL, map_actions' acceleration equals the proofs' Φ model over both lanes'
+    leaders, and keeps the invariant w.r.t. both at the next control instant."""
+    from proofs.model import phi_acceleration
+
+    v_e = data.draw(speeds(TWIN_MAX_SPEED))
+    states = []
+    for _ in range(2):
+        v_l = data.draw(speeds(TWIN_MAX_SPEED))
+        slack = data.draw(finite_floats(1e-3, 60.0))
+        gap = params.min_headway + max(0.0, v_e ** 2 / (2 * params.brake_ego) - v_l ** 2 / (2 * params.brake_other)) + slack
+        states.append((gap, v_l))
+    (g1, v1), (g2, v2) = states
+    decision = map_actions(make_input(v_e, Behaviour.CL, lane=1, n_lanes=3, running=Behaviour.CL, leader_gap=g1,
+                                      leader_speed=v1, left_leader_gap=g2, left_leader_speed=v2,
+                                      desired_accel=desired), params)
+    a = float(decision.accel)
+    assert np.isclose(a, float(phi_acceleration(states, v_e, desired, params, NUMPY)), rtol=0, atol=1e-12)
+    eps = params.control_period
+    x_e, v = float(travel(v_e, a, eps)), float(speed_after(v_e, a, eps))
+    for gap, v_l in states:
+        accels = data.draw(leader_accel_profiles(5, params))
+        x_l, w = _simulate(v_l, accels, eps / 5)
+        assert bool(sd.invariant_holds(gap + x_l[-1] - x_e + TOL, v, w[-1], params))
