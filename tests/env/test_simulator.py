@@ -195,3 +195,17 @@ def test_idm_backends_agree(delta, clamp):
         np.testing.assert_array_equal(a[valid], b[valid])
     else:
         np.testing.assert_allclose(a[valid], b[valid], rtol=1e-14, atol=1e-12)
+
+
+def test_simultaneous_starts_into_one_lane_are_cancelled_for_hdvs():
+    """Two HDVs starting into lane 1 in the same step 10 m apart both yield (< d0 + v T = 10 + 1.5*20 m);
+    500 m apart both go; a CAV start is never cancelled (the shield decides for CAVs)."""
+    from env.simulator import _cancel_conflicting_hdv_starts
+
+    config = SimConfig()
+    near = make_state([[0.0, 10.0]], [[0, 2]], speed=[[20.0, 20.0]])
+    assert _cancel_conflicting_hdv_starts(near, np.array([[1, -1]]), config).tolist() == [[0, 0]]
+    far = make_state([[0.0, 500.0]], [[0, 2]], speed=[[20.0, 20.0]])
+    assert _cancel_conflicting_hdv_starts(far, np.array([[1, -1]]), config).tolist() == [[1, -1]]
+    mixed = make_state([[0.0, 10.0]], [[0, 2]], speed=[[20.0, 20.0]], is_cav=[[True, False]])
+    assert _cancel_conflicting_hdv_starts(mixed, np.array([[1, -1]]), config).tolist() == [[1, 0]]
