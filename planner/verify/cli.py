@@ -23,6 +23,9 @@ QUICK_FALSIFY = 48
 
 PARTS = ("proofs", "grid", "properties", "falsify")
 
+#: Default process count: the two cores the defaults are sized for (fewer if the machine has fewer).
+DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
+
 
 def register(subparsers: Any) -> None:
     """Add the ``verify`` sub-command."""
@@ -39,8 +42,9 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--falsify", type=int, nargs="?", const=-1, default=None, metavar="N",
                         help=f"run N falsification episodes (default {DEFAULT_FALSIFY}, --quick {QUICK_FALSIFY})")
     parser.add_argument("--json", metavar="PATH", help="write the report as JSON (atomically)")
-    parser.add_argument("--workers", type=int, default=1, metavar="K",
-                        help="processes for the grid and the campaigns (results are identical for any K)")
+    parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, metavar="K",
+                        help="processes for the grid and the campaigns (results are identical for any K; "
+                             f"default {DEFAULT_WORKERS})")
     parser.add_argument("--quick", action="store_true", help="small preset (CI): coarse grid, short campaigns")
     parser.add_argument("--seed", type=int, default=0, help="seed of the campaigns (default 0)")
     parser.add_argument("--replay", metavar="FILE", help="re-run the counterexample saved in FILE and exit")
@@ -95,7 +99,10 @@ def main(args: argparse.Namespace) -> int:
     began = time.perf_counter()
     results: list[report.PartResult] = []
     for part in parts:
-        results.append(_run_part(part, config, args, n_properties, n_falsify, progress))
+        result = _run_part(part, config, args, n_properties, n_falsify, progress)
+        results.append(result)
+        print(f"{part}: {result.cases:,} cases, {result.violations} violations, {result.seconds:.1f} s"
+              + (f" (error: {result.error})" if result.error else ""), file=sys.stderr, flush=True)
     total = time.perf_counter() - began
 
     print()

@@ -105,19 +105,25 @@ def replay_properties(config: VerifyConfig, case: dict[str, Any]) -> bool:
 
 
 def replay_proofs(config: VerifyConfig, case: dict[str, Any]) -> bool:
-    """Re-check the side conditions and re-run the failing lemmas."""
+    """Re-check the side conditions and re-run the lemmas that failed; print their verdicts and models."""
     from planner.verify.config import side_condition_violations
-    from planner.verify.proof_part import run_proofs_part
+    from planner.verify.proof_part import format_lemma_table, run_lemmas
 
     violations = side_condition_violations(config)
     for violation in violations:
         print(f"side condition violated: {violation}")
-    result = run_proofs_part(config, progress=False)
-    for row in result.details.get("lemmas", []):
-        print(f"  {row}")
-    if result.error:
-        print(f"proofs: {result.error}")
-    return bool(violations) or result.violations > 0
+    failed = case.get("failed_lemmas") or []
+    still = []
+    if failed:
+        rows = run_lemmas(config, quick=bool(case.get("quick")), lemmas=failed)
+        rows = [row for row in rows if row["lemma"] in failed]
+        print(format_lemma_table(rows))
+        for row in rows:
+            if not row["passed"]:
+                still.append(row["lemma"])
+                if row["counterexample"]:
+                    print(f"  {row['lemma']} counterexample: {row['counterexample']}")
+    return bool(violations) or bool(still)
 
 
 def replay_falsify(config: VerifyConfig, case: dict[str, Any]) -> bool:

@@ -11,7 +11,7 @@ import pytest
 from planner.cli import main
 
 #: An even smaller grid than --quick, so that the CLI tests stay short on one core.
-TINY_GRID = {"n_speed": 11, "n_gap": 20, "substeps": 5}
+TINY_GRID = {"n_speed": 11, "n_gap": 20, "substeps": 5, "lc_n_speed": 3, "lc_n_gap": 3}
 
 
 def _config(tmp_path, **keys):
@@ -25,7 +25,7 @@ def test_sound_configuration_passes_and_writes_json(tmp_path, capsys):
     """The default shield: exit 0, a table row per part, and a JSON report with ok = true."""
     report = tmp_path / "report.json"
     status = main(["verify", "--config", _config(tmp_path), "--grid", "--properties", "3", "--json", str(report),
-                   "--no-progress", "--counterexample-dir", str(tmp_path / "cx")])
+                   "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")])
     out = capsys.readouterr().out
     assert status == 0, out
     assert "verify: PASS" in out and "cases checked" in out
@@ -40,7 +40,7 @@ def test_planted_bug_fails_saves_and_replays(tmp_path, capsys):
     """ε removed: exit 1, the grid counterexample is saved, and --replay reproduces it (exit 1)."""
     cx = tmp_path / "cx"
     status = main(["verify", "--config", _config(tmp_path, response_time=0.0, allow_unsound=True), "--grid",
-                   "--no-progress", "--counterexample-dir", str(cx)])
+                   "--no-progress", "--workers", "1", "--counterexample-dir", str(cx)])
     out = capsys.readouterr().out
     assert status == 1 and "verify: FAIL" in out
     saved = cx / "grid.json"
@@ -49,18 +49,26 @@ def test_planted_bug_fails_saves_and_replays(tmp_path, capsys):
     assert "REPRODUCED" in capsys.readouterr().out
 
 
-def test_proofs_part_names_violated_side_condition(tmp_path, capsys):
-    """b_ego > b_other (allow_unsound): the proofs part fails and names the side condition."""
+def test_proofs_part_names_violated_side_condition(tmp_path, capsys, monkeypatch):
+    """b_ego > b_other (allow_unsound): the proofs part fails, names the side condition and the failing lemma.
+
+    Only lemma L4 (headway at every instant) and what it uses are run, to keep the test short.
+    """
+    import proofs.runner
+
+    original = proofs.runner.run_proofs
+    monkeypatch.setattr(proofs.runner, "run_proofs", lambda params, **kw: original(params, **{**kw, "lemmas": ["L4"]}))
     status = main(["verify", "--config", _config(tmp_path, brake_ego=8.0, allow_unsound=True), "--proofs",
-                   "--no-progress", "--counterexample-dir", str(tmp_path / "cx")])
+                   "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")])
     out = capsys.readouterr().out
     assert status == 1
     assert "brake_ego (8.0) > brake_other (6.0)" in out
+    assert "L4" in out
 
 
 def test_unknown_key_exits_2_naming_it(tmp_path, capsys):
     """A configuration with an unknown key is bad input: exit 2 and the key is named."""
-    status = main(["verify", "--config", _config(tmp_path, min_headwy=3.0), "--grid", "--no-progress"])
+    status = main(["verify", "--config", _config(tmp_path, min_headwy=3.0), "--grid", "--no-progress", "--workers", "1"])
     assert status == 2
     assert "min_headwy" in capsys.readouterr().err
 
@@ -70,13 +78,34 @@ def test_bad_workers_exits_2(capsys):
     assert main(["verify", "--workers", "0", "--grid"]) == 2
 
 
+def test_quick_preset_every_part_subprocess(tmp_path):
+    """`cavshield verify --quick` with every part, at even smaller explicit sizes, as a console command (CI).
+
+    The grid, property and falsification parts of the sound default find nothing; the exit status is 0
+    exactly when every part (the proofs included) passes.
+    """
+    report = tmp_path / "quick.json"
+    config = _config(tmp_path)
+    result = subprocess.run([sys.executable, "-m", "planner.cli", "verify", "--quick", "--config", config,
+                             "--proofs", "--grid", "--properties", "3", "--falsify", "8", "--json", str(report),
+                             "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")],
+                            capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    data = json.loads(report.read_text())
+    parts = {p["part"]: p for p in data["parts"]}
+    assert set(parts) == {"proofs", "grid", "properties", "falsify"}
+    for name in ("grid", "properties", "falsify"):
+        assert parts[name]["violations"] == 0 and parts[name]["error"] is None, parts[name]
+    assert "part" in result.stdout and "cases checked" in result.stdout
+    assert result.returncode == (0 if data["ok"] else 1), result.stdout + result.stderr
+
+
 @pytest.mark.slow
 def test_quick_preset_subprocess(tmp_path):
     """`cavshield verify --quick` (full preset, every part) runs as a console command and writes its JSON."""
     report = tmp_path / "quick.json"
     env = dict(os.environ)
     result = subprocess.run([sys.executable, "-m", "planner.cli", "verify", "--quick", "--json", str(report),
-                             "--no-progress", "--counterexample-dir", str(tmp_path / "cx")],
+                             "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")],
                             capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
     data = json.loads(report.read_text())
     assert {p["part"] for p in data["parts"]} == {"proofs", "grid", "properties", "falsify"}

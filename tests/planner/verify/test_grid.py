@@ -13,8 +13,9 @@ from planner.verify.grid import (BOUNDARY_NAMES, boundary_gaps, chunk_bounds, gr
 from planner.verify.replay import replay_grid
 from shield.params import ShieldParams
 
-#: A small grid for tests: 15 x 15 speeds x (25 + 4 x 8) gaps = 12,825 points.
-SMALL = GridSpec(n_speed=15, n_gap=25, substeps=5, chunk_points=4000)
+#: A small grid for tests: 15 x 15 speeds x (25 + 4 x 8) gaps = 12,825 longitudinal points, and
+#: 3^4 x 4^3 = 5,184 lane-change points.
+SMALL = GridSpec(n_speed=15, n_gap=25, substeps=5, chunk_points=4000, lc_n_speed=3, lc_n_gap=3)
 
 PLANTED = {
     # The ε term removed: the formula's hold time is 0 while the simulation period stays ε = 0.1 s.
