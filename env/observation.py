@@ -46,6 +46,11 @@ index         size  content
                       speed_scale, 5 alpha / pi, 6 rotation / pi
 ============  ====  ===========================================================================
 
+Two implementations: :func:`build_observation` (vectorised numpy over an :class:`env.v2v.Received`,
+the reference) and :func:`fused_observation` (one numba-compiled pass straight from the V2V link
+table; used by :meth:`env.batched.SensingAndV2V.observe` when numba is installed); they agree to
+float32 round-off (tested).
+
 Shared positions are as sent (``age`` steps ago), not extrapolated: the age is in the vector so the
 policy can discount them. Relative quantities towards the receiver are computed by the receiver from
 the message and its own state (e.g. a shared detection's arc offset to the receiver is the sender's
