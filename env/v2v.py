@@ -74,7 +74,7 @@ class V2VConfig:
     """False disables all reception (the "no sharing" ablation); observations keep their size."""
     period_steps: int = 1  # [control steps]
     """Control steps per V2V step in :class:`env.batched.BatchedEnv` (1: broadcast every 0.1 s, the
-    DSRC rate; the decision period's step count: sense and broadcast once per decision, ~10x cheaper).
+    DSRC rate; the decision period's step count: one V2V step per decision, a coarser channel model).
     Latency and ages count V2V steps."""
 
     def __post_init__(self) -> None:
