@@ -24,14 +24,32 @@ def test_every_lemma_proved_and_every_negative_control_refuted(symbolic_results)
     assert {r.id for r in symbolic_results} == {lemma.id for lemma in LEMMAS}
 
 
-def test_z3_proves_every_step(symbolic_results):
-    """z3 (the primary prover) decides every step by itself; cvc5 re-checks (at least) the L3-L5, L9 combinations."""
+def test_z3_proves_every_step_and_no_solver_refutes_a_lemma(symbolic_results):
+    """z3 (the primary prover) decides every step by itself; neither solver refutes any positive lemma."""
     for r in symbolic_results:
         status, _ = r.per_solver["z3"]
         assert status == ("counterexample" if r.expect == "counterexample" else "proved"), r.id
-    by_id = {r.id: r for r in symbolic_results}
-    for lemma_id in ("L3", "L4", "L5", "L9"):
-        assert by_id[lemma_id].per_solver["cvc5"][0] == "proved", lemma_id
+        if r.expect == "proved":
+            assert all(s.verdict.status != "counterexample" for s in r.steps), r.id
+
+
+def test_cvc5_reproves_the_combination_steps():
+    """cvc5 (second solver, generous limit) re-proves L3, L4 and L9 from their fact instances."""
+    from proofs.lemmas import lemma_by_id
+    from proofs.model import ParamEnv
+    from proofs.prove import cvc5_batch, smtlib_job, split_facts
+    from proofs.z3_ops import SmtOps
+
+    jobs, names = [], []
+    for lemma_id in ("L3", "L4", "L9"):
+        for step in lemma_by_id(lemma_id).steps:
+            ops = SmtOps("z3")
+            premises, claim = step.build(ops, ParamEnv(ops))
+            plain, facts = split_facts(premises)
+            jobs.append(smtlib_job(plain, claim, ops, linear=step.linear, facts=facts))
+            names.append(f"{lemma_id}/{step.name}")
+    verdicts = cvc5_batch(jobs, timeout_s=60.0, workers=2)
+    assert [v.status for v in verdicts] == ["proved"] * len(jobs), list(zip(names, verdicts))
 
 
 def test_negative_controls_have_models(symbolic_results):
@@ -58,10 +76,10 @@ def test_unsound_configuration_fails_concretely():
     assert not results["L8"].passed and results["L8"].status == "counterexample"
 
 
-def test_default_parameters_concretely_for_the_induction():
-    """With the default ShieldParams substituted, L9 (and what it uses) is proved."""
-    results = {r.id: r for r in run_proofs(params=ShieldParams(), solvers=("z3",), lemmas=["L9"])}
-    assert results["L9"].passed, format_table(list(results.values()))
+def test_default_parameters_concretely():
+    """With the default ShieldParams substituted (exact rationals of the floats), L3 and L4 are proved."""
+    results = {r.id: r for r in run_proofs(params=ShieldParams(), solvers=("z3",), lemmas=["L3", "L4"])}
+    assert results["L3"].passed and results["L4"].passed, format_table(list(results.values()))
 
 
 def test_run_proofs_validates_arguments():

@@ -254,3 +254,35 @@ def test_l9_two_leaders_running_lane_change_with_map_actions(data, params, desir
         accels = data.draw(leader_accel_profiles(5, params))
         x_l, w = _simulate(v_l, accels, eps / 5)
         assert bool(sd.invariant_holds(gap + x_l[-1] - x_e + TOL, v, w[-1], params))
+
+
+@SETTINGS
+@given(params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_l=speeds(TWIN_MAX_SPEED),
+       gap=finite_floats(0.0, 200.0), u=finite_floats(0.0, 1.0))
+# Pinned: the first, wrong, L7 envelope claim (safe ⇔ accepted on the closed [-b_ego, a_max]) was refuted by
+# z3 at a = a_max = 0 < a* (v_e = v_l = 0, gap = 15/8, D_s = 0): a_max is safe but not < upper = a_max.
+@example(params=ShieldParams(min_headway=0.0, accel_max=0.0), v_e=0.0, v_l=0.0, gap=15 / 8, u=1.0)
+def test_l7_envelope_is_exact_below_a_max_and_conservative_at_it(params, v_e, v_l, gap, u):
+    """L7 twin: for a in [-b_ego, a_max), safe ⇔ (non-empty ∧ a < upper); at a = a_max only ⇐ holds."""
+    a = -params.brake_ego + u * (params.accel_max + params.brake_ego)
+    upper, nonempty = sd.acceleration_envelope(gap, v_e, v_l, params.response_time, params)
+    accepted = bool(nonempty) and a < float(upper)
+    safe = bool(sd.is_safe_distance(gap, v_e, v_l, a, params.response_time, params))
+    if accepted:
+        assert safe
+    sup = float(sd.max_safe_acceleration(gap, v_e, v_l, params.response_time, params))
+    if a < params.accel_max and abs(a - sup) > 1e-6 * (1 + abs(sup)) and gap > params.min_headway:
+        assert safe == accepted
+
+
+def test_nc2_harder_braking_leader_counterexample_numerically():
+    """NC2 twin: a leader braking at 9 > b_other = 6 m/s² breaks a tight invariant within one period."""
+    p = DEFAULT
+    v_e, v_l = 20.0, 20.0
+    gap = float(sd.safe_distance(v_e, v_l, 0.0, 0.0, p)) + 1e-3  # = D_s + 1 mm
+    a = -p.brake_ego  # the safest action: full braking
+    assert bool(sd.is_safe_distance(gap, v_e, v_l, a, p.response_time, p))
+    eps = p.control_period
+    x_e, v = float(travel(v_e, a, eps)), float(speed_after(v_e, a, eps))
+    x_l, w = float(travel(v_l, -9.0, eps)), float(speed_after(v_l, -9.0, eps))
+    assert not bool(sd.invariant_holds(gap + x_l - x_e, v, w, p))
