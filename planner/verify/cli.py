@@ -111,6 +111,15 @@ def main(args: argparse.Namespace) -> int:
     for result in results:
         if result.error:
             print(f"{result.part}: ERROR: {result.error}")
+        if result.part == "proofs" and result.details.get("lemmas"):
+            from planner.verify.proof_part import format_lemma_table
+
+            failed = [row for row in result.details["lemmas"] if not row["passed"]]
+            passed = len(result.details["lemmas"]) - len(failed)
+            print(f"proofs: {passed}/{len(result.details['lemmas'])} lemmas passed "
+                  f"({', '.join(result.details['solvers'])}, parameters of this configuration)")
+            if failed:
+                print(format_lemma_table(failed))
     saved = {}
     for result in results:
         if result.counterexample is not None:

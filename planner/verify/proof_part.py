@@ -69,5 +69,5 @@ def format_lemma_table(rows: list[dict[str, Any]]) -> str:
     lines = []
     for row in rows:
         solvers = ", ".join(f"{s}: {v['status']} ({v['seconds']:.1f} s)" for s, v in row["per_solver"].items())
-        lines.append(f"  {row['lemma']:<5} {row['title'][:48]:<48} {row['status']:<22} {solvers}")
+        lines.append(f"  {row['lemma']:<4} | {row['title'][:56]:<56} | {row['status']:<15} | {solvers}")
     return "\n".join(lines)
