@@ -47,7 +47,7 @@ import numpy as np
 from env.collision import detect_collisions
 from env.dynamics import advance_longitudinal
 from env.idm import IDMParams, idm_acceleration
-from env.lane_change import advance_lane_change
+from env.lane_change import COMPLETION_SLACK, advance_lane_change
 from env.mobil import MOBILParams, mobil_decision
 from env.neighbours import Neighbours, find_neighbours, gather
 from env.shield_hook import ShieldHook, ShieldOutput
@@ -287,7 +287,7 @@ def _validate_inputs(state: TrafficState, proposed: np.ndarray, config: SimConfi
 
 
 def _hdv_mobil_starts(state: TrafficState, neighbours: Neighbours, config: SimConfig, step_index: np.ndarray,
-                      desired_speed: np.ndarray, eligible: np.ndarray) -> np.ndarray:
+                      desired_speed: np.ndarray, eligible: np.ndarray, backend: Optional[str] = None) -> np.ndarray:
     """int64 ``(B, N)`` lane offset started by MOBIL in this step (only the slots whose phase is due)."""
     batch, n_vehicles = state.shape
     interval = _steps(config.mobil.decision_interval, config.dt)
@@ -296,7 +296,8 @@ def _hdv_mobil_starts(state: TrafficState, neighbours: Neighbours, config: SimCo
     slots = first[:, None] + interval * np.arange(n_due)[None, :]  # (B, M)
     in_range = slots < n_vehicles
     slots_c = np.minimum(slots, n_vehicles - 1)
-    offset = mobil_decision(state, neighbours, slots_c, config.n_lanes, desired_speed, config.idm, config.mobil)
+    offset = mobil_decision(state, neighbours, slots_c, config.n_lanes, desired_speed, config.idm, config.mobil,
+                            backend=backend)
     offset = np.where(in_range & np.take_along_axis(eligible, slots_c, 1), offset, 0)
     out = np.zeros((batch, n_vehicles + 1), dtype=np.int64)  # last column absorbs out-of-range slots
     np.put_along_axis(out, np.where(in_range, slots, n_vehicles), offset, axis=1)
@@ -324,69 +325,20 @@ def _cancel_conflicting_hdv_starts(state: TrafficState, start_offset: np.ndarray
     return out
 
 
-def step(state: TrafficState, proposed: np.ndarray, config: SimConfig, rng: np.random.Generator,
-         shield: ShieldHook, neighbours: Optional[Neighbours] = None) -> tuple[TrafficState, StepInfo]:
-    """Advance every episode by one control period (module docstring). Pure: ``state`` is not modified.
-
-    Args:
-        state: current state (CAV slots ``0 .. n_cav-1`` by convention; only ``is_cav`` matters here).
-        proposed: int ``(B, N)`` behaviour proposals (``Behaviour`` codes; HDV entries are ignored).
-        config: :class:`SimConfig`.
-        rng: generator for the stochastic hard-braking events (unused when the rate is 0).
-        shield: the :class:`env.shield_hook.ShieldHook` applied to the CAVs.
-        neighbours: optional neighbour table of ``state`` (``StepInfo.neighbours_after`` of the previous
-            step) to skip recomputing it; it must belong to this very state.
-
-    Returns:
-        ``(new_state, info)``.
-    """
-    proposed = _validate_inputs(state, proposed, config)
-    if neighbours is None:
-        neighbours = find_neighbours(state, config.n_lanes)
+def _advance_numpy(state: TrafficState, output: ShieldOutput, hdv_accel: np.ndarray, braking: np.ndarray,
+                   hdv_offset: np.ndarray, config: SimConfig):
+    """Second half of the step (numpy reference): sanitise CAV lane changes, merge CAV/HDV commands,
+    cancel conflicting HDV starts, integrate, advance lane changes, record the executed behaviour."""
     dt = config.dt
     is_cav, valid = state.is_cav, state.valid
     hdv = valid & ~is_cav
-    step_index = np.rint(state.time / dt).astype(np.int64)  # (B,)
-    desired_speed = np.minimum(state.desired_speed, config.speed_limit)
     changing = state.target_lane != state.lane
-
-    # --- human drivers: IDM (+ hard braking) and MOBIL ------------------------------------------------
-    idm_raw = occupied_lane_idm(state, neighbours, desired_speed, config.idm)
-    hdv_accel = np.clip(idm_raw, -config.idm.accel_limit, config.idm.accel_limit)
-    braking = hdv & (state.behaviour == _ES)
-    if config.hard_brake_rate > 0:
-        draws = rng.random((2,) + state.shape)
-        starts = hdv & ~braking & (draws[0] < config.hard_brake_rate * dt)
-        ends = braking & (draws[1] < dt / config.hard_brake_mean_duration)
-        braking = (braking & ~ends) | starts
-    hdv_accel = np.where(braking, np.minimum(hdv_accel, -config.hard_brake_decel), hdv_accel)
-    if config.hdv_lane_changes:
-        eligible = hdv & ~braking & ~changing
-        hdv_offset = _hdv_mobil_starts(state, neighbours, config, step_index, desired_speed, eligible)
-    else:
-        hdv_offset = np.zeros(state.shape, dtype=np.int64)
-
-    # --- CAVs: car following through the shield hook ---------------------------------------------------
-    if config.cav_controller == config.idm:
-        desired_accel = idm_raw
-    else:
-        desired_accel = occupied_lane_idm(state, neighbours, desired_speed, config.cav_controller)
-    desired_accel = np.where(is_cav & valid, desired_accel, 0.0)
-    decision = (np.mod(step_index, config.decision_steps) == 0)[:, None]
-    hook_proposed = np.where(changing, running_behaviour(state), np.where(decision, proposed, _KL))
-    hook_proposed = np.where(is_cav & valid, hook_proposed, _KL).astype(np.int64)
-    output = shield(state, neighbours, hook_proposed, desired_accel)
-    for field in ("behaviour", "accel", "changed", "emergency"):
-        if np.shape(getattr(output, field)) != state.shape:
-            raise ValueError(f"step: shield output {field} must have shape {state.shape}")
     cav_behaviour = np.asarray(output.behaviour, dtype=np.int64)
     cav_offset = np.where(changing, 0, np.where(cav_behaviour == _CL, -1, np.where(cav_behaviour == _CR, 1, 0)))
     cav_target = state.lane + cav_offset
     infeasible = (cav_offset != 0) & ((cav_target < 0) | (cav_target >= config.n_lanes))
     cav_behaviour = np.where(infeasible, _KL, cav_behaviour)
     cav_offset = np.where(infeasible, 0, cav_offset)
-
-    # --- merge and integrate ---------------------------------------------------------------------------
     cav_mask = is_cav & valid
     start_offset = np.where(cav_mask, cav_offset, np.where(hdv, hdv_offset, 0))
     start_offset = _cancel_conflicting_hdv_starts(state, start_offset, config)
@@ -406,11 +358,221 @@ def step(state: TrafficState, proposed: np.ndarray, config: SimConfig, rng: np.r
     during = np.where(start_offset < 0, _CL, np.where(start_offset > 0, _CR, running_behaviour(state)))
     hdv_behaviour = np.where(braking, _ES, during)
     behaviour = np.where(cav_mask, cav_behaviour, np.where(hdv, hdv_behaviour, state.behaviour)).astype(np.int64)
+    return s_new, d, speed_new, accel, lane, target_lane, elapsed, behaviour, started, completed
+
+
+def _advance_kernel_py(s, d, speed, lane, target, elapsed, behaviour, is_cav, valid, road_length, cav_beh, cav_acc,
+                       hdv_accel, braking, hdv_offset, dt, speed_limit, n_lanes, duration, lane_width, d0, t_wanted,
+                       slack, s_out, d_out, speed_out, accel_out, lane_out, target_out, elapsed_out, beh_out,
+                       started_out, completed_out, start_offset, pre_offset):  # pragma: no cover - numba
+    """Compiled :func:`_advance_numpy`, one episode at a time, with the same float expressions."""
+    n_batch, n_vehicles = s.shape
+    for b in range(n_batch):
+        ring = road_length[b]
+        # pass 1: executed lane-change starts before conflict resolution
+        for i in range(n_vehicles):
+            off = 0
+            if valid[b, i]:
+                if is_cav[b, i]:
+                    if target[b, i] == lane[b, i]:
+                        code = cav_beh[b, i]
+                        off = -1 if code == 1 else (1 if code == 2 else 0)
+                        if off != 0 and (lane[b, i] + off < 0 or lane[b, i] + off >= n_lanes):
+                            off = 0
+                else:
+                    off = hdv_offset[b, i]
+            pre_offset[b, i] = off
+        # pass 2: an HDV start yields to any other start into the same lane closer than d0 + v T
+        for i in range(n_vehicles):
+            off = pre_offset[b, i]
+            if off != 0 and not is_cav[b, i]:
+                goal = lane[b, i] + off
+                for j in range(n_vehicles):
+                    if j == i or pre_offset[b, j] == 0 or lane[b, j] + pre_offset[b, j] != goal:
+                        continue
+                    ds = abs(s[b, j] - s[b, i])
+                    ds = min(ds, ring - ds)
+                    if ds < d0 + t_wanted * max(speed[b, j], speed[b, i]):
+                        off = 0
+                        break
+            start_offset[b, i] = off
+        # pass 3: integrate, lane changes, behaviour
+        for i in range(n_vehicles):
+            v = speed[b, i]
+            if not valid[b, i]:
+                s_out[b, i] = s[b, i]
+                d_out[b, i] = d[b, i]
+                speed_out[b, i] = v
+                accel_out[b, i] = 0.0
+                lane_out[b, i] = lane[b, i]
+                target_out[b, i] = target[b, i]
+                elapsed_out[b, i] = elapsed[b, i]
+                beh_out[b, i] = behaviour[b, i]
+                started_out[b, i] = False
+                completed_out[b, i] = False
+                continue
+            cav = is_cav[b, i]
+            a = cav_acc[b, i] if cav else hdv_accel[b, i]
+            # exact clamped double integrator (env.dynamics.step_distance)
+            free_speed = v + a * dt
+            free_distance = dt * (v + free_speed) / 2
+            if free_speed < 0:
+                distance = v * v / (2 * (-a))
+                v_new = 0.0
+            elif a > 0 and free_speed > speed_limit:
+                below = v < speed_limit
+                t_lim = (speed_limit - v) / a if below else 0.0
+                cap_speed = speed_limit if below else v
+                distance = v * t_lim + a * t_lim * t_lim / 2 + cap_speed * (dt - t_lim)
+                v_new = cap_speed
+            else:
+                distance = free_distance
+                v_new = free_speed
+            x = np.fmod(s[b, i] + distance, ring)
+            if x < 0:
+                x += ring
+            if x >= ring:
+                x -= ring
+            s_out[b, i] = x
+            speed_out[b, i] = v_new
+            accel_out[b, i] = a
+            # lane change (env.lane_change.advance_lane_change)
+            off = start_offset[b, i]
+            ln = lane[b, i]
+            tg = target[b, i]
+            running = tg != ln
+            started = (not running) and off != 0
+            if started:
+                tg = ln + off
+            el = elapsed[b, i] + dt if (running or started) else 0.0
+            done = (running or started) and el >= duration - slack
+            tau = min(max(el / duration, 0.0), 1.0)
+            fraction = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+            dd = lane_width * (ln + (tg - ln) * fraction)
+            if done:
+                ln = tg
+                el = 0.0
+                dd = lane_width * ln
+            lane_out[b, i] = ln
+            target_out[b, i] = tg
+            elapsed_out[b, i] = el
+            d_out[b, i] = dd
+            started_out[b, i] = started
+            completed_out[b, i] = done
+            # executed behaviour
+            if cav:
+                code = cav_beh[b, i]
+                if target[b, i] == lane[b, i] and (code == 1 or code == 2) and pre_offset[b, i] == 0:
+                    code = 0  # infeasible lane change: executed as KL
+                beh_out[b, i] = code
+            elif braking[b, i]:
+                beh_out[b, i] = 3
+            elif off < 0:
+                beh_out[b, i] = 1
+            elif off > 0:
+                beh_out[b, i] = 2
+            else:
+                beh_out[b, i] = 1 if target[b, i] < lane[b, i] else (2 if target[b, i] > lane[b, i] else 0)
+
+
+try:
+    if _idm_kernel is None:
+        raise ImportError("numba is not available")
+    _advance_kernel = _numba.njit(cache=True, nogil=True)(_advance_kernel_py)
+except ImportError:  # pragma: no cover - depends on the installation
+    _advance_kernel = None
+
+
+def _advance_numba(state: TrafficState, output: ShieldOutput, hdv_accel: np.ndarray, braking: np.ndarray,
+                   hdv_offset: np.ndarray, config: SimConfig):
+    """:func:`_advance_numpy` through the compiled kernel (identical results, tested)."""
+    shape = state.shape
+    out_f = [np.empty(shape) for _ in range(5)]  # s, d, speed, accel, elapsed
+    lane, target, behaviour = (np.empty(shape, np.int64) for _ in range(3))
+    started, completed = np.empty(shape, np.bool_), np.empty(shape, np.bool_)
+    start_offset, pre_offset = np.empty(shape, np.int64), np.empty(shape, np.int64)
+    _advance_kernel(state.s, state.d, state.speed, state.lane, state.target_lane, state.lane_change_elapsed,
+                    state.behaviour, state.is_cav, state.valid, state.road_length,
+                    np.ascontiguousarray(output.behaviour, np.int64), np.ascontiguousarray(output.accel, np.float64),
+                    hdv_accel, braking, hdv_offset, float(config.dt), float(config.speed_limit), int(config.n_lanes),
+                    float(config.lane_change_duration), float(config.lane_width), float(config.idm.distance_wanted),
+                    float(config.idm.time_wanted), COMPLETION_SLACK, out_f[0], out_f[1], out_f[2], out_f[3], lane,
+                    target, out_f[4], behaviour, started, completed, start_offset, pre_offset)
+    return out_f[0], out_f[1], out_f[2], out_f[3], lane, target, out_f[4], behaviour, started, completed
+
+
+def step(state: TrafficState, proposed: np.ndarray, config: SimConfig, rng: np.random.Generator,
+         shield: ShieldHook, neighbours: Optional[Neighbours] = None,
+         backend: Optional[str] = None) -> tuple[TrafficState, StepInfo]:
+    """Advance every episode by one control period (module docstring). Pure: ``state`` is not modified.
+
+    Args:
+        state: current state (CAV slots ``0 .. n_cav-1`` by convention; only ``is_cav`` matters here).
+        proposed: int ``(B, N)`` behaviour proposals (``Behaviour`` codes; HDV entries are ignored).
+        config: :class:`SimConfig`.
+        rng: generator for the stochastic hard-braking events (unused when the rate is 0).
+        shield: the :class:`env.shield_hook.ShieldHook` applied to the CAVs.
+        neighbours: optional neighbour table of ``state`` (``StepInfo.neighbours_after`` of the previous
+            step) to skip recomputing it; it must belong to this very state.
+        backend: ``"numba"`` (compiled kernels), ``"numpy"`` (the pure-numpy reference path) or None
+            (:data:`DEFAULT_BACKEND`); both give identical results (tested).
+
+    Returns:
+        ``(new_state, info)``.
+    """
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"step: backend must be 'numba' or 'numpy', got {backend!r}")
+    proposed = _validate_inputs(state, proposed, config)
+    if neighbours is None:
+        neighbours = find_neighbours(state, config.n_lanes, backend=backend)
+    dt = config.dt
+    is_cav, valid = state.is_cav, state.valid
+    hdv = valid & ~is_cav
+    step_index = np.rint(state.time / dt).astype(np.int64)  # (B,)
+    desired_speed = np.minimum(state.desired_speed, config.speed_limit)
+    changing = state.target_lane != state.lane
+
+    # --- human drivers: IDM (+ hard braking) and MOBIL ------------------------------------------------
+    idm_raw = occupied_lane_idm(state, neighbours, desired_speed, config.idm, backend=backend)
+    hdv_accel = np.clip(idm_raw, -config.idm.accel_limit, config.idm.accel_limit)
+    braking = hdv & (state.behaviour == _ES)
+    if config.hard_brake_rate > 0:
+        draws = rng.random((2,) + state.shape)
+        starts = hdv & ~braking & (draws[0] < config.hard_brake_rate * dt)
+        ends = braking & (draws[1] < dt / config.hard_brake_mean_duration)
+        braking = (braking & ~ends) | starts
+    hdv_accel = np.where(braking, np.minimum(hdv_accel, -config.hard_brake_decel), hdv_accel)
+    if config.hdv_lane_changes:
+        eligible = hdv & ~braking & ~changing
+        hdv_offset = _hdv_mobil_starts(state, neighbours, config, step_index, desired_speed, eligible, backend)
+    else:
+        hdv_offset = np.zeros(state.shape, dtype=np.int64)
+
+    # --- CAVs: car following through the shield hook ---------------------------------------------------
+    if config.cav_controller == config.idm:
+        desired_accel = idm_raw
+    else:
+        desired_accel = occupied_lane_idm(state, neighbours, desired_speed, config.cav_controller, backend=backend)
+    desired_accel = np.where(is_cav & valid, desired_accel, 0.0)
+    decision = (np.mod(step_index, config.decision_steps) == 0)[:, None]
+    hook_proposed = np.where(changing, running_behaviour(state), np.where(decision, proposed, _KL))
+    hook_proposed = np.where(is_cav & valid, hook_proposed, _KL).astype(np.int64)
+    output = shield(state, neighbours, hook_proposed, desired_accel)
+    for field in ("behaviour", "accel", "changed", "emergency"):
+        if np.shape(getattr(output, field)) != state.shape:
+            raise ValueError(f"step: shield output {field} must have shape {state.shape}")
+    if backend == "numba":
+        advanced = _advance_numba(state, output, hdv_accel, braking, hdv_offset, config)
+    else:
+        advanced = _advance_numpy(state, output, hdv_accel, braking, hdv_offset, config)
+    s_new, d, speed_new, accel, lane, target_lane, elapsed, behaviour, started, completed = advanced
+    cav_mask = is_cav & valid
     new_state = dataclasses.replace(
         state, s=s_new, d=d, speed=speed_new, accel=accel, lane=lane, target_lane=target_lane,
         lane_change_elapsed=elapsed, behaviour=behaviour, time=state.time + dt)
-    neighbours_after = find_neighbours(new_state, config.n_lanes)
-    collisions = detect_collisions(new_state, neighbours_after, config.lane_width)
+    neighbours_after = find_neighbours(new_state, config.n_lanes, backend=backend)
+    collisions = detect_collisions(new_state, neighbours_after, config.lane_width, backend=backend)
     info = StepInfo(
         behaviour=behaviour, accel=accel,
         changed=np.asarray(output.changed, dtype=bool) & cav_mask,

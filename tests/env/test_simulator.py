@@ -209,3 +209,33 @@ def test_simultaneous_starts_into_one_lane_are_cancelled_for_hdvs():
     assert _cancel_conflicting_hdv_starts(far, np.array([[1, -1]]), config).tolist() == [[1, -1]]
     mixed = make_state([[0.0, 10.0]], [[0, 2]], speed=[[20.0, 20.0]], is_cav=[[True, False]])
     assert _cancel_conflicting_hdv_starts(mixed, np.array([[1, -1]]), config).tolist() == [[1, 0]]
+
+
+@pytest.mark.parametrize("density", [0.2, 0.8])
+def test_backends_give_identical_runs(density):
+    """step(backend="numba") and the pure-numpy reference path produce identical trajectories and infos
+    (random CAV proposals incl. impossible lane changes, MOBIL, hard braking, conflicts, collisions)."""
+    from env.simulator import DEFAULT_BACKEND
+
+    if DEFAULT_BACKEND != "numba":
+        pytest.skip("numba not installed: only the numpy path exists")
+    config = SimConfig(hard_brake_rate=0.2)
+    start = initial_state(FreewayConfig(density=density), 6, np.random.default_rng(9))
+    runs = {}
+    for backend in ("numba", "numpy"):
+        rng, proposals = np.random.default_rng(1), np.random.default_rng(2)
+        state, trace = start, []
+        for _ in range(120):
+            proposed = proposals.integers(0, 3, size=state.shape)
+            state, info = step(freeze(state), proposed, config, rng, Unshielded(), backend=backend)
+            trace.append((state, info))
+        runs[backend] = trace
+    started = 0
+    for (sa, ia), (sb, ib) in zip(runs["numba"], runs["numpy"]):
+        for field in dataclasses.fields(sa):
+            np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name), err_msg=field.name)
+        for name in ("behaviour", "accel", "collision", "at_fault", "lane_change_started", "lane_change_completed",
+                     "hard_braking", "realised_accel"):
+            np.testing.assert_array_equal(getattr(ia, name), getattr(ib, name), err_msg=name)
+        started += int(ia.lane_change_started.sum())
+    assert started > 0
