@@ -43,7 +43,7 @@ def advance(speed: Any, accel: Any, duration: Any, ops: Ops = NUMPY) -> tuple[An
     moving_distance = speed * duration + accel * duration * duration / 2
     stopped_distance = ops.guarded_div(speed * speed, 2 * (0 - accel), ops.not_(moving))
     distance = ops.where(moving, moving_distance, stopped_distance)
-    return distance, ops.maximum(speed_end, 0 * speed_end)
+    return distance, ops.maximum(speed_end, 0 * speed)  # speed >= 0: +0.0, never -0.0
 
 
 def advance_bang_bang(speed: Any, accel_first: Any, accel_second: Any, switch_time: Any, duration: Any,

@@ -116,3 +116,15 @@ def test_results_identical_for_any_worker_count():
     assert one.counterexample == two.counterexample
     assert one.details["smallest_margin_case"] == two.details["smallest_margin_case"]
     assert math.isfinite(one.margin)
+
+
+def test_default_chunk_arrays_fit_the_memory_budget():
+    """The largest per-chunk array, (chunk_points, 8 corners, substeps) float64, is ~42 MB: far below 2 GiB.
+
+    32768 x 8 x 20 x 8 B = 41.9 MB; a chunk holds a handful of such temporaries per process (measured peak
+    RSS of one process: about 130 MiB).
+    """
+    spec = GridSpec()
+    largest = spec.chunk_points * len(neighbour_profiles(ShieldParams(), spec)) * spec.substeps * 8
+    assert largest == 32768 * 8 * 20 * 8
+    assert 10 * largest * 2 < 2 * 1024 ** 3  # ten temporaries in each of two workers
