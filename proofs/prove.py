@@ -163,6 +163,8 @@ def check(premises: Sequence[Any], claim: Any, ops: SmtOps, timeout_s: float = D
             nonlinear problems). Default: the solver of ``ops``.
     """
     solver = solver or ops.solver
+    if linear and ops.solver != "z3":
+        raise ValueError("check(linear=True) needs z3 terms (SmtOps('z3')); export them for cvc5 with solver='cvc5'")
     start = time.perf_counter()
     hyps = list(premises) + list(ops.side_constraints)
     run = _check_sat if solver == ops.solver else _check_sat_cvc5_smtlib
