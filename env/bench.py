@@ -240,7 +240,8 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
     from env.neighbours import DEFAULT_BACKEND
 
     results["kernels"] = DEFAULT_BACKEND
-    print(f"  kernels: {DEFAULT_BACKEND} (neighbours, IDM, MOBIL, collisions; set CAVSHIELD_NO_NUMBA=1 for numpy)")
+    print(f"  kernels: {DEFAULT_BACKEND} (neighbours, IDM, MOBIL, collisions, integration; "
+          f"CAVSHIELD_NO_NUMBA=1 for the numpy reference path)")
     return results
 
 
