@@ -2,9 +2,10 @@
 
 ``step(state, proposed, config, rng, shield) -> (state', StepInfo)`` advances ``B`` ring-road episodes
 with ``N`` vehicle slots by one control period ``dt = ε`` (default 0.1 s). Everything is vectorised
-over ``(B, N)``: numpy, plus compiled numba loops (when installed) for the four hot spots — neighbour
-search, occupied-lane IDM, MOBIL, collisions — each with a bit-identical numpy reference path
-(``CAVSHIELD_NO_NUMBA=1``). No Python loop runs over vehicles. Order of operations:
+over ``(B, N)``: numpy, plus compiled numba loops (when installed) for the hot spots — neighbour
+search, occupied-lane IDM, MOBIL, collisions, and steps 5-6 below — each with a bit-identical numpy
+reference path (``step(..., backend="numpy")`` or ``CAVSHIELD_NO_NUMBA=1``). No Python loop runs over
+vehicles. Order of operations:
 
 1. neighbours of the current state (``env.neighbours``; may be passed in, e.g. from the last step);
 2. IDM accelerations (``env.idm``) of every vehicle w.r.t. the leader in each lane it occupies, the
