@@ -43,7 +43,8 @@ NO_VEHICLE = -1
 
 def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, leader_gap,
             follower_index, follower_gap, occupies):  # pragma: no cover - compiled by numba
-    """Compiled neighbour search, one episode at a time: stable insertion sort, then one sweep per lane.
+    """Compiled neighbour search, one episode at a time: stable insertion sort, then a backward sweep
+    (leaders) and a forward sweep (followers) over the ranks, all lanes at once.
 
     The float expressions are written in the same order as the numpy path so that results are
     bit-identical (numba does not use fast-math here).
@@ -51,7 +52,9 @@ def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, 
     batch, n = s.shape
     key = np.empty(n)
     order = np.empty(n, np.int64)
-    occupied_ranks = np.empty(n, np.int64)
+    first = np.empty(n_lanes, np.int64)
+    last = np.empty(n_lanes, np.int64)
+    upcoming = np.empty(n_lanes, np.int64)
     for b in range(batch):
         # Stable insertion sort of (key, slot): ties stay in slot order; N is a few dozen.
         for i in range(n):
@@ -66,38 +69,53 @@ def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, 
             key[pos] = value
             order[pos] = i
         ring = road_length[b]
+        # First / last occupied rank of every lane (for the wrap-around).
         for k in range(n_lanes):
-            m = 0
-            for r in range(n):
-                if occupies[b, order[r], k]:
-                    occupied_ranks[m] = r
-                    m += 1
-            p = 0  # first position in occupied_ranks whose rank is > r
-            for r in range(n):
-                i = order[r]
+            first[k] = -1
+            last[k] = -1
+        for r in range(n):
+            j = order[r]
+            for k in range(n_lanes):
+                if occupies[b, j, k]:
+                    if first[k] < 0:
+                        first[k] = r
+                    last[k] = r
+        # Backward sweep: the leader is the next occupied rank strictly after r (else wrap to the first).
+        for k in range(n_lanes):
+            upcoming[k] = -1
+        for r in range(n - 1, -1, -1):
+            i = order[r]
+            for k in range(n_lanes):
                 leader_index[b, i, k] = -1
                 leader_gap[b, i, k] = np.inf
+                if valid[b, i] and first[k] >= 0:
+                    wraps = upcoming[k] < 0
+                    lead_rank = first[k] if wraps else upcoming[k]
+                    if lead_rank != r:
+                        j = order[lead_rank]
+                        leader_index[b, i, k] = j
+                        leader_gap[b, i, k] = s[b, j] - s[b, i] + (ring if wraps else 0.0) - (length[b, j] + length[b, i]) / 2
+            for k in range(n_lanes):
+                if occupies[b, i, k]:
+                    upcoming[k] = r
+        # Forward sweep: the follower is the previous occupied rank strictly before r (else wrap to the last).
+        for k in range(n_lanes):
+            upcoming[k] = -1
+        for r in range(n):
+            i = order[r]
+            for k in range(n_lanes):
                 follower_index[b, i, k] = -1
                 follower_gap[b, i, k] = np.inf
-                while p < m and occupied_ranks[p] <= r:
-                    p += 1
-                if not valid[b, i] or m == 0:
-                    continue
-                wraps = p == m
-                lead_rank = occupied_ranks[0] if wraps else occupied_ranks[p]
-                if lead_rank != r:
-                    j = order[lead_rank]
-                    leader_index[b, i, k] = j
-                    leader_gap[b, i, k] = s[b, j] - s[b, i] + (ring if wraps else 0.0) - (length[b, j] + length[b, i]) / 2
-                q = p - 1
-                if q >= 0 and occupied_ranks[q] == r:
-                    q -= 1
-                wraps = q < 0
-                follow_rank = occupied_ranks[m - 1] if wraps else occupied_ranks[q]
-                if follow_rank != r:
-                    j = order[follow_rank]
-                    follower_index[b, i, k] = j
-                    follower_gap[b, i, k] = s[b, i] - s[b, j] + (ring if wraps else 0.0) - (length[b, i] + length[b, j]) / 2
+                if valid[b, i] and last[k] >= 0:
+                    wraps = upcoming[k] < 0
+                    follow_rank = last[k] if wraps else upcoming[k]
+                    if follow_rank != r:
+                        j = order[follow_rank]
+                        follower_index[b, i, k] = j
+                        follower_gap[b, i, k] = s[b, i] - s[b, j] + (ring if wraps else 0.0) - (length[b, i] + length[b, j]) / 2
+            for k in range(n_lanes):
+                if occupies[b, i, k]:
+                    upcoming[k] = r
 
 
 try:  # optional compiled kernel; the numpy path is the fallback and the reference
