@@ -62,9 +62,10 @@ class Args:
     """Lanes of the freeway."""
     decision_period: float = 1.0  # [s]
     """Time between behaviour decisions (the shield runs every 0.1 s control step inside it)."""
-    reward_weight: Optional[float] = None
-    """w in r = w·v̄ + c̄ [1/(m/s)]; None keeps the environment's default."""
-    reward_mix: float = 0.0
+    reward_weight: Optional[float] = 0.5
+    """w in r = w·v̄ + c̄ [s/m]; None keeps the environment's default (0.1). With 0.1 a lane change's comfort
+    cost outweighs any speed gain within γ = 0.9's horizon, so training collapses to always-KL."""
+    reward_mix: float = 0.5
     """λ in [0, 1]: each CAV learns from (1 - λ)·r + λ·(w·v_i + c_i), its own speed and comfort at the end of
     the period mixed into the global reward r (credit assignment); 0 = the paper's global reward."""
     collision_penalty: float = 10.0
@@ -73,11 +74,11 @@ class Args:
     """A collision ends the episode (the paper's MADDPG baseline); the environment auto-resets."""
 
     # --- length -------------------------------------------------------------------------------------
-    episodes: int = 20
+    episodes: int = 40
     """Training episodes; each steps all ``num_envs`` environments for ``steps`` decisions from a reset."""
     steps: int = 60
     """Decision steps per episode (60 × 1 s = one simulated minute)."""
-    num_envs: int = 8
+    num_envs: int = 16
     """Environments stepped as one batch."""
 
     # --- algorithm (paper table) ---------------------------------------------------------------------
@@ -87,8 +88,8 @@ class Args:
     """Discount factor (paper: 0.9)."""
     buffer_size: int = 1_000_000
     """Replay capacity in transitions (one decision step of one environment; paper: 10^6)."""
-    hidden_size: int = 128
-    """Width of the FC and LSTM layers (paper: 128)."""
+    hidden_size: int = 64
+    """Width of the FC and LSTM layers (paper: 128; 64 makes a gradient step ~3.5x cheaper on CPU, see README)."""
     batch_size: int = 64
     """Minibatch size in agent sequences (paper: 64): ⌈batch_size / C⌉ windows, all C CAVs of each."""
     target_update_frequency: int = 100
@@ -113,7 +114,7 @@ class Args:
     """ε at the start of training."""
     end_e: float = 0.05
     """Final ε."""
-    exploration_fraction: float = 0.5
+    exploration_fraction: float = 0.3
     """Fraction of all decision steps over which ε decays linearly from ``start_e`` to ``end_e``."""
     learning_starts: int = 60
     """Batch decision steps collected before the first gradient update."""
@@ -123,7 +124,7 @@ class Args:
     """Gradient updates each time training is due."""
 
     # --- checkpoints and logging ------------------------------------------------------------------------
-    checkpoint_every: int = 120
+    checkpoint_every: int = 600
     """Checkpoint at the first episode end after this many batch decision steps since the last one."""
     save_buffer: bool = True
     """Store the replay buffer with each checkpoint (needed for an exact ``--resume``)."""
