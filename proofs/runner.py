@@ -139,12 +139,18 @@ def run_proofs(params: ShieldParams | None = None, symbolic: bool | None = None,
                 witnessed = v.status != VACUOUS and not v.reason.startswith("non-vacuity")
             if "cvc5" in solvers:
                 ops, plain, facts, claim = _build(lemma, step.build, params)
-                cvc5_jobs.append(smtlib_job(plain, claim, ops, linear=step.linear, facts=facts,
-                                            nonvacuity=not witnessed))
-                cvc5_keys.append((lemma.id, step.name, "cvc5"))
+                # cvc5 decides a conjunction one conjunct at a time (same premises; equivalent, and much
+                # faster for it on the nonlinear steps); the step is proved iff every conjunct is.
+                for k, part in enumerate(_conjuncts(claim)):
+                    cvc5_jobs.append(smtlib_job(plain, part, ops, linear=step.linear, facts=facts,
+                                                nonvacuity=not witnessed and k == 0))
+                    cvc5_keys.append((lemma.id, step.name, "cvc5"))
     if cvc5_jobs:
+        parts: dict[tuple[str, str, str], list[Verdict]] = {}
         for key, verdict in zip(cvc5_keys, cvc5_batch(cvc5_jobs, limits["cvc5"], workers)):
-            verdicts[key] = verdict
+            parts.setdefault(key, []).append(verdict)
+        for key, vs in parts.items():
+            verdicts[key] = _combine_conjuncts(vs)
     results = _summarise(selected, solvers, verdicts)
     if refute and "z3" in solvers:
         results = [_refute(r, params, limits["z3"]) for r in results]
@@ -167,6 +173,29 @@ def _refute(result: LemmaResult, params: ShieldParams | None, timeout_s: float) 
         return result
     steps = result.steps + (StepResult("refutation of the statement", "z3", verdict),)
     return dataclasses.replace(result, status=COUNTEREXAMPLE, steps=steps)
+
+
+def _conjuncts(claim: Any) -> list[Any]:
+    """The top-level conjuncts of a z3 claim (the claim itself if it is not a conjunction)."""
+    import z3
+
+    return list(claim.children()) if z3.is_and(claim) else [claim]
+
+
+def _combine_conjuncts(verdicts: list[Verdict]) -> Verdict:
+    """One step's verdict from its conjuncts' verdicts: proved iff all are; a counterexample or a vacuous
+    premise set wins; else unknown (with the first reason)."""
+    total = sum(v.time_s for v in verdicts)
+    for status in (VACUOUS, COUNTEREXAMPLE):
+        for v in verdicts:
+            if v.status == status:
+                return dataclasses.replace(v, time_s=total)
+    if all(v.status == PROVED for v in verdicts):
+        return Verdict(PROVED, verdicts[0].solver, total)
+    n = sum(v.status == PROVED for v in verdicts)
+    reason = next(v.reason for v in verdicts if v.status != PROVED)
+    return Verdict(UNKNOWN, verdicts[0].solver, total,
+                   reason=f"{n}/{len(verdicts)} conjuncts proved; {reason}" if len(verdicts) > 1 else reason)
 
 
 def _with_dependencies(ids: Sequence[str] | None) -> list[Lemma]:
