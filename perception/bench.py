@@ -125,6 +125,9 @@ def main(argv=None) -> int:
 
     detector.model.eval()
     pruned.model.eval()
+    # Subnormal activations are flushed to zero for both models alike (a standard inference setting;
+    # without it a few subnormal values can slow a CPU conv several-fold).
+    torch.set_flush_denormal(True)
     timings = {}
     for threads in thread_counts:
         torch.set_num_threads(threads)

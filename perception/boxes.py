@@ -119,20 +119,32 @@ def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.n
     """Greedy non-maximum suppression with rotated BEV IoU; indices of kept boxes, best first.
 
     A box is dropped when its IoU with an already kept, higher-scoring box exceeds ``iou_threshold``.
+    IoUs are computed lazily, only between each newly kept box and the remaining boxes whose
+    circumscribed circle overlaps its own (all other pairs have IoU 0): the same result as the full
+    greedy algorithm at a fraction of the cost.
     """
     if not 0.0 <= iou_threshold <= 1.0:
         raise ValueError(f"iou_threshold must be in [0, 1], got {iou_threshold}")
     order = np.argsort(-scores, kind="stable")
     if len(order) == 0:
         return order.astype(np.int64)
-    iou = bev_iou(boxes[order], boxes[order])
-    suppressed = np.zeros(len(order), bool)
+    b = boxes[order]
+    corners = box_corners_bev(b)
+    radius = 0.5 * np.hypot(b[:, 3], b[:, 4])
+    area = b[:, 3] * b[:, 4]
+    alive = np.ones(len(b), bool)
     keep = []
-    for i in range(len(order)):
-        if suppressed[i]:
+    for i in range(len(b)):
+        if not alive[i]:
             continue
         keep.append(order[i])
-        suppressed |= iou[i] > iou_threshold
+        alive[i] = False
+        rest = np.flatnonzero(alive)
+        near = rest[np.hypot(b[rest, 0] - b[i, 0], b[rest, 1] - b[i, 1]) < radius[rest] + radius[i]]
+        if len(near):
+            inter = polygon_intersection_area(np.repeat(corners[i:i + 1], len(near), axis=0), corners[near])
+            iou = inter / np.maximum(area[near] + area[i] - inter, _EPS)
+            alive[near[iou > iou_threshold]] = False
     return np.asarray(keep, dtype=np.int64)
 
 

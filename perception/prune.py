@@ -252,6 +252,8 @@ def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneCon
         batcher.config = new_config
         report["finetune_history"] = run_epochs(model, len(frames), lambda idx: batcher.loss(model, idx),
                                                 train, progress, "finetune")
+    from perception.train import flush_denormal_weights
+    report["denormals_zeroed"] = flush_denormal_weights(model)
     model.eval()
     return pruned, report
 

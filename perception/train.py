@@ -148,6 +148,7 @@ def train_detector(frames: Sequence[Frame], config: DetectorConfig = DetectorCon
     net = model if model is not None else PointPillars(config)
     batcher = DetectionBatcher(frames, config)
     history = run_epochs(net, len(frames), lambda idx: batcher.loss(net, idx), train, progress, "detector")
+    flush_denormal_weights(net)
     net.eval()
     return Detector(config, net), history
 
@@ -177,6 +178,23 @@ def load_checkpoint(path: Path, kind: str) -> dict:
     return payload
 
 
+#: Weights smaller than this are set to 0: subnormal floats make CPU kernels many times slower (ADMM
+#: and weight decay leave some behind). No output changes measurably. [-]
+DENORMAL_LIMIT = 1e-30
+
+
+@torch.no_grad()
+def flush_denormal_weights(model: torch.nn.Module) -> int:
+    """Zero every floating-point parameter / buffer entry with ``0 < |w| < DENORMAL_LIMIT``; returns the count."""
+    n = 0
+    for t in list(model.parameters()) + list(model.buffers()):
+        if t.is_floating_point():
+            tiny = (t.abs() < DENORMAL_LIMIT) & (t != 0)
+            n += int(tiny.sum())
+            t[tiny] = 0.0
+    return n
+
+
 def _tupleize(value):
     if isinstance(value, list):
         return tuple(_tupleize(v) for v in value)
@@ -194,6 +212,7 @@ def load_detector(path: Path) -> Detector:
         net.load_state_dict(payload["state_dict"])
     except (TypeError, RuntimeError, KeyError) as error:
         raise ValueError(f"{path}: incompatible detector checkpoint ({error})") from error
+    flush_denormal_weights(net)
     net.eval()
     return Detector(config, net)
 
@@ -239,6 +258,7 @@ def train_lanes(frames: Sequence[Frame], config: LaneConfig = LaneConfig(),
     net = LaneNet(config)
     batcher = LaneBatcher(frames, config)
     history = run_epochs(net, len(frames), lambda idx: batcher.loss(net, idx), train, progress, "lanes")
+    flush_denormal_weights(net)
     net.eval()
     return LaneDetector(config, net), history
 
@@ -256,5 +276,6 @@ def load_lanes(path: Path) -> LaneDetector:
         net.load_state_dict(payload["state_dict"])
     except (TypeError, RuntimeError, KeyError) as error:
         raise ValueError(f"{path}: incompatible lane checkpoint ({error})") from error
+    flush_denormal_weights(net)
     net.eval()
     return LaneDetector(config, net)
