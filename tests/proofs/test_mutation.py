@@ -41,3 +41,17 @@ def test_unmodified_shield_passes_the_same_lemmas():
     """Control: without the mutation the same lemmas are proved."""
     results = _run(["L2", "L3", "L5", "L6"])
     assert all(r.passed for r in results.values())
+
+
+def test_emergency_stop_without_its_margin_breaks_l5(monkeypatch):
+    """ES's acceleration with δ = 0 may equal a* (the open end of the envelope, not safe): L5 then fails."""
+    from shield import emergency as em
+
+    original = em.emergency_acceleration
+
+    def no_margin(desired, sup_accel, params, ops=sd.NUMPY, accel_margin=em.ACCEL_MARGIN):
+        return original(desired, sup_accel, params, ops, 0)
+
+    monkeypatch.setattr(em, "emergency_acceleration", no_margin)
+    results = _run(["L5"])
+    assert not results["L5"].passed and results["L5"].status == "counterexample"  # z3's model: a_ES = a*
