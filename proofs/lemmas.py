@@ -225,7 +225,9 @@ def l4_headway_every_instant(ops: Any, p: ParamEnv) -> Obligation:
     """
     g, ve, vl, a, t, xl = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l")
     hyps, concl = _l4(ops, p, g, ve, vl, a, p.response_time, t, xl)
-    return p.assumptions() + hyps, concl
+    # F5's own brake hypotheses (0 < b_rear <= b_front) are side conditions here: in p.assumptions() when
+    # symbolic; with concrete values they are facts that hold or not (and then L4 may be refuted).
+    return p.assumptions() + hyps[2:], concl
 
 
 def _l4_case(which: str) -> Callable[[Any, ParamEnv], Obligation]:

@@ -50,7 +50,8 @@ class LemmaResult:
         id / title / statement: the lemma (``statement``: its docstring's first paragraph).
         expect: ``"proved"`` or ``"counterexample"`` (negative control).
         passed: the lemma is proved (or, for a negative control, its counterexample was found).
-        status: ``"proved"``, ``"not proved"``, ``"counterexample"`` (a positive lemma refuted: a bug), or
+        status: ``"proved"``, ``"not proved"``, ``"counterexample"`` (a positive lemma refuted: a bug),
+            ``"vacuous premises"`` (e.g. a lemma's extra hypothesis is false for concrete parameters), or
             for negative controls ``"counterexample found"`` / ``"no counterexample"``.
         per_solver: solver → ``(status, time_s)`` over its steps: ``"proved"`` (all steps),
             ``"counterexample"``, ``"partial k/n"`` or ``"unknown"``.
@@ -241,7 +242,9 @@ def _summarise(selected: list[Lemma], solvers: Sequence[str],
         else:
             blocked = tuple(u for u in lemma.uses if u in out and not out[u].passed)
             passed = every_step and not refuted and not blocked
-            status = COUNTEREXAMPLE if refuted else (PROVED if passed else "not proved")
+            vacuous = any(r.verdict.status == VACUOUS for r in steps)
+            status = COUNTEREXAMPLE if refuted else (PROVED if passed else
+                                                     "vacuous premises" if vacuous else "not proved")
         out[lemma.id] = LemmaResult(lemma.id, lemma.title, _statement(lemma), lemma.expect, passed, status,
                                     per_solver, steps, blocked)
     return list(out.values())
