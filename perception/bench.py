@@ -8,8 +8,10 @@ forces it), then on ``--heldout`` frames of the held-out seed prints
 * detector BEV / 3D AP11 and AP_R40 at IoU 0.7, unpruned and pruned — target BEV AP_R40 ≥ 75,
   drop ≤ 3 points;
 * fusion lane-index accuracy (pruned detector) — target ≥ 95 %, and the perception error quantiles;
-* speed with ``torch.set_num_threads(--threads)`` (default 2), medians over ``--repeats`` runs, the
-  variants interleaved round-robin so that a load change on the shared machine hits all alike:
+* speed with ``torch.set_num_threads(t)`` for each ``t`` of ``--threads`` (default ``1,2``; the first
+  is the one checked against the targets), subnormal floats flushed, BatchNorm folded into the
+  preceding layers of both detectors, medians over ``--repeats`` runs, the variants interleaved
+  round-robin so that a load change on the shared machine hits all alike:
   detector network forward (pillar features → boxes' raw outputs) and end-to-end detection
   (voxelisation + network + decoding + NMS), unpruned vs pruned — target ratio ≥ 3.5 on the network;
   lane net; whole shared-vision step (lane net + pruned detector + fusion) — target ≥ 10 frames/s.
@@ -91,8 +93,10 @@ def main(argv=None) -> int:
     parser.add_argument("--retrain", action="store_true")
     parser.add_argument("--heldout", type=int, default=200, help="held-out frames evaluated")
     parser.add_argument("--repeats", type=int, default=30, help="timed runs per variant")
-    parser.add_argument("--threads", default="2,1",
-                        help="comma-separated torch thread counts to time; the first one is checked")
+    parser.add_argument("--threads", default="1,2",
+                        help="comma-separated torch thread counts to time; the first one is checked "
+                             "(default 1: one intra-op thread per model, the second core free for the other "
+                             "stage or for the planner; 2 is timed and reported too)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -132,8 +136,9 @@ def main(argv=None) -> int:
     for threads in thread_counts:
         torch.set_num_threads(threads)
         with torch.no_grad():
-            net = interleaved_medians({"unpruned": lambda: detector.model(*inputs[nxt()]),
-                                       "pruned": lambda: pruned.model(*inputs[nxt()])}, args.repeats)
+            # Both networks run as their BatchNorm-folded inference copies (what detect() uses).
+            net = interleaved_medians({"unpruned": lambda: detector.inference_model(*inputs[nxt()]),
+                                       "pruned": lambda: pruned.inference_model(*inputs[nxt()])}, args.repeats)
             e2e = interleaved_medians({"unpruned": lambda: detector.detect([sample[nxt()].cloud]),
                                        "pruned": lambda: pruned.detect([sample[nxt()].cloud]),
                                        "lanes": lambda: lanes.detect(sample[nxt()].image[None]),

@@ -31,6 +31,9 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
+import copy
+import warnings
+
 from perception import boxes as bx
 from perception.voxel import NUM_POINT_FEATURES, PillarConfig, Pillars, voxelize
 
@@ -175,13 +178,14 @@ class PointPillars(nn.Module):
         ny, nx = self.config.pillars.grid_shape
         h = F.relu(self.pfn_bn(self.pfn_linear(features)))
         C = h.shape[1]
-        pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype)
-        pillar_feat = pillar_feat.scatter_reduce(0, point_pillar[:, None].expand(-1, C), h, "amax",
-                                                 include_self=True)
+        # Max over each pillar's points (ReLU outputs are >= 0, so the zero initial value is neutral).
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)      # "index_reduce() is in beta"
+            pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype).index_reduce_(
+                0, point_pillar, h, "amax", include_self=True)
         # Rows are (b, row, col) cells: the NCHW view of this buffer is in channels-last memory
         # format (no transposing copy); the convolutions run channels-last.
-        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype)
-        canvas = canvas.index_copy(0, pillar_cell, pillar_feat)
+        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype).index_copy_(0, pillar_cell, pillar_feat)
         return canvas.view(batch_size, ny, nx, C).permute(0, 3, 1, 2)
 
     def forward(self, features, point_pillar, pillar_cell, batch_size: int):
@@ -298,17 +302,64 @@ def decode_detections(outputs, anchors: np.ndarray, config: DetectorConfig) -> l
     return out
 
 
+@torch.no_grad()
+def _fold_bn(layer: nn.Module, bn: nn.Module) -> nn.Module:
+    """A copy of ``layer`` (Linear, Conv2d or ConvTranspose2d) with the eval-mode BatchNorm ``bn`` folded in:
+    ``W' = W · γ/σ`` per output channel, ``b' = β − γ μ / σ`` (+ ``b γ/σ``), ``σ = sqrt(var + eps)``."""
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    shift = bn.bias - bn.running_mean * scale
+    out = copy.deepcopy(layer)
+    if isinstance(layer, nn.ConvTranspose2d):
+        out.weight.mul_(scale.view(1, -1, 1, 1))
+    else:
+        out.weight.mul_(scale.view(-1, *([1] * (layer.weight.dim() - 1))))
+    bias = shift if layer.bias is None else layer.bias * scale + shift
+    out.bias = nn.Parameter(bias.clone())
+    return out
+
+
+def fuse_for_inference(model: PointPillars) -> PointPillars:
+    """An eval-only copy with every BatchNorm folded into the preceding layer (same outputs up to
+    rounding); applied alike to unpruned and pruned models before timing or detection."""
+    model = copy.deepcopy(model).eval()
+    model.pfn_linear = _fold_bn(model.pfn_linear, model.pfn_bn)
+    model.pfn_bn = nn.Identity()
+    for seq in list(model.dense.blocks) + list(model.dense.ups):
+        mods = list(seq)
+        for i in range(len(mods) - 1):
+            if isinstance(mods[i + 1], nn.BatchNorm2d):
+                seq[i] = _fold_bn(mods[i], mods[i + 1])
+                seq[i + 1] = nn.Identity()
+    return model
+
+
 class Detector:
-    """A :class:`PointPillars` network with its anchors: point clouds in, boxes out."""
+    """A :class:`PointPillars` network with its anchors: point clouds in, boxes out.
+
+    :meth:`detect` runs a BatchNorm-folded copy of the network (:func:`fuse_for_inference`), rebuilt
+    whenever the parameters change identity (after training or pruning, call :meth:`refresh`).
+    """
 
     def __init__(self, config: DetectorConfig, model: Optional[PointPillars] = None):
         self.config = config
         self.model = model if model is not None else PointPillars(config)
         self.anchors = make_anchors(config)
+        self._inference = None
+
+    def refresh(self) -> None:
+        """Drop the cached inference copy (call after changing the weights in place)."""
+        self._inference = None
+
+    @property
+    def inference_model(self) -> PointPillars:
+        """The BatchNorm-folded eval copy used by :meth:`detect`."""
+        if self._inference is None:
+            self._inference = fuse_for_inference(self.model)
+        return self._inference
 
     @torch.no_grad()
     def detect(self, clouds: Sequence[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
         """Detected boxes and scores for each point cloud (P, 4)."""
-        self.model.eval()
         frames = [voxelize(c, self.config.pillars) for c in clouds]
-        return decode_detections(self.model(*collate_pillars(frames, self.config)), self.anchors, self.config)
+        net = self.inference_model
+        return decode_detections(net(*collate_pillars(frames, self.config)), self.anchors, self.config)

@@ -41,7 +41,7 @@ from perception.train import DetectionBatcher, TrainConfig, run_epochs
 class PruneConfig:
     """ADMM and fine-tuning settings."""
 
-    keep_ratio: float = 0.25
+    keep_ratio: float = 0.2
     """Fraction of output channels kept in every pruned layer (l_i / n_i, channel cardinality)."""
     rho: float = 1e-3
     """Initial ADMM penalty ρ."""
@@ -255,6 +255,7 @@ def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneCon
     from perception.train import flush_denormal_weights
     report["denormals_zeroed"] = flush_denormal_weights(model)
     model.eval()
+    pruned.refresh()
     return pruned, report
 
 

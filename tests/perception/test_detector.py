@@ -65,3 +65,25 @@ def test_checkpoint_errors_are_clear(tmp_path):
     save_lanes(other, LaneDetector(TINY_LANES))
     with pytest.raises(ValueError, match="expected 'detector'"):
         load_detector(other)
+
+
+def test_batchnorm_folding_preserves_outputs():
+    """The BatchNorm-folded inference copy gives the training network's eval outputs (up to rounding)."""
+    from perception.detector import PointPillars, collate_pillars, fuse_for_inference
+    from perception.voxel import voxelize
+    torch.manual_seed(1)
+    m = PointPillars(TINY_DETECTOR)
+    for mod in m.modules():
+        if isinstance(mod, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)):
+            mod.running_mean.uniform_(-0.2, 0.2)
+            mod.running_var.uniform_(0.5, 2.0)
+            mod.weight.data.uniform_(0.5, 1.5)
+            mod.bias.data.uniform_(-0.2, 0.2)
+    m.eval()
+    frames = generate_frames(2, 8, camera=None, lidar=TINY_LIDAR)
+    inputs = collate_pillars([voxelize(f.cloud, TINY_DETECTOR.pillars) for f in frames], TINY_DETECTOR)
+    fused = fuse_for_inference(m)
+    assert not any(isinstance(x, torch.nn.BatchNorm2d) for x in fused.modules())
+    with torch.no_grad():
+        for a, b in zip(m(*inputs), fused(*inputs)):
+            assert torch.allclose(a, b, atol=1e-4)
