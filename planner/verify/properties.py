@@ -11,6 +11,9 @@ batch (the shield's per-call overhead dominates a single scenario); on failure h
 list to the one failing scenario and simplifies it, and the shrunk counterexample is printed and saved.
 ``hypothesis.target`` steers generation towards small margins.
 
+Report: *cases* are the closed-loop scenarios run (shrinking included), *violations* the shards that
+found a counterexample (each stops at its first one and shrinks it); the worst shrunk one is saved.
+
 Sharding: the N examples are cut into shards of :data:`SHARD_EXAMPLES` (independent of ``--workers``),
 shard ``i`` runs with ``@seed(seed * 100003 + i)``, ``database=None``: the same N and seed give the same
 result for any number of workers.
