@@ -21,8 +21,9 @@ itself is unchanged.
 
 Measured, on the ground truth, at ``SUBSTEPS`` instants of every control period: the headway of every
 CAV to its leader in each lane it occupies, while the CAV is *responsible* for it -- the invariant held
-with that very leader at some earlier instant without that leader changing since (a headway lost to an
-HDV cutting in is not the CAV's; once the CAV is back inside the invariant it is again). Violations: a
+with that very leader at some earlier instant without that leader changing since, or the CAV started the
+lane change that made it its leader (a headway lost to an HDV cutting in is not the CAV's; once the CAV
+is back inside the invariant it is again). Violations: a
 responsible headway <= D_s, an action the audit (:func:`env.shielding.audit_executed_actions`) finds
 unsafe on the true state, or a CAV-at-fault collision.
 
@@ -187,6 +188,7 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
     cavs = np.arange(n_cav)
     responsible = np.zeros((batch, n_cav, 2), dtype=bool)
     previous_leader = np.full((batch, n_cav, 2), -2, dtype=np.int64)
+    previous_target = state.target_lane[:, :n_cav].copy()
     margin = np.full(batch, np.inf)
     margin_step = np.full(batch, -1, dtype=np.int64)
     min_headway = np.full(batch, np.inf)
@@ -257,8 +259,13 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
         v_l = np.take_along_axis(state.speed[:, None, :].repeat(n_cav, 1), l_idx, axis=-1)
         inside = present & (invariant_margin(np.where(present, gap, 1e9), v_c, v_l, params) > 0)
         responsible = (responsible & (leader == previous_leader)) | inside
+        # A lane change the CAV itself started: it chose its new leader, it answers for that headway.
+        started = (state.target_lane[:, :n_cav] != state.lane[:, :n_cav]) & (
+            state.target_lane[:, :n_cav] != previous_target)
+        responsible[:, :, 1] |= started
         responsible &= present
         previous_leader = np.where(present, leader, -1)
+        previous_target = state.target_lane[:, :n_cav].copy()
 
         proposed = proposal_rng.integers(0, 3, state.shape).astype(np.int64)
         new_state, info = step(state, proposed, sim, sim_rng, hook, neighbours)
