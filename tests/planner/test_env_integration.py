@@ -90,3 +90,14 @@ def test_cli_bad_input_fails_clearly(tmp_path):
     done = subprocess.run(CLI + ["evaluate", "--policy", str(tmp_path / "inc.pt"), "--episodes", "1",
                                  "--steps", "1", "--num-envs", "1"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "incompatible" in done.stderr
+
+
+def test_resume_on_the_real_environment_equals_uninterrupted(tmp_path):
+    """On BatchedEnv a run stopped after 1 of 3 episodes and resumed ends with the same weights as one run."""
+    main(tiny(tmp_path, "full", episodes=3, steps=4, checkpoint_every=1), None)
+    main(tiny(tmp_path, "part", episodes=3, steps=4, checkpoint_every=1, stop_after_episodes=1), None)
+    main(tiny(tmp_path, "part", episodes=3, steps=4, checkpoint_every=1, resume=True), None)
+    a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")["learner"]["actor"]
+    b = load_checkpoint(tmp_path / "part" / "checkpoint.pt")["learner"]["actor"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "full" / "episodes.csv").read_text() == (tmp_path / "part" / "episodes.csv").read_text()
