@@ -45,7 +45,8 @@ class Args:
     seed: int = 1
     """Seed of the environments, the exploration and the network initialisation."""
     out: Optional[str] = None
-    """Run directory (None: ``runs/<algo>-seed<seed>``): checkpoint, replay buffer, CSV logs, hyper-parameter table, reward-curve PNG."""
+    """Run directory (None: ``runs/<algo>-seed<seed>``): checkpoint, replay buffer, CSV logs,
+    hyper-parameter table, reward-curve PNG."""
     resume: bool = False
     """Continue from ``out/checkpoint.pt`` exactly where the run that wrote it stopped."""
     torch_threads: int = 1
@@ -195,7 +196,8 @@ class Args:
 ALGORITHMS = ("safe-ac", "maddpg")
 #: Fields that must agree between a checkpoint and the run that resumes it.
 RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_lanes", "decision_period",
-                       "reward_weight", "reward_mix", "collision_penalty", "terminate_on_collision", "episodes", "steps",
+                       "reward_weight", "reward_mix", "collision_penalty", "terminate_on_collision",
+                       "episodes", "steps",
                        "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
                        "critic_action", "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -250,7 +252,7 @@ def gumbel_softmax_action(logits, temperature: float):
     return F.gumbel_softmax(logits, tau=temperature, hard=True, dim=-1)
 
 
-def loss_weights(mask, start_shape_time: int, burn_in: int, truncated, terminated):
+def loss_weights(mask, length: int, burn_in: int, truncated, terminated):
     """Weights ``(L-1, K, C)`` of the per-agent TD errors of a window of ``L`` steps.
 
     A step t contributes iff t >= ``burn_in`` (burn-in steps only warm up the LSTM), the agent slot is
@@ -259,7 +261,6 @@ def loss_weights(mask, start_shape_time: int, burn_in: int, truncated, terminate
     """
     import torch
 
-    length = start_shape_time
     steps = torch.arange(length - 1).view(-1, 1, 1)
     after_burn_in = (steps >= burn_in)
     valid_now = mask[:-1]
@@ -652,7 +653,8 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     summary = {"algo": args.algo, "episodes": counters["episode"], "global_step": counters["global_step"],
                "transitions": counters["global_step"] * args.num_envs, "updates": learner.updates,
                "unsafe_total": counters["unsafe_total"], "collisions_total": counters["collisions_total"],
-               "wall_time_s": counters["wall_time"], "cpu_time_s": counters["cpu_time"], "obs_size": args.obs_size, "n_agents": args.n_agents}
+               "wall_time_s": counters["wall_time"], "cpu_time_s": counters["cpu_time"],
+               "obs_size": args.obs_size, "n_agents": args.n_agents}
     plot_reward_curve(run_dir, title=f"{args.algo}: ρ={args.density}, CAV ratio {args.cav_ratio}")
     write_text_atomic(json.dumps(summary, indent=2) + "\n", run_dir / "summary.json")
     return summary
