@@ -4,7 +4,8 @@ One *scenario* (batched over ``B``): an initial state inside the invariant, the 
 every control step (within [-b_other, a_other_max]), the ego controller's desired acceleration at every
 step, and the perception error at every step as fractions in [-1, 1] of the configured bounds. Each
 step the shield (:func:`shield.mapping.map_actions`, via :mod:`planner.verify.adapter`) is told the
-*measured* gap and leader speed, decides, and both vehicles move exactly (:mod:`planner.verify.kinematics`)
+*measured* gap and leader speed -- taken ``floor(v2v_max_age / ε)`` periods ago when a V2V age is
+configured (stale information, with the ego's own travel since), off by the perception error --, decides, and both vehicles move exactly (:mod:`planner.verify.kinematics`)
 for one control period ε; the headway is checked at ``substeps`` instants of every period and the
 invariant at every control instant, on the true state.
 
@@ -14,6 +15,7 @@ the closed-loop property is margin > 0.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -88,17 +90,26 @@ def run_closed_loop(scenarios: Scenarios, params: ShieldParams, bounds: Uncertai
     step_of_min = np.zeros(batch, dtype=np.int64)
     min_headway = gap.copy()
     emergency = np.zeros(batch, dtype=np.int64)
+    age_steps = int(math.floor(bounds.v2v_max_age / period + 1e-9))
+    history_gap, history_speed, history_travel = [], [], []
+    ego_travel = np.zeros(batch)
     for t in range(scenarios.n_steps):
-        measured_gap = gap + scenarios.gap_error[:, t] * bounds.perception_position_error
-        measured_speed = np.maximum(v_l + scenarios.speed_error[:, t] * bounds.perception_speed_error, 0.0)
+        history_gap.append(gap)
+        history_speed.append(v_l)
+        history_travel.append(ego_travel)
+        lag = min(age_steps, t)  # the information is `lag` periods old (none older exists at the start)
+        measured_gap = history_gap[t - lag] + scenarios.gap_error[:, t] * bounds.perception_position_error
+        measured_speed = np.maximum(history_speed[t - lag] + scenarios.speed_error[:, t]
+                                    * bounds.perception_speed_error, 0.0)
         inputs = measured_shield_input(measured_gap, measured_speed, v_e, scenarios.desired_accel[:, t], params,
-                                       bounds)
+                                       bounds, age=lag * period, ego_travel=ego_travel - history_travel[t - lag])
         decision = map_actions(inputs, params, check=False)
         emergency += decision.behaviour == int(Behaviour.ES)
         x_e, s_e = advance(v_e[:, None], decision.accel[:, None], times[None, :])
         x_l, s_l = advance(v_l[:, None], scenarios.leader_accel[:, t, None], times[None, :])
         headway = gap[:, None] + x_l - x_e
         gap, v_e, v_l = headway[:, -1], s_e[:, -1], s_l[:, -1]
+        ego_travel = ego_travel + x_e[:, -1]
         slack = invariant_margin(gap, v_e, v_l, params)
         step_margin = np.minimum(np.min(headway, axis=1) - params.min_headway, slack)
         min_headway = np.minimum(min_headway, np.min(headway, axis=1))

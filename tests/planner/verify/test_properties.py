@@ -54,8 +54,8 @@ def test_shards_do_not_depend_on_workers():
 
 
 def test_sound_default_finds_no_violation():
-    """The default shield keeps the property on a short campaign (with perception bounds)."""
-    config = VerifyConfig(bounds=UncertaintyBounds(0.5, 0.3, 0.0))
+    """The default shield keeps the property on a short campaign (with perception bounds and a V2V age)."""
+    config = VerifyConfig(bounds=UncertaintyBounds(0.5, 0.3, 0.2))
     result = run_properties(config, 10, progress=False, n_steps=STEPS)
     assert result.violations == 0, result.counterexample
     assert result.cases >= 10 and result.margin > 0
@@ -72,3 +72,26 @@ def test_planted_bug_is_found_shrunk_and_replays(params):
     case = result.counterexample["case"]
     assert case["margin"] <= 0
     assert replay_properties(config, case) is True
+
+
+def test_stale_information_is_handled_and_ignoring_its_age_is_not():
+    """With 0.3 s old leader information the shield (told the age) keeps the property; a shield told age 0
+    for the same stale measurements does not (hard braking leader, aggressive ego)."""
+    import planner.verify.closed_loop as closed_loop
+
+    params = ShieldParams()
+    bounds = UncertaintyBounds(0.0, 0.0, 0.3)
+    rows = [expand(_spec(gap=g, leader="hard_brake", start=3), params, 80) for g in (19.0, 25.0, 40.0, 60.0)]
+    ok = run_closed_loop(Scenarios.from_dicts(rows), params, bounds)
+    assert np.all(ok.margin > 0)
+    original = closed_loop.measured_shield_input
+
+    def ignores_age(gap, speed, v_e, desired, p, b, age=0.0, ego_travel=0.0):
+        return original(gap, speed, v_e, desired, p, b, 0.0, 0.0)
+
+    try:
+        closed_loop.measured_shield_input = ignores_age
+        blind = run_closed_loop(Scenarios.from_dicts(rows), params, bounds)
+    finally:
+        closed_loop.measured_shield_input = original
+    assert np.any(blind.margin <= 0)
