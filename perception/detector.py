@@ -32,7 +32,6 @@ from torch import nn
 import torch.nn.functional as F
 
 import copy
-import warnings
 
 from perception import boxes as bx
 from perception.voxel import NUM_POINT_FEATURES, PillarConfig, Pillars, voxelize
@@ -179,13 +178,12 @@ class PointPillars(nn.Module):
         h = F.relu(self.pfn_bn(self.pfn_linear(features)))
         C = h.shape[1]
         # Max over each pillar's points (ReLU outputs are >= 0, so the zero initial value is neutral).
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)      # "index_reduce() is in beta"
-            pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype).index_reduce_(
-                0, point_pillar, h, "amax", include_self=True)
+        # (scatter_reduce is several times faster than index_reduce_ for narrow, pruned C.)
+        pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype).scatter_reduce(
+            0, point_pillar[:, None].expand(-1, C), h, "amax", include_self=True)
         # Rows are (b, row, col) cells: the NCHW view of this buffer is in channels-last memory
         # format (no transposing copy); the convolutions run channels-last.
-        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype).index_copy_(0, pillar_cell, pillar_feat)
+        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype).index_copy(0, pillar_cell, pillar_feat)
         return canvas.view(batch_size, ny, nx, C).permute(0, 3, 1, 2)
 
     def forward(self, features, point_pillar, pillar_cell, batch_size: int):
