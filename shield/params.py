@@ -13,8 +13,10 @@ class ShieldParams:
     """Physical and timing bounds under which the shield's guarantee is proven.
 
     Side conditions of the proof (see ``proofs/README.md``): ``brake_ego <= brake_other`` (the ego never
-    needs to out-brake a neighbour's worst case), ``brake_normal <= brake_ego`` and
-    ``response_time >= control_period`` (the formula's latency covers the period the action is held).
+    needs to out-brake a neighbour's worst case), ``brake_normal <= brake_ego``,
+    ``response_time >= control_period`` (the formula's latency covers the period the action is held) and
+    ``follower_brake <= brake_ego`` (the RSS cut-in rule's follower never out-brakes the ego it follows;
+    Lemma L8 needs it).
     A configuration that breaks them raises ``ValueError`` unless ``allow_unsound=True``; that flag
     exists only so that verification runs can plant bugs and show that they are caught.
     """
@@ -77,6 +79,8 @@ class ShieldParams:
             violations.append(f"brake_ego ({self.brake_ego}) > brake_other ({self.brake_other})")
         if self.brake_normal > self.brake_ego:
             violations.append(f"brake_normal ({self.brake_normal}) > brake_ego ({self.brake_ego})")
+        if self.follower_brake > self.brake_ego:
+            violations.append(f"follower_brake ({self.follower_brake}) > brake_ego ({self.brake_ego})")
         if self.response_time < self.control_period:
             violations.append(
                 f"response_time ({self.response_time}) < control_period ({self.control_period})")

@@ -37,7 +37,7 @@ def gaps(max_gap: float = MAX_GAP) -> st.SearchStrategy[float]:
 
 @st.composite
 def shield_params(draw) -> ShieldParams:
-    """Valid :class:`ShieldParams` satisfying the proof's side conditions (b_normal <= b_ego <= b_other, ρ >= ε)."""
+    """Valid :class:`ShieldParams` satisfying the proof's side conditions (b_normal <= b_ego <= b_other, b_f <= b_ego, ρ >= ε)."""
     control_period = draw(st.sampled_from([0.05, 0.1, 0.2]))
     response_time = control_period * draw(st.sampled_from([1.0, 1.5, 2.0]))
     brake_other = draw(finite_floats(2.0, 10.0))
@@ -49,7 +49,7 @@ def shield_params(draw) -> ShieldParams:
         brake_normal=brake_normal, accel_max=draw(finite_floats(0.0, 4.0)),
         accel_other_max=draw(finite_floats(0.0, 4.0)),
         lane_change_duration=draw(st.sampled_from([1.0, 2.0, 3.0])),
-        follower_response_time=draw(finite_floats(0.0, 1.5)), follower_brake=draw(finite_floats(2.0, 8.0)),
+        follower_response_time=draw(finite_floats(0.0, 1.5)), follower_brake=draw(finite_floats(0.5, brake_ego)),
         follower_min_headway=draw(finite_floats(0.0, 30.0)))
 
 
