@@ -131,20 +131,26 @@ def main(argv=None) -> int:
     pruned.model.eval()
     # Subnormal activations are flushed to zero for both models alike (a standard inference setting;
     # without it a few subnormal values can slow a CPU conv several-fold).
+    # (restored afterwards: it is process-wide CPU state that would break other code's float tests)
+    previous_threads = torch.get_num_threads()
     torch.set_flush_denormal(True)
-    timings = {}
-    for threads in thread_counts:
-        torch.set_num_threads(threads)
-        with torch.no_grad():
-            # Both networks run as their BatchNorm-folded inference copies (what detect() uses).
-            net = interleaved_medians({"unpruned": lambda: detector.inference_model(*inputs[nxt()]),
-                                       "pruned": lambda: pruned.inference_model(*inputs[nxt()])}, args.repeats)
-            e2e = interleaved_medians({"unpruned": lambda: detector.detect([sample[nxt()].cloud]),
-                                       "pruned": lambda: pruned.detect([sample[nxt()].cloud]),
-                                       "lanes": lambda: lanes.detect(sample[nxt()].image[None]),
-                                       "step": lambda: shared_vision_step(lanes, pruned, sample[nxt()].image,
-                                                                          sample[nxt()].cloud)}, args.repeats)
-        timings[threads] = (net, e2e)
+    try:
+        timings = {}
+        for threads in thread_counts:
+            torch.set_num_threads(threads)
+            with torch.no_grad():
+                # Both networks run as their BatchNorm-folded inference copies (what detect() uses).
+                net = interleaved_medians({"unpruned": lambda: detector.inference_model(*inputs[nxt()]),
+                                           "pruned": lambda: pruned.inference_model(*inputs[nxt()])}, args.repeats)
+                e2e = interleaved_medians({"unpruned": lambda: detector.detect([sample[nxt()].cloud]),
+                                           "pruned": lambda: pruned.detect([sample[nxt()].cloud]),
+                                           "lanes": lambda: lanes.detect(sample[nxt()].image[None]),
+                                           "step": lambda: shared_vision_step(lanes, pruned, sample[nxt()].image,
+                                                                              sample[nxt()].cloud)}, args.repeats)
+            timings[threads] = (net, e2e)
+    finally:
+        torch.set_flush_denormal(False)
+        torch.set_num_threads(previous_threads)
     net, e2e = timings[thread_counts[0]]
 
     bev_drop = det["bev"]["AP_R40"] - det_p["bev"]["AP_R40"]

@@ -66,7 +66,15 @@ def run_epochs(model: torch.nn.Module, n_items: int, loss_of_batch: Callable[[np
     ``loss_of_batch(indices)`` computes the loss of a batch of item indices; ``extra_loss`` (e.g. the
     ADMM proximal term) is added to every step; ``after_step(step)`` runs after each update.
     """
+    previous_threads = torch.get_num_threads()
     torch.set_num_threads(config.threads)
+    try:
+        return _run_epochs(model, n_items, loss_of_batch, config, progress, desc, extra_loss, after_step)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _run_epochs(model, n_items, loss_of_batch, config, progress, desc, extra_loss, after_step) -> list[float]:
     rng = np.random.default_rng(config.seed)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
