@@ -19,6 +19,7 @@ forces it), then on ``--heldout`` frames of the held-out seed prints
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -30,6 +31,7 @@ import torch
 from perception import recipes
 from perception.data import atomic_write, generate_frames
 from perception.detector import collate_pillars
+from perception.features import PerceptionBounds
 from perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes, shared_vision_step
 from perception.prune import count_parameters, prune_detector
 from perception.train import (load_detector, load_lanes, save_detector, save_lanes, train_detector,
@@ -160,6 +162,8 @@ def main(argv=None) -> int:
         "detector_ap": det, "pruned_detector_ap": det_p, "bev_ap_r40_drop": bev_drop,
         "fusion_lane_accuracy_pct": 100 * fusion["lane_accuracy"], "fusion_recall_pct": 100 * fusion["recall"],
         "ego_lane_accuracy_pct": 100 * fusion["ego_lane_accuracy"], "perception_errors": fusion["errors"],
+        "perception_bounds": (dataclasses.asdict(PerceptionBounds.from_fusion_evaluation(fusion))
+                              if fusion["matched"] else None),
         "params": {"lanes": count_parameters(lanes.model), "detector": count_parameters(detector.model),
                    "pruned_detector": count_parameters(pruned.model)},
         "pruned_widths": [list(b) for b in pruned.config.block_channels] + [list(pruned.config.up_channels)],

@@ -5,8 +5,9 @@
   trains from scratch (defaults: :mod:`perception.recipes`).
 * ``prune --detector MODEL.pt --out PRUNED.pt [--data ...] [--keep-ratio r]`` runs ADMM pruning,
   physical channel removal and fine-tuning.
-* ``evaluate [--lanes L.pt] [--detector D.pt] [--data ...] [--json OUT.json]`` prints lane accuracy,
-  BEV/3D AP, fusion lane-index accuracy and the perception error bounds.
+* ``evaluate [--lanes L.pt] [--detector D.pt] [--data ...] [--json OUT.json] [--bounds B.json]`` prints
+  lane accuracy, BEV/3D AP, fusion lane-index accuracy and the error quantiles; ``--bounds`` writes
+  them as :class:`perception.features.PerceptionBounds` (the shield's perception bounds).
 
 Models are written atomically and read with ``torch.load(weights_only=True)``; a missing file, a
 file that is not a checkpoint or a checkpoint of the wrong kind raises ``ValueError`` (exit status 2
@@ -62,6 +63,7 @@ def register(subparsers) -> None:
     e.add_argument("--lanes", type=Path)
     e.add_argument("--detector", type=Path)
     e.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    e.add_argument("--bounds", type=Path, help="write the measured PerceptionBounds (needs both models) as JSON")
     data_args(e, 200)
     e.set_defaults(func=_evaluate)
 
@@ -162,8 +164,11 @@ def _evaluate(args) -> int:
 
     if args.lanes is None and args.detector is None:
         raise ValueError("give --lanes and/or --detector")
-    if args.json is not None:
-        _check_out(args.json)
+    for path in (args.json, args.bounds):
+        if path is not None:
+            _check_out(path)
+    if args.bounds is not None and (args.lanes is None or args.detector is None):
+        raise ValueError("--bounds needs both --lanes and --detector")
     lanes = load_lanes(args.lanes) if args.lanes is not None else None
     detector = load_detector(args.detector) if args.detector is not None else None
     frames = _frames(args, 200, recipes.HELDOUT_SEED, camera=lanes is not None, lidar=detector is not None)
@@ -184,6 +189,10 @@ def _evaluate(args) -> int:
               f"(recall {100 * r['recall']:.1f} %); ego lane {100 * r['ego_lane_accuracy']:.1f} %")
         for name, s in r["errors"].items():
             print(f"  |{name} error|: p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  max {s['max']:.3f}")
+        if args.bounds is not None:
+            from perception.features import PerceptionBounds
+            PerceptionBounds.from_fusion_evaluation(r).save(args.bounds)
+            print(f"wrote perception bounds to {args.bounds}")
     if args.json is not None:
         atomic_write(args.json, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2)))
     return 0

@@ -7,7 +7,8 @@ env's detection slots from the fused vehicles:
 
 * **ahead slots** (own / left / right lane): the slot's ground-truth candidate (``geometry.index``) is
   associated with the nearest fused detection within :data:`perception.evaluation.MATCH_GATE`;
-  unmatched → the slot is empty (a missed detection). ``lane`` is the *fused* lane index (it can be
+  unmatched → the slot is empty (a missed detection; in particular every vehicle outside the
+  detector's range, x ∈ [0, 40.96] m, |y| ≤ 10.24 m by default, is missed). ``lane`` is the *fused* lane index (it can be
   wrong), ``distance`` / ``alpha`` / ``rotation`` the fused values, ``arc_offset`` the detected ``x``,
   ``gap = x − (L_ego + l_detected) / 2``.
 * **rear slots**: the pillar detector looks forward only (as PointPillars on KITTI), so the rear slots
@@ -66,7 +67,11 @@ class PerceptionBounds:
 
     @classmethod
     def from_fusion_evaluation(cls, result: dict) -> "PerceptionBounds":
-        """From :func:`perception.evaluation.evaluate_fusion`'s result (99th percentiles)."""
+        """From :func:`perception.evaluation.evaluate_fusion`'s result (99th percentiles).
+
+        Raises ``ValueError`` when no detection was matched (nothing was measured)."""
+        if result.get("matched", 1) == 0:
+            raise ValueError("no detection matched a ground-truth vehicle: the error bounds cannot be measured")
         e = result["errors"]
         return cls(distance_error_bound=e["distance"]["p99"], longitudinal_error_bound=e["x"]["p99"],
                    lateral_error_bound=e["y"]["p99"],

@@ -23,6 +23,9 @@ def test_generate_train_prune_evaluate_smoke(tmp_path, capsys):
     out = tmp_path / "r.json"
     assert main(["perception", "evaluate", "--lanes", str(lanes), "--detector", str(pruned), "--data", str(data),
                  "--json", str(out), "--no-progress"]) == 0
+    # A 1-epoch model detects nothing: no errors can be measured, which --bounds reports clearly.
+    assert main(["perception", "evaluate", "--lanes", str(lanes), "--detector", str(pruned), "--data", str(data),
+                 "--bounds", str(tmp_path / "b.json"), "--no-progress"]) in (0, 2)
     result = json.loads(out.read_text())
     assert {"lane_accuracy", "detection_ap", "fusion"} <= set(result)
     assert "lane accuracy" in capsys.readouterr().out

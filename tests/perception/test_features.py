@@ -44,3 +44,15 @@ def test_learned_features_fill_ahead_slots_from_fused_detections(monkeypatch, tm
     assert np.isclose(out.distance[0, 0, 0], 30.0)
     assert out.present[0, 0, 1] and out.lane[0, 0, 1] == 0 and np.isclose(out.distance[0, 0, 1], np.hypot(20, 4))
     assert np.all(np.asarray(out.distance_error_bound)[:3] == 0.3)
+
+
+def test_bounds_from_fusion_evaluation():
+    """Bounds are the p99 entries; angle bound = max(alpha, rotation); rates from accuracy and recall; none matched → ValueError."""
+    import pytest
+    errors = {k: {"p50": 0.1, "p99": v, "max": 1.0, "n": 10} for k, v in
+              (("x", 0.6), ("y", 0.3), ("distance", 0.4), ("alpha", 0.1), ("rotation", 0.08))}
+    b = PerceptionBounds.from_fusion_evaluation({"errors": errors, "lane_accuracy": 0.98, "recall": 0.9, "matched": 10})
+    assert (b.distance_error_bound, b.longitudinal_error_bound, b.angle_error_bound) == (0.4, 0.6, 0.1)
+    assert b.lane_error_rate == pytest.approx(0.02) and b.miss_rate == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="cannot be measured"):
+        PerceptionBounds.from_fusion_evaluation({"errors": errors, "lane_accuracy": 1, "recall": 0, "matched": 0})
