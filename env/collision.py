@@ -22,11 +22,11 @@ itself changing lane — then the front vehicle is at fault. ``cav_at_fault`` fl
 from __future__ import annotations
 
 import dataclasses
-import os
 from typing import Optional
 
 import numpy as np
 
+from env.compiled import backend_of, compile_kernel
 from env.neighbours import Neighbours
 from env.state import LANE_WIDTH, TrafficState
 
@@ -155,14 +155,7 @@ def _collision_kernel_py(s, d, length, width, lane, target, valid, lead_i, lead_
                         break
 
 
-try:  # optional compiled kernel; the numpy path is the fallback and the reference
-    if os.environ.get("CAVSHIELD_NO_NUMBA"):
-        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
-    import numba as _numba
-
-    _collision_kernel = _numba.njit(cache=True, nogil=True)(_collision_kernel_py)
-except ImportError:  # pragma: no cover - depends on the installation
-    _collision_kernel = None
+_collision_kernel = compile_kernel(_collision_kernel_py)  # optional; the numpy path is the reference
 
 #: Backend of :func:`detect_collisions` when None: numba when installed, else numpy.
-DEFAULT_BACKEND = "numba" if _collision_kernel is not None else "numpy"
+DEFAULT_BACKEND = backend_of(_collision_kernel)

@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 
 import numpy as np
+
+from env.compiled import compile_kernel
 
 #: highway-env's ``utils.not_zero`` threshold: values closer to 0 are replaced by ±0.01. []
 NOT_ZERO_EPS = 1e-2
@@ -162,12 +163,6 @@ def _idm_scalar(v, v0, d, vl, a, b, d0, t_wanted, delta, clamp):
     return free - a * r * r
 
 
-try:  # optional: used by the compiled kernels of env.mobil and env.simulator (module-level: cacheable)
-    if os.environ.get("CAVSHIELD_NO_NUMBA"):
-        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
-    import numba as _numba
-
-    _not_zero_jit = _numba.njit(cache=True)(_not_zero_scalar)
-    idm_scalar_jit = _numba.njit(cache=True)(_idm_scalar)
-except ImportError:  # pragma: no cover - depends on the installation
-    idm_scalar_jit = None
+# Optional: used by the compiled kernels of env.mobil and env.simulator (module level: cacheable).
+_not_zero_jit = compile_kernel(_not_zero_scalar, nogil=False)
+idm_scalar_jit = compile_kernel(_idm_scalar, nogil=False) if _not_zero_jit is not None else None

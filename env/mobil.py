@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from typing import Optional
 
 import numpy as np
 
-from env.idm import IDMParams, centre_distance, idm_acceleration
+from env.compiled import backend_of, compile_kernel
+from env.idm import IDMParams, centre_distance, idm_acceleration, idm_scalar_jit
 from env.neighbours import Neighbours, gather
 from env.state import TrafficState
 
@@ -254,18 +254,8 @@ def _mobil_kernel_py(speed, length, v0, lane, target, valid, lead_i, lead_g, fol
     return out
 
 
-try:  # optional compiled kernel (module level, so numba can cache it); the numpy path is the reference
-    if os.environ.get("CAVSHIELD_NO_NUMBA"):
-        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
-    import numba as _numba
-
-    from env.idm import idm_scalar_jit
-
-    if idm_scalar_jit is None:
-        raise ImportError("env.idm has no compiled IDM")
-    _mobil_kernel = _numba.njit(cache=True, nogil=True)(_mobil_kernel_py)
-except ImportError:  # pragma: no cover - depends on the installation
-    _mobil_kernel = None
+# Optional compiled kernel (module level, so numba can cache it); the numpy path is the reference.
+_mobil_kernel = compile_kernel(_mobil_kernel_py) if idm_scalar_jit is not None else None
 
 #: Backend used when ``mobil_decision(..., backend=None)``: numba when installed, else numpy.
-DEFAULT_BACKEND = "numba" if _mobil_kernel is not None else "numpy"
+DEFAULT_BACKEND = backend_of(_mobil_kernel)

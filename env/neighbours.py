@@ -30,11 +30,11 @@ O(B N log N + B K N), all flat gathers and integer arithmetic.
 from __future__ import annotations
 
 import dataclasses
-import os
 from typing import Optional
 
 import numpy as np
 
+from env.compiled import backend_of, compile_kernel
 from env.state import TrafficState
 
 #: Sentinel index meaning "no neighbour".
@@ -118,17 +118,10 @@ def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, 
                     upcoming[k] = r
 
 
-try:  # optional compiled kernel; the numpy path is the fallback and the reference
-    if os.environ.get("CAVSHIELD_NO_NUMBA"):
-        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
-    import numba as _numba
-
-    _numba_kernel = _numba.njit(cache=True, nogil=True)(_kernel)
-except ImportError:  # pragma: no cover - depends on the installation
-    _numba_kernel = None
+_numba_kernel = compile_kernel(_kernel)  # optional; the numpy path is the reference
 
 #: Backend used when ``find_neighbours(..., backend=None)``: numba when installed, else numpy.
-DEFAULT_BACKEND = "numba" if _numba_kernel is not None else "numpy"
+DEFAULT_BACKEND = backend_of(_numba_kernel)
 
 
 @dataclasses.dataclass(frozen=True)

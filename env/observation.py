@@ -60,10 +60,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 
 import numpy as np
 
+from env.compiled import backend_of, compile_kernel
 from env.sensors import N_SLOTS, Detections, SensorConfig
 from env.state import LANE_WIDTH, TrafficState
 from env.v2v import N_SENDERS, Received, V2VConfig
@@ -328,17 +328,10 @@ def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale,
                                 row[vbase + 6 * (f + 1) + k] = min(max(vals[f], -1.0), 1.0)
 
 
-try:  # optional compiled kernel; build_observation (numpy) stays the reference (tested equal)
-    if os.environ.get("CAVSHIELD_NO_NUMBA"):
-        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
-    import numba as _numba
-
-    _numba_observation = _numba.njit(cache=True, nogil=True)(_observation_kernel)
-except ImportError:  # pragma: no cover - depends on the installation
-    _numba_observation = None
+_numba_observation = compile_kernel(_observation_kernel)  # optional; the numpy path is the reference
 
 #: Backend of :meth:`env.batched.SensingAndV2V.observe` when None: numba when installed, else numpy.
-DEFAULT_BACKEND = "numba" if _numba_observation is not None else "numpy"
+DEFAULT_BACKEND = backend_of(_numba_observation)
 
 
 def fused_observation(state: TrafficState, detections: Detections, held_sender: np.ndarray, age: np.ndarray,

@@ -55,11 +55,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from typing import Any, Optional
 
 import numpy as np
 
+from env.compiled import backend_of, compile_kernel
 from env.neighbours import Neighbours
 from env.state import TrafficState
 
@@ -307,17 +307,10 @@ def _geometry_kernel(n_egos, lane, d, speed, length, x, y, yaw, use_poses, leade
                 out_rotation[b, e, slot] = rotation
 
 
-try:  # optional compiled kernel; the numpy path is the fallback and the reference (tested equal)
-    if os.environ.get("CAVSHIELD_NO_NUMBA"):
-        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
-    import numba as _numba
-
-    _numba_geometry = _numba.njit(cache=True, nogil=True)(_geometry_kernel)
-except ImportError:  # pragma: no cover - depends on the installation
-    _numba_geometry = None
+_numba_geometry = compile_kernel(_geometry_kernel)  # optional; the numpy path is the reference
 
 #: Backend of :func:`detections_from_neighbours` when ``backend=None``: numba when installed, else numpy.
-DEFAULT_BACKEND = "numba" if _numba_geometry is not None else "numpy"
+DEFAULT_BACKEND = backend_of(_numba_geometry)
 
 
 def _detections_numba(state: TrafficState, neighbours: Neighbours, n_egos: int, road: Optional[Any],

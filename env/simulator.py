@@ -40,14 +40,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from typing import Optional
 
 import numpy as np
 
 from env.collision import detect_collisions
+from env.compiled import backend_of, compile_kernel
 from env.dynamics import advance_longitudinal
-from env.idm import IDMParams, idm_acceleration
+from env.idm import IDMParams, idm_acceleration, idm_scalar_jit
 from env.lane_change import COMPLETION_SLACK, advance_lane_change
 from env.mobil import MOBILParams, mobil_decision
 from env.neighbours import Neighbours, find_neighbours, gather
@@ -248,21 +248,11 @@ def _idm_kernel_py(speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_
     return out
 
 
-try:  # optional compiled IDM over the neighbour table; the numpy path is the fallback and the reference
-    if os.environ.get("CAVSHIELD_NO_NUMBA"):
-        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
-    import numba as _numba
-
-    from env.idm import idm_scalar_jit
-
-    if idm_scalar_jit is None:
-        raise ImportError("env.idm has no compiled IDM")
-    _idm_kernel = _numba.njit(cache=True, nogil=True)(_idm_kernel_py)
-except ImportError:  # pragma: no cover - depends on the installation
-    _idm_kernel = None
+# Optional compiled IDM over the neighbour table; the numpy path is the fallback and the reference.
+_idm_kernel = compile_kernel(_idm_kernel_py) if idm_scalar_jit is not None else None
 
 #: Backend of :func:`occupied_lane_idm` when None: numba when installed, else numpy.
-DEFAULT_BACKEND = "numba" if _idm_kernel is not None else "numpy"
+DEFAULT_BACKEND = backend_of(_idm_kernel)
 
 
 def running_behaviour(state: TrafficState) -> np.ndarray:
@@ -476,12 +466,7 @@ def _advance_kernel_py(s, d, speed, lane, target, elapsed, behaviour, is_cav, va
                 beh_out[b, i] = 1 if target[b, i] < lane[b, i] else (2 if target[b, i] > lane[b, i] else 0)
 
 
-try:
-    if _idm_kernel is None:
-        raise ImportError("numba is not available")
-    _advance_kernel = _numba.njit(cache=True, nogil=True)(_advance_kernel_py)
-except ImportError:  # pragma: no cover - depends on the installation
-    _advance_kernel = None
+_advance_kernel = compile_kernel(_advance_kernel_py) if _idm_kernel is not None else None
 
 
 def _advance_numba(state: TrafficState, output: ShieldOutput, hdv_accel: np.ndarray, braking: np.ndarray,

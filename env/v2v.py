@@ -40,6 +40,7 @@ from typing import Any, Callable, Optional, Protocol
 
 import numpy as np
 
+from env.compiled import backend_of, compile_kernel
 from env.neighbours import Neighbours
 from env.sensors import (N_SLOTS, Detections, SensorConfig, ahead_candidates, apply_range, perturb,
                          road_is_planar_loop)
@@ -223,17 +224,10 @@ def _link_kernel(n_cav, lane, d, length, connected, leader_index, leader_gap, co
                     held_sender[b, i, m] = -1
 
 
-try:  # optional compiled kernel; the numpy path is the fallback and the reference (tested equal)
-    if os.environ.get("CAVSHIELD_NO_NUMBA"):
-        raise ImportError("disabled by CAVSHIELD_NO_NUMBA")
-    import numba as _numba
-
-    _numba_links = _numba.njit(cache=True, nogil=True)(_link_kernel)
-except ImportError:  # pragma: no cover - depends on the installation
-    _numba_links = None
+_numba_links = compile_kernel(_link_kernel)  # optional; the numpy path is the reference
 
 #: Backend of the link update when ``V2VChannel(backend=None)``: numba when installed, else numpy.
-DEFAULT_BACKEND = "numba" if _numba_links is not None else "numpy"
+DEFAULT_BACKEND = backend_of(_numba_links)
 
 
 class V2VChannel:
