@@ -147,8 +147,10 @@ class ShieldedHook:
         params: shield parameters.
         perception_bounds: error bounds / message age of the neighbours' information.
         sim_config: optional :class:`env.simulator.SimConfig`, checked with :func:`check_sim_config`.
-        mpc: verify lane changes with :class:`shield.mpc.LaneChangeMPC` (rule 4); off by default because
-            rule 1 already exhibits a verified plan (braking at -b_normal) and the MPC costs ~1 ms per change.
+        mpc: plan and verify every lane change with :class:`shield.mpc.LaneChangeMPC` (rule 4, on by
+            default as DESIGN.md asks). Rule 1 already exhibits a verified plan (braking at -b_normal), so
+            the MPC never rejects what rules 1-3 accept (tested); it adds the planned trajectory at ~1 ms per
+            change (measured: +15-35 % per batched env step under random proposals). ``mpc=False`` skips it.
         noise_seed: perturb the measurements within the bounds (see the module docstring).
 
     The attribute ``last`` holds the :class:`shield.scene.SceneDecision` of the latest call (diagnostics).
@@ -157,7 +159,7 @@ class ShieldedHook:
     name = "SHIELDED"
 
     def __init__(self, params: ShieldParams = ShieldParams(), perception_bounds: PerceptionBounds = PerceptionBounds(),
-                 *, sim_config: Any = None, mpc: bool = False, noise_seed: Optional[int] = None) -> None:
+                 *, sim_config: Any = None, mpc: bool = True, noise_seed: Optional[int] = None) -> None:
         if not isinstance(params, ShieldParams):
             raise ValueError(f"ShieldedHook: params must be ShieldParams, got {type(params).__name__}")
         if not isinstance(perception_bounds, PerceptionBounds):
