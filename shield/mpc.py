@@ -170,16 +170,20 @@ def plan_is_safe(position: Any, speed: Any, accel: Any, leader_gaps: list[Box], 
         in_source, in_target = lane_change_occupancy(0.0, params.lane_change_duration, t)
         for which, (gap, vel) in enumerate(zip(leader_gaps, leader_speeds)):
             g0, v0 = float(gap.lo), float(vel.lo)
-            if not np.isfinite(g0):
+            if np.isposinf(g0):  # no leader in that lane
                 continue
+            if not (np.isfinite(g0) and np.isfinite(v0) and v0 >= 0):
+                return False  # never certify on non-finite or negative information
             g_l = g0 + braking_travel(v0, b_o, t) - position[:n]
             v_l = np.maximum(v0 - b_o * t, 0.0)
             safe = is_safe_distance(g_l, speed[:n], v_l, accel, params.response_time, params, ops, margin)
             if not np.all(safe | ~(in_source if which == 0 else in_target)):
                 return False
         g0, v0 = float(target_gap.lo), float(target_speed.lo)
-        if not np.isfinite(g0):
+        if np.isposinf(g0):
             return True
+        if not (np.isfinite(g0) and np.isfinite(v0) and v0 >= 0):
+            return False
         g_l = g0 + float(braking_travel(v0, b_o, n * dt)) - position[n]
         return bool(invariant_holds(g_l, speed[n], max(v0 - b_o * n * dt, 0.0), params, ops, margin))
 
@@ -458,6 +462,8 @@ class LaneChangeMPC:
             source_gap, source_speed: scalar boxes of the source-lane leader (gap +inf: none). [m, m/s]
             target_gap, target_speed: scalar boxes of the target-lane leader. [m, m/s]
         """
+        _check_plan_inputs(speed, desired_accel, source_gap=source_gap, source_speed=source_speed,
+                           target_gap=target_gap, target_speed=target_speed)
         p, c, n = self.params, self.config, self.n
         v0 = float(speed)
         leaders = [(float(source_gap.lo), float(source_speed.lo)), (float(target_gap.lo), float(target_speed.lo))]
@@ -525,12 +531,42 @@ class LaneChangeMPC:
             v_lo = np.asarray(inputs.neighbour_speed.lo, dtype=np.float64).reshape(-1, n_roles)
             v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64).reshape(-1, n_roles)
             out = np.zeros(len(indices), dtype=bool)
+            # Rows with non-finite or negative information are never certified (and never reach the solver).
+            finite = (np.isfinite(speed) & (speed >= 0) & np.isfinite(desired)
+                      & ~np.isnan(g_lo).any(axis=1) & ~np.isneginf(g_lo).any(axis=1)
+                      & np.isfinite(v_lo).all(axis=1) & (v_lo >= 0).all(axis=1))
+            # One OSQP solve per lane-change *candidate* (not per vehicle): candidates are the CAVs proposing
+            # or falling back to CL / CR at this step, a small subset.
             for j, i in enumerate(indices):
+                if not finite[i]:
+                    continue
                 out[j] = self.verify(speed[i], desired[i], Box(g_lo[i, 0], g_hi[i, 0]), Box(v_lo[i, 0], v_hi[i, 0]),
                                      Box(g_lo[i, role], g_hi[i, role]), Box(v_lo[i, role], v_hi[i, role]))
             return out
 
         return verify_batch
+
+
+def _check_plan_inputs(speed: float, desired_accel: float, **boxes: Box) -> None:
+    """Raise ``ValueError`` naming the first bad argument of :meth:`LaneChangeMPC.plan`.
+
+    Speeds must be finite and >= 0; gaps finite or +inf (no leader), never NaN or -inf; ``lo <= hi``.
+    """
+    if not (np.isfinite(speed) and speed >= 0):
+        raise ValueError(f"LaneChangeMPC.plan: speed must be finite and >= 0, got {speed!r}")
+    if not np.isfinite(desired_accel):
+        raise ValueError(f"LaneChangeMPC.plan: desired_accel must be finite, got {desired_accel!r}")
+    for name, box in boxes.items():
+        lo, hi = float(box.lo), float(box.hi)
+        if np.isnan(lo) or np.isnan(hi):
+            raise ValueError(f"LaneChangeMPC.plan: {name} holds NaN")
+        if name.endswith("_gap"):
+            if np.isneginf(lo) or np.isneginf(hi):
+                raise ValueError(f"LaneChangeMPC.plan: {name} must be finite or +inf (no leader), got [{lo}, {hi}]")
+        elif not (np.isfinite(lo) and np.isfinite(hi) and lo >= 0):
+            raise ValueError(f"LaneChangeMPC.plan: {name} must be finite and >= 0, got [{lo}, {hi}]")
+        if lo > hi:
+            raise ValueError(f"LaneChangeMPC.plan: {name} has lo > hi ([{lo}, {hi}])")
 
 
 def reachable_leader_bounds(gap: Box, speed: Box, times: np.ndarray, params: ShieldParams) -> tuple[Box, Box]:

@@ -80,13 +80,50 @@ def test_free_road_plan_is_a_lane_change():
     np.testing.assert_allclose(plan.accel, 1.0, atol=1e-3)  # tracks the desired acceleration
 
 
-def test_slow_leader_forces_braking_plan():
-    """Behind a leader 50 m ahead at 20 m/s, a 30 m/s ego's plan brakes and passes the check."""
-    plan = MPC.plan(30.0, 2.0, Box.point(50.0), Box.point(20.0), Box.point(100.0), Box.point(30.0))
-    if plan.accepted:
-        assert plan.accel.min() < 0
-    assert plan.accepted == plan_is_safe(plan.position, plan.speed, plan.accel, [Box.point(50.0), Box.point(100.0)],
-                                         [Box.point(20.0), Box.point(30.0)], Box.point(100.0), Box.point(30.0), P)
+def exact_recheck(plan, v0, source, target) -> bool:
+    """The plan re-checked per step in exact rationals (independent rollout), leaders given as (gap, speed)."""
+    ep = exact_params(P)
+    accel = [F(float(a)) for a in plan.accel]
+    pos, vel = exact_rollout(F(v0), accel, ep.control_period)
+    gaps = [Box(F(source[0]), None), Box(F(target[0]), None)]
+    spds = [Box(F(source[1]), None), Box(F(target[1]), None)]
+    return plan_is_safe(pos, vel, accel, gaps, spds, gaps[1], spds[1], ep, ops.EXACT, F(0))
+
+
+def test_slow_leader_rejects_then_forces_braking_plan():
+    """A 30 m/s ego behind a 20 m/s leader: at 50 m no plan exists, at 120 m the accepted plan brakes.
+
+    Rule 1 (braking at -b_normal = -3 for T_lc + rho = 2.1 s, then -6): the ego needs
+    30*2.1 - 1.5*2.1^2 + (30 - 6.3)^2/12 = 103.2 m to stop, the leader 20^2/12 = 33.3 m, so the gap must
+    exceed 18.5 + 103.2 - 33.3 = 88.4 m: 50 m fails, 120 m passes.
+    """
+    rejected = MPC.plan(30.0, 2.0, Box.point(50.0), Box.point(20.0), Box.point(100.0), Box.point(30.0))
+    assert not rejected.accepted
+    plan = MPC.plan(30.0, 2.0, Box.point(120.0), Box.point(20.0), Box.point(200.0), Box.point(30.0))
+    assert plan.accepted
+    assert plan.accel.min() < 0  # the desired +2 m/s^2 cannot be held behind the slower leader
+    assert exact_recheck(plan, 30.0, (120.0, 20.0), (200.0, 30.0))
+
+
+@pytest.mark.parametrize("bad_gap", [np.nan, -np.inf])
+def test_non_finite_gaps_are_never_certified(bad_gap):
+    """NaN or -inf gaps raise on plan() and are never accepted by plan_is_safe or the verifier."""
+    with pytest.raises(ValueError, match="gap"):
+        MPC.plan(30.0, 0.0, Box(bad_gap, bad_gap), Box.point(20.0), Box.point(100.0), Box.point(30.0))
+    free = MPC.plan(25.0, 0.0, Box.point(np.inf), Box.point(0.0), Box.point(np.inf), Box.point(0.0))
+    assert free.accepted
+    for leaders in ([Box(bad_gap, bad_gap), Box.point(np.inf)], [Box.point(np.inf), Box(bad_gap, bad_gap)]):
+        assert not plan_is_safe(free.position, free.speed, free.accel, leaders, [Box.point(20.0)] * 2,
+                                leaders[1], Box.point(20.0), P)
+    inputs = make_input(np.array([25.0]), np.array([int(Behaviour.CL)]),
+                        left_leader_gap=np.array([bad_gap]), left_leader_speed=25.0)
+    assert not MPC.verifier()(np.array([0]), inputs, int(Behaviour.CL)).any()
+
+
+def test_negative_speed_is_refused():
+    """A negative ego speed raises ValueError naming the speed."""
+    with pytest.raises(ValueError, match="speed"):
+        MPC.plan(-30.0, 0.0, Box.point(np.inf), Box.point(0.0), Box.point(np.inf), Box.point(0.0))
 
 
 def test_infeasible_is_rejected():
@@ -108,6 +145,12 @@ def test_verifier_in_map_actions():
                                left_leader_gap=np.array([np.inf, 200.0]), left_leader_speed=25.0),
                     P, lane_change_verifier=verifier)
     assert d.behaviour.tolist() == [int(Behaviour.CL)] * 2
+    # A stopped car 20 m ahead in the left lane: CL is rejected, the free own lane keeps KL.
+    d = map_actions(make_input(np.array([25.0]), np.array([int(Behaviour.CL)]),
+                               left_leader_gap=np.array([20.0]), left_leader_speed=0.0),
+                    P, lane_change_verifier=verifier)
+    assert d.behaviour.tolist() == [int(Behaviour.KL)]
+    assert d.changed.tolist() == [True]
 
 
 def test_config_validation():
