@@ -16,7 +16,8 @@ class ShieldParams:
     needs to out-brake a neighbour's worst case), ``brake_normal <= brake_ego``,
     ``response_time >= control_period`` (the formula's latency covers the period the action is held) and
     ``follower_brake <= brake_ego`` (the RSS cut-in rule's follower never out-brakes the ego it follows;
-    Lemma L8 needs it).
+    Lemma L8 needs it) and ``numeric_margin > 0`` (the float predicate's guard against round-off; the
+    proofs are over the reals).
     A configuration that breaks them raises ``ValueError`` unless ``allow_unsound=True``; that flag
     exists only so that verification runs can plant bugs and show that they are caught.
     """
@@ -79,6 +80,8 @@ class ShieldParams:
             violations.append(f"brake_ego ({self.brake_ego}) > brake_other ({self.brake_other})")
         if self.brake_normal > self.brake_ego:
             violations.append(f"brake_normal ({self.brake_normal}) > brake_ego ({self.brake_ego})")
+        if self.numeric_margin <= 0:
+            violations.append(f"numeric_margin ({self.numeric_margin}) must be > 0 (float round-off)")
         if self.follower_brake > self.brake_ego:
             violations.append(f"follower_brake ({self.follower_brake}) > brake_ego ({self.brake_ego})")
         if self.response_time < self.control_period:

@@ -88,6 +88,39 @@ def test_float_predicate_never_accepts_what_exact_rejects(gap, v_e, v_l, a, tau,
         assert invariant_holds(F(gap), F(v_e), F(v_l), exact_params(params), ops.EXACT)
 
 
+@settings(max_examples=300)
+@given(speeds(), speeds(), finite_floats(-3, 3), st.sampled_from([0.0, 0.1, 2.1]), st.integers(-4, 4))
+def test_float_predicate_at_the_boundary(v_e, v_l, a, tau, ulps):
+    """Gaps a few ulps from the float safe distance: with the margin, float acceptance implies exact acceptance.
+
+    Without the margin (numeric_margin = 0) round-off does certify states that exact arithmetic rejects
+    (see test_margin_is_needed_at_the_boundary), so this is where the margin earns its keep.
+    """
+    params = ShieldParams()
+    boundary = float(safe_distance(v_e, v_l, a, tau, params)) + params.numeric_margin
+    gap = float(np.nextafter(boundary, np.inf if ulps > 0 else -np.inf)) if ulps else boundary
+    for _ in range(abs(ulps) - 1):
+        gap = float(np.nextafter(gap, np.inf if ulps > 0 else -np.inf))
+    if bool(is_safe_distance(gap, v_e, v_l, a, tau, params, ops.NUMPY, params.numeric_margin)):
+        assert is_safe_distance(F(gap), F(v_e), F(v_l), F(a), F(tau), exact_params(params), ops.EXACT)
+
+
+def test_margin_is_needed_at_the_boundary():
+    """With margin 0, some gap one ulp above the float safe distance is accepted in float but rejected exactly.
+
+    This is the mutation that the boundary test above guards against: it shows the exact comparison can fail.
+    """
+    params = ShieldParams()
+    rng = np.random.default_rng(0)
+    wrongly_accepted = 0
+    for v_e, v_l, a in zip(rng.uniform(0, 40, 2000), rng.uniform(0, 40, 2000), rng.uniform(-3, 3, 2000)):
+        gap = float(np.nextafter(float(safe_distance(v_e, v_l, a, 0.1, params)), np.inf))
+        if bool(is_safe_distance(gap, v_e, v_l, a, 0.1, params, ops.NUMPY, 0.0)) and not is_safe_distance(
+                F(gap), F(float(v_e)), F(float(v_l)), F(float(a)), F(0.1), exact_params(params), ops.EXACT):
+            wrongly_accepted += 1
+    assert wrongly_accepted > 0
+
+
 @pytest.mark.parametrize("shape", [(), (3,), (2, 4)])
 def test_batch_shapes(shape):
     """The formulas broadcast over any batch shape."""
