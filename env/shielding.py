@@ -202,7 +202,7 @@ class Audit:
 
     Fields:
         unsafe: the CAV executed an action of A that the exact predicate rejects on the true state (the
-            acceleration outside ``[-b_normal, a*)`` of the lanes it occupies, or a new lane change that
+            acceleration outside ``[-b_normal, min(a_max, a*))`` of the lanes it occupies, or not finite, or a new lane change that
             breaks rule 1 / rule 2 / a missing lane), or an ES acceleration outside ``[-b_ego, a*)``, except
             when the invariant was already broken and the CAV brakes fully in ES (nothing better exists).
         outside_invariant: the invariant w.r.t. some forward one-hop neighbour was already broken before
@@ -237,9 +237,12 @@ def audit_executed_actions(state_before: TrafficState, neighbours: Neighbours, o
     hdv_leader = (index[..., :3] >= 0) & ~gather(state_before.is_cav, index[..., :3], 0).astype(bool)
     cut_in = outside & np.any(~inv & hdv_leader, -1)
     accel_safe = is_safe_distance(g, v_e[..., None], v_l, accel[..., None], params.response_time, params)
-    accel_ok = np.all(accel_safe | ~present | ~occupied, -1) & (accel >= -params.brake_ego - AUDIT_ACCEL_TOLERANCE)
+    accel_ok = (np.all(accel_safe | ~present | ~occupied, -1) & np.isfinite(accel)
+                & (accel >= -params.brake_ego - AUDIT_ACCEL_TOLERANCE))
     in_a = behaviour != _ES
-    normal_ok = accel >= -params.brake_normal - AUDIT_ACCEL_TOLERANCE
+    # Actions of A drive inside the normal range [-b_normal, a_max] (DESIGN.md), with or without a leader.
+    normal_ok = ((accel >= -params.brake_normal - AUDIT_ACCEL_TOLERANCE)
+                 & (accel <= params.accel_max + AUDIT_ACCEL_TOLERANCE))
     # New lane changes: target lane exists, rule 1 (source and target leaders), rule 2 (target follower).
     k = neighbours.n_lanes
     target = state_before.lane + np.where(behaviour == _CL, -1, np.where(behaviour == _CR, 1, 0))

@@ -170,3 +170,18 @@ def test_hdv_cut_in_is_flagged_and_full_braking_is_not_unsafe():
     soft = ShieldOutput(behaviour=np.array([[KL, KL]]), accel=np.array([[-1.0, 0.0]]),
                         changed=np.zeros((1, 2), bool), emergency=np.zeros((1, 2), bool))
     assert audit_executed_actions(state, nb, soft, P).unsafe[0, 0]
+
+
+@pytest.mark.parametrize("accel", [np.inf, np.nan, 50.0, P.accel_max + 1e-3])
+def test_audit_flags_accelerations_above_the_normal_range_on_a_free_road(accel):
+    """KL on an empty road with an acceleration above a_max (or non-finite) is unsafe; a_max itself is not."""
+    state = make_state([[100.0]], [[1]], speed=[[20.0]], is_cav=[[True]])
+    nb = find_neighbours(state, 3)
+
+    def audit(a):
+        out = ShieldOutput(behaviour=np.array([[KL]]), accel=np.array([[a]]), changed=np.zeros((1, 1), bool),
+                           emergency=np.zeros((1, 1), bool))
+        return bool(audit_executed_actions(state, nb, out, P).unsafe[0, 0])
+
+    assert audit(accel)
+    assert not audit(P.accel_max)
