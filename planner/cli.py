@@ -5,7 +5,8 @@ exposes ``register(subparsers)``, which adds its parser and sets ``func`` (a cal
 namespace and returning an exit status). Modules import their heavy dependencies inside ``func`` so
 that ``cavshield --help`` stays fast.
 
-Errors: a ``ValueError`` (bad input, named by the code that raised it) prints ``error: ...`` and exits 2.
+Errors: a ``ValueError`` (bad input, named by the code that raised it) or an ``OSError`` (a path that cannot
+be read or written) prints ``error: ...`` and exits 2.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import importlib
 import sys
 from typing import Optional, Sequence
 
-#: (module, description) of every sub-command module, in help order.
+#: Every sub-command module, in help order.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "env.cli",  # simulate
     "planner.commands",  # train, evaluate
@@ -31,13 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name in SUBCOMMAND_MODULES:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as error:
-            if error.name is not None and module_name.startswith(error.name):
-                continue  # that part of the package is not written yet
-            raise
-        module.register(subparsers)
+        importlib.import_module(module_name).register(subparsers)
     return parser
 
 
@@ -52,6 +47,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return int(args.func(args) or 0)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
+        return 2
+    except OSError as error:  # unreadable input, unwritable output path, full disk, ...
+        print(f"error: {error.strerror or error}: {error.filename or ''}".rstrip(": "), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
