@@ -256,7 +256,7 @@ def main(argv=None) -> int:
         return 2
     results = run(quick=args.quick, repeats=args.repeats)
     if args.json:
-        from env.cli import write_json_atomic
+        from shield.files import write_json_atomic
 
         write_json_atomic(args.json, results)
         print(f"results written to {args.json}")

@@ -11,12 +11,12 @@ atomically (temp file + ``os.replace``).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
-import tempfile
 import time
+
+from shield.files import write_json_atomic
 
 #: Default episode length: 60 s of traffic at dt = 0.1 s. [steps]
 DEFAULT_STEPS = 600
@@ -65,22 +65,6 @@ def _load_shield(force_unshielded: bool, sim_config=None):
             hook = ShieldedHook(params, sim_config=sim_config)
             return hook, (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded (env.shielding.ShieldedHook)"
     return Unshielded(), None, "UNSHIELDED"
-
-
-def write_json_atomic(path: str, payload: dict) -> None:
-    """Write ``payload`` as JSON to ``path`` atomically (temp file in the same folder + os.replace)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(payload, handle, indent=2, sort_keys=True)
-            handle.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _json_value(value):

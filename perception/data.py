@@ -8,12 +8,12 @@ simply another seed. Data sets are saved as ``.npz`` (written atomically) and lo
 from __future__ import annotations
 
 import dataclasses
-import os
-import tempfile
 from pathlib import Path
 from typing import Iterable, Optional
 
 import numpy as np
+
+from shield.files import write_atomic
 
 from perception.scene import Scene, SceneSampler
 from perception.sensors import CameraConfig, LidarConfig, points_in_boxes, render_camera, scan_lidar
@@ -58,19 +58,14 @@ def generate_frames(n: int, seed: int, sampler: SceneSampler = SceneSampler(),
 
 
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then move the temporary file onto ``path`` (same directory)."""
+    """Call ``write(tmp_path)`` then move the temporary file onto ``path`` (:func:`shield.files.write_atomic`).
+
+    Unlike the shared writer it refuses to create folders: a missing folder is a clear error.
+    """
     path = Path(path)
     if not path.parent.exists():
         raise ValueError(f"directory {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, write)
 
 
 def save_frames(path: Path, frames: list[Frame]) -> None:

@@ -140,9 +140,9 @@ def main(argv=None) -> int:
         print(f"  gradient update, hidden {key.rsplit('_', 1)[1]:<17} {1e3 * r[key]:9.2f} ms   "
               f"×{r[key] / r['update']:.2f} of the default (hidden {r['hidden_size']})")
     if ns.json:
-        from planner.checkpoint import write_text_atomic
+        from shield.files import write_text_atomic
 
-        write_text_atomic(json.dumps(r, indent=2) + "\n", ns.json)
+        write_text_atomic(ns.json, json.dumps(r, indent=2) + "\n")
     return 0
 
 

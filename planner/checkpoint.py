@@ -1,17 +1,18 @@
 """Atomic checkpoint files, loaded with ``torch.load(weights_only=True)``.
 
 A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts (nothing that needs pickle's
-arbitrary-object path), written to ``<path>.tmp-<pid>`` and moved over ``path`` with ``os.replace``, so
+arbitrary-object path), written to a temporary file beside ``path`` and moved over it with ``os.replace``, so
 a run killed mid-write leaves the previous checkpoint intact. numpy arrays are converted to tensors on
 save (``weights_only=True`` refuses numpy objects) and back on load by :func:`to_numpy_tree`.
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any, Union
 
 import numpy as np
+
+from shield.files import write_atomic
 
 #: Format tag stored in every checkpoint; bumped when the layout changes incompatibly.
 CHECKPOINT_FORMAT = "cavshield-planner-v1"
@@ -50,21 +51,10 @@ def to_numpy_tree(tree: Any) -> Any:
 
 
 def save_atomic(obj: dict, path: Union[str, Path]) -> None:
-    """``torch.save`` to a temporary file in the same directory, fsync, then ``os.replace`` onto ``path``."""
+    """``torch.save`` to ``path`` atomically (:func:`shield.files.write_atomic`: temp file, fsync, ``os.replace``)."""
     import torch
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as handle:
-            torch.save(obj, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    write_atomic(path, lambda temporary: torch.save(obj, temporary))
 
 
 def load_checkpoint(path: Union[str, Path]) -> dict:
@@ -81,15 +71,3 @@ def load_checkpoint(path: Union[str, Path]) -> dict:
     if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"checkpoint {path} is not a {CHECKPOINT_FORMAT} checkpoint")
     return obj
-
-
-def write_text_atomic(text: str, path: Union[str, Path]) -> None:
-    """Write a text file atomically (temp file + ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as handle:
-        handle.write(text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)

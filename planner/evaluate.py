@@ -216,6 +216,6 @@ def format_metrics(metrics: dict[str, Any]) -> str:
 
 def write_json(metrics: dict[str, Any], path: str) -> None:
     """Write the metrics atomically as JSON."""
-    from planner.checkpoint import write_text_atomic
+    from shield.files import write_text_atomic
 
-    write_text_atomic(json.dumps(metrics, indent=2) + "\n", path)
+    write_text_atomic(path, json.dumps(metrics, indent=2) + "\n")

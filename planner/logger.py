@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Optional, Union
 
-from planner.checkpoint import write_text_atomic
+from shield.files import write_text_atomic
 
 #: Name of the long-format scalar log inside a run directory.
 SCALARS_FILE = "scalars.csv"
@@ -55,7 +55,7 @@ class ScalarLogger:
         lines = ["| parameter | value |", "|---|---|"]
         lines += [f"|{key}|{json.dumps(value)}|" for key, value in table.items()]
         text = "\n".join(lines) + "\n"
-        write_text_atomic(text, self.run_dir / HYPERPARAMETERS_FILE)
+        write_text_atomic(self.run_dir / HYPERPARAMETERS_FILE, text)
         if self._tb is not None:
             self._tb.add_text("hyperparameters", text)
 
@@ -82,7 +82,7 @@ def truncate_scalars(run_dir: Union[str, Path], max_step: int) -> None:
         rows = list(csv.reader(handle))
     kept = [rows[0]] + [row for row in rows[1:] if len(row) == 3 and int(row[2]) <= max_step]
     lines = [",".join(row) for row in kept]
-    write_text_atomic("\n".join(lines) + "\n", path)
+    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def read_scalars(run_dir: Union[str, Path], key: str) -> list[tuple[int, float]]:

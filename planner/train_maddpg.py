@@ -494,7 +494,8 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     from tqdm import tqdm
 
     from planner.buffer import SequenceReplayBuffer
-    from planner.checkpoint import CheckpointError, load_checkpoint, to_numpy_tree, write_text_atomic
+    from planner.checkpoint import CheckpointError, load_checkpoint, to_numpy_tree
+    from shield.files import write_text_atomic
     from planner.logger import ScalarLogger, plot_reward_curve, truncate_scalars
 
     torch.set_num_threads(args.torch_threads)
@@ -656,7 +657,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
                "wall_time_s": counters["wall_time"], "cpu_time_s": counters["cpu_time"],
                "obs_size": args.obs_size, "n_agents": args.n_agents}
     plot_reward_curve(run_dir, title=f"{args.algo}: ρ={args.density}, CAV ratio {args.cav_ratio}")
-    write_text_atomic(json.dumps(summary, indent=2) + "\n", run_dir / "summary.json")
+    write_text_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 
@@ -667,12 +668,12 @@ EPISODE_COLUMNS = ("episode", "global_step", "episodic_return", "mean_speed", "c
 
 def truncate_episodes_csv(path: Path, episodes: int) -> None:
     """Keep the header and the first ``episodes`` rows (drop a killed run's tail past its checkpoint)."""
-    from planner.checkpoint import write_text_atomic
+    from shield.files import write_text_atomic
 
     if not path.exists():
         return
     lines = path.read_text(encoding="utf-8").splitlines()
-    write_text_atomic("\n".join(lines[: 1 + episodes]) + "\n", path)
+    write_text_atomic(path, "\n".join(lines[: 1 + episodes]) + "\n")
 
 
 # ================================== command line =========================================================

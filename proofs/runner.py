@@ -15,12 +15,10 @@ lemma is proved and every negative control passes.
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-import tempfile
 import time
 from typing import Any, Sequence
 
+from shield.files import write_json_atomic
 from shield.params import ShieldParams
 from proofs.lemmas import LEMMAS, Lemma
 from proofs.model import ParamEnv
@@ -299,22 +297,6 @@ def to_json(results: Sequence[LemmaResult], elapsed_s: float, params: ShieldPara
                       for s in r.steps],
         } for r in results],
     }
-
-
-def write_json_atomic(path: str, payload: dict[str, Any]) -> None:
-    """Write ``payload`` as JSON to ``path`` atomically (temp file in the same folder + ``os.replace``)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".proofs-", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(payload, fh, indent=2, sort_keys=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def timed_run(**kwargs: Any) -> tuple[list[LemmaResult], float]:

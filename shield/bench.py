@@ -17,15 +17,14 @@ Inputs are random but seeded (``--seed``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import tempfile
 import time
 from typing import Callable
 
 import numpy as np
 
 from shield.actions import Behaviour
+from shield.files import write_json_atomic
 from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
 from shield.mapping import NUM_ROLES, ShieldInput, map_actions
 from shield.params import ShieldParams
@@ -182,15 +181,6 @@ def report(r: dict) -> str:
         f" MPC p99 <= 10 ms: {'met' if r['mpc_p99_ms'] <= 10 else 'NOT met'}",
     ]
     return "\n".join(lines)
-
-
-def write_json_atomic(path: str, data: dict) -> None:
-    """Write ``data`` as JSON to ``path`` via a temporary file and ``os.replace``."""
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=2)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:

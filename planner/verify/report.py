@@ -8,11 +8,11 @@ carries ``counterexample``: a JSON object with the part's name under ``"part"`` 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
-import tempfile
 from typing import Any, Optional
+
+from shield import files
 
 
 @dataclasses.dataclass
@@ -76,20 +76,8 @@ def format_table(results: list[PartResult]) -> str:
 
 
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (temporary file in the same folder + ``os.replace``)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=".verify-", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            json.dump(data, stream, indent=2, sort_keys=False, allow_nan=False, default=_json_default)
-            stream.write("\n")
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
+    """Write ``data`` as strict JSON (no NaN) to ``path`` atomically (:func:`shield.files.write_json_atomic`)."""
+    files.write_json_atomic(path, data, sort_keys=False, allow_nan=False, default=_json_default)
 
 
 def _json_default(value: Any) -> Any:

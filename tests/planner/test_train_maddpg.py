@@ -146,7 +146,7 @@ def test_checkpoint_round_trip_and_corruption(tmp_path):
     main(args, factory())
     ckpt = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
     assert ckpt["obs_size"] == 4 and ckpt["counters"]["global_step"] == 10
-    assert not [p for p in os.listdir(tmp_path / "run") if ".tmp-" in p]  # atomic write left no temp file
+    assert not [p for p in os.listdir(tmp_path / "run") if p.endswith(".tmp")]  # atomic write left no temp file
     save_atomic({"format": "cavshield-planner-v1", "x": torch.ones(2)}, tmp_path / "a.pt")
     assert torch.equal(load_checkpoint(tmp_path / "a.pt")["x"], torch.ones(2))
     bad = tmp_path / "bad.pt"

@@ -1,0 +1,47 @@
+"""Tests of shield.files: atomic writes leave either the old or the complete new file, and no temp file."""
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from shield.files import write_atomic, write_json_atomic, write_text_atomic
+
+
+def test_json_round_trip_creates_folders(tmp_path):
+    """A JSON report written into a missing folder reads back equal, with nothing else left in the folder."""
+    path = tmp_path / "a" / "b" / "report.json"
+    write_json_atomic(path, {"x": [1, 2.5], "ok": True})
+    assert json.loads(path.read_text()) == {"x": [1, 2.5], "ok": True}
+    assert os.listdir(path.parent) == ["report.json"]
+
+
+def test_failed_write_keeps_the_old_file_and_no_temp(tmp_path):
+    """A writer that raises half-way leaves the previous file intact and removes its temporary file."""
+    path = tmp_path / "metrics.txt"
+    write_text_atomic(path, "old\n")
+
+    def broken(temporary: str) -> None:
+        with open(temporary, "w") as handle:
+            handle.write("half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        write_atomic(path, broken)
+    assert path.read_text() == "old\n"
+    assert os.listdir(tmp_path) == ["metrics.txt"]
+
+
+def test_directory_target_is_a_clear_error(tmp_path):
+    """Writing onto an existing directory raises ValueError naming it, and creates nothing."""
+    with pytest.raises(ValueError, match="is a directory"):
+        write_json_atomic(tmp_path, {"x": 1})
+    assert os.listdir(tmp_path) == []
+
+
+def test_strict_json_refuses_nan(tmp_path):
+    """dump options reach json.dump: allow_nan=False rejects NaN before anything is written."""
+    with pytest.raises(ValueError):
+        write_json_atomic(tmp_path / "r.json", {"x": float("nan")}, allow_nan=False)
+    assert os.listdir(tmp_path) == []
