@@ -42,7 +42,15 @@ from perception.sensors import LidarConfig, render_camera, scan_lidar
 
 @dataclasses.dataclass(frozen=True)
 class PerceptionBounds:
-    """Measured error quantiles of the shared-vision features (module docstring)."""
+    """Measured error quantiles of the shared-vision features (module docstring).
+
+    These are *statistical* bounds: by construction ``1 - quantile`` of the measured errors (1 % at the
+    default 0.99) exceed them, and missed detections (``miss_rate``) are not bounded at all. The shield's
+    guarantee holds only for errors inside the bounds it is given, so handing these quantiles to
+    ``env.shielding.PerceptionBounds`` gives a guarantee conditional on the quantile, not a worst case:
+    use ``from_fusion_evaluation(result, worst_case=True)`` (the largest error seen, ``quantile = 1.0``)
+    plus a margin where a worst case is wanted.
+    """
 
     distance_error_bound: float
     """Quantile of |distance error|. [m]"""
@@ -66,17 +74,20 @@ class PerceptionBounds:
                 raise ValueError(f"PerceptionBounds.{f.name} must be finite and >= 0, got {v!r}")
 
     @classmethod
-    def from_fusion_evaluation(cls, result: dict) -> "PerceptionBounds":
-        """From :func:`perception.evaluation.evaluate_fusion`'s result (99th percentiles).
+    def from_fusion_evaluation(cls, result: dict, worst_case: bool = False) -> "PerceptionBounds":
+        """From :func:`perception.evaluation.evaluate_fusion`'s result: 99th percentiles, or with
+        ``worst_case=True`` the largest error measured (``quantile = 1.0``).
 
         Raises ``ValueError`` when no detection was matched (nothing was measured)."""
         if result.get("matched", 1) == 0:
             raise ValueError("no detection matched a ground-truth vehicle: the error bounds cannot be measured")
         e = result["errors"]
-        return cls(distance_error_bound=e["distance"]["p99"], longitudinal_error_bound=e["x"]["p99"],
-                   lateral_error_bound=e["y"]["p99"],
-                   angle_error_bound=max(e["alpha"]["p99"], e["rotation"]["p99"]),
-                   lane_error_rate=1.0 - result["lane_accuracy"], miss_rate=1.0 - result["recall"])
+        key = "max" if worst_case else "p99"
+        return cls(distance_error_bound=e["distance"][key], longitudinal_error_bound=e["x"][key],
+                   lateral_error_bound=e["y"][key],
+                   angle_error_bound=max(e["alpha"][key], e["rotation"][key]),
+                   lane_error_rate=1.0 - result["lane_accuracy"], miss_rate=1.0 - result["recall"],
+                   quantile=1.0 if worst_case else 0.99)
 
     def save(self, path: Path) -> None:
         atomic_write(Path(path), lambda tmp: Path(tmp).write_text(json.dumps(dataclasses.asdict(self), indent=2)))

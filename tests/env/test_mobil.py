@@ -70,6 +70,7 @@ def test_decision_matches_highway_env_policy(backend):
     """mobil_decision equals highway-env's change_lane_policy loop (side lanes, speed >= 1, right wins)."""
     rng = np.random.default_rng(11)
     road = highway_road()
+    changes = 0
     for _ in range(200):
         xs, lanes, speeds, targets = random_neighbourhood(rng)
         road.vehicles.clear()
@@ -85,6 +86,8 @@ def test_decision_matches_highway_env_policy(backend):
         ours = mobil_decision(state, straight_road_view(find_neighbours(state, 3)), np.array([0]), 3, state.desired_speed,
                               IDMParams(), MOBILParams(), backend=backend)
         assert int(ours[0, 0]) == chosen[2] - 1
+        changes += chosen != ego.lane_index
+    assert changes > 0  # some neighbourhoods did make highway-env change lane
 
 
 def test_no_change_while_changing_or_at_road_edge():

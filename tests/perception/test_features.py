@@ -56,3 +56,6 @@ def test_bounds_from_fusion_evaluation():
     assert b.lane_error_rate == pytest.approx(0.02) and b.miss_rate == pytest.approx(0.1)
     with pytest.raises(ValueError, match="cannot be measured"):
         PerceptionBounds.from_fusion_evaluation({"errors": errors, "lane_accuracy": 1, "recall": 0, "matched": 0})
+    worst = PerceptionBounds.from_fusion_evaluation({"errors": errors, "lane_accuracy": 0.98, "recall": 0.9,
+                                                     "matched": 10}, worst_case=True)
+    assert worst.distance_error_bound == 1.0 and worst.quantile == 1.0  # the "max" entries
