@@ -58,6 +58,16 @@ class ShieldHook(Protocol):
         ...
 
 
+def hook_inputs(hook_name: str, state: TrafficState, proposed, desired_accel) -> tuple[np.ndarray, np.ndarray]:
+    """``(proposed int64, desired_accel float64)`` of a hook call, or ``ValueError`` if a shape differs from the state's."""
+    proposed = np.asarray(proposed, dtype=np.int64)
+    desired_accel = np.asarray(desired_accel, dtype=np.float64)
+    if proposed.shape != state.shape or desired_accel.shape != state.shape:
+        raise ValueError(f"{hook_name}: proposed {proposed.shape} and desired_accel {desired_accel.shape} "
+                         f"must have the state's shape {state.shape}")
+    return proposed, desired_accel
+
+
 @dataclasses.dataclass(frozen=True)
 class Unshielded:
     """Pass-through hook with NO safety claim: proposals are executed as proposed.
@@ -83,11 +93,7 @@ class Unshielded:
     def __call__(self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray,
                  desired_accel: np.ndarray) -> ShieldOutput:
         """Return ``proposed`` unchanged and ``desired_accel`` clipped to the physical limits."""
-        proposed = np.asarray(proposed, dtype=np.int64)
-        desired_accel = np.asarray(desired_accel, dtype=np.float64)
-        if proposed.shape != state.shape or desired_accel.shape != state.shape:
-            raise ValueError(f"Unshielded: proposed {proposed.shape} and desired_accel "
-                             f"{desired_accel.shape} must have the state's shape {state.shape}")
+        proposed, desired_accel = hook_inputs("Unshielded", state, proposed, desired_accel)
         accel = np.clip(desired_accel, -self.brake_max, self.accel_max)
         return ShieldOutput(behaviour=proposed.copy(), accel=accel,
                             changed=np.zeros(state.shape, dtype=bool),

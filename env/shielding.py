@@ -28,7 +28,7 @@ from typing import Any, Optional
 import numpy as np
 
 from env.neighbours import Neighbours, gather
-from env.shield_hook import ShieldOutput
+from env.shield_hook import ShieldOutput, hook_inputs
 from env.state import TrafficState
 from shield.actions import Behaviour
 from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
@@ -178,11 +178,7 @@ class ShieldedHook:
     def __call__(self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray,
                  desired_accel: np.ndarray) -> ShieldOutput:
         """Φ for every CAV (scene-level, slot order); non-CAV entries pass through unchanged."""
-        proposed = np.asarray(proposed, dtype=np.int64)
-        desired_accel = np.asarray(desired_accel, dtype=np.float64)
-        if proposed.shape != state.shape or desired_accel.shape != state.shape:
-            raise ValueError(f"ShieldedHook: proposed {proposed.shape} and desired_accel {desired_accel.shape} "
-                             f"must have the state's shape {state.shape}")
+        proposed, desired_accel = hook_inputs("ShieldedHook", state, proposed, desired_accel)
         cav = state.is_cav & state.valid
         inputs = build_inputs(state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng)
         scene = map_scene(inputs, state.s, state.length, state.road_length, self.params, participates=cav,

@@ -211,18 +211,23 @@ def _tupleize(value):
     return value
 
 
-def load_detector(path: Path) -> Detector:
-    """Rebuild a (possibly pruned) detector from its checkpoint."""
-    payload = load_checkpoint(path, "detector")
+def _load_model(path: Path, kind: str, config_class, net_class):
+    """``(config, net)`` rebuilt from a ``kind`` checkpoint, in eval mode; ``ValueError`` if incompatible."""
+    payload = load_checkpoint(path, kind)
     try:
-        config = DetectorConfig(**_tupleize(payload["config"]))
-        net = PointPillars(config)
+        config = config_class(**_tupleize(payload["config"]))
+        net = net_class(config)
         net.load_state_dict(payload["state_dict"])
     except (TypeError, RuntimeError, KeyError) as error:
-        raise ValueError(f"{path}: incompatible detector checkpoint ({error})") from error
+        raise ValueError(f"{path}: incompatible {kind} checkpoint ({error})") from error
     flush_denormal_weights(net)
     net.eval()
-    return Detector(config, net)
+    return config, net
+
+
+def load_detector(path: Path) -> Detector:
+    """Rebuild a (possibly pruned) detector from its checkpoint."""
+    return Detector(*_load_model(path, "detector", DetectorConfig, PointPillars))
 
 
 def save_detector(path: Path, detector: Detector, meta: Optional[dict] = None) -> None:
@@ -277,13 +282,4 @@ def save_lanes(path: Path, lanes: LaneDetector, meta: Optional[dict] = None) -> 
 
 def load_lanes(path: Path) -> LaneDetector:
     """Rebuild a lane net from its checkpoint."""
-    payload = load_checkpoint(path, "lanes")
-    try:
-        config = LaneConfig(**_tupleize(payload["config"]))
-        net = LaneNet(config)
-        net.load_state_dict(payload["state_dict"])
-    except (TypeError, RuntimeError, KeyError) as error:
-        raise ValueError(f"{path}: incompatible lane checkpoint ({error})") from error
-    flush_denormal_weights(net)
-    net.eval()
-    return LaneDetector(config, net)
+    return LaneDetector(*_load_model(path, "lanes", LaneConfig, LaneNet))
