@@ -55,16 +55,24 @@ def test_distance_closed_form_sweep(v, a, tau):
 @given(gaps(), speeds(40.0), speeds(40.0), shield_params())
 @example(19.0, 0.0, 0.0, ShieldParams())
 @example(18.5 + 1e-9, 30.0, 30.0, ShieldParams())
+@example(3.9297027162081065e-173, 1.0, 0.0, ShieldParams(min_headway=0.0, accel_max=0.0))
+@example(0.00390625, 1.0, 0.0, ShieldParams(min_headway=0.0, accel_max=0.0))
 def test_sup_acceleration_separates_safe_from_unsafe(gap, v_e, v_l, params):
-    """Accelerations a bit below a* are safe to hold for ρ, a bit above are not (Lemma L7)."""
+    """Accelerations a bit below a* are safe to hold for ρ, a bit above are not (Lemma L7).
+
+    The float a* is judged by exact rational arithmetic, and "a bit" is relative: a tiny gap gives an a*
+    of -1e172 m/s^2, where an absolute step of 1e-3 is lost to round-off and a fixed tolerance on the
+    distance would be meaningless.
+    """
     tau = params.response_time
     sup = float(max_safe_acceleration(gap, v_e, v_l, tau, params))
+    exact = exact_params(params)
     if gap <= params.min_headway:
-        assert not is_safe_distance(gap, v_e, v_l, sup - 1.0, tau, params)
+        assert not is_safe_distance(F(gap), F(v_e), F(v_l), F(sup) - 1, F(tau), exact, ops.EXACT)
         return
-    below, above = sup - 1e-3, sup + 1e-3
-    assert bool(is_safe_distance(gap, v_e, v_l, below, tau, params))
-    assert not bool(is_safe_distance(gap, v_e, v_l, above, tau, params, margin=-1e-7))
+    step = F(1, 1000) * max(F(1), abs(F(sup)))
+    assert is_safe_distance(F(gap), F(v_e), F(v_l), F(sup) - step, F(tau), exact, ops.EXACT)
+    assert not is_safe_distance(F(gap), F(v_e), F(v_l), F(sup) + step, F(tau), exact, ops.EXACT)
 
 
 @settings(max_examples=300)
