@@ -17,6 +17,13 @@ found a counterexample (each stops at its first one and shrinks it); the worst s
 Sharding: the N examples are cut into shards of :data:`SHARD_EXAMPLES` (independent of ``--workers``),
 shard ``i`` runs with ``@seed(seed * 100003 + i)``, ``database=None``: the same N and seed give the same
 result for any number of workers.
+
+Reproducibility needs one more thing. Hypothesis (≥ 6.13x) mixes literal constants of the *local*
+modules already imported (``sys.modules``, site-packages and test files excluded) into its draws, so a
+seeded shard would generate other examples depending on what the caller happened to import before (the
+test suite's order, the CLI). :func:`import_project_modules` therefore imports every module of the
+project's packages before a shard runs: the constant pool is then the same in every caller (a caller's
+own local modules, e.g. a script next to the project, still add theirs).
 """
 from __future__ import annotations
 
@@ -42,6 +49,26 @@ DEFAULT_STEPS = 200
 SUBSTEPS = 10
 
 
+#: The project's top-level packages (their modules' constants enter hypothesis's draws).
+PROJECT_PACKAGES = ("shield", "env", "perception", "planner", "proofs")
+
+
+def import_project_modules() -> int:
+    """Import every module of :data:`PROJECT_PACKAGES` (``__main__`` modules excepted); returns how many."""
+    import importlib
+    import pkgutil
+
+    count = 0
+    for name in PROJECT_PACKAGES:
+        package = importlib.import_module(name)
+        for info in pkgutil.walk_packages(package.__path__, prefix=name + "."):
+            if info.name.rsplit(".", 1)[-1] == "__main__":
+                continue
+            importlib.import_module(info.name)
+            count += 1
+    return count
+
+
 class PropertyViolation(AssertionError):
     """The closed-loop property failed for a scenario."""
 
@@ -51,6 +78,7 @@ def run_shard(config: VerifyConfig, shard: int, n_examples: int, seed: int, n_st
     from hypothesis import HealthCheck, given, settings, strategies as st, target
     from hypothesis import seed as hypothesis_seed
 
+    import_project_modules()  # the same hypothesis constant pool for every caller (module docstring)
     params, bounds = config.shield, config.bounds
     record: dict[str, Any] = {"examples": 0, "scenarios": 0, "min_margin": math.inf, "min_case": None,
                               "failure": None}
