@@ -2,8 +2,10 @@
 
 The paper's observation of a CAV (Han et al., AAAI-23, Sec. "Observation"): (i) its own onboard
 sensors, (ii) its position, velocity and acceleration, (iii) the processed shared vision and the
-actions of its immediate leaders in its current and neighbouring lanes, received over V2V. Here every
-part is a fixed block with explicit presence flags (masks), all values scaled to O(1) and clipped to
+actions of its immediate leaders in its current and neighbouring lanes, received over V2V. The own
+state adds, beyond the paper, the CAV's own desired (cruise set) speed, which a real CAV knows and the
+rule-based baselines (MOBIL, gap acceptance) use, so the policy can tell whether it is being held up.
+Here every part is a fixed block with explicit presence flags (masks), all values scaled to O(1) and clipped to
 ``[-1, 1]`` (the observation space is ``Box(-1, 1, (obs_size,), float32)``). Absent entries are 0.
 
 Scales (fields of :class:`ObservationConfig`): speeds by ``speed_scale`` (40 m/s), accelerations by
@@ -12,7 +14,7 @@ Scales (fields of :class:`ObservationConfig`): speeds by ``speed_scale`` (40 m/s
 pi, ages by ``max_age_steps``, lane differences by 2 (the farthest lane a shared detection can be in,
 relative to the receiver, on any road).
 
-Layout (``F = obs_size = 13 + 6*7 + 3*(11 + 6*7) = 214``):
+Layout (``F = obs_size = 14 + 6*7 + 3*(11 + 6*7) = 215``):
 
 ============  ====  ===========================================================================
 index         size  content
@@ -25,12 +27,13 @@ index         size  content
 5, 6          2     changing left, changing right (0/1)
 7, 8          2     a lane exists to the left, to the right (0/1)
 9 .. 12       4     executed behaviour one-hot (KL, CL, CR, ES)
-13 .. 54      7x6   own sensors, feature-major: feature ``f`` of slot ``k`` (``env.sensors.SLOT_NAMES``:
-                    ahead own/left/right, behind own/left/right) at ``13 + 6f + k``; features
+13            1     own desired (cruise set) speed / speed_scale
+14 .. 55      7x6   own sensors, feature-major: feature ``f`` of slot ``k`` (``env.sensors.SLOT_NAMES``:
+                    ahead own/left/right, behind own/left/right) at ``14 + 6f + k``; features
                     f = 0 present, 1 distance / R_s, 2 gap / R_s, 3 arc_offset / R_s,
                     4 rel_speed / speed_scale, 5 alpha / pi, 6 rotation / pi
-55 .. 213     3x53  V2V sender ``m`` (``env.v2v.SENDER_NAMES``: leader in own/left/right lane) at
-                    ``55 + 53m``:
+56 .. 214     3x53  V2V sender ``m`` (``env.v2v.SENDER_NAMES``: leader in own/left/right lane) at
+                    ``56 + 53m``:
   +0          1       present (a message is held)
   +1          1       age / max_age_steps
   +2          1       sender's arc offset to the receiver (sent s - own s, wrapped) / (R_c + R_s)
@@ -69,8 +72,10 @@ from env.state import LANE_WIDTH, TrafficState
 from env.v2v import N_SENDERS, Received, V2VConfig
 from shield.actions import Behaviour
 
+#: Index of the own desired (cruise set) speed / speed_scale, the last feature of the own-state block.
+DESIRED_SPEED_INDEX = 13
 #: Own-state block size.
-OWN_SIZE = 13
+OWN_SIZE = DESIRED_SPEED_INDEX + 1
 #: Features per own-sensor slot.
 SENSOR_FEATURES = 7
 #: Features of a sender's header (state + shared action).
@@ -133,7 +138,7 @@ def obs_size(config: ObservationConfig | None = None) -> int:
     """Length of the observation vector.
 
     >>> obs_size()
-    214
+    215
     """
     return OBS_SIZE
 
@@ -200,6 +205,7 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     out[..., 8] = lane < n_lanes - 1
     behaviour = np.clip(state.behaviour[:, c], 0, N_BEHAVIOURS - 1)
     out[..., 9:9 + N_BEHAVIOURS] = _EYE[behaviour]
+    out[..., DESIRED_SPEED_INDEX] = state.desired_speed[:, c] / v_scale
 
     # Own sensors, written straight into views of `out` (no stacked temporaries).
     # Feature-major blocks: every write below moves contiguous runs of N_SLOTS values.
@@ -254,8 +260,8 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
 
 
 def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale, inv_rs, inv_rv, age_scale,
-                        share_actions, share_vision, s, d, speed, accel, lane, target, elapsed, behaviour, alive,
-                        road_length, o_present, o_distance, o_gap, o_arc, o_rel, o_alpha, o_rot, held_sender,
+                        share_actions, share_vision, s, d, speed, desired, accel, lane, target, elapsed, behaviour,
+                        alive, road_length, o_present, o_distance, o_gap, o_arc, o_rel, o_alpha, o_rot, held_sender,
                         age, hist_slot, vision_k, h_s, h_speed, h_accel, h_lane, h_elapsed, h_behaviour,
                         v_present, v_lane, v_distance, v_alpha, v_rot, v_rel, v_arc):
     """Scalar loop form of :func:`build_observation` writing ``out`` (B, C, OBS_SIZE) (numba-compiled).
@@ -283,6 +289,7 @@ def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale,
             row[7] = 1.0 if ln > 0 else 0.0
             row[8] = 1.0 if ln < n_lanes - 1 else 0.0
             row[9 + min(max(behaviour[b, i], 0), 3)] = 1.0
+            row[DESIRED_SPEED_INDEX] = min(max(desired[b, i] / v_scale, -1.0), 1.0)
             for k in range(6):
                 if o_present[b, i, k]:
                     base = SENSOR_START + k
@@ -367,8 +374,8 @@ def fused_observation(state: TrafficState, detections: Detections, held_sender: 
         float(config.accel_scale), 1.0 / config.sensors.sensor_range,
         1.0 / (config.v2v.comm_range + config.sensors.sensor_range), float(max(config.v2v.max_age_steps, 1)),
         bool(config.share_actions), bool(config.share_vision),
-        f64(state.s), f64(state.d), f64(state.speed), f64(state.accel), i64(state.lane), i64(state.target_lane),
-        f64(state.lane_change_elapsed), i64(state.behaviour), alive, f64(state.road_length),
+        f64(state.s), f64(state.d), f64(state.speed), f64(state.desired_speed), f64(state.accel), i64(state.lane),
+        i64(state.target_lane), f64(state.lane_change_elapsed), i64(state.behaviour), alive, f64(state.road_length),
         c(detections.present), f64(detections.distance), f64(detections.gap), f64(detections.arc_offset),
         f64(detections.rel_speed), f64(detections.alpha), f64(detections.rotation),
         i64(held_sender), i64(age), i64(hist_slot), i64(vision_k),

@@ -9,7 +9,7 @@ Agents              ``agents = ["cav_0", ..., "cav_{C-1}"]``, ``C = round(cav_ra
 Agents count        C (constant; all agents leave together when the episode ends)
 Action shape        ``()``, ``Discrete(3)``
 Action values       0 KL (keep lane), 1 CL (change left), 2 CR (change right); mapped by the shield
-Observation shape   ``(214,)`` float32 (layout: :mod:`env.observation`)
+Observation shape   ``(215,)`` float32 (layout: :mod:`env.observation`)
 Observation values  ``[-1, 1]``
 Reward              global ``w v̄ + c̄`` of the decision period (Han et al., AAAI-23), same for all
 Episode end         truncation after ``episode_steps`` decisions; termination on a collision when
@@ -66,7 +66,7 @@ class CavHighwayEnv(ParallelEnv):
 
     @functools.cache
     def observation_space(self, agent: str) -> spaces.Box:
-        """``Box(-1, 1, (214,), float32)`` for every agent."""
+        """``Box(-1, 1, (215,), float32)`` for every agent."""
         return spaces.Box(low=-OBS_BOUND, high=OBS_BOUND, shape=(self._obs_size,), dtype=np.float32)
 
     @functools.cache
@@ -115,7 +115,7 @@ class CavHighwayEnv(ParallelEnv):
         return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
-        """Global state for centralised critics: all agents' observations concatenated, ``(C * 214,)``."""
+        """Global state for centralised critics: all agents' observations concatenated, ``(C * 215,)``."""
         obs = self._core.layer.observe(self._core.state)
         return obs.features[0].reshape(-1)
 

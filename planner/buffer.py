@@ -7,7 +7,7 @@ transitions (paper: 10^6) and rounded down to whole rows (``rows = capacity // E
 reserves the memory lazily, so an unfilled 10^6 buffer costs only the rows actually written.
 Observations are stored as float16 (they are scaled to [-1, 1] by ``env.observation``; float16 keeps
 ~3 significant digits, i.e. about 5 cm at a 100 m sensor range) and returned as float32: with
-F = 214 features and 18 CAVs a transition then costs 7.7 kB instead of 15.4 kB.
+F = 215 features and 18 CAVs a transition then costs 7.7 kB instead of 15.5 kB.
 
 Per row and environment it stores: observations ``features (C, F)`` and ``mask (C,)``, the
 ``proposed`` action (0..2, what the policy or the random exploration asked for), the ``executed`` action

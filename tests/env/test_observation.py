@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from env.neighbours import find_neighbours
-from env.observation import (OBS_SIZE, SENDER_HEADER, SENDER_SIZE, SENSOR_FEATURES, SENSOR_START,
-                             SHARED_FEATURES, V2V_START, ObservationConfig, obs_size)
+from env.observation import (DESIRED_SPEED_INDEX, OBS_SIZE, OWN_SIZE, SENDER_HEADER, SENDER_SIZE, SENSOR_FEATURES,
+                             SENSOR_START, SHARED_FEATURES, V2V_START, ObservationConfig, obs_size)
 from env.sensors import SensorConfig
 from env.state import LANE_WIDTH
 from env.v2v import V2VConfig
@@ -32,8 +32,9 @@ def observe(state, n_cav, config=ObservationConfig(), steps=1):
 
 
 def test_size_and_layout_constants():
-    """obs_size = 13 own + 6 slots x 7 + 3 senders x (11 + 6 x 7) = 214 and the blocks tile it."""
-    assert OBS_SIZE == obs_size() == ObservationConfig().obs_size == 13 + 6 * 7 + 3 * (11 + 6 * 7) == 214
+    """obs_size = 14 own + 6 slots x 7 + 3 senders x (11 + 6 x 7) = 215 and the blocks tile it."""
+    assert OBS_SIZE == obs_size() == ObservationConfig().obs_size == 14 + 6 * 7 + 3 * (11 + 6 * 7) == 215
+    assert DESIRED_SPEED_INDEX == 13 and OWN_SIZE == 14 and SENSOR_START == OWN_SIZE
     assert V2V_START == SENSOR_START + 6 * SENSOR_FEATURES
     assert OBS_SIZE == V2V_START + 3 * SENDER_SIZE
 
@@ -108,6 +109,45 @@ def test_lane_change_progress():
     f = obs.features[0, 0]
     assert f[4] == pytest.approx(0.5) and f[5] == 1.0 and f[6] == 0.0
     assert f[10] == 1.0  # behaviour CL one-hot
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_own_desired_speed_feature(backend):
+    """Feature 13 is each CAV's own desired speed / speed_scale (clipped to [-1, 1]), on both backends.
+
+    The expected value comes from the state (the per-vehicle ``desired_speed`` field), not from the other
+    implementation; HDV and invalid agent slots are 0.
+    """
+    from env import observation
+
+    if backend == "numba" and observation.DEFAULT_BACKEND != "numba":
+        pytest.skip("numba is not installed or disabled: only the numpy observation exists")
+    rng = np.random.default_rng(11)
+    shape = (3, 8)
+    n_cav = 5
+    s = np.sort(rng.uniform(0, 500, shape), axis=1)
+    desired = rng.uniform(15.0, 38.0, shape)
+    desired[0, 0] = 50.0  # above speed_scale = 40: clipped to 1
+    is_cav = np.zeros(shape, dtype=bool)
+    is_cav[:, :n_cav] = True
+    is_cav[2, 4] = False
+    valid = np.ones(shape, dtype=bool)
+    valid[1, 1] = False
+    state = make_state(s, rng.integers(0, N_LANES, shape), is_cav=is_cav, valid=valid, road_length=500.0,
+                       speed=rng.uniform(0, 35, shape), desired_speed=desired)
+    config = ObservationConfig(speed_scale=40.0, v2v=V2VConfig(latency_steps=0))
+    from env.batched import SensingAndV2V
+
+    layer = SensingAndV2V(config, shape[0], n_cav, N_LANES, LC_DURATION, LANE_WIDTH)
+    layer.reset()
+    layer.step(state, find_neighbours(state, N_LANES), np.random.default_rng(0))
+    obs = layer.observe(state, backend=backend)
+    live = is_cav[:, :n_cav] & valid[:, :n_cav]
+    expected = np.where(live, np.clip(desired[:, :n_cav] / 40.0, -1.0, 1.0), 0.0)
+    np.testing.assert_allclose(obs.features[..., DESIRED_SPEED_INDEX], expected, rtol=1e-6, atol=0)
+    assert obs.features[0, 0, DESIRED_SPEED_INDEX] == 1.0
+    # The feature is its own column: the own speed (index 0) is unaffected.
+    np.testing.assert_allclose(obs.features[..., 0], np.where(live, state.speed[:, :n_cav] / 40.0, 0.0), rtol=1e-6)
 
 
 @pytest.mark.parametrize("field,value", [("speed_scale", 0.0), ("accel_scale", math.inf),
