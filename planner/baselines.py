@@ -6,6 +6,8 @@ through the environment, i.e. through the shield Φ when the environment is shie
 control is the simulator's CAV car-following controller in every case, so the baselines differ from the
 learned policy only in the lane behaviour they propose.
 
+* **IDM, keep lane** (:class:`KeepLanePolicy`): never proposes a lane change; the reference that shows
+  what lane changes buy at all.
 * **IDM + MOBIL** (:class:`IDMMobilPolicy`): the lane-change decision of MOBIL (Kesting, Treiber,
   Helbing, TRR 1999, 2007) exactly as the human drivers use it — :func:`env.mobil.mobil_decision` with
   highway-env's parameters, not re-implemented here.
@@ -155,6 +157,22 @@ class IDMGapAcceptancePolicy:
         return offsets_to_actions(gap_acceptance_decision(env.state, self.n_agents, self.n_lanes, self.params))
 
 
+class KeepLanePolicy:
+    """IDM car following without lane changes: every CAV proposes KL."""
+
+    name = "keep-lane"
+
+    def __init__(self, n_agents: int, n_lanes: int) -> None:
+        self.n_agents, self.n_lanes = n_agents, n_lanes
+
+    def reset(self, batch_size: int) -> None:
+        """No internal state."""
+
+    def act(self, env, obs, start) -> np.ndarray:
+        """``(B, C)`` KL codes."""
+        return np.full((env.state.speed.shape[0], self.n_agents), int(Behaviour.KL), dtype=np.int64)
+
+
 class IDMMobilPolicy:
     """IDM car following + MOBIL lane changes (``env.mobil.mobil_decision``) for the CAVs."""
 
@@ -177,4 +195,4 @@ class IDMMobilPolicy:
 
 
 #: Baseline names accepted by ``cavshield evaluate --policy``.
-BASELINES = {"idm-gap": IDMGapAcceptancePolicy, "idm-mobil": IDMMobilPolicy}
+BASELINES = {"idm-gap": IDMGapAcceptancePolicy, "idm-mobil": IDMMobilPolicy, "keep-lane": KeepLanePolicy}

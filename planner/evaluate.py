@@ -83,7 +83,7 @@ class EvalConfig:
     """What to evaluate and where."""
 
     policy: str = "idm-mobil"
-    """Run directory / checkpoint file of a trained policy, or ``idm-gap`` / ``idm-mobil``."""
+    """Run directory / checkpoint file of a trained policy, or ``idm-gap`` / ``idm-mobil`` / ``keep-lane``."""
     cav_ratio: Optional[float] = None
     """CAV fraction; None = the checkpoint's (0.6 for baselines)."""
     density: Optional[float] = None
@@ -106,8 +106,13 @@ class EvalConfig:
                 raise ValueError(f"EvalConfig.{name} must be a positive int, got {value!r}")
 
 
-def evaluate(config: EvalConfig, env_factory=None) -> dict[str, Any]:
-    """Run the policy and return the metrics dict (module docstring)."""
+def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str, Any]:
+    """Run the policy and return the metrics dict (module docstring).
+
+    ``rule_policy``: instead of ``config.policy``, a rule-based planner built for this environment —
+    a callable ``(n_agents, n_lanes) -> policy`` with the interface of :mod:`planner.baselines`
+    (``name``, ``reset(batch_size)``, ``act(env, obs, start)``); it runs shielded like the baselines.
+    """
     import torch
 
     from planner.baselines import BASELINES
@@ -115,9 +120,9 @@ def evaluate(config: EvalConfig, env_factory=None) -> dict[str, Any]:
     from planner.train_maddpg import Args, episode_seed, make_env
 
     torch.set_num_threads(1)
-    if config.policy in BASELINES:
+    if rule_policy is not None or config.policy in BASELINES:
         saved_args: dict[str, Any] = {}
-        algo = config.policy
+        algo = "rule" if rule_policy is not None else config.policy
         policy = None
     else:
         if not Path(config.policy).exists():
@@ -134,14 +139,15 @@ def evaluate(config: EvalConfig, env_factory=None) -> dict[str, Any]:
         args_kwargs["cav_ratio"] = config.cav_ratio
     if config.density is not None:
         args_kwargs["density"] = config.density
-    if algo in BASELINES:
+    if algo in BASELINES or algo == "rule":
         args_kwargs["algo"] = "safe-ac"
     args = Args(**args_kwargs)
     shielded = config.shielded if config.shielded is not None else algo != "maddpg"
     env = (env_factory or make_env)(args, batch_size=config.num_envs, seed=config.seed, shielded=shielded)
     n_agents, obs_size = int(env.n_agents), int(env.obs_size)
     if policy is None:
-        policy = BaselinePolicy(BASELINES[config.policy](n_agents, args.n_lanes))
+        build = rule_policy if rule_policy is not None else BASELINES[config.policy]
+        policy = BaselinePolicy(build(n_agents, args.n_lanes))
     else:
         if obs_size != int(saved["obs_size"]):
             raise CheckpointError(f"incompatible checkpoint: it was trained on observations of {saved['obs_size']} "

@@ -134,7 +134,10 @@ class RecurrentActor(nn.Module):
 class CentralisedCritic(nn.Module):
     """Centralised recurrent critic Q^i(o, a) with masked mean pooling over the other CAVs."""
 
-    def __init__(self, obs_size: int, hidden_size: int = 128) -> None:
+    def __init__(self, obs_size: int, hidden_size: int = 128, per_action_head: bool = False) -> None:
+        """``per_action_head``: the head outputs one value per executable action and Q is their dot
+        product with the action vector (DQN / COMA style, ``Q = <Q(o, ·), u>``) instead of taking ``u``
+        as one more input of the first head layer."""
         super().__init__()
         if obs_size <= 0:
             raise ValueError(f"CentralisedCritic.obs_size must be > 0, got {obs_size}")
@@ -147,8 +150,13 @@ class CentralisedCritic(nn.Module):
         self.fc_in = nn.Linear(2 * hidden_size, hidden_size)
         self.lstm = nn.LSTMCell(hidden_size, hidden_size)
         self.pool_act = nn.Linear(hidden_size + NUM_EXECUTABLE, hidden_size)
-        self.fc_head = nn.Linear(2 * hidden_size + NUM_EXECUTABLE, hidden_size)
-        self.out = nn.Linear(hidden_size, 1)
+        self.per_action_head = bool(per_action_head)
+        if self.per_action_head:
+            self.fc_head = nn.Linear(2 * hidden_size, hidden_size)
+            self.out = nn.Linear(hidden_size, NUM_EXECUTABLE)
+        else:
+            self.fc_head = nn.Linear(2 * hidden_size + NUM_EXECUTABLE, hidden_size)
+            self.out = nn.Linear(hidden_size, 1)
 
     def initial_state(self, batch: int, agents: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Zero ``(h, c)``, each ``(B, C, H)``."""
@@ -211,6 +219,9 @@ class CentralisedCritic(nn.Module):
             ``(..., C)`` Q-values.
         """
         others = masked_mean_of_others(torch.relu(self.pool_act(torch.cat([embed, others_action], -1))), mask)
+        if self.per_action_head:
+            z = torch.relu(self.fc_head(torch.cat([hidden, others], dim=-1)))
+            return (self.out(z) * own_action).sum(-1)
         z = torch.relu(self.fc_head(torch.cat([hidden, own_action, others], dim=-1)))
         return self.out(z).squeeze(-1)
 

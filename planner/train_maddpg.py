@@ -105,8 +105,25 @@ class Args:
     """Gradient-norm clip of both networks."""
     gumbel_temperature: float = 1.0
     """Temperature of the straight-through Gumbel-softmax relaxation in the actor update."""
+    actor_update: str = "gumbel"
+    """Action vector the actor loss feeds to the critic: ``gumbel`` (straight-through Gumbel-softmax
+    sample, MADDPG) or ``expected`` (the softmax probabilities π(·|o): with ``critic_head=per-action``
+    the loss is then the exact expectation -Σ_a π(a|o) Q(o, a), no sampling noise)."""
+    actor_entropy: float = 0.0
+    """Weight α of an entropy bonus -α H(π(·|o)) in the actor loss: keeps the softmax from saturating on
+    the action that looked best early (its policy gradient p (Q - V) vanishes there), as in discrete SAC.
+    The evaluation is greedy (argmax), so α only shapes learning."""
     actor_logit_penalty: float = 1e-3
     """Weight of the mean squared logit penalty in the actor loss (MADDPG's regulariser)."""
+    reward_centering: bool = False
+    """Subtract a constant baseline b from every training reward, b = the mean per-CAV reward of the
+    transitions collected before the first gradient update (fixed from then on, saved in the checkpoint).
+    Policy-invariant here (no terminal states under the shield; truncated steps are not bootstrapped),
+    but Q then learns values around 0 instead of r / (1 - γ) ≈ 10 r, so the small differences between
+    actions are not buried in the regression of a large common level."""
+    critic_head: str = "concat"
+    """How the critic scores agent i's action u: ``concat`` (u is an input of the head's hidden layer) or
+    ``per-action`` (the head outputs Q(o, ·) for the 4 executable actions, Q = <Q(o, ·), u>)."""
     critic_action: str = "proposed"
     """Action the critic scores: ``proposed`` (Φ is part of the environment) or ``executed`` (after Φ)."""
 
@@ -143,6 +160,10 @@ class Args:
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"Args.algo must be one of {ALGORITHMS}, got {self.algo!r}")
+        if self.actor_update not in ("gumbel", "expected"):
+            raise ValueError(f"Args.actor_update must be 'gumbel' or 'expected', got {self.actor_update!r}")
+        if self.critic_head not in ("concat", "per-action"):
+            raise ValueError(f"Args.critic_head must be 'concat' or 'per-action', got {self.critic_head!r}")
         if self.critic_action not in ("proposed", "executed"):
             raise ValueError(f"Args.critic_action must be 'proposed' or 'executed', got {self.critic_action!r}")
         if not 0.0 <= self.cav_ratio <= 1.0:
@@ -161,6 +182,8 @@ class Args:
             raise ValueError(f"Args.gamma must be in (0, 1), got {self.gamma}")
         if not 0 < self.tau <= 1:
             raise ValueError(f"Args.tau must be in (0, 1], got {self.tau}")
+        if self.actor_entropy < 0:
+            raise ValueError(f"Args.actor_entropy must be >= 0, got {self.actor_entropy}")
         if not self.learning_rate > 0:
             raise ValueError(f"Args.learning_rate must be > 0, got {self.learning_rate}")
         if not 0 <= self.end_e <= self.start_e <= 1:
@@ -199,7 +222,8 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "reward_weight", "reward_mix", "collision_penalty", "terminate_on_collision",
                        "episodes", "steps",
                        "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
-                       "critic_action", "learning_rate", "gamma", "tau", "target_update_frequency")
+                       "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
+                       "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
 BUFFER_FILE = "buffer.pt"
 EPISODES_FILE = "episodes.csv"
@@ -250,6 +274,34 @@ def gumbel_softmax_action(logits, temperature: float):
     import torch.nn.functional as F
 
     return F.gumbel_softmax(logits, tau=temperature, hard=True, dim=-1)
+
+
+def actor_action_vector(logits, mode: str, temperature: float):
+    """Agent i's action vector ``(..., 3)`` in the actor loss: a relaxation of the discrete action.
+
+    ``gumbel``: a straight-through Gumbel-softmax sample (MADDPG for discrete actions). ``expected``: the
+    probabilities π(·|o) themselves; with a critic that is linear in the action (``critic_head =
+    per-action``) Q(o, π) = Σ_a π(a|o) Q(o, a) is then the exact expected value of the policy, and its
+    gradient w.r.t. the logits is π(a) (Q(o, a) - Σ_b π(b) Q(o, b)) with no sampling noise.
+    """
+    import torch
+
+    if mode == "expected":
+        return torch.softmax(logits, dim=-1)
+    return gumbel_softmax_action(logits, temperature)
+
+
+def policy_entropy(logits):
+    """H(π(·|o)) = -Σ_a π(a) log π(a) [nats] of the softmax policy, ``(...)``.
+
+    >>> import torch
+    >>> round(float(policy_entropy(torch.zeros(3))), 6) == round(float(np.log(3)), 6)
+    True
+    """
+    import torch
+
+    log_p = torch.log_softmax(logits, dim=-1)
+    return -(log_p.exp() * log_p).sum(-1)
 
 
 def loss_weights(mask, length: int, burn_in: int, truncated, terminated):
@@ -315,6 +367,13 @@ def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: flo
     return ((1.0 - reward_mix) * shared + reward_mix * local).astype(np.float32)
 
 
+def reward_baseline(buffer) -> float:
+    """Mean stored per-CAV training reward over the valid agent slots of the filled rows."""
+    rewards = buffer.data["reward"][: buffer.size]
+    mask = buffer.data["mask"][: buffer.size]
+    return float(rewards[mask].mean()) if mask.any() else 0.0
+
+
 def episode_seed(seed: int, episode: int) -> int:
     """Reset seed of training episode ``episode`` (independent streams per (seed, episode))."""
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
@@ -354,14 +413,17 @@ class Learner:
 
         self.args = args
         self.actor = RecurrentActor(obs_size, args.hidden_size)
-        self.critic = CentralisedCritic(obs_size, args.hidden_size)
+        per_action = args.critic_head == "per-action"
+        self.critic = CentralisedCritic(obs_size, args.hidden_size, per_action)
         self.target_actor = RecurrentActor(obs_size, args.hidden_size)
-        self.target_critic = CentralisedCritic(obs_size, args.hidden_size)
+        self.target_critic = CentralisedCritic(obs_size, args.hidden_size, per_action)
         self.target_actor.load_state_dict(self.actor.state_dict())
         self.target_critic.load_state_dict(self.critic.state_dict())
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate)
         self.updates = 0
+        self.reward_offset = 0.0
+        """Baseline subtracted from every training reward (``Args.reward_centering``)."""
 
     def update(self, batch) -> dict[str, float]:
         """One critic and one actor step on a :class:`planner.buffer.SequenceBatch`; returns the losses."""
@@ -375,7 +437,7 @@ class Learner:
         start = torch.from_numpy(batch.start).clone()
         start[0] = True  # the window begins from a zero state
         prev_action = torch.from_numpy(batch.prev_action)
-        reward = torch.from_numpy(batch.reward)
+        reward = torch.from_numpy(batch.reward) - self.reward_offset
         terminated = torch.from_numpy(batch.terminated)
         truncated = torch.from_numpy(batch.truncated)
         stored = batch.proposed if args.critic_action == "proposed" else batch.executed
@@ -400,10 +462,12 @@ class Learner:
 
         # ---- actor: through the critic with a Gumbel-softmax action, others' actions from the buffer -----
         logits, _ = self.actor(features, prev_action, start)
-        own_action = pad_proposal(gumbel_softmax_action(logits, args.gumbel_temperature))
+        own_action = pad_proposal(actor_action_vector(logits, args.actor_update, args.gumbel_temperature))
         q_pi = self.critic.head(hidden.detach(), embed.detach(), own_action, stored_action, mask)
         actor_weights = weights  # same steps as the critic: after burn-in, valid agent, not truncated
         actor_loss = -masked_mean(q_pi[:-1], actor_weights)
+        if args.actor_entropy > 0:
+            actor_loss = actor_loss - args.actor_entropy * masked_mean(policy_entropy(logits[:-1]), actor_weights)
         actor_loss = actor_loss + args.actor_logit_penalty * masked_mean(
             (logits[:-1] ** 2).mean(-1), actor_weights)
         self.actor_optimizer.zero_grad()
@@ -424,7 +488,8 @@ class Learner:
         return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
                 "target_actor": self.target_actor.state_dict(), "target_critic": self.target_critic.state_dict(),
                 "actor_optimizer": self.actor_optimizer.state_dict(),
-                "critic_optimizer": self.critic_optimizer.state_dict(), "updates": self.updates}
+                "critic_optimizer": self.critic_optimizer.state_dict(), "updates": self.updates,
+                "reward_offset": self.reward_offset}
 
     def load_state_dict(self, state: dict) -> None:
         """Inverse of :meth:`state_dict`."""
@@ -435,6 +500,7 @@ class Learner:
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         self.updates = int(state["updates"])
+        self.reward_offset = float(state.get("reward_offset", 0.0))
 
 
 def select_actions(actor, obs_features, prev_action, start, state, epsilon: float, rng: np.random.Generator):
@@ -603,6 +669,8 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             if (counters["global_step"] > args.learning_starts
                     and counters["global_step"] % args.train_frequency == 0
                     and buffer.can_sample(args.sequence_length)):
+                if args.reward_centering and learner.updates == 0:
+                    learner.reward_offset = reward_baseline(buffer)
                 for _ in range(args.updates_per_train):
                     losses = learner.update(buffer.sample(windows_per_batch(args.batch_size, args.n_agents),
                                                           args.sequence_length, rng))

@@ -115,3 +115,17 @@ def test_wrong_observation_size_raises():
     features, _, start, prev, _ = _inputs()
     with pytest.raises(ValueError, match="features"):
         actor(torch.randn(4, 3, 4, F + 1), prev, start)
+
+
+def test_per_action_head_is_linear_in_the_action():
+    """With ``per_action_head`` Q(o, u) = <Q(o, ·), u>: a one-hot u picks one value, a mixture mixes them."""
+    torch.manual_seed(1)
+    critic = CentralisedCritic(F, H, per_action_head=True)
+    features, mask, start, _, action = _inputs()
+    hidden, embed, _ = critic.recurrent(features, mask, start)
+    per_action = [critic.head(hidden, embed, one_hot_or_zero(torch.full(mask.shape, a), NUM_EXECUTABLE),
+                              action, mask) for a in range(NUM_EXECUTABLE)]
+    mix = torch.tensor([0.1, 0.2, 0.3, 0.4])
+    mixed = critic.head(hidden, embed, mix.expand(*mask.shape, NUM_EXECUTABLE), action, mask)
+    assert torch.allclose(mixed, sum(w * q for w, q in zip(mix, per_action)), atol=1e-6)
+    assert not torch.allclose(per_action[0], per_action[1])

@@ -215,3 +215,44 @@ def test_learns_to_overtake_the_slow_leader(tmp_path):
     # optimum: agents starting in lane 1 drive 20 m/s from step 1, those in lane 0 after their first change
     assert metrics["average_velocity_mps"] >= 0.95 * FAST
     assert metrics["unsafe_actions"] == 0
+
+
+def test_expected_actor_update_has_the_closed_form_policy_gradient():
+    """-Σ_a π(a) Q(a) through ``actor_action_vector('expected')``: ∂/∂logit_a = -π(a) (Q(a) - Σ_b π(b) Q(b))."""
+    from planner.train_maddpg import actor_action_vector, policy_entropy
+
+    logits = torch.tensor([0.3, -1.0, 0.5], requires_grad=True)
+    q = torch.tensor([1.0, 2.0, -0.5])
+    loss = -(actor_action_vector(logits, "expected", 1.0) * q).sum()
+    loss.backward()
+    p = torch.softmax(logits.detach(), -1)
+    assert torch.allclose(logits.grad, -p * (q - (p * q).sum()), atol=1e-6)
+    uniform = policy_entropy(torch.zeros(2, 3))
+    assert torch.allclose(uniform, torch.full((2,), float(np.log(3))))
+    assert float(policy_entropy(torch.tensor([50.0, 0.0, 0.0]))) < 1e-12
+
+
+def test_tuning_options_train_and_resume(tmp_path):
+    """per-action head + expected update + entropy + reward centring: trains, stores the offset, resumes exactly."""
+    options = dict(critic_head="per-action", actor_update="expected", actor_entropy=0.05, reward_centering=True)
+    whole = main(tiny(tmp_path, "whole", **options), factory())
+    saved = load_checkpoint(tmp_path / "whole" / "checkpoint.pt")
+    stored = load_checkpoint(tmp_path / "whole" / "buffer.pt")["buffer"]
+    offset = saved["learner"]["reward_offset"]
+    # the offset is the mean per-CAV reward of the rows collected before the first update
+    first = tiny(tmp_path).learning_starts + 1
+    rewards, mask = stored["reward"][:first], stored["mask"][:first]
+    assert offset == pytest.approx(float(rewards[mask].mean()), rel=1e-6) and offset != 0.0
+    main(tiny(tmp_path, "split", stop_after_episodes=2, **options), factory())
+    main(tiny(tmp_path, "split", resume=True, **options), factory())
+    again = load_checkpoint(tmp_path / "split" / "checkpoint.pt")
+    assert again["learner"]["reward_offset"] == offset and whole["updates"] == again["learner"]["updates"]
+    for key, value in saved["learner"]["actor"].items():
+        assert torch.equal(value, again["learner"]["actor"][key]), key
+
+
+@pytest.mark.parametrize("field,value", [("critic_head", "dueling"), ("actor_update", "sampled"),
+                                         ("actor_entropy", -0.1)])
+def test_tuning_option_validation(field, value):
+    with pytest.raises(ValueError, match=field):
+        Args(**{field: value}, out="/dev/null")

@@ -1,0 +1,188 @@
+"""Lane-change headroom: the velocity–comfort frontier of rule-based lane policies on one scenario.
+
+    python -m planner.frontier [--episodes 32] [--steps 60] [--num-envs 8] [--density 0.3] [--cav-ratio 0.6]
+                               [--policy RUN_DIR ...] [--quick] [--json PATH]
+
+The acceptance test of the planner asks a learned policy for a higher average velocity than both
+IDM + gap acceptance and IDM + MOBIL at equal or better comfort. How much room that leaves depends on the
+scenario: where lane changes buy little speed, the two baselines, keep-lane and every sensible policy lie
+within a few hundredths of a m/s. This benchmark measures that room instead of guessing it. It evaluates,
+on the same scenarios (``planner.evaluate``, same seed, shielded, ground-truth rule inputs):
+
+* the reference policies ``keep-lane``, ``idm-gap`` and ``idm-mobil`` (their default parameters);
+* a grid of re-tuned rule policies: gap acceptance with other speed-gain thresholds and look-ahead
+  distances, and MOBIL with politeness p > 0 (it then weighs the followers' gains, i.e. it also moves
+  out of a faster vehicle's way) and other acceleration thresholds Δa_th;
+* optionally trained checkpoints (``--policy``).
+
+It prints every policy's average velocity v̄ [m/s], comfort c̄ and CAV lane changes, marks the
+velocity–comfort Pareto frontier, and the *acceptance region* v̄ > max(v̄_gap, v̄_MOBIL) and
+c̄ ≥ max(c̄_gap, c̄_MOBIL). The headline is the best velocity found at or above the required comfort,
+as a margin over the required velocity (positive: some policy lies in the region).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from typing import Any, Callable, Optional, Sequence
+
+#: Reference policies that define the acceptance region.
+REFERENCES = ("idm-gap", "idm-mobil")
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """One evaluated policy: name, v̄ [m/s], c̄ [], CAV lane changes, unsafe actions executed."""
+
+    name: str
+    velocity: float
+    comfort: float
+    lane_changes: int
+    unsafe: int
+
+
+def pareto_front(points: Sequence[Point]) -> list[bool]:
+    """Whether each point is on the velocity–comfort Pareto frontier (no other point is ≥ in both, > in one).
+
+    >>> pts = [Point("a", 1.0, 3.0, 0, 0), Point("b", 2.0, 2.0, 0, 0), Point("c", 1.5, 1.5, 0, 0)]
+    >>> pareto_front(pts)
+    [True, True, False]
+    """
+    flags = []
+    for p in points:
+        dominated = any((q.velocity >= p.velocity and q.comfort >= p.comfort)
+                        and (q.velocity > p.velocity or q.comfort > p.comfort) for q in points)
+        flags.append(not dominated)
+    return flags
+
+
+def acceptance_region(references: Sequence[Point]) -> tuple[float, float]:
+    """``(v_required, c_required)``: a policy is accepted iff v̄ > v_required and c̄ ≥ c_required.
+
+    >>> acceptance_region([Point("gap", 22.35, 2.983, 81, 0), Point("mobil", 22.38, 2.981, 110, 0)])
+    (22.38, 2.983)
+    """
+    return max(p.velocity for p in references), max(p.comfort for p in references)
+
+
+def in_region(point: Point, region: tuple[float, float]) -> bool:
+    """Whether ``point`` lies in the acceptance ``region`` of :func:`acceptance_region`."""
+    return point.velocity > region[0] and point.comfort >= region[1]
+
+
+def best_margin(points: Sequence[Point], region: tuple[float, float]) -> tuple[Optional[Point], float]:
+    """The fastest point with c̄ ≥ c_required and its margin v̄ - v_required [m/s] (None, -inf if none)."""
+    eligible = [p for p in points if p.comfort >= region[1]]
+    if not eligible:
+        return None, float("-inf")
+    best = max(eligible, key=lambda p: p.velocity)
+    return best, best.velocity - region[0]
+
+
+def rule_grid(quick: bool = False) -> list[tuple[str, Callable[[int, int], Any]]]:
+    """``(name, factory(n_agents, n_lanes))`` of the re-tuned rule policies (module docstring)."""
+    from env.mobil import MOBILParams
+    from planner.baselines import GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy
+
+    def gap(speed_gain: float, look_ahead: float):
+        params = GapAcceptanceParams(speed_gain=speed_gain, look_ahead=look_ahead)
+
+        def build(n_agents: int, n_lanes: int):
+            policy = IDMGapAcceptancePolicy(n_agents, n_lanes, params)
+            policy.name = f"gap Δv≥{speed_gain:g} look {look_ahead:g} m"
+            return policy
+        return build
+
+    def mobil(politeness: float, threshold: float):
+        params = MOBILParams(politeness=politeness, min_accel_gain=threshold)
+
+        def build(n_agents: int, n_lanes: int):
+            policy = IDMMobilPolicy(n_agents, n_lanes, mobil=params)
+            policy.name = f"mobil p={politeness:g} Δa≥{threshold:g}"
+            return policy
+        return build
+
+    gap_grid = [(2.0, 100.0), (3.0, 100.0)] if quick else [(s, a) for s in (1.0, 2.0, 3.0) for a in (60.0, 100.0)]
+    mobil_grid = [(1.0, 0.5), (1.0, 1.0)] if quick else [(p, t) for p in (0.0, 0.5, 1.0) for t in (0.2, 0.5, 1.0)]
+    grid = [(f"gap Δv≥{s:g} look {a:g} m", gap(s, a)) for s, a in gap_grid if (s, a) != (1.0, 60.0)]
+    grid += [(f"mobil p={p:g} Δa≥{t:g}", mobil(p, t)) for p, t in mobil_grid if (p, t) != (0.0, 0.2)]
+    return grid
+
+
+def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: float = 0.6,
+        policies: Sequence[str] = (), quick: bool = False, seed: int = 12345, steps: int = 60,
+        progress: Optional[Callable[[Point], None]] = None) -> dict[str, Any]:
+    """Evaluate the references, the rule grid and ``policies`` (run directories); return the figures."""
+    import torch
+
+    from planner.evaluate import EvalConfig, evaluate
+
+    torch.set_num_threads(1)
+
+    def point(metrics: dict[str, Any], name: str) -> Point:
+        result = Point(name, float(metrics["average_velocity_mps"]), float(metrics["comfort"]),
+                       int(metrics["lane_changes"]), int(metrics["unsafe_actions"]))
+        if progress is not None:
+            progress(result)
+        return result
+
+    def config(policy: str) -> EvalConfig:
+        return EvalConfig(policy=policy, cav_ratio=cav_ratio, density=density, episodes=episodes,
+                          steps=steps, num_envs=num_envs, seed=seed)
+
+    points = [point(evaluate(config(name)), name) for name in ("keep-lane",) + REFERENCES]
+    points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in rule_grid(quick)]
+    points += [point(evaluate(config(path)), f"trained {path}") for path in policies]
+    region = acceptance_region([p for p in points if p.name in REFERENCES])
+    best, margin = best_margin([p for p in points if p.name not in REFERENCES], region)
+    front = pareto_front(points)
+    return {"episodes": episodes, "steps": steps, "density": density, "cav_ratio": cav_ratio, "seed": seed,
+            "required_velocity_mps": region[0], "required_comfort": region[1],
+            "best_at_required_comfort": None if best is None else best.name, "best_margin_mps": margin,
+            "points": [dict(dataclasses.asdict(p), pareto=f, accepted=in_region(p, region))
+                       for p, f in zip(points, front)]}
+
+
+def format_result(result: dict[str, Any]) -> str:
+    """The table and headline of :func:`run`'s result."""
+    lines = [f"freeway ρ={result['density']}, CAV ratio {result['cav_ratio']}, {result['episodes']} episodes "
+             f"(seed {result['seed']}), every policy shielded",
+             f"  {'policy':<34} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted"]
+    for p in sorted(result["points"], key=lambda q: -q["velocity"]):
+        lines.append(f"  {p['name']:<34} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
+                     f"{'*' if p['pareto'] else ' ':^8}  {'yes' if p['accepted'] else '':^8}")
+    lines.append(f"acceptance region: v̄ > {result['required_velocity_mps']:.4f} m/s and "
+                 f"c̄ ≥ {result['required_comfort']:.4f}")
+    name, margin = result["best_at_required_comfort"], result["best_margin_mps"]
+    lines.append("no other policy reaches the required comfort" if name is None else
+                 f"best velocity at the required comfort: {name}, margin {margin:+.4f} m/s over the required v̄")
+    return "\n".join(lines)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Command line of the module."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=32)
+    parser.add_argument("--steps", type=int, default=60, help="decisions per episode")
+    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--density", type=float, default=0.3)
+    parser.add_argument("--cav-ratio", type=float, default=0.6)
+    parser.add_argument("--seed", type=int, default=12345)
+    parser.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
+                        help="also evaluate this trained checkpoint (repeatable)")
+    parser.add_argument("--quick", action="store_true", help="a 4-policy grid instead of 13")
+    parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
+    ns = parser.parse_args(argv)
+    result = run(ns.episodes, ns.num_envs, ns.density, ns.cav_ratio, ns.policy, ns.quick, ns.seed, ns.steps,
+                 progress=lambda p: print(f"  … {p.name}: v̄ {p.velocity:.4f}, c̄ {p.comfort:.4f}", flush=True))
+    print(format_result(result))
+    if ns.json:
+        from shield.files import write_text_atomic
+
+        write_text_atomic(ns.json, json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
