@@ -108,7 +108,8 @@ class Args:
     actor_update: str = "gumbel"
     """Action vector the actor loss feeds to the critic: ``gumbel`` (straight-through Gumbel-softmax
     sample, MADDPG) or ``expected`` (the softmax probabilities π(·|o): with ``critic_head=per-action``
-    the loss is then the exact expectation -Σ_a π(a|o) Q(o, a), no sampling noise)."""
+    the loss is then the exact expectation -Σ_a π(a|o) Q(o, a), no sampling noise) or ``greedy`` (cross-entropy
+    of π towards the critic's best action argmax_a Q(o, a): a gradient that does not vanish when π saturates)."""
     actor_entropy: float = 0.0
     """Weight α of an entropy bonus -α H(π(·|o)) in the actor loss: keeps the softmax from saturating on
     the action that looked best early (its policy gradient p (Q - V) vanishes there), as in discrete SAC.
@@ -160,8 +161,8 @@ class Args:
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"Args.algo must be one of {ALGORITHMS}, got {self.algo!r}")
-        if self.actor_update not in ("gumbel", "expected"):
-            raise ValueError(f"Args.actor_update must be 'gumbel' or 'expected', got {self.actor_update!r}")
+        if self.actor_update not in ("gumbel", "expected", "greedy"):
+            raise ValueError(f"Args.actor_update must be 'gumbel', 'expected' or 'greedy', got {self.actor_update!r}")
         if self.critic_head not in ("concat", "per-action"):
             raise ValueError(f"Args.critic_head must be 'concat' or 'per-action', got {self.critic_head!r}")
         if self.critic_action not in ("proposed", "executed"):
@@ -289,6 +290,31 @@ def actor_action_vector(logits, mode: str, temperature: float):
     if mode == "expected":
         return torch.softmax(logits, dim=-1)
     return gumbel_softmax_action(logits, temperature)
+
+
+def action_values(critic, hidden, embed, others_action, mask):
+    """Q(o, a) ``(..., C, 3)`` of each proposable action a ∈ {KL, CL, CR} for agent i, the others' fixed."""
+    import torch
+
+    from planner.networks import NUM_EXECUTABLE, NUM_PROPOSABLE, one_hot_or_zero
+
+    shape = mask.shape
+    return torch.stack([critic.head(hidden, embed, one_hot_or_zero(torch.full(shape, a), NUM_EXECUTABLE),
+                                    others_action, mask) for a in range(NUM_PROPOSABLE)], dim=-1)
+
+
+def greedy_cross_entropy(logits, q_each):
+    """-log π(a*|o) with a* = argmax_a Q(o, a) (``(...)``): the actor imitates the critic's greedy action.
+
+    Unlike -Σ_a π(a) Q(o, a), whose gradient π(a) (Q(a) - V) vanishes once the softmax has saturated on one
+    action, this gradient π - onehot(a*) stays O(1) until π agrees with the critic (policy iteration with
+    the critic as the evaluator; the greedy target of the Bellman update uses the same argmax).
+    """
+    import torch
+
+    target = q_each.argmax(-1)
+    return torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1),
+                                             reduction="none").reshape(target.shape)
 
 
 def policy_entropy(logits):
@@ -462,10 +488,15 @@ class Learner:
 
         # ---- actor: through the critic with a Gumbel-softmax action, others' actions from the buffer -----
         logits, _ = self.actor(features, prev_action, start)
-        own_action = pad_proposal(actor_action_vector(logits, args.actor_update, args.gumbel_temperature))
-        q_pi = self.critic.head(hidden.detach(), embed.detach(), own_action, stored_action, mask)
         actor_weights = weights  # same steps as the critic: after burn-in, valid agent, not truncated
-        actor_loss = -masked_mean(q_pi[:-1], actor_weights)
+        if args.actor_update == "greedy":
+            with torch.no_grad():
+                q_each = action_values(self.critic, hidden, embed, stored_action, mask)
+            actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1]), actor_weights)
+        else:
+            own_action = pad_proposal(actor_action_vector(logits, args.actor_update, args.gumbel_temperature))
+            q_pi = self.critic.head(hidden.detach(), embed.detach(), own_action, stored_action, mask)
+            actor_loss = -masked_mean(q_pi[:-1], actor_weights)
         if args.actor_entropy > 0:
             actor_loss = actor_loss - args.actor_entropy * masked_mean(policy_entropy(logits[:-1]), actor_weights)
         actor_loss = actor_loss + args.actor_logit_penalty * masked_mean(

@@ -232,6 +232,47 @@ def test_expected_actor_update_has_the_closed_form_policy_gradient():
     assert float(policy_entropy(torch.tensor([50.0, 0.0, 0.0]))) < 1e-12
 
 
+def test_greedy_actor_loss_is_cross_entropy_to_the_critics_argmax():
+    """-log π(argmax Q): its gradient w.r.t. the logits is softmax - onehot(a*), even when π is saturated."""
+    from planner.train_maddpg import greedy_cross_entropy
+
+    logits = torch.tensor([[8.0, -4.0, -4.0], [0.0, 0.0, 1.0]], requires_grad=True)
+    q = torch.tensor([[0.1, 0.3, 0.2], [5.0, 1.0, 1.0]])
+    greedy_cross_entropy(logits, q).sum().backward()
+    expected = torch.softmax(logits.detach(), -1) - torch.nn.functional.one_hot(torch.tensor([1, 0]), 3)
+    assert torch.allclose(logits.grad, expected, atol=1e-6)
+    assert float(logits.grad[0, 1]) < -0.99  # saturated on KL, pulled firmly towards the critic's CL
+
+
+def test_action_values_score_each_proposable_action():
+    """action_values(...)[..., a] equals the critic head evaluated at the one-hot of a."""
+    from planner.networks import CentralisedCritic, one_hot_or_zero
+    from planner.train_maddpg import action_values
+
+    torch.manual_seed(0)
+    critic = CentralisedCritic(5, 8, per_action_head=True)
+    features, mask = torch.randn(3, 2, 4, 5), torch.ones(3, 2, 4, dtype=torch.bool)
+    start = torch.zeros(3, 2, dtype=torch.bool)
+    hidden, embed, _ = critic.recurrent(features, mask, start)
+    others = one_hot_or_zero(torch.randint(0, 4, (3, 2, 4)), 4)
+    values = action_values(critic, hidden, embed, others, mask)
+    assert values.shape == (3, 2, 4, 3)
+    for a in range(3):
+        own = one_hot_or_zero(torch.full((3, 2, 4), a), 4)
+        assert torch.allclose(values[..., a], critic.head(hidden, embed, own, others, mask))
+
+
+def test_greedy_actor_update_learns_to_overtake(tmp_path):
+    """The slow-leader task (known optimum) with the per-action critic and the greedy actor update."""
+    args = tiny(tmp_path, episodes=40, steps=10, num_envs=8, hidden_size=32, batch_size=64,
+                sequence_length=8, burn_in=2, learning_starts=20, checkpoint_every=1000, seed=3,
+                target_update_frequency=50, critic_head="per-action", actor_update="greedy")
+    main(args, factory())
+    metrics = evaluate(EvalConfig(policy=args.out, episodes=16, steps=10, num_envs=8, seed=99), factory())
+    assert metrics["average_velocity_mps"] >= 0.95 * FAST
+    assert metrics["unsafe_actions"] == 0
+
+
 def test_tuning_options_train_and_resume(tmp_path):
     """per-action head + expected update + entropy + reward centring: trains, stores the offset, resumes exactly."""
     options = dict(critic_head="per-action", actor_update="expected", actor_entropy=0.05, reward_centering=True)
