@@ -90,7 +90,7 @@ class Args:
     buffer_size: int = 1_000_000
     """Replay capacity in transitions (one decision step of one environment; paper: 10^6)."""
     hidden_size: int = 64
-    """Width of the FC and LSTM layers (paper: 128; 64 makes a gradient step ~3.5x cheaper on CPU, see README)."""
+    """Width of the FC and LSTM layers (paper: 128; 64 makes a gradient step ~3-4x cheaper on CPU, see README)."""
     batch_size: int = 64
     """Minibatch size in agent sequences (paper: 64): ⌈batch_size / C⌉ windows, all C CAVs of each."""
     target_update_frequency: int = 100
@@ -110,6 +110,11 @@ class Args:
     sample, MADDPG) or ``expected`` (the softmax probabilities π(·|o): with ``critic_head=per-action``
     the loss is then the exact expectation -Σ_a π(a|o) Q(o, a), no sampling noise) or ``greedy`` (cross-entropy
     of π towards the critic's best action argmax_a Q(o, a): a gradient that does not vanish when π saturates)."""
+    change_margin: float = 0.0
+    """κ ≥ 0 (``greedy`` actor update only): the critic's best action is a lane change only if its Q exceeds
+    Q(KL) by more than κ, else KL — conservative improvement over the keep-lane default (as SPIBB, Laroche et
+    al. 2019, keeps the baseline action where the estimated advantage is within the noise; MOBIL's Δa_th
+    and gap acceptance's speed-gain threshold play the same role)."""
     actor_entropy: float = 0.0
     """Weight α of an entropy bonus -α H(π(·|o)) in the actor loss: keeps the softmax from saturating on
     the action that looked best early (its policy gradient p (Q - V) vanishes there), as in discrete SAC.
@@ -183,6 +188,8 @@ class Args:
             raise ValueError(f"Args.gamma must be in (0, 1), got {self.gamma}")
         if not 0 < self.tau <= 1:
             raise ValueError(f"Args.tau must be in (0, 1], got {self.tau}")
+        if not (self.change_margin >= 0 and math.isfinite(self.change_margin)):
+            raise ValueError(f"Args.change_margin must be a finite number >= 0, got {self.change_margin}")
         if self.actor_entropy < 0:
             raise ValueError(f"Args.actor_entropy must be >= 0, got {self.actor_entropy}")
         if not self.learning_rate > 0:
@@ -224,6 +231,7 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "episodes", "steps",
                        "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
                        "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
+                       "change_margin",
                        "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
 BUFFER_FILE = "buffer.pt"
@@ -303,8 +311,11 @@ def action_values(critic, hidden, embed, others_action, mask):
                                     others_action, mask) for a in range(NUM_PROPOSABLE)], dim=-1)
 
 
-def greedy_cross_entropy(logits, q_each):
+def greedy_cross_entropy(logits, q_each, change_margin: float = 0.0):
     """-log π(a*|o) with a* = argmax_a Q(o, a) (``(...)``): the actor imitates the critic's greedy action.
+
+    With ``change_margin`` κ > 0, a* is the best lane change only where it beats Q(o, KL) by more than κ,
+    KL otherwise (``Args.change_margin``).
 
     Unlike -Σ_a π(a) Q(o, a), whose gradient π(a) (Q(a) - V) vanishes once the softmax has saturated on one
     action, this gradient π - onehot(a*) stays O(1) until π agrees with the critic (policy iteration with
@@ -313,6 +324,9 @@ def greedy_cross_entropy(logits, q_each):
     import torch
 
     target = q_each.argmax(-1)
+    if change_margin > 0:
+        keep = q_each[..., 1:].max(-1).values <= q_each[..., 0] + change_margin
+        target = torch.where(keep, torch.zeros_like(target), target)
     return torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1),
                                              reduction="none").reshape(target.shape)
 
@@ -492,7 +506,8 @@ class Learner:
         if args.actor_update == "greedy":
             with torch.no_grad():
                 q_each = action_values(self.critic, hidden, embed, stored_action, mask)
-            actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1]), actor_weights)
+            actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], args.change_margin),
+                                     actor_weights)
         else:
             own_action = pad_proposal(actor_action_vector(logits, args.actor_update, args.gumbel_temperature))
             q_pi = self.critic.head(hidden.detach(), embed.detach(), own_action, stored_action, mask)

@@ -242,6 +242,14 @@ def test_greedy_actor_loss_is_cross_entropy_to_the_critics_argmax():
     expected = torch.softmax(logits.detach(), -1) - torch.nn.functional.one_hot(torch.tensor([1, 0]), 3)
     assert torch.allclose(logits.grad, expected, atol=1e-6)
     assert float(logits.grad[0, 1]) < -0.99  # saturated on KL, pulled firmly towards the critic's CL
+    # with a change margin κ the target is a change only where it beats KL by more than κ
+    q = torch.tensor([[0.0, 0.1, 0.05], [0.0, 0.05, 0.3]])
+    flat = torch.zeros(2, 3)
+    ce = greedy_cross_entropy(flat, q, change_margin=0.2)  # row 0: KL (0.1 ≤ 0.2), row 1: CR (0.3 > 0.2)
+    assert torch.allclose(ce, torch.full((2,), float(np.log(3))))
+    logits = torch.tensor([[5.0, 0.0, 0.0], [0.0, 0.0, 5.0]])
+    assert torch.all(greedy_cross_entropy(logits, q, change_margin=0.2) < 0.02)
+    assert float(greedy_cross_entropy(logits, q, change_margin=0.0)[0]) > 4.0  # κ = 0: row 0's target is CL
 
 
 def test_action_values_score_each_proposable_action():
@@ -293,7 +301,8 @@ def test_tuning_options_train_and_resume(tmp_path):
 
 
 @pytest.mark.parametrize("field,value", [("critic_head", "dueling"), ("actor_update", "sampled"),
-                                         ("actor_entropy", -0.1)])
+                                         ("actor_entropy", -0.1), ("change_margin", -1.0),
+                                         ("change_margin", float("nan"))])
 def test_tuning_option_validation(field, value):
     with pytest.raises(ValueError, match=field):
         Args(**{field: value}, out="/dev/null")
