@@ -18,7 +18,7 @@ Sharding: the N examples are cut into shards of :data:`SHARD_EXAMPLES` (independ
 shard ``i`` runs with ``@seed(seed * 100003 + i)``, ``database=None``: the same N and seed give the same
 result for any number of workers.
 
-Reproducibility needs one more thing. Hypothesis (≥ 6.13x) mixes literal constants of the *local*
+Reproducibility needs one more thing. Recent Hypothesis (6.173 here) mixes literal constants of the *local*
 modules already imported (``sys.modules``, site-packages and test files excluded) into its draws, so a
 seeded shard would generate other examples depending on what the caller happened to import before (the
 test suite's order, the CLI). :func:`import_project_modules` therefore imports every module of the
