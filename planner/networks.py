@@ -74,6 +74,25 @@ def masked_mean_of_others(values: torch.Tensor, mask: torch.Tensor) -> torch.Ten
     return (total - masked) / count.clamp(min=1.0)
 
 
+def unroll_lstm(
+    cell: nn.LSTMCell, x: torch.Tensor, start: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]
+) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+    """Run ``cell`` over ``x`` ``(T, B, C, H)``, resetting ``(h, c)`` (each ``(B, C, H)``) before every step
+    t where ``start[t]`` ``(B,)`` is true; returns the hidden states ``(T, B, C, H)`` and the final ``(h, c)``."""
+    steps, batch, agents, size = x.shape
+    h, c = state
+    outputs = []
+    for t in range(steps):
+        reset = start[t].unsqueeze(-1).expand(batch, agents)
+        h, c = mask_hidden(h, reset), mask_hidden(c, reset)
+        h_flat, c_flat = cell(x[t].reshape(batch * agents, size),
+                              (h.reshape(batch * agents, size), c.reshape(batch * agents, size)))
+        h, c = h_flat.reshape(batch, agents, size), c_flat.reshape(batch, agents, size)
+        outputs.append(h)
+    hidden = torch.stack(outputs) if outputs else x.new_zeros(0, batch, agents, size)
+    return hidden, (h, c)
+
+
 class RecurrentActor(nn.Module):
     """Decentralised recurrent policy π(o^i) over the action–observation history (shared by all CAVs)."""
 
@@ -112,22 +131,13 @@ class RecurrentActor(nn.Module):
         Returns:
             logits ``(T, B, C, 3)`` and the final ``(h, c)``.
         """
-        steps, batch, agents, obs_size = features.shape
+        _, batch, agents, obs_size = features.shape
         if obs_size != self.obs_size:
             raise ValueError(f"features has {obs_size} features per agent, the actor expects {self.obs_size}")
         h, c = self.initial_state(batch, agents) if state is None else state
         prev = one_hot_or_zero(prev_action, NUM_EXECUTABLE, features.dtype)
         x = torch.relu(self.fc(torch.cat([features, prev], dim=-1)))
-        outputs = []
-        for t in range(steps):
-            reset = start[t].unsqueeze(-1).expand(batch, agents)
-            h, c = mask_hidden(h, reset), mask_hidden(c, reset)
-            size = self.hidden_size
-            h_flat, c_flat = self.lstm(x[t].reshape(batch * agents, size),
-                                       (h.reshape(batch * agents, size), c.reshape(batch * agents, size)))
-            h, c = h_flat.reshape(batch, agents, size), c_flat.reshape(batch, agents, size)
-            outputs.append(h)
-        hidden = torch.stack(outputs) if outputs else x.new_zeros(0, batch, agents, self.hidden_size)
+        hidden, (h, c) = unroll_lstm(self.lstm, x, start, (h, c))
         return self.head(hidden), (h, c)
 
 
@@ -180,23 +190,14 @@ class CentralisedCritic(nn.Module):
             hidden ``(T, B, C, H)``, per-agent embeddings ``(T, B, C, H)`` (for the action pooling) and
             the final ``(h, c)``.
         """
-        steps, batch, agents, obs_size = features.shape
+        _, batch, agents, obs_size = features.shape
         if obs_size != self.obs_size:
             raise ValueError(f"features has {obs_size} features per agent, the critic expects {self.obs_size}")
         embed = torch.relu(self.encode(features))
         pooled = masked_mean_of_others(torch.relu(self.pool_obs(embed)), mask)
         x = torch.relu(self.fc_in(torch.cat([embed, pooled], dim=-1)))
         h, c = self.initial_state(batch, agents) if state is None else state
-        outputs = []
-        for t in range(steps):
-            reset = start[t].unsqueeze(-1).expand(batch, agents)
-            h, c = mask_hidden(h, reset), mask_hidden(c, reset)
-            size = self.hidden_size
-            h_flat, c_flat = self.lstm(x[t].reshape(batch * agents, size),
-                                       (h.reshape(batch * agents, size), c.reshape(batch * agents, size)))
-            h, c = h_flat.reshape(batch, agents, size), c_flat.reshape(batch, agents, size)
-            outputs.append(h)
-        hidden = torch.stack(outputs) if outputs else x.new_zeros(0, batch, agents, self.hidden_size)
+        hidden, (h, c) = unroll_lstm(self.lstm, x, start, (h, c))
         return hidden, embed, (h, c)
 
     def head(
