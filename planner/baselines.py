@@ -194,5 +194,37 @@ class IDMMobilPolicy:
         return offsets_to_actions(offset)
 
 
+class QuietEnding:
+    """A rule policy that keeps its lane in the last ``quiet_steps`` decisions of a ``horizon``-step episode.
+
+    The evaluated objective is a T-step episode: a lane change started near its end pays its comfort cost
+    in full but has little time left to gain speed. A time-aware policy (like a learned one trained with
+    ``--time-feature``) may exploit that; this wrapper gives any rule policy the same knowledge, so that the
+    comparison in ``planner.frontier`` is fair. It counts decisions since each episode's ``start``.
+    """
+
+    def __init__(self, policy, horizon: int, quiet_steps: int) -> None:
+        if not 0 <= quiet_steps <= horizon:
+            raise ValueError(f"QuietEnding needs 0 <= quiet_steps <= horizon, got {quiet_steps}, {horizon}")
+        self.policy, self.horizon, self.quiet_steps = policy, int(horizon), int(quiet_steps)
+        self.name = f"{policy.name}, KL in the last {quiet_steps} of {horizon}"
+        self.episode_step = np.zeros(0, dtype=np.int64)
+
+    def reset(self, batch_size: int) -> None:
+        """Reset the wrapped policy and the episode clocks."""
+        self.policy.reset(batch_size)
+        self.episode_step = np.zeros(batch_size, dtype=np.int64)
+
+    def act(self, env, obs, start) -> np.ndarray:
+        """The wrapped policy's actions, KL where ``t >= horizon - quiet_steps`` (t: decisions since start)."""
+        start = np.asarray(start, dtype=bool)
+        if self.episode_step.shape != start.shape:
+            self.episode_step = np.zeros(start.shape, dtype=np.int64)
+        self.episode_step = np.where(start, 0, self.episode_step + 1)
+        actions = np.asarray(self.policy.act(env, obs, start), dtype=np.int64)
+        quiet = (self.episode_step >= self.horizon - self.quiet_steps)[:, None]
+        return np.where(quiet, int(Behaviour.KL), actions)
+
+
 #: Baseline names accepted by ``cavshield evaluate --policy``.
 BASELINES = {"idm-gap": IDMGapAcceptancePolicy, "idm-mobil": IDMMobilPolicy, "keep-lane": KeepLanePolicy}

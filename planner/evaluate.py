@@ -28,20 +28,32 @@ MPH = 0.44704  # [m/s]
 class PlannerPolicy:
     """Greedy recurrent actor from a training checkpoint."""
 
-    def __init__(self, actor, algo: str) -> None:
+    def __init__(self, actor, algo: str, time_horizon: Optional[int] = None, incentives: bool = False) -> None:
+        """``time_horizon``: the training episode length T of a policy trained with ``--time-feature``
+        (its observation ends with the remaining fraction of the episode), else None; ``incentives``:
+        trained with ``--incentive-features`` (``planner.features``)."""
         self.actor, self.algo, self.name = actor, algo, f"checkpoint:{algo}"
+        self.time_horizon, self.incentives = time_horizon, bool(incentives)
         self.state = None
+        self.episode_step: Optional[np.ndarray] = None
 
     def reset(self, batch_size: int) -> None:
-        """Zero recurrent state."""
+        """Zero recurrent state and episode clocks."""
         self.state = None
+        self.episode_step = np.zeros(batch_size, dtype=np.int64)
 
     def act(self, env, obs, start, prev_action) -> np.ndarray:
         """Greedy proposals ``(B, C)``."""
         import torch
 
+        from planner.features import policy_features
+
+        if self.episode_step is None or self.episode_step.shape != np.shape(start):
+            self.episode_step = np.zeros(np.shape(start), dtype=np.int64)
+        self.episode_step = np.where(start, 0, self.episode_step + 1)  # decisions since each episode's start
+        features = policy_features(obs.features, self.episode_step, self.incentives, self.time_horizon)
         with torch.no_grad():
-            logits, self.state = self.actor(torch.from_numpy(obs.features)[None],
+            logits, self.state = self.actor(torch.from_numpy(np.ascontiguousarray(features))[None],
                                             torch.from_numpy(prev_action)[None],
                                             torch.from_numpy(start)[None], self.state)
         return logits[0].argmax(-1).numpy().astype(np.int64)
@@ -61,13 +73,15 @@ class BaselinePolicy:
 
 
 def load_policy(path: str):
-    """``(PlannerPolicy, saved_args dict)`` from a run directory or checkpoint file (``CheckpointError``)."""
+    """``(PlannerPolicy, saved_args dict)`` from a checkpoint file or a run directory — its ``best_policy.pt``
+    (the best validated policy, ``Args.eval_every``) when the run kept one, else its final ``checkpoint.pt``
+    (``CheckpointError`` if missing or unreadable)."""
     from planner.checkpoint import CheckpointError, load_checkpoint
     from planner.networks import RecurrentActor
-    from planner.train_maddpg import CHECKPOINT_FILE
+    from planner.train_maddpg import BEST_POLICY_FILE, CHECKPOINT_FILE
 
     p = Path(path)
-    file = p / CHECKPOINT_FILE if p.is_dir() else p
+    file = p if not p.is_dir() else (p / BEST_POLICY_FILE if (p / BEST_POLICY_FILE).exists() else p / CHECKPOINT_FILE)
     saved = load_checkpoint(file)
     try:
         actor = RecurrentActor(int(saved["obs_size"]), int(saved["hidden_size"]))
@@ -75,7 +89,10 @@ def load_policy(path: str):
     except (KeyError, RuntimeError, TypeError) as error:
         raise CheckpointError(f"checkpoint {file} has no usable actor: {error}") from error
     actor.eval()
-    return PlannerPolicy(actor, saved["args"]["algo"]), saved
+    horizon = int(saved["args"]["steps"]) if saved["args"].get("time_feature", False) else None
+    policy = PlannerPolicy(actor, saved["args"]["algo"], horizon, saved["args"].get("incentive_features", False))
+    policy.name = f"{file.name}:{saved['args']['algo']}"
+    return policy, saved
 
 
 @dataclasses.dataclass
@@ -149,23 +166,40 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         build = rule_policy if rule_policy is not None else BASELINES[config.policy]
         policy = BaselinePolicy(build(n_agents, args.n_lanes))
     else:
-        if obs_size != int(saved["obs_size"]):
-            raise CheckpointError(f"incompatible checkpoint: it was trained on observations of {saved['obs_size']} "
-                                  f"features per CAV, this environment gives {obs_size}")
+        from planner.features import INCENTIVE_SIZE
 
+        expected = obs_size + int(policy.time_horizon is not None) + INCENTIVE_SIZE * int(policy.incentives)
+        if expected != int(saved["obs_size"]):
+            raise CheckpointError(f"incompatible checkpoint: it was trained on observations of {saved['obs_size']} "
+                                  f"features per CAV, this environment gives {expected}")
+
+    metrics = rollout(env, policy, config.episodes, config.steps, config.num_envs, config.seed, args.density)
+    return {"policy": policy.name, "algo": algo, "shielded": bool(shielded), "cav_ratio": args.cav_ratio,
+            "density": args.density, **metrics}
+
+
+def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, density: float) -> dict[str, Any]:
+    """Run ``policy`` for ``episodes`` episodes of ``steps`` decisions on ``env`` (a ``BatchedEnv`` of
+    ``num_envs`` episodes stepped together, reset with seeds drawn from ``seed``; ρ = ``density`` for the
+    flow) and return the metrics of :func:`evaluate` without the policy and scenario names. ``policy`` has
+    ``name``, ``reset(batch_size)`` and ``act(env, obs, start, prev_action)`` (:class:`PlannerPolicy`,
+    :class:`BaselinePolicy`)."""
+    from planner.train_maddpg import episode_seed
+
+    n_agents = int(env.n_agents)
     totals = {"speed": 0.0, "comfort": 0.0, "reward": 0.0, "unsafe": 0, "collisions": 0, "cav_at_fault": 0,
               "lane_changes": 0, "emergency": 0, "min_headway": math.inf, "intervention": 0, "proposals": 0}
     returns: list[float] = []
     samples = 0
-    rounds = math.ceil(config.episodes / config.num_envs)
+    rounds = math.ceil(episodes / num_envs)
     for round_index in range(rounds):
-        active = min(config.num_envs, config.episodes - round_index * config.num_envs)  # envs that count
-        obs = env.reset(seed=episode_seed(config.seed, 1_000_000 + round_index))
-        policy.reset(config.num_envs)
-        prev_action = np.full((config.num_envs, n_agents), -1, dtype=np.int64)
-        start = np.ones(config.num_envs, dtype=bool)
-        running = np.zeros(config.num_envs)
-        for t in range(config.steps):
+        active = min(num_envs, episodes - round_index * num_envs)  # envs that count
+        obs = env.reset(seed=episode_seed(seed, 1_000_000 + round_index))
+        policy.reset(num_envs)
+        prev_action = np.full((num_envs, n_agents), -1, dtype=np.int64)
+        start = np.ones(num_envs, dtype=bool)
+        running = np.zeros(num_envs)
+        for t in range(steps):
             actions = np.asarray(policy.act(env, obs, start, prev_action), dtype=np.int64)
             obs_next, reward, terminated, truncated, info = env.step(actions)
             done = np.asarray(terminated, bool) | np.asarray(truncated, bool)
@@ -183,7 +217,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
             totals["min_headway"] = min(totals["min_headway"], float(np.min(np.asarray(info["min_headway"])[rows])))
             totals["lane_changes"] += int(np.asarray(info["lane_changes"])[rows].sum())
             running += np.asarray(reward, dtype=np.float64)
-            finished = done | (t == config.steps - 1)
+            finished = done | (t == steps - 1)
             returns += running[:active][finished[:active]].tolist()
             running[finished] = 0.0
             executed = np.asarray(info["executed_action"], dtype=np.int64)
@@ -192,10 +226,8 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
             obs = obs_next
             samples += active
     v = totals["speed"] / samples
-    density = args.density
     return {
-        "policy": policy.name, "algo": algo, "shielded": bool(shielded), "cav_ratio": args.cav_ratio,
-        "density": density, "episodes": config.episodes, "steps": config.steps, "n_agents": n_agents,
+        "episodes": episodes, "steps": steps, "n_agents": n_agents,
         "average_velocity_mps": v, "average_velocity_mph": v / MPH,
         "comfort": totals["comfort"] / samples, "reward": totals["reward"] / samples,
         "episodic_return": float(np.mean(returns)) if returns else float("nan"),

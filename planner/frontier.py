@@ -13,6 +13,11 @@ on the same scenarios (``planner.evaluate``, same seed, shielded, ground-truth r
 * a grid of re-tuned rule policies: gap acceptance with other speed-gain thresholds and look-ahead
   distances, and MOBIL with politeness p > 0 (it then weighs the followers' gains, i.e. it also moves
   out of a faster vehicle's way) and other acceleration thresholds Δa_th;
+* time-aware variants of MOBIL and gap acceptance that keep their lane in the last sixth of the episode
+  (:class:`planner.baselines.QuietEnding`): a lane change near the end pays its comfort cost in full and
+  has little time left to gain speed, so a policy that knows the time left (a learned one trained with
+  ``--time-feature``) can do better on a T-step objective — these variants give the rule policies the same
+  knowledge, so that a learned policy's win is not only its clock;
 * optionally trained checkpoints (``--policy``).
 
 It prints every policy's average velocity v̄ [m/s], comfort c̄ and CAV lane changes, marks the
@@ -80,10 +85,11 @@ def best_margin(points: Sequence[Point], region: tuple[float, float]) -> tuple[O
     return best, best.velocity - region[0]
 
 
-def rule_grid(quick: bool = False) -> list[tuple[str, Callable[[int, int], Any]]]:
-    """``(name, factory(n_agents, n_lanes))`` of the re-tuned rule policies (module docstring)."""
+def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[[int, int], Any]]]:
+    """``(name, factory(n_agents, n_lanes))`` of the re-tuned rule policies (module docstring) for episodes of
+    ``steps`` decisions."""
     from env.mobil import MOBILParams
-    from planner.baselines import GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy
+    from planner.baselines import GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy, QuietEnding
 
     def gap(speed_gain: float, look_ahead: float):
         params = GapAcceptanceParams(speed_gain=speed_gain, look_ahead=look_ahead)
@@ -103,10 +109,21 @@ def rule_grid(quick: bool = False) -> list[tuple[str, Callable[[int, int], Any]]
             return policy
         return build
 
+    def quiet(build, quiet_steps: int):
+        def wrapped(n_agents: int, n_lanes: int):
+            return QuietEnding(build(n_agents, n_lanes), steps, quiet_steps)
+        return wrapped
+
     gap_grid = [(2.0, 100.0), (3.0, 100.0)] if quick else [(s, a) for s in (1.0, 2.0, 3.0) for a in (60.0, 100.0)]
     mobil_grid = [(1.0, 0.5), (1.0, 1.0)] if quick else [(p, t) for p in (0.0, 0.5, 1.0) for t in (0.2, 0.5, 1.0)]
     grid = [(f"gap Δv≥{s:g} look {a:g} m", gap(s, a)) for s, a in gap_grid if (s, a) != (1.0, 60.0)]
     grid += [(f"mobil p={p:g} Δa≥{t:g}", mobil(p, t)) for p, t in mobil_grid if (p, t) != (0.0, 0.2)]
+    # time-aware variants: no lane change in the last ~1/6 of the episode (planner.baselines.QuietEnding)
+    quiet_steps = max(1, steps // 6)
+    quiet_grid = [(1.0, 0.5)] if quick else [(1.0, 0.2), (1.0, 0.5), (0.0, 0.2)]
+    grid += [(f"mobil p={p:g} Δa≥{t:g}, quiet last {quiet_steps}", quiet(mobil(p, t), quiet_steps))
+             for p, t in quiet_grid]
+    grid += [(f"idm-gap, quiet last {quiet_steps}", quiet(lambda n, k: IDMGapAcceptancePolicy(n, k), quiet_steps))]
     return grid
 
 
@@ -132,7 +149,7 @@ def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: 
                           steps=steps, num_envs=num_envs, seed=seed)
 
     points = [point(evaluate(config(name)), name) for name in ("keep-lane",) + REFERENCES]
-    points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in rule_grid(quick)]
+    points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in rule_grid(quick, steps)]
     points += [point(evaluate(config(path)), f"trained {path}") for path in policies]
     region = acceptance_region([p for p in points if p.name in REFERENCES])
     best, margin = best_margin([p for p in points if p.name not in REFERENCES], region)
@@ -171,7 +188,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seed", type=int, default=12345)
     parser.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
                         help="also evaluate this trained checkpoint (repeatable)")
-    parser.add_argument("--quick", action="store_true", help="a 4-policy grid instead of 13")
+    parser.add_argument("--quick", action="store_true", help="a 5-policy grid instead of 17")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
     ns = parser.parse_args(argv)
     result = run(ns.episodes, ns.num_envs, ns.density, ns.cav_ratio, ns.policy, ns.quick, ns.seed, ns.steps,

@@ -69,10 +69,27 @@ class Args:
     reward_mix: float = 0.5
     """λ in [0, 1]: each CAV learns from (1 - λ)·r + λ·(w·v_i + c_i), its own speed and comfort at the end of
     the period mixed into the global reward r (credit assignment); 0 = the paper's global reward."""
+    reward_politeness: float = 0.0
+    """p >= 0 (with λ > 0): the local part of CAV i's reward also adds ``p · w · Σ_j a_j · 1 s``, the speed the
+    vehicles j within ``politeness_range`` metres behind i (any lane) gain or lose in the next second
+    (:func:`follower_losses`): MOBIL's politeness factor (Kesting et al. 2007) as credit assignment — a
+    cut-in that makes the new follower brake costs the CAV that cuts in."""
+    politeness_range: float = 50.0  # [m]
+    """How far behind a CAV (bumper-free ring distance, any lane) the vehicles of ``reward_politeness`` count."""
     collision_penalty: float = 10.0
     """Subtracted (by the environment) from the reward of a period with a collision (both algorithms)."""
     terminate_on_collision: bool = True
     """A collision ends the episode (the paper's MADDPG baseline); the environment auto-resets."""
+    incentive_features: bool = False
+    """Append MOBIL's incentive quantities, computed from the CAV's own observation (``planner.features``: the
+    IDM acceleration behind the leader of the own, left and right lane, and the braking a cut-in would ask
+    of the left and right followers), to the input of both networks (F + 5 features)."""
+    time_feature: bool = False
+    """Append the remaining fraction of the episode, (T - t) / T with t decisions taken of T = ``steps``, to every
+    CAV's observation (actor and critic), and treat the time limit as the end of the task (the last step's
+    target is its reward, no bootstrap). The objective is a T-step episode: how much a lane change is worth
+    depends on the time left to profit from it, which a time-free observation cannot tell (Pardo et al.,
+    ICML 2018, "Time Limits in Reinforcement Learning"). The policy then needs the same T at evaluation."""
 
     # --- length -------------------------------------------------------------------------------------
     episodes: int = 40
@@ -87,6 +104,10 @@ class Args:
     """Adam learning rate of actor and critic (paper: 0.01)."""
     gamma: float = 0.9
     """Discount factor (paper: 0.9)."""
+    n_step: int = 1
+    """Steps of the critic's Bellman target (:func:`n_step_targets`; 1 = the paper's one-step target). A
+    lane change pays its comfort cost at once and its speed gain over the following seconds; with n > 1
+    that gain reaches the target directly instead of through n successive bootstraps (R2D2 uses 5)."""
     buffer_size: int = 1_000_000
     """Replay capacity in transitions (one decision step of one environment; paper: 10^6)."""
     hidden_size: int = 64
@@ -147,6 +168,20 @@ class Args:
     updates_per_train: int = 1
     """Gradient updates each time training is due."""
 
+    # --- validation and model selection -------------------------------------------------------------------
+    eval_every: int = 0
+    """Every this many training episodes (and after the last one), run the greedy policy on ``eval_episodes``
+    fixed validation scenarios (seed ``eval_seed``, not the scenarios of ``cavshield evaluate``) and keep
+    the best as ``best_policy.pt``, which ``cavshield evaluate --policy DIR`` then evaluates (model
+    selection on held-out scenarios, as stable-baselines3's ``EvalCallback``); 0 = never."""
+    eval_episodes: int = 16
+    """Validation episodes per evaluation (``eval_every``)."""
+    eval_seed: int = 777
+    """Seed of the validation scenarios."""
+    selection_weight: float = 0.1
+    """w of the validation score w·v̄ + c̄ (the paper's reward, Eq. 6, with the environment's default weight
+    0.1 s/m, independent of the training ``reward_weight``) by which ``best_policy.pt`` is chosen."""
+
     # --- checkpoints and logging ------------------------------------------------------------------------
     checkpoint_every: int = 600
     """Checkpoint at the first episode end after this many batch decision steps since the last one."""
@@ -176,12 +211,20 @@ class Args:
             raise ValueError(f"Args.cav_ratio must be in [0, 1], got {self.cav_ratio}")
         if not self.density > 0:
             raise ValueError(f"Args.density must be > 0, got {self.density}")
-        for name in ("episodes", "steps", "num_envs", "buffer_size", "hidden_size", "batch_size",
+        for name in ("episodes", "steps", "num_envs", "buffer_size", "hidden_size", "batch_size", "n_step",
                      "target_update_frequency", "sequence_length", "train_frequency", "updates_per_train",
                      "checkpoint_every", "n_vehicles", "n_lanes", "torch_threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"Args.{name} must be a positive int, got {value!r}")
+        for name in ("eval_every", "eval_seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"Args.{name} must be an int >= 0, got {value!r}")
+        if isinstance(self.eval_episodes, bool) or not isinstance(self.eval_episodes, int) or self.eval_episodes < 1:
+            raise ValueError(f"Args.eval_episodes must be a positive int, got {self.eval_episodes!r}")
+        if not (math.isfinite(self.selection_weight) and self.selection_weight >= 0):
+            raise ValueError(f"Args.selection_weight must be a finite number >= 0, got {self.selection_weight}")
         if not 0 <= self.burn_in < self.sequence_length - 1:
             raise ValueError(f"Args.burn_in must be in [0, sequence_length - 1), got {self.burn_in}")
         if not 0 < self.gamma < 1:
@@ -200,6 +243,11 @@ class Args:
             raise ValueError(f"Args.exploration_fraction must be in (0, 1], got {self.exploration_fraction}")
         if self.learning_starts < 0:
             raise ValueError(f"Args.learning_starts must be >= 0, got {self.learning_starts}")
+        for name in ("reward_politeness", "politeness_range"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
+                                                                                     and value >= 0):
+                raise ValueError(f"Args.{name} must be a finite number >= 0, got {value!r}")
         if not 0.0 <= self.reward_mix <= 1.0:
             raise ValueError(f"Args.reward_mix must be in [0, 1], got {self.reward_mix}")
         if self.decision_period <= 0:
@@ -231,9 +279,14 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "episodes", "steps",
                        "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
                        "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
-                       "change_margin",
+                       "change_margin", "reward_politeness", "politeness_range", "time_feature", "n_step",
+                       "incentive_features",
                        "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
+#: The best validated policy of a run (``Args.eval_every``); ``cavshield evaluate --policy DIR`` prefers it.
+BEST_POLICY_FILE = "best_policy.pt"
+#: Validation episodes stepped together.
+EVAL_NUM_ENVS = 8
 BUFFER_FILE = "buffer.pt"
 EPISODES_FILE = "episodes.csv"
 
@@ -265,6 +318,43 @@ def td_target(reward, terminated, next_q, gamma: float):
     if reward.dim() < next_q.dim():
         reward = reward.unsqueeze(-1)
     return reward + gamma * (not_done.unsqueeze(-1) * next_q)
+
+
+def n_step_targets(reward, terminated, truncated, next_q, gamma: float, n: int):
+    """n-step Bellman targets along a window (as R2D2, Kapturowski et al. 2019, with recurrent replay):
+    ``y_t = Σ_{k<m} γ^k r_{t+k} + γ^m Q'(o_{t+m}, π'(o_{t+m}))`` with m = n, or fewer steps where the
+    window or the episode ends first: a terminal step ends the sum without a bootstrap, a truncated one
+    (time limit, not terminal) leaves the step without a valid target.
+
+    Args:
+        reward: ``(T, K, C)`` reward of transition t (per agent); terminated, truncated: ``(T, K)`` bool.
+        next_q: ``(T, K, C)`` target critic at o_{t+1} with the target actor's actions.
+        gamma: discount; n: steps, >= 1 (n = 1 is :func:`td_target`).
+
+    Returns:
+        ``(targets (T, K, C), usable (T, K) bool)``.
+    """
+    import torch
+
+    length = reward.shape[0]
+    target = torch.zeros_like(next_q)
+    usable = torch.ones(terminated.shape, dtype=torch.bool)
+    alive = torch.ones(terminated.shape, dtype=torch.bool)  # the sum from t has not ended yet
+    for k in range(n):
+        count = length - k  # steps t whose (t + k) lies inside the window
+        if count <= 0:
+            break
+        live = alive[:count]
+        target[:count] += reward[k:] * live.unsqueeze(-1) * (gamma ** k)
+        term, trunc = terminated[k:], truncated[k:]
+        last = torch.zeros(count, dtype=torch.bool)
+        last[-1] = True  # t + k is the window's last transition
+        last = last.unsqueeze(-1) | (k == n - 1)
+        bootstrap = live & ~term & ~trunc & last
+        target[:count] += next_q[k:] * bootstrap.unsqueeze(-1) * (gamma ** (k + 1))
+        usable[:count] &= ~(live & trunc & ~term)
+        alive[:count] = live & ~term & ~trunc & ~last
+    return target, usable
 
 
 def soft_update(target, online, tau: float) -> None:
@@ -344,6 +434,20 @@ def policy_entropy(logits):
     return -(log_p.exp() * log_p).sum(-1)
 
 
+def task_end_flags(terminated, truncated, time_feature: bool):
+    """``(terminated, truncated)`` as the Bellman update uses them: with ``Args.time_feature`` the time limit
+    ends the task (the step is terminal: target r, no bootstrap, and it is trained on), otherwise a
+    truncated step is masked out of the loss (:func:`loss_weights`) and only a collision is terminal.
+
+    >>> import torch
+    >>> [t.tolist() for t in task_end_flags(torch.tensor([True, False, False]), torch.tensor([False, True, False]), True)]
+    [[True, True, False], [False, False, False]]
+    """
+    if time_feature:
+        return terminated | truncated, truncated & False
+    return terminated, truncated
+
+
 def loss_weights(mask, length: int, burn_in: int, truncated, terminated):
     """Weights ``(L-1, K, C)`` of the per-agent TD errors of a window of ``L`` steps.
 
@@ -385,11 +489,13 @@ def windows_per_batch(batch_size: int, n_agents: int) -> int:
     return max(1, -(-batch_size // max(1, n_agents)))
 
 
-def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: float) -> np.ndarray:
-    """Per-CAV training reward ``(E, C)``: ``(1 - λ) r + λ (w v_i + c_i)``.
+def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: float, politeness: float = 0.0,
+                  politeness_range: float = 50.0) -> np.ndarray:
+    """Per-CAV training reward ``(E, C)``: ``(1 - λ) r + λ (w v_i + c_i + p L_i)``.
 
     ``v_i`` is CAV i's speed and ``c_i`` its comfort (``env.metrics.comfort`` of its executed action and
-    last acceleration) at the end of the period, read from ``env.state``; ``w = env.reward_weight``.
+    last acceleration) at the end of the period, read from ``env.state``; ``w = env.reward_weight``;
+    ``L_i`` is :func:`follower_losses` within ``politeness_range`` (only computed when ``p > 0``).
     With λ = 0, or an environment without ``state``, every CAV gets the global reward ``r``. Rows that
     were auto-reset hold the new episode's state: those steps end an episode (truncated steps are
     masked out of the loss, terminated ones are not bootstrapped), so only collision steps are affected.
@@ -404,7 +510,59 @@ def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: flo
     own_speed = np.asarray(state.speed)[:, :c]
     own_comfort = comfort(executed, np.asarray(state.accel)[:, :c])
     local = env.reward_weight * own_speed + own_comfort
+    if politeness > 0:
+        local = local + politeness * follower_losses(state, c, env.reward_weight, politeness_range)
     return ((1.0 - reward_mix) * shared + reward_mix * local).astype(np.float32)
+
+
+def follower_losses(state, n_agents: int, weight: float, distance: float) -> np.ndarray:
+    """``(B, C)``: ``w · Σ_j a_j · 1 s`` over the valid vehicles j ≠ i, any lane, whose position lies within
+    ``distance`` metres behind CAV slot i on the ring (0 < s_i - s_j <= distance, wrapped); ``a_j`` [m/s²]
+    is j's current acceleration, so each term is the speed j gains (or, braking, loses) in one second,
+    weighted like a speed in the reward. It is MOBIL's politeness term (Kesting et al. 2007: the
+    acceleration changes of the new and the old follower) as a reward: a cut-in that makes the new follower
+    brake costs the CAV that cuts in, leaving a lane to a faster follower that then accelerates pays.
+    Accelerations, not speed deficits: a queue that a CAV has just overtaken is behind it and slow, but it
+    does not brake because of it (a deficit-based term charged the overtaking CAV for that queue).
+    ``weight`` w [s/m], ``distance`` [m].
+
+    >>> from env.scenarios.freeway import FreewayConfig, initial_state
+    >>> s = initial_state(FreewayConfig(n_vehicles=6, cav_ratio=0.5, density=0.3), 1, np.random.default_rng(0))
+    >>> follower_losses(s, 3, 0.5, 0.0).tolist()   # nobody within 0 m
+    [[0.0, 0.0, 0.0]]
+    """
+    s = np.asarray(state.s, dtype=np.float64)
+    length = np.asarray(state.road_length, dtype=np.float64).reshape(-1, 1, 1)
+    behind = np.mod(s[:, :n_agents, None] - s[:, None, :], length)  # (B, C, N) ring distance of j behind i
+    counted = (behind > 0) & (behind <= distance) & np.asarray(state.valid, dtype=bool)[:, None, :]
+    gain = weight * np.asarray(state.accel, dtype=np.float64) * 1.0  # [s/m] × [m/s²] × 1 s
+    return np.where(counted, gain[:, None, :], 0.0).sum(axis=-1)
+
+
+def extra_features(args: Args) -> int:
+    """Features the planner appends to the environment's observation (``policy_features``)."""
+    from planner.features import INCENTIVE_SIZE
+
+    return INCENTIVE_SIZE * int(args.incentive_features) + int(args.time_feature)
+
+
+def policy_features(features: np.ndarray, episode_step: np.ndarray, incentives: bool, time_horizon) -> np.ndarray:
+    """The networks' input: ``planner.features.policy_features`` (kept here beside ``with_time_feature``)."""
+    from planner.features import policy_features as build
+
+    return build(features, episode_step, incentives, time_horizon)
+
+
+def with_time_feature(features: np.ndarray, episode_step: np.ndarray, horizon: int) -> np.ndarray:
+    """``features`` ``(B, C, F)`` with the remaining episode fraction ``clip((T - t) / T, 0, 1)`` appended
+    as feature F (``Args.time_feature``); ``episode_step`` t ``(B,)`` decisions taken, ``horizon`` T.
+
+    >>> with_time_feature(np.zeros((2, 1, 1), np.float32), np.array([0, 45]), 60)[:, 0, 1].tolist()
+    [1.0, 0.25]
+    """
+    remaining = np.clip((horizon - np.asarray(episode_step, dtype=np.float64)) / horizon, 0.0, 1.0)
+    column = np.broadcast_to(remaining.astype(features.dtype)[:, None, None], features.shape[:2] + (1,))
+    return np.concatenate([features, column], axis=-1)
 
 
 def reward_baseline(buffer) -> float:
@@ -478,8 +636,8 @@ class Learner:
         start[0] = True  # the window begins from a zero state
         prev_action = torch.from_numpy(batch.prev_action)
         reward = torch.from_numpy(batch.reward) - self.reward_offset
-        terminated = torch.from_numpy(batch.terminated)
-        truncated = torch.from_numpy(batch.truncated)
+        terminated, truncated = task_end_flags(torch.from_numpy(batch.terminated),
+                                               torch.from_numpy(batch.truncated), args.time_feature)
         stored = batch.proposed if args.critic_action == "proposed" else batch.executed
         stored_action = action_vectors(torch.from_numpy(stored))
         length = features.shape[0]
@@ -491,7 +649,13 @@ class Learner:
             next_action = pad_proposal(torch.nn.functional.one_hot(next_logits.argmax(-1), 3).float())
             t_hidden, t_embed, _ = self.target_critic.recurrent(features, mask, start)
             next_q = self.target_critic.head(t_hidden, t_embed, next_action, next_action, mask)
-            target = td_target(reward[:-1], terminated[:-1], next_q[1:], args.gamma)
+            if args.n_step == 1:
+                target = td_target(reward[:-1], terminated[:-1], next_q[1:], args.gamma)
+            else:
+                target, usable = n_step_targets(reward[:-1], terminated[:-1], truncated[:-1], next_q[1:],
+                                                args.gamma, args.n_step)
+        if args.n_step > 1:  # a step whose n-step return hits a time limit has no valid target
+            weights = weights * usable.unsqueeze(-1).to(weights.dtype)
         hidden, embed, _ = self.critic.recurrent(features, mask, start)
         q = self.critic.head(hidden, embed, stored_action, stored_action, mask)
         critic_loss = masked_mean((q[:-1] - target) ** 2, weights)
@@ -590,6 +754,30 @@ def save_checkpoint(run_dir: Path, args: Args, learner: Learner, buffer, counter
     save_atomic(checkpoint_payload(args, learner, counters, rng), run_dir / CHECKPOINT_FILE)
 
 
+def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None) -> dict[str, Any]:
+    """Metrics of the greedy ``actor`` on the validation scenarios (``Args.eval_episodes``, ``eval_seed``,
+    shielded as in training) plus ``score`` = ``selection_weight`` · v̄ + c̄."""
+    from planner.evaluate import PlannerPolicy, rollout
+
+    num_envs = min(EVAL_NUM_ENVS, args.eval_episodes)
+    env = (env_factory or make_env)(args, batch_size=num_envs, seed=args.eval_seed)
+    policy = PlannerPolicy(actor, args.algo, args.steps if args.time_feature else None, args.incentive_features)
+    metrics = rollout(env, policy, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
+    metrics["score"] = args.selection_weight * metrics["average_velocity_mps"] + metrics["comfort"]
+    return metrics
+
+
+def save_best_policy(run_dir: Path, args: Args, learner: Learner, metrics: dict, episode: int) -> None:
+    """Write the actor as ``best_policy.pt`` (atomically), in the layout ``planner.evaluate.load_policy`` reads."""
+    from planner.checkpoint import CHECKPOINT_FORMAT, save_atomic
+
+    save_atomic({"format": CHECKPOINT_FORMAT, "kind": "policy", "args": dataclasses.asdict(args),
+                 "obs_size": args.obs_size, "n_agents": args.n_agents, "hidden_size": args.hidden_size,
+                 "learner": {"actor": learner.actor.state_dict()}, "episode": episode,
+                 "validation": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}},
+                run_dir / BEST_POLICY_FILE)
+
+
 def check_resume_compatible(saved: dict, args: Args) -> None:
     """Raise ``CheckpointError`` naming the first field on which a resumed run would differ."""
     from planner.checkpoint import CheckpointError
@@ -622,7 +810,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
 
     # ---- environment -------------------------------------------------------------------------------------
     env = (env_factory or make_env)(args)
-    args.n_agents, args.obs_size = int(env.n_agents), int(env.obs_size)
+    args.n_agents, args.obs_size = int(env.n_agents), int(env.obs_size) + extra_features(args)
     if args.n_agents == 0:
         raise ValueError(f"the scenario has no CAV (cav_ratio={args.cav_ratio}, n_vehicles={args.n_vehicles})"
                          ": nothing to train")
@@ -631,7 +819,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     learner = Learner(args, args.obs_size)
     buffer = SequenceReplayBuffer(args.buffer_size, args.num_envs, args.n_agents, args.obs_size)
     counters = {"global_step": 0, "episode": 0, "wall_time": 0.0, "cpu_time": 0.0, "unsafe_total": 0,
-                "collisions_total": 0}
+                "collisions_total": 0, "best_score": -math.inf, "best_episode": 0}
 
     if args.resume:
         saved = load_checkpoint(run_dir / CHECKPOINT_FILE)
@@ -670,6 +858,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
         episode = counters["episode"]
         # ---- one training episode: every environment from a reset, `steps` decisions -----------------------
         obs = env.reset(seed=episode_seed(args.seed, episode))
+        episode_step = np.zeros(args.num_envs, dtype=np.int64)  # decisions taken in each env's episode
         state = learner.actor.initial_state(args.num_envs, args.n_agents)
         prev_action = np.full((args.num_envs, args.n_agents), -1, dtype=np.int64)
         start = np.ones(args.num_envs, dtype=bool)
@@ -679,7 +868,9 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
                 "emergency": 0, "min_headway": math.inf}
         for t in range(args.steps):
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
-            proposed, state = select_actions(learner.actor, obs.features, prev_action, start, state, epsilon, rng)
+            features = policy_features(obs.features, episode_step, args.incentive_features,
+                                       args.steps if args.time_feature else None)
+            proposed, state = select_actions(learner.actor, features, prev_action, start, state, epsilon, rng)
             next_obs, reward, terminated, truncated, info = env.step(proposed)
             collision = np.asarray(info["collision"], dtype=bool)
             reward = np.asarray(reward, dtype=np.float64)  # the env subtracts collision_penalty
@@ -688,9 +879,10 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             executed = np.asarray(info["executed_action"], dtype=np.int64)
             changed = np.asarray(info["shield_changed"], dtype=bool)
             unsafe = np.asarray(info["unsafe"], dtype=np.int64)
-            buffer.add(features=obs.features, mask=obs.mask, proposed=proposed, executed=executed,
+            buffer.add(features=features, mask=obs.mask, proposed=proposed, executed=executed,
                        changed=changed, prev_action=prev_action, start=start,
-                       reward=agent_rewards(reward, env, executed, args.reward_mix),
+                       reward=agent_rewards(reward, env, executed, args.reward_mix, args.reward_politeness,
+                                            args.politeness_range),
                        terminated=terminated, truncated=truncated, unsafe=unsafe)
             done = terminated | truncated
             # ---- statistics ------------------------------------------------------------------------------
@@ -709,6 +901,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             # ---- next step: recurrent state reset where an episode ended ---------------------------------
             prev_action = np.where(done[:, None], -1, executed)
             start = done.copy()
+            episode_step = np.where(done, 0, episode_step + 1)
             obs = next_obs
             counters["global_step"] += 1
             # ---- learning --------------------------------------------------------------------------------
@@ -755,6 +948,13 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
         bar.set_postfix(R=f"{row['episodic_return']:.2f}", v=f"{row['mean_speed']:.2f}",
                         c=f"{row['comfort']:.2f}", unsafe=row["unsafe"], eps=f"{epsilon:.2f}")
         episodes_this_run += 1
+        if args.eval_every and (counters["episode"] % args.eval_every == 0 or counters["episode"] == args.episodes):
+            validation = validate(args, learner.actor, env_factory)
+            for key in ("average_velocity_mps", "comfort", "lane_changes", "unsafe_actions", "score"):
+                logger.scalar(f"eval/{key}", float(validation[key]), step)
+            if validation["score"] > counters.get("best_score", -math.inf):
+                counters["best_score"], counters["best_episode"] = float(validation["score"]), counters["episode"]
+                save_best_policy(run_dir, args, learner, validation, counters["episode"])
         stopping = args.stop_after_episodes is not None and episodes_this_run >= args.stop_after_episodes
         if step - last_checkpoint >= args.checkpoint_every or counters["episode"] == args.episodes or stopping:
             logger.flush()
@@ -770,6 +970,8 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
                "unsafe_total": counters["unsafe_total"], "collisions_total": counters["collisions_total"],
                "wall_time_s": counters["wall_time"], "cpu_time_s": counters["cpu_time"],
                "obs_size": args.obs_size, "n_agents": args.n_agents}
+    if args.eval_every:
+        summary.update(best_validation_score=counters["best_score"], best_episode=counters["best_episode"])
     plot_reward_curve(run_dir, title=f"{args.algo}: ρ={args.density}, CAV ratio {args.cav_ratio}")
     write_text_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary

@@ -60,3 +60,29 @@ def test_unconstrained_cav_keeps_lane():
     """A CAV whose leader is beyond look_ahead keeps its lane (no incentive)."""
     state = _state(s=[100.0, 300.0], lane=[1, 1], speed=[20.0, 15.0], v0=[30.0, 15.0])
     assert gap_acceptance_decision(state, 1, 3, GapAcceptanceParams()).tolist() == [[0]]
+
+
+def test_quiet_ending_keeps_lane_in_the_last_decisions_of_each_episode():
+    """QuietEnding(horizon 5, quiet 2): the wrapped actions at t = 0..2 of each env's episode, KL at t = 3, 4."""
+    import numpy as np
+
+    from planner.baselines import QuietEnding
+
+    class AlwaysLeft:
+        name = "left"
+
+        def reset(self, batch_size):
+            self.resets = batch_size
+
+        def act(self, env, obs, start):
+            return np.ones((len(start), 2), dtype=np.int64)  # CL for both CAV slots
+
+    policy = QuietEnding(AlwaysLeft(), horizon=5, quiet_steps=2)
+    policy.reset(2)
+    assert policy.policy.resets == 2 and "last 2 of 5" in policy.name
+    starts = [[True, True], [False, False], [False, False], [False, True], [False, False], [True, False]]
+    got = [policy.act(None, None, np.array(s))[:, 0].tolist() for s in starts]
+    # env 0: t = 0, 1, 2, 3, 4, then a new episode (t = 0); env 1 restarts at the 4th decision
+    assert got == [[1, 1], [1, 1], [1, 1], [0, 1], [0, 1], [1, 1]]
+    with pytest.raises(ValueError, match="quiet_steps"):
+        QuietEnding(AlwaysLeft(), horizon=5, quiet_steps=6)

@@ -4,6 +4,7 @@ The training-loop tests run on ``fake_env.SlowLeaderEnv`` (a decision task with 
 whose optimum is known); ``test_env_integration.py`` runs the same loop on the real simulator.
 """
 import copy
+import dataclasses
 import csv
 import json
 import os
@@ -306,3 +307,180 @@ def test_tuning_options_train_and_resume(tmp_path):
 def test_tuning_option_validation(field, value):
     with pytest.raises(ValueError, match=field):
         Args(**{field: value}, out="/dev/null")
+
+
+def _random_traffic(seed: int):
+    """A freeway state with random behaviours and accelerations, some vehicles next to the ring's seam."""
+    from env.scenarios.freeway import FreewayConfig, initial_state
+
+    rng = np.random.default_rng(seed)
+    state = initial_state(FreewayConfig(n_vehicles=12, cav_ratio=0.5, density=0.3), 3, rng)
+    s = state.s.copy()
+    s[:, :2] = np.stack([rng.uniform(0, 5, 3), state.road_length - rng.uniform(0, 5, 3)], axis=1)
+    valid = state.valid.copy()
+    valid[0, 7] = False
+    return state.__class__(**{**state.__dict__, "s": s, "valid": valid,
+                              "speed": rng.uniform(0, 32, state.shape), "accel": rng.uniform(-4, 4, state.shape),
+                              "behaviour": rng.integers(0, 4, state.shape)})
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_follower_losses_equal_a_loop_over_pairs(seed):
+    """w Σ a_j · 1 s over vehicles within 40 m behind (any lane, across the ring's seam), pair by pair."""
+    from planner.train_maddpg import follower_losses
+
+    state = _random_traffic(seed)
+    got = follower_losses(state, 6, 0.5, 40.0)
+    expected = np.zeros((3, 6))
+    for b in range(3):
+        length = float(state.road_length[b])
+        for i in range(6):
+            for j in range(12):
+                gap = (state.s[b, i] - state.s[b, j]) % length
+                if j != i and state.valid[b, j] and 0 < gap <= 40.0:
+                    expected[b, i] += 0.5 * state.accel[b, j]
+    assert np.allclose(got, expected)
+    assert (follower_losses(state, 6, 0.5, 1000.0) != 0).any()
+
+
+def test_agent_rewards_politeness_charges_the_followers_braking():
+    """p = 2: CAV 0 at s = 100 gets its own w v + c plus 2 w a of the vehicle 20 m behind it (not of the one ahead)."""
+    from types import SimpleNamespace
+
+    from planner.train_maddpg import agent_rewards
+
+    state = SimpleNamespace(s=np.array([[100.0, 80.0, 130.0]]), speed=np.array([[20.0, 15.0, 10.0]]),
+                            accel=np.array([[0.0, -3.0, 1.0]]), valid=np.ones((1, 3), dtype=bool),
+                            road_length=np.array([1000.0]))
+    env = SimpleNamespace(state=state, reward_weight=0.1)
+    executed = np.array([[0]])
+    polite = agent_rewards(np.array([4.0]), env, executed, 1.0, politeness=2.0, politeness_range=50.0)
+    # own 0.1·20 + 3 (KL, |a| < Θ); the follower 20 m behind brakes at 3 m/s²: 2 · 0.1 · (-3)
+    assert np.allclose(polite, [[2.0 + 3.0 - 0.6]])
+    assert np.allclose(agent_rewards(np.array([4.0]), env, executed, 1.0), [[5.0]])
+
+
+def test_time_feature_is_appended_and_the_time_limit_ends_the_task(tmp_path):
+    """--time-feature: F + 1 features, the last one (T - t) / T in the buffer; the policy evaluates; the time
+    limit becomes terminal for the Bellman update (no bootstrap) while a plain run masks it out."""
+    from planner.train_maddpg import task_end_flags
+
+    args = tiny(tmp_path, episodes=2, time_feature=True)
+    main(args, factory())
+    saved = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert saved["obs_size"] == 5  # the fake environment's 4 features + the remaining fraction
+    stored = load_checkpoint(tmp_path / "run" / "buffer.pt")["buffer"]
+    column = stored["features"][:20, 0, 0, -1].float().numpy()  # env 0, agent 0, rows = decisions
+    assert np.allclose(column, np.tile((10 - np.arange(10)) / 10, 2), atol=1e-3)  # float16 storage
+    metrics = evaluate(EvalConfig(policy=args.out, episodes=4, steps=10, num_envs=4, seed=5), factory())
+    assert metrics["unsafe_actions"] == 0
+    term, trunc = torch.tensor([False, False, True]), torch.tensor([False, True, False])
+    assert [t.tolist() for t in task_end_flags(term, trunc, True)] == [[False, True, True], [False, False, False]]
+    assert [t.tolist() for t in task_end_flags(term, trunc, False)] == [term.tolist(), trunc.tolist()]
+
+
+def test_planner_policy_clock_restarts_with_each_episode():
+    """The evaluated policy's time feature counts decisions since its episode's start, per environment."""
+    from planner.evaluate import PlannerPolicy
+    from planner.networks import RecurrentActor
+
+    seen = []
+
+    class Spy(RecurrentActor):
+        def forward(self, features, prev_action, start, state=None):
+            seen.append(features[0, :, 0, -1].tolist())
+            return super().forward(features, prev_action, start, state)
+
+    policy = PlannerPolicy(Spy(3, 8), "safe-ac", time_horizon=4)
+    policy.reset(2)
+    obs = type("Obs", (), {"features": np.zeros((2, 1, 2), np.float32)})()
+    prev = np.full((2, 1), -1, dtype=np.int64)
+    for start in ([True, True], [False, False], [False, True], [False, False]):
+        policy.act(None, obs, np.array(start), prev)
+    assert np.allclose(seen, [[1.0, 1.0], [0.75, 0.75], [0.5, 1.0], [0.25, 0.75]])
+
+
+def test_validation_keeps_the_best_policy_which_evaluate_prefers(tmp_path):
+    """eval_every=2: best_policy.pt holds the highest validation score logged; evaluate(DIR) uses it; a killed
+    and resumed run keeps the same best policy as an uninterrupted one."""
+    from planner.train_maddpg import validate
+
+    options = dict(episodes=6, eval_every=2, eval_episodes=4)
+    summary = main(tiny(tmp_path, "whole", **options), factory())
+    rows = [line.split(",") for line in (tmp_path / "whole" / "scalars.csv").read_text().splitlines()]
+    scores = [float(value) for key, value, _ in rows if key == "eval/score"]
+    assert len(scores) == 3 and summary["best_validation_score"] == max(scores)
+    best = load_checkpoint(tmp_path / "whole" / "best_policy.pt")
+    assert best["validation"]["score"] == max(scores) and best["episode"] == 2 * (1 + scores.index(max(scores)))
+    # the stored actor reproduces its validation score
+    from planner.evaluate import load_policy
+
+    policy, _ = load_policy(str(tmp_path / "whole" / "best_policy.pt"))
+    again = validate(tiny(tmp_path, "whole", **options), policy.actor, factory())
+    assert again["score"] == pytest.approx(max(scores))
+    config = EvalConfig(episodes=4, steps=10, num_envs=4, seed=5)
+    by_dir = evaluate(dataclasses.replace(config, policy=str(tmp_path / "whole")), factory())
+    by_file = evaluate(dataclasses.replace(config, policy=str(tmp_path / "whole" / "best_policy.pt")), factory())
+    assert by_dir["policy"].startswith("best_policy.pt") and by_dir["average_velocity_mps"] == by_file["average_velocity_mps"]
+    main(tiny(tmp_path, "split", stop_after_episodes=3, **options), factory())
+    main(tiny(tmp_path, "split", resume=True, **options), factory())
+    split = load_checkpoint(tmp_path / "split" / "best_policy.pt")
+    assert split["validation"]["score"] == best["validation"]["score"]
+    for key, value in best["learner"]["actor"].items():
+        assert torch.equal(value, split["learner"]["actor"][key]), key
+
+
+def _n_step_reference(reward, terminated, truncated, next_q, gamma, n):
+    """Plain loops: sum up to n rewards, stop at the episode's end or the window's, bootstrap if still running."""
+    length, batch, agents = reward.shape
+    target = np.zeros((length, batch, agents))
+    usable = np.ones((length, batch), dtype=bool)
+    for t in range(length):
+        for b in range(batch):
+            total, k = 0.0, 0
+            while True:
+                total = total + gamma ** k * reward[t + k, b]
+                if terminated[t + k, b]:
+                    break
+                if truncated[t + k, b]:
+                    usable[t, b] = False
+                    break
+                if k == n - 1 or t + k == length - 1:
+                    total = total + gamma ** (k + 1) * next_q[t + k, b]
+                    break
+                k += 1
+            target[t, b] = total
+    return target, usable
+
+
+@pytest.mark.parametrize("seed,n", [(0, 1), (1, 3), (2, 5), (3, 12)])
+def test_n_step_targets_equal_a_loop_reference(seed, n):
+    """Random rewards, collisions and time limits in 11-step windows: the vectorised targets equal plain loops;
+    n = 1 is td_target with the truncated steps unusable."""
+    from planner.train_maddpg import n_step_targets
+
+    rng = np.random.default_rng(seed)
+    reward = rng.normal(size=(11, 6, 3))
+    terminated = rng.random((11, 6)) < 0.1
+    truncated = (rng.random((11, 6)) < 0.1) & ~terminated
+    next_q = rng.normal(size=(11, 6, 3))
+    got, usable = n_step_targets(*(torch.from_numpy(x) for x in (reward, terminated, truncated, next_q)), 0.9, n)
+    want, want_usable = _n_step_reference(reward, terminated, truncated, next_q, 0.9, n)
+    assert np.allclose(got.numpy(), want) and np.array_equal(usable.numpy(), want_usable)
+    if n == 1:
+        one = td_target(torch.from_numpy(reward), torch.from_numpy(terminated), torch.from_numpy(next_q), 0.9)
+        assert np.array_equal(usable.numpy(), ~truncated)  # td_target's truncated steps are masked (loss_weights)
+        assert torch.allclose(got[usable], one[usable])
+
+
+def test_n_step_option_trains_and_resumes(tmp_path):
+    """--n-step 4 with --time-feature on the slow-leader task: trains, and a killed run resumes exactly."""
+    options = dict(n_step=4, time_feature=True)
+    main(tiny(tmp_path, "whole", **options), factory())
+    main(tiny(tmp_path, "split", stop_after_episodes=2, **options), factory())
+    main(tiny(tmp_path, "split", resume=True, **options), factory())
+    a = load_checkpoint(tmp_path / "whole" / "checkpoint.pt")["learner"]["critic"]
+    b = load_checkpoint(tmp_path / "split" / "checkpoint.pt")["learner"]["critic"]
+    assert all(torch.equal(value, b[key]) for key, value in a.items())
+    with pytest.raises(ValueError, match="n_step"):
+        Args(n_step=0, out="/dev/null")
