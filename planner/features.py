@@ -83,11 +83,21 @@ def policy_features(features: np.ndarray, episode_step: np.ndarray, incentives: 
                     time_horizon) -> np.ndarray:
     """The networks' input ``(B, C, F')``: the observation, then the incentive features (if ``incentives``),
     then the remaining episode fraction (if ``time_horizon`` is not None; ``episode_step`` ``(B,)``)."""
-    from planner.train_maddpg import with_time_feature
-
     out = np.asarray(features, dtype=np.float32)
     if incentives:
         out = np.concatenate([out, incentive_features(out)], axis=-1)
     if time_horizon is not None:
         out = with_time_feature(out, episode_step, time_horizon)
     return out
+
+
+def with_time_feature(features: np.ndarray, episode_step: np.ndarray, horizon: int) -> np.ndarray:
+    """``features`` ``(B, C, F)`` with the remaining episode fraction ``clip((T - t) / T, 0, 1)`` appended
+    as feature F (``Args.time_feature``); ``episode_step`` t ``(B,)`` decisions taken, ``horizon`` T.
+
+    >>> with_time_feature(np.zeros((2, 1, 1), np.float32), np.array([0, 45]), 60)[:, 0, 1].tolist()
+    [1.0, 0.25]
+    """
+    remaining = np.clip((horizon - np.asarray(episode_step, dtype=np.float64)) / horizon, 0.0, 1.0)
+    column = np.broadcast_to(remaining.astype(features.dtype)[:, None, None], features.shape[:2] + (1,))
+    return np.concatenate([features, column], axis=-1)

@@ -35,6 +35,8 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
+from planner.features import policy_features
+
 
 @dataclasses.dataclass
 class Args:
@@ -544,25 +546,6 @@ def extra_features(args: Args) -> int:
     from planner.features import INCENTIVE_SIZE
 
     return INCENTIVE_SIZE * int(args.incentive_features) + int(args.time_feature)
-
-
-def policy_features(features: np.ndarray, episode_step: np.ndarray, incentives: bool, time_horizon) -> np.ndarray:
-    """The networks' input: ``planner.features.policy_features`` (kept here beside ``with_time_feature``)."""
-    from planner.features import policy_features as build
-
-    return build(features, episode_step, incentives, time_horizon)
-
-
-def with_time_feature(features: np.ndarray, episode_step: np.ndarray, horizon: int) -> np.ndarray:
-    """``features`` ``(B, C, F)`` with the remaining episode fraction ``clip((T - t) / T, 0, 1)`` appended
-    as feature F (``Args.time_feature``); ``episode_step`` t ``(B,)`` decisions taken, ``horizon`` T.
-
-    >>> with_time_feature(np.zeros((2, 1, 1), np.float32), np.array([0, 45]), 60)[:, 0, 1].tolist()
-    [1.0, 0.25]
-    """
-    remaining = np.clip((horizon - np.asarray(episode_step, dtype=np.float64)) / horizon, 0.0, 1.0)
-    column = np.broadcast_to(remaining.astype(features.dtype)[:, None, None], features.shape[:2] + (1,))
-    return np.concatenate([features, column], axis=-1)
 
 
 def reward_baseline(buffer) -> float:
