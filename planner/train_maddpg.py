@@ -74,10 +74,10 @@ class Args:
     reward_politeness: float = 0.0
     """p >= 0 (with λ > 0): the local part of CAV i's reward also adds ``p · w · Σ_j a_j · 1 s``, the speed the
     vehicles j within ``politeness_range`` metres behind i (any lane) gain or lose in the next second
-    (:func:`follower_losses`): MOBIL's politeness factor (Kesting et al. 2007) as credit assignment — a
+    (:func:`follower_speed_gains`): MOBIL's politeness factor (Kesting et al. 2007) as credit assignment — a
     cut-in that makes the new follower brake costs the CAV that cuts in."""
     politeness_range: float = 50.0  # [m]
-    """How far behind a CAV (bumper-free ring distance, any lane) the vehicles of ``reward_politeness`` count."""
+    """How far behind a CAV (ring distance between positions, any lane) the vehicles of ``reward_politeness`` count."""
     collision_penalty: float = 10.0
     """Subtracted (by the environment) from the reward of a period with a collision (both algorithms)."""
     terminate_on_collision: bool = True
@@ -157,6 +157,11 @@ class Args:
     """Action the critic scores: ``proposed`` (Φ is part of the environment) or ``executed`` (after Φ)."""
 
     # --- exploration and update schedule --------------------------------------------------------------
+    explore_guide: float = 0.0
+    """Fraction of the ε-exploration proposals taken from the incentive guide (:func:`incentive_guide`, a
+    MOBIL-like lane choice from the CAV's own observation) instead of uniformly from A: uniform proposals
+    are mostly lane changes where none pays, so the replay buffer holds few of the changes whose value
+    the critic must learn. The greedy actions and the targets are unchanged (off-policy)."""
     start_e: float = 1.0
     """ε at the start of training."""
     end_e: float = 0.05
@@ -250,6 +255,8 @@ class Args:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
                                                                                      and value >= 0):
                 raise ValueError(f"Args.{name} must be a finite number >= 0, got {value!r}")
+        if not 0.0 <= self.explore_guide <= 1.0:
+            raise ValueError(f"Args.explore_guide must be in [0, 1], got {self.explore_guide}")
         if not 0.0 <= self.reward_mix <= 1.0:
             raise ValueError(f"Args.reward_mix must be in [0, 1], got {self.reward_mix}")
         if self.decision_period <= 0:
@@ -282,7 +289,7 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
                        "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
                        "change_margin", "reward_politeness", "politeness_range", "time_feature", "n_step",
-                       "incentive_features",
+                       "incentive_features", "explore_guide",
                        "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
 #: The best validated policy of a run (``Args.eval_every``); ``cavshield evaluate --policy DIR`` prefers it.
@@ -493,11 +500,11 @@ def windows_per_batch(batch_size: int, n_agents: int) -> int:
 
 def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: float, politeness: float = 0.0,
                   politeness_range: float = 50.0) -> np.ndarray:
-    """Per-CAV training reward ``(E, C)``: ``(1 - λ) r + λ (w v_i + c_i + p L_i)``.
+    """Per-CAV training reward ``(E, C)``: ``(1 - λ) r + λ (w v_i + c_i + p G_i)``.
 
     ``v_i`` is CAV i's speed and ``c_i`` its comfort (``env.metrics.comfort`` of its executed action and
     last acceleration) at the end of the period, read from ``env.state``; ``w = env.reward_weight``;
-    ``L_i`` is :func:`follower_losses` within ``politeness_range`` (only computed when ``p > 0``).
+    ``G_i`` is :func:`follower_speed_gains` within ``politeness_range`` (only computed when ``p > 0``).
     With λ = 0, or an environment without ``state``, every CAV gets the global reward ``r``. Rows that
     were auto-reset hold the new episode's state: those steps end an episode (truncated steps are
     masked out of the loss, terminated ones are not bootstrapped), so only collision steps are affected.
@@ -513,11 +520,11 @@ def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: flo
     own_comfort = comfort(executed, np.asarray(state.accel)[:, :c])
     local = env.reward_weight * own_speed + own_comfort
     if politeness > 0:
-        local = local + politeness * follower_losses(state, c, env.reward_weight, politeness_range)
+        local = local + politeness * follower_speed_gains(state, c, env.reward_weight, politeness_range)
     return ((1.0 - reward_mix) * shared + reward_mix * local).astype(np.float32)
 
 
-def follower_losses(state, n_agents: int, weight: float, distance: float) -> np.ndarray:
+def follower_speed_gains(state, n_agents: int, weight: float, distance: float) -> np.ndarray:
     """``(B, C)``: ``w · Σ_j a_j · 1 s`` over the valid vehicles j ≠ i, any lane, whose position lies within
     ``distance`` metres behind CAV slot i on the ring (0 < s_i - s_j <= distance, wrapped); ``a_j`` [m/s²]
     is j's current acceleration, so each term is the speed j gains (or, braking, loses) in one second,
@@ -530,7 +537,7 @@ def follower_losses(state, n_agents: int, weight: float, distance: float) -> np.
 
     >>> from env.scenarios.freeway import FreewayConfig, initial_state
     >>> s = initial_state(FreewayConfig(n_vehicles=6, cav_ratio=0.5, density=0.3), 1, np.random.default_rng(0))
-    >>> follower_losses(s, 3, 0.5, 0.0).tolist()   # nobody within 0 m
+    >>> follower_speed_gains(s, 3, 0.5, 0.0).tolist()   # nobody within 0 m
     [[0.0, 0.0, 0.0]]
     """
     s = np.asarray(state.s, dtype=np.float64)
@@ -539,6 +546,21 @@ def follower_losses(state, n_agents: int, weight: float, distance: float) -> np.
     counted = (behind > 0) & (behind <= distance) & np.asarray(state.valid, dtype=bool)[:, None, :]
     gain = weight * np.asarray(state.accel, dtype=np.float64) * 1.0  # [s/m] × [m/s²] × 1 s
     return np.where(counted, gain[:, None, :], 0.0).sum(axis=-1)
+
+
+def incentive_guide(features: np.ndarray, threshold: float = 0.5) -> np.ndarray:
+    """``(E, C)`` proposals of a MOBIL-like rule on the observation: the side lane whose incentive
+    ``a_side - a_own + a_follower`` (``planner.features``: the IDM gain behind its leader plus the braking a
+    cut-in asks of its follower, politeness 1) is largest, if above ``threshold`` [m/s²], else KL."""
+    from env.observation import ObservationConfig
+    from planner.features import incentive_features
+    from shield.actions import Behaviour
+
+    inc = incentive_features(features).astype(np.float64)  # divided by accel_scale
+    left, right = inc[..., 1] + inc[..., 3], inc[..., 2] + inc[..., 4]
+    bar = threshold / ObservationConfig().accel_scale
+    return np.where((left >= right) & (left > bar), int(Behaviour.CL),
+                    np.where(right > bar, int(Behaviour.CR), int(Behaviour.KL))).astype(np.int64)
 
 
 def extra_features(args: Args) -> int:
@@ -696,12 +718,15 @@ class Learner:
         self.reward_offset = float(state.get("reward_offset", 0.0))
 
 
-def select_actions(actor, obs_features, prev_action, start, state, epsilon: float, rng: np.random.Generator):
+def select_actions(actor, obs_features, prev_action, start, state, epsilon: float, rng: np.random.Generator,
+                   guide: Optional[np.ndarray] = None, guide_fraction: float = 0.0):
     """ε-greedy proposals ``(E, C)`` int64 and the actor's next recurrent state.
 
     The greedy action is ``argmax π(o^i)`` of the shared actor after its state was reset where
-    ``start``; with probability ε (independently per CAV) a uniform action of A replaces it. Both
-    kinds are *proposals*: the shielded environment maps every one through Φ before executing it.
+    ``start``; with probability ε (independently per CAV) an exploratory action replaces it: with
+    probability ``guide_fraction`` the ``guide`` action ``(E, C)`` (``Args.explore_guide``), else a uniform
+    one of A. All kinds are *proposals*: the shielded environment maps every one through Φ before
+    executing it.
     """
     import torch
 
@@ -711,6 +736,8 @@ def select_actions(actor, obs_features, prev_action, start, state, epsilon: floa
     greedy = logits[0].argmax(-1).numpy().astype(np.int64)
     random_action = rng.integers(0, 3, size=greedy.shape)
     explore = rng.random(greedy.shape) < epsilon
+    if guide is not None and guide_fraction > 0:
+        random_action = np.where(rng.random(greedy.shape) < guide_fraction, guide, random_action)
     return np.where(explore, random_action, greedy), state
 
 
@@ -853,7 +880,9 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
             features = policy_features(obs.features, episode_step, args.incentive_features,
                                        args.steps if args.time_feature else None)
-            proposed, state = select_actions(learner.actor, features, prev_action, start, state, epsilon, rng)
+            guide = incentive_guide(obs.features) if args.explore_guide > 0 else None
+            proposed, state = select_actions(learner.actor, features, prev_action, start, state, epsilon, rng,
+                                             guide, args.explore_guide)
             next_obs, reward, terminated, truncated, info = env.step(proposed)
             collision = np.asarray(info["collision"], dtype=bool)
             reward = np.asarray(reward, dtype=np.float64)  # the env subtracts collision_penalty

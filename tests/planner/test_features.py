@@ -72,3 +72,44 @@ def test_policy_features_order_and_size():
     assert np.allclose(out[:, 0, -1], [1.0, 0.5])
     assert np.array_equal(out[..., 215:-1], incentive_features(features))
     assert policy_features(features, np.array([0, 30]), False, None).shape == features.shape
+
+
+def _crafted(left_follower_gap=None):
+    """One CAV at 20 m/s (desired 30) 20 m behind a leader 5 m/s slower; a free left lane, no right lane."""
+    f = np.zeros(215, np.float32)
+    f[0], f[13], f[7] = 20 / 40, 30 / 40, 1.0  # speed, desired speed, a lane exists to the left
+    ahead_own = 0
+    f[14 + 6 * 0 + ahead_own], f[14 + 6 * 2 + ahead_own], f[14 + 6 * 4 + ahead_own] = 1.0, 20 / 100, -5 / 40
+    if left_follower_gap is not None:  # a follower in the left lane, 10 m/s faster
+        behind_left = 4
+        f[14 + behind_left], f[14 + 12 + behind_left], f[14 + 24 + behind_left] = 1.0, left_follower_gap / 100, 10 / 40
+    return f[None, None]
+
+
+def test_incentive_guide_changes_to_the_free_lane_unless_a_follower_would_brake():
+    """The MOBIL-like exploration guide: CL into the free left lane; KL when the left follower is close and fast."""
+    from planner.train_maddpg import incentive_guide
+
+    free = incentive_features(_crafted())[0, 0]
+    assert free[0] < -0.3 and free[1] > 0.3 and free[2] == -1.0  # braking behind the slow leader; left pays
+    assert incentive_guide(_crafted()).tolist() == [[1]]  # CL
+    blocked = incentive_features(_crafted(left_follower_gap=8.0))[0, 0]
+    assert blocked[3] < -0.5
+    assert incentive_guide(_crafted(left_follower_gap=8.0)).tolist() == [[0]]  # KL
+
+
+def test_select_actions_takes_the_guide_when_exploring():
+    """ε = 1 and guide fraction 1: every proposal is the guide's; fraction 0: uniform draws over A."""
+    import torch
+
+    from planner.networks import RecurrentActor
+    from planner.train_maddpg import select_actions
+
+    actor = RecurrentActor(3, 8)
+    obs = np.zeros((4, 5, 3), np.float32)
+    prev, start = np.full((4, 5), -1), np.ones(4, bool)
+    guide = np.random.default_rng(0).integers(0, 3, (4, 5))
+    with torch.no_grad():
+        got, _ = select_actions(actor, obs, prev, start, None, 1.0, np.random.default_rng(1), guide, 1.0)
+        uniform, _ = select_actions(actor, obs, prev, start, None, 1.0, np.random.default_rng(1), guide, 0.0)
+    assert np.array_equal(got, guide) and not np.array_equal(uniform, guide)

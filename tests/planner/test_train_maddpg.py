@@ -325,12 +325,12 @@ def _random_traffic(seed: int):
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_follower_losses_equal_a_loop_over_pairs(seed):
+def test_follower_speed_gains_equal_a_loop_over_pairs(seed):
     """w Σ a_j · 1 s over vehicles within 40 m behind (any lane, across the ring's seam), pair by pair."""
-    from planner.train_maddpg import follower_losses
+    from planner.train_maddpg import follower_speed_gains
 
     state = _random_traffic(seed)
-    got = follower_losses(state, 6, 0.5, 40.0)
+    got = follower_speed_gains(state, 6, 0.5, 40.0)
     expected = np.zeros((3, 6))
     for b in range(3):
         length = float(state.road_length[b])
@@ -340,7 +340,7 @@ def test_follower_losses_equal_a_loop_over_pairs(seed):
                 if j != i and state.valid[b, j] and 0 < gap <= 40.0:
                     expected[b, i] += 0.5 * state.accel[b, j]
     assert np.allclose(got, expected)
-    assert (follower_losses(state, 6, 0.5, 1000.0) != 0).any()
+    assert (follower_speed_gains(state, 6, 0.5, 1000.0) != 0).any()
 
 
 def test_agent_rewards_politeness_charges_the_followers_braking():
