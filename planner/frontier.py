@@ -188,7 +188,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seed", type=int, default=12345)
     parser.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
                         help="also evaluate this trained checkpoint (repeatable)")
-    parser.add_argument("--quick", action="store_true", help="a 5-policy grid instead of 17")
+    parser.add_argument("--quick", action="store_true", help="a 6-policy grid instead of 17")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
     ns = parser.parse_args(argv)
     result = run(ns.episodes, ns.num_envs, ns.density, ns.cav_ratio, ns.policy, ns.quick, ns.seed, ns.steps,
