@@ -26,20 +26,23 @@ from __future__ import annotations
 import numpy as np
 
 from env.idm import IDMParams, centre_distance, desired_gap, idm_acceleration, not_zero
-from env.observation import DESIRED_SPEED_INDEX, ObservationConfig
+from env.observation import DESIRED_SPEED_INDEX, SENSOR_START, ObservationConfig
+from env.sensors import N_SLOTS, SLOT_NAMES
 from env.state import VEHICLE_LENGTH
 
 #: Number of appended incentive features.
 INCENTIVE_SIZE = 5
-#: First own-sensor index in the observation and the slot order (``env.sensors.SLOT_NAMES``).
-_SENSOR_START, _N_SLOTS = 14, 6
-_AHEAD_OWN, _AHEAD_LEFT, _AHEAD_RIGHT, _BEHIND_LEFT, _BEHIND_RIGHT = 0, 1, 2, 4, 5
+_AHEAD_OWN, _AHEAD_LEFT, _AHEAD_RIGHT, _BEHIND_LEFT, _BEHIND_RIGHT = (
+    SLOT_NAMES.index(name) for name in ("ahead_own", "ahead_left", "ahead_right", "behind_left", "behind_right"))
+#: Per-slot features used (``env.observation`` layout: 0 present, 2 gap / R_s, 4 rel_speed / speed_scale).
 _PRESENT, _GAP, _REL_SPEED = 0, 2, 4
+#: Own-state flags: a lane exists to the left, to the right.
 _LEFT_EXISTS, _RIGHT_EXISTS = 7, 8
 
 
 def _slot(features: np.ndarray, feature: int, slot: int) -> np.ndarray:
-    return features[..., _SENSOR_START + _N_SLOTS * feature + slot]
+    """Feature ``feature`` of own-sensor slot ``slot`` (feature-major block at ``SENSOR_START``)."""
+    return features[..., SENSOR_START + N_SLOTS * feature + slot]
 
 
 def incentive_features(features: np.ndarray, config: ObservationConfig = ObservationConfig(),
