@@ -153,6 +153,11 @@ class Args:
     critic_head: str = "concat"
     """How the critic scores agent i's action u: ``concat`` (u is an input of the head's hidden layer) or
     ``per-action`` (the head outputs Q(o, ·) for the 4 executable actions, Q = <Q(o, ·), u>)."""
+    target_action: str = "policy"
+    """Action of the bootstrap Q'(o', a'): ``policy`` (the target actor's greedy proposal, as MADDPG) or
+    ``stored`` (the action the buffer holds for the next step, in the critic's action semantics: SARSA).
+    With ``critic_action=executed`` the target actor's proposal may be one Φ would refuse, so Q'(o', a')
+    scores a lane change that cannot happen; the stored executed action is what did happen."""
     critic_action: str = "proposed"
     """Action the critic scores: ``proposed`` (Φ is part of the environment) or ``executed`` (after Φ)."""
 
@@ -212,6 +217,8 @@ class Args:
             raise ValueError(f"Args.actor_update must be 'gumbel', 'expected' or 'greedy', got {self.actor_update!r}")
         if self.critic_head not in ("concat", "per-action"):
             raise ValueError(f"Args.critic_head must be 'concat' or 'per-action', got {self.critic_head!r}")
+        if self.target_action not in ("policy", "stored"):
+            raise ValueError(f"Args.target_action must be 'policy' or 'stored', got {self.target_action!r}")
         if self.critic_action not in ("proposed", "executed"):
             raise ValueError(f"Args.critic_action must be 'proposed' or 'executed', got {self.critic_action!r}")
         if not 0.0 <= self.cav_ratio <= 1.0:
@@ -289,7 +296,7 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
                        "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
                        "change_margin", "reward_politeness", "politeness_range", "time_feature", "n_step",
-                       "incentive_features", "explore_guide",
+                       "incentive_features", "explore_guide", "target_action",
                        "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
 #: The best validated policy of a run (``Args.eval_every``); ``cavshield evaluate --policy DIR`` prefers it.
@@ -650,8 +657,11 @@ class Learner:
 
         # ---- critic: Bellman loss against the target networks ------------------------------------------
         with torch.no_grad():
-            next_logits, _ = self.target_actor(features, prev_action, start)
-            next_action = pad_proposal(torch.nn.functional.one_hot(next_logits.argmax(-1), 3).float())
+            if args.target_action == "stored":  # SARSA: the action the buffer holds for the next step
+                next_action = stored_action
+            else:
+                next_logits, _ = self.target_actor(features, prev_action, start)
+                next_action = pad_proposal(torch.nn.functional.one_hot(next_logits.argmax(-1), 3).float())
             t_hidden, t_embed, _ = self.target_critic.recurrent(features, mask, start)
             next_q = self.target_critic.head(t_hidden, t_embed, next_action, next_action, mask)
             if args.n_step == 1:

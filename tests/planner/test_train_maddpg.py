@@ -484,3 +484,51 @@ def test_n_step_option_trains_and_resumes(tmp_path):
     assert all(torch.equal(value, b[key]) for key, value in a.items())
     with pytest.raises(ValueError, match="n_step"):
         Args(n_step=0, out="/dev/null")
+
+
+def test_stored_target_action_bootstraps_on_the_buffers_next_action(tmp_path):
+    """--target-action stored: the critic loss equals the TD loss with Q'(o_{t+1}, a_{t+1}) of the stored
+    (here executed) actions, recomputed by hand; with the default the target actor's proposal is used."""
+    from planner.buffer import SequenceReplayBuffer
+    from planner.train_maddpg import action_vectors, loss_weights, masked_mean
+
+    args = tiny(tmp_path, critic_action="executed", target_action="stored", critic_head="per-action")
+    main(args, factory())
+    saved = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    stored = load_checkpoint(tmp_path / "run" / "buffer.pt")["buffer"]
+    buffer = SequenceReplayBuffer(args.buffer_size, args.num_envs, 2, 4)
+    from planner.checkpoint import to_numpy_tree
+
+    buffer.load_state_dict(to_numpy_tree(stored))
+    batch = buffer.sample(3, args.sequence_length, np.random.default_rng(0))
+    # other stored actions than the policy's greedy ones, so that the two bootstraps differ
+    batch = dataclasses.replace(batch, executed=np.random.default_rng(1).integers(0, 3, batch.executed.shape))
+    args.n_agents, args.obs_size = 2, 4
+
+    def loss_of(target_action):
+        learner = Learner(dataclasses.replace(args, target_action=target_action), 4)
+        learner.load_state_dict(saved["learner"])
+        return learner, learner.update(batch)["losses/critic_loss"]
+
+    learner, got = loss_of("stored")
+    fresh = Learner(args, 4)
+    fresh.load_state_dict(saved["learner"])
+    with torch.no_grad():
+        features, mask = torch.from_numpy(batch.features), torch.from_numpy(batch.mask)
+        start = torch.from_numpy(batch.start).clone()
+        start[0] = True
+        action = action_vectors(torch.from_numpy(batch.executed))
+        th, te, _ = fresh.target_critic.recurrent(features, mask, start)
+        next_q = fresh.target_critic.head(th, te, action, action, mask)
+        y = td_target(torch.from_numpy(batch.reward)[:-1] - fresh.reward_offset,
+                      torch.from_numpy(batch.terminated)[:-1], next_q[1:], args.gamma)
+        h, e, _ = fresh.critic.recurrent(features, mask, start)
+        q = fresh.critic.head(h, e, action, action, mask)
+        w = loss_weights(mask, features.shape[0], args.burn_in, torch.from_numpy(batch.truncated),
+                         torch.from_numpy(batch.terminated))
+        want = float(masked_mean((q[:-1] - y) ** 2, w))
+    assert got == pytest.approx(want, rel=1e-5)
+    _, policy_loss = loss_of("policy")
+    assert policy_loss != pytest.approx(want, rel=1e-5)
+    with pytest.raises(ValueError, match="target_action"):
+        Args(target_action="sampled", out="/dev/null")
