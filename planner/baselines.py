@@ -206,23 +206,22 @@ class QuietEnding:
     def __init__(self, policy, horizon: int, quiet_steps: int) -> None:
         if not 0 <= quiet_steps <= horizon:
             raise ValueError(f"QuietEnding needs 0 <= quiet_steps <= horizon, got {quiet_steps}, {horizon}")
+        from planner.features import EpisodeClock
+
         self.policy, self.horizon, self.quiet_steps = policy, int(horizon), int(quiet_steps)
         self.name = f"{policy.name}, KL in the last {quiet_steps} of {horizon}"
-        self.episode_step = np.zeros(0, dtype=np.int64)
+        self.clock = EpisodeClock()
 
     def reset(self, batch_size: int) -> None:
         """Reset the wrapped policy and the episode clocks."""
         self.policy.reset(batch_size)
-        self.episode_step = np.zeros(batch_size, dtype=np.int64)
+        self.clock.reset(batch_size)
 
     def act(self, env, obs, start) -> np.ndarray:
         """The wrapped policy's actions, KL where ``t >= horizon - quiet_steps`` (t: decisions since start)."""
-        start = np.asarray(start, dtype=bool)
-        if self.episode_step.shape != start.shape:
-            self.episode_step = np.zeros(start.shape, dtype=np.int64)
-        self.episode_step = np.where(start, 0, self.episode_step + 1)
+        episode_step = self.clock.tick(start)
         actions = np.asarray(self.policy.act(env, obs, start), dtype=np.int64)
-        quiet = (self.episode_step >= self.horizon - self.quiet_steps)[:, None]
+        quiet = (episode_step >= self.horizon - self.quiet_steps)[:, None]
         return np.where(quiet, int(Behaviour.KL), actions)
 
 

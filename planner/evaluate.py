@@ -33,14 +33,16 @@ class PlannerPolicy:
         (its observation ends with the remaining fraction of the episode), else None; ``incentives``:
         trained with ``--incentive-features`` (``planner.features``)."""
         self.actor, self.algo, self.name = actor, algo, f"checkpoint:{algo}"
+        from planner.features import EpisodeClock
+
         self.time_horizon, self.incentives = time_horizon, bool(incentives)
         self.state = None
-        self.episode_step: Optional[np.ndarray] = None
+        self.clock = EpisodeClock()
 
     def reset(self, batch_size: int) -> None:
         """Zero recurrent state and episode clocks."""
         self.state = None
-        self.episode_step = np.zeros(batch_size, dtype=np.int64)
+        self.clock.reset(batch_size)
 
     def act(self, env, obs, start, prev_action) -> np.ndarray:
         """Greedy proposals ``(B, C)``."""
@@ -48,10 +50,7 @@ class PlannerPolicy:
 
         from planner.features import policy_features
 
-        if self.episode_step is None or self.episode_step.shape != np.shape(start):
-            self.episode_step = np.zeros(np.shape(start), dtype=np.int64)
-        self.episode_step = np.where(start, 0, self.episode_step + 1)  # decisions since each episode's start
-        features = policy_features(obs.features, self.episode_step, self.incentives, self.time_horizon)
+        features = policy_features(obs.features, self.clock.tick(start), self.incentives, self.time_horizon)
         with torch.no_grad():
             logits, self.state = self.actor(torch.from_numpy(np.ascontiguousarray(features))[None],
                                             torch.from_numpy(prev_action)[None],
@@ -134,7 +133,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
 
     from planner.baselines import BASELINES
     from planner.checkpoint import CheckpointError
-    from planner.train_maddpg import Args, episode_seed, make_env
+    from planner.train_maddpg import Args, extra_features, make_env
 
     torch.set_num_threads(1)
     if rule_policy is not None or config.policy in BASELINES:
@@ -166,9 +165,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         build = rule_policy if rule_policy is not None else BASELINES[config.policy]
         policy = BaselinePolicy(build(n_agents, args.n_lanes))
     else:
-        from planner.features import INCENTIVE_SIZE
-
-        expected = obs_size + int(policy.time_horizon is not None) + INCENTIVE_SIZE * int(policy.incentives)
+        expected = obs_size + extra_features(args)
         if expected != int(saved["obs_size"]):
             raise CheckpointError(f"incompatible checkpoint: it was trained on observations of {saved['obs_size']} "
                                   f"features per CAV, this environment gives {expected}")

@@ -82,6 +82,31 @@ def incentive_features(features: np.ndarray, config: ObservationConfig = Observa
     return np.clip(np.nan_to_num(out, nan=0.0), -1.0, 1.0).astype(np.float32)
 
 
+class EpisodeClock:
+    """Decisions taken since each environment's episode started, ``(B,)`` int64, from the ``start`` flags a
+    policy receives (the clock of the time feature and of ``planner.baselines.QuietEnding``).
+
+    >>> clock = EpisodeClock()
+    >>> [clock.tick(np.array(s)).tolist() for s in ([True, True], [False, False], [False, True])]
+    [[0, 0], [1, 1], [2, 0]]
+    """
+
+    def __init__(self) -> None:
+        self.step = np.zeros(0, dtype=np.int64)
+
+    def reset(self, batch_size: int) -> None:
+        """All clocks to 0."""
+        self.step = np.zeros(batch_size, dtype=np.int64)
+
+    def tick(self, start: np.ndarray) -> np.ndarray:
+        """Advance one decision (0 where ``start``) and return the clocks."""
+        start = np.asarray(start, dtype=bool)
+        if self.step.shape != start.shape:
+            self.step = np.zeros(start.shape, dtype=np.int64)
+        self.step = np.where(start, 0, self.step + 1)
+        return self.step
+
+
 def policy_features(features: np.ndarray, episode_step: np.ndarray, incentives: bool,
                     time_horizon) -> np.ndarray:
     """The networks' input ``(B, C, F')``: the observation, then the incentive features (if ``incentives``),

@@ -5,13 +5,16 @@ import numpy as np
 import pytest
 
 import planner.baselines
+import planner.features
+import planner.frontier
 import planner.networks
 import planner.train_maddpg
 from env.state import TrafficState
 from planner.baselines import GapAcceptanceParams, critical_lag_gap, critical_lead_gap, gap_acceptance_decision
 
 
-@pytest.mark.parametrize("module", [planner.baselines, planner.networks, planner.train_maddpg])
+@pytest.mark.parametrize("module", [planner.baselines, planner.features, planner.frontier, planner.networks,
+                                    planner.train_maddpg])
 def test_doctests(module):
     """The planner's doctests pass (planner/ is not in pytest's doctest paths)."""
     assert doctest.testmod(module).failed == 0
