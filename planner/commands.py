@@ -17,7 +17,8 @@ def register(subparsers) -> None:
     train = subparsers.add_parser(
         "train", help="train the safe actor-critic (or MADDPG without the shield) on the batched freeway",
         description="Safe actor-critic (Han et al., AAAI-23, Algorithm 1) / MADDPG training. Every flag is a "
-                    "field of planner.train_maddpg.Args; defaults follow the paper's hyper-parameter table.")
+                    "field of planner.train_maddpg.Args; --preset paper starts from the paper's hyper-parameter "
+                    "table (README: where and why the defaults depart from it).")
     add_arguments(train)
     train.set_defaults(func=run_train)
 

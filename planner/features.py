@@ -10,16 +10,29 @@ function of the observation vector itself (``env.observation`` layout: own speed
 the own-sensor slots ahead/behind in the own/left/right lane), so the policy stays decentralised and uses
 exactly what its own sensors report, noise included — not the ground truth the rule baselines read.
 
-Appended features (``INCENTIVE_SIZE`` = 5, each divided by ``accel_scale`` and clipped to [-1, 1]):
+Appended features (``INCENTIVE_SIZE`` = 8, each divided by ``accel_scale`` and clipped to [-1, 1]):
 
 ====  =====================================================================================
 +0    a_own: IDM acceleration of the ego behind its current leader (free road if none sensed)
 +1    a_left - a_own: the gain of being behind the left lane's leader (-1 if there is no left lane)
 +2    a_right - a_own: the same to the right (-1 if there is no right lane)
 +3    -a (d*/d)^2 of the left lane's follower behind the ego: the IDM interaction term it would get
-      after a cut-in (0 if none sensed or no lane), d* = d0 + v_f T + v_f (v_f - v) / (2 sqrt(ab))
+      after a cut-in (0 if none sensed or no lane), d* = d0 + v_f T + v_f (v_f - v) / (2 sqrt(ab)); a
+      lower bound on its acceleration ã_f' (the free-road term, which needs its unknown desired speed, is
+      >= 0 below that speed), so ``>= -b_safe`` is MOBIL's safety criterion made conservative
 +4    the same for the right lane's follower
++5    ã_f' - a_f': the acceleration change a cut-in imposes on the left lane's follower (behind the ego
+      instead of behind the left leader; 0 if no follower sensed or no lane), MOBIL's Δa_f'
++6    the same for the right lane
++7    ã_f - a_f: the acceleration the own lane's follower gains when the ego leaves (behind the ego's
+      leader instead of the ego; 0 if no follower sensed), MOBIL's Δa_f
 ====  =====================================================================================
+
+In +5 .. +7 both accelerations share the follower's speed and desired speed, so its free-road term
+cancels and only the interaction terms ``-a (d*/d)^2`` remain: with the leader's distance ``d`` and speed
+read from the sensor slots (a follower's distance to a side leader is the sum of the two centre
+distances to the ego), these are MOBIL's politeness terms exactly, not an approximation. With them,
+:func:`mobil_proposals` is MOBIL (Kesting et al. 2007, ``env.mobil``) on the CAV's own sensor readings.
 """
 from __future__ import annotations
 
@@ -31,9 +44,10 @@ from env.sensors import N_SLOTS, SLOT_NAMES
 from env.state import VEHICLE_LENGTH
 
 #: Number of appended incentive features.
-INCENTIVE_SIZE = 5
-_AHEAD_OWN, _AHEAD_LEFT, _AHEAD_RIGHT, _BEHIND_LEFT, _BEHIND_RIGHT = (
-    SLOT_NAMES.index(name) for name in ("ahead_own", "ahead_left", "ahead_right", "behind_left", "behind_right"))
+INCENTIVE_SIZE = 8
+_AHEAD_OWN, _AHEAD_LEFT, _AHEAD_RIGHT, _BEHIND_OWN, _BEHIND_LEFT, _BEHIND_RIGHT = (
+    SLOT_NAMES.index(name) for name in ("ahead_own", "ahead_left", "ahead_right", "behind_own", "behind_left",
+                                        "behind_right"))
 #: Per-slot features used (``env.observation`` layout: 0 present, 2 gap / R_s, 4 rel_speed / speed_scale).
 _PRESENT, _GAP, _REL_SPEED = 0, 2, 4
 #: Own-state flags: a lane exists to the left, to the right.
@@ -72,14 +86,56 @@ def incentive_features(features: np.ndarray, config: ObservationConfig = Observa
     gain_left = np.where(left_exists, (behind_leader(_AHEAD_LEFT) - own) / a_scale, -1.0)
     gain_right = np.where(right_exists, (behind_leader(_AHEAD_RIGHT) - own) / a_scale, -1.0)
 
-    def follower_interaction(slot, exists):
-        present, distance, follower_speed = neighbour(slot)
-        ratio = desired_gap(follower_speed, speed, idm) / not_zero(np.where(present, distance, 1.0))
-        return np.where(present & exists, -idm.accel_comfort * ratio * ratio / a_scale, 0.0)
+    def interaction(follower_speed, distance, leader_speed):
+        """-a (d*/d)^2 of a follower at ``distance`` behind a leader (0 for a free road, d = inf)."""
+        ratio = desired_gap(follower_speed, leader_speed, idm) / not_zero(np.where(np.isfinite(distance), distance, 1.0))
+        return np.where(np.isfinite(distance), -idm.accel_comfort * ratio * ratio, 0.0)
 
-    out = np.stack([own / a_scale, gain_left, gain_right, follower_interaction(_BEHIND_LEFT, left_exists),
-                    follower_interaction(_BEHIND_RIGHT, right_exists)], axis=-1)
+    def follower_terms(behind_slot, ahead_slot, exists):
+        """(ã_f' lower bound, ã_f' - a_f') of the follower in ``behind_slot``'s lane if the ego cuts in there."""
+        present, d_follower, follower_speed = neighbour(behind_slot)
+        _, d_leader, leader_speed = neighbour(ahead_slot)
+        counted = present & exists
+        after = interaction(follower_speed, np.where(counted, d_follower, np.inf), speed)
+        before = interaction(follower_speed, np.where(counted, d_follower + d_leader, np.inf), leader_speed)
+        return np.where(counted, after, 0.0) / a_scale, np.where(counted, after - before, 0.0) / a_scale
+
+    cut_in_left, change_left = follower_terms(_BEHIND_LEFT, _AHEAD_LEFT, left_exists)
+    cut_in_right, change_right = follower_terms(_BEHIND_RIGHT, _AHEAD_RIGHT, right_exists)
+    present, d_old, old_speed = neighbour(_BEHIND_OWN)
+    _, d_lead, lead_speed = neighbour(_AHEAD_OWN)
+    old_gain = np.where(present, interaction(old_speed, np.where(present, d_old + d_lead, np.inf), lead_speed)
+                        - interaction(old_speed, d_old, speed), 0.0) / a_scale
+    out = np.stack([own / a_scale, gain_left, gain_right, cut_in_left, cut_in_right, change_left, change_right,
+                    old_gain], axis=-1)
     return np.clip(np.nan_to_num(out, nan=0.0), -1.0, 1.0).astype(np.float32)
+
+
+def mobil_proposals(features: np.ndarray, politeness: float = 1.0, threshold: float = 0.5,
+                    max_braking: float = 2.0, config: ObservationConfig = ObservationConfig()) -> np.ndarray:
+    """``(..., )`` int64 behaviour proposals of MOBIL (``env.mobil``) on the CAV's own observation ``(..., F)``.
+
+    A side lane is accepted if it exists, the follower there would not need to brake harder than
+    ``max_braking`` b_safe [m/s^2] (feature +3/+4, conservative) and ``gain + politeness (Δa_f' + Δa_f) >=
+    threshold`` Δa_th [m/s^2]; right wins when both are (MOBIL's order in highway-env). Everything is read
+    from the sensor slots, noise and range included, so this is the rule a CAV without ground truth can run.
+
+    >>> f = np.zeros(215, np.float32); f[0], f[13], f[7] = 0.5, 0.75, 1.0  # 20 m/s, wants 30, a left lane
+    >>> f[14], f[14 + 12], f[14 + 24] = 1.0, 0.2, -5 / 40      # a leader 20 m ahead, 5 m/s slower
+    >>> mobil_proposals(f[None]).tolist()                      # the free left lane pays: CL
+    [1]
+    """
+    from shield.actions import Behaviour
+
+    f = np.asarray(features)
+    inc = incentive_features(f, config).astype(np.float64) * config.accel_scale
+    polite_left = politeness * (inc[..., 5] + inc[..., 7])
+    polite_right = politeness * (inc[..., 6] + inc[..., 7])
+    left_ok = (f[..., _LEFT_EXISTS] > 0.5) & (inc[..., 3] >= -max_braking) & (
+        inc[..., 1] + polite_left >= threshold)
+    right_ok = (f[..., _RIGHT_EXISTS] > 0.5) & (inc[..., 4] >= -max_braking) & (
+        inc[..., 2] + polite_right >= threshold)
+    return np.where(right_ok, int(Behaviour.CR), np.where(left_ok, int(Behaviour.CL), int(Behaviour.KL))).astype(np.int64)
 
 
 class EpisodeClock:

@@ -35,7 +35,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from planner.features import policy_features
+from planner.features import mobil_proposals, policy_features
 
 
 @dataclasses.dataclass
@@ -84,8 +84,9 @@ class Args:
     """A collision ends the episode (the paper's MADDPG baseline); the environment auto-resets."""
     incentive_features: bool = False
     """Append MOBIL's incentive quantities, computed from the CAV's own observation (``planner.features``: the
-    IDM acceleration behind the leader of the own, left and right lane, and the braking a cut-in would ask
-    of the left and right followers), to the input of both networks (F + 5 features)."""
+    IDM acceleration behind the leader of the own, left and right lane, the braking a cut-in would ask of
+    the left and right followers, and MOBIL's politeness terms, the acceleration changes of those followers
+    and of the own lane's follower), to the input of both networks (F + 8 features)."""
     time_feature: bool = False
     """Append the remaining fraction of the episode, (T - t) / T with t decisions taken of T = ``steps``, to every
     CAV's observation (actor and critic), and treat the time limit as the end of the task (the last step's
@@ -138,6 +139,19 @@ class Args:
     Q(KL) by more than κ, else KL — conservative improvement over the keep-lane default (as SPIBB, Laroche et
     al. 2019, keeps the baseline action where the estimated advantage is within the noise; MOBIL's Δa_th
     and gap acceptance's speed-gain threshold play the same role)."""
+    policy_prior: str = "none"
+    """Reference action of the ``greedy`` actor update and of ``change_margin``: ``none`` (KL) or ``mobil``
+    (:func:`planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own
+    observation): the actor imitates the prior's action unless the critic's best action beats it by more
+    than κ. Safe policy improvement over a baseline policy (SPIBB, Laroche et al. 2019; the same as a
+    KL-regularised update towards a behaviour prior, π ∝ π_prior exp(Q/β), evaluated greedily): the critic
+    need only be right about the states where it departs from the prior, not about every lane change."""
+    prior_warmup: float = 0.0
+    """Fraction of all decision steps at the start of training during which the ``greedy`` actor imitates the
+    prior outright (κ = ∞), so that the critic first learns from the prior's own lane changes: an
+    off-policy critic trained on keep-lane-heavy data undervalues the changes it has rarely seen executed,
+    and a finite κ from the start can lock the actor into keep-lane (SPIBB improves on a baseline with
+    data the baseline collected)."""
     actor_entropy: float = 0.0
     """Weight α of an entropy bonus -α H(π(·|o)) in the actor loss: keeps the softmax from saturating on
     the action that looked best early (its policy gradient p (Q - V) vanishes there), as in discrete SAC.
@@ -163,8 +177,8 @@ class Args:
 
     # --- exploration and update schedule --------------------------------------------------------------
     explore_guide: float = 0.0
-    """Fraction of the ε-exploration proposals taken from the incentive guide (:func:`incentive_guide`, a
-    MOBIL-like lane choice from the CAV's own observation) instead of uniformly from A: uniform proposals
+    """Fraction of the ε-exploration proposals taken from the incentive guide (:func:`planner.features.mobil_proposals`,
+    MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own observation) instead of uniformly from A: uniform proposals
     are mostly lane changes where none pays, so the replay buffer holds few of the changes whose value
     the critic must learn. The greedy actions and the targets are unchanged (off-policy)."""
     start_e: float = 1.0
@@ -219,6 +233,13 @@ class Args:
             raise ValueError(f"Args.critic_head must be 'concat' or 'per-action', got {self.critic_head!r}")
         if self.target_action not in ("policy", "stored"):
             raise ValueError(f"Args.target_action must be 'policy' or 'stored', got {self.target_action!r}")
+        if self.policy_prior not in POLICY_PRIORS:
+            raise ValueError(f"Args.policy_prior must be one of {POLICY_PRIORS}, got {self.policy_prior!r}")
+        if not 0.0 <= self.prior_warmup <= 1.0:
+            raise ValueError(f"Args.prior_warmup must be in [0, 1], got {self.prior_warmup}")
+        if self.policy_prior != "none" and self.actor_update != "greedy":
+            raise ValueError(f"Args.policy_prior={self.policy_prior!r} needs actor_update='greedy', got "
+                             f"{self.actor_update!r}")
         if self.critic_action not in ("proposed", "executed"):
             raise ValueError(f"Args.critic_action must be 'proposed' or 'executed', got {self.critic_action!r}")
         if not 0.0 <= self.cav_ratio <= 1.0:
@@ -289,6 +310,17 @@ class Args:
 
 #: Algorithms ``--algo`` accepts.
 ALGORITHMS = ("safe-ac", "maddpg")
+#: Reference policies of ``Args.policy_prior``.
+POLICY_PRIORS = ("none", "mobil")
+#: The paper's Table "Safe Actor-Critic Hyperparameters" and Algorithm 1 as written: the fields where ``Args``'
+#: defaults depart from them (README "Defaults" says why and by how much each departure trains better).
+PAPER_TABLE = {"learning_rate": 0.01, "hidden_size": 128, "actor_update": "gumbel", "critic_head": "concat",
+               "critic_action": "proposed", "target_action": "policy", "n_step": 1, "reward_weight": None,
+               "reward_mix": 0.0, "reward_politeness": 0.0, "reward_centering": False, "incentive_features": False,
+               "time_feature": False, "explore_guide": 0.0, "policy_prior": "none", "change_margin": 0.0,
+               "prior_warmup": 0.0, "updates_per_train": 1, "eval_every": 0}
+#: ``cavshield train --preset NAME``: field values applied before the explicit flags.
+PRESETS = {"default": {}, "paper": PAPER_TABLE}
 #: Fields that must agree between a checkpoint and the run that resumes it.
 RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_lanes", "decision_period",
                        "reward_weight", "reward_mix", "collision_penalty", "terminate_on_collision",
@@ -296,7 +328,7 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
                        "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
                        "change_margin", "reward_politeness", "politeness_range", "time_feature", "n_step",
-                       "incentive_features", "explore_guide", "target_action",
+                       "incentive_features", "explore_guide", "target_action", "policy_prior", "prior_warmup",
                        "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
 #: The best validated policy of a run (``Args.eval_every``); ``cavshield evaluate --policy DIR`` prefers it.
@@ -417,11 +449,12 @@ def action_values(critic, hidden, embed, others_action, mask):
                                     others_action, mask) for a in range(NUM_PROPOSABLE)], dim=-1)
 
 
-def greedy_cross_entropy(logits, q_each, change_margin: float = 0.0):
+def greedy_cross_entropy(logits, q_each, change_margin: float = 0.0, reference=None):
     """-log π(a*|o) with a* = argmax_a Q(o, a) (``(...)``): the actor imitates the critic's greedy action.
 
-    With ``change_margin`` κ > 0, a* is the best lane change only where it beats Q(o, KL) by more than κ,
-    KL otherwise (``Args.change_margin``).
+    With ``change_margin`` κ > 0, a* is the critic's best action only where it beats the reference action
+    by more than κ, the reference action otherwise (``Args.change_margin``). The reference is KL, or
+    ``reference`` ``(...)`` int64 where given (``Args.policy_prior``: the prior's action).
 
     Unlike -Σ_a π(a) Q(o, a), whose gradient π(a) (Q(a) - V) vanishes once the softmax has saturated on one
     action, this gradient π - onehot(a*) stays O(1) until π agrees with the critic (policy iteration with
@@ -430,9 +463,10 @@ def greedy_cross_entropy(logits, q_each, change_margin: float = 0.0):
     import torch
 
     target = q_each.argmax(-1)
-    if change_margin > 0:
-        keep = q_each[..., 1:].max(-1).values <= q_each[..., 0] + change_margin
-        target = torch.where(keep, torch.zeros_like(target), target)
+    reference = torch.zeros_like(target) if reference is None else reference
+    best = q_each.gather(-1, target.unsqueeze(-1)).squeeze(-1)
+    baseline = q_each.gather(-1, reference.unsqueeze(-1)).squeeze(-1)
+    target = torch.where(best <= baseline + change_margin, reference, target)
     return torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1),
                                              reduction="none").reshape(target.shape)
 
@@ -555,21 +589,6 @@ def follower_speed_gains(state, n_agents: int, weight: float, distance: float) -
     return np.where(counted, gain[:, None, :], 0.0).sum(axis=-1)
 
 
-def incentive_guide(features: np.ndarray, threshold: float = 0.5) -> np.ndarray:
-    """``(E, C)`` proposals of a MOBIL-like rule on the observation: the side lane whose incentive
-    ``a_side - a_own + a_follower`` (``planner.features``: the IDM gain behind its leader plus the braking a
-    cut-in asks of its follower, politeness 1) is largest, if above ``threshold`` [m/s²], else KL."""
-    from env.observation import ObservationConfig
-    from planner.features import incentive_features
-    from shield.actions import Behaviour
-
-    inc = incentive_features(features).astype(np.float64)  # divided by accel_scale
-    left, right = inc[..., 1] + inc[..., 3], inc[..., 2] + inc[..., 4]
-    bar = threshold / ObservationConfig().accel_scale
-    return np.where((left >= right) & (left > bar), int(Behaviour.CL),
-                    np.where(right > bar, int(Behaviour.CR), int(Behaviour.KL))).astype(np.int64)
-
-
 def extra_features(args: Args) -> int:
     """Features the planner appends to the environment's observation (``policy_features``)."""
     from planner.features import INCENTIVE_SIZE
@@ -635,8 +654,11 @@ class Learner:
         self.reward_offset = 0.0
         """Baseline subtracted from every training reward (``Args.reward_centering``)."""
 
-    def update(self, batch) -> dict[str, float]:
-        """One critic and one actor step on a :class:`planner.buffer.SequenceBatch`; returns the losses."""
+    def update(self, batch, change_margin: Optional[float] = None) -> dict[str, float]:
+        """One critic and one actor step on a :class:`planner.buffer.SequenceBatch`; returns the losses.
+
+        ``change_margin``: κ of this step's greedy actor targets (None: ``args.change_margin``; ``inf``
+        during ``Args.prior_warmup``, so the actor imitates the prior)."""
         import torch
 
         from planner.networks import pad_proposal
@@ -685,7 +707,11 @@ class Learner:
         if args.actor_update == "greedy":
             with torch.no_grad():
                 q_each = action_values(self.critic, hidden, embed, stored_action, mask)
-            actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], args.change_margin),
+            reference = None
+            if args.policy_prior == "mobil":
+                reference = torch.from_numpy(mobil_proposals(batch.features[:-1]))
+            margin = args.change_margin if change_margin is None else change_margin
+            actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], margin, reference),
                                      actor_weights)
         else:
             own_action = pad_proposal(actor_action_vector(logits, args.actor_update, args.gumbel_temperature))
@@ -890,7 +916,7 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
             features = policy_features(obs.features, episode_step, args.incentive_features,
                                        args.steps if args.time_feature else None)
-            guide = incentive_guide(obs.features) if args.explore_guide > 0 else None
+            guide = mobil_proposals(obs.features) if args.explore_guide > 0 else None
             proposed, state = select_actions(learner.actor, features, prev_action, start, state, epsilon, rng,
                                              guide, args.explore_guide)
             next_obs, reward, terminated, truncated, info = env.step(proposed)
@@ -932,9 +958,11 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
                     and buffer.can_sample(args.sequence_length)):
                 if args.reward_centering and learner.updates == 0:
                     learner.reward_offset = reward_baseline(buffer)
+                warming_up = counters["global_step"] <= args.prior_warmup * args.total_steps
+                margin = math.inf if warming_up else None
                 for _ in range(args.updates_per_train):
                     losses = learner.update(buffer.sample(windows_per_batch(args.batch_size, args.n_agents),
-                                                          args.sequence_length, rng))
+                                                          args.sequence_length, rng), margin)
                 if learner.updates % 10 == 0:
                     for key, value in losses.items():
                         logger.scalar(key, value, counters["global_step"])
@@ -1015,35 +1043,59 @@ def truncate_episodes_csv(path: Path, episodes: int) -> None:
 
 
 # ================================== command line =========================================================
+def _recording(action_class):
+    """``action_class`` that also records its ``dest`` in ``namespace.explicit_fields`` (flags given on the
+    command line, which a ``--preset`` must not override)."""
+    class Recording(action_class):
+        def __call__(self, parser, namespace, values, option_string=None):
+            super().__call__(parser, namespace, values, option_string)
+            namespace.explicit_fields = set(getattr(namespace, "explicit_fields", set())) | {self.dest}
+    return Recording
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """One ``--flag`` per ``Args`` field (``--cav-ratio`` for ``cav_ratio``), help from the docstrings."""
+    """One ``--flag`` per ``Args`` field (``--cav-ratio`` for ``cav_ratio``), help from the docstrings, and
+    ``--preset`` (:data:`PRESETS`)."""
     docs = field_docs()
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="default",
+                        help="start from a named configuration, then apply the other flags: 'default' (the Args "
+                             "defaults) or 'paper' (the paper's hyper-parameter table and Algorithm 1 as written: "
+                             + ", ".join(f"{k}={v}" for k, v in PRESETS["paper"].items()) + ")")
     for field in dataclasses.fields(Args):
         if field.name in ("n_agents", "obs_size"):
             continue
         flag = "--" + field.name.replace("_", "-")
         default = field.default
         help_text = docs.get(field.name, "") + f" (default: {default})"
+        store = _recording(argparse._StoreAction)
         if field.type in ("bool", bool):
-            parser.add_argument(flag, default=default, action=argparse.BooleanOptionalAction, help=help_text)
+            parser.add_argument(flag, default=default, action=_recording(argparse.BooleanOptionalAction),
+                                help=help_text)
         elif field.type in ("int", int):
-            parser.add_argument(flag, type=int, default=default, help=help_text)
+            parser.add_argument(flag, type=int, default=default, action=store, help=help_text)
         elif field.type in ("float", float):
-            parser.add_argument(flag, type=float, default=default, help=help_text)
+            parser.add_argument(flag, type=float, default=default, action=store, help=help_text)
         elif field.type in ("Optional[float]",):
-            parser.add_argument(flag, type=float, default=default, help=help_text)
+            parser.add_argument(flag, type=float, default=default, action=store, help=help_text)
         elif field.type in ("Optional[str]",):
-            parser.add_argument(flag, type=str, default=default, help=help_text)
+            parser.add_argument(flag, type=str, default=default, action=store, help=help_text)
         elif field.type in ("Optional[int]",):
-            parser.add_argument(flag, type=int, default=default, help=help_text)
+            parser.add_argument(flag, type=int, default=default, action=store, help=help_text)
         else:
-            parser.add_argument(flag, type=str, default=default, help=help_text)
+            parser.add_argument(flag, type=str, default=default, action=store, help=help_text)
 
 
 def args_from_namespace(namespace: argparse.Namespace) -> Args:
-    """``Args`` from a parsed namespace (unknown attributes such as ``func`` are ignored)."""
+    """``Args`` from a parsed namespace (unknown attributes such as ``func`` are ignored): the ``--preset``'s
+    values for the fields not given on the command line, the flags' values for the others."""
     names = {f.name for f in dataclasses.fields(Args)} - {"n_agents", "obs_size"}
-    return Args(**{name: getattr(namespace, name) for name in names if hasattr(namespace, name)})
+    values = {name: getattr(namespace, name) for name in names if hasattr(namespace, name)}
+    preset = getattr(namespace, "preset", "default")
+    if preset not in PRESETS:
+        raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    explicit = getattr(namespace, "explicit_fields", set())
+    values.update({name: value for name, value in PRESETS[preset].items() if name not in explicit})
+    return Args(**values)
 
 
 def field_docs() -> dict[str, str]:

@@ -46,17 +46,55 @@ def test_incentives_equal_idm_on_the_true_neighbours(seed):
                     continue
                 side = accel_behind(k)
                 want.append(np.nan if side is None else (side - own) / 6.0)
-            for k in (lane - 1, lane + 1):
-                if not 0 <= k < 3:
-                    want.append(0.0)
-                    continue
+            def follower(k):
+                """(slot, centre distance) of i's follower in lane k; None if near the sensor range's edge."""
                 j, gap = nb.follower_index[b, i, k], nb.follower_gap[b, i, k]
                 d = centre_distance(gap, VEHICLE_LENGTH, VEHICLE_LENGTH)
-                if j < 0 or d > 99.0:
-                    want.append(np.nan if j >= 0 and d < 101.0 else 0.0)
+                if j >= 0 and 99.0 < d < 101.0:
+                    return None
+                return (j, d) if j >= 0 and d <= 99.0 else (-1, np.inf)
+
+            def leader(k):
+                j, gap = nb.leader_index[b, i, k], nb.leader_gap[b, i, k]
+                d = centre_distance(gap, VEHICLE_LENGTH, VEHICLE_LENGTH)
+                return (j, d) if j >= 0 and d <= 99.0 else (-1, np.inf)
+
+            def accel(j, d, leader_slot):
+                """j's full IDM acceleration (its true desired speed) at centre distance d behind leader_slot."""
+                lead_speed = state.speed[b, leader_slot] if leader_slot >= 0 else 0.0
+                return float(idm_acceleration(state.speed[b, j], state.desired_speed[b, j], d, lead_speed, idm))
+
+            cut_in, change = [], []
+            for k in (lane - 1, lane + 1):
+                if not 0 <= k < 3:
+                    cut_in.append(0.0)
+                    change.append(0.0)
+                    continue
+                f = follower(k)
+                if f is None:
+                    cut_in.append(np.nan)
+                    change.append(np.nan)
+                    continue
+                j, d = f
+                if j < 0:
+                    cut_in.append(0.0)
+                    change.append(0.0)
                     continue
                 ratio = desired_gap(state.speed[b, j], v, idm) / d
-                want.append(-idm.accel_comfort * ratio * ratio / 6.0)
+                cut_in.append(-idm.accel_comfort * ratio * ratio / 6.0)
+                lj, ld = leader(k)
+                # MOBIL's Δa_f' = a(f' behind i) - a(f' behind p'), each with f''s own desired speed
+                change.append((accel(j, d, i) - accel(j, d + ld, lj)) / 6.0)
+            f = follower(lane)
+            if f is None:
+                old_gain = np.nan
+            elif f[0] < 0:
+                old_gain = 0.0
+            else:
+                j, d = f
+                lj, ld = leader(lane)
+                old_gain = (accel(j, d + ld, lj) - accel(j, d, i)) / 6.0  # Δa_f: behind p instead of behind i
+            want += cut_in + change + [old_gain]
             want = np.clip(np.array(want), -1, 1)
             known = ~np.isnan(want)
             assert np.allclose(got[b, i][known], want[known], atol=2e-3), (b, i, got[b, i], want)
@@ -65,7 +103,7 @@ def test_incentives_equal_idm_on_the_true_neighbours(seed):
 
 
 def test_policy_features_order_and_size():
-    """Observation, then the 5 incentives, then the time feature."""
+    """Observation, then the 8 incentives, then the time feature."""
     features = np.zeros((2, 3, 215), np.float32)
     out = policy_features(features, np.array([0, 30]), True, 60)
     assert out.shape == (2, 3, 215 + INCENTIVE_SIZE + 1)
@@ -86,16 +124,65 @@ def _crafted(left_follower_gap=None):
     return f[None, None]
 
 
-def test_incentive_guide_changes_to_the_free_lane_unless_a_follower_would_brake():
-    """The MOBIL-like exploration guide: CL into the free left lane; KL when the left follower is close and fast."""
-    from planner.train_maddpg import incentive_guide
+def test_mobil_proposals_change_to_the_free_lane_unless_a_follower_would_brake():
+    """MOBIL on the observation: CL into the free left lane; KL when the left follower is close and fast."""
+    from planner.features import mobil_proposals
 
     free = incentive_features(_crafted())[0, 0]
     assert free[0] < -0.3 and free[1] > 0.3 and free[2] == -1.0  # braking behind the slow leader; left pays
-    assert incentive_guide(_crafted()).tolist() == [[1]]  # CL
+    assert mobil_proposals(_crafted()).tolist() == [[1]]  # CL
     blocked = incentive_features(_crafted(left_follower_gap=8.0))[0, 0]
     assert blocked[3] < -0.5
-    assert incentive_guide(_crafted(left_follower_gap=8.0)).tolist() == [[0]]  # KL
+    assert mobil_proposals(_crafted(left_follower_gap=8.0)).tolist() == [[0]]  # KL
+
+
+def _range_limited(nb, sensor_range):
+    """The neighbour table with every leader / follower beyond ``sensor_range`` (centre distance) removed."""
+    import dataclasses
+
+    far_l = centre_distance(nb.leader_gap, VEHICLE_LENGTH, VEHICLE_LENGTH) > sensor_range
+    far_f = centre_distance(nb.follower_gap, VEHICLE_LENGTH, VEHICLE_LENGTH) > sensor_range
+    return dataclasses.replace(nb, leader_index=np.where(far_l, -1, nb.leader_index),
+                               leader_gap=np.where(far_l, np.inf, nb.leader_gap),
+                               follower_index=np.where(far_f, -1, nb.follower_index),
+                               follower_gap=np.where(far_f, np.inf, nb.follower_gap))
+
+
+@pytest.mark.parametrize("politeness,threshold", [(1.0, 0.5), (0.0, 0.2), (1.0, 0.2)])
+def test_mobil_proposals_equal_env_mobil_within_the_sensor_range(politeness, threshold):
+    """Noise-free sensors: MOBIL on the observation decides as ``env.mobil.mobil_decision`` on the true state
+    (neighbours beyond the sensor range removed), except where its conservative safety bound rejects a change
+    the true one (the follower's free-road term included) accepts."""
+    from env.mobil import MOBILParams, mobil_decision
+    from planner.baselines import offsets_to_actions
+    from planner.features import mobil_proposals
+
+    env = BatchedEnv(FreewayConfig(n_vehicles=30, cav_ratio=0.6, density=0.3), batch_size=16, seed=3)
+    obs = env.reset(seed=3)
+    params = MOBILParams(politeness=politeness, min_accel_gain=threshold)
+    agree = compared = conservative = changes = 0
+    for _ in range(30):
+        state = env.state
+        full = find_neighbours(state, 3)
+        nb = _range_limited(full, 99.0)
+        near_edge = np.zeros(obs.mask.shape, dtype=bool)  # a neighbour 99-101 m away: sensed or not is ambiguous
+        for gap in (full.leader_gap, full.follower_gap):
+            d = centre_distance(gap, VEHICLE_LENGTH, VEHICLE_LENGTH)[:, : env.n_agents]
+            near_edge |= ((d > 99.0) & (d < 101.0)).any(-1)
+        truth = offsets_to_actions(mobil_decision(state, nb, np.arange(env.n_agents), 3, state.desired_speed,
+                                                  IDMParams(), params))
+        got = mobil_proposals(obs.features, politeness, threshold)
+        use = obs.mask & ~near_edge & (state.target_lane == state.lane)[:, : env.n_agents]
+        compared += int(use.sum())
+        agree += int((use & (truth == got)).sum())
+        changes += int((use & (truth != 0)).sum())
+        inc = incentive_features(obs.features) * 6.0
+        side_cut_in = np.where(truth == 1, inc[..., 3], np.where(truth == 2, inc[..., 4], 0.0))
+        conservative += int((use & (truth != got) & (got == 0) & (side_cut_in < -params.max_braking_imposed)).sum())
+        obs, *_ = env.step(truth)
+    assert compared > 500 and changes >= 20, (compared, changes)
+    assert agree + conservative == compared, (agree, conservative, compared)
+    assert agree > 0.98 * compared
 
 
 def test_select_actions_takes_the_guide_when_exploring():

@@ -253,6 +253,86 @@ def test_greedy_actor_loss_is_cross_entropy_to_the_critics_argmax():
     assert float(greedy_cross_entropy(logits, q, change_margin=0.0)[0]) > 4.0  # κ = 0: row 0's target is CL
 
 
+def test_prior_warmup_uses_an_infinite_margin_for_the_first_steps(tmp_path, monkeypatch):
+    """Updates at decision steps <= prior_warmup · total steps get κ = ∞ (imitate the prior), later ones None
+    (``Args.change_margin``)."""
+    import math
+
+    seen = []
+    original = Learner.update
+
+    def spy(self, batch, change_margin=None):
+        seen.append(change_margin)
+        return original(self, batch, change_margin)
+
+    monkeypatch.setattr(Learner, "update", spy)
+    args = tiny(tmp_path, actor_update="greedy", prior_warmup=0.5, change_margin=0.3)
+    main(args, factory())
+    total, first = args.total_steps, args.learning_starts + 1
+    want = [math.inf if step <= 0.5 * total else None for step in range(first, total + 1)]
+    assert seen == want and math.inf in seen and None in seen
+
+
+def test_greedy_target_keeps_the_prior_action_unless_the_critic_beats_it_by_the_margin():
+    """With a reference (prior) action r the target is argmax Q only where Q(argmax) > Q(r) + κ, else r."""
+    from planner.train_maddpg import greedy_cross_entropy
+
+    q = torch.tensor([[0.0, 0.1, 0.5],    # prior CL; CR beats it by 0.4 > κ: target CR
+                      [0.3, 0.1, 0.0],    # prior CL; KL beats it by 0.2 ≤ κ: target stays CL
+                      [0.0, 0.2, 0.1]])   # prior CR; CL beats it by 0.1 ≤ κ: target CR
+    prior = torch.tensor([1, 1, 2])
+    onehot = torch.nn.functional.one_hot(torch.tensor([2, 1, 2]), 3).float() * 20.0
+    assert torch.all(greedy_cross_entropy(onehot, q, 0.25, prior) < 1e-6)
+    for wrong in ([0, 1, 2], [2, 0, 2], [2, 1, 1]):
+        logits = torch.nn.functional.one_hot(torch.tensor(wrong), 3).float() * 20.0
+        assert float(greedy_cross_entropy(logits, q, 0.25, prior).max()) > 10.0
+    # κ = 0 with a prior: the plain argmax wherever it is strictly better
+    assert torch.equal(greedy_cross_entropy(torch.zeros(3, 3), q, 0.0, prior),
+                       greedy_cross_entropy(torch.zeros(3, 3), q))
+
+
+def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_path):
+    """With prior MOBIL and a huge κ the greedy actor loss is the cross-entropy towards
+    ``mobil_proposals`` of the window's observations (checked on an actor with constant logits, where the
+    loss is a closed form of the targets), and without a prior the same batch gives the loss towards KL."""
+    from planner.buffer import SequenceReplayBuffer
+    from planner.features import INCENTIVE_SIZE, mobil_proposals, policy_features
+    from planner.train_maddpg import make_env
+
+    base = Args(out=str(tmp_path), actor_update="greedy", change_margin=1e6, critic_action="executed",
+                critic_head="per-action", hidden_size=16, incentive_features=True)
+    env = make_env(dataclasses.replace(base, num_envs=4, seed=5))
+    size = env.obs_size + INCENTIVE_SIZE
+    buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
+    obs, rng = env.reset(seed=5), np.random.default_rng(0)
+    prev, start = np.full((4, env.n_agents), -1), np.ones(4, bool)
+    for _ in range(30):
+        proposal = mobil_proposals(obs.features)
+        next_obs, reward, terminated, truncated, info = env.step(proposal)
+        buffer.add(features=policy_features(obs.features, None, True, None), mask=obs.mask, proposed=proposal,
+                   executed=info["executed_action"], changed=info["shield_changed"], prev_action=prev, start=start,
+                   reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32), terminated=terminated,
+                   truncated=truncated, unsafe=info["unsafe"])
+        obs, prev, start = next_obs, info["executed_action"], np.zeros(4, bool)
+    batch = buffer.sample(4, 30, np.random.default_rng(1))
+    targets = torch.from_numpy(mobil_proposals(batch.features[:-1]))
+    weights = loss_weights(torch.from_numpy(batch.mask), 30, base.burn_in, torch.from_numpy(batch.truncated),
+                           torch.from_numpy(batch.terminated))
+    assert float((weights * (targets != 0)).sum()) >= 10  # the prior changes lane in the loss's steps
+    bias = torch.tensor([2.0, 0.0, 0.0])
+    log_p = torch.log_softmax(bias, -1)
+    for prior, want_targets in (("mobil", targets), ("none", torch.zeros_like(targets))):
+        args = dataclasses.replace(base, policy_prior=prior)
+        args.n_agents, args.obs_size = env.n_agents, size
+        learner = Learner(args, size)
+        with torch.no_grad():
+            learner.actor.head.weight.zero_()
+            learner.actor.head.bias.copy_(bias)
+        expected = float((-log_p[want_targets] * weights).sum() / weights.sum()) + args.actor_logit_penalty * float(
+            (bias ** 2).mean())
+        assert learner.update(batch)["losses/actor_loss"] == pytest.approx(expected, rel=1e-5), prior
+
+
 def test_action_values_score_each_proposable_action():
     """action_values(...)[..., a] equals the critic head evaluated at the one-hot of a."""
     from planner.networks import CentralisedCritic, one_hot_or_zero
@@ -303,7 +383,8 @@ def test_tuning_options_train_and_resume(tmp_path):
 
 @pytest.mark.parametrize("field,value", [("critic_head", "dueling"), ("actor_update", "sampled"),
                                          ("actor_entropy", -0.1), ("change_margin", -1.0),
-                                         ("change_margin", float("nan"))])
+                                         ("change_margin", float("nan")), ("policy_prior", "gap"),
+                                         ("prior_warmup", -0.1), ("prior_warmup", 1.5)])
 def test_tuning_option_validation(field, value):
     with pytest.raises(ValueError, match=field):
         Args(**{field: value}, out="/dev/null")
@@ -532,3 +613,27 @@ def test_stored_target_action_bootstraps_on_the_buffers_next_action(tmp_path):
     assert policy_loss != pytest.approx(want, rel=1e-5)
     with pytest.raises(ValueError, match="target_action"):
         Args(target_action="sampled", out="/dev/null")
+
+
+def test_preset_paper_sets_the_table_and_explicit_flags_win():
+    """``--preset paper`` gives the paper's table for every field not on the command line, even where a flag
+    would restate a default; without a preset the Args defaults hold; an unknown preset is rejected."""
+    import argparse
+
+    from planner.train_maddpg import PAPER_TABLE, add_arguments, args_from_namespace
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    default = Args(out="/dev/null")
+    lr_default = str(default.learning_rate)
+    paper = args_from_namespace(parser.parse_args(["--preset", "paper", "--out", "/dev/null"]))
+    for name, value in PAPER_TABLE.items():
+        assert getattr(paper, name) == value, name
+    mixed = args_from_namespace(parser.parse_args(["--learning-rate", lr_default, "--preset", "paper",
+                                                   "--out", "/dev/null", "--no-time-feature"]))
+    assert mixed.learning_rate == default.learning_rate and mixed.hidden_size == PAPER_TABLE["hidden_size"]
+    plain = args_from_namespace(parser.parse_args(["--out", "/dev/null"]))
+    assert dataclasses.asdict(plain) == dataclasses.asdict(default)
+    assert set(PAPER_TABLE) <= {f.name for f in dataclasses.fields(Args)}
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--preset", "fast"])
