@@ -194,6 +194,26 @@ class IDMMobilPolicy:
         return offsets_to_actions(offset)
 
 
+class ObservedMobilPolicy:
+    """MOBIL on each CAV's own observation (``planner.features.mobil_proposals``: politeness 1, Δa_th 0.5 m/s²,
+    every term read from the own sensors, noise and range included): the prior of ``--policy-prior mobil``,
+    and what a CAV without ground truth can run."""
+
+    name = "obs-mobil"
+
+    def __init__(self, n_agents: int, n_lanes: int, politeness: float = 1.0, threshold: float = 0.5) -> None:
+        self.n_agents, self.n_lanes, self.politeness, self.threshold = n_agents, n_lanes, politeness, threshold
+
+    def reset(self, batch_size: int) -> None:
+        """No internal state."""
+
+    def act(self, env, obs, start) -> np.ndarray:
+        """``(B, C)`` behaviour codes from the observation alone."""
+        from planner.features import mobil_proposals
+
+        return mobil_proposals(obs.features, self.politeness, self.threshold)
+
+
 class QuietEnding:
     """A rule policy that keeps its lane in the last ``quiet_steps`` decisions of a ``horizon``-step episode.
 
@@ -226,4 +246,5 @@ class QuietEnding:
 
 
 #: Baseline names accepted by ``cavshield evaluate --policy``.
-BASELINES = {"idm-gap": IDMGapAcceptancePolicy, "idm-mobil": IDMMobilPolicy, "keep-lane": KeepLanePolicy}
+BASELINES = {"idm-gap": IDMGapAcceptancePolicy, "idm-mobil": IDMMobilPolicy, "keep-lane": KeepLanePolicy,
+             "obs-mobil": ObservedMobilPolicy}

@@ -18,6 +18,8 @@ on the same scenarios (``planner.evaluate``, same seed, shielded, ground-truth r
   has little time left to gain speed, so a policy that knows the time left (a learned one trained with
   ``--time-feature``) can do better on a T-step objective — these variants give the rule policies the same
   knowledge, so that a learned policy's win is not only its clock;
+* MOBIL on the CAV's own observation (``obs-mobil``, :class:`planner.baselines.ObservedMobilPolicy`, the
+  learner's prior), plain and time-aware;
 * optionally trained checkpoints (``--policy``).
 
 It prints every policy's average velocity v̄ [m/s], comfort c̄ and CAV lane changes, marks the
@@ -89,7 +91,8 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     """``(name, factory(n_agents, n_lanes))`` of the re-tuned rule policies (module docstring) for episodes of
     ``steps`` decisions."""
     from env.mobil import MOBILParams
-    from planner.baselines import GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy, QuietEnding
+    from planner.baselines import (GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy, ObservedMobilPolicy,
+                                   QuietEnding)
 
     def gap(speed_gain: float, look_ahead: float):
         params = GapAcceptanceParams(speed_gain=speed_gain, look_ahead=look_ahead)
@@ -124,6 +127,9 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     grid += [(f"mobil p={p:g} Δa≥{t:g}, quiet last {quiet_steps}", quiet(mobil(p, t), quiet_steps))
              for p, t in quiet_grid]
     grid += [(f"idm-gap, quiet last {quiet_steps}", quiet(lambda n, k: IDMGapAcceptancePolicy(n, k), quiet_steps))]
+    # MOBIL on the CAV's own observation (the learner's prior, planner.features.mobil_proposals)
+    grid += [("obs-mobil p=1 Δa≥0.5", lambda n, k: ObservedMobilPolicy(n, k)),
+             (f"obs-mobil p=1 Δa≥0.5, quiet last {quiet_steps}", quiet(lambda n, k: ObservedMobilPolicy(n, k), quiet_steps))]
     return grid
 
 

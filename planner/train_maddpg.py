@@ -65,13 +65,13 @@ class Args:
     """Lanes of the freeway."""
     decision_period: float = 1.0  # [s]
     """Time between behaviour decisions (the shield runs every 0.1 s control step inside it)."""
-    reward_weight: Optional[float] = 0.5
+    reward_weight: Optional[float] = 1.0
     """w in r = w·v̄ + c̄ [s/m]; None keeps the environment's default (0.1). With 0.1 a lane change's comfort
     cost outweighs any speed gain within γ = 0.9's horizon, so training collapses to always-KL."""
-    reward_mix: float = 0.5
+    reward_mix: float = 1.0
     """λ in [0, 1]: each CAV learns from (1 - λ)·r + λ·(w·v_i + c_i), its own speed and comfort at the end of
     the period mixed into the global reward r (credit assignment); 0 = the paper's global reward."""
-    reward_politeness: float = 0.0
+    reward_politeness: float = 10.0
     """p >= 0 (with λ > 0): the local part of CAV i's reward also adds ``p · w · Σ_j a_j · 1 s``, the speed the
     vehicles j within ``politeness_range`` metres behind i (any lane) gain or lose in the next second
     (:func:`follower_speed_gains`): MOBIL's politeness factor (Kesting et al. 2007) as credit assignment — a
@@ -82,12 +82,12 @@ class Args:
     """Subtracted (by the environment) from the reward of a period with a collision (both algorithms)."""
     terminate_on_collision: bool = True
     """A collision ends the episode (the paper's MADDPG baseline); the environment auto-resets."""
-    incentive_features: bool = False
+    incentive_features: bool = True
     """Append MOBIL's incentive quantities, computed from the CAV's own observation (``planner.features``: the
     IDM acceleration behind the leader of the own, left and right lane, the braking a cut-in would ask of
     the left and right followers, and MOBIL's politeness terms, the acceleration changes of those followers
     and of the own lane's follower), to the input of both networks (F + 8 features)."""
-    time_feature: bool = False
+    time_feature: bool = True
     """Append the remaining fraction of the episode, (T - t) / T with t decisions taken of T = ``steps``, to every
     CAV's observation (actor and critic), and treat the time limit as the end of the task (the last step's
     target is its reward, no bootstrap). The objective is a T-step episode: how much a lane change is worth
@@ -95,7 +95,7 @@ class Args:
     ICML 2018, "Time Limits in Reinforcement Learning"). The policy then needs the same T at evaluation."""
 
     # --- length -------------------------------------------------------------------------------------
-    episodes: int = 40
+    episodes: int = 60
     """Training episodes; each steps all ``num_envs`` environments for ``steps`` decisions from a reset."""
     steps: int = 60
     """Decision steps per episode (60 × 1 s = one simulated minute)."""
@@ -103,11 +103,11 @@ class Args:
     """Environments stepped as one batch."""
 
     # --- algorithm (paper table) ---------------------------------------------------------------------
-    learning_rate: float = 0.01
+    learning_rate: float = 1e-3
     """Adam learning rate of actor and critic (paper: 0.01)."""
     gamma: float = 0.9
     """Discount factor (paper: 0.9)."""
-    n_step: int = 1
+    n_step: int = 5
     """Steps of the critic's Bellman target (:func:`n_step_targets`; 1 = the paper's one-step target). A
     lane change pays its comfort cost at once and its speed gain over the following seconds; with n > 1
     that gain reaches the target directly instead of through n successive bootstraps (R2D2 uses 5)."""
@@ -129,24 +129,24 @@ class Args:
     """Gradient-norm clip of both networks."""
     gumbel_temperature: float = 1.0
     """Temperature of the straight-through Gumbel-softmax relaxation in the actor update."""
-    actor_update: str = "gumbel"
+    actor_update: str = "greedy"
     """Action vector the actor loss feeds to the critic: ``gumbel`` (straight-through Gumbel-softmax
     sample, MADDPG) or ``expected`` (the softmax probabilities π(·|o): with ``critic_head=per-action``
     the loss is then the exact expectation -Σ_a π(a|o) Q(o, a), no sampling noise) or ``greedy`` (cross-entropy
     of π towards the critic's best action argmax_a Q(o, a): a gradient that does not vanish when π saturates)."""
-    change_margin: float = 0.0
+    change_margin: float = 2.0
     """κ ≥ 0 (``greedy`` actor update only): the critic's best action is a lane change only if its Q exceeds
     Q(KL) by more than κ, else KL — conservative improvement over the keep-lane default (as SPIBB, Laroche et
     al. 2019, keeps the baseline action where the estimated advantage is within the noise; MOBIL's Δa_th
     and gap acceptance's speed-gain threshold play the same role)."""
-    policy_prior: str = "none"
+    policy_prior: str = "mobil"
     """Reference action of the ``greedy`` actor update and of ``change_margin``: ``none`` (KL) or ``mobil``
     (:func:`planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own
     observation): the actor imitates the prior's action unless the critic's best action beats it by more
     than κ. Safe policy improvement over a baseline policy (SPIBB, Laroche et al. 2019; the same as a
     KL-regularised update towards a behaviour prior, π ∝ π_prior exp(Q/β), evaluated greedily): the critic
     need only be right about the states where it departs from the prior, not about every lane change."""
-    prior_warmup: float = 0.0
+    prior_warmup: float = 0.3
     """Fraction of all decision steps at the start of training during which the ``greedy`` actor imitates the
     prior outright (κ = ∞), so that the critic first learns from the prior's own lane changes: an
     off-policy critic trained on keep-lane-heavy data undervalues the changes it has rarely seen executed,
@@ -158,13 +158,13 @@ class Args:
     The evaluation is greedy (argmax), so α only shapes learning."""
     actor_logit_penalty: float = 1e-3
     """Weight of the mean squared logit penalty in the actor loss (MADDPG's regulariser)."""
-    reward_centering: bool = False
+    reward_centering: bool = True
     """Subtract a constant baseline b from every training reward, b = the mean per-CAV reward of the
     transitions collected before the first gradient update (fixed from then on, saved in the checkpoint).
     Policy-invariant here (no terminal states under the shield; truncated steps are not bootstrapped),
     but Q then learns values around 0 instead of r / (1 - γ) ≈ 10 r, so the small differences between
     actions are not buried in the regression of a large common level."""
-    critic_head: str = "concat"
+    critic_head: str = "per-action"
     """How the critic scores agent i's action u: ``concat`` (u is an input of the head's hidden layer) or
     ``per-action`` (the head outputs Q(o, ·) for the 4 executable actions, Q = <Q(o, ·), u>)."""
     target_action: str = "policy"
@@ -172,11 +172,11 @@ class Args:
     ``stored`` (the action the buffer holds for the next step, in the critic's action semantics: SARSA).
     With ``critic_action=executed`` the target actor's proposal may be one Φ would refuse, so Q'(o', a')
     scores a lane change that cannot happen; the stored executed action is what did happen."""
-    critic_action: str = "proposed"
+    critic_action: str = "executed"
     """Action the critic scores: ``proposed`` (Φ is part of the environment) or ``executed`` (after Φ)."""
 
     # --- exploration and update schedule --------------------------------------------------------------
-    explore_guide: float = 0.0
+    explore_guide: float = 0.5
     """Fraction of the ε-exploration proposals taken from the incentive guide (:func:`planner.features.mobil_proposals`,
     MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own observation) instead of uniformly from A: uniform proposals
     are mostly lane changes where none pays, so the replay buffer holds few of the changes whose value
@@ -191,16 +191,16 @@ class Args:
     """Batch decision steps collected before the first gradient update."""
     train_frequency: int = 1
     """Batch decision steps between gradient updates."""
-    updates_per_train: int = 1
+    updates_per_train: int = 2
     """Gradient updates each time training is due."""
 
     # --- validation and model selection -------------------------------------------------------------------
-    eval_every: int = 0
+    eval_every: int = 3
     """Every this many training episodes (and after the last one), run the greedy policy on ``eval_episodes``
     fixed validation scenarios (seed ``eval_seed``, not the scenarios of ``cavshield evaluate``) and keep
     the best as ``best_policy.pt``, which ``cavshield evaluate --policy DIR`` then evaluates (model
     selection on held-out scenarios, as stable-baselines3's ``EvalCallback``); 0 = never."""
-    eval_episodes: int = 16
+    eval_episodes: int = 24
     """Validation episodes per evaluation (``eval_every``)."""
     eval_seed: int = 777
     """Seed of the validation scenarios."""

@@ -101,3 +101,21 @@ def test_resume_on_the_real_environment_equals_uninterrupted(tmp_path):
     b = load_checkpoint(tmp_path / "part" / "checkpoint.pt")["learner"]["actor"]
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert (tmp_path / "full" / "episodes.csv").read_text() == (tmp_path / "part" / "episodes.csv").read_text()
+
+
+def test_obs_mobil_baseline_is_mobil_on_the_observation():
+    """`--policy obs-mobil` proposes exactly planner.features.mobil_proposals of each CAV's observation, and
+    evaluates like any baseline (shielded, 0 unsafe)."""
+    from planner.baselines import BASELINES
+    from planner.features import mobil_proposals
+
+    args = Args(num_envs=2, n_vehicles=30, progress=False, out="/dev/null")
+    env = make_env(args)
+    obs = env.reset(seed=4)
+    policy = BASELINES["obs-mobil"](env.n_agents, args.n_lanes)
+    for _ in range(5):
+        actions = policy.act(env, obs, np.zeros(2, bool))
+        assert np.array_equal(actions, mobil_proposals(obs.features))
+        obs, *_ = env.step(actions)
+    metrics = evaluate(EvalConfig(policy="obs-mobil", episodes=2, steps=5, num_envs=2))
+    assert metrics["unsafe_actions"] == 0 and metrics["episodes"] == 2

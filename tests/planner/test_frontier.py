@@ -49,7 +49,7 @@ def test_small_run_pairs_the_policies_with_evaluate():
 
     result = run(episodes=1, num_envs=1, steps=4, quick=True)
     by_name = {p["name"]: p for p in result["points"]}
-    assert {"keep-lane", "idm-gap", "idm-mobil"} <= set(by_name) and len(by_name) == 9
+    assert {"keep-lane", "idm-gap", "idm-mobil", "obs-mobil p=1 Δa≥0.5"} <= set(by_name) and len(by_name) == 11
     assert by_name["keep-lane"]["lane_changes"] == 0
     assert all(p["unsafe"] == 0 for p in result["points"])
     config = EvalConfig(policy="idm-mobil", episodes=1, steps=4, num_envs=1)

@@ -23,11 +23,20 @@ from planner.train_maddpg import (Args, Learner, gumbel_softmax_action, linear_s
                                   loss_weights, main, soft_update, td_target)
 
 
+#: The plain learner these unit tests exercise on the 4-feature fixture env (whose observation is not the
+#: freeway layout that the incentive features, the MOBIL prior and the guide decode): Algorithm 1 with the
+#: Gumbel-softmax actor, one-step targets, no validation; each tuning option is switched on by its own test.
+PLAIN_LEARNER = dict(learning_rate=0.01, actor_update="gumbel", critic_head="concat", critic_action="proposed",
+                     n_step=1, reward_weight=0.5, reward_mix=0.5, reward_politeness=0.0, reward_centering=False,
+                     incentive_features=False, time_feature=False, explore_guide=0.0, policy_prior="none",
+                     change_margin=0.0, prior_warmup=0.0, updates_per_train=1, eval_every=0, eval_episodes=16)
+
+
 def tiny(tmp_path, name="run", **overrides):
     """A configuration small enough for a unit test (seconds)."""
     base = dict(out=str(tmp_path / name), episodes=4, steps=10, num_envs=4, hidden_size=16, batch_size=8,
                 sequence_length=6, burn_in=2, learning_starts=5, checkpoint_every=10, progress=False,
-                buffer_size=10_000, target_update_frequency=7)
+                buffer_size=10_000, target_update_frequency=7, **PLAIN_LEARNER)
     base.update(overrides)
     return Args(**base)
 
@@ -299,8 +308,9 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     from planner.features import INCENTIVE_SIZE, mobil_proposals, policy_features
     from planner.train_maddpg import make_env
 
-    base = Args(out=str(tmp_path), actor_update="greedy", change_margin=1e6, critic_action="executed",
-                critic_head="per-action", hidden_size=16, incentive_features=True)
+    base = Args(out=str(tmp_path), **{**PLAIN_LEARNER, **dict(
+        actor_update="greedy", change_margin=1e6, critic_action="executed", critic_head="per-action",
+        incentive_features=True)}, hidden_size=16)
     env = make_env(dataclasses.replace(base, num_envs=4, seed=5))
     size = env.obs_size + INCENTIVE_SIZE
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
