@@ -14,7 +14,9 @@ Algorithm 1 made practical:
   ``y = r + γ (1 - terminated) Q'(o', π'(o'))`` with the target actor's greedy actions.
 - Actor: decentralised recurrent π(o^i), updated through the critic with a straight-through
   Gumbel-softmax relaxation of its discrete action (Lowe et al. 2017, MADDPG for discrete actions),
-  the other CAVs' actions taken from the buffer.
+  the other CAVs' actions taken from the buffer (``--preset paper``); by default with the greedy update
+  instead: cross-entropy towards the critic's best action, kept at a prior's action (MOBIL on the CAV's
+  own observation) unless the critic's best beats it by more than κ (``policy_prior``).
 - Sequences: minibatches are windows of consecutive steps of one environment (``planner.buffer``),
   burn-in without loss, recurrent state reset as ``(1 - start) * h`` at episode boundaries.
 - Target networks: ``θ' ← τ θ + (1 - τ) θ'`` every ``target_update_frequency`` gradient steps
@@ -40,7 +42,9 @@ from planner.features import mobil_proposals, policy_features
 
 @dataclasses.dataclass
 class Args:
-    """Training configuration; defaults follow the paper's Table "Safe Actor-Critic Hyperparameters"."""
+    """Training configuration. The defaults are the configuration that trained best here; ``PAPER_TABLE``
+    (``cavshield train --preset paper``) holds the paper's Table "Safe Actor-Critic Hyperparameters" and
+    Algorithm 1 where they differ (README "Defaults": each departure and its measured effect)."""
 
     algo: str = "safe-ac"
     """``safe-ac`` (every executed action passes the shield Φ) or ``maddpg`` (no shield)."""
@@ -102,7 +106,7 @@ class Args:
     num_envs: int = 16
     """Environments stepped as one batch."""
 
-    # --- algorithm (paper table) ---------------------------------------------------------------------
+    # --- algorithm (the paper's value in each docstring) ------------------------------------------------
     learning_rate: float = 1e-3
     """Adam learning rate of actor and critic (paper: 0.01)."""
     gamma: float = 0.9
@@ -135,10 +139,11 @@ class Args:
     the loss is then the exact expectation -Σ_a π(a|o) Q(o, a), no sampling noise) or ``greedy`` (cross-entropy
     of π towards the critic's best action argmax_a Q(o, a): a gradient that does not vanish when π saturates)."""
     change_margin: float = 2.0
-    """κ ≥ 0 (``greedy`` actor update only): the critic's best action is a lane change only if its Q exceeds
-    Q(KL) by more than κ, else KL — conservative improvement over the keep-lane default (as SPIBB, Laroche et
-    al. 2019, keeps the baseline action where the estimated advantage is within the noise; MOBIL's Δa_th
-    and gap acceptance's speed-gain threshold play the same role)."""
+    """κ ≥ 0 (``greedy`` actor update only): the actor's target is the critic's best action only if its Q
+    exceeds Q of the reference action (KL, or the ``policy_prior``'s action) by more than κ, else the
+    reference action — conservative improvement over a baseline (as SPIBB, Laroche et al. 2019, keeps the
+    baseline action where the estimated advantage is within the noise; MOBIL's Δa_th and gap acceptance's
+    speed-gain threshold play the same role). In the critic's reward units (``reward_weight`` w)."""
     policy_prior: str = "mobil"
     """Reference action of the ``greedy`` actor update and of ``change_margin``: ``none`` (KL) or ``mobil``
     (:func:`planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own
