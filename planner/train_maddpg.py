@@ -865,6 +865,14 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     if args.n_agents == 0:
         raise ValueError(f"the scenario has no CAV (cav_ratio={args.cav_ratio}, n_vehicles={args.n_vehicles})"
                          ": nothing to train")
+    decoding = [name for name, on in (("incentive_features", args.incentive_features),
+                                      ("policy_prior", args.policy_prior != "none"),
+                                      ("explore_guide", args.explore_guide > 0)) if on]
+    from env.observation import OBS_SIZE
+
+    if decoding and int(env.obs_size) != OBS_SIZE:
+        raise ValueError(f"{', '.join(decoding)} decode the freeway observation layout (F = {OBS_SIZE}, "
+                         f"env.observation), this environment has F = {env.obs_size}; switch them off")
 
     # ---- agent and replay buffer -------------------------------------------------------------------------
     learner = Learner(args, args.obs_size)

@@ -647,3 +647,12 @@ def test_preset_paper_sets_the_table_and_explicit_flags_win():
     assert set(PAPER_TABLE) <= {f.name for f in dataclasses.fields(Args)}
     with pytest.raises(SystemExit):
         parser.parse_args(["--preset", "fast"])
+
+
+def test_options_that_decode_the_observation_refuse_another_layout(tmp_path):
+    """The prior, the guide and the incentive features read the freeway layout: the 4-feature fixture env
+    is refused with an error that names the options, before anything is trained."""
+    with pytest.raises(ValueError, match="policy_prior.*F = 215"):
+        main(tiny(tmp_path, actor_update="greedy", policy_prior="mobil"), factory())
+    with pytest.raises(ValueError, match="incentive_features, explore_guide"):
+        main(tiny(tmp_path, "b", incentive_features=True, explore_guide=0.5), factory())
