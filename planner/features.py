@@ -88,8 +88,9 @@ def incentive_features(features: np.ndarray, config: ObservationConfig = Observa
 
     def interaction(follower_speed, distance, leader_speed):
         """-a (d*/d)^2 of a follower at ``distance`` behind a leader (0 for a free road, d = inf)."""
-        ratio = desired_gap(follower_speed, leader_speed, idm) / not_zero(np.where(np.isfinite(distance), distance, 1.0))
-        return np.where(np.isfinite(distance), -idm.accel_comfort * ratio * ratio, 0.0)
+        finite = np.isfinite(distance)
+        ratio = desired_gap(follower_speed, leader_speed, idm) / not_zero(np.where(finite, distance, 1.0))
+        return np.where(finite, -idm.accel_comfort * ratio * ratio, 0.0)
 
     def follower_terms(behind_slot, ahead_slot, exists):
         """(ã_f' lower bound, ã_f' - a_f') of the follower in ``behind_slot``'s lane if the ego cuts in there."""
@@ -135,7 +136,8 @@ def mobil_proposals(features: np.ndarray, politeness: float = 1.0, threshold: fl
         inc[..., 1] + polite_left >= threshold)
     right_ok = (f[..., _RIGHT_EXISTS] > 0.5) & (inc[..., 4] >= -max_braking) & (
         inc[..., 2] + polite_right >= threshold)
-    return np.where(right_ok, int(Behaviour.CR), np.where(left_ok, int(Behaviour.CL), int(Behaviour.KL))).astype(np.int64)
+    proposal = np.where(right_ok, int(Behaviour.CR), np.where(left_ok, int(Behaviour.CL), int(Behaviour.KL)))
+    return proposal.astype(np.int64)
 
 
 class EpisodeClock:

@@ -129,7 +129,8 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     grid += [(f"idm-gap, quiet last {quiet_steps}", quiet(lambda n, k: IDMGapAcceptancePolicy(n, k), quiet_steps))]
     # MOBIL on the CAV's own observation (the learner's prior, planner.features.mobil_proposals)
     grid += [("obs-mobil p=1 Δa≥0.5", lambda n, k: ObservedMobilPolicy(n, k)),
-             (f"obs-mobil p=1 Δa≥0.5, quiet last {quiet_steps}", quiet(lambda n, k: ObservedMobilPolicy(n, k), quiet_steps))]
+             (f"obs-mobil p=1 Δa≥0.5, quiet last {quiet_steps}",
+              quiet(lambda n, k: ObservedMobilPolicy(n, k), quiet_steps))]
     return grid
 
 

@@ -182,9 +182,9 @@ class Args:
 
     # --- exploration and update schedule --------------------------------------------------------------
     explore_guide: float = 0.5
-    """Fraction of the ε-exploration proposals taken from the incentive guide (:func:`planner.features.mobil_proposals`,
-    MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own observation) instead of uniformly from A: uniform proposals
-    are mostly lane changes where none pays, so the replay buffer holds few of the changes whose value
+    """Fraction of the ε-exploration proposals taken from the incentive guide
+    (:func:`planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own
+    observation) instead of uniformly from A: uniform proposals are mostly lane changes where none pays, so the replay buffer holds few of the changes whose value
     the critic must learn. The greedy actions and the targets are unchanged (off-policy)."""
     start_e: float = 1.0
     """ε at the start of training."""
@@ -498,8 +498,10 @@ def task_end_flags(terminated, truncated, time_feature: bool):
     >>> [t.tolist() for t in task_end_flags(torch.tensor([True, False, False]), torch.tensor([False, True, False]), True)]
     [[True, True, False], [False, False, False]]
     """
+    import torch
+
     if time_feature:
-        return terminated | truncated, truncated & False
+        return terminated | truncated, torch.zeros_like(truncated)
     return terminated, truncated
 
 
