@@ -170,7 +170,7 @@ class KeepLanePolicy:
 
     def act(self, env, obs, start) -> np.ndarray:
         """``(B, C)`` KL codes."""
-        return np.full((env.state.speed.shape[0], self.n_agents), int(Behaviour.KL), dtype=np.int64)
+        return np.full((np.asarray(obs.mask).shape[0], self.n_agents), int(Behaviour.KL), dtype=np.int64)
 
 
 class IDMMobilPolicy:

@@ -9,7 +9,9 @@ the same shielded longitudinal controller) — ``shielded`` overrides either.
 Metrics (names as in the paper, DESIGN.md "Metrics"): average velocity (m/s and mph), comfort, reward,
 traffic flow ρ·v̄ (and in vehicles / hour), unsafe actions executed (ground-truth audit), minimum
 headway, collisions (any and CAV at fault), lane changes started by CAVs, emergency stops (CAV decision
-periods in which Φ applied ES).
+periods in which Φ applied ES); and, for paired comparisons between policies on the same scenarios
+(``planner.frontier``), each episode's mean velocity and comfort (``per_episode_velocity_mps``,
+``per_episode_comfort``, in episode order).
 """
 from __future__ import annotations
 
@@ -184,9 +186,10 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
     from planner.train_maddpg import episode_seed
 
     n_agents = int(env.n_agents)
-    totals = {"speed": 0.0, "comfort": 0.0, "reward": 0.0, "unsafe": 0, "collisions": 0, "cav_at_fault": 0,
+    totals = {"reward": 0.0, "unsafe": 0, "collisions": 0, "cav_at_fault": 0,
               "lane_changes": 0, "emergency": 0, "min_headway": math.inf, "intervention": 0, "proposals": 0}
     returns: list[float] = []
+    per_scenario: dict[str, list[float]] = {"velocity": [], "comfort": []}  # means over each episode's steps
     samples = 0
     rounds = math.ceil(episodes / num_envs)
     for round_index in range(rounds):
@@ -196,14 +199,15 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
         prev_action = np.full((num_envs, n_agents), -1, dtype=np.int64)
         start = np.ones(num_envs, dtype=bool)
         running = np.zeros(num_envs)
+        scenario_speed, scenario_comfort = np.zeros(active), np.zeros(active)
         for t in range(steps):
             actions = np.asarray(policy.act(env, obs, start, prev_action), dtype=np.int64)
             obs_next, reward, terminated, truncated, info = env.step(actions)
             done = np.asarray(terminated, bool) | np.asarray(truncated, bool)
             rows = slice(0, active)
             valid = np.asarray(obs.mask, bool)[rows]
-            totals["speed"] += float(np.sum(np.asarray(info["mean_speed"])[rows]))
-            totals["comfort"] += float(np.sum(np.asarray(info["comfort"])[rows]))
+            scenario_speed += np.asarray(info["mean_speed"], dtype=np.float64)[rows]
+            scenario_comfort += np.asarray(info["comfort"], dtype=np.float64)[rows]
             totals["reward"] += float(np.sum(np.asarray(reward)[rows]))
             totals["unsafe"] += int(np.asarray(info["unsafe"])[rows][valid].sum())
             totals["collisions"] += int(np.asarray(info["collision"])[rows].sum())
@@ -222,17 +226,20 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
             start = done.copy()
             obs = obs_next
             samples += active
-    v = totals["speed"] / samples
+        per_scenario["velocity"] += (scenario_speed / steps).tolist()
+        per_scenario["comfort"] += (scenario_comfort / steps).tolist()
+    v = float(np.mean(per_scenario["velocity"]))
     return {
         "episodes": episodes, "steps": steps, "n_agents": n_agents,
         "average_velocity_mps": v, "average_velocity_mph": v / MPH,
-        "comfort": totals["comfort"] / samples, "reward": totals["reward"] / samples,
+        "comfort": float(np.mean(per_scenario["comfort"])), "reward": totals["reward"] / samples,
         "episodic_return": float(np.mean(returns)) if returns else float("nan"),
         "flow": density * v, "flow_veh_per_hour": density / 10.0 * v * 3600.0,
         "unsafe_actions": totals["unsafe"], "min_headway_m": totals["min_headway"],
         "collisions": totals["collisions"], "cav_at_fault_collisions": totals["cav_at_fault"],
         "lane_changes": totals["lane_changes"], "emergency_stops": totals["emergency"],
         "intervention_rate": totals["intervention"] / max(1, totals["proposals"]),
+        "per_episode_velocity_mps": per_scenario["velocity"], "per_episode_comfort": per_scenario["comfort"],
     }
 
 

@@ -1,7 +1,7 @@
 """Lane-change headroom: the velocity–comfort frontier of rule-based lane policies on one scenario.
 
     python -m planner.frontier [--episodes 32] [--steps 60] [--num-envs 8] [--density 0.3] [--cav-ratio 0.6]
-                               [--policy RUN_DIR ...] [--quick] [--json PATH]
+                               [--seed 12345] [--policy RUN_DIR ...] [--quick | --no-grid] [--json PATH]
 
 The acceptance test of the planner asks a learned policy for a higher average velocity than both
 IDM + gap acceptance and IDM + MOBIL at equal or better comfort. How much room that leaves depends on the
@@ -19,13 +19,20 @@ on the same scenarios (``planner.evaluate``, same seed, shielded, ground-truth r
   ``--time-feature``) can do better on a T-step objective — these variants give the rule policies the same
   knowledge, so that a learned policy's win is not only its clock;
 * MOBIL on the CAV's own observation (``obs-mobil``, :class:`planner.baselines.ObservedMobilPolicy`, the
-  learner's prior), plain and time-aware;
+  learner's prior), plain and time-aware, and time-aware with the stricter threshold Δa_th 0.9 m/s²;
 * optionally trained checkpoints (``--policy``).
 
 It prints every policy's average velocity v̄ [m/s], comfort c̄ and CAV lane changes, marks the
 velocity–comfort Pareto frontier, and the *acceptance region* v̄ > max(v̄_gap, v̄_MOBIL) and
 c̄ ≥ max(c̄_gap, c̄_MOBIL). The headline is the best velocity found at or above the required comfort,
 as a margin over the required velocity (positive: some policy lies in the region).
+
+The policies differ by hundredths of a m/s while the scenarios' own spread is tenths, so every point also
+gets its *paired* difference to the reference that sets the required velocity and to the one that sets
+the required comfort, as a mean over the episodes ± its standard error (all policies run the same
+scenarios; :func:`paired_difference`). A margin within about two standard errors is not a result.
+``--no-grid`` skips the rule grid: keep-lane, the references and the ``--policy`` checkpoints, which is
+the acceptance check of the README.
 """
 from __future__ import annotations
 
@@ -76,6 +83,24 @@ def acceptance_region(references: Sequence[Point]) -> tuple[float, float]:
 def in_region(point: Point, region: tuple[float, float]) -> bool:
     """Whether ``point`` lies in the acceptance ``region`` of :func:`acceptance_region`."""
     return point.velocity > region[0] and point.comfort >= region[1]
+
+
+def paired_difference(values: Sequence[float], reference: Sequence[float]) -> tuple[float, float]:
+    """``(mean, standard error)`` of the per-episode differences ``values - reference`` of two policies run on
+    the same scenarios (paired: the scenario-to-scenario spread, which is much larger than the policies'
+    difference, cancels). The standard error is ``std(d, ddof=1) / sqrt(n)`` (nan for one episode).
+
+    >>> mean, se = paired_difference([22.1, 22.5, 22.3], [22.0, 22.3, 22.3])
+    >>> round(mean, 6), round(se, 4)
+    (0.1, 0.0577)
+    """
+    import numpy as np
+
+    d = np.asarray(values, dtype=np.float64) - np.asarray(reference, dtype=np.float64)
+    if d.ndim != 1 or d.size == 0:
+        raise ValueError(f"paired_difference needs two equal-length, non-empty episode lists, got shape {d.shape}")
+    se = float(np.std(d, ddof=1) / np.sqrt(d.size)) if d.size > 1 else float("nan")
+    return float(d.mean()), se
 
 
 def best_margin(points: Sequence[Point], region: tuple[float, float]) -> tuple[Optional[Point], float]:
@@ -131,22 +156,31 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     grid += [("obs-mobil p=1 Δa≥0.5", lambda n, k: ObservedMobilPolicy(n, k)),
              (f"obs-mobil p=1 Δa≥0.5, quiet last {quiet_steps}",
               quiet(lambda n, k: ObservedMobilPolicy(n, k), quiet_steps))]
+    if not quick:  # a stricter threshold: the rule closest to the region's corner found (README)
+        grid += [(f"obs-mobil p=1 Δa≥0.9, quiet last {quiet_steps}",
+                  quiet(lambda n, k: ObservedMobilPolicy(n, k, threshold=0.9), quiet_steps))]
     return grid
 
 
 def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: float = 0.6,
         policies: Sequence[str] = (), quick: bool = False, seed: int = 12345, steps: int = 60,
-        progress: Optional[Callable[[Point], None]] = None) -> dict[str, Any]:
-    """Evaluate the references, the rule grid and ``policies`` (run directories); return the figures."""
+        progress: Optional[Callable[[Point], None]] = None, grid: bool = True) -> dict[str, Any]:
+    """Evaluate the references, the rule grid (``grid``; ``quick``: its short form) and ``policies`` (run
+    directories); return the figures. Each point also carries its paired difference to the reference that
+    sets the required velocity (``dv_mps``, ``dv_se``) and to the one that sets the required comfort (``dc``,
+    ``dc_se``): means and standard errors over the episodes (:func:`paired_difference`)."""
     import torch
 
     from planner.evaluate import EvalConfig, evaluate
 
     torch.set_num_threads(1)
 
+    episodes_of: dict[str, tuple[list[float], list[float]]] = {}
+
     def point(metrics: dict[str, Any], name: str) -> Point:
         result = Point(name, float(metrics["average_velocity_mps"]), float(metrics["comfort"]),
                        int(metrics["lane_changes"]), int(metrics["unsafe_actions"]))
+        episodes_of[name] = (metrics["per_episode_velocity_mps"], metrics["per_episode_comfort"])
         if progress is not None:
             progress(result)
         return result
@@ -156,15 +190,26 @@ def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: 
                           steps=steps, num_envs=num_envs, seed=seed)
 
     points = [point(evaluate(config(name)), name) for name in ("keep-lane",) + REFERENCES]
-    points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in rule_grid(quick, steps)]
+    rules = rule_grid(quick, steps) if grid else []
+    points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in rules]
     points += [point(evaluate(config(path)), f"trained {path}") for path in policies]
-    region = acceptance_region([p for p in points if p.name in REFERENCES])
+    references = [p for p in points if p.name in REFERENCES]
+    region = acceptance_region(references)
+    fastest = max(references, key=lambda p: p.velocity).name
+    smoothest = max(references, key=lambda p: p.comfort).name
     best, margin = best_margin([p for p in points if p.name not in REFERENCES], region)
     front = pareto_front(points)
+
+    def paired(p: Point) -> dict[str, float]:
+        dv, dv_se = paired_difference(episodes_of[p.name][0], episodes_of[fastest][0])
+        dc, dc_se = paired_difference(episodes_of[p.name][1], episodes_of[smoothest][1])
+        return {"dv_mps": dv, "dv_se": dv_se, "dc": dc, "dc_se": dc_se}
+
     return {"episodes": episodes, "steps": steps, "density": density, "cav_ratio": cav_ratio, "seed": seed,
             "required_velocity_mps": region[0], "required_comfort": region[1],
+            "velocity_reference": fastest, "comfort_reference": smoothest,
             "best_at_required_comfort": None if best is None else best.name, "best_margin_mps": margin,
-            "points": [dict(dataclasses.asdict(p), pareto=f, accepted=in_region(p, region))
+            "points": [dict(dataclasses.asdict(p), pareto=f, accepted=in_region(p, region), **paired(p))
                        for p, f in zip(points, front)]}
 
 
@@ -172,10 +217,13 @@ def format_result(result: dict[str, Any]) -> str:
     """The table and headline of :func:`run`'s result."""
     lines = [f"freeway ρ={result['density']}, CAV ratio {result['cav_ratio']}, {result['episodes']} episodes "
              f"(seed {result['seed']}), every policy shielded",
-             f"  {'policy':<34} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted"]
+             f"  {'policy':<34} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted  "
+             f"{'Δv̄ vs ' + result['velocity_reference']:>18}  {'Δc̄ vs ' + result['comfort_reference']:>18}"]
     for p in sorted(result["points"], key=lambda q: -q["velocity"]):
         lines.append(f"  {p['name']:<34} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
-                     f"{'*' if p['pareto'] else ' ':^8}  {'yes' if p['accepted'] else '':^8}")
+                     f"{'*' if p['pareto'] else ' ':^8}  {'yes' if p['accepted'] else '':^8}  "
+                     f"{p['dv_mps']:+9.4f} ± {p['dv_se']:.4f}  {p['dc']:+9.4f} ± {p['dc_se']:.4f}")
+    lines.append("Δ: paired mean difference over the episodes ± its standard error")
     lines.append(f"acceptance region: v̄ > {result['required_velocity_mps']:.4f} m/s and "
                  f"c̄ ≥ {result['required_comfort']:.4f}")
     name, margin = result["best_at_required_comfort"], result["best_margin_mps"]
@@ -195,11 +243,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seed", type=int, default=12345)
     parser.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
                         help="also evaluate this trained checkpoint (repeatable)")
-    parser.add_argument("--quick", action="store_true", help="a 6-policy grid instead of 17")
+    parser.add_argument("--quick", action="store_true", help="a short rule grid (8 rules instead of 20)")
+    parser.add_argument("--no-grid", action="store_true",
+                        help="no rule grid: only keep-lane, the two references and the --policy checkpoints "
+                             "(the acceptance check)")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
     ns = parser.parse_args(argv)
     result = run(ns.episodes, ns.num_envs, ns.density, ns.cav_ratio, ns.policy, ns.quick, ns.seed, ns.steps,
-                 progress=lambda p: print(f"  … {p.name}: v̄ {p.velocity:.4f}, c̄ {p.comfort:.4f}", flush=True))
+                 progress=lambda p: print(f"  … {p.name}: v̄ {p.velocity:.4f}, c̄ {p.comfort:.4f}", flush=True),
+                 grid=not ns.no_grid)
     print(format_result(result))
     if ns.json:
         from shield.files import write_text_atomic

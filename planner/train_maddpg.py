@@ -151,6 +151,10 @@ class Args:
     than κ. Safe policy improvement over a baseline policy (SPIBB, Laroche et al. 2019; the same as a
     KL-regularised update towards a behaviour prior, π ∝ π_prior exp(Q/β), evaluated greedily): the critic
     need only be right about the states where it departs from the prior, not about every lane change."""
+    prior_threshold: float = 0.5  # [m/s^2]
+    """MOBIL's incentive threshold Δa_th of the ``policy_prior`` and of the ``explore_guide`` (politeness 1 on
+    the CAV's own observation, :func:`planner.features.mobil_proposals`): a larger one proposes fewer, more
+    profitable lane changes."""
     prior_warmup: float = 0.3
     """Fraction of all decision steps at the start of training during which the ``greedy`` actor imitates the
     prior outright (κ = ∞), so that the critic first learns from the prior's own lane changes: an
@@ -205,13 +209,27 @@ class Args:
     fixed validation scenarios (seed ``eval_seed``, not the scenarios of ``cavshield evaluate``) and keep
     the best as ``best_policy.pt``, which ``cavshield evaluate --policy DIR`` then evaluates (model
     selection on held-out scenarios, as stable-baselines3's ``EvalCallback``); 0 = never."""
-    eval_episodes: int = 24
+    eval_episodes: int = 96
     """Validation episodes per evaluation (``eval_every``)."""
     eval_seed: int = 777
     """Seed of the validation scenarios."""
+    selection: str = "comfort-constrained"
+    """How ``best_policy.pt`` is chosen among the validated policies (:func:`selection_score`): ``score``, the
+    highest w·v̄ + c̄ (w = ``selection_weight``), or ``comfort-constrained``, the fastest policy whose c̄ is at
+    least the comfort c_ref of the rule policy ``selection_reference`` on the same validation scenarios plus
+    ``selection_margin`` (the task's own objective: more speed at no less comfort). Along the
+    velocity–comfort frontier of this scenario c̄ falls by ~0.09 per m/s gained, so w = 0.1 scores the
+    validated policies almost equally and picks among them by validation noise."""
     selection_weight: float = 0.1
-    """w of the validation score w·v̄ + c̄ (the paper's reward, Eq. 6, with the environment's default weight
-    0.1 s/m, independent of the training ``reward_weight``) by which ``best_policy.pt`` is chosen."""
+    """w of the ``score`` selection w·v̄ + c̄ (the paper's reward, Eq. 6, with the environment's default
+    weight 0.1 s/m, independent of the training ``reward_weight``)."""
+    selection_reference: str = "idm-gap"
+    """Rule policy (``planner.baselines.BASELINES``) whose validation comfort c_ref the ``comfort-constrained``
+    selection requires."""
+    selection_margin: float = 0.0005
+    """δ of the ``comfort-constrained`` selection, c̄ ≥ c_ref + δ: the standard error of a paired comfort
+    difference over 96 validation episodes is ~0.0005, and picking the fastest of ~20 policies that pass
+    favours those whose validation comfort came out high by chance."""
 
     # --- checkpoints and logging ------------------------------------------------------------------------
     checkpoint_every: int = 600
@@ -240,6 +258,8 @@ class Args:
             raise ValueError(f"Args.target_action must be 'policy' or 'stored', got {self.target_action!r}")
         if self.policy_prior not in POLICY_PRIORS:
             raise ValueError(f"Args.policy_prior must be one of {POLICY_PRIORS}, got {self.policy_prior!r}")
+        if not (self.prior_threshold >= 0 and math.isfinite(self.prior_threshold)):
+            raise ValueError(f"Args.prior_threshold must be a finite number >= 0 [m/s^2], got {self.prior_threshold}")
         if not 0.0 <= self.prior_warmup <= 1.0:
             raise ValueError(f"Args.prior_warmup must be in [0, 1], got {self.prior_warmup}")
         if self.policy_prior != "none" and self.actor_update != "greedy":
@@ -263,6 +283,15 @@ class Args:
                 raise ValueError(f"Args.{name} must be an int >= 0, got {value!r}")
         if isinstance(self.eval_episodes, bool) or not isinstance(self.eval_episodes, int) or self.eval_episodes < 1:
             raise ValueError(f"Args.eval_episodes must be a positive int, got {self.eval_episodes!r}")
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"Args.selection must be one of {SELECTIONS}, got {self.selection!r}")
+        from planner.baselines import BASELINES
+
+        if self.selection_reference not in BASELINES:
+            raise ValueError(f"Args.selection_reference must be one of {sorted(BASELINES)}, "
+                             f"got {self.selection_reference!r}")
+        if not math.isfinite(self.selection_margin):
+            raise ValueError(f"Args.selection_margin must be a finite number, got {self.selection_margin}")
         if not (math.isfinite(self.selection_weight) and self.selection_weight >= 0):
             raise ValueError(f"Args.selection_weight must be a finite number >= 0, got {self.selection_weight}")
         if not 0 <= self.burn_in < self.sequence_length - 1:
@@ -315,6 +344,11 @@ class Args:
 
 #: Algorithms ``--algo`` accepts.
 ALGORITHMS = ("safe-ac", "maddpg")
+#: Model-selection rules of ``Args.selection``.
+SELECTIONS = ("score", "comfort-constrained")
+#: Penalty [m/s per unit of comfort] of :func:`selection_score` for a comfort shortfall: 0.001 below the
+#: required comfort costs 1 m/s, more than the velocity spread of the validated policies of a run.
+COMFORT_SHORTFALL_PENALTY = 1000.0
 #: Reference policies of ``Args.policy_prior``.
 POLICY_PRIORS = ("none", "mobil")
 #: The paper's Table "Safe Actor-Critic Hyperparameters" and Algorithm 1 as written: the fields where ``Args``'
@@ -334,12 +368,14 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
                        "change_margin", "reward_politeness", "politeness_range", "time_feature", "n_step",
                        "incentive_features", "explore_guide", "target_action", "policy_prior", "prior_warmup",
+                       "prior_threshold",
                        "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
 #: The best validated policy of a run (``Args.eval_every``); ``cavshield evaluate --policy DIR`` prefers it.
 BEST_POLICY_FILE = "best_policy.pt"
-#: Validation episodes stepped together.
-EVAL_NUM_ENVS = 8
+#: Validation episodes stepped together (the batched simulator's cost per episode falls with the batch: 96
+#: episodes take 4.9 s with 48 environments against 20.9 s with 8, measured 2026-12-13).
+EVAL_NUM_ENVS = 48
 BUFFER_FILE = "buffer.pt"
 EPISODES_FILE = "episodes.csv"
 
@@ -716,7 +752,7 @@ class Learner:
                 q_each = action_values(self.critic, hidden, embed, stored_action, mask)
             reference = None
             if args.policy_prior == "mobil":
-                reference = torch.from_numpy(mobil_proposals(batch.features[:-1]))
+                reference = torch.from_numpy(mobil_proposals(batch.features[:-1], threshold=args.prior_threshold))
             margin = args.change_margin if change_margin is None else change_margin
             actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], margin, reference),
                                      actor_weights)
@@ -807,16 +843,54 @@ def save_checkpoint(run_dir: Path, args: Args, learner: Learner, buffer, counter
     save_atomic(checkpoint_payload(args, learner, counters, rng), run_dir / CHECKPOINT_FILE)
 
 
-def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None) -> dict[str, Any]:
+def selection_score(args: Args, velocity: float, comfort: float, comfort_required: Optional[float]) -> float:
+    """The validation score that ``best_policy.pt`` maximises (``Args.selection``): ``score``: w·v̄ + c̄;
+    ``comfort-constrained``: v̄ - P·max(0, c_req - c̄) [m/s], an exact penalty (P =
+    :data:`COMFORT_SHORTFALL_PENALTY`) that ranks the policies meeting c_req by their speed and those short
+    of it below them, by their shortfall.
+
+    >>> a = Args(out="/dev/null")
+    >>> selection_score(a, 22.40, 2.9840, 2.9835), round(selection_score(a, 22.45, 2.9830, 2.9835), 6)
+    (22.4, 21.95)
+    """
+    if args.selection == "score":
+        return args.selection_weight * velocity + comfort
+    if comfort_required is None:
+        raise ValueError("the comfort-constrained selection needs the required comfort")
+    return velocity - COMFORT_SHORTFALL_PENALTY * max(0.0, comfort_required - comfort)
+
+
+def validation_env(args: Args, env_factory: Optional[Callable[..., Any]] = None):
+    """``(env, num_envs)``: the validation scenarios' environment (``eval_seed``, shielded as in training)."""
+    num_envs = min(EVAL_NUM_ENVS, args.eval_episodes)
+    return (env_factory or make_env)(args, batch_size=num_envs, seed=args.eval_seed), num_envs
+
+
+def required_comfort(args: Args, env_factory: Optional[Callable[..., Any]] = None) -> Optional[float]:
+    """c_req of the ``comfort-constrained`` selection: the comfort of ``selection_reference`` on the
+    validation scenarios plus ``selection_margin``; None for the ``score`` selection."""
+    if args.selection != "comfort-constrained":
+        return None
+    from planner.baselines import BASELINES
+    from planner.evaluate import BaselinePolicy, rollout
+
+    env, num_envs = validation_env(args, env_factory)
+    reference = BaselinePolicy(BASELINES[args.selection_reference](int(env.n_agents), args.n_lanes))
+    metrics = rollout(env, reference, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
+    return float(metrics["comfort"]) + args.selection_margin
+
+
+def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None,
+             comfort_required: Optional[float] = None) -> dict[str, Any]:
     """Metrics of the greedy ``actor`` on the validation scenarios (``Args.eval_episodes``, ``eval_seed``,
-    shielded as in training) plus ``score`` = ``selection_weight`` · v̄ + c̄."""
+    shielded as in training) plus its :func:`selection_score` ``score`` (``comfort_required``: from
+    :func:`required_comfort`)."""
     from planner.evaluate import PlannerPolicy, rollout
 
-    num_envs = min(EVAL_NUM_ENVS, args.eval_episodes)
-    env = (env_factory or make_env)(args, batch_size=num_envs, seed=args.eval_seed)
+    env, num_envs = validation_env(args, env_factory)
     policy = PlannerPolicy(actor, args.algo, args.steps if args.time_feature else None, args.incentive_features)
     metrics = rollout(env, policy, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
-    metrics["score"] = args.selection_weight * metrics["average_velocity_mps"] + metrics["comfort"]
+    metrics["score"] = selection_score(args, metrics["average_velocity_mps"], metrics["comfort"], comfort_required)
     return metrics
 
 
@@ -912,6 +986,9 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     episodes_this_run = 0
     t_started = time.perf_counter() - counters["wall_time"]
     cpu_started = time.process_time() - counters.get("cpu_time", 0.0)  # CPU seconds of this process (all threads)
+    # the selection's comfort bar, from the reference policy on the validation scenarios (deterministic, so a
+    # resumed run computes the same value)
+    comfort_required = required_comfort(args, env_factory) if args.eval_every else None
     bar = tqdm(total=args.episodes, initial=counters["episode"], disable=not args.progress,
                desc=f"train {args.algo}", unit="ep", dynamic_ncols=True)
     losses: dict[str, float] = {}
@@ -931,7 +1008,8 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
             features = policy_features(obs.features, episode_step, args.incentive_features,
                                        args.steps if args.time_feature else None)
-            guide = mobil_proposals(obs.features) if args.explore_guide > 0 else None
+            guide = (mobil_proposals(obs.features, threshold=args.prior_threshold) if args.explore_guide > 0
+                     else None)
             proposed, state = select_actions(learner.actor, features, prev_action, start, state, epsilon, rng,
                                              guide, args.explore_guide)
             next_obs, reward, terminated, truncated, info = env.step(proposed)
@@ -1014,9 +1092,11 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
                         c=f"{row['comfort']:.2f}", unsafe=row["unsafe"], eps=f"{epsilon:.2f}")
         episodes_this_run += 1
         if args.eval_every and (counters["episode"] % args.eval_every == 0 or counters["episode"] == args.episodes):
-            validation = validate(args, learner.actor, env_factory)
+            validation = validate(args, learner.actor, env_factory, comfort_required)
             for key in ("average_velocity_mps", "comfort", "lane_changes", "unsafe_actions", "score"):
                 logger.scalar(f"eval/{key}", float(validation[key]), step)
+            if comfort_required is not None:
+                logger.scalar("eval/comfort_required", comfort_required, step)
             if validation["score"] > counters.get("best_score", -math.inf):
                 counters["best_score"], counters["best_episode"] = float(validation["score"]), counters["episode"]
                 save_best_policy(run_dir, args, learner, validation, counters["episode"])

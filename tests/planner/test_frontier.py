@@ -60,3 +60,39 @@ def test_small_run_pairs_the_policies_with_evaluate():
     assert result["required_velocity_mps"] == max(by_name[n]["velocity"] for n in ("idm-gap", "idm-mobil"))
     assert all(p["accepted"] == (p["velocity"] > result["required_velocity_mps"]
                                  and p["comfort"] >= result["required_comfort"]) for p in result["points"])
+
+
+def test_paired_difference_closed_form():
+    """Mean and standard error of the per-episode differences, against the textbook formulas."""
+    import numpy as np
+
+    from planner.frontier import paired_difference
+
+    a, b = np.array([22.1, 22.5, 22.3, 22.9]), np.array([22.0, 22.3, 22.3, 22.4])
+    d = a - b  # 0.1, 0.2, 0.0, 0.5: mean 0.2, sample variance ((.1)^2 + 0 + (.2)^2 + (.3)^2) / 3 = 0.14 / 3
+    mean, se = paired_difference(a, b)
+    assert mean == pytest.approx(0.2) and se == pytest.approx(np.sqrt(0.14 / 3 / 4))
+    assert np.isnan(paired_difference([1.0], [0.5])[1])
+    with pytest.raises(ValueError, match="equal-length"):
+        paired_difference([], [])
+
+
+def test_no_grid_run_pairs_each_policy_with_the_references_per_episode():
+    """``grid=False``: keep-lane and the two references only; each point's Δ is the paired difference of the
+    evaluate() per-episode figures, and a reference's Δ to itself is exactly 0."""
+    from planner.evaluate import EvalConfig, evaluate
+    from planner.frontier import paired_difference, run
+
+    result = run(episodes=3, num_envs=3, steps=5, grid=False)
+    by_name = {p["name"]: p for p in result["points"]}
+    assert set(by_name) == {"keep-lane", "idm-gap", "idm-mobil"}
+    fastest, smoothest = result["velocity_reference"], result["comfort_reference"]
+    assert by_name[fastest]["velocity"] == result["required_velocity_mps"]
+    assert by_name[fastest]["dv_mps"] == 0.0 and by_name[smoothest]["dc"] == 0.0
+    config = EvalConfig(policy="idm-mobil", episodes=3, steps=5, num_envs=3)
+    mobil, gap = evaluate(config), evaluate(dataclasses.replace(config, policy="idm-gap"))
+    reference = {"idm-mobil": mobil, "idm-gap": gap}
+    dv = paired_difference(gap["per_episode_velocity_mps"], reference[fastest]["per_episode_velocity_mps"])
+    dc = paired_difference(mobil["per_episode_comfort"], reference[smoothest]["per_episode_comfort"])
+    assert (by_name["idm-gap"]["dv_mps"], by_name["idm-gap"]["dv_se"]) == pytest.approx(dv, nan_ok=True)
+    assert (by_name["idm-mobil"]["dc"], by_name["idm-mobil"]["dc_se"]) == pytest.approx(dc, nan_ok=True)

@@ -29,7 +29,8 @@ from planner.train_maddpg import (Args, Learner, gumbel_softmax_action, linear_s
 PLAIN_LEARNER = dict(learning_rate=0.01, actor_update="gumbel", critic_head="concat", critic_action="proposed",
                      n_step=1, reward_weight=0.5, reward_mix=0.5, reward_politeness=0.0, reward_centering=False,
                      incentive_features=False, time_feature=False, explore_guide=0.0, policy_prior="none",
-                     change_margin=0.0, prior_warmup=0.0, updates_per_train=1, eval_every=0, eval_episodes=16)
+                     change_margin=0.0, prior_warmup=0.0, updates_per_train=1, eval_every=0, eval_episodes=16,
+                     selection="score")
 
 
 def tiny(tmp_path, name="run", **overrides):
@@ -303,7 +304,8 @@ def test_greedy_target_keeps_the_prior_action_unless_the_critic_beats_it_by_the_
 def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_path):
     """With prior MOBIL and a huge κ the greedy actor loss is the cross-entropy towards
     ``mobil_proposals`` of the window's observations (checked on an actor with constant logits, where the
-    loss is a closed form of the targets), and without a prior the same batch gives the loss towards KL."""
+    loss is a closed form of the targets), at the prior's threshold Δa_th, and without a prior the same batch
+    gives the loss towards KL."""
     from planner.buffer import SequenceReplayBuffer
     from planner.features import INCENTIVE_SIZE, mobil_proposals, policy_features
     from planner.train_maddpg import make_env
@@ -331,8 +333,11 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     assert float((weights * (targets != 0)).sum()) >= 10  # the prior changes lane in the loss's steps
     bias = torch.tensor([2.0, 0.0, 0.0])
     log_p = torch.log_softmax(bias, -1)
-    for prior, want_targets in (("mobil", targets), ("none", torch.zeros_like(targets))):
-        args = dataclasses.replace(base, policy_prior=prior)
+    strict = torch.from_numpy(mobil_proposals(batch.features[:-1], threshold=1.5))  # Args.prior_threshold
+    assert float((weights * (strict != targets)).sum()) >= 1  # the threshold removes some of those changes
+    for prior, threshold, want_targets in (("mobil", 0.5, targets), ("mobil", 1.5, strict),
+                                           ("none", 0.5, torch.zeros_like(targets))):
+        args = dataclasses.replace(base, policy_prior=prior, prior_threshold=threshold)
         args.n_agents, args.obs_size = env.n_agents, size
         learner = Learner(args, size)
         with torch.no_grad():
@@ -340,7 +345,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
             learner.actor.head.bias.copy_(bias)
         expected = float((-log_p[want_targets] * weights).sum() / weights.sum()) + args.actor_logit_penalty * float(
             (bias ** 2).mean())
-        assert learner.update(batch)["losses/actor_loss"] == pytest.approx(expected, rel=1e-5), prior
+        assert learner.update(batch)["losses/actor_loss"] == pytest.approx(expected, rel=1e-5), (prior, threshold)
 
 
 def test_action_values_score_each_proposable_action():
@@ -394,7 +399,8 @@ def test_tuning_options_train_and_resume(tmp_path):
 @pytest.mark.parametrize("field,value", [("critic_head", "dueling"), ("actor_update", "sampled"),
                                          ("actor_entropy", -0.1), ("change_margin", -1.0),
                                          ("change_margin", float("nan")), ("policy_prior", "gap"),
-                                         ("prior_warmup", -0.1), ("prior_warmup", 1.5)])
+                                         ("prior_warmup", -0.1), ("prior_warmup", 1.5),
+                                         ("prior_threshold", -0.5), ("prior_threshold", float("inf"))])
 def test_tuning_option_validation(field, value):
     with pytest.raises(ValueError, match=field):
         Args(**{field: value}, out="/dev/null")
@@ -656,3 +662,48 @@ def test_options_that_decode_the_observation_refuse_another_layout(tmp_path):
         main(tiny(tmp_path, actor_update="greedy", policy_prior="mobil"), factory())
     with pytest.raises(ValueError, match="incentive_features, explore_guide"):
         main(tiny(tmp_path, "b", incentive_features=True, explore_guide=0.5), factory())
+
+
+def test_prior_threshold_reaches_the_prior_and_the_exploration_guide(tmp_path, monkeypatch):
+    """``Args.prior_threshold`` is the Δa_th of every MOBIL proposal training asks for: the actor's prior
+    targets (inside ``Learner.update``) and the ε-exploration guide (in the collection loop)."""
+    import planner.train_maddpg as train_module
+
+    thresholds, original = [], train_module.mobil_proposals
+
+    def spy(features, *args, **kwargs):
+        thresholds.append(kwargs.get("threshold"))
+        return original(features, *args, **kwargs)
+
+    monkeypatch.setattr(train_module, "mobil_proposals", spy)
+    args = tiny(tmp_path, actor_update="greedy", critic_head="per-action", critic_action="executed",
+                policy_prior="mobil", change_margin=0.5, explore_guide=0.5, incentive_features=True,
+                prior_threshold=0.8, n_vehicles=10, episodes=2)
+    main(args)
+    updates = args.total_steps - args.learning_starts
+    assert len(thresholds) == args.total_steps + updates  # one guide call per step, one prior call per update
+    assert set(thresholds) == {0.8}
+
+
+def test_comfort_constrained_selection_keeps_the_fastest_policy_at_the_required_comfort(tmp_path):
+    """selection='comfort-constrained': c_req is the reference policy's validation comfort plus δ (keep-lane
+    on the fixture: every CAV keeps comfort 3, so c_req = 3 + δ), every logged score is the exact-penalty
+    closed form v̄ - 1000·max(0, c_req - c̄) of the logged v̄ and c̄, and best_policy.pt holds the maximum."""
+    options = dict(episodes=6, eval_every=2, eval_episodes=4, selection="comfort-constrained",
+                   selection_reference="keep-lane", selection_margin=-0.5)
+    summary = main(tiny(tmp_path, "run", **options), factory())
+    rows = [line.split(",") for line in (tmp_path / "run" / "scalars.csv").read_text().splitlines()]
+    logged = {key: [float(v) for k, v, _ in rows if k == key]
+              for key in ("eval/average_velocity_mps", "eval/comfort", "eval/score", "eval/comfort_required")}
+    assert len(logged["eval/score"]) == 3 and logged["eval/comfort_required"] == [2.5] * 3
+    want = [v - 1000.0 * max(0.0, 2.5 - c) for v, c in zip(logged["eval/average_velocity_mps"], logged["eval/comfort"])]
+    assert logged["eval/score"] == pytest.approx(want)
+    assert summary["best_validation_score"] == max(want)
+    assert load_checkpoint(tmp_path / "run" / "best_policy.pt")["validation"]["score"] == pytest.approx(max(want))
+
+
+@pytest.mark.parametrize("field,value", [("selection", "best"), ("selection_reference", "mpc"),
+                                         ("selection_margin", float("nan"))])
+def test_selection_option_validation(field, value):
+    with pytest.raises(ValueError, match=field):
+        Args(**{field: value}, out="/dev/null")
