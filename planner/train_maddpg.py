@@ -844,11 +844,13 @@ def save_checkpoint(run_dir: Path, args: Args, learner: Learner, buffer, counter
     save_atomic(checkpoint_payload(args, learner, counters, rng), run_dir / CHECKPOINT_FILE)
 
 
-def selection_score(args: Args, velocity: float, comfort: float, comfort_required: Optional[float]) -> float:
+def selection_score(args: Args, velocity: float, comfort: float, comfort_required: Optional[float],
+                    unsafe: int = 0) -> float:
     """The validation score that ``best_policy.pt`` maximises (``Args.selection``): ``score``: w·v̄ + c̄;
-    ``comfort-constrained``: v̄ - P·max(0, c_req - c̄) [m/s], an exact penalty (P =
+    ``comfort-constrained``: v̄ - P·max(0, c_req - c̄) - P·u [m/s], an exact penalty (P =
     :data:`COMFORT_SHORTFALL_PENALTY`) that ranks the policies meeting c_req by their speed and those short
-    of it below them, by their shortfall.
+    of it below them, by their shortfall; u unsafe actions executed on validation (possible only without
+    the shield, MADDPG) rank a policy below every safe one.
 
     >>> a = Args(out="/dev/null")
     >>> selection_score(a, 22.40, 2.9840, 2.9835), round(selection_score(a, 22.45, 2.9830, 2.9835), 6)
@@ -858,24 +860,27 @@ def selection_score(args: Args, velocity: float, comfort: float, comfort_require
         return args.selection_weight * velocity + comfort
     if comfort_required is None:
         raise ValueError("the comfort-constrained selection needs the required comfort")
-    return velocity - COMFORT_SHORTFALL_PENALTY * max(0.0, comfort_required - comfort)
+    return velocity - COMFORT_SHORTFALL_PENALTY * (max(0.0, comfort_required - comfort) + unsafe)
 
 
-def validation_env(args: Args, env_factory: Optional[Callable[..., Any]] = None):
-    """``(env, num_envs)``: the validation scenarios' environment (``eval_seed``, shielded as in training)."""
+def validation_env(args: Args, env_factory: Optional[Callable[..., Any]] = None, shielded: Optional[bool] = None):
+    """``(env, num_envs)``: the validation scenarios' environment (``eval_seed``; shielded as in training
+    unless ``shielded`` says otherwise)."""
     num_envs = min(EVAL_NUM_ENVS, args.eval_episodes)
-    return (env_factory or make_env)(args, batch_size=num_envs, seed=args.eval_seed), num_envs
+    return (env_factory or make_env)(args, batch_size=num_envs, seed=args.eval_seed, shielded=shielded), num_envs
 
 
 def required_comfort(args: Args, env_factory: Optional[Callable[..., Any]] = None) -> Optional[float]:
     """c_req of the ``comfort-constrained`` selection: the comfort of ``selection_reference`` on the
-    validation scenarios plus ``selection_margin``; None for the ``score`` selection."""
+    validation scenarios plus ``selection_margin``; None for the ``score`` selection. The reference runs
+    shielded, as ``cavshield evaluate`` runs the baselines, also when the validated policy does not
+    (MADDPG: unshielded gap acceptance collides and brakes hard, which would set the bar at 2.94)."""
     if args.selection != "comfort-constrained":
         return None
     from planner.baselines import BASELINES
     from planner.evaluate import BaselinePolicy, rollout
 
-    env, num_envs = validation_env(args, env_factory)
+    env, num_envs = validation_env(args, env_factory, shielded=True)
     reference = BaselinePolicy(BASELINES[args.selection_reference](int(env.n_agents), args.n_lanes))
     metrics = rollout(env, reference, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
     return float(metrics["comfort"]) + args.selection_margin
@@ -891,7 +896,8 @@ def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None
     env, num_envs = validation_env(args, env_factory)
     policy = PlannerPolicy(actor, args.algo, args.steps if args.time_feature else None, args.incentive_features)
     metrics = rollout(env, policy, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
-    metrics["score"] = selection_score(args, metrics["average_velocity_mps"], metrics["comfort"], comfort_required)
+    metrics["score"] = selection_score(args, metrics["average_velocity_mps"], metrics["comfort"], comfort_required,
+                                       int(metrics["unsafe_actions"]))
     return metrics
 
 

@@ -702,6 +702,37 @@ def test_comfort_constrained_selection_keeps_the_fastest_policy_at_the_required_
     assert load_checkpoint(tmp_path / "run" / "best_policy.pt")["validation"]["score"] == pytest.approx(max(want))
 
 
+def test_selection_score_ranks_unsafe_policies_below_safe_ones():
+    """The exact penalty: a policy short of c_req by 0.001 loses 1 m/s; one unsafe action executed loses
+    1000 m/s, so any safe policy beats any unsafe one; the score selection is w·v̄ + c̄."""
+    from planner.train_maddpg import selection_score
+
+    args = Args(out="/dev/null")
+    assert selection_score(args, 22.40, 2.9840, 2.9835) == pytest.approx(22.40)
+    assert selection_score(args, 22.45, 2.9825, 2.9835) == pytest.approx(22.45 - 1.0)
+    assert selection_score(args, 30.0, 2.99, 2.98, unsafe=1) < selection_score(args, 20.0, 2.90, 2.98)
+    assert selection_score(dataclasses.replace(args, selection="score"), 22.0, 2.98, None) == pytest.approx(
+        0.1 * 22.0 + 2.98)
+    with pytest.raises(ValueError, match="required comfort"):
+        selection_score(args, 22.0, 2.98, None)
+
+
+def test_the_selection_reference_runs_shielded_for_an_unshielded_learner(tmp_path):
+    """MADDPG validates unshielded, but the comfort bar comes from the reference as evaluate runs it."""
+    from planner.train_maddpg import required_comfort
+
+    seen = []
+    make = factory()
+
+    def spy(args, batch_size=None, seed=None, shielded=None):
+        seen.append(shielded)
+        return make(args, batch_size, seed, shielded)
+
+    args = tiny(tmp_path, algo="maddpg", selection="comfort-constrained", selection_reference="keep-lane",
+                selection_margin=0.25, eval_every=1, eval_episodes=4)
+    assert required_comfort(args, spy) == pytest.approx(3.25) and seen == [True]
+
+
 @pytest.mark.parametrize("field,value", [("selection", "best"), ("selection_reference", "mpc"),
                                          ("selection_margin", float("nan"))])
 def test_selection_option_validation(field, value):
