@@ -200,6 +200,8 @@ def test_resume_refuses_a_different_configuration(tmp_path):
     main(tiny(tmp_path, episodes=1), factory())
     with pytest.raises(CheckpointError, match="learning_rate"):
         main(tiny(tmp_path, episodes=1, resume=True, learning_rate=0.5), factory())
+    with pytest.raises(CheckpointError, match="selection"):  # the best policy's score would change meaning
+        main(tiny(tmp_path, episodes=1, resume=True, selection="comfort-constrained"), factory())
     with pytest.raises(ValueError, match="--resume"):
         main(tiny(tmp_path, episodes=1), factory())
 
