@@ -890,9 +890,12 @@ def required_comfort(args: Args, env_factory: Optional[Callable[..., Any]] = Non
 def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None,
              comfort_required: Optional[float] = None) -> dict[str, Any]:
     """Metrics of the greedy ``actor`` on the validation scenarios (``Args.eval_episodes``, ``eval_seed``,
-    shielded as in training) plus its :func:`selection_score` ``score`` (``comfort_required``: from
-    :func:`required_comfort`)."""
+    shielded as in training) plus its :func:`selection_score` ``score``. ``comfort_required``: the bar of
+    :func:`required_comfort`, computed here when not given (``main`` computes it once per run)."""
     from planner.evaluate import PlannerPolicy, rollout
+
+    if comfort_required is None:
+        comfort_required = required_comfort(args, env_factory)
 
     env, num_envs = validation_env(args, env_factory)
     policy = PlannerPolicy(actor, args.algo, args.steps if args.time_feature else None, args.incentive_features)

@@ -701,7 +701,14 @@ def test_comfort_constrained_selection_keeps_the_fastest_policy_at_the_required_
     want = [v - 1000.0 * max(0.0, 2.5 - c) for v, c in zip(logged["eval/average_velocity_mps"], logged["eval/comfort"])]
     assert logged["eval/score"] == pytest.approx(want)
     assert summary["best_validation_score"] == max(want)
-    assert load_checkpoint(tmp_path / "run" / "best_policy.pt")["validation"]["score"] == pytest.approx(max(want))
+    best = load_checkpoint(tmp_path / "run" / "best_policy.pt")
+    assert best["validation"]["score"] == pytest.approx(max(want))
+    # validate() on its own computes the same bar, so the stored actor reproduces its score
+    from planner.evaluate import load_policy
+    from planner.train_maddpg import validate
+
+    policy, _ = load_policy(str(tmp_path / "run" / "best_policy.pt"))
+    assert validate(tiny(tmp_path, "run", **options), policy.actor, factory())["score"] == pytest.approx(max(want))
 
 
 def test_selection_score_ranks_unsafe_policies_below_safe_ones():
