@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Optional
 
 import numpy as np
 
@@ -214,6 +215,41 @@ class ObservedMobilPolicy:
         return mobil_proposals(obs.features, self.politeness, self.threshold)
 
 
+class SpeedGainPolicy:
+    """The time-weighted speed-gain lane choice on each CAV's own observation
+    (:func:`planner.speed_gain.speed_gain_proposals`): a change must gain more than θ metres in the time left
+    of a ``horizon``-step episode of ``decision_period`` [s] decisions, counting the followers' speeds with
+    politeness 1. The prior of ``--policy-prior speed-gain``; like a time-aware learned policy it needs the
+    evaluation's episode length."""
+
+    name = "speed-gain"
+
+    def __init__(self, n_agents: int, n_lanes: int, horizon: int = 60, decision_period: float = 1.0,
+                 threshold: Optional[float] = None, politeness: float = 1.0) -> None:
+        from planner.features import EpisodeClock
+        from planner.speed_gain import DEFAULT_THRESHOLD
+
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"SpeedGainPolicy: horizon must be a positive int, got {horizon!r}")
+        self.n_agents, self.n_lanes, self.horizon = n_agents, n_lanes, horizon
+        self.decision_period = float(decision_period)
+        self.threshold = DEFAULT_THRESHOLD if threshold is None else float(threshold)
+        self.politeness = float(politeness)
+        self.clock = EpisodeClock()
+
+    def reset(self, batch_size: int) -> None:
+        """Episode clocks to 0."""
+        self.clock.reset(batch_size)
+
+    def act(self, env, obs, start) -> np.ndarray:
+        """``(B, C)`` behaviour codes from the observation and the time left, τ = (T - t) Δt."""
+        from planner.speed_gain import speed_gain_proposals
+
+        remaining = np.maximum(self.horizon - self.clock.tick(start), 0) * self.decision_period
+        return speed_gain_proposals(obs.features, remaining[:, None].astype(np.float64), self.threshold,
+                                    self.politeness)
+
+
 class QuietEnding:
     """A rule policy that keeps its lane in the last ``quiet_steps`` decisions of a ``horizon``-step episode.
 
@@ -247,4 +283,16 @@ class QuietEnding:
 
 #: Baseline names accepted by ``cavshield evaluate --policy``.
 BASELINES = {"idm-gap": IDMGapAcceptancePolicy, "idm-mobil": IDMMobilPolicy, "keep-lane": KeepLanePolicy,
-             "obs-mobil": ObservedMobilPolicy}
+             "obs-mobil": ObservedMobilPolicy, "speed-gain": SpeedGainPolicy}
+#: Baselines that need the evaluation's episode length (``horizon``, decisions) and ``decision_period`` [s].
+TIME_AWARE_BASELINES = ("speed-gain",)
+
+
+def build_baseline(name: str, n_agents: int, n_lanes: int, horizon: int, decision_period: float = 1.0):
+    """The baseline ``name`` of :data:`BASELINES` for ``n_agents`` CAV slots on ``n_lanes`` lanes, in episodes of
+    ``horizon`` decisions of ``decision_period`` [s] (used by the time-aware ones)."""
+    if name not in BASELINES:
+        raise ValueError(f"unknown baseline {name!r}: one of {sorted(BASELINES)}")
+    if name in TIME_AWARE_BASELINES:
+        return BASELINES[name](n_agents, n_lanes, horizon=int(horizon), decision_period=decision_period)
+    return BASELINES[name](n_agents, n_lanes)

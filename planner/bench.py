@@ -7,8 +7,10 @@ Measured in one run, medians over ``repeats``:
 * ``env_unshielded``: one ``BatchedEnv.step`` (one decision period = 10 control steps of the
   simulator, V2V and observations) without the shield — the baseline of the ratios;
 * ``env_shielded``: the same with Φ and the ground-truth audit at every control step;
-* ``act``: the recurrent actor choosing the proposals of all CAVs of the batch (ε-greedy);
-* ``update``: one critic + actor gradient step on a minibatch (paper sizes: 64 sequences, hidden 128);
+* ``act``: the networks' input features, the recurrent actor and the prior's logit bias choosing the
+  proposals of all CAVs of the batch (ε-greedy);
+* ``update``: one critic + actor gradient step on a minibatch (64 agent sequences; the prior's targets and
+  logit bias included), at the default hidden size and at the other of 64 / 128;
 * ``train_step``: env_shielded + act + buffer insert + one update = one iteration of the training loop.
 
 Figures: seconds per call, decision steps per second (×``num_envs`` transitions), control steps per
@@ -42,7 +44,9 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
     import torch
 
     from planner.buffer import SequenceReplayBuffer
-    from planner.train_maddpg import Args, Learner, make_env, select_actions, windows_per_batch
+    from planner.features import policy_features
+    from planner.train_maddpg import (Args, Learner, extra_features, make_env, prior_logit_bias, select_actions,
+                                      windows_per_batch)
 
     torch.set_num_threads(threads)
     args = Args(progress=False, out="/dev/null")
@@ -64,24 +68,30 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
         env_step()  # warm-up
         results["env_shielded" if shielded else "env_unshielded"] = _median_time(env_step, repeats, inner)
     env = envs[True]
-    args.n_agents, args.obs_size = env.n_agents, env.obs_size
-    learner = Learner(args, env.obs_size)
+    size = env.obs_size + extra_features(args)  # the networks' input: observation + incentive and time features
+    args.n_agents, args.obs_size = env.n_agents, size
+    learner = Learner(args, size)
     obs = env.reset(seed=1)
+    horizon = args.steps if args.time_feature else None
+
+    def features_at(obs, t):
+        return policy_features(obs.features, np.full(num_envs, t), args.incentive_features, horizon)
     state = learner.actor.initial_state(num_envs, env.n_agents)
     prev = np.full((num_envs, env.n_agents), -1, dtype=np.int64)
     start = np.ones(num_envs, dtype=bool)
 
-    def act():
-        select_actions(learner.actor, obs.features, prev, start, state, 0.1, rng)
+    def act():  # the input features, the actor, and the prior's logit bias (Args.prior_bonus)
+        features = features_at(obs, 5)
+        select_actions(learner.actor, features, prev, start, state, 0.1, rng, logit_bias=prior_logit_bias(args, features))
 
     act()
     results["act"] = _median_time(act, repeats, inner)
 
-    buffer = SequenceReplayBuffer(100_000, num_envs, env.n_agents, env.obs_size)
+    buffer = SequenceReplayBuffer(100_000, num_envs, env.n_agents, size)
     for t in range(args.sequence_length + 8):
         proposed = rng.integers(0, 3, size=(num_envs, env.n_agents))
         next_obs, reward, terminated, truncated, info = env.step(proposed)
-        buffer.add(features=obs.features, mask=obs.mask, proposed=proposed, executed=info["executed_action"],
+        buffer.add(features=features_at(obs, t), mask=obs.mask, proposed=proposed, executed=info["executed_action"],
                    changed=info["shield_changed"], prev_action=prev, start=start,
                    reward=np.repeat(reward[:, None], env.n_agents, axis=1),
                    terminated=terminated, truncated=truncated, unsafe=info["unsafe"])
@@ -96,7 +106,7 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
     results["update"] = _median_time(update, repeats, max(1, inner // 2))
     results["hidden_size"] = args.hidden_size
     for hidden in sorted({64, 128} - {args.hidden_size}):  # the other width, for the README's trade-off
-        other = Learner(dataclasses.replace(args, hidden_size=hidden), env.obs_size)
+        other = Learner(dataclasses.replace(args, hidden_size=hidden), size)
 
         def update_other(other=other):
             other.update(buffer.sample(windows, args.sequence_length, rng))

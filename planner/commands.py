@@ -23,9 +23,9 @@ def register(subparsers) -> None:
     train.set_defaults(func=run_train)
 
     evaluate = subparsers.add_parser(
-        "evaluate", help="evaluate a trained policy or a baseline (idm-gap, idm-mobil, obs-mobil, keep-lane) and print the metrics")
+        "evaluate", help="evaluate a trained policy or a baseline (idm-gap, idm-mobil, obs-mobil, speed-gain, keep-lane) and print the metrics")
     evaluate.add_argument("--policy", required=True,
-                          help="run directory (or checkpoint.pt) of `cavshield train`, or idm-gap / idm-mobil / obs-mobil / keep-lane")
+                          help="run directory (or checkpoint.pt) of `cavshield train`, or idm-gap / idm-mobil / obs-mobil / speed-gain / keep-lane")
     evaluate.add_argument("--cav-ratio", type=float, default=None, help="CAV fraction (default: the checkpoint's; 0.6)")
     evaluate.add_argument("--density", type=float, default=None,
                           help="traffic density ρ [vehicles / 10 m] (default: the checkpoint's; 0.3)")

@@ -30,14 +30,17 @@ MPH = 0.44704  # [m/s]
 class PlannerPolicy:
     """Greedy recurrent actor from a training checkpoint."""
 
-    def __init__(self, actor, algo: str, time_horizon: Optional[int] = None, incentives: bool = False) -> None:
+    def __init__(self, actor, algo: str, time_horizon: Optional[int] = None, incentives: bool = False,
+                 prior_args=None) -> None:
         """``time_horizon``: the training episode length T of a policy trained with ``--time-feature``
         (its observation ends with the remaining fraction of the episode), else None; ``incentives``:
-        trained with ``--incentive-features`` (``planner.features``)."""
+        trained with ``--incentive-features`` (``planner.features``); ``prior_args``: the training ``Args``
+        whose ``prior_bonus`` β and ``policy_prior`` make the actor a residual policy on the prior
+        (:func:`planner.train_maddpg.prior_logit_bias`; None or β = 0: the actor alone)."""
         self.actor, self.algo, self.name = actor, algo, f"checkpoint:{algo}"
         from planner.features import EpisodeClock
 
-        self.time_horizon, self.incentives = time_horizon, bool(incentives)
+        self.time_horizon, self.incentives, self.prior_args = time_horizon, bool(incentives), prior_args
         self.state = None
         self.clock = EpisodeClock()
 
@@ -57,7 +60,13 @@ class PlannerPolicy:
             logits, self.state = self.actor(torch.from_numpy(np.ascontiguousarray(features))[None],
                                             torch.from_numpy(prev_action)[None],
                                             torch.from_numpy(start)[None], self.state)
-        return logits[0].argmax(-1).numpy().astype(np.int64)
+        logits = logits[0]
+        if self.prior_args is not None:
+            from planner.train_maddpg import prior_logit_bias
+
+            bias = prior_logit_bias(self.prior_args, features)
+            logits = logits if bias is None else logits + torch.from_numpy(bias)
+        return logits.argmax(-1).numpy().astype(np.int64)
 
 
 class BaselinePolicy:
@@ -91,9 +100,24 @@ def load_policy(path: str):
         raise CheckpointError(f"checkpoint {file} has no usable actor: {error}") from error
     actor.eval()
     horizon = int(saved["args"]["steps"]) if saved["args"].get("time_feature", False) else None
-    policy = PlannerPolicy(actor, saved["args"]["algo"], horizon, saved["args"].get("incentive_features", False))
+    policy = PlannerPolicy(actor, saved["args"]["algo"], horizon, saved["args"].get("incentive_features", False),
+                           prior_args=saved_prior_args(saved["args"]))
     policy.name = f"{file.name}:{saved['args']['algo']}"
     return policy, saved
+
+
+def saved_prior_args(saved_args: dict[str, Any]):
+    """The ``Args`` fields of a checkpoint that :func:`planner.train_maddpg.prior_logit_bias` reads (a checkpoint
+    written before ``prior_bonus`` existed has β = 0: the actor alone)."""
+    from types import SimpleNamespace
+
+    from planner.speed_gain import DEFAULT_THRESHOLD
+
+    return SimpleNamespace(prior_bonus=float(saved_args.get("prior_bonus", 0.0)),
+                           policy_prior=saved_args.get("policy_prior", "none"),
+                           prior_threshold=float(saved_args.get("prior_threshold", 0.5)),
+                           prior_gain_threshold=float(saved_args.get("prior_gain_threshold", DEFAULT_THRESHOLD)),
+                           steps=int(saved_args["steps"]), decision_period=float(saved_args.get("decision_period", 1.0)))
 
 
 @dataclasses.dataclass
@@ -164,8 +188,11 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
     env = (env_factory or make_env)(args, batch_size=config.num_envs, seed=config.seed, shielded=shielded)
     n_agents, obs_size = int(env.n_agents), int(env.obs_size)
     if policy is None:
-        build = rule_policy if rule_policy is not None else BASELINES[config.policy]
-        policy = BaselinePolicy(build(n_agents, args.n_lanes))
+        from planner.baselines import build_baseline
+
+        policy = BaselinePolicy(rule_policy(n_agents, args.n_lanes) if rule_policy is not None else
+                                build_baseline(config.policy, n_agents, args.n_lanes, config.steps,
+                                               args.decision_period))
     else:
         expected = obs_size + extra_features(args)
         if expected != int(saved["obs_size"]):

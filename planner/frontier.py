@@ -19,7 +19,10 @@ on the same scenarios (``planner.evaluate``, same seed, shielded, ground-truth r
   ``--time-feature``) can do better on a T-step objective — these variants give the rule policies the same
   knowledge, so that a learned policy's win is not only its clock;
 * MOBIL on the CAV's own observation (``obs-mobil``, :class:`planner.baselines.ObservedMobilPolicy`, the
-  learner's prior), plain and time-aware, and time-aware with the stricter threshold Δa_th 0.9 m/s²;
+  learner's former prior), plain and time-aware, and time-aware with the stricter threshold Δa_th 0.9 m/s²;
+* the time-weighted speed-gain rule on the CAV's own observation (:class:`planner.baselines.SpeedGainPolicy`,
+  :mod:`planner.speed_gain`): at the learner's default prior threshold θ = 120 m always (also with
+  ``--no-grid``, so that a trained policy is seen beside the rule it starts from), and in the grid at other θ;
 * optionally trained checkpoints (``--policy``).
 
 It prints every policy's average velocity v̄ [m/s], comfort c̄ and CAV lane changes, marks the
@@ -31,8 +34,8 @@ The policies differ by hundredths of a m/s while the scenarios' own spread is te
 gets its *paired* difference to the reference that sets the required velocity and to the one that sets
 the required comfort, as a mean over the episodes ± its standard error (all policies run the same
 scenarios; :func:`paired_difference`). A margin within about two standard errors is not a result.
-``--no-grid`` skips the rule grid: keep-lane, the references and the ``--policy`` checkpoints, which is
-the acceptance check of the README.
+``--no-grid`` skips the rule grid: keep-lane, the references, the learner's prior rule and the ``--policy``
+checkpoints, which is the acceptance check of the README.
 """
 from __future__ import annotations
 
@@ -41,8 +44,12 @@ import dataclasses
 import json
 from typing import Any, Callable, Optional, Sequence
 
+from planner.speed_gain import DEFAULT_THRESHOLD
+
 #: Reference policies that define the acceptance region.
 REFERENCES = ("idm-gap", "idm-mobil")
+#: Name of the learner's default prior rule (``--policy-prior speed-gain`` at its default θ), always evaluated.
+PRIOR_NAME = f"speed-gain θ={DEFAULT_THRESHOLD:g} m (the learner's prior)"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +124,7 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     ``steps`` decisions."""
     from env.mobil import MOBILParams
     from planner.baselines import (GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy, ObservedMobilPolicy,
-                                   QuietEnding)
+                                   QuietEnding, SpeedGainPolicy)
 
     def gap(speed_gain: float, look_ahead: float):
         params = GapAcceptanceParams(speed_gain=speed_gain, look_ahead=look_ahead)
@@ -159,6 +166,10 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     if not quick:  # a stricter threshold: the rule closest to the region's corner found (README)
         grid += [(f"obs-mobil p=1 Δa≥0.9, quiet last {quiet_steps}",
                   quiet(lambda n, k: ObservedMobilPolicy(n, k, threshold=0.9), quiet_steps))]
+    # the time-weighted speed-gain rule (planner.speed_gain) at other thresholds θ than the prior's
+    for theta in ((160.0,) if quick else (80.0, 100.0, 160.0)):
+        grid += [(f"speed-gain θ={theta:g} m",
+                  lambda n, k, theta=theta: SpeedGainPolicy(n, k, horizon=steps, threshold=theta))]
     return grid
 
 
@@ -190,6 +201,7 @@ def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: 
                           steps=steps, num_envs=num_envs, seed=seed)
 
     points = [point(evaluate(config(name)), name) for name in ("keep-lane",) + REFERENCES]
+    points.append(point(evaluate(config("speed-gain")), PRIOR_NAME))
     rules = rule_grid(quick, steps) if grid else []
     points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in rules]
     points += [point(evaluate(config(path)), f"trained {path}") for path in policies]
@@ -243,10 +255,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seed", type=int, default=12345)
     parser.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
                         help="also evaluate this trained checkpoint (repeatable)")
-    parser.add_argument("--quick", action="store_true", help="a short rule grid (8 rules instead of 20)")
+    parser.add_argument("--quick", action="store_true", help="a short rule grid (9 rules instead of 23)")
     parser.add_argument("--no-grid", action="store_true",
-                        help="no rule grid: only keep-lane, the two references and the --policy checkpoints "
-                             "(the acceptance check)")
+                        help="no rule grid: only keep-lane, the two references, the learner's prior rule and the "
+                             "--policy checkpoints (the acceptance check)")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
     ns = parser.parse_args(argv)
     result = run(ns.episodes, ns.num_envs, ns.density, ns.cav_ratio, ns.policy, ns.quick, ns.seed, ns.steps,

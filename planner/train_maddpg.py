@@ -38,6 +38,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from planner.features import mobil_proposals, policy_features
+from planner.speed_gain import DEFAULT_THRESHOLD as DEFAULT_GAIN_THRESHOLD
 
 
 @dataclasses.dataclass
@@ -144,17 +145,29 @@ class Args:
     reference action — conservative improvement over a baseline (as SPIBB, Laroche et al. 2019, keeps the
     baseline action where the estimated advantage is within the noise; MOBIL's Δa_th and gap acceptance's
     speed-gain threshold play the same role). In the critic's reward units (``reward_weight`` w)."""
-    policy_prior: str = "mobil"
-    """Reference action of the ``greedy`` actor update and of ``change_margin``: ``none`` (KL) or ``mobil``
-    (:func:`planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own
-    observation): the actor imitates the prior's action unless the critic's best action beats it by more
+    policy_prior: str = "speed-gain"
+    """Reference action of the ``greedy`` actor update and of ``change_margin``: ``none`` (KL), ``mobil``
+    (:func:`planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th ``prior_threshold`` on the
+    CAV's own observation) or ``speed-gain`` (:func:`planner.speed_gain.speed_gain_proposals`: a change must
+    gain more than ``prior_gain_threshold`` metres in the time left, the followers' speeds counted; needs
+    ``time_feature``): the actor imitates the prior's action unless the critic's best action beats it by more
     than κ. Safe policy improvement over a baseline policy (SPIBB, Laroche et al. 2019; the same as a
     KL-regularised update towards a behaviour prior, π ∝ π_prior exp(Q/β), evaluated greedily): the critic
     need only be right about the states where it departs from the prior, not about every lane change."""
     prior_threshold: float = 0.5  # [m/s^2]
-    """MOBIL's incentive threshold Δa_th of the ``policy_prior`` and of the ``explore_guide`` (politeness 1 on
-    the CAV's own observation, :func:`planner.features.mobil_proposals`): a larger one proposes fewer, more
-    profitable lane changes."""
+    """MOBIL's incentive threshold Δa_th of the ``mobil`` prior and guide (politeness 1 on the CAV's own
+    observation, :func:`planner.features.mobil_proposals`): a larger one proposes fewer, more profitable lane
+    changes."""
+    prior_gain_threshold: float = DEFAULT_GAIN_THRESHOLD  # [m]
+    """θ of the ``speed-gain`` prior and guide: the distance a lane change must gain in the time left of the
+    episode (:func:`planner.speed_gain.speed_gain_proposals`; README "Seventh round": 120 m kept gap
+    acceptance's comfort on 4 of 5 validation scenario sets)."""
+    prior_bonus: float = 4.0
+    """β ≥ 0: the actor acts on ``logits + β · onehot(prior action)`` (``policy_prior``'s rule on the same input,
+    :func:`prior_logit_bias`), in training, in its loss and at evaluation — a residual policy on the prior
+    (Silver et al. 2018, "Residual Policy Learning"): the untrained actor is the prior exactly, and the network
+    learns only where to depart from it. 0 = the actor alone, which imitates the prior's rare lane changes only
+    in part (README "Seventh round"). Ignored with ``policy_prior='none'``."""
     prior_warmup: float = 0.3
     """Fraction of all decision steps at the start of training during which the ``greedy`` actor imitates the
     prior outright (κ = ∞), so that the critic first learns from the prior's own lane changes: an
@@ -186,9 +199,9 @@ class Args:
 
     # --- exploration and update schedule --------------------------------------------------------------
     explore_guide: float = 0.5
-    """Fraction of the ε-exploration proposals taken from the incentive guide
-    (:func:`planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th 0.5 m/s² on the CAV's own
-    observation) instead of uniformly from A: uniform proposals are mostly lane changes where none pays, so the replay buffer holds few of the changes whose value
+    """Fraction of the ε-exploration proposals taken from the incentive guide (the ``policy_prior``'s rule,
+    :func:`prior_proposals`; MOBIL on the CAV's own observation when the prior is ``none``) instead of
+    uniformly from A: uniform proposals are mostly lane changes where none pays, so the replay buffer holds few of the changes whose value
     the critic must learn. The greedy actions and the targets are unchanged (off-policy)."""
     start_e: float = 1.0
     """ε at the start of training."""
@@ -261,6 +274,14 @@ class Args:
             raise ValueError(f"Args.policy_prior must be one of {POLICY_PRIORS}, got {self.policy_prior!r}")
         if not (self.prior_threshold >= 0 and math.isfinite(self.prior_threshold)):
             raise ValueError(f"Args.prior_threshold must be a finite number >= 0 [m/s^2], got {self.prior_threshold}")
+        if not (self.prior_gain_threshold >= 0 and math.isfinite(self.prior_gain_threshold)):
+            raise ValueError(f"Args.prior_gain_threshold must be a finite number >= 0 [m], "
+                             f"got {self.prior_gain_threshold}")
+        if self.policy_prior == "speed-gain" and not self.time_feature:
+            raise ValueError("Args.policy_prior='speed-gain' needs time_feature=True (the rule weighs a lane change "
+                             "by the time left in the episode)")
+        if not (self.prior_bonus >= 0 and math.isfinite(self.prior_bonus)):
+            raise ValueError(f"Args.prior_bonus must be a finite number >= 0, got {self.prior_bonus}")
         if not 0.0 <= self.prior_warmup <= 1.0:
             raise ValueError(f"Args.prior_warmup must be in [0, 1], got {self.prior_warmup}")
         if self.policy_prior != "none" and self.actor_update != "greedy":
@@ -351,7 +372,7 @@ SELECTIONS = ("score", "comfort-constrained")
 #: required comfort costs 1 m/s, more than the velocity spread of the validated policies of a run.
 COMFORT_SHORTFALL_PENALTY = 1000.0
 #: Reference policies of ``Args.policy_prior``.
-POLICY_PRIORS = ("none", "mobil")
+POLICY_PRIORS = ("none", "mobil", "speed-gain")
 #: The paper's Table "Safe Actor-Critic Hyperparameters" and Algorithm 1 as written: the fields where ``Args``'
 #: defaults depart from them (README "Defaults" says why and by how much each departure trains better).
 PAPER_TABLE = {"learning_rate": 0.01, "hidden_size": 128, "actor_update": "gumbel", "critic_head": "concat",
@@ -369,7 +390,7 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
                        "change_margin", "reward_politeness", "politeness_range", "time_feature", "n_step",
                        "incentive_features", "explore_guide", "target_action", "policy_prior", "prior_warmup",
-                       "prior_threshold", "eval_episodes", "eval_seed", "selection", "selection_weight",
+                       "prior_threshold", "prior_gain_threshold", "prior_bonus", "eval_episodes", "eval_seed", "selection", "selection_weight",
                        "selection_reference", "selection_margin",
                        "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -648,6 +669,29 @@ def reward_baseline(buffer) -> float:
     return float(rewards[mask].mean()) if mask.any() else 0.0
 
 
+def prior_proposals(args: Args, features: np.ndarray) -> np.ndarray:
+    """``(...)`` int64 actions of the rule of ``args.policy_prior`` (``mobil`` when ``none``: the exploration
+    guide) on the networks' input ``features`` ``(..., F')`` (:func:`planner.features.policy_features`: the
+    observation first; with ``time_feature`` the remaining episode fraction last, from which ``speed-gain``
+    reads the time left τ = (T - t) Δt)."""
+    if args.policy_prior == "speed-gain":
+        from planner.speed_gain import speed_gain_proposals
+
+        remaining = np.round(np.asarray(features[..., -1], dtype=np.float64) * args.steps) * args.decision_period
+        return speed_gain_proposals(features, remaining, threshold=args.prior_gain_threshold)
+    return mobil_proposals(features, threshold=args.prior_threshold)
+
+
+def prior_logit_bias(args: Args, features: np.ndarray) -> Optional[np.ndarray]:
+    """``(..., 3)`` float32 ``β · onehot(prior action)`` added to the actor's logits (``Args.prior_bonus``) for the
+    networks' input ``features`` ``(..., F')``; None when β = 0 or there is no prior."""
+    if args.prior_bonus <= 0 or args.policy_prior == "none":
+        return None
+    bias = np.zeros(np.shape(features)[:-1] + (3,), dtype=np.float32)
+    np.put_along_axis(bias, prior_proposals(args, features)[..., None], np.float32(args.prior_bonus), axis=-1)
+    return bias
+
+
 def episode_seed(seed: int, episode: int) -> int:
     """Reset seed of training episode ``episode`` (independent streams per (seed, episode))."""
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
@@ -721,6 +765,8 @@ class Learner:
         stored_action = action_vectors(torch.from_numpy(stored))
         length = features.shape[0]
         weights = loss_weights(mask, length, args.burn_in, truncated, terminated)
+        bias = prior_logit_bias(args, batch.features)  # the residual policy's prior term (Args.prior_bonus)
+        bias = None if bias is None else torch.from_numpy(bias)
 
         # ---- critic: Bellman loss against the target networks ------------------------------------------
         with torch.no_grad():
@@ -728,6 +774,8 @@ class Learner:
                 next_action = stored_action
             else:
                 next_logits, _ = self.target_actor(features, prev_action, start)
+                if bias is not None:
+                    next_logits = next_logits + bias
                 next_action = pad_proposal(torch.nn.functional.one_hot(next_logits.argmax(-1), 3).float())
             t_hidden, t_embed, _ = self.target_critic.recurrent(features, mask, start)
             next_q = self.target_critic.head(t_hidden, t_embed, next_action, next_action, mask)
@@ -747,14 +795,15 @@ class Learner:
         self.critic_optimizer.step()
 
         # ---- actor: through the critic with a Gumbel-softmax action, others' actions from the buffer -----
-        logits, _ = self.actor(features, prev_action, start)
+        raw_logits, _ = self.actor(features, prev_action, start)
+        logits = raw_logits if bias is None else raw_logits + bias
         actor_weights = weights  # same steps as the critic: after burn-in, valid agent, not truncated
         if args.actor_update == "greedy":
             with torch.no_grad():
                 q_each = action_values(self.critic, hidden, embed, stored_action, mask)
             reference = None
-            if args.policy_prior == "mobil":
-                reference = torch.from_numpy(mobil_proposals(batch.features[:-1], threshold=args.prior_threshold))
+            if args.policy_prior != "none":
+                reference = torch.from_numpy(prior_proposals(args, batch.features[:-1]))
             margin = args.change_margin if change_margin is None else change_margin
             actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], margin, reference),
                                      actor_weights)
@@ -765,7 +814,7 @@ class Learner:
         if args.actor_entropy > 0:
             actor_loss = actor_loss - args.actor_entropy * masked_mean(policy_entropy(logits[:-1]), actor_weights)
         actor_loss = actor_loss + args.actor_logit_penalty * masked_mean(
-            (logits[:-1] ** 2).mean(-1), actor_weights)
+            (raw_logits[:-1] ** 2).mean(-1), actor_weights)
         self.actor_optimizer.zero_grad()
         actor_loss.backward()
         torch.nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm)
@@ -800,21 +849,23 @@ class Learner:
 
 
 def select_actions(actor, obs_features, prev_action, start, state, epsilon: float, rng: np.random.Generator,
-                   guide: Optional[np.ndarray] = None, guide_fraction: float = 0.0):
+                   guide: Optional[np.ndarray] = None, guide_fraction: float = 0.0,
+                   logit_bias: Optional[np.ndarray] = None):
     """ε-greedy proposals ``(E, C)`` int64 and the actor's next recurrent state.
 
     The greedy action is ``argmax π(o^i)`` of the shared actor after its state was reset where
     ``start``; with probability ε (independently per CAV) an exploratory action replaces it: with
     probability ``guide_fraction`` the ``guide`` action ``(E, C)`` (``Args.explore_guide``), else a uniform
     one of A. All kinds are *proposals*: the shielded environment maps every one through Φ before
-    executing it.
+    executing it. ``logit_bias`` ``(E, C, 3)`` is added to the logits before the argmax (``Args.prior_bonus``).
     """
     import torch
 
     with torch.no_grad():
         logits, state = actor(torch.from_numpy(obs_features)[None], torch.from_numpy(prev_action)[None],
                               torch.from_numpy(start)[None], state)
-    greedy = logits[0].argmax(-1).numpy().astype(np.int64)
+    logits = logits[0] if logit_bias is None else logits[0] + torch.from_numpy(logit_bias)
+    greedy = logits.argmax(-1).numpy().astype(np.int64)
     random_action = rng.integers(0, 3, size=greedy.shape)
     explore = rng.random(greedy.shape) < epsilon
     if guide is not None and guide_fraction > 0:
@@ -878,11 +929,12 @@ def required_comfort(args: Args, env_factory: Optional[Callable[..., Any]] = Non
     (MADDPG: unshielded gap acceptance collides and brakes hard, which would set the bar at 2.94)."""
     if args.selection != "comfort-constrained":
         return None
-    from planner.baselines import BASELINES
+    from planner.baselines import build_baseline
     from planner.evaluate import BaselinePolicy, rollout
 
     env, num_envs = validation_env(args, env_factory, shielded=True)
-    reference = BaselinePolicy(BASELINES[args.selection_reference](int(env.n_agents), args.n_lanes))
+    reference = BaselinePolicy(build_baseline(args.selection_reference, int(env.n_agents), args.n_lanes, args.steps,
+                                              args.decision_period))
     metrics = rollout(env, reference, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
     return float(metrics["comfort"]) + args.selection_margin
 
@@ -898,7 +950,8 @@ def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None
         comfort_required = required_comfort(args, env_factory)
 
     env, num_envs = validation_env(args, env_factory)
-    policy = PlannerPolicy(actor, args.algo, args.steps if args.time_feature else None, args.incentive_features)
+    policy = PlannerPolicy(actor, args.algo, args.steps if args.time_feature else None, args.incentive_features,
+                           prior_args=args)
     metrics = rollout(env, policy, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
     metrics["score"] = selection_score(args, metrics["average_velocity_mps"], metrics["comfort"], comfort_required,
                                        int(metrics["unsafe_actions"]))
@@ -1019,10 +1072,9 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
             features = policy_features(obs.features, episode_step, args.incentive_features,
                                        args.steps if args.time_feature else None)
-            guide = (mobil_proposals(obs.features, threshold=args.prior_threshold) if args.explore_guide > 0
-                     else None)
+            guide = prior_proposals(args, features) if args.explore_guide > 0 else None
             proposed, state = select_actions(learner.actor, features, prev_action, start, state, epsilon, rng,
-                                             guide, args.explore_guide)
+                                             guide, args.explore_guide, prior_logit_bias(args, features))
             next_obs, reward, terminated, truncated, info = env.step(proposed)
             collision = np.asarray(info["collision"], dtype=bool)
             reward = np.asarray(reward, dtype=np.float64)  # the env subtracts collision_penalty

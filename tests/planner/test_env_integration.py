@@ -119,3 +119,27 @@ def test_obs_mobil_baseline_is_mobil_on_the_observation():
         obs, *_ = env.step(actions)
     metrics = evaluate(EvalConfig(policy="obs-mobil", episodes=2, steps=5, num_envs=2))
     assert metrics["unsafe_actions"] == 0 and metrics["episodes"] == 2
+
+
+def test_speed_gain_baseline_gets_the_evaluation_horizon(tmp_path):
+    """`--policy speed-gain` is the rule with T = the evaluation's episode length (its values weigh the time
+    left), evaluated shielded with 0 unsafe actions; the command line writes the same figures."""
+    import json
+
+    from planner.baselines import SpeedGainPolicy, build_baseline
+    from planner.cli import main as cli_main
+
+    assert build_baseline("speed-gain", 18, 3, horizon=7).horizon == 7
+    with pytest.raises(ValueError, match="unknown baseline"):
+        build_baseline("speed-loss", 18, 3, horizon=7)
+    config = EvalConfig(policy="speed-gain", episodes=2, steps=12, num_envs=2)
+    metrics = evaluate(config)
+    direct = evaluate(EvalConfig(policy="rule", episodes=2, steps=12, num_envs=2),
+                      rule_policy=lambda n, k: SpeedGainPolicy(n, k, horizon=12))
+    assert metrics["unsafe_actions"] == 0
+    assert metrics["per_episode_velocity_mps"] == direct["per_episode_velocity_mps"]
+    assert metrics["lane_changes"] == direct["lane_changes"]
+    out = tmp_path / "sg.json"
+    assert cli_main(["evaluate", "--policy", "speed-gain", "--episodes", "2", "--steps", "12", "--num-envs", "2",
+                     "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["average_velocity_mps"] == metrics["average_velocity_mps"]

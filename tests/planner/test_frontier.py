@@ -49,7 +49,8 @@ def test_small_run_pairs_the_policies_with_evaluate():
 
     result = run(episodes=1, num_envs=1, steps=4, quick=True)
     by_name = {p["name"]: p for p in result["points"]}
-    assert {"keep-lane", "idm-gap", "idm-mobil", "obs-mobil p=1 Δa≥0.5"} <= set(by_name) and len(by_name) == 11
+    assert {"keep-lane", "idm-gap", "idm-mobil", "obs-mobil p=1 Δa≥0.5", "speed-gain θ=160 m"} <= set(by_name)
+    assert len(by_name) == 13
     assert by_name["keep-lane"]["lane_changes"] == 0
     assert all(p["unsafe"] == 0 for p in result["points"])
     config = EvalConfig(policy="idm-mobil", episodes=1, steps=4, num_envs=1)
@@ -81,11 +82,11 @@ def test_no_grid_run_pairs_each_policy_with_the_references_per_episode():
     """``grid=False``: keep-lane and the two references only; each point's Δ is the paired difference of the
     evaluate() per-episode figures, and a reference's Δ to itself is exactly 0."""
     from planner.evaluate import EvalConfig, evaluate
-    from planner.frontier import paired_difference, run
+    from planner.frontier import PRIOR_NAME, paired_difference, run
 
     result = run(episodes=3, num_envs=3, steps=5, grid=False)
     by_name = {p["name"]: p for p in result["points"]}
-    assert set(by_name) == {"keep-lane", "idm-gap", "idm-mobil"}
+    assert set(by_name) == {"keep-lane", "idm-gap", "idm-mobil", PRIOR_NAME}
     fastest, smoothest = result["velocity_reference"], result["comfort_reference"]
     assert by_name[fastest]["velocity"] == result["required_velocity_mps"]
     assert by_name[fastest]["dv_mps"] == 0.0 and by_name[smoothest]["dc"] == 0.0
@@ -96,3 +97,5 @@ def test_no_grid_run_pairs_each_policy_with_the_references_per_episode():
     dc = paired_difference(mobil["per_episode_comfort"], reference[smoothest]["per_episode_comfort"])
     assert (by_name["idm-gap"]["dv_mps"], by_name["idm-gap"]["dv_se"]) == pytest.approx(dv, nan_ok=True)
     assert (by_name["idm-mobil"]["dc"], by_name["idm-mobil"]["dc_se"]) == pytest.approx(dc, nan_ok=True)
+    prior = evaluate(dataclasses.replace(config, policy="speed-gain"))  # the learner's prior, on 5-step episodes
+    assert by_name[PRIOR_NAME]["velocity"] == prior["average_velocity_mps"]

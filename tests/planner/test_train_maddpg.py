@@ -314,7 +314,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
 
     base = Args(out=str(tmp_path), **{**PLAIN_LEARNER, **dict(
         actor_update="greedy", change_margin=1e6, critic_action="executed", critic_head="per-action",
-        incentive_features=True)}, hidden_size=16)
+        incentive_features=True, prior_bonus=0.0)}, hidden_size=16)
     env = make_env(dataclasses.replace(base, num_envs=4, seed=5))
     size = env.obs_size + INCENTIVE_SIZE
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
@@ -402,10 +402,16 @@ def test_tuning_options_train_and_resume(tmp_path):
                                          ("actor_entropy", -0.1), ("change_margin", -1.0),
                                          ("change_margin", float("nan")), ("policy_prior", "gap"),
                                          ("prior_warmup", -0.1), ("prior_warmup", 1.5),
-                                         ("prior_threshold", -0.5), ("prior_threshold", float("inf"))])
+                                         ("prior_threshold", -0.5), ("prior_threshold", float("inf")),
+                                         ("prior_gain_threshold", -1.0), ("prior_gain_threshold", float("nan"))])
 def test_tuning_option_validation(field, value):
     with pytest.raises(ValueError, match=field):
         Args(**{field: value}, out="/dev/null")
+
+
+def test_speed_gain_prior_needs_the_time_feature():
+    with pytest.raises(ValueError, match="time_feature"):
+        Args(policy_prior="speed-gain", time_feature=False, out="/dev/null")
 
 
 def _random_traffic(seed: int):
@@ -668,7 +674,8 @@ def test_options_that_decode_the_observation_refuse_another_layout(tmp_path):
 
 def test_prior_threshold_reaches_the_prior_and_the_exploration_guide(tmp_path, monkeypatch):
     """``Args.prior_threshold`` is the Δa_th of every MOBIL proposal training asks for: the actor's prior
-    targets (inside ``Learner.update``) and the ε-exploration guide (in the collection loop)."""
+    targets and bonus (inside ``Learner.update``), the ε-exploration guide and the acting actor's bonus (in the
+    collection loop)."""
     import planner.train_maddpg as train_module
 
     thresholds, original = [], train_module.mobil_proposals
@@ -683,7 +690,8 @@ def test_prior_threshold_reaches_the_prior_and_the_exploration_guide(tmp_path, m
                 prior_threshold=0.8, n_vehicles=10, episodes=2)
     main(args)
     updates = args.total_steps - args.learning_starts
-    assert len(thresholds) == args.total_steps + updates  # one guide call per step, one prior call per update
+    # per step the guide and the actor's prior bonus, per update the prior's targets and the bonus
+    assert len(thresholds) == 2 * (args.total_steps + updates)
     assert set(thresholds) == {0.8}
 
 
@@ -747,3 +755,121 @@ def test_the_selection_reference_runs_shielded_for_an_unshielded_learner(tmp_pat
 def test_selection_option_validation(field, value):
     with pytest.raises(ValueError, match=field):
         Args(**{field: value}, out="/dev/null")
+
+
+def test_speed_gain_prior_reads_the_time_left_from_the_networks_input():
+    """``prior_proposals`` on the networks' input (time column last) proposes what the rule policy
+    ``SpeedGainPolicy`` proposes from its own episode clock, step by step along a roll-out that changes lanes."""
+    from planner.baselines import SpeedGainPolicy
+    from planner.features import policy_features
+    from planner.train_maddpg import make_env, prior_proposals
+
+    args = Args(out="/dev/null", num_envs=4, steps=20, seed=3, prior_gain_threshold=40.0)
+    env = make_env(args)
+    policy = SpeedGainPolicy(env.n_agents, args.n_lanes, horizon=args.steps, threshold=40.0)
+    obs, start = env.reset(seed=3), np.ones(4, bool)
+    policy.reset(4)
+    changes = 0
+    for t in range(args.steps):
+        want = policy.act(env, obs, start)
+        features = policy_features(obs.features, np.full(4, t), args.incentive_features, args.steps)
+        np.testing.assert_array_equal(prior_proposals(args, features), want)
+        changes += int((want != 0).sum())
+        obs, *_ = env.step(want)
+        start = np.zeros(4, bool)
+    assert changes >= 5
+
+
+def test_prior_gain_threshold_reaches_the_prior_and_the_exploration_guide(tmp_path, monkeypatch):
+    """With ``policy_prior='speed-gain'`` every rule proposal training asks for — the actor's prior targets and
+    the ε-exploration guide — is ``speed_gain_proposals`` at ``Args.prior_gain_threshold``."""
+    import planner.speed_gain as speed_gain
+
+    thresholds, original = [], speed_gain.speed_gain_proposals
+
+    def spy(features, remaining_time, *args, **kwargs):
+        thresholds.append(kwargs.get("threshold"))
+        assert np.all(np.asarray(remaining_time) >= 0)
+        return original(features, remaining_time, *args, **kwargs)
+
+    monkeypatch.setattr(speed_gain, "speed_gain_proposals", spy)
+    args = tiny(tmp_path, actor_update="greedy", critic_head="per-action", critic_action="executed",
+                policy_prior="speed-gain", change_margin=0.5, explore_guide=0.5, incentive_features=True,
+                time_feature=True, prior_gain_threshold=75.0, n_vehicles=10, episodes=2)
+    main(args)
+    updates = args.total_steps - args.learning_starts
+    # per step the guide and the actor's prior bonus, per update the prior's targets and the bonus
+    assert len(thresholds) == 2 * (args.total_steps + updates)
+    assert set(thresholds) == {75.0}
+
+
+def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp_path):
+    """β > 0: a fresh actor (logits of a few tenths) acts as the prior rule in training (``select_actions``
+    with ε = 0), at validation and at evaluation, and the greedy loss is the cross-entropy of ``logits + β
+    onehot(prior)`` (closed form on an actor with constant logits), while the logit penalty sees the raw logits."""
+    from planner.baselines import SpeedGainPolicy
+    from planner.evaluate import PlannerPolicy, saved_prior_args
+    from planner.features import INCENTIVE_SIZE, policy_features
+    from planner.train_maddpg import make_env, prior_logit_bias, prior_proposals, select_actions
+
+    args = Args(out=str(tmp_path), num_envs=4, steps=20, seed=3, prior_gain_threshold=40.0, prior_bonus=4.0,
+                hidden_size=16)
+    env = make_env(args)
+    size = env.obs_size + INCENTIVE_SIZE + 1
+    args.n_agents, args.obs_size = env.n_agents, size
+    learner = Learner(args, size)
+    rule = SpeedGainPolicy(env.n_agents, args.n_lanes, horizon=args.steps, threshold=40.0)
+    evaluation = PlannerPolicy(learner.actor, "safe-ac", args.steps, True,
+                               prior_args=saved_prior_args(dataclasses.asdict(args)))
+    obs, start = env.reset(seed=3), np.ones(4, bool)
+    rule.reset(4), evaluation.reset(4)
+    prev, state, rng, changes = np.full((4, env.n_agents), -1), None, np.random.default_rng(0), 0
+    for t in range(args.steps):
+        want = rule.act(env, obs, start)
+        features = policy_features(obs.features, np.full(4, t), True, args.steps)
+        proposed, state = select_actions(learner.actor, features, prev, start, state, 0.0, rng,
+                                         logit_bias=prior_logit_bias(args, features))
+        np.testing.assert_array_equal(proposed, want)
+        np.testing.assert_array_equal(evaluation.act(env, obs, start, prev), want)
+        changes += int((want != 0).sum())
+        obs, _, _, _, info = env.step(want)
+        prev, start = info["executed_action"], np.zeros(4, bool)
+    assert changes >= 5
+    # Learner.update's loss: an actor with constant logits b and a critic that never beats the prior (huge κ),
+    # so every target is the prior's action; the closed form is the mean of -log softmax(b + β onehot)[prior]
+    from planner.buffer import SequenceReplayBuffer
+
+    update_args = dataclasses.replace(args, change_margin=1e6)
+    update_args.n_agents, update_args.obs_size = env.n_agents, size
+    buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
+    obs, prev, start = env.reset(seed=4), np.full((4, env.n_agents), -1), np.ones(4, bool)
+    rule.reset(4)
+    for t in range(args.steps):
+        proposal = rule.act(env, obs, start)
+        next_obs, reward, terminated, truncated, info = env.step(proposal)
+        buffer.add(features=policy_features(obs.features, np.full(4, t), True, args.steps), mask=obs.mask,
+                   proposed=proposal, executed=info["executed_action"], changed=info["shield_changed"],
+                   prev_action=prev, start=start, reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32),
+                   terminated=terminated, truncated=truncated, unsafe=info["unsafe"])
+        obs, prev, start = next_obs, info["executed_action"], np.zeros(4, bool)
+    batch = buffer.sample(4, args.steps, np.random.default_rng(1))
+    targets = torch.from_numpy(prior_proposals(args, batch.features[:-1]))
+    weights = loss_weights(torch.from_numpy(batch.mask), args.steps, args.burn_in, torch.from_numpy(batch.truncated),
+                           torch.from_numpy(batch.terminated))
+    assert float((weights * (targets != 0)).sum()) >= 3  # the prior changes lane within the loss's steps
+    raw = torch.tensor([0.5, -0.25, 0.0])
+    for beta in (4.0, 0.0):
+        learner = Learner(dataclasses.replace(update_args, prior_bonus=beta), size)
+        with torch.no_grad():
+            learner.actor.head.weight.zero_()
+            learner.actor.head.bias.copy_(raw)
+        logits = raw + beta * torch.nn.functional.one_hot(targets, 3).float()
+        ce = -torch.log_softmax(logits, -1).gather(-1, targets.unsqueeze(-1)).squeeze(-1)
+        expected = float((ce * weights).sum() / weights.sum()) + args.actor_logit_penalty * float((raw ** 2).mean())
+        assert learner.update(batch)["losses/actor_loss"] == pytest.approx(expected, rel=1e-5), beta
+
+
+def test_prior_bonus_validation():
+    for value in (-1.0, float("inf")):
+        with pytest.raises(ValueError, match="prior_bonus"):
+            Args(prior_bonus=value, out="/dev/null")
