@@ -123,7 +123,7 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
         results[f"{key}_decisions_per_s"] = 1.0 / results[key]
         results[f"{key}_transitions_per_s"] = num_envs / results[key]
         results[f"{key}_control_steps_per_s"] = num_envs * steps_per_decision / results[key]
-    results["n_agents"], results["obs_size"] = int(env.n_agents), int(env.obs_size)
+    results["n_agents"], results["obs_size"], results["input_size"] = int(env.n_agents), int(env.obs_size), size
     return results
 
 
@@ -137,7 +137,7 @@ def main(argv=None) -> int:
     ns = parser.parse_args(argv)
     r = run(ns.num_envs, ns.repeats, ns.threads)
     print(f"planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "
-          f"F={r['obs_size']}), torch threads {r['torch_threads']}, medians of {r['repeats']}")
+          f"F={r['obs_size']} + {r['input_size'] - r['obs_size']} planner features), torch threads {r['torch_threads']}, medians of {r['repeats']}")
     for key, label in (("env_unshielded", "env step, no shield (baseline)"), ("env_shielded", "env step + shield + audit"),
                        ("act", "actor proposals (all CAVs)"), ("update", "gradient update (≥64 agent seq)"),
                        ("train_step", "training-loop iteration")):

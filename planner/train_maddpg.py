@@ -682,13 +682,16 @@ def prior_proposals(args: Args, features: np.ndarray) -> np.ndarray:
     return mobil_proposals(features, threshold=args.prior_threshold)
 
 
-def prior_logit_bias(args: Args, features: np.ndarray) -> Optional[np.ndarray]:
+def prior_logit_bias(args: Args, features: np.ndarray,
+                     prior_actions: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
     """``(..., 3)`` float32 ``β · onehot(prior action)`` added to the actor's logits (``Args.prior_bonus``) for the
-    networks' input ``features`` ``(..., F')``; None when β = 0 or there is no prior."""
+    networks' input ``features`` ``(..., F')`` (``prior_actions``: the prior's actions on them, if already
+    computed); None when β = 0 or there is no prior."""
     if args.prior_bonus <= 0 or args.policy_prior == "none":
         return None
-    bias = np.zeros(np.shape(features)[:-1] + (3,), dtype=np.float32)
-    np.put_along_axis(bias, prior_proposals(args, features)[..., None], np.float32(args.prior_bonus), axis=-1)
+    actions = prior_proposals(args, features) if prior_actions is None else np.asarray(prior_actions)
+    bias = np.zeros(actions.shape + (3,), dtype=np.float32)
+    np.put_along_axis(bias, actions[..., None], np.float32(args.prior_bonus), axis=-1)
     return bias
 
 
@@ -765,7 +768,8 @@ class Learner:
         stored_action = action_vectors(torch.from_numpy(stored))
         length = features.shape[0]
         weights = loss_weights(mask, length, args.burn_in, truncated, terminated)
-        bias = prior_logit_bias(args, batch.features)  # the residual policy's prior term (Args.prior_bonus)
+        prior_action = prior_proposals(args, batch.features) if args.policy_prior != "none" else None
+        bias = prior_logit_bias(args, batch.features, prior_action)  # the residual policy's term (Args.prior_bonus)
         bias = None if bias is None else torch.from_numpy(bias)
 
         # ---- critic: Bellman loss against the target networks ------------------------------------------
@@ -803,7 +807,7 @@ class Learner:
                 q_each = action_values(self.critic, hidden, embed, stored_action, mask)
             reference = None
             if args.policy_prior != "none":
-                reference = torch.from_numpy(prior_proposals(args, batch.features[:-1]))
+                reference = torch.from_numpy(prior_action[:-1])
             margin = args.change_margin if change_margin is None else change_margin
             actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], margin, reference),
                                      actor_weights)
@@ -1072,9 +1076,11 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
             features = policy_features(obs.features, episode_step, args.incentive_features,
                                        args.steps if args.time_feature else None)
-            guide = prior_proposals(args, features) if args.explore_guide > 0 else None
+            prior_action = (prior_proposals(args, features) if args.explore_guide > 0 or (
+                args.prior_bonus > 0 and args.policy_prior != "none") else None)
+            guide = prior_action if args.explore_guide > 0 else None
             proposed, state = select_actions(learner.actor, features, prev_action, start, state, epsilon, rng,
-                                             guide, args.explore_guide, prior_logit_bias(args, features))
+                                             guide, args.explore_guide, prior_logit_bias(args, features, prior_action))
             next_obs, reward, terminated, truncated, info = env.step(proposed)
             collision = np.asarray(info["collision"], dtype=bool)
             reward = np.asarray(reward, dtype=np.float64)  # the env subtracts collision_penalty

@@ -11,4 +11,4 @@ def test_bench_measures_every_step_of_the_training_loop():
     assert r["train_step"] == pytest.approx(r["env_shielded"] + r["act"] + r["update"])
     assert r["env_shielded_ratio_to_env_unshielded"] == pytest.approx(r["env_shielded"] / r["env_unshielded"])
     assert r["train_step_transitions_per_s"] == pytest.approx(2 / r["train_step"])
-    assert r["obs_size"] == 215 and r["n_agents"] == 18
+    assert r["obs_size"] == 215 and r["input_size"] == 215 + 9 and r["n_agents"] == 18

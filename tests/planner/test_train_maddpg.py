@@ -690,8 +690,8 @@ def test_prior_threshold_reaches_the_prior_and_the_exploration_guide(tmp_path, m
                 prior_threshold=0.8, n_vehicles=10, episodes=2)
     main(args)
     updates = args.total_steps - args.learning_starts
-    # per step the guide and the actor's prior bonus, per update the prior's targets and the bonus
-    assert len(thresholds) == 2 * (args.total_steps + updates)
+    # one call per step (the guide and the actor's prior bonus share it), one per update (targets and bonus)
+    assert len(thresholds) == args.total_steps + updates
     assert set(thresholds) == {0.8}
 
 
@@ -798,8 +798,8 @@ def test_prior_gain_threshold_reaches_the_prior_and_the_exploration_guide(tmp_pa
                 time_feature=True, prior_gain_threshold=75.0, n_vehicles=10, episodes=2)
     main(args)
     updates = args.total_steps - args.learning_starts
-    # per step the guide and the actor's prior bonus, per update the prior's targets and the bonus
-    assert len(thresholds) == 2 * (args.total_steps + updates)
+    # one call per step (the guide and the actor's prior bonus share it), one per update (targets and bonus)
+    assert len(thresholds) == args.total_steps + updates
     assert set(thresholds) == {75.0}
 
 
