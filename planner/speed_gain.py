@@ -34,9 +34,9 @@ follower behind the CAV may need to brake harder than ``max_braking`` (IDM accel
 every change). Everything comes from the own sensor slots (``env.observation`` layout), noise and range
 included, so this is a rule a CAV runs without ground truth; the sensor range (100 m) covers L.
 
-On the validation scenarios (seed 777, 256 episodes) the same rule on the ground truth with the true
-desired speeds gains +0.0245 m/s over IDM + MOBIL at gap acceptance's comfort; with v̂0 it gains about as
-much (README "Seventh round").
+On validation scenarios (seed 777, 256 episodes) the same rule on the ground truth with the true desired
+speeds is +0.0245 m/s faster than IDM + MOBIL at +0.0005 of gap acceptance's comfort; from the own
+observation, with v̂0, it is +0.0254 / +0.0005 (README "Seventh round").
 """
 from __future__ import annotations
 

@@ -15,8 +15,9 @@ Algorithm 1 made practical:
 - Actor: decentralised recurrent π(o^i), updated through the critic with a straight-through
   Gumbel-softmax relaxation of its discrete action (Lowe et al. 2017, MADDPG for discrete actions),
   the other CAVs' actions taken from the buffer (``--preset paper``); by default with the greedy update
-  instead: cross-entropy towards the critic's best action, kept at a prior's action (MOBIL on the CAV's
-  own observation) unless the critic's best beats it by more than κ (``policy_prior``).
+  instead: cross-entropy towards the critic's best action, kept at a prior's action (the time-weighted
+  speed-gain rule on the CAV's own observation, ``planner.speed_gain``) unless the critic's best beats it by
+  more than κ (``policy_prior``), with the actor a residual policy on that prior (``prior_bonus``).
 - Sequences: minibatches are windows of consecutive steps of one environment (``planner.buffer``),
   burn-in without loss, recurrent state reset as ``(1 - start) * h`` at episode boundaries.
 - Target networks: ``θ' ← τ θ + (1 - τ) θ'`` every ``target_update_frequency`` gradient steps
@@ -160,8 +161,9 @@ class Args:
     changes."""
     prior_gain_threshold: float = DEFAULT_GAIN_THRESHOLD  # [m]
     """θ of the ``speed-gain`` prior and guide: the distance a lane change must gain in the time left of the
-    episode (:func:`planner.speed_gain.speed_gain_proposals`; README "Seventh round": 120 m kept gap
-    acceptance's comfort on 4 of 5 validation scenario sets)."""
+    episode (:func:`planner.speed_gain.speed_gain_proposals`). Chosen on the validation seeds (README "Seventh
+    round"): at 120 m the rule alone is 0.021–0.035 m/s faster than MOBIL there, at −0.0001 to +0.0008 of gap
+    acceptance's comfort."""
     prior_bonus: float = 4.0
     """β ≥ 0: the actor acts on ``logits + β · onehot(prior action)`` (``policy_prior``'s rule on the same input,
     :func:`prior_logit_bias`), in training, in its loss and at evaluation — a residual policy on the prior
