@@ -82,7 +82,8 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
 
     def act():  # the input features, the actor, and the prior's logit bias (Args.prior_bonus)
         features = features_at(obs, 5)
-        select_actions(learner.actor, features, prev, start, state, 0.1, rng, logit_bias=prior_logit_bias(args, features))
+        select_actions(learner.actor, features, prev, start, state, 0.1, rng,
+                       logit_bias=prior_logit_bias(args, features))
 
     act()
     results["act"] = _median_time(act, repeats, inner)

@@ -117,7 +117,8 @@ def saved_prior_args(saved_args: dict[str, Any]):
                            policy_prior=saved_args.get("policy_prior", "none"),
                            prior_threshold=float(saved_args.get("prior_threshold", 0.5)),
                            prior_gain_threshold=float(saved_args.get("prior_gain_threshold", DEFAULT_THRESHOLD)),
-                           steps=int(saved_args["steps"]), decision_period=float(saved_args.get("decision_period", 1.0)))
+                           steps=int(saved_args["steps"]),
+                           decision_period=float(saved_args.get("decision_period", 1.0)))
 
 
 @dataclasses.dataclass

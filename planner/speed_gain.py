@@ -96,7 +96,8 @@ def speed_gain_values(features: np.ndarray, remaining_time: np.ndarray, politene
     def sensed(slot):
         """(present, bumper gap [m] (inf if absent), speed [m/s]) of own-sensor slot ``slot``."""
         present = _slot(f, _PRESENT, slot) > 0.5
-        return present, np.where(present, _slot(f, _GAP, slot) * r_s, np.inf), speed + _slot(f, _REL_SPEED, slot) * v_scale
+        gap = np.where(present, _slot(f, _GAP, slot) * r_s, np.inf)
+        return present, gap, speed + _slot(f, _REL_SPEED, slot) * v_scale
 
     def anticipated(v0, gap, leader_speed):
         return np.where(gap < look_ahead, np.minimum(v0, leader_speed), v0)

@@ -392,8 +392,8 @@ RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_
                        "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
                        "change_margin", "reward_politeness", "politeness_range", "time_feature", "n_step",
                        "incentive_features", "explore_guide", "target_action", "policy_prior", "prior_warmup",
-                       "prior_threshold", "prior_gain_threshold", "prior_bonus", "eval_episodes", "eval_seed", "selection", "selection_weight",
-                       "selection_reference", "selection_margin",
+                       "prior_threshold", "prior_gain_threshold", "prior_bonus", "eval_episodes", "eval_seed",
+                       "selection", "selection_weight", "selection_reference", "selection_margin",
                        "learning_rate", "gamma", "tau", "target_update_frequency")
 CHECKPOINT_FILE = "checkpoint.pt"
 #: The best validated policy of a run (``Args.eval_every``); ``cavshield evaluate --policy DIR`` prefers it.
