@@ -229,10 +229,10 @@ def format_result(result: dict[str, Any]) -> str:
     """The table and headline of :func:`run`'s result."""
     lines = [f"freeway ρ={result['density']}, CAV ratio {result['cav_ratio']}, {result['episodes']} episodes "
              f"(seed {result['seed']}), every policy shielded",
-             f"  {'policy':<34} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted  "
+             f"  {'policy':<42} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted  "
              f"{'Δv̄ vs ' + result['velocity_reference']:>18}  {'Δc̄ vs ' + result['comfort_reference']:>18}"]
     for p in sorted(result["points"], key=lambda q: -q["velocity"]):
-        lines.append(f"  {p['name']:<34} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
+        lines.append(f"  {p['name']:<42} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
                      f"{'*' if p['pareto'] else ' ':^8}  {'yes' if p['accepted'] else '':^8}  "
                      f"{p['dv_mps']:+9.4f} ± {p['dv_se']:.4f}  {p['dc']:+9.4f} ± {p['dc_se']:.4f}")
     lines.append("Δ: paired mean difference over the episodes ± its standard error")
