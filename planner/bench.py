@@ -76,6 +76,7 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
 
     def features_at(obs, t):
         return policy_features(obs.features, np.full(num_envs, t), args.incentive_features, horizon)
+
     state = learner.actor.initial_state(num_envs, env.n_agents)
     prev = np.full((num_envs, env.n_agents), -1, dtype=np.int64)
     start = np.ones(num_envs, dtype=bool)
