@@ -52,11 +52,22 @@ _AHEAD_OWN, _AHEAD_LEFT, _AHEAD_RIGHT, _BEHIND_OWN, _BEHIND_LEFT, _BEHIND_RIGHT 
 _PRESENT, _GAP, _REL_SPEED = 0, 2, 4
 #: Own-state flags: a lane exists to the left, to the right.
 _LEFT_EXISTS, _RIGHT_EXISTS = 7, 8
+#: Own-state flags: changing lane to the left, to the right.
+_CHANGING_LEFT, _CHANGING_RIGHT = 5, 6
 
 
 def _slot(features: np.ndarray, feature: int, slot: int) -> np.ndarray:
     """Feature ``feature`` of own-sensor slot ``slot`` (feature-major block at ``SENSOR_START``)."""
     return features[..., SENSOR_START + N_SLOTS * feature + slot]
+
+
+def sensed_neighbour(features: np.ndarray, slot: int, config: ObservationConfig = ObservationConfig()):
+    """``(present, bumper gap [m], speed [m/s])`` of the vehicle in own-sensor slot ``slot`` of observations
+    ``(..., F)`` (float64); the gap is ``+inf`` where nothing is sensed."""
+    f = np.asarray(features, dtype=np.float64)
+    present = _slot(f, _PRESENT, slot) > 0.5
+    gap = np.where(present, _slot(f, _GAP, slot) * config.sensors.sensor_range, np.inf)
+    return present, gap, f[..., 0] * config.speed_scale + _slot(f, _REL_SPEED, slot) * config.speed_scale
 
 
 def incentive_features(features: np.ndarray, config: ObservationConfig = ObservationConfig(),
@@ -67,15 +78,13 @@ def incentive_features(features: np.ndarray, config: ObservationConfig = Observa
     ``vehicle_length`` [m] turns sensed bumper-to-bumper gaps into IDM's centre distances.
     """
     f = np.asarray(features, dtype=np.float64)
-    v_scale, a_scale, r_s = config.speed_scale, config.accel_scale, config.sensors.sensor_range
+    v_scale, a_scale = config.speed_scale, config.accel_scale
     speed = f[..., 0] * v_scale
     desired = np.maximum(f[..., DESIRED_SPEED_INDEX] * v_scale, 1e-3)
 
     def neighbour(slot):
-        present = _slot(f, _PRESENT, slot) > 0.5
-        distance = np.where(present, centre_distance(_slot(f, _GAP, slot) * r_s, vehicle_length, vehicle_length),
-                            np.inf)
-        return present, distance, speed + _slot(f, _REL_SPEED, slot) * v_scale
+        present, gap, neighbour_speed = sensed_neighbour(f, slot, config)
+        return present, centre_distance(gap, vehicle_length, vehicle_length), neighbour_speed
 
     def behind_leader(slot):
         _, distance, lead_speed = neighbour(slot)

@@ -46,7 +46,7 @@ from env.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
 from env.observation import DESIRED_SPEED_INDEX, ObservationConfig
 from env.state import VEHICLE_LENGTH
 from planner.features import (_AHEAD_LEFT, _AHEAD_OWN, _AHEAD_RIGHT, _BEHIND_LEFT, _BEHIND_OWN, _BEHIND_RIGHT,
-                              _GAP, _LEFT_EXISTS, _PRESENT, _REL_SPEED, _RIGHT_EXISTS, _slot)
+                              _CHANGING_LEFT, _CHANGING_RIGHT, _LEFT_EXISTS, _RIGHT_EXISTS, sensed_neighbour)
 from shield.actions import Behaviour
 
 #: Default θ: distance [m] a change must gain in the time left (our choice, README "Seventh round").
@@ -89,15 +89,11 @@ def speed_gain_values(features: np.ndarray, remaining_time: np.ndarray, politene
     broadcasts against ``features.shape[:-1]``; a change whose own gain G_k is below ``min_own_gain`` [m/s]
     is not considered."""
     f = np.asarray(features, dtype=np.float64)
-    v_scale, r_s = config.speed_scale, config.sensors.sensor_range
-    speed = f[..., 0] * v_scale
-    desired = np.maximum(f[..., DESIRED_SPEED_INDEX] * v_scale, 1e-3)
+    speed = f[..., 0] * config.speed_scale
+    desired = np.maximum(f[..., DESIRED_SPEED_INDEX] * config.speed_scale, 1e-3)
 
     def sensed(slot):
-        """(present, bumper gap [m] (inf if absent), speed [m/s]) of own-sensor slot ``slot``."""
-        present = _slot(f, _PRESENT, slot) > 0.5
-        gap = np.where(present, _slot(f, _GAP, slot) * r_s, np.inf)
-        return present, gap, speed + _slot(f, _REL_SPEED, slot) * v_scale
+        return sensed_neighbour(f, slot, config)
 
     def anticipated(v0, gap, leader_speed):
         return np.where(gap < look_ahead, np.minimum(v0, leader_speed), v0)
@@ -105,7 +101,7 @@ def speed_gain_values(features: np.ndarray, remaining_time: np.ndarray, politene
     def centre(gap):
         return centre_distance(gap, vehicle_length, vehicle_length)
 
-    lead_present, lead_gap, lead_speed = sensed(_AHEAD_OWN)
+    _, lead_gap, lead_speed = sensed(_AHEAD_OWN)
     own_now = anticipated(desired, lead_gap, lead_speed)
     # the old follower: now behind the CAV, after the change behind the CAV's leader
     fol_present, fol_gap, fol_speed = sensed(_BEHIND_OWN)
@@ -151,7 +147,7 @@ def speed_gain_proposals(features: np.ndarray, remaining_time: np.ndarray, thres
     """
     f = np.asarray(features)
     values = speed_gain_values(f, remaining_time, politeness, look_ahead, speed_cap, max_braking, min_own_gain, config)
-    changing = (f[..., 5] > 0.5) | (f[..., 6] > 0.5)
+    changing = (f[..., _CHANGING_LEFT] > 0.5) | (f[..., _CHANGING_RIGHT] > 0.5)
     best = np.where(values[..., 1] > values[..., 0], 1, 0)
     best_value = np.take_along_axis(values, best[..., None], axis=-1)[..., 0]
     accept = (best_value > threshold) & ~changing
