@@ -1,6 +1,6 @@
 """Benchmark: vehicle-steps per second of our simulator vs highway-env, and peak memory.
 
-``python -m env.bench [--json PATH] [--quick]`` measures, in the same run:
+``python -m cavshield.env.bench [--json PATH] [--quick]`` measures, in the same run:
 
 1. highway-env ``highway-v0`` with 30 vehicles (29 IDM/MOBIL + the controlled one), 3 lanes,
    ``simulation_frequency = policy_frequency = 10`` Hz (one env step = one 0.1 s simulation step, as
@@ -8,10 +8,10 @@
    feature ``presence``), no rendering; episodes that end are reset outside the timed window;
 2. our core step (IDM + MOBIL + CAV car following through the ``Unshielded`` hook + collisions) at
    batch 1, 256 and 1024, 30 vehicles, 3 lanes;
-3. our full model: core + sensors + V2V (``env.batched.SensingAndV2V``, env-comm's layer, when installed)
+3. our full model: core + sensors + V2V (``cavshield.env.batched.SensingAndV2V``, env-comm's layer, when installed)
    at batch 256, sensing and broadcasting every control step (the target's configuration) and, for
    information, once per decision (``V2VConfig.period_steps = 10``); and the full model with the
-   shield (``env.shielding.ShieldedHook`` + ground-truth audit) when installed;
+   shield (``cavshield.env.shielding.ShieldedHook`` + ground-truth audit) when installed;
 4. peak traced memory (``tracemalloc``: numpy registers its buffers) of the full model stepping at
    batch 1024 x 30.
 
@@ -96,9 +96,9 @@ def bench_highway_env(steps: int, repeats: int, seed: int = 0) -> dict:
 
 
 def _make(batch: int, seed: int):
-    from env.neighbours import find_neighbours
-    from env.scenarios.freeway import FreewayConfig, initial_state
-    from env.simulator import SimConfig
+    from cavshield.env.neighbours import find_neighbours
+    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.env.simulator import SimConfig
 
     freeway = FreewayConfig(n_vehicles=N_VEHICLES, n_lanes=N_LANES)
     sim = SimConfig(n_lanes=N_LANES)
@@ -109,15 +109,15 @@ def _make(batch: int, seed: int):
 
 def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2v_period: int = 1):
     """A closure doing one full control step, and a label of the parts included."""
-    from env.shield_hook import Unshielded
-    from env.simulator import step
+    from cavshield.env.shield_hook import Unshielded
+    from cavshield.env.simulator import step
 
     freeway, sim, rng, state, neighbours = _make(batch, seed)
     parts = ["IDM", "MOBIL", "CAV car following", "collisions"]
     hook, audit = Unshielded(), None
     if shielded:
-        from env.shielding import ShieldedHook, audit_executed_actions
-        from shield.params import ShieldParams
+        from cavshield.env.shielding import ShieldedHook, audit_executed_actions
+        from cavshield.shield.params import ShieldParams
 
         params = ShieldParams()
         hook = ShieldedHook(params, sim_config=sim)
@@ -125,8 +125,8 @@ def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2
         parts.append("shield + audit")
     layer = None
     if with_layer:
-        from env.batched import SensingAndV2V
-        from env.observation import ObservationConfig
+        from cavshield.env.batched import SensingAndV2V
+        from cavshield.env.observation import ObservationConfig
 
         layer = SensingAndV2V(ObservationConfig(), batch, freeway.n_cav, sim.n_lanes, sim.lane_change_duration,
                               sim.lane_width)
@@ -186,9 +186,9 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
     """All measurements; returns the JSON-ready results (and prints them)."""
     steps_hw = 30 if quick else 100
     steps_ours = 10 if quick else 40
-    have_layer = _module_available("env.batched")
-    have_shield = _module_available("env.shielding")
-    print(f"env.bench: {N_VEHICLES} vehicles, {N_LANES} lanes, 10 Hz; medians of {repeats} windows "
+    have_layer = _module_available("cavshield.env.batched")
+    have_shield = _module_available("cavshield.env.shielding")
+    print(f"cavshield.env.bench: {N_VEHICLES} vehicles, {N_LANES} lanes, 10 Hz; medians of {repeats} windows "
           f"(wall clock; CPU time in brackets)")
     results: dict = {"vehicles": N_VEHICLES, "lanes": N_LANES, "repeats": repeats}
     hw = bench_highway_env(steps_hw, repeats)
@@ -237,7 +237,7 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
           f"({best['vehicle_steps_per_s']:,.0f}) / {verdict(tg['full_model_1M_vehicle_steps_per_s_cpu'])} "
           f"({best['cpu_vehicle_steps_per_s']:,.0f})")
     print(f"    peak memory < 1 GiB: {verdict(tg['peak_memory_below_1GiB'])} ({mem['peak_mib']:.1f} MiB)")
-    from env.neighbours import DEFAULT_BACKEND
+    from cavshield.env.neighbours import DEFAULT_BACKEND
 
     results["kernels"] = DEFAULT_BACKEND
     print(f"  kernels: {DEFAULT_BACKEND} (neighbours, IDM, MOBIL, collisions, integration; "
@@ -246,7 +246,7 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m env.bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cavshield.env.bench", description=__doc__.splitlines()[0])
     parser.add_argument("--json", metavar="PATH", default=None, help="write the results as JSON")
     parser.add_argument("--quick", action="store_true", help="short windows (smoke test)")
     parser.add_argument("--repeats", type=int, default=5, help="timed windows per configuration (median)")
@@ -256,7 +256,7 @@ def main(argv=None) -> int:
         return 2
     results = run(quick=args.quick, repeats=args.repeats)
     if args.json:
-        from shield.files import write_json_atomic
+        from cavshield.shield.files import write_json_atomic
 
         write_json_atomic(args.json, results)
         print(f"results written to {args.json}")

@@ -1,8 +1,8 @@
 """``cavshield simulate``: run a scenario with HDVs on IDM + MOBIL and CAVs keeping lane with car following.
 
 CAVs propose KL at every decision; their longitudinal car-following acceleration goes through the shield
-hook every control step: ``env.shielding.ShieldedHook`` (the proven shield) when that module is
-installed, else the :class:`env.shield_hook.Unshielded` pass-through, announced as ``UNSHIELDED``.
+hook every control step: ``cavshield.env.shielding.ShieldedHook`` (the proven shield) when that module is
+installed, else the :class:`cavshield.env.shield_hook.Unshielded` pass-through, announced as ``UNSHIELDED``.
 When the shield is present its ground-truth audit counts unsafe executed actions every step.
 
 Prints a metrics table (episode means over the batch) and, with ``--json PATH``, writes the metrics
@@ -16,7 +16,7 @@ import os
 import sys
 import time
 
-from shield.files import write_json_atomic
+from cavshield.shield.files import write_json_atomic
 
 #: Default episode length: 60 s of traffic at dt = 0.1 s. [steps]
 DEFAULT_STEPS = 600
@@ -38,9 +38,9 @@ def register(subparsers) -> None:
     parser.add_argument("--hard-brake-rate", type=float, default=0.0,
                         help="stochastic HDV hard-braking events per vehicle and second (stress test)")
     parser.add_argument("--comfort-threshold", type=float, default=None,
-                        help="comfort threshold Θ on |dv/dt| [m/s^2] (default env.metrics.COMFORT_THRESHOLD = 2)")
+                        help="comfort threshold Θ on |dv/dt| [m/s^2] (default cavshield.env.metrics.COMFORT_THRESHOLD = 2)")
     parser.add_argument("--reward-weight", type=float, default=None,
-                        help="w in the reward w*v + c [s/m] (default env.metrics.REWARD_WEIGHT = 0.1)")
+                        help="w in the reward w*v + c [s/m] (default cavshield.env.metrics.REWARD_WEIGHT = 0.1)")
     parser.add_argument("--unshielded", action="store_true",
                         help="use the Unshielded pass-through even if the shield is installed")
     parser.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
@@ -50,20 +50,20 @@ def register(subparsers) -> None:
 
 def _load_shield(force_unshielded: bool, sim_config=None):
     """(hook, audit function or None, label): the shield if installed, else the Unshielded pass-through."""
-    from env.shield_hook import Unshielded
+    from cavshield.env.shield_hook import Unshielded
 
     if not force_unshielded:
         try:
-            from env.shielding import ShieldedHook, audit_executed_actions
+            from cavshield.env.shielding import ShieldedHook, audit_executed_actions
         except ModuleNotFoundError as error:
-            if error.name != "env.shielding":
+            if error.name != "cavshield.env.shielding":
                 raise
         else:
-            from shield.params import ShieldParams
+            from cavshield.shield.params import ShieldParams
 
             params = ShieldParams()
             hook = ShieldedHook(params, sim_config=sim_config)
-            return hook, (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded (env.shielding.ShieldedHook)"
+            return hook, (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded (cavshield.env.shielding.ShieldedHook)"
     return Unshielded(), None, "UNSHIELDED"
 
 
@@ -77,9 +77,9 @@ def run_simulate(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from env.metrics import COMFORT_THRESHOLD, REWARD_WEIGHT, EpisodeAccumulator, step_metrics
-    from env.scenarios.freeway import FreewayConfig, initial_state
-    from env.simulator import SimConfig, step
+    from cavshield.env.metrics import COMFORT_THRESHOLD, REWARD_WEIGHT, EpisodeAccumulator, step_metrics
+    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.env.simulator import SimConfig, step
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")

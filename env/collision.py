@@ -7,7 +7,7 @@ rectangles overlap with positive area::
     |Δs|_ring < (L_i + L_j) / 2   and   |d_i - d_j| < (W_i + W_j) / 2
 
 where ``|Δs|_ring`` is the forward distance along the ring from the rear vehicle's centre to the front
-one's (the cyclic order of :mod:`env.neighbours`). Touching is not a collision.
+one's (the cyclic order of :mod:`cavshield.env.neighbours`). Touching is not a collision.
 
 Search without an O(N²) pair table: if widths do not exceed the lane width, overlapping vehicles
 share a lane (lanes are ``w`` apart and a vehicle spans at most the lanes it occupies), and every
@@ -26,9 +26,9 @@ from typing import Optional
 
 import numpy as np
 
-from env.compiled import backend_of, compile_kernel
-from env.neighbours import Neighbours
-from env.state import LANE_WIDTH, TrafficState
+from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.neighbours import Neighbours
+from cavshield.env.state import LANE_WIDTH, TrafficState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +52,7 @@ def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: f
 
     Args:
         state: traffic state (widths must not exceed ``lane_width``).
-        neighbours: :func:`env.neighbours.find_neighbours` of the same state.
+        neighbours: :func:`cavshield.env.neighbours.find_neighbours` of the same state.
         lane_width: lane width w [m].
         backend: ``"numba"`` (compiled chain walk), ``"numpy"`` or None (numba when installed); same result.
     """

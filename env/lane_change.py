@@ -6,7 +6,7 @@ lateral speed and acceleration at both ends; Flash & Hogan 1985)::
 
     d(τ) = w l + w (l' - l) (10 τ^3 - 15 τ^4 + 6 τ^5)
 
-While it runs (``target_lane != lane``) the vehicle occupies both lanes (``env.neighbours``). When
+While it runs (``target_lane != lane``) the vehicle occupies both lanes (``cavshield.env.neighbours``). When
 ``elapsed`` reaches ``T`` the change completes: ``lane = target_lane``, ``elapsed = 0``, ``d = w l'``.
 A running change is never aborted. Longitudinal motion is independent of the lateral one (the Frenet
 model: the small heading angle of the manoeuvre is neglected in ``s``).

@@ -18,7 +18,7 @@ slower than ``min_speed`` never change lane; when both sides are acceptable the 
 wins, because highway-env checks left then right and keeps the last accepted lane.
 
 Decision timing: highway-env re-decides every ``LANE_CHANGE_DELAY = 1 s`` with a per-vehicle phase. We
-decide every ``decision_interval`` with the phase given by the slot index (see ``env.simulator``), so a
+decide every ``decision_interval`` with the phase given by the slot index (see ``cavshield.env.simulator``), so a
 decision costs O(N / steps per interval) per step.
 """
 from __future__ import annotations
@@ -29,10 +29,10 @@ from typing import Optional
 
 import numpy as np
 
-from env.compiled import backend_of, compile_kernel
-from env.idm import IDMParams, centre_distance, idm_acceleration, idm_scalar_jit
-from env.neighbours import Neighbours, gather
-from env.state import TrafficState
+from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.idm import IDMParams, centre_distance, idm_acceleration, idm_scalar_jit
+from cavshield.env.neighbours import Neighbours, gather
+from cavshield.env.state import TrafficState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,7 +146,7 @@ def mobil_accepts(state: TrafficState, neighbours: Neighbours, slots: np.ndarray
 
     Args:
         state: state before the decision.
-        neighbours: :func:`env.neighbours.find_neighbours` of ``state``.
+        neighbours: :func:`cavshield.env.neighbours.find_neighbours` of ``state``.
         slots: int ``(B, M)`` slot indices of the deciding vehicles (or ``(M,)``: the same in every episode).
         target_lane: int ``(B, M)`` candidate lane of each deciding vehicle (must exist on the road).
         desired_speed: float ``(B, N)`` effective desired speed of every vehicle (speed-limit clipped). [m/s]

@@ -34,8 +34,8 @@ from typing import Optional
 
 import numpy as np
 
-from env.compiled import backend_of, compile_kernel
-from env.state import TrafficState
+from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.state import TrafficState
 
 #: Sentinel index meaning "no neighbour".
 NO_VEHICLE = -1

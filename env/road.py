@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from env.state import LANE_WIDTH
+from cavshield.env.state import LANE_WIDTH
 
 #: Road length per unit of density: ρ counts vehicles per 10 m of road (DESIGN.md). [m]
 DENSITY_UNIT_LENGTH = 10.0

@@ -9,7 +9,7 @@ Sensor model (DESIGN.md "Shared information (V2V)"):
       slot 0 ahead_own    slot 1 ahead_left    slot 2 ahead_right
       slot 3 behind_own   slot 4 behind_left   slot 5 behind_right
 
-  "Nearest ahead/behind in lane k" is exactly the leader/follower of :func:`env.neighbours.find_neighbours`
+  "Nearest ahead/behind in lane k" is exactly the leader/follower of :func:`cavshield.env.neighbours.find_neighbours`
   (cyclic (s, slot) order on the ring; a vehicle changing lane occupies both lanes and can therefore
   appear in two slots). The sensor reuses that table: no second neighbour search.
 * **Range.** A vehicle is detected iff it is the slot's candidate and its centre lies within
@@ -42,7 +42,7 @@ Sensor model (DESIGN.md "Shared information (V2V)"):
   applied to ``gap`` and ``arc_offset``), ``|alpha - true|, |rotation - true| <= angle_error_bound``
   (before wrapping), ``|rel_speed - true| <= speed_error_bound``. Lane indices are exact; missed
   detections and false positives are not modelled here (a learned source, issue "perception", adds
-  them through :class:`env.v2v.FeatureSource`).
+  them through :class:`cavshield.env.v2v.FeatureSource`).
 
 Values at entries whose ``present`` mask is False are unspecified but finite; every consumer must use
 the mask (the observation and the V2V read zero them).
@@ -59,9 +59,9 @@ from typing import Any, Optional
 
 import numpy as np
 
-from env.compiled import backend_of, compile_kernel
-from env.neighbours import Neighbours
-from env.state import TrafficState
+from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.neighbours import Neighbours
+from cavshield.env.state import TrafficState
 
 #: Number of detection slots per ego: {ahead, behind} x {own, left, right} lane.
 N_SLOTS = 6
@@ -221,7 +221,7 @@ def vehicle_poses(state: TrafficState, road: Optional[Any] = None,
     """Cartesian poses ``(x, y, yaw)`` of all vehicles, ``(B, N)`` each, or ``None`` for the road frame.
 
     With ``road`` a planar loop (:func:`road_is_planar_loop`; an object with ``to_cartesian(s, d) ->
-    (x, y, heading)``, e.g. :meth:`env.road.RingRoad.stadium`) the poses are the map's, with the yaw
+    (x, y, heading)``, e.g. :meth:`cavshield.env.road.RingRoad.stadium`) the poses are the map's, with the yaw
     offset ``atan2(-d_dot, v)`` of a lateral motion added. Otherwise ``None``: the geometry is computed
     in the unrolled road frame by :func:`detections_from_neighbours`.
     """
@@ -354,7 +354,7 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
 
     Args:
         state: ground-truth state ``(B, N)``.
-        neighbours: :func:`env.neighbours.find_neighbours` of ``state``.
+        neighbours: :func:`cavshield.env.neighbours.find_neighbours` of ``state``.
         n_egos: compute for the first ``n_egos`` slots only (the CAVs); default all ``N``.
         road: optional road map with ``to_cartesian`` (see :func:`vehicle_poses`).
         lateral_speed: optional ``(B, N)`` lateral speed ``d_dot`` of every vehicle. [m/s]

@@ -6,7 +6,7 @@ controller's desired acceleration. The hook returns the behaviour that is execut
 that is applied (held constant for the step). Only CAV entries of the output are used.
 
 :class:`Unshielded` is a pass-through: it claims **no** safety. It exists so that the simulator runs
-before (and without) the shield; the proven shield is ``env.shielding.ShieldedHook``.
+before (and without) the shield; the proven shield is ``cavshield.env.shielding.ShieldedHook``.
 """
 from __future__ import annotations
 
@@ -16,9 +16,9 @@ from typing import Protocol
 
 import numpy as np
 
-from env.neighbours import Neighbours
-from env.state import TrafficState
-from shield.actions import Behaviour
+from cavshield.env.neighbours import Neighbours
+from cavshield.env.state import TrafficState
+from cavshield.shield.actions import Behaviour
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +47,7 @@ class ShieldHook(Protocol):
 
         Args:
             state: ground-truth state before the step.
-            neighbours: :func:`env.neighbours.find_neighbours` of ``state``.
+            neighbours: :func:`cavshield.env.neighbours.find_neighbours` of ``state``.
             proposed: int64 ``(B, N)`` proposed behaviour codes; for a vehicle mid-lane-change its running
                 CL/CR.
             desired_accel: float64 ``(B, N)`` acceleration wanted by the car-following controller. [m/s^2]

@@ -1,10 +1,10 @@
-"""The proven shield as the simulator's :class:`env.shield_hook.ShieldHook`, and the ground-truth audit.
+"""The proven shield as the simulator's :class:`cavshield.env.shield_hook.ShieldHook`, and the ground-truth audit.
 
-:class:`ShieldedHook` builds the shield's inputs (:class:`shield.mapping.ShieldInput`) from the neighbour
+:class:`ShieldedHook` builds the shield's inputs (:class:`cavshield.shield.mapping.ShieldInput`) from the neighbour
 table of the state, for every vehicle slot at once: for vehicle ``i`` in lane ``l`` the roles are the
 leader in ``l`` (``LEADER_SOURCE``), the leaders in ``l - 1`` / ``l + 1`` and the followers there
-(absent where the lane does not exist). Gaps are bumper-to-bumper (:mod:`env.neighbours`), speeds are
-the neighbours' speeds. It then runs the scene-level Φ (:func:`shield.scene.map_scene`) over the slots
+(absent where the lane does not exist). Gaps are bumper-to-bumper (:mod:`cavshield.env.neighbours`), speeds are
+the neighbours' speeds. It then runs the scene-level Φ (:func:`cavshield.shield.scene.map_scene`) over the slots
 in slot order with the valid CAVs participating (CAV slots come first: slot order = priority).
 
 Uncertainty (:class:`PerceptionBounds`): every neighbour's gap and speed become boxes widened by the
@@ -27,16 +27,16 @@ from typing import Any, Optional
 
 import numpy as np
 
-from env.neighbours import Neighbours, gather
-from env.shield_hook import ShieldOutput, hook_inputs
-from env.state import TrafficState
-from shield.actions import Behaviour
-from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
-from shield.mapping import ShieldInput
-from shield.params import ShieldParams
-from shield.reachability import Box, braking_travel
-from shield.safe_distance import invariant_holds, is_safe_distance
-from shield.scene import SceneDecision, map_scene
+from cavshield.env.neighbours import Neighbours, gather
+from cavshield.env.shield_hook import ShieldOutput, hook_inputs
+from cavshield.env.state import TrafficState
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
+from cavshield.shield.mapping import ShieldInput
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box, braking_travel
+from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
+from cavshield.shield.scene import SceneDecision, map_scene
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
 #: Lane of each role relative to the vehicle's (source) lane.
@@ -141,19 +141,19 @@ def check_sim_config(params: ShieldParams, sim_config: Any) -> None:
 
 
 class ShieldedHook:
-    """The proven shield for every CAV, every control step (implements :class:`env.shield_hook.ShieldHook`).
+    """The proven shield for every CAV, every control step (implements :class:`cavshield.env.shield_hook.ShieldHook`).
 
     Args:
         params: shield parameters.
         perception_bounds: error bounds / message age of the neighbours' information.
-        sim_config: optional :class:`env.simulator.SimConfig`, checked with :func:`check_sim_config`.
-        mpc: plan and verify every lane change with :class:`shield.mpc.LaneChangeMPC` (rule 4, on by
+        sim_config: optional :class:`cavshield.env.simulator.SimConfig`, checked with :func:`check_sim_config`.
+        mpc: plan and verify every lane change with :class:`cavshield.shield.mpc.LaneChangeMPC` (rule 4, on by
             default as DESIGN.md asks). Rule 1 already exhibits a verified plan (braking at -b_normal), so
             the MPC never rejects what rules 1-3 accept (tested); it adds the planned trajectory at ~1 ms per
             change (measured: +15-35 % per batched env step under random proposals). ``mpc=False`` skips it.
         noise_seed: perturb the measurements within the bounds (see the module docstring).
 
-    The attribute ``last`` holds the :class:`shield.scene.SceneDecision` of the latest call (diagnostics).
+    The attribute ``last`` holds the :class:`cavshield.shield.scene.SceneDecision` of the latest call (diagnostics).
     """
 
     name = "SHIELDED"
@@ -171,7 +171,7 @@ class ShieldedHook:
         self._rng = None if noise_seed is None else np.random.default_rng(noise_seed)
         self._verifier = None
         if mpc:
-            from shield.mpc import LaneChangeMPC
+            from cavshield.shield.mpc import LaneChangeMPC
             self._verifier = LaneChangeMPC(params).verifier()
         self.last: Optional[SceneDecision] = None
 

@@ -37,7 +37,7 @@ class TrafficState:
         length: float64, footprint length. [m]
         width: float64, footprint width. [m]
         desired_speed: float64, desired (free-road) speed of the car-following model. [m/s]
-        behaviour: int64, behaviour action being executed (``shield.actions.Behaviour`` codes).
+        behaviour: int64, behaviour action being executed (``cavshield.shield.actions.Behaviour`` codes).
         is_cav: bool, connected autonomous vehicle (else human-driven, IDM + MOBIL).
         valid: bool, the slot holds a vehicle.
         road_length: float64 ``(B,)``, ring length. [m]

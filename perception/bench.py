@@ -1,7 +1,7 @@
-"""Acceptance benchmark of the shared-vision stack: ``python -m perception.bench [--json PATH]``.
+"""Acceptance benchmark of the shared-vision stack: ``python -m cavshield.perception.bench [--json PATH]``.
 
 Loads the three models from ``--models`` (``lanes.pt``, ``detector.pt``, ``detector_pruned.pt``),
-training any that is missing with the default recipes (:mod:`perception.recipes`; ``--retrain``
+training any that is missing with the default recipes (:mod:`cavshield.perception.recipes`; ``--retrain``
 forces it), then on ``--heldout`` frames of the held-out seed prints
 
 * lane accuracy (TuSimple rule, threshold 20 px scaled to the image width) — target ≥ 95 %;
@@ -28,15 +28,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from perception import recipes
-from perception.data import atomic_write, generate_frames
-from perception.detector import collate_pillars
-from perception.features import PerceptionBounds
-from perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes, shared_vision_step
-from perception.prune import count_parameters, prune_detector
-from perception.train import (load_detector, load_lanes, save_detector, save_lanes, train_detector,
+from cavshield.perception import recipes
+from cavshield.perception.data import atomic_write, generate_frames
+from cavshield.perception.detector import collate_pillars
+from cavshield.perception.features import PerceptionBounds
+from cavshield.perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes, shared_vision_step
+from cavshield.perception.prune import count_parameters, prune_detector
+from cavshield.perception.train import (load_detector, load_lanes, save_detector, save_lanes, train_detector,
                               train_lanes)
-from perception.voxel import voxelize
+from cavshield.perception.voxel import voxelize
 
 TARGETS = {"lane_accuracy": 95.0, "bev_ap_r40": 75.0, "fusion_lane": 95.0, "speedup": 3.5,
            "ap_drop": 3.0, "step_fps": 10.0}
@@ -90,7 +90,7 @@ def ensure_models(models: Path, retrain: bool, progress: bool) -> tuple:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m perception.bench", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m cavshield.perception.bench", description=__doc__.split("\n\n")[0])
     parser.add_argument("--models", type=Path, default=Path("runs/perception"))
     parser.add_argument("--retrain", action="store_true")
     parser.add_argument("--heldout", type=int, default=200, help="held-out frames evaluated")

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception.sensors import box_corners_bev
+from cavshield.perception.sensors import box_corners_bev
 
 _EPS = 1e-9
 

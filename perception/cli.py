@@ -2,12 +2,12 @@
 
 * ``generate --out DATA.npz [--frames N] [--seed S] [--sensors camera,lidar]`` renders a data set.
 * ``train --model lanes|detector --out MODEL.pt [--data DATA.npz | --frames N --seed S] [--epochs E]``
-  trains from scratch (defaults: :mod:`perception.recipes`).
+  trains from scratch (defaults: :mod:`cavshield.perception.recipes`).
 * ``prune --detector MODEL.pt --out PRUNED.pt [--data ...] [--keep-ratio r]`` runs ADMM pruning,
   physical channel removal and fine-tuning.
 * ``evaluate [--lanes L.pt] [--detector D.pt] [--data ...] [--json OUT.json] [--bounds B.json]`` prints
   lane accuracy, BEV/3D AP, fusion lane-index accuracy and the error quantiles; ``--bounds`` writes
-  them as :class:`perception.features.PerceptionBounds` (the shield's perception bounds).
+  them as :class:`cavshield.perception.features.PerceptionBounds` (the shield's perception bounds).
 
 Models are written atomically and read with ``torch.load(weights_only=True)``; a missing file, a
 file that is not a checkpoint or a checkpoint of the wrong kind raises ``ValueError`` (exit status 2
@@ -74,8 +74,8 @@ def _check_out(path: Path) -> None:
 
 
 def _frames(args, default_frames: int, default_seed: int, camera: bool, lidar: bool):
-    from perception.data import generate_frames, load_frames
-    from perception.sensors import CameraConfig, LidarConfig
+    from cavshield.perception.data import generate_frames, load_frames
+    from cavshield.perception.sensors import CameraConfig, LidarConfig
 
     if args.data is not None:
         frames = load_frames(args.data)
@@ -93,8 +93,8 @@ def _frames(args, default_frames: int, default_seed: int, camera: bool, lidar: b
 
 
 def _generate(args) -> int:
-    from perception.data import generate_frames, save_frames
-    from perception.sensors import CameraConfig, LidarConfig
+    from cavshield.perception.data import generate_frames, save_frames
+    from cavshield.perception.sensors import CameraConfig, LidarConfig
 
     sensors = {s.strip() for s in args.sensors.split(",") if s.strip()}
     if not sensors or not sensors <= {"camera", "lidar"}:
@@ -113,8 +113,8 @@ def _train(args) -> int:
     import dataclasses
     import time
 
-    from perception import recipes
-    from perception.train import save_detector, save_lanes, train_detector, train_lanes
+    from cavshield.perception import recipes
+    from cavshield.perception.train import save_detector, save_lanes, train_detector, train_lanes
 
     _check_out(args.out)
     recipe = recipes.LANE_RECIPE if args.model == "lanes" else recipes.DETECTOR_RECIPE
@@ -136,9 +136,9 @@ def _train(args) -> int:
 def _prune(args) -> int:
     import dataclasses
 
-    from perception import recipes
-    from perception.prune import count_parameters, prune_detector
-    from perception.train import load_detector, save_detector
+    from cavshield.perception import recipes
+    from cavshield.perception.prune import count_parameters, prune_detector
+    from cavshield.perception.train import load_detector, save_detector
 
     _check_out(args.out)
     detector = load_detector(args.detector)
@@ -157,10 +157,10 @@ def _prune(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from perception import recipes
-    from perception.data import atomic_write
-    from perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes
-    from perception.train import load_detector, load_lanes
+    from cavshield.perception import recipes
+    from cavshield.perception.data import atomic_write
+    from cavshield.perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes
+    from cavshield.perception.train import load_detector, load_lanes
 
     if args.lanes is None and args.detector is None:
         raise ValueError("give --lanes and/or --detector")
@@ -190,7 +190,7 @@ def _evaluate(args) -> int:
         for name, s in r["errors"].items():
             print(f"  |{name} error|: p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  max {s['max']:.3f}")
         if args.bounds is not None:
-            from perception.features import PerceptionBounds
+            from cavshield.perception.features import PerceptionBounds
             PerceptionBounds.from_fusion_evaluation(r).save(args.bounds)
             print(f"wrote perception bounds to {args.bounds}")
     if args.json is not None:

@@ -13,10 +13,10 @@ from typing import Iterable, Optional
 
 import numpy as np
 
-from shield.files import write_atomic
+from cavshield.shield.files import write_atomic
 
-from perception.scene import Scene, SceneSampler
-from perception.sensors import CameraConfig, LidarConfig, points_in_boxes, render_camera, scan_lidar
+from cavshield.perception.scene import Scene, SceneSampler
+from cavshield.perception.sensors import CameraConfig, LidarConfig, points_in_boxes, render_camera, scan_lidar
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +58,7 @@ def generate_frames(n: int, seed: int, sampler: SceneSampler = SceneSampler(),
 
 
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then move the temporary file onto ``path`` (:func:`shield.files.write_atomic`).
+    """Call ``write(tmp_path)`` then move the temporary file onto ``path`` (:func:`cavshield.shield.files.write_atomic`).
 
     Unlike the shared writer it refuses to create folders: a missing folder is a clear error.
     """

@@ -1,11 +1,11 @@
 """Pillar-based 3D vehicle detector in the style of PointPillars (Lang et al., CVPR 2019).
 
-Pipeline: :func:`perception.voxel.voxelize` → **pillar feature net** (shared Linear + BatchNorm +
+Pipeline: :func:`cavshield.perception.voxel.voxelize` → **pillar feature net** (shared Linear + BatchNorm +
 ReLU on the 9 point features, max over the points of each pillar) → **scatter** of the pillar
 features to a pseudo-image ``(C, ny, nx)`` → **backbone** of three down-sampling blocks (3×3 conv,
 stride 2, then 3×3 convs), each block's output **up-sampled** (transposed conv) to stride 2 and
 concatenated → **SSD-style anchor head** (1×1 convs): per anchor a vehicle score, 7 box-regression
-values (:mod:`perception.boxes` coding) and 2 direction-bin logits.
+values (:mod:`cavshield.perception.boxes` coding) and 2 direction-bin logits.
 
 Anchors: one vehicle size (4.8 × 1.95 × 1.55 m, centre 0.775 m above the ground) at two yaws (0,
 π/2) at every cell of the stride-2 feature map. Target assignment (SECOND's fast matching): an anchor
@@ -17,7 +17,7 @@ normalised by the number of positive anchors. Inference: sigmoid score > ``score
 ``pre_nms`` best, rotated-BEV NMS at ``nms_iou``.
 
 The dense part (backbone + neck + head) is its own module :class:`DenseNet` so that channel pruning
-(:mod:`perception.prune`) can trace it with a plain pseudo-image; its per-layer widths live in
+(:mod:`cavshield.perception.prune`) can trace it with a plain pseudo-image; its per-layer widths live in
 :class:`DetectorConfig` so that a pruned model can be rebuilt from its checkpoint.
 """
 from __future__ import annotations
@@ -33,8 +33,8 @@ import torch.nn.functional as F
 
 import copy
 
-from perception import boxes as bx
-from perception.voxel import NUM_POINT_FEATURES, PillarConfig, Pillars, voxelize
+from cavshield.perception import boxes as bx
+from cavshield.perception.voxel import NUM_POINT_FEATURES, PillarConfig, Pillars, voxelize
 
 #: Anchor vehicle size l, w, h and centre height (ego frame, ground at 0). [m]
 ANCHOR_SIZE = (4.8, 1.95, 1.55)

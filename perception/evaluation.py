@@ -1,14 +1,14 @@
-"""Held-out evaluation of the perception models on generated frames (metrics in :mod:`perception.metrics`)."""
+"""Held-out evaluation of the perception models on generated frames (metrics in :mod:`cavshield.perception.metrics`)."""
 from __future__ import annotations
 
 from typing import Sequence
 
 import numpy as np
 
-from perception.data import Frame
-from perception.detector import Detector
-from perception.metrics import detection_ap
-from perception.voxel import PillarConfig
+from cavshield.perception.data import Frame
+from cavshield.perception.detector import Detector
+from cavshield.perception.metrics import detection_ap
+from cavshield.perception.voxel import PillarConfig
 
 #: A ground-truth vehicle with fewer LIDAR points than this is "don't care" (not detectable). [-]
 MIN_POINTS = 5
@@ -41,8 +41,8 @@ def evaluate_detector(detector: Detector, frames: Sequence[Frame], min_points: i
 
 def evaluate_lanes(lanes, frames: Sequence[Frame], batch_size: int = 32) -> dict:
     """TuSimple lane accuracy (threshold scaled from 20 px @ 1280) on held-out frames."""
-    from perception.lanes import boundary_columns
-    from perception.metrics import lane_accuracy, tusimple_threshold
+    from cavshield.perception.lanes import boundary_columns
+    from cavshield.perception.metrics import lane_accuracy, tusimple_threshold
 
     cfg = lanes.config
     cols, exist = [], []
@@ -69,7 +69,7 @@ def shared_vision_step(lanes, detector, image: np.ndarray, cloud: np.ndarray):
 
     Returns ``(FusedVehicle, ego_lane)``.
     """
-    from perception.fusion import fuse
+    from cavshield.perception.fusion import fuse
 
     cols, exist = lanes.detect(image[None])
     pts, ok = lanes.ground_points(cols[0], exist[0])
@@ -84,8 +84,8 @@ def evaluate_fusion(lanes, detector, frames: Sequence[Frame], min_points: int = 
     is matched to the nearest detected centre within :data:`MATCH_GATE`; lane accuracy = matched
     vehicles with the correct absolute lane index / matched vehicles; ``recall`` = matched / counted.
     """
-    from perception.fusion import match_by_centre, perception_error_statistics
-    from perception.boxes import wrap_angle
+    from cavshield.perception.fusion import match_by_centre, perception_error_statistics
+    from cavshield.perception.boxes import wrap_angle
 
     correct = matched = counted = ego_ok = 0
     err = {"x": [], "y": [], "distance": [], "alpha": [], "rotation": []}

@@ -1,23 +1,23 @@
 """The learned shared-vision source for the V2V layer, and the perception bounds handed to the shield.
 
-:class:`LearnedFeatures` implements :class:`env.v2v.FeatureSource`: for every valid ego it converts
-the simulator state into a :class:`perception.scene.Scene` (:func:`scene_from_traffic`), renders the
+:class:`LearnedFeatures` implements :class:`cavshield.env.v2v.FeatureSource`: for every valid ego it converts
+the simulator state into a :class:`cavshield.perception.scene.Scene` (:func:`scene_from_traffic`), renders the
 camera image and LIDAR sweep, runs the lane net, the (pruned) detector and the fusion, and fills the
 env's detection slots from the fused vehicles:
 
 * **ahead slots** (own / left / right lane): the slot's ground-truth candidate (``geometry.index``) is
-  associated with the nearest fused detection within :data:`perception.evaluation.MATCH_GATE`;
+  associated with the nearest fused detection within :data:`cavshield.perception.evaluation.MATCH_GATE`;
   unmatched → the slot is empty (a missed detection; in particular every vehicle outside the
   detector's range, x ∈ [0, 40.96] m, |y| ≤ 10.24 m by default, is missed). ``lane`` is the *fused* lane index (it can be
   wrong), ``distance`` / ``alpha`` / ``rotation`` the fused values, ``arc_offset`` the detected ``x``,
   ``gap = x − (L_ego + l_detected) / 2``.
 * **rear slots**: the pillar detector looks forward only (as PointPillars on KITTI), so the rear slots
-  come from the ``fallback`` source (default :class:`env.v2v.OracleFeatures`).
+  come from the ``fallback`` source (default :class:`cavshield.env.v2v.OracleFeatures`).
 * ``rel_speed`` is not estimated by the single-frame pipeline: it comes from the fallback.
 
 Error bounds: :class:`PerceptionBounds` holds the **measured** ``quantile`` (default 99th percentile)
 of the absolute errors on held-out frames (``cavshield perception evaluate --json`` /
-``perception.bench``); they are statistical bounds — about 1 % of matched detections exceed them —
+``cavshield.perception.bench``); they are statistical bounds — about 1 % of matched detections exceed them —
 and they are what this source reports in ``distance_error_bound`` / ``angle_error_bound`` (the
 speed bound is the fallback's).
 
@@ -33,11 +33,11 @@ from typing import Any, Optional
 
 import numpy as np
 
-from perception.data import atomic_write
-from perception.evaluation import MATCH_GATE, shared_vision_step
-from perception.fusion import match_by_centre
-from perception.scene import scene_from_traffic
-from perception.sensors import LidarConfig, render_camera, scan_lidar
+from cavshield.perception.data import atomic_write
+from cavshield.perception.evaluation import MATCH_GATE, shared_vision_step
+from cavshield.perception.fusion import match_by_centre
+from cavshield.perception.scene import scene_from_traffic
+from cavshield.perception.sensors import LidarConfig, render_camera, scan_lidar
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +47,7 @@ class PerceptionBounds:
     These are *statistical* bounds: by construction ``1 - quantile`` of the measured errors (1 % at the
     default 0.99) exceed them, and missed detections (``miss_rate``) are not bounded at all. The shield's
     guarantee holds only for errors inside the bounds it is given, so handing these quantiles to
-    ``env.shielding.PerceptionBounds`` gives a guarantee conditional on the quantile, not a worst case:
+    ``cavshield.env.shielding.PerceptionBounds`` gives a guarantee conditional on the quantile, not a worst case:
     use ``from_fusion_evaluation(result, worst_case=True)`` (the largest error seen, ``quantile = 1.0``)
     plus a margin where a worst case is wanted.
     """
@@ -75,7 +75,7 @@ class PerceptionBounds:
 
     @classmethod
     def from_fusion_evaluation(cls, result: dict, worst_case: bool = False) -> "PerceptionBounds":
-        """From :func:`perception.evaluation.evaluate_fusion`'s result: 99th percentiles, or with
+        """From :func:`cavshield.perception.evaluation.evaluate_fusion`'s result: 99th percentiles, or with
         ``worst_case=True`` the largest error measured (``quantile = 1.0``).
 
         Raises ``ValueError`` when no detection was matched (nothing was measured)."""
@@ -104,11 +104,11 @@ class PerceptionBounds:
 
 
 class LearnedFeatures:
-    """:class:`env.v2v.FeatureSource` backed by the learned lane net + detector + fusion."""
+    """:class:`cavshield.env.v2v.FeatureSource` backed by the learned lane net + detector + fusion."""
 
     def __init__(self, lanes, detector, bounds: PerceptionBounds, n_lanes: int = 3,
                  lidar: LidarConfig = LidarConfig(), fallback: Optional[Any] = None, curvature: float = 0.0):
-        from env.v2v import OracleFeatures
+        from cavshield.env.v2v import OracleFeatures
 
         self.lanes = lanes
         self.detector = detector

@@ -11,7 +11,7 @@ For each detected vehicle the fusion reports {lane index, distance, observation 
    left road edge); outside the road it is clipped to the nearest lane. Evaluated at ``x`` clipped to
    the fitted range, as a quadratic extrapolates badly.
 3. ``distance = |(x, y)|``, ``bearing = atan2(y, x)``, ``rotation = yaw`` (relative to the ego
-   heading), ``alpha = wrap(rotation − bearing)`` — the convention of :mod:`env.sensors` (KITTI's
+   heading), ``alpha = wrap(rotation − bearing)`` — the convention of :mod:`cavshield.env.sensors` (KITTI's
    observation angle in a counter-clockwise, heading-referenced frame).
 
 :func:`perception_error_statistics` turns matched detections into the error quantiles that the
@@ -24,8 +24,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from perception import boxes as bx
-from perception.scene import LANE_WIDTH
+from cavshield.perception import boxes as bx
+from cavshield.perception.scene import LANE_WIDTH
 
 #: Fitting range limits of the boundary polynomials (nearest/farthest lane points used). [m]
 FIT_X_MIN = 3.0

@@ -3,7 +3,7 @@
 The image is cut into ``griding_num`` (paper 100) equal columns; at each **row anchor** (paper: rows
 100, 110, …, 370 of the original 375-row image, scaled to the image height) the net classifies, for
 each of the ``n_lanes + 1`` lane boundaries (boundary 0 = left road edge, as in
-:class:`perception.scene.Scene`), which column the boundary crosses, or "no lane" (class
+:class:`cavshield.perception.scene.Scene`), which column the boundary crosses, or "no lane" (class
 ``griding_num``). Ground truth comes from the flat-ground pinhole model: row ``v`` sees the ground at
 ``x = f_y h / (v − c_y)``; the boundary's column is ``u = c_x − f_x y(x) / x``; a boundary beyond
 ``lane_range`` or outside the image is "no lane".
@@ -27,8 +27,8 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from perception.scene import Scene
-from perception.sensors import CameraConfig
+from cavshield.perception.scene import Scene
+from cavshield.perception.sensors import CameraConfig
 
 #: Row anchors of the paper on the original 375-row image. [px]
 PAPER_ROW_ANCHORS = tuple(range(100, 371, 10))

@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from perception import boxes as bx
+from cavshield.perception import boxes as bx
 
 #: TuSimple's pixel threshold on its 1280-pixel-wide images. [px]
 TUSIMPLE_THRESHOLD_PX = 20.0

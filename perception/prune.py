@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from perception.data import Frame
-from perception.detector import Detector, DetectorConfig, PointPillars
-from perception.train import DetectionBatcher, TrainConfig, run_epochs
+from cavshield.perception.data import Frame
+from cavshield.perception.detector import Detector, DetectorConfig, PointPillars
+from cavshield.perception.train import DetectionBatcher, TrainConfig, run_epochs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,7 +252,7 @@ def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneCon
         batcher.config = new_config
         report["finetune_history"] = run_epochs(model, len(frames), lambda idx: batcher.loss(model, idx),
                                                 train, progress, "finetune")
-    from perception.train import flush_denormal_weights
+    from cavshield.perception.train import flush_denormal_weights
     report["denormals_zeroed"] = flush_denormal_weights(model)
     model.eval()
     pruned.refresh()

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 
-from perception.detector import DetectorConfig
-from perception.lanes import LaneConfig
-from perception.prune import PruneConfig
-from perception.train import TrainConfig
+from cavshield.perception.detector import DetectorConfig
+from cavshield.perception.lanes import LaneConfig
+from cavshield.perception.prune import PruneConfig
+from cavshield.perception.train import TrainConfig
 
 TRAIN_SEED_LANES = 11
 TRAIN_SEED_DETECTOR = 1

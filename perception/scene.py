@@ -4,7 +4,7 @@ A :class:`Scene` is what the synthetic sensors render: the road's lane boundarie
 vehicles' 3D boxes, all in the **ego frame** (origin on the ground below the sensor mount, ``x``
 forward, ``y`` left, ``z`` up; SI units). It is independent of the simulator so that perception can be
 trained on its own sampled scenes; :func:`scene_from_traffic` converts a simulator
-:class:`env.state.TrafficState` (one batch index, one ego slot) into the same description.
+:class:`cavshield.env.state.TrafficState` (one batch index, one ego slot) into the same description.
 
 Road geometry (parabolic small-angle approximation of a road of constant curvature κ, ego heading ψ
 relative to the road, ego lateral position ``d_ego``; road lateral coordinate ``d`` increases to the
@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-#: Lane width (DESIGN.md; equal to ``env.state.LANE_WIDTH``). [m]
+#: Lane width (DESIGN.md; equal to ``cavshield.env.state.LANE_WIDTH``). [m]
 LANE_WIDTH = 4.0
 #: Default vehicle height; the simulator's state has no height. [m]
 VEHICLE_HEIGHT = 1.5
@@ -202,7 +202,7 @@ def scene_from_traffic(state, batch: int, ego: int, n_lanes: int, curvature: flo
     """The :class:`Scene` seen by vehicle ``ego`` of episode ``batch`` of a simulator state.
 
     Args:
-        state: ``env.state.TrafficState``.
+        state: ``cavshield.env.state.TrafficState``.
         batch: episode index b.
         ego: vehicle slot of the observer.
         n_lanes: number of lanes of the road.

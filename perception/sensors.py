@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from perception.scene import Scene
+from cavshield.perception.scene import Scene
 
 #: Width of a painted lane mark. [m]
 MARK_WIDTH = 0.15

@@ -16,10 +16,10 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 import torch
 
-from perception.data import Frame, atomic_write
-from perception.detector import (Detector, DetectorConfig, PointPillars, Targets, assign_targets,
+from cavshield.perception.data import Frame, atomic_write
+from cavshield.perception.detector import (Detector, DetectorConfig, PointPillars, Targets, assign_targets,
                                  collate_pillars, detection_loss, make_anchors)
-from perception.voxel import voxelize
+from cavshield.perception.voxel import voxelize
 
 
 @dataclasses.dataclass(frozen=True)
@@ -237,7 +237,7 @@ def save_detector(path: Path, detector: Detector, meta: Optional[dict] = None) -
 # ----------------------------------------------------------------------------------------------
 # Lane net
 
-from perception.lanes import LaneConfig, LaneDetector, LaneNet, lane_loss, lane_targets  # noqa: E402
+from cavshield.perception.lanes import LaneConfig, LaneDetector, LaneNet, lane_loss, lane_targets  # noqa: E402
 
 
 @dataclasses.dataclass

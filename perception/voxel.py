@@ -8,7 +8,7 @@ pillar (paper: 100; the first ones in scan order). Each point gets PointPillars'
     x, y, z, r,  x - x̄, y - ȳ, z - z̄  (offset from the mean of its pillar's kept points),
     x - x_p, y - y_p                   (offset from the pillar's x–y centre)
 
-The pillar feature net (in :mod:`perception.detector`) reduces them per pillar with a max, so the
+The pillar feature net (in :mod:`cavshield.perception.detector`) reduces them per pillar with a max, so the
 points are kept as a flat list with their pillar index instead of a padded (P, N, 9) tensor; the
 two are equivalent (padding rows are zeros that a ReLU + max ignores).
 """

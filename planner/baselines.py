@@ -1,6 +1,6 @@
 """Rule-based behaviour planners in the same framework as the learned policy.
 
-Both read the ground-truth ``env.state`` (a :class:`env.state.TrafficState`) and return one behaviour
+Both read the ground-truth ``env.state`` (a :class:`cavshield.env.state.TrafficState`) and return one behaviour
 action per CAV slot, ``(B, C)`` int64 in A = {KL, CL, CR}; like the learned policy's proposals these go
 through the environment, i.e. through the shield Φ when the environment is shielded. Longitudinal
 control is the simulator's CAV car-following controller in every case, so the baselines differ from the
@@ -9,7 +9,7 @@ learned policy only in the lane behaviour they propose.
 * **IDM, keep lane** (:class:`KeepLanePolicy`): never proposes a lane change; the reference that shows
   what lane changes buy at all.
 * **IDM + MOBIL** (:class:`IDMMobilPolicy`): the lane-change decision of MOBIL (Kesting, Treiber,
-  Helbing, TRR 1999, 2007) exactly as the human drivers use it — :func:`env.mobil.mobil_decision` with
+  Helbing, TRR 1999, 2007) exactly as the human drivers use it — :func:`cavshield.env.mobil.mobil_decision` with
   highway-env's parameters, not re-implemented here.
 * **IDM + gap acceptance** (:class:`IDMGapAcceptancePolicy`): the classic critical-gap lane-change model
   used by the paper's IDM baseline, after V. A. Butakov and P. A. Ioannou, "Personalized Driver/Vehicle
@@ -34,11 +34,11 @@ from typing import Optional
 
 import numpy as np
 
-from env.idm import IDMParams
-from env.mobil import MOBILParams, mobil_decision
-from env.neighbours import find_neighbours, gather
-from env.state import TrafficState
-from shield.actions import Behaviour
+from cavshield.env.idm import IDMParams
+from cavshield.env.mobil import MOBILParams, mobil_decision
+from cavshield.env.neighbours import find_neighbours, gather
+from cavshield.env.state import TrafficState
+from cavshield.shield.actions import Behaviour
 
 
 def offsets_to_actions(offset: np.ndarray) -> np.ndarray:
@@ -175,7 +175,7 @@ class KeepLanePolicy:
 
 
 class IDMMobilPolicy:
-    """IDM car following + MOBIL lane changes (``env.mobil.mobil_decision``) for the CAVs."""
+    """IDM car following + MOBIL lane changes (``cavshield.env.mobil.mobil_decision``) for the CAVs."""
 
     name = "idm-mobil"
 
@@ -196,7 +196,7 @@ class IDMMobilPolicy:
 
 
 class ObservedMobilPolicy:
-    """MOBIL on each CAV's own observation (``planner.features.mobil_proposals``: politeness 1, Δa_th 0.5 m/s²,
+    """MOBIL on each CAV's own observation (``cavshield.planner.features.mobil_proposals``: politeness 1, Δa_th 0.5 m/s²,
     every term read from the own sensors, noise and range included): the prior of ``--policy-prior mobil``,
     and what a CAV without ground truth can run."""
 
@@ -210,14 +210,14 @@ class ObservedMobilPolicy:
 
     def act(self, env, obs, start) -> np.ndarray:
         """``(B, C)`` behaviour codes from the observation alone."""
-        from planner.features import mobil_proposals
+        from cavshield.planner.features import mobil_proposals
 
         return mobil_proposals(obs.features, self.politeness, self.threshold)
 
 
 class SpeedGainPolicy:
     """The time-weighted speed-gain lane choice on each CAV's own observation
-    (:func:`planner.speed_gain.speed_gain_proposals`): a change must gain more than θ metres in the time left
+    (:func:`cavshield.planner.speed_gain.speed_gain_proposals`): a change must gain more than θ metres in the time left
     of a ``horizon``-step episode of ``decision_period`` [s] decisions, counting the followers' speeds with
     politeness 1. The prior of ``--policy-prior speed-gain``; like a time-aware learned policy it needs the
     evaluation's episode length."""
@@ -226,8 +226,8 @@ class SpeedGainPolicy:
 
     def __init__(self, n_agents: int, n_lanes: int, horizon: int = 60, decision_period: float = 1.0,
                  threshold: Optional[float] = None, politeness: float = 1.0) -> None:
-        from planner.features import EpisodeClock
-        from planner.speed_gain import DEFAULT_THRESHOLD
+        from cavshield.planner.features import EpisodeClock
+        from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
 
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"SpeedGainPolicy: horizon must be a positive int, got {horizon!r}")
@@ -243,7 +243,7 @@ class SpeedGainPolicy:
 
     def act(self, env, obs, start) -> np.ndarray:
         """``(B, C)`` behaviour codes from the observation and the time left, τ = (T - t) Δt."""
-        from planner.speed_gain import speed_gain_proposals
+        from cavshield.planner.speed_gain import speed_gain_proposals
 
         remaining = np.maximum(self.horizon - self.clock.tick(start), 0) * self.decision_period
         return speed_gain_proposals(obs.features, remaining[:, None].astype(np.float64), self.threshold,
@@ -256,13 +256,13 @@ class QuietEnding:
     The evaluated objective is a T-step episode: a lane change started near its end pays its comfort cost
     in full but has little time left to gain speed. A time-aware policy (like a learned one trained with
     ``--time-feature``) may exploit that; this wrapper gives any rule policy the same knowledge, so that the
-    comparison in ``planner.frontier`` is fair. It counts decisions since each episode's ``start``.
+    comparison in ``cavshield.planner.frontier`` is fair. It counts decisions since each episode's ``start``.
     """
 
     def __init__(self, policy, horizon: int, quiet_steps: int) -> None:
         if not 0 <= quiet_steps <= horizon:
             raise ValueError(f"QuietEnding needs 0 <= quiet_steps <= horizon, got {quiet_steps}, {horizon}")
-        from planner.features import EpisodeClock
+        from cavshield.planner.features import EpisodeClock
 
         self.policy, self.horizon, self.quiet_steps = policy, int(horizon), int(quiet_steps)
         self.name = f"{policy.name}, KL in the last {quiet_steps} of {horizon}"

@@ -1,6 +1,6 @@
 """Training-throughput benchmark: environment + shield + network steps/s and time per gradient update.
 
-    python -m planner.bench [--json PATH] [--num-envs E] [--repeats 5] [--threads 1]
+    python -m cavshield.planner.bench [--json PATH] [--num-envs E] [--repeats 5] [--threads 1]
 
 Measured in one run, medians over ``repeats``:
 
@@ -43,9 +43,9 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
     """Run the benchmark on the training defaults (``num_envs`` None: ``Args().num_envs``); return the figures."""
     import torch
 
-    from planner.buffer import SequenceReplayBuffer
-    from planner.features import policy_features
-    from planner.train_maddpg import (Args, Learner, extra_features, make_env, prior_logit_bias, select_actions,
+    from cavshield.planner.buffer import SequenceReplayBuffer
+    from cavshield.planner.features import policy_features
+    from cavshield.planner.train_maddpg import (Args, Learner, extra_features, make_env, prior_logit_bias, select_actions,
                                       windows_per_batch)
 
     torch.set_num_threads(threads)
@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     ns = parser.parse_args(argv)
     r = run(ns.num_envs, ns.repeats, ns.threads)
-    print(f"planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "
+    print(f"cavshield.planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "
           f"F={r['obs_size']} + {r['input_size'] - r['obs_size']} planner features), torch threads {r['torch_threads']}, medians of {r['repeats']}")
     for key, label in (("env_unshielded", "env step, no shield (baseline)"), ("env_shielded", "env step + shield + audit"),
                        ("act", "actor proposals (all CAVs)"), ("update", "gradient update (≥64 agent seq)"),
@@ -152,7 +152,7 @@ def main(argv=None) -> int:
         print(f"  gradient update, hidden {key.rsplit('_', 1)[1]:<17} {1e3 * r[key]:9.2f} ms   "
               f"×{r[key] / r['update']:.2f} of the default (hidden {r['hidden_size']})")
     if ns.json:
-        from shield.files import write_text_atomic
+        from cavshield.shield.files import write_text_atomic
 
         write_text_atomic(ns.json, json.dumps(r, indent=2) + "\n")
     return 0

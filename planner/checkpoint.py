@@ -12,7 +12,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from shield.files import write_atomic
+from cavshield.shield.files import write_atomic
 
 #: Format tag stored in every checkpoint; bumped when the layout changes incompatibly.
 CHECKPOINT_FORMAT = "cavshield-planner-v1"
@@ -51,7 +51,7 @@ def to_numpy_tree(tree: Any) -> Any:
 
 
 def save_atomic(obj: dict, path: Union[str, Path]) -> None:
-    """``torch.save`` to ``path`` atomically (:func:`shield.files.write_atomic`: temp file, fsync, ``os.replace``)."""
+    """``torch.save`` to ``path`` atomically (:func:`cavshield.shield.files.write_atomic`: temp file, fsync, ``os.replace``)."""
     import torch
 
     write_atomic(path, lambda temporary: torch.save(obj, temporary))

@@ -1,60 +1,63 @@
-"""The `cavshield` command line.
+"""``cavshield train`` and ``cavshield evaluate`` (registered by ``cavshield.cli``).
 
-Each sub-command lives next to the code it runs; this module only dispatches. A sub-command module
-exposes ``register(subparsers)``, which adds its parser and sets ``func`` (a callable taking the parsed
-namespace and returning an exit status). Modules import their heavy dependencies inside ``func`` so
-that ``cavshield --help`` stays fast.
-
-Errors: a ``ValueError`` (bad input, named by the code that raised it) or an ``OSError`` (a path that cannot
-be read or written) prints ``error: ...`` and exits 2.
+Heavy libraries (torch, the simulator) are imported inside the handlers, so ``cavshield --help`` is fast.
+Bad input raises ``ValueError`` (a ``CheckpointError`` for a missing, corrupt or incompatible checkpoint),
+which the dispatcher prints as ``error: ...`` with exit status 2.
 """
 from __future__ import annotations
 
 import argparse
-import importlib
-import sys
-from typing import Optional, Sequence
-
-#: Every sub-command module, in help order.
-SUBCOMMAND_MODULES: tuple[str, ...] = (
-    "env.cli",  # simulate
-    "planner.commands",  # train, evaluate
-    "perception.cli",  # perception generate|train|prune|evaluate
-    "planner.verify.cli",  # verify
-)
+import json
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser, with every sub-command that is installed."""
-    parser = argparse.ArgumentParser(
-        prog="cavshield",
-        description="Shared-information safe behaviour planning for connected autonomous vehicles.",
-    )
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for module_name in SUBCOMMAND_MODULES:
-        importlib.import_module(module_name).register(subparsers)
-    return parser
+def register(subparsers) -> None:
+    """Add the ``train`` and ``evaluate`` sub-commands."""
+    from cavshield.planner.train_maddpg import add_arguments
+
+    train = subparsers.add_parser(
+        "train", help="train the safe actor-critic (or MADDPG without the shield) on the batched freeway",
+        description="Safe actor-critic (Han et al., AAAI-23, Algorithm 1) / MADDPG training. Every flag is a "
+                    "field of cavshield.planner.train_maddpg.Args; --preset paper starts from the paper's hyper-parameter "
+                    "table (README: where and why the defaults depart from it).")
+    add_arguments(train)
+    train.set_defaults(func=run_train)
+
+    evaluate = subparsers.add_parser(
+        "evaluate", help="evaluate a trained policy or a baseline (idm-gap, idm-mobil, obs-mobil, speed-gain, keep-lane) and print the metrics")
+    evaluate.add_argument("--policy", required=True,
+                          help="run directory (or checkpoint.pt) of `cavshield train`, or idm-gap / idm-mobil / obs-mobil / speed-gain / keep-lane")
+    evaluate.add_argument("--cav-ratio", type=float, default=None, help="CAV fraction (default: the checkpoint's; 0.6)")
+    evaluate.add_argument("--density", type=float, default=None,
+                          help="traffic density ρ [vehicles / 10 m] (default: the checkpoint's; 0.3)")
+    evaluate.add_argument("--episodes", type=int, default=8, help="evaluation episodes (default: 8)")
+    evaluate.add_argument("--steps", type=int, default=60, help="decision steps per episode (default: 60)")
+    evaluate.add_argument("--num-envs", type=int, default=8, help="environments stepped together (default: 8)")
+    evaluate.add_argument("--seed", type=int, default=12345, help="scenario seed, shared by all policies")
+    evaluate.add_argument("--shielded", default=None, action=argparse.BooleanOptionalAction,
+                          help="force the shield on/off (default: on, except for a maddpg checkpoint)")
+    evaluate.add_argument("--json", default=None, metavar="PATH", help="also write the metrics as JSON")
+    evaluate.set_defaults(func=run_evaluate)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point of the `cavshield` console script; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "func", None) is None:
-        parser.print_help()
-        return 2
-    try:
-        return int(args.func(args) or 0)
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    except OSError as error:  # unreadable input, unwritable output path, full disk, ...
-        print(f"error: {error.strerror or error}: {error.filename or ''}".rstrip(": "), file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+def run_train(namespace: argparse.Namespace) -> int:
+    """Handler of ``cavshield train``."""
+    from cavshield.planner.train_maddpg import args_from_namespace, main
+
+    args = args_from_namespace(namespace)
+    summary = main(args)
+    print(json.dumps(summary, indent=2))
+    return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def run_evaluate(namespace: argparse.Namespace) -> int:
+    """Handler of ``cavshield evaluate``."""
+    from cavshield.planner.evaluate import EvalConfig, evaluate, format_metrics, write_json
+
+    config = EvalConfig(policy=namespace.policy, cav_ratio=namespace.cav_ratio, density=namespace.density,
+                        episodes=namespace.episodes, steps=namespace.steps, num_envs=namespace.num_envs,
+                        seed=namespace.seed, shielded=namespace.shielded)
+    metrics = evaluate(config)
+    print(format_metrics(metrics))
+    if namespace.json:
+        write_json(metrics, namespace.json)
+    return 0

@@ -10,7 +10,7 @@ Metrics (names as in the paper, DESIGN.md "Metrics"): average velocity (m/s and 
 traffic flow ρ·v̄ (and in vehicles / hour), unsafe actions executed (ground-truth audit), minimum
 headway, collisions (any and CAV at fault), lane changes started by CAVs, emergency stops (CAV decision
 periods in which Φ applied ES); and, for paired comparisons between policies on the same scenarios
-(``planner.frontier``), each episode's mean velocity and comfort (``per_episode_velocity_mps``,
+(``cavshield.planner.frontier``), each episode's mean velocity and comfort (``per_episode_velocity_mps``,
 ``per_episode_comfort``, in episode order).
 """
 from __future__ import annotations
@@ -34,11 +34,11 @@ class PlannerPolicy:
                  prior_args=None) -> None:
         """``time_horizon``: the training episode length T of a policy trained with ``--time-feature``
         (its observation ends with the remaining fraction of the episode), else None; ``incentives``:
-        trained with ``--incentive-features`` (``planner.features``); ``prior_args``: the training ``Args``
+        trained with ``--incentive-features`` (``cavshield.planner.features``); ``prior_args``: the training ``Args``
         whose ``prior_bonus`` β and ``policy_prior`` make the actor a residual policy on the prior
-        (:func:`planner.train_maddpg.prior_logit_bias`; None or β = 0: the actor alone)."""
+        (:func:`cavshield.planner.train_maddpg.prior_logit_bias`; None or β = 0: the actor alone)."""
         self.actor, self.algo, self.name = actor, algo, f"checkpoint:{algo}"
-        from planner.features import EpisodeClock
+        from cavshield.planner.features import EpisodeClock
 
         self.time_horizon, self.incentives, self.prior_args = time_horizon, bool(incentives), prior_args
         self.state = None
@@ -53,7 +53,7 @@ class PlannerPolicy:
         """Greedy proposals ``(B, C)``."""
         import torch
 
-        from planner.features import policy_features
+        from cavshield.planner.features import policy_features
 
         features = policy_features(obs.features, self.clock.tick(start), self.incentives, self.time_horizon)
         with torch.no_grad():
@@ -62,7 +62,7 @@ class PlannerPolicy:
                                             torch.from_numpy(start)[None], self.state)
         logits = logits[0]
         if self.prior_args is not None:
-            from planner.train_maddpg import prior_logit_bias
+            from cavshield.planner.train_maddpg import prior_logit_bias
 
             bias = prior_logit_bias(self.prior_args, features)
             logits = logits if bias is None else logits + torch.from_numpy(bias)
@@ -70,7 +70,7 @@ class PlannerPolicy:
 
 
 class BaselinePolicy:
-    """Adapter giving a baseline of ``planner.baselines`` the evaluation interface."""
+    """Adapter giving a baseline of ``cavshield.planner.baselines`` the evaluation interface."""
 
     def __init__(self, baseline) -> None:
         self.baseline, self.name = baseline, baseline.name
@@ -86,9 +86,9 @@ def load_policy(path: str):
     """``(PlannerPolicy, saved_args dict)`` from a checkpoint file or a run directory — its ``best_policy.pt``
     (the best validated policy, ``Args.eval_every``) when the run kept one, else its final ``checkpoint.pt``
     (``CheckpointError`` if missing or unreadable)."""
-    from planner.checkpoint import CheckpointError, load_checkpoint
-    from planner.networks import RecurrentActor
-    from planner.train_maddpg import BEST_POLICY_FILE, CHECKPOINT_FILE
+    from cavshield.planner.checkpoint import CheckpointError, load_checkpoint
+    from cavshield.planner.networks import RecurrentActor
+    from cavshield.planner.train_maddpg import BEST_POLICY_FILE, CHECKPOINT_FILE
 
     p = Path(path)
     file = p if not p.is_dir() else (p / BEST_POLICY_FILE if (p / BEST_POLICY_FILE).exists() else p / CHECKPOINT_FILE)
@@ -107,11 +107,11 @@ def load_policy(path: str):
 
 
 def saved_prior_args(saved_args: dict[str, Any]):
-    """The ``Args`` fields of a checkpoint that :func:`planner.train_maddpg.prior_logit_bias` reads (a checkpoint
+    """The ``Args`` fields of a checkpoint that :func:`cavshield.planner.train_maddpg.prior_logit_bias` reads (a checkpoint
     written before ``prior_bonus`` existed has β = 0: the actor alone)."""
     from types import SimpleNamespace
 
-    from planner.speed_gain import DEFAULT_THRESHOLD
+    from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
 
     return SimpleNamespace(prior_bonus=float(saved_args.get("prior_bonus", 0.0)),
                            policy_prior=saved_args.get("policy_prior", "none"),
@@ -153,14 +153,14 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
     """Run the policy and return the metrics dict (module docstring).
 
     ``rule_policy``: instead of ``config.policy``, a rule-based planner built for this environment —
-    a callable ``(n_agents, n_lanes) -> policy`` with the interface of :mod:`planner.baselines`
+    a callable ``(n_agents, n_lanes) -> policy`` with the interface of :mod:`cavshield.planner.baselines`
     (``name``, ``reset(batch_size)``, ``act(env, obs, start)``); it runs shielded like the baselines.
     """
     import torch
 
-    from planner.baselines import BASELINES
-    from planner.checkpoint import CheckpointError
-    from planner.train_maddpg import Args, extra_features, make_env
+    from cavshield.planner.baselines import BASELINES
+    from cavshield.planner.checkpoint import CheckpointError
+    from cavshield.planner.train_maddpg import Args, extra_features, make_env
 
     torch.set_num_threads(1)
     if rule_policy is not None or config.policy in BASELINES:
@@ -189,7 +189,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
     env = (env_factory or make_env)(args, batch_size=config.num_envs, seed=config.seed, shielded=shielded)
     n_agents, obs_size = int(env.n_agents), int(env.obs_size)
     if policy is None:
-        from planner.baselines import build_baseline
+        from cavshield.planner.baselines import build_baseline
 
         policy = BaselinePolicy(rule_policy(n_agents, args.n_lanes) if rule_policy is not None else
                                 build_baseline(config.policy, n_agents, args.n_lanes, config.steps,
@@ -211,7 +211,7 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
     flow) and return the metrics of :func:`evaluate` without the policy and scenario names. ``policy`` has
     ``name``, ``reset(batch_size)`` and ``act(env, obs, start, prev_action)`` (:class:`PlannerPolicy`,
     :class:`BaselinePolicy`)."""
-    from planner.train_maddpg import episode_seed
+    from cavshield.planner.train_maddpg import episode_seed
 
     n_agents = int(env.n_agents)
     totals = {"reward": 0.0, "unsafe": 0, "collisions": 0, "cav_at_fault": 0,
@@ -286,6 +286,6 @@ def format_metrics(metrics: dict[str, Any]) -> str:
 
 def write_json(metrics: dict[str, Any], path: str) -> None:
     """Write the metrics atomically as JSON."""
-    from shield.files import write_text_atomic
+    from cavshield.shield.files import write_text_atomic
 
     write_text_atomic(path, json.dumps(metrics, indent=2) + "\n")

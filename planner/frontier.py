@@ -1,27 +1,27 @@
 """Lane-change headroom: the velocity–comfort frontier of rule-based lane policies on one scenario.
 
-    python -m planner.frontier [--episodes 32] [--steps 60] [--num-envs 8] [--density 0.3] [--cav-ratio 0.6]
+    python -m cavshield.planner.frontier [--episodes 32] [--steps 60] [--num-envs 8] [--density 0.3] [--cav-ratio 0.6]
                                [--seed 12345] [--policy RUN_DIR ...] [--quick | --no-grid] [--json PATH]
 
 The acceptance test of the planner asks a learned policy for a higher average velocity than both
 IDM + gap acceptance and IDM + MOBIL at equal or better comfort. How much room that leaves depends on the
 scenario: where lane changes buy little speed, the two baselines, keep-lane and every sensible policy lie
 within a few hundredths of a m/s. This benchmark measures that room instead of guessing it. It evaluates,
-on the same scenarios (``planner.evaluate``, same seed, shielded, ground-truth rule inputs):
+on the same scenarios (``cavshield.planner.evaluate``, same seed, shielded, ground-truth rule inputs):
 
 * the reference policies ``keep-lane``, ``idm-gap`` and ``idm-mobil`` (their default parameters);
 * a grid of re-tuned rule policies: gap acceptance with other speed-gain thresholds and look-ahead
   distances, and MOBIL with politeness p > 0 (it then weighs the followers' gains, i.e. it also moves
   out of a faster vehicle's way) and other acceleration thresholds Δa_th;
 * time-aware variants of MOBIL and gap acceptance that keep their lane in the last sixth of the episode
-  (:class:`planner.baselines.QuietEnding`): a lane change near the end pays its comfort cost in full and
+  (:class:`cavshield.planner.baselines.QuietEnding`): a lane change near the end pays its comfort cost in full and
   has little time left to gain speed, so a policy that knows the time left (a learned one trained with
   ``--time-feature``) can do better on a T-step objective — these variants give the rule policies the same
   knowledge, so that a learned policy's win is not only its clock;
-* MOBIL on the CAV's own observation (``obs-mobil``, :class:`planner.baselines.ObservedMobilPolicy`, the
+* MOBIL on the CAV's own observation (``obs-mobil``, :class:`cavshield.planner.baselines.ObservedMobilPolicy`, the
   learner's former prior), plain and time-aware, and time-aware with the stricter threshold Δa_th 0.9 m/s²;
-* the time-weighted speed-gain rule on the CAV's own observation (:class:`planner.baselines.SpeedGainPolicy`,
-  :mod:`planner.speed_gain`): at the learner's default prior threshold θ = 120 m always (also with
+* the time-weighted speed-gain rule on the CAV's own observation (:class:`cavshield.planner.baselines.SpeedGainPolicy`,
+  :mod:`cavshield.planner.speed_gain`): at the learner's default prior threshold θ = 120 m always (also with
   ``--no-grid``, so that a trained policy is seen beside the rule it starts from), and in the grid at other θ;
 * optionally trained checkpoints (``--policy``).
 
@@ -44,7 +44,7 @@ import dataclasses
 import json
 from typing import Any, Callable, Optional, Sequence
 
-from planner.speed_gain import DEFAULT_THRESHOLD
+from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
 
 #: Reference policies that define the acceptance region.
 REFERENCES = ("idm-gap", "idm-mobil")
@@ -122,8 +122,8 @@ def best_margin(points: Sequence[Point], region: tuple[float, float]) -> tuple[O
 def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[[int, int], Any]]]:
     """``(name, factory(n_agents, n_lanes))`` of the re-tuned rule policies (module docstring) for episodes of
     ``steps`` decisions."""
-    from env.mobil import MOBILParams
-    from planner.baselines import (GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy, ObservedMobilPolicy,
+    from cavshield.env.mobil import MOBILParams
+    from cavshield.planner.baselines import (GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy, ObservedMobilPolicy,
                                    QuietEnding, SpeedGainPolicy)
 
     def gap(speed_gain: float, look_ahead: float):
@@ -153,20 +153,20 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     mobil_grid = [(1.0, 0.5), (1.0, 1.0)] if quick else [(p, t) for p in (0.0, 0.5, 1.0) for t in (0.2, 0.5, 1.0)]
     grid = [(f"gap Δv≥{s:g} look {a:g} m", gap(s, a)) for s, a in gap_grid if (s, a) != (1.0, 60.0)]
     grid += [(f"mobil p={p:g} Δa≥{t:g}", mobil(p, t)) for p, t in mobil_grid if (p, t) != (0.0, 0.2)]
-    # time-aware variants: no lane change in the last ~1/6 of the episode (planner.baselines.QuietEnding)
+    # time-aware variants: no lane change in the last ~1/6 of the episode (cavshield.planner.baselines.QuietEnding)
     quiet_steps = max(1, steps // 6)
     quiet_grid = [(1.0, 0.5)] if quick else [(1.0, 0.2), (1.0, 0.5), (0.0, 0.2)]
     grid += [(f"mobil p={p:g} Δa≥{t:g}, quiet last {quiet_steps}", quiet(mobil(p, t), quiet_steps))
              for p, t in quiet_grid]
     grid += [(f"idm-gap, quiet last {quiet_steps}", quiet(lambda n, k: IDMGapAcceptancePolicy(n, k), quiet_steps))]
-    # MOBIL on the CAV's own observation (the learner's prior, planner.features.mobil_proposals)
+    # MOBIL on the CAV's own observation (the learner's prior, cavshield.planner.features.mobil_proposals)
     grid += [("obs-mobil p=1 Δa≥0.5", lambda n, k: ObservedMobilPolicy(n, k)),
              (f"obs-mobil p=1 Δa≥0.5, quiet last {quiet_steps}",
               quiet(lambda n, k: ObservedMobilPolicy(n, k), quiet_steps))]
     if not quick:  # a stricter threshold: the rule closest to the region's corner found (README)
         grid += [(f"obs-mobil p=1 Δa≥0.9, quiet last {quiet_steps}",
                   quiet(lambda n, k: ObservedMobilPolicy(n, k, threshold=0.9), quiet_steps))]
-    # the time-weighted speed-gain rule (planner.speed_gain) at other thresholds θ than the prior's
+    # the time-weighted speed-gain rule (cavshield.planner.speed_gain) at other thresholds θ than the prior's
     for theta in ((160.0,) if quick else (80.0, 100.0, 160.0)):
         grid += [(f"speed-gain θ={theta:g} m",
                   lambda n, k, theta=theta: SpeedGainPolicy(n, k, horizon=steps, threshold=theta))]
@@ -182,7 +182,7 @@ def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: 
     ``dc_se``): means and standard errors over the episodes (:func:`paired_difference`)."""
     import torch
 
-    from planner.evaluate import EvalConfig, evaluate
+    from cavshield.planner.evaluate import EvalConfig, evaluate
 
     torch.set_num_threads(1)
 
@@ -266,7 +266,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                  grid=not ns.no_grid)
     print(format_result(result))
     if ns.json:
-        from shield.files import write_text_atomic
+        from cavshield.shield.files import write_text_atomic
 
         write_text_atomic(ns.json, json.dumps(result, indent=2) + "\n")
     return 0

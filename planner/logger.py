@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Optional, Union
 
-from shield.files import write_text_atomic
+from cavshield.shield.files import write_text_atomic
 
 #: Name of the long-format scalar log inside a run directory.
 SCALARS_FILE = "scalars.csv"

@@ -3,22 +3,22 @@
 One file, read top to bottom (CleanRL ``dqn.py`` style): ``Args`` → pure math → ``main(args)``.
 
 Algorithm 1 made practical:
-- ``E`` environments (``env.batched.BatchedEnv``) are stepped as one batch; one step is one decision
+- ``E`` environments (``cavshield.env.batched.BatchedEnv``) are stepped as one batch; one step is one decision
   period. Every CAV proposes a behaviour in A = {KL, CL, CR}: with probability ε a uniformly random one,
   else the greedy action of the shared recurrent actor π(o^i). With ``--algo safe-ac`` the environment
   passes *every* proposal, random or not, through the safe action mapping Φ (``shielded=True``), and the
   replay buffer stores the proposed action, the executed action Φ(a) and whether Φ changed it.
   ``--algo maddpg`` is the same learner without the shield (``shielded=False``): a collision is penalised
   and ends the episode (as in the paper's MADDPG baseline).
-- Critic: centralised recurrent Q^i(o, a) (``planner.networks``), Bellman loss with target networks,
+- Critic: centralised recurrent Q^i(o, a) (``cavshield.planner.networks``), Bellman loss with target networks,
   ``y = r + γ (1 - terminated) Q'(o', π'(o'))`` with the target actor's greedy actions.
 - Actor: decentralised recurrent π(o^i), updated through the critic with a straight-through
   Gumbel-softmax relaxation of its discrete action (Lowe et al. 2017, MADDPG for discrete actions),
   the other CAVs' actions taken from the buffer (``--preset paper``); by default with the greedy update
   instead: cross-entropy towards the critic's best action, kept at a prior's action (the time-weighted
-  speed-gain rule on the CAV's own observation, ``planner.speed_gain``) unless the critic's best beats it by
+  speed-gain rule on the CAV's own observation, ``cavshield.planner.speed_gain``) unless the critic's best beats it by
   more than κ (``policy_prior``), with the actor a residual policy on that prior (``prior_bonus``).
-- Sequences: minibatches are windows of consecutive steps of one environment (``planner.buffer``),
+- Sequences: minibatches are windows of consecutive steps of one environment (``cavshield.planner.buffer``),
   burn-in without loss, recurrent state reset as ``(1 - start) * h`` at episode boundaries.
 - Target networks: ``θ' ← τ θ + (1 - τ) θ'`` every ``target_update_frequency`` gradient steps
   (paper: every 100; τ = 1 is the hard copy).
@@ -38,8 +38,8 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from planner.features import mobil_proposals, policy_features
-from planner.speed_gain import DEFAULT_THRESHOLD as DEFAULT_GAIN_THRESHOLD
+from cavshield.planner.features import mobil_proposals, policy_features
+from cavshield.planner.speed_gain import DEFAULT_THRESHOLD as DEFAULT_GAIN_THRESHOLD
 
 
 @dataclasses.dataclass
@@ -60,7 +60,7 @@ class Args:
     torch_threads: int = 1
     """``torch.set_num_threads`` for the run (the CPU is shared; 1 leaves a core to the simulator)."""
 
-    # --- scenario (freeway ring road, env.scenarios.freeway) -------------------------------------
+    # --- scenario (freeway ring road, cavshield.env.scenarios.freeway) -------------------------------------
     cav_ratio: float = 0.6
     """Fraction of the vehicles that are CAVs."""
     density: float = 0.3
@@ -89,7 +89,7 @@ class Args:
     terminate_on_collision: bool = True
     """A collision ends the episode (the paper's MADDPG baseline); the environment auto-resets."""
     incentive_features: bool = True
-    """Append MOBIL's incentive quantities, computed from the CAV's own observation (``planner.features``: the
+    """Append MOBIL's incentive quantities, computed from the CAV's own observation (``cavshield.planner.features``: the
     IDM acceleration behind the leader of the own, left and right lane, the braking a cut-in would ask of
     the left and right followers, and MOBIL's politeness terms, the acceleration changes of those followers
     and of the own lane's follower), to the input of both networks (F + 8 features)."""
@@ -148,8 +148,8 @@ class Args:
     speed-gain threshold play the same role). In the critic's reward units (``reward_weight`` w)."""
     policy_prior: str = "speed-gain"
     """Reference action of the ``greedy`` actor update and of ``change_margin``: ``none`` (KL), ``mobil``
-    (:func:`planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th ``prior_threshold`` on the
-    CAV's own observation) or ``speed-gain`` (:func:`planner.speed_gain.speed_gain_proposals`: a change must
+    (:func:`cavshield.planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th ``prior_threshold`` on the
+    CAV's own observation) or ``speed-gain`` (:func:`cavshield.planner.speed_gain.speed_gain_proposals`: a change must
     gain more than ``prior_gain_threshold`` metres in the time left, the followers' speeds counted; needs
     ``time_feature``): the actor imitates the prior's action unless the critic's best action beats it by more
     than κ. Safe policy improvement over a baseline policy (SPIBB, Laroche et al. 2019; the same as a
@@ -157,11 +157,11 @@ class Args:
     need only be right about the states where it departs from the prior, not about every lane change."""
     prior_threshold: float = 0.5  # [m/s^2]
     """MOBIL's incentive threshold Δa_th of the ``mobil`` prior and guide (politeness 1 on the CAV's own
-    observation, :func:`planner.features.mobil_proposals`): a larger one proposes fewer, more profitable lane
+    observation, :func:`cavshield.planner.features.mobil_proposals`): a larger one proposes fewer, more profitable lane
     changes."""
     prior_gain_threshold: float = DEFAULT_GAIN_THRESHOLD  # [m]
     """θ of the ``speed-gain`` prior and guide: the distance a lane change must gain in the time left of the
-    episode (:func:`planner.speed_gain.speed_gain_proposals`). Chosen on the validation seeds (README "Seventh
+    episode (:func:`cavshield.planner.speed_gain.speed_gain_proposals`). Chosen on the validation seeds (README "Seventh
     round"): at 120 m the rule alone is 0.021–0.035 m/s faster than MOBIL there, at −0.0001 to +0.0008 of gap
     acceptance's comfort."""
     prior_bonus: float = 4.0
@@ -239,7 +239,7 @@ class Args:
     """w of the ``score`` selection w·v̄ + c̄ (the paper's reward, Eq. 6, with the environment's default
     weight 0.1 s/m, independent of the training ``reward_weight``)."""
     selection_reference: str = "idm-gap"
-    """Rule policy (``planner.baselines.BASELINES``) whose validation comfort c_ref the ``comfort-constrained``
+    """Rule policy (``cavshield.planner.baselines.BASELINES``) whose validation comfort c_ref the ``comfort-constrained``
     selection requires."""
     selection_margin: float = 0.0
     """δ of the ``comfort-constrained`` selection, c̄ ≥ c_ref + δ. Picking the fastest of ~20 policies that
@@ -309,7 +309,7 @@ class Args:
             raise ValueError(f"Args.eval_episodes must be a positive int, got {self.eval_episodes!r}")
         if self.selection not in SELECTIONS:
             raise ValueError(f"Args.selection must be one of {SELECTIONS}, got {self.selection!r}")
-        from planner.baselines import BASELINES
+        from cavshield.planner.baselines import BASELINES
 
         if self.selection_reference not in BASELINES:
             raise ValueError(f"Args.selection_reference must be one of {sorted(BASELINES)}, "
@@ -508,7 +508,7 @@ def action_values(critic, hidden, embed, others_action, mask):
     """Q(o, a) ``(..., C, 3)`` of each proposable action a ∈ {KL, CL, CR} for agent i, the others' fixed."""
     import torch
 
-    from planner.networks import NUM_EXECUTABLE, NUM_PROPOSABLE, one_hot_or_zero
+    from cavshield.planner.networks import NUM_EXECUTABLE, NUM_PROPOSABLE, one_hot_or_zero
 
     shape = mask.shape
     return torch.stack([critic.head(hidden, embed, one_hot_or_zero(torch.full(shape, a), NUM_EXECUTABLE),
@@ -590,7 +590,7 @@ def masked_mean(values, weights):
 
 def action_vectors(codes):
     """One-hot ``(..., 4)`` of executable action codes (0..3; negative → zeros)."""
-    from planner.networks import NUM_EXECUTABLE, one_hot_or_zero
+    from cavshield.planner.networks import NUM_EXECUTABLE, one_hot_or_zero
 
     return one_hot_or_zero(codes, NUM_EXECUTABLE)
 
@@ -611,7 +611,7 @@ def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: flo
                   politeness_range: float = 50.0) -> np.ndarray:
     """Per-CAV training reward ``(E, C)``: ``(1 - λ) r + λ (w v_i + c_i + p G_i)``.
 
-    ``v_i`` is CAV i's speed and ``c_i`` its comfort (``env.metrics.comfort`` of its executed action and
+    ``v_i`` is CAV i's speed and ``c_i`` its comfort (``cavshield.env.metrics.comfort`` of its executed action and
     last acceleration) at the end of the period, read from ``env.state``; ``w = env.reward_weight``;
     ``G_i`` is :func:`follower_speed_gains` within ``politeness_range`` (only computed when ``p > 0``).
     With λ = 0, or an environment without ``state``, every CAV gets the global reward ``r``. Rows that
@@ -622,7 +622,7 @@ def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: flo
     state = getattr(env, "state", None)
     if reward_mix == 0.0 or state is None:
         return shared
-    from env.metrics import comfort
+    from cavshield.env.metrics import comfort
 
     c = executed.shape[1]
     own_speed = np.asarray(state.speed)[:, :c]
@@ -644,7 +644,7 @@ def follower_speed_gains(state, n_agents: int, weight: float, distance: float) -
     does not brake because of it (a deficit-based term charged the overtaking CAV for that queue).
     ``weight`` w [s/m], ``distance`` [m].
 
-    >>> from env.scenarios.freeway import FreewayConfig, initial_state
+    >>> from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
     >>> s = initial_state(FreewayConfig(n_vehicles=6, cav_ratio=0.5, density=0.3), 1, np.random.default_rng(0))
     >>> follower_speed_gains(s, 3, 0.5, 0.0).tolist()   # nobody within 0 m
     [[0.0, 0.0, 0.0]]
@@ -659,7 +659,7 @@ def follower_speed_gains(state, n_agents: int, weight: float, distance: float) -
 
 def extra_features(args: Args) -> int:
     """Features the planner appends to the environment's observation (``policy_features``)."""
-    from planner.features import INCENTIVE_SIZE
+    from cavshield.planner.features import INCENTIVE_SIZE
 
     return INCENTIVE_SIZE * int(args.incentive_features) + int(args.time_feature)
 
@@ -673,11 +673,11 @@ def reward_baseline(buffer) -> float:
 
 def prior_proposals(args: Args, features: np.ndarray) -> np.ndarray:
     """``(...)`` int64 actions of the rule of ``args.policy_prior`` (``mobil`` when ``none``: the exploration
-    guide) on the networks' input ``features`` ``(..., F')`` (:func:`planner.features.policy_features`: the
+    guide) on the networks' input ``features`` ``(..., F')`` (:func:`cavshield.planner.features.policy_features`: the
     observation first; with ``time_feature`` the remaining episode fraction last, from which ``speed-gain``
     reads the time left τ = (T - t) Δt)."""
     if args.policy_prior == "speed-gain":
-        from planner.speed_gain import speed_gain_proposals
+        from cavshield.planner.speed_gain import speed_gain_proposals
 
         remaining = np.round(np.asarray(features[..., -1], dtype=np.float64) * args.steps) * args.decision_period
         return speed_gain_proposals(features, remaining, threshold=args.prior_gain_threshold)
@@ -705,11 +705,11 @@ def episode_seed(seed: int, episode: int) -> int:
 # ================================== environment =========================================================
 def make_env(args: Args, batch_size: Optional[int] = None, seed: Optional[int] = None,
              shielded: Optional[bool] = None):
-    """The batched freeway environment of ``args`` (``env.batched.BatchedEnv``, TEAM.md U1)."""
-    from env.batched import BatchedEnv
-    from env.observation import ObservationConfig
-    from env.scenarios.freeway import FreewayConfig
-    from env.simulator import SimConfig
+    """The batched freeway environment of ``args`` (``cavshield.env.batched.BatchedEnv``, TEAM.md U1)."""
+    from cavshield.env.batched import BatchedEnv
+    from cavshield.env.observation import ObservationConfig
+    from cavshield.env.scenarios.freeway import FreewayConfig
+    from cavshield.env.simulator import SimConfig
 
     freeway = FreewayConfig(n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density,
                             n_lanes=args.n_lanes)
@@ -732,7 +732,7 @@ class Learner:
     def __init__(self, args: Args, obs_size: int) -> None:
         import torch
 
-        from planner.networks import CentralisedCritic, RecurrentActor
+        from cavshield.planner.networks import CentralisedCritic, RecurrentActor
 
         self.args = args
         self.actor = RecurrentActor(obs_size, args.hidden_size)
@@ -749,13 +749,13 @@ class Learner:
         """Baseline subtracted from every training reward (``Args.reward_centering``)."""
 
     def update(self, batch, change_margin: Optional[float] = None) -> dict[str, float]:
-        """One critic and one actor step on a :class:`planner.buffer.SequenceBatch`; returns the losses.
+        """One critic and one actor step on a :class:`cavshield.planner.buffer.SequenceBatch`; returns the losses.
 
         ``change_margin``: κ of this step's greedy actor targets (None: ``args.change_margin``; ``inf``
         during ``Args.prior_warmup``, so the actor imitates the prior)."""
         import torch
 
-        from planner.networks import pad_proposal
+        from cavshield.planner.networks import pad_proposal
 
         args = self.args
         features = torch.from_numpy(batch.features)
@@ -883,7 +883,7 @@ def checkpoint_payload(args: Args, learner: Learner, counters: dict, rng: np.ran
     """Everything an exact resume needs except the replay buffer (stored next to it)."""
     import torch
 
-    from planner.checkpoint import CHECKPOINT_FORMAT
+    from cavshield.planner.checkpoint import CHECKPOINT_FORMAT
 
     return {"format": CHECKPOINT_FORMAT, "kind": "train", "args": dataclasses.asdict(args),
             "obs_size": args.obs_size, "n_agents": args.n_agents, "hidden_size": args.hidden_size,
@@ -894,7 +894,7 @@ def checkpoint_payload(args: Args, learner: Learner, counters: dict, rng: np.ran
 def save_checkpoint(run_dir: Path, args: Args, learner: Learner, buffer, counters: dict,
                     rng: np.random.Generator) -> None:
     """Write ``buffer.pt`` then ``checkpoint.pt`` atomically; both carry the step they belong to."""
-    from planner.checkpoint import CHECKPOINT_FORMAT, save_atomic, to_tensor_tree
+    from cavshield.planner.checkpoint import CHECKPOINT_FORMAT, save_atomic, to_tensor_tree
 
     if args.save_buffer:
         save_atomic({"format": CHECKPOINT_FORMAT, "kind": "buffer", "global_step": counters["global_step"],
@@ -935,8 +935,8 @@ def required_comfort(args: Args, env_factory: Optional[Callable[..., Any]] = Non
     (MADDPG: unshielded gap acceptance collides and brakes hard, which would set the bar at 2.94)."""
     if args.selection != "comfort-constrained":
         return None
-    from planner.baselines import build_baseline
-    from planner.evaluate import BaselinePolicy, rollout
+    from cavshield.planner.baselines import build_baseline
+    from cavshield.planner.evaluate import BaselinePolicy, rollout
 
     env, num_envs = validation_env(args, env_factory, shielded=True)
     reference = BaselinePolicy(build_baseline(args.selection_reference, int(env.n_agents), args.n_lanes, args.steps,
@@ -950,7 +950,7 @@ def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None
     """Metrics of the greedy ``actor`` on the validation scenarios (``Args.eval_episodes``, ``eval_seed``,
     shielded as in training) plus its :func:`selection_score` ``score``. ``comfort_required``: the bar of
     :func:`required_comfort`, computed here when not given (``main`` computes it once per run)."""
-    from planner.evaluate import PlannerPolicy, rollout
+    from cavshield.planner.evaluate import PlannerPolicy, rollout
 
     if comfort_required is None:
         comfort_required = required_comfort(args, env_factory)
@@ -965,8 +965,8 @@ def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None
 
 
 def save_best_policy(run_dir: Path, args: Args, learner: Learner, metrics: dict, episode: int) -> None:
-    """Write the actor as ``best_policy.pt`` (atomically), in the layout ``planner.evaluate.load_policy`` reads."""
-    from planner.checkpoint import CHECKPOINT_FORMAT, save_atomic
+    """Write the actor as ``best_policy.pt`` (atomically), in the layout ``cavshield.planner.evaluate.load_policy`` reads."""
+    from cavshield.planner.checkpoint import CHECKPOINT_FORMAT, save_atomic
 
     save_atomic({"format": CHECKPOINT_FORMAT, "kind": "policy", "args": dataclasses.asdict(args),
                  "obs_size": args.obs_size, "n_agents": args.n_agents, "hidden_size": args.hidden_size,
@@ -977,7 +977,7 @@ def save_best_policy(run_dir: Path, args: Args, learner: Learner, metrics: dict,
 
 def check_resume_compatible(saved: dict, args: Args) -> None:
     """Raise ``CheckpointError`` naming the first field on which a resumed run would differ."""
-    from planner.checkpoint import CheckpointError
+    from cavshield.planner.checkpoint import CheckpointError
 
     for name in RESUME_FIXED_FIELDS:
         if saved.get(name) != getattr(args, name):
@@ -990,10 +990,10 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     import torch
     from tqdm import tqdm
 
-    from planner.buffer import SequenceReplayBuffer
-    from planner.checkpoint import CheckpointError, load_checkpoint, to_numpy_tree
-    from shield.files import write_text_atomic
-    from planner.logger import ScalarLogger, plot_reward_curve, truncate_scalars
+    from cavshield.planner.buffer import SequenceReplayBuffer
+    from cavshield.planner.checkpoint import CheckpointError, load_checkpoint, to_numpy_tree
+    from cavshield.shield.files import write_text_atomic
+    from cavshield.planner.logger import ScalarLogger, plot_reward_curve, truncate_scalars
 
     torch.set_num_threads(args.torch_threads)
     run_dir = Path(args.out)
@@ -1014,11 +1014,11 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     decoding = [name for name, on in (("incentive_features", args.incentive_features),
                                       ("policy_prior", args.policy_prior != "none"),
                                       ("explore_guide", args.explore_guide > 0)) if on]
-    from env.observation import OBS_SIZE
+    from cavshield.env.observation import OBS_SIZE
 
     if decoding and int(env.obs_size) != OBS_SIZE:
         raise ValueError(f"{', '.join(decoding)} decode the freeway observation layout (F = {OBS_SIZE}, "
-                         f"env.observation), this environment has F = {env.obs_size}; switch them off")
+                         f"cavshield.env.observation), this environment has F = {env.obs_size}; switch them off")
 
     # ---- agent and replay buffer -------------------------------------------------------------------------
     learner = Learner(args, args.obs_size)
@@ -1200,7 +1200,7 @@ EPISODE_COLUMNS = ("episode", "global_step", "episodic_return", "mean_speed", "c
 
 def truncate_episodes_csv(path: Path, episodes: int) -> None:
     """Keep the header and the first ``episodes`` rows (drop a killed run's tail past its checkpoint)."""
-    from shield.files import write_text_atomic
+    from cavshield.shield.files import write_text_atomic
 
     if not path.exists():
         return

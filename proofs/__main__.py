@@ -1,11 +1,11 @@
-"""``python -m proofs``: prove the shield's lemmas with z3 and cvc5, print the table, exit 0 iff all pass.
+"""``python -m cavshield.proofs``: prove the shield's lemmas with z3 and cvc5, print the table, exit 0 iff all pass.
 
 Examples::
 
-    python -m proofs                          # symbolic parameters, both solvers
-    python -m proofs --json proofs.json       # also write the full report (atomically)
-    python -m proofs --concrete               # the default ShieldParams substituted
-    python -m proofs --solvers z3 --lemmas L4,L9
+    python -m cavshield.proofs                          # symbolic parameters, both solvers
+    python -m cavshield.proofs --json proofs.json       # also write the full report (atomically)
+    python -m cavshield.proofs --concrete               # the default ShieldParams substituted
+    python -m cavshield.proofs --solvers z3 --lemmas L4,L9
 """
 from __future__ import annotations
 
@@ -13,12 +13,12 @@ import argparse
 import sys
 from typing import Sequence
 
-from proofs.runner import format_table, timed_run, to_json, write_json_atomic
+from cavshield.proofs.runner import format_table, timed_run, to_json, write_json_atomic
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
-    parser = argparse.ArgumentParser(prog="python -m proofs", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m cavshield.proofs", description=__doc__.split("\n")[0])
     parser.add_argument("--json", metavar="PATH", help="write the full report as JSON (atomic)")
     parser.add_argument("--solvers", default="z3,cvc5", help="comma-separated subset of z3,cvc5")
     parser.add_argument("--lemmas", default=None, help="comma-separated lemma ids (default: all)")
@@ -46,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\n{n_pass}/{len(results)} passed ({'concrete default ShieldParams' if args.concrete else 'symbolic parameters'}); "
           f"total {elapsed:.1f} s")
     if args.json:
-        from shield.params import ShieldParams
+        from cavshield.shield.params import ShieldParams
         write_json_atomic(args.json, to_json(results, elapsed, ShieldParams() if args.concrete else None))
     return 0 if n_pass == len(results) else 1
 

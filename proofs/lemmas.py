@@ -1,8 +1,8 @@
 """The lemmas behind the shield's guarantee, one function each, returning ``(premises, claim)``.
 
-Every lemma is built by *calling the shield's own functions* (:mod:`shield.safe_distance`,
-:mod:`shield.emergency`, :mod:`shield.lane_change`) with a symbolic back-end
-(:class:`proofs.z3_ops.SmtOps`) and symbolic (or concrete) parameters (:class:`proofs.model.ParamEnv`).
+Every lemma is built by *calling the shield's own functions* (:mod:`cavshield.shield.safe_distance`,
+:mod:`cavshield.shield.emergency`, :mod:`cavshield.shield.lane_change`) with a symbolic back-end
+(:class:`cavshield.proofs.z3_ops.SmtOps`) and symbolic (or concrete) parameters (:class:`cavshield.proofs.model.ParamEnv`).
 The shield modules are looked up at call time (``sd.is_safe_distance``), so a test that replaces a shield
 formula by a broken variant changes what the lemmas prove.
 
@@ -13,7 +13,7 @@ exhaustive by construction) and *fact instances*: a proved formula ``∀x. H(x) 
 premise ``H(t) ⇒ C(t)`` at particular terms ``t``. A fact is itself a lemma with its own steps, proved in
 the same run; facts ``F*`` hold for symbolic (free) physical constants, so they instantiate soundly at
 any parameter values. Combination steps marked ``linear`` are decided on the linear abstraction
-(:func:`proofs.prove.linear_abstraction`): sound, and a ``sat`` there is reported as ``unknown``.
+(:func:`cavshield.proofs.prove.linear_abstraction`): sound, and a ``sat`` there is reported as ``unknown``.
 
 Statements in math: ``proofs/README.md``.
 """
@@ -23,10 +23,10 @@ import dataclasses
 from types import SimpleNamespace
 from typing import Any, Callable
 
-from shield import emergency as em
-from shield import lane_change as lc
-from shield import safe_distance as sd
-from proofs.model import ParamEnv, ego_plan_travel, leader_reachable, phi_acceleration, speed_after, travel
+from cavshield.shield import emergency as em
+from cavshield.shield import lane_change as lc
+from cavshield.shield import safe_distance as sd
+from cavshield.proofs.model import ParamEnv, ego_plan_travel, leader_reachable, phi_acceleration, speed_after, travel
 
 Obligation = tuple[list[Any], Any]
 
@@ -39,7 +39,7 @@ def _vars(ops: Any, *names: str) -> list[Any]:
 class Fact:
     """A premise that is an instance of a proved (valid) formula.
 
-    Valid formulas do not change satisfiability, so :func:`proofs.prove.check` leaves them out of the
+    Valid formulas do not change satisfiability, so :func:`cavshield.proofs.prove.check` leaves them out of the
     non-vacuity check (which would otherwise have to solve them) and uses them only to refute ``¬claim``.
     """
 
@@ -53,7 +53,7 @@ def _inst(ops: Any, obligation: Obligation) -> Fact:
 
 
 def _brakes(brake_rear: Any, brake_front: Any, headway: Any) -> Any:
-    """A ShieldParams stand-in for :func:`shield.safe_distance.is_safe_distance` (the 3 fields it reads)."""
+    """A ShieldParams stand-in for :func:`cavshield.shield.safe_distance.is_safe_distance` (the 3 fields it reads)."""
     return SimpleNamespace(brake_ego=brake_rear, brake_other=brake_front, min_headway=headway)
 
 
@@ -606,7 +606,7 @@ def l9_induction_step(ops: Any, p: ParamEnv) -> Obligation:
     """L9: invariant + Φ's applied acceleration + any admissible leaders over ε ⇒ invariant at the next instant.
 
     Two leaders (the lanes of a running lane change; one leader is the instance gap_1 = gap_2,
-    v_l1 = v_l2): with a = Φ's acceleration (:func:`proofs.model.phi_acceleration`, the composition of
+    v_l1 = v_l2): with a = Φ's acceleration (:func:`cavshield.proofs.model.phi_acceleration`, the composition of
     ``map_actions`` incl. its re-check with margin >= 0 and the -b_ego fallback) held for ε and each leader
     anywhere L1 allows at ε: a >= -b_ego and ``invariant_holds(gap_i + x_li - travel(v_e, a, ε), v_e(ε),
     w_i)`` for both. By induction over control steps (L5: Φ always has an admissible acceleration inside
@@ -647,7 +647,7 @@ def l10_box_worst_case(ops: Any, p: ParamEnv) -> Obligation:
         ``invariant_holds`` and ``lane_change_leader_safe``, which are instances);
     (b) ``is_safe_cut_in`` is monotone: true at (gap_f, v_f) ⇒ true at gap_f' >= gap_f, 0 <= v_f' <= v_f
         (a follower's box is taken at its lowest gap and highest speed);
-    (c) the reachable box's upper bounds (``shield.reachability.reachable_box``) are sound: holding any
+    (c) the reachable box's upper bounds (``cavshield.shield.reachability.reachable_box``) are sound: holding any
         u <= a_other_max for τ >= 0 from speed w <= w_hi, travel <= w_hi τ + a_other_max τ^2/2 and
         speed <= w_hi + a_other_max τ (its lower bounds are L1).
     """

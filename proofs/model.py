@@ -1,6 +1,6 @@
 """The world model the lemmas quantify over, and the parameters (symbolic or concrete).
 
-Everything here is written against :class:`shield.ops.Ops`, like the shield, so the numpy twin tests
+Everything here is written against :class:`cavshield.shield.ops.Ops`, like the shield, so the numpy twin tests
 evaluate exactly the functions the lemmas use.
 
 World model (``proofs/README.md``): every vehicle is a point mass on a lane; over a piece of duration
@@ -16,10 +16,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from shield import emergency as em
-from shield import safe_distance as sd
-from shield.ops import NUMPY, Ops
-from shield.params import ShieldParams
+from cavshield.shield import emergency as em
+from cavshield.shield import safe_distance as sd
+from cavshield.shield.ops import NUMPY, Ops
+from cavshield.shield.params import ShieldParams
 
 #: ShieldParams fields that are numbers (the symbolic parameter set mirrors them).
 PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(ShieldParams) if f.name != "allow_unsound")
@@ -131,7 +131,7 @@ def leader_reachable(ops: Any, speed0: Any, t: Any, x: Any, w: Any, brake: Any) 
 
 def phi_acceleration(leaders: Any, speed_ego: Any, desired: Any, params: Any, ops: Ops = NUMPY,
                      accel_margin: Any = em.ACCEL_MARGIN) -> Any:
-    """The acceleration [m/s^2] :func:`shield.mapping.map_actions` applies w.r.t. the leaders of the lanes
+    """The acceleration [m/s^2] :func:`cavshield.shield.mapping.map_actions` applies w.r.t. the leaders of the lanes
     the executed behaviour occupies (one: KL; two: a running lane change, or ES during one).
 
     ``leaders`` is a sequence of ``(gap, speed_leader)``. The composition of ``map_actions`` written with

@@ -10,7 +10,7 @@ import dataclasses
 import time
 from typing import Any, Sequence
 
-from proofs.z3_ops import SmtOps
+from cavshield.proofs.z3_ops import SmtOps
 
 #: Verdict statuses.
 PROVED = "proved"
@@ -251,7 +251,7 @@ def _check_sat_cvc5_smtlib(ops: SmtOps, assertions: Sequence[Any], timeout_s: fl
 
 def split_facts(premises: Sequence[Any]) -> tuple[list[Any], list[Any]]:
     """Split a premise list into ``(premises, facts)``: items with a ``term`` attribute
-    (:class:`proofs.lemmas.Fact`) are fact instances."""
+    (:class:`cavshield.proofs.lemmas.Fact`) are fact instances."""
     plain = [p for p in premises if not hasattr(p, "term")]
     return plain, [p.term for p in premises if hasattr(p, "term")]
 
@@ -260,7 +260,7 @@ def prove(premises: Sequence[Any], claim: Any, ops: SmtOps, timeout_s: float = D
           label: str = "") -> Verdict:
     """Like :func:`check`, but raise :class:`ProofFailed` (with the model) unless the claim is proved.
 
-    >>> from proofs.z3_ops import SmtOps
+    >>> from cavshield.proofs.z3_ops import SmtOps
     >>> ops = SmtOps("z3"); x = ops.real("x")
     >>> prove([x > 1], x * x > 1, ops).status
     'proved'

@@ -9,7 +9,7 @@ Verdict rules (per lemma):
   counterexample to any step, and every lemma it ``uses`` (fact instances) is proved;
 * a negative control **passes** when a solver finds its counterexample and no solver proves it.
 
-The per-solver rows say which solver proved what; the exit status of ``python -m proofs`` is 0 iff every
+The per-solver rows say which solver proved what; the exit status of ``python -m cavshield.proofs`` is 0 iff every
 lemma is proved and every negative control passes.
 """
 from __future__ import annotations
@@ -18,13 +18,13 @@ import dataclasses
 import time
 from typing import Any, Sequence
 
-from shield.files import write_json_atomic
-from shield.params import ShieldParams
-from proofs.lemmas import LEMMAS, Lemma
-from proofs.model import ParamEnv
-from proofs.prove import (COUNTEREXAMPLE, PROVED, UNKNOWN, VACUOUS, Verdict, check, cvc5_batch, smtlib_job,
+from cavshield.shield.files import write_json_atomic
+from cavshield.shield.params import ShieldParams
+from cavshield.proofs.lemmas import LEMMAS, Lemma
+from cavshield.proofs.model import ParamEnv
+from cavshield.proofs.prove import (COUNTEREXAMPLE, PROVED, UNKNOWN, VACUOUS, Verdict, check, cvc5_batch, smtlib_job,
                           split_facts)
-from proofs.z3_ops import SOLVERS, SmtOps
+from cavshield.proofs.z3_ops import SOLVERS, SmtOps
 
 #: Default per-query limits [s]: z3 decides every step in well under a second; cvc5 gets less because
 #: it times out on the steps it cannot do (each of its queries runs in a killed-on-timeout child).

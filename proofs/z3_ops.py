@@ -1,13 +1,13 @@
-"""Symbolic back-ends of :class:`shield.ops.Ops` over SMT solvers (z3 and cvc5).
+"""Symbolic back-ends of :class:`cavshield.shield.ops.Ops` over SMT solvers (z3 and cvc5).
 
-The shield writes every formula once against :mod:`shield.ops`; evaluating that code with an
+The shield writes every formula once against :mod:`cavshield.shield.ops`; evaluating that code with an
 :class:`SmtOps` object and symbolic arguments yields the formula as a solver expression, so the proofs
 prove the code that runs, not a copy of it.
 
 * ``where`` / ``maximum`` / ``minimum`` / ``and_`` / ``or_`` / ``not_`` map to ``If``, ``And``, ``Or``,
   ``Not`` of the solver's Python API.
 * ``sqrt(x)`` returns a fresh real ``r`` and records the side constraints ``r >= 0`` and
-  ``x >= 0 -> r * r == x`` in :attr:`SmtOps.side_constraints`; :func:`proofs.prove.check` adds them to
+  ``x >= 0 -> r * r == x`` in :attr:`SmtOps.side_constraints`; :func:`cavshield.proofs.prove.check` adds them to
   the premises. For ``x < 0`` ``r`` is any non-negative number, which over-approximates numpy's
   ``sqrt(max(x, 0)) = 0``: a claim proved for every such ``r`` holds for numpy's value too.
 * ``guarded_div(n, d, safe)`` is ``If(safe, n / d, u)`` with a fresh, unconstrained real ``u``: the
@@ -39,7 +39,7 @@ def solver_module(name: str) -> Any:
 
 
 class SmtOps:
-    """:class:`shield.ops.Ops` over the expressions of one SMT solver's Python API.
+    """:class:`cavshield.shield.ops.Ops` over the expressions of one SMT solver's Python API.
 
     Args:
         solver: ``"z3"`` or ``"cvc5"``.
@@ -99,7 +99,7 @@ class SmtOps:
             return self.smt.BoolVal(False)
         return terms[0] if len(terms) == 1 else self.smt.Or(*terms)
 
-    # --- shield.ops.Ops ------------------------------------------------------------------------
+    # --- cavshield.shield.ops.Ops ------------------------------------------------------------------------
     def maximum(self, a: Any, b: Any) -> Any:
         return self.smt.If(a >= b, a, b)
 

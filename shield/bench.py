@@ -1,14 +1,14 @@
 """Shield benchmark: batched Φ throughput and single-decision latency, against the control period.
 
-Run ``python -m shield.bench [--json PATH] [--batch 10000] [--repeats 20]``. Printed figures:
+Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 20]``. Printed figures:
 
-* batched Φ (:func:`shield.mapping.map_actions`, fast path and checked API) and scene-level Φ
-  (:func:`shield.scene.map_scene`, 30 CAVs per scene) throughput in decisions/s at the given batch, the
+* batched Φ (:func:`cavshield.shield.mapping.map_actions`, fast path and checked API) and scene-level Φ
+  (:func:`cavshield.shield.scene.map_scene`, 30 CAVs per scene) throughput in decisions/s at the given batch, the
   median over repeats, with the time of one batch as a fraction of the control period ε = 0.1 s, and the
   ratio to a pass-through baseline measured in the same run (clipping the desired accelerations, what
-  ``env.shield_hook.Unshielded`` does);
+  ``cavshield.env.shield_hook.Unshielded`` does);
 * single-decision latency (median, p99) of the analytic path (batch shape ``()``) and of the MPC
-  lane-change verification (QP form; the ipopt form is timed too, on fewer samples) (:meth:`shield.mpc.LaneChangeMPC.verify`) on lane changes that pass rules 1–3
+  lane-change verification (QP form; the ipopt form is timed too, on fewer samples) (:meth:`cavshield.shield.mpc.LaneChangeMPC.verify`) on lane changes that pass rules 1–3
   (the only ones Φ sends to the MPC), as fractions of ε.
 
 Targets (issue 3): >= 1e6 analytic decisions/s batched; MPC verification p99 <= 10 ms.
@@ -23,13 +23,13 @@ from typing import Callable
 
 import numpy as np
 
-from shield.actions import Behaviour
-from shield.files import write_json_atomic
-from shield.lane_change import is_safe_cut_in, lane_change_leader_safe
-from shield.mapping import NUM_ROLES, ShieldInput, map_actions
-from shield.params import ShieldParams
-from shield.reachability import Box
-from shield.scene import map_scene
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.files import write_json_atomic
+from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
+from cavshield.shield.mapping import NUM_ROLES, ShieldInput, map_actions
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box
+from cavshield.shield.scene import map_scene
 
 
 def random_inputs(shape: tuple[int, ...], rng: np.random.Generator) -> ShieldInput:
@@ -110,7 +110,7 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
     single = latencies(lambda i: map_actions(singles[i % 64], params, check=False), latency_samples)
     single_cpu = _LAST_CPU[-1]
 
-    from shield.mpc import LaneChangeMPC  # casadi / OSQP only here
+    from cavshield.shield.mpc import LaneChangeMPC  # casadi / OSQP only here
     mpc = LaneChangeMPC(params)
     cases = []
     case_rng = np.random.default_rng(seed + 7)
@@ -124,7 +124,7 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
     accepted = [mpc.verify(*c) for c in cases]
     mpc_times = latencies(lambda i: mpc.verify(*cases[i % len(cases)]), mpc_samples)
     mpc_cpu = _LAST_CPU[-1]
-    from shield.mpc import MPCConfig
+    from cavshield.shield.mpc import MPCConfig
     nlp = LaneChangeMPC(params, MPCConfig(solver="ipopt"))
     nlp_times = latencies(lambda i: nlp.verify(*cases[i % len(cases)]), max(mpc_samples // 10, 10))
 

@@ -6,13 +6,13 @@ normal range ``[-b_normal, a_max]``. Its acceleration is::
     a_ES = max(-b_ego, min(desired, a*_min - δ))    if a*_min - δ > -b_ego   (envelope non-empty)
     a_ES = -b_ego                                   otherwise (full braking)
 
-where ``a*_min`` is the smallest :func:`shield.safe_distance.max_safe_acceleration` over the ego's
+where ``a*_min`` is the smallest :func:`cavshield.shield.safe_distance.max_safe_acceleration` over the ego's
 forward one-hop neighbours (hold time = ``response_time``) and δ = :data:`ACCEL_MARGIN`. So a_ES always
 lies in ``[-b_ego, a*_min)`` whenever that set is non-empty, and ES never brakes harder than needed
 (it follows the car-following controller's wish when that is already admissible); when ES is applied
 because no action of A is safe, ``a*_min <= -b_normal + δ`` and so ``a_ES < -b_normal + δ``: it brakes.
 
-Proof obligation (Lemma L5 of ``proofs/``, on :func:`shield.safe_distance.acceleration_envelope`): from
+Proof obligation (Lemma L5 of ``proofs/``, on :func:`cavshield.shield.safe_distance.acceleration_envelope`): from
 every state inside the invariant ``gap > D_s + max(0, v_e^2/(2 b_ego) - v_l^2/(2 b_other))`` the
 acceleration ``-b_ego`` is safe to hold, i.e. ``a* > -b_ego`` and the envelope is non-empty; hence the
 ``otherwise`` branch is only ever taken outside the invariant (an HDV cut in, or non-finite input), where
@@ -23,15 +23,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from shield.ops import NUMPY, Ops
-from shield.params import ShieldParams
-from shield.safe_distance import invariant_holds, is_safe_distance, max_safe_acceleration
+from cavshield.shield.ops import NUMPY, Ops
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import invariant_holds, is_safe_distance, max_safe_acceleration
 
 #: δ: the applied acceleration stays this far below the supremum a* of the safe accelerations, so that
 #: float round-off in a* (relative ~1e-15) can never put it on the unsafe side. The distance to a
 #: standstill grows by at least δ ρ² / 2 = 5e-6 m (ρ = 0.1 s) when a grows by δ (while the ego keeps
 #: moving), which exceeds ``numeric_margin`` = 1e-6 m; every applied acceleration is re-checked with the
-#: float predicate and ``numeric_margin`` anyway (:mod:`shield.mapping`). [m/s^2]
+#: float predicate and ``numeric_margin`` anyway (:mod:`cavshield.shield.mapping`). [m/s^2]
 ACCEL_MARGIN = 1e-3
 
 

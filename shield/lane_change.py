@@ -17,10 +17,10 @@ forward one-hop neighbours are the leaders of both lanes. A lane change is accep
    acceleration at most ``accel_other_max`` and then braking at ``follower_brake``, keeps
    ``follower_min_headway`` behind the ego, which may brake at ``brake_ego``
    (:func:`is_safe_cut_in`, the RSS safe longitudinal distance of Shalev-Shwartz et al.);
-3. the target lane exists (checked in :mod:`shield.mapping`);
-4. an MPC plan exists that the exact per-step predicate accepts (:mod:`shield.mpc`).
+3. the target lane exists (checked in :mod:`cavshield.shield.mapping`);
+4. an MPC plan exists that the exact per-step predicate accepts (:mod:`cavshield.shield.mpc`).
 
-Every formula takes an ``ops`` back-end (:mod:`shield.ops`), as :mod:`shield.safe_distance` does.
+Every formula takes an ``ops`` back-end (:mod:`cavshield.shield.ops`), as :mod:`cavshield.shield.safe_distance` does.
 
 Relation to the follower's own invariant: if the follower is a shielded CAV with ``b_ego <= b_f``
 (``follower_brake``), ``follower_min_headway >= D_s`` and ``brake_ego = brake_other``, rule 2 implies the
@@ -31,9 +31,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from shield.ops import NUMPY, Ops
-from shield.params import ShieldParams
-from shield.safe_distance import distance_accelerate_then_brake, is_safe_distance, stopping_distance
+from cavshield.shield.ops import NUMPY, Ops
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import distance_accelerate_then_brake, is_safe_distance, stopping_distance
 
 
 def rss_safe_longitudinal_distance_same_direction(speed_rear: Any, speed_front: Any, response_time: Any,

@@ -12,7 +12,7 @@ role                neighbour
 ``FOLLOWER_RIGHT``  immediate follower in lane ``lane + 1``
 ==================  =====================================================================
 
-Each neighbour is a gap box and a speed box (:class:`shield.reachability.Box`); an absent neighbour has
+Each neighbour is a gap box and a speed box (:class:`cavshield.shield.reachability.Box`); an absent neighbour has
 ``gap = [+inf, +inf]``. Worst cases: a leader is taken at its lowest gap and lowest speed, a follower at
 its lowest gap and highest speed (every predicate is monotone in these directions).
 
@@ -21,8 +21,8 @@ Predicates (hold time of an acceleration: ``response_time`` ρ >= ε, conservati
 * **KL** is safe iff for every forward one-hop neighbour (the leaders of all lanes the ego occupies) the
   envelope is non-empty and admits the normal range: ``min_leaders a* - δ >= -b_normal``.
 * **CL / CR** (not during a running change) are safe iff (3) the target lane exists; the envelope over
-  the source and target leaders admits the normal range; (1) :func:`shield.lane_change.lane_change_leader_safe`
-  w.r.t. both leaders; (2) :func:`shield.lane_change.is_safe_cut_in` w.r.t. the target-lane follower;
+  the source and target leaders admits the normal range; (1) :func:`cavshield.shield.lane_change.lane_change_leader_safe`
+  w.r.t. both leaders; (2) :func:`cavshield.shield.lane_change.is_safe_cut_in` w.r.t. the target-lane follower;
   (4) if an MPC verifier is given, it finds a plan that the per-step predicate accepts.
 * During a running lane change (``running = CL/CR``) new proposals are ignored: only the running action
   is a candidate (others get ``BUSY``), and it is safe iff the envelope over both lanes' leaders admits
@@ -32,9 +32,9 @@ Predicates (hold time of an acceleration: ``response_time`` ρ >= ε, conservati
 proposal); none safe → ES. (Every constraint of KL is also a constraint of CL and CR — a lane change
 occupies the source lane too — so when KL is unsafe no lane change is safe either: an unsafe proposal
 falls back to KL or to ES.) Applied acceleration: for an action of A,
-:func:`shield.emergency.normal_range_acceleration` over the leaders of the lanes that action occupies;
-for ES, :func:`shield.emergency.emergency_acceleration`. Every applied acceleration is then re-checked
-with the float predicate :func:`shield.safe_distance.is_safe_distance` plus ``numeric_margin`` against
+:func:`cavshield.shield.emergency.normal_range_acceleration` over the leaders of the lanes that action occupies;
+for ES, :func:`cavshield.shield.emergency.emergency_acceleration`. Every applied acceleration is then re-checked
+with the float predicate :func:`cavshield.shield.safe_distance.is_safe_distance` plus ``numeric_margin`` against
 every such leader; an action whose acceleration fails the re-check becomes ES, an ES acceleration that
 fails it becomes ``-b_ego`` (so nothing is certified on round-off).
 
@@ -53,13 +53,13 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from shield.actions import NUM_PROPOSABLE, Behaviour
-from shield.emergency import ACCEL_MARGIN, emergency_acceleration, normal_range_acceleration
-from shield.lane_change import is_safe_cut_in
-from shield.ops import NUMPY
-from shield.params import ShieldParams
-from shield.reachability import Box
-from shield.safe_distance import distance_accelerate_then_brake, max_safe_acceleration, stopping_distance
+from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
+from cavshield.shield.emergency import ACCEL_MARGIN, emergency_acceleration, normal_range_acceleration
+from cavshield.shield.lane_change import is_safe_cut_in
+from cavshield.shield.ops import NUMPY
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box
+from cavshield.shield.safe_distance import distance_accelerate_then_brake, max_safe_acceleration, stopping_distance
 
 
 class Role(enum.IntEnum):
@@ -287,11 +287,11 @@ def leader_sup_acceleration(gap_lo: np.ndarray, speed_ego: np.ndarray, speed_lea
 
 def gap_exceeds_safe_distance(gap: Any, ego_distance: Any, leader_stop: Any, params: ShieldParams,
                               margin: Any = 0) -> Any:
-    """:func:`shield.safe_distance.is_safe_distance` with the ego's distance to a standstill precomputed.
+    """:func:`cavshield.shield.safe_distance.is_safe_distance` with the ego's distance to a standstill precomputed.
 
     ``gap > D_s + max(ego_distance - leader_stop, 0) + margin``: the same float operations in the same
     order as ``is_safe_distance`` (so bit-identical results; tested), with ``ego_distance`` from
-    :func:`shield.safe_distance.distance_accelerate_then_brake` computed once per ego instead of once per
+    :func:`cavshield.shield.safe_distance.distance_accelerate_then_brake` computed once per ego instead of once per
     leader, and ``leader_stop = stopping_distance(v_l, b_other)``.
     """
     return gap > params.min_headway + np.maximum(ego_distance - leader_stop, 0 * ego_distance) + margin
@@ -306,7 +306,7 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
         params: shield parameters.
         check: validate ``inputs`` and raise ``ValueError`` naming the bad field (checked API); with
             ``False`` (simulator fast path) bad rows are never certified and get ES.
-        lane_change_verifier: optional rule-4 verifier (e.g. :meth:`shield.mpc.LaneChangeMPC.verifier`),
+        lane_change_verifier: optional rule-4 verifier (e.g. :meth:`cavshield.shield.mpc.LaneChangeMPC.verifier`),
             called only for the lane changes that Φ would otherwise execute.
 
     Returns:

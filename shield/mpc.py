@@ -13,7 +13,7 @@ acceleration, double integrators on both axes, lateral coordinate measured towar
     -b_normal <= a_k <= a_max,  v_k >= 0
 
 Safety constraints, for k = 0..N-1 against both leaders (source and target lane: the ego occupies both
-while the change lasts, :func:`shield.reachability.lane_change_occupancy`), with the leader's reachable
+while the change lasts, :func:`cavshield.shield.reachability.lane_change_occupancy`), with the leader's reachable
 lower bounds ``s_L(t) = g_0 + braking_travel(v_L, b_other, t)``, ``v_L(t) = max(0, v_L - b_other t)``:
 
 * gap:    ``s_k <= s_L(t_k) - D_s - backoff``
@@ -28,7 +28,7 @@ first solve uses the box of all normal-range profiles; a second solve re-centres
 The terminal state must lie in the target lane's safe set (the invariant, with the same secant). Cost:
 ``Σ w_track (a_k - a_desired)^2 + w_jerk (a_k - a_{k-1})^2 + w_lateral u_k^2``.
 
-The target-lane *follower* enters through the RSS cut-in rule at the start (:mod:`shield.lane_change`),
+The target-lane *follower* enters through the RSS cut-in rule at the start (:mod:`cavshield.shield.lane_change`),
 not through the plan: under RSS it is the follower's duty to respond.
 
 ``MPCConfig(solver="ipopt")`` selects the nonlinear form instead: the same problem with the exact
@@ -37,7 +37,7 @@ not through the plan: under RSS it is the follower's duty to respond.
 casadi builds the condensed prediction matrices once per (N, ε) symbolically (the dynamics are written
 once as a casadi function and rolled out; the QP matrices are its Jacobians). OSQP is set up once per
 :class:`LaneChangeMPC`; each call only updates vectors and the secant coefficients (``Ax``) and warm
-starts. casadi and OSQP are imported here only, never by ``import shield``.
+starts. casadi and OSQP are imported here only, never by ``import cavshield.shield``.
 """
 from __future__ import annotations
 
@@ -46,9 +46,9 @@ from typing import Any, Optional
 
 import numpy as np
 
-from shield.params import ShieldParams
-from shield.reachability import Box, braking_travel, lane_change_occupancy, reachable_box
-from shield.safe_distance import invariant_holds, is_safe_distance
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box, braking_travel, lane_change_occupancy, reachable_box
+from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,7 +150,7 @@ def plan_is_safe(position: Any, speed: Any, accel: Any, leader_gaps: list[Box], 
     target leader. ``ops`` / ``margin`` default to numpy / ``numeric_margin``; pass ``ops.EXACT`` and
     ``Fraction`` inputs for the exact re-check (then the reachable bounds are computed exactly too).
     """
-    from shield import ops as ops_module
+    from cavshield.shield import ops as ops_module
 
     exact = ops is ops_module.EXACT
     ops = ops_module.NUMPY if ops is None else ops
@@ -239,7 +239,7 @@ def _condensed_matrices(n: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.n
 class LaneChangeMPC:
     """Lane-change planner and verifier (QP via OSQP; matrices from casadi). Not thread-safe.
 
-    >>> from shield.params import ShieldParams
+    >>> from cavshield.shield.params import ShieldParams
     >>> mpc = LaneChangeMPC(ShieldParams())
     >>> plan = mpc.plan(20.0, 0.0, Box.point(80.0), Box.point(20.0), Box.point(80.0), Box.point(20.0))
     >>> plan.accepted
@@ -517,9 +517,9 @@ class LaneChangeMPC:
         return self.plan(speed, desired_accel, source_gap, source_speed, target_gap, target_speed).accepted
 
     def verifier(self):
-        """A :data:`shield.mapping.LaneChangeVerifier` for :func:`shield.mapping.map_actions`."""
-        from shield.actions import Behaviour
-        from shield.mapping import Role
+        """A :data:`cavshield.shield.mapping.LaneChangeVerifier` for :func:`cavshield.shield.mapping.map_actions`."""
+        from cavshield.shield.actions import Behaviour
+        from cavshield.shield.mapping import Role
 
         def verify_batch(indices: np.ndarray, inputs: Any, action: int) -> np.ndarray:
             role = Role.LEADER_LEFT if action == Behaviour.CL else Role.LEADER_RIGHT

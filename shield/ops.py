@@ -1,11 +1,11 @@
 """Arithmetic back-ends for the shield's formulas.
 
-Every safe-distance formula in :mod:`shield.safe_distance` is written once, against the small interface
+Every safe-distance formula in :mod:`cavshield.shield.safe_distance` is written once, against the small interface
 below, so that the *same code* evaluates
 
 * batched over numpy arrays (:data:`NUMPY`, the shield's hot path),
 * exactly over :class:`fractions.Fraction` scalars (:data:`EXACT`, the reference of the float tests), and
-* symbolically over z3 expressions (``proofs.z3_ops.Z3Ops``, defined in ``proofs/`` so that this package
+* symbolically over z3 expressions (``cavshield.proofs.z3_ops.Z3Ops``, defined in ``proofs/`` so that this package
   never imports z3): the proofs prove the code that runs, not a copy of it.
 
 Comparisons (``<``, ``>=``) and arithmetic (``+ - * /``) use Python's operators, which all three

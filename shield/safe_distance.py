@@ -21,7 +21,7 @@ where ``d_ego`` is the distance the ego covers to a standstill. For ``accel = ac
 arXiv:1708.06374v6) plus D_s; for ``duration = 0`` it is the Loos-Platzer invariant (Loos, Platzer,
 Nistor, "Adaptive cruise control: hybrid, distributed, and now formally verified", FM 2011).
 
-Every function takes an ``ops`` back-end (:mod:`shield.ops`) so that numpy, exact rationals and z3
+Every function takes an ``ops`` back-end (:mod:`cavshield.shield.ops`) so that numpy, exact rationals and z3
 evaluate the very same code. Symbols map to arguments: ε/ρ → ``duration``, b_ego → ``params.brake_ego``,
 b_other → ``params.brake_other``, D_s → ``params.min_headway``.
 """
@@ -29,8 +29,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from shield.ops import NUMPY, Ops
-from shield.params import ShieldParams
+from cavshield.shield.ops import NUMPY, Ops
+from cavshield.shield.params import ShieldParams
 
 
 def stopping_distance(speed: Any, brake: Any, ops: Ops = NUMPY) -> Any:

@@ -29,11 +29,11 @@ from typing import Any, Optional
 
 import numpy as np
 
-from shield.actions import LANE_OFFSET, Behaviour
-from shield.mapping import (NUM_ROLES, LaneChangeVerifier, ShieldDecision, ShieldInput, map_actions,
+from cavshield.shield.actions import LANE_OFFSET, Behaviour
+from cavshield.shield.mapping import (NUM_ROLES, LaneChangeVerifier, ShieldDecision, ShieldInput, map_actions,
                             validate_input)
-from shield.params import ShieldParams
-from shield.reachability import Box
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box
 
 #: Lane of each role relative to the ego's lane, and whether the role is a leader.
 _ROLE_LANE_OFFSET = np.array([0, -1, +1, -1, +1], dtype=np.int64)
@@ -42,7 +42,7 @@ _ROLE_IS_LEADER = np.array([True, True, True, False, False])
 
 @dataclasses.dataclass(frozen=True)
 class SceneDecision:
-    """:class:`shield.mapping.ShieldDecision` of every CAV ``(B, C)`` plus the rounds used.
+    """:class:`cavshield.shield.mapping.ShieldDecision` of every CAV ``(B, C)`` plus the rounds used.
 
     Fields:
         decision: the final Φ of every CAV, with the committed lane changes of earlier CAVs injected.
@@ -155,7 +155,7 @@ def map_scene(inputs: ShieldInput, position: Any, length: Any, road_length: Any,
         check: validate ``inputs`` (``ValueError`` naming the field).
         max_rounds: cap on re-evaluation rounds (default ``C``, enough for the fixed point).
         shared_position_error, shared_speed_error: bounds on the shared CAV state. [m, m/s]
-        lane_change_verifier: optional rule-4 verifier passed to :func:`shield.mapping.map_actions`.
+        lane_change_verifier: optional rule-4 verifier passed to :func:`cavshield.shield.mapping.map_actions`.
     """
     if check:
         validate_input(inputs)

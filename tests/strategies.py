@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import strategies as st
 
-from shield.actions import Behaviour
-from shield.mapping import NUM_ROLES, ShieldInput
-from shield.params import ShieldParams
-from shield.reachability import Box
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.mapping import NUM_ROLES, ShieldInput
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box
 
 #: Largest speed drawn (≈ 180 km/h). [m/s]
 MAX_SPEED = 50.0

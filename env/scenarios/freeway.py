@@ -23,11 +23,11 @@ import math
 
 import numpy as np
 
-from env.idm import IDMParams, desired_gap, free_road_acceleration
-from env.road import ring_length_from_density
-from env.state import LANE_WIDTH, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficState
-from shield.actions import Behaviour
-from shield.params import ShieldParams
+from cavshield.env.idm import IDMParams, desired_gap, free_road_acceleration
+from cavshield.env.road import ring_length_from_density
+from cavshield.env.state import LANE_WIDTH, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficState
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.params import ShieldParams
 
 #: Bisection iterations for the IDM equilibrium speed (resolution ~ v0 / 2^40). []
 _EQUILIBRIUM_ITERATIONS = 40
@@ -145,8 +145,8 @@ class FreewayConfig:
 
     @property
     def road(self):
-        """The straight :class:`env.road.RingRoad` of this scenario (length, lanes, lane width)."""
-        from env.road import RingRoad
+        """The straight :class:`cavshield.env.road.RingRoad` of this scenario (length, lanes, lane width)."""
+        from cavshield.env.road import RingRoad
 
         return RingRoad.straight(self.road_length, self.n_lanes, self.lane_width)
 
@@ -215,7 +215,7 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
         behaviour=np.full((b, n), int(Behaviour.KL), dtype=np.int64), is_cav=is_cav,
         valid=np.ones((b, n), dtype=bool), road_length=np.full(b, road_length), time=np.zeros(b))
 
-    from env.neighbours import find_neighbours, gather  # local: keeps the module import light
+    from cavshield.env.neighbours import find_neighbours, gather  # local: keeps the module import light
 
     nb = find_neighbours(state, k)
     lane_col = lane[..., None]

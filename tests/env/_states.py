@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import strategies as st
 
-from env.state import LANE_WIDTH, TrafficState
-from shield.actions import Behaviour
+from cavshield.env.state import LANE_WIDTH, TrafficState
+from cavshield.shield.actions import Behaviour
 
 
 def make_state(s, lane, *, road_length=1000.0, speed=None, target_lane=None, length=None, valid=None,

@@ -1,4 +1,4 @@
-"""env.bench runs end to end and writes its JSON (slow: it times highway-env)."""
+"""cavshield.env.bench runs end to end and writes its JSON (slow: it times highway-env)."""
 from __future__ import annotations
 
 import json
@@ -10,9 +10,9 @@ import pytest
 
 @pytest.mark.slow
 def test_bench_quick(tmp_path):
-    """`python -m env.bench --quick --repeats 1 --json PATH` exits 0 and reports every figure."""
+    """`python -m cavshield.env.bench --quick --repeats 1 --json PATH` exits 0 and reports every figure."""
     out = tmp_path / "bench.json"
-    result = subprocess.run([sys.executable, "-m", "env.bench", "--quick", "--repeats", "1", "--json", str(out)],
+    result = subprocess.run([sys.executable, "-m", "cavshield.env.bench", "--quick", "--repeats", "1", "--json", str(out)],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     payload = json.loads(out.read_text())

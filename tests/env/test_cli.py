@@ -7,7 +7,7 @@ import sys
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "planner.cli", "simulate", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "cavshield.cli", "simulate", *args], capture_output=True,
                           text=True, timeout=120)
 
 

@@ -8,10 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from env.collision import DEFAULT_BACKEND, detect_collisions
+from cavshield.env.collision import DEFAULT_BACKEND, detect_collisions
 
 BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
-from env.neighbours import find_neighbours
+from cavshield.env.neighbours import find_neighbours
 from tests.env._states import freeze, make_state, random_states
 
 

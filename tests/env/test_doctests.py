@@ -6,8 +6,8 @@ import importlib
 
 import pytest
 
-MODULES = ["env.idm", "env.dynamics", "env.lane_change", "env.road", "env.metrics", "env.neighbours",
-           "env.mobil", "env.collision", "env.simulator", "env.scenarios.freeway"]
+MODULES = ["cavshield.env.idm", "cavshield.env.dynamics", "cavshield.env.lane_change", "cavshield.env.road", "cavshield.env.metrics", "cavshield.env.neighbours",
+           "cavshield.env.mobil", "cavshield.env.collision", "cavshield.env.simulator", "cavshield.env.scenarios.freeway"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from env.collision import detect_collisions
-from env.neighbours import find_neighbours
-from env.scenarios.freeway import DesiredSpeed, FreewayConfig, idm_equilibrium_speed, initial_state
-from env.idm import IDMParams, idm_acceleration
-from shield.params import ShieldParams
-from shield.safe_distance import invariant_holds
+from cavshield.env.collision import detect_collisions
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.scenarios.freeway import DesiredSpeed, FreewayConfig, idm_equilibrium_speed, initial_state
+from cavshield.env.idm import IDMParams, idm_acceleration
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import invariant_holds
 
 
 @pytest.mark.parametrize("density", [0.1, 0.3, 0.6, 0.9])

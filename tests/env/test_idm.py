@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from env.idm import IDMParams, desired_gap, free_road_acceleration, idm_acceleration, not_zero
-from env.neighbours import find_neighbours
-from env.simulator import occupied_lane_idm
+from cavshield.env.idm import IDMParams, desired_gap, free_road_acceleration, idm_acceleration, not_zero
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.simulator import occupied_lane_idm
 from tests.env._highway import add_vehicle, highway_road
 from tests.env._states import make_state
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from env.metrics import (MPH, EpisodeAccumulator, average_velocity, comfort, density, min_headway,
+from cavshield.env.metrics import (MPH, EpisodeAccumulator, average_velocity, comfort, density, min_headway,
                          reward, step_metrics, to_mph, traffic_flow)
-from env.neighbours import find_neighbours
-from env.scenarios.freeway import FreewayConfig, initial_state
-from env.shield_hook import Unshielded
-from env.simulator import SimConfig, step
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+from cavshield.env.shield_hook import Unshielded
+from cavshield.env.simulator import SimConfig, step
 from tests.env._states import make_state
 
 

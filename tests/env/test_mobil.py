@@ -6,11 +6,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from env.idm import IDMParams
-from env.mobil import DEFAULT_BACKEND, MOBILParams, mobil_accepts, mobil_decision
+from cavshield.env.idm import IDMParams
+from cavshield.env.mobil import DEFAULT_BACKEND, MOBILParams, mobil_accepts, mobil_decision
 
 BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
-from env.neighbours import find_neighbours
+from cavshield.env.neighbours import find_neighbours
 from tests.env._highway import add_vehicle, highway_road
 from tests.env._states import make_state
 

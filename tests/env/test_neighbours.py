@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 
-from env.neighbours import DEFAULT_BACKEND, NO_VEHICLE, find_neighbours, gather
+from cavshield.env.neighbours import DEFAULT_BACKEND, NO_VEHICLE, find_neighbours, gather
 
 BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 from tests.env._states import make_state, random_states

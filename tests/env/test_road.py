@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from env.road import CurveSection, RingRoad, ring_length_from_density
+from cavshield.env.road import CurveSection, RingRoad, ring_length_from_density
 
 
 def test_length_from_density():

@@ -8,11 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from env.neighbours import find_neighbours
-from env.sensors import (DEFAULT_BACKEND, N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, SensorConfig, apply_range,
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.sensors import (DEFAULT_BACKEND, N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, SensorConfig, apply_range,
                          detections_from_neighbours, perturb, sense, to_kitti, wrap_angle)
-from env.road import RingRoad
-from env.state import LANE_WIDTH
+from cavshield.env.road import RingRoad
+from cavshield.env.state import LANE_WIDTH
 from tests.env._states import make_state, random_states
 
 N_LANES = 3

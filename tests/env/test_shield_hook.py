@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from env.neighbours import find_neighbours
-from env.shield_hook import ShieldOutput, Unshielded
-from shield.actions import Behaviour
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.shield_hook import ShieldOutput, Unshielded
+from cavshield.shield.actions import Behaviour
 from tests.env._states import make_state
 
 

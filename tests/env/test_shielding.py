@@ -1,18 +1,18 @@
-"""Tests of env.shielding: the ShieldedHook adapter, the ground-truth audit, and the closed loop in env."""
+"""Tests of cavshield.env.shielding: the ShieldedHook adapter, the ground-truth audit, and the closed loop in env."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from env.neighbours import find_neighbours
-from env.scenarios.freeway import FreewayConfig, initial_state
-from env.shield_hook import ShieldOutput, Unshielded
-from env.shielding import (PerceptionBounds, ShieldedHook, audit_executed_actions, build_inputs, check_sim_config,
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+from cavshield.env.shield_hook import ShieldOutput, Unshielded
+from cavshield.env.shielding import (PerceptionBounds, ShieldedHook, audit_executed_actions, build_inputs, check_sim_config,
                            role_table)
-from env.simulator import SimConfig, step
-from shield.actions import Behaviour
-from shield.mapping import Role
-from shield.params import ShieldParams
+from cavshield.env.simulator import SimConfig, step
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.mapping import Role
+from cavshield.shield.params import ShieldParams
 from tests.env._states import make_state
 
 P = ShieldParams()

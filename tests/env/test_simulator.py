@@ -6,10 +6,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from env.scenarios.freeway import FreewayConfig, initial_state
-from env.shield_hook import Unshielded
-from env.simulator import SimConfig, step
-from shield.actions import Behaviour
+from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+from cavshield.env.shield_hook import Unshielded
+from cavshield.env.simulator import SimConfig, step
+from cavshield.shield.actions import Behaviour
 from tests.env._highway import add_vehicle, highway_road
 from tests.env._states import freeze, make_state
 
@@ -174,9 +174,9 @@ def test_platoon_trajectory_matches_highway_env():
 @pytest.mark.parametrize("delta,clamp", [(4.0, False), (3.5, True)])
 def test_idm_backends_agree(delta, clamp):
     """Compiled and numpy occupied-lane IDM agree: bit-identical for δ = 4, to 1e-14 relative otherwise (pow)."""
-    from env.idm import IDMParams
-    from env.neighbours import find_neighbours
-    from env.simulator import DEFAULT_BACKEND, occupied_lane_idm
+    from cavshield.env.idm import IDMParams
+    from cavshield.env.neighbours import find_neighbours
+    from cavshield.env.simulator import DEFAULT_BACKEND, occupied_lane_idm
 
     if DEFAULT_BACKEND != "numba":
         pytest.skip("numba not installed: only the numpy path exists")
@@ -200,7 +200,7 @@ def test_idm_backends_agree(delta, clamp):
 def test_simultaneous_starts_into_one_lane_are_cancelled_for_hdvs():
     """Two HDVs starting into lane 1 in the same step 10 m apart both yield (< d0 + v T = 10 + 1.5*20 m);
     500 m apart both go; a CAV start is never cancelled (the shield decides for CAVs)."""
-    from env.simulator import _cancel_conflicting_hdv_starts
+    from cavshield.env.simulator import _cancel_conflicting_hdv_starts
 
     config = SimConfig()
     near = make_state([[0.0, 10.0]], [[0, 2]], speed=[[20.0, 20.0]])
@@ -215,7 +215,7 @@ def test_simultaneous_starts_into_one_lane_are_cancelled_for_hdvs():
 def test_backends_give_identical_runs(density):
     """step(backend="numba") and the pure-numpy reference path produce identical trajectories and infos
     (random CAV proposals incl. impossible lane changes, MOBIL, hard braking, conflicts, collisions)."""
-    from env.simulator import DEFAULT_BACKEND
+    from cavshield.env.simulator import DEFAULT_BACKEND
 
     if DEFAULT_BACKEND != "numba":
         pytest.skip("numba not installed: only the numpy path exists")

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from env.neighbours import find_neighbours
-from env.sensors import detections_from_neighbours
-from env.v2v import DEFAULT_BACKEND, N_SENDERS, OracleFeatures, V2VChannel, V2VConfig
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.sensors import detections_from_neighbours
+from cavshield.env.v2v import DEFAULT_BACKEND, N_SENDERS, OracleFeatures, V2VChannel, V2VConfig
 from tests.env._states import make_state
 
 N_LANES = 3

@@ -1,8 +1,8 @@
 """Tiny configurations shared by the perception tests (fast on one core)."""
-from perception.detector import DetectorConfig
-from perception.lanes import LaneConfig
-from perception.sensors import CameraConfig, LidarConfig
-from perception.voxel import PillarConfig
+from cavshield.perception.detector import DetectorConfig
+from cavshield.perception.lanes import LaneConfig
+from cavshield.perception.sensors import CameraConfig, LidarConfig
+from cavshield.perception.voxel import PillarConfig
 
 TINY_LIDAR = LidarConfig(n_beams=32, n_azimuth=512)
 TINY_CAMERA = CameraConfig(height_px=48, width_px=128)

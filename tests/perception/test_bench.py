@@ -1,10 +1,10 @@
-"""perception.bench smoke test on tiny stored models."""
+"""cavshield.perception.bench smoke test on tiny stored models."""
 import json
 
-from perception import bench
-from perception.detector import Detector
-from perception.lanes import LaneDetector
-from perception.train import save_detector, save_lanes
+from cavshield.perception import bench
+from cavshield.perception.detector import Detector
+from cavshield.perception.lanes import LaneDetector
+from cavshield.perception.train import save_detector, save_lanes
 from tests.perception._tiny import TINY_DETECTOR, TINY_LANES
 
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from perception import boxes as bx
+from cavshield.perception import boxes as bx
 
 
 def _random_boxes(rng, n):

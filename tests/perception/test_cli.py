@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from planner.cli import main
+from cavshield.cli import main
 
 
 def test_generate_train_prune_evaluate_smoke(tmp_path, capsys):
@@ -45,7 +45,7 @@ def test_clear_errors(tmp_path, capsys):
 
 
 def test_console_script_help():
-    """`python -m planner.cli perception --help` lists the four actions."""
-    r = subprocess.run([sys.executable, "-m", "planner.cli", "perception", "--help"], capture_output=True, text=True)
+    """`python -m cavshield.cli perception --help` lists the four actions."""
+    r = subprocess.run([sys.executable, "-m", "cavshield.cli", "perception", "--help"], capture_output=True, text=True)
     assert r.returncode == 0
     assert all(a in r.stdout for a in ("generate", "train", "prune", "evaluate"))

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 import torch
 
-from perception.data import generate_frames
-from perception.detector import Detector, assign_targets, make_anchors
-from perception.evaluation import evaluate_detector
-from perception.train import TrainConfig, load_detector, save_detector, train_detector
+from cavshield.perception.data import generate_frames
+from cavshield.perception.detector import Detector, assign_targets, make_anchors
+from cavshield.perception.evaluation import evaluate_detector
+from cavshield.perception.train import TrainConfig, load_detector, save_detector, train_detector
 
 from tests.perception._tiny import TINY_DETECTOR, TINY_LIDAR
 
@@ -21,7 +21,7 @@ def test_anchor_grid_shape_and_positions():
 
 def test_every_seen_box_gets_a_positive_anchor():
     """Each ground-truth box with LIDAR points has at least one positive anchor whose code decodes to it."""
-    from perception.boxes import decode_boxes
+    from cavshield.perception.boxes import decode_boxes
     anchors = make_anchors(TINY_DETECTOR)
     gt = np.array([[8.0, 1.0, 0.75, 4.6, 1.9, 1.5, 0.02], [15.0, -3.0, 0.75, 5.0, 2.0, 1.5, -0.03]])
     t = assign_targets(anchors, gt, np.array([30, 12]))
@@ -58,8 +58,8 @@ def test_checkpoint_errors_are_clear(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a cavshield"):
         load_detector(bad)
-    from perception.train import save_lanes
-    from perception.lanes import LaneDetector
+    from cavshield.perception.train import save_lanes
+    from cavshield.perception.lanes import LaneDetector
     from tests.perception._tiny import TINY_LANES
     other = tmp_path / "lanes.pt"
     save_lanes(other, LaneDetector(TINY_LANES))
@@ -69,8 +69,8 @@ def test_checkpoint_errors_are_clear(tmp_path):
 
 def test_batchnorm_folding_preserves_outputs():
     """The BatchNorm-folded inference copy gives the training network's eval outputs (up to rounding)."""
-    from perception.detector import PointPillars, collate_pillars, fuse_for_inference
-    from perception.voxel import voxelize
+    from cavshield.perception.detector import PointPillars, collate_pillars, fuse_for_inference
+    from cavshield.perception.voxel import voxelize
     torch.manual_seed(1)
     m = PointPillars(TINY_DETECTOR)
     for mod in m.modules():

@@ -4,8 +4,8 @@ import importlib
 
 import pytest
 
-MODULES = ["perception.scene", "perception.sensors", "perception.boxes", "perception.metrics",
-           "perception.prune", "perception.voxel", "perception.fusion"]
+MODULES = ["cavshield.perception.scene", "cavshield.perception.sensors", "cavshield.perception.boxes", "cavshield.perception.metrics",
+           "cavshield.perception.prune", "cavshield.perception.voxel", "cavshield.perception.fusion"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -1,12 +1,12 @@
 """LearnedFeatures: slot association with the env's V2V FeatureSource protocol."""
 import numpy as np
 
-import perception.features as features
-from env.neighbours import find_neighbours
-from env.sensors import detections_from_neighbours
-from perception.features import LearnedFeatures, PerceptionBounds
-from perception.fusion import fuse
-from perception.lanes import LaneDetector, boundary_columns
+import cavshield.perception.features as features
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.sensors import detections_from_neighbours
+from cavshield.perception.features import LearnedFeatures, PerceptionBounds
+from cavshield.perception.fusion import fuse
+from cavshield.perception.lanes import LaneDetector, boundary_columns
 from tests.perception._tiny import TINY_LANES
 from tests.perception.test_scene import _state
 

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from perception.fusion import fit_boundaries, fuse, lane_index_of, match_by_centre, perception_error_statistics
-from perception.lanes import LaneConfig, LaneDetector, boundary_columns
-from perception.scene import SceneSampler
+from cavshield.perception.fusion import fit_boundaries, fuse, lane_index_of, match_by_centre, perception_error_statistics
+from cavshield.perception.lanes import LaneConfig, LaneDetector, boundary_columns
+from cavshield.perception.scene import SceneSampler
 
 from tests.perception._tiny import TINY_LANES
 

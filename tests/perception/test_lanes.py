@@ -2,11 +2,11 @@
 import numpy as np
 import torch
 
-from perception.data import generate_frames
-from perception.evaluation import evaluate_lanes
-from perception.lanes import boundary_columns, lane_targets
-from perception.scene import SceneSampler
-from perception.train import TrainConfig, train_lanes
+from cavshield.perception.data import generate_frames
+from cavshield.perception.evaluation import evaluate_lanes
+from cavshield.perception.lanes import boundary_columns, lane_targets
+from cavshield.perception.scene import SceneSampler
+from cavshield.perception.train import TrainConfig, train_lanes
 
 from tests.perception._tiny import TINY_LANES
 

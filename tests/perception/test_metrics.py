@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from perception.metrics import average_precision, detection_ap, lane_accuracy, tusimple_threshold
+from cavshield.perception.metrics import average_precision, detection_ap, lane_accuracy, tusimple_threshold
 
 
 def _box(x, y=0.0):

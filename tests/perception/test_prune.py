@@ -2,12 +2,12 @@
 import numpy as np
 import torch
 
-from perception.data import generate_frames
-from perception.detector import Detector, PointPillars, collate_pillars
-from perception.prune import (ADMM, PruneConfig, count_parameters, hard_prune_indices, project_channels,
+from cavshield.perception.data import generate_frames
+from cavshield.perception.detector import Detector, PointPillars, collate_pillars
+from cavshield.perception.prune import (ADMM, PruneConfig, count_parameters, hard_prune_indices, project_channels,
                               prune_detector, remove_channels)
-from perception.train import load_detector, save_detector
-from perception.voxel import voxelize
+from cavshield.perception.train import load_detector, save_detector
+from cavshield.perception.voxel import voxelize
 
 from tests.perception._tiny import TINY_DETECTOR, TINY_LIDAR
 

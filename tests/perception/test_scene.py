@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from env.state import TrafficState
-from perception.scene import SceneSampler, road_lane_coeffs, scene_from_traffic
+from cavshield.env.state import TrafficState
+from cavshield.perception.scene import SceneSampler, road_lane_coeffs, scene_from_traffic
 
 
 def _state(s, d, road_length=500.0):
@@ -46,8 +46,8 @@ def test_sampler_is_deterministic_and_valid():
 
 def test_scene_from_env_freeway_scenario_renders():
     """A scene converted from env's freeway scenario holds every other vehicle within range, with lanes matching d."""
-    from env.scenarios.freeway import FreewayConfig, initial_state
-    from perception.sensors import CameraConfig, LidarConfig, render_camera, scan_lidar
+    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.perception.sensors import CameraConfig, LidarConfig, render_camera, scan_lidar
 
     cfg = FreewayConfig()
     state = initial_state(cfg, 2, np.random.default_rng(0))

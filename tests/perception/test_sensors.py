@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from perception.scene import Scene, SceneSampler, road_lane_coeffs
-from perception.sensors import (CameraConfig, LidarConfig, _camera_candidates, _lidar_candidates, first_hits,
+from cavshield.perception.scene import Scene, SceneSampler, road_lane_coeffs
+from cavshield.perception.sensors import (CameraConfig, LidarConfig, _camera_candidates, _lidar_candidates, first_hits,
                                 points_in_boxes, ray_box_intersection, render_camera, scan_lidar)
 
 

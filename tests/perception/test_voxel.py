@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from perception.voxel import PillarConfig, voxelize
+from cavshield.perception.voxel import PillarConfig, voxelize
 
 
 def _cloud(n, seed=0):

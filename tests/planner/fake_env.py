@@ -1,4 +1,4 @@
-"""A two-lane "slow leader" decision task with the ``env.batched.BatchedEnv`` interface (TEAM.md U1).
+"""A two-lane "slow leader" decision task with the ``cavshield.env.batched.BatchedEnv`` interface (TEAM.md U1).
 
 It is a test fixture for the learner, not a traffic simulator: no kinematics, just the decision problem
 whose optimal behaviour is known. Each CAV drives in lane 0 (behind a slow leader, speed 10 m/s) or
@@ -105,7 +105,7 @@ class SlowLeaderEnv:
 
 
 def factory(n_agents: int = 2, drop_agent: bool = True):
-    """``env_factory`` for ``planner.train_maddpg.main``."""
+    """``env_factory`` for ``cavshield.planner.train_maddpg.main``."""
 
     def make(args, batch_size=None, seed=None, shielded=None):
         return SlowLeaderEnv(batch_size or args.num_envs, n_agents=n_agents,

@@ -1,20 +1,20 @@
-"""Critical-gap formulas and the gap-acceptance decision of planner.baselines (hand-built states)."""
+"""Critical-gap formulas and the gap-acceptance decision of cavshield.planner.baselines (hand-built states)."""
 import doctest
 
 import numpy as np
 import pytest
 
-import planner.baselines
-import planner.features
-import planner.frontier
-import planner.networks
-import planner.train_maddpg
-from env.state import TrafficState
-from planner.baselines import GapAcceptanceParams, critical_lag_gap, critical_lead_gap, gap_acceptance_decision
+import cavshield.planner.baselines
+import cavshield.planner.features
+import cavshield.planner.frontier
+import cavshield.planner.networks
+import cavshield.planner.train_maddpg
+from cavshield.env.state import TrafficState
+from cavshield.planner.baselines import GapAcceptanceParams, critical_lag_gap, critical_lead_gap, gap_acceptance_decision
 
 
-@pytest.mark.parametrize("module", [planner.baselines, planner.features, planner.frontier, planner.networks,
-                                    planner.train_maddpg])
+@pytest.mark.parametrize("module", [cavshield.planner.baselines, cavshield.planner.features, cavshield.planner.frontier, cavshield.planner.networks,
+                                    cavshield.planner.train_maddpg])
 def test_doctests(module):
     """The planner's doctests pass (planner/ is not in pytest's doctest paths)."""
     assert doctest.testmod(module).failed == 0
@@ -69,7 +69,7 @@ def test_quiet_ending_keeps_lane_in_the_last_decisions_of_each_episode():
     """QuietEnding(horizon 5, quiet 2): the wrapped actions at t = 0..2 of each env's episode, KL at t = 3, 4."""
     import numpy as np
 
-    from planner.baselines import QuietEnding
+    from cavshield.planner.baselines import QuietEnding
 
     class AlwaysLeft:
         name = "left"

@@ -1,9 +1,9 @@
-"""planner.bench on a tiny batch: every figure is measured, positive, and the ratios are consistent."""
+"""cavshield.planner.bench on a tiny batch: every figure is measured, positive, and the ratios are consistent."""
 import pytest
 
 
 def test_bench_measures_every_step_of_the_training_loop():
-    from planner.bench import run
+    from cavshield.planner.bench import run
 
     r = run(num_envs=2, repeats=1, threads=1, inner=1)
     for key in ("env_unshielded", "env_shielded", "act", "update", "train_step", "update_hidden_128"):

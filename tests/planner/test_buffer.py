@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from planner.buffer import SequenceReplayBuffer
+from cavshield.planner.buffer import SequenceReplayBuffer
 
 E, C, F = 3, 2, 4
 

@@ -1,4 +1,4 @@
-"""The planner on the real batched simulator (env.batched.BatchedEnv): audit, baselines, CLI smoke tests."""
+"""The planner on the real batched simulator (cavshield.env.batched.BatchedEnv): audit, baselines, CLI smoke tests."""
 import json
 import subprocess
 import sys
@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-for _module in ("env.batched", "env.shielding", "env.metrics"):  # BatchedEnv and what it imports lazily
+for _module in ("cavshield.env.batched", "cavshield.env.shielding", "cavshield.env.metrics"):  # BatchedEnv and what it imports lazily
     pytest.importorskip(_module, reason=f"{_module} is not in the tree yet")
 
-from planner.baselines import IDMGapAcceptancePolicy, IDMMobilPolicy, gap_acceptance_decision  # noqa: E402
-from planner.checkpoint import load_checkpoint  # noqa: E402
-from planner.evaluate import EvalConfig, evaluate  # noqa: E402
-from planner.train_maddpg import Args, main, make_env  # noqa: E402
+from cavshield.planner.baselines import IDMGapAcceptancePolicy, IDMMobilPolicy, gap_acceptance_decision  # noqa: E402
+from cavshield.planner.checkpoint import load_checkpoint  # noqa: E402
+from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
+from cavshield.planner.train_maddpg import Args, main, make_env  # noqa: E402
 
-CLI = [sys.executable, "-m", "planner.cli"]
+CLI = [sys.executable, "-m", "cavshield.cli"]
 
 
 def tiny(tmp_path, name, **overrides):
@@ -80,8 +80,8 @@ def test_cli_bad_input_fails_clearly(tmp_path):
     done = subprocess.run(CLI + ["evaluate", "--policy", str(bad)], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "corrupt" in done.stderr
     # a checkpoint whose actor expects another observation size
-    from planner.checkpoint import CHECKPOINT_FORMAT, save_atomic
-    from planner.networks import RecurrentActor
+    from cavshield.planner.checkpoint import CHECKPOINT_FORMAT, save_atomic
+    from cavshield.planner.networks import RecurrentActor
 
     args = Args(out=str(tmp_path / "inc"), progress=False)
     save_atomic({"format": CHECKPOINT_FORMAT, "args": __import__("dataclasses").asdict(args), "obs_size": 7,
@@ -104,10 +104,10 @@ def test_resume_on_the_real_environment_equals_uninterrupted(tmp_path):
 
 
 def test_obs_mobil_baseline_is_mobil_on_the_observation():
-    """`--policy obs-mobil` proposes exactly planner.features.mobil_proposals of each CAV's observation, and
+    """`--policy obs-mobil` proposes exactly cavshield.planner.features.mobil_proposals of each CAV's observation, and
     evaluates like any baseline (shielded, 0 unsafe)."""
-    from planner.baselines import BASELINES
-    from planner.features import mobil_proposals
+    from cavshield.planner.baselines import BASELINES
+    from cavshield.planner.features import mobil_proposals
 
     args = Args(num_envs=2, n_vehicles=30, progress=False, out="/dev/null")
     env = make_env(args)
@@ -126,8 +126,8 @@ def test_speed_gain_baseline_gets_the_evaluation_horizon(tmp_path):
     left), evaluated shielded with 0 unsafe actions; the command line writes the same figures."""
     import json
 
-    from planner.baselines import SpeedGainPolicy, build_baseline
-    from planner.cli import main as cli_main
+    from cavshield.planner.baselines import SpeedGainPolicy, build_baseline
+    from cavshield.cli import main as cli_main
 
     assert build_baseline("speed-gain", 18, 3, horizon=7).horizon == 7
     with pytest.raises(ValueError, match="unknown baseline"):

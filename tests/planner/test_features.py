@@ -1,13 +1,13 @@
-"""planner.features: the incentive features, decoded from the observation, against the ground truth."""
+"""cavshield.planner.features: the incentive features, decoded from the observation, against the ground truth."""
 import numpy as np
 import pytest
 
-from env.batched import BatchedEnv
-from env.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
-from env.neighbours import find_neighbours
-from env.scenarios.freeway import FreewayConfig
-from env.state import VEHICLE_LENGTH
-from planner.features import INCENTIVE_SIZE, incentive_features, policy_features
+from cavshield.env.batched import BatchedEnv
+from cavshield.env.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.scenarios.freeway import FreewayConfig
+from cavshield.env.state import VEHICLE_LENGTH
+from cavshield.planner.features import INCENTIVE_SIZE, incentive_features, policy_features
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -126,7 +126,7 @@ def _crafted(left_follower_gap=None):
 
 def test_mobil_proposals_change_to_the_free_lane_unless_a_follower_would_brake():
     """MOBIL on the observation: CL into the free left lane; KL when the left follower is close and fast."""
-    from planner.features import mobil_proposals
+    from cavshield.planner.features import mobil_proposals
 
     free = incentive_features(_crafted())[0, 0]
     assert free[0] < -0.3 and free[1] > 0.3 and free[2] == -1.0  # braking behind the slow leader; left pays
@@ -150,12 +150,12 @@ def _range_limited(nb, sensor_range):
 
 @pytest.mark.parametrize("politeness,threshold", [(1.0, 0.5), (0.0, 0.2), (1.0, 0.2)])
 def test_mobil_proposals_equal_env_mobil_within_the_sensor_range(politeness, threshold):
-    """Noise-free sensors: MOBIL on the observation decides as ``env.mobil.mobil_decision`` on the true state
+    """Noise-free sensors: MOBIL on the observation decides as ``cavshield.env.mobil.mobil_decision`` on the true state
     (neighbours beyond the sensor range removed), except where its conservative safety bound rejects a change
     the true one (the follower's free-road term included) accepts."""
-    from env.mobil import MOBILParams, mobil_decision
-    from planner.baselines import offsets_to_actions
-    from planner.features import mobil_proposals
+    from cavshield.env.mobil import MOBILParams, mobil_decision
+    from cavshield.planner.baselines import offsets_to_actions
+    from cavshield.planner.features import mobil_proposals
 
     env = BatchedEnv(FreewayConfig(n_vehicles=30, cav_ratio=0.6, density=0.3), batch_size=16, seed=3)
     obs = env.reset(seed=3)
@@ -189,8 +189,8 @@ def test_select_actions_takes_the_guide_when_exploring():
     """ε = 1 and guide fraction 1: every proposal is the guide's; fraction 0: uniform draws over A."""
     import torch
 
-    from planner.networks import RecurrentActor
-    from planner.train_maddpg import select_actions
+    from cavshield.planner.networks import RecurrentActor
+    from cavshield.planner.train_maddpg import select_actions
 
     actor = RecurrentActor(3, 8)
     obs = np.zeros((4, 5, 3), np.float32)

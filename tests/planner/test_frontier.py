@@ -1,13 +1,13 @@
-"""planner.frontier: Pareto frontier and acceptance region (pure), and one small end-to-end run."""
+"""cavshield.planner.frontier: Pareto frontier and acceptance region (pure), and one small end-to-end run."""
 import dataclasses
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from planner.frontier import Point, acceptance_region, best_margin, in_region, pareto_front
+from cavshield.planner.frontier import Point, acceptance_region, best_margin, in_region, pareto_front
 
-pytest.importorskip("env.batched")
+pytest.importorskip("cavshield.env.batched")
 
 points = st.lists(st.builds(Point, st.just("p"), st.sampled_from([22.0, 22.1, 22.2, 22.3]),
                             st.sampled_from([2.97, 2.98, 2.99]), st.just(0), st.just(0)), min_size=1, max_size=8)
@@ -43,9 +43,9 @@ def test_region_and_margin():
 
 def test_small_run_pairs_the_policies_with_evaluate():
     """A 1-episode run: each point is the evaluate() figure of the same policy on the same scenario."""
-    from planner.baselines import KeepLanePolicy
-    from planner.evaluate import EvalConfig, evaluate
-    from planner.frontier import run
+    from cavshield.planner.baselines import KeepLanePolicy
+    from cavshield.planner.evaluate import EvalConfig, evaluate
+    from cavshield.planner.frontier import run
 
     result = run(episodes=1, num_envs=1, steps=4, quick=True)
     by_name = {p["name"]: p for p in result["points"]}
@@ -67,7 +67,7 @@ def test_paired_difference_closed_form():
     """Mean and standard error of the per-episode differences, against the textbook formulas."""
     import numpy as np
 
-    from planner.frontier import paired_difference
+    from cavshield.planner.frontier import paired_difference
 
     a, b = np.array([22.1, 22.5, 22.3, 22.9]), np.array([22.0, 22.3, 22.3, 22.4])
     d = a - b  # 0.1, 0.2, 0.0, 0.5: mean 0.2, sample variance ((.1)^2 + 0 + (.2)^2 + (.3)^2) / 3 = 0.14 / 3
@@ -81,8 +81,8 @@ def test_paired_difference_closed_form():
 def test_no_grid_run_pairs_each_policy_with_the_references_per_episode():
     """``grid=False``: keep-lane and the two references only; each point's Δ is the paired difference of the
     evaluate() per-episode figures, and a reference's Δ to itself is exactly 0."""
-    from planner.evaluate import EvalConfig, evaluate
-    from planner.frontier import PRIOR_NAME, paired_difference, run
+    from cavshield.planner.evaluate import EvalConfig, evaluate
+    from cavshield.planner.frontier import PRIOR_NAME, paired_difference, run
 
     result = run(episodes=3, num_envs=3, steps=5, grid=False)
     by_name = {p["name"]: p for p in result["points"]}

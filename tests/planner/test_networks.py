@@ -1,8 +1,8 @@
-"""Shapes, masks, permutation invariance and recurrent-state resets of planner.networks."""
+"""Shapes, masks, permutation invariance and recurrent-state resets of cavshield.planner.networks."""
 import pytest
 import torch
 
-from planner.networks import (NUM_EXECUTABLE, CentralisedCritic, RecurrentActor, mask_hidden,
+from cavshield.planner.networks import (NUM_EXECUTABLE, CentralisedCritic, RecurrentActor, mask_hidden,
                               masked_mean_of_others, one_hot_or_zero, pad_proposal)
 
 F, H = 5, 16

@@ -1,17 +1,17 @@
-"""planner.speed_gain: the time-weighted speed-gain rule, decoded from the observation, against the ground truth."""
+"""cavshield.planner.speed_gain: the time-weighted speed-gain rule, decoded from the observation, against the ground truth."""
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from env.batched import BatchedEnv
-from env.idm import IDMParams, centre_distance, idm_acceleration
-from env.neighbours import find_neighbours
-from env.scenarios.freeway import FreewayConfig
-from env.state import VEHICLE_LENGTH
-from planner.speed_gain import (DEFAULT_LOOK_AHEAD, DEFAULT_SPEED_CAP, estimated_desired_speed, speed_gain_proposals,
+from cavshield.env.batched import BatchedEnv
+from cavshield.env.idm import IDMParams, centre_distance, idm_acceleration
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.scenarios.freeway import FreewayConfig
+from cavshield.env.state import VEHICLE_LENGTH
+from cavshield.planner.speed_gain import (DEFAULT_LOOK_AHEAD, DEFAULT_SPEED_CAP, estimated_desired_speed, speed_gain_proposals,
                                 speed_gain_values)
-from shield.actions import Behaviour
+from cavshield.shield.actions import Behaviour
 
 IDM = IDMParams()
 

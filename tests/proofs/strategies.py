@@ -22,7 +22,7 @@ def ego_holds(draw, brake_ego: float, accel_max: float) -> tuple[float, float, f
 @st.composite
 def safe_states(draw, params, margin: float = 1e-3) -> tuple[float, float, float, float]:
     """``(gap, v_e, v_l, a)`` with a in ``[-b_ego, a_max]`` safe to hold for ρ with a slack >= ``margin`` m."""
-    from shield.safe_distance import safe_distance
+    from cavshield.shield.safe_distance import safe_distance
 
     v_e = draw(speeds(TWIN_MAX_SPEED))
     v_l = draw(speeds(TWIN_MAX_SPEED))

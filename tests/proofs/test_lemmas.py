@@ -1,4 +1,4 @@
-"""All lemmas, both solvers (the CI run of ``python -m proofs``), the CLI, and concrete parameters."""
+"""All lemmas, both solvers (the CI run of ``python -m cavshield.proofs``), the CLI, and concrete parameters."""
 from __future__ import annotations
 
 import json
@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
-from shield.params import ShieldParams
-from proofs.lemmas import LEMMAS
-from proofs.runner import format_table, run_proofs
+from cavshield.shield.params import ShieldParams
+from cavshield.proofs.lemmas import LEMMAS
+from cavshield.proofs.runner import format_table, run_proofs
 
 
 @pytest.fixture(scope="module")
@@ -35,10 +35,10 @@ def test_z3_proves_every_step_and_no_solver_refutes_a_lemma(symbolic_results):
 
 def test_cvc5_reproves_the_combination_steps():
     """cvc5 (second solver, generous limit) re-proves L3, L4 and L9 from their fact instances."""
-    from proofs.lemmas import lemma_by_id
-    from proofs.model import ParamEnv
-    from proofs.prove import cvc5_batch, smtlib_job, split_facts
-    from proofs.z3_ops import SmtOps
+    from cavshield.proofs.lemmas import lemma_by_id
+    from cavshield.proofs.model import ParamEnv
+    from cavshield.proofs.prove import cvc5_batch, smtlib_job, split_facts
+    from cavshield.proofs.z3_ops import SmtOps
 
     jobs, names = [], []
     for lemma_id in ("L3", "L4", "L9"):
@@ -93,7 +93,7 @@ def test_run_proofs_validates_arguments():
 
 
 def test_cli_writes_json_and_exit_status(tmp_path):
-    """python -m proofs on one lemma prints the table, writes the JSON report and exits 0."""
+    """python -m cavshield.proofs on one lemma prints the table, writes the JSON report and exits 0."""
     out = tmp_path / "report.json"
     proc = subprocess.run([sys.executable, "-m", "proofs", "--solvers", "z3", "--lemmas", "L2,NC3",
                            "--json", str(out)], capture_output=True, text=True, timeout=120)

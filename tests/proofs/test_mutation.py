@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import pytest
 
-from shield import safe_distance as sd
-from proofs.runner import run_proofs
+from cavshield.shield import safe_distance as sd
+from cavshield.proofs.runner import run_proofs
 
 
 def _run(lemmas):
@@ -45,7 +45,7 @@ def test_unmodified_shield_passes_the_same_lemmas():
 
 def test_emergency_stop_without_its_margin_breaks_l5(monkeypatch):
     """ES's acceleration with δ = 0 may equal a* (the open end of the envelope, not safe): L5 then fails."""
-    from shield import emergency as em
+    from cavshield.shield import emergency as em
 
     original = em.emergency_acceleration
 

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import pytest
 
-from proofs import lemmas as L
-from proofs.model import ParamEnv
-from proofs.prove import (COUNTEREXAMPLE, PROVED, UNKNOWN, VACUOUS, ProofFailed, check, cvc5_batch,
+from cavshield.proofs import lemmas as L
+from cavshield.proofs.model import ParamEnv
+from cavshield.proofs.prove import (COUNTEREXAMPLE, PROVED, UNKNOWN, VACUOUS, ProofFailed, check, cvc5_batch,
                           linear_abstraction, prove, smtlib_job, split_facts)
-from proofs.z3_ops import SmtOps
+from cavshield.proofs.z3_ops import SmtOps
 
 
 def test_true_claim_is_proved():

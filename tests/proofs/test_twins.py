@@ -10,16 +10,16 @@ import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from shield import emergency as em
-from shield import lane_change as lc
-from shield import safe_distance as sd
-from shield.actions import Behaviour
-from shield.mapping import make_input, map_actions
-from shield.ops import NUMPY
-from shield.params import ShieldParams
-from shield.reachability import braking_travel
-from proofs.lemmas import rss_reference
-from proofs.model import ego_plan_travel, phi_acceleration_one_leader, speed_after, travel
+from cavshield.shield import emergency as em
+from cavshield.shield import lane_change as lc
+from cavshield.shield import safe_distance as sd
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.mapping import make_input, map_actions
+from cavshield.shield.ops import NUMPY
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import braking_travel
+from cavshield.proofs.lemmas import rss_reference
+from cavshield.proofs.model import ego_plan_travel, phi_acceleration_one_leader, speed_after, travel
 from tests.proofs.strategies import TWIN_MAX_SPEED, ego_holds, safe_states
 from tests.strategies import finite_floats, invariant_states, leader_accel_profiles, shield_params, speeds
 
@@ -216,8 +216,8 @@ def test_l10_leader_box_corner_is_worst_case(params, v_e, v_l, a, gap, dg, dv):
 @SETTINGS
 @given(data=st.data(), params=shield_params(), w=speeds(TWIN_MAX_SPEED), dw=finite_floats(0.0, 5.0))
 def test_l10_reachable_box_contains_every_admissible_trajectory(data, params, w, dw):
-    """L10/L1 twin: every admissible trajectory stays inside shield.reachability.reachable_box at every step."""
-    from shield.reachability import Box, reachable_box
+    """L10/L1 twin: every admissible trajectory stays inside cavshield.shield.reachability.reachable_box at every step."""
+    from cavshield.shield.reachability import Box, reachable_box
 
     n, dt = 30, 0.1
     accels = data.draw(leader_accel_profiles(n, params))
@@ -233,7 +233,7 @@ def test_l10_reachable_box_contains_every_admissible_trajectory(data, params, w,
 def test_l9_two_leaders_running_lane_change_with_map_actions(data, params, desired):
     """L9 twin: during a running CL, map_actions' acceleration equals the proofs' Φ model over both lanes'
     leaders, and keeps the invariant w.r.t. both at the next control instant."""
-    from proofs.model import phi_acceleration
+    from cavshield.proofs.model import phi_acceleration
 
     v_e = data.draw(speeds(TWIN_MAX_SPEED))
     states = []

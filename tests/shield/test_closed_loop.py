@@ -19,11 +19,11 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shield.actions import LANE_OFFSET, Behaviour
-from shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
-from shield.params import ShieldParams
-from shield.reachability import Box
-from shield.safe_distance import invariant_holds
+from cavshield.shield.actions import LANE_OFFSET, Behaviour
+from cavshield.shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box
+from cavshield.shield.safe_distance import invariant_holds
 from tests.strategies import invariant_states, leader_accel_profiles, speeds
 
 P = ShieldParams()

@@ -1,4 +1,4 @@
-"""Tests of shield.emergency: ES is admissible from every invariant state (L5 twin), clipping rules."""
+"""Tests of cavshield.shield.emergency: ES is admissible from every invariant state (L5 twin), clipping rules."""
 from __future__ import annotations
 
 from fractions import Fraction
@@ -7,11 +7,11 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shield import ops
-from shield.emergency import (ACCEL_MARGIN, emergency_acceleration, emergency_obligation_holds,
+from cavshield.shield import ops
+from cavshield.shield.emergency import (ACCEL_MARGIN, emergency_acceleration, emergency_obligation_holds,
                               normal_range_acceleration)
-from shield.params import ShieldParams
-from shield.safe_distance import is_safe_distance, max_safe_acceleration
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import is_safe_distance, max_safe_acceleration
 from tests.strategies import exact_params, finite_floats, gaps, invariant_states, shield_params, speeds
 
 F = Fraction

@@ -1,4 +1,4 @@
-"""Tests of shield.files: atomic writes leave either the old or the complete new file, and no temp file."""
+"""Tests of cavshield.shield.files: atomic writes leave either the old or the complete new file, and no temp file."""
 from __future__ import annotations
 
 import json
@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from shield.files import write_atomic, write_json_atomic, write_text_atomic
+from cavshield.shield.files import write_atomic, write_json_atomic, write_text_atomic
 
 
 def test_json_round_trip_creates_folders(tmp_path):

@@ -1,4 +1,4 @@
-"""Tests of shield.lane_change: the RSS safe distance, the cut-in rule and the lane-change leader rule."""
+"""Tests of cavshield.shield.lane_change: the RSS safe distance, the cut-in rule and the lane-change leader rule."""
 from __future__ import annotations
 
 from fractions import Fraction
@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 
-from shield import ops
-from shield.lane_change import (cut_in_implies_follower_invariant, is_safe_cut_in, lane_change_leader_safe,
+from cavshield.shield import ops
+from cavshield.shield.lane_change import (cut_in_implies_follower_invariant, is_safe_cut_in, lane_change_leader_safe,
                                 rss_safe_longitudinal_distance_same_direction)
-from shield.params import ShieldParams
-from shield.safe_distance import invariant_holds
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import invariant_holds
 from tests.strategies import exact_params, finite_floats, gaps, shield_params, speeds
 
 P = ShieldParams()

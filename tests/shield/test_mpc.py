@@ -1,4 +1,4 @@
-"""Tests of shield.mpc: accepted plans pass the exact per-step check; lateral manoeuvre; fallback; config."""
+"""Tests of cavshield.shield.mpc: accepted plans pass the exact per-step check; lateral manoeuvre; fallback; config."""
 from __future__ import annotations
 
 from fractions import Fraction
@@ -8,13 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shield import ops
-from shield.actions import Behaviour
-from shield.lane_change import lane_change_leader_safe
-from shield.mapping import make_input, map_actions
-from shield.mpc import LaneChangeMPC, MPCConfig, plan_is_safe, rollout
-from shield.params import ShieldParams
-from shield.reachability import Box
+from cavshield.shield import ops
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.lane_change import lane_change_leader_safe
+from cavshield.shield.mapping import make_input, map_actions
+from cavshield.shield.mpc import LaneChangeMPC, MPCConfig, plan_is_safe, rollout
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box
 from tests.strategies import exact_params, finite_floats, speeds
 
 P = ShieldParams()

@@ -1,4 +1,4 @@
-"""Tests of shield.reachability: interval operations, reachable boxes, measurement widening, occupancy."""
+"""Tests of cavshield.shield.reachability: interval operations, reachable boxes, measurement widening, occupancy."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shield.reachability import (Box, box_add, box_clip_below, box_contains, box_hull, box_intersect, box_sub,
+from cavshield.shield.reachability import (Box, box_add, box_clip_below, box_contains, box_hull, box_intersect, box_sub,
                                  box_widen, braking_travel, lane_change_occupancy, measurement_box,
                                  neighbour_box_now, reachable_box)
 from tests.strategies import finite_floats, speeds

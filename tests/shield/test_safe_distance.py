@@ -1,4 +1,4 @@
-"""Tests of shield.safe_distance: hand anchors, closed-form sweeps, a* correctness, float vs exact."""
+"""Tests of cavshield.shield.safe_distance: hand anchors, closed-form sweeps, a* correctness, float vs exact."""
 from __future__ import annotations
 
 from fractions import Fraction
@@ -8,9 +8,9 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from shield import ops
-from shield.params import ShieldParams
-from shield.safe_distance import (acceleration_envelope, distance_accelerate_then_brake, invariant_holds,
+from cavshield.shield import ops
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import (acceleration_envelope, distance_accelerate_then_brake, invariant_holds,
                                   is_safe_distance, max_safe_acceleration, safe_distance, stopping_distance)
 from tests.strategies import exact_params, finite_floats, gaps, invariant_states, shield_params, speeds
 

@@ -1,7 +1,7 @@
 """Configuration of a verification run: shield parameters, uncertainty bounds and the grid's extent.
 
 A configuration file is JSON (``.json``) or TOML (``.toml``). Its top-level keys are the fields of
-:class:`shield.params.ShieldParams` (``min_headway``, ``brake_ego``, ...), the uncertainty bounds
+:class:`cavshield.shield.params.ShieldParams` (``min_headway``, ``brake_ego``, ...), the uncertainty bounds
 (``perception_position_error`` [m], ``perception_speed_error`` [m/s], ``v2v_max_age`` [s]) and an
 optional ``grid`` table with the fields of :class:`GridSpec`. Every key is optional (defaults: the
 shield's defaults, no uncertainty, the default grid). An unknown key or a bad value raises
@@ -27,7 +27,7 @@ import os
 import tomllib
 from typing import Any, Mapping
 
-from shield.params import ShieldParams
+from cavshield.shield.params import ShieldParams
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.verify.config import UncertaintyBounds, VerifyConfig
-from planner.verify.falsify import (PARAMETERS, UNIT_EPISODES, EpisodeSpec, ExtremeErrors, physical_parameters,
+from cavshield.verify.config import UncertaintyBounds, VerifyConfig
+from cavshield.verify.falsify import (PARAMETERS, UNIT_EPISODES, EpisodeSpec, ExtremeErrors, physical_parameters,
                                     population_size, replay_episode, run_falsify, run_unit)
-from shield.params import ShieldParams
+from cavshield.shield.params import ShieldParams
 
 #: Short episodes (10 s) keep the tests fast; the campaign default is 20 s.
 SHORT = EpisodeSpec(steps=100)

@@ -5,9 +5,9 @@ import json
 
 import pytest
 
-from planner.verify.config import (GridSpec, UncertaintyBounds, VerifyConfig, config_from_mapping, load_config,
+from cavshield.verify.config import (GridSpec, UncertaintyBounds, VerifyConfig, config_from_mapping, load_config,
                                    side_condition_violations)
-from shield.params import ShieldParams
+from cavshield.shield.params import ShieldParams
 
 
 def test_unknown_key_is_named(tmp_path):

@@ -1,7 +1,7 @@
 """What the verification runs ask the shield: its batched safe action mapping Φ on single-lane states.
 
 :func:`longitudinal_decision` answers, for arrays of true states (gap, ego speed, leader speed) and
-desired accelerations: which behaviour :func:`shield.mapping.map_actions` executes when the ego proposes
+desired accelerations: which behaviour :func:`cavshield.shield.mapping.map_actions` executes when the ego proposes
 KL on a one-lane road (no lane change possible), and which acceleration it applies for the next control
 period -- given what the shield is *told* about the leader.
 
@@ -9,7 +9,7 @@ What the shield is told (:class:`MeasurementCorner`): with no uncertainty, the t
 perception error bounds (e_p, e_v) and a V2V age τ, the measurement is taken τ seconds ago and is off by
 ± the bounds, the leader having either braked at b_other or held its speed since (the true current
 state is then reachable from the true state at measurement time; back-propagated exactly); the shield
-receives the measured values widened by its own :func:`shield.reachability.neighbour_box_now`. The
+receives the measured values widened by its own :func:`cavshield.shield.reachability.neighbour_box_now`. The
 corners (signs of both errors x both behaviours during the age) are the extreme measurements.
 """
 from __future__ import annotations
@@ -19,14 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from planner.verify.config import UncertaintyBounds
-from shield.actions import Behaviour
-from shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
-from shield.params import ShieldParams
-from shield.reachability import Box, neighbour_box_now
+from cavshield.verify.config import UncertaintyBounds
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box, neighbour_box_now
 
 #: Which decision function the verification runs call.
-DECISION_SOURCE = "shield.mapping.map_actions (single lane, proposal KL)"
+DECISION_SOURCE = "cavshield.shield.mapping.map_actions (single lane, proposal KL)"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,7 +65,7 @@ def measured_shield_input(measured_gap: np.ndarray, measured_speed: np.ndarray, 
     """The shield's input on a one-lane road from a leader measurement ``age`` seconds old (proposal KL).
 
     The measurement is widened by the configured perception bounds and propagated over ``age`` with the
-    shield's :func:`shield.reachability.neighbour_box_now`; ``ego_travel`` [m] is the ego's own travel since.
+    shield's :func:`cavshield.shield.reachability.neighbour_box_now`; ``ego_travel`` [m] is the ego's own travel since.
     """
     gap_box, speed_box = neighbour_box_now(measured_gap, measured_speed, bounds.perception_position_error,
                                            bounds.perception_speed_error, age, params.brake_other,

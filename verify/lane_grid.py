@@ -1,13 +1,13 @@
 """Grid check of lane changes: Φ on a three-lane road, the ego in the middle lane proposing CL.
 
-Axes (:class:`planner.verify.config.GridSpec` ``lc_*``)::
+Axes (:class:`cavshield.verify.config.GridSpec` ``lc_*``)::
 
     target lane:   follower --->  g_f   [ego moves in] --->  g_t  leader_t --->
     source lane:                         ego --->            g_s  leader_s --->
 
 ego speed v_e, source leader (g_s, v_s), target leader (g_t, v_t), target follower (g_f, v_f): ``lc_n_speed``
 speeds in [0, speed_max] and ``lc_n_gap`` gaps in [0, lc_gap_max] plus "absent" (+inf) per gap axis.
-The lane to the right is empty. Checked on the ground truth (:mod:`planner.verify.kinematics`):
+The lane to the right is empty. Checked on the ground truth (:mod:`cavshield.verify.kinematics`):
 
 * ``lane_change_period``: where Φ executes CL, the applied acceleration keeps headway > D_s at every
   sampled instant of the period and the invariant at its end w.r.t. *both* leaders (the ego occupies
@@ -28,12 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from planner.verify.config import GridSpec, VerifyConfig
-from planner.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
-from shield.actions import Behaviour
-from shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
-from shield.params import ShieldParams
-from shield.reachability import Box
+from cavshield.verify.config import GridSpec, VerifyConfig
+from cavshield.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import Box
 
 CHECKS = ("lane_change_period", "lane_change_manoeuvre", "lane_change_follower", "lane_keep_period")
 
@@ -122,7 +122,7 @@ def min_gap_all_time(gap: np.ndarray, v_rear: np.ndarray, a_rear_first: np.ndarr
 
 def _leader_table(params: ShieldParams, spec: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Leader travel (V, M, S) and final speed (V, M) of every grid speed under every bang-bang corner."""
-    from planner.verify.grid import neighbour_profiles
+    from cavshield.verify.grid import neighbour_profiles
 
     profiles = neighbour_profiles(params, spec)
     speeds = np.linspace(0.0, spec.speed_max, spec.lc_n_speed)

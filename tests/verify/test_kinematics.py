@@ -6,9 +6,9 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from planner.verify.kinematics import advance, advance_bang_bang, invariant_margin
-from shield.ops import EXACT
-from shield.params import ShieldParams
+from cavshield.verify.kinematics import advance, advance_bang_bang, invariant_margin
+from cavshield.shield.ops import EXACT
+from cavshield.shield.params import ShieldParams
 
 
 def test_anchor_constant_speed():

@@ -9,8 +9,8 @@ Every grid point (gap, v_e, v_l) is checked against every *extreme neighbour beh
 corners of the acceleration bounds over one control period ε -- brake at b_other the whole period,
 accelerate at a_other_max the whole period, and both switched orders at each of
 ``GridSpec.switch_fractions`` of the period (speed clamped at 0). For each point the shield is asked to
-decide (:func:`planner.verify.adapter.longitudinal_decision`) for three desired accelerations
-(a_max, 0, -b_normal), and the oracle (:mod:`planner.verify.kinematics`, exact piecewise trajectories)
+decide (:func:`cavshield.verify.adapter.longitudinal_decision`) for three desired accelerations
+(a_max, 0, -b_normal), and the oracle (:mod:`cavshield.verify.kinematics`, exact piecewise trajectories)
 checks at ``GridSpec.substeps`` instants inside the period and at its end:
 
 * ``accepted``: where the shield keeps an action of A, the acceleration lies in [-b_normal, a_max], the
@@ -23,7 +23,7 @@ checks at ``GridSpec.substeps`` instants inside the period and at its end:
 * ``total``: the decision is always a valid behaviour code with a finite acceleration.
 
 A case's *margin* is min(smallest sampled headway - D_s, invariant slack at the period's end) [m].
-Float margins within :data:`planner.verify.kinematics.ORACLE_TOLERANCE` of zero are re-decided in exact
+Float margins within :data:`cavshield.verify.kinematics.ORACLE_TOLERANCE` of zero are re-decided in exact
 rational arithmetic. The grid is cut into fixed chunks of ``GridSpec.chunk_points`` points (independent
 of ``--workers``), so that results are identical for any number of processes; a chunk's arrays take
 about 8 x substeps x chunk_points x 8 bytes (42 MB at the defaults), far below the 2 GiB budget.
@@ -40,15 +40,15 @@ from typing import Any, Optional
 
 import numpy as np
 
-from planner.verify import adapter
-from planner.verify.config import GridSpec, VerifyConfig
-from planner.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
-from planner.verify.parallel import run_units
-from planner.verify.report import PartResult
-from shield.actions import Behaviour
-from shield.ops import EXACT
-from shield.params import ShieldParams
-from shield.safe_distance import acceleration_envelope
+from cavshield.verify import adapter
+from cavshield.verify.config import GridSpec, VerifyConfig
+from cavshield.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
+from cavshield.verify.parallel import run_units
+from cavshield.verify.report import PartResult
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.ops import EXACT
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import acceleration_envelope
 
 #: Points closer than this to the invariant's boundary are not used for the emergency-stop check: the
 #: float oracle cannot resolve them (the shield itself keeps numeric_margin = 10^-6 m). [m]
@@ -286,9 +286,9 @@ def chunk_bounds(spec: GridSpec) -> list[tuple[int, int]]:
 
 def check_unit(kind: str, config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
     """One work unit: ``kind`` "longitudinal" (:func:`check_chunk`) or "lane_change"
-    (:func:`planner.verify.lane_grid.check_lane_chunk`)."""
+    (:func:`cavshield.verify.lane_grid.check_lane_chunk`)."""
     if kind == "lane_change":
-        from planner.verify.lane_grid import check_lane_chunk
+        from cavshield.verify.lane_grid import check_lane_chunk
 
         return check_lane_chunk(config, start, stop)
     return check_chunk(config, start, stop)
@@ -317,7 +317,7 @@ def merge_all(chunks: list[dict[str, Any]]) -> dict[str, Any]:
 
 def run_grid(config: VerifyConfig, workers: int = 1, progress: bool = True, lane_changes: bool = True) -> PartResult:
     """The grid part: every chunk of the longitudinal and the lane-change grids, over ``workers`` processes."""
-    from planner.verify.lane_grid import lane_grid_size
+    from cavshield.verify.lane_grid import lane_grid_size
 
     began = time.perf_counter()
     units = [("longitudinal", config, start, stop) for start, stop in chunk_bounds(config.grid)]

@@ -73,14 +73,14 @@ def main(args: argparse.Namespace) -> int:
     """Handler of ``cavshield verify``; returns the exit status."""
     import dataclasses
 
-    from planner.verify import report
-    from planner.verify.config import load_config
+    from cavshield.verify import report
+    from cavshield.verify.config import load_config
 
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     progress = not args.no_progress
     if args.replay:
-        from planner.verify.replay import replay_file
+        from cavshield.verify.replay import replay_file
 
         return replay_file(args.replay)
     config = load_config(args.config)
@@ -112,7 +112,7 @@ def main(args: argparse.Namespace) -> int:
         if result.error:
             print(f"{result.part}: ERROR: {result.error}")
         if result.part == "proofs" and result.details.get("lemmas"):
-            from planner.verify.proof_part import format_lemma_table
+            from cavshield.verify.proof_part import format_lemma_table
 
             failed = [row for row in result.details["lemmas"] if not row["passed"]]
             passed = len(result.details["lemmas"]) - len(failed)
@@ -145,7 +145,7 @@ def main(args: argparse.Namespace) -> int:
 def _quick_grid(grid: Any) -> Any:
     import dataclasses
 
-    from planner.verify.config import QUICK_GRID, GridSpec
+    from cavshield.verify.config import QUICK_GRID, GridSpec
 
     default = GridSpec()
     changes = {f.name: getattr(QUICK_GRID, f.name) for f in dataclasses.fields(GridSpec)
@@ -155,24 +155,24 @@ def _quick_grid(grid: Any) -> Any:
 
 def _run_part(part: str, config: Any, args: argparse.Namespace, n_properties: int, n_falsify: int,
               progress: bool) -> Any:
-    from planner.verify.report import PartResult
+    from cavshield.verify.report import PartResult
 
     began = time.perf_counter()
     try:
         if part == "proofs":
-            from planner.verify.proof_part import run_proofs_part
+            from cavshield.verify.proof_part import run_proofs_part
 
             return run_proofs_part(config, quick=args.quick, progress=progress)
         if part == "grid":
-            from planner.verify.grid import run_grid
+            from cavshield.verify.grid import run_grid
 
             return run_grid(config, workers=args.workers, progress=progress)
         if part == "properties":
-            from planner.verify.properties import run_properties
+            from cavshield.verify.properties import run_properties
 
             return run_properties(config, n_properties, workers=args.workers, seed=args.seed, progress=progress)
         if part == "falsify":
-            from planner.verify.falsify import run_falsify
+            from cavshield.verify.falsify import run_falsify
 
             return run_falsify(config, n_falsify, workers=args.workers, seed=args.seed, progress=progress)
     except ImportError as error:

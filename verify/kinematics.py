@@ -2,7 +2,7 @@
 
 This is the simulator's longitudinal model (TEAM.md "Simulator semantics"), written independently of
 the shield so that the grid check compares the shield's decisions with physics, not with itself.
-Every function takes an ``ops`` back-end of :mod:`shield.ops`: numpy arrays for the bulk of the grid,
+Every function takes an ``ops`` back-end of :mod:`cavshield.shield.ops`: numpy arrays for the bulk of the grid,
 :class:`fractions.Fraction` (``EXACT``) to decide, without round-off, the few cases whose float margin
 is within :data:`ORACLE_TOLERANCE` of zero.
 
@@ -22,8 +22,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from shield.ops import NUMPY, Ops
-from shield.params import ShieldParams
+from cavshield.shield.ops import NUMPY, Ops
+from cavshield.shield.params import ShieldParams
 
 #: Float results of the oracle within this distance of zero are re-decided in exact arithmetic: the
 #: float64 evaluation error of the oracle on headways up to 10^3 m is below 10^-11 m. [m]

@@ -1,7 +1,7 @@
 """The falsification part: closed-loop simulator episodes with adversarial neighbours.
 
-Each episode runs the freeway scenario (:mod:`env.scenarios.freeway`) in the env simulator
-(:func:`env.simulator.step`) with the proven shield (:class:`env.shielding.ShieldedHook`) on every CAV,
+Each episode runs the freeway scenario (:mod:`cavshield.env.scenarios.freeway`) in the env simulator
+(:func:`cavshield.env.simulator.step`) with the proven shield (:class:`cavshield.env.shielding.ShieldedHook`) on every CAV,
 the CAVs proposing uniformly random behaviour actions (lane changes included). An *adversary* scripts two
 human-driven vehicles (HDVs) around one target CAV, with parameters θ (:data:`PARAMETERS`):
 
@@ -9,7 +9,7 @@ human-driven vehicles (HDVs) around one target CAV, with parameters θ (:data:`P
   = b_other) from ``brake_start`` for ``brake_duration``, releases (IDM) for ``release_duration``, for
   ``cycles`` cycles -- hard braking to a stop and brake-release cycles;
 * an HDV in a lane next to the target CAV cuts in front of it from ``cut_in_time`` on, at the first
-  control step at which MOBIL's safety criterion (:func:`env.mobil.mobil_accepts`, incentive ignored: an
+  control step at which MOBIL's safety criterion (:func:`cavshield.env.mobil.mobil_accepts`, incentive ignored: an
   aggressive driver) accepts the gap -- the smallest gap MOBIL accepts -- and then brakes hard after
   ``cut_in_brake_delay`` for ``cut_in_brake_duration``;
 * perception error at the configured bounds (every measured gap / speed off by exactly ± the bound,
@@ -24,7 +24,7 @@ CAV to its leader in each lane it occupies, while the CAV is *responsible* for i
 with that very leader at some earlier instant without that leader changing since, or the CAV started the
 lane change that made it its leader (a headway lost to an HDV cutting in is not the CAV's; once the CAV
 is back inside the invariant it is again). Violations: a
-responsible headway <= D_s, an action the audit (:func:`env.shielding.audit_executed_actions`) finds
+responsible headway <= D_s, an action the audit (:func:`cavshield.env.shielding.audit_executed_actions`) finds
 unsafe on the true state, or a CAV-at-fault collision.
 
 Search: random search, then the cross-entropy method over θ ∈ [0, 1]^D (normalised): generation 0 is
@@ -42,10 +42,10 @@ from typing import Any
 
 import numpy as np
 
-from planner.verify.config import VerifyConfig
-from planner.verify.kinematics import invariant_margin
-from planner.verify.parallel import run_units
-from planner.verify.report import PartResult
+from cavshield.verify.config import VerifyConfig
+from cavshield.verify.kinematics import invariant_margin
+from cavshield.verify.parallel import run_units
+from cavshield.verify.report import PartResult
 
 #: Episodes per work unit (one simulator batch).
 UNIT_EPISODES = 8
@@ -113,15 +113,15 @@ class ExtremeErrors:
 
 
 def _stack_states(states: list[Any]) -> Any:
-    from env.state import TrafficState
+    from cavshield.env.state import TrafficState
 
     return TrafficState(**{f.name: np.concatenate([getattr(s, f.name) for s in states], axis=0)
                            for f in dataclasses.fields(TrafficState)})
 
 
 def _sim_config(config: VerifyConfig, spec: EpisodeSpec) -> Any:
-    from env.idm import IDMParams
-    from env.simulator import SimConfig
+    from cavshield.env.idm import IDMParams
+    from cavshield.env.simulator import SimConfig
 
     params = config.shield
     limit = min(IDMParams().accel_limit, params.brake_other)
@@ -134,13 +134,13 @@ def _sim_config(config: VerifyConfig, spec: EpisodeSpec) -> Any:
 
 def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: int) -> dict[str, Any]:
     """Run ``len(thetas)`` adversarial episodes as one simulator batch; per-episode results (lists)."""
-    from env.mobil import MOBILParams, mobil_accepts
-    from env.neighbours import find_neighbours
-    from env.scenarios.freeway import FreewayConfig, initial_state
-    from env.shielding import PerceptionBounds, ShieldedHook, audit_executed_actions
-    from env.simulator import step
-    from env.dynamics import step_distance
-    from shield.actions import Behaviour
+    from cavshield.env.mobil import MOBILParams, mobil_accepts
+    from cavshield.env.neighbours import find_neighbours
+    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.env.shielding import PerceptionBounds, ShieldedHook, audit_executed_actions
+    from cavshield.env.simulator import step
+    from cavshield.env.dynamics import step_distance
+    from cavshield.shield.actions import Behaviour
 
     params, bounds = config.shield, config.bounds
     thetas = np.atleast_2d(np.asarray(thetas, dtype=np.float64))

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from hypothesis import strategies as st
 
-from shield.params import ShieldParams
+from cavshield.shield.params import ShieldParams
 
 #: Largest initial speed drawn. [m/s]
 MAX_SPEED = 40.0
@@ -61,7 +61,7 @@ def scenario_specs(draw: Any, params: ShieldParams, n_steps: int) -> dict[str, A
 
 
 def expand(spec: dict[str, Any], params: ShieldParams, n_steps: int) -> dict[str, Any]:
-    """Per-step arrays of a spec: the fields of :class:`planner.verify.closed_loop.Scenarios` for one row."""
+    """Per-step arrays of a spec: the fields of :class:`cavshield.verify.closed_loop.Scenarios` for one row."""
     rng = np.random.default_rng(spec["seed"])
     brake, accel = -params.brake_other, params.accel_other_max
     leader = np.zeros(n_steps)

@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.verify import lane_grid
-from planner.verify.config import GridSpec, VerifyConfig
-from planner.verify.kinematics import advance, advance_bang_bang
-from planner.verify.lane_grid import check_lane_chunk, lane_grid_size, min_gap_all_time, replay_lane_case
-from shield.mapping import Role
-from shield.params import ShieldParams
+from cavshield.verify import lane_grid
+from cavshield.verify.config import GridSpec, VerifyConfig
+from cavshield.verify.kinematics import advance, advance_bang_bang
+from cavshield.verify.lane_grid import check_lane_chunk, lane_grid_size, min_gap_all_time, replay_lane_case
+from cavshield.shield.mapping import Role
+from cavshield.shield.params import ShieldParams
 
 #: 5 speeds x 6 gaps (5 + absent) per axis: 5^4 x 6^3 = 135,000 points.
 SMALL = GridSpec(n_speed=5, n_gap=5, substeps=5, lc_n_speed=5, lc_n_gap=5, chunk_points=150_000)

@@ -1,8 +1,8 @@
 """The proofs part: the configuration's side conditions, then the machine-checked lemmas of :mod:`proofs`.
 
-Side conditions (:func:`planner.verify.config.side_condition_violations`) are checked first, one case
-each; a violated one is a violation named in the report. The lemmas are those of ``python -m proofs``
-(facts F*, lemmas L1-L9, negative controls NC*), run by :func:`proofs.runner.run_proofs` with the
+Side conditions (:func:`cavshield.verify.config.side_condition_violations`) are checked first, one case
+each; a violated one is a violation named in the report. The lemmas are those of ``python -m cavshield.proofs``
+(facts F*, lemmas L1-L9, negative controls NC*), run by :func:`cavshield.proofs.runner.run_proofs` with the
 configuration's :class:`ShieldParams` substituted for the symbolic parameters (a configuration that
 breaks a side condition then fails the lemmas that need it, with a solver model as counterexample).
 ``--quick`` uses z3 alone; the full run re-checks with cvc5 as well.
@@ -13,15 +13,15 @@ import math
 import time
 from typing import Any, Sequence
 
-from planner.verify.config import VerifyConfig, side_condition_violations
-from planner.verify.report import PartResult
+from cavshield.verify.config import VerifyConfig, side_condition_violations
+from cavshield.verify.report import PartResult
 
 #: Number of side conditions :func:`side_condition_violations` checks.
 N_SIDE_CONDITIONS = 4
 
 
 def _row(result: Any) -> dict[str, Any]:
-    """A JSON-serialisable row of one :class:`proofs.runner.LemmaResult`."""
+    """A JSON-serialisable row of one :class:`cavshield.proofs.runner.LemmaResult`."""
     return {"lemma": result.id, "title": result.title, "expect": result.expect, "passed": bool(result.passed),
             "status": result.status,
             "per_solver": {s: {"status": st, "seconds": float(t)} for s, (st, t) in result.per_solver.items()},
@@ -29,8 +29,8 @@ def _row(result: Any) -> dict[str, Any]:
 
 
 def run_lemmas(config: VerifyConfig, quick: bool = False, lemmas: Sequence[str] | None = None) -> list[dict[str, Any]]:
-    """Rows of :func:`proofs.runner.run_proofs` for the configuration's parameters."""
-    from proofs.runner import run_proofs
+    """Rows of :func:`cavshield.proofs.runner.run_proofs` for the configuration's parameters."""
+    from cavshield.proofs.runner import run_proofs
 
     solvers = ("z3",) if quick else ("z3", "cvc5")
     return [_row(r) for r in run_proofs(config.shield, solvers=solvers, lemmas=lemmas)]

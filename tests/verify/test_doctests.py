@@ -1,4 +1,4 @@
-"""The doctests of planner/verify (pytest's --doctest-modules only covers tests/, shield/, proofs/)."""
+"""The doctests of verify (pytest's --doctest-modules only covers tests/, shield/, proofs/)."""
 from __future__ import annotations
 
 import doctest
@@ -6,8 +6,8 @@ import importlib
 
 import pytest
 
-MODULES = ["planner.verify.kinematics", "planner.verify.lane_grid", "planner.verify.config",
-           "planner.verify.report"]
+MODULES = ["cavshield.verify.kinematics", "cavshield.verify.lane_grid", "cavshield.verify.config",
+           "cavshield.verify.report"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from planner.verify.config import GridSpec, UncertaintyBounds, VerifyConfig
-from planner.verify.grid import (BOUNDARY_NAMES, boundary_gaps, chunk_bounds, grid_size, neighbour_profiles,
+from cavshield.verify.config import GridSpec, UncertaintyBounds, VerifyConfig
+from cavshield.verify.grid import (BOUNDARY_NAMES, boundary_gaps, chunk_bounds, grid_size, neighbour_profiles,
                                  point_states, run_grid)
-from planner.verify.replay import replay_grid
-from shield.params import ShieldParams
+from cavshield.verify.replay import replay_grid
+from cavshield.shield.params import ShieldParams
 
 #: A small grid for tests: 15 x 15 speeds x (25 + 4 x 8) gaps = 12,825 longitudinal points, and
 #: 3^4 x 4^3 = 5,184 lane-change points.
@@ -92,7 +92,7 @@ def test_planted_ignored_uncertainty_is_found():
     measured = VerifyConfig(bounds=UncertaintyBounds(2.0, 1.0, 0.0), grid=SMALL)
     # The shield receives the bounds from the config: shrink its knowledge by passing zero bounds to the
     # decision while the grid uses the true ones (a planted "ignores perception error" bug).
-    from planner.verify import adapter
+    from cavshield.verify import adapter
 
     original = adapter.measured_shield_input
 

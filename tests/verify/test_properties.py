@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.verify.closed_loop import Scenarios, run_closed_loop
-from planner.verify.config import UncertaintyBounds, VerifyConfig
-from planner.verify.properties import SHARD_EXAMPLES, run_properties, shard_sizes
-from planner.verify.replay import replay_properties
-from planner.verify.strategies import expand
-from shield.params import ShieldParams
+from cavshield.verify.closed_loop import Scenarios, run_closed_loop
+from cavshield.verify.config import UncertaintyBounds, VerifyConfig
+from cavshield.verify.properties import SHARD_EXAMPLES, run_properties, shard_sizes
+from cavshield.verify.replay import replay_properties
+from cavshield.verify.strategies import expand
+from cavshield.shield.params import ShieldParams
 
 #: Short episodes keep the tests (and hypothesis's shrinking) fast; the campaign default is 200 steps.
 STEPS = 40
@@ -77,7 +77,7 @@ def test_planted_bug_is_found_shrunk_and_replays(params):
 def test_stale_information_is_handled_and_ignoring_its_age_is_not():
     """With 0.3 s old leader information the shield (told the age) keeps the property; a shield told age 0
     for the same stale measurements does not (hard braking leader, aggressive ego)."""
-    import planner.verify.closed_loop as closed_loop
+    import cavshield.verify.closed_loop as closed_loop
 
     params = ShieldParams()
     bounds = UncertaintyBounds(0.0, 0.0, 0.3)

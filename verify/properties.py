@@ -4,7 +4,7 @@ Property: from every state strictly inside the invariant, under every leader beh
 acceleration bounds (random and adversarial: hard braking to a standstill, brake-release cycles,
 accelerate-then-brake, bang-bang) and every perception error within the configured bounds, the closed
 loop with Φ keeps headway > D_s at every sampled instant between control instants, and the invariant at
-every control instant, for ``n_steps`` (default 200) control steps (:mod:`planner.verify.closed_loop`).
+every control instant, for ``n_steps`` (default 200) control steps (:mod:`cavshield.verify.closed_loop`).
 
 Each hypothesis example is a list of up to :data:`SCENARIOS_PER_EXAMPLE` scenarios run as one numpy
 batch (the shield's per-call overhead dominates a single scenario); on failure hypothesis shrinks the
@@ -33,11 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from planner.verify.closed_loop import Scenarios, run_closed_loop
-from planner.verify.config import VerifyConfig
-from planner.verify.parallel import run_units
-from planner.verify.report import PartResult
-from planner.verify.strategies import expand, scenario_specs
+from cavshield import PARTS
+from cavshield.verify.closed_loop import Scenarios, run_closed_loop
+from cavshield.verify.config import VerifyConfig
+from cavshield.verify.parallel import run_units
+from cavshield.verify.report import PartResult
+from cavshield.verify.strategies import expand, scenario_specs
 
 #: Closed-loop scenarios per hypothesis example (run as one batch).
 SCENARIOS_PER_EXAMPLE = 8
@@ -49,8 +50,8 @@ DEFAULT_STEPS = 200
 SUBSTEPS = 10
 
 
-#: The project's top-level packages (their modules' constants enter hypothesis's draws).
-PROJECT_PACKAGES = ("shield", "env", "perception", "planner", "proofs")
+#: The project's parts (their modules' constants enter hypothesis's draws).
+PROJECT_PACKAGES = PARTS
 
 
 def import_project_modules() -> int:

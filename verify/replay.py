@@ -1,7 +1,7 @@
 """``cavshield verify --replay FILE``: re-run the exact case a violating part saved, and show it.
 
 A counterexample file holds ``{"part", "config", "case"}``; the configuration is rebuilt with
-:func:`planner.verify.config.config_from_mapping` (so a planted-bug configuration replays as such) and
+:func:`cavshield.verify.config.config_from_mapping` (so a planted-bug configuration replays as such) and
 the case is re-run through the same code path as the part that found it. Exit status 1 when the
 violation is reproduced, 0 when it is not (e.g. after the shield was fixed), 2 for a bad file.
 """
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.verify.config import VerifyConfig, config_from_mapping
+from cavshield.verify.config import VerifyConfig, config_from_mapping
 
 
 def _load(path: str) -> dict[str, Any]:
@@ -33,14 +33,14 @@ def _load(path: str) -> dict[str, Any]:
 
 def replay_grid(config: VerifyConfig, case: dict[str, Any]) -> bool:
     """Re-run one grid case; print the trajectory samples; return whether it still violates."""
-    from planner.verify import adapter
-    from planner.verify.grid import NeighbourProfile, exact_case_margin
-    from planner.verify.kinematics import advance, advance_bang_bang, invariant_margin
-    from shield.actions import Behaviour
-    from shield.safe_distance import acceleration_envelope
+    from cavshield.verify import adapter
+    from cavshield.verify.grid import NeighbourProfile, exact_case_margin
+    from cavshield.verify.kinematics import advance, advance_bang_bang, invariant_margin
+    from cavshield.shield.actions import Behaviour
+    from cavshield.shield.safe_distance import acceleration_envelope
 
     if case.get("lane_change"):
-        from planner.verify.lane_grid import replay_lane_case
+        from cavshield.verify.lane_grid import replay_lane_case
 
         return replay_lane_case(config, case)
     params = config.shield
@@ -90,8 +90,8 @@ def replay_grid(config: VerifyConfig, case: dict[str, Any]) -> bool:
 
 def replay_properties(config: VerifyConfig, case: dict[str, Any]) -> bool:
     """Re-run one closed-loop scenario; return whether the property still fails."""
-    from planner.verify.closed_loop import Scenarios, run_closed_loop
-    from planner.verify.properties import SUBSTEPS
+    from cavshield.verify.closed_loop import Scenarios, run_closed_loop
+    from cavshield.verify.properties import SUBSTEPS
 
     spec = case.get("spec", {})
     print(f"properties case: {json.dumps(spec, sort_keys=True)}")
@@ -106,8 +106,8 @@ def replay_properties(config: VerifyConfig, case: dict[str, Any]) -> bool:
 
 def replay_proofs(config: VerifyConfig, case: dict[str, Any]) -> bool:
     """Re-check the side conditions and re-run the lemmas that failed; print their verdicts and models."""
-    from planner.verify.config import side_condition_violations
-    from planner.verify.proof_part import format_lemma_table, run_lemmas
+    from cavshield.verify.config import side_condition_violations
+    from cavshield.verify.proof_part import format_lemma_table, run_lemmas
 
     violations = side_condition_violations(config)
     for violation in violations:
@@ -128,7 +128,7 @@ def replay_proofs(config: VerifyConfig, case: dict[str, Any]) -> bool:
 
 def replay_falsify(config: VerifyConfig, case: dict[str, Any]) -> bool:
     """Re-run one falsification episode."""
-    from planner.verify.falsify import replay_episode
+    from cavshield.verify.falsify import replay_episode
 
     return replay_episode(config, case)
 

@@ -3,9 +3,9 @@
 One *scenario* (batched over ``B``): an initial state inside the invariant, the leader's acceleration at
 every control step (within [-b_other, a_other_max]), the ego controller's desired acceleration at every
 step, and the perception error at every step as fractions in [-1, 1] of the configured bounds. Each
-step the shield (:func:`shield.mapping.map_actions`, via :mod:`planner.verify.adapter`) is told the
+step the shield (:func:`cavshield.shield.mapping.map_actions`, via :mod:`cavshield.verify.adapter`) is told the
 *measured* gap and leader speed -- taken ``floor(v2v_max_age / ε)`` periods ago when a V2V age is
-configured (stale information, with the ego's own travel since), off by the perception error --, decides, and both vehicles move exactly (:mod:`planner.verify.kinematics`)
+configured (stale information, with the ego's own travel since), off by the perception error --, decides, and both vehicles move exactly (:mod:`cavshield.verify.kinematics`)
 for one control period ε; the headway is checked at ``substeps`` instants of every period and the
 invariant at every control instant, on the true state.
 
@@ -20,12 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from planner.verify.adapter import measured_shield_input
-from planner.verify.config import UncertaintyBounds
-from planner.verify.kinematics import advance, invariant_margin
-from shield.actions import Behaviour
-from shield.mapping import map_actions
-from shield.params import ShieldParams
+from cavshield.verify.adapter import measured_shield_input
+from cavshield.verify.config import UncertaintyBounds
+from cavshield.verify.kinematics import advance, invariant_margin
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.mapping import map_actions
+from cavshield.shield.params import ShieldParams
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from planner.cli import main
+from cavshield.cli import main
 
 #: An even smaller grid than --quick, so that the CLI tests stay short on one core.
 TINY_GRID = {"n_speed": 11, "n_gap": 20, "substeps": 5, "lc_n_speed": 3, "lc_n_gap": 3}
@@ -54,10 +54,10 @@ def test_proofs_part_names_violated_side_condition(tmp_path, capsys, monkeypatch
 
     Only lemma L4 (headway at every instant) and what it uses are run, to keep the test short.
     """
-    import proofs.runner
+    import cavshield.proofs.runner
 
-    original = proofs.runner.run_proofs
-    monkeypatch.setattr(proofs.runner, "run_proofs", lambda params, **kw: original(params, **{**kw, "lemmas": ["L4"]}))
+    original = cavshield.proofs.runner.run_proofs
+    monkeypatch.setattr(cavshield.proofs.runner, "run_proofs", lambda params, **kw: original(params, **{**kw, "lemmas": ["L4"]}))
     status = main(["verify", "--config", _config(tmp_path, brake_ego=8.0, allow_unsound=True), "--proofs",
                    "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")])
     out = capsys.readouterr().out
@@ -86,7 +86,7 @@ def test_quick_preset_every_part_subprocess(tmp_path):
     """
     report = tmp_path / "quick.json"
     config = _config(tmp_path)
-    result = subprocess.run([sys.executable, "-m", "planner.cli", "verify", "--quick", "--config", config,
+    result = subprocess.run([sys.executable, "-m", "cavshield.cli", "verify", "--quick", "--config", config,
                              "--proofs", "--grid", "--properties", "3", "--falsify", "8", "--json", str(report),
                              "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")],
                             capture_output=True, text=True, timeout=600, cwd=tmp_path)
@@ -104,7 +104,7 @@ def test_quick_preset_subprocess(tmp_path):
     """`cavshield verify --quick` (full preset, every part) runs as a console command and writes its JSON."""
     report = tmp_path / "quick.json"
     env = dict(os.environ)
-    result = subprocess.run([sys.executable, "-m", "planner.cli", "verify", "--quick", "--json", str(report),
+    result = subprocess.run([sys.executable, "-m", "cavshield.cli", "verify", "--quick", "--json", str(report),
                              "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")],
                             capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
     data = json.loads(report.read_text())

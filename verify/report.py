@@ -3,7 +3,7 @@
 Every part returns a :class:`PartResult`. ``margin`` is the smallest safety margin the part found
 (metres: headway minus D_s, or the invariant's slack; negative means violated). A violating part
 carries ``counterexample``: a JSON object with the part's name under ``"part"`` and everything
-``cavshield verify --replay`` needs to re-run that exact case (:mod:`planner.verify.replay`).
+``cavshield verify --replay`` needs to re-run that exact case (:mod:`cavshield.verify.replay`).
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import math
 import os
 from typing import Any, Optional
 
-from shield import files
+from cavshield.shield import files
 
 
 @dataclasses.dataclass
@@ -76,7 +76,7 @@ def format_table(results: list[PartResult]) -> str:
 
 
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
-    """Write ``data`` as strict JSON (no NaN) to ``path`` atomically (:func:`shield.files.write_json_atomic`)."""
+    """Write ``data`` as strict JSON (no NaN) to ``path`` atomically (:func:`cavshield.shield.files.write_json_atomic`)."""
     files.write_json_atomic(path, data, sort_keys=False, allow_nan=False, default=_json_default)
 
 
