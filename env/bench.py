@@ -8,10 +8,10 @@
    feature ``presence``), no rendering; episodes that end are reset outside the timed window;
 2. our core step (IDM + MOBIL + CAV car following through the ``Unshielded`` hook + collisions) at
    batch 1, 256 and 1024, 30 vehicles, 3 lanes;
-3. our full model: core + sensors + V2V (``cavshield.env.batched.SensingAndV2V``, env-comm's layer, when installed)
+3. our full model: core + sensors + V2V (``cavshield.env.agents.batched.SensingAndV2V``, env-comm's layer, when installed)
    at batch 256, sensing and broadcasting every control step (the target's configuration) and, for
    information, once per decision (``V2VConfig.period_steps = 10``); and the full model with the
-   shield (``cavshield.env.shielding.ShieldedHook`` + ground-truth audit) when installed;
+   shield (``cavshield.env.safety.proven_shield.ShieldedHook`` + ground-truth audit) when installed;
 4. peak traced memory (``tracemalloc``: numpy registers its buffers) of the full model stepping at
    batch 1024 x 30.
 
@@ -109,14 +109,14 @@ def _make(batch: int, seed: int):
 
 def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2v_period: int = 1):
     """A closure doing one full control step, and a label of the parts included."""
-    from cavshield.env.shield_hook import Unshielded
+    from cavshield.env.safety.hook import Unshielded
     from cavshield.env.simulator import step
 
     freeway, sim, rng, state, neighbours = _make(batch, seed)
     parts = ["IDM", "MOBIL", "CAV car following", "collisions"]
     hook, audit = Unshielded(), None
     if shielded:
-        from cavshield.env.shielding import ShieldedHook, audit_executed_actions
+        from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
         from cavshield.shield.params import ShieldParams
 
         params = ShieldParams()
@@ -125,8 +125,8 @@ def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2
         parts.append("shield + audit")
     layer = None
     if with_layer:
-        from cavshield.env.batched import SensingAndV2V
-        from cavshield.env.observation import ObservationConfig
+        from cavshield.env.agents.batched import SensingAndV2V
+        from cavshield.env.sensing.observation import ObservationConfig
 
         layer = SensingAndV2V(ObservationConfig(), batch, freeway.n_cav, sim.n_lanes, sim.lane_change_duration,
                               sim.lane_width)
@@ -186,8 +186,8 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
     """All measurements; returns the JSON-ready results (and prints them)."""
     steps_hw = 30 if quick else 100
     steps_ours = 10 if quick else 40
-    have_layer = _module_available("cavshield.env.batched")
-    have_shield = _module_available("cavshield.env.shielding")
+    have_layer = _module_available("cavshield.env.agents.batched")
+    have_shield = _module_available("cavshield.env.safety.proven_shield")
     print(f"cavshield.env.bench: {N_VEHICLES} vehicles, {N_LANES} lanes, 10 Hz; medians of {repeats} windows "
           f"(wall clock; CPU time in brackets)")
     results: dict = {"vehicles": N_VEHICLES, "lanes": N_LANES, "repeats": repeats}

@@ -1,8 +1,8 @@
 """``cavshield simulate``: run a scenario with HDVs on IDM + MOBIL and CAVs keeping lane with car following.
 
 CAVs propose KL at every decision; their longitudinal car-following acceleration goes through the shield
-hook every control step: ``cavshield.env.shielding.ShieldedHook`` (the proven shield) when that module is
-installed, else the :class:`cavshield.env.shield_hook.Unshielded` pass-through, announced as ``UNSHIELDED``.
+hook every control step: ``cavshield.env.safety.proven_shield.ShieldedHook`` (the proven shield) when that module is
+installed, else the :class:`cavshield.env.safety.hook.Unshielded` pass-through, announced as ``UNSHIELDED``.
 When the shield is present its ground-truth audit counts unsafe executed actions every step.
 
 Prints a metrics table (episode means over the batch) and, with ``--json PATH``, writes the metrics
@@ -50,20 +50,20 @@ def register(subparsers) -> None:
 
 def _load_shield(force_unshielded: bool, sim_config=None):
     """(hook, audit function or None, label): the shield if installed, else the Unshielded pass-through."""
-    from cavshield.env.shield_hook import Unshielded
+    from cavshield.env.safety.hook import Unshielded
 
     if not force_unshielded:
         try:
-            from cavshield.env.shielding import ShieldedHook, audit_executed_actions
+            from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
         except ModuleNotFoundError as error:
-            if error.name != "cavshield.env.shielding":
+            if error.name != "cavshield.env.safety.proven_shield":
                 raise
         else:
             from cavshield.shield.params import ShieldParams
 
             params = ShieldParams()
             hook = ShieldedHook(params, sim_config=sim_config)
-            return hook, (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded (cavshield.env.shielding.ShieldedHook)"
+            return hook, (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded (cavshield.env.safety.proven_shield.ShieldedHook)"
     return Unshielded(), None, "UNSHIELDED"
 
 

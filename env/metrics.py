@@ -11,7 +11,7 @@ Per control step, for every episode of a batch (all ``(B,)`` arrays):
 * reward r = w · v̄ + c̄ (paper Eq. 6), ``w`` = :data:`REWARD_WEIGHT` = 0.1 s/m by default (so that
   25 m/s weighs 2.5, comparable with c̄ ≤ 3);
 * traffic flow ρ · v̄ with ρ in vehicles per 10 m (DESIGN.md) — unit [vehicles / 10 m × m/s];
-* unsafe actions executed: the count of CAVs the ground-truth audit (``cavshield.env.shielding``) flags;
+* unsafe actions executed: the count of CAVs the ground-truth audit (``cavshield.env.safety.proven_shield``) flags;
 * minimum headway [m]: the smallest bumper-to-bumper headway of a CAV to a forward one-hop neighbour
   (its leader in every lane it occupies), +inf without CAV leaders; also over all vehicles;
 * collisions: any vehicle overlapping (bool) and a CAV at fault (bool), from ``StepInfo``;
@@ -143,7 +143,7 @@ def step_metrics(state_after: TrafficState, info, unsafe: Optional[np.ndarray] =
     Args:
         state_after: the state returned by ``step``.
         info: its ``StepInfo``.
-        unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.shielding.audit_executed_actions(...).unsafe``).
+        unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.safety.proven_shield.audit_executed_actions(...).unsafe``).
         comfort_threshold: Θ [m/s^2]; reward_weight: w [s/m].
     """
     speed = average_velocity(state_after)

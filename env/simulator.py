@@ -8,10 +8,10 @@ reference path (``step(..., backend="numpy")`` or ``CAVSHIELD_NO_NUMBA=1``). No 
 vehicles. Order of operations:
 
 1. neighbours of the current state (``cavshield.env.neighbours``; may be passed in, e.g. from the last step);
-2. IDM accelerations (``cavshield.env.idm``) of every vehicle w.r.t. the leader in each lane it occupies, the
+2. IDM accelerations (``cavshield.env.vehicles.idm``) of every vehicle w.r.t. the leader in each lane it occupies, the
    minimum over those lanes (highway-env's rule for vehicles mid-lane-change);
 3. HDVs: clip to ``[-accel_limit, accel_limit]`` (6 m/s², highway-env's ACC_MAX); optional stochastic
-   hard-braking events; MOBIL lane decisions (``cavshield.env.mobil``) every ``mobil.decision_interval`` per
+   hard-braking events; MOBIL lane decisions (``cavshield.env.vehicles.mobil``) every ``mobil.decision_interval`` per
    vehicle, the phase staggered by slot index (slot ``i`` decides when ``(step + i) % I == 0``, ``I`` the
    interval in steps); simultaneous conflicting starts into the same lane are resolved below;
 4. CAVs: the car-following controller (IDM with ``cav_controller`` parameters) gives
@@ -23,9 +23,9 @@ vehicles. Order of operations:
    exists (an executed CL in lane 0 or CR in the last lane is recorded as KL); HDV starts are cancelled
    when another vehicle starts into the same lane in the same step closer than ``d0 + v T`` (IDM
    jam distance plus time gap at the faster speed) — a stand-in for highway-env's abort rule;
-6. exact double-integrator update (``cavshield.env.dynamics``) with the speed limit, lateral minimum-jerk
-   progress (``cavshield.env.lane_change``), ``time += dt``;
-7. collisions of the new state (``cavshield.env.collision``).
+6. exact double-integrator update (``cavshield.env.vehicles.dynamics``) with the speed limit, lateral minimum-jerk
+   progress (``cavshield.env.vehicles.lane_change``), ``time += dt``;
+7. collisions of the new state (``cavshield.env.safety.collision``).
 
 The input state is never written (tests mark its arrays read-only); the result is
 ``dataclasses.replace(state, ...)``. Randomness (hard braking only) comes from ``rng``.
@@ -44,14 +44,14 @@ from typing import Optional
 
 import numpy as np
 
-from cavshield.env.collision import detect_collisions
+from cavshield.env.safety.collision import detect_collisions
 from cavshield.env.compiled import backend_of, compile_kernel
-from cavshield.env.dynamics import advance_longitudinal
-from cavshield.env.idm import IDMParams, idm_acceleration, idm_scalar_jit
-from cavshield.env.lane_change import COMPLETION_SLACK, advance_lane_change
-from cavshield.env.mobil import MOBILParams, mobil_decision
+from cavshield.env.vehicles.dynamics import advance_longitudinal
+from cavshield.env.vehicles.idm import IDMParams, idm_acceleration, idm_scalar_jit
+from cavshield.env.vehicles.lane_change import COMPLETION_SLACK, advance_lane_change
+from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
 from cavshield.env.neighbours import Neighbours, find_neighbours, gather
-from cavshield.env.shield_hook import ShieldHook, ShieldOutput
+from cavshield.env.safety.hook import ShieldHook, ShieldOutput
 from cavshield.env.state import LANE_WIDTH, TrafficState
 from cavshield.shield.actions import Behaviour
 
@@ -157,7 +157,7 @@ class StepInfo:
         neighbours: neighbour table of the state *before* the step (the one the hook saw).
         neighbours_after: neighbour table of the returned state (pass it to the next ``step``).
         collision: bool, footprint overlaps another vehicle after the step.
-        at_fault: bool, at fault in a collision (``cavshield.env.collision``).
+        at_fault: bool, at fault in a collision (``cavshield.env.safety.collision``).
         cav_at_fault: bool, a CAV at fault in a collision.
         lane_change_started: bool, a lane change started in this step.
         lane_change_completed: bool, a lane change completed in this step.
@@ -404,7 +404,7 @@ def _advance_kernel_py(s, d, speed, lane, target, elapsed, behaviour, is_cav, va
                 continue
             cav = is_cav[b, i]
             a = cav_acc[b, i] if cav else hdv_accel[b, i]
-            # exact clamped double integrator (cavshield.env.dynamics.step_distance)
+            # exact clamped double integrator (cavshield.env.vehicles.dynamics.step_distance)
             free_speed = v + a * dt
             free_distance = dt * (v + free_speed) / 2
             if free_speed < 0:
@@ -427,7 +427,7 @@ def _advance_kernel_py(s, d, speed, lane, target, elapsed, behaviour, is_cav, va
             s_out[b, i] = x
             speed_out[b, i] = v_new
             accel_out[b, i] = a
-            # lane change (cavshield.env.lane_change.advance_lane_change)
+            # lane change (cavshield.env.vehicles.lane_change.advance_lane_change)
             off = start_offset[b, i]
             ln = lane[b, i]
             tg = target[b, i]
@@ -497,7 +497,7 @@ def step(state: TrafficState, proposed: np.ndarray, config: SimConfig, rng: np.r
         proposed: int ``(B, N)`` behaviour proposals (``Behaviour`` codes; HDV entries are ignored).
         config: :class:`SimConfig`.
         rng: generator for the stochastic hard-braking events (unused when the rate is 0).
-        shield: the :class:`cavshield.env.shield_hook.ShieldHook` applied to the CAVs.
+        shield: the :class:`cavshield.env.safety.hook.ShieldHook` applied to the CAVs.
         neighbours: optional neighbour table of ``state`` (``StepInfo.neighbours_after`` of the previous
             step) to skip recomputing it; it must belong to this very state.
         backend: ``"numba"`` (compiled kernels), ``"numpy"`` (the pure-numpy reference path) or None

@@ -1,6 +1,6 @@
 """The learned shared-vision source for the V2V layer, and the perception bounds handed to the shield.
 
-:class:`LearnedFeatures` implements :class:`cavshield.env.v2v.FeatureSource`: for every valid ego it converts
+:class:`LearnedFeatures` implements :class:`cavshield.env.sensing.v2v.FeatureSource`: for every valid ego it converts
 the simulator state into a :class:`cavshield.perception.scene.Scene` (:func:`scene_from_traffic`), renders the
 camera image and LIDAR sweep, runs the lane net, the (pruned) detector and the fusion, and fills the
 env's detection slots from the fused vehicles:
@@ -12,7 +12,7 @@ env's detection slots from the fused vehicles:
   wrong), ``distance`` / ``alpha`` / ``rotation`` the fused values, ``arc_offset`` the detected ``x``,
   ``gap = x − (L_ego + l_detected) / 2``.
 * **rear slots**: the pillar detector looks forward only (as PointPillars on KITTI), so the rear slots
-  come from the ``fallback`` source (default :class:`cavshield.env.v2v.OracleFeatures`).
+  come from the ``fallback`` source (default :class:`cavshield.env.sensing.v2v.OracleFeatures`).
 * ``rel_speed`` is not estimated by the single-frame pipeline: it comes from the fallback.
 
 Error bounds: :class:`PerceptionBounds` holds the **measured** ``quantile`` (default 99th percentile)
@@ -47,7 +47,7 @@ class PerceptionBounds:
     These are *statistical* bounds: by construction ``1 - quantile`` of the measured errors (1 % at the
     default 0.99) exceed them, and missed detections (``miss_rate``) are not bounded at all. The shield's
     guarantee holds only for errors inside the bounds it is given, so handing these quantiles to
-    ``cavshield.env.shielding.PerceptionBounds`` gives a guarantee conditional on the quantile, not a worst case:
+    ``cavshield.env.safety.proven_shield.PerceptionBounds`` gives a guarantee conditional on the quantile, not a worst case:
     use ``from_fusion_evaluation(result, worst_case=True)`` (the largest error seen, ``quantile = 1.0``)
     plus a margin where a worst case is wanted.
     """
@@ -104,11 +104,11 @@ class PerceptionBounds:
 
 
 class LearnedFeatures:
-    """:class:`cavshield.env.v2v.FeatureSource` backed by the learned lane net + detector + fusion."""
+    """:class:`cavshield.env.sensing.v2v.FeatureSource` backed by the learned lane net + detector + fusion."""
 
     def __init__(self, lanes, detector, bounds: PerceptionBounds, n_lanes: int = 3,
                  lidar: LidarConfig = LidarConfig(), fallback: Optional[Any] = None, curvature: float = 0.0):
-        from cavshield.env.v2v import OracleFeatures
+        from cavshield.env.sensing.v2v import OracleFeatures
 
         self.lanes = lanes
         self.detector = detector

@@ -11,7 +11,7 @@ For each detected vehicle the fusion reports {lane index, distance, observation 
    left road edge); outside the road it is clipped to the nearest lane. Evaluated at ``x`` clipped to
    the fitted range, as a quadratic extrapolates badly.
 3. ``distance = |(x, y)|``, ``bearing = atan2(y, x)``, ``rotation = yaw`` (relative to the ego
-   heading), ``alpha = wrap(rotation − bearing)`` — the convention of :mod:`cavshield.env.sensors` (KITTI's
+   heading), ``alpha = wrap(rotation − bearing)`` — the convention of :mod:`cavshield.env.sensing.sensors` (KITTI's
    observation angle in a counter-clockwise, heading-referenced frame).
 
 :func:`perception_error_statistics` turns matched detections into the error quantiles that the

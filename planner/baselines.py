@@ -9,7 +9,7 @@ learned policy only in the lane behaviour they propose.
 * **IDM, keep lane** (:class:`KeepLanePolicy`): never proposes a lane change; the reference that shows
   what lane changes buy at all.
 * **IDM + MOBIL** (:class:`IDMMobilPolicy`): the lane-change decision of MOBIL (Kesting, Treiber,
-  Helbing, TRR 1999, 2007) exactly as the human drivers use it — :func:`cavshield.env.mobil.mobil_decision` with
+  Helbing, TRR 1999, 2007) exactly as the human drivers use it — :func:`cavshield.env.vehicles.mobil.mobil_decision` with
   highway-env's parameters, not re-implemented here.
 * **IDM + gap acceptance** (:class:`IDMGapAcceptancePolicy`): the classic critical-gap lane-change model
   used by the paper's IDM baseline, after V. A. Butakov and P. A. Ioannou, "Personalized Driver/Vehicle
@@ -34,8 +34,8 @@ from typing import Optional
 
 import numpy as np
 
-from cavshield.env.idm import IDMParams
-from cavshield.env.mobil import MOBILParams, mobil_decision
+from cavshield.env.vehicles.idm import IDMParams
+from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
 from cavshield.env.neighbours import find_neighbours, gather
 from cavshield.env.state import TrafficState
 from cavshield.shield.actions import Behaviour
@@ -175,7 +175,7 @@ class KeepLanePolicy:
 
 
 class IDMMobilPolicy:
-    """IDM car following + MOBIL lane changes (``cavshield.env.mobil.mobil_decision``) for the CAVs."""
+    """IDM car following + MOBIL lane changes (``cavshield.env.vehicles.mobil.mobil_decision``) for the CAVs."""
 
     name = "idm-mobil"
 
@@ -196,7 +196,7 @@ class IDMMobilPolicy:
 
 
 class ObservedMobilPolicy:
-    """MOBIL on each CAV's own observation (``cavshield.planner.features.mobil_proposals``: politeness 1, Δa_th 0.5 m/s²,
+    """MOBIL on each CAV's own observation (``cavshield.planner.incentive_features.mobil_proposals``: politeness 1, Δa_th 0.5 m/s²,
     every term read from the own sensors, noise and range included): the prior of ``--policy-prior mobil``,
     and what a CAV without ground truth can run."""
 
@@ -210,7 +210,7 @@ class ObservedMobilPolicy:
 
     def act(self, env, obs, start) -> np.ndarray:
         """``(B, C)`` behaviour codes from the observation alone."""
-        from cavshield.planner.features import mobil_proposals
+        from cavshield.planner.incentive_features import mobil_proposals
 
         return mobil_proposals(obs.features, self.politeness, self.threshold)
 
@@ -226,7 +226,7 @@ class SpeedGainPolicy:
 
     def __init__(self, n_agents: int, n_lanes: int, horizon: int = 60, decision_period: float = 1.0,
                  threshold: Optional[float] = None, politeness: float = 1.0) -> None:
-        from cavshield.planner.features import EpisodeClock
+        from cavshield.planner.incentive_features import EpisodeClock
         from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
 
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
@@ -262,7 +262,7 @@ class QuietEnding:
     def __init__(self, policy, horizon: int, quiet_steps: int) -> None:
         if not 0 <= quiet_steps <= horizon:
             raise ValueError(f"QuietEnding needs 0 <= quiet_steps <= horizon, got {quiet_steps}, {horizon}")
-        from cavshield.planner.features import EpisodeClock
+        from cavshield.planner.incentive_features import EpisodeClock
 
         self.policy, self.horizon, self.quiet_steps = policy, int(horizon), int(quiet_steps)
         self.name = f"{policy.name}, KL in the last {quiet_steps} of {horizon}"

@@ -44,7 +44,7 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
     import torch
 
     from cavshield.planner.buffer import SequenceReplayBuffer
-    from cavshield.planner.features import policy_features
+    from cavshield.planner.incentive_features import policy_features
     from cavshield.planner.train_maddpg import (Args, Learner, extra_features, make_env, prior_logit_bias, select_actions,
                                       windows_per_batch)
 

@@ -5,7 +5,7 @@ Storage is time-major and preallocated (numpy): row ``t`` holds one decision ste
 A *transition* is one decision step of one environment (all its CAVs together); capacity is given in
 transitions (paper: 10^6) and rounded down to whole rows (``rows = capacity // E``). ``np.zeros``
 reserves the memory lazily, so an unfilled 10^6 buffer costs only the rows actually written.
-Observations are stored as float16 (they are scaled to [-1, 1] by ``cavshield.env.observation``; float16 keeps
+Observations are stored as float16 (they are scaled to [-1, 1] by ``cavshield.env.sensing.observation``; float16 keeps
 ~3 significant digits, i.e. about 5 cm at a 100 m sensor range) and returned as float32: with
 F = 215 features and 18 CAVs a transition then costs 7.7 kB instead of 15.5 kB.
 

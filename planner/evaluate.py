@@ -34,11 +34,11 @@ class PlannerPolicy:
                  prior_args=None) -> None:
         """``time_horizon``: the training episode length T of a policy trained with ``--time-feature``
         (its observation ends with the remaining fraction of the episode), else None; ``incentives``:
-        trained with ``--incentive-features`` (``cavshield.planner.features``); ``prior_args``: the training ``Args``
+        trained with ``--incentive-features`` (``cavshield.planner.incentive_features``); ``prior_args``: the training ``Args``
         whose ``prior_bonus`` β and ``policy_prior`` make the actor a residual policy on the prior
         (:func:`cavshield.planner.train_maddpg.prior_logit_bias`; None or β = 0: the actor alone)."""
         self.actor, self.algo, self.name = actor, algo, f"checkpoint:{algo}"
-        from cavshield.planner.features import EpisodeClock
+        from cavshield.planner.incentive_features import EpisodeClock
 
         self.time_horizon, self.incentives, self.prior_args = time_horizon, bool(incentives), prior_args
         self.state = None
@@ -53,7 +53,7 @@ class PlannerPolicy:
         """Greedy proposals ``(B, C)``."""
         import torch
 
-        from cavshield.planner.features import policy_features
+        from cavshield.planner.incentive_features import policy_features
 
         features = policy_features(obs.features, self.clock.tick(start), self.incentives, self.time_horizon)
         with torch.no_grad():

@@ -122,7 +122,7 @@ def best_margin(points: Sequence[Point], region: tuple[float, float]) -> tuple[O
 def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[[int, int], Any]]]:
     """``(name, factory(n_agents, n_lanes))`` of the re-tuned rule policies (module docstring) for episodes of
     ``steps`` decisions."""
-    from cavshield.env.mobil import MOBILParams
+    from cavshield.env.vehicles.mobil import MOBILParams
     from cavshield.planner.baselines import (GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy, ObservedMobilPolicy,
                                    QuietEnding, SpeedGainPolicy)
 
@@ -159,7 +159,7 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     grid += [(f"mobil p={p:g} Δa≥{t:g}, quiet last {quiet_steps}", quiet(mobil(p, t), quiet_steps))
              for p, t in quiet_grid]
     grid += [(f"idm-gap, quiet last {quiet_steps}", quiet(lambda n, k: IDMGapAcceptancePolicy(n, k), quiet_steps))]
-    # MOBIL on the CAV's own observation (the learner's prior, cavshield.planner.features.mobil_proposals)
+    # MOBIL on the CAV's own observation (the learner's prior, cavshield.planner.incentive_features.mobil_proposals)
     grid += [("obs-mobil p=1 Δa≥0.5", lambda n, k: ObservedMobilPolicy(n, k)),
              (f"obs-mobil p=1 Δa≥0.5, quiet last {quiet_steps}",
               quiet(lambda n, k: ObservedMobilPolicy(n, k), quiet_steps))]

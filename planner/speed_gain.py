@@ -1,6 +1,6 @@
 """Time-weighted speed-gain lane choice on a CAV's own observation (``--policy-prior speed-gain``).
 
-MOBIL (``cavshield.planner.features.mobil_proposals``) scores a lane change by instantaneous IDM accelerations. On
+MOBIL (``cavshield.planner.incentive_features.mobil_proposals``) scores a lane change by instantaneous IDM accelerations. On
 the evaluated objective — the mean speed of *all* vehicles over a T-step episode at a comfort that every
 lane change lowers (paper Eq. 5: c = 1 for the 2 s of a change instead of 3) — two things it does not see
 decide what a change is worth:
@@ -31,7 +31,7 @@ A follower's desired speed is not observed; v̂0 inverts IDM's steady state behi
 sensed closing speed), clipped to [v, v + ``speed_cap``]; a follower closer than d* is held up by at
 least ``speed_cap``. Safety (as MOBIL's b_safe): neither the CAV behind the new leader nor the new
 follower behind the CAV may need to brake harder than ``max_braking`` (IDM accelerations; Φ still checks
-every change). Everything comes from the own sensor slots (``cavshield.env.observation`` layout), noise and range
+every change). Everything comes from the own sensor slots (``cavshield.env.sensing.observation`` layout), noise and range
 included, so this is a rule a CAV runs without ground truth; the sensor range (100 m) covers L.
 
 On validation scenarios (seed 777, 256 episodes) the same rule on the ground truth with the true desired
@@ -42,10 +42,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
-from cavshield.env.observation import DESIRED_SPEED_INDEX, ObservationConfig
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
+from cavshield.env.sensing.observation import DESIRED_SPEED_INDEX, ObservationConfig
 from cavshield.env.state import VEHICLE_LENGTH
-from cavshield.planner.features import (_AHEAD_LEFT, _AHEAD_OWN, _AHEAD_RIGHT, _BEHIND_LEFT, _BEHIND_OWN, _BEHIND_RIGHT,
+from cavshield.planner.incentive_features import (_AHEAD_LEFT, _AHEAD_OWN, _AHEAD_RIGHT, _BEHIND_LEFT, _BEHIND_OWN, _BEHIND_RIGHT,
                               _CHANGING_LEFT, _CHANGING_RIGHT, _LEFT_EXISTS, _RIGHT_EXISTS, sensed_neighbour)
 from cavshield.shield.actions import Behaviour
 

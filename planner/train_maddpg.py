@@ -3,7 +3,7 @@
 One file, read top to bottom (CleanRL ``dqn.py`` style): ``Args`` → pure math → ``main(args)``.
 
 Algorithm 1 made practical:
-- ``E`` environments (``cavshield.env.batched.BatchedEnv``) are stepped as one batch; one step is one decision
+- ``E`` environments (``cavshield.env.agents.batched.BatchedEnv``) are stepped as one batch; one step is one decision
   period. Every CAV proposes a behaviour in A = {KL, CL, CR}: with probability ε a uniformly random one,
   else the greedy action of the shared recurrent actor π(o^i). With ``--algo safe-ac`` the environment
   passes *every* proposal, random or not, through the safe action mapping Φ (``shielded=True``), and the
@@ -38,7 +38,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from cavshield.planner.features import mobil_proposals, policy_features
+from cavshield.planner.incentive_features import mobil_proposals, policy_features
 from cavshield.planner.speed_gain import DEFAULT_THRESHOLD as DEFAULT_GAIN_THRESHOLD
 
 
@@ -89,7 +89,7 @@ class Args:
     terminate_on_collision: bool = True
     """A collision ends the episode (the paper's MADDPG baseline); the environment auto-resets."""
     incentive_features: bool = True
-    """Append MOBIL's incentive quantities, computed from the CAV's own observation (``cavshield.planner.features``: the
+    """Append MOBIL's incentive quantities, computed from the CAV's own observation (``cavshield.planner.incentive_features``: the
     IDM acceleration behind the leader of the own, left and right lane, the braking a cut-in would ask of
     the left and right followers, and MOBIL's politeness terms, the acceleration changes of those followers
     and of the own lane's follower), to the input of both networks (F + 8 features)."""
@@ -148,7 +148,7 @@ class Args:
     speed-gain threshold play the same role). In the critic's reward units (``reward_weight`` w)."""
     policy_prior: str = "speed-gain"
     """Reference action of the ``greedy`` actor update and of ``change_margin``: ``none`` (KL), ``mobil``
-    (:func:`cavshield.planner.features.mobil_proposals`, MOBIL with politeness 1 and Δa_th ``prior_threshold`` on the
+    (:func:`cavshield.planner.incentive_features.mobil_proposals`, MOBIL with politeness 1 and Δa_th ``prior_threshold`` on the
     CAV's own observation) or ``speed-gain`` (:func:`cavshield.planner.speed_gain.speed_gain_proposals`: a change must
     gain more than ``prior_gain_threshold`` metres in the time left, the followers' speeds counted; needs
     ``time_feature``): the actor imitates the prior's action unless the critic's best action beats it by more
@@ -157,7 +157,7 @@ class Args:
     need only be right about the states where it departs from the prior, not about every lane change."""
     prior_threshold: float = 0.5  # [m/s^2]
     """MOBIL's incentive threshold Δa_th of the ``mobil`` prior and guide (politeness 1 on the CAV's own
-    observation, :func:`cavshield.planner.features.mobil_proposals`): a larger one proposes fewer, more profitable lane
+    observation, :func:`cavshield.planner.incentive_features.mobil_proposals`): a larger one proposes fewer, more profitable lane
     changes."""
     prior_gain_threshold: float = DEFAULT_GAIN_THRESHOLD  # [m]
     """θ of the ``speed-gain`` prior and guide: the distance a lane change must gain in the time left of the
@@ -659,7 +659,7 @@ def follower_speed_gains(state, n_agents: int, weight: float, distance: float) -
 
 def extra_features(args: Args) -> int:
     """Features the planner appends to the environment's observation (``policy_features``)."""
-    from cavshield.planner.features import INCENTIVE_SIZE
+    from cavshield.planner.incentive_features import INCENTIVE_SIZE
 
     return INCENTIVE_SIZE * int(args.incentive_features) + int(args.time_feature)
 
@@ -673,7 +673,7 @@ def reward_baseline(buffer) -> float:
 
 def prior_proposals(args: Args, features: np.ndarray) -> np.ndarray:
     """``(...)`` int64 actions of the rule of ``args.policy_prior`` (``mobil`` when ``none``: the exploration
-    guide) on the networks' input ``features`` ``(..., F')`` (:func:`cavshield.planner.features.policy_features`: the
+    guide) on the networks' input ``features`` ``(..., F')`` (:func:`cavshield.planner.incentive_features.policy_features`: the
     observation first; with ``time_feature`` the remaining episode fraction last, from which ``speed-gain``
     reads the time left τ = (T - t) Δt)."""
     if args.policy_prior == "speed-gain":
@@ -705,9 +705,9 @@ def episode_seed(seed: int, episode: int) -> int:
 # ================================== environment =========================================================
 def make_env(args: Args, batch_size: Optional[int] = None, seed: Optional[int] = None,
              shielded: Optional[bool] = None):
-    """The batched freeway environment of ``args`` (``cavshield.env.batched.BatchedEnv``, TEAM.md U1)."""
-    from cavshield.env.batched import BatchedEnv
-    from cavshield.env.observation import ObservationConfig
+    """The batched freeway environment of ``args`` (``cavshield.env.agents.batched.BatchedEnv``, TEAM.md U1)."""
+    from cavshield.env.agents.batched import BatchedEnv
+    from cavshield.env.sensing.observation import ObservationConfig
     from cavshield.env.scenarios.freeway import FreewayConfig
     from cavshield.env.simulator import SimConfig
 
@@ -1014,11 +1014,11 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     decoding = [name for name, on in (("incentive_features", args.incentive_features),
                                       ("policy_prior", args.policy_prior != "none"),
                                       ("explore_guide", args.explore_guide > 0)) if on]
-    from cavshield.env.observation import OBS_SIZE
+    from cavshield.env.sensing.observation import OBS_SIZE
 
     if decoding and int(env.obs_size) != OBS_SIZE:
         raise ValueError(f"{', '.join(decoding)} decode the freeway observation layout (F = {OBS_SIZE}, "
-                         f"cavshield.env.observation), this environment has F = {env.obs_size}; switch them off")
+                         f"cavshield.env.sensing.observation), this environment has F = {env.obs_size}; switch them off")
 
     # ---- agent and replay buffer -------------------------------------------------------------------------
     learner = Learner(args, args.obs_size)

@@ -3,10 +3,10 @@
 Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 20]``. Printed figures:
 
 * batched Φ (:func:`cavshield.shield.mapping.map_actions`, fast path and checked API) and scene-level Φ
-  (:func:`cavshield.shield.scene.map_scene`, 30 CAVs per scene) throughput in decisions/s at the given batch, the
+  (:func:`cavshield.shield.priority.map_scene`, 30 CAVs per scene) throughput in decisions/s at the given batch, the
   median over repeats, with the time of one batch as a fraction of the control period ε = 0.1 s, and the
   ratio to a pass-through baseline measured in the same run (clipping the desired accelerations, what
-  ``cavshield.env.shield_hook.Unshielded`` does);
+  ``cavshield.env.safety.hook.Unshielded`` does);
 * single-decision latency (median, p99) of the analytic path (batch shape ``()``) and of the MPC
   lane-change verification (QP form; the ipopt form is timed too, on fewer samples) (:meth:`cavshield.shield.mpc.LaneChangeMPC.verify`) on lane changes that pass rules 1–3
   (the only ones Φ sends to the MPC), as fractions of ε.
@@ -29,7 +29,7 @@ from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
 from cavshield.shield.mapping import NUM_ROLES, ShieldInput, map_actions
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
-from cavshield.shield.scene import map_scene
+from cavshield.shield.priority import map_scene
 
 
 def random_inputs(shape: tuple[int, ...], rng: np.random.Generator) -> ShieldInput:

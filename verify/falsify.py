@@ -1,7 +1,7 @@
 """The falsification part: closed-loop simulator episodes with adversarial neighbours.
 
 Each episode runs the freeway scenario (:mod:`cavshield.env.scenarios.freeway`) in the env simulator
-(:func:`cavshield.env.simulator.step`) with the proven shield (:class:`cavshield.env.shielding.ShieldedHook`) on every CAV,
+(:func:`cavshield.env.simulator.step`) with the proven shield (:class:`cavshield.env.safety.proven_shield.ShieldedHook`) on every CAV,
 the CAVs proposing uniformly random behaviour actions (lane changes included). An *adversary* scripts two
 human-driven vehicles (HDVs) around one target CAV, with parameters θ (:data:`PARAMETERS`):
 
@@ -9,7 +9,7 @@ human-driven vehicles (HDVs) around one target CAV, with parameters θ (:data:`P
   = b_other) from ``brake_start`` for ``brake_duration``, releases (IDM) for ``release_duration``, for
   ``cycles`` cycles -- hard braking to a stop and brake-release cycles;
 * an HDV in a lane next to the target CAV cuts in front of it from ``cut_in_time`` on, at the first
-  control step at which MOBIL's safety criterion (:func:`cavshield.env.mobil.mobil_accepts`, incentive ignored: an
+  control step at which MOBIL's safety criterion (:func:`cavshield.env.vehicles.mobil.mobil_accepts`, incentive ignored: an
   aggressive driver) accepts the gap -- the smallest gap MOBIL accepts -- and then brakes hard after
   ``cut_in_brake_delay`` for ``cut_in_brake_duration``;
 * perception error at the configured bounds (every measured gap / speed off by exactly ± the bound,
@@ -24,7 +24,7 @@ CAV to its leader in each lane it occupies, while the CAV is *responsible* for i
 with that very leader at some earlier instant without that leader changing since, or the CAV started the
 lane change that made it its leader (a headway lost to an HDV cutting in is not the CAV's; once the CAV
 is back inside the invariant it is again). Violations: a
-responsible headway <= D_s, an action the audit (:func:`cavshield.env.shielding.audit_executed_actions`) finds
+responsible headway <= D_s, an action the audit (:func:`cavshield.env.safety.proven_shield.audit_executed_actions`) finds
 unsafe on the true state, or a CAV-at-fault collision.
 
 Search: random search, then the cross-entropy method over θ ∈ [0, 1]^D (normalised): generation 0 is
@@ -120,7 +120,7 @@ def _stack_states(states: list[Any]) -> Any:
 
 
 def _sim_config(config: VerifyConfig, spec: EpisodeSpec) -> Any:
-    from cavshield.env.idm import IDMParams
+    from cavshield.env.vehicles.idm import IDMParams
     from cavshield.env.simulator import SimConfig
 
     params = config.shield
@@ -134,12 +134,12 @@ def _sim_config(config: VerifyConfig, spec: EpisodeSpec) -> Any:
 
 def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: int) -> dict[str, Any]:
     """Run ``len(thetas)`` adversarial episodes as one simulator batch; per-episode results (lists)."""
-    from cavshield.env.mobil import MOBILParams, mobil_accepts
+    from cavshield.env.vehicles.mobil import MOBILParams, mobil_accepts
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-    from cavshield.env.shielding import PerceptionBounds, ShieldedHook, audit_executed_actions
+    from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook, audit_executed_actions
     from cavshield.env.simulator import step
-    from cavshield.env.dynamics import step_distance
+    from cavshield.env.vehicles.dynamics import step_distance
     from cavshield.shield.actions import Behaviour
 
     params, bounds = config.shield, config.bounds

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from cavshield.env.idm import IDMParams, desired_gap, free_road_acceleration
+from cavshield.env.vehicles.idm import IDMParams, desired_gap, free_road_acceleration
 from cavshield.env.road import ring_length_from_density
 from cavshield.env.state import LANE_WIDTH, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficState
 from cavshield.shield.actions import Behaviour

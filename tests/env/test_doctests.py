@@ -6,8 +6,8 @@ import importlib
 
 import pytest
 
-MODULES = ["cavshield.env.idm", "cavshield.env.dynamics", "cavshield.env.lane_change", "cavshield.env.road", "cavshield.env.metrics", "cavshield.env.neighbours",
-           "cavshield.env.mobil", "cavshield.env.collision", "cavshield.env.simulator", "cavshield.env.scenarios.freeway"]
+MODULES = ["cavshield.env.vehicles.idm", "cavshield.env.vehicles.dynamics", "cavshield.env.vehicles.lane_change", "cavshield.env.road", "cavshield.env.metrics", "cavshield.env.neighbours",
+           "cavshield.env.vehicles.mobil", "cavshield.env.safety.collision", "cavshield.env.simulator", "cavshield.env.scenarios.freeway"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavshield.env.collision import detect_collisions
+from cavshield.env.safety.collision import detect_collisions
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import DesiredSpeed, FreewayConfig, idm_equilibrium_speed, initial_state
-from cavshield.env.idm import IDMParams, idm_acceleration
+from cavshield.env.vehicles.idm import IDMParams, idm_acceleration
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.safe_distance import invariant_holds
 

@@ -8,7 +8,7 @@ from cavshield.env.metrics import (MPH, EpisodeAccumulator, average_velocity, co
                          reward, step_metrics, to_mph, traffic_flow)
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-from cavshield.env.shield_hook import Unshielded
+from cavshield.env.safety.hook import Unshielded
 from cavshield.env.simulator import SimConfig, step
 from tests.env._states import make_state
 

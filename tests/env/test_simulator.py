@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-from cavshield.env.shield_hook import Unshielded
+from cavshield.env.safety.hook import Unshielded
 from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.actions import Behaviour
 from tests.env._highway import add_vehicle, highway_road
@@ -174,7 +174,7 @@ def test_platoon_trajectory_matches_highway_env():
 @pytest.mark.parametrize("delta,clamp", [(4.0, False), (3.5, True)])
 def test_idm_backends_agree(delta, clamp):
     """Compiled and numpy occupied-lane IDM agree: bit-identical for δ = 4, to 1e-14 relative otherwise (pow)."""
-    from cavshield.env.idm import IDMParams
+    from cavshield.env.vehicles.idm import IDMParams
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.simulator import DEFAULT_BACKEND, occupied_lane_idm
 

@@ -3,7 +3,7 @@ import numpy as np
 
 import cavshield.perception.features as features
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.sensors import detections_from_neighbours
+from cavshield.env.sensing.sensors import detections_from_neighbours
 from cavshield.perception.features import LearnedFeatures, PerceptionBounds
 from cavshield.perception.fusion import fuse
 from cavshield.perception.lanes import LaneDetector, boundary_columns

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import cavshield.planner.baselines
-import cavshield.planner.features
+import cavshield.planner.incentive_features
 import cavshield.planner.frontier
 import cavshield.planner.networks
 import cavshield.planner.train_maddpg
@@ -13,7 +13,7 @@ from cavshield.env.state import TrafficState
 from cavshield.planner.baselines import GapAcceptanceParams, critical_lag_gap, critical_lead_gap, gap_acceptance_decision
 
 
-@pytest.mark.parametrize("module", [cavshield.planner.baselines, cavshield.planner.features, cavshield.planner.frontier, cavshield.planner.networks,
+@pytest.mark.parametrize("module", [cavshield.planner.baselines, cavshield.planner.incentive_features, cavshield.planner.frontier, cavshield.planner.networks,
                                     cavshield.planner.train_maddpg])
 def test_doctests(module):
     """The planner's doctests pass (planner/ is not in pytest's doctest paths)."""

@@ -1,4 +1,4 @@
-"""The planner on the real batched simulator (cavshield.env.batched.BatchedEnv): audit, baselines, CLI smoke tests."""
+"""The planner on the real batched simulator (cavshield.env.agents.batched.BatchedEnv): audit, baselines, CLI smoke tests."""
 import json
 import subprocess
 import sys
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-for _module in ("cavshield.env.batched", "cavshield.env.shielding", "cavshield.env.metrics"):  # BatchedEnv and what it imports lazily
+for _module in ("cavshield.env.agents.batched", "cavshield.env.safety.proven_shield", "cavshield.env.metrics"):  # BatchedEnv and what it imports lazily
     pytest.importorskip(_module, reason=f"{_module} is not in the tree yet")
 
 from cavshield.planner.baselines import IDMGapAcceptancePolicy, IDMMobilPolicy, gap_acceptance_decision  # noqa: E402
@@ -104,10 +104,10 @@ def test_resume_on_the_real_environment_equals_uninterrupted(tmp_path):
 
 
 def test_obs_mobil_baseline_is_mobil_on_the_observation():
-    """`--policy obs-mobil` proposes exactly cavshield.planner.features.mobil_proposals of each CAV's observation, and
+    """`--policy obs-mobil` proposes exactly cavshield.planner.incentive_features.mobil_proposals of each CAV's observation, and
     evaluates like any baseline (shielded, 0 unsafe)."""
     from cavshield.planner.baselines import BASELINES
-    from cavshield.planner.features import mobil_proposals
+    from cavshield.planner.incentive_features import mobil_proposals
 
     args = Args(num_envs=2, n_vehicles=30, progress=False, out="/dev/null")
     env = make_env(args)

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from cavshield.planner.frontier import Point, acceptance_region, best_margin, in_region, pareto_front
 
-pytest.importorskip("cavshield.env.batched")
+pytest.importorskip("cavshield.env.agents.batched")
 
 points = st.lists(st.builds(Point, st.just("p"), st.sampled_from([22.0, 22.1, 22.2, 22.3]),
                             st.sampled_from([2.97, 2.98, 2.99]), st.just(0), st.just(0)), min_size=1, max_size=8)

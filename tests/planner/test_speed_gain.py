@@ -4,8 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cavshield.env.batched import BatchedEnv
-from cavshield.env.idm import IDMParams, centre_distance, idm_acceleration
+from cavshield.env.agents.batched import BatchedEnv
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, idm_acceleration
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import FreewayConfig
 from cavshield.env.state import VEHICLE_LENGTH

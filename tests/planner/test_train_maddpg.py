@@ -309,7 +309,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     loss is a closed form of the targets), at the prior's threshold Δa_th, and without a prior the same batch
     gives the loss towards KL."""
     from cavshield.planner.buffer import SequenceReplayBuffer
-    from cavshield.planner.features import INCENTIVE_SIZE, mobil_proposals, policy_features
+    from cavshield.planner.incentive_features import INCENTIVE_SIZE, mobil_proposals, policy_features
     from cavshield.planner.train_maddpg import make_env
 
     base = Args(out=str(tmp_path), **{**PLAIN_LEARNER, **dict(
@@ -761,7 +761,7 @@ def test_speed_gain_prior_reads_the_time_left_from_the_networks_input():
     """``prior_proposals`` on the networks' input (time column last) proposes what the rule policy
     ``SpeedGainPolicy`` proposes from its own episode clock, step by step along a roll-out that changes lanes."""
     from cavshield.planner.baselines import SpeedGainPolicy
-    from cavshield.planner.features import policy_features
+    from cavshield.planner.incentive_features import policy_features
     from cavshield.planner.train_maddpg import make_env, prior_proposals
 
     args = Args(out="/dev/null", num_envs=4, steps=20, seed=3, prior_gain_threshold=40.0)
@@ -809,7 +809,7 @@ def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp
     onehot(prior)`` (closed form on an actor with constant logits), while the logit penalty sees the raw logits."""
     from cavshield.planner.baselines import SpeedGainPolicy
     from cavshield.planner.evaluate import PlannerPolicy, saved_prior_args
-    from cavshield.planner.features import INCENTIVE_SIZE, policy_features
+    from cavshield.planner.incentive_features import INCENTIVE_SIZE, policy_features
     from cavshield.planner.train_maddpg import make_env, prior_logit_bias, prior_proposals, select_actions
 
     args = Args(out=str(tmp_path), num_envs=4, steps=20, seed=3, prior_gain_threshold=40.0, prior_bonus=4.0,

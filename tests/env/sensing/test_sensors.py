@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.sensors import (DEFAULT_BACKEND, N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, SensorConfig, apply_range,
+from cavshield.env.sensing.sensors import (DEFAULT_BACKEND, N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, SensorConfig, apply_range,
                          detections_from_neighbours, perturb, sense, to_kitti, wrap_angle)
 from cavshield.env.road import RingRoad
 from cavshield.env.state import LANE_WIDTH

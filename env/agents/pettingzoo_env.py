@@ -1,7 +1,7 @@
 """PettingZoo ``ParallelEnv`` ``cavshield_highway_v0``: one agent per CAV on the freeway ring road.
 
 ==================  ==========================================================================
-Import              ``from cavshield.env.pettingzoo_env import parallel_env``
+Import              ``from cavshield.env.agents.pettingzoo_env import parallel_env``
 Actions             Discrete
 Parallel API        Yes
 Manual control      No
@@ -9,7 +9,7 @@ Agents              ``agents = ["cav_0", ..., "cav_{C-1}"]``, ``C = round(cav_ra
 Agents count        C (constant; all agents leave together when the episode ends)
 Action shape        ``()``, ``Discrete(3)``
 Action values       0 KL (keep lane), 1 CL (change left), 2 CR (change right); mapped by the shield
-Observation shape   ``(215,)`` float32 (layout: :mod:`cavshield.env.observation`)
+Observation shape   ``(215,)`` float32 (layout: :mod:`cavshield.env.sensing.observation`)
 Observation values  ``[-1, 1]``
 Reward              global ``w v̄ + c̄`` of the decision period (Han et al., AAAI-23), same for all
 Episode end         truncation after ``episode_steps`` decisions; termination on a collision when
@@ -17,7 +17,7 @@ Episode end         truncation after ``episode_steps`` decisions; termination on
 ==================  ==========================================================================
 
 One ``step`` is one decision period (1 s = 10 control steps of 0.1 s); the shield runs at every
-control step. The environment wraps the same core as :class:`cavshield.env.batched.BatchedEnv` with batch size
+control step. The environment wraps the same core as :class:`cavshield.env.agents.batched.BatchedEnv` with batch size
 1 (auto-reset disabled: when the episode ends every agent leaves, and the final observations are
 returned). Agent dicts exist only at this boundary; inside, everything stays arrays.
 
@@ -35,8 +35,8 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from cavshield.env.batched import BatchedEnv
-from cavshield.env.observation import OBS_BOUND
+from cavshield.env.agents.batched import BatchedEnv
+from cavshield.env.sensing.observation import OBS_BOUND
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
 
 ENV_NAME = "cavshield_highway_v0"
@@ -48,7 +48,7 @@ class CavHighwayEnv(ParallelEnv):
     metadata = {"name": ENV_NAME, "render_modes": [], "is_parallelizable": True}
 
     def __init__(self, render_mode: Optional[str] = None, **core_kwargs: Any) -> None:
-        """Build the environment; ``core_kwargs`` go to :class:`cavshield.env.batched.BatchedEnv` (batch size 1).
+        """Build the environment; ``core_kwargs`` go to :class:`cavshield.env.agents.batched.BatchedEnv` (batch size 1).
 
         Raises:
             ValueError: a render mode is requested (none is implemented) or a core argument is bad.
@@ -76,7 +76,7 @@ class CavHighwayEnv(ParallelEnv):
 
     @property
     def core(self) -> BatchedEnv:
-        """The wrapped batch-1 :class:`cavshield.env.batched.BatchedEnv` (ground-truth state, configs)."""
+        """The wrapped batch-1 :class:`cavshield.env.agents.batched.BatchedEnv` (ground-truth state, configs)."""
         return self._core
 
     def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):

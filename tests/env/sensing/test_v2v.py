@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.sensors import detections_from_neighbours
-from cavshield.env.v2v import DEFAULT_BACKEND, N_SENDERS, OracleFeatures, V2VChannel, V2VConfig
+from cavshield.env.sensing.sensors import detections_from_neighbours
+from cavshield.env.sensing.v2v import DEFAULT_BACKEND, N_SENDERS, OracleFeatures, V2VChannel, V2VConfig
 from tests.env._states import make_state
 
 N_LANES = 3

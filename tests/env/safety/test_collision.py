@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cavshield.env.collision import DEFAULT_BACKEND, detect_collisions
+from cavshield.env.safety.collision import DEFAULT_BACKEND, detect_collisions
 
 BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 from cavshield.env.neighbours import find_neighbours

@@ -28,11 +28,11 @@ index         size  content
 7, 8          2     a lane exists to the left, to the right (0/1)
 9 .. 12       4     executed behaviour one-hot (KL, CL, CR, ES)
 13            1     own desired (cruise set) speed / speed_scale
-14 .. 55      7x6   own sensors, feature-major: feature ``f`` of slot ``k`` (``cavshield.env.sensors.SLOT_NAMES``:
+14 .. 55      7x6   own sensors, feature-major: feature ``f`` of slot ``k`` (``cavshield.env.sensing.sensors.SLOT_NAMES``:
                     ahead own/left/right, behind own/left/right) at ``14 + 6f + k``; features
                     f = 0 present, 1 distance / R_s, 2 gap / R_s, 3 arc_offset / R_s,
                     4 rel_speed / speed_scale, 5 alpha / pi, 6 rotation / pi
-56 .. 214     3x53  V2V sender ``m`` (``cavshield.env.v2v.SENDER_NAMES``: leader in own/left/right lane) at
+56 .. 214     3x53  V2V sender ``m`` (``cavshield.env.sensing.v2v.SENDER_NAMES``: leader in own/left/right lane) at
                     ``56 + 53m``:
   +0          1       present (a message is held)
   +1          1       age / max_age_steps
@@ -49,9 +49,9 @@ index         size  content
                       speed_scale, 5 alpha / pi, 6 rotation / pi
 ============  ====  ===========================================================================
 
-Two implementations: :func:`build_observation` (vectorised numpy over an :class:`cavshield.env.v2v.Received`,
+Two implementations: :func:`build_observation` (vectorised numpy over an :class:`cavshield.env.sensing.v2v.Received`,
 the reference) and :func:`fused_observation` (one numba-compiled pass straight from the V2V link
-table; used by :meth:`cavshield.env.batched.SensingAndV2V.observe` when numba is installed); they agree to
+table; used by :meth:`cavshield.env.agents.batched.SensingAndV2V.observe` when numba is installed); they agree to
 float32 round-off (tested).
 
 Shared positions are as sent (``age`` steps ago), not extrapolated: the age is in the vector so the
@@ -67,9 +67,9 @@ import math
 import numpy as np
 
 from cavshield.env.compiled import backend_of, compile_kernel
-from cavshield.env.sensors import N_SLOTS, Detections, SensorConfig
+from cavshield.env.sensing.sensors import N_SLOTS, Detections, SensorConfig
 from cavshield.env.state import LANE_WIDTH, TrafficState
-from cavshield.env.v2v import N_SENDERS, Received, V2VConfig
+from cavshield.env.sensing.v2v import N_SENDERS, Received, V2VConfig
 from cavshield.shield.actions import Behaviour
 
 #: Index of the own desired (cruise set) speed / speed_scale, the last feature of the own-state block.
@@ -102,7 +102,7 @@ class ObservationConfig:
     """What a CAV observes and how it is scaled (the sensor and V2V models live here too)."""
 
     sensors: SensorConfig = SensorConfig()
-    """Own sensors (range, noise); also the default :class:`cavshield.env.v2v.OracleFeatures` model."""
+    """Own sensors (range, noise); also the default :class:`cavshield.env.sensing.v2v.OracleFeatures` model."""
     v2v: V2VConfig = V2VConfig()
     """V2V channel (range, latency, loss)."""
     share_vision: bool = True
@@ -168,7 +168,7 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     Args:
         state: ground-truth state (the CAV's own state is known exactly: IMU / odometry).
         detections: the CAVs' own processed vision ``(B, C, N_SLOTS)``.
-        received: :meth:`cavshield.env.v2v.V2VChannel.received` ``(B, C, N_SENDERS)``.
+        received: :meth:`cavshield.env.sensing.v2v.V2VChannel.received` ``(B, C, N_SENDERS)``.
         config: scales and sharing flags.
         n_lanes: number of lanes ``K``.
         lane_change_duration: duration of a lane change. [s]
@@ -337,21 +337,21 @@ def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale,
 
 _numba_observation = compile_kernel(_observation_kernel)  # optional; the numpy path is the reference
 
-#: Backend of :meth:`cavshield.env.batched.SensingAndV2V.observe` when None: numba when installed, else numpy.
+#: Backend of :meth:`cavshield.env.agents.batched.SensingAndV2V.observe` when None: numba when installed, else numpy.
 DEFAULT_BACKEND = backend_of(_numba_observation)
 
 
 def fused_observation(state: TrafficState, detections: Detections, held_sender: np.ndarray, age: np.ndarray,
                       hist_slot: np.ndarray, history: dict, visions: list, vision_k: np.ndarray,
                       config: ObservationConfig, n_lanes: int, lane_change_duration: float) -> AgentObs:
-    """:func:`build_observation` in one compiled pass (no intermediate :class:`cavshield.env.v2v.Received`).
+    """:func:`build_observation` in one compiled pass (no intermediate :class:`cavshield.env.sensing.v2v.Received`).
 
     Args:
         state, detections, config, n_lanes, lane_change_duration: as :func:`build_observation`.
         held_sender, age, hist_slot: ``(B, C, 3)`` int64 sender slot (-1 none), age [steps] and history
             ring slot of every held message.
         history: the V2V history ring (field name -> ``(R, B, N)`` arrays).
-        visions: the processed vision (:class:`cavshield.env.sensors.Detections`) of each distinct send time held.
+        visions: the processed vision (:class:`cavshield.env.sensing.sensors.Detections`) of each distinct send time held.
         vision_k: ``(B, C, 3)`` int64 index into ``visions`` of every held message (-1 none).
     """
     if _numba_observation is None:

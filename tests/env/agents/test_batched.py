@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavshield.env.batched import BatchedEnv, lateral_speed
-from cavshield.env.observation import OBS_SIZE, V2V_START, ObservationConfig
+from cavshield.env.agents.batched import BatchedEnv, lateral_speed
+from cavshield.env.sensing.observation import OBS_SIZE, V2V_START, ObservationConfig
 from cavshield.env.scenarios.freeway import FreewayConfig
 from cavshield.env.simulator import SimConfig
-from cavshield.env.v2v import V2VConfig
+from cavshield.env.sensing.v2v import V2VConfig
 from cavshield.shield.actions import Behaviour
 
 SMALL = FreewayConfig(n_vehicles=12, cav_ratio=0.5, density=0.3)
@@ -222,7 +222,7 @@ def test_feature_source_is_pluggable():
     """A FeatureSource that detects nothing empties the own-sensor and shared-vision blocks, nothing else."""
     import dataclasses
 
-    from cavshield.env.observation import SENDER_HEADER, SENDER_SIZE, SENSOR_START
+    from cavshield.env.sensing.observation import SENDER_HEADER, SENDER_SIZE, SENSOR_START
 
     def blind(state, geometry, rng):
         return dataclasses.replace(geometry, present=np.zeros_like(geometry.present))
@@ -253,7 +253,7 @@ def test_curved_road_geometry_and_validation():
 def test_noisy_sensors_shielded_run():
     """With noisy sensors the shield measures within their bounds, executes nothing unsafe, and the run
     (sensor noise, shield measurement noise) is reproducible from the reset seed alone."""
-    from cavshield.env.sensors import SensorConfig
+    from cavshield.env.sensing.sensors import SensorConfig
 
     sensors = SensorConfig(distance_noise_std=0.3, speed_noise_std=0.1)
     runs = []
@@ -275,7 +275,7 @@ def test_absent_entries_may_hold_nan():
     """A FeatureSource that leaves NaN / inf at absent detections still gives finite observations."""
     import dataclasses
 
-    from cavshield.env.v2v import OracleFeatures
+    from cavshield.env.sensing.v2v import OracleFeatures
 
     oracle = OracleFeatures()
 
@@ -294,10 +294,10 @@ def test_absent_entries_may_hold_nan():
 
 def test_shared_vision_is_the_senders_own_noisy_vision():
     """With latency 0 a receiver's shared vision from sender j is exactly j's own (noisy) detections."""
-    from cavshield.env.batched import SensingAndV2V
+    from cavshield.env.agents.batched import SensingAndV2V
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.scenarios.freeway import initial_state
-    from cavshield.env.sensors import SensorConfig
+    from cavshield.env.sensing.sensors import SensorConfig
 
     config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.5, angle_noise_std=0.01),
                                v2v=V2VConfig(latency_steps=0))
@@ -320,7 +320,7 @@ def test_shared_vision_is_the_senders_own_noisy_vision():
 def test_one_step_is_one_decision_period_of_simulator_steps():
     """env.step equals 10 simulator steps with the same proposals: final state, v̄, c̄ and min headway."""
     from cavshield.env import metrics
-    from cavshield.env.shield_hook import Unshielded
+    from cavshield.env.safety.hook import Unshielded
     from cavshield.env.simulator import step as simulator_step
 
     env = make_env(shielded=False)
@@ -351,11 +351,11 @@ def test_one_step_is_one_decision_period_of_simulator_steps():
     ObservationConfig(share_vision=False, share_actions=False)])
 def test_fused_observation_equals_numpy_reference(config):
     """The compiled one-pass observation equals build_observation over received() (float32 round-off)."""
-    from cavshield.env import observation
-    from cavshield.env.batched import SensingAndV2V
+    from cavshield.env.sensing import observation
+    from cavshield.env.agents.batched import SensingAndV2V
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.scenarios.freeway import initial_state
-    from cavshield.env.sensors import SensorConfig
+    from cavshield.env.sensing.sensors import SensorConfig
 
     if observation.DEFAULT_BACKEND != "numba":
         pytest.skip("numba is not installed: only the numpy observation exists")

@@ -1,13 +1,13 @@
-"""cavshield.planner.features: the incentive features, decoded from the observation, against the ground truth."""
+"""cavshield.planner.incentive_features: the incentive features, decoded from the observation, against the ground truth."""
 import numpy as np
 import pytest
 
-from cavshield.env.batched import BatchedEnv
-from cavshield.env.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
+from cavshield.env.agents.batched import BatchedEnv
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import FreewayConfig
 from cavshield.env.state import VEHICLE_LENGTH
-from cavshield.planner.features import INCENTIVE_SIZE, incentive_features, policy_features
+from cavshield.planner.incentive_features import INCENTIVE_SIZE, incentive_features, policy_features
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -126,7 +126,7 @@ def _crafted(left_follower_gap=None):
 
 def test_mobil_proposals_change_to_the_free_lane_unless_a_follower_would_brake():
     """MOBIL on the observation: CL into the free left lane; KL when the left follower is close and fast."""
-    from cavshield.planner.features import mobil_proposals
+    from cavshield.planner.incentive_features import mobil_proposals
 
     free = incentive_features(_crafted())[0, 0]
     assert free[0] < -0.3 and free[1] > 0.3 and free[2] == -1.0  # braking behind the slow leader; left pays
@@ -150,12 +150,12 @@ def _range_limited(nb, sensor_range):
 
 @pytest.mark.parametrize("politeness,threshold", [(1.0, 0.5), (0.0, 0.2), (1.0, 0.2)])
 def test_mobil_proposals_equal_env_mobil_within_the_sensor_range(politeness, threshold):
-    """Noise-free sensors: MOBIL on the observation decides as ``cavshield.env.mobil.mobil_decision`` on the true state
+    """Noise-free sensors: MOBIL on the observation decides as ``cavshield.env.vehicles.mobil.mobil_decision`` on the true state
     (neighbours beyond the sensor range removed), except where its conservative safety bound rejects a change
     the true one (the follower's free-road term included) accepts."""
-    from cavshield.env.mobil import MOBILParams, mobil_decision
+    from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
     from cavshield.planner.baselines import offsets_to_actions
-    from cavshield.planner.features import mobil_proposals
+    from cavshield.planner.incentive_features import mobil_proposals
 
     env = BatchedEnv(FreewayConfig(n_vehicles=30, cav_ratio=0.6, density=0.3), batch_size=16, seed=3)
     obs = env.reset(seed=3)

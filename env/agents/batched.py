@@ -8,7 +8,7 @@
     obs, reward, terminated, truncated, info = env.step(actions)   # actions int64 (B, C) in {0, 1, 2}
 
 ``C = env.n_agents`` CAVs (vehicle slots ``0 .. C-1``, the shield's priority order), ``F = env.obs_size``
-(layout: :mod:`cavshield.env.observation`).
+(layout: :mod:`cavshield.env.sensing.observation`).
 
 One ``step`` is one decision period (``sim.decision_period``, default 1 s = 10 control steps of ε):
 
@@ -16,13 +16,13 @@ One ``step`` is one decision period (``sim.decision_period``, default 1 s = 10 c
    the period's first control step (the decision step) and proposes KL afterwards; a CAV in the middle
    of a lane change keeps its running CL / CR and its action is ignored;
 2. every control step the shield hook maps the proposals and clips the car-following acceleration
-   (``cavshield.env.shielding.ShieldedHook`` when ``shielded``, else :class:`cavshield.env.shield_hook.Unshielded`, which
-   claims no safety), and ``cavshield.env.shielding.audit_executed_actions`` checks what was executed against the
+   (``cavshield.env.safety.proven_shield.ShieldedHook`` when ``shielded``, else :class:`cavshield.env.safety.hook.Unshielded`, which
+   claims no safety), and ``cavshield.env.safety.proven_shield.audit_executed_actions`` checks what was executed against the
    exact predicate on the ground-truth state (counted in ``info["unsafe"]`` — for the unshielded
    baseline too);
 3. every control step (every ``observation.v2v.period_steps`` control steps) each CAV broadcasts and
-   the V2V channel (:mod:`cavshield.env.v2v`) delivers with latency and loss counted in those V2V steps; the
-   processed vision in a message (:mod:`cavshield.env.sensors` through the :class:`cavshield.env.v2v.FeatureSource`) is
+   the V2V channel (:mod:`cavshield.env.sensing.v2v`) delivers with latency and loss counted in those V2V steps; the
+   processed vision in a message (:mod:`cavshield.env.sensing.sensors` through the :class:`cavshield.env.sensing.v2v.FeatureSource`) is
    the sender's at the send time, evaluated lazily when the message is read;
 4. after the last control step the observation is built from the final state's sensing and the
    messages held.
@@ -61,17 +61,17 @@ from typing import Any, Optional
 import numpy as np
 
 from cavshield.env import metrics
-from cavshield.env.lane_change import minimum_jerk_rate
+from cavshield.env.vehicles.lane_change import minimum_jerk_rate
 from cavshield.env.metrics import REWARD_WEIGHT
 from cavshield.env.neighbours import Neighbours, find_neighbours
-from cavshield.env.observation import AgentObs, ObservationConfig, build_observation
+from cavshield.env.sensing.observation import AgentObs, ObservationConfig, build_observation
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-from cavshield.env.sensors import detections_from_neighbours
-from cavshield.env.shield_hook import ShieldOutput, Unshielded
+from cavshield.env.sensing.sensors import detections_from_neighbours
+from cavshield.env.safety.hook import ShieldOutput, Unshielded
 from cavshield.env.simulator import SimConfig
 from cavshield.env.simulator import step as simulator_step
 from cavshield.env.state import TrafficState
-from cavshield.env.v2v import FeatureSource, OracleFeatures, V2VChannel
+from cavshield.env.sensing.v2v import FeatureSource, OracleFeatures, V2VChannel
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
 from cavshield.shield.params import ShieldParams
 
@@ -79,7 +79,7 @@ _ES = int(Behaviour.ES)
 
 
 def lateral_speed(state: TrafficState, lane_change_duration: float, lane_width: float) -> np.ndarray:
-    """``d_dot`` [m/s] ``(B, N)`` of the minimum-jerk lane change (:mod:`cavshield.env.lane_change`), 0 when keeping lane.
+    """``d_dot`` [m/s] ``(B, N)`` of the minimum-jerk lane change (:mod:`cavshield.env.vehicles.lane_change`), 0 when keeping lane.
 
     ``d(τ) = w l + w (l' - l) f(τ)`` with ``τ = elapsed / T`` gives ``d_dot = w (l' - l) f'(τ) / T``.
     """
@@ -94,9 +94,9 @@ class SensingAndV2V:
     This is the part of the full model that :mod:`cavshield.env.bench` times on top of the simulator step:
     ``layer.step(state, neighbours, rng)`` once per V2V step (reusing the simulator's
     ``StepInfo.neighbours_after``), ``layer.observe(state)`` once per decision. The processed vision
-    (geometry of :func:`cavshield.env.sensors.detections_from_neighbours` + the feature source) of a V2V step is
+    (geometry of :func:`cavshield.env.sensing.sensors.detections_from_neighbours` + the feature source) of a V2V step is
     computed lazily and cached: for the observing CAVs at the current step, and for every send time of
-    a message held by some receiver (:class:`cavshield.env.v2v.V2VChannel`'s lazy evaluation), so a sender's
+    a message held by some receiver (:class:`cavshield.env.sensing.v2v.V2VChannel`'s lazy evaluation), so a sender's
     shared vision is exactly its own processed vision at the send time.
     """
 
@@ -137,7 +137,7 @@ class SensingAndV2V:
             del self._cache[old]
 
     def vision_at(self, tick: int):
-        """The CAVs' processed vision (:class:`cavshield.env.sensors.Detections`) at V2V step ``tick`` (cached)."""
+        """The CAVs' processed vision (:class:`cavshield.env.sensing.sensors.Detections`) at V2V step ``tick`` (cached)."""
         if tick in self._cache:
             return self._cache[tick]
         if tick == self.channel.tick and self._live is not None:
@@ -168,12 +168,12 @@ class SensingAndV2V:
     def observe(self, state: TrafficState, backend: Optional[str] = None) -> AgentObs:
         """Observation of the CAVs at ``state`` (the state of the latest :meth:`step`).
 
-        ``backend``: ``"numba"`` (one compiled pass, :func:`cavshield.env.observation.fused_observation`),
-        ``"numpy"`` (:func:`cavshield.env.observation.build_observation` over :meth:`cavshield.env.v2v.V2VChannel.received`,
-        the reference) or None for :data:`cavshield.env.observation.DEFAULT_BACKEND`; the two agree to float32
+        ``backend``: ``"numba"`` (one compiled pass, :func:`cavshield.env.sensing.observation.fused_observation`),
+        ``"numpy"`` (:func:`cavshield.env.sensing.observation.build_observation` over :meth:`cavshield.env.sensing.v2v.V2VChannel.received`,
+        the reference) or None for :data:`cavshield.env.sensing.observation.DEFAULT_BACKEND`; the two agree to float32
         round-off (tested).
         """
-        from cavshield.env import observation as obs_module
+        from cavshield.env.sensing import observation as obs_module
 
         backend = obs_module.DEFAULT_BACKEND if backend is None else backend
         own = self.vision_at(self.channel.tick)
@@ -213,9 +213,9 @@ class BatchedEnv:
             sim: simulator parameters (dt = ε, decision period, lane-change duration, ...).
             batch_size: number of independent episodes B.
             seed: seed of the environment's generator (``None``: fresh OS entropy).
-            shielded: CAVs act through the proven shield (``cavshield.env.shielding.ShieldedHook``, checked against
+            shielded: CAVs act through the proven shield (``cavshield.env.safety.proven_shield.ShieldedHook``, checked against
                 ``sim``; with noisy sensors it measures its neighbours within the sensors' error bounds);
-                False uses :class:`cavshield.env.shield_hook.Unshielded` (no safety claimed).
+                False uses :class:`cavshield.env.safety.hook.Unshielded` (no safety claimed).
             observation: sensors, V2V and observation scaling.
             reward_weight: w in ``r = w v̄ + c̄``. [s/m]
             episode_steps: episode length in decision steps (truncation).
@@ -223,7 +223,7 @@ class BatchedEnv:
             collision_penalty: subtracted from the reward of a period with a collision.
             shield_params: bounds of the shield and of the audit (default ``freeway.shield``, which the
                 initial CAV speeds satisfy).
-            feature_source: processed-vision source (default :class:`cavshield.env.v2v.OracleFeatures` with
+            feature_source: processed-vision source (default :class:`cavshield.env.sensing.v2v.OracleFeatures` with
                 ``observation.sensors``).
             road: road map for the sensors' geometry (default: straight ring, the freeway scenario).
         """
@@ -275,7 +275,7 @@ class BatchedEnv:
         self.n_vehicles = freeway.n_vehicles
         self._noisy_shield = False
         if self.shielded:
-            from cavshield.env.shielding import PerceptionBounds, ShieldedHook  # the shield helper's adapter
+            from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook  # the shield helper's adapter
 
             sensors = observation.sensors
             self._noisy_shield = sensors.noisy
@@ -318,7 +318,7 @@ class BatchedEnv:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         if self._noisy_shield:  # its measurement noise is seeded from the env's generator: same seed, same run
-            from cavshield.env.shielding import ShieldedHook
+            from cavshield.env.safety.proven_shield import ShieldedHook
 
             self.hook = ShieldedHook(self.shield_params, self._shield_bounds, sim_config=self.sim,
                                      noise_seed=int(self._rng.integers(2**63 - 1)))
@@ -342,7 +342,7 @@ class BatchedEnv:
 
     def step(self, actions: Any) -> tuple[AgentObs, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Advance every episode by one decision period (module docstring)."""
-        from cavshield.env.shielding import audit_executed_actions
+        from cavshield.env.safety.proven_shield import audit_executed_actions
 
         if self._state is None:
             raise RuntimeError("BatchedEnv.step: call reset() first")

@@ -30,7 +30,7 @@ from typing import Optional
 import numpy as np
 
 from cavshield.env.compiled import backend_of, compile_kernel
-from cavshield.env.idm import IDMParams, centre_distance, idm_acceleration, idm_scalar_jit
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, idm_acceleration, idm_scalar_jit
 from cavshield.env.neighbours import Neighbours, gather
 from cavshield.env.state import TrafficState
 

@@ -6,7 +6,7 @@ deceleration the target lane's follower would need behind the ego. A recurrent n
 compute these from the raw observation, but from the few thousand gradient steps a run affords here it
 learns them poorly (a critic's lane-change advantages came out ~40 times smaller than counterfactual
 roll-outs measure, README "Fourth round"). These features give both networks the quantities directly. They are a deterministic
-function of the observation vector itself (``cavshield.env.observation`` layout: own speed and desired speed, and
+function of the observation vector itself (``cavshield.env.sensing.observation`` layout: own speed and desired speed, and
 the own-sensor slots ahead/behind in the own/left/right lane), so the policy stays decentralised and uses
 exactly what its own sensors report, noise included — not the ground truth the rule baselines read.
 
@@ -32,15 +32,15 @@ In +5 .. +7 both accelerations share the follower's speed and desired speed, so 
 cancels and only the interaction terms ``-a (d*/d)^2`` remain: with the leader's distance ``d`` and speed
 read from the sensor slots (a follower's distance to a side leader is the sum of the two centre
 distances to the ego), these are MOBIL's politeness terms exactly, not an approximation. With them,
-:func:`mobil_proposals` is MOBIL (Kesting et al. 2007, ``cavshield.env.mobil``) on the CAV's own sensor readings.
+:func:`mobil_proposals` is MOBIL (Kesting et al. 2007, ``cavshield.env.vehicles.mobil``) on the CAV's own sensor readings.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.idm import IDMParams, centre_distance, desired_gap, idm_acceleration, not_zero
-from cavshield.env.observation import DESIRED_SPEED_INDEX, SENSOR_START, ObservationConfig
-from cavshield.env.sensors import N_SLOTS, SLOT_NAMES
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration, not_zero
+from cavshield.env.sensing.observation import DESIRED_SPEED_INDEX, SENSOR_START, ObservationConfig
+from cavshield.env.sensing.sensors import N_SLOTS, SLOT_NAMES
 from cavshield.env.state import VEHICLE_LENGTH
 
 #: Number of appended incentive features.
@@ -48,7 +48,7 @@ INCENTIVE_SIZE = 8
 _AHEAD_OWN, _AHEAD_LEFT, _AHEAD_RIGHT, _BEHIND_OWN, _BEHIND_LEFT, _BEHIND_RIGHT = (
     SLOT_NAMES.index(name) for name in ("ahead_own", "ahead_left", "ahead_right", "behind_own", "behind_left",
                                         "behind_right"))
-#: Per-slot features used (``cavshield.env.observation`` layout: 0 present, 2 gap / R_s, 4 rel_speed / speed_scale).
+#: Per-slot features used (``cavshield.env.sensing.observation`` layout: 0 present, 2 gap / R_s, 4 rel_speed / speed_scale).
 _PRESENT, _GAP, _REL_SPEED = 0, 2, 4
 #: Own-state flags: a lane exists to the left, to the right.
 _LEFT_EXISTS, _RIGHT_EXISTS = 7, 8
@@ -123,7 +123,7 @@ def incentive_features(features: np.ndarray, config: ObservationConfig = Observa
 
 def mobil_proposals(features: np.ndarray, politeness: float = 1.0, threshold: float = 0.5,
                     max_braking: float = 2.0, config: ObservationConfig = ObservationConfig()) -> np.ndarray:
-    """``(..., )`` int64 behaviour proposals of MOBIL (``cavshield.env.mobil``) on the CAV's own observation ``(..., F)``.
+    """``(..., )`` int64 behaviour proposals of MOBIL (``cavshield.env.vehicles.mobil``) on the CAV's own observation ``(..., F)``.
 
     A side lane is accepted if it exists, the follower there would not need to brake harder than
     ``max_braking`` b_safe [m/s^2] (feature +3/+4, conservative) and ``gain + politeness (Δa_f' + Δa_f) >=

@@ -42,7 +42,7 @@ Sensor model (DESIGN.md "Shared information (V2V)"):
   applied to ``gap`` and ``arc_offset``), ``|alpha - true|, |rotation - true| <= angle_error_bound``
   (before wrapping), ``|rel_speed - true| <= speed_error_bound``. Lane indices are exact; missed
   detections and false positives are not modelled here (a learned source, issue "perception", adds
-  them through :class:`cavshield.env.v2v.FeatureSource`).
+  them through :class:`cavshield.env.sensing.v2v.FeatureSource`).
 
 Values at entries whose ``present`` mask is False are unspecified but finite; every consumer must use
 the mask (the observation and the V2V read zero them).

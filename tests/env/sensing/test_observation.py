@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.observation import (DESIRED_SPEED_INDEX, OBS_SIZE, OWN_SIZE, SENDER_HEADER, SENDER_SIZE, SENSOR_FEATURES,
+from cavshield.env.sensing.observation import (DESIRED_SPEED_INDEX, OBS_SIZE, OWN_SIZE, SENDER_HEADER, SENDER_SIZE, SENSOR_FEATURES,
                              SENSOR_START, SHARED_FEATURES, V2V_START, ObservationConfig, obs_size)
-from cavshield.env.sensors import SensorConfig
+from cavshield.env.sensing.sensors import SensorConfig
 from cavshield.env.state import LANE_WIDTH
-from cavshield.env.v2v import V2VConfig
+from cavshield.env.sensing.v2v import V2VConfig
 from tests.env._states import make_state
 
 N_LANES = 3
@@ -20,7 +20,7 @@ LC_DURATION = 2.0
 
 def observe(state, n_cav, config=ObservationConfig(), steps=1):
     """Run the sensing + V2V layer ``steps`` times on a fixed state and build the observation."""
-    from cavshield.env.batched import SensingAndV2V
+    from cavshield.env.agents.batched import SensingAndV2V
 
     rng = np.random.default_rng(0)
     layer = SensingAndV2V(config, state.shape[0], n_cav, N_LANES, LC_DURATION, LANE_WIDTH)
@@ -118,7 +118,7 @@ def test_own_desired_speed_feature(backend):
     The expected value comes from the state (the per-vehicle ``desired_speed`` field), not from the other
     implementation; HDV and invalid agent slots are 0.
     """
-    from cavshield.env import observation
+    from cavshield.env.sensing import observation
 
     if backend == "numba" and observation.DEFAULT_BACKEND != "numba":
         pytest.skip("numba is not installed or disabled: only the numpy observation exists")
@@ -136,7 +136,7 @@ def test_own_desired_speed_feature(backend):
     state = make_state(s, rng.integers(0, N_LANES, shape), is_cav=is_cav, valid=valid, road_length=500.0,
                        speed=rng.uniform(0, 35, shape), desired_speed=desired)
     config = ObservationConfig(speed_scale=40.0, v2v=V2VConfig(latency_steps=0))
-    from cavshield.env.batched import SensingAndV2V
+    from cavshield.env.agents.batched import SensingAndV2V
 
     layer = SensingAndV2V(config, shape[0], n_cav, N_LANES, LC_DURATION, LANE_WIDTH)
     layer.reset()
@@ -162,11 +162,11 @@ def test_module_doctests():
     """The doctests of the env-comm modules pass (env/ is outside pytest's doctest paths)."""
     import doctest
 
-    import cavshield.env.batched
-    import cavshield.env.sensors
-    import cavshield.env.v2v
+    import cavshield.env.agents.batched
+    import cavshield.env.sensing.sensors
+    import cavshield.env.sensing.v2v
 
-    for module in (cavshield.env.sensors, cavshield.env.v2v, cavshield.env.batched, __import__("cavshield.env.observation", fromlist=["x"])):
+    for module in (cavshield.env.sensing.sensors, cavshield.env.sensing.v2v, cavshield.env.agents.batched, __import__("cavshield.env.sensing.observation", fromlist=["x"])):
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.failed == 0, module.__name__
-    assert doctest.testmod(cavshield.env.sensors).attempted >= 3
+    assert doctest.testmod(cavshield.env.sensing.sensors).attempted >= 3

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cavshield.env.dynamics import advance_longitudinal, step_distance
+from cavshield.env.vehicles.dynamics import advance_longitudinal, step_distance
 
 
 def numeric_distance(v0, a, dt, vmax, n=200_000):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from cavshield.env.pettingzoo_env import ENV_NAME, CavHighwayEnv, parallel_env
+from cavshield.env.agents.pettingzoo_env import ENV_NAME, CavHighwayEnv, parallel_env
 from cavshield.env.scenarios.freeway import FreewayConfig
 
 TINY = dict(freeway=FreewayConfig(n_vehicles=8, cav_ratio=0.5, density=0.3), episode_steps=6)

@@ -6,8 +6,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cavshield.env.idm import IDMParams
-from cavshield.env.mobil import DEFAULT_BACKEND, MOBILParams, mobil_accepts, mobil_decision
+from cavshield.env.vehicles.idm import IDMParams
+from cavshield.env.vehicles.mobil import DEFAULT_BACKEND, MOBILParams, mobil_accepts, mobil_decision
 
 BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 from cavshield.env.neighbours import find_neighbours

@@ -1,4 +1,4 @@
-"""Tests of cavshield.env.shielding: the ShieldedHook adapter, the ground-truth audit, and the closed loop in env."""
+"""Tests of cavshield.env.safety.proven_shield: the ShieldedHook adapter, the ground-truth audit, and the closed loop in env."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-from cavshield.env.shield_hook import ShieldOutput, Unshielded
-from cavshield.env.shielding import (PerceptionBounds, ShieldedHook, audit_executed_actions, build_inputs, check_sim_config,
+from cavshield.env.safety.hook import ShieldOutput, Unshielded
+from cavshield.env.safety.proven_shield import (PerceptionBounds, ShieldedHook, audit_executed_actions, build_inputs, check_sim_config,
                            role_table)
 from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.actions import Behaviour

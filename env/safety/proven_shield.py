@@ -1,10 +1,10 @@
-"""The proven shield as the simulator's :class:`cavshield.env.shield_hook.ShieldHook`, and the ground-truth audit.
+"""The proven shield as the simulator's :class:`cavshield.env.safety.hook.ShieldHook`, and the ground-truth audit.
 
 :class:`ShieldedHook` builds the shield's inputs (:class:`cavshield.shield.mapping.ShieldInput`) from the neighbour
 table of the state, for every vehicle slot at once: for vehicle ``i`` in lane ``l`` the roles are the
 leader in ``l`` (``LEADER_SOURCE``), the leaders in ``l - 1`` / ``l + 1`` and the followers there
 (absent where the lane does not exist). Gaps are bumper-to-bumper (:mod:`cavshield.env.neighbours`), speeds are
-the neighbours' speeds. It then runs the scene-level Φ (:func:`cavshield.shield.scene.map_scene`) over the slots
+the neighbours' speeds. It then runs the scene-level Φ (:func:`cavshield.shield.priority.map_scene`) over the slots
 in slot order with the valid CAVs participating (CAV slots come first: slot order = priority).
 
 Uncertainty (:class:`PerceptionBounds`): every neighbour's gap and speed become boxes widened by the
@@ -28,7 +28,7 @@ from typing import Any, Optional
 import numpy as np
 
 from cavshield.env.neighbours import Neighbours, gather
-from cavshield.env.shield_hook import ShieldOutput, hook_inputs
+from cavshield.env.safety.hook import ShieldOutput, hook_inputs
 from cavshield.env.state import TrafficState
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
@@ -36,7 +36,7 @@ from cavshield.shield.mapping import ShieldInput
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box, braking_travel
 from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
-from cavshield.shield.scene import SceneDecision, map_scene
+from cavshield.shield.priority import SceneDecision, map_scene
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
 #: Lane of each role relative to the vehicle's (source) lane.
@@ -141,7 +141,7 @@ def check_sim_config(params: ShieldParams, sim_config: Any) -> None:
 
 
 class ShieldedHook:
-    """The proven shield for every CAV, every control step (implements :class:`cavshield.env.shield_hook.ShieldHook`).
+    """The proven shield for every CAV, every control step (implements :class:`cavshield.env.safety.hook.ShieldHook`).
 
     Args:
         params: shield parameters.
@@ -153,7 +153,7 @@ class ShieldedHook:
             change (measured: +15-35 % per batched env step under random proposals). ``mpc=False`` skips it.
         noise_seed: perturb the measurements within the bounds (see the module docstring).
 
-    The attribute ``last`` holds the :class:`cavshield.shield.scene.SceneDecision` of the latest call (diagnostics).
+    The attribute ``last`` holds the :class:`cavshield.shield.priority.SceneDecision` of the latest call (diagnostics).
     """
 
     name = "SHIELDED"

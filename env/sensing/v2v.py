@@ -28,7 +28,7 @@ Semantics (DESIGN.md "Shared information (V2V)"; Han et al., AAAI-23, Sec. "Info
   than ``max_age_steps`` is dropped. The age is part of the output (and of the observation).
 
 The V2V step is the control step by default (period ε = 0.1 s, i.e. 10 Hz, the DSRC basic-safety-message
-rate) when driven by :class:`cavshield.env.batched.BatchedEnv`; ``period_steps`` makes it coarser. Everything is
+rate) when driven by :class:`cavshield.env.agents.batched.BatchedEnv`; ``period_steps`` makes it coarser. Everything is
 arrays (``(B, C, 3)`` links, ``(R, B, N)`` history); no Python loop over vehicles.
 """
 from __future__ import annotations
@@ -42,7 +42,7 @@ import numpy as np
 
 from cavshield.env.compiled import backend_of, compile_kernel
 from cavshield.env.neighbours import Neighbours
-from cavshield.env.sensors import (N_SLOTS, Detections, SensorConfig, ahead_candidates, apply_range, perturb,
+from cavshield.env.sensing.sensors import (N_SLOTS, Detections, SensorConfig, ahead_candidates, apply_range, perturb,
                          road_is_planar_loop)
 from cavshield.env.state import TrafficState
 
@@ -74,7 +74,7 @@ class V2VConfig:
     enabled: bool = True
     """False disables all reception (the "no sharing" ablation); observations keep their size."""
     period_steps: int = 1  # [control steps]
-    """Control steps per V2V step in :class:`cavshield.env.batched.BatchedEnv` (1: broadcast every 0.1 s, the
+    """Control steps per V2V step in :class:`cavshield.env.agents.batched.BatchedEnv` (1: broadcast every 0.1 s, the
     DSRC rate; the decision period's step count: one V2V step per decision, a coarser channel model).
     Latency and ages count V2V steps."""
 
@@ -108,12 +108,12 @@ class FeatureSource(Protocol):
 
         Args:
             state: ground-truth state ``(B, N)``.
-            geometry: :func:`cavshield.env.sensors.detections_from_neighbours` (exact, unranged candidates of the
+            geometry: :func:`cavshield.env.sensing.sensors.detections_from_neighbours` (exact, unranged candidates of the
                 occlusion rule) for the egos.
             rng: the env's generator (the only source of randomness).
 
         Returns:
-            :class:`cavshield.env.sensors.Detections` of the same shape, with honest error bounds.
+            :class:`cavshield.env.sensing.sensors.Detections` of the same shape, with honest error bounds.
         """
         ...
 
@@ -135,7 +135,7 @@ class OracleFeatures:
 class SharedVision:
     """Detections received from the senders; array fields ``(B, C, N_SENDERS, N_SLOTS)``.
 
-    Same meaning as :class:`cavshield.env.sensors.Detections` but *relative to the sender* (``distance``,
+    Same meaning as :class:`cavshield.env.sensing.sensors.Detections` but *relative to the sender* (``distance``,
     ``alpha``, ``rotation``, ``rel_speed``, ``gap``, ``arc_offset``) and as sent (``age`` steps ago).
     ``lane`` is the absolute lane index. Zero where ``present`` is False.
     """
@@ -372,7 +372,7 @@ class V2VChannel:
             self._held_tick[rows] = new_tick[rows]
 
     def links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], np.ndarray]:
-        """Raw link table for compiled consumers (:func:`cavshield.env.observation.fused_observation`).
+        """Raw link table for compiled consumers (:func:`cavshield.env.sensing.observation.fused_observation`).
 
         Returns ``(sender, age, history_slot, ticks, tick_index)``: ``(B, C, 3)`` int64 held sender (-1
         none), age [steps] and ring slot of its send time, the distinct send times held (ascending), and

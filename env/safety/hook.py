@@ -6,7 +6,7 @@ controller's desired acceleration. The hook returns the behaviour that is execut
 that is applied (held constant for the step). Only CAV entries of the output are used.
 
 :class:`Unshielded` is a pass-through: it claims **no** safety. It exists so that the simulator runs
-before (and without) the shield; the proven shield is ``cavshield.env.shielding.ShieldedHook``.
+before (and without) the shield; the proven shield is ``cavshield.env.safety.proven_shield.ShieldedHook``.
 """
 from __future__ import annotations
 

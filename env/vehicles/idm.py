@@ -163,6 +163,6 @@ def _idm_scalar(v, v0, d, vl, a, b, d0, t_wanted, delta, clamp):
     return free - a * r * r
 
 
-# Optional: used by the compiled kernels of cavshield.env.mobil and cavshield.env.simulator (module level: cacheable).
+# Optional: used by the compiled kernels of cavshield.env.vehicles.mobil and cavshield.env.simulator (module level: cacheable).
 _not_zero_jit = compile_kernel(_not_zero_scalar, nogil=False)
 idm_scalar_jit = compile_kernel(_idm_scalar, nogil=False) if _not_zero_jit is not None else None

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavshield.env.lane_change import advance_lane_change, minimum_jerk_fraction, minimum_jerk_rate
+from cavshield.env.vehicles.lane_change import advance_lane_change, minimum_jerk_fraction, minimum_jerk_rate
 
 
 def test_profile_endpoints_and_symmetry():

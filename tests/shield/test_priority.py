@@ -1,4 +1,4 @@
-"""Tests of cavshield.shield.scene: priority order, commitments injected, no two CAVs claim the same gap."""
+"""Tests of cavshield.shield.priority: priority order, commitments injected, no two CAVs claim the same gap."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.mapping import Role, make_input, map_actions
 from cavshield.shield.params import ShieldParams
-from cavshield.shield.scene import inject_commitments, map_scene
+from cavshield.shield.priority import inject_commitments, map_scene
 
 P = ShieldParams()
 KL, CL, CR, ES = (int(b) for b in Behaviour)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.shield_hook import ShieldOutput, Unshielded
+from cavshield.env.safety.hook import ShieldOutput, Unshielded
 from cavshield.shield.actions import Behaviour
 from tests.env._states import make_state
 
