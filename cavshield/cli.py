@@ -8,12 +8,13 @@ that ``cavshield --help`` stays fast.
 Errors: a ``ValueError`` (bad input, named by the code that raised it) or an ``OSError`` (a path that cannot
 be read or written) prints ``error: ...`` and exits 2.
 """
+
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 #: Every sub-command module, in help order.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
@@ -36,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `cavshield` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -19,13 +19,14 @@ Figures are medians over ``--repeats`` timed windows (wall clock, ``time.perf_co
 (``time.process_time``) is printed too because the benchmark machine may be shared. A vehicle-step is
 one vehicle advanced by one 0.1 s step. Ratios are against highway-env measured in this run.
 """
+
 from __future__ import annotations
 
 import argparse
 import sys
 import time
 import tracemalloc
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -91,8 +92,13 @@ def bench_highway_env(steps: int, repeats: int, seed: int = 0) -> dict:
     n_vehicles = len(env.unwrapped.road.vehicles)
     env.close()
     wall, cpu = float(np.median(walls)), float(np.median(cpus))
-    return {"seconds_per_step": wall, "cpu_seconds_per_step": cpu, "vehicles": n_vehicles,
-            "vehicle_steps_per_s": n_vehicles / wall, "cpu_vehicle_steps_per_s": n_vehicles / cpu}
+    return {
+        "seconds_per_step": wall,
+        "cpu_seconds_per_step": cpu,
+        "vehicles": n_vehicles,
+        "vehicle_steps_per_s": n_vehicles / wall,
+        "cpu_vehicle_steps_per_s": n_vehicles / cpu,
+    }
 
 
 def _make(batch: int, seed: int):
@@ -128,11 +134,15 @@ def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2
         from cavshield.env.agents.batched import SensingAndV2V
         from cavshield.env.sensing.observation import ObservationConfig
 
-        layer = SensingAndV2V(ObservationConfig(), batch, freeway.n_cav, sim.n_lanes, sim.lane_change_duration,
-                              sim.lane_width)
+        layer = SensingAndV2V(
+            ObservationConfig(), batch, freeway.n_cav, sim.n_lanes, sim.lane_change_duration, sim.lane_width
+        )
         layer.reset()
-        parts += ["sensors", "V2V" + (f" every {v2v_period} steps" if v2v_period > 1 else ""),
-                  "observation every decision"]
+        parts += [
+            "sensors",
+            "V2V" + (f" every {v2v_period} steps" if v2v_period > 1 else ""),
+            "observation every decision",
+        ]
     proposed = np.zeros(state.shape, dtype=np.int64)
     box = {"state": state, "nb": neighbours, "k": 0}
 
@@ -152,15 +162,22 @@ def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2
     return one_step, parts
 
 
-def bench_ours(batch: int, steps: int, repeats: int, with_layer=False, shielded=False, seed: int = 0,
-               v2v_period: int = 1) -> dict:
+def bench_ours(
+    batch: int, steps: int, repeats: int, with_layer=False, shielded=False, seed: int = 0, v2v_period: int = 1
+) -> dict:
     """Our step at ``batch`` x 30 vehicles; returns timings and the parts included."""
     one_step, parts = _full_model_loop(batch, seed, with_layer, shielded, v2v_period)
     for _ in range(3):  # warm-up
         one_step()
     wall, cpu = _timed(one_step, steps, repeats)
-    return {"batch": batch, "parts": parts, "seconds_per_step": wall, "cpu_seconds_per_step": cpu,
-            "vehicle_steps_per_s": batch * N_VEHICLES / wall, "cpu_vehicle_steps_per_s": batch * N_VEHICLES / cpu}
+    return {
+        "batch": batch,
+        "parts": parts,
+        "seconds_per_step": wall,
+        "cpu_seconds_per_step": cpu,
+        "vehicle_steps_per_s": batch * N_VEHICLES / wall,
+        "cpu_vehicle_steps_per_s": batch * N_VEHICLES / cpu,
+    }
 
 
 def peak_memory(batch: int, steps: int, with_layer: bool, seed: int = 0) -> dict:
@@ -173,7 +190,7 @@ def peak_memory(batch: int, steps: int, with_layer: bool, seed: int = 0) -> dict
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    return {"batch": batch, "parts": parts, "peak_mib": peak / 2 ** 20}
+    return {"batch": batch, "parts": parts, "peak_mib": peak / 2**20}
 
 
 def _module_available(name: str) -> bool:
@@ -188,13 +205,17 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
     steps_ours = 10 if quick else 40
     have_layer = _module_available("cavshield.env.agents.batched")
     have_shield = _module_available("cavshield.env.safety.proven_shield")
-    print(f"cavshield.env.bench: {N_VEHICLES} vehicles, {N_LANES} lanes, 10 Hz; medians of {repeats} windows "
-          f"(wall clock; CPU time in brackets)")
+    print(
+        f"cavshield.env.bench: {N_VEHICLES} vehicles, {N_LANES} lanes, 10 Hz; medians of {repeats} windows "
+        f"(wall clock; CPU time in brackets)"
+    )
     results: dict = {"vehicles": N_VEHICLES, "lanes": N_LANES, "repeats": repeats}
     hw = bench_highway_env(steps_hw, repeats)
     results["highway_env"] = hw
-    print(f"  highway-env highway-v0 ({hw['vehicles']} vehicles): {hw['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s "
-          f"[{hw['cpu_vehicle_steps_per_s']:,.0f}]")
+    print(
+        f"  highway-env highway-v0 ({hw['vehicles']} vehicles): {hw['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s "
+        f"[{hw['cpu_vehicle_steps_per_s']:,.0f}]"
+    )
     results["ours"] = []
     configs = [(1, False, False, 1), (256, False, False, 1), (1024, False, False, 1)]
     if have_layer:
@@ -207,14 +228,17 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
         r["ratio_vs_highway_env"] = r["vehicle_steps_per_s"] / hw["vehicle_steps_per_s"]
         r["cpu_ratio_vs_highway_env"] = r["cpu_vehicle_steps_per_s"] / hw["cpu_vehicle_steps_per_s"]
         results["ours"].append(r)
-        print(f"  ours batch {batch:>4} [{', '.join(r['parts'])}]:\n"
-              f"      {r['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s [{r['cpu_vehicle_steps_per_s']:,.0f}]  "
-              f"ratio {r['ratio_vs_highway_env']:,.0f}x [{r['cpu_ratio_vs_highway_env']:,.0f}x]")
+        print(
+            f"  ours batch {batch:>4} [{', '.join(r['parts'])}]:\n"
+            f"      {r['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s [{r['cpu_vehicle_steps_per_s']:,.0f}]  "
+            f"ratio {r['ratio_vs_highway_env']:,.0f}x [{r['cpu_ratio_vs_highway_env']:,.0f}x]"
+        )
     mem = peak_memory(1024, 3 if quick else 10, with_layer=have_layer)
     results["peak_memory"] = mem
     print(f"  peak traced memory, batch 1024 x {N_VEHICLES} [{', '.join(mem['parts'])}]: {mem['peak_mib']:.1f} MiB")
-    full = [r for r in results["ours"] if r["batch"] >= 256 and "V2V" in r["parts"] and
-            "shield + audit" not in r["parts"]]  # sensing + V2V every control step
+    full = [
+        r for r in results["ours"] if r["batch"] >= 256 and "V2V" in r["parts"] and "shield + audit" not in r["parts"]
+    ]  # sensing + V2V every control step
     best = full[0] if full else results["ours"][1]
     core = results["ours"][1]
     results["targets"] = {
@@ -230,18 +254,24 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
 
     tg = results["targets"]
     print(f"  targets, model [{', '.join(best['parts'])}] at batch {best['batch']} (wall clock / CPU time):")
-    print(f"    >= 1000x highway-env: {verdict(tg['ratio_1000x_wall'])} ({best['ratio_vs_highway_env']:,.0f}x) / "
-          f"{verdict(tg['ratio_1000x_cpu'])} ({best['cpu_ratio_vs_highway_env']:,.0f}x); "
-          f"core alone {core['ratio_vs_highway_env']:,.0f}x / {core['cpu_ratio_vs_highway_env']:,.0f}x")
-    print(f"    >= 1e6 vehicle-steps/s: {verdict(tg['full_model_1M_vehicle_steps_per_s_wall'])} "
-          f"({best['vehicle_steps_per_s']:,.0f}) / {verdict(tg['full_model_1M_vehicle_steps_per_s_cpu'])} "
-          f"({best['cpu_vehicle_steps_per_s']:,.0f})")
+    print(
+        f"    >= 1000x highway-env: {verdict(tg['ratio_1000x_wall'])} ({best['ratio_vs_highway_env']:,.0f}x) / "
+        f"{verdict(tg['ratio_1000x_cpu'])} ({best['cpu_ratio_vs_highway_env']:,.0f}x); "
+        f"core alone {core['ratio_vs_highway_env']:,.0f}x / {core['cpu_ratio_vs_highway_env']:,.0f}x"
+    )
+    print(
+        f"    >= 1e6 vehicle-steps/s: {verdict(tg['full_model_1M_vehicle_steps_per_s_wall'])} "
+        f"({best['vehicle_steps_per_s']:,.0f}) / {verdict(tg['full_model_1M_vehicle_steps_per_s_cpu'])} "
+        f"({best['cpu_vehicle_steps_per_s']:,.0f})"
+    )
     print(f"    peak memory < 1 GiB: {verdict(tg['peak_memory_below_1GiB'])} ({mem['peak_mib']:.1f} MiB)")
     from cavshield.env.neighbours import DEFAULT_BACKEND
 
     results["kernels"] = DEFAULT_BACKEND
-    print(f"  kernels: {DEFAULT_BACKEND} (neighbours, IDM, MOBIL, collisions, integration; "
-          f"CAVSHIELD_NO_NUMBA=1 for the numpy reference path)")
+    print(
+        f"  kernels: {DEFAULT_BACKEND} (neighbours, IDM, MOBIL, collisions, integration; "
+        f"CAVSHIELD_NO_NUMBA=1 for the numpy reference path)"
+    )
     return results
 
 

@@ -8,11 +8,11 @@ When the shield is present its ground-truth audit counts unsafe executed actions
 Prints a metrics table (episode means over the batch) and, with ``--json PATH``, writes the metrics
 atomically (temp file + ``os.replace``).
 """
+
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 
@@ -25,8 +25,10 @@ DEFAULT_STEPS = 600
 def register(subparsers) -> None:
     """Add the ``simulate`` sub-command."""
     parser = subparsers.add_parser(
-        "simulate", help="run a traffic scenario (HDVs: IDM + MOBIL; CAVs: lane keeping through the shield)",
-        description=__doc__.splitlines()[0])
+        "simulate",
+        help="run a traffic scenario (HDVs: IDM + MOBIL; CAVs: lane keeping through the shield)",
+        description=__doc__.splitlines()[0],
+    )
     parser.add_argument("--scenario", default="freeway", choices=["freeway"], help="scenario name")
     parser.add_argument("--cav-ratio", type=float, default=0.5, help="CAVs / all vehicles, in [0, 1]")
     parser.add_argument("--density", type=float, default=0.3, help="vehicles per 10 m of road (all lanes)")
@@ -35,14 +37,27 @@ def register(subparsers) -> None:
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="control steps of 0.1 s")
     parser.add_argument("--seed", type=int, default=0, help="random seed")
     parser.add_argument("--batch", type=int, default=1, help="independent episodes run side by side")
-    parser.add_argument("--hard-brake-rate", type=float, default=0.0,
-                        help="stochastic HDV hard-braking events per vehicle and second (stress test)")
-    parser.add_argument("--comfort-threshold", type=float, default=None,
-                        help="comfort threshold Θ on |dv/dt| [m/s^2] (default cavshield.env.metrics.COMFORT_THRESHOLD = 2)")
-    parser.add_argument("--reward-weight", type=float, default=None,
-                        help="w in the reward w*v + c [s/m] (default cavshield.env.metrics.REWARD_WEIGHT = 0.1)")
-    parser.add_argument("--unshielded", action="store_true",
-                        help="use the Unshielded pass-through even if the shield is installed")
+    parser.add_argument(
+        "--hard-brake-rate",
+        type=float,
+        default=0.0,
+        help="stochastic HDV hard-braking events per vehicle and second (stress test)",
+    )
+    parser.add_argument(
+        "--comfort-threshold",
+        type=float,
+        default=None,
+        help="comfort threshold Θ on |dv/dt| [m/s^2] (default cavshield.env.metrics.COMFORT_THRESHOLD = 2)",
+    )
+    parser.add_argument(
+        "--reward-weight",
+        type=float,
+        default=None,
+        help="w in the reward w*v + c [s/m] (default cavshield.env.metrics.REWARD_WEIGHT = 0.1)",
+    )
+    parser.add_argument(
+        "--unshielded", action="store_true", help="use the Unshielded pass-through even if the shield is installed"
+    )
     parser.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=run_simulate)
@@ -63,7 +78,11 @@ def _load_shield(force_unshielded: bool, sim_config=None):
 
             params = ShieldParams()
             hook = ShieldedHook(params, sim_config=sim_config)
-            return hook, (lambda s, nb, out: audit_executed_actions(s, nb, out, params)), "shielded (cavshield.env.safety.proven_shield.ShieldedHook)"
+            return (
+                hook,
+                (lambda s, nb, out: audit_executed_actions(s, nb, out, params)),
+                "shielded (cavshield.env.safety.proven_shield.ShieldedHook)",
+            )
     return Unshielded(), None, "UNSHIELDED"
 
 
@@ -95,17 +114,20 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise ValueError(f"--comfort-threshold must be > 0, got {threshold}")
     if not math.isfinite(weight):
         raise ValueError(f"--reward-weight must be finite, got {weight}")
-    freeway = FreewayConfig(n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density,
-                            n_lanes=args.lanes)
+    freeway = FreewayConfig(
+        n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.lanes
+    )
     sim = SimConfig(n_lanes=args.lanes, hard_brake_rate=args.hard_brake_rate)
     hook, audit, label = _load_shield(args.unshielded, sim)
     rng = np.random.default_rng(args.seed)
     state = initial_state(freeway, args.batch, rng)
     proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0)
     accumulator = EpisodeAccumulator(args.batch, freeway.n_vehicles)
-    print(f"cavshield simulate: {args.scenario}, N={freeway.n_vehicles} ({freeway.n_cav} CAVs), "
-          f"rho={freeway.density} veh/10 m, ring {freeway.road_length:.1f} m, {freeway.n_lanes} lanes, "
-          f"batch {args.batch}, {args.steps} steps of {sim.dt} s, seed {args.seed}, CAV hook: {label}")
+    print(
+        f"cavshield simulate: {args.scenario}, N={freeway.n_vehicles} ({freeway.n_cav} CAVs), "
+        f"rho={freeway.density} veh/10 m, ring {freeway.road_length:.1f} m, {freeway.n_lanes} lanes, "
+        f"batch {args.batch}, {args.steps} steps of {sim.dt} s, seed {args.seed}, CAV hook: {label}"
+    )
     if label == "UNSHIELDED":
         print("WARNING: UNSHIELDED run - CAV actions are not checked by any shield (no safety claim).")
     neighbours = None
@@ -115,8 +137,10 @@ def run_simulate(args: argparse.Namespace) -> int:
         state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours)
         neighbours = info.neighbours_after
         unsafe = audit(before, info.neighbours, info.shield_output).unsafe if audit is not None else None
-        accumulator.add(step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight),
-                        collided=info.collision)
+        accumulator.add(
+            step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight),
+            collided=info.collision,
+        )
     elapsed = time.perf_counter() - started
     summary = accumulator.summary()
     rows = [
@@ -140,18 +164,34 @@ def run_simulate(args: argparse.Namespace) -> int:
     for name, value in rows:
         shown = f"{value:.3f}" if isinstance(value, float) else str(value)
         print(f"{name:<{width}}  {shown}")
-    print(f"simulated {args.batch * args.steps * freeway.n_vehicles / elapsed:,.0f} vehicle-steps/s "
-          f"({elapsed:.2f} s wall)")
+    print(
+        f"simulated {args.batch * args.steps * freeway.n_vehicles / elapsed:,.0f} vehicle-steps/s "
+        f"({elapsed:.2f} s wall)"
+    )
     if args.json:
         payload = {
-            "scenario": args.scenario, "cav_ratio": args.cav_ratio, "density": args.density,
-            "n_vehicles": freeway.n_vehicles, "n_cav": freeway.n_cav, "lanes": freeway.n_lanes,
-            "steps": args.steps, "dt": sim.dt, "seed": args.seed, "batch": args.batch, "hook": label,
-            "hard_brake_rate": args.hard_brake_rate, "comfort_threshold": threshold, "reward_weight": weight,
-            "per_episode": {key: [_json_value(v) for v in np.asarray(val, dtype=float)]
-                            for key, val in summary.items()},
-            "batch_mean": {key: _json_value(np.mean(np.asarray(val, dtype=float)))
-                           for key, val in summary.items() if key not in ("min_headway", "min_headway_all")},
+            "scenario": args.scenario,
+            "cav_ratio": args.cav_ratio,
+            "density": args.density,
+            "n_vehicles": freeway.n_vehicles,
+            "n_cav": freeway.n_cav,
+            "lanes": freeway.n_lanes,
+            "steps": args.steps,
+            "dt": sim.dt,
+            "seed": args.seed,
+            "batch": args.batch,
+            "hook": label,
+            "hard_brake_rate": args.hard_brake_rate,
+            "comfort_threshold": threshold,
+            "reward_weight": weight,
+            "per_episode": {
+                key: [_json_value(v) for v in np.asarray(val, dtype=float)] for key, val in summary.items()
+            },
+            "batch_mean": {
+                key: _json_value(np.mean(np.asarray(val, dtype=float)))
+                for key, val in summary.items()
+                if key not in ("min_headway", "min_headway_all")
+            },
             "min_headway": _json_value(summary["min_headway"].min()),
             "min_headway_all": _json_value(summary["min_headway_all"].min()),
             "table": {name: _json_value(value) for name, value in rows},

@@ -4,16 +4,17 @@ Each compiled kernel has a pure-numpy twin that is the reference (tests check th
 makes the per-step loops over (batch, vehicle) cheap. ``CAVSHIELD_NO_NUMBA=1`` in the environment, or a
 missing numba, selects the numpy path everywhere.
 """
+
 from __future__ import annotations
 
 import os
-from typing import Callable, Optional
+from collections.abc import Callable
 
 #: Environment variable that disables every compiled kernel.
 DISABLE_VARIABLE = "CAVSHIELD_NO_NUMBA"
 
 
-def compile_kernel(function: Callable, *, nogil: bool = True) -> Optional[Callable]:
+def compile_kernel(function: Callable, *, nogil: bool = True) -> Callable | None:
     """``numba.njit(cache=True)`` of a module-level ``function``, or None when numba is unavailable or disabled."""
     if os.environ.get(DISABLE_VARIABLE):
         return None
@@ -24,6 +25,6 @@ def compile_kernel(function: Callable, *, nogil: bool = True) -> Optional[Callab
     return numba.njit(cache=True, nogil=nogil)(function)
 
 
-def backend_of(kernel: Optional[Callable]) -> str:
+def backend_of(kernel: Callable | None) -> str:
     """``"numba"`` if the kernel compiled, else ``"numpy"`` (the default backend of its module)."""
     return "numba" if kernel is not None else "numpy"

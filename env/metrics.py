@@ -21,10 +21,10 @@ Per control step, for every episode of a batch (all ``(B,)`` arrays):
 :class:`EpisodeAccumulator` sums these over an episode (per batch entry) and reports means, minima,
 counts, and collision *onsets* (a vehicle newly in contact).
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import numpy as np
 
@@ -56,8 +56,7 @@ def average_velocity(state: TrafficState) -> np.ndarray:
     return np.where(count > 0, np.where(state.valid, state.speed, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
 
 
-def comfort(behaviour: np.ndarray, realised_accel: np.ndarray,
-            threshold: float = COMFORT_THRESHOLD) -> np.ndarray:
+def comfort(behaviour: np.ndarray, realised_accel: np.ndarray, threshold: float = COMFORT_THRESHOLD) -> np.ndarray:
     """Paper Eq. 5 per vehicle: 3 (KL, |v̇| < Θ), 2 (KL, |v̇| ≥ Θ), 1 (CL/CR), 0 (ES); int64 array.
 
     >>> comfort(np.array([0, 0, 1, 2, 3]), np.array([0.5, 2.5, 0.0, 0.0, -6.0])).tolist()
@@ -69,8 +68,9 @@ def comfort(behaviour: np.ndarray, realised_accel: np.ndarray,
     return np.where(keep, np.where(smooth, 3, 2), np.where(change, 1, 0)).astype(np.int64)
 
 
-def mean_comfort(state: TrafficState, behaviour: np.ndarray, realised_accel: np.ndarray,
-                 threshold: float = COMFORT_THRESHOLD) -> np.ndarray:
+def mean_comfort(
+    state: TrafficState, behaviour: np.ndarray, realised_accel: np.ndarray, threshold: float = COMFORT_THRESHOLD
+) -> np.ndarray:
     """c̄ ``(B,)``: mean of :func:`comfort` over the valid vehicles."""
     values = np.where(state.valid, comfort(behaviour, realised_accel, threshold), 0)
     return values.sum(axis=1) / np.maximum(state.valid.sum(axis=1), 1)
@@ -135,9 +135,13 @@ class StepMetrics:
     unsafe: np.ndarray
 
 
-def step_metrics(state_after: TrafficState, info, unsafe: Optional[np.ndarray] = None,
-                 comfort_threshold: float = COMFORT_THRESHOLD,
-                 reward_weight: float = REWARD_WEIGHT) -> StepMetrics:
+def step_metrics(
+    state_after: TrafficState,
+    info,
+    unsafe: np.ndarray | None = None,
+    comfort_threshold: float = COMFORT_THRESHOLD,
+    reward_weight: float = REWARD_WEIGHT,
+) -> StepMetrics:
     """All per-step metrics from the state after a step and its ``cavshield.env.simulator.StepInfo``.
 
     Args:
@@ -149,17 +153,24 @@ def step_metrics(state_after: TrafficState, info, unsafe: Optional[np.ndarray] =
     speed = average_velocity(state_after)
     comfort_mean = mean_comfort(state_after, info.behaviour, info.realised_accel, comfort_threshold)
     cav = state_after.is_cav & state_after.valid
-    unsafe_count = (np.zeros(speed.shape, dtype=np.int64) if unsafe is None
-                    else (np.asarray(unsafe, dtype=bool) & cav).sum(axis=1))
+    unsafe_count = (
+        np.zeros(speed.shape, dtype=np.int64) if unsafe is None else (np.asarray(unsafe, dtype=bool) & cav).sum(axis=1)
+    )
     return StepMetrics(
-        mean_speed=speed, mean_speed_mph=to_mph(speed), comfort=comfort_mean,
-        reward=reward(speed, comfort_mean, reward_weight), flow=density(state_after) * speed,
+        mean_speed=speed,
+        mean_speed_mph=to_mph(speed),
+        comfort=comfort_mean,
+        reward=reward(speed, comfort_mean, reward_weight),
+        flow=density(state_after) * speed,
         min_headway=min_headway(state_after, info.neighbours_after, cav_only=True),
         min_headway_all=min_headway(state_after, info.neighbours_after, cav_only=False),
-        collision=info.collision.any(axis=1), cav_at_fault_collision=info.cav_at_fault.any(axis=1),
+        collision=info.collision.any(axis=1),
+        cav_at_fault_collision=info.cav_at_fault.any(axis=1),
         lane_changes=info.lane_change_started.sum(axis=1),
         es_count=(cav & (info.behaviour == int(Behaviour.ES))).sum(axis=1),
-        interventions=(cav & info.changed).sum(axis=1), unsafe=unsafe_count)
+        interventions=(cav & info.changed).sum(axis=1),
+        unsafe=unsafe_count,
+    )
 
 
 class EpisodeAccumulator:
@@ -175,7 +186,7 @@ class EpisodeAccumulator:
         self.n_vehicles = int(n_vehicles)
         self.reset()
 
-    def reset(self, mask: Optional[np.ndarray] = None) -> None:
+    def reset(self, mask: np.ndarray | None = None) -> None:
         """Zero the totals of the episodes where ``mask`` (bool ``(B,)``) is true (all when None)."""
         b, n = self.batch_size, self.n_vehicles
         mask = np.ones(b, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
@@ -201,7 +212,7 @@ class EpisodeAccumulator:
         self.collision_onsets = np.where(mask, 0, self.collision_onsets)
         self._in_contact = np.where(mask[:, None], False, self._in_contact)
 
-    def add(self, metrics: StepMetrics, collided: Optional[np.ndarray] = None) -> None:
+    def add(self, metrics: StepMetrics, collided: np.ndarray | None = None) -> None:
         """Add one step; ``collided`` bool ``(B, N)`` (``StepInfo.collision``) counts collision onsets."""
         self.steps = self.steps + 1
         for k in self._SUMS:

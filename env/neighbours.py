@@ -27,10 +27,10 @@ occupancy mask in rank order gives "the next occupied rank at or after r", a run
 "the previous occupied rank at or before r"; the first / last occupied rank handles the wrap. Cost
 O(B N log N + B K N), all flat gathers and integer arithmetic.
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import numpy as np
 
@@ -41,8 +41,20 @@ from cavshield.env.state import TrafficState
 NO_VEHICLE = -1
 
 
-def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, leader_gap,
-            follower_index, follower_gap, occupies):  # pragma: no cover - compiled by numba
+def _kernel(
+    s,
+    lane,
+    target,
+    valid,
+    length,
+    road_length,
+    n_lanes,
+    leader_index,
+    leader_gap,
+    follower_index,
+    follower_gap,
+    occupies,
+):  # pragma: no cover - compiled by numba
     """Compiled neighbour search, one episode at a time: stable insertion sort, then a backward sweep
     (leaders) and a forward sweep (followers) over the ranks, all lanes at once.
 
@@ -94,7 +106,9 @@ def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, 
                     if lead_rank != r:
                         j = order[lead_rank]
                         leader_index[b, i, k] = j
-                        leader_gap[b, i, k] = s[b, j] - s[b, i] + (ring if wraps else 0.0) - (length[b, j] + length[b, i]) / 2
+                        leader_gap[b, i, k] = (
+                            s[b, j] - s[b, i] + (ring if wraps else 0.0) - (length[b, j] + length[b, i]) / 2
+                        )
             for k in range(n_lanes):
                 if occupies[b, i, k]:
                     upcoming[k] = r
@@ -112,7 +126,9 @@ def _kernel(s, lane, target, valid, length, road_length, n_lanes, leader_index, 
                     if follow_rank != r:
                         j = order[follow_rank]
                         follower_index[b, i, k] = j
-                        follower_gap[b, i, k] = s[b, i] - s[b, j] + (ring if wraps else 0.0) - (length[b, i] + length[b, j]) / 2
+                        follower_gap[b, i, k] = (
+                            s[b, i] - s[b, j] + (ring if wraps else 0.0) - (length[b, i] + length[b, j]) / 2
+                        )
             for k in range(n_lanes):
                 if occupies[b, i, k]:
                     upcoming[k] = r
@@ -158,7 +174,7 @@ def lane_occupancy(state: TrafficState, n_lanes: int) -> np.ndarray:
     return (in_lane | in_target) & state.valid[..., None]
 
 
-def find_neighbours(state: TrafficState, n_lanes: int, backend: Optional[str] = None) -> Neighbours:
+def find_neighbours(state: TrafficState, n_lanes: int, backend: str | None = None) -> Neighbours:
     """Immediate leader and follower of every vehicle in every lane (see the module docstring).
 
     Args:
@@ -188,11 +204,20 @@ def find_neighbours(state: TrafficState, n_lanes: int, backend: Optional[str] = 
         out_li, out_fi = np.empty(shape, np.int64), np.empty(shape, np.int64)
         out_lg, out_fg = np.empty(shape), np.empty(shape)
         occupies = np.empty(shape, np.bool_)
-        _numba_kernel(np.ascontiguousarray(state.s, np.float64), np.ascontiguousarray(state.lane, np.int64),
-                      np.ascontiguousarray(state.target_lane, np.int64), np.ascontiguousarray(state.valid, np.bool_),
-                      np.ascontiguousarray(state.length, np.float64),
-                      np.ascontiguousarray(state.road_length, np.float64), k_lanes,
-                      out_li, out_lg, out_fi, out_fg, occupies)
+        _numba_kernel(
+            np.ascontiguousarray(state.s, np.float64),
+            np.ascontiguousarray(state.lane, np.int64),
+            np.ascontiguousarray(state.target_lane, np.int64),
+            np.ascontiguousarray(state.valid, np.bool_),
+            np.ascontiguousarray(state.length, np.float64),
+            np.ascontiguousarray(state.road_length, np.float64),
+            k_lanes,
+            out_li,
+            out_lg,
+            out_fi,
+            out_fg,
+            occupies,
+        )
         return Neighbours(out_li, out_lg, out_fi, out_fg, occupies)
     return _find_neighbours_numpy(state, k_lanes)
 
@@ -262,7 +287,8 @@ def _find_neighbours_numpy(state: TrafficState, k_lanes: int) -> Neighbours:
         leader_gap=leader_gap_r.ravel()[to_slot],
         follower_index=order_ext[follow_at.ravel()[to_slot]],
         follower_gap=follower_gap_r.ravel()[to_slot],
-        occupies=np.ascontiguousarray(occ_k.transpose(1, 2, 0)))
+        occupies=np.ascontiguousarray(occ_k.transpose(1, 2, 0)),
+    )
 
 
 def gather(values: np.ndarray, index: np.ndarray, fill: float = np.nan) -> np.ndarray:

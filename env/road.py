@@ -21,6 +21,7 @@ unrolled strip ``x = s``, periodic in ``x``.
 Length from density (DESIGN.md): ρ is vehicles per 10 m of road, all lanes together, so
 ``length = 10 N / ρ`` (:func:`ring_length_from_density`).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -42,8 +43,7 @@ def ring_length_from_density(n_vehicles: int, density: float) -> float:
     """
     if isinstance(n_vehicles, bool) or not isinstance(n_vehicles, (int, np.integer)) or n_vehicles < 1:
         raise ValueError(f"n_vehicles must be an int >= 1, got {n_vehicles!r}")
-    if isinstance(density, bool) or not isinstance(density, (int, float)) or not math.isfinite(density) \
-            or density <= 0:
+    if isinstance(density, bool) or not isinstance(density, (int, float)) or not math.isfinite(density) or density <= 0:
         raise ValueError(f"density must be a finite number > 0, got {density!r}")
     return DENSITY_UNIT_LENGTH * n_vehicles / density
 
@@ -74,13 +74,16 @@ class RingRoad:
     """Curved sections, sorted by start, non-overlapping, inside [0, length]."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.length, bool) or not isinstance(self.length, (int, float)) \
-                or not math.isfinite(self.length) or self.length <= 0:
+        if (
+            isinstance(self.length, bool)
+            or not isinstance(self.length, (int, float))
+            or not math.isfinite(self.length)
+            or self.length <= 0
+        ):
             raise ValueError(f"RingRoad.length must be a finite number > 0, got {self.length!r}")
         if isinstance(self.n_lanes, bool) or not isinstance(self.n_lanes, (int, np.integer)) or self.n_lanes < 1:
             raise ValueError(f"RingRoad.n_lanes must be an int >= 1, got {self.n_lanes!r}")
-        if not (isinstance(self.lane_width, (int, float)) and math.isfinite(self.lane_width)
-                and self.lane_width > 0):
+        if not (isinstance(self.lane_width, (int, float)) and math.isfinite(self.lane_width) and self.lane_width > 0):
             raise ValueError(f"RingRoad.lane_width must be a finite number > 0, got {self.lane_width!r}")
         end = 0.0
         for index, section in enumerate(self.curves):
@@ -97,18 +100,21 @@ class RingRoad:
             if end > self.length + 1e-9:
                 raise ValueError(f"RingRoad.curves[{index}] ends at {end} m, beyond the ring length {self.length}")
             if abs(section.curvature) * (self.n_lanes - 1) * self.lane_width >= 1:
-                raise ValueError(f"RingRoad.curves[{index}].curvature {section.curvature} is too tight for "
-                                 f"{self.n_lanes} lanes (radius must exceed the road width)")
+                raise ValueError(
+                    f"RingRoad.curves[{index}].curvature {section.curvature} is too tight for "
+                    f"{self.n_lanes} lanes (radius must exceed the road width)"
+                )
 
     # ----- constructors ------------------------------------------------------------------------
     @classmethod
-    def straight(cls, length: float, n_lanes: int = 3, lane_width: float = LANE_WIDTH) -> "RingRoad":
+    def straight(cls, length: float, n_lanes: int = 3, lane_width: float = LANE_WIDTH) -> RingRoad:
         """A ring without curvature (the unrolled strip)."""
         return cls(length=length, n_lanes=n_lanes, lane_width=lane_width)
 
     @classmethod
-    def stadium(cls, length: float, straight_fraction: float = 0.5, n_lanes: int = 3,
-                lane_width: float = LANE_WIDTH) -> "RingRoad":
+    def stadium(
+        cls, length: float, straight_fraction: float = 0.5, n_lanes: int = 3, lane_width: float = LANE_WIDTH
+    ) -> RingRoad:
         """A closed stadium loop: straight, left half-circle, straight, left half-circle.
 
         ``straight_fraction`` of the length is straight (two equal straights), the rest two bends of
@@ -144,8 +150,7 @@ class RingRoad:
         y0 = np.zeros_like(starts_a)
         theta0 = np.zeros_like(starts_a)
         for i in range(1, len(starts_a)):  # a handful of sections, once per call
-            x, y, th = _arc_point(x0[i - 1], y0[i - 1], theta0[i - 1], kappa_a[i - 1],
-                                  ends[i - 1] - starts_a[i - 1])
+            x, y, th = _arc_point(x0[i - 1], y0[i - 1], theta0[i - 1], kappa_a[i - 1], ends[i - 1] - starts_a[i - 1])
             x0[i], y0[i], theta0[i] = x, y, th
         return starts_a, kappa_a, x0, y0, theta0
 

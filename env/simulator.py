@@ -36,23 +36,23 @@ with probability ``dt / hard_brake_mean_duration`` per step (geometric duration)
 HDV's acceleration is ``min(IDM, -hard_brake_decel)`` and its ``behaviour`` is ES; ``hard_brake_decel``
 never exceeds the HDV acceleration bound (6 m/s² = the shield's b_other).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
 
 import numpy as np
 
-from cavshield.env.safety.collision import detect_collisions
 from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.neighbours import Neighbours, find_neighbours
+from cavshield.env.safety.collision import detect_collisions
+from cavshield.env.safety.hook import ShieldHook, ShieldOutput
+from cavshield.env.state import LANE_WIDTH, TrafficState
 from cavshield.env.vehicles.dynamics import advance_longitudinal
 from cavshield.env.vehicles.idm import IDMParams, idm_acceleration, idm_scalar_jit
 from cavshield.env.vehicles.lane_change import COMPLETION_SLACK, advance_lane_change
 from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
-from cavshield.env.neighbours import Neighbours, find_neighbours, gather
-from cavshield.env.safety.hook import ShieldHook, ShieldOutput
-from cavshield.env.state import LANE_WIDTH, TrafficState
 from cavshield.shield.actions import Behaviour
 
 _KL, _CL, _CR, _ES = int(Behaviour.KL), int(Behaviour.CL), int(Behaviour.CR), int(Behaviour.ES)
@@ -97,14 +97,29 @@ class SimConfig:
     """Mean duration of a hard-braking event."""
 
     def __post_init__(self) -> None:
-        numbers = ("dt", "decision_period", "lane_change_duration", "lane_width", "speed_limit",
-                   "hard_brake_rate", "hard_brake_decel", "hard_brake_mean_duration")
+        numbers = (
+            "dt",
+            "decision_period",
+            "lane_change_duration",
+            "lane_width",
+            "speed_limit",
+            "hard_brake_rate",
+            "hard_brake_decel",
+            "hard_brake_mean_duration",
+        )
         for name in numbers:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"SimConfig.{name} must be a finite number, got {value!r}")
-        for name in ("dt", "decision_period", "lane_change_duration", "lane_width", "speed_limit",
-                     "hard_brake_decel", "hard_brake_mean_duration"):
+        for name in (
+            "dt",
+            "decision_period",
+            "lane_change_duration",
+            "lane_width",
+            "speed_limit",
+            "hard_brake_decel",
+            "hard_brake_mean_duration",
+        ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SimConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if self.hard_brake_rate < 0:
@@ -117,16 +132,21 @@ class SimConfig:
             raise ValueError("SimConfig.mobil must be MOBILParams")
         if not isinstance(self.hdv_lane_changes, bool):
             raise ValueError(f"SimConfig.hdv_lane_changes must be a bool, got {self.hdv_lane_changes!r}")
-        for name, period in (("decision_period", self.decision_period),
-                             ("lane_change_duration", self.lane_change_duration),
-                             ("mobil.decision_interval", self.mobil.decision_interval)):
+        for name, period in (
+            ("decision_period", self.decision_period),
+            ("lane_change_duration", self.lane_change_duration),
+            ("mobil.decision_interval", self.mobil.decision_interval),
+        ):
             ratio = period / self.dt
             if ratio < 1 - _PERIOD_TOLERANCE or abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio):
-                raise ValueError(f"SimConfig.{name} ({period} s) must be a positive integer multiple of "
-                                 f"dt ({self.dt} s)")
+                raise ValueError(
+                    f"SimConfig.{name} ({period} s) must be a positive integer multiple of dt ({self.dt} s)"
+                )
         if self.hard_brake_decel > self.idm.accel_limit:
-            raise ValueError(f"SimConfig.hard_brake_decel ({self.hard_brake_decel}) must not exceed the "
-                             f"HDV acceleration bound idm.accel_limit ({self.idm.accel_limit}) = b_other")
+            raise ValueError(
+                f"SimConfig.hard_brake_decel ({self.hard_brake_decel}) must not exceed the "
+                f"HDV acceleration bound idm.accel_limit ({self.idm.accel_limit}) = b_other"
+            )
         if self.hard_brake_rate * self.dt > 1:
             raise ValueError(f"SimConfig.hard_brake_rate * dt must be <= 1, got {self.hard_brake_rate * self.dt}")
 
@@ -185,8 +205,13 @@ class StepInfo:
     decision_step: np.ndarray
 
 
-def occupied_lane_idm(state: TrafficState, neighbours: Neighbours, desired_speed: np.ndarray,
-                      params: IDMParams, backend: Optional[str] = None) -> np.ndarray:
+def occupied_lane_idm(
+    state: TrafficState,
+    neighbours: Neighbours,
+    desired_speed: np.ndarray,
+    params: IDMParams,
+    backend: str | None = None,
+) -> np.ndarray:
     """IDM acceleration [m/s^2] ``(B, N)``: the minimum over the (one or two) lanes the vehicle occupies.
 
     ``backend``: ``"numba"`` (compiled loop, bit-identical), ``"numpy"`` or None (numba when installed).
@@ -198,10 +223,22 @@ def occupied_lane_idm(state: TrafficState, neighbours: Neighbours, desired_speed
         if _idm_kernel is None:
             raise ValueError("occupied_lane_idm: backend 'numba' requested but numba is not installed")
         out = np.empty(state.shape)
-        _idm_kernel(state.speed, state.length, np.ascontiguousarray(desired_speed, np.float64), state.lane,
-                    state.target_lane, neighbours.leader_index, neighbours.leader_gap, float(params.accel_comfort),
-                    float(params.decel_comfort), float(params.distance_wanted), float(params.time_wanted),
-                    float(params.delta), bool(params.clamp_desired_gap), out)
+        _idm_kernel(
+            state.speed,
+            state.length,
+            np.ascontiguousarray(desired_speed, np.float64),
+            state.lane,
+            state.target_lane,
+            neighbours.leader_index,
+            neighbours.leader_gap,
+            float(params.accel_comfort),
+            float(params.decel_comfort),
+            float(params.distance_wanted),
+            float(params.time_wanted),
+            float(params.delta),
+            bool(params.clamp_desired_gap),
+            out,
+        )
         return out
     batch, n_vehicles = state.shape
     n_lanes = neighbours.n_lanes
@@ -225,8 +262,9 @@ def occupied_lane_idm(state: TrafficState, neighbours: Neighbours, desired_speed
     return accel
 
 
-def _idm_kernel_py(speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_wanted, delta, clamp,
-                   out):  # pragma: no cover - compiled by numba
+def _idm_kernel_py(
+    speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_wanted, delta, clamp, out
+):  # pragma: no cover - compiled by numba
     """Compiled :func:`occupied_lane_idm`: IDM towards the leader in the lane and (if changing) the target lane."""
     n_batch, n_vehicles = speed.shape
     n_lanes = lead_i.shape[2]
@@ -241,8 +279,18 @@ def _idm_kernel_py(speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_
                 j = lead_i[bb, i, k]
                 jj = max(j, 0)
                 distance = lead_g[bb, i, k] + (length[bb, i] + length[bb, jj]) / 2
-                value = idm_scalar_jit(speed[bb, i], v0[bb, i], distance, speed[bb, jj] if j >= 0 else 0.0,
-                                       a, b, d0, t_wanted, delta, clamp)
+                value = idm_scalar_jit(
+                    speed[bb, i],
+                    v0[bb, i],
+                    distance,
+                    speed[bb, jj] if j >= 0 else 0.0,
+                    a,
+                    b,
+                    d0,
+                    t_wanted,
+                    delta,
+                    clamp,
+                )
                 best = value if side == 0 else min(best, value)
             out[bb, i] = best
     return out
@@ -257,8 +305,9 @@ DEFAULT_BACKEND = backend_of(_idm_kernel)
 
 def running_behaviour(state: TrafficState) -> np.ndarray:
     """int64 ``(B, N)``: CL / CR for vehicles mid-lane-change (from lane vs target lane), else KL."""
-    return np.where(state.target_lane < state.lane, _CL,
-                    np.where(state.target_lane > state.lane, _CR, _KL)).astype(np.int64)
+    return np.where(state.target_lane < state.lane, _CL, np.where(state.target_lane > state.lane, _CR, _KL)).astype(
+        np.int64
+    )
 
 
 def _validate_inputs(state: TrafficState, proposed: np.ndarray, config: SimConfig) -> np.ndarray:
@@ -270,15 +319,26 @@ def _validate_inputs(state: TrafficState, proposed: np.ndarray, config: SimConfi
     bad = state.is_cav & state.valid & ((proposed < _KL) | (proposed > _ES))
     if bad.any():
         raise ValueError(f"step: proposed holds codes outside Behaviour (0..3): {np.unique(proposed[bad])}")
-    lanes_bad = state.valid & ((state.lane < 0) | (state.lane >= config.n_lanes)
-                               | (state.target_lane < 0) | (state.target_lane >= config.n_lanes))
+    lanes_bad = state.valid & (
+        (state.lane < 0)
+        | (state.lane >= config.n_lanes)
+        | (state.target_lane < 0)
+        | (state.target_lane >= config.n_lanes)
+    )
     if lanes_bad.any():
         raise ValueError(f"step: state.lane / target_lane outside 0..{config.n_lanes - 1}")
     return proposed.astype(np.int64, copy=False)
 
 
-def _hdv_mobil_starts(state: TrafficState, neighbours: Neighbours, config: SimConfig, step_index: np.ndarray,
-                      desired_speed: np.ndarray, eligible: np.ndarray, backend: Optional[str] = None) -> np.ndarray:
+def _hdv_mobil_starts(
+    state: TrafficState,
+    neighbours: Neighbours,
+    config: SimConfig,
+    step_index: np.ndarray,
+    desired_speed: np.ndarray,
+    eligible: np.ndarray,
+    backend: str | None = None,
+) -> np.ndarray:
     """int64 ``(B, N)`` lane offset started by MOBIL in this step (only the slots whose phase is due)."""
     batch, n_vehicles = state.shape
     interval = _steps(config.mobil.decision_interval, config.dt)
@@ -287,8 +347,9 @@ def _hdv_mobil_starts(state: TrafficState, neighbours: Neighbours, config: SimCo
     slots = first[:, None] + interval * np.arange(n_due)[None, :]  # (B, M)
     in_range = slots < n_vehicles
     slots_c = np.minimum(slots, n_vehicles - 1)
-    offset = mobil_decision(state, neighbours, slots_c, config.n_lanes, desired_speed, config.idm, config.mobil,
-                            backend=backend)
+    offset = mobil_decision(
+        state, neighbours, slots_c, config.n_lanes, desired_speed, config.idm, config.mobil, backend=backend
+    )
     offset = np.where(in_range & np.take_along_axis(eligible, slots_c, 1), offset, 0)
     out = np.zeros((batch, n_vehicles + 1), dtype=np.int64)  # last column absorbs out-of-range slots
     np.put_along_axis(out, np.where(in_range, slots, n_vehicles), offset, axis=1)
@@ -308,16 +369,23 @@ def _cancel_conflicting_hdv_starts(state: TrafficState, start_offset: np.ndarray
     length = state.road_length[b][:, None]
     ds = np.abs(state.s[b] - state.s[b, i][:, None])
     ds = np.minimum(ds, length - ds)
-    threshold = config.idm.distance_wanted + config.idm.time_wanted * np.maximum(state.speed[b],
-                                                                                  state.speed[b, i][:, None])
+    threshold = config.idm.distance_wanted + config.idm.time_wanted * np.maximum(
+        state.speed[b], state.speed[b, i][:, None]
+    )
     conflict = (same & (ds < threshold)).any(axis=1)
     out = start_offset.copy()
     out[b[conflict], i[conflict]] = 0
     return out
 
 
-def _advance_numpy(state: TrafficState, output: ShieldOutput, hdv_accel: np.ndarray, braking: np.ndarray,
-                   hdv_offset: np.ndarray, config: SimConfig):
+def _advance_numpy(
+    state: TrafficState,
+    output: ShieldOutput,
+    hdv_accel: np.ndarray,
+    braking: np.ndarray,
+    hdv_offset: np.ndarray,
+    config: SimConfig,
+):
     """Second half of the step (numpy reference): sanitise CAV lane changes, merge CAV/HDV commands,
     cancel conflicting HDV starts, integrate, advance lane changes, record the executed behaviour."""
     dt = config.dt
@@ -334,13 +402,18 @@ def _advance_numpy(state: TrafficState, output: ShieldOutput, hdv_accel: np.ndar
     start_offset = np.where(cav_mask, cav_offset, np.where(hdv, hdv_offset, 0))
     start_offset = _cancel_conflicting_hdv_starts(state, start_offset, config)
     accel = np.where(cav_mask, np.asarray(output.accel, dtype=np.float64), np.where(hdv, hdv_accel, 0.0))
-    s_new, speed_new = advance_longitudinal(state.s, state.speed, accel, dt, config.speed_limit,
-                                            state.road_length)
+    s_new, speed_new = advance_longitudinal(state.s, state.speed, accel, dt, config.speed_limit, state.road_length)
     s_new = np.where(valid, s_new, state.s)
     speed_new = np.where(valid, speed_new, state.speed)
     lane, target_lane, elapsed, d, started, completed = advance_lane_change(
-        state.lane, state.target_lane, state.lane_change_elapsed, start_offset, dt,
-        config.lane_change_duration, config.lane_width)
+        state.lane,
+        state.target_lane,
+        state.lane_change_elapsed,
+        start_offset,
+        dt,
+        config.lane_change_duration,
+        config.lane_width,
+    )
     lane = np.where(valid, lane, state.lane)
     target_lane = np.where(valid, target_lane, state.target_lane)
     elapsed = np.where(valid, elapsed, state.lane_change_elapsed)
@@ -352,10 +425,43 @@ def _advance_numpy(state: TrafficState, output: ShieldOutput, hdv_accel: np.ndar
     return s_new, d, speed_new, accel, lane, target_lane, elapsed, behaviour, started, completed
 
 
-def _advance_kernel_py(s, d, speed, lane, target, elapsed, behaviour, is_cav, valid, road_length, cav_beh, cav_acc,
-                       hdv_accel, braking, hdv_offset, dt, speed_limit, n_lanes, duration, lane_width, d0, t_wanted,
-                       slack, s_out, d_out, speed_out, accel_out, lane_out, target_out, elapsed_out, beh_out,
-                       started_out, completed_out, start_offset, pre_offset):  # pragma: no cover - numba
+def _advance_kernel_py(
+    s,
+    d,
+    speed,
+    lane,
+    target,
+    elapsed,
+    behaviour,
+    is_cav,
+    valid,
+    road_length,
+    cav_beh,
+    cav_acc,
+    hdv_accel,
+    braking,
+    hdv_offset,
+    dt,
+    speed_limit,
+    n_lanes,
+    duration,
+    lane_width,
+    d0,
+    t_wanted,
+    slack,
+    s_out,
+    d_out,
+    speed_out,
+    accel_out,
+    lane_out,
+    target_out,
+    elapsed_out,
+    beh_out,
+    started_out,
+    completed_out,
+    start_offset,
+    pre_offset,
+):  # pragma: no cover - numba
     """Compiled :func:`_advance_numpy`, one episode at a time, with the same float expressions."""
     n_batch, n_vehicles = s.shape
     for b in range(n_batch):
@@ -469,27 +575,69 @@ def _advance_kernel_py(s, d, speed, lane, target, elapsed, behaviour, is_cav, va
 _advance_kernel = compile_kernel(_advance_kernel_py) if _idm_kernel is not None else None
 
 
-def _advance_numba(state: TrafficState, output: ShieldOutput, hdv_accel: np.ndarray, braking: np.ndarray,
-                   hdv_offset: np.ndarray, config: SimConfig):
+def _advance_numba(
+    state: TrafficState,
+    output: ShieldOutput,
+    hdv_accel: np.ndarray,
+    braking: np.ndarray,
+    hdv_offset: np.ndarray,
+    config: SimConfig,
+):
     """:func:`_advance_numpy` through the compiled kernel (identical results, tested)."""
     shape = state.shape
     out_f = [np.empty(shape) for _ in range(5)]  # s, d, speed, accel, elapsed
     lane, target, behaviour = (np.empty(shape, np.int64) for _ in range(3))
     started, completed = np.empty(shape, np.bool_), np.empty(shape, np.bool_)
     start_offset, pre_offset = np.empty(shape, np.int64), np.empty(shape, np.int64)
-    _advance_kernel(state.s, state.d, state.speed, state.lane, state.target_lane, state.lane_change_elapsed,
-                    state.behaviour, state.is_cav, state.valid, state.road_length,
-                    np.ascontiguousarray(output.behaviour, np.int64), np.ascontiguousarray(output.accel, np.float64),
-                    hdv_accel, braking, hdv_offset, float(config.dt), float(config.speed_limit), int(config.n_lanes),
-                    float(config.lane_change_duration), float(config.lane_width), float(config.idm.distance_wanted),
-                    float(config.idm.time_wanted), COMPLETION_SLACK, out_f[0], out_f[1], out_f[2], out_f[3], lane,
-                    target, out_f[4], behaviour, started, completed, start_offset, pre_offset)
+    _advance_kernel(
+        state.s,
+        state.d,
+        state.speed,
+        state.lane,
+        state.target_lane,
+        state.lane_change_elapsed,
+        state.behaviour,
+        state.is_cav,
+        state.valid,
+        state.road_length,
+        np.ascontiguousarray(output.behaviour, np.int64),
+        np.ascontiguousarray(output.accel, np.float64),
+        hdv_accel,
+        braking,
+        hdv_offset,
+        float(config.dt),
+        float(config.speed_limit),
+        int(config.n_lanes),
+        float(config.lane_change_duration),
+        float(config.lane_width),
+        float(config.idm.distance_wanted),
+        float(config.idm.time_wanted),
+        COMPLETION_SLACK,
+        out_f[0],
+        out_f[1],
+        out_f[2],
+        out_f[3],
+        lane,
+        target,
+        out_f[4],
+        behaviour,
+        started,
+        completed,
+        start_offset,
+        pre_offset,
+    )
     return out_f[0], out_f[1], out_f[2], out_f[3], lane, target, out_f[4], behaviour, started, completed
 
 
-def step(state: TrafficState, proposed: np.ndarray, config: SimConfig, rng: np.random.Generator,
-         shield: ShieldHook, neighbours: Optional[Neighbours] = None,
-         backend: Optional[str] = None) -> tuple[TrafficState, StepInfo]:
+def step(
+    state: TrafficState,
+    proposed: np.ndarray,
+    config: SimConfig,
+    rng: np.random.Generator,
+    shield: ShieldHook,
+    neighbours: Neighbours | None = None,
+    backend: str | None = None,
+) -> tuple[TrafficState, StepInfo]:
     """Advance every episode by one control period (module docstring). Pure: ``state`` is not modified.
 
     Args:
@@ -555,18 +703,36 @@ def step(state: TrafficState, proposed: np.ndarray, config: SimConfig, rng: np.r
     s_new, d, speed_new, accel, lane, target_lane, elapsed, behaviour, started, completed = advanced
     cav_mask = is_cav & valid
     new_state = dataclasses.replace(
-        state, s=s_new, d=d, speed=speed_new, accel=accel, lane=lane, target_lane=target_lane,
-        lane_change_elapsed=elapsed, behaviour=behaviour, time=state.time + dt)
+        state,
+        s=s_new,
+        d=d,
+        speed=speed_new,
+        accel=accel,
+        lane=lane,
+        target_lane=target_lane,
+        lane_change_elapsed=elapsed,
+        behaviour=behaviour,
+        time=state.time + dt,
+    )
     neighbours_after = find_neighbours(new_state, config.n_lanes, backend=backend)
     collisions = detect_collisions(new_state, neighbours_after, config.lane_width, backend=backend)
     info = StepInfo(
-        behaviour=behaviour, accel=accel,
+        behaviour=behaviour,
+        accel=accel,
         changed=np.asarray(output.changed, dtype=bool) & cav_mask,
         emergency=np.asarray(output.emergency, dtype=bool) & cav_mask,
-        proposed=hook_proposed, desired_accel=desired_accel, shield_output=output,
-        neighbours=neighbours, neighbours_after=neighbours_after,
-        collision=collisions.collided, at_fault=collisions.at_fault, cav_at_fault=collisions.cav_at_fault,
-        lane_change_started=started & valid, lane_change_completed=completed & valid,
-        hard_braking=braking, realised_accel=(speed_new - state.speed) / dt,
-        decision_step=decision[:, 0].copy())
+        proposed=hook_proposed,
+        desired_accel=desired_accel,
+        shield_output=output,
+        neighbours=neighbours,
+        neighbours_after=neighbours_after,
+        collision=collisions.collided,
+        at_fault=collisions.at_fault,
+        cav_at_fault=collisions.cav_at_fault,
+        lane_change_started=started & valid,
+        lane_change_completed=completed & valid,
+        hard_braking=braking,
+        realised_accel=(speed_new - state.speed) / dt,
+        decision_step=decision[:, 0].copy(),
+    )
     return new_state, info

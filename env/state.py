@@ -9,6 +9,7 @@ the vehicle's *centre*, ``d`` the lateral offset of its centre; lane ``k`` is ce
 ``frozen=True`` does not freeze the arrays: the step functions never write in place, they return
 ``dataclasses.replace(state, ...)``.
 """
+
 from __future__ import annotations
 
 import dataclasses

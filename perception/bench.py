@@ -16,6 +16,7 @@ forces it), then on ``--heldout`` frames of the held-out seed prints
   (voxelisation + network + decoding + NMS), unpruned vs pruned — target ratio ≥ 3.5 on the network;
   lane net; whole shared-vision step (lane net + pruned detector + fusion) — target ≥ 10 frames/s.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,15 +32,20 @@ import torch
 from cavshield.perception import recipes
 from cavshield.perception.data import atomic_write, generate_frames
 from cavshield.perception.detector import collate_pillars
-from cavshield.perception.features import PerceptionBounds
 from cavshield.perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes, shared_vision_step
+from cavshield.perception.features import PerceptionBounds
 from cavshield.perception.prune import count_parameters, prune_detector
-from cavshield.perception.train import (load_detector, load_lanes, save_detector, save_lanes, train_detector,
-                              train_lanes)
+from cavshield.perception.train import load_detector, load_lanes, save_detector, save_lanes, train_detector, train_lanes
 from cavshield.perception.voxel import voxelize
 
-TARGETS = {"lane_accuracy": 95.0, "bev_ap_r40": 75.0, "fusion_lane": 95.0, "speedup": 3.5,
-           "ap_drop": 3.0, "step_fps": 10.0}
+TARGETS = {
+    "lane_accuracy": 95.0,
+    "bev_ap_r40": 75.0,
+    "fusion_lane": 95.0,
+    "speedup": 3.5,
+    "ap_drop": 3.0,
+    "step_fps": 10.0,
+}
 
 
 def interleaved_medians(fns: dict, repeats: int, warmup: int = 3) -> dict:
@@ -95,10 +101,13 @@ def main(argv=None) -> int:
     parser.add_argument("--retrain", action="store_true")
     parser.add_argument("--heldout", type=int, default=200, help="held-out frames evaluated")
     parser.add_argument("--repeats", type=int, default=30, help="timed runs per variant")
-    parser.add_argument("--threads", default="1,2",
-                        help="comma-separated torch thread counts to time; the first one is checked "
-                             "(default 1: one intra-op thread per model, the second core free for the other "
-                             "stage or for the planner; 2 is timed and reported too)")
+    parser.add_argument(
+        "--threads",
+        default="1,2",
+        help="comma-separated torch thread counts to time; the first one is checked "
+        "(default 1: one intra-op thread per model, the second core free for the other "
+        "stage or for the planner; 2 is timed and reported too)",
+    )
     parser.add_argument("--json", type=Path)
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -142,13 +151,22 @@ def main(argv=None) -> int:
             torch.set_num_threads(threads)
             with torch.no_grad():
                 # Both networks run as their BatchNorm-folded inference copies (what detect() uses).
-                net = interleaved_medians({"unpruned": lambda: detector.inference_model(*inputs[nxt()]),
-                                           "pruned": lambda: pruned.inference_model(*inputs[nxt()])}, args.repeats)
-                e2e = interleaved_medians({"unpruned": lambda: detector.detect([sample[nxt()].cloud]),
-                                           "pruned": lambda: pruned.detect([sample[nxt()].cloud]),
-                                           "lanes": lambda: lanes.detect(sample[nxt()].image[None]),
-                                           "step": lambda: shared_vision_step(lanes, pruned, sample[nxt()].image,
-                                                                              sample[nxt()].cloud)}, args.repeats)
+                net = interleaved_medians(
+                    {
+                        "unpruned": lambda: detector.inference_model(*inputs[nxt()]),
+                        "pruned": lambda: pruned.inference_model(*inputs[nxt()]),
+                    },
+                    args.repeats,
+                )
+                e2e = interleaved_medians(
+                    {
+                        "unpruned": lambda: detector.detect([sample[nxt()].cloud]),
+                        "pruned": lambda: pruned.detect([sample[nxt()].cloud]),
+                        "lanes": lambda: lanes.detect(sample[nxt()].image[None]),
+                        "step": lambda: shared_vision_step(lanes, pruned, sample[nxt()].image, sample[nxt()].cloud),
+                    },
+                    args.repeats,
+                )
             timings[threads] = (net, e2e)
     finally:
         torch.set_flush_denormal(False)
@@ -157,22 +175,43 @@ def main(argv=None) -> int:
 
     bev_drop = det["bev"]["AP_R40"] - det_p["bev"]["AP_R40"]
     result = {
-        "threads": thread_counts[0], "heldout_frames": len(frames), "train_times_s": train_times,
-        "lane_accuracy_pct": 100 * lane["accuracy"], "lane_threshold_px": lane["threshold_px"],
-        "detector_ap": det, "pruned_detector_ap": det_p, "bev_ap_r40_drop": bev_drop,
-        "fusion_lane_accuracy_pct": 100 * fusion["lane_accuracy"], "fusion_recall_pct": 100 * fusion["recall"],
-        "ego_lane_accuracy_pct": 100 * fusion["ego_lane_accuracy"], "perception_errors": fusion["errors"],
-        "perception_bounds": (dataclasses.asdict(PerceptionBounds.from_fusion_evaluation(fusion))
-                              if fusion["matched"] else None),
-        "params": {"lanes": count_parameters(lanes.model), "detector": count_parameters(detector.model),
-                   "pruned_detector": count_parameters(pruned.model)},
+        "threads": thread_counts[0],
+        "heldout_frames": len(frames),
+        "train_times_s": train_times,
+        "lane_accuracy_pct": 100 * lane["accuracy"],
+        "lane_threshold_px": lane["threshold_px"],
+        "detector_ap": det,
+        "pruned_detector_ap": det_p,
+        "bev_ap_r40_drop": bev_drop,
+        "fusion_lane_accuracy_pct": 100 * fusion["lane_accuracy"],
+        "fusion_recall_pct": 100 * fusion["recall"],
+        "ego_lane_accuracy_pct": 100 * fusion["ego_lane_accuracy"],
+        "perception_errors": fusion["errors"],
+        "perception_bounds": (
+            dataclasses.asdict(PerceptionBounds.from_fusion_evaluation(fusion)) if fusion["matched"] else None
+        ),
+        "params": {
+            "lanes": count_parameters(lanes.model),
+            "detector": count_parameters(detector.model),
+            "pruned_detector": count_parameters(pruned.model),
+        },
         "pruned_widths": [list(b) for b in pruned.config.block_channels] + [list(pruned.config.up_channels)],
-        "latency_s": {"detector_net": net["unpruned"], "pruned_net": net["pruned"],
-                      "detector_e2e": e2e["unpruned"], "pruned_e2e": e2e["pruned"], "lanes": e2e["lanes"],
-                      "shared_vision_step": e2e["step"]},
-        "speedup_net": net["unpruned"] / net["pruned"], "speedup_e2e": e2e["unpruned"] / e2e["pruned"],
-        "fps": {"lanes": 1 / e2e["lanes"], "detector": 1 / e2e["unpruned"], "pruned_detector": 1 / e2e["pruned"],
-                "shared_vision_step": 1 / e2e["step"]},
+        "latency_s": {
+            "detector_net": net["unpruned"],
+            "pruned_net": net["pruned"],
+            "detector_e2e": e2e["unpruned"],
+            "pruned_e2e": e2e["pruned"],
+            "lanes": e2e["lanes"],
+            "shared_vision_step": e2e["step"],
+        },
+        "speedup_net": net["unpruned"] / net["pruned"],
+        "speedup_e2e": e2e["unpruned"] / e2e["pruned"],
+        "fps": {
+            "lanes": 1 / e2e["lanes"],
+            "detector": 1 / e2e["unpruned"],
+            "pruned_detector": 1 / e2e["pruned"],
+            "shared_vision_step": 1 / e2e["step"],
+        },
     }
     checks = {
         "lane accuracy >= 95 %": result["lane_accuracy_pct"] >= TARGETS["lane_accuracy"],
@@ -183,36 +222,61 @@ def main(argv=None) -> int:
         "shared-vision step >= 10 frames/s": result["fps"]["shared_vision_step"] >= TARGETS["step_fps"],
     }
     result["checks"] = checks
-    result["by_threads"] = {str(t): {"detector_net_s": n["unpruned"], "pruned_net_s": n["pruned"],
-                                     "speedup_net": n["unpruned"] / n["pruned"],
-                                     "speedup_e2e": e["unpruned"] / e["pruned"], "lanes_fps": 1 / e["lanes"],
-                                     "step_fps": 1 / e["step"]} for t, (n, e) in timings.items()}
+    result["by_threads"] = {
+        str(t): {
+            "detector_net_s": n["unpruned"],
+            "pruned_net_s": n["pruned"],
+            "speedup_net": n["unpruned"] / n["pruned"],
+            "speedup_e2e": e["unpruned"] / e["pruned"],
+            "lanes_fps": 1 / e["lanes"],
+            "step_fps": 1 / e["step"],
+        }
+        for t, (n, e) in timings.items()
+    }
 
     L = result["latency_s"]
-    print(f"perception bench — {len(frames)} held-out frames (seed {recipes.HELDOUT_SEED}), "
-          f"torch threads {thread_counts[0]} (checked), also timed: {thread_counts[1:]}")
-    print(f"  lane accuracy          {result['lane_accuracy_pct']:6.2f} %  (TuSimple rule, {lane['threshold_px']:.1f} px)")
+    print(
+        f"perception bench — {len(frames)} held-out frames (seed {recipes.HELDOUT_SEED}), "
+        f"torch threads {thread_counts[0]} (checked), also timed: {thread_counts[1:]}"
+    )
+    print(
+        f"  lane accuracy          {result['lane_accuracy_pct']:6.2f} %  (TuSimple rule, {lane['threshold_px']:.1f} px)"
+    )
     for name, ap in (("detector", det), ("pruned detector", det_p)):
-        print(f"  {name:<22} BEV AP11 {ap['bev']['AP11']:6.2f}  AP_R40 {ap['bev']['AP_R40']:6.2f} | "
-              f"3D AP11 {ap['3d']['AP11']:6.2f}  AP_R40 {ap['3d']['AP_R40']:6.2f}   (IoU 0.7)")
+        print(
+            f"  {name:<22} BEV AP11 {ap['bev']['AP11']:6.2f}  AP_R40 {ap['bev']['AP_R40']:6.2f} | "
+            f"3D AP11 {ap['3d']['AP11']:6.2f}  AP_R40 {ap['3d']['AP_R40']:6.2f}   (IoU 0.7)"
+        )
     print(f"  BEV AP_R40 drop        {bev_drop:6.2f} points")
-    print(f"  fusion lane index      {result['fusion_lane_accuracy_pct']:6.2f} %  of {fusion['matched']} matched "
-          f"vehicles (recall {result['fusion_recall_pct']:.1f} %), ego lane {result['ego_lane_accuracy_pct']:.1f} %")
+    print(
+        f"  fusion lane index      {result['fusion_lane_accuracy_pct']:6.2f} %  of {fusion['matched']} matched "
+        f"vehicles (recall {result['fusion_recall_pct']:.1f} %), ego lane {result['ego_lane_accuracy_pct']:.1f} %"
+    )
     for name, s in fusion["errors"].items():
         print(f"    |{name:<8} error| p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  max {s['max']:.3f}")
-    print(f"  parameters             lanes {result['params']['lanes']}, detector {result['params']['detector']}, "
-          f"pruned {result['params']['pruned_detector']}  widths {result['pruned_widths']}")
-    print(f"  detector net           {1e3 * L['detector_net']:7.1f} ms   pruned {1e3 * L['pruned_net']:7.1f} ms   "
-          f"speed-up {result['speedup_net']:.2f}x")
-    print(f"  detector end-to-end    {1e3 * L['detector_e2e']:7.1f} ms   pruned {1e3 * L['pruned_e2e']:7.1f} ms   "
-          f"speed-up {result['speedup_e2e']:.2f}x")
+    print(
+        f"  parameters             lanes {result['params']['lanes']}, detector {result['params']['detector']}, "
+        f"pruned {result['params']['pruned_detector']}  widths {result['pruned_widths']}"
+    )
+    print(
+        f"  detector net           {1e3 * L['detector_net']:7.1f} ms   pruned {1e3 * L['pruned_net']:7.1f} ms   "
+        f"speed-up {result['speedup_net']:.2f}x"
+    )
+    print(
+        f"  detector end-to-end    {1e3 * L['detector_e2e']:7.1f} ms   pruned {1e3 * L['pruned_e2e']:7.1f} ms   "
+        f"speed-up {result['speedup_e2e']:.2f}x"
+    )
     print(f"  lane net               {1e3 * L['lanes']:7.1f} ms   {result['fps']['lanes']:.1f} frames/s")
-    print(f"  shared-vision step     {1e3 * L['shared_vision_step']:7.1f} ms   "
-          f"{result['fps']['shared_vision_step']:.1f} frames/s  (lane net + pruned detector + fusion)")
+    print(
+        f"  shared-vision step     {1e3 * L['shared_vision_step']:7.1f} ms   "
+        f"{result['fps']['shared_vision_step']:.1f} frames/s  (lane net + pruned detector + fusion)"
+    )
     for t, r in result["by_threads"].items():
-        print(f"  threads={t}: net {1e3 * r['detector_net_s']:.1f} -> {1e3 * r['pruned_net_s']:.1f} ms "
-              f"({r['speedup_net']:.2f}x), end-to-end {r['speedup_e2e']:.2f}x, lane net {r['lanes_fps']:.1f} "
-              f"frames/s, shared-vision step {r['step_fps']:.1f} frames/s")
+        print(
+            f"  threads={t}: net {1e3 * r['detector_net_s']:.1f} -> {1e3 * r['pruned_net_s']:.1f} ms "
+            f"({r['speedup_net']:.2f}x), end-to-end {r['speedup_e2e']:.2f}x, lane net {r['lanes_fps']:.1f} "
+            f"frames/s, shared-vision step {r['step_fps']:.1f} frames/s"
+        )
     for k, v in train_times.items():
         print(f"  {k:<22} {v:7.0f} s")
     for k, ok in checks.items():

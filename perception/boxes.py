@@ -13,6 +13,7 @@ Box coding (Yan et al., SECOND, 2018; Lang et al., PointPillars, 2019), anchor `
     Δx = (x_g - x_a) / d_a   Δy = (y_g - y_a) / d_a   Δz = (z_g - z_a) / h_a
     Δl = log(l_g / l_a)      Δw = log(w_g / w_a)      Δh = log(h_g / h_a)     Δθ = θ_g - θ_a
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,8 +29,8 @@ def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _inside_convex(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """points (P, K, 2) inside the counter-clockwise quad poly (P, 4, 2) (boundary counts): (P, K) bool."""
-    edges = np.roll(poly, -1, axis=1) - poly                        # (P, 4, 2)
-    rel = points[:, :, None, :] - poly[:, None, :, :]               # (P, K, 4, 2)
+    edges = np.roll(poly, -1, axis=1) - poly  # (P, 4, 2)
+    rel = points[:, :, None, :] - poly[:, None, :, :]  # (P, K, 4, 2)
     return np.all(_cross2(edges[:, None], rel) >= -1e-9, axis=2)
 
 
@@ -52,7 +53,7 @@ def polygon_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         u = _cross2(qp, r) / denom
     cross_ok = (np.abs(denom) > _EPS) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
     cross_pts = (p + np.where(cross_ok, t, 0.0)[..., None] * r).reshape(P, 16, 2)
-    pts = np.concatenate([a, b, cross_pts], axis=1)                   # (P, 24, 2)
+    pts = np.concatenate([a, b, cross_pts], axis=1)  # (P, 24, 2)
     valid = np.concatenate([a_in_b, b_in_a, cross_ok.reshape(P, 16)], axis=1)
     count = valid.sum(axis=1)
     centre = np.where(valid[..., None], pts, 0.0).sum(axis=1) / np.maximum(count, 1)[:, None]
@@ -103,9 +104,11 @@ def iou_3d(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
 
 def standup_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     """Axis-aligned IoU (A, B) of the boxes' BEV bounding rectangles (SECOND's fast anchor matching)."""
+
     def rect(b):
         corners = box_corners_bev(b)
         return corners.min(axis=1), corners.max(axis=1)
+
     (a0, a1), (b0, b1) = rect(boxes_a), rect(boxes_b)
     lo = np.maximum(a0[:, None], b0[None])
     hi = np.minimum(a1[:, None], b1[None])
@@ -142,7 +145,7 @@ def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.n
         rest = np.flatnonzero(alive)
         near = rest[np.hypot(b[rest, 0] - b[i, 0], b[rest, 1] - b[i, 1]) < radius[rest] + radius[i]]
         if len(near):
-            inter = polygon_intersection_area(np.repeat(corners[i:i + 1], len(near), axis=0), corners[near])
+            inter = polygon_intersection_area(np.repeat(corners[i : i + 1], len(near), axis=0), corners[near])
             iou = inter / np.maximum(area[near] + area[i] - inter, _EPS)
             alive[near[iou > iou_threshold]] = False
     return np.asarray(keep, dtype=np.int64)
@@ -151,15 +154,18 @@ def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.n
 def encode_boxes(boxes: np.ndarray, anchors: np.ndarray) -> np.ndarray:
     """Regression targets (..., 7) of boxes relative to anchors (module docstring)."""
     da = np.sqrt(anchors[..., 3] ** 2 + anchors[..., 4] ** 2)
-    return np.stack([
-        (boxes[..., 0] - anchors[..., 0]) / da,
-        (boxes[..., 1] - anchors[..., 1]) / da,
-        (boxes[..., 2] - anchors[..., 2]) / anchors[..., 5],
-        np.log(boxes[..., 3] / anchors[..., 3]),
-        np.log(boxes[..., 4] / anchors[..., 4]),
-        np.log(boxes[..., 5] / anchors[..., 5]),
-        boxes[..., 6] - anchors[..., 6],
-    ], axis=-1)
+    return np.stack(
+        [
+            (boxes[..., 0] - anchors[..., 0]) / da,
+            (boxes[..., 1] - anchors[..., 1]) / da,
+            (boxes[..., 2] - anchors[..., 2]) / anchors[..., 5],
+            np.log(boxes[..., 3] / anchors[..., 3]),
+            np.log(boxes[..., 4] / anchors[..., 4]),
+            np.log(boxes[..., 5] / anchors[..., 5]),
+            boxes[..., 6] - anchors[..., 6],
+        ],
+        axis=-1,
+    )
 
 
 def decode_boxes(deltas: np.ndarray, anchors: np.ndarray) -> np.ndarray:
@@ -171,15 +177,18 @@ def decode_boxes(deltas: np.ndarray, anchors: np.ndarray) -> np.ndarray:
     True
     """
     da = np.sqrt(anchors[..., 3] ** 2 + anchors[..., 4] ** 2)
-    return np.stack([
-        deltas[..., 0] * da + anchors[..., 0],
-        deltas[..., 1] * da + anchors[..., 1],
-        deltas[..., 2] * anchors[..., 5] + anchors[..., 2],
-        np.exp(deltas[..., 3]) * anchors[..., 3],
-        np.exp(deltas[..., 4]) * anchors[..., 4],
-        np.exp(deltas[..., 5]) * anchors[..., 5],
-        deltas[..., 6] + anchors[..., 6],
-    ], axis=-1)
+    return np.stack(
+        [
+            deltas[..., 0] * da + anchors[..., 0],
+            deltas[..., 1] * da + anchors[..., 1],
+            deltas[..., 2] * anchors[..., 5] + anchors[..., 2],
+            np.exp(deltas[..., 3]) * anchors[..., 3],
+            np.exp(deltas[..., 4]) * anchors[..., 4],
+            np.exp(deltas[..., 5]) * anchors[..., 5],
+            deltas[..., 6] + anchors[..., 6],
+        ],
+        axis=-1,
+    )
 
 
 def limit_period(angle: np.ndarray, offset: float = 0.0, period: float = np.pi) -> np.ndarray:

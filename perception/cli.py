@@ -13,17 +13,18 @@ Models are written atomically and read with ``torch.load(weights_only=True)``; a
 file that is not a checkpoint or a checkpoint of the wrong kind raises ``ValueError`` (exit status 2
 with ``error: ...``).
 """
+
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 
 def register(subparsers) -> None:
     """Add the ``perception`` command and its sub-commands."""
-    parser = subparsers.add_parser("perception", help="synthetic sensors, lane net, pillar detector, pruning",
-                                   description=__doc__.split("\n\n")[0])
+    parser = subparsers.add_parser(
+        "perception", help="synthetic sensors, lane net, pillar detector, pruning", description=__doc__.split("\n\n")[0]
+    )
     sub = parser.add_subparsers(dest="perception_command", metavar="ACTION")
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
@@ -88,8 +89,13 @@ def _frames(args, default_frames: int, default_seed: int, camera: bool, lidar: b
     seed = args.seed if args.seed is not None else default_seed
     if n < 1:
         raise ValueError(f"--frames must be >= 1, got {n}")
-    return generate_frames(n, seed, camera=CameraConfig() if camera else None,
-                           lidar=LidarConfig() if lidar else None, progress=not args.no_progress)
+    return generate_frames(
+        n,
+        seed,
+        camera=CameraConfig() if camera else None,
+        lidar=LidarConfig() if lidar else None,
+        progress=not args.no_progress,
+    )
 
 
 def _generate(args) -> int:
@@ -102,8 +108,13 @@ def _generate(args) -> int:
     if args.frames < 1:
         raise ValueError(f"--frames must be >= 1, got {args.frames}")
     _check_out(args.out)
-    frames = generate_frames(args.frames, args.seed, camera=CameraConfig() if "camera" in sensors else None,
-                             lidar=LidarConfig() if "lidar" in sensors else None, progress=not args.no_progress)
+    frames = generate_frames(
+        args.frames,
+        args.seed,
+        camera=CameraConfig() if "camera" in sensors else None,
+        lidar=LidarConfig() if "lidar" in sensors else None,
+        progress=not args.no_progress,
+    )
     save_frames(args.out, frames)
     print(f"wrote {len(frames)} frames to {args.out}")
     return 0
@@ -118,8 +129,9 @@ def _train(args) -> int:
 
     _check_out(args.out)
     recipe = recipes.LANE_RECIPE if args.model == "lanes" else recipes.DETECTOR_RECIPE
-    cfg = dataclasses.replace(recipe.train, threads=args.threads,
-                              epochs=args.epochs if args.epochs is not None else recipe.train.epochs)
+    cfg = dataclasses.replace(
+        recipe.train, threads=args.threads, epochs=args.epochs if args.epochs is not None else recipe.train.epochs
+    )
     frames = _frames(args, recipe.frames, recipe.seed, camera=args.model == "lanes", lidar=args.model == "detector")
     start = time.perf_counter()
     if args.model == "lanes":
@@ -128,8 +140,11 @@ def _train(args) -> int:
     else:
         model, history = train_detector(frames, recipes.DETECTOR_CONFIG, cfg, progress=not args.no_progress)
         save_detector(args.out, model, {"history": history, "frames": len(frames)})
-    print(f"trained {args.model} in {time.perf_counter() - start:.0f} s; loss per epoch "
-          + " ".join(f"{h:.3f}" for h in history) + f"; saved to {args.out}")
+    print(
+        f"trained {args.model} in {time.perf_counter() - start:.0f} s; loss per epoch "
+        + " ".join(f"{h:.3f}" for h in history)
+        + f"; saved to {args.out}"
+    )
     return 0
 
 
@@ -151,8 +166,10 @@ def _prune(args) -> int:
     frames = _frames(args, recipes.DETECTOR_RECIPE.frames, recipes.DETECTOR_RECIPE.seed, camera=False, lidar=True)
     pruned, report = prune_detector(detector, frames, cfg, progress=not args.no_progress)
     save_detector(args.out, pruned, {"prune_report": json.dumps(report)})
-    print(f"pruned {count_parameters(detector.model)} -> {count_parameters(pruned.model)} parameters; "
-          f"widths {report['widths_before']} -> {report['widths_after']}; saved to {args.out}")
+    print(
+        f"pruned {count_parameters(detector.model)} -> {count_parameters(pruned.model)} parameters; "
+        f"widths {report['widths_before']} -> {report['widths_after']}; saved to {args.out}"
+    )
     return 0
 
 
@@ -180,17 +197,22 @@ def _evaluate(args) -> int:
     if detector is not None:
         r = evaluate_detector(detector, frames)
         out["detection_ap"] = r["ap"]
-        print(f"detector AP@0.7: BEV AP11 {r['ap']['bev']['AP11']:.2f} AP_R40 {r['ap']['bev']['AP_R40']:.2f}; "
-              f"3D AP11 {r['ap']['3d']['AP11']:.2f} AP_R40 {r['ap']['3d']['AP_R40']:.2f} ({r['n_gt']} vehicles)")
+        print(
+            f"detector AP@0.7: BEV AP11 {r['ap']['bev']['AP11']:.2f} AP_R40 {r['ap']['bev']['AP_R40']:.2f}; "
+            f"3D AP11 {r['ap']['3d']['AP11']:.2f} AP_R40 {r['ap']['3d']['AP_R40']:.2f} ({r['n_gt']} vehicles)"
+        )
     if lanes is not None and detector is not None:
         r = evaluate_fusion(lanes, detector, frames)
         out["fusion"] = r
-        print(f"fusion lane index {100 * r['lane_accuracy']:.2f} % of {r['matched']} matched vehicles "
-              f"(recall {100 * r['recall']:.1f} %); ego lane {100 * r['ego_lane_accuracy']:.1f} %")
+        print(
+            f"fusion lane index {100 * r['lane_accuracy']:.2f} % of {r['matched']} matched vehicles "
+            f"(recall {100 * r['recall']:.1f} %); ego lane {100 * r['ego_lane_accuracy']:.1f} %"
+        )
         for name, s in r["errors"].items():
             print(f"  |{name} error|: p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  max {s['max']:.3f}")
         if args.bounds is not None:
             from cavshield.perception.features import PerceptionBounds
+
             PerceptionBounds.from_fusion_evaluation(r).save(args.bounds)
             print(f"wrote perception bounds to {args.bounds}")
     if args.json is not None:

@@ -5,18 +5,18 @@ frame does not depend on how many frames are generated or in which order, and a 
 simply another seed. Data sets are saved as ``.npz`` (written atomically) and loaded with
 ``allow_pickle=False``.
 """
+
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable, Optional
 
 import numpy as np
 
-from cavshield.shield.files import write_atomic
-
 from cavshield.perception.scene import Scene, SceneSampler
 from cavshield.perception.sensors import CameraConfig, LidarConfig, points_in_boxes, render_camera, scan_lidar
+from cavshield.shield.files import write_atomic
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,14 +25,20 @@ class Frame:
     and the LIDAR point count inside each ground-truth box (M,)."""
 
     scene: Scene
-    image: Optional[np.ndarray]
-    cloud: Optional[np.ndarray]
+    image: np.ndarray | None
+    cloud: np.ndarray | None
     box_points: np.ndarray
 
 
-def generate_frames(n: int, seed: int, sampler: SceneSampler = SceneSampler(),
-                    camera: Optional[CameraConfig] = CameraConfig(), lidar: Optional[LidarConfig] = LidarConfig(),
-                    scenes: Optional[Iterable[Scene]] = None, progress: bool = False) -> list[Frame]:
+def generate_frames(
+    n: int,
+    seed: int,
+    sampler: SceneSampler = SceneSampler(),
+    camera: CameraConfig | None = CameraConfig(),
+    lidar: LidarConfig | None = LidarConfig(),
+    scenes: Iterable[Scene] | None = None,
+    progress: bool = False,
+) -> list[Frame]:
     """``n`` frames of seed ``seed`` (module docstring); ``camera``/``lidar`` None skips that sensor.
 
     ``scenes`` replaces the sampler (e.g. scenes converted from the simulator).
@@ -45,6 +51,7 @@ def generate_frames(n: int, seed: int, sampler: SceneSampler = SceneSampler(),
     it = range(n)
     if progress:
         from tqdm import tqdm
+
         it = tqdm(it, desc="generate", unit="frame")
     frames = []
     for i in it:
@@ -90,6 +97,7 @@ def save_frames(path: Path, frames: list[Frame]) -> None:
     def write(tmp):
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
+
     atomic_write(Path(path), write)
 
 
@@ -107,10 +115,11 @@ def load_frames(path: Path) -> list[Frame]:
         co = z["cloud_offsets"] if clouds is not None else None
         for i in range(len(z["ego_lane"])):
             sl = slice(bo[i], bo[i + 1])
-            scene = Scene(z["lane_coeffs"][i], z["boxes"][sl], z["lane"][sl], int(z["ego_lane"][i]),
-                          float(z["dash_phase"][i]))
+            scene = Scene(
+                z["lane_coeffs"][i], z["boxes"][sl], z["lane"][sl], int(z["ego_lane"][i]), float(z["dash_phase"][i])
+            )
             img = images[i].astype(np.float32) / 255 if images is not None else None
-            cloud = clouds[co[i]:co[i + 1]] if clouds is not None else None
+            cloud = clouds[co[i] : co[i + 1]] if clouds is not None else None
             frames.append(Frame(scene, img, cloud, z["box_points"][sl]))
     except (KeyError, OSError, ValueError) as error:
         raise ValueError(f"{path} is not a perception data set ({error})") from error

@@ -20,18 +20,18 @@ The dense part (backbone + neck + head) is its own module :class:`DenseNet` so t
 (:mod:`cavshield.perception.prune`) can trace it with a plain pseudo-image; its per-layer widths live in
 :class:`DetectorConfig` so that a pruned model can be rebuilt from its checkpoint.
 """
+
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
-from torch import nn
 import torch.nn.functional as F
-
-import copy
+from torch import nn
 
 from cavshield.perception import boxes as bx
 from cavshield.perception.voxel import NUM_POINT_FEATURES, PillarConfig, Pillars, voxelize
@@ -71,8 +71,11 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.pillars, dict):
-            object.__setattr__(self, "pillars", PillarConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                                              for k, v in self.pillars.items()}))
+            object.__setattr__(
+                self,
+                "pillars",
+                PillarConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.pillars.items()}),
+            )
         object.__setattr__(self, "block_channels", tuple(tuple(int(c) for c in b) for b in self.block_channels))
         object.__setattr__(self, "up_channels", tuple(int(c) for c in self.up_channels))
         if len(self.block_channels) != len(self.up_channels) or not self.block_channels:
@@ -137,7 +140,7 @@ class DenseNet(nn.Module):
                 layers += _conv_bn(cin, w, 2 if j == 0 else 1)
                 cin = w
             self.blocks.append(nn.Sequential(*layers))
-            factor = 2 ** i
+            factor = 2**i
             if factor == 1:
                 upl = nn.Conv2d(cin, up, 1, bias=False)
             else:
@@ -170,8 +173,9 @@ class PointPillars(nn.Module):
         self.pfn_bn = nn.BatchNorm1d(config.pfn_channels)
         self.dense = DenseNet(config)
 
-    def scatter(self, features: torch.Tensor, point_pillar: torch.Tensor, pillar_cell: torch.Tensor,
-                batch_size: int) -> torch.Tensor:
+    def scatter(
+        self, features: torch.Tensor, point_pillar: torch.Tensor, pillar_cell: torch.Tensor, batch_size: int
+    ) -> torch.Tensor:
         """Pseudo-image (B, C, ny, nx) from point features (Q, 9), point→pillar index (Q,) and
         the flat cell ``b·ny·nx + row·nx + col`` of each pillar (P,)."""
         ny, nx = self.config.pillars.grid_shape
@@ -180,7 +184,8 @@ class PointPillars(nn.Module):
         # Max over each pillar's points (ReLU outputs are >= 0, so the zero initial value is neutral).
         # (scatter_reduce is several times faster than index_reduce_ for narrow, pruned C.)
         pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype).scatter_reduce(
-            0, point_pillar[:, None].expand(-1, C), h, "amax", include_self=True)
+            0, point_pillar[:, None].expand(-1, C), h, "amax", include_self=True
+        )
         # Rows are (b, row, col) cells: the NCHW view of this buffer is in channels-last memory
         # format (no transposing copy); the convolutions run channels-last.
         canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype).index_copy(0, pillar_cell, pillar_feat)
@@ -208,8 +213,12 @@ def collate_pillars(frames: Sequence[Pillars], config: DetectorConfig) -> tuple:
         pp.append(p.point_pillar + offset)
         cells.append(b * ny * nx + p.coords[:, 0] * nx + p.coords[:, 1])
         offset += len(p.coords)
-    return (torch.from_numpy(np.concatenate(feats)), torch.from_numpy(np.concatenate(pp)),
-            torch.from_numpy(np.concatenate(cells)), len(frames))
+    return (
+        torch.from_numpy(np.concatenate(feats)),
+        torch.from_numpy(np.concatenate(pp)),
+        torch.from_numpy(np.concatenate(cells)),
+        len(frames),
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -233,14 +242,14 @@ def assign_targets(anchors: np.ndarray, gt: np.ndarray, gt_points: np.ndarray) -
     # Only anchors near some box can overlap it: cheap pre-selection by centre distance.
     near = np.min(np.hypot(anchors[:, None, 0] - gt[None, :, 0], anchors[:, None, 1] - gt[None, :, 1]), axis=1) < 6.0
     idx = np.flatnonzero(near)
-    iou = bx.standup_iou(anchors[idx], gt)                         # (A', M)
+    iou = bx.standup_iou(anchors[idx], gt)  # (A', M)
     seen = gt_points > 0
     best_gt = np.argmax(np.where(seen[None], iou, -1.0), axis=1)
     best_iou = iou[np.arange(len(idx)), best_gt]
     any_iou_unseen = np.max(np.where(~seen[None], iou, 0.0), axis=1) if np.any(~seen) else np.zeros(len(idx))
     lab = np.where(best_iou >= POS_IOU, 1, np.where(best_iou < NEG_IOU, 0, -1)).astype(np.int8)
     lab[(lab == 0) & (any_iou_unseen >= NEG_IOU)] = -1
-    for m in np.flatnonzero(seen):                                  # best anchor of every seen box
+    for m in np.flatnonzero(seen):  # best anchor of every seen box
         j = int(np.argmax(iou[:, m]))
         if iou[j, m] > 0:
             lab[j] = 1
@@ -253,7 +262,9 @@ def assign_targets(anchors: np.ndarray, gt: np.ndarray, gt_points: np.ndarray) -
     return Targets(labels, codes, direction)
 
 
-def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0) -> torch.Tensor:
+def sigmoid_focal_loss(
+    logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0
+) -> torch.Tensor:
     """Element-wise focal loss (Lin et al., 2017) of sigmoid logits against 0/1 targets."""
     p = torch.sigmoid(logits)
     ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
@@ -292,10 +303,10 @@ def decode_detections(outputs, anchors: np.ndarray, config: DetectorConfig) -> l
         s = scores[b]
         cand = np.flatnonzero(s > config.score_threshold)
         if len(cand) > config.pre_nms:
-            cand = cand[np.argsort(-s[cand], kind="stable")[:config.pre_nms]]
+            cand = cand[np.argsort(-s[cand], kind="stable")[: config.pre_nms]]
         boxes = bx.decode_boxes(box[b, cand].astype(np.float64), anchors[cand])
         boxes[:, 6] = bx.wrap_angle(bx.apply_direction(boxes[:, 6], np.argmax(dr[b, cand], axis=1), DIR_OFFSET))
-        keep = bx.nms_bev(boxes, s[cand], config.nms_iou)[:config.max_detections]
+        keep = bx.nms_bev(boxes, s[cand], config.nms_iou)[: config.max_detections]
         out.append((boxes[keep], s[cand][keep].astype(np.float64)))
     return out
 
@@ -338,7 +349,7 @@ class Detector:
     whenever the parameters change identity (after training or pruning, call :meth:`refresh`).
     """
 
-    def __init__(self, config: DetectorConfig, model: Optional[PointPillars] = None):
+    def __init__(self, config: DetectorConfig, model: PointPillars | None = None):
         self.config = config
         self.model = model if model is not None else PointPillars(config)
         self.anchors = make_anchors(config)

@@ -1,7 +1,8 @@
 """Held-out evaluation of the perception models on generated frames (metrics in :mod:`cavshield.perception.metrics`)."""
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -16,24 +17,30 @@ MIN_POINTS = 5
 RANGE_MARGIN = 2.0
 
 
-def detection_ground_truth(frame: Frame, pillars: PillarConfig, min_points: int = MIN_POINTS
-                           ) -> tuple[np.ndarray, np.ndarray]:
+def detection_ground_truth(
+    frame: Frame, pillars: PillarConfig, min_points: int = MIN_POINTS
+) -> tuple[np.ndarray, np.ndarray]:
     """Boxes (M', 7) near the detection range and their don't-care flags (M',)."""
     b = frame.scene.boxes
     (x0, x1), (y0, y1) = pillars.x_range, pillars.y_range
     inside = (b[:, 0] >= x0) & (b[:, 0] < x1) & (b[:, 1] >= y0) & (b[:, 1] < y1)
-    near = ((b[:, 0] >= x0 - RANGE_MARGIN) & (b[:, 0] < x1 + RANGE_MARGIN)
-            & (b[:, 1] >= y0 - RANGE_MARGIN) & (b[:, 1] < y1 + RANGE_MARGIN))
+    near = (
+        (b[:, 0] >= x0 - RANGE_MARGIN)
+        & (b[:, 0] < x1 + RANGE_MARGIN)
+        & (b[:, 1] >= y0 - RANGE_MARGIN)
+        & (b[:, 1] < y1 + RANGE_MARGIN)
+    )
     ignore = ~inside | (frame.box_points < min_points)
     return b[near], ignore[near]
 
 
-def evaluate_detector(detector: Detector, frames: Sequence[Frame], min_points: int = MIN_POINTS,
-                      batch_size: int = 8) -> dict:
+def evaluate_detector(
+    detector: Detector, frames: Sequence[Frame], min_points: int = MIN_POINTS, batch_size: int = 8
+) -> dict:
     """BEV and 3D AP11 / AP_R40 at IoU 0.7 on frames, plus the detections themselves."""
     dets = []
     for k in range(0, len(frames), batch_size):
-        dets += detector.detect([f.cloud for f in frames[k:k + batch_size]])
+        dets += detector.detect([f.cloud for f in frames[k : k + batch_size]])
     gts = [detection_ground_truth(f, detector.config.pillars, min_points) for f in frames]
     ap = detection_ap([d[0] for d in dets], [d[1] for d in dets], [g[0] for g in gts], [g[1] for g in gts], 0.7)
     return {"ap": ap, "detections": dets, "n_gt": int(sum((~g[1]).sum() for g in gts))}
@@ -47,7 +54,7 @@ def evaluate_lanes(lanes, frames: Sequence[Frame], batch_size: int = 32) -> dict
     cfg = lanes.config
     cols, exist = [], []
     for k in range(0, len(frames), batch_size):
-        c, e = lanes.detect(np.stack([f.image for f in frames[k:k + batch_size]]))
+        c, e = lanes.detect(np.stack([f.image for f in frames[k : k + batch_size]]))
         cols.append(c)
         exist.append(e)
     cols, exist = np.concatenate(cols), np.concatenate(exist)
@@ -56,8 +63,13 @@ def evaluate_lanes(lanes, frames: Sequence[Frame], batch_size: int = 32) -> dict
     gt_exist = np.stack([g[1] for g in gt])
     threshold = tusimple_threshold(cfg.camera.width_px)
     false_pos = float((exist & ~gt_exist).sum() / max(1, exist.sum()))
-    return {"accuracy": lane_accuracy(cols, exist, gt_cols, gt_exist, threshold), "threshold_px": threshold,
-            "false_positive_rate": false_pos, "cols": cols, "exist": exist}
+    return {
+        "accuracy": lane_accuracy(cols, exist, gt_cols, gt_exist, threshold),
+        "threshold_px": threshold,
+        "false_positive_rate": false_pos,
+        "cols": cols,
+        "exist": exist,
+    }
 
 
 #: Largest centre distance at which a detection is associated with a ground-truth vehicle. [m]
@@ -84,8 +96,8 @@ def evaluate_fusion(lanes, detector, frames: Sequence[Frame], min_points: int = 
     is matched to the nearest detected centre within :data:`MATCH_GATE`; lane accuracy = matched
     vehicles with the correct absolute lane index / matched vehicles; ``recall`` = matched / counted.
     """
-    from cavshield.perception.fusion import match_by_centre, perception_error_statistics
     from cavshield.perception.boxes import wrap_angle
+    from cavshield.perception.fusion import match_by_centre, perception_error_statistics
 
     correct = matched = counted = ego_ok = 0
     err = {"x": [], "y": [], "distance": [], "alpha": [], "rotation": []}
@@ -110,6 +122,11 @@ def evaluate_fusion(lanes, detector, frames: Sequence[Frame], min_points: int = 
         rot = wrap_angle(g[:, 6])
         err["rotation"] += list(wrap_angle(fused.rotation[p] - rot))
         err["alpha"] += list(wrap_angle(fused.alpha[p] - wrap_angle(rot - np.arctan2(g[:, 1], g[:, 0]))))
-    return {"lane_accuracy": correct / max(1, matched), "recall": matched / max(1, counted),
-            "ego_lane_accuracy": ego_ok / max(1, len(frames)), "matched": matched, "counted": counted,
-            "errors": perception_error_statistics(err)}
+    return {
+        "lane_accuracy": correct / max(1, matched),
+        "recall": matched / max(1, counted),
+        "ego_lane_accuracy": ego_ok / max(1, len(frames)),
+        "matched": matched,
+        "counted": counted,
+        "errors": perception_error_statistics(err),
+    }

@@ -24,12 +24,13 @@ speed bound is the fallback's).
 Cost: one full sensor render + three networks per ego and step (tens of ms each): meant for
 evaluation runs, not for RL training at scale.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class PerceptionBounds:
                 raise ValueError(f"PerceptionBounds.{f.name} must be finite and >= 0, got {v!r}")
 
     @classmethod
-    def from_fusion_evaluation(cls, result: dict, worst_case: bool = False) -> "PerceptionBounds":
+    def from_fusion_evaluation(cls, result: dict, worst_case: bool = False) -> PerceptionBounds:
         """From :func:`cavshield.perception.evaluation.evaluate_fusion`'s result: 99th percentiles, or with
         ``worst_case=True`` the largest error measured (``quantile = 1.0``).
 
@@ -83,17 +84,21 @@ class PerceptionBounds:
             raise ValueError("no detection matched a ground-truth vehicle: the error bounds cannot be measured")
         e = result["errors"]
         key = "max" if worst_case else "p99"
-        return cls(distance_error_bound=e["distance"][key], longitudinal_error_bound=e["x"][key],
-                   lateral_error_bound=e["y"][key],
-                   angle_error_bound=max(e["alpha"][key], e["rotation"][key]),
-                   lane_error_rate=1.0 - result["lane_accuracy"], miss_rate=1.0 - result["recall"],
-                   quantile=1.0 if worst_case else 0.99)
+        return cls(
+            distance_error_bound=e["distance"][key],
+            longitudinal_error_bound=e["x"][key],
+            lateral_error_bound=e["y"][key],
+            angle_error_bound=max(e["alpha"][key], e["rotation"][key]),
+            lane_error_rate=1.0 - result["lane_accuracy"],
+            miss_rate=1.0 - result["recall"],
+            quantile=1.0 if worst_case else 0.99,
+        )
 
     def save(self, path: Path) -> None:
         atomic_write(Path(path), lambda tmp: Path(tmp).write_text(json.dumps(dataclasses.asdict(self), indent=2)))
 
     @classmethod
-    def load(cls, path: Path) -> "PerceptionBounds":
+    def load(cls, path: Path) -> PerceptionBounds:
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"bounds file {path} does not exist")
@@ -106,8 +111,16 @@ class PerceptionBounds:
 class LearnedFeatures:
     """:class:`cavshield.env.sensing.v2v.FeatureSource` backed by the learned lane net + detector + fusion."""
 
-    def __init__(self, lanes, detector, bounds: PerceptionBounds, n_lanes: int = 3,
-                 lidar: LidarConfig = LidarConfig(), fallback: Optional[Any] = None, curvature: float = 0.0):
+    def __init__(
+        self,
+        lanes,
+        detector,
+        bounds: PerceptionBounds,
+        n_lanes: int = 3,
+        lidar: LidarConfig = LidarConfig(),
+        fallback: Any | None = None,
+        curvature: float = 0.0,
+    ):
         from cavshield.env.sensing.v2v import OracleFeatures
 
         self.lanes = lanes
@@ -123,8 +136,10 @@ class LearnedFeatures:
         B, E, S = geometry.shape
         present = base.present.copy()
         index = base.index.copy()
-        fields = {k: getattr(base, k).astype(np.float64).copy() for k in ("distance", "alpha", "rotation", "gap",
-                                                                            "arc_offset")}
+        fields = {
+            k: getattr(base, k).astype(np.float64).copy()
+            for k in ("distance", "alpha", "rotation", "gap", "arc_offset")
+        }
         lane = base.lane.copy()
         ahead = np.arange(S) < 3
         for b in range(B):
@@ -156,8 +171,15 @@ class LearnedFeatures:
                     fields["arc_offset"][b, e, k] = fused.x[m]
                     fields["gap"][b, e, k] = fused.x[m] - 0.5 * (state.length[b, e] + state.length[b, j])
         return dataclasses.replace(
-            base, present=present, index=np.where(present, index, -1), lane=lane, **fields,
-            distance_error_bound=np.where(ahead, max(self.bounds.distance_error_bound,
-                                                     self.bounds.longitudinal_error_bound),
-                                          base.distance_error_bound),
-            angle_error_bound=np.where(ahead, self.bounds.angle_error_bound, base.angle_error_bound))
+            base,
+            present=present,
+            index=np.where(present, index, -1),
+            lane=lane,
+            **fields,
+            distance_error_bound=np.where(
+                ahead,
+                max(self.bounds.distance_error_bound, self.bounds.longitudinal_error_bound),
+                base.distance_error_bound,
+            ),
+            angle_error_bound=np.where(ahead, self.bounds.angle_error_bound, base.angle_error_bound),
+        )

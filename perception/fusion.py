@@ -17,10 +17,10 @@ For each detected vehicle the fusion reports {lane index, distance, observation 
 :func:`perception_error_statistics` turns matched detections into the error quantiles that the
 shield receives as perception bounds.
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional, Sequence
 
 import numpy as np
 
@@ -50,8 +50,9 @@ class FusedVehicle:
     score: np.ndarray
 
 
-def fit_boundaries(points: np.ndarray, valid: np.ndarray, lane_width: float = LANE_WIDTH
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fit_boundaries(
+    points: np.ndarray, valid: np.ndarray, lane_width: float = LANE_WIDTH
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Quadratic fit of every boundary (module docstring step 1).
 
     Args:
@@ -86,28 +87,34 @@ def fit_boundaries(points: np.ndarray, valid: np.ndarray, lane_width: float = LA
     for j in np.flatnonzero(~own):
         k = int(np.flatnonzero(own)[np.argmin(np.abs(np.flatnonzero(own) - j))])
         coeffs[j] = coeffs[k]
-        coeffs[j, 0] -= (j - k) * lane_width       # boundary j lies (j - k) lane widths to the right
+        coeffs[j, 0] -= (j - k) * lane_width  # boundary j lies (j - k) lane widths to the right
         coeffs[j, 2] = shared_c2
         x_range[j] = x_range[k]
         found[j] = True
     return coeffs, found, x_range
 
 
-def lane_index_of(x: np.ndarray, y: np.ndarray, coeffs: np.ndarray, found: np.ndarray,
-                  x_range: np.ndarray) -> np.ndarray:
+def lane_index_of(
+    x: np.ndarray, y: np.ndarray, coeffs: np.ndarray, found: np.ndarray, x_range: np.ndarray
+) -> np.ndarray:
     """Absolute lane index (D,) of points (module docstring step 2); -1 when no boundary is known."""
     L = len(coeffs)
     if not found.any():
         return np.full(len(x), -1, np.int64)
-    xe = np.clip(np.asarray(x, float)[None, :], x_range[:, :1], x_range[:, 1:])   # (L, D)
+    xe = np.clip(np.asarray(x, float)[None, :], x_range[:, :1], x_range[:, 1:])  # (L, D)
     by = coeffs[:, :1] + coeffs[:, 1:2] * xe + coeffs[:, 2:3] * xe * xe
-    left_of = (by >= np.asarray(y, float)[None, :]) & found[:, None]              # boundary is left of the point
+    left_of = (by >= np.asarray(y, float)[None, :]) & found[:, None]  # boundary is left of the point
     lane = left_of.sum(axis=0) - 1
     return np.clip(lane, 0, L - 2).astype(np.int64)
 
 
-def fuse(boxes: np.ndarray, scores: np.ndarray, lane_points: np.ndarray, lane_valid: np.ndarray,
-         lane_width: float = LANE_WIDTH) -> tuple[FusedVehicle, int]:
+def fuse(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    lane_points: np.ndarray,
+    lane_valid: np.ndarray,
+    lane_width: float = LANE_WIDTH,
+) -> tuple[FusedVehicle, int]:
     """Fused features of one frame and the ego's own lane index (-1 when unknown).
 
     Args:
@@ -122,8 +129,15 @@ def fuse(boxes: np.ndarray, scores: np.ndarray, lane_points: np.ndarray, lane_va
     ego_lane = int(lane_index_of(np.zeros(1), np.zeros(1), coeffs, found, x_range)[0])
     bearing = np.arctan2(y, x)
     rotation = bx.wrap_angle(yaw)
-    fused = FusedVehicle(lane=lane, distance=np.hypot(x, y), alpha=bx.wrap_angle(rotation - bearing),
-                         rotation=rotation, x=x.copy(), y=y.copy(), score=np.asarray(scores, float))
+    fused = FusedVehicle(
+        lane=lane,
+        distance=np.hypot(x, y),
+        alpha=bx.wrap_angle(rotation - bearing),
+        rotation=rotation,
+        x=x.copy(),
+        y=y.copy(),
+        score=np.asarray(scores, float),
+    )
     return fused, ego_lane
 
 
@@ -153,6 +167,10 @@ def perception_error_statistics(errors: dict, quantile: float = 0.99) -> dict:
         if len(v) == 0:
             out[name] = {"p50": float("nan"), key: float("nan"), "max": float("nan"), "n": 0}
             continue
-        out[name] = {"p50": float(np.quantile(v, 0.5)), key: float(np.quantile(v, quantile)),
-                     "max": float(v.max()), "n": int(len(v))}
+        out[name] = {
+            "p50": float(np.quantile(v, 0.5)),
+            key: float(np.quantile(v, quantile)),
+            "max": float(v.max()),
+            "n": int(len(v)),
+        }
     return out

@@ -17,15 +17,16 @@ Loss: cross entropy of the row-anchor classification + ``aux_weight`` × segment
 Decoding (UFLD): the column is the expectation of the cell index under the softmax over the grid
 cells; the boundary is present when the arg-max class is not "no lane".
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 from cavshield.perception.scene import Scene
 from cavshield.perception.sensors import CameraConfig
@@ -89,13 +90,14 @@ class LaneConfig:
         return self.camera.width_px / self.griding_num
 
 
-def boundary_columns(scene: Scene, camera: CameraConfig, rows: np.ndarray, lane_range: float
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def boundary_columns(
+    scene: Scene, camera: CameraConfig, rows: np.ndarray, lane_range: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth column (R, L) [px] and existence (R, L) of every boundary at image rows ``rows``."""
-    x = camera.ground_distance_of_row(rows)                          # (R,)
+    x = camera.ground_distance_of_row(rows)  # (R,)
     finite = np.isfinite(x) & (x <= lane_range)
     xs = np.where(finite, x, 1.0)
-    y = scene.boundary_y(xs).T                                       # (R, L)
+    y = scene.boundary_y(xs).T  # (R, L)
     u = camera.cx - camera.fx * y / xs[:, None]
     exist = finite[:, None] & (u >= 0) & (u < camera.width_px)
     return np.where(exist, u, -1.0), exist
@@ -146,16 +148,21 @@ class LaneNet(nn.Module):
         self.config = config
         c0, c1, c2, c3 = config.channels
         self.stem = nn.Sequential(nn.Conv2d(3, c0, 3, 2, 1, bias=False), nn.BatchNorm2d(c0), nn.ReLU())
-        self.layer1 = BasicBlock(c0, c1, 2)   # stride 4
-        self.layer2 = BasicBlock(c1, c2, 2)   # stride 8
-        self.layer3 = BasicBlock(c2, c3, 2)   # stride 16
+        self.layer1 = BasicBlock(c0, c1, 2)  # stride 4
+        self.layer2 = BasicBlock(c1, c2, 2)  # stride 8
+        self.layer3 = BasicBlock(c2, c3, 2)  # stride 16
         H, W = config.camera.height_px, config.camera.width_px
         self.pool = nn.Conv2d(c3, 8, 1)
         n_out = (config.griding_num + 1) * len(config.row_anchors_orig) * config.num_boundaries
-        self.cls = nn.Sequential(nn.Linear(8 * (H // 16) * (W // 16), config.hidden), nn.ReLU(),
-                                 nn.Linear(config.hidden, n_out))
-        self.aux = nn.Sequential(nn.Conv2d(c1 + c2 + c3, 32, 1, bias=False), nn.BatchNorm2d(32), nn.ReLU(),
-                                 nn.Conv2d(32, config.num_boundaries + 1, 1))
+        self.cls = nn.Sequential(
+            nn.Linear(8 * (H // 16) * (W // 16), config.hidden), nn.ReLU(), nn.Linear(config.hidden, n_out)
+        )
+        self.aux = nn.Sequential(
+            nn.Conv2d(c1 + c2 + c3, 32, 1, bias=False),
+            nn.BatchNorm2d(32),
+            nn.ReLU(),
+            nn.Conv2d(32, config.num_boundaries + 1, 1),
+        )
 
     def forward(self, image: torch.Tensor, with_aux: bool = False):
         """Logits (B, G+1, R, L) [and segmentation logits (B, L+1, H/4, W/4) when ``with_aux``]."""
@@ -165,12 +172,19 @@ class LaneNet(nn.Module):
         B = image.shape[0]
         cfg = self.config
         logits = self.cls(self.pool(x3).flatten(1)).view(
-            B, cfg.griding_num + 1, len(cfg.row_anchors_orig), cfg.num_boundaries)
+            B, cfg.griding_num + 1, len(cfg.row_anchors_orig), cfg.num_boundaries
+        )
         if not with_aux:
             return logits
         size = x1.shape[2:]
-        feat = torch.cat([x1, F.interpolate(x2, size=size, mode="bilinear", align_corners=False),
-                          F.interpolate(x3, size=size, mode="bilinear", align_corners=False)], dim=1)
+        feat = torch.cat(
+            [
+                x1,
+                F.interpolate(x2, size=size, mode="bilinear", align_corners=False),
+                F.interpolate(x3, size=size, mode="bilinear", align_corners=False),
+            ],
+            dim=1,
+        )
         return logits, self.aux(feat)
 
 
@@ -188,7 +202,7 @@ def decode_lanes(logits: torch.Tensor, config: LaneConfig) -> tuple[np.ndarray, 
     G = config.griding_num
     prob = torch.softmax(logits[:, :G], dim=1)
     idx = torch.arange(G, dtype=prob.dtype).view(1, G, 1, 1)
-    loc = (prob * idx).sum(dim=1) + 0.5                         # cell units, centre of the cell
+    loc = (prob * idx).sum(dim=1) + 0.5  # cell units, centre of the cell
     exist = logits.argmax(dim=1) != G
     return (loc * config.cell_width).numpy(), exist.numpy()
 
@@ -196,7 +210,7 @@ def decode_lanes(logits: torch.Tensor, config: LaneConfig) -> tuple[np.ndarray, 
 class LaneDetector:
     """A trained :class:`LaneNet`: images in, boundary points out."""
 
-    def __init__(self, config: LaneConfig, model: Optional[LaneNet] = None):
+    def __init__(self, config: LaneConfig, model: LaneNet | None = None):
         self.config = config
         self.model = model if model is not None else LaneNet(config)
 
@@ -209,7 +223,7 @@ class LaneDetector:
     def ground_points(self, cols: np.ndarray, exist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat-ground ego-frame points (R, L, 2) ``x, y`` [m] of one image's boundary points and their validity."""
         cam = self.config.camera
-        x = cam.ground_distance_of_row(self.config.row_anchors)          # (R,)
+        x = cam.ground_distance_of_row(self.config.row_anchors)  # (R,)
         ok = exist & np.isfinite(x)[:, None]
         xs = np.where(np.isfinite(x), x, 0.0)[:, None]
         y = (cam.cx - cols) * xs / cam.fx

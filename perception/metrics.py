@@ -14,10 +14,11 @@ lane exists and a prediction is correct when the lane is predicted present there
 within ``threshold_px`` of the truth (TuSimple: 20 px on 1280-px-wide images, scaled with the image
 width here).
 """
+
 from __future__ import annotations
 
 import time
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -37,9 +38,14 @@ def tusimple_threshold(width_px: int) -> float:
     return TUSIMPLE_THRESHOLD_PX * width_px / TUSIMPLE_WIDTH_PX
 
 
-def match_detections(det_boxes: Sequence[np.ndarray], det_scores: Sequence[np.ndarray],
-                     gt_boxes: Sequence[np.ndarray], gt_ignore: Sequence[np.ndarray],
-                     iou_threshold: float = 0.7, mode: str = "bev") -> tuple[np.ndarray, np.ndarray, int]:
+def match_detections(
+    det_boxes: Sequence[np.ndarray],
+    det_scores: Sequence[np.ndarray],
+    gt_boxes: Sequence[np.ndarray],
+    gt_ignore: Sequence[np.ndarray],
+    iou_threshold: float = 0.7,
+    mode: str = "bev",
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Scores (D,), true-positive flags (D,) of the counted detections, and the number of counted GTs."""
     if mode not in ("bev", "3d"):
         raise ValueError(f"mode must be 'bev' or '3d', got {mode!r}")
@@ -60,7 +66,7 @@ def match_detections(det_boxes: Sequence[np.ndarray], det_scores: Sequence[np.nd
             if j >= 0 and cand[j] >= 0:
                 taken[j] = True
                 if ign[j]:
-                    continue                  # matched a don't-care box: not counted
+                    continue  # matched a don't-care box: not counted
                 all_scores.append(scores[d])
                 all_tp.append(True)
             else:
@@ -91,6 +97,7 @@ def average_precision(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> dict:
             ok = recall >= r - 1e-12
             out.append(precision[ok].max() if np.any(ok) else 0.0)
         return 100.0 * float(np.mean(out))
+
     return {"AP11": interp(np.linspace(0, 1, 11)), "AP_R40": interp(np.arange(1, 41) / 40)}
 
 
@@ -98,13 +105,15 @@ def detection_ap(det_boxes, det_scores, gt_boxes, gt_ignore, iou_threshold: floa
     """``{"bev": {AP11, AP_R40}, "3d": {AP11, AP_R40}}`` at ``iou_threshold``."""
     out = {}
     for mode in ("bev", "3d"):
-        out[mode] = average_precision(*match_detections(det_boxes, det_scores, gt_boxes, gt_ignore,
-                                                        iou_threshold, mode))
+        out[mode] = average_precision(
+            *match_detections(det_boxes, det_scores, gt_boxes, gt_ignore, iou_threshold, mode)
+        )
     return out
 
 
-def lane_accuracy(pred_cols: np.ndarray, pred_exist: np.ndarray, gt_cols: np.ndarray, gt_exist: np.ndarray,
-                  threshold_px: float) -> float:
+def lane_accuracy(
+    pred_cols: np.ndarray, pred_exist: np.ndarray, gt_cols: np.ndarray, gt_exist: np.ndarray, threshold_px: float
+) -> float:
     """TuSimple accuracy (module docstring) of arrays (..., rows, lanes) of columns [px] and existence."""
     gt_exist = np.asarray(gt_exist, bool)
     n = gt_exist.sum()

@@ -22,11 +22,12 @@ of the costliest conv; removed by hand since the scatter is not traceable), ever
 backbone blocks and every up-sampling layer of :class:`DenseNet`; the 1×1 head convs (their outputs
 are the predictions) are kept.
 """
+
 from __future__ import annotations
 
 import copy
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -212,14 +213,16 @@ def remove_channels(model: PointPillars, drops: Sequence[tuple[nn.Module, list[i
     dense.train(was_training)
     blocks = tuple(tuple(m.out_channels for m in block if isinstance(m, nn.Conv2d)) for block in dense.blocks)
     ups = tuple(seq[0].out_channels for seq in dense.ups)
-    config = dataclasses.replace(model.config, pfn_channels=model.pfn_linear.out_features,
-                                 block_channels=blocks, up_channels=ups)
+    config = dataclasses.replace(
+        model.config, pfn_channels=model.pfn_linear.out_features, block_channels=blocks, up_channels=ups
+    )
     model.config = config
     return config
 
 
-def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneConfig = PruneConfig(),
-                   progress: bool = False) -> tuple[Detector, dict]:
+def prune_detector(
+    detector: Detector, frames: Sequence[Frame], config: PruneConfig = PruneConfig(), progress: bool = False
+) -> tuple[Detector, dict]:
     """ADMM → hard projection → physical removal → fine-tuning (module docstring).
 
     Returns the pruned detector (a new object; ``detector`` is untouched) and a report with the ADMM
@@ -233,26 +236,39 @@ def prune_detector(detector: Detector, frames: Sequence[Frame], config: PruneCon
         admm = ADMM(model, config.keep_ratio, config.rho)
         steps_per_epoch = max(1, int(np.ceil(len(frames) / 4)))
         every = max(1, steps_per_epoch // config.updates_per_epoch)
-        train = TrainConfig(epochs=config.admm_epochs, batch_size=4, lr=config.lr, seed=config.seed,
-                            threads=config.threads)
+        train = TrainConfig(
+            epochs=config.admm_epochs, batch_size=4, lr=config.lr, seed=config.seed, threads=config.threads
+        )
 
         def after(step: int) -> None:
             if (step + 1) % every == 0:
                 admm.update(config.rho_growth)
-        report["admm_history"] = run_epochs(model, len(frames), lambda idx: batcher.loss(model, idx), train,
-                                            progress, "admm", extra_loss=admm.penalty, after_step=after)
+
+        report["admm_history"] = run_epochs(
+            model,
+            len(frames),
+            lambda idx: batcher.loss(model, idx),
+            train,
+            progress,
+            "admm",
+            extra_loss=admm.penalty,
+            after_step=after,
+        )
         report["admm_primal_residual"] = admm.primal_residual()
     drops = hard_prune_indices(model, config.keep_ratio)
     new_config = remove_channels(model, drops)
     pruned = Detector(new_config, model)
     report["widths_after"] = _widths(new_config)
     if config.finetune_epochs > 0:
-        train = TrainConfig(epochs=config.finetune_epochs, batch_size=4, lr=config.lr, seed=config.seed + 1,
-                            threads=config.threads)
+        train = TrainConfig(
+            epochs=config.finetune_epochs, batch_size=4, lr=config.lr, seed=config.seed + 1, threads=config.threads
+        )
         batcher.config = new_config
-        report["finetune_history"] = run_epochs(model, len(frames), lambda idx: batcher.loss(model, idx),
-                                                train, progress, "finetune")
+        report["finetune_history"] = run_epochs(
+            model, len(frames), lambda idx: batcher.loss(model, idx), train, progress, "finetune"
+        )
     from cavshield.perception.train import flush_denormal_weights
+
     report["denormals_zeroed"] = flush_denormal_weights(model)
     model.eval()
     pruned.refresh()

@@ -5,6 +5,7 @@ Seeds: training sets use ``TRAIN_SEED_*``; every evaluation uses the disjoint ``
 chosen so that each model trains from scratch in well under 30 minutes on two CPU cores (one
 training thread) — measured timings are in ``perception/README.md``.
 """
+
 from __future__ import annotations
 
 import dataclasses

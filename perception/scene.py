@@ -15,10 +15,10 @@ right, lane ``k`` is centred at ``d = k w``, lane 0 is leftmost, as in DESIGN.md
 
 Boundary 0 is the left road edge, boundary K the right edge; the inner ones separate lanes.
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import numpy as np
 
@@ -72,8 +72,9 @@ class Scene:
         return c[:, 0] + c[:, 1] * x + c[:, 2] * x * x
 
 
-def road_lane_coeffs(n_lanes: int, ego_d: float, heading: float, curvature: float,
-                     lane_width: float = LANE_WIDTH) -> np.ndarray:
+def road_lane_coeffs(
+    n_lanes: int, ego_d: float, heading: float, curvature: float, lane_width: float = LANE_WIDTH
+) -> np.ndarray:
     """Boundary coefficients (K+1, 3) of the road in the ego frame (module docstring formula).
 
     Args:
@@ -94,8 +95,9 @@ def road_lane_coeffs(n_lanes: int, ego_d: float, heading: float, curvature: floa
     return coeffs
 
 
-def place_on_road(s_rel: np.ndarray, d: np.ndarray, ego_d: float, heading: float, curvature: float,
-                  rel_yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def place_on_road(
+    s_rel: np.ndarray, d: np.ndarray, ego_d: float, heading: float, curvature: float, rel_yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ego-frame ``(x, y, yaw)`` of points at road coordinates (``s_rel`` ahead [m], ``d`` [m]).
 
     ``rel_yaw`` [rad] is each vehicle's heading relative to the road tangent. Uses the parabolic road
@@ -189,16 +191,30 @@ class SceneSampler:
         d_arr = np.asarray(d_list, dtype=np.float64)
         x, y, yaw = place_on_road(s_arr, d_arr, ego_d, heading, curvature, np.asarray(yaw_list))
         dims_arr = np.asarray(dims, dtype=np.float64).reshape(-1, 3)
-        boxes = np.stack([x, y, dims_arr[:, 2] / 2, dims_arr[:, 0], dims_arr[:, 1], dims_arr[:, 2],
-                          yaw], axis=1) if len(x) else np.zeros((0, 7))
+        boxes = (
+            np.stack([x, y, dims_arr[:, 2] / 2, dims_arr[:, 0], dims_arr[:, 1], dims_arr[:, 2], yaw], axis=1)
+            if len(x)
+            else np.zeros((0, 7))
+        )
         lane_of = np.clip(np.round(d_arr / w), 0, self.n_lanes - 1).astype(np.int64)
-        return Scene(lane_coeffs=road_lane_coeffs(self.n_lanes, ego_d, heading, curvature, w),
-                     boxes=boxes, lane=lane_of, ego_lane=ego_lane,
-                     dash_phase=float(rng.uniform(0.0, 12.0)))
+        return Scene(
+            lane_coeffs=road_lane_coeffs(self.n_lanes, ego_d, heading, curvature, w),
+            boxes=boxes,
+            lane=lane_of,
+            ego_lane=ego_lane,
+            dash_phase=float(rng.uniform(0.0, 12.0)),
+        )
 
 
-def scene_from_traffic(state, batch: int, ego: int, n_lanes: int, curvature: float = 0.0,
-                       height: float = VEHICLE_HEIGHT, max_range: float = 120.0) -> Scene:
+def scene_from_traffic(
+    state,
+    batch: int,
+    ego: int,
+    n_lanes: int,
+    curvature: float = 0.0,
+    height: float = VEHICLE_HEIGHT,
+    max_range: float = 120.0,
+) -> Scene:
     """The :class:`Scene` seen by vehicle ``ego`` of episode ``batch`` of a simulator state.
 
     Args:
@@ -228,9 +244,16 @@ def scene_from_traffic(state, batch: int, ego: int, n_lanes: int, curvature: flo
     ego_d = float(state.d[b, ego])
     d = state.d[b][keep]
     x, y, yaw = place_on_road(ds[keep], d, ego_d, 0.0, curvature, np.zeros(int(keep.sum())))
-    boxes = np.stack([x, y, np.full_like(x, height / 2), state.length[b][keep], state.width[b][keep],
-                      np.full_like(x, height), yaw], axis=1)
+    boxes = np.stack(
+        [x, y, np.full_like(x, height / 2), state.length[b][keep], state.width[b][keep], np.full_like(x, height), yaw],
+        axis=1,
+    )
     ego_lane = int(np.clip(np.round(ego_d / LANE_WIDTH), 0, n_lanes - 1))
     lane = np.clip(np.round(d / LANE_WIDTH), 0, n_lanes - 1).astype(np.int64)
-    return Scene(lane_coeffs=road_lane_coeffs(n_lanes, ego_d, 0.0, curvature), boxes=boxes,
-                 lane=lane, ego_lane=ego_lane, dash_phase=float(state.s[b, ego] % 12.0))
+    return Scene(
+        lane_coeffs=road_lane_coeffs(n_lanes, ego_d, 0.0, curvature),
+        boxes=boxes,
+        lane=lane,
+        ego_lane=ego_lane,
+        dash_phase=float(state.s[b, ego] % 12.0),
+    )

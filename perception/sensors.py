@@ -20,6 +20,7 @@ N(0, σ²), dropout with probability ``dropout``, no return past ``max_range``. 
 ``(x, y, z, reflectance)`` in the ego frame (origin on the ground below the sensor: z up, ground at
 z = 0). Reflectance: asphalt ≈ 0.1, lane paint ≈ 0.6, each vehicle its own value in [0.3, 0.9].
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -40,8 +41,9 @@ SHOULDER = 1.0
 RENDER_RANGE = 150.0
 
 
-def ray_box_intersection(origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def ray_box_intersection(
+    origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First hit of rays ``origin + t · dirs`` (t > 0) with yawed boxes.
 
     Args:
@@ -60,12 +62,18 @@ def ray_box_intersection(origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray
     if len(boxes) == 0 or R == 0:
         return np.full(R, np.inf), np.full(R, -1, np.int64), np.full(R, -1, np.int64)
     cos, sin = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
-    rel = origin[None, :] - boxes[:, :3]                        # (M, 3)
-    o_local = np.stack([cos * rel[:, 0] + sin * rel[:, 1], -sin * rel[:, 0] + cos * rel[:, 1],
-                        rel[:, 2]], axis=1)                      # (M, 3)
-    d_local = np.stack([dirs[:, None, 0] * cos + dirs[:, None, 1] * sin,
-                        -dirs[:, None, 0] * sin + dirs[:, None, 1] * cos,
-                        np.broadcast_to(dirs[:, None, 2], (R, len(boxes)))], axis=2)  # (R, M, 3)
+    rel = origin[None, :] - boxes[:, :3]  # (M, 3)
+    o_local = np.stack(
+        [cos * rel[:, 0] + sin * rel[:, 1], -sin * rel[:, 0] + cos * rel[:, 1], rel[:, 2]], axis=1
+    )  # (M, 3)
+    d_local = np.stack(
+        [
+            dirs[:, None, 0] * cos + dirs[:, None, 1] * sin,
+            -dirs[:, None, 0] * sin + dirs[:, None, 1] * cos,
+            np.broadcast_to(dirs[:, None, 2], (R, len(boxes))),
+        ],
+        axis=2,
+    )  # (R, M, 3)
     half = boxes[:, 3:6] / 2
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / d_local
@@ -79,7 +87,7 @@ def ray_box_intersection(origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray
     t_enter = lo.max(axis=2)
     t_exit = hi.min(axis=2)
     hit = (t_exit >= t_enter) & (t_enter > 0)
-    t_box = np.where(hit, t_enter, np.inf)                      # (R, M)
+    t_box = np.where(hit, t_enter, np.inf)  # (R, M)
     index = np.argmin(t_box, axis=1)
     t = t_box[np.arange(R), index]
     axis = np.argmax(lo[np.arange(R), index], axis=1)
@@ -89,8 +97,9 @@ def ray_box_intersection(origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray
     return t, index.astype(np.int64), axis.astype(np.int64)
 
 
-def first_hits(origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray, candidates: list
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def first_hits(
+    origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray, candidates: list
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`ray_box_intersection` restricted to candidate rays per box (a culling speed-up).
 
     ``candidates[m]`` is an index array of the rays that may hit box ``m`` (a superset of the true
@@ -105,7 +114,7 @@ def first_hits(origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray, candidat
     for m, rays in enumerate(candidates):
         if len(rays) == 0:
             continue
-        tm, _, am = ray_box_intersection(origin, dirs[rays], boxes[m:m + 1])
+        tm, _, am = ray_box_intersection(origin, dirs[rays], boxes[m : m + 1])
         closer = tm < t[rays]
         sel = rays[closer]
         t[sel] = tm[closer]
@@ -131,7 +140,7 @@ def lane_mark_coverage(scene: Scene, x: np.ndarray, y: np.ndarray, footprint: np
     ``MARK_WIDTH`` centred on each boundary is the overlap length / footprint (box filter across the
     mark). Inner boundaries are dashed along x with the scene's dash phase.
     """
-    by = scene.boundary_y(x)                                      # (K+1, ...)
+    by = scene.boundary_y(x)  # (K+1, ...)
     dist = np.abs(y[None] - by)
     half_sum = (MARK_WIDTH + footprint[None]) / 2
     overlap = np.clip(half_sum - dist, 0.0, np.minimum(MARK_WIDTH, footprint)[None])
@@ -230,7 +239,7 @@ def _camera_candidates(boxes: np.ndarray, config: CameraConfig) -> list:
             out.append(np.zeros(0, np.int64))  # behind the camera
             continue
         if np.any(xy[:, 0] <= 0.05):
-            out.append(np.arange(H * W))        # straddles the image plane: test every pixel
+            out.append(np.arange(H * W))  # straddles the image plane: test every pixel
             continue
         z = np.array([boxes[m, 2] - boxes[m, 5] / 2, boxes[m, 2] + boxes[m, 5] / 2])
         pts = np.concatenate([np.column_stack([xy, np.full(4, zz)]) for zz in z])
@@ -260,7 +269,7 @@ def render_camera(scene: Scene, config: CameraConfig, rng: np.random.Generator) 
     ground &= t_ground < RENDER_RANGE
     gx = t_ground[ground]
     gy = rays[ground, 1] * gx
-    footprint = gx / config.fx                        # lateral extent of a pixel on the ground [m]
+    footprint = gx / config.fx  # lateral extent of a pixel on the ground [m]
     by = scene.boundary_y(gx)
     on_road = (gy <= by[0] + SHOULDER) & (gy >= by[-1] - SHOULDER)
     asphalt = np.array([0.33, 0.33, 0.35])
@@ -284,7 +293,7 @@ def render_camera(scene: Scene, config: CameraConfig, rng: np.random.Generator) 
     hit = np.isfinite(t_box) & (t_box < t_ground)
     if np.any(hit):
         body = rng.uniform(0.1, 0.95, size=(len(scene.boxes), 3))
-        shade = np.array([1.0, 0.75, 0.55])[axis[hit]]           # rear/front, side, roof
+        shade = np.array([1.0, 0.75, 0.55])[axis[hit]]  # rear/front, side, roof
         img[hit] = body[index[hit]] * shade[:, None]
         # Dark windows band in the upper part of each box.
         hz = origin[2] + t_box[hit] * rays[hit, 2]
@@ -345,7 +354,7 @@ def _lidar_candidates(boxes: np.ndarray, config: LidarConfig) -> list:
         centre = math.atan2(boxes[m, 1], boxes[m, 0])
         delta = np.angle(np.exp(1j * (np.arctan2(corners[m, :, 1], corners[m, :, 0]) - centre)))
         if np.hypot(boxes[m, 0], boxes[m, 1]) <= np.hypot(boxes[m, 3], boxes[m, 4]) / 2:
-            cols = np.arange(config.n_azimuth)   # the sensor may be inside the footprint's circle
+            cols = np.arange(config.n_azimuth)  # the sensor may be inside the footprint's circle
         else:
             c0 = int(np.floor((centre + delta.min()) / step)) - 1
             c1 = int(np.ceil((centre + delta.max()) / step)) + 1
@@ -354,8 +363,7 @@ def _lidar_candidates(boxes: np.ndarray, config: LidarConfig) -> list:
     return out
 
 
-def scan_lidar(scene: Scene, config: LidarConfig, rng: np.random.Generator,
-               noiseless: bool = False) -> np.ndarray:
+def scan_lidar(scene: Scene, config: LidarConfig, rng: np.random.Generator, noiseless: bool = False) -> np.ndarray:
     """Point cloud float32 (P, 4) ``x, y, z, reflectance`` of one revolution (module docstring).
 
     ``noiseless=True`` disables range noise and dropout (used by the geometry tests).
@@ -399,7 +407,9 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray, margin: float = 0.05)
     dy = points[:, None, 1] - boxes[None, :, 1]
     dz = points[:, None, 2] - boxes[None, :, 2]
     c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
-    inside = ((np.abs(c * dx + s * dy) <= boxes[:, 3] / 2 + margin)
-              & (np.abs(-s * dx + c * dy) <= boxes[:, 4] / 2 + margin)
-              & (np.abs(dz) <= boxes[:, 5] / 2 + margin))
+    inside = (
+        (np.abs(c * dx + s * dy) <= boxes[:, 3] / 2 + margin)
+        & (np.abs(-s * dx + c * dy) <= boxes[:, 4] / 2 + margin)
+        & (np.abs(dz) <= boxes[:, 5] / 2 + margin)
+    )
     return inside.sum(axis=0).astype(np.int64)

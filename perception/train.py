@@ -6,19 +6,28 @@ same thread count), and report the mean loss of every epoch. Checkpoints are dic
 tensors and plain Python values — ``{"kind", "config", "state_dict", "meta"}`` — written atomically
 and read with ``torch.load(weights_only=True)``.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Optional, Sequence
 
 import numpy as np
 import torch
 
 from cavshield.perception.data import Frame, atomic_write
-from cavshield.perception.detector import (Detector, DetectorConfig, PointPillars, Targets, assign_targets,
-                                 collate_pillars, detection_loss, make_anchors)
+from cavshield.perception.detector import (
+    Detector,
+    DetectorConfig,
+    PointPillars,
+    Targets,
+    assign_targets,
+    collate_pillars,
+    detection_loss,
+    make_anchors,
+)
 from cavshield.perception.voxel import voxelize
 
 
@@ -57,10 +66,16 @@ def one_cycle(step: int, total: int, warmup: float = 0.1) -> float:
     return 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * progress))
 
 
-def run_epochs(model: torch.nn.Module, n_items: int, loss_of_batch: Callable[[np.ndarray], torch.Tensor],
-               config: TrainConfig, progress: bool = False, desc: str = "train",
-               extra_loss: Optional[Callable[[], torch.Tensor]] = None,
-               after_step: Optional[Callable[[int], None]] = None) -> list[float]:
+def run_epochs(
+    model: torch.nn.Module,
+    n_items: int,
+    loss_of_batch: Callable[[np.ndarray], torch.Tensor],
+    config: TrainConfig,
+    progress: bool = False,
+    desc: str = "train",
+    extra_loss: Callable[[], torch.Tensor] | None = None,
+    after_step: Callable[[int], None] | None = None,
+) -> list[float]:
     """Generic seeded training loop; returns the mean loss of every epoch.
 
     ``loss_of_batch(indices)`` computes the loss of a batch of item indices; ``extra_loss`` (e.g. the
@@ -84,6 +99,7 @@ def _run_epochs(model, n_items, loss_of_batch, config, progress, desc, extra_los
     bar = None
     if progress:
         from tqdm import tqdm
+
         bar = tqdm(total=total, desc=desc, unit="step")
     history = []
     step = 0
@@ -92,7 +108,7 @@ def _run_epochs(model, n_items, loss_of_batch, config, progress, desc, extra_los
         order = rng.permutation(n_items)
         losses = []
         for k in range(steps_per_epoch):
-            idx = order[k * config.batch_size:(k + 1) * config.batch_size]
+            idx = order[k * config.batch_size : (k + 1) * config.batch_size]
             if len(idx) == 0:
                 continue
             loss = loss_of_batch(idx)
@@ -146,9 +162,13 @@ class DetectionBatcher:
         return detection_loss(out, [self.targets_of(i) for i in idx])[0]
 
 
-def train_detector(frames: Sequence[Frame], config: DetectorConfig = DetectorConfig(),
-                   train: TrainConfig = TrainConfig(), progress: bool = False,
-                   model: Optional[PointPillars] = None) -> tuple[Detector, list[float]]:
+def train_detector(
+    frames: Sequence[Frame],
+    config: DetectorConfig = DetectorConfig(),
+    train: TrainConfig = TrainConfig(),
+    progress: bool = False,
+    model: PointPillars | None = None,
+) -> tuple[Detector, list[float]]:
     """Train (or fine-tune ``model``) a pillar detector on frames with LIDAR clouds."""
     if not frames or frames[0].cloud is None:
         raise ValueError("train_detector needs frames with LIDAR clouds")
@@ -163,6 +183,7 @@ def train_detector(frames: Sequence[Frame], config: DetectorConfig = DetectorCon
 
 # ----------------------------------------------------------------------------------------------
 # Checkpoints
+
 
 def save_checkpoint(path: Path, kind: str, config_dict: dict, model: torch.nn.Module, meta: dict) -> None:
     """Write ``{"kind", "config", "state_dict", "meta"}`` atomically to ``path``."""
@@ -230,7 +251,7 @@ def load_detector(path: Path) -> Detector:
     return Detector(*_load_model(path, "detector", DetectorConfig, PointPillars))
 
 
-def save_detector(path: Path, detector: Detector, meta: Optional[dict] = None) -> None:
+def save_detector(path: Path, detector: Detector, meta: dict | None = None) -> None:
     save_checkpoint(path, "detector", detector.config.to_dict(), detector.model, meta or {})
 
 
@@ -258,15 +279,20 @@ class LaneBatcher:
         return lane_loss(model, images, torch.from_numpy(self.labels[idx]), torch.from_numpy(self.seg[idx]))
 
 
-def train_lanes(frames: Sequence[Frame], config: LaneConfig = LaneConfig(),
-                train: TrainConfig = TrainConfig(batch_size=16), progress: bool = False
-                ) -> tuple[LaneDetector, list[float]]:
+def train_lanes(
+    frames: Sequence[Frame],
+    config: LaneConfig = LaneConfig(),
+    train: TrainConfig = TrainConfig(batch_size=16),
+    progress: bool = False,
+) -> tuple[LaneDetector, list[float]]:
     """Train a lane net on frames with camera images."""
     if not frames or frames[0].image is None:
         raise ValueError("train_lanes needs frames with camera images")
     if frames[0].image.shape != (3, config.camera.height_px, config.camera.width_px):
-        raise ValueError(f"images have shape {frames[0].image.shape}, the lane config expects "
-                         f"(3, {config.camera.height_px}, {config.camera.width_px})")
+        raise ValueError(
+            f"images have shape {frames[0].image.shape}, the lane config expects "
+            f"(3, {config.camera.height_px}, {config.camera.width_px})"
+        )
     torch.manual_seed(train.seed)
     net = LaneNet(config)
     batcher = LaneBatcher(frames, config)
@@ -276,7 +302,7 @@ def train_lanes(frames: Sequence[Frame], config: LaneConfig = LaneConfig(),
     return LaneDetector(config, net), history
 
 
-def save_lanes(path: Path, lanes: LaneDetector, meta: Optional[dict] = None) -> None:
+def save_lanes(path: Path, lanes: LaneDetector, meta: dict | None = None) -> None:
     save_checkpoint(path, "lanes", lanes.config.to_dict(), lanes.model, meta or {})
 
 

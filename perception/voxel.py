@@ -12,6 +12,7 @@ The pillar feature net (in :mod:`cavshield.perception.detector`) reduces them pe
 points are kept as a flat list with their pillar index instead of a padded (P, N, 9) tensor; the
 two are equivalent (padding rows are zeros that a ReLU + max ignores).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -98,7 +99,7 @@ def voxelize(points: np.ndarray, config: PillarConfig) -> Pillars:
     keep_pt = rank < config.max_points
     counts = np.minimum(counts, config.max_points)
     if len(uniq) > config.max_pillars:
-        chosen = np.sort(np.argsort(-counts, kind="stable")[:config.max_pillars])
+        chosen = np.sort(np.argsort(-counts, kind="stable")[: config.max_pillars])
     else:
         chosen = np.arange(len(uniq))
     pillar_of_point = np.repeat(np.arange(len(uniq)), np.diff(np.append(first, len(cell))))
@@ -114,7 +115,13 @@ def voxelize(points: np.ndarray, config: PillarConfig) -> Pillars:
     row, col = uniq // nx, uniq % nx
     centre_x = x0 + (col + 0.5) * config.pillar_size
     centre_y = y0 + (row + 0.5) * config.pillar_size
-    feats = np.concatenate([pts[:, :4], pts[:, :3] - mean[pp],
-                            (pts[:, 0] - centre_x[pp])[:, None], (pts[:, 1] - centre_y[pp])[:, None]], axis=1)
-    return Pillars(features=feats.astype(np.float32), point_pillar=pp.astype(np.int64),
-                   coords=np.stack([row, col], axis=1).astype(np.int64), num_points=counts.astype(np.int64))
+    feats = np.concatenate(
+        [pts[:, :4], pts[:, :3] - mean[pp], (pts[:, 0] - centre_x[pp])[:, None], (pts[:, 1] - centre_y[pp])[:, None]],
+        axis=1,
+    )
+    return Pillars(
+        features=feats.astype(np.float32),
+        point_pillar=pp.astype(np.int64),
+        coords=np.stack([row, col], axis=1).astype(np.int64),
+        num_points=counts.astype(np.int64),
+    )

@@ -26,18 +26,18 @@ learned policy only in the lane behaviour they propose.
   (the target leader's speed, or the desired speed when that leader is beyond ``look_ahead``). Of two
   acceptable lanes the faster is chosen, the left one on a tie (overtaking on the left).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
 
 import numpy as np
 
-from cavshield.env.vehicles.idm import IDMParams
-from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
 from cavshield.env.neighbours import find_neighbours, gather
 from cavshield.env.state import TrafficState
+from cavshield.env.vehicles.idm import IDMParams
+from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
 from cavshield.shield.actions import Behaviour
 
 
@@ -76,8 +76,7 @@ class GapAcceptanceParams:
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value < 0:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"GapAcceptanceParams.{field.name} must be a finite number >= 0, got {value!r}")
 
 
@@ -87,8 +86,9 @@ def critical_lead_gap(ego_speed: np.ndarray, lead_speed: np.ndarray, params: Gap
     >>> float(critical_lead_gap(30.0, 20.0, GapAcceptanceParams()))  # 15 + 1.0 * 10
     25.0
     """
-    return np.maximum(params.lead_gap_min,
-                      params.lead_gap_base + params.lead_gap_time * np.maximum(0.0, ego_speed - lead_speed))
+    return np.maximum(
+        params.lead_gap_min, params.lead_gap_base + params.lead_gap_time * np.maximum(0.0, ego_speed - lead_speed)
+    )
 
 
 def critical_lag_gap(ego_speed: np.ndarray, lag_speed: np.ndarray, params: GapAcceptanceParams) -> np.ndarray:
@@ -97,12 +97,14 @@ def critical_lag_gap(ego_speed: np.ndarray, lag_speed: np.ndarray, params: GapAc
     >>> float(critical_lag_gap(20.0, 30.0, GapAcceptanceParams()))  # 15 + 1.5 * 10
     30.0
     """
-    return np.maximum(params.lag_gap_min,
-                      params.lag_gap_base + params.lag_gap_time * np.maximum(0.0, lag_speed - ego_speed))
+    return np.maximum(
+        params.lag_gap_min, params.lag_gap_base + params.lag_gap_time * np.maximum(0.0, lag_speed - ego_speed)
+    )
 
 
-def gap_acceptance_decision(state: TrafficState, n_agents: int, n_lanes: int,
-                            params: GapAcceptanceParams) -> np.ndarray:
+def gap_acceptance_decision(
+    state: TrafficState, n_agents: int, n_lanes: int, params: GapAcceptanceParams
+) -> np.ndarray:
     """Lane offset int64 ``(B, C)`` (-1 left, 0 keep, +1 right) of the gap-acceptance model for CAV slots.
 
     Vehicles that are absent, changing lane or slower than ``min_speed`` keep their lane.
@@ -179,8 +181,9 @@ class IDMMobilPolicy:
 
     name = "idm-mobil"
 
-    def __init__(self, n_agents: int, n_lanes: int, idm: IDMParams = IDMParams(),
-                 mobil: MOBILParams = MOBILParams()) -> None:
+    def __init__(
+        self, n_agents: int, n_lanes: int, idm: IDMParams = IDMParams(), mobil: MOBILParams = MOBILParams()
+    ) -> None:
         self.n_agents, self.n_lanes, self.idm, self.mobil = n_agents, n_lanes, idm, mobil
 
     def reset(self, batch_size: int) -> None:
@@ -190,8 +193,9 @@ class IDMMobilPolicy:
         """Actions ``(B, C)``: MOBIL's lane offset for every CAV slot, as behaviour codes."""
         state = env.state
         neighbours = find_neighbours(state, self.n_lanes)
-        offset = mobil_decision(state, neighbours, np.arange(self.n_agents), self.n_lanes,
-                                state.desired_speed, self.idm, self.mobil)
+        offset = mobil_decision(
+            state, neighbours, np.arange(self.n_agents), self.n_lanes, state.desired_speed, self.idm, self.mobil
+        )
         return offsets_to_actions(offset)
 
 
@@ -224,8 +228,15 @@ class SpeedGainPolicy:
 
     name = "speed-gain"
 
-    def __init__(self, n_agents: int, n_lanes: int, horizon: int = 60, decision_period: float = 1.0,
-                 threshold: Optional[float] = None, politeness: float = 1.0) -> None:
+    def __init__(
+        self,
+        n_agents: int,
+        n_lanes: int,
+        horizon: int = 60,
+        decision_period: float = 1.0,
+        threshold: float | None = None,
+        politeness: float = 1.0,
+    ) -> None:
         from cavshield.planner.incentive_features import EpisodeClock
         from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
 
@@ -246,8 +257,9 @@ class SpeedGainPolicy:
         from cavshield.planner.speed_gain import speed_gain_proposals
 
         remaining = np.maximum(self.horizon - self.clock.tick(start), 0) * self.decision_period
-        return speed_gain_proposals(obs.features, remaining[:, None].astype(np.float64), self.threshold,
-                                    self.politeness)
+        return speed_gain_proposals(
+            obs.features, remaining[:, None].astype(np.float64), self.threshold, self.politeness
+        )
 
 
 class QuietEnding:
@@ -282,8 +294,13 @@ class QuietEnding:
 
 
 #: Baseline names accepted by ``cavshield evaluate --policy``.
-BASELINES = {"idm-gap": IDMGapAcceptancePolicy, "idm-mobil": IDMMobilPolicy, "keep-lane": KeepLanePolicy,
-             "obs-mobil": ObservedMobilPolicy, "speed-gain": SpeedGainPolicy}
+BASELINES = {
+    "idm-gap": IDMGapAcceptancePolicy,
+    "idm-mobil": IDMMobilPolicy,
+    "keep-lane": KeepLanePolicy,
+    "obs-mobil": ObservedMobilPolicy,
+    "speed-gain": SpeedGainPolicy,
+}
 #: Baselines that need the evaluation's episode length (``horizon``, decisions) and ``decision_period`` [s].
 TIME_AWARE_BASELINES = ("speed-gain",)
 

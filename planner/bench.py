@@ -16,6 +16,7 @@ Measured in one run, medians over ``repeats``:
 Figures: seconds per call, decision steps per second (×``num_envs`` transitions), control steps per
 second, and ratios to ``env_unshielded``. ``torch.set_num_threads`` is set explicitly (default 1).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,7 +24,6 @@ import dataclasses
 import json
 import statistics
 import time
-from typing import Optional
 
 import numpy as np
 
@@ -39,21 +39,34 @@ def _median_time(fn, repeats: int, inner: int) -> float:
     return statistics.median(samples)
 
 
-def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inner: int = 5) -> dict:
+def run(num_envs: int | None = None, repeats: int = 5, threads: int = 1, inner: int = 5) -> dict:
     """Run the benchmark on the training defaults (``num_envs`` None: ``Args().num_envs``); return the figures."""
     import torch
 
     from cavshield.planner.buffer import SequenceReplayBuffer
     from cavshield.planner.incentive_features import policy_features
-    from cavshield.planner.train_maddpg import (Args, Learner, extra_features, make_env, prior_logit_bias, select_actions,
-                                      windows_per_batch)
+    from cavshield.planner.train_maddpg import (
+        Args,
+        Learner,
+        extra_features,
+        make_env,
+        prior_logit_bias,
+        select_actions,
+        windows_per_batch,
+    )
 
     torch.set_num_threads(threads)
     args = Args(progress=False, out="/dev/null")
     num_envs = num_envs or args.num_envs
     args = dataclasses.replace(args, num_envs=num_envs)
-    results: dict = {"num_envs": num_envs, "repeats": repeats, "torch_threads": threads,
-                     "cav_ratio": args.cav_ratio, "density": args.density, "n_vehicles": args.n_vehicles}
+    results: dict = {
+        "num_envs": num_envs,
+        "repeats": repeats,
+        "torch_threads": threads,
+        "cav_ratio": args.cav_ratio,
+        "density": args.density,
+        "n_vehicles": args.n_vehicles,
+    }
     rng = np.random.default_rng(0)
     envs = {}
     for shielded in (False, True):
@@ -83,8 +96,9 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
 
     def act():  # the input features, the actor, and the prior's logit bias (Args.prior_bonus)
         features = features_at(obs, 5)
-        select_actions(learner.actor, features, prev, start, state, 0.1, rng,
-                       logit_bias=prior_logit_bias(args, features))
+        select_actions(
+            learner.actor, features, prev, start, state, 0.1, rng, logit_bias=prior_logit_bias(args, features)
+        )
 
     act()
     results["act"] = _median_time(act, repeats, inner)
@@ -93,10 +107,19 @@ def run(num_envs: Optional[int] = None, repeats: int = 5, threads: int = 1, inne
     for t in range(args.sequence_length + 8):
         proposed = rng.integers(0, 3, size=(num_envs, env.n_agents))
         next_obs, reward, terminated, truncated, info = env.step(proposed)
-        buffer.add(features=features_at(obs, t), mask=obs.mask, proposed=proposed, executed=info["executed_action"],
-                   changed=info["shield_changed"], prev_action=prev, start=start,
-                   reward=np.repeat(reward[:, None], env.n_agents, axis=1),
-                   terminated=terminated, truncated=truncated, unsafe=info["unsafe"])
+        buffer.add(
+            features=features_at(obs, t),
+            mask=obs.mask,
+            proposed=proposed,
+            executed=info["executed_action"],
+            changed=info["shield_changed"],
+            prev_action=prev,
+            start=start,
+            reward=np.repeat(reward[:, None], env.n_agents, axis=1),
+            terminated=terminated,
+            truncated=truncated,
+            unsafe=info["unsafe"],
+        )
         obs, start = next_obs, np.zeros(num_envs, dtype=bool)
 
     windows = windows_per_batch(args.batch_size, env.n_agents)
@@ -138,19 +161,29 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     ns = parser.parse_args(argv)
     r = run(ns.num_envs, ns.repeats, ns.threads)
-    print(f"cavshield.planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "
-          f"F={r['obs_size']} + {r['input_size'] - r['obs_size']} planner features), torch threads {r['torch_threads']}, medians of {r['repeats']}")
-    for key, label in (("env_unshielded", "env step, no shield (baseline)"), ("env_shielded", "env step + shield + audit"),
-                       ("act", "actor proposals (all CAVs)"), ("update", "gradient update (≥64 agent seq)"),
-                       ("train_step", "training-loop iteration")):
+    print(
+        f"cavshield.planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "
+        f"F={r['obs_size']} + {r['input_size'] - r['obs_size']} planner features), torch threads {r['torch_threads']}, medians of {r['repeats']}"
+    )
+    for key, label in (
+        ("env_unshielded", "env step, no shield (baseline)"),
+        ("env_shielded", "env step + shield + audit"),
+        ("act", "actor proposals (all CAVs)"),
+        ("update", "gradient update (≥64 agent seq)"),
+        ("train_step", "training-loop iteration"),
+    ):
         line = f"  {label:<34} {1e3 * r[key]:9.2f} ms   ×{r[key + '_ratio_to_env_unshielded']:.2f} of baseline"
         if key + "_transitions_per_s" in r:
-            line += (f"   {r[key + '_transitions_per_s']:8.1f} transitions/s"
-                     f"   {r[key + '_control_steps_per_s']:8.1f} env control steps/s")
+            line += (
+                f"   {r[key + '_transitions_per_s']:8.1f} transitions/s"
+                f"   {r[key + '_control_steps_per_s']:8.1f} env control steps/s"
+            )
         print(line)
     for key in sorted(k for k in r if k.startswith("update_hidden_")):
-        print(f"  gradient update, hidden {key.rsplit('_', 1)[1]:<17} {1e3 * r[key]:9.2f} ms   "
-              f"×{r[key] / r['update']:.2f} of the default (hidden {r['hidden_size']})")
+        print(
+            f"  gradient update, hidden {key.rsplit('_', 1)[1]:<17} {1e3 * r[key]:9.2f} ms   "
+            f"×{r[key] / r['update']:.2f} of the default (hidden {r['hidden_size']})"
+        )
     if ns.json:
         from cavshield.shield.files import write_text_atomic
 

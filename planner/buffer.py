@@ -22,14 +22,27 @@ Sampling (R2D2 / ``ppo_atari_lstm`` style, never a flat batch): a minibatch is `
 first row and is warmed up on the first ``burn_in`` rows without gradient; inside the window it is reset
 wherever ``start`` is set, i.e. at episode boundaries. Windows never cross the write pointer of the ring.
 """
+
 from __future__ import annotations
 
 import dataclasses
+
 import numpy as np
 
 #: Fields stored per row, with dtype and per-environment trailing shape (filled in by ``__init__``).
-_FIELDS = ("features", "mask", "proposed", "executed", "changed", "prev_action", "start", "reward",
-           "terminated", "truncated", "unsafe")
+_FIELDS = (
+    "features",
+    "mask",
+    "proposed",
+    "executed",
+    "changed",
+    "prev_action",
+    "start",
+    "reward",
+    "terminated",
+    "truncated",
+    "unsafe",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,8 +98,7 @@ class SequenceReplayBuffer:
             "truncated": (np.bool_, (e,)),
             "unsafe": (np.int32, (e, c)),
         }
-        self.data = {name: np.zeros((self.rows,) + shape, dtype=dtype)
-                     for name, (dtype, shape) in self._spec.items()}
+        self.data = {name: np.zeros((self.rows,) + shape, dtype=dtype) for name, (dtype, shape) in self._spec.items()}
         self.ptr = 0
         """Physical row the next ``add`` writes."""
         self.size = 0
@@ -161,4 +173,3 @@ class SequenceReplayBuffer:
             self.data[name][:size] = state[name]
         self.size = size
         self.ptr = size % self.rows
-

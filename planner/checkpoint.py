@@ -5,10 +5,11 @@ arbitrary-object path), written to a temporary file beside ``path`` and moved ov
 a run killed mid-write leaves the previous checkpoint intact. numpy arrays are converted to tensors on
 save (``weights_only=True`` refuses numpy objects) and back on load by :func:`to_numpy_tree`.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 
@@ -50,14 +51,14 @@ def to_numpy_tree(tree: Any) -> Any:
     return tree
 
 
-def save_atomic(obj: dict, path: Union[str, Path]) -> None:
+def save_atomic(obj: dict, path: str | Path) -> None:
     """``torch.save`` to ``path`` atomically (:func:`cavshield.shield.files.write_atomic`: temp file, fsync, ``os.replace``)."""
     import torch
 
     write_atomic(path, lambda temporary: torch.save(obj, temporary))
 
 
-def load_checkpoint(path: Union[str, Path]) -> dict:
+def load_checkpoint(path: str | Path) -> dict:
     """Load a checkpoint dict with ``weights_only=True``; raise :class:`CheckpointError` with the reason."""
     import torch
 

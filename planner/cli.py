@@ -4,6 +4,7 @@ Heavy libraries (torch, the simulator) are imported inside the handlers, so ``ca
 Bad input raises ``ValueError`` (a ``CheckpointError`` for a missing, corrupt or incompatible checkpoint),
 which the dispatcher prints as ``error: ...`` with exit status 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,26 +16,41 @@ def register(subparsers) -> None:
     from cavshield.planner.train_maddpg import add_arguments
 
     train = subparsers.add_parser(
-        "train", help="train the safe actor-critic (or MADDPG without the shield) on the batched freeway",
+        "train",
+        help="train the safe actor-critic (or MADDPG without the shield) on the batched freeway",
         description="Safe actor-critic (Han et al., AAAI-23, Algorithm 1) / MADDPG training. Every flag is a "
-                    "field of cavshield.planner.train_maddpg.Args; --preset paper starts from the paper's hyper-parameter "
-                    "table (README: where and why the defaults depart from it).")
+        "field of cavshield.planner.train_maddpg.Args; --preset paper starts from the paper's hyper-parameter "
+        "table (README: where and why the defaults depart from it).",
+    )
     add_arguments(train)
     train.set_defaults(func=run_train)
 
     evaluate = subparsers.add_parser(
-        "evaluate", help="evaluate a trained policy or a baseline (idm-gap, idm-mobil, obs-mobil, speed-gain, keep-lane) and print the metrics")
-    evaluate.add_argument("--policy", required=True,
-                          help="run directory (or checkpoint.pt) of `cavshield train`, or idm-gap / idm-mobil / obs-mobil / speed-gain / keep-lane")
+        "evaluate",
+        help="evaluate a trained policy or a baseline (idm-gap, idm-mobil, obs-mobil, speed-gain, keep-lane) and print the metrics",
+    )
+    evaluate.add_argument(
+        "--policy",
+        required=True,
+        help="run directory (or checkpoint.pt) of `cavshield train`, or idm-gap / idm-mobil / obs-mobil / speed-gain / keep-lane",
+    )
     evaluate.add_argument("--cav-ratio", type=float, default=None, help="CAV fraction (default: the checkpoint's; 0.6)")
-    evaluate.add_argument("--density", type=float, default=None,
-                          help="traffic density ρ [vehicles / 10 m] (default: the checkpoint's; 0.3)")
+    evaluate.add_argument(
+        "--density",
+        type=float,
+        default=None,
+        help="traffic density ρ [vehicles / 10 m] (default: the checkpoint's; 0.3)",
+    )
     evaluate.add_argument("--episodes", type=int, default=8, help="evaluation episodes (default: 8)")
     evaluate.add_argument("--steps", type=int, default=60, help="decision steps per episode (default: 60)")
     evaluate.add_argument("--num-envs", type=int, default=8, help="environments stepped together (default: 8)")
     evaluate.add_argument("--seed", type=int, default=12345, help="scenario seed, shared by all policies")
-    evaluate.add_argument("--shielded", default=None, action=argparse.BooleanOptionalAction,
-                          help="force the shield on/off (default: on, except for a maddpg checkpoint)")
+    evaluate.add_argument(
+        "--shielded",
+        default=None,
+        action=argparse.BooleanOptionalAction,
+        help="force the shield on/off (default: on, except for a maddpg checkpoint)",
+    )
     evaluate.add_argument("--json", default=None, metavar="PATH", help="also write the metrics as JSON")
     evaluate.set_defaults(func=run_evaluate)
 
@@ -53,9 +69,16 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
     """Handler of ``cavshield evaluate``."""
     from cavshield.planner.evaluate import EvalConfig, evaluate, format_metrics, write_json
 
-    config = EvalConfig(policy=namespace.policy, cav_ratio=namespace.cav_ratio, density=namespace.density,
-                        episodes=namespace.episodes, steps=namespace.steps, num_envs=namespace.num_envs,
-                        seed=namespace.seed, shielded=namespace.shielded)
+    config = EvalConfig(
+        policy=namespace.policy,
+        cav_ratio=namespace.cav_ratio,
+        density=namespace.density,
+        episodes=namespace.episodes,
+        steps=namespace.steps,
+        num_envs=namespace.num_envs,
+        seed=namespace.seed,
+        shielded=namespace.shielded,
+    )
     metrics = evaluate(config)
     print(format_metrics(metrics))
     if namespace.json:

@@ -13,13 +13,14 @@ periods in which Φ applied ES); and, for paired comparisons between policies on
 (``cavshield.planner.frontier``), each episode's mean velocity and comfort (``per_episode_velocity_mps``,
 ``per_episode_comfort``, in episode order).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -30,8 +31,9 @@ MPH = 0.44704  # [m/s]
 class PlannerPolicy:
     """Greedy recurrent actor from a training checkpoint."""
 
-    def __init__(self, actor, algo: str, time_horizon: Optional[int] = None, incentives: bool = False,
-                 prior_args=None) -> None:
+    def __init__(
+        self, actor, algo: str, time_horizon: int | None = None, incentives: bool = False, prior_args=None
+    ) -> None:
         """``time_horizon``: the training episode length T of a policy trained with ``--time-feature``
         (its observation ends with the remaining fraction of the episode), else None; ``incentives``:
         trained with ``--incentive-features`` (``cavshield.planner.incentive_features``); ``prior_args``: the training ``Args``
@@ -57,9 +59,12 @@ class PlannerPolicy:
 
         features = policy_features(obs.features, self.clock.tick(start), self.incentives, self.time_horizon)
         with torch.no_grad():
-            logits, self.state = self.actor(torch.from_numpy(np.ascontiguousarray(features))[None],
-                                            torch.from_numpy(prev_action)[None],
-                                            torch.from_numpy(start)[None], self.state)
+            logits, self.state = self.actor(
+                torch.from_numpy(np.ascontiguousarray(features))[None],
+                torch.from_numpy(prev_action)[None],
+                torch.from_numpy(start)[None],
+                self.state,
+            )
         logits = logits[0]
         if self.prior_args is not None:
             from cavshield.planner.train_maddpg import prior_logit_bias
@@ -100,8 +105,13 @@ def load_policy(path: str):
         raise CheckpointError(f"checkpoint {file} has no usable actor: {error}") from error
     actor.eval()
     horizon = int(saved["args"]["steps"]) if saved["args"].get("time_feature", False) else None
-    policy = PlannerPolicy(actor, saved["args"]["algo"], horizon, saved["args"].get("incentive_features", False),
-                           prior_args=saved_prior_args(saved["args"]))
+    policy = PlannerPolicy(
+        actor,
+        saved["args"]["algo"],
+        horizon,
+        saved["args"].get("incentive_features", False),
+        prior_args=saved_prior_args(saved["args"]),
+    )
     policy.name = f"{file.name}:{saved['args']['algo']}"
     return policy, saved
 
@@ -113,12 +123,14 @@ def saved_prior_args(saved_args: dict[str, Any]):
 
     from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
 
-    return SimpleNamespace(prior_bonus=float(saved_args.get("prior_bonus", 0.0)),
-                           policy_prior=saved_args.get("policy_prior", "none"),
-                           prior_threshold=float(saved_args.get("prior_threshold", 0.5)),
-                           prior_gain_threshold=float(saved_args.get("prior_gain_threshold", DEFAULT_THRESHOLD)),
-                           steps=int(saved_args["steps"]),
-                           decision_period=float(saved_args.get("decision_period", 1.0)))
+    return SimpleNamespace(
+        prior_bonus=float(saved_args.get("prior_bonus", 0.0)),
+        policy_prior=saved_args.get("policy_prior", "none"),
+        prior_threshold=float(saved_args.get("prior_threshold", 0.5)),
+        prior_gain_threshold=float(saved_args.get("prior_gain_threshold", DEFAULT_THRESHOLD)),
+        steps=int(saved_args["steps"]),
+        decision_period=float(saved_args.get("decision_period", 1.0)),
+    )
 
 
 @dataclasses.dataclass
@@ -127,9 +139,9 @@ class EvalConfig:
 
     policy: str = "idm-mobil"
     """Run directory / checkpoint file of a trained policy, or ``idm-gap`` / ``idm-mobil`` / ``keep-lane``."""
-    cav_ratio: Optional[float] = None
+    cav_ratio: float | None = None
     """CAV fraction; None = the checkpoint's (0.6 for baselines)."""
-    density: Optional[float] = None
+    density: float | None = None
     """ρ [vehicles / 10 m]; None = the checkpoint's (0.3 for baselines)."""
     episodes: int = 8
     """Evaluation episodes."""
@@ -139,7 +151,7 @@ class EvalConfig:
     """Environments stepped together."""
     seed: int = 12345
     """Scenario seed (the same for every policy, so comparisons are paired)."""
-    shielded: Optional[bool] = None
+    shielded: bool | None = None
     """Override: run with / without Φ (None: safe-ac and baselines shielded, maddpg not)."""
 
     def __post_init__(self) -> None:
@@ -169,15 +181,18 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         policy = None
     else:
         if not Path(config.policy).exists():
-            raise ValueError(f"unknown policy {config.policy!r}: not a run directory or checkpoint, and not one "
-                             f"of the baselines {sorted(BASELINES)}")
+            raise ValueError(
+                f"unknown policy {config.policy!r}: not a run directory or checkpoint, and not one "
+                f"of the baselines {sorted(BASELINES)}"
+            )
         policy, saved = load_policy(config.policy)
         saved_args = dict(saved["args"])
         algo = saved_args["algo"]
     fields = {f.name for f in dataclasses.fields(Args)}
     args_kwargs = {k: v for k, v in saved_args.items() if k in fields and k not in ("n_agents", "obs_size")}
-    args_kwargs.update(resume=False, progress=False, num_envs=config.num_envs, steps=config.steps,
-                       stop_after_episodes=None)
+    args_kwargs.update(
+        resume=False, progress=False, num_envs=config.num_envs, steps=config.steps, stop_after_episodes=None
+    )
     if config.cav_ratio is not None:
         args_kwargs["cav_ratio"] = config.cav_ratio
     if config.density is not None:
@@ -191,18 +206,28 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
     if policy is None:
         from cavshield.planner.baselines import build_baseline
 
-        policy = BaselinePolicy(rule_policy(n_agents, args.n_lanes) if rule_policy is not None else
-                                build_baseline(config.policy, n_agents, args.n_lanes, config.steps,
-                                               args.decision_period))
+        policy = BaselinePolicy(
+            rule_policy(n_agents, args.n_lanes)
+            if rule_policy is not None
+            else build_baseline(config.policy, n_agents, args.n_lanes, config.steps, args.decision_period)
+        )
     else:
         expected = obs_size + extra_features(args)
         if expected != int(saved["obs_size"]):
-            raise CheckpointError(f"incompatible checkpoint: it was trained on observations of {saved['obs_size']} "
-                                  f"features per CAV, this environment gives {expected}")
+            raise CheckpointError(
+                f"incompatible checkpoint: it was trained on observations of {saved['obs_size']} "
+                f"features per CAV, this environment gives {expected}"
+            )
 
     metrics = rollout(env, policy, config.episodes, config.steps, config.num_envs, config.seed, args.density)
-    return {"policy": policy.name, "algo": algo, "shielded": bool(shielded), "cav_ratio": args.cav_ratio,
-            "density": args.density, **metrics}
+    return {
+        "policy": policy.name,
+        "algo": algo,
+        "shielded": bool(shielded),
+        "cav_ratio": args.cav_ratio,
+        "density": args.density,
+        **metrics,
+    }
 
 
 def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, density: float) -> dict[str, Any]:
@@ -214,8 +239,17 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
     from cavshield.planner.train_maddpg import episode_seed
 
     n_agents = int(env.n_agents)
-    totals = {"reward": 0.0, "unsafe": 0, "collisions": 0, "cav_at_fault": 0,
-              "lane_changes": 0, "emergency": 0, "min_headway": math.inf, "intervention": 0, "proposals": 0}
+    totals = {
+        "reward": 0.0,
+        "unsafe": 0,
+        "collisions": 0,
+        "cav_at_fault": 0,
+        "lane_changes": 0,
+        "emergency": 0,
+        "min_headway": math.inf,
+        "intervention": 0,
+        "proposals": 0,
+    }
     returns: list[float] = []
     per_scenario: dict[str, list[float]] = {"velocity": [], "comfort": []}  # means over each episode's steps
     samples = 0
@@ -258,26 +292,50 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
         per_scenario["comfort"] += (scenario_comfort / steps).tolist()
     v = float(np.mean(per_scenario["velocity"]))
     return {
-        "episodes": episodes, "steps": steps, "n_agents": n_agents,
-        "average_velocity_mps": v, "average_velocity_mph": v / MPH,
-        "comfort": float(np.mean(per_scenario["comfort"])), "reward": totals["reward"] / samples,
+        "episodes": episodes,
+        "steps": steps,
+        "n_agents": n_agents,
+        "average_velocity_mps": v,
+        "average_velocity_mph": v / MPH,
+        "comfort": float(np.mean(per_scenario["comfort"])),
+        "reward": totals["reward"] / samples,
         "episodic_return": float(np.mean(returns)) if returns else float("nan"),
-        "flow": density * v, "flow_veh_per_hour": density / 10.0 * v * 3600.0,
-        "unsafe_actions": totals["unsafe"], "min_headway_m": totals["min_headway"],
-        "collisions": totals["collisions"], "cav_at_fault_collisions": totals["cav_at_fault"],
-        "lane_changes": totals["lane_changes"], "emergency_stops": totals["emergency"],
+        "flow": density * v,
+        "flow_veh_per_hour": density / 10.0 * v * 3600.0,
+        "unsafe_actions": totals["unsafe"],
+        "min_headway_m": totals["min_headway"],
+        "collisions": totals["collisions"],
+        "cav_at_fault_collisions": totals["cav_at_fault"],
+        "lane_changes": totals["lane_changes"],
+        "emergency_stops": totals["emergency"],
         "intervention_rate": totals["intervention"] / max(1, totals["proposals"]),
-        "per_episode_velocity_mps": per_scenario["velocity"], "per_episode_comfort": per_scenario["comfort"],
+        "per_episode_velocity_mps": per_scenario["velocity"],
+        "per_episode_comfort": per_scenario["comfort"],
     }
 
 
 def format_metrics(metrics: dict[str, Any]) -> str:
     """Human-readable table of :func:`evaluate`'s result."""
-    lines = [f"policy {metrics['policy']} (shielded={metrics['shielded']}), ρ={metrics['density']}, "
-             f"CAV ratio {metrics['cav_ratio']}, {metrics['episodes']} episodes × {metrics['steps']} steps"]
-    order = ["average_velocity_mps", "average_velocity_mph", "comfort", "reward", "episodic_return", "flow",
-             "flow_veh_per_hour", "unsafe_actions", "min_headway_m", "collisions", "cav_at_fault_collisions",
-             "lane_changes", "emergency_stops", "intervention_rate"]
+    lines = [
+        f"policy {metrics['policy']} (shielded={metrics['shielded']}), ρ={metrics['density']}, "
+        f"CAV ratio {metrics['cav_ratio']}, {metrics['episodes']} episodes × {metrics['steps']} steps"
+    ]
+    order = [
+        "average_velocity_mps",
+        "average_velocity_mph",
+        "comfort",
+        "reward",
+        "episodic_return",
+        "flow",
+        "flow_veh_per_hour",
+        "unsafe_actions",
+        "min_headway_m",
+        "collisions",
+        "cav_at_fault_collisions",
+        "lane_changes",
+        "emergency_stops",
+        "intervention_rate",
+    ]
     for key in order:
         value = metrics[key]
         lines.append(f"  {key:<26} {value:.3f}" if isinstance(value, float) else f"  {key:<26} {value}")

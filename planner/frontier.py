@@ -37,12 +37,14 @@ scenarios; :func:`paired_difference`). A margin within about two standard errors
 ``--no-grid`` skips the rule grid: keep-lane, the references, the learner's prior rule and the ``--policy``
 checkpoints, which is the acceptance check of the README.
 """
+
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
-from typing import Any, Callable, Optional, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
 
@@ -72,8 +74,10 @@ def pareto_front(points: Sequence[Point]) -> list[bool]:
     """
     flags = []
     for p in points:
-        dominated = any((q.velocity >= p.velocity and q.comfort >= p.comfort)
-                        and (q.velocity > p.velocity or q.comfort > p.comfort) for q in points)
+        dominated = any(
+            (q.velocity >= p.velocity and q.comfort >= p.comfort) and (q.velocity > p.velocity or q.comfort > p.comfort)
+            for q in points
+        )
         flags.append(not dominated)
     return flags
 
@@ -110,7 +114,7 @@ def paired_difference(values: Sequence[float], reference: Sequence[float]) -> tu
     return float(d.mean()), se
 
 
-def best_margin(points: Sequence[Point], region: tuple[float, float]) -> tuple[Optional[Point], float]:
+def best_margin(points: Sequence[Point], region: tuple[float, float]) -> tuple[Point | None, float]:
     """The fastest point with c̄ ≥ c_required and its margin v̄ - v_required [m/s] (None, -inf if none)."""
     eligible = [p for p in points if p.comfort >= region[1]]
     if not eligible:
@@ -123,8 +127,14 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     """``(name, factory(n_agents, n_lanes))`` of the re-tuned rule policies (module docstring) for episodes of
     ``steps`` decisions."""
     from cavshield.env.vehicles.mobil import MOBILParams
-    from cavshield.planner.baselines import (GapAcceptanceParams, IDMGapAcceptancePolicy, IDMMobilPolicy, ObservedMobilPolicy,
-                                   QuietEnding, SpeedGainPolicy)
+    from cavshield.planner.baselines import (
+        GapAcceptanceParams,
+        IDMGapAcceptancePolicy,
+        IDMMobilPolicy,
+        ObservedMobilPolicy,
+        QuietEnding,
+        SpeedGainPolicy,
+    )
 
     def gap(speed_gain: float, look_ahead: float):
         params = GapAcceptanceParams(speed_gain=speed_gain, look_ahead=look_ahead)
@@ -133,6 +143,7 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
             policy = IDMGapAcceptancePolicy(n_agents, n_lanes, params)
             policy.name = f"gap Δv≥{speed_gain:g} look {look_ahead:g} m"
             return policy
+
         return build
 
     def mobil(politeness: float, threshold: float):
@@ -142,11 +153,13 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
             policy = IDMMobilPolicy(n_agents, n_lanes, mobil=params)
             policy.name = f"mobil p={politeness:g} Δa≥{threshold:g}"
             return policy
+
         return build
 
     def quiet(build, quiet_steps: int):
         def wrapped(n_agents: int, n_lanes: int):
             return QuietEnding(build(n_agents, n_lanes), steps, quiet_steps)
+
         return wrapped
 
     gap_grid = [(2.0, 100.0), (3.0, 100.0)] if quick else [(s, a) for s in (1.0, 2.0, 3.0) for a in (60.0, 100.0)]
@@ -156,26 +169,45 @@ def rule_grid(quick: bool = False, steps: int = 60) -> list[tuple[str, Callable[
     # time-aware variants: no lane change in the last ~1/6 of the episode (cavshield.planner.baselines.QuietEnding)
     quiet_steps = max(1, steps // 6)
     quiet_grid = [(1.0, 0.5)] if quick else [(1.0, 0.2), (1.0, 0.5), (0.0, 0.2)]
-    grid += [(f"mobil p={p:g} Δa≥{t:g}, quiet last {quiet_steps}", quiet(mobil(p, t), quiet_steps))
-             for p, t in quiet_grid]
+    grid += [
+        (f"mobil p={p:g} Δa≥{t:g}, quiet last {quiet_steps}", quiet(mobil(p, t), quiet_steps)) for p, t in quiet_grid
+    ]
     grid += [(f"idm-gap, quiet last {quiet_steps}", quiet(lambda n, k: IDMGapAcceptancePolicy(n, k), quiet_steps))]
     # MOBIL on the CAV's own observation (the learner's prior, cavshield.planner.incentive_features.mobil_proposals)
-    grid += [("obs-mobil p=1 Δa≥0.5", lambda n, k: ObservedMobilPolicy(n, k)),
-             (f"obs-mobil p=1 Δa≥0.5, quiet last {quiet_steps}",
-              quiet(lambda n, k: ObservedMobilPolicy(n, k), quiet_steps))]
+    grid += [
+        ("obs-mobil p=1 Δa≥0.5", lambda n, k: ObservedMobilPolicy(n, k)),
+        (f"obs-mobil p=1 Δa≥0.5, quiet last {quiet_steps}", quiet(lambda n, k: ObservedMobilPolicy(n, k), quiet_steps)),
+    ]
     if not quick:  # a stricter threshold: the rule closest to the region's corner found (README)
-        grid += [(f"obs-mobil p=1 Δa≥0.9, quiet last {quiet_steps}",
-                  quiet(lambda n, k: ObservedMobilPolicy(n, k, threshold=0.9), quiet_steps))]
+        grid += [
+            (
+                f"obs-mobil p=1 Δa≥0.9, quiet last {quiet_steps}",
+                quiet(lambda n, k: ObservedMobilPolicy(n, k, threshold=0.9), quiet_steps),
+            )
+        ]
     # the time-weighted speed-gain rule (cavshield.planner.speed_gain) at other thresholds θ than the prior's
-    for theta in ((160.0,) if quick else (80.0, 100.0, 160.0)):
-        grid += [(f"speed-gain θ={theta:g} m",
-                  lambda n, k, theta=theta: SpeedGainPolicy(n, k, horizon=steps, threshold=theta))]
+    for theta in (160.0,) if quick else (80.0, 100.0, 160.0):
+        grid += [
+            (
+                f"speed-gain θ={theta:g} m",
+                lambda n, k, theta=theta: SpeedGainPolicy(n, k, horizon=steps, threshold=theta),
+            )
+        ]
     return grid
 
 
-def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: float = 0.6,
-        policies: Sequence[str] = (), quick: bool = False, seed: int = 12345, steps: int = 60,
-        progress: Optional[Callable[[Point], None]] = None, grid: bool = True) -> dict[str, Any]:
+def run(
+    episodes: int = 32,
+    num_envs: int = 8,
+    density: float = 0.3,
+    cav_ratio: float = 0.6,
+    policies: Sequence[str] = (),
+    quick: bool = False,
+    seed: int = 12345,
+    steps: int = 60,
+    progress: Callable[[Point], None] | None = None,
+    grid: bool = True,
+) -> dict[str, Any]:
     """Evaluate the references, the rule grid (``grid``; ``quick``: its short form) and ``policies`` (run
     directories); return the figures. Each point also carries its paired difference to the reference that
     sets the required velocity (``dv_mps``, ``dv_se``) and to the one that sets the required comfort (``dc``,
@@ -189,16 +221,28 @@ def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: 
     episodes_of: dict[str, tuple[list[float], list[float]]] = {}
 
     def point(metrics: dict[str, Any], name: str) -> Point:
-        result = Point(name, float(metrics["average_velocity_mps"]), float(metrics["comfort"]),
-                       int(metrics["lane_changes"]), int(metrics["unsafe_actions"]))
+        result = Point(
+            name,
+            float(metrics["average_velocity_mps"]),
+            float(metrics["comfort"]),
+            int(metrics["lane_changes"]),
+            int(metrics["unsafe_actions"]),
+        )
         episodes_of[name] = (metrics["per_episode_velocity_mps"], metrics["per_episode_comfort"])
         if progress is not None:
             progress(result)
         return result
 
     def config(policy: str) -> EvalConfig:
-        return EvalConfig(policy=policy, cav_ratio=cav_ratio, density=density, episodes=episodes,
-                          steps=steps, num_envs=num_envs, seed=seed)
+        return EvalConfig(
+            policy=policy,
+            cav_ratio=cav_ratio,
+            density=density,
+            episodes=episodes,
+            steps=steps,
+            num_envs=num_envs,
+            seed=seed,
+        )
 
     points = [point(evaluate(config(name)), name) for name in ("keep-lane",) + REFERENCES]
     points.append(point(evaluate(config("speed-gain")), PRIOR_NAME))
@@ -217,34 +261,53 @@ def run(episodes: int = 32, num_envs: int = 8, density: float = 0.3, cav_ratio: 
         dc, dc_se = paired_difference(episodes_of[p.name][1], episodes_of[smoothest][1])
         return {"dv_mps": dv, "dv_se": dv_se, "dc": dc, "dc_se": dc_se}
 
-    return {"episodes": episodes, "steps": steps, "density": density, "cav_ratio": cav_ratio, "seed": seed,
-            "required_velocity_mps": region[0], "required_comfort": region[1],
-            "velocity_reference": fastest, "comfort_reference": smoothest,
-            "best_at_required_comfort": None if best is None else best.name, "best_margin_mps": margin,
-            "points": [dict(dataclasses.asdict(p), pareto=f, accepted=in_region(p, region), **paired(p))
-                       for p, f in zip(points, front)]}
+    return {
+        "episodes": episodes,
+        "steps": steps,
+        "density": density,
+        "cav_ratio": cav_ratio,
+        "seed": seed,
+        "required_velocity_mps": region[0],
+        "required_comfort": region[1],
+        "velocity_reference": fastest,
+        "comfort_reference": smoothest,
+        "best_at_required_comfort": None if best is None else best.name,
+        "best_margin_mps": margin,
+        "points": [
+            dict(dataclasses.asdict(p), pareto=f, accepted=in_region(p, region), **paired(p))
+            for p, f in zip(points, front)
+        ],
+    }
 
 
 def format_result(result: dict[str, Any]) -> str:
     """The table and headline of :func:`run`'s result."""
-    lines = [f"freeway ρ={result['density']}, CAV ratio {result['cav_ratio']}, {result['episodes']} episodes "
-             f"(seed {result['seed']}), every policy shielded",
-             f"  {'policy':<42} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted  "
-             f"{'Δv̄ vs ' + result['velocity_reference']:>18}  {'Δc̄ vs ' + result['comfort_reference']:>18}"]
+    lines = [
+        f"freeway ρ={result['density']}, CAV ratio {result['cav_ratio']}, {result['episodes']} episodes "
+        f"(seed {result['seed']}), every policy shielded",
+        f"  {'policy':<42} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted  "
+        f"{'Δv̄ vs ' + result['velocity_reference']:>18}  {'Δc̄ vs ' + result['comfort_reference']:>18}",
+    ]
     for p in sorted(result["points"], key=lambda q: -q["velocity"]):
-        lines.append(f"  {p['name']:<42} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
-                     f"{'*' if p['pareto'] else ' ':^8}  {'yes' if p['accepted'] else '':^8}  "
-                     f"{p['dv_mps']:+9.4f} ± {p['dv_se']:.4f}  {p['dc']:+9.4f} ± {p['dc_se']:.4f}")
+        lines.append(
+            f"  {p['name']:<42} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
+            f"{'*' if p['pareto'] else ' ':^8}  {'yes' if p['accepted'] else '':^8}  "
+            f"{p['dv_mps']:+9.4f} ± {p['dv_se']:.4f}  {p['dc']:+9.4f} ± {p['dc_se']:.4f}"
+        )
     lines.append("Δ: paired mean difference over the episodes ± its standard error")
-    lines.append(f"acceptance region: v̄ > {result['required_velocity_mps']:.4f} m/s and "
-                 f"c̄ ≥ {result['required_comfort']:.4f}")
+    lines.append(
+        f"acceptance region: v̄ > {result['required_velocity_mps']:.4f} m/s and c̄ ≥ {result['required_comfort']:.4f}"
+    )
     name, margin = result["best_at_required_comfort"], result["best_margin_mps"]
-    lines.append("no other policy reaches the required comfort" if name is None else
-                 f"best velocity at the required comfort: {name}, margin {margin:+.4f} m/s over the required v̄")
+    lines.append(
+        "no other policy reaches the required comfort"
+        if name is None
+        else f"best velocity at the required comfort: {name}, margin {margin:+.4f} m/s over the required v̄"
+    )
     return "\n".join(lines)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Command line of the module."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=32)
@@ -253,17 +316,34 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--density", type=float, default=0.3)
     parser.add_argument("--cav-ratio", type=float, default=0.6)
     parser.add_argument("--seed", type=int, default=12345)
-    parser.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
-                        help="also evaluate this trained checkpoint (repeatable)")
+    parser.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        metavar="RUN_DIR",
+        help="also evaluate this trained checkpoint (repeatable)",
+    )
     parser.add_argument("--quick", action="store_true", help="a short rule grid (9 rules instead of 23)")
-    parser.add_argument("--no-grid", action="store_true",
-                        help="no rule grid: only keep-lane, the two references, the learner's prior rule and the "
-                             "--policy checkpoints (the acceptance check)")
+    parser.add_argument(
+        "--no-grid",
+        action="store_true",
+        help="no rule grid: only keep-lane, the two references, the learner's prior rule and the "
+        "--policy checkpoints (the acceptance check)",
+    )
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
     ns = parser.parse_args(argv)
-    result = run(ns.episodes, ns.num_envs, ns.density, ns.cav_ratio, ns.policy, ns.quick, ns.seed, ns.steps,
-                 progress=lambda p: print(f"  … {p.name}: v̄ {p.velocity:.4f}, c̄ {p.comfort:.4f}", flush=True),
-                 grid=not ns.no_grid)
+    result = run(
+        ns.episodes,
+        ns.num_envs,
+        ns.density,
+        ns.cav_ratio,
+        ns.policy,
+        ns.quick,
+        ns.seed,
+        ns.steps,
+        progress=lambda p: print(f"  … {p.name}: v̄ {p.velocity:.4f}, c̄ {p.comfort:.4f}", flush=True),
+        grid=not ns.no_grid,
+    )
     print(format_result(result))
     if ns.json:
         from cavshield.shield.files import write_text_atomic

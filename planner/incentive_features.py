@@ -34,20 +34,22 @@ read from the sensor slots (a follower's distance to a side leader is the sum of
 distances to the ego), these are MOBIL's politeness terms exactly, not an approximation. With them,
 :func:`mobil_proposals` is MOBIL (Kesting et al. 2007, ``cavshield.env.vehicles.mobil``) on the CAV's own sensor readings.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration, not_zero
 from cavshield.env.sensing.observation import DESIRED_SPEED_INDEX, SENSOR_START, ObservationConfig
 from cavshield.env.sensing.sensors import N_SLOTS, SLOT_NAMES
 from cavshield.env.state import VEHICLE_LENGTH
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration, not_zero
 
 #: Number of appended incentive features.
 INCENTIVE_SIZE = 8
 _AHEAD_OWN, _AHEAD_LEFT, _AHEAD_RIGHT, _BEHIND_OWN, _BEHIND_LEFT, _BEHIND_RIGHT = (
-    SLOT_NAMES.index(name) for name in ("ahead_own", "ahead_left", "ahead_right", "behind_own", "behind_left",
-                                        "behind_right"))
+    SLOT_NAMES.index(name)
+    for name in ("ahead_own", "ahead_left", "ahead_right", "behind_own", "behind_left", "behind_right")
+)
 #: Per-slot features used (``cavshield.env.sensing.observation`` layout: 0 present, 2 gap / R_s, 4 rel_speed / speed_scale).
 _PRESENT, _GAP, _REL_SPEED = 0, 2, 4
 #: Own-state flags: a lane exists to the left, to the right.
@@ -70,8 +72,12 @@ def sensed_neighbour(features: np.ndarray, slot: int, config: ObservationConfig 
     return present, gap, f[..., 0] * config.speed_scale + _slot(f, _REL_SPEED, slot) * config.speed_scale
 
 
-def incentive_features(features: np.ndarray, config: ObservationConfig = ObservationConfig(),
-                       idm: IDMParams = IDMParams(), vehicle_length: float = VEHICLE_LENGTH) -> np.ndarray:
+def incentive_features(
+    features: np.ndarray,
+    config: ObservationConfig = ObservationConfig(),
+    idm: IDMParams = IDMParams(),
+    vehicle_length: float = VEHICLE_LENGTH,
+) -> np.ndarray:
     """``(..., INCENTIVE_SIZE)`` float32 incentive features (module docstring) of observations ``(..., F)``.
 
     ``config`` must be the observation's configuration (its scales and sensor range decode the vector);
@@ -114,15 +120,28 @@ def incentive_features(features: np.ndarray, config: ObservationConfig = Observa
     cut_in_right, change_right = follower_terms(_BEHIND_RIGHT, _AHEAD_RIGHT, right_exists)
     present, d_old, old_speed = neighbour(_BEHIND_OWN)
     _, d_lead, lead_speed = neighbour(_AHEAD_OWN)
-    old_gain = np.where(present, interaction(old_speed, np.where(present, d_old + d_lead, np.inf), lead_speed)
-                        - interaction(old_speed, d_old, speed), 0.0) / a_scale
-    out = np.stack([own / a_scale, gain_left, gain_right, cut_in_left, cut_in_right, change_left, change_right,
-                    old_gain], axis=-1)
+    old_gain = (
+        np.where(
+            present,
+            interaction(old_speed, np.where(present, d_old + d_lead, np.inf), lead_speed)
+            - interaction(old_speed, d_old, speed),
+            0.0,
+        )
+        / a_scale
+    )
+    out = np.stack(
+        [own / a_scale, gain_left, gain_right, cut_in_left, cut_in_right, change_left, change_right, old_gain], axis=-1
+    )
     return np.clip(np.nan_to_num(out, nan=0.0), -1.0, 1.0).astype(np.float32)
 
 
-def mobil_proposals(features: np.ndarray, politeness: float = 1.0, threshold: float = 0.5,
-                    max_braking: float = 2.0, config: ObservationConfig = ObservationConfig()) -> np.ndarray:
+def mobil_proposals(
+    features: np.ndarray,
+    politeness: float = 1.0,
+    threshold: float = 0.5,
+    max_braking: float = 2.0,
+    config: ObservationConfig = ObservationConfig(),
+) -> np.ndarray:
     """``(..., )`` int64 behaviour proposals of MOBIL (``cavshield.env.vehicles.mobil``) on the CAV's own observation ``(..., F)``.
 
     A side lane is accepted if it exists, the follower there would not need to brake harder than
@@ -141,10 +160,8 @@ def mobil_proposals(features: np.ndarray, politeness: float = 1.0, threshold: fl
     inc = incentive_features(f, config).astype(np.float64) * config.accel_scale
     polite_left = politeness * (inc[..., 5] + inc[..., 7])
     polite_right = politeness * (inc[..., 6] + inc[..., 7])
-    left_ok = (f[..., _LEFT_EXISTS] > 0.5) & (inc[..., 3] >= -max_braking) & (
-        inc[..., 1] + polite_left >= threshold)
-    right_ok = (f[..., _RIGHT_EXISTS] > 0.5) & (inc[..., 4] >= -max_braking) & (
-        inc[..., 2] + polite_right >= threshold)
+    left_ok = (f[..., _LEFT_EXISTS] > 0.5) & (inc[..., 3] >= -max_braking) & (inc[..., 1] + polite_left >= threshold)
+    right_ok = (f[..., _RIGHT_EXISTS] > 0.5) & (inc[..., 4] >= -max_braking) & (inc[..., 2] + polite_right >= threshold)
     proposal = np.where(right_ok, int(Behaviour.CR), np.where(left_ok, int(Behaviour.CL), int(Behaviour.KL)))
     return proposal.astype(np.int64)
 
@@ -174,8 +191,7 @@ class EpisodeClock:
         return self.step
 
 
-def policy_features(features: np.ndarray, episode_step: np.ndarray, incentives: bool,
-                    time_horizon) -> np.ndarray:
+def policy_features(features: np.ndarray, episode_step: np.ndarray, incentives: bool, time_horizon) -> np.ndarray:
     """The networks' input ``(B, C, F')``: the observation, then the incentive features (if ``incentives``),
     then the remaining episode fraction (if ``time_horizon`` is not None; ``episode_step`` ``(B,)``)."""
     out = np.asarray(features, dtype=np.float32)

@@ -4,13 +4,13 @@
 one row per logged scalar, like TensorBoard's event stream, so a plot or a resume can filter it by
 key and step. The keys are fixed and defined in ``planner/LOGGING.md``.
 """
+
 from __future__ import annotations
 
 import csv
 import json
 import math
 from pathlib import Path
-from typing import Optional, Union
 
 from cavshield.shield.files import write_text_atomic
 
@@ -25,7 +25,7 @@ HYPERPARAMETERS_FILE = "hyperparameters.md"
 class ScalarLogger:
     """Append ``(key, value, step)`` rows to ``scalars.csv`` and, if available, to TensorBoard."""
 
-    def __init__(self, run_dir: Union[str, Path], tensorboard: bool = True) -> None:
+    def __init__(self, run_dir: str | Path, tensorboard: bool = True) -> None:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.path = self.run_dir / SCALARS_FILE
@@ -73,7 +73,7 @@ class ScalarLogger:
             self._tb.close()
 
 
-def truncate_scalars(run_dir: Union[str, Path], max_step: int) -> None:
+def truncate_scalars(run_dir: str | Path, max_step: int) -> None:
     """Drop the rows logged after ``max_step`` (a killed run's tail past its last checkpoint), atomically."""
     path = Path(run_dir) / SCALARS_FILE
     if not path.exists():
@@ -85,7 +85,7 @@ def truncate_scalars(run_dir: Union[str, Path], max_step: int) -> None:
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
-def read_scalars(run_dir: Union[str, Path], key: str) -> list[tuple[int, float]]:
+def read_scalars(run_dir: str | Path, key: str) -> list[tuple[int, float]]:
     """``[(step, value), ...]`` of one key from ``scalars.csv``, in logging order."""
     path = Path(run_dir) / SCALARS_FILE
     out = []
@@ -96,8 +96,7 @@ def read_scalars(run_dir: Union[str, Path], key: str) -> list[tuple[int, float]]
     return out
 
 
-def plot_reward_curve(run_dir: Union[str, Path], key: str = "charts/episodic_return",
-                      title: Optional[str] = None) -> Path:
+def plot_reward_curve(run_dir: str | Path, key: str = "charts/episodic_return", title: str | None = None) -> Path:
     """Save ``reward_curve.png`` (matplotlib, Agg back-end) of ``key`` against the step; return its path."""
     import matplotlib
 

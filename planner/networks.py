@@ -28,9 +28,8 @@ of the critic depends only on observations, so the target ``Q'(o', π'(o'))`` an
 Activation ReLU and hidden size 128 in FC and LSTM layers are the paper's Table "Safe Actor-Critic
 Hyperparameters".
 """
-from __future__ import annotations
 
-from typing import Optional
+from __future__ import annotations
 
 import torch
 from torch import nn
@@ -85,8 +84,9 @@ def unroll_lstm(
     for t in range(steps):
         reset = start[t].unsqueeze(-1).expand(batch, agents)
         h, c = mask_hidden(h, reset), mask_hidden(c, reset)
-        h_flat, c_flat = cell(x[t].reshape(batch * agents, size),
-                              (h.reshape(batch * agents, size), c.reshape(batch * agents, size)))
+        h_flat, c_flat = cell(
+            x[t].reshape(batch * agents, size), (h.reshape(batch * agents, size), c.reshape(batch * agents, size))
+        )
         h, c = h_flat.reshape(batch, agents, size), c_flat.reshape(batch, agents, size)
         outputs.append(h)
     hidden = torch.stack(outputs) if outputs else x.new_zeros(0, batch, agents, size)
@@ -118,7 +118,7 @@ class RecurrentActor(nn.Module):
         features: torch.Tensor,
         prev_action: torch.Tensor,
         start: torch.Tensor,
-        state: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
+        state: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Logits for a sequence.
 
@@ -178,7 +178,7 @@ class CentralisedCritic(nn.Module):
         features: torch.Tensor,
         mask: torch.Tensor,
         start: torch.Tensor,
-        state: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
+        state: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Run the observation LSTM.
 

@@ -38,15 +38,27 @@ On validation scenarios (seed 777, 256 episodes) the same rule on the ground tru
 speeds is +0.0245 m/s faster than IDM + MOBIL at +0.0005 of gap acceptance's comfort; from the own
 observation, with v̂0, it is +0.0254 / +0.0005 (README "Seventh round").
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
 from cavshield.env.sensing.observation import DESIRED_SPEED_INDEX, ObservationConfig
 from cavshield.env.state import VEHICLE_LENGTH
-from cavshield.planner.incentive_features import (_AHEAD_LEFT, _AHEAD_OWN, _AHEAD_RIGHT, _BEHIND_LEFT, _BEHIND_OWN, _BEHIND_RIGHT,
-                              _CHANGING_LEFT, _CHANGING_RIGHT, _LEFT_EXISTS, _RIGHT_EXISTS, sensed_neighbour)
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
+from cavshield.planner.incentive_features import (
+    _AHEAD_LEFT,
+    _AHEAD_OWN,
+    _AHEAD_RIGHT,
+    _BEHIND_LEFT,
+    _BEHIND_OWN,
+    _BEHIND_RIGHT,
+    _CHANGING_LEFT,
+    _CHANGING_RIGHT,
+    _LEFT_EXISTS,
+    _RIGHT_EXISTS,
+    sensed_neighbour,
+)
 from cavshield.shield.actions import Behaviour
 
 #: Default θ: distance [m] a change must gain in the time left (our choice, README "Seventh round").
@@ -57,8 +69,13 @@ DEFAULT_LOOK_AHEAD = 80.0
 DEFAULT_SPEED_CAP = 8.0
 
 
-def estimated_desired_speed(speed: np.ndarray, distance: np.ndarray, leader_speed: np.ndarray,
-                            idm: IDMParams = IDMParams(), speed_cap: float = DEFAULT_SPEED_CAP) -> np.ndarray:
+def estimated_desired_speed(
+    speed: np.ndarray,
+    distance: np.ndarray,
+    leader_speed: np.ndarray,
+    idm: IDMParams = IDMParams(),
+    speed_cap: float = DEFAULT_SPEED_CAP,
+) -> np.ndarray:
     """v̂0 [m/s] of an IDM vehicle at ``speed`` [m/s], ``distance`` [m] (centre to centre, inf: no leader)
     behind a leader at ``leader_speed`` [m/s], assuming it is in IDM's steady state: the v0 that makes its
     IDM acceleration zero, clipped to [v, v + speed_cap] (v + speed_cap where d <= d*, v without a leader).
@@ -72,18 +89,26 @@ def estimated_desired_speed(speed: np.ndarray, distance: np.ndarray, leader_spee
     speed = np.asarray(speed, dtype=np.float64)
     finite = np.isfinite(distance)
     d = np.where(finite, distance, 1.0)
-    ratio = np.where(finite, np.maximum(desired_gap(speed, np.where(finite, leader_speed, 0.0), idm), 0.0)
-                     / np.maximum(d, 1e-3), 0.0)
+    ratio = np.where(
+        finite, np.maximum(desired_gap(speed, np.where(finite, leader_speed, 0.0), idm), 0.0) / np.maximum(d, 1e-3), 0.0
+    )
     base = 1.0 - ratio * ratio
     estimate = np.where(base > 1e-6, speed / np.maximum(base, 1e-6) ** 0.25, speed + speed_cap)
     return np.clip(estimate, speed, speed + speed_cap)
 
 
-def speed_gain_values(features: np.ndarray, remaining_time: np.ndarray, politeness: float = 1.0,
-                      look_ahead: float = DEFAULT_LOOK_AHEAD, speed_cap: float = DEFAULT_SPEED_CAP,
-                      max_braking: float = 2.0, min_own_gain: float = 0.0,
-                      config: ObservationConfig = ObservationConfig(), idm: IDMParams = IDMParams(),
-                      vehicle_length: float = VEHICLE_LENGTH) -> np.ndarray:
+def speed_gain_values(
+    features: np.ndarray,
+    remaining_time: np.ndarray,
+    politeness: float = 1.0,
+    look_ahead: float = DEFAULT_LOOK_AHEAD,
+    speed_cap: float = DEFAULT_SPEED_CAP,
+    max_braking: float = 2.0,
+    min_own_gain: float = 0.0,
+    config: ObservationConfig = ObservationConfig(),
+    idm: IDMParams = IDMParams(),
+    vehicle_length: float = VEHICLE_LENGTH,
+) -> np.ndarray:
     """``(..., 2)`` float64: V_left, V_right [m] of the module docstring for observations ``(..., F)``;
     ``-inf`` where the lane does not exist or the change fails the braking test. ``remaining_time`` τ [s]
     broadcasts against ``features.shape[:-1]``; a change whose own gain G_k is below ``min_own_gain`` [m/s]
@@ -107,34 +132,49 @@ def speed_gain_values(features: np.ndarray, remaining_time: np.ndarray, politene
     fol_present, fol_gap, fol_speed = sensed(_BEHIND_OWN)
     fol_v0 = estimated_desired_speed(fol_speed, centre(fol_gap), speed, idm, speed_cap)
     gap_after = fol_gap + vehicle_length + lead_gap  # inf without a leader
-    old_gain = np.where(fol_present & (fol_gap < look_ahead),
-                        anticipated(fol_v0, gap_after, lead_speed) - np.minimum(fol_v0, own_now), 0.0)
+    old_gain = np.where(
+        fol_present & (fol_gap < look_ahead),
+        anticipated(fol_v0, gap_after, lead_speed) - np.minimum(fol_v0, own_now),
+        0.0,
+    )
     tau = np.asarray(remaining_time, dtype=np.float64)
     values = []
-    for exists_index, ahead, behind in ((_LEFT_EXISTS, _AHEAD_LEFT, _BEHIND_LEFT),
-                                        (_RIGHT_EXISTS, _AHEAD_RIGHT, _BEHIND_RIGHT)):
+    for exists_index, ahead, behind in (
+        (_LEFT_EXISTS, _AHEAD_LEFT, _BEHIND_LEFT),
+        (_RIGHT_EXISTS, _AHEAD_RIGHT, _BEHIND_RIGHT),
+    ):
         _, k_gap, k_speed = sensed(ahead)
         new_present, new_gap, new_speed = sensed(behind)
         own_k = anticipated(desired, k_gap, k_speed)
-        new_v0 = estimated_desired_speed(new_speed, centre(new_gap + vehicle_length + k_gap), k_speed, idm,
-                                         speed_cap)
+        new_v0 = estimated_desired_speed(new_speed, centre(new_gap + vehicle_length + k_gap), k_speed, idm, speed_cap)
         new_before = anticipated(new_v0, new_gap + vehicle_length + k_gap, k_speed)
-        new_loss = np.where(new_present & (new_gap < look_ahead),
-                            np.maximum(0.0, new_before - np.minimum(new_v0, own_k)), 0.0)
+        new_loss = np.where(
+            new_present & (new_gap < look_ahead), np.maximum(0.0, new_before - np.minimum(new_v0, own_k)), 0.0
+        )
         # braking test: the CAV behind the new leader, the new follower behind the CAV
         own_accel = idm_acceleration(speed, desired, centre(k_gap), k_speed, idm)
         new_accel = idm_acceleration(new_speed, new_v0, centre(new_gap), speed, idm)
-        safe = (own_accel >= -max_braking) & (~new_present | (new_accel >= -max_braking)) & (
-            own_k - own_now >= min_own_gain)
+        safe = (
+            (own_accel >= -max_braking)
+            & (~new_present | (new_accel >= -max_braking))
+            & (own_k - own_now >= min_own_gain)
+        )
         value = tau * ((own_k - own_now) + politeness * (old_gain - new_loss))
         values.append(np.where((f[..., exists_index] > 0.5) & safe, value, -np.inf))
     return np.stack(values, axis=-1)
 
 
-def speed_gain_proposals(features: np.ndarray, remaining_time: np.ndarray, threshold: float = DEFAULT_THRESHOLD,
-                         politeness: float = 1.0, look_ahead: float = DEFAULT_LOOK_AHEAD,
-                         speed_cap: float = DEFAULT_SPEED_CAP, max_braking: float = 2.0,
-                         min_own_gain: float = 0.0, config: ObservationConfig = ObservationConfig()) -> np.ndarray:
+def speed_gain_proposals(
+    features: np.ndarray,
+    remaining_time: np.ndarray,
+    threshold: float = DEFAULT_THRESHOLD,
+    politeness: float = 1.0,
+    look_ahead: float = DEFAULT_LOOK_AHEAD,
+    speed_cap: float = DEFAULT_SPEED_CAP,
+    max_braking: float = 2.0,
+    min_own_gain: float = 0.0,
+    config: ObservationConfig = ObservationConfig(),
+) -> np.ndarray:
     """``(..., )`` int64 behaviour proposals: the adjacent lane with the largest V_k if V_k > ``threshold`` θ
     [m] (left on a tie), else KL; CAVs already changing lane keep proposing KL.
 

@@ -25,16 +25,17 @@ Algorithm 1 made practical:
 
 Where this departs from the paper is listed in ``planner/LOGGING.md``.
 """
+
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
 import math
-import os
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,7 @@ class Args:
     """``safe-ac`` (every executed action passes the shield Φ) or ``maddpg`` (no shield)."""
     seed: int = 1
     """Seed of the environments, the exploration and the network initialisation."""
-    out: Optional[str] = None
+    out: str | None = None
     """Run directory (None: ``runs/<algo>-seed<seed>``): checkpoint, replay buffer, CSV logs,
     hyper-parameter table, reward-curve PNG."""
     resume: bool = False
@@ -71,7 +72,7 @@ class Args:
     """Lanes of the freeway."""
     decision_period: float = 1.0  # [s]
     """Time between behaviour decisions (the shield runs every 0.1 s control step inside it)."""
-    reward_weight: Optional[float] = 1.0
+    reward_weight: float | None = 1.0
     """w in r = w·v̄ + c̄ [s/m]; None keeps the environment's default (0.1). With 0.1 a lane change's comfort
     cost outweighs any speed gain within γ = 0.9's horizon, so training collapses to always-KL."""
     reward_mix: float = 1.0
@@ -254,7 +255,7 @@ class Args:
     """Store the replay buffer with each checkpoint (needed for an exact ``--resume``)."""
     progress: bool = True
     """Show a tqdm progress bar."""
-    stop_after_episodes: Optional[int] = None
+    stop_after_episodes: int | None = None
     """Stop after this many episodes of this invocation (checkpoint first), as if killed; for tests."""
 
     # computed at runtime
@@ -277,27 +278,45 @@ class Args:
         if not (self.prior_threshold >= 0 and math.isfinite(self.prior_threshold)):
             raise ValueError(f"Args.prior_threshold must be a finite number >= 0 [m/s^2], got {self.prior_threshold}")
         if not (self.prior_gain_threshold >= 0 and math.isfinite(self.prior_gain_threshold)):
-            raise ValueError(f"Args.prior_gain_threshold must be a finite number >= 0 [m], "
-                             f"got {self.prior_gain_threshold}")
+            raise ValueError(
+                f"Args.prior_gain_threshold must be a finite number >= 0 [m], got {self.prior_gain_threshold}"
+            )
         if self.policy_prior == "speed-gain" and not self.time_feature:
-            raise ValueError("Args.policy_prior='speed-gain' needs time_feature=True (the rule weighs a lane change "
-                             "by the time left in the episode)")
+            raise ValueError(
+                "Args.policy_prior='speed-gain' needs time_feature=True (the rule weighs a lane change "
+                "by the time left in the episode)"
+            )
         if not (self.prior_bonus >= 0 and math.isfinite(self.prior_bonus)):
             raise ValueError(f"Args.prior_bonus must be a finite number >= 0, got {self.prior_bonus}")
         if not 0.0 <= self.prior_warmup <= 1.0:
             raise ValueError(f"Args.prior_warmup must be in [0, 1], got {self.prior_warmup}")
         if self.policy_prior != "none" and self.actor_update != "greedy":
-            raise ValueError(f"Args.policy_prior={self.policy_prior!r} needs actor_update='greedy', got "
-                             f"{self.actor_update!r}")
+            raise ValueError(
+                f"Args.policy_prior={self.policy_prior!r} needs actor_update='greedy', got {self.actor_update!r}"
+            )
         if self.critic_action not in ("proposed", "executed"):
             raise ValueError(f"Args.critic_action must be 'proposed' or 'executed', got {self.critic_action!r}")
         if not 0.0 <= self.cav_ratio <= 1.0:
             raise ValueError(f"Args.cav_ratio must be in [0, 1], got {self.cav_ratio}")
         if not self.density > 0:
             raise ValueError(f"Args.density must be > 0, got {self.density}")
-        for name in ("episodes", "steps", "num_envs", "buffer_size", "hidden_size", "batch_size", "n_step",
-                     "target_update_frequency", "sequence_length", "train_frequency", "updates_per_train",
-                     "checkpoint_every", "n_vehicles", "n_lanes", "torch_threads"):
+        for name in (
+            "episodes",
+            "steps",
+            "num_envs",
+            "buffer_size",
+            "hidden_size",
+            "batch_size",
+            "n_step",
+            "target_update_frequency",
+            "sequence_length",
+            "train_frequency",
+            "updates_per_train",
+            "checkpoint_every",
+            "n_vehicles",
+            "n_lanes",
+            "torch_threads",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"Args.{name} must be a positive int, got {value!r}")
@@ -312,8 +331,9 @@ class Args:
         from cavshield.planner.baselines import BASELINES
 
         if self.selection_reference not in BASELINES:
-            raise ValueError(f"Args.selection_reference must be one of {sorted(BASELINES)}, "
-                             f"got {self.selection_reference!r}")
+            raise ValueError(
+                f"Args.selection_reference must be one of {sorted(BASELINES)}, got {self.selection_reference!r}"
+            )
         if not math.isfinite(self.selection_margin):
             raise ValueError(f"Args.selection_margin must be a finite number, got {self.selection_margin}")
         if not (math.isfinite(self.selection_weight) and self.selection_weight >= 0):
@@ -338,8 +358,11 @@ class Args:
             raise ValueError(f"Args.learning_starts must be >= 0, got {self.learning_starts}")
         for name in ("reward_politeness", "politeness_range"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
-                                                                                     and value >= 0):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value >= 0)
+            ):
                 raise ValueError(f"Args.{name} must be a finite number >= 0, got {value!r}")
         if not 0.0 <= self.explore_guide <= 1.0:
             raise ValueError(f"Args.explore_guide must be in [0, 1], got {self.explore_guide}")
@@ -352,8 +375,10 @@ class Args:
         if self.out is None:
             self.out = f"runs/{self.algo}-seed{self.seed}"
         if self.buffer_size < self.num_envs * self.sequence_length:
-            raise ValueError(f"Args.buffer_size must hold at least one window per environment "
-                             f"({self.num_envs * self.sequence_length}), got {self.buffer_size}")
+            raise ValueError(
+                f"Args.buffer_size must hold at least one window per environment "
+                f"({self.num_envs * self.sequence_length}), got {self.buffer_size}"
+            )
 
     @property
     def total_steps(self) -> int:
@@ -377,24 +402,79 @@ COMFORT_SHORTFALL_PENALTY = 1000.0
 POLICY_PRIORS = ("none", "mobil", "speed-gain")
 #: The paper's Table "Safe Actor-Critic Hyperparameters" and Algorithm 1 as written: the fields where ``Args``'
 #: defaults depart from them (README "Defaults" says why and by how much each departure trains better).
-PAPER_TABLE = {"learning_rate": 0.01, "hidden_size": 128, "actor_update": "gumbel", "critic_head": "concat",
-               "critic_action": "proposed", "target_action": "policy", "n_step": 1, "reward_weight": None,
-               "reward_mix": 0.0, "reward_politeness": 0.0, "reward_centering": False, "incentive_features": False,
-               "time_feature": False, "explore_guide": 0.0, "policy_prior": "none", "change_margin": 0.0,
-               "prior_warmup": 0.0, "updates_per_train": 1, "eval_every": 0}
+PAPER_TABLE = {
+    "learning_rate": 0.01,
+    "hidden_size": 128,
+    "actor_update": "gumbel",
+    "critic_head": "concat",
+    "critic_action": "proposed",
+    "target_action": "policy",
+    "n_step": 1,
+    "reward_weight": None,
+    "reward_mix": 0.0,
+    "reward_politeness": 0.0,
+    "reward_centering": False,
+    "incentive_features": False,
+    "time_feature": False,
+    "explore_guide": 0.0,
+    "policy_prior": "none",
+    "change_margin": 0.0,
+    "prior_warmup": 0.0,
+    "updates_per_train": 1,
+    "eval_every": 0,
+}
 #: ``cavshield train --preset NAME``: field values applied before the explicit flags.
 PRESETS = {"default": {}, "paper": PAPER_TABLE}
 #: Fields that must agree between a checkpoint and the run that resumes it.
-RESUME_FIXED_FIELDS = ("algo", "seed", "cav_ratio", "density", "n_vehicles", "n_lanes", "decision_period",
-                       "reward_weight", "reward_mix", "collision_penalty", "terminate_on_collision",
-                       "episodes", "steps",
-                       "num_envs", "buffer_size", "hidden_size", "batch_size", "sequence_length", "burn_in",
-                       "critic_action", "critic_head", "actor_update", "actor_entropy", "reward_centering",
-                       "change_margin", "reward_politeness", "politeness_range", "time_feature", "n_step",
-                       "incentive_features", "explore_guide", "target_action", "policy_prior", "prior_warmup",
-                       "prior_threshold", "prior_gain_threshold", "prior_bonus", "eval_episodes", "eval_seed",
-                       "selection", "selection_weight", "selection_reference", "selection_margin",
-                       "learning_rate", "gamma", "tau", "target_update_frequency")
+RESUME_FIXED_FIELDS = (
+    "algo",
+    "seed",
+    "cav_ratio",
+    "density",
+    "n_vehicles",
+    "n_lanes",
+    "decision_period",
+    "reward_weight",
+    "reward_mix",
+    "collision_penalty",
+    "terminate_on_collision",
+    "episodes",
+    "steps",
+    "num_envs",
+    "buffer_size",
+    "hidden_size",
+    "batch_size",
+    "sequence_length",
+    "burn_in",
+    "critic_action",
+    "critic_head",
+    "actor_update",
+    "actor_entropy",
+    "reward_centering",
+    "change_margin",
+    "reward_politeness",
+    "politeness_range",
+    "time_feature",
+    "n_step",
+    "incentive_features",
+    "explore_guide",
+    "target_action",
+    "policy_prior",
+    "prior_warmup",
+    "prior_threshold",
+    "prior_gain_threshold",
+    "prior_bonus",
+    "eval_episodes",
+    "eval_seed",
+    "selection",
+    "selection_weight",
+    "selection_reference",
+    "selection_margin",
+    "learning_rate",
+    "gamma",
+    "tau",
+    "target_update_frequency",
+)
 CHECKPOINT_FILE = "checkpoint.pt"
 #: The best validated policy of a run (``Args.eval_every``); ``cavshield evaluate --policy DIR`` prefers it.
 BEST_POLICY_FILE = "best_policy.pt"
@@ -459,7 +539,7 @@ def n_step_targets(reward, terminated, truncated, next_q, gamma: float, n: int):
         if count <= 0:
             break
         live = alive[:count]
-        target[:count] += reward[k:] * live.unsqueeze(-1) * (gamma ** k)
+        target[:count] += reward[k:] * live.unsqueeze(-1) * (gamma**k)
         term, trunc = terminated[k:], truncated[k:]
         last = torch.zeros(count, dtype=torch.bool)
         last[-1] = True  # t + k is the window's last transition
@@ -511,8 +591,13 @@ def action_values(critic, hidden, embed, others_action, mask):
     from cavshield.planner.networks import NUM_EXECUTABLE, NUM_PROPOSABLE, one_hot_or_zero
 
     shape = mask.shape
-    return torch.stack([critic.head(hidden, embed, one_hot_or_zero(torch.full(shape, a), NUM_EXECUTABLE),
-                                    others_action, mask) for a in range(NUM_PROPOSABLE)], dim=-1)
+    return torch.stack(
+        [
+            critic.head(hidden, embed, one_hot_or_zero(torch.full(shape, a), NUM_EXECUTABLE), others_action, mask)
+            for a in range(NUM_PROPOSABLE)
+        ],
+        dim=-1,
+    )
 
 
 def greedy_cross_entropy(logits, q_each, change_margin: float = 0.0, reference=None):
@@ -533,8 +618,9 @@ def greedy_cross_entropy(logits, q_each, change_margin: float = 0.0, reference=N
     best = q_each.gather(-1, target.unsqueeze(-1)).squeeze(-1)
     baseline = q_each.gather(-1, reference.unsqueeze(-1)).squeeze(-1)
     target = torch.where(best <= baseline + change_margin, reference, target)
-    return torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1),
-                                             reduction="none").reshape(target.shape)
+    return torch.nn.functional.cross_entropy(
+        logits.reshape(-1, logits.shape[-1]), target.reshape(-1), reduction="none"
+    ).reshape(target.shape)
 
 
 def policy_entropy(logits):
@@ -576,7 +662,7 @@ def loss_weights(mask, length: int, burn_in: int, truncated, terminated):
     import torch
 
     steps = torch.arange(length - 1).view(-1, 1, 1)
-    after_burn_in = (steps >= burn_in)
+    after_burn_in = steps >= burn_in
     valid_now = mask[:-1]
     valid_next = mask[1:] | terminated[:-1].unsqueeze(-1)
     keep = after_burn_in & valid_now & valid_next & ~truncated[:-1].unsqueeze(-1)
@@ -607,8 +693,14 @@ def windows_per_batch(batch_size: int, n_agents: int) -> int:
     return max(1, -(-batch_size // max(1, n_agents)))
 
 
-def agent_rewards(reward: np.ndarray, env, executed: np.ndarray, reward_mix: float, politeness: float = 0.0,
-                  politeness_range: float = 50.0) -> np.ndarray:
+def agent_rewards(
+    reward: np.ndarray,
+    env,
+    executed: np.ndarray,
+    reward_mix: float,
+    politeness: float = 0.0,
+    politeness_range: float = 50.0,
+) -> np.ndarray:
     """Per-CAV training reward ``(E, C)``: ``(1 - λ) r + λ (w v_i + c_i + p G_i)``.
 
     ``v_i`` is CAV i's speed and ``c_i`` its comfort (``cavshield.env.metrics.comfort`` of its executed action and
@@ -684,8 +776,7 @@ def prior_proposals(args: Args, features: np.ndarray) -> np.ndarray:
     return mobil_proposals(features, threshold=args.prior_threshold)
 
 
-def prior_logit_bias(args: Args, features: np.ndarray,
-                     prior_actions: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
+def prior_logit_bias(args: Args, features: np.ndarray, prior_actions: np.ndarray | None = None) -> np.ndarray | None:
     """``(..., 3)`` float32 ``β · onehot(prior action)`` added to the actor's logits (``Args.prior_bonus``) for the
     networks' input ``features`` ``(..., F')`` (``prior_actions``: the prior's actions on them, if already
     computed); None when β = 0 or there is no prior."""
@@ -703,23 +794,28 @@ def episode_seed(seed: int, episode: int) -> int:
 
 
 # ================================== environment =========================================================
-def make_env(args: Args, batch_size: Optional[int] = None, seed: Optional[int] = None,
-             shielded: Optional[bool] = None):
+def make_env(args: Args, batch_size: int | None = None, seed: int | None = None, shielded: bool | None = None):
     """The batched freeway environment of ``args`` (``cavshield.env.agents.batched.BatchedEnv``, TEAM.md U1)."""
     from cavshield.env.agents.batched import BatchedEnv
-    from cavshield.env.sensing.observation import ObservationConfig
     from cavshield.env.scenarios.freeway import FreewayConfig
+    from cavshield.env.sensing.observation import ObservationConfig
     from cavshield.env.simulator import SimConfig
 
-    freeway = FreewayConfig(n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density,
-                            n_lanes=args.n_lanes)
+    freeway = FreewayConfig(
+        n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.n_lanes
+    )
     sim = SimConfig(decision_period=args.decision_period, n_lanes=args.n_lanes)
-    kwargs: dict[str, Any] = dict(freeway=freeway, sim=sim, batch_size=batch_size or args.num_envs,
-                                  seed=args.seed if seed is None else seed,
-                                  shielded=args.shielded if shielded is None else shielded,
-                                  observation=ObservationConfig(), episode_steps=args.steps,
-                                  terminate_on_collision=args.terminate_on_collision,
-                                  collision_penalty=args.collision_penalty)
+    kwargs: dict[str, Any] = dict(
+        freeway=freeway,
+        sim=sim,
+        batch_size=batch_size or args.num_envs,
+        seed=args.seed if seed is None else seed,
+        shielded=args.shielded if shielded is None else shielded,
+        observation=ObservationConfig(),
+        episode_steps=args.steps,
+        terminate_on_collision=args.terminate_on_collision,
+        collision_penalty=args.collision_penalty,
+    )
     if args.reward_weight is not None:
         kwargs["reward_weight"] = args.reward_weight
     return BatchedEnv(**kwargs)
@@ -748,7 +844,7 @@ class Learner:
         self.reward_offset = 0.0
         """Baseline subtracted from every training reward (``Args.reward_centering``)."""
 
-    def update(self, batch, change_margin: Optional[float] = None) -> dict[str, float]:
+    def update(self, batch, change_margin: float | None = None) -> dict[str, float]:
         """One critic and one actor step on a :class:`cavshield.planner.buffer.SequenceBatch`; returns the losses.
 
         ``change_margin``: κ of this step's greedy actor targets (None: ``args.change_margin``; ``inf``
@@ -764,8 +860,9 @@ class Learner:
         start[0] = True  # the window begins from a zero state
         prev_action = torch.from_numpy(batch.prev_action)
         reward = torch.from_numpy(batch.reward) - self.reward_offset
-        terminated, truncated = task_end_flags(torch.from_numpy(batch.terminated),
-                                               torch.from_numpy(batch.truncated), args.time_feature)
+        terminated, truncated = task_end_flags(
+            torch.from_numpy(batch.terminated), torch.from_numpy(batch.truncated), args.time_feature
+        )
         stored = batch.proposed if args.critic_action == "proposed" else batch.executed
         stored_action = action_vectors(torch.from_numpy(stored))
         length = features.shape[0]
@@ -788,8 +885,9 @@ class Learner:
             if args.n_step == 1:
                 target = td_target(reward[:-1], terminated[:-1], next_q[1:], args.gamma)
             else:
-                target, usable = n_step_targets(reward[:-1], terminated[:-1], truncated[:-1], next_q[1:],
-                                                args.gamma, args.n_step)
+                target, usable = n_step_targets(
+                    reward[:-1], terminated[:-1], truncated[:-1], next_q[1:], args.gamma, args.n_step
+                )
         if args.n_step > 1:  # a step whose n-step return hits a time limit has no valid target
             weights = weights * usable.unsqueeze(-1).to(weights.dtype)
         hidden, embed, _ = self.critic.recurrent(features, mask, start)
@@ -811,16 +909,14 @@ class Learner:
             if args.policy_prior != "none":
                 reference = torch.from_numpy(prior_action[:-1])
             margin = args.change_margin if change_margin is None else change_margin
-            actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], margin, reference),
-                                     actor_weights)
+            actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], margin, reference), actor_weights)
         else:
             own_action = pad_proposal(actor_action_vector(logits, args.actor_update, args.gumbel_temperature))
             q_pi = self.critic.head(hidden.detach(), embed.detach(), own_action, stored_action, mask)
             actor_loss = -masked_mean(q_pi[:-1], actor_weights)
         if args.actor_entropy > 0:
             actor_loss = actor_loss - args.actor_entropy * masked_mean(policy_entropy(logits[:-1]), actor_weights)
-        actor_loss = actor_loss + args.actor_logit_penalty * masked_mean(
-            (raw_logits[:-1] ** 2).mean(-1), actor_weights)
+        actor_loss = actor_loss + args.actor_logit_penalty * masked_mean((raw_logits[:-1] ** 2).mean(-1), actor_weights)
         self.actor_optimizer.zero_grad()
         actor_loss.backward()
         torch.nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm)
@@ -831,16 +927,24 @@ class Learner:
         if self.updates % args.target_update_frequency == 0:
             soft_update(self.target_actor, self.actor, args.tau)
             soft_update(self.target_critic, self.critic, args.tau)
-        return {"losses/critic_loss": float(critic_loss.detach()), "losses/actor_loss": float(actor_loss.detach()),
-                "losses/q_values": float(masked_mean(q[:-1].detach(), weights))}
+        return {
+            "losses/critic_loss": float(critic_loss.detach()),
+            "losses/actor_loss": float(actor_loss.detach()),
+            "losses/q_values": float(masked_mean(q[:-1].detach(), weights)),
+        }
 
     def state_dict(self) -> dict:
         """Weights and optimiser states."""
-        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-                "target_actor": self.target_actor.state_dict(), "target_critic": self.target_critic.state_dict(),
-                "actor_optimizer": self.actor_optimizer.state_dict(),
-                "critic_optimizer": self.critic_optimizer.state_dict(), "updates": self.updates,
-                "reward_offset": self.reward_offset}
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "target_actor": self.target_actor.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "updates": self.updates,
+            "reward_offset": self.reward_offset,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         """Inverse of :meth:`state_dict`."""
@@ -854,9 +958,18 @@ class Learner:
         self.reward_offset = float(state.get("reward_offset", 0.0))
 
 
-def select_actions(actor, obs_features, prev_action, start, state, epsilon: float, rng: np.random.Generator,
-                   guide: Optional[np.ndarray] = None, guide_fraction: float = 0.0,
-                   logit_bias: Optional[np.ndarray] = None):
+def select_actions(
+    actor,
+    obs_features,
+    prev_action,
+    start,
+    state,
+    epsilon: float,
+    rng: np.random.Generator,
+    guide: np.ndarray | None = None,
+    guide_fraction: float = 0.0,
+    logit_bias: np.ndarray | None = None,
+):
     """ε-greedy proposals ``(E, C)`` int64 and the actor's next recurrent state.
 
     The greedy action is ``argmax π(o^i)`` of the shared actor after its state was reset where
@@ -868,8 +981,12 @@ def select_actions(actor, obs_features, prev_action, start, state, epsilon: floa
     import torch
 
     with torch.no_grad():
-        logits, state = actor(torch.from_numpy(obs_features)[None], torch.from_numpy(prev_action)[None],
-                              torch.from_numpy(start)[None], state)
+        logits, state = actor(
+            torch.from_numpy(obs_features)[None],
+            torch.from_numpy(prev_action)[None],
+            torch.from_numpy(start)[None],
+            state,
+        )
     logits = logits[0] if logit_bias is None else logits[0] + torch.from_numpy(logit_bias)
     greedy = logits.argmax(-1).numpy().astype(np.int64)
     random_action = rng.integers(0, 3, size=greedy.shape)
@@ -885,25 +1002,42 @@ def checkpoint_payload(args: Args, learner: Learner, counters: dict, rng: np.ran
 
     from cavshield.planner.checkpoint import CHECKPOINT_FORMAT
 
-    return {"format": CHECKPOINT_FORMAT, "kind": "train", "args": dataclasses.asdict(args),
-            "obs_size": args.obs_size, "n_agents": args.n_agents, "hidden_size": args.hidden_size,
-            "learner": learner.state_dict(), "counters": dict(counters),
-            "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state()}
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "kind": "train",
+        "args": dataclasses.asdict(args),
+        "obs_size": args.obs_size,
+        "n_agents": args.n_agents,
+        "hidden_size": args.hidden_size,
+        "learner": learner.state_dict(),
+        "counters": dict(counters),
+        "numpy_rng": json.dumps(rng.bit_generator.state),
+        "torch_rng": torch.get_rng_state(),
+    }
 
 
-def save_checkpoint(run_dir: Path, args: Args, learner: Learner, buffer, counters: dict,
-                    rng: np.random.Generator) -> None:
+def save_checkpoint(
+    run_dir: Path, args: Args, learner: Learner, buffer, counters: dict, rng: np.random.Generator
+) -> None:
     """Write ``buffer.pt`` then ``checkpoint.pt`` atomically; both carry the step they belong to."""
     from cavshield.planner.checkpoint import CHECKPOINT_FORMAT, save_atomic, to_tensor_tree
 
     if args.save_buffer:
-        save_atomic({"format": CHECKPOINT_FORMAT, "kind": "buffer", "global_step": counters["global_step"],
-                     "buffer": to_tensor_tree(buffer.state_dict())}, run_dir / BUFFER_FILE)
+        save_atomic(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "kind": "buffer",
+                "global_step": counters["global_step"],
+                "buffer": to_tensor_tree(buffer.state_dict()),
+            },
+            run_dir / BUFFER_FILE,
+        )
     save_atomic(checkpoint_payload(args, learner, counters, rng), run_dir / CHECKPOINT_FILE)
 
 
-def selection_score(args: Args, velocity: float, comfort: float, comfort_required: Optional[float],
-                    unsafe: int = 0) -> float:
+def selection_score(
+    args: Args, velocity: float, comfort: float, comfort_required: float | None, unsafe: int = 0
+) -> float:
     """The validation score that ``best_policy.pt`` maximises (``Args.selection``): ``score``: w·v̄ + c̄;
     ``comfort-constrained``: v̄ - P·max(0, c_req - c̄) - P·u [m/s], an exact penalty (P =
     :data:`COMFORT_SHORTFALL_PENALTY`) that ranks the policies meeting c_req by their speed and those short
@@ -921,14 +1055,14 @@ def selection_score(args: Args, velocity: float, comfort: float, comfort_require
     return velocity - COMFORT_SHORTFALL_PENALTY * (max(0.0, comfort_required - comfort) + unsafe)
 
 
-def validation_env(args: Args, env_factory: Optional[Callable[..., Any]] = None, shielded: Optional[bool] = None):
+def validation_env(args: Args, env_factory: Callable[..., Any] | None = None, shielded: bool | None = None):
     """``(env, num_envs)``: the validation scenarios' environment (``eval_seed``; shielded as in training
     unless ``shielded`` says otherwise)."""
     num_envs = min(EVAL_NUM_ENVS, args.eval_episodes)
     return (env_factory or make_env)(args, batch_size=num_envs, seed=args.eval_seed, shielded=shielded), num_envs
 
 
-def required_comfort(args: Args, env_factory: Optional[Callable[..., Any]] = None) -> Optional[float]:
+def required_comfort(args: Args, env_factory: Callable[..., Any] | None = None) -> float | None:
     """c_req of the ``comfort-constrained`` selection: the comfort of ``selection_reference`` on the
     validation scenarios plus ``selection_margin``; None for the ``score`` selection. The reference runs
     shielded, as ``cavshield evaluate`` runs the baselines, also when the validated policy does not
@@ -939,14 +1073,16 @@ def required_comfort(args: Args, env_factory: Optional[Callable[..., Any]] = Non
     from cavshield.planner.evaluate import BaselinePolicy, rollout
 
     env, num_envs = validation_env(args, env_factory, shielded=True)
-    reference = BaselinePolicy(build_baseline(args.selection_reference, int(env.n_agents), args.n_lanes, args.steps,
-                                              args.decision_period))
+    reference = BaselinePolicy(
+        build_baseline(args.selection_reference, int(env.n_agents), args.n_lanes, args.steps, args.decision_period)
+    )
     metrics = rollout(env, reference, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
     return float(metrics["comfort"]) + args.selection_margin
 
 
-def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None,
-             comfort_required: Optional[float] = None) -> dict[str, Any]:
+def validate(
+    args: Args, actor, env_factory: Callable[..., Any] | None = None, comfort_required: float | None = None
+) -> dict[str, Any]:
     """Metrics of the greedy ``actor`` on the validation scenarios (``Args.eval_episodes``, ``eval_seed``,
     shielded as in training) plus its :func:`selection_score` ``score``. ``comfort_required``: the bar of
     :func:`required_comfort`, computed here when not given (``main`` computes it once per run)."""
@@ -956,11 +1092,13 @@ def validate(args: Args, actor, env_factory: Optional[Callable[..., Any]] = None
         comfort_required = required_comfort(args, env_factory)
 
     env, num_envs = validation_env(args, env_factory)
-    policy = PlannerPolicy(actor, args.algo, args.steps if args.time_feature else None, args.incentive_features,
-                           prior_args=args)
+    policy = PlannerPolicy(
+        actor, args.algo, args.steps if args.time_feature else None, args.incentive_features, prior_args=args
+    )
     metrics = rollout(env, policy, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
-    metrics["score"] = selection_score(args, metrics["average_velocity_mps"], metrics["comfort"], comfort_required,
-                                       int(metrics["unsafe_actions"]))
+    metrics["score"] = selection_score(
+        args, metrics["average_velocity_mps"], metrics["comfort"], comfort_required, int(metrics["unsafe_actions"])
+    )
     return metrics
 
 
@@ -968,11 +1106,20 @@ def save_best_policy(run_dir: Path, args: Args, learner: Learner, metrics: dict,
     """Write the actor as ``best_policy.pt`` (atomically), in the layout ``cavshield.planner.evaluate.load_policy`` reads."""
     from cavshield.planner.checkpoint import CHECKPOINT_FORMAT, save_atomic
 
-    save_atomic({"format": CHECKPOINT_FORMAT, "kind": "policy", "args": dataclasses.asdict(args),
-                 "obs_size": args.obs_size, "n_agents": args.n_agents, "hidden_size": args.hidden_size,
-                 "learner": {"actor": learner.actor.state_dict()}, "episode": episode,
-                 "validation": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}},
-                run_dir / BEST_POLICY_FILE)
+    save_atomic(
+        {
+            "format": CHECKPOINT_FORMAT,
+            "kind": "policy",
+            "args": dataclasses.asdict(args),
+            "obs_size": args.obs_size,
+            "n_agents": args.n_agents,
+            "hidden_size": args.hidden_size,
+            "learner": {"actor": learner.actor.state_dict()},
+            "episode": episode,
+            "validation": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))},
+        },
+        run_dir / BEST_POLICY_FILE,
+    )
 
 
 def check_resume_compatible(saved: dict, args: Args) -> None:
@@ -981,19 +1128,20 @@ def check_resume_compatible(saved: dict, args: Args) -> None:
 
     for name in RESUME_FIXED_FIELDS:
         if saved.get(name) != getattr(args, name):
-            raise CheckpointError(f"cannot resume: checkpoint has {name}={saved.get(name)!r}, "
-                                  f"this run has {name}={getattr(args, name)!r}")
+            raise CheckpointError(
+                f"cannot resume: checkpoint has {name}={saved.get(name)!r}, this run has {name}={getattr(args, name)!r}"
+            )
 
 
-def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dict:
+def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     """Train; returns a summary dict (also written to ``out/summary.json``)."""
     import torch
     from tqdm import tqdm
 
     from cavshield.planner.buffer import SequenceReplayBuffer
     from cavshield.planner.checkpoint import CheckpointError, load_checkpoint, to_numpy_tree
-    from cavshield.shield.files import write_text_atomic
     from cavshield.planner.logger import ScalarLogger, plot_reward_curve, truncate_scalars
+    from cavshield.shield.files import write_text_atomic
 
     torch.set_num_threads(args.torch_threads)
     run_dir = Path(args.out)
@@ -1009,29 +1157,48 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     env = (env_factory or make_env)(args)
     args.n_agents, args.obs_size = int(env.n_agents), int(env.obs_size) + extra_features(args)
     if args.n_agents == 0:
-        raise ValueError(f"the scenario has no CAV (cav_ratio={args.cav_ratio}, n_vehicles={args.n_vehicles})"
-                         ": nothing to train")
-    decoding = [name for name, on in (("incentive_features", args.incentive_features),
-                                      ("policy_prior", args.policy_prior != "none"),
-                                      ("explore_guide", args.explore_guide > 0)) if on]
+        raise ValueError(
+            f"the scenario has no CAV (cav_ratio={args.cav_ratio}, n_vehicles={args.n_vehicles}): nothing to train"
+        )
+    decoding = [
+        name
+        for name, on in (
+            ("incentive_features", args.incentive_features),
+            ("policy_prior", args.policy_prior != "none"),
+            ("explore_guide", args.explore_guide > 0),
+        )
+        if on
+    ]
     from cavshield.env.sensing.observation import OBS_SIZE
 
     if decoding and int(env.obs_size) != OBS_SIZE:
-        raise ValueError(f"{', '.join(decoding)} decode the freeway observation layout (F = {OBS_SIZE}, "
-                         f"cavshield.env.sensing.observation), this environment has F = {env.obs_size}; switch them off")
+        raise ValueError(
+            f"{', '.join(decoding)} decode the freeway observation layout (F = {OBS_SIZE}, "
+            f"cavshield.env.sensing.observation), this environment has F = {env.obs_size}; switch them off"
+        )
 
     # ---- agent and replay buffer -------------------------------------------------------------------------
     learner = Learner(args, args.obs_size)
     buffer = SequenceReplayBuffer(args.buffer_size, args.num_envs, args.n_agents, args.obs_size)
-    counters = {"global_step": 0, "episode": 0, "wall_time": 0.0, "cpu_time": 0.0, "unsafe_total": 0,
-                "collisions_total": 0, "best_score": -math.inf, "best_episode": 0}
+    counters = {
+        "global_step": 0,
+        "episode": 0,
+        "wall_time": 0.0,
+        "cpu_time": 0.0,
+        "unsafe_total": 0,
+        "collisions_total": 0,
+        "best_score": -math.inf,
+        "best_episode": 0,
+    }
 
     if args.resume:
         saved = load_checkpoint(run_dir / CHECKPOINT_FILE)
         check_resume_compatible(saved["args"], args)
         if saved["obs_size"] != args.obs_size or saved["n_agents"] != args.n_agents:
-            raise CheckpointError(f"cannot resume: checkpoint has obs_size={saved['obs_size']}, "
-                                  f"n_agents={saved['n_agents']}, the environment {args.obs_size}, {args.n_agents}")
+            raise CheckpointError(
+                f"cannot resume: checkpoint has obs_size={saved['obs_size']}, "
+                f"n_agents={saved['n_agents']}, the environment {args.obs_size}, {args.n_agents}"
+            )
         learner.load_state_dict(saved["learner"])
         counters = dict(saved["counters"])
         rng.bit_generator.state = json.loads(saved["numpy_rng"])
@@ -1059,8 +1226,14 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     # the selection's comfort bar, from the reference policy on the validation scenarios (deterministic, so a
     # resumed run computes the same value)
     comfort_required = required_comfort(args, env_factory) if args.eval_every else None
-    bar = tqdm(total=args.episodes, initial=counters["episode"], disable=not args.progress,
-               desc=f"train {args.algo}", unit="ep", dynamic_ncols=True)
+    bar = tqdm(
+        total=args.episodes,
+        initial=counters["episode"],
+        disable=not args.progress,
+        desc=f"train {args.algo}",
+        unit="ep",
+        dynamic_ncols=True,
+    )
     losses: dict[str, float] = {}
     while counters["episode"] < args.episodes:
         episode = counters["episode"]
@@ -1072,17 +1245,39 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
         start = np.ones(args.num_envs, dtype=bool)
         running_return = np.zeros(args.num_envs)
         finished_returns: list[float] = []
-        sums = {"speed": 0.0, "comfort": 0.0, "unsafe": 0, "changed": 0, "proposals": 0, "collisions": 0,
-                "emergency": 0, "min_headway": math.inf}
+        sums = {
+            "speed": 0.0,
+            "comfort": 0.0,
+            "unsafe": 0,
+            "changed": 0,
+            "proposals": 0,
+            "collisions": 0,
+            "emergency": 0,
+            "min_headway": math.inf,
+        }
         for t in range(args.steps):
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
-            features = policy_features(obs.features, episode_step, args.incentive_features,
-                                       args.steps if args.time_feature else None)
-            prior_action = (prior_proposals(args, features) if args.explore_guide > 0 or (
-                args.prior_bonus > 0 and args.policy_prior != "none") else None)
+            features = policy_features(
+                obs.features, episode_step, args.incentive_features, args.steps if args.time_feature else None
+            )
+            prior_action = (
+                prior_proposals(args, features)
+                if args.explore_guide > 0 or (args.prior_bonus > 0 and args.policy_prior != "none")
+                else None
+            )
             guide = prior_action if args.explore_guide > 0 else None
-            proposed, state = select_actions(learner.actor, features, prev_action, start, state, epsilon, rng,
-                                             guide, args.explore_guide, prior_logit_bias(args, features, prior_action))
+            proposed, state = select_actions(
+                learner.actor,
+                features,
+                prev_action,
+                start,
+                state,
+                epsilon,
+                rng,
+                guide,
+                args.explore_guide,
+                prior_logit_bias(args, features, prior_action),
+            )
             next_obs, reward, terminated, truncated, info = env.step(proposed)
             collision = np.asarray(info["collision"], dtype=bool)
             reward = np.asarray(reward, dtype=np.float64)  # the env subtracts collision_penalty
@@ -1091,11 +1286,21 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             executed = np.asarray(info["executed_action"], dtype=np.int64)
             changed = np.asarray(info["shield_changed"], dtype=bool)
             unsafe = np.asarray(info["unsafe"], dtype=np.int64)
-            buffer.add(features=features, mask=obs.mask, proposed=proposed, executed=executed,
-                       changed=changed, prev_action=prev_action, start=start,
-                       reward=agent_rewards(reward, env, executed, args.reward_mix, args.reward_politeness,
-                                            args.politeness_range),
-                       terminated=terminated, truncated=truncated, unsafe=unsafe)
+            buffer.add(
+                features=features,
+                mask=obs.mask,
+                proposed=proposed,
+                executed=executed,
+                changed=changed,
+                prev_action=prev_action,
+                start=start,
+                reward=agent_rewards(
+                    reward, env, executed, args.reward_mix, args.reward_politeness, args.politeness_range
+                ),
+                terminated=terminated,
+                truncated=truncated,
+                unsafe=unsafe,
+            )
             done = terminated | truncated
             # ---- statistics ------------------------------------------------------------------------------
             valid = np.asarray(obs.mask, dtype=bool)
@@ -1117,16 +1322,20 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
             obs = next_obs
             counters["global_step"] += 1
             # ---- learning --------------------------------------------------------------------------------
-            if (counters["global_step"] > args.learning_starts
-                    and counters["global_step"] % args.train_frequency == 0
-                    and buffer.can_sample(args.sequence_length)):
+            if (
+                counters["global_step"] > args.learning_starts
+                and counters["global_step"] % args.train_frequency == 0
+                and buffer.can_sample(args.sequence_length)
+            ):
                 if args.reward_centering and learner.updates == 0:
                     learner.reward_offset = reward_baseline(buffer)
                 warming_up = counters["global_step"] <= args.prior_warmup * args.total_steps
                 margin = math.inf if warming_up else None
                 for _ in range(args.updates_per_train):
-                    losses = learner.update(buffer.sample(windows_per_batch(args.batch_size, args.n_agents),
-                                                          args.sequence_length, rng), margin)
+                    losses = learner.update(
+                        buffer.sample(windows_per_batch(args.batch_size, args.n_agents), args.sequence_length, rng),
+                        margin,
+                    )
                 if learner.updates % 10 == 0:
                     for key, value in losses.items():
                         logger.scalar(key, value, counters["global_step"])
@@ -1136,11 +1345,16 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
         counters["collisions_total"] += sums["collisions"]
         step = counters["global_step"]
         row = {
-            "episode": counters["episode"], "global_step": step,
+            "episode": counters["episode"],
+            "global_step": step,
             "episodic_return": float(np.mean(finished_returns)) if finished_returns else float("nan"),
-            "mean_speed": sums["speed"] / args.steps, "comfort": sums["comfort"] / args.steps,
-            "unsafe": sums["unsafe"], "intervention_rate": sums["changed"] / max(1, sums["proposals"]),
-            "collisions": sums["collisions"], "emergency": sums["emergency"], "min_headway": sums["min_headway"],
+            "mean_speed": sums["speed"] / args.steps,
+            "comfort": sums["comfort"] / args.steps,
+            "unsafe": sums["unsafe"],
+            "intervention_rate": sums["changed"] / max(1, sums["proposals"]),
+            "collisions": sums["collisions"],
+            "emergency": sums["emergency"],
+            "min_headway": sums["min_headway"],
             "epsilon": epsilon,
         }
         logger.scalar("charts/episodic_return", row["episodic_return"], step)
@@ -1152,15 +1366,21 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
         logger.scalar("shield/emergency_stops", row["emergency"], step)
         logger.scalar("safety/collisions", row["collisions"], step)
         logger.scalar("safety/min_headway", row["min_headway"], step)
-        episodes_csv.write(",".join(repr(row[c]) if isinstance(row[c], float) else str(row[c])
-                                    for c in EPISODE_COLUMNS) + "\n")
+        episodes_csv.write(
+            ",".join(repr(row[c]) if isinstance(row[c], float) else str(row[c]) for c in EPISODE_COLUMNS) + "\n"
+        )
         episodes_csv.flush()
         counters["wall_time"] = time.perf_counter() - t_started
         counters["cpu_time"] = time.process_time() - cpu_started
         logger.scalar("perf/steps_per_second", step * args.num_envs / max(1e-9, counters["wall_time"]), step)
         bar.update(1)
-        bar.set_postfix(R=f"{row['episodic_return']:.2f}", v=f"{row['mean_speed']:.2f}",
-                        c=f"{row['comfort']:.2f}", unsafe=row["unsafe"], eps=f"{epsilon:.2f}")
+        bar.set_postfix(
+            R=f"{row['episodic_return']:.2f}",
+            v=f"{row['mean_speed']:.2f}",
+            c=f"{row['comfort']:.2f}",
+            unsafe=row["unsafe"],
+            eps=f"{epsilon:.2f}",
+        )
         episodes_this_run += 1
         if args.eval_every and (counters["episode"] % args.eval_every == 0 or counters["episode"] == args.episodes):
             validation = validate(args, learner.actor, env_factory, comfort_required)
@@ -1181,11 +1401,19 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
     bar.close()
     logger.close()
     episodes_csv.close()
-    summary = {"algo": args.algo, "episodes": counters["episode"], "global_step": counters["global_step"],
-               "transitions": counters["global_step"] * args.num_envs, "updates": learner.updates,
-               "unsafe_total": counters["unsafe_total"], "collisions_total": counters["collisions_total"],
-               "wall_time_s": counters["wall_time"], "cpu_time_s": counters["cpu_time"],
-               "obs_size": args.obs_size, "n_agents": args.n_agents}
+    summary = {
+        "algo": args.algo,
+        "episodes": counters["episode"],
+        "global_step": counters["global_step"],
+        "transitions": counters["global_step"] * args.num_envs,
+        "updates": learner.updates,
+        "unsafe_total": counters["unsafe_total"],
+        "collisions_total": counters["collisions_total"],
+        "wall_time_s": counters["wall_time"],
+        "cpu_time_s": counters["cpu_time"],
+        "obs_size": args.obs_size,
+        "n_agents": args.n_agents,
+    }
     if args.eval_every:
         summary.update(best_validation_score=counters["best_score"], best_episode=counters["best_episode"])
     plot_reward_curve(run_dir, title=f"{args.algo}: ρ={args.density}, CAV ratio {args.cav_ratio}")
@@ -1194,8 +1422,19 @@ def main(args: Args, env_factory: Optional[Callable[[Args], Any]] = None) -> dic
 
 
 #: Columns of ``episodes.csv`` (one row per training episode).
-EPISODE_COLUMNS = ("episode", "global_step", "episodic_return", "mean_speed", "comfort", "unsafe",
-                   "intervention_rate", "collisions", "emergency", "min_headway", "epsilon")
+EPISODE_COLUMNS = (
+    "episode",
+    "global_step",
+    "episodic_return",
+    "mean_speed",
+    "comfort",
+    "unsafe",
+    "intervention_rate",
+    "collisions",
+    "emergency",
+    "min_headway",
+    "epsilon",
+)
 
 
 def truncate_episodes_csv(path: Path, episodes: int) -> None:
@@ -1212,10 +1451,12 @@ def truncate_episodes_csv(path: Path, episodes: int) -> None:
 def _recording(action_class):
     """``action_class`` that also records its ``dest`` in ``namespace.explicit_fields`` (flags given on the
     command line, which a ``--preset`` must not override)."""
+
     class Recording(action_class):
         def __call__(self, parser, namespace, values, option_string=None):
             super().__call__(parser, namespace, values, option_string)
             namespace.explicit_fields = set(getattr(namespace, "explicit_fields", set())) | {self.dest}
+
     return Recording
 
 
@@ -1223,10 +1464,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """One ``--flag`` per ``Args`` field (``--cav-ratio`` for ``cav_ratio``), help from the docstrings, and
     ``--preset`` (:data:`PRESETS`)."""
     docs = field_docs()
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="default",
-                        help="start from a named configuration, then apply the other flags: 'default' (the Args "
-                             "defaults) or 'paper' (the paper's hyper-parameter table and Algorithm 1 as written: "
-                             + ", ".join(f"{k}={v}" for k, v in PRESETS["paper"].items()) + ")")
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="default",
+        help="start from a named configuration, then apply the other flags: 'default' (the Args "
+        "defaults) or 'paper' (the paper's hyper-parameter table and Algorithm 1 as written: "
+        + ", ".join(f"{k}={v}" for k, v in PRESETS["paper"].items())
+        + ")",
+    )
     for field in dataclasses.fields(Args):
         if field.name in ("n_agents", "obs_size"):
             continue
@@ -1235,8 +1481,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help_text = docs.get(field.name, "") + f" (default: {default})"
         store = _recording(argparse._StoreAction)
         if field.type in ("bool", bool):
-            parser.add_argument(flag, default=default, action=_recording(argparse.BooleanOptionalAction),
-                                help=help_text)
+            parser.add_argument(
+                flag, default=default, action=_recording(argparse.BooleanOptionalAction), help=help_text
+            )
         elif field.type in ("int", int):
             parser.add_argument(flag, type=int, default=default, action=store, help=help_text)
         elif field.type in ("float", float):
@@ -1273,8 +1520,12 @@ def field_docs() -> dict[str, str]:
     docs: dict[str, str] = {}
     body = tree.body[0].body  # type: ignore[attr-defined]
     for node, following in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(following, ast.Expr) \
-                and isinstance(following.value, ast.Constant) and isinstance(following.value.value, str):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+            and isinstance(following.value.value, str)
+        ):
             docs[node.target.id] = " ".join(following.value.value.split())  # type: ignore[union-attr]
     return docs
 

@@ -17,16 +17,18 @@ any parameter values. Combination steps marked ``linear`` are decided on the lin
 
 Statements in math: ``proofs/README.md``.
 """
+
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from types import SimpleNamespace
-from typing import Any, Callable
+from typing import Any
 
+from cavshield.proofs.model import ParamEnv, ego_plan_travel, leader_reachable, phi_acceleration, speed_after, travel
 from cavshield.shield import emergency as em
 from cavshield.shield import lane_change as lc
 from cavshield.shield import safe_distance as sd
-from cavshield.proofs.model import ParamEnv, ego_plan_travel, leader_reachable, phi_acceleration, speed_after, travel
 
 Obligation = tuple[list[Any], Any]
 
@@ -63,8 +65,9 @@ def _brakes(brake_rear: Any, brake_front: Any, headway: Any) -> Any:
 def f_braking_stop_point(ops: Any, b: Any, v: Any, t: Any) -> Obligation:
     """F1: braking at b, travel(v, -b, t) + v(t)^2/(2b) = v^2/(2b): the stopping point never moves."""
     hyps = [b > 0, v >= 0, t >= 0]
-    concl = travel(v, 0 - b, t, ops) + sd.stopping_distance(speed_after(v, 0 - b, t, ops), b, ops) \
-        == sd.stopping_distance(v, b, ops)
+    concl = travel(v, 0 - b, t, ops) + sd.stopping_distance(
+        speed_after(v, 0 - b, t, ops), b, ops
+    ) == sd.stopping_distance(v, b, ops)
     return hyps, concl
 
 
@@ -79,24 +82,33 @@ def f_plan_stop_point(ops: Any, b: Any, v: Any, a: Any, h: Any, t: Any) -> Oblig
     hyps = [b > 0, v >= 0, h >= 0, t >= h]
     v_h = speed_after(v, a, h, ops)
     speed_t = speed_after(v_h, 0 - b, t - h, ops)
-    concl = ego_plan_travel(v, a, h, b, t, ops) + sd.stopping_distance(speed_t, b, ops) \
-        == sd.distance_accelerate_then_brake(v, a, h, b, ops)
+    concl = ego_plan_travel(v, a, h, b, t, ops) + sd.stopping_distance(
+        speed_t, b, ops
+    ) == sd.distance_accelerate_then_brake(v, a, h, b, ops)
     return hyps, concl
 
 
 def f_hold_semigroup(ops: Any, b: Any, v: Any, a: Any, t: Any, tau: Any) -> Obligation:
     """F4: holding a for t then for τ is holding it for t + τ: travel(v,a,t) + d(v(t), a, τ) = d(v, a, t+τ)."""
     hyps = [b > 0, v >= 0, t >= 0, tau >= 0]
-    concl = travel(v, a, t, ops) + sd.distance_accelerate_then_brake(speed_after(v, a, t, ops), a, tau, b, ops) \
-        == sd.distance_accelerate_then_brake(v, a, t + tau, b, ops)
+    concl = travel(v, a, t, ops) + sd.distance_accelerate_then_brake(
+        speed_after(v, a, t, ops), a, tau, b, ops
+    ) == sd.distance_accelerate_then_brake(v, a, t + tau, b, ops)
     return hyps, concl
 
 
 def f_slower_rear_travels_less(ops: Any, b_rear: Any, b_front: Any, vr: Any, vf: Any, a: Any, t: Any) -> Obligation:
     """F6: a rear vehicle holding a >= -b_rear that is slower than the front one braking at b_front >= b_rear
     at time t was slower all along (relative speed is monotone), so it travelled no further."""
-    hyps = [b_rear > 0, b_rear <= b_front, a >= 0 - b_rear, vr >= 0, vf >= 0, t >= 0,
-            speed_after(vr, a, t, ops) < speed_after(vf, 0 - b_front, t, ops)]
+    hyps = [
+        b_rear > 0,
+        b_rear <= b_front,
+        a >= 0 - b_rear,
+        vr >= 0,
+        vf >= 0,
+        t >= 0,
+        speed_after(vr, a, t, ops) < speed_after(vf, 0 - b_front, t, ops),
+    ]
     return hyps, travel(vr, a, t, ops) <= travel(vf, 0 - b_front, t, ops)
 
 
@@ -104,8 +116,10 @@ def f_travel_semigroup(ops: Any, v: Any, u: Any, t1: Any, t2: Any) -> Obligation
     """F7: holding u for t1 then t2 is holding it for t1 + t2 (position and speed), for u <= 0."""
     hyps = [v >= 0, u <= 0, t1 >= 0, t2 >= 0]
     v1 = speed_after(v, u, t1, ops)
-    return hyps, ops.all_(travel(v, u, t1, ops) + travel(v1, u, t2, ops) == travel(v, u, t1 + t2, ops),
-                          speed_after(v1, u, t2, ops) == speed_after(v, u, t1 + t2, ops))
+    return hyps, ops.all_(
+        travel(v, u, t1, ops) + travel(v1, u, t2, ops) == travel(v, u, t1 + t2, ops),
+        speed_after(v1, u, t2, ops) == speed_after(v, u, t1 + t2, ops),
+    )
 
 
 def f_braking_speed_order(ops: Any, b_rear: Any, b_front: Any, x: Any, y: Any, t: Any) -> Obligation:
@@ -128,6 +142,7 @@ def f_safe_congruence_free(ops: Any, p: ParamEnv) -> Obligation:
 def _f_generic(build: Callable[..., Obligation], names: tuple[str, ...]) -> Callable[[Any, ParamEnv], Obligation]:
     def lemma(ops: Any, p: ParamEnv) -> Obligation:
         return build(ops, *_vars(ops, *names))
+
     lemma.__doc__ = build.__doc__
     lemma.__name__ = build.__name__
     return lemma
@@ -156,8 +171,11 @@ def l1_worst_case_neighbour(ops: Any, p: ParamEnv) -> Obligation:
     """
     v0, t0, x, w, u, tau = _vars(ops, "v0", "T", "x", "w", "u", "tau")
     b = p.brake_other
-    premises = p.assumptions() + [v0 >= 0, t0 >= 0, tau >= 0, u >= 0 - b, u <= p.accel_other_max] \
+    premises = (
+        p.assumptions()
+        + [v0 >= 0, t0 >= 0, tau >= 0, u >= 0 - b, u <= p.accel_other_max]
         + leader_reachable(ops, v0, t0, x, w, b)
+    )
     x1 = x + travel(w, u, tau, ops)
     w1 = speed_after(w, u, tau, ops)
     return premises, ops.all_(*leader_reachable(ops, v0, t0 + tau, x1, w1, b))
@@ -199,10 +217,17 @@ def l2_stopping_point_within_period(ops: Any, p: ParamEnv) -> Obligation:
 # =================================================================================================
 def _l4(ops: Any, q: Any, g: Any, vr: Any, vf: Any, a: Any, h: Any, t: Any, xf: Any) -> Obligation:
     """Generic L4 for a rear vehicle (brake q.brake_ego) behind a front one (worst braking q.brake_other)."""
-    hyps = [q.brake_ego > 0, q.brake_ego <= q.brake_other, vr >= 0, vf >= 0, h >= 0, t >= 0,
-            a >= 0 - q.brake_ego,
-            sd.is_safe_distance(g, vr, vf, a, h, q, ops),
-            xf >= travel(vf, 0 - q.brake_other, t, ops)]
+    hyps = [
+        q.brake_ego > 0,
+        q.brake_ego <= q.brake_other,
+        vr >= 0,
+        vf >= 0,
+        h >= 0,
+        t >= 0,
+        a >= 0 - q.brake_ego,
+        sd.is_safe_distance(g, vr, vf, a, h, q, ops),
+        xf >= travel(vf, 0 - q.brake_other, t, ops),
+    ]
     concl = g + xf - ego_plan_travel(vr, a, h, q.brake_ego, t, ops) > q.min_headway
     return hyps, concl
 
@@ -246,25 +271,31 @@ def _l4_case(which: str) -> Callable[[Any, ParamEnv], Obligation]:
             v_rear = speed_after(speed_after(vr, a, h, ops), 0 - br, t - h, ops)
         faster = v_rear >= v_front
         if which == "hold/rear-faster":
-            hyps += [faster,
-                     _inst(ops, _l2(ops, br, vr, a, t, h)),
-                     _inst(ops, f_braking_stop_point(ops, bf, vf, t)),
-                     _inst(ops, f_stopping_distance_order(ops, br, bf, v_rear, v_front))]
+            hyps += [
+                faster,
+                _inst(ops, _l2(ops, br, vr, a, t, h)),
+                _inst(ops, f_braking_stop_point(ops, bf, vf, t)),
+                _inst(ops, f_stopping_distance_order(ops, br, bf, v_rear, v_front)),
+            ]
         elif which == "hold/rear-slower":
             hyps += [ops.not_(faster), _inst(ops, f_slower_rear_travels_less(ops, br, bf, vr, vf, a, t))]
         elif which == "brake/rear-faster":
-            hyps += [faster,
-                     _inst(ops, f_plan_stop_point(ops, br, vr, a, h, t)),
-                     _inst(ops, f_braking_stop_point(ops, bf, vf, t)),
-                     _inst(ops, f_stopping_distance_order(ops, br, bf, v_rear, v_front))]
+            hyps += [
+                faster,
+                _inst(ops, f_plan_stop_point(ops, br, vr, a, h, t)),
+                _inst(ops, f_braking_stop_point(ops, bf, vf, t)),
+                _inst(ops, f_stopping_distance_order(ops, br, bf, v_rear, v_front)),
+            ]
         elif which == "brake/rear-slower":
             v_h = speed_after(vr, a, h, ops)
             vf_h = speed_after(vf, 0 - bf, h, ops)
-            hyps += [ops.not_(faster),
-                     _inst(ops, f_travel_semigroup(ops, vf, 0 - bf, h, t - h)),
-                     _inst(ops, f_braking_speed_order(ops, br, bf, v_h, vf_h, t - h)),
-                     _inst(ops, f_slower_rear_travels_less(ops, br, bf, vr, vf, a, h)),
-                     _inst(ops, f_slower_rear_travels_less(ops, br, bf, v_h, vf_h, 0 - br, t - h))]
+            hyps += [
+                ops.not_(faster),
+                _inst(ops, f_travel_semigroup(ops, vf, 0 - bf, h, t - h)),
+                _inst(ops, f_braking_speed_order(ops, br, bf, v_h, vf_h, t - h)),
+                _inst(ops, f_slower_rear_travels_less(ops, br, bf, vr, vf, a, h)),
+                _inst(ops, f_slower_rear_travels_less(ops, br, bf, v_h, vf_h, 0 - br, t - h)),
+            ]
         else:  # pragma: no cover
             raise ValueError(which)
         return hyps, concl
@@ -290,14 +321,19 @@ def l4_from_f5(ops: Any, p: ParamEnv) -> Obligation:
 # =================================================================================================
 # L3 invariant at every instant of a period
 # =================================================================================================
-def _l3(ops: Any, p: Any, g: Any, ve: Any, vl: Any, a: Any, t: Any, xl: Any, w: Any,
-        leader_brake: Any = None) -> Obligation:
+def _l3(
+    ops: Any, p: Any, g: Any, ve: Any, vl: Any, a: Any, t: Any, xl: Any, w: Any, leader_brake: Any = None
+) -> Obligation:
     b_true = p.brake_other if leader_brake is None else leader_brake
-    hyps = [ve >= 0, vl >= 0, t >= 0, t <= p.control_period,
-            sd.invariant_holds(g, ve, vl, p, ops),
-            a >= 0 - p.brake_ego,
-            sd.is_safe_distance(g, ve, vl, a, 0 * g + p.response_time, p, ops)] \
-        + leader_reachable(ops, vl, t, xl, w, b_true)
+    hyps = [
+        ve >= 0,
+        vl >= 0,
+        t >= 0,
+        t <= p.control_period,
+        sd.invariant_holds(g, ve, vl, p, ops),
+        a >= 0 - p.brake_ego,
+        sd.is_safe_distance(g, ve, vl, a, 0 * g + p.response_time, p, ops),
+    ] + leader_reachable(ops, vl, t, xl, w, b_true)
     gap_t = g + xl - travel(ve, a, t, ops)
     return hyps, sd.invariant_holds(gap_t, speed_after(ve, a, t, ops), w, p, ops)
 
@@ -353,8 +389,13 @@ def l5_emergency_stop_admissible(ops: Any, p: ParamEnv) -> Obligation:
     """
     g1, g2, ve, v1, v2, desired = _vars(ops, "gap_1", "gap_2", "v_e", "v_l1", "v_l2", "desired")
     rho = 0 * ve + p.response_time
-    premises = p.assumptions() + [ve >= 0, v1 >= 0, v2 >= 0,
-                                  sd.invariant_holds(g1, ve, v1, p, ops), sd.invariant_holds(g2, ve, v2, p, ops)]
+    premises = p.assumptions() + [
+        ve >= 0,
+        v1 >= 0,
+        v2 >= 0,
+        sd.invariant_holds(g1, ve, v1, p, ops),
+        sd.invariant_holds(g2, ve, v2, p, ops),
+    ]
     sup1 = sd.max_safe_acceleration(g1, ve, v1, rho, p, ops)
     sup2 = sd.max_safe_acceleration(g2, ve, v2, rho, p, ops)
     a_es = em.emergency_acceleration(desired, ops.minimum(sup1, sup2), p, ops)
@@ -392,15 +433,13 @@ def l5_from_facts(ops: Any, p: ParamEnv) -> Obligation:
 # =================================================================================================
 # L6 literature
 # =================================================================================================
-def rss_reference(v_rear: Any, v_front: Any, rho: Any, accel: Any, brake_min: Any, brake_max: Any,
-                  ops: Any) -> Any:
+def rss_reference(v_rear: Any, v_front: Any, rho: Any, accel: Any, brake_min: Any, brake_max: Any, ops: Any) -> Any:
     """RSS safe longitudinal distance, written independently of the shield (Def. 1, arXiv:1708.06374v6).
 
     d_min = [v_r ρ + a ρ^2/2 + (v_r + ρ a)^2 / (2 b_min) - v_f^2 / (2 b_max)]_+ .
     """
     v_end = v_rear + rho * accel
-    d = v_rear * rho + accel * rho * rho / 2 + v_end * v_end / (2 * brake_min) \
-        - v_front * v_front / (2 * brake_max)
+    d = v_rear * rho + accel * rho * rho / 2 + v_end * v_end / (2 * brake_min) - v_front * v_front / (2 * brake_max)
     return ops.maximum(d, 0 * d)
 
 
@@ -422,12 +461,15 @@ def l6_literature(ops: Any, p: ParamEnv) -> Obligation:
     rss_f = rss_reference(ve, vl, p.follower_response_time, p.accel_other_max, p.follower_brake, b, ops)
     lp_margin = g - dsafe  # x_l - x_f, measured past D_s
     lp_invariant = ops.all_(g > dsafe, ve * ve / (2 * b) < lp_margin + vl * vl / (2 * big_b))
-    lp_accel = ops.all_(g > dsafe, ve * ve / (2 * b) + (a / b + 1) * (a * eps * eps / 2 + eps * ve)
-                        < lp_margin + vl * vl / (2 * big_b))
+    lp_accel = ops.all_(
+        g > dsafe, ve * ve / (2 * b) + (a / b + 1) * (a * eps * eps / 2 + eps * ve) < lp_margin + vl * vl / (2 * big_b)
+    )
     claim = ops.all_(
         sd.safe_distance(ve, vl, 0 * ve + p.accel_max, 0 * ve + p.response_time, p, ops) == dsafe + rss,
         lc.rss_safe_longitudinal_distance_same_direction(
-            ve, vl, p.follower_response_time, p.accel_other_max, p.follower_brake, b, ops) == rss_f,
+            ve, vl, p.follower_response_time, p.accel_other_max, p.follower_brake, b, ops
+        )
+        == rss_f,
         sd.invariant_holds(g, ve, vl, p, ops) == lp_invariant,
         sd.is_safe_distance(g, ve, vl, a, 0 * ve + eps, p, ops) == lp_accel,
     )
@@ -466,23 +508,26 @@ def l7_envelope_from_exact(ops: Any, p: ParamEnv) -> Obligation:
     """L7 (envelope) from L7 (safe ⇔ a < a*) at a and at -b_ego, and from L7 (empty case)."""
     premises, claim = l7_envelope_exact(ops, p)
     g, ve, vl, a, tau = _vars(ops, "gap", "v_e", "v_l", "a", "tau")
-    return premises + [_inst(ops, _l7_exact(ops, p, g, ve, vl, a, tau)),
-                       _inst(ops, _l7_exact(ops, p, g, ve, vl, 0 * a - p.brake_ego, tau)),
-                       _inst(ops, _l7_empty(ops, p, g, ve, vl, a, tau))], claim
+    return premises + [
+        _inst(ops, _l7_exact(ops, p, g, ve, vl, a, tau)),
+        _inst(ops, _l7_exact(ops, p, g, ve, vl, 0 * a - p.brake_ego, tau)),
+        _inst(ops, _l7_empty(ops, p, g, ve, vl, a, tau)),
+    ], claim
 
 
 def l7_monotone(ops: Any, p: ParamEnv) -> Obligation:
     """L7 (monotonicity): a_1 <= a_2 and a_2 safe ⇒ a_1 safe, for any hold τ >= 0 (no square root)."""
     g, ve, vl, a1, a2, tau = _vars(ops, "gap", "v_e", "v_l", "a_1", "a_2", "tau")
-    premises = p.assumptions() + [ve >= 0, vl >= 0, tau >= 0, a1 <= a2,
-                                  sd.is_safe_distance(g, ve, vl, a2, tau, p, ops)]
+    premises = p.assumptions() + [ve >= 0, vl >= 0, tau >= 0, a1 <= a2, sd.is_safe_distance(g, ve, vl, a2, tau, p, ops)]
     return premises, sd.is_safe_distance(g, ve, vl, a1, tau, p, ops)
 
 
 def _l7_empty(ops: Any, p: Any, g: Any, ve: Any, vl: Any, a: Any, tau: Any) -> Obligation:
     hyps = [g <= p.min_headway, ve >= 0, vl >= 0, tau > 0]
-    return hyps, ops.all_(ops.not_(sd.is_safe_distance(g, ve, vl, a, tau, p, ops)),
-                          ops.not_(sd.acceleration_envelope(g, ve, vl, tau, p, ops)[1]))
+    return hyps, ops.all_(
+        ops.not_(sd.is_safe_distance(g, ve, vl, a, tau, p, ops)),
+        ops.not_(sd.acceleration_envelope(g, ve, vl, tau, p, ops)[1]),
+    )
 
 
 def l7_no_gap_no_action(ops: Any, p: ParamEnv) -> Obligation:
@@ -504,14 +549,17 @@ def l8_lane_change_leaders(ops: Any, p: ParamEnv) -> Obligation:
     so braking at -b_normal stays admissible (and, by L3/L4, the invariant and headway > D_s hold).
     """
     g, ve, vl, t, xl, w = _vars(ops, "gap", "v_e", "v_l", "t", "x_l", "w_l")
-    premises = p.assumptions() + [ve >= 0, vl >= 0, t >= 0, t <= p.lane_change_duration,
-                                  lc.lane_change_leader_safe(g, ve, vl, p, ops)] \
+    premises = (
+        p.assumptions()
+        + [ve >= 0, vl >= 0, t >= 0, t <= p.lane_change_duration, lc.lane_change_leader_safe(g, ve, vl, p, ops)]
         + leader_reachable(ops, vl, t, xl, w, p.brake_other)
+    )
     bn = 0 * g - p.brake_normal
     gap_t = g + xl - travel(ve, bn, t, ops)
-    claim = ops.all_(sd.invariant_holds(g, ve, vl, p, ops),
-                     sd.is_safe_distance(gap_t, speed_after(ve, bn, t, ops), w, bn, 0 * g + p.response_time,
-                                         p, ops))
+    claim = ops.all_(
+        sd.invariant_holds(g, ve, vl, p, ops),
+        sd.is_safe_distance(gap_t, speed_after(ve, bn, t, ops), w, bn, 0 * g + p.response_time, p, ops),
+    )
     return premises, claim
 
 
@@ -531,9 +579,14 @@ def l8_leaders_from_facts(ops: Any, p: ParamEnv) -> Obligation:
 
 
 def _l8_follower(ops: Any, p: Any, gf: Any, ve: Any, vf: Any, t: Any, xe: Any) -> Obligation:
-    hyps = [ve >= 0, vf >= 0, t >= 0, p.follower_brake <= p.brake_ego,
-            lc.is_safe_cut_in(gf, ve, vf, p, ops),
-            xe >= travel(ve, 0 - p.brake_ego, t, ops)]
+    hyps = [
+        ve >= 0,
+        vf >= 0,
+        t >= 0,
+        p.follower_brake <= p.brake_ego,
+        lc.is_safe_cut_in(gf, ve, vf, p, ops),
+        xe >= travel(ve, 0 - p.brake_ego, t, ops),
+    ]
     xf = ego_plan_travel(vf, 0 * vf + p.accel_other_max, p.follower_response_time, p.follower_brake, t, ops)
     return hyps, gf + xe - xf > p.follower_min_headway
 
@@ -566,8 +619,13 @@ def l8_cut_in_follower_invariant(ops: Any, p: ParamEnv) -> Obligation:
     (``is_safe_cut_in(gap_f, v_e, v_f)`` ⇒ ``invariant_holds(gap_f, v_f, v_e)``)."""
     gf, ve, vf = _vars(ops, "gap_f", "v_e", "v_f")
     premises = p.assumptions() + [
-        ve >= 0, vf >= 0, p.follower_min_headway >= p.min_headway, p.follower_brake <= p.brake_ego,
-        p.brake_ego >= p.brake_other, lc.is_safe_cut_in(gf, ve, vf, p, ops)]
+        ve >= 0,
+        vf >= 0,
+        p.follower_min_headway >= p.min_headway,
+        p.follower_brake <= p.brake_ego,
+        p.brake_ego >= p.brake_other,
+        lc.is_safe_cut_in(gf, ve, vf, p, ops),
+    ]
     return premises, sd.invariant_holds(gf, vf, ve, p, ops)
 
 
@@ -578,13 +636,13 @@ def _phi_sound(ops: Any, p: Any, leaders: list, ve: Any, desired: Any) -> Obliga
     hyps = [ve >= 0] + [c for g, vl in leaders for c in (vl >= 0, sd.invariant_holds(g, ve, vl, p, ops))]
     a = phi_acceleration(leaders, ve, desired, p, ops)
     rho = 0 * ve + p.response_time
-    return hyps, ops.all_(a >= 0 - p.brake_ego,
-                          *[sd.is_safe_distance(g, ve, vl, a, rho, p, ops) for g, vl in leaders])
+    return hyps, ops.all_(a >= 0 - p.brake_ego, *[sd.is_safe_distance(g, ve, vl, a, rho, p, ops) for g, vl in leaders])
 
 
 def _l9_vars(ops: Any) -> tuple[list, Any, Any, list]:
     g1, v1, g2, v2, ve, desired, x1, w1, x2, w2 = _vars(
-        ops, "gap_1", "v_l1", "gap_2", "v_l2", "v_e", "desired", "x_l1", "w_l1", "x_l2", "w_l2")
+        ops, "gap_1", "v_l1", "gap_2", "v_l2", "v_e", "desired", "x_l1", "w_l1", "x_l2", "w_l2"
+    )
     return [(g1, v1), (g2, v2)], ve, desired, [(x1, w1), (x2, w2)]
 
 
@@ -595,8 +653,11 @@ def l9_phi_accepts_safe(ops: Any, p: ParamEnv) -> Obligation:
     rho = 0 * ve + p.response_time
     sup = ops.minimum(*[sd.max_safe_acceleration(g, ve, vl, rho, p, ops) for g, vl in leaders])
     a = phi_acceleration(leaders, ve, desired, p, ops)
-    branches = (em.normal_range_acceleration(desired, sup, p, ops), em.emergency_acceleration(desired, sup, p, ops),
-                0 * ve - p.brake_ego)
+    branches = (
+        em.normal_range_acceleration(desired, sup, p, ops),
+        em.emergency_acceleration(desired, sup, p, ops),
+        0 * ve - p.brake_ego,
+    )
     facts = [_inst(ops, _l5_brake(ops, p, g, ve, vl)) for g, vl in leaders]
     facts += [_inst(ops, f_safe_congruence(ops, g, ve, vl, a, x, rho, p)) for g, vl in leaders for x in branches]
     return p.assumptions() + hyps + facts, concl
@@ -616,12 +677,18 @@ def l9_induction_step(ops: Any, p: ParamEnv) -> Obligation:
     eps = p.control_period
     premises = p.assumptions() + [ve >= 0]
     for (g, vl), (xl, w) in zip(leaders, states):
-        premises += [vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)] + leader_reachable(ops, vl, eps, xl, w, p.brake_other)
+        premises += [vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)] + leader_reachable(
+            ops, vl, eps, xl, w, p.brake_other
+        )
     a = phi_acceleration(leaders, ve, desired, p, ops)
     v_next = speed_after(ve, a, eps, ops)
-    claim = ops.all_(a >= 0 - p.brake_ego,
-                     *[sd.invariant_holds(g + xl - travel(ve, a, eps, ops), v_next, w, p, ops)
-                       for (g, vl), (xl, w) in zip(leaders, states)])
+    claim = ops.all_(
+        a >= 0 - p.brake_ego,
+        *[
+            sd.invariant_holds(g + xl - travel(ve, a, eps, ops), v_next, w, p, ops)
+            for (g, vl), (xl, w) in zip(leaders, states)
+        ],
+    )
     return premises, claim
 
 
@@ -631,8 +698,10 @@ def l9_from_facts(ops: Any, p: ParamEnv) -> Obligation:
     leaders, ve, desired, states = _l9_vars(ops)
     a = phi_acceleration(leaders, ve, desired, p, ops)
     facts = [_inst(ops, _phi_sound(ops, p, leaders, ve, desired))]
-    facts += [_inst(ops, _l3(ops, p, g, ve, vl, a, 0 * ve + p.control_period, xl, w))
-              for (g, vl), (xl, w) in zip(leaders, states)]
+    facts += [
+        _inst(ops, _l3(ops, p, g, ve, vl, a, 0 * ve + p.control_period, xl, w))
+        for (g, vl), (xl, w) in zip(leaders, states)
+    ]
     return premises + facts, claim
 
 
@@ -654,17 +723,28 @@ def l10_box_worst_case(ops: Any, p: ParamEnv) -> Obligation:
     g, g2, ve, vl, vl2, a, tau = _vars(ops, "gap", "gap_2", "v_e", "v_l", "v_l2", "a", "tau")
     gf, gf2, vf, vf2 = _vars(ops, "gap_f", "gap_f2", "v_f", "v_f2")
     w, w_hi, u = _vars(ops, "w", "w_hi", "u")
-    premises = p.assumptions() + [ve >= 0, vl >= 0, vl2 >= vl, g2 >= g, tau >= 0,
-                                  vf2 >= 0, vf2 <= vf, gf2 >= gf,
-                                  w >= 0, w <= w_hi, u <= p.accel_other_max]
+    premises = p.assumptions() + [
+        ve >= 0,
+        vl >= 0,
+        vl2 >= vl,
+        g2 >= g,
+        tau >= 0,
+        vf2 >= 0,
+        vf2 <= vf,
+        gf2 >= gf,
+        w >= 0,
+        w <= w_hi,
+        u <= p.accel_other_max,
+    ]
     parts = _l10_parts(ops, p, g, g2, ve, vl, vl2, a, tau, gf, gf2, vf, vf2, w, w_hi, u)
     return premises, ops.all_(*parts.values())
 
 
 def _l10_parts(ops, p, g, g2, ve, vl, vl2, a, tau, gf, gf2, vf, vf2, w, w_hi, u) -> dict[str, Any]:
     return {
-        "leader box": ops.implies(sd.is_safe_distance(g, ve, vl, a, tau, p, ops),
-                                  sd.is_safe_distance(g2, ve, vl2, a, tau, p, ops)),
+        "leader box": ops.implies(
+            sd.is_safe_distance(g, ve, vl, a, tau, p, ops), sd.is_safe_distance(g2, ve, vl2, a, tau, p, ops)
+        ),
         "follower box": ops.implies(lc.is_safe_cut_in(gf, ve, vf, p, ops), lc.is_safe_cut_in(gf2, ve, vf2, p, ops)),
         "upper travel": travel(w, u, tau, ops) <= w_hi * tau + p.accel_other_max * tau * tau / 2,
         "upper speed": speed_after(w, u, tau, ops) <= w_hi + p.accel_other_max * tau,
@@ -747,73 +827,175 @@ def _single(fn: Callable[[Any, ParamEnv], Obligation]) -> tuple[Step, ...]:
 _L4_CASES = ("hold/rear-faster", "hold/rear-slower", "brake/rear-faster", "brake/rear-slower")
 
 LEMMAS: tuple[Lemma, ...] = (
-    Lemma("F0", "L2 with a free brake (for the generic facts)",
-          _f_generic(_l2, ("b", "v", "a", "t", "tau")), _single(_f_generic(_l2, ("b", "v", "a", "t", "tau"))),
-          generic=True),
-    Lemma("F1", "braking at b keeps the stopping point fixed",
-          _f_generic(f_braking_stop_point, ("b", "v", "t")),
-          _single(_f_generic(f_braking_stop_point, ("b", "v", "t"))), generic=True),
-    Lemma("F2", "x >= y >= 0, b_rear <= b_front => x^2/2b_rear >= y^2/2b_front",
-          _f_generic(f_stopping_distance_order, ("b_rear", "b_front", "x", "y")),
-          _single(_f_generic(f_stopping_distance_order, ("b_rear", "b_front", "x", "y"))), generic=True),
-    Lemma("F3", "after the hold, the plan's stopping point is d(v, a, h)",
-          _f_generic(f_plan_stop_point, ("b", "v", "a", "h", "t")),
-          _single(_f_generic(f_plan_stop_point, ("b", "v", "a", "h", "t"))), generic=True),
-    Lemma("F4", "holding a for t then tau = holding it for t + tau",
-          _f_generic(f_hold_semigroup, ("b", "v", "a", "t", "tau")),
-          _single(_f_generic(f_hold_semigroup, ("b", "v", "a", "t", "tau"))), generic=True),
-    Lemma("F5", "generic headway lemma (free brakes, headway, hold)", f_headway,
-          tuple(Step(c, _l4_case(c), linear=True) for c in _L4_CASES), generic=True,
-          uses=("F0", "F1", "F2", "F3", "F6", "F7", "F8")),
-    Lemma("F6", "a rear vehicle slower at t (relative speed monotone) travelled no further",
-          _f_generic(f_slower_rear_travels_less, ("b_rear", "b_front", "v_r", "v_f", "a", "t")),
-          _single(_f_generic(f_slower_rear_travels_less, ("b_rear", "b_front", "v_r", "v_f", "a", "t"))),
-          generic=True),
-    Lemma("F7", "braking for t1 then t2 = braking for t1 + t2 (position, speed)",
-          _f_generic(f_travel_semigroup, ("v", "u", "t1", "t2")),
-          _single(_f_generic(f_travel_semigroup, ("v", "u", "t1", "t2"))), generic=True),
-    Lemma("F8", "braking preserves the speed order when b_rear <= b_front",
-          _f_generic(f_braking_speed_order, ("b_rear", "b_front", "x", "y", "t")),
-          _single(_f_generic(f_braking_speed_order, ("b_rear", "b_front", "x", "y", "t"))), generic=True),
-    Lemma("F9", "is_safe_distance is a function of the acceleration (congruence)",
-          f_safe_congruence_free, _single(f_safe_congruence_free), generic=True),
-    Lemma("L1", "worst-case neighbour: braking at b_other reaches least far",
-          l1_worst_case_neighbour, (Step("base", l1_base_case), Step("step", l1_worst_case_neighbour))),
-    Lemma("L2", "ego stopping point within a period is monotone between its end values",
-          l2_stopping_point_within_period, _single(l2_stopping_point_within_period)),
-    Lemma("L3", "invariant + accepted accel => invariant at every t in [0, eps]",
-          l3_invariant_within_period, (Step("from L2, L4", l3_from_facts, linear=True),), uses=("F0", "F5")),
-    Lemma("L4", "headway > D_s at every instant t >= 0 (period and braking after)",
-          l4_headway_every_instant, (Step("from F5", l4_from_f5, linear=True),), uses=("F5",)),
-    Lemma("L5", "emergency stop admissible from every invariant state (2 leaders)",
-          l5_emergency_stop_admissible,
-          (Step("core: -b_ego safe", l5_full_brake_safe), Step("from core, L7", l5_from_facts, linear=True)),
-          uses=("L7",)),
-    Lemma("L6", "closed form = RSS (Def. 1) + D_s; invariant/accel rule = Loos-Platzer",
-          l6_literature, _single(l6_literature)),
-    Lemma("L7", "safe(a) <=> a < a*: interval [-b_ego, a*), exact envelope, monotone",
-          l7_safe_iff_below_sup,
-          (Step("safe <=> a < a*", l7_safe_iff_below_sup), Step("monotone", l7_monotone),
-           Step("gap <= D_s: empty", l7_no_gap_no_action),
-           Step("envelope exact", l7_envelope_from_exact, linear=True))),
-    Lemma("L8", "lane change: leaders (rule 1) and target follower (RSS cut-in)",
-          l8_lane_change_leaders,
-          (Step("leaders", l8_leaders_from_facts, linear=True),
-           Step("follower (RSS)", l8_follower_from_f5, linear=True),
-           Step("CAV follower invariant", l8_cut_in_follower_invariant)), uses=("F0", "F4", "F5")),
-    Lemma("L9", "induction: invariant + Phi + admissible leaders (2 lanes) => invariant next",
-          l9_induction_step,
-          (Step("Phi applies a safe accel", l9_phi_accepts_safe, linear=True),
-           Step("from Phi, L3", l9_from_facts, linear=True)), uses=("L3", "L5", "F9")),
-    Lemma("L10", "perception boxes: worst-case corners sound (monotone predicates, upper reach)",
-          l10_box_worst_case,
-          tuple(Step(part, _l10_step(part)) for part in ("leader box", "follower box", "upper travel", "upper speed"))),
-    Lemma("NC1", "negative control: b_ego > b_other", nc_brake_order_violated,
-          _single(nc_brake_order_violated), expect="counterexample"),
-    Lemma("NC2", "negative control: neighbour brakes harder than b_other", nc_neighbour_brakes_harder,
-          _single(nc_neighbour_brakes_harder), expect="counterexample"),
-    Lemma("NC3", "negative control: shield without its eps term (rho = 0)", nc_no_period_term,
-          _single(nc_no_period_term), expect="counterexample"),
+    Lemma(
+        "F0",
+        "L2 with a free brake (for the generic facts)",
+        _f_generic(_l2, ("b", "v", "a", "t", "tau")),
+        _single(_f_generic(_l2, ("b", "v", "a", "t", "tau"))),
+        generic=True,
+    ),
+    Lemma(
+        "F1",
+        "braking at b keeps the stopping point fixed",
+        _f_generic(f_braking_stop_point, ("b", "v", "t")),
+        _single(_f_generic(f_braking_stop_point, ("b", "v", "t"))),
+        generic=True,
+    ),
+    Lemma(
+        "F2",
+        "x >= y >= 0, b_rear <= b_front => x^2/2b_rear >= y^2/2b_front",
+        _f_generic(f_stopping_distance_order, ("b_rear", "b_front", "x", "y")),
+        _single(_f_generic(f_stopping_distance_order, ("b_rear", "b_front", "x", "y"))),
+        generic=True,
+    ),
+    Lemma(
+        "F3",
+        "after the hold, the plan's stopping point is d(v, a, h)",
+        _f_generic(f_plan_stop_point, ("b", "v", "a", "h", "t")),
+        _single(_f_generic(f_plan_stop_point, ("b", "v", "a", "h", "t"))),
+        generic=True,
+    ),
+    Lemma(
+        "F4",
+        "holding a for t then tau = holding it for t + tau",
+        _f_generic(f_hold_semigroup, ("b", "v", "a", "t", "tau")),
+        _single(_f_generic(f_hold_semigroup, ("b", "v", "a", "t", "tau"))),
+        generic=True,
+    ),
+    Lemma(
+        "F5",
+        "generic headway lemma (free brakes, headway, hold)",
+        f_headway,
+        tuple(Step(c, _l4_case(c), linear=True) for c in _L4_CASES),
+        generic=True,
+        uses=("F0", "F1", "F2", "F3", "F6", "F7", "F8"),
+    ),
+    Lemma(
+        "F6",
+        "a rear vehicle slower at t (relative speed monotone) travelled no further",
+        _f_generic(f_slower_rear_travels_less, ("b_rear", "b_front", "v_r", "v_f", "a", "t")),
+        _single(_f_generic(f_slower_rear_travels_less, ("b_rear", "b_front", "v_r", "v_f", "a", "t"))),
+        generic=True,
+    ),
+    Lemma(
+        "F7",
+        "braking for t1 then t2 = braking for t1 + t2 (position, speed)",
+        _f_generic(f_travel_semigroup, ("v", "u", "t1", "t2")),
+        _single(_f_generic(f_travel_semigroup, ("v", "u", "t1", "t2"))),
+        generic=True,
+    ),
+    Lemma(
+        "F8",
+        "braking preserves the speed order when b_rear <= b_front",
+        _f_generic(f_braking_speed_order, ("b_rear", "b_front", "x", "y", "t")),
+        _single(_f_generic(f_braking_speed_order, ("b_rear", "b_front", "x", "y", "t"))),
+        generic=True,
+    ),
+    Lemma(
+        "F9",
+        "is_safe_distance is a function of the acceleration (congruence)",
+        f_safe_congruence_free,
+        _single(f_safe_congruence_free),
+        generic=True,
+    ),
+    Lemma(
+        "L1",
+        "worst-case neighbour: braking at b_other reaches least far",
+        l1_worst_case_neighbour,
+        (Step("base", l1_base_case), Step("step", l1_worst_case_neighbour)),
+    ),
+    Lemma(
+        "L2",
+        "ego stopping point within a period is monotone between its end values",
+        l2_stopping_point_within_period,
+        _single(l2_stopping_point_within_period),
+    ),
+    Lemma(
+        "L3",
+        "invariant + accepted accel => invariant at every t in [0, eps]",
+        l3_invariant_within_period,
+        (Step("from L2, L4", l3_from_facts, linear=True),),
+        uses=("F0", "F5"),
+    ),
+    Lemma(
+        "L4",
+        "headway > D_s at every instant t >= 0 (period and braking after)",
+        l4_headway_every_instant,
+        (Step("from F5", l4_from_f5, linear=True),),
+        uses=("F5",),
+    ),
+    Lemma(
+        "L5",
+        "emergency stop admissible from every invariant state (2 leaders)",
+        l5_emergency_stop_admissible,
+        (Step("core: -b_ego safe", l5_full_brake_safe), Step("from core, L7", l5_from_facts, linear=True)),
+        uses=("L7",),
+    ),
+    Lemma(
+        "L6",
+        "closed form = RSS (Def. 1) + D_s; invariant/accel rule = Loos-Platzer",
+        l6_literature,
+        _single(l6_literature),
+    ),
+    Lemma(
+        "L7",
+        "safe(a) <=> a < a*: interval [-b_ego, a*), exact envelope, monotone",
+        l7_safe_iff_below_sup,
+        (
+            Step("safe <=> a < a*", l7_safe_iff_below_sup),
+            Step("monotone", l7_monotone),
+            Step("gap <= D_s: empty", l7_no_gap_no_action),
+            Step("envelope exact", l7_envelope_from_exact, linear=True),
+        ),
+    ),
+    Lemma(
+        "L8",
+        "lane change: leaders (rule 1) and target follower (RSS cut-in)",
+        l8_lane_change_leaders,
+        (
+            Step("leaders", l8_leaders_from_facts, linear=True),
+            Step("follower (RSS)", l8_follower_from_f5, linear=True),
+            Step("CAV follower invariant", l8_cut_in_follower_invariant),
+        ),
+        uses=("F0", "F4", "F5"),
+    ),
+    Lemma(
+        "L9",
+        "induction: invariant + Phi + admissible leaders (2 lanes) => invariant next",
+        l9_induction_step,
+        (
+            Step("Phi applies a safe accel", l9_phi_accepts_safe, linear=True),
+            Step("from Phi, L3", l9_from_facts, linear=True),
+        ),
+        uses=("L3", "L5", "F9"),
+    ),
+    Lemma(
+        "L10",
+        "perception boxes: worst-case corners sound (monotone predicates, upper reach)",
+        l10_box_worst_case,
+        tuple(Step(part, _l10_step(part)) for part in ("leader box", "follower box", "upper travel", "upper speed")),
+    ),
+    Lemma(
+        "NC1",
+        "negative control: b_ego > b_other",
+        nc_brake_order_violated,
+        _single(nc_brake_order_violated),
+        expect="counterexample",
+    ),
+    Lemma(
+        "NC2",
+        "negative control: neighbour brakes harder than b_other",
+        nc_neighbour_brakes_harder,
+        _single(nc_neighbour_brakes_harder),
+        expect="counterexample",
+    ),
+    Lemma(
+        "NC3",
+        "negative control: shield without its eps term (rho = 0)",
+        nc_no_period_term,
+        _single(nc_no_period_term),
+        expect="counterexample",
+    ),
 )
 
 

@@ -11,6 +11,7 @@ integrator)::
                     = v^2 / (2 |u|)          otherwise (it stops inside the piece)
     speed_after(v, u, t) = max(0, v + u t)
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -26,10 +27,19 @@ PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(ShieldParams) if f.name 
 
 #: Short symbol of each parameter in counterexample models.
 SYMBOL = {
-    "control_period": "eps", "response_time": "rho", "min_headway": "D_s", "brake_ego": "b_ego",
-    "brake_other": "b_other", "brake_normal": "b_normal", "accel_max": "a_max",
-    "accel_other_max": "a_other_max", "lane_change_duration": "T_lc", "follower_response_time": "rho_f",
-    "follower_brake": "b_f", "follower_min_headway": "D_f", "numeric_margin": "margin",
+    "control_period": "eps",
+    "response_time": "rho",
+    "min_headway": "D_s",
+    "brake_ego": "b_ego",
+    "brake_other": "b_other",
+    "brake_normal": "b_normal",
+    "accel_max": "a_max",
+    "accel_other_max": "a_other_max",
+    "lane_change_duration": "T_lc",
+    "follower_response_time": "rho_f",
+    "follower_brake": "b_f",
+    "follower_min_headway": "D_f",
+    "numeric_margin": "margin",
 }
 
 
@@ -75,7 +85,7 @@ class ParamEnv:
             raise ValueError(f"unknown side condition(s) {sorted(unknown)}")
         return [c for name, c in self.conditions.items() if name not in drop]
 
-    def replace(self, **fields: Any) -> "ParamEnv":
+    def replace(self, **fields: Any) -> ParamEnv:
         """A copy with some fields replaced by other terms (conditions keep referring to the old ones)."""
         new = object.__new__(ParamEnv)
         new.__dict__.update(self.__dict__)
@@ -123,14 +133,17 @@ def leader_reachable(ops: Any, speed0: Any, t: Any, x: Any, w: Any, brake: Any) 
     ``w >= 0``, ``x >= travel(v0, -brake, t)``, ``w >= speed_after(v0, -brake, t)`` and the worst-case
     stopping point ``x + w^2/(2 brake) >= v0^2/(2 brake)`` (L1 proves these are preserved by every piece).
     """
-    return [w >= 0,
-            x >= travel(speed0, 0 - brake, t, ops),
-            w >= speed_after(speed0, 0 - brake, t, ops),
-            x + sd.stopping_distance(w, brake, ops) >= sd.stopping_distance(speed0, brake, ops)]
+    return [
+        w >= 0,
+        x >= travel(speed0, 0 - brake, t, ops),
+        w >= speed_after(speed0, 0 - brake, t, ops),
+        x + sd.stopping_distance(w, brake, ops) >= sd.stopping_distance(speed0, brake, ops),
+    ]
 
 
-def phi_acceleration(leaders: Any, speed_ego: Any, desired: Any, params: Any, ops: Ops = NUMPY,
-                     accel_margin: Any = em.ACCEL_MARGIN) -> Any:
+def phi_acceleration(
+    leaders: Any, speed_ego: Any, desired: Any, params: Any, ops: Ops = NUMPY, accel_margin: Any = em.ACCEL_MARGIN
+) -> Any:
     """The acceleration [m/s^2] :func:`cavshield.shield.mapping.map_actions` applies w.r.t. the leaders of the lanes
     the executed behaviour occupies (one: KL; two: a running lane change, or ES during one).
 
@@ -169,7 +182,14 @@ def phi_acceleration(leaders: Any, speed_ego: Any, desired: Any, params: Any, op
     return ops.where(kept, normal, ops.where(es_ok, emergency, brake))
 
 
-def phi_acceleration_one_leader(gap: Any, speed_ego: Any, speed_leader: Any, desired: Any, params: Any,
-                                ops: Ops = NUMPY, accel_margin: Any = em.ACCEL_MARGIN) -> Any:
+def phi_acceleration_one_leader(
+    gap: Any,
+    speed_ego: Any,
+    speed_leader: Any,
+    desired: Any,
+    params: Any,
+    ops: Ops = NUMPY,
+    accel_margin: Any = em.ACCEL_MARGIN,
+) -> Any:
     """:func:`phi_acceleration` with one leader (KL in the ego's lane)."""
     return phi_acceleration([(gap, speed_leader)], speed_ego, desired, params, ops, accel_margin)

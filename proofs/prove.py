@@ -4,11 +4,13 @@
 :class:`ProofFailed` (with the solver's model) unless the claim is proved. ``unknown`` and timeouts are
 failures, never "proved". Nothing here prints (unlike ``z3.prove``).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from cavshield.proofs.z3_ops import SmtOps
 
@@ -127,9 +129,11 @@ def linear_abstraction(terms: Sequence[Any]) -> list[Any]:
             return
         kind = e.decl().kind()
         kids = e.children()
-        nonlinear = ((kind == z3.Z3_OP_MUL and sum(not is_num(k) for k in kids) >= 2)
-                     or (kind == z3.Z3_OP_DIV and not is_num(kids[1]))
-                     or kind == z3.Z3_OP_POWER)
+        nonlinear = (
+            (kind == z3.Z3_OP_MUL and sum(not is_num(k) for k in kids) >= 2)
+            or (kind == z3.Z3_OP_DIV and not is_num(kids[1]))
+            or kind == z3.Z3_OP_POWER
+        )
         if nonlinear and z3.is_arith(e):
             atoms[key] = (e, z3.Real(f"nl!{key}"))
             return  # outermost nonlinear term: its inside disappears with it
@@ -143,8 +147,16 @@ def linear_abstraction(terms: Sequence[Any]) -> list[Any]:
     return [z3.substitute(t, *pairs) if pairs else t for t in simplified]
 
 
-def check(premises: Sequence[Any], claim: Any, ops: SmtOps, timeout_s: float = DEFAULT_TIMEOUT_S,
-          *, linear: bool = False, solver: str | None = None, facts: Sequence[Any] = ()) -> Verdict:
+def check(
+    premises: Sequence[Any],
+    claim: Any,
+    ops: SmtOps,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    *,
+    linear: bool = False,
+    solver: str | None = None,
+    facts: Sequence[Any] = (),
+) -> Verdict:
     """Check ``premises ⇒ claim`` with the solver of ``ops``; ``ops.side_constraints`` join the premises.
 
     1. ``premises`` must be satisfiable (else ``"vacuous"``: an implication from false premises shows
@@ -256,8 +268,9 @@ def split_facts(premises: Sequence[Any]) -> tuple[list[Any], list[Any]]:
     return plain, [p.term for p in premises if hasattr(p, "term")]
 
 
-def prove(premises: Sequence[Any], claim: Any, ops: SmtOps, timeout_s: float = DEFAULT_TIMEOUT_S,
-          label: str = "") -> Verdict:
+def prove(
+    premises: Sequence[Any], claim: Any, ops: SmtOps, timeout_s: float = DEFAULT_TIMEOUT_S, label: str = ""
+) -> Verdict:
     """Like :func:`check`, but raise :class:`ProofFailed` (with the model) unless the claim is proved.
 
     >>> from cavshield.proofs.z3_ops import SmtOps
@@ -339,9 +352,12 @@ def cvc5_batch(jobs: Sequence[tuple[str | None, str, bool]], timeout_s: float, w
             parent.close()
             del running[i]
             if phase == "nonvacuity":
-                verdict = Verdict(VACUOUS if status == "unsat" else UNKNOWN, "cvc5", elapsed,
-                                  reason="premises are unsatisfiable" if status == "unsat"
-                                  else f"non-vacuity check: {reason}")
+                verdict = Verdict(
+                    VACUOUS if status == "unsat" else UNKNOWN,
+                    "cvc5",
+                    elapsed,
+                    reason="premises are unsatisfiable" if status == "unsat" else f"non-vacuity check: {reason}",
+                )
             elif status == "unsat":
                 verdict = Verdict(PROVED, "cvc5", elapsed)
             elif status == "sat" and not linear:
@@ -354,8 +370,15 @@ def cvc5_batch(jobs: Sequence[tuple[str | None, str, bool]], timeout_s: float, w
     return [r for r in results if r is not None]
 
 
-def smtlib_job(premises: Sequence[Any], claim: Any, ops: SmtOps, *, linear: bool = False,
-               facts: Sequence[Any] = (), nonvacuity: bool = True) -> tuple[str | None, str, bool]:
+def smtlib_job(
+    premises: Sequence[Any],
+    claim: Any,
+    ops: SmtOps,
+    *,
+    linear: bool = False,
+    facts: Sequence[Any] = (),
+    nonvacuity: bool = True,
+) -> tuple[str | None, str, bool]:
     """The two SMT-LIB 2 queries of :func:`check` (z3 terms) as a :func:`cvc5_batch` job
     (``nonvacuity=False``: the premises are already known to be satisfiable)."""
     hyps = list(premises) + list(ops.side_constraints)

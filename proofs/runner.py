@@ -12,19 +12,29 @@ Verdict rules (per lemma):
 The per-solver rows say which solver proved what; the exit status of ``python -m cavshield.proofs`` is 0 iff every
 lemma is proved and every negative control passes.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
-from cavshield.shield.files import write_json_atomic
-from cavshield.shield.params import ShieldParams
 from cavshield.proofs.lemmas import LEMMAS, Lemma
 from cavshield.proofs.model import ParamEnv
-from cavshield.proofs.prove import (COUNTEREXAMPLE, PROVED, UNKNOWN, VACUOUS, Verdict, check, cvc5_batch, smtlib_job,
-                          split_facts)
+from cavshield.proofs.prove import (
+    COUNTEREXAMPLE,
+    PROVED,
+    UNKNOWN,
+    VACUOUS,
+    Verdict,
+    check,
+    cvc5_batch,
+    smtlib_job,
+    split_facts,
+)
 from cavshield.proofs.z3_ops import SOLVERS, SmtOps
+from cavshield.shield.params import ShieldParams
 
 #: Default per-query limits [s]: z3 decides every step in well under a second; cvc5 gets less because
 #: it times out on the steps it cannot do (each of its queries runs in a killed-on-timeout child).
@@ -88,9 +98,15 @@ def _build(lemma: Lemma, step_build: Any, params: ShieldParams | None) -> tuple[
     return ops, plain, facts, claim
 
 
-def run_proofs(params: ShieldParams | None = None, symbolic: bool | None = None,
-               solvers: Sequence[str] = SOLVERS, timeout_s: float | dict[str, float] | None = None,
-               lemmas: Sequence[str] | None = None, workers: int = 2, refute: bool = True) -> list[LemmaResult]:
+def run_proofs(
+    params: ShieldParams | None = None,
+    symbolic: bool | None = None,
+    solvers: Sequence[str] = SOLVERS,
+    timeout_s: float | dict[str, float] | None = None,
+    lemmas: Sequence[str] | None = None,
+    workers: int = 2,
+    refute: bool = True,
+) -> list[LemmaResult]:
     """Prove the shield's lemmas; returns one :class:`LemmaResult` per lemma (facts F*, L1–L9, NC1–NC3).
 
     Args:
@@ -141,8 +157,11 @@ def run_proofs(params: ShieldParams | None = None, symbolic: bool | None = None,
                 # cvc5 decides a conjunction one conjunct at a time (same premises; equivalent, and much
                 # faster for it on the nonlinear steps); the step is proved iff every conjunct is.
                 for k, part in enumerate(_conjuncts(claim)):
-                    cvc5_jobs.append(smtlib_job(plain, part, ops, linear=step.linear, facts=facts,
-                                                nonvacuity=not witnessed and k == 0))
+                    cvc5_jobs.append(
+                        smtlib_job(
+                            plain, part, ops, linear=step.linear, facts=facts, nonvacuity=not witnessed and k == 0
+                        )
+                    )
                     cvc5_keys.append((lemma.id, step.name, "cvc5"))
     if cvc5_jobs:
         parts: dict[tuple[str, str, str], list[Verdict]] = {}
@@ -193,8 +212,12 @@ def _combine_conjuncts(verdicts: list[Verdict]) -> Verdict:
         return Verdict(PROVED, verdicts[0].solver, total)
     n = sum(v.status == PROVED for v in verdicts)
     reason = next(v.reason for v in verdicts if v.status != PROVED)
-    return Verdict(UNKNOWN, verdicts[0].solver, total,
-                   reason=f"{n}/{len(verdicts)} conjuncts proved; {reason}" if len(verdicts) > 1 else reason)
+    return Verdict(
+        UNKNOWN,
+        verdicts[0].solver,
+        total,
+        reason=f"{n}/{len(verdicts)} conjuncts proved; {reason}" if len(verdicts) > 1 else reason,
+    )
 
 
 def _with_dependencies(ids: Sequence[str] | None) -> list[Lemma]:
@@ -213,8 +236,9 @@ def _with_dependencies(ids: Sequence[str] | None) -> list[Lemma]:
     return [lemma for lemma in LEMMAS if lemma.id in wanted]
 
 
-def _summarise(selected: list[Lemma], solvers: Sequence[str],
-               verdicts: dict[tuple[str, str, str], Verdict]) -> list[LemmaResult]:
+def _summarise(
+    selected: list[Lemma], solvers: Sequence[str], verdicts: dict[tuple[str, str, str], Verdict]
+) -> list[LemmaResult]:
     out: dict[str, LemmaResult] = {}
     for lemma in selected:  # LEMMAS lists every lemma after the ones it uses
         steps = tuple(StepResult(st.name, s, verdicts[(lemma.id, st.name, s)]) for st in lemma.steps for s in solvers)
@@ -241,10 +265,12 @@ def _summarise(selected: list[Lemma], solvers: Sequence[str],
             blocked = tuple(u for u in lemma.uses if u in out and not out[u].passed)
             passed = every_step and not refuted and not blocked
             vacuous = any(r.verdict.status == VACUOUS for r in steps)
-            status = COUNTEREXAMPLE if refuted else (PROVED if passed else
-                                                     "vacuous premises" if vacuous else "not proved")
-        out[lemma.id] = LemmaResult(lemma.id, lemma.title, _statement(lemma), lemma.expect, passed, status,
-                                    per_solver, steps, blocked)
+            status = (
+                COUNTEREXAMPLE if refuted else (PROVED if passed else "vacuous premises" if vacuous else "not proved")
+            )
+        out[lemma.id] = LemmaResult(
+            lemma.id, lemma.title, _statement(lemma), lemma.expect, passed, status, per_solver, steps, blocked
+        )
     return list(out.values())
 
 
@@ -256,19 +282,35 @@ def format_table(results: Sequence[LemmaResult]) -> str:
         first = True
         for solver, (status, t) in r.per_solver.items():
             n = sum(1 for s in r.steps if s.solver == solver)
-            rows.append((r.id if first else "", r.title if first else "", solver,
-                         f"{status} ({n} step{'s' if n != 1 else ''})", f"{t:.2f}",
-                         (("PASS" if r.passed else "FAIL") + f": {r.status}") if first else ""))
+            rows.append(
+                (
+                    r.id if first else "",
+                    r.title if first else "",
+                    solver,
+                    f"{status} ({n} step{'s' if n != 1 else ''})",
+                    f"{t:.2f}",
+                    (("PASS" if r.passed else "FAIL") + f": {r.status}") if first else "",
+                )
+            )
             first = False
         if r.blocked_by:
             rows.append(("", f"  blocked by unproved {', '.join(r.blocked_by)}", "", "", "", ""))
         if r.expect == "counterexample" and r.passed:
             model = {k: v for k, v in r.counterexample().items() if "!" not in k and "/" not in k}
-            rows.append(("", "  counterexample: " + ", ".join(f"{k}={v}" for k, v in sorted(model.items())),
-                         "", "", "", ""))
+            rows.append(
+                ("", "  counterexample: " + ", ".join(f"{k}={v}" for k, v in sorted(model.items())), "", "", "", "")
+            )
         elif r.status == COUNTEREXAMPLE:
-            rows.append(("", "  COUNTEREXAMPLE: " + ", ".join(f"{k}={v}" for k, v in sorted(r.counterexample().items())),
-                         "", "", "", ""))
+            rows.append(
+                (
+                    "",
+                    "  COUNTEREXAMPLE: " + ", ".join(f"{k}={v}" for k, v in sorted(r.counterexample().items())),
+                    "",
+                    "",
+                    "",
+                    "",
+                )
+            )
     widths = [max(len(row[i]) for row in rows if not row[1].startswith("  ") or i != 1) for i in range(6)]
     widths[1] = min(widths[1], 76)
     lines = []
@@ -288,14 +330,30 @@ def to_json(results: Sequence[LemmaResult], elapsed_s: float, params: ShieldPara
         "passed": all(r.passed for r in results),
         "elapsed_s": elapsed_s,
         "parameters": "symbolic" if params is None else dataclasses.asdict(params),
-        "lemmas": [{
-            "id": r.id, "title": r.title, "statement": r.statement, "expect": r.expect, "passed": r.passed,
-            "status": r.status, "blocked_by": list(r.blocked_by),
-            "per_solver": {s: {"status": st, "time_s": t} for s, (st, t) in r.per_solver.items()},
-            "steps": [{"step": s.step, "solver": s.solver, "status": s.verdict.status,
-                       "time_s": s.verdict.time_s, "reason": s.verdict.reason, "model": s.verdict.model}
-                      for s in r.steps],
-        } for r in results],
+        "lemmas": [
+            {
+                "id": r.id,
+                "title": r.title,
+                "statement": r.statement,
+                "expect": r.expect,
+                "passed": r.passed,
+                "status": r.status,
+                "blocked_by": list(r.blocked_by),
+                "per_solver": {s: {"status": st, "time_s": t} for s, (st, t) in r.per_solver.items()},
+                "steps": [
+                    {
+                        "step": s.step,
+                        "solver": s.solver,
+                        "status": s.verdict.status,
+                        "time_s": s.verdict.time_s,
+                        "reason": s.verdict.reason,
+                        "model": s.verdict.model,
+                    }
+                    for s in r.steps
+                ],
+            }
+            for r in results
+        ],
     }
 
 

@@ -17,6 +17,7 @@ prove the code that runs, not a copy of it.
 ``cvc5.pythonic`` mirrors z3's Python API (``Real``, ``If``, ``And``, ``Solver``), so one class serves
 both solvers; :func:`make_ops` builds one for a solver name.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -31,9 +32,11 @@ def solver_module(name: str) -> Any:
     """The Python API module of solver ``name`` (``"z3"`` → :mod:`z3`, ``"cvc5"`` → ``cvc5.pythonic``)."""
     if name == "z3":
         import z3
+
         return z3
     if name == "cvc5":
         import cvc5.pythonic
+
         return cvc5.pythonic
     raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
 
@@ -74,8 +77,11 @@ class SmtOps:
         if isinstance(value, bool):
             raise TypeError("a boolean is not a real constant")
         frac = Fraction(value)
-        return self.smt.RealVal(f"{frac.numerator}/{frac.denominator}") if frac.denominator != 1 \
+        return (
+            self.smt.RealVal(f"{frac.numerator}/{frac.denominator}")
+            if frac.denominator != 1
             else self.smt.RealVal(frac.numerator)
+        )
 
     def fresh(self, prefix: str) -> Any:
         """A fresh real variable ``prefix!k`` (unique per object)."""

@@ -4,6 +4,7 @@
 shield applies it. Lane 0 is the leftmost lane, so CL goes to lane - 1 and CR to lane + 1
 (highway-env's convention).
 """
+
 from __future__ import annotations
 
 import enum

@@ -14,12 +14,13 @@ Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 
 Targets (issue 3): >= 1e6 analytic decisions/s batched; MPC verification p99 <= 10 ms.
 Inputs are random but seeded (``--seed``).
 """
+
 from __future__ import annotations
 
 import argparse
 import os
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -28,8 +29,8 @@ from cavshield.shield.files import write_json_atomic
 from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
 from cavshield.shield.mapping import NUM_ROLES, ShieldInput, map_actions
 from cavshield.shield.params import ShieldParams
-from cavshield.shield.reachability import Box
 from cavshield.shield.priority import map_scene
+from cavshield.shield.reachability import Box
 
 
 def random_inputs(shape: tuple[int, ...], rng: np.random.Generator) -> ShieldInput:
@@ -39,10 +40,16 @@ def random_inputs(shape: tuple[int, ...], rng: np.random.Generator) -> ShieldInp
     width = rng.uniform(0.0, 2.0, role_shape)
     v = rng.uniform(0.0, 35.0, role_shape)
     running = np.where(rng.random(shape) < 0.1, rng.integers(1, 3, shape), int(Behaviour.KL))
-    return ShieldInput(speed=rng.uniform(0.0, 35.0, shape), lane=rng.integers(0, 3, shape),
-                       n_lanes=np.int64(3), running=np.asarray(running, dtype=np.int64),
-                       gap=Box(gap, gap + width), neighbour_speed=Box(v, v + rng.uniform(0, 1, role_shape)),
-                       proposed=rng.integers(0, 3, shape), desired_accel=rng.uniform(-4.0, 3.0, shape))
+    return ShieldInput(
+        speed=rng.uniform(0.0, 35.0, shape),
+        lane=rng.integers(0, 3, shape),
+        n_lanes=np.int64(3),
+        running=np.asarray(running, dtype=np.int64),
+        gap=Box(gap, gap + width),
+        neighbour_speed=Box(v, v + rng.uniform(0, 1, role_shape)),
+        proposed=rng.integers(0, 3, shape),
+        desired_accel=rng.uniform(-4.0, 3.0, shape),
+    )
 
 
 #: Best (minimum) wall time and median CPU time (``time.process_time``) of each :func:`median_time` call,
@@ -83,8 +90,9 @@ def latencies(fn: Callable[[int], object], count: int) -> np.ndarray:
     return out
 
 
-def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc_samples: int = 300,
-        seed: int = 0) -> dict:
+def run(
+    batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc_samples: int = 300, seed: int = 0
+) -> dict:
     """Measure everything; returns the figures (seconds, decisions/s, ratios)."""
     params = ShieldParams()
     period = params.control_period
@@ -111,20 +119,24 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
     single_cpu = _LAST_CPU[-1]
 
     from cavshield.shield.mpc import LaneChangeMPC  # casadi / OSQP only here
+
     mpc = LaneChangeMPC(params)
     cases = []
     case_rng = np.random.default_rng(seed + 7)
     while len(cases) < 64:
         v0, g_s, g_t, g_f = case_rng.uniform(0, 35), *case_rng.uniform(15, 200, 3)
         v_s, v_t, v_f = case_rng.uniform(0, 35, 3)
-        if (lane_change_leader_safe(g_s, v0, v_s, params, margin=params.numeric_margin)
-                and lane_change_leader_safe(g_t, v0, v_t, params, margin=params.numeric_margin)
-                and is_safe_cut_in(g_f, v0, v_f, params, margin=params.numeric_margin)):
+        if (
+            lane_change_leader_safe(g_s, v0, v_s, params, margin=params.numeric_margin)
+            and lane_change_leader_safe(g_t, v0, v_t, params, margin=params.numeric_margin)
+            and is_safe_cut_in(g_f, v0, v_f, params, margin=params.numeric_margin)
+        ):
             cases.append((v0, case_rng.uniform(-2, 2), Box.point(g_s), Box.point(v_s), Box.point(g_t), Box.point(v_t)))
     accepted = [mpc.verify(*c) for c in cases]
     mpc_times = latencies(lambda i: mpc.verify(*cases[i % len(cases)]), mpc_samples)
     mpc_cpu = _LAST_CPU[-1]
     from cavshield.shield.mpc import MPCConfig
+
     nlp = LaneChangeMPC(params, MPCConfig(solver="ipopt"))
     nlp_times = latencies(lambda i: nlp.verify(*cases[i % len(cases)]), max(mpc_samples // 10, 10))
 
@@ -132,24 +144,38 @@ def run(batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc
         return 1e3 * x
 
     return {
-        "batch": batch, "control_period_s": period, "load_average_1min": load,
+        "batch": batch,
+        "control_period_s": period,
+        "load_average_1min": load,
         "cpu_count": os.cpu_count(),
         "baseline_clip_s": baseline,
-        "phi_fast_s": fast, "phi_fast_decisions_per_s": batch / fast, "phi_fast_vs_baseline": fast / baseline,
+        "phi_fast_s": fast,
+        "phi_fast_decisions_per_s": batch / fast,
+        "phi_fast_vs_baseline": fast / baseline,
         "phi_fast_fraction_of_period": fast / period,
         "phi_fast_best_decisions_per_s": batch / fast_best,
         "phi_fast_cpu_decisions_per_s": batch / fast_cpu,
-        "phi_checked_s": checked, "phi_checked_decisions_per_s": batch / checked,
+        "phi_checked_s": checked,
+        "phi_checked_decisions_per_s": batch / checked,
         "phi_checked_fraction_of_period": checked / period,
-        "scene_s": scene, "scene_rounds": scene_result.rounds, "scene_lane_changes_per_scene": commits_per_scene, "scene_decisions_per_s": scene_decisions / scene, "scene_fraction_of_period": scene / period,
-        "single_median_ms": ms(float(np.median(single))), "single_p99_ms": ms(float(np.percentile(single, 99))),
+        "scene_s": scene,
+        "scene_rounds": scene_result.rounds,
+        "scene_lane_changes_per_scene": commits_per_scene,
+        "scene_decisions_per_s": scene_decisions / scene,
+        "scene_fraction_of_period": scene / period,
+        "single_median_ms": ms(float(np.median(single))),
+        "single_p99_ms": ms(float(np.percentile(single, 99))),
         "single_p99_fraction_of_period": float(np.percentile(single, 99)) / period,
-        "single_cpu_median_ms": ms(float(np.median(single_cpu))), "single_cpu_p99_ms": ms(float(np.percentile(single_cpu, 99))),
-        "mpc_median_ms": ms(float(np.median(mpc_times))), "mpc_p99_ms": ms(float(np.percentile(mpc_times, 99))),
+        "single_cpu_median_ms": ms(float(np.median(single_cpu))),
+        "single_cpu_p99_ms": ms(float(np.percentile(single_cpu, 99))),
+        "mpc_median_ms": ms(float(np.median(mpc_times))),
+        "mpc_p99_ms": ms(float(np.percentile(mpc_times, 99))),
         "mpc_p99_fraction_of_period": float(np.percentile(mpc_times, 99)) / period,
-        "mpc_cpu_median_ms": ms(float(np.median(mpc_cpu))), "mpc_cpu_p99_ms": ms(float(np.percentile(mpc_cpu, 99))),
+        "mpc_cpu_median_ms": ms(float(np.median(mpc_cpu))),
+        "mpc_cpu_p99_ms": ms(float(np.percentile(mpc_cpu, 99))),
         "mpc_accept_rate": float(np.mean(accepted)),
-        "mpc_ipopt_median_ms": ms(float(np.median(nlp_times))), "mpc_ipopt_p99_ms": ms(float(np.percentile(nlp_times, 99))),
+        "mpc_ipopt_median_ms": ms(float(np.median(nlp_times))),
+        "mpc_ipopt_p99_ms": ms(float(np.percentile(nlp_times, 99))),
     }
 
 

@@ -19,6 +19,7 @@ acceleration ``-b_ego`` is safe to hold, i.e. ``a* > -b_ego`` and the envelope i
 full braking minimises the distance to a standstill. :func:`emergency_obligation_holds` states the
 obligation for one state so that tests (and the z3 back-end) can check it.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -35,8 +36,9 @@ from cavshield.shield.safe_distance import invariant_holds, is_safe_distance, ma
 ACCEL_MARGIN = 1e-3
 
 
-def emergency_acceleration(desired: Any, sup_accel: Any, params: ShieldParams, ops: Ops = NUMPY,
-                           accel_margin: Any = ACCEL_MARGIN) -> Any:
+def emergency_acceleration(
+    desired: Any, sup_accel: Any, params: ShieldParams, ops: Ops = NUMPY, accel_margin: Any = ACCEL_MARGIN
+) -> Any:
     """ES acceleration [m/s^2]: ``max(-b_ego, min(desired, a* - δ))`` if that is >= -b_ego, else ``-b_ego``.
 
     Args:
@@ -56,8 +58,9 @@ def emergency_acceleration(desired: Any, sup_accel: Any, params: ShieldParams, o
     return ops.where(sup_accel - accel_margin > brake, ops.maximum(brake, capped), brake)
 
 
-def normal_range_acceleration(desired: Any, sup_accel: Any, params: ShieldParams, ops: Ops = NUMPY,
-                              accel_margin: Any = ACCEL_MARGIN) -> Any:
+def normal_range_acceleration(
+    desired: Any, sup_accel: Any, params: ShieldParams, ops: Ops = NUMPY, accel_margin: Any = ACCEL_MARGIN
+) -> Any:
     """Acceleration [m/s^2] applied inside an action of A: ``clip(desired, -b_normal, min(a_max, a* - δ))``.
 
     Only meaningful where the action is safe (``a* - δ >= -b_normal``); then it lies in
@@ -71,8 +74,9 @@ def normal_range_acceleration(desired: Any, sup_accel: Any, params: ShieldParams
     return ops.maximum(0 * desired - params.brake_normal, ops.minimum(desired, upper))
 
 
-def emergency_obligation_holds(gap: Any, speed_ego: Any, speed_leader: Any, desired: Any,
-                               params: ShieldParams, ops: Ops = NUMPY) -> Any:
+def emergency_obligation_holds(
+    gap: Any, speed_ego: Any, speed_leader: Any, desired: Any, params: ShieldParams, ops: Ops = NUMPY
+) -> Any:
     """The ES proof obligation for one leader: invariant ⇒ a_ES is safe to hold for ρ and >= -b_ego.
 
     Returns ``not invariant or (a_ES >= -b_ego and is_safe_distance(gap, v_e, v_l, a_ES, ρ))`` with
@@ -82,6 +86,8 @@ def emergency_obligation_holds(gap: Any, speed_ego: Any, speed_leader: Any, desi
     duration = 0 * gap + params.response_time
     sup = max_safe_acceleration(gap, speed_ego, speed_leader, duration, params, ops)
     accel = emergency_acceleration(desired, sup, params, ops)
-    holds = ops.and_(accel >= 0 * accel - params.brake_ego,
-                     is_safe_distance(gap, speed_ego, speed_leader, accel, duration, params, ops))
+    holds = ops.and_(
+        accel >= 0 * accel - params.brake_ego,
+        is_safe_distance(gap, speed_ego, speed_leader, accel, duration, params, ops),
+    )
     return ops.or_(ops.not_(invariant_holds(gap, speed_ego, speed_leader, params, ops)), holds)

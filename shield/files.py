@@ -5,13 +5,15 @@ folder, flushed to disk, then moved over the destination with ``os.replace``: a 
 old file or the complete new one, never a torn write, and a failed write leaves no temporary file behind.
 It lives in ``shield/`` because ``shield`` is the one package every other package may import.
 """
+
 from __future__ import annotations
 
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Union
+from typing import Any, Union
 
 PathLike = Union[str, "os.PathLike[str]"]
 

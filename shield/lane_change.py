@@ -27,6 +27,7 @@ Relation to the follower's own invariant: if the follower is a shielded CAV with
 follower's invariant w.r.t. the ego (its stopping distance ``v_f^2 / (2 b_f)`` bounds
 ``v_f^2 / (2 b_ego)`` from above only if ``b_f <= b_ego``; see :func:`cut_in_implies_follower_invariant`).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -36,9 +37,15 @@ from cavshield.shield.params import ShieldParams
 from cavshield.shield.safe_distance import distance_accelerate_then_brake, is_safe_distance, stopping_distance
 
 
-def rss_safe_longitudinal_distance_same_direction(speed_rear: Any, speed_front: Any, response_time: Any,
-                                                  accel_max: Any, brake_min: Any, brake_max: Any,
-                                                  ops: Ops = NUMPY) -> Any:
+def rss_safe_longitudinal_distance_same_direction(
+    speed_rear: Any,
+    speed_front: Any,
+    response_time: Any,
+    accel_max: Any,
+    brake_min: Any,
+    brake_max: Any,
+    ops: Ops = NUMPY,
+) -> Any:
     """RSS safe longitudinal distance, same direction [m] (Definition 1, Shalev-Shwartz et al., arXiv:1708.06374v6).
 
     Geometry: ``rear --->   d   front --->``. The rear vehicle accelerates at most ``accel_max`` during its
@@ -62,8 +69,9 @@ def rss_safe_longitudinal_distance_same_direction(speed_rear: Any, speed_front: 
     return ops.maximum(rear - front, 0 * rear)
 
 
-def is_safe_cut_in(follower_gap: Any, speed_ego: Any, speed_follower: Any, params: ShieldParams,
-                   ops: Ops = NUMPY, margin: Any = 0) -> Any:
+def is_safe_cut_in(
+    follower_gap: Any, speed_ego: Any, speed_follower: Any, params: ShieldParams, ops: Ops = NUMPY, margin: Any = 0
+) -> Any:
     """The RSS cut-in rule: the target lane's follower keeps its headway behind the cutting-in ego.
 
     ``follower_gap > follower_min_headway + rss_safe_longitudinal_distance_same_direction(
@@ -78,13 +86,20 @@ def is_safe_cut_in(follower_gap: Any, speed_ego: Any, speed_follower: Any, param
         margin: numeric margin. [m]
     """
     distance = rss_safe_longitudinal_distance_same_direction(
-        speed_follower, speed_ego, params.follower_response_time, params.accel_other_max,
-        params.follower_brake, params.brake_ego, ops)
+        speed_follower,
+        speed_ego,
+        params.follower_response_time,
+        params.accel_other_max,
+        params.follower_brake,
+        params.brake_ego,
+        ops,
+    )
     return follower_gap > params.follower_min_headway + distance + margin
 
 
-def lane_change_leader_safe(gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams,
-                            ops: Ops = NUMPY, margin: Any = 0) -> Any:
+def lane_change_leader_safe(
+    gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams, ops: Ops = NUMPY, margin: Any = 0
+) -> Any:
     """Rule 1: braking at ``-brake_normal`` for ``T_lc + ρ``, then at ``brake_ego``, is safe w.r.t. a leader.
 
     ``is_safe_distance(gap, v_e, v_l, -b_normal, lane_change_duration + response_time)``; worst case:
@@ -94,8 +109,9 @@ def lane_change_leader_safe(gap: Any, speed_ego: Any, speed_leader: Any, params:
     ``-b_normal``.
     """
     duration = params.lane_change_duration + params.response_time
-    return is_safe_distance(gap, speed_ego, speed_leader, 0 * gap - params.brake_normal, 0 * gap + duration,
-                            params, ops, margin)
+    return is_safe_distance(
+        gap, speed_ego, speed_leader, 0 * gap - params.brake_normal, 0 * gap + duration, params, ops, margin
+    )
 
 
 def cut_in_implies_follower_invariant(params: ShieldParams) -> bool:
@@ -105,5 +121,8 @@ def cut_in_implies_follower_invariant(params: ShieldParams) -> bool:
     ``brake_ego >= brake_other`` (then ``v_f^2/(2 b_ego) <= d_rss_rear`` and the subtracted ego term is the
     follower's ``v_l^2 / (2 b_other)``, so the rule's right-hand side bounds the invariant's).
     """
-    return (params.follower_min_headway >= params.min_headway and params.follower_brake <= params.brake_ego
-            and params.brake_ego >= params.brake_other)
+    return (
+        params.follower_min_headway >= params.min_headway
+        and params.follower_brake <= params.brake_ego
+        and params.brake_ego >= params.brake_other
+    )

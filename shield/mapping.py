@@ -45,11 +45,13 @@ never certified: all actions are rejected with reason ``NON_FINITE`` and the ego
 Rejection reasons are ``int64`` codes ``constraint << 3 | role`` (role ``NO_ROLE`` = 7 when no neighbour
 is involved); :func:`decode_reason` turns one into text.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import enum
-from typing import Any, Callable, Optional
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -236,8 +238,9 @@ def validate_input(inputs: ShieldInput) -> None:
             raise ValueError(f"ShieldInput.{name} must be a Box, got {type(box).__name__}")
         for side in ("lo", "hi"):
             if np.shape(getattr(box, side)) != role_shape:
-                raise ValueError(f"ShieldInput.{name}.{side} must have shape {role_shape}, "
-                                 f"got {np.shape(getattr(box, side))}")
+                raise ValueError(
+                    f"ShieldInput.{name}.{side} must have shape {role_shape}, got {np.shape(getattr(box, side))}"
+                )
             if np.any(np.isnan(_as_float(f"{name}.{side}", getattr(box, side)))):
                 raise ValueError(f"ShieldInput.{name}.{side} holds NaN")
     gap_lo, gap_hi = _as_float("gap.lo", inputs.gap.lo), _as_float("gap.hi", inputs.gap.hi)
@@ -262,13 +265,23 @@ def _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed,
     absent_ok = np.isposinf(gap_lo)
     nb_ok = (present & (v_lo >= 0) & np.isfinite(v_hi) & (v_lo <= v_hi) & (gap_lo <= gap_hi)) | absent_ok
     # A follower's worst case uses the speed's upper bound, a leader's the lower: both must be finite.
-    return (np.isfinite(speed) & (speed >= 0) & np.isfinite(desired) & np.all(nb_ok, axis=-1)
-            & (lane >= 0) & (lane < n_lanes) & (proposed >= 0) & (proposed < NUM_PROPOSABLE)
-            & (running >= 0) & (running < NUM_PROPOSABLE))
+    return (
+        np.isfinite(speed)
+        & (speed >= 0)
+        & np.isfinite(desired)
+        & np.all(nb_ok, axis=-1)
+        & (lane >= 0)
+        & (lane < n_lanes)
+        & (proposed >= 0)
+        & (proposed < NUM_PROPOSABLE)
+        & (running >= 0)
+        & (running < NUM_PROPOSABLE)
+    )
 
 
-def leader_sup_acceleration(gap_lo: np.ndarray, speed_ego: np.ndarray, speed_leader_lo: np.ndarray,
-                            params: ShieldParams) -> np.ndarray:
+def leader_sup_acceleration(
+    gap_lo: np.ndarray, speed_ego: np.ndarray, speed_leader_lo: np.ndarray, params: ShieldParams
+) -> np.ndarray:
     """a* per leader [m/s^2] (hold time ρ), +inf for an absent leader, -inf where gap <= D_s.
 
     Args:
@@ -285,8 +298,9 @@ def leader_sup_acceleration(gap_lo: np.ndarray, speed_ego: np.ndarray, speed_lea
     return np.where(absent, np.inf, sup)
 
 
-def gap_exceeds_safe_distance(gap: Any, ego_distance: Any, leader_stop: Any, params: ShieldParams,
-                              margin: Any = 0) -> Any:
+def gap_exceeds_safe_distance(
+    gap: Any, ego_distance: Any, leader_stop: Any, params: ShieldParams, margin: Any = 0
+) -> Any:
     """:func:`cavshield.shield.safe_distance.is_safe_distance` with the ego's distance to a standstill precomputed.
 
     ``gap > D_s + max(ego_distance - leader_stop, 0) + margin``: the same float operations in the same
@@ -297,8 +311,13 @@ def gap_exceeds_safe_distance(gap: Any, ego_distance: Any, leader_stop: Any, par
     return gap > params.min_headway + np.maximum(ego_distance - leader_stop, 0 * ego_distance) + margin
 
 
-def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True,
-                lane_change_verifier: Optional[LaneChangeVerifier] = None) -> ShieldDecision:
+def map_actions(
+    inputs: ShieldInput,
+    params: ShieldParams,
+    *,
+    check: bool = True,
+    lane_change_verifier: LaneChangeVerifier | None = None,
+) -> ShieldDecision:
     """Φ over a batch of egos (semantics: module docstring).
 
     Args:
@@ -348,9 +367,11 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
     worst_left = np.where(sup[..., 1] < sup[..., 0], Role.LEADER_LEFT, Role.LEADER_SOURCE)
     worst_right = np.where(sup[..., 2] < sup[..., 0], Role.LEADER_RIGHT, Role.LEADER_SOURCE)
     floor = -params.brake_normal
-    normal_ok = {Behaviour.KL: sup_kl - ACCEL_MARGIN >= floor,
-                 Behaviour.CL: sup_left - ACCEL_MARGIN >= floor,
-                 Behaviour.CR: sup_right - ACCEL_MARGIN >= floor}
+    normal_ok = {
+        Behaviour.KL: sup_kl - ACCEL_MARGIN >= floor,
+        Behaviour.CL: sup_left - ACCEL_MARGIN >= floor,
+        Behaviour.CR: sup_right - ACCEL_MARGIN >= floor,
+    }
 
     # --- rule 1 and rule 2 for new lane changes ----------------------------------------------------
     lead_present = np.isfinite(gap_s[..., :3])
@@ -358,8 +379,8 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
     leader_stop = stopping_distance(vl_s[..., :3], params.brake_other, NUMPY)
     with np.errstate(invalid="ignore", over="ignore"):
         lc_distance = distance_accelerate_then_brake(
-            speed_s, -params.brake_normal, params.lane_change_duration + params.response_time, params.brake_ego,
-            NUMPY)
+            speed_s, -params.brake_normal, params.lane_change_duration + params.response_time, params.brake_ego, NUMPY
+        )
         rule1 = gap_exceeds_safe_distance(lead_gap, lc_distance[..., None], leader_stop, params, margin)
         rule1 |= ~lead_present
         f_present = np.isfinite(gap_s[..., 3:])
@@ -375,18 +396,35 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
     reason = np.empty(shape + (NUM_PROPOSABLE,), dtype=np.int64)
     reason[..., Behaviour.KL] = np.select(
         [not_ok, changing, ~normal_ok[Behaviour.KL]],
-        [code(Constraint.NON_FINITE), code(Constraint.BUSY), code(Constraint.ENVELOPE, Role.LEADER_SOURCE)], 0)
+        [code(Constraint.NON_FINITE), code(Constraint.BUSY), code(Constraint.ENVELOPE, Role.LEADER_SOURCE)],
+        0,
+    )
     for action, offset, lead_role, fol_role, worst in (
-            (Behaviour.CL, -1, Role.LEADER_LEFT, Role.FOLLOWER_LEFT, worst_left),
-            (Behaviour.CR, +1, Role.LEADER_RIGHT, Role.FOLLOWER_RIGHT, worst_right)):
+        (Behaviour.CL, -1, Role.LEADER_LEFT, Role.FOLLOWER_LEFT, worst_left),
+        (Behaviour.CR, +1, Role.LEADER_RIGHT, Role.FOLLOWER_RIGHT, worst_right),
+    ):
         target = lane + offset
         reason[..., action] = np.select(
-            [not_ok, changing & (running != action), new & ((target < 0) | (target >= n_lanes)),
-             ~normal_ok[action], new & ~rule1[..., Role.LEADER_SOURCE], new & ~rule1[..., lead_role],
-             new & ~rule2[..., fol_role - 3]],
-            [code(Constraint.NON_FINITE), code(Constraint.BUSY), code(Constraint.NO_LANE),
-             reason_code(Constraint.ENVELOPE, worst), code(Constraint.LANE_CHANGE_LEADER, Role.LEADER_SOURCE),
-             code(Constraint.LANE_CHANGE_LEADER, lead_role), code(Constraint.CUT_IN, fol_role)], 0)
+            [
+                not_ok,
+                changing & (running != action),
+                new & ((target < 0) | (target >= n_lanes)),
+                ~normal_ok[action],
+                new & ~rule1[..., Role.LEADER_SOURCE],
+                new & ~rule1[..., lead_role],
+                new & ~rule2[..., fol_role - 3],
+            ],
+            [
+                code(Constraint.NON_FINITE),
+                code(Constraint.BUSY),
+                code(Constraint.NO_LANE),
+                reason_code(Constraint.ENVELOPE, worst),
+                code(Constraint.LANE_CHANGE_LEADER, Role.LEADER_SOURCE),
+                code(Constraint.LANE_CHANGE_LEADER, lead_role),
+                code(Constraint.CUT_IN, fol_role),
+            ],
+            0,
+        )
     safe = reason == 0
 
     def reject(action: int, mask: np.ndarray, code: Any) -> None:
@@ -432,8 +470,11 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
     occupied_right = (behaviour == Behaviour.CR) | ((behaviour == Behaviour.ES) & (running == Behaviour.CR))
     sup_exec = np.where(occupied_left, sup_left, np.where(occupied_right, sup_right, sup_kl))
     emergency = behaviour == Behaviour.ES
-    accel = np.where(emergency, emergency_acceleration(desired_s, sup_exec, params),
-                     normal_range_acceleration(desired_s, sup_exec, params))
+    accel = np.where(
+        emergency,
+        emergency_acceleration(desired_s, sup_exec, params),
+        normal_range_acceleration(desired_s, sup_exec, params),
+    )
 
     # Float re-check of the applied acceleration against every occupied lane's leader.
     def recheck(a: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -477,12 +518,25 @@ def map_actions(inputs: ShieldInput, params: ShieldParams, *, check: bool = True
     )
 
 
-def make_input(speed: Any, proposed: Any, *, lane: Any = 1, n_lanes: Any = 3, running: Any = None,
-               desired_accel: Any = None, leader_gap: Any = np.inf, leader_speed: Any = 0.0,
-               left_leader_gap: Any = np.inf, left_leader_speed: Any = 0.0,
-               right_leader_gap: Any = np.inf, right_leader_speed: Any = 0.0,
-               left_follower_gap: Any = np.inf, left_follower_speed: Any = 0.0,
-               right_follower_gap: Any = np.inf, right_follower_speed: Any = 0.0) -> ShieldInput:
+def make_input(
+    speed: Any,
+    proposed: Any,
+    *,
+    lane: Any = 1,
+    n_lanes: Any = 3,
+    running: Any = None,
+    desired_accel: Any = None,
+    leader_gap: Any = np.inf,
+    leader_speed: Any = 0.0,
+    left_leader_gap: Any = np.inf,
+    left_leader_speed: Any = 0.0,
+    right_leader_gap: Any = np.inf,
+    right_leader_speed: Any = 0.0,
+    left_follower_gap: Any = np.inf,
+    left_follower_speed: Any = 0.0,
+    right_follower_gap: Any = np.inf,
+    right_follower_speed: Any = 0.0,
+) -> ShieldInput:
     """Convenience constructor from exact (point) neighbour values, broadcast to one batch shape.
 
     >>> d = map_actions(make_input(20.0, 1, leader_gap=60.0, leader_speed=20.0), ShieldParams())
@@ -496,7 +550,12 @@ def make_input(speed: Any, proposed: Any, *, lane: Any = 1, n_lanes: Any = 3, ru
     gap = np.stack([b(g) for g in gaps], axis=-1)
     nspeed = np.stack([b(v) for v in speeds], axis=-1)
     return ShieldInput(
-        speed=b(speed), lane=b(lane, np.int64), n_lanes=b(n_lanes, np.int64),
-        running=b(Behaviour.KL if running is None else running, np.int64), gap=Box(gap, gap.copy()),
-        neighbour_speed=Box(nspeed, nspeed.copy()), proposed=b(proposed, np.int64),
-        desired_accel=b(0.0 if desired_accel is None else desired_accel))
+        speed=b(speed),
+        lane=b(lane, np.int64),
+        n_lanes=b(n_lanes, np.int64),
+        running=b(Behaviour.KL if running is None else running, np.int64),
+        gap=Box(gap, gap.copy()),
+        neighbour_speed=Box(nspeed, nspeed.copy()),
+        proposed=b(proposed, np.int64),
+        desired_accel=b(0.0 if desired_accel is None else desired_accel),
+    )

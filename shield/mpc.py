@@ -39,10 +39,11 @@ once as a casadi function and rolled out; the QP matrices are its Jacobians). OS
 :class:`LaneChangeMPC`; each call only updates vectors and the secant coefficients (``Ax``) and warm
 starts. casadi and OSQP are imported here only, never by ``import cavshield.shield``.
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -83,8 +84,7 @@ class MPCConfig:
         for name in ("lane_width", "lateral_accel_max", "eps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"MPCConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("weight_track", "weight_jerk", "weight_lateral", "backoff", "speed_backoff",
-                     "refine_halfwidth"):
+        for name in ("weight_track", "weight_jerk", "weight_lateral", "backoff", "speed_backoff", "refine_halfwidth"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"MPCConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.solver not in ("osqp", "ipopt"):
@@ -138,9 +138,18 @@ def rollout(speed: float, accel: np.ndarray, dt: float) -> tuple[np.ndarray, np.
     return s, v
 
 
-def plan_is_safe(position: Any, speed: Any, accel: Any, leader_gaps: list[Box], leader_speeds: list[Box],
-                 target_gap: Box, target_speed: Box, params: ShieldParams, ops: Any = None,
-                 margin: Any = None) -> bool:
+def plan_is_safe(
+    position: Any,
+    speed: Any,
+    accel: Any,
+    leader_gaps: list[Box],
+    leader_speeds: list[Box],
+    target_gap: Box,
+    target_speed: Box,
+    params: ShieldParams,
+    ops: Any = None,
+    margin: Any = None,
+) -> bool:
     """The per-step predicate on a plan: every step's acceleration is admissible w.r.t. every leader.
 
     For every step k (time ``t_k = k ε``) and every leader box ``(g, v)`` (source and target lane), with the
@@ -161,8 +170,9 @@ def plan_is_safe(position: Any, speed: Any, accel: Any, leader_gaps: list[Box], 
         accel = np.asarray(accel, dtype=np.float64)
         position = np.asarray(position, dtype=np.float64)
         speed = np.asarray(speed, dtype=np.float64)
-        if not (np.all(np.isfinite(accel)) and np.all(accel >= -params.brake_normal)
-                and np.all(accel <= params.accel_max)):
+        if not (
+            np.all(np.isfinite(accel)) and np.all(accel >= -params.brake_normal) and np.all(accel <= params.accel_max)
+        ):
             return False
         t = np.arange(n) * dt
         # Lanes occupied at each step: source and target while the change lasts (leader_gaps[0] is the
@@ -202,8 +212,9 @@ def plan_is_safe(position: Any, speed: Any, accel: Any, leader_gaps: list[Box], 
             if gap.lo is None:  # absent leader (exact callers pass None)
                 continue
             g_l, v_l = lower_bounds(gap, vel, t)
-            if not is_safe_distance(g_l - position[k], speed[k], v_l, a, params.response_time + 0 * a,
-                                    params, ops, margin):
+            if not is_safe_distance(
+                g_l - position[k], speed[k], v_l, a, params.response_time + 0 * a, params, ops, margin
+            ):
                 return False
     if target_gap.lo is None:
         return True
@@ -230,8 +241,9 @@ def _condensed_matrices(n: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.n
         positions.append(state[0])
         speeds.append(state[1])
     pos, vel = ca.vertcat(*positions), ca.vertcat(*speeds)
-    jac = ca.Function("condensed", [v0, us], [ca.jacobian(pos, v0), ca.jacobian(pos, us),
-                                        ca.jacobian(vel, v0), ca.jacobian(vel, us)])
+    jac = ca.Function(
+        "condensed", [v0, us], [ca.jacobian(pos, v0), ca.jacobian(pos, us), ca.jacobian(vel, v0), ca.jacobian(vel, us)]
+    )
     s0, su, vv0, vu = (np.asarray(m, dtype=np.float64) for m in jac(0.0, np.zeros(n)))
     return s0.ravel(), su, vv0.ravel(), vu
 
@@ -254,8 +266,10 @@ class LaneChangeMPC:
         self.config = config
         n = int(round(params.lane_change_duration / params.control_period))
         if n < 1 or abs(n * params.control_period - params.lane_change_duration) > 1e-9:
-            raise ValueError("LaneChangeMPC needs lane_change_duration to be a whole number of control "
-                             f"periods, got {params.lane_change_duration} / {params.control_period}")
+            raise ValueError(
+                "LaneChangeMPC needs lane_change_duration to be a whole number of control "
+                f"periods, got {params.lane_change_duration} / {params.control_period}"
+            )
         self.n = n
         dt = params.control_period
         rho = params.response_time
@@ -274,20 +288,29 @@ class LaneChangeMPC:
         # z_k = v_k + rho a_k = v0 * V0[k] + (Vu[k] + rho e_k) @ a
         self._zu = self._vu[:n] + rho * np.eye(n)
         rows = []
-        rows.append(np.hstack([np.eye(n), np.zeros((n, n))]))                     # a bounds
-        rows.append(np.hstack([np.zeros((n, n)), np.eye(n)]))                     # u bounds
-        rows.append(np.hstack([self._vu[1:], np.zeros((n, n))]))                  # v_k >= 0, k = 1..n
-        rows.append(np.hstack([self._zu, np.zeros((n, n))]))                      # z_k in secant box
-        rows.append(np.hstack([self._su[:n], np.zeros((n, n))]))                  # gap, k = 0..n-1
-        rows.append(np.hstack([self._su[:n], np.zeros((n, n))]))                  # envelope (placeholder)
-        rows.append(np.hstack([self._su[n:], np.zeros((1, n))]))                  # terminal (placeholder)
-        rows.append(np.hstack([np.zeros((n + 1, n)), self._du]))                  # 0 <= d_k <= width
-        rows.append(np.hstack([np.zeros((1, n)), self._wu[n:]]))                  # w_N = 0
+        rows.append(np.hstack([np.eye(n), np.zeros((n, n))]))  # a bounds
+        rows.append(np.hstack([np.zeros((n, n)), np.eye(n)]))  # u bounds
+        rows.append(np.hstack([self._vu[1:], np.zeros((n, n))]))  # v_k >= 0, k = 1..n
+        rows.append(np.hstack([self._zu, np.zeros((n, n))]))  # z_k in secant box
+        rows.append(np.hstack([self._su[:n], np.zeros((n, n))]))  # gap, k = 0..n-1
+        rows.append(np.hstack([self._su[:n], np.zeros((n, n))]))  # envelope (placeholder)
+        rows.append(np.hstack([self._su[n:], np.zeros((1, n))]))  # terminal (placeholder)
+        rows.append(np.hstack([np.zeros((n + 1, n)), self._du]))  # 0 <= d_k <= width
+        rows.append(np.hstack([np.zeros((1, n)), self._wu[n:]]))  # w_N = 0
         self._a_template = np.vstack(rows)
         self._row = {}
         start = 0
-        for name, count in (("a", n), ("u", n), ("v", n), ("z", n), ("gap", n), ("env", n), ("term", 1),
-                            ("d", n + 1), ("w", 1)):
+        for name, count in (
+            ("a", n),
+            ("u", n),
+            ("v", n),
+            ("z", n),
+            ("gap", n),
+            ("env", n),
+            ("term", 1),
+            ("d", n + 1),
+            ("w", 1),
+        ):
             self._row[name] = slice(start, start + count)
             start += count
         self._m = start
@@ -299,10 +322,20 @@ class LaneChangeMPC:
         self._pattern_t = pattern.T
         a_dense = self._a_matrix(np.ones(n), 1.0)
         self._osqp = osqp.OSQP()
-        self._osqp.setup(self._p, np.zeros(nv), self._csc(a_dense, sparse), -np.ones(self._m),
-                         np.ones(self._m), verbose=False, eps_abs=config.eps, eps_rel=config.eps,
-                         max_iter=config.max_iter, polishing=True, warm_starting=True)
-        self._last_x: Optional[np.ndarray] = None
+        self._osqp.setup(
+            self._p,
+            np.zeros(nv),
+            self._csc(a_dense, sparse),
+            -np.ones(self._m),
+            np.ones(self._m),
+            verbose=False,
+            eps_abs=config.eps,
+            eps_rel=config.eps,
+            max_iter=config.max_iter,
+            polishing=True,
+            warm_starting=True,
+        )
+        self._last_x: np.ndarray | None = None
         self._nlp = self._build_ipopt() if config.solver == "ipopt" else None
         # Bang-bang rest-to-rest lateral profile (4 w / T^2 then -4 w / T^2) for the braking fallback.
         half = n // 2
@@ -330,13 +363,22 @@ class LaneChangeMPC:
         dense = self._a_template.copy()
         ia = slice(0, n)
         # s_k + rho (v_k + z_k)/2 + (lo+hi) z_k / (2 b_e)
-        dense[self._row["env"], ia] = (self._su[:n] + rho * (self._vu[:n] + self._zu) / 2
-                                       + (secant_sum / (2 * b_e))[:, None] * self._zu)
+        dense[self._row["env"], ia] = (
+            self._su[:n] + rho * (self._vu[:n] + self._zu) / 2 + (secant_sum / (2 * b_e))[:, None] * self._zu
+        )
         dense[self._row["term"], ia] = self._su[n:] + (terminal_secant_sum / (2 * b_e)) * self._vu[n:]
         return dense
 
-    def _bounds(self, v0: float, leaders: list[tuple[float, float]], target: tuple[float, float],
-                z_lo: np.ndarray, z_hi: np.ndarray, vn_lo: float, vn_hi: float) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(
+        self,
+        v0: float,
+        leaders: list[tuple[float, float]],
+        target: tuple[float, float],
+        z_lo: np.ndarray,
+        z_hi: np.ndarray,
+        vn_lo: float,
+        vn_hi: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
         p, c, n = self.params, self.config, self.n
         big = 1e20
         rho, b_e, b_o = p.response_time, p.brake_ego, p.brake_other
@@ -361,8 +403,12 @@ class LaneChangeMPC:
             stop_bound = min(stop_bound, g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff)
         hi[r["gap"]] = gap_bound - v0 * self._s0[:n]
         # envelope: s_k + rho (v_k + z_k)/2 + ((lo+hi) z_k - lo hi)/(2 b_e) <= stop_bound
-        const_env = (v0 * self._s0[:n] + rho * (v0 * self._v0[:n] + v0 * self._v0[:n]) / 2
-                     + (z_lo + z_hi) * v0 * self._v0[:n] / (2 * b_e) - z_lo * z_hi / (2 * b_e))
+        const_env = (
+            v0 * self._s0[:n]
+            + rho * (v0 * self._v0[:n] + v0 * self._v0[:n]) / 2
+            + (z_lo + z_hi) * v0 * self._v0[:n] / (2 * b_e)
+            - z_lo * z_hi / (2 * b_e)
+        )
         hi[r["env"]] = stop_bound - const_env
         g0, vl = target
         if np.isfinite(g0):
@@ -411,25 +457,43 @@ class LaneChangeMPC:
         lat_speed = ca.DM(self._wu) @ u
         diff = ca.DM(self._diff)
         jerk = diff @ a - ca.vertcat(a_des, ca.DM.zeros(n - 1))
-        cost = (c.weight_track * ca.sumsqr(a - a_des) + c.weight_jerk * ca.sumsqr(jerk)
-                + c.weight_lateral * ca.sumsqr(u))
-        g = ca.vertcat(vel[1:], z, s_pos[:n] - gap_bound,
-                       s_pos[:n] + rho * (vel[:n] + z) / 2 + z * z / (2 * b_e) - stop_bound,
-                       s_pos[n] + vel[n] * vel[n] / (2 * b_e) - term_bound, lat, lat_speed[n])
+        cost = c.weight_track * ca.sumsqr(a - a_des) + c.weight_jerk * ca.sumsqr(jerk) + c.weight_lateral * ca.sumsqr(u)
+        g = ca.vertcat(
+            vel[1:],
+            z,
+            s_pos[:n] - gap_bound,
+            s_pos[:n] + rho * (vel[:n] + z) / 2 + z * z / (2 * b_e) - stop_bound,
+            s_pos[n] + vel[n] * vel[n] / (2 * b_e) - term_bound,
+            lat,
+            lat_speed[n],
+        )
         big = 1e20
-        lbg = np.concatenate([np.full(n, c.speed_backoff), np.full(n, c.speed_backoff), np.full(n, -big),
-                              np.full(n, -big), [-big], np.zeros(n + 1), [0.0]])
-        ubg = np.concatenate([np.full(n, big), np.full(n, big), np.zeros(n), np.zeros(n), [0.0],
-                              np.full(n + 1, c.lane_width), [0.0]])
+        lbg = np.concatenate(
+            [
+                np.full(n, c.speed_backoff),
+                np.full(n, c.speed_backoff),
+                np.full(n, -big),
+                np.full(n, -big),
+                [-big],
+                np.zeros(n + 1),
+                [0.0],
+            ]
+        )
+        ubg = np.concatenate(
+            [np.full(n, big), np.full(n, big), np.zeros(n), np.zeros(n), [0.0], np.full(n + 1, c.lane_width), [0.0]]
+        )
         lbg[4 * n + 1 + n] = c.lane_width  # d_N = width
-        solver = ca.nlpsol("lane_change", "ipopt", {"x": x, "p": par, "f": cost, "g": g},
-                           {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-9,
-                            "ipopt.max_iter": 200})
+        solver = ca.nlpsol(
+            "lane_change",
+            "ipopt",
+            {"x": x, "p": par, "f": cost, "g": g},
+            {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-9, "ipopt.max_iter": 200},
+        )
         lbx = np.concatenate([np.full(n, -p.brake_normal), np.full(n, -c.lateral_accel_max)])
         ubx = np.concatenate([np.full(n, p.accel_max), np.full(n, c.lateral_accel_max)])
         return solver, lbg, ubg, lbx, ubx
 
-    def _solve_ipopt(self, v0: float, desired: float, leaders, target) -> Optional[np.ndarray]:
+    def _solve_ipopt(self, v0: float, desired: float, leaders, target) -> np.ndarray | None:
         p, c, n = self.params, self.config, self.n
         solver, lbg, ubg, lbx, ubx = self._nlp
         b_o, big = p.brake_other, 1e20
@@ -444,16 +508,23 @@ class LaneChangeMPC:
         term_bound = g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff if np.isfinite(g0) else big
         a_des = float(np.clip(desired, -p.brake_normal, p.accel_max))
         x0 = np.concatenate([np.full(n, min(a_des, 0.0)), self._fallback_lateral])
-        res = solver(x0=x0, p=np.concatenate([[v0, a_des, stop_bound, term_bound], gap_bound]),
-                     lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        res = solver(
+            x0=x0,
+            p=np.concatenate([[v0, a_des, stop_bound, term_bound], gap_bound]),
+            lbx=lbx,
+            ubx=ubx,
+            lbg=lbg,
+            ubg=ubg,
+        )
         if not solver.stats()["success"]:
             return None
         x = np.asarray(res["x"], dtype=np.float64).ravel()
         return x if np.all(np.isfinite(x)) else None
 
     # --- public API -----------------------------------------------------------------------------------
-    def plan(self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box,
-             target_gap: Box, target_speed: Box) -> LaneChangePlan:
+    def plan(
+        self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box, target_gap: Box, target_speed: Box
+    ) -> LaneChangePlan:
         """Plan a lane change starting now and check it (the plan is accepted only if :func:`plan_is_safe`).
 
         Args:
@@ -462,13 +533,19 @@ class LaneChangeMPC:
             source_gap, source_speed: scalar boxes of the source-lane leader (gap +inf: none). [m, m/s]
             target_gap, target_speed: scalar boxes of the target-lane leader. [m, m/s]
         """
-        _check_plan_inputs(speed, desired_accel, source_gap=source_gap, source_speed=source_speed,
-                           target_gap=target_gap, target_speed=target_speed)
+        _check_plan_inputs(
+            speed,
+            desired_accel,
+            source_gap=source_gap,
+            source_speed=source_speed,
+            target_gap=target_gap,
+            target_speed=target_speed,
+        )
         p, c, n = self.params, self.config, self.n
         v0 = float(speed)
         leaders = [(float(source_gap.lo), float(source_speed.lo)), (float(target_gap.lo), float(target_speed.lo))]
         target = leaders[1]
-        horizon = (np.arange(n) * p.control_period + p.response_time)
+        horizon = np.arange(n) * p.control_period + p.response_time
         z_lo = np.maximum(v0 - p.brake_normal * horizon, 0.0) + c.speed_backoff
         z_hi = v0 + p.accel_max * horizon
         z_lo = np.minimum(z_lo, z_hi)
@@ -476,15 +553,14 @@ class LaneChangeMPC:
         vn_hi = v0 + p.accel_max * n * p.control_period
         boxes = ([source_gap, target_gap], [source_speed, target_speed], target_gap, target_speed)
 
-        def candidate(x: Optional[np.ndarray], accel: Optional[np.ndarray], source: str) -> LaneChangePlan:
+        def candidate(x: np.ndarray | None, accel: np.ndarray | None, source: str) -> LaneChangePlan:
             if accel is None:
                 accel = np.clip(x[:n], -p.brake_normal, p.accel_max)
             lateral_accel = x[n:] if x is not None else self._fallback_lateral
             position, vel = rollout(v0, accel, p.control_period)
             lateral = np.concatenate([[0.0], self._du[1:] @ lateral_accel])
             accepted = plan_is_safe(position, vel, accel, *boxes, p)
-            return LaneChangePlan(accel, lateral_accel, position, vel, lateral, x is not None, bool(accepted),
-                                  source)
+            return LaneChangePlan(accel, lateral_accel, position, vel, lateral, x is not None, bool(accepted), source)
 
         if self._nlp is not None:
             x = self._solve_ipopt(v0, desired_accel, leaders, target)
@@ -500,10 +576,16 @@ class LaneChangeMPC:
                 return plan
             if c.refine_halfwidth > 0:
                 z = plan.speed[:n] + p.response_time * plan.accel
-                x2 = self._solve(v0, desired_accel, leaders, target,
-                                 np.maximum(z - c.refine_halfwidth, c.speed_backoff),
-                                 np.maximum(z + c.refine_halfwidth, c.speed_backoff),
-                                 max(plan.speed[n] - c.refine_halfwidth, 0.0), plan.speed[n] + c.refine_halfwidth)
+                x2 = self._solve(
+                    v0,
+                    desired_accel,
+                    leaders,
+                    target,
+                    np.maximum(z - c.refine_halfwidth, c.speed_backoff),
+                    np.maximum(z + c.refine_halfwidth, c.speed_backoff),
+                    max(plan.speed[n] - c.refine_halfwidth, 0.0),
+                    plan.speed[n] + c.refine_halfwidth,
+                )
                 if x2 is not None:
                     plan = candidate(x2, None, "qp-refined")
                     if plan.accepted:
@@ -511,8 +593,9 @@ class LaneChangeMPC:
         # Fallback: the certificate of rule 1 (brake at -b_normal throughout), checked the same way.
         return candidate(None, np.full(n, -p.brake_normal), "braking")
 
-    def verify(self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box,
-               target_gap: Box, target_speed: Box) -> bool:
+    def verify(
+        self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box, target_gap: Box, target_speed: Box
+    ) -> bool:
         """Rule 4: whether a plan exists that the per-step predicate accepts."""
         return self.plan(speed, desired_accel, source_gap, source_speed, target_gap, target_speed).accepted
 
@@ -532,16 +615,28 @@ class LaneChangeMPC:
             v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64).reshape(-1, n_roles)
             out = np.zeros(len(indices), dtype=bool)
             # Rows with non-finite or negative information are never certified (and never reach the solver).
-            finite = (np.isfinite(speed) & (speed >= 0) & np.isfinite(desired)
-                      & ~np.isnan(g_lo).any(axis=1) & ~np.isneginf(g_lo).any(axis=1)
-                      & np.isfinite(v_lo).all(axis=1) & (v_lo >= 0).all(axis=1))
+            finite = (
+                np.isfinite(speed)
+                & (speed >= 0)
+                & np.isfinite(desired)
+                & ~np.isnan(g_lo).any(axis=1)
+                & ~np.isneginf(g_lo).any(axis=1)
+                & np.isfinite(v_lo).all(axis=1)
+                & (v_lo >= 0).all(axis=1)
+            )
             # One OSQP solve per lane-change *candidate* (not per vehicle): candidates are the CAVs proposing
             # or falling back to CL / CR at this step, a small subset.
             for j, i in enumerate(indices):
                 if not finite[i]:
                     continue
-                out[j] = self.verify(speed[i], desired[i], Box(g_lo[i, 0], g_hi[i, 0]), Box(v_lo[i, 0], v_hi[i, 0]),
-                                     Box(g_lo[i, role], g_hi[i, role]), Box(v_lo[i, role], v_hi[i, role]))
+                out[j] = self.verify(
+                    speed[i],
+                    desired[i],
+                    Box(g_lo[i, 0], g_hi[i, 0]),
+                    Box(v_lo[i, 0], v_hi[i, 0]),
+                    Box(g_lo[i, role], g_hi[i, role]),
+                    Box(v_lo[i, role], v_hi[i, role]),
+                )
             return out
 
         return verify_batch

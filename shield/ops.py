@@ -12,6 +12,7 @@ Comparisons (``<``, ``>=``) and arithmetic (``+ - * /``) use Python's operators,
 back-ends overload. Everything that Python cannot overload (``max``, ``min``, if-then-else, boolean
 connectives, square root, guarded division) goes through an ``Ops`` object.
 """
+
 from __future__ import annotations
 
 from fractions import Fraction

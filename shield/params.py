@@ -1,4 +1,5 @@
 """Parameters of the safety shield (SI units), validated once at construction."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -58,13 +59,26 @@ class ShieldParams:
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"ShieldParams.{field.name} must be a finite number, got {value!r}")
-        positive = ("control_period", "brake_ego", "brake_other", "brake_normal", "lane_change_duration",
-                    "follower_brake")
+        positive = (
+            "control_period",
+            "brake_ego",
+            "brake_other",
+            "brake_normal",
+            "lane_change_duration",
+            "follower_brake",
+        )
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"ShieldParams.{name} must be > 0, got {getattr(self, name)!r}")
-        non_negative = ("response_time", "min_headway", "accel_max", "accel_other_max",
-                        "follower_response_time", "follower_min_headway", "numeric_margin")
+        non_negative = (
+            "response_time",
+            "min_headway",
+            "accel_max",
+            "accel_other_max",
+            "follower_response_time",
+            "follower_min_headway",
+            "numeric_margin",
+        )
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"ShieldParams.{name} must be >= 0, got {getattr(self, name)!r}")
@@ -85,6 +99,5 @@ class ShieldParams:
         if self.follower_brake > self.brake_ego:
             violations.append(f"follower_brake ({self.follower_brake}) > brake_ego ({self.brake_ego})")
         if self.response_time < self.control_period:
-            violations.append(
-                f"response_time ({self.response_time}) < control_period ({self.control_period})")
+            violations.append(f"response_time ({self.response_time}) < control_period ({self.control_period})")
         return violations

@@ -22,16 +22,23 @@ Injected roles for ``j`` (lanes relative to ``j``'s lane): a CAV changing into `
 ``j``'s source-lane leader; into ``lane_j - 1`` / ``lane_j + 1`` it is ``j``'s left / right leader or
 follower. An earlier CAV already mid-lane-change is in the neighbour table anyway (it occupies both lanes).
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
 from cavshield.shield.actions import LANE_OFFSET, Behaviour
-from cavshield.shield.mapping import (NUM_ROLES, LaneChangeVerifier, ShieldDecision, ShieldInput, map_actions,
-                            validate_input)
+from cavshield.shield.mapping import (
+    NUM_ROLES,
+    LaneChangeVerifier,
+    ShieldDecision,
+    ShieldInput,
+    map_actions,
+    validate_input,
+)
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
 
@@ -55,9 +62,17 @@ class SceneDecision:
     rounds: int
 
 
-def inject_commitments(inputs: ShieldInput, commits: np.ndarray, target_lane: np.ndarray, position: np.ndarray,
-                       length: np.ndarray, road_length: np.ndarray, participates: np.ndarray,
-                       shared_position_error: float = 0.0, shared_speed_error: float = 0.0) -> ShieldInput:
+def inject_commitments(
+    inputs: ShieldInput,
+    commits: np.ndarray,
+    target_lane: np.ndarray,
+    position: np.ndarray,
+    length: np.ndarray,
+    road_length: np.ndarray,
+    participates: np.ndarray,
+    shared_position_error: float = 0.0,
+    shared_speed_error: float = 0.0,
+) -> ShieldInput:
     """Inputs of every CAV with the new lane changes of all *earlier* CAVs inserted as neighbours.
 
     Args:
@@ -91,8 +106,11 @@ def inject_commitments(inputs: ShieldInput, commits: np.ndarray, target_lane: np
     # Pair table over (B, j, k): committer k (slot order[k]) is earlier than CAV j.
     fwd = np.mod(pos_i[:, None, :] - position[:, :, None], ring)  # from j forward to the committer
     half_lengths = (len_i[:, None, :] + length[:, :, None]) / 2
-    pair = (real[:, None, :] & (order[:, None, :] < np.arange(c)[None, :, None])
-            & np.asarray(participates, dtype=bool)[:, :, None])
+    pair = (
+        real[:, None, :]
+        & (order[:, None, :] < np.arange(c)[None, :, None])
+        & np.asarray(participates, dtype=bool)[:, :, None]
+    )
     rel = np.where(pair, target_i[:, None, :] - np.asarray(inputs.lane, dtype=np.int64)[:, :, None], 99)
     gap_ahead = fwd - half_lengths - shared_position_error
     gap_behind = (ring - fwd) - half_lengths - shared_position_error
@@ -120,11 +138,16 @@ def take_rows(inputs: ShieldInput, rows: np.ndarray) -> ShieldInput:
         return x.reshape((-1,) + trailing)[rows]
 
     roles = (NUM_ROLES,)
-    return ShieldInput(speed=flat(inputs.speed), lane=flat(inputs.lane), n_lanes=flat(inputs.n_lanes),
-                       running=flat(inputs.running), gap=Box(flat(inputs.gap.lo, roles), flat(inputs.gap.hi, roles)),
-                       neighbour_speed=Box(flat(inputs.neighbour_speed.lo, roles),
-                                           flat(inputs.neighbour_speed.hi, roles)),
-                       proposed=flat(inputs.proposed), desired_accel=flat(inputs.desired_accel))
+    return ShieldInput(
+        speed=flat(inputs.speed),
+        lane=flat(inputs.lane),
+        n_lanes=flat(inputs.n_lanes),
+        running=flat(inputs.running),
+        gap=Box(flat(inputs.gap.lo, roles), flat(inputs.gap.hi, roles)),
+        neighbour_speed=Box(flat(inputs.neighbour_speed.lo, roles), flat(inputs.neighbour_speed.hi, roles)),
+        proposed=flat(inputs.proposed),
+        desired_accel=flat(inputs.desired_accel),
+    )
 
 
 def replace_rows(decision: ShieldDecision, rows: np.ndarray, sub: ShieldDecision) -> ShieldDecision:
@@ -133,16 +156,26 @@ def replace_rows(decision: ShieldDecision, rows: np.ndarray, sub: ShieldDecision
     for field in dataclasses.fields(ShieldDecision):
         full = np.array(getattr(decision, field.name), copy=True)
         part = np.asarray(getattr(sub, field.name))
-        view = full.reshape((-1,) + full.shape[len(np.shape(decision.behaviour)):])
+        view = full.reshape((-1,) + full.shape[len(np.shape(decision.behaviour)) :])
         view[rows] = part
         fields[field.name] = full
     return ShieldDecision(**fields)
 
 
-def map_scene(inputs: ShieldInput, position: Any, length: Any, road_length: Any, params: ShieldParams, *,
-              participates: Optional[Any] = None, check: bool = True, max_rounds: Optional[int] = None,
-              shared_position_error: float = 0.0, shared_speed_error: float = 0.0,
-              lane_change_verifier: Optional[LaneChangeVerifier] = None) -> SceneDecision:
+def map_scene(
+    inputs: ShieldInput,
+    position: Any,
+    length: Any,
+    road_length: Any,
+    params: ShieldParams,
+    *,
+    participates: Any | None = None,
+    check: bool = True,
+    max_rounds: int | None = None,
+    shared_position_error: float = 0.0,
+    shared_speed_error: float = 0.0,
+    lane_change_verifier: LaneChangeVerifier | None = None,
+) -> SceneDecision:
     """Φ for ``B`` scenes of ``C`` CAVs each, in priority (axis) order (module docstring).
 
     Args:
@@ -166,8 +199,11 @@ def map_scene(inputs: ShieldInput, position: Any, length: Any, road_length: Any,
     length = np.asarray(length, dtype=np.float64)
     road_length = np.asarray(road_length, dtype=np.float64)
     if check:
-        for name, value, want in (("position", position, shape), ("length", length, shape),
-                                  ("road_length", road_length, shape[:1])):
+        for name, value, want in (
+            ("position", position, shape),
+            ("length", length, shape),
+            ("road_length", road_length, shape[:1]),
+        ):
             if value.shape != want:
                 raise ValueError(f"map_scene: {name} must have shape {want}, got {value.shape}")
             if not np.all(np.isfinite(value)):
@@ -183,17 +219,33 @@ def map_scene(inputs: ShieldInput, position: Any, length: Any, road_length: Any,
     limit = shape[1] if max_rounds is None else max_rounds
     rounds = 0
     for _ in range(limit):
-        commits = (((decision.behaviour == Behaviour.CL) | (decision.behaviour == Behaviour.CR))
-                   & (running == Behaviour.KL) & participates)
+        commits = (
+            ((decision.behaviour == Behaviour.CL) | (decision.behaviour == Behaviour.CR))
+            & (running == Behaviour.KL)
+            & participates
+        )
         if not np.any(commits):
             break
         target = lane + LANE_OFFSET[np.minimum(decision.behaviour, 3)]
-        current = inject_commitments(base, commits, target, position, length, road_length, participates,
-                                     shared_position_error, shared_speed_error)
+        current = inject_commitments(
+            base,
+            commits,
+            target,
+            position,
+            length,
+            road_length,
+            participates,
+            shared_position_error,
+            shared_speed_error,
+        )
         # Only CAVs whose inputs received an injection can decide differently from Φ(base).
-        touched = np.any((current.gap.lo != base.gap.lo) | (current.gap.hi != base.gap.hi)
-                         | (current.neighbour_speed.lo != base.neighbour_speed.lo)
-                         | (current.neighbour_speed.hi != base.neighbour_speed.hi), axis=-1)
+        touched = np.any(
+            (current.gap.lo != base.gap.lo)
+            | (current.gap.hi != base.gap.hi)
+            | (current.neighbour_speed.lo != base.neighbour_speed.lo)
+            | (current.neighbour_speed.hi != base.neighbour_speed.hi),
+            axis=-1,
+        )
         rows = np.flatnonzero(touched)
         sub = map_actions(take_rows(current, rows), params, check=False, lane_change_verifier=lane_change_verifier)
         new = replace_rows(first, rows, sub)

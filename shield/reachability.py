@@ -23,6 +23,7 @@ part; the ego's own travel is known exactly and subtracted by the caller (``ego_
 Every interval operation is one function with its rule in the docstring (highway-env's ``Interval``):
 the numpy back-end only (boxes are data, not formulas; the proofs use the closed forms above).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -49,7 +50,7 @@ class Box:
     """Upper bound, same shape and unit as ``lo``."""
 
     @staticmethod
-    def point(x: Any) -> "Box":
+    def point(x: Any) -> Box:
         """The degenerate box ``[x, x]``."""
         x = np.asarray(x, dtype=np.float64)
         return Box(x, x)
@@ -64,7 +65,7 @@ class Box:
         """``hi - lo``."""
         return np.asarray(self.hi) - np.asarray(self.lo)
 
-    def __getitem__(self, index: Any) -> "Box":
+    def __getitem__(self, index: Any) -> Box:
         """Index both bounds (e.g. pick one neighbour role ``box[..., role]``)."""
         return Box(np.asarray(self.lo)[index], np.asarray(self.hi)[index])
 
@@ -159,8 +160,16 @@ def measurement_box(value: Any, error_bound: Any, nonnegative: bool = False) -> 
     return box_clip_below(box, 0.0) if nonnegative else box
 
 
-def neighbour_box_now(gap: Any, speed: Any, position_error: Any, speed_error: Any, age: Any,
-                      brake: float, accel: float, ego_travel: Any = 0.0) -> tuple[Box, Box]:
+def neighbour_box_now(
+    gap: Any,
+    speed: Any,
+    position_error: Any,
+    speed_error: Any,
+    age: Any,
+    brake: float,
+    accel: float,
+    ego_travel: Any = 0.0,
+) -> tuple[Box, Box]:
     """Current gap and speed boxes of a neighbour from a measurement that is ``age`` seconds old.
 
     The measured gap / speed are widened by the perception error bounds, then propagated over ``age``

@@ -25,6 +25,7 @@ Every function takes an ``ops`` back-end (:mod:`cavshield.shield.ops`) so that n
 evaluate the very same code. Symbols map to arguments: ε/ρ → ``duration``, b_ego → ``params.brake_ego``,
 b_other → ``params.brake_other``, D_s → ``params.min_headway``.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -44,8 +45,7 @@ def stopping_distance(speed: Any, brake: Any, ops: Ops = NUMPY) -> Any:
     return speed * speed / (2 * brake)
 
 
-def distance_accelerate_then_brake(speed: Any, accel: Any, duration: Any, brake: Any,
-                                   ops: Ops = NUMPY) -> Any:
+def distance_accelerate_then_brake(speed: Any, accel: Any, duration: Any, brake: Any, ops: Ops = NUMPY) -> Any:
     """Distance [m] to a standstill when holding ``accel`` for ``duration``, then braking at ``brake``.
 
     Args:
@@ -68,8 +68,9 @@ def distance_accelerate_then_brake(speed: Any, accel: Any, duration: Any, brake:
     return ops.where(still_moving, moving_distance, stopped_distance)
 
 
-def safe_distance(speed_ego: Any, speed_leader: Any, accel: Any, duration: Any, params: ShieldParams,
-                  ops: Ops = NUMPY) -> Any:
+def safe_distance(
+    speed_ego: Any, speed_leader: Any, accel: Any, duration: Any, params: ShieldParams, ops: Ops = NUMPY
+) -> Any:
     """Smallest headway [m] from which holding ``accel`` for ``duration`` keeps every future headway > D_s.
 
     Equation: D_s + max(0, d_ego - v_l^2 / (2 b_other)), d_ego from
@@ -85,14 +86,23 @@ def safe_distance(speed_ego: Any, speed_leader: Any, accel: Any, duration: Any, 
     return params.min_headway + ops.maximum(ego_distance - leader_distance, 0 * ego_distance)
 
 
-def is_safe_distance(gap: Any, speed_ego: Any, speed_leader: Any, accel: Any, duration: Any,
-                     params: ShieldParams, ops: Ops = NUMPY, margin: Any = 0) -> Any:
+def is_safe_distance(
+    gap: Any,
+    speed_ego: Any,
+    speed_leader: Any,
+    accel: Any,
+    duration: Any,
+    params: ShieldParams,
+    ops: Ops = NUMPY,
+    margin: Any = 0,
+) -> Any:
     """Whether ``gap`` [m] exceeds :func:`safe_distance` by more than ``margin`` [m] (boolean)."""
     return gap > safe_distance(speed_ego, speed_leader, accel, duration, params, ops) + margin
 
 
-def invariant_holds(gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams,
-                    ops: Ops = NUMPY, margin: Any = 0) -> Any:
+def invariant_holds(
+    gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams, ops: Ops = NUMPY, margin: Any = 0
+) -> Any:
     """The shield's invariant: gap > D_s + max(0, v_e^2/(2 b_ego) - v_l^2/(2 b_other)) (+ margin).
 
     It is :func:`is_safe_distance` with ``duration = 0``: from a state inside it, braking at b_ego keeps
@@ -106,8 +116,9 @@ def distance_budget(gap: Any, speed_leader: Any, params: ShieldParams, ops: Ops 
     return gap - params.min_headway + stopping_distance(speed_leader, params.brake_other, ops)
 
 
-def max_safe_acceleration(gap: Any, speed_ego: Any, speed_leader: Any, duration: Any,
-                          params: ShieldParams, ops: Ops = NUMPY) -> Any:
+def max_safe_acceleration(
+    gap: Any, speed_ego: Any, speed_leader: Any, duration: Any, params: ShieldParams, ops: Ops = NUMPY
+) -> Any:
     """Supremum a* [m/s^2] of the accelerations that are safe to hold for ``duration`` > 0 seconds.
 
     ``is_safe_distance(gap, v_e, v_l, a, duration)`` holds exactly for ``a < a*`` when gap > D_s
@@ -125,17 +136,18 @@ def max_safe_acceleration(gap: Any, speed_ego: Any, speed_leader: Any, duration:
     budget = distance_budget(gap, speed_leader, params, ops)
     half_b_tau = params.brake_ego * duration / 2
     can_keep_moving = budget >= duration * speed_ego / 2
-    speed_end = 0 - half_b_tau + ops.sqrt(
-        half_b_tau * half_b_tau + 2 * params.brake_ego * (budget - duration * speed_ego / 2))
+    speed_end = (
+        0 - half_b_tau + ops.sqrt(half_b_tau * half_b_tau + 2 * params.brake_ego * (budget - duration * speed_ego / 2))
+    )
     moving_accel = (speed_end - speed_ego) / duration
     stopping_accel = 0 - ops.guarded_div(speed_ego * speed_ego, 2 * budget, budget > 0)
     none_accel = 0 - (speed_ego + 1) / duration - params.brake_ego
-    return ops.where(can_keep_moving, moving_accel,
-                     ops.where(budget > 0, stopping_accel, none_accel))
+    return ops.where(can_keep_moving, moving_accel, ops.where(budget > 0, stopping_accel, none_accel))
 
 
-def acceleration_envelope(gap: Any, speed_ego: Any, speed_leader: Any, duration: Any,
-                          params: ShieldParams, ops: Ops = NUMPY) -> tuple[Any, Any]:
+def acceleration_envelope(
+    gap: Any, speed_ego: Any, speed_leader: Any, duration: Any, params: ShieldParams, ops: Ops = NUMPY
+) -> tuple[Any, Any]:
     """Admissible accelerations [-b_ego, upper) for one leader, and whether that set is non-empty.
 
     Returns:

@@ -4,6 +4,7 @@
 ``max_examples`` by 20 and lifts deadlines. Without the variable (CI, the README's command) each test
 runs with its own settings.
 """
+
 from __future__ import annotations
 
 import os
@@ -22,4 +23,5 @@ def pytest_collection_modifyitems(config, items):
         own = getattr(test, "_hypothesis_internal_use_settings", None)
         if own is not None:
             test._hypothesis_internal_use_settings = settings(
-                own, max_examples=own.max_examples * _STRESS, deadline=None)
+                own, max_examples=own.max_examples * _STRESS, deadline=None
+            )

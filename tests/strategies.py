@@ -4,6 +4,7 @@ All physical values are drawn in SI units from ranges that cover highway driving
 speeds in ``[0, MAX_SPEED]``, gaps in ``[0, MAX_GAP]``. Strategies return plain floats / numpy arrays
 so that every back-end (numpy, exact ``Fraction``, z3) can consume them.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -44,13 +45,19 @@ def shield_params(draw) -> ShieldParams:
     brake_ego = draw(finite_floats(1.0, brake_other))
     brake_normal = draw(finite_floats(0.5, brake_ego))
     return ShieldParams(
-        control_period=control_period, response_time=response_time,
-        min_headway=draw(finite_floats(0.0, 30.0)), brake_ego=brake_ego, brake_other=brake_other,
-        brake_normal=brake_normal, accel_max=draw(finite_floats(0.0, 4.0)),
+        control_period=control_period,
+        response_time=response_time,
+        min_headway=draw(finite_floats(0.0, 30.0)),
+        brake_ego=brake_ego,
+        brake_other=brake_other,
+        brake_normal=brake_normal,
+        accel_max=draw(finite_floats(0.0, 4.0)),
         accel_other_max=draw(finite_floats(0.0, 4.0)),
         lane_change_duration=draw(st.sampled_from([1.0, 2.0, 3.0])),
-        follower_response_time=draw(finite_floats(0.0, 1.5)), follower_brake=draw(finite_floats(0.5, brake_ego)),
-        follower_min_headway=draw(finite_floats(0.0, 30.0)))
+        follower_response_time=draw(finite_floats(0.0, 1.5)),
+        follower_brake=draw(finite_floats(0.5, brake_ego)),
+        follower_min_headway=draw(finite_floats(0.0, 30.0)),
+    )
 
 
 @st.composite
@@ -62,8 +69,7 @@ def invariant_states(draw, params: ShieldParams, max_speed: float = 40.0) -> tup
     v_e = draw(speeds(max_speed))
     v_l = draw(speeds(max_speed))
     slack = draw(st.one_of(finite_floats(1e-3, 1.0), finite_floats(1e-3, 100.0)))
-    required = params.min_headway + max(0.0, v_e * v_e / (2 * params.brake_ego)
-                                        - v_l * v_l / (2 * params.brake_other))
+    required = params.min_headway + max(0.0, v_e * v_e / (2 * params.brake_ego) - v_l * v_l / (2 * params.brake_other))
     return required + slack, v_e, v_l
 
 
@@ -115,10 +121,15 @@ def shield_inputs(draw, shape: tuple[int, ...] = (), absent_probability: float =
     v_hi = v_lo + rng.uniform(0.0, 2.0, role_shape)
     running = np.where(rng.random(shape) < 0.2, rng.integers(1, 3, shape), Behaviour.KL)
     return ShieldInput(
-        speed=rng.uniform(0.0, 40.0, shape) * (rng.random(shape) > 0.1), lane=lane.astype(np.int64),
-        n_lanes=n_lanes.astype(np.int64), running=np.asarray(running, dtype=np.int64),
-        gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi),
-        proposed=rng.integers(0, 3, shape).astype(np.int64), desired_accel=rng.uniform(-8.0, 5.0, shape))
+        speed=rng.uniform(0.0, 40.0, shape) * (rng.random(shape) > 0.1),
+        lane=lane.astype(np.int64),
+        n_lanes=n_lanes.astype(np.int64),
+        running=np.asarray(running, dtype=np.int64),
+        gap=Box(gap_lo, gap_hi),
+        neighbour_speed=Box(v_lo, v_hi),
+        proposed=rng.integers(0, 3, shape).astype(np.int64),
+        desired_accel=rng.uniform(-8.0, 5.0, shape),
+    )
 
 
 def exact_params(params: ShieldParams):

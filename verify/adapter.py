@@ -12,6 +12,7 @@ state is then reachable from the true state at measurement time; back-propagated
 receives the measured values widened by its own :func:`cavshield.shield.reachability.neighbour_box_now`. The
 corners (signs of both errors x both behaviours during the age) are the extreme measurements.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -19,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import UncertaintyBounds
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box, neighbour_box_now
+from cavshield.verify.config import UncertaintyBounds
 
 #: Which decision function the verification runs call.
 DECISION_SOURCE = "cavshield.shield.mapping.map_actions (single lane, proposal KL)"
@@ -54,22 +55,37 @@ def measurement_corners(bounds: UncertaintyBounds) -> list[MeasurementCorner]:
         for vs in speed_signs:
             for braked in ages:
                 name = f"gap{gs:+d}e,speed{vs:+d}e" + (
-                    (",braked" if braked else ",held") if bounds.v2v_max_age > 0 else "")
+                    (",braked" if braked else ",held") if bounds.v2v_max_age > 0 else ""
+                )
                 corners.append(MeasurementCorner(name, gs, vs, braked))
     return corners
 
 
-def measured_shield_input(measured_gap: np.ndarray, measured_speed: np.ndarray, speed_ego: np.ndarray,
-                          desired_accel: np.ndarray, params: ShieldParams, bounds: UncertaintyBounds,
-                          age: Any = 0.0, ego_travel: Any = 0.0) -> ShieldInput:
+def measured_shield_input(
+    measured_gap: np.ndarray,
+    measured_speed: np.ndarray,
+    speed_ego: np.ndarray,
+    desired_accel: np.ndarray,
+    params: ShieldParams,
+    bounds: UncertaintyBounds,
+    age: Any = 0.0,
+    ego_travel: Any = 0.0,
+) -> ShieldInput:
     """The shield's input on a one-lane road from a leader measurement ``age`` seconds old (proposal KL).
 
     The measurement is widened by the configured perception bounds and propagated over ``age`` with the
     shield's :func:`cavshield.shield.reachability.neighbour_box_now`; ``ego_travel`` [m] is the ego's own travel since.
     """
-    gap_box, speed_box = neighbour_box_now(measured_gap, measured_speed, bounds.perception_position_error,
-                                           bounds.perception_speed_error, age, params.brake_other,
-                                           params.accel_other_max, ego_travel)
+    gap_box, speed_box = neighbour_box_now(
+        measured_gap,
+        measured_speed,
+        bounds.perception_position_error,
+        bounds.perception_speed_error,
+        age,
+        params.brake_other,
+        params.accel_other_max,
+        ego_travel,
+    )
     shape = np.shape(speed_ego)
     gap_lo = np.full(shape + (NUM_ROLES,), np.inf)
     gap_hi = np.full(shape + (NUM_ROLES,), np.inf)
@@ -79,14 +95,27 @@ def measured_shield_input(measured_gap: np.ndarray, measured_speed: np.ndarray, 
     gap_lo[..., role], gap_hi[..., role] = gap_box.lo, gap_box.hi
     v_lo[..., role], v_hi[..., role] = speed_box.lo, speed_box.hi
     zeros = np.zeros(shape, dtype=np.int64)
-    return ShieldInput(speed=np.asarray(speed_ego, dtype=np.float64), lane=zeros,
-                       n_lanes=np.ones(shape, dtype=np.int64), running=zeros + int(Behaviour.KL),
-                       gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi),
-                       proposed=zeros + int(Behaviour.KL), desired_accel=np.asarray(desired_accel, dtype=np.float64))
+    return ShieldInput(
+        speed=np.asarray(speed_ego, dtype=np.float64),
+        lane=zeros,
+        n_lanes=np.ones(shape, dtype=np.int64),
+        running=zeros + int(Behaviour.KL),
+        gap=Box(gap_lo, gap_hi),
+        neighbour_speed=Box(v_lo, v_hi),
+        proposed=zeros + int(Behaviour.KL),
+        desired_accel=np.asarray(desired_accel, dtype=np.float64),
+    )
 
 
-def shield_input(gap: np.ndarray, speed_ego: np.ndarray, speed_leader: np.ndarray, desired_accel: np.ndarray,
-                 params: ShieldParams, bounds: UncertaintyBounds, corner: MeasurementCorner) -> ShieldInput:
+def shield_input(
+    gap: np.ndarray,
+    speed_ego: np.ndarray,
+    speed_leader: np.ndarray,
+    desired_accel: np.ndarray,
+    params: ShieldParams,
+    bounds: UncertaintyBounds,
+    corner: MeasurementCorner,
+) -> ShieldInput:
     """The shield's input for true single-lane states and one measurement corner."""
     age = bounds.v2v_max_age
     if corner.braked_during_age:
@@ -99,13 +128,20 @@ def shield_input(gap: np.ndarray, speed_ego: np.ndarray, speed_leader: np.ndarra
     gap_then = gap - travel + ego_travel
     measured_gap = gap_then + corner.gap_sign * bounds.perception_position_error
     measured_speed = np.maximum(speed_then + corner.speed_sign * bounds.perception_speed_error, 0.0)
-    return measured_shield_input(measured_gap, measured_speed, speed_ego, desired_accel, params, bounds, age,
-                                 ego_travel)
+    return measured_shield_input(
+        measured_gap, measured_speed, speed_ego, desired_accel, params, bounds, age, ego_travel
+    )
 
 
-def longitudinal_decision(gap: Any, speed_ego: Any, speed_leader: Any, desired_accel: Any,
-                          params: ShieldParams, bounds: UncertaintyBounds = UncertaintyBounds(),
-                          corner: MeasurementCorner | None = None) -> tuple[np.ndarray, np.ndarray]:
+def longitudinal_decision(
+    gap: Any,
+    speed_ego: Any,
+    speed_leader: Any,
+    desired_accel: Any,
+    params: ShieldParams,
+    bounds: UncertaintyBounds = UncertaintyBounds(),
+    corner: MeasurementCorner | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Executed behaviour codes (KL or ES) and applied accelerations [m/s^2] for true single-lane states.
 
     Args:
@@ -121,7 +157,8 @@ def longitudinal_decision(gap: Any, speed_ego: Any, speed_leader: Any, desired_a
         ``(behaviour int64 (P,), accel float64 (P,))``.
     """
     gap, speed_ego, speed_leader, desired_accel = (
-        np.asarray(x, dtype=np.float64) for x in (gap, speed_ego, speed_leader, desired_accel))
+        np.asarray(x, dtype=np.float64) for x in (gap, speed_ego, speed_leader, desired_accel)
+    )
     corner = corner if corner is not None else measurement_corners(bounds)[0]
     inputs = shield_input(gap, speed_ego, speed_leader, desired_accel, params, bounds, corner)
     decision = map_actions(inputs, params, check=False)

@@ -7,6 +7,7 @@ No part flag runs every part. Exit status: 0 if every selected part passes, 1 if
 (or cannot run), 2 for bad input (e.g. a configuration key that does not exist). Every violating part
 saves its worst counterexample as JSON (``--counterexample-dir``), which ``--replay FILE`` re-runs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,34 +31,66 @@ DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
 def register(subparsers: Any) -> None:
     """Add the ``verify`` sub-command."""
     parser = subparsers.add_parser(
-        "verify", help="verify a shield configuration: proofs, grid check, property and falsification campaigns",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", metavar="FILE", help="shield configuration (.json or .toml); default: "
-                        "the shield's defaults")
+        "verify",
+        help="verify a shield configuration: proofs, grid check, property and falsification campaigns",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--config", metavar="FILE", help="shield configuration (.json or .toml); default: the shield's defaults"
+    )
     parser.add_argument("--proofs", action="store_true", help="run the machine-checked proofs + side conditions")
     parser.add_argument("--grid", action="store_true", help="run the exhaustive grid check")
-    parser.add_argument("--properties", type=int, nargs="?", const=-1, default=None, metavar="N",
-                        help=f"run the hypothesis campaign with N examples (default {DEFAULT_PROPERTIES}, "
-                             f"--quick {QUICK_PROPERTIES})")
-    parser.add_argument("--falsify", type=int, nargs="?", const=-1, default=None, metavar="N",
-                        help=f"run N falsification episodes (default {DEFAULT_FALSIFY}, --quick {QUICK_FALSIFY})")
+    parser.add_argument(
+        "--properties",
+        type=int,
+        nargs="?",
+        const=-1,
+        default=None,
+        metavar="N",
+        help=f"run the hypothesis campaign with N examples (default {DEFAULT_PROPERTIES}, --quick {QUICK_PROPERTIES})",
+    )
+    parser.add_argument(
+        "--falsify",
+        type=int,
+        nargs="?",
+        const=-1,
+        default=None,
+        metavar="N",
+        help=f"run N falsification episodes (default {DEFAULT_FALSIFY}, --quick {QUICK_FALSIFY})",
+    )
     parser.add_argument("--json", metavar="PATH", help="write the report as JSON (atomically)")
-    parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, metavar="K",
-                        help="processes for the grid and the campaigns (results are identical for any K; "
-                             f"default {DEFAULT_WORKERS})")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=DEFAULT_WORKERS,
+        metavar="K",
+        help=f"processes for the grid and the campaigns (results are identical for any K; default {DEFAULT_WORKERS})",
+    )
     parser.add_argument("--quick", action="store_true", help="small preset (CI): coarse grid, short campaigns")
     parser.add_argument("--seed", type=int, default=0, help="seed of the campaigns (default 0)")
     parser.add_argument("--replay", metavar="FILE", help="re-run the counterexample saved in FILE and exit")
-    parser.add_argument("--counterexample-dir", metavar="DIR", default="verify-counterexamples",
-                        help="where violating parts save their counterexample (default ./verify-counterexamples)")
+    parser.add_argument(
+        "--counterexample-dir",
+        metavar="DIR",
+        default="verify-counterexamples",
+        help="where violating parts save their counterexample (default ./verify-counterexamples)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=main)
 
 
 def _selected_parts(args: argparse.Namespace) -> list[str]:
-    chosen = [name for name, on in (("proofs", args.proofs), ("grid", args.grid),
-                                    ("properties", args.properties is not None),
-                                    ("falsify", args.falsify is not None)) if on]
+    chosen = [
+        name
+        for name, on in (
+            ("proofs", args.proofs),
+            ("grid", args.grid),
+            ("properties", args.properties is not None),
+            ("falsify", args.falsify is not None),
+        )
+        if on
+    ]
     return chosen or list(PARTS)
 
 
@@ -91,18 +124,26 @@ def main(args: argparse.Namespace) -> int:
     n_properties = _campaign_size(args.properties, DEFAULT_PROPERTIES, QUICK_PROPERTIES, args.quick, "--properties")
     n_falsify = _campaign_size(args.falsify, DEFAULT_FALSIFY, QUICK_FALSIFY, args.quick, "--falsify")
 
-    print(f"cavshield verify: parts {', '.join(parts)}; workers {args.workers}"
-          f"{'; --quick' if args.quick else ''}", file=sys.stderr)
+    print(
+        f"cavshield verify: parts {', '.join(parts)}; workers {args.workers}{'; --quick' if args.quick else ''}",
+        file=sys.stderr,
+    )
     if config.shield.allow_unsound:
-        print("warning: allow_unsound = true: the shield's side conditions are not enforced "
-              "(planted-bug run)", file=sys.stderr)
+        print(
+            "warning: allow_unsound = true: the shield's side conditions are not enforced (planted-bug run)",
+            file=sys.stderr,
+        )
     began = time.perf_counter()
     results: list[report.PartResult] = []
     for part in parts:
         result = _run_part(part, config, args, n_properties, n_falsify, progress)
         results.append(result)
-        print(f"{part}: {result.cases:,} cases, {result.violations} violations, {result.seconds:.1f} s"
-              + (f" (error: {result.error})" if result.error else ""), file=sys.stderr, flush=True)
+        print(
+            f"{part}: {result.cases:,} cases, {result.violations} violations, {result.seconds:.1f} s"
+            + (f" (error: {result.error})" if result.error else ""),
+            file=sys.stderr,
+            flush=True,
+        )
     total = time.perf_counter() - began
 
     print()
@@ -116,8 +157,10 @@ def main(args: argparse.Namespace) -> int:
 
             failed = [row for row in result.details["lemmas"] if not row["passed"]]
             passed = len(result.details["lemmas"]) - len(failed)
-            print(f"proofs: {passed}/{len(result.details['lemmas'])} lemmas passed "
-                  f"({', '.join(result.details['solvers'])}, parameters of this configuration)")
+            print(
+                f"proofs: {passed}/{len(result.details['lemmas'])} lemmas passed "
+                f"({', '.join(result.details['solvers'])}, parameters of this configuration)"
+            )
             if failed:
                 print(format_lemma_table(failed))
     saved = {}
@@ -127,17 +170,27 @@ def main(args: argparse.Namespace) -> int:
             path = os.path.join(args.counterexample_dir, f"{result.part}.json")
             report.write_json_atomic(path, report.sanitize(result.counterexample))
             saved[result.part] = path
-            print(f"{result.part}: counterexample saved to {path} "
-                  f"(reproduce: cavshield verify --replay {path})")
+            print(f"{result.part}: counterexample saved to {path} (reproduce: cavshield verify --replay {path})")
             summary = result.details.get("counterexample_summary")
             if summary:
                 print(f"  {summary}")
     ok = all(result.ok for result in results)
     if args.json:
-        report.write_json_atomic(args.json, report.sanitize({
-            "ok": ok, "parts": [r.to_dict() for r in results], "config": config.to_dict(),
-            "counterexample_files": saved, "total_seconds": total, "workers": args.workers,
-            "quick": bool(args.quick), "seed": args.seed}))
+        report.write_json_atomic(
+            args.json,
+            report.sanitize(
+                {
+                    "ok": ok,
+                    "parts": [r.to_dict() for r in results],
+                    "config": config.to_dict(),
+                    "counterexample_files": saved,
+                    "total_seconds": total,
+                    "workers": args.workers,
+                    "quick": bool(args.quick),
+                    "seed": args.seed,
+                }
+            ),
+        )
     print("verify: PASS" if ok else "verify: FAIL")
     return 0 if ok else 1
 
@@ -148,13 +201,17 @@ def _quick_grid(grid: Any) -> Any:
     from cavshield.verify.config import QUICK_GRID, GridSpec
 
     default = GridSpec()
-    changes = {f.name: getattr(QUICK_GRID, f.name) for f in dataclasses.fields(GridSpec)
-               if getattr(grid, f.name) == getattr(default, f.name)}
+    changes = {
+        f.name: getattr(QUICK_GRID, f.name)
+        for f in dataclasses.fields(GridSpec)
+        if getattr(grid, f.name) == getattr(default, f.name)
+    }
     return dataclasses.replace(grid, **changes)
 
 
-def _run_part(part: str, config: Any, args: argparse.Namespace, n_properties: int, n_falsify: int,
-              progress: bool) -> Any:
+def _run_part(
+    part: str, config: Any, args: argparse.Namespace, n_properties: int, n_falsify: int, progress: bool
+) -> Any:
     from cavshield.verify.report import PartResult
 
     began = time.perf_counter()
@@ -176,6 +233,5 @@ def _run_part(part: str, config: Any, args: argparse.Namespace, n_properties: in
 
             return run_falsify(config, n_falsify, workers=args.workers, seed=args.seed, progress=progress)
     except ImportError as error:
-        return PartResult(part, 0, 0, float("nan"), time.perf_counter() - began,
-                          error=f"cannot run: {error}")
+        return PartResult(part, 0, 0, float("nan"), time.perf_counter() - began, error=f"cannot run: {error}")
     raise ValueError(f"unknown part {part!r}")

@@ -12,6 +12,7 @@ invariant at every control instant, on the true state.
 Margin of a scenario: min over all instants of (headway - D_s) and of the invariant's slack [m];
 the closed-loop property is margin > 0.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -20,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.adapter import measured_shield_input
-from cavshield.verify.config import UncertaintyBounds
-from cavshield.verify.kinematics import advance, invariant_margin
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.verify.adapter import measured_shield_input
+from cavshield.verify.config import UncertaintyBounds
+from cavshield.verify.kinematics import advance, invariant_margin
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,10 +58,14 @@ class Scenarios:
         return {f.name: (getattr(self, f.name)[index].tolist()) for f in dataclasses.fields(self)}
 
     @staticmethod
-    def from_dicts(items: list[dict[str, Any]]) -> "Scenarios":
+    def from_dicts(items: list[dict[str, Any]]) -> Scenarios:
         """Stack scenarios given as :meth:`to_dict` dictionaries."""
-        return Scenarios(**{f.name: np.array([item[f.name] for item in items], dtype=np.float64)
-                            for f in dataclasses.fields(Scenarios)})
+        return Scenarios(
+            **{
+                f.name: np.array([item[f.name] for item in items], dtype=np.float64)
+                for f in dataclasses.fields(Scenarios)
+            }
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,8 +82,13 @@ class ClosedLoopResult:
     """Number of control steps the shield applied ES."""
 
 
-def run_closed_loop(scenarios: Scenarios, params: ShieldParams, bounds: UncertaintyBounds,
-                    substeps: int = 10, stop_on_violation: bool = True) -> ClosedLoopResult:
+def run_closed_loop(
+    scenarios: Scenarios,
+    params: ShieldParams,
+    bounds: UncertaintyBounds,
+    substeps: int = 10,
+    stop_on_violation: bool = True,
+) -> ClosedLoopResult:
     """Run every scenario for its ``T`` control steps (semantics: module docstring)."""
     gap = scenarios.gap.astype(np.float64).copy()
     v_e = scenarios.speed_ego.astype(np.float64).copy()
@@ -99,10 +109,19 @@ def run_closed_loop(scenarios: Scenarios, params: ShieldParams, bounds: Uncertai
         history_travel.append(ego_travel)
         lag = min(age_steps, t)  # the information is `lag` periods old (none older exists at the start)
         measured_gap = history_gap[t - lag] + scenarios.gap_error[:, t] * bounds.perception_position_error
-        measured_speed = np.maximum(history_speed[t - lag] + scenarios.speed_error[:, t]
-                                    * bounds.perception_speed_error, 0.0)
-        inputs = measured_shield_input(measured_gap, measured_speed, v_e, scenarios.desired_accel[:, t], params,
-                                       bounds, age=lag * period, ego_travel=ego_travel - history_travel[t - lag])
+        measured_speed = np.maximum(
+            history_speed[t - lag] + scenarios.speed_error[:, t] * bounds.perception_speed_error, 0.0
+        )
+        inputs = measured_shield_input(
+            measured_gap,
+            measured_speed,
+            v_e,
+            scenarios.desired_accel[:, t],
+            params,
+            bounds,
+            age=lag * period,
+            ego_travel=ego_travel - history_travel[t - lag],
+        )
         decision = map_actions(inputs, params, check=False)
         emergency += decision.behaviour == int(Behaviour.ES)
         x_e, s_e = advance(v_e[:, None], decision.accel[:, None], times[None, :])

@@ -18,14 +18,17 @@ module (:func:`side_condition_violations`). A configuration that violates one is
 naming it, unless it sets ``allow_unsound = true`` -- which exists only for planted-bug runs, whose
 proofs part then fails.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
 import math
 import os
+from collections.abc import Mapping
+from typing import Any
+
 import tomllib
-from typing import Any, Mapping
 
 from cavshield.shield.params import ShieldParams
 
@@ -98,8 +101,7 @@ class GridSpec:
     def __post_init__(self) -> None:
         for name in ("speed_max", "gap_max", "lc_gap_max"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value <= 0:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"grid.{name} must be a finite number > 0, got {value!r}")
         for name in ("n_speed", "n_gap", "substeps", "chunk_points", "lc_n_speed", "lc_n_gap"):
             value = getattr(self, name)
@@ -111,7 +113,8 @@ class GridSpec:
         for name in ("boundary_offsets", "switch_fractions"):
             values = getattr(self, name)
             if not isinstance(values, tuple) or not all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values
+            ):
                 raise ValueError(f"grid.{name} must be a list of finite numbers, got {values!r}")
         if not all(0 < f < 1 for f in self.switch_fractions):
             raise ValueError(f"grid.switch_fractions must lie in (0, 1), got {self.switch_fractions!r}")
@@ -153,8 +156,9 @@ def side_condition_violations(config: VerifyConfig) -> list[str]:
     params = config.shield
     violations = list(params.side_condition_violations())
     if params.lane_change_duration < params.control_period:
-        violations.append(f"lane_change_duration ({params.lane_change_duration}) < control_period "
-                          f"({params.control_period})")
+        violations.append(
+            f"lane_change_duration ({params.lane_change_duration}) < control_period ({params.control_period})"
+        )
     return violations
 
 

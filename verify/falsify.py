@@ -33,6 +33,7 @@ of all episodes so far, smoothed, clipped to the box. Episodes are run in fixed 
 :data:`UNIT_EPISODES` (one simulator batch each) with seeds derived from (seed, generation, unit):
 results are identical for any ``--workers``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -60,14 +61,14 @@ MIN_STD = 0.05
 
 #: Adversary parameters (normalised to [0, 1] by the search) and their physical ranges.
 PARAMETERS = (
-    ("brake_start", 0.0, 1.0),            # fraction of the episode
-    ("brake_duration", 0.2, 7.0),         # [s]
-    ("release_duration", 0.2, 5.0),       # [s]
-    ("cycles", 1.0, 6.0),                 # [] (rounded)
-    ("cut_in_time", 0.0, 1.25),           # fraction of the episode (> 1: no cut-in)
-    ("cut_in_brake_delay", 0.0, 3.0),     # [s]
+    ("brake_start", 0.0, 1.0),  # fraction of the episode
+    ("brake_duration", 0.2, 7.0),  # [s]
+    ("release_duration", 0.2, 5.0),  # [s]
+    ("cycles", 1.0, 6.0),  # [] (rounded)
+    ("cut_in_time", 0.0, 1.25),  # fraction of the episode (> 1: no cut-in)
+    ("cut_in_brake_delay", 0.0, 3.0),  # [s]
     ("cut_in_brake_duration", 0.0, 5.0),  # [s]
-    ("target_cav", 0.0, 1.0),             # which CAV (fraction of the CAV slots)
+    ("target_cav", 0.0, 1.0),  # which CAV (fraction of the CAV slots)
 )
 
 
@@ -115,45 +116,60 @@ class ExtremeErrors:
 def _stack_states(states: list[Any]) -> Any:
     from cavshield.env.state import TrafficState
 
-    return TrafficState(**{f.name: np.concatenate([getattr(s, f.name) for s in states], axis=0)
-                           for f in dataclasses.fields(TrafficState)})
+    return TrafficState(
+        **{
+            f.name: np.concatenate([getattr(s, f.name) for s in states], axis=0)
+            for f in dataclasses.fields(TrafficState)
+        }
+    )
 
 
 def _sim_config(config: VerifyConfig, spec: EpisodeSpec) -> Any:
-    from cavshield.env.vehicles.idm import IDMParams
     from cavshield.env.simulator import SimConfig
+    from cavshield.env.vehicles.idm import IDMParams
 
     params = config.shield
     limit = min(IDMParams().accel_limit, params.brake_other)
-    idm = dataclasses.replace(IDMParams(), accel_limit=limit,
-                              accel_comfort=min(IDMParams().accel_comfort, params.accel_other_max, limit))
-    return SimConfig(dt=params.control_period, lane_change_duration=params.lane_change_duration,
-                     n_lanes=spec.n_lanes, idm=idm, cav_controller=IDMParams(), hard_brake_rate=0.0,
-                     hard_brake_decel=limit)
+    idm = dataclasses.replace(
+        IDMParams(), accel_limit=limit, accel_comfort=min(IDMParams().accel_comfort, params.accel_other_max, limit)
+    )
+    return SimConfig(
+        dt=params.control_period,
+        lane_change_duration=params.lane_change_duration,
+        n_lanes=spec.n_lanes,
+        idm=idm,
+        cav_controller=IDMParams(),
+        hard_brake_rate=0.0,
+        hard_brake_decel=limit,
+    )
 
 
 def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: int) -> dict[str, Any]:
     """Run ``len(thetas)`` adversarial episodes as one simulator batch; per-episode results (lists)."""
-    from cavshield.env.vehicles.mobil import MOBILParams, mobil_accepts
     from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
     from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook, audit_executed_actions
+    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
     from cavshield.env.simulator import step
     from cavshield.env.vehicles.dynamics import step_distance
+    from cavshield.env.vehicles.mobil import MOBILParams, mobil_accepts
     from cavshield.shield.actions import Behaviour
 
     params, bounds = config.shield, config.bounds
     thetas = np.atleast_2d(np.asarray(thetas, dtype=np.float64))
     batch = thetas.shape[0]
     sim = _sim_config(config, spec)
-    freeway = FreewayConfig(n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density,
-                            n_lanes=spec.n_lanes, shield=params)
+    freeway = FreewayConfig(
+        n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density, n_lanes=spec.n_lanes, shield=params
+    )
     seeds = np.random.SeedSequence(seed).spawn(batch + 3)
     state = _stack_states([initial_state(freeway, 1, np.random.default_rng(s)) for s in seeds[:batch]])
     proposal_rng = np.random.default_rng(seeds[batch])
     sim_rng = np.random.default_rng(seeds[batch + 1])
-    hook = ShieldedHook(params, PerceptionBounds(bounds.perception_position_error, bounds.perception_speed_error,
-                                                 bounds.v2v_max_age), sim_config=sim)
+    hook = ShieldedHook(
+        params,
+        PerceptionBounds(bounds.perception_position_error, bounds.perception_speed_error, bounds.v2v_max_age),
+        sim_config=sim,
+    )
     if bounds.perception_position_error > 0 or bounds.perception_speed_error > 0:
         hook._rng = ExtremeErrors(int(seeds[batch + 2].generate_state(1)[0]))  # errors at the bounds
     adv = physical_parameters(thetas, spec, params.control_period)
@@ -227,25 +243,41 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
         candidates = want & free & follower_is_cav
         if np.any(candidates):
             desired_speed = np.minimum(state.desired_speed, sim.speed_limit)
-            accepts = mobil_accepts(state, neighbours, c_idx[:, None], lane_cav[:, None], desired_speed, sim.idm,
-                                    mobil_safety_only)[:, 0]
+            accepts = mobil_accepts(
+                state, neighbours, c_idx[:, None], lane_cav[:, None], desired_speed, sim.idm, mobil_safety_only
+            )[:, 0]
             start = candidates & accepts
             target_now[rows[start], c_idx[start]] = lane_cav[start]
             elapsed[rows[start], c_idx[start]] = 0.0
-            behaviour[rows[start], c_idx[start]] = np.where(lane_cav[start] < c_lane[start], int(Behaviour.CL),
-                                                            int(Behaviour.CR))
+            behaviour[rows[start], c_idx[start]] = np.where(
+                lane_cav[start] < c_lane[start], int(Behaviour.CL), int(Behaviour.CR)
+            )
             cut_started = np.where(start, t, cut_started)
             cut_ins += start
-        cut_brake = (cut_started >= 0) & (t >= cut_started + adv["cut_in_brake_delay"]) & (
-            t < cut_started + adv["cut_in_brake_delay"] + adv["cut_in_brake_duration"])
+        cut_brake = (
+            (cut_started >= 0)
+            & (t >= cut_started + adv["cut_in_brake_delay"])
+            & (t < cut_started + adv["cut_in_brake_delay"] + adv["cut_in_brake_duration"])
+        )
         cut_brake &= has_cutter
         behaviour[rows[cut_brake], c_idx[cut_brake]] = es
-        ended = has_cutter & (cut_started >= 0) & ~cut_brake & (behaviour[rows, c_idx] == es) & ~(
-            has_braker & (braker == cutter))
+        ended = (
+            has_cutter
+            & (cut_started >= 0)
+            & ~cut_brake
+            & (behaviour[rows, c_idx] == es)
+            & ~(has_braker & (braker == cutter))
+        )
         changing_c = target_now[rows, c_idx] != lane_now[rows, c_idx]
-        behaviour[rows[ended], c_idx[ended]] = np.where(changing_c[ended], np.where(
-            target_now[rows[ended], c_idx[ended]] < lane_now[rows[ended], c_idx[ended]], int(Behaviour.CL),
-            int(Behaviour.CR)), kl)
+        behaviour[rows[ended], c_idx[ended]] = np.where(
+            changing_c[ended],
+            np.where(
+                target_now[rows[ended], c_idx[ended]] < lane_now[rows[ended], c_idx[ended]],
+                int(Behaviour.CL),
+                int(Behaviour.CR),
+            ),
+            kl,
+        )
         state = dataclasses.replace(state, behaviour=behaviour, target_lane=target_now, lane_change_elapsed=elapsed)
         neighbours = find_neighbours(state, k_lanes)
 
@@ -261,7 +293,8 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
         responsible = (responsible & (leader == previous_leader)) | inside
         # A lane change the CAV itself started: it chose its new leader, it answers for that headway.
         started = (state.target_lane[:, :n_cav] != state.lane[:, :n_cav]) & (
-            state.target_lane[:, :n_cav] != previous_target)
+            state.target_lane[:, :n_cav] != previous_target
+        )
         responsible[:, :, 1] |= started
         responsible &= present
         previous_leader = np.where(present, leader, -1)
@@ -277,8 +310,12 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
         # Headway at sub-steps (exact clamped double integrator, the simulator's speed limit included).
         a_c = info.accel[:, :n_cav, None]
         a_l = np.take_along_axis(info.accel[:, None, :].repeat(n_cav, 1), l_idx, axis=-1)
-        d_c, _ = step_distance(np.broadcast_to(v_c, a_l.shape)[..., None], np.broadcast_to(a_c, a_l.shape)[..., None],
-                               taus, sim.speed_limit)
+        d_c, _ = step_distance(
+            np.broadcast_to(v_c, a_l.shape)[..., None],
+            np.broadcast_to(a_c, a_l.shape)[..., None],
+            taus,
+            sim.speed_limit,
+        )
         d_l, _ = step_distance(v_l[..., None], a_l[..., None], taus, sim.speed_limit)
         headway = np.where(present[..., None], gap[..., None] + d_l - d_c, np.inf)  # (B, C, 2, S)
         low = np.min(headway, axis=(1, 2, 3))
@@ -290,10 +327,19 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
         state = new_state
 
     violation = (margin <= 0) | (unsafe > 0) | (at_fault > 0)
-    return {"margin": margin.tolist(), "margin_step": margin_step.tolist(), "min_headway": min_headway.tolist(),
-            "unsafe": unsafe.tolist(), "cav_at_fault": at_fault.tolist(), "emergency_steps": emergencies.tolist(),
-            "cut_ins": cut_ins.tolist(), "violation": violation.tolist(), "target_cav": target.tolist(),
-            "braker": braker.tolist(), "cutter": cutter.tolist()}
+    return {
+        "margin": margin.tolist(),
+        "margin_step": margin_step.tolist(),
+        "min_headway": min_headway.tolist(),
+        "unsafe": unsafe.tolist(),
+        "cav_at_fault": at_fault.tolist(),
+        "emergency_steps": emergencies.tolist(),
+        "cut_ins": cut_ins.tolist(),
+        "violation": violation.tolist(),
+        "target_cav": target.tolist(),
+        "braker": braker.tolist(),
+        "cutter": cutter.tolist(),
+    }
 
 
 def _unit_seed(seed: int, generation: int, unit: int) -> int:
@@ -306,8 +352,14 @@ def population_size(n_episodes: int) -> int:
     return max(UNIT_EPISODES, size - size % UNIT_EPISODES)
 
 
-def run_falsify(config: VerifyConfig, n_episodes: int, workers: int = 1, seed: int = 0, progress: bool = True,
-                spec: EpisodeSpec = EpisodeSpec()) -> PartResult:
+def run_falsify(
+    config: VerifyConfig,
+    n_episodes: int,
+    workers: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+    spec: EpisodeSpec = EpisodeSpec(),
+) -> PartResult:
     """Random search + cross-entropy over the adversary's parameters; ``n_episodes`` episodes in all."""
     began = time.perf_counter()
     dims = len(PARAMETERS)
@@ -324,10 +376,19 @@ def run_falsify(config: VerifyConfig, n_episodes: int, workers: int = 1, seed: i
             theta = rng.random((size, dims))  # random search
         else:
             theta = np.clip(rng.normal(mean, std, (size, dims)), 0.0, 1.0)
-        units = [(config, spec, theta[i:i + UNIT_EPISODES], _unit_seed(seed, generation, u))
-                 for u, i in enumerate(range(0, size, UNIT_EPISODES))]
-        outs = run_units(run_unit, units, workers, f"falsify gen {generation}",
-                         unit_weights=[len(u[2]) for u in units], progress=progress, unit="episode")
+        units = [
+            (config, spec, theta[i : i + UNIT_EPISODES], _unit_seed(seed, generation, u))
+            for u, i in enumerate(range(0, size, UNIT_EPISODES))
+        ]
+        outs = run_units(
+            run_unit,
+            units,
+            workers,
+            f"falsify gen {generation}",
+            unit_weights=[len(u[2]) for u in units],
+            progress=progress,
+            unit="episode",
+        )
         for u, out in enumerate(outs):
             for j in range(len(out["margin"])):
                 all_theta.append(units[u][2][j])
@@ -346,8 +407,11 @@ def run_falsify(config: VerifyConfig, n_episodes: int, workers: int = 1, seed: i
     violations = [i for i, r in enumerate(all_results) if r["violation"]]
     worst = int(np.argmin(margins))
     details: dict[str, Any] = {
-        "episodes": len(all_results), "generations": generation, "population": population,
-        "episode": dataclasses.asdict(spec), "unsafe_actions": int(sum(r["unsafe"] for r in all_results)),
+        "episodes": len(all_results),
+        "generations": generation,
+        "population": population,
+        "episode": dataclasses.asdict(spec),
+        "unsafe_actions": int(sum(r["unsafe"] for r in all_results)),
         "cav_at_fault_collisions": int(sum(r["cav_at_fault"] for r in all_results)),
         "cut_ins": int(sum(r["cut_ins"] for r in all_results)),
         "smallest_cav_headway_any_cause": float(min(r["min_headway"] for r in all_results)),
@@ -358,22 +422,42 @@ def run_falsify(config: VerifyConfig, n_episodes: int, workers: int = 1, seed: i
     if violations:
         pick = min(violations, key=lambda i: (all_results[i]["margin"], i))
         generation_i, unit_i, index_i = all_units[pick]
-        unit_theta = [np.asarray(all_theta[k]).tolist() for k in range(len(all_units))
-                      if all_units[k][:2] == (generation_i, unit_i)]
-        case = {"generation": generation_i, "unit": unit_i, "index": index_i,
-                "unit_seed": _unit_seed(seed, generation_i, unit_i), "unit_theta": unit_theta,
-                "episode": dataclasses.asdict(spec), "result": all_results[pick],
-                "adversary": {name: float(physical_parameters(np.array([all_theta[pick]]), spec,
-                                                              config.shield.control_period)[name][0])
-                              for name, _, _ in PARAMETERS}}
+        unit_theta = [
+            np.asarray(all_theta[k]).tolist()
+            for k in range(len(all_units))
+            if all_units[k][:2] == (generation_i, unit_i)
+        ]
+        case = {
+            "generation": generation_i,
+            "unit": unit_i,
+            "index": index_i,
+            "unit_seed": _unit_seed(seed, generation_i, unit_i),
+            "unit_theta": unit_theta,
+            "episode": dataclasses.asdict(spec),
+            "result": all_results[pick],
+            "adversary": {
+                name: float(
+                    physical_parameters(np.array([all_theta[pick]]), spec, config.shield.control_period)[name][0]
+                )
+                for name, _, _ in PARAMETERS
+            },
+        }
         counterexample = {"part": "falsify", "config": config.to_dict(), "case": case}
         r = all_results[pick]
         details["counterexample_summary"] = (
             f"episode {pick}: CAV margin {r['margin']:.4g} m at step {r['margin_step']}, unsafe actions "
             f"{r['unsafe']}, CAV-at-fault collision steps {r['cav_at_fault']}; adversary "
-            + ", ".join(f"{k} {v:.3g}" for k, v in case["adversary"].items()))
-    return PartResult("falsify", len(all_results), len(violations), float(np.min(margins)),
-                      time.perf_counter() - began, details, counterexample)
+            + ", ".join(f"{k} {v:.3g}" for k, v in case["adversary"].items())
+        )
+    return PartResult(
+        "falsify",
+        len(all_results),
+        len(violations),
+        float(np.min(margins)),
+        time.perf_counter() - began,
+        details,
+        counterexample,
+    )
 
 
 def replay_episode(config: VerifyConfig, case: dict[str, Any]) -> bool:
@@ -382,9 +466,13 @@ def replay_episode(config: VerifyConfig, case: dict[str, Any]) -> bool:
     out = run_unit(config, spec, np.array(case["unit_theta"]), int(case["unit_seed"]))
     j = int(case["index"])
     result = {key: value[j] for key, value in out.items()}
-    print(f"falsify episode (generation {case['generation']}, unit {case['unit']}, index {j}); adversary "
-          f"{case['adversary']}")
-    print(f"  CAV-caused margin {result['margin']:.6g} m at step {result['margin_step']}; unsafe actions "
-          f"{result['unsafe']}; CAV-at-fault collision steps {result['cav_at_fault']}; cut-ins {result['cut_ins']}; "
-          f"smallest CAV headway (any cause) {result['min_headway']:.6g} m")
+    print(
+        f"falsify episode (generation {case['generation']}, unit {case['unit']}, index {j}); adversary "
+        f"{case['adversary']}"
+    )
+    print(
+        f"  CAV-caused margin {result['margin']:.6g} m at step {result['margin_step']}; unsafe actions "
+        f"{result['unsafe']}; CAV-at-fault collision steps {result['cav_at_fault']}; cut-ins {result['cut_ins']}; "
+        f"smallest CAV headway (any cause) {result['min_headway']:.6g} m"
+    )
     return bool(result["violation"])

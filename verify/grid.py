@@ -28,6 +28,7 @@ rational arithmetic. The grid is cut into fixed chunks of ``GridSpec.chunk_point
 of ``--workers``), so that results are identical for any number of processes; a chunk's arrays take
 about 8 x substeps x chunk_points x 8 bytes (42 MB at the defaults), far below the 2 GiB budget.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -36,19 +37,19 @@ import math
 import time
 import types
 from fractions import Fraction
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
+from cavshield.shield.actions import Behaviour
+from cavshield.shield.ops import EXACT
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import acceleration_envelope
 from cavshield.verify import adapter
 from cavshield.verify.config import GridSpec, VerifyConfig
 from cavshield.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
-from cavshield.shield.actions import Behaviour
-from cavshield.shield.ops import EXACT
-from cavshield.shield.params import ShieldParams
-from cavshield.shield.safe_distance import acceleration_envelope
 
 #: Points closer than this to the invariant's boundary are not used for the emergency-stop check: the
 #: float oracle cannot resolve them (the shield itself keeps numeric_margin = 10^-6 m). [m]
@@ -77,8 +78,7 @@ class NeighbourProfile:
 def neighbour_profiles(params: ShieldParams, spec: GridSpec) -> list[NeighbourProfile]:
     """The extreme neighbour behaviours over one control period (corners of [-b_other, a_other_max])."""
     brake, accel, period = -params.brake_other, params.accel_other_max, params.control_period
-    profiles = [NeighbourProfile("brake", brake, brake, period),
-                NeighbourProfile("accelerate", accel, accel, period)]
+    profiles = [NeighbourProfile("brake", brake, brake, period), NeighbourProfile("accelerate", accel, accel, period)]
     for fraction in spec.switch_fractions:
         profiles.append(NeighbourProfile(f"brake-then-accelerate@{fraction:g}", brake, accel, fraction * period))
         profiles.append(NeighbourProfile(f"accelerate-then-brake@{fraction:g}", accel, brake, fraction * period))
@@ -115,8 +115,9 @@ def grid_size(spec: GridSpec) -> int:
     return math.prod(grid_shape(spec))
 
 
-def point_states(start: int, stop: int, spec: GridSpec, params: ShieldParams
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def point_states(
+    start: int, stop: int, spec: GridSpec, params: ShieldParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(gap, v_e, v_l) of the grid points with flat indices ``start .. stop-1`` (each (P,))."""
     shape = grid_shape(spec)
     index = np.arange(start, stop, dtype=np.int64)
@@ -134,12 +135,22 @@ def point_states(start: int, stop: int, spec: GridSpec, params: ShieldParams
 
 
 def _exact_params(params: ShieldParams) -> types.SimpleNamespace:
-    return types.SimpleNamespace(min_headway=Fraction(params.min_headway), brake_ego=Fraction(params.brake_ego),
-                                 brake_other=Fraction(params.brake_other))
+    return types.SimpleNamespace(
+        min_headway=Fraction(params.min_headway),
+        brake_ego=Fraction(params.brake_ego),
+        brake_other=Fraction(params.brake_other),
+    )
 
 
-def exact_case_margin(gap: float, speed_ego: float, speed_leader: float, accel: float,
-                      profile: NeighbourProfile, params: ShieldParams, substeps: int) -> tuple[Fraction, int]:
+def exact_case_margin(
+    gap: float,
+    speed_ego: float,
+    speed_leader: float,
+    accel: float,
+    profile: NeighbourProfile,
+    params: ShieldParams,
+    substeps: int,
+) -> tuple[Fraction, int]:
     """Exact margin [m] of one case (rational arithmetic on the float inputs) and the sample index of its
     minimum (``substeps`` = the end-of-period invariant slack)."""
     exact = _exact_params(params)
@@ -148,8 +159,9 @@ def exact_case_margin(gap: float, speed_ego: float, speed_leader: float, accel: 
     best, where = None, -1
     for k in range(1, substeps + 1):
         t = period * k / substeps
-        x_l, speed_l = advance_bang_bang(v_l, Fraction(profile.accel_first), Fraction(profile.accel_second),
-                                         Fraction(profile.switch_time), t, EXACT)
+        x_l, speed_l = advance_bang_bang(
+            v_l, Fraction(profile.accel_first), Fraction(profile.accel_second), Fraction(profile.switch_time), t, EXACT
+        )
         x_e, speed_e = advance(v_e, a, t, EXACT)
         margin = gap + x_l - x_e - exact.min_headway
         if best is None or margin < best:
@@ -161,15 +173,36 @@ def exact_case_margin(gap: float, speed_ego: float, speed_leader: float, accel: 
     return best, where
 
 
-def _case_dict(check: str, gap: float, speed_ego: float, speed_leader: float, desired: Optional[float],
-               behaviour: int, accel: float, profile: NeighbourProfile, margin: float, sample: int,
-               spec: GridSpec, params: ShieldParams) -> dict[str, Any]:
+def _case_dict(
+    check: str,
+    gap: float,
+    speed_ego: float,
+    speed_leader: float,
+    desired: float | None,
+    behaviour: int,
+    accel: float,
+    profile: NeighbourProfile,
+    margin: float,
+    sample: int,
+    spec: GridSpec,
+    params: ShieldParams,
+) -> dict[str, Any]:
     period = params.control_period
     at = "end-of-period invariant" if sample >= spec.substeps else f"t = {period * (sample + 1) / spec.substeps:.6g} s"
-    return {"check": check, "gap": float(gap), "speed_ego": float(speed_ego), "speed_leader": float(speed_leader),
-            "desired_accel": None if desired is None else float(desired), "behaviour": Behaviour(int(behaviour)).name,
-            "accel": float(accel), "neighbour": dataclasses.asdict(profile), "margin": float(margin),
-            "sample": int(sample), "at": at, "substeps": spec.substeps}
+    return {
+        "check": check,
+        "gap": float(gap),
+        "speed_ego": float(speed_ego),
+        "speed_leader": float(speed_leader),
+        "desired_accel": None if desired is None else float(desired),
+        "behaviour": Behaviour(int(behaviour)).name,
+        "accel": float(accel),
+        "neighbour": dataclasses.asdict(profile),
+        "margin": float(margin),
+        "sample": int(sample),
+        "at": at,
+        "substeps": spec.substeps,
+    }
 
 
 def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
@@ -190,18 +223,42 @@ def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
 
     counts = {check: 0 for check in CHECKS}
     violations = {check: 0 for check in CHECKS}
-    state: dict[str, Any] = {"min_margin": math.inf, "min_case": None, "worst": None, "worst_margin": math.inf,
-                             "exact_rechecks": 0}
+    state: dict[str, Any] = {
+        "min_margin": math.inf,
+        "min_case": None,
+        "worst": None,
+        "worst_margin": math.inf,
+        "exact_rechecks": 0,
+    }
 
-    def case(check: str, p: int, m: int, margin: float, sample: int, accel: np.ndarray, behaviour: np.ndarray,
-             desired: Optional[float]) -> dict[str, Any]:
-        out = _case_dict(check, gap[p], speed_ego[p], speed_leader[p], desired, behaviour[p], accel[p],
-                         profiles[m], margin, sample, spec, params)
+    def case(
+        check: str,
+        p: int,
+        m: int,
+        margin: float,
+        sample: int,
+        accel: np.ndarray,
+        behaviour: np.ndarray,
+        desired: float | None,
+    ) -> dict[str, Any]:
+        out = _case_dict(
+            check,
+            gap[p],
+            speed_ego[p],
+            speed_leader[p],
+            desired,
+            behaviour[p],
+            accel[p],
+            profiles[m],
+            margin,
+            sample,
+            spec,
+            params,
+        )
         out["measurement"] = state.get("corner", "exact")
         return out
 
-    def record(check: str, active: np.ndarray, accel: np.ndarray, behaviour: np.ndarray,
-               desired: Optional[float]) -> None:
+    def record(check: str, active: np.ndarray, accel: np.ndarray, behaviour: np.ndarray, desired: float | None) -> None:
         index = np.flatnonzero(active)
         if index.size == 0:
             return
@@ -210,15 +267,17 @@ def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
         x_e, speed_e = advance(v_e[:, None], a[:, None], times[None, :])  # (P', S)
         headway = x_l - x_e[:, None, :]
         headway_margin = g[:, None] - params.min_headway + np.min(headway, axis=2)  # (P', M)
-        end_slack = invariant_margin(g[:, None] + headway[:, :, -1], speed_e[:, -1:],
-                                     table_v[leader_index[index], :, -1], params)  # (P', M)
+        end_slack = invariant_margin(
+            g[:, None] + headway[:, :, -1], speed_e[:, -1:], table_v[leader_index[index], :, -1], params
+        )  # (P', M)
         margin = np.minimum(headway_margin, end_slack)
         counts[check] += index.size * len(profiles)
         bad = margin <= -ORACLE_TOLERANCE
         for q, m in zip(*np.nonzero(np.abs(margin) < ORACLE_TOLERANCE)):
             state["exact_rechecks"] += 1
-            exact_margin, _ = exact_case_margin(g[q], v_e[q], speed_leader[index[q]], a[q], profiles[m], params,
-                                                spec.substeps)
+            exact_margin, _ = exact_case_margin(
+                g[q], v_e[q], speed_leader[index[q]], a[q], profiles[m], params, spec.substeps
+            )
             margin[q, m] = float(exact_margin)
             bad[q, m] = exact_margin <= 0
         violations[check] += int(np.count_nonzero(bad))
@@ -239,27 +298,35 @@ def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
                 state["worst"] = case(check, index[q], m, worst[q, m], sample_of(q, m), accel, behaviour, desired)
 
     es = int(Behaviour.ES)
-    for corner, desired in itertools.product(adapter.measurement_corners(config.bounds),
-                                             desired_accelerations(params)):
+    for corner, desired in itertools.product(adapter.measurement_corners(config.bounds), desired_accelerations(params)):
         state["corner"] = corner.name
-        behaviour, accel = adapter.longitudinal_decision(gap, speed_ego, speed_leader, np.full(points, desired),
-                                                         params, config.bounds, corner)
+        behaviour, accel = adapter.longitudinal_decision(
+            gap, speed_ego, speed_leader, np.full(points, desired), params, config.bounds, corner
+        )
         valid = np.isin(behaviour, (int(Behaviour.KL), es)) & np.isfinite(accel)
         counts["total"] += points
         violations["total"] += int(np.count_nonzero(~valid))
         if not np.all(valid) and state["worst"] is None:
             p = int(np.argmin(valid))
-            state["worst"] = {"check": "total", "gap": float(gap[p]), "speed_ego": float(speed_ego[p]),
-                              "speed_leader": float(speed_leader[p]), "desired_accel": desired,
-                              "behaviour": int(behaviour[p]), "accel": float(accel[p]), "margin": -math.inf}
+            state["worst"] = {
+                "check": "total",
+                "gap": float(gap[p]),
+                "speed_ego": float(speed_ego[p]),
+                "speed_leader": float(speed_leader[p]),
+                "desired_accel": desired,
+                "behaviour": int(behaviour[p]),
+                "accel": float(accel[p]),
+                "margin": -math.inf,
+            }
             state["worst_margin"] = -math.inf
         accel = np.where(valid, accel, -params.brake_ego)
         accepted = valid & (behaviour != es)
         out_of_range = accepted & ((accel < -params.brake_normal) | (accel > params.accel_max))
         violations["accepted"] += int(np.count_nonzero(out_of_range)) * len(profiles)
         record("accepted", accepted, accel, behaviour, desired)
-        record("emergency_chosen", valid & (behaviour == es) & (start_slack > ES_START_MARGIN), accel, behaviour,
-               desired)
+        record(
+            "emergency_chosen", valid & (behaviour == es) & (start_slack > ES_START_MARGIN), accel, behaviour, desired
+        )
 
     state["corner"] = "exact"
     inside = start_slack > ES_START_MARGIN
@@ -271,9 +338,16 @@ def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
     violations["emergency_available"] += int(np.count_nonzero(empty))
     if np.any(empty) and state["worst"] is None:
         p = int(np.argmax(empty))
-        state["worst"] = {"check": "envelope_nonempty", "gap": float(gap[p]), "speed_ego": float(speed_ego[p]),
-                          "speed_leader": float(speed_leader[p]), "desired_accel": None, "behaviour": "ES",
-                          "accel": -params.brake_ego, "margin": float(start_slack[p])}
+        state["worst"] = {
+            "check": "envelope_nonempty",
+            "gap": float(gap[p]),
+            "speed_ego": float(speed_ego[p]),
+            "speed_leader": float(speed_leader[p]),
+            "desired_accel": None,
+            "behaviour": "ES",
+            "accel": -params.brake_ego,
+            "margin": float(start_slack[p]),
+        }
     state.pop("corner", None)
     return {"points": points, "counts": counts, "violations": violations, **state}
 
@@ -299,9 +373,16 @@ def merge_all(chunks: list[dict[str, Any]]) -> dict[str, Any]:
     names: list[str] = []
     for chunk in chunks:
         names += [c for c in chunk["counts"] if c not in names]
-    merged: dict[str, Any] = {"points": 0, "counts": {c: 0 for c in names}, "violations": {c: 0 for c in names},
-                              "min_margin": math.inf, "min_case": None, "worst": None, "worst_margin": math.inf,
-                              "exact_rechecks": 0}
+    merged: dict[str, Any] = {
+        "points": 0,
+        "counts": {c: 0 for c in names},
+        "violations": {c: 0 for c in names},
+        "min_margin": math.inf,
+        "min_case": None,
+        "worst": None,
+        "worst_margin": math.inf,
+        "exact_rechecks": 0,
+    }
     for chunk in chunks:
         merged["points"] += chunk["points"]
         merged["exact_rechecks"] += chunk.get("exact_rechecks", 0)
@@ -322,25 +403,42 @@ def run_grid(config: VerifyConfig, workers: int = 1, progress: bool = True, lane
     began = time.perf_counter()
     units = [("longitudinal", config, start, stop) for start, stop in chunk_bounds(config.grid)]
     lane_points = lane_grid_size(config.grid) if lane_changes else 0
-    units += [("lane_change", config, start, min(start + config.grid.chunk_points, lane_points))
-              for start in range(0, lane_points, config.grid.chunk_points)]
-    chunks = run_units(check_unit, units, workers, "grid", unit_weights=[stop - start for _, _, start, stop in units],
-                       progress=progress, unit="point")
+    units += [
+        ("lane_change", config, start, min(start + config.grid.chunk_points, lane_points))
+        for start in range(0, lane_points, config.grid.chunk_points)
+    ]
+    chunks = run_units(
+        check_unit,
+        units,
+        workers,
+        "grid",
+        unit_weights=[stop - start for _, _, start, stop in units],
+        progress=progress,
+        unit="point",
+    )
     merged = merge_all(chunks)
     cases = sum(merged["counts"].values())
     violations = sum(merged["violations"].values())
-    details = {"points": merged["points"], "longitudinal_points": grid_size(config.grid),
-               "lane_change_points": lane_points, "grid_shape": list(grid_shape(config.grid)),
-               "neighbour_behaviours": [p.name for p in neighbour_profiles(config.shield, config.grid)],
-               "cases_by_check": merged["counts"], "violations_by_check": merged["violations"],
-               "exact_rechecks": merged["exact_rechecks"], "smallest_margin_case": merged["min_case"],
-               "decision_source": adapter.DECISION_SOURCE}
+    details = {
+        "points": merged["points"],
+        "longitudinal_points": grid_size(config.grid),
+        "lane_change_points": lane_points,
+        "grid_shape": list(grid_shape(config.grid)),
+        "neighbour_behaviours": [p.name for p in neighbour_profiles(config.shield, config.grid)],
+        "cases_by_check": merged["counts"],
+        "violations_by_check": merged["violations"],
+        "exact_rechecks": merged["exact_rechecks"],
+        "smallest_margin_case": merged["min_case"],
+        "decision_source": adapter.DECISION_SOURCE,
+    }
     counterexample = None
     if merged["worst"] is not None:
         counterexample = {"part": "grid", "config": config.to_dict(), "case": merged["worst"]}
         case = merged["worst"]
         details["counterexample_summary"] = (
             f"{case['check']}: gap {case.get('gap', case.get('gap_source'))!r} m, v_e {case['speed_ego']!r} m/s -> "
-            f"{case['behaviour']} at {case['accel']!r} m/s^2, margin {case['margin']:.6g} m")
-    return PartResult("grid", cases, violations, merged["min_margin"], time.perf_counter() - began, details,
-                      counterexample)
+            f"{case['behaviour']} at {case['accel']!r} m/s^2, margin {case['margin']:.6g} m"
+        )
+    return PartResult(
+        "grid", cases, violations, merged["min_margin"], time.perf_counter() - began, details, counterexample
+    )

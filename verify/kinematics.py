@@ -18,6 +18,7 @@ The invariant the shield maintains (DESIGN.md, TEAM.md contracts), written out h
 
     gap > D_s + max(0, v_e^2 / (2 b_ego) - v_l^2 / (2 b_other))
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -46,8 +47,9 @@ def advance(speed: Any, accel: Any, duration: Any, ops: Ops = NUMPY) -> tuple[An
     return distance, ops.maximum(speed_end, 0 * speed)  # speed >= 0: +0.0, never -0.0
 
 
-def advance_bang_bang(speed: Any, accel_first: Any, accel_second: Any, switch_time: Any, duration: Any,
-                      ops: Ops = NUMPY) -> tuple[Any, Any]:
+def advance_bang_bang(
+    speed: Any, accel_first: Any, accel_second: Any, switch_time: Any, duration: Any, ops: Ops = NUMPY
+) -> tuple[Any, Any]:
     """Distance [m] and speed [m/s] at time ``duration`` [s] of a profile that holds ``accel_first`` until
     ``switch_time`` [s] and ``accel_second`` after it (both [m/s^2]).
 
@@ -62,13 +64,11 @@ def advance_bang_bang(speed: Any, accel_first: Any, accel_second: Any, switch_ti
     return distance_first + distance_second, speed_second
 
 
-def invariant_margin(gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams,
-                     ops: Ops = NUMPY) -> Any:
+def invariant_margin(gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams, ops: Ops = NUMPY) -> Any:
     """gap - D_s - max(0, v_e^2/(2 b_ego) - v_l^2/(2 b_other)) [m]: > 0 exactly inside the invariant.
 
     >>> float(invariant_margin(30.0, 12.0, 0.0, ShieldParams()))  # 30 - 18.5 - 144/12
     -0.5
     """
-    excess = speed_ego * speed_ego / (2 * params.brake_ego) - speed_leader * speed_leader / (
-        2 * params.brake_other)
+    excess = speed_ego * speed_ego / (2 * params.brake_ego) - speed_leader * speed_leader / (2 * params.brake_other)
     return gap - params.min_headway - ops.maximum(excess, 0 * excess)

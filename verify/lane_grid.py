@@ -21,6 +21,7 @@ The lane to the right is empty. Checked on the ground truth (:mod:`cavshield.ver
   (exact minimum over all time);
 * ``lane_keep_period``: where Φ executes KL instead, the period check w.r.t. the source leader.
 """
+
 from __future__ import annotations
 
 import math
@@ -28,12 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import GridSpec, VerifyConfig
-from cavshield.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
+from cavshield.verify.config import GridSpec, VerifyConfig
+from cavshield.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
 
 CHECKS = ("lane_change_period", "lane_change_manoeuvre", "lane_change_follower", "lane_keep_period")
 
@@ -55,8 +56,7 @@ def lane_points(start: int, stop: int, spec: GridSpec) -> dict[str, np.ndarray]:
     axes = np.unravel_index(index, lane_grid_shape(spec))
     speeds = np.linspace(0.0, spec.speed_max, spec.lc_n_speed)
     gaps = np.append(np.linspace(0.0, spec.lc_gap_max, spec.lc_n_gap), np.inf)
-    names = ("speed_ego", "gap_source", "speed_source", "gap_target", "speed_target", "gap_follower",
-             "speed_follower")
+    names = ("speed_ego", "gap_source", "speed_source", "gap_target", "speed_target", "gap_follower", "speed_follower")
     return {name: (gaps if name.startswith("gap") else speeds)[axis] for name, axis in zip(names, axes)}
 
 
@@ -69,13 +69,27 @@ def lane_change_input(points: dict[str, np.ndarray], desired: float) -> ShieldIn
     gap[:, Role.LEADER_LEFT], speed[:, Role.LEADER_LEFT] = points["gap_target"], points["speed_target"]
     gap[:, Role.FOLLOWER_LEFT], speed[:, Role.FOLLOWER_LEFT] = points["gap_follower"], points["speed_follower"]
     ones = np.ones(size, dtype=np.int64)
-    return ShieldInput(speed=points["speed_ego"], lane=ones, n_lanes=3 * ones, running=0 * ones,
-                       gap=Box(gap, gap.copy()), neighbour_speed=Box(speed, speed.copy()),
-                       proposed=ones * int(Behaviour.CL), desired_accel=np.full(size, desired))
+    return ShieldInput(
+        speed=points["speed_ego"],
+        lane=ones,
+        n_lanes=3 * ones,
+        running=0 * ones,
+        gap=Box(gap, gap.copy()),
+        neighbour_speed=Box(speed, speed.copy()),
+        proposed=ones * int(Behaviour.CL),
+        desired_accel=np.full(size, desired),
+    )
 
 
-def min_gap_all_time(gap: np.ndarray, v_rear: np.ndarray, a_rear_first: np.ndarray, switch: np.ndarray,
-                     a_rear_second: np.ndarray, v_front: np.ndarray, brake_front: float) -> np.ndarray:
+def min_gap_all_time(
+    gap: np.ndarray,
+    v_rear: np.ndarray,
+    a_rear_first: np.ndarray,
+    switch: np.ndarray,
+    a_rear_second: np.ndarray,
+    v_front: np.ndarray,
+    brake_front: float,
+) -> np.ndarray:
     """Exact min over t >= 0 of the headway [m] between a rear vehicle with a two-phase profile and a front
     vehicle braking at ``brake_front`` to a standstill (``a_rear_second < 0``: the rear stops too).
 
@@ -87,6 +101,7 @@ def min_gap_all_time(gap: np.ndarray, v_rear: np.ndarray, a_rear_first: np.ndarr
     ...                        np.array(20.0), 6.0))  # same speed, the rear reacts 1 s late: 30 - 20 = 10 m
     10.0
     """
+
     def speed_rear(t):
         _, v = advance_bang_bang(v_rear, a_rear_first, a_rear_second, switch, t)
         return v
@@ -102,8 +117,16 @@ def min_gap_all_time(gap: np.ndarray, v_rear: np.ndarray, a_rear_first: np.ndarr
         v_switch = np.maximum(v_rear + a_rear_first * switch, 0.0)
         stop_second = switch + v_switch / -a_rear_second
         stop_front = v_front / brake_front
-    breakpoints = np.stack([np.zeros_like(gap), np.broadcast_to(switch, gap.shape), stop_first,
-                            np.broadcast_to(stop_second, gap.shape), np.broadcast_to(stop_front, gap.shape)], -1)
+    breakpoints = np.stack(
+        [
+            np.zeros_like(gap),
+            np.broadcast_to(switch, gap.shape),
+            stop_first,
+            np.broadcast_to(stop_second, gap.shape),
+            np.broadcast_to(stop_front, gap.shape),
+        ],
+        -1,
+    )
     final = np.nanmax(np.where(np.isfinite(breakpoints), breakpoints, 0.0), axis=-1)
     breakpoints = np.sort(np.where(np.isfinite(breakpoints), breakpoints, final[..., None]), axis=-1)
     best = headway(final)
@@ -134,8 +157,15 @@ def _leader_table(params: ShieldParams, spec: GridSpec) -> tuple[np.ndarray, np.
     return speeds, x, v[:, :, -1]
 
 
-def _period_margin(gap: np.ndarray, v_e: np.ndarray, v_l: np.ndarray, accel: np.ndarray, params: ShieldParams,
-                   spec: GridSpec, table: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+def _period_margin(
+    gap: np.ndarray,
+    v_e: np.ndarray,
+    v_l: np.ndarray,
+    accel: np.ndarray,
+    params: ShieldParams,
+    spec: GridSpec,
+    table: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> np.ndarray:
     """Smallest margin over the bang-bang corners of one leader, sampled in the period (absent: +inf)."""
     if gap.size == 0:
         return np.zeros(0)
@@ -175,32 +205,65 @@ def lane_checks(points: dict[str, np.ndarray], config: VerifyConfig):
             return out
 
         sub = {k: v[changes] for k, v in points.items()}
-        m_source = _period_margin(sub["gap_source"], sub["speed_ego"], sub["speed_source"], accel[changes],
-                                  params, spec, table)
-        m_target = _period_margin(sub["gap_target"], sub["speed_ego"], sub["speed_target"], accel[changes],
-                                  params, spec, table)
-        yield "lane_change_period", desired, mask(changes), on(changes, np.minimum(m_source, m_target)), \
-            behaviour, accel
-        m_keep = _period_margin(points["gap_source"][keeps], points["speed_ego"][keeps],
-                                points["speed_source"][keeps], accel[keeps], params, spec, table)
+        m_source = _period_margin(
+            sub["gap_source"], sub["speed_ego"], sub["speed_source"], accel[changes], params, spec, table
+        )
+        m_target = _period_margin(
+            sub["gap_target"], sub["speed_ego"], sub["speed_target"], accel[changes], params, spec, table
+        )
+        yield (
+            "lane_change_period",
+            desired,
+            mask(changes),
+            on(changes, np.minimum(m_source, m_target)),
+            behaviour,
+            accel,
+        )
+        m_keep = _period_margin(
+            points["gap_source"][keeps],
+            points["speed_ego"][keeps],
+            points["speed_source"][keeps],
+            accel[keeps],
+            params,
+            spec,
+            table,
+        )
         yield "lane_keep_period", desired, mask(keeps), on(keeps, m_keep), behaviour, accel
         n = changes.size
         manoeuvre = np.full(n, np.inf)
         for gap_key, speed_key in (("gap_source", "speed_source"), ("gap_target", "speed_target")):
             gap = sub[gap_key]
             present = np.isfinite(gap)
-            low = min_gap_all_time(np.where(present, gap, 1e9), sub["speed_ego"], np.full(n, -params.brake_normal),
-                                   np.full(n, hold), np.full(n, -params.brake_ego), sub[speed_key],
-                                   params.brake_other)
+            low = min_gap_all_time(
+                np.where(present, gap, 1e9),
+                sub["speed_ego"],
+                np.full(n, -params.brake_normal),
+                np.full(n, hold),
+                np.full(n, -params.brake_ego),
+                sub[speed_key],
+                params.brake_other,
+            )
             manoeuvre = np.minimum(manoeuvre, np.where(present, low - params.min_headway, np.inf))
         yield "lane_change_manoeuvre", desired, mask(changes), on(changes, manoeuvre), behaviour, accel
         f_gap = sub["gap_follower"]
         f_present = np.isfinite(f_gap)
-        follower = min_gap_all_time(np.where(f_present, f_gap, 1e9), sub["speed_follower"],
-                                    np.full(n, params.accel_other_max), np.full(n, params.follower_response_time),
-                                    np.full(n, -params.follower_brake), sub["speed_ego"], params.brake_ego)
-        yield "lane_change_follower", desired, mask(changes), \
-            on(changes, np.where(f_present, follower - params.follower_min_headway, np.inf)), behaviour, accel
+        follower = min_gap_all_time(
+            np.where(f_present, f_gap, 1e9),
+            sub["speed_follower"],
+            np.full(n, params.accel_other_max),
+            np.full(n, params.follower_response_time),
+            np.full(n, -params.follower_brake),
+            sub["speed_ego"],
+            params.brake_ego,
+        )
+        yield (
+            "lane_change_follower",
+            desired,
+            mask(changes),
+            on(changes, np.where(f_present, follower - params.follower_min_headway, np.inf)),
+            behaviour,
+            accel,
+        )
 
 
 def check_lane_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
@@ -215,9 +278,14 @@ def check_lane_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, A
         violations[check] += int(np.count_nonzero(bad))
 
         def case(p: int) -> dict[str, Any]:
-            out = {"check": check, "lane_change": True, "desired_accel": desired,
-                   "behaviour": Behaviour(int(behaviour[p])).name, "accel": float(accel[p]),
-                   "margin": float(margin[p])}
+            out = {
+                "check": check,
+                "lane_change": True,
+                "desired_accel": desired,
+                "behaviour": Behaviour(int(behaviour[p])).name,
+                "accel": float(accel[p]),
+                "margin": float(margin[p]),
+            }
             out.update({k: float(v[p]) for k, v in points.items()})
             return out
 
@@ -233,13 +301,14 @@ def check_lane_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, A
 
 def replay_lane_case(config: VerifyConfig, case: dict[str, Any]) -> bool:
     """Re-run one saved lane-change grid case; print what Φ does; return whether it still violates."""
-    names = ("speed_ego", "gap_source", "speed_source", "gap_target", "speed_target", "gap_follower",
-             "speed_follower")
+    names = ("speed_ego", "gap_source", "speed_source", "gap_target", "speed_target", "gap_follower", "speed_follower")
     points = {name: np.array([float(case[name])]) for name in names}
     print("lane-change case: " + ", ".join(f"{name} {case[name]!r}" for name in names))
     for check, desired, mask, margin, behaviour, accel in lane_checks(points, config):
         if check == case["check"] and desired == case["desired_accel"]:
-            print(f"  desired {desired!r} m/s^2 -> {Behaviour(int(behaviour[0])).name} at {float(accel[0])!r} m/s^2; "
-                  f"{check} margin {float(margin[0]):.9g} m")
+            print(
+                f"  desired {desired!r} m/s^2 -> {Behaviour(int(behaviour[0])).name} at {float(accel[0])!r} m/s^2; "
+                f"{check} margin {float(margin[0]):.9g} m"
+            )
             return bool(mask[0] and margin[0] <= -ORACLE_TOLERANCE)
     return False

@@ -4,18 +4,26 @@ Work is always cut into the same units whatever the number of workers (the unit 
 the problem size only), every unit is a pure function of its arguments (seeds included), and results
 are returned in unit order: a run gives identical results for any ``--workers K``.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from tqdm import tqdm
 
 
-def run_units(function: Callable[..., Any], units: Sequence[tuple], workers: int, description: str,
-              unit_weights: Sequence[int] | None = None, progress: bool = True,
-              unit: str = "case") -> list[Any]:
+def run_units(
+    function: Callable[..., Any],
+    units: Sequence[tuple],
+    workers: int,
+    description: str,
+    unit_weights: Sequence[int] | None = None,
+    progress: bool = True,
+    unit: str = "case",
+) -> list[Any]:
     """``[function(*unit) for unit in units]``, over ``workers`` processes, with a tqdm progress bar.
 
     Args:
@@ -31,8 +39,15 @@ def run_units(function: Callable[..., Any], units: Sequence[tuple], workers: int
         raise ValueError(f"--workers must be >= 1, got {workers}")
     weights = list(unit_weights) if unit_weights is not None else [1] * len(units)
     results: list[Any] = [None] * len(units)
-    with tqdm(total=sum(weights), desc=description, unit=unit,
-              unit_scale=bool(unit_weights), disable=not progress, leave=True, dynamic_ncols=True) as bar:
+    with tqdm(
+        total=sum(weights),
+        desc=description,
+        unit=unit,
+        unit_scale=bool(unit_weights),
+        disable=not progress,
+        leave=True,
+        dynamic_ncols=True,
+    ) as bar:
         if workers == 1 or len(units) <= 1:
             for index, unit in enumerate(units):
                 results[index] = function(*unit)

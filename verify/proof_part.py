@@ -7,11 +7,13 @@ configuration's :class:`ShieldParams` substituted for the symbolic parameters (a
 breaks a side condition then fails the lemmas that need it, with a solver model as counterexample).
 ``--quick`` uses z3 alone; the full run re-checks with cvc5 as well.
 """
+
 from __future__ import annotations
 
 import math
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from cavshield.verify.config import VerifyConfig, side_condition_violations
 from cavshield.verify.report import PartResult
@@ -22,10 +24,16 @@ N_SIDE_CONDITIONS = 4
 
 def _row(result: Any) -> dict[str, Any]:
     """A JSON-serialisable row of one :class:`cavshield.proofs.runner.LemmaResult`."""
-    return {"lemma": result.id, "title": result.title, "expect": result.expect, "passed": bool(result.passed),
-            "status": result.status,
-            "per_solver": {s: {"status": st, "seconds": float(t)} for s, (st, t) in result.per_solver.items()},
-            "blocked_by": list(result.blocked_by), "counterexample": result.counterexample()}
+    return {
+        "lemma": result.id,
+        "title": result.title,
+        "expect": result.expect,
+        "passed": bool(result.passed),
+        "status": result.status,
+        "per_solver": {s: {"status": st, "seconds": float(t)} for s, (st, t) in result.per_solver.items()},
+        "blocked_by": list(result.blocked_by),
+        "counterexample": result.counterexample(),
+    }
 
 
 def run_lemmas(config: VerifyConfig, quick: bool = False, lemmas: Sequence[str] | None = None) -> list[dict[str, Any]]:
@@ -40,28 +48,52 @@ def run_proofs_part(config: VerifyConfig, quick: bool = False, progress: bool = 
     """Side conditions + lemmas; returns the part's result (margin: NaN, proofs have none)."""
     began = time.perf_counter()
     violations = side_condition_violations(config)
-    details: dict[str, Any] = {"side_condition_violations": violations, "lemmas": [],
-                               "solvers": ["z3"] if quick else ["z3", "cvc5"]}
+    details: dict[str, Any] = {
+        "side_condition_violations": violations,
+        "lemmas": [],
+        "solvers": ["z3"] if quick else ["z3", "cvc5"],
+    }
     try:
         rows = run_lemmas(config, quick=quick)
     except ImportError as error:
-        return PartResult("proofs", N_SIDE_CONDITIONS, len(violations), math.nan, time.perf_counter() - began,
-                          details, error=f"the proofs package cannot be imported: {error}")
+        return PartResult(
+            "proofs",
+            N_SIDE_CONDITIONS,
+            len(violations),
+            math.nan,
+            time.perf_counter() - began,
+            details,
+            error=f"the proofs package cannot be imported: {error}",
+        )
     details["lemmas"] = rows
     failed = [row for row in rows if not row["passed"]]
     counterexample = None
     if violations or failed:
-        counterexample = {"part": "proofs", "config": config.to_dict(), "case": {
-            "side_condition_violations": violations, "failed_lemmas": [row["lemma"] for row in failed],
-            "models": {row["lemma"]: row["counterexample"] for row in failed}, "quick": quick}}
+        counterexample = {
+            "part": "proofs",
+            "config": config.to_dict(),
+            "case": {
+                "side_condition_violations": violations,
+                "failed_lemmas": [row["lemma"] for row in failed],
+                "models": {row["lemma"]: row["counterexample"] for row in failed},
+                "quick": quick,
+            },
+        }
         summary = []
         if violations:
             summary.append("side conditions violated: " + "; ".join(violations))
         if failed:
             summary.append("not proved: " + ", ".join(f"{row['lemma']} ({row['status']})" for row in failed))
         details["counterexample_summary"] = " | ".join(summary)
-    return PartResult("proofs", N_SIDE_CONDITIONS + len(rows), len(violations) + len(failed), math.nan,
-                      time.perf_counter() - began, details, counterexample)
+    return PartResult(
+        "proofs",
+        N_SIDE_CONDITIONS + len(rows),
+        len(violations) + len(failed),
+        math.nan,
+        time.perf_counter() - began,
+        details,
+        counterexample,
+    )
 
 
 def format_lemma_table(rows: list[dict[str, Any]]) -> str:

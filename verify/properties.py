@@ -25,6 +25,7 @@ test suite's order, the CLI). :func:`import_project_modules` therefore imports e
 project's packages before a shard runs: the constant pool is then the same in every caller (a caller's
 own local modules, e.g. a script next to the project, still add theirs).
 """
+
 from __future__ import annotations
 
 import math
@@ -76,17 +77,24 @@ class PropertyViolation(AssertionError):
 
 def run_shard(config: VerifyConfig, shard: int, n_examples: int, seed: int, n_steps: int) -> dict[str, Any]:
     """Run one hypothesis shard; returns counts, the smallest margin and the shrunk failure (if any)."""
-    from hypothesis import HealthCheck, given, settings, strategies as st, target
+    from hypothesis import HealthCheck, given, settings, target
     from hypothesis import seed as hypothesis_seed
+    from hypothesis import strategies as st
 
     import_project_modules()  # the same hypothesis constant pool for every caller (module docstring)
     params, bounds = config.shield, config.bounds
-    record: dict[str, Any] = {"examples": 0, "scenarios": 0, "min_margin": math.inf, "min_case": None,
-                              "failure": None}
+    record: dict[str, Any] = {"examples": 0, "scenarios": 0, "min_margin": math.inf, "min_case": None, "failure": None}
 
     @hypothesis_seed(seed * 100003 + shard)
-    @settings(max_examples=n_examples, database=None, deadline=None, derandomize=False,
-              suppress_health_check=list(HealthCheck), print_blob=False, report_multiple_bugs=False)
+    @settings(
+        max_examples=n_examples,
+        database=None,
+        deadline=None,
+        derandomize=False,
+        suppress_health_check=list(HealthCheck),
+        print_blob=False,
+        report_multiple_bugs=False,
+    )
     @given(st.lists(scenario_specs(params, n_steps), min_size=1, max_size=SCENARIOS_PER_EXAMPLE))
     def closed_loop_keeps_headway(specs: list[dict[str, Any]]) -> None:
         rows = [expand(spec, params, n_steps) for spec in specs]
@@ -100,9 +108,14 @@ def run_shard(config: VerifyConfig, shard: int, n_examples: int, seed: int, n_st
             record["min_margin"] = margin
             record["min_case"] = {"spec": specs[worst], "step": int(result.step[worst])}
         if margin <= 0:
-            record["failure"] = {"spec": specs[worst], "scenario": rows[worst], "margin": margin,
-                                 "step": int(result.step[worst]), "min_headway": float(result.min_headway[worst]),
-                                 "n_specs_in_example": len(specs)}
+            record["failure"] = {
+                "spec": specs[worst],
+                "scenario": rows[worst],
+                "margin": margin,
+                "step": int(result.step[worst]),
+                "min_headway": float(result.min_headway[worst]),
+                "n_specs_in_example": len(specs),
+            }
             raise PropertyViolation(f"headway margin {margin:.6g} m at step {int(result.step[worst])}")
 
     try:
@@ -123,22 +136,32 @@ def shard_sizes(n_examples: int) -> list[int]:
     return [SHARD_EXAMPLES] * full + ([rest] if rest else [])
 
 
-def run_properties(config: VerifyConfig, n_examples: int, workers: int = 1, seed: int = 0,
-                   progress: bool = True, n_steps: int = DEFAULT_STEPS) -> PartResult:
+def run_properties(
+    config: VerifyConfig,
+    n_examples: int,
+    workers: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+    n_steps: int = DEFAULT_STEPS,
+) -> PartResult:
     """The properties part over ``workers`` processes."""
     began = time.perf_counter()
     sizes = shard_sizes(n_examples)
     units = [(config, shard, size, seed, n_steps) for shard, size in enumerate(sizes)]
-    shards = run_units(run_shard, units, workers, "properties", unit_weights=sizes, progress=progress,
-                       unit="example")
+    shards = run_units(run_shard, units, workers, "properties", unit_weights=sizes, progress=progress, unit="example")
     examples = sum(s["examples"] for s in shards)
     scenarios = sum(s["scenarios"] for s in shards)
     failures = [s for s in shards if s["failed"]]
     margins = [(s["min_margin"], s["min_case"]) for s in shards if s["min_case"] is not None]
     min_margin, min_case = min(margins, key=lambda item: item[0]) if margins else (math.inf, None)
-    details: dict[str, Any] = {"examples_run": examples, "scenarios_run": scenarios, "n_steps": n_steps,
-                               "shards": len(sizes), "failing_shards": len(failures),
-                               "smallest_margin_case": min_case}
+    details: dict[str, Any] = {
+        "examples_run": examples,
+        "scenarios_run": scenarios,
+        "n_steps": n_steps,
+        "shards": len(sizes),
+        "failing_shards": len(failures),
+        "smallest_margin_case": min_case,
+    }
     counterexample = None
     if failures:
         failure = failures[0]["failure"]
@@ -147,8 +170,10 @@ def run_properties(config: VerifyConfig, n_examples: int, workers: int = 1, seed
         details["counterexample_summary"] = (
             f"shrunk counterexample: leader {spec['leader']}, ego {spec['ego']}, gap {spec['gap']:.6g} m, "
             f"v_e {spec['speed_ego']:.6g} m/s, v_l {spec['speed_leader']:.6g} m/s -> margin "
-            f"{failure['margin']:.6g} m at step {failure['step']}")
+            f"{failure['margin']:.6g} m at step {failure['step']}"
+        )
         min_margin = min(min_margin, failure["margin"])
     # Cases: closed-loop scenarios run (each example is a batch of them; shrinking calls included).
-    return PartResult("properties", scenarios, len(failures), min_margin, time.perf_counter() - began, details,
-                      counterexample)
+    return PartResult(
+        "properties", scenarios, len(failures), min_margin, time.perf_counter() - began, details, counterexample
+    )

@@ -5,6 +5,7 @@ A counterexample file holds ``{"part", "config", "case"}``; the configuration is
 the case is re-run through the same code path as the part that found it. Exit status 1 when the
 violation is reproduced, 0 when it is not (e.g. after the shield was fixed), 2 for a bad file.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,11 +34,11 @@ def _load(path: str) -> dict[str, Any]:
 
 def replay_grid(config: VerifyConfig, case: dict[str, Any]) -> bool:
     """Re-run one grid case; print the trajectory samples; return whether it still violates."""
+    from cavshield.shield.actions import Behaviour
+    from cavshield.shield.safe_distance import acceleration_envelope
     from cavshield.verify import adapter
     from cavshield.verify.grid import NeighbourProfile, exact_case_margin
     from cavshield.verify.kinematics import advance, advance_bang_bang, invariant_margin
-    from cavshield.shield.actions import Behaviour
-    from cavshield.shield.safe_distance import acceleration_envelope
 
     if case.get("lane_change"):
         from cavshield.verify.lane_grid import replay_lane_case
@@ -47,8 +48,7 @@ def replay_grid(config: VerifyConfig, case: dict[str, Any]) -> bool:
     gap, v_e, v_l = case["gap"], case["speed_ego"], case["speed_leader"]
     print(f"grid case ({case['check']}): gap {gap!r} m, v_e {v_e!r} m/s, v_l {v_l!r} m/s")
     if case["check"] == "envelope_nonempty":
-        _, nonempty = acceleration_envelope(np.array(gap), np.array(v_e), np.array(v_l), params.response_time,
-                                            params)
+        _, nonempty = acceleration_envelope(np.array(gap), np.array(v_e), np.array(v_l), params.response_time, params)
         slack = float(invariant_margin(gap, v_e, v_l, params))
         print(f"  invariant slack {slack:.6g} m, envelope non-empty: {bool(nonempty)}")
         return bool(slack > 0 and not nonempty)
@@ -58,17 +58,28 @@ def replay_grid(config: VerifyConfig, case: dict[str, Any]) -> bool:
     else:
         corners = {c.name: c for c in adapter.measurement_corners(config.bounds)}
         corner = corners.get(case.get("measurement", "exact"), next(iter(corners.values())))
-        b, a = adapter.longitudinal_decision(np.array([gap]), np.array([v_e]), np.array([v_l]),
-                                             np.array([case["desired_accel"]]), params, config.bounds, corner)
+        b, a = adapter.longitudinal_decision(
+            np.array([gap]),
+            np.array([v_e]),
+            np.array([v_l]),
+            np.array([case["desired_accel"]]),
+            params,
+            config.bounds,
+            corner,
+        )
         behaviour, accel = int(b[0]), float(a[0])
-        print(f"  shield (measurement {corner.name}), desired {case['desired_accel']!r} m/s^2 -> "
-              f"{Behaviour(behaviour).name} at {accel!r} m/s^2 (saved run: {case['behaviour']} at {case['accel']!r})")
+        print(
+            f"  shield (measurement {corner.name}), desired {case['desired_accel']!r} m/s^2 -> "
+            f"{Behaviour(behaviour).name} at {accel!r} m/s^2 (saved run: {case['behaviour']} at {case['accel']!r})"
+        )
     if case["check"] == "total":
         valid = behaviour in (int(Behaviour.KL), int(Behaviour.ES)) and math.isfinite(accel)
         return not valid
     profile = NeighbourProfile(**case["neighbour"])
-    print(f"  neighbour: {profile.name} ({profile.accel_first} m/s^2 until {profile.switch_time:g} s, then "
-          f"{profile.accel_second} m/s^2)")
+    print(
+        f"  neighbour: {profile.name} ({profile.accel_first} m/s^2 until {profile.switch_time:g} s, then "
+        f"{profile.accel_second} m/s^2)"
+    )
     substeps = int(case.get("substeps", config.grid.substeps))
     print(f"  {'t [s]':>8} {'headway [m]':>14} {'headway - D_s [m]':>18}")
     for k in range(1, substeps + 1):
@@ -83,8 +94,10 @@ def replay_grid(config: VerifyConfig, case: dict[str, Any]) -> bool:
     out_of_range = behaviour != int(Behaviour.ES) and not (-params.brake_normal <= accel <= params.accel_max)
     if case["check"] == "emergency_chosen" and behaviour != int(Behaviour.ES):
         print("  the shield no longer chooses ES here")
-    print(f"  exact margin: {float(exact_margin):.9g} m" + ("  (acceleration outside [-b_normal, a_max])"
-                                                           if out_of_range else ""))
+    print(
+        f"  exact margin: {float(exact_margin):.9g} m"
+        + ("  (acceleration outside [-b_normal, a_max])" if out_of_range else "")
+    )
     return bool(exact_margin <= 0 or out_of_range)
 
 
@@ -95,12 +108,15 @@ def replay_properties(config: VerifyConfig, case: dict[str, Any]) -> bool:
 
     spec = case.get("spec", {})
     print(f"properties case: {json.dumps(spec, sort_keys=True)}")
-    result = run_closed_loop(Scenarios.from_dicts([case["scenario"]]), config.shield, config.bounds, SUBSTEPS,
-                             stop_on_violation=True)
+    result = run_closed_loop(
+        Scenarios.from_dicts([case["scenario"]]), config.shield, config.bounds, SUBSTEPS, stop_on_violation=True
+    )
     margin = float(result.margin[0])
-    print(f"  closed loop over {len(case['scenario']['leader_accel'])} steps (stops at the first violation): margin {margin:.9g} m at "
-          f"step {int(result.step[0])}, smallest headway {float(result.min_headway[0]):.6g} m, "
-          f"ES steps {int(result.emergency_steps[0])}")
+    print(
+        f"  closed loop over {len(case['scenario']['leader_accel'])} steps (stops at the first violation): margin {margin:.9g} m at "
+        f"step {int(result.step[0])}, smallest headway {float(result.min_headway[0]):.6g} m, "
+        f"ES steps {int(result.emergency_steps[0])}"
+    )
     return margin <= 0
 
 
@@ -133,8 +149,7 @@ def replay_falsify(config: VerifyConfig, case: dict[str, Any]) -> bool:
     return replay_episode(config, case)
 
 
-_REPLAYERS = {"grid": replay_grid, "properties": replay_properties, "proofs": replay_proofs,
-              "falsify": replay_falsify}
+_REPLAYERS = {"grid": replay_grid, "properties": replay_properties, "proofs": replay_proofs, "falsify": replay_falsify}
 
 
 def replay_file(path: str) -> int:

@@ -5,12 +5,13 @@ Every part returns a :class:`PartResult`. ``margin`` is the smallest safety marg
 carries ``counterexample``: a JSON object with the part's name under ``"part"`` and everything
 ``cavshield verify --replay`` needs to re-run that exact case (:mod:`cavshield.verify.replay`).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
 import os
-from typing import Any, Optional
+from typing import Any
 
 from cavshield.shield import files
 
@@ -31,9 +32,9 @@ class PartResult:
     """Wall-clock time of the part."""
     details: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Part-specific extra information (JSON-serialisable)."""
-    counterexample: Optional[dict[str, Any]] = None
+    counterexample: dict[str, Any] | None = None
     """The worst violating case, replayable, or ``None``."""
-    error: Optional[str] = None
+    error: str | None = None
     """Set when the part could not run at all (counts as a failure)."""
 
     @property
@@ -63,13 +64,15 @@ def format_table(results: list[PartResult]) -> str:
     rows = [header]
     for result in results:
         violations = str(result.violations) if result.error is None else f"{result.violations} (error)"
-        rows.append((result.part, f"{result.cases:,}", violations, _format_margin(result.margin),
-                     f"{result.seconds:.1f} s"))
+        rows.append(
+            (result.part, f"{result.cases:,}", violations, _format_margin(result.margin), f"{result.seconds:.1f} s")
+        )
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
     lines = []
     for index, row in enumerate(rows):
-        lines.append("  ".join(cell.ljust(widths[i]) if i == 0 else cell.rjust(widths[i])
-                               for i, cell in enumerate(row)))
+        lines.append(
+            "  ".join(cell.ljust(widths[i]) if i == 0 else cell.rjust(widths[i]) for i, cell in enumerate(row))
+        )
         if index == 0:
             lines.append("  ".join("-" * w for w in widths))
     return "\n".join(lines)

@@ -17,6 +17,7 @@ Ego controllers: ``max`` (always asks for a_max: the most aggressive follower) o
 uniform in [-b_normal, a_max]). Perception errors (fractions of the bounds): ``corner`` (constant signs,
 the extreme measurements) or ``random`` (seeded, uniform in [-1, 1]).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -42,11 +43,14 @@ def scenario_specs(draw: Any, params: ShieldParams, n_steps: int) -> dict[str, A
     speed_ego = draw(st.one_of(st.just(0.0), _floats(0.0, MAX_SPEED)))
     speed_leader = draw(st.one_of(st.just(0.0), _floats(0.0, MAX_SPEED)))
     slack = draw(st.one_of(_floats(1e-3, 1.0), _floats(1e-3, 100.0)))
-    required = params.min_headway + max(0.0, speed_ego ** 2 / (2 * params.brake_ego)
-                                        - speed_leader ** 2 / (2 * params.brake_other))
+    required = params.min_headway + max(
+        0.0, speed_ego**2 / (2 * params.brake_ego) - speed_leader**2 / (2 * params.brake_other)
+    )
     last = max(n_steps - 1, 0)
     return {
-        "gap": required + slack, "speed_ego": speed_ego, "speed_leader": speed_leader,
+        "gap": required + slack,
+        "speed_ego": speed_ego,
+        "speed_leader": speed_leader,
         "leader": draw(st.sampled_from(LEADER_KINDS)),
         "start": draw(st.integers(0, last)),
         "fraction": draw(st.one_of(st.just(1.0), _floats(0.5, 1.0))),
@@ -56,7 +60,7 @@ def scenario_specs(draw: Any, params: ShieldParams, n_steps: int) -> dict[str, A
         "errors": draw(st.sampled_from(("corner", "random"))),
         "gap_sign": draw(st.sampled_from((1.0, -1.0))),
         "speed_sign": draw(st.sampled_from((1.0, -1.0))),
-        "seed": draw(st.integers(0, 2 ** 32 - 1)),
+        "seed": draw(st.integers(0, 2**32 - 1)),
     }
 
 
@@ -75,7 +79,7 @@ def expand(spec: dict[str, Any], params: ShieldParams, n_steps: int) -> dict[str
         leader[start:] = np.resize(cycle, n_steps - start)
     elif kind == "accelerate_then_brake":
         leader[:] = brake
-        leader[:spec["release_steps"]] = accel
+        leader[: spec["release_steps"]] = accel
     else:  # bang_bang
         corner = rng.integers(0, 2, n_steps)
         switches = rng.random(n_steps) < 0.2
@@ -90,6 +94,12 @@ def expand(spec: dict[str, Any], params: ShieldParams, n_steps: int) -> dict[str
     else:
         gap_error = rng.uniform(-1.0, 1.0, n_steps)
         speed_error = rng.uniform(-1.0, 1.0, n_steps)
-    return {"gap": spec["gap"], "speed_ego": spec["speed_ego"], "speed_leader": spec["speed_leader"],
-            "leader_accel": leader.tolist(), "desired_accel": desired.tolist(), "gap_error": gap_error.tolist(),
-            "speed_error": speed_error.tolist()}
+    return {
+        "gap": spec["gap"],
+        "speed_ego": spec["speed_ego"],
+        "speed_leader": spec["speed_leader"],
+        "leader_accel": leader.tolist(),
+        "desired_accel": desired.tolist(),
+        "gap_error": gap_error.tolist(),
+        "speed_error": speed_error.tolist(),
+    }

@@ -52,26 +52,27 @@ Determinism: every random draw (initial states, hard braking, perception noise, 
 from one ``numpy.random.Generator`` seeded by ``seed`` (or by ``reset(seed=...)``), in a fixed order,
 so the same seed and actions give the same run.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
 from cavshield.env import metrics
-from cavshield.env.vehicles.lane_change import minimum_jerk_rate
 from cavshield.env.metrics import REWARD_WEIGHT
 from cavshield.env.neighbours import Neighbours, find_neighbours
-from cavshield.env.sensing.observation import AgentObs, ObservationConfig, build_observation
-from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-from cavshield.env.sensing.sensors import detections_from_neighbours
 from cavshield.env.safety.hook import ShieldOutput, Unshielded
+from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+from cavshield.env.sensing.observation import AgentObs, ObservationConfig, build_observation
+from cavshield.env.sensing.sensors import detections_from_neighbours
+from cavshield.env.sensing.v2v import FeatureSource, OracleFeatures, V2VChannel
 from cavshield.env.simulator import SimConfig
 from cavshield.env.simulator import step as simulator_step
 from cavshield.env.state import TrafficState
-from cavshield.env.sensing.v2v import FeatureSource, OracleFeatures, V2VChannel
+from cavshield.env.vehicles.lane_change import minimum_jerk_rate
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
 from cavshield.shield.params import ShieldParams
 
@@ -84,8 +85,11 @@ def lateral_speed(state: TrafficState, lane_change_duration: float, lane_width: 
     ``d(τ) = w l + w (l' - l) f(τ)`` with ``τ = elapsed / T`` gives ``d_dot = w (l' - l) f'(τ) / T``.
     """
     direction = state.target_lane - state.lane
-    return (lane_width / lane_change_duration) * direction * minimum_jerk_rate(
-        state.lane_change_elapsed / lane_change_duration)
+    return (
+        (lane_width / lane_change_duration)
+        * direction
+        * minimum_jerk_rate(state.lane_change_elapsed / lane_change_duration)
+    )
 
 
 class SensingAndV2V:
@@ -100,9 +104,17 @@ class SensingAndV2V:
     shared vision is exactly its own processed vision at the send time.
     """
 
-    def __init__(self, config: ObservationConfig, batch_size: int, n_cav: int, n_lanes: int,
-                 lane_change_duration: float, lane_width: float, road: Optional[Any] = None,
-                 feature_source: Optional[FeatureSource] = None) -> None:
+    def __init__(
+        self,
+        config: ObservationConfig,
+        batch_size: int,
+        n_cav: int,
+        n_lanes: int,
+        lane_change_duration: float,
+        lane_width: float,
+        road: Any | None = None,
+        feature_source: FeatureSource | None = None,
+    ) -> None:
         self.config = config
         self.n_cav = int(n_cav)
         self.n_lanes = int(n_lanes)
@@ -112,18 +124,19 @@ class SensingAndV2V:
         self.feature_source = OracleFeatures(config.sensors) if feature_source is None else feature_source
         self.channel = V2VChannel(config.v2v, batch_size, n_cav, road=road)
         self._cache: dict[int, Any] = {}
-        self._pending_merge: Optional[tuple[int, Any, np.ndarray]] = None
-        self._rng: Optional[np.random.Generator] = None
-        self._live: Optional[tuple[TrafficState, Neighbours]] = None
+        self._pending_merge: tuple[int, Any, np.ndarray] | None = None
+        self._rng: np.random.Generator | None = None
+        self._live: tuple[TrafficState, Neighbours] | None = None
 
-    def reset(self, rows: Optional[np.ndarray] = None) -> None:
+    def reset(self, rows: np.ndarray | None = None) -> None:
         """Forget the V2V history of ``rows`` (all when None)."""
         self.channel.reset(rows)
         if rows is None:
             self._cache.clear()
 
-    def step(self, state: TrafficState, neighbours: Neighbours, rng: np.random.Generator,
-             restart: Optional[np.ndarray] = None) -> None:
+    def step(
+        self, state: TrafficState, neighbours: Neighbours, rng: np.random.Generator, restart: np.ndarray | None = None
+    ) -> None:
         """One V2V step at ``state`` (``restart``: redo the current step for the reset rows only)."""
         self._rng = rng
         tick = self.channel.tick
@@ -145,8 +158,9 @@ class SensingAndV2V:
         else:
             state, neighbours = self.channel.history(tick)
         lateral = lateral_speed(state, self.lane_change_duration, self.lane_width)
-        geometry = detections_from_neighbours(state, neighbours, n_egos=self.n_cav, road=self.road,
-                                              lateral_speed=lateral)
+        geometry = detections_from_neighbours(
+            state, neighbours, n_egos=self.n_cav, road=self.road, lateral_speed=lateral
+        )
         detections = self.feature_source(state, geometry, self._rng)
         if self._pending_merge is not None and self._pending_merge[0] == tick:
             _, old, rows = self._pending_merge
@@ -165,7 +179,7 @@ class SensingAndV2V:
         """The CAVs' own processed vision at the current V2V step."""
         return self.vision_at(self.channel.tick)
 
-    def observe(self, state: TrafficState, backend: Optional[str] = None) -> AgentObs:
+    def observe(self, state: TrafficState, backend: str | None = None) -> AgentObs:
         """Observation of the CAVs at ``state`` (the state of the latest :meth:`step`).
 
         ``backend``: ``"numba"`` (one compiled pass, :func:`cavshield.env.sensing.observation.fused_observation`),
@@ -181,8 +195,19 @@ class SensingAndV2V:
         if backend == "numba" and history is not None:
             sender, age, slot, ticks, tick_index = self.channel.links()
             visions = [self.vision_at(tick) for tick in ticks]
-            return obs_module.fused_observation(state, own, sender, age, slot, history, visions, tick_index,
-                                                self.config, self.n_lanes, self.lane_change_duration)
+            return obs_module.fused_observation(
+                state,
+                own,
+                sender,
+                age,
+                slot,
+                history,
+                visions,
+                tick_index,
+                self.config,
+                self.n_lanes,
+                self.lane_change_duration,
+            )
         received = self.channel.received(self.vision_at)
         return build_observation(state, own, received, self.config, self.n_lanes, self.lane_change_duration)
 
@@ -200,12 +225,22 @@ def _replace_rows(state: TrafficState, rows: np.ndarray, new: TrafficState) -> T
 class BatchedEnv:
     """``B`` freeway episodes with ``C`` CAV agents each, stepped together (module docstring)."""
 
-    def __init__(self, freeway: FreewayConfig = FreewayConfig(), sim: SimConfig = SimConfig(),
-                 batch_size: int = 1, seed: Optional[int] = 0, shielded: bool = True,
-                 observation: ObservationConfig = ObservationConfig(), reward_weight: float = REWARD_WEIGHT,
-                 episode_steps: int = 100, terminate_on_collision: bool = False, collision_penalty: float = 0.0,
-                 shield_params: Optional[ShieldParams] = None, feature_source: Optional[FeatureSource] = None,
-                 road: Optional[Any] = None) -> None:
+    def __init__(
+        self,
+        freeway: FreewayConfig = FreewayConfig(),
+        sim: SimConfig = SimConfig(),
+        batch_size: int = 1,
+        seed: int | None = 0,
+        shielded: bool = True,
+        observation: ObservationConfig = ObservationConfig(),
+        reward_weight: float = REWARD_WEIGHT,
+        episode_steps: int = 100,
+        terminate_on_collision: bool = False,
+        collision_penalty: float = 0.0,
+        shield_params: ShieldParams | None = None,
+        feature_source: FeatureSource | None = None,
+        road: Any | None = None,
+    ) -> None:
         """Build the environment.
 
         Args:
@@ -234,8 +269,9 @@ class BatchedEnv:
         if freeway.n_lanes != sim.n_lanes:
             raise ValueError(f"BatchedEnv: freeway.n_lanes ({freeway.n_lanes}) != sim.n_lanes ({sim.n_lanes})")
         if freeway.lane_width != sim.lane_width:
-            raise ValueError(f"BatchedEnv: freeway.lane_width ({freeway.lane_width}) != sim.lane_width "
-                             f"({sim.lane_width})")
+            raise ValueError(
+                f"BatchedEnv: freeway.lane_width ({freeway.lane_width}) != sim.lane_width ({sim.lane_width})"
+            )
         if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
             raise ValueError(f"BatchedEnv.batch_size must be an int >= 1, got {batch_size!r}")
         if isinstance(episode_steps, bool) or not isinstance(episode_steps, (int, np.integer)) or episode_steps < 1:
@@ -245,21 +281,29 @@ class BatchedEnv:
                 raise ValueError(f"BatchedEnv.{name} must be a finite number, got {value!r}")
         if collision_penalty < 0:
             raise ValueError(f"BatchedEnv.collision_penalty must be >= 0, got {collision_penalty!r}")
-        if road is not None and not math.isclose(float(getattr(road, "length", freeway.road_length)),
-                                                 freeway.road_length):
-            raise ValueError(f"BatchedEnv.road: its length ({road.length}) must equal the freeway ring length "
-                             f"({freeway.road_length})")
+        if road is not None and not math.isclose(
+            float(getattr(road, "length", freeway.road_length)), freeway.road_length
+        ):
+            raise ValueError(
+                f"BatchedEnv.road: its length ({road.length}) must equal the freeway ring length "
+                f"({freeway.road_length})"
+            )
         if sim.decision_steps % observation.v2v.period_steps != 0:
-            raise ValueError(f"BatchedEnv: observation.v2v.period_steps ({observation.v2v.period_steps}) must "
-                             f"divide the decision period's {sim.decision_steps} control steps")
+            raise ValueError(
+                f"BatchedEnv: observation.v2v.period_steps ({observation.v2v.period_steps}) must "
+                f"divide the decision period's {sim.decision_steps} control steps"
+            )
         params = freeway.shield if shield_params is None else shield_params
         if not isinstance(params, ShieldParams):
             raise ValueError(f"BatchedEnv.shield_params must be ShieldParams, got {params!r}")
-        if not math.isclose(params.control_period, sim.dt) or not math.isclose(params.lane_change_duration,
-                                                                              sim.lane_change_duration):
-            raise ValueError(f"BatchedEnv: shield_params.control_period / lane_change_duration "
-                             f"({params.control_period}, {params.lane_change_duration}) must equal sim.dt / "
-                             f"sim.lane_change_duration ({sim.dt}, {sim.lane_change_duration})")
+        if not math.isclose(params.control_period, sim.dt) or not math.isclose(
+            params.lane_change_duration, sim.lane_change_duration
+        ):
+            raise ValueError(
+                f"BatchedEnv: shield_params.control_period / lane_change_duration "
+                f"({params.control_period}, {params.lane_change_duration}) must equal sim.dt / "
+                f"sim.lane_change_duration ({sim.dt}, {sim.lane_change_duration})"
+            )
         self.freeway = freeway
         self.sim = sim
         self.batch_size = int(batch_size)
@@ -280,17 +324,25 @@ class BatchedEnv:
             sensors = observation.sensors
             self._noisy_shield = sensors.noisy
             if sensors.noisy:  # the shield measures its neighbours within the own sensors' error bounds
-                self._shield_bounds = PerceptionBounds(position_error=sensors.distance_error_bound,
-                                                       speed_error=sensors.speed_error_bound)
+                self._shield_bounds = PerceptionBounds(
+                    position_error=sensors.distance_error_bound, speed_error=sensors.speed_error_bound
+                )
             self.hook = ShieldedHook(params, sim_config=sim)  # replaced by a seeded noisy hook in reset()
         else:
             self.hook = Unshielded(brake_max=params.brake_ego, accel_max=params.accel_max)
-        self.layer = SensingAndV2V(observation, self.batch_size, self.n_agents, sim.n_lanes,
-                                   sim.lane_change_duration, sim.lane_width, road=road,
-                                   feature_source=feature_source)
+        self.layer = SensingAndV2V(
+            observation,
+            self.batch_size,
+            self.n_agents,
+            sim.n_lanes,
+            sim.lane_change_duration,
+            sim.lane_width,
+            road=road,
+            feature_source=feature_source,
+        )
         self._rng = np.random.default_rng(seed)
-        self._state: Optional[TrafficState] = None
-        self._neighbours: Optional[Neighbours] = None
+        self._state: TrafficState | None = None
+        self._neighbours: Neighbours | None = None
         self._episode_step = np.zeros(self.batch_size, dtype=np.int64)
 
     # ------------------------------------------------------------------------------------------------
@@ -313,15 +365,19 @@ class BatchedEnv:
         """The environment's generator (the only source of randomness)."""
         return self._rng
 
-    def reset(self, seed: Optional[int] = None) -> AgentObs:
+    def reset(self, seed: int | None = None) -> AgentObs:
         """Start ``B`` new episodes (reseeding the generator when ``seed`` is given)."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         if self._noisy_shield:  # its measurement noise is seeded from the env's generator: same seed, same run
             from cavshield.env.safety.proven_shield import ShieldedHook
 
-            self.hook = ShieldedHook(self.shield_params, self._shield_bounds, sim_config=self.sim,
-                                     noise_seed=int(self._rng.integers(2**63 - 1)))
+            self.hook = ShieldedHook(
+                self.shield_params,
+                self._shield_bounds,
+                sim_config=self.sim,
+                noise_seed=int(self._rng.integers(2**63 - 1)),
+            )
         self._state = initial_state(self.freeway, self.batch_size, self._rng)
         self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
         self._episode_step[:] = 0
@@ -332,8 +388,10 @@ class BatchedEnv:
     def _validate_actions(self, actions: Any) -> np.ndarray:
         actions = np.asarray(actions)
         if actions.shape != (self.batch_size, self.n_agents):
-            raise ValueError(f"BatchedEnv.step: actions must have shape (B, C) = "
-                             f"{(self.batch_size, self.n_agents)}, got {actions.shape}")
+            raise ValueError(
+                f"BatchedEnv.step: actions must have shape (B, C) = "
+                f"{(self.batch_size, self.n_agents)}, got {actions.shape}"
+            )
         if actions.size and not np.issubdtype(actions.dtype, np.integer):
             raise ValueError(f"BatchedEnv.step: actions must be integers, got dtype {actions.dtype}")
         if actions.size and (actions.min() < 0 or actions.max() >= NUM_PROPOSABLE):
@@ -367,8 +425,9 @@ class BatchedEnv:
         min_headway = np.full(b, np.inf)
         for k in range(n_control):
             new_state, info = simulator_step(state, proposed, self.sim, rng, self.hook, neighbours=neighbours)
-            executed_out = ShieldOutput(behaviour=info.behaviour, accel=info.accel, changed=info.changed,
-                                        emergency=info.emergency)
+            executed_out = ShieldOutput(
+                behaviour=info.behaviour, accel=info.accel, changed=info.changed, emergency=info.emergency
+            )
             audit = audit_executed_actions(state, info.neighbours, executed_out, self.shield_params)
             unsafe += audit.unsafe[:, :c]
             cut_in += audit.cut_in[:, :c]
@@ -406,17 +465,31 @@ class BatchedEnv:
             obs = self.layer.observe(state)
         self._state, self._neighbours = state, neighbours
         info_out: dict[str, Any] = {
-            "executed_action": executed, "shield_changed": changed, "emergency": emergency, "unsafe": unsafe,
-            "cut_in": cut_in, "collision": collision, "cav_at_fault_collision": cav_fault,
-            "mean_speed": mean_speed, "comfort": comfort, "min_headway": min_headway,
-            "lane_changes": lane_changes, "final_obs": final_obs, "episode_step": self._episode_step.copy(),
+            "executed_action": executed,
+            "shield_changed": changed,
+            "emergency": emergency,
+            "unsafe": unsafe,
+            "cut_in": cut_in,
+            "collision": collision,
+            "cav_at_fault_collision": cav_fault,
+            "mean_speed": mean_speed,
+            "comfort": comfort,
+            "min_headway": min_headway,
+            "lane_changes": lane_changes,
+            "final_obs": final_obs,
+            "episode_step": self._episode_step.copy(),
         }
         return obs, reward.astype(np.float32), terminated, truncated, info_out
 
 
-def sensors_v2v_step_cost(batch_size: int = 256, freeway: FreewayConfig = FreewayConfig(),
-                          sim: SimConfig = SimConfig(), observation: ObservationConfig = ObservationConfig(),
-                          repeats: int = 20, seed: int = 0) -> dict[str, float]:
+def sensors_v2v_step_cost(
+    batch_size: int = 256,
+    freeway: FreewayConfig = FreewayConfig(),
+    sim: SimConfig = SimConfig(),
+    observation: ObservationConfig = ObservationConfig(),
+    repeats: int = 20,
+    seed: int = 0,
+) -> dict[str, float]:
     """Median CPU time [s] of the sensing + V2V layer on a freeway state (for ``cavshield.env.bench``).
 
     Returns ``{"layer_step": CPU s per control step (history copy + V2V link update), "observe": CPU s
@@ -431,8 +504,7 @@ def sensors_v2v_step_cost(batch_size: int = 256, freeway: FreewayConfig = Freewa
     rng = np.random.default_rng(seed)
     state = initial_state(freeway, batch_size, rng)
     neighbours = find_neighbours(state, sim.n_lanes)
-    layer = SensingAndV2V(observation, batch_size, freeway.n_cav, sim.n_lanes, sim.lane_change_duration,
-                          sim.lane_width)
+    layer = SensingAndV2V(observation, batch_size, freeway.n_cav, sim.n_lanes, sim.lane_change_duration, sim.lane_width)
     layer.reset()
     layer.step(state, neighbours, rng)
 
@@ -447,5 +519,4 @@ def sensors_v2v_step_cost(batch_size: int = 256, freeway: FreewayConfig = Freewa
         observe_times.append(time.process_time() - start)
     step_s = float(np.median(step_times))
     observe_s = float(np.median(observe_times))
-    return {"layer_step": step_s, "observe": observe_s,
-            "per_control_step": step_s + observe_s / sim.decision_steps}
+    return {"layer_step": step_s, "observe": observe_s, "per_control_step": step_s + observe_s / sim.decision_steps}

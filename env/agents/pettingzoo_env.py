@@ -26,10 +26,11 @@ without a seed continues the current generator. ``infos[agent]`` holds the agent
 behaviour (``executed_action``, ES = 3), ``shield_changed``, ``emergency`` and ``unsafe`` (count of
 control steps with an action the exact predicate rejects), plus the episode-level ``collision``.
 """
+
 from __future__ import annotations
 
 import functools
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -47,7 +48,7 @@ class CavHighwayEnv(ParallelEnv):
 
     metadata = {"name": ENV_NAME, "render_modes": [], "is_parallelizable": True}
 
-    def __init__(self, render_mode: Optional[str] = None, **core_kwargs: Any) -> None:
+    def __init__(self, render_mode: str | None = None, **core_kwargs: Any) -> None:
         """Build the environment; ``core_kwargs`` go to :class:`cavshield.env.agents.batched.BatchedEnv` (batch size 1).
 
         Raises:
@@ -79,7 +80,7 @@ class CavHighwayEnv(ParallelEnv):
         """The wrapped batch-1 :class:`cavshield.env.agents.batched.BatchedEnv` (ground-truth state, configs)."""
         return self._core
 
-    def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):
+    def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode; returns ``(observations, infos)`` for every agent."""
         obs = self._core.reset(seed=seed)
         self.agents = self.possible_agents[:]
@@ -104,12 +105,16 @@ class CavHighwayEnv(ParallelEnv):
         terminations = {agent: bool(terminated[0]) for agent in agents}
         truncations = {agent: bool(truncated[0]) for agent in agents}
         collision = bool(info["collision"][0])
-        infos = {agent: {"executed_action": int(info["executed_action"][0, i]),
-                         "shield_changed": bool(info["shield_changed"][0, i]),
-                         "emergency": bool(info["emergency"][0, i]),
-                         "unsafe": int(info["unsafe"][0, i]),
-                         "collision": collision}
-                 for i, agent in enumerate(agents)}
+        infos = {
+            agent: {
+                "executed_action": int(info["executed_action"][0, i]),
+                "shield_changed": bool(info["shield_changed"][0, i]),
+                "emergency": bool(info["emergency"][0, i]),
+                "unsafe": int(info["unsafe"][0, i]),
+                "collision": collision,
+            }
+            for i, agent in enumerate(agents)
+        }
         if done:
             self.agents = []
         return observations, rewards, terminations, truncations, infos

@@ -19,10 +19,10 @@ Fault (documented choice): in a colliding pair the rear vehicle is at fault, unl
 was cutting in — changing lane into a lane the rear vehicle was driving in while the rear one was not
 itself changing lane — then the front vehicle is at fault. ``cav_at_fault`` flags CAVs at fault.
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import numpy as np
 
@@ -46,8 +46,9 @@ class Collisions:
     cav_at_fault: np.ndarray
 
 
-def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: float = LANE_WIDTH,
-                      backend: Optional[str] = None) -> Collisions:
+def detect_collisions(
+    state: TrafficState, neighbours: Neighbours, lane_width: float = LANE_WIDTH, backend: str | None = None
+) -> Collisions:
     """Overlapping footprints and fault (module docstring), using the neighbour table of ``state``.
 
     Args:
@@ -69,8 +70,20 @@ def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: f
     if np.any(state.width[state.valid] > lane_width):
         raise ValueError("detect_collisions: vehicle widths must not exceed the lane width")
     if backend == "numba":
-        _collision_kernel(state.s, state.d, state.length, state.width, state.lane, state.target_lane, state.valid,
-                          neighbours.leader_index, neighbours.leader_gap, neighbours.occupies, collided, at_fault)
+        _collision_kernel(
+            state.s,
+            state.d,
+            state.length,
+            state.width,
+            state.lane,
+            state.target_lane,
+            state.valid,
+            neighbours.leader_index,
+            neighbours.leader_gap,
+            neighbours.occupies,
+            collided,
+            at_fault,
+        )
         return Collisions(collided, at_fault, at_fault & state.is_cav)
     n_lanes = neighbours.n_lanes
     bidx = np.arange(batch)[:, None, None]
@@ -86,21 +99,28 @@ def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: f
     distance = neighbours.leader_gap + (length_i + state.length[bidx, np.maximum(current, 0)]) / 2
     active = neighbours.occupies & (current >= 0) & (distance < reach)
     self_index = np.arange(n_vehicles)[None, :, None]
-    rear_changing = (state.target_lane != state.lane)
+    rear_changing = state.target_lane != state.lane
     while active.any():
         j = np.maximum(current, 0)
-        overlap = active & (distance < (length_i + state.length[bidx, j]) / 2) & (
-            np.abs(d_i - state.d[bidx, j]) < (width_i + state.width[bidx, j]) / 2)
+        overlap = (
+            active
+            & (distance < (length_i + state.length[bidx, j]) / 2)
+            & (np.abs(d_i - state.d[bidx, j]) < (width_i + state.width[bidx, j]) / 2)
+        )
         if overlap.any():
             b, i, k = np.nonzero(overlap)
             front = current[b, i, k]
             collided[b, i] = True
             collided[b, front] = True
             # Cut-in: the front vehicle changes into a lane the rear one drives in; the rear one does not change.
-            front_cuts_in = ((state.target_lane[b, front] != state.lane[b, front])
-                             & ((state.target_lane[b, front] == state.lane[b, i])
-                                | (state.target_lane[b, front] == state.target_lane[b, i]))
-                             & ~rear_changing[b, i])
+            front_cuts_in = (
+                (state.target_lane[b, front] != state.lane[b, front])
+                & (
+                    (state.target_lane[b, front] == state.lane[b, i])
+                    | (state.target_lane[b, front] == state.target_lane[b, i])
+                )
+                & ~rear_changing[b, i]
+            )
             at_fault[b[front_cuts_in], front[front_cuts_in]] = True
             at_fault[b[~front_cuts_in], i[~front_cuts_in]] = True
         # Next vehicle of the chain in lane k: the leader of j in lane k.
@@ -114,8 +134,9 @@ def detect_collisions(state: TrafficState, neighbours: Neighbours, lane_width: f
     return Collisions(collided & state.valid, at_fault, at_fault & state.is_cav)
 
 
-def _collision_kernel_py(s, d, length, width, lane, target, valid, lead_i, lead_g, occupies, collided,
-                         at_fault):  # pragma: no cover - compiled by numba
+def _collision_kernel_py(
+    s, d, length, width, lane, target, valid, lead_i, lead_g, occupies, collided, at_fault
+):  # pragma: no cover - compiled by numba
     """Compiled chain walk: the numpy algorithm above, one (episode, vehicle, lane) at a time."""
     n_batch, n_vehicles, n_lanes = lead_i.shape
     for b in range(n_batch):
@@ -136,13 +157,18 @@ def _collision_kernel_py(s, d, length, width, lane, target, valid, lead_i, lead_
                     continue
                 distance = lead_g[b, i, k] + (length[b, i] + length[b, cur]) / 2
                 while cur >= 0 and distance < reach:
-                    if distance < (length[b, i] + length[b, cur]) / 2 and \
-                            abs(d[b, i] - d[b, cur]) < (width[b, i] + width[b, cur]) / 2:
+                    if (
+                        distance < (length[b, i] + length[b, cur]) / 2
+                        and abs(d[b, i] - d[b, cur]) < (width[b, i] + width[b, cur]) / 2
+                    ):
                         collided[b, i] = True
                         collided[b, cur] = True
                         front_target = target[b, cur]
-                        cuts_in = (front_target != lane[b, cur]) and (
-                            front_target == lane[b, i] or front_target == target[b, i]) and not rear_changing
+                        cuts_in = (
+                            (front_target != lane[b, cur])
+                            and (front_target == lane[b, i] or front_target == target[b, i])
+                            and not rear_changing
+                        )
                         if cuts_in:
                             at_fault[b, cur] = valid[b, cur]
                         else:

@@ -8,6 +8,7 @@ that is applied (held constant for the step). Only CAV entries of the output are
 :class:`Unshielded` is a pass-through: it claims **no** safety. It exists so that the simulator runs
 before (and without) the shield; the proven shield is ``cavshield.env.safety.proven_shield.ShieldedHook``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -41,8 +42,9 @@ class ShieldOutput:
 class ShieldHook(Protocol):
     """Maps proposals to executed behaviours and accelerations, every control step."""
 
-    def __call__(self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray,
-                 desired_accel: np.ndarray) -> ShieldOutput:
+    def __call__(
+        self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray, desired_accel: np.ndarray
+    ) -> ShieldOutput:
         """Decide for every CAV.
 
         Args:
@@ -63,8 +65,10 @@ def hook_inputs(hook_name: str, state: TrafficState, proposed, desired_accel) ->
     proposed = np.asarray(proposed, dtype=np.int64)
     desired_accel = np.asarray(desired_accel, dtype=np.float64)
     if proposed.shape != state.shape or desired_accel.shape != state.shape:
-        raise ValueError(f"{hook_name}: proposed {proposed.shape} and desired_accel {desired_accel.shape} "
-                         f"must have the state's shape {state.shape}")
+        raise ValueError(
+            f"{hook_name}: proposed {proposed.shape} and desired_accel {desired_accel.shape} "
+            f"must have the state's shape {state.shape}"
+        )
     return proposed, desired_accel
 
 
@@ -86,15 +90,18 @@ class Unshielded:
     def __post_init__(self) -> None:
         for field in ("brake_max", "accel_max"):
             value = getattr(self, field)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value < 0:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"Unshielded.{field} must be a finite number >= 0, got {value!r}")
 
-    def __call__(self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray,
-                 desired_accel: np.ndarray) -> ShieldOutput:
+    def __call__(
+        self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray, desired_accel: np.ndarray
+    ) -> ShieldOutput:
         """Return ``proposed`` unchanged and ``desired_accel`` clipped to the physical limits."""
         proposed, desired_accel = hook_inputs("Unshielded", state, proposed, desired_accel)
         accel = np.clip(desired_accel, -self.brake_max, self.accel_max)
-        return ShieldOutput(behaviour=proposed.copy(), accel=accel,
-                            changed=np.zeros(state.shape, dtype=bool),
-                            emergency=proposed == int(Behaviour.ES))
+        return ShieldOutput(
+            behaviour=proposed.copy(),
+            accel=accel,
+            changed=np.zeros(state.shape, dtype=bool),
+            emergency=proposed == int(Behaviour.ES),
+        )

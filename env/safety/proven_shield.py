@@ -19,11 +19,12 @@ position / speed error bounds.
 :func:`audit_executed_actions` re-checks, on the ground-truth state before the step and with margin 0,
 what each CAV executed (the exact predicate, not what the CAV perceived): see :class:`Audit`.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -34,9 +35,9 @@ from cavshield.shield.actions import Behaviour
 from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
 from cavshield.shield.mapping import ShieldInput
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.priority import SceneDecision, map_scene
 from cavshield.shield.reachability import Box, braking_travel
 from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
-from cavshield.shield.priority import SceneDecision, map_scene
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
 #: Lane of each role relative to the vehicle's (source) lane.
@@ -59,8 +60,7 @@ class PerceptionBounds:
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value < 0:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"PerceptionBounds.{field.name} must be a finite number >= 0, got {value!r}")
 
 
@@ -89,9 +89,15 @@ def role_table(state: TrafficState, neighbours: Neighbours) -> tuple[np.ndarray,
     return gap, speed, index
 
 
-def build_inputs(state: TrafficState, neighbours: Neighbours, proposed: np.ndarray, desired_accel: np.ndarray,
-                 params: ShieldParams, bounds: PerceptionBounds = PerceptionBounds(),
-                 rng: Optional[np.random.Generator] = None) -> ShieldInput:
+def build_inputs(
+    state: TrafficState,
+    neighbours: Neighbours,
+    proposed: np.ndarray,
+    desired_accel: np.ndarray,
+    params: ShieldParams,
+    bounds: PerceptionBounds = PerceptionBounds(),
+    rng: np.random.Generator | None = None,
+) -> ShieldInput:
     """The shield's inputs for every slot ``(B, N)`` (module docstring); ``rng`` perturbs the measurements."""
     gap, speed, index = role_table(state, neighbours)
     present = index >= 0
@@ -103,8 +109,7 @@ def build_inputs(state: TrafficState, neighbours: Neighbours, proposed: np.ndarr
     v_hi = speed + spd_err
     spread = 0.0
     if age > 0:
-        spread = (v_hi * age + params.accel_other_max * age * age / 2
-                  - braking_travel(v_lo, params.brake_other, age))
+        spread = v_hi * age + params.accel_other_max * age * age / 2 - braking_travel(v_lo, params.brake_other, age)
         v_lo = np.maximum(v_lo - params.brake_other * age, 0.0)
         v_hi = v_hi + params.accel_other_max * age
     with np.errstate(invalid="ignore"):
@@ -112,9 +117,16 @@ def build_inputs(state: TrafficState, neighbours: Neighbours, proposed: np.ndarr
         gap_hi = np.where(present, gap + pos_err + spread, np.inf)
     proposed = np.asarray(proposed, dtype=np.int64)
     proposed = np.where((proposed >= 0) & (proposed <= _CR), proposed, _KL)
-    return ShieldInput(speed=state.speed, lane=state.lane, n_lanes=np.int64(neighbours.n_lanes),
-                       running=running_code(state), gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi),
-                       proposed=proposed, desired_accel=np.asarray(desired_accel, dtype=np.float64))
+    return ShieldInput(
+        speed=state.speed,
+        lane=state.lane,
+        n_lanes=np.int64(neighbours.n_lanes),
+        running=running_code(state),
+        gap=Box(gap_lo, gap_hi),
+        neighbour_speed=Box(v_lo, v_hi),
+        proposed=proposed,
+        desired_accel=np.asarray(desired_accel, dtype=np.float64),
+    )
 
 
 def check_sim_config(params: ShieldParams, sim_config: Any) -> None:
@@ -124,20 +136,27 @@ def check_sim_config(params: ShieldParams, sim_config: Any) -> None:
     ``hard_brake_decel``) ``<= brake_other`` and the HDV IDM's largest acceleration ``idm.accel_comfort``
     (IDM never exceeds its ``a``) ``<= accel_other_max``.
     """
+
     def close(a: float, b: float) -> bool:
         return abs(a - b) <= 1e-9 * max(1.0, abs(a), abs(b))
 
     if not close(sim_config.dt, params.control_period):
         raise ValueError(f"SimConfig.dt ({sim_config.dt}) != ShieldParams.control_period ({params.control_period})")
     if not close(sim_config.lane_change_duration, params.lane_change_duration):
-        raise ValueError(f"SimConfig.lane_change_duration ({sim_config.lane_change_duration}) != "
-                         f"ShieldParams.lane_change_duration ({params.lane_change_duration})")
+        raise ValueError(
+            f"SimConfig.lane_change_duration ({sim_config.lane_change_duration}) != "
+            f"ShieldParams.lane_change_duration ({params.lane_change_duration})"
+        )
     if sim_config.idm.accel_limit > params.brake_other or sim_config.hard_brake_decel > params.brake_other:
-        raise ValueError(f"HDV braking (SimConfig.idm.accel_limit={sim_config.idm.accel_limit}, hard_brake_decel="
-                         f"{sim_config.hard_brake_decel}) exceeds ShieldParams.brake_other ({params.brake_other})")
+        raise ValueError(
+            f"HDV braking (SimConfig.idm.accel_limit={sim_config.idm.accel_limit}, hard_brake_decel="
+            f"{sim_config.hard_brake_decel}) exceeds ShieldParams.brake_other ({params.brake_other})"
+        )
     if sim_config.idm.accel_comfort > params.accel_other_max:
-        raise ValueError(f"SimConfig.idm.accel_comfort ({sim_config.idm.accel_comfort}) exceeds "
-                         f"ShieldParams.accel_other_max ({params.accel_other_max})")
+        raise ValueError(
+            f"SimConfig.idm.accel_comfort ({sim_config.idm.accel_comfort}) exceeds "
+            f"ShieldParams.accel_other_max ({params.accel_other_max})"
+        )
 
 
 class ShieldedHook:
@@ -158,8 +177,15 @@ class ShieldedHook:
 
     name = "SHIELDED"
 
-    def __init__(self, params: ShieldParams = ShieldParams(), perception_bounds: PerceptionBounds = PerceptionBounds(),
-                 *, sim_config: Any = None, mpc: bool = True, noise_seed: Optional[int] = None) -> None:
+    def __init__(
+        self,
+        params: ShieldParams = ShieldParams(),
+        perception_bounds: PerceptionBounds = PerceptionBounds(),
+        *,
+        sim_config: Any = None,
+        mpc: bool = True,
+        noise_seed: int | None = None,
+    ) -> None:
         if not isinstance(params, ShieldParams):
             raise ValueError(f"ShieldedHook: params must be ShieldParams, got {type(params).__name__}")
         if not isinstance(perception_bounds, PerceptionBounds):
@@ -172,19 +198,29 @@ class ShieldedHook:
         self._verifier = None
         if mpc:
             from cavshield.shield.mpc import LaneChangeMPC
-            self._verifier = LaneChangeMPC(params).verifier()
-        self.last: Optional[SceneDecision] = None
 
-    def __call__(self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray,
-                 desired_accel: np.ndarray) -> ShieldOutput:
+            self._verifier = LaneChangeMPC(params).verifier()
+        self.last: SceneDecision | None = None
+
+    def __call__(
+        self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray, desired_accel: np.ndarray
+    ) -> ShieldOutput:
         """Φ for every CAV (scene-level, slot order); non-CAV entries pass through unchanged."""
         proposed, desired_accel = hook_inputs("ShieldedHook", state, proposed, desired_accel)
         cav = state.is_cav & state.valid
         inputs = build_inputs(state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng)
-        scene = map_scene(inputs, state.s, state.length, state.road_length, self.params, participates=cav,
-                          check=False, lane_change_verifier=self._verifier,
-                          shared_position_error=self.bounds.position_error,
-                          shared_speed_error=self.bounds.speed_error)
+        scene = map_scene(
+            inputs,
+            state.s,
+            state.length,
+            state.road_length,
+            self.params,
+            participates=cav,
+            check=False,
+            lane_change_verifier=self._verifier,
+            shared_position_error=self.bounds.position_error,
+            shared_speed_error=self.bounds.speed_error,
+        )
         self.last = scene
         d = scene.decision
         behaviour = np.where(cav, d.behaviour, proposed).astype(np.int64)
@@ -211,8 +247,9 @@ class Audit:
     cut_in: np.ndarray
 
 
-def audit_executed_actions(state_before: TrafficState, neighbours: Neighbours, output: ShieldOutput,
-                           params: ShieldParams) -> Audit:
+def audit_executed_actions(
+    state_before: TrafficState, neighbours: Neighbours, output: ShieldOutput, params: ShieldParams
+) -> Audit:
     """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`)."""
     gap, speed, index = role_table(state_before, neighbours)
     cav = state_before.is_cav & state_before.valid
@@ -233,12 +270,16 @@ def audit_executed_actions(state_before: TrafficState, neighbours: Neighbours, o
     hdv_leader = (index[..., :3] >= 0) & ~gather(state_before.is_cav, index[..., :3], 0).astype(bool)
     cut_in = outside & np.any(~inv & hdv_leader, -1)
     accel_safe = is_safe_distance(g, v_e[..., None], v_l, accel[..., None], params.response_time, params)
-    accel_ok = (np.all(accel_safe | ~present | ~occupied, -1) & np.isfinite(accel)
-                & (accel >= -params.brake_ego - AUDIT_ACCEL_TOLERANCE))
+    accel_ok = (
+        np.all(accel_safe | ~present | ~occupied, -1)
+        & np.isfinite(accel)
+        & (accel >= -params.brake_ego - AUDIT_ACCEL_TOLERANCE)
+    )
     in_a = behaviour != _ES
     # Actions of A drive inside the normal range [-b_normal, a_max] (DESIGN.md), with or without a leader.
-    normal_ok = ((accel >= -params.brake_normal - AUDIT_ACCEL_TOLERANCE)
-                 & (accel <= params.accel_max + AUDIT_ACCEL_TOLERANCE))
+    normal_ok = (accel >= -params.brake_normal - AUDIT_ACCEL_TOLERANCE) & (
+        accel <= params.accel_max + AUDIT_ACCEL_TOLERANCE
+    )
     # New lane changes: target lane exists, rule 1 (source and target leaders), rule 2 (target follower).
     k = neighbours.n_lanes
     target = state_before.lane + np.where(behaviour == _CL, -1, np.where(behaviour == _CR, 1, 0))

@@ -16,6 +16,7 @@ Initial state (random but physically sensible):
   CAV may start at speed 0 outside the invariant, and the shield has to act (ES) from the first step;
 * CAV slots first: slots ``0 .. n_cav - 1`` are CAVs, ``n_cav = round(cav_ratio * N)``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -23,9 +24,9 @@ import math
 
 import numpy as np
 
-from cavshield.env.vehicles.idm import IDMParams, desired_gap, free_road_acceleration
 from cavshield.env.road import ring_length_from_density
 from cavshield.env.state import LANE_WIDTH, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficState
+from cavshield.env.vehicles.idm import IDMParams, desired_gap, free_road_acceleration
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.params import ShieldParams
 
@@ -108,8 +109,16 @@ class FreewayConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"FreewayConfig.{name} must be an int >= 1, got {value!r}")
-        for name in ("cav_ratio", "density", "vehicle_length", "vehicle_width", "lane_width", "jitter",
-                     "speed_factor_low", "min_initial_headway"):
+        for name in (
+            "cav_ratio",
+            "density",
+            "vehicle_length",
+            "vehicle_width",
+            "lane_width",
+            "jitter",
+            "speed_factor_low",
+            "min_initial_headway",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"FreewayConfig.{name} must be a finite number, got {value!r}")
@@ -119,8 +128,9 @@ class FreewayConfig:
             if getattr(self, name) <= 0:
                 raise ValueError(f"FreewayConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if self.vehicle_width > self.lane_width:
-            raise ValueError(f"FreewayConfig.vehicle_width ({self.vehicle_width}) must not exceed "
-                             f"lane_width ({self.lane_width})")
+            raise ValueError(
+                f"FreewayConfig.vehicle_width ({self.vehicle_width}) must not exceed lane_width ({self.lane_width})"
+            )
         if not 0.0 <= self.jitter < 0.5:
             raise ValueError(f"FreewayConfig.jitter must be in [0, 0.5), got {self.jitter!r}")
         if not 0.0 < self.speed_factor_low <= 1.0:
@@ -132,11 +142,12 @@ class FreewayConfig:
         per_lane = -(-self.n_vehicles // self.n_lanes)
         spacing = self.road_length / per_lane
         if spacing - self.vehicle_length < self.min_initial_headway:
-            max_density = (10.0 * self.n_vehicles
-                           / (per_lane * (self.vehicle_length + self.min_initial_headway)))
-            raise ValueError(f"FreewayConfig.density {self.density} is too high: {per_lane} vehicles per lane "
-                             f"on a {self.road_length:.1f} m ring leave less than min_initial_headway="
-                             f"{self.min_initial_headway} m between bumpers (max density {max_density:.3f})")
+            max_density = 10.0 * self.n_vehicles / (per_lane * (self.vehicle_length + self.min_initial_headway))
+            raise ValueError(
+                f"FreewayConfig.density {self.density} is too high: {per_lane} vehicles per lane "
+                f"on a {self.road_length:.1f} m ring leave less than min_initial_headway="
+                f"{self.min_initial_headway} m between bumpers (max density {max_density:.3f})"
+            )
 
     @property
     def road_length(self) -> float:
@@ -207,13 +218,24 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
     desired = config.desired_speed.sample(rng, (b, n))
     length = np.full((b, n), float(config.vehicle_length))
     is_cav = np.zeros((b, n), dtype=bool)
-    is_cav[:, :config.n_cav] = True
+    is_cav[:, : config.n_cav] = True
     state = TrafficState(
-        s=s, d=lane * config.lane_width, speed=np.zeros((b, n)), accel=np.zeros((b, n)), lane=lane,
-        target_lane=lane.copy(), lane_change_elapsed=np.zeros((b, n)), length=length,
-        width=np.full((b, n), float(config.vehicle_width)), desired_speed=desired,
-        behaviour=np.full((b, n), int(Behaviour.KL), dtype=np.int64), is_cav=is_cav,
-        valid=np.ones((b, n), dtype=bool), road_length=np.full(b, road_length), time=np.zeros(b))
+        s=s,
+        d=lane * config.lane_width,
+        speed=np.zeros((b, n)),
+        accel=np.zeros((b, n)),
+        lane=lane,
+        target_lane=lane.copy(),
+        lane_change_elapsed=np.zeros((b, n)),
+        length=length,
+        width=np.full((b, n), float(config.vehicle_width)),
+        desired_speed=desired,
+        behaviour=np.full((b, n), int(Behaviour.KL), dtype=np.int64),
+        is_cav=is_cav,
+        valid=np.ones((b, n), dtype=bool),
+        road_length=np.full(b, road_length),
+        time=np.zeros(b),
+    )
 
     from cavshield.env.neighbours import find_neighbours, gather  # local: keeps the module import light
 
@@ -228,7 +250,9 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
     for _ in range(_INVARIANT_PASSES):
         leader_speed = gather(speed, leader, 0.0)
         # gap > D_s + v_e^2/(2 b_ego) - v_l^2/(2 b_other)  <=>  v_e^2 < 2 b_ego (gap - D_s + v_l^2/(2 b_other))
-        budget = finite_gap - params.min_headway - 2 * params.numeric_margin + leader_speed ** 2 / (2 * params.brake_other)
+        budget = (
+            finite_gap - params.min_headway - 2 * params.numeric_margin + leader_speed**2 / (2 * params.brake_other)
+        )
         v_max = np.sqrt(np.maximum(2 * params.brake_ego * budget, 0.0)) * (1 - 1e-9)
         lowered = np.where(is_cav & (leader >= 0), np.minimum(speed, v_max), speed)
         if np.array_equal(lowered, speed):

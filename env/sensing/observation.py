@@ -59,6 +59,7 @@ policy can discount them. Relative quantities towards the receiver are computed 
 the message and its own state (e.g. a shared detection's arc offset to the receiver is the sender's
 offset plus the detection's offset from the sender).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -68,8 +69,8 @@ import numpy as np
 
 from cavshield.env.compiled import backend_of, compile_kernel
 from cavshield.env.sensing.sensors import N_SLOTS, Detections, SensorConfig
-from cavshield.env.state import LANE_WIDTH, TrafficState
 from cavshield.env.sensing.v2v import N_SENDERS, Received, V2VConfig
+from cavshield.env.state import LANE_WIDTH, TrafficState
 from cavshield.shield.actions import Behaviour
 
 #: Index of the own desired (cruise set) speed / speed_scale, the last feature of the own-state block.
@@ -124,8 +125,7 @@ class ObservationConfig:
                 raise ValueError(f"ObservationConfig.{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("speed_scale", "accel_scale"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value <= 0:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"ObservationConfig.{name} must be a finite number > 0, got {value!r}")
 
     @property
@@ -161,8 +161,14 @@ def _wrap_offset(delta: np.ndarray, road_length: np.ndarray) -> np.ndarray:
     return (delta + 0.5 * road_length) % road_length - 0.5 * road_length
 
 
-def build_observation(state: TrafficState, detections: Detections, received: Received,
-                      config: ObservationConfig, n_lanes: int, lane_change_duration: float) -> AgentObs:
+def build_observation(
+    state: TrafficState,
+    detections: Detections,
+    received: Received,
+    config: ObservationConfig,
+    n_lanes: int,
+    lane_change_duration: float,
+) -> AgentObs:
     """Observation vectors of the ``C`` CAVs (the first ``C`` slots; ``C`` from ``detections``).
 
     Args:
@@ -178,11 +184,15 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     """
     batch, n_cav, n_slots = detections.shape
     if n_slots != N_SLOTS or received.present.shape != (batch, n_cav, N_SENDERS):
-        raise ValueError(f"build_observation: detections {detections.shape} / received "
-                         f"{received.present.shape} do not fit (B, C) = {(batch, n_cav)}")
+        raise ValueError(
+            f"build_observation: detections {detections.shape} / received "
+            f"{received.present.shape} do not fit (B, C) = {(batch, n_cav)}"
+        )
     if n_lanes < 1 or not lane_change_duration > 0:
-        raise ValueError(f"build_observation: n_lanes must be >= 1 and lane_change_duration > 0, got "
-                         f"{n_lanes}, {lane_change_duration}")
+        raise ValueError(
+            f"build_observation: n_lanes must be >= 1 and lane_change_duration > 0, got "
+            f"{n_lanes}, {lane_change_duration}"
+        )
     v_scale, a_scale = config.speed_scale, config.accel_scale
     inv_rs = 1.0 / config.sensors.sensor_range
     inv_rv = 1.0 / (config.v2v.comm_range + config.sensors.sensor_range)
@@ -204,7 +214,7 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     out[..., 7] = lane > 0
     out[..., 8] = lane < n_lanes - 1
     behaviour = np.clip(state.behaviour[:, c], 0, N_BEHAVIOURS - 1)
-    out[..., 9:9 + N_BEHAVIOURS] = _EYE[behaviour]
+    out[..., 9 : 9 + N_BEHAVIOURS] = _EYE[behaviour]
     out[..., DESIRED_SPEED_INDEX] = state.desired_speed[:, c] / v_scale
 
     # Own sensors, written straight into views of `out` (no stacked temporaries).
@@ -226,8 +236,9 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     present = received.present
     pf = present.astype(np.float32)
     own_speed = speed[:, :, None].astype(np.float32)
-    sender_offset = (_wrap_offset(received.s - state.s[:, c, None], state.road_length[:, None, None]) * pf
-                     ).astype(np.float32)
+    sender_offset = (_wrap_offset(received.s - state.s[:, c, None], state.road_length[:, None, None]) * pf).astype(
+        np.float32
+    )
     blocks[..., 0] = pf
     blocks[..., 1] = received.age / max(config.v2v.max_age_steps, 1)
     blocks[..., 2] = sender_offset * inv_rv
@@ -237,11 +248,12 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     blocks[..., 6] = received.lane_change_elapsed / lane_change_duration
     if config.share_actions:
         code = np.clip(received.behaviour, 0, N_BEHAVIOURS - 1)
-        blocks[..., 7:7 + N_BEHAVIOURS] = _EYE[code] * pf[..., None]
+        blocks[..., 7 : 7 + N_BEHAVIOURS] = _EYE[code] * pf[..., None]
     if config.share_vision:
         vis = received.vision
-        shared = np.reshape(blocks[..., SENDER_HEADER:], (batch, n_cav, N_SENDERS, SHARED_FEATURES, N_SLOTS),
-                            copy=False)
+        shared = np.reshape(
+            blocks[..., SENDER_HEADER:], (batch, n_cav, N_SENDERS, SHARED_FEATURES, N_SLOTS), copy=False
+        )
         vm = vis.present.astype(np.float32)
         own_lane = lane[:, :, None, None].astype(np.float32)
         shared[..., 0, :] = vm
@@ -259,11 +271,54 @@ def build_observation(state: TrafficState, detections: Detections, received: Rec
     return AgentObs(features=out, mask=mask)
 
 
-def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale, inv_rs, inv_rv, age_scale,
-                        share_actions, share_vision, s, d, speed, desired, accel, lane, target, elapsed, behaviour,
-                        alive, road_length, o_present, o_distance, o_gap, o_arc, o_rel, o_alpha, o_rot, held_sender,
-                        age, hist_slot, vision_k, h_s, h_speed, h_accel, h_lane, h_elapsed, h_behaviour,
-                        v_present, v_lane, v_distance, v_alpha, v_rot, v_rel, v_arc):
+def _observation_kernel(
+    out,
+    n_lanes,
+    lane_width,
+    lc_duration,
+    v_scale,
+    a_scale,
+    inv_rs,
+    inv_rv,
+    age_scale,
+    share_actions,
+    share_vision,
+    s,
+    d,
+    speed,
+    desired,
+    accel,
+    lane,
+    target,
+    elapsed,
+    behaviour,
+    alive,
+    road_length,
+    o_present,
+    o_distance,
+    o_gap,
+    o_arc,
+    o_rel,
+    o_alpha,
+    o_rot,
+    held_sender,
+    age,
+    hist_slot,
+    vision_k,
+    h_s,
+    h_speed,
+    h_accel,
+    h_lane,
+    h_elapsed,
+    h_behaviour,
+    v_present,
+    v_lane,
+    v_distance,
+    v_alpha,
+    v_rot,
+    v_rel,
+    v_arc,
+):
     """Scalar loop form of :func:`build_observation` writing ``out`` (B, C, OBS_SIZE) (numba-compiled).
 
     ``hist_slot`` / ``vision_k`` say where each held message's sender state (history ring slot) and
@@ -280,8 +335,13 @@ def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale,
             row = out[b, i]
             v = speed[b, i]
             ln = lane[b, i]
-            vals0 = (v / v_scale, accel[b, i] / a_scale, ln * lane_norm, (d[b, i] - ln * lane_width) / lane_width,
-                     elapsed[b, i] / lc_duration)
+            vals0 = (
+                v / v_scale,
+                accel[b, i] / a_scale,
+                ln * lane_norm,
+                (d[b, i] - ln * lane_width) / lane_width,
+                elapsed[b, i] / lc_duration,
+            )
             for k in range(5):
                 row[k] = min(max(vals0[k], -1.0), 1.0)
             row[5] = 1.0 if target[b, i] < ln else 0.0
@@ -315,8 +375,15 @@ def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale,
                 offset = h_s[slot, b, j] - s[b, i]
                 offset = (offset + 0.5 * length) % length - 0.5 * length
                 speed_s = h_speed[slot, b, j]
-                hdr = (1.0, age[b, i, m] / age_scale, offset * inv_rv, (h_lane[slot, b, j] - ln) * 0.5,
-                       (speed_s - v) / v_scale, h_accel[slot, b, j] / a_scale, h_elapsed[slot, b, j] / lc_duration)
+                hdr = (
+                    1.0,
+                    age[b, i, m] / age_scale,
+                    offset * inv_rv,
+                    (h_lane[slot, b, j] - ln) * 0.5,
+                    (speed_s - v) / v_scale,
+                    h_accel[slot, b, j] / a_scale,
+                    h_elapsed[slot, b, j] / lc_duration,
+                )
                 for k in range(7):
                     row[base + k] = min(max(hdr[k], -1.0), 1.0)
                 if share_actions:
@@ -326,10 +393,14 @@ def _observation_kernel(out, n_lanes, lane_width, lc_duration, v_scale, a_scale,
                     vbase = base + SENDER_HEADER
                     for k in range(6):
                         if v_present[tk, b, j, k]:
-                            vals = ((v_lane[tk, b, j, k] - ln) * 0.5, (offset + v_arc[tk, b, j, k]) * inv_rv,
-                                    v_distance[tk, b, j, k] * inv_rs,
-                                    (v_rel[tk, b, j, k] + speed_s - v) / v_scale,
-                                    v_alpha[tk, b, j, k] * inv_pi, v_rot[tk, b, j, k] * inv_pi)
+                            vals = (
+                                (v_lane[tk, b, j, k] - ln) * 0.5,
+                                (offset + v_arc[tk, b, j, k]) * inv_rv,
+                                v_distance[tk, b, j, k] * inv_rs,
+                                (v_rel[tk, b, j, k] + speed_s - v) / v_scale,
+                                v_alpha[tk, b, j, k] * inv_pi,
+                                v_rot[tk, b, j, k] * inv_pi,
+                            )
                             row[vbase + k] = 1.0
                             for f in range(6):
                                 row[vbase + 6 * (f + 1) + k] = min(max(vals[f], -1.0), 1.0)
@@ -341,9 +412,19 @@ _numba_observation = compile_kernel(_observation_kernel)  # optional; the numpy 
 DEFAULT_BACKEND = backend_of(_numba_observation)
 
 
-def fused_observation(state: TrafficState, detections: Detections, held_sender: np.ndarray, age: np.ndarray,
-                      hist_slot: np.ndarray, history: dict, visions: list, vision_k: np.ndarray,
-                      config: ObservationConfig, n_lanes: int, lane_change_duration: float) -> AgentObs:
+def fused_observation(
+    state: TrafficState,
+    detections: Detections,
+    held_sender: np.ndarray,
+    age: np.ndarray,
+    hist_slot: np.ndarray,
+    history: dict,
+    visions: list,
+    vision_k: np.ndarray,
+    config: ObservationConfig,
+    n_lanes: int,
+    lane_change_duration: float,
+) -> AgentObs:
     """:func:`build_observation` in one compiled pass (no intermediate :class:`cavshield.env.sensing.v2v.Received`).
 
     Args:
@@ -364,21 +445,53 @@ def fused_observation(state: TrafficState, detections: Detections, held_sender: 
     if visions:
         stack = lambda name, dtype: c(np.stack([getattr(v, name) for v in visions]), dtype=dtype)  # noqa: E731
         vis = [stack("present", np.bool_), stack("lane", np.int64)] + [
-            stack(name, np.float64) for name in ("distance", "alpha", "rotation", "rel_speed", "arc_offset")]
+            stack(name, np.float64) for name in ("distance", "alpha", "rotation", "rel_speed", "arc_offset")
+        ]
     else:
         vis = [np.zeros((1, 1, 1, 1), np.bool_), np.zeros((1, 1, 1, 1), np.int64)] + [
-            np.zeros((1, 1, 1, 1)) for _ in range(5)]
+            np.zeros((1, 1, 1, 1)) for _ in range(5)
+        ]
     alive = c(state.valid[:, :n_cav] & state.is_cav[:, :n_cav])
     _numba_observation(
-        out, int(n_lanes), float(LANE_WIDTH), float(lane_change_duration), float(config.speed_scale),
-        float(config.accel_scale), 1.0 / config.sensors.sensor_range,
-        1.0 / (config.v2v.comm_range + config.sensors.sensor_range), float(max(config.v2v.max_age_steps, 1)),
-        bool(config.share_actions), bool(config.share_vision),
-        f64(state.s), f64(state.d), f64(state.speed), f64(state.desired_speed), f64(state.accel), i64(state.lane),
-        i64(state.target_lane), f64(state.lane_change_elapsed), i64(state.behaviour), alive, f64(state.road_length),
-        c(detections.present), f64(detections.distance), f64(detections.gap), f64(detections.arc_offset),
-        f64(detections.rel_speed), f64(detections.alpha), f64(detections.rotation),
-        i64(held_sender), i64(age), i64(hist_slot), i64(vision_k),
-        f64(history["s"]), f64(history["speed"]), f64(history["accel"]), i64(history["lane"]),
-        f64(history["lane_change_elapsed"]), i64(history["behaviour"]), *vis)
+        out,
+        int(n_lanes),
+        float(LANE_WIDTH),
+        float(lane_change_duration),
+        float(config.speed_scale),
+        float(config.accel_scale),
+        1.0 / config.sensors.sensor_range,
+        1.0 / (config.v2v.comm_range + config.sensors.sensor_range),
+        float(max(config.v2v.max_age_steps, 1)),
+        bool(config.share_actions),
+        bool(config.share_vision),
+        f64(state.s),
+        f64(state.d),
+        f64(state.speed),
+        f64(state.desired_speed),
+        f64(state.accel),
+        i64(state.lane),
+        i64(state.target_lane),
+        f64(state.lane_change_elapsed),
+        i64(state.behaviour),
+        alive,
+        f64(state.road_length),
+        c(detections.present),
+        f64(detections.distance),
+        f64(detections.gap),
+        f64(detections.arc_offset),
+        f64(detections.rel_speed),
+        f64(detections.alpha),
+        f64(detections.rotation),
+        i64(held_sender),
+        i64(age),
+        i64(hist_slot),
+        i64(vision_k),
+        f64(history["s"]),
+        f64(history["speed"]),
+        f64(history["accel"]),
+        i64(history["lane"]),
+        f64(history["lane_change_elapsed"]),
+        i64(history["behaviour"]),
+        *vis,
+    )
     return AgentObs(features=out, mask=state.valid[:, :n_cav] & state.is_cav[:, :n_cav])

@@ -51,11 +51,12 @@ Backends: :func:`detections_from_neighbours` has a vectorised numpy path (the re
 numba-compiled scalar loop of the same formulas (default when numba is installed;
 ``CAVSHIELD_NO_NUMBA=1`` disables it); they agree exactly on indices and to round-off on values.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -134,8 +135,9 @@ class SensorConfig:
     @property
     def noisy(self) -> bool:
         """Some error std is positive."""
-        return (self.distance_noise_std > 0 or self.angle_noise_std > 0 or self.speed_noise_std > 0) \
-            and self.noise_clip > 0
+        return (
+            self.distance_noise_std > 0 or self.angle_noise_std > 0 or self.speed_noise_std > 0
+        ) and self.noise_clip > 0
 
     @property
     def distance_error_bound(self) -> float:
@@ -192,7 +194,7 @@ class Detections:
         return self.present.shape  # type: ignore[return-value]
 
 
-def road_is_planar_loop(road: Optional[Any]) -> bool:
+def road_is_planar_loop(road: Any | None) -> bool:
     """True when ``road`` has curved sections and its Cartesian map closes (a loop in the plane).
 
     Only then are Cartesian differences valid across the ring's seam. A straight ring (no curved
@@ -216,8 +218,9 @@ def road_is_planar_loop(road: Optional[Any]) -> bool:
     return closes and abs(float(wrap_angle(heading[1] - heading[0]))) < 1e-6
 
 
-def vehicle_poses(state: TrafficState, road: Optional[Any] = None,
-                  lateral_speed: Optional[np.ndarray] = None) -> Optional[tuple[np.ndarray, ...]]:
+def vehicle_poses(
+    state: TrafficState, road: Any | None = None, lateral_speed: np.ndarray | None = None
+) -> tuple[np.ndarray, ...] | None:
     """Cartesian poses ``(x, y, yaw)`` of all vehicles, ``(B, N)`` each, or ``None`` for the road frame.
 
     With ``road`` a planar loop (:func:`road_is_planar_loop`; an object with ``to_cartesian(s, d) ->
@@ -252,9 +255,30 @@ def _flat_rows(batch: int, n_vehicles: int, n_egos: int) -> tuple[np.ndarray, np
     return _ROWS_CACHE[key]
 
 
-def _geometry_kernel(n_egos, lane, d, speed, length, x, y, yaw, use_poses, leader_index, leader_gap,
-                     follower_index, follower_gap, out_index, out_lane, out_present, out_gap, out_arc,
-                     out_distance, out_alpha, out_rotation, out_rel_speed):
+def _geometry_kernel(
+    n_egos,
+    lane,
+    d,
+    speed,
+    length,
+    x,
+    y,
+    yaw,
+    use_poses,
+    leader_index,
+    leader_gap,
+    follower_index,
+    follower_gap,
+    out_index,
+    out_lane,
+    out_present,
+    out_gap,
+    out_arc,
+    out_distance,
+    out_alpha,
+    out_rotation,
+    out_rel_speed,
+):
     """Scalar loop form of :func:`detections_from_neighbours` (compiled with numba when installed).
 
     Same formulas as the numpy path; ``yaw`` is the vehicles' yaw (road-frame mode: the lateral yaw
@@ -313,15 +337,19 @@ _numba_geometry = compile_kernel(_geometry_kernel)  # optional; the numpy path i
 DEFAULT_BACKEND = backend_of(_numba_geometry)
 
 
-def _detections_numba(state: TrafficState, neighbours: Neighbours, n_egos: int, road: Optional[Any],
-                      lateral_speed: Optional[np.ndarray]) -> Detections:
+def _detections_numba(
+    state: TrafficState, neighbours: Neighbours, n_egos: int, road: Any | None, lateral_speed: np.ndarray | None
+) -> Detections:
     """:func:`detections_from_neighbours` through the compiled kernel."""
     batch, n_vehicles = state.shape
     poses = vehicle_poses(state, road, lateral_speed)
     if poses is None:
         x = y = state.d  # unused
-        yaw = (np.zeros(state.shape) if lateral_speed is None
-               else np.arctan2(-np.asarray(lateral_speed, dtype=np.float64), np.maximum(state.speed, 1e-9)))
+        yaw = (
+            np.zeros(state.shape)
+            if lateral_speed is None
+            else np.arctan2(-np.asarray(lateral_speed, dtype=np.float64), np.maximum(state.speed, 1e-9))
+        )
         use_poses = False
     else:
         x, y, yaw = poses
@@ -332,20 +360,47 @@ def _detections_numba(state: TrafficState, neighbours: Neighbours, n_egos: int, 
     out_present = np.empty(shape, dtype=np.bool_)
     floats = [np.empty(shape) for _ in range(6)]
     c = np.ascontiguousarray
-    _numba_geometry(n_egos, c(state.lane, dtype=np.int64), c(state.d, dtype=np.float64),
-                    c(state.speed, dtype=np.float64), c(state.length, dtype=np.float64), c(x, dtype=np.float64),
-                    c(y, dtype=np.float64), c(yaw, dtype=np.float64), use_poses,
-                    c(neighbours.leader_index, dtype=np.int64), c(neighbours.leader_gap, dtype=np.float64),
-                    c(neighbours.follower_index, dtype=np.int64), c(neighbours.follower_gap, dtype=np.float64),
-                    out_index, out_lane, out_present, *floats)
+    _numba_geometry(
+        n_egos,
+        c(state.lane, dtype=np.int64),
+        c(state.d, dtype=np.float64),
+        c(state.speed, dtype=np.float64),
+        c(state.length, dtype=np.float64),
+        c(x, dtype=np.float64),
+        c(y, dtype=np.float64),
+        c(yaw, dtype=np.float64),
+        use_poses,
+        c(neighbours.leader_index, dtype=np.int64),
+        c(neighbours.leader_gap, dtype=np.float64),
+        c(neighbours.follower_index, dtype=np.int64),
+        c(neighbours.follower_gap, dtype=np.float64),
+        out_index,
+        out_lane,
+        out_present,
+        *floats,
+    )
     gap, arc, distance, alpha, rotation, rel_speed = floats
-    return Detections(present=out_present, index=out_index, lane=out_lane, distance=distance, alpha=alpha,
-                      rotation=rotation, rel_speed=rel_speed, gap=gap, arc_offset=arc)
+    return Detections(
+        present=out_present,
+        index=out_index,
+        lane=out_lane,
+        distance=distance,
+        alpha=alpha,
+        rotation=rotation,
+        rel_speed=rel_speed,
+        gap=gap,
+        arc_offset=arc,
+    )
 
 
-def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_egos: Optional[int] = None,
-                               road: Optional[Any] = None, lateral_speed: Optional[np.ndarray] = None,
-                               backend: Optional[str] = None) -> Detections:
+def detections_from_neighbours(
+    state: TrafficState,
+    neighbours: Neighbours,
+    n_egos: int | None = None,
+    road: Any | None = None,
+    lateral_speed: np.ndarray | None = None,
+    backend: str | None = None,
+) -> Detections:
     """Ground-truth slot candidates of the occlusion rule with exact features, **before** the range limit.
 
     ``present`` here means "the slot has a candidate" (a leader / follower exists in that lane); apply
@@ -370,8 +425,10 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
         raise ValueError(f"detections_from_neighbours: n_egos must be in [0, {n_vehicles}], got {n_egos}")
     n_lanes = neighbours.leader_index.shape[-1]
     if neighbours.leader_index.shape[:2] != (batch, n_vehicles):
-        raise ValueError(f"detections_from_neighbours: neighbours shape {neighbours.leader_index.shape} "
-                         f"does not match the state {state.shape}")
+        raise ValueError(
+            f"detections_from_neighbours: neighbours shape {neighbours.leader_index.shape} "
+            f"does not match the state {state.shape}"
+        )
     if lateral_speed is not None and np.shape(lateral_speed) != state.shape:
         raise ValueError(f"detections_from_neighbours: lateral_speed must have shape {state.shape}")
     backend = DEFAULT_BACKEND if backend is None else backend
@@ -431,12 +488,22 @@ def detections_from_neighbours(state: TrafficState, neighbours: Neighbours, n_eg
     else:
         alpha = wrap_angle(yaw_rel - bearing)
     lane = lanes
-    return Detections(present=exists, index=index, lane=lane, distance=distance, alpha=alpha,
-                      rotation=yaw_rel, rel_speed=rel_speed, gap=gap, arc_offset=arc_offset)
+    return Detections(
+        present=exists,
+        index=index,
+        lane=lane,
+        distance=distance,
+        alpha=alpha,
+        rotation=yaw_rel,
+        rel_speed=rel_speed,
+        gap=gap,
+        arc_offset=arc_offset,
+    )
 
 
-def ahead_candidates(state: TrafficState, neighbours: Neighbours, n_egos: int,
-                     road: Optional[Any] = None) -> tuple[np.ndarray, np.ndarray]:
+def ahead_candidates(
+    state: TrafficState, neighbours: Neighbours, n_egos: int, road: Any | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Leaders of the first ``n_egos`` vehicles in their (own, left, right) lane and their centre distance.
 
     The cheap subset of :func:`detections_from_neighbours` (slots 0..2, index and distance only) that
@@ -506,15 +573,20 @@ def perturb(detections: Detections, config: SensorConfig, rng: np.random.Generat
     )
 
 
-def sense(state: TrafficState, neighbours: Neighbours, config: SensorConfig,
-          rng: Optional[np.random.Generator] = None, n_egos: Optional[int] = None, road: Optional[Any] = None,
-          lateral_speed: Optional[np.ndarray] = None) -> Detections:
+def sense(
+    state: TrafficState,
+    neighbours: Neighbours,
+    config: SensorConfig,
+    rng: np.random.Generator | None = None,
+    n_egos: int | None = None,
+    road: Any | None = None,
+    lateral_speed: np.ndarray | None = None,
+) -> Detections:
     """What the own sensors of the first ``n_egos`` vehicles report: occlusion rule, range, noise.
 
     ``rng`` is needed only when ``config`` has noise.
     """
-    geometry = detections_from_neighbours(state, neighbours, n_egos=n_egos, road=road,
-                                          lateral_speed=lateral_speed)
+    geometry = detections_from_neighbours(state, neighbours, n_egos=n_egos, road=road, lateral_speed=lateral_speed)
     detections = apply_range(geometry, config.sensor_range)
     if config.noisy:
         if rng is None:

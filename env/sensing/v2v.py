@@ -31,19 +31,27 @@ The V2V step is the control step by default (period ε = 0.1 s, i.e. 10 Hz, the 
 rate) when driven by :class:`cavshield.env.agents.batched.BatchedEnv`; ``period_steps`` makes it coarser. Everything is
 arrays (``(B, C, 3)`` links, ``(R, B, N)`` history); no Python loop over vehicles.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
-from typing import Any, Callable, Optional, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
 from cavshield.env.compiled import backend_of, compile_kernel
 from cavshield.env.neighbours import Neighbours
-from cavshield.env.sensing.sensors import (N_SLOTS, Detections, SensorConfig, ahead_candidates, apply_range, perturb,
-                         road_is_planar_loop)
+from cavshield.env.sensing.sensors import (
+    N_SLOTS,
+    Detections,
+    SensorConfig,
+    ahead_candidates,
+    apply_range,
+    perturb,
+    road_is_planar_loop,
+)
 from cavshield.env.state import TrafficState
 
 #: Number of sender slots per receiver: immediate leader in the (own, left, right) lane.
@@ -79,21 +87,32 @@ class V2VConfig:
     Latency and ages count V2V steps."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.comm_range, bool) or not isinstance(self.comm_range, (int, float)) \
-                or not math.isfinite(self.comm_range) or self.comm_range <= 0:
+        if (
+            isinstance(self.comm_range, bool)
+            or not isinstance(self.comm_range, (int, float))
+            or not math.isfinite(self.comm_range)
+            or self.comm_range <= 0
+        ):
             raise ValueError(f"V2VConfig.comm_range must be a finite number > 0, got {self.comm_range!r}")
-        if isinstance(self.period_steps, bool) or not isinstance(self.period_steps, (int, np.integer)) \
-                or self.period_steps < 1:
+        if (
+            isinstance(self.period_steps, bool)
+            or not isinstance(self.period_steps, (int, np.integer))
+            or self.period_steps < 1
+        ):
             raise ValueError(f"V2VConfig.period_steps must be an int >= 1, got {self.period_steps!r}")
         for name in ("latency_steps", "max_age_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValueError(f"V2VConfig.{name} must be an int >= 0, got {value!r}")
         if self.max_age_steps < self.latency_steps:
-            raise ValueError(f"V2VConfig.max_age_steps ({self.max_age_steps}) must be >= latency_steps "
-                             f"({self.latency_steps})")
-        if isinstance(self.loss_prob, bool) or not isinstance(self.loss_prob, (int, float)) \
-                or not 0.0 <= self.loss_prob <= 1.0:
+            raise ValueError(
+                f"V2VConfig.max_age_steps ({self.max_age_steps}) must be >= latency_steps ({self.latency_steps})"
+            )
+        if (
+            isinstance(self.loss_prob, bool)
+            or not isinstance(self.loss_prob, (int, float))
+            or not 0.0 <= self.loss_prob <= 1.0
+        ):
             raise ValueError(f"V2VConfig.loss_prob must be in [0, 1], got {self.loss_prob!r}")
         if not isinstance(self.enabled, bool):
             raise ValueError(f"V2VConfig.enabled must be a bool, got {self.enabled!r}")
@@ -102,8 +121,7 @@ class V2VConfig:
 class FeatureSource(Protocol):
     """Produces every CAV's processed vision (its detections), shared over V2V and used by itself."""
 
-    def __call__(self, state: TrafficState, geometry: Detections,
-                 rng: np.random.Generator) -> Detections:
+    def __call__(self, state: TrafficState, geometry: Detections, rng: np.random.Generator) -> Detections:
         """Detections of the ``E`` egos of ``geometry``.
 
         Args:
@@ -125,8 +143,7 @@ class OracleFeatures:
     sensors: SensorConfig = SensorConfig()
     """Range and noise model."""
 
-    def __call__(self, state: TrafficState, geometry: Detections,
-                 rng: np.random.Generator) -> Detections:
+    def __call__(self, state: TrafficState, geometry: Detections, rng: np.random.Generator) -> Detections:
         """Range-limit ``geometry`` and add the configured noise."""
         return perturb(apply_range(geometry, self.sensors.sensor_range), self.sensors, rng)
 
@@ -185,8 +202,27 @@ VisionAt = Callable[[int], Detections]
 """``vision_at(tick)``: the CAVs' processed vision ``(B, C, N_SLOTS)`` at V2V step ``tick`` (cached)."""
 
 
-def _link_kernel(n_cav, lane, d, length, connected, leader_index, leader_gap, comm_range, enabled, tick,
-                 latency, max_age, episode_start, draws, loss_prob, use_draws, rows, held_sender, held_tick):
+def _link_kernel(
+    n_cav,
+    lane,
+    d,
+    length,
+    connected,
+    leader_index,
+    leader_gap,
+    comm_range,
+    enabled,
+    tick,
+    latency,
+    max_age,
+    episode_start,
+    draws,
+    loss_prob,
+    use_draws,
+    rows,
+    held_sender,
+    held_tick,
+):
     """Scalar loop form of the sender search + link update of :meth:`V2VChannel.step` (road frame).
 
     Updates ``held_sender`` / ``held_tick`` in place for the episodes in ``rows``; compiled with numba.
@@ -237,21 +273,21 @@ class V2VChannel:
     :meth:`received` whenever an observation is built.
     """
 
-    def __init__(self, config: V2VConfig, batch_size: int, n_cav: int, road: Optional[Any] = None,
-                 backend: Optional[str] = None) -> None:
+    def __init__(
+        self, config: V2VConfig, batch_size: int, n_cav: int, road: Any | None = None, backend: str | None = None
+    ) -> None:
         if batch_size < 1 or n_cav < 0:
             raise ValueError(f"V2VChannel: batch_size must be >= 1 and n_cav >= 0, got {batch_size}, {n_cav}")
         backend = DEFAULT_BACKEND if backend is None else backend
         if backend not in ("numba", "numpy") or (backend == "numba" and _numba_links is None):
-            raise ValueError(f"V2VChannel: backend must be 'numpy' or (with numba installed) 'numba', "
-                             f"got {backend!r}")
+            raise ValueError(f"V2VChannel: backend must be 'numpy' or (with numba installed) 'numba', got {backend!r}")
         self.backend = backend
         self.config = config
         self.batch_size = int(batch_size)
         self.n_cav = int(n_cav)
         self.road = road
         self.depth = config.max_age_steps + 1
-        self._history: Optional[dict[str, np.ndarray]] = None  # field -> (R, B, ...) ring of states
+        self._history: dict[str, np.ndarray] | None = None  # field -> (R, B, ...) ring of states
         self._tick = 0  # global V2V step counter (ring slot = tick % depth)
         self._episode_start = np.zeros(batch_size, dtype=np.int64)
         self._held_sender = np.full((batch_size, n_cav, N_SENDERS), -1, dtype=np.int64)
@@ -263,7 +299,7 @@ class V2VChannel:
         """Index of the current V2V step (global over episodes)."""
         return self._tick
 
-    def reset(self, rows: Optional[np.ndarray] = None) -> None:
+    def reset(self, rows: np.ndarray | None = None) -> None:
         """Forget everything of the episodes in ``rows`` (bool ``(B,)``; all when None).
 
         The next :meth:`step` is their first broadcast.
@@ -286,7 +322,7 @@ class V2VChannel:
             ok[...] = False
         return np.where(ok, leaders, -1)
 
-    def _record(self, state: TrafficState, neighbours: Neighbours, rows: Optional[np.ndarray]) -> None:
+    def _record(self, state: TrafficState, neighbours: Neighbours, rows: np.ndarray | None) -> None:
         """Copy the world at the current tick into the history ring (only ``rows`` when given)."""
         if self._history is None:
             self._history = {}
@@ -313,16 +349,18 @@ class V2VChannel:
     def history(self, tick: int) -> tuple[TrafficState, Neighbours]:
         """The ground-truth state and neighbour table recorded at V2V step ``tick`` (within the ring)."""
         if self._history is None or not self._tick - self.depth < tick <= self._tick:
-            raise ValueError(f"V2VChannel.history: tick {tick} is not in the ring (now {self._tick}, depth "
-                             f"{self.depth})")
+            raise ValueError(
+                f"V2VChannel.history: tick {tick} is not in the ring (now {self._tick}, depth {self.depth})"
+            )
         slot = tick % self.depth
         h = self._history
         state = TrafficState(**{f.name: h[f.name][slot] for f in dataclasses.fields(TrafficState)})
         neighbours = Neighbours(**{name: h["nb_" + name][slot] for name in _NEIGHBOUR_FIELDS})
         return state, neighbours
 
-    def step(self, state: TrafficState, neighbours: Neighbours, rng: np.random.Generator,
-             restart: Optional[np.ndarray] = None) -> None:
+    def step(
+        self, state: TrafficState, neighbours: Neighbours, rng: np.random.Generator, restart: np.ndarray | None = None
+    ) -> None:
         """One V2V step: every CAV broadcasts (recorded), every link receives (or loses) one packet.
 
         Args:
@@ -333,8 +371,9 @@ class V2VChannel:
                 only, as their first step after a reset (used by auto-reset). Other rows are untouched.
         """
         if state.shape[0] != self.batch_size or state.shape[1] < self.n_cav:
-            raise ValueError(f"V2VChannel.step: state shape {state.shape} does not fit B = {self.batch_size}, "
-                             f"C = {self.n_cav}")
+            raise ValueError(
+                f"V2VChannel.step: state shape {state.shape} does not fit B = {self.batch_size}, C = {self.n_cav}"
+            )
         if restart is None:
             self._tick += 1
             rows = None
@@ -348,13 +387,27 @@ class V2VChannel:
         draws = rng.random(self._held_sender.shape) if cfg.loss_prob > 0 else None
         if self.backend == "numba" and not road_is_planar_loop(self.road):
             c = np.ascontiguousarray
-            _numba_links(self.n_cav, c(state.lane, dtype=np.int64), c(state.d, dtype=np.float64),
-                         c(state.length, dtype=np.float64), c(state.is_cav & state.valid),
-                         c(neighbours.leader_index, dtype=np.int64), c(neighbours.leader_gap, dtype=np.float64),
-                         float(cfg.comm_range), bool(cfg.enabled), self._tick, cfg.latency_steps, cfg.max_age_steps,
-                         self._episode_start, np.zeros((1, 1, 1)) if draws is None else draws, float(cfg.loss_prob),
-                         draws is not None, np.ones(self.batch_size, dtype=np.bool_) if rows is None else rows,
-                         self._held_sender, self._held_tick)
+            _numba_links(
+                self.n_cav,
+                c(state.lane, dtype=np.int64),
+                c(state.d, dtype=np.float64),
+                c(state.length, dtype=np.float64),
+                c(state.is_cav & state.valid),
+                c(neighbours.leader_index, dtype=np.int64),
+                c(neighbours.leader_gap, dtype=np.float64),
+                float(cfg.comm_range),
+                bool(cfg.enabled),
+                self._tick,
+                cfg.latency_steps,
+                cfg.max_age_steps,
+                self._episode_start,
+                np.zeros((1, 1, 1)) if draws is None else draws,
+                float(cfg.loss_prob),
+                draws is not None,
+                np.ones(self.batch_size, dtype=np.bool_) if rows is None else rows,
+                self._held_sender,
+                self._held_tick,
+            )
             return
         sender = self.senders(state, neighbours)
         sent_tick = self._tick - cfg.latency_steps
@@ -387,7 +440,7 @@ class V2VChannel:
         return self._held_sender, age, self._held_tick % self.depth, ticks, tick_index
 
     @property
-    def history_arrays(self) -> Optional[dict[str, np.ndarray]]:
+    def history_arrays(self) -> dict[str, np.ndarray] | None:
         """The history ring (field -> ``(R, B, ...)``), None before the first step. Read-only use."""
         return self._history
 
@@ -428,21 +481,35 @@ class V2VChannel:
             for name in VISION_FIELDS:
                 value = np.take(getattr(det, name), flat_det)
                 vision[name] = value if k == 0 else np.where(here, value, vision[name])
-            bounds = [np.maximum(bounds[0], det.distance_error_bound),
-                      np.maximum(bounds[1], det.angle_error_bound),
-                      np.maximum(bounds[2], det.speed_error_bound)]
+            bounds = [
+                np.maximum(bounds[0], det.distance_error_bound),
+                np.maximum(bounds[1], det.angle_error_bound),
+                np.maximum(bounds[2], det.speed_error_bound),
+            ]
         if not ticks:
             shape = present.shape + (N_SLOTS,)
-            vision = {name: np.zeros(shape, dtype=bool if name == "present" else
-                                     (np.int64 if name == "lane" else np.float64)) for name in VISION_FIELDS}
+            vision = {
+                name: np.zeros(shape, dtype=bool if name == "present" else (np.int64 if name == "lane" else np.float64))
+                for name in VISION_FIELDS
+            }
         v_present = vision["present"] & present[..., None]
         for name in VISION_FIELDS[1:]:  # np.where: a learned source may leave inf / NaN at absent entries
             vision[name] = np.where(v_present, vision[name], 0)
         vision["present"] = v_present
-        shared = SharedVision(**vision, distance_error_bound=bounds[0], angle_error_bound=bounds[1],
-                              speed_error_bound=bounds[2])
-        return Received(present=present, sender=sender, age=age, s=fields["s"], d=fields["d"],
-                        speed=fields["speed"], accel=fields["accel"], lane=fields["lane"].astype(np.int64),
-                        target_lane=fields["target_lane"].astype(np.int64),
-                        lane_change_elapsed=fields["lane_change_elapsed"],
-                        behaviour=fields["behaviour"].astype(np.int64), vision=shared)
+        shared = SharedVision(
+            **vision, distance_error_bound=bounds[0], angle_error_bound=bounds[1], speed_error_bound=bounds[2]
+        )
+        return Received(
+            present=present,
+            sender=sender,
+            age=age,
+            s=fields["s"],
+            d=fields["d"],
+            speed=fields["speed"],
+            accel=fields["accel"],
+            lane=fields["lane"].astype(np.int64),
+            target_lane=fields["target_lane"].astype(np.int64),
+            lane_change_elapsed=fields["lane_change_elapsed"],
+            behaviour=fields["behaviour"].astype(np.int64),
+            vision=shared,
+        )

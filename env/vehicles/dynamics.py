@@ -15,13 +15,15 @@ shield's proofs assume)::
 
 The ring position is wrapped into ``[0, road_length)``.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 
-def advance_longitudinal(s: np.ndarray, speed: np.ndarray, accel: np.ndarray, dt: float,
-                         speed_limit: float, road_length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def advance_longitudinal(
+    s: np.ndarray, speed: np.ndarray, accel: np.ndarray, dt: float, speed_limit: float, road_length: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Exact double-integrator step (module docstring); returns ``(s_new [m], speed_new [m/s])``.
 
     Args:
@@ -44,8 +46,7 @@ def advance_longitudinal(s: np.ndarray, speed: np.ndarray, accel: np.ndarray, dt
     return s_new, speed_new
 
 
-def step_distance(speed: np.ndarray, accel: np.ndarray, dt: float,
-                  speed_limit: float) -> tuple[np.ndarray, np.ndarray]:
+def step_distance(speed: np.ndarray, accel: np.ndarray, dt: float, speed_limit: float) -> tuple[np.ndarray, np.ndarray]:
     """Distance covered [m] and final speed [m/s] of the clamped double integrator over ``dt`` [s].
 
     >>> d, v = step_distance(np.array(10.0), np.array(-6.0), 2.0, np.inf)  # stops after 10/6 s

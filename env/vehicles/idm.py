@@ -23,6 +23,7 @@ textbook in two documented ways:
 The raw IDM value is not clipped here; the simulator clips HDV accelerations to ``[-accel_limit,
 accel_limit]`` (highway-env's ``ACC_MAX = 6``).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -89,7 +90,8 @@ def desired_gap(speed: np.ndarray, leader_speed: np.ndarray, params: IDMParams) 
     40.0
     """
     dynamic = speed * params.time_wanted + speed * (speed - leader_speed) / (
-        2 * math.sqrt(params.accel_comfort * params.decel_comfort))
+        2 * math.sqrt(params.accel_comfort * params.decel_comfort)
+    )
     if params.clamp_desired_gap:
         dynamic = np.maximum(dynamic, 0.0)
     return params.distance_wanted + dynamic
@@ -110,8 +112,9 @@ def free_road_acceleration(speed: np.ndarray, desired_speed: np.ndarray, params:
     return params.accel_comfort * (1 - power)
 
 
-def idm_acceleration(speed: np.ndarray, desired_speed: np.ndarray, distance: np.ndarray,
-                     leader_speed: np.ndarray, params: IDMParams) -> np.ndarray:
+def idm_acceleration(
+    speed: np.ndarray, desired_speed: np.ndarray, distance: np.ndarray, leader_speed: np.ndarray, params: IDMParams
+) -> np.ndarray:
     """IDM acceleration [m/s^2] (module docstring), unclipped, broadcasting over all arguments.
 
     Args:
@@ -152,7 +155,7 @@ def _idm_scalar(v, v0, d, vl, a, b, d0, t_wanted, delta, clamp):
         squared = ratio * ratio
         power = squared * squared
     else:
-        power = ratio ** delta
+        power = ratio**delta
     free = a * (1 - power)
     if not np.isfinite(d):
         return free - 0.0

@@ -11,6 +11,7 @@ While it runs (``target_lane != lane``) the vehicle occupies both lanes (``cavsh
 A running change is never aborted. Longitudinal motion is independent of the lateral one (the Frenet
 model: the small heading angle of the manoeuvre is neglected in ``s``).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -36,8 +37,15 @@ def minimum_jerk_rate(tau: np.ndarray) -> np.ndarray:
     return np.where(inside, 30.0 * tau * tau * (1 - tau) * (1 - tau), 0.0)
 
 
-def advance_lane_change(lane: np.ndarray, target_lane: np.ndarray, elapsed: np.ndarray, start_offset: np.ndarray,
-                        dt: float, duration: float, lane_width: float):
+def advance_lane_change(
+    lane: np.ndarray,
+    target_lane: np.ndarray,
+    elapsed: np.ndarray,
+    start_offset: np.ndarray,
+    dt: float,
+    duration: float,
+    lane_width: float,
+):
     """Start new lane changes, advance running ones by ``dt`` and complete those that reach ``duration``.
 
     Args:

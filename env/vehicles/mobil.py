@@ -21,18 +21,18 @@ Decision timing: highway-env re-decides every ``LANE_CHANGE_DELAY = 1 s`` with a
 decide every ``decision_interval`` with the phase given by the slot index (see ``cavshield.env.simulator``), so a
 decision costs O(N / steps per interval) per step.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
 
 import numpy as np
 
 from cavshield.env.compiled import backend_of, compile_kernel
-from cavshield.env.vehicles.idm import IDMParams, centre_distance, idm_acceleration, idm_scalar_jit
 from cavshield.env.neighbours import Neighbours, gather
 from cavshield.env.state import TrafficState
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, idm_acceleration, idm_scalar_jit
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,8 +92,12 @@ class _Deciders:
 
     def lane_data(self, lane: np.ndarray):
         nb = self.neighbours
-        return (self.lane_entry(nb.leader_index, lane), self.lane_entry(nb.leader_gap, lane),
-                self.lane_entry(nb.follower_index, lane), self.lane_entry(nb.follower_gap, lane))
+        return (
+            self.lane_entry(nb.leader_index, lane),
+            self.lane_entry(nb.leader_gap, lane),
+            self.lane_entry(nb.follower_index, lane),
+            self.lane_entry(nb.follower_gap, lane),
+        )
 
 
 def _old_lane_terms(deciders: _Deciders, desired_speed: np.ndarray, idm: IDMParams):
@@ -109,12 +113,19 @@ def _old_lane_terms(deciders: _Deciders, desired_speed: np.ndarray, idm: IDMPara
     self_a = idm_acceleration(ego_speed, ego_v0, d_ego_p_old, speed_p_old, idm)
     old_following_a = np.where(f_old >= 0, idm_acceleration(speed_f_old, v0_f_old, d_fold_ego, ego_speed, idm), 0.0)
     old_following_pred_a = np.where(
-        f_old >= 0, idm_acceleration(speed_f_old, v0_f_old, d_fold_ego + d_ego_p_old, speed_p_old, idm), 0.0)
+        f_old >= 0, idm_acceleration(speed_f_old, v0_f_old, d_fold_ego + d_ego_p_old, speed_p_old, idm), 0.0
+    )
     return self_a, old_following_a, old_following_pred_a
 
 
-def _accepts(deciders: _Deciders, target_lane: np.ndarray, desired_speed: np.ndarray, idm: IDMParams,
-             mobil: MOBILParams, old_terms) -> np.ndarray:
+def _accepts(
+    deciders: _Deciders,
+    target_lane: np.ndarray,
+    desired_speed: np.ndarray,
+    idm: IDMParams,
+    mobil: MOBILParams,
+    old_terms,
+) -> np.ndarray:
     state = deciders.state
     speed, length = state.speed, state.length
     ego_speed, ego_length, ego_v0 = (deciders.field(speed), deciders.field(length), deciders.field(desired_speed))
@@ -125,23 +136,31 @@ def _accepts(deciders: _Deciders, target_lane: np.ndarray, desired_speed: np.nda
     speed_f_new, v0_f_new = gather(speed, f_new, 0.0), gather(desired_speed, f_new, 1.0)
     has_f_new = f_new >= 0
     # Safety: the new follower behind the ego must not brake harder than b_safe (missing follower: a = 0).
-    new_following_pred_a = np.where(has_f_new, idm_acceleration(speed_f_new, v0_f_new, d_fnew_ego, ego_speed, idm),
-                                    0.0)
+    new_following_pred_a = np.where(has_f_new, idm_acceleration(speed_f_new, v0_f_new, d_fnew_ego, ego_speed, idm), 0.0)
     safe = ~(new_following_pred_a < -mobil.max_braking_imposed)
     self_pred_a = idm_acceleration(ego_speed, ego_v0, d_ego_p_new, speed_p_new, idm)
     self_a, old_following_a, old_following_pred_a = old_terms
     gain = self_pred_a - self_a
     if mobil.politeness != 0.0:
         new_following_a = np.where(
-            has_f_new, idm_acceleration(speed_f_new, v0_f_new, d_fnew_ego + d_ego_p_new, speed_p_new, idm), 0.0)
-        gain = gain + mobil.politeness * (new_following_pred_a - new_following_a
-                                          + old_following_pred_a - old_following_a)
+            has_f_new, idm_acceleration(speed_f_new, v0_f_new, d_fnew_ego + d_ego_p_new, speed_p_new, idm), 0.0
+        )
+        gain = gain + mobil.politeness * (
+            new_following_pred_a - new_following_a + old_following_pred_a - old_following_a
+        )
     incentive = ~(gain < mobil.min_accel_gain)
     return safe & incentive
 
 
-def mobil_accepts(state: TrafficState, neighbours: Neighbours, slots: np.ndarray, target_lane: np.ndarray,
-                  desired_speed: np.ndarray, idm: IDMParams, mobil: MOBILParams) -> np.ndarray:
+def mobil_accepts(
+    state: TrafficState,
+    neighbours: Neighbours,
+    slots: np.ndarray,
+    target_lane: np.ndarray,
+    desired_speed: np.ndarray,
+    idm: IDMParams,
+    mobil: MOBILParams,
+) -> np.ndarray:
     """Whether MOBIL accepts moving vehicles ``slots`` into ``target_lane`` (module docstring).
 
     Args:
@@ -161,9 +180,16 @@ def mobil_accepts(state: TrafficState, neighbours: Neighbours, slots: np.ndarray
     return _accepts(deciders, np.asarray(target_lane), desired_speed, idm, mobil, old_terms)
 
 
-def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarray, n_lanes: int,
-                   desired_speed: np.ndarray, idm: IDMParams, mobil: MOBILParams,
-                   backend: Optional[str] = None) -> np.ndarray:
+def mobil_decision(
+    state: TrafficState,
+    neighbours: Neighbours,
+    slots: np.ndarray,
+    n_lanes: int,
+    desired_speed: np.ndarray,
+    idm: IDMParams,
+    mobil: MOBILParams,
+    backend: str | None = None,
+) -> np.ndarray:
     """Lane offset int64 ``(B, M)`` chosen by MOBIL for vehicles ``slots``: -1 (left), 0, +1 (right).
 
     Only vehicles that are valid, not changing lane and at least ``min_speed`` fast may change; a lane
@@ -178,18 +204,39 @@ def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarra
     slots_b = np.ascontiguousarray(_batched_slots(slots, state.s.shape[0]))
     if backend == "numba":
         out = np.zeros(slots_b.shape, dtype=np.int64)
-        _mobil_kernel(state.speed, state.length, np.ascontiguousarray(desired_speed, np.float64), state.lane,
-                      state.target_lane, state.valid, neighbours.leader_index, neighbours.leader_gap,
-                      neighbours.follower_index, neighbours.follower_gap, slots_b, int(n_lanes),
-                      float(idm.accel_comfort), float(idm.decel_comfort), float(idm.distance_wanted),
-                      float(idm.time_wanted), float(idm.delta), bool(idm.clamp_desired_gap),
-                      float(mobil.politeness), float(mobil.min_accel_gain), float(mobil.max_braking_imposed),
-                      float(mobil.min_speed), out)
+        _mobil_kernel(
+            state.speed,
+            state.length,
+            np.ascontiguousarray(desired_speed, np.float64),
+            state.lane,
+            state.target_lane,
+            state.valid,
+            neighbours.leader_index,
+            neighbours.leader_gap,
+            neighbours.follower_index,
+            neighbours.follower_gap,
+            slots_b,
+            int(n_lanes),
+            float(idm.accel_comfort),
+            float(idm.decel_comfort),
+            float(idm.distance_wanted),
+            float(idm.time_wanted),
+            float(idm.delta),
+            bool(idm.clamp_desired_gap),
+            float(mobil.politeness),
+            float(mobil.min_accel_gain),
+            float(mobil.max_braking_imposed),
+            float(mobil.min_speed),
+            out,
+        )
         return out
     deciders = _Deciders(state, neighbours, slots_b)
     lane = deciders.field(state.lane)
-    may_change = (deciders.field(state.valid) & (deciders.field(state.target_lane) == lane)
-                  & ~(np.abs(deciders.field(state.speed)) < mobil.min_speed))
+    may_change = (
+        deciders.field(state.valid)
+        & (deciders.field(state.target_lane) == lane)
+        & ~(np.abs(deciders.field(state.speed)) < mobil.min_speed)
+    )
     old_terms = _old_lane_terms(deciders, desired_speed, idm)
     left_ok = may_change & (lane - 1 >= 0) & _accepts(deciders, lane - 1, desired_speed, idm, mobil, old_terms)
     right_ok = may_change & (lane + 1 < n_lanes) & _accepts(deciders, lane + 1, desired_speed, idm, mobil, old_terms)
@@ -197,9 +244,31 @@ def mobil_decision(state: TrafficState, neighbours: Neighbours, slots: np.ndarra
 
 
 # ----- compiled kernel (numba), the same float expressions as the numpy path -------------------------------
-def _mobil_kernel_py(speed, length, v0, lane, target, valid, lead_i, lead_g, foll_i, foll_g, slots, n_lanes,
-                     a, b, d0, t_wanted, delta, clamp, politeness, min_gain, max_braking, min_speed,
-                     out):  # pragma: no cover - compiled by numba
+def _mobil_kernel_py(
+    speed,
+    length,
+    v0,
+    lane,
+    target,
+    valid,
+    lead_i,
+    lead_g,
+    foll_i,
+    foll_g,
+    slots,
+    n_lanes,
+    a,
+    b,
+    d0,
+    t_wanted,
+    delta,
+    clamp,
+    politeness,
+    min_gain,
+    max_braking,
+    min_speed,
+    out,
+):  # pragma: no cover - compiled by numba
     """Compiled :func:`mobil_decision` for every (episode, decider): same rules and float expressions."""
     n_batch, n_deciders = slots.shape
     for bb in range(n_batch):
@@ -221,9 +290,21 @@ def _mobil_kernel_py(speed, length, v0, lane, target, valid, lead_i, lead_g, fol
             of_pred_a = 0.0
             if f_old >= 0:
                 d_fold_ego = foll_g[bb, i, own] + (length[bb, f_old] + len_e) / 2
-                of_a = idm_scalar_jit(speed[bb, f_old], v0[bb, f_old], d_fold_ego, v_e, a, b, d0, t_wanted, delta, clamp)
-                of_pred_a = idm_scalar_jit(speed[bb, f_old], v0[bb, f_old], d_fold_ego + d_ego_p_old, speed_p_old,
-                                  a, b, d0, t_wanted, delta, clamp)
+                of_a = idm_scalar_jit(
+                    speed[bb, f_old], v0[bb, f_old], d_fold_ego, v_e, a, b, d0, t_wanted, delta, clamp
+                )
+                of_pred_a = idm_scalar_jit(
+                    speed[bb, f_old],
+                    v0[bb, f_old],
+                    d_fold_ego + d_ego_p_old,
+                    speed_p_old,
+                    a,
+                    b,
+                    d0,
+                    t_wanted,
+                    delta,
+                    clamp,
+                )
             for side in range(2):
                 k = own - 1 if side == 0 else own + 1
                 if k < 0 or k >= n_lanes:
@@ -236,8 +317,9 @@ def _mobil_kernel_py(speed, length, v0, lane, target, valid, lead_i, lead_g, fol
                 d_fnew_ego = np.inf
                 if f_new >= 0:
                     d_fnew_ego = foll_g[bb, i, k] + (length[bb, f_new] + len_e) / 2
-                    nf_pred_a = idm_scalar_jit(speed[bb, f_new], v0[bb, f_new], d_fnew_ego, v_e, a, b, d0, t_wanted,
-                                      delta, clamp)
+                    nf_pred_a = idm_scalar_jit(
+                        speed[bb, f_new], v0[bb, f_new], d_fnew_ego, v_e, a, b, d0, t_wanted, delta, clamp
+                    )
                 if nf_pred_a < -max_braking:
                     continue
                 self_pred_a = idm_scalar_jit(v_e, v0_e, d_ego_p_new, speed_p_new, a, b, d0, t_wanted, delta, clamp)
@@ -245,8 +327,18 @@ def _mobil_kernel_py(speed, length, v0, lane, target, valid, lead_i, lead_g, fol
                 if politeness != 0.0:
                     nf_a = 0.0
                     if f_new >= 0:
-                        nf_a = idm_scalar_jit(speed[bb, f_new], v0[bb, f_new], d_fnew_ego + d_ego_p_new, speed_p_new,
-                                     a, b, d0, t_wanted, delta, clamp)
+                        nf_a = idm_scalar_jit(
+                            speed[bb, f_new],
+                            v0[bb, f_new],
+                            d_fnew_ego + d_ego_p_new,
+                            speed_p_new,
+                            a,
+                            b,
+                            d0,
+                            t_wanted,
+                            delta,
+                            clamp,
+                        )
                     gain = gain + politeness * (nf_pred_a - nf_a + of_pred_a - of_a)
                 if gain < min_gain:
                     continue

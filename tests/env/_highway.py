@@ -1,4 +1,5 @@
 """Helpers that build real highway-env roads and vehicles for the cross-checks (not a test module)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,7 +17,13 @@ def add_vehicle(road, x: float, lane: int, speed: float, target_speed: float, en
     """Put an ``IDMVehicle`` at longitudinal position ``x`` [m] on the centre of ``lane``."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    vehicle = IDMVehicle(road, np.array([float(x), 4.0 * lane]), heading=0.0, speed=float(speed),
-                         target_speed=float(target_speed), enable_lane_change=enable_lane_change)
+    vehicle = IDMVehicle(
+        road,
+        np.array([float(x), 4.0 * lane]),
+        heading=0.0,
+        speed=float(speed),
+        target_speed=float(target_speed),
+        enable_lane_change=enable_lane_change,
+    )
     road.vehicles.append(vehicle)
     return vehicle

@@ -1,4 +1,5 @@
 """cavshield.env.bench runs end to end and writes its JSON (slow: it times highway-env)."""
+
 from __future__ import annotations
 
 import json
@@ -12,8 +13,12 @@ import pytest
 def test_bench_quick(tmp_path):
     """`python -m cavshield.env.bench --quick --repeats 1 --json PATH` exits 0 and reports every figure."""
     out = tmp_path / "bench.json"
-    result = subprocess.run([sys.executable, "-m", "cavshield.env.bench", "--quick", "--repeats", "1", "--json", str(out)],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-m", "cavshield.env.bench", "--quick", "--repeats", "1", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     payload = json.loads(out.read_text())
     assert payload["highway_env"]["vehicle_steps_per_s"] > 0

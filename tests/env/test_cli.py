@@ -1,4 +1,5 @@
 """`cavshield simulate` as a subprocess: runs, prints the table, writes JSON; bad input exits non-zero."""
+
 from __future__ import annotations
 
 import json
@@ -7,8 +8,9 @@ import sys
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "cavshield.cli", "simulate", *args], capture_output=True,
-                          text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "cavshield.cli", "simulate", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_simulate_smoke(tmp_path):
@@ -25,8 +27,13 @@ def test_simulate_smoke(tmp_path):
 
 def test_simulate_bad_arguments():
     """Out-of-range arguments give a clear error and exit status 2."""
-    for args in (["--cav-ratio", "1.5"], ["--density", "-1"], ["--steps", "0"], ["--scenario", "city"],
-                 ["--comfort-threshold", "0"]):
+    for args in (
+        ["--cav-ratio", "1.5"],
+        ["--density", "-1"],
+        ["--steps", "0"],
+        ["--scenario", "city"],
+        ["--comfort-threshold", "0"],
+    ):
         result = run_cli(*args, "--no-progress")
         assert result.returncode == 2, args
         assert "error" in result.stderr.lower()

@@ -1,4 +1,5 @@
 """The doctests of the env-core modules pass (pytest's --doctest-modules does not collect env/)."""
+
 from __future__ import annotations
 
 import doctest
@@ -6,8 +7,18 @@ import importlib
 
 import pytest
 
-MODULES = ["cavshield.env.vehicles.idm", "cavshield.env.vehicles.dynamics", "cavshield.env.vehicles.lane_change", "cavshield.env.road", "cavshield.env.metrics", "cavshield.env.neighbours",
-           "cavshield.env.vehicles.mobil", "cavshield.env.safety.collision", "cavshield.env.simulator", "cavshield.env.scenarios.freeway"]
+MODULES = [
+    "cavshield.env.vehicles.idm",
+    "cavshield.env.vehicles.dynamics",
+    "cavshield.env.vehicles.lane_change",
+    "cavshield.env.road",
+    "cavshield.env.metrics",
+    "cavshield.env.neighbours",
+    "cavshield.env.vehicles.mobil",
+    "cavshield.env.safety.collision",
+    "cavshield.env.simulator",
+    "cavshield.env.scenarios.freeway",
+]
 
 
 @pytest.mark.parametrize("name", MODULES)

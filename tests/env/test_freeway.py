@@ -1,11 +1,12 @@
 """Scenario freeway: validation, CAV slots first, no overlaps, CAVs inside the shield invariant, determinism."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cavshield.env.safety.collision import detect_collisions
 from cavshield.env.neighbours import find_neighbours
+from cavshield.env.safety.collision import detect_collisions
 from cavshield.env.scenarios.freeway import DesiredSpeed, FreewayConfig, idm_equilibrium_speed, initial_state
 from cavshield.env.vehicles.idm import IDMParams, idm_acceleration
 from cavshield.shield.params import ShieldParams
@@ -53,11 +54,19 @@ def test_equilibrium_speed_is_idm_fixed_point():
     np.testing.assert_allclose(a, 0.0, atol=1e-6)
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    (dict(cav_ratio=1.5), "cav_ratio"), (dict(density=0.0), "density"), (dict(n_vehicles=0), "n_vehicles"),
-    (dict(n_lanes=0), "n_lanes"), (dict(density=6.0), "too high"), (dict(jitter=0.6), "jitter"),
-    (dict(vehicle_width=5.0), "vehicle_width"), (dict(n_vehicles=2.5), "n_vehicles"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(cav_ratio=1.5), "cav_ratio"),
+        (dict(density=0.0), "density"),
+        (dict(n_vehicles=0), "n_vehicles"),
+        (dict(n_lanes=0), "n_lanes"),
+        (dict(density=6.0), "too high"),
+        (dict(jitter=0.6), "jitter"),
+        (dict(vehicle_width=5.0), "vehicle_width"),
+        (dict(n_vehicles=2.5), "n_vehicles"),
+    ],
+)
 def test_config_validation(kwargs, match):
     """Bad scenario values raise ValueError naming the field."""
     with pytest.raises(ValueError, match=match):

@@ -1,14 +1,25 @@
 """Metrics: paper formulas on hand-made inputs, units, and the episode accumulator."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cavshield.env.metrics import (MPH, EpisodeAccumulator, average_velocity, comfort, density, min_headway,
-                         reward, step_metrics, to_mph, traffic_flow)
+from cavshield.env.metrics import (
+    MPH,
+    EpisodeAccumulator,
+    average_velocity,
+    comfort,
+    density,
+    min_headway,
+    reward,
+    step_metrics,
+    to_mph,
+    traffic_flow,
+)
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.safety.hook import Unshielded
+from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.simulator import SimConfig, step
 from tests.env._states import make_state
 
@@ -22,8 +33,9 @@ def test_comfort_cases():
 
 def test_velocity_flow_density_units():
     """Speeds 10 and 30 m/s: v̄ = 20 m/s = 44.74 mph; 2 cars on 100 m: ρ = 0.2 /10 m, flow = 4."""
-    state = make_state([[0.0, 50.0, 70.0]], [[0, 0, 1]], speed=[[10.0, 30.0, 99.0]],
-                       valid=[[True, True, False]], road_length=100.0)
+    state = make_state(
+        [[0.0, 50.0, 70.0]], [[0, 0, 1]], speed=[[10.0, 30.0, 99.0]], valid=[[True, True, False]], road_length=100.0
+    )
     assert average_velocity(state)[0] == pytest.approx(20.0)
     assert to_mph(20.0) == pytest.approx(20.0 / 0.44704) and MPH == 0.44704
     assert density(state)[0] == pytest.approx(0.2)

@@ -1,4 +1,5 @@
 """Neighbour queries: brute-force reference on random states, closed-form wrap-around anchors."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,8 +15,10 @@ from tests.env._states import make_state, random_states
 def brute_force(state, n_lanes):
     """Reference: for every (b, i, k), scan all j != i occupying k; order is cyclic in (s, slot)."""
     batch, n = state.s.shape
-    out = {key: np.full((batch, n, n_lanes), NO_VEHICLE if "index" in key else np.inf)
-           for key in ("leader_index", "leader_gap", "follower_index", "follower_gap")}
+    out = {
+        key: np.full((batch, n, n_lanes), NO_VEHICLE if "index" in key else np.inf)
+        for key in ("leader_index", "leader_gap", "follower_index", "follower_gap")
+    }
     for b in range(batch):
         road = state.road_length[b]
         for i in range(n):
@@ -44,8 +47,7 @@ def brute_force(state, n_lanes):
                 if best_follow is not None:
                     j = best_follow[1]
                     out["follower_index"][b, i, k] = j
-                    out["follower_gap"][b, i, k] = best_follow[2] - (state.length[b, i]
-                                                                     + state.length[b, j]) / 2
+                    out["follower_gap"][b, i, k] = best_follow[2] - (state.length[b, i] + state.length[b, j]) / 2
     return out
 
 

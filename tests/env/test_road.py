@@ -1,4 +1,5 @@
 """Ring road: length from density, curvature profile, Frenet -> Cartesian map, validation."""
+
 from __future__ import annotations
 
 import math
@@ -54,18 +55,22 @@ def test_lateral_offset_is_perpendicular_distance():
 def test_curvature_and_lane_scale():
     """κ is the section's on it and 0 elsewhere; a lane 4 m right of a left bend of radius 100 m is 4 % longer."""
     road = RingRoad(1000.0, curves=(CurveSection(100.0, 50.0, 0.01),))
-    np.testing.assert_allclose(road.curvature(np.array([50.0, 120.0, 149.9, 150.0, 1100.0])),
-                               [0.0, 0.01, 0.01, 0.0, 0.01])  # 1100 m wraps to 100 m: on the bend
+    np.testing.assert_allclose(
+        road.curvature(np.array([50.0, 120.0, 149.9, 150.0, 1100.0])), [0.0, 0.01, 0.01, 0.0, 0.01]
+    )  # 1100 m wraps to 100 m: on the bend
     assert float(road.lane_scale(np.array(120.0), np.array(4.0))) == pytest.approx(1.04)
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    (dict(length=-1.0), "length"),
-    (dict(length=100.0, n_lanes=0), "n_lanes"),
-    (dict(length=100.0, curves=(CurveSection(50.0, 60.0, 0.01),)), "beyond"),
-    (dict(length=100.0, curves=(CurveSection(10.0, 20.0, 0.01), CurveSection(20.0, 5.0, 0.01))), "overlaps"),
-    (dict(length=100.0, curves=(CurveSection(10.0, 20.0, 0.2),)), "too tight"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(length=-1.0), "length"),
+        (dict(length=100.0, n_lanes=0), "n_lanes"),
+        (dict(length=100.0, curves=(CurveSection(50.0, 60.0, 0.01),)), "beyond"),
+        (dict(length=100.0, curves=(CurveSection(10.0, 20.0, 0.01), CurveSection(20.0, 5.0, 0.01))), "overlaps"),
+        (dict(length=100.0, curves=(CurveSection(10.0, 20.0, 0.2),)), "too tight"),
+    ],
+)
 def test_validation(kwargs, match):
     """Bad lengths, lane counts and curve sections raise ValueError."""
     with pytest.raises(ValueError, match=match):

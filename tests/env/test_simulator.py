@@ -1,4 +1,5 @@
 """The pure batched step: purity, determinism, decision semantics, lane changes, highway-env platoon."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -6,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.safety.hook import Unshielded
+from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.actions import Behaviour
 from tests.env._highway import add_vehicle, highway_road
@@ -48,16 +49,28 @@ def test_reusing_neighbours_gives_the_same_step():
     state = initial_state(FreewayConfig(), 2, np.random.default_rng(3))
     s1, info = step(state, np.zeros(state.shape, np.int64), config, np.random.default_rng(0), Unshielded())
     s2a, _ = step(s1, np.zeros(state.shape, np.int64), config, np.random.default_rng(0), Unshielded())
-    s2b, _ = step(s1, np.zeros(state.shape, np.int64), config, np.random.default_rng(0), Unshielded(),
-                  neighbours=info.neighbours_after)
+    s2b, _ = step(
+        s1,
+        np.zeros(state.shape, np.int64),
+        config,
+        np.random.default_rng(0),
+        Unshielded(),
+        neighbours=info.neighbours_after,
+    )
     np.testing.assert_array_equal(s2a.s, s2b.s)
     np.testing.assert_array_equal(s2a.lane, s2b.lane)
 
 
 def test_cav_lane_change_only_at_decision_steps_and_lasts_duration():
     """A CAV's CL starts only at a decision step, occupies both lanes for 2 s, and ends in lane - 1."""
-    state = make_state([[0.0, 500.0]], [[1, 1]], is_cav=[[True, False]], speed=[[20.0, 20.0]],
-                       desired_speed=[[20.0, 20.0]], readonly=False)
+    state = make_state(
+        [[0.0, 500.0]],
+        [[1, 1]],
+        is_cav=[[True, False]],
+        speed=[[20.0, 20.0]],
+        desired_speed=[[20.0, 20.0]],
+        readonly=False,
+    )
     state = dataclasses.replace(state, time=np.array([0.1]))  # step 1: not a decision step
     config = SimConfig(hdv_lane_changes=False)
     proposed = np.array([[CL, KL]], np.int64)
@@ -99,12 +112,18 @@ def test_hdvs_change_lanes_and_stay_consistent():
     np.testing.assert_allclose(state.d[steady], 4.0 * state.lane[steady])
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    (dict(dt=0.0), "dt"), (dict(decision_period=0.15), "decision_period"),
-    (dict(lane_change_duration=0.05), "lane_change_duration"), (dict(n_lanes=0), "n_lanes"),
-    (dict(hard_brake_decel=7.0), "hard_brake_decel"), (dict(hard_brake_rate=-1.0), "hard_brake_rate"),
-    (dict(speed_limit=float("inf")), "speed_limit"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(dt=0.0), "dt"),
+        (dict(decision_period=0.15), "decision_period"),
+        (dict(lane_change_duration=0.05), "lane_change_duration"),
+        (dict(n_lanes=0), "n_lanes"),
+        (dict(hard_brake_decel=7.0), "hard_brake_decel"),
+        (dict(hard_brake_rate=-1.0), "hard_brake_rate"),
+        (dict(speed_limit=float("inf")), "speed_limit"),
+    ],
+)
 def test_config_validation(kwargs, match):
     """Bad simulator values raise ValueError naming the field."""
     with pytest.raises(ValueError, match=match):
@@ -138,13 +157,17 @@ def test_one_step_equals_highway_env_up_to_the_integrator():
     road.act()
     road.step(0.1)
     state = make_state([xs], [[0] * 5], speed=[speeds], desired_speed=[targets], road_length=1e7)
-    new, info = step(state, np.zeros((1, 5), np.int64), SimConfig(n_lanes=1, hdv_lane_changes=False,
-                                                                 speed_limit=1000.0),
-                     np.random.default_rng(0), Unshielded())
+    new, info = step(
+        state,
+        np.zeros((1, 5), np.int64),
+        SimConfig(n_lanes=1, hdv_lane_changes=False, speed_limit=1000.0),
+        np.random.default_rng(0),
+        Unshielded(),
+    )
     hw_x = np.array([v.position[0] for v in vehicles])
     hw_v = np.array([v.speed for v in vehicles])
     np.testing.assert_allclose(new.speed[0], hw_v, atol=1e-9)
-    np.testing.assert_allclose(new.s[0] - hw_x, info.accel[0] * 0.1 ** 2 / 2, atol=1e-9)
+    np.testing.assert_allclose(new.s[0] - hw_x, info.accel[0] * 0.1**2 / 2, atol=1e-9)
 
 
 def test_platoon_trajectory_matches_highway_env():
@@ -174,18 +197,23 @@ def test_platoon_trajectory_matches_highway_env():
 @pytest.mark.parametrize("delta,clamp", [(4.0, False), (3.5, True)])
 def test_idm_backends_agree(delta, clamp):
     """Compiled and numpy occupied-lane IDM agree: bit-identical for δ = 4, to 1e-14 relative otherwise (pow)."""
-    from cavshield.env.vehicles.idm import IDMParams
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.simulator import DEFAULT_BACKEND, occupied_lane_idm
+    from cavshield.env.vehicles.idm import IDMParams
 
     if DEFAULT_BACKEND != "numba":
         pytest.skip("numba not installed: only the numpy path exists")
     rng = np.random.default_rng(4)
     lanes = rng.integers(0, 3, size=(5, 20))
-    state = make_state(rng.uniform(0, 300, (5, 20)), lanes, road_length=300.0, speed=rng.uniform(0, 35, (5, 20)),
-                       desired_speed=rng.uniform(0, 35, (5, 20)),
-                       target_lane=np.where(rng.random((5, 20)) < 0.3, np.clip(lanes - 1, 0, 2), lanes),
-                       valid=rng.random((5, 20)) < 0.9)
+    state = make_state(
+        rng.uniform(0, 300, (5, 20)),
+        lanes,
+        road_length=300.0,
+        speed=rng.uniform(0, 35, (5, 20)),
+        desired_speed=rng.uniform(0, 35, (5, 20)),
+        target_lane=np.where(rng.random((5, 20)) < 0.3, np.clip(lanes - 1, 0, 2), lanes),
+        valid=rng.random((5, 20)) < 0.9,
+    )
     nb = find_neighbours(state, 3)
     params = IDMParams(delta=delta, clamp_desired_gap=clamp)
     a = occupied_lane_idm(state, nb, state.desired_speed, params, backend="numba")
@@ -234,8 +262,16 @@ def test_backends_give_identical_runs(density):
     for (sa, ia), (sb, ib) in zip(runs["numba"], runs["numpy"]):
         for field in dataclasses.fields(sa):
             np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name), err_msg=field.name)
-        for name in ("behaviour", "accel", "collision", "at_fault", "lane_change_started", "lane_change_completed",
-                     "hard_braking", "realised_accel"):
+        for name in (
+            "behaviour",
+            "accel",
+            "collision",
+            "at_fault",
+            "lane_change_started",
+            "lane_change_completed",
+            "hard_braking",
+            "realised_accel",
+        ):
             np.testing.assert_array_equal(getattr(ia, name), getattr(ib, name), err_msg=name)
         started += int(ia.lane_change_started.sum())
     assert started > 0

@@ -1,4 +1,5 @@
 """Tiny configurations shared by the perception tests (fast on one core)."""
+
 from cavshield.perception.detector import DetectorConfig
 from cavshield.perception.lanes import LaneConfig
 from cavshield.perception.sensors import CameraConfig, LidarConfig
@@ -6,8 +7,10 @@ from cavshield.perception.voxel import PillarConfig
 
 TINY_LIDAR = LidarConfig(n_beams=32, n_azimuth=512)
 TINY_CAMERA = CameraConfig(height_px=48, width_px=128)
-TINY_PILLARS = PillarConfig(x_range=(0.0, 20.48), y_range=(-5.12, 5.12), pillar_size=0.32, max_pillars=2000,
-                            max_points=16)
-TINY_DETECTOR = DetectorConfig(pillars=TINY_PILLARS, pfn_channels=8, block_channels=((8, 8), (16,), (16,)),
-                               up_channels=(8, 8, 8))
+TINY_PILLARS = PillarConfig(
+    x_range=(0.0, 20.48), y_range=(-5.12, 5.12), pillar_size=0.32, max_pillars=2000, max_points=16
+)
+TINY_DETECTOR = DetectorConfig(
+    pillars=TINY_PILLARS, pfn_channels=8, block_channels=((8, 8), (16,), (16,)), up_channels=(8, 8, 8)
+)
 TINY_LANES = LaneConfig(camera=TINY_CAMERA, griding_num=32, channels=(8, 8, 16, 16), hidden=32)

@@ -1,4 +1,5 @@
 """cavshield.perception.bench smoke test on tiny stored models."""
+
 import json
 
 from cavshield.perception import bench
@@ -14,8 +15,24 @@ def test_bench_runs_on_stored_models(tmp_path, capsys):
     save_detector(tmp_path / "detector.pt", Detector(TINY_DETECTOR))
     save_detector(tmp_path / "detector_pruned.pt", Detector(TINY_DETECTOR))
     out = tmp_path / "b.json"
-    assert bench.main(["--models", str(tmp_path), "--heldout", "3", "--repeats", "1", "--threads", "1",
-                       "--no-progress", "--json", str(out)]) == 0
+    assert (
+        bench.main(
+            [
+                "--models",
+                str(tmp_path),
+                "--heldout",
+                "3",
+                "--repeats",
+                "1",
+                "--threads",
+                "1",
+                "--no-progress",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     result = json.loads(out.read_text())
     assert set(result["checks"]) and "speedup_net" in result and "1" in result["by_threads"]
     assert "shared-vision step" in capsys.readouterr().out

@@ -1,15 +1,25 @@
 """Box geometry: IoU against brute force, NMS against a reference, coding round trip."""
+
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cavshield.perception import boxes as bx
 
 
 def _random_boxes(rng, n):
-    return np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(0.5, 1, n),
-                            rng.uniform(1, 5, n), rng.uniform(0.8, 2.5, n), rng.uniform(1, 2, n),
-                            rng.uniform(-np.pi, np.pi, n)])
+    return np.column_stack(
+        [
+            rng.uniform(-3, 3, n),
+            rng.uniform(-3, 3, n),
+            rng.uniform(0.5, 1, n),
+            rng.uniform(1, 5, n),
+            rng.uniform(0.8, 2.5, n),
+            rng.uniform(1, 2, n),
+            rng.uniform(-np.pi, np.pi, n),
+        ]
+    )
 
 
 def _raster_iou(a, b, res=0.02):
@@ -21,6 +31,7 @@ def _raster_iou(a, b, res=0.02):
         c, s = np.cos(box[6]), np.sin(box[6])
         dx, dy = X - box[0], Y - box[1]
         return (np.abs(c * dx + s * dy) <= box[3] / 2) & (np.abs(-s * dx + c * dy) <= box[4] / 2)
+
     ia, ib = inside(a), inside(b)
     return (ia & ib).sum() / max(1, (ia | ib).sum())
 
@@ -42,9 +53,9 @@ def test_iou_identity_symmetry_and_axis_aligned_closed_form():
     assert np.allclose(bx.bev_iou(a, a), bx.bev_iou(a, a).T)
     p = np.array([[0.0, 0, 1, 4, 2, 2, 0]])
     q = np.array([[1.0, 0, 1, 4, 2, 2, 0]])
-    assert bx.bev_iou(p, q)[0, 0] == pytest.approx(6 / 10)           # overlap 3x2, union 8+8-6
-    r = np.array([[0.0, 0, 2, 4, 2, 2, 0]])                          # z shifted by half the height
-    assert bx.iou_3d(p, r)[0, 0] == pytest.approx(8 / 24)            # overlap 4*2*1 = 8, union 16+16-8
+    assert bx.bev_iou(p, q)[0, 0] == pytest.approx(6 / 10)  # overlap 3x2, union 8+8-6
+    r = np.array([[0.0, 0, 2, 4, 2, 2, 0]])  # z shifted by half the height
+    assert bx.iou_3d(p, r)[0, 0] == pytest.approx(8 / 24)  # overlap 4*2*1 = 8, union 16+16-8
 
 
 def _reference_nms(boxes, scores, thr):
@@ -71,8 +82,15 @@ def test_nms_matches_brute_force_reference():
 
 
 @settings(max_examples=50, deadline=None)
-@given(st.floats(-30, 30), st.floats(-10, 10), st.floats(-1, 2), st.floats(2, 8), st.floats(1, 3),
-       st.floats(1, 3), st.floats(-3, 3))
+@given(
+    st.floats(-30, 30),
+    st.floats(-10, 10),
+    st.floats(-1, 2),
+    st.floats(2, 8),
+    st.floats(1, 3),
+    st.floats(1, 3),
+    st.floats(-3, 3),
+)
 def test_box_coding_round_trip(x, y, z, l, w, h, yaw):
     """decode(encode(g, a), a) = g for any box and the detector's anchor."""
     a = np.array([[10.0, 0.0, 0.775, 4.8, 1.95, 1.55, 0.0]])

@@ -1,13 +1,13 @@
 """Pillar detector: anchors, target assignment, a tiny model that learns, checkpoints."""
+
 import numpy as np
 import pytest
 import torch
 
 from cavshield.perception.data import generate_frames
-from cavshield.perception.detector import Detector, assign_targets, make_anchors
+from cavshield.perception.detector import assign_targets, make_anchors
 from cavshield.perception.evaluation import evaluate_detector
 from cavshield.perception.train import TrainConfig, load_detector, save_detector, train_detector
-
 from tests.perception._tiny import TINY_DETECTOR, TINY_LIDAR
 
 
@@ -16,12 +16,13 @@ def test_anchor_grid_shape_and_positions():
     a = make_anchors(TINY_DETECTOR)
     rows, cols = TINY_DETECTOR.feature_shape
     assert a.shape == (rows * cols * 2, 7)
-    assert a[0, 0] == pytest.approx(0.32) and a[0, 1] == pytest.approx(-5.12 + 0.32)   # cell 0.64 m, centre +0.32
+    assert a[0, 0] == pytest.approx(0.32) and a[0, 1] == pytest.approx(-5.12 + 0.32)  # cell 0.64 m, centre +0.32
 
 
 def test_every_seen_box_gets_a_positive_anchor():
     """Each ground-truth box with LIDAR points has at least one positive anchor whose code decodes to it."""
     from cavshield.perception.boxes import decode_boxes
+
     anchors = make_anchors(TINY_DETECTOR)
     gt = np.array([[8.0, 1.0, 0.75, 4.6, 1.9, 1.5, 0.02], [15.0, -3.0, 0.75, 5.0, 2.0, 1.5, -0.03]])
     t = assign_targets(anchors, gt, np.array([30, 12]))
@@ -31,8 +32,8 @@ def test_every_seen_box_gets_a_positive_anchor():
     assert all(np.min(np.abs(dec[:, 0] - g[0])) < 1e-4 for g in gt)
     unseen = assign_targets(anchors, gt, np.array([30, 0]))
     near_unseen = (np.abs(anchors[:, 0] - 15) < 2) & (np.abs(anchors[:, 1] + 3) < 2)
-    assert not np.any((unseen.labels == 1) & near_unseen)   # a box without points: no positives
-    assert np.any((unseen.labels == -1) & near_unseen)      # ... and its anchors are ignored, not negatives
+    assert not np.any((unseen.labels == 1) & near_unseen)  # a box without points: no positives
+    assert np.any((unseen.labels == -1) & near_unseen)  # ... and its anchors are ignored, not negatives
 
 
 def test_tiny_detector_learns(tmp_path):
@@ -58,9 +59,10 @@ def test_checkpoint_errors_are_clear(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a cavshield"):
         load_detector(bad)
-    from cavshield.perception.train import save_lanes
     from cavshield.perception.lanes import LaneDetector
+    from cavshield.perception.train import save_lanes
     from tests.perception._tiny import TINY_LANES
+
     other = tmp_path / "lanes.pt"
     save_lanes(other, LaneDetector(TINY_LANES))
     with pytest.raises(ValueError, match="expected 'detector'"):
@@ -71,6 +73,7 @@ def test_batchnorm_folding_preserves_outputs():
     """The BatchNorm-folded inference copy gives the training network's eval outputs (up to rounding)."""
     from cavshield.perception.detector import PointPillars, collate_pillars, fuse_for_inference
     from cavshield.perception.voxel import voxelize
+
     torch.manual_seed(1)
     m = PointPillars(TINY_DETECTOR)
     for mod in m.modules():

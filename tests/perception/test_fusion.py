@@ -1,11 +1,17 @@
 """Fusion of boxes and lane marks on constructed scenes."""
+
 import numpy as np
 import pytest
 
-from cavshield.perception.fusion import fit_boundaries, fuse, lane_index_of, match_by_centre, perception_error_statistics
-from cavshield.perception.lanes import LaneConfig, LaneDetector, boundary_columns
+from cavshield.perception.fusion import (
+    fit_boundaries,
+    fuse,
+    lane_index_of,
+    match_by_centre,
+    perception_error_statistics,
+)
+from cavshield.perception.lanes import LaneDetector, boundary_columns
 from cavshield.perception.scene import SceneSampler
-
 from tests.perception._tiny import TINY_LANES
 
 
@@ -40,8 +46,9 @@ def test_missing_boundary_is_filled_from_a_neighbour():
 def test_lane_index_of_straight_road_closed_form():
     """Boundaries y = 2, -2, -6, -10: y = 0 → lane 0, y = -4 → lane 1, y = -8 → lane 2, y = 5 clipped to 0."""
     coeffs = np.array([[2.0, 0, 0], [-2.0, 0, 0], [-6.0, 0, 0], [-10.0, 0, 0]])
-    lanes = lane_index_of(np.full(4, 20.0), np.array([0.0, -4, -8, 5]), coeffs, np.ones(4, bool),
-                          np.tile([3.0, 80.0], (4, 1)))
+    lanes = lane_index_of(
+        np.full(4, 20.0), np.array([0.0, -4, -8, 5]), coeffs, np.ones(4, bool), np.tile([3.0, 80.0], (4, 1))
+    )
     assert list(lanes) == [0, 1, 2, 0]
 
 
@@ -51,7 +58,7 @@ def test_features_follow_the_env_convention():
     fused, _ = fuse(np.array([[10.0, 10.0, 0.75, 4, 2, 1.5, 0.0]]), np.ones(1), coeffs_pts, np.zeros((2, 4), bool))
     assert fused.distance[0] == pytest.approx(10 * np.sqrt(2))
     assert fused.alpha[0] == pytest.approx(-np.pi / 4) and fused.rotation[0] == 0.0
-    assert fused.lane[0] == -1                                  # no lane marks → unknown
+    assert fused.lane[0] == -1  # no lane marks → unknown
 
 
 def test_matching_and_error_statistics():

@@ -1,13 +1,12 @@
 """Lane net: targets from the pinhole model and a tiny model that learns."""
+
 import numpy as np
-import torch
 
 from cavshield.perception.data import generate_frames
 from cavshield.perception.evaluation import evaluate_lanes
 from cavshield.perception.lanes import boundary_columns, lane_targets
 from cavshield.perception.scene import SceneSampler
 from cavshield.perception.train import TrainConfig, train_lanes
-
 from tests.perception._tiny import TINY_LANES
 
 
@@ -40,8 +39,9 @@ def test_tiny_lane_net_learns():
     lanes, hist = train_lanes(frames, TINY_LANES, TrainConfig(epochs=8, batch_size=8, lr=5e-3))
     assert hist[-1] < 0.7 * hist[0]
     r = evaluate_lanes(lanes, frames[:16])
-    gt = [boundary_columns(f.scene, TINY_LANES.camera, TINY_LANES.row_anchors, TINY_LANES.lane_range)
-          for f in frames[:16]]
+    gt = [
+        boundary_columns(f.scene, TINY_LANES.camera, TINY_LANES.row_anchors, TINY_LANES.lane_range) for f in frames[:16]
+    ]
     gt_cols, gt_exist = np.stack([g[0] for g in gt]), np.stack([g[1] for g in gt])
     err = np.abs(r["cols"] - gt_cols)[gt_exist].mean()
     assert err < TINY_LANES.camera.width_px / 3 * 0.5

@@ -1,4 +1,5 @@
 """AP and lane accuracy on hand-made cases."""
+
 import numpy as np
 import pytest
 
@@ -33,9 +34,9 @@ def test_iou_below_threshold_is_a_false_positive_and_dont_care_is_ignored():
     gt = [np.array([_box(10), _box(30)])]
     det = [np.array([_box(11), _box(30)])]
     ap = detection_ap(det, [np.array([0.9, 0.8])], gt, [np.array([False, True])])["bev"]
-    assert ap["AP_R40"] == pytest.approx(0.0)                    # the only counted GT is missed
+    assert ap["AP_R40"] == pytest.approx(0.0)  # the only counted GT is missed
     ap = detection_ap(det, [np.array([0.5, 0.9])], gt, [np.array([True, False])])["bev"]
-    assert ap["AP_R40"] == pytest.approx(100.0)                  # box 30 found; box 11 matches nothing counted?
+    assert ap["AP_R40"] == pytest.approx(100.0)  # box 30 found; box 11 matches nothing counted?
     # (the 11 m box overlaps the don't-care GT at 10 m with IoU 0.6 < 0.7, so it is a false positive
     #  ranked below the true positive: precision stays 1 until full recall.)
 

@@ -1,14 +1,20 @@
 """ADMM channel pruning: projection, exact removal, real channel reduction."""
-import numpy as np
+
 import torch
 
 from cavshield.perception.data import generate_frames
 from cavshield.perception.detector import Detector, PointPillars, collate_pillars
-from cavshield.perception.prune import (ADMM, PruneConfig, count_parameters, hard_prune_indices, project_channels,
-                              prune_detector, remove_channels)
+from cavshield.perception.prune import (
+    ADMM,
+    PruneConfig,
+    count_parameters,
+    hard_prune_indices,
+    project_channels,
+    prune_detector,
+    remove_channels,
+)
 from cavshield.perception.train import load_detector, save_detector
 from cavshield.perception.voxel import voxelize
-
 from tests.perception._tiny import TINY_DETECTOR, TINY_LIDAR
 
 
@@ -57,7 +63,7 @@ def test_admm_pulls_weights_onto_the_constraint_set():
     opt = torch.optim.SGD(m.parameters(), lr=0.05)
     admm.update(1.0)
     r0 = admm.primal_residual()
-    for _ in range(8):                  # W-step (descent on the augmented term), then Z/U updates
+    for _ in range(8):  # W-step (descent on the augmented term), then Z/U updates
         for _ in range(20):
             opt.zero_grad()
             admm.penalty().backward()

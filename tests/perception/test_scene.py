@@ -1,4 +1,5 @@
 """Scene description: road geometry and the converter from the simulator state."""
+
 import numpy as np
 import pytest
 
@@ -11,10 +12,23 @@ def _state(s, d, road_length=500.0):
     d = np.asarray(d, float)[None]
     z = np.zeros_like(s)
     lane = np.round(d / 4).astype(np.int64)
-    return TrafficState(s=s, d=d, speed=z + 20, accel=z, lane=lane, target_lane=lane.copy(),
-                        lane_change_elapsed=z, length=z + 5, width=z + 2, desired_speed=z + 25,
-                        behaviour=np.zeros_like(lane), is_cav=np.ones_like(lane, bool),
-                        valid=np.ones_like(lane, bool), road_length=np.array([road_length]), time=np.zeros(1))
+    return TrafficState(
+        s=s,
+        d=d,
+        speed=z + 20,
+        accel=z,
+        lane=lane,
+        target_lane=lane.copy(),
+        lane_change_elapsed=z,
+        length=z + 5,
+        width=z + 2,
+        desired_speed=z + 25,
+        behaviour=np.zeros_like(lane),
+        is_cav=np.ones_like(lane, bool),
+        valid=np.ones_like(lane, bool),
+        road_length=np.array([road_length]),
+        time=np.zeros(1),
+    )
 
 
 def test_lane_coefficients_closed_form():
@@ -25,7 +39,7 @@ def test_lane_coefficients_closed_form():
 
 def test_scene_from_traffic_wraps_the_ring_and_maps_lanes():
     """A vehicle 10 m behind across the ring seam appears at x = -10; y = -(d - d_ego); lanes round(d/4)."""
-    state = _state([495.0, 5.0, 30.0], [4.0, 4.0, 8.0])   # ego slot 1 at s = 5 (lane 1)
+    state = _state([495.0, 5.0, 30.0], [4.0, 4.0, 8.0])  # ego slot 1 at s = 5 (lane 1)
     scene = scene_from_traffic(state, 0, 1, n_lanes=3)
     assert scene.ego_lane == 1
     assert np.allclose(scene.boxes[:, 0], [-10.0, 25.0])

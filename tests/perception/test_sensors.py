@@ -1,12 +1,22 @@
 """Synthetic sensors against closed-form geometry."""
+
 import math
 
 import numpy as np
 import pytest
 
 from cavshield.perception.scene import Scene, SceneSampler, road_lane_coeffs
-from cavshield.perception.sensors import (CameraConfig, LidarConfig, _camera_candidates, _lidar_candidates, first_hits,
-                                points_in_boxes, ray_box_intersection, render_camera, scan_lidar)
+from cavshield.perception.sensors import (
+    CameraConfig,
+    LidarConfig,
+    _camera_candidates,
+    _lidar_candidates,
+    first_hits,
+    points_in_boxes,
+    ray_box_intersection,
+    render_camera,
+    scan_lidar,
+)
 
 
 def _scene(boxes, ego_lane=1):
@@ -43,7 +53,7 @@ def test_box_renders_where_the_pinhole_model_says():
     cols = np.flatnonzero(changed[centre_row])
     # Contact shadow widens the changed region only below the box; on the centre row: the face itself.
     assert cols.min() == pytest.approx(u0 - 0.5, abs=1.0) and cols.max() == pytest.approx(u1 - 0.5, abs=1.0)
-    assert not changed[int(v0) - 2, centre_col]   # above the roof: sky unchanged
+    assert not changed[int(v0) - 2, centre_col]  # above the roof: sky unchanged
 
 
 def test_lidar_ranges_match_analytic_ray_box_hits():
@@ -64,8 +74,8 @@ def test_lidar_ranges_match_analytic_ray_box_hits():
     # so check a backward ray instead: azimuth 180°, elevation -10° hits the ground at x = -h/tan(10°).
     back = (pts[:, 0] < 0) & (np.abs(pts[:, 1]) < 1e-6)
     expected = -1.73 / math.tan(math.radians(10))
-    assert np.max(pts[back, 0]) == pytest.approx(expected, rel=1e-5)   # the lowest beam lands nearest
-    assert np.allclose(pts[~inside, 2], 0.0, atol=1e-5)   # all other returns are on the ground
+    assert np.max(pts[back, 0]) == pytest.approx(expected, rel=1e-5)  # the lowest beam lands nearest
+    assert np.allclose(pts[~inside, 2], 0.0, atol=1e-5)  # all other returns are on the ground
 
 
 def test_culled_ray_casting_equals_brute_force():
@@ -89,8 +99,9 @@ def test_culled_ray_casting_equals_brute_force():
 
 def test_ray_box_intersection_rotated_box():
     """A ray along x hits a box rotated by 90° at x_c - w/2 (its side)."""
-    t, idx, axis = ray_box_intersection(np.zeros(3), np.array([[1.0, 0, 0]]),
-                                        np.array([[10.0, 0, 0, 4.0, 2.0, 2.0, math.pi / 2]]))
+    t, idx, axis = ray_box_intersection(
+        np.zeros(3), np.array([[1.0, 0, 0]]), np.array([[10.0, 0, 0, 4.0, 2.0, 2.0, math.pi / 2]])
+    )
     assert t[0] == pytest.approx(9.0) and idx[0] == 0 and axis[0] == 1
 
 
@@ -109,7 +120,7 @@ def test_lidar_dropout_rate():
     """About `dropout` of the returns are lost (binomial 5-sigma band)."""
     scene = _scene([])
     lidar = LidarConfig(n_beams=32, n_azimuth=512, dropout=0.2, elevation_max=-0.05)
-    n_rays = 32 * 512                            # every ray hits the ground within range
+    n_rays = 32 * 512  # every ray hits the ground within range
     pts = scan_lidar(scene, lidar, np.random.default_rng(0))
     sd = math.sqrt(n_rays * 0.2 * 0.8)
     assert abs((n_rays - len(pts)) - 0.2 * n_rays) < 5 * sd

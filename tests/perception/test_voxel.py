@@ -1,4 +1,5 @@
 """Pillar voxelisation invariants."""
+
 import numpy as np
 import pytest
 
@@ -13,8 +14,9 @@ def _cloud(n, seed=0):
     return np.concatenate([pts, dense]).astype(np.float32)
 
 
-CFG = PillarConfig(x_range=(0.0, 10.24), y_range=(-2.56, 2.56), z_range=(-0.5, 2.5), pillar_size=0.16,
-                   max_pillars=150, max_points=20)
+CFG = PillarConfig(
+    x_range=(0.0, 10.24), y_range=(-2.56, 2.56), z_range=(-0.5, 2.5), pillar_size=0.16, max_pillars=150, max_points=20
+)
 
 
 def test_points_lie_in_their_pillar_and_caps_hold():

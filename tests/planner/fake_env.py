@@ -11,10 +11,10 @@ Optimal policy (γ = 0.9): lane 0 → CR, lane 1 → KL. Derivation: staying in 
 per step; changing earns 0.1·20 + 1 = 3 once, then 0.1·20 + 3 = 5 per step, so changing loses 1 now and
 gains 1 at every later step (worth Σ_{k≥1} 0.9^k = 9 > 1).
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import numpy as np
 
@@ -33,8 +33,16 @@ class SlowLeaderEnv:
 
     obs_size = 4
 
-    def __init__(self, batch_size: int, n_agents: int = 2, seed: int = 0, shielded: bool = True,
-                 episode_length: int = 1000, drop_agent: bool = True, collision_penalty: float = 0.0) -> None:
+    def __init__(
+        self,
+        batch_size: int,
+        n_agents: int = 2,
+        seed: int = 0,
+        shielded: bool = True,
+        episode_length: int = 1000,
+        drop_agent: bool = True,
+        collision_penalty: float = 0.0,
+    ) -> None:
         self.collision_penalty = collision_penalty
         self.batch_size, self.n_agents, self.shielded = batch_size, n_agents, shielded
         self.episode_length = episode_length
@@ -62,7 +70,7 @@ class SlowLeaderEnv:
         f[~self.valid] = 0.0
         return AgentObs(f, self.valid.copy())
 
-    def reset(self, seed: Optional[int] = None) -> AgentObs:
+    def reset(self, seed: int | None = None) -> AgentObs:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self._reset_rows(np.ones(self.batch_size, dtype=bool))
@@ -93,10 +101,18 @@ class SlowLeaderEnv:
         self.t += 1
         terminated = collision.copy()
         truncated = (self.t >= self.episode_length) & ~terminated
-        info = {"executed_action": executed, "shield_changed": changed,
-                "emergency": np.zeros(actions.shape, dtype=bool), "unsafe": unsafe, "collision": collision,
-                "cav_at_fault_collision": collision.copy(), "mean_speed": mean_speed, "comfort": mean_comfort,
-                "min_headway": np.full(self.batch_size, 50.0), "lane_changes": moves.astype(np.int64)}
+        info = {
+            "executed_action": executed,
+            "shield_changed": changed,
+            "emergency": np.zeros(actions.shape, dtype=bool),
+            "unsafe": unsafe,
+            "collision": collision,
+            "cav_at_fault_collision": collision.copy(),
+            "mean_speed": mean_speed,
+            "comfort": mean_comfort,
+            "min_headway": np.full(self.batch_size, 50.0),
+            "lane_changes": moves.astype(np.int64),
+        }
         done = terminated | truncated
         info["final_obs"] = self._obs()
         if done.any():
@@ -108,9 +124,13 @@ def factory(n_agents: int = 2, drop_agent: bool = True):
     """``env_factory`` for ``cavshield.planner.train_maddpg.main``."""
 
     def make(args, batch_size=None, seed=None, shielded=None):
-        return SlowLeaderEnv(batch_size or args.num_envs, n_agents=n_agents,
-                             seed=args.seed if seed is None else seed,
-                             shielded=args.shielded if shielded is None else shielded, drop_agent=drop_agent,
-                             collision_penalty=args.collision_penalty)
+        return SlowLeaderEnv(
+            batch_size or args.num_envs,
+            n_agents=n_agents,
+            seed=args.seed if seed is None else seed,
+            shielded=args.shielded if shielded is None else shielded,
+            drop_agent=drop_agent,
+            collision_penalty=args.collision_penalty,
+        )
 
     return make

@@ -1,20 +1,34 @@
 """Critical-gap formulas and the gap-acceptance decision of cavshield.planner.baselines (hand-built states)."""
+
 import doctest
 
 import numpy as np
 import pytest
 
 import cavshield.planner.baselines
-import cavshield.planner.incentive_features
 import cavshield.planner.frontier
+import cavshield.planner.incentive_features
 import cavshield.planner.networks
 import cavshield.planner.train_maddpg
 from cavshield.env.state import TrafficState
-from cavshield.planner.baselines import GapAcceptanceParams, critical_lag_gap, critical_lead_gap, gap_acceptance_decision
+from cavshield.planner.baselines import (
+    GapAcceptanceParams,
+    critical_lag_gap,
+    critical_lead_gap,
+    gap_acceptance_decision,
+)
 
 
-@pytest.mark.parametrize("module", [cavshield.planner.baselines, cavshield.planner.incentive_features, cavshield.planner.frontier, cavshield.planner.networks,
-                                    cavshield.planner.train_maddpg])
+@pytest.mark.parametrize(
+    "module",
+    [
+        cavshield.planner.baselines,
+        cavshield.planner.incentive_features,
+        cavshield.planner.frontier,
+        cavshield.planner.networks,
+        cavshield.planner.train_maddpg,
+    ],
+)
 def test_doctests(module):
     """The planner's doctests pass (planner/ is not in pytest's doctest paths)."""
     assert doctest.testmod(module).failed == 0
@@ -25,11 +39,23 @@ def _state(s, lane, speed, v0, road=1000.0):
     n = len(s)
     f = lambda x: np.asarray(x, dtype=float).reshape(1, n)  # noqa: E731
     i = lambda x: np.asarray(x, dtype=np.int64).reshape(1, n)  # noqa: E731
-    return TrafficState(s=f(s), d=f(np.asarray(lane) * 4.0), speed=f(speed), accel=f(np.zeros(n)), lane=i(lane),
-                        target_lane=i(lane), lane_change_elapsed=f(np.zeros(n)), length=f(np.full(n, 5.0)),
-                        width=f(np.full(n, 2.0)), desired_speed=f(v0), behaviour=i(np.zeros(n)),
-                        is_cav=np.arange(n).reshape(1, n) == 0, valid=np.ones((1, n), bool),
-                        road_length=np.array([road]), time=np.zeros(1))
+    return TrafficState(
+        s=f(s),
+        d=f(np.asarray(lane) * 4.0),
+        speed=f(speed),
+        accel=f(np.zeros(n)),
+        lane=i(lane),
+        target_lane=i(lane),
+        lane_change_elapsed=f(np.zeros(n)),
+        length=f(np.full(n, 5.0)),
+        width=f(np.full(n, 2.0)),
+        desired_speed=f(v0),
+        behaviour=i(np.zeros(n)),
+        is_cav=np.arange(n).reshape(1, n) == 0,
+        valid=np.ones((1, n), bool),
+        road_length=np.array([road]),
+        time=np.zeros(1),
+    )
 
 
 def test_critical_gaps_grow_with_closing_speed():
@@ -50,8 +76,9 @@ def test_blocked_cav_changes_to_the_free_lane():
 
 def test_no_change_when_the_lag_gap_is_too_small():
     """The same CAV keeps its lane when a fast follower in lane 0 is only 8 m behind (G_lag ≥ 10 m)."""
-    state = _state(s=[100.0, 135.0, 87.0, 500.0], lane=[1, 1, 0, 2], speed=[20.0, 15.0, 25.0, 15.0],
-                   v0=[30.0, 15.0, 25.0, 15.0])
+    state = _state(
+        s=[100.0, 135.0, 87.0, 500.0], lane=[1, 1, 0, 2], speed=[20.0, 15.0, 25.0, 15.0], v0=[30.0, 15.0, 25.0, 15.0]
+    )
     # lane 0: lag gap = 100 - 2.5 - (87 + 2.5) = 8 m < 15 + 1.5 * 5; lane 2: its leader (15 m/s at 500 m)
     # is beyond look_ahead, so lane 2 is free: the CAV changes right instead
     assert gap_acceptance_decision(state, 1, 3, GapAcceptanceParams()).tolist() == [[1]]

@@ -1,4 +1,5 @@
 """cavshield.planner.bench on a tiny batch: every figure is measured, positive, and the ratios are consistent."""
+
 import pytest
 
 

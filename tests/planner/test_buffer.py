@@ -1,4 +1,5 @@
 """Sequence replay buffer: shapes, windows of consecutive steps of one environment, ring wrap, round trip."""
+
 import numpy as np
 import pytest
 
@@ -12,10 +13,19 @@ def _row(t, e=E):
     features = np.zeros((e, C, F), np.float32)
     features[..., 0] = t
     features[..., 1] = np.arange(e)[:, None]
-    return dict(features=features, mask=np.ones((e, C), bool), proposed=np.full((e, C), t % 3),
-                executed=np.full((e, C), t % 4), changed=np.zeros((e, C), bool),
-                prev_action=np.full((e, C), -1), start=np.full(e, t % 5 == 0), reward=np.full((e, C), float(t)),
-                terminated=np.zeros(e, bool), truncated=np.zeros(e, bool), unsafe=np.zeros((e, C), int))
+    return dict(
+        features=features,
+        mask=np.ones((e, C), bool),
+        proposed=np.full((e, C), t % 3),
+        executed=np.full((e, C), t % 4),
+        changed=np.zeros((e, C), bool),
+        prev_action=np.full((e, C), -1),
+        start=np.full(e, t % 5 == 0),
+        reward=np.full((e, C), float(t)),
+        terminated=np.zeros(e, bool),
+        truncated=np.zeros(e, bool),
+        unsafe=np.zeros((e, C), int),
+    )
 
 
 def test_capacity_is_counted_in_transitions():
@@ -58,8 +68,9 @@ def test_state_dict_round_trip():
     a, b = buf.sample(9, 3, np.random.default_rng(5)), other.sample(9, 3, np.random.default_rng(5))
     assert np.array_equal(a.features, b.features) and np.array_equal(a.reward, b.reward)
     other.add(**_row(11)), buf.add(**_row(11))
-    assert np.array_equal(buf.sample(9, 3, np.random.default_rng(6)).features,
-                          other.sample(9, 3, np.random.default_rng(6)).features)
+    assert np.array_equal(
+        buf.sample(9, 3, np.random.default_rng(6)).features, other.sample(9, 3, np.random.default_rng(6)).features
+    )
 
 
 def test_bad_input_raises():

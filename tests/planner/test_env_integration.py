@@ -1,4 +1,5 @@
 """The planner on the real batched simulator (cavshield.env.agents.batched.BatchedEnv): audit, baselines, CLI smoke tests."""
+
 import json
 import subprocess
 import sys
@@ -7,10 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-for _module in ("cavshield.env.agents.batched", "cavshield.env.safety.proven_shield", "cavshield.env.metrics"):  # BatchedEnv and what it imports lazily
+for _module in (
+    "cavshield.env.agents.batched",
+    "cavshield.env.safety.proven_shield",
+    "cavshield.env.metrics",
+):  # BatchedEnv and what it imports lazily
     pytest.importorskip(_module, reason=f"{_module} is not in the tree yet")
 
-from cavshield.planner.baselines import IDMGapAcceptancePolicy, IDMMobilPolicy, gap_acceptance_decision  # noqa: E402
+from cavshield.planner.baselines import IDMGapAcceptancePolicy, IDMMobilPolicy  # noqa: E402
 from cavshield.planner.checkpoint import load_checkpoint  # noqa: E402
 from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
 from cavshield.planner.train_maddpg import Args, main, make_env  # noqa: E402
@@ -19,9 +24,22 @@ CLI = [sys.executable, "-m", "cavshield.cli"]
 
 
 def tiny(tmp_path, name, **overrides):
-    base = dict(out=str(tmp_path / name), episodes=1, steps=6, num_envs=2, hidden_size=16, batch_size=4,
-                sequence_length=4, burn_in=1, learning_starts=2, checkpoint_every=100, progress=False,
-                buffer_size=1000, n_vehicles=10, density=0.3)
+    base = dict(
+        out=str(tmp_path / name),
+        episodes=1,
+        steps=6,
+        num_envs=2,
+        hidden_size=16,
+        batch_size=4,
+        sequence_length=4,
+        burn_in=1,
+        learning_starts=2,
+        checkpoint_every=100,
+        progress=False,
+        buffer_size=1000,
+        n_vehicles=10,
+        density=0.3,
+    )
     base.update(overrides)
     return Args(**base)
 
@@ -50,18 +68,54 @@ def test_baselines_return_behaviour_codes():
 def test_cli_train_and_evaluate_smoke(tmp_path):
     """`cavshield train` with a tiny --steps runs, writes its files, and `cavshield evaluate` reads them."""
     out = tmp_path / "cli"
-    cmd = CLI + ["train", "--algo", "safe-ac", "--episodes", "1", "--steps", "4", "--num-envs", "2",
-                 "--n-vehicles", "10", "--hidden-size", "8", "--batch-size", "2", "--sequence-length", "3",
-                 "--burn-in", "0", "--learning-starts", "1", "--buffer-size", "1000", "--no-progress",
-                 "--out", str(out)]
+    cmd = CLI + [
+        "train",
+        "--algo",
+        "safe-ac",
+        "--episodes",
+        "1",
+        "--steps",
+        "4",
+        "--num-envs",
+        "2",
+        "--n-vehicles",
+        "10",
+        "--hidden-size",
+        "8",
+        "--batch-size",
+        "2",
+        "--sequence-length",
+        "3",
+        "--burn-in",
+        "0",
+        "--learning-starts",
+        "1",
+        "--buffer-size",
+        "1000",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    for name in ("checkpoint.pt", "buffer.pt", "scalars.csv", "episodes.csv", "reward_curve.png",
-                 "hyperparameters.md", "summary.json"):
+    for name in (
+        "checkpoint.pt",
+        "buffer.pt",
+        "scalars.csv",
+        "episodes.csv",
+        "reward_curve.png",
+        "hyperparameters.md",
+        "summary.json",
+    ):
         assert (out / name).is_file(), name
     js = tmp_path / "m.json"
-    done = subprocess.run(CLI + ["evaluate", "--policy", str(out), "--episodes", "2", "--steps", "3",
-                                 "--num-envs", "2", "--json", str(js)], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        CLI
+        + ["evaluate", "--policy", str(out), "--episodes", "2", "--steps", "3", "--num-envs", "2", "--json", str(js)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     metrics = json.loads(js.read_text())
     assert metrics["unsafe_actions"] == 0 and "average_velocity_mph" in metrics
@@ -69,8 +123,9 @@ def test_cli_train_and_evaluate_smoke(tmp_path):
 
 def test_cli_bad_input_fails_clearly(tmp_path):
     """Unknown algorithm / policy, corrupt and incompatible checkpoints give `error: ...` and exit 2."""
-    done = subprocess.run(CLI + ["train", "--algo", "ppo", "--out", str(tmp_path / "x")], capture_output=True,
-                          text=True, timeout=60)
+    done = subprocess.run(
+        CLI + ["train", "--algo", "ppo", "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=60
+    )
     assert done.returncode == 2 and "algo" in done.stderr
     done = subprocess.run(CLI + ["evaluate", "--policy", "idm-foo"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "unknown policy" in done.stderr
@@ -84,11 +139,22 @@ def test_cli_bad_input_fails_clearly(tmp_path):
     from cavshield.planner.networks import RecurrentActor
 
     args = Args(out=str(tmp_path / "inc"), progress=False)
-    save_atomic({"format": CHECKPOINT_FORMAT, "args": __import__("dataclasses").asdict(args), "obs_size": 7,
-                 "hidden_size": 8, "learner": {"actor": RecurrentActor(7, 8).state_dict()}},
-                tmp_path / "inc.pt")
-    done = subprocess.run(CLI + ["evaluate", "--policy", str(tmp_path / "inc.pt"), "--episodes", "1",
-                                 "--steps", "1", "--num-envs", "1"], capture_output=True, text=True, timeout=60)
+    save_atomic(
+        {
+            "format": CHECKPOINT_FORMAT,
+            "args": __import__("dataclasses").asdict(args),
+            "obs_size": 7,
+            "hidden_size": 8,
+            "learner": {"actor": RecurrentActor(7, 8).state_dict()},
+        },
+        tmp_path / "inc.pt",
+    )
+    done = subprocess.run(
+        CLI + ["evaluate", "--policy", str(tmp_path / "inc.pt"), "--episodes", "1", "--steps", "1", "--num-envs", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 2 and "incompatible" in done.stderr
 
 
@@ -126,20 +192,38 @@ def test_speed_gain_baseline_gets_the_evaluation_horizon(tmp_path):
     left), evaluated shielded with 0 unsafe actions; the command line writes the same figures."""
     import json
 
-    from cavshield.planner.baselines import SpeedGainPolicy, build_baseline
     from cavshield.cli import main as cli_main
+    from cavshield.planner.baselines import SpeedGainPolicy, build_baseline
 
     assert build_baseline("speed-gain", 18, 3, horizon=7).horizon == 7
     with pytest.raises(ValueError, match="unknown baseline"):
         build_baseline("speed-loss", 18, 3, horizon=7)
     config = EvalConfig(policy="speed-gain", episodes=2, steps=12, num_envs=2)
     metrics = evaluate(config)
-    direct = evaluate(EvalConfig(policy="rule", episodes=2, steps=12, num_envs=2),
-                      rule_policy=lambda n, k: SpeedGainPolicy(n, k, horizon=12))
+    direct = evaluate(
+        EvalConfig(policy="rule", episodes=2, steps=12, num_envs=2),
+        rule_policy=lambda n, k: SpeedGainPolicy(n, k, horizon=12),
+    )
     assert metrics["unsafe_actions"] == 0
     assert metrics["per_episode_velocity_mps"] == direct["per_episode_velocity_mps"]
     assert metrics["lane_changes"] == direct["lane_changes"]
     out = tmp_path / "sg.json"
-    assert cli_main(["evaluate", "--policy", "speed-gain", "--episodes", "2", "--steps", "12", "--num-envs", "2",
-                     "--json", str(out)]) == 0
+    assert (
+        cli_main(
+            [
+                "evaluate",
+                "--policy",
+                "speed-gain",
+                "--episodes",
+                "2",
+                "--steps",
+                "12",
+                "--num-envs",
+                "2",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert json.loads(out.read_text())["average_velocity_mps"] == metrics["average_velocity_mps"]

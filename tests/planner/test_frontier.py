@@ -1,4 +1,5 @@
 """cavshield.planner.frontier: Pareto frontier and acceptance region (pure), and one small end-to-end run."""
+
 import dataclasses
 
 import pytest
@@ -9,8 +10,18 @@ from cavshield.planner.frontier import Point, acceptance_region, best_margin, in
 
 pytest.importorskip("cavshield.env.agents.batched")
 
-points = st.lists(st.builds(Point, st.just("p"), st.sampled_from([22.0, 22.1, 22.2, 22.3]),
-                            st.sampled_from([2.97, 2.98, 2.99]), st.just(0), st.just(0)), min_size=1, max_size=8)
+points = st.lists(
+    st.builds(
+        Point,
+        st.just("p"),
+        st.sampled_from([22.0, 22.1, 22.2, 22.3]),
+        st.sampled_from([2.97, 2.98, 2.99]),
+        st.just(0),
+        st.just(0),
+    ),
+    min_size=1,
+    max_size=8,
+)
 
 
 def _dominates(q: Point, p: Point) -> bool:
@@ -59,8 +70,11 @@ def test_small_run_pairs_the_policies_with_evaluate():
     keep = evaluate(dataclasses.replace(config, policy="rule"), rule_policy=KeepLanePolicy)
     assert by_name["keep-lane"]["velocity"] == keep["average_velocity_mps"]
     assert result["required_velocity_mps"] == max(by_name[n]["velocity"] for n in ("idm-gap", "idm-mobil"))
-    assert all(p["accepted"] == (p["velocity"] > result["required_velocity_mps"]
-                                 and p["comfort"] >= result["required_comfort"]) for p in result["points"])
+    assert all(
+        p["accepted"]
+        == (p["velocity"] > result["required_velocity_mps"] and p["comfort"] >= result["required_comfort"])
+        for p in result["points"]
+    )
 
 
 def test_paired_difference_closed_form():

@@ -1,12 +1,13 @@
 """cavshield.planner.incentive_features: the incentive features, decoded from the observation, against the ground truth."""
+
 import numpy as np
 import pytest
 
 from cavshield.env.agents.batched import BatchedEnv
-from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import FreewayConfig
 from cavshield.env.state import VEHICLE_LENGTH
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
 from cavshield.planner.incentive_features import INCENTIVE_SIZE, incentive_features, policy_features
 
 
@@ -46,6 +47,7 @@ def test_incentives_equal_idm_on_the_true_neighbours(seed):
                     continue
                 side = accel_behind(k)
                 want.append(np.nan if side is None else (side - own) / 6.0)
+
             def follower(k):
                 """(slot, centre distance) of i's follower in lane k; None if near the sensor range's edge."""
                 j, gap = nb.follower_index[b, i, k], nb.follower_gap[b, i, k]
@@ -142,10 +144,13 @@ def _range_limited(nb, sensor_range):
 
     far_l = centre_distance(nb.leader_gap, VEHICLE_LENGTH, VEHICLE_LENGTH) > sensor_range
     far_f = centre_distance(nb.follower_gap, VEHICLE_LENGTH, VEHICLE_LENGTH) > sensor_range
-    return dataclasses.replace(nb, leader_index=np.where(far_l, -1, nb.leader_index),
-                               leader_gap=np.where(far_l, np.inf, nb.leader_gap),
-                               follower_index=np.where(far_f, -1, nb.follower_index),
-                               follower_gap=np.where(far_f, np.inf, nb.follower_gap))
+    return dataclasses.replace(
+        nb,
+        leader_index=np.where(far_l, -1, nb.leader_index),
+        leader_gap=np.where(far_l, np.inf, nb.leader_gap),
+        follower_index=np.where(far_f, -1, nb.follower_index),
+        follower_gap=np.where(far_f, np.inf, nb.follower_gap),
+    )
 
 
 @pytest.mark.parametrize("politeness,threshold", [(1.0, 0.5), (0.0, 0.2), (1.0, 0.2)])
@@ -169,8 +174,9 @@ def test_mobil_proposals_equal_env_mobil_within_the_sensor_range(politeness, thr
         for gap in (full.leader_gap, full.follower_gap):
             d = centre_distance(gap, VEHICLE_LENGTH, VEHICLE_LENGTH)[:, : env.n_agents]
             near_edge |= ((d > 99.0) & (d < 101.0)).any(-1)
-        truth = offsets_to_actions(mobil_decision(state, nb, np.arange(env.n_agents), 3, state.desired_speed,
-                                                  IDMParams(), params))
+        truth = offsets_to_actions(
+            mobil_decision(state, nb, np.arange(env.n_agents), 3, state.desired_speed, IDMParams(), params)
+        )
         got = mobil_proposals(obs.features, politeness, threshold)
         use = obs.mask & ~near_edge & (state.target_lane == state.lane)[:, : env.n_agents]
         compared += int(use.sum())

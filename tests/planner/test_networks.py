@@ -1,9 +1,17 @@
 """Shapes, masks, permutation invariance and recurrent-state resets of cavshield.planner.networks."""
+
 import pytest
 import torch
 
-from cavshield.planner.networks import (NUM_EXECUTABLE, CentralisedCritic, RecurrentActor, mask_hidden,
-                              masked_mean_of_others, one_hot_or_zero, pad_proposal)
+from cavshield.planner.networks import (
+    NUM_EXECUTABLE,
+    CentralisedCritic,
+    RecurrentActor,
+    mask_hidden,
+    masked_mean_of_others,
+    one_hot_or_zero,
+    pad_proposal,
+)
 
 F, H = 5, 16
 
@@ -123,8 +131,10 @@ def test_per_action_head_is_linear_in_the_action():
     critic = CentralisedCritic(F, H, per_action_head=True)
     features, mask, start, _, action = _inputs()
     hidden, embed, _ = critic.recurrent(features, mask, start)
-    per_action = [critic.head(hidden, embed, one_hot_or_zero(torch.full(mask.shape, a), NUM_EXECUTABLE),
-                              action, mask) for a in range(NUM_EXECUTABLE)]
+    per_action = [
+        critic.head(hidden, embed, one_hot_or_zero(torch.full(mask.shape, a), NUM_EXECUTABLE), action, mask)
+        for a in range(NUM_EXECUTABLE)
+    ]
     mix = torch.tensor([0.1, 0.2, 0.3, 0.4])
     mixed = critic.head(hidden, embed, mix.expand(*mask.shape, NUM_EXECUTABLE), action, mask)
     assert torch.allclose(mixed, sum(w * q for w, q in zip(mix, per_action)), atol=1e-6)

@@ -1,16 +1,22 @@
 """cavshield.planner.speed_gain: the time-weighted speed-gain rule, decoded from the observation, against the ground truth."""
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavshield.env.agents.batched import BatchedEnv
-from cavshield.env.vehicles.idm import IDMParams, centre_distance, idm_acceleration
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import FreewayConfig
 from cavshield.env.state import VEHICLE_LENGTH
-from cavshield.planner.speed_gain import (DEFAULT_LOOK_AHEAD, DEFAULT_SPEED_CAP, estimated_desired_speed, speed_gain_proposals,
-                                speed_gain_values)
+from cavshield.env.vehicles.idm import IDMParams, centre_distance, idm_acceleration
+from cavshield.planner.speed_gain import (
+    DEFAULT_LOOK_AHEAD,
+    DEFAULT_SPEED_CAP,
+    estimated_desired_speed,
+    speed_gain_proposals,
+    speed_gain_values,
+)
 from cavshield.shield.actions import Behaviour
 
 IDM = IDMParams()
@@ -45,8 +51,7 @@ def test_estimated_desired_speed_without_a_leader_is_the_speed():
     assert float(estimated_desired_speed(22.0, np.inf, 0.0)) == 22.0
 
 
-def reference_values(state, nb, b, i, tau, politeness=1.0, look=DEFAULT_LOOK_AHEAD, max_braking=2.0,
-                     min_own_gain=0.0):
+def reference_values(state, nb, b, i, tau, politeness=1.0, look=DEFAULT_LOOK_AHEAD, max_braking=2.0, min_own_gain=0.0):
     """V_left, V_right of the module docstring, scalar, from the ground-truth state and neighbour table; None
     when a neighbour sits at the sensor range's edge (sensed or not depends on the Euclidean distance)."""
     lane, v, v0 = int(state.lane[b, i]), state.speed[b, i], state.desired_speed[b, i]
@@ -89,8 +94,11 @@ def reference_values(state, nb, b, i, tau, politeness=1.0, look=DEFAULT_LOOK_AHE
             safe = idm_acceleration(v, v0, centre(k_gap), k_v, IDM) >= -max_braking
             if new >= 0:
                 safe &= idm_acceleration(new_v, new_v0, centre(new_gap), v, IDM) >= -max_braking
-            out.append(tau * ((own_k - own_now) + politeness * (old_gain - new_loss)) if safe and own_k - own_now >= min_own_gain
-                       else -np.inf)
+            out.append(
+                tau * ((own_k - own_now) + politeness * (old_gain - new_loss))
+                if safe and own_k - own_now >= min_own_gain
+                else -np.inf
+            )
         return out
     except LookupError:
         return None

@@ -3,10 +3,9 @@
 The training-loop tests run on ``fake_env.SlowLeaderEnv`` (a decision task with the BatchedEnv interface
 whose optimum is known); ``test_env_integration.py`` runs the same loop on the real simulator.
 """
+
 import copy
 import dataclasses
-import csv
-import json
 import os
 import sys
 
@@ -19,25 +18,61 @@ from fake_env import FAST, factory  # noqa: E402
 
 from cavshield.planner.checkpoint import CheckpointError, load_checkpoint, save_atomic  # noqa: E402
 from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
-from cavshield.planner.train_maddpg import (Args, Learner, gumbel_softmax_action, linear_schedule,  # noqa: E402
-                                  loss_weights, main, soft_update, td_target)
-
+from cavshield.planner.train_maddpg import (  # noqa: E402
+    Args,
+    Learner,
+    gumbel_softmax_action,
+    linear_schedule,
+    loss_weights,
+    main,
+    soft_update,
+    td_target,
+)
 
 #: The plain learner these unit tests exercise on the 4-feature fixture env (whose observation is not the
 #: freeway layout that the incentive features, the MOBIL prior and the guide decode): Algorithm 1 with the
 #: Gumbel-softmax actor, one-step targets, no validation; each tuning option is switched on by its own test.
-PLAIN_LEARNER = dict(learning_rate=0.01, actor_update="gumbel", critic_head="concat", critic_action="proposed",
-                     n_step=1, reward_weight=0.5, reward_mix=0.5, reward_politeness=0.0, reward_centering=False,
-                     incentive_features=False, time_feature=False, explore_guide=0.0, policy_prior="none",
-                     change_margin=0.0, prior_warmup=0.0, updates_per_train=1, eval_every=0, eval_episodes=16,
-                     selection="score")
+PLAIN_LEARNER = dict(
+    learning_rate=0.01,
+    actor_update="gumbel",
+    critic_head="concat",
+    critic_action="proposed",
+    n_step=1,
+    reward_weight=0.5,
+    reward_mix=0.5,
+    reward_politeness=0.0,
+    reward_centering=False,
+    incentive_features=False,
+    time_feature=False,
+    explore_guide=0.0,
+    policy_prior="none",
+    change_margin=0.0,
+    prior_warmup=0.0,
+    updates_per_train=1,
+    eval_every=0,
+    eval_episodes=16,
+    selection="score",
+)
 
 
 def tiny(tmp_path, name="run", **overrides):
     """A configuration small enough for a unit test (seconds)."""
-    base = dict(out=str(tmp_path / name), episodes=4, steps=10, num_envs=4, hidden_size=16, batch_size=8,
-                sequence_length=6, burn_in=2, learning_starts=5, checkpoint_every=10, progress=False,
-                buffer_size=10_000, target_update_frequency=7, **PLAIN_LEARNER)
+    base = dict(
+        out=str(tmp_path / name),
+        episodes=4,
+        steps=10,
+        num_envs=4,
+        hidden_size=16,
+        batch_size=8,
+        sequence_length=6,
+        burn_in=2,
+        learning_starts=5,
+        checkpoint_every=10,
+        progress=False,
+        buffer_size=10_000,
+        target_update_frequency=7,
+        **PLAIN_LEARNER,
+    )
     base.update(overrides)
     return Args(**base)
 
@@ -126,8 +161,9 @@ def test_target_networks_update_every_n_steps(tmp_path):
     """Targets stay fixed for target_update_frequency - 1 gradient steps and equal the online nets after the n-th."""
     torch.manual_seed(0)
     args = tiny(tmp_path, target_update_frequency=3)
-    from cavshield.planner.buffer import SequenceReplayBuffer
     from fake_env import SlowLeaderEnv
+
+    from cavshield.planner.buffer import SequenceReplayBuffer
 
     env = SlowLeaderEnv(4)
     obs = env.reset(seed=0)
@@ -136,9 +172,19 @@ def test_target_networks_update_every_n_steps(tmp_path):
     for t in range(12):
         a = rng.integers(0, 3, (4, 2))
         nxt, r, term, trunc, info = env.step(a)
-        buf.add(features=obs.features, mask=obs.mask, proposed=a, executed=info["executed_action"],
-                changed=info["shield_changed"], prev_action=np.full((4, 2), -1), start=np.full(4, t == 0),
-                reward=np.repeat(r[:, None], 2, axis=1), terminated=term, truncated=trunc, unsafe=info["unsafe"])
+        buf.add(
+            features=obs.features,
+            mask=obs.mask,
+            proposed=a,
+            executed=info["executed_action"],
+            changed=info["shield_changed"],
+            prev_action=np.full((4, 2), -1),
+            start=np.full(4, t == 0),
+            reward=np.repeat(r[:, None], 2, axis=1),
+            terminated=term,
+            truncated=trunc,
+            unsafe=info["unsafe"],
+        )
         obs = nxt
     learner = Learner(args, env.obs_size)
     initial = copy.deepcopy(learner.target_critic.state_dict())
@@ -185,6 +231,7 @@ def test_resume_after_kill_equals_uninterrupted_run(tmp_path):
         for key, value in a["learner"][name].items():
             assert torch.equal(value, b["learner"][name][key]), (name, key)
     assert (tmp_path / "full" / "episodes.csv").read_text() == (tmp_path / "part" / "episodes.csv").read_text()
+
     def deterministic_rows(run):  # perf/ keys are wall-clock rates, everything else must match exactly
         text = (tmp_path / run / "scalars.csv").read_text().splitlines()
         return [line for line in text if not line.startswith("perf/")]
@@ -220,9 +267,20 @@ def test_buffer_audit_safe_ac_stores_no_unsafe_action_maddpg_does(tmp_path):
 
 def test_learns_to_overtake_the_slow_leader(tmp_path):
     """On the slow-leader task (optimum: change to the free lane, then keep it) the greedy policy reaches ≥ 95 % of the free-lane speed."""
-    args = tiny(tmp_path, episodes=40, steps=10, num_envs=8, hidden_size=32, batch_size=64,
-                sequence_length=8, burn_in=2, learning_starts=20, checkpoint_every=1000, seed=3,
-                target_update_frequency=50)
+    args = tiny(
+        tmp_path,
+        episodes=40,
+        steps=10,
+        num_envs=8,
+        hidden_size=32,
+        batch_size=64,
+        sequence_length=8,
+        burn_in=2,
+        learning_starts=20,
+        checkpoint_every=1000,
+        seed=3,
+        target_update_frequency=50,
+    )
     main(args, factory())
     metrics = evaluate(EvalConfig(policy=args.out, episodes=16, steps=10, num_envs=8, seed=99), factory())
     # optimum: agents starting in lane 1 drive 20 m/s from step 1, those in lane 0 after their first change
@@ -289,9 +347,13 @@ def test_greedy_target_keeps_the_prior_action_unless_the_critic_beats_it_by_the_
     """With a reference (prior) action r the target is argmax Q only where Q(argmax) > Q(r) + κ, else r."""
     from cavshield.planner.train_maddpg import greedy_cross_entropy
 
-    q = torch.tensor([[0.0, 0.1, 0.5],    # prior CL; CR beats it by 0.4 > κ: target CR
-                      [0.3, 0.1, 0.0],    # prior CL; KL beats it by 0.2 ≤ κ: target stays CL
-                      [0.0, 0.2, 0.1]])   # prior CR; CL beats it by 0.1 ≤ κ: target CR
+    q = torch.tensor(
+        [
+            [0.0, 0.1, 0.5],  # prior CL; CR beats it by 0.4 > κ: target CR
+            [0.3, 0.1, 0.0],  # prior CL; KL beats it by 0.2 ≤ κ: target stays CL
+            [0.0, 0.2, 0.1],
+        ]
+    )  # prior CR; CL beats it by 0.1 ≤ κ: target CR
     prior = torch.tensor([1, 1, 2])
     onehot = torch.nn.functional.one_hot(torch.tensor([2, 1, 2]), 3).float() * 20.0
     assert torch.all(greedy_cross_entropy(onehot, q, 0.25, prior) < 1e-6)
@@ -299,8 +361,9 @@ def test_greedy_target_keeps_the_prior_action_unless_the_critic_beats_it_by_the_
         logits = torch.nn.functional.one_hot(torch.tensor(wrong), 3).float() * 20.0
         assert float(greedy_cross_entropy(logits, q, 0.25, prior).max()) > 10.0
     # κ = 0 with a prior: the plain argmax wherever it is strictly better
-    assert torch.equal(greedy_cross_entropy(torch.zeros(3, 3), q, 0.0, prior),
-                       greedy_cross_entropy(torch.zeros(3, 3), q))
+    assert torch.equal(
+        greedy_cross_entropy(torch.zeros(3, 3), q, 0.0, prior), greedy_cross_entropy(torch.zeros(3, 3), q)
+    )
 
 
 def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_path):
@@ -312,9 +375,21 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     from cavshield.planner.incentive_features import INCENTIVE_SIZE, mobil_proposals, policy_features
     from cavshield.planner.train_maddpg import make_env
 
-    base = Args(out=str(tmp_path), **{**PLAIN_LEARNER, **dict(
-        actor_update="greedy", change_margin=1e6, critic_action="executed", critic_head="per-action",
-        incentive_features=True, prior_bonus=0.0)}, hidden_size=16)
+    base = Args(
+        out=str(tmp_path),
+        **{
+            **PLAIN_LEARNER,
+            **dict(
+                actor_update="greedy",
+                change_margin=1e6,
+                critic_action="executed",
+                critic_head="per-action",
+                incentive_features=True,
+                prior_bonus=0.0,
+            ),
+        },
+        hidden_size=16,
+    )
     env = make_env(dataclasses.replace(base, num_envs=4, seed=5))
     size = env.obs_size + INCENTIVE_SIZE
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
@@ -323,22 +398,39 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     for _ in range(30):
         proposal = mobil_proposals(obs.features)
         next_obs, reward, terminated, truncated, info = env.step(proposal)
-        buffer.add(features=policy_features(obs.features, None, True, None), mask=obs.mask, proposed=proposal,
-                   executed=info["executed_action"], changed=info["shield_changed"], prev_action=prev, start=start,
-                   reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32), terminated=terminated,
-                   truncated=truncated, unsafe=info["unsafe"])
+        buffer.add(
+            features=policy_features(obs.features, None, True, None),
+            mask=obs.mask,
+            proposed=proposal,
+            executed=info["executed_action"],
+            changed=info["shield_changed"],
+            prev_action=prev,
+            start=start,
+            reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32),
+            terminated=terminated,
+            truncated=truncated,
+            unsafe=info["unsafe"],
+        )
         obs, prev, start = next_obs, info["executed_action"], np.zeros(4, bool)
     batch = buffer.sample(4, 30, np.random.default_rng(1))
     targets = torch.from_numpy(mobil_proposals(batch.features[:-1]))
-    weights = loss_weights(torch.from_numpy(batch.mask), 30, base.burn_in, torch.from_numpy(batch.truncated),
-                           torch.from_numpy(batch.terminated))
+    weights = loss_weights(
+        torch.from_numpy(batch.mask),
+        30,
+        base.burn_in,
+        torch.from_numpy(batch.truncated),
+        torch.from_numpy(batch.terminated),
+    )
     assert float((weights * (targets != 0)).sum()) >= 10  # the prior changes lane in the loss's steps
     bias = torch.tensor([2.0, 0.0, 0.0])
     log_p = torch.log_softmax(bias, -1)
     strict = torch.from_numpy(mobil_proposals(batch.features[:-1], threshold=1.5))  # Args.prior_threshold
     assert float((weights * (strict != targets)).sum()) >= 1  # the threshold removes some of those changes
-    for prior, threshold, want_targets in (("mobil", 0.5, targets), ("mobil", 1.5, strict),
-                                           ("none", 0.5, torch.zeros_like(targets))):
+    for prior, threshold, want_targets in (
+        ("mobil", 0.5, targets),
+        ("mobil", 1.5, strict),
+        ("none", 0.5, torch.zeros_like(targets)),
+    ):
         args = dataclasses.replace(base, policy_prior=prior, prior_threshold=threshold)
         args.n_agents, args.obs_size = env.n_agents, size
         learner = Learner(args, size)
@@ -346,7 +438,8 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
             learner.actor.head.weight.zero_()
             learner.actor.head.bias.copy_(bias)
         expected = float((-log_p[want_targets] * weights).sum() / weights.sum()) + args.actor_logit_penalty * float(
-            (bias ** 2).mean())
+            (bias**2).mean()
+        )
         assert learner.update(batch)["losses/actor_loss"] == pytest.approx(expected, rel=1e-5), (prior, threshold)
 
 
@@ -370,9 +463,22 @@ def test_action_values_score_each_proposable_action():
 
 def test_greedy_actor_update_learns_to_overtake(tmp_path):
     """The slow-leader task (known optimum) with the per-action critic and the greedy actor update."""
-    args = tiny(tmp_path, episodes=40, steps=10, num_envs=8, hidden_size=32, batch_size=64,
-                sequence_length=8, burn_in=2, learning_starts=20, checkpoint_every=1000, seed=3,
-                target_update_frequency=50, critic_head="per-action", actor_update="greedy")
+    args = tiny(
+        tmp_path,
+        episodes=40,
+        steps=10,
+        num_envs=8,
+        hidden_size=32,
+        batch_size=64,
+        sequence_length=8,
+        burn_in=2,
+        learning_starts=20,
+        checkpoint_every=1000,
+        seed=3,
+        target_update_frequency=50,
+        critic_head="per-action",
+        actor_update="greedy",
+    )
     main(args, factory())
     metrics = evaluate(EvalConfig(policy=args.out, episodes=16, steps=10, num_envs=8, seed=99), factory())
     assert metrics["average_velocity_mps"] >= 0.95 * FAST
@@ -398,12 +504,23 @@ def test_tuning_options_train_and_resume(tmp_path):
         assert torch.equal(value, again["learner"]["actor"][key]), key
 
 
-@pytest.mark.parametrize("field,value", [("critic_head", "dueling"), ("actor_update", "sampled"),
-                                         ("actor_entropy", -0.1), ("change_margin", -1.0),
-                                         ("change_margin", float("nan")), ("policy_prior", "gap"),
-                                         ("prior_warmup", -0.1), ("prior_warmup", 1.5),
-                                         ("prior_threshold", -0.5), ("prior_threshold", float("inf")),
-                                         ("prior_gain_threshold", -1.0), ("prior_gain_threshold", float("nan"))])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("critic_head", "dueling"),
+        ("actor_update", "sampled"),
+        ("actor_entropy", -0.1),
+        ("change_margin", -1.0),
+        ("change_margin", float("nan")),
+        ("policy_prior", "gap"),
+        ("prior_warmup", -0.1),
+        ("prior_warmup", 1.5),
+        ("prior_threshold", -0.5),
+        ("prior_threshold", float("inf")),
+        ("prior_gain_threshold", -1.0),
+        ("prior_gain_threshold", float("nan")),
+    ],
+)
 def test_tuning_option_validation(field, value):
     with pytest.raises(ValueError, match=field):
         Args(**{field: value}, out="/dev/null")
@@ -424,9 +541,16 @@ def _random_traffic(seed: int):
     s[:, :2] = np.stack([rng.uniform(0, 5, 3), state.road_length - rng.uniform(0, 5, 3)], axis=1)
     valid = state.valid.copy()
     valid[0, 7] = False
-    return state.__class__(**{**state.__dict__, "s": s, "valid": valid,
-                              "speed": rng.uniform(0, 32, state.shape), "accel": rng.uniform(-4, 4, state.shape),
-                              "behaviour": rng.integers(0, 4, state.shape)})
+    return state.__class__(
+        **{
+            **state.__dict__,
+            "s": s,
+            "valid": valid,
+            "speed": rng.uniform(0, 32, state.shape),
+            "accel": rng.uniform(-4, 4, state.shape),
+            "behaviour": rng.integers(0, 4, state.shape),
+        }
+    )
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -454,9 +578,13 @@ def test_agent_rewards_politeness_charges_the_followers_braking():
 
     from cavshield.planner.train_maddpg import agent_rewards
 
-    state = SimpleNamespace(s=np.array([[100.0, 80.0, 130.0]]), speed=np.array([[20.0, 15.0, 10.0]]),
-                            accel=np.array([[0.0, -3.0, 1.0]]), valid=np.ones((1, 3), dtype=bool),
-                            road_length=np.array([1000.0]))
+    state = SimpleNamespace(
+        s=np.array([[100.0, 80.0, 130.0]]),
+        speed=np.array([[20.0, 15.0, 10.0]]),
+        accel=np.array([[0.0, -3.0, 1.0]]),
+        valid=np.ones((1, 3), dtype=bool),
+        road_length=np.array([1000.0]),
+    )
     env = SimpleNamespace(state=state, reward_weight=0.1)
     executed = np.array([[0]])
     polite = agent_rewards(np.array([4.0]), env, executed, 1.0, politeness=2.0, politeness_range=50.0)
@@ -526,7 +654,10 @@ def test_validation_keeps_the_best_policy_which_evaluate_prefers(tmp_path):
     config = EvalConfig(episodes=4, steps=10, num_envs=4, seed=5)
     by_dir = evaluate(dataclasses.replace(config, policy=str(tmp_path / "whole")), factory())
     by_file = evaluate(dataclasses.replace(config, policy=str(tmp_path / "whole" / "best_policy.pt")), factory())
-    assert by_dir["policy"].startswith("best_policy.pt") and by_dir["average_velocity_mps"] == by_file["average_velocity_mps"]
+    assert (
+        by_dir["policy"].startswith("best_policy.pt")
+        and by_dir["average_velocity_mps"] == by_file["average_velocity_mps"]
+    )
     main(tiny(tmp_path, "split", stop_after_episodes=3, **options), factory())
     main(tiny(tmp_path, "split", resume=True, **options), factory())
     split = load_checkpoint(tmp_path / "split" / "best_policy.pt")
@@ -544,7 +675,7 @@ def _n_step_reference(reward, terminated, truncated, next_q, gamma, n):
         for b in range(batch):
             total, k = 0.0, 0
             while True:
-                total = total + gamma ** k * reward[t + k, b]
+                total = total + gamma**k * reward[t + k, b]
                 if terminated[t + k, b]:
                     break
                 if truncated[t + k, b]:
@@ -625,12 +756,17 @@ def test_stored_target_action_bootstraps_on_the_buffers_next_action(tmp_path):
         action = action_vectors(torch.from_numpy(batch.executed))
         th, te, _ = fresh.target_critic.recurrent(features, mask, start)
         next_q = fresh.target_critic.head(th, te, action, action, mask)
-        y = td_target(torch.from_numpy(batch.reward)[:-1] - fresh.reward_offset,
-                      torch.from_numpy(batch.terminated)[:-1], next_q[1:], args.gamma)
+        y = td_target(
+            torch.from_numpy(batch.reward)[:-1] - fresh.reward_offset,
+            torch.from_numpy(batch.terminated)[:-1],
+            next_q[1:],
+            args.gamma,
+        )
         h, e, _ = fresh.critic.recurrent(features, mask, start)
         q = fresh.critic.head(h, e, action, action, mask)
-        w = loss_weights(mask, features.shape[0], args.burn_in, torch.from_numpy(batch.truncated),
-                         torch.from_numpy(batch.terminated))
+        w = loss_weights(
+            mask, features.shape[0], args.burn_in, torch.from_numpy(batch.truncated), torch.from_numpy(batch.terminated)
+        )
         want = float(masked_mean((q[:-1] - y) ** 2, w))
     assert got == pytest.approx(want, rel=1e-5)
     _, policy_loss = loss_of("policy")
@@ -653,8 +789,11 @@ def test_preset_paper_sets_the_table_and_explicit_flags_win():
     paper = args_from_namespace(parser.parse_args(["--preset", "paper", "--out", "/dev/null"]))
     for name, value in PAPER_TABLE.items():
         assert getattr(paper, name) == value, name
-    mixed = args_from_namespace(parser.parse_args(["--learning-rate", lr_default, "--preset", "paper",
-                                                   "--out", "/dev/null", "--no-time-feature"]))
+    mixed = args_from_namespace(
+        parser.parse_args(
+            ["--learning-rate", lr_default, "--preset", "paper", "--out", "/dev/null", "--no-time-feature"]
+        )
+    )
     assert mixed.learning_rate == default.learning_rate and mixed.hidden_size == PAPER_TABLE["hidden_size"]
     plain = args_from_namespace(parser.parse_args(["--out", "/dev/null"]))
     assert dataclasses.asdict(plain) == dataclasses.asdict(default)
@@ -685,9 +824,19 @@ def test_prior_threshold_reaches_the_prior_and_the_exploration_guide(tmp_path, m
         return original(features, *args, **kwargs)
 
     monkeypatch.setattr(train_module, "mobil_proposals", spy)
-    args = tiny(tmp_path, actor_update="greedy", critic_head="per-action", critic_action="executed",
-                policy_prior="mobil", change_margin=0.5, explore_guide=0.5, incentive_features=True,
-                prior_threshold=0.8, n_vehicles=10, episodes=2)
+    args = tiny(
+        tmp_path,
+        actor_update="greedy",
+        critic_head="per-action",
+        critic_action="executed",
+        policy_prior="mobil",
+        change_margin=0.5,
+        explore_guide=0.5,
+        incentive_features=True,
+        prior_threshold=0.8,
+        n_vehicles=10,
+        episodes=2,
+    )
     main(args)
     updates = args.total_steps - args.learning_starts
     # one call per step (the guide and the actor's prior bonus share it), one per update (targets and bonus)
@@ -699,12 +848,20 @@ def test_comfort_constrained_selection_keeps_the_fastest_policy_at_the_required_
     """selection='comfort-constrained': c_req is the reference policy's validation comfort plus δ (keep-lane
     on the fixture: every CAV keeps comfort 3, so c_req = 3 + δ), every logged score is the exact-penalty
     closed form v̄ - 1000·max(0, c_req - c̄) of the logged v̄ and c̄, and best_policy.pt holds the maximum."""
-    options = dict(episodes=6, eval_every=2, eval_episodes=4, selection="comfort-constrained",
-                   selection_reference="keep-lane", selection_margin=-0.5)
+    options = dict(
+        episodes=6,
+        eval_every=2,
+        eval_episodes=4,
+        selection="comfort-constrained",
+        selection_reference="keep-lane",
+        selection_margin=-0.5,
+    )
     summary = main(tiny(tmp_path, "run", **options), factory())
     rows = [line.split(",") for line in (tmp_path / "run" / "scalars.csv").read_text().splitlines()]
-    logged = {key: [float(v) for k, v, _ in rows if k == key]
-              for key in ("eval/average_velocity_mps", "eval/comfort", "eval/score", "eval/comfort_required")}
+    logged = {
+        key: [float(v) for k, v, _ in rows if k == key]
+        for key in ("eval/average_velocity_mps", "eval/comfort", "eval/score", "eval/comfort_required")
+    }
     assert len(logged["eval/score"]) == 3 and logged["eval/comfort_required"] == [2.5] * 3
     want = [v - 1000.0 * max(0.0, 2.5 - c) for v, c in zip(logged["eval/average_velocity_mps"], logged["eval/comfort"])]
     assert logged["eval/score"] == pytest.approx(want)
@@ -729,7 +886,8 @@ def test_selection_score_ranks_unsafe_policies_below_safe_ones():
     assert selection_score(args, 22.45, 2.9825, 2.9835) == pytest.approx(22.45 - 1.0)
     assert selection_score(args, 30.0, 2.99, 2.98, unsafe=1) < selection_score(args, 20.0, 2.90, 2.98)
     assert selection_score(dataclasses.replace(args, selection="score"), 22.0, 2.98, None) == pytest.approx(
-        0.1 * 22.0 + 2.98)
+        0.1 * 22.0 + 2.98
+    )
     with pytest.raises(ValueError, match="required comfort"):
         selection_score(args, 22.0, 2.98, None)
 
@@ -745,13 +903,21 @@ def test_the_selection_reference_runs_shielded_for_an_unshielded_learner(tmp_pat
         seen.append(shielded)
         return make(args, batch_size, seed, shielded)
 
-    args = tiny(tmp_path, algo="maddpg", selection="comfort-constrained", selection_reference="keep-lane",
-                selection_margin=0.25, eval_every=1, eval_episodes=4)
+    args = tiny(
+        tmp_path,
+        algo="maddpg",
+        selection="comfort-constrained",
+        selection_reference="keep-lane",
+        selection_margin=0.25,
+        eval_every=1,
+        eval_episodes=4,
+    )
     assert required_comfort(args, spy) == pytest.approx(3.25) and seen == [True]
 
 
-@pytest.mark.parametrize("field,value", [("selection", "best"), ("selection_reference", "mpc"),
-                                         ("selection_margin", float("nan"))])
+@pytest.mark.parametrize(
+    "field,value", [("selection", "best"), ("selection_reference", "mpc"), ("selection_margin", float("nan"))]
+)
 def test_selection_option_validation(field, value):
     with pytest.raises(ValueError, match=field):
         Args(**{field: value}, out="/dev/null")
@@ -793,9 +959,20 @@ def test_prior_gain_threshold_reaches_the_prior_and_the_exploration_guide(tmp_pa
         return original(features, remaining_time, *args, **kwargs)
 
     monkeypatch.setattr(speed_gain, "speed_gain_proposals", spy)
-    args = tiny(tmp_path, actor_update="greedy", critic_head="per-action", critic_action="executed",
-                policy_prior="speed-gain", change_margin=0.5, explore_guide=0.5, incentive_features=True,
-                time_feature=True, prior_gain_threshold=75.0, n_vehicles=10, episodes=2)
+    args = tiny(
+        tmp_path,
+        actor_update="greedy",
+        critic_head="per-action",
+        critic_action="executed",
+        policy_prior="speed-gain",
+        change_margin=0.5,
+        explore_guide=0.5,
+        incentive_features=True,
+        time_feature=True,
+        prior_gain_threshold=75.0,
+        n_vehicles=10,
+        episodes=2,
+    )
     main(args)
     updates = args.total_steps - args.learning_starts
     # one call per step (the guide and the actor's prior bonus share it), one per update (targets and bonus)
@@ -812,23 +989,26 @@ def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp
     from cavshield.planner.incentive_features import INCENTIVE_SIZE, policy_features
     from cavshield.planner.train_maddpg import make_env, prior_logit_bias, prior_proposals, select_actions
 
-    args = Args(out=str(tmp_path), num_envs=4, steps=20, seed=3, prior_gain_threshold=40.0, prior_bonus=4.0,
-                hidden_size=16)
+    args = Args(
+        out=str(tmp_path), num_envs=4, steps=20, seed=3, prior_gain_threshold=40.0, prior_bonus=4.0, hidden_size=16
+    )
     env = make_env(args)
     size = env.obs_size + INCENTIVE_SIZE + 1
     args.n_agents, args.obs_size = env.n_agents, size
     learner = Learner(args, size)
     rule = SpeedGainPolicy(env.n_agents, args.n_lanes, horizon=args.steps, threshold=40.0)
-    evaluation = PlannerPolicy(learner.actor, "safe-ac", args.steps, True,
-                               prior_args=saved_prior_args(dataclasses.asdict(args)))
+    evaluation = PlannerPolicy(
+        learner.actor, "safe-ac", args.steps, True, prior_args=saved_prior_args(dataclasses.asdict(args))
+    )
     obs, start = env.reset(seed=3), np.ones(4, bool)
     rule.reset(4), evaluation.reset(4)
     prev, state, rng, changes = np.full((4, env.n_agents), -1), None, np.random.default_rng(0), 0
     for t in range(args.steps):
         want = rule.act(env, obs, start)
         features = policy_features(obs.features, np.full(4, t), True, args.steps)
-        proposed, state = select_actions(learner.actor, features, prev, start, state, 0.0, rng,
-                                         logit_bias=prior_logit_bias(args, features))
+        proposed, state = select_actions(
+            learner.actor, features, prev, start, state, 0.0, rng, logit_bias=prior_logit_bias(args, features)
+        )
         np.testing.assert_array_equal(proposed, want)
         np.testing.assert_array_equal(evaluation.act(env, obs, start, prev), want)
         changes += int((want != 0).sum())
@@ -847,15 +1027,29 @@ def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp
     for t in range(args.steps):
         proposal = rule.act(env, obs, start)
         next_obs, reward, terminated, truncated, info = env.step(proposal)
-        buffer.add(features=policy_features(obs.features, np.full(4, t), True, args.steps), mask=obs.mask,
-                   proposed=proposal, executed=info["executed_action"], changed=info["shield_changed"],
-                   prev_action=prev, start=start, reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32),
-                   terminated=terminated, truncated=truncated, unsafe=info["unsafe"])
+        buffer.add(
+            features=policy_features(obs.features, np.full(4, t), True, args.steps),
+            mask=obs.mask,
+            proposed=proposal,
+            executed=info["executed_action"],
+            changed=info["shield_changed"],
+            prev_action=prev,
+            start=start,
+            reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32),
+            terminated=terminated,
+            truncated=truncated,
+            unsafe=info["unsafe"],
+        )
         obs, prev, start = next_obs, info["executed_action"], np.zeros(4, bool)
     batch = buffer.sample(4, args.steps, np.random.default_rng(1))
     targets = torch.from_numpy(prior_proposals(args, batch.features[:-1]))
-    weights = loss_weights(torch.from_numpy(batch.mask), args.steps, args.burn_in, torch.from_numpy(batch.truncated),
-                           torch.from_numpy(batch.terminated))
+    weights = loss_weights(
+        torch.from_numpy(batch.mask),
+        args.steps,
+        args.burn_in,
+        torch.from_numpy(batch.truncated),
+        torch.from_numpy(batch.terminated),
+    )
     assert float((weights * (targets != 0)).sum()) >= 3  # the prior changes lane within the loss's steps
     raw = torch.tensor([0.5, -0.25, 0.0])
     for beta in (4.0, 0.0):
@@ -865,7 +1059,7 @@ def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp
             learner.actor.head.bias.copy_(raw)
         logits = raw + beta * torch.nn.functional.one_hot(targets, 3).float()
         ce = -torch.log_softmax(logits, -1).gather(-1, targets.unsqueeze(-1)).squeeze(-1)
-        expected = float((ce * weights).sum() / weights.sum()) + args.actor_logit_penalty * float((raw ** 2).mean())
+        expected = float((ce * weights).sum() / weights.sum()) + args.actor_logit_penalty * float((raw**2).mean())
         assert learner.update(batch)["losses/actor_loss"] == pytest.approx(expected, rel=1e-5), beta
 
 

@@ -1,4 +1,5 @@
 """Hypothesis strategies of the proofs' twin tests (additions to ``tests/strategies.py``, kept here)."""
+
 from __future__ import annotations
 
 from hypothesis import strategies as st

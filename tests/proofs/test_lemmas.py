@@ -1,4 +1,5 @@
 """All lemmas, both solvers (the CI run of ``python -m cavshield.proofs``), the CLI, and concrete parameters."""
+
 from __future__ import annotations
 
 import json
@@ -7,9 +8,9 @@ import sys
 
 import pytest
 
-from cavshield.shield.params import ShieldParams
 from cavshield.proofs.lemmas import LEMMAS
 from cavshield.proofs.runner import format_table, run_proofs
+from cavshield.shield.params import ShieldParams
 
 
 @pytest.fixture(scope="module")
@@ -95,8 +96,12 @@ def test_run_proofs_validates_arguments():
 def test_cli_writes_json_and_exit_status(tmp_path):
     """python -m cavshield.proofs on one lemma prints the table, writes the JSON report and exits 0."""
     out = tmp_path / "report.json"
-    proc = subprocess.run([sys.executable, "-m", "proofs", "--solvers", "z3", "--lemmas", "L2,NC3",
-                           "--json", str(out)], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "proofs", "--solvers", "z3", "--lemmas", "L2,NC3", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "L2" in proc.stdout and "counterexample found" in proc.stdout
     report = json.loads(out.read_text())
@@ -106,6 +111,7 @@ def test_cli_writes_json_and_exit_status(tmp_path):
 
 def test_cli_exit_status_nonzero_on_bad_input():
     """An unknown lemma id is a usage error (exit 2)."""
-    proc = subprocess.run([sys.executable, "-m", "proofs", "--lemmas", "L42"], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "proofs", "--lemmas", "L42"], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2

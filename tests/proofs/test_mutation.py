@@ -1,10 +1,9 @@
 """The proofs evaluate the shield's own code: a deliberately broken formula makes its lemma fail."""
+
 from __future__ import annotations
 
-import pytest
-
-from cavshield.shield import safe_distance as sd
 from cavshield.proofs.runner import run_proofs
+from cavshield.shield import safe_distance as sd
 
 
 def _run(lemmas):
@@ -26,6 +25,7 @@ def test_dropping_the_period_term_breaks_l2_and_l3(monkeypatch):
 
 def test_swapping_the_brakes_breaks_the_headway_lemma(monkeypatch):
     """safe_distance with b_ego and b_other swapped (ego brakes at b_other, leader at b_ego) fails L6 and L5."""
+
     def swapped(speed_ego, speed_leader, accel, duration, params, ops=sd.NUMPY):
         ego = sd.distance_accelerate_then_brake(speed_ego, accel, duration, params.brake_other, ops)
         leader = sd.stopping_distance(speed_leader, params.brake_ego, ops)

@@ -1,12 +1,24 @@
 """Unit tests of the proof helper: proved / counterexample / vacuous / unknown, both solvers."""
+
 from __future__ import annotations
 
 import pytest
 
 from cavshield.proofs import lemmas as L
 from cavshield.proofs.model import ParamEnv
-from cavshield.proofs.prove import (COUNTEREXAMPLE, PROVED, UNKNOWN, VACUOUS, ProofFailed, check, cvc5_batch,
-                          linear_abstraction, prove, smtlib_job, split_facts)
+from cavshield.proofs.prove import (
+    COUNTEREXAMPLE,
+    PROVED,
+    UNKNOWN,
+    VACUOUS,
+    ProofFailed,
+    check,
+    cvc5_batch,
+    linear_abstraction,
+    prove,
+    smtlib_job,
+    split_facts,
+)
 from cavshield.proofs.z3_ops import SmtOps
 
 
@@ -24,6 +36,7 @@ def test_false_claim_gives_counterexample_with_model():
     verdict = check([x > 0], x > 1, ops)
     assert verdict.status == COUNTEREXAMPLE
     from fractions import Fraction
+
     value = Fraction(verdict.model["x"])
     assert 0 < value <= 1
     with pytest.raises(ProofFailed, match="counterexample"):
@@ -90,8 +103,11 @@ def test_cvc5_decides_true_false_and_vacuous_jobs():
     """The cvc5 path (SMT-LIB 2 export, killed child process) gives the same three verdicts as z3."""
     ops = SmtOps("z3")
     x = ops.real("x")
-    jobs = [smtlib_job([x > 1], x * x > 1, ops), smtlib_job([x > 0], x > 1, ops),
-            smtlib_job([x > 1, x < 0], x == 0, ops)]
+    jobs = [
+        smtlib_job([x > 1], x * x > 1, ops),
+        smtlib_job([x > 0], x > 1, ops),
+        smtlib_job([x > 1, x < 0], x == 0, ops),
+    ]
     statuses = [v.status for v in cvc5_batch(jobs, timeout_s=20.0, workers=2)]
     assert statuses == [PROVED, COUNTEREXAMPLE, VACUOUS]
 

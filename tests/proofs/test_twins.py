@@ -4,12 +4,15 @@ Each test evaluates, with numpy, the same shield function the lemma evaluates sy
 an independent exact-kinematics simulation; tolerances cover float round-off only (1e-6 m, the shield's
 ``numeric_margin`` scale). Counterexamples found during development are pinned with ``@example``.
 """
+
 from __future__ import annotations
 
 import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from cavshield.proofs.lemmas import rss_reference
+from cavshield.proofs.model import ego_plan_travel, phi_acceleration_one_leader, speed_after, travel
 from cavshield.shield import emergency as em
 from cavshield.shield import lane_change as lc
 from cavshield.shield import safe_distance as sd
@@ -18,8 +21,6 @@ from cavshield.shield.mapping import make_input, map_actions
 from cavshield.shield.ops import NUMPY
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import braking_travel
-from cavshield.proofs.lemmas import rss_reference
-from cavshield.proofs.model import ego_plan_travel, phi_acceleration_one_leader, speed_after, travel
 from tests.proofs.strategies import TWIN_MAX_SPEED, ego_holds, safe_states
 from tests.strategies import finite_floats, invariant_states, leader_accel_profiles, shield_params, speeds
 
@@ -76,8 +77,10 @@ def test_l2_stopping_point_monotone(data, params):
 def test_l3_l9_closed_loop_period_with_map_actions(data, params, desired):
     """L3/L9 twin: from an invariant state, Φ's (map_actions') acceleration keeps the invariant at 20 sub-steps of the period."""
     gap, v_e, v_l = data.draw(invariant_states(params))
-    decision = map_actions(make_input(v_e, Behaviour.KL, lane=0, n_lanes=1, leader_gap=gap, leader_speed=v_l,
-                                      desired_accel=desired), params)
+    decision = map_actions(
+        make_input(v_e, Behaviour.KL, lane=0, n_lanes=1, leader_gap=gap, leader_speed=v_l, desired_accel=desired),
+        params,
+    )
     a = float(decision.accel)
     model = float(phi_acceleration_one_leader(gap, v_e, v_l, desired, params, NUMPY))
     assert np.isclose(a, model, rtol=0, atol=1e-12), "the proofs' model of Φ differs from map_actions"
@@ -116,12 +119,16 @@ def test_l5_emergency_obligation(data, params, desired):
 @given(params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_l=speeds(TWIN_MAX_SPEED))
 def test_l6_closed_form_is_rss_plus_min_headway(params, v_e, v_l):
     """L6 twin: safe_distance(v_e, v_l, a_max, ρ) = D_s + RSS Def. 1 (independent formula), and the shield's RSS function agrees."""
-    ref = float(rss_reference(v_e, v_l, params.response_time, params.accel_max, params.brake_ego,
-                              params.brake_other, NUMPY))
+    ref = float(
+        rss_reference(v_e, v_l, params.response_time, params.accel_max, params.brake_ego, params.brake_other, NUMPY)
+    )
     got = float(sd.safe_distance(v_e, v_l, params.accel_max, params.response_time, params))
     assert np.isclose(got, params.min_headway + ref, rtol=1e-12, atol=1e-9)
-    shield_rss = float(lc.rss_safe_longitudinal_distance_same_direction(
-        v_e, v_l, params.response_time, params.accel_max, params.brake_ego, params.brake_other))
+    shield_rss = float(
+        lc.rss_safe_longitudinal_distance_same_direction(
+            v_e, v_l, params.response_time, params.accel_max, params.brake_ego, params.brake_other
+        )
+    )
     assert np.isclose(shield_rss, ref, rtol=1e-12, atol=1e-9)
 
 
@@ -131,8 +138,13 @@ def test_l6_hand_anchor():
 
 
 @SETTINGS
-@given(params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_l=speeds(TWIN_MAX_SPEED),
-       extra=finite_floats(1e-3, 150.0), a=finite_floats(-12.0, 6.0))
+@given(
+    params=shield_params(),
+    v_e=speeds(TWIN_MAX_SPEED),
+    v_l=speeds(TWIN_MAX_SPEED),
+    extra=finite_floats(1e-3, 150.0),
+    a=finite_floats(-12.0, 6.0),
+)
 @example(params=DEFAULT, v_e=0.0, v_l=0.0, extra=1.0, a=-1.0)  # standstill: every a < a* safe
 def test_l7_safe_iff_below_sup(params, v_e, v_l, extra, a):
     """L7 twin: away from the boundary (|a - a*| > 1e-6), is_safe_distance(a) ⇔ a < a*."""
@@ -144,8 +156,13 @@ def test_l7_safe_iff_below_sup(params, v_e, v_l, extra, a):
 
 
 @SETTINGS
-@given(data=st.data(), params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_l=speeds(TWIN_MAX_SPEED),
-       slack=finite_floats(1e-3, 30.0))
+@given(
+    data=st.data(),
+    params=shield_params(),
+    v_e=speeds(TWIN_MAX_SPEED),
+    v_l=speeds(TWIN_MAX_SPEED),
+    slack=finite_floats(1e-3, 30.0),
+)
 def test_l8_leader_rule_keeps_normal_braking_admissible(data, params, v_e, v_l, slack):
     """L8 twin: rule 1 ⇒ invariant now, and braking at -b_normal stays safe at every step of the manoeuvre."""
     total = params.lane_change_duration + params.response_time
@@ -160,14 +177,16 @@ def test_l8_leader_rule_keeps_normal_braking_admissible(data, params, v_e, v_l, 
 
 
 @SETTINGS
-@given(params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_f=speeds(TWIN_MAX_SPEED),
-       slack=finite_floats(1e-3, 30.0))
+@given(params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_f=speeds(TWIN_MAX_SPEED), slack=finite_floats(1e-3, 30.0))
 def test_l8_cut_in_rule_keeps_follower_behind(params, v_e, v_f, slack):
     """L8 twin: the RSS cut-in rule ⇒ the follower (a_other_max for ρ_f, then b_f) stays > D_f behind an ego braking at b_ego."""
     if params.follower_brake > params.brake_ego:
         params = ShieldParams(**{**params.__dict__, "follower_brake": params.brake_ego})
-    d = float(lc.rss_safe_longitudinal_distance_same_direction(
-        v_f, v_e, params.follower_response_time, params.accel_other_max, params.follower_brake, params.brake_ego))
+    d = float(
+        lc.rss_safe_longitudinal_distance_same_direction(
+            v_f, v_e, params.follower_response_time, params.accel_other_max, params.follower_brake, params.brake_ego
+        )
+    )
     gap_f = params.follower_min_headway + d + slack
     assert bool(lc.is_safe_cut_in(gap_f, v_e, v_f, params))
     t = np.linspace(0.0, params.follower_response_time + 60.0, 4001)
@@ -204,9 +223,15 @@ def test_nc3_no_period_term_counterexample_numerically():
 
 
 @SETTINGS
-@given(params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_l=speeds(TWIN_MAX_SPEED),
-       a=finite_floats(-6.0, 4.0), gap=finite_floats(0.0, 200.0), dg=finite_floats(0.0, 20.0),
-       dv=finite_floats(0.0, 10.0))
+@given(
+    params=shield_params(),
+    v_e=speeds(TWIN_MAX_SPEED),
+    v_l=speeds(TWIN_MAX_SPEED),
+    a=finite_floats(-6.0, 4.0),
+    gap=finite_floats(0.0, 200.0),
+    dg=finite_floats(0.0, 20.0),
+    dv=finite_floats(0.0, 10.0),
+)
 def test_l10_leader_box_corner_is_worst_case(params, v_e, v_l, a, gap, dg, dv):
     """L10 twin: safe at the box's lowest gap / leader speed ⇒ safe at any larger gap / speed."""
     if bool(sd.is_safe_distance(gap, v_e, v_l, a, params.response_time, params)):
@@ -240,12 +265,24 @@ def test_l9_two_leaders_running_lane_change_with_map_actions(data, params, desir
     for _ in range(2):
         v_l = data.draw(speeds(TWIN_MAX_SPEED))
         slack = data.draw(finite_floats(1e-3, 60.0))
-        gap = params.min_headway + max(0.0, v_e ** 2 / (2 * params.brake_ego) - v_l ** 2 / (2 * params.brake_other)) + slack
+        gap = params.min_headway + max(0.0, v_e**2 / (2 * params.brake_ego) - v_l**2 / (2 * params.brake_other)) + slack
         states.append((gap, v_l))
     (g1, v1), (g2, v2) = states
-    decision = map_actions(make_input(v_e, Behaviour.CL, lane=1, n_lanes=3, running=Behaviour.CL, leader_gap=g1,
-                                      leader_speed=v1, left_leader_gap=g2, left_leader_speed=v2,
-                                      desired_accel=desired), params)
+    decision = map_actions(
+        make_input(
+            v_e,
+            Behaviour.CL,
+            lane=1,
+            n_lanes=3,
+            running=Behaviour.CL,
+            leader_gap=g1,
+            leader_speed=v1,
+            left_leader_gap=g2,
+            left_leader_speed=v2,
+            desired_accel=desired,
+        ),
+        params,
+    )
     a = float(decision.accel)
     assert np.isclose(a, float(phi_acceleration(states, v_e, desired, params, NUMPY)), rtol=0, atol=1e-12)
     eps = params.control_period
@@ -257,8 +294,13 @@ def test_l9_two_leaders_running_lane_change_with_map_actions(data, params, desir
 
 
 @SETTINGS
-@given(params=shield_params(), v_e=speeds(TWIN_MAX_SPEED), v_l=speeds(TWIN_MAX_SPEED),
-       gap=finite_floats(0.0, 200.0), u=finite_floats(0.0, 1.0))
+@given(
+    params=shield_params(),
+    v_e=speeds(TWIN_MAX_SPEED),
+    v_l=speeds(TWIN_MAX_SPEED),
+    gap=finite_floats(0.0, 200.0),
+    u=finite_floats(0.0, 1.0),
+)
 # Pinned: the first, wrong, L7 envelope claim (safe ⇔ accepted on the closed [-b_ego, a_max]) was refuted by
 # z3 at a = a_max = 0 < a* (v_e = v_l = 0, gap = 15/8, D_s = 0): a_max is safe but not < upper = a_max.
 @example(params=ShieldParams(min_headway=0.0, accel_max=0.0), v_e=0.0, v_l=0.0, gap=15 / 8, u=1.0)

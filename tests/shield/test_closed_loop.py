@@ -13,6 +13,7 @@ non-reacting profile does not do, so it may drive through the ego. Such a neighb
 forward-headway check until it is in a lane the ego does not occupy (it is not a forward neighbour that
 the shield is responsible for). One neighbour per lane keeps neighbours from driving through each other.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -62,9 +63,13 @@ def run_closed_loop(ego_v, others, profiles, n_lanes, ego_lane, rng, steps, alwa
         v_lo = np.zeros(NUM_ROLES)
         v_hi = np.zeros(NUM_ROLES)
         rel = s_o - s_e
-        for role, lane_k, ahead in ((Role.LEADER_SOURCE, lane, True), (Role.LEADER_LEFT, lane - 1, True),
-                                    (Role.LEADER_RIGHT, lane + 1, True), (Role.FOLLOWER_LEFT, lane - 1, False),
-                                    (Role.FOLLOWER_RIGHT, lane + 1, False)):
+        for role, lane_k, ahead in (
+            (Role.LEADER_SOURCE, lane, True),
+            (Role.LEADER_LEFT, lane - 1, True),
+            (Role.LEADER_RIGHT, lane + 1, True),
+            (Role.FOLLOWER_LEFT, lane - 1, False),
+            (Role.FOLLOWER_RIGHT, lane + 1, False),
+        ):
             mask = (lane_o == lane_k) & ((rel > 0) if ahead else (rel <= 0))
             if not mask.any():
                 continue
@@ -72,12 +77,17 @@ def run_closed_loop(ego_v, others, profiles, n_lanes, ego_lane, rng, steps, alwa
             gap_lo[role] = abs(rel[j]) - LENGTH
             v_lo[role] = v_hi[role] = v_o[j]
         running = Behaviour.KL if target == lane else (Behaviour.CL if target < lane else Behaviour.CR)
-        proposed = running if running != Behaviour.KL else (
-            rng.integers(1, 3) if always_change else rng.integers(0, 3))
+        proposed = running if running != Behaviour.KL else (rng.integers(1, 3) if always_change else rng.integers(0, 3))
         inputs = ShieldInput(
-            speed=np.array(v_e), lane=np.array(lane), n_lanes=np.array(n_lanes), running=np.array(int(running)),
-            gap=Box(gap_lo, gap_lo.copy()), neighbour_speed=Box(v_lo, v_hi), proposed=np.array(int(proposed)),
-            desired_accel=np.array(rng.choice([P.accel_max, rng.uniform(-1, P.accel_max)])))
+            speed=np.array(v_e),
+            lane=np.array(lane),
+            n_lanes=np.array(n_lanes),
+            running=np.array(int(running)),
+            gap=Box(gap_lo, gap_lo.copy()),
+            neighbour_speed=Box(v_lo, v_hi),
+            proposed=np.array(int(proposed)),
+            desired_accel=np.array(rng.choice([P.accel_max, rng.uniform(-1, P.accel_max)])),
+        )
         d = map_actions(inputs, P)
         beh, a_e = int(d.behaviour), float(d.accel)
         n_es += beh == Behaviour.ES
@@ -121,8 +131,9 @@ def scenes(draw):
 def test_closed_loop_keeps_headway(scene, always_change):
     """Under any neighbour accelerations within bounds, every forward headway stays > D_s, also between steps."""
     v_e, others, profiles, n_lanes, ego_lane, steps, seed = scene
-    min_headway, _ = run_closed_loop(v_e, others, profiles, n_lanes, ego_lane, np.random.default_rng(seed),
-                                     steps, always_change)
+    min_headway, _ = run_closed_loop(
+        v_e, others, profiles, n_lanes, ego_lane, np.random.default_rng(seed), steps, always_change
+    )
     assert min_headway > P.min_headway, min_headway
 
 
@@ -141,6 +152,7 @@ def test_brake_release_cycles():
     """Brake–release cycles of the leader (1 s at -6, 1 s at +3) never break the headway over 400 steps."""
     phase = (np.arange(400) // 10) % 2
     profiles = np.where(phase == 0, -P.brake_other, P.accel_other_max)[None, :]
-    min_headway, _ = run_closed_loop(25.0, [(P.min_headway + 10 + LENGTH, 25.0, 1)], profiles, 3, 1,
-                                     np.random.default_rng(1), 400)
+    min_headway, _ = run_closed_loop(
+        25.0, [(P.min_headway + 10 + LENGTH, 25.0, 1)], profiles, 3, 1, np.random.default_rng(1), 400
+    )
     assert min_headway > P.min_headway

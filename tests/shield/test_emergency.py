@@ -1,4 +1,5 @@
 """Tests of cavshield.shield.emergency: ES is admissible from every invariant state (L5 twin), clipping rules."""
+
 from __future__ import annotations
 
 from fractions import Fraction
@@ -8,8 +9,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavshield.shield import ops
-from cavshield.shield.emergency import (ACCEL_MARGIN, emergency_acceleration, emergency_obligation_holds,
-                              normal_range_acceleration)
+from cavshield.shield.emergency import (
+    ACCEL_MARGIN,
+    emergency_acceleration,
+    emergency_obligation_holds,
+    normal_range_acceleration,
+)
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.safe_distance import is_safe_distance, max_safe_acceleration
 from tests.strategies import exact_params, finite_floats, gaps, invariant_states, shield_params, speeds

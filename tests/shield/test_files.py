@@ -1,4 +1,5 @@
 """Tests of cavshield.shield.files: atomic writes leave either the old or the complete new file, and no temp file."""
+
 from __future__ import annotations
 
 import json

@@ -1,4 +1,5 @@
 """Tests of cavshield.shield.lane_change: the RSS safe distance, the cut-in rule and the lane-change leader rule."""
+
 from __future__ import annotations
 
 from fractions import Fraction
@@ -8,8 +9,12 @@ import pytest
 from hypothesis import given, settings
 
 from cavshield.shield import ops
-from cavshield.shield.lane_change import (cut_in_implies_follower_invariant, is_safe_cut_in, lane_change_leader_safe,
-                                rss_safe_longitudinal_distance_same_direction)
+from cavshield.shield.lane_change import (
+    cut_in_implies_follower_invariant,
+    is_safe_cut_in,
+    lane_change_leader_safe,
+    rss_safe_longitudinal_distance_same_direction,
+)
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.safe_distance import invariant_holds
 from tests.strategies import exact_params, finite_floats, gaps, shield_params, speeds
@@ -22,8 +27,7 @@ def test_rss_anchor_equal_speeds():
     """100 km/h both, ρ = 1 s, a = 3, b_min = 4, b_max = 6: 27.78 + 1.5 + 30.78^2/8 - 64.30 = 83.39 m."""
     v = 100 / 3.6
     expected = v * 1.0 + 1.5 + (v + 3.0) ** 2 / 8 - v * v / 12
-    assert float(rss_safe_longitudinal_distance_same_direction(v, v, 1.0, 3.0, 4.0, 6.0)) == pytest.approx(
-        expected)
+    assert float(rss_safe_longitudinal_distance_same_direction(v, v, 1.0, 3.0, 4.0, 6.0)) == pytest.approx(expected)
     assert expected == pytest.approx(83.39, abs=0.01)
 
 
@@ -36,14 +40,21 @@ def test_rss_clamps_at_zero():
 @given(speeds(), speeds(), finite_floats(0, 2), finite_floats(0, 4), finite_floats(1, 8), finite_floats(1, 8))
 def test_rss_closed_form_sweep(v_r, v_f, rho, a, b_min, b_max):
     """The RSS distance equals Definition 1's closed form."""
-    closed = max(0.0, v_r * rho + a * rho ** 2 / 2 + (v_r + rho * a) ** 2 / (2 * b_min) - v_f ** 2 / (2 * b_max))
+    closed = max(0.0, v_r * rho + a * rho**2 / 2 + (v_r + rho * a) ** 2 / (2 * b_min) - v_f**2 / (2 * b_max))
     got = float(rss_safe_longitudinal_distance_same_direction(v_r, v_f, rho, a, b_min, b_max))
     assert got == pytest.approx(closed, rel=1e-9, abs=1e-9)
 
 
 @settings(max_examples=300)
-@given(speeds(), speeds(), finite_floats(0, 2), finite_floats(0, 4), finite_floats(1, 8), finite_floats(1, 8),
-       finite_floats(0, 5))
+@given(
+    speeds(),
+    speeds(),
+    finite_floats(0, 2),
+    finite_floats(0, 4),
+    finite_floats(1, 8),
+    finite_floats(1, 8),
+    finite_floats(0, 5),
+)
 def test_rss_monotone(v_r, v_f, rho, a, b_min, b_max, dv):
     """The RSS distance grows with the rear speed and shrinks with the front speed."""
     base = float(rss_safe_longitudinal_distance_same_direction(v_r, v_f, rho, a, b_min, b_max))
@@ -53,7 +64,7 @@ def test_rss_monotone(v_r, v_f, rho, a, b_min, b_max, dv):
 
 def test_cut_in_rule_anchor():
     """At 20 m/s both: gap must exceed 18.5 + 54.292 m (20 + 1.5 + 23^2/8 - 20^2/12)."""
-    need = 18.5 + 20 + 1.5 + 23 ** 2 / 8 - 400 / 12
+    need = 18.5 + 20 + 1.5 + 23**2 / 8 - 400 / 12
     assert bool(is_safe_cut_in(need + 0.01, 20.0, 20.0, P))
     assert not bool(is_safe_cut_in(need - 0.01, 20.0, 20.0, P))
 
@@ -81,7 +92,7 @@ def test_float_rules_never_accept_what_exact_rejects(gap, v_e, v_o, params):
 def test_leader_rule_is_braking_profile():
     """Rule 1 at 30 m/s behind a 30 m/s leader: -3 m/s^2 for 2.1 s then -6: gap > 18.5 + 103.2 - 75 m."""
     v1 = 30 - 3 * 2.1  # 23.7 m/s after the manoeuvre and the response time
-    need = 18.5 + 2.1 * (30 + v1) / 2 + v1 ** 2 / 12 - 30 ** 2 / 12
+    need = 18.5 + 2.1 * (30 + v1) / 2 + v1**2 / 12 - 30**2 / 12
     assert bool(lane_change_leader_safe(need + 0.01, 30.0, 30.0, P))
     assert not bool(lane_change_leader_safe(need - 0.01, 30.0, 30.0, P))
 

@@ -1,4 +1,5 @@
 """Tests of cavshield.shield.mapping (Φ): semantics, order, reasons, totality, exact soundness, bad inputs, shapes."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -12,8 +13,16 @@ from hypothesis import strategies as st
 from cavshield.shield import ops
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
-from cavshield.shield.mapping import (NO_ROLE, Constraint, Role, ShieldInput, decode_reason, make_input, map_actions,
-                            reason_code)
+from cavshield.shield.mapping import (
+    NO_ROLE,
+    Constraint,
+    Role,
+    ShieldInput,
+    decode_reason,
+    make_input,
+    map_actions,
+    reason_code,
+)
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
 from cavshield.shield.safe_distance import is_safe_distance
@@ -91,9 +100,13 @@ def mirror(inputs: ShieldInput) -> ShieldInput:
     swap = np.array([KL, CR, CL])
     perm = [Role.LEADER_SOURCE, Role.LEADER_RIGHT, Role.LEADER_LEFT, Role.FOLLOWER_RIGHT, Role.FOLLOWER_LEFT]
     return dataclasses.replace(
-        inputs, lane=np.asarray(inputs.n_lanes) - 1 - inputs.lane, running=swap[inputs.running],
-        proposed=swap[inputs.proposed], gap=Box(inputs.gap.lo[..., perm], inputs.gap.hi[..., perm]),
-        neighbour_speed=Box(inputs.neighbour_speed.lo[..., perm], inputs.neighbour_speed.hi[..., perm]))
+        inputs,
+        lane=np.asarray(inputs.n_lanes) - 1 - inputs.lane,
+        running=swap[inputs.running],
+        proposed=swap[inputs.proposed],
+        gap=Box(inputs.gap.lo[..., perm], inputs.gap.hi[..., perm]),
+        neighbour_speed=Box(inputs.neighbour_speed.lo[..., perm], inputs.neighbour_speed.hi[..., perm]),
+    )
 
 
 @settings(max_examples=150, deadline=None)
@@ -145,13 +158,13 @@ def test_applied_accelerations_pass_the_exact_predicate(inputs):
             vl = F(float(inputs.neighbour_speed.lo[i, role]))
             assert is_safe_distance(F(g), v, vl, a, ep.response_time, ep, ops.EXACT), (i, role)
         if beh in (CL, CR) and run == KL:
-            lead, fol = (Role.LEADER_LEFT, Role.FOLLOWER_LEFT) if beh == CL else (Role.LEADER_RIGHT,
-                                                                                   Role.FOLLOWER_RIGHT)
+            lead, fol = (
+                (Role.LEADER_LEFT, Role.FOLLOWER_LEFT) if beh == CL else (Role.LEADER_RIGHT, Role.FOLLOWER_RIGHT)
+            )
             for role in (Role.LEADER_SOURCE, lead):
                 g = float(inputs.gap.lo[i, role])
                 if np.isfinite(g):
-                    assert lane_change_leader_safe(F(g), v, F(float(inputs.neighbour_speed.lo[i, role])), ep,
-                                                   ops.EXACT)
+                    assert lane_change_leader_safe(F(g), v, F(float(inputs.neighbour_speed.lo[i, role])), ep, ops.EXACT)
             g = float(inputs.gap.lo[i, fol])
             if np.isfinite(g):
                 assert is_safe_cut_in(F(g), v, F(float(inputs.neighbour_speed.hi[i, fol])), ep, ops.EXACT)
@@ -160,28 +173,40 @@ def test_applied_accelerations_pass_the_exact_predicate(inputs):
 @pytest.mark.parametrize("shape", [(), (3,), (2, 4)])
 def test_batch_shapes(shape):
     """Φ accepts any batch shape and returns arrays of that shape (and shape + (3,) for safe / reason)."""
-    d = map_actions(make_input(np.full(shape, 20.0), np.zeros(shape, dtype=np.int64), leader_gap=40.0,
-                               leader_speed=20.0), P)
+    d = map_actions(
+        make_input(np.full(shape, 20.0), np.zeros(shape, dtype=np.int64), leader_gap=40.0, leader_speed=20.0), P
+    )
     assert d.behaviour.shape == shape and d.accel.shape == shape and d.safe.shape == shape + (3,)
 
 
-@pytest.mark.parametrize("field, mutate", [
-    ("speed", lambda i: dataclasses.replace(i, speed=np.array([np.nan, 1.0]))),
-    ("speed", lambda i: dataclasses.replace(i, speed=np.array([-1.0, 1.0]))),
-    ("desired_accel", lambda i: dataclasses.replace(i, desired_accel=np.array([np.inf, 0.0]))),
-    ("proposed", lambda i: dataclasses.replace(i, proposed=np.array([3, 0]))),
-    ("proposed", lambda i: dataclasses.replace(i, proposed=np.array([0, 0, 0]))),
-    ("lane", lambda i: dataclasses.replace(i, lane=np.array([5, 0]))),
-    ("gap", lambda i: dataclasses.replace(i, gap=Box(i.gap.lo[:, :3], i.gap.hi[:, :3]))),
-    ("gap", lambda i: dataclasses.replace(i, gap=Box(i.gap.lo + 1.0, i.gap.lo))),
-    ("gap", lambda i: dataclasses.replace(i, gap=Box(np.where(i.gap.lo > 0, np.nan, 0), i.gap.hi))),
-    ("neighbour_speed", lambda i: dataclasses.replace(
-        i, neighbour_speed=Box(i.neighbour_speed.lo - 100.0, i.neighbour_speed.hi))),
-])
+@pytest.mark.parametrize(
+    "field, mutate",
+    [
+        ("speed", lambda i: dataclasses.replace(i, speed=np.array([np.nan, 1.0]))),
+        ("speed", lambda i: dataclasses.replace(i, speed=np.array([-1.0, 1.0]))),
+        ("desired_accel", lambda i: dataclasses.replace(i, desired_accel=np.array([np.inf, 0.0]))),
+        ("proposed", lambda i: dataclasses.replace(i, proposed=np.array([3, 0]))),
+        ("proposed", lambda i: dataclasses.replace(i, proposed=np.array([0, 0, 0]))),
+        ("lane", lambda i: dataclasses.replace(i, lane=np.array([5, 0]))),
+        ("gap", lambda i: dataclasses.replace(i, gap=Box(i.gap.lo[:, :3], i.gap.hi[:, :3]))),
+        ("gap", lambda i: dataclasses.replace(i, gap=Box(i.gap.lo + 1.0, i.gap.lo))),
+        ("gap", lambda i: dataclasses.replace(i, gap=Box(np.where(i.gap.lo > 0, np.nan, 0), i.gap.hi))),
+        (
+            "neighbour_speed",
+            lambda i: dataclasses.replace(i, neighbour_speed=Box(i.neighbour_speed.lo - 100.0, i.neighbour_speed.hi)),
+        ),
+    ],
+)
 def test_bad_inputs_raise_naming_the_field(field, mutate):
     """The checked API raises ValueError naming the bad field."""
-    good = make_input(np.array([20.0, 10.0]), np.array([0, 1]), leader_gap=50.0, leader_speed=10.0,
-                      left_follower_gap=40.0, left_follower_speed=5.0)
+    good = make_input(
+        np.array([20.0, 10.0]),
+        np.array([0, 1]),
+        leader_gap=50.0,
+        leader_speed=10.0,
+        left_follower_gap=40.0,
+        left_follower_speed=5.0,
+    )
     map_actions(good, P)
     with pytest.raises(ValueError, match=field):
         map_actions(mutate(good), P)
@@ -189,8 +214,12 @@ def test_bad_inputs_raise_naming_the_field(field, mutate):
 
 def test_fast_path_never_certifies_non_finite():
     """Without validation, a NaN / inf / negative row gets ES at -b_ego and no action is marked safe."""
-    inputs = make_input(np.array([np.nan, 20.0, -3.0, 20.0]), np.zeros(4, dtype=np.int64),
-                        leader_gap=np.array([50.0, 50.0, 50.0, np.nan]), leader_speed=20.0)
+    inputs = make_input(
+        np.array([np.nan, 20.0, -3.0, 20.0]),
+        np.zeros(4, dtype=np.int64),
+        leader_gap=np.array([50.0, 50.0, 50.0, np.nan]),
+        leader_speed=20.0,
+    )
     d = map_actions(inputs, P, check=False)
     assert np.all(d.behaviour == ES) or (d.behaviour[1] == KL and np.all(d.behaviour[[0, 2, 3]] == ES))
     assert np.all(d.behaviour[[0, 2, 3]] == ES) and np.all(d.accel[[0, 2, 3]] == -P.brake_ego)
@@ -223,10 +252,15 @@ def test_hoisted_predicates_are_bit_identical(inputs, accel):
     g = np.where(np.isfinite(inputs.gap.lo[:, :3]), inputs.gap.lo[:, :3], 1e9)
     v, vl = inputs.speed[:, None], inputs.neighbour_speed.lo[:, :3]
     stop = stopping_distance(vl, P.brake_other)
-    d1 = distance_accelerate_then_brake(inputs.speed, -P.brake_normal, P.lane_change_duration + P.response_time,
-                                        P.brake_ego)
-    np.testing.assert_array_equal(gap_exceeds_safe_distance(g, d1[:, None], stop, P, P.numeric_margin),
-                                  lane_change_leader_safe(g, v, vl, P, ops.NUMPY, P.numeric_margin))
+    d1 = distance_accelerate_then_brake(
+        inputs.speed, -P.brake_normal, P.lane_change_duration + P.response_time, P.brake_ego
+    )
+    np.testing.assert_array_equal(
+        gap_exceeds_safe_distance(g, d1[:, None], stop, P, P.numeric_margin),
+        lane_change_leader_safe(g, v, vl, P, ops.NUMPY, P.numeric_margin),
+    )
     da = distance_accelerate_then_brake(inputs.speed, accel, P.response_time, P.brake_ego)
-    np.testing.assert_array_equal(gap_exceeds_safe_distance(g, da[:, None], stop, P, P.numeric_margin),
-                                  is_safe_distance(g, v, vl, accel, P.response_time, P, ops.NUMPY, P.numeric_margin))
+    np.testing.assert_array_equal(
+        gap_exceeds_safe_distance(g, da[:, None], stop, P, P.numeric_margin),
+        is_safe_distance(g, v, vl, accel, P.response_time, P, ops.NUMPY, P.numeric_margin),
+    )

@@ -1,4 +1,5 @@
 """Tests of cavshield.shield.mpc: accepted plans pass the exact per-step check; lateral manoeuvre; fallback; config."""
+
 from __future__ import annotations
 
 from fractions import Fraction
@@ -41,8 +42,16 @@ def leader(gap: float, width: float, speed: float, speed_width: float) -> tuple[
 
 
 @settings(max_examples=40, deadline=None)
-@given(speeds(35.0), finite_floats(-3, 3), finite_floats(15, 160), finite_floats(0, 2), speeds(35.0),
-       finite_floats(0, 1), st.one_of(st.just(np.inf), finite_floats(15, 160)), speeds(35.0))
+@given(
+    speeds(35.0),
+    finite_floats(-3, 3),
+    finite_floats(15, 160),
+    finite_floats(0, 2),
+    speeds(35.0),
+    finite_floats(0, 1),
+    st.one_of(st.just(np.inf), finite_floats(15, 160)),
+    speeds(35.0),
+)
 def test_accepted_plans_pass_the_exact_check(v0, desired, g_s, w, v_s, vw, g_t, v_t):
     """Every plan the MPC accepts passes the per-step predicate in exact rational arithmetic."""
     src_gap, src_speed = leader(g_s, w, v_s, vw)
@@ -62,8 +71,10 @@ def test_accepted_plans_pass_the_exact_check(v0, desired, g_s, w, v_s, vw, g_t, 
 @given(speeds(35.0), finite_floats(15, 160), speeds(35.0), finite_floats(15, 160), speeds(35.0))
 def test_rule_one_implies_a_verified_plan(v0, g_s, v_s, g_t, v_t):
     """Where rule 1 holds for both leaders, the MPC always returns an accepted plan (QP or braking fallback)."""
-    if not (bool(lane_change_leader_safe(g_s, v0, v_s, P, margin=P.numeric_margin))
-            and bool(lane_change_leader_safe(g_t, v0, v_t, P, margin=P.numeric_margin))):
+    if not (
+        bool(lane_change_leader_safe(g_s, v0, v_s, P, margin=P.numeric_margin))
+        and bool(lane_change_leader_safe(g_t, v0, v_t, P, margin=P.numeric_margin))
+    ):
         return
     plan = MPC.plan(v0, 0.0, Box.point(g_s), Box.point(v_s), Box.point(g_t), Box.point(v_t))
     assert plan.accepted, plan.source
@@ -113,10 +124,12 @@ def test_non_finite_gaps_are_never_certified(bad_gap):
     free = MPC.plan(25.0, 0.0, Box.point(np.inf), Box.point(0.0), Box.point(np.inf), Box.point(0.0))
     assert free.accepted
     for leaders in ([Box(bad_gap, bad_gap), Box.point(np.inf)], [Box.point(np.inf), Box(bad_gap, bad_gap)]):
-        assert not plan_is_safe(free.position, free.speed, free.accel, leaders, [Box.point(20.0)] * 2,
-                                leaders[1], Box.point(20.0), P)
-    inputs = make_input(np.array([25.0]), np.array([int(Behaviour.CL)]),
-                        left_leader_gap=np.array([bad_gap]), left_leader_speed=25.0)
+        assert not plan_is_safe(
+            free.position, free.speed, free.accel, leaders, [Box.point(20.0)] * 2, leaders[1], Box.point(20.0), P
+        )
+    inputs = make_input(
+        np.array([25.0]), np.array([int(Behaviour.CL)]), left_leader_gap=np.array([bad_gap]), left_leader_speed=25.0
+    )
     assert not MPC.verifier()(np.array([0]), inputs, int(Behaviour.CL)).any()
 
 
@@ -141,14 +154,25 @@ def test_rollout_clamps_at_zero():
 def test_verifier_in_map_actions():
     """With the MPC as rule-4 verifier, a free-road CL is kept and a blocked one falls back to KL."""
     verifier = MPC.verifier()
-    d = map_actions(make_input(np.array([25.0, 25.0]), np.array([int(Behaviour.CL)] * 2),
-                               left_leader_gap=np.array([np.inf, 200.0]), left_leader_speed=25.0),
-                    P, lane_change_verifier=verifier)
+    d = map_actions(
+        make_input(
+            np.array([25.0, 25.0]),
+            np.array([int(Behaviour.CL)] * 2),
+            left_leader_gap=np.array([np.inf, 200.0]),
+            left_leader_speed=25.0,
+        ),
+        P,
+        lane_change_verifier=verifier,
+    )
     assert d.behaviour.tolist() == [int(Behaviour.CL)] * 2
     # A stopped car 20 m ahead in the left lane: CL is rejected, the free own lane keeps KL.
-    d = map_actions(make_input(np.array([25.0]), np.array([int(Behaviour.CL)]),
-                               left_leader_gap=np.array([20.0]), left_leader_speed=0.0),
-                    P, lane_change_verifier=verifier)
+    d = map_actions(
+        make_input(
+            np.array([25.0]), np.array([int(Behaviour.CL)]), left_leader_gap=np.array([20.0]), left_leader_speed=0.0
+        ),
+        P,
+        lane_change_verifier=verifier,
+    )
     assert d.behaviour.tolist() == [int(Behaviour.KL)]
     assert d.changed.tolist() == [True]
 
@@ -165,8 +189,12 @@ def test_ipopt_form_agrees_with_the_qp_form():
     """The nonlinear (casadi + ipopt) form accepts the same lane changes, and its plans pass the exact check."""
     nlp = LaneChangeMPC(P, MPCConfig(solver="ipopt"))
     ep = exact_params(P)
-    cases = [(25.0, 1.0, 120.0, 25.0, 150.0, 25.0), (30.0, 0.0, 48.0, 30.0, 48.0, 30.0),
-             (20.0, 2.0, 60.0, 15.0, 80.0, 20.0), (25.0, 0.0, 30.0, 0.0, 200.0, 30.0)]
+    cases = [
+        (25.0, 1.0, 120.0, 25.0, 150.0, 25.0),
+        (30.0, 0.0, 48.0, 30.0, 48.0, 30.0),
+        (20.0, 2.0, 60.0, 15.0, 80.0, 20.0),
+        (25.0, 0.0, 30.0, 0.0, 200.0, 30.0),
+    ]
     for v0, desired, g_s, v_s, g_t, v_t in cases:
         boxes = (Box.point(g_s), Box.point(v_s), Box.point(g_t), Box.point(v_t))
         qp, nl = MPC.plan(v0, desired, *boxes), nlp.plan(v0, desired, *boxes)

@@ -1,4 +1,5 @@
 """Tests of cavshield.shield.priority: priority order, commitments injected, no two CAVs claim the same gap."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -57,8 +58,13 @@ def test_earlier_cav_becomes_leader_of_later():
 def test_far_commitment_does_not_replace_a_closer_neighbour():
     """An injected CAV farther away than the existing neighbour leaves the role's box unchanged."""
     inputs, pos, length, ring = two_cavs([0, 1], [CR, KL], [300.0, 100.0])
-    inputs = make_input(np.array([[25.0, 25.0]]), np.array([[CR, KL]]), lane=np.array([[0, 1]]),
-                        leader_gap=np.array([[np.inf, 40.0]]), leader_speed=20.0)
+    inputs = make_input(
+        np.array([[25.0, 25.0]]),
+        np.array([[CR, KL]]),
+        lane=np.array([[0, 1]]),
+        leader_gap=np.array([[np.inf, 40.0]]),
+        leader_speed=20.0,
+    )
     commits = np.array([[True, False]])
     out = inject_commitments(inputs, commits, np.array([[1, 1]]), pos, length, ring, np.ones((1, 2), bool))
     assert float(out.gap.lo[0, 1, Role.LEADER_SOURCE]) == 40.0

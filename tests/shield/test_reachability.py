@@ -1,4 +1,5 @@
 """Tests of cavshield.shield.reachability: interval operations, reachable boxes, measurement widening, occupancy."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -6,9 +7,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cavshield.shield.reachability import (Box, box_add, box_clip_below, box_contains, box_hull, box_intersect, box_sub,
-                                 box_widen, braking_travel, lane_change_occupancy, measurement_box,
-                                 neighbour_box_now, reachable_box)
+from cavshield.shield.reachability import (
+    Box,
+    box_add,
+    box_clip_below,
+    box_contains,
+    box_hull,
+    box_intersect,
+    box_sub,
+    box_widen,
+    braking_travel,
+    lane_change_occupancy,
+    measurement_box,
+    neighbour_box_now,
+    reachable_box,
+)
 from tests.strategies import finite_floats, speeds
 
 BRAKE, ACCEL = 6.0, 3.0  # [m/s^2] b_other, a_other_max of the default ShieldParams
@@ -41,8 +54,14 @@ def test_interval_rules():
     assert bool(box_contains(a, 2.0)) and not bool(box_contains(a, 3.5))
 
 
-@given(finite_floats(-50, 50), finite_floats(0, 10), finite_floats(-50, 50), finite_floats(0, 10),
-       finite_floats(-100, 100), finite_floats(-100, 100))
+@given(
+    finite_floats(-50, 50),
+    finite_floats(0, 10),
+    finite_floats(-50, 50),
+    finite_floats(0, 10),
+    finite_floats(-100, 100),
+    finite_floats(-100, 100),
+)
 def test_sub_contains_all_differences(a_lo, a_w, b_lo, b_w, fa, fb):
     """x ∈ a and y ∈ b imply x - y ∈ box_sub(a, b) and x + y ∈ box_add(a, b)."""
     a, b = Box(a_lo, a_lo + a_w), Box(b_lo, b_lo + b_w)
@@ -59,8 +78,14 @@ def test_braking_travel_anchor():
 
 
 @settings(max_examples=60, deadline=None)
-@given(finite_floats(0, 200), finite_floats(0, 3), speeds(40.0), finite_floats(0, 2),
-       st.integers(0, 2**32 - 1), st.sampled_from(["random", "hard_brake", "full_accel", "brake_release"]))
+@given(
+    finite_floats(0, 200),
+    finite_floats(0, 3),
+    speeds(40.0),
+    finite_floats(0, 2),
+    st.integers(0, 2**32 - 1),
+    st.sampled_from(["random", "hard_brake", "full_accel", "brake_release"]),
+)
 def test_sampled_trajectories_stay_in_reachable_boxes(s0, s_width, v0, v_width, seed, kind):
     """Every trajectory from inside the initial box under accel ∈ [-b, a] stays in the box at every step."""
     rng = np.random.default_rng(seed)
@@ -96,8 +121,14 @@ def test_reachable_bounds_are_attained():
 
 
 @settings(max_examples=60, deadline=None)
-@given(finite_floats(5, 150), speeds(35.0), finite_floats(0, 2), finite_floats(0, 1), finite_floats(0, 0.5),
-       st.integers(0, 2**32 - 1))
+@given(
+    finite_floats(5, 150),
+    speeds(35.0),
+    finite_floats(0, 2),
+    finite_floats(0, 1),
+    finite_floats(0, 0.5),
+    st.integers(0, 2**32 - 1),
+)
 def test_aged_noisy_measurement_contains_truth(gap_then, v_then, pos_err, speed_err, age, seed):
     """A measurement with bounded error, ``age`` seconds old, gives a box containing the true gap now."""
     rng = np.random.default_rng(seed)
@@ -108,8 +139,9 @@ def test_aged_noisy_measurement_contains_truth(gap_then, v_then, pos_err, speed_
     s, _ = simulate(0.0, v_then, accels, dt=0.01)
     ego_travel = rng.uniform(0, 20) * age
     true_gap_now = gap_then + s[-1] - ego_travel
-    gap_box, speed_box = neighbour_box_now(measured_gap, measured_speed, pos_err, speed_err, steps * 0.01,
-                                           BRAKE, ACCEL, ego_travel)
+    gap_box, speed_box = neighbour_box_now(
+        measured_gap, measured_speed, pos_err, speed_err, steps * 0.01, BRAKE, ACCEL, ego_travel
+    )
     assert box_contains(gap_box, true_gap_now, 1e-9)
     assert float(speed_box.lo) >= 0.0
 

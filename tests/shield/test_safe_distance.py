@@ -1,4 +1,5 @@
 """Tests of cavshield.shield.safe_distance: hand anchors, closed-form sweeps, a* correctness, float vs exact."""
+
 from __future__ import annotations
 
 from fractions import Fraction
@@ -10,8 +11,15 @@ from hypothesis import strategies as st
 
 from cavshield.shield import ops
 from cavshield.shield.params import ShieldParams
-from cavshield.shield.safe_distance import (acceleration_envelope, distance_accelerate_then_brake, invariant_holds,
-                                  is_safe_distance, max_safe_acceleration, safe_distance, stopping_distance)
+from cavshield.shield.safe_distance import (
+    acceleration_envelope,
+    distance_accelerate_then_brake,
+    invariant_holds,
+    is_safe_distance,
+    max_safe_acceleration,
+    safe_distance,
+    stopping_distance,
+)
 from tests.strategies import exact_params, finite_floats, gaps, invariant_states, shield_params, speeds
 
 P = ShieldParams()
@@ -124,7 +132,8 @@ def test_margin_is_needed_at_the_boundary():
     for v_e, v_l, a in zip(rng.uniform(0, 40, 2000), rng.uniform(0, 40, 2000), rng.uniform(-3, 3, 2000)):
         gap = float(np.nextafter(float(safe_distance(v_e, v_l, a, 0.1, params)), np.inf))
         if bool(is_safe_distance(gap, v_e, v_l, a, 0.1, params, ops.NUMPY, 0.0)) and not is_safe_distance(
-                F(gap), F(float(v_e)), F(float(v_l)), F(float(a)), F(0.1), exact_params(params), ops.EXACT):
+            F(gap), F(float(v_e)), F(float(v_l)), F(float(a)), F(0.1), exact_params(params), ops.EXACT
+        ):
             wrongly_accepted += 1
     assert wrongly_accepted > 0
 

@@ -1,4 +1,5 @@
 """`cavshield verify` end to end: exit codes, report table, JSON, counterexample files, --replay."""
+
 from __future__ import annotations
 
 import json
@@ -24,8 +25,23 @@ def _config(tmp_path, **keys):
 def test_sound_configuration_passes_and_writes_json(tmp_path, capsys):
     """The default shield: exit 0, a table row per part, and a JSON report with ok = true."""
     report = tmp_path / "report.json"
-    status = main(["verify", "--config", _config(tmp_path), "--grid", "--properties", "3", "--json", str(report),
-                   "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")])
+    status = main(
+        [
+            "verify",
+            "--config",
+            _config(tmp_path),
+            "--grid",
+            "--properties",
+            "3",
+            "--json",
+            str(report),
+            "--no-progress",
+            "--workers",
+            "1",
+            "--counterexample-dir",
+            str(tmp_path / "cx"),
+        ]
+    )
     out = capsys.readouterr().out
     assert status == 0, out
     assert "verify: PASS" in out and "cases checked" in out
@@ -39,8 +55,19 @@ def test_sound_configuration_passes_and_writes_json(tmp_path, capsys):
 def test_planted_bug_fails_saves_and_replays(tmp_path, capsys):
     """ε removed: exit 1, the grid counterexample is saved, and --replay reproduces it (exit 1)."""
     cx = tmp_path / "cx"
-    status = main(["verify", "--config", _config(tmp_path, response_time=0.0, allow_unsound=True), "--grid",
-                   "--no-progress", "--workers", "1", "--counterexample-dir", str(cx)])
+    status = main(
+        [
+            "verify",
+            "--config",
+            _config(tmp_path, response_time=0.0, allow_unsound=True),
+            "--grid",
+            "--no-progress",
+            "--workers",
+            "1",
+            "--counterexample-dir",
+            str(cx),
+        ]
+    )
     out = capsys.readouterr().out
     assert status == 1 and "verify: FAIL" in out
     saved = cx / "grid.json"
@@ -57,9 +84,22 @@ def test_proofs_part_names_violated_side_condition(tmp_path, capsys, monkeypatch
     import cavshield.proofs.runner
 
     original = cavshield.proofs.runner.run_proofs
-    monkeypatch.setattr(cavshield.proofs.runner, "run_proofs", lambda params, **kw: original(params, **{**kw, "lemmas": ["L4"]}))
-    status = main(["verify", "--config", _config(tmp_path, brake_ego=8.0, allow_unsound=True), "--proofs",
-                   "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")])
+    monkeypatch.setattr(
+        cavshield.proofs.runner, "run_proofs", lambda params, **kw: original(params, **{**kw, "lemmas": ["L4"]})
+    )
+    status = main(
+        [
+            "verify",
+            "--config",
+            _config(tmp_path, brake_ego=8.0, allow_unsound=True),
+            "--proofs",
+            "--no-progress",
+            "--workers",
+            "1",
+            "--counterexample-dir",
+            str(tmp_path / "cx"),
+        ]
+    )
     out = capsys.readouterr().out
     assert status == 1
     assert "brake_ego (8.0) > brake_other (6.0)" in out
@@ -68,7 +108,9 @@ def test_proofs_part_names_violated_side_condition(tmp_path, capsys, monkeypatch
 
 def test_unknown_key_exits_2_naming_it(tmp_path, capsys):
     """A configuration with an unknown key is bad input: exit 2 and the key is named."""
-    status = main(["verify", "--config", _config(tmp_path, min_headwy=3.0), "--grid", "--no-progress", "--workers", "1"])
+    status = main(
+        ["verify", "--config", _config(tmp_path, min_headwy=3.0), "--grid", "--no-progress", "--workers", "1"]
+    )
     assert status == 2
     assert "min_headwy" in capsys.readouterr().err
 
@@ -86,10 +128,34 @@ def test_quick_preset_every_part_subprocess(tmp_path):
     """
     report = tmp_path / "quick.json"
     config = _config(tmp_path)
-    result = subprocess.run([sys.executable, "-m", "cavshield.cli", "verify", "--quick", "--config", config,
-                             "--proofs", "--grid", "--properties", "3", "--falsify", "8", "--json", str(report),
-                             "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")],
-                            capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cavshield.cli",
+            "verify",
+            "--quick",
+            "--config",
+            config,
+            "--proofs",
+            "--grid",
+            "--properties",
+            "3",
+            "--falsify",
+            "8",
+            "--json",
+            str(report),
+            "--no-progress",
+            "--workers",
+            "1",
+            "--counterexample-dir",
+            str(tmp_path / "cx"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
     data = json.loads(report.read_text())
     parts = {p["part"]: p for p in data["parts"]}
     assert set(parts) == {"proofs", "grid", "properties", "falsify"}
@@ -104,9 +170,27 @@ def test_quick_preset_subprocess(tmp_path):
     """`cavshield verify --quick` (full preset, every part) runs as a console command and writes its JSON."""
     report = tmp_path / "quick.json"
     env = dict(os.environ)
-    result = subprocess.run([sys.executable, "-m", "cavshield.cli", "verify", "--quick", "--json", str(report),
-                             "--no-progress", "--workers", "1", "--counterexample-dir", str(tmp_path / "cx")],
-                            capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cavshield.cli",
+            "verify",
+            "--quick",
+            "--json",
+            str(report),
+            "--no-progress",
+            "--workers",
+            "1",
+            "--counterexample-dir",
+            str(tmp_path / "cx"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+        cwd=tmp_path,
+    )
     data = json.loads(report.read_text())
     assert {p["part"] for p in data["parts"]} == {"proofs", "grid", "properties", "falsify"}
     assert result.returncode == (0 if data["ok"] else 1), result.stdout + result.stderr

@@ -1,13 +1,20 @@
 """Configuration files of `cavshield verify`: keys, values, side conditions, formats."""
+
 from __future__ import annotations
 
 import json
 
 import pytest
 
-from cavshield.verify.config import (GridSpec, UncertaintyBounds, VerifyConfig, config_from_mapping, load_config,
-                                   side_condition_violations)
 from cavshield.shield.params import ShieldParams
+from cavshield.verify.config import (
+    GridSpec,
+    UncertaintyBounds,
+    VerifyConfig,
+    config_from_mapping,
+    load_config,
+    side_condition_violations,
+)
 
 
 def test_unknown_key_is_named(tmp_path):
@@ -24,13 +31,16 @@ def test_unknown_grid_key_is_named():
         config_from_mapping({"grid": {"n_speeed": 3}})
 
 
-@pytest.mark.parametrize("key, value, pattern", [
-    ("min_headway", "18.5", "min_headway"),        # a string, not a number
-    ("brake_ego", -1.0, "brake_ego"),              # must be > 0
-    ("control_period", float("nan"), "control_period"),
-    ("perception_position_error", -0.1, "perception_position_error"),
-    ("allow_unsound", 1, "allow_unsound"),         # must be a boolean
-])
+@pytest.mark.parametrize(
+    "key, value, pattern",
+    [
+        ("min_headway", "18.5", "min_headway"),  # a string, not a number
+        ("brake_ego", -1.0, "brake_ego"),  # must be > 0
+        ("control_period", float("nan"), "control_period"),
+        ("perception_position_error", -0.1, "perception_position_error"),
+        ("allow_unsound", 1, "allow_unsound"),  # must be a boolean
+    ],
+)
 def test_bad_value_names_the_key(key, value, pattern):
     """A bad value raises ValueError whose message names the offending key."""
     with pytest.raises(ValueError, match=pattern):
@@ -61,11 +71,15 @@ def test_planted_bug_configuration_reports_its_side_conditions():
 def test_toml_and_json_give_the_same_configuration(tmp_path):
     """The same keys in TOML and JSON load to equal configurations."""
     toml_path = tmp_path / "c.toml"
-    toml_path.write_text("min_headway = 20.0\nperception_speed_error = 0.5\n[grid]\nn_speed = 11\n"
-                         "switch_fractions = [0.5]\n")
+    toml_path.write_text(
+        "min_headway = 20.0\nperception_speed_error = 0.5\n[grid]\nn_speed = 11\nswitch_fractions = [0.5]\n"
+    )
     json_path = tmp_path / "c.json"
-    json_path.write_text(json.dumps({"min_headway": 20.0, "perception_speed_error": 0.5,
-                                     "grid": {"n_speed": 11, "switch_fractions": [0.5]}}))
+    json_path.write_text(
+        json.dumps(
+            {"min_headway": 20.0, "perception_speed_error": 0.5, "grid": {"n_speed": 11, "switch_fractions": [0.5]}}
+        )
+    )
     a, b = load_config(toml_path), load_config(json_path)
     assert a == b
     assert a.shield.min_headway == 20.0 and a.bounds.perception_speed_error == 0.5
@@ -74,8 +88,11 @@ def test_toml_and_json_give_the_same_configuration(tmp_path):
 
 def test_to_dict_round_trips():
     """config_from_mapping(config.to_dict()) rebuilds the configuration (used by --replay)."""
-    config = VerifyConfig(shield=ShieldParams(response_time=0.0, allow_unsound=True),
-                          bounds=UncertaintyBounds(0.5, 0.2, 0.1), grid=GridSpec(n_speed=5, n_gap=7))
+    config = VerifyConfig(
+        shield=ShieldParams(response_time=0.0, allow_unsound=True),
+        bounds=UncertaintyBounds(0.5, 0.2, 0.1),
+        grid=GridSpec(n_speed=5, n_gap=7),
+    )
     assert config_from_mapping(json.loads(json.dumps(config.to_dict()))) == config
 
 

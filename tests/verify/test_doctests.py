@@ -1,4 +1,5 @@
 """The doctests of verify (pytest's --doctest-modules only covers tests/, shield/, proofs/)."""
+
 from __future__ import annotations
 
 import doctest
@@ -6,8 +7,12 @@ import importlib
 
 import pytest
 
-MODULES = ["cavshield.verify.kinematics", "cavshield.verify.lane_grid", "cavshield.verify.config",
-           "cavshield.verify.report"]
+MODULES = [
+    "cavshield.verify.kinematics",
+    "cavshield.verify.lane_grid",
+    "cavshield.verify.config",
+    "cavshield.verify.report",
+]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -1,13 +1,23 @@
 """The falsification campaign: adversarial closed-loop simulator episodes with the real shield."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cavshield.verify.config import UncertaintyBounds, VerifyConfig
-from cavshield.verify.falsify import (PARAMETERS, UNIT_EPISODES, EpisodeSpec, ExtremeErrors, physical_parameters,
-                                    population_size, replay_episode, run_falsify, run_unit)
 from cavshield.shield.params import ShieldParams
+from cavshield.verify.config import UncertaintyBounds, VerifyConfig
+from cavshield.verify.falsify import (
+    PARAMETERS,
+    UNIT_EPISODES,
+    EpisodeSpec,
+    ExtremeErrors,
+    physical_parameters,
+    population_size,
+    replay_episode,
+    run_falsify,
+    run_unit,
+)
 
 #: Short episodes (10 s) keep the tests fast; the campaign default is 20 s.
 SHORT = EpisodeSpec(steps=100)
@@ -18,8 +28,8 @@ def test_parameters_map_the_unit_box_to_the_physical_ranges():
     low = physical_parameters(np.zeros((1, len(PARAMETERS))), SHORT, 0.1)
     high = physical_parameters(np.ones((1, len(PARAMETERS))), SHORT, 0.1)
     assert low["brake_duration"][0] == 0.2 and high["brake_duration"][0] == 7.0
-    assert high["brake_start"][0] == pytest.approx(10.0)       # fraction 1 of 100 steps x 0.1 s
-    assert high["cut_in_time"][0] == pytest.approx(12.5)        # 1.25 x 10 s: beyond the episode, no cut-in
+    assert high["brake_start"][0] == pytest.approx(10.0)  # fraction 1 of 100 steps x 0.1 s
+    assert high["cut_in_time"][0] == pytest.approx(12.5)  # 1.25 x 10 s: beyond the episode, no cut-in
     assert low["cycles"][0] == 1 and high["cycles"][0] == 6
 
 
@@ -44,9 +54,11 @@ def test_sound_default_finds_no_violation():
     assert result.details["unsafe_actions"] == 0 and result.details["cav_at_fault_collisions"] == 0
 
 
-@pytest.mark.parametrize("params", [ShieldParams(response_time=0.0, allow_unsound=True),
-                                    ShieldParams(brake_ego=8.0, allow_unsound=True)],
-                         ids=["no_epsilon", "brake_ego_above_brake_other"])
+@pytest.mark.parametrize(
+    "params",
+    [ShieldParams(response_time=0.0, allow_unsound=True), ShieldParams(brake_ego=8.0, allow_unsound=True)],
+    ids=["no_epsilon", "brake_ego_above_brake_other"],
+)
 def test_planted_bug_is_found_and_replays(params):
     """A planted bug gives a CAV-caused headway <= D_s, and the saved episode reproduces it."""
     config = VerifyConfig(shield=params)

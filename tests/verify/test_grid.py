@@ -1,4 +1,5 @@
 """The exhaustive grid check: coverage, soundness on the default shield, planted bugs found, --workers."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -7,11 +8,18 @@ import math
 import numpy as np
 import pytest
 
-from cavshield.verify.config import GridSpec, UncertaintyBounds, VerifyConfig
-from cavshield.verify.grid import (BOUNDARY_NAMES, boundary_gaps, chunk_bounds, grid_size, neighbour_profiles,
-                                 point_states, run_grid)
-from cavshield.verify.replay import replay_grid
 from cavshield.shield.params import ShieldParams
+from cavshield.verify.config import GridSpec, UncertaintyBounds, VerifyConfig
+from cavshield.verify.grid import (
+    BOUNDARY_NAMES,
+    boundary_gaps,
+    chunk_bounds,
+    grid_size,
+    neighbour_profiles,
+    point_states,
+    run_grid,
+)
+from cavshield.verify.replay import replay_grid
 
 #: A small grid for tests: 15 x 15 speeds x (25 + 4 x 8) gaps = 12,825 longitudinal points, and
 #: 3^4 x 4^3 = 5,184 lane-change points.
@@ -28,7 +36,7 @@ PLANTED = {
 def test_default_grid_has_at_least_ten_million_points():
     """The default grid: 213^2 speed pairs x (200 uniform + 4 boundaries x 8 offsets) gaps >= 10^7."""
     assert grid_size(GridSpec()) == 213 * 213 * (200 + 4 * 8)
-    assert grid_size(GridSpec()) >= 10 ** 7
+    assert grid_size(GridSpec()) >= 10**7
 
 
 def test_chunks_cover_the_grid_once():
@@ -55,7 +63,7 @@ def test_boundary_points_sit_on_the_boundaries():
     i_e, i_l = 14, 3  # v_e = 40 m/s, v_l = 3 * 40 / 14 m/s
     first_boundary = np.ravel_multi_index((i_e, i_l, SMALL.n_gap), shape)
     gap, v_e, v_l = point_states(first_boundary, first_boundary + len(SMALL.boundary_offsets), SMALL, params)
-    expected = params.min_headway + (40.0 ** 2 - (3 * 40 / 14) ** 2) / 12
+    expected = params.min_headway + (40.0**2 - (3 * 40 / 14) ** 2) / 12
     np.testing.assert_allclose(gap, expected + np.array(SMALL.boundary_offsets), rtol=0, atol=1e-12)
     assert np.all(v_e == 40.0)
     np.testing.assert_allclose(boundary_gaps(v_e[:1], v_l[:1], params)[0, 0], expected)
@@ -127,4 +135,4 @@ def test_default_chunk_arrays_fit_the_memory_budget():
     spec = GridSpec()
     largest = spec.chunk_points * len(neighbour_profiles(ShieldParams(), spec)) * spec.substeps * 8
     assert largest == 32768 * 8 * 20 * 8
-    assert 10 * largest * 2 < 2 * 1024 ** 3  # ten temporaries in each of two workers
+    assert 10 * largest * 2 < 2 * 1024**3  # ten temporaries in each of two workers

@@ -1,4 +1,5 @@
 """The grid's ground-truth oracle: exact piecewise-constant-acceleration motion."""
+
 from __future__ import annotations
 
 from fractions import Fraction
@@ -6,9 +7,9 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from cavshield.verify.kinematics import advance, advance_bang_bang, invariant_margin
 from cavshield.shield.ops import EXACT
 from cavshield.shield.params import ShieldParams
+from cavshield.verify.kinematics import advance, advance_bang_bang, invariant_margin
 
 
 def test_anchor_constant_speed():
@@ -20,7 +21,7 @@ def test_anchor_constant_speed():
 def test_anchor_stop_inside_interval():
     """Braking at 6 m/s^2 from 27.78 m/s for 10 s stops after 27.78^2 / 12 = 64.31 m."""
     distance, speed = advance(27.78, -6.0, 10.0)
-    assert float(distance) == pytest.approx(27.78 ** 2 / 12)
+    assert float(distance) == pytest.approx(27.78**2 / 12)
     assert float(speed) == 0.0
 
 

@@ -1,15 +1,16 @@
 """The lane-change grid: exact all-time minimum, soundness of Φ's lane changes, planted blind spots."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from cavshield.shield.mapping import Role
+from cavshield.shield.params import ShieldParams
 from cavshield.verify import lane_grid
 from cavshield.verify.config import GridSpec, VerifyConfig
 from cavshield.verify.kinematics import advance, advance_bang_bang
 from cavshield.verify.lane_grid import check_lane_chunk, lane_grid_size, min_gap_all_time, replay_lane_case
-from cavshield.shield.mapping import Role
-from cavshield.shield.params import ShieldParams
 
 #: 5 speeds x 6 gaps (5 + absent) per axis: 5^4 x 6^3 = 135,000 points.
 SMALL = GridSpec(n_speed=5, n_gap=5, substeps=5, lc_n_speed=5, lc_n_gap=5, chunk_points=150_000)
@@ -28,13 +29,13 @@ def test_min_gap_matches_dense_sampling():
     x_r, _ = advance_bang_bang(v_r, a1, np.full(n, -6.0), switch, t)
     x_f, _ = advance(v_f, -6.0, t)
     sampled = np.min(gap + x_f - x_r, axis=0)
-    assert np.all(exact <= sampled + 1e-9)          # never above a sampled value: it is the minimum
+    assert np.all(exact <= sampled + 1e-9)  # never above a sampled value: it is the minimum
     np.testing.assert_allclose(exact, sampled, atol=2e-3)  # and within the sampling resolution of it
 
 
 def test_lane_grid_size():
     """7 speeds and 7 + 1 gaps per axis by default: 7^4 x 8^3 points."""
-    assert lane_grid_size(GridSpec()) == 7 ** 4 * 8 ** 3
+    assert lane_grid_size(GridSpec()) == 7**4 * 8**3
 
 
 def test_sound_default_lane_changes_pass():
@@ -44,8 +45,9 @@ def test_sound_default_lane_changes_pass():
     assert sum(result["violations"].values()) == 0, result["worst"]
 
 
-@pytest.mark.parametrize("role, check", [(Role.LEADER_LEFT, "lane_change_manoeuvre"),
-                                         (Role.FOLLOWER_LEFT, "lane_change_follower")])
+@pytest.mark.parametrize(
+    "role, check", [(Role.LEADER_LEFT, "lane_change_manoeuvre"), (Role.FOLLOWER_LEFT, "lane_change_follower")]
+)
 def test_planted_blind_spot_is_found(monkeypatch, role, check):
     """A shield that does not see the target lane's leader (or follower) makes unsafe lane changes."""
     original = lane_grid.lane_change_input

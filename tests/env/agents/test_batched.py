@@ -1,21 +1,29 @@
 """BatchedEnv (TEAM.md U1): shapes, info keys, determinism, auto-reset, lane-change rule, reward, audit."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from cavshield.env.agents.batched import BatchedEnv, lateral_speed
-from cavshield.env.sensing.observation import OBS_SIZE, V2V_START, ObservationConfig
 from cavshield.env.scenarios.freeway import FreewayConfig
-from cavshield.env.simulator import SimConfig
+from cavshield.env.sensing.observation import OBS_SIZE, V2V_START, ObservationConfig
 from cavshield.env.sensing.v2v import V2VConfig
+from cavshield.env.simulator import SimConfig
 from cavshield.shield.actions import Behaviour
 
 SMALL = FreewayConfig(n_vehicles=12, cav_ratio=0.5, density=0.3)
-INFO_KEYS = {"executed_action": ((2, 6), np.int64), "shield_changed": ((2, 6), bool),
-             "emergency": ((2, 6), bool), "unsafe": ((2, 6), np.int64), "collision": ((2,), bool),
-             "cav_at_fault_collision": ((2,), bool), "mean_speed": ((2,), np.float64),
-             "comfort": ((2,), np.float64), "min_headway": ((2,), np.float64)}
+INFO_KEYS = {
+    "executed_action": ((2, 6), np.int64),
+    "shield_changed": ((2, 6), bool),
+    "emergency": ((2, 6), bool),
+    "unsafe": ((2, 6), np.int64),
+    "collision": ((2,), bool),
+    "cav_at_fault_collision": ((2,), bool),
+    "mean_speed": ((2,), np.float64),
+    "comfort": ((2,), np.float64),
+    "min_headway": ((2,), np.float64),
+}
 
 
 def make_env(**kwargs):
@@ -136,8 +144,12 @@ def test_reward_is_w_speed_plus_comfort(penalty):
 
 def test_terminate_on_collision_follows_collision_flag():
     """With terminate_on_collision, terminated equals the period's collision flag (dense unshielded run)."""
-    env = make_env(shielded=False, terminate_on_collision=True, batch_size=4,
-                   freeway=FreewayConfig(n_vehicles=12, cav_ratio=1.0, density=0.6))
+    env = make_env(
+        shielded=False,
+        terminate_on_collision=True,
+        batch_size=4,
+        freeway=FreewayConfig(n_vehicles=12, cav_ratio=1.0, density=0.6),
+    )
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     for _ in range(4):
@@ -176,10 +188,16 @@ def test_lateral_speed_of_minimum_jerk_change():
     np.testing.assert_allclose(lateral_speed(state, 2.0, 4.0), [[3.75, 0.0]])
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"batch_size": 0}, "batch_size"), ({"episode_steps": 0}, "episode_steps"),
-    ({"collision_penalty": -1.0}, "collision_penalty"), ({"sim": SimConfig(n_lanes=2)}, "n_lanes"),
-    ({"reward_weight": float("nan")}, "reward_weight")])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"batch_size": 0}, "batch_size"),
+        ({"episode_steps": 0}, "episode_steps"),
+        ({"collision_penalty": -1.0}, "collision_penalty"),
+        ({"sim": SimConfig(n_lanes=2)}, "n_lanes"),
+        ({"reward_weight": float("nan")}, "reward_weight"),
+    ],
+)
 def test_constructor_validation(kwargs, match):
     """Bad constructor arguments raise ValueError naming the argument."""
     with pytest.raises(ValueError, match=match):
@@ -282,8 +300,13 @@ def test_absent_entries_may_hold_nan():
     def sloppy(state, geometry, rng):
         det = oracle(state, geometry, rng)
         junk = lambda x: np.where(det.present, x, np.nan)  # noqa: E731
-        return dataclasses.replace(det, distance=junk(det.distance), gap=np.where(det.present, det.gap, np.inf),
-                                   alpha=junk(det.alpha), rel_speed=junk(det.rel_speed))
+        return dataclasses.replace(
+            det,
+            distance=junk(det.distance),
+            gap=np.where(det.present, det.gap, np.inf),
+            alpha=junk(det.alpha),
+            rel_speed=junk(det.rel_speed),
+        )
 
     env = make_env(shielded=False, feature_source=sloppy)
     env.reset(seed=0)
@@ -299,8 +322,9 @@ def test_shared_vision_is_the_senders_own_noisy_vision():
     from cavshield.env.scenarios.freeway import initial_state
     from cavshield.env.sensing.sensors import SensorConfig
 
-    config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.5, angle_noise_std=0.01),
-                               v2v=V2VConfig(latency_steps=0))
+    config = ObservationConfig(
+        sensors=SensorConfig(distance_noise_std=0.5, angle_noise_std=0.01), v2v=V2VConfig(latency_steps=0)
+    )
     rng = np.random.default_rng(4)
     fw = FreewayConfig(n_vehicles=12, cav_ratio=1.0, density=0.3)
     state = initial_state(fw, 3, rng)
@@ -345,22 +369,30 @@ def test_one_step_is_one_decision_period_of_simulator_steps():
     np.testing.assert_array_equal(info["min_headway"], np.min(headways, axis=0))
 
 
-@pytest.mark.parametrize("config", [
-    ObservationConfig(),
-    ObservationConfig(v2v=V2VConfig(loss_prob=0.4, latency_steps=2, max_age_steps=5)),
-    ObservationConfig(share_vision=False, share_actions=False)])
+@pytest.mark.parametrize(
+    "config",
+    [
+        ObservationConfig(),
+        ObservationConfig(v2v=V2VConfig(loss_prob=0.4, latency_steps=2, max_age_steps=5)),
+        ObservationConfig(share_vision=False, share_actions=False),
+    ],
+)
 def test_fused_observation_equals_numpy_reference(config):
     """The compiled one-pass observation equals build_observation over received() (float32 round-off)."""
-    from cavshield.env.sensing import observation
     from cavshield.env.agents.batched import SensingAndV2V
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.scenarios.freeway import initial_state
+    from cavshield.env.sensing import observation
     from cavshield.env.sensing.sensors import SensorConfig
 
     if observation.DEFAULT_BACKEND != "numba":
         pytest.skip("numba is not installed: only the numpy observation exists")
-    config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.4, angle_noise_std=0.02),
-                               v2v=config.v2v, share_vision=config.share_vision, share_actions=config.share_actions)
+    config = ObservationConfig(
+        sensors=SensorConfig(distance_noise_std=0.4, angle_noise_std=0.02),
+        v2v=config.v2v,
+        share_vision=config.share_vision,
+        share_actions=config.share_actions,
+    )
     rng = np.random.default_rng(2)
     fw = FreewayConfig(n_vehicles=20, cav_ratio=0.6, density=0.4)
     layer = SensingAndV2V(config, 4, fw.n_cav, 3, 2.0, 4.0)

@@ -1,4 +1,5 @@
 """PettingZoo boundary: the official parallel API and seed tests, spaces, agents, seeding."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """Collision detection against an all-pairs brute force, and the fault rule."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,8 +28,10 @@ def brute_force(state):
                     continue
                 after = (state.s[b, j], j) > (state.s[b, i], i)
                 ahead = state.s[b, j] - state.s[b, i] + (0.0 if after else state.road_length[b])
-                if ahead < (state.length[b, i] + state.length[b, j]) / 2 and \
-                        abs(state.d[b, i] - state.d[b, j]) < (state.width[b, i] + state.width[b, j]) / 2:
+                if (
+                    ahead < (state.length[b, i] + state.length[b, j]) / 2
+                    and abs(state.d[b, i] - state.d[b, j]) < (state.width[b, i] + state.width[b, j]) / 2
+                ):
                     collided[b, [i, j]] = True
                     front_changing = state.target_lane[b, j] != state.lane[b, j]
                     rear_changing = state.target_lane[b, i] != state.lane[b, i]
@@ -43,8 +46,12 @@ def lateral_states(draw):
     state = draw(random_states(max_vehicles=8))
     frac = np.array(draw(st.lists(st.floats(0, 1), min_size=state.s.size, max_size=state.s.size))).reshape(state.shape)
     d = 4.0 * (state.lane + (state.target_lane - state.lane) * frac)
-    width = np.array(draw(st.lists(st.floats(1.5, 2.5), min_size=state.s.size, max_size=state.s.size))).reshape(state.shape)
-    is_cav = np.array(draw(st.lists(st.booleans(), min_size=state.s.size, max_size=state.s.size)), bool).reshape(state.shape)
+    width = np.array(draw(st.lists(st.floats(1.5, 2.5), min_size=state.s.size, max_size=state.s.size))).reshape(
+        state.shape
+    )
+    is_cav = np.array(draw(st.lists(st.booleans(), min_size=state.s.size, max_size=state.s.size)), bool).reshape(
+        state.shape
+    )
     return freeze(dataclasses.replace(state, d=d, width=width, is_cav=is_cav))
 
 
@@ -71,8 +78,9 @@ def test_rear_end_anchor():
 
 def test_cut_in_front_vehicle_at_fault():
     """A car changing 1 -> 0 just ahead of a car keeping lane 0 is at fault (it cut in)."""
-    state = dataclasses.replace(make_state([[0.0, 3.0]], [[0, 1]], target_lane=[[0, 0]], readonly=False),
-                                d=np.array([[0.0, 1.0]]))
+    state = dataclasses.replace(
+        make_state([[0.0, 3.0]], [[0, 1]], target_lane=[[0, 0]], readonly=False), d=np.array([[0.0, 1.0]])
+    )
     out = detect_collisions(freeze(state), find_neighbours(state, 2))
     assert out.collided[0].all() and out.at_fault[0].tolist() == [False, True]
 

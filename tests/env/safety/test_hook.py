@@ -1,4 +1,5 @@
 """The Unshielded pass-through hook: proposals unchanged, acceleration clipped to physical limits only."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,14 +1,21 @@
 """Tests of cavshield.env.safety.proven_shield: the ShieldedHook adapter, the ground-truth audit, and the closed loop in env."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.safety.hook import ShieldOutput, Unshielded
-from cavshield.env.safety.proven_shield import (PerceptionBounds, ShieldedHook, audit_executed_actions, build_inputs, check_sim_config,
-                           role_table)
+from cavshield.env.safety.proven_shield import (
+    PerceptionBounds,
+    ShieldedHook,
+    audit_executed_actions,
+    build_inputs,
+    check_sim_config,
+    role_table,
+)
+from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.mapping import Role
@@ -45,8 +52,7 @@ def test_perception_bounds_widen_the_boxes():
 
 def test_hook_protocol_and_pass_through():
     """The hook returns (B, N) outputs; HDV entries are passed through untouched."""
-    state = make_state([[100.0, 125.0, 300.0]], [[1, 1, 2]], speed=[[25.0, 0.0, 20.0]],
-                       is_cav=[[True, False, False]])
+    state = make_state([[100.0, 125.0, 300.0]], [[1, 1, 2]], speed=[[25.0, 0.0, 20.0]], is_cav=[[True, False, False]])
     nb = find_neighbours(state, 3)
     out = ShieldedHook(P)(state, nb, np.array([[CL, CR, KL]]), np.array([[2.0, 1.0, -1.0]]))
     assert isinstance(out, ShieldOutput)
@@ -76,8 +82,9 @@ def test_audit_flags_unshielded_violation():
     assert not audit_executed_actions(state, nb, shielded, P).unsafe.any()  # full braking: best effort
 
 
-def run_freeway(density, cav_ratio, steps, batch, seed, bounds=PerceptionBounds(), noise_seed=None,
-                hard_brake_rate=0.0, hook=None):
+def run_freeway(
+    density, cav_ratio, steps, batch, seed, bounds=PerceptionBounds(), noise_seed=None, hard_brake_rate=0.0, hook=None
+):
     """Closed loop in env with uniformly random CAV proposals through the hook; returns the counters."""
     fw = FreewayConfig(n_vehicles=30, cav_ratio=cav_ratio, density=density, shield=P)
     sim = SimConfig(hard_brake_rate=hard_brake_rate)
@@ -85,8 +92,9 @@ def run_freeway(density, cav_ratio, steps, batch, seed, bounds=PerceptionBounds(
     state = initial_state(fw, batch, rng)
     hook = ShieldedHook(P, bounds, sim_config=sim, noise_seed=noise_seed) if hook is None else hook
     nb = None
-    counts = dict(unsafe=0, cav_at_fault=0, lost_invariant=0, cut_in=0, outside=0, es=0, lane_changes=0,
-                  min_headway=np.inf)
+    counts = dict(
+        unsafe=0, cav_at_fault=0, lost_invariant=0, cut_in=0, outside=0, es=0, lane_changes=0, min_headway=np.inf
+    )
     was_outside = None
     for _ in range(steps):
         proposed = rng.integers(0, 3, state.shape)
@@ -159,16 +167,26 @@ def test_hook_two_cavs_never_take_the_same_gap():
 
 def test_hdv_cut_in_is_flagged_and_full_braking_is_not_unsafe():
     """An HDV changing into the CAV's lane 10 m ahead breaks the invariant: cut_in, and ES at -b_ego is not unsafe."""
-    state = make_state([[100.0, 115.0]], [[1, 0]], target_lane=[[1, 1]], speed=[[25.0, 20.0]],
-                       is_cav=[[True, False]], lane_change_elapsed=[[0.0, 0.5]])
+    state = make_state(
+        [[100.0, 115.0]],
+        [[1, 0]],
+        target_lane=[[1, 1]],
+        speed=[[25.0, 20.0]],
+        is_cav=[[True, False]],
+        lane_change_elapsed=[[0.0, 0.5]],
+    )
     nb = find_neighbours(state, 3)
     out = ShieldedHook(P)(state, nb, np.array([[KL, KL]]), np.array([[1.0, 0.0]]))
     assert out.behaviour[0, 0] == ES and out.accel[0, 0] == -P.brake_ego
     audit = audit_executed_actions(state, nb, out, P)
     assert audit.cut_in[0, 0] and audit.outside_invariant[0, 0] and not audit.unsafe[0, 0]
     # Keeping the lane at a comfortable -1 m/s^2 instead would be unsafe.
-    soft = ShieldOutput(behaviour=np.array([[KL, KL]]), accel=np.array([[-1.0, 0.0]]),
-                        changed=np.zeros((1, 2), bool), emergency=np.zeros((1, 2), bool))
+    soft = ShieldOutput(
+        behaviour=np.array([[KL, KL]]),
+        accel=np.array([[-1.0, 0.0]]),
+        changed=np.zeros((1, 2), bool),
+        emergency=np.zeros((1, 2), bool),
+    )
     assert audit_executed_actions(state, nb, soft, P).unsafe[0, 0]
 
 
@@ -179,8 +197,12 @@ def test_audit_flags_accelerations_above_the_normal_range_on_a_free_road(accel):
     nb = find_neighbours(state, 3)
 
     def audit(a):
-        out = ShieldOutput(behaviour=np.array([[KL]]), accel=np.array([[a]]), changed=np.zeros((1, 1), bool),
-                           emergency=np.zeros((1, 1), bool))
+        out = ShieldOutput(
+            behaviour=np.array([[KL]]),
+            accel=np.array([[a]]),
+            changed=np.zeros((1, 1), bool),
+            emergency=np.zeros((1, 1), bool),
+        )
         return bool(audit_executed_actions(state, nb, out, P).unsafe[0, 0])
 
     assert audit(accel)

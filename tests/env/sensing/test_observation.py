@@ -1,4 +1,5 @@
 """Observation vector: size, layout anchors, masks, ranges, sharing flags."""
+
 from __future__ import annotations
 
 import math
@@ -7,11 +8,22 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.sensing.observation import (DESIRED_SPEED_INDEX, OBS_SIZE, OWN_SIZE, SENDER_HEADER, SENDER_SIZE, SENSOR_FEATURES,
-                             SENSOR_START, SHARED_FEATURES, V2V_START, ObservationConfig, obs_size)
+from cavshield.env.sensing.observation import (
+    DESIRED_SPEED_INDEX,
+    OBS_SIZE,
+    OWN_SIZE,
+    SENDER_HEADER,
+    SENDER_SIZE,
+    SENSOR_FEATURES,
+    SENSOR_START,
+    SHARED_FEATURES,
+    V2V_START,
+    ObservationConfig,
+    obs_size,
+)
 from cavshield.env.sensing.sensors import SensorConfig
-from cavshield.env.state import LANE_WIDTH
 from cavshield.env.sensing.v2v import V2VConfig
+from cavshield.env.state import LANE_WIDTH
 from tests.env._states import make_state
 
 N_LANES = 3
@@ -50,11 +62,11 @@ def test_own_state_and_sensor_anchors():
     slot = f[SENSOR_START:V2V_START].reshape(SENSOR_FEATURES, 6)[:, 0]  # feature-major, slot 0
     np.testing.assert_allclose(slot[:5], [1.0, 0.3, 0.25, 0.3, 4.0 / 40.0], rtol=1e-6)
     # V2V own-lane sender (vehicle 1): present, age 0, offset 30 / (200 + 100), same lane, +4 m/s.
-    sender = f[V2V_START:V2V_START + SENDER_HEADER]
+    sender = f[V2V_START : V2V_START + SENDER_HEADER]
     np.testing.assert_allclose(sender[:5], [1.0, 0.0, 30.0 / 300.0, 0.0, 4.0 / 40.0], rtol=1e-6)
     # Vehicle 1 sees the ego 30 m behind: shared detection slot 3 (behind own) at offset 30 - 30 = 0
     # from the receiver, relative speed to the receiver (20 - 24) + 24 - 20 = 0.
-    shared = f[V2V_START + SENDER_HEADER:V2V_START + SENDER_SIZE].reshape(SHARED_FEATURES, 6)[:, 3]
+    shared = f[V2V_START + SENDER_HEADER : V2V_START + SENDER_SIZE].reshape(SHARED_FEATURES, 6)[:, 3]
     np.testing.assert_allclose(shared[:5], [1.0, 0.0, 0.0, 0.3, 0.0], atol=1e-6)
 
 
@@ -68,15 +80,21 @@ def test_masks_zero_and_range():
     is_cav[0, 5] = False
     valid = np.ones(shape, dtype=bool)
     valid[1, 2] = False
-    state = make_state(s, rng.integers(0, N_LANES, shape), is_cav=is_cav, valid=valid,
-                       speed=rng.uniform(0, 35, shape), road_length=600.0)
+    state = make_state(
+        s,
+        rng.integers(0, N_LANES, shape),
+        is_cav=is_cav,
+        valid=valid,
+        speed=rng.uniform(0, 35, shape),
+        road_length=600.0,
+    )
     config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.3, angle_noise_std=0.01))
     obs, det = observe(state, 6, config, steps=3)
     assert obs.features.shape == (4, 6, OBS_SIZE) and obs.features.dtype == np.float32
     assert np.all(np.isfinite(obs.features)) and np.abs(obs.features).max() <= 1.0
     assert not obs.mask[0, 5] and not obs.mask[1, 2] and obs.mask.sum() == 4 * 6 - 2
     assert np.all(obs.features[~obs.mask] == 0)
-    presence = obs.features[..., SENSOR_START:SENSOR_START + 6]  # feature 0 (present) of the 6 slots
+    presence = obs.features[..., SENSOR_START : SENSOR_START + 6]  # feature 0 (present) of the 6 slots
     np.testing.assert_array_equal(presence.astype(bool), det.present & obs.mask[..., None])
 
 
@@ -133,8 +151,15 @@ def test_own_desired_speed_feature(backend):
     is_cav[2, 4] = False
     valid = np.ones(shape, dtype=bool)
     valid[1, 1] = False
-    state = make_state(s, rng.integers(0, N_LANES, shape), is_cav=is_cav, valid=valid, road_length=500.0,
-                       speed=rng.uniform(0, 35, shape), desired_speed=desired)
+    state = make_state(
+        s,
+        rng.integers(0, N_LANES, shape),
+        is_cav=is_cav,
+        valid=valid,
+        road_length=500.0,
+        speed=rng.uniform(0, 35, shape),
+        desired_speed=desired,
+    )
     config = ObservationConfig(speed_scale=40.0, v2v=V2VConfig(latency_steps=0))
     from cavshield.env.agents.batched import SensingAndV2V
 
@@ -150,8 +175,9 @@ def test_own_desired_speed_feature(backend):
     np.testing.assert_allclose(obs.features[..., 0], np.where(live, state.speed[:, :n_cav] / 40.0, 0.0), rtol=1e-6)
 
 
-@pytest.mark.parametrize("field,value", [("speed_scale", 0.0), ("accel_scale", math.inf),
-                                         ("share_vision", 1), ("sensors", None)])
+@pytest.mark.parametrize(
+    "field,value", [("speed_scale", 0.0), ("accel_scale", math.inf), ("share_vision", 1), ("sensors", None)]
+)
 def test_config_validation(field, value):
     """Bad observation parameters raise ValueError naming the field."""
     with pytest.raises(ValueError, match=field):
@@ -166,7 +192,12 @@ def test_module_doctests():
     import cavshield.env.sensing.sensors
     import cavshield.env.sensing.v2v
 
-    for module in (cavshield.env.sensing.sensors, cavshield.env.sensing.v2v, cavshield.env.agents.batched, __import__("cavshield.env.sensing.observation", fromlist=["x"])):
+    for module in (
+        cavshield.env.sensing.sensors,
+        cavshield.env.sensing.v2v,
+        cavshield.env.agents.batched,
+        __import__("cavshield.env.sensing.observation", fromlist=["x"]),
+    ):
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.failed == 0, module.__name__
     assert doctest.testmod(cavshield.env.sensing.sensors).attempted >= 3

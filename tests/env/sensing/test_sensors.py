@@ -1,4 +1,5 @@
 """Own sensors: brute-force reference on random states, occlusion rule, range, KITTI angles, noise bounds."""
+
 from __future__ import annotations
 
 import math
@@ -9,9 +10,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.sensing.sensors import (DEFAULT_BACKEND, N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, SensorConfig, apply_range,
-                         detections_from_neighbours, perturb, sense, to_kitti, wrap_angle)
 from cavshield.env.road import RingRoad
+from cavshield.env.sensing.sensors import (
+    DEFAULT_BACKEND,
+    N_SLOTS,
+    SLOT_AHEAD,
+    SLOT_LANE_OFFSET,
+    SensorConfig,
+    apply_range,
+    detections_from_neighbours,
+    perturb,
+    sense,
+    to_kitti,
+    wrap_angle,
+)
 from cavshield.env.state import LANE_WIDTH
 from tests.env._states import make_state, random_states
 
@@ -23,8 +35,9 @@ def reference_detections(state, n_lanes, sensor_range, lateral_speed=None):
     batch, n = state.s.shape
     present = np.zeros((batch, n, N_SLOTS), dtype=bool)
     index = np.full((batch, n, N_SLOTS), -1)
-    feats = {k: np.zeros((batch, n, N_SLOTS)) for k in ("distance", "alpha", "rotation", "rel_speed",
-                                                         "gap", "arc_offset")}
+    feats = {
+        k: np.zeros((batch, n, N_SLOTS)) for k in ("distance", "alpha", "rotation", "rel_speed", "gap", "arc_offset")
+    }
     lat = np.zeros((batch, n)) if lateral_speed is None else lateral_speed
     for b in range(batch):
         road = state.road_length[b]
@@ -81,8 +94,12 @@ BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=60, deadline=None)
-@given(state=random_states(max_vehicles=7), sensor_range=st.floats(10.0, 200.0), seed=st.integers(0, 2**31 - 1),
-       with_lateral=st.booleans())
+@given(
+    state=random_states(max_vehicles=7),
+    sensor_range=st.floats(10.0, 200.0),
+    seed=st.integers(0, 2**31 - 1),
+    with_lateral=st.booleans(),
+)
 def test_matches_brute_force(backend, state, sensor_range, seed, with_lateral):
     """Every slot's detection (who, and all features) equals the brute-force scan with scalar geometry."""
     lateral = np.random.default_rng(seed).uniform(-2, 2, state.shape) if with_lateral else None
@@ -174,8 +191,9 @@ def test_straight_ring_road_equals_road_frame():
 @given(random_states(max_vehicles=6), st.integers(0, 2**31 - 1))
 def test_noise_within_error_bounds(state, seed):
     """Noisy detections keep the mask and differ from the truth by at most the advertised bounds."""
-    config = SensorConfig(sensor_range=80.0, distance_noise_std=0.5, angle_noise_std=0.02,
-                          speed_noise_std=0.3, noise_clip=2.0)
+    config = SensorConfig(
+        sensor_range=80.0, distance_noise_std=0.5, angle_noise_std=0.02, speed_noise_std=0.3, noise_clip=2.0
+    )
     nb = find_neighbours(state, N_LANES)
     truth = apply_range(detections_from_neighbours(state, nb), config.sensor_range)
     noisy = perturb(truth, config, np.random.default_rng(seed))
@@ -229,9 +247,16 @@ def test_outer_lane_slots_absent():
     assert not det.present[0, 1, [2, 5]].any()
 
 
-@pytest.mark.parametrize("field,value", [("sensor_range", 0.0), ("sensor_range", float("inf")),
-                                         ("distance_noise_std", -1.0), ("noise_clip", float("nan")),
-                                         ("angle_noise_std", True)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("sensor_range", 0.0),
+        ("sensor_range", float("inf")),
+        ("distance_noise_std", -1.0),
+        ("noise_clip", float("nan")),
+        ("angle_noise_std", True),
+    ],
+)
 def test_config_validation(field, value):
     """Bad sensor parameters raise ValueError naming the field."""
     with pytest.raises(ValueError, match=field):
@@ -253,9 +278,14 @@ def test_numba_backend_equals_numpy(curved):
     shape = (4, 20)
     road = RingRoad.stadium(600.0) if curved else None
     s = rng.uniform(0, 600.0, shape)
-    state = make_state(s, rng.integers(0, N_LANES, shape), road_length=600.0, speed=rng.uniform(0, 30, shape),
-                       target_lane=np.clip(rng.integers(0, N_LANES, shape), 0, N_LANES - 1),
-                       valid=rng.random(shape) < 0.9)
+    state = make_state(
+        s,
+        rng.integers(0, N_LANES, shape),
+        road_length=600.0,
+        speed=rng.uniform(0, 30, shape),
+        target_lane=np.clip(rng.integers(0, N_LANES, shape), 0, N_LANES - 1),
+        valid=rng.random(shape) < 0.9,
+    )
     nb = find_neighbours(state, N_LANES)
     lateral = rng.uniform(-1.5, 1.5, shape)
     a = detections_from_neighbours(state, nb, 12, road, lateral, backend="numpy")

@@ -1,4 +1,5 @@
 """V2V layer: who receives whom, latency, packet loss (hold-last + age), range, resets, packing."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -155,8 +156,7 @@ def test_history_round_trip():
     states = []
     for _ in range(5):
         s = np.sort(rng.uniform(0, 800, (2, 6)), axis=1)
-        states.append(make_state(s, rng.integers(0, N_LANES, (2, 6)), is_cav=True,
-                                 speed=rng.uniform(5, 30, (2, 6))))
+        states.append(make_state(s, rng.integers(0, N_LANES, (2, 6)), is_cav=True, speed=rng.uniform(5, 30, (2, 6))))
         channel.step(states[-1], find_neighbours(states[-1], N_LANES), rng)
     for tick in (2, 3, 4, 5):  # the ring holds max_age + 1 = 4 steps
         past, nb = channel.history(tick)
@@ -167,11 +167,16 @@ def test_history_round_trip():
         channel.history(1)
 
 
-@pytest.mark.parametrize("kwargs,field", [({"comm_range": 0.0}, "comm_range"),
-                                          ({"latency_steps": -1}, "latency_steps"),
-                                          ({"latency_steps": 1.5}, "latency_steps"),
-                                          ({"loss_prob": 1.5}, "loss_prob"),
-                                          ({"latency_steps": 5, "max_age_steps": 2}, "max_age_steps")])
+@pytest.mark.parametrize(
+    "kwargs,field",
+    [
+        ({"comm_range": 0.0}, "comm_range"),
+        ({"latency_steps": -1}, "latency_steps"),
+        ({"latency_steps": 1.5}, "latency_steps"),
+        ({"loss_prob": 1.5}, "loss_prob"),
+        ({"latency_steps": 5, "max_age_steps": 2}, "max_age_steps"),
+    ],
+)
 def test_config_validation(kwargs, field):
     """Bad channel parameters raise ValueError naming the field."""
     with pytest.raises(ValueError, match=field):
@@ -192,8 +197,14 @@ def reference_channel(states, n_cav, cfg, seed):
             for i in range(n_cav):
                 for m in range(N_SENDERS):
                     j = int(geometry.index[b, i, m])
-                    ok = (j >= 0 and geometry.present[b, i, m] and geometry.distance[b, i, m] <= cfg.comm_range
-                          and j < n_cav and state.is_cav[b, j] and state.is_cav[b, i])
+                    ok = (
+                        j >= 0
+                        and geometry.present[b, i, m]
+                        and geometry.distance[b, i, m] <= cfg.comm_range
+                        and j < n_cav
+                        and state.is_cav[b, j]
+                        and state.is_cav[b, i]
+                    )
                     sender = j if ok else -1
                     available = sender >= 0 and t - cfg.latency_steps >= 1
                     success = available and (draws is None or draws[b, i, m] >= cfg.loss_prob)
@@ -211,8 +222,13 @@ def reference_channel(states, n_cav, cfg, seed):
 
 @pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else []))
 @settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), latency=st.integers(0, 3), loss=st.sampled_from([0.0, 0.3, 0.8]),
-       max_age=st.integers(3, 6), comm_range=st.floats(30.0, 300.0))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    latency=st.integers(0, 3),
+    loss=st.sampled_from([0.0, 0.3, 0.8]),
+    max_age=st.integers(3, 6),
+    comm_range=st.floats(30.0, 300.0),
+)
 def test_matches_scalar_reference(backend, seed, latency, loss, max_age, comm_range):
     """Held sender, age and the delivered content equal a scalar link-by-link reference on random traffic."""
     max_age = max(max_age, latency)

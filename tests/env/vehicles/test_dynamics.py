@@ -1,4 +1,5 @@
 """Exact clamped double integrator: closed forms, stopping inside a step, speed limit, batch shapes."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -46,7 +47,7 @@ def test_speed_limit_reached_inside_step():
     """From 29 m/s at +3 m/s^2 with v_max=30 for 1 s: 1/3 s accelerating (29/3 + 1/6 m) then 2/3 s at 30."""
     d, v = step_distance(np.array(29.0), np.array(3.0), 1.0, 30.0)
     t_lim = 1 / 3
-    assert float(d) == pytest.approx(29 * t_lim + 1.5 * t_lim ** 2 + 30 * (1 - t_lim))
+    assert float(d) == pytest.approx(29 * t_lim + 1.5 * t_lim**2 + 30 * (1 - t_lim))
     assert float(v) == 30.0
 
 
@@ -58,8 +59,9 @@ def test_above_limit_holds_speed():
 
 def test_ring_wraps_into_range():
     """Crossing the seam wraps s into [0, L): 95 + 10 on a 100 m ring -> 5."""
-    s, _ = advance_longitudinal(np.array([[95.0]]), np.array([[10.0]]), np.zeros((1, 1)), 1.0, np.inf,
-                                np.array([100.0]))
+    s, _ = advance_longitudinal(
+        np.array([[95.0]]), np.array([[10.0]]), np.zeros((1, 1)), 1.0, np.inf, np.array([100.0])
+    )
     assert s[0, 0] == pytest.approx(5.0)
 
 

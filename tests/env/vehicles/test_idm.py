@@ -1,12 +1,13 @@
 """IDM: closed forms, parameter validation, and equality with highway-env's IDMVehicle.acceleration."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cavshield.env.vehicles.idm import IDMParams, desired_gap, free_road_acceleration, idm_acceleration, not_zero
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.simulator import occupied_lane_idm
+from cavshield.env.vehicles.idm import IDMParams, desired_gap, free_road_acceleration, idm_acceleration, not_zero
 from tests.env._highway import add_vehicle, highway_road
 from tests.env._states import make_state
 
@@ -49,9 +50,17 @@ def test_not_zero_matches_highway_env():
     np.testing.assert_array_equal(not_zero(xs), [utils.not_zero(float(x)) for x in xs])
 
 
-@pytest.mark.parametrize("field,value", [("accel_comfort", 0.0), ("decel_comfort", -1.0), ("delta", 0.0),
-                                         ("time_wanted", -0.1), ("distance_wanted", float("nan")),
-                                         ("accel_limit", True)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("accel_comfort", 0.0),
+        ("decel_comfort", -1.0),
+        ("delta", 0.0),
+        ("time_wanted", -0.1),
+        ("distance_wanted", float("nan")),
+        ("accel_limit", True),
+    ],
+)
 def test_params_validation(field, value):
     """Non-positive / non-finite / bool parameters raise ValueError naming the field."""
     with pytest.raises(ValueError, match=field):

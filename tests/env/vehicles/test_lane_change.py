@@ -1,4 +1,5 @@
 """Minimum-jerk lateral profile and lane bookkeeping."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -30,8 +31,7 @@ def test_change_takes_exactly_duration():
     lane, target, elapsed = np.array([[1]]), np.array([[1]]), np.zeros((1, 1))
     offsets = [np.array([[-1]])] + [np.array([[0]])] * 19
     for k, offset in enumerate(offsets):
-        lane, target, elapsed, d, started, completed = advance_lane_change(
-            lane, target, elapsed, offset, 0.1, 2.0, 4.0)
+        lane, target, elapsed, d, started, completed = advance_lane_change(lane, target, elapsed, offset, 0.1, 2.0, 4.0)
         assert started[0, 0] == (k == 0)
         if k < 19:
             assert lane[0, 0] == 1 and target[0, 0] == 0 and not completed[0, 0]

@@ -1,4 +1,5 @@
 """MOBIL: decisions equal highway-env's IDMVehicle.mobil on random neighbourhoods; parameter validation."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -24,9 +25,12 @@ def straight_road_view(nb):
     far_lead = nb.leader_gap > FAR_RING / 2
     far_follow = nb.follower_gap > FAR_RING / 2
     return dataclasses.replace(
-        nb, leader_index=np.where(far_lead, -1, nb.leader_index), leader_gap=np.where(far_lead, np.inf, nb.leader_gap),
+        nb,
+        leader_index=np.where(far_lead, -1, nb.leader_index),
+        leader_gap=np.where(far_lead, np.inf, nb.leader_gap),
         follower_index=np.where(far_follow, -1, nb.follower_index),
-        follower_gap=np.where(far_follow, np.inf, nb.follower_gap))
+        follower_gap=np.where(far_follow, np.inf, nb.follower_gap),
+    )
 
 
 def random_neighbourhood(rng, n_lanes=3):
@@ -57,8 +61,9 @@ def test_matches_highway_env_mobil(politeness):
         nb = straight_road_view(find_neighbours(state, 3))
         for side in (0, 2):
             expected = ego.mobil(("0", "1", side))
-            ours = mobil_accepts(state, nb, np.array([0]), np.array([[side]]), state.desired_speed,
-                                 IDMParams(), mobil)[0, 0]
+            ours = mobil_accepts(state, nb, np.array([0]), np.array([[side]]), state.desired_speed, IDMParams(), mobil)[
+                0, 0
+            ]
             assert bool(ours) == bool(expected), (xs, lanes, speeds, targets, side)
             agree += 1
             changes += bool(expected)
@@ -83,8 +88,16 @@ def test_decision_matches_highway_env_policy(backend):
             if ego.mobil(lane_index):
                 chosen = lane_index
         state = make_state([xs], [lanes], speed=[speeds], desired_speed=[targets], road_length=FAR_RING)
-        ours = mobil_decision(state, straight_road_view(find_neighbours(state, 3)), np.array([0]), 3, state.desired_speed,
-                              IDMParams(), MOBILParams(), backend=backend)
+        ours = mobil_decision(
+            state,
+            straight_road_view(find_neighbours(state, 3)),
+            np.array([0]),
+            3,
+            state.desired_speed,
+            IDMParams(),
+            MOBILParams(),
+            backend=backend,
+        )
         assert int(ours[0, 0]) == chosen[2] - 1
         changes += chosen != ego.lane_index
     assert changes > 0  # some neighbourhoods did make highway-env change lane
@@ -92,15 +105,24 @@ def test_decision_matches_highway_env_policy(backend):
 
 def test_no_change_while_changing_or_at_road_edge():
     """A vehicle mid-change never decides again; lane 0 cannot go left."""
-    state = make_state([[0.0, 500.0]], [[0, 1]], target_lane=[[0, 2]], speed=[[30.0, 30.0]],
-                       desired_speed=[[40.0, 40.0]], road_length=1000.0)
-    out = mobil_decision(state, find_neighbours(state, 3), np.array([0, 1]), 3, state.desired_speed,
-                         IDMParams(), MOBILParams())
+    state = make_state(
+        [[0.0, 500.0]],
+        [[0, 1]],
+        target_lane=[[0, 2]],
+        speed=[[30.0, 30.0]],
+        desired_speed=[[40.0, 40.0]],
+        road_length=1000.0,
+    )
+    out = mobil_decision(
+        state, find_neighbours(state, 3), np.array([0, 1]), 3, state.desired_speed, IDMParams(), MOBILParams()
+    )
     assert out[0, 1] == 0 and out[0, 0] in (0, 1)
 
 
-@pytest.mark.parametrize("field,value", [("politeness", 1.5), ("decision_interval", 0.0),
-                                         ("max_braking_imposed", -1.0), ("min_accel_gain", float("inf"))])
+@pytest.mark.parametrize(
+    "field,value",
+    [("politeness", 1.5), ("decision_interval", 0.0), ("max_braking_imposed", -1.0), ("min_accel_gain", float("inf"))],
+)
 def test_params_validation(field, value):
     """Out-of-range MOBIL parameters raise ValueError naming the field."""
     with pytest.raises(ValueError, match=field):
@@ -118,10 +140,15 @@ def test_backends_agree_on_random_ring_states(politeness, delta, clamp):
         n = int(rng.integers(2, 25))
         road = float(rng.uniform(60, 600))
         lanes = rng.integers(0, 3, size=(4, n))
-        state = make_state(rng.uniform(0, road, (4, n)), lanes, road_length=road, speed=rng.uniform(0, 35, (4, n)),
-                           desired_speed=rng.uniform(15, 35, (4, n)),
-                           target_lane=np.where(rng.random((4, n)) < 0.2, np.clip(lanes + 1, 0, 2), lanes),
-                           valid=rng.random((4, n)) < 0.9)
+        state = make_state(
+            rng.uniform(0, road, (4, n)),
+            lanes,
+            road_length=road,
+            speed=rng.uniform(0, 35, (4, n)),
+            desired_speed=rng.uniform(15, 35, (4, n)),
+            target_lane=np.where(rng.random((4, n)) < 0.2, np.clip(lanes + 1, 0, 2), lanes),
+            valid=rng.random((4, n)) < 0.9,
+        )
         nb = find_neighbours(state, 3)
         slots = np.tile(np.arange(n), (4, 1))
         a = mobil_decision(state, nb, slots, 3, state.desired_speed, idm, mobil, backend="numba")
