@@ -13,9 +13,21 @@ The parts, each a subpackage with a README of its own (``docs/design.md`` gives 
 ======================  ======================================================================
 
 Importing ``cavshield`` imports none of the parts.
+
+In an installed wheel the parts are subfolders of this package. In a source checkout they are the
+repository's top-level folders (``shield/``, ``env/``, ...; ``pyproject.toml`` maps them with
+``package-dir``), and this package's search path is extended to the repository root, so that a
+checkout run from its root imports its own parts even where an editable install of another checkout
+is present.
 """
 
 from __future__ import annotations
+
+from pathlib import Path as _Path
+
+_HERE = _Path(__file__).resolve().parent
+if not (_HERE / "shield").is_dir() and (_HERE.parent / "shield" / "__init__.py").is_file():
+    __path__.append(str(_HERE.parent))  # source checkout: cavshield.shield is <root>/shield
 
 __version__ = "0.1.0"
 

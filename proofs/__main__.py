@@ -14,7 +14,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from cavshield.proofs.runner import format_table, timed_run, to_json, write_json_atomic
+from cavshield.proofs.runner import format_table, timed_run, to_json
+from cavshield.shield.files import write_json_atomic
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -97,7 +97,7 @@ def test_cli_writes_json_and_exit_status(tmp_path):
     """python -m cavshield.proofs on one lemma prints the table, writes the JSON report and exits 0."""
     out = tmp_path / "report.json"
     proc = subprocess.run(
-        [sys.executable, "-m", "proofs", "--solvers", "z3", "--lemmas", "L2,NC3", "--json", str(out)],
+        [sys.executable, "-m", "cavshield.proofs", "--solvers", "z3", "--lemmas", "L2,NC3", "--json", str(out)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -112,6 +112,6 @@ def test_cli_writes_json_and_exit_status(tmp_path):
 def test_cli_exit_status_nonzero_on_bad_input():
     """An unknown lemma id is a usage error (exit 2)."""
     proc = subprocess.run(
-        [sys.executable, "-m", "proofs", "--lemmas", "L42"], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "cavshield.proofs", "--lemmas", "L42"], capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 2
