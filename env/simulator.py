@@ -27,6 +27,13 @@ vehicles. Order of operations:
    progress (``cavshield.env.vehicles.lane_change``), ``time += dt``;
 7. collisions of the new state (``cavshield.env.safety.collision``).
 
+Stationary obstacles (``state.is_obstacle``: stalled vehicles, debris, closed stretches of a lane; see
+:mod:`cavshield.env.scenarios.obstacles`) are HDV slots that never move: their acceleration is 0 (so
+speed 0 and ``s`` stay exactly as they are), they never brake hard, never decide with MOBIL and never
+change lane. Every other rule treats them as vehicles — so they are leaders at speed 0 for IDM, MOBIL
+(which adds its mandatory-change rules, :mod:`cavshield.env.vehicles.mobil`) and the shield hook, and
+collisions with them are detected (the mover is at fault).
+
 The input state is never written (tests mark its arrays read-only); the result is
 ``dataclasses.replace(state, ...)``. Randomness (hard braking only) comes from ``rng``.
 
@@ -50,7 +57,7 @@ from cavshield.env.safety.collision import detect_collisions
 from cavshield.env.safety.hook import ShieldHook, ShieldOutput
 from cavshield.env.state import LANE_WIDTH, TrafficState
 from cavshield.env.vehicles.dynamics import advance_longitudinal
-from cavshield.env.vehicles.idm import IDMParams, idm_acceleration, idm_scalar_jit
+from cavshield.env.vehicles.idm import REFERENCE_LENGTH, IDMParams, idm_acceleration, idm_scalar_jit
 from cavshield.env.vehicles.lane_change import COMPLETION_SLACK, advance_lane_change
 from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
 from cavshield.shield.actions import Behaviour
@@ -237,6 +244,7 @@ def occupied_lane_idm(
             float(params.time_wanted),
             float(params.delta),
             bool(params.clamp_desired_gap),
+            REFERENCE_LENGTH,
             out,
         )
         return out
@@ -244,15 +252,15 @@ def occupied_lane_idm(
     n_lanes = neighbours.n_lanes
     base = (np.arange(batch * n_vehicles, dtype=np.int64) * n_lanes).reshape(batch, n_vehicles)
     row = (np.arange(batch, dtype=np.int64) * n_vehicles)[:, None]
-    speed_flat, length_flat = state.speed.ravel(), state.length.ravel()
+    speed_flat = state.speed.ravel()
     leader_flat, gap_flat = neighbours.leader_index.ravel(), neighbours.leader_gap.ravel()
 
     def in_lane(lane: np.ndarray) -> np.ndarray:
         at = base + np.minimum(np.maximum(lane, 0), n_lanes - 1)
         leader = leader_flat[at]
         safe = np.maximum(leader, 0) + row
-        # centre-to-centre distance; +inf without a leader (the gap is +inf there)
-        distance = gap_flat[at] + (state.length + length_flat[safe]) / 2
+        # IDM distance gap + ℓ (cavshield.env.vehicles.idm.idm_distance); +inf without a leader (gap +inf)
+        distance = gap_flat[at] + REFERENCE_LENGTH
         return idm_acceleration(state.speed, desired_speed, distance, speed_flat[safe], params)
 
     accel = in_lane(state.lane)
@@ -263,7 +271,7 @@ def occupied_lane_idm(
 
 
 def _idm_kernel_py(
-    speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_wanted, delta, clamp, out
+    speed, length, v0, lane, target, lead_i, lead_g, a, b, d0, t_wanted, delta, clamp, reference_length, out
 ):  # pragma: no cover - compiled by numba
     """Compiled :func:`occupied_lane_idm`: IDM towards the leader in the lane and (if changing) the target lane."""
     n_batch, n_vehicles = speed.shape
@@ -278,7 +286,7 @@ def _idm_kernel_py(
                 k = min(max(k, 0), n_lanes - 1)
                 j = lead_i[bb, i, k]
                 jj = max(j, 0)
-                distance = lead_g[bb, i, k] + (length[bb, i] + length[bb, jj]) / 2
+                distance = lead_g[bb, i, k] + reference_length
                 value = idm_scalar_jit(
                     speed[bb, i],
                     v0[bb, i],
@@ -663,6 +671,9 @@ def step(
     dt = config.dt
     is_cav, valid = state.is_cav, state.valid
     hdv = valid & ~is_cav
+    obstacle = state.is_obstacle & valid
+    if not obstacle.any():
+        obstacle = None  # the common case: no obstacle rule costs anything
     step_index = np.rint(state.time / dt).astype(np.int64)  # (B,)
     desired_speed = np.minimum(state.desired_speed, config.speed_limit)
     changing = state.target_lane != state.lane
@@ -676,9 +687,15 @@ def step(
         starts = hdv & ~braking & (draws[0] < config.hard_brake_rate * dt)
         ends = braking & (draws[1] < dt / config.hard_brake_mean_duration)
         braking = (braking & ~ends) | starts
+    if obstacle is not None:  # obstacles stand still: a = 0 from speed 0
+        braking = braking & ~obstacle
     hdv_accel = np.where(braking, np.minimum(hdv_accel, -config.hard_brake_decel), hdv_accel)
+    if obstacle is not None:
+        hdv_accel = np.where(obstacle, 0.0, hdv_accel)
     if config.hdv_lane_changes:
         eligible = hdv & ~braking & ~changing
+        if obstacle is not None:
+            eligible = eligible & ~obstacle
         hdv_offset = _hdv_mobil_starts(state, neighbours, config, step_index, desired_speed, eligible, backend)
     else:
         hdv_offset = np.zeros(state.shape, dtype=np.int64)

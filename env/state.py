@@ -43,6 +43,11 @@ class TrafficState:
         valid: bool, the slot holds a vehicle.
         road_length: float64 ``(B,)``, ring length. [m]
         time: float64 ``(B,)``, simulated time since reset. [s]
+        is_obstacle: bool, a stationary obstacle (a stalled vehicle, debris, or the closed stretch of a
+            lane closure, :mod:`cavshield.env.scenarios.obstacles`): never moves, never changes lane, is
+            never a CAV. It is an ordinary slot for the neighbour table, so it is the forward neighbour
+            of everyone behind it in its lane (IDM, MOBIL and the shield see a leader at speed 0).
+            Optional in the constructor (None: no obstacle, all False).
     """
 
     s: np.ndarray
@@ -60,6 +65,11 @@ class TrafficState:
     valid: np.ndarray
     road_length: np.ndarray
     time: np.ndarray
+    is_obstacle: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.is_obstacle is None:  # frozen: set once, here (states without obstacles need not name it)
+            object.__setattr__(self, "is_obstacle", np.zeros(np.shape(self.s), dtype=bool))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -88,3 +98,10 @@ class TrafficState:
             raise ValueError("TrafficState.speed must be >= 0 for valid vehicles")
         if np.any(self.road_length <= 0):
             raise ValueError("TrafficState.road_length must be > 0")
+        if self.is_obstacle.dtype != np.bool_:
+            raise ValueError(f"TrafficState.is_obstacle must be bool, got dtype {self.is_obstacle.dtype}")
+        obstacle = self.is_obstacle & self.valid
+        if np.any(obstacle & self.is_cav):
+            raise ValueError("TrafficState.is_obstacle: an obstacle cannot be a CAV")
+        if np.any(self.speed[obstacle] != 0) or np.any(self.target_lane[obstacle] != self.lane[obstacle]):
+            raise ValueError("TrafficState.is_obstacle: obstacles must stand still (speed 0) and keep their lane")

@@ -1,1 +1,1 @@
-"""Scenarios: configuration dataclasses and initial-state samplers (``freeway``)."""
+"""Scenarios: configuration dataclasses and initial-state samplers, by name in :mod:`cavshield.env.scenarios.registry`."""

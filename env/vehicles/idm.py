@@ -15,7 +15,11 @@ textbook in two documented ways:
 
 * ``d`` is the *centre-to-centre* distance along the lane and the jam distance includes a car length:
   ``DISTANCE_WANTED = 5 m + LENGTH = 10 m`` (so for 5 m cars the bumper-to-bumper jam gap is 5 m).
-  :func:`centre_distance` converts our bumper-to-bumper headways.
+  :func:`centre_distance` converts our bumper-to-bumper headways. The simulator and MOBIL pass
+  :func:`idm_distance` instead, ``d = gap + ℓ`` with highway-env's car length ℓ =
+  :data:`REFERENCE_LENGTH` = 5 m: the same number for two 5 m cars, and a jam gap of ``d0 − ℓ = 5 m``
+  behind a vehicle of any length (a 16 m truck, a 200 m closed stretch of a lane), where the centre
+  distance would let the follower drive into a long leader.
 * ``d*`` is not clamped at 0 (Treiber's paper uses ``max(0, v T + v Δv / (2 sqrt(ab)))``); set
   ``clamp_desired_gap=True`` for the textbook form. Divisions use highway-env's ``not_zero`` (|x| ≥
   0.01).
@@ -76,6 +80,19 @@ class IDMParams:
 def not_zero(x: np.ndarray, eps: float = NOT_ZERO_EPS) -> np.ndarray:
     """highway-env's ``utils.not_zero``: ``x`` if ``|x| > eps``, else ``eps`` with the sign of x (0 → +eps)."""
     return np.where(np.abs(x) > eps, x, np.where(x >= 0, eps, -eps))
+
+
+#: IDM's reference vehicle length ℓ: highway-env's car length, folded into its DISTANCE_WANTED. [m]
+REFERENCE_LENGTH = 5.0
+
+
+def idm_distance(gap: np.ndarray) -> np.ndarray:
+    """IDM distance d [m] = bumper-to-bumper ``gap`` [m] + ℓ (module docstring; highway-env's d for 5 m cars).
+
+    >>> float(idm_distance(35.0))  # = centre distance of two 5 m cars 35 m apart
+    40.0
+    """
+    return gap + REFERENCE_LENGTH
 
 
 def centre_distance(gap: np.ndarray, length_follower: np.ndarray, length_leader: np.ndarray) -> np.ndarray:

@@ -1,0 +1,126 @@
+"""Stationary obstacles: stalled vehicles, debris and lane closures (work zones), as vehicle slots.
+
+An :class:`Obstacle` occupies one lane over the arc ``[start, start + length)`` of the ring (``start``
+is its upstream edge, i.e. its rear bumper; the stretch may wrap past ``s = 0``)::
+
+    lane k   ---> traffic --->   [#### obstacle ####]   ---> traffic --->
+                                 ^start             ^end = start + length
+
+In the state it is one slot with ``is_obstacle = True`` (:class:`cavshield.env.state.TrafficState`):
+centre ``s = start + length / 2`` (mod the ring length), ``d = k w``, the obstacle's length and width,
+speed 0, desired speed 0, never a CAV. The simulator never moves it (:mod:`cavshield.env.simulator`), and
+because it is an ordinary slot of the neighbour table it is the leader of everyone behind it in lane
+``k`` — for IDM, for MOBIL (which adds the mandatory-change rules of :mod:`cavshield.env.vehicles.mobil`)
+and for the shield, whose existing leader logic then treats it soundly as a leader at speed 0 (a
+stationary leader is one behaviour of the worst case it already covers: any braking, speed >= 0).
+
+A *lane closure* (work zone, lane drop) is an obstacle of kind ``"closure"`` as long as the closed
+stretch and as wide as the lane: vehicles in the closed lane see its upstream end as a stationary
+leader (the "virtual standing obstacle at the lane end" of Treiber & Kesting, *Traffic Flow Dynamics*,
+Sec. 14.4), vehicles beside it see it as a leader or follower with a negative gap (an overlap), so no
+lane change into the closed stretch passes MOBIL or the shield's rules 1 / 2. Downstream of ``end``
+the lane is open again (a work zone on a ring).
+
+Kinds (documentation and metrics only; the simulator treats them alike): ``"stalled"`` (a broken-down
+vehicle, 5 m × 2 m by default), ``"debris"``, ``"closure"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from cavshield.env.state import VEHICLE_LENGTH, VEHICLE_WIDTH
+
+#: Obstacle kinds.
+KINDS = ("stalled", "debris", "closure")
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacle:
+    """A stationary obstacle in ``lane`` over the arc ``[start, start + length)`` (module docstring)."""
+
+    lane: int
+    """Lane index k (0 = leftmost)."""
+    start: float  # [m]
+    """Arc position of the upstream edge (rear bumper), in ``[0, road length)``."""
+    length: float = VEHICLE_LENGTH  # [m]
+    """Extent along the lane (> 0)."""
+    width: float = VEHICLE_WIDTH  # [m]
+    """Lateral extent (> 0, at most the lane width)."""
+    kind: str = "stalled"
+    """One of :data:`KINDS`."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.lane, bool) or not isinstance(self.lane, (int, np.integer)) or self.lane < 0:
+            raise ValueError(f"Obstacle.lane must be an int >= 0, got {self.lane!r}")
+        for name in ("start", "length", "width"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"Obstacle.{name} must be a finite number, got {value!r}")
+        if self.start < 0:
+            raise ValueError(f"Obstacle.start must be >= 0, got {self.start!r}")
+        for name in ("length", "width"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"Obstacle.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.kind not in KINDS:
+            raise ValueError(f"Obstacle.kind must be one of {KINDS}, got {self.kind!r}")
+
+    @property
+    def end(self) -> float:
+        """Arc position of the downstream edge, ``start + length`` (not wrapped). [m]"""
+        return self.start + self.length
+
+    @property
+    def centre(self) -> float:
+        """Arc position of the centre, ``start + length / 2`` (not wrapped). [m]"""
+        return self.start + self.length / 2
+
+
+def lane_closure(lane: int, start: float, length: float, lane_width: float) -> Obstacle:
+    """A work zone: ``lane`` closed over ``[start, start + length)`` [m], the full lane width [m] wide."""
+    return Obstacle(lane=lane, start=start, length=length, width=lane_width, kind="closure")
+
+
+def validate_obstacles(
+    obstacles: tuple[Obstacle, ...], road_length: float, n_lanes: int, lane_width: float, owner: str
+) -> None:
+    """Raise ``ValueError`` (naming ``owner``) unless every obstacle fits the road and none overlap in a lane."""
+    if not isinstance(obstacles, tuple) or not all(isinstance(o, Obstacle) for o in obstacles):
+        raise ValueError(f"{owner}.obstacles must be a tuple of Obstacle")
+    for index, o in enumerate(obstacles):
+        if o.lane >= n_lanes:
+            raise ValueError(f"{owner}: obstacle {index} is in lane {o.lane}, the road has {n_lanes} lanes")
+        if o.start >= road_length:
+            raise ValueError(f"{owner}: obstacle {index} starts at {o.start} m, beyond the ring ({road_length} m)")
+        if o.length >= road_length:
+            raise ValueError(f"{owner}: obstacle {index} ({o.length} m) is not shorter than the ring")
+        if o.width > lane_width:
+            raise ValueError(f"{owner}: obstacle {index} is wider ({o.width} m) than the lane ({lane_width} m)")
+    for i, a in enumerate(obstacles):
+        for j in range(i + 1, len(obstacles)):
+            b = obstacles[j]
+            if a.lane == b.lane and _ring_overlap(a.start, a.length, b.start, b.length, road_length):
+                raise ValueError(f"{owner}: obstacles {i} and {j} overlap in lane {a.lane}")
+
+
+def _ring_overlap(start_a: float, length_a: float, start_b: float, length_b: float, ring: float) -> bool:
+    """Whether arcs ``[start_a, +length_a)`` and ``[start_b, +length_b)`` of a ring of length ``ring`` overlap."""
+    ahead = (start_b - start_a) % ring  # b's start seen from a's start
+    return ahead < length_a or (ring - ahead) < length_b
+
+
+def obstacle_fields(obstacles: tuple[Obstacle, ...], road_length: float, lane_width: float) -> dict[str, np.ndarray]:
+    """The state fields ``(M,)`` of the obstacle slots: ``s`` (centre, wrapped) [m], ``d`` [m], ``lane``,
+    ``length`` [m], ``width`` [m]."""
+    centre = np.array([o.centre for o in obstacles], dtype=np.float64) % road_length
+    lane = np.array([o.lane for o in obstacles], dtype=np.int64)
+    return {
+        "s": centre,
+        "d": lane * float(lane_width),
+        "lane": lane,
+        "length": np.array([o.length for o in obstacles], dtype=np.float64),
+        "width": np.array([o.width for o in obstacles], dtype=np.float64),
+    }
