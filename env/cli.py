@@ -1,6 +1,10 @@
 """``cavshield simulate``: run a scenario with HDVs on IDM + MOBIL and CAVs keeping lane with car following.
 
-CAVs propose KL at every decision; their longitudinal car-following acceleration goes through the shield
+``--scenario`` picks a registered scenario (:mod:`cavshield.env.scenarios.registry`; ``--list-scenarios``
+prints them with their geometry). CAVs propose KL at every decision, except that a CAV whose lane is
+blocked ahead by an obstacle or a closure proposes to leave it (the forced merge of
+:func:`cavshield.env.scenarios.obstacles.forced_merge`; ``cavshield evaluate --policy`` runs the other
+lane policies); their longitudinal car-following acceleration goes through the shield
 hook every control step: ``cavshield.env.safety.proven_shield.ShieldedHook`` (the proven shield) when that module is
 installed, else the :class:`cavshield.env.safety.hook.Unshielded` pass-through, announced as ``UNSHIELDED``.
 When the shield is present its ground-truth audit counts unsafe executed actions every step.
@@ -29,7 +33,14 @@ def register(subparsers) -> None:
         help="run a traffic scenario (HDVs: IDM + MOBIL; CAVs: lane keeping through the shield)",
         description=__doc__.splitlines()[0],
     )
-    parser.add_argument("--scenario", default="freeway", choices=["freeway"], help="scenario name")
+    parser.add_argument(
+        "--scenario",
+        default="freeway",
+        help="scenario name: freeway, lane-drop, trucks, obstacle-corner (--list-scenarios describes them)",
+    )
+    parser.add_argument(
+        "--list-scenarios", action="store_true", help="print every scenario with its description and geometry, exit"
+    )
     parser.add_argument("--cav-ratio", type=float, default=0.5, help="CAVs / all vehicles, in [0, 1]")
     parser.add_argument("--density", type=float, default=0.3, help="vehicles per 10 m of road (all lanes)")
     parser.add_argument("--n-vehicles", type=int, default=30, help="vehicles on the ring")
@@ -96,9 +107,22 @@ def run_simulate(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from cavshield.env.metrics import COMFORT_THRESHOLD, REWARD_WEIGHT, EpisodeAccumulator, step_metrics
-    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.env.metrics import (
+        COMFORT_THRESHOLD,
+        REWARD_WEIGHT,
+        EpisodeAccumulator,
+        FirstKnowledge,
+        own_sensor_knowledge,
+        step_metrics,
+    )
+    from cavshield.env.scenarios import registry
+    from cavshield.env.scenarios.obstacles import forced_merge
     from cavshield.env.simulator import SimConfig, step
+    from cavshield.shield.actions import Behaviour
+
+    if args.list_scenarios:
+        print(registry.describe())
+        return 0
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
@@ -114,31 +138,43 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise ValueError(f"--comfort-threshold must be > 0, got {threshold}")
     if not math.isfinite(weight):
         raise ValueError(f"--reward-weight must be finite, got {weight}")
-    freeway = FreewayConfig(
-        n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.lanes
+    scenario = registry.get_scenario(args.scenario)
+    freeway = registry.make_config(
+        scenario.name, n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.lanes
     )
     sim = SimConfig(n_lanes=args.lanes, hard_brake_rate=args.hard_brake_rate)
     hook, audit, label = _load_shield(args.unshielded, sim)
     rng = np.random.default_rng(args.seed)
-    state = initial_state(freeway, args.batch, rng)
-    proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0)
-    accumulator = EpisodeAccumulator(args.batch, freeway.n_vehicles)
+    state = registry.initial_state(freeway, args.batch, rng)
+    n_slots, n_cav = state.shape[1], freeway.n_cav
+    has_obstacles = bool(state.is_obstacle.any())
+    road = freeway.road if freeway.road.curves else None  # sensors' geometry on a curved loop
+    accumulator = EpisodeAccumulator(args.batch, n_slots)
+    knowledge = FirstKnowledge(args.batch, n_cav, n_slots) if has_obstacles else None
     print(
-        f"cavshield simulate: {args.scenario}, N={freeway.n_vehicles} ({freeway.n_cav} CAVs), "
+        f"cavshield simulate: {args.scenario}, N={freeway.n_vehicles} ({n_cav} CAVs), "
         f"rho={freeway.density} veh/10 m, ring {freeway.road_length:.1f} m, {freeway.n_lanes} lanes, "
         f"batch {args.batch}, {args.steps} steps of {sim.dt} s, seed {args.seed}, CAV hook: {label}"
     )
+    print(f"geometry: {scenario.geometry(freeway)}")
     if label == "UNSHIELDED":
         print("WARNING: UNSHIELDED run - CAV actions are not checked by any shield (no safety claim).")
-    neighbours = None
+    from cavshield.env.neighbours import find_neighbours
+
+    neighbours = find_neighbours(state, sim.n_lanes)
+    proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0) ...
     started = time.perf_counter()
     for _ in tqdm(range(args.steps), desc="simulate", unit="step", disable=args.no_progress, file=sys.stderr):
+        if has_obstacles:  # ... unless their lane is blocked ahead: then they propose to leave it
+            offset, _ = forced_merge(state, neighbours, n_cav)
+            proposed[:, :n_cav] = np.where(offset < 0, int(Behaviour.CL), np.where(offset > 0, int(Behaviour.CR), 0))
+            knowledge.update(state, own_sensor_knowledge(state, neighbours, n_cav, road=road), "own")
         before = state
         state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours)
         neighbours = info.neighbours_after
         unsafe = audit(before, info.neighbours, info.shield_output).unsafe if audit is not None else None
         accumulator.add(
-            step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight),
+            step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight, dt=sim.dt),
             collided=info.collision,
         )
     elapsed = time.perf_counter() - started
@@ -156,18 +192,23 @@ def run_simulate(args: argparse.Namespace) -> int:
         ("collision onsets", int(summary["collision_onsets"].sum())),
         ("lane changes", int(summary["lane_changes"].sum())),
         ("CAV emergency stops (step count)", int(summary["es_count"].sum())),
+        ("time lost vs free flow [s per vehicle]", summary["time_lost_per_vehicle"].mean()),
+        ("jam, speed < 5 m/s [vehicle-s]", summary["jam"].mean()),
         ("shield interventions", int(summary["interventions"].sum())),
         ("unsafe actions executed" + ("" if audit else " (no audit: UNSHIELDED)"), int(summary["unsafe"].sum())),
     ]
+    if knowledge is not None:
+        known = knowledge.summary()
+        rows += [
+            ("obstacle first seen, own sensors [m upstream]", float(np.nanmean(known["first_known_own_m"]))),
+            ("CAV-obstacle pairs seen, own sensors [fraction]", float(known["known_own"].mean())),
+        ]
     width = max(len(name) for name, _ in rows)
     print(f"{'metric':<{width}}  value")
     for name, value in rows:
         shown = f"{value:.3f}" if isinstance(value, float) else str(value)
         print(f"{name:<{width}}  {shown}")
-    print(
-        f"simulated {args.batch * args.steps * freeway.n_vehicles / elapsed:,.0f} vehicle-steps/s "
-        f"({elapsed:.2f} s wall)"
-    )
+    print(f"simulated {args.batch * args.steps * n_slots / elapsed:,.0f} vehicle-steps/s ({elapsed:.2f} s wall)")
     if args.json:
         payload = {
             "scenario": args.scenario,

@@ -16,7 +16,17 @@ Per control step, for every episode of a batch (all ``(B,)`` arrays):
   (its leader in every lane it occupies), +inf without CAV leaders; also over all vehicles;
 * collisions: any vehicle overlapping (bool) and a CAV at fault (bool), from ``StepInfo``;
 * lane changes started, ES count (CAVs executing ES), shield interventions (CAVs whose proposal the
-  hook replaced).
+  hook replaced);
+* time lost against free flow [vehicle-seconds]: ``Σ_i dt (1 - v_i / v0_i)`` over the moving vehicles,
+  v0_i the vehicle's desired (free-flow) speed; summed over an episode it is, for each vehicle,
+  ``T - D_i / v0_i``, the time it lost against driving its distance D_i at its desired speed (speeds
+  after each step: a rectangle rule of the distance);
+* jam [vehicle-seconds]: ``Σ_i dt [v_i < 5 m/s]`` over the moving vehicles (:data:`JAM_SPEED`).
+
+"All vehicles" means the moving ones: stationary obstacles (``TrafficState.is_obstacle``) are never part
+of a mean, a density or a headway minimum. For scenarios with obstacles, :class:`FirstKnowledge` records
+the distance upstream at which each CAV first knows of each obstacle, per source of information (own
+sensors now, :func:`own_sensor_knowledge`; shared information is a second source of the same form).
 
 :class:`EpisodeAccumulator` sums these over an episode (per batch entry) and reports means, minima,
 counts, and collision *onsets* (a vehicle newly in contact).
@@ -39,6 +49,10 @@ MPH = 0.44704
 COMFORT_THRESHOLD = 2.0
 #: Default reward trade-off weight w in r = w v̄ + c̄. [s/m]
 REWARD_WEIGHT = 0.1
+#: A vehicle slower than this is in a jam (the usual congestion threshold, 18 km/h). [m/s]
+JAM_SPEED = 5.0
+#: Control period assumed when a caller gives none (SimConfig's default dt). [s]
+DEFAULT_DT = 0.1
 
 
 def to_mph(speed: np.ndarray) -> np.ndarray:
@@ -50,10 +64,16 @@ def to_mph(speed: np.ndarray) -> np.ndarray:
     return np.asarray(speed) / MPH
 
 
+def moving(state: TrafficState) -> np.ndarray:
+    """bool ``(B, N)``: valid vehicles that are not stationary obstacles (the "vehicles" of every metric)."""
+    return state.valid & ~state.is_obstacle
+
+
 def average_velocity(state: TrafficState) -> np.ndarray:
-    """v̄ [m/s] ``(B,)``: mean speed of the valid vehicles (0 for an empty episode)."""
-    count = state.valid.sum(axis=1)
-    return np.where(count > 0, np.where(state.valid, state.speed, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
+    """v̄ [m/s] ``(B,)``: mean speed of the moving vehicles (0 for an empty episode)."""
+    mask = moving(state)
+    count = mask.sum(axis=1)
+    return np.where(count > 0, np.where(mask, state.speed, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
 
 
 def comfort(behaviour: np.ndarray, realised_accel: np.ndarray, threshold: float = COMFORT_THRESHOLD) -> np.ndarray:
@@ -71,9 +91,10 @@ def comfort(behaviour: np.ndarray, realised_accel: np.ndarray, threshold: float 
 def mean_comfort(
     state: TrafficState, behaviour: np.ndarray, realised_accel: np.ndarray, threshold: float = COMFORT_THRESHOLD
 ) -> np.ndarray:
-    """c̄ ``(B,)``: mean of :func:`comfort` over the valid vehicles."""
-    values = np.where(state.valid, comfort(behaviour, realised_accel, threshold), 0)
-    return values.sum(axis=1) / np.maximum(state.valid.sum(axis=1), 1)
+    """c̄ ``(B,)``: mean of :func:`comfort` over the moving vehicles."""
+    mask = moving(state)
+    values = np.where(mask, comfort(behaviour, realised_accel, threshold), 0)
+    return values.sum(axis=1) / np.maximum(mask.sum(axis=1), 1)
 
 
 def reward(mean_speed: np.ndarray, comfort_mean: np.ndarray, weight: float = REWARD_WEIGHT) -> np.ndarray:
@@ -86,8 +107,8 @@ def reward(mean_speed: np.ndarray, comfort_mean: np.ndarray, weight: float = REW
 
 
 def density(state: TrafficState) -> np.ndarray:
-    """ρ ``(B,)`` [vehicles / 10 m]: valid vehicles per 10 m of ring (all lanes together)."""
-    return DENSITY_UNIT_LENGTH * state.valid.sum(axis=1) / state.road_length
+    """ρ ``(B,)`` [vehicles / 10 m]: moving vehicles per 10 m of ring (all lanes together)."""
+    return DENSITY_UNIT_LENGTH * moving(state).sum(axis=1) / state.road_length
 
 
 def traffic_flow(state: TrafficState) -> np.ndarray:
@@ -104,8 +125,108 @@ def forward_headway(state: TrafficState, neighbours: Neighbours) -> np.ndarray:
 def min_headway(state: TrafficState, neighbours: Neighbours, cav_only: bool = True) -> np.ndarray:
     """``(B,)`` [m]: minimum forward one-hop headway over the CAVs (or over all vehicles)."""
     headway = forward_headway(state, neighbours)
-    mask = state.valid & (state.is_cav if cav_only else True)
+    mask = moving(state) & (state.is_cav if cav_only else True)
     return np.where(mask, headway, np.inf).min(axis=1, initial=np.inf)
+
+
+def time_lost(state: TrafficState, dt: float = DEFAULT_DT) -> np.ndarray:
+    """``(B,)`` [vehicle-seconds]: ``Σ_i dt (1 - v_i / v0_i)`` over the moving vehicles of one step (module docstring).
+
+    >>> from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    >>> s = initial_state(FreewayConfig(n_vehicles=3, density=0.1), 1, np.random.default_rng(0))
+    >>> s = dataclasses.replace(s, speed=s.desired_speed / 2)  # everyone at half its desired speed
+    >>> round(float(time_lost(s, 0.1)[0]), 6)  # 3 vehicles x 0.1 s x 1/2
+    0.15
+    """
+    mask = moving(state) & (state.desired_speed > 0)
+    lost = dt * (1.0 - state.speed / np.where(mask, state.desired_speed, 1.0))
+    return np.where(mask, lost, 0.0).sum(axis=1)
+
+
+def jam_time(state: TrafficState, dt: float = DEFAULT_DT, jam_speed: float = JAM_SPEED) -> np.ndarray:
+    """``(B,)`` [vehicle-seconds]: ``dt`` times the moving vehicles slower than ``jam_speed`` [m/s] in one step."""
+    return dt * (moving(state) & (state.speed < jam_speed)).sum(axis=1)
+
+
+def own_sensor_knowledge(
+    state: TrafficState, neighbours: Neighbours, n_cav: int, sensor_range: float = 100.0, road=None
+) -> np.ndarray:
+    """bool ``(B, C, N)``: CAV ``c`` sees vehicle ``j`` ahead with its own sensors at this step.
+
+    The occlusion rule of :mod:`cavshield.env.sensing.sensors` (the nearest vehicle ahead in the own and
+    the two neighbouring lanes, read from the neighbour table by
+    :func:`cavshield.env.sensing.sensors.ahead_candidates`), with the range ``sensor_range`` [m] measured
+    to the object's near end (centre distance - L_j / 2): the sensors' centre distance would see a
+    200 m closed stretch only once the CAV is beside it.
+    """
+    from cavshield.env.sensing.sensors import ahead_candidates
+
+    batch, n_slots = state.shape
+    index, distance = ahead_candidates(state, neighbours, n_cav, road)
+    half = np.take_along_axis(state.length, np.maximum(index, 0).reshape(batch, -1), 1).reshape(index.shape) / 2
+    seen = (index >= 0) & (distance - half <= sensor_range) & state.valid[:, :n_cav, None]
+    out = np.zeros((batch, n_cav, n_slots + 1), dtype=bool)  # the last column absorbs "none"
+    np.put_along_axis(out, np.where(seen, index, n_slots), True, axis=-1)
+    return out[..., :n_slots]
+
+
+def upstream_distance(state: TrafficState, n_cav: int) -> np.ndarray:
+    """``(B, C, N)`` [m]: from CAV ``c``'s front bumper to vehicle ``j``'s rear bumper along the ring, in [-L/2, L/2)."""
+    ring = state.road_length[:, None, None]
+    front = (state.s + state.length / 2)[:, :n_cav, None]
+    rear = (state.s - state.length / 2)[:, None, :]
+    return np.mod(rear - front + ring / 2, ring) - ring / 2
+
+
+class FirstKnowledge:
+    """The distance upstream [m] at which each CAV first knows of each obstacle, per source of information.
+
+    ``update(state, known, source)`` at every step, with ``known`` bool ``(B, C, N)`` (CAV ``c`` knows of
+    vehicle ``j`` from that source: :func:`own_sensor_knowledge` for ``"own"``); the first step at which a
+    CAV knows of an obstacle records :func:`upstream_distance` then. ``summary()`` gives, per source and
+    episode, the mean recorded distance over the (CAV, obstacle) pairs known and the fraction known.
+    """
+
+    def __init__(self, batch_size: int, n_cav: int, n_slots: int, sources: tuple[str, ...] = ("own",)) -> None:
+        if batch_size < 1 or n_cav < 0 or n_slots < 0 or not sources:
+            raise ValueError(f"FirstKnowledge: bad batch_size {batch_size} / n_cav {n_cav} / n_slots {n_slots}")
+        self.shape = (int(batch_size), int(n_cav), int(n_slots))
+        self.sources = tuple(sources)
+        self.distance = {source: np.full(self.shape, np.nan) for source in self.sources}
+        self._pairs = np.zeros(self.shape, dtype=bool)
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the episodes where ``mask`` (bool ``(B,)``) is true (all when None)."""
+        rows = np.ones(self.shape[0], bool) if mask is None else np.asarray(mask, dtype=bool)
+        for source in self.sources:
+            self.distance[source][rows] = np.nan
+        self._pairs[rows] = False
+
+    def update(self, state: TrafficState, known: np.ndarray, source: str = "own") -> None:
+        """Record the first knowledge of every (CAV, obstacle) pair from ``source`` at ``state``."""
+        if source not in self.distance:
+            raise ValueError(f"FirstKnowledge.update: unknown source {source!r}, one of {self.sources}")
+        known = np.asarray(known, dtype=bool)
+        if known.shape != self.shape:
+            raise ValueError(f"FirstKnowledge.update: known must have shape {self.shape}, got {known.shape}")
+        c = self.shape[1]
+        pairs = (state.is_obstacle & state.valid)[:, None, :] & (state.valid & state.is_cav)[:, :c, None]
+        self._pairs |= pairs
+        first = known & pairs & np.isnan(self.distance[source])
+        if first.any():
+            self.distance[source] = np.where(first, upstream_distance(state, c), self.distance[source])
+
+    def summary(self) -> dict[str, np.ndarray]:
+        """``{f"first_known_{source}_m": mean distance (B,) (nan if none known), f"known_{source}": fraction (B,)}``."""
+        out = {}
+        pairs = np.maximum(self._pairs.sum(axis=(1, 2)), 1)
+        for source, distance in self.distance.items():
+            known = ~np.isnan(distance)
+            count = known.sum(axis=(1, 2))
+            total = np.where(known, distance, 0.0).sum(axis=(1, 2))
+            out[f"first_known_{source}_m"] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+            out[f"known_{source}"] = count / pairs
+        return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +238,9 @@ class StepMetrics:
         flow: ρ v̄ [veh/10 m × m/s]; min_headway: CAVs' minimum forward headway [m];
         min_headway_all: all vehicles' [m]; collision: bool; cav_at_fault_collision: bool;
         lane_changes: int, started this step; es_count: int, CAVs in ES; interventions: int, CAV
-        proposals replaced by the hook; unsafe: int, audit-flagged CAVs (0 when no audit was given).
+        proposals replaced by the hook; unsafe: int, audit-flagged CAVs (0 when no audit was given);
+        time_lost: vehicle-seconds lost against free flow [s]; jam: vehicle-seconds below
+        :data:`JAM_SPEED` [s]; n_moving: int, moving vehicles.
     """
 
     mean_speed: np.ndarray
@@ -133,6 +256,9 @@ class StepMetrics:
     es_count: np.ndarray
     interventions: np.ndarray
     unsafe: np.ndarray
+    time_lost: np.ndarray
+    jam: np.ndarray
+    n_moving: np.ndarray
 
 
 def step_metrics(
@@ -141,6 +267,7 @@ def step_metrics(
     unsafe: np.ndarray | None = None,
     comfort_threshold: float = COMFORT_THRESHOLD,
     reward_weight: float = REWARD_WEIGHT,
+    dt: float = DEFAULT_DT,
 ) -> StepMetrics:
     """All per-step metrics from the state after a step and its ``cavshield.env.simulator.StepInfo``.
 
@@ -148,7 +275,7 @@ def step_metrics(
         state_after: the state returned by ``step``.
         info: its ``StepInfo``.
         unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.safety.proven_shield.audit_executed_actions(...).unsafe``).
-        comfort_threshold: Θ [m/s^2]; reward_weight: w [s/m].
+        comfort_threshold: Θ [m/s^2]; reward_weight: w [s/m]; dt: the step's control period [s] (``SimConfig.dt``).
     """
     speed = average_velocity(state_after)
     comfort_mean = mean_comfort(state_after, info.behaviour, info.realised_accel, comfort_threshold)
@@ -170,6 +297,9 @@ def step_metrics(
         es_count=(cav & (info.behaviour == int(Behaviour.ES))).sum(axis=1),
         interventions=(cav & info.changed).sum(axis=1),
         unsafe=unsafe_count,
+        time_lost=time_lost(state_after, dt),
+        jam=jam_time(state_after, dt),
+        n_moving=moving(state_after).sum(axis=1),
     )
 
 
@@ -178,6 +308,7 @@ class EpisodeAccumulator:
 
     _SUMS = ("mean_speed", "comfort", "reward", "flow")
     _COUNTS = ("lane_changes", "es_count", "interventions", "unsafe")
+    _TOTALS = ("time_lost", "jam")
 
     def __init__(self, batch_size: int, n_vehicles: int):
         if batch_size < 1 or n_vehicles < 0:
@@ -194,6 +325,8 @@ class EpisodeAccumulator:
             self.steps = np.zeros(b, dtype=np.int64)
             self.sums = {k: np.zeros(b) for k in self._SUMS}
             self.counts = {k: np.zeros(b, dtype=np.int64) for k in self._COUNTS}
+            self.totals = {k: np.zeros(b) for k in self._TOTALS}
+            self.n_moving = np.zeros(b, dtype=np.int64)
             self.min_headway = np.full(b, np.inf)
             self.min_headway_all = np.full(b, np.inf)
             self.collision = np.zeros(b, dtype=bool)
@@ -205,6 +338,9 @@ class EpisodeAccumulator:
             self.sums[k] = np.where(mask, 0.0, self.sums[k])
         for k in self._COUNTS:
             self.counts[k] = np.where(mask, 0, self.counts[k])
+        for k in self._TOTALS:
+            self.totals[k] = np.where(mask, 0.0, self.totals[k])
+        self.n_moving = np.where(mask, 0, self.n_moving)
         self.min_headway = np.where(mask, np.inf, self.min_headway)
         self.min_headway_all = np.where(mask, np.inf, self.min_headway_all)
         self.collision = np.where(mask, False, self.collision)
@@ -219,6 +355,9 @@ class EpisodeAccumulator:
             self.sums[k] = self.sums[k] + getattr(metrics, k)
         for k in self._COUNTS:
             self.counts[k] = self.counts[k] + getattr(metrics, k)
+        for k in self._TOTALS:
+            self.totals[k] = self.totals[k] + getattr(metrics, k)
+        self.n_moving = np.asarray(metrics.n_moving)
         self.min_headway = np.minimum(self.min_headway, metrics.min_headway)
         self.min_headway_all = np.minimum(self.min_headway_all, metrics.min_headway_all)
         self.collision = self.collision | metrics.collision
@@ -236,6 +375,8 @@ class EpisodeAccumulator:
         out["mean_speed_mph"] = to_mph(out["mean_speed"])
         out["total_reward"] = self.sums["reward"].copy()
         out.update({k: self.counts[k].copy() for k in self._COUNTS})
+        out.update({k: self.totals[k].copy() for k in self._TOTALS})
+        out["time_lost_per_vehicle"] = self.totals["time_lost"] / np.maximum(self.n_moving, 1)
         out["min_headway"] = self.min_headway.copy()
         out["min_headway_all"] = self.min_headway_all.copy()
         out["collision"] = self.collision.copy()

@@ -124,3 +124,56 @@ def obstacle_fields(obstacles: tuple[Obstacle, ...], road_length: float, lane_wi
         "length": np.array([o.length for o in obstacles], dtype=np.float64),
         "width": np.array([o.width for o in obstacles], dtype=np.float64),
     }
+
+
+#: Default reach of the forced-merge rule (MOBIL's ``mandatory_horizon``). [m]
+MERGE_HORIZON = 300.0
+
+
+def lane_blocked(state, neighbours, lane: np.ndarray, n_agents: int, horizon: float = MERGE_HORIZON) -> np.ndarray:
+    """bool ``(B, C)``: for CAV slots ``0 .. C-1``, ``lane`` is blocked — it does not exist, its leader there is
+    an obstacle less than ``horizon`` [m] ahead, or an obstacle there overlaps the CAV's position."""
+    from cavshield.env.neighbours import gather
+
+    n_lanes = neighbours.n_lanes
+    exists = (lane >= 0) & (lane < n_lanes)
+    column = np.clip(lane, 0, n_lanes - 1)[..., None]
+    leader = np.take_along_axis(neighbours.leader_index[:, :n_agents], column, -1)[..., 0]
+    leader_gap = np.take_along_axis(neighbours.leader_gap[:, :n_agents], column, -1)[..., 0]
+    follower = np.take_along_axis(neighbours.follower_index[:, :n_agents], column, -1)[..., 0]
+    follower_gap = np.take_along_axis(neighbours.follower_gap[:, :n_agents], column, -1)[..., 0]
+    ahead = gather(state.is_obstacle, leader, False) & (leader_gap < horizon)
+    overlap = gather(state.is_obstacle, follower, False) & (follower_gap < 0)
+    return ~exists | ahead | overlap
+
+
+def forced_merge(
+    state, neighbours, n_agents: int, horizon: float = MERGE_HORIZON, known: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The forced-merge rule of a CAV planner: ``(offset int64 (B, C), refuse bool (B, 3, C))``.
+
+    ``offset`` is -1 / +1 for a CAV (not mid-change) whose own lane is blocked (:func:`lane_blocked`): the
+    adjacent lane that is not, the one with the longer gap to its leader (left on a tie); 0 otherwise
+    (also when both neighbours are blocked: it waits). ``refuse[b, a, c]`` is True where action ``a``
+    (KL, CL, CR) would *enter* a blocked lane, so a planner never proposes moving into a closed lane.
+    ``known`` (bool ``(B, C)``, optional) limits the rule to CAVs that know of the obstacle ahead (None:
+    a work zone is signed and a stalled vehicle announced within ``horizon``).
+    """
+    c = n_agents
+    lane = state.lane[:, :c]
+    free = state.target_lane[:, :c] == lane
+    own = lane_blocked(state, neighbours, lane, c, horizon)
+    left = lane_blocked(state, neighbours, lane - 1, c, horizon)
+    right = lane_blocked(state, neighbours, lane + 1, c, horizon)
+    if known is not None:
+        own = own & np.asarray(known, dtype=bool)
+    column = np.clip(lane - 1, 0, neighbours.n_lanes - 1)[..., None]
+    gap_left = np.take_along_axis(neighbours.leader_gap[:, :c], column, -1)[..., 0]
+    column = np.clip(lane + 1, 0, neighbours.n_lanes - 1)[..., None]
+    gap_right = np.take_along_axis(neighbours.leader_gap[:, :c], column, -1)[..., 0]
+    must = free & own
+    go_right = must & ~right & (left | (gap_right > gap_left))
+    go_left = must & ~left & ~go_right
+    offset = np.where(go_left, -1, np.where(go_right, 1, 0)).astype(np.int64)
+    refuse = np.stack([np.zeros_like(left), left, right], axis=1)
+    return offset, refuse
