@@ -82,6 +82,7 @@ def test_collision_onsets_count_new_contacts():
         setattr(dummy, name, np.zeros(1, np.int64))
     dummy.min_headway = dummy.min_headway_all = np.full(1, 10.0)
     dummy.collision = dummy.cav_at_fault_collision = np.zeros(1, bool)
+    dummy.time_lost, dummy.jam, dummy.n_moving = np.zeros(1), np.zeros(1), np.full(1, 2)
     for contact in (True, True, True, False, True):
         acc.add(dummy, collided=np.array([[contact, contact]]))
     assert acc.summary()["collision_onsets"][0] == 2
