@@ -35,6 +35,7 @@ import math
 import numpy as np
 
 from cavshield.env.neighbours import find_neighbours, gather
+from cavshield.env.scenarios.obstacles import MERGE_HORIZON, forced_merge
 from cavshield.env.state import TrafficState
 from cavshield.env.vehicles.idm import IDMParams
 from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
@@ -293,6 +294,37 @@ class QuietEnding:
         return np.where(quiet, int(Behaviour.KL), actions)
 
 
+class ForcedMerge:
+    """A rule policy made fit for lanes that end: the forced-merge rule of
+    :func:`cavshield.env.scenarios.obstacles.forced_merge` on the ground-truth state.
+
+    A CAV whose lane is blocked ahead (an obstacle or the closed stretch of a lane within ``horizon``)
+    proposes to leave it, towards the free neighbour lane with the longer gap; a proposal that would enter
+    a blocked lane becomes KL; every other proposal is the wrapped policy's. Without obstacles in the
+    state the wrapped policy's actions are returned unchanged. What the rule knows: a closure's position
+    (a signed work zone, map knowledge) and a stalled vehicle within ``horizon`` (announced).
+    """
+
+    def __init__(self, policy, n_agents: int, horizon: float = MERGE_HORIZON) -> None:
+        self.policy, self.n_agents, self.horizon = policy, int(n_agents), float(horizon)
+        self.name = policy.name
+
+    def reset(self, batch_size: int) -> None:
+        """Reset the wrapped policy."""
+        self.policy.reset(batch_size)
+
+    def act(self, env, obs, start) -> np.ndarray:
+        """The wrapped policy's actions ``(B, C)`` with the forced merge applied."""
+        actions = np.asarray(self.policy.act(env, obs, start), dtype=np.int64)
+        state = env.state
+        if not state.is_obstacle.any():
+            return actions
+        offset, refuse = forced_merge(state, find_neighbours(state, env.sim.n_lanes), self.n_agents, self.horizon)
+        refused = np.take_along_axis(refuse, np.clip(actions, 0, 2)[:, None, :], 1)[:, 0]
+        actions = np.where(refused, int(Behaviour.KL), actions)
+        return np.where(offset != 0, offsets_to_actions(offset), actions).astype(np.int64)
+
+
 #: Baseline names accepted by ``cavshield evaluate --policy``.
 BASELINES = {
     "idm-gap": IDMGapAcceptancePolicy,
@@ -307,9 +339,12 @@ TIME_AWARE_BASELINES = ("speed-gain",)
 
 def build_baseline(name: str, n_agents: int, n_lanes: int, horizon: int, decision_period: float = 1.0):
     """The baseline ``name`` of :data:`BASELINES` for ``n_agents`` CAV slots on ``n_lanes`` lanes, in episodes of
-    ``horizon`` decisions of ``decision_period`` [s] (used by the time-aware ones)."""
+    ``horizon`` decisions of ``decision_period`` [s] (used by the time-aware ones), wrapped in
+    :class:`ForcedMerge` (a no-op without obstacles)."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}: one of {sorted(BASELINES)}")
     if name in TIME_AWARE_BASELINES:
-        return BASELINES[name](n_agents, n_lanes, horizon=int(horizon), decision_period=decision_period)
-    return BASELINES[name](n_agents, n_lanes)
+        policy = BASELINES[name](n_agents, n_lanes, horizon=int(horizon), decision_period=decision_period)
+    else:
+        policy = BASELINES[name](n_agents, n_lanes)
+    return ForcedMerge(policy, n_agents)

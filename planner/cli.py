@@ -41,6 +41,11 @@ def register(subparsers) -> None:
         default=None,
         help="traffic density ρ [vehicles / 10 m] (default: the checkpoint's; 0.3)",
     )
+    evaluate.add_argument(
+        "--scenario",
+        default=None,
+        help="scenario name: freeway, lane-drop, trucks, obstacle-corner (default: the checkpoint's; freeway)",
+    )
     evaluate.add_argument("--episodes", type=int, default=8, help="evaluation episodes (default: 8)")
     evaluate.add_argument("--steps", type=int, default=60, help="decision steps per episode (default: 60)")
     evaluate.add_argument("--num-envs", type=int, default=8, help="environments stepped together (default: 8)")
@@ -73,6 +78,7 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
         policy=namespace.policy,
         cav_ratio=namespace.cav_ratio,
         density=namespace.density,
+        scenario=namespace.scenario,
         episodes=namespace.episodes,
         steps=namespace.steps,
         num_envs=namespace.num_envs,

@@ -9,7 +9,8 @@ the same shielded longitudinal controller) — ``shielded`` overrides either.
 Metrics (names as in the paper, DESIGN.md "Metrics"): average velocity (m/s and mph), comfort, reward,
 traffic flow ρ·v̄ (and in vehicles / hour), unsafe actions executed (ground-truth audit), minimum
 headway, collisions (any and CAV at fault), lane changes started by CAVs, emergency stops (CAV decision
-periods in which Φ applied ES); and, for paired comparisons between policies on the same scenarios
+periods in which Φ applied ES), time lost against free flow (seconds per vehicle and episode) and jam
+(vehicle-seconds below 5 m/s per episode, :mod:`cavshield.env.metrics`); and, for paired comparisons between policies on the same scenarios
 (``cavshield.planner.frontier``), each episode's mean velocity and comfort (``per_episode_velocity_mps``,
 ``per_episode_comfort``, in episode order).
 """
@@ -143,6 +144,8 @@ class EvalConfig:
     """CAV fraction; None = the checkpoint's (0.6 for baselines)."""
     density: float | None = None
     """ρ [vehicles / 10 m]; None = the checkpoint's (0.3 for baselines)."""
+    scenario: str | None = None
+    """Scenario name (``cavshield.env.scenarios.registry``); None = the checkpoint's (freeway for baselines)."""
     episodes: int = 8
     """Evaluation episodes."""
     steps: int = 60
@@ -197,6 +200,8 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         args_kwargs["cav_ratio"] = config.cav_ratio
     if config.density is not None:
         args_kwargs["density"] = config.density
+    if config.scenario is not None:
+        args_kwargs["scenario"] = config.scenario
     if algo in BASELINES or algo == "rule":
         args_kwargs["algo"] = "safe-ac"
     args = Args(**args_kwargs)
@@ -224,6 +229,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         "policy": policy.name,
         "algo": algo,
         "shielded": bool(shielded),
+        "scenario": args.scenario,
         "cav_ratio": args.cav_ratio,
         "density": args.density,
         **metrics,
@@ -249,6 +255,8 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
         "min_headway": math.inf,
         "intervention": 0,
         "proposals": 0,
+        "time_lost": 0.0,
+        "jam": 0.0,
     }
     returns: list[float] = []
     per_scenario: dict[str, list[float]] = {"velocity": [], "comfort": []}  # means over each episode's steps
@@ -279,6 +287,8 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
             totals["proposals"] += int(valid.sum())
             totals["min_headway"] = min(totals["min_headway"], float(np.min(np.asarray(info["min_headway"])[rows])))
             totals["lane_changes"] += int(np.asarray(info["lane_changes"])[rows].sum())
+            totals["time_lost"] += float(np.sum(np.asarray(info["time_lost"])[rows]))
+            totals["jam"] += float(np.sum(np.asarray(info["jam"])[rows]))
             running += np.asarray(reward, dtype=np.float64)
             finished = done | (t == steps - 1)
             returns += running[:active][finished[:active]].tolist()
@@ -308,6 +318,8 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
         "cav_at_fault_collisions": totals["cav_at_fault"],
         "lane_changes": totals["lane_changes"],
         "emergency_stops": totals["emergency"],
+        "time_lost_per_vehicle_s": totals["time_lost"] / episodes / env.freeway.n_vehicles,
+        "jam_vehicle_seconds": totals["jam"] / episodes,
         "intervention_rate": totals["intervention"] / max(1, totals["proposals"]),
         "per_episode_velocity_mps": per_scenario["velocity"],
         "per_episode_comfort": per_scenario["comfort"],
@@ -317,7 +329,8 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
 def format_metrics(metrics: dict[str, Any]) -> str:
     """Human-readable table of :func:`evaluate`'s result."""
     lines = [
-        f"policy {metrics['policy']} (shielded={metrics['shielded']}), ρ={metrics['density']}, "
+        f"policy {metrics['policy']} (shielded={metrics['shielded']}), {metrics.get('scenario', 'freeway')}, "
+        f"ρ={metrics['density']}, "
         f"CAV ratio {metrics['cav_ratio']}, {metrics['episodes']} episodes × {metrics['steps']} steps"
     ]
     order = [
@@ -334,6 +347,8 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         "cav_at_fault_collisions",
         "lane_changes",
         "emergency_stops",
+        "time_lost_per_vehicle_s",
+        "jam_vehicle_seconds",
         "intervention_rate",
     ]
     for key in order:

@@ -62,6 +62,8 @@ class Args:
     """``torch.set_num_threads`` for the run (the CPU is shared; 1 leaves a core to the simulator)."""
 
     # --- scenario (freeway ring road, cavshield.env.scenarios.freeway) -------------------------------------
+    scenario: str = "freeway"
+    """Scenario name (cavshield.env.scenarios.registry: freeway, lane-drop, trucks, obstacle-corner)."""
     cav_ratio: float = 0.6
     """Fraction of the vehicles that are CAVs."""
     density: float = 0.3
@@ -815,6 +817,7 @@ def make_env(args: Args, batch_size: int | None = None, seed: int | None = None,
         episode_steps=args.steps,
         terminate_on_collision=args.terminate_on_collision,
         collision_penalty=args.collision_penalty,
+        scenario=args.scenario,
     )
     if args.reward_weight is not None:
         kwargs["reward_weight"] = args.reward_weight

@@ -86,6 +86,8 @@ class EpisodeSpec:
     """Lanes."""
     steps: int = 200
     """Control steps per episode (20 s at ε = 0.1 s)."""
+    scenario: str = "freeway"
+    """Scenario name (``cavshield.env.scenarios.registry``); the traffic fields above are its common fields."""
 
 
 def physical_parameters(theta: np.ndarray, spec: EpisodeSpec, period: float) -> dict[str, np.ndarray]:
@@ -148,7 +150,7 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
     """Run ``len(thetas)`` adversarial episodes as one simulator batch; per-episode results (lists)."""
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook, audit_executed_actions
-    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.env.scenarios import registry
     from cavshield.env.simulator import step
     from cavshield.env.vehicles.dynamics import step_distance
     from cavshield.env.vehicles.mobil import MOBILParams, mobil_accepts
@@ -158,11 +160,16 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
     thetas = np.atleast_2d(np.asarray(thetas, dtype=np.float64))
     batch = thetas.shape[0]
     sim = _sim_config(config, spec)
-    freeway = FreewayConfig(
-        n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density, n_lanes=spec.n_lanes, shield=params
+    freeway = registry.make_config(
+        spec.scenario,
+        n_vehicles=spec.n_vehicles,
+        cav_ratio=spec.cav_ratio,
+        density=spec.density,
+        n_lanes=spec.n_lanes,
+        shield=params,
     )
     seeds = np.random.SeedSequence(seed).spawn(batch + 3)
-    state = _stack_states([initial_state(freeway, 1, np.random.default_rng(s)) for s in seeds[:batch]])
+    state = _stack_states([registry.initial_state(freeway, 1, np.random.default_rng(s)) for s in seeds[:batch]])
     proposal_rng = np.random.default_rng(seeds[batch])
     sim_rng = np.random.default_rng(seeds[batch + 1])
     hook = ShieldedHook(
@@ -183,21 +190,22 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
     neighbours = find_neighbours(state, k_lanes)
     # The target: among the CAVs whose leader is an HDV (if any), the one θ's ``target_cav`` picks.
     own_leader = np.take_along_axis(neighbours.leader_index[:, :n_cav], state.lane[:, :n_cav, None], -1)[..., 0]
-    hdv_led = (own_leader >= 0) & ~np.take_along_axis(state.is_cav, np.maximum(own_leader, 0), -1)
+    movable = ~state.is_cav & ~state.is_obstacle  # HDVs the adversary can script (obstacles never move)
+    hdv_led = (own_leader >= 0) & np.take_along_axis(movable, np.maximum(own_leader, 0), -1)
     target = np.zeros(batch, dtype=np.int64)
     for b in range(batch):  # once per episode, not per step
         pool = np.flatnonzero(hdv_led[b]) if np.any(hdv_led[b]) else np.arange(n_cav)
         target[b] = pool[min(int(adv["target_cav"][b] * len(pool)), len(pool) - 1)]
     target_lane = state.lane[rows, target]
     braker = neighbours.leader_index[rows, target, target_lane]
-    braker = np.where((braker >= 0) & ~state.is_cav[rows, np.maximum(braker, 0)], braker, -1)
+    braker = np.where((braker >= 0) & movable[rows, np.maximum(braker, 0)], braker, -1)
     cutter = np.full(batch, -1, dtype=np.int64)
     for offset in (-1, 1):
         lane = target_lane + offset
         ok = (lane >= 0) & (lane < k_lanes)
         cand = neighbours.leader_index[rows, target, np.clip(lane, 0, k_lanes - 1)]
         cand = np.where(ok & (cand >= 0), cand, -1)
-        cand = np.where((cand >= 0) & ~state.is_cav[rows, np.maximum(cand, 0)] & (cand != braker), cand, -1)
+        cand = np.where((cand >= 0) & movable[rows, np.maximum(cand, 0)] & (cand != braker), cand, -1)
         cutter = np.where(cutter < 0, cand, cutter)
     cut_started = np.full(batch, -1.0)  # time the cut-in started, -1 if not (yet)
 

@@ -3,7 +3,13 @@
 ::
 
     env = BatchedEnv(freeway=FreewayConfig(...), sim=SimConfig(...), batch_size=B, seed=0,
-                     shielded=True, observation=ObservationConfig(...), reward_weight=w)
+                     shielded=True, observation=ObservationConfig(...), reward_weight=w,
+                     scenario=None)           # or "lane-drop", "trucks", "obstacle-corner"
+
+The scenario (:mod:`cavshield.env.scenarios.registry`): ``freeway`` may be any registered scenario's
+config; ``scenario="lane-drop"`` (a name) builds that scenario's config from the common fields of
+``freeway`` (N, CAV ratio, ρ, lanes, lane width, shield). The state has ``n_slots`` vehicle slots (the
+moving vehicles, then the scenario's stationary obstacles); the agents are always the CAV slots.
     obs = env.reset(seed=None)                    # AgentObs(features float32 (B, C, F), mask bool (B, C))
     obs, reward, terminated, truncated, info = env.step(actions)   # actions int64 (B, C) in {0, 1, 2}
 
@@ -39,7 +45,8 @@ Global: one value per episode, shared by all its agents.
 the new episode, the last one of the old episode is ``info["final_obs"]`` (an :class:`AgentObs` over
 the whole batch; rows that did not finish hold the returned observation).
 
-``info`` arrays: ``executed_action`` (B, C) int64 — the behaviour the shield executed at the decision
+``info`` arrays: ``time_lost`` (B,) and ``jam`` (B,) [vehicle-seconds] of the period
+(:func:`cavshield.env.metrics.time_lost`, :func:`cavshield.env.metrics.jam_time`); ``executed_action`` (B, C) int64 — the behaviour the shield executed at the decision
 step, or ES (3) if an emergency stop happened at any control step of the period; ``shield_changed``
 (B, C) bool (Φ replaced the proposal at some control step); ``emergency`` (B, C) bool; ``unsafe`` (B, C)
 int64 (control steps of the period in which the CAV executed an action or acceleration the exact
@@ -65,6 +72,7 @@ from cavshield.env import metrics
 from cavshield.env.metrics import REWARD_WEIGHT
 from cavshield.env.neighbours import Neighbours, find_neighbours
 from cavshield.env.safety.hook import ShieldOutput, Unshielded
+from cavshield.env.scenarios import registry
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.sensing.observation import AgentObs, ObservationConfig, build_observation
 from cavshield.env.sensing.sensors import detections_from_neighbours
@@ -240,6 +248,7 @@ class BatchedEnv:
         shield_params: ShieldParams | None = None,
         feature_source: FeatureSource | None = None,
         road: Any | None = None,
+        scenario: str | None = None,
     ) -> None:
         """Build the environment.
 
@@ -260,10 +269,19 @@ class BatchedEnv:
                 initial CAV speeds satisfy).
             feature_source: processed-vision source (default :class:`cavshield.env.sensing.v2v.OracleFeatures` with
                 ``observation.sensors``).
-            road: road map for the sensors' geometry (default: straight ring, the freeway scenario).
+            road: road map for the sensors' geometry (default: the scenario's road when it has curved
+                sections, else the straight ring).
+            scenario: a registered scenario name: its config is built from the common fields of
+                ``freeway`` (None: ``freeway`` itself, any registered scenario config).
         """
-        if not isinstance(freeway, FreewayConfig) or not isinstance(sim, SimConfig):
-            raise ValueError("BatchedEnv: freeway must be a FreewayConfig and sim a SimConfig")
+        if scenario is not None:
+            if not isinstance(scenario, str):
+                raise ValueError(f"BatchedEnv.scenario must be a scenario name or None, got {scenario!r}")
+            if registry.scenario_of(freeway).name != registry.get_scenario(scenario).name:
+                freeway = registry.convert(freeway, scenario)
+        if not isinstance(sim, SimConfig):
+            raise ValueError("BatchedEnv: sim must be a SimConfig")
+        registry.scenario_of(freeway)  # ValueError unless a registered scenario's config
         if not isinstance(observation, ObservationConfig):
             raise ValueError(f"BatchedEnv.observation must be an ObservationConfig, got {observation!r}")
         if freeway.n_lanes != sim.n_lanes:
@@ -316,7 +334,9 @@ class BatchedEnv:
         self.shield_params = params
         self.n_agents = freeway.n_cav
         self.obs_size = observation.obs_size
-        self.n_vehicles = freeway.n_vehicles
+        self.n_vehicles = registry.n_slots(freeway)  # vehicle slots: moving vehicles + obstacles
+        if road is None and freeway.road.curves:
+            road = freeway.road
         self._noisy_shield = False
         if self.shielded:
             from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook  # the shield helper's adapter
@@ -378,7 +398,7 @@ class BatchedEnv:
                 sim_config=self.sim,
                 noise_seed=int(self._rng.integers(2**63 - 1)),
             )
-        self._state = initial_state(self.freeway, self.batch_size, self._rng)
+        self._state = registry.initial_state(self.freeway, self.batch_size, self._rng)
         self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
         self._episode_step[:] = 0
         self.layer.reset()
@@ -423,6 +443,8 @@ class BatchedEnv:
         speed_sum = np.zeros(b)
         comfort_sum = np.zeros(b)
         min_headway = np.full(b, np.inf)
+        lost = np.zeros(b)
+        jam = np.zeros(b)
         for k in range(n_control):
             new_state, info = simulator_step(state, proposed, self.sim, rng, self.hook, neighbours=neighbours)
             executed_out = ShieldOutput(
@@ -440,6 +462,8 @@ class BatchedEnv:
             speed_sum += metrics.average_velocity(new_state)
             comfort_sum += metrics.mean_comfort(new_state, info.behaviour, info.realised_accel)
             min_headway = np.minimum(min_headway, metrics.min_headway(new_state, info.neighbours_after))
+            lost += metrics.time_lost(new_state, self.sim.dt)
+            jam += metrics.jam_time(new_state, self.sim.dt)
             collision |= info.collision.any(axis=1)
             cav_fault |= info.cav_at_fault.any(axis=1)
             state, neighbours = new_state, info.neighbours_after
@@ -457,7 +481,7 @@ class BatchedEnv:
         done = terminated | truncated
         if done.any():
             final_obs = AgentObs(features=obs.features.copy(), mask=obs.mask.copy())
-            fresh = initial_state(self.freeway, int(done.sum()), rng)
+            fresh = registry.initial_state(self.freeway, int(done.sum()), rng)
             state = _replace_rows(state, done, fresh)
             neighbours = find_neighbours(state, self.sim.n_lanes)
             self._episode_step[done] = 0
@@ -476,6 +500,8 @@ class BatchedEnv:
             "comfort": comfort,
             "min_headway": min_headway,
             "lane_changes": lane_changes,
+            "time_lost": lost,
+            "jam": jam,
             "final_obs": final_obs,
             "episode_step": self._episode_step.copy(),
         }

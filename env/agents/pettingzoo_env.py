@@ -1,4 +1,4 @@
-"""PettingZoo ``ParallelEnv`` ``cavshield_highway_v0``: one agent per CAV on the freeway ring road.
+"""PettingZoo ``ParallelEnv`` ``cavshield_highway_v0``: one agent per CAV on a ring-road scenario (default freeway).
 
 ==================  ==========================================================================
 Import              ``from cavshield.env.agents.pettingzoo_env import parallel_env``
@@ -19,7 +19,9 @@ Episode end         truncation after ``episode_steps`` decisions; termination on
 One ``step`` is one decision period (1 s = 10 control steps of 0.1 s); the shield runs at every
 control step. The environment wraps the same core as :class:`cavshield.env.agents.batched.BatchedEnv` with batch size
 1 (auto-reset disabled: when the episode ends every agent leaves, and the final observations are
-returned). Agent dicts exist only at this boundary; inside, everything stays arrays.
+returned). Agent dicts exist only at this boundary; inside, everything stays arrays. The scenario is
+the core's: ``parallel_env(scenario="lane-drop")`` (any name of :mod:`cavshield.env.scenarios.registry`)
+or ``parallel_env(freeway=LaneDropConfig(...))``.
 
 Seeding: ``reset(seed=s)`` re-creates the generator as ``np.random.default_rng(s)``; ``reset()``
 without a seed continues the current generator. ``infos[agent]`` holds the agent's executed
@@ -44,7 +46,7 @@ ENV_NAME = "cavshield_highway_v0"
 
 
 class CavHighwayEnv(ParallelEnv):
-    """The freeway scenario as a PettingZoo parallel environment (module docstring)."""
+    """A registered scenario (``scenario=`` / ``freeway=``, default freeway) as a PettingZoo parallel environment."""
 
     metadata = {"name": ENV_NAME, "render_modes": [], "is_parallelizable": True}
 
@@ -133,5 +135,5 @@ class CavHighwayEnv(ParallelEnv):
 
 
 def parallel_env(**kwargs: Any) -> CavHighwayEnv:
-    """Factory in PettingZoo style: ``parallel_env(freeway=FreewayConfig(...), ...)``."""
+    """Factory in PettingZoo style: ``parallel_env(freeway=FreewayConfig(...), ...)`` or ``parallel_env(scenario="trucks")``."""
     return CavHighwayEnv(**kwargs)
