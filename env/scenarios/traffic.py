@@ -14,7 +14,8 @@ the scenarios (``lane-drop``, ``trucks``, ``obstacle-corner``) subclass it and a
   in its lane (IDM, starting at most at ``sqrt(b · gap)``, needs about half its comfortable
   deceleration b to stop behind it);
 * vehicles are dealt to lanes in proportion to the lanes' free lengths ℓ_k (largest remainders; a tie
-  goes to the lower lane), slots at random (a uniform permutation); within a lane they are equally
+  goes to the lower lane), slots at random (a uniform permutation; a scenario's
+  :meth:`TrafficConfig.lane_preference` puts given slots in given lanes); within a lane they are equally
   spaced in the free-length coordinate ``u ∈ [0, ℓ_k)`` with a random phase and a jitter of at most
   ``jitter`` of the free space (reduced, as in ``freeway``, so that headways stay >= D_s + 1 m when the
   spacing allows it), and ``u`` maps to ``s`` by skipping the blocked stretches;
@@ -175,6 +176,10 @@ class TrafficConfig:
         """Longest moving vehicle [m] (placement validation)."""
         return float(self.vehicle_length)
 
+    def lane_preference(self) -> tuple[np.ndarray, tuple[int, ...]] | None:
+        """``(slots, lanes)``: those slots start in those lanes (None here: every slot anywhere)."""
+        return None
+
     def vehicle_properties(self, batch_size: int, rng: np.random.Generator):
         """``(length [m], width [m], desired speed [m/s])``, each ``(B, N)``: cars, desired speeds drawn."""
         shape = (batch_size, self.n_vehicles)
@@ -277,6 +282,16 @@ def sample_traffic(config: TrafficConfig, batch_size: int, rng: np.random.Genera
     s_pos = np.concatenate(position_s, axis=1)
     lane_pos = np.concatenate(position_lane, axis=1)
     perm = np.argsort(rng.random((b, n)), axis=1)  # perm[b, p] = slot that takes position p
+    preference = config.lane_preference()
+    if preference is not None:  # those slots take random positions in those lanes, the rest any other
+        slots, lanes = preference
+        allowed = np.isin(lane_pos, lanes)
+        order = np.argsort(rng.random((b, n)) + 2.0 * ~allowed, axis=1)  # allowed positions first
+        rest = np.setdiff1d(np.arange(n), slots)
+        rest = np.take_along_axis(np.broadcast_to(rest, (b, rest.size)), np.argsort(rng.random((b, rest.size))), 1)
+        ranked = np.concatenate([np.broadcast_to(slots, (b, len(slots))), rest], axis=1)
+        perm = np.empty((b, n), dtype=np.int64)
+        np.put_along_axis(perm, order, ranked, axis=1)
     s = np.empty((b, n))
     lane = np.empty((b, n), dtype=np.int64)
     np.put_along_axis(s, perm, s_pos, axis=1)

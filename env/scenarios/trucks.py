@@ -7,9 +7,10 @@ to a short semi-trailer), width ``truck_width`` (2.5 m), desired speed U(``truck
 ``truck_speed_high``) (22–25 m/s, 80–90 km/h: the European truck limiter). Cars (CAVs and the other
 HDVs) want U(26, 34) m/s by default, so every truck is a moving bottleneck that a car gains from
 overtaking; on ``freeway`` every lane becomes a platoon behind its slowest car and lane choice buys
-~0.5 %. Trucks drive with the same IDM / MOBIL parameters as cars (one ``IDMParams`` per simulator);
-they differ in length and desired speed. Lanes and slots are dealt at random (trucks are not kept
-right).
+~0.5 %. The trucks start in ``truck_lanes`` (default: the rightmost lane, as trucks keep right), the
+other vehicles anywhere, so at the start the right lane is slow and the others are not; MOBIL may later
+move a truck left like any HDV. Trucks drive with the same IDM / MOBIL parameters as cars (one
+``IDMParams`` per simulator); they differ in length and desired speed.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ class TrucksConfig(TrafficConfig):
     """Lowest desired truck speed."""
     truck_speed_high: float = 25.0  # [m/s]
     """Highest desired truck speed."""
+    truck_lanes: tuple[int, ...] | None = None
+    """Lanes the trucks start in (None: the rightmost lane, K - 1: trucks keep right)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -70,7 +73,32 @@ class TrucksConfig(TrafficConfig):
             )
         if not 0 < self.truck_width <= self.lane_width:
             raise ValueError(f"TrucksConfig.truck_width must be in (0, lane_width], got {self.truck_width!r}")
+        lanes = self.truck_lanes
+        if lanes is not None and (
+            not isinstance(lanes, tuple)
+            or not lanes
+            or not all(isinstance(k, int) and not isinstance(k, bool) and 0 <= k < self.n_lanes for k in lanes)
+        ):
+            raise ValueError(
+                f"TrucksConfig.truck_lanes must be None or a tuple of lanes in [0, {self.n_lanes}), got {lanes!r}"
+            )
         self.check_placement()
+        from cavshield.env.scenarios.traffic import lane_counts, lane_free_lengths
+
+        room = lane_counts(lane_free_lengths(self), self.n_vehicles)[list(self.lanes_of_trucks)].sum()
+        if room < self.n_trucks:
+            raise ValueError(
+                f"TrucksConfig: {self.n_trucks} trucks do not fit the {room} places of lanes {self.lanes_of_trucks}"
+            )
+
+    @property
+    def lanes_of_trucks(self) -> tuple[int, ...]:
+        """The lanes the trucks start in."""
+        return (self.n_lanes - 1,) if self.truck_lanes is None else self.truck_lanes
+
+    def lane_preference(self):
+        """The trucks start in :attr:`lanes_of_trucks`."""
+        return np.arange(self.n_cav, self.n_cav + self.n_trucks), self.lanes_of_trucks
 
     @property
     def n_trucks(self) -> int:
