@@ -13,7 +13,10 @@
    information, once per decision (``V2VConfig.period_steps = 10``); and the full model with the
    shield (``cavshield.env.safety.proven_shield.ShieldedHook`` + ground-truth audit) when installed;
 4. peak traced memory (``tracemalloc``: numpy registers its buffers) of the full model stepping at
-   batch 1024 x 30.
+   batch 1024 x 30;
+5. the core step on the other scenarios (:mod:`cavshield.env.scenarios.registry`: ``lane-drop``,
+   ``trucks``, ``obstacle-corner``) at batch 256, beside freeway's: 30 moving vehicles each (the
+   obstacle slots are not counted as vehicle-steps), with the ratio to freeway's core step.
 
 Figures are medians over ``--repeats`` timed windows (wall clock, ``time.perf_counter``); CPU time
 (``time.process_time``) is printed too because the benchmark machine may be shared. A vehicle-step is
@@ -101,24 +104,26 @@ def bench_highway_env(steps: int, repeats: int, seed: int = 0) -> dict:
     }
 
 
-def _make(batch: int, seed: int):
+def _make(batch: int, seed: int, scenario: str = "freeway"):
     from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.env.scenarios import registry
     from cavshield.env.simulator import SimConfig
 
-    freeway = FreewayConfig(n_vehicles=N_VEHICLES, n_lanes=N_LANES)
+    freeway = registry.make_config(scenario, n_vehicles=N_VEHICLES, n_lanes=N_LANES)
     sim = SimConfig(n_lanes=N_LANES)
     rng = np.random.default_rng(seed)
-    state = initial_state(freeway, batch, rng)
+    state = registry.initial_state(freeway, batch, rng)
     return freeway, sim, rng, state, find_neighbours(state, N_LANES)
 
 
-def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2v_period: int = 1):
+def _full_model_loop(
+    batch: int, seed: int, with_layer: bool, shielded: bool, v2v_period: int = 1, scenario: str = "freeway"
+):
     """A closure doing one full control step, and a label of the parts included."""
     from cavshield.env.safety.hook import Unshielded
     from cavshield.env.simulator import step
 
-    freeway, sim, rng, state, neighbours = _make(batch, seed)
+    freeway, sim, rng, state, neighbours = _make(batch, seed, scenario)
     parts = ["IDM", "MOBIL", "CAV car following", "collisions"]
     hook, audit = Unshielded(), None
     if shielded:
@@ -163,15 +168,23 @@ def _full_model_loop(batch: int, seed: int, with_layer: bool, shielded: bool, v2
 
 
 def bench_ours(
-    batch: int, steps: int, repeats: int, with_layer=False, shielded=False, seed: int = 0, v2v_period: int = 1
+    batch: int,
+    steps: int,
+    repeats: int,
+    with_layer=False,
+    shielded=False,
+    seed: int = 0,
+    v2v_period: int = 1,
+    scenario: str = "freeway",
 ) -> dict:
-    """Our step at ``batch`` x 30 vehicles; returns timings and the parts included."""
-    one_step, parts = _full_model_loop(batch, seed, with_layer, shielded, v2v_period)
+    """Our step at ``batch`` x 30 vehicles of ``scenario``; returns timings and the parts included."""
+    one_step, parts = _full_model_loop(batch, seed, with_layer, shielded, v2v_period, scenario)
     for _ in range(3):  # warm-up
         one_step()
     wall, cpu = _timed(one_step, steps, repeats)
     return {
         "batch": batch,
+        "scenario": scenario,
         "parts": parts,
         "seconds_per_step": wall,
         "cpu_seconds_per_step": cpu,
@@ -232,6 +245,20 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
             f"  ours batch {batch:>4} [{', '.join(r['parts'])}]:\n"
             f"      {r['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s [{r['cpu_vehicle_steps_per_s']:,.0f}]  "
             f"ratio {r['ratio_vs_highway_env']:,.0f}x [{r['cpu_ratio_vs_highway_env']:,.0f}x]"
+        )
+    core = results["ours"][1]
+    results["scenarios"] = []
+    for scenario in ("lane-drop", "trucks", "obstacle-corner"):
+        r = bench_ours(256, steps_ours, repeats, scenario=scenario)
+        r["ratio_vs_freeway"] = r["vehicle_steps_per_s"] / core["vehicle_steps_per_s"]
+        r["cpu_ratio_vs_freeway"] = r["cpu_vehicle_steps_per_s"] / core["cpu_vehicle_steps_per_s"]
+        r["ratio_vs_highway_env"] = r["vehicle_steps_per_s"] / hw["vehicle_steps_per_s"]
+        results["scenarios"].append(r)
+        print(
+            f"  ours batch  256 {scenario} [{', '.join(r['parts'])}]:\n"
+            f"      {r['vehicle_steps_per_s']:>12,.0f} vehicle-steps/s [{r['cpu_vehicle_steps_per_s']:,.0f}]  "
+            f"{r['ratio_vs_freeway']:.2f}x freeway's core [{r['cpu_ratio_vs_freeway']:.2f}x], "
+            f"{r['ratio_vs_highway_env']:,.0f}x highway-env"
         )
     mem = peak_memory(1024, 3 if quick else 10, with_layer=have_layer)
     results["peak_memory"] = mem

@@ -287,8 +287,9 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
             totals["proposals"] += int(valid.sum())
             totals["min_headway"] = min(totals["min_headway"], float(np.min(np.asarray(info["min_headway"])[rows])))
             totals["lane_changes"] += int(np.asarray(info["lane_changes"])[rows].sum())
-            totals["time_lost"] += float(np.sum(np.asarray(info["time_lost"])[rows]))
-            totals["jam"] += float(np.sum(np.asarray(info["jam"])[rows]))
+            if "time_lost" in info:  # cavshield.env's BatchedEnv (a stand-in env may not report them)
+                totals["time_lost"] += float(np.sum(np.asarray(info["time_lost"])[rows]))
+                totals["jam"] += float(np.sum(np.asarray(info["jam"])[rows]))
             running += np.asarray(reward, dtype=np.float64)
             finished = done | (t == steps - 1)
             returns += running[:active][finished[:active]].tolist()
@@ -318,7 +319,9 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
         "cav_at_fault_collisions": totals["cav_at_fault"],
         "lane_changes": totals["lane_changes"],
         "emergency_stops": totals["emergency"],
-        "time_lost_per_vehicle_s": totals["time_lost"] / episodes / env.freeway.n_vehicles,
+        "time_lost_per_vehicle_s": totals["time_lost"]
+        / episodes
+        / getattr(getattr(env, "freeway", None), "n_vehicles", 1),
         "jam_vehicle_seconds": totals["jam"] / episodes,
         "intervention_rate": totals["intervention"] / max(1, totals["proposals"]),
         "per_episode_velocity_mps": per_scenario["velocity"],
