@@ -306,8 +306,14 @@ class ForcedMerge:
     """
 
     def __init__(self, policy, n_agents: int, horizon: float = MERGE_HORIZON) -> None:
-        self.policy, self.n_agents, self.horizon = policy, int(n_agents), float(horizon)
+        self.policy, self.n_agents, self.merge_horizon = policy, int(n_agents), float(horizon)
         self.name = policy.name
+
+    def __getattr__(self, name: str):
+        """The wrapped policy's other attributes (``horizon``, ``params``, ...)."""
+        if name == "policy":  # not set yet (e.g. during unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.policy, name)
 
     def reset(self, batch_size: int) -> None:
         """Reset the wrapped policy."""
@@ -316,10 +322,11 @@ class ForcedMerge:
     def act(self, env, obs, start) -> np.ndarray:
         """The wrapped policy's actions ``(B, C)`` with the forced merge applied."""
         actions = np.asarray(self.policy.act(env, obs, start), dtype=np.int64)
-        state = env.state
-        if not state.is_obstacle.any():
+        state = getattr(env, "state", None)  # a stand-in env without a traffic state: nothing to merge around
+        if state is None or not state.is_obstacle.any():
             return actions
-        offset, refuse = forced_merge(state, find_neighbours(state, env.sim.n_lanes), self.n_agents, self.horizon)
+        neighbours = find_neighbours(state, env.sim.n_lanes)
+        offset, refuse = forced_merge(state, neighbours, self.n_agents, self.merge_horizon)
         refused = np.take_along_axis(refuse, np.clip(actions, 0, 2)[:, None, :], 1)[:, 0]
         actions = np.where(refused, int(Behaviour.KL), actions)
         return np.where(offset != 0, offsets_to_actions(offset), actions).astype(np.int64)
