@@ -1,4 +1,4 @@
-"""Metrics of DESIGN.md / the paper (Han et al., AAAI-23, Eq. 5-6 and Sec. "Experiment"), per step and per episode.
+"""Metrics of ``docs/design.md`` / the paper (Han et al., AAAI-23, Eq. 5-6, Sec. "Experiment"), per step and episode.
 
 Per control step, for every episode of a batch (all ``(B,)`` arrays):
 
@@ -10,7 +10,7 @@ Per control step, for every episode of a batch (all ``(B,)`` arrays):
   vehicles (the paper averages "among all the vehicles");
 * reward r = w · v̄ + c̄ (paper Eq. 6), ``w`` = :data:`REWARD_WEIGHT` = 0.1 s/m by default (so that
   25 m/s weighs 2.5, comparable with c̄ ≤ 3);
-* traffic flow ρ · v̄ with ρ in vehicles per 10 m (DESIGN.md) — unit [vehicles / 10 m × m/s];
+* traffic flow ρ · v̄ with ρ in vehicles per 10 m (``docs/design.md``) — unit [vehicles / 10 m × m/s];
 * unsafe actions executed: the count of CAVs the ground-truth audit (``cavshield.env.safety.proven_shield``) flags;
 * minimum headway [m]: the smallest bumper-to-bumper headway of a CAV to a forward one-hop neighbour
   (its leader in every lane it occupies), +inf without CAV leaders; also over all vehicles;

@@ -11,7 +11,7 @@ order, the follower the previous one; a vehicle is never its own neighbour, so a
 in it gives no neighbour (index -1, gap +inf). With one other occupant ``j``, ``j`` is both leader and
 follower (the ring wraps).
 
-Geometry (bumper-to-bumper, DESIGN.md)::
+Geometry (bumper-to-bumper, ``docs/design.md``)::
 
     follower --->   gap_f   i --->   gap_l   leader --->
     gap_l = (s_leader - s_i) mod L - (len_leader + len_i) / 2

@@ -1,6 +1,6 @@
 """Multi-lane ring road: periodic arc length ``s``, lanes at lateral offsets, optional curved sections.
 
-Frame (DESIGN.md): ``s`` is the arc length of the reference line (the centre of lane 0) in
+Frame (``docs/design.md``): ``s`` is the arc length of the reference line (the centre of lane 0) in
 ``[0, length)``, periodic; ``d`` is the lateral offset to the *right* of it; lane ``k`` is centred at
 ``d = k w`` (``w = 4 m``), lane 0 leftmost. The road's shape is a curvature profile ``κ(s)`` [1/m]
 (positive = turning left), piecewise constant: zero except on :class:`CurveSection` s. Heading and
@@ -18,7 +18,7 @@ traffic). The Cartesian map serves sensors, line-of-sight and plots. A ring whos
 total of ±2π closes in the plane (:meth:`RingRoad.stadium`); a straight ring (no sections) is the
 unrolled strip ``x = s``, periodic in ``x``.
 
-Length from density (DESIGN.md): ρ is vehicles per 10 m of road, all lanes together, so
+Length from density (``docs/design.md``): ρ is vehicles per 10 m of road, all lanes together, so
 ``length = 10 N / ρ`` (:func:`ring_length_from_density`).
 """
 
@@ -31,7 +31,7 @@ import numpy as np
 
 from cavshield.env.state import LANE_WIDTH
 
-#: Road length per unit of density: ρ counts vehicles per 10 m of road (DESIGN.md). [m]
+#: Road length per unit of density: ρ counts vehicles per 10 m of road (``docs/design.md``). [m]
 DENSITY_UNIT_LENGTH = 10.0
 
 

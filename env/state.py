@@ -18,7 +18,7 @@ import numpy as np
 
 #: Lane width. [m]
 LANE_WIDTH = 4.0
-#: Default vehicle footprint (DESIGN.md). [m]
+#: Default vehicle footprint (``docs/design.md``). [m]
 VEHICLE_LENGTH = 5.0
 VEHICLE_WIDTH = 2.0
 

@@ -8,7 +8,7 @@ trained on its own sampled scenes; :func:`scene_from_traffic` converts a simulat
 
 Road geometry (parabolic small-angle approximation of a road of constant curvature κ, ego heading ψ
 relative to the road, ego lateral position ``d_ego``; road lateral coordinate ``d`` increases to the
-right, lane ``k`` is centred at ``d = k w``, lane 0 is leftmost, as in DESIGN.md)::
+right, lane ``k`` is centred at ``d = k w``, lane 0 is leftmost, as in ``docs/design.md``)::
 
     y(x; d) = -(d - d_ego) - ψ x + κ x² / 2          (a point of lateral road coordinate d)
     boundary j (j = 0 … K) lies at d = (j - 1/2) w    → coefficients (c0, c1, c2) of y = c0 + c1 x + c2 x²
@@ -22,7 +22,7 @@ import dataclasses
 
 import numpy as np
 
-#: Lane width (DESIGN.md; equal to ``cavshield.env.state.LANE_WIDTH``). [m]
+#: Lane width (``docs/design.md``; equal to ``cavshield.env.state.LANE_WIDTH``). [m]
 LANE_WIDTH = 4.0
 #: Default vehicle height; the simulator's state has no height. [m]
 VEHICLE_HEIGHT = 1.5

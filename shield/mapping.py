@@ -1,4 +1,4 @@
-"""The safe action mapping Φ, batched over arrays of egos (DESIGN.md "Behaviour, control and the shield").
+"""The safe action mapping Φ, batched over arrays of egos (``docs/design.md`` "Behaviour, control and the shield").
 
 Inputs per ego (any batch shape ``S``; neighbour boxes have a trailing role axis of length 5):
 

@@ -202,7 +202,7 @@ def lane_change_occupancy(elapsed: Any, duration: float, t: Any) -> tuple[Any, A
     """Which lanes the ego occupies at time ``t`` [s] ahead, for a lane change ``elapsed`` [s] in.
 
     A lane change of ``duration`` seconds occupies both the source and the target lane from its start
-    until it completes (DESIGN.md: forward one-hop neighbours are the leaders in *both* lanes); from then
+    until it completes (``docs/design.md``: forward one-hop neighbours are the leaders in *both* lanes); from then
     on only the target lane. ``elapsed < 0`` means "no lane change": the source lane only.
 
     Returns:

@@ -1,7 +1,7 @@
 """The ground-truth oracle: exact piecewise-constant-acceleration motion on a lane, speed clamped at 0.
 
-This is the simulator's longitudinal model (TEAM.md "Simulator semantics"), written independently of
-the shield so that the grid check compares the shield's decisions with physics, not with itself.
+This is the simulator's longitudinal model (``cavshield.env.vehicles.dynamics``; ``docs/design.md``), written
+independently of the shield so that the grid check compares the shield's decisions with physics, not with itself.
 Every function takes an ``ops`` back-end of :mod:`cavshield.shield.ops`: numpy arrays for the bulk of the grid,
 :class:`fractions.Fraction` (``EXACT``) to decide, without round-off, the few cases whose float margin
 is within :data:`ORACLE_TOLERANCE` of zero.
@@ -14,7 +14,8 @@ Equations (constant acceleration a from speed v >= 0 for time t >= 0)::
 
 A bang-bang neighbour holds ``a1`` on ``[0, t_switch)`` and ``a2`` on ``[t_switch, ε)``.
 
-The invariant the shield maintains (DESIGN.md, TEAM.md contracts), written out here independently::
+The invariant the shield maintains (``docs/design.md``, "Behaviour, control and the shield"), written out
+independently::
 
     gap > D_s + max(0, v_e^2 / (2 b_ego) - v_l^2 / (2 b_other))
 """

@@ -1,4 +1,4 @@
-"""Batched multi-agent array API over the simulator core (TEAM.md U1), used by the planner.
+"""Batched multi-agent array API over the simulator core, used by the planner.
 
 ::
 
@@ -319,7 +319,7 @@ class BatchedEnv:
         self.n_vehicles = freeway.n_vehicles
         self._noisy_shield = False
         if self.shielded:
-            from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook  # the shield helper's adapter
+            from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook  # the proven shield
 
             sensors = observation.sensors
             self._noisy_shield = sensors.noisy

@@ -5,8 +5,9 @@ state, the neighbour table of that state, the proposed behaviour codes and the c
 controller's desired acceleration. The hook returns the behaviour that is executed and the acceleration
 that is applied (held constant for the step). Only CAV entries of the output are used.
 
-:class:`Unshielded` is a pass-through: it claims **no** safety. It exists so that the simulator runs
-before (and without) the shield; the proven shield is ``cavshield.env.safety.proven_shield.ShieldedHook``.
+:class:`Unshielded` is a pass-through: it claims **no** safety. It runs the simulator without a shield
+(unshielded runs, MADDPG, ``cavshield simulate --unshielded``); the proven shield is
+``cavshield.env.safety.proven_shield.ShieldedHook``.
 """
 
 from __future__ import annotations

@@ -167,7 +167,7 @@ class ShieldedHook:
         perception_bounds: error bounds / message age of the neighbours' information.
         sim_config: optional :class:`cavshield.env.simulator.SimConfig`, checked with :func:`check_sim_config`.
         mpc: plan and verify every lane change with :class:`cavshield.shield.mpc.LaneChangeMPC` (rule 4, on by
-            default as DESIGN.md asks). Rule 1 already exhibits a verified plan (braking at -b_normal), so
+            default as ``docs/design.md`` asks). Rule 1 already exhibits a verified plan (braking at -b_normal), so
             the MPC never rejects what rules 1-3 accept (tested); it adds the planned trajectory at ~1 ms per
             change (measured: +15-35 % per batched env step under random proposals). ``mpc=False`` skips it.
         noise_seed: perturb the measurements within the bounds (see the module docstring).
@@ -276,7 +276,7 @@ def audit_executed_actions(
         & (accel >= -params.brake_ego - AUDIT_ACCEL_TOLERANCE)
     )
     in_a = behaviour != _ES
-    # Actions of A drive inside the normal range [-b_normal, a_max] (DESIGN.md), with or without a leader.
+    # Actions of A drive inside the normal range [-b_normal, a_max] (``docs/design.md``), with or without a leader.
     normal_ok = (accel >= -params.brake_normal - AUDIT_ACCEL_TOLERANCE) & (
         accel <= params.accel_max + AUDIT_ACCEL_TOLERANCE
     )

@@ -2,7 +2,7 @@
 
 Initial state (random but physically sensible):
 
-* ring length ``10 N / ρ`` (DESIGN.md); vehicles are dealt to lanes round-robin after a random
+* ring length ``10 N / ρ`` (``docs/design.md``); vehicles are dealt to lanes round-robin after a random
   permutation (lanes hold ⌈N/K⌉ or ⌊N/K⌋ vehicles), equally spaced within a lane with a random phase
   per lane and a random jitter of ±``jitter`` of the free space between neighbours (reduced so that
   headways stay >= D_s + 1 m whenever equal spacing leaves more than that);
@@ -82,7 +82,7 @@ class FreewayConfig:
     cav_ratio: float = 0.5
     """CAVs / all vehicles, in [0, 1]; n_cav = round(cav_ratio * N)."""
     density: float = 0.3  # [vehicles / 10 m]
-    """ρ, vehicles per 10 m of road, all lanes together (DESIGN.md)."""
+    """ρ, vehicles per 10 m of road, all lanes together (``docs/design.md``)."""
     n_lanes: int = 3
     """Number of lanes K."""
     vehicle_length: float = VEHICLE_LENGTH  # [m]

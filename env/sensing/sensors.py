@@ -1,6 +1,6 @@
 """Own sensors of every CAV: range-limited detections under the occlusion rule, KITTI-style features.
 
-Sensor model (DESIGN.md "Shared information (V2V)"):
+Sensor model (``docs/design.md`` "Shared information (V2V)"):
 
 * **Occlusion rule.** In each lane only the nearest vehicle ahead and the nearest vehicle behind the
   ego is visible. The sensor looks at the ego's own lane (its source lane ``state.lane`` while a lane

@@ -1,6 +1,6 @@
 """V2V layer: every CAV broadcasts every step; a CAV receives its immediate CAV leaders' broadcasts.
 
-Semantics (DESIGN.md "Shared information (V2V)"; Han et al., AAAI-23, Sec. "Information sharing"):
+Semantics (``docs/design.md`` "Shared information (V2V)"; Han et al., AAAI-23, Sec. "Information sharing"):
 
 * **Broadcast.** At every V2V step ``t`` every CAV ``j`` broadcasts one message: its state (``s``,
   ``d``, speed, acceleration, lane, target lane, lane-change time), its behaviour action (the executed

@@ -1,4 +1,4 @@
-"""A two-lane "slow leader" decision task with the ``cavshield.env.agents.batched.BatchedEnv`` interface (TEAM.md U1).
+"""A two-lane "slow leader" decision task with the ``cavshield.env.agents.batched.BatchedEnv`` interface.
 
 It is a test fixture for the learner, not a traffic simulator: no kinematics, just the decision problem
 whose optimal behaviour is known. Each CAV drives in lane 0 (behind a slow leader, speed 10 m/s) or

@@ -1,4 +1,4 @@
-"""BatchedEnv (TEAM.md U1): shapes, info keys, determinism, auto-reset, lane-change rule, reward, audit."""
+"""BatchedEnv: shapes, info keys, determinism, auto-reset, lane-change rule, reward, audit."""
 
 from __future__ import annotations
 
