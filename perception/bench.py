@@ -114,8 +114,8 @@ def main(argv=None) -> int:
     progress = not args.no_progress
     try:
         thread_counts = [int(t) for t in str(args.threads).split(",") if t.strip()]
-    except ValueError:
-        raise SystemExit(f"error: --threads must be comma-separated integers, got {args.threads!r}")
+    except ValueError as err:
+        raise SystemExit(f"error: --threads must be comma-separated integers, got {args.threads!r}") from err
     if not thread_counts or min(thread_counts) < 1:
         raise SystemExit("error: --threads must list positive integers")
     if args.json is not None and not args.json.parent.exists():

@@ -75,7 +75,7 @@ def run(num_envs: int | None = None, repeats: int = 5, threads: int = 1, inner: 
         envs[shielded] = env
         n_agents = env.n_agents
 
-        def env_step(env=env):
+        def env_step(env=env, n_agents=n_agents):
             env.step(rng.integers(0, 3, size=(num_envs, n_agents)))
 
         env_step()  # warm-up

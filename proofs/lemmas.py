@@ -1004,4 +1004,4 @@ def lemma_by_id(lemma_id: str) -> Lemma:
     for lemma in LEMMAS:
         if lemma.id == lemma_id:
             return lemma
-    raise ValueError(f"unknown lemma {lemma_id!r}; known: {[l.id for l in LEMMAS]}")
+    raise ValueError(f"unknown lemma {lemma_id!r}; known: {[lemma.id for lemma in LEMMAS]}")

@@ -184,7 +184,7 @@ def _refute(result: LemmaResult, params: ShieldParams | None, timeout_s: float) 
     ``unknown``), look for a counterexample to its whole statement with z3 (bounded time)."""
     if result.passed or result.expect != PROVED or result.status == COUNTEREXAMPLE or result.blocked_by:
         return result
-    lemma = next(l for l in LEMMAS if l.id == result.id)
+    lemma = next(candidate for candidate in LEMMAS if candidate.id == result.id)
     ops, plain, facts, claim = _build(lemma, lemma.statement, params)
     verdict = check(plain, claim, ops, min(timeout_s, REFUTE_TIMEOUT_S), facts=facts)
     if verdict.status != COUNTEREXAMPLE:

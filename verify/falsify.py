@@ -201,7 +201,6 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
         cutter = np.where(cutter < 0, cand, cutter)
     cut_started = np.full(batch, -1.0)  # time the cut-in started, -1 if not (yet)
 
-    cavs = np.arange(n_cav)
     responsible = np.zeros((batch, n_cav, 2), dtype=bool)
     previous_leader = np.full((batch, n_cav, 2), -2, dtype=np.int64)
     previous_target = state.target_lane[:, :n_cav].copy()

@@ -266,6 +266,28 @@ def lane_checks(points: dict[str, np.ndarray], config: VerifyConfig):
         )
 
 
+def _lane_case(
+    points: dict[str, np.ndarray],
+    p: int,
+    check: str,
+    desired: float,
+    margin: np.ndarray,
+    behaviour: np.ndarray,
+    accel: np.ndarray,
+) -> dict[str, Any]:
+    """The report entry of grid point ``p`` of one check: its coordinates, behaviour, accel and margin."""
+    out: dict[str, Any] = {
+        "check": check,
+        "lane_change": True,
+        "desired_accel": desired,
+        "behaviour": Behaviour(int(behaviour[p])).name,
+        "accel": float(accel[p]),
+        "margin": float(margin[p]),
+    }
+    out.update({k: float(v[p]) for k, v in points.items()})
+    return out
+
+
 def check_lane_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
     """Check lane-change grid points ``start .. stop-1`` (same result layout as :func:`grid.check_chunk`)."""
     points = lane_points(start, stop, config.grid)
@@ -276,26 +298,15 @@ def check_lane_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, A
         counts[check] += int(np.count_nonzero(mask))
         bad = mask & (margin <= -ORACLE_TOLERANCE)
         violations[check] += int(np.count_nonzero(bad))
-
-        def case(p: int) -> dict[str, Any]:
-            out = {
-                "check": check,
-                "lane_change": True,
-                "desired_accel": desired,
-                "behaviour": Behaviour(int(behaviour[p])).name,
-                "accel": float(accel[p]),
-                "margin": float(margin[p]),
-            }
-            out.update({k: float(v[p]) for k, v in points.items()})
-            return out
-
         p = int(np.argmin(margin))
         if margin[p] < state["min_margin"]:
-            state["min_margin"], state["min_case"] = float(margin[p]), case(p)
+            state["min_margin"] = float(margin[p])
+            state["min_case"] = _lane_case(points, p, check, desired, margin, behaviour, accel)
         if np.any(bad):
             p = int(np.argmin(np.where(bad, margin, np.inf)))
             if margin[p] < state["worst_margin"]:
-                state["worst_margin"], state["worst"] = float(margin[p]), case(p)
+                state["worst_margin"] = float(margin[p])
+                state["worst"] = _lane_case(points, p, check, desired, margin, behaviour, accel)
     return {"points": points["speed_ego"].shape[0], "counts": counts, "violations": violations, **state}
 
 

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 
 from cavshield.env.neighbours import DEFAULT_BACKEND, NO_VEHICLE, find_neighbours, gather
+from tests.env._states import make_state, random_states
 
 BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
-from tests.env._states import make_state, random_states
 
 
 def brute_force(state, n_lanes):

@@ -91,10 +91,10 @@ def test_nms_matches_brute_force_reference():
     st.floats(1, 3),
     st.floats(-3, 3),
 )
-def test_box_coding_round_trip(x, y, z, l, w, h, yaw):
+def test_box_coding_round_trip(x, y, z, length, w, h, yaw):
     """decode(encode(g, a), a) = g for any box and the detector's anchor."""
     a = np.array([[10.0, 0.0, 0.775, 4.8, 1.95, 1.55, 0.0]])
-    g = np.array([[x, y, z, l, w, h, yaw]])
+    g = np.array([[x, y, z, length, w, h, yaw]])
     assert np.allclose(bx.decode_boxes(bx.encode_boxes(g, a), a), g, atol=1e-9)
 
 

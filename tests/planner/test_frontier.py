@@ -85,6 +85,7 @@ def test_paired_difference_closed_form():
 
     a, b = np.array([22.1, 22.5, 22.3, 22.9]), np.array([22.0, 22.3, 22.3, 22.4])
     d = a - b  # 0.1, 0.2, 0.0, 0.5: mean 0.2, sample variance ((.1)^2 + 0 + (.2)^2 + (.3)^2) / 3 = 0.14 / 3
+    assert np.allclose(d, [0.1, 0.2, 0.0, 0.5])
     mean, se = paired_difference(a, b)
     assert mean == pytest.approx(0.2) and se == pytest.approx(np.sqrt(0.14 / 3 / 4))
     assert np.isnan(paired_difference([1.0], [0.5])[1])

@@ -30,7 +30,7 @@ def test_incentives_equal_idm_on_the_true_neighbours(seed):
                 continue  # the sensor slots are relative to a lane being left
             v, v0 = state.speed[b, i], state.desired_speed[b, i]
 
-            def accel_behind(k):
+            def accel_behind(k, b=b, i=i, v=v, v0=v0):
                 j, gap = nb.leader_index[b, i, k], nb.leader_gap[b, i, k]
                 d = centre_distance(gap, VEHICLE_LENGTH, VEHICLE_LENGTH)
                 if j < 0 or d > 99.0:  # beyond the 100 m sensor range (Euclidean): not sensed
@@ -48,7 +48,7 @@ def test_incentives_equal_idm_on_the_true_neighbours(seed):
                 side = accel_behind(k)
                 want.append(np.nan if side is None else (side - own) / 6.0)
 
-            def follower(k):
+            def follower(k, b=b, i=i):
                 """(slot, centre distance) of i's follower in lane k; None if near the sensor range's edge."""
                 j, gap = nb.follower_index[b, i, k], nb.follower_gap[b, i, k]
                 d = centre_distance(gap, VEHICLE_LENGTH, VEHICLE_LENGTH)
@@ -56,12 +56,12 @@ def test_incentives_equal_idm_on_the_true_neighbours(seed):
                     return None
                 return (j, d) if j >= 0 and d <= 99.0 else (-1, np.inf)
 
-            def leader(k):
+            def leader(k, b=b, i=i):
                 j, gap = nb.leader_index[b, i, k], nb.leader_gap[b, i, k]
                 d = centre_distance(gap, VEHICLE_LENGTH, VEHICLE_LENGTH)
                 return (j, d) if j >= 0 and d <= 99.0 else (-1, np.inf)
 
-            def accel(j, d, leader_slot):
+            def accel(j, d, leader_slot, b=b):
                 """j's full IDM acceleration (its true desired speed) at centre distance d behind leader_slot."""
                 lead_speed = state.speed[b, leader_slot] if leader_slot >= 0 else 0.0
                 return float(idm_acceleration(state.speed[b, j], state.desired_speed[b, j], d, lead_speed, idm))

@@ -393,7 +393,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     env = make_env(dataclasses.replace(base, num_envs=4, seed=5))
     size = env.obs_size + INCENTIVE_SIZE
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
-    obs, rng = env.reset(seed=5), np.random.default_rng(0)
+    obs = env.reset(seed=5)
     prev, start = np.full((4, env.n_agents), -1), np.ones(4, bool)
     for _ in range(30):
         proposal = mobil_proposals(obs.features)

@@ -35,7 +35,7 @@ def test_agents_spaces_and_episode_end():
     space = env.observation_space("cav_0")
     assert space is env.observation_space("cav_0") and env.action_space("cav_1").n == 3
     assert all(space.contains(o) for o in obs.values())
-    for t in range(TINY["episode_steps"]):
+    for _ in range(TINY["episode_steps"]):
         obs, rewards, terms, truncs, infos = env.step({a: 0 for a in env.agents})
         assert set(obs) == set(rewards) == set(infos) == set(env.possible_agents)
         assert len(set(rewards.values())) == 1  # one global reward

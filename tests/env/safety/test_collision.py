@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cavshield.env.neighbours import find_neighbours
 from cavshield.env.safety.collision import DEFAULT_BACKEND, detect_collisions
+from tests.env._states import freeze, make_state, random_states
 
 BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
-from cavshield.env.neighbours import find_neighbours
-from tests.env._states import freeze, make_state, random_states
 
 
 def brute_force(state):

@@ -7,13 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
+from cavshield.env.neighbours import find_neighbours
 from cavshield.env.vehicles.idm import IDMParams
 from cavshield.env.vehicles.mobil import DEFAULT_BACKEND, MOBILParams, mobil_accepts, mobil_decision
-
-BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
-from cavshield.env.neighbours import find_neighbours
 from tests.env._highway import add_vehicle, highway_road
 from tests.env._states import make_state
+
+BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 
 #: Ring length of the comparison states: long enough that a wrap-around "leader" 1e7 m away changes IDM
 #: by (d*/1e7)^2 * 3 < 1e-10 m/s^2, i.e. it acts as highway-env's "no vehicle". [m]
