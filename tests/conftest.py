@@ -8,8 +8,12 @@ runs with its own settings.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
+import pytest
 from hypothesis import settings
+
+from tests._wheel import build_wheel, unpack
 
 _STRESS = int(os.environ.get("CAVSHIELD_HYPOTHESIS_STRESS", "0") or 0)
 
@@ -25,3 +29,11 @@ def pytest_collection_modifyitems(config, items):
             test._hypothesis_internal_use_settings = settings(
                 own, max_examples=own.max_examples * _STRESS, deadline=None
             )
+
+
+@pytest.fixture(scope="session")
+def unpacked_wheel(tmp_path_factory) -> Path:
+    """The project's wheel, built once per test session and unpacked (``tests/_wheel.py``): the folder
+    that holds ``cavshield/`` and ``cavshield-<version>.dist-info/``."""
+    work = tmp_path_factory.mktemp("wheel")
+    return unpack(build_wheel(work), work / "unpacked")
