@@ -7,18 +7,14 @@ whose optimum is known); ``test_env_integration.py`` runs the same loop on the r
 import copy
 import dataclasses
 import os
-import sys
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, os.path.dirname(__file__))
-from fake_env import FAST, factory  # noqa: E402
-
-from cavshield.planner.checkpoint import CheckpointError, load_checkpoint, save_atomic  # noqa: E402
-from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
-from cavshield.planner.train_maddpg import (  # noqa: E402
+from cavshield.planner.checkpoint import CheckpointError, load_checkpoint, save_atomic
+from cavshield.planner.evaluate import EvalConfig, evaluate
+from cavshield.planner.train_maddpg import (
     Args,
     Learner,
     gumbel_softmax_action,
@@ -28,6 +24,7 @@ from cavshield.planner.train_maddpg import (  # noqa: E402
     soft_update,
     td_target,
 )
+from tests.planner.fake_env import FAST, factory
 
 #: The plain learner these unit tests exercise on the 4-feature fixture env (whose observation is not the
 #: freeway layout that the incentive features, the MOBIL prior and the guide decode): Algorithm 1 with the
@@ -161,9 +158,8 @@ def test_target_networks_update_every_n_steps(tmp_path):
     """Targets stay fixed for target_update_frequency - 1 gradient steps and equal the online nets after the n-th."""
     torch.manual_seed(0)
     args = tiny(tmp_path, target_update_frequency=3)
-    from fake_env import SlowLeaderEnv
-
     from cavshield.planner.buffer import SequenceReplayBuffer
+    from tests.planner.fake_env import SlowLeaderEnv
 
     env = SlowLeaderEnv(4)
     obs = env.reset(seed=0)
