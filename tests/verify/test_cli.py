@@ -120,14 +120,9 @@ def test_bad_workers_exits_2(capsys):
     assert main(["verify", "--workers", "0", "--grid"]) == 2
 
 
-def test_quick_preset_every_part_subprocess(tmp_path):
-    """`cavshield verify --quick` with every part, at even smaller explicit sizes, as a console command (CI).
-
-    The grid, property and falsification parts of the sound default find nothing; the exit status is 0
-    exactly when every part (the proofs included) passes.
-    """
-    report = tmp_path / "quick.json"
-    config = _config(tmp_path)
+def _verify_quick(tmp_path, config: str, *parts: str) -> tuple[subprocess.CompletedProcess, dict]:
+    """Run ``cavshield verify --quick --config CONFIG PARTS...`` as a console command; (process, JSON report)."""
+    report = tmp_path / f"{os.path.basename(config)}.report.json"
     result = subprocess.run(
         [
             sys.executable,
@@ -137,12 +132,7 @@ def test_quick_preset_every_part_subprocess(tmp_path):
             "--quick",
             "--config",
             config,
-            "--proofs",
-            "--grid",
-            "--properties",
-            "3",
-            "--falsify",
-            "8",
+            *parts,
             "--json",
             str(report),
             "--no-progress",
@@ -156,13 +146,40 @@ def test_quick_preset_every_part_subprocess(tmp_path):
         timeout=600,
         cwd=tmp_path,
     )
-    data = json.loads(report.read_text())
+    return result, json.loads(report.read_text())
+
+
+def test_quick_preset_every_part_subprocess(tmp_path):
+    """`cavshield verify --quick` with every part, at even smaller explicit sizes, as a console command (CI):
+    the sound default passes every part, the proofs included (exit 0, ``ok`` true, no counterexample)."""
+    result, data = _verify_quick(
+        tmp_path, _config(tmp_path), "--proofs", "--grid", "--properties", "3", "--falsify", "8"
+    )
+    output = result.stdout + result.stderr
     parts = {p["part"]: p for p in data["parts"]}
     assert set(parts) == {"proofs", "grid", "properties", "falsify"}
-    for name in ("grid", "properties", "falsify"):
-        assert parts[name]["violations"] == 0 and parts[name]["error"] is None, parts[name]
+    for name, part in parts.items():
+        assert part["violations"] == 0 and part["error"] is None and part["ok"], (name, part, output)
     assert "part" in result.stdout and "cases checked" in result.stdout
-    assert result.returncode == (0 if data["ok"] else 1), result.stdout + result.stderr
+    assert data["ok"] is True and result.returncode == 0, output
+    assert "verify: PASS" in result.stdout
+    assert not (tmp_path / "cx").exists()
+
+
+def test_quick_preset_planted_bug_fails_naming_the_part(tmp_path):
+    """`cavshield verify --quick` on a planted-bug configuration (ε removed from the safe distance while the
+    simulation period stays 0.1 s, ``allow_unsound``): exit 1, ``ok`` false, and the grid part named as
+    violated in the table, in the JSON report and by its saved counterexample."""
+    config = _config(tmp_path, response_time=0.0, allow_unsound=True)
+    result, data = _verify_quick(tmp_path, config, "--grid")
+    output = result.stdout + result.stderr
+    assert result.returncode == 1, output
+    assert data["ok"] is False
+    (grid,) = data["parts"]
+    assert grid["part"] == "grid" and grid["violations"] > 0 and not grid["ok"], grid
+    assert data["counterexample_files"] == {"grid": str(tmp_path / "cx" / "grid.json")}
+    assert "grid: counterexample saved to" in result.stdout and "verify: FAIL" in result.stdout
+    assert "planted-bug run" in result.stderr
 
 
 @pytest.mark.slow
