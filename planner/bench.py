@@ -44,16 +44,12 @@ def run(num_envs: int | None = None, repeats: int = 5, threads: int = 1, inner: 
     import torch
 
     from cavshield.planner.buffer import SequenceReplayBuffer
+    from cavshield.planner.environments import extra_features, make_env
+    from cavshield.planner.exploration import select_actions
     from cavshield.planner.incentive_features import policy_features
-    from cavshield.planner.train_maddpg import (
-        Args,
-        Learner,
-        extra_features,
-        make_env,
-        prior_logit_bias,
-        select_actions,
-        windows_per_batch,
-    )
+    from cavshield.planner.learner import Learner, windows_per_batch
+    from cavshield.planner.prior import prior_logit_bias
+    from cavshield.planner.train_maddpg import Args
 
     torch.set_num_threads(threads)
     args = Args(progress=False, out="/dev/null")
@@ -75,7 +71,7 @@ def run(num_envs: int | None = None, repeats: int = 5, threads: int = 1, inner: 
         envs[shielded] = env
         n_agents = env.n_agents
 
-        def env_step(env=env):
+        def env_step(env=env, n_agents=n_agents):
             env.step(rng.integers(0, 3, size=(num_envs, n_agents)))
 
         env_step()  # warm-up

@@ -24,6 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from cavshield.planner.environments import episode_seed
+from cavshield.planner.prior import prior_logit_bias, saved_prior_args
+
 #: 1 mph in m/s (DESIGN.md).
 MPH = 0.44704  # [m/s]
 
@@ -36,9 +39,10 @@ class PlannerPolicy:
     ) -> None:
         """``time_horizon``: the training episode length T of a policy trained with ``--time-feature``
         (its observation ends with the remaining fraction of the episode), else None; ``incentives``:
-        trained with ``--incentive-features`` (``cavshield.planner.incentive_features``); ``prior_args``: the training ``Args``
-        whose ``prior_bonus`` β and ``policy_prior`` make the actor a residual policy on the prior
-        (:func:`cavshield.planner.train_maddpg.prior_logit_bias`; None or β = 0: the actor alone)."""
+        trained with ``--incentive-features`` (``cavshield.planner.incentive_features``); ``prior_args``: the
+        training fields whose ``prior_bonus`` β and ``policy_prior`` make the actor a residual policy on the
+        prior (:func:`cavshield.planner.prior.prior_logit_bias`, :func:`cavshield.planner.prior.saved_prior_args`;
+        None or β = 0: the actor alone)."""
         self.actor, self.algo, self.name = actor, algo, f"checkpoint:{algo}"
         from cavshield.planner.incentive_features import EpisodeClock
 
@@ -67,8 +71,6 @@ class PlannerPolicy:
             )
         logits = logits[0]
         if self.prior_args is not None:
-            from cavshield.planner.train_maddpg import prior_logit_bias
-
             bias = prior_logit_bias(self.prior_args, features)
             logits = logits if bias is None else logits + torch.from_numpy(bias)
         return logits.argmax(-1).numpy().astype(np.int64)
@@ -91,9 +93,8 @@ def load_policy(path: str):
     """``(PlannerPolicy, saved_args dict)`` from a checkpoint file or a run directory — its ``best_policy.pt``
     (the best validated policy, ``Args.eval_every``) when the run kept one, else its final ``checkpoint.pt``
     (``CheckpointError`` if missing or unreadable)."""
-    from cavshield.planner.checkpoint import CheckpointError, load_checkpoint
+    from cavshield.planner.checkpoint import BEST_POLICY_FILE, CHECKPOINT_FILE, CheckpointError, load_checkpoint
     from cavshield.planner.networks import RecurrentActor
-    from cavshield.planner.train_maddpg import BEST_POLICY_FILE, CHECKPOINT_FILE
 
     p = Path(path)
     file = p if not p.is_dir() else (p / BEST_POLICY_FILE if (p / BEST_POLICY_FILE).exists() else p / CHECKPOINT_FILE)
@@ -114,23 +115,6 @@ def load_policy(path: str):
     )
     policy.name = f"{file.name}:{saved['args']['algo']}"
     return policy, saved
-
-
-def saved_prior_args(saved_args: dict[str, Any]):
-    """The ``Args`` fields of a checkpoint that :func:`cavshield.planner.train_maddpg.prior_logit_bias` reads (a checkpoint
-    written before ``prior_bonus`` existed has β = 0: the actor alone)."""
-    from types import SimpleNamespace
-
-    from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
-
-    return SimpleNamespace(
-        prior_bonus=float(saved_args.get("prior_bonus", 0.0)),
-        policy_prior=saved_args.get("policy_prior", "none"),
-        prior_threshold=float(saved_args.get("prior_threshold", 0.5)),
-        prior_gain_threshold=float(saved_args.get("prior_gain_threshold", DEFAULT_THRESHOLD)),
-        steps=int(saved_args["steps"]),
-        decision_period=float(saved_args.get("decision_period", 1.0)),
-    )
 
 
 @dataclasses.dataclass
@@ -159,6 +143,10 @@ class EvalConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"EvalConfig.{name} must be a positive int, got {value!r}")
+        if self.cav_ratio is not None and not 0.0 <= self.cav_ratio <= 1.0:
+            raise ValueError(f"EvalConfig.cav_ratio must be in [0, 1], got {self.cav_ratio}")
+        if self.density is not None and not (math.isfinite(self.density) and self.density > 0):
+            raise ValueError(f"EvalConfig.density must be a finite number > 0, got {self.density}")
 
 
 def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str, Any]:
@@ -172,7 +160,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
 
     from cavshield.planner.baselines import BASELINES
     from cavshield.planner.checkpoint import CheckpointError
-    from cavshield.planner.train_maddpg import Args, extra_features, make_env
+    from cavshield.planner.environments import extra_features, make_env, task_args
 
     torch.set_num_threads(1)
     if rule_policy is not None or config.policy in BASELINES:
@@ -188,19 +176,15 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         policy, saved = load_policy(config.policy)
         saved_args = dict(saved["args"])
         algo = saved_args["algo"]
-    fields = {f.name for f in dataclasses.fields(Args)}
-    args_kwargs = {k: v for k, v in saved_args.items() if k in fields and k not in ("n_agents", "obs_size")}
-    args_kwargs.update(
-        resume=False, progress=False, num_envs=config.num_envs, steps=config.steps, stop_after_episodes=None
-    )
+    overrides: dict[str, Any] = dict(num_envs=config.num_envs, steps=config.steps)
     if config.cav_ratio is not None:
-        args_kwargs["cav_ratio"] = config.cav_ratio
+        overrides["cav_ratio"] = config.cav_ratio
     if config.density is not None:
-        args_kwargs["density"] = config.density
+        overrides["density"] = config.density
     if algo in BASELINES or algo == "rule":
-        args_kwargs["algo"] = "safe-ac"
-    args = Args(**args_kwargs)
+        overrides["algo"] = "safe-ac"
     shielded = config.shielded if config.shielded is not None else algo != "maddpg"
+    args = task_args(saved_args, **overrides, shielded=shielded)
     env = (env_factory or make_env)(args, batch_size=config.num_envs, seed=config.seed, shielded=shielded)
     n_agents, obs_size = int(env.n_agents), int(env.obs_size)
     if policy is None:
@@ -236,8 +220,6 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
     flow) and return the metrics of :func:`evaluate` without the policy and scenario names. ``policy`` has
     ``name``, ``reset(batch_size)`` and ``act(env, obs, start, prev_action)`` (:class:`PlannerPolicy`,
     :class:`BaselinePolicy`)."""
-    from cavshield.planner.train_maddpg import episode_seed
-
     n_agents = int(env.n_agents)
     totals = {
         "reward": 0.0,

@@ -12,6 +12,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from cavshield.shield.files import write_text_atomic
 
 #: Name of the long-format scalar log inside a run directory.
@@ -120,3 +122,100 @@ def plot_reward_curve(run_dir: str | Path, key: str = "charts/episodic_return", 
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+#: A run's per-episode training log (columns :data:`EPISODE_COLUMNS`).
+EPISODES_FILE = "episodes.csv"
+#: Columns of ``episodes.csv`` (one row per training episode).
+EPISODE_COLUMNS = (
+    "episode",
+    "global_step",
+    "episodic_return",
+    "mean_speed",
+    "comfort",
+    "unsafe",
+    "intervention_rate",
+    "collisions",
+    "emergency",
+    "min_headway",
+    "epsilon",
+)
+
+
+def truncate_episodes_csv(path: Path, episodes: int) -> None:
+    """Keep the header and the first ``episodes`` rows (drop a killed run's tail past its checkpoint)."""
+    if not path.exists():
+        return
+    lines = path.read_text(encoding="utf-8").splitlines()
+    write_text_atomic(path, "\n".join(lines[: 1 + episodes]) + "\n")
+
+
+#: Scalar key (``planner/LOGGING.md``) → column of the episode row it logs, in logging order.
+EPISODE_SCALARS = {
+    "charts/episodic_return": "episodic_return",
+    "charts/mean_speed": "mean_speed",
+    "charts/comfort": "comfort",
+    "charts/epsilon": "epsilon",
+    "shield/intervention_rate": "intervention_rate",
+    "shield/unsafe_actions": "unsafe",
+    "shield/emergency_stops": "emergency",
+    "safety/collisions": "collisions",
+    "safety/min_headway": "min_headway",
+}
+
+
+def log_episode(logger: ScalarLogger, episodes_csv, row: dict) -> None:
+    """Log one training episode's ``row`` (the columns :data:`EPISODE_COLUMNS`): its scalars
+    (:data:`EPISODE_SCALARS`) at step ``row['global_step']``, and a line of ``episodes.csv`` (floats as
+    ``repr``, so that a resumed run writes the same bytes)."""
+    for key, column in EPISODE_SCALARS.items():
+        logger.scalar(key, row[column], row["global_step"])
+    episodes_csv.write(
+        ",".join(repr(row[c]) if isinstance(row[c], float) else str(row[c]) for c in EPISODE_COLUMNS) + "\n"
+    )
+    episodes_csv.flush()
+
+
+class EpisodeStatistics:
+    """Sums over one training episode of ``num_envs`` environments, and the episode's row of ``episodes.csv``."""
+
+    def __init__(self, num_envs: int) -> None:
+        self.running_return = np.zeros(num_envs)
+        self.finished_returns: list[float] = []
+        self.sums = dict(speed=0.0, comfort=0.0, unsafe=0, changed=0, proposals=0, collisions=0, emergency=0)
+        self.min_headway = math.inf
+
+    def add(self, mask, reward, done, info: dict, unsafe, changed, collision) -> None:
+        """One decision step: ``mask`` ``(E, C)`` valid CAV slots, ``reward`` ``(E,)``, ``done`` ``(E,)`` (the
+        episode of that environment ended), ``info`` the environment's step info, ``unsafe`` ``(E, C)`` unsafe
+        actions executed, ``changed`` ``(E, C)`` proposals Φ changed, ``collision`` ``(E,)``."""
+        valid = np.asarray(mask, dtype=bool)
+        self.running_return += reward
+        self.finished_returns += self.running_return[done].tolist()
+        self.running_return[done] = 0.0
+        self.sums["speed"] += float(np.mean(info["mean_speed"]))
+        self.sums["comfort"] += float(np.mean(info["comfort"]))
+        self.sums["unsafe"] += int(unsafe[valid].sum())
+        self.sums["changed"] += int(changed[valid].sum())
+        self.sums["proposals"] += int(valid.sum())
+        self.sums["collisions"] += int(collision.sum())
+        self.sums["emergency"] += int(np.asarray(info["emergency"], dtype=bool)[valid].sum())
+        self.min_headway = min(self.min_headway, float(np.min(info["min_headway"])))
+
+    def row(self, episode: int, global_step: int, steps: int, epsilon: float) -> dict:
+        """The columns :data:`EPISODE_COLUMNS` of an episode of ``steps`` decisions: mean return of the
+        episodes that ended, per-step means of speed [m/s] and comfort, counts, the minimum headway [m]."""
+        sums, returns = self.sums, self.finished_returns
+        return {
+            "episode": episode,
+            "global_step": global_step,
+            "episodic_return": float(np.mean(returns)) if returns else float("nan"),
+            "mean_speed": sums["speed"] / steps,
+            "comfort": sums["comfort"] / steps,
+            "unsafe": sums["unsafe"],
+            "intervention_rate": sums["changed"] / max(1, sums["proposals"]),
+            "collisions": sums["collisions"],
+            "emergency": sums["emergency"],
+            "min_headway": self.min_headway,
+            "epsilon": epsilon,
+        }

@@ -1,34 +1,33 @@
 """Safe actor-critic (Han et al., AAAI-23, Algorithm 1) and MADDPG, for CAV lane-behaviour planning.
 
-One file, read top to bottom (CleanRL ``dqn.py`` style): ``Args`` → pure math → ``main(args)``.
+Read top to bottom (CleanRL style): ``Args``, then ``main(args)``. The parts have modules of their own, as
+in Stable-Baselines3: ``learner`` (the gradient step), ``losses`` (its terms), ``prior`` (the policy prior),
+``exploration`` (ε-greedy acting), ``rewards`` (per-CAV reward), ``selection`` (validation, model
+selection), ``environments``, ``checkpoint`` and ``logger`` (the run's files), all in ``cavshield.planner``.
 
 Algorithm 1 made practical:
-- ``E`` environments (``cavshield.env.agents.batched.BatchedEnv``) are stepped as one batch; one step is one decision
-  period. Every CAV proposes a behaviour in A = {KL, CL, CR}: with probability ε a uniformly random one,
-  else the greedy action of the shared recurrent actor π(o^i). With ``--algo safe-ac`` the environment
-  passes *every* proposal, random or not, through the safe action mapping Φ (``shielded=True``), and the
-  replay buffer stores the proposed action, the executed action Φ(a) and whether Φ changed it.
-  ``--algo maddpg`` is the same learner without the shield (``shielded=False``): a collision is penalised
-  and ends the episode (as in the paper's MADDPG baseline).
+- ``E`` environments (``cavshield.env.agents.batched.BatchedEnv``) are stepped as one batch; one step is one
+  decision period. Every CAV proposes a behaviour in A = {KL, CL, CR}: with probability ε a random one, else
+  the greedy action of the shared recurrent actor π(o^i). With ``--algo safe-ac`` the environment passes
+  *every* proposal through the safe action mapping Φ (``shielded=True``); the replay buffer stores the
+  proposed action, the executed action Φ(a) and whether Φ changed it. ``--algo maddpg`` is the same learner
+  without the shield: a collision is penalised and ends the episode (the paper's MADDPG baseline).
 - Critic: centralised recurrent Q^i(o, a) (``cavshield.planner.networks``), Bellman loss with target networks,
   ``y = r + γ (1 - terminated) Q'(o', π'(o'))`` with the target actor's greedy actions.
-- Actor: decentralised recurrent π(o^i), updated through the critic with a straight-through
-  Gumbel-softmax relaxation of its discrete action (Lowe et al. 2017, MADDPG for discrete actions),
-  the other CAVs' actions taken from the buffer (``--preset paper``); by default with the greedy update
-  instead: cross-entropy towards the critic's best action, kept at a prior's action (the time-weighted
-  speed-gain rule on the CAV's own observation, ``cavshield.planner.speed_gain``) unless the critic's best beats it by
-  more than κ (``policy_prior``), with the actor a residual policy on that prior (``prior_bonus``).
+- Actor: decentralised recurrent π(o^i), updated through the critic with a straight-through Gumbel-softmax
+  relaxation of its discrete action (Lowe et al. 2017; ``--preset paper``), by default with the greedy
+  update instead: cross-entropy towards the critic's best action, kept at the prior's action
+  (``policy_prior``) unless the critic's best beats it by more than κ, the actor a residual policy on that
+  prior (``prior_bonus``).
 - Sequences: minibatches are windows of consecutive steps of one environment (``cavshield.planner.buffer``),
   burn-in without loss, recurrent state reset as ``(1 - start) * h`` at episode boundaries.
-- Target networks: ``θ' ← τ θ + (1 - τ) θ'`` every ``target_update_frequency`` gradient steps
-  (paper: every 100; τ = 1 is the hard copy).
+- Target networks: ``θ' ← τ θ + (1 - τ) θ'`` every ``target_update_frequency`` gradient steps (τ = 1: hard copy).
 
 Where this departs from the paper is listed in ``planner/LOGGING.md``.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -39,16 +38,35 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.planner.incentive_features import mobil_proposals, policy_features
+from cavshield.planner.checkpoint import CHECKPOINT_FILE, load_training_state, save_checkpoint
+from cavshield.planner.environments import check_task, episode_seed, extra_features, make_env
+from cavshield.planner.exploration import linear_schedule, select_actions
+from cavshield.planner.incentive_features import policy_features
+from cavshield.planner.learner import Learner, reward_baseline, windows_per_batch
+from cavshield.planner.logger import (
+    EPISODE_COLUMNS,
+    EPISODES_FILE,
+    EpisodeStatistics,
+    ScalarLogger,
+    log_episode,
+    plot_reward_curve,
+    truncate_episodes_csv,
+    truncate_scalars,
+)
+from cavshield.planner.prior import POLICY_PRIORS, prior_logit_bias, prior_proposals
+from cavshield.planner.rewards import agent_rewards
+from cavshield.planner.selection import SELECTIONS, required_comfort, save_best_policy, validate
 from cavshield.planner.speed_gain import DEFAULT_THRESHOLD as DEFAULT_GAIN_THRESHOLD
 
 
+@dataclasses.dataclass
 @dataclasses.dataclass
 class Args:
     """Training configuration. The defaults are the configuration that trained best here; ``PAPER_TABLE``
     (``cavshield train --preset paper``) holds the paper's Table "Safe Actor-Critic Hyperparameters" and
     Algorithm 1 where they differ (README "Defaults": each departure and its measured effect)."""
 
+    # --- run ---------------------------------------------------------------------------------------------------------
     algo: str = "safe-ac"
     """``safe-ac`` (every executed action passes the shield Φ) or ``maddpg`` (no shield)."""
     seed: int = 1
@@ -61,7 +79,7 @@ class Args:
     torch_threads: int = 1
     """``torch.set_num_threads`` for the run (the CPU is shared; 1 leaves a core to the simulator)."""
 
-    # --- scenario (freeway ring road, cavshield.env.scenarios.freeway) -------------------------------------
+    # --- scenario, reward and observation (freeway ring road, cavshield.env.scenarios.freeway) -----------------------
     cav_ratio: float = 0.6
     """Fraction of the vehicles that are CAVs."""
     density: float = 0.3
@@ -101,7 +119,7 @@ class Args:
     depends on the time left to profit from it, which a time-free observation cannot tell (Pardo et al.,
     ICML 2018, "Time Limits in Reinforcement Learning"). The policy then needs the same T at evaluation."""
 
-    # --- length -------------------------------------------------------------------------------------
+    # --- length ------------------------------------------------------------------------------------------------------
     episodes: int = 60
     """Training episodes; each steps all ``num_envs`` environments for ``steps`` decisions from a reset."""
     steps: int = 60
@@ -109,7 +127,7 @@ class Args:
     num_envs: int = 16
     """Environments stepped as one batch."""
 
-    # --- algorithm (the paper's value in each docstring) ------------------------------------------------
+    # --- learner (the paper's value in each docstring) ---------------------------------------------------------------
     learning_rate: float = 1e-3
     """Adam learning rate of actor and critic (paper: 0.01)."""
     gamma: float = 0.9
@@ -141,12 +159,30 @@ class Args:
     sample, MADDPG) or ``expected`` (the softmax probabilities π(·|o): with ``critic_head=per-action``
     the loss is then the exact expectation -Σ_a π(a|o) Q(o, a), no sampling noise) or ``greedy`` (cross-entropy
     of π towards the critic's best action argmax_a Q(o, a): a gradient that does not vanish when π saturates)."""
-    change_margin: float = 2.0
-    """κ ≥ 0 (``greedy`` actor update only): the actor's target is the critic's best action only if its Q
-    exceeds Q of the reference action (KL, or the ``policy_prior``'s action) by more than κ, else the
-    reference action — conservative improvement over a baseline (as SPIBB, Laroche et al. 2019, keeps the
-    baseline action where the estimated advantage is within the noise; MOBIL's Δa_th and gap acceptance's
-    speed-gain threshold play the same role). In the critic's reward units (``reward_weight`` w)."""
+    actor_entropy: float = 0.0
+    """Weight α of an entropy bonus -α H(π(·|o)) in the actor loss: keeps the softmax from saturating on
+    the action that looked best early (its policy gradient p (Q - V) vanishes there), as in discrete SAC.
+    The evaluation is greedy (argmax), so α only shapes learning."""
+    actor_logit_penalty: float = 1e-3
+    """Weight of the mean squared logit penalty in the actor loss (MADDPG's regulariser)."""
+    reward_centering: bool = True
+    """Subtract a constant baseline b from every training reward, b = the mean per-CAV reward of the
+    transitions collected before the first gradient update (fixed from then on, saved in the checkpoint).
+    Policy-invariant here (no terminal states under the shield; truncated steps are not bootstrapped),
+    but Q then learns values around 0 instead of r / (1 - γ) ≈ 10 r, so the small differences between
+    actions are not buried in the regression of a large common level."""
+    critic_head: str = "per-action"
+    """How the critic scores agent i's action u: ``concat`` (u is an input of the head's hidden layer) or
+    ``per-action`` (the head outputs Q(o, ·) for the 4 executable actions, Q = <Q(o, ·), u>)."""
+    target_action: str = "policy"
+    """Action of the bootstrap Q'(o', a'): ``policy`` (the target actor's greedy proposal, as MADDPG) or
+    ``stored`` (the action the buffer holds for the next step, in the critic's action semantics: SARSA).
+    With ``critic_action=executed`` the target actor's proposal may be one Φ would refuse, so Q'(o', a')
+    scores a lane change that cannot happen; the stored executed action is what did happen."""
+    critic_action: str = "executed"
+    """Action the critic scores: ``proposed`` (Φ is part of the environment) or ``executed`` (after Φ)."""
+
+    # --- policy prior (cavshield.planner.prior) ----------------------------------------------------------------------
     policy_prior: str = "speed-gain"
     """Reference action of the ``greedy`` actor update and of ``change_margin``: ``none`` (KL), ``mobil``
     (:func:`cavshield.planner.incentive_features.mobil_proposals`, MOBIL with politeness 1 and Δa_th ``prior_threshold`` on the
@@ -171,36 +207,20 @@ class Args:
     (Silver et al. 2018, "Residual Policy Learning"): the untrained actor is the prior exactly, and the network
     learns only where to depart from it. 0 = the actor alone, which imitates the prior's rare lane changes only
     in part (README "Seventh round"). Ignored with ``policy_prior='none'``."""
+    change_margin: float = 2.0
+    """κ ≥ 0 (``greedy`` actor update only): the actor's target is the critic's best action only if its Q
+    exceeds Q of the reference action (KL, or the ``policy_prior``'s action) by more than κ, else the
+    reference action — conservative improvement over a baseline (as SPIBB, Laroche et al. 2019, keeps the
+    baseline action where the estimated advantage is within the noise; MOBIL's Δa_th and gap acceptance's
+    speed-gain threshold play the same role). In the critic's reward units (``reward_weight`` w)."""
     prior_warmup: float = 0.3
     """Fraction of all decision steps at the start of training during which the ``greedy`` actor imitates the
     prior outright (κ = ∞), so that the critic first learns from the prior's own lane changes: an
     off-policy critic trained on keep-lane-heavy data undervalues the changes it has rarely seen executed,
     and a finite κ from the start can lock the actor into keep-lane (SPIBB improves on a baseline with
     data the baseline collected)."""
-    actor_entropy: float = 0.0
-    """Weight α of an entropy bonus -α H(π(·|o)) in the actor loss: keeps the softmax from saturating on
-    the action that looked best early (its policy gradient p (Q - V) vanishes there), as in discrete SAC.
-    The evaluation is greedy (argmax), so α only shapes learning."""
-    actor_logit_penalty: float = 1e-3
-    """Weight of the mean squared logit penalty in the actor loss (MADDPG's regulariser)."""
-    reward_centering: bool = True
-    """Subtract a constant baseline b from every training reward, b = the mean per-CAV reward of the
-    transitions collected before the first gradient update (fixed from then on, saved in the checkpoint).
-    Policy-invariant here (no terminal states under the shield; truncated steps are not bootstrapped),
-    but Q then learns values around 0 instead of r / (1 - γ) ≈ 10 r, so the small differences between
-    actions are not buried in the regression of a large common level."""
-    critic_head: str = "per-action"
-    """How the critic scores agent i's action u: ``concat`` (u is an input of the head's hidden layer) or
-    ``per-action`` (the head outputs Q(o, ·) for the 4 executable actions, Q = <Q(o, ·), u>)."""
-    target_action: str = "policy"
-    """Action of the bootstrap Q'(o', a'): ``policy`` (the target actor's greedy proposal, as MADDPG) or
-    ``stored`` (the action the buffer holds for the next step, in the critic's action semantics: SARSA).
-    With ``critic_action=executed`` the target actor's proposal may be one Φ would refuse, so Q'(o', a')
-    scores a lane change that cannot happen; the stored executed action is what did happen."""
-    critic_action: str = "executed"
-    """Action the critic scores: ``proposed`` (Φ is part of the environment) or ``executed`` (after Φ)."""
 
-    # --- exploration and update schedule --------------------------------------------------------------
+    # --- exploration and update schedule -----------------------------------------------------------------------------
     explore_guide: float = 0.5
     """Fraction of the ε-exploration proposals taken from the incentive guide (the ``policy_prior``'s rule,
     :func:`prior_proposals`; MOBIL on the CAV's own observation when the prior is ``none``) instead of
@@ -219,7 +239,7 @@ class Args:
     updates_per_train: int = 2
     """Gradient updates each time training is due."""
 
-    # --- validation and model selection -------------------------------------------------------------------
+    # --- validation and model selection (cavshield.planner.selection) ------------------------------------------------
     eval_every: int = 3
     """Every this many training episodes (and after the last one), run the greedy policy on ``eval_episodes``
     fixed validation scenarios (seed ``eval_seed``, not the scenarios of ``cavshield evaluate``) and keep
@@ -248,7 +268,7 @@ class Args:
     comfort difference over 96 episodes is ~0.0005). Measured on 256 test scenarios, every pick with δ = 0
     still kept the reference's comfort, and δ = 0.0005 made seed 1's pick 0.013 m/s slower (README)."""
 
-    # --- checkpoints and logging ------------------------------------------------------------------------
+    # --- checkpoints and logging -------------------------------------------------------------------------------------
     checkpoint_every: int = 600
     """Checkpoint at the first episode end after this many batch decision steps since the last one."""
     save_buffer: bool = True
@@ -265,113 +285,75 @@ class Args:
     """Observation features per CAV F (from the environment)."""
 
     def __post_init__(self) -> None:
-        if self.algo not in ALGORITHMS:
-            raise ValueError(f"Args.algo must be one of {ALGORITHMS}, got {self.algo!r}")
-        if self.actor_update not in ("gumbel", "expected", "greedy"):
-            raise ValueError(f"Args.actor_update must be 'gumbel', 'expected' or 'greedy', got {self.actor_update!r}")
-        if self.critic_head not in ("concat", "per-action"):
-            raise ValueError(f"Args.critic_head must be 'concat' or 'per-action', got {self.critic_head!r}")
-        if self.target_action not in ("policy", "stored"):
-            raise ValueError(f"Args.target_action must be 'policy' or 'stored', got {self.target_action!r}")
-        if self.policy_prior not in POLICY_PRIORS:
-            raise ValueError(f"Args.policy_prior must be one of {POLICY_PRIORS}, got {self.policy_prior!r}")
-        if not (self.prior_threshold >= 0 and math.isfinite(self.prior_threshold)):
-            raise ValueError(f"Args.prior_threshold must be a finite number >= 0 [m/s^2], got {self.prior_threshold}")
-        if not (self.prior_gain_threshold >= 0 and math.isfinite(self.prior_gain_threshold)):
-            raise ValueError(
-                f"Args.prior_gain_threshold must be a finite number >= 0 [m], got {self.prior_gain_threshold}"
-            )
-        if self.policy_prior == "speed-gain" and not self.time_feature:
-            raise ValueError(
-                "Args.policy_prior='speed-gain' needs time_feature=True (the rule weighs a lane change "
-                "by the time left in the episode)"
-            )
-        if not (self.prior_bonus >= 0 and math.isfinite(self.prior_bonus)):
-            raise ValueError(f"Args.prior_bonus must be a finite number >= 0, got {self.prior_bonus}")
-        if not 0.0 <= self.prior_warmup <= 1.0:
-            raise ValueError(f"Args.prior_warmup must be in [0, 1], got {self.prior_warmup}")
-        if self.policy_prior != "none" and self.actor_update != "greedy":
-            raise ValueError(
-                f"Args.policy_prior={self.policy_prior!r} needs actor_update='greedy', got {self.actor_update!r}"
-            )
-        if self.critic_action not in ("proposed", "executed"):
-            raise ValueError(f"Args.critic_action must be 'proposed' or 'executed', got {self.critic_action!r}")
-        if not 0.0 <= self.cav_ratio <= 1.0:
-            raise ValueError(f"Args.cav_ratio must be in [0, 1], got {self.cav_ratio}")
-        if not self.density > 0:
-            raise ValueError(f"Args.density must be > 0, got {self.density}")
-        for name in (
-            "episodes",
-            "steps",
-            "num_envs",
-            "buffer_size",
-            "hidden_size",
-            "batch_size",
-            "n_step",
-            "target_update_frequency",
-            "sequence_length",
-            "train_frequency",
-            "updates_per_train",
-            "checkpoint_every",
-            "n_vehicles",
-            "n_lanes",
-            "torch_threads",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ValueError(f"Args.{name} must be a positive int, got {value!r}")
-        for name in ("eval_every", "eval_seed"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"Args.{name} must be an int >= 0, got {value!r}")
-        if isinstance(self.eval_episodes, bool) or not isinstance(self.eval_episodes, int) or self.eval_episodes < 1:
-            raise ValueError(f"Args.eval_episodes must be a positive int, got {self.eval_episodes!r}")
-        if self.selection not in SELECTIONS:
-            raise ValueError(f"Args.selection must be one of {SELECTIONS}, got {self.selection!r}")
+        """Check every field; a bad value raises ``ValueError`` naming it (``Args.<field>``)."""
         from cavshield.planner.baselines import BASELINES
 
-        if self.selection_reference not in BASELINES:
-            raise ValueError(
-                f"Args.selection_reference must be one of {sorted(BASELINES)}, got {self.selection_reference!r}"
-            )
-        if not math.isfinite(self.selection_margin):
-            raise ValueError(f"Args.selection_margin must be a finite number, got {self.selection_margin}")
-        if not (math.isfinite(self.selection_weight) and self.selection_weight >= 0):
-            raise ValueError(f"Args.selection_weight must be a finite number >= 0, got {self.selection_weight}")
-        if not 0 <= self.burn_in < self.sequence_length - 1:
-            raise ValueError(f"Args.burn_in must be in [0, sequence_length - 1), got {self.burn_in}")
-        if not 0 < self.gamma < 1:
-            raise ValueError(f"Args.gamma must be in (0, 1), got {self.gamma}")
-        if not 0 < self.tau <= 1:
-            raise ValueError(f"Args.tau must be in (0, 1], got {self.tau}")
-        if not (self.change_margin >= 0 and math.isfinite(self.change_margin)):
-            raise ValueError(f"Args.change_margin must be a finite number >= 0, got {self.change_margin}")
-        if self.actor_entropy < 0:
-            raise ValueError(f"Args.actor_entropy must be >= 0, got {self.actor_entropy}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"Args.learning_rate must be > 0, got {self.learning_rate}")
-        if not 0 <= self.end_e <= self.start_e <= 1:
-            raise ValueError(f"Args needs 0 <= end_e <= start_e <= 1, got {self.end_e}, {self.start_e}")
-        if not 0 < self.exploration_fraction <= 1:
-            raise ValueError(f"Args.exploration_fraction must be in (0, 1], got {self.exploration_fraction}")
-        if self.learning_starts < 0:
-            raise ValueError(f"Args.learning_starts must be >= 0, got {self.learning_starts}")
-        for name in ("reward_politeness", "politeness_range"):
+        choices = {
+            "algo": ALGORITHMS,
+            "actor_update": ("gumbel", "expected", "greedy"),
+            "critic_head": ("concat", "per-action"),
+            "target_action": ("policy", "stored"),
+            "critic_action": ("proposed", "executed"),
+            "policy_prior": POLICY_PRIORS,
+            "selection": SELECTIONS,
+            "selection_reference": tuple(sorted(BASELINES)),
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"Args.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        positive_ints = ("episodes", "steps", "num_envs", "buffer_size", "hidden_size", "batch_size", "n_step")
+        positive_ints += ("target_update_frequency", "sequence_length", "train_frequency", "updates_per_train")
+        positive_ints += ("checkpoint_every", "n_vehicles", "n_lanes", "torch_threads", "eval_episodes")
+        for name in positive_ints + ("eval_every", "eval_seed", "learning_starts"):
+            value, least = getattr(self, name), 1 if name in positive_ints else 0
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"Args.{name} must be an int >= {least}, got {value!r}")
+        # real-valued fields: (name, lowest, highest, lowest allowed, highest allowed)
+        intervals = [
+            ("cav_ratio", 0.0, 1.0, True, True),
+            ("density", 0.0, math.inf, False, False),
+            ("decision_period", 0.0, math.inf, False, False),
+            ("collision_penalty", 0.0, math.inf, True, False),
+            ("reward_mix", 0.0, 1.0, True, True),
+            ("reward_politeness", 0.0, math.inf, True, False),
+            ("politeness_range", 0.0, math.inf, True, False),
+            ("learning_rate", 0.0, math.inf, False, False),
+            ("gamma", 0.0, 1.0, False, False),
+            ("tau", 0.0, 1.0, False, True),
+            ("actor_entropy", 0.0, math.inf, True, False),
+            ("prior_threshold", 0.0, math.inf, True, False),
+            ("prior_gain_threshold", 0.0, math.inf, True, False),
+            ("prior_bonus", 0.0, math.inf, True, False),
+            ("change_margin", 0.0, math.inf, True, False),
+            ("prior_warmup", 0.0, 1.0, True, True),
+            ("explore_guide", 0.0, 1.0, True, True),
+            ("exploration_fraction", 0.0, 1.0, False, True),
+            ("selection_weight", 0.0, math.inf, True, False),
+            ("selection_margin", -math.inf, math.inf, False, False),
+        ]
+        for name, low, high, low_in, high_in in intervals:
             value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not (math.isfinite(value) and value >= 0)
+            number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+            if not (
+                number and (low <= value if low_in else low < value) and (value <= high if high_in else value < high)
             ):
-                raise ValueError(f"Args.{name} must be a finite number >= 0, got {value!r}")
-        if not 0.0 <= self.explore_guide <= 1.0:
-            raise ValueError(f"Args.explore_guide must be in [0, 1], got {self.explore_guide}")
-        if not 0.0 <= self.reward_mix <= 1.0:
-            raise ValueError(f"Args.reward_mix must be in [0, 1], got {self.reward_mix}")
-        if self.decision_period <= 0:
-            raise ValueError(f"Args.decision_period must be > 0, got {self.decision_period}")
-        if self.collision_penalty < 0:
-            raise ValueError(f"Args.collision_penalty must be >= 0, got {self.collision_penalty}")
+                span = f"{'[' if low_in else '('}{low}, {high}{']' if high_in else ')'}"
+                raise ValueError(f"Args.{name} must be a finite number in {span}, got {value!r}")
+        if not 0 <= self.end_e <= self.start_e <= 1:
+            raise ValueError(
+                f"Args.end_e and Args.start_e need 0 <= end_e <= start_e <= 1, got {self.end_e}, {self.start_e}"
+            )
+        if not 0 <= self.burn_in < self.sequence_length - 1:
+            raise ValueError(f"Args.burn_in must be in [0, Args.sequence_length - 1), got {self.burn_in}")
+        if self.policy_prior == "speed-gain" and not self.time_feature:
+            raise ValueError(
+                "Args.policy_prior='speed-gain' needs Args.time_feature (the rule weighs a lane change by the "
+                "time left in the episode)"
+            )
+        if self.policy_prior != "none" and self.actor_update != "greedy":
+            raise ValueError(
+                f"Args.policy_prior={self.policy_prior!r} needs Args.actor_update='greedy', got {self.actor_update!r}"
+            )
         if self.out is None:
             self.out = f"runs/{self.algo}-seed{self.seed}"
         if self.buffer_size < self.num_envs * self.sequence_length:
@@ -393,13 +375,7 @@ class Args:
 
 #: Algorithms ``--algo`` accepts.
 ALGORITHMS = ("safe-ac", "maddpg")
-#: Model-selection rules of ``Args.selection``.
-SELECTIONS = ("score", "comfort-constrained")
-#: Penalty [m/s per unit of comfort] of :func:`selection_score` for a comfort shortfall: 0.001 below the
-#: required comfort costs 1 m/s, more than the velocity spread of the validated policies of a run.
-COMFORT_SHORTFALL_PENALTY = 1000.0
-#: Reference policies of ``Args.policy_prior``.
-POLICY_PRIORS = ("none", "mobil", "speed-gain")
+
 #: The paper's Table "Safe Actor-Critic Hyperparameters" and Algorithm 1 as written: the fields where ``Args``'
 #: defaults depart from them (README "Defaults" says why and by how much each departure trains better).
 PAPER_TABLE = {
@@ -423,714 +399,9 @@ PAPER_TABLE = {
     "updates_per_train": 1,
     "eval_every": 0,
 }
+
 #: ``cavshield train --preset NAME``: field values applied before the explicit flags.
 PRESETS = {"default": {}, "paper": PAPER_TABLE}
-#: Fields that must agree between a checkpoint and the run that resumes it.
-RESUME_FIXED_FIELDS = (
-    "algo",
-    "seed",
-    "cav_ratio",
-    "density",
-    "n_vehicles",
-    "n_lanes",
-    "decision_period",
-    "reward_weight",
-    "reward_mix",
-    "collision_penalty",
-    "terminate_on_collision",
-    "episodes",
-    "steps",
-    "num_envs",
-    "buffer_size",
-    "hidden_size",
-    "batch_size",
-    "sequence_length",
-    "burn_in",
-    "critic_action",
-    "critic_head",
-    "actor_update",
-    "actor_entropy",
-    "reward_centering",
-    "change_margin",
-    "reward_politeness",
-    "politeness_range",
-    "time_feature",
-    "n_step",
-    "incentive_features",
-    "explore_guide",
-    "target_action",
-    "policy_prior",
-    "prior_warmup",
-    "prior_threshold",
-    "prior_gain_threshold",
-    "prior_bonus",
-    "eval_episodes",
-    "eval_seed",
-    "selection",
-    "selection_weight",
-    "selection_reference",
-    "selection_margin",
-    "learning_rate",
-    "gamma",
-    "tau",
-    "target_update_frequency",
-)
-CHECKPOINT_FILE = "checkpoint.pt"
-#: The best validated policy of a run (``Args.eval_every``); ``cavshield evaluate --policy DIR`` prefers it.
-BEST_POLICY_FILE = "best_policy.pt"
-#: Validation episodes stepped together (the batched simulator's cost per episode falls with the batch: 96
-#: episodes take 4.9 s with 48 environments against 20.9 s with 8, measured 2026-12-13).
-EVAL_NUM_ENVS = 48
-BUFFER_FILE = "buffer.pt"
-EPISODES_FILE = "episodes.csv"
-
-
-# ================================== pure math (imported by the tests) ===================================
-def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> float:
-    """ε decaying linearly from ``start_e`` to ``end_e`` over ``duration`` steps, then constant.
-
-    >>> linear_schedule(1.0, 0.0, 10, 5)
-    0.5
-    """
-    slope = (end_e - start_e) / max(1, duration)
-    return max(slope * t + start_e, end_e)
-
-
-def td_target(reward, terminated, next_q, gamma: float):
-    """Bellman target ``y = r + γ (1 - terminated) Q'(o', π'(o'))`` (no bootstrap after a collision).
-
-    Args:
-        reward: ``(..., C)`` per-agent step reward, or ``(...)`` shared by all agents.
-        terminated: ``(...)`` bool, the step ended the episode by a collision.
-        next_q: ``(..., C)`` target critic at the next observation with the target actor's actions.
-        gamma: discount factor.
-
-    Returns:
-        ``(..., C)`` targets.
-    """
-    not_done = 1.0 - terminated.to(next_q.dtype)
-    if reward.dim() < next_q.dim():
-        reward = reward.unsqueeze(-1)
-    return reward + gamma * (not_done.unsqueeze(-1) * next_q)
-
-
-def n_step_targets(reward, terminated, truncated, next_q, gamma: float, n: int):
-    """n-step Bellman targets along a window (as R2D2, Kapturowski et al. 2019, with recurrent replay):
-    ``y_t = Σ_{k<m} γ^k r_{t+k} + γ^m Q'(o_{t+m}, π'(o_{t+m}))`` with m = n, or fewer steps where the
-    window or the episode ends first: a terminal step ends the sum without a bootstrap, a truncated one
-    (time limit, not terminal) leaves the step without a valid target.
-
-    Args:
-        reward: ``(T, K, C)`` reward of transition t (per agent); terminated, truncated: ``(T, K)`` bool.
-        next_q: ``(T, K, C)`` target critic at o_{t+1} with the target actor's actions.
-        gamma: discount; n: steps, >= 1 (n = 1 is :func:`td_target`).
-
-    Returns:
-        ``(targets (T, K, C), usable (T, K) bool)``.
-    """
-    import torch
-
-    length = reward.shape[0]
-    target = torch.zeros_like(next_q)
-    usable = torch.ones(terminated.shape, dtype=torch.bool)
-    alive = torch.ones(terminated.shape, dtype=torch.bool)  # the sum from t has not ended yet
-    for k in range(n):
-        count = length - k  # steps t whose (t + k) lies inside the window
-        if count <= 0:
-            break
-        live = alive[:count]
-        target[:count] += reward[k:] * live.unsqueeze(-1) * (gamma**k)
-        term, trunc = terminated[k:], truncated[k:]
-        last = torch.zeros(count, dtype=torch.bool)
-        last[-1] = True  # t + k is the window's last transition
-        last = last.unsqueeze(-1) | (k == n - 1)
-        bootstrap = live & ~term & ~trunc & last
-        target[:count] += next_q[k:] * bootstrap.unsqueeze(-1) * (gamma ** (k + 1))
-        usable[:count] &= ~(live & trunc & ~term)
-        alive[:count] = live & ~term & ~trunc & ~last
-    return target, usable
-
-
-def soft_update(target, online, tau: float) -> None:
-    """``θ' ← τ θ + (1 - τ) θ'`` in place for every parameter and buffer (τ = 1: hard copy)."""
-    import torch
-
-    with torch.no_grad():
-        for t_param, param in zip(target.parameters(), online.parameters()):
-            t_param.mul_(1.0 - tau).add_(param, alpha=tau)
-        for t_buf, buf in zip(target.buffers(), online.buffers()):
-            t_buf.copy_(buf)
-
-
-def gumbel_softmax_action(logits, temperature: float):
-    """Straight-through Gumbel-softmax sample: a one-hot forward value with the relaxed gradient."""
-    import torch.nn.functional as F
-
-    return F.gumbel_softmax(logits, tau=temperature, hard=True, dim=-1)
-
-
-def actor_action_vector(logits, mode: str, temperature: float):
-    """Agent i's action vector ``(..., 3)`` in the actor loss: a relaxation of the discrete action.
-
-    ``gumbel``: a straight-through Gumbel-softmax sample (MADDPG for discrete actions). ``expected``: the
-    probabilities π(·|o) themselves; with a critic that is linear in the action (``critic_head =
-    per-action``) Q(o, π) = Σ_a π(a|o) Q(o, a) is then the exact expected value of the policy, and its
-    gradient w.r.t. the logits is π(a) (Q(o, a) - Σ_b π(b) Q(o, b)) with no sampling noise.
-    """
-    import torch
-
-    if mode == "expected":
-        return torch.softmax(logits, dim=-1)
-    return gumbel_softmax_action(logits, temperature)
-
-
-def action_values(critic, hidden, embed, others_action, mask):
-    """Q(o, a) ``(..., C, 3)`` of each proposable action a ∈ {KL, CL, CR} for agent i, the others' fixed."""
-    import torch
-
-    from cavshield.planner.networks import NUM_EXECUTABLE, NUM_PROPOSABLE, one_hot_or_zero
-
-    shape = mask.shape
-    return torch.stack(
-        [
-            critic.head(hidden, embed, one_hot_or_zero(torch.full(shape, a), NUM_EXECUTABLE), others_action, mask)
-            for a in range(NUM_PROPOSABLE)
-        ],
-        dim=-1,
-    )
-
-
-def greedy_cross_entropy(logits, q_each, change_margin: float = 0.0, reference=None):
-    """-log π(a*|o) with a* = argmax_a Q(o, a) (``(...)``): the actor imitates the critic's greedy action.
-
-    With ``change_margin`` κ > 0, a* is the critic's best action only where it beats the reference action
-    by more than κ, the reference action otherwise (``Args.change_margin``). The reference is KL, or
-    ``reference`` ``(...)`` int64 where given (``Args.policy_prior``: the prior's action).
-
-    Unlike -Σ_a π(a) Q(o, a), whose gradient π(a) (Q(a) - V) vanishes once the softmax has saturated on one
-    action, this gradient π - onehot(a*) stays O(1) until π agrees with the critic (policy iteration with
-    the critic as the evaluator; the greedy target of the Bellman update uses the same argmax).
-    """
-    import torch
-
-    target = q_each.argmax(-1)
-    reference = torch.zeros_like(target) if reference is None else reference
-    best = q_each.gather(-1, target.unsqueeze(-1)).squeeze(-1)
-    baseline = q_each.gather(-1, reference.unsqueeze(-1)).squeeze(-1)
-    target = torch.where(best <= baseline + change_margin, reference, target)
-    return torch.nn.functional.cross_entropy(
-        logits.reshape(-1, logits.shape[-1]), target.reshape(-1), reduction="none"
-    ).reshape(target.shape)
-
-
-def policy_entropy(logits):
-    """H(π(·|o)) = -Σ_a π(a) log π(a) [nats] of the softmax policy, ``(...)``.
-
-    >>> import torch
-    >>> round(float(policy_entropy(torch.zeros(3))), 6) == round(float(np.log(3)), 6)
-    True
-    """
-    import torch
-
-    log_p = torch.log_softmax(logits, dim=-1)
-    return -(log_p.exp() * log_p).sum(-1)
-
-
-def task_end_flags(terminated, truncated, time_feature: bool):
-    """``(terminated, truncated)`` as the Bellman update uses them: with ``Args.time_feature`` the time limit
-    ends the task (the step is terminal: target r, no bootstrap, and it is trained on), otherwise a
-    truncated step is masked out of the loss (:func:`loss_weights`) and only a collision is terminal.
-
-    >>> import torch
-    >>> [t.tolist() for t in task_end_flags(torch.tensor([True, False, False]), torch.tensor([False, True, False]), True)]
-    [[True, True, False], [False, False, False]]
-    """
-    import torch
-
-    if time_feature:
-        return terminated | truncated, torch.zeros_like(truncated)
-    return terminated, truncated
-
-
-def loss_weights(mask, length: int, burn_in: int, truncated, terminated):
-    """Weights ``(L-1, K, C)`` of the per-agent TD errors of a window of ``L`` steps.
-
-    A step t contributes iff t >= ``burn_in`` (burn-in steps only warm up the LSTM), the agent slot is
-    valid at t, and, unless the step terminated, also at t+1 (its bootstrap needs it), and the step is
-    not truncated (its successor row belongs to the next episode, so Q'(o') would use the wrong o').
-    """
-    import torch
-
-    steps = torch.arange(length - 1).view(-1, 1, 1)
-    after_burn_in = steps >= burn_in
-    valid_now = mask[:-1]
-    valid_next = mask[1:] | terminated[:-1].unsqueeze(-1)
-    keep = after_burn_in & valid_now & valid_next & ~truncated[:-1].unsqueeze(-1)
-    return keep.to(torch.float32)
-
-
-def masked_mean(values, weights):
-    """``sum(w v) / max(1, sum(w))``."""
-    return (values * weights).sum() / weights.sum().clamp(min=1.0)
-
-
-def action_vectors(codes):
-    """One-hot ``(..., 4)`` of executable action codes (0..3; negative → zeros)."""
-    from cavshield.planner.networks import NUM_EXECUTABLE, one_hot_or_zero
-
-    return one_hot_or_zero(codes, NUM_EXECUTABLE)
-
-
-def windows_per_batch(batch_size: int, n_agents: int) -> int:
-    """Windows (environments) sampled per minibatch so that it holds >= ``batch_size`` agent sequences.
-
-    Algorithm 1 samples a minibatch of K transitions *for each agent*; with parameter sharing one
-    window of one environment yields a sequence for each of its C CAVs, so ⌈K / C⌉ windows suffice.
-
-    >>> windows_per_batch(64, 18)
-    4
-    """
-    return max(1, -(-batch_size // max(1, n_agents)))
-
-
-def agent_rewards(
-    reward: np.ndarray,
-    env,
-    executed: np.ndarray,
-    reward_mix: float,
-    politeness: float = 0.0,
-    politeness_range: float = 50.0,
-) -> np.ndarray:
-    """Per-CAV training reward ``(E, C)``: ``(1 - λ) r + λ (w v_i + c_i + p G_i)``.
-
-    ``v_i`` is CAV i's speed and ``c_i`` its comfort (``cavshield.env.metrics.comfort`` of its executed action and
-    last acceleration) at the end of the period, read from ``env.state``; ``w = env.reward_weight``;
-    ``G_i`` is :func:`follower_speed_gains` within ``politeness_range`` (only computed when ``p > 0``).
-    With λ = 0, or an environment without ``state``, every CAV gets the global reward ``r``. Rows that
-    were auto-reset hold the new episode's state: those steps end an episode (truncated steps are
-    masked out of the loss, terminated ones are not bootstrapped), so only collision steps are affected.
-    """
-    shared = np.repeat(np.asarray(reward, dtype=np.float32)[:, None], executed.shape[1], axis=1)
-    state = getattr(env, "state", None)
-    if reward_mix == 0.0 or state is None:
-        return shared
-    from cavshield.env.metrics import comfort
-
-    c = executed.shape[1]
-    own_speed = np.asarray(state.speed)[:, :c]
-    own_comfort = comfort(executed, np.asarray(state.accel)[:, :c])
-    local = env.reward_weight * own_speed + own_comfort
-    if politeness > 0:
-        local = local + politeness * follower_speed_gains(state, c, env.reward_weight, politeness_range)
-    return ((1.0 - reward_mix) * shared + reward_mix * local).astype(np.float32)
-
-
-def follower_speed_gains(state, n_agents: int, weight: float, distance: float) -> np.ndarray:
-    """``(B, C)``: ``w · Σ_j a_j · 1 s`` over the valid vehicles j ≠ i, any lane, whose position lies within
-    ``distance`` metres behind CAV slot i on the ring (0 < s_i - s_j <= distance, wrapped); ``a_j`` [m/s²]
-    is j's current acceleration, so each term is the speed j gains (or, braking, loses) in one second,
-    weighted like a speed in the reward. It is MOBIL's politeness term (Kesting et al. 2007: the
-    acceleration changes of the new and the old follower) as a reward: a cut-in that makes the new follower
-    brake costs the CAV that cuts in, leaving a lane to a faster follower that then accelerates pays.
-    Accelerations, not speed deficits: a queue that a CAV has just overtaken is behind it and slow, but it
-    does not brake because of it (a deficit-based term charged the overtaking CAV for that queue).
-    ``weight`` w [s/m], ``distance`` [m].
-
-    >>> from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-    >>> s = initial_state(FreewayConfig(n_vehicles=6, cav_ratio=0.5, density=0.3), 1, np.random.default_rng(0))
-    >>> follower_speed_gains(s, 3, 0.5, 0.0).tolist()   # nobody within 0 m
-    [[0.0, 0.0, 0.0]]
-    """
-    s = np.asarray(state.s, dtype=np.float64)
-    length = np.asarray(state.road_length, dtype=np.float64).reshape(-1, 1, 1)
-    behind = np.mod(s[:, :n_agents, None] - s[:, None, :], length)  # (B, C, N) ring distance of j behind i
-    counted = (behind > 0) & (behind <= distance) & np.asarray(state.valid, dtype=bool)[:, None, :]
-    gain = weight * np.asarray(state.accel, dtype=np.float64) * 1.0  # [s/m] × [m/s²] × 1 s
-    return np.where(counted, gain[:, None, :], 0.0).sum(axis=-1)
-
-
-def extra_features(args: Args) -> int:
-    """Features the planner appends to the environment's observation (``policy_features``)."""
-    from cavshield.planner.incentive_features import INCENTIVE_SIZE
-
-    return INCENTIVE_SIZE * int(args.incentive_features) + int(args.time_feature)
-
-
-def reward_baseline(buffer) -> float:
-    """Mean stored per-CAV training reward over the valid agent slots of the filled rows."""
-    rewards = buffer.data["reward"][: buffer.size]
-    mask = buffer.data["mask"][: buffer.size]
-    return float(rewards[mask].mean()) if mask.any() else 0.0
-
-
-def prior_proposals(args: Args, features: np.ndarray) -> np.ndarray:
-    """``(...)`` int64 actions of the rule of ``args.policy_prior`` (``mobil`` when ``none``: the exploration
-    guide) on the networks' input ``features`` ``(..., F')`` (:func:`cavshield.planner.incentive_features.policy_features`: the
-    observation first; with ``time_feature`` the remaining episode fraction last, from which ``speed-gain``
-    reads the time left τ = (T - t) Δt)."""
-    if args.policy_prior == "speed-gain":
-        from cavshield.planner.speed_gain import speed_gain_proposals
-
-        remaining = np.round(np.asarray(features[..., -1], dtype=np.float64) * args.steps) * args.decision_period
-        return speed_gain_proposals(features, remaining, threshold=args.prior_gain_threshold)
-    return mobil_proposals(features, threshold=args.prior_threshold)
-
-
-def prior_logit_bias(args: Args, features: np.ndarray, prior_actions: np.ndarray | None = None) -> np.ndarray | None:
-    """``(..., 3)`` float32 ``β · onehot(prior action)`` added to the actor's logits (``Args.prior_bonus``) for the
-    networks' input ``features`` ``(..., F')`` (``prior_actions``: the prior's actions on them, if already
-    computed); None when β = 0 or there is no prior."""
-    if args.prior_bonus <= 0 or args.policy_prior == "none":
-        return None
-    actions = prior_proposals(args, features) if prior_actions is None else np.asarray(prior_actions)
-    bias = np.zeros(actions.shape + (3,), dtype=np.float32)
-    np.put_along_axis(bias, actions[..., None], np.float32(args.prior_bonus), axis=-1)
-    return bias
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """Reset seed of training episode ``episode`` (independent streams per (seed, episode))."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
-
-
-# ================================== environment =========================================================
-def make_env(args: Args, batch_size: int | None = None, seed: int | None = None, shielded: bool | None = None):
-    """The batched freeway environment of ``args`` (``cavshield.env.agents.batched.BatchedEnv``, TEAM.md U1)."""
-    from cavshield.env.agents.batched import BatchedEnv
-    from cavshield.env.scenarios.freeway import FreewayConfig
-    from cavshield.env.sensing.observation import ObservationConfig
-    from cavshield.env.simulator import SimConfig
-
-    freeway = FreewayConfig(
-        n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.n_lanes
-    )
-    sim = SimConfig(decision_period=args.decision_period, n_lanes=args.n_lanes)
-    kwargs: dict[str, Any] = dict(
-        freeway=freeway,
-        sim=sim,
-        batch_size=batch_size or args.num_envs,
-        seed=args.seed if seed is None else seed,
-        shielded=args.shielded if shielded is None else shielded,
-        observation=ObservationConfig(),
-        episode_steps=args.steps,
-        terminate_on_collision=args.terminate_on_collision,
-        collision_penalty=args.collision_penalty,
-    )
-    if args.reward_weight is not None:
-        kwargs["reward_weight"] = args.reward_weight
-    return BatchedEnv(**kwargs)
-
-
-# ================================== training ============================================================
-class Learner:
-    """Actor, critic, their targets and optimisers; ``update`` is one gradient step on a minibatch."""
-
-    def __init__(self, args: Args, obs_size: int) -> None:
-        import torch
-
-        from cavshield.planner.networks import CentralisedCritic, RecurrentActor
-
-        self.args = args
-        self.actor = RecurrentActor(obs_size, args.hidden_size)
-        per_action = args.critic_head == "per-action"
-        self.critic = CentralisedCritic(obs_size, args.hidden_size, per_action)
-        self.target_actor = RecurrentActor(obs_size, args.hidden_size)
-        self.target_critic = CentralisedCritic(obs_size, args.hidden_size, per_action)
-        self.target_actor.load_state_dict(self.actor.state_dict())
-        self.target_critic.load_state_dict(self.critic.state_dict())
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate)
-        self.updates = 0
-        self.reward_offset = 0.0
-        """Baseline subtracted from every training reward (``Args.reward_centering``)."""
-
-    def update(self, batch, change_margin: float | None = None) -> dict[str, float]:
-        """One critic and one actor step on a :class:`cavshield.planner.buffer.SequenceBatch`; returns the losses.
-
-        ``change_margin``: κ of this step's greedy actor targets (None: ``args.change_margin``; ``inf``
-        during ``Args.prior_warmup``, so the actor imitates the prior)."""
-        import torch
-
-        from cavshield.planner.networks import pad_proposal
-
-        args = self.args
-        features = torch.from_numpy(batch.features)
-        mask = torch.from_numpy(batch.mask)
-        start = torch.from_numpy(batch.start).clone()
-        start[0] = True  # the window begins from a zero state
-        prev_action = torch.from_numpy(batch.prev_action)
-        reward = torch.from_numpy(batch.reward) - self.reward_offset
-        terminated, truncated = task_end_flags(
-            torch.from_numpy(batch.terminated), torch.from_numpy(batch.truncated), args.time_feature
-        )
-        stored = batch.proposed if args.critic_action == "proposed" else batch.executed
-        stored_action = action_vectors(torch.from_numpy(stored))
-        length = features.shape[0]
-        weights = loss_weights(mask, length, args.burn_in, truncated, terminated)
-        prior_action = prior_proposals(args, batch.features) if args.policy_prior != "none" else None
-        bias = prior_logit_bias(args, batch.features, prior_action)  # the residual policy's term (Args.prior_bonus)
-        bias = None if bias is None else torch.from_numpy(bias)
-
-        # ---- critic: Bellman loss against the target networks ------------------------------------------
-        with torch.no_grad():
-            if args.target_action == "stored":  # SARSA: the action the buffer holds for the next step
-                next_action = stored_action
-            else:
-                next_logits, _ = self.target_actor(features, prev_action, start)
-                if bias is not None:
-                    next_logits = next_logits + bias
-                next_action = pad_proposal(torch.nn.functional.one_hot(next_logits.argmax(-1), 3).float())
-            t_hidden, t_embed, _ = self.target_critic.recurrent(features, mask, start)
-            next_q = self.target_critic.head(t_hidden, t_embed, next_action, next_action, mask)
-            if args.n_step == 1:
-                target = td_target(reward[:-1], terminated[:-1], next_q[1:], args.gamma)
-            else:
-                target, usable = n_step_targets(
-                    reward[:-1], terminated[:-1], truncated[:-1], next_q[1:], args.gamma, args.n_step
-                )
-        if args.n_step > 1:  # a step whose n-step return hits a time limit has no valid target
-            weights = weights * usable.unsqueeze(-1).to(weights.dtype)
-        hidden, embed, _ = self.critic.recurrent(features, mask, start)
-        q = self.critic.head(hidden, embed, stored_action, stored_action, mask)
-        critic_loss = masked_mean((q[:-1] - target) ** 2, weights)
-        self.critic_optimizer.zero_grad()
-        critic_loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm)
-        self.critic_optimizer.step()
-
-        # ---- actor: through the critic with a Gumbel-softmax action, others' actions from the buffer -----
-        raw_logits, _ = self.actor(features, prev_action, start)
-        logits = raw_logits if bias is None else raw_logits + bias
-        actor_weights = weights  # same steps as the critic: after burn-in, valid agent, not truncated
-        if args.actor_update == "greedy":
-            with torch.no_grad():
-                q_each = action_values(self.critic, hidden, embed, stored_action, mask)
-            reference = None
-            if args.policy_prior != "none":
-                reference = torch.from_numpy(prior_action[:-1])
-            margin = args.change_margin if change_margin is None else change_margin
-            actor_loss = masked_mean(greedy_cross_entropy(logits[:-1], q_each[:-1], margin, reference), actor_weights)
-        else:
-            own_action = pad_proposal(actor_action_vector(logits, args.actor_update, args.gumbel_temperature))
-            q_pi = self.critic.head(hidden.detach(), embed.detach(), own_action, stored_action, mask)
-            actor_loss = -masked_mean(q_pi[:-1], actor_weights)
-        if args.actor_entropy > 0:
-            actor_loss = actor_loss - args.actor_entropy * masked_mean(policy_entropy(logits[:-1]), actor_weights)
-        actor_loss = actor_loss + args.actor_logit_penalty * masked_mean((raw_logits[:-1] ** 2).mean(-1), actor_weights)
-        self.actor_optimizer.zero_grad()
-        actor_loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm)
-        self.actor_optimizer.step()
-        self.critic_optimizer.zero_grad()  # the actor loss also reached the critic head; discard that
-
-        self.updates += 1
-        if self.updates % args.target_update_frequency == 0:
-            soft_update(self.target_actor, self.actor, args.tau)
-            soft_update(self.target_critic, self.critic, args.tau)
-        return {
-            "losses/critic_loss": float(critic_loss.detach()),
-            "losses/actor_loss": float(actor_loss.detach()),
-            "losses/q_values": float(masked_mean(q[:-1].detach(), weights)),
-        }
-
-    def state_dict(self) -> dict:
-        """Weights and optimiser states."""
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "target_actor": self.target_actor.state_dict(),
-            "target_critic": self.target_critic.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            "updates": self.updates,
-            "reward_offset": self.reward_offset,
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        """Inverse of :meth:`state_dict`."""
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.target_actor.load_state_dict(state["target_actor"])
-        self.target_critic.load_state_dict(state["target_critic"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.updates = int(state["updates"])
-        self.reward_offset = float(state.get("reward_offset", 0.0))
-
-
-def select_actions(
-    actor,
-    obs_features,
-    prev_action,
-    start,
-    state,
-    epsilon: float,
-    rng: np.random.Generator,
-    guide: np.ndarray | None = None,
-    guide_fraction: float = 0.0,
-    logit_bias: np.ndarray | None = None,
-):
-    """ε-greedy proposals ``(E, C)`` int64 and the actor's next recurrent state.
-
-    The greedy action is ``argmax π(o^i)`` of the shared actor after its state was reset where
-    ``start``; with probability ε (independently per CAV) an exploratory action replaces it: with
-    probability ``guide_fraction`` the ``guide`` action ``(E, C)`` (``Args.explore_guide``), else a uniform
-    one of A. All kinds are *proposals*: the shielded environment maps every one through Φ before
-    executing it. ``logit_bias`` ``(E, C, 3)`` is added to the logits before the argmax (``Args.prior_bonus``).
-    """
-    import torch
-
-    with torch.no_grad():
-        logits, state = actor(
-            torch.from_numpy(obs_features)[None],
-            torch.from_numpy(prev_action)[None],
-            torch.from_numpy(start)[None],
-            state,
-        )
-    logits = logits[0] if logit_bias is None else logits[0] + torch.from_numpy(logit_bias)
-    greedy = logits.argmax(-1).numpy().astype(np.int64)
-    random_action = rng.integers(0, 3, size=greedy.shape)
-    explore = rng.random(greedy.shape) < epsilon
-    if guide is not None and guide_fraction > 0:
-        random_action = np.where(rng.random(greedy.shape) < guide_fraction, guide, random_action)
-    return np.where(explore, random_action, greedy), state
-
-
-def checkpoint_payload(args: Args, learner: Learner, counters: dict, rng: np.random.Generator) -> dict:
-    """Everything an exact resume needs except the replay buffer (stored next to it)."""
-    import torch
-
-    from cavshield.planner.checkpoint import CHECKPOINT_FORMAT
-
-    return {
-        "format": CHECKPOINT_FORMAT,
-        "kind": "train",
-        "args": dataclasses.asdict(args),
-        "obs_size": args.obs_size,
-        "n_agents": args.n_agents,
-        "hidden_size": args.hidden_size,
-        "learner": learner.state_dict(),
-        "counters": dict(counters),
-        "numpy_rng": json.dumps(rng.bit_generator.state),
-        "torch_rng": torch.get_rng_state(),
-    }
-
-
-def save_checkpoint(
-    run_dir: Path, args: Args, learner: Learner, buffer, counters: dict, rng: np.random.Generator
-) -> None:
-    """Write ``buffer.pt`` then ``checkpoint.pt`` atomically; both carry the step they belong to."""
-    from cavshield.planner.checkpoint import CHECKPOINT_FORMAT, save_atomic, to_tensor_tree
-
-    if args.save_buffer:
-        save_atomic(
-            {
-                "format": CHECKPOINT_FORMAT,
-                "kind": "buffer",
-                "global_step": counters["global_step"],
-                "buffer": to_tensor_tree(buffer.state_dict()),
-            },
-            run_dir / BUFFER_FILE,
-        )
-    save_atomic(checkpoint_payload(args, learner, counters, rng), run_dir / CHECKPOINT_FILE)
-
-
-def selection_score(
-    args: Args, velocity: float, comfort: float, comfort_required: float | None, unsafe: int = 0
-) -> float:
-    """The validation score that ``best_policy.pt`` maximises (``Args.selection``): ``score``: w·v̄ + c̄;
-    ``comfort-constrained``: v̄ - P·max(0, c_req - c̄) - P·u [m/s], an exact penalty (P =
-    :data:`COMFORT_SHORTFALL_PENALTY`) that ranks the policies meeting c_req by their speed and those short
-    of it below them, by their shortfall; u unsafe actions executed on validation (possible only without
-    the shield, MADDPG) rank a policy below every safe one.
-
-    >>> a = Args(out="/dev/null")
-    >>> selection_score(a, 22.40, 2.9840, 2.9835), round(selection_score(a, 22.45, 2.9830, 2.9835), 6)
-    (22.4, 21.95)
-    """
-    if args.selection == "score":
-        return args.selection_weight * velocity + comfort
-    if comfort_required is None:
-        raise ValueError("the comfort-constrained selection needs the required comfort")
-    return velocity - COMFORT_SHORTFALL_PENALTY * (max(0.0, comfort_required - comfort) + unsafe)
-
-
-def validation_env(args: Args, env_factory: Callable[..., Any] | None = None, shielded: bool | None = None):
-    """``(env, num_envs)``: the validation scenarios' environment (``eval_seed``; shielded as in training
-    unless ``shielded`` says otherwise)."""
-    num_envs = min(EVAL_NUM_ENVS, args.eval_episodes)
-    return (env_factory or make_env)(args, batch_size=num_envs, seed=args.eval_seed, shielded=shielded), num_envs
-
-
-def required_comfort(args: Args, env_factory: Callable[..., Any] | None = None) -> float | None:
-    """c_req of the ``comfort-constrained`` selection: the comfort of ``selection_reference`` on the
-    validation scenarios plus ``selection_margin``; None for the ``score`` selection. The reference runs
-    shielded, as ``cavshield evaluate`` runs the baselines, also when the validated policy does not
-    (MADDPG: unshielded gap acceptance collides and brakes hard, which would set the bar at 2.94)."""
-    if args.selection != "comfort-constrained":
-        return None
-    from cavshield.planner.baselines import build_baseline
-    from cavshield.planner.evaluate import BaselinePolicy, rollout
-
-    env, num_envs = validation_env(args, env_factory, shielded=True)
-    reference = BaselinePolicy(
-        build_baseline(args.selection_reference, int(env.n_agents), args.n_lanes, args.steps, args.decision_period)
-    )
-    metrics = rollout(env, reference, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
-    return float(metrics["comfort"]) + args.selection_margin
-
-
-def validate(
-    args: Args, actor, env_factory: Callable[..., Any] | None = None, comfort_required: float | None = None
-) -> dict[str, Any]:
-    """Metrics of the greedy ``actor`` on the validation scenarios (``Args.eval_episodes``, ``eval_seed``,
-    shielded as in training) plus its :func:`selection_score` ``score``. ``comfort_required``: the bar of
-    :func:`required_comfort`, computed here when not given (``main`` computes it once per run)."""
-    from cavshield.planner.evaluate import PlannerPolicy, rollout
-
-    if comfort_required is None:
-        comfort_required = required_comfort(args, env_factory)
-
-    env, num_envs = validation_env(args, env_factory)
-    policy = PlannerPolicy(
-        actor, args.algo, args.steps if args.time_feature else None, args.incentive_features, prior_args=args
-    )
-    metrics = rollout(env, policy, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
-    metrics["score"] = selection_score(
-        args, metrics["average_velocity_mps"], metrics["comfort"], comfort_required, int(metrics["unsafe_actions"])
-    )
-    return metrics
-
-
-def save_best_policy(run_dir: Path, args: Args, learner: Learner, metrics: dict, episode: int) -> None:
-    """Write the actor as ``best_policy.pt`` (atomically), in the layout ``cavshield.planner.evaluate.load_policy`` reads."""
-    from cavshield.planner.checkpoint import CHECKPOINT_FORMAT, save_atomic
-
-    save_atomic(
-        {
-            "format": CHECKPOINT_FORMAT,
-            "kind": "policy",
-            "args": dataclasses.asdict(args),
-            "obs_size": args.obs_size,
-            "n_agents": args.n_agents,
-            "hidden_size": args.hidden_size,
-            "learner": {"actor": learner.actor.state_dict()},
-            "episode": episode,
-            "validation": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))},
-        },
-        run_dir / BEST_POLICY_FILE,
-    )
-
-
-def check_resume_compatible(saved: dict, args: Args) -> None:
-    """Raise ``CheckpointError`` naming the first field on which a resumed run would differ."""
-    from cavshield.planner.checkpoint import CheckpointError
-
-    for name in RESUME_FIXED_FIELDS:
-        if saved.get(name) != getattr(args, name):
-            raise CheckpointError(
-                f"cannot resume: checkpoint has {name}={saved.get(name)!r}, this run has {name}={getattr(args, name)!r}"
-            )
 
 
 def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
@@ -1139,8 +410,6 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     from tqdm import tqdm
 
     from cavshield.planner.buffer import SequenceReplayBuffer
-    from cavshield.planner.checkpoint import CheckpointError, load_checkpoint, to_numpy_tree
-    from cavshield.planner.logger import ScalarLogger, plot_reward_curve, truncate_scalars
     from cavshield.shield.files import write_text_atomic
 
     torch.set_num_threads(args.torch_threads)
@@ -1156,58 +425,16 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     # ---- environment -------------------------------------------------------------------------------------
     env = (env_factory or make_env)(args)
     args.n_agents, args.obs_size = int(env.n_agents), int(env.obs_size) + extra_features(args)
-    if args.n_agents == 0:
-        raise ValueError(
-            f"the scenario has no CAV (cav_ratio={args.cav_ratio}, n_vehicles={args.n_vehicles}): nothing to train"
-        )
-    decoding = [
-        name
-        for name, on in (
-            ("incentive_features", args.incentive_features),
-            ("policy_prior", args.policy_prior != "none"),
-            ("explore_guide", args.explore_guide > 0),
-        )
-        if on
-    ]
-    from cavshield.env.sensing.observation import OBS_SIZE
-
-    if decoding and int(env.obs_size) != OBS_SIZE:
-        raise ValueError(
-            f"{', '.join(decoding)} decode the freeway observation layout (F = {OBS_SIZE}, "
-            f"cavshield.env.sensing.observation), this environment has F = {env.obs_size}; switch them off"
-        )
+    check_task(args, env)
 
     # ---- agent and replay buffer -------------------------------------------------------------------------
     learner = Learner(args, args.obs_size)
     buffer = SequenceReplayBuffer(args.buffer_size, args.num_envs, args.n_agents, args.obs_size)
-    counters = {
-        "global_step": 0,
-        "episode": 0,
-        "wall_time": 0.0,
-        "cpu_time": 0.0,
-        "unsafe_total": 0,
-        "collisions_total": 0,
-        "best_score": -math.inf,
-        "best_episode": 0,
-    }
+    counters: dict[str, Any] = dict(global_step=0, episode=0, wall_time=0.0, cpu_time=0.0, unsafe_total=0)
+    counters.update(collisions_total=0, best_score=-math.inf, best_episode=0)
 
     if args.resume:
-        saved = load_checkpoint(run_dir / CHECKPOINT_FILE)
-        check_resume_compatible(saved["args"], args)
-        if saved["obs_size"] != args.obs_size or saved["n_agents"] != args.n_agents:
-            raise CheckpointError(
-                f"cannot resume: checkpoint has obs_size={saved['obs_size']}, "
-                f"n_agents={saved['n_agents']}, the environment {args.obs_size}, {args.n_agents}"
-            )
-        learner.load_state_dict(saved["learner"])
-        counters = dict(saved["counters"])
-        rng.bit_generator.state = json.loads(saved["numpy_rng"])
-        torch.set_rng_state(saved["torch_rng"])
-        if args.save_buffer:
-            stored = load_checkpoint(run_dir / BUFFER_FILE)
-            if stored["global_step"] != counters["global_step"]:
-                raise CheckpointError("cannot resume: buffer.pt and checkpoint.pt belong to different steps")
-            buffer.load_state_dict(to_numpy_tree(stored["buffer"]))
+        counters = load_training_state(run_dir, args, learner, buffer, rng)
         truncate_scalars(run_dir, counters["global_step"])
         truncate_episodes_csv(run_dir / EPISODES_FILE, counters["episode"])
 
@@ -1226,14 +453,8 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     # the selection's comfort bar, from the reference policy on the validation scenarios (deterministic, so a
     # resumed run computes the same value)
     comfort_required = required_comfort(args, env_factory) if args.eval_every else None
-    bar = tqdm(
-        total=args.episodes,
-        initial=counters["episode"],
-        disable=not args.progress,
-        desc=f"train {args.algo}",
-        unit="ep",
-        dynamic_ncols=True,
-    )
+    bar = tqdm(total=args.episodes, initial=counters["episode"], disable=not args.progress, unit="ep")
+    bar.set_description(f"train {args.algo}")
     losses: dict[str, float] = {}
     while counters["episode"] < args.episodes:
         episode = counters["episode"]
@@ -1243,18 +464,7 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
         state = learner.actor.initial_state(args.num_envs, args.n_agents)
         prev_action = np.full((args.num_envs, args.n_agents), -1, dtype=np.int64)
         start = np.ones(args.num_envs, dtype=bool)
-        running_return = np.zeros(args.num_envs)
-        finished_returns: list[float] = []
-        sums = {
-            "speed": 0.0,
-            "comfort": 0.0,
-            "unsafe": 0,
-            "changed": 0,
-            "proposals": 0,
-            "collisions": 0,
-            "emergency": 0,
-            "min_headway": math.inf,
-        }
+        statistics = EpisodeStatistics(args.num_envs)
         for t in range(args.steps):
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
             features = policy_features(
@@ -1302,19 +512,7 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
                 unsafe=unsafe,
             )
             done = terminated | truncated
-            # ---- statistics ------------------------------------------------------------------------------
-            valid = np.asarray(obs.mask, dtype=bool)
-            running_return += reward
-            finished_returns += running_return[done].tolist()
-            running_return[done] = 0.0
-            sums["speed"] += float(np.mean(info["mean_speed"]))
-            sums["comfort"] += float(np.mean(info["comfort"]))
-            sums["unsafe"] += int(unsafe[valid].sum())
-            sums["changed"] += int(changed[valid].sum())
-            sums["proposals"] += int(valid.sum())
-            sums["collisions"] += int(collision.sum())
-            sums["emergency"] += int(np.asarray(info["emergency"], dtype=bool)[valid].sum())
-            sums["min_headway"] = min(sums["min_headway"], float(np.min(info["min_headway"])))
+            statistics.add(obs.mask, reward, done, info, unsafe, changed, collision)
             # ---- next step: recurrent state reset where an episode ended ---------------------------------
             prev_action = np.where(done[:, None], -1, executed)
             start = done.copy()
@@ -1341,35 +539,11 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
                         logger.scalar(key, value, counters["global_step"])
         # ---- end of episode: log, checkpoint ---------------------------------------------------------------
         counters["episode"] += 1
-        counters["unsafe_total"] += sums["unsafe"]
-        counters["collisions_total"] += sums["collisions"]
+        row = statistics.row(counters["episode"], counters["global_step"], args.steps, epsilon)
+        counters["unsafe_total"] += row["unsafe"]
+        counters["collisions_total"] += row["collisions"]
         step = counters["global_step"]
-        row = {
-            "episode": counters["episode"],
-            "global_step": step,
-            "episodic_return": float(np.mean(finished_returns)) if finished_returns else float("nan"),
-            "mean_speed": sums["speed"] / args.steps,
-            "comfort": sums["comfort"] / args.steps,
-            "unsafe": sums["unsafe"],
-            "intervention_rate": sums["changed"] / max(1, sums["proposals"]),
-            "collisions": sums["collisions"],
-            "emergency": sums["emergency"],
-            "min_headway": sums["min_headway"],
-            "epsilon": epsilon,
-        }
-        logger.scalar("charts/episodic_return", row["episodic_return"], step)
-        logger.scalar("charts/mean_speed", row["mean_speed"], step)
-        logger.scalar("charts/comfort", row["comfort"], step)
-        logger.scalar("charts/epsilon", epsilon, step)
-        logger.scalar("shield/intervention_rate", row["intervention_rate"], step)
-        logger.scalar("shield/unsafe_actions", row["unsafe"], step)
-        logger.scalar("shield/emergency_stops", row["emergency"], step)
-        logger.scalar("safety/collisions", row["collisions"], step)
-        logger.scalar("safety/min_headway", row["min_headway"], step)
-        episodes_csv.write(
-            ",".join(repr(row[c]) if isinstance(row[c], float) else str(row[c]) for c in EPISODE_COLUMNS) + "\n"
-        )
-        episodes_csv.flush()
+        log_episode(logger, episodes_csv, row)
         counters["wall_time"] = time.perf_counter() - t_started
         counters["cpu_time"] = time.process_time() - cpu_started
         logger.scalar("perf/steps_per_second", step * args.num_envs / max(1e-9, counters["wall_time"]), step)
@@ -1419,119 +593,3 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     plot_reward_curve(run_dir, title=f"{args.algo}: ρ={args.density}, CAV ratio {args.cav_ratio}")
     write_text_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
-
-
-#: Columns of ``episodes.csv`` (one row per training episode).
-EPISODE_COLUMNS = (
-    "episode",
-    "global_step",
-    "episodic_return",
-    "mean_speed",
-    "comfort",
-    "unsafe",
-    "intervention_rate",
-    "collisions",
-    "emergency",
-    "min_headway",
-    "epsilon",
-)
-
-
-def truncate_episodes_csv(path: Path, episodes: int) -> None:
-    """Keep the header and the first ``episodes`` rows (drop a killed run's tail past its checkpoint)."""
-    from cavshield.shield.files import write_text_atomic
-
-    if not path.exists():
-        return
-    lines = path.read_text(encoding="utf-8").splitlines()
-    write_text_atomic(path, "\n".join(lines[: 1 + episodes]) + "\n")
-
-
-# ================================== command line =========================================================
-def _recording(action_class):
-    """``action_class`` that also records its ``dest`` in ``namespace.explicit_fields`` (flags given on the
-    command line, which a ``--preset`` must not override)."""
-
-    class Recording(action_class):
-        def __call__(self, parser, namespace, values, option_string=None):
-            super().__call__(parser, namespace, values, option_string)
-            namespace.explicit_fields = set(getattr(namespace, "explicit_fields", set())) | {self.dest}
-
-    return Recording
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """One ``--flag`` per ``Args`` field (``--cav-ratio`` for ``cav_ratio``), help from the docstrings, and
-    ``--preset`` (:data:`PRESETS`)."""
-    docs = field_docs()
-    parser.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        default="default",
-        help="start from a named configuration, then apply the other flags: 'default' (the Args "
-        "defaults) or 'paper' (the paper's hyper-parameter table and Algorithm 1 as written: "
-        + ", ".join(f"{k}={v}" for k, v in PRESETS["paper"].items())
-        + ")",
-    )
-    for field in dataclasses.fields(Args):
-        if field.name in ("n_agents", "obs_size"):
-            continue
-        flag = "--" + field.name.replace("_", "-")
-        default = field.default
-        help_text = docs.get(field.name, "") + f" (default: {default})"
-        store = _recording(argparse._StoreAction)
-        if field.type in ("bool", bool):
-            parser.add_argument(
-                flag, default=default, action=_recording(argparse.BooleanOptionalAction), help=help_text
-            )
-        elif field.type in ("int", int):
-            parser.add_argument(flag, type=int, default=default, action=store, help=help_text)
-        elif field.type in ("float", float):
-            parser.add_argument(flag, type=float, default=default, action=store, help=help_text)
-        elif field.type in ("Optional[float]",):
-            parser.add_argument(flag, type=float, default=default, action=store, help=help_text)
-        elif field.type in ("Optional[str]",):
-            parser.add_argument(flag, type=str, default=default, action=store, help=help_text)
-        elif field.type in ("Optional[int]",):
-            parser.add_argument(flag, type=int, default=default, action=store, help=help_text)
-        else:
-            parser.add_argument(flag, type=str, default=default, action=store, help=help_text)
-
-
-def args_from_namespace(namespace: argparse.Namespace) -> Args:
-    """``Args`` from a parsed namespace (unknown attributes such as ``func`` are ignored): the ``--preset``'s
-    values for the fields not given on the command line, the flags' values for the others."""
-    names = {f.name for f in dataclasses.fields(Args)} - {"n_agents", "obs_size"}
-    values = {name: getattr(namespace, name) for name in names if hasattr(namespace, name)}
-    preset = getattr(namespace, "preset", "default")
-    if preset not in PRESETS:
-        raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {preset!r}")
-    explicit = getattr(namespace, "explicit_fields", set())
-    values.update({name: value for name, value in PRESETS[preset].items() if name not in explicit})
-    return Args(**values)
-
-
-def field_docs() -> dict[str, str]:
-    """Docstring under each ``Args`` field, read from this file's source."""
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(Args))
-    docs: dict[str, str] = {}
-    body = tree.body[0].body  # type: ignore[attr-defined]
-    for node, following in zip(body, body[1:]):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(following, ast.Expr)
-            and isinstance(following.value, ast.Constant)
-            and isinstance(following.value.value, str)
-        ):
-            docs[node.target.id] = " ".join(following.value.value.split())  # type: ignore[union-attr]
-    return docs
-
-
-if __name__ == "__main__":
-    cli = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(cli)
-    result = main(args_from_namespace(cli.parse_args()))
-    print(json.dumps(result, indent=2))

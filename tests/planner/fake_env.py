@@ -121,7 +121,7 @@ class SlowLeaderEnv:
 
 
 def factory(n_agents: int = 2, drop_agent: bool = True):
-    """``env_factory`` for ``cavshield.planner.train_maddpg.main``."""
+    """``env_factory`` for ``cavshield.planner.train_maddpg.main`` and ``cavshield.planner.evaluate.evaluate``."""
 
     def make(args, batch_size=None, seed=None, shielded=None):
         return SlowLeaderEnv(

@@ -6,9 +6,13 @@ import numpy as np
 import pytest
 
 import cavshield.planner.baselines
+import cavshield.planner.exploration
 import cavshield.planner.frontier
 import cavshield.planner.incentive_features
+import cavshield.planner.losses
 import cavshield.planner.networks
+import cavshield.planner.rewards
+import cavshield.planner.selection
 import cavshield.planner.train_maddpg
 from cavshield.env.state import TrafficState
 from cavshield.planner.baselines import (
@@ -27,6 +31,10 @@ from cavshield.planner.baselines import (
         cavshield.planner.frontier,
         cavshield.planner.networks,
         cavshield.planner.train_maddpg,
+        cavshield.planner.losses,
+        cavshield.planner.exploration,
+        cavshield.planner.rewards,
+        cavshield.planner.selection,
     ],
 )
 def test_doctests(module):

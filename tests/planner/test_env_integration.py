@@ -17,8 +17,9 @@ for _module in (
 
 from cavshield.planner.baselines import IDMGapAcceptancePolicy, IDMMobilPolicy  # noqa: E402
 from cavshield.planner.checkpoint import load_checkpoint  # noqa: E402
+from cavshield.planner.environments import make_env  # noqa: E402
 from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
-from cavshield.planner.train_maddpg import Args, main, make_env  # noqa: E402
+from cavshield.planner.train_maddpg import Args, main  # noqa: E402
 
 CLI = [sys.executable, "-m", "cavshield.cli"]
 

@@ -195,8 +195,8 @@ def test_select_actions_takes_the_guide_when_exploring():
     """ε = 1 and guide fraction 1: every proposal is the guide's; fraction 0: uniform draws over A."""
     import torch
 
+    from cavshield.planner.exploration import select_actions
     from cavshield.planner.networks import RecurrentActor
-    from cavshield.planner.train_maddpg import select_actions
 
     actor = RecurrentActor(3, 8)
     obs = np.zeros((4, 5, 3), np.float32)

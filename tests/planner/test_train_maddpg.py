@@ -1,4 +1,5 @@
-"""Pure math, target updates, checkpoints, exact resume and learning of cavshield.planner.train_maddpg.
+"""Training (cavshield.planner.train_maddpg and its learner, losses, prior, rewards, selection): pure math,
+target updates, checkpoints, exact resume and learning.
 
 The training-loop tests run on ``fake_env.SlowLeaderEnv`` (a decision task with the BatchedEnv interface
 whose optimum is known); ``test_env_integration.py`` runs the same loop on the real simulator.
@@ -18,16 +19,10 @@ from fake_env import FAST, factory  # noqa: E402
 
 from cavshield.planner.checkpoint import CheckpointError, load_checkpoint, save_atomic  # noqa: E402
 from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
-from cavshield.planner.train_maddpg import (  # noqa: E402
-    Args,
-    Learner,
-    gumbel_softmax_action,
-    linear_schedule,
-    loss_weights,
-    main,
-    soft_update,
-    td_target,
-)
+from cavshield.planner.exploration import linear_schedule  # noqa: E402
+from cavshield.planner.learner import Learner  # noqa: E402
+from cavshield.planner.losses import gumbel_softmax_action, loss_weights, soft_update, td_target  # noqa: E402
+from cavshield.planner.train_maddpg import Args, main  # noqa: E402
 
 #: The plain learner these unit tests exercise on the 4-feature fixture env (whose observation is not the
 #: freeway layout that the incentive features, the MOBIL prior and the guide decode): Algorithm 1 with the
@@ -95,7 +90,7 @@ def test_agent_rewards_mix_global_and_own_terms():
     """λ = 0.5 mixes r = 4 with w·v_i + c_i = 0.1·20 + 1 (a CAV changing lane) → 3.5; λ = 0 shares r."""
     from types import SimpleNamespace
 
-    from cavshield.planner.train_maddpg import agent_rewards
+    from cavshield.planner.rewards import agent_rewards
 
     state = SimpleNamespace(speed=np.array([[20.0, 10.0, 30.0]]), accel=np.zeros((1, 3)))
     env = SimpleNamespace(state=state, reward_weight=0.1)
@@ -290,7 +285,7 @@ def test_learns_to_overtake_the_slow_leader(tmp_path):
 
 def test_expected_actor_update_has_the_closed_form_policy_gradient():
     """-Σ_a π(a) Q(a) through ``actor_action_vector('expected')``: ∂/∂logit_a = -π(a) (Q(a) - Σ_b π(b) Q(b))."""
-    from cavshield.planner.train_maddpg import actor_action_vector, policy_entropy
+    from cavshield.planner.losses import actor_action_vector, policy_entropy
 
     logits = torch.tensor([0.3, -1.0, 0.5], requires_grad=True)
     q = torch.tensor([1.0, 2.0, -0.5])
@@ -305,7 +300,7 @@ def test_expected_actor_update_has_the_closed_form_policy_gradient():
 
 def test_greedy_actor_loss_is_cross_entropy_to_the_critics_argmax():
     """-log π(argmax Q): its gradient w.r.t. the logits is softmax - onehot(a*), even when π is saturated."""
-    from cavshield.planner.train_maddpg import greedy_cross_entropy
+    from cavshield.planner.losses import greedy_cross_entropy
 
     logits = torch.tensor([[8.0, -4.0, -4.0], [0.0, 0.0, 1.0]], requires_grad=True)
     q = torch.tensor([[0.1, 0.3, 0.2], [5.0, 1.0, 1.0]])
@@ -345,7 +340,7 @@ def test_prior_warmup_uses_an_infinite_margin_for_the_first_steps(tmp_path, monk
 
 def test_greedy_target_keeps_the_prior_action_unless_the_critic_beats_it_by_the_margin():
     """With a reference (prior) action r the target is argmax Q only where Q(argmax) > Q(r) + κ, else r."""
-    from cavshield.planner.train_maddpg import greedy_cross_entropy
+    from cavshield.planner.losses import greedy_cross_entropy
 
     q = torch.tensor(
         [
@@ -372,8 +367,8 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     loss is a closed form of the targets), at the prior's threshold Δa_th, and without a prior the same batch
     gives the loss towards KL."""
     from cavshield.planner.buffer import SequenceReplayBuffer
+    from cavshield.planner.environments import make_env
     from cavshield.planner.incentive_features import INCENTIVE_SIZE, mobil_proposals, policy_features
-    from cavshield.planner.train_maddpg import make_env
 
     base = Args(
         out=str(tmp_path),
@@ -393,7 +388,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     env = make_env(dataclasses.replace(base, num_envs=4, seed=5))
     size = env.obs_size + INCENTIVE_SIZE
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
-    obs, rng = env.reset(seed=5), np.random.default_rng(0)
+    obs = env.reset(seed=5)
     prev, start = np.full((4, env.n_agents), -1), np.ones(4, bool)
     for _ in range(30):
         proposal = mobil_proposals(obs.features)
@@ -445,8 +440,8 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
 
 def test_action_values_score_each_proposable_action():
     """action_values(...)[..., a] equals the critic head evaluated at the one-hot of a."""
+    from cavshield.planner.losses import action_values
     from cavshield.planner.networks import CentralisedCritic, one_hot_or_zero
-    from cavshield.planner.train_maddpg import action_values
 
     torch.manual_seed(0)
     critic = CentralisedCritic(5, 8, per_action_head=True)
@@ -556,7 +551,7 @@ def _random_traffic(seed: int):
 @pytest.mark.parametrize("seed", range(5))
 def test_follower_speed_gains_equal_a_loop_over_pairs(seed):
     """w Σ a_j · 1 s over vehicles within 40 m behind (any lane, across the ring's seam), pair by pair."""
-    from cavshield.planner.train_maddpg import follower_speed_gains
+    from cavshield.planner.rewards import follower_speed_gains
 
     state = _random_traffic(seed)
     got = follower_speed_gains(state, 6, 0.5, 40.0)
@@ -576,7 +571,7 @@ def test_agent_rewards_politeness_charges_the_followers_braking():
     """p = 2: CAV 0 at s = 100 gets its own w v + c plus 2 w a of the vehicle 20 m behind it (not of the one ahead)."""
     from types import SimpleNamespace
 
-    from cavshield.planner.train_maddpg import agent_rewards
+    from cavshield.planner.rewards import agent_rewards
 
     state = SimpleNamespace(
         s=np.array([[100.0, 80.0, 130.0]]),
@@ -596,7 +591,7 @@ def test_agent_rewards_politeness_charges_the_followers_braking():
 def test_time_feature_is_appended_and_the_time_limit_ends_the_task(tmp_path):
     """--time-feature: F + 1 features, the last one (T - t) / T in the buffer; the policy evaluates; the time
     limit becomes terminal for the Bellman update (no bootstrap) while a plain run masks it out."""
-    from cavshield.planner.train_maddpg import task_end_flags
+    from cavshield.planner.losses import task_end_flags
 
     args = tiny(tmp_path, episodes=2, time_feature=True)
     main(args, factory())
@@ -636,7 +631,7 @@ def test_planner_policy_clock_restarts_with_each_episode():
 def test_validation_keeps_the_best_policy_which_evaluate_prefers(tmp_path):
     """eval_every=2: best_policy.pt holds the highest validation score logged; evaluate(DIR) uses it; a killed
     and resumed run keeps the same best policy as an uninterrupted one."""
-    from cavshield.planner.train_maddpg import validate
+    from cavshield.planner.selection import validate
 
     options = dict(episodes=6, eval_every=2, eval_episodes=4)
     summary = main(tiny(tmp_path, "whole", **options), factory())
@@ -693,7 +688,7 @@ def _n_step_reference(reward, terminated, truncated, next_q, gamma, n):
 def test_n_step_targets_equal_a_loop_reference(seed, n):
     """Random rewards, collisions and time limits in 11-step windows: the vectorised targets equal plain loops;
     n = 1 is td_target with the truncated steps unusable."""
-    from cavshield.planner.train_maddpg import n_step_targets
+    from cavshield.planner.losses import n_step_targets
 
     rng = np.random.default_rng(seed)
     reward = rng.normal(size=(11, 6, 3))
@@ -726,7 +721,7 @@ def test_stored_target_action_bootstraps_on_the_buffers_next_action(tmp_path):
     """--target-action stored: the critic loss equals the TD loss with Q'(o_{t+1}, a_{t+1}) of the stored
     (here executed) actions, recomputed by hand; with the default the target actor's proposal is used."""
     from cavshield.planner.buffer import SequenceReplayBuffer
-    from cavshield.planner.train_maddpg import action_vectors, loss_weights, masked_mean
+    from cavshield.planner.losses import action_vectors, loss_weights, masked_mean
 
     args = tiny(tmp_path, critic_action="executed", target_action="stored", critic_head="per-action")
     main(args, factory())
@@ -780,7 +775,8 @@ def test_preset_paper_sets_the_table_and_explicit_flags_win():
     would restate a default; without a preset the Args defaults hold; an unknown preset is rejected."""
     import argparse
 
-    from cavshield.planner.train_maddpg import PAPER_TABLE, add_arguments, args_from_namespace
+    from cavshield.planner.cli import add_arguments, args_from_namespace
+    from cavshield.planner.train_maddpg import PAPER_TABLE
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
@@ -815,15 +811,15 @@ def test_prior_threshold_reaches_the_prior_and_the_exploration_guide(tmp_path, m
     """``Args.prior_threshold`` is the Δa_th of every MOBIL proposal training asks for: the actor's prior
     targets and bonus (inside ``Learner.update``), the ε-exploration guide and the acting actor's bonus (in the
     collection loop)."""
-    import cavshield.planner.train_maddpg as train_module
+    import cavshield.planner.prior as prior_module
 
-    thresholds, original = [], train_module.mobil_proposals
+    thresholds, original = [], prior_module.mobil_proposals
 
     def spy(features, *args, **kwargs):
         thresholds.append(kwargs.get("threshold"))
         return original(features, *args, **kwargs)
 
-    monkeypatch.setattr(train_module, "mobil_proposals", spy)
+    monkeypatch.setattr(prior_module, "mobil_proposals", spy)
     args = tiny(
         tmp_path,
         actor_update="greedy",
@@ -870,7 +866,7 @@ def test_comfort_constrained_selection_keeps_the_fastest_policy_at_the_required_
     assert best["validation"]["score"] == pytest.approx(max(want))
     # validate() on its own computes the same bar, so the stored actor reproduces its score
     from cavshield.planner.evaluate import load_policy
-    from cavshield.planner.train_maddpg import validate
+    from cavshield.planner.selection import validate
 
     policy, _ = load_policy(str(tmp_path / "run" / "best_policy.pt"))
     assert validate(tiny(tmp_path, "run", **options), policy.actor, factory())["score"] == pytest.approx(max(want))
@@ -879,7 +875,7 @@ def test_comfort_constrained_selection_keeps_the_fastest_policy_at_the_required_
 def test_selection_score_ranks_unsafe_policies_below_safe_ones():
     """The exact penalty: a policy short of c_req by 0.001 loses 1 m/s; one unsafe action executed loses
     1000 m/s, so any safe policy beats any unsafe one; the score selection is w·v̄ + c̄."""
-    from cavshield.planner.train_maddpg import selection_score
+    from cavshield.planner.selection import selection_score
 
     args = Args(out="/dev/null")
     assert selection_score(args, 22.40, 2.9840, 2.9835) == pytest.approx(22.40)
@@ -894,7 +890,7 @@ def test_selection_score_ranks_unsafe_policies_below_safe_ones():
 
 def test_the_selection_reference_runs_shielded_for_an_unshielded_learner(tmp_path):
     """MADDPG validates unshielded, but the comfort bar comes from the reference as evaluate runs it."""
-    from cavshield.planner.train_maddpg import required_comfort
+    from cavshield.planner.selection import required_comfort
 
     seen = []
     make = factory()
@@ -927,8 +923,9 @@ def test_speed_gain_prior_reads_the_time_left_from_the_networks_input():
     """``prior_proposals`` on the networks' input (time column last) proposes what the rule policy
     ``SpeedGainPolicy`` proposes from its own episode clock, step by step along a roll-out that changes lanes."""
     from cavshield.planner.baselines import SpeedGainPolicy
+    from cavshield.planner.environments import make_env
     from cavshield.planner.incentive_features import policy_features
-    from cavshield.planner.train_maddpg import make_env, prior_proposals
+    from cavshield.planner.prior import prior_proposals
 
     args = Args(out="/dev/null", num_envs=4, steps=20, seed=3, prior_gain_threshold=40.0)
     env = make_env(args)
@@ -985,9 +982,11 @@ def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp
     with ε = 0), at validation and at evaluation, and the greedy loss is the cross-entropy of ``logits + β
     onehot(prior)`` (closed form on an actor with constant logits), while the logit penalty sees the raw logits."""
     from cavshield.planner.baselines import SpeedGainPolicy
-    from cavshield.planner.evaluate import PlannerPolicy, saved_prior_args
+    from cavshield.planner.environments import make_env
+    from cavshield.planner.evaluate import PlannerPolicy
+    from cavshield.planner.exploration import select_actions
     from cavshield.planner.incentive_features import INCENTIVE_SIZE, policy_features
-    from cavshield.planner.train_maddpg import make_env, prior_logit_bias, prior_proposals, select_actions
+    from cavshield.planner.prior import prior_logit_bias, prior_proposals, saved_prior_args
 
     args = Args(
         out=str(tmp_path), num_envs=4, steps=20, seed=3, prior_gain_threshold=40.0, prior_bonus=4.0, hidden_size=16
