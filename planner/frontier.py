@@ -19,7 +19,7 @@ on the same scenarios (``cavshield.planner.evaluate``, same seed, shielded, grou
   ``--time-feature``) can do better on a T-step objective — these variants give the rule policies the same
   knowledge, so that a learned policy's win is not only its clock;
 * MOBIL on the CAV's own observation (``obs-mobil``, :class:`cavshield.planner.baselines.ObservedMobilPolicy`, the
-  learner's former prior), plain and time-aware, and time-aware with the stricter threshold Δa_th 0.9 m/s²;
+  learner's ``mobil`` prior), plain and time-aware, and time-aware with the stricter threshold Δa_th 0.9 m/s²;
 * the time-weighted speed-gain rule on the CAV's own observation (:class:`cavshield.planner.baselines.SpeedGainPolicy`,
   :mod:`cavshield.planner.speed_gain`): at the learner's default prior threshold θ = 120 m always (also with
   ``--no-grid``, so that a trained policy is seen beside the rule it starts from), and in the grid at other θ;

@@ -5,7 +5,7 @@ accelerations: the ego's own behind its current leader and behind the leader of 
 deceleration the target lane's follower would need behind the ego. A recurrent network can in principle
 compute these from the raw observation, but from the few thousand gradient steps a run affords here it
 learns them poorly (a critic's lane-change advantages came out ~40 times smaller than counterfactual
-roll-outs measure, README "Fourth round"). These features give both networks the quantities directly. They are a deterministic
+roll-outs measure). These features give both networks the quantities directly. They are a deterministic
 function of the observation vector itself (``cavshield.env.sensing.observation`` layout: own speed and desired speed, and
 the own-sensor slots ahead/behind in the own/left/right lane), so the policy stays decentralised and uses
 exactly what its own sensors report, noise included — not the ground truth the rule baselines read.

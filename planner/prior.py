@@ -28,7 +28,8 @@ def prior_proposals(args: Any, features: np.ndarray) -> np.ndarray:
     """``(...)`` int64 actions of the rule of ``args.policy_prior`` (``mobil`` when ``none``: the exploration
     guide) on the networks' input ``features`` ``(..., F')`` (:func:`cavshield.planner.incentive_features.policy_features`: the
     observation first; with ``time_feature`` the remaining episode fraction last, from which ``speed-gain``
-    reads the time left τ = (T - t) Δt)."""
+    reads the time left τ = (T - t) Δt). ``args``: an ``Args`` or :func:`saved_prior_args`, with ``policy_prior``,
+    ``prior_threshold`` Δa_th [m/s²], ``prior_gain_threshold`` θ [m], ``steps`` T and ``decision_period`` Δt [s]."""
     if args.policy_prior == "speed-gain":
         from cavshield.planner.speed_gain import speed_gain_proposals
 

@@ -36,7 +36,7 @@ included, so this is a rule a CAV runs without ground truth; the sensor range (1
 
 On validation scenarios (seed 777, 256 episodes) the same rule on the ground truth with the true desired
 speeds is +0.0245 m/s faster than IDM + MOBIL at +0.0005 of gap acceptance's comfort; from the own
-observation, with v̂0, it is +0.0254 / +0.0005 (README "Seventh round").
+observation, with v̂0, it is +0.0254 / +0.0005.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ from cavshield.planner.incentive_features import (
 )
 from cavshield.shield.actions import Behaviour
 
-#: Default θ: distance [m] a change must gain in the time left (our choice, README "Seventh round").
+#: Default θ: distance [m] a change must gain in the time left (chosen on the validation scenarios, seed 777).
 DEFAULT_THRESHOLD = 120.0
 #: Default look-ahead L [m] within which a leader caps the anticipated speed.
 DEFAULT_LOOK_AHEAD = 80.0

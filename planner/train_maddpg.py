@@ -99,7 +99,7 @@ class Args:
     reward_politeness: float = 10.0
     """p >= 0 (with λ > 0): the local part of CAV i's reward also adds ``p · w · Σ_j a_j · 1 s``, the speed the
     vehicles j within ``politeness_range`` metres behind i (any lane) gain or lose in the next second
-    (:func:`follower_speed_gains`): MOBIL's politeness factor (Kesting et al. 2007) as credit assignment — a
+    (:func:`cavshield.planner.rewards.follower_speed_gains`): MOBIL's politeness factor (Kesting et al. 2007) as credit assignment — a
     cut-in that makes the new follower brake costs the CAV that cuts in."""
     politeness_range: float = 50.0  # [m]
     """How far behind a CAV (ring distance between positions, any lane) the vehicles of ``reward_politeness`` count."""
@@ -133,7 +133,7 @@ class Args:
     gamma: float = 0.9
     """Discount factor (paper: 0.9)."""
     n_step: int = 5
-    """Steps of the critic's Bellman target (:func:`n_step_targets`; 1 = the paper's one-step target). A
+    """Steps of the critic's Bellman target (:func:`cavshield.planner.losses.n_step_targets`; 1 = the paper's one-step target). A
     lane change pays its comfort cost at once and its speed gain over the following seconds; with n > 1
     that gain reaches the target directly instead of through n successive bootstraps (R2D2 uses 5)."""
     buffer_size: int = 1_000_000
@@ -198,15 +198,15 @@ class Args:
     changes."""
     prior_gain_threshold: float = DEFAULT_GAIN_THRESHOLD  # [m]
     """θ of the ``speed-gain`` prior and guide: the distance a lane change must gain in the time left of the
-    episode (:func:`cavshield.planner.speed_gain.speed_gain_proposals`). Chosen on the validation seeds (README "Seventh
-    round"): at 120 m the rule alone is 0.021–0.035 m/s faster than MOBIL there, at −0.0001 to +0.0008 of gap
-    acceptance's comfort."""
+    episode (:func:`cavshield.planner.speed_gain.speed_gain_proposals`). Chosen on the validation seeds: at
+    120 m the rule alone is 0.021–0.035 m/s faster than MOBIL there, at −0.0001 to +0.0008 of gap acceptance's
+    comfort."""
     prior_bonus: float = 4.0
     """β ≥ 0: the actor acts on ``logits + β · onehot(prior action)`` (``policy_prior``'s rule on the same input,
-    :func:`prior_logit_bias`), in training, in its loss and at evaluation — a residual policy on the prior
+    :func:`cavshield.planner.prior.prior_logit_bias`), in training, in its loss and at evaluation — a residual policy on the prior
     (Silver et al. 2018, "Residual Policy Learning"): the untrained actor is the prior exactly, and the network
     learns only where to depart from it. 0 = the actor alone, which imitates the prior's rare lane changes only
-    in part (README "Seventh round"). Ignored with ``policy_prior='none'``."""
+    in part. Ignored with ``policy_prior='none'``."""
     change_margin: float = 2.0
     """κ ≥ 0 (``greedy`` actor update only): the actor's target is the critic's best action only if its Q
     exceeds Q of the reference action (KL, or the ``policy_prior``'s action) by more than κ, else the
@@ -223,7 +223,7 @@ class Args:
     # --- exploration and update schedule -----------------------------------------------------------------------------
     explore_guide: float = 0.5
     """Fraction of the ε-exploration proposals taken from the incentive guide (the ``policy_prior``'s rule,
-    :func:`prior_proposals`; MOBIL on the CAV's own observation when the prior is ``none``) instead of
+    :func:`cavshield.planner.prior.prior_proposals`; MOBIL on the CAV's own observation when the prior is ``none``) instead of
     uniformly from A: uniform proposals are mostly lane changes where none pays, so the replay buffer holds few of the changes whose value
     the critic must learn. The greedy actions and the targets are unchanged (off-policy)."""
     start_e: float = 1.0
@@ -250,7 +250,7 @@ class Args:
     eval_seed: int = 777
     """Seed of the validation scenarios."""
     selection: str = "comfort-constrained"
-    """How ``best_policy.pt`` is chosen among the validated policies (:func:`selection_score`): ``score``, the
+    """How ``best_policy.pt`` is chosen among the validated policies (:func:`cavshield.planner.selection.selection_score`): ``score``, the
     highest w·v̄ + c̄ (w = ``selection_weight``), or ``comfort-constrained``, the fastest policy whose c̄ is at
     least the comfort c_ref of the rule policy ``selection_reference`` on the same validation scenarios plus
     ``selection_margin`` (the task's own objective: more speed at no less comfort). Along the
