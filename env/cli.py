@@ -22,6 +22,28 @@ from cavshield.shield.files import write_json_atomic
 DEFAULT_STEPS = 600
 
 
+#: Configuration fields set by ``simulate``'s flags, as the configurations' checks name them.
+CONFIG_FLAGS = {
+    "FreewayConfig.n_vehicles": "--n-vehicles",
+    "FreewayConfig.cav_ratio": "--cav-ratio",
+    "FreewayConfig.density": "--density",
+    "FreewayConfig.n_lanes": "--lanes",
+    "SimConfig.n_lanes": "--lanes",
+    "SimConfig.hard_brake_rate": "--hard-brake-rate",
+}
+
+
+def flag_message(message: str) -> str:
+    """``message`` with each configuration field of :data:`CONFIG_FLAGS` replaced by its flag.
+
+    >>> flag_message("FreewayConfig.density 3.0 is too high")
+    '--density 3.0 is too high'
+    """
+    for name, option in CONFIG_FLAGS.items():
+        message = message.replace(name, option)
+    return message
+
+
 def register(subparsers) -> None:
     """Add the ``simulate`` sub-command."""
     parser = subparsers.add_parser(
@@ -102,6 +124,13 @@ def run_simulate(args: argparse.Namespace) -> int:
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    for option, value in (("--n-vehicles", args.n_vehicles), ("--lanes", args.lanes)):
+        if value < 1:
+            raise ValueError(f"{option} must be >= 1, got {value}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    if not (math.isfinite(args.hard_brake_rate) and args.hard_brake_rate >= 0):
+        raise ValueError(f"--hard-brake-rate must be a finite number >= 0, got {args.hard_brake_rate}")
     if args.batch < 1:
         raise ValueError(f"--batch must be >= 1, got {args.batch}")
     if not 0.0 <= args.cav_ratio <= 1.0:
@@ -114,10 +143,13 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise ValueError(f"--comfort-threshold must be > 0, got {threshold}")
     if not math.isfinite(weight):
         raise ValueError(f"--reward-weight must be finite, got {weight}")
-    freeway = FreewayConfig(
-        n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.lanes
-    )
-    sim = SimConfig(n_lanes=args.lanes, hard_brake_rate=args.hard_brake_rate)
+    try:
+        freeway = FreewayConfig(
+            n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.lanes
+        )
+        sim = SimConfig(n_lanes=args.lanes, hard_brake_rate=args.hard_brake_rate)
+    except ValueError as error:  # a cross-field check (density too high for N, hard-brake rate × dt > 1)
+        raise ValueError(flag_message(str(error))) from None
     hook, audit, label = _load_shield(args.unshielded, sim)
     rng = np.random.default_rng(args.seed)
     state = initial_state(freeway, args.batch, rng)

@@ -69,6 +69,15 @@ def register(subparsers) -> None:
     e.set_defaults(func=_evaluate)
 
 
+def _check_counts(args, least: dict[str, int]) -> None:
+    """Raise ``ValueError`` naming the flag when a count flag given on the command line is below its least value
+    (``least``: destination → least value)."""
+    for dest, low in least.items():
+        value = getattr(args, dest, None)
+        if value is not None and value < low:
+            raise ValueError(f"--{dest.replace('_', '-')} must be >= {low}, got {value}")
+
+
 def _check_out(path: Path) -> None:
     if not path.parent.exists():
         raise ValueError(f"output directory {path.parent} does not exist")
@@ -105,8 +114,7 @@ def _generate(args) -> int:
     sensors = {s.strip() for s in args.sensors.split(",") if s.strip()}
     if not sensors or not sensors <= {"camera", "lidar"}:
         raise ValueError(f"--sensors must be a subset of camera,lidar, got {args.sensors!r}")
-    if args.frames < 1:
-        raise ValueError(f"--frames must be >= 1, got {args.frames}")
+    _check_counts(args, {"frames": 1, "seed": 0})
     _check_out(args.out)
     frames = generate_frames(
         args.frames,
@@ -128,6 +136,7 @@ def _train(args) -> int:
     from cavshield.perception.train import save_detector, save_lanes, train_detector, train_lanes
 
     _check_out(args.out)
+    _check_counts(args, {"epochs": 1, "threads": 1, "frames": 1, "seed": 0})
     recipe = recipes.LANE_RECIPE if args.model == "lanes" else recipes.DETECTOR_RECIPE
     cfg = dataclasses.replace(
         recipe.train, threads=args.threads, epochs=args.epochs if args.epochs is not None else recipe.train.epochs
@@ -156,6 +165,9 @@ def _prune(args) -> int:
     from cavshield.perception.train import load_detector, save_detector
 
     _check_out(args.out)
+    _check_counts(args, {"admm_epochs": 0, "finetune_epochs": 0, "threads": 1, "frames": 1, "seed": 0})
+    if args.keep_ratio is not None and not 0.0 < args.keep_ratio <= 1.0:
+        raise ValueError(f"--keep-ratio must be in (0, 1], got {args.keep_ratio}")
     detector = load_detector(args.detector)
     cfg = recipes.PRUNE_CONFIG
     changes = {"threads": args.threads}
@@ -181,6 +193,7 @@ def _evaluate(args) -> int:
 
     if args.lanes is None and args.detector is None:
         raise ValueError("give --lanes and/or --detector")
+    _check_counts(args, {"frames": 1, "seed": 0})
     for path in (args.json, args.bounds):
         if path is not None:
             _check_out(path)

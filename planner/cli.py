@@ -1,8 +1,11 @@
 """``cavshield train`` and ``cavshield evaluate`` (registered by ``cavshield.cli``).
 
-Heavy libraries (torch, the simulator) are imported inside the handlers, so ``cavshield --help`` is fast.
-Bad input raises ``ValueError`` (a ``CheckpointError`` for a missing, corrupt or incompatible checkpoint),
-which the dispatcher prints as ``error: ...`` with exit status 2.
+``train`` has one flag per field of ``cavshield.planner.train_maddpg.Args`` (``--cav-ratio`` for
+``cav_ratio``), grouped by the sections of ``Args``; ``--help`` shows the common ones (:data:`COMMON_FIELDS`)
+with the first sentence of their docstrings (:func:`summary`), ``--help-all`` every flag with its whole docstring, as plain
+text. Heavy libraries (torch, the simulator) are imported inside the handlers, so ``cavshield --help`` is
+fast. Bad input raises ``ValueError`` naming the flag (a ``CheckpointError`` for a missing, corrupt or
+incompatible checkpoint), which the dispatcher prints as ``error: ...`` with exit status 2.
 """
 
 from __future__ import annotations
@@ -10,10 +13,106 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from cavshield.planner.train_maddpg import Args
+
+#: ``Args`` fields whose flags plain ``cavshield train --help`` shows; ``--help-all`` shows every field.
+COMMON_FIELDS = (
+    "algo",
+    "seed",
+    "out",
+    "resume",
+    "cav_ratio",
+    "density",
+    "n_vehicles",
+    "episodes",
+    "steps",
+    "num_envs",
+    "learning_rate",
+    "hidden_size",
+    "policy_prior",
+    "prior_bonus",
+    "eval_every",
+    "eval_episodes",
+    "selection",
+    "progress",
+    "torch_threads",
+)
+#: ``Args`` fields set from the environment at run time, not flags.
+COMPUTED_FIELDS = ("n_agents", "obs_size")
+#: Configuration fields behind the ``train`` and ``evaluate`` flags that are not fields of ``Args`` or
+#: ``EvalConfig`` (the simulator's own checks name them).
+SCENARIO_FLAGS = {
+    "FreewayConfig.n_vehicles": "--n-vehicles",
+    "FreewayConfig.cav_ratio": "--cav-ratio",
+    "FreewayConfig.density": "--density",
+    "FreewayConfig.n_lanes": "--n-lanes",
+    "SimConfig.n_lanes": "--n-lanes",
+    "SimConfig.decision_period": "--decision-period",
+}
+#: What ``cavshield train --help`` and ``--help-all`` say first.
+TRAIN_DESCRIPTION = (
+    "Safe actor-critic (Han et al., AAAI-23, Algorithm 1) / MADDPG training. Every flag is a field of "
+    "cavshield.planner.train_maddpg.Args; --preset paper starts from the paper's hyper-parameter table "
+    "(README: where and why the defaults depart from it)."
+)
+_RST_ROLE = re.compile(r":(?:func|class|meth|mod|data|attr|obj):`~?([^`]+)`")
+_LITERAL = re.compile(r"``([^`]+)``")
+_CONFIG_FIELD = re.compile(r"\b(?:Args|EvalConfig)\.([a-z_][a-z0-9_]*)")
+
+
+def flag(field: str) -> str:
+    """The command-line flag of a configuration field.
+
+    >>> flag("cav_ratio")
+    '--cav-ratio'
+    """
+    return "--" + field.replace("_", "-")
+
+
+def flag_message(message: str) -> str:
+    """``message`` with every ``Args.<field>`` / ``EvalConfig.<field>`` (and :data:`SCENARIO_FLAGS`) replaced
+    by the flag that sets it.
+
+    >>> flag_message("Args.burn_in must be in [0, Args.sequence_length - 1), got 9")
+    '--burn-in must be in [0, --sequence-length - 1), got 9'
+    """
+    for name, option in SCENARIO_FLAGS.items():
+        message = re.sub(rf"\b{re.escape(name)}\b", option, message)
+    return _CONFIG_FIELD.sub(lambda match: flag(match.group(1)), message)
+
+
+def plain_text(doc: str, fields: set[str]) -> str:
+    """A docstring as plain help text: RST roles and literals without their markup, a literal that names
+    one of ``fields`` as its flag, whitespace collapsed, ``%`` escaped for argparse.
+
+    >>> plain_text("w of :func:`a.b` for ``steps`` (``x = 1``)", {"steps"})
+    'w of a.b for --steps (x = 1)'
+    """
+    text = _RST_ROLE.sub(r"\1", " ".join(doc.split()))
+    text = _LITERAL.sub(lambda m: flag(m.group(1)) if m.group(1) in fields else m.group(1), text)
+    return text.replace("%", "%%")
+
+
+def summary(text: str, limit: int = 150) -> str:
+    """The first sentence of ``text`` (up to a full stop followed by a space and a capital, a digit or a
+    bracket; "et al." does not end one), without its parenthetical remarks (a bracket after a space) if it is
+    longer than ``limit`` characters.
+
+    >>> summary("Fraction of CAVs (Smith et al. 2020). None keeps the default.")
+    'Fraction of CAVs (Smith et al. 2020).'
+    >>> summary("A rule: none (KL) or mobil (MOBIL, Kesting et al. 2007): long.", limit=20)
+    'A rule: none or mobil: long.'
+    """
+    sentence = re.split(r"(?<=[\w)\]])(?<!et al)\.\s+(?=[A-Z0-9(])", text, maxsplit=1)[0].rstrip(".") + "."
+    if len(sentence) > limit:
+        while re.search(r"\s\([^()]*\)", sentence):
+            sentence = re.sub(r"\s+\([^()]*\)", "", sentence)
+        sentence = re.sub(r"\s+([,:;.])", r"\1", sentence)
+    return sentence
 
 
 def register(subparsers) -> None:
@@ -21,21 +120,23 @@ def register(subparsers) -> None:
     train = subparsers.add_parser(
         "train",
         help="train the safe actor-critic (or MADDPG without the shield) on the batched freeway",
-        description="Safe actor-critic (Han et al., AAAI-23, Algorithm 1) / MADDPG training. Every flag is a "
-        "field of cavshield.planner.train_maddpg.Args; --preset paper starts from the paper's hyper-parameter "
-        "table (README: where and why the defaults depart from it).",
+        description=TRAIN_DESCRIPTION + " This help lists the common flags; --help-all lists every flag with "
+        "its full description.",
+        usage="%(prog)s [--preset NAME] [--algo ALGO] [--out DIR] [--resume] [options]",
     )
     add_arguments(train)
     train.set_defaults(func=run_train)
 
     evaluate = subparsers.add_parser(
         "evaluate",
-        help="evaluate a trained policy or a baseline (idm-gap, idm-mobil, obs-mobil, speed-gain, keep-lane) and print the metrics",
+        help="evaluate a trained policy or a baseline (idm-gap, idm-mobil, obs-mobil, speed-gain, keep-lane) "
+        "and print the metrics",
     )
     evaluate.add_argument(
         "--policy",
         required=True,
-        help="run directory (or checkpoint.pt) of `cavshield train`, or idm-gap / idm-mobil / obs-mobil / speed-gain / keep-lane",
+        help="run directory (or checkpoint.pt) of 'cavshield train', or idm-gap / idm-mobil / obs-mobil / "
+        "speed-gain / keep-lane",
     )
     evaluate.add_argument("--cav-ratio", type=float, default=None, help="CAV fraction (default: the checkpoint's; 0.6)")
     evaluate.add_argument(
@@ -62,8 +163,11 @@ def run_train(namespace: argparse.Namespace) -> int:
     """Handler of ``cavshield train``."""
     from cavshield.planner.train_maddpg import main
 
-    args = args_from_namespace(namespace)
-    summary = main(args)
+    try:
+        summary = main(args_from_namespace(namespace))
+    except ValueError as error:
+        error.args = (flag_message(str(error)),)
+        raise
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -72,17 +176,21 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
     """Handler of ``cavshield evaluate``."""
     from cavshield.planner.evaluate import EvalConfig, evaluate, format_metrics, write_json
 
-    config = EvalConfig(
-        policy=namespace.policy,
-        cav_ratio=namespace.cav_ratio,
-        density=namespace.density,
-        episodes=namespace.episodes,
-        steps=namespace.steps,
-        num_envs=namespace.num_envs,
-        seed=namespace.seed,
-        shielded=namespace.shielded,
-    )
-    metrics = evaluate(config)
+    try:
+        config = EvalConfig(
+            policy=namespace.policy,
+            cav_ratio=namespace.cav_ratio,
+            density=namespace.density,
+            episodes=namespace.episodes,
+            steps=namespace.steps,
+            num_envs=namespace.num_envs,
+            seed=namespace.seed,
+            shielded=namespace.shielded,
+        )
+        metrics = evaluate(config)
+    except ValueError as error:
+        error.args = (flag_message(str(error)),)
+        raise
     print(format_metrics(metrics))
     if namespace.json:
         write_json(metrics, namespace.json)
@@ -102,44 +210,54 @@ def _recording(action_class):
     return Recording
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """One ``--flag`` per ``cavshield.planner.train_maddpg.Args`` field (``--cav-ratio`` for ``cav_ratio``), help from the docstrings, and
-    ``--preset`` (:data:`PRESETS`)."""
+class _HelpAll(argparse.Action):
+    """``--help-all``: print the help of every flag, with its whole docstring, and exit."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        description = TRAIN_DESCRIPTION + " This help lists every flag."
+        full = argparse.ArgumentParser(prog=parser.prog, description=description, usage=parser.usage)
+        add_arguments(full, full=True)
+        full.print_help()
+        parser.exit()
+
+
+def add_arguments(parser: argparse.ArgumentParser, full: bool = False) -> None:
+    """One ``--flag`` per ``cavshield.planner.train_maddpg.Args`` field (``--cav-ratio`` for ``cav_ratio``),
+    in one argument group per section of ``Args`` (:func:`field_sections`), and ``--preset``
+    (``PRESETS``). ``full``: every flag shows its whole docstring; else only :data:`COMMON_FIELDS` show, with
+    their first sentence (the others still parse), and ``--help-all`` prints the full help."""
     from cavshield.planner.train_maddpg import PRESETS, Args
 
     docs = field_docs()
-    parser.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        default="default",
-        help="start from a named configuration, then apply the other flags: 'default' (the Args "
-        "defaults) or 'paper' (the paper's hyper-parameter table and Algorithm 1 as written: "
-        + ", ".join(f"{k}={v}" for k, v in PRESETS["paper"].items())
-        + ")",
-    )
-    for field in dataclasses.fields(Args):
-        if field.name in ("n_agents", "obs_size"):
-            continue
-        flag = "--" + field.name.replace("_", "-")
-        default = field.default
-        help_text = docs.get(field.name, "") + f" (default: {default})"
-        store = _recording(argparse._StoreAction)
-        if field.type in ("bool", bool):
-            parser.add_argument(
-                flag, default=default, action=_recording(argparse.BooleanOptionalAction), help=help_text
-            )
-        elif field.type in ("int", int):
-            parser.add_argument(flag, type=int, default=default, action=store, help=help_text)
-        elif field.type in ("float", float):
-            parser.add_argument(flag, type=float, default=default, action=store, help=help_text)
-        elif field.type in ("Optional[float]",):
-            parser.add_argument(flag, type=float, default=default, action=store, help=help_text)
-        elif field.type in ("Optional[str]",):
-            parser.add_argument(flag, type=str, default=default, action=store, help=help_text)
-        elif field.type in ("Optional[int]",):
-            parser.add_argument(flag, type=int, default=default, action=store, help=help_text)
-        else:
-            parser.add_argument(flag, type=str, default=default, action=store, help=help_text)
+    names = set(docs)
+    parser.add_argument("--help-all", action=_HelpAll, help="show every flag, with its full description, and exit")
+    preset_help = "start from a named configuration, then apply the other flags: 'default' (the Args defaults)"
+    preset_help += " or 'paper' (the paper's hyper-parameter table and Algorithm 1 as written"
+    preset_help += (": " + ", ".join(f"{k}={v}" for k, v in PRESETS["paper"].items()) + ")") if full else ")"
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="default", help=preset_help)
+    fields = {field.name: field for field in dataclasses.fields(Args)}
+    for title, section in field_sections():
+        group = parser.add_argument_group(title)
+        for name in section:
+            field = fields[name]
+            default = field.default
+            text = plain_text(docs.get(name, ""), names)
+            if full:
+                help_text = f"{text} (default: {default})"
+            elif name in COMMON_FIELDS:
+                help_text = f"{summary(text)} (default: {default})"
+            else:
+                help_text = argparse.SUPPRESS
+            if field.type in ("bool", bool):
+                action = _recording(argparse.BooleanOptionalAction)
+                group.add_argument(flag(name), default=default, action=action, help=help_text)
+                continue
+            kind = {"int": int, "float": float, "int | None": int, "float | None": float}.get(str(field.type), str)
+            store = _recording(argparse._StoreAction)
+            group.add_argument(flag(name), type=kind, default=default, action=store, help=help_text)
 
 
 def args_from_namespace(namespace: argparse.Namespace) -> Args:
@@ -147,7 +265,7 @@ def args_from_namespace(namespace: argparse.Namespace) -> Args:
     values for the fields not given on the command line, the flags' values for the others."""
     from cavshield.planner.train_maddpg import PRESETS, Args
 
-    names = {f.name for f in dataclasses.fields(Args)} - {"n_agents", "obs_size"}
+    names = {f.name for f in dataclasses.fields(Args)} - set(COMPUTED_FIELDS)
     values = {name: getattr(namespace, name) for name in names if hasattr(namespace, name)}
     preset = getattr(namespace, "preset", "default")
     if preset not in PRESETS:
@@ -176,3 +294,24 @@ def field_docs() -> dict[str, str]:
         ):
             docs[node.target.id] = " ".join(following.value.value.split())  # type: ignore[union-attr]
     return docs
+
+
+def field_sections() -> list[tuple[str, list[str]]]:
+    """``(title, field names)`` of each ``# --- title (note) ---`` section of ``Args``, in source order, the
+    note left out; the fields under ``# computed at runtime`` (not flags) are not listed."""
+    import inspect
+
+    from cavshield.planner.train_maddpg import Args
+
+    sections: list[tuple[str, list[str]]] = []
+    for line in inspect.getsource(Args).splitlines():
+        header = re.match(r"\s*# --- (.+?) -{3,}\s*$", line)
+        if header:
+            sections.append((re.sub(r"\s*\(.*\)$", "", header.group(1)), []))
+        elif line.strip() == "# computed at runtime":
+            break
+        else:
+            field = re.match(r"    ([a-z_][a-z0-9_]*): ", line)
+            if field and sections:
+                sections[-1][1].append(field.group(1))
+    return sections

@@ -37,3 +37,20 @@ def test_simulate_bad_arguments():
         result = run_cli(*args, "--no-progress")
         assert result.returncode == 2, args
         assert "error" in result.stderr.lower()
+
+
+def test_simulate_errors_name_the_flag(capsys):
+    """A bad value, also one that only a configuration's cross-field check catches, is reported under its flag."""
+    from cavshield.cli import main
+
+    for args, flag in (
+        (["--density", "-1"], "--density"),
+        (["--density", "5"], "--density"),  # FreewayConfig: too dense to place the vehicles
+        (["--n-vehicles", "0"], "--n-vehicles"),
+        (["--lanes", "0"], "--lanes"),
+        (["--hard-brake-rate", "20"], "--hard-brake-rate"),  # SimConfig: rate × dt > 1
+        (["--seed", "-1"], "--seed"),
+    ):
+        assert main(["simulate", *args, "--no-progress"]) == 2, args
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and flag in err and "Config." not in err, (args, err)

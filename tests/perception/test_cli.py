@@ -127,3 +127,18 @@ def test_console_script_help():
     r = subprocess.run([sys.executable, "-m", "cavshield.cli", "perception", "--help"], capture_output=True, text=True)
     assert r.returncode == 0
     assert all(a in r.stdout for a in ("generate", "train", "prune", "evaluate"))
+
+
+def test_count_flags_are_checked_under_their_names(tmp_path, capsys):
+    """A count below its least value (or a keep ratio outside (0, 1]) exits 2 with the flag named."""
+    out = str(tmp_path / "m.pt")
+    for argv, flag in (
+        (["train", "--model", "lanes", "--out", out, "--epochs", "0"], "--epochs"),
+        (["train", "--model", "lanes", "--out", out, "--threads", "0"], "--threads"),
+        (["prune", "--detector", out, "--out", out, "--keep-ratio", "1.5"], "--keep-ratio"),
+        (["prune", "--detector", out, "--out", out, "--admm-epochs", "-1"], "--admm-epochs"),
+        (["generate", "--out", str(tmp_path / "d.npz"), "--frames", "0"], "--frames"),
+    ):
+        assert main(["perception", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert flag in err and "Config" not in err, (argv, err)

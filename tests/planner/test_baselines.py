@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import cavshield.planner.baselines
+import cavshield.planner.cli
 import cavshield.planner.exploration
 import cavshield.planner.frontier
 import cavshield.planner.incentive_features
@@ -35,6 +36,7 @@ from cavshield.planner.baselines import (
         cavshield.planner.exploration,
         cavshield.planner.rewards,
         cavshield.planner.selection,
+        cavshield.planner.cli,
     ],
 )
 def test_doctests(module):
