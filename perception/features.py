@@ -19,7 +19,8 @@ Error bounds: :class:`PerceptionBounds` holds the **measured** ``quantile`` (def
 of the absolute errors on held-out frames (``cavshield perception evaluate --json`` /
 ``cavshield.perception.bench``); they are statistical bounds — about 1 % of matched detections exceed them —
 and they are what this source reports in ``distance_error_bound`` / ``angle_error_bound`` (the
-speed bound is the fallback's).
+speed bound is the fallback's). :meth:`PerceptionBounds.uncertainty_bounds` hands the position bound to the
+shield as its :class:`cavshield.shield.uncertainty.UncertaintyBounds`.
 
 Cost: one full sensor render + three networks per ego and step (tens of ms each): meant for
 evaluation runs, not for RL training at scale.
@@ -39,6 +40,7 @@ from cavshield.perception.evaluation import MATCH_GATE, shared_vision_step
 from cavshield.perception.fusion import match_by_centre
 from cavshield.perception.scene import scene_from_traffic
 from cavshield.perception.sensors import LidarConfig, render_camera, scan_lidar
+from cavshield.shield.uncertainty import UncertaintyBounds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,8 +49,8 @@ class PerceptionBounds:
 
     These are *statistical* bounds: by construction ``1 - quantile`` of the measured errors (1 % at the
     default 0.99) exceed them, and missed detections (``miss_rate``) are not bounded at all. The shield's
-    guarantee holds only for errors inside the bounds it is given, so handing these quantiles to
-    ``cavshield.env.safety.proven_shield.PerceptionBounds`` gives a guarantee conditional on the quantile, not a worst case:
+    guarantee holds only for errors inside the bounds it is given, so handing these quantiles to the shield
+    (:meth:`uncertainty_bounds`) gives a guarantee conditional on the quantile, not a worst case:
     use ``from_fusion_evaluation(result, worst_case=True)`` (the largest error seen, ``quantile = 1.0``)
     plus a margin where a worst case is wanted.
     """
@@ -73,6 +75,18 @@ class PerceptionBounds:
             v = getattr(self, f.name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"PerceptionBounds.{f.name} must be finite and >= 0, got {v!r}")
+
+    @property
+    def position_error_bound(self) -> float:
+        """Bound on a detected vehicle's distance and along-heading position (gap, arc offset): the larger of
+        the distance and longitudinal quantiles. [m]"""
+        return max(self.distance_error_bound, self.longitudinal_error_bound)
+
+    def uncertainty_bounds(self, speed_error: float = 0.0, message_age: float = 0.0) -> UncertaintyBounds:
+        """The shield's :class:`cavshield.shield.uncertainty.UncertaintyBounds`: ``position_error`` =
+        :attr:`position_error_bound` [m]; ``speed_error`` [m/s] and ``message_age`` [s] are the caller's (the
+        single-frame pipeline measures no speed, and the age is the V2V channel's)."""
+        return UncertaintyBounds(self.position_error_bound, speed_error, message_age)
 
     @classmethod
     def from_fusion_evaluation(cls, result: dict, worst_case: bool = False) -> PerceptionBounds:
@@ -176,10 +190,6 @@ class LearnedFeatures:
             index=np.where(present, index, -1),
             lane=lane,
             **fields,
-            distance_error_bound=np.where(
-                ahead,
-                max(self.bounds.distance_error_bound, self.bounds.longitudinal_error_bound),
-                base.distance_error_bound,
-            ),
+            distance_error_bound=np.where(ahead, self.bounds.position_error_bound, base.distance_error_bound),
             angle_error_bound=np.where(ahead, self.bounds.angle_error_bound, base.angle_error_bound),
         )

@@ -24,7 +24,7 @@ from cavshield.shield.actions import Behaviour
 from cavshield.shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box, neighbour_box_now
-from cavshield.verify.config import UncertaintyBounds
+from cavshield.shield.uncertainty import UncertaintyBounds
 
 #: Which decision function the verification runs call.
 DECISION_SOURCE = "cavshield.shield.mapping.map_actions (single lane, proposal KL)"
@@ -47,15 +47,15 @@ def measurement_corners(bounds: UncertaintyBounds) -> list[MeasurementCorner]:
     """The extreme measurements for these bounds (one exact corner when there is no uncertainty)."""
     if bounds.is_zero:
         return [MeasurementCorner("exact", 0, 0, False)]
-    gap_signs = (-1, 1) if bounds.perception_position_error > 0 else (0,)
-    speed_signs = (-1, 1) if bounds.perception_speed_error > 0 else (0,)
-    ages = (False, True) if bounds.v2v_max_age > 0 else (False,)
+    gap_signs = (-1, 1) if bounds.position_error > 0 else (0,)
+    speed_signs = (-1, 1) if bounds.speed_error > 0 else (0,)
+    ages = (False, True) if bounds.message_age > 0 else (False,)
     corners = []
     for gs in gap_signs:
         for vs in speed_signs:
             for braked in ages:
                 name = f"gap{gs:+d}e,speed{vs:+d}e" + (
-                    (",braked" if braked else ",held") if bounds.v2v_max_age > 0 else ""
+                    (",braked" if braked else ",held") if bounds.message_age > 0 else ""
                 )
                 corners.append(MeasurementCorner(name, gs, vs, braked))
     return corners
@@ -79,8 +79,8 @@ def measured_shield_input(
     gap_box, speed_box = neighbour_box_now(
         measured_gap,
         measured_speed,
-        bounds.perception_position_error,
-        bounds.perception_speed_error,
+        bounds.position_error,
+        bounds.speed_error,
         age,
         params.brake_other,
         params.accel_other_max,
@@ -117,7 +117,7 @@ def shield_input(
     corner: MeasurementCorner,
 ) -> ShieldInput:
     """The shield's input for true single-lane states and one measurement corner."""
-    age = bounds.v2v_max_age
+    age = bounds.message_age
     if corner.braked_during_age:
         speed_then = speed_leader + params.brake_other * age
         travel = speed_then * age - params.brake_other * age * age / 2
@@ -126,8 +126,8 @@ def shield_input(
         travel = speed_leader * age
     ego_travel = speed_ego * age  # the ego held its speed during the age (any known value is exact)
     gap_then = gap - travel + ego_travel
-    measured_gap = gap_then + corner.gap_sign * bounds.perception_position_error
-    measured_speed = np.maximum(speed_then + corner.speed_sign * bounds.perception_speed_error, 0.0)
+    measured_gap = gap_then + corner.gap_sign * bounds.position_error
+    measured_speed = np.maximum(speed_then + corner.speed_sign * bounds.speed_error, 0.0)
     return measured_shield_input(
         measured_gap, measured_speed, speed_ego, desired_accel, params, bounds, age, ego_travel
     )

@@ -24,8 +24,8 @@ import numpy as np
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.uncertainty import UncertaintyBounds
 from cavshield.verify.adapter import measured_shield_input
-from cavshield.verify.config import UncertaintyBounds
 from cavshield.verify.kinematics import advance, invariant_margin
 
 
@@ -100,7 +100,7 @@ def run_closed_loop(
     step_of_min = np.zeros(batch, dtype=np.int64)
     min_headway = gap.copy()
     emergency = np.zeros(batch, dtype=np.int64)
-    age_steps = int(math.floor(bounds.v2v_max_age / period + 1e-9))
+    age_steps = int(math.floor(bounds.message_age / period + 1e-9))
     history_gap, history_speed, history_travel = [], [], []
     ego_travel = np.zeros(batch)
     for t in range(scenarios.n_steps):
@@ -108,9 +108,9 @@ def run_closed_loop(
         history_speed.append(v_l)
         history_travel.append(ego_travel)
         lag = min(age_steps, t)  # the information is `lag` periods old (none older exists at the start)
-        measured_gap = history_gap[t - lag] + scenarios.gap_error[:, t] * bounds.perception_position_error
+        measured_gap = history_gap[t - lag] + scenarios.gap_error[:, t] * bounds.position_error
         measured_speed = np.maximum(
-            history_speed[t - lag] + scenarios.speed_error[:, t] * bounds.perception_speed_error, 0.0
+            history_speed[t - lag] + scenarios.speed_error[:, t] * bounds.speed_error, 0.0
         )
         inputs = measured_shield_input(
             measured_gap,

@@ -2,8 +2,9 @@
 
 A configuration file is JSON (``.json``) or TOML (``.toml``). Its top-level keys are the fields of
 :class:`cavshield.shield.params.ShieldParams` (``min_headway``, ``brake_ego``, ...), the uncertainty bounds
-(``perception_position_error`` [m], ``perception_speed_error`` [m/s], ``v2v_max_age`` [s]) and an
-optional ``grid`` table with the fields of :class:`GridSpec`. Every key is optional (defaults: the
+(``perception_position_error`` [m], ``perception_speed_error`` [m/s], ``v2v_max_age`` [s], read into the
+fields ``position_error``, ``speed_error``, ``message_age`` of :class:`cavshield.shield.uncertainty.UncertaintyBounds`:
+:data:`BOUND_KEYS`) and an optional ``grid`` table with the fields of :class:`GridSpec`. Every key is optional (defaults: the
 shield's defaults, no uncertainty, the default grid). An unknown key or a bad value raises
 ``ValueError`` naming the key and the file. Example (TOML)::
 
@@ -31,32 +32,7 @@ from typing import Any
 import tomllib
 
 from cavshield.shield.params import ShieldParams
-
-
-@dataclasses.dataclass(frozen=True)
-class UncertaintyBounds:
-    """Bounds on what the shield is told, which the shield must widen its reachable sets by."""
-
-    perception_position_error: float = 0.0  # [m]
-    """Largest error of a perceived headway (either sign)."""
-    perception_speed_error: float = 0.0  # [m/s]
-    """Largest error of a perceived neighbour speed (either sign)."""
-    v2v_max_age: float = 0.0  # [s]
-    """Largest age of a V2V message the shield still uses."""
-
-    def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{field.name} must be a finite number, got {value!r}")
-            if value < 0:
-                raise ValueError(f"{field.name} must be >= 0, got {value!r}")
-
-    @property
-    def is_zero(self) -> bool:
-        """No perception error and no message age."""
-        return all(getattr(self, f.name) == 0 for f in dataclasses.fields(self))
-
+from cavshield.shield.uncertainty import UncertaintyBounds
 
 #: Offsets [m] added to each boundary gap of the grid (see :class:`GridSpec.boundary_offsets`).
 DEFAULT_BOUNDARY_OFFSETS = (-1e-3, -1e-6, 0.0, 1e-9, 1e-6, 1e-4, 1e-2, 1e-1)
@@ -135,14 +111,19 @@ class VerifyConfig:
     def to_dict(self) -> dict[str, Any]:
         """Flat JSON-serialisable form, the same shape as a configuration file."""
         out: dict[str, Any] = dataclasses.asdict(self.shield)
-        out.update(dataclasses.asdict(self.bounds))
+        out.update({key: getattr(self.bounds, field) for key, field in BOUND_KEYS.items()})
         grid = dataclasses.asdict(self.grid)
         out["grid"] = {k: list(v) if isinstance(v, tuple) else v for k, v in grid.items()}
         return out
 
 
 _SHIELD_KEYS = tuple(f.name for f in dataclasses.fields(ShieldParams))
-_BOUND_KEYS = tuple(f.name for f in dataclasses.fields(UncertaintyBounds))
+#: Configuration-file key -> field of :class:`cavshield.shield.uncertainty.UncertaintyBounds`.
+BOUND_KEYS = {
+    "perception_position_error": "position_error",
+    "perception_speed_error": "speed_error",
+    "v2v_max_age": "message_age",
+}
 _GRID_KEYS = tuple(f.name for f in dataclasses.fields(GridSpec))
 
 
@@ -177,8 +158,12 @@ def config_from_mapping(data: Mapping[str, Any], source: str = "config") -> Veri
             elif isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ValueError(f"{source}: key {key!r} must be a number, got {value!r}")
             shield_kwargs[key] = float(value) if key != "allow_unsound" else value
-        elif key in _BOUND_KEYS:
-            bound_kwargs[key] = value
+        elif key in BOUND_KEYS:
+            try:  # validated one by one so that the error names the file's key
+                UncertaintyBounds(**{BOUND_KEYS[key]: value})
+            except ValueError as error:
+                raise ValueError(f"{source}: key {key!r}: {error}") from None
+            bound_kwargs[BOUND_KEYS[key]] = value
         elif key == "grid":
             if not isinstance(value, Mapping):
                 raise ValueError(f"{source}: key 'grid' must be a table/object, got {value!r}")
@@ -187,16 +172,13 @@ def config_from_mapping(data: Mapping[str, Any], source: str = "config") -> Veri
                     raise ValueError(f"{source}: unknown key 'grid.{grid_key}' (known: {', '.join(_GRID_KEYS)})")
                 grid_kwargs[grid_key] = tuple(grid_value) if isinstance(grid_value, list) else grid_value
         else:
-            known = ", ".join(_SHIELD_KEYS + _BOUND_KEYS + ("grid",))
+            known = ", ".join(_SHIELD_KEYS + tuple(BOUND_KEYS) + ("grid",))
             raise ValueError(f"{source}: unknown key {key!r} (known: {known})")
     try:
         shield = ShieldParams(**shield_kwargs)
     except ValueError as error:
         raise ValueError(f"{source}: {error}") from None
-    try:
-        bounds = UncertaintyBounds(**bound_kwargs)
-    except ValueError as error:
-        raise ValueError(f"{source}: key {error}") from None
+    bounds = UncertaintyBounds(**bound_kwargs)
     try:
         grid = GridSpec(**grid_kwargs)
     except (ValueError, TypeError) as error:

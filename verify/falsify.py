@@ -147,7 +147,7 @@ def _sim_config(config: VerifyConfig, spec: EpisodeSpec) -> Any:
 def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: int) -> dict[str, Any]:
     """Run ``len(thetas)`` adversarial episodes as one simulator batch; per-episode results (lists)."""
     from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook, audit_executed_actions
+    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
     from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
     from cavshield.env.simulator import step
     from cavshield.env.vehicles.dynamics import step_distance
@@ -165,12 +165,8 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
     state = _stack_states([initial_state(freeway, 1, np.random.default_rng(s)) for s in seeds[:batch]])
     proposal_rng = np.random.default_rng(seeds[batch])
     sim_rng = np.random.default_rng(seeds[batch + 1])
-    hook = ShieldedHook(
-        params,
-        PerceptionBounds(bounds.perception_position_error, bounds.perception_speed_error, bounds.v2v_max_age),
-        sim_config=sim,
-    )
-    if bounds.perception_position_error > 0 or bounds.perception_speed_error > 0:
+    hook = ShieldedHook(params, bounds, sim_config=sim)
+    if bounds.position_error > 0 or bounds.speed_error > 0:
         hook._rng = ExtremeErrors(int(seeds[batch + 2].generate_state(1)[0]))  # errors at the bounds
     adv = physical_parameters(thetas, spec, params.control_period)
     n_cav = freeway.n_cav
@@ -201,7 +197,6 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
         cutter = np.where(cutter < 0, cand, cutter)
     cut_started = np.full(batch, -1.0)  # time the cut-in started, -1 if not (yet)
 
-    cavs = np.arange(n_cav)
     responsible = np.zeros((batch, n_cav, 2), dtype=bool)
     previous_leader = np.full((batch, n_cav, 2), -2, dtype=np.int64)
     previous_target = state.target_lane[:, :n_cav].copy()

@@ -319,12 +319,13 @@ class BatchedEnv:
         self.n_vehicles = freeway.n_vehicles
         self._noisy_shield = False
         if self.shielded:
-            from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook  # the shield helper's adapter
+            from cavshield.env.safety.proven_shield import ShieldedHook
+            from cavshield.shield.uncertainty import UncertaintyBounds
 
             sensors = observation.sensors
             self._noisy_shield = sensors.noisy
             if sensors.noisy:  # the shield measures its neighbours within the own sensors' error bounds
-                self._shield_bounds = PerceptionBounds(
+                self._shield_bounds = UncertaintyBounds(
                     position_error=sensors.distance_error_bound, speed_error=sensors.speed_error_bound
                 )
             self.hook = ShieldedHook(params, sim_config=sim)  # replaced by a seeded noisy hook in reset()

@@ -7,7 +7,7 @@ leader in ``l`` (``LEADER_SOURCE``), the leaders in ``l - 1`` / ``l + 1`` and th
 the neighbours' speeds. It then runs the scene-level Φ (:func:`cavshield.shield.priority.map_scene`) over the slots
 in slot order with the valid CAVs participating (CAV slots come first: slot order = priority).
 
-Uncertainty (:class:`PerceptionBounds`): every neighbour's gap and speed become boxes widened by the
+Uncertainty (:class:`cavshield.shield.uncertainty.UncertaintyBounds`): every neighbour's gap and speed become boxes widened by the
 perception error bounds; a V2V age ``message_age`` widens them further by the reachable spread of a
 neighbour over that age (the box a CAV would get from a measurement that old, propagated to now,
 contains the true state, and is contained in the truth widened by that spread on both sides). With
@@ -23,7 +23,6 @@ what each CAV executed (the exact predicate, not what the CAV perceived): see :c
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import numpy as np
@@ -38,30 +37,13 @@ from cavshield.shield.params import ShieldParams
 from cavshield.shield.priority import SceneDecision, map_scene
 from cavshield.shield.reachability import Box, braking_travel
 from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
+from cavshield.shield.uncertainty import UncertaintyBounds
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
 #: Lane of each role relative to the vehicle's (source) lane.
 _ROLE_OFFSET = np.array([0, -1, +1, -1, +1], dtype=np.int64)
 #: Tolerance of the audit's comparisons of accelerations with their bounds (float noise only). [m/s^2]
 AUDIT_ACCEL_TOLERANCE = 1e-9
-
-
-@dataclasses.dataclass(frozen=True)
-class PerceptionBounds:
-    """Bounds on what a CAV knows about its neighbours."""
-
-    position_error: float = 0.0  # [m]
-    """Bound on the error of a perceived gap."""
-    speed_error: float = 0.0  # [m/s]
-    """Bound on the error of a perceived speed."""
-    message_age: float = 0.0  # [s]
-    """Largest age of the information (V2V latency); the boxes are widened by the reachable spread."""
-
-    def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"PerceptionBounds.{field.name} must be a finite number >= 0, got {value!r}")
 
 
 def running_code(state: TrafficState) -> np.ndarray:
@@ -95,7 +77,7 @@ def build_inputs(
     proposed: np.ndarray,
     desired_accel: np.ndarray,
     params: ShieldParams,
-    bounds: PerceptionBounds = PerceptionBounds(),
+    bounds: UncertaintyBounds = UncertaintyBounds(),
     rng: np.random.Generator | None = None,
 ) -> ShieldInput:
     """The shield's inputs for every slot ``(B, N)`` (module docstring); ``rng`` perturbs the measurements."""
@@ -164,7 +146,7 @@ class ShieldedHook:
 
     Args:
         params: shield parameters.
-        perception_bounds: error bounds / message age of the neighbours' information.
+        bounds: perception error bounds / message age of the neighbours' information.
         sim_config: optional :class:`cavshield.env.simulator.SimConfig`, checked with :func:`check_sim_config`.
         mpc: plan and verify every lane change with :class:`cavshield.shield.mpc.LaneChangeMPC` (rule 4, on by
             default as DESIGN.md asks). Rule 1 already exhibits a verified plan (braking at -b_normal), so
@@ -180,7 +162,7 @@ class ShieldedHook:
     def __init__(
         self,
         params: ShieldParams = ShieldParams(),
-        perception_bounds: PerceptionBounds = PerceptionBounds(),
+        bounds: UncertaintyBounds = UncertaintyBounds(),
         *,
         sim_config: Any = None,
         mpc: bool = True,
@@ -188,12 +170,12 @@ class ShieldedHook:
     ) -> None:
         if not isinstance(params, ShieldParams):
             raise ValueError(f"ShieldedHook: params must be ShieldParams, got {type(params).__name__}")
-        if not isinstance(perception_bounds, PerceptionBounds):
-            raise ValueError("ShieldedHook: perception_bounds must be PerceptionBounds")
+        if not isinstance(bounds, UncertaintyBounds):
+            raise ValueError(f"ShieldedHook: bounds must be UncertaintyBounds, got {type(bounds).__name__}")
         if sim_config is not None:
             check_sim_config(params, sim_config)
         self.params = params
-        self.bounds = perception_bounds
+        self.bounds = bounds
         self._rng = None if noise_seed is None else np.random.default_rng(noise_seed)
         self._verifier = None
         if mpc:

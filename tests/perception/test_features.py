@@ -66,3 +66,14 @@ def test_bounds_from_fusion_evaluation():
         {"errors": errors, "lane_accuracy": 0.98, "recall": 0.9, "matched": 10}, worst_case=True
     )
     assert worst.distance_error_bound == 1.0 and worst.quantile == 1.0  # the "max" entries
+
+
+def test_bounds_hand_the_position_bound_to_the_shield():
+    """The shield's position error is the larger of the distance and longitudinal quantiles; speed and age are the caller's."""
+    from cavshield.shield.uncertainty import UncertaintyBounds
+
+    b = PerceptionBounds(0.4, 0.6, 0.3, 0.1, 0.0, 0.05)
+    assert b.position_error_bound == 0.6
+    assert b.uncertainty_bounds() == UncertaintyBounds(position_error=0.6)
+    assert b.uncertainty_bounds(speed_error=0.5, message_age=0.2) == UncertaintyBounds(0.6, 0.5, 0.2)
+    assert PerceptionBounds(0.7, 0.6, 0.3, 0.1, 0.0, 0.05).uncertainty_bounds().position_error == 0.7

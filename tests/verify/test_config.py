@@ -82,7 +82,7 @@ def test_toml_and_json_give_the_same_configuration(tmp_path):
     )
     a, b = load_config(toml_path), load_config(json_path)
     assert a == b
-    assert a.shield.min_headway == 20.0 and a.bounds.perception_speed_error == 0.5
+    assert a.shield.min_headway == 20.0 and a.bounds.speed_error == 0.5
     assert a.grid.n_speed == 11 and a.grid.switch_fractions == (0.5,)
 
 
@@ -104,3 +104,19 @@ def test_missing_file_and_bad_syntax(tmp_path):
     bad.write_text("min_headway = = 3\n")
     with pytest.raises(ValueError, match="bad.toml"):
         load_config(bad)
+
+
+def test_bound_keys_fill_the_shield_uncertainty_bounds():
+    """Each file key of the uncertainty bounds fills its UncertaintyBounds field, and to_dict writes the file keys."""
+    from cavshield.shield.uncertainty import UncertaintyBounds as ShieldBounds
+
+    config = config_from_mapping({"perception_position_error": 0.5, "perception_speed_error": 0.2, "v2v_max_age": 0.1})
+    assert isinstance(config.bounds, ShieldBounds)
+    assert config.bounds == ShieldBounds(position_error=0.5, speed_error=0.2, message_age=0.1)
+    written = config.to_dict()
+    assert (written["perception_position_error"], written["perception_speed_error"], written["v2v_max_age"]) == (
+        0.5,
+        0.2,
+        0.1,
+    )
+    assert not {"position_error", "speed_error", "message_age"} & set(written)

@@ -8,7 +8,6 @@ import pytest
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.safety.hook import ShieldOutput, Unshielded
 from cavshield.env.safety.proven_shield import (
-    PerceptionBounds,
     ShieldedHook,
     audit_executed_actions,
     build_inputs,
@@ -20,6 +19,7 @@ from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.mapping import Role
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.uncertainty import UncertaintyBounds
 from tests.env._states import make_state
 
 P = ShieldParams()
@@ -41,7 +41,7 @@ def test_perception_bounds_widen_the_boxes():
     """Error bounds and message age widen gap and speed boxes around the truth (which stays inside)."""
     state = make_state([[100.0, 150.0]], [[1, 1]], speed=[[20.0, 18.0]])
     nb = find_neighbours(state, 3)
-    bounds = PerceptionBounds(position_error=1.0, speed_error=0.5, message_age=0.2)
+    bounds = UncertaintyBounds(position_error=1.0, speed_error=0.5, message_age=0.2)
     inputs = build_inputs(state, nb, np.zeros((1, 2), np.int64), np.zeros((1, 2)), P, bounds)
     lo, hi = inputs.gap.lo[0, 0, 0], inputs.gap.hi[0, 0, 0]
     spread = 18.5 * 0.2 + 3 * 0.04 / 2 - (17.5 * 0.2 - 6 * 0.04 / 2)  # accelerate vs brake from the speed box
@@ -83,7 +83,7 @@ def test_audit_flags_unshielded_violation():
 
 
 def run_freeway(
-    density, cav_ratio, steps, batch, seed, bounds=PerceptionBounds(), noise_seed=None, hard_brake_rate=0.0, hook=None
+    density, cav_ratio, steps, batch, seed, bounds=UncertaintyBounds(), noise_seed=None, hard_brake_rate=0.0, hook=None
 ):
     """Closed loop in env with uniformly random CAV proposals through the hook; returns the counters."""
     fw = FreewayConfig(n_vehicles=30, cav_ratio=cav_ratio, density=density, shield=P)
@@ -136,7 +136,7 @@ def test_freeway_random_proposals_are_never_unsafe(density, cav_ratio):
 
 def test_freeway_with_perception_noise_and_hard_braking():
     """With measurement noise inside the bounds, V2V age and HDV hard braking, nothing unsafe is executed."""
-    bounds = PerceptionBounds(position_error=1.0, speed_error=0.5, message_age=0.1)
+    bounds = UncertaintyBounds(position_error=1.0, speed_error=0.5, message_age=0.1)
     counts = run_freeway(0.3, 0.5, steps=150, batch=2, seed=7, bounds=bounds, noise_seed=3, hard_brake_rate=0.05)
     print(counts)
     assert counts["unsafe"] == 0 and counts["cav_at_fault"] == 0 and counts["lost_invariant"] == 0
