@@ -6,8 +6,8 @@ deceleration the target lane's follower would need behind the ego. A recurrent n
 compute these from the raw observation, but from the few thousand gradient steps a run affords here it
 learns them poorly (a critic's lane-change advantages came out ~40 times smaller than counterfactual
 roll-outs measure, README "Fourth round"). These features give both networks the quantities directly. They are a deterministic
-function of the observation vector itself (``cavshield.env.sensing.observation`` layout: own speed and desired speed, and
-the own-sensor slots ahead/behind in the own/left/right lane), so the policy stays decentralised and uses
+function of the observation vector itself, read through ``cavshield.env.sensing.observation.ObservationLayout.decode``
+(own speed and desired speed, and the own-sensor slots ahead/behind in the own/left/right lane), so the policy stays decentralised and uses
 exactly what its own sensors report, noise included — not the ground truth the rule baselines read.
 
 Appended features (``INCENTIVE_SIZE`` = 8, each divided by ``accel_scale`` and clipped to [-1, 1]):
@@ -39,37 +39,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.sensing.observation import DESIRED_SPEED_INDEX, SENSOR_START, ObservationConfig
-from cavshield.env.sensing.sensors import N_SLOTS, SLOT_NAMES
+from cavshield.env.sensing.observation import DecodedObservation, ObservationConfig, ObservationLayout
+from cavshield.env.sensing.sensors import Slot
 from cavshield.env.state import VEHICLE_LENGTH
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration, not_zero
 
 #: Number of appended incentive features.
 INCENTIVE_SIZE = 8
-_AHEAD_OWN, _AHEAD_LEFT, _AHEAD_RIGHT, _BEHIND_OWN, _BEHIND_LEFT, _BEHIND_RIGHT = (
-    SLOT_NAMES.index(name)
-    for name in ("ahead_own", "ahead_left", "ahead_right", "behind_own", "behind_left", "behind_right")
-)
-#: Per-slot features used (``cavshield.env.sensing.observation`` layout: 0 present, 2 gap / R_s, 4 rel_speed / speed_scale).
-_PRESENT, _GAP, _REL_SPEED = 0, 2, 4
-#: Own-state flags: a lane exists to the left, to the right.
-_LEFT_EXISTS, _RIGHT_EXISTS = 7, 8
-#: Own-state flags: changing lane to the left, to the right.
-_CHANGING_LEFT, _CHANGING_RIGHT = 5, 6
 
 
-def _slot(features: np.ndarray, feature: int, slot: int) -> np.ndarray:
-    """Feature ``feature`` of own-sensor slot ``slot`` (feature-major block at ``SENSOR_START``)."""
-    return features[..., SENSOR_START + N_SLOTS * feature + slot]
-
-
-def sensed_neighbour(features: np.ndarray, slot: int, config: ObservationConfig = ObservationConfig()):
-    """``(present, bumper gap [m], speed [m/s])`` of the vehicle in own-sensor slot ``slot`` of observations
-    ``(..., F)`` (float64); the gap is ``+inf`` where nothing is sensed."""
-    f = np.asarray(features, dtype=np.float64)
-    present = _slot(f, _PRESENT, slot) > 0.5
-    gap = np.where(present, _slot(f, _GAP, slot) * config.sensors.sensor_range, np.inf)
-    return present, gap, f[..., 0] * config.speed_scale + _slot(f, _REL_SPEED, slot) * config.speed_scale
+def sensed_neighbour(obs: DecodedObservation, slot: int):
+    """``(present, bumper gap [m], speed [m/s])`` of the vehicle in own-sensor ``slot``
+    (``cavshield.env.sensing.sensors.Slot``) of decoded observations (float64, shape ``(...)``); the gap is
+    ``+inf`` where nothing is sensed, the speed is own speed plus the sensed relative speed."""
+    present = obs.sensor_present[..., slot]
+    gap = np.where(present, obs.sensor_gap[..., slot], np.inf)
+    return present, gap, obs.speed + obs.sensor_rel_speed[..., slot]
 
 
 def incentive_features(
@@ -83,23 +68,26 @@ def incentive_features(
     ``config`` must be the observation's configuration (its scales and sensor range decode the vector);
     ``vehicle_length`` [m] turns sensed bumper-to-bumper gaps into IDM's centre distances.
     """
-    f = np.asarray(features, dtype=np.float64)
-    v_scale, a_scale = config.speed_scale, config.accel_scale
-    speed = f[..., 0] * v_scale
-    desired = np.maximum(f[..., DESIRED_SPEED_INDEX] * v_scale, 1e-3)
+    return _incentives(ObservationLayout(config).decode(features), config.accel_scale, idm, vehicle_length)
+
+
+def _incentives(obs: DecodedObservation, a_scale: float, idm: IDMParams, vehicle_length: float) -> np.ndarray:
+    """:func:`incentive_features` of decoded observations; ``a_scale`` [m/s^2] divides the accelerations."""
+    speed = obs.speed
+    desired = np.maximum(obs.desired_speed, 1e-3)
 
     def neighbour(slot):
-        present, gap, neighbour_speed = sensed_neighbour(f, slot, config)
+        present, gap, neighbour_speed = sensed_neighbour(obs, slot)
         return present, centre_distance(gap, vehicle_length, vehicle_length), neighbour_speed
 
     def behind_leader(slot):
         _, distance, lead_speed = neighbour(slot)
         return idm_acceleration(speed, desired, distance, lead_speed, idm)
 
-    own = behind_leader(_AHEAD_OWN)
-    left_exists, right_exists = f[..., _LEFT_EXISTS] > 0.5, f[..., _RIGHT_EXISTS] > 0.5
-    gain_left = np.where(left_exists, (behind_leader(_AHEAD_LEFT) - own) / a_scale, -1.0)
-    gain_right = np.where(right_exists, (behind_leader(_AHEAD_RIGHT) - own) / a_scale, -1.0)
+    own = behind_leader(Slot.AHEAD_OWN)
+    left_exists, right_exists = obs.left_lane_exists, obs.right_lane_exists
+    gain_left = np.where(left_exists, (behind_leader(Slot.AHEAD_LEFT) - own) / a_scale, -1.0)
+    gain_right = np.where(right_exists, (behind_leader(Slot.AHEAD_RIGHT) - own) / a_scale, -1.0)
 
     def interaction(follower_speed, distance, leader_speed):
         """-a (d*/d)^2 of a follower at ``distance`` behind a leader (0 for a free road, d = inf)."""
@@ -116,10 +104,10 @@ def incentive_features(
         before = interaction(follower_speed, np.where(counted, d_follower + d_leader, np.inf), leader_speed)
         return np.where(counted, after, 0.0) / a_scale, np.where(counted, after - before, 0.0) / a_scale
 
-    cut_in_left, change_left = follower_terms(_BEHIND_LEFT, _AHEAD_LEFT, left_exists)
-    cut_in_right, change_right = follower_terms(_BEHIND_RIGHT, _AHEAD_RIGHT, right_exists)
-    present, d_old, old_speed = neighbour(_BEHIND_OWN)
-    _, d_lead, lead_speed = neighbour(_AHEAD_OWN)
+    cut_in_left, change_left = follower_terms(Slot.BEHIND_LEFT, Slot.AHEAD_LEFT, left_exists)
+    cut_in_right, change_right = follower_terms(Slot.BEHIND_RIGHT, Slot.AHEAD_RIGHT, right_exists)
+    present, d_old, old_speed = neighbour(Slot.BEHIND_OWN)
+    _, d_lead, lead_speed = neighbour(Slot.AHEAD_OWN)
     old_gain = (
         np.where(
             present,
@@ -149,19 +137,22 @@ def mobil_proposals(
     threshold`` Δa_th [m/s^2]; right wins when both are (MOBIL's order in highway-env). Everything is read
     from the sensor slots, noise and range included, so this is the rule a CAV without ground truth can run.
 
-    >>> f = np.zeros(215, np.float32); f[0], f[13], f[7] = 0.5, 0.75, 1.0  # 20 m/s, wants 30, a left lane
-    >>> f[14], f[14 + 12], f[14 + 24] = 1.0, 0.2, -5 / 40      # a leader 20 m ahead, 5 m/s slower
-    >>> mobil_proposals(f[None]).tolist()                      # the free left lane pays: CL
+    >>> from cavshield.env.sensing.observation import OwnFeature as Own, SensorFeature as Sensor
+    >>> layout = ObservationLayout(); f = np.zeros(layout.size, np.float32)
+    >>> f[Own.SPEED], f[Own.DESIRED_SPEED], f[Own.LEFT_LANE_EXISTS] = 0.5, 0.75, 1.0  # 20 m/s, wants 30, a left lane
+    >>> for feature, value in ((Sensor.PRESENT, 1.0), (Sensor.GAP, 0.2), (Sensor.REL_SPEED, -5 / 40)):
+    ...     f[layout.sensor_index(feature, Slot.AHEAD_OWN)] = value  # a leader 20 m ahead, 5 m/s slower
+    >>> mobil_proposals(f[None]).tolist()  # the free left lane pays: CL
     [1]
     """
     from cavshield.shield.actions import Behaviour
 
-    f = np.asarray(features)
-    inc = incentive_features(f, config).astype(np.float64) * config.accel_scale
+    obs = ObservationLayout(config).decode(features)
+    inc = _incentives(obs, config.accel_scale, IDMParams(), VEHICLE_LENGTH).astype(np.float64) * config.accel_scale
     polite_left = politeness * (inc[..., 5] + inc[..., 7])
     polite_right = politeness * (inc[..., 6] + inc[..., 7])
-    left_ok = (f[..., _LEFT_EXISTS] > 0.5) & (inc[..., 3] >= -max_braking) & (inc[..., 1] + polite_left >= threshold)
-    right_ok = (f[..., _RIGHT_EXISTS] > 0.5) & (inc[..., 4] >= -max_braking) & (inc[..., 2] + polite_right >= threshold)
+    left_ok = obs.left_lane_exists & (inc[..., 3] >= -max_braking) & (inc[..., 1] + polite_left >= threshold)
+    right_ok = obs.right_lane_exists & (inc[..., 4] >= -max_braking) & (inc[..., 2] + polite_right >= threshold)
     proposal = np.where(right_ok, int(Behaviour.CR), np.where(left_ok, int(Behaviour.CL), int(Behaviour.KL)))
     return proposal.astype(np.int64)
 

@@ -31,8 +31,8 @@ A follower's desired speed is not observed; v̂0 inverts IDM's steady state behi
 sensed closing speed), clipped to [v, v + ``speed_cap``]; a follower closer than d* is held up by at
 least ``speed_cap``. Safety (as MOBIL's b_safe): neither the CAV behind the new leader nor the new
 follower behind the CAV may need to brake harder than ``max_braking`` (IDM accelerations; Φ still checks
-every change). Everything comes from the own sensor slots (``cavshield.env.sensing.observation`` layout), noise and range
-included, so this is a rule a CAV runs without ground truth; the sensor range (100 m) covers L.
+every change). Everything comes from the own sensor slots (read with
+``cavshield.env.sensing.observation.ObservationLayout.decode``), noise and range included, so this is a rule a CAV runs without ground truth; the sensor range (100 m) covers L.
 
 On validation scenarios (seed 777, 256 episodes) the same rule on the ground truth with the true desired
 speeds is +0.0245 m/s faster than IDM + MOBIL at +0.0005 of gap acceptance's comfort; from the own
@@ -43,22 +43,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.sensing.observation import DESIRED_SPEED_INDEX, ObservationConfig
+from cavshield.env.sensing.observation import DecodedObservation, ObservationConfig, ObservationLayout
+from cavshield.env.sensing.sensors import Slot
 from cavshield.env.state import VEHICLE_LENGTH
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
-from cavshield.planner.incentive_features import (
-    _AHEAD_LEFT,
-    _AHEAD_OWN,
-    _AHEAD_RIGHT,
-    _BEHIND_LEFT,
-    _BEHIND_OWN,
-    _BEHIND_RIGHT,
-    _CHANGING_LEFT,
-    _CHANGING_RIGHT,
-    _LEFT_EXISTS,
-    _RIGHT_EXISTS,
-    sensed_neighbour,
-)
+from cavshield.planner.incentive_features import sensed_neighbour
 from cavshield.shield.actions import Behaviour
 
 #: Default θ: distance [m] a change must gain in the time left (our choice, README "Seventh round").
@@ -113,12 +102,29 @@ def speed_gain_values(
     ``-inf`` where the lane does not exist or the change fails the braking test. ``remaining_time`` τ [s]
     broadcasts against ``features.shape[:-1]``; a change whose own gain G_k is below ``min_own_gain`` [m/s]
     is not considered."""
-    f = np.asarray(features, dtype=np.float64)
-    speed = f[..., 0] * config.speed_scale
-    desired = np.maximum(f[..., DESIRED_SPEED_INDEX] * config.speed_scale, 1e-3)
+    obs = ObservationLayout(config).decode(features)
+    return _speed_gain_values(
+        obs, remaining_time, politeness, look_ahead, speed_cap, max_braking, min_own_gain, idm, vehicle_length
+    )
+
+
+def _speed_gain_values(
+    obs: DecodedObservation,
+    remaining_time: np.ndarray,
+    politeness: float,
+    look_ahead: float,
+    speed_cap: float,
+    max_braking: float,
+    min_own_gain: float,
+    idm: IDMParams,
+    vehicle_length: float,
+) -> np.ndarray:
+    """:func:`speed_gain_values` of decoded observations."""
+    speed = obs.speed
+    desired = np.maximum(obs.desired_speed, 1e-3)
 
     def sensed(slot):
-        return sensed_neighbour(f, slot, config)
+        return sensed_neighbour(obs, slot)
 
     def anticipated(v0, gap, leader_speed):
         return np.where(gap < look_ahead, np.minimum(v0, leader_speed), v0)
@@ -126,10 +132,10 @@ def speed_gain_values(
     def centre(gap):
         return centre_distance(gap, vehicle_length, vehicle_length)
 
-    _, lead_gap, lead_speed = sensed(_AHEAD_OWN)
+    _, lead_gap, lead_speed = sensed(Slot.AHEAD_OWN)
     own_now = anticipated(desired, lead_gap, lead_speed)
     # the old follower: now behind the CAV, after the change behind the CAV's leader
-    fol_present, fol_gap, fol_speed = sensed(_BEHIND_OWN)
+    fol_present, fol_gap, fol_speed = sensed(Slot.BEHIND_OWN)
     fol_v0 = estimated_desired_speed(fol_speed, centre(fol_gap), speed, idm, speed_cap)
     gap_after = fol_gap + vehicle_length + lead_gap  # inf without a leader
     old_gain = np.where(
@@ -139,9 +145,9 @@ def speed_gain_values(
     )
     tau = np.asarray(remaining_time, dtype=np.float64)
     values = []
-    for exists_index, ahead, behind in (
-        (_LEFT_EXISTS, _AHEAD_LEFT, _BEHIND_LEFT),
-        (_RIGHT_EXISTS, _AHEAD_RIGHT, _BEHIND_RIGHT),
+    for exists, ahead, behind in (
+        (obs.left_lane_exists, Slot.AHEAD_LEFT, Slot.BEHIND_LEFT),
+        (obs.right_lane_exists, Slot.AHEAD_RIGHT, Slot.BEHIND_RIGHT),
     ):
         _, k_gap, k_speed = sensed(ahead)
         new_present, new_gap, new_speed = sensed(behind)
@@ -160,7 +166,7 @@ def speed_gain_values(
             & (own_k - own_now >= min_own_gain)
         )
         value = tau * ((own_k - own_now) + politeness * (old_gain - new_loss))
-        values.append(np.where((f[..., exists_index] > 0.5) & safe, value, -np.inf))
+        values.append(np.where(exists & safe, value, -np.inf))
     return np.stack(values, axis=-1)
 
 
@@ -178,16 +184,21 @@ def speed_gain_proposals(
     """``(..., )`` int64 behaviour proposals: the adjacent lane with the largest V_k if V_k > ``threshold`` θ
     [m] (left on a tie), else KL; CAVs already changing lane keep proposing KL.
 
-    >>> f = np.zeros(215, np.float32); f[0], f[13], f[7] = 0.5, 0.75, 1.0  # 20 m/s, wants 30, a left lane
-    >>> f[14], f[14 + 12], f[14 + 24] = 1.0, 0.2, 0.0          # a leader 20 m ahead at 20 m/s
+    >>> from cavshield.env.sensing.observation import OwnFeature as Own, SensorFeature as Sensor
+    >>> layout = ObservationLayout(); f = np.zeros(layout.size, np.float32)
+    >>> f[Own.SPEED], f[Own.DESIRED_SPEED], f[Own.LEFT_LANE_EXISTS] = 0.5, 0.75, 1.0  # 20 m/s, wants 30, a left lane
+    >>> f[layout.sensor_index(Sensor.PRESENT, Slot.AHEAD_OWN)] = 1.0  # a leader 20 m ahead at 20 m/s
+    >>> f[layout.sensor_index(Sensor.GAP, Slot.AHEAD_OWN)] = 0.2
     >>> speed_gain_proposals(f[None], np.array([50.0])).tolist()  # 50 s x 10 m/s = 500 m > 120 m: CL
     [1]
     >>> speed_gain_proposals(f[None], np.array([10.0])).tolist()  # 10 s x 10 m/s = 100 m: KL
     [0]
     """
-    f = np.asarray(features)
-    values = speed_gain_values(f, remaining_time, politeness, look_ahead, speed_cap, max_braking, min_own_gain, config)
-    changing = (f[..., _CHANGING_LEFT] > 0.5) | (f[..., _CHANGING_RIGHT] > 0.5)
+    obs = ObservationLayout(config).decode(features)
+    values = _speed_gain_values(
+        obs, remaining_time, politeness, look_ahead, speed_cap, max_braking, min_own_gain, IDMParams(), VEHICLE_LENGTH
+    )
+    changing = obs.changing_left | obs.changing_right
     best = np.where(values[..., 1] > values[..., 0], 1, 0)
     best_value = np.take_along_axis(values, best[..., None], axis=-1)[..., 0]
     accept = (best_value > threshold) & ~changing

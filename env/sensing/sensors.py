@@ -55,6 +55,7 @@ numba-compiled scalar loop of the same formulas (default when numba is installed
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from typing import Any
 
@@ -64,10 +65,22 @@ from cavshield.env.compiled import backend_of, compile_kernel
 from cavshield.env.neighbours import Neighbours
 from cavshield.env.state import TrafficState
 
+
+class Slot(enum.IntEnum):
+    """Index of each detection slot of an ego: {ahead, behind} x {own, left, right} lane."""
+
+    AHEAD_OWN = 0
+    AHEAD_LEFT = 1
+    AHEAD_RIGHT = 2
+    BEHIND_OWN = 3
+    BEHIND_LEFT = 4
+    BEHIND_RIGHT = 5
+
+
 #: Number of detection slots per ego: {ahead, behind} x {own, left, right} lane.
-N_SLOTS = 6
+N_SLOTS = len(Slot)
 #: Slot names, in slot order.
-SLOT_NAMES = ("ahead_own", "ahead_left", "ahead_right", "behind_own", "behind_left", "behind_right")
+SLOT_NAMES = tuple(slot.name.lower() for slot in Slot)
 #: Lane offset of every slot relative to the ego's lane (left = -1, lane 0 is leftmost).
 SLOT_LANE_OFFSET = np.array([0, -1, 1, 0, -1, 1], dtype=np.int64)
 #: True for the slots that look ahead.

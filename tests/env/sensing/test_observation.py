@@ -201,3 +201,174 @@ def test_module_doctests():
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.failed == 0, module.__name__
     assert doctest.testmod(cavshield.env.sensing.sensors).attempted >= 3
+
+
+# ---- ObservationLayout / decode ---------------------------------------------------------------------
+
+ROUND_TRIP_CONFIGS = [
+    ObservationConfig(),
+    ObservationConfig(
+        sensors=SensorConfig(distance_noise_std=0.4, angle_noise_std=0.02, speed_noise_std=0.3),
+        v2v=V2VConfig(loss_prob=0.3, latency_steps=2, max_age_steps=5),
+    ),
+    ObservationConfig(share_vision=False, share_actions=False, speed_scale=30.0, accel_scale=4.0),
+    ObservationConfig(sensors=SensorConfig(sensor_range=60.0), v2v=V2VConfig(comm_range=150.0, latency_steps=0)),
+]
+
+
+def moving_layer(config, seed, batch=3):
+    """A sensing + V2V layer that has followed 12 control steps of moving freeway traffic (random actions)."""
+    from cavshield.env.agents.batched import BatchedEnv, SensingAndV2V
+    from cavshield.env.scenarios.freeway import FreewayConfig
+
+    freeway = FreewayConfig(n_vehicles=20, cav_ratio=0.6, density=0.4)
+    env = BatchedEnv(freeway=freeway, batch_size=batch, shielded=False, seed=seed)
+    layer = SensingAndV2V(config, batch, freeway.n_cav, N_LANES, LC_DURATION, LANE_WIDTH)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    layer.reset()
+    for t in range(12):  # messages of several send times are held
+        if t % 3 == 0:
+            env.step(rng.integers(0, 3, (batch, freeway.n_cav)))
+        layer.step(env.state, find_neighbours(env.state, N_LANES), rng)
+    return env.state, layer
+
+
+def saturated(value, scale):
+    """What the encoder's [-1, 1] clip leaves of ``value`` after decoding with ``scale``."""
+    return np.clip(np.asarray(value, dtype=np.float64) / scale, -1.0, 1.0) * scale
+
+
+@pytest.mark.parametrize("config_index", range(len(ROUND_TRIP_CONFIGS)))
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_decode_returns_what_build_observation_encoded(config_index, backend):
+    """decode(observe(state)) gives back, in SI units, the own state, detections and received messages that were
+    encoded (up to float32 round-off and the [-1, 1] clip), for several configurations, on both backends."""
+    from cavshield.env.sensing import observation
+    from cavshield.env.sensing.observation import ObservationLayout
+
+    if backend == "numba" and observation.DEFAULT_BACKEND != "numba":
+        pytest.skip("numba is not installed or disabled: only the numpy observation exists")
+    config = ROUND_TRIP_CONFIGS[config_index]
+    state, layer = moving_layer(config, seed=5 + config_index)
+    obs = layer.observe(state, backend=backend)
+    det, rec = layer.detections, layer.channel.received(layer.vision_at)
+    layout = ObservationLayout(config)
+    got = layout.decode(obs.features)
+    n_cav = det.shape[1]
+    alive = obs.mask
+    c = slice(0, n_cav)
+    v_s, a_s, r_s, r_v = config.speed_scale, config.accel_scale, layout.sensor_length_scale, layout.v2v_length_scale
+
+    def check(name, expected, scale=1.0, where=None, fill=0):
+        """Decoded field ``name`` equals ``expected``, and ``fill`` where the agent slot is empty or ``where`` is False."""
+        where = alive if where is None else where
+        keep = where & np.reshape(alive, alive.shape + (1,) * (where.ndim - alive.ndim))
+        expected = np.where(keep, expected, fill)
+        actual = getattr(got, name)
+        assert actual.shape == expected.shape, name
+        if actual.dtype == bool or actual.dtype == np.int64:
+            np.testing.assert_array_equal(actual, expected, err_msg=name)
+        else:
+            np.testing.assert_allclose(actual, expected, rtol=2e-6, atol=2e-6 * scale, err_msg=name)
+
+    lane, own_speed = state.lane[:, c], state.speed[:, c]
+    check("speed", saturated(own_speed, v_s), v_s)
+    check("accel", saturated(state.accel[:, c], a_s), a_s)
+    check("lane_position", lane / (N_LANES - 1))
+    check("lateral_offset", saturated(state.d[:, c] - lane * LANE_WIDTH, LANE_WIDTH), LANE_WIDTH)
+    check("lane_change_progress", saturated(state.lane_change_elapsed[:, c] / LC_DURATION, 1.0))
+    check("changing_left", state.target_lane[:, c] < lane)
+    check("changing_right", state.target_lane[:, c] > lane)
+    check("left_lane_exists", lane > 0)
+    check("right_lane_exists", lane < N_LANES - 1)
+    check("behaviour", np.clip(state.behaviour[:, c], 0, 3), fill=-1)
+    check("desired_speed", saturated(state.desired_speed[:, c], v_s), v_s)
+
+    m = det.present
+    check("sensor_present", m, where=m)
+    for name, scale in (("distance", r_s), ("gap", r_s), ("arc_offset", r_s), ("rel_speed", v_s)):
+        check(f"sensor_{name}", saturated(getattr(det, name), scale), scale, where=m)
+    check("sensor_alpha", det.alpha, math.pi, where=m)
+    check("sensor_rotation", det.rotation, math.pi, where=m)
+
+    p = rec.present
+    length = state.road_length[:, None, None]
+    offset = (rec.s - state.s[:, c, None] + 0.5 * length) % length - 0.5 * length
+    check("sender_present", p, where=p)
+    check("sender_age", saturated(rec.age, layout.age_scale), layout.age_scale, where=p)
+    check("sender_arc_offset", saturated(offset, r_v), r_v, where=p)
+    check("sender_lane_offset", rec.lane - lane[..., None], 2.0, where=p)
+    check("sender_rel_speed", saturated(rec.speed - own_speed[..., None], v_s), v_s, where=p)
+    check("sender_accel", saturated(rec.accel, a_s), a_s, where=p)
+    check("sender_lane_change_progress", saturated(rec.lane_change_elapsed / LC_DURATION, 1.0), where=p)
+    check("shared_action", np.clip(rec.behaviour, 0, 3), where=p & config.share_actions, fill=-1)
+
+    vis = rec.vision
+    vm = vis.present & p[..., None] & config.share_vision
+    check("shared_present", vm, where=vm)
+    check("shared_lane_offset", vis.lane - lane[..., None, None], 2.0, where=vm)
+    check("shared_arc_offset", saturated(offset[..., None] + vis.arc_offset, r_v), r_v, where=vm)
+    check("shared_distance", saturated(vis.distance, r_s), r_s, where=vm)
+    rel = vis.rel_speed + (rec.speed - own_speed[..., None])[..., None]
+    check("shared_rel_speed", saturated(rel, v_s), v_s, where=vm)
+    check("shared_alpha", vis.alpha, math.pi, where=vm)
+    check("shared_rotation", vis.rotation, math.pi, where=vm)
+    # not vacuous: vehicles were sensed, messages held, and (when shared) detections received
+    assert (m & alive[..., None]).any() and (p & alive[..., None]).any()
+    assert (vm & alive[..., None, None]).any() == config.share_vision
+
+
+def test_layout_indices_address_what_decode_reads():
+    """Each index helper points at the feature that decode reads into the matching named field."""
+    from cavshield.env.sensing.observation import (
+        ObservationLayout,
+        OwnFeature,
+        SenderFeature,
+        SensorFeature,
+        SharedFeature,
+    )
+    from cavshield.env.sensing.sensors import Slot
+
+    layout = ObservationLayout(ObservationConfig(sensors=SensorConfig(sensor_range=80.0)))
+    f = np.zeros(OBS_SIZE, np.float32)
+    f[OwnFeature.DESIRED_SPEED] = 0.75  # 30 m/s at speed_scale 40
+    f[layout.sensor_index(SensorFeature.GAP, Slot.BEHIND_LEFT)] = 0.25  # 20 m at R_s = 80 m
+    f[layout.sender_index(2, SenderFeature.ACCEL)] = -0.5  # -3 m/s^2 at accel_scale 6
+    f[layout.shared_action(1).start + 2] = 1.0  # sender 1 shares CR
+    f[layout.shared_index(0, SharedFeature.DISTANCE, Slot.AHEAD_RIGHT)] = 0.5  # 40 m from the sender
+    f[layout.behaviour.start + 3] = 1.0  # own ES
+    got = layout.decode(f)
+    assert got.desired_speed == pytest.approx(30.0)
+    assert got.sensor_gap[Slot.BEHIND_LEFT] == pytest.approx(20.0) and np.count_nonzero(got.sensor_gap) == 1
+    assert got.sender_accel.tolist() == [0.0, 0.0, -3.0]
+    assert got.shared_action.tolist() == [-1, 2, -1] and int(got.behaviour) == 3
+    assert (
+        got.shared_distance[0, Slot.AHEAD_RIGHT] == pytest.approx(40.0) and np.count_nonzero(got.shared_distance) == 1
+    )
+    # the blocks tile the vector
+    assert layout.own.stop == layout.sensors.start and layout.sensors.stop == layout.v2v.start
+    assert layout.sender(2).stop == layout.v2v.stop == layout.size
+    assert layout.shared_vision(0).stop == layout.sender(1).start
+
+
+@pytest.mark.parametrize(
+    "call, pattern",
+    [
+        (lambda layout: layout.sensor_index(7, 0), "feature"),
+        (lambda layout: layout.sensor_index(0, 6), "slot"),
+        (lambda layout: layout.sender(3), "sender"),
+        (lambda layout: layout.sender_index(0, 11), "feature"),
+        (lambda layout: layout.shared_index(0, 0, -1), "slot"),
+        (lambda layout: layout.decode(np.zeros((2, 214))), r"\(\.\.\., 215\)"),
+        (lambda layout: layout.decode(np.float32(0.0)), r"\(\.\.\., 215\)"),
+    ],
+)
+def test_layout_rejects_bad_indices_and_shapes(call, pattern):
+    """Out-of-range indices and vectors of the wrong length raise ValueError naming what is wrong."""
+    from cavshield.env.sensing.observation import ObservationLayout
+
+    with pytest.raises(ValueError, match=pattern):
+        call(ObservationLayout())
+    with pytest.raises(ValueError, match="config"):
+        ObservationLayout(config=None)
