@@ -166,14 +166,6 @@ class Neighbours:
         return int(self.leader_index.shape[-1])
 
 
-def lane_occupancy(state: TrafficState, n_lanes: int) -> np.ndarray:
-    """bool ``(B, N, K)``: vehicle ``i`` is valid and occupies lane ``k`` (its lane or target lane)."""
-    lanes = np.arange(n_lanes, dtype=np.int64)
-    in_lane = state.lane[..., None] == lanes
-    in_target = state.target_lane[..., None] == lanes
-    return (in_lane | in_target) & state.valid[..., None]
-
-
 def find_neighbours(state: TrafficState, n_lanes: int, backend: str | None = None) -> Neighbours:
     """Immediate leader and follower of every vehicle in every lane (see the module docstring).
 

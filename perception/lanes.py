@@ -21,7 +21,6 @@ cells; the boundary is present when the arg-max class is not "no lane".
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -228,7 +227,3 @@ class LaneDetector:
         xs = np.where(np.isfinite(x), x, 0.0)[:, None]
         y = (cam.cx - cols) * xs / cam.fx
         return np.stack([np.broadcast_to(xs, y.shape), y], axis=-1), ok
-
-
-def images_to_tensor(images: Sequence[np.ndarray]) -> torch.Tensor:
-    return torch.from_numpy(np.stack(images).astype(np.float32))

@@ -354,18 +354,6 @@ class BatchedEnv:
             raise RuntimeError("BatchedEnv.state: call reset() first")
         return self._state
 
-    @property
-    def neighbours(self) -> Neighbours:
-        """Neighbour table of :attr:`state`."""
-        if self._neighbours is None:
-            raise RuntimeError("BatchedEnv.neighbours: call reset() first")
-        return self._neighbours
-
-    @property
-    def rng(self) -> np.random.Generator:
-        """The environment's generator (the only source of randomness)."""
-        return self._rng
-
     def reset(self, seed: int | None = None) -> AgentObs:
         """Start ``B`` new episodes (reseeding the generator when ``seed`` is given)."""
         if seed is not None:
@@ -491,7 +479,7 @@ def sensors_v2v_step_cost(
     repeats: int = 20,
     seed: int = 0,
 ) -> dict[str, float]:
-    """Median CPU time [s] of the sensing + V2V layer on a freeway state (for ``cavshield.env.bench``).
+    """Median CPU time [s] of the sensing + V2V layer on a freeway state (the figures of env/README.md, "Cost").
 
     Returns ``{"layer_step": CPU s per control step (history copy + V2V link update), "observe": CPU s
     per decision (own sensing, the processed vision of the held send times, V2V gather, observation
