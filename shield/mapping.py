@@ -28,8 +28,8 @@ Predicates (hold time of an acceleration: ``response_time`` ρ >= ε, conservati
   is a candidate (others get ``BUSY``), and it is safe iff the envelope over both lanes' leaders admits
   the normal range.
 
-Φ: the proposal if it is safe; else the other actions of A in the fixed order KL, CL, CR (skipping the
-proposal); none safe → ES. (Every constraint of KL is also a constraint of CL and CR — a lane change
+Φ: the proposal if it is safe; else the other actions of A in the fixed order KL, CL, CR
+(:data:`FALLBACK_ORDER`, skipping the proposal); none safe → ES. (Every constraint of KL is also a constraint of CL and CR — a lane change
 occupies the source lane too — so when KL is unsafe no lane change is safe either: an unsafe proposal
 falls back to KL or to ES.) Applied acceleration: for an action of A,
 :func:`cavshield.shield.emergency.normal_range_acceleration` over the leaders of the lanes that action occupies;
@@ -41,6 +41,13 @@ fails it becomes ``-b_ego`` (so nothing is certified on round-off).
 Totality: every finite input gives an action. Non-finite or out-of-domain inputs raise ``ValueError`` on
 the checked API (:func:`map_actions`, ``check=True``); on the fast path (``check=False``) such rows are
 never certified: all actions are rejected with reason ``NON_FINITE`` and the ego gets ES at ``-b_ego``.
+
+Steps (:func:`map_actions` composes them in this order): :func:`worst_case_rows` (arrays, worst cases, the
+domain check), :func:`admissible_envelopes` (a*_min per action of A), :func:`lane_change_leader_rule` and
+:func:`cut_in_rule` (rules 1, 2), :func:`keep_lane_rejection` and :func:`lane_change_rejection` (why an action
+is unsafe; 0 = safe), :func:`select_action` (proposal, fallback order, ES), :func:`verify_lane_changes`
+(rule 4), :func:`applied_acceleration` (the acceleration clip), :func:`passes_recheck` (the float re-check)
+and :func:`demote_to_emergency` (an action that fails it becomes ES).
 
 Rejection reasons are ``int64`` codes ``constraint << 3 | role`` (role ``NO_ROLE`` = 7 when no neighbour
 is involved); :func:`decode_reason` turns one into text.
@@ -259,13 +266,61 @@ def validate_input(inputs: ShieldInput) -> None:
         raise ValueError("ShieldInput.neighbour_speed must have lo <= hi")
 
 
-def _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running) -> np.ndarray:
+# --- Φ, step by step ------------------------------------------------------------------------------
+# map_actions composes the functions below in the order of the definition (module docstring):
+# rows → admissible envelopes → which actions of A are safe (KL, lane changes, rule 4) → selection
+# (proposal, then FALLBACK_ORDER, else ES) → applied acceleration → float re-check (failures → ES).
+
+#: Φ's fallback order: after an unsafe proposal the other actions of A are tried in this order.
+FALLBACK_ORDER = (Behaviour.KL, Behaviour.CL, Behaviour.CR)
+#: Rank of each action code in :data:`FALLBACK_ORDER` plus one (rank 0 is the proposal's).
+_FALLBACK_RANK = 1 + np.argsort(np.asarray(FALLBACK_ORDER, dtype=np.int64))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Rows:
+    """The inputs as float64 / int64 arrays (batch shape ``S``), with the rows outside the domain sanitised.
+
+    Fields:
+        ok: bool ``S``, the row lies in the domain (finite, speeds >= 0, valid codes); other rows are
+            never certified, and their values below are replaced so the formulas stay finite.
+        speed, desired: ``S`` ego speed [m/s] and desired acceleration [m/s^2].
+        lane, n_lanes, proposed, running: int64 ``S``.
+        gap: ``S + (5,)`` lowest gap per role, +inf where absent. [m]
+        leader_speed: ``S + (5,)`` lowest speed per role (the leaders' worst case), 0 where absent. [m/s]
+        follower_speed: ``S + (5,)`` highest speed per role (the followers' worst case), 0 where absent. [m/s]
+    """
+
+    ok: np.ndarray
+    speed: np.ndarray
+    desired: np.ndarray
+    lane: np.ndarray
+    n_lanes: np.ndarray
+    proposed: np.ndarray
+    running: np.ndarray
+    gap: np.ndarray
+    leader_speed: np.ndarray
+    follower_speed: np.ndarray
+
+
+def _row_ok(
+    speed: np.ndarray,
+    desired: np.ndarray,
+    gap_lo: np.ndarray,
+    gap_hi: np.ndarray,
+    v_lo: np.ndarray,
+    v_hi: np.ndarray,
+    lane: np.ndarray,
+    n_lanes: np.ndarray,
+    proposed: np.ndarray,
+    running: np.ndarray,
+) -> np.ndarray:
     """Fast-path domain check: rows outside the domain are never certified (→ ES)."""
     present = np.isfinite(gap_lo)
     absent_ok = np.isposinf(gap_lo)
     nb_ok = (present & (v_lo >= 0) & np.isfinite(v_hi) & (v_lo <= v_hi) & (gap_lo <= gap_hi)) | absent_ok
     # A follower's worst case uses the speed's upper bound, a leader's the lower: both must be finite.
-    return (
+    return np.asarray(
         np.isfinite(speed)
         & (speed >= 0)
         & np.isfinite(desired)
@@ -276,6 +331,39 @@ def _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed,
         & (proposed < NUM_PROPOSABLE)
         & (running >= 0)
         & (running < NUM_PROPOSABLE)
+    )
+
+
+def worst_case_rows(inputs: ShieldInput) -> _Rows:
+    """The inputs as arrays, each neighbour at its worst case, rows outside the domain sanitised (``ok`` false)."""
+    shape = np.shape(inputs.speed)
+    speed = np.asarray(inputs.speed, dtype=np.float64)
+    desired = np.asarray(inputs.desired_accel, dtype=np.float64)
+    lane = np.asarray(inputs.lane, dtype=np.int64)
+    n_lanes = np.broadcast_to(np.asarray(inputs.n_lanes, dtype=np.int64), shape)
+    proposed = np.asarray(inputs.proposed, dtype=np.int64)
+    running = np.asarray(inputs.running, dtype=np.int64)
+    gap_lo = np.asarray(inputs.gap.lo, dtype=np.float64)
+    gap_hi = np.asarray(inputs.gap.hi, dtype=np.float64)
+    v_lo = np.asarray(inputs.neighbour_speed.lo, dtype=np.float64)
+    v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running)
+    if np.all(ok) and np.all(np.isfinite(v_lo)) and np.all(np.isfinite(v_hi)):
+        return _Rows(ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi)
+    # Absent neighbours' speeds are ignored (every use is masked by the gap's +inf), so they are zeroed too.
+    ok_role = ok[..., None]
+    return _Rows(
+        ok=ok,
+        speed=np.where(ok, speed, 0.0),
+        desired=np.where(ok, desired, 0.0),
+        lane=lane,
+        n_lanes=n_lanes,
+        proposed=proposed,
+        running=running,
+        gap=np.where(ok_role, gap_lo, np.inf),
+        leader_speed=np.where(ok_role & np.isfinite(v_lo), v_lo, 0.0),
+        follower_speed=np.where(ok_role & np.isfinite(v_hi), v_hi, 0.0),
     )
 
 
@@ -295,7 +383,52 @@ def leader_sup_acceleration(
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         sup = max_safe_acceleration(gap, speed_ego[..., None], v_l, params.response_time, params, NUMPY)
     sup = np.where(gap > params.min_headway, sup, -np.inf)
-    return np.where(absent, np.inf, sup)
+    return np.asarray(np.where(absent, np.inf, sup))
+
+
+@dataclasses.dataclass(frozen=True)
+class Envelopes:
+    """The admissible acceleration envelope ``[., a*_min)`` of each action of A (all ``S + (3,)``, by action code).
+
+    Fields:
+        upper: a*_min over the leaders of the lanes the action occupies: KL the source lane's leader, CL
+            (CR) the source and the left (right) leader. +inf on a free road. [m/s^2]
+        worst_role: int64, the :class:`Role` of the leader that attains ``upper`` (the source leader on a tie).
+    """
+
+    upper: np.ndarray
+    worst_role: np.ndarray
+
+
+def admissible_envelopes(
+    gap: np.ndarray, speed: np.ndarray, leader_speed: np.ndarray, params: ShieldParams
+) -> Envelopes:
+    """Per-action envelope upper ends from the per-leader a* (:func:`leader_sup_acceleration`) of roles 0..2.
+
+    ``upper[KL] = a*_source``, ``upper[CL] = min(a*_source, a*_left)``, ``upper[CR] = min(a*_source, a*_right)``.
+
+    Args:
+        gap: ``S + (5,)`` lowest gaps, +inf where absent. [m]
+        speed: ``S`` ego speed. [m/s]
+        leader_speed: ``S + (5,)`` lowest neighbour speeds. [m/s]
+    """
+    sup = leader_sup_acceleration(gap[..., :3], speed, leader_speed[..., :3], params)
+    source, left, right = sup[..., Role.LEADER_SOURCE], sup[..., Role.LEADER_LEFT], sup[..., Role.LEADER_RIGHT]
+    upper = np.stack([source, np.minimum(source, left), np.minimum(source, right)], axis=-1)
+    worst_role = np.stack(
+        [
+            np.full(np.shape(source), int(Role.LEADER_SOURCE), dtype=np.int64),
+            np.where(left < source, Role.LEADER_LEFT, Role.LEADER_SOURCE),
+            np.where(right < source, Role.LEADER_RIGHT, Role.LEADER_SOURCE),
+        ],
+        axis=-1,
+    ).astype(np.int64)
+    return Envelopes(upper=upper, worst_role=worst_role)
+
+
+def admits_normal_range(upper: np.ndarray, params: ShieldParams) -> np.ndarray:
+    """The envelope admits the normal range: ``a*_min - δ >= -b_normal`` (δ = ``ACCEL_MARGIN``)."""
+    return np.asarray(upper - ACCEL_MARGIN >= -params.brake_normal)
 
 
 def gap_exceeds_safe_distance(
@@ -309,6 +442,264 @@ def gap_exceeds_safe_distance(
     leader, and ``leader_stop = stopping_distance(v_l, b_other)``.
     """
     return gap > params.min_headway + np.maximum(ego_distance - leader_stop, 0 * ego_distance) + margin
+
+
+@dataclasses.dataclass(frozen=True)
+class _Leaders:
+    """The forward neighbours (roles 0..2) prepared once per ego for the distance checks (``S + (3,)``).
+
+    Fields:
+        present: bool, a leader exists.
+        gap: lowest gap, ``_ABSENT_GAP`` where absent. [m]
+        stop: the leader's worst-case distance to a standstill ``v_l^2 / (2 b_other)``. [m]
+    """
+
+    present: np.ndarray
+    gap: np.ndarray
+    stop: np.ndarray
+
+
+def _leaders(rows: _Rows, params: ShieldParams) -> _Leaders:
+    present = np.isfinite(rows.gap[..., :3])
+    return _Leaders(
+        present=present,
+        gap=np.where(present, rows.gap[..., :3], _ABSENT_GAP),
+        stop=np.asarray(stopping_distance(rows.leader_speed[..., :3], params.brake_other, NUMPY)),
+    )
+
+
+def lane_change_leader_rule(rows: _Rows, leaders: _Leaders, params: ShieldParams) -> np.ndarray:
+    """Rule 1 per leader role (``S + (3,)``): braking at -b_normal for ``T_lc + ρ``, then at b_ego, is safe.
+
+    Bit-identical to :func:`cavshield.shield.lane_change.lane_change_leader_safe` with ``numeric_margin``
+    (the ego's distance is hoisted: :func:`gap_exceeds_safe_distance`); true where the leader is absent.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        distance = distance_accelerate_then_brake(
+            rows.speed,
+            -params.brake_normal,
+            params.lane_change_duration + params.response_time,
+            params.brake_ego,
+            NUMPY,
+        )
+        holds = gap_exceeds_safe_distance(leaders.gap, distance[..., None], leaders.stop, params, params.numeric_margin)
+    return np.asarray(holds | ~leaders.present)
+
+
+def cut_in_rule(rows: _Rows, params: ShieldParams) -> np.ndarray:
+    """Rule 2 per follower role (``S + (2,)``: FOLLOWER_LEFT, FOLLOWER_RIGHT): the RSS cut-in rule
+    (:func:`cavshield.shield.lane_change.is_safe_cut_in` with ``numeric_margin``, follower at its highest speed);
+    true where the follower is absent."""
+    present = np.isfinite(rows.gap[..., 3:])
+    gap = np.where(present, rows.gap[..., 3:], _ABSENT_GAP)
+    with np.errstate(invalid="ignore", over="ignore"):
+        holds = is_safe_cut_in(
+            gap, rows.speed[..., None], rows.follower_speed[..., 3:], params, NUMPY, params.numeric_margin
+        )
+    return np.asarray(holds | ~present)
+
+
+def _reason(constraint: Constraint, role: int = NO_ROLE) -> int:
+    """One reason code as a Python int (:func:`reason_code`)."""
+    return int(reason_code(constraint, role))
+
+
+def keep_lane_rejection(rows: _Rows, envelopes: Envelopes, params: ShieldParams) -> np.ndarray:
+    """Why KL is unsafe, as a reason code ``S`` (0: KL is safe); the first failing constraint in this order:
+
+    row outside the domain (``NON_FINITE``); a lane change is running (``BUSY``); the envelope w.r.t. the
+    source lane's leader does not admit the normal range (``ENVELOPE (LEADER_SOURCE)``).
+    """
+    return np.asarray(
+        np.select(
+            [
+                ~rows.ok,
+                rows.running != Behaviour.KL,
+                ~admits_normal_range(envelopes.upper[..., Behaviour.KL], params),
+            ],
+            [
+                _reason(Constraint.NON_FINITE),
+                _reason(Constraint.BUSY),
+                _reason(Constraint.ENVELOPE, Role.LEADER_SOURCE),
+            ],
+            0,
+        )
+    )
+
+
+#: Per lane change: target lane offset, target-lane leader and follower roles.
+_LANE_CHANGE_ROLES = {
+    Behaviour.CL: (-1, Role.LEADER_LEFT, Role.FOLLOWER_LEFT),
+    Behaviour.CR: (+1, Role.LEADER_RIGHT, Role.FOLLOWER_RIGHT),
+}
+
+
+def lane_change_rejection(
+    action: Behaviour,
+    rows: _Rows,
+    envelopes: Envelopes,
+    rule1: np.ndarray,
+    rule2: np.ndarray,
+    params: ShieldParams,
+) -> np.ndarray:
+    """Why the lane change ``action`` (CL or CR) is unsafe, as a reason code ``S`` (0: safe, up to rule 4).
+
+    The first failing constraint in this order: row outside the domain (``NON_FINITE``); another change
+    is running (``BUSY``); and, for a new change, (3) the target lane does not exist (``NO_LANE``); the
+    envelope over the source and target leaders does not admit the normal range (``ENVELOPE``, with the
+    leader attaining a*_min; also checked for the running change itself); rule 1 w.r.t. the source, then
+    the target leader (``LANE_CHANGE_LEADER``); rule 2 w.r.t. the target-lane follower (``CUT_IN``).
+
+    Args:
+        rule1: ``S + (3,)`` from :func:`lane_change_leader_rule`.
+        rule2: ``S + (2,)`` from :func:`cut_in_rule`.
+    """
+    offset, lead_role, follower_role = _LANE_CHANGE_ROLES[action]
+    changing = rows.running != Behaviour.KL
+    new = ~changing
+    target = rows.lane + offset
+    return np.asarray(
+        np.select(
+            [
+                ~rows.ok,
+                changing & (rows.running != action),
+                new & ((target < 0) | (target >= rows.n_lanes)),
+                ~admits_normal_range(envelopes.upper[..., action], params),
+                new & ~rule1[..., Role.LEADER_SOURCE],
+                new & ~rule1[..., lead_role],
+                new & ~rule2[..., follower_role - Role.FOLLOWER_LEFT],
+            ],
+            [
+                _reason(Constraint.NON_FINITE),
+                _reason(Constraint.BUSY),
+                _reason(Constraint.NO_LANE),
+                reason_code(Constraint.ENVELOPE, envelopes.worst_role[..., action]),
+                _reason(Constraint.LANE_CHANGE_LEADER, Role.LEADER_SOURCE),
+                _reason(Constraint.LANE_CHANGE_LEADER, lead_role),
+                _reason(Constraint.CUT_IN, follower_role),
+            ],
+            0,
+        )
+    )
+
+
+def select_action(safe: np.ndarray, proposed: np.ndarray) -> np.ndarray:
+    """Φ's choice ``S`` (int64): the proposal if safe, else the first safe action in :data:`FALLBACK_ORDER`, else ES.
+
+    Args:
+        safe: bool ``S + (3,)``, which of KL, CL, CR is safe.
+        proposed: int64 ``S``, the proposed action code.
+    """
+    actions = np.arange(NUM_PROPOSABLE)
+    rank = np.where(actions == proposed[..., None], 0, _FALLBACK_RANK)
+    rank = np.where(safe, rank, NUM_PROPOSABLE + 1)
+    choice = np.argmin(rank, axis=-1)
+    return np.where(np.any(safe, axis=-1), choice, Behaviour.ES).astype(np.int64)
+
+
+def verify_lane_changes(
+    behaviour: np.ndarray,
+    reason: np.ndarray,
+    rows: _Rows,
+    inputs: ShieldInput,
+    verifier: LaneChangeVerifier,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rule 4: ask ``verifier`` about the new lane changes Φ would execute; a rejection (reason ``MPC``)
+    re-runs :func:`select_action`, at most twice (CL and CR are each verified at most once per ego).
+
+    Returns:
+        ``(behaviour, reason)`` after the verification (``reason`` is a new array).
+    """
+    shape = behaviour.shape
+    reason = reason.copy()
+    changing = rows.running != Behaviour.KL
+    verified = np.zeros(shape + (NUM_PROPOSABLE,), dtype=bool)
+    for _ in range(2):
+        todo = ((behaviour == Behaviour.CL) | (behaviour == Behaviour.CR)) & ~changing
+        todo &= ~np.take_along_axis(verified, np.minimum(behaviour, 2)[..., None], -1)[..., 0]
+        if not np.any(todo):
+            break
+        for action in (Behaviour.CL, Behaviour.CR):
+            idx = np.flatnonzero(todo & (behaviour == action))
+            if idx.size == 0:
+                continue
+            accepted = np.asarray(verifier(idx, inputs, int(action)), dtype=bool)
+            flat_reason = reason[..., action].reshape(-1)
+            flat_reason[idx[~accepted]] = _reason(Constraint.MPC)
+            reason[..., action] = flat_reason.reshape(shape)
+            flat_verified = verified[..., action].reshape(-1)
+            flat_verified[idx] = True
+            verified[..., action] = flat_verified.reshape(shape)
+        behaviour = select_action(reason == 0, rows.proposed)
+    return behaviour, reason
+
+
+def occupied_lanes(behaviour: np.ndarray, running: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whether the executed behaviour occupies the left / the right lane (``S`` each); ES keeps the lanes
+    of a running change (it brakes, the lateral motion goes on)."""
+    left = (behaviour == Behaviour.CL) | ((behaviour == Behaviour.ES) & (running == Behaviour.CL))
+    right = (behaviour == Behaviour.CR) | ((behaviour == Behaviour.ES) & (running == Behaviour.CR))
+    return left, right
+
+
+def executed_envelope_upper(envelopes: Envelopes, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """a*_min over the leaders of the occupied lanes ``S``: the CL, CR or KL envelope. [m/s^2]"""
+    upper = envelopes.upper
+    return np.where(left, upper[..., Behaviour.CL], np.where(right, upper[..., Behaviour.CR], upper[..., Behaviour.KL]))
+
+
+def applied_acceleration(
+    behaviour: np.ndarray, desired: np.ndarray, upper: np.ndarray, params: ShieldParams
+) -> np.ndarray:
+    """The acceleration clip ``S`` [m/s^2]: :func:`cavshield.shield.emergency.normal_range_acceleration` for an
+    action of A, :func:`cavshield.shield.emergency.emergency_acceleration` for ES (``upper`` = a*_min)."""
+    return np.where(
+        behaviour == Behaviour.ES,
+        emergency_acceleration(desired, upper, params),
+        normal_range_acceleration(desired, upper, params),
+    )
+
+
+def passes_recheck(
+    accel: np.ndarray,
+    rows: _Rows,
+    leaders: _Leaders,
+    left: np.ndarray,
+    right: np.ndarray,
+    params: ShieldParams,
+) -> np.ndarray:
+    """The float re-check ``S``: ``accel >= -b_ego`` and, held for ρ, safe (``is_safe_distance`` plus
+    ``numeric_margin``) w.r.t. the leader of every occupied lane; false on rows outside the domain."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        distance = distance_accelerate_then_brake(rows.speed, accel, params.response_time, params.brake_ego, NUMPY)
+        passes = gap_exceeds_safe_distance(
+            leaders.gap, distance[..., None], leaders.stop, params, params.numeric_margin
+        )
+    passes[..., Role.LEADER_SOURCE] |= ~leaders.present[..., Role.LEADER_SOURCE]
+    passes[..., Role.LEADER_LEFT] |= ~leaders.present[..., Role.LEADER_LEFT] | ~left
+    passes[..., Role.LEADER_RIGHT] |= ~leaders.present[..., Role.LEADER_RIGHT] | ~right
+    return np.all(passes, axis=-1) & (accel >= -params.brake_ego) & rows.ok
+
+
+def _execute(
+    behaviour: np.ndarray, rows: _Rows, envelopes: Envelopes, leaders: _Leaders, params: ShieldParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(accel, upper, passes)`` of a behaviour: its acceleration clip, the envelope used, the re-check."""
+    left, right = occupied_lanes(behaviour, rows.running)
+    upper = executed_envelope_upper(envelopes, left, right)
+    accel = applied_acceleration(behaviour, rows.desired, upper, params)
+    return accel, upper, passes_recheck(accel, rows, leaders, left, right, params)
+
+
+def demote_to_emergency(behaviour: np.ndarray, reason: np.ndarray, demote: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ES where ``demote`` (an action of A whose acceleration failed :func:`passes_recheck`), recording
+    ``ACCEL_RECHECK`` as that action's reason (where it has none yet). Returns new ``(behaviour, reason)``."""
+    reason = reason.copy()
+    failed = np.minimum(behaviour, 2)
+    for action in range(NUM_PROPOSABLE):
+        fresh = demote & (failed == action) & (reason[..., action] == 0)
+        reason[..., action] = np.where(fresh, _reason(Constraint.ACCEL_RECHECK), reason[..., action])
+    return np.where(demote, Behaviour.ES, behaviour), reason
 
 
 def map_actions(
@@ -333,175 +724,31 @@ def map_actions(
     """
     if check:
         validate_input(inputs)
-    shape = np.shape(inputs.speed)
-    speed = np.asarray(inputs.speed, dtype=np.float64)
-    desired = np.asarray(inputs.desired_accel, dtype=np.float64)
-    lane = np.asarray(inputs.lane, dtype=np.int64)
-    n_lanes = np.broadcast_to(np.asarray(inputs.n_lanes, dtype=np.int64), shape)
-    proposed = np.asarray(inputs.proposed, dtype=np.int64)
-    running = np.asarray(inputs.running, dtype=np.int64)
-    gap_lo = np.asarray(inputs.gap.lo, dtype=np.float64)
-    gap_hi = np.asarray(inputs.gap.hi, dtype=np.float64)
-    v_lo = np.asarray(inputs.neighbour_speed.lo, dtype=np.float64)
-    v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        ok = _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running)
-    # Sanitise bad rows so the formulas below stay finite; their results are discarded (ES). Absent
-    # neighbours' speeds are ignored (every use is masked by the gap's +inf), so they are zeroed too.
-    if np.all(ok) and np.all(np.isfinite(v_lo)) and np.all(np.isfinite(v_hi)):
-        speed_s, desired_s, gap_s, vl_s, vf_s = speed, desired, gap_lo, v_lo, v_hi
-    else:
-        speed_s = np.where(ok, speed, 0.0)
-        desired_s = np.where(ok, desired, 0.0)
-        okr = ok[..., None]
-        gap_s = np.where(okr, gap_lo, np.inf)
-        vl_s = np.where(okr & np.isfinite(v_lo), v_lo, 0.0)
-        vf_s = np.where(okr & np.isfinite(v_hi), v_hi, 0.0)
-    margin = params.numeric_margin
+    rows = worst_case_rows(inputs)
+    envelopes = admissible_envelopes(rows.gap, rows.speed, rows.leader_speed, params)
+    leaders = _leaders(rows, params)
+    rule1, rule2 = lane_change_leader_rule(rows, leaders, params), cut_in_rule(rows, params)
 
-    # --- per-leader envelopes (roles 0..2) ---------------------------------------------------------
-    sup = leader_sup_acceleration(gap_s[..., :3], speed_s, vl_s[..., :3], params)  # S + (3,)
-    sup_kl = sup[..., 0]
-    sup_left = np.minimum(sup[..., 0], sup[..., 1])
-    sup_right = np.minimum(sup[..., 0], sup[..., 2])
-    worst_left = np.where(sup[..., 1] < sup[..., 0], Role.LEADER_LEFT, Role.LEADER_SOURCE)
-    worst_right = np.where(sup[..., 2] < sup[..., 0], Role.LEADER_RIGHT, Role.LEADER_SOURCE)
-    floor = -params.brake_normal
-    normal_ok = {
-        Behaviour.KL: sup_kl - ACCEL_MARGIN >= floor,
-        Behaviour.CL: sup_left - ACCEL_MARGIN >= floor,
-        Behaviour.CR: sup_right - ACCEL_MARGIN >= floor,
-    }
-
-    # --- rule 1 and rule 2 for new lane changes ----------------------------------------------------
-    lead_present = np.isfinite(gap_s[..., :3])
-    lead_gap = np.where(lead_present, gap_s[..., :3], _ABSENT_GAP)
-    leader_stop = stopping_distance(vl_s[..., :3], params.brake_other, NUMPY)
-    with np.errstate(invalid="ignore", over="ignore"):
-        lc_distance = distance_accelerate_then_brake(
-            speed_s, -params.brake_normal, params.lane_change_duration + params.response_time, params.brake_ego, NUMPY
-        )
-        rule1 = gap_exceeds_safe_distance(lead_gap, lc_distance[..., None], leader_stop, params, margin)
-        rule1 |= ~lead_present
-        f_present = np.isfinite(gap_s[..., 3:])
-        f_gap = np.where(f_present, gap_s[..., 3:], _ABSENT_GAP)
-        rule2 = is_safe_cut_in(f_gap, speed_s[..., None], vf_s[..., 3:], params, NUMPY, margin)
-        rule2 |= ~f_present
-
-    changing = running != Behaviour.KL
-    new = ~changing
-    not_ok = ~ok
-    code = lambda c, r=NO_ROLE: int(reason_code(c, r))  # noqa: E731
-    # First failing constraint in a fixed order (np.select picks the first true condition).
-    reason = np.empty(shape + (NUM_PROPOSABLE,), dtype=np.int64)
-    reason[..., Behaviour.KL] = np.select(
-        [not_ok, changing, ~normal_ok[Behaviour.KL]],
-        [code(Constraint.NON_FINITE), code(Constraint.BUSY), code(Constraint.ENVELOPE, Role.LEADER_SOURCE)],
-        0,
-    )
-    for action, offset, lead_role, fol_role, worst in (
-        (Behaviour.CL, -1, Role.LEADER_LEFT, Role.FOLLOWER_LEFT, worst_left),
-        (Behaviour.CR, +1, Role.LEADER_RIGHT, Role.FOLLOWER_RIGHT, worst_right),
-    ):
-        target = lane + offset
-        reason[..., action] = np.select(
-            [
-                not_ok,
-                changing & (running != action),
-                new & ((target < 0) | (target >= n_lanes)),
-                ~normal_ok[action],
-                new & ~rule1[..., Role.LEADER_SOURCE],
-                new & ~rule1[..., lead_role],
-                new & ~rule2[..., fol_role - 3],
-            ],
-            [
-                code(Constraint.NON_FINITE),
-                code(Constraint.BUSY),
-                code(Constraint.NO_LANE),
-                reason_code(Constraint.ENVELOPE, worst),
-                code(Constraint.LANE_CHANGE_LEADER, Role.LEADER_SOURCE),
-                code(Constraint.LANE_CHANGE_LEADER, lead_role),
-                code(Constraint.CUT_IN, fol_role),
-            ],
-            0,
-        )
-    safe = reason == 0
-
-    def reject(action: int, mask: np.ndarray, code: Any) -> None:
-        """Record ``code`` where ``mask`` and no earlier reason exists."""
-        fresh = mask & (reason[..., action] == 0)
-        reason[..., action] = np.where(fresh, code, reason[..., action])
-
-    def select(safe_now: np.ndarray) -> np.ndarray:
-        """Proposal first, then KL, CL, CR; ES where none is safe."""
-        actions = np.arange(NUM_PROPOSABLE)
-        rank = np.where(actions == proposed[..., None], 0, 1 + actions)
-        rank = np.where(safe_now, rank, NUM_PROPOSABLE + 1)
-        choice = np.argmin(rank, axis=-1)
-        return np.where(np.any(safe_now, axis=-1), choice, Behaviour.ES).astype(np.int64)
-
-    behaviour = select(safe)
+    # Which actions of A are safe: reason 0.
+    reason = np.empty(rows.speed.shape + (NUM_PROPOSABLE,), dtype=np.int64)
+    reason[..., Behaviour.KL] = keep_lane_rejection(rows, envelopes, params)
+    for action in (Behaviour.CL, Behaviour.CR):
+        reason[..., action] = lane_change_rejection(action, rows, envelopes, rule1, rule2, params)
+    behaviour = select_action(reason == 0, rows.proposed)
     if lane_change_verifier is not None:
-        # Rule 4, only for the lane changes Φ would execute; a rejection re-runs the selection (at most
-        # twice: CL and CR are each verified at most once).
-        verified = np.zeros(shape + (NUM_PROPOSABLE,), dtype=bool)
-        for _ in range(2):
-            todo = ((behaviour == Behaviour.CL) | (behaviour == Behaviour.CR)) & ~changing
-            todo &= ~np.take_along_axis(verified, np.minimum(behaviour, 2)[..., None], -1)[..., 0]
-            if not np.any(todo):
-                break
-            for action in (Behaviour.CL, Behaviour.CR):
-                idx = np.flatnonzero(todo & (behaviour == action))
-                if idx.size == 0:
-                    continue
-                accepted = np.asarray(lane_change_verifier(idx, inputs, int(action)), dtype=bool)
-                flat_reason = reason[..., action].reshape(-1)
-                flat_reason[idx[~accepted]] = reason_code(Constraint.MPC, NO_ROLE)
-                reason[..., action] = flat_reason.reshape(shape)
-                flat_verified = verified[..., action].reshape(-1)
-                flat_verified[idx] = True
-                verified[..., action] = flat_verified.reshape(shape)
-            safe = reason == 0
-            behaviour = select(safe)
+        behaviour, reason = verify_lane_changes(behaviour, reason, rows, inputs, lane_change_verifier)
 
-    # --- applied acceleration ----------------------------------------------------------------------
-    # Leaders of the lanes the executed behaviour occupies: ES keeps the running change's lanes.
-    occupied_left = (behaviour == Behaviour.CL) | ((behaviour == Behaviour.ES) & (running == Behaviour.CL))
-    occupied_right = (behaviour == Behaviour.CR) | ((behaviour == Behaviour.ES) & (running == Behaviour.CR))
-    sup_exec = np.where(occupied_left, sup_left, np.where(occupied_right, sup_right, sup_kl))
-    emergency = behaviour == Behaviour.ES
-    accel = np.where(
-        emergency,
-        emergency_acceleration(desired_s, sup_exec, params),
-        normal_range_acceleration(desired_s, sup_exec, params),
-    )
-
-    # Float re-check of the applied acceleration against every occupied lane's leader.
-    def recheck(a: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        with np.errstate(invalid="ignore", over="ignore"):
-            distance = distance_accelerate_then_brake(speed_s, a, params.response_time, params.brake_ego, NUMPY)
-            passes = gap_exceeds_safe_distance(lead_gap, distance[..., None], leader_stop, params, margin)
-        passes[..., 0] |= ~lead_present[..., 0]
-        passes[..., 1] |= ~lead_present[..., 1] | ~left
-        passes[..., 2] |= ~lead_present[..., 2] | ~right
-        return np.all(passes, axis=-1) & (a >= -params.brake_ego)
-
-    passes = recheck(accel, occupied_left, occupied_right) & ok
-    demote = ~emergency & ~passes
+    # The applied acceleration; an action whose acceleration fails the float re-check becomes ES.
+    accel, upper, passes = _execute(behaviour, rows, envelopes, leaders, params)
+    demote = (behaviour != Behaviour.ES) & ~passes
     if np.any(demote):
-        failed = np.minimum(behaviour, 2)
-        for action in range(NUM_PROPOSABLE):
-            reject(action, demote & (failed == action), reason_code(Constraint.ACCEL_RECHECK, NO_ROLE))
-        safe = reason == 0
-        behaviour = np.where(demote, Behaviour.ES, behaviour)
-        emergency = behaviour == Behaviour.ES
-        occupied_left = np.where(demote, running == Behaviour.CL, occupied_left)
-        occupied_right = np.where(demote, running == Behaviour.CR, occupied_right)
-        sup_exec = np.where(occupied_left, sup_left, np.where(occupied_right, sup_right, sup_kl))
-        accel = np.where(demote, emergency_acceleration(desired_s, sup_exec, params), accel)
-        passes = recheck(accel, occupied_left, occupied_right) & ok
-    envelope_nonempty = (sup_exec - ACCEL_MARGIN > -params.brake_ego) & ok
-    accel = np.where(emergency & ~(passes & envelope_nonempty), -params.brake_ego, accel)
+        behaviour, reason = demote_to_emergency(behaviour, reason, demote)
+        accel, upper, passes = _execute(behaviour, rows, envelopes, leaders, params)
+
+    # ES whose acceleration is not certified (empty envelope, or a failed re-check) brakes at -b_ego.
+    ok = rows.ok
+    envelope_nonempty = (upper - ACCEL_MARGIN > -params.brake_ego) & ok
+    accel = np.where((behaviour == Behaviour.ES) & ~(passes & envelope_nonempty), -params.brake_ego, accel)
     behaviour = np.where(ok, behaviour, Behaviour.ES).astype(np.int64)
     emergency = behaviour == Behaviour.ES
     accel = np.where(ok, accel, -params.brake_ego)
@@ -509,11 +756,11 @@ def map_actions(
         behaviour=behaviour,
         accel=accel.astype(np.float64),
         emergency=emergency,
-        changed=behaviour != proposed,
+        changed=behaviour != rows.proposed,
         accel_lower=np.where(emergency, -params.brake_ego, -params.brake_normal).astype(np.float64),
-        accel_upper=np.where(ok, np.minimum(params.accel_max, sup_exec), -np.inf).astype(np.float64),
+        accel_upper=np.where(ok, np.minimum(params.accel_max, upper), -np.inf).astype(np.float64),
         envelope_nonempty=envelope_nonempty,
-        safe=safe & ok[..., None],
+        safe=(reason == 0) & ok[..., None],
         reason=reason,
     )
 
