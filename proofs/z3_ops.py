@@ -15,7 +15,7 @@ prove the code that runs, not a copy of it.
   (numpy returns ``n``, the exact back-end 0: both are instances).
 
 ``cvc5.pythonic`` mirrors z3's Python API (``Real``, ``If``, ``And``, ``Solver``), so one class serves
-both solvers; :func:`make_ops` builds one for a solver name.
+both solvers: ``SmtOps("z3")`` or ``SmtOps("cvc5")``.
 """
 
 from __future__ import annotations
@@ -98,13 +98,6 @@ class SmtOps:
             return self.smt.BoolVal(True)
         return terms[0] if len(terms) == 1 else self.smt.And(*terms)
 
-    def any_(self, *terms: Any) -> Any:
-        """Disjunction of any number of terms (``False`` when empty)."""
-        terms = [t for t in terms]
-        if not terms:
-            return self.smt.BoolVal(False)
-        return terms[0] if len(terms) == 1 else self.smt.Or(*terms)
-
     # --- cavshield.shield.ops.Ops ------------------------------------------------------------------------
     def maximum(self, a: Any, b: Any) -> Any:
         return self.smt.If(a >= b, a, b)
@@ -155,22 +148,3 @@ class SmtOps:
         if key not in self._memo:
             self._memo[key] = self.fresh("div_unused")
         return self.smt.If(safe_denominator, numerator / denominator, self._memo[key])
-
-
-def make_ops(solver: str) -> SmtOps:
-    """A fresh :class:`SmtOps` for ``solver`` (one per query: side constraints are per object)."""
-    return SmtOps(solver)
-
-
-class Z3Ops(SmtOps):
-    """:class:`SmtOps` over z3 (the primary prover)."""
-
-    def __init__(self) -> None:
-        super().__init__("z3")
-
-
-class Cvc5Ops(SmtOps):
-    """:class:`SmtOps` over ``cvc5.pythonic`` (the second prover that re-checks every lemma)."""
-
-    def __init__(self) -> None:
-        super().__init__("cvc5")

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from cavshield.shield.params import ShieldParams
-from cavshield.shield.reachability import Box, braking_travel, lane_change_occupancy, reachable_box
+from cavshield.shield.reachability import Box, braking_travel, lane_change_occupancy
 from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
 
 
@@ -662,8 +662,3 @@ def _check_plan_inputs(speed: float, desired_accel: float, **boxes: Box) -> None
             raise ValueError(f"LaneChangeMPC.plan: {name} must be finite and >= 0, got [{lo}, {hi}]")
         if lo > hi:
             raise ValueError(f"LaneChangeMPC.plan: {name} has lo > hi ([{lo}, {hi}])")
-
-
-def reachable_leader_bounds(gap: Box, speed: Box, times: np.ndarray, params: ShieldParams) -> tuple[Box, Box]:
-    """The leader's reachable gap / speed boxes at ``times`` (relative to the ego's start position)."""
-    return reachable_box(gap, speed, times, params.brake_other, params.accel_other_max)
