@@ -9,7 +9,11 @@ Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 
   ``cavshield.env.safety.hook.Unshielded`` does);
 * single-decision latency (median, p99) of the analytic path (batch shape ``()``) and of the MPC
   lane-change verification (QP form; the ipopt form is timed too, on fewer samples) (:meth:`cavshield.shield.mpc.LaneChangeMPC.verify`) on lane changes that pass rules 1–3
-  (the only ones Φ sends to the MPC), as fractions of ε.
+  (the only ones Φ sends to the MPC), as fractions of ε;
+* time per solve of the lane-change QP on the same cases' first-solve data, through the direct OSQP path
+  (:meth:`cavshield.shield.mpc.LaneChangeMPC.solve_qp`) and through the cvxpy reference
+  (:class:`cavshield.shield.mpc.CvxpyLaneChangeQP`, Clarabel, DPP re-solve), median and p99 per repeat, the
+  medians over repeats, and the cvxpy / OSQP ratio of each (both at their default tolerances).
 
 Targets (issue 3): >= 1e6 analytic decisions/s batched; MPC verification p99 <= 10 ms.
 Inputs are random but seeded (``--seed``).
@@ -21,6 +25,7 @@ import argparse
 import os
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +36,9 @@ from cavshield.shield.mapping import NUM_ROLES, ShieldInput, map_actions
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.priority import map_scene
 from cavshield.shield.reachability import Box
+
+if TYPE_CHECKING:
+    from cavshield.shield.mpc import LaneChangeMPC
 
 
 def random_inputs(shape: tuple[int, ...], rng: np.random.Generator) -> ShieldInput:
@@ -90,8 +98,47 @@ def latencies(fn: Callable[[int], object], count: int) -> np.ndarray:
     return out
 
 
+def qp_solve_times(mpc: LaneChangeMPC, cases: list[tuple], repeats: int) -> dict[str, float]:
+    """Per-solve times [s] of the lane-change QP through OSQP and through the cvxpy reference on ``cases``.
+
+    Each repeat solves every case's first-solve data once per path (the two paths interleaved case by case,
+    so load from other processes hits both alike); the median and p99 of each repeat are reduced by the
+    median over repeats.
+    """
+    from cavshield.shield.mpc import CvxpyLaneChangeQP  # cvxpy only here
+
+    reference = CvxpyLaneChangeQP(mpc.params, mpc.config)
+    data = [mpc.qp_data(*case) for case in cases]
+    reference.solve(data[0])  # the first solve canonicalises (DPP): not a per-decision cost
+    stats: dict[str, list[float]] = {"osqp_median": [], "osqp_p99": [], "cvxpy_median": [], "cvxpy_p99": []}
+    agree = 0
+    for _ in range(repeats):
+        osqp_times, cvxpy_times = np.empty(len(data)), np.empty(len(data))
+        for i, d in enumerate(data):
+            t0 = time.perf_counter()
+            x_osqp = mpc.solve_qp(d)
+            t1 = time.perf_counter()
+            x_ref = reference.solve(d)
+            t2 = time.perf_counter()
+            osqp_times[i], cvxpy_times[i] = t1 - t0, t2 - t1
+            agree += int((x_osqp is None) == (x_ref is None))
+        for name, times in (("osqp", osqp_times), ("cvxpy", cvxpy_times)):
+            stats[f"{name}_median"].append(float(np.median(times)))
+            stats[f"{name}_p99"].append(float(np.percentile(times, 99)))
+    out = {key: float(np.median(values)) for key, values in stats.items()}
+    out["cvxpy_vs_osqp_median"] = out["cvxpy_median"] / out["osqp_median"]
+    out["cvxpy_vs_osqp_p99"] = out["cvxpy_p99"] / out["osqp_p99"]
+    out["feasibility_agreement"] = agree / (repeats * len(data))
+    return out
+
+
 def run(
-    batch: int = 10_000, repeats: int = 20, latency_samples: int = 2000, mpc_samples: int = 300, seed: int = 0
+    batch: int = 10_000,
+    repeats: int = 20,
+    latency_samples: int = 2000,
+    mpc_samples: int = 300,
+    seed: int = 0,
+    qp_repeats: int = 5,
 ) -> dict:
     """Measure everything; returns the figures (seconds, decisions/s, ratios)."""
     params = ShieldParams()
@@ -139,6 +186,7 @@ def run(
 
     nlp = LaneChangeMPC(params, MPCConfig(solver="ipopt"))
     nlp_times = latencies(lambda i: nlp.verify(*cases[i % len(cases)]), max(mpc_samples // 10, 10))
+    qp = qp_solve_times(mpc, cases, qp_repeats)
 
     def ms(x: float) -> float:
         return 1e3 * x
@@ -176,6 +224,15 @@ def run(
         "mpc_accept_rate": float(np.mean(accepted)),
         "mpc_ipopt_median_ms": ms(float(np.median(nlp_times))),
         "mpc_ipopt_p99_ms": ms(float(np.percentile(nlp_times, 99))),
+        "qp_repeats": qp_repeats,
+        "qp_cases": len(cases),
+        "qp_osqp_median_ms": ms(qp["osqp_median"]),
+        "qp_osqp_p99_ms": ms(qp["osqp_p99"]),
+        "qp_cvxpy_median_ms": ms(qp["cvxpy_median"]),
+        "qp_cvxpy_p99_ms": ms(qp["cvxpy_p99"]),
+        "qp_cvxpy_vs_osqp_median": qp["cvxpy_vs_osqp_median"],
+        "qp_cvxpy_vs_osqp_p99": qp["cvxpy_vs_osqp_p99"],
+        "qp_feasibility_agreement": qp["feasibility_agreement"],
     }
 
 
@@ -202,6 +259,12 @@ def report(r: dict) -> str:
         f" CPU time: median {r['mpc_cpu_median_ms']:.3f}, p99 {r['mpc_cpu_p99_ms']:.3f} ms)",
         f"  MPC verification, nonlinear form (casadi + ipopt)  median {r['mpc_ipopt_median_ms']:.2f} ms"
         f"  p99 {r['mpc_ipopt_p99_ms']:.2f} ms",
+        f"  lane-change QP per solve ({r['qp_cases']} cases, medians over {r['qp_repeats']} repeats):"
+        f" OSQP path median {r['qp_osqp_median_ms']:.3f} ms  p99 {r['qp_osqp_p99_ms']:.3f} ms (1x);"
+        f" cvxpy reference (Clarabel) median {r['qp_cvxpy_median_ms']:.3f} ms"
+        f" ({r['qp_cvxpy_vs_osqp_median']:.1f}x OSQP)  p99 {r['qp_cvxpy_p99_ms']:.3f} ms"
+        f" ({r['qp_cvxpy_vs_osqp_p99']:.1f}x OSQP); same feasibility verdict in"
+        f" {100 * r['qp_feasibility_agreement']:.0f} % of solves",
         f"  targets (on medians): >= 1e6 decisions/s batched: "
         f"{'met' if r['phi_fast_decisions_per_s'] >= 1e6 else 'NOT met'};"
         f" MPC p99 <= 10 ms: {'met' if r['mpc_p99_ms'] <= 10 else 'NOT met'}",
@@ -215,10 +278,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, default=10_000, help="batch size of the throughput runs")
     parser.add_argument("--repeats", type=int, default=20, help="repeats per throughput median")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random inputs")
+    parser.add_argument("--qp-repeats", type=int, default=5, help="repeats of the OSQP / cvxpy QP timing")
     args = parser.parse_args(argv)
-    if args.batch < 30 or args.repeats < 1:
-        raise SystemExit("--batch must be >= 30 and --repeats >= 1")
-    r = run(batch=args.batch, repeats=args.repeats, seed=args.seed)
+    if args.batch < 30 or args.repeats < 1 or args.qp_repeats < 1:
+        raise SystemExit("--batch must be >= 30, --repeats >= 1 and --qp-repeats >= 1")
+    r = run(batch=args.batch, repeats=args.repeats, seed=args.seed, qp_repeats=args.qp_repeats)
     print(report(r))
     if args.json:
         write_json_atomic(args.json, r)

@@ -37,7 +37,13 @@ not through the plan: under RSS it is the follower's duty to respond.
 casadi builds the condensed prediction matrices once per (N, ε) symbolically (the dynamics are written
 once as a casadi function and rolled out; the QP matrices are its Jacobians). OSQP is set up once per
 :class:`LaneChangeMPC`; each call only updates vectors and the secant coefficients (``Ax``) and warm
-starts. casadi and OSQP are imported here only, never by ``import cavshield.shield``.
+starts (:meth:`LaneChangeMPC.solve_qp` on a :class:`LaneChangeQPData`).
+
+:class:`CvxpyLaneChangeQP` states the same QP once in cvxpy (uncondensed, the state-dependent data as
+``cp.Parameter``, DPP: built once, re-solved per decision) as the readable reference; tests check that it
+and the OSQP path agree on feasibility and on the optimal plan and cost, and ``python -m
+cavshield.shield.bench`` times both. casadi, OSQP and cvxpy are imported inside this module's functions
+only, never by ``import cavshield.shield``.
 """
 
 from __future__ import annotations
@@ -119,6 +125,68 @@ class LaneChangePlan:
     solved: bool
     accepted: bool
     source: str
+
+
+#: Stand-in for "no bound" in the solvers' bound vectors (OSQP treats |bound| >= 1e20 as infinite).
+_NO_BOUND = 1e20
+
+
+@dataclasses.dataclass(frozen=True)
+class LaneChangeQPData:
+    """The state-dependent data of one lane-change QP (everything else is fixed per :class:`LaneChangeMPC`).
+
+    Fields:
+        speed: ego speed v_0 >= 0. [m/s]
+        desired_accel: the controller's acceleration clipped to ``[-b_normal, a_max]`` (tracked by the cost). [m/s^2]
+        gap_bound: ``(N,)`` the bound on ``s_k``: ``min over leaders s_L(t_k) - D_s - backoff``; +inf: no leader. [m]
+        stop_bound: the bound of the envelope constraint, ``min over leaders g_0 + v_L^2/(2 b_other) - D_s -
+            backoff``; +inf: no leader. [m]
+        terminal_bound: the same for the target-lane leader alone (terminal safe set); +inf: none. [m]
+        z_lo, z_hi: ``(N,)`` secant box of ``z_k = v_k + ρ a_k``. [m/s]
+        vn_lo, vn_hi: secant box of the terminal speed ``v_N``. [m/s]
+    """
+
+    speed: float
+    desired_accel: float
+    gap_bound: np.ndarray
+    stop_bound: float
+    terminal_bound: float
+    z_lo: np.ndarray
+    z_hi: np.ndarray
+    vn_lo: float
+    vn_hi: float
+
+
+#: The nonlinear form built by casadi: ``(nlpsol solver, lbg, ubg, lbx, ubx)``.
+_NonlinearForm = tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _finite(bound: Any) -> Any:
+    """``bound`` capped at :data:`_NO_BOUND` (+inf, no constraint, becomes the solvers' "infinite" bound)."""
+    return np.minimum(bound, _NO_BOUND)
+
+
+def lane_change_steps(params: ShieldParams) -> int:
+    """N = T_lc / ε, the MPC horizon in control periods; ``ValueError`` unless T_lc is a whole number of periods."""
+    n = int(round(params.lane_change_duration / params.control_period))
+    if n < 1 or abs(n * params.control_period - params.lane_change_duration) > 1e-9:
+        raise ValueError(
+            "LaneChangeMPC needs lane_change_duration to be a whole number of control "
+            f"periods, got {params.lane_change_duration} / {params.control_period}"
+        )
+    return n
+
+
+def lane_change_cost(accel: np.ndarray, lateral_accel: np.ndarray, desired_accel: float, config: MPCConfig) -> float:
+    """The MPC's cost ``Σ w_track (a_k - a_des)^2 + w_jerk (a_k - a_{k-1})^2 + w_lateral u_k^2`` with
+    ``a_{-1} = a_des`` (``desired_accel``, already clipped to the normal range). [(m/s^2)^2 weighted]"""
+    accel = np.asarray(accel, dtype=np.float64)
+    jerk = np.diff(np.concatenate([[desired_accel], accel]))
+    return float(
+        config.weight_track * np.sum((accel - desired_accel) ** 2)
+        + config.weight_jerk * np.sum(jerk**2)
+        + config.weight_lateral * np.sum(np.asarray(lateral_accel) ** 2)
+    )
 
 
 def rollout(speed: float, accel: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -264,12 +332,7 @@ class LaneChangeMPC:
 
         self.params = params
         self.config = config
-        n = int(round(params.lane_change_duration / params.control_period))
-        if n < 1 or abs(n * params.control_period - params.lane_change_duration) > 1e-9:
-            raise ValueError(
-                "LaneChangeMPC needs lane_change_duration to be a whole number of control "
-                f"periods, got {params.lane_change_duration} / {params.control_period}"
-            )
+        n = lane_change_steps(params)
         self.n = n
         dt = params.control_period
         rho = params.response_time
@@ -336,7 +399,7 @@ class LaneChangeMPC:
             warm_starting=True,
         )
         self._last_x: np.ndarray | None = None
-        self._nlp = self._build_ipopt() if config.solver == "ipopt" else None
+        self._nlp: _NonlinearForm | None = self._build_ipopt() if config.solver == "ipopt" else None
         # Bang-bang rest-to-rest lateral profile (4 w / T^2 then -4 w / T^2) for the braking fallback.
         half = n // 2
         lateral_level = 4 * config.lane_width / (n * dt) ** 2
@@ -369,21 +432,45 @@ class LaneChangeMPC:
         dense[self._row["term"], ia] = self._su[n:] + (terminal_secant_sum / (2 * b_e)) * self._vu[n:]
         return dense
 
-    def _bounds(
-        self,
-        v0: float,
-        leaders: list[tuple[float, float]],
-        target: tuple[float, float],
-        z_lo: np.ndarray,
-        z_hi: np.ndarray,
-        vn_lo: float,
-        vn_hi: float,
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _qp_data(
+        self, v0: float, desired: float, leaders: list[tuple[float, float]], target: tuple[float, float]
+    ) -> LaneChangeQPData:
+        """The first solve's data: bounds from the leaders' ``(gap.lo, speed.lo)``, secant boxes over every
+        normal-range profile (``z_k`` between braking at -b_normal and accelerating at a_max from v_0)."""
         p, c, n = self.params, self.config, self.n
-        big = 1e20
-        rho, b_e, b_o = p.response_time, p.brake_ego, p.brake_other
-        lo = np.full(self._m, -big)
-        hi = np.full(self._m, big)
+        b_o = p.brake_other
+        t = np.arange(n) * p.control_period
+        gap_bound = np.full(n, np.inf)
+        stop_bound = np.inf
+        for g0, vl in leaders:
+            if not np.isfinite(g0):
+                continue
+            gap_bound = np.minimum(gap_bound, g0 + braking_travel(vl, b_o, t) - p.min_headway - c.backoff)
+            stop_bound = min(stop_bound, g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff)
+        g0, vl = target
+        terminal_bound = g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff if np.isfinite(g0) else np.inf
+        horizon = t + p.response_time
+        z_hi = v0 + p.accel_max * horizon
+        z_lo = np.minimum(np.maximum(v0 - p.brake_normal * horizon, 0.0) + c.speed_backoff, z_hi)
+        return LaneChangeQPData(
+            speed=v0,
+            desired_accel=float(np.clip(desired, -p.brake_normal, p.accel_max)),
+            gap_bound=gap_bound,
+            stop_bound=float(stop_bound),
+            terminal_bound=float(terminal_bound),
+            z_lo=z_lo,
+            z_hi=z_hi,
+            vn_lo=max(v0 - p.brake_normal * n * p.control_period, 0.0),
+            vn_hi=v0 + p.accel_max * n * p.control_period,
+        )
+
+    def _bounds(self, data: LaneChangeQPData) -> tuple[np.ndarray, np.ndarray]:
+        """OSQP's ``l <= A x <= u`` bound vectors for ``data`` (the free terms of v_0 moved to the bounds)."""
+        p, c, n = self.params, self.config, self.n
+        v0, z_lo, z_hi, vn_lo, vn_hi = data.speed, data.z_lo, data.z_hi, data.vn_lo, data.vn_hi
+        rho, b_e = p.response_time, p.brake_ego
+        lo = np.full(self._m, -_NO_BOUND)
+        hi = np.full(self._m, _NO_BOUND)
         r = self._row
         lo[r["a"]], hi[r["a"]] = -p.brake_normal, p.accel_max
         lo[r["u"]], hi[r["u"]] = -c.lateral_accel_max, c.lateral_accel_max
@@ -393,15 +480,7 @@ class LaneChangeMPC:
         hi[r["v"].stop - 1] = vn_hi - v0 * self._v0[n]
         lo[r["z"]] = z_lo - v0 * self._v0[:n]
         hi[r["z"]] = z_hi - v0 * self._v0[:n]
-        t = np.arange(n) * p.control_period
-        gap_bound = np.full(n, big)
-        stop_bound = big
-        for g0, vl in leaders:
-            if not np.isfinite(g0):
-                continue
-            gap_bound = np.minimum(gap_bound, g0 + braking_travel(vl, b_o, t) - p.min_headway - c.backoff)
-            stop_bound = min(stop_bound, g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff)
-        hi[r["gap"]] = gap_bound - v0 * self._s0[:n]
+        hi[r["gap"]] = _finite(data.gap_bound) - v0 * self._s0[:n]
         # envelope: s_k + rho (v_k + z_k)/2 + ((lo+hi) z_k - lo hi)/(2 b_e) <= stop_bound
         const_env = (
             v0 * self._s0[:n]
@@ -409,37 +488,58 @@ class LaneChangeMPC:
             + (z_lo + z_hi) * v0 * self._v0[:n] / (2 * b_e)
             - z_lo * z_hi / (2 * b_e)
         )
-        hi[r["env"]] = stop_bound - const_env
-        g0, vl = target
-        if np.isfinite(g0):
-            term_bound = g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff
+        hi[r["env"]] = _finite(data.stop_bound) - const_env
+        if np.isfinite(data.terminal_bound):
             const_term = v0 * self._s0[n] + ((vn_lo + vn_hi) * v0 * self._v0[n] - vn_lo * vn_hi) / (2 * b_e)
-            hi[r["term"]] = term_bound - const_term
+            hi[r["term"]] = data.terminal_bound - const_term
         lo[r["d"]], hi[r["d"]] = 0.0, c.lane_width
         lo[r["d"].stop - 1] = hi[r["d"].stop - 1] = c.lane_width  # d_N = width
         lo[r["w"]] = hi[r["w"]] = 0.0
         return lo, hi
 
-    def _solve(self, v0: float, desired: float, leaders, target, z_lo, z_hi, vn_lo, vn_hi):
+    def qp_data(
+        self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box, target_gap: Box, target_speed: Box
+    ) -> LaneChangeQPData:
+        """The data of the first QP solve of :meth:`plan` (same arguments, validated the same way)."""
+        _check_plan_inputs(
+            speed,
+            desired_accel,
+            source_gap=source_gap,
+            source_speed=source_speed,
+            target_gap=target_gap,
+            target_speed=target_speed,
+        )
+        leaders = [(float(source_gap.lo), float(source_speed.lo)), (float(target_gap.lo), float(target_speed.lo))]
+        return self._qp_data(float(speed), desired_accel, leaders, leaders[1])
+
+    def solve_qp(self, data: LaneChangeQPData) -> np.ndarray | None:
+        """Solve the QP for ``data`` with OSQP (warm-started from the previous solution).
+
+        Returns:
+            the optimal ``x = [a_0..a_{N-1}, u_0..u_{N-1}]`` ([m/s^2]), or ``None`` when the bounds are
+            contradictory, OSQP reports anything but (inaccurately) solved, or the solution is not finite.
+        """
         n = self.n
         q = np.zeros(2 * n)
-        a_des = np.clip(desired, -self.params.brake_normal, self.params.accel_max)
+        a_des = data.desired_accel
         # w_t (a - a_des)^2 -> linear term -2 w_t a_des; jerk w.r.t. a_{-1} = a_des: -2 w_j a_des on a_0.
         q[:n] = -2 * self.config.weight_track * a_des
         q[0] += -2 * self.config.weight_jerk * a_des
-        lo, hi = self._bounds(v0, leaders, target, z_lo, z_hi, vn_lo, vn_hi)
+        lo, hi = self._bounds(data)
         if np.any(lo > hi):
             return None
-        self._osqp.update(q=q, l=lo, u=hi, Ax=self._a_values(self._a_matrix(z_lo + z_hi, vn_lo + vn_hi)))
+        secants = self._a_matrix(data.z_lo + data.z_hi, data.vn_lo + data.vn_hi)
+        self._osqp.update(q=q, l=lo, u=hi, Ax=self._a_values(secants))
         if self._last_x is not None:
             self._osqp.warm_start(x=self._last_x)
         res = self._osqp.solve(raise_error=False)
         if res.info.status_val not in (1, 2) or res.x is None or not np.all(np.isfinite(res.x)):
             return None
-        self._last_x = res.x
-        return res.x
+        x: np.ndarray = res.x
+        self._last_x = x
+        return x
 
-    def _build_ipopt(self):
+    def _build_ipopt(self) -> _NonlinearForm:
         """The nonlinear form: same dynamics, cost and constraints, with the exact ``z_k^2`` term (casadi)."""
         import casadi as ca
 
@@ -467,7 +567,7 @@ class LaneChangeMPC:
             lat,
             lat_speed[n],
         )
-        big = 1e20
+        big = _NO_BOUND
         lbg = np.concatenate(
             [
                 np.full(n, c.speed_backoff),
@@ -493,24 +593,15 @@ class LaneChangeMPC:
         ubx = np.concatenate([np.full(n, p.accel_max), np.full(n, c.lateral_accel_max)])
         return solver, lbg, ubg, lbx, ubx
 
-    def _solve_ipopt(self, v0: float, desired: float, leaders, target) -> np.ndarray | None:
-        p, c, n = self.params, self.config, self.n
-        solver, lbg, ubg, lbx, ubx = self._nlp
-        b_o, big = p.brake_other, 1e20
-        t = np.arange(n) * p.control_period
-        gap_bound = np.full(n, big)
-        stop_bound = big
-        for g0, vl in leaders:
-            if np.isfinite(g0):
-                gap_bound = np.minimum(gap_bound, g0 + braking_travel(vl, b_o, t) - p.min_headway - c.backoff)
-                stop_bound = min(stop_bound, g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff)
-        g0, vl = target
-        term_bound = g0 + vl * vl / (2 * b_o) - p.min_headway - c.backoff if np.isfinite(g0) else big
-        a_des = float(np.clip(desired, -p.brake_normal, p.accel_max))
-        x0 = np.concatenate([np.full(n, min(a_des, 0.0)), self._fallback_lateral])
+    def _solve_ipopt(self, nlp: _NonlinearForm, data: LaneChangeQPData) -> np.ndarray | None:
+        """The nonlinear form for ``data`` (its secant boxes are not used: the ``z_k^2`` term is exact)."""
+        solver, lbg, ubg, lbx, ubx = nlp
+        a_des = data.desired_accel
+        x0 = np.concatenate([np.full(self.n, min(a_des, 0.0)), self._fallback_lateral])
+        bounds = [_finite(data.stop_bound), _finite(data.terminal_bound)]
         res = solver(
             x0=x0,
-            p=np.concatenate([[v0, a_des, stop_bound, term_bound], gap_bound]),
+            p=np.concatenate([[data.speed, a_des, *bounds], _finite(data.gap_bound)]),
             lbx=lbx,
             ubx=ubx,
             lbg=lbg,
@@ -544,54 +635,48 @@ class LaneChangeMPC:
         p, c, n = self.params, self.config, self.n
         v0 = float(speed)
         leaders = [(float(source_gap.lo), float(source_speed.lo)), (float(target_gap.lo), float(target_speed.lo))]
-        target = leaders[1]
-        horizon = np.arange(n) * p.control_period + p.response_time
-        z_lo = np.maximum(v0 - p.brake_normal * horizon, 0.0) + c.speed_backoff
-        z_hi = v0 + p.accel_max * horizon
-        z_lo = np.minimum(z_lo, z_hi)
-        vn_lo = max(v0 - p.brake_normal * n * p.control_period, 0.0)
-        vn_hi = v0 + p.accel_max * n * p.control_period
+        data = self._qp_data(v0, desired_accel, leaders, leaders[1])
         boxes = ([source_gap, target_gap], [source_speed, target_speed], target_gap, target_speed)
 
-        def candidate(x: np.ndarray | None, accel: np.ndarray | None, source: str) -> LaneChangePlan:
-            if accel is None:
-                accel = np.clip(x[:n], -p.brake_normal, p.accel_max)
-            lateral_accel = x[n:] if x is not None else self._fallback_lateral
+        def candidate(x: np.ndarray | None, source: str) -> LaneChangePlan:
+            """The plan of solver output ``x`` (``None``: the braking certificate), checked per step."""
+            if x is None:
+                accel, lateral_accel = np.full(n, -p.brake_normal), self._fallback_lateral
+            else:
+                accel, lateral_accel = np.clip(x[:n], -p.brake_normal, p.accel_max), x[n:]
             position, vel = rollout(v0, accel, p.control_period)
             lateral = np.concatenate([[0.0], self._du[1:] @ lateral_accel])
             accepted = plan_is_safe(position, vel, accel, *boxes, p)
             return LaneChangePlan(accel, lateral_accel, position, vel, lateral, x is not None, bool(accepted), source)
 
         if self._nlp is not None:
-            x = self._solve_ipopt(v0, desired_accel, leaders, target)
+            x = self._solve_ipopt(self._nlp, data)
             if x is not None:
-                plan = candidate(x, None, "ipopt")
+                plan = candidate(x, "ipopt")
                 if plan.accepted:
                     return plan
-            return candidate(None, np.full(n, -p.brake_normal), "braking")
-        x = self._solve(v0, desired_accel, leaders, target, z_lo, z_hi, vn_lo, vn_hi)
+            return candidate(None, "braking")
+        x = self.solve_qp(data)
         if x is not None:
-            plan = candidate(x, None, "qp")
+            plan = candidate(x, "qp")
             if plan.accepted:
                 return plan
             if c.refine_halfwidth > 0:
                 z = plan.speed[:n] + p.response_time * plan.accel
-                x2 = self._solve(
-                    v0,
-                    desired_accel,
-                    leaders,
-                    target,
-                    np.maximum(z - c.refine_halfwidth, c.speed_backoff),
-                    np.maximum(z + c.refine_halfwidth, c.speed_backoff),
-                    max(plan.speed[n] - c.refine_halfwidth, 0.0),
-                    plan.speed[n] + c.refine_halfwidth,
+                refined = dataclasses.replace(
+                    data,
+                    z_lo=np.maximum(z - c.refine_halfwidth, c.speed_backoff),
+                    z_hi=np.maximum(z + c.refine_halfwidth, c.speed_backoff),
+                    vn_lo=max(plan.speed[n] - c.refine_halfwidth, 0.0),
+                    vn_hi=plan.speed[n] + c.refine_halfwidth,
                 )
+                x2 = self.solve_qp(refined)
                 if x2 is not None:
-                    plan = candidate(x2, None, "qp-refined")
+                    plan = candidate(x2, "qp-refined")
                     if plan.accepted:
                         return plan
         # Fallback: the certificate of rule 1 (brake at -b_normal throughout), checked the same way.
-        return candidate(None, np.full(n, -p.brake_normal), "braking")
+        return candidate(None, "braking")
 
     def verify(
         self, speed: float, desired_accel: float, source_gap: Box, source_speed: Box, target_gap: Box, target_speed: Box
@@ -662,3 +747,150 @@ def _check_plan_inputs(speed: float, desired_accel: float, **boxes: Box) -> None
             raise ValueError(f"LaneChangeMPC.plan: {name} must be finite and >= 0, got [{lo}, {hi}]")
         if lo > hi:
             raise ValueError(f"LaneChangeMPC.plan: {name} has lo > hi ([{lo}, {hi}])")
+
+
+class CvxpyLaneChangeQP:
+    """The lane-change QP of :class:`LaneChangeMPC` stated once in cvxpy: the readable reference.
+
+    The same problem as the OSQP path (module docstring), written in the uncondensed form: the states are
+    variables tied by the dynamics, so each constraint reads as in the model::
+
+        minimise   Σ w_track (a_k - a_des)^2 + w_jerk (a_k - a_{k-1})^2 + w_lateral u_k^2      (a_{-1} = a_des)
+        subject to s_0 = 0, v_0 = v0, s_{k+1} = s_k + ε v_k + ε^2 a_k / 2, v_{k+1} = v_k + ε a_k
+                   d_0 = w_0 = 0, d_{k+1} = d_k + ε w_k + ε^2 u_k / 2, w_{k+1} = w_k + ε u_k
+                   -b_normal <= a_k <= a_max, |u_k| <= lateral_accel_max, 0 <= d_k <= lane_width,
+                   d_N = lane_width, w_N = 0, v_k >= speed_backoff (k >= 1), vn_lo' <= v_N <= vn_hi
+                   z_k = v_k + ρ a_k in [z_lo_k, z_hi_k]
+                   s_k <= gap_bound_k                                                  (gap)
+                   s_k + ρ (v_k + z_k) / 2 + ((z_lo + z_hi)_k z_k - (z_lo z_hi)_k) / (2 b_ego) <= stop_bound
+                   s_N + ((vn_lo + vn_hi) v_N - vn_lo vn_hi) / (2 b_ego) <= terminal_bound
+
+    with ``vn_lo' = max(speed_backoff, vn_lo)``. Every state-dependent number is a ``cp.Parameter``; the
+    problem is built once and re-solved per decision with new values. It is DPP (disciplined parametrised
+    programming): the secant terms multiply a parameter with a parameter-free expression, and the
+    secant sums and products are parameters of their own (set from :class:`LaneChangeQPData`), so cvxpy
+    canonicalises once and each solve only maps the new parameter values. Where a leader is absent
+    (bound +inf) the parameter gets a finite bound that the other constraints already imply
+    (:meth:`implied_bounds`): parameters must be finite, and Clarabel drops rows with bounds >= 1e20 in its
+    presolve, after which cvxpy's cached solver mis-maps updated data when a bound switches between
+    finite and infinite from one solve to the next. cvxpy is imported here only (``cvxpy`` is part of the
+    ``[mpc]`` extra), never by ``import cavshield.shield``.
+
+    Args:
+        params: shield parameters (ε, ρ, b_ego, b_normal, a_max, T_lc).
+        config: the MPC settings (weights, lane width, lateral bound, speed backoff).
+        solver: the cvxpy solver name (default Clarabel, an interior-point method independent of OSQP).
+    """
+
+    def __init__(
+        self,
+        params: ShieldParams,
+        config: MPCConfig = MPCConfig(),
+        solver: str = "CLARABEL",
+        solver_options: dict[str, Any] | None = None,
+    ) -> None:
+        import cvxpy as cp
+
+        self.params, self.config, self.solver = params, config, solver
+        self.solver_options = dict(solver_options or {})
+        n = self.n = lane_change_steps(params)
+        dt, rho, b_e = params.control_period, params.response_time, params.brake_ego
+        a, u = cp.Variable(n, name="accel"), cp.Variable(n, name="lateral_accel")
+        s, v = cp.Variable(n + 1, name="position"), cp.Variable(n + 1, name="speed")
+        d, w = cp.Variable(n + 1, name="lateral"), cp.Variable(n + 1, name="lateral_speed")
+        self.speed = cp.Parameter(name="v0", nonneg=True)
+        self.desired_accel = cp.Parameter(name="a_des")
+        self.gap_bound = cp.Parameter(n, name="gap_bound")
+        self.stop_bound = cp.Parameter(name="stop_bound")
+        self.terminal_bound = cp.Parameter(name="terminal_bound")
+        self.z_lo, self.z_hi = cp.Parameter(n, name="z_lo"), cp.Parameter(n, name="z_hi")
+        self.secant_sum, self.secant_product = cp.Parameter(n, name="z_lo+z_hi"), cp.Parameter(n, name="z_lo*z_hi")
+        self.vn_lo, self.vn_hi = cp.Parameter(name="vn_lo'"), cp.Parameter(name="vn_hi")
+        self.terminal_secant_sum = cp.Parameter(name="vn_lo+vn_hi")
+        self.terminal_secant_product = cp.Parameter(name="vn_lo*vn_hi")
+        z = v[:n] + rho * a
+        jerk = cp.hstack([a[0] - self.desired_accel, a[1:] - a[:-1]])
+        cost = (
+            config.weight_track * cp.sum_squares(a - self.desired_accel)
+            + config.weight_jerk * cp.sum_squares(jerk)
+            + config.weight_lateral * cp.sum_squares(u)
+        )
+        constraints = [
+            s[0] == 0,
+            v[0] == self.speed,
+            s[1:] == s[:-1] + dt * v[:-1] + dt * dt / 2 * a,
+            v[1:] == v[:-1] + dt * a,
+            d[0] == 0,
+            w[0] == 0,
+            d[1:] == d[:-1] + dt * w[:-1] + dt * dt / 2 * u,
+            w[1:] == w[:-1] + dt * u,
+            a >= -params.brake_normal,
+            a <= params.accel_max,
+            cp.abs(u) <= config.lateral_accel_max,
+            d >= 0,
+            d <= config.lane_width,
+            d[n] == config.lane_width,
+            w[n] == 0,
+            v[1:] >= config.speed_backoff,
+            v[n] >= self.vn_lo,
+            v[n] <= self.vn_hi,
+            z >= self.z_lo,
+            z <= self.z_hi,
+            s[:n] <= self.gap_bound,
+            s[:n] + rho * (v[:n] + z) / 2 + (cp.multiply(self.secant_sum, z) - self.secant_product) / (2 * b_e)
+            <= self.stop_bound,
+            s[n] + (self.terminal_secant_sum * v[n] - self.terminal_secant_product) / (2 * b_e) <= self.terminal_bound,
+        ]
+        self.problem = cp.Problem(cp.Minimize(cost), constraints)
+        self._accel, self._lateral_accel = a, u
+        self._optimal = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+
+    def implied_bounds(self, data: LaneChangeQPData) -> tuple[float, float, float]:
+        """Upper bounds [m] of the gap, envelope and terminal left-hand sides implied by the other constraints.
+
+        With ``a_k <= a_max``: ``s_k <= s_max = v0 T + a_max T^2 / 2`` and ``v_k <= v_max = v0 + a_max T``
+        (T = N ε); with ``z_k <= max z_hi`` and the secant ``(lo + hi) z - lo hi <= hi^2`` on ``z <= hi``
+        (increasing in z), the envelope side is at most ``s_max + ρ (v_max + max z_hi) / 2 + (max z_hi)^2 /
+        (2 b_ego)``, the terminal side at most ``s_max + vn_hi^2 / (2 b_ego)``; 1 m is added to each.
+        """
+        p, horizon = self.params, self.n * self.params.control_period
+        s_max = data.speed * horizon + p.accel_max * horizon * horizon / 2
+        v_max = data.speed + p.accel_max * horizon
+        z_max = float(np.max(data.z_hi))
+        envelope = s_max + p.response_time * (v_max + z_max) / 2 + z_max * z_max / (2 * p.brake_ego)
+        terminal = s_max + data.vn_hi * data.vn_hi / (2 * p.brake_ego)
+        return s_max + 1.0, envelope + 1.0, terminal + 1.0
+
+    def set_data(self, data: LaneChangeQPData) -> None:
+        """Load ``data`` into the parameters (the secant sums and products are computed here)."""
+        position, envelope, terminal = self.implied_bounds(data)
+        self.speed.value = data.speed
+        self.desired_accel.value = data.desired_accel
+        self.gap_bound.value = np.minimum(data.gap_bound, position)
+        self.stop_bound.value = min(data.stop_bound, envelope)
+        self.terminal_bound.value = min(data.terminal_bound, terminal)
+        self.z_lo.value, self.z_hi.value = data.z_lo, data.z_hi
+        self.secant_sum.value, self.secant_product.value = data.z_lo + data.z_hi, data.z_lo * data.z_hi
+        self.vn_lo.value, self.vn_hi.value = max(self.config.speed_backoff, data.vn_lo), data.vn_hi
+        self.terminal_secant_sum.value = data.vn_lo + data.vn_hi
+        self.terminal_secant_product.value = data.vn_lo * data.vn_hi
+
+    def solve(self, data: LaneChangeQPData) -> np.ndarray | None:
+        """Solve for ``data``: ``x = [a_0..a_{N-1}, u_0..u_{N-1}]`` ([m/s^2]) like :meth:`LaneChangeMPC.solve_qp`,
+        or ``None`` when the solver reports the problem infeasible (or fails)."""
+        from cvxpy.error import SolverError
+
+        self.set_data(data)
+        try:
+            self.problem.solve(solver=self.solver, **self.solver_options)
+        except SolverError:  # the solver itself failed (not an infeasibility certificate)
+            return None
+        if self.problem.status not in self._optimal:
+            return None
+        x = np.concatenate([self._accel.value, self._lateral_accel.value])
+        return x if np.all(np.isfinite(x)) else None
+
+    @property
+    def objective(self) -> float:
+        """The optimal cost of the latest solve (:func:`lane_change_cost` of its solution)."""
+        return float(self.problem.value)

@@ -204,3 +204,89 @@ def test_ipopt_form_agrees_with_the_qp_form():
             pos, vel = exact_rollout(F(v0), accel, ep.control_period)
             gaps, spds = [Box(F(g_s), None), Box(F(g_t), None)], [Box(F(v_s), None), Box(F(v_t), None)]
             assert plan_is_safe(pos, vel, accel, gaps, spds, gaps[1], spds[1], ep, ops.EXACT, F(0))
+
+
+def random_qp_instances(mpc: LaneChangeMPC, count: int, seed: int) -> list:
+    """Seeded random QP data: highway states (some leaders absent), first-solve boxes or re-centred ones."""
+    import dataclasses
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        v0, desired = rng.uniform(0, 35), rng.uniform(-4, 3)
+        g_s, g_t = (np.inf if rng.random() < 0.2 else g for g in rng.uniform(5, 200, 2))
+        v_s, v_t = rng.uniform(0, 35, 2)
+        data = mpc.qp_data(v0, desired, Box.point(g_s), Box.point(v_s), Box.point(g_t), Box.point(v_t))
+        if rng.random() < 0.3:  # a second-solve box: half-width 0.5 m/s around a random profile in the first box
+            z = rng.uniform(data.z_lo, data.z_hi)
+            vn = rng.uniform(data.vn_lo, data.vn_hi)
+            data = dataclasses.replace(
+                data, z_lo=np.maximum(z - 0.5, 1e-3), z_hi=z + 0.5, vn_lo=max(vn - 0.5, 0.0), vn_hi=vn + 0.5
+            )
+        out.append(data)
+    return out
+
+
+def test_cvxpy_reference_is_a_dpp_qp():
+    """The cvxpy statement of the lane-change QP is a QP and DPP (canonicalised once, re-solved per decision)."""
+    from cavshield.shield.mpc import CvxpyLaneChangeQP
+
+    problem = CvxpyLaneChangeQP(P).problem
+    assert problem.is_qp() and problem.is_dpp()
+
+
+def test_cvxpy_reference_agrees_with_the_osqp_path():
+    """On seeded random instances the cvxpy reference (Clarabel) and the OSQP path agree on feasibility and,
+    where feasible, on the optimal plan and cost to 1e-6 (both solved to tight tolerances: the cost is
+    strongly convex, so the optimum is unique)."""
+    from cavshield.shield.mpc import CvxpyLaneChangeQP, lane_change_cost
+
+    config = MPCConfig(eps=1e-10, max_iter=100_000)
+    tight = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-12}
+    osqp_path, reference = LaneChangeMPC(P, config), CvxpyLaneChangeQP(P, config, solver_options=tight)
+    feasible = infeasible = 0
+    n = osqp_path.n
+    for i, data in enumerate(random_qp_instances(osqp_path, 120, seed=3)):
+        x_osqp, x_ref = osqp_path.solve_qp(data), reference.solve(data)
+        assert (x_osqp is None) == (x_ref is None), (i, reference.problem.status)
+        if x_osqp is None:
+            infeasible += 1
+            continue
+        feasible += 1
+        np.testing.assert_allclose(x_osqp, x_ref, rtol=0, atol=1e-6, err_msg=str(i))
+        cost = lane_change_cost(x_osqp[:n], x_osqp[n:], data.desired_accel, config)
+        assert abs(cost - reference.objective) <= 1e-6, (i, cost, reference.objective)
+    assert feasible >= 40 and infeasible >= 10  # both outcomes are exercised
+
+
+def test_cvxpy_reference_re_solves_with_new_data():
+    """Re-solving one cvxpy problem with new parameter values gives what a fresh problem gives (no stale data),
+    also when a bound switches between a leader and none."""
+    from cavshield.shield.mpc import CvxpyLaneChangeQP
+
+    with_leader = MPC.qp_data(25.0, 0.0, Box.point(60.0), Box.point(25.0), Box.point(60.0), Box.point(25.0))
+    free = MPC.qp_data(7.4, -3.0, Box.point(np.inf), Box.point(0.0), Box.point(np.inf), Box.point(0.0))
+    tight = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-12}
+    reused = CvxpyLaneChangeQP(P, solver_options=tight)
+    reused.solve(with_leader)
+    x_reused = reused.solve(free)
+    x_fresh = CvxpyLaneChangeQP(P, solver_options=tight).solve(free)
+    assert x_reused is not None and x_fresh is not None
+    np.testing.assert_allclose(x_reused, x_fresh, atol=1e-6)
+    assert reused.problem.status == "optimal"
+
+
+def test_lane_change_cost_is_the_osqp_objective():
+    """lane_change_cost equals OSQP's objective ½xᵀPx + qᵀx plus the constant (w_track N + w_jerk) a_des²."""
+    from cavshield.shield.mpc import lane_change_cost
+
+    data = MPC.qp_data(20.0, 1.0, Box.point(80.0), Box.point(20.0), Box.point(90.0), Box.point(22.0))
+    x = MPC.solve_qp(data)
+    assert x is not None
+    n, c = MPC.n, MPCConfig()
+    q = np.zeros(2 * n)
+    q[:n] = -2 * c.weight_track * data.desired_accel
+    q[0] -= 2 * c.weight_jerk * data.desired_accel
+    osqp_objective = 0.5 * x @ (MPC._p @ x) + q @ x
+    constant = (c.weight_track * n + c.weight_jerk) * data.desired_accel**2
+    assert lane_change_cost(x[:n], x[n:], data.desired_accel, c) == pytest.approx(osqp_objective + constant, abs=1e-9)
