@@ -168,7 +168,7 @@ def run(
     from cavshield.shield.mpc import LaneChangeMPC  # casadi / OSQP only here
 
     mpc = LaneChangeMPC(params)
-    cases = []
+    cases: list[tuple[float, float, Box, Box, Box, Box]] = []
     case_rng = np.random.default_rng(seed + 7)
     while len(cases) < 64:
         v0, g_s, g_t, g_f = case_rng.uniform(0, 35), *case_rng.uniform(15, 200, 3)

@@ -18,8 +18,8 @@ from typing import Any, Union
 PathLike = Union[str, "os.PathLike[str]"]
 
 
-def write_atomic(path: PathLike, write: Callable[[str], None]) -> None:
-    """Call ``write(temporary_path)``, fsync the result, then ``os.replace`` it onto ``path``.
+def write_atomic(path: PathLike, write: Callable[[str], object]) -> None:
+    """Call ``write(temporary_path)`` (its return value is ignored), fsync the result, then ``os.replace`` it onto ``path``.
 
     Raises:
         ValueError: ``path`` is an existing directory.

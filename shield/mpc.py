@@ -49,6 +49,7 @@ only, never by ``import cavshield.shield``.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -275,11 +276,11 @@ def plan_is_safe(
         a = accel[k]
         if not (-params.brake_normal <= a <= params.accel_max):
             return False
-        t = k * dt
+        t_k = k * dt
         for gap, vel in zip(leader_gaps, leader_speeds):
             if gap.lo is None:  # absent leader (exact callers pass None)
                 continue
-            g_l, v_l = lower_bounds(gap, vel, t)
+            g_l, v_l = lower_bounds(gap, vel, t_k)
             if not is_safe_distance(
                 g_l - position[k], speed[k], v_l, a, params.response_time + 0 * a, params, ops, margin
             ):
@@ -684,7 +685,7 @@ class LaneChangeMPC:
         """Rule 4: whether a plan exists that the per-step predicate accepts."""
         return self.plan(speed, desired_accel, source_gap, source_speed, target_gap, target_speed).accepted
 
-    def verifier(self):
+    def verifier(self) -> Callable[[np.ndarray, Any, int], np.ndarray]:
         """A :data:`cavshield.shield.mapping.LaneChangeVerifier` for :func:`cavshield.shield.mapping.map_actions`."""
         from cavshield.shield.actions import Behaviour
         from cavshield.shield.mapping import Role

@@ -51,56 +51,56 @@ class Ops(Protocol):
 class NumpyOps:
     """Element-wise numpy back-end (broadcasting, any batch shape)."""
 
-    def maximum(self, a, b):
+    def maximum(self, a: Any, b: Any) -> Any:
         return np.maximum(a, b)
 
-    def minimum(self, a, b):
+    def minimum(self, a: Any, b: Any) -> Any:
         return np.minimum(a, b)
 
-    def where(self, condition, if_true, if_false):
+    def where(self, condition: Any, if_true: Any, if_false: Any) -> Any:
         return np.where(condition, if_true, if_false)
 
-    def and_(self, a, b):
+    def and_(self, a: Any, b: Any) -> Any:
         return np.logical_and(a, b)
 
-    def or_(self, a, b):
+    def or_(self, a: Any, b: Any) -> Any:
         return np.logical_or(a, b)
 
-    def not_(self, a):
+    def not_(self, a: Any) -> Any:
         return np.logical_not(a)
 
-    def sqrt(self, x):
+    def sqrt(self, x: Any) -> Any:
         return np.sqrt(np.maximum(x, 0.0))
 
-    def guarded_div(self, numerator, denominator, safe_denominator):
+    def guarded_div(self, numerator: Any, denominator: Any, safe_denominator: Any) -> Any:
         return numerator / np.where(safe_denominator, denominator, 1.0)
 
 
 class ExactOps:
     """Exact rational back-end over :class:`fractions.Fraction` scalars (no square root)."""
 
-    def maximum(self, a, b):
+    def maximum(self, a: Any, b: Any) -> Any:
         return a if a >= b else b
 
-    def minimum(self, a, b):
+    def minimum(self, a: Any, b: Any) -> Any:
         return a if a <= b else b
 
-    def where(self, condition, if_true, if_false):
+    def where(self, condition: Any, if_true: Any, if_false: Any) -> Any:
         return if_true if condition else if_false
 
-    def and_(self, a, b):
+    def and_(self, a: Any, b: Any) -> Any:
         return bool(a) and bool(b)
 
-    def or_(self, a, b):
+    def or_(self, a: Any, b: Any) -> Any:
         return bool(a) or bool(b)
 
-    def not_(self, a):
+    def not_(self, a: Any) -> Any:
         return not a
 
-    def sqrt(self, x):
+    def sqrt(self, x: Any) -> Any:
         raise TypeError("ExactOps has no exact square root: use it only on the polynomial predicates")
 
-    def guarded_div(self, numerator, denominator, safe_denominator):
+    def guarded_div(self, numerator: Any, denominator: Any, safe_denominator: Any) -> Any:
         if not safe_denominator:
             return Fraction(0)
         return Fraction(numerator) / Fraction(denominator)
