@@ -19,7 +19,8 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 
 def write_atomic(path: PathLike, write: Callable[[str], object]) -> None:
-    """Call ``write(temporary_path)`` (its return value is ignored), fsync the result, then ``os.replace`` it onto ``path``.
+    """Call ``write(temporary_path)`` (its return value is ignored), fsync the result, then ``os.replace`` it
+    onto ``path``.
 
     Raises:
         ValueError: ``path`` is an existing directory.

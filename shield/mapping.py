@@ -28,8 +28,9 @@ Predicates (hold time of an acceleration: ``response_time`` ρ >= ε, conservati
   is a candidate (others get ``BUSY``), and it is safe iff the envelope over both lanes' leaders admits
   the normal range.
 
-Φ: the proposal if it is safe; else the other actions of A in the fixed order KL, CL, CR
-(:data:`FALLBACK_ORDER`, skipping the proposal); none safe → ES. (Every constraint of KL is also a constraint of CL and CR — a lane change
+Φ (the safe action mapping of Han et al., AAAI-23; DESIGN.md "Safe action mapping Φ"): the proposal if it
+is safe; else the other actions of A in the fixed order KL, CL, CR (:data:`FALLBACK_ORDER`, skipping the
+proposal); none safe → ES. (Every constraint of KL is also a constraint of CL and CR — a lane change
 occupies the source lane too — so when KL is unsafe no lane change is safe either: an unsafe proposal
 falls back to KL or to ES.) Applied acceleration: for an action of A,
 :func:`cavshield.shield.emergency.normal_range_acceleration` over the leaders of the lanes that action occupies;
@@ -460,6 +461,7 @@ class _Leaders:
 
 
 def _leaders(rows: _Rows, params: ShieldParams) -> _Leaders:
+    """The forward neighbours of ``rows`` at their worst case (lowest gap, lowest speed)."""
     present = np.isfinite(rows.gap[..., :3])
     return _Leaders(
         present=present,

@@ -5,8 +5,8 @@ below, so that the *same code* evaluates
 
 * batched over numpy arrays (:data:`NUMPY`, the shield's hot path),
 * exactly over :class:`fractions.Fraction` scalars (:data:`EXACT`, the reference of the float tests), and
-* symbolically over z3 or cvc5 expressions (``cavshield.proofs.z3_ops.SmtOps``, defined in ``proofs/`` so that this package
-  never imports z3): the proofs prove the code that runs, not a copy of it.
+* symbolically over z3 or cvc5 expressions (``cavshield.proofs.z3_ops.SmtOps``, defined in ``proofs/`` so that
+  this package never imports z3): the proofs prove the code that runs, not a copy of it.
 
 Comparisons (``<``, ``>=``) and arithmetic (``+ - * /``) use Python's operators, which all three
 back-ends overload. Everything that Python cannot overload (``max``, ``min``, if-then-else, boolean
