@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.sensing.observation import DecodedObservation, ObservationConfig, ObservationLayout
+from cavshield.env.sensing.observation import OBS_SIZE, DecodedObservation, ObservationConfig, ObservationLayout
 from cavshield.env.sensing.sensors import Slot
 from cavshield.env.state import VEHICLE_LENGTH
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration, not_zero
@@ -63,12 +63,15 @@ def incentive_features(
     idm: IDMParams = IDMParams(),
     vehicle_length: float = VEHICLE_LENGTH,
 ) -> np.ndarray:
-    """``(..., INCENTIVE_SIZE)`` float32 incentive features (module docstring) of observations ``(..., F)``.
+    """``(..., INCENTIVE_SIZE)`` float32 incentive features (module docstring) of observations ``(..., F)``
+    (columns after the first F, such as the planner's appended features, are ignored).
 
     ``config`` must be the observation's configuration (its scales and sensor range decode the vector);
     ``vehicle_length`` [m] turns sensed bumper-to-bumper gaps into IDM's centre distances.
     """
-    return _incentives(ObservationLayout(config).decode(features), config.accel_scale, idm, vehicle_length)
+    return _incentives(
+        ObservationLayout(config).decode(features[..., :OBS_SIZE]), config.accel_scale, idm, vehicle_length
+    )
 
 
 def _incentives(obs: DecodedObservation, a_scale: float, idm: IDMParams, vehicle_length: float) -> np.ndarray:
@@ -147,7 +150,7 @@ def mobil_proposals(
     """
     from cavshield.shield.actions import Behaviour
 
-    obs = ObservationLayout(config).decode(features)
+    obs = ObservationLayout(config).decode(features[..., :OBS_SIZE])
     inc = _incentives(obs, config.accel_scale, IDMParams(), VEHICLE_LENGTH).astype(np.float64) * config.accel_scale
     polite_left = politeness * (inc[..., 5] + inc[..., 7])
     polite_right = politeness * (inc[..., 6] + inc[..., 7])

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.sensing.observation import DecodedObservation, ObservationConfig, ObservationLayout
+from cavshield.env.sensing.observation import OBS_SIZE, DecodedObservation, ObservationConfig, ObservationLayout
 from cavshield.env.sensing.sensors import Slot
 from cavshield.env.state import VEHICLE_LENGTH
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
@@ -98,11 +98,12 @@ def speed_gain_values(
     idm: IDMParams = IDMParams(),
     vehicle_length: float = VEHICLE_LENGTH,
 ) -> np.ndarray:
-    """``(..., 2)`` float64: V_left, V_right [m] of the module docstring for observations ``(..., F)``;
+    """``(..., 2)`` float64: V_left, V_right [m] of the module docstring for observations ``(..., F)``
+    (columns after the first F are ignored);
     ``-inf`` where the lane does not exist or the change fails the braking test. ``remaining_time`` τ [s]
     broadcasts against ``features.shape[:-1]``; a change whose own gain G_k is below ``min_own_gain`` [m/s]
     is not considered."""
-    obs = ObservationLayout(config).decode(features)
+    obs = ObservationLayout(config).decode(features[..., :OBS_SIZE])
     return _speed_gain_values(
         obs, remaining_time, politeness, look_ahead, speed_cap, max_braking, min_own_gain, idm, vehicle_length
     )
@@ -194,7 +195,7 @@ def speed_gain_proposals(
     >>> speed_gain_proposals(f[None], np.array([10.0])).tolist()  # 10 s x 10 m/s = 100 m: KL
     [0]
     """
-    obs = ObservationLayout(config).decode(features)
+    obs = ObservationLayout(config).decode(features[..., :OBS_SIZE])
     values = _speed_gain_values(
         obs, remaining_time, politeness, look_ahead, speed_cap, max_braking, min_own_gain, IDMParams(), VEHICLE_LENGTH
     )
