@@ -109,9 +109,7 @@ def run_closed_loop(
         history_travel.append(ego_travel)
         lag = min(age_steps, t)  # the information is `lag` periods old (none older exists at the start)
         measured_gap = history_gap[t - lag] + scenarios.gap_error[:, t] * bounds.position_error
-        measured_speed = np.maximum(
-            history_speed[t - lag] + scenarios.speed_error[:, t] * bounds.speed_error, 0.0
-        )
+        measured_speed = np.maximum(history_speed[t - lag] + scenarios.speed_error[:, t] * bounds.speed_error, 0.0)
         inputs = measured_shield_input(
             measured_gap,
             measured_speed,

@@ -3,20 +3,16 @@ planner's import graph: training imports evaluation, never the other way round."
 
 import ast
 import dataclasses
-import os
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-sys.path.insert(0, os.path.dirname(__file__))
-from fake_env import factory  # noqa: E402
-
 from cavshield.planner.checkpoint import load_checkpoint, save_atomic  # noqa: E402
 from cavshield.planner.environments import TASK_DEFAULTS, task_args  # noqa: E402
 from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
 from cavshield.planner.train_maddpg import Args, main  # noqa: E402
+from tests.planner.fake_env import factory
 
 PLANNER = Path(__file__).resolve().parents[2] / "planner"
 
