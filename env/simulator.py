@@ -14,8 +14,10 @@ vehicles. Order of operations:
    hard-braking events; MOBIL lane decisions (``cavshield.env.vehicles.mobil``) every ``mobil.decision_interval`` per
    vehicle, the phase staggered by slot index (slot ``i`` decides when ``(step + i) % I == 0``, ``I`` the
    interval in steps); simultaneous conflicting starts into the same lane are resolved below;
-4. CAVs: the car-following controller (IDM with ``cav_controller`` parameters) gives
-   ``desired_accel``; behaviour proposals count only at *decision steps* (every ``decision_period``,
+4. CAVs: the car-following controller ``cav_controller`` gives ``desired_accel``: IDM with its
+   parameters (:class:`IDMParams`, the control case), or the cooperative law
+   (:class:`cavshield.env.vehicles.cooperative.CooperativeParams`: the shield's certified gap plus a margin,
+   with the leaders' V2V accelerations ``broadcast`` as feed-forward where fresh); behaviour proposals count only at *decision steps* (every ``decision_period``,
    i.e. when ``round(time / dt) % (decision_period / dt) == 0``); between decision steps the proposal is
    KL, and for a vehicle mid-lane-change it is always its running CL/CR (proposals are ignored while a
    change runs). The shield hook maps proposals and clips ``desired_accel`` — it runs every step;
@@ -49,6 +51,7 @@ from cavshield.env.neighbours import Neighbours, find_neighbours
 from cavshield.env.safety.collision import detect_collisions
 from cavshield.env.safety.hook import ShieldHook, ShieldOutput
 from cavshield.env.state import LANE_WIDTH, TrafficState
+from cavshield.env.vehicles.cooperative import CooperativeParams, LeaderBroadcast, cooperative_acceleration
 from cavshield.env.vehicles.dynamics import advance_longitudinal
 from cavshield.env.vehicles.idm import IDMParams, idm_acceleration, idm_scalar_jit
 from cavshield.env.vehicles.lane_change import COMPLETION_SLACK, advance_lane_change
@@ -85,8 +88,9 @@ class SimConfig:
     """IDM parameters of the human-driven vehicles (highway-env's)."""
     mobil: MOBILParams = MOBILParams()
     """MOBIL parameters of the human-driven vehicles (highway-env's)."""
-    cav_controller: IDMParams = IDMParams()
-    """Car-following controller of the CAVs (IDM form; its output is clipped by the shield hook)."""
+    cav_controller: IDMParams | CooperativeParams = IDMParams()
+    """Car-following controller of the CAVs, its output clipped by the shield hook: IDM (:class:`IDMParams`,
+    the control case and the library default) or the cooperative law (:class:`CooperativeParams`)."""
     hdv_lane_changes: bool = True
     """HDVs change lane with MOBIL (False: they keep their lane)."""
     hard_brake_rate: float = 0.0  # [1/s]
@@ -126,8 +130,13 @@ class SimConfig:
             raise ValueError(f"SimConfig.hard_brake_rate must be >= 0, got {self.hard_brake_rate!r}")
         if isinstance(self.n_lanes, bool) or not isinstance(self.n_lanes, int) or self.n_lanes < 1:
             raise ValueError(f"SimConfig.n_lanes must be an int >= 1, got {self.n_lanes!r}")
-        if not isinstance(self.idm, IDMParams) or not isinstance(self.cav_controller, IDMParams):
-            raise ValueError("SimConfig.idm and SimConfig.cav_controller must be IDMParams")
+        if not isinstance(self.idm, IDMParams):
+            raise ValueError("SimConfig.idm must be IDMParams")
+        if not isinstance(self.cav_controller, (IDMParams, CooperativeParams)):
+            raise ValueError(
+                "SimConfig.cav_controller must be IDMParams or CooperativeParams, "
+                f"got {type(self.cav_controller).__name__}"
+            )
         if not isinstance(self.mobil, MOBILParams):
             raise ValueError("SimConfig.mobil must be MOBILParams")
         if not isinstance(self.hdv_lane_changes, bool):
@@ -637,6 +646,7 @@ def step(
     shield: ShieldHook,
     neighbours: Neighbours | None = None,
     backend: str | None = None,
+    broadcast: LeaderBroadcast | None = None,
 ) -> tuple[TrafficState, StepInfo]:
     """Advance every episode by one control period (module docstring). Pure: ``state`` is not modified.
 
@@ -650,6 +660,9 @@ def step(
             step) to skip recomputing it; it must belong to this very state.
         backend: ``"numba"`` (compiled kernels), ``"numpy"`` (the pure-numpy reference path) or None
             (:data:`DEFAULT_BACKEND`); both give identical results (tested).
+        broadcast: the leaders' V2V accelerations held by the CAVs (e.g.
+            ``LeaderBroadcast.from_channel(channel, dt)``), used by a cooperative ``cav_controller`` as
+            feed-forward; None: no V2V, the cooperative law follows with its own sensors only. IDM ignores it.
 
     Returns:
         ``(new_state, info)``.
@@ -684,7 +697,11 @@ def step(
         hdv_offset = np.zeros(state.shape, dtype=np.int64)
 
     # --- CAVs: car following through the shield hook ---------------------------------------------------
-    if config.cav_controller == config.idm:
+    if isinstance(config.cav_controller, CooperativeParams):
+        desired_accel = cooperative_acceleration(
+            state, neighbours, desired_speed, config.cav_controller, dt, broadcast=broadcast
+        )
+    elif config.cav_controller == config.idm:
         desired_accel = idm_raw
     else:
         desired_accel = occupied_lane_idm(state, neighbours, desired_speed, config.cav_controller, backend=backend)
