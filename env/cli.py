@@ -1,12 +1,18 @@
 """``cavshield simulate``: run a scenario with HDVs on IDM + MOBIL and CAVs keeping lane with car following.
 
-CAVs propose KL at every decision; their longitudinal car-following acceleration goes through the shield
+CAVs propose KL at every decision (``--cav-lanes mobil``: the lane change MOBIL would make); their
+longitudinal car-following acceleration (``--cav-controller``: the cooperative law of
+``cavshield.env.vehicles.cooperative`` with V2V feed-forward, the default, or the HDVs' IDM) goes through the shield
 hook every control step: ``cavshield.env.safety.proven_shield.ShieldedHook`` (the proven shield) when that module is
 installed, else the :class:`cavshield.env.safety.hook.Unshielded` pass-through, announced as ``UNSHIELDED``.
 When the shield is present its ground-truth audit counts unsafe executed actions every step.
 
 Prints a metrics table (episode means over the batch) and, with ``--json PATH``, writes the metrics
 atomically (temp file + ``os.replace``).
+
+``--sweep cav_ratio=0,0.2,...`` with ``--density 0.3,0.6,0.9`` runs the grid of ``cavshield.env.sweep`` instead:
+both CAV controllers side by side, mean ± standard error over ``--episodes``, the flow ceiling and the
+ACCEPTANCE lines; ``--json`` / ``--csv`` write the cells.
 """
 
 from __future__ import annotations
@@ -20,6 +26,10 @@ from cavshield.shield.files import write_json_atomic
 
 #: Default episode length: 60 s of traffic at dt = 0.1 s. [steps]
 DEFAULT_STEPS = 600
+#: Default episode length of a sweep: 120 s, so that the start-up transient weighs little. [steps]
+DEFAULT_SWEEP_STEPS = 1200
+#: Default episodes per sweep cell (the batch; standard errors are over them).
+DEFAULT_SWEEP_EPISODES = 8
 
 
 def register(subparsers) -> None:
@@ -31,10 +41,42 @@ def register(subparsers) -> None:
     )
     parser.add_argument("--scenario", default="freeway", choices=["freeway"], help="scenario name")
     parser.add_argument("--cav-ratio", type=float, default=0.5, help="CAVs / all vehicles, in [0, 1]")
-    parser.add_argument("--density", type=float, default=0.3, help="vehicles per 10 m of road (all lanes)")
+    parser.add_argument(
+        "--density",
+        default=None,
+        help="vehicles per 10 m of road (all lanes; default 0.3); with --sweep a comma list (default 0.3,0.6,0.9)",
+    )
+    parser.add_argument(
+        "--cav-controller",
+        default="cooperative",
+        choices=["cooperative", "idm"],
+        help="CAV car following: the shield-gap law with V2V feed-forward, or the HDVs' IDM (control case); "
+        "a sweep always runs both",
+    )
+    parser.add_argument(
+        "--cav-lanes",
+        default=None,
+        choices=["keep", "mobil"],
+        help="CAV lane proposals: always KL, or MOBIL's choice (certified by the shield); "
+        "default keep for one run, mobil for a sweep",
+    )
+    parser.add_argument(
+        "--sweep",
+        metavar="cav_ratio=R1,R2,...",
+        default=None,
+        help="run the CAV-ratio x density grid (e.g. cav_ratio=0,0.2,0.4,0.6,0.8,1) for both controllers",
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=None, help=f"episodes per sweep cell (default {DEFAULT_SWEEP_EPISODES})"
+    )
     parser.add_argument("--n-vehicles", type=int, default=30, help="vehicles on the ring")
     parser.add_argument("--lanes", type=int, default=3, help="number of lanes")
-    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="control steps of 0.1 s")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help=f"control steps of 0.1 s (default {DEFAULT_STEPS}; {DEFAULT_SWEEP_STEPS} per sweep episode)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed")
     parser.add_argument("--batch", type=int, default=1, help="independent episodes run side by side")
     parser.add_argument(
@@ -59,6 +101,7 @@ def register(subparsers) -> None:
         "--unshielded", action="store_true", help="use the Unshielded pass-through even if the shield is installed"
     )
     parser.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
+    parser.add_argument("--csv", metavar="PATH", default=None, help="write the sweep's cells as CSV (--sweep only)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=run_simulate)
 
@@ -91,15 +134,112 @@ def _json_value(value):
     return value if math.isfinite(value) else None
 
 
+def _float_list(flag: str, text: str) -> tuple[float, ...]:
+    """Parse ``"0,0.5,1"``; a bad item raises ValueError naming the flag."""
+    values = []
+    for item in str(text).split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise ValueError(f"{flag}: {item!r} is not a number (expected a comma list such as 0.3,0.6,0.9)") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{flag}: {item!r} is not finite")
+        values.append(value)
+    return tuple(values)
+
+
+def _parse_sweep(text: str) -> tuple[float, ...]:
+    """``cav_ratio=R1,R2,...`` -> the ratios (validated: each in [0, 1], no repeats)."""
+    name, sep, values = str(text).partition("=")
+    if not sep or name.strip() != "cav_ratio":
+        raise ValueError(f"--sweep must be cav_ratio=R1,R2,... (the density grid is --density), got {text!r}")
+    ratios = _float_list("--sweep cav_ratio", values)
+    for r in ratios:
+        if not 0.0 <= r <= 1.0:
+            raise ValueError(f"--sweep cav_ratio: each ratio must be in [0, 1], got {r:g}")
+    if len(set(ratios)) != len(ratios):
+        raise ValueError(f"--sweep cav_ratio: repeated values in {text!r}")
+    return ratios
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    """``cavshield simulate --sweep ...``: run the grid of :mod:`cavshield.env.sweep`, print it, write JSON / CSV."""
+    from tqdm import tqdm
+
+    from cavshield.env.metrics import COMFORT_THRESHOLD
+    from cavshield.env.sweep import SweepConfig, report, run_sweep, write_outputs
+
+    ratios = _parse_sweep(args.sweep)
+    densities = _float_list("--density", "0.3,0.6,0.9" if args.density is None else args.density)
+    for d in densities:
+        if d <= 0:
+            raise ValueError(f"--density must be > 0, got {d:g}")
+    if len(set(densities)) != len(densities):
+        raise ValueError(f"--density: repeated values in {args.density!r}")
+    episodes = DEFAULT_SWEEP_EPISODES if args.episodes is None else args.episodes
+    steps = DEFAULT_SWEEP_STEPS if args.steps is None else args.steps
+    if episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    if steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {steps}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0 for a sweep, got {args.seed}")
+    if args.unshielded:
+        raise ValueError("--unshielded: a sweep always runs the proven shield (its audit is part of the result)")
+    if args.hard_brake_rate:
+        raise ValueError("--hard-brake-rate is not supported with --sweep")
+    threshold = COMFORT_THRESHOLD if args.comfort_threshold is None else args.comfort_threshold
+    if not (math.isfinite(threshold) and threshold > 0):
+        raise ValueError(f"--comfort-threshold must be > 0, got {threshold}")
+    config = SweepConfig(
+        cav_ratios=ratios,
+        densities=densities,
+        controllers=("cooperative", "idm"),  # both always run side by side; the acceptance is about cooperative
+        episodes=episodes,
+        steps=steps,
+        seed=args.seed,
+        n_vehicles=args.n_vehicles,
+        n_lanes=args.lanes,
+        cav_lanes=args.cav_lanes or "mobil",
+        comfort_threshold=threshold,
+    )
+    with tqdm(
+        total=steps * len(config.controllers), desc="sweep", unit="step", disable=args.no_progress, file=sys.stderr
+    ) as bar:
+        result = run_sweep(config, progress=bar.update)
+    print(report(result))
+    write_outputs(result, args.json, args.csv)
+    for path in (args.json, args.csv):
+        if path:
+            print(f"written {path}")
+    return 0
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     """Handler of ``cavshield simulate``; returns the exit status."""
+    if args.sweep is not None:
+        return run_sweep_command(args)
+
     import numpy as np
     from tqdm import tqdm
 
     from cavshield.env.metrics import COMFORT_THRESHOLD, REWARD_WEIGHT, EpisodeAccumulator, step_metrics
     from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.env.sensing.v2v import V2VChannel, V2VConfig
     from cavshield.env.simulator import SimConfig, step
+    from cavshield.env.sweep import mobil_proposals
+    from cavshield.env.vehicles.cooperative import CooperativeParams, LeaderBroadcast
+    from cavshield.env.vehicles.idm import IDMParams
 
+    if args.csv:
+        raise ValueError("--csv is only written by a sweep (--sweep)")
+    if args.episodes is not None:
+        raise ValueError("--episodes applies to --sweep only (one run uses --batch)")
+    densities = _float_list("--density", "0.3" if args.density is None else args.density)
+    if len(densities) != 1:
+        raise ValueError(f"--density takes one value without --sweep, got {args.density!r}")
+    args.density = densities[0]
+    args.steps = DEFAULT_STEPS if args.steps is None else args.steps
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
     if args.batch < 1:
@@ -117,25 +257,47 @@ def run_simulate(args: argparse.Namespace) -> int:
     freeway = FreewayConfig(
         n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.lanes
     )
-    sim = SimConfig(n_lanes=args.lanes, hard_brake_rate=args.hard_brake_rate)
+    cooperative = args.cav_controller == "cooperative"
+    sim = SimConfig(
+        n_lanes=args.lanes,
+        hard_brake_rate=args.hard_brake_rate,
+        cav_controller=CooperativeParams() if cooperative else IDMParams(),
+    )
     hook, audit, label = _load_shield(args.unshielded, sim)
     rng = np.random.default_rng(args.seed)
     state = initial_state(freeway, args.batch, rng)
-    proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0)
+    proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0) unless --cav-lanes mobil
+    lanes = args.cav_lanes or "keep"
+    channel = V2VChannel(V2VConfig(), args.batch, freeway.n_vehicles) if cooperative else None
     accumulator = EpisodeAccumulator(args.batch, freeway.n_vehicles)
     print(
         f"cavshield simulate: {args.scenario}, N={freeway.n_vehicles} ({freeway.n_cav} CAVs), "
         f"rho={freeway.density} veh/10 m, ring {freeway.road_length:.1f} m, {freeway.n_lanes} lanes, "
-        f"batch {args.batch}, {args.steps} steps of {sim.dt} s, seed {args.seed}, CAV hook: {label}"
+        f"batch {args.batch}, {args.steps} steps of {sim.dt} s, seed {args.seed}, CAV hook: {label}, "
+        f"CAV controller: {args.cav_controller}, CAV lanes: {lanes}"
     )
     if label == "UNSHIELDED":
         print("WARNING: UNSHIELDED run - CAV actions are not checked by any shield (no safety claim).")
     neighbours = None
     started = time.perf_counter()
-    for _ in tqdm(range(args.steps), desc="simulate", unit="step", disable=args.no_progress, file=sys.stderr):
+    if channel is not None:
+        from cavshield.env.neighbours import find_neighbours
+
+        neighbours = find_neighbours(state, sim.n_lanes)
+        channel.step(state, neighbours, rng)
+    for k in tqdm(range(args.steps), desc="simulate", unit="step", disable=args.no_progress, file=sys.stderr):
         before = state
-        state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours)
+        if lanes == "mobil" and k % sim.decision_steps == 0:
+            from cavshield.env.neighbours import find_neighbours
+
+            proposed = mobil_proposals(
+                state, neighbours if neighbours is not None else find_neighbours(state, sim.n_lanes), sim
+            )
+        broadcast = LeaderBroadcast.from_channel(channel, sim.dt) if channel is not None else None
+        state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours, broadcast=broadcast)
         neighbours = info.neighbours_after
+        if channel is not None:
+            channel.step(state, neighbours, rng)
         unsafe = audit(before, info.neighbours, info.shield_output).unsafe if audit is not None else None
         accumulator.add(
             step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight),
@@ -181,6 +343,8 @@ def run_simulate(args: argparse.Namespace) -> int:
             "seed": args.seed,
             "batch": args.batch,
             "hook": label,
+            "cav_controller": args.cav_controller,
+            "cav_lanes": lanes,
             "hard_brake_rate": args.hard_brake_rate,
             "comfort_threshold": threshold,
             "reward_weight": weight,

@@ -37,3 +37,34 @@ def test_simulate_bad_arguments():
         result = run_cli(*args, "--no-progress")
         assert result.returncode == 2, args
         assert "error" in result.stderr.lower()
+
+
+def test_sweep_smoke(tmp_path):
+    """A tiny sweep prints both controllers, the flow ceiling and ACCEPTANCE lines, and writes JSON and CSV."""
+    out_json, out_csv = tmp_path / "s.json", tmp_path / "s.csv"
+    result = run_cli(
+        "--sweep", "cav_ratio=0,1", "--density", "0.9", "--episodes", "2", "--steps", "20",
+        "--json", str(out_json), "--csv", str(out_csv), "--no-progress",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "cooperative" in result.stdout and "idm" in result.stdout
+    assert "ceiling" in result.stdout and result.stdout.count("ACCEPTANCE") >= 3
+    payload = json.loads(out_json.read_text())
+    assert len(payload["cells"]) == 4 and payload["config"]["episodes"] == 2
+    assert all(cell["unsafe"] == 0 for cell in payload["cells"])
+    assert out_csv.read_text().splitlines()[0].startswith("controller,cav_ratio,density")
+
+
+def test_sweep_bad_flags_name_the_flag():
+    """Bad sweep values exit 2 with an error naming the flag."""
+    for args, flag in (
+        (["--sweep", "speed=0,1"], "--sweep"),
+        (["--sweep", "cav_ratio=0,1.5"], "--sweep"),
+        (["--sweep", "cav_ratio=0,1", "--density", "0.3,x"], "--density"),
+        (["--sweep", "cav_ratio=0,1", "--episodes", "0"], "--episodes"),
+        (["--density", "0.3,0.6"], "--density"),
+        (["--csv", "x.csv"], "--csv"),
+    ):
+        result = run_cli(*args, "--no-progress")
+        assert result.returncode == 2, args
+        assert flag in result.stderr, (args, result.stderr)
