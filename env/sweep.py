@@ -14,17 +14,18 @@ CAVs:
   a :class:`cavshield.env.sensing.v2v.V2VChannel` (latency, loss, age: its own semantics), or IDM with the HDVs'
   parameters (the control case); the shield clips either every control step;
 * lateral (``cav_lanes``): ``"mobil"`` — at every decision step a CAV proposes the lane change that MOBIL
-  with the HDVs' parameters would choose (highway-env's rule; the planner's policy replaces it), and the
-  shield maps the proposal (Φ); ``"keep"`` — CAVs always propose KL.
+  would choose (highway-env's rule with the HDVs' parameters, over the CAV's own car-following model:
+  :func:`mobil_car_following`; the planner's policy replaces it), and the shield maps the proposal (Φ); ``"keep"`` — CAVs always propose KL.
 
 Per cell (mean ± standard error over the episodes, SE = sample std / √E): v̄ of all vehicles [m/s, mph],
 flow ρ v̄ [veh/10 m · m/s], comfort c̄, lane changes and CAV ES steps per episode, and over all episodes:
 unsafe actions executed (audit), collisions with a CAV at fault, minimum CAV headway [m].
 
 Ceiling of the flow ratio: on a ring without overtaking a lane runs no faster than its slowest vehicle's
-desired speed, so the flow at ratio 1 is at most ρ · mean_i min_{j in lane(i)} v0_j (lanes of the initial
-state; CAVs that change lanes can only reorder vehicles, which does not raise the slowest of three lanes
-on average). :func:`flow_ceiling` computes it per episode from the very initial states of the sweep.
+desired speed, so with lane keeping the flow at ratio 1 is at most ρ · mean_i min_{j in lane(i)} v0_j
+(lanes of the initial state). :func:`flow_ceiling` computes it per episode from the very initial states
+of the sweep. It is exact for lane keeping only: lane changes that move fast vehicles out of a slow lane
+can beat it (they do at ρ = 0.6); at ρ = 0.9 no CAV finds a gap to change into, so it binds there.
 
 Acceptance (issue 15), evaluated by :func:`acceptance` on the cooperative controller:
 
@@ -50,7 +51,7 @@ from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.sensing.v2v import V2VChannel, V2VConfig
 from cavshield.env.simulator import SimConfig, step
-from cavshield.env.state import TrafficState
+from cavshield.env.state import VEHICLE_LENGTH, TrafficState
 from cavshield.env.vehicles.cooperative import CooperativeParams, LeaderBroadcast
 from cavshield.env.vehicles.idm import IDMParams
 from cavshield.env.vehicles.mobil import mobil_decision
@@ -207,12 +208,32 @@ def initial_states(config: SweepConfig) -> tuple[TrafficState, list[tuple[float,
     return _concat_states(states), cells
 
 
+def mobil_car_following(sim: SimConfig) -> IDMParams:
+    """The car-following model MOBIL uses to predict a CAV's accelerations (its lane-change incentive).
+
+    MOBIL (Kesting, Treiber, Helbing 2007) is defined over any car-following model. For IDM CAVs it is
+    the HDVs' IDM. For cooperative CAVs it is IDM with the cooperative law's equilibrium gap behind a CAV
+    leader: centre jam distance d0 = L + D_s + m0 (5 + 18.5 + 1 m) and time gap T = ρ + h_cacc (0.3 s),
+    so that a CAV at its own target gap does not look to MOBIL as if it were braking hard (which made it
+    change lanes for nothing). The same model is MOBIL's estimate for the new follower's braking; the
+    shield's cut-in rule (RSS, rule 2) is what certifies the change.
+    """
+    law = sim.cav_controller
+    if not isinstance(law, CooperativeParams):
+        return sim.idm
+    return dataclasses.replace(
+        sim.idm,
+        distance_wanted=VEHICLE_LENGTH + law.shield.min_headway + law.comfort_margin,
+        time_wanted=law.shield.response_time + law.time_gap_cacc,
+    )
+
+
 def mobil_proposals(state: TrafficState, neighbours, sim: SimConfig) -> np.ndarray:
-    """int64 ``(B, N)``: CL / CR where MOBIL (the HDVs' parameters) would change lane, else KL (CAV slots)."""
+    """int64 ``(B, N)``: CL / CR where MOBIL would change lane, else KL (CAV slots; :func:`mobil_car_following`)."""
     batch, n_vehicles = state.shape
     slots = np.broadcast_to(np.arange(n_vehicles), (batch, n_vehicles))
     desired = np.minimum(state.desired_speed, sim.speed_limit)
-    offset = mobil_decision(state, neighbours, slots, sim.n_lanes, desired, sim.idm, sim.mobil)
+    offset = mobil_decision(state, neighbours, slots, sim.n_lanes, desired, mobil_car_following(sim), sim.mobil)
     code = np.where(offset < 0, int(Behaviour.CL), np.where(offset > 0, int(Behaviour.CR), int(Behaviour.KL)))
     return np.where(state.is_cav & state.valid, code, int(Behaviour.KL)).astype(np.int64)
 

@@ -72,6 +72,7 @@ from cavshield.env.sensing.v2v import FeatureSource, OracleFeatures, V2VChannel
 from cavshield.env.simulator import SimConfig
 from cavshield.env.simulator import step as simulator_step
 from cavshield.env.state import TrafficState
+from cavshield.env.vehicles.cooperative import CooperativeParams, LeaderBroadcast
 from cavshield.env.vehicles.lane_change import minimum_jerk_rate
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
 from cavshield.shield.params import ShieldParams
@@ -423,8 +424,15 @@ class BatchedEnv:
         speed_sum = np.zeros(b)
         comfort_sum = np.zeros(b)
         min_headway = np.full(b, np.inf)
+        # A cooperative CAV controller reads its leaders' accelerations from the V2V channel (feed-forward).
+        cooperative = isinstance(self.sim.cav_controller, CooperativeParams)
         for k in range(n_control):
-            new_state, info = simulator_step(state, proposed, self.sim, rng, self.hook, neighbours=neighbours)
+            broadcast = (
+                LeaderBroadcast.from_channel(self.layer.channel, self.sim.dt * comm_period) if cooperative else None
+            )
+            new_state, info = simulator_step(
+                state, proposed, self.sim, rng, self.hook, neighbours=neighbours, broadcast=broadcast
+            )
             executed_out = ShieldOutput(
                 behaviour=info.behaviour, accel=info.accel, changed=info.changed, emergency=info.emergency
             )

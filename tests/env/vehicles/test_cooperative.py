@@ -302,3 +302,28 @@ def test_freeway_with_the_shield_is_safe(density):
         assert cell.per_episode["unsafe"].sum() == 0
         assert cell.per_episode["cav_at_fault_collision"].sum() == 0
         assert np.min(cell.per_episode["min_headway"]) >= ShieldParams().min_headway
+
+
+def test_batched_env_feeds_the_channel_to_a_cooperative_controller(monkeypatch):
+    """BatchedEnv with a cooperative cav_controller passes its V2V channel's broadcasts to every step, and the
+    shielded run stays safe (audit: 0 unsafe actions)."""
+    import cavshield.env.agents.batched as batched
+    from cavshield.env.scenarios.freeway import FreewayConfig
+
+    seen = []
+    real_step = batched.simulator_step
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("broadcast"))
+        return real_step(*args, **kwargs)
+
+    monkeypatch.setattr(batched, "simulator_step", spy)
+    env = batched.BatchedEnv(
+        FreewayConfig(cav_ratio=1.0, density=0.9), SimConfig(cav_controller=P), batch_size=2, seed=3, episode_steps=5
+    )
+    env.reset()
+    for _ in range(3):
+        _, _, _, _, info = env.step(np.zeros((2, env.n_agents), dtype=np.int64))
+        assert np.asarray(info["unsafe"]).sum() == 0
+    assert all(isinstance(b, LeaderBroadcast) for b in seen)
+    assert any((b.sender >= 0).any() for b in seen)  # messages did arrive
