@@ -11,7 +11,7 @@ order, the follower the previous one; a vehicle is never its own neighbour, so a
 in it gives no neighbour (index -1, gap +inf). With one other occupant ``j``, ``j`` is both leader and
 follower (the ring wraps).
 
-Geometry (bumper-to-bumper, DESIGN.md)::
+Geometry (bumper-to-bumper, ``docs/design.md``)::
 
     follower --->   gap_f   i --->   gap_l   leader --->
     gap_l = (s_leader - s_i) mod L - (len_leader + len_i) / 2
@@ -164,14 +164,6 @@ class Neighbours:
     def n_lanes(self) -> int:
         """Number of lanes ``K``."""
         return int(self.leader_index.shape[-1])
-
-
-def lane_occupancy(state: TrafficState, n_lanes: int) -> np.ndarray:
-    """bool ``(B, N, K)``: vehicle ``i`` is valid and occupies lane ``k`` (its lane or target lane)."""
-    lanes = np.arange(n_lanes, dtype=np.int64)
-    in_lane = state.lane[..., None] == lanes
-    in_target = state.target_lane[..., None] == lanes
-    return (in_lane | in_target) & state.valid[..., None]
 
 
 def find_neighbours(state: TrafficState, n_lanes: int, backend: str | None = None) -> Neighbours:

@@ -1,4 +1,4 @@
-"""Batched multi-agent array API over the simulator core (TEAM.md U1), used by the planner.
+"""Batched multi-agent array API over the simulator core, used by the planner.
 
 ::
 
@@ -80,6 +80,7 @@ from cavshield.env.sensing.v2v import FeatureSource, OracleFeatures, V2VChannel
 from cavshield.env.simulator import SimConfig
 from cavshield.env.simulator import step as simulator_step
 from cavshield.env.state import TrafficState
+from cavshield.env.vehicles.cooperative import CooperativeParams, LeaderBroadcast
 from cavshield.env.vehicles.lane_change import minimum_jerk_rate
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
 from cavshield.shield.params import ShieldParams
@@ -339,12 +340,13 @@ class BatchedEnv:
             road = freeway.road
         self._noisy_shield = False
         if self.shielded:
-            from cavshield.env.safety.proven_shield import PerceptionBounds, ShieldedHook  # the shield helper's adapter
+            from cavshield.env.safety.proven_shield import ShieldedHook
+            from cavshield.shield.uncertainty import UncertaintyBounds
 
             sensors = observation.sensors
             self._noisy_shield = sensors.noisy
             if sensors.noisy:  # the shield measures its neighbours within the own sensors' error bounds
-                self._shield_bounds = PerceptionBounds(
+                self._shield_bounds = UncertaintyBounds(
                     position_error=sensors.distance_error_bound, speed_error=sensors.speed_error_bound
                 )
             self.hook = ShieldedHook(params, sim_config=sim)  # replaced by a seeded noisy hook in reset()
@@ -372,18 +374,6 @@ class BatchedEnv:
         if self._state is None:
             raise RuntimeError("BatchedEnv.state: call reset() first")
         return self._state
-
-    @property
-    def neighbours(self) -> Neighbours:
-        """Neighbour table of :attr:`state`."""
-        if self._neighbours is None:
-            raise RuntimeError("BatchedEnv.neighbours: call reset() first")
-        return self._neighbours
-
-    @property
-    def rng(self) -> np.random.Generator:
-        """The environment's generator (the only source of randomness)."""
-        return self._rng
 
     def reset(self, seed: int | None = None) -> AgentObs:
         """Start ``B`` new episodes (reseeding the generator when ``seed`` is given)."""
@@ -445,8 +435,15 @@ class BatchedEnv:
         min_headway = np.full(b, np.inf)
         lost = np.zeros(b)
         jam = np.zeros(b)
+        # A cooperative CAV controller reads its leaders' accelerations from the V2V channel (feed-forward).
+        cooperative = isinstance(self.sim.cav_controller, CooperativeParams)
         for k in range(n_control):
-            new_state, info = simulator_step(state, proposed, self.sim, rng, self.hook, neighbours=neighbours)
+            broadcast = (
+                LeaderBroadcast.from_channel(self.layer.channel, self.sim.dt * comm_period) if cooperative else None
+            )
+            new_state, info = simulator_step(
+                state, proposed, self.sim, rng, self.hook, neighbours=neighbours, broadcast=broadcast
+            )
             executed_out = ShieldOutput(
                 behaviour=info.behaviour, accel=info.accel, changed=info.changed, emergency=info.emergency
             )
@@ -516,7 +513,7 @@ def sensors_v2v_step_cost(
     repeats: int = 20,
     seed: int = 0,
 ) -> dict[str, float]:
-    """Median CPU time [s] of the sensing + V2V layer on a freeway state (for ``cavshield.env.bench``).
+    """Median CPU time [s] of the sensing + V2V layer on a freeway state (the figures of env/README.md, "Cost").
 
     Returns ``{"layer_step": CPU s per control step (history copy + V2V link update), "observe": CPU s
     per decision (own sensing, the processed vision of the held send times, V2V gather, observation
