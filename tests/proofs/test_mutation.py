@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import math
+from fractions import Fraction as F
+
 from cavshield.proofs.runner import run_proofs
+from cavshield.shield import ops
 from cavshield.shield import safe_distance as sd
+from cavshield.shield.params import ShieldParams
+from tests.strategies import exact_params
 
 
 def _run(lemmas):
@@ -43,8 +49,29 @@ def test_unmodified_shield_passes_the_same_lemmas():
     assert all(r.passed for r in results.values())
 
 
+class _ExactOpsWithSquares(ops.ExactOps):
+    """Exact rational arithmetic whose square root is exact on perfect rational squares (else it refuses)."""
+
+    def sqrt(self, x):
+        x = F(x)
+        root = F(math.isqrt(x.numerator), math.isqrt(x.denominator))
+        if root * root != x:
+            raise ValueError(f"sqrt({x}) is not rational")
+        return root
+
+
 def test_emergency_stop_without_its_margin_breaks_l5(monkeypatch):
-    """ES's acceleration with δ = 0 may equal a* (the open end of the envelope, not safe): L5 then fails."""
+    """ES's acceleration with δ = 0 may equal a* (the open end of the envelope, not safe): L5 is then not proved,
+    and an exact counterexample to it exists.
+
+    The counterexample (exact rationals; ρ = 1/8 s, b_ego = b_other = 6 m/s², D_s = 18.5 m, a_max = 3 m/s²):
+    the ego stands still (v_e = 0) behind two stopped leaders at gap D_s + 9/256 m and wants a_max. The budget
+    is R = 9/256 m, so v_1 = -b ρ/2 + sqrt((b ρ/2)² + 2 b R) = -3/8 + sqrt(9/64 + 27/64) = 3/8 m/s and
+    a* = v_1 / ρ = 3 m/s² = a_max: without δ, a_ES = min(desired, a*) = a*, which is not safe to hold
+    (safe ⇔ a < a*, Lemma L7), while the state is inside the invariant. With δ the same state gets a* - δ, safe.
+    The solver's refutation of the mutant takes ~4 s of its 5 s limit, so the test does not depend on it
+    finishing; it requires that the mutant is never proved and checks the counterexample itself.
+    """
     from cavshield.shield import emergency as em
 
     original = em.emergency_acceleration
@@ -54,4 +81,21 @@ def test_emergency_stop_without_its_margin_breaks_l5(monkeypatch):
 
     monkeypatch.setattr(em, "emergency_acceleration", no_margin)
     results = _run(["L5"])
-    assert not results["L5"].passed and results["L5"].status == "counterexample"  # z3's model: a_ES = a*
+    assert not results["L5"].passed and results["L5"].status in ("counterexample", "not proved")
+
+    exact = _ExactOpsWithSquares()
+    p = exact_params(ShieldParams(control_period=0.125, response_time=0.125))
+    gap, v_e, v_l, desired = p.min_headway + F(9, 256), F(0), F(0), p.accel_max
+    rho = p.response_time
+    assert sd.invariant_holds(gap, v_e, v_l, p, exact)  # a state of L5's premises (both leaders alike)
+    sup = sd.max_safe_acceleration(gap, v_e, v_l, rho, p, exact)
+    assert sup == 3
+    assert sd.acceleration_envelope(gap, v_e, v_l, rho, p, exact)[1]
+    assert sd.is_safe_distance(gap, v_e, v_l, -p.brake_ego, rho, p, exact)
+    a_es = em.emergency_acceleration(desired, min(sup, sup), p, exact)
+    assert a_es == sup >= -p.brake_ego
+    assert not sd.is_safe_distance(gap, v_e, v_l, a_es, rho, p, exact)  # L5's claim fails here
+    assert not em.emergency_obligation_holds(gap, v_e, v_l, desired, p, exact)
+    # Control: the shield's own ES (δ = ACCEL_MARGIN) is safe at the same state.
+    a_safe = original(desired, sup, p, exact, F(em.ACCEL_MARGIN))
+    assert a_safe < sup and sd.is_safe_distance(gap, v_e, v_l, a_safe, rho, p, exact)
