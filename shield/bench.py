@@ -12,7 +12,7 @@ Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 
   (the only ones Φ sends to the MPC), as fractions of ε;
 * time per solve of the lane-change QP on the same cases' first-solve data, through the direct OSQP path
   (:meth:`cavshield.shield.mpc.LaneChangeMPC.solve_qp`) and through the cvxpy reference
-  (:class:`cavshield.shield.mpc.CvxpyLaneChangeQP`, Clarabel, DPP re-solve), median and p99 per repeat, the
+  (:class:`cavshield.shield.mpc_reference.CvxpyLaneChangeQP`, Clarabel, DPP re-solve), median and p99 per repeat, the
   medians over repeats, and the cvxpy / OSQP ratio of each (both at their default tolerances).
 
 Targets (issue 3): >= 1e6 analytic decisions/s batched; MPC verification p99 <= 10 ms.
@@ -105,7 +105,7 @@ def qp_solve_times(mpc: LaneChangeMPC, cases: list[tuple], repeats: int) -> dict
     so load from other processes hits both alike); the median and p99 of each repeat are reduced by the
     median over repeats.
     """
-    from cavshield.shield.mpc import CvxpyLaneChangeQP  # cvxpy only here
+    from cavshield.shield.mpc_reference import CvxpyLaneChangeQP  # cvxpy only here
 
     reference = CvxpyLaneChangeQP(mpc.params, mpc.config)
     data = [mpc.qp_data(*case) for case in cases]
@@ -182,7 +182,7 @@ def run(
     accepted = [mpc.verify(*c) for c in cases]
     mpc_times = latencies(lambda i: mpc.verify(*cases[i % len(cases)]), mpc_samples)
     mpc_cpu = _LAST_CPU[-1]
-    from cavshield.shield.mpc import MPCConfig
+    from cavshield.shield.mpc_problem import MPCConfig
 
     nlp = LaneChangeMPC(params, MPCConfig(solver="ipopt"))
     nlp_times = latencies(lambda i: nlp.verify(*cases[i % len(cases)]), max(mpc_samples // 10, 10))

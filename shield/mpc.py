@@ -4,46 +4,24 @@ The MPC is a *proposal*: :meth:`LaneChangeMPC.verify` accepts a lane change only
 :func:`plan_is_safe` re-checks every planned step against the leaders' reachable boxes with the float
 predicate plus ``numeric_margin`` (and tests re-check accepted plans in exact rational arithmetic).
 
-Model (N = round(T_lc / ε) steps of ε, decision variables ``a_k`` longitudinal and ``u_k`` lateral
-acceleration, double integrators on both axes, lateral coordinate measured towards the target lane)::
-
-    s_{k+1} = s_k + ε v_k + ε^2 a_k / 2      v_{k+1} = v_k + ε a_k
-    d_{k+1} = d_k + ε w_k + ε^2 u_k / 2      w_{k+1} = w_k + ε u_k
-    d_0 = w_0 = 0,  d_N = lane_width,  w_N = 0,  0 <= d_k <= lane_width,  |u_k| <= lateral_accel_max
-    -b_normal <= a_k <= a_max,  v_k >= 0
-
-Safety constraints, for k = 0..N-1 against both leaders (source and target lane: the ego occupies both
-while the change lasts, :func:`cavshield.shield.reachability.lane_change_occupancy`), with the leader's reachable
-lower bounds ``s_L(t) = g_0 + braking_travel(v_L, b_other, t)``, ``v_L(t) = max(0, v_L - b_other t)``:
-
-* gap:    ``s_k <= s_L(t_k) - D_s - backoff``
-* envelope (holding ``a_k`` for ρ, then braking at b_ego): with ``z_k = v_k + ρ a_k >= 0``,
-  ``s_k + ρ (v_k + z_k) / 2 + z_k^2 / (2 b_ego) <= g_0 + v_L^2 / (2 b_other) - D_s - backoff``
-  (the leader's worst-case stopping point ``s_L(t) + v_L(t)^2 / (2 b_other)`` is constant in t).
-
-``z_k^2`` is replaced by its secant over a box ``[lo_k, hi_k] ∋ z_k`` (``z^2 <= (lo + hi) z - lo hi``
-there), an *upper* bound, so every feasible point of the QP satisfies the nonlinear constraint. The
-first solve uses the box of all normal-range profiles; a second solve re-centres a box of half-width
-``refine_halfwidth`` on the first solution (sequential convexification; each step sound on its own).
-The terminal state must lie in the target lane's safe set (the invariant, with the same secant). Cost:
-``Σ w_track (a_k - a_desired)^2 + w_jerk (a_k - a_{k-1})^2 + w_lateral u_k^2``.
-
-The target-lane *follower* enters through the RSS cut-in rule at the start (:mod:`cavshield.shield.lane_change`),
-not through the plan: under RSS it is the follower's duty to respond.
+The problem (double-integrator model, the gap and envelope constraints against both leaders, the secant
+bound of ``z_k^2``, the terminal safe set and the cost) is written out in :mod:`cavshield.shield.mpc_problem`,
+with the settings :class:`~cavshield.shield.mpc_problem.MPCConfig` and the per-decision data
+:class:`~cavshield.shield.mpc_problem.LaneChangeQPData`. The first solve uses the secant box of all
+normal-range profiles; a second solve re-centres a box of half-width ``refine_halfwidth`` on the first
+solution (sequential convexification; each step sound on its own).
 
 ``MPCConfig(solver="ipopt")`` selects the nonlinear form instead: the same problem with the exact
 ``z_k^2`` term, built with casadi and solved by ipopt (slower; same acceptance check).
 
-casadi builds the condensed prediction matrices once per (N, ε) symbolically (the dynamics are written
-once as a casadi function and rolled out; the QP matrices are its Jacobians). OSQP is set up once per
-:class:`LaneChangeMPC`; each call only updates vectors and the secant coefficients (``Ax``) and warm
-starts (:meth:`LaneChangeMPC.solve_qp` on a :class:`LaneChangeQPData`).
+casadi builds the condensed prediction matrices once per (N, ε) symbolically
+(:func:`~cavshield.shield.mpc_problem.condensed_matrices`: the dynamics are written once as a casadi function
+and rolled out; the QP matrices are its Jacobians). OSQP is set up once per :class:`LaneChangeMPC`; each
+call only updates vectors and the secant coefficients (``Ax``) and warm starts
+(:meth:`LaneChangeMPC.solve_qp` on a :class:`~cavshield.shield.mpc_problem.LaneChangeQPData`).
 
-:class:`CvxpyLaneChangeQP` states the same QP once in cvxpy (uncondensed, the state-dependent data as
-``cp.Parameter``, DPP: built once, re-solved per decision) as the readable reference; tests check that it
-and the OSQP path agree on feasibility and on the optimal plan and cost, and ``python -m
-cavshield.shield.bench`` times both. casadi, OSQP and cvxpy are imported inside this module's functions
-only, never by ``import cavshield.shield``.
+:class:`cavshield.shield.mpc_reference.CvxpyLaneChangeQP` states the same QP once in cvxpy as the readable
+reference. casadi, OSQP and cvxpy are imported inside functions only, never by ``import cavshield.shield``.
 """
 
 from __future__ import annotations
@@ -54,108 +32,20 @@ from typing import Any
 
 import numpy as np
 
+from cavshield.shield.mpc_problem import (
+    LaneChangePlan,
+    LaneChangeQPData,
+    MPCConfig,
+    condensed_matrices,
+    lane_change_steps,
+    rollout,
+)
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box, braking_travel, lane_change_occupancy
 from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
 
-
-@dataclasses.dataclass(frozen=True)
-class MPCConfig:
-    """Lane-change MPC settings."""
-
-    lane_width: float = 4.0  # [m]
-    """Lateral distance between the source and target lane centres."""
-    lateral_accel_max: float = 6.0  # [m/s^2]
-    """Bound on the lateral acceleration; rest-to-rest over 4 m in 2 s needs at least 4 m/s^2."""
-    weight_track: float = 1.0  # [1/(m/s^2)^2]
-    """Weight of tracking the controller's desired acceleration."""
-    weight_jerk: float = 0.5  # [1/(m/s^2)^2]
-    """Weight of changes of the longitudinal acceleration between steps."""
-    weight_lateral: float = 0.1  # [1/(m/s^2)^2]
-    """Weight of the lateral acceleration."""
-    backoff: float = 0.05  # [m]
-    """Tightening of the position constraints, so OSQP's tolerance never breaks the exact re-check."""
-    speed_backoff: float = 1e-3  # [m/s]
-    """Tightening of the speed constraints (v_k >= backoff, z_k >= backoff)."""
-    refine_halfwidth: float = 0.5  # [m/s]
-    """Half-width of the secant box around the first solution in the second solve (0: one solve only)."""
-    eps: float = 1e-5
-    """OSQP absolute and relative tolerance."""
-    max_iter: int = 4000
-    """OSQP iteration limit."""
-    solver: str = "osqp"
-    """``"osqp"``: the QP form (secant-linearised, OSQP); ``"ipopt"``: the nonlinear form (exact quadratic
-    envelope constraints) solved by casadi + ipopt (slower, ~10 ms; no second solve needed)."""
-
-    def __post_init__(self) -> None:
-        for name in ("lane_width", "lateral_accel_max", "eps"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"MPCConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("weight_track", "weight_jerk", "weight_lateral", "backoff", "speed_backoff", "refine_halfwidth"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"MPCConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        if self.solver not in ("osqp", "ipopt"):
-            raise ValueError(f"MPCConfig.solver must be 'osqp' or 'ipopt', got {self.solver!r}")
-        if self.max_iter < 1:
-            raise ValueError(f"MPCConfig.max_iter must be >= 1, got {self.max_iter!r}")
-
-
-@dataclasses.dataclass(frozen=True)
-class LaneChangePlan:
-    """A planned lane change (N steps).
-
-    Fields:
-        accel: ``(N,)`` longitudinal accelerations. [m/s^2]
-        lateral_accel: ``(N,)`` lateral accelerations. [m/s^2]
-        position: ``(N + 1,)`` longitudinal positions relative to the start. [m]
-        speed: ``(N + 1,)`` longitudinal speeds. [m/s]
-        lateral: ``(N + 1,)`` lateral offsets towards the target lane. [m]
-        solved: the QP solver reported success.
-        accepted: the per-step check (:func:`plan_is_safe`) accepted the plan.
-        source: ``"qp"`` (first QP solve), ``"qp-refined"`` (second solve with re-centred secant boxes),
-            ``"ipopt"`` (the nonlinear form) or
-            ``"braking"`` (no QP plan passed: the rule-1 certificate, braking at ``-b_normal`` throughout,
-            with the minimum-effort rest-to-rest lateral profile).
-    """
-
-    accel: np.ndarray
-    lateral_accel: np.ndarray
-    position: np.ndarray
-    speed: np.ndarray
-    lateral: np.ndarray
-    solved: bool
-    accepted: bool
-    source: str
-
-
 #: Stand-in for "no bound" in the solvers' bound vectors (OSQP treats |bound| >= 1e20 as infinite).
 _NO_BOUND = 1e20
-
-
-@dataclasses.dataclass(frozen=True)
-class LaneChangeQPData:
-    """The state-dependent data of one lane-change QP (everything else is fixed per :class:`LaneChangeMPC`).
-
-    Fields:
-        speed: ego speed v_0 >= 0. [m/s]
-        desired_accel: the controller's acceleration clipped to ``[-b_normal, a_max]`` (tracked by the cost). [m/s^2]
-        gap_bound: ``(N,)`` the bound on ``s_k``: ``min over leaders s_L(t_k) - D_s - backoff``; +inf: no leader. [m]
-        stop_bound: the bound of the envelope constraint, ``min over leaders g_0 + v_L^2/(2 b_other) - D_s -
-            backoff``; +inf: no leader. [m]
-        terminal_bound: the same for the target-lane leader alone (terminal safe set); +inf: none. [m]
-        z_lo, z_hi: ``(N,)`` secant box of ``z_k = v_k + ρ a_k``. [m/s]
-        vn_lo, vn_hi: secant box of the terminal speed ``v_N``. [m/s]
-    """
-
-    speed: float
-    desired_accel: float
-    gap_bound: np.ndarray
-    stop_bound: float
-    terminal_bound: float
-    z_lo: np.ndarray
-    z_hi: np.ndarray
-    vn_lo: float
-    vn_hi: float
 
 
 #: The nonlinear form built by casadi: ``(nlpsol solver, lbg, ubg, lbx, ubx)``.
@@ -165,46 +55,6 @@ _NonlinearForm = tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 def _finite(bound: Any) -> Any:
     """``bound`` capped at :data:`_NO_BOUND` (+inf, no constraint, becomes the solvers' "infinite" bound)."""
     return np.minimum(bound, _NO_BOUND)
-
-
-def lane_change_steps(params: ShieldParams) -> int:
-    """N = T_lc / ε, the MPC horizon in control periods; ``ValueError`` unless T_lc is a whole number of periods."""
-    n = int(round(params.lane_change_duration / params.control_period))
-    if n < 1 or abs(n * params.control_period - params.lane_change_duration) > 1e-9:
-        raise ValueError(
-            "LaneChangeMPC needs lane_change_duration to be a whole number of control "
-            f"periods, got {params.lane_change_duration} / {params.control_period}"
-        )
-    return n
-
-
-def lane_change_cost(accel: np.ndarray, lateral_accel: np.ndarray, desired_accel: float, config: MPCConfig) -> float:
-    """The MPC's cost ``Σ w_track (a_k - a_des)^2 + w_jerk (a_k - a_{k-1})^2 + w_lateral u_k^2`` with
-    ``a_{-1} = a_des`` (``desired_accel``, already clipped to the normal range). [(m/s^2)^2 weighted]"""
-    accel = np.asarray(accel, dtype=np.float64)
-    jerk = np.diff(np.concatenate([[desired_accel], accel]))
-    return float(
-        config.weight_track * np.sum((accel - desired_accel) ** 2)
-        + config.weight_jerk * np.sum(jerk**2)
-        + config.weight_lateral * np.sum(np.asarray(lateral_accel) ** 2)
-    )
-
-
-def rollout(speed: float, accel: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact double integrator with the speed clamped at 0: positions and speeds ``(N + 1,)`` [m, m/s]."""
-    n = len(accel)
-    s = np.zeros(n + 1)
-    v = np.zeros(n + 1)
-    v[0] = speed
-    for k in range(n):
-        v_end = v[k] + accel[k] * dt
-        if v_end >= 0:
-            s[k + 1] = s[k] + dt * (v[k] + v_end) / 2
-            v[k + 1] = v_end
-        else:
-            s[k + 1] = s[k] + v[k] * v[k] / (2 * -accel[k])
-            v[k + 1] = 0.0
-    return s, v
 
 
 def plan_is_safe(
@@ -291,32 +141,6 @@ def plan_is_safe(
     return bool(invariant_holds(g_l - position[n], speed[n], v_l, params, ops, margin))
 
 
-def _condensed_matrices(n: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """casadi roll-out of the double integrator: ``s = S0 * v0 + Su @ a``, ``v = V0 * v0 + Vu @ a``.
-
-    Returns ``(S0, Su, V0, Vu)`` with ``S0, V0`` of shape ``(N + 1,)`` and ``Su, Vu`` of ``(N + 1, N)``.
-    """
-    import casadi as ca
-
-    x = ca.SX.sym("x", 2)  # (position, speed)
-    u = ca.SX.sym("u")
-    step = ca.Function("step", [x, u], [ca.vertcat(x[0] + dt * x[1] + dt * dt * u / 2, x[1] + dt * u)])
-    v0 = ca.SX.sym("v0")
-    us = ca.SX.sym("a", n)
-    state = ca.vertcat(0, v0)
-    positions, speeds = [state[0]], [state[1]]
-    for k in range(n):
-        state = step(state, us[k])
-        positions.append(state[0])
-        speeds.append(state[1])
-    pos, vel = ca.vertcat(*positions), ca.vertcat(*speeds)
-    jac = ca.Function(
-        "condensed", [v0, us], [ca.jacobian(pos, v0), ca.jacobian(pos, us), ca.jacobian(vel, v0), ca.jacobian(vel, us)]
-    )
-    s0, su, vv0, vu = (np.asarray(m, dtype=np.float64) for m in jac(0.0, np.zeros(n)))
-    return s0.ravel(), su, vv0.ravel(), vu
-
-
 class LaneChangeMPC:
     """Lane-change planner and verifier (QP via OSQP; matrices from casadi). Not thread-safe.
 
@@ -337,7 +161,7 @@ class LaneChangeMPC:
         self.n = n
         dt = params.control_period
         rho = params.response_time
-        self._s0, self._su, self._v0, self._vu = _condensed_matrices(n, dt)
+        self._s0, self._su, self._v0, self._vu = condensed_matrices(n, dt)
         # Lateral: same double integrator, d0 = w0 = 0 (no free term).
         _, self._du, _, self._wu = self._s0, self._su, self._v0, self._vu
         nv = 2 * n  # [a_0..a_{n-1}, u_0..u_{n-1}]
@@ -625,18 +449,9 @@ class LaneChangeMPC:
             source_gap, source_speed: scalar boxes of the source-lane leader (gap +inf: none). [m, m/s]
             target_gap, target_speed: scalar boxes of the target-lane leader. [m, m/s]
         """
-        _check_plan_inputs(
-            speed,
-            desired_accel,
-            source_gap=source_gap,
-            source_speed=source_speed,
-            target_gap=target_gap,
-            target_speed=target_speed,
-        )
+        data = self.qp_data(speed, desired_accel, source_gap, source_speed, target_gap, target_speed)
         p, c, n = self.params, self.config, self.n
-        v0 = float(speed)
-        leaders = [(float(source_gap.lo), float(source_speed.lo)), (float(target_gap.lo), float(target_speed.lo))]
-        data = self._qp_data(v0, desired_accel, leaders, leaders[1])
+        v0 = data.speed
         boxes = ([source_gap, target_gap], [source_speed, target_speed], target_gap, target_speed)
 
         def candidate(x: np.ndarray | None, source: str) -> LaneChangePlan:
@@ -748,150 +563,3 @@ def _check_plan_inputs(speed: float, desired_accel: float, **boxes: Box) -> None
             raise ValueError(f"LaneChangeMPC.plan: {name} must be finite and >= 0, got [{lo}, {hi}]")
         if lo > hi:
             raise ValueError(f"LaneChangeMPC.plan: {name} has lo > hi ([{lo}, {hi}])")
-
-
-class CvxpyLaneChangeQP:
-    """The lane-change QP of :class:`LaneChangeMPC` stated once in cvxpy: the readable reference.
-
-    The same problem as the OSQP path (module docstring), written in the uncondensed form: the states are
-    variables tied by the dynamics, so each constraint reads as in the model::
-
-        minimise   Σ w_track (a_k - a_des)^2 + w_jerk (a_k - a_{k-1})^2 + w_lateral u_k^2      (a_{-1} = a_des)
-        subject to s_0 = 0, v_0 = v0, s_{k+1} = s_k + ε v_k + ε^2 a_k / 2, v_{k+1} = v_k + ε a_k
-                   d_0 = w_0 = 0, d_{k+1} = d_k + ε w_k + ε^2 u_k / 2, w_{k+1} = w_k + ε u_k
-                   -b_normal <= a_k <= a_max, |u_k| <= lateral_accel_max, 0 <= d_k <= lane_width,
-                   d_N = lane_width, w_N = 0, v_k >= speed_backoff (k >= 1), vn_lo' <= v_N <= vn_hi
-                   z_k = v_k + ρ a_k in [z_lo_k, z_hi_k]
-                   s_k <= gap_bound_k                                                  (gap)
-                   s_k + ρ (v_k + z_k) / 2 + ((z_lo + z_hi)_k z_k - (z_lo z_hi)_k) / (2 b_ego) <= stop_bound
-                   s_N + ((vn_lo + vn_hi) v_N - vn_lo vn_hi) / (2 b_ego) <= terminal_bound
-
-    with ``vn_lo' = max(speed_backoff, vn_lo)``. Every state-dependent number is a ``cp.Parameter``; the
-    problem is built once and re-solved per decision with new values. It is DPP (disciplined parametrised
-    programming): the secant terms multiply a parameter with a parameter-free expression, and the
-    secant sums and products are parameters of their own (set from :class:`LaneChangeQPData`), so cvxpy
-    canonicalises once and each solve only maps the new parameter values. Where a leader is absent
-    (bound +inf) the parameter gets a finite bound that the other constraints already imply
-    (:meth:`implied_bounds`): parameters must be finite, and Clarabel drops rows with bounds >= 1e20 in its
-    presolve, after which cvxpy's cached solver mis-maps updated data when a bound switches between
-    finite and infinite from one solve to the next. cvxpy is imported here only (``cvxpy`` is part of the
-    ``[mpc]`` extra), never by ``import cavshield.shield``.
-
-    Args:
-        params: shield parameters (ε, ρ, b_ego, b_normal, a_max, T_lc).
-        config: the MPC settings (weights, lane width, lateral bound, speed backoff).
-        solver: the cvxpy solver name (default Clarabel, an interior-point method independent of OSQP).
-    """
-
-    def __init__(
-        self,
-        params: ShieldParams,
-        config: MPCConfig = MPCConfig(),
-        solver: str = "CLARABEL",
-        solver_options: dict[str, Any] | None = None,
-    ) -> None:
-        import cvxpy as cp
-
-        self.params, self.config, self.solver = params, config, solver
-        self.solver_options = dict(solver_options or {})
-        n = self.n = lane_change_steps(params)
-        dt, rho, b_e = params.control_period, params.response_time, params.brake_ego
-        a, u = cp.Variable(n, name="accel"), cp.Variable(n, name="lateral_accel")
-        s, v = cp.Variable(n + 1, name="position"), cp.Variable(n + 1, name="speed")
-        d, w = cp.Variable(n + 1, name="lateral"), cp.Variable(n + 1, name="lateral_speed")
-        self.speed = cp.Parameter(name="v0", nonneg=True)
-        self.desired_accel = cp.Parameter(name="a_des")
-        self.gap_bound = cp.Parameter(n, name="gap_bound")
-        self.stop_bound = cp.Parameter(name="stop_bound")
-        self.terminal_bound = cp.Parameter(name="terminal_bound")
-        self.z_lo, self.z_hi = cp.Parameter(n, name="z_lo"), cp.Parameter(n, name="z_hi")
-        self.secant_sum, self.secant_product = cp.Parameter(n, name="z_lo+z_hi"), cp.Parameter(n, name="z_lo*z_hi")
-        self.vn_lo, self.vn_hi = cp.Parameter(name="vn_lo'"), cp.Parameter(name="vn_hi")
-        self.terminal_secant_sum = cp.Parameter(name="vn_lo+vn_hi")
-        self.terminal_secant_product = cp.Parameter(name="vn_lo*vn_hi")
-        z = v[:n] + rho * a
-        jerk = cp.hstack([a[0] - self.desired_accel, a[1:] - a[:-1]])
-        cost = (
-            config.weight_track * cp.sum_squares(a - self.desired_accel)
-            + config.weight_jerk * cp.sum_squares(jerk)
-            + config.weight_lateral * cp.sum_squares(u)
-        )
-        constraints = [
-            s[0] == 0,
-            v[0] == self.speed,
-            s[1:] == s[:-1] + dt * v[:-1] + dt * dt / 2 * a,
-            v[1:] == v[:-1] + dt * a,
-            d[0] == 0,
-            w[0] == 0,
-            d[1:] == d[:-1] + dt * w[:-1] + dt * dt / 2 * u,
-            w[1:] == w[:-1] + dt * u,
-            a >= -params.brake_normal,
-            a <= params.accel_max,
-            cp.abs(u) <= config.lateral_accel_max,
-            d >= 0,
-            d <= config.lane_width,
-            d[n] == config.lane_width,
-            w[n] == 0,
-            v[1:] >= config.speed_backoff,
-            v[n] >= self.vn_lo,
-            v[n] <= self.vn_hi,
-            z >= self.z_lo,
-            z <= self.z_hi,
-            s[:n] <= self.gap_bound,
-            s[:n] + rho * (v[:n] + z) / 2 + (cp.multiply(self.secant_sum, z) - self.secant_product) / (2 * b_e)
-            <= self.stop_bound,
-            s[n] + (self.terminal_secant_sum * v[n] - self.terminal_secant_product) / (2 * b_e) <= self.terminal_bound,
-        ]
-        self.problem = cp.Problem(cp.Minimize(cost), constraints)
-        self._accel, self._lateral_accel = a, u
-        self._optimal = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
-
-    def implied_bounds(self, data: LaneChangeQPData) -> tuple[float, float, float]:
-        """Upper bounds [m] of the gap, envelope and terminal left-hand sides implied by the other constraints.
-
-        With ``a_k <= a_max``: ``s_k <= s_max = v0 T + a_max T^2 / 2`` and ``v_k <= v_max = v0 + a_max T``
-        (T = N ε); with ``z_k <= max z_hi`` and the secant ``(lo + hi) z - lo hi <= hi^2`` on ``z <= hi``
-        (increasing in z), the envelope side is at most ``s_max + ρ (v_max + max z_hi) / 2 + (max z_hi)^2 /
-        (2 b_ego)``, the terminal side at most ``s_max + vn_hi^2 / (2 b_ego)``; 1 m is added to each.
-        """
-        p, horizon = self.params, self.n * self.params.control_period
-        s_max = data.speed * horizon + p.accel_max * horizon * horizon / 2
-        v_max = data.speed + p.accel_max * horizon
-        z_max = float(np.max(data.z_hi))
-        envelope = s_max + p.response_time * (v_max + z_max) / 2 + z_max * z_max / (2 * p.brake_ego)
-        terminal = s_max + data.vn_hi * data.vn_hi / (2 * p.brake_ego)
-        return s_max + 1.0, envelope + 1.0, terminal + 1.0
-
-    def set_data(self, data: LaneChangeQPData) -> None:
-        """Load ``data`` into the parameters (the secant sums and products are computed here)."""
-        position, envelope, terminal = self.implied_bounds(data)
-        self.speed.value = data.speed
-        self.desired_accel.value = data.desired_accel
-        self.gap_bound.value = np.minimum(data.gap_bound, position)
-        self.stop_bound.value = min(data.stop_bound, envelope)
-        self.terminal_bound.value = min(data.terminal_bound, terminal)
-        self.z_lo.value, self.z_hi.value = data.z_lo, data.z_hi
-        self.secant_sum.value, self.secant_product.value = data.z_lo + data.z_hi, data.z_lo * data.z_hi
-        self.vn_lo.value, self.vn_hi.value = max(self.config.speed_backoff, data.vn_lo), data.vn_hi
-        self.terminal_secant_sum.value = data.vn_lo + data.vn_hi
-        self.terminal_secant_product.value = data.vn_lo * data.vn_hi
-
-    def solve(self, data: LaneChangeQPData) -> np.ndarray | None:
-        """Solve for ``data``: ``x = [a_0..a_{N-1}, u_0..u_{N-1}]`` ([m/s^2]) like :meth:`LaneChangeMPC.solve_qp`,
-        or ``None`` when the solver reports the problem infeasible (or fails)."""
-        from cvxpy.error import SolverError
-
-        self.set_data(data)
-        try:
-            self.problem.solve(solver=self.solver, **self.solver_options)
-        except SolverError:  # the solver itself failed (not an infeasibility certificate)
-            return None
-        if self.problem.status not in self._optimal:
-            return None
-        x = np.concatenate([self._accel.value, self._lateral_accel.value])
-        return x if np.all(np.isfinite(x)) else None
-
-    @property
-    def objective(self) -> float:
-        """The optimal cost of the latest solve (:func:`lane_change_cost` of its solution)."""
-        return float(self.problem.value)

@@ -1,4 +1,4 @@
-"""Tests of cavshield.shield.mpc: accepted plans pass the exact per-step check; lateral manoeuvre; fallback; config."""
+"""Tests of cavshield.shield.mpc (and mpc_problem, mpc_reference): accepted plans pass the exact per-step check; lateral manoeuvre; fallback; config."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from cavshield.shield import ops
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.lane_change import lane_change_leader_safe
 from cavshield.shield.mapping import make_input, map_actions
-from cavshield.shield.mpc import LaneChangeMPC, MPCConfig, plan_is_safe, rollout
+from cavshield.shield.mpc import LaneChangeMPC, plan_is_safe
+from cavshield.shield.mpc_problem import MPCConfig, lane_change_cost, rollout
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
 from tests.strategies import exact_params, finite_floats, speeds
@@ -229,7 +230,7 @@ def random_qp_instances(mpc: LaneChangeMPC, count: int, seed: int) -> list:
 
 def test_cvxpy_reference_is_a_dpp_qp():
     """The cvxpy statement of the lane-change QP is a QP and DPP (canonicalised once, re-solved per decision)."""
-    from cavshield.shield.mpc import CvxpyLaneChangeQP
+    from cavshield.shield.mpc_reference import CvxpyLaneChangeQP
 
     problem = CvxpyLaneChangeQP(P).problem
     assert problem.is_qp() and problem.is_dpp()
@@ -239,7 +240,7 @@ def test_cvxpy_reference_agrees_with_the_osqp_path():
     """On seeded random instances the cvxpy reference (Clarabel) and the OSQP path agree on feasibility and,
     where feasible, on the optimal plan and cost to 1e-6 (both solved to tight tolerances: the cost is
     strongly convex, so the optimum is unique)."""
-    from cavshield.shield.mpc import CvxpyLaneChangeQP, lane_change_cost
+    from cavshield.shield.mpc_reference import CvxpyLaneChangeQP
 
     config = MPCConfig(eps=1e-10, max_iter=100_000)
     tight = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-12}
@@ -262,7 +263,7 @@ def test_cvxpy_reference_agrees_with_the_osqp_path():
 def test_cvxpy_reference_re_solves_with_new_data():
     """Re-solving one cvxpy problem with new parameter values gives what a fresh problem gives (no stale data),
     also when a bound switches between a leader and none."""
-    from cavshield.shield.mpc import CvxpyLaneChangeQP
+    from cavshield.shield.mpc_reference import CvxpyLaneChangeQP
 
     with_leader = MPC.qp_data(25.0, 0.0, Box.point(60.0), Box.point(25.0), Box.point(60.0), Box.point(25.0))
     free = MPC.qp_data(7.4, -3.0, Box.point(np.inf), Box.point(0.0), Box.point(np.inf), Box.point(0.0))
@@ -278,8 +279,6 @@ def test_cvxpy_reference_re_solves_with_new_data():
 
 def test_lane_change_cost_is_the_osqp_objective():
     """lane_change_cost equals OSQP's objective ½xᵀPx + qᵀx plus the constant (w_track N + w_jerk) a_des²."""
-    from cavshield.shield.mpc import lane_change_cost
-
     data = MPC.qp_data(20.0, 1.0, Box.point(80.0), Box.point(20.0), Box.point(90.0), Box.point(22.0))
     x = MPC.solve_qp(data)
     assert x is not None

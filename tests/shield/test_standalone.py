@@ -22,10 +22,10 @@ HEAVY = ("torch", "z3", "cvc5", "casadi", "osqp", "cvxpy", "numba", "scipy")
 
 
 def test_package_import_loads_no_heavy_dependency():
-    """`import cavshield.shield` (and `cavshield.shield.mpc` itself) loads none of torch, z3, cvc5, casadi,
+    """`import cavshield.shield` (and `cavshield.shield.mpc`, `mpc_problem`, `mpc_reference` themselves) loads none of torch, z3, cvc5, casadi,
     osqp, cvxpy, numba, scipy: the MPC's solvers are imported inside its functions only."""
     code = (
-        "import sys, cavshield.shield, cavshield.shield.mapping, cavshield.shield.mpc; "
+        "import sys, cavshield.shield, cavshield.shield.mapping, cavshield.shield.mpc, cavshield.shield.mpc_problem, cavshield.shield.mpc_reference; "
         f"print(sorted(m for m in sys.modules if m.split('.')[0] in {set(HEAVY)!r}))"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -36,7 +36,7 @@ def test_package_import_loads_no_heavy_dependency():
 def test_heavy_import_check_can_fail():
     """Negative control: the same check sees cvxpy once the cvxpy reference QP is built."""
     code = (
-        "import sys; from cavshield.shield.mpc import CvxpyLaneChangeQP; from cavshield.shield.params import "
+        "import sys; from cavshield.shield.mpc_reference import CvxpyLaneChangeQP; from cavshield.shield.params import "
         "ShieldParams; CvxpyLaneChangeQP(ShieldParams()); "
         f"print(sorted({{m.split('.')[0] for m in sys.modules if m.split('.')[0] in {set(HEAVY)!r}}}))"
     )
