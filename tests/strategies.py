@@ -3,6 +3,10 @@
 All physical values are drawn in SI units from ranges that cover highway driving with room to spare:
 speeds in ``[0, MAX_SPEED]``, gaps in ``[0, MAX_GAP]``. Strategies return plain floats / numpy arrays
 so that every back-end (numpy, exact ``Fraction``, z3) can consume them.
+
+States inside the invariant and leader acceleration profiles come from the properties campaign's
+strategies (:func:`cavshield.verify.strategies.invariant_states`, :func:`~cavshield.verify.strategies.leader_accel_profiles`),
+so that the tests and ``cavshield verify`` draw the same adversaries.
 """
 
 from __future__ import annotations
@@ -58,44 +62,6 @@ def shield_params(draw) -> ShieldParams:
         follower_brake=draw(finite_floats(0.5, brake_ego)),
         follower_min_headway=draw(finite_floats(0.0, 30.0)),
     )
-
-
-@st.composite
-def invariant_states(draw, params: ShieldParams, max_speed: float = 40.0) -> tuple[float, float, float]:
-    """``(gap, speed_ego, speed_leader)`` strictly inside the invariant, with a slack of at least 1e-3 m.
-
-    gap = D_s + max(0, v_e^2/(2 b_ego) - v_l^2/(2 b_other)) + slack.
-    """
-    v_e = draw(speeds(max_speed))
-    v_l = draw(speeds(max_speed))
-    slack = draw(st.one_of(finite_floats(1e-3, 1.0), finite_floats(1e-3, 100.0)))
-    required = params.min_headway + max(0.0, v_e * v_e / (2 * params.brake_ego) - v_l * v_l / (2 * params.brake_other))
-    return required + slack, v_e, v_l
-
-
-@st.composite
-def leader_accel_profiles(draw, n_steps: int, params: ShieldParams) -> np.ndarray:
-    """Leader accelerations ``(n_steps,)`` in ``[-b_other, a_other_max]`` [m/s^2]: random or adversarial.
-
-    Kinds: uniformly random; hard braking to a standstill from a random step; brake–release cycles
-    (full braking for k steps, full acceleration for m steps, repeated); bang-bang with random switches.
-    """
-    lo, hi = -params.brake_other, params.accel_other_max
-    kind = draw(st.sampled_from(["random", "hard_brake", "brake_release", "bang_bang"]))
-    if kind == "random":
-        seed = draw(st.integers(0, 2**32 - 1))
-        return np.random.default_rng(seed).uniform(lo, hi, n_steps)
-    if kind == "hard_brake":
-        start = draw(st.integers(0, n_steps - 1))
-        return np.where(np.arange(n_steps) < start, draw(finite_floats(lo, hi)), lo)
-    if kind == "brake_release":
-        brake_steps = draw(st.integers(1, 30))
-        release_steps = draw(st.integers(1, 30))
-        phase = np.arange(n_steps) % (brake_steps + release_steps)
-        return np.where(phase < brake_steps, lo, hi)
-    switches = np.sort(draw(st.lists(st.integers(0, n_steps), min_size=1, max_size=8)))
-    level = np.searchsorted(switches, np.arange(n_steps), side="right") % 2
-    return np.where(level == 0, lo, hi)
 
 
 @st.composite

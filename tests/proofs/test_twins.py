@@ -21,8 +21,9 @@ from cavshield.shield.mapping import make_input, map_actions
 from cavshield.shield.ops import NUMPY
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import braking_travel
+from cavshield.verify.strategies import invariant_states, leader_accel_profiles
 from tests.proofs.strategies import TWIN_MAX_SPEED, ego_holds, safe_states
-from tests.strategies import finite_floats, invariant_states, leader_accel_profiles, shield_params, speeds
+from tests.strategies import finite_floats, shield_params, speeds
 
 TOL = 1e-6  # [m] float round-off allowance (the shield's numeric_margin)
 SETTINGS = settings(max_examples=60, deadline=None)
@@ -43,7 +44,7 @@ def _simulate(v0: float, accels: np.ndarray, dt: float) -> tuple[np.ndarray, np.
 def test_l1_any_admissible_neighbour_stays_ahead_of_braking(data, params, v0):
     """L1 twin: a piecewise-constant leader in [-b_other, a_other_max] is at/ahead of the braking trajectory at every step."""
     n, dt = 40, 0.1
-    accels = data.draw(leader_accel_profiles(n, params))
+    accels = data.draw(leader_accel_profiles(params, n))
     x, w = _simulate(v0, accels, dt)
     t = dt * np.arange(n + 1)
     b = params.brake_other
@@ -86,7 +87,7 @@ def test_l3_l9_closed_loop_period_with_map_actions(data, params, desired):
     assert np.isclose(a, model, rtol=0, atol=1e-12), "the proofs' model of Φ differs from map_actions"
     n = 20
     dt = params.control_period / n
-    accels = data.draw(leader_accel_profiles(n, params))
+    accels = data.draw(leader_accel_profiles(params, n))
     x_l, w = _simulate(v_l, accels, dt)
     x_e, v = _simulate(v_e, np.full(n, a), dt)
     assert a >= -params.brake_ego - 1e-12
@@ -170,7 +171,7 @@ def test_l8_leader_rule_keeps_normal_braking_admissible(data, params, v_e, v_l, 
     assert bool(lc.lane_change_leader_safe(gap, v_e, v_l, params))
     assert bool(sd.invariant_holds(gap, v_e, v_l, params))
     n = int(round(params.lane_change_duration / params.control_period))
-    accels = data.draw(leader_accel_profiles(n, params))
+    accels = data.draw(leader_accel_profiles(params, n))
     x_l, w = _simulate(v_l, accels, params.control_period)
     x_e, v = _simulate(v_e, np.full(n, -params.brake_normal), params.control_period)
     assert np.all(sd.is_safe_distance(gap + x_l - x_e + TOL, v, w, -params.brake_normal, params.response_time, params))
@@ -245,7 +246,7 @@ def test_l10_reachable_box_contains_every_admissible_trajectory(data, params, w,
     from cavshield.shield.reachability import Box, reachable_box
 
     n, dt = 30, 0.1
-    accels = data.draw(leader_accel_profiles(n, params))
+    accels = data.draw(leader_accel_profiles(params, n))
     x, v = _simulate(w, accels, dt)
     t = dt * np.arange(n + 1)
     pos, spd = reachable_box(Box(0.0, 0.0), Box(w, w + dw), t, params.brake_other, params.accel_other_max)
@@ -288,7 +289,7 @@ def test_l9_two_leaders_running_lane_change_with_map_actions(data, params, desir
     eps = params.control_period
     x_e, v = float(travel(v_e, a, eps)), float(speed_after(v_e, a, eps))
     for gap, v_l in states:
-        accels = data.draw(leader_accel_profiles(5, params))
+        accels = data.draw(leader_accel_profiles(params, 5))
         x_l, w = _simulate(v_l, accels, eps / 5)
         assert bool(sd.invariant_holds(gap + x_l[-1] - x_e + TOL, v, w[-1], params))
 

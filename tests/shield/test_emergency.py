@@ -17,7 +17,8 @@ from cavshield.shield.emergency import (
 )
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.safe_distance import is_safe_distance, max_safe_acceleration
-from tests.strategies import exact_params, finite_floats, gaps, invariant_states, shield_params, speeds
+from cavshield.verify.strategies import invariant_states
+from tests.strategies import exact_params, finite_floats, gaps, shield_params, speeds
 
 F = Fraction
 

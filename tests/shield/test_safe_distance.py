@@ -20,7 +20,8 @@ from cavshield.shield.safe_distance import (
     safe_distance,
     stopping_distance,
 )
-from tests.strategies import exact_params, finite_floats, gaps, invariant_states, shield_params, speeds
+from cavshield.verify.strategies import invariant_states
+from tests.strategies import exact_params, finite_floats, gaps, shield_params, speeds
 
 P = ShieldParams()
 F = Fraction
