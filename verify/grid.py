@@ -297,6 +297,19 @@ def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
                 state["worst_margin"] = float(worst[q, m])
                 state["worst"] = case(check, index[q], m, worst[q, m], sample_of(q, m), accel, behaviour, desired)
 
+    def decision_case(check: str, p: int, desired: float | None, behaviour: Any, accel: float, margin: float) -> dict:
+        """The case of grid point ``p`` for a check on the decision itself (no neighbour profile)."""
+        return {
+            "check": check,
+            "gap": float(gap[p]),
+            "speed_ego": float(speed_ego[p]),
+            "speed_leader": float(speed_leader[p]),
+            "desired_accel": desired,
+            "behaviour": behaviour,
+            "accel": accel,
+            "margin": margin,
+        }
+
     es = int(Behaviour.ES)
     for corner, desired in itertools.product(adapter.measurement_corners(config.bounds), desired_accelerations(params)):
         state["corner"] = corner.name
@@ -308,16 +321,7 @@ def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
         violations["total"] += int(np.count_nonzero(~valid))
         if not np.all(valid) and state["worst"] is None:
             p = int(np.argmin(valid))
-            state["worst"] = {
-                "check": "total",
-                "gap": float(gap[p]),
-                "speed_ego": float(speed_ego[p]),
-                "speed_leader": float(speed_leader[p]),
-                "desired_accel": desired,
-                "behaviour": int(behaviour[p]),
-                "accel": float(accel[p]),
-                "margin": -math.inf,
-            }
+            state["worst"] = decision_case("total", p, desired, int(behaviour[p]), float(accel[p]), -math.inf)
             state["worst_margin"] = -math.inf
         accel = np.where(valid, accel, -params.brake_ego)
         accepted = valid & (behaviour != es)
@@ -338,16 +342,7 @@ def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
     violations["emergency_available"] += int(np.count_nonzero(empty))
     if np.any(empty) and state["worst"] is None:
         p = int(np.argmax(empty))
-        state["worst"] = {
-            "check": "envelope_nonempty",
-            "gap": float(gap[p]),
-            "speed_ego": float(speed_ego[p]),
-            "speed_leader": float(speed_leader[p]),
-            "desired_accel": None,
-            "behaviour": "ES",
-            "accel": -params.brake_ego,
-            "margin": float(start_slack[p]),
-        }
+        state["worst"] = decision_case("envelope_nonempty", p, None, "ES", -params.brake_ego, float(start_slack[p]))
     state.pop("corner", None)
     return {"points": points, "counts": counts, "violations": violations, **state}
 

@@ -15,6 +15,11 @@ from cavshield.cli import main
 TINY_GRID = {"n_speed": 11, "n_gap": 20, "substeps": 5, "lc_n_speed": 3, "lc_n_gap": 3}
 
 
+def _serial(counterexample_dir) -> list[str]:
+    """The flags of a quiet single-process run that saves counterexamples under ``counterexample_dir``."""
+    return ["--no-progress", "--workers", "1", "--counterexample-dir", str(counterexample_dir)]
+
+
 def _config(tmp_path, **keys):
     path = tmp_path / "shield.json"
     keys.setdefault("grid", TINY_GRID)
@@ -35,11 +40,7 @@ def test_sound_configuration_passes_and_writes_json(tmp_path, capsys):
             "3",
             "--json",
             str(report),
-            "--no-progress",
-            "--workers",
-            "1",
-            "--counterexample-dir",
-            str(tmp_path / "cx"),
+            *_serial(tmp_path / "cx"),
         ]
     )
     out = capsys.readouterr().out
@@ -61,11 +62,7 @@ def test_planted_bug_fails_saves_and_replays(tmp_path, capsys):
             "--config",
             _config(tmp_path, response_time=0.0, allow_unsound=True),
             "--grid",
-            "--no-progress",
-            "--workers",
-            "1",
-            "--counterexample-dir",
-            str(cx),
+            *_serial(cx),
         ]
     )
     out = capsys.readouterr().out
@@ -93,11 +90,7 @@ def test_proofs_part_names_violated_side_condition(tmp_path, capsys, monkeypatch
             "--config",
             _config(tmp_path, brake_ego=8.0, allow_unsound=True),
             "--proofs",
-            "--no-progress",
-            "--workers",
-            "1",
-            "--counterexample-dir",
-            str(tmp_path / "cx"),
+            *_serial(tmp_path / "cx"),
         ]
     )
     out = capsys.readouterr().out
@@ -120,9 +113,10 @@ def test_bad_workers_exits_2(capsys):
     assert main(["verify", "--workers", "0", "--grid"]) == 2
 
 
-def _verify_quick(tmp_path, config: str, *parts: str) -> tuple[subprocess.CompletedProcess, dict]:
-    """Run ``cavshield verify --quick --config CONFIG PARTS...`` as a console command; (process, JSON report)."""
-    report = tmp_path / f"{os.path.basename(config)}.report.json"
+def _verify_quick(tmp_path, config: str | None, *parts: str) -> tuple[subprocess.CompletedProcess, dict]:
+    """Run ``cavshield verify --quick [--config CONFIG] PARTS...`` as a console command (the default
+    configuration without ``config``); (process, JSON report)."""
+    report = tmp_path / f"{os.path.basename(config) if config else 'default'}.report.json"
     result = subprocess.run(
         [
             sys.executable,
@@ -130,16 +124,11 @@ def _verify_quick(tmp_path, config: str, *parts: str) -> tuple[subprocess.Comple
             "cavshield.cli",
             "verify",
             "--quick",
-            "--config",
-            config,
+            *(["--config", config] if config else []),
             *parts,
             "--json",
             str(report),
-            "--no-progress",
-            "--workers",
-            "1",
-            "--counterexample-dir",
-            str(tmp_path / "cx"),
+            *_serial(tmp_path / "cx"),
         ],
         capture_output=True,
         text=True,
@@ -185,29 +174,6 @@ def test_quick_preset_planted_bug_fails_naming_the_part(tmp_path):
 @pytest.mark.slow
 def test_quick_preset_subprocess(tmp_path):
     """`cavshield verify --quick` (full preset, every part) runs as a console command and writes its JSON."""
-    report = tmp_path / "quick.json"
-    env = dict(os.environ)
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "cavshield.cli",
-            "verify",
-            "--quick",
-            "--json",
-            str(report),
-            "--no-progress",
-            "--workers",
-            "1",
-            "--counterexample-dir",
-            str(tmp_path / "cx"),
-        ],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-        cwd=tmp_path,
-    )
-    data = json.loads(report.read_text())
+    result, data = _verify_quick(tmp_path, None)
     assert {p["part"] for p in data["parts"]} == {"proofs", "grid", "properties", "falsify"}
     assert result.returncode == (0 if data["ok"] else 1), result.stdout + result.stderr

@@ -18,6 +18,7 @@ from cavshield.verify.falsify import (
     run_falsify,
     run_unit,
 )
+from tests.verify.planted import planted_bugs
 
 #: Short episodes (10 s) keep the tests fast; the campaign default is 20 s.
 SHORT = EpisodeSpec(steps=100)
@@ -54,11 +55,7 @@ def test_sound_default_finds_no_violation():
     assert result.details["unsafe_actions"] == 0 and result.details["cav_at_fault_collisions"] == 0
 
 
-@pytest.mark.parametrize(
-    "params",
-    [ShieldParams(response_time=0.0, allow_unsound=True), ShieldParams(brake_ego=8.0, allow_unsound=True)],
-    ids=["no_epsilon", "brake_ego_above_brake_other"],
-)
+@planted_bugs
 def test_planted_bug_is_found_and_replays(params):
     """A planted bug gives a CAV-caused headway <= D_s, and the saved episode reproduces it."""
     config = VerifyConfig(shield=params)

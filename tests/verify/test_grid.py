@@ -20,17 +20,11 @@ from cavshield.verify.grid import (
     run_grid,
 )
 from cavshield.verify.replay import replay_grid
+from tests.verify.planted import PLANTED
 
 #: A small grid for tests: 15 x 15 speeds x (25 + 4 x 8) gaps = 12,825 longitudinal points, and
 #: 3^4 x 4^3 = 5,184 lane-change points.
 SMALL = GridSpec(n_speed=15, n_gap=25, substeps=5, chunk_points=4000, lc_n_speed=3, lc_n_gap=3)
-
-PLANTED = {
-    # The ε term removed: the formula's hold time is 0 while the simulation period stays ε = 0.1 s.
-    "no_epsilon": ShieldParams(response_time=0.0, allow_unsound=True),
-    # b_ego above b_other: the gap is no longer unimodal, the invariant not inductive.
-    "brake_ego_above_brake_other": ShieldParams(brake_ego=8.0, allow_unsound=True),
-}
 
 
 def test_default_grid_has_at_least_ten_million_points():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from cavshield.shield.params import ShieldParams
 from cavshield.verify.closed_loop import Scenarios, run_closed_loop
@@ -11,6 +10,7 @@ from cavshield.verify.config import UncertaintyBounds, VerifyConfig
 from cavshield.verify.properties import SHARD_EXAMPLES, run_properties, shard_sizes
 from cavshield.verify.replay import replay_properties
 from cavshield.verify.strategies import expand
+from tests.verify.planted import planted_bugs
 
 #: Short episodes keep the tests (and hypothesis's shrinking) fast; the campaign default is 200 steps.
 STEPS = 40
@@ -74,11 +74,7 @@ def test_sound_default_finds_no_violation():
     assert result.cases >= 10 and result.margin > 0
 
 
-@pytest.mark.parametrize(
-    "params",
-    [ShieldParams(response_time=0.0, allow_unsound=True), ShieldParams(brake_ego=8.0, allow_unsound=True)],
-    ids=["no_epsilon", "brake_ego_above_brake_other"],
-)
+@planted_bugs
 def test_planted_bug_is_found_shrunk_and_replays(params):
     """A planted bug makes the campaign fail; the worst scenario of the shrunk example replays on its own."""
     config = VerifyConfig(shield=params)
