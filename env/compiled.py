@@ -28,3 +28,17 @@ def compile_kernel(function: Callable, *, nogil: bool = True) -> Callable | None
 def backend_of(kernel: Callable | None) -> str:
     """``"numba"`` if the kernel compiled, else ``"numpy"`` (the default backend of its module)."""
     return "numba" if kernel is not None else "numpy"
+
+
+def resolve_backend(caller: str, backend: str | None, kernel: Callable | None) -> str:
+    """The backend ``caller`` runs on: ``backend``, or :func:`backend_of` ``(kernel)`` when it is None.
+
+    Raises ``ValueError`` naming ``caller`` for anything but ``"numba"`` / ``"numpy"``, and for ``"numba"``
+    when the kernel did not compile (numba missing or disabled).
+    """
+    backend = backend_of(kernel) if backend is None else backend
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"{caller}: backend must be 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba" and kernel is None:
+        raise ValueError(f"{caller}: backend 'numba' requested but numba is not installed")
+    return backend

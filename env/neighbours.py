@@ -34,7 +34,7 @@ import dataclasses
 
 import numpy as np
 
-from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.compiled import backend_of, compile_kernel, resolve_backend
 from cavshield.env.state import TrafficState
 
 #: Sentinel index meaning "no neighbour".
@@ -180,11 +180,7 @@ def find_neighbours(state: TrafficState, n_lanes: int, backend: str | None = Non
     """
     if isinstance(n_lanes, bool) or not isinstance(n_lanes, (int, np.integer)) or n_lanes < 1:
         raise ValueError(f"find_neighbours: n_lanes must be an int >= 1, got {n_lanes!r}")
-    backend = DEFAULT_BACKEND if backend is None else backend
-    if backend not in ("numba", "numpy"):
-        raise ValueError(f"find_neighbours: backend must be 'numba' or 'numpy', got {backend!r}")
-    if backend == "numba" and _numba_kernel is None:
-        raise ValueError("find_neighbours: backend 'numba' requested but numba is not installed")
+    backend = resolve_backend("find_neighbours", backend, _numba_kernel)
     batch, n = state.s.shape
     k_lanes = int(n_lanes)
     if n == 0:

@@ -26,7 +26,7 @@ import dataclasses
 
 import numpy as np
 
-from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.compiled import backend_of, compile_kernel, resolve_backend
 from cavshield.env.neighbours import Neighbours
 from cavshield.env.state import LANE_WIDTH, TrafficState
 
@@ -57,11 +57,7 @@ def detect_collisions(
         lane_width: lane width w [m].
         backend: ``"numba"`` (compiled chain walk), ``"numpy"`` or None (numba when installed); same result.
     """
-    backend = DEFAULT_BACKEND if backend is None else backend
-    if backend not in ("numba", "numpy"):
-        raise ValueError(f"detect_collisions: backend must be 'numba' or 'numpy', got {backend!r}")
-    if backend == "numba" and _collision_kernel is None:
-        raise ValueError("detect_collisions: backend 'numba' requested but numba is not installed")
+    backend = resolve_backend("detect_collisions", backend, _collision_kernel)
     batch, n_vehicles = state.s.shape
     collided = np.zeros((batch, n_vehicles), dtype=bool)
     at_fault = np.zeros((batch, n_vehicles), dtype=bool)

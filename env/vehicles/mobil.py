@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.compiled import backend_of, compile_kernel, resolve_backend
 from cavshield.env.neighbours import Neighbours, gather
 from cavshield.env.state import TrafficState
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, idm_acceleration, idm_scalar_jit
@@ -196,11 +196,7 @@ def mobil_decision(
     must exist; right wins over left when both are accepted (highway-env's order). ``backend``:
     ``"numba"`` (compiled loop, same float expressions), ``"numpy"``, or None for :data:`DEFAULT_BACKEND`.
     """
-    backend = DEFAULT_BACKEND if backend is None else backend
-    if backend not in ("numba", "numpy"):
-        raise ValueError(f"mobil_decision: backend must be 'numba' or 'numpy', got {backend!r}")
-    if backend == "numba" and _mobil_kernel is None:
-        raise ValueError("mobil_decision: backend 'numba' requested but numba is not installed")
+    backend = resolve_backend("mobil_decision", backend, _mobil_kernel)
     slots_b = np.ascontiguousarray(_batched_slots(slots, state.s.shape[0]))
     if backend == "numba":
         out = np.zeros(slots_b.shape, dtype=np.int64)
