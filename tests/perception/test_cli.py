@@ -13,42 +13,9 @@ def test_generate_train_prune_evaluate_smoke(tmp_path, capsys):
     assert main(["perception", "generate", "--out", str(data), "--frames", "2", "--seed", "3", "--no-progress"]) == 0
     assert data.is_file()
     lanes, det, pruned = tmp_path / "l.pt", tmp_path / "d.pt", tmp_path / "p.pt"
-    assert (
-        main(
-            [
-                "perception",
-                "train",
-                "--model",
-                "lanes",
-                "--data",
-                str(data),
-                "--out",
-                str(lanes),
-                "--epochs",
-                "1",
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
-    assert (
-        main(
-            [
-                "perception",
-                "train",
-                "--model",
-                "detector",
-                "--data",
-                str(data),
-                "--out",
-                str(det),
-                "--epochs",
-                "1",
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
+    for model, out in (("lanes", lanes), ("detector", det)):
+        train = ["perception", "train", "--model", model, "--data", str(data), "--out", str(out), "--epochs", "1"]
+        assert main([*train, "--no-progress"]) == 0
     assert (
         main(
             [
@@ -70,40 +37,10 @@ def test_generate_train_prune_evaluate_smoke(tmp_path, capsys):
         == 0
     )
     out = tmp_path / "r.json"
-    assert (
-        main(
-            [
-                "perception",
-                "evaluate",
-                "--lanes",
-                str(lanes),
-                "--detector",
-                str(pruned),
-                "--data",
-                str(data),
-                "--json",
-                str(out),
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
+    evaluate = ["perception", "evaluate", "--lanes", str(lanes), "--detector", str(pruned), "--data", str(data)]
+    assert main([*evaluate, "--json", str(out), "--no-progress"]) == 0
     # A 1-epoch model detects nothing: no errors can be measured, which --bounds reports clearly.
-    assert main(
-        [
-            "perception",
-            "evaluate",
-            "--lanes",
-            str(lanes),
-            "--detector",
-            str(pruned),
-            "--data",
-            str(data),
-            "--bounds",
-            str(tmp_path / "b.json"),
-            "--no-progress",
-        ]
-    ) in (0, 2)
+    assert main([*evaluate, "--bounds", str(tmp_path / "b.json"), "--no-progress"]) in (0, 2)
     result = json.loads(out.read_text())
     assert {"lane_accuracy", "detection_ap", "fusion"} <= set(result)
     assert "lane accuracy" in capsys.readouterr().out
