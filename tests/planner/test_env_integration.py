@@ -20,29 +20,30 @@ from cavshield.planner.checkpoint import load_checkpoint  # noqa: E402
 from cavshield.planner.environments import make_env  # noqa: E402
 from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
 from cavshield.planner.train_maddpg import Args, main  # noqa: E402
+from tests.planner.configs import tiny_args  # noqa: E402
 
 CLI = [sys.executable, "-m", "cavshield.cli"]
 
 
+#: One short episode on the real simulator (10 vehicles at ρ = 0.3, 2 envs), smaller windows than ``TINY``.
+ON_SIMULATOR = dict(
+    episodes=1,
+    steps=6,
+    num_envs=2,
+    batch_size=4,
+    sequence_length=4,
+    burn_in=1,
+    learning_starts=2,
+    checkpoint_every=100,
+    buffer_size=1000,
+    n_vehicles=10,
+    density=0.3,
+)
+
+
 def tiny(tmp_path, name, **overrides):
-    base = dict(
-        out=str(tmp_path / name),
-        episodes=1,
-        steps=6,
-        num_envs=2,
-        hidden_size=16,
-        batch_size=4,
-        sequence_length=4,
-        burn_in=1,
-        learning_starts=2,
-        checkpoint_every=100,
-        progress=False,
-        buffer_size=1000,
-        n_vehicles=10,
-        density=0.3,
-    )
-    base.update(overrides)
-    return Args(**base)
+    """:data:`ON_SIMULATOR` with ``overrides``."""
+    return tiny_args(tmp_path, name, **{**ON_SIMULATOR, **overrides})
 
 
 def test_no_unsafe_executed_action_is_stored_with_the_shield(tmp_path):

@@ -12,6 +12,7 @@ from cavshield.planner.checkpoint import load_checkpoint, save_atomic  # noqa: E
 from cavshield.planner.environments import TASK_DEFAULTS, task_args  # noqa: E402
 from cavshield.planner.evaluate import EvalConfig, evaluate  # noqa: E402
 from cavshield.planner.train_maddpg import Args, main  # noqa: E402
+from tests.planner.configs import tiny_args
 from tests.planner.fake_env import factory
 
 PLANNER = Path(__file__).resolve().parents[2] / "planner"
@@ -70,17 +71,9 @@ def test_evaluation_does_not_import_training():
 def test_a_checkpoint_without_the_newer_fields_still_evaluates(tmp_path):
     """A checkpoint whose args lack the prior and episode-end fields evaluates as one with the actor alone
     (β = 0) and the task defaults; the file records no module path, only tensors and plain values."""
-    args = Args(
-        out=str(tmp_path / "run"),
+    args = tiny_args(
+        tmp_path,
         episodes=1,
-        steps=10,
-        num_envs=4,
-        hidden_size=16,
-        batch_size=8,
-        sequence_length=6,
-        burn_in=2,
-        learning_starts=5,
-        progress=False,
         buffer_size=1000,
         actor_update="gumbel",
         incentive_features=False,

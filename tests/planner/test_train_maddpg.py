@@ -19,6 +19,7 @@ from cavshield.planner.exploration import linear_schedule
 from cavshield.planner.learner import Learner
 from cavshield.planner.losses import gumbel_softmax_action, loss_weights, soft_update, td_target
 from cavshield.planner.train_maddpg import Args, main
+from tests.planner.configs import tiny_args
 from tests.planner.fake_env import FAST, factory
 
 #: The plain learner these unit tests exercise on the 4-feature fixture env (whose observation is not the
@@ -48,25 +49,60 @@ PLAIN_LEARNER = dict(
 
 
 def tiny(tmp_path, name="run", **overrides):
-    """A configuration small enough for a unit test (seconds)."""
-    base = dict(
-        out=str(tmp_path / name),
-        episodes=4,
-        steps=10,
-        num_envs=4,
-        hidden_size=16,
-        batch_size=8,
-        sequence_length=6,
-        burn_in=2,
-        learning_starts=5,
-        checkpoint_every=10,
-        progress=False,
-        buffer_size=10_000,
-        target_update_frequency=7,
-        **PLAIN_LEARNER,
+    """A configuration small enough for a unit test (seconds): the plain learner on :data:`configs.TINY`."""
+    return tiny_args(
+        tmp_path, name, **{"checkpoint_every": 10, "target_update_frequency": 7, **PLAIN_LEARNER, **overrides}
     )
-    base.update(overrides)
-    return Args(**base)
+
+
+#: The slow-leader learning runs (40 episodes over 8 envs): enough for the greedy policy to find the optimum.
+OVERTAKE = dict(
+    episodes=40,
+    steps=10,
+    num_envs=8,
+    hidden_size=32,
+    batch_size=64,
+    sequence_length=8,
+    burn_in=2,
+    learning_starts=20,
+    checkpoint_every=1000,
+    seed=3,
+    target_update_frequency=50,
+)
+
+
+def assert_learns_to_overtake(tmp_path, **options):
+    """Train on the slow-leader task with :data:`OVERTAKE` and ``options``; the greedy policy reaches >= 95 % of
+    the free-lane speed with no unsafe action."""
+    args = tiny(tmp_path, **OVERTAKE, **options)
+    main(args, factory())
+    metrics = evaluate(EvalConfig(policy=args.out, episodes=16, steps=10, num_envs=8, seed=99), factory())
+    # optimum: agents starting in lane 1 drive 20 m/s from step 1, those in lane 0 after their first change
+    assert metrics["average_velocity_mps"] >= 0.95 * FAST
+    assert metrics["unsafe_actions"] == 0
+
+
+#: The prior / guide runs on the real simulator (``main(args)`` without a factory): greedy update, per-action
+#: critic on executed actions, the incentive features, a change margin and the guide; 2 episodes, 10 vehicles.
+PRIOR_RUN = dict(
+    actor_update="greedy",
+    critic_head="per-action",
+    critic_action="executed",
+    change_margin=0.5,
+    explore_guide=0.5,
+    incentive_features=True,
+    n_vehicles=10,
+    episodes=2,
+)
+
+
+def assert_prior_called_per_step_and_update(args, thresholds, threshold):
+    """The prior ran once per step (the guide and the actor's prior bonus share it) and once per update (targets
+    and bonus), always with ``threshold``."""
+    main(args)
+    updates = args.total_steps - args.learning_starts
+    assert len(thresholds) == args.total_steps + updates
+    assert set(thresholds) == {threshold}
 
 
 def test_td_target_closed_form():
@@ -258,25 +294,7 @@ def test_buffer_audit_safe_ac_stores_no_unsafe_action_maddpg_does(tmp_path):
 
 def test_learns_to_overtake_the_slow_leader(tmp_path):
     """On the slow-leader task (optimum: change to the free lane, then keep it) the greedy policy reaches ≥ 95 % of the free-lane speed."""
-    args = tiny(
-        tmp_path,
-        episodes=40,
-        steps=10,
-        num_envs=8,
-        hidden_size=32,
-        batch_size=64,
-        sequence_length=8,
-        burn_in=2,
-        learning_starts=20,
-        checkpoint_every=1000,
-        seed=3,
-        target_update_frequency=50,
-    )
-    main(args, factory())
-    metrics = evaluate(EvalConfig(policy=args.out, episodes=16, steps=10, num_envs=8, seed=99), factory())
-    # optimum: agents starting in lane 1 drive 20 m/s from step 1, those in lane 0 after their first change
-    assert metrics["average_velocity_mps"] >= 0.95 * FAST
-    assert metrics["unsafe_actions"] == 0
+    assert_learns_to_overtake(tmp_path)
 
 
 def test_expected_actor_update_has_the_closed_form_policy_gradient():
@@ -357,6 +375,31 @@ def test_greedy_target_keeps_the_prior_action_unless_the_critic_beats_it_by_the_
     )
 
 
+def roll_out_into(buffer, env, obs, steps, propose, features_of):
+    """Drive ``env`` from ``obs`` for ``steps`` decisions with ``propose(obs, t, start)`` and store every step in
+    ``buffer`` (features ``features_of(obs, t)``, the team reward repeated per agent, the executed actions as
+    the next step's previous actions)."""
+    n_envs = len(obs.mask)
+    prev, start = np.full((n_envs, env.n_agents), -1), np.ones(n_envs, bool)
+    for t in range(steps):
+        proposal = propose(obs, t, start)
+        next_obs, reward, terminated, truncated, info = env.step(proposal)
+        buffer.add(
+            features=features_of(obs, t),
+            mask=obs.mask,
+            proposed=proposal,
+            executed=info["executed_action"],
+            changed=info["shield_changed"],
+            prev_action=prev,
+            start=start,
+            reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32),
+            terminated=terminated,
+            truncated=truncated,
+            unsafe=info["unsafe"],
+        )
+        obs, prev, start = next_obs, info["executed_action"], np.zeros(n_envs, bool)
+
+
 def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_path):
     """With prior MOBIL and a huge κ the greedy actor loss is the cross-entropy towards
     ``mobil_proposals`` of the window's observations (checked on an actor with constant logits, where the
@@ -384,25 +427,14 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     env = make_env(dataclasses.replace(base, num_envs=4, seed=5))
     size = env.obs_size + INCENTIVE_SIZE
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
-    obs = env.reset(seed=5)
-    prev, start = np.full((4, env.n_agents), -1), np.ones(4, bool)
-    for _ in range(30):
-        proposal = mobil_proposals(obs.features)
-        next_obs, reward, terminated, truncated, info = env.step(proposal)
-        buffer.add(
-            features=policy_features(obs.features, None, True, None),
-            mask=obs.mask,
-            proposed=proposal,
-            executed=info["executed_action"],
-            changed=info["shield_changed"],
-            prev_action=prev,
-            start=start,
-            reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32),
-            terminated=terminated,
-            truncated=truncated,
-            unsafe=info["unsafe"],
-        )
-        obs, prev, start = next_obs, info["executed_action"], np.zeros(4, bool)
+    roll_out_into(
+        buffer,
+        env,
+        env.reset(seed=5),
+        30,
+        lambda obs, t, start: mobil_proposals(obs.features),
+        lambda obs, t: policy_features(obs.features, None, True, None),
+    )
     batch = buffer.sample(4, 30, np.random.default_rng(1))
     targets = torch.from_numpy(mobil_proposals(batch.features[:-1]))
     weights = loss_weights(
@@ -454,26 +486,7 @@ def test_action_values_score_each_proposable_action():
 
 def test_greedy_actor_update_learns_to_overtake(tmp_path):
     """The slow-leader task (known optimum) with the per-action critic and the greedy actor update."""
-    args = tiny(
-        tmp_path,
-        episodes=40,
-        steps=10,
-        num_envs=8,
-        hidden_size=32,
-        batch_size=64,
-        sequence_length=8,
-        burn_in=2,
-        learning_starts=20,
-        checkpoint_every=1000,
-        seed=3,
-        target_update_frequency=50,
-        critic_head="per-action",
-        actor_update="greedy",
-    )
-    main(args, factory())
-    metrics = evaluate(EvalConfig(policy=args.out, episodes=16, steps=10, num_envs=8, seed=99), factory())
-    assert metrics["average_velocity_mps"] >= 0.95 * FAST
-    assert metrics["unsafe_actions"] == 0
+    assert_learns_to_overtake(tmp_path, critic_head="per-action", actor_update="greedy")
 
 
 def test_tuning_options_train_and_resume(tmp_path):
@@ -816,24 +829,8 @@ def test_prior_threshold_reaches_the_prior_and_the_exploration_guide(tmp_path, m
         return original(features, *args, **kwargs)
 
     monkeypatch.setattr(prior_module, "mobil_proposals", spy)
-    args = tiny(
-        tmp_path,
-        actor_update="greedy",
-        critic_head="per-action",
-        critic_action="executed",
-        policy_prior="mobil",
-        change_margin=0.5,
-        explore_guide=0.5,
-        incentive_features=True,
-        prior_threshold=0.8,
-        n_vehicles=10,
-        episodes=2,
-    )
-    main(args)
-    updates = args.total_steps - args.learning_starts
-    # one call per step (the guide and the actor's prior bonus share it), one per update (targets and bonus)
-    assert len(thresholds) == args.total_steps + updates
-    assert set(thresholds) == {0.8}
+    args = tiny(tmp_path, **PRIOR_RUN, policy_prior="mobil", prior_threshold=0.8)
+    assert_prior_called_per_step_and_update(args, thresholds, 0.8)
 
 
 def test_comfort_constrained_selection_keeps_the_fastest_policy_at_the_required_comfort(tmp_path):
@@ -952,25 +949,8 @@ def test_prior_gain_threshold_reaches_the_prior_and_the_exploration_guide(tmp_pa
         return original(features, remaining_time, *args, **kwargs)
 
     monkeypatch.setattr(speed_gain, "speed_gain_proposals", spy)
-    args = tiny(
-        tmp_path,
-        actor_update="greedy",
-        critic_head="per-action",
-        critic_action="executed",
-        policy_prior="speed-gain",
-        change_margin=0.5,
-        explore_guide=0.5,
-        incentive_features=True,
-        time_feature=True,
-        prior_gain_threshold=75.0,
-        n_vehicles=10,
-        episodes=2,
-    )
-    main(args)
-    updates = args.total_steps - args.learning_starts
-    # one call per step (the guide and the actor's prior bonus share it), one per update (targets and bonus)
-    assert len(thresholds) == args.total_steps + updates
-    assert set(thresholds) == {75.0}
+    args = tiny(tmp_path, **PRIOR_RUN, policy_prior="speed-gain", time_feature=True, prior_gain_threshold=75.0)
+    assert_prior_called_per_step_and_update(args, thresholds, 75.0)
 
 
 def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp_path):
@@ -1017,25 +997,15 @@ def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp
     update_args = dataclasses.replace(args, change_margin=1e6)
     update_args.n_agents, update_args.obs_size = env.n_agents, size
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
-    obs, prev, start = env.reset(seed=4), np.full((4, env.n_agents), -1), np.ones(4, bool)
     rule.reset(4)
-    for t in range(args.steps):
-        proposal = rule.act(env, obs, start)
-        next_obs, reward, terminated, truncated, info = env.step(proposal)
-        buffer.add(
-            features=policy_features(obs.features, np.full(4, t), True, args.steps),
-            mask=obs.mask,
-            proposed=proposal,
-            executed=info["executed_action"],
-            changed=info["shield_changed"],
-            prev_action=prev,
-            start=start,
-            reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32),
-            terminated=terminated,
-            truncated=truncated,
-            unsafe=info["unsafe"],
-        )
-        obs, prev, start = next_obs, info["executed_action"], np.zeros(4, bool)
+    roll_out_into(
+        buffer,
+        env,
+        env.reset(seed=4),
+        args.steps,
+        lambda obs, t, start: rule.act(env, obs, start),
+        lambda obs, t: policy_features(obs.features, np.full(4, t), True, args.steps),
+    )
     batch = buffer.sample(4, args.steps, np.random.default_rng(1))
     targets = torch.from_numpy(prior_proposals(args, batch.features[:-1]))
     weights = loss_weights(
