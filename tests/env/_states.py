@@ -99,3 +99,17 @@ def random_states(draw, max_batch=3, max_vehicles=8, n_lanes=3, integer_position
         valid=valid,
         lane_change_elapsed=0.5,
     )
+
+
+def without_neighbours(nb, leaders: np.ndarray, followers: np.ndarray):
+    """The neighbour table ``nb`` with the leaders where ``leaders`` and the followers where ``followers`` is
+    true removed (index -1, gap +inf: "no vehicle"); both masks have the table's shape."""
+    import dataclasses
+
+    return dataclasses.replace(
+        nb,
+        leader_index=np.where(leaders, -1, nb.leader_index),
+        leader_gap=np.where(leaders, np.inf, nb.leader_gap),
+        follower_index=np.where(followers, -1, nb.follower_index),
+        follower_gap=np.where(followers, np.inf, nb.follower_gap),
+    )

@@ -9,6 +9,7 @@ from cavshield.env.scenarios.freeway import FreewayConfig
 from cavshield.env.state import VEHICLE_LENGTH
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
 from cavshield.planner.incentive_features import INCENTIVE_SIZE, incentive_features, policy_features
+from tests.env._states import without_neighbours
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -140,17 +141,9 @@ def test_mobil_proposals_change_to_the_free_lane_unless_a_follower_would_brake()
 
 def _range_limited(nb, sensor_range):
     """The neighbour table with every leader / follower beyond ``sensor_range`` (centre distance) removed."""
-    import dataclasses
-
-    far_l = centre_distance(nb.leader_gap, VEHICLE_LENGTH, VEHICLE_LENGTH) > sensor_range
-    far_f = centre_distance(nb.follower_gap, VEHICLE_LENGTH, VEHICLE_LENGTH) > sensor_range
-    return dataclasses.replace(
-        nb,
-        leader_index=np.where(far_l, -1, nb.leader_index),
-        leader_gap=np.where(far_l, np.inf, nb.leader_gap),
-        follower_index=np.where(far_f, -1, nb.follower_index),
-        follower_gap=np.where(far_f, np.inf, nb.follower_gap),
-    )
+    far_leaders = centre_distance(nb.leader_gap, VEHICLE_LENGTH, VEHICLE_LENGTH) > sensor_range
+    far_followers = centre_distance(nb.follower_gap, VEHICLE_LENGTH, VEHICLE_LENGTH) > sensor_range
+    return without_neighbours(nb, far_leaders, far_followers)
 
 
 @pytest.mark.parametrize("politeness,threshold", [(1.0, 0.5), (0.0, 0.2), (1.0, 0.2)])

@@ -70,24 +70,24 @@ def test_own_state_and_sensor_anchors():
     np.testing.assert_allclose(shared[:5], [1.0, 0.0, 0.0, 0.3, 0.0], atol=1e-6)
 
 
+def _ring_state(rng, shape, n_cav, road_length, hdv, invalid, **fields):
+    """Random sorted positions on a ring of ``road_length`` [m] in random lanes at speeds in [0, 35) m/s; the
+    first ``n_cav`` slots of each scene are CAVs except slot ``hdv`` (b, i), and slot ``invalid`` is absent."""
+    s = np.sort(rng.uniform(0, road_length, shape), axis=1)
+    is_cav = np.zeros(shape, dtype=bool)
+    is_cav[:, :n_cav] = True
+    is_cav[hdv] = False
+    valid = np.ones(shape, dtype=bool)
+    valid[invalid] = False
+    lanes = rng.integers(0, N_LANES, shape)
+    speed = rng.uniform(0, 35, shape)
+    return make_state(s, lanes, is_cav=is_cav, valid=valid, speed=speed, road_length=road_length, **fields)
+
+
 def test_masks_zero_and_range():
     """Features are finite, within [-1, 1], zero for absent parts and for HDV / invalid agent slots."""
     rng = np.random.default_rng(5)
-    shape = (4, 12)
-    s = np.sort(rng.uniform(0, 600, shape), axis=1)
-    is_cav = np.zeros(shape, dtype=bool)
-    is_cav[:, :6] = True
-    is_cav[0, 5] = False
-    valid = np.ones(shape, dtype=bool)
-    valid[1, 2] = False
-    state = make_state(
-        s,
-        rng.integers(0, N_LANES, shape),
-        is_cav=is_cav,
-        valid=valid,
-        speed=rng.uniform(0, 35, shape),
-        road_length=600.0,
-    )
+    state = _ring_state(rng, (4, 12), 6, 600.0, hdv=(0, 5), invalid=(1, 2))
     config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.3, angle_noise_std=0.01))
     obs, det = observe(state, 6, config, steps=3)
     assert obs.features.shape == (4, 6, OBS_SIZE) and obs.features.dtype == np.float32
@@ -143,23 +143,10 @@ def test_own_desired_speed_feature(backend):
     rng = np.random.default_rng(11)
     shape = (3, 8)
     n_cav = 5
-    s = np.sort(rng.uniform(0, 500, shape), axis=1)
     desired = rng.uniform(15.0, 38.0, shape)
     desired[0, 0] = 50.0  # above speed_scale = 40: clipped to 1
-    is_cav = np.zeros(shape, dtype=bool)
-    is_cav[:, :n_cav] = True
-    is_cav[2, 4] = False
-    valid = np.ones(shape, dtype=bool)
-    valid[1, 1] = False
-    state = make_state(
-        s,
-        rng.integers(0, N_LANES, shape),
-        is_cav=is_cav,
-        valid=valid,
-        road_length=500.0,
-        speed=rng.uniform(0, 35, shape),
-        desired_speed=desired,
-    )
+    state = _ring_state(rng, shape, n_cav, 500.0, hdv=(2, 4), invalid=(1, 1), desired_speed=desired)
+    is_cav, valid = state.is_cav, state.valid
     config = ObservationConfig(speed_scale=40.0, v2v=V2VConfig(latency_steps=0))
     from cavshield.env.agents.batched import SensingAndV2V
 

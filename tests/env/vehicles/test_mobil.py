@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -11,7 +9,7 @@ from cavshield.env.neighbours import find_neighbours
 from cavshield.env.vehicles.idm import IDMParams
 from cavshield.env.vehicles.mobil import DEFAULT_BACKEND, MOBILParams, mobil_accepts, mobil_decision
 from tests.env._highway import add_vehicle, highway_road
-from tests.env._states import make_state
+from tests.env._states import make_state, without_neighbours
 
 BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
 
@@ -22,15 +20,7 @@ FAR_RING = 1e7
 
 def straight_road_view(nb):
     """Drop the ring's wrap-around neighbours (> FAR_RING / 2 away): highway-env's straight road has none."""
-    far_lead = nb.leader_gap > FAR_RING / 2
-    far_follow = nb.follower_gap > FAR_RING / 2
-    return dataclasses.replace(
-        nb,
-        leader_index=np.where(far_lead, -1, nb.leader_index),
-        leader_gap=np.where(far_lead, np.inf, nb.leader_gap),
-        follower_index=np.where(far_follow, -1, nb.follower_index),
-        follower_gap=np.where(far_follow, np.inf, nb.follower_gap),
-    )
+    return without_neighbours(nb, nb.leader_gap > FAR_RING / 2, nb.follower_gap > FAR_RING / 2)
 
 
 def random_neighbourhood(rng, n_lanes=3):
