@@ -43,7 +43,7 @@ def run(num_envs: int | None = None, repeats: int = 5, threads: int = 1, inner: 
     """Run the benchmark on the training defaults (``num_envs`` None: ``Args().num_envs``); return the figures."""
     import torch
 
-    from cavshield.planner.buffer import SequenceReplayBuffer
+    from cavshield.planner.buffer import SequenceReplayBuffer, add_rollout
     from cavshield.planner.environments import extra_features, make_env
     from cavshield.planner.exploration import select_actions
     from cavshield.planner.incentive_features import policy_features
@@ -100,23 +100,14 @@ def run(num_envs: int | None = None, repeats: int = 5, threads: int = 1, inner: 
     results["act"] = _median_time(act, repeats, inner)
 
     buffer = SequenceReplayBuffer(100_000, num_envs, env.n_agents, size)
-    for t in range(args.sequence_length + 8):
-        proposed = rng.integers(0, 3, size=(num_envs, env.n_agents))
-        next_obs, reward, terminated, truncated, info = env.step(proposed)
-        buffer.add(
-            features=features_at(obs, t),
-            mask=obs.mask,
-            proposed=proposed,
-            executed=info["executed_action"],
-            changed=info["shield_changed"],
-            prev_action=prev,
-            start=start,
-            reward=np.repeat(reward[:, None], env.n_agents, axis=1),
-            terminated=terminated,
-            truncated=truncated,
-            unsafe=info["unsafe"],
-        )
-        obs, start = next_obs, np.zeros(num_envs, dtype=bool)
+    add_rollout(
+        buffer,
+        env,
+        obs,
+        args.sequence_length + 8,
+        lambda obs, t, start: rng.integers(0, 3, size=(num_envs, env.n_agents)),
+        features_at,
+    )
 
     windows = windows_per_batch(args.batch_size, env.n_agents)
 

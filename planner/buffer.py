@@ -26,6 +26,8 @@ wherever ``start`` is set, i.e. at episode boundaries. Windows never cross the w
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -173,3 +175,40 @@ class SequenceReplayBuffer:
             self.data[name][:size] = state[name]
         self.size = size
         self.ptr = size % self.rows
+
+
+def add_rollout(
+    buffer: SequenceReplayBuffer,
+    env: Any,
+    obs: Any,
+    steps: int,
+    propose: Callable[[Any, int, np.ndarray], np.ndarray],
+    features_of: Callable[[Any, int], np.ndarray],
+) -> Any:
+    """Drive ``env`` from observation ``obs`` for ``steps`` decision steps and store each one in ``buffer``.
+
+    Step ``t`` proposes ``propose(obs, t, start)`` (``start``: ``(E,)`` first step of the roll-out) and stores
+    ``features_of(obs, t)``, the env's executed / changed / unsafe info, the previous executed actions (-1 at
+    the first step) and the team reward repeated for every agent. Returns the observation after the last step.
+    For fixtures and benchmarks; training stores its per-agent rewards itself (``train_maddpg``).
+    """
+    n_envs = len(obs.mask)
+    prev, start = np.full((n_envs, env.n_agents), -1), np.ones(n_envs, dtype=bool)
+    for t in range(steps):
+        proposal = propose(obs, t, start)
+        next_obs, reward, terminated, truncated, info = env.step(proposal)
+        buffer.add(
+            features=features_of(obs, t),
+            mask=obs.mask,
+            proposed=proposal,
+            executed=info["executed_action"],
+            changed=info["shield_changed"],
+            prev_action=prev,
+            start=start,
+            reward=np.repeat(np.asarray(reward)[:, None], env.n_agents, axis=1),
+            terminated=terminated,
+            truncated=truncated,
+            unsafe=info["unsafe"],
+        )
+        obs, prev, start = next_obs, info["executed_action"], np.zeros(n_envs, dtype=bool)
+    return obs

@@ -375,37 +375,12 @@ def test_greedy_target_keeps_the_prior_action_unless_the_critic_beats_it_by_the_
     )
 
 
-def roll_out_into(buffer, env, obs, steps, propose, features_of):
-    """Drive ``env`` from ``obs`` for ``steps`` decisions with ``propose(obs, t, start)`` and store every step in
-    ``buffer`` (features ``features_of(obs, t)``, the team reward repeated per agent, the executed actions as
-    the next step's previous actions)."""
-    n_envs = len(obs.mask)
-    prev, start = np.full((n_envs, env.n_agents), -1), np.ones(n_envs, bool)
-    for t in range(steps):
-        proposal = propose(obs, t, start)
-        next_obs, reward, terminated, truncated, info = env.step(proposal)
-        buffer.add(
-            features=features_of(obs, t),
-            mask=obs.mask,
-            proposed=proposal,
-            executed=info["executed_action"],
-            changed=info["shield_changed"],
-            prev_action=prev,
-            start=start,
-            reward=np.repeat(reward[:, None], env.n_agents, 1).astype(np.float32),
-            terminated=terminated,
-            truncated=truncated,
-            unsafe=info["unsafe"],
-        )
-        obs, prev, start = next_obs, info["executed_action"], np.zeros(n_envs, bool)
-
-
 def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_path):
     """With prior MOBIL and a huge κ the greedy actor loss is the cross-entropy towards
     ``mobil_proposals`` of the window's observations (checked on an actor with constant logits, where the
     loss is a closed form of the targets), at the prior's threshold Δa_th, and without a prior the same batch
     gives the loss towards KL."""
-    from cavshield.planner.buffer import SequenceReplayBuffer
+    from cavshield.planner.buffer import SequenceReplayBuffer, add_rollout
     from cavshield.planner.environments import make_env
     from cavshield.planner.incentive_features import INCENTIVE_SIZE, mobil_proposals, policy_features
 
@@ -427,7 +402,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     env = make_env(dataclasses.replace(base, num_envs=4, seed=5))
     size = env.obs_size + INCENTIVE_SIZE
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
-    roll_out_into(
+    add_rollout(
         buffer,
         env,
         env.reset(seed=5),
@@ -992,13 +967,13 @@ def test_prior_bonus_makes_the_untrained_actor_the_prior_and_enters_the_loss(tmp
     assert changes >= 5
     # Learner.update's loss: an actor with constant logits b and a critic that never beats the prior (huge κ),
     # so every target is the prior's action; the closed form is the mean of -log softmax(b + β onehot)[prior]
-    from cavshield.planner.buffer import SequenceReplayBuffer
+    from cavshield.planner.buffer import SequenceReplayBuffer, add_rollout
 
     update_args = dataclasses.replace(args, change_margin=1e6)
     update_args.n_agents, update_args.obs_size = env.n_agents, size
     buffer = SequenceReplayBuffer(10_000, 4, env.n_agents, size)
     rule.reset(4)
-    roll_out_into(
+    add_rollout(
         buffer,
         env,
         env.reset(seed=4),
