@@ -30,12 +30,15 @@ def prior_proposals(args: Any, features: np.ndarray) -> np.ndarray:
     observation first; with ``time_feature`` the remaining episode fraction last, from which ``speed-gain``
     reads the time left τ = (T - t) Δt). ``args``: an ``Args`` or :func:`saved_prior_args`, with ``policy_prior``,
     ``prior_threshold`` Δa_th [m/s²], ``prior_gain_threshold`` θ [m], ``steps`` T and ``decision_period`` Δt [s]."""
+    from cavshield.env.sensing.observation import OBS_SIZE
+
+    observation = features[..., :OBS_SIZE]  # the rules decode the observation alone (ObservationLayout)
     if args.policy_prior == "speed-gain":
         from cavshield.planner.speed_gain import speed_gain_proposals
 
         remaining = np.round(np.asarray(features[..., -1], dtype=np.float64) * args.steps) * args.decision_period
-        return speed_gain_proposals(features, remaining, threshold=args.prior_gain_threshold)
-    return mobil_proposals(features, threshold=args.prior_threshold)
+        return speed_gain_proposals(observation, remaining, threshold=args.prior_gain_threshold)
+    return mobil_proposals(observation, threshold=args.prior_threshold)
 
 
 def prior_logit_bias(args: Any, features: np.ndarray, prior_actions: np.ndarray | None = None) -> np.ndarray | None:
