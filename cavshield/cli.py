@@ -22,6 +22,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "cavshield.planner.cli",  # train, evaluate
     "cavshield.perception.cli",  # perception generate|train|prune|evaluate
     "cavshield.verify.cli",  # verify
+    "cavshield.reproduce.cli",  # reproduce
 )
 
 
