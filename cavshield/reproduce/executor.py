@@ -51,9 +51,9 @@ class GridRun:
         return [r for r in self.records.values() if r["status"] != "ok"]
 
     def result(self, cell: Any) -> dict[str, Any] | None:
-        """The result of ``cell``, or None when it failed."""
-        record = self.records[cell_hash(cell)]
-        return record["result"] if record["status"] == "ok" else None
+        """The result of ``cell``, or None when it failed or was not run."""
+        record = self.records.get(cell_hash(cell))
+        return record["result"] if record is not None and record["status"] == "ok" else None
 
 
 def cache_path(out: Path, digest: str) -> Path:
