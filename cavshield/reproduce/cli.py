@@ -20,7 +20,7 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "reproduce",
         help="the paper's experiments beside ours (Ray grid, cell cache, REPORT.md)",
-        description=__doc__.split("\n\n")[0],
+        description=__doc__.split("\n\n")[0].replace("``", ""),
     )
     size = parser.add_mutually_exclusive_group()
     size.add_argument(
