@@ -362,6 +362,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     ``mobil_proposals`` of the window's observations (checked on an actor with constant logits, where the
     loss is a closed form of the targets), at the prior's threshold Δa_th, and without a prior the same batch
     gives the loss towards KL."""
+    from cavshield.env.sensing.observation import OBS_SIZE
     from cavshield.planner.buffer import SequenceReplayBuffer
     from cavshield.planner.environments import make_env
     from cavshield.planner.incentive_features import INCENTIVE_SIZE, mobil_proposals, policy_features
@@ -404,7 +405,8 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
         )
         obs, prev, start = next_obs, info["executed_action"], np.zeros(4, bool)
     batch = buffer.sample(4, 30, np.random.default_rng(1))
-    targets = torch.from_numpy(mobil_proposals(batch.features[:-1]))
+    observation = batch.features[:-1][..., :OBS_SIZE]  # the rule reads the observation part of the networks' input
+    targets = torch.from_numpy(mobil_proposals(observation))
     weights = loss_weights(
         torch.from_numpy(batch.mask),
         30,
@@ -415,7 +417,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     assert float((weights * (targets != 0)).sum()) >= 10  # the prior changes lane in the loss's steps
     bias = torch.tensor([2.0, 0.0, 0.0])
     log_p = torch.log_softmax(bias, -1)
-    strict = torch.from_numpy(mobil_proposals(batch.features[:-1], threshold=1.5))  # Args.prior_threshold
+    strict = torch.from_numpy(mobil_proposals(observation, threshold=1.5))  # Args.prior_threshold
     assert float((weights * (strict != targets)).sum()) >= 1  # the threshold removes some of those changes
     for prior, threshold, want_targets in (
         ("mobil", 0.5, targets),
