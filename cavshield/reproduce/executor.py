@@ -120,6 +120,10 @@ def _source_checkout_root() -> str | None:
     return str(root) if (root / "shield" / "__init__.py").is_file() and not (package / "shield").is_dir() else None
 
 
+#: Address of every service of a local cluster.
+LOOPBACK = "127.0.0.1"
+
+
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
     """``ray.init`` unless Ray is already initialised: a local cluster (``num_cpus`` CPUs, all by default) or
     the cluster at ``address``. Returns whether this call initialised Ray (the caller then shuts it down)."""
@@ -139,7 +143,8 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
     if address is not None:
         ray.init(address=address, **kwargs)
     else:
-        ray.init(num_cpus=num_cpus, **kwargs)
+        # A local cluster talks over loopback only (Ray would otherwise pick the machine's outward address).
+        ray.init(num_cpus=num_cpus, _node_ip_address=LOOPBACK, **kwargs)
     return True
 
 
