@@ -1,4 +1,4 @@
-"""Scalar logging for training runs: long-format CSV (always), TensorBoard (when installed), reward PNG.
+"""Scalar logging for training runs: long-format CSV (always), TensorBoard (``--tensorboard``), reward PNG.
 
 ``scalars.csv`` has the columns ``key,value,step`` (``step`` = decision steps of the batch so far),
 one row per logged scalar, like TensorBoard's event stream, so a plot or a resume can filter it by
@@ -20,12 +20,15 @@ SCALARS_FILE = "scalars.csv"
 REWARD_CURVE_FILE = "reward_curve.png"
 #: Hyper-parameter table written once per run.
 HYPERPARAMETERS_FILE = "hyperparameters.md"
+#: TensorBoard event folder inside a run directory (``cavshield train --tensorboard``).
+TENSORBOARD_DIR = "tensorboard"
 
 
 class ScalarLogger:
-    """Append ``(key, value, step)`` rows to ``scalars.csv`` and, if available, to TensorBoard."""
+    """Append ``(key, value, step)`` rows to ``scalars.csv`` and, with ``tensorboard``, to TensorBoard events
+    under ``RUN_DIR/tensorboard`` (``ValueError`` when the tensorboard package is missing)."""
 
-    def __init__(self, run_dir: str | Path, tensorboard: bool = True) -> None:
+    def __init__(self, run_dir: str | Path, tensorboard: bool = False) -> None:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.path = self.run_dir / SCALARS_FILE
@@ -38,10 +41,10 @@ class ScalarLogger:
         if tensorboard:
             try:
                 from torch.utils.tensorboard import SummaryWriter  # needs the `tensorboard` package
-
-                self._tb = SummaryWriter(str(self.run_dir / "tensorboard"))
-            except (ImportError, ModuleNotFoundError):
-                self._tb = None
+            except ImportError as error:
+                self._handle.close()
+                raise ValueError("--tensorboard needs the tensorboard package (pip install tensorboard)") from error
+            self._tb = SummaryWriter(str(self.run_dir / TENSORBOARD_DIR))
 
     def scalar(self, key: str, value: float, step: int) -> None:
         """Log one scalar."""

@@ -255,6 +255,8 @@ class Args:
     """Store the replay buffer with each checkpoint (needed for an exact ``--resume``)."""
     progress: bool = True
     """Show a tqdm progress bar."""
+    tensorboard: bool = False
+    """Also write the scalars as TensorBoard events under ``RUN_DIR/tensorboard`` (needs the tensorboard package)."""
     stop_after_episodes: int | None = None
     """Stop after this many episodes of this invocation (checkpoint first), as if killed; for tests."""
 
@@ -1211,7 +1213,7 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
         truncate_scalars(run_dir, counters["global_step"])
         truncate_episodes_csv(run_dir / EPISODES_FILE, counters["episode"])
 
-    logger = ScalarLogger(run_dir)
+    logger = ScalarLogger(run_dir, tensorboard=args.tensorboard)
     if counters["global_step"] == 0:
         logger.hyperparameters(dataclasses.asdict(args))
     episodes_csv = open(run_dir / EPISODES_FILE, "a", encoding="utf-8")

@@ -344,6 +344,14 @@ class BatchedEnv:
         self._state: TrafficState | None = None
         self._neighbours: Neighbours | None = None
         self._episode_step = np.zeros(self.batch_size, dtype=np.int64)
+        self._last_info: dict[str, Any] | None = None
+
+    def render(self, episode: int = 0, **options: Any) -> np.ndarray:
+        """Top-down frame ``(H, W, 3)`` uint8 of one episode (:func:`cavshield.env.render.render_core`; ES and
+        shield overrides of the latest step marked; ``options``: links, detections, occlusion, ...)."""
+        from cavshield.env.render import render_core
+
+        return render_core(self, episode, self._last_info if self._state is not None else None, **options)
 
     # ------------------------------------------------------------------------------------------------
     @property
@@ -381,6 +389,7 @@ class BatchedEnv:
         self._state = initial_state(self.freeway, self.batch_size, self._rng)
         self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
         self._episode_step[:] = 0
+        self._last_info = None
         self.layer.reset()
         self.layer.step(self._state, self._neighbours, self._rng)
         return self.layer.observe(self._state)
@@ -479,6 +488,7 @@ class BatchedEnv:
             "final_obs": final_obs,
             "episode_step": self._episode_step.copy(),
         }
+        self._last_info = info_out
         return obs, reward.astype(np.float32), terminated, truncated, info_out
 
 

@@ -46,16 +46,16 @@ ENV_NAME = "cavshield_highway_v0"
 class CavHighwayEnv(ParallelEnv):
     """The freeway scenario as a PettingZoo parallel environment (module docstring)."""
 
-    metadata = {"name": ENV_NAME, "render_modes": [], "is_parallelizable": True}
+    metadata = {"name": ENV_NAME, "render_modes": ["rgb_array"], "is_parallelizable": True, "render_fps": 10}
 
     def __init__(self, render_mode: str | None = None, **core_kwargs: Any) -> None:
         """Build the environment; ``core_kwargs`` go to :class:`cavshield.env.agents.batched.BatchedEnv` (batch size 1).
 
         Raises:
-            ValueError: a render mode is requested (none is implemented) or a core argument is bad.
+            ValueError: a render mode other than ``"rgb_array"`` is requested or a core argument is bad.
         """
-        if render_mode is not None:
-            raise ValueError(f"CavHighwayEnv.render_mode: no render mode is implemented, got {render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"CavHighwayEnv.render_mode must be None or 'rgb_array', got {render_mode!r}")
         if "batch_size" in core_kwargs:
             raise ValueError("CavHighwayEnv: batch_size is fixed to 1")
         core_kwargs.setdefault("seed", None)
@@ -124,9 +124,9 @@ class CavHighwayEnv(ParallelEnv):
         obs = self._core.layer.observe(self._core.state)
         return obs.features[0].reshape(-1)
 
-    def render(self) -> None:
-        """No rendering is implemented (``render_modes`` is empty)."""
-        return None
+    def render(self) -> np.ndarray | None:
+        """Top-down view ``(H, W, 3)`` uint8 (:mod:`cavshield.env.render`) in ``"rgb_array"`` mode, else None."""
+        return self._core.render() if self.render_mode == "rgb_array" and self._core._state is not None else None
 
     def close(self) -> None:
         """Nothing to release."""

@@ -195,12 +195,25 @@ class ShieldedHook:
         self.params = params
         self.bounds = perception_bounds
         self._rng = None if noise_seed is None else np.random.default_rng(noise_seed)
-        self._verifier = None
-        if mpc:
+        self.mpc = bool(mpc)
+        self._verifier = None  # created on first use in each process (an OSQP solver does not pickle)
+        self.last: SceneDecision | None = None
+
+    @property
+    def lane_change_verifier(self):
+        """The MPC's :data:`cavshield.shield.mapping.LaneChangeVerifier` (None without ``mpc``), built lazily."""
+        if self.mpc and self._verifier is None:
             from cavshield.shield.mpc import LaneChangeMPC
 
-            self._verifier = LaneChangeMPC(params).verifier()
-        self.last: SceneDecision | None = None
+            self._verifier = LaneChangeMPC(self.params).verifier()
+        return self._verifier
+
+    def __getstate__(self) -> dict:
+        """Pickle without the solver (re-created lazily after unpickling) and without ``last``."""
+        state = self.__dict__.copy()
+        state["_verifier"] = None
+        state["last"] = None
+        return state
 
     def __call__(
         self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray, desired_accel: np.ndarray
@@ -217,7 +230,7 @@ class ShieldedHook:
             self.params,
             participates=cav,
             check=False,
-            lane_change_verifier=self._verifier,
+            lane_change_verifier=self.lane_change_verifier,
             shared_position_error=self.bounds.position_error,
             shared_speed_error=self.bounds.speed_error,
         )
