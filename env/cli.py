@@ -3,10 +3,13 @@
 CAVs propose KL at every decision; their longitudinal car-following acceleration goes through the shield
 hook every control step: ``cavshield.env.safety.proven_shield.ShieldedHook`` (the proven shield) when that module is
 installed, else the :class:`cavshield.env.safety.hook.Unshielded` pass-through, announced as ``UNSHIELDED``.
-When the shield is present its ground-truth audit counts unsafe executed actions every step.
+When the shield is present its ground-truth audit counts unsafe executed actions every step, and the
+control steps CAVs spend outside the shield's invariant (a start too dense for D_s is warned about:
+there the shield can only brake, and its guarantee does not yet hold).
 
 Prints a metrics table (episode means over the batch) and, with ``--json PATH``, writes the metrics
-atomically (temp file + ``os.replace``).
+atomically (temp file + ``os.replace``) into a folder that must exist; ``--video PATH.gif|.mp4`` writes the
+top-down view of episode 0 (:mod:`cavshield.env.render`), one frame per control step.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import math
 import sys
 import time
 
-from cavshield.shield.files import write_json_atomic
+from cavshield.shield.files import require_parent_folder, write_json_atomic
 
 #: Default episode length: 60 s of traffic at dt = 0.1 s. [steps]
 DEFAULT_STEPS = 600
@@ -59,6 +62,9 @@ def register(subparsers) -> None:
         "--unshielded", action="store_true", help="use the Unshielded pass-through even if the shield is installed"
     )
     parser.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
+    parser.add_argument(
+        "--video", metavar="PATH", default=None, help="write a top-down video of episode 0 (.gif or .mp4)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=run_simulate)
 
@@ -108,6 +114,13 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise ValueError(f"--cav-ratio must be in [0, 1], got {args.cav_ratio}")
     if not (math.isfinite(args.density) and args.density > 0):
         raise ValueError(f"--density must be > 0, got {args.density}")
+    if args.json:
+        require_parent_folder(args.json, "--json")
+    video = None
+    if args.video:
+        from cavshield.env.render import VideoWriter
+
+        video = VideoWriter(args.video, fps=1.0 / SimConfig().dt)
     threshold = COMFORT_THRESHOLD if args.comfort_threshold is None else args.comfort_threshold
     weight = REWARD_WEIGHT if args.reward_weight is None else args.reward_weight
     if not (math.isfinite(threshold) and threshold > 0):
@@ -131,17 +144,42 @@ def run_simulate(args: argparse.Namespace) -> int:
     if label == "UNSHIELDED":
         print("WARNING: UNSHIELDED run - CAV actions are not checked by any shield (no safety claim).")
     neighbours = None
+    outside_steps = 0  # CAV control steps spent outside the shield's invariant (all CAVs, all episodes)
+    if video is not None:
+        from cavshield.env.render import renderer_for
+
+        renderer = renderer_for(freeway.road)
+        video.append(renderer.render(state))
     started = time.perf_counter()
-    for _ in tqdm(range(args.steps), desc="simulate", unit="step", disable=args.no_progress, file=sys.stderr):
+    for k in tqdm(range(args.steps), desc="simulate", unit="step", disable=args.no_progress, file=sys.stderr):
         before = state
         state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours)
         neighbours = info.neighbours_after
-        unsafe = audit(before, info.neighbours, info.shield_output).unsafe if audit is not None else None
+        unsafe = None
+        if audit is not None:
+            checked = audit(before, info.neighbours, info.shield_output)
+            unsafe = checked.unsafe
+            outside_steps += int(checked.outside_invariant.sum())
+            if k == 0 and checked.outside_invariant.any():
+                tqdm.write(
+                    f"WARNING: {int(checked.outside_invariant.sum())} CAV(s) start outside the shield's invariant "
+                    f"(density {freeway.density} leaves headways too short for D_s = {freeway.shield.min_headway} m); "
+                    "the shield can only brake them (ES), and no safety claim holds until they are back inside",
+                    file=sys.stdout,
+                )
+        if video is not None:  # every control step: the video plays in real time at 1 / dt frames/s
+            out = info.shield_output
+            video.append(
+                renderer.render(state, emergency=out.emergency[0], override=out.changed[0], neighbours=neighbours)
+            )
         accumulator.add(
             step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight),
             collided=info.collision,
         )
     elapsed = time.perf_counter() - started
+    if video is not None:
+        video.close()
+        print(f"video of episode 0 written to {args.video} ({video.frames} frames)")
     summary = accumulator.summary()
     rows = [
         ("average velocity [m/s]", summary["mean_speed"].mean()),
@@ -159,6 +197,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         ("shield interventions", int(summary["interventions"].sum())),
         ("unsafe actions executed" + ("" if audit else " (no audit: UNSHIELDED)"), int(summary["unsafe"].sum())),
     ]
+    if audit is not None:
+        rows.append(("CAV steps outside the invariant", outside_steps))
     width = max(len(name) for name, _ in rows)
     print(f"{'metric':<{width}}  value")
     for name, value in rows:
@@ -195,6 +235,7 @@ def run_simulate(args: argparse.Namespace) -> int:
             "min_headway": _json_value(summary["min_headway"].min()),
             "min_headway_all": _json_value(summary["min_headway_all"].min()),
             "table": {name: _json_value(value) for name, value in rows},
+            "outside_invariant_steps": outside_steps if audit is not None else None,
         }
         write_json_atomic(args.json, payload)
         print(f"metrics written to {args.json}")

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from cavshield.env.road import RingRoad
+from cavshield.shield.files import require_parent_folder
 
 #: Fill colours by vehicle kind (RGB).
 CAV_COLOUR = (40, 110, 230)
@@ -441,8 +442,7 @@ class VideoWriter:
         path = Path(path)
         if path.suffix.lower() not in self.SUFFIXES:
             raise ValueError(f"{flag} must end in .gif or .mp4, got {str(path)!r}")
-        if not path.parent.is_dir():
-            raise ValueError(f"{flag}: folder {str(path.parent)!r} does not exist")
+        require_parent_folder(path, flag)
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
             raise ValueError(f"{flag}: fps must be > 0, got {fps!r}")
         self.path, self.fps, self.flag = path, float(fps), flag

@@ -58,6 +58,20 @@ def save_atomic(obj: dict, path: str | Path) -> None:
     write_atomic(path, lambda temporary: torch.save(obj, temporary))
 
 
+def _unreadable_reason(path: Path, error: Exception) -> str:
+    """What is wrong with a file ``torch.load`` refused, in words (not the unpickler's internal message)."""
+    import pickle
+    import zipfile
+
+    if path.stat().st_size == 0:
+        return "the file is empty"
+    if not zipfile.is_zipfile(path):
+        return "not a torch zip archive (truncated, overwritten or another format)"
+    if isinstance(error, pickle.UnpicklingError):
+        return "it holds objects other than tensors and plain data (refused by weights_only=True)"
+    return f"the archive is damaged ({type(error).__name__})"
+
+
 def load_checkpoint(path: str | Path) -> dict:
     """Load a checkpoint dict with ``weights_only=True``; raise :class:`CheckpointError` with the reason."""
     import torch
@@ -68,7 +82,10 @@ def load_checkpoint(path: str | Path) -> dict:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises several types for truncated / foreign files
-        raise CheckpointError(f"checkpoint {path} is corrupt or not a cavshield checkpoint: {error}") from error
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt: {_unreadable_reason(path, error)} (expected a {CHECKPOINT_FORMAT} "
+            "file written by `cavshield train`; re-train or point at another run)"
+        ) from error
     if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"checkpoint {path} is not a {CHECKPOINT_FORMAT} checkpoint")
     return obj

@@ -68,6 +68,10 @@ def run_train(namespace: argparse.Namespace) -> int:
 def run_evaluate(namespace: argparse.Namespace) -> int:
     """Handler of ``cavshield evaluate``."""
     from cavshield.planner.evaluate import EvalConfig, evaluate, format_metrics, write_json
+    from cavshield.shield.files import require_parent_folder
+
+    if namespace.json:
+        require_parent_folder(namespace.json, "--json")
 
     config = EvalConfig(
         policy=namespace.policy,

@@ -18,8 +18,31 @@ from typing import Any, Union
 PathLike = Union[str, "os.PathLike[str]"]
 
 
+def _umask() -> int:
+    """The process's file-mode creation mask (read by setting and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def require_parent_folder(path: PathLike, flag: str) -> Path:
+    """``path`` as a ``Path`` if its folder exists, else ``ValueError`` naming ``flag`` and the folder.
+
+    Command-line outputs (``--json``, ``--video``) are written only into folders that exist: a typo in a
+    folder name is an error, not a new folder tree.
+    """
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise ValueError(f"{flag}: folder {str(path.parent)!r} does not exist (create it first)")
+    return path
+
+
 def write_atomic(path: PathLike, write: Callable[[str], None]) -> None:
     """Call ``write(temporary_path)``, fsync the result, then ``os.replace`` it onto ``path``.
+
+    The file gets the mode a plain ``open(path, "w")`` would give it: an existing file's mode, else
+    ``0o666`` less the umask. Missing parent folders are created (run directories); command-line outputs
+    check theirs first with :func:`require_parent_folder`.
 
     Raises:
         ValueError: ``path`` is an existing directory.
@@ -30,6 +53,8 @@ def write_atomic(path: PathLike, write: Callable[[str], None]) -> None:
         raise ValueError(f"output path {path} is a directory, not a file")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    # mkstemp creates mode 0600; give the file the mode open() would: the old file's, else 0666 minus umask.
+    os.fchmod(fd, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_umask())
     os.close(fd)
     try:
         write(temporary)

@@ -21,11 +21,16 @@ from cavshield.verify.config import VerifyConfig, config_from_mapping
 def _load(path: str) -> dict[str, Any]:
     if not os.path.isfile(path):
         raise ValueError(f"--replay: no such file: {path}")
+    expected = "expected a UTF-8 JSON counterexample {part, config, case} saved by `cavshield verify`"
     try:
         with open(path, encoding="utf-8") as handle:
             data = json.load(handle)
+    except UnicodeDecodeError as error:
+        raise ValueError(f"--replay: {path}: not a text file (byte {error.start} is not UTF-8); {expected}") from None
     except json.JSONDecodeError as error:
-        raise ValueError(f"--replay: {path}: not valid JSON: {error}") from None
+        raise ValueError(f"--replay: {path}: not valid JSON: {error}; {expected}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"--replay: {path}: holds a JSON {type(data).__name__}, not an object; {expected}")
     for key in ("part", "config", "case"):
         if key not in data:
             raise ValueError(f"--replay: {path}: missing key {key!r}")

@@ -46,3 +46,33 @@ def test_strict_json_refuses_nan(tmp_path):
     with pytest.raises(ValueError):
         write_json_atomic(tmp_path / "r.json", {"x": float("nan")}, allow_nan=False)
     assert os.listdir(tmp_path) == []
+
+
+def test_new_files_get_the_umask_mode_and_existing_files_keep_theirs(tmp_path):
+    """A new file gets 0666 & ~umask (not mkstemp's 0600); a replaced file keeps its mode."""
+    import os
+    import stat
+
+    from cavshield.shield.files import write_text_atomic
+
+    old = os.umask(0o027)
+    try:
+        write_text_atomic(tmp_path / "new.txt", "x")
+        assert stat.S_IMODE((tmp_path / "new.txt").stat().st_mode) == 0o640
+        (tmp_path / "kept.txt").write_text("y")
+        os.chmod(tmp_path / "kept.txt", 0o604)
+        write_text_atomic(tmp_path / "kept.txt", "z")
+        assert stat.S_IMODE((tmp_path / "kept.txt").stat().st_mode) == 0o604
+    finally:
+        os.umask(old)
+
+
+def test_require_parent_folder_names_the_flag_and_folder(tmp_path):
+    """An output path in a missing folder is a ValueError naming the flag and the folder."""
+    import pytest
+
+    from cavshield.shield.files import require_parent_folder
+
+    assert require_parent_folder(tmp_path / "a.json", "--json") == tmp_path / "a.json"
+    with pytest.raises(ValueError, match=r"--json: folder .*missing.* does not exist"):
+        require_parent_folder(tmp_path / "missing" / "a.json", "--json")
