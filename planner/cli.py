@@ -52,6 +52,7 @@ def register(subparsers) -> None:
         help="force the shield on/off (default: on, except for a maddpg checkpoint)",
     )
     evaluate.add_argument("--json", default=None, metavar="PATH", help="also write the metrics as JSON")
+    evaluate.add_argument("--video", default=None, metavar="PATH", help="write the first episode as .gif / .mp4")
     evaluate.set_defaults(func=run_evaluate)
 
 
@@ -82,6 +83,7 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
         num_envs=namespace.num_envs,
         seed=namespace.seed,
         shielded=namespace.shielded,
+        video=namespace.video,
     )
     metrics = evaluate(config)
     print(format_metrics(metrics))

@@ -153,6 +153,8 @@ class EvalConfig:
     """Scenario seed (the same for every policy, so comparisons are paired)."""
     shielded: bool | None = None
     """Override: run with / without Φ (None: safe-ac and baselines shielded, maddpg not)."""
+    video: str | None = None
+    """Write the top-down view of the first episode here (``.gif`` / ``.mp4``, one frame per control step)."""
 
     def __post_init__(self) -> None:
         for name in ("episodes", "steps", "num_envs"):
@@ -219,7 +221,12 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
                 f"features per CAV, this environment gives {expected}"
             )
 
+    if config.video:
+        video = record_first_episode(env, config.video, config.steps)
     metrics = rollout(env, policy, config.episodes, config.steps, config.num_envs, config.seed, args.density)
+    if config.video:
+        video.close()
+        env.control_step_callback = None
     return {
         "policy": policy.name,
         "algo": algo,
@@ -228,6 +235,24 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         "density": args.density,
         **metrics,
     }
+
+
+def record_first_episode(env, path: str, steps: int):
+    """A :class:`cavshield.env.render.VideoWriter` fed with episode 0 of ``env`` (a ``BatchedEnv``) at every
+    control step of its first ``steps`` decisions, ES and shield overrides marked."""
+    from cavshield.env.render import VideoWriter, renderer_for
+
+    video = VideoWriter(path, fps=1.0 / env.sim.dt)
+    renderer = renderer_for(env.layer.road if env.layer.road is not None else env.freeway.road)
+    limit = steps * env.sim.decision_steps
+
+    def record(state, info) -> None:
+        if video.frames < limit:
+            out = info.shield_output
+            video.append(renderer.render(state, emergency=out.emergency[0], override=out.changed[0]))
+
+    env.control_step_callback = record
+    return video
 
 
 def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, density: float) -> dict[str, Any]:

@@ -345,6 +345,8 @@ class BatchedEnv:
         self._neighbours: Neighbours | None = None
         self._episode_step = np.zeros(self.batch_size, dtype=np.int64)
         self._last_info: dict[str, Any] | None = None
+        #: Called as ``callback(state, step_info)`` after every control step (e.g. to record video frames).
+        self.control_step_callback: Any | None = None
 
     def render(self, episode: int = 0, **options: Any) -> np.ndarray:
         """Top-down frame ``(H, W, 3)`` uint8 of one episode (:func:`cavshield.env.render.render_core`; ES and
@@ -452,6 +454,8 @@ class BatchedEnv:
             collision |= info.collision.any(axis=1)
             cav_fault |= info.cav_at_fault.any(axis=1)
             state, neighbours = new_state, info.neighbours_after
+            if self.control_step_callback is not None:
+                self.control_step_callback(state, info)
             if (k + 1) % comm_period == 0:  # the decision state is always a V2V step (validated)
                 self.layer.step(state, neighbours, rng)
         executed = np.where(emergency, _ES, executed)
