@@ -53,6 +53,14 @@ def register(subparsers) -> None:
     )
     evaluate.add_argument("--json", default=None, metavar="PATH", help="also write the metrics as JSON")
     evaluate.add_argument("--video", default=None, metavar="PATH", help="write the first episode as .gif / .mp4")
+    evaluate.add_argument(
+        "--backend",
+        choices=["cavshield", "highway-env"],
+        default="cavshield",
+        help="simulator: cavshield's freeway, or highway-v0 through the shield's adapter (policies random, "
+        "aggressive, idm-mobil; shielded beside unshielded on the same seeds)",
+    )
+    evaluate.add_argument("--workers", type=int, default=1, help="processes for --backend highway-env")
     evaluate.set_defaults(func=run_evaluate)
 
 
@@ -73,6 +81,16 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
 
     if namespace.json:
         require_parent_folder(namespace.json, "--json")
+    if namespace.backend == "highway-env":
+        from cavshield.env.highway_env_adapter import evaluate_highway, format_highway
+
+        result = evaluate_highway(namespace.policy, namespace.episodes, namespace.seed, namespace.workers)
+        print(format_highway(namespace.policy, result))
+        if namespace.json:
+            from cavshield.shield.files import write_json_atomic
+
+            write_json_atomic(namespace.json, {"policy": namespace.policy, **result})
+        return 0
 
     config = EvalConfig(
         policy=namespace.policy,
