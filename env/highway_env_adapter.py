@@ -90,6 +90,10 @@ def highway_params(simulation_frequency: float = 10.0, **overrides: Any) -> Shie
 
     ``ε = ρ = 1 / f``; ``b_ego = b_other = a_other_max = 6 m/s²`` (IDMVehicle.ACC_MAX); ``D = 2 m +
     v_max dt / 2 + b_ego dt² / 8`` (Euler allowance); ``T_lc`` a whole number of steps near 2 s.
+
+    >>> params = highway_params(10.0)  # 2 m + 40 m/s * 0.1 s / 2 + 6 m/s² * (0.1 s)² / 8
+    >>> round(params.min_headway, 4), params.control_period, params.brake_other
+    (4.0075, 0.1, 6.0)
     """
     if not (isinstance(simulation_frequency, (int, float)) and math.isfinite(simulation_frequency)):
         raise ValueError(f"highway_params: simulation_frequency must be a finite number, got {simulation_frequency!r}")

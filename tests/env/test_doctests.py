@@ -18,6 +18,7 @@ MODULES = [
     "cavshield.env.safety.collision",
     "cavshield.env.simulator",
     "cavshield.env.scenarios.freeway",
+    "cavshield.env.highway_env_adapter",
 ]
 
 
