@@ -161,6 +161,15 @@ def register(subparsers) -> None:
         help="force the shield on/off (default: on, except for a maddpg checkpoint)",
     )
     evaluate.add_argument("--json", default=None, metavar="PATH", help="also write the metrics as JSON")
+    evaluate.add_argument("--video", default=None, metavar="PATH", help="write the first episode as .gif / .mp4")
+    evaluate.add_argument(
+        "--backend",
+        choices=["cavshield", "highway-env"],
+        default="cavshield",
+        help="simulator: cavshield's freeway, or highway-v0 through the shield's adapter (policies random, "
+        "aggressive, idm-mobil; shielded beside unshielded on the same seeds)",
+    )
+    evaluate.add_argument("--workers", type=int, default=1, help="processes for --backend highway-env")
     evaluate.set_defaults(func=run_evaluate)
 
 
@@ -180,6 +189,20 @@ def run_train(namespace: argparse.Namespace) -> int:
 def run_evaluate(namespace: argparse.Namespace) -> int:
     """Handler of ``cavshield evaluate``."""
     from cavshield.planner.evaluate import EvalConfig, evaluate, format_metrics, write_json
+    from cavshield.shield.files import require_parent_folder
+
+    if namespace.json:
+        require_parent_folder(namespace.json, "--json")
+    if namespace.backend == "highway-env":
+        from cavshield.env.highway_env_adapter import evaluate_highway, format_highway
+
+        result = evaluate_highway(namespace.policy, namespace.episodes, namespace.seed, namespace.workers)
+        print(format_highway(namespace.policy, result))
+        if namespace.json:
+            from cavshield.shield.files import write_json_atomic
+
+            write_json_atomic(namespace.json, {"policy": namespace.policy, **result})
+        return 0
 
     try:
         config = EvalConfig(
@@ -192,6 +215,7 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
             num_envs=namespace.num_envs,
             seed=namespace.seed,
             shielded=namespace.shielded,
+            video=namespace.video,
         )
         metrics = evaluate(config)
     except ValueError as error:

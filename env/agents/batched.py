@@ -366,6 +366,16 @@ class BatchedEnv:
         self._state: TrafficState | None = None
         self._neighbours: Neighbours | None = None
         self._episode_step = np.zeros(self.batch_size, dtype=np.int64)
+        self._last_info: dict[str, Any] | None = None
+        #: Called as ``callback(state, step_info)`` after every control step (e.g. to record video frames).
+        self.control_step_callback: Any | None = None
+
+    def render(self, episode: int = 0, **options: Any) -> np.ndarray:
+        """Top-down frame ``(H, W, 3)`` uint8 of one episode (:func:`cavshield.env.render.render_core`; ES and
+        shield overrides of the latest step marked; ``options``: links, detections, occlusion, ...)."""
+        from cavshield.env.render import render_core
+
+        return render_core(self, episode, self._last_info if self._state is not None else None, **options)
 
     # ------------------------------------------------------------------------------------------------
     @property
@@ -391,6 +401,7 @@ class BatchedEnv:
         self._state = registry.initial_state(self.freeway, self.batch_size, self._rng)
         self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
         self._episode_step[:] = 0
+        self._last_info = None
         self.layer.reset()
         self.layer.step(self._state, self._neighbours, self._rng)
         return self.layer.observe(self._state)
@@ -464,6 +475,8 @@ class BatchedEnv:
             collision |= info.collision.any(axis=1)
             cav_fault |= info.cav_at_fault.any(axis=1)
             state, neighbours = new_state, info.neighbours_after
+            if self.control_step_callback is not None:
+                self.control_step_callback(state, info)
             if (k + 1) % comm_period == 0:  # the decision state is always a V2V step (validated)
                 self.layer.step(state, neighbours, rng)
         executed = np.where(emergency, _ES, executed)
@@ -502,6 +515,7 @@ class BatchedEnv:
             "final_obs": final_obs,
             "episode_step": self._episode_step.copy(),
         }
+        self._last_info = info_out
         return obs, reward.astype(np.float32), terminated, truncated, info_out
 
 
