@@ -98,7 +98,13 @@ def is_safe_cut_in(
 
 
 def lane_change_leader_safe(
-    gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams, ops: Ops = NUMPY, margin: Any = 0
+    gap: Any,
+    speed_ego: Any,
+    speed_leader: Any,
+    params: ShieldParams,
+    ops: Ops = NUMPY,
+    margin: Any = 0,
+    brake_leader: Any = None,
 ) -> Any:
     """Rule 1: braking at ``-brake_normal`` for ``T_lc + ρ``, then at ``brake_ego``, is safe w.r.t. a leader.
 
@@ -106,11 +112,20 @@ def lane_change_leader_safe(
     the lowest gap and the lowest leader speed of their boxes. Because the distance to a standstill is
     non-decreasing in the hold time for accelerations >= -b_ego, this implies that ``-b_normal`` is
     admissible (``a* > -b_normal``) at every control step of the manoeuvre if the ego keeps braking at
-    ``-b_normal``.
+    ``-b_normal``. ``brake_leader``: the leader's bound b_l replacing b_other
+    (:func:`cavshield.shield.safe_distance.leader_brake_bound`).
     """
     duration = params.lane_change_duration + params.response_time
     return is_safe_distance(
-        gap, speed_ego, speed_leader, 0 * gap - params.brake_normal, 0 * gap + duration, params, ops, margin
+        gap,
+        speed_ego,
+        speed_leader,
+        0 * gap - params.brake_normal,
+        0 * gap + duration,
+        params,
+        ops,
+        margin,
+        brake_leader,
     )
 
 

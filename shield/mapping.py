@@ -16,6 +16,12 @@ Each neighbour is a gap box and a speed box (:class:`cavshield.shield.reachabili
 ``gap = [+inf, +inf]``. Worst cases: a leader is taken at its lowest gap and lowest speed, a follower at
 its lowest gap and highest speed (every predicate is monotone in these directions).
 
+Per-leader braking bound: ``ShieldInput.brake_leader`` (optional, per role) is the braking bound a leader
+declared (a CAV leader's V2V message: its own b_ego). Each leader role uses
+b_l = :func:`cavshield.shield.safe_distance.leader_brake_bound` of it -- the declared value if
+b_ego <= value <= b_other, else b_other (NaN: no fresh message) -- in place of b_other in every formula
+about that leader (envelope, rules 1, the re-check); without ``brake_leader`` every leader uses b_other.
+
 Predicates (hold time of an acceleration: ``response_time`` ρ >= ε, conservative):
 
 * **KL** is safe iff for every forward one-hop neighbour (the leaders of all lanes the ego occupies) the
@@ -69,7 +75,12 @@ from cavshield.shield.lane_change import is_safe_cut_in
 from cavshield.shield.ops import NUMPY
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
-from cavshield.shield.safe_distance import distance_accelerate_then_brake, max_safe_acceleration, stopping_distance
+from cavshield.shield.safe_distance import (
+    distance_accelerate_then_brake,
+    leader_brake_bound,
+    max_safe_acceleration,
+    stopping_distance,
+)
 
 
 class Role(enum.IntEnum):
@@ -147,6 +158,8 @@ class ShieldInput:
         neighbour_speed: :class:`Box` ``S + (5,)``, each role's speed; ignored where absent. [m/s]
         proposed: int64 ``S``, proposed Behaviour code in {KL, CL, CR}.
         desired_accel: float64 ``S``, the car-following controller's acceleration. [m/s^2]
+        brake_leader: optional float64 ``S + (5,)``, the braking bound each leader declared (NaN: none;
+            follower roles ignored); None: every leader brakes up to b_other (module docstring). [m/s^2]
     """
 
     speed: Any
@@ -157,6 +170,7 @@ class ShieldInput:
     neighbour_speed: Box
     proposed: Any
     desired_accel: Any
+    brake_leader: Any = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -251,6 +265,12 @@ def validate_input(inputs: ShieldInput) -> None:
                 )
             if np.any(np.isnan(_as_float(f"{name}.{side}", getattr(box, side)))):
                 raise ValueError(f"ShieldInput.{name}.{side} holds NaN")
+    if inputs.brake_leader is not None:
+        _as_float("brake_leader", inputs.brake_leader)
+        if np.shape(inputs.brake_leader) != role_shape:
+            raise ValueError(
+                f"ShieldInput.brake_leader must have shape {role_shape}, got {np.shape(inputs.brake_leader)}"
+            )
     gap_lo, gap_hi = _as_float("gap.lo", inputs.gap.lo), _as_float("gap.hi", inputs.gap.hi)
     if np.any(gap_lo > gap_hi):
         raise ValueError("ShieldInput.gap must have lo <= hi")
@@ -290,6 +310,8 @@ class _Rows:
         gap: ``S + (5,)`` lowest gap per role, +inf where absent. [m]
         leader_speed: ``S + (5,)`` lowest speed per role (the leaders' worst case), 0 where absent. [m/s]
         follower_speed: ``S + (5,)`` highest speed per role (the followers' worst case), 0 where absent. [m/s]
+        leader_brake: ``S + (3,)`` (or scalar b_other) the braking bound b_l of each leader role
+            (:func:`cavshield.shield.safe_distance.leader_brake_bound`). [m/s^2]
     """
 
     ok: np.ndarray
@@ -302,6 +324,7 @@ class _Rows:
     gap: np.ndarray
     leader_speed: np.ndarray
     follower_speed: np.ndarray
+    leader_brake: Any
 
 
 def _row_ok(
@@ -335,8 +358,11 @@ def _row_ok(
     )
 
 
-def worst_case_rows(inputs: ShieldInput) -> _Rows:
-    """The inputs as arrays, each neighbour at its worst case, rows outside the domain sanitised (``ok`` false)."""
+def worst_case_rows(inputs: ShieldInput, params: ShieldParams | None = None) -> _Rows:
+    """The inputs as arrays, each neighbour at its worst case, rows outside the domain sanitised (``ok`` false).
+
+    ``params`` (needed only with ``inputs.brake_leader``) turns the declared bounds into b_l per leader.
+    """
     shape = np.shape(inputs.speed)
     speed = np.asarray(inputs.speed, dtype=np.float64)
     desired = np.asarray(inputs.desired_accel, dtype=np.float64)
@@ -350,8 +376,16 @@ def worst_case_rows(inputs: ShieldInput) -> _Rows:
     v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         ok = _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running)
+    if inputs.brake_leader is None:
+        leader_brake: Any = np.nan if params is None else params.brake_other
+    else:
+        if params is None:
+            raise ValueError("worst_case_rows: ShieldInput.brake_leader needs the ShieldParams")
+        declared = np.asarray(inputs.brake_leader, dtype=np.float64)[..., :3]
+        with np.errstate(invalid="ignore"):
+            leader_brake = np.asarray(leader_brake_bound(declared, params, NUMPY), dtype=np.float64)
     if np.all(ok) and np.all(np.isfinite(v_lo)) and np.all(np.isfinite(v_hi)):
-        return _Rows(ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi)
+        return _Rows(ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi, leader_brake)
     # Absent neighbours' speeds are ignored (every use is masked by the gap's +inf), so they are zeroed too.
     ok_role = ok[..., None]
     return _Rows(
@@ -365,11 +399,16 @@ def worst_case_rows(inputs: ShieldInput) -> _Rows:
         gap=np.where(ok_role, gap_lo, np.inf),
         leader_speed=np.where(ok_role & np.isfinite(v_lo), v_lo, 0.0),
         follower_speed=np.where(ok_role & np.isfinite(v_hi), v_hi, 0.0),
+        leader_brake=leader_brake,
     )
 
 
 def leader_sup_acceleration(
-    gap_lo: np.ndarray, speed_ego: np.ndarray, speed_leader_lo: np.ndarray, params: ShieldParams
+    gap_lo: np.ndarray,
+    speed_ego: np.ndarray,
+    speed_leader_lo: np.ndarray,
+    params: ShieldParams,
+    brake_leader: Any = None,
 ) -> np.ndarray:
     """a* per leader [m/s^2] (hold time ρ), +inf for an absent leader, -inf where gap <= D_s.
 
@@ -377,12 +416,14 @@ def leader_sup_acceleration(
         gap_lo: ``(..., L)`` lowest gaps. [m]
         speed_ego: ``(...)`` ego speed. [m/s]
         speed_leader_lo: ``(..., L)`` lowest leader speeds. [m/s]
+        brake_leader: ``(..., L)`` (broadcastable) leader bounds b_l, already through
+            :func:`cavshield.shield.safe_distance.leader_brake_bound`; None: b_other. [m/s^2]
     """
     absent = ~np.isfinite(gap_lo)
     gap = np.where(absent, _ABSENT_GAP, gap_lo)
     v_l = np.where(absent, 0.0, np.where(np.isfinite(speed_leader_lo), speed_leader_lo, 0.0))
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        sup = max_safe_acceleration(gap, speed_ego[..., None], v_l, params.response_time, params, NUMPY)
+        sup = max_safe_acceleration(gap, speed_ego[..., None], v_l, params.response_time, params, NUMPY, brake_leader)
     sup = np.where(gap > params.min_headway, sup, -np.inf)
     return np.asarray(np.where(absent, np.inf, sup))
 
@@ -402,7 +443,7 @@ class Envelopes:
 
 
 def admissible_envelopes(
-    gap: np.ndarray, speed: np.ndarray, leader_speed: np.ndarray, params: ShieldParams
+    gap: np.ndarray, speed: np.ndarray, leader_speed: np.ndarray, params: ShieldParams, brake_leader: Any = None
 ) -> Envelopes:
     """Per-action envelope upper ends from the per-leader a* (:func:`leader_sup_acceleration`) of roles 0..2.
 
@@ -412,8 +453,9 @@ def admissible_envelopes(
         gap: ``S + (5,)`` lowest gaps, +inf where absent. [m]
         speed: ``S`` ego speed. [m/s]
         leader_speed: ``S + (5,)`` lowest neighbour speeds. [m/s]
+        brake_leader: ``S + (3,)`` (broadcastable) leader bounds b_l (``_Rows.leader_brake``); None: b_other. [m/s^2]
     """
-    sup = leader_sup_acceleration(gap[..., :3], speed, leader_speed[..., :3], params)
+    sup = leader_sup_acceleration(gap[..., :3], speed, leader_speed[..., :3], params, brake_leader)
     source, left, right = sup[..., Role.LEADER_SOURCE], sup[..., Role.LEADER_LEFT], sup[..., Role.LEADER_RIGHT]
     upper = np.stack([source, np.minimum(source, left), np.minimum(source, right)], axis=-1)
     worst_role = np.stack(
@@ -440,7 +482,7 @@ def gap_exceeds_safe_distance(
     ``gap > D_s + max(ego_distance - leader_stop, 0) + margin``: the same float operations in the same
     order as ``is_safe_distance`` (so bit-identical results; tested), with ``ego_distance`` from
     :func:`cavshield.shield.safe_distance.distance_accelerate_then_brake` computed once per ego instead of once per
-    leader, and ``leader_stop = stopping_distance(v_l, b_other)``.
+    leader, and ``leader_stop = stopping_distance(v_l, b_l)`` (b_l: the leader's bound, b_other by default).
     """
     return gap > params.min_headway + np.maximum(ego_distance - leader_stop, 0 * ego_distance) + margin
 
@@ -452,7 +494,7 @@ class _Leaders:
     Fields:
         present: bool, a leader exists.
         gap: lowest gap, ``_ABSENT_GAP`` where absent. [m]
-        stop: the leader's worst-case distance to a standstill ``v_l^2 / (2 b_other)``. [m]
+        stop: the leader's worst-case distance to a standstill ``v_l^2 / (2 b_l)`` (b_l = ``_Rows.leader_brake``). [m]
     """
 
     present: np.ndarray
@@ -466,7 +508,7 @@ def _leaders(rows: _Rows, params: ShieldParams) -> _Leaders:
     return _Leaders(
         present=present,
         gap=np.where(present, rows.gap[..., :3], _ABSENT_GAP),
-        stop=np.asarray(stopping_distance(rows.leader_speed[..., :3], params.brake_other, NUMPY)),
+        stop=np.asarray(stopping_distance(rows.leader_speed[..., :3], rows.leader_brake, NUMPY)),
     )
 
 
@@ -726,8 +768,8 @@ def map_actions(
     """
     if check:
         validate_input(inputs)
-    rows = worst_case_rows(inputs)
-    envelopes = admissible_envelopes(rows.gap, rows.speed, rows.leader_speed, params)
+    rows = worst_case_rows(inputs, params)
+    envelopes = admissible_envelopes(rows.gap, rows.speed, rows.leader_speed, params, rows.leader_brake)
     leaders = _leaders(rows, params)
     rule1, rule2 = lane_change_leader_rule(rows, leaders, params), cut_in_rule(rows, params)
 
@@ -785,8 +827,14 @@ def make_input(
     left_follower_speed: Any = 0.0,
     right_follower_gap: Any = np.inf,
     right_follower_speed: Any = 0.0,
+    leader_brake: Any = None,
+    left_leader_brake: Any = None,
+    right_leader_brake: Any = None,
 ) -> ShieldInput:
     """Convenience constructor from exact (point) neighbour values, broadcast to one batch shape.
+
+    ``*leader_brake``: declared braking bounds of the leaders [m/s^2] (None: not declared, NaN in
+    ``brake_leader``); all None gives ``brake_leader = None``.
 
     >>> d = map_actions(make_input(20.0, 1, leader_gap=60.0, leader_speed=20.0), ShieldParams())
     >>> Behaviour(int(d.behaviour)).name
@@ -794,10 +842,18 @@ def make_input(
     """
     gaps = [leader_gap, left_leader_gap, right_leader_gap, left_follower_gap, right_follower_gap]
     speeds = [leader_speed, left_leader_speed, right_leader_speed, left_follower_speed, right_follower_speed]
-    shape = np.broadcast_shapes(*(np.shape(x) for x in [speed, proposed, lane] + gaps + speeds))
+    shape = np.broadcast_shapes(
+        *(np.shape(x) for x in [speed, proposed, lane] + gaps + speeds),
+        *(np.shape(x) for x in (leader_brake, left_leader_brake, right_leader_brake) if x is not None),
+    )
     b = lambda x, dt=np.float64: np.broadcast_to(np.asarray(x, dtype=dt), shape).copy()  # noqa: E731
     gap = np.stack([b(g) for g in gaps], axis=-1)
     nspeed = np.stack([b(v) for v in speeds], axis=-1)
+    declared = [leader_brake, left_leader_brake, right_leader_brake]
+    brake_leader = None
+    if any(x is not None for x in declared):
+        declared = [np.nan if x is None else x for x in declared] + [np.nan, np.nan]
+        brake_leader = np.stack([b(x) for x in declared], axis=-1)
     return ShieldInput(
         speed=b(speed),
         lane=b(lane, np.int64),
@@ -807,4 +863,5 @@ def make_input(
         neighbour_speed=Box(nspeed, nspeed.copy()),
         proposed=b(proposed, np.int64),
         desired_accel=b(0.0 if desired_accel is None else desired_accel),
+        brake_leader=brake_leader,
     )

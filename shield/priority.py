@@ -91,6 +91,7 @@ def inject_commitments(
     gap_hi = np.array(inputs.gap.hi, dtype=np.float64, copy=True)
     v_lo = np.array(inputs.neighbour_speed.lo, dtype=np.float64, copy=True)
     v_hi = np.array(inputs.neighbour_speed.hi, dtype=np.float64, copy=True)
+    brake_leader = None if inputs.brake_leader is None else np.array(inputs.brake_leader, dtype=np.float64, copy=True)
     n_commit = commits.sum(axis=1)
     m = int(n_commit.max()) if b else 0
     if m == 0:
@@ -126,7 +127,11 @@ def inject_commitments(
         gap_hi[..., role] = np.where(closer, best + 2 * shared_position_error, gap_hi[..., role])
         v_lo[..., role] = np.where(closer, np.maximum(v_i - shared_speed_error, 0.0), v_lo[..., role])
         v_hi[..., role] = np.where(closer, v_i + shared_speed_error, v_hi[..., role])
-    return dataclasses.replace(inputs, gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi))
+        if brake_leader is not None:  # an injected neighbour declared nothing to this CAV: b_other
+            brake_leader[..., role] = np.where(closer, np.nan, brake_leader[..., role])
+    return dataclasses.replace(
+        inputs, gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi), brake_leader=brake_leader
+    )
 
 
 def take_rows(inputs: ShieldInput, rows: np.ndarray) -> ShieldInput:
@@ -147,6 +152,7 @@ def take_rows(inputs: ShieldInput, rows: np.ndarray) -> ShieldInput:
         neighbour_speed=Box(flat(inputs.neighbour_speed.lo, roles), flat(inputs.neighbour_speed.hi, roles)),
         proposed=flat(inputs.proposed),
         desired_accel=flat(inputs.desired_accel),
+        brake_leader=None if inputs.brake_leader is None else flat(inputs.brake_leader, roles),
     )
 
 

@@ -24,6 +24,13 @@ Nistor, "Adaptive cruise control: hybrid, distributed, and now formally verified
 Every function takes an ``ops`` back-end (:mod:`cavshield.shield.ops`) so that numpy, exact rationals and z3
 evaluate the very same code. Symbols map to arguments: ε/ρ → ``duration``, b_ego → ``params.brake_ego``,
 b_other → ``params.brake_other``, D_s → ``params.min_headway``.
+
+Per-leader braking bound b_l (``brake_leader``): every function that uses the leader's worst-case braking
+takes an optional ``brake_leader`` that replaces b_other for that leader (None: b_other). It must satisfy
+b_ego <= b_l <= b_other (:func:`leader_brake_bound` enforces it): with b_ego <= b_l the argument above
+holds with b_other replaced by b_l (Lemmas L3/L4 instantiated, Lemma L11), and a leader whose braking
+is bounded by b_l is covered. A CAV leader running this shield never applies an acceleration below
+-b_ego, emergency stop included (Lemma L12), so its own b_ego is the bound it declares over V2V.
 """
 
 from __future__ import annotations
@@ -32,6 +39,26 @@ from typing import Any
 
 from cavshield.shield.ops import NUMPY, Ops
 from cavshield.shield.params import ShieldParams
+
+
+def leader_brake_bound(declared: Any, params: ShieldParams, ops: Ops = NUMPY) -> Any:
+    """The leader braking bound b_l [m/s^2] the shield uses for one leader, from a declared bound.
+
+    Equation: b_l = ``declared`` if b_ego <= ``declared`` <= b_other, else b_other (the side condition
+    of Lemma L11). Anything else -- a bound below b_ego (the gap would no longer be unimodal), above
+    b_other (the world model's worst case), NaN (no fresh message) -- falls back to b_other.
+
+    >>> p = ShieldParams(brake_other=9.0)
+    >>> [float(leader_brake_bound(x, p)) for x in (6.0, 7.5, 5.0, 10.0, float("nan"))]
+    [6.0, 7.5, 9.0, 9.0, 9.0]
+    """
+    accepted = ops.and_(declared >= params.brake_ego, declared <= params.brake_other)
+    return ops.where(accepted, declared, params.brake_other)
+
+
+def _leader_brake(params: ShieldParams, brake_leader: Any) -> Any:
+    """b_l: ``brake_leader`` where given, else b_other."""
+    return params.brake_other if brake_leader is None else brake_leader
 
 
 def stopping_distance(speed: Any, brake: Any, ops: Ops = NUMPY) -> Any:
@@ -69,20 +96,27 @@ def distance_accelerate_then_brake(speed: Any, accel: Any, duration: Any, brake:
 
 
 def safe_distance(
-    speed_ego: Any, speed_leader: Any, accel: Any, duration: Any, params: ShieldParams, ops: Ops = NUMPY
+    speed_ego: Any,
+    speed_leader: Any,
+    accel: Any,
+    duration: Any,
+    params: ShieldParams,
+    ops: Ops = NUMPY,
+    brake_leader: Any = None,
 ) -> Any:
     """Smallest headway [m] from which holding ``accel`` for ``duration`` keeps every future headway > D_s.
 
     Equation: D_s + max(0, d_ego - v_l^2 / (2 b_other)), d_ego from
     :func:`distance_accelerate_then_brake` with ``brake = b_ego`` (geometry and proof: module docstring).
-    The headway must be *strictly* greater than this value.
+    The headway must be *strictly* greater than this value. ``brake_leader``: b_l replacing b_other
+    (module docstring; pass it through :func:`leader_brake_bound`). [m/s^2]
 
     >>> p = ShieldParams()
     >>> float(safe_distance(20.0, 20.0, 0.0, 0.0, p))  # equal speeds, equal braking: D_s
     18.5
     """
     ego_distance = distance_accelerate_then_brake(speed_ego, accel, duration, params.brake_ego, ops)
-    leader_distance = stopping_distance(speed_leader, params.brake_other, ops)
+    leader_distance = stopping_distance(speed_leader, _leader_brake(params, brake_leader), ops)
     return params.min_headway + ops.maximum(ego_distance - leader_distance, 0 * ego_distance)
 
 
@@ -95,29 +129,45 @@ def is_safe_distance(
     params: ShieldParams,
     ops: Ops = NUMPY,
     margin: Any = 0,
+    brake_leader: Any = None,
 ) -> Any:
     """Whether ``gap`` [m] exceeds :func:`safe_distance` by more than ``margin`` [m] (boolean)."""
-    return gap > safe_distance(speed_ego, speed_leader, accel, duration, params, ops) + margin
+    return gap > safe_distance(speed_ego, speed_leader, accel, duration, params, ops, brake_leader) + margin
 
 
 def invariant_holds(
-    gap: Any, speed_ego: Any, speed_leader: Any, params: ShieldParams, ops: Ops = NUMPY, margin: Any = 0
+    gap: Any,
+    speed_ego: Any,
+    speed_leader: Any,
+    params: ShieldParams,
+    ops: Ops = NUMPY,
+    margin: Any = 0,
+    brake_leader: Any = None,
 ) -> Any:
     """The shield's invariant: gap > D_s + max(0, v_e^2/(2 b_ego) - v_l^2/(2 b_other)) (+ margin).
 
     It is :func:`is_safe_distance` with ``duration = 0``: from a state inside it, braking at b_ego keeps
-    every headway > D_s whatever the leader does (Lemma L5: emergency stop is always admissible).
+    every headway > D_s whatever the leader does (Lemma L5: emergency stop is always admissible); with
+    ``brake_leader`` b_l replaces b_other.
     """
-    return is_safe_distance(gap, speed_ego, speed_leader, 0 * gap, 0 * gap, params, ops, margin)
+    return is_safe_distance(gap, speed_ego, speed_leader, 0 * gap, 0 * gap, params, ops, margin, brake_leader)
 
 
-def distance_budget(gap: Any, speed_leader: Any, params: ShieldParams, ops: Ops = NUMPY) -> Any:
-    """R = gap - D_s + v_l^2 / (2 b_other) [m]: how far the ego may travel to a standstill."""
-    return gap - params.min_headway + stopping_distance(speed_leader, params.brake_other, ops)
+def distance_budget(
+    gap: Any, speed_leader: Any, params: ShieldParams, ops: Ops = NUMPY, brake_leader: Any = None
+) -> Any:
+    """R = gap - D_s + v_l^2 / (2 b_other) [m]: how far the ego may travel to a standstill (b_l: ``brake_leader``)."""
+    return gap - params.min_headway + stopping_distance(speed_leader, _leader_brake(params, brake_leader), ops)
 
 
 def max_safe_acceleration(
-    gap: Any, speed_ego: Any, speed_leader: Any, duration: Any, params: ShieldParams, ops: Ops = NUMPY
+    gap: Any,
+    speed_ego: Any,
+    speed_leader: Any,
+    duration: Any,
+    params: ShieldParams,
+    ops: Ops = NUMPY,
+    brake_leader: Any = None,
 ) -> Any:
     """Supremum a* [m/s^2] of the accelerations that are safe to hold for ``duration`` > 0 seconds.
 
@@ -131,9 +181,10 @@ def max_safe_acceleration(
     * 0 < R < τ v_e / 2 (it must stop inside the period): v_e^2 / (2 |a|) < R, a* = -v_e^2 / (2 R);
     * R <= 0: no acceleration is safe; a* is returned as -(v_e + 1) / τ - b_ego, below every usable value.
 
-    It is not clipped to ``[-b_ego, a_max]``: :func:`acceleration_envelope` does that.
+    It is not clipped to ``[-b_ego, a_max]``: :func:`acceleration_envelope` does that. With
+    ``brake_leader``, b_l replaces b_other in R.
     """
-    budget = distance_budget(gap, speed_leader, params, ops)
+    budget = distance_budget(gap, speed_leader, params, ops, brake_leader)
     half_b_tau = params.brake_ego * duration / 2
     can_keep_moving = budget >= duration * speed_ego / 2
     speed_end = (
@@ -146,15 +197,21 @@ def max_safe_acceleration(
 
 
 def acceleration_envelope(
-    gap: Any, speed_ego: Any, speed_leader: Any, duration: Any, params: ShieldParams, ops: Ops = NUMPY
+    gap: Any,
+    speed_ego: Any,
+    speed_leader: Any,
+    duration: Any,
+    params: ShieldParams,
+    ops: Ops = NUMPY,
+    brake_leader: Any = None,
 ) -> tuple[Any, Any]:
     """Admissible accelerations [-b_ego, upper) for one leader, and whether that set is non-empty.
 
     Returns:
         ``(upper, nonempty)``: ``upper = min(a_max, a*)`` [m/s^2] with a* from
         :func:`max_safe_acceleration`; ``nonempty`` is ``gap > D_s and a* > -b_ego``. Inside the
-        invariant, ``nonempty`` is always true (Lemma L5).
+        invariant, ``nonempty`` is always true (Lemma L5). ``brake_leader``: b_l replacing b_other.
     """
-    sup_accel = max_safe_acceleration(gap, speed_ego, speed_leader, duration, params, ops)
+    sup_accel = max_safe_acceleration(gap, speed_ego, speed_leader, duration, params, ops, brake_leader)
     nonempty = ops.and_(gap > params.min_headway, sup_accel > 0 - params.brake_ego)
     return ops.minimum(sup_accel, 0 * sup_accel + params.accel_max), nonempty

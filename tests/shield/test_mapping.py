@@ -264,3 +264,79 @@ def test_hoisted_predicates_are_bit_identical(inputs, accel):
         gap_exceeds_safe_distance(g, da[:, None], stop, P, P.numeric_margin),
         is_safe_distance(g, v, vl, accel, P.response_time, P, ops.NUMPY, P.numeric_margin),
     )
+
+
+# --- per-leader braking bound (ShieldInput.brake_leader) -------------------------------------------
+REALISTIC = ShieldParams(brake_other=9.0)
+
+
+def _fields(d):
+    return {f.name: np.asarray(getattr(d, f.name)) for f in dataclasses.fields(d)}
+
+
+@pytest.mark.parametrize("declared", [np.nan, 9.0, 5.0, 12.0])
+def test_no_usable_declaration_equals_no_message(declared):
+    """A NaN, b_other, below-b_ego or above-b_other declaration gives exactly the no-message decision."""
+    rng = np.random.default_rng(1)
+    n = 400
+    kw = dict(
+        speed=rng.uniform(0, 35, n),
+        proposed=rng.integers(0, 3, n),
+        leader_gap=rng.uniform(15, 120, n),
+        leader_speed=rng.uniform(0, 35, n),
+        left_leader_gap=rng.uniform(15, 120, n),
+        left_leader_speed=rng.uniform(0, 35, n),
+        desired_accel=rng.uniform(-3, 3, n),
+    )
+    base = map_actions(make_input(**kw), REALISTIC)
+    with_msg = map_actions(make_input(**kw, leader_brake=declared, left_leader_brake=declared), REALISTIC)
+    for name, value in _fields(base).items():
+        np.testing.assert_array_equal(value, _fields(with_msg)[name], err_msg=name)
+
+
+def test_declared_bound_lets_a_follower_close_up():
+    """At 25 m/s behind a leader at 25 m/s, 30 m are unsafe with b_other = 9 but safe with b_l = b_ego = 6.
+
+    Invariant: D_s + max(0, 625/12 - 625/18) = 18.5 + 17.36 = 35.86 m > 30 m with b_other; 18.5 m with b_l = 6.
+    """
+    kw = dict(speed=25.0, proposed=KL, leader_gap=30.0, leader_speed=25.0, desired_accel=0.0)
+    assert int(map_actions(make_input(**kw), REALISTIC).behaviour) == ES
+    d = map_actions(make_input(**kw, leader_brake=6.0), REALISTIC)
+    assert int(d.behaviour) == KL and float(d.accel) == 0.0
+
+
+def test_declared_bound_is_used_for_its_role_only():
+    """A declaration of the left leader does not loosen the source leader's constraint."""
+    kw = dict(speed=25.0, proposed=KL, leader_gap=30.0, leader_speed=25.0)
+    d = map_actions(make_input(**kw, left_leader_brake=6.0, right_leader_brake=6.0), REALISTIC)
+    assert int(d.behaviour) == ES
+
+
+def test_brake_leader_shape_is_checked():
+    """A brake_leader of the wrong shape raises ValueError naming ShieldInput.brake_leader."""
+    inputs = make_input(20.0, KL, leader_gap=50.0, leader_speed=20.0)
+    bad = dataclasses.replace(inputs, brake_leader=np.full((3,), 6.0))
+    with pytest.raises(ValueError, match="brake_leader"):
+        map_actions(bad, REALISTIC)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.floats(0, 35),
+    st.floats(0, 35),
+    st.floats(0, 150),
+    st.floats(6.0, 9.0),
+    st.floats(-3, 3),
+)
+def test_declared_accel_is_safe_under_the_declared_bound_exactly(v_e, v_l, gap, b_l, desired):
+    """Inside the b_l invariant, Φ's acceleration is >= -b_ego and safe under b_l in exact arithmetic."""
+    d = map_actions(
+        make_input(v_e, KL, leader_gap=gap, leader_speed=v_l, desired_accel=desired, leader_brake=b_l), REALISTIC
+    )
+    a = float(d.accel)
+    assert a >= -REALISTIC.brake_ego
+    q = exact_params(REALISTIC)
+    if is_safe_distance(F(gap), F(v_e), F(v_l), F(0), F(0), q, ops.EXACT, brake_leader=F(b_l)):
+        assert is_safe_distance(
+            F(gap), F(v_e), F(v_l), F(a), F(REALISTIC.response_time), q, ops.EXACT, brake_leader=F(b_l)
+        )

@@ -156,3 +156,66 @@ def test_params_validation():
         ShieldParams(response_time=0.05)
     with pytest.raises(ValueError, match="control_period"):
         ShieldParams(control_period=float("nan"))
+
+
+# --- per-leader braking bound b_l (declared over V2V) ----------------------------------------------
+REALISTIC = ShieldParams(brake_other=9.0)
+
+
+@pytest.mark.parametrize(
+    "declared, expected",
+    [
+        (6.0, 6.0),  # b_ego itself: accepted
+        (7.5, 7.5),  # inside [b_ego, b_other]
+        (9.0, 9.0),  # b_other
+        (5.999, 9.0),  # below b_ego: the gap would not be unimodal, falls back
+        (9.5, 9.0),  # above b_other: outside the world model, falls back
+        (float("nan"), 9.0),  # no fresh message
+        (float("inf"), 9.0),
+        (-6.0, 9.0),
+    ],
+)
+def test_leader_brake_bound_accepts_only_the_side_condition(declared, expected):
+    """leader_brake_bound returns the declared bound iff b_ego <= it <= b_other, else b_other."""
+    from cavshield.shield.safe_distance import leader_brake_bound
+
+    assert float(leader_brake_bound(declared, REALISTIC)) == expected
+
+
+def test_declared_bound_anchor():
+    """Behind a leader at 20 m/s, b_l = 6 instead of 9 shortens S by 400/12 - 400/18 = 11.11 m."""
+    v = 20.0
+    long = safe_distance(v, v, 0.0, 0.1, REALISTIC)
+    short = safe_distance(v, v, 0.0, 0.1, REALISTIC, brake_leader=6.0)
+    # ego: 2 m in ρ + 400/12 = 35.33 m; leader 400/18 = 22.22 m (b_other) or 33.33 m (b_l = b_ego)
+    assert float(long) == pytest.approx(18.5 + 2 + 400 / 12 - 400 / 18)
+    assert float(short) == pytest.approx(18.5 + 2.0)
+    assert float(long) - float(short) == pytest.approx(400 / 12 - 400 / 18)
+
+
+@settings(max_examples=200, deadline=None)
+@given(gaps(), speeds(), speeds(), st.floats(6.0, 9.0))
+def test_brake_leader_default_is_b_other_and_smaller_bound_is_looser(gap, v_e, v_l, b_l):
+    """brake_leader=None equals brake_leader=b_other bit for bit; a smaller b_l never rejects what b_other accepts."""
+    for fn in (invariant_holds,):
+        assert bool(fn(gap, v_e, v_l, REALISTIC)) == bool(fn(gap, v_e, v_l, REALISTIC, brake_leader=9.0))
+    sup_other = max_safe_acceleration(gap, v_e, v_l, 0.1, REALISTIC)
+    assert float(sup_other) == float(max_safe_acceleration(gap, v_e, v_l, 0.1, REALISTIC, brake_leader=9.0))
+    if invariant_holds(gap, v_e, v_l, REALISTIC):
+        assert invariant_holds(gap, v_e, v_l, REALISTIC, brake_leader=b_l)
+    for accel in (-6.0, -3.0, 0.0, 3.0):
+        if is_safe_distance(gap, v_e, v_l, accel, 0.1, REALISTIC):
+            assert is_safe_distance(gap, v_e, v_l, accel, 0.1, REALISTIC, brake_leader=b_l)
+
+
+def test_brake_leader_batch_shapes():
+    """A per-leader bound broadcasts like every other argument ((2, 4) leaders, one bound each)."""
+    rng = np.random.default_rng(0)
+    gap = rng.uniform(20, 80, (2, 4))
+    b_l = rng.uniform(6, 9, (2, 4))
+    sup = max_safe_acceleration(gap, 20.0, 15.0, 0.1, REALISTIC, brake_leader=b_l)
+    assert sup.shape == (2, 4)
+    for i in range(2):
+        for j in range(4):
+            one = max_safe_acceleration(gap[i, j], 20.0, 15.0, 0.1, REALISTIC, brake_leader=b_l[i, j])
+            assert float(one) == float(sup[i, j])
