@@ -763,6 +763,155 @@ def _l10_step(part: str) -> Callable[[Any, ParamEnv], Obligation]:
 
 
 # =================================================================================================
+# L11 a declared leader bound b_l replaces b_other; L12 Φ never brakes harder than b_ego (ES included)
+# =================================================================================================
+def _declared(ops: Any, p: ParamEnv) -> tuple[Any, Any]:
+    """``(d, b_l)``: a free declared bound d and the shield's bound b_l = ``leader_brake_bound(d)``."""
+    declared = ops.real("b_declared")
+    return declared, sd.leader_brake_bound(declared, p, ops)
+
+
+def _l4_declared(ops: Any, p: Any, b_l: Any, g: Any, ve: Any, vl: Any, a: Any, h: Any, t: Any, xl: Any) -> Obligation:
+    """L4 through the shield's ``brake_leader`` path: safe w.r.t. b_l, the leader brakes no harder than b_l."""
+    hyps = [
+        ve >= 0,
+        vl >= 0,
+        h >= 0,
+        t >= 0,
+        a >= 0 - p.brake_ego,
+        sd.is_safe_distance(g, ve, vl, a, h, p, ops, 0, b_l),
+        xl >= travel(vl, 0 - b_l, t, ops),
+    ]
+    return hyps, g + xl - ego_plan_travel(ve, a, h, p.brake_ego, t, ops) > p.min_headway
+
+
+def _l3_declared(
+    ops: Any, p: Any, b_l: Any, g: Any, ve: Any, vl: Any, a: Any, t: Any, xl: Any, w: Any, b_true: Any = None
+) -> Obligation:
+    """L3 through the shield's ``brake_leader`` path; the leader's true bound is ``b_true`` (default b_l)."""
+    hyps = [
+        ve >= 0,
+        vl >= 0,
+        t >= 0,
+        t <= p.control_period,
+        sd.invariant_holds(g, ve, vl, p, ops, 0, b_l),
+        a >= 0 - p.brake_ego,
+        sd.is_safe_distance(g, ve, vl, a, 0 * g + p.response_time, p, ops, 0, b_l),
+    ] + leader_reachable(ops, vl, t, xl, w, b_l if b_true is None else b_true)
+    gap_t = g + xl - travel(ve, a, t, ops)
+    return hyps, sd.invariant_holds(gap_t, speed_after(ve, a, t, ops), w, p, ops, 0, b_l)
+
+
+def l11_bound_in_range(ops: Any, p: ParamEnv) -> Obligation:
+    """L11 (side condition): for every declared d (any real), b_l = ``leader_brake_bound(d)`` has
+    b_ego <= b_l <= b_other, and b_l is d or b_other."""
+    declared, b_l = _declared(ops, p)
+    claim = ops.all_(
+        b_l >= p.brake_ego,
+        b_l <= p.brake_other,
+        ops.or_(b_l == declared, b_l == p.brake_other),
+    )
+    return p.assumptions(), claim
+
+
+_L11_NAMES = ("gap", "v_e", "v_l", "a", "t", "x_l", "w_l")
+
+
+def l11_headway(ops: Any, p: ParamEnv) -> Obligation:
+    """L11 (L4 at b_l): safe w.r.t. b_l and a leader braking no harder than b_l ⇒ headway > D_s for all t >= 0."""
+    _, b_l = _declared(ops, p)
+    g, ve, vl, a, t, xl, _ = _vars(ops, *_L11_NAMES)
+    hyps, concl = _l4_declared(ops, p, b_l, g, ve, vl, a, p.response_time, t, xl)
+    return p.assumptions() + hyps, concl
+
+
+def l11_headway_from_f5(ops: Any, p: ParamEnv) -> Obligation:
+    """L11 (L4 at b_l) from F5 at b_rear = b_ego, b_front = b_l (b_ego <= b_l: L11's side condition)."""
+    premises, claim = l11_headway(ops, p)
+    _, b_l = _declared(ops, p)
+    g, ve, vl, a, t, xl, _ = _vars(ops, *_L11_NAMES)
+    q = p.replace(brake_other=b_l)
+    return premises + [
+        _inst(ops, l11_bound_in_range(ops, p)),
+        _inst(ops, _l4(ops, q, g, ve, vl, a, p.response_time, t, xl)),
+    ], claim
+
+
+def l11_full_brake(ops: Any, p: ParamEnv) -> Obligation:
+    """L11 (L5 core at b_l): the invariant w.r.t. b_l ⇒ braking at -b_ego is safe to hold for ρ w.r.t. b_l."""
+    _, b_l = _declared(ops, p)
+    g, ve, vl = _vars(ops, "gap", "v_e", "v_l")
+    premises = p.assumptions() + [ve >= 0, vl >= 0, sd.invariant_holds(g, ve, vl, p, ops, 0, b_l)]
+    return premises, sd.is_safe_distance(g, ve, vl, 0 * g - p.brake_ego, 0 * g + p.response_time, p, ops, 0, b_l)
+
+
+def l11_invariant(ops: Any, p: ParamEnv) -> Obligation:
+    """L11 (L3 at b_l): invariant + accepted acceleration w.r.t. b_l ⇒ invariant w.r.t. b_l for t ∈ [0, ε]."""
+    _, b_l = _declared(ops, p)
+    hyps, concl = _l3_declared(ops, p, b_l, *_vars(ops, *_L11_NAMES))
+    return p.assumptions() + hyps, concl
+
+
+def l11_invariant_from_facts(ops: Any, p: ParamEnv) -> Obligation:
+    """L11 (L3 at b_l) from L11's side condition, F5 at b_front = b_l and L2."""
+    premises, claim = l11_invariant(ops, p)
+    _, b_l = _declared(ops, p)
+    g, ve, vl, a, t, xl, _ = _vars(ops, *_L11_NAMES)
+    q = p.replace(brake_other=b_l)
+    return premises + [
+        _inst(ops, l11_bound_in_range(ops, p)),
+        _inst(ops, _l4(ops, q, g, ve, vl, a, p.response_time, t, xl)),
+        _inst(ops, _l2(ops, p.brake_ego, ve, a, t, p.response_time)),
+    ], claim
+
+
+def l11_declared_leader_bound(ops: Any, p: ParamEnv) -> Obligation:
+    """L11: a leader's declared braking bound may replace b_other for that leader.
+
+    For every declared d, b_l = ``leader_brake_bound(d)`` (d if b_ego <= d <= b_other, else b_other)
+    satisfies b_ego <= b_l <= b_other; and with b_l in place of b_other (the shield's ``brake_leader``
+    argument) L4 and L3 hold for a leader whose braking is at most b_l (L1 at b_l: any behaviour in
+    [-b_l, a_other_max]): a safe acceleration keeps headway > D_s at every t >= 0, and an accepted one
+    keeps the b_l invariant over the period; inside the b_l invariant braking at -b_ego is safe (L5's core,
+    so when the declaration goes stale, ES at -b_ego remains the safe response). With L12 (a CAV leader running this shield never brakes
+    harder than its b_ego, which it declares), a follower may use a fresh declaration of its leader.
+    """
+    _, b_l = _declared(ops, p)
+    g, ve, vl, a, t, xl, w = _vars(ops, *_L11_NAMES)
+    _, in_range = l11_bound_in_range(ops, p)
+    h_hyps, headway = _l4_declared(ops, p, b_l, g, ve, vl, a, p.response_time, t, xl)
+    i_hyps, invariant = _l3_declared(ops, p, b_l, g, ve, vl, a, t, xl, w)
+    b_hyps, brake = l11_full_brake(ops, p)
+    return p.assumptions(), ops.all_(
+        in_range,
+        ops.implies(ops.all_(*h_hyps), headway),
+        ops.implies(ops.all_(*i_hyps), invariant),
+        ops.implies(ops.all_(*b_hyps), brake),
+    )
+
+
+def _l12_vars(ops: Any) -> tuple[list, Any, Any]:
+    g1, v1, b1, g2, v2, b2, ve, desired = _vars(ops, "gap_1", "v_l1", "d_1", "gap_2", "v_l2", "d_2", "v_e", "desired")
+    return [(g1, v1, b1), (g2, v2, b2)], ve, desired
+
+
+def l12_phi_never_below_brake_ego(ops: Any, p: ParamEnv) -> Obligation:
+    """L12: Φ's applied acceleration is >= -b_ego for every input, emergency stop included.
+
+    For any two leaders (any gaps, speeds >= 0, and any per-leader bounds b_l = ``leader_brake_bound(d_i)``),
+    any ego speed >= 0 and any desired acceleration -- inside the invariant or not -- the acceleration
+    ``phi_acceleration`` (the composition of ``map_actions``: normal range, ES, the re-check, the -b_ego
+    fallback) is >= -b_ego. Hence a CAV running this shield brakes no harder than its b_ego, which is the
+    bound it declares over V2V (L11's premise for its followers).
+    """
+    leaders, ve, desired = _l12_vars(ops)
+    leaders = [(g, vl, sd.leader_brake_bound(d, p, ops)) for g, vl, d in leaders]
+    premises = p.assumptions() + [ve >= 0] + [vl >= 0 for _, vl, _ in leaders]
+    a = phi_acceleration(leaders, ve, desired, p, ops)
+    return premises, a >= 0 - p.brake_ego
+
+
+# =================================================================================================
 # Negative controls (must yield counterexamples)
 # =================================================================================================
 def nc_brake_order_violated(ops: Any, p: ParamEnv) -> Obligation:
@@ -789,6 +938,22 @@ def nc_no_period_term(ops: Any, p: ParamEnv) -> Obligation:
     g, ve, vl, a, t, xl, w = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l", "w_l")
     hyps, concl = _l3(ops, q, g, ve, vl, a, t, xl, w)
     return q.assumptions(drop=("response_covers_period",)) + hyps, concl
+
+
+def nc_declared_bound_below_brake_ego(ops: Any, p: ParamEnv) -> Obligation:
+    """Negative control: L4 with a declared bound b_l < b_ego used unchecked (no ``leader_brake_bound``) must fail."""
+    b_l = ops.real("b_declared")
+    g, ve, vl, a, t, xl, _ = _vars(ops, *_L11_NAMES)
+    hyps, concl = _l4_declared(ops, p, b_l, g, ve, vl, a, p.response_time, t, xl)
+    return p.assumptions() + hyps + [b_l > 0, b_l < p.brake_ego], concl
+
+
+def nc_leader_brakes_harder_than_declared(ops: Any, p: ParamEnv) -> Obligation:
+    """Negative control: L11's L3 with a leader braking harder than the bound it declared must fail."""
+    _, b_l = _declared(ops, p)
+    b_true = ops.real("b_true")
+    hyps, concl = _l3_declared(ops, p, b_l, *_vars(ops, *_L11_NAMES), b_true=b_true)
+    return p.assumptions() + hyps + [b_true > b_l], concl
 
 
 # =================================================================================================
@@ -976,6 +1141,24 @@ LEMMAS: tuple[Lemma, ...] = (
         tuple(Step(part, _l10_step(part)) for part in ("leader box", "follower box", "upper travel", "upper speed")),
     ),
     Lemma(
+        "L11",
+        "declared leader bound b_ego <= b_l <= b_other replaces b_other (L3/L4 at b_l)",
+        l11_declared_leader_bound,
+        (
+            Step("b_l in [b_ego, b_other]", l11_bound_in_range),
+            Step("L4 at b_l, from F5", l11_headway_from_f5, linear=True),
+            Step("L3 at b_l, from L2, F5", l11_invariant_from_facts, linear=True),
+            Step("L5 core at b_l", l11_full_brake),
+        ),
+        uses=("F0", "F5"),
+    ),
+    Lemma(
+        "L12",
+        "Phi's applied acceleration >= -b_ego for every input, ES included",
+        l12_phi_never_below_brake_ego,
+        _single(l12_phi_never_below_brake_ego),
+    ),
+    Lemma(
         "NC1",
         "negative control: b_ego > b_other",
         nc_brake_order_violated,
@@ -994,6 +1177,20 @@ LEMMAS: tuple[Lemma, ...] = (
         "negative control: shield without its eps term (rho = 0)",
         nc_no_period_term,
         _single(nc_no_period_term),
+        expect="counterexample",
+    ),
+    Lemma(
+        "NC4",
+        "negative control: declared bound below b_ego used unchecked",
+        nc_declared_bound_below_brake_ego,
+        _single(nc_declared_bound_below_brake_ego),
+        expect="counterexample",
+    ),
+    Lemma(
+        "NC5",
+        "negative control: leader brakes harder than its declared bound",
+        nc_leader_brakes_harder_than_declared,
+        _single(nc_leader_brakes_harder_than_declared),
         expect="counterexample",
     ),
 )

@@ -20,10 +20,10 @@ from typing import Any
 from cavshield.shield import emergency as em
 from cavshield.shield import safe_distance as sd
 from cavshield.shield.ops import NUMPY, Ops
-from cavshield.shield.params import ShieldParams
+from cavshield.shield.params import BOOL_FIELDS, ShieldParams
 
 #: ShieldParams fields that are numbers (the symbolic parameter set mirrors them).
-PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(ShieldParams) if f.name != "allow_unsound")
+PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(ShieldParams) if f.name not in BOOL_FIELDS)
 
 #: Short symbol of each parameter in counterexample models.
 SYMBOL = {
@@ -40,6 +40,7 @@ SYMBOL = {
     "follower_brake": "b_f",
     "follower_min_headway": "D_f",
     "numeric_margin": "margin",
+    "declared_brake_max_age": "T_decl",
 }
 
 
@@ -76,6 +77,7 @@ class ParamEnv:
                 "follower_brake_positive": p.follower_brake > 0,
                 "follower_headway_nonnegative": p.follower_min_headway >= 0,
                 "margin_nonnegative": p.numeric_margin >= 0,
+                "declared_age_nonnegative": p.declared_brake_max_age >= 0,
             }
 
     def assumptions(self, *, drop: tuple[str, ...] = ()) -> list[Any]:
@@ -147,8 +149,10 @@ def phi_acceleration(
     """The acceleration [m/s^2] :func:`cavshield.shield.mapping.map_actions` applies w.r.t. the leaders of the lanes
     the executed behaviour occupies (one: KL; two: a running lane change, or ES during one).
 
-    ``leaders`` is a sequence of ``(gap, speed_leader)``. The composition of ``map_actions`` written with
-    the shield's own functions (a twin test checks it against ``map_actions`` on samples):
+    ``leaders`` is a sequence of ``(gap, speed_leader)`` or ``(gap, speed_leader, brake_leader)``: b_l of
+    that leader (``ShieldInput.brake_leader`` after :func:`cavshield.shield.safe_distance.leader_brake_bound`;
+    b_other when omitted). The composition of ``map_actions`` written with the shield's own functions (a
+    twin test checks it against ``map_actions`` on samples):
 
     1. a*_min = min over leaders of ``max_safe_acceleration(gap, v_e, v_l, ρ)``; the action is safe
        (normal range) iff ``a*_min - δ >= -b_normal``;
@@ -159,19 +163,19 @@ def phi_acceleration(
     4. an ES acceleration that fails the re-check, or whose envelope is empty (``a*_min - δ <= -b_ego``),
        becomes ``-b_ego``.
     """
-    leaders = list(leaders)
+    leaders = [tuple(leader) + (None,) * (3 - len(leader)) for leader in leaders]
     zero = 0 * speed_ego
     rho = zero + params.response_time
     sup = None
-    for gap, v_l in leaders:
-        s = sd.max_safe_acceleration(gap, speed_ego, v_l, rho, params, ops)
+    for gap, v_l, b_l in leaders:
+        s = sd.max_safe_acceleration(gap, speed_ego, v_l, rho, params, ops, b_l)
         sup = s if sup is None else ops.minimum(sup, s)
     brake = zero - params.brake_ego
 
     def passes(a: Any) -> Any:
         ok = a >= brake
-        for gap, v_l in leaders:
-            ok = ops.and_(ok, sd.is_safe_distance(gap, speed_ego, v_l, a, rho, params, ops, params.numeric_margin))
+        for gap, v_l, b_l in leaders:
+            ok = ops.and_(ok, sd.is_safe_distance(gap, speed_ego, v_l, a, rho, params, ops, params.numeric_margin, b_l))
         return ok
 
     normal_ok = sup - accel_margin >= zero - params.brake_normal

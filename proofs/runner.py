@@ -107,7 +107,7 @@ def run_proofs(
     workers: int = 2,
     refute: bool = True,
 ) -> list[LemmaResult]:
-    """Prove the shield's lemmas; returns one :class:`LemmaResult` per lemma (facts F*, L1–L9, NC1–NC3).
+    """Prove the shield's lemmas; returns one :class:`LemmaResult` per lemma (facts F*, L1–L12, NC1–NC5).
 
     Args:
         params: concrete parameters to substitute (e.g. a verification config, possibly with

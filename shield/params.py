@@ -5,6 +5,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
+#: ShieldParams fields that are switches, not numbers.
+BOOL_FIELDS = ("use_declared_brake", "allow_unsound")
+
 #: Minimum headway of the paper (Arechiga 2019 via Han et al., AAAI-23, Sec. "Safety Guarantee"). [m]
 PAPER_MIN_HEADWAY = 18.5
 
@@ -18,7 +21,9 @@ class ShieldParams:
     ``response_time >= control_period`` (the formula's latency covers the period the action is held) and
     ``follower_brake <= brake_ego`` (the RSS cut-in rule's follower never out-brakes the ego it follows;
     Lemma L8 needs it) and ``numeric_margin > 0`` (the float predicate's guard against round-off; the
-    proofs are over the reals).
+    proofs are over the reals). Per leader, a declared braking bound b_l replaces ``brake_other`` only if
+    ``brake_ego <= b_l <= brake_other`` (Lemma L11; :func:`cavshield.shield.safe_distance.leader_brake_bound`
+    enforces it, so no configuration can break it).
     A configuration that breaks them raises ``ValueError`` unless ``allow_unsound=True``; that flag
     exists only so that verification runs can plant bugs and show that they are caught.
     """
@@ -49,12 +54,19 @@ class ShieldParams:
     """Headway the target lane's follower must keep behind the ego after a cut-in."""
     numeric_margin: float = 1e-6  # [m]
     """Margin added to every float safe distance so that float round-off never certifies an unsafe state."""
+    declared_brake_max_age: float = 0.3  # [s]
+    """Oldest V2V message of a CAV leader whose declared braking bound is used for that leader (Lemma L11);
+    an older, lost or other-sender message falls back to b_other. 0.3 s = three 10 Hz messages."""
+    use_declared_brake: bool = True
+    """Use fresh declared leader bounds at all (False: every leader brakes up to b_other; comparison runs)."""
     allow_unsound: bool = False
     """Skip the side conditions (only for planted-bug verification runs)."""
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
-            if field.name == "allow_unsound":
+            if field.name in BOOL_FIELDS:
+                if not isinstance(getattr(self, field.name), bool):
+                    raise ValueError(f"ShieldParams.{field.name} must be a bool, got {getattr(self, field.name)!r}")
                 continue
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -78,6 +90,7 @@ class ShieldParams:
             "follower_response_time",
             "follower_min_headway",
             "numeric_margin",
+            "declared_brake_max_age",
         )
         for name in non_negative:
             if getattr(self, name) < 0:

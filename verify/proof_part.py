@@ -2,7 +2,7 @@
 
 Side conditions (:func:`cavshield.verify.config.side_condition_violations`) are checked first, one case
 each; a violated one is a violation named in the report. The lemmas are those of ``python -m cavshield.proofs``
-(facts F*, lemmas L1-L9, negative controls NC*), run by :func:`cavshield.proofs.runner.run_proofs` with the
+(facts F*, lemmas L1-L12, negative controls NC*), run by :func:`cavshield.proofs.runner.run_proofs` with the
 configuration's :class:`ShieldParams` substituted for the symbolic parameters (a configuration that
 breaks a side condition then fails the lemmas that need it, with a solver model as counterexample).
 ``--quick`` uses z3 alone; the full run re-checks with cvc5 as well.

@@ -54,7 +54,8 @@ def test_cvc5_reproves_the_combination_steps():
 
 
 def test_negative_controls_have_models(symbolic_results):
-    """NC1: the counterexample has b_ego > b_other; NC2: b_true > b_other; NC3: it holds a for t > 0."""
+    """NC1: the counterexample has b_ego > b_other; NC2: b_true > b_other; NC3: it holds a for t > 0;
+    NC4: 0 < declared < b_ego; NC5: the leader brakes harder than the bound the shield used."""
     from fractions import Fraction
 
     def num(model, key):
@@ -68,6 +69,10 @@ def test_negative_controls_have_models(symbolic_results):
     assert num(m2, "b_true") > num(m2, "b_other")
     m3 = by_id["NC3"].counterexample()
     assert num(m3, "t") > 0
+    m4 = by_id["NC4"].counterexample()
+    assert 0 < num(m4, "b_declared") < num(m4, "b_ego")
+    m5 = by_id["NC5"].counterexample()
+    assert num(m5, "b_true") > min(num(m5, "b_declared"), num(m5, "b_other")) or num(m5, "b_true") > num(m5, "b_other")
 
 
 def test_unsound_configuration_fails_concretely():

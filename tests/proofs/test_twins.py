@@ -328,3 +328,30 @@ def test_nc2_harder_braking_leader_counterexample_numerically():
     x_e, v = float(travel(v_e, a, eps)), float(speed_after(v_e, a, eps))
     x_l, w = float(travel(v_l, -9.0, eps)), float(speed_after(v_l, -9.0, eps))
     assert not bool(sd.invariant_holds(gap + x_l - x_e, v, w, p))
+
+
+@SETTINGS
+@given(data=st.data(), params=shield_params(), desired=finite_floats(-8.0, 5.0))
+def test_l11_l12_declared_bound_with_map_actions(data, params, desired):
+    """L11/L12 twin: with a declared bound b_l in [b_ego, b_other], map_actions' acceleration equals the
+    proofs' Φ model with b_l, is >= -b_ego, and keeps headway > D_s against a leader braking at b_l."""
+    from cavshield.proofs.model import phi_acceleration
+
+    b_l = data.draw(finite_floats(params.brake_ego, params.brake_other))
+    v_e, v_l = data.draw(speeds(TWIN_MAX_SPEED)), data.draw(speeds(TWIN_MAX_SPEED))
+    slack = data.draw(finite_floats(1e-3, 60.0))
+    gap = params.min_headway + max(0.0, v_e**2 / (2 * params.brake_ego) - v_l**2 / (2 * b_l)) + slack
+    decision = map_actions(
+        make_input(v_e, Behaviour.KL, leader_gap=gap, leader_speed=v_l, desired_accel=desired, leader_brake=b_l),
+        params,
+    )
+    a = float(decision.accel)
+    bound = float(sd.leader_brake_bound(b_l, params))
+    assert bound == b_l
+    assert np.isclose(a, float(phi_acceleration([(gap, v_l, b_l)], v_e, desired, params, NUMPY)), rtol=0, atol=1e-12)
+    assert a >= -params.brake_ego
+    # the ego holds a for ε then brakes at b_ego; the leader brakes at b_l from now (its worst case under L11)
+    t = np.linspace(0.0, 40.0, 4001)
+    x_e = np.array([float(ego_plan_travel(v_e, a, params.response_time, params.brake_ego, ti)) for ti in t])
+    x_l = braking_travel(v_l, b_l, t)
+    assert np.all(gap + x_l - x_e > params.min_headway - TOL)
