@@ -69,6 +69,17 @@ def test_every_source_module_is_in_the_wheel(unpacked_wheel):
     assert not in_wheel - expected, f"in the wheel but not in the source: {sorted(in_wheel - expected)}"
 
 
+def test_shield_config_presets_are_in_the_wheel(unpacked_wheel):
+    """Every preset of ``cavshield.shield.config.PRESETS`` is in the wheel, byte-identical to the source file."""
+    from cavshield.shield.config import PRESETS
+
+    for name in PRESETS:
+        source = REPO_ROOT / "shield" / "presets" / f"{name}.toml"
+        packaged = unpacked_wheel / "cavshield" / "shield" / "presets" / f"{name}.toml"
+        assert packaged.is_file(), f"preset {name!r} missing from the wheel ([tool.setuptools.package-data]?)"
+        assert packaged.read_bytes() == source.read_bytes()
+
+
 def test_metadata_requires_numpy_alone_and_names_every_extra(unpacked_wheel):
     """Unconditional ``Requires-Dist``: numpy only; ``Provides-Extra``: every extra of pyproject.toml, and every
     self-reference ``cavshield[a,b]`` inside an extra names extras that exist."""

@@ -1,12 +1,14 @@
 """Configuration of a verification run: shield parameters, uncertainty bounds and the grid's extent.
 
-A configuration file is JSON (``.json``) or TOML (``.toml``). Its top-level keys are the fields of
+A configuration file is JSON (``.json``) or TOML (``.toml``), the one shield configuration format of every
+command (:mod:`cavshield.shield.config`, which reads it): its top-level keys are the fields of
 :class:`cavshield.shield.params.ShieldParams` (``min_headway``, ``brake_ego``, ...), the uncertainty bounds
 (``perception_position_error`` [m], ``perception_speed_error`` [m/s], ``v2v_max_age`` [s], read into the
 fields ``position_error``, ``speed_error``, ``message_age`` of :class:`cavshield.shield.uncertainty.UncertaintyBounds`:
-:data:`BOUND_KEYS`) and an optional ``grid`` table with the fields of :class:`GridSpec`. Every key is optional (defaults: the
+:data:`cavshield.shield.config.BOUND_KEYS`), ``preset = "paper" | "realistic"`` (start from a shipped preset) and an optional ``grid``
+table with the fields of :class:`GridSpec` (only ``verify`` reads it). Every key is optional (defaults: the
 shield's defaults, no uncertainty, the default grid). An unknown key or a bad value raises
-``ValueError`` naming the key and the file. Example (TOML)::
+``ValueError`` naming the key and the file. ``--config`` also takes a preset name. Example (TOML)::
 
     min_headway = 18.5        # [m]
     brake_ego = 6.0           # [m/s^2]
@@ -23,14 +25,13 @@ proofs part then fails.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from collections.abc import Mapping
 from typing import Any
 
-import tomllib
-
+from cavshield.shield.config import BOUND_KEYS as BOUND_KEYS  # re-exported: the file keys of the bounds
+from cavshield.shield.config import PRESETS, ShieldConfig, read_config_file, shield_config_from_mapping
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.uncertainty import UncertaintyBounds
 
@@ -110,20 +111,17 @@ class VerifyConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Flat JSON-serialisable form, the same shape as a configuration file."""
-        out: dict[str, Any] = dataclasses.asdict(self.shield)
-        out.update({key: getattr(self.bounds, field) for key, field in BOUND_KEYS.items()})
+        out: dict[str, Any] = self.shield_config.to_dict()
         grid = dataclasses.asdict(self.grid)
         out["grid"] = {k: list(v) if isinstance(v, tuple) else v for k, v in grid.items()}
         return out
 
+    @property
+    def shield_config(self) -> ShieldConfig:
+        """The shield configuration (parameters and bounds) without the grid: what the other commands use."""
+        return ShieldConfig(shield=self.shield, bounds=self.bounds)
 
-_SHIELD_KEYS = tuple(f.name for f in dataclasses.fields(ShieldParams))
-#: Configuration-file key -> field of :class:`cavshield.shield.uncertainty.UncertaintyBounds`.
-BOUND_KEYS = {
-    "perception_position_error": "position_error",
-    "perception_speed_error": "speed_error",
-    "v2v_max_age": "message_age",
-}
+
 _GRID_KEYS = tuple(f.name for f in dataclasses.fields(GridSpec))
 
 
@@ -145,40 +143,17 @@ def side_condition_violations(config: VerifyConfig) -> list[str]:
 
 def config_from_mapping(data: Mapping[str, Any], source: str = "config") -> VerifyConfig:
     """Build a :class:`VerifyConfig` from a parsed configuration file; errors name the key and ``source``."""
-    if not isinstance(data, Mapping):
-        raise ValueError(f"{source}: the configuration must be a table/object, got {type(data).__name__}")
-    shield_kwargs: dict[str, Any] = {}
-    bound_kwargs: dict[str, Any] = {}
+    shield_config, extra = shield_config_from_mapping(data, source, tables=("grid",))
+    shield, bounds = shield_config.shield, shield_config.bounds
     grid_kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        if key in _SHIELD_KEYS:
-            if key == "allow_unsound":
-                if not isinstance(value, bool):
-                    raise ValueError(f"{source}: key 'allow_unsound' must be true or false, got {value!r}")
-            elif isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{source}: key {key!r} must be a number, got {value!r}")
-            shield_kwargs[key] = float(value) if key != "allow_unsound" else value
-        elif key in BOUND_KEYS:
-            try:  # validated one by one so that the error names the file's key
-                UncertaintyBounds(**{BOUND_KEYS[key]: value})
-            except ValueError as error:
-                raise ValueError(f"{source}: key {key!r}: {error}") from None
-            bound_kwargs[BOUND_KEYS[key]] = value
-        elif key == "grid":
-            if not isinstance(value, Mapping):
-                raise ValueError(f"{source}: key 'grid' must be a table/object, got {value!r}")
-            for grid_key, grid_value in value.items():
-                if grid_key not in _GRID_KEYS:
-                    raise ValueError(f"{source}: unknown key 'grid.{grid_key}' (known: {', '.join(_GRID_KEYS)})")
-                grid_kwargs[grid_key] = tuple(grid_value) if isinstance(grid_value, list) else grid_value
-        else:
-            known = ", ".join(_SHIELD_KEYS + tuple(BOUND_KEYS) + ("grid",))
-            raise ValueError(f"{source}: unknown key {key!r} (known: {known})")
-    try:
-        shield = ShieldParams(**shield_kwargs)
-    except ValueError as error:
-        raise ValueError(f"{source}: {error}") from None
-    bounds = UncertaintyBounds(**bound_kwargs)
+    if "grid" in extra:
+        value = extra["grid"]
+        if not isinstance(value, Mapping):
+            raise ValueError(f"{source}: key 'grid' must be a table/object, got {value!r}")
+        for grid_key, grid_value in value.items():
+            if grid_key not in _GRID_KEYS:
+                raise ValueError(f"{source}: unknown key 'grid.{grid_key}' (known: {', '.join(_GRID_KEYS)})")
+            grid_kwargs[grid_key] = tuple(grid_value) if isinstance(grid_value, list) else grid_value
     try:
         grid = GridSpec(**grid_kwargs)
     except (ValueError, TypeError) as error:
@@ -191,21 +166,10 @@ def config_from_mapping(data: Mapping[str, Any], source: str = "config") -> Veri
 
 
 def load_config(path: str | os.PathLike[str] | None) -> VerifyConfig:
-    """Read a JSON or TOML configuration file (``None``: the defaults)."""
+    """Read a JSON or TOML configuration file, or a preset by name (``paper``, ``realistic``; ``None``: the defaults)."""
     if path is None:
         return VerifyConfig()
+    if isinstance(path, str) and path in PRESETS:
+        return config_from_mapping({"preset": path}, source=f"preset {path!r}")
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise ValueError(f"--config: no such file: {path}")
-    with open(path, "rb") as handle:
-        raw = handle.read()
-    try:
-        if path.endswith(".toml"):
-            data = tomllib.loads(raw.decode("utf-8"))
-        elif path.endswith(".json"):
-            data = json.loads(raw.decode("utf-8"))
-        else:
-            raise ValueError(f"--config: {path}: expected a .json or .toml file")
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"--config: {path}: not valid {path.rsplit('.', 1)[-1].upper()}: {error}") from None
-    return config_from_mapping(data, source=path)
+    return config_from_mapping(read_config_file(path, "--config"), source=path)

@@ -120,3 +120,44 @@ def test_bound_keys_fill_the_shield_uncertainty_bounds():
         0.1,
     )
     assert not {"position_error", "speed_error", "message_age"} & set(written)
+
+
+def test_presets_load_by_name_and_from_a_file(tmp_path):
+    """--config paper / realistic load the shipped presets; a file with preset = "realistic" plus an override
+    gives that preset with the override; the realistic preset differs from paper in brake_other only."""
+    from cavshield.shield.config import load_shield_config
+
+    paper, realistic = load_config("paper"), load_config("realistic")
+    assert paper.shield == ShieldParams() and paper.bounds == UncertaintyBounds()
+    assert realistic.shield.brake_other == 9.0 and realistic.shield.brake_ego == 6.0
+    assert realistic.shield_config.differences(paper.shield_config) == ["brake_other: 9.0 != 6.0"]
+    path = tmp_path / "c.toml"
+    path.write_text('preset = "realistic"\nmin_headway = 20.0\n[grid]\nn_speed = 11\n')
+    loaded = load_config(path)
+    assert loaded.shield.brake_other == 9.0 and loaded.shield.min_headway == 20.0 and loaded.grid.n_speed == 11
+    # every other command reads the same file (its grid table ignored) to the same shield configuration
+    assert load_shield_config(path) == loaded.shield_config
+    assert load_shield_config("realistic") == realistic.shield_config
+
+
+@pytest.mark.parametrize(
+    "data, pattern",
+    [
+        ({"preset": "fast"}, "preset"),
+        ({"preset": 1}, "preset"),
+        ({"use_declared_brake": 1}, "use_declared_brake"),
+        ({"declared_brake_max_age": -0.1}, "declared_brake_max_age"),
+    ],
+)
+def test_bad_preset_or_declared_brake_keys_are_named(data, pattern):
+    """An unknown preset or a non-boolean use_declared_brake raises ValueError naming the key."""
+    with pytest.raises(ValueError, match=pattern):
+        config_from_mapping(data)
+
+
+def test_to_dict_round_trips_through_the_file_format(tmp_path):
+    """VerifyConfig.to_dict() written as JSON loads back to the same configuration (bools included)."""
+    config = config_from_mapping({"preset": "realistic", "use_declared_brake": False})
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(config.to_dict()))
+    assert load_config(path) == config
