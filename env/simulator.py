@@ -663,6 +663,7 @@ def step(
         broadcast: the leaders' V2V accelerations held by the CAVs (e.g.
             ``LeaderBroadcast.from_channel(channel, dt)``), used by a cooperative ``cav_controller`` as
             feed-forward; None: no V2V, the cooperative law follows with its own sensors only. IDM ignores it.
+            A hook with ``accepts_broadcast`` (``ShieldedHook``) gets it too: the leaders' declared braking bounds.
 
     Returns:
         ``(new_state, info)``.
@@ -709,7 +710,10 @@ def step(
     decision = (np.mod(step_index, config.decision_steps) == 0)[:, None]
     hook_proposed = np.where(changing, running_behaviour(state), np.where(decision, proposed, _KL))
     hook_proposed = np.where(is_cav & valid, hook_proposed, _KL).astype(np.int64)
-    output = shield(state, neighbours, hook_proposed, desired_accel)
+    if broadcast is not None and getattr(shield, "accepts_broadcast", False):  # declared leader bounds
+        output = shield(state, neighbours, hook_proposed, desired_accel, broadcast=broadcast)
+    else:
+        output = shield(state, neighbours, hook_proposed, desired_accel)
     for field in ("behaviour", "accel", "changed", "emergency"):
         if np.shape(getattr(output, field)) != state.shape:
             raise ValueError(f"step: shield output {field} must have shape {state.shape}")

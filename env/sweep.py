@@ -12,7 +12,9 @@ CAVs:
 
 * longitudinal: the cooperative law (:mod:`cavshield.env.vehicles.cooperative`) with the leaders' accelerations from
   a :class:`cavshield.env.sensing.v2v.V2VChannel` (latency, loss, age: its own semantics), or IDM with the HDVs'
-  parameters (the control case); the shield clips either every control step;
+  parameters (the control case); the shield clips either every control step. Every CAV declares its
+  b_ego in its messages; the shield (and the audit, and the cooperative law's target gap) use a fresh
+  declaration in place of b_other for that leader (``shield.use_declared_brake``; Lemma L11);
 * lateral (``cav_lanes``): ``"mobil"`` — at every decision step a CAV proposes the lane change that MOBIL
   would choose (highway-env's rule with the HDVs' parameters, over the CAV's own car-following model:
   :func:`mobil_car_following`; the planner's policy replaces it), and the shield maps the proposal (Φ); ``"keep"`` — CAVs always propose KL.
@@ -241,7 +243,7 @@ def mobil_proposals(state: TrafficState, neighbours, sim: SimConfig) -> np.ndarr
 def _run_controller(
     config: SweepConfig, controller: str, progress: Callable[[int], None] | None
 ) -> tuple[list[CellResult], TrafficState]:
-    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, declared_leader_brake
 
     sim = config.sim_config(controller)
     hook = ShieldedHook(config.shield, sim_config=sim, mpc=config.mpc)
@@ -250,18 +252,19 @@ def _run_controller(
     batch, n_vehicles = state.shape
     rng = np.random.default_rng(config.seed)
     neighbours = find_neighbours(state, sim.n_lanes)
-    channel = V2VChannel(config.v2v, batch, n_vehicles)
+    # Every CAV declares its own b_ego in its messages (the shield uses it per leader where fresh, L11).
+    channel = V2VChannel(config.v2v, batch, n_vehicles, declared_brake=config.shield.brake_ego)
     channel.step(state, neighbours, rng)
     accumulator = EpisodeAccumulator(batch, n_vehicles)
     unsafe_total = np.zeros(batch, dtype=np.int64)
     proposed = np.zeros(state.shape, dtype=np.int64)
-    cooperative = controller == "cooperative"
     for k in range(config.steps):
         if config.cav_lanes == "mobil" and k % sim.decision_steps == 0:
             proposed = mobil_proposals(state, neighbours, sim)
-        broadcast = LeaderBroadcast.from_channel(channel, sim.dt * config.v2v.period_steps) if cooperative else None
+        broadcast = LeaderBroadcast.from_channel(channel, sim.dt * config.v2v.period_steps)
         new_state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours, broadcast=broadcast)
-        audit = audit_executed_actions(state, info.neighbours, info.shield_output, config.shield)
+        declared = declared_leader_brake(state, info.neighbours, broadcast, config.shield)
+        audit = audit_executed_actions(state, info.neighbours, info.shield_output, config.shield, declared)
         metrics = step_metrics(new_state, info, unsafe=audit.unsafe, comfort_threshold=config.comfort_threshold)
         accumulator.add(metrics, collided=info.collision)
         unsafe_total += metrics.unsafe
@@ -455,6 +458,8 @@ def report(result: SweepResult) -> str:
         f"cavshield simulate --sweep: freeway, N={cfg.n_vehicles}, {cfg.n_lanes} lanes, {cfg.episodes} episodes x "
         f"{cfg.steps} steps of 0.1 s per cell, seed {cfg.seed}, CAV lanes: {cfg.cav_lanes}, shield: ShieldedHook "
         f"(audit every step), V2V latency {cfg.v2v.latency_steps} step(s), loss {cfg.v2v.loss_prob:g}",
+        f"shield: b_ego {cfg.shield.brake_ego:g}, b_other {cfg.shield.brake_other:g} m/s^2, declared leader bounds "
+        + (f"used (fresh <= {cfg.shield.declared_brake_max_age:g} s)" if cfg.shield.use_declared_brake else "not used"),
         "values: mean ± standard error over episodes; lane ch. / ES: per episode; unsafe / fault: totals; "
         "min hw: minimum CAV headway [m]; flow = rho * v [veh/10 m * m/s]; 1 mph = 0.44704 m/s",
         format_table(result),

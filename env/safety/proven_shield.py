@@ -16,8 +16,16 @@ reproducible) and centres the boxes on the measurement, so the shield never sees
 that an earlier CAV shares about its committed lane change (scene-level Φ) is widened by the same
 position / speed error bounds.
 
+Declared leader bounds: with a :class:`cavshield.env.vehicles.cooperative.LeaderBroadcast` that carries
+``declared_brake`` (the simulator passes the step's broadcast to a hook with ``accepts_broadcast``), each
+leader role whose fresh message is from that very leader (:func:`declared_leader_brake`) gets its declared
+bound as ``ShieldInput.brake_leader`` (the shield keeps it only if b_ego <= it <= b_other; Lemma L11),
+also for the V2V-age widening of its box; a stale, lost or other-sender message leaves b_other, i.e. the
+same inputs as without a message (tested).
+
 :func:`audit_executed_actions` re-checks, on the ground-truth state before the step and with margin 0,
-what each CAV executed (the exact predicate, not what the CAV perceived): see :class:`Audit`.
+what each CAV executed (the exact predicate, not what the CAV perceived): see :class:`Audit`; given the
+same per-leader declarations it audits with the same b_l per leader.
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ from cavshield.shield.mapping import ShieldInput
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.priority import SceneDecision, map_scene
 from cavshield.shield.reachability import Box, braking_travel
-from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
+from cavshield.shield.safe_distance import invariant_holds, is_safe_distance, leader_brake_bound
 from cavshield.shield.uncertainty import UncertaintyBounds
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
@@ -71,6 +79,20 @@ def role_table(state: TrafficState, neighbours: Neighbours) -> tuple[np.ndarray,
     return gap, speed, index
 
 
+def declared_leader_brake(
+    state: TrafficState, neighbours: Neighbours, broadcast: Any, params: ShieldParams
+) -> np.ndarray | None:
+    """float64 ``(B, N, 5)``: each role's fresh declared braking bound (leaders only), NaN elsewhere; None
+    without declarations. The freshness rule is :func:`cavshield.env.vehicles.cooperative.declared_leader_brake`
+    (the leader roles 0..2 are its (own, left, right) sender slots). [m/s^2]"""
+    from cavshield.env.vehicles.cooperative import declared_leader_brake as per_lane
+
+    if broadcast is None or getattr(broadcast, "declared_brake", None) is None or not params.use_declared_brake:
+        return None
+    declared = per_lane(state, neighbours, broadcast, params)
+    return np.concatenate([declared, np.full(state.shape + (2,), np.nan)], axis=-1)
+
+
 def build_inputs(
     state: TrafficState,
     neighbours: Neighbours,
@@ -79,9 +101,12 @@ def build_inputs(
     params: ShieldParams,
     bounds: UncertaintyBounds = UncertaintyBounds(),
     rng: np.random.Generator | None = None,
+    broadcast: Any = None,
 ) -> ShieldInput:
-    """The shield's inputs for every slot ``(B, N)`` (module docstring); ``rng`` perturbs the measurements."""
+    """The shield's inputs for every slot ``(B, N)`` (module docstring); ``rng`` perturbs the measurements,
+    ``broadcast`` (a :class:`cavshield.env.vehicles.cooperative.LeaderBroadcast`) gives the declared bounds."""
     gap, speed, index = role_table(state, neighbours)
+    brake_leader = declared_leader_brake(state, neighbours, broadcast, params)
     present = index >= 0
     pos_err, spd_err, age = bounds.position_error, bounds.speed_error, bounds.message_age
     if rng is not None and (pos_err > 0 or spd_err > 0):
@@ -91,8 +116,9 @@ def build_inputs(
     v_hi = speed + spd_err
     spread = 0.0
     if age > 0:
-        spread = v_hi * age + params.accel_other_max * age * age / 2 - braking_travel(v_lo, params.brake_other, age)
-        v_lo = np.maximum(v_lo - params.brake_other * age, 0.0)
+        brake = params.brake_other if brake_leader is None else leader_brake_bound(brake_leader, params)
+        spread = v_hi * age + params.accel_other_max * age * age / 2 - braking_travel(v_lo, brake, age)
+        v_lo = np.maximum(v_lo - brake * age, 0.0)
         v_hi = v_hi + params.accel_other_max * age
     with np.errstate(invalid="ignore"):
         gap_lo = np.where(present, gap - pos_err - spread, np.inf)
@@ -108,6 +134,7 @@ def build_inputs(
         neighbour_speed=Box(v_lo, v_hi),
         proposed=proposed,
         desired_accel=np.asarray(desired_accel, dtype=np.float64),
+        brake_leader=brake_leader,
     )
 
 
@@ -158,6 +185,8 @@ class ShieldedHook:
     """
 
     name = "SHIELDED"
+    accepts_broadcast = True
+    """The simulator passes the step's V2V broadcast (declared leader bounds) to ``__call__``."""
 
     def __init__(
         self,
@@ -185,12 +214,21 @@ class ShieldedHook:
         self.last: SceneDecision | None = None
 
     def __call__(
-        self, state: TrafficState, neighbours: Neighbours, proposed: np.ndarray, desired_accel: np.ndarray
+        self,
+        state: TrafficState,
+        neighbours: Neighbours,
+        proposed: np.ndarray,
+        desired_accel: np.ndarray,
+        broadcast: Any = None,
     ) -> ShieldOutput:
-        """Φ for every CAV (scene-level, slot order); non-CAV entries pass through unchanged."""
+        """Φ for every CAV (scene-level, slot order); non-CAV entries pass through unchanged. ``broadcast``:
+        the V2V messages the CAVs hold (:class:`cavshield.env.vehicles.cooperative.LeaderBroadcast`), whose
+        declared bounds the shield uses for those leaders (module docstring)."""
         proposed, desired_accel = hook_inputs("ShieldedHook", state, proposed, desired_accel)
         cav = state.is_cav & state.valid
-        inputs = build_inputs(state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng)
+        inputs = build_inputs(
+            state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng, broadcast=broadcast
+        )
         scene = map_scene(
             inputs,
             state.s,
@@ -230,10 +268,19 @@ class Audit:
 
 
 def audit_executed_actions(
-    state_before: TrafficState, neighbours: Neighbours, output: ShieldOutput, params: ShieldParams
+    state_before: TrafficState,
+    neighbours: Neighbours,
+    output: ShieldOutput,
+    params: ShieldParams,
+    brake_leader: np.ndarray | None = None,
 ) -> Audit:
-    """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`)."""
+    """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`).
+
+    ``brake_leader``: ``(B, N, 5)`` declared bounds (:func:`declared_leader_brake` of the step's broadcast);
+    each leader is then audited with b_l = ``leader_brake_bound`` of it, as the shield used it. None: b_other.
+    """
     gap, speed, index = role_table(state_before, neighbours)
+    b_l = None if brake_leader is None else leader_brake_bound(np.asarray(brake_leader)[..., :3], params)
     cav = state_before.is_cav & state_before.valid
     behaviour = np.asarray(output.behaviour, dtype=np.int64)
     accel = np.asarray(output.accel, dtype=np.float64)
@@ -247,11 +294,13 @@ def audit_executed_actions(
     present = np.isfinite(lead_gap)
     g = np.where(present, lead_gap, 1e9)
     v_l = speed[..., :3]
-    inv = invariant_holds(g, v_e[..., None], v_l, params) | ~present | ~before
+    inv = invariant_holds(g, v_e[..., None], v_l, params, brake_leader=b_l) | ~present | ~before
     outside = cav & ~np.all(inv, -1)
     hdv_leader = (index[..., :3] >= 0) & ~gather(state_before.is_cav, index[..., :3], 0).astype(bool)
     cut_in = outside & np.any(~inv & hdv_leader, -1)
-    accel_safe = is_safe_distance(g, v_e[..., None], v_l, accel[..., None], params.response_time, params)
+    accel_safe = is_safe_distance(
+        g, v_e[..., None], v_l, accel[..., None], params.response_time, params, brake_leader=b_l
+    )
     accel_ok = (
         np.all(accel_safe | ~present | ~occupied, -1)
         & np.isfinite(accel)
@@ -266,7 +315,7 @@ def audit_executed_actions(
     k = neighbours.n_lanes
     target = state_before.lane + np.where(behaviour == _CL, -1, np.where(behaviour == _CR, 1, 0))
     lane_ok = (target >= 0) & (target < k)
-    rule1 = lane_change_leader_safe(g, v_e[..., None], v_l, params) | ~present | ~occupied
+    rule1 = lane_change_leader_safe(g, v_e[..., None], v_l, params, brake_leader=b_l) | ~present | ~occupied
     f_gap = gap[..., 3:]
     f_present = np.isfinite(f_gap)
     rule2 = is_safe_cut_in(np.where(f_present, f_gap, 1e9), v_e[..., None], speed[..., 3:], params) | ~f_present

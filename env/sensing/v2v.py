@@ -26,6 +26,11 @@ Semantics (``docs/design.md`` "Shared information (V2V)"; Han et al., AAAI-23, S
   the sender changed (or vanished, or left the range) the slot is empty.
 * **Age.** ``age = t - t_sent`` in V2V steps (``latency_steps`` for a fresh message). A message older
   than ``max_age_steps`` is dropped. The age is part of the output (and of the observation).
+* **Declared braking bound.** With ``declared_brake`` every message also declares the sender's braking
+  bound [m/s^2]: its own shield's ``ShieldParams.brake_ego``, which its Φ never exceeds, emergency stop
+  included (Lemma L12 of ``proofs/``). A follower's shield may use it for that one leader in place of
+  b_other while the message is fresh (:func:`cavshield.env.safety.proven_shield.declared_leader_brake`,
+  Lemma L11). ``Received.declared_brake`` is NaN where no message is held.
 
 The V2V step is the control step by default (period ε = 0.1 s, i.e. 10 Hz, the DSRC basic-safety-message
 rate) when driven by :class:`cavshield.env.agents.batched.BatchedEnv`; ``period_steps`` makes it coarser. Everything is
@@ -182,6 +187,8 @@ class Received:
             m/s^2, s]
         lane, target_lane, behaviour: int64, the sender's lanes and shared behaviour action.
         vision: :class:`SharedVision` ``(B, C, N_SENDERS, N_SLOTS)``.
+        declared_brake: float64, the braking bound the sender declared (its shield's b_ego); NaN where
+            no message is held or the channel declares none. [m/s^2]
     """
 
     present: np.ndarray
@@ -196,6 +203,7 @@ class Received:
     lane_change_elapsed: np.ndarray
     behaviour: np.ndarray
     vision: SharedVision
+    declared_brake: np.ndarray | None = None
 
 
 VisionAt = Callable[[int], Detections]
@@ -271,11 +279,28 @@ class V2VChannel:
 
     Call :meth:`reset` at episode start, :meth:`step` once per V2V step (history + link update) and
     :meth:`received` whenever an observation is built.
+
+    ``declared_brake``: the braking bound every CAV declares in its messages [m/s^2] (its own shield's
+    ``brake_ego``; every CAV of a channel runs the same shield); None: messages declare no bound.
     """
 
     def __init__(
-        self, config: V2VConfig, batch_size: int, n_cav: int, road: Any | None = None, backend: str | None = None
+        self,
+        config: V2VConfig,
+        batch_size: int,
+        n_cav: int,
+        road: Any | None = None,
+        backend: str | None = None,
+        declared_brake: float | None = None,
     ) -> None:
+        if declared_brake is not None and (
+            isinstance(declared_brake, bool)
+            or not isinstance(declared_brake, (int, float))
+            or not math.isfinite(declared_brake)
+            or declared_brake <= 0
+        ):
+            raise ValueError(f"V2VChannel: declared_brake must be None or a finite number > 0, got {declared_brake!r}")
+        self.declared_brake = None if declared_brake is None else float(declared_brake)
         if batch_size < 1 or n_cav < 0:
             raise ValueError(f"V2VChannel: batch_size must be >= 1 and n_cav >= 0, got {batch_size}, {n_cav}")
         backend = DEFAULT_BACKEND if backend is None else backend
@@ -512,4 +537,11 @@ class V2VChannel:
             lane_change_elapsed=fields["lane_change_elapsed"],
             behaviour=fields["behaviour"].astype(np.int64),
             vision=shared,
+            declared_brake=self.declared_brakes(),
         )
+
+    def declared_brakes(self) -> np.ndarray:
+        """float64 ``(B, C, N_SENDERS)``: the braking bound declared in each held message, NaN where none. [m/s^2]"""
+        present = self._held_sender >= 0
+        value = np.nan if self.declared_brake is None else self.declared_brake
+        return np.where(present, value, np.nan)

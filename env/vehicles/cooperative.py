@@ -9,11 +9,17 @@ The controller tracks the desired speed v0 on a free road and, behind a leader, 
 shield's own safe distance for the current speeds plus a comfort margin and a time gap::
 
     g*(v, v_l)  = S(v, v_l) + m0 + h v                                             [m]
-    S(v, v_l)   = D_s + max(0, v ρ + v² / (2 b_ego) - v_l² / (2 b_other))           [m]
+    S(v, v_l)   = D_s + max(0, v ρ + v² / (2 b_ego) - v_l² / (2 b_l))               [m]
     a_free      = k_v (v0 - v)                                                      [m/s²]
     a_follow    = k_p (gap - g*) + k_d (v_l - v) + k_ff a_l                         [m/s²]
     a_raw       = min(a_free, min over occupied lanes of a_follow)
     a           = clip(a_raw, [a_prev - J dt, a_prev + J dt] ∩ [-b_c, a_c])
+
+b_l is the leader's braking bound as the shield uses it: b_other, or the bound a CAV leader declared in a
+fresh V2V message (its own b_ego, :func:`declared_leader_brake`; Lemma L11 of ``proofs/``). With
+b_other > b_ego (human leaders braking up to 8-9 m/s²) a CAV behind a CAV that declares b_ego follows at
+D_s + v ρ + m0 + h v, while behind an HDV it keeps the b_other gap: CAV platoons close up where mixed
+traffic cannot.
 
 ``S`` is :func:`cavshield.shield.safe_distance.safe_distance` with ``accel = 0`` held for ``duration = ρ``
 (``response_time``): the smallest headway from which cruising for one response time keeps every future
@@ -66,7 +72,7 @@ import numpy as np
 from cavshield.env.neighbours import Neighbours, gather
 from cavshield.env.state import TrafficState
 from cavshield.shield.params import ShieldParams
-from cavshield.shield.safe_distance import safe_distance
+from cavshield.shield.safe_distance import leader_brake_bound, safe_distance
 
 #: Number of V2V sender slots per receiver: the leader in the (own, left, right) lane (as V2VChannel).
 N_SENDER_SLOTS = 3
@@ -159,17 +165,21 @@ class LeaderBroadcast:
         accel: float64, the sender's acceleration in its message (``state.accel`` at the send time: the
             acceleration it applied during the control period before sending). [m/s^2]
         age: float64, time since the message was sent. [s]
+        declared_brake: optional float64, the braking bound declared in the message (the sender's shield's
+            b_ego), NaN where none; None: no message declares a bound. [m/s^2]
     """
 
     sender: np.ndarray
     accel: np.ndarray
     age: np.ndarray
+    declared_brake: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         shape = np.shape(self.sender)
         if len(shape) != 3 or shape[2] != N_SENDER_SLOTS:
             raise ValueError(f"LeaderBroadcast.sender must have shape (B, C, {N_SENDER_SLOTS}), got {shape}")
-        for name in ("accel", "age"):
+        names = ("accel", "age") if self.declared_brake is None else ("accel", "age", "declared_brake")
+        for name in names:
             if np.shape(getattr(self, name)) != shape:
                 raise ValueError(f"LeaderBroadcast.{name} must have shape {shape}, got {np.shape(getattr(self, name))}")
 
@@ -185,17 +195,69 @@ class LeaderBroadcast:
             raise ValueError(f"LeaderBroadcast.from_channel: step_seconds must be > 0, got {step_seconds!r}")
         sender, age, slot, _, _ = channel.links()
         history = channel.history_arrays
+        declared = channel.declared_brakes() if getattr(channel, "declared_brake", None) is not None else None
         if history is None:
-            return cls(sender=np.full(sender.shape, -1), accel=np.zeros(sender.shape), age=np.zeros(sender.shape))
+            none = np.full(sender.shape, np.nan) if declared is not None else None
+            return cls(
+                sender=np.full(sender.shape, -1),
+                accel=np.zeros(sender.shape),
+                age=np.zeros(sender.shape),
+                declared_brake=none,
+            )
         accel_ring = history["accel"]  # (R, B, N)
         batch, n_vehicles = accel_ring.shape[1:]
         flat = (slot * batch + np.arange(batch)[:, None, None]) * n_vehicles + np.maximum(sender, 0)
         accel = np.where(sender >= 0, np.take(accel_ring, flat), 0.0)
-        return cls(sender=sender.copy(), accel=accel, age=age * float(step_seconds))
+        return cls(sender=sender.copy(), accel=accel, age=age * float(step_seconds), declared_brake=declared)
 
 
-def desired_gap(speed: Any, leader_speed: Any, time_gap: Any, params: CooperativeParams) -> Any:
+#: Tolerance of the message-age comparisons (ages are step counts times dt: 3 * 0.1 > 0.3 in floats). [s]
+_AGE_TOLERANCE = 1e-9
+
+
+def declared_leader_brake(
+    state: TrafficState, neighbours: Neighbours, broadcast: LeaderBroadcast | None, params: ShieldParams
+) -> np.ndarray:
+    """float64 ``(B, N, 3)``: the braking bound the leader in the (own, left, right) lane declared, NaN where unusable.
+
+    A declaration counts only if the held message is from that very leader (the current
+    ``neighbours.leader_index`` of the lane, relative to ``state.lane``), the leader and the receiver are
+    valid CAVs, the message is at most ``params.declared_brake_max_age`` old and
+    ``params.use_declared_brake``; anything else -- a stale, lost or other-sender message, an HDV, no
+    V2V -- gives NaN, which :func:`cavshield.shield.safe_distance.leader_brake_bound` turns into b_other.
+    Rows ``C .. N-1`` (no receivers) are NaN. [m/s^2]
+    """
+    out = np.full(state.shape + (N_SENDER_SLOTS,), np.nan)
+    if broadcast is None or broadcast.declared_brake is None or not params.use_declared_brake:
+        return out
+    c = broadcast.sender.shape[1]
+    if c == 0:
+        return out
+    k = neighbours.n_lanes
+    lanes = state.lane[:, :c, None] + np.array([0, -1, 1])
+    exists = (lanes >= 0) & (lanes < k)
+    leader = np.take_along_axis(neighbours.leader_index[:, :c], np.clip(lanes, 0, k - 1), -1)
+    leader = np.where(exists, leader, -1)
+    cav = state.is_cav & state.valid
+    ok = (
+        (broadcast.sender >= 0)
+        & (broadcast.sender == leader)
+        & (broadcast.age <= params.declared_brake_max_age + _AGE_TOLERANCE)
+        & gather(cav, leader, False).astype(bool)
+        & cav[:, :c, None]
+    )
+    out[:, :c] = np.where(ok, broadcast.declared_brake, np.nan)
+    return out
+
+
+def desired_gap(
+    speed: Any, leader_speed: Any, time_gap: Any, params: CooperativeParams, brake_leader: Any = None
+) -> Any:
     """Target headway g* [m] = S(v, v_l) + m0 + h v (module docstring); ``time_gap`` h [s].
+
+    ``brake_leader``: the leader's bound b_l [m/s^2] in S (the shield's own, from a fresh declaration:
+    :func:`declared_leader_brake` through :func:`cavshield.shield.safe_distance.leader_brake_bound`), so
+    that a CAV platoon follows at the gap its shield certifies; None: b_other.
 
     >>> p = CooperativeParams()
     >>> round(float(desired_gap(20.0, 20.0, 0.2, p)), 6)  # D_s + v ρ + m0 + h v = 18.5 + 2 + 1 + 4
@@ -203,7 +265,7 @@ def desired_gap(speed: Any, leader_speed: Any, time_gap: Any, params: Cooperativ
     """
     speed = np.asarray(speed, dtype=np.float64)
     shield = params.shield
-    certified = safe_distance(speed, leader_speed, 0.0 * speed, shield.response_time, shield)
+    certified = safe_distance(speed, leader_speed, 0.0 * speed, shield.response_time, shield, brake_leader=brake_leader)
     return certified + params.comfort_margin + time_gap * speed
 
 
@@ -217,7 +279,13 @@ def cruise_acceleration(speed: Any, desired_speed: Any, params: CooperativeParam
 
 
 def following_acceleration(
-    gap: Any, speed: Any, leader_speed: Any, leader_accel: Any, cooperative: Any, params: CooperativeParams
+    gap: Any,
+    speed: Any,
+    leader_speed: Any,
+    leader_accel: Any,
+    cooperative: Any,
+    params: CooperativeParams,
+    brake_leader: Any = None,
 ) -> Any:
     """Following law a_follow = k_p (gap - g*) + k_d (v_l - v) + k_ff a_l [m/s^2] (unclipped).
 
@@ -229,6 +297,7 @@ def following_acceleration(
         cooperative: bool, a fresh message of this leader is held: h = h_cacc and feed-forward; else
             h = h_acc and no feed-forward.
         params: :class:`CooperativeParams`.
+        brake_leader: the leader's bound b_l in g* (:func:`desired_gap`); None: b_other. [m/s^2]
 
     >>> p = CooperativeParams()
     >>> float(following_acceleration(25.5, 20.0, 20.0, 0.0, True, p))  # steady state: gap = g*
@@ -239,7 +308,7 @@ def following_acceleration(
     present = np.isfinite(gap)
     v_l = np.where(present, leader_speed, 0.0)
     time_gap = np.where(cooperative, params.time_gap_cacc, params.time_gap_acc)
-    error = np.where(present, gap, 0.0) - desired_gap(speed, v_l, time_gap, params)
+    error = np.where(present, gap, 0.0) - desired_gap(speed, v_l, time_gap, params, brake_leader)
     feedforward = np.where(cooperative, params.gain_feedforward * np.asarray(leader_accel, dtype=np.float64), 0.0)
     accel = params.gain_gap * error + params.gain_speed * (v_l - speed) + feedforward
     return np.where(present, accel, np.inf)
@@ -279,6 +348,8 @@ def cooperative_acceleration(
 
     A message is used for the leader in lane k only if its sender is that very leader (the current
     neighbour table's ``leader_index``), it is a CAV, and the message is at most ``max_message_age`` old.
+    A declared braking bound in it shortens the target gap exactly as it loosens the shield
+    (:func:`declared_leader_brake`, with the shield's ``declared_brake_max_age``).
     """
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"cooperative_acceleration: dt must be > 0, got {dt!r}")
@@ -293,6 +364,7 @@ def cooperative_acceleration(
     speed = state.speed
     accel = cruise_acceleration(speed, desired_speed, params)
     changing = state.target_lane != state.lane
+    declared = declared_leader_brake(state, neighbours, broadcast, params.shield)
     for side in (0, 1):
         lane = state.lane if side == 0 else state.target_lane
         lane_c = np.clip(lane, 0, n_lanes - 1)[..., None]
@@ -302,6 +374,7 @@ def cooperative_acceleration(
         leader_speed = gather(speed, leader, 0.0)
         fresh = np.zeros(state.shape, dtype=bool)
         leader_accel = np.zeros(state.shape)
+        leader_declared = np.full(state.shape, np.nan)
         if broadcast is not None and b_shape[1] > 0:
             c = b_shape[1]
             offset = lane[:, :c] - state.lane[:, :c]
@@ -318,7 +391,10 @@ def cooperative_acceleration(
             )
             fresh[:, :c] = ok
             leader_accel[:, :c] = np.where(ok, np.take_along_axis(broadcast.accel, slot, -1)[..., 0], 0.0)
-        follow = following_acceleration(gap, speed, leader_speed, leader_accel, fresh, params)
+            in_range = np.abs(offset) <= 1
+            leader_declared[:, :c] = np.where(in_range, np.take_along_axis(declared[:, :c], slot, -1)[..., 0], np.nan)
+        brake_leader = leader_brake_bound(leader_declared, params.shield)
+        follow = following_acceleration(gap, speed, leader_speed, leader_accel, fresh, params, brake_leader)
         if side == 1:
             follow = np.where(changing, follow, np.inf)
         accel = np.minimum(accel, follow)
