@@ -122,33 +122,65 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--unshielded", action="store_true", help="use the Unshielded pass-through even if the shield is installed"
     )
+    parser.add_argument(
+        "--shield-config",
+        metavar="PATH|paper|realistic",
+        default=None,
+        help="shield configuration: a preset or a .toml/.json file of `cavshield verify`'s format (default paper)",
+    )
+    parser.add_argument(
+        "--no-declared-brake",
+        action="store_true",
+        help="ignore the braking bounds CAV leaders declare over V2V (every leader brakes up to b_other)",
+    )
     parser.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
     parser.add_argument("--csv", metavar="PATH", default=None, help="write the sweep's cells as CSV (--sweep only)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=run_simulate)
 
 
-def _load_shield(force_unshielded: bool, sim_config=None):
-    """(hook, audit function or None, label): the shield if installed, else the Unshielded pass-through."""
+def shield_config_of(args: argparse.Namespace):
+    """The :class:`cavshield.shield.config.ShieldConfig` of ``--shield-config`` and ``--no-declared-brake``."""
+    import dataclasses
+
+    from cavshield.shield.config import load_shield_config
+
+    config = load_shield_config(args.shield_config, flag="--shield-config")
+    if args.no_declared_brake:
+        config = dataclasses.replace(config, shield=dataclasses.replace(config.shield, use_declared_brake=False))
+    return config
+
+
+def _load_shield(force_unshielded: bool, sim_config=None, config=None):
+    """(hook, audit function or None, label): the shield if installed, else the Unshielded pass-through.
+
+    The audit is ``audit(state, neighbours, output, broadcast)``: with the broadcast's declared leader bounds.
+    """
     from cavshield.env.safety.hook import Unshielded
 
     if not force_unshielded:
         try:
-            from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+            from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, declared_leader_brake
         except ModuleNotFoundError as error:
             if error.name != "cavshield.env.safety.proven_shield":
                 raise
         else:
-            from cavshield.shield.params import ShieldParams
+            from cavshield.shield.config import ShieldConfig
 
-            params = ShieldParams()
-            hook = ShieldedHook(params, sim_config=sim_config)
+            config = ShieldConfig() if config is None else config
+            params = config.shield
+            hook = ShieldedHook(params, config.bounds, sim_config=sim_config)
             return (
                 hook,
-                (lambda s, nb, out: audit_executed_actions(s, nb, out, params)),
+                (
+                    lambda s, nb, out, bc=None: audit_executed_actions(
+                        s, nb, out, params, declared_leader_brake(s, nb, bc, params)
+                    )
+                ),
                 "shielded (cavshield.env.safety.proven_shield.ShieldedHook)",
             )
-    return Unshielded(), None, "UNSHIELDED"
+    brake_max = 6.0 if config is None else config.shield.brake_ego
+    return Unshielded(brake_max=brake_max), None, "UNSHIELDED"
 
 
 def _json_value(value):
@@ -190,6 +222,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
     from cavshield.env.metrics import COMFORT_THRESHOLD
     from cavshield.env.sweep import SweepConfig, report, run_sweep, write_outputs
+    from cavshield.env.vehicles.cooperative import CooperativeParams
 
     ratios = _parse_sweep(args.sweep)
     densities = _float_list("--density", "0.3,0.6,0.9" if args.density is None else args.density)
@@ -213,6 +246,9 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     threshold = COMFORT_THRESHOLD if args.comfort_threshold is None else args.comfort_threshold
     if not (math.isfinite(threshold) and threshold > 0):
         raise ValueError(f"--comfort-threshold must be > 0, got {threshold}")
+    shield = shield_config_of(args)
+    if not shield.bounds.is_zero:
+        raise ValueError("--shield-config: a sweep runs on the exact state; its uncertainty bounds must be 0")
     config = SweepConfig(
         cav_ratios=ratios,
         densities=densities,
@@ -224,6 +260,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         n_lanes=args.lanes,
         cav_lanes=args.cav_lanes or "mobil",
         comfort_threshold=threshold,
+        shield=shield.shield,
+        cooperative=CooperativeParams(shield=shield.shield),
     )
     with tqdm(
         total=steps * len(config.controllers), desc="sweep", unit="step", disable=args.no_progress, file=sys.stderr
@@ -284,29 +322,42 @@ def run_simulate(args: argparse.Namespace) -> int:
     if not math.isfinite(weight):
         raise ValueError(f"--reward-weight must be finite, got {weight}")
     cooperative = args.cav_controller == "cooperative"
+    shield = shield_config_of(args)
     try:
         freeway = FreewayConfig(
-            n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.lanes
+            n_vehicles=args.n_vehicles,
+            cav_ratio=args.cav_ratio,
+            density=args.density,
+            n_lanes=args.lanes,
+            shield=shield.shield,
         )
         sim = SimConfig(
             n_lanes=args.lanes,
             hard_brake_rate=args.hard_brake_rate,
-            cav_controller=CooperativeParams() if cooperative else IDMParams(),
+            cav_controller=CooperativeParams(shield=shield.shield) if cooperative else IDMParams(),
         )
     except ValueError as error:  # a cross-field check (density too high for N, hard-brake rate × dt > 1)
         raise ValueError(flag_message(str(error))) from None
-    hook, audit, label = _load_shield(args.unshielded, sim)
+    hook, audit, label = _load_shield(args.unshielded, sim, shield)
     rng = np.random.default_rng(args.seed)
     state = initial_state(freeway, args.batch, rng)
     proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0) unless --cav-lanes mobil
     lanes = args.cav_lanes or "keep"
-    channel = V2VChannel(V2VConfig(), args.batch, freeway.n_vehicles) if cooperative else None
+    shielded = label != "UNSHIELDED"
+    declared = shield.shield.brake_ego if shielded else None  # a CAV declares the b_ego its shield keeps
+    channel = (
+        V2VChannel(V2VConfig(), args.batch, freeway.n_vehicles, declared_brake=declared)
+        if cooperative or shielded
+        else None
+    )
     accumulator = EpisodeAccumulator(args.batch, freeway.n_vehicles)
     print(
         f"cavshield simulate: {args.scenario}, N={freeway.n_vehicles} ({freeway.n_cav} CAVs), "
         f"rho={freeway.density} veh/10 m, ring {freeway.road_length:.1f} m, {freeway.n_lanes} lanes, "
         f"batch {args.batch}, {args.steps} steps of {sim.dt} s, seed {args.seed}, CAV hook: {label}, "
-        f"CAV controller: {args.cav_controller}, CAV lanes: {lanes}"
+        f"CAV controller: {args.cav_controller}, CAV lanes: {lanes}, shield config: {args.shield_config or 'paper'} "
+        f"(b_ego {shield.shield.brake_ego:g}, b_other {shield.shield.brake_other:g} m/s^2, declared leader bounds "
+        f"{'used' if shield.shield.use_declared_brake else 'not used'})"
     )
     if label == "UNSHIELDED":
         print("WARNING: UNSHIELDED run - CAV actions are not checked by any shield (no safety claim).")
@@ -330,7 +381,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         neighbours = info.neighbours_after
         if channel is not None:
             channel.step(state, neighbours, rng)
-        unsafe = audit(before, info.neighbours, info.shield_output).unsafe if audit is not None else None
+        unsafe = audit(before, info.neighbours, info.shield_output, broadcast).unsafe if audit is not None else None
         accumulator.add(
             step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight),
             collided=info.collision,

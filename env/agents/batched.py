@@ -115,6 +115,7 @@ class SensingAndV2V:
         lane_width: float,
         road: Any | None = None,
         feature_source: FeatureSource | None = None,
+        declared_brake: float | None = None,
     ) -> None:
         self.config = config
         self.n_cav = int(n_cav)
@@ -123,7 +124,7 @@ class SensingAndV2V:
         self.lane_width = float(lane_width)
         self.road = road
         self.feature_source = OracleFeatures(config.sensors) if feature_source is None else feature_source
-        self.channel = V2VChannel(config.v2v, batch_size, n_cav, road=road)
+        self.channel = V2VChannel(config.v2v, batch_size, n_cav, road=road, declared_brake=declared_brake)
         self._cache: dict[int, Any] = {}
         self._pending_merge: tuple[int, Any, np.ndarray] | None = None
         self._rng: np.random.Generator | None = None
@@ -241,6 +242,7 @@ class BatchedEnv:
         shield_params: ShieldParams | None = None,
         feature_source: FeatureSource | None = None,
         road: Any | None = None,
+        shield_config: Any = None,
     ) -> None:
         """Build the environment.
 
@@ -262,6 +264,14 @@ class BatchedEnv:
             feature_source: processed-vision source (default :class:`cavshield.env.sensing.v2v.OracleFeatures` with
                 ``observation.sensors``).
             road: road map for the sensors' geometry (default: straight ring, the freeway scenario).
+            shield_config: the shield configuration (:mod:`cavshield.shield.config`): a preset name
+                (``"paper"``, ``"realistic"``), a ``.toml`` / ``.json`` file of ``cavshield verify``'s format,
+                or a :class:`cavshield.shield.config.ShieldConfig`; its parameters replace ``shield_params``
+                (give one of the two) and its uncertainty bounds widen the shield's boxes (the larger of
+                them and the sensors' error bounds). Stored as ``self.shield_config``.
+
+        Every CAV declares its shield's b_ego in its V2V messages; with ``shielded`` the shield (and the
+        audit) use a fresh declaration of a CAV leader in place of b_other (``use_declared_brake``).
         """
         if not isinstance(freeway, FreewayConfig) or not isinstance(sim, SimConfig):
             raise ValueError("BatchedEnv: freeway must be a FreewayConfig and sim a SimConfig")
@@ -294,6 +304,14 @@ class BatchedEnv:
                 f"BatchedEnv: observation.v2v.period_steps ({observation.v2v.period_steps}) must "
                 f"divide the decision period's {sim.decision_steps} control steps"
             )
+        from cavshield.shield.config import ShieldConfig, load_shield_config
+
+        if shield_config is not None:
+            if shield_params is not None:
+                raise ValueError("BatchedEnv: give shield_params or shield_config, not both")
+            if not isinstance(shield_config, ShieldConfig):
+                shield_config = load_shield_config(shield_config, flag="BatchedEnv.shield_config")
+            shield_params = shield_config.shield
         params = freeway.shield if shield_params is None else shield_params
         if not isinstance(params, ShieldParams):
             raise ValueError(f"BatchedEnv.shield_params must be ShieldParams, got {params!r}")
@@ -315,6 +333,7 @@ class BatchedEnv:
         self.terminate_on_collision = bool(terminate_on_collision)
         self.collision_penalty = float(collision_penalty)
         self.shield_params = params
+        self.shield_config = ShieldConfig(shield=params) if shield_config is None else shield_config
         self.n_agents = freeway.n_cav
         self.obs_size = observation.obs_size
         self.n_vehicles = freeway.n_vehicles
@@ -325,11 +344,16 @@ class BatchedEnv:
 
             sensors = observation.sensors
             self._noisy_shield = sensors.noisy
+            configured = self.shield_config.bounds
+            self._shield_bounds = configured
             if sensors.noisy:  # the shield measures its neighbours within the own sensors' error bounds
                 self._shield_bounds = UncertaintyBounds(
-                    position_error=sensors.distance_error_bound, speed_error=sensors.speed_error_bound
+                    position_error=max(sensors.distance_error_bound, configured.position_error),
+                    speed_error=max(sensors.speed_error_bound, configured.speed_error),
+                    message_age=configured.message_age,
                 )
-            self.hook = ShieldedHook(params, sim_config=sim)  # replaced by a seeded noisy hook in reset()
+            # replaced by a seeded noisy hook in reset()
+            self.hook = ShieldedHook(params, self._shield_bounds, sim_config=sim)
         else:
             self.hook = Unshielded(brake_max=params.brake_ego, accel_max=params.accel_max)
         self.layer = SensingAndV2V(
@@ -341,6 +365,7 @@ class BatchedEnv:
             sim.lane_width,
             road=road,
             feature_source=feature_source,
+            declared_brake=params.brake_ego if self.shielded else None,  # only a shielded CAV can keep it
         )
         self._rng = np.random.default_rng(seed)
         self._state: TrafficState | None = None
@@ -390,7 +415,7 @@ class BatchedEnv:
 
     def step(self, actions: Any) -> tuple[AgentObs, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Advance every episode by one decision period (module docstring)."""
-        from cavshield.env.safety.proven_shield import audit_executed_actions
+        from cavshield.env.safety.proven_shield import audit_executed_actions, declared_leader_brake
 
         if self._state is None:
             raise RuntimeError("BatchedEnv.step: call reset() first")
@@ -414,10 +439,12 @@ class BatchedEnv:
         comfort_sum = np.zeros(b)
         min_headway = np.full(b, np.inf)
         # A cooperative CAV controller reads its leaders' accelerations from the V2V channel (feed-forward).
+        # The shield reads the leaders' declared braking bounds from it (ShieldedHook.accepts_broadcast).
         cooperative = isinstance(self.sim.cav_controller, CooperativeParams)
+        with_broadcast = cooperative or self.shielded
         for k in range(n_control):
             broadcast = (
-                LeaderBroadcast.from_channel(self.layer.channel, self.sim.dt * comm_period) if cooperative else None
+                LeaderBroadcast.from_channel(self.layer.channel, self.sim.dt * comm_period) if with_broadcast else None
             )
             new_state, info = simulator_step(
                 state, proposed, self.sim, rng, self.hook, neighbours=neighbours, broadcast=broadcast
@@ -425,7 +452,8 @@ class BatchedEnv:
             executed_out = ShieldOutput(
                 behaviour=info.behaviour, accel=info.accel, changed=info.changed, emergency=info.emergency
             )
-            audit = audit_executed_actions(state, info.neighbours, executed_out, self.shield_params)
+            declared = declared_leader_brake(state, info.neighbours, broadcast, self.shield_params)
+            audit = audit_executed_actions(state, info.neighbours, executed_out, self.shield_params, declared)
             unsafe += audit.unsafe[:, :c]
             cut_in += audit.cut_in[:, :c]
             if k == 0:

@@ -20,6 +20,8 @@ One ``step`` is one decision period (1 s = 10 control steps of 0.1 s); the shiel
 control step. The environment wraps the same core as :class:`cavshield.env.agents.batched.BatchedEnv` with batch size
 1 (auto-reset disabled: when the episode ends every agent leaves, and the final observations are
 returned). Agent dicts exist only at this boundary; inside, everything stays arrays.
+Keyword arguments go to the core, e.g. ``parallel_env(shield_config="realistic")`` (a preset or a file of
+``cavshield verify``'s format: the shield configuration the CAVs run under).
 
 Seeding: ``reset(seed=s)`` re-creates the generator as ``np.random.default_rng(s)``; ``reset()``
 without a seed continues the current generator. ``infos[agent]`` holds the agent's executed

@@ -59,3 +59,11 @@ def test_render_mode_rejected():
     """Asking for a render mode that does not exist is a clear error."""
     with pytest.raises(ValueError, match="render_mode"):
         CavHighwayEnv(render_mode="human", **TINY)
+
+
+def test_shield_config_parameter_reaches_the_shield():
+    """parallel_env(shield_config="realistic") runs its CAVs under b_other = 9 (a core keyword argument)."""
+    env = parallel_env(freeway=FreewayConfig(n_vehicles=10, density=0.3), shield_config="realistic")
+    env.reset(seed=1)
+    assert env.core.shield_params.brake_other == 9.0 and env.core.hook.params.brake_other == 9.0
+    env.step({agent: 0 for agent in env.agents})
