@@ -127,6 +127,7 @@ RESUME_FIXED_FIELDS = (
     "selection_weight",
     "selection_reference",
     "selection_margin",
+    "shield_config_values",
     "learning_rate",
     "gamma",
     "tau",

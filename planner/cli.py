@@ -42,7 +42,7 @@ COMMON_FIELDS = (
     "torch_threads",
 )
 #: ``Args`` fields set from the environment at run time, not flags.
-COMPUTED_FIELDS = ("n_agents", "obs_size")
+COMPUTED_FIELDS = ("n_agents", "obs_size", "shield_config_values")
 #: Configuration fields behind the ``train`` and ``evaluate`` flags that are not fields of ``Args`` or
 #: ``EvalConfig`` (the simulator's own checks name them).
 SCENARIO_FLAGS = {
@@ -155,6 +155,18 @@ def register(subparsers) -> None:
         action=argparse.BooleanOptionalAction,
         help="force the shield on/off (default: on, except for a maddpg checkpoint)",
     )
+    evaluate.add_argument(
+        "--shield-config",
+        default=None,
+        metavar="PATH|paper|realistic",
+        help="shield configuration (default: the checkpoint's; paper for the baselines); a checkpoint trained "
+        "under another one is refused unless --allow-shield-config-mismatch",
+    )
+    evaluate.add_argument(
+        "--allow-shield-config-mismatch",
+        action="store_true",
+        help="evaluate a checkpoint under a --shield-config other than the one it was trained with",
+    )
     evaluate.add_argument("--json", default=None, metavar="PATH", help="also write the metrics as JSON")
     evaluate.set_defaults(func=run_evaluate)
 
@@ -186,6 +198,8 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
             num_envs=namespace.num_envs,
             seed=namespace.seed,
             shielded=namespace.shielded,
+            shield_config=namespace.shield_config,
+            allow_shield_config_mismatch=namespace.allow_shield_config_mismatch,
         )
         metrics = evaluate(config)
     except ValueError as error:

@@ -30,7 +30,22 @@ TASK_DEFAULTS: dict[str, Any] = {
     "time_feature": True,
     "steps": 60,
     "num_envs": 16,
+    "shield_config": None,
+    "shield_config_values": None,
 }
+#: File of a run directory holding its resolved shield configuration (JSON, the configuration-file keys).
+SHIELD_CONFIG_FILE = "shield_config.json"
+
+
+def resolved_shield_config(args: Any):
+    """The :class:`cavshield.shield.config.ShieldConfig` of a run: its stored values (a checkpoint's
+    ``shield_config_values``) if any, else its ``shield_config`` spec (a preset or a file; None: paper)."""
+    from cavshield.shield.config import load_shield_config, shield_config_from_mapping
+
+    values = getattr(args, "shield_config_values", None)
+    if values:
+        return shield_config_from_mapping(values, source="the run's shield_config_values")[0]
+    return load_shield_config(getattr(args, "shield_config", None), flag="--shield-config")
 
 
 def task_args(saved_args: dict[str, Any], **overrides: Any) -> SimpleNamespace:
@@ -51,8 +66,13 @@ def make_env(args: Any, batch_size: int | None = None, seed: int | None = None, 
     from cavshield.env.sensing.observation import ObservationConfig
     from cavshield.env.simulator import SimConfig
 
+    shield = resolved_shield_config(args)
     freeway = FreewayConfig(
-        n_vehicles=args.n_vehicles, cav_ratio=args.cav_ratio, density=args.density, n_lanes=args.n_lanes
+        n_vehicles=args.n_vehicles,
+        cav_ratio=args.cav_ratio,
+        density=args.density,
+        n_lanes=args.n_lanes,
+        shield=shield.shield,
     )
     sim = SimConfig(decision_period=args.decision_period, n_lanes=args.n_lanes)
     kwargs: dict[str, Any] = dict(
@@ -65,6 +85,7 @@ def make_env(args: Any, batch_size: int | None = None, seed: int | None = None, 
         episode_steps=args.steps,
         terminate_on_collision=args.terminate_on_collision,
         collision_penalty=args.collision_penalty,
+        shield_config=shield,
     )
     if args.reward_weight is not None:
         kwargs["reward_weight"] = args.reward_weight

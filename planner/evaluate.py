@@ -137,6 +137,11 @@ class EvalConfig:
     """Scenario seed (the same for every policy, so comparisons are paired)."""
     shielded: bool | None = None
     """Override: run with / without Φ (None: safe-ac and baselines shielded, maddpg not)."""
+    shield_config: str | None = None
+    """Shield configuration (a preset or a file, :mod:`cavshield.shield.config`); None = the checkpoint's
+    (``paper`` for the baselines and for checkpoints that predate stored configurations)."""
+    allow_shield_config_mismatch: bool = False
+    """Evaluate a checkpoint under a ``shield_config`` that differs from the one it was trained with."""
 
     def __post_init__(self) -> None:
         for name in ("episodes", "steps", "num_envs"):
@@ -184,6 +189,21 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
     if algo in BASELINES or algo == "rule":
         overrides["algo"] = "safe-ac"
     shielded = config.shielded if config.shielded is not None else algo != "maddpg"
+    if config.shield_config is not None:
+        from cavshield.planner.environments import resolved_shield_config
+        from cavshield.shield.config import load_shield_config
+
+        wanted = load_shield_config(config.shield_config, flag="--shield-config")
+        if policy is not None:
+            trained = resolved_shield_config(task_args(saved_args))
+            differences = wanted.differences(trained)
+            if differences and not config.allow_shield_config_mismatch:
+                raise ValueError(
+                    f"EvalConfig.shield_config: {config.shield_config!r} differs from the shield configuration "
+                    f"checkpoint {config.policy!r} was trained with ({'; '.join(differences)}; --shield-config "
+                    "first, the checkpoint's second); pass --allow-shield-config-mismatch to evaluate anyway"
+                )
+        overrides["shield_config_values"] = wanted.to_dict()
     args = task_args(saved_args, **overrides, shielded=shielded)
     env = (env_factory or make_env)(args, batch_size=config.num_envs, seed=config.seed, shielded=shielded)
     n_agents, obs_size = int(env.n_agents), int(env.obs_size)

@@ -39,7 +39,14 @@ from typing import Any
 import numpy as np
 
 from cavshield.planner.checkpoint import CHECKPOINT_FILE, load_training_state, save_checkpoint
-from cavshield.planner.environments import check_task, episode_seed, extra_features, make_env
+from cavshield.planner.environments import (
+    SHIELD_CONFIG_FILE,
+    check_task,
+    episode_seed,
+    extra_features,
+    make_env,
+    resolved_shield_config,
+)
 from cavshield.planner.exploration import linear_schedule, select_actions
 from cavshield.planner.incentive_features import policy_features
 from cavshield.planner.learner import Learner, reward_baseline, windows_per_batch
@@ -90,6 +97,10 @@ class Args:
     """Lanes of the freeway."""
     decision_period: float = 1.0  # [s]
     """Time between behaviour decisions (the shield runs every 0.1 s control step inside it)."""
+    shield_config: str | None = None
+    """Shield configuration: a preset (``paper``, ``realistic``) or a .toml/.json file of ``cavshield verify``'s
+    format (:mod:`cavshield.shield.config`); None = ``paper``. Resolved once, stored in the run directory
+    (``shield_config.json``) and in every checkpoint; ``cavshield evaluate`` refuses a different one."""
     reward_weight: float | None = 1.0
     """w in r = w·v̄ + c̄ [s/m]; None keeps the environment's default (0.1). With 0.1 a lane change's comfort
     cost outweighs any speed gain within γ = 0.9's horizon, so training collapses to always-KL."""
@@ -283,6 +294,8 @@ class Args:
     """Number of CAV slots C (from the environment)."""
     obs_size: int = 0
     """Observation features per CAV F (from the environment)."""
+    shield_config_values: dict | None = None
+    """The resolved shield configuration (``ShieldConfig.to_dict()`` of ``shield_config``)."""
 
     def __post_init__(self) -> None:
         """Check every field; a bad value raises ``ValueError`` naming it (``Args.<field>``)."""
@@ -423,6 +436,8 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     torch.manual_seed(args.seed)
 
     # ---- environment -------------------------------------------------------------------------------------
+    args.shield_config_values = resolved_shield_config(args).to_dict()
+    write_text_atomic(run_dir / SHIELD_CONFIG_FILE, json.dumps(args.shield_config_values, indent=2) + "\n")
     env = (env_factory or make_env)(args)
     args.n_agents, args.obs_size = int(env.n_agents), int(env.obs_size) + extra_features(args)
     check_task(args, env)

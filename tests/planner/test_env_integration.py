@@ -1,5 +1,6 @@
 """The planner on the real batched simulator (cavshield.env.agents.batched.BatchedEnv): audit, baselines, CLI smoke tests."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -228,3 +229,43 @@ def test_speed_gain_baseline_gets_the_evaluation_horizon(tmp_path):
         == 0
     )
     assert json.loads(out.read_text())["average_velocity_mps"] == metrics["average_velocity_mps"]
+
+
+def test_shield_config_is_stored_and_a_mismatch_is_refused(tmp_path):
+    """A run trained with --shield-config realistic stores it (run dir and checkpoint); evaluating it under
+    paper raises ValueError naming both and the differing key, unless the mismatch is allowed; evaluating
+    it without --shield-config uses the stored one."""
+    main(tiny(tmp_path, "realistic", shield_config="realistic"), None)
+    stored = json.loads((tmp_path / "realistic" / "shield_config.json").read_text())
+    assert stored["brake_other"] == 9.0 and stored["brake_ego"] == 6.0
+    saved = load_checkpoint(tmp_path / "realistic" / "checkpoint.pt")
+    assert saved["args"]["shield_config_values"] == stored
+    policy = str(tmp_path / "realistic")
+    config = EvalConfig(policy=policy, episodes=1, steps=3, num_envs=1)
+    with pytest.raises(ValueError, match=r"'paper' differs.*brake_other: 6\.0 != 9\.0"):
+        evaluate(dataclasses.replace(config, shield_config="paper"))
+    allowed = evaluate(dataclasses.replace(config, shield_config="paper", allow_shield_config_mismatch=True))
+    same = evaluate(dataclasses.replace(config, shield_config="realistic"))
+    default = evaluate(config)
+    assert allowed["unsafe_actions"] == 0
+    assert same["per_episode_velocity_mps"] == default["per_episode_velocity_mps"]
+
+
+def test_batched_env_takes_a_shield_config(tmp_path):
+    """BatchedEnv(shield_config=...) accepts a preset name or a verify-format file, refuses it together with
+    shield_params, and its CAV channel declares the configured b_ego."""
+    from cavshield.env.agents.batched import BatchedEnv
+    from cavshield.env.scenarios.freeway import FreewayConfig
+    from cavshield.shield.params import ShieldParams
+
+    path = tmp_path / "c.toml"
+    path.write_text('preset = "realistic"\nmin_headway = 20.0\n[grid]\nn_speed = 11\n')
+    fw = FreewayConfig(n_vehicles=10, density=0.3)
+    env = BatchedEnv(freeway=fw, shield_config=path)
+    assert env.shield_params.brake_other == 9.0 and env.shield_params.min_headway == 20.0
+    assert env.layer.channel.declared_brake == 6.0
+    assert BatchedEnv(freeway=fw, shield_config="realistic").shield_config.shield.brake_other == 9.0
+    with pytest.raises(ValueError, match="shield_params or shield_config"):
+        BatchedEnv(freeway=fw, shield_config="paper", shield_params=ShieldParams())
+    with pytest.raises(ValueError, match="BatchedEnv.shield_config"):
+        BatchedEnv(freeway=fw, shield_config=tmp_path / "missing.toml")
