@@ -7,6 +7,7 @@ object that has them: a ``cavshield.planner.train_maddpg.Args``, or :func:`task_
 
 from __future__ import annotations
 
+import json
 from types import SimpleNamespace
 from typing import Any
 
@@ -39,12 +40,12 @@ SHIELD_CONFIG_FILE = "shield_config.json"
 
 def resolved_shield_config(args: Any):
     """The :class:`cavshield.shield.config.ShieldConfig` of a run: its stored values (a checkpoint's
-    ``shield_config_values``) if any, else its ``shield_config`` spec (a preset or a file; None: paper)."""
+    ``shield_config_values``, JSON) if any, else its ``shield_config`` spec (a preset or a file; None: paper)."""
     from cavshield.shield.config import load_shield_config, shield_config_from_mapping
 
     values = getattr(args, "shield_config_values", None)
     if values:
-        return shield_config_from_mapping(values, source="the run's shield_config_values")[0]
+        return shield_config_from_mapping(json.loads(values), source="the run's shield_config_values")[0]
     return load_shield_config(getattr(args, "shield_config", None), flag="--shield-config")
 
 

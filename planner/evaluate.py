@@ -203,7 +203,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
                     f"checkpoint {config.policy!r} was trained with ({'; '.join(differences)}; --shield-config "
                     "first, the checkpoint's second); pass --allow-shield-config-mismatch to evaluate anyway"
                 )
-        overrides["shield_config_values"] = wanted.to_dict()
+        overrides["shield_config_values"] = json.dumps(wanted.to_dict(), sort_keys=True)
     args = task_args(saved_args, **overrides, shielded=shielded)
     env = (env_factory or make_env)(args, batch_size=config.num_envs, seed=config.seed, shielded=shielded)
     n_agents, obs_size = int(env.n_agents), int(env.obs_size)

@@ -294,8 +294,9 @@ class Args:
     """Number of CAV slots C (from the environment)."""
     obs_size: int = 0
     """Observation features per CAV F (from the environment)."""
-    shield_config_values: dict | None = None
-    """The resolved shield configuration (``ShieldConfig.to_dict()`` of ``shield_config``)."""
+    shield_config_values: str | None = None
+    """The resolved shield configuration: JSON of ``ShieldConfig.to_dict()`` of ``shield_config`` (a string, so
+    that a checkpoint's ``args`` hold plain values only)."""
 
     def __post_init__(self) -> None:
         """Check every field; a bad value raises ``ValueError`` naming it (``Args.<field>``)."""
@@ -436,8 +437,8 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     torch.manual_seed(args.seed)
 
     # ---- environment -------------------------------------------------------------------------------------
-    args.shield_config_values = resolved_shield_config(args).to_dict()
-    write_text_atomic(run_dir / SHIELD_CONFIG_FILE, json.dumps(args.shield_config_values, indent=2) + "\n")
+    args.shield_config_values = json.dumps(resolved_shield_config(args).to_dict(), sort_keys=True)
+    write_text_atomic(run_dir / SHIELD_CONFIG_FILE, json.dumps(json.loads(args.shield_config_values), indent=2) + "\n")
     env = (env_factory or make_env)(args)
     args.n_agents, args.obs_size = int(env.n_agents), int(env.obs_size) + extra_features(args)
     check_task(args, env)

@@ -85,3 +85,23 @@ def test_sweep_bad_flags_name_the_flag():
         result = run_cli(*args, "--no-progress")
         assert result.returncode == 2, args
         assert flag in result.stderr, (args, result.stderr)
+
+
+def test_shield_config_flag_reaches_the_run_and_the_sweep(tmp_path):
+    """--shield-config realistic runs under b_other = 9 (printed; the sweep's JSON records it), a
+    verify-format file is accepted as it is, --no-declared-brake is recorded, and a bad spec names the flag."""
+    result = run_cli("--shield-config", "realistic", "--steps", "10", "--no-progress")
+    assert result.returncode == 0, result.stderr
+    assert "b_other 9 m/s^2, declared leader bounds used" in result.stdout
+    path = tmp_path / "c.toml"
+    path.write_text('preset = "realistic"\n[grid]\nn_speed = 11\n')
+    out = tmp_path / "s.json"
+    result = run_cli(
+        "--sweep", "cav_ratio=1", "--density", "0.9", "--episodes", "1", "--steps", "10",
+        "--shield-config", str(path), "--no-declared-brake", "--json", str(out), "--no-progress",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    shield = json.loads(out.read_text())["config"]["shield"]
+    assert shield["brake_other"] == 9.0 and shield["use_declared_brake"] is False
+    bad = run_cli("--shield-config", str(tmp_path / "missing.toml"), "--steps", "1", "--no-progress")
+    assert bad.returncode == 2 and "--shield-config" in bad.stderr

@@ -239,7 +239,7 @@ def test_shield_config_is_stored_and_a_mismatch_is_refused(tmp_path):
     stored = json.loads((tmp_path / "realistic" / "shield_config.json").read_text())
     assert stored["brake_other"] == 9.0 and stored["brake_ego"] == 6.0
     saved = load_checkpoint(tmp_path / "realistic" / "checkpoint.pt")
-    assert saved["args"]["shield_config_values"] == stored
+    assert json.loads(saved["args"]["shield_config_values"]) == stored
     policy = str(tmp_path / "realistic")
     config = EvalConfig(policy=policy, episodes=1, steps=3, num_envs=1)
     with pytest.raises(ValueError, match=r"'paper' differs.*brake_other: 6\.0 != 9\.0"):
