@@ -268,7 +268,9 @@ class BatchedEnv:
                 (``"paper"``, ``"realistic"``), a ``.toml`` / ``.json`` file of ``cavshield verify``'s format,
                 or a :class:`cavshield.shield.config.ShieldConfig`; its parameters replace ``shield_params``
                 (give one of the two) and its uncertainty bounds widen the shield's boxes (the larger of
-                them and the sensors' error bounds). Stored as ``self.shield_config``.
+                them and the sensors' error bounds). Stored as ``self.shield_config``. The initial states are
+                placed inside ``freeway.shield``'s invariant: give ``FreewayConfig(shield=...)`` the same
+                parameters (``cavshield.planner.environments.make_env`` does).
 
         Every CAV declares its shield's b_ego in its V2V messages; with ``shielded`` the shield (and the
         audit) use a fresh declaration of a CAV leader in place of b_other (``use_declared_brake``).

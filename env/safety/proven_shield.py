@@ -179,6 +179,8 @@ class ShieldedHook:
             default as ``docs/design.md`` asks). Rule 1 already exhibits a verified plan (braking at -b_normal), so
             the MPC never rejects what rules 1-3 accept (tested); it adds the planned trajectory at ~1 ms per
             change (measured: +15-35 % per batched env step under random proposals). ``mpc=False`` skips it.
+            The MPC plans against b_other for every leader, so with a declared bound b_l < b_other it may
+            reject a change that rules 1-3 accept with b_l (conservative: the change is not taken).
         noise_seed: perturb the measurements within the bounds (see the module docstring).
 
     The attribute ``last`` holds the :class:`cavshield.shield.priority.SceneDecision` of the latest call (diagnostics).
