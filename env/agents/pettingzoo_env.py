@@ -22,6 +22,8 @@ control step. The environment wraps the same core as :class:`cavshield.env.agent
 returned). Agent dicts exist only at this boundary; inside, everything stays arrays. The scenario is
 the core's: ``parallel_env(scenario="lane-drop")`` (any name of :mod:`cavshield.env.scenarios.registry`)
 or ``parallel_env(freeway=LaneDropConfig(...))``.
+Keyword arguments go to the core, e.g. ``parallel_env(shield_config="realistic")`` (a preset or a file of
+``cavshield verify``'s format: the shield configuration the CAVs run under).
 
 Seeding: ``reset(seed=s)`` re-creates the generator as ``np.random.default_rng(s)``; ``reset()``
 without a seed continues the current generator. ``infos[agent]`` holds the agent's executed
