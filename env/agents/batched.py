@@ -412,6 +412,13 @@ class BatchedEnv:
             raise RuntimeError("BatchedEnv.state: call reset() first")
         return self._state
 
+    @property
+    def neighbours(self) -> Neighbours:
+        """Neighbour table of :attr:`state` (the renderer's V2V links and detections read it)."""
+        if self._neighbours is None:
+            raise RuntimeError("BatchedEnv.neighbours: call reset() first")
+        return self._neighbours
+
     def reset(self, seed: int | None = None) -> AgentObs:
         """Start ``B`` new episodes (reseeding the generator when ``seed`` is given)."""
         if seed is not None:

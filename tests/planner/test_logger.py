@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import os
-import sys
 
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))
-from fake_env import factory  # noqa: E402
-from test_train_maddpg import tiny  # noqa: E402
-
-from cavshield.planner.logger import TENSORBOARD_DIR, ScalarLogger, read_scalars  # noqa: E402
-from cavshield.planner.train_maddpg import main  # noqa: E402
+from cavshield.planner.logger import TENSORBOARD_DIR, ScalarLogger, read_scalars
+from cavshield.planner.train_maddpg import main
+from tests.planner.fake_env import factory
+from tests.planner.test_train_maddpg import tiny
 
 
 def _event_files(folder):
@@ -43,7 +40,7 @@ def test_train_cli_has_the_tensorboard_flag():
     """The train parser accepts --tensorboard / --no-tensorboard."""
     import argparse
 
-    from cavshield.planner.train_maddpg import add_arguments, args_from_namespace
+    from cavshield.planner.cli import add_arguments, args_from_namespace
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)

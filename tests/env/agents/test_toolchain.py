@@ -47,7 +47,8 @@ def test_pickled_shielded_env_continues_the_same_run():
 
 def test_supersuit_vectorisation_across_processes():
     """supersuit's pettingzoo_env_to_vec_env_v1 + concat_vec_envs_v1 run the shielded env in 2 processes."""
-    ss = pytest.importorskip("supersuit")
+    import supersuit as ss
+
     vec = ss.pettingzoo_env_to_vec_env_v1(parallel_env(**TINY))
     vec = ss.concat_vec_envs_v1(vec, 2, num_cpus=2, base_class="gymnasium")
     try:
