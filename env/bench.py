@@ -13,7 +13,9 @@
    information, once per decision (``V2VConfig.period_steps = 10``); and the full model with the
    shield (``cavshield.env.safety.proven_shield.ShieldedHook`` + ground-truth audit) when installed;
 4. peak traced memory (``tracemalloc``: numpy registers its buffers) of the full model stepping at
-   batch 1024 x 30.
+   batch 1024 x 30;
+5. V2V authentication (:mod:`cavshield.env.sensing.authentication`): Ed25519 sign / verify / certificate
+   check per message, and the authenticated channel step against the plain one in the same run.
 
 Figures are medians over ``--repeats`` timed windows (wall clock, ``time.perf_counter``); CPU time
 (``time.process_time``) is printed too because the benchmark machine may be shared. A vehicle-step is
@@ -265,6 +267,16 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
         f"({best['cpu_vehicle_steps_per_s']:,.0f})"
     )
     print(f"    peak memory < 1 GiB: {verdict(tg['peak_memory_below_1GiB'])} ({mem['peak_mib']:.1f} MiB)")
+    if _module_available("cryptography"):  # V2V authentication (cavshield.env.sensing.authentication)
+        from cavshield.env.sensing.authentication import channel_cost, crypto_cost
+
+        auth = {**crypto_cost(50 if quick else 500), **channel_cost(16 if quick else 64, 5 if quick else 20)}
+        results["v2v_authentication"] = auth
+        print(
+            f"  V2V Ed25519 per message (CPU): sign {auth['sign_us']:.1f} us, verify {auth['verify_us']:.1f} us, "
+            f"certificate {auth['certificate_us']:.1f} us; channel step with authentication "
+            f"{auth['ratio']:.1f}x the plain one ({auth['messages_per_step']:.0f} messages/step)"
+        )
     from cavshield.env.neighbours import DEFAULT_BACKEND
 
     results["kernels"] = DEFAULT_BACKEND

@@ -144,8 +144,8 @@ class SensingAndV2V:
         if restart is not None and tick in self._cache:
             # Keep the running episodes' vision of this step; recompute the reset rows lazily.
             self._pending_merge = (tick, self._cache.pop(tick), np.asarray(restart, dtype=bool))
+        self._live = (state, neighbours)  # before the channel step: an authentication layer signs this step's vision
         self.channel.step(state, neighbours, rng, restart=restart)
-        self._live = (state, neighbours)
         oldest = self.channel.tick - self.channel.depth
         for old in [k for k in self._cache if k <= oldest]:
             del self._cache[old]
@@ -193,7 +193,11 @@ class SensingAndV2V:
         backend = obs_module.DEFAULT_BACKEND if backend is None else backend
         own = self.vision_at(self.channel.tick)
         history = self.channel.history_arrays
-        if backend == "numba" and history is not None:
+        if (
+            backend == "numba"
+            and history is not None
+            and (self.channel.guard is None or not self.channel.guard.overridden().any())
+        ):
             sender, age, slot, ticks, tick_index = self.channel.links()
             visions = [self.vision_at(tick) for tick in ticks]
             return obs_module.fused_observation(
@@ -342,6 +346,16 @@ class BatchedEnv:
             road=road,
             feature_source=feature_source,
         )
+        if observation.v2v.authenticate:
+            from cavshield.env.sensing.authentication import protect
+
+            protect(
+                self.layer.channel,
+                params,
+                observation.sensors,
+                sim.dt * observation.v2v.period_steps,
+                self.layer.vision_at,
+            )
         self._rng = np.random.default_rng(seed)
         self._state: TrafficState | None = None
         self._neighbours: Neighbours | None = None

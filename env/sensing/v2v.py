@@ -85,6 +85,9 @@ class V2VConfig:
     """Control steps per V2V step in :class:`cavshield.env.agents.batched.BatchedEnv` (1: broadcast every 0.1 s, the
     DSRC rate; the decision period's step count: one V2V step per decision, a coarser channel model).
     Latency and ages count V2V steps."""
+    authenticate: bool = False
+    """Sign every broadcast and accept only authentic, fresh, plausible packets
+    (:mod:`cavshield.env.sensing.authentication`; a rejected packet counts as lost). Costs Ed25519 crypto per message."""
 
     def __post_init__(self) -> None:
         if (
@@ -116,6 +119,8 @@ class V2VConfig:
             raise ValueError(f"V2VConfig.loss_prob must be in [0, 1], got {self.loss_prob!r}")
         if not isinstance(self.enabled, bool):
             raise ValueError(f"V2VConfig.enabled must be a bool, got {self.enabled!r}")
+        if not isinstance(self.authenticate, bool):
+            raise ValueError(f"V2VConfig.authenticate must be a bool, got {self.authenticate!r}")
 
 
 class FeatureSource(Protocol):
@@ -292,6 +297,8 @@ class V2VChannel:
         self._episode_start = np.zeros(batch_size, dtype=np.int64)
         self._held_sender = np.full((batch_size, n_cav, N_SENDERS), -1, dtype=np.int64)
         self._held_tick = np.zeros((batch_size, n_cav, N_SENDERS), dtype=np.int64)
+        #: Optional packet filter between the links and the readers (cavshield.env.sensing.authentication).
+        self.guard: Any = None
         self.reset()
 
     @property
@@ -308,6 +315,17 @@ class V2VChannel:
         self._episode_start[rows] = self._tick + 1
         self._held_sender[rows] = -1
         self._held_tick[rows] = 0
+        if self.guard is not None:
+            self.guard.reset(rows)
+
+    @property
+    def episode_start(self) -> np.ndarray:
+        """int64 ``(B,)``: V2V step of each episode's first broadcast."""
+        return self._episode_start
+
+    def held(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(B, C, 3)`` int64 sender (-1 none) and send step of the message each link holds. Read-only use."""
+        return self._held_sender, self._held_tick
 
     def senders(self, state: TrafficState, neighbours: Neighbours) -> np.ndarray:
         """int64 ``(B, C, N_SENDERS)``: the CAV leader in (own, left, right) lane within range, else -1."""
@@ -381,11 +399,13 @@ class V2VChannel:
             rows = np.asarray(restart, dtype=bool)
             self._episode_start[rows] = self._tick
             self._held_sender[rows] = -1
+            if self.guard is not None:
+                self.guard.reset(rows)
         self._record(state, neighbours, rows)
 
         cfg = self.config
         draws = rng.random(self._held_sender.shape) if cfg.loss_prob > 0 else None
-        if self.backend == "numba" and not road_is_planar_loop(self.road):
+        if self.backend == "numba" and self.guard is None and not road_is_planar_loop(self.road):
             c = np.ascontiguousarray
             _numba_links(
                 self.n_cav,
@@ -413,8 +433,11 @@ class V2VChannel:
         sent_tick = self._tick - cfg.latency_steps
         available = (sender >= 0) & (sent_tick >= self._episode_start)[:, None, None]
         success = available if draws is None else available & (draws >= cfg.loss_prob)
+        claimed = sender
+        if self.guard is not None:  # a rejected packet counts as lost; an accepted one names its claimed sender
+            success, claimed, sent_tick = self.guard.filter(self, state, neighbours, sender, success, rows)
         keep = ~success & (sender >= 0) & (sender == self._held_sender)
-        new_sender = np.where(success, sender, np.where(keep, self._held_sender, -1))
+        new_sender = np.where(success, claimed, np.where(keep, self._held_sender, -1))
         new_tick = np.where(success, sent_tick, self._held_tick)
         new_sender = np.where((self._tick - new_tick) > cfg.max_age_steps, -1, new_sender)
         if rows is None:
@@ -471,7 +494,7 @@ class V2VChannel:
             flat = ((self._held_tick % self.depth) * b + np.arange(b)[:, None, None]) * n_vehicles + j
             for name in MESSAGE_FIELDS:
                 fields[name] = np.where(present, np.take(h[name], flat), 0)
-        flat_det = ((np.arange(b)[:, None, None] * c + j) * N_SLOTS)[..., None] + np.arange(N_SLOTS)
+        flat_det = ((np.arange(b)[:, None, None] * c + np.minimum(j, c - 1)) * N_SLOTS)[..., None] + np.arange(N_SLOTS)
         ticks = self.held_ticks()
         vision: dict[str, np.ndarray] = {}
         bounds: list[Any] = [0.0, 0.0, 0.0]
@@ -499,7 +522,7 @@ class V2VChannel:
         shared = SharedVision(
             **vision, distance_error_bound=bounds[0], angle_error_bound=bounds[1], speed_error_bound=bounds[2]
         )
-        return Received(
+        out = Received(
             present=present,
             sender=sender,
             age=age,
@@ -513,3 +536,4 @@ class V2VChannel:
             behaviour=fields["behaviour"].astype(np.int64),
             vision=shared,
         )
+        return out if self.guard is None else self.guard.apply(out)

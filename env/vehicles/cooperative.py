@@ -191,6 +191,8 @@ class LeaderBroadcast:
         batch, n_vehicles = accel_ring.shape[1:]
         flat = (slot * batch + np.arange(batch)[:, None, None]) * n_vehicles + np.maximum(sender, 0)
         accel = np.where(sender >= 0, np.take(accel_ring, flat), 0.0)
+        if getattr(channel, "guard", None) is not None:  # accepted attacker content (authentication off)
+            accel = channel.guard.override_field("accel", accel)
         return cls(sender=sender.copy(), accel=accel, age=age * float(step_seconds))
 
 
