@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 
@@ -193,6 +194,8 @@ class StepInfo:
         hard_braking: bool, the HDV is in a hard-braking event.
         realised_accel: float64, (v' - v) / dt (differs from ``accel`` when the speed clamps). [m/s^2]
         decision_step: bool ``(B,)``, CAV proposals were taken into account in this step.
+        responsibility: the RSS cut-in responsibility after the step
+            (:class:`cavshield.env.safety.responsibility.CutInResponsibility`), None unless ``step`` got one.
     """
 
     behaviour: np.ndarray
@@ -212,6 +215,7 @@ class StepInfo:
     hard_braking: np.ndarray
     realised_accel: np.ndarray
     decision_step: np.ndarray
+    responsibility: Any = None
 
 
 def occupied_lane_idm(
@@ -647,6 +651,8 @@ def step(
     neighbours: Neighbours | None = None,
     backend: str | None = None,
     broadcast: LeaderBroadcast | None = None,
+    scripted: Any = None,
+    responsibility: Any = None,
 ) -> tuple[TrafficState, StepInfo]:
     """Advance every episode by one control period (module docstring). Pure: ``state`` is not modified.
 
@@ -663,6 +669,11 @@ def step(
         broadcast: the leaders' V2V accelerations held by the CAVs (e.g.
             ``LeaderBroadcast.from_channel(channel, dt)``), used by a cooperative ``cav_controller`` as
             feed-forward; None: no V2V, the cooperative law follows with its own sensors only. IDM ignores it.
+        scripted: optional :class:`cavshield.env.vehicles.scripted.ScriptedDrivers`: overrides the acceleration
+            (clipped to the HDV bounds ``[-idm.accel_limit, idm.accel_comfort]``; NaN keeps it) and lane-change starts of
+            the HDVs it selects, after IDM / MOBIL / hard braking (adversarial drivers).
+        responsibility: optional :class:`cavshield.env.safety.responsibility.CutInResponsibility` of ``state``:
+            collisions are attributed with the RSS cut-in rule and ``StepInfo.responsibility`` is its update.
 
     Returns:
         ``(new_state, info)``.
@@ -695,6 +706,12 @@ def step(
         hdv_offset = _hdv_mobil_starts(state, neighbours, config, step_index, desired_speed, eligible, backend)
     else:
         hdv_offset = np.zeros(state.shape, dtype=np.int64)
+    if scripted is not None:  # adversarial human drivers (cavshield.env.vehicles.scripted)
+        command = scripted(state, neighbours, config)
+        on = hdv & command.active
+        limits = (-config.idm.accel_limit, config.idm.accel_comfort)
+        hdv_accel = np.where(on & ~np.isnan(command.accel), np.clip(command.accel, *limits), hdv_accel)
+        hdv_offset = np.where(on & ~changing, command.lane_offset, np.where(on, 0, hdv_offset)).astype(np.int64)
 
     # --- CAVs: car following through the shield hook ---------------------------------------------------
     if isinstance(config.cav_controller, CooperativeParams):
@@ -732,7 +749,13 @@ def step(
         time=state.time + dt,
     )
     neighbours_after = find_neighbours(new_state, config.n_lanes, backend=backend)
-    collisions = detect_collisions(new_state, neighbours_after, config.lane_width, backend=backend)
+    fault: dict[str, Any] = {}
+    if responsibility is not None:
+        from cavshield.env.safety.responsibility import proper_response
+
+        responsibility = responsibility.update(new_state, neighbours_after, started & valid)
+        fault = {"responsible": responsibility.responsible, "proper": proper_response(accel)}
+    collisions = detect_collisions(new_state, neighbours_after, config.lane_width, backend=backend, **fault)
     info = StepInfo(
         behaviour=behaviour,
         accel=accel,
@@ -751,5 +774,6 @@ def step(
         hard_braking=braking,
         realised_accel=(speed_new - state.speed) / dt,
         decision_step=decision[:, 0].copy(),
+        responsibility=responsibility,
     )
     return new_state, info

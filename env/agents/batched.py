@@ -43,8 +43,9 @@ the whole batch; rows that did not finish hold the returned observation).
 step, or ES (3) if an emergency stop happened at any control step of the period; ``shield_changed``
 (B, C) bool (Φ replaced the proposal at some control step); ``emergency`` (B, C) bool; ``unsafe`` (B, C)
 int64 (control steps of the period in which the CAV executed an action or acceleration the exact
-predicate rejects); ``cut_in`` (B, C) int64 (steps where the invariant was already broken by an HDV
-moving in front); ``collision`` (B,) bool; ``cav_at_fault_collision`` (B,) bool; ``mean_speed`` (B,)
+predicate rejects); ``cut_in`` (B, C) int64 (steps where the invariant was already broken by a vehicle
+that holds RSS cut-in responsibility towards the CAV, :mod:`cavshield.env.safety.responsibility`; collisions
+are attributed with the same pair state); ``collision`` (B,) bool; ``cav_at_fault_collision`` (B,) bool; ``mean_speed`` (B,)
 [m/s]; ``comfort`` (B,); ``min_headway`` (B,) [m] (CAVs' smallest forward one-hop headway over the period); ``lane_changes`` (B, C) int64 (lane changes started);
 ``final_obs``; ``episode_step`` (B,) int64 (decision steps done in the returned episode).
 
@@ -65,6 +66,7 @@ from cavshield.env import metrics
 from cavshield.env.metrics import REWARD_WEIGHT
 from cavshield.env.neighbours import Neighbours, find_neighbours
 from cavshield.env.safety.hook import ShieldOutput, Unshielded
+from cavshield.env.safety.responsibility import CutInResponsibility
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.sensing.observation import AgentObs, ObservationConfig, build_observation
 from cavshield.env.sensing.sensors import detections_from_neighbours
@@ -384,6 +386,7 @@ class BatchedEnv:
             )
         self._state = initial_state(self.freeway, self.batch_size, self._rng)
         self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
+        self._responsibility = CutInResponsibility.start(self._state, self._neighbours, self.shield_params)
         self._episode_step[:] = 0
         self.layer.reset()
         self.layer.step(self._state, self._neighbours, self._rng)
@@ -412,7 +415,7 @@ class BatchedEnv:
         b, c, n = self.batch_size, self.n_agents, self.n_vehicles
         proposed = np.zeros((b, n), dtype=np.int64)
         proposed[:, :c] = actions
-        state, neighbours, rng = self._state, self._neighbours, self._rng
+        state, neighbours, rng, responsibility = self._state, self._neighbours, self._rng, self._responsibility
         n_control = self.sim.decision_steps
         comm_period = self.observation_config.v2v.period_steps
 
@@ -434,12 +437,19 @@ class BatchedEnv:
                 LeaderBroadcast.from_channel(self.layer.channel, self.sim.dt * comm_period) if cooperative else None
             )
             new_state, info = simulator_step(
-                state, proposed, self.sim, rng, self.hook, neighbours=neighbours, broadcast=broadcast
+                state,
+                proposed,
+                self.sim,
+                rng,
+                self.hook,
+                neighbours=neighbours,
+                broadcast=broadcast,
+                responsibility=responsibility,
             )
             executed_out = ShieldOutput(
                 behaviour=info.behaviour, accel=info.accel, changed=info.changed, emergency=info.emergency
             )
-            audit = audit_executed_actions(state, info.neighbours, executed_out, self.shield_params)
+            audit = audit_executed_actions(state, info.neighbours, executed_out, self.shield_params, responsibility)
             unsafe += audit.unsafe[:, :c]
             cut_in += audit.cut_in[:, :c]
             if k == 0:
@@ -453,7 +463,7 @@ class BatchedEnv:
             min_headway = np.minimum(min_headway, metrics.min_headway(new_state, info.neighbours_after))
             collision |= info.collision.any(axis=1)
             cav_fault |= info.cav_at_fault.any(axis=1)
-            state, neighbours = new_state, info.neighbours_after
+            state, neighbours, responsibility = new_state, info.neighbours_after, info.responsibility
             if (k + 1) % comm_period == 0:  # the decision state is always a V2V step (validated)
                 self.layer.step(state, neighbours, rng)
         executed = np.where(emergency, _ES, executed)
@@ -471,10 +481,11 @@ class BatchedEnv:
             fresh = initial_state(self.freeway, int(done.sum()), rng)
             state = _replace_rows(state, done, fresh)
             neighbours = find_neighbours(state, self.sim.n_lanes)
+            responsibility = responsibility.restart(state, neighbours, done)
             self._episode_step[done] = 0
             self.layer.step(state, neighbours, rng, restart=done)
             obs = self.layer.observe(state)
-        self._state, self._neighbours = state, neighbours
+        self._state, self._neighbours, self._responsibility = state, neighbours, responsibility
         info_out: dict[str, Any] = {
             "executed_action": executed,
             "shield_changed": changed,

@@ -18,6 +18,12 @@ each vehicle we walk its leader chain in every lane it occupies while the centre
 Fault (documented choice): in a colliding pair the rear vehicle is at fault, unless the front vehicle
 was cutting in — changing lane into a lane the rear vehicle was driving in while the rear one was not
 itself changing lane — then the front vehicle is at fault. ``cav_at_fault`` flags CAVs at fault.
+
+With the RSS responsibility state (``responsible``, :class:`cavshield.env.safety.responsibility.CutInResponsibility`)
+the cut-in test is the pair's state instead: the front vehicle is at fault iff it entered the rear one's
+lane inside the rear one's safe distance and the distance has not been restored since (also after its
+lane change completed); the rear one is then not at fault as long as it brakes (``proper``: its proper
+response), else both are.
 """
 
 from __future__ import annotations
@@ -47,7 +53,12 @@ class Collisions:
 
 
 def detect_collisions(
-    state: TrafficState, neighbours: Neighbours, lane_width: float = LANE_WIDTH, backend: str | None = None
+    state: TrafficState,
+    neighbours: Neighbours,
+    lane_width: float = LANE_WIDTH,
+    backend: str | None = None,
+    responsible: np.ndarray | None = None,
+    proper: np.ndarray | None = None,
 ) -> Collisions:
     """Overlapping footprints and fault (module docstring), using the neighbour table of ``state``.
 
@@ -56,7 +67,18 @@ def detect_collisions(
         neighbours: :func:`cavshield.env.neighbours.find_neighbours` of the same state.
         lane_width: lane width w [m].
         backend: ``"numba"`` (compiled chain walk), ``"numpy"`` or None (numba when installed); same result.
+        responsible: optional bool ``(B, N, N)`` ``[episode, front, rear]`` RSS cut-in responsibility
+            (module docstring); None: the stateless cut-in rule.
+        proper: bool ``(B, N)``, the vehicle brakes (its proper response); required with ``responsible``.
     """
+    use_resp = responsible is not None
+    if use_resp:
+        responsible = np.asarray(responsible, dtype=bool)
+        if responsible.shape != state.shape + state.shape[1:] or proper is None:
+            raise ValueError(
+                f"detect_collisions: responsible must have shape {state.shape + state.shape[1:]} and comes with proper"
+            )
+        proper = np.asarray(proper, dtype=bool)
     backend = DEFAULT_BACKEND if backend is None else backend
     if backend not in ("numba", "numpy"):
         raise ValueError(f"detect_collisions: backend must be 'numba' or 'numpy', got {backend!r}")
@@ -83,6 +105,9 @@ def detect_collisions(
             neighbours.occupies,
             collided,
             at_fault,
+            use_resp,
+            responsible if use_resp else np.zeros((1, 1, 1), dtype=bool),
+            proper if use_resp else np.zeros((1, 1), dtype=bool),
         )
         return Collisions(collided, at_fault, at_fault & state.is_cav)
     n_lanes = neighbours.n_lanes
@@ -121,8 +146,12 @@ def detect_collisions(
                 )
                 & ~rear_changing[b, i]
             )
+            rear_fault = ~front_cuts_in
+            if use_resp:
+                front_cuts_in = responsible[b, front, i]
+                rear_fault = ~front_cuts_in | ~proper[b, i]
             at_fault[b[front_cuts_in], front[front_cuts_in]] = True
-            at_fault[b[~front_cuts_in], i[~front_cuts_in]] = True
+            at_fault[b[rear_fault], i[rear_fault]] = True
         # Next vehicle of the chain in lane k: the leader of j in lane k.
         nxt = neighbours.leader_index[bidx, j, lane_idx]
         step_gap = neighbours.leader_gap[bidx, j, lane_idx]
@@ -135,7 +164,7 @@ def detect_collisions(
 
 
 def _collision_kernel_py(
-    s, d, length, width, lane, target, valid, lead_i, lead_g, occupies, collided, at_fault
+    s, d, length, width, lane, target, valid, lead_i, lead_g, occupies, collided, at_fault, use_resp, resp, proper
 ):  # pragma: no cover - compiled by numba
     """Compiled chain walk: the numpy algorithm above, one (episode, vehicle, lane) at a time."""
     n_batch, n_vehicles, n_lanes = lead_i.shape
@@ -169,9 +198,13 @@ def _collision_kernel_py(
                             and (front_target == lane[b, i] or front_target == target[b, i])
                             and not rear_changing
                         )
+                        rear_fault = not cuts_in
+                        if use_resp:
+                            cuts_in = resp[b, cur, i]
+                            rear_fault = (not cuts_in) or (not proper[b, i])
                         if cuts_in:
                             at_fault[b, cur] = valid[b, cur]
-                        else:
+                        if rear_fault:
                             at_fault[b, i] = True
                     nxt = lead_i[b, cur, k]
                     nxt_length = length[b, nxt] if nxt >= 0 else length[b, 0]

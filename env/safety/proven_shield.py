@@ -221,18 +221,33 @@ class Audit:
             when the invariant was already broken and the CAV brakes fully in ES (nothing better exists).
         outside_invariant: the invariant w.r.t. some forward one-hop neighbour was already broken before
             the step (HDV cut-in, or an initial state outside the safe set).
-        cut_in: ``outside_invariant`` where a violated neighbour is an HDV (an HDV moved in front).
+        cut_in: ``outside_invariant`` where a violated neighbour is an HDV (an HDV moved in front); with the
+            RSS responsibility state: where a violated neighbour holds cut-in responsibility towards the CAV.
+        start_state: ``outside_invariant`` where a violated pair was already outside in the initial state
+            and has not been restored since (needs the responsibility state; else False).
+        cav_attributable: ``outside_invariant`` where a violated pair is the CAV's own (no HDV's cut-in
+            responsibility, not inherited from the start state) or a CAV's cut-in.
     """
 
     unsafe: np.ndarray
     outside_invariant: np.ndarray
     cut_in: np.ndarray
+    start_state: np.ndarray | None = None
+    cav_attributable: np.ndarray | None = None
 
 
 def audit_executed_actions(
-    state_before: TrafficState, neighbours: Neighbours, output: ShieldOutput, params: ShieldParams
+    state_before: TrafficState,
+    neighbours: Neighbours,
+    output: ShieldOutput,
+    params: ShieldParams,
+    responsibility: Any = None,
 ) -> Audit:
-    """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`)."""
+    """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`).
+
+    ``responsibility``: the :class:`cavshield.env.safety.responsibility.CutInResponsibility` of ``state_before``
+    (RSS cut-in responsibility, kept after a lane change completes); None: the stateless HDV-leader rule.
+    """
     gap, speed, index = role_table(state_before, neighbours)
     cav = state_before.is_cav & state_before.valid
     behaviour = np.asarray(output.behaviour, dtype=np.int64)
@@ -251,6 +266,20 @@ def audit_executed_actions(
     outside = cav & ~np.all(inv, -1)
     hdv_leader = (index[..., :3] >= 0) & ~gather(state_before.is_cav, index[..., :3], 0).astype(bool)
     cut_in = outside & np.any(~inv & hdv_leader, -1)
+    start_state = np.zeros_like(outside)
+    cav_attributable = outside & ~cut_in
+    if responsibility is not None:
+        lead = index[..., :3]
+        b_idx = np.arange(lead.shape[0])[:, None, None]
+        e_idx = np.arange(lead.shape[1])[None, :, None]
+        j = np.maximum(lead, 0)
+        resp = (lead >= 0) & responsibility.responsible[b_idx, j, e_idx]
+        inherited = (lead >= 0) & responsibility.inherited[b_idx, j, e_idx]
+        violated = ~inv & (lead >= 0)
+        cut_in = outside & np.any(violated & resp, -1)
+        start_state = outside & np.any(violated & inherited, -1)
+        excused = (resp & hdv_leader) | inherited
+        cav_attributable = outside & np.any(violated & ~excused, -1)
     accel_safe = is_safe_distance(g, v_e[..., None], v_l, accel[..., None], params.response_time, params)
     accel_ok = (
         np.all(accel_safe | ~present | ~occupied, -1)
@@ -275,4 +304,10 @@ def audit_executed_actions(
     action_ok = np.where(in_a, accel_ok & normal_ok & change_ok, accel_ok)
     best_effort = outside & (behaviour == _ES) & (accel <= -params.brake_ego + AUDIT_ACCEL_TOLERANCE)
     unsafe = cav & ~action_ok & ~best_effort
-    return Audit(unsafe=unsafe, outside_invariant=outside, cut_in=cut_in)
+    return Audit(
+        unsafe=unsafe,
+        outside_invariant=outside,
+        cut_in=cut_in,
+        start_state=start_state,
+        cav_attributable=cav_attributable,
+    )

@@ -1,0 +1,148 @@
+"""Cut-in responsibility as RSS defines it, as a per-pair state carried from step to step.
+
+Rule (Shalev-Shwartz et al., arXiv:1708.06374v6, Sec. 3, "Responsibility" and the cut-in discussion:
+the vehicle that enters a lane at an unsafe distance is responsible; ``docs/design.md`` "Responsibility"):
+
+* **Set.** When vehicle ``c`` starts a lane change into lane ``k`` (from then on it occupies ``k``) and its
+  new follower ``f`` in ``k`` is inside the shield's safe distance towards it -- the invariant
+  ``gap > D_s + max(0, v_f² / (2 b_ego) - v_c² / (2 b_other))``
+  (:func:`cavshield.shield.safe_distance.invariant_holds`, ``f`` the ego, ``c`` its leader) fails --
+  then ``c`` is responsible for the danger to ``f``: ``responsible[b, c, f]``.
+* **Keep.** The pair stays responsible, also after the lane change completes, while ``c`` is ``f``'s
+  leader in a lane ``f`` occupies and the invariant from ``f`` to ``c`` still fails; it ends when the
+  safe distance is restored (or ``c`` is no longer ahead of ``f``).
+* **Proper response.** The follower's proper response is braking within its bounds: while
+  ``responsible[b, c, f]`` holds, ``f`` is not at fault in a collision with ``c`` as long as its
+  acceleration is ``<= 0`` (:func:`proper_response`; the simulator never brakes beyond a vehicle's bound).
+* **Start states.** Pairs outside the invariant in an episode's initial state are ``inherited``: nobody
+  entered; the scenario put them there. They follow the same keep rule and are reported separately.
+
+Arrays are ``(B, N, N)`` bool, indexed ``[episode, front vehicle, rear vehicle]``; the update is vectorised
+over the ``(B, N, 2)`` (follower, occupied lane) pairs, no loop over vehicles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cavshield.env.neighbours import Neighbours
+from cavshield.env.state import TrafficState
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.safe_distance import invariant_holds
+
+#: Largest acceleration of a follower that still counts as braking (its proper response). [m/s^2]
+PROPER_RESPONSE_ACCEL = 0.0
+
+
+def broken_pairs(state: TrafficState, neighbours: Neighbours, params: ShieldParams) -> tuple[np.ndarray, np.ndarray]:
+    """Each vehicle's leader in its lane and (while changing) its target lane, ``(B, N, 2)`` int64 (-1 none),
+    and ``broken`` ``(B, N, 2)``: the invariant from the vehicle to that leader fails (False without a leader)."""
+    k = neighbours.n_lanes
+    lanes = np.clip(np.stack([state.lane, state.target_lane], -1), 0, k - 1)
+    leader = np.take_along_axis(neighbours.leader_index, lanes, -1)
+    gap = np.take_along_axis(neighbours.leader_gap, lanes, -1)
+    leader = np.where(state.valid[..., None], leader, -1)
+    leader[..., 1] = np.where(state.target_lane != state.lane, leader[..., 1], -1)  # one lane when keeping it
+    present = leader >= 0
+    batch = state.shape[0]
+    v_lead = np.take_along_axis(state.speed, np.maximum(leader, 0).reshape(batch, -1), -1).reshape(leader.shape)
+    holds = invariant_holds(np.where(present, gap, 1e9), state.speed[..., None], v_lead, params)
+    return leader, present & ~holds
+
+
+def _scatter(shape: tuple[int, int], leader: np.ndarray, flag: np.ndarray) -> np.ndarray:
+    """``(B, N, N)`` bool with ``out[b, leader[b, f, m], f] = True`` where ``flag[b, f, m]``."""
+    out = np.zeros((shape[0], shape[1], shape[1]), dtype=bool)
+    b, f, m = np.nonzero(flag & (leader >= 0))
+    out[b, leader[b, f, m], f] = True
+    return out
+
+
+def _gather(matrix: np.ndarray, leader: np.ndarray) -> np.ndarray:
+    """``matrix[b, leader[b, f, m], f]`` ``(B, N, 2)`` (False where ``leader < 0``)."""
+    batch, n = matrix.shape[:2]
+    b = np.arange(batch)[:, None, None]
+    f = np.arange(n)[None, :, None]
+    return np.where(leader >= 0, matrix[b, np.maximum(leader, 0), f], False)
+
+
+@dataclasses.dataclass(frozen=True)
+class CutInResponsibility:
+    """Per-pair RSS responsibility state (module docstring); ``(B, N, N)`` bool ``[episode, front, rear]``.
+
+    Fields:
+        responsible: the front vehicle cut in inside the rear one's safe distance, not yet restored.
+        inherited: the pair was outside the invariant in the initial state, not yet restored.
+        params: the shield parameters of the safe distance (D_s, b_ego, b_other).
+    """
+
+    responsible: np.ndarray
+    inherited: np.ndarray
+    params: ShieldParams
+
+    @classmethod
+    def start(cls, state: TrafficState, neighbours: Neighbours, params: ShieldParams) -> CutInResponsibility:
+        """State of an episode's start (or of a state seen without history): running lane changes inside the
+        follower's safe distance are responsible cut-ins, every other broken pair is inherited."""
+        if not isinstance(params, ShieldParams):
+            raise ValueError(f"CutInResponsibility.params must be ShieldParams, got {type(params).__name__}")
+        leader, broken = broken_pairs(state, neighbours, params)
+        cut = broken & _entering(state, leader)
+        return cls(_scatter(state.shape, leader, cut), _scatter(state.shape, leader, broken & ~cut), params)
+
+    def update(
+        self,
+        state_after: TrafficState,
+        neighbours_after: Neighbours,
+        started: np.ndarray,
+        reset: np.ndarray | None = None,
+    ) -> CutInResponsibility:
+        """The state after a simulator step (module docstring: set, keep).
+
+        Args:
+            state_after, neighbours_after: the state after the step and its neighbour table.
+            started: bool ``(B, N)``, the vehicle started a lane change in this step.
+            reset: bool ``(B,)``, episodes to restart from :meth:`start` (auto-reset), or None.
+        """
+        leader, broken = broken_pairs(state_after, neighbours_after, self.params)
+        # A new lane change: the vehicle now ahead of f in f's lane, which started changing into it.
+        front_started = _gather(np.broadcast_to(started[:, :, None], self.responsible.shape), leader)
+        entered = broken & front_started & _entering(state_after, leader)
+        responsible = _scatter(state_after.shape, leader, broken & (_gather(self.responsible, leader) | entered))
+        inherited = _scatter(state_after.shape, leader, broken & _gather(self.inherited, leader) & ~entered)
+        out = dataclasses.replace(self, responsible=responsible, inherited=inherited)
+        if reset is not None and np.any(reset):
+            out = out.restart(state_after, neighbours_after, reset)
+        return out
+
+    def restart(self, state: TrafficState, neighbours: Neighbours, rows: np.ndarray) -> CutInResponsibility:
+        """The episodes ``rows`` (bool ``(B,)``) restarted from :meth:`start` on ``state`` (auto-reset)."""
+        fresh = CutInResponsibility.start(state, neighbours, self.params)
+        mask = np.asarray(rows, dtype=bool)[:, None, None]
+        return dataclasses.replace(
+            self,
+            responsible=np.where(mask, fresh.responsible, self.responsible),
+            inherited=np.where(mask, fresh.inherited, self.inherited),
+        )
+
+    def towards(self, state: TrafficState, neighbours: Neighbours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For every vehicle's leaders in its occupied lanes ``(B, N, 2)``: index, responsible cut-in, inherited."""
+        leader, _ = broken_pairs(state, neighbours, self.params)
+        return leader, _gather(self.responsible, leader), _gather(self.inherited, leader)
+
+
+def _entering(state: TrafficState, leader: np.ndarray) -> np.ndarray:
+    """``(B, N, 2)``: the leader changes lane into the follower's lane of that pair (its target is that lane)."""
+    batch, n = state.shape
+    j = np.maximum(leader, 0).reshape(batch, -1)
+    lead_lane = np.take_along_axis(state.lane, j, -1).reshape(leader.shape)
+    lead_target = np.take_along_axis(state.target_lane, j, -1).reshape(leader.shape)
+    own = np.stack([state.lane, state.target_lane], -1)
+    return (leader >= 0) & (lead_target != lead_lane) & (lead_target == own)
+
+
+def proper_response(accel: np.ndarray) -> np.ndarray:
+    """bool: the vehicle brakes (or holds still), ``accel <= PROPER_RESPONSE_ACCEL`` [m/s^2]: RSS's proper response."""
+    return np.asarray(accel) <= PROPER_RESPONSE_ACCEL

@@ -1,0 +1,134 @@
+"""RSS cut-in responsibility (cavshield.env.safety.responsibility), its use in fault attribution and the audit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.safety.collision import DEFAULT_BACKEND, detect_collisions
+from cavshield.env.safety.hook import ShieldOutput
+from cavshield.env.safety.proven_shield import audit_executed_actions
+from cavshield.env.safety.responsibility import CutInResponsibility, proper_response
+from cavshield.shield.params import ShieldParams
+from tests.env._states import freeze, make_state
+
+PARAMS = ShieldParams()
+BACKENDS = ["numpy"] + (["numba"] if DEFAULT_BACKEND == "numba" else [])
+# Equal speeds of 20 m/s: the invariant is gap > D_s + max(0, v^2/(2 b_ego) - v^2/(2 b_other)) = 18.5 m
+# (b_ego <= b_other; with the defaults b_ego = b_other = 6 the max term is 0).
+
+
+def _pair(cutter_s, *, changing, started_lane=1, speed=(20.0, 20.0), elapsed=0.5):
+    """Follower (slot 0) in lane 0 at s = 0; cutter (slot 1) at ``cutter_s``, changing 1 -> 0 or done (lane 0)."""
+    lane = [[0, started_lane if changing else 0]]
+    state = make_state([[0.0, cutter_s]], lane, target_lane=[[0, 0]], speed=[list(speed)], lane_change_elapsed=elapsed)
+    return state, find_neighbours(state, 2)
+
+
+def test_cut_in_inside_the_safe_distance_sets_responsibility():
+    """A vehicle starting a lane change 10 m (bumper gap 5 m < 18.5 m) ahead of a follower is responsible for it."""
+    state, nb = _pair(10.0, changing=False)
+    empty = CutInResponsibility.start(*_pair(200.0, changing=False), PARAMS)
+    assert not empty.responsible.any() and not empty.inherited.any()
+    after, nb_after = _pair(10.0, changing=True)
+    out = empty.update(after, nb_after, started=np.array([[False, True]]))
+    assert out.responsible[0, 1, 0] and out.responsible.sum() == 1 and not out.inherited.any()
+
+
+def test_safe_cut_in_sets_nothing():
+    """Entering with bumper gap 35 m > 18.5 m: the follower is responsible for its headway from then on."""
+    empty = CutInResponsibility.start(*_pair(200.0, changing=False), PARAMS)
+    out = empty.update(*_pair(40.0, changing=True), started=np.array([[False, True]]))
+    assert not out.responsible.any()
+
+
+def test_responsibility_kept_after_completion_until_restored():
+    """After the lane change completes the pair stays responsible while the gap is unsafe, and ends once it is."""
+    empty = CutInResponsibility.start(*_pair(200.0, changing=False), PARAMS)
+    resp = empty.update(*_pair(10.0, changing=True), started=np.array([[False, True]]))
+    kept = resp.update(*_pair(12.0, changing=False), started=np.zeros((1, 2), bool))
+    assert kept.responsible[0, 1, 0]  # lane change done, gap 7 m still unsafe
+    restored = kept.update(*_pair(30.0, changing=False), started=np.zeros((1, 2), bool))
+    assert not restored.responsible.any()  # gap 25 m > 18.5 m
+    again = restored.update(*_pair(12.0, changing=False), started=np.zeros((1, 2), bool))
+    assert not again.responsible.any()  # closing in again later is the follower's own business
+
+
+def test_start_state_is_inherited_not_a_cut_in():
+    """A pair outside the invariant in the initial state is inherited; a running lane change there is a cut-in."""
+    keeping = CutInResponsibility.start(*_pair(10.0, changing=False), PARAMS)
+    assert keeping.inherited[0, 1, 0] and not keeping.responsible.any()
+    running = CutInResponsibility.start(*_pair(10.0, changing=True), PARAMS)
+    assert running.responsible[0, 1, 0] and not running.inherited.any()
+    with pytest.raises(ValueError, match="params"):
+        CutInResponsibility.start(*_pair(10.0, changing=False), params=None)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_collision_fault_follows_the_pair_state(backend):
+    """Overlap after a completed cut-in: the cutter is at fault (stateless rule: the follower); the braking
+    follower is not, an accelerating one is too."""
+    state, nb = _pair(3.0, changing=False)
+    freeze(state)
+    stateless = detect_collisions(state, nb, backend=backend)
+    assert stateless.collided[0].all() and stateless.at_fault[0].tolist() == [True, False]
+    resp = np.zeros((1, 2, 2), bool)
+    resp[0, 1, 0] = True
+    braking = detect_collisions(state, nb, backend=backend, responsible=resp, proper=proper_response([[-6.0, 0.0]]))
+    assert braking.at_fault[0].tolist() == [False, True]
+    pushing = detect_collisions(state, nb, backend=backend, responsible=resp, proper=proper_response([[1.0, 0.0]]))
+    assert pushing.at_fault[0].tolist() == [True, True]
+    none = detect_collisions(state, nb, backend=backend, responsible=np.zeros((1, 2, 2), bool), proper=[[True, True]])
+    assert none.at_fault[0].tolist() == [True, False]
+    with pytest.raises(ValueError, match="responsible"):
+        detect_collisions(state, nb, backend=backend, responsible=resp)
+
+
+def _audit(cutter_is_cav, resp=None):
+    state = make_state([[0.0, 10.0]], [[0, 0]], is_cav=[[True, cutter_is_cav]])
+    nb = find_neighbours(state, 2)
+    out = ShieldOutput(
+        behaviour=np.array([[3, 0]]),
+        accel=np.array([[-6.0, 0.0]]),
+        changed=np.zeros((1, 2), bool),
+        emergency=np.array([[True, False]]),
+    )
+    return audit_executed_actions(state, nb, out, PARAMS, responsibility=resp)
+
+
+def test_audit_attributes_invariant_violations():
+    """A CAV 5 m behind its leader is outside the invariant: an HDV's cut-in or a start state excuses it, its own
+    loss or a CAV's cut-in does not; the stateless rule only knows the leader's type."""
+    zeros = np.zeros((1, 2, 2), bool)
+    cut = zeros.copy()
+    cut[0, 1, 0] = True
+    by_hdv = _audit(False, CutInResponsibility(cut, zeros, PARAMS))
+    assert by_hdv.outside_invariant[0, 0] and by_hdv.cut_in[0, 0] and not by_hdv.cav_attributable[0, 0]
+    start = _audit(False, CutInResponsibility(zeros, cut, PARAMS))
+    assert start.start_state[0, 0] and not start.cut_in[0, 0] and not start.cav_attributable[0, 0]
+    own = _audit(False, CutInResponsibility(zeros, zeros, PARAMS))
+    assert own.cav_attributable[0, 0] and not own.cut_in[0, 0]
+    by_cav = _audit(True, CutInResponsibility(cut, zeros, PARAMS))
+    assert by_cav.cut_in[0, 0] and by_cav.cav_attributable[0, 0]
+    stateless = _audit(False)
+    assert stateless.cut_in[0, 0] and not stateless.cav_attributable[0, 0] and not stateless.start_state[0, 0]
+    assert not any(a.unsafe[0, 0] for a in (by_hdv, start, own, by_cav, stateless))  # full ES: best effort
+
+
+def test_simulator_threads_responsibility():
+    """step(..., responsibility=) returns the updated pair state in StepInfo (None without it)."""
+    from cavshield.env.safety.hook import Unshielded
+    from cavshield.env.simulator import SimConfig, step
+
+    state, nb = _pair(10.0, changing=True, elapsed=0.1)
+    state = dataclasses.replace(state, is_cav=np.array([[True, False]]))
+    sim = SimConfig(n_lanes=2, hdv_lane_changes=False)
+    hook = Unshielded()
+    _, info = step(state, np.zeros((1, 2), np.int64), sim, np.random.default_rng(0), hook)
+    assert info.responsibility is None
+    resp = CutInResponsibility.start(state, nb, PARAMS)
+    _, info = step(state, np.zeros((1, 2), np.int64), sim, np.random.default_rng(0), hook, responsibility=resp)
+    assert info.responsibility.responsible[0, 1, 0]
