@@ -330,7 +330,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         neighbours = info.neighbours_after
         if channel is not None:
             channel.step(state, neighbours, rng)
-        unsafe = audit(before, info.neighbours, info.shield_output).unsafe if audit is not None else None
+        unsafe = audit(before, info.neighbours, info.shield_output) if audit is not None else None
         accumulator.add(
             step_metrics(state, info, unsafe=unsafe, comfort_threshold=threshold, reward_weight=weight),
             collided=info.collision,
@@ -352,6 +352,10 @@ def run_simulate(args: argparse.Namespace) -> int:
         ("CAV emergency stops (step count)", int(summary["es_count"].sum())),
         ("shield interventions", int(summary["interventions"].sum())),
         ("unsafe actions executed" + ("" if audit else " (no audit: UNSHIELDED)"), int(summary["unsafe"].sum())),
+        (
+            f"CAV-steps outside the invariant ({summary['outside_invariant_start'].sum()} CAVs at the start)",
+            int(summary["outside_invariant"].sum()),
+        ),
     ]
     width = max(len(name) for name, _ in rows)
     print(f"{'metric':<{width}}  value")

@@ -12,6 +12,10 @@ Per control step, for every episode of a batch (all ``(B,)`` arrays):
   25 m/s weighs 2.5, comparable with c̄ ≤ 3);
 * traffic flow ρ · v̄ with ρ in vehicles per 10 m (``docs/design.md``) — unit [vehicles / 10 m × m/s];
 * unsafe actions executed: the count of CAVs the ground-truth audit (``cavshield.env.safety.proven_shield``) flags;
+* CAV-steps outside the invariant (the audit's ``outside_invariant``), counted separately from unsafe
+  actions: a CAV can be outside without acting unsafely (an initial state outside the safe set, an HDV
+  cutting in); ``outside_invariant_start`` counts the CAVs outside at an episode's first step (the
+  scenario's start state puts them there);
 * minimum headway [m]: the smallest bumper-to-bumper headway of a CAV to a forward one-hop neighbour
   (its leader in every lane it occupies), +inf without CAV leaders; also over all vehicles;
 * collisions: any vehicle overlapping (bool) and a CAV at fault (bool), from ``StepInfo``;
@@ -117,7 +121,8 @@ class StepMetrics:
         flow: ρ v̄ [veh/10 m × m/s]; min_headway: CAVs' minimum forward headway [m];
         min_headway_all: all vehicles' [m]; collision: bool; cav_at_fault_collision: bool;
         lane_changes: int, started this step; es_count: int, CAVs in ES; interventions: int, CAV
-        proposals replaced by the hook; unsafe: int, audit-flagged CAVs (0 when no audit was given).
+        proposals replaced by the hook; unsafe: int, audit-flagged CAVs (0 when no audit was given);
+        outside_invariant: int, CAVs outside the invariant before the step (0 when no audit was given).
     """
 
     mean_speed: np.ndarray
@@ -133,6 +138,7 @@ class StepMetrics:
     es_count: np.ndarray
     interventions: np.ndarray
     unsafe: np.ndarray
+    outside_invariant: np.ndarray | None = None
 
 
 def step_metrics(
@@ -147,9 +153,12 @@ def step_metrics(
     Args:
         state_after: the state returned by ``step``.
         info: its ``StepInfo``.
-        unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.safety.proven_shield.audit_executed_actions(...).unsafe``).
+        unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.safety.proven_shield.audit_executed_actions(...).unsafe``),
+            or the whole ``Audit`` (then its ``outside_invariant`` is counted too).
         comfort_threshold: Θ [m/s^2]; reward_weight: w [s/m].
     """
+    outside = getattr(unsafe, "outside_invariant", None)
+    unsafe = getattr(unsafe, "unsafe", unsafe)
     speed = average_velocity(state_after)
     comfort_mean = mean_comfort(state_after, info.behaviour, info.realised_accel, comfort_threshold)
     cav = state_after.is_cav & state_after.valid
@@ -170,6 +179,9 @@ def step_metrics(
         es_count=(cav & (info.behaviour == int(Behaviour.ES))).sum(axis=1),
         interventions=(cav & info.changed).sum(axis=1),
         unsafe=unsafe_count,
+        outside_invariant=(
+            np.zeros(speed.shape, dtype=np.int64) if outside is None else (np.asarray(outside, bool) & cav).sum(axis=1)
+        ),
     )
 
 
@@ -177,7 +189,7 @@ class EpisodeAccumulator:
     """Running per-episode totals for a batch of ``B`` episodes (reset per entry on auto-reset)."""
 
     _SUMS = ("mean_speed", "comfort", "reward", "flow")
-    _COUNTS = ("lane_changes", "es_count", "interventions", "unsafe")
+    _COUNTS = ("lane_changes", "es_count", "interventions", "unsafe", "outside_invariant")
 
     def __init__(self, batch_size: int, n_vehicles: int):
         if batch_size < 1 or n_vehicles < 0:
@@ -199,6 +211,7 @@ class EpisodeAccumulator:
             self.collision = np.zeros(b, dtype=bool)
             self.cav_at_fault_collision = np.zeros(b, dtype=bool)
             self.collision_onsets = np.zeros(b, dtype=np.int64)
+            self.outside_invariant_start = np.zeros(b, dtype=np.int64)
             self._in_contact = np.zeros((b, n), dtype=bool)
         self.steps = np.where(mask, 0, self.steps)
         for k in self._SUMS:
@@ -210,6 +223,7 @@ class EpisodeAccumulator:
         self.collision = np.where(mask, False, self.collision)
         self.cav_at_fault_collision = np.where(mask, False, self.cav_at_fault_collision)
         self.collision_onsets = np.where(mask, 0, self.collision_onsets)
+        self.outside_invariant_start = np.where(mask, 0, self.outside_invariant_start)
         self._in_contact = np.where(mask[:, None], False, self._in_contact)
 
     def add(self, metrics: StepMetrics, collided: np.ndarray | None = None) -> None:
@@ -217,8 +231,12 @@ class EpisodeAccumulator:
         self.steps = self.steps + 1
         for k in self._SUMS:
             self.sums[k] = self.sums[k] + getattr(metrics, k)
+        outside = getattr(metrics, "outside_invariant", None)  # None: no audit
+        if outside is not None:
+            self.outside_invariant_start = np.where(self.steps == 1, outside, self.outside_invariant_start)
         for k in self._COUNTS:
-            self.counts[k] = self.counts[k] + getattr(metrics, k)
+            value = getattr(metrics, k, None)
+            self.counts[k] = self.counts[k] + (0 if value is None else value)
         self.min_headway = np.minimum(self.min_headway, metrics.min_headway)
         self.min_headway_all = np.minimum(self.min_headway_all, metrics.min_headway_all)
         self.collision = self.collision | metrics.collision
@@ -241,5 +259,6 @@ class EpisodeAccumulator:
         out["collision"] = self.collision.copy()
         out["cav_at_fault_collision"] = self.cav_at_fault_collision.copy()
         out["collision_onsets"] = self.collision_onsets.copy()
+        out["outside_invariant_start"] = self.outside_invariant_start.copy()
         out["steps"] = self.steps.copy()
         return out

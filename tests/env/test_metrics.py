@@ -85,3 +85,28 @@ def test_collision_onsets_count_new_contacts():
     for contact in (True, True, True, False, True):
         acc.add(dummy, collided=np.array([[contact, contact]]))
     assert acc.summary()["collision_onsets"][0] == 2
+
+
+def test_outside_invariant_counted_apart_from_unsafe():
+    """An Audit passed to step_metrics counts CAVs outside the invariant separately from unsafe actions, and the
+    accumulator reports how many were outside at the first step (the start state)."""
+    import types
+
+    from cavshield.env.safety.hook import Unshielded
+    from cavshield.env.simulator import SimConfig, step
+    from tests.env._states import make_state
+
+    state = make_state([[0.0, 10.0, 500.0]], [[0, 0, 0]], is_cav=[[True, False, True]])
+    new, info = step(state, np.zeros((1, 3), np.int64), SimConfig(n_lanes=1), np.random.default_rng(0), Unshielded())
+    audit = types.SimpleNamespace(
+        unsafe=np.array([[False, False, True]]), outside_invariant=np.array([[True, True, False]])
+    )
+    m = step_metrics(new, info, unsafe=audit)
+    assert m.unsafe[0] == 1 and m.outside_invariant[0] == 1  # the HDV's flag is not a CAV's
+    acc = EpisodeAccumulator(1, 3)
+    acc.add(m)
+    later = step_metrics(new, info, unsafe=types.SimpleNamespace(unsafe=audit.unsafe, outside_invariant=~audit.unsafe))
+    acc.add(later)
+    summary = acc.summary()
+    assert summary["outside_invariant"][0] == 2 and summary["outside_invariant_start"][0] == 1
+    assert summary["unsafe"][0] == 2
