@@ -1,7 +1,7 @@
 """`cavshield verify`: run the verification parts for one shield configuration and report.
 
-    cavshield verify [--config FILE] [--proofs] [--grid] [--properties [N]] [--falsify [N]]
-                     [--json PATH] [--workers K] [--quick] [--replay FILE]
+    cavshield verify [--config FILE] [--proofs] [--grid] [--properties [N]] [--falsify [N]] [--cut-in [N]]
+                     [--trust-unsigned] [--json PATH] [--workers K] [--quick] [--replay FILE]
 
 No part flag runs every part. Exit status: 0 if every selected part passes, 1 if any finds a violation
 (or cannot run), 2 for bad input (e.g. a configuration key that does not exist). Every violating part
@@ -21,8 +21,10 @@ DEFAULT_PROPERTIES = 500
 QUICK_PROPERTIES = 60
 DEFAULT_FALSIFY = 384
 QUICK_FALSIFY = 48
+DEFAULT_CUT_IN = 128
+QUICK_CUT_IN = 8
 
-PARTS = ("proofs", "grid", "properties", "falsify")
+PARTS = ("proofs", "grid", "properties", "falsify", "cut-in")
 
 #: Default process count: the two cores the defaults are sized for (fewer if the machine has fewer).
 DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
@@ -59,6 +61,21 @@ def register(subparsers: Any) -> None:
         metavar="N",
         help=f"run N falsification episodes (default {DEFAULT_FALSIFY}, --quick {QUICK_FALSIFY})",
     )
+    parser.add_argument(
+        "--cut-in",
+        type=int,
+        nargs="?",
+        const=-1,
+        default=None,
+        metavar="N",
+        help=f"run the multi-lane cut-in campaign (scripted HDVs, V2V attackers) with N episodes "
+        f"(default {DEFAULT_CUT_IN}, --quick {QUICK_CUT_IN})",
+    )
+    parser.add_argument(
+        "--trust-unsigned",
+        action="store_true",
+        help="negative control of the cut-in campaign: V2V authentication off, attacker packets trusted (must fail)",
+    )
     parser.add_argument("--json", metavar="PATH", help="write the report as JSON (atomically)")
     parser.add_argument(
         "--workers",
@@ -88,6 +105,7 @@ def _selected_parts(args: argparse.Namespace) -> list[str]:
             ("grid", args.grid),
             ("properties", args.properties is not None),
             ("falsify", args.falsify is not None),
+            ("cut-in", args.cut_in is not None),
         )
         if on
     ]
@@ -123,6 +141,7 @@ def main(args: argparse.Namespace) -> int:
     parts = _selected_parts(args)
     n_properties = _campaign_size(args.properties, DEFAULT_PROPERTIES, QUICK_PROPERTIES, args.quick, "--properties")
     n_falsify = _campaign_size(args.falsify, DEFAULT_FALSIFY, QUICK_FALSIFY, args.quick, "--falsify")
+    args.n_cut_in = _campaign_size(args.cut_in, DEFAULT_CUT_IN, QUICK_CUT_IN, args.quick, "--cut-in")
 
     print(
         f"cavshield verify: parts {', '.join(parts)}; workers {args.workers}{'; --quick' if args.quick else ''}",
@@ -163,6 +182,10 @@ def main(args: argparse.Namespace) -> int:
             )
             if failed:
                 print(format_lemma_table(failed))
+        if result.part == "cut-in" and result.details.get("counts"):
+            from cavshield.verify.cut_in import format_counts
+
+            print(format_counts(result))
     saved = {}
     for result in results:
         if result.counterexample is not None:
@@ -232,6 +255,11 @@ def _run_part(
             from cavshield.verify.falsify import run_falsify
 
             return run_falsify(config, n_falsify, workers=args.workers, seed=args.seed, progress=progress)
+        if part == "cut-in":
+            from cavshield.verify.cut_in import CutInSpec, run_cut_in
+
+            spec = CutInSpec(authenticate=not args.trust_unsigned)
+            return run_cut_in(config, args.n_cut_in, workers=args.workers, seed=args.seed, progress=progress, spec=spec)
     except ImportError as error:
         return PartResult(part, 0, 0, float("nan"), time.perf_counter() - began, error=f"cannot run: {error}")
     raise ValueError(f"unknown part {part!r}")

@@ -21,7 +21,7 @@ class PartResult:
     """Outcome of one verification part."""
 
     part: str
-    """Name of the part (``proofs``, ``grid``, ``properties``, ``falsify``)."""
+    """Name of the part (``proofs``, ``grid``, ``properties``, ``falsify``, ``cut-in``)."""
     cases: int
     """Number of cases checked (lemmas, (point, neighbour behaviour, action) triples, examples, episodes)."""
     violations: int

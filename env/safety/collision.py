@@ -23,7 +23,9 @@ With the RSS responsibility state (``responsible``, :class:`cavshield.env.safety
 the cut-in test is the pair's state instead: the front vehicle is at fault iff it entered the rear one's
 lane inside the rear one's safe distance and the distance has not been restored since (also after its
 lane change completed); the rear one is then not at fault as long as it brakes (``proper``: its proper
-response), else both are.
+response), else both are. A front vehicle faster than the rear one in an overlapping pair arrived from
+behind within the step (it overtook into the other, or passed through it: this simulator does not stop
+colliding vehicles), so it is the striking vehicle and at fault alone.
 """
 
 from __future__ import annotations
@@ -93,6 +95,7 @@ def detect_collisions(
         raise ValueError("detect_collisions: vehicle widths must not exceed the lane width")
     if backend == "numba":
         _collision_kernel(
+            state.speed,
             state.s,
             state.d,
             state.length,
@@ -148,8 +151,9 @@ def detect_collisions(
             )
             rear_fault = ~front_cuts_in
             if use_resp:
-                front_cuts_in = responsible[b, front, i]
-                rear_fault = ~front_cuts_in | ~proper[b, i]
+                overtook = state.speed[b, front] > state.speed[b, i]  # the front one came from behind
+                front_cuts_in = responsible[b, front, i] | overtook
+                rear_fault = ~overtook & (~front_cuts_in | ~proper[b, i])
             at_fault[b[front_cuts_in], front[front_cuts_in]] = True
             at_fault[b[rear_fault], i[rear_fault]] = True
         # Next vehicle of the chain in lane k: the leader of j in lane k.
@@ -164,7 +168,22 @@ def detect_collisions(
 
 
 def _collision_kernel_py(
-    s, d, length, width, lane, target, valid, lead_i, lead_g, occupies, collided, at_fault, use_resp, resp, proper
+    speed,
+    s,
+    d,
+    length,
+    width,
+    lane,
+    target,
+    valid,
+    lead_i,
+    lead_g,
+    occupies,
+    collided,
+    at_fault,
+    use_resp,
+    resp,
+    proper,
 ):  # pragma: no cover - compiled by numba
     """Compiled chain walk: the numpy algorithm above, one (episode, vehicle, lane) at a time."""
     n_batch, n_vehicles, n_lanes = lead_i.shape
@@ -200,8 +219,9 @@ def _collision_kernel_py(
                         )
                         rear_fault = not cuts_in
                         if use_resp:
-                            cuts_in = resp[b, cur, i]
-                            rear_fault = (not cuts_in) or (not proper[b, i])
+                            overtook = speed[b, cur] > speed[b, i]
+                            cuts_in = resp[b, cur, i] or overtook
+                            rear_fault = (not overtook) and ((not cuts_in) or (not proper[b, i]))
                         if cuts_in:
                             at_fault[b, cur] = valid[b, cur]
                         if rear_fault:

@@ -226,7 +226,8 @@ class Audit:
         start_state: ``outside_invariant`` where a violated pair was already outside in the initial state
             and has not been restored since (needs the responsibility state; else False).
         cav_attributable: ``outside_invariant`` where a violated pair is the CAV's own (no HDV's cut-in
-            responsibility, not inherited from the start state) or a CAV's cut-in.
+            responsibility, not inherited from the start state, not revealed by a vehicle leaving the lane
+            between) or a CAV's cut-in.
     """
 
     unsafe: np.ndarray
@@ -275,10 +276,14 @@ def audit_executed_actions(
         j = np.maximum(lead, 0)
         resp = (lead >= 0) & responsibility.responsible[b_idx, j, e_idx]
         inherited = (lead >= 0) & responsibility.inherited[b_idx, j, e_idx]
+        if responsibility.revealed is not None:  # a vehicle between left the lane: not the CAV's gap either
+            revealed = (lead >= 0) & responsibility.revealed[b_idx, j, e_idx]
+        else:
+            revealed = np.zeros_like(inherited)
         violated = ~inv & (lead >= 0)
         cut_in = outside & np.any(violated & resp, -1)
         start_state = outside & np.any(violated & inherited, -1)
-        excused = (resp & hdv_leader) | inherited
+        excused = (resp & hdv_leader) | inherited | revealed
         cav_attributable = outside & np.any(violated & ~excused, -1)
     accel_safe = is_safe_distance(g, v_e[..., None], v_l, accel[..., None], params.response_time, params)
     accel_ok = (

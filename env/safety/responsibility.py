@@ -16,6 +16,11 @@ the vehicle that enters a lane at an unsafe distance is responsible; ``docs/desi
   acceleration is ``<= 0`` (:func:`proper_response`; the simulator never brakes beyond a vehicle's bound).
 * **Start states.** Pairs outside the invariant in an episode's initial state are ``inherited``: nobody
   entered; the scenario put them there. They follow the same keep rule and are reported separately.
+* **Revealed.** A pair that becomes leader and follower outside the invariant without the follower
+  starting a lane change and without the leader cutting in -- the vehicle between them left the lane
+  (a cut-out: the follower could not see the leader behind it, occlusion), or the new leader came from
+  behind through the follower or the one between (a collision, which this simulator does not stop) --
+  is ``revealed``: the follower is not responsible for that gap until it is restored. Same keep rule.
 
 Arrays are ``(B, N, N)`` bool, indexed ``[episode, front vehicle, rear vehicle]``; the update is vectorised
 over the ``(B, N, 2)`` (follower, occupied lane) pairs, no loop over vehicles.
@@ -76,11 +81,16 @@ class CutInResponsibility:
         responsible: the front vehicle cut in inside the rear one's safe distance, not yet restored.
         inherited: the pair was outside the invariant in the initial state, not yet restored.
         params: the shield parameters of the safe distance (D_s, b_ego, b_other).
+        revealed: the pair became leader and follower outside the invariant because the vehicle between
+            them left the lane (a cut-out) or the leader came from behind through a collision, not yet restored.
+        leader: ``(B, N, 2)`` every vehicle's leaders in its occupied lanes in the state this describes.
     """
 
     responsible: np.ndarray
     inherited: np.ndarray
     params: ShieldParams
+    revealed: np.ndarray | None = None
+    leader: np.ndarray | None = None
 
     @classmethod
     def start(cls, state: TrafficState, neighbours: Neighbours, params: ShieldParams) -> CutInResponsibility:
@@ -90,7 +100,14 @@ class CutInResponsibility:
             raise ValueError(f"CutInResponsibility.params must be ShieldParams, got {type(params).__name__}")
         leader, broken = broken_pairs(state, neighbours, params)
         cut = broken & _entering(state, leader)
-        return cls(_scatter(state.shape, leader, cut), _scatter(state.shape, leader, broken & ~cut), params)
+        shape = state.shape
+        return cls(
+            _scatter(shape, leader, cut),
+            _scatter(shape, leader, broken & ~cut),
+            params,
+            revealed=np.zeros(shape + shape[1:], dtype=bool),
+            leader=leader,
+        )
 
     def update(
         self,
@@ -107,12 +124,24 @@ class CutInResponsibility:
             reset: bool ``(B,)``, episodes to restart from :meth:`start` (auto-reset), or None.
         """
         leader, broken = broken_pairs(state_after, neighbours_after, self.params)
+        started = np.asarray(started, dtype=bool)
         # A new lane change: the vehicle now ahead of f in f's lane, which started changing into it.
         front_started = _gather(np.broadcast_to(started[:, :, None], self.responsible.shape), leader)
         entered = broken & front_started & _entering(state_after, leader)
-        responsible = _scatter(state_after.shape, leader, broken & (_gather(self.responsible, leader) | entered))
-        inherited = _scatter(state_after.shape, leader, broken & _gather(self.inherited, leader) & ~entered)
-        out = dataclasses.replace(self, responsible=responsible, inherited=inherited)
+        # A new leader that f did not choose by a lane change and that did not cut in: the vehicle between
+        # left the lane, or the new leader came from behind through f (a collision the simulator does not stop).
+        before = self.leader if self.leader is not None else leader
+        new = (leader >= 0) & ~np.any(leader[..., :, None] == before[..., None, :], -1)
+        exposed = broken & new & ~entered & ~started[..., None]
+        old_revealed = self.revealed if self.revealed is not None else np.zeros_like(self.responsible)
+        keep = broken & ~entered
+        out = dataclasses.replace(
+            self,
+            responsible=_scatter(state_after.shape, leader, broken & (_gather(self.responsible, leader) | entered)),
+            inherited=_scatter(state_after.shape, leader, keep & _gather(self.inherited, leader)),
+            revealed=_scatter(state_after.shape, leader, keep & (_gather(old_revealed, leader) | exposed)),
+            leader=leader,
+        )
         if reset is not None and np.any(reset):
             out = out.restart(state_after, neighbours_after, reset)
         return out
@@ -120,17 +149,16 @@ class CutInResponsibility:
     def restart(self, state: TrafficState, neighbours: Neighbours, rows: np.ndarray) -> CutInResponsibility:
         """The episodes ``rows`` (bool ``(B,)``) restarted from :meth:`start` on ``state`` (auto-reset)."""
         fresh = CutInResponsibility.start(state, neighbours, self.params)
-        mask = np.asarray(rows, dtype=bool)[:, None, None]
+        mask = np.asarray(rows, dtype=bool)
+        old_revealed = self.revealed if self.revealed is not None else fresh.revealed
+        old_leader = self.leader if self.leader is not None else fresh.leader
         return dataclasses.replace(
             self,
-            responsible=np.where(mask, fresh.responsible, self.responsible),
-            inherited=np.where(mask, fresh.inherited, self.inherited),
+            responsible=np.where(mask[:, None, None], fresh.responsible, self.responsible),
+            inherited=np.where(mask[:, None, None], fresh.inherited, self.inherited),
+            revealed=np.where(mask[:, None, None], fresh.revealed, old_revealed),
+            leader=np.where(mask[:, None, None], fresh.leader, old_leader),
         )
-
-    def towards(self, state: TrafficState, neighbours: Neighbours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For every vehicle's leaders in its occupied lanes ``(B, N, 2)``: index, responsible cut-in, inherited."""
-        leader, _ = broken_pairs(state, neighbours, self.params)
-        return leader, _gather(self.responsible, leader), _gather(self.inherited, leader)
 
 
 def _entering(state: TrafficState, leader: np.ndarray) -> np.ndarray:

@@ -17,7 +17,8 @@ shield's ``[-b_other, a_other_max]``; NaN keeps the simulator's own) and its lan
   ``cycles`` **brake-release** cycles; ``cooldown`` after the last cycle it may cut in again.
 * **SPEED_UP** -- from ``start`` on, whenever the vehicle ahead of it in its lane is a CAV and the gap
   closes (the CAV is slower, or it is changing lane into this lane), the HDV accelerates at
-  ``idm.accel_comfort`` = a_other_max into the closing gap (a gap-closing, tailgating driver).
+  ``idm.accel_comfort`` = a_other_max into the closing gap (a gap-closing, tailgating driver), down to a
+  bumper gap of ``min_gap + TAILGATE_TIME * v``; below it IDM drives again.
 
 The decision is the pure function :func:`adversarial_command` of (parameters, memory, state,
 neighbours); the memory is one ``(B, N)`` array, the time of the running cut-in (-inf none).
@@ -35,6 +36,10 @@ import numpy as np
 
 from cavshield.env.neighbours import Neighbours
 from cavshield.env.state import TrafficState
+
+#: Time gap down to which a SPEED_UP driver keeps accelerating towards the vehicle ahead (an aggressive
+#: tailgater: half the 1 s of highway-env's IDM time gap; below it IDM takes over again). [s]
+TAILGATE_TIME = 0.5
 
 
 class Mode(enum.IntEnum):
@@ -183,7 +188,9 @@ def adversarial_command(
     ahead_cav = (ahead >= 0) & np.take_along_axis(state.is_cav, j, -1)
     closing = np.take_along_axis(state.speed, j, -1) < state.speed
     closing |= np.take_along_axis(state.target_lane != state.lane, j, -1)
-    speeding = on & (mode == int(Mode.SPEED_UP)) & ahead_cav & closing
+    gap_ahead = np.take_along_axis(neighbours.leader_gap, own, -1)[..., 0]
+    room = gap_ahead >= table["min_gap"] + TAILGATE_TIME * state.speed  # tailgates, never rams
+    speeding = on & (mode == int(Mode.SPEED_UP)) & ahead_cav & closing & room
     accel = np.where(braking, -table["brake"], np.where(speeding, np.inf, 0.0))
     command = ScriptedCommand(
         active=braking | speeding | start,

@@ -209,5 +209,5 @@ def test_quick_preset_subprocess(tmp_path):
         cwd=tmp_path,
     )
     data = json.loads(report.read_text())
-    assert {p["part"] for p in data["parts"]} == {"proofs", "grid", "properties", "falsify"}
+    assert {p["part"] for p in data["parts"]} == {"proofs", "grid", "properties", "falsify", "cut-in"}
     assert result.returncode == (0 if data["ok"] else 1), result.stdout + result.stderr

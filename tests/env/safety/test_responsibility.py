@@ -132,3 +132,32 @@ def test_simulator_threads_responsibility():
     resp = CutInResponsibility.start(state, nb, PARAMS)
     _, info = step(state, np.zeros((1, 2), np.int64), sim, np.random.default_rng(0), hook, responsibility=resp)
     assert info.responsibility.responsible[0, 1, 0]
+
+
+def test_cut_out_reveals_a_close_leader():
+    """When the vehicle between leaves the lane, a close leader behind it is revealed (not the follower's gap);
+    a follower that itself changes lane into a close gap gets no such excuse."""
+    # 0 at s = 0, 1 at s = 8, 2 at s = 16, all 20 m/s in lane 0 (the start state: inherited pairs). Once 1 is in
+    # lane 1, 0's leader is 2 at bumper gap 16 - 5 = 11 m < 18.5 m: revealed.
+    before = make_state([[0.0, 8.0, 16.0]], [[0, 0, 0]], target_lane=[[0, 0, 0]])
+    resp = CutInResponsibility.start(before, find_neighbours(before, 2), PARAMS)
+    after = make_state([[0.0, 8.0, 16.0]], [[0, 1, 0]])  # vehicle 1 completed its change to lane 1
+    out = resp.update(after, find_neighbours(after, 2), started=np.zeros((1, 3), bool))
+    assert out.revealed[0, 2, 0] and not out.responsible[0, 2, 0]
+    keeping = make_state([[0.0, 8.0, 16.0]], [[1, 1, 0]])  # 0 behind 1 in lane 1, 2 alone in lane 0
+    start = CutInResponsibility.start(keeping, find_neighbours(keeping, 2), PARAMS)
+    own = make_state([[0.0, 8.0, 16.0]], [[1, 1, 0]], target_lane=[[0, 1, 0]], lane_change_elapsed=0.1)
+    mine = start.update(own, find_neighbours(own, 2), started=np.array([[True, False, False]]))
+    assert not mine.revealed[0, 2, 0] and not mine.responsible[0, 2, 0]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_faster_front_vehicle_came_from_behind(backend):
+    """In an overlapping pair the faster front vehicle overtook into the other (or passed through it): it alone is
+    at fault, even against a stopped rear vehicle."""
+    state = make_state([[0.0, 3.0]], [[0, 0]], speed=[[0.0, 15.0]])
+    nb = find_neighbours(state, 1)
+    out = detect_collisions(
+        state, nb, backend=backend, responsible=np.zeros((1, 2, 2), bool), proper=proper_response([[0.0, -6.0]])
+    )
+    assert out.collided[0].all() and out.at_fault[0].tolist() == [False, True]
