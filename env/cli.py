@@ -472,6 +472,10 @@ def run_simulate(args: argparse.Namespace) -> int:
         ("jam, speed < 5 m/s [vehicle-s]", summary["jam"].mean()),
         ("shield interventions", int(summary["interventions"].sum())),
         ("unsafe actions executed" + ("" if audit else " (no audit: UNSHIELDED)"), int(summary["unsafe"].sum())),
+        (
+            f"CAV-steps outside the invariant ({summary['outside_invariant_start'].sum()} CAVs at the start)",
+            int(summary["outside_invariant"].sum()),
+        ),
     ]
     if knowledge is not None:
         known = knowledge.summary()

@@ -12,6 +12,10 @@ Per control step, for every episode of a batch (all ``(B,)`` arrays):
   25 m/s weighs 2.5, comparable with c̄ ≤ 3);
 * traffic flow ρ · v̄ with ρ in vehicles per 10 m (``docs/design.md``) — unit [vehicles / 10 m × m/s];
 * unsafe actions executed: the count of CAVs the ground-truth audit (``cavshield.env.safety.proven_shield``) flags;
+* CAV-steps outside the invariant (the audit's ``outside_invariant``), counted separately from unsafe
+  actions: a CAV can be outside without acting unsafely (an initial state outside the safe set, an HDV
+  cutting in); ``outside_invariant_start`` counts the CAVs outside at an episode's first step (the
+  scenario's start state puts them there);
 * minimum headway [m]: the smallest bumper-to-bumper headway of a CAV to a forward one-hop neighbour
   (its leader in every lane it occupies), +inf without CAV leaders; also over all vehicles;
 * collisions: any vehicle overlapping (bool) and a CAV at fault (bool), from ``StepInfo``;
@@ -241,6 +245,7 @@ class StepMetrics:
         proposals replaced by the hook; unsafe: int, audit-flagged CAVs (0 when no audit was given);
         time_lost: vehicle-seconds lost against free flow [s]; jam: vehicle-seconds below
         :data:`JAM_SPEED` [s]; n_moving: int, moving vehicles.
+        outside_invariant: int, CAVs outside the invariant before the step (0 when no audit was given).
     """
 
     mean_speed: np.ndarray
@@ -259,6 +264,7 @@ class StepMetrics:
     time_lost: np.ndarray
     jam: np.ndarray
     n_moving: np.ndarray
+    outside_invariant: np.ndarray | None = None
 
 
 def step_metrics(
@@ -274,9 +280,12 @@ def step_metrics(
     Args:
         state_after: the state returned by ``step``.
         info: its ``StepInfo``.
-        unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.safety.proven_shield.audit_executed_actions(...).unsafe``).
+        unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.safety.proven_shield.audit_executed_actions(...).unsafe``),
+            or the whole ``Audit`` (then its ``outside_invariant`` is counted too).
         comfort_threshold: Θ [m/s^2]; reward_weight: w [s/m]; dt: the step's control period [s] (``SimConfig.dt``).
     """
+    outside = getattr(unsafe, "outside_invariant", None)
+    unsafe = getattr(unsafe, "unsafe", unsafe)
     speed = average_velocity(state_after)
     comfort_mean = mean_comfort(state_after, info.behaviour, info.realised_accel, comfort_threshold)
     cav = state_after.is_cav & state_after.valid
@@ -300,6 +309,9 @@ def step_metrics(
         time_lost=time_lost(state_after, dt),
         jam=jam_time(state_after, dt),
         n_moving=moving(state_after).sum(axis=1),
+        outside_invariant=(
+            np.zeros(speed.shape, dtype=np.int64) if outside is None else (np.asarray(outside, bool) & cav).sum(axis=1)
+        ),
     )
 
 
@@ -307,7 +319,7 @@ class EpisodeAccumulator:
     """Running per-episode totals for a batch of ``B`` episodes (reset per entry on auto-reset)."""
 
     _SUMS = ("mean_speed", "comfort", "reward", "flow")
-    _COUNTS = ("lane_changes", "es_count", "interventions", "unsafe")
+    _COUNTS = ("lane_changes", "es_count", "interventions", "unsafe", "outside_invariant")
     _TOTALS = ("time_lost", "jam")
 
     def __init__(self, batch_size: int, n_vehicles: int):
@@ -332,6 +344,7 @@ class EpisodeAccumulator:
             self.collision = np.zeros(b, dtype=bool)
             self.cav_at_fault_collision = np.zeros(b, dtype=bool)
             self.collision_onsets = np.zeros(b, dtype=np.int64)
+            self.outside_invariant_start = np.zeros(b, dtype=np.int64)
             self._in_contact = np.zeros((b, n), dtype=bool)
         self.steps = np.where(mask, 0, self.steps)
         for k in self._SUMS:
@@ -346,6 +359,7 @@ class EpisodeAccumulator:
         self.collision = np.where(mask, False, self.collision)
         self.cav_at_fault_collision = np.where(mask, False, self.cav_at_fault_collision)
         self.collision_onsets = np.where(mask, 0, self.collision_onsets)
+        self.outside_invariant_start = np.where(mask, 0, self.outside_invariant_start)
         self._in_contact = np.where(mask[:, None], False, self._in_contact)
 
     def add(self, metrics: StepMetrics, collided: np.ndarray | None = None) -> None:
@@ -353,8 +367,12 @@ class EpisodeAccumulator:
         self.steps = self.steps + 1
         for k in self._SUMS:
             self.sums[k] = self.sums[k] + getattr(metrics, k)
+        outside = getattr(metrics, "outside_invariant", None)  # None: no audit
+        if outside is not None:
+            self.outside_invariant_start = np.where(self.steps == 1, outside, self.outside_invariant_start)
         for k in self._COUNTS:
-            self.counts[k] = self.counts[k] + getattr(metrics, k)
+            value = getattr(metrics, k, None)
+            self.counts[k] = self.counts[k] + (0 if value is None else value)
         for k in self._TOTALS:
             self.totals[k] = self.totals[k] + getattr(metrics, k)
         self.n_moving = np.asarray(metrics.n_moving)
@@ -382,5 +400,6 @@ class EpisodeAccumulator:
         out["collision"] = self.collision.copy()
         out["cav_at_fault_collision"] = self.cav_at_fault_collision.copy()
         out["collision_onsets"] = self.collision_onsets.copy()
+        out["outside_invariant_start"] = self.outside_invariant_start.copy()
         out["steps"] = self.steps.copy()
         return out

@@ -50,8 +50,9 @@ the whole batch; rows that did not finish hold the returned observation).
 step, or ES (3) if an emergency stop happened at any control step of the period; ``shield_changed``
 (B, C) bool (Φ replaced the proposal at some control step); ``emergency`` (B, C) bool; ``unsafe`` (B, C)
 int64 (control steps of the period in which the CAV executed an action or acceleration the exact
-predicate rejects); ``cut_in`` (B, C) int64 (steps where the invariant was already broken by an HDV
-moving in front); ``collision`` (B,) bool; ``cav_at_fault_collision`` (B,) bool; ``mean_speed`` (B,)
+predicate rejects); ``cut_in`` (B, C) int64 (steps where the invariant was already broken by a vehicle
+that holds RSS cut-in responsibility towards the CAV, :mod:`cavshield.env.safety.responsibility`; collisions
+are attributed with the same pair state); ``collision`` (B,) bool; ``cav_at_fault_collision`` (B,) bool; ``mean_speed`` (B,)
 [m/s]; ``comfort`` (B,); ``min_headway`` (B,) [m] (CAVs' smallest forward one-hop headway over the period); ``lane_changes`` (B, C) int64 (lane changes started);
 ``final_obs``; ``episode_step`` (B,) int64 (decision steps done in the returned episode).
 
@@ -72,6 +73,7 @@ from cavshield.env import metrics
 from cavshield.env.metrics import REWARD_WEIGHT
 from cavshield.env.neighbours import Neighbours, find_neighbours
 from cavshield.env.safety.hook import ShieldOutput, Unshielded
+from cavshield.env.safety.responsibility import CutInResponsibility
 from cavshield.env.scenarios import registry
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.sensing.observation import AgentObs, ObservationConfig, build_observation
@@ -153,8 +155,8 @@ class SensingAndV2V:
         if restart is not None and tick in self._cache:
             # Keep the running episodes' vision of this step; recompute the reset rows lazily.
             self._pending_merge = (tick, self._cache.pop(tick), np.asarray(restart, dtype=bool))
+        self._live = (state, neighbours)  # before the channel step: an authentication layer signs this step's vision
         self.channel.step(state, neighbours, rng, restart=restart)
-        self._live = (state, neighbours)
         oldest = self.channel.tick - self.channel.depth
         for old in [k for k in self._cache if k <= oldest]:
             del self._cache[old]
@@ -202,7 +204,11 @@ class SensingAndV2V:
         backend = obs_module.DEFAULT_BACKEND if backend is None else backend
         own = self.vision_at(self.channel.tick)
         history = self.channel.history_arrays
-        if backend == "numba" and history is not None:
+        if (
+            backend == "numba"
+            and history is not None
+            and (self.channel.guard is None or not self.channel.guard.overridden().any())
+        ):
             sender, age, slot, ticks, tick_index = self.channel.links()
             visions = [self.vision_at(tick) for tick in ticks]
             return obs_module.fused_observation(
@@ -389,6 +395,16 @@ class BatchedEnv:
             feature_source=feature_source,
             declared_brake=params.brake_ego if self.shielded else None,  # only a shielded CAV can keep it
         )
+        if observation.v2v.authenticate:
+            from cavshield.env.sensing.authentication import protect
+
+            protect(
+                self.layer.channel,
+                params,
+                observation.sensors,
+                sim.dt * observation.v2v.period_steps,
+                self.layer.vision_at,
+            )
         self._rng = np.random.default_rng(seed)
         self._state: TrafficState | None = None
         self._neighbours: Neighbours | None = None
@@ -434,6 +450,7 @@ class BatchedEnv:
             )
         self._state = registry.initial_state(self.freeway, self.batch_size, self._rng)
         self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
+        self._responsibility = CutInResponsibility.start(self._state, self._neighbours, self.shield_params)
         self._episode_step[:] = 0
         self._last_info = None
         self.layer.reset()
@@ -463,7 +480,7 @@ class BatchedEnv:
         b, c, n = self.batch_size, self.n_agents, self.n_vehicles
         proposed = np.zeros((b, n), dtype=np.int64)
         proposed[:, :c] = actions
-        state, neighbours, rng = self._state, self._neighbours, self._rng
+        state, neighbours, rng, responsibility = self._state, self._neighbours, self._rng, self._responsibility
         n_control = self.sim.decision_steps
         comm_period = self.observation_config.v2v.period_steps
 
@@ -489,13 +506,22 @@ class BatchedEnv:
                 LeaderBroadcast.from_channel(self.layer.channel, self.sim.dt * comm_period) if with_broadcast else None
             )
             new_state, info = simulator_step(
-                state, proposed, self.sim, rng, self.hook, neighbours=neighbours, broadcast=broadcast
+                state,
+                proposed,
+                self.sim,
+                rng,
+                self.hook,
+                neighbours=neighbours,
+                broadcast=broadcast,
+                responsibility=responsibility,
             )
             executed_out = ShieldOutput(
                 behaviour=info.behaviour, accel=info.accel, changed=info.changed, emergency=info.emergency
             )
             declared = declared_leader_brake(state, info.neighbours, broadcast, self.shield_params)
-            audit = audit_executed_actions(state, info.neighbours, executed_out, self.shield_params, declared)
+            audit = audit_executed_actions(
+                state, info.neighbours, executed_out, self.shield_params, declared, responsibility=responsibility
+            )
             unsafe += audit.unsafe[:, :c]
             cut_in += audit.cut_in[:, :c]
             if k == 0:
@@ -511,7 +537,7 @@ class BatchedEnv:
             jam += metrics.jam_time(new_state, self.sim.dt)
             collision |= info.collision.any(axis=1)
             cav_fault |= info.cav_at_fault.any(axis=1)
-            state, neighbours = new_state, info.neighbours_after
+            state, neighbours, responsibility = new_state, info.neighbours_after, info.responsibility
             if self.control_step_callback is not None:
                 self.control_step_callback(state, info)
             if (k + 1) % comm_period == 0:  # the decision state is always a V2V step (validated)
@@ -531,10 +557,11 @@ class BatchedEnv:
             fresh = registry.initial_state(self.freeway, int(done.sum()), rng)
             state = _replace_rows(state, done, fresh)
             neighbours = find_neighbours(state, self.sim.n_lanes)
+            responsibility = responsibility.restart(state, neighbours, done)
             self._episode_step[done] = 0
             self.layer.step(state, neighbours, rng, restart=done)
             obs = self.layer.observe(state)
-        self._state, self._neighbours = state, neighbours
+        self._state, self._neighbours, self._responsibility = state, neighbours, responsibility
         info_out: dict[str, Any] = {
             "executed_action": executed,
             "shield_changed": changed,
