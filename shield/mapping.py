@@ -70,6 +70,7 @@ from cavshield.shield.ops import NUMPY
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
 from cavshield.shield.safe_distance import distance_accelerate_then_brake, max_safe_acceleration, stopping_distance
+from cavshield.shield.visibility import phantom_leader
 
 
 class Role(enum.IntEnum):
@@ -147,6 +148,10 @@ class ShieldInput:
         neighbour_speed: :class:`Box` ``S + (5,)``, each role's speed; ignored where absent. [m/s]
         proposed: int64 ``S``, proposed Behaviour code in {KL, CL, CR}.
         desired_accel: float64 ``S``, the car-following controller's acceleration. [m/s^2]
+        visible_distance: float64 ``S + (3,)`` or None, the road known to be free of stationary obstacles
+            ahead of the ego's front bumper in the (source, left, right) lane, >= 0 (+inf: all of it; None:
+            +inf everywhere, the behaviour without occlusion). Beyond it Φ assumes a stationary obstacle:
+            :func:`cavshield.shield.visibility.phantom_leader` on the leader roles. [m]
     """
 
     speed: Any
@@ -157,6 +162,7 @@ class ShieldInput:
     neighbour_speed: Box
     proposed: Any
     desired_accel: Any
+    visible_distance: Any = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -265,6 +271,12 @@ def validate_input(inputs: ShieldInput) -> None:
         raise ValueError("ShieldInput.neighbour_speed.lo must be >= 0")
     if np.any(present & (v_lo > v_hi)):
         raise ValueError("ShieldInput.neighbour_speed must have lo <= hi")
+    if inputs.visible_distance is not None:
+        visible = _as_float("visible_distance", inputs.visible_distance)
+        if visible.shape != shape + (3,):
+            raise ValueError(f"ShieldInput.visible_distance must have shape {shape + (3,)}, got {visible.shape}")
+        if np.any(np.isnan(visible)) or np.any(visible < 0):
+            raise ValueError("ShieldInput.visible_distance must be >= 0 (no NaN)")
 
 
 # --- Φ, step by step ------------------------------------------------------------------------------
@@ -350,6 +362,13 @@ def worst_case_rows(inputs: ShieldInput) -> _Rows:
     v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         ok = _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running)
+    if inputs.visible_distance is not None:  # the phantom stationary obstacle at the visibility limit
+        visible = np.asarray(inputs.visible_distance, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            ok = ok & np.all(visible >= 0, axis=-1)  # NaN or negative: never certified
+        lead_gap, lead_v = phantom_leader(gap_lo[..., :3], v_lo[..., :3], visible)
+        gap_lo = np.concatenate([lead_gap, gap_lo[..., 3:]], axis=-1)
+        v_lo = np.concatenate([lead_v, v_lo[..., 3:]], axis=-1)
     if np.all(ok) and np.all(np.isfinite(v_lo)) and np.all(np.isfinite(v_hi)):
         return _Rows(ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi)
     # Absent neighbours' speeds are ignored (every use is masked by the gap's +inf), so they are zeroed too.

@@ -147,6 +147,7 @@ def take_rows(inputs: ShieldInput, rows: np.ndarray) -> ShieldInput:
         neighbour_speed=Box(flat(inputs.neighbour_speed.lo, roles), flat(inputs.neighbour_speed.hi, roles)),
         proposed=flat(inputs.proposed),
         desired_accel=flat(inputs.desired_accel),
+        visible_distance=None if inputs.visible_distance is None else flat(inputs.visible_distance, (3,)),
     )
 
 

@@ -153,6 +153,9 @@ class ShieldedHook:
             the MPC never rejects what rules 1-3 accept (tested); it adds the planned trajectory at ~1 ms per
             change (measured: +15-35 % per batched env step under random proposals). ``mpc=False`` skips it.
         noise_seed: perturb the measurements within the bounds (see the module docstring).
+        visibility: optional known-free road (:class:`cavshield.env.sensing.free_space.KnownFreeRoad`), updated
+            at every call; its per-role distances become ``ShieldInput.visible_distance`` (the phantom
+            stationary obstacle beyond them). None: no occlusion (every road known free).
 
     The attribute ``last`` holds the :class:`cavshield.shield.priority.SceneDecision` of the latest call (diagnostics).
     """
@@ -167,6 +170,7 @@ class ShieldedHook:
         sim_config: Any = None,
         mpc: bool = True,
         noise_seed: int | None = None,
+        visibility: Any = None,
     ) -> None:
         if not isinstance(params, ShieldParams):
             raise ValueError(f"ShieldedHook: params must be ShieldParams, got {type(params).__name__}")
@@ -182,6 +186,7 @@ class ShieldedHook:
             from cavshield.shield.mpc import LaneChangeMPC
 
             self._verifier = LaneChangeMPC(params).verifier()
+        self.visibility = visibility
         self.last: SceneDecision | None = None
 
     def __call__(
@@ -191,6 +196,9 @@ class ShieldedHook:
         proposed, desired_accel = hook_inputs("ShieldedHook", state, proposed, desired_accel)
         cav = state.is_cav & state.valid
         inputs = build_inputs(state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng)
+        if self.visibility is not None:
+            self.visibility.update(state, neighbours)
+            inputs = dataclasses.replace(inputs, visible_distance=self.visibility.role_distances(state))
         scene = map_scene(
             inputs,
             state.s,
