@@ -133,13 +133,27 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--unshielded", action="store_true", help="use the Unshielded pass-through even if the shield is installed"
     )
+    parser.add_argument(
+        "--v2v",
+        default=None,
+        choices=["on", "off"],
+        help="on a road with curves: line-of-sight occlusion for the CAVs' own sensors and the shield (unknown "
+        "road is not free road), with (on) or without (off) shared free-space and obstacle reports; "
+        "default: no occlusion (every road known free, as before)",
+    )
+    parser.add_argument(
+        "--compare-v2v",
+        action="store_true",
+        help="run --v2v off and on with the same seeds for CAVs keeping lane and proposing by MOBIL, "
+        "print them side by side with the ACCEPTANCE lines of issue 16",
+    )
     parser.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
     parser.add_argument("--csv", metavar="PATH", default=None, help="write the sweep's cells as CSV (--sweep only)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=run_simulate)
 
 
-def _load_shield(force_unshielded: bool, sim_config=None):
+def _load_shield(force_unshielded: bool, sim_config=None, visibility=None):
     """(hook, audit function or None, label): the shield if installed, else the Unshielded pass-through."""
     from cavshield.env.safety.hook import Unshielded
 
@@ -153,7 +167,7 @@ def _load_shield(force_unshielded: bool, sim_config=None):
             from cavshield.shield.params import ShieldParams
 
             params = ShieldParams()
-            hook = ShieldedHook(params, sim_config=sim_config)
+            hook = ShieldedHook(params, sim_config=sim_config, visibility=visibility)
             return (
                 hook,
                 (lambda s, nb, out: audit_executed_actions(s, nb, out, params)),
@@ -248,10 +262,12 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_simulate(args: argparse.Namespace) -> int:
-    """Handler of ``cavshield simulate``; returns the exit status."""
+def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
+    """Handler of ``cavshield simulate``; returns the exit status (``collect``: append the metric rows)."""
     if args.sweep is not None:
         return run_sweep_command(args)
+    if getattr(args, "compare_v2v", False):
+        return run_compare_v2v(args)
 
     import numpy as np
     from tqdm import tqdm
@@ -324,7 +340,17 @@ def run_simulate(args: argparse.Namespace) -> int:
         )
     except ValueError as error:  # a cross-field check (density too high for N, hard-brake rate × dt > 1)
         raise ValueError(flag_message(str(error))) from None
-    hook, audit, label = _load_shield(args.unshielded, sim)
+    v2v = getattr(args, "v2v", None)
+    visibility = None
+    if v2v is not None:
+        if not freeway.road.curves:
+            raise ValueError(f"--v2v needs a road with curves (occlusion); scenario {args.scenario!r} has none")
+        from cavshield.env.sensing.free_space import FreeSpaceConfig, KnownFreeRoad
+
+        visibility = KnownFreeRoad(freeway.road, args.batch, freeway.n_cav, FreeSpaceConfig(share=v2v == "on"))
+    hook, audit, label = _load_shield(args.unshielded, sim, visibility)
+    if visibility is not None and audit is None:
+        raise ValueError("--v2v needs the shield (occlusion acts through it); drop --unshielded")
     rng = np.random.default_rng(args.seed)
     state = registry.initial_state(freeway, args.batch, rng)
     n_slots, n_cav = state.shape[1], freeway.n_cav
@@ -333,7 +359,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     lanes = args.cav_lanes or "keep"
     channel = V2VChannel(V2VConfig(), args.batch, n_slots) if cooperative else None
     accumulator = EpisodeAccumulator(args.batch, n_slots)
-    knowledge = FirstKnowledge(args.batch, n_cav, n_slots) if has_obstacles else None
+    sources = ("own", "shared") if visibility is not None else ("own",)
+    knowledge = FirstKnowledge(args.batch, n_cav, n_slots, sources) if has_obstacles else None
     print(
         f"cavshield simulate: {args.scenario}, N={freeway.n_vehicles} ({n_cav} CAVs), "
         f"rho={freeway.density} veh/10 m, ring {freeway.road_length:.1f} m, {freeway.n_lanes} lanes, "
@@ -355,11 +382,16 @@ def run_simulate(args: argparse.Namespace) -> int:
         if lanes == "mobil" and k % sim.decision_steps == 0:
             proposed = mobil_proposals(state, neighbours, sim)
         if has_obstacles:  # ... and a CAV whose lane is blocked ahead proposes to leave it
-            offset, _ = forced_merge(state, neighbours, n_cav)
+            known = None if visibility is None else known_obstacle_ahead(state, neighbours, visibility)
+            offset, _ = forced_merge(state, neighbours, n_cav, known=known)
             merge = np.where(offset < 0, int(Behaviour.CL), np.where(offset > 0, int(Behaviour.CR), 0))
             proposed = proposed.copy()
             proposed[:, :n_cav] = np.where(offset != 0, merge, proposed[:, :n_cav])
-            knowledge.update(state, own_sensor_knowledge(state, neighbours, n_cav, road=road), "own")
+            if visibility is None:
+                knowledge.update(state, own_sensor_knowledge(state, neighbours, n_cav, road=road), "own")
+            elif visibility.known is not None:  # what the CAV knows: own sight, and with --v2v on shared reports
+                knowledge.update(state, visibility.own_known, "own")
+                knowledge.update(state, visibility.known, "shared")
         broadcast = LeaderBroadcast.from_channel(channel, sim.dt) if channel is not None else None
         state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours, broadcast=broadcast)
         neighbours = info.neighbours_after
@@ -396,6 +428,13 @@ def run_simulate(args: argparse.Namespace) -> int:
             ("obstacle first seen, own sensors [m upstream]", float(np.nanmean(known["first_known_own_m"]))),
             ("CAV-obstacle pairs seen, own sensors [fraction]", float(known["known_own"].mean())),
         ]
+        if "first_known_shared_m" in known:
+            rows += [
+                ("obstacle first known, own + shared [m upstream]", float(np.nanmean(known["first_known_shared_m"]))),
+                ("CAV-obstacle pairs known, own + shared [fraction]", float(known["known_shared"].mean())),
+            ]
+    if collect is not None:
+        collect.append(dict(rows))
     width = max(len(name) for name, _ in rows)
     print(f"{'metric':<{width}}  value")
     for name, value in rows:
@@ -415,6 +454,7 @@ def run_simulate(args: argparse.Namespace) -> int:
             "seed": args.seed,
             "batch": args.batch,
             "hook": label,
+            "v2v": v2v,
             "cav_controller": args.cav_controller,
             "cav_lanes": lanes,
             "hard_brake_rate": args.hard_brake_rate,
@@ -434,4 +474,81 @@ def run_simulate(args: argparse.Namespace) -> int:
         }
         write_json_atomic(args.json, payload)
         print(f"metrics written to {args.json}")
+    return 0
+
+
+def known_obstacle_ahead(state, neighbours, visibility):
+    """bool ``(B, C)``: the CAV's leader in its own lane is an obstacle that the CAV knows of (own sight, or
+    shared reports: :class:`cavshield.env.sensing.free_space.KnownFreeRoad`), the forced merge's ``known``."""
+    import numpy as np
+
+    c = visibility.n_cav
+    if visibility.known is None:
+        return np.zeros((state.shape[0], c), dtype=bool)
+    lead = np.take_along_axis(neighbours.leader_index[:, :c], state.lane[:, :c, None], -1)[..., 0]
+    known = np.concatenate([visibility.known, np.zeros(visibility.known.shape[:2] + (1,), bool)], -1)
+    return np.take_along_axis(known, np.where(lead >= 0, lead, known.shape[-1] - 1)[..., None], -1)[..., 0]
+
+
+#: Metric rows of the --compare-v2v table: (label, row name in run_simulate's table).
+_COMPARE_ROWS = (
+    ("v [m/s]", "average velocity [m/s]"),
+    ("jam [veh-s]", "jam, speed < 5 m/s [vehicle-s]"),
+    ("time lost [s/veh]", "time lost vs free flow [s per vehicle]"),
+    ("first known, own [m]", "obstacle first seen, own sensors [m upstream]"),
+    ("first known, own+shared [m]", "obstacle first known, own + shared [m upstream]"),
+    ("ES steps", "CAV emergency stops (step count)"),
+    ("unsafe actions", "unsafe actions executed"),
+    ("CAV-at-fault collision episodes", "episodes with CAV-at-fault collision"),
+)
+
+
+def run_compare_v2v(args: argparse.Namespace) -> int:
+    """``simulate --compare-v2v``: --v2v off vs on (same seeds) for keep-lane and MOBIL CAVs, side by side,
+    then the acceptance lines of issue 16 (first knowledge >= 2x farther, v >= +10 %, jam >= -30 %, 0 unsafe
+    and 0 CAV-at-fault collisions) for each policy. Exit status 0 also when a criterion is not met (the
+    lines say so)."""
+    import copy
+
+    results = {}
+    for lanes in ("keep", "mobil"):
+        for v2v in ("off", "on"):
+            run = copy.copy(args)
+            run.compare_v2v, run.v2v, run.cav_lanes, run.json = False, v2v, lanes, None
+            collected: list = []
+            print(f"--- CAV lanes {lanes}, --v2v {v2v} ---")
+            run_simulate(run, collect=collected)
+            results[lanes, v2v] = collected[0]
+    header = f"{'metric':<32}" + "".join(
+        f"{f'{lanes} {v2v}':>14}" for lanes in ("keep", "mobil") for v2v in ("off", "on")
+    )
+    print("\n" + header)
+    for label, key in _COMPARE_ROWS:
+        cells = []
+        for lanes in ("keep", "mobil"):
+            for v2v in ("off", "on"):
+                value = results[lanes, v2v].get(key, float("nan"))
+                cells.append(f"{value:>14.3f}" if isinstance(value, float) else f"{value:>14}")
+        print(f"{label:<32}" + "".join(cells))
+    for lanes in ("keep", "mobil"):
+        off, on = results[lanes, "off"], results[lanes, "on"]
+        first_off = off["obstacle first seen, own sensors [m upstream]"]
+        first_on = on["obstacle first known, own + shared [m upstream]"]
+        v_gain = on["average velocity [m/s]"] / off["average velocity [m/s]"] - 1
+        jam_off, jam_on = off["jam, speed < 5 m/s [vehicle-s]"], on["jam, speed < 5 m/s [vehicle-s]"]
+        jam_cut = 1 - jam_on / jam_off if jam_off > 0 else float("nan")
+        safe = all(
+            r["unsafe actions executed"] == 0 and r["episodes with CAV-at-fault collision"] == 0 for r in (off, on)
+        )
+        checks = (
+            (
+                f"first knowledge {first_on:.1f} m vs {first_off:.1f} m = {first_on / first_off:.2f}x >= 2x",
+                first_on >= 2 * first_off,
+            ),
+            (f"average velocity +{100 * v_gain:.1f} % >= +10 %", v_gain >= 0.10),
+            (f"jam -{100 * jam_cut:.1f} % >= 30 % lower", jam_cut >= 0.30),
+            ("0 unsafe actions, 0 CAV-at-fault collisions (on and off)", safe),
+        )
+        for text, ok in checks:
+            print(f"ACCEPTANCE [{lanes}] {text}: {'MET' if ok else 'NOT MET'}")
     return 0

@@ -29,6 +29,7 @@ from cavshield.proofs.model import ParamEnv, ego_plan_travel, leader_reachable, 
 from cavshield.shield import emergency as em
 from cavshield.shield import lane_change as lc
 from cavshield.shield import safe_distance as sd
+from cavshield.shield import visibility as vis
 
 Obligation = tuple[list[Any], Any]
 
@@ -649,9 +650,15 @@ def _l9_vars(ops: Any) -> tuple[list, Any, Any, list]:
 def l9_phi_accepts_safe(ops: Any, p: ParamEnv) -> Obligation:
     """L9 (Φ): inside the invariant w.r.t. both leaders, Φ's acceleration is >= -b_ego and safe w.r.t. each."""
     leaders, ve, desired, _ = _l9_vars(ops)
+    return _phi_accepts_safe(ops, p, leaders, ve, desired)
+
+
+def _phi_accepts_safe(ops: Any, p: ParamEnv, leaders: list, ve: Any, desired: Any) -> Obligation:
+    """:func:`_phi_sound` for ``leaders``, with the L5 / F9 instances that decide it linearly."""
     hyps, concl = _phi_sound(ops, p, leaders, ve, desired)
     rho = 0 * ve + p.response_time
-    sup = ops.minimum(*[sd.max_safe_acceleration(g, ve, vl, rho, p, ops) for g, vl in leaders])
+    sups = [sd.max_safe_acceleration(g, ve, vl, rho, p, ops) for g, vl in leaders]
+    sup = sups[0] if len(sups) == 1 else ops.minimum(*sups)
     a = phi_acceleration(leaders, ve, desired, p, ops)
     branches = (
         em.normal_range_acceleration(desired, sup, p, ops),
@@ -789,6 +796,114 @@ def nc_no_period_term(ops: Any, p: ParamEnv) -> Obligation:
     g, ve, vl, a, t, xl, w = _vars(ops, "gap", "v_e", "v_l", "a", "t", "x_l", "w_l")
     hyps, concl = _l3(ops, q, g, ve, vl, a, t, xl, w)
     return q.assumptions(drop=("response_covers_period",)) + hyps, concl
+
+
+# =================================================================================================
+# L13 visibility: unknown road is not free road
+# =================================================================================================
+def _l13_vars(ops: Any) -> tuple[Any, ...]:
+    return tuple(_vars(ops, "gap", "v_l", "visible", "visible_next", "gap_obstacle", "v_e", "desired"))
+
+
+def _l13_premises(ops: Any, p: ParamEnv, phantom: bool) -> tuple[list[Any], Any, Any, Any]:
+    """Premises of L13 / NC4 and ``(a, leader)``: Φ with (``phantom``) or without the phantom leader."""
+    g, vl, f, f_next, g_o, ve, desired = _l13_vars(ops)
+    leader = vis.phantom_leader(g, vl, f, ops) if phantom else (g, vl)
+    a = phi_acceleration([leader], ve, desired, p, ops)
+    eps = p.control_period
+    premises = p.assumptions() + [
+        ve >= 0,
+        vl >= 0,
+        f >= 0,
+        f < g,  # the real leader (if any) lies beyond the visibility limit: the obstacle may be hidden
+        g_o >= f,  # a stationary obstacle anywhere beyond the known-free road
+        f_next >= f - travel(ve, a, eps, ops),  # road once known free stays known free (memory)
+        sd.invariant_holds(leader[0], ve, leader[1], p, ops),
+    ]
+    return premises, a, leader, (g_o, f_next, ve)
+
+
+def l13_visibility(ops: Any, p: ParamEnv) -> Obligation:
+    """L13: with the phantom stationary obstacle at the visibility limit, Φ keeps the ego able to stop in
+    the known-free road, and safe w.r.t. every hidden stationary obstacle.
+
+    Ego in the invariant w.r.t. Φ's leader of its lane, :func:`cavshield.shield.visibility.phantom_leader`
+    (real leader at ``gap`` beyond the known-free distance ``F``: the phantom at F, speed 0, is the
+    leader); a = Φ's applied acceleration (:func:`cavshield.proofs.model.phi_acceleration`) held for ε; a
+    stationary obstacle at any gap g_o >= F; the next known-free distance F' >= F - travel. Claim: a >=
+    -b_ego, ``invariant_holds(g_o - travel, v_e(ε), 0)`` (the hidden obstacle stays stoppable for) and
+    ``invariant_holds(F', v_e(ε), 0)`` (the invariant w.r.t. the next phantom: the induction goes on).
+    """
+    premises, a, _, (g_o, f_next, ve) = _l13_premises(ops, p, phantom=True)
+    eps = p.control_period
+    v_next = speed_after(ve, a, eps, ops)
+    moved = travel(ve, a, eps, ops)
+    claim = ops.all_(
+        a >= 0 - p.brake_ego,
+        sd.invariant_holds(g_o - moved, v_next, 0 * ve, p, ops),
+        sd.invariant_holds(f_next, v_next, 0 * ve, p, ops),
+    )
+    return premises, claim
+
+
+def l13_phantom_leads(ops: Any, p: ParamEnv) -> Obligation:
+    """L13 (phantom): a real leader beyond the visibility limit F ⇒ Φ's leader is (F, 0), and standing
+    still there (x = w = 0 at t = ε) is a behaviour L1 allows."""
+    g, vl, f, *_ = _l13_vars(ops)
+    gap, speed = vis.phantom_leader(g, vl, f, ops)
+    zero = 0 * g
+    premises = p.assumptions() + [vl >= 0, f >= 0, f < g]
+    reach = leader_reachable(ops, speed, zero + p.control_period, zero, zero, p.brake_other)
+    return premises, ops.all_(gap == f, speed == zero, *reach)
+
+
+def l13_phi_safe(ops: Any, p: ParamEnv) -> Obligation:
+    """L13 (Φ): in the invariant w.r.t. Φ's leader (the phantom), Φ's acceleration is >= -b_ego and safe."""
+    premises, _, leader, (_, _, ve) = _l13_premises(ops, p, phantom=True)
+    desired = _l13_vars(ops)[-1]
+    hyps, concl = _phi_accepts_safe(ops, p, [leader], ve, desired)
+    return hyps, concl
+
+
+def l13_from_facts(ops: Any, p: ParamEnv) -> Obligation:
+    """L13 from its phantom steps, L3 at the phantom (x_l = w = 0) and the invariant's monotonicity in the gap."""
+    premises, claim = l13_visibility(ops, p)
+    _, a, leader, (g_o, f_next, ve) = _l13_premises(ops, p, phantom=True)
+    desired = _l13_vars(ops)[-1]
+    zero = 0 * ve
+    eps = zero + p.control_period
+    moved = travel(ve, a, p.control_period, ops)
+    v_next = speed_after(ve, a, p.control_period, ops)
+    facts = [_inst(ops, l13_phantom_leads(ops, p)), _inst(ops, _phi_sound(ops, p, [leader], ve, desired))]
+    facts += [_inst(ops, _l3(ops, p, leader[0], ve, leader[1], a, eps, zero, zero))]
+    facts += [Fact(v_next >= 0)]
+    after = leader[0] + zero - moved  # the phantom's gap at ε (it stands still)
+    for gap in (g_o - moved, f_next):  # instances of the step "monotone in the gap"
+        facts.append(
+            Fact(
+                ops.implies(
+                    ops.all_(v_next >= 0, gap >= after, sd.invariant_holds(after, v_next, zero, p, ops)),
+                    sd.invariant_holds(gap, v_next, zero, p, ops),
+                )
+            )
+        )
+    return premises + facts, claim
+
+
+def l13_monotone(ops: Any, p: ParamEnv) -> Obligation:
+    """L13 (monotonicity fact): ``invariant_holds(g, v, 0)`` and g' >= g ⇒ ``invariant_holds(g', v, 0)``."""
+    g, g2, v = _vars(ops, "gap", "gap_2", "v_e")
+    premises = p.assumptions() + [v >= 0, g2 >= g, sd.invariant_holds(g, v, 0 * v, p, ops)]
+    return premises, sd.invariant_holds(g2, v, 0 * v, p, ops)
+
+
+def nc_unknown_road_free(ops: Any, p: ParamEnv) -> Obligation:
+    """Negative control: a shield that treats unknown road as free (no phantom) is refuted: a stationary
+    obstacle just beyond the visibility limit is not stoppable for, although Φ's leader invariant held."""
+    premises, a, _, (g_o, _, ve) = _l13_premises(ops, p, phantom=False)
+    eps = p.control_period
+    claim = sd.invariant_holds(g_o - travel(ve, a, eps, ops), speed_after(ve, a, eps, ops), 0 * ve, p, ops)
+    return premises, claim
 
 
 # =================================================================================================
@@ -976,6 +1091,18 @@ LEMMAS: tuple[Lemma, ...] = (
         tuple(Step(part, _l10_step(part)) for part in ("leader box", "follower box", "upper travel", "upper speed")),
     ),
     Lemma(
+        "L13",
+        "visibility: phantom stationary obstacle at the known-free limit => stoppable, invariant next",
+        l13_visibility,
+        (
+            Step("monotone in the gap", l13_monotone),
+            Step("the phantom leads", l13_phantom_leads),
+            Step("Phi safe w.r.t. the phantom", l13_phi_safe, linear=True),
+            Step("from Phi, L3, monotone", l13_from_facts, linear=True),
+        ),
+        uses=("L3", "L5", "F9"),
+    ),
+    Lemma(
         "NC1",
         "negative control: b_ego > b_other",
         nc_brake_order_violated,
@@ -994,6 +1121,13 @@ LEMMAS: tuple[Lemma, ...] = (
         "negative control: shield without its eps term (rho = 0)",
         nc_no_period_term,
         _single(nc_no_period_term),
+        expect="counterexample",
+    ),
+    Lemma(
+        "NC4",
+        "negative control: unknown road treated as free (no phantom obstacle)",
+        nc_unknown_road_free,
+        _single(nc_unknown_road_free),
         expect="counterexample",
     ),
 )

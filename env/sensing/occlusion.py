@@ -300,7 +300,9 @@ def _visible_points(occ: Occluders, ex, ey, near, s, dk, sensor_range: float) ->
     dx, dy = qx - ex, qy - ey
     a = dx * dx + dy * dy
     for p in range(occ.cx.shape[0]):
-        cx, cy, r, ax, ay, bx, by, o = (float(getattr(occ, f)[p]) for f in ("cx", "cy", "r", "ax", "ay", "bx", "by", "o"))
+        cx, cy, r, ax, ay, bx, by, o = (
+            float(getattr(occ, f)[p]) for f in ("cx", "cy", "r", "ax", "ay", "bx", "by", "o")
+        )
         fx, fy = ex - cx, ey - cy
         bq = dx * fx + dy * fy
         c = fx * fx + fy * fy - r * r
@@ -402,4 +404,3 @@ def lane_visibility(
     sight = np.where(valid, sight, 0.0)
     stretch = np.minimum(sight, np.maximum(neighbours.leader_gap[:, :e], 0.0))
     return sight, stretch
-
