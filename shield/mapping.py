@@ -81,6 +81,7 @@ from cavshield.shield.safe_distance import (
     max_safe_acceleration,
     stopping_distance,
 )
+from cavshield.shield.visibility import phantom_leader
 
 
 class Role(enum.IntEnum):
@@ -160,6 +161,10 @@ class ShieldInput:
         desired_accel: float64 ``S``, the car-following controller's acceleration. [m/s^2]
         brake_leader: optional float64 ``S + (5,)``, the braking bound each leader declared (NaN: none;
             follower roles ignored); None: every leader brakes up to b_other (module docstring). [m/s^2]
+        visible_distance: float64 ``S + (3,)`` or None, the road known to be free of stationary obstacles
+            ahead of the ego's front bumper in the (source, left, right) lane, >= 0 (+inf: all of it; None:
+            +inf everywhere, the behaviour without occlusion). Beyond it Φ assumes a stationary obstacle:
+            :func:`cavshield.shield.visibility.phantom_leader` on the leader roles. [m]
     """
 
     speed: Any
@@ -171,6 +176,7 @@ class ShieldInput:
     proposed: Any
     desired_accel: Any
     brake_leader: Any = None
+    visible_distance: Any = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -285,6 +291,12 @@ def validate_input(inputs: ShieldInput) -> None:
         raise ValueError("ShieldInput.neighbour_speed.lo must be >= 0")
     if np.any(present & (v_lo > v_hi)):
         raise ValueError("ShieldInput.neighbour_speed must have lo <= hi")
+    if inputs.visible_distance is not None:
+        visible = _as_float("visible_distance", inputs.visible_distance)
+        if visible.shape != shape + (3,):
+            raise ValueError(f"ShieldInput.visible_distance must have shape {shape + (3,)}, got {visible.shape}")
+        if np.any(np.isnan(visible)) or np.any(visible < 0):
+            raise ValueError("ShieldInput.visible_distance must be >= 0 (no NaN)")
 
 
 # --- Φ, step by step ------------------------------------------------------------------------------
@@ -384,6 +396,13 @@ def worst_case_rows(inputs: ShieldInput, params: ShieldParams | None = None) -> 
         declared = np.asarray(inputs.brake_leader, dtype=np.float64)[..., :3]
         with np.errstate(invalid="ignore"):
             leader_brake = np.asarray(leader_brake_bound(declared, params, NUMPY), dtype=np.float64)
+    if inputs.visible_distance is not None:  # the phantom stationary obstacle at the visibility limit
+        visible = np.asarray(inputs.visible_distance, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            ok = ok & np.all(visible >= 0, axis=-1)  # NaN or negative: never certified
+        lead_gap, lead_v = phantom_leader(gap_lo[..., :3], v_lo[..., :3], visible)
+        gap_lo = np.concatenate([lead_gap, gap_lo[..., 3:]], axis=-1)
+        v_lo = np.concatenate([lead_v, v_lo[..., 3:]], axis=-1)
     if np.all(ok) and np.all(np.isfinite(v_lo)) and np.all(np.isfinite(v_hi)):
         return _Rows(ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi, leader_brake)
     # Absent neighbours' speeds are ignored (every use is masked by the gap's +inf), so they are zeroed too.

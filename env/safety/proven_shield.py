@@ -182,6 +182,9 @@ class ShieldedHook:
             The MPC plans against b_other for every leader, so with a declared bound b_l < b_other it may
             reject a change that rules 1-3 accept with b_l (conservative: the change is not taken).
         noise_seed: perturb the measurements within the bounds (see the module docstring).
+        visibility: optional known-free road (:class:`cavshield.env.sensing.free_space.KnownFreeRoad`), updated
+            at every call; its per-role distances become ``ShieldInput.visible_distance`` (the phantom
+            stationary obstacle beyond them). None: no occlusion (every road known free).
 
     The attribute ``last`` holds the :class:`cavshield.shield.priority.SceneDecision` of the latest call (diagnostics).
     """
@@ -198,6 +201,7 @@ class ShieldedHook:
         sim_config: Any = None,
         mpc: bool = True,
         noise_seed: int | None = None,
+        visibility: Any = None,
     ) -> None:
         if not isinstance(params, ShieldParams):
             raise ValueError(f"ShieldedHook: params must be ShieldParams, got {type(params).__name__}")
@@ -210,6 +214,7 @@ class ShieldedHook:
         self._rng = None if noise_seed is None else np.random.default_rng(noise_seed)
         self.mpc = bool(mpc)
         self._verifier = None  # created on first use in each process (an OSQP solver does not pickle)
+        self.visibility = visibility
         self.last: SceneDecision | None = None
 
     @property
@@ -244,6 +249,9 @@ class ShieldedHook:
         inputs = build_inputs(
             state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng, broadcast=broadcast
         )
+        if self.visibility is not None:
+            self.visibility.update(state, neighbours)
+            inputs = dataclasses.replace(inputs, visible_distance=self.visibility.role_distances(state))
         scene = map_scene(
             inputs,
             state.s,
