@@ -69,6 +69,14 @@ CAV_LANE_POLICIES = ("mobil", "keep")
 REQUIRED_FLOW_RATIO = 1.4
 
 
+#: MOBIL's incentive threshold Δa_th for the CAVs' lane proposals [m/s^2]. A lane change costs comfort
+#: (Eq. 5 scores it 1 for its whole duration), so a CAV proposes one only for a clear gain: with
+#: highway-env's 0.2 m/s^2 the cooperative CAVs changed lanes for marginal gains in dense traffic
+#: (ρ = 0.6: 1.1 changes per episode, comfort below the IDM control's); 1.2 m/s^2 keeps the speed gain
+#: (measured 2026-12-17, docs/experiments/2026-12-17-cooperative-cav-ratio-sweep.md).
+CAV_LANE_CHANGE_GAIN = 1.2
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
     """A sweep of the freeway scenario; validated in ``__post_init__``."""
@@ -91,6 +99,8 @@ class SweepConfig:
     """K, lanes."""
     cav_lanes: str = "mobil"
     """CAV lane policy: ``"mobil"`` or ``"keep"`` (module docstring)."""
+    cav_lane_change_gain: float = CAV_LANE_CHANGE_GAIN  # [m/s^2]
+    """MOBIL's incentive threshold Δa_th for the CAVs' lane proposals (the HDVs keep highway-env's 0.2)."""
     comfort_threshold: float = COMFORT_THRESHOLD  # [m/s^2]
     """Θ of the comfort metric."""
     cooperative: CooperativeParams = CooperativeParams()
@@ -103,6 +113,9 @@ class SweepConfig:
     """Verify lane changes with the MPC as well (rules 1-3 already certify them; off for speed)."""
 
     def __post_init__(self) -> None:
+        gain = self.cav_lane_change_gain
+        if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (math.isfinite(gain) and gain >= 0):
+            raise ValueError(f"SweepConfig.cav_lane_change_gain must be a finite number >= 0, got {gain!r}")
         for name in ("cav_ratios", "densities", "controllers"):
             if not isinstance(getattr(self, name), tuple) or not getattr(self, name):
                 raise ValueError(f"SweepConfig.{name} must be a non-empty tuple")
@@ -230,12 +243,18 @@ def mobil_car_following(sim: SimConfig) -> IDMParams:
     )
 
 
-def mobil_proposals(state: TrafficState, neighbours, sim: SimConfig) -> np.ndarray:
-    """int64 ``(B, N)``: CL / CR where MOBIL would change lane, else KL (CAV slots; :func:`mobil_car_following`)."""
+def mobil_proposals(
+    state: TrafficState, neighbours, sim: SimConfig, min_accel_gain: float = CAV_LANE_CHANGE_GAIN
+) -> np.ndarray:
+    """int64 ``(B, N)``: CL / CR where MOBIL would change lane, else KL (CAV slots; :func:`mobil_car_following`).
+
+    ``min_accel_gain`` [m/s^2] is MOBIL's incentive threshold Δa_th for these proposals (:data:`CAV_LANE_CHANGE_GAIN`).
+    """
     batch, n_vehicles = state.shape
     slots = np.broadcast_to(np.arange(n_vehicles), (batch, n_vehicles))
     desired = np.minimum(state.desired_speed, sim.speed_limit)
-    offset = mobil_decision(state, neighbours, slots, sim.n_lanes, desired, mobil_car_following(sim), sim.mobil)
+    mobil = dataclasses.replace(sim.mobil, min_accel_gain=min_accel_gain)
+    offset = mobil_decision(state, neighbours, slots, sim.n_lanes, desired, mobil_car_following(sim), mobil)
     code = np.where(offset < 0, int(Behaviour.CL), np.where(offset > 0, int(Behaviour.CR), int(Behaviour.KL)))
     return np.where(state.is_cav & state.valid, code, int(Behaviour.KL)).astype(np.int64)
 
@@ -260,7 +279,7 @@ def _run_controller(
     proposed = np.zeros(state.shape, dtype=np.int64)
     for k in range(config.steps):
         if config.cav_lanes == "mobil" and k % sim.decision_steps == 0:
-            proposed = mobil_proposals(state, neighbours, sim)
+            proposed = mobil_proposals(state, neighbours, sim, config.cav_lane_change_gain)
         broadcast = LeaderBroadcast.from_channel(channel, sim.dt * config.v2v.period_steps)
         new_state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours, broadcast=broadcast)
         declared = declared_leader_brake(state, info.neighbours, broadcast, config.shield)

@@ -167,7 +167,7 @@ def run_unit(config: VerifyConfig, spec: CutInSpec, episodes: int, seed: int) ->
             scripted=drivers,
             responsibility=responsibility,
         )
-        audit = audit_executed_actions(state, neighbours, info.shield_output, params, responsibility)
+        audit = audit_executed_actions(state, neighbours, info.shield_output, params, responsibility=responsibility)
         cav = slice(0, n_cav)
         counts["unsafe_actions"] += int(np.count_nonzero(audit.unsafe[:, cav]))
         counts["outside_invariant"] += int(np.count_nonzero(audit.outside_invariant[:, cav]))
