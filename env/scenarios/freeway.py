@@ -36,7 +36,7 @@ _EQUILIBRIUM_ITERATIONS = 40
 #: vehicle per pass; a lane holds at most ~N/K vehicles). []
 _INVARIANT_PASSES = 64
 #: Headway kept above D_s by the placement jitter when the density allows it. [m]
-_INVARIANT_SLACK = 1.0
+INVARIANT_SLACK = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,7 +203,7 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
     phase = rng.uniform(0, road_length, size=(b, k))
     # Jitter amplitude: a fraction of the free space, but never so large that two neighbours end up
     # closer than D_s + 1 m when equal spacing leaves more than that (keeps CAVs' invariant reachable).
-    keep = config.shield.min_headway + _INVARIANT_SLACK
+    keep = config.shield.min_headway + INVARIANT_SLACK
     amplitude = np.minimum(config.jitter * free, np.maximum((free - keep) / 2, 0.0))
     amplitude = np.where(free > keep, amplitude, config.jitter * free)
     jitter = rng.uniform(-1.0, 1.0, size=(b, n)) * amplitude[None, :]
@@ -237,7 +237,7 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
         time=np.zeros(b),
     )
 
-    from cavshield.env.neighbours import find_neighbours, gather  # local: keeps the module import light
+    from cavshield.env.neighbours import find_neighbours  # local: keeps the module import light
 
     nb = find_neighbours(state, k)
     lane_col = lane[..., None]
@@ -246,16 +246,27 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
     finite_gap = np.where(np.isfinite(gap), gap, road_length)
     v_eq = idm_equilibrium_speed(np.maximum(finite_gap, 0.0), desired, config.vehicle_length, config.idm)
     speed = np.minimum(desired, v_eq) * rng.uniform(config.speed_factor_low, 1.0, size=(b, n))
-    params = config.shield
+    speed = lower_into_invariant(speed, finite_gap, leader, is_cav, config.shield)
+    return dataclasses.replace(state, speed=speed)
+
+
+def lower_into_invariant(
+    speed: np.ndarray, gap: np.ndarray, leader: np.ndarray, is_cav: np.ndarray, params: ShieldParams
+) -> np.ndarray:
+    """CAV speeds [m/s] lowered (never raised) until ``gap > D_s + max(0, v_e²/(2 b_ego) - v_l²/(2 b_other))``.
+
+    A fixed-point iteration over the leaders (a lowered leader speed can lower its follower's bound):
+    ``gap > D_s + v_e²/(2 b_ego) − v_l²/(2 b_other)`` ⇔ ``v_e² < 2 b_ego (gap − D_s + v_l²/(2 b_other))``;
+    ``gap`` [m] is each vehicle's headway to ``leader`` (slot, -1 for none). Used by every scenario.
+    """
+    from cavshield.env.neighbours import gather  # local: keeps the module import light
+
     for _ in range(_INVARIANT_PASSES):
         leader_speed = gather(speed, leader, 0.0)
-        # gap > D_s + v_e^2/(2 b_ego) - v_l^2/(2 b_other)  <=>  v_e^2 < 2 b_ego (gap - D_s + v_l^2/(2 b_other))
-        budget = (
-            finite_gap - params.min_headway - 2 * params.numeric_margin + leader_speed**2 / (2 * params.brake_other)
-        )
+        budget = gap - params.min_headway - 2 * params.numeric_margin + leader_speed**2 / (2 * params.brake_other)
         v_max = np.sqrt(np.maximum(2 * params.brake_ego * budget, 0.0)) * (1 - 1e-9)
         lowered = np.where(is_cav & (leader >= 0), np.minimum(speed, v_max), speed)
         if np.array_equal(lowered, speed):
             break
         speed = lowered
-    return dataclasses.replace(state, speed=speed)
+    return speed

@@ -33,17 +33,12 @@ import math
 import numpy as np
 
 from cavshield.env.road import RingRoad, ring_length_from_density
-from cavshield.env.scenarios.freeway import DesiredSpeed, idm_equilibrium_speed
+from cavshield.env.scenarios.freeway import INVARIANT_SLACK, DesiredSpeed, idm_equilibrium_speed, lower_into_invariant
 from cavshield.env.scenarios.obstacles import Obstacle, obstacle_fields, validate_obstacles
 from cavshield.env.state import LANE_WIDTH, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficState
 from cavshield.env.vehicles.idm import REFERENCE_LENGTH, IDMParams
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.params import ShieldParams
-
-#: Fixed-point passes that lower CAV speeds into the shield's invariant (as in ``freeway``). []
-_INVARIANT_PASSES = 64
-#: Headway kept above D_s by the placement jitter when the spacing allows it (as in ``freeway``). [m]
-_INVARIANT_SLACK = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -261,7 +256,7 @@ def sample_traffic(config: TrafficConfig, batch_size: int, rng: np.random.Genera
     # Positions: lane by lane, equally spaced in the free-length coordinate u, mapped to s.
     segments = [_free_segments(config, k) for k in range(k_lanes)]
     counts = lane_counts(np.array([seg[2] for seg in segments]), n)
-    keep = config.shield.min_headway + _INVARIANT_SLACK
+    keep = config.shield.min_headway + INVARIANT_SLACK
     position_lane, position_s = [], []
     phase = rng.random((b, k_lanes))
     jitter_draw = rng.uniform(-1.0, 1.0, size=(b, n))
@@ -347,24 +342,3 @@ def sample_traffic(config: TrafficConfig, batch_size: int, rng: np.random.Genera
     speed = np.minimum(np.minimum(state.desired_speed, v_eq), v_stop) * factor
     speed = lower_into_invariant(speed, finite_gap, leader, state.is_cav, config.shield)
     return dataclasses.replace(state, speed=speed)
-
-
-def lower_into_invariant(
-    speed: np.ndarray, gap: np.ndarray, leader: np.ndarray, is_cav: np.ndarray, params: ShieldParams
-) -> np.ndarray:
-    """CAV speeds [m/s] lowered (never raised) until ``gap > D_s + max(0, v_e²/(2 b_ego) - v_l²/(2 b_other))``.
-
-    A fixed-point iteration over the leaders (a lowered leader speed can lower its follower's bound), as
-    ``freeway`` does; ``gap`` [m] is each vehicle's headway to ``leader`` (slot, -1 for none).
-    """
-    from cavshield.env.neighbours import gather
-
-    for _ in range(_INVARIANT_PASSES):
-        leader_speed = gather(speed, leader, 0.0)
-        budget = gap - params.min_headway - 2 * params.numeric_margin + leader_speed**2 / (2 * params.brake_other)
-        v_max = np.sqrt(np.maximum(2 * params.brake_ego * budget, 0.0)) * (1 - 1e-9)
-        lowered = np.where(is_cav & (leader >= 0), np.minimum(speed, v_max), speed)
-        if np.array_equal(lowered, speed):
-            break
-        speed = lowered
-    return speed
