@@ -431,7 +431,7 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
     from cavshield.env.neighbours import find_neighbours
 
     neighbours = find_neighbours(state, sim.n_lanes)
-    proposed = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0) ...
+    planned = np.zeros(state.shape, dtype=np.int64)  # CAVs keep lane (KL = 0) or follow MOBIL ...
     outside_steps = 0  # CAV control steps spent outside the shield's invariant (all CAVs, all episodes)
     if video is not None:
         from cavshield.env.render import renderer_for
@@ -444,13 +444,14 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
     for k in tqdm(range(args.steps), desc="simulate", unit="step", disable=args.no_progress, file=sys.stderr):
         before = state
         if lanes == "mobil" and k % sim.decision_steps == 0:
-            proposed = mobil_proposals(state, neighbours, sim)
+            planned = mobil_proposals(state, neighbours, sim)
+        proposed = planned
         if has_obstacles:  # ... and a CAV whose lane is blocked ahead proposes to leave it
             known = None if visibility is None else known_obstacle_ahead(state, neighbours, visibility)
             offset, _ = forced_merge(state, neighbours, n_cav, known=known)
             merge = np.where(offset < 0, int(Behaviour.CL), np.where(offset > 0, int(Behaviour.CR), 0))
-            proposed = proposed.copy()
-            proposed[:, :n_cav] = np.where(offset != 0, merge, proposed[:, :n_cav])
+            proposed = planned.copy()  # (the merge rule is re-evaluated every step, never remembered)
+            proposed[:, :n_cav] = np.where(offset != 0, merge, planned[:, :n_cav])
             if visibility is None:
                 knowledge.update(state, own_sensor_knowledge(state, neighbours, n_cav, road=road), "own")
             elif visibility.known is not None:  # what the CAV knows: own sight, and with --v2v on shared reports

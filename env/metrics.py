@@ -183,12 +183,19 @@ def upstream_distance(state: TrafficState, n_cav: int) -> np.ndarray:
 
 
 class FirstKnowledge:
-    """The distance upstream [m] at which each CAV first knows of each obstacle, per source of information.
+    """The distance upstream [m] at which each CAV first knows of each obstacle, on its first approach, per source.
 
     ``update(state, known, source)`` at every step, with ``known`` bool ``(B, C, N)`` (CAV ``c`` knows of
-    vehicle ``j`` from that source: :func:`own_sensor_knowledge` for ``"own"``); the first step at which a
-    CAV knows of an obstacle records :func:`upstream_distance` then. ``summary()`` gives, per source and
-    episode, the mean recorded distance over the (CAV, obstacle) pairs known and the fraction known.
+    vehicle ``j`` from that source: :func:`own_sensor_knowledge` for ``"own"``). An *approach* of a
+    (CAV, obstacle) pair is the stretch of the ring while the obstacle lies ahead of the CAV's front
+    bumper (:func:`upstream_distance` d >= 0); it ends when the CAV passes it (d jumps from >= 0 to < 0
+    by less than L/4) and the next one starts a lap later. Only the *first* approach of each pair counts
+    (on a ring the CAV meets the same obstacle every lap, and what it learnt on the last lap is memory, not
+    sight): its first step at which the CAV knows of the obstacle records d then (a pair known from the
+    start records its initial distance, a lower bound); a CAV just past an obstacle at the start makes its
+    first approach a lap later. ``summary()`` gives, per source and episode, the mean recorded distance
+    over the pairs with a record (approach completed or running) and the fraction of first approaches
+    with one.
     """
 
     def __init__(self, batch_size: int, n_cav: int, n_slots: int, sources: tuple[str, ...] = ("own",)) -> None:
@@ -197,6 +204,11 @@ class FirstKnowledge:
         self.shape = (int(batch_size), int(n_cav), int(n_slots))
         self.sources = tuple(sources)
         self.distance = {source: np.full(self.shape, np.nan) for source in self.sources}
+        self._previous = {source: np.full(self.shape, np.nan) for source in self.sources}
+        self._total = {source: np.zeros(self.shape[0]) for source in self.sources}
+        self._known = {source: np.zeros(self.shape[0]) for source in self.sources}
+        self._passes = {source: np.zeros(self.shape[0]) for source in self.sources}
+        self._done = {source: np.zeros(self.shape, dtype=bool) for source in self.sources}
         self._pairs = np.zeros(self.shape, dtype=bool)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -204,6 +216,10 @@ class FirstKnowledge:
         rows = np.ones(self.shape[0], bool) if mask is None else np.asarray(mask, dtype=bool)
         for source in self.sources:
             self.distance[source][rows] = np.nan
+            self._previous[source][rows] = np.nan
+            self._done[source][rows] = False
+            for table in (self._total, self._known, self._passes):
+                table[source][rows] = 0.0
         self._pairs[rows] = False
 
     def update(self, state: TrafficState, known: np.ndarray, source: str = "own") -> None:
@@ -216,20 +232,32 @@ class FirstKnowledge:
         c = self.shape[1]
         pairs = (state.is_obstacle & state.valid)[:, None, :] & (state.valid & state.is_cav)[:, :c, None]
         self._pairs |= pairs
-        first = known & pairs & np.isnan(self.distance[source])
-        if first.any():
-            self.distance[source] = np.where(first, upstream_distance(state, c), self.distance[source])
+        d = upstream_distance(state, c)
+        previous, record = self._previous[source], self.distance[source]
+        quarter = state.road_length[:, None, None] / 4
+        with np.errstate(invalid="ignore"):
+            passed = pairs & ~self._done[source] & (previous >= 0) & (d < 0) & (previous - d < quarter)
+        if passed.any():
+            recorded = passed & ~np.isnan(record)
+            self._total[source] += np.where(recorded, record, 0.0).sum(axis=(1, 2))
+            self._known[source] += recorded.sum(axis=(1, 2))
+            self._passes[source] += passed.sum(axis=(1, 2))
+            record = np.where(passed, np.nan, record)
+            self._done[source] |= passed
+        first = known & pairs & ~self._done[source] & np.isnan(record) & (d >= 0)
+        self.distance[source] = np.where(first, d, record)
+        self._previous[source] = np.where(pairs, d, np.nan)
 
     def summary(self) -> dict[str, np.ndarray]:
         """``{f"first_known_{source}_m": mean distance (B,) (nan if none known), f"known_{source}": fraction (B,)}``."""
         out = {}
-        pairs = np.maximum(self._pairs.sum(axis=(1, 2)), 1)
         for source, distance in self.distance.items():
-            known = ~np.isnan(distance)
-            count = known.sum(axis=(1, 2))
-            total = np.where(known, distance, 0.0).sum(axis=(1, 2))
+            running = (self._pairs & ~self._done[source]).sum(axis=(1, 2))
+            current = ~np.isnan(distance)
+            count = self._known[source] + current.sum(axis=(1, 2))
+            total = self._total[source] + np.where(current, distance, 0.0).sum(axis=(1, 2))
             out[f"first_known_{source}_m"] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
-            out[f"known_{source}"] = count / pairs
+            out[f"known_{source}"] = count / np.maximum(self._passes[source] + running, 1)
         return out
 
 

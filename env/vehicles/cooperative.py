@@ -57,6 +57,15 @@ first, so that after an emergency stop the law resumes from its own range). Duri
 follower occupies two lanes; a_follow is taken towards the leader of each and the minimum wins (as
 :func:`cavshield.env.simulator.occupied_lane_idm` does for IDM).
 
+**Stationary obstacles** (a stalled vehicle, the end of a closed lane) are not followed with the gap law,
+whose relative-speed term would brake at b_c from far upstream; the CAV cruises until stopping at
+``D_s + m0`` behind the obstacle needs b_s, then brakes just enough to stop there::
+
+    a_stop = -v² / (2 (gap - D_s - m0))   where it is <= -b_s, else no constraint           [m/s²]
+
+so a vehicle that must merge keeps its speed (and the gap it is offered) as long as it can. Where the law's
+-b_c is not enough the shield brakes harder (its envelope is over every leader, the obstacle included).
+
 No Python loop runs over vehicles; the numpy path is the only one (a few ``(B, N)`` operations per
 lane, cheaper than the neighbour search).
 """
@@ -112,6 +121,9 @@ class CooperativeParams:
     """J: largest change of the asked acceleration per second, against the last applied one."""
     max_message_age: float = 0.3  # [s]
     """Oldest V2V message whose broadcast acceleration is still used (older: sensor-only law)."""
+    obstacle_brake_start: float = 1.2  # [m/s^2]
+    """b_s: a stationary obstacle ahead is approached at cruise until stopping before it needs this
+    deceleration, then with the constant deceleration that stops at D_s + m0 behind it."""
     shield: ShieldParams = ShieldParams()
     """Shield parameters of the safe distance S (D_s, b_ego, b_other, ρ)."""
 
@@ -397,7 +409,23 @@ def cooperative_acceleration(
             leader_declared[:, :c] = np.where(in_range, np.take_along_axis(declared[:, :c], slot, -1)[..., 0], np.nan)
         brake_leader = leader_brake_bound(leader_declared, params.shield)
         follow = following_acceleration(gap, speed, leader_speed, leader_accel, fresh, params, brake_leader)
+        stationary = gather(state.is_obstacle & state.valid, leader, False).astype(bool)
+        if stationary.any():
+            follow = np.where(stationary, stopping_acceleration(gap, speed, params), follow)
         if side == 1:
             follow = np.where(changing, follow, np.inf)
         accel = np.minimum(accel, follow)
     return limit_acceleration(accel, state.accel, dt, params)
+
+
+def stopping_acceleration(gap: Any, speed: Any, params: CooperativeParams) -> Any:
+    """a_stop [m/s^2] towards a stationary obstacle ``gap`` [m] ahead (module docstring); +inf while the
+    constant deceleration that stops at D_s + m0 behind it is milder than b_s.
+
+    >>> p = CooperativeParams()  # 20 m/s, 120 m ahead: stop within 120 - 18.5 - 1 = 100.5 m
+    >>> round(float(stopping_acceleration(120.0, 20.0, p)), 4), float(stopping_acceleration(300.0, 20.0, p))
+    (-1.99, inf)
+    """
+    room = np.maximum(np.asarray(gap, dtype=np.float64) - params.shield.min_headway - params.comfort_margin, 0.1)
+    need = np.asarray(speed, dtype=np.float64) ** 2 / (2 * room)
+    return np.where(need >= params.obstacle_brake_start, -need, np.inf)

@@ -54,6 +54,28 @@ def test_first_knowledge_records_the_distance_when_first_seen():
         knowledge.update(state, known, "radio")
 
 
+def test_first_knowledge_counts_the_first_approach_only():
+    """On a 1000 m ring a CAV that always 'knows' the obstacle records, on its first approach, the distance at the
+    start (a lower bound) and nothing on later laps; a CAV starting just past the obstacle first approaches it a lap
+    later and records the distance when it starts knowing then; the fraction counts first approaches."""
+    state = make_state([[0.0, 600.0, 507.5]], [[0, 1, 0]], speed=[[0.0, 0.0, 0.0]], is_cav=[[True, True, False]])
+    state = with_obstacles(state, [[False, False, True]])
+    knowledge = FirstKnowledge(1, 2, 3)
+    for t in range(150):  # 20 m per step: 3 km, three laps
+        moved = dataclasses.replace(state, s=np.mod(state.s + np.array([[20.0 * t, 20.0 * t, 0.0]]), 1000.0))
+        known = np.zeros((1, 2, 3), dtype=bool)
+        known[0, 0, 2] = True  # CAV 0 knows from the start
+        known[0, 1, 2] = t >= 30  # CAV 1 learns it at step 30 (at s = 1200 = 200 m: 302.5 m upstream)
+        knowledge.update(moved, known)
+    summary = knowledge.summary()
+    # CAV 0: front 2.5, obstacle rear 505: 502.5 m ahead wraps to -497.5 in [-L/2, L/2) (behind), so its first
+    # approach starts one step later, 482.5 m upstream; CAV 1 learns it 302.5 m upstream, on its first approach
+    first_cav0 = 505.0 - 2.5 - 20.0
+    first_cav1 = 505.0 - (200.0 + 2.5)
+    assert summary["first_known_own_m"][0] == pytest.approx((first_cav0 + first_cav1) / 2)
+    assert summary["known_own"][0] == pytest.approx(1.0)
+
+
 # ----- the batched and PettingZoo envs --------------------------------------------------------------------------
 @pytest.mark.parametrize("name", ["lane-drop", "trucks", "obstacle-corner"])
 def test_batched_env_runs_every_scenario(name):
