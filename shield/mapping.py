@@ -771,6 +771,7 @@ def map_actions(
     *,
     check: bool = True,
     lane_change_verifier: LaneChangeVerifier | None = None,
+    backend: str | None = None,
 ) -> ShieldDecision:
     """Φ over a batch of egos (semantics: module docstring).
 
@@ -781,12 +782,19 @@ def map_actions(
             ``False`` (simulator fast path) bad rows are never certified and get ES.
         lane_change_verifier: optional rule-4 verifier (e.g. :meth:`cavshield.shield.mpc.LaneChangeMPC.verifier`),
             called only for the lane changes that Φ would otherwise execute.
+        backend: ``"numpy"`` (the reference: the steps of this module), ``"numba"`` (the compiled kernel
+            :func:`cavshield.shield.compiled.map_actions_compiled`, bit-identical), or None: numba when it is
+            installed and ``CAVSHIELD_NO_NUMBA`` is not set (:func:`cavshield.shield.compiled.default_backend`).
 
     Returns:
         :class:`ShieldDecision`.
     """
+    from cavshield.shield import compiled  # numpy-only module; it imports numba only when compiling
+
     if check:
         validate_input(inputs)
+    if compiled.resolve_backend("map_actions", backend) == "numba":
+        return compiled.map_actions_compiled(inputs, params, lane_change_verifier)
     rows = worst_case_rows(inputs, params)
     envelopes = admissible_envelopes(rows.gap, rows.speed, rows.leader_speed, params, rows.leader_brake)
     leaders = _leaders(rows, params)
