@@ -2,7 +2,9 @@
 
 Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 20]``. Printed figures:
 
-* batched Φ (:func:`cavshield.shield.mapping.map_actions`, fast path and checked API) and scene-level Φ
+* batched Φ (:func:`cavshield.shield.mapping.map_actions`, fast path and checked API) on the numpy reference and,
+  when numba is installed, on the compiled kernel (:mod:`cavshield.shield.compiled`, one core, bit-identical), with
+  the compiled / numpy ratio of the same run; and scene-level Φ
   (:func:`cavshield.shield.priority.map_scene`, 30 CAVs per scene) throughput in decisions/s at the given batch, the
   median over repeats, with the time of one batch as a fraction of the control period ε = 0.1 s, and the
   ratio to a pass-through baseline measured in the same run (clipping the desired accelerations, what
@@ -15,7 +17,8 @@ Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 
   (:class:`cavshield.shield.mpc_reference.CvxpyLaneChangeQP`, Clarabel, DPP re-solve), median and p99 per repeat, the
   medians over repeats, and the cvxpy / OSQP ratio of each (both at their default tolerances).
 
-Targets (issue 3): >= 1e6 analytic decisions/s batched; MPC verification p99 <= 10 ms.
+Targets: >= 1e6 analytic decisions/s batched (issue 3), >= 1e7 on the compiled path (issue 20), at batch 10^4;
+MPC verification p99 <= 10 ms. ``--phi-only`` skips the single-decision, MPC and QP parts.
 Inputs are random but seeded (``--seed``).
 """
 
@@ -30,6 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cavshield.shield.actions import Behaviour
+from cavshield.shield.compiled import default_backend
 from cavshield.shield.files import write_json_atomic
 from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
 from cavshield.shield.mapping import NUM_ROLES, ShieldInput, map_actions
@@ -139,6 +143,7 @@ def run(
     mpc_samples: int = 300,
     seed: int = 0,
     qp_repeats: int = 5,
+    phi_only: bool = False,
 ) -> dict:
     """Measure everything; returns the figures (seconds, decisions/s, ratios)."""
     params = ShieldParams()
@@ -147,15 +152,46 @@ def run(
     rng = np.random.default_rng(seed)
     inputs = random_inputs((batch,), rng)
     baseline = median_time(lambda: np.clip(inputs.desired_accel, -params.brake_ego, params.accel_max), repeats)
-    fast = median_time(lambda: map_actions(inputs, params, check=False), repeats)
+    fast = median_time(lambda: map_actions(inputs, params, check=False, backend="numpy"), repeats)
     fast_best, fast_cpu = _BEST[-1], _CPU[-1]
-    checked = median_time(lambda: map_actions(inputs, params, check=True), repeats)
+    checked = median_time(lambda: map_actions(inputs, params, check=True, backend="numpy"), repeats)
+    compiled_figures: dict = {"phi_backend": default_backend()}
+    if default_backend() == "numba":
+        map_actions(inputs, params, check=False, backend="numba")  # compile (or load the cache) outside the timing
+        # Interleave the two paths over several rounds so that load from other processes hits both alike.
+        rounds = {"numba": [], "numpy": [], "numba_cpu": [], "numba_checked": []}
+        for _ in range(5):
+            rounds["numba"].append(
+                median_time(lambda: map_actions(inputs, params, check=False, backend="numba"), repeats)
+            )
+            rounds["numba_cpu"].append(_CPU[-1])
+            rounds["numpy"].append(
+                median_time(lambda: map_actions(inputs, params, check=False, backend="numpy"), repeats)
+            )
+            rounds["numba_checked"].append(
+                median_time(lambda: map_actions(inputs, params, check=True, backend="numba"), repeats)
+            )
+        compiled_s = float(np.median(rounds["numba"]))
+        numpy_s = float(np.median(rounds["numpy"]))
+        compiled_figures |= {
+            "phi_compiled_s": compiled_s,
+            "phi_compiled_decisions_per_s": batch / compiled_s,
+            "phi_compiled_cpu_decisions_per_s": batch / float(np.median(rounds["numba_cpu"])),
+            "phi_compiled_numpy_same_rounds_decisions_per_s": batch / numpy_s,
+            "phi_compiled_vs_numpy": numpy_s / compiled_s,
+            "phi_compiled_checked_decisions_per_s": batch / float(np.median(rounds["numba_checked"])),
+        }
     n_cav = 30
     scene_inputs = random_inputs((batch // n_cav, n_cav), rng)
     positions = rng.uniform(0.0, 1000.0, (batch // n_cav, n_cav))
     lengths = np.full((batch // n_cav, n_cav), 5.0)
     ring = np.full(batch // n_cav, 1000.0)
-    scene = median_time(lambda: map_scene(scene_inputs, positions, lengths, ring, params, check=False), repeats)
+    scene = median_time(
+        lambda: map_scene(scene_inputs, positions, lengths, ring, params, check=False, backend="numpy"), repeats
+    )
+    scene_compiled = median_time(
+        lambda: map_scene(scene_inputs, positions, lengths, ring, params, check=False), repeats
+    )
     scene_result = map_scene(scene_inputs, positions, lengths, ring, params, check=False)
     beh = scene_result.decision.behaviour
     commits_per_scene = float(np.mean(np.sum((beh == Behaviour.CL) | (beh == Behaviour.CR), axis=1)))
@@ -164,6 +200,36 @@ def run(
     singles = [random_inputs((), np.random.default_rng(seed + 1 + i)) for i in range(64)]
     single = latencies(lambda i: map_actions(singles[i % 64], params, check=False), latency_samples)
     single_cpu = _LAST_CPU[-1]
+    head = {
+        "batch": batch,
+        "control_period_s": period,
+        "load_average_1min": load,
+        "cpu_count": os.cpu_count(),
+        "baseline_clip_s": baseline,
+        "phi_fast_s": fast,
+        "phi_fast_decisions_per_s": batch / fast,
+        "phi_fast_vs_baseline": fast / baseline,
+        "phi_fast_fraction_of_period": fast / period,
+        "phi_fast_best_decisions_per_s": batch / fast_best,
+        "phi_fast_cpu_decisions_per_s": batch / fast_cpu,
+        "phi_checked_s": checked,
+        "phi_checked_decisions_per_s": batch / checked,
+        "phi_checked_fraction_of_period": checked / period,
+        **compiled_figures,
+        "scene_s": scene,
+        "scene_rounds": scene_result.rounds,
+        "scene_lane_changes_per_scene": commits_per_scene,
+        "scene_decisions_per_s": scene_decisions / scene,
+        "scene_fraction_of_period": scene / period,
+        "scene_default_backend_decisions_per_s": scene_decisions / scene_compiled,
+        "single_median_ms": 1e3 * float(np.median(single)),
+        "single_p99_ms": 1e3 * float(np.percentile(single, 99)),
+        "single_p99_fraction_of_period": float(np.percentile(single, 99)) / period,
+        "single_cpu_median_ms": 1e3 * float(np.median(single_cpu)),
+        "single_cpu_p99_ms": 1e3 * float(np.percentile(single_cpu, 99)),
+    }
+    if phi_only:
+        return head
 
     from cavshield.shield.mpc import LaneChangeMPC  # casadi / OSQP only here
 
@@ -192,30 +258,7 @@ def run(
         return 1e3 * x
 
     return {
-        "batch": batch,
-        "control_period_s": period,
-        "load_average_1min": load,
-        "cpu_count": os.cpu_count(),
-        "baseline_clip_s": baseline,
-        "phi_fast_s": fast,
-        "phi_fast_decisions_per_s": batch / fast,
-        "phi_fast_vs_baseline": fast / baseline,
-        "phi_fast_fraction_of_period": fast / period,
-        "phi_fast_best_decisions_per_s": batch / fast_best,
-        "phi_fast_cpu_decisions_per_s": batch / fast_cpu,
-        "phi_checked_s": checked,
-        "phi_checked_decisions_per_s": batch / checked,
-        "phi_checked_fraction_of_period": checked / period,
-        "scene_s": scene,
-        "scene_rounds": scene_result.rounds,
-        "scene_lane_changes_per_scene": commits_per_scene,
-        "scene_decisions_per_s": scene_decisions / scene,
-        "scene_fraction_of_period": scene / period,
-        "single_median_ms": ms(float(np.median(single))),
-        "single_p99_ms": ms(float(np.percentile(single, 99))),
-        "single_p99_fraction_of_period": float(np.percentile(single, 99)) / period,
-        "single_cpu_median_ms": ms(float(np.median(single_cpu))),
-        "single_cpu_p99_ms": ms(float(np.percentile(single_cpu, 99))),
+        **head,
         "mpc_median_ms": ms(float(np.median(mpc_times))),
         "mpc_p99_ms": ms(float(np.percentile(mpc_times, 99))),
         "mpc_p99_fraction_of_period": float(np.percentile(mpc_times, 99)) / period,
@@ -242,33 +285,52 @@ def report(r: dict) -> str:
         f"shield benchmark (batch {r['batch']}, control period ε = {r['control_period_s']} s; medians; "
         f"{r['cpu_count']} cores, load average {r['load_average_1min']:.1f} at the start)",
         f"  pass-through baseline (clip)      {r['baseline_clip_s'] * 1e3:9.3f} ms / batch",
-        f"  Φ fast path   {r['phi_fast_decisions_per_s']:12.3e} decisions/s  {r['phi_fast_s'] * 1e3:8.2f} ms/batch"
-        f" = {r['phi_fast_fraction_of_period']:.3f} ε  ({r['phi_fast_vs_baseline']:.0f}x baseline;"
-        f" best of repeats {r['phi_fast_best_decisions_per_s']:.3e}/s; by CPU time"
-        f" {r['phi_fast_cpu_decisions_per_s']:.3e}/s)",
-        f"  Φ checked     {r['phi_checked_decisions_per_s']:12.3e} decisions/s  {r['phi_checked_s'] * 1e3:8.2f} ms/batch"
-        f" = {r['phi_checked_fraction_of_period']:.3f} ε",
-        f"  scene Φ (30 CAVs/scene) {r['scene_decisions_per_s']:10.3e} decisions/s  {r['scene_s'] * 1e3:8.2f} ms"
-        f" = {r['scene_fraction_of_period']:.3f} ε  ({r['scene_rounds']} re-evaluation rounds,"
-        f" {r['scene_lane_changes_per_scene']:.1f} lane changes per scene: random proposals, a worst case)",
-        f"  single decision (analytic)  median {r['single_median_ms']:.3f} ms  p99 {r['single_p99_ms']:.3f} ms"
-        f" = {r['single_p99_fraction_of_period']:.4f} ε  (CPU time: median {r['single_cpu_median_ms']:.3f},"
-        f" p99 {r['single_cpu_p99_ms']:.3f} ms)",
-        f"  MPC lane-change verification  median {r['mpc_median_ms']:.3f} ms  p99 {r['mpc_p99_ms']:.3f} ms"
-        f" = {r['mpc_p99_fraction_of_period']:.4f} ε  (accepted {100 * r['mpc_accept_rate']:.0f} % of rule-1..3 cases;"
-        f" CPU time: median {r['mpc_cpu_median_ms']:.3f}, p99 {r['mpc_cpu_p99_ms']:.3f} ms)",
-        f"  MPC verification, nonlinear form (casadi + ipopt)  median {r['mpc_ipopt_median_ms']:.2f} ms"
-        f"  p99 {r['mpc_ipopt_p99_ms']:.2f} ms",
-        f"  lane-change QP per solve ({r['qp_cases']} cases, medians over {r['qp_repeats']} repeats):"
-        f" OSQP path median {r['qp_osqp_median_ms']:.3f} ms  p99 {r['qp_osqp_p99_ms']:.3f} ms (1x);"
-        f" cvxpy reference (Clarabel) median {r['qp_cvxpy_median_ms']:.3f} ms"
-        f" ({r['qp_cvxpy_vs_osqp_median']:.1f}x OSQP)  p99 {r['qp_cvxpy_p99_ms']:.3f} ms"
-        f" ({r['qp_cvxpy_vs_osqp_p99']:.1f}x OSQP); same feasibility verdict in"
-        f" {100 * r['qp_feasibility_agreement']:.0f} % of solves",
-        f"  targets (on medians): >= 1e6 decisions/s batched: "
-        f"{'met' if r['phi_fast_decisions_per_s'] >= 1e6 else 'NOT met'};"
-        f" MPC p99 <= 10 ms: {'met' if r['mpc_p99_ms'] <= 10 else 'NOT met'}",
+        f"  Φ fast path, numpy reference  {r['phi_fast_decisions_per_s']:12.3e} decisions/s"
+        f"  {r['phi_fast_s'] * 1e3:8.2f} ms/batch = {r['phi_fast_fraction_of_period']:.3f} ε"
+        f"  ({r['phi_fast_vs_baseline']:.0f}x baseline; best of repeats {r['phi_fast_best_decisions_per_s']:.3e}/s;"
+        f" by CPU time {r['phi_fast_cpu_decisions_per_s']:.3e}/s)",
+        f"  Φ checked, numpy reference    {r['phi_checked_decisions_per_s']:12.3e} decisions/s"
+        f"  {r['phi_checked_s'] * 1e3:8.2f} ms/batch = {r['phi_checked_fraction_of_period']:.3f} ε",
     ]
+    if "phi_compiled_s" in r:
+        lines += [
+            f"  Φ fast path, compiled (numba, one core) {r['phi_compiled_decisions_per_s']:12.3e} decisions/s"
+            f"  {r['phi_compiled_s'] * 1e3:8.3f} ms/batch = {r['phi_compiled_vs_numpy']:.1f}x the numpy path"
+            f" ({r['phi_compiled_numpy_same_rounds_decisions_per_s']:.3e}/s in the same interleaved rounds);"
+            f" by CPU time {r['phi_compiled_cpu_decisions_per_s']:.3e}/s; bit-identical (tests)",
+            f"  Φ checked, compiled (numpy validation + kernel) {r['phi_compiled_checked_decisions_per_s']:12.3e} decisions/s",
+        ]
+    else:
+        lines.append("  Φ compiled: numba not installed or CAVSHIELD_NO_NUMBA set (numpy reference only)")
+    lines += [
+        f"  scene Φ (30 CAVs/scene), numpy {r['scene_decisions_per_s']:10.3e} decisions/s  {r['scene_s'] * 1e3:8.2f} ms"
+        f" = {r['scene_fraction_of_period']:.3f} ε; default backend ({r['phi_backend']})"
+        f" {r['scene_default_backend_decisions_per_s']:10.3e} decisions/s  ({r['scene_rounds']} re-evaluation rounds,"
+        f" {r['scene_lane_changes_per_scene']:.1f} lane changes per scene: random proposals, a worst case)",
+        f"  single decision (analytic, {r['phi_backend']})  median {r['single_median_ms']:.3f} ms"
+        f"  p99 {r['single_p99_ms']:.3f} ms = {r['single_p99_fraction_of_period']:.4f} ε"
+        f"  (CPU time: median {r['single_cpu_median_ms']:.3f}, p99 {r['single_cpu_p99_ms']:.3f} ms)",
+    ]
+    if "mpc_median_ms" in r:
+        lines += [
+            f"  MPC lane-change verification  median {r['mpc_median_ms']:.3f} ms  p99 {r['mpc_p99_ms']:.3f} ms"
+            f" = {r['mpc_p99_fraction_of_period']:.4f} ε  (accepted {100 * r['mpc_accept_rate']:.0f} % of rule-1..3"
+            f" cases; CPU time: median {r['mpc_cpu_median_ms']:.3f}, p99 {r['mpc_cpu_p99_ms']:.3f} ms)",
+            f"  MPC verification, nonlinear form (casadi + ipopt)  median {r['mpc_ipopt_median_ms']:.2f} ms"
+            f"  p99 {r['mpc_ipopt_p99_ms']:.2f} ms",
+            f"  lane-change QP per solve ({r['qp_cases']} cases, medians over {r['qp_repeats']} repeats):"
+            f" OSQP path median {r['qp_osqp_median_ms']:.3f} ms  p99 {r['qp_osqp_p99_ms']:.3f} ms (1x);"
+            f" cvxpy reference (Clarabel) median {r['qp_cvxpy_median_ms']:.3f} ms"
+            f" ({r['qp_cvxpy_vs_osqp_median']:.1f}x OSQP)  p99 {r['qp_cvxpy_p99_ms']:.3f} ms"
+            f" ({r['qp_cvxpy_vs_osqp_p99']:.1f}x OSQP); same feasibility verdict in"
+            f" {100 * r['qp_feasibility_agreement']:.0f} % of solves",
+        ]
+    targets = [f">= 1e6 decisions/s numpy: {'met' if r['phi_fast_decisions_per_s'] >= 1e6 else 'NOT met'}"]
+    if "phi_compiled_s" in r:
+        targets.append(f">= 1e7 compiled: {'met' if r['phi_compiled_decisions_per_s'] >= 1e7 else 'NOT met'}")
+    if "mpc_p99_ms" in r:
+        targets.append(f"MPC p99 <= 10 ms: {'met' if r['mpc_p99_ms'] <= 10 else 'NOT met'}")
+    lines.append("  targets (on medians, batch 10^4 on one core): " + "; ".join(targets))
     return "\n".join(lines)
 
 
@@ -279,10 +341,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=20, help="repeats per throughput median")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random inputs")
     parser.add_argument("--qp-repeats", type=int, default=5, help="repeats of the OSQP / cvxpy QP timing")
+    parser.add_argument("--phi-only", action="store_true", help="only Φ's throughput (skip the MPC and the QP)")
     args = parser.parse_args(argv)
     if args.batch < 30 or args.repeats < 1 or args.qp_repeats < 1:
         raise SystemExit("--batch must be >= 30, --repeats >= 1 and --qp-repeats >= 1")
-    r = run(batch=args.batch, repeats=args.repeats, seed=args.seed, qp_repeats=args.qp_repeats)
+    r = run(batch=args.batch, repeats=args.repeats, seed=args.seed, qp_repeats=args.qp_repeats, phi_only=args.phi_only)
     print(report(r))
     if args.json:
         write_json_atomic(args.json, r)

@@ -106,13 +106,16 @@ def _gap_exceeds(gap, distance, leader_stop, min_headway, margin):
     return gap > min_headway + _maximum_nb(distance - leader_stop, 0 * distance) + margin
 
 
-def _sup_acceleration(gap, speed, leader_speed, brake_leader, p):
-    """``mapping.leader_sup_acceleration`` of one leader [m/s^2] (+inf absent, -inf at gap <= D_s)."""
+def _sup_acceleration(gap, speed, leader_stop, p):
+    """``mapping.leader_sup_acceleration`` of one leader [m/s^2] (+inf absent, -inf at gap <= D_s).
+
+    ``leader_stop`` is the leader's ``stopping_distance(v_l, b_l)`` (the same value the reference computes
+    inside ``distance_budget``; the sanitised ``v_l`` is always finite).
+    """
     if not math.isfinite(gap):
         return math.inf
-    v_l = leader_speed if math.isfinite(leader_speed) else 0.0
     rho, b_ego = p[P_RHO], p[P_B_EGO]
-    budget = gap - p[P_DS] + v_l * v_l / (2 * brake_leader)
+    budget = gap - p[P_DS] + leader_stop
     half_b_tau = b_ego * rho / 2
     if budget >= rho * speed / 2:
         x = half_b_tau * half_b_tau + 2 * b_ego * (budget - rho * speed / 2)
@@ -257,10 +260,10 @@ def phi_rows(
                     b_l[r] = d
         # admissible_envelopes and the leaders prepared for the distance checks.
         for r in range(3):
-            sup[r] = _sup_acceleration_nb(g[r], sp, vl[r], b_l[r], p)
             lead_present[r] = math.isfinite(g[r])
             lead_gap[r] = g[r] if lead_present[r] else ABSENT_GAP
             lead_stop[r] = vl[r] * vl[r] / (2 * b_l[r]) if lead_present[r] else 0.0  # read only where present
+            sup[r] = _sup_acceleration_nb(g[r], sp, lead_stop[r], p)
         upper[0] = sup[0]
         upper[1] = _minimum_nb(sup[0], sup[1])
         upper[2] = _minimum_nb(sup[0], sup[2])

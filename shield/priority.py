@@ -182,6 +182,7 @@ def map_scene(
     shared_position_error: float = 0.0,
     shared_speed_error: float = 0.0,
     lane_change_verifier: LaneChangeVerifier | None = None,
+    backend: str | None = None,
 ) -> SceneDecision:
     """Φ for ``B`` scenes of ``C`` CAVs each, in priority (axis) order (module docstring).
 
@@ -196,6 +197,7 @@ def map_scene(
         max_rounds: cap on re-evaluation rounds (default ``C``, enough for the fixed point).
         shared_position_error, shared_speed_error: bounds on the shared CAV state. [m, m/s]
         lane_change_verifier: optional rule-4 verifier passed to :func:`cavshield.shield.mapping.map_actions`.
+        backend: Φ's backend (``"numpy"``, ``"numba"``, None: the default), passed to ``map_actions``.
     """
     if check:
         validate_input(inputs)
@@ -221,7 +223,9 @@ def map_scene(
     running = np.asarray(inputs.running, dtype=np.int64)
     lane = np.asarray(inputs.lane, dtype=np.int64)
     base = inputs
-    decision = first = map_actions(base, params, check=False, lane_change_verifier=lane_change_verifier)
+    decision = first = map_actions(
+        base, params, check=False, lane_change_verifier=lane_change_verifier, backend=backend
+    )
     current = base
     limit = shape[1] if max_rounds is None else max_rounds
     rounds = 0
@@ -254,7 +258,9 @@ def map_scene(
             axis=-1,
         )
         rows = np.flatnonzero(touched)
-        sub = map_actions(take_rows(current, rows), params, check=False, lane_change_verifier=lane_change_verifier)
+        sub = map_actions(
+            take_rows(current, rows), params, check=False, lane_change_verifier=lane_change_verifier, backend=backend
+        )
         new = replace_rows(first, rows, sub)
         rounds += 1
         if np.array_equal(new.behaviour, decision.behaviour) and np.array_equal(new.accel, decision.accel):

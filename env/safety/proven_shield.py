@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from cavshield.env.compiled import resolve_backend
 from cavshield.env.neighbours import Neighbours, gather
 from cavshield.env.safety.hook import ShieldOutput, hook_inputs
 from cavshield.env.state import TrafficState
@@ -59,11 +60,19 @@ def running_code(state: TrafficState) -> np.ndarray:
     return np.where(state.target_lane < state.lane, _CL, np.where(state.target_lane > state.lane, _CR, _KL))
 
 
-def role_table(state: TrafficState, neighbours: Neighbours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def role_table(
+    state: TrafficState, neighbours: Neighbours, backend: str | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gap ``(B, N, 5)`` [m], speed ``(B, N, 5)`` [m/s] and slot index ``(B, N, 5)`` of every role's neighbour.
 
     Absent neighbours (no vehicle, or the lane does not exist) have gap +inf, speed 0 and index -1.
+    ``backend``: ``"numpy"`` (this function's body, the reference), ``"numba"``
+    (:func:`cavshield.env.safety.kernels.role_table_compiled`, equal values), None: numba when installed.
     """
+    from cavshield.env.safety import kernels
+
+    if resolve_backend("role_table", backend, kernels._role_table_nb) == "numba":
+        return kernels.role_table_compiled(state, neighbours)
     k = neighbours.n_lanes
     role_lane = state.lane[..., None] + _ROLE_OFFSET
     exists = (role_lane >= 0) & (role_lane < k)
@@ -305,6 +314,7 @@ def audit_executed_actions(
     params: ShieldParams,
     brake_leader: np.ndarray | None = None,
     responsibility: Any = None,
+    backend: str | None = None,
 ) -> Audit:
     """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`).
 
@@ -313,8 +323,35 @@ def audit_executed_actions(
 
     ``responsibility``: the :class:`cavshield.env.safety.responsibility.CutInResponsibility` of ``state_before``
     (RSS cut-in responsibility, kept after a lane change completes); None: the stateless HDV-leader rule.
+
+    ``backend``: ``"numpy"`` (this function's body, the reference), ``"numba"``
+    (:func:`cavshield.env.safety.kernels.audit_compiled`, the same flags; used without ``responsibility`` only,
+    whose refinement needs the per-role invariant), None: numba when installed.
     """
-    gap, speed, index = role_table(state_before, neighbours)
+    from cavshield.env.safety import kernels
+
+    backend = resolve_backend("audit_executed_actions", backend, kernels._role_table_nb)
+    gap, speed, index = role_table(state_before, neighbours, backend)
+    if backend == "numba" and responsibility is None:
+        unsafe, outside, cut_in = kernels.audit_compiled(
+            state_before,
+            neighbours,
+            output.behaviour,
+            output.accel,
+            params,
+            brake_leader,
+            gap,
+            speed,
+            index,
+            AUDIT_ACCEL_TOLERANCE,
+        )
+        return Audit(
+            unsafe=unsafe,
+            outside_invariant=outside,
+            cut_in=cut_in,
+            start_state=np.zeros_like(outside),
+            cav_attributable=outside & ~cut_in,
+        )
     b_l = None if brake_leader is None else leader_brake_bound(np.asarray(brake_leader)[..., :3], params)
     cav = state_before.is_cav & state_before.valid
     behaviour = np.asarray(output.behaviour, dtype=np.int64)

@@ -1,0 +1,187 @@
+"""Compiled (numba) twins of the shield hook's glue and of the ground-truth audit (:mod:`cavshield.env.safety.proven_shield`).
+
+* :func:`role_table_compiled` -- :func:`cavshield.env.safety.proven_shield.role_table`: each role's gap, speed and
+  slot index read straight from the neighbour table into three ``(B, N, 5)`` arrays, one pass, no temporaries.
+* :func:`audit_compiled` -- the arithmetic of :func:`cavshield.env.safety.proven_shield.audit_executed_actions`
+  (invariant, re-check of the executed acceleration, normal range, rules 1 / 2, missing lane), per vehicle
+  slot, through the shield's own scalar formulas (:mod:`cavshield.shield.phi_kernel`, compiled by
+  :func:`cavshield.shield.compiled.phi_kernels`). The RSS responsibility refinement stays on numpy.
+
+The numpy functions stay the reference; both twins agree with them exactly (``tests/env/safety/test_kernels.py``).
+``CAVSHIELD_NO_NUMBA=1`` or a missing numba selects the reference (:data:`DEFAULT_BACKEND`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.shield import phi_kernel as _pk
+
+_KL, _CL, _CR, _ES = 0, 1, 2, 3
+
+
+def _role_table_kernel(
+    lane, leader_gap, leader_index, follower_gap, follower_index, speed, gap, role_speed, index
+):  # pragma: no cover - compiled by numba
+    """Roles (source leader, left / right leader, left / right follower) of every slot ``(B, N)``."""
+    batch, n = lane.shape
+    k = leader_gap.shape[2]
+    for b in range(batch):
+        for i in range(n):
+            for r in range(5):
+                offset = 0 if r == 0 else (-1 if r == 1 or r == 3 else 1)
+                lane_r = lane[b, i] + offset
+                j = -1
+                g = math.inf
+                if 0 <= lane_r < k:
+                    if r < 3:
+                        j = leader_index[b, i, lane_r]
+                        g = leader_gap[b, i, lane_r]
+                    else:
+                        j = follower_index[b, i, lane_r]
+                        g = follower_gap[b, i, lane_r]
+                if j < 0:
+                    j = -1
+                    g = math.inf
+                gap[b, i, r] = g
+                index[b, i, r] = j
+                role_speed[b, i, r] = speed[b, j] if j >= 0 else 0.0
+
+
+_role_table_nb = compile_kernel(_role_table_kernel)
+#: Backend of the hook's glue and the audit when none is asked for: numba when installed, else numpy.
+DEFAULT_BACKEND = backend_of(_role_table_nb)
+
+
+def role_table_compiled(state, neighbours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cavshield.env.safety.proven_shield.role_table` on the compiled kernel (same arrays, same values)."""
+    shape = state.shape + (5,)
+    gap, speed, index = np.empty(shape), np.empty(shape), np.empty(shape, dtype=np.int64)
+    _role_table_nb(
+        np.ascontiguousarray(state.lane, dtype=np.int64),
+        np.ascontiguousarray(neighbours.leader_gap, dtype=np.float64),
+        np.ascontiguousarray(neighbours.leader_index, dtype=np.int64),
+        np.ascontiguousarray(neighbours.follower_gap, dtype=np.float64),
+        np.ascontiguousarray(neighbours.follower_index, dtype=np.int64),
+        np.ascontiguousarray(state.speed, dtype=np.float64),
+        gap,
+        speed,
+        index,
+    )
+    return gap, speed, index
+
+
+def _audit_kernel(
+    gap, role_speed, index, is_cav, valid, lane, target_lane, speed, behaviour, accel, k_lanes,
+    has_brake, brake_declared, p, tolerance, unsafe, outside, cut_in,
+):  # fmt: skip  # pragma: no cover - compiled by numba
+    """Per slot: ``unsafe``, ``outside`` (invariant broken before the step), ``cut_in`` (the HDV-leader rule)."""
+    batch, n = lane.shape
+    rho, d_s, b_ego, b_other = p[_pk.P_RHO], p[_pk.P_DS], p[_pk.P_B_EGO], p[_pk.P_B_OTHER]
+    b_normal, a_max = p[_pk.P_B_NORMAL], p[_pk.P_A_MAX]
+    lc_duration = p[_pk.P_T_LC] + rho
+    for b in range(batch):
+        for i in range(n):
+            cav = is_cav[b, i] and valid[b, i]
+            beh, acc, v_e = behaviour[b, i], accel[b, i], speed[b, i]
+            running = _CL if target_lane[b, i] < lane[b, i] else (_CR if target_lane[b, i] > lane[b, i] else _KL)
+            new_change = running == _KL and (beh == _CL or beh == _CR)
+            lane_code = running if running != _KL else (beh if new_change else _KL)
+            all_inv = True
+            hdv_violation = False
+            accel_ok = math.isfinite(acc) and acc >= -b_ego - tolerance
+            rule1_all = True
+            for r in range(3):
+                g_raw = gap[b, i, r]
+                present = math.isfinite(g_raw)
+                g = g_raw if present else _pk.ABSENT_GAP
+                v_l = role_speed[b, i, r]
+                b_l = b_other
+                if has_brake:
+                    d = brake_declared[b, i, r]
+                    if d >= b_ego and d <= b_other:
+                        b_l = d
+                stop = v_l * v_l / (2 * b_l)
+                before = r == 0 or (r == 1 and running == _CL) or (r == 2 and running == _CR)
+                occupied = r == 0 or (r == 1 and lane_code == _CL) or (r == 2 and lane_code == _CR)
+                # invariant_holds: is_safe_distance with accel = duration = 0 * gap, margin 0.
+                zero = 0 * g
+                d_inv = _pk._distance_accelerate_then_brake_nb(v_e, zero, zero, b_ego)
+                inv = _pk._gap_exceeds_nb(g, d_inv, stop, d_s, 0.0) or not present or not before
+                if not inv:
+                    all_inv = False
+                    j = index[b, i, r]
+                    if j >= 0 and not is_cav[b, j]:
+                        hdv_violation = True
+                if present and occupied:
+                    d_acc = _pk._distance_accelerate_then_brake_nb(v_e, acc, rho, b_ego)
+                    if not _pk._gap_exceeds_nb(g, d_acc, stop, d_s, 0.0):
+                        accel_ok = False
+                    d_lc = _pk._distance_accelerate_then_brake_nb(v_e, zero - b_normal, zero + lc_duration, b_ego)
+                    if not _pk._gap_exceeds_nb(g, d_lc, stop, d_s, 0.0):
+                        rule1_all = False
+            out = cav and not all_inv
+            normal_ok = acc >= -b_normal - tolerance and acc <= a_max + tolerance
+            offset = -1 if beh == _CL else (1 if beh == _CR else 0)
+            target = lane[b, i] + offset
+            lane_ok = 0 <= target < k_lanes
+            rule2_used = True
+            if beh == _CL or beh == _CR:
+                f = 3 if beh == _CL else 4
+                f_gap = gap[b, i, f]
+                if math.isfinite(f_gap):
+                    rear = _pk._distance_accelerate_then_brake_nb(
+                        role_speed[b, i, f], p[_pk.P_A_OTHER], p[_pk.P_RHO_F], p[_pk.P_B_F]
+                    )
+                    front = v_e * v_e / (2 * b_ego)
+                    distance = _pk._maximum_nb(rear - front, 0 * rear)
+                    rule2_used = f_gap > p[_pk.P_D_F] + distance + 0.0
+            change_ok = (not new_change) or (lane_ok and rule1_all and rule2_used)
+            action_ok = (accel_ok and normal_ok and change_ok) if beh != _ES else accel_ok
+            best_effort = out and beh == _ES and acc <= -b_ego + tolerance
+            unsafe[b, i] = cav and not action_ok and not best_effort
+            outside[b, i] = out
+            cut_in[b, i] = out and hdv_violation
+
+
+@functools.cache
+def _audit_nb():
+    """The compiled audit kernel (the shield's scalar helpers compiled first, then this kernel)."""
+    from cavshield.shield.compiled import phi_kernels
+
+    phi_kernels()
+    return compile_kernel(_audit_kernel)
+
+
+def audit_compiled(state, neighbours, behaviour, accel, params, brake_leader, gap, speed, index, tolerance):
+    """``(unsafe, outside_invariant, cut_in)`` of :func:`cavshield.env.safety.proven_shield.audit_executed_actions`
+    without the responsibility refinement, on the compiled kernel; ``(gap, speed, index)`` is the role table."""
+    shape = state.shape
+    unsafe, outside, cut_in = np.empty(shape, bool), np.empty(shape, bool), np.empty(shape, bool)
+    has_brake = brake_leader is not None
+    declared = np.zeros((1, 1, 5)) if not has_brake else np.ascontiguousarray(brake_leader, dtype=np.float64)
+    _audit_nb()(
+        gap,
+        speed,
+        index,
+        np.ascontiguousarray(state.is_cav, dtype=bool),
+        np.ascontiguousarray(state.valid, dtype=bool),
+        np.ascontiguousarray(state.lane, dtype=np.int64),
+        np.ascontiguousarray(state.target_lane, dtype=np.int64),
+        np.ascontiguousarray(state.speed, dtype=np.float64),
+        np.ascontiguousarray(behaviour, dtype=np.int64),
+        np.ascontiguousarray(accel, dtype=np.float64),
+        int(neighbours.n_lanes),
+        has_brake,
+        declared,
+        _pk.param_vector(params),
+        float(tolerance),
+        unsafe,
+        outside,
+        cut_in,
+    )
+    return unsafe, outside, cut_in

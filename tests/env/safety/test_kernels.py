@@ -1,0 +1,109 @@
+"""The compiled hook glue and audit (``cavshield.env.safety.kernels``) agree exactly with the numpy reference."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cavshield.env.neighbours import find_neighbours
+from cavshield.env.safety import kernels
+from cavshield.env.safety.hook import ShieldOutput
+from cavshield.env.safety.proven_shield import Audit, ShieldedHook, audit_executed_actions, role_table
+from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+from cavshield.env.simulator import SimConfig, step
+from cavshield.shield.params import ShieldParams
+from tests.env._states import random_states
+
+pytestmark = pytest.mark.skipif(kernels.DEFAULT_BACKEND != "numba", reason="numba not installed or disabled")
+N_LANES = 3
+
+
+def _with_speeds_and_cavs(state, rng):
+    """``state`` with random speeds (0..40 m/s) and a random CAV mask."""
+    return dataclasses.replace(
+        state,
+        speed=rng.uniform(0.0, 40.0, state.shape) * (rng.random(state.shape) > 0.1),
+        is_cav=rng.random(state.shape) < 0.6,
+    )
+
+
+@settings(max_examples=100, deadline=None)
+@given(random_states(max_batch=3, max_vehicles=10, n_lanes=N_LANES), st.integers(0, 2**32 - 1))
+def test_role_table_backends_agree(state, seed):
+    """Gap, speed and slot index of every role are equal on both backends (absent roles included)."""
+    state = _with_speeds_and_cavs(state, np.random.default_rng(seed))
+    nb = find_neighbours(state, N_LANES)
+    for x, y in zip(role_table(state, nb, "numpy"), role_table(state, nb, "numba"), strict=True):
+        assert x.dtype == y.dtype
+        np.testing.assert_array_equal(x, y)
+
+
+@settings(max_examples=150, deadline=None)
+@given(random_states(max_batch=3, max_vehicles=10, n_lanes=N_LANES), st.integers(0, 2**32 - 1), st.booleans())
+def test_audit_backends_agree(state, seed, declared):
+    """On random states, executed behaviours (ES and new lane changes included) and accelerations (non-finite,
+    out of range, near the bounds) and declared braking bounds, both backends raise the same audit flags."""
+    rng = np.random.default_rng(seed)
+    state = _with_speeds_and_cavs(state, rng)
+    nb = find_neighbours(state, N_LANES)
+    accel = rng.choice([-6.0, -3.0, -6.0 - 1e-10, -3.0 - 1e-10, 3.0 + 1e-10, np.nan, np.inf, 0.0], size=state.shape)
+    accel = np.where(rng.random(state.shape) < 0.6, rng.uniform(-8.0, 4.0, state.shape), accel)
+    behaviour = rng.integers(0, 4, state.shape)
+    output = ShieldOutput(behaviour=behaviour, accel=accel, changed=behaviour > 0, emergency=behaviour == 3)
+    brake = rng.choice([np.nan, 3.0, 6.0, 7.5, 12.0], size=state.shape + (5,)) if declared else None
+    params = ShieldParams(brake_other=9.0) if declared else ShieldParams()
+    reference = audit_executed_actions(state, nb, output, params, brake, backend="numpy")
+    fast = audit_executed_actions(state, nb, output, params, brake, backend="numba")
+    for field in dataclasses.fields(Audit):
+        np.testing.assert_array_equal(getattr(reference, field.name), getattr(fast, field.name), err_msg=field.name)
+
+
+def test_audit_flags_are_not_vacuous():
+    """Control: on random executed actions the compiled audit raises every flag somewhere (so the agreement
+    above compares non-trivial arrays)."""
+    rng = np.random.default_rng(3)
+    cfg = FreewayConfig(n_vehicles=30, n_lanes=N_LANES)
+    state = initial_state(cfg, 64, rng)
+    state = dataclasses.replace(state, speed=rng.uniform(0, 40, state.shape))
+    nb = find_neighbours(state, N_LANES)
+    behaviour = rng.integers(0, 4, state.shape)
+    output = ShieldOutput(behaviour, rng.uniform(-8, 4, state.shape), behaviour > 0, behaviour == 3)
+    audit = audit_executed_actions(state, nb, output, ShieldParams(), backend="numba")
+    assert audit.unsafe.any() and audit.outside_invariant.any() and audit.cut_in.any()
+    assert (~audit.unsafe & state.is_cav).any()
+
+
+def test_shielded_closed_loop_is_identical_on_both_backends(monkeypatch):
+    """Twenty shielded steps from the same seed give the same trajectory and audit with the compiled glue,
+    audit and Φ as with the numpy reference (the default backends forced per run)."""
+    import cavshield.shield.compiled as shield_compiled
+
+    compiled_role_table = kernels._role_table_nb
+
+    def run(backend):
+        monkeypatch.setattr(shield_compiled, "default_backend", lambda: backend)
+        monkeypatch.setattr(kernels, "_role_table_nb", compiled_role_table if backend == "numba" else None)
+        cfg = FreewayConfig(n_vehicles=30, n_lanes=N_LANES)
+        sim = SimConfig(n_lanes=N_LANES)
+        rng = np.random.default_rng(11)
+        state = initial_state(cfg, 8, rng)
+        params = ShieldParams()
+        hook = ShieldedHook(params, sim_config=sim, mpc=False)
+        proposed = rng.integers(0, 3, state.shape)
+        flags, speeds = [], []
+        for _ in range(20):
+            new, info = step(state, proposed, sim, rng, hook)
+            audit = audit_executed_actions(state, info.neighbours, info.shield_output, params, backend=backend)
+            flags.append(audit.unsafe | audit.outside_invariant)
+            speeds.append(new.speed)
+            state = new
+        return np.array(flags), np.array(speeds)
+
+    flags_np, speeds_np = run("numpy")
+    flags_nb, speeds_nb = run("numba")
+    np.testing.assert_array_equal(speeds_np.view(np.int64), speeds_nb.view(np.int64))
+    np.testing.assert_array_equal(flags_np, flags_nb)
