@@ -17,7 +17,11 @@
 5. the core step on the other scenarios (:mod:`cavshield.env.scenarios.registry`: ``lane-drop``,
    ``trucks``, ``obstacle-corner``) at batch 256, beside freeway's: 30 moving vehicles each (the
    obstacle slots are not counted as vehicle-steps), with the ratio to freeway's core step.
-6. V2V authentication (:mod:`cavshield.env.sensing.authentication`): Ed25519 sign / verify / certificate
+6. where the shielded step's time goes (:func:`shield_breakdown`): the hook's glue (role table and boxes),
+   scene-level Φ, the whole hook, and the ground-truth audit at batch 256, on the numpy reference and on
+   the compiled path (:mod:`cavshield.shield.compiled`, :mod:`cavshield.env.safety.kernels`), beside the
+   unshielded full step measured in the same run.
+7. V2V authentication (:mod:`cavshield.env.sensing.authentication`): Ed25519 sign / verify / certificate
    check per message, and the authenticated channel step against the plain one in the same run.
 
 Figures are medians over ``--repeats`` timed windows (wall clock, ``time.perf_counter``); CPU time
@@ -208,6 +212,55 @@ def peak_memory(batch: int, steps: int, with_layer: bool, seed: int = 0) -> dict
     return {"batch": batch, "parts": parts, "peak_mib": peak / 2**20}
 
 
+def shield_breakdown(batch: int, repeats: int, seed: int = 0) -> dict:
+    """Median milliseconds of each part of the shielded step at ``batch`` x 30, per backend (numpy, numba).
+
+    Parts, all on the same freeway state and its neighbour table: ``glue`` (:func:`build_inputs`: role table,
+    boxes), ``phi`` (:func:`cavshield.shield.priority.map_scene` on those inputs), ``hook`` (the whole
+    :class:`ShieldedHook` call), ``audit`` (:func:`audit_executed_actions` of the hook's output). Proposals are
+    KL, as in the full-model loop, so the lane-change MPC (about 1 ms per verified change) is not in the table.
+    """
+    from cavshield.env.safety import kernels
+    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, build_inputs
+    from cavshield.shield import compiled
+    from cavshield.shield.params import ShieldParams
+    from cavshield.shield.priority import map_scene
+
+    _, sim, rng, state, nb = _make(batch, seed)
+    params = ShieldParams()
+    proposed = np.zeros(state.shape, dtype=np.int64)  # KL, as in the full-model loop (no MPC verifications)
+    desired = rng.uniform(-2.0, 2.0, state.shape)
+    cav = state.is_cav & state.valid
+    out: dict = {}
+    backends = ["numpy"] + (
+        ["numba"] if compiled.default_backend() == "numba" and kernels.DEFAULT_BACKEND == "numba" else []
+    )
+    saved_default, saved_kernel = compiled.default_backend, kernels._role_table_nb
+    try:
+        for backend in backends:
+            compiled.default_backend = lambda b=backend: b  # the default of map_actions / map_scene
+            kernels._role_table_nb = saved_kernel if backend == "numba" else None  # the default of the env glue
+            hook = ShieldedHook(params, sim_config=sim)
+            inputs = build_inputs(state, nb, proposed, desired, params)
+            output = hook(state, nb, proposed, desired)
+            parts = {
+                "glue": lambda: build_inputs(state, nb, proposed, desired, params),
+                "phi": lambda inputs=inputs, hook=hook: map_scene(
+                    inputs, state.s, state.length, state.road_length, params, participates=cav, check=False,
+                    lane_change_verifier=hook.lane_change_verifier,
+                ),
+                "hook": lambda hook=hook: hook(state, nb, proposed, desired),
+                "audit": lambda output=output: audit_executed_actions(state, nb, output, params),
+            }  # fmt: skip
+            out[backend] = {}
+            for name, fn in parts.items():
+                fn()
+                out[backend][name] = 1e3 * _timed(fn, 10, repeats)[0]
+    finally:
+        compiled.default_backend, kernels._role_table_nb = saved_default, saved_kernel
+    return out
+
+
 def _module_available(name: str) -> bool:
     import importlib.util
 
@@ -262,6 +315,34 @@ def run(quick: bool = False, repeats: int = 5) -> dict:
             f"{r['ratio_vs_freeway']:.2f}x freeway's core [{r['cpu_ratio_vs_freeway']:.2f}x], "
             f"{r['ratio_vs_highway_env']:,.0f}x highway-env"
         )
+    if have_layer and have_shield:
+        shielded = [r for r in results["ours"] if "shield + audit" in r["parts"]][0]
+        unshielded = [r for r in results["ours"] if r["batch"] == 256 and "V2V" in r["parts"]][0]
+        results["shield_cost"] = {
+            "shielded_vehicle_steps_per_s": shielded["vehicle_steps_per_s"],
+            "unshielded_vehicle_steps_per_s": unshielded["vehicle_steps_per_s"],
+            "shielded_over_unshielded_time": unshielded["vehicle_steps_per_s"] / shielded["vehicle_steps_per_s"],
+        }
+        sc = results["shield_cost"]
+        print(
+            f"  shielded full model at batch 256: {sc['shielded_vehicle_steps_per_s']:,.0f} vehicle-steps/s, "
+            f"{sc['shielded_over_unshielded_time']:.2f}x the unshielded step's time "
+            f"({sc['unshielded_vehicle_steps_per_s']:,.0f}/s; target <= 2x: shield + audit <= the step itself)"
+        )
+        breakdown = shield_breakdown(256, repeats)
+        results["shield_breakdown_ms"] = breakdown
+        unshielded_ms = 1e3 * 256 * N_VEHICLES / unshielded["vehicle_steps_per_s"]
+        print(f"  where the shielded step's time goes, batch 256 x {N_VEHICLES} (ms per step, medians):")
+        print("    part                                   " + "".join(f"{b:>10}" for b in breakdown))
+        labels = {
+            "glue": "hook glue (role table, boxes)",
+            "phi": "scene-level Φ (map_scene)",
+            "hook": "whole ShieldedHook call",
+            "audit": "ground-truth audit",
+        }
+        for key, label in labels.items():
+            print(f"    {label:<38} " + "".join(f"{breakdown[b][key]:10.3f}" for b in breakdown))
+        print(f"    {'unshielded full step (same run)':<38} {unshielded_ms:10.3f}")
     mem = peak_memory(1024, 3 if quick else 10, with_layer=have_layer)
     results["peak_memory"] = mem
     print(f"  peak traced memory, batch 1024 x {N_VEHICLES} [{', '.join(mem['parts'])}]: {mem['peak_mib']:.1f} MiB")
