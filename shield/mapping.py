@@ -218,6 +218,10 @@ _ABSENT_GAP = 1e9
 #: Signature of the optional lane-change verifier: ``(indices, inputs, action_code) -> accepted``;
 #: ``indices`` are flat indices into the batch of the egos to verify, ``accepted`` a bool array.
 LaneChangeVerifier = Callable[[np.ndarray, "ShieldInput", int], np.ndarray]
+#: Signature of the optional planner of refused lane changes: ``(indices, rows, action_code) -> accepted``;
+#: ``rows`` are the worst-case rows (:func:`worst_case_rows`) of the whole batch, ``indices`` flat indices of
+#: the egos whose proposal ``action_code`` rule 1 refused (:func:`plan_refused_lane_changes`).
+LaneChangePlannerFn = Callable[[np.ndarray, "_Rows", int], np.ndarray]
 
 
 def _as_float(name: str, value: Any) -> np.ndarray:
@@ -666,9 +670,11 @@ def verify_lane_changes(
     rows: _Rows,
     inputs: ShieldInput,
     verifier: LaneChangeVerifier,
+    skip: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rule 4: ask ``verifier`` about the new lane changes Φ would execute; a rejection (reason ``MPC``)
     re-runs :func:`select_action`, at most twice (CL and CR are each verified at most once per ego).
+    ``skip``: bool ``S``, egos whose change already carries a verified plan (:func:`plan_refused_lane_changes`).
 
     Returns:
         ``(behaviour, reason)`` after the verification (``reason`` is a new array).
@@ -679,6 +685,8 @@ def verify_lane_changes(
     verified = np.zeros(shape + (NUM_PROPOSABLE,), dtype=bool)
     for _ in range(2):
         todo = ((behaviour == Behaviour.CL) | (behaviour == Behaviour.CR)) & ~changing
+        if skip is not None:
+            todo &= ~skip
         todo &= ~np.take_along_axis(verified, np.minimum(behaviour, 2)[..., None], -1)[..., 0]
         if not np.any(todo):
             break
@@ -695,6 +703,37 @@ def verify_lane_changes(
             verified[..., action] = flat_verified.reshape(shape)
         behaviour = select_action(reason == 0, rows.proposed)
     return behaviour, reason
+
+
+def plan_refused_lane_changes(
+    rows: _Rows, reason: np.ndarray, planner: LaneChangePlannerFn
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rule 1': a proposed CL / CR that only rule 1 refused (reason ``LANE_CHANGE_LEADER``, a new change) is
+    safe if ``planner`` finds a plan that passes the per-step check
+    (:func:`cavshield.shield.lane_change_plan.plan_passes_per_step`; executed as a commitment, re-checked at
+    every step, ES as the fallback: Lemma L14).
+
+    Returns:
+        ``(reason, planned)``: a new reason array with 0 where a plan was accepted, and bool ``S`` planned.
+    """
+    reason = reason.copy()
+    planned = np.zeros(rows.speed.shape, dtype=bool)
+    for action in (Behaviour.CL, Behaviour.CR):
+        _, lead_role, _ = _LANE_CHANGE_ROLES[action]
+        refused = (reason[..., action] == _reason(Constraint.LANE_CHANGE_LEADER, Role.LEADER_SOURCE)) | (
+            reason[..., action] == _reason(Constraint.LANE_CHANGE_LEADER, lead_role)
+        )
+        refused &= rows.ok & (rows.proposed == action) & (rows.running == Behaviour.KL)
+        idx = np.flatnonzero(refused)
+        if idx.size == 0:
+            continue
+        accepted = np.asarray(planner(idx, rows, int(action)), dtype=bool)
+        flat = reason[..., action].reshape(-1)
+        flat[idx[accepted]] = 0
+        reason[..., action] = flat.reshape(rows.speed.shape)
+        flat_planned = planned.reshape(-1)
+        flat_planned[idx[accepted]] = True
+    return reason, planned
 
 
 def occupied_lanes(behaviour: np.ndarray, running: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -771,6 +810,7 @@ def map_actions(
     *,
     check: bool = True,
     lane_change_verifier: LaneChangeVerifier | None = None,
+    lane_change_planner: LaneChangePlannerFn | None = None,
 ) -> ShieldDecision:
     """Φ over a batch of egos (semantics: module docstring).
 
@@ -781,6 +821,8 @@ def map_actions(
             ``False`` (simulator fast path) bad rows are never certified and get ES.
         lane_change_verifier: optional rule-4 verifier (e.g. :meth:`cavshield.shield.mpc.LaneChangeMPC.verifier`),
             called only for the lane changes that Φ would otherwise execute.
+        lane_change_planner: optional planner of the proposals that rule 1 refuses
+            (:func:`plan_refused_lane_changes`; e.g. :meth:`cavshield.shield.lane_change_plan.LaneChangePlanner.refused_planner`).
 
     Returns:
         :class:`ShieldDecision`.
@@ -797,9 +839,12 @@ def map_actions(
     reason[..., Behaviour.KL] = keep_lane_rejection(rows, envelopes, params)
     for action in (Behaviour.CL, Behaviour.CR):
         reason[..., action] = lane_change_rejection(action, rows, envelopes, rule1, rule2, params)
+    planned = None
+    if lane_change_planner is not None:
+        reason, planned = plan_refused_lane_changes(rows, reason, lane_change_planner)
     behaviour = select_action(reason == 0, rows.proposed)
     if lane_change_verifier is not None:
-        behaviour, reason = verify_lane_changes(behaviour, reason, rows, inputs, lane_change_verifier)
+        behaviour, reason = verify_lane_changes(behaviour, reason, rows, inputs, lane_change_verifier, planned)
 
     # The applied acceleration; an action whose acceleration fails the float re-check becomes ES.
     accel, upper, passes = _execute(behaviour, rows, envelopes, leaders, params)

@@ -6,7 +6,7 @@ import dataclasses
 import math
 
 #: ShieldParams fields that are switches, not numbers.
-BOOL_FIELDS = ("use_declared_brake", "allow_unsound")
+BOOL_FIELDS = ("use_declared_brake", "allow_unsound", "lane_change_plans")
 
 #: Minimum headway of the paper (Arechiga 2019 via Han et al., AAAI-23, Sec. "Safety Guarantee"). [m]
 PAPER_MIN_HEADWAY = 18.5
@@ -61,6 +61,11 @@ class ShieldParams:
     """Use fresh declared leader bounds at all (False: every leader brakes up to b_other; comparison runs)."""
     allow_unsound: bool = False
     """Skip the side conditions (only for planted-bug verification runs)."""
+    lane_change_plans: bool = False
+    """Plan the lane changes that rule 1 refuses (:mod:`cavshield.shield.lane_change_plan`): a plan that passes
+    the per-step check is executed as a commitment, re-checked every step, ES as the fallback (Lemma L14).
+    Off by default: it trades the rule-1 guarantee "no ES during a change, whatever the leaders do" for
+    more lane changes (safety is unchanged; the batched fast path never calls the planner when off)."""
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):

@@ -33,6 +33,7 @@ import numpy as np
 from cavshield.shield.actions import LANE_OFFSET, Behaviour
 from cavshield.shield.mapping import (
     NUM_ROLES,
+    LaneChangePlannerFn,
     LaneChangeVerifier,
     ShieldDecision,
     ShieldInput,
@@ -182,6 +183,7 @@ def map_scene(
     shared_position_error: float = 0.0,
     shared_speed_error: float = 0.0,
     lane_change_verifier: LaneChangeVerifier | None = None,
+    lane_change_planner: LaneChangePlannerFn | None = None,
 ) -> SceneDecision:
     """Φ for ``B`` scenes of ``C`` CAVs each, in priority (axis) order (module docstring).
 
@@ -196,6 +198,7 @@ def map_scene(
         max_rounds: cap on re-evaluation rounds (default ``C``, enough for the fixed point).
         shared_position_error, shared_speed_error: bounds on the shared CAV state. [m, m/s]
         lane_change_verifier: optional rule-4 verifier passed to :func:`cavshield.shield.mapping.map_actions`.
+        lane_change_planner: optional planner of rule-1 refusals, passed to :func:`cavshield.shield.mapping.map_actions`.
     """
     if check:
         validate_input(inputs)
@@ -221,7 +224,9 @@ def map_scene(
     running = np.asarray(inputs.running, dtype=np.int64)
     lane = np.asarray(inputs.lane, dtype=np.int64)
     base = inputs
-    decision = first = map_actions(base, params, check=False, lane_change_verifier=lane_change_verifier)
+    decision = first = map_actions(
+        base, params, check=False, lane_change_verifier=lane_change_verifier, lane_change_planner=lane_change_planner
+    )
     current = base
     limit = shape[1] if max_rounds is None else max_rounds
     rounds = 0
@@ -254,7 +259,13 @@ def map_scene(
             axis=-1,
         )
         rows = np.flatnonzero(touched)
-        sub = map_actions(take_rows(current, rows), params, check=False, lane_change_verifier=lane_change_verifier)
+        sub = map_actions(
+            take_rows(current, rows),
+            params,
+            check=False,
+            lane_change_verifier=lane_change_verifier,
+            lane_change_planner=lane_change_planner,
+        )
         new = replace_rows(first, rows, sub)
         rounds += 1
         if np.array_equal(new.behaviour, decision.behaviour) and np.array_equal(new.accel, decision.accel):

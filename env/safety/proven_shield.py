@@ -216,6 +216,41 @@ class ShieldedHook:
         self._verifier = None  # created on first use in each process (an OSQP solver does not pickle)
         self.visibility = visibility
         self.last: SceneDecision | None = None
+        self._planner = None  # the refused-lane-change planner (params.lane_change_plans), built lazily
+        self._plan: np.ndarray | None = None  # (B, N, n) committed accelerations
+        self._plan_start: np.ndarray | None = None  # (B, N) start time of the committed change, NaN: none
+        self.committed_steps = 0
+        """Control steps executed on a committed plan (diagnostics)."""
+        self.commitments = 0
+        """Lane changes started on a plan that rule 1 had refused (diagnostics)."""
+        self.last_planned: np.ndarray | None = None
+        """bool ``(B, N)``: the latest call started a change on a plan (its accelerations: ``plans``)."""
+
+    @property
+    def plans(self) -> np.ndarray | None:
+        """``(B, N, n)`` the committed accelerations per slot (valid where a commitment runs). [m/s^2]"""
+        return self._plan
+
+    @property
+    def lane_change_planner(self):
+        """The :class:`cavshield.shield.lane_change_plan.RefusedPlanner` (None unless ``params.lane_change_plans``)."""
+        if self.params.lane_change_plans and self._planner is None:
+            from cavshield.shield.lane_change_plan import LaneChangePlanner
+
+            self._planner = LaneChangePlanner(self.params).refused_planner()
+        return self._planner
+
+    def _committed(self, state: TrafficState) -> tuple[np.ndarray, np.ndarray]:
+        """``(committed, k)`` ``(B, N)``: a running change started on a plan, and its step index."""
+        if self._plan is None or self._plan.shape[:2] != state.shape:
+            return np.zeros(state.shape, dtype=bool), np.zeros(state.shape, dtype=np.int64)
+        dt = self.params.control_period
+        k = np.rint(state.lane_change_elapsed / dt).astype(np.int64)
+        start = state.time[:, None] - state.lane_change_elapsed
+        with np.errstate(invalid="ignore"):
+            same = np.abs(start - self._plan_start) < dt / 2
+        committed = (state.target_lane != state.lane) & same & (k >= 1) & (k < self._plan.shape[-1])
+        return committed & state.valid & state.is_cav, np.clip(k, 0, self._plan.shape[-1] - 1)
 
     @property
     def lane_change_verifier(self):
@@ -230,6 +265,7 @@ class ShieldedHook:
         """Pickle without the solver (re-created lazily after unpickling) and without ``last``."""
         state = self.__dict__.copy()
         state["_verifier"] = None
+        state["_planner"] = None
         state["last"] = None
         return state
 
@@ -246,6 +282,14 @@ class ShieldedHook:
         declared bounds the shield uses for those leaders (module docstring)."""
         proposed, desired_accel = hook_inputs("ShieldedHook", state, proposed, desired_accel)
         cav = state.is_cav & state.valid
+        planner = self.lane_change_planner
+        committed, k = self._committed(state)
+        planned = np.zeros(state.shape)
+        if np.any(committed):  # the commitment's acceleration is the controller's for Φ (clip / ES as fallback)
+            planned = np.take_along_axis(self._plan, k[..., None], -1)[..., 0]
+            desired_accel = np.where(committed, planned, desired_accel)
+        if planner is not None:
+            planner.clear()
         inputs = build_inputs(
             state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng, broadcast=broadcast
         )
@@ -261,6 +305,7 @@ class ShieldedHook:
             participates=cav,
             check=False,
             lane_change_verifier=self.lane_change_verifier,
+            lane_change_planner=planner,
             shared_position_error=self.bounds.position_error,
             shared_speed_error=self.bounds.speed_error,
         )
@@ -268,7 +313,45 @@ class ShieldedHook:
         d = scene.decision
         behaviour = np.where(cav, d.behaviour, proposed).astype(np.int64)
         accel = np.where(cav, d.accel, desired_accel)
+        if planner is not None:
+            accel = self._execute_plans(state, scene, behaviour, accel, committed, planned, planner)
         return ShieldOutput(behaviour=behaviour, accel=accel, changed=cav & d.changed, emergency=cav & d.emergency)
+
+    def _execute_plans(self, state, scene, behaviour, accel, committed, planned, planner) -> np.ndarray:
+        """Start new commitments and execute committed steps that pass the re-check (else Φ's decision)."""
+        from cavshield.shield.lane_change_plan import committed_acceleration, row_key
+        from cavshield.shield.mapping import worst_case_rows
+
+        rows = worst_case_rows(scene.inputs, self.params)
+        running = running_code(state)
+        lane_code = np.where(running != _KL, running, behaviour)
+        role = np.where(lane_code == _CL, 1, 2)
+        gap = np.stack([rows.gap[..., 0], np.take_along_axis(rows.gap, role[..., None], -1)[..., 0]], -1)
+        v_l = np.stack(
+            [rows.leader_speed[..., 0], np.take_along_axis(rows.leader_speed, role[..., None], -1)[..., 0]], -1
+        )
+        new = state.is_cav & state.valid & (running == _KL) & ((behaviour == _CL) | (behaviour == _CR))
+        self.last_planned = np.zeros(state.shape, dtype=bool)
+        if self._plan is None or self._plan.shape[:2] != state.shape:
+            n = int(round(self.params.lane_change_duration / self.params.control_period))
+            self._plan = np.zeros(state.shape + (n,))
+            self._plan_start = np.full(state.shape, np.nan)
+        if planner.plans and np.any(new):
+            for flat in np.flatnonzero(new):
+                b, i = np.unravel_index(flat, state.shape)
+                plan = planner.plans.get(row_key(rows, int(flat), int(behaviour[b, i])))
+                if plan is None:
+                    continue
+                self._plan[b, i] = plan
+                self._plan_start[b, i] = state.time[b]
+                committed[b, i] = True
+                self.last_planned[b, i] = True
+                planned[b, i] = plan[0]
+                self.commitments += 1
+        passes = committed_acceleration(rows.speed, gap, v_l, planned, self.params)
+        execute = committed & passes & (behaviour != _ES)
+        self.committed_steps += int(np.count_nonzero(execute))
+        return np.where(execute, planned, accel)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -305,6 +388,7 @@ def audit_executed_actions(
     params: ShieldParams,
     brake_leader: np.ndarray | None = None,
     responsibility: Any = None,
+    planned: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Audit:
     """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`).
 
@@ -313,6 +397,10 @@ def audit_executed_actions(
 
     ``responsibility``: the :class:`cavshield.env.safety.responsibility.CutInResponsibility` of ``state_before``
     (RSS cut-in responsibility, kept after a lane change completes); None: the stateless HDV-leader rule.
+
+    ``planned``: ``(mask (B, N), accel (B, N, n))`` of the changes started on a plan (``ShieldedHook.last_planned``,
+    ``ShieldedHook.plans``): such a new change is audited with the per-step check of its plan on the true
+    state (:func:`cavshield.shield.lane_change_plan.plan_passes_per_step`) in place of rule 1.
     """
     gap, speed, index = role_table(state_before, neighbours)
     b_l = None if brake_leader is None else leader_brake_bound(np.asarray(brake_leader)[..., :3], params)
@@ -373,7 +461,23 @@ def audit_executed_actions(
     f_present = np.isfinite(f_gap)
     rule2 = is_safe_cut_in(np.where(f_present, f_gap, 1e9), v_e[..., None], speed[..., 3:], params) | ~f_present
     rule2_used = np.where(behaviour == _CL, rule2[..., 0], np.where(behaviour == _CR, rule2[..., 1], True))
-    change_ok = ~new_change | (lane_ok & np.all(rule1, -1) & rule2_used)
+    rule1_all = np.all(rule1, -1)
+    if planned is not None and np.any(planned[0] & new_change):
+        from cavshield.shield.lane_change_plan import Neighbours, plan_passes_per_step
+
+        rule1_all = rule1_all.copy()
+        for b, i in zip(*np.nonzero(planned[0] & new_change)):
+            lead, follow = (1, 3) if behaviour[b, i] == _CL else (2, 4)
+            nb = Neighbours(
+                float(gap[b, i, 0]),
+                float(speed[b, i, 0]),
+                float(gap[b, i, lead]),
+                float(speed[b, i, lead]),
+                float(gap[b, i, follow]),
+                float(speed[b, i, follow]),
+            )
+            rule1_all[b, i] = plan_passes_per_step(planned[1][b, i], float(v_e[b, i]), nb, params)
+    change_ok = ~new_change | (lane_ok & rule1_all & rule2_used)
     action_ok = np.where(in_a, accel_ok & normal_ok & change_ok, accel_ok)
     best_effort = outside & (behaviour == _ES) & (accel <= -params.brake_ego + AUDIT_ACCEL_TOLERANCE)
     unsafe = cav & ~action_ok & ~best_effort

@@ -1,0 +1,439 @@
+"""Verified lane-change plans where the fixed-profile rule refuses: an OSQP planner, the per-step check, the commitment.
+
+The fixed-profile rule (rule 1, :func:`cavshield.shield.lane_change.lane_change_leader_safe`) certifies a lane
+change only if braking at ``-b_normal`` for the whole manoeuvre stays safe when every leader brakes at
+b_other *from now on*: the change must complete without ES under the worst case. Safety itself needs less:
+the shield re-checks the executed acceleration at every control step against fresh measurements and
+falls back to ES (Lemma L14, ``proofs/``). This module plans the change for a proposal that rule 1 refuses:
+
+**Prediction** (the planning assumption; :class:`PlanConfig`): over the manoeuvre each leader decelerates at
+most ``planning_brake`` (lower bounds of its reachable set under ``[-planning_brake, a_other_max]``):
+``g_L(t) = g_0 + braking_travel(v_L, planning_brake, t)``, ``v_L(t) = max(0, v_L - planning_brake t)``; the
+target lane's follower accelerates at most ``follower_accel`` from its highest speed:
+``x_f(t) = v_f t + follower_accel t^2 / 2``, ``v_f(t) = v_f + follower_accel t``. A stationary leader (the end
+of a closed lane, the phantom obstacle at the visibility limit) stays where it is for every value.
+
+**Per-step check** (:func:`plan_passes_per_step`, the shield's own predicates with ``numeric_margin``): the
+ego's exact roll-out (:func:`cavshield.shield.mpc_problem.rollout`) of the plan ``a_0..a_{N-1}`` (N = T_lc / ε)
+satisfies, for every step k::
+
+    -b_normal <= a_k <= a_max,   |a_k - a_{k-1}| <= jerk_max ε                      (normal range, jerk)
+    is_safe_distance(g_L(t_k) - s_k, v_k, v_L(t_k), a_k, ρ)     source and target leader, k < N
+    invariant_holds(g_T(t_N) - s_N, v_N, v_T(t_N))                   target leader at the end
+    is_safe_cut_in(g_f + s_k - x_f(t_k), v_k, v_f(t_k))              target follower, k <= N
+
+where each leader's future beyond ``t_k`` is still its worst case (braking at b_other): a plan that passes
+never needs ES while the leaders decelerate no harder than ``planning_brake``. With ``planning_brake =
+b_other`` and no follower term this is the rule-1 certificate (braking throughout passes where rule 1 does).
+
+**Planner** (:class:`LaneChangePlanner`): a QP over the longitudinal accelerations (convex for the fixed
+lane timing), solved by OSQP: cost ``Σ w_track (a_k - a_des)^2 + w_jerk (a_k - a_{k-1})^2``; the leader
+constraints with the secant upper bound of ``z_k^2`` (``z_k = v_k + ρ a_k``, as in
+:mod:`cavshield.shield.mpc_problem`), the follower's with the tangent lower bound of ``v_k^2`` (both
+inner approximations: every QP-feasible plan satisfies the nonlinear constraint); a second solve
+re-centres both on the first solution. Candidates that fail the per-step check are discarded; the
+constant desired acceleration and braking at ``-b_normal`` are tried last. Only an accepted plan counts.
+
+**Commitment** (:func:`committed_acceleration`): during the change the CAV executes the planned ``a_k``
+when it passes the shield's re-check on the *fresh* inputs (normal range, ``is_safe_distance`` with
+``numeric_margin`` against the leaders of both lanes, their worst case b_other); otherwise Φ's own
+running-change decision stands (the envelope clip, or ES). numpy at import; OSQP and scipy inside
+:class:`LaneChangePlanner` only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from cavshield.shield.lane_change import is_safe_cut_in
+from cavshield.shield.mpc_problem import lane_change_steps, rollout
+from cavshield.shield.params import ShieldParams
+from cavshield.shield.reachability import braking_travel
+from cavshield.shield.safe_distance import distance_accelerate_then_brake, invariant_holds, is_safe_distance
+
+#: OSQP's "no bound".
+_NO_BOUND = 1e20
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanConfig:
+    """Settings of the lane-change planner (prediction, comfort, solver)."""
+
+    planning_brake: float = 3.0  # [m/s^2]
+    """Deceleration of each leader assumed by the prediction (<= b_other); 3 m/s^2 = comfortable braking,
+    b_normal of the default parameters. Safety never rests on it (the per-step re-check and ES do)."""
+    follower_accel: float = 0.0  # [m/s^2]
+    """Acceleration of the target lane's follower assumed by the prediction (<= a_other_max)."""
+    jerk_max: float = 10.0  # [m/s^3]
+    """Largest change of the planned acceleration per second (1 m/s^2 per 0.1 s step)."""
+    weight_track: float = 1.0  # [1/(m/s^2)^2]
+    """Weight of tracking the controller's desired acceleration."""
+    weight_jerk: float = 0.5  # [1/(m/s^2)^2]
+    """Weight of the step-to-step acceleration change."""
+    backoff: float = 0.05  # [m]
+    """Tightening of the QP's position constraints (OSQP tolerance must not break the per-step check)."""
+    speed_backoff: float = 1e-3  # [m/s]
+    """Tightening of the speed constraints (v_k >= backoff)."""
+    eps: float = 1e-5
+    """OSQP absolute and relative tolerance."""
+    max_iter: int = 2000
+    """OSQP iteration limit."""
+
+    def __post_init__(self) -> None:
+        for name in ("planning_brake", "follower_accel", "weight_track", "weight_jerk", "backoff", "speed_backoff"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"PlanConfig.{name} must be finite and >= 0, got {value!r}")
+        for name in ("jerk_max", "eps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PlanConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.max_iter < 1:
+            raise ValueError(f"PlanConfig.max_iter must be >= 1, got {self.max_iter!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Neighbours:
+    """The worst-case corners of one ego's neighbours for a lane change (scalars; +inf gap: absent).
+
+    Fields:
+        source_gap, source_speed: the source lane's leader, lowest gap and speed. [m, m/s]
+        target_gap, target_speed: the target lane's leader, lowest gap and speed. [m, m/s]
+        follower_gap, follower_speed: the target lane's follower, lowest gap and *highest* speed. [m, m/s]
+    """
+
+    source_gap: float
+    source_speed: float
+    target_gap: float
+    target_speed: float
+    follower_gap: float = np.inf
+    follower_speed: float = 0.0
+
+
+def predicted_leader(gap: float, speed: float, t: np.ndarray, brake: float) -> tuple[np.ndarray, np.ndarray]:
+    """A leader's predicted lower bounds at times ``t`` [s]: gap from the ego's start position [m], speed [m/s]."""
+    if brake <= 0:
+        return gap + speed * t, np.full(np.shape(t), float(speed))
+    return gap + braking_travel(speed, brake, t), np.maximum(speed - brake * t, 0.0)
+
+
+def predicted_follower(speed: float, t: np.ndarray, accel: float) -> tuple[np.ndarray, np.ndarray]:
+    """The follower's predicted upper bounds at ``t`` [s]: travel from its start [m], speed [m/s]."""
+    return speed * t + accel * t * t / 2, speed + accel * t
+
+
+def plan_passes_per_step(
+    accel: Any, speed: float, nb: Neighbours, params: ShieldParams, config: PlanConfig = PlanConfig()
+) -> bool:
+    """The per-step check of a plan (module docstring): every step, every neighbour, the shield's predicates.
+
+    Args:
+        accel: ``(N,)`` planned accelerations, N = T_lc / ε. [m/s^2]
+        speed: ego speed at the start, >= 0. [m/s]
+        nb: the neighbours' worst-case corners now.
+    """
+    n = lane_change_steps(params)
+    accel = np.asarray(accel, dtype=np.float64)
+    if accel.shape != (n,) or not np.all(np.isfinite(accel)) or not (np.isfinite(speed) and speed >= 0):
+        return False
+    if np.any(accel < -params.brake_normal) or np.any(accel > params.accel_max):
+        return False
+    if np.any(np.abs(np.diff(accel)) > config.jerk_max * params.control_period + 1e-12):
+        return False
+    dt, m = params.control_period, params.numeric_margin
+    s, v = rollout(float(speed), accel, dt)
+    t = np.arange(n + 1) * dt
+    rho = params.response_time
+    for gap, v_l in ((nb.source_gap, nb.source_speed), (nb.target_gap, nb.target_speed)):
+        if np.isposinf(gap):
+            continue
+        if not (np.isfinite(gap) and np.isfinite(v_l) and v_l >= 0):
+            return False
+        g_l, w_l = predicted_leader(gap, v_l, t, config.planning_brake)
+        if not np.all(is_safe_distance(g_l[:n] - s[:n], v[:n], w_l[:n], accel, rho, params, margin=m)):
+            return False
+    if not np.isposinf(nb.target_gap):
+        g_l, w_l = predicted_leader(nb.target_gap, nb.target_speed, t[n:], config.planning_brake)
+        if not bool(invariant_holds(g_l[0] - s[n], v[n], w_l[0], params, margin=m)):
+            return False
+    if not np.isposinf(nb.follower_gap):
+        if not (np.isfinite(nb.follower_gap) and np.isfinite(nb.follower_speed) and nb.follower_speed >= 0):
+            return False
+        x_f, w_f = predicted_follower(nb.follower_speed, t, config.follower_accel)
+        if not np.all(is_safe_cut_in(nb.follower_gap + s - x_f, v, w_f, params, margin=m)):
+            return False
+    return True
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A planned lane change: ``accel`` ``(N,)`` [m/s^2], whether the per-step check accepted it, its source
+    (``"qp"``, ``"qp-refined"``, ``"desired"``, ``"braking"``, or ``"none"`` when nothing passed)."""
+
+    accel: np.ndarray
+    accepted: bool
+    source: str
+
+
+class LaneChangePlanner:
+    """OSQP planner of lane changes that rule 1 refuses (module docstring). Not thread-safe.
+
+    >>> planner = LaneChangePlanner(ShieldParams())
+    >>> # 30 m/s behind a leader at 30 m/s, 35 m ahead: rule 1 refuses (needs ~51 m), the plan passes.
+    >>> planner.plan(30.0, 0.0, Neighbours(35.0, 30.0, np.inf, 0.0)).accepted
+    True
+    """
+
+    def __init__(self, params: ShieldParams, config: PlanConfig = PlanConfig()) -> None:
+        if config.planning_brake > params.brake_other:
+            raise ValueError(
+                f"PlanConfig.planning_brake ({config.planning_brake}) must be <= brake_other ({params.brake_other})"
+            )
+        self.params, self.config = params, config
+        n = self.n = lane_change_steps(params)
+        dt = params.control_period
+        k = np.arange(n + 1)[:, None]
+        j = np.arange(n)[None, :]
+        # Condensed double integrator: s = S0 v0 + Su a, v = V0 v0 + Vu a (no clamping: v_k >= 0 is a constraint).
+        self._s0, self._v0 = k[:, 0] * dt, np.ones(n + 1)
+        self._su = np.where(j < k, dt * dt * (k - j - 0.5), 0.0)
+        self._vu = np.where(j < k, dt, 0.0)
+        self._t = np.arange(n + 1) * dt
+        diff = np.eye(n) - np.eye(n, k=-1)
+        self._p = 2 * (config.weight_track * np.eye(n) + config.weight_jerk * diff.T @ diff)
+        self._zu = self._vu[:n] + params.response_time * np.eye(n)
+
+    def _rows(self, v0: float, desired: float, nb: Neighbours, z_box: tuple, v_ref: np.ndarray) -> tuple:
+        """Dense ``(A, l, u)`` of the QP for one decision (secant box ``z_box``, tangent points ``v_ref``)."""
+        p, c, n = self.params, self.config, self.n
+        rho, b_e, b_o, dt = p.response_time, p.brake_ego, p.brake_other, p.control_period
+        t = self._t
+        rows, lo, hi = [np.eye(n)], [np.full(n, -p.brake_normal)], [np.full(n, p.accel_max)]
+        jerk = c.jerk_max * dt
+        rows.append((np.eye(n) - np.eye(n, k=-1))[1:])
+        lo.append(np.full(n - 1, -jerk))
+        hi.append(np.full(n - 1, jerk))
+        rows.append(self._vu[1:])
+        lo.append(c.speed_backoff - v0 * self._v0[1:])
+        hi.append(np.full(n, _NO_BOUND))
+        z_lo, z_hi = z_box
+        rows.append(self._zu)
+        lo.append(z_lo - v0)
+        hi.append(z_hi - v0)
+        for gap, v_l in ((nb.source_gap, nb.source_speed), (nb.target_gap, nb.target_speed)):
+            if np.isposinf(gap):
+                continue
+            g_l, w_l = predicted_leader(gap, v_l, t, c.planning_brake)
+            stop = g_l + w_l * w_l / (2 * b_o)  # the leader's worst-case stop point seen from t_k
+            rows.append(self._su[:n])
+            lo.append(np.full(n, -_NO_BOUND))
+            hi.append(g_l[:n] - p.min_headway - c.backoff - v0 * self._s0[:n])
+            # s_k + ρ (v_k + z_k)/2 + ((lo+hi) z_k - lo hi)/(2 b_e) <= stop_k - D_s - backoff
+            secant = (z_lo + z_hi) / (2 * b_e)
+            rows.append(self._su[:n] + rho * (self._vu[:n] + self._zu) / 2 + secant[:, None] * self._zu)
+            const = v0 * self._s0[:n] + rho * v0 + secant * v0 - z_lo * z_hi / (2 * b_e)
+            lo.append(np.full(n, -_NO_BOUND))
+            hi.append(stop[:n] - p.min_headway - c.backoff - const)
+        if not np.isposinf(nb.target_gap):
+            g_l, w_l = predicted_leader(nb.target_gap, nb.target_speed, t[n:], c.planning_brake)
+            stop = g_l[0] + w_l[0] ** 2 / (2 * b_o)
+            vn_lo = max(v0 - p.brake_normal * n * dt, 0.0)
+            vn_hi = v0 + p.accel_max * n * dt
+            rows.append(self._su[n:])
+            lo.append([-_NO_BOUND])
+            hi.append([g_l[0] - p.min_headway - c.backoff - v0 * self._s0[n]])
+            rows.append(self._su[n:] + (vn_lo + vn_hi) / (2 * b_e) * self._vu[n:])
+            const = v0 * self._s0[n] + ((vn_lo + vn_hi) * v0 - vn_lo * vn_hi) / (2 * b_e)
+            lo.append([-_NO_BOUND])
+            hi.append([stop - p.min_headway - c.backoff - const])
+        if not np.isposinf(nb.follower_gap):
+            x_f, w_f = predicted_follower(nb.follower_speed, t, c.follower_accel)
+            d_f = distance_accelerate_then_brake(w_f, p.accel_other_max, p.follower_response_time, p.follower_brake)
+            need = x_f - nb.follower_gap + p.follower_min_headway + c.backoff  # s_k >= need (+ the RSS term)
+            rows.append(self._su)
+            lo.append(need - v0 * self._s0)
+            hi.append(np.full(n + 1, _NO_BOUND))
+            # s_k + (2 v̄ v_k - v̄^2)/(2 b_e) >= need + d_f  (tangent of v_k^2 at v̄: a lower bound)
+            rows.append(self._su + (v_ref / b_e)[:, None] * self._vu)
+            const = v0 * self._s0 + (2 * v_ref * v0 - v_ref * v_ref) / (2 * b_e)
+            lo.append(need + d_f - const)
+            hi.append(np.full(n + 1, _NO_BOUND))
+        return np.vstack(rows), np.concatenate(lo), np.concatenate(hi)
+
+    def _solve(self, v0: float, desired: float, nb: Neighbours, z_box: tuple, v_ref: np.ndarray) -> np.ndarray | None:
+        import osqp
+        from scipy import sparse
+
+        a_mat, lo, hi = self._rows(v0, desired, nb, z_box, v_ref)
+        if np.any(lo > hi) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            return None
+        n, c = self.n, self.config
+        q = np.full(n, -2 * c.weight_track * desired)
+        q[0] -= 2 * c.weight_jerk * desired
+        solver = osqp.OSQP()
+        solver.setup(
+            sparse.csc_matrix(self._p),
+            q,
+            sparse.csc_matrix(a_mat),
+            np.maximum(lo, -_NO_BOUND),
+            np.minimum(hi, _NO_BOUND),
+            verbose=False,
+            eps_abs=c.eps,
+            eps_rel=c.eps,
+            max_iter=c.max_iter,
+            polishing=True,
+        )
+        res = solver.solve(raise_error=False)
+        if res.info.status_val not in (1, 2) or res.x is None or not np.all(np.isfinite(res.x)):
+            return None
+        return np.clip(res.x, -self.params.brake_normal, self.params.accel_max)
+
+    def plan(self, speed: float, desired_accel: float, nb: Neighbours) -> Plan:
+        """Plan a lane change starting now; accepted only if :func:`plan_passes_per_step` holds.
+
+        Args:
+            speed: ego speed, finite and >= 0. [m/s]
+            desired_accel: the controller's acceleration (tracked by the cost). [m/s^2]
+            nb: the neighbours' worst-case corners.
+        """
+        if not (np.isfinite(speed) and speed >= 0):
+            raise ValueError(f"LaneChangePlanner.plan: speed must be finite and >= 0, got {speed!r}")
+        if not np.isfinite(desired_accel):
+            raise ValueError(f"LaneChangePlanner.plan: desired_accel must be finite, got {desired_accel!r}")
+        p, c, n = self.params, self.config, self.n
+        v0 = float(speed)
+        desired = float(np.clip(desired_accel, -p.brake_normal, p.accel_max))
+        horizon = self._t[:n] + p.response_time
+        z_box = (np.maximum(v0 - p.brake_normal * horizon, 0.0) + c.speed_backoff, v0 + p.accel_max * horizon)
+        v_ref = np.maximum(v0 + desired * self._t, 0.0)
+
+        def check(accel: np.ndarray) -> bool:
+            return plan_passes_per_step(accel, v0, nb, p, c)
+
+        x = self._solve(v0, desired, nb, z_box, v_ref)
+        if x is not None:
+            if check(x):
+                return Plan(x, True, "qp")
+            _, v = rollout(v0, x, p.control_period)
+            z = v[:n] + p.response_time * x
+            half = 0.5  # [m/s] re-centred secant box half-width
+            box = (np.maximum(z - half, c.speed_backoff), np.maximum(z + half, c.speed_backoff))
+            x2 = self._solve(v0, desired, nb, box, v)
+            if x2 is not None and check(x2):
+                return Plan(x2, True, "qp-refined")
+        for source, accel in (("desired", np.full(n, desired)), ("braking", np.full(n, -p.brake_normal))):
+            if check(accel):
+                return Plan(accel, True, source)
+        return Plan(np.full(n, -p.brake_normal), False, "none")
+
+    def refused_planner(self) -> RefusedPlanner:
+        """A :data:`cavshield.shield.mapping.LaneChangePlannerFn` for ``map_actions`` / ``map_scene``."""
+        return RefusedPlanner(self)
+
+
+def row_key(rows: Any, i: int, action: int) -> bytes:
+    """Key of ego ``i`` (flat index) of worst-case rows ``rows`` for ``action``: speed, desired acceleration,
+    every role's gap and speeds (the plan is a function of them)."""
+    parts = [
+        np.asarray(rows.speed, dtype=np.float64).reshape(-1)[i : i + 1],
+        np.asarray(rows.desired, dtype=np.float64).reshape(-1)[i : i + 1],
+        np.asarray(rows.gap, dtype=np.float64).reshape(-1, 5)[i],
+        np.asarray(rows.leader_speed, dtype=np.float64).reshape(-1, 5)[i],
+        np.asarray(rows.follower_speed, dtype=np.float64).reshape(-1, 5)[i],
+        np.array([float(action)]),
+    ]
+    return np.concatenate(parts).tobytes()
+
+
+def row_neighbours(rows: Any, i: int, action: int) -> Neighbours:
+    """The :class:`Neighbours` of ego ``i`` (flat index) of worst-case rows for ``action`` (CL = 1, CR = 2)."""
+    gap = np.asarray(rows.gap, dtype=np.float64).reshape(-1, 5)[i]
+    v_lo = np.asarray(rows.leader_speed, dtype=np.float64).reshape(-1, 5)[i]
+    v_hi = np.asarray(rows.follower_speed, dtype=np.float64).reshape(-1, 5)[i]
+    lead, follow = (1, 3) if action == 1 else (2, 4)
+    return Neighbours(
+        float(gap[0]), float(v_lo[0]), float(gap[lead]), float(v_lo[lead]), float(gap[follow]), float(v_hi[follow])
+    )
+
+
+class RefusedPlanner:
+    """Callable ``(indices, rows, action) -> accepted`` over a :class:`LaneChangePlanner`; the accepted
+    plans of the latest decisions are kept in ``plans`` (key: :func:`row_key`) until :meth:`clear`.
+    With declared leader bounds b_l < b_other the plan still assumes b_other beyond the prediction
+    (conservative)."""
+
+    def __init__(self, planner: LaneChangePlanner) -> None:
+        self.planner = planner
+        self.plans: dict[bytes, np.ndarray] = {}
+        self.calls = 0
+        """Refused proposals planned (diagnostics)."""
+        self.accepted = 0
+        """Plans accepted (diagnostics)."""
+        self.calls_cut_in_ok = 0
+        """Refused proposals that pass the RSS cut-in rule at the start (no plan can help the others)."""
+        self.accepted_cut_in_ok = 0
+        """Plans accepted among those."""
+
+    def clear(self) -> None:
+        """Forget the stored plans (call once per control step)."""
+        self.plans.clear()
+
+    def __call__(self, indices: np.ndarray, rows: Any, action: int) -> np.ndarray:
+        speed = np.asarray(rows.speed, dtype=np.float64).reshape(-1)
+        desired = np.asarray(rows.desired, dtype=np.float64).reshape(-1)
+        out = np.zeros(len(indices), dtype=bool)
+        for j, i in enumerate(indices):  # one QP per refused proposal, a small subset of the egos
+            key = row_key(rows, int(i), action)
+            if key in self.plans:
+                out[j] = True
+                continue
+            self.calls += 1
+            nb = row_neighbours(rows, int(i), action)
+            cut_in_ok = np.isposinf(nb.follower_gap) or bool(
+                is_safe_cut_in(nb.follower_gap, speed[i], nb.follower_speed, self.planner.params)
+            )
+            self.calls_cut_in_ok += int(cut_in_ok)
+            plan = self.planner.plan(float(speed[i]), float(desired[i]), nb)
+            if plan.accepted:
+                self.plans[key] = plan.accel
+                self.accepted += 1
+                self.accepted_cut_in_ok += int(cut_in_ok)
+                out[j] = True
+        return out
+
+
+def committed_acceleration(
+    speed: np.ndarray,
+    leader_gap: np.ndarray,
+    leader_speed: np.ndarray,
+    planned: np.ndarray,
+    params: ShieldParams,
+) -> np.ndarray:
+    """Whether each committed plan step passes the shield's re-check on fresh inputs (bool ``S``).
+
+    ``-b_normal <= a_k <= a_max`` and ``is_safe_distance(g_i, v_e, v_li, a_k, ρ)`` with ``numeric_margin``
+    against the leader of each occupied lane (source and target; worst case b_other). Where it passes the
+    CAV executes ``a_k``; elsewhere Φ's running-change decision stands (clip or ES; Lemma L14).
+
+    Args:
+        speed: ``S`` ego speeds. [m/s]
+        leader_gap: ``S + (2,)`` lowest gaps of the source and target leaders, +inf where absent. [m]
+        leader_speed: ``S + (2,)`` their lowest speeds. [m/s]
+        planned: ``S`` the plan's acceleration for this step. [m/s^2]
+    """
+    present = np.isfinite(leader_gap)
+    gap = np.where(present, leader_gap, 1e9)
+    with np.errstate(invalid="ignore", over="ignore"):
+        safe = is_safe_distance(
+            gap,
+            speed[..., None],
+            np.where(present, leader_speed, 0.0),
+            planned[..., None],
+            params.response_time,
+            params,
+            margin=params.numeric_margin,
+        )
+    normal = (planned >= -params.brake_normal) & (planned <= params.accel_max) & np.isfinite(planned)
+    return np.asarray(np.all(safe | ~present, axis=-1) & normal & np.isfinite(speed))
