@@ -33,6 +33,7 @@ import numpy as np
 from cavshield.shield.actions import LANE_OFFSET, Behaviour
 from cavshield.shield.mapping import (
     NUM_ROLES,
+    LaneChangePlannerFn,
     LaneChangeVerifier,
     ShieldDecision,
     ShieldInput,
@@ -183,6 +184,7 @@ def map_scene(
     shared_speed_error: float = 0.0,
     lane_change_verifier: LaneChangeVerifier | None = None,
     backend: str | None = None,
+    lane_change_planner: LaneChangePlannerFn | None = None,
 ) -> SceneDecision:
     """Φ for ``B`` scenes of ``C`` CAVs each, in priority (axis) order (module docstring).
 
@@ -198,6 +200,7 @@ def map_scene(
         shared_position_error, shared_speed_error: bounds on the shared CAV state. [m, m/s]
         lane_change_verifier: optional rule-4 verifier passed to :func:`cavshield.shield.mapping.map_actions`.
         backend: Φ's backend (``"numpy"``, ``"numba"``, None: the default), passed to ``map_actions``.
+        lane_change_planner: optional planner of rule-1 refusals, passed to :func:`cavshield.shield.mapping.map_actions`.
     """
     if check:
         validate_input(inputs)
@@ -224,7 +227,12 @@ def map_scene(
     lane = np.asarray(inputs.lane, dtype=np.int64)
     base = inputs
     decision = first = map_actions(
-        base, params, check=False, lane_change_verifier=lane_change_verifier, backend=backend
+        base,
+        params,
+        check=False,
+        lane_change_verifier=lane_change_verifier,
+        lane_change_planner=lane_change_planner,
+        backend=backend,
     )
     current = base
     limit = shape[1] if max_rounds is None else max_rounds
@@ -259,7 +267,12 @@ def map_scene(
         )
         rows = np.flatnonzero(touched)
         sub = map_actions(
-            take_rows(current, rows), params, check=False, lane_change_verifier=lane_change_verifier, backend=backend
+            take_rows(current, rows),
+            params,
+            check=False,
+            lane_change_verifier=lane_change_verifier,
+            lane_change_planner=lane_change_planner,
+            backend=backend,
         )
         new = replace_rows(first, rows, sub)
         rounds += 1
