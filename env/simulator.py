@@ -107,6 +107,9 @@ class SimConfig:
     """Deceleration during a hard-braking event (<= idm.accel_limit, the shield's b_other)."""
     hard_brake_mean_duration: float = 2.0  # [s]
     """Mean duration of a hard-braking event."""
+    actuation_delay: float = 0.0  # [s]
+    """δ: a CAV's commanded acceleration acts round(δ / dt) steps later (a command pipeline per CAV,
+    :mod:`cavshield.env.vehicles.actuation`; ``step`` then needs its ``actuation``). 0: immediate."""
 
     def __post_init__(self) -> None:
         numbers = (
@@ -118,6 +121,7 @@ class SimConfig:
             "hard_brake_rate",
             "hard_brake_decel",
             "hard_brake_mean_duration",
+            "actuation_delay",
         )
         for name in numbers:
             value = getattr(self, name)
@@ -134,6 +138,8 @@ class SimConfig:
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SimConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.actuation_delay < 0:
+            raise ValueError(f"SimConfig.actuation_delay must be >= 0, got {self.actuation_delay!r}")
         if self.hard_brake_rate < 0:
             raise ValueError(f"SimConfig.hard_brake_rate must be >= 0, got {self.hard_brake_rate!r}")
         if isinstance(self.n_lanes, bool) or not isinstance(self.n_lanes, int) or self.n_lanes < 1:
@@ -173,6 +179,11 @@ class SimConfig:
         return _steps(self.decision_period, self.dt)
 
     @property
+    def actuation_delay_steps(self) -> int:
+        """m = round(actuation_delay / dt): length of each CAV's command pipeline."""
+        return int(round(self.actuation_delay / self.dt))
+
+    @property
     def lane_change_steps(self) -> int:
         """Control steps per lane change."""
         return _steps(self.lane_change_duration, self.dt)
@@ -203,6 +214,9 @@ class StepInfo:
         decision_step: bool ``(B,)``, CAV proposals were taken into account in this step.
         responsibility: the RSS cut-in responsibility after the step
             (:class:`cavshield.env.safety.responsibility.CutInResponsibility`), None unless ``step`` got one.
+        actuation: the CAVs' command pipeline after the step
+            (:class:`cavshield.env.vehicles.actuation.ActuationPipeline`), None unless ``step`` got one. With a
+            delay, ``accel`` is what acted (a command issued earlier); ``shield_output.accel`` what was commanded.
     """
 
     behaviour: np.ndarray
@@ -223,6 +237,7 @@ class StepInfo:
     realised_accel: np.ndarray
     decision_step: np.ndarray
     responsibility: Any = None
+    actuation: Any = None
 
 
 def occupied_lane_idm(
@@ -661,6 +676,7 @@ def step(
     broadcast: LeaderBroadcast | None = None,
     scripted: Any = None,
     responsibility: Any = None,
+    actuation: Any = None,
 ) -> tuple[TrafficState, StepInfo]:
     """Advance every episode by one control period (module docstring). Pure: ``state`` is not modified.
 
@@ -683,6 +699,9 @@ def step(
             the HDVs it selects, after IDM / MOBIL / hard braking (adversarial drivers).
         responsibility: optional :class:`cavshield.env.safety.responsibility.CutInResponsibility` of ``state``:
             collisions are attributed with the RSS cut-in rule and ``StepInfo.responsibility`` is its update.
+        actuation: the CAVs' :class:`cavshield.env.vehicles.actuation.ActuationPipeline` (``(B, N, m)``,
+            m = ``config.actuation_delay_steps``; required when m > 0): the CAVs apply its oldest command and
+            the hook's command joins it (``StepInfo.actuation``). None with m = 0: commands act at once.
 
     Returns:
         ``(new_state, info)``.
@@ -751,6 +770,15 @@ def step(
     for field in ("behaviour", "accel", "changed", "emergency"):
         if np.shape(getattr(output, field)) != state.shape:
             raise ValueError(f"step: shield output {field} must have shape {state.shape}")
+    commanded = output
+    if actuation is not None or config.actuation_delay_steps > 0:  # the command pipeline (actuation delay)
+        if actuation is None or actuation.steps != config.actuation_delay_steps:
+            raise ValueError(
+                f"step: SimConfig.actuation_delay = {config.actuation_delay} s needs actuation, an "
+                f"ActuationPipeline of {config.actuation_delay_steps} steps"
+            )
+        applied, actuation = actuation.push(np.where(is_cav & valid, output.accel, 0.0))
+        output = dataclasses.replace(output, accel=np.where(is_cav & valid, applied, output.accel))
     if backend == "numba":
         advanced = _advance_numba(state, output, hdv_accel, braking, hdv_offset, config)
     else:
@@ -784,7 +812,7 @@ def step(
         emergency=np.asarray(output.emergency, dtype=bool) & cav_mask,
         proposed=hook_proposed,
         desired_accel=desired_accel,
-        shield_output=output,
+        shield_output=commanded,
         neighbours=neighbours,
         neighbours_after=neighbours_after,
         collision=collisions.collided,
@@ -796,5 +824,6 @@ def step(
         realised_accel=(speed_new - state.speed) / dt,
         decision_step=decision[:, 0].copy(),
         responsibility=responsibility,
+        actuation=actuation,
     )
     return new_state, info

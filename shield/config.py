@@ -3,7 +3,8 @@
 A configuration file is JSON (``.json``) or TOML (``.toml``). Its top-level keys are the fields of
 :class:`cavshield.shield.params.ShieldParams` (``min_headway``, ``brake_ego``, ..., the switches
 ``use_declared_brake`` and ``allow_unsound`` as booleans), the uncertainty bounds (:data:`BOUND_KEYS`:
-``perception_position_error`` [m], ``perception_speed_error`` [m/s], ``v2v_max_age`` [s], the fields of
+``perception_position_error`` [m], ``perception_speed_error`` [m/s], ``v2v_max_age`` [s], ``own_speed_error`` [m/s], ``own_position_error`` [m],
+the fields of
 :class:`cavshield.shield.uncertainty.UncertaintyBounds`), and ``preset = "paper" | "realistic"``: start from
 that preset, the file's other keys override it. Tables of other readers (``grid`` of ``cavshield verify``)
 are handed back to them untouched. Every key is optional; an unknown key or a bad value raises
@@ -14,7 +15,9 @@ Presets (:data:`PRESETS`, shipped as ``cavshield/shield/presets/<name>.toml``):
 * ``paper``: today's defaults (b_ego = b_other = 6 m/s², Han et al., AAAI-23 as reproduced here);
 * ``realistic``: human / unknown leaders brake up to b_other = 9 m/s² (8-9 m/s² is a passenger car's
   emergency braking on a dry road), b_ego = 6; a CAV leader's fresh declared bound replaces b_other
-  (Lemma L11). Actuation delay stays 0: the shield does not model it yet (a later issue).
+  (Lemma L11). Actuation delay and own-state error stay 0 in both presets (one change at a time); a file
+  sets ``actuation_delay`` [s] (Lemma L14) and ``own_speed_error`` [m/s], ``own_position_error`` [m]
+  (Lemma L15).
 
 Every command takes the same specification (``--shield-config PATH|paper|realistic``,
 :func:`load_shield_config`): verify a configuration, then simulate, train and evaluate with exactly it.
@@ -44,6 +47,8 @@ BOUND_KEYS = {
     "perception_position_error": "position_error",
     "perception_speed_error": "speed_error",
     "v2v_max_age": "message_age",
+    "own_speed_error": "own_speed_error",
+    "own_position_error": "own_position_error",
 }
 #: ShieldParams fields, in order (every one is a file key).
 SHIELD_KEYS = tuple(f.name for f in dataclasses.fields(ShieldParams))

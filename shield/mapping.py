@@ -45,6 +45,13 @@ with the float predicate :func:`cavshield.shield.safe_distance.is_safe_distance`
 every such leader; an action whose acceleration fails the re-check becomes ES, an ES acceleration that
 fails it becomes ``-b_ego`` (so nothing is certified on round-off).
 
+Own-state error (``ShieldInput.speed_error`` e_v, from :class:`cavshield.shield.uncertainty.UncertaintyBounds`):
+the ego's true speed lies in ``[max(v - e_v, 0), v + e_v]`` (:func:`cavshield.shield.uncertainty.own_speed_bounds`);
+every formula about a leader (envelopes, rule 1, the re-check) uses the upper end, the cut-in rule (rule 2,
+the ego in front of a follower) the lower end: each predicate is monotone in the ego's speed (Lemma L15).
+The ego's position error enters the gap boxes (built by the caller). Actuation delay δ enters only through
+the safe-distance functions (``params.actuation_delay``; :func:`cavshield.shield.safe_distance.ego_distance_to_standstill`).
+
 Totality: every finite input gives an action. Non-finite or out-of-domain inputs raise ``ValueError`` on
 the checked API (:func:`map_actions`, ``check=True``); on the fast path (``check=False``) such rows are
 never certified: all actions are rejected with reason ``NON_FINITE`` and the ego gets ES at ``-b_ego``.
@@ -76,11 +83,12 @@ from cavshield.shield.ops import NUMPY
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
 from cavshield.shield.safe_distance import (
-    distance_accelerate_then_brake,
+    ego_distance_to_standstill,
     leader_brake_bound,
     max_safe_acceleration,
     stopping_distance,
 )
+from cavshield.shield.uncertainty import own_speed_bounds
 from cavshield.shield.visibility import phantom_leader
 
 
@@ -151,7 +159,7 @@ class ShieldInput:
     """Everything Φ needs about a batch of egos (shape ``S``; boxes ``S + (5,)``).
 
     Fields:
-        speed: float64 ``S``, the ego's speed, >= 0 (own odometry, exact). [m/s]
+        speed: float64 ``S``, the ego's measured speed, >= 0 (own odometry). [m/s]
         lane: int64 ``S``, current lane (the source lane of a running change); lane 0 is leftmost.
         n_lanes: int64 ``S`` (or scalar), number of lanes of the road.
         running: int64 ``S``, Behaviour code of a running lane change (CL / CR), KL if none.
@@ -165,6 +173,8 @@ class ShieldInput:
             ahead of the ego's front bumper in the (source, left, right) lane, >= 0 (+inf: all of it; None:
             +inf everywhere, the behaviour without occlusion). Beyond it Φ assumes a stationary obstacle:
             :func:`cavshield.shield.visibility.phantom_leader` on the leader roles. [m]
+        speed_error: float64 ``S`` (or scalar) or None, bound e_v >= 0 on the error of ``speed`` (None: exact);
+            Φ is sound for every true speed in ``[max(v - e_v, 0), v + e_v]`` (module docstring). [m/s]
     """
 
     speed: Any
@@ -177,6 +187,7 @@ class ShieldInput:
     desired_accel: Any
     brake_leader: Any = None
     visible_distance: Any = None
+    speed_error: Any = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -291,6 +302,14 @@ def validate_input(inputs: ShieldInput) -> None:
         raise ValueError("ShieldInput.neighbour_speed.lo must be >= 0")
     if np.any(present & (v_lo > v_hi)):
         raise ValueError("ShieldInput.neighbour_speed must have lo <= hi")
+    if inputs.speed_error is not None:
+        error = _as_float("speed_error", inputs.speed_error)
+        try:
+            np.broadcast_to(error, shape)
+        except ValueError:
+            raise ValueError(f"ShieldInput.speed_error must broadcast to {shape}, got {error.shape}") from None
+        if not np.all(np.isfinite(error)) or np.any(error < 0):
+            raise ValueError("ShieldInput.speed_error must be finite and >= 0")
     if inputs.visible_distance is not None:
         visible = _as_float("visible_distance", inputs.visible_distance)
         if visible.shape != shape + (3,):
@@ -317,13 +336,15 @@ class _Rows:
     Fields:
         ok: bool ``S``, the row lies in the domain (finite, speeds >= 0, valid codes); other rows are
             never certified, and their values below are replaced so the formulas stay finite.
-        speed, desired: ``S`` ego speed [m/s] and desired acceleration [m/s^2].
+        speed, desired: ``S`` ego speed (the upper end of its box: the leaders' worst case) [m/s] and
+            desired acceleration [m/s^2].
         lane, n_lanes, proposed, running: int64 ``S``.
         gap: ``S + (5,)`` lowest gap per role, +inf where absent. [m]
         leader_speed: ``S + (5,)`` lowest speed per role (the leaders' worst case), 0 where absent. [m/s]
         follower_speed: ``S + (5,)`` highest speed per role (the followers' worst case), 0 where absent. [m/s]
         leader_brake: ``S + (3,)`` (or scalar b_other) the braking bound b_l of each leader role
             (:func:`cavshield.shield.safe_distance.leader_brake_bound`). [m/s^2]
+        speed_lo: ``S`` lower end of the ego's speed box (the followers' worst case); None: ``speed``. [m/s]
     """
 
     ok: np.ndarray
@@ -337,6 +358,7 @@ class _Rows:
     leader_speed: np.ndarray
     follower_speed: np.ndarray
     leader_brake: Any
+    speed_lo: Any = None
 
 
 def _row_ok(
@@ -388,6 +410,12 @@ def worst_case_rows(inputs: ShieldInput, params: ShieldParams | None = None) -> 
     v_hi = np.asarray(inputs.neighbour_speed.hi, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         ok = _row_ok(speed, desired, gap_lo, gap_hi, v_lo, v_hi, lane, n_lanes, proposed, running)
+    speed_lo = None
+    if inputs.speed_error is not None:  # own-speed error: leaders at the upper end, followers at the lower
+        error = np.broadcast_to(np.asarray(inputs.speed_error, dtype=np.float64), shape)
+        with np.errstate(invalid="ignore"):
+            ok = ok & np.isfinite(error) & (error >= 0)
+            speed_lo, speed = own_speed_bounds(speed, error, NUMPY)
     if inputs.brake_leader is None:
         leader_brake: Any = np.nan if params is None else params.brake_other
     else:
@@ -404,7 +432,7 @@ def worst_case_rows(inputs: ShieldInput, params: ShieldParams | None = None) -> 
         gap_lo = np.concatenate([lead_gap, gap_lo[..., 3:]], axis=-1)
         v_lo = np.concatenate([lead_v, v_lo[..., 3:]], axis=-1)
     if np.all(ok) and np.all(np.isfinite(v_lo)) and np.all(np.isfinite(v_hi)):
-        return _Rows(ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi, leader_brake)
+        return _Rows(ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi, leader_brake, speed_lo)
     # Absent neighbours' speeds are ignored (every use is masked by the gap's +inf), so they are zeroed too.
     ok_role = ok[..., None]
     return _Rows(
@@ -419,6 +447,7 @@ def worst_case_rows(inputs: ShieldInput, params: ShieldParams | None = None) -> 
         leader_speed=np.where(ok_role & np.isfinite(v_lo), v_lo, 0.0),
         follower_speed=np.where(ok_role & np.isfinite(v_hi), v_hi, 0.0),
         leader_brake=leader_brake,
+        speed_lo=None if speed_lo is None else np.where(ok, speed_lo, 0.0),
     )
 
 
@@ -538,11 +567,11 @@ def lane_change_leader_rule(rows: _Rows, leaders: _Leaders, params: ShieldParams
     (the ego's distance is hoisted: :func:`gap_exceeds_safe_distance`); true where the leader is absent.
     """
     with np.errstate(invalid="ignore", over="ignore"):
-        distance = distance_accelerate_then_brake(
+        distance = ego_distance_to_standstill(
             rows.speed,
             -params.brake_normal,
             params.lane_change_duration + params.response_time,
-            params.brake_ego,
+            params,
             NUMPY,
         )
         holds = gap_exceeds_safe_distance(leaders.gap, distance[..., None], leaders.stop, params, params.numeric_margin)
@@ -552,12 +581,13 @@ def lane_change_leader_rule(rows: _Rows, leaders: _Leaders, params: ShieldParams
 def cut_in_rule(rows: _Rows, params: ShieldParams) -> np.ndarray:
     """Rule 2 per follower role (``S + (2,)``: FOLLOWER_LEFT, FOLLOWER_RIGHT): the RSS cut-in rule
     (:func:`cavshield.shield.lane_change.is_safe_cut_in` with ``numeric_margin``, follower at its highest speed);
-    true where the follower is absent."""
+    true where the follower is absent. The ego is at the lower end of its speed box (``_Rows.speed_lo``)."""
     present = np.isfinite(rows.gap[..., 3:])
     gap = np.where(present, rows.gap[..., 3:], _ABSENT_GAP)
+    speed = rows.speed if rows.speed_lo is None else rows.speed_lo
     with np.errstate(invalid="ignore", over="ignore"):
         holds = is_safe_cut_in(
-            gap, rows.speed[..., None], rows.follower_speed[..., 3:], params, NUMPY, params.numeric_margin
+            gap, speed[..., None], rows.follower_speed[..., 3:], params, NUMPY, params.numeric_margin
         )
     return np.asarray(holds | ~present)
 
@@ -734,7 +764,7 @@ def passes_recheck(
     """The float re-check ``S``: ``accel >= -b_ego`` and, held for ρ, safe (``is_safe_distance`` plus
     ``numeric_margin``) w.r.t. the leader of every occupied lane; false on rows outside the domain."""
     with np.errstate(invalid="ignore", over="ignore"):
-        distance = distance_accelerate_then_brake(rows.speed, accel, params.response_time, params.brake_ego, NUMPY)
+        distance = ego_distance_to_standstill(rows.speed, accel, params.response_time, params, NUMPY)
         passes = gap_exceeds_safe_distance(
             leaders.gap, distance[..., None], leaders.stop, params, params.numeric_margin
         )

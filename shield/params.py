@@ -10,6 +10,9 @@ BOOL_FIELDS = ("use_declared_brake", "allow_unsound")
 
 #: Minimum headway of the paper (Arechiga 2019 via Han et al., AAAI-23, Sec. "Safety Guarantee"). [m]
 PAPER_MIN_HEADWAY = 18.5
+#: Largest actuation delay a configuration may state: the range the delay model is meant for (drive-by-wire
+#: brake and powertrain latencies are 0.1-0.5 s); beyond it the a_max-during-δ bound is a poor model. [s]
+MAX_ACTUATION_DELAY = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +64,10 @@ class ShieldParams:
     """Use fresh declared leader bounds at all (False: every leader brakes up to b_other; comparison runs)."""
     allow_unsound: bool = False
     """Skip the side conditions (only for planted-bug verification runs)."""
+    actuation_delay: float = 0.0  # [s]
+    """δ: time from a commanded acceleration to its effect (actuator / powertrain latency), 0 … 0.5 s.
+    During δ the ego still executes the commands issued before, each at most a_max; the safe distance
+    adds that travel (:func:`cavshield.shield.safe_distance.delay_travel`). 0: the ideal model."""
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
@@ -91,10 +98,15 @@ class ShieldParams:
             "follower_min_headway",
             "numeric_margin",
             "declared_brake_max_age",
+            "actuation_delay",
         )
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"ShieldParams.{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.actuation_delay > MAX_ACTUATION_DELAY:
+            raise ValueError(
+                f"ShieldParams.actuation_delay must be <= {MAX_ACTUATION_DELAY} s, got {self.actuation_delay!r}"
+            )
         if not self.allow_unsound:
             violations = self.side_condition_violations()
             if violations:

@@ -154,6 +154,7 @@ def take_rows(inputs: ShieldInput, rows: np.ndarray) -> ShieldInput:
         desired_accel=flat(inputs.desired_accel),
         brake_leader=None if inputs.brake_leader is None else flat(inputs.brake_leader, roles),
         visible_distance=None if inputs.visible_distance is None else flat(inputs.visible_distance, (3,)),
+        speed_error=None if inputs.speed_error is None else flat(inputs.speed_error),
     )
 
 

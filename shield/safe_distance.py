@@ -31,10 +31,23 @@ b_ego <= b_l <= b_other (:func:`leader_brake_bound` enforces it): with b_ego <= 
 holds with b_other replaced by b_l (Lemmas L3/L4 instantiated, Lemma L11), and a leader whose braking
 is bounded by b_l is covered. A CAV leader running this shield never applies an acceleration below
 -b_ego, emergency stop included (Lemma L12), so its own b_ego is the bound it declares over V2V.
+
+Actuation delay δ (``params.actuation_delay``): a command takes effect δ seconds after it is issued, and
+during those δ seconds the ego still executes the commands issued before, each in [-b_ego, a_max]. Their
+worst case for every distance below is holding a_max for δ (travel and speed are monotone in every
+earlier acceleration; Lemma L14), so the ego's part of every formula starts from the predicted state::
+
+    X_δ = v_e δ + a_max δ^2 / 2   [m]      (delay_travel: the extra distance)
+    W_δ = v_e + a_max δ           [m/s]    (delayed_speed)
+    d_ego = X_δ + d(W_δ, accel, duration)  (ego_distance_to_standstill)
+
+i.e. the safe distance grows by X_δ + d(W_δ, ·) - d(v_e, ·) metres; a* is the same closed form with the
+budget R - X_δ and the speed W_δ. With δ = 0 every formula is exactly (bit-for-bit) the undelayed one.
 """
 
 from __future__ import annotations
 
+from fractions import Fraction
 from typing import Any
 
 from cavshield.shield.ops import NUMPY, Ops
@@ -54,6 +67,65 @@ def leader_brake_bound(declared: Any, params: ShieldParams, ops: Ops = NUMPY) ->
     """
     accepted = ops.and_(declared >= params.brake_ego, declared <= params.brake_other)
     return ops.where(accepted, declared, params.brake_other)
+
+
+def _is_zero(value: Any) -> bool:
+    """Whether ``value`` is a plain number equal to 0 (a solver term never is: it gets the general formula)."""
+    return isinstance(value, (int, float, Fraction)) and not isinstance(value, bool) and value == 0
+
+
+def _actuation_delay(params: Any) -> Any:
+    """δ of ``params`` (0 for stand-ins without the field, e.g. the proofs' generic facts). [s]"""
+    return getattr(params, "actuation_delay", 0)
+
+
+def delay_travel(speed: Any, params: ShieldParams, ops: Ops = NUMPY) -> Any:
+    """X_δ [m]: the farthest the ego travels during the actuation delay δ from ``speed`` [m/s].
+
+    Equation: X_δ = v δ + a_max δ^2 / 2 (the commands already issued act during δ, each at most a_max;
+    holding a_max is their worst case, Lemma L14). 0 when δ = 0.
+
+    >>> round(float(delay_travel(30.0, ShieldParams(actuation_delay=0.3))), 3)  # 9 m + 0.135 m
+    9.135
+    """
+    delay = _actuation_delay(params)
+    if _is_zero(delay):
+        return 0 * speed
+    return speed * delay + params.accel_max * delay * delay / 2
+
+
+def delayed_speed(speed: Any, params: ShieldParams, ops: Ops = NUMPY) -> Any:
+    """W_δ [m/s]: the highest ego speed when a command issued now takes effect: v + a_max δ (``speed`` if δ = 0).
+
+    >>> float(delayed_speed(30.0, ShieldParams(actuation_delay=0.3)))
+    30.9
+    """
+    delay = _actuation_delay(params)
+    if _is_zero(delay):
+        return speed
+    return speed + params.accel_max * delay
+
+
+def ego_distance_to_standstill(speed: Any, accel: Any, duration: Any, params: ShieldParams, ops: Ops = NUMPY) -> Any:
+    """d_ego [m]: the ego's worst-case distance to a standstill when it commands ``accel`` now for ``duration``.
+
+    Equation: X_δ + d(W_δ, a, τ) with d = :func:`distance_accelerate_then_brake` at ``brake = b_ego``
+    (module docstring); with δ = 0 it is d(v, a, τ) itself.
+
+    Args:
+        speed: the ego's speed v >= 0 now. [m/s]
+        accel: commanded acceleration a. [m/s^2]
+        duration: hold time τ >= 0 of the command once it acts. [s]
+
+    >>> p = ShieldParams(actuation_delay=0.3)  # 9.135 m, then 30.9 m/s braking at 6: 79.5675 m
+    >>> round(float(ego_distance_to_standstill(30.0, -6.0, 0.0, p)), 4)
+    88.7025
+    """
+    delay = _actuation_delay(params)
+    if _is_zero(delay):
+        return distance_accelerate_then_brake(speed, accel, duration, params.brake_ego, ops)
+    after = distance_accelerate_then_brake(delayed_speed(speed, params, ops), accel, duration, params.brake_ego, ops)
+    return delay_travel(speed, params, ops) + after
 
 
 def _leader_brake(params: ShieldParams, brake_leader: Any) -> Any:
@@ -106,8 +178,9 @@ def safe_distance(
 ) -> Any:
     """Smallest headway [m] from which holding ``accel`` for ``duration`` keeps every future headway > D_s.
 
-    Equation: D_s + max(0, d_ego - v_l^2 / (2 b_other)), d_ego from
-    :func:`distance_accelerate_then_brake` with ``brake = b_ego`` (geometry and proof: module docstring).
+    Equation: D_s + max(0, d_ego - v_l^2 / (2 b_other)), d_ego from :func:`ego_distance_to_standstill`
+    (:func:`distance_accelerate_then_brake` with ``brake = b_ego``, after the actuation delay's X_δ;
+    geometry and proof: module docstring).
     The headway must be *strictly* greater than this value. ``brake_leader``: b_l replacing b_other
     (module docstring; pass it through :func:`leader_brake_bound`). [m/s^2]
 
@@ -115,7 +188,7 @@ def safe_distance(
     >>> float(safe_distance(20.0, 20.0, 0.0, 0.0, p))  # equal speeds, equal braking: D_s
     18.5
     """
-    ego_distance = distance_accelerate_then_brake(speed_ego, accel, duration, params.brake_ego, ops)
+    ego_distance = ego_distance_to_standstill(speed_ego, accel, duration, params, ops)
     leader_distance = stopping_distance(speed_leader, _leader_brake(params, brake_leader), ops)
     return params.min_headway + ops.maximum(ego_distance - leader_distance, 0 * ego_distance)
 
@@ -182,9 +255,14 @@ def max_safe_acceleration(
     * R <= 0: no acceleration is safe; a* is returned as -(v_e + 1) / τ - b_ego, below every usable value.
 
     It is not clipped to ``[-b_ego, a_max]``: :func:`acceleration_envelope` does that. With
-    ``brake_leader``, b_l replaces b_other in R.
+    ``brake_leader``, b_l replaces b_other in R. With an actuation delay δ the same closed form holds for
+    the state at which the command takes effect: R - X_δ in place of R and W_δ in place of v_e (module
+    docstring).
     """
     budget = distance_budget(gap, speed_leader, params, ops, brake_leader)
+    if not _is_zero(_actuation_delay(params)):
+        budget = budget - delay_travel(speed_ego, params, ops)
+        speed_ego = delayed_speed(speed_ego, params, ops)
     half_b_tau = params.brake_ego * duration / 2
     can_keep_moving = budget >= duration * speed_ego / 2
     speed_end = (

@@ -16,6 +16,13 @@ reproducible) and centres the boxes on the measurement, so the shield never sees
 that an earlier CAV shares about its committed lane change (scene-level Φ) is widened by the same
 position / speed error bounds.
 
+Own-state error (``own_speed_error`` e_v, ``own_position_error`` e_s of the bounds): with ``noise_seed`` the
+ego's own speed is measured within ±e_v and its own position within ±e_s (one error per vehicle and step,
+shifting all its gaps: leaders' by -Δs, followers' by +Δs); Φ gets the measured speed with
+``speed_error = e_v`` and every gap box widened by e_s more (:func:`cavshield.shield.uncertainty.own_gap_box`).
+``noise_bounds`` (default: the bounds) sets the errors the measurements really have, so that a run can
+give the shield smaller bounds than the world's (the negative control of ``cavshield verify --sensitivity``).
+
 Declared leader bounds: with a :class:`cavshield.env.vehicles.cooperative.LeaderBroadcast` that carries
 ``declared_brake`` (the simulator passes the step's broadcast to a hook with ``accepts_broadcast``), each
 leader role whose fresh message is from that very leader (:func:`declared_leader_brake`) gets its declared
@@ -45,11 +52,13 @@ from cavshield.shield.params import ShieldParams
 from cavshield.shield.priority import SceneDecision, map_scene
 from cavshield.shield.reachability import Box, braking_travel
 from cavshield.shield.safe_distance import invariant_holds, is_safe_distance, leader_brake_bound
-from cavshield.shield.uncertainty import UncertaintyBounds
+from cavshield.shield.uncertainty import UncertaintyBounds, own_gap_box
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
 #: Lane of each role relative to the vehicle's (source) lane.
 _ROLE_OFFSET = np.array([0, -1, +1, -1, +1], dtype=np.int64)
+#: Which roles are leaders (their gap shrinks when the ego's own position is over-estimated).
+_ROLE_OFFSET_IS_LEADER = np.array([True, True, True, False, False])
 #: Tolerance of the audit's comparisons of accelerations with their bounds (float noise only). [m/s^2]
 AUDIT_ACCEL_TOLERANCE = 1e-9
 
@@ -102,16 +111,26 @@ def build_inputs(
     bounds: UncertaintyBounds = UncertaintyBounds(),
     rng: np.random.Generator | None = None,
     broadcast: Any = None,
+    noise_bounds: UncertaintyBounds | None = None,
 ) -> ShieldInput:
-    """The shield's inputs for every slot ``(B, N)`` (module docstring); ``rng`` perturbs the measurements,
-    ``broadcast`` (a :class:`cavshield.env.vehicles.cooperative.LeaderBroadcast`) gives the declared bounds."""
+    """The shield's inputs for every slot ``(B, N)`` (module docstring); ``rng`` perturbs the measurements
+    within ``noise_bounds`` (default ``bounds``), ``broadcast`` (a
+    :class:`cavshield.env.vehicles.cooperative.LeaderBroadcast`) gives the declared bounds."""
     gap, speed, index = role_table(state, neighbours)
     brake_leader = declared_leader_brake(state, neighbours, broadcast, params)
     present = index >= 0
+    noise = bounds if noise_bounds is None else noise_bounds
     pos_err, spd_err, age = bounds.position_error, bounds.speed_error, bounds.message_age
-    if rng is not None and (pos_err > 0 or spd_err > 0):
-        gap = np.where(present, gap + rng.uniform(-pos_err, pos_err, gap.shape), gap)
-        speed = np.maximum(speed + rng.uniform(-spd_err, spd_err, speed.shape), 0.0)
+    own_speed = state.speed
+    if rng is not None and (noise.position_error > 0 or noise.speed_error > 0):
+        gap = np.where(present, gap + rng.uniform(-noise.position_error, noise.position_error, gap.shape), gap)
+        speed = np.maximum(speed + rng.uniform(-noise.speed_error, noise.speed_error, speed.shape), 0.0)
+    if rng is not None and (noise.own_position_error > 0 or noise.own_speed_error > 0):
+        shift = rng.uniform(-noise.own_position_error, noise.own_position_error, state.shape)
+        gap = np.where(present, gap + np.where(_ROLE_OFFSET_IS_LEADER, -1.0, 1.0) * shift[..., None], gap)
+        own_speed = np.maximum(
+            state.speed + rng.uniform(-noise.own_speed_error, noise.own_speed_error, state.shape), 0.0
+        )
     v_lo = np.maximum(speed - spd_err, 0.0)
     v_hi = speed + spd_err
     spread = 0.0
@@ -121,12 +140,13 @@ def build_inputs(
         v_lo = np.maximum(v_lo - brake * age, 0.0)
         v_hi = v_hi + params.accel_other_max * age
     with np.errstate(invalid="ignore"):
-        gap_lo = np.where(present, gap - pos_err - spread, np.inf)
-        gap_hi = np.where(present, gap + pos_err + spread, np.inf)
+        gap_lo, gap_hi = own_gap_box(gap, bounds.own_position_error)
+        gap_lo = np.where(present, gap_lo - pos_err - spread, np.inf)
+        gap_hi = np.where(present, gap_hi + pos_err + spread, np.inf)
     proposed = np.asarray(proposed, dtype=np.int64)
     proposed = np.where((proposed >= 0) & (proposed <= _CR), proposed, _KL)
     return ShieldInput(
-        speed=state.speed,
+        speed=own_speed,
         lane=state.lane,
         n_lanes=np.int64(neighbours.n_lanes),
         running=running_code(state),
@@ -135,6 +155,7 @@ def build_inputs(
         proposed=proposed,
         desired_accel=np.asarray(desired_accel, dtype=np.float64),
         brake_leader=brake_leader,
+        speed_error=None if bounds.own_speed_error == 0 else np.float64(bounds.own_speed_error),
     )
 
 
@@ -182,6 +203,8 @@ class ShieldedHook:
             The MPC plans against b_other for every leader, so with a declared bound b_l < b_other it may
             reject a change that rules 1-3 accept with b_l (conservative: the change is not taken).
         noise_seed: perturb the measurements within the bounds (see the module docstring).
+        noise_bounds: the errors the measurements really have when ``noise_seed`` is set (default: ``bounds``,
+            what the shield is told); smaller ``bounds`` than these make a run unsound on purpose.
         visibility: optional known-free road (:class:`cavshield.env.sensing.free_space.KnownFreeRoad`), updated
             at every call; its per-role distances become ``ShieldInput.visible_distance`` (the phantom
             stationary obstacle beyond them). None: no occlusion (every road known free).
@@ -202,6 +225,7 @@ class ShieldedHook:
         mpc: bool = True,
         noise_seed: int | None = None,
         visibility: Any = None,
+        noise_bounds: UncertaintyBounds | None = None,
     ) -> None:
         if not isinstance(params, ShieldParams):
             raise ValueError(f"ShieldedHook: params must be ShieldParams, got {type(params).__name__}")
@@ -211,6 +235,9 @@ class ShieldedHook:
             check_sim_config(params, sim_config)
         self.params = params
         self.bounds = bounds
+        if noise_bounds is not None and not isinstance(noise_bounds, UncertaintyBounds):
+            raise ValueError(f"ShieldedHook: noise_bounds must be UncertaintyBounds, got {type(noise_bounds).__name__}")
+        self.noise_bounds = noise_bounds
         self._rng = None if noise_seed is None else np.random.default_rng(noise_seed)
         self.mpc = bool(mpc)
         self._verifier = None  # created on first use in each process (an OSQP solver does not pickle)
@@ -247,11 +274,21 @@ class ShieldedHook:
         proposed, desired_accel = hook_inputs("ShieldedHook", state, proposed, desired_accel)
         cav = state.is_cav & state.valid
         inputs = build_inputs(
-            state, neighbours, proposed, desired_accel, self.params, self.bounds, self._rng, broadcast=broadcast
+            state,
+            neighbours,
+            proposed,
+            desired_accel,
+            self.params,
+            self.bounds,
+            self._rng,
+            broadcast=broadcast,
+            noise_bounds=self.noise_bounds,
         )
         if self.visibility is not None:
             self.visibility.update(state, neighbours)
-            inputs = dataclasses.replace(inputs, visible_distance=self.visibility.role_distances(state))
+            visible = self.visibility.role_distances(state)  # known free up to there, less the own position error
+            visible = np.maximum(visible - self.bounds.own_position_error, 0.0)
+            inputs = dataclasses.replace(inputs, visible_distance=visible)
         scene = map_scene(
             inputs,
             state.s,
@@ -261,8 +298,8 @@ class ShieldedHook:
             participates=cav,
             check=False,
             lane_change_verifier=self.lane_change_verifier,
-            shared_position_error=self.bounds.position_error,
-            shared_speed_error=self.bounds.speed_error,
+            shared_position_error=self.bounds.position_error + 2 * self.bounds.own_position_error,
+            shared_speed_error=self.bounds.speed_error + self.bounds.own_speed_error,
         )
         self.last = scene
         d = scene.decision

@@ -32,8 +32,9 @@ def test_bad_value_names_the_field(name, value):
 
 
 def test_frozen_and_positional_order():
-    """Positional order is (position_error [m], speed_error [m/s], message_age [s]); the bounds are frozen."""
+    """Positional order is (position_error [m], speed_error [m/s], message_age [s], own_speed_error [m/s],
+    own_position_error [m]); the bounds are frozen."""
     bounds = UncertaintyBounds(0.5, 0.2, 0.1)
-    assert dataclasses.astuple(bounds) == (0.5, 0.2, 0.1)
+    assert dataclasses.astuple(bounds) == (0.5, 0.2, 0.1, 0.0, 0.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         bounds.position_error = 1.0  # type: ignore[misc]
