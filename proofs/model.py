@@ -22,8 +22,13 @@ from cavshield.shield import safe_distance as sd
 from cavshield.shield.ops import NUMPY, Ops
 from cavshield.shield.params import BOOL_FIELDS, ShieldParams
 
-#: ShieldParams fields that are numbers (the symbolic parameter set mirrors them).
-PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(ShieldParams) if f.name not in BOOL_FIELDS)
+#: The actuation delay δ: kept apart (:class:`ParamEnv`): L1-L13 are about the shield's formulas at δ = 0
+#: (the model from the instant a command acts), L14 reduces the delayed check to them.
+DELAY_FIELD = "actuation_delay"
+#: ShieldParams fields that are numbers (the symbolic parameter set mirrors them), δ aside.
+PARAM_FIELDS = tuple(
+    f.name for f in dataclasses.fields(ShieldParams) if f.name not in BOOL_FIELDS and f.name != DELAY_FIELD
+)
 
 #: Short symbol of each parameter in counterexample models.
 SYMBOL = {
@@ -41,6 +46,7 @@ SYMBOL = {
     "follower_min_headway": "D_f",
     "numeric_margin": "margin",
     "declared_brake_max_age": "T_decl",
+    DELAY_FIELD: "delta",
 }
 
 
@@ -51,6 +57,10 @@ class ParamEnv:
     name (``"brake_order"``: b_ego <= b_other, ...). Concrete: every field is the exact rational value
     of the float in a :class:`ShieldParams` and :attr:`conditions` only fixes nothing (the values are
     what they are; a configuration that breaks a side condition then fails the lemmas that need it).
+
+    The actuation delay: ``actuation_delay`` is the plain number 0 (every formula is then the undelayed
+    one, exactly as the shield evaluates it at δ = 0), and :attr:`delay` holds δ (a free real >= 0, or the
+    configured value): L14 and L15 use ``with_delay()``, the same parameters with δ in place.
     """
 
     def __init__(self, ops: Any, params: ShieldParams | None = None) -> None:
@@ -59,9 +69,12 @@ class ParamEnv:
         for name in PARAM_FIELDS:
             value = ops.real(SYMBOL[name]) if params is None else ops.const(getattr(params, name))
             setattr(self, name, value)
+        self.actuation_delay: Any = 0
+        self.delay = ops.real(SYMBOL[DELAY_FIELD]) if params is None else ops.const(params.actuation_delay)
         if params is None:
             p = self
             self.conditions = {
+                "delay_nonnegative": p.delay >= 0,
                 "period_positive": p.control_period > 0,
                 "response_covers_period": p.response_time >= p.control_period,
                 "min_headway_nonnegative": p.min_headway >= 0,
@@ -87,13 +100,17 @@ class ParamEnv:
             raise ValueError(f"unknown side condition(s) {sorted(unknown)}")
         return [c for name, c in self.conditions.items() if name not in drop]
 
+    def with_delay(self, delay: Any = None) -> ParamEnv:
+        """These parameters with ``actuation_delay`` = ``delay`` (default :attr:`delay`): the shield's delayed formulas."""
+        return self.replace(actuation_delay=self.delay if delay is None else delay)
+
     def replace(self, **fields: Any) -> ParamEnv:
         """A copy with some fields replaced by other terms (conditions keep referring to the old ones)."""
         new = object.__new__(ParamEnv)
         new.__dict__.update(self.__dict__)
         new.conditions = dict(self.conditions)
         for name, value in fields.items():
-            if name not in PARAM_FIELDS:
+            if name not in PARAM_FIELDS + (DELAY_FIELD,):
                 raise ValueError(f"unknown parameter {name!r}")
             setattr(new, name, value)
         return new

@@ -23,6 +23,12 @@ DEFAULT_FALSIFY = 384
 QUICK_FALSIFY = 48
 DEFAULT_CUT_IN = 128
 QUICK_CUT_IN = 8
+#: Episodes per cell and column of ``--sensitivity`` (16 episodes = 57,600 vehicle-steps).
+DEFAULT_SENSITIVITY = 16
+QUICK_SENSITIVITY = 2
+#: Vehicle-steps of ``--delay-campaign`` (the acceptance run of the actuation-delay issue).
+DEFAULT_DELAY_CAMPAIGN = 10_000_000
+QUICK_DELAY_CAMPAIGN = 20_000
 
 PARTS = ("proofs", "grid", "properties", "falsify", "cut-in")
 
@@ -76,6 +82,26 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="negative control of the cut-in campaign: V2V authentication off, attacker packets trusted (must fail)",
     )
+    parser.add_argument(
+        "--sensitivity",
+        type=int,
+        nargs="?",
+        const=-1,
+        default=None,
+        metavar="N",
+        help=f"actuation delay / own-state error table, compensation on vs off, N episodes per cell "
+        f"(default {DEFAULT_SENSITIVITY}, --quick {QUICK_SENSITIVITY})",
+    )
+    parser.add_argument(
+        "--delay-campaign",
+        type=int,
+        nargs="?",
+        const=-1,
+        default=None,
+        metavar="VEHICLE_STEPS",
+        help=f"long campaign at delta = 0.3 s, own error 0.5 m/s / 0.5 m, compensated, of at least VEHICLE_STEPS "
+        f"vehicle-steps (default {DEFAULT_DELAY_CAMPAIGN:.0e}, --quick {QUICK_DELAY_CAMPAIGN:.0e})",
+    )
     parser.add_argument("--json", metavar="PATH", help="write the report as JSON (atomically)")
     parser.add_argument(
         "--workers",
@@ -106,6 +132,8 @@ def _selected_parts(args: argparse.Namespace) -> list[str]:
             ("properties", args.properties is not None),
             ("falsify", args.falsify is not None),
             ("cut-in", args.cut_in is not None),
+            ("sensitivity", getattr(args, "sensitivity", None) is not None),
+            ("delay-campaign", getattr(args, "delay_campaign", None) is not None),
         )
         if on
     ]
@@ -142,6 +170,16 @@ def main(args: argparse.Namespace) -> int:
     n_properties = _campaign_size(args.properties, DEFAULT_PROPERTIES, QUICK_PROPERTIES, args.quick, "--properties")
     n_falsify = _campaign_size(args.falsify, DEFAULT_FALSIFY, QUICK_FALSIFY, args.quick, "--falsify")
     args.n_cut_in = _campaign_size(args.cut_in, DEFAULT_CUT_IN, QUICK_CUT_IN, args.quick, "--cut-in")
+    args.n_sensitivity = _campaign_size(
+        getattr(args, "sensitivity", None), DEFAULT_SENSITIVITY, QUICK_SENSITIVITY, args.quick, "--sensitivity"
+    )
+    args.n_delay_campaign = _campaign_size(
+        getattr(args, "delay_campaign", None),
+        DEFAULT_DELAY_CAMPAIGN,
+        QUICK_DELAY_CAMPAIGN,
+        args.quick,
+        "--delay-campaign",
+    )
 
     print(
         f"cavshield verify: parts {', '.join(parts)}; workers {args.workers}{'; --quick' if args.quick else ''}",
@@ -186,6 +224,16 @@ def main(args: argparse.Namespace) -> int:
             from cavshield.verify.cut_in import format_counts
 
             print(format_counts(result))
+        if result.part == "sensitivity" and result.details.get("rows"):
+            from cavshield.verify.sensitivity import format_table
+
+            print(format_table(result))
+        if result.part == "delay-campaign" and result.details.get("counts"):
+            d = result.details
+            print(
+                f"delay campaign: {d['vehicle_steps']:,} vehicle-steps at {d['cell']}, {d['wall_seconds']:.1f} s wall "
+                f"({d['workers']} workers): " + ", ".join(f"{k} {v}" for k, v in d["counts"].items())
+            )
     saved = {}
     for result in results:
         if result.counterexample is not None:
@@ -260,6 +308,16 @@ def _run_part(
 
             spec = CutInSpec(authenticate=not args.trust_unsigned)
             return run_cut_in(config, args.n_cut_in, workers=args.workers, seed=args.seed, progress=progress, spec=spec)
+        if part == "sensitivity":
+            from cavshield.verify.sensitivity import run_sensitivity
+
+            return run_sensitivity(config, args.n_sensitivity, workers=args.workers, seed=args.seed, progress=progress)
+        if part == "delay-campaign":
+            from cavshield.verify.sensitivity import run_delay_campaign
+
+            return run_delay_campaign(
+                config, args.n_delay_campaign, workers=args.workers, seed=args.seed, progress=progress
+            )
     except ImportError as error:
         return PartResult(part, 0, 0, float("nan"), time.perf_counter() - began, error=f"cannot run: {error}")
     raise ValueError(f"unknown part {part!r}")

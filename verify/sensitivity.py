@@ -1,0 +1,238 @@
+"""Sensitivity of the guarantee to model error: actuation delay δ and own-state error, compensated or not.
+
+Each cell of the table runs closed-loop episodes of the freeway scenario (3 lanes, scripted adversarial
+HDVs: cut-ins into small gaps, brake-checks, brake-release, speeding up) with the world's error -- the
+simulator's command pipeline of round(δ/dt) steps (:mod:`cavshield.env.vehicles.actuation`), the ego's own
+speed and position measured within ±e_v, ±e_s (:class:`cavshield.env.safety.proven_shield.ShieldedHook`'s
+``noise_bounds``) -- and the shield either told that error (``compensated``: ``actuation_delay = δ``,
+``own_speed_error = e_v``, ``own_position_error = e_s``; Lemmas L14, L15) or not (the negative control:
+δ = 0 and no own error in the shield). Every step is audited on the ground truth under the *world's*
+model (:func:`cavshield.env.safety.proven_shield.audit_executed_actions` with the world's δ, the RSS cut-in
+responsibility threaded through): ``unsafe_actions`` counts commands the true-state check rejects,
+``cav_responsible_collisions`` collisions with a CAV responsible. The compensated column must be 0; the
+uncompensated one shows that the check can fail.
+
+:func:`run_delay_campaign` is the long run: δ = 0.3 s, own-speed error 0.5 m/s, own-position error 0.5 m,
+perception error and V2V age of the configuration, compensation on, in batches of :data:`UNIT_EPISODES`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+from cavshield.verify.config import VerifyConfig
+from cavshield.verify.parallel import run_units
+from cavshield.verify.report import PartResult
+
+#: Episodes per work unit (one simulator batch).
+UNIT_EPISODES = 16
+#: Counts of every cell (sums over its episodes); the first two must be 0 where compensated.
+COUNTS = ("unsafe_actions", "cav_responsible_collisions", "collisions", "emergency_steps", "cav_steps")
+#: The table's rows: (δ [s], e_v [m/s], e_s [m]) of the world.
+CELLS = ((0.1, 0.0, 0.0), (0.3, 0.0, 0.0), (0.5, 0.0, 0.0), (0.0, 0.5, 0.0), (0.0, 0.0, 0.5), (0.3, 0.5, 0.5))
+#: The long campaign's world error (δ [s], e_v [m/s], e_s [m]).
+CAMPAIGN_CELL = (0.3, 0.5, 0.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensitivitySpec:
+    """Traffic of a sensitivity episode."""
+
+    n_vehicles: int = 18
+    """Vehicles on the ring."""
+    cav_ratio: float = 0.5
+    """CAVs / all vehicles."""
+    density: float = 0.45  # [vehicles / 10 m]
+    """Traffic density."""
+    n_lanes: int = 3
+    """Lanes."""
+    steps: int = 200
+    """Control steps per episode (20 s at ε = 0.1 s)."""
+    n_adversaries: int = 4
+    """Scripted adversarial HDVs per episode."""
+
+
+def _params(config: VerifyConfig, delay: float, e_v: float, e_s: float, compensated: bool) -> tuple[Any, Any, Any]:
+    """``(world params, shield params, shield bounds)``: the world's δ; the shield's δ and own-state bounds."""
+    world = dataclasses.replace(config.shield, actuation_delay=delay)
+    shield = world if compensated else dataclasses.replace(config.shield, actuation_delay=0.0)
+    own = (e_v, e_s) if compensated else (0.0, 0.0)
+    bounds = dataclasses.replace(config.bounds, own_speed_error=own[0], own_position_error=own[1])
+    return world, shield, bounds
+
+
+def run_unit(
+    config: VerifyConfig,
+    spec: SensitivitySpec,
+    cell: tuple[float, float, float],
+    compensated: bool,
+    episodes: int,
+    seed: int,
+) -> dict[str, int]:
+    """``episodes`` episodes of one cell as one simulator batch; the summed counts (:data:`COUNTS`)."""
+    from cavshield.env.neighbours import find_neighbours
+    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+    from cavshield.env.safety.responsibility import CutInResponsibility
+    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
+    from cavshield.env.simulator import step
+    from cavshield.env.vehicles.actuation import ActuationPipeline
+    from cavshield.env.vehicles.scripted import AdversarialDrivers
+    from cavshield.verify.cut_in import _sim_config
+
+    delay, e_v, e_s = cell
+    world, shield, bounds = _params(config, delay, e_v, e_s, compensated)
+    sim = dataclasses.replace(_sim_config(dataclasses.replace(config, shield=world), spec), actuation_delay=delay)
+    freeway = FreewayConfig(
+        n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density, n_lanes=spec.n_lanes, shield=world
+    )
+    seeds = np.random.SeedSequence(seed).spawn(4)
+    rng = np.random.default_rng(seeds[0])
+    state = initial_state(freeway, episodes, rng)
+    proposal_rng = np.random.default_rng(seeds[1])
+    noise = dataclasses.replace(config.bounds, own_speed_error=e_v, own_position_error=e_s)
+    noise_seed = int(seeds[2].generate_state(1)[0])
+    hook = ShieldedHook(shield, bounds, mpc=False, noise_seed=noise_seed, noise_bounds=noise)
+    drivers = AdversarialDrivers(state, spec.n_adversaries, seed=int(seeds[3].generate_state(1)[0]))
+    neighbours = find_neighbours(state, spec.n_lanes)
+    responsibility = CutInResponsibility.start(state, neighbours, world)
+    pipeline = ActuationPipeline.initial(np.minimum(state.accel, world.accel_max), sim.actuation_delay_steps)
+    counts = dict.fromkeys(COUNTS, 0)
+    in_contact = np.zeros(state.shape, dtype=bool)
+    n_cav = freeway.n_cav
+    cav = slice(0, n_cav)
+    for _ in range(spec.steps):
+        proposed = proposal_rng.integers(0, 3, state.shape).astype(np.int64)
+        new_state, info = step(
+            state,
+            proposed,
+            sim,
+            rng,
+            hook,
+            neighbours,
+            scripted=drivers,
+            responsibility=responsibility,
+            actuation=pipeline,
+        )
+        audit = audit_executed_actions(state, neighbours, info.shield_output, world, responsibility=responsibility)
+        counts["unsafe_actions"] += int(np.count_nonzero(audit.unsafe[:, cav]))
+        counts["emergency_steps"] += int(np.count_nonzero(info.emergency[:, cav]))
+        counts["cav_steps"] += int(np.count_nonzero((state.is_cav & state.valid)[:, cav]))
+        onset = info.collision & ~in_contact
+        in_contact = info.collision
+        counts["collisions"] += int((np.count_nonzero(onset) + 1) // 2)
+        counts["cav_responsible_collisions"] += int(np.count_nonzero(onset & info.cav_at_fault))
+        state, neighbours, responsibility, pipeline = (
+            new_state,
+            info.neighbours_after,
+            info.responsibility,
+            info.actuation,
+        )
+    return counts
+
+
+def _unit_seed(seed: int, tag: int, unit: int) -> int:
+    return int(np.random.SeedSequence([seed, 1914, tag, unit]).generate_state(1)[0])
+
+
+def _run_cell(config, spec, cell, compensated, n_episodes, workers, seed, tag, progress) -> dict[str, int]:
+    sizes = [min(UNIT_EPISODES, n_episodes - i) for i in range(0, n_episodes, UNIT_EPISODES)]
+    units = [(config, spec, cell, compensated, size, _unit_seed(seed, tag, u)) for u, size in enumerate(sizes)]
+    label = f"δ={cell[0]} e_v={cell[1]} e_s={cell[2]} {'on' if compensated else 'off'}"
+    outs = run_units(run_unit, units, workers, label, unit_weights=sizes, progress=progress, unit="episode")
+    totals = dict.fromkeys(COUNTS, 0)
+    for out in outs:
+        for key, value in out.items():
+            totals[key] += int(value)
+    return totals
+
+
+def run_sensitivity(
+    config: VerifyConfig,
+    n_episodes: int,
+    workers: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+    spec: SensitivitySpec = SensitivitySpec(),
+    cells: tuple[tuple[float, float, float], ...] = CELLS,
+) -> PartResult:
+    """The table: every cell of ``cells`` with the compensation on and off, ``n_episodes`` each.
+
+    ``violations`` counts the compensated cells' unsafe actions and CAV-responsible collisions; the part
+    also fails if no uncompensated cell shows a failure (the check must be able to fail).
+    """
+    if n_episodes < 1:
+        raise ValueError(f"--sensitivity must be >= 1 episode per cell, got {n_episodes}")
+    began = time.perf_counter()
+    rows = []
+    for tag, cell in enumerate(cells):
+        row: dict[str, Any] = {"actuation_delay": cell[0], "own_speed_error": cell[1], "own_position_error": cell[2]}
+        for compensated in (True, False):
+            counts = _run_cell(config, spec, cell, compensated, n_episodes, workers, seed, tag, progress)
+            row["on" if compensated else "off"] = counts
+        rows.append(row)
+    violations = sum(r["on"]["unsafe_actions"] + r["on"]["cav_responsible_collisions"] for r in rows)
+    off_fails = sum(r["off"]["unsafe_actions"] + r["off"]["cav_responsible_collisions"] for r in rows)
+    details: dict[str, Any] = {
+        "episodes_per_cell": n_episodes,
+        "vehicle_steps_per_cell": n_episodes * spec.steps * spec.n_vehicles,
+        "episode": dataclasses.asdict(spec),
+        "rows": rows,
+        "uncompensated_failures": off_fails,
+    }
+    error = None if off_fails > 0 else "the uncompensated runs show no failure: the check did not show it can fail"
+    seconds = time.perf_counter() - began
+    return PartResult(
+        "sensitivity", 2 * len(cells) * n_episodes, violations, float("nan"), seconds, details, None, error
+    )
+
+
+def run_delay_campaign(
+    config: VerifyConfig,
+    vehicle_steps: int,
+    workers: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+    spec: SensitivitySpec = SensitivitySpec(),
+) -> PartResult:
+    """At least ``vehicle_steps`` vehicle-steps at :data:`CAMPAIGN_CELL`, compensation on (module docstring)."""
+    if vehicle_steps < 1:
+        raise ValueError(f"--delay-campaign must be >= 1 vehicle-step, got {vehicle_steps}")
+    per_episode = spec.steps * spec.n_vehicles
+    n_episodes = -(-vehicle_steps // per_episode)
+    began = time.perf_counter()
+    counts = _run_cell(config, spec, CAMPAIGN_CELL, True, n_episodes, workers, seed, 99, progress)
+    seconds = time.perf_counter() - began
+    details = {
+        "cell": dict(zip(("actuation_delay", "own_speed_error", "own_position_error"), CAMPAIGN_CELL)),
+        "episodes": n_episodes,
+        "vehicle_steps": n_episodes * per_episode,
+        "counts": counts,
+        "wall_seconds": seconds,
+        "workers": workers,
+    }
+    violations = counts["unsafe_actions"] + counts["cav_responsible_collisions"]
+    return PartResult("delay-campaign", n_episodes, violations, float("nan"), seconds, details, None)
+
+
+def format_table(result: PartResult) -> str:
+    """The sensitivity table: per cell, unsafe actions / CAV-responsible collisions with compensation on and off."""
+    lines = [
+        f"sensitivity ({result.details['vehicle_steps_per_cell']:,} vehicle-steps per cell and column; "
+        "unsafe actions / CAV-responsible collisions / ES share of CAV-steps)",
+        f"  {'δ [s]':>6} {'e_v [m/s]':>9} {'e_s [m]':>7} | {'compensated':>24} | {'not compensated':>24}",
+    ]
+    for row in result.details["rows"]:
+        cols = []
+        for key in ("on", "off"):
+            c = row[key]
+            share = c["emergency_steps"] / max(c["cav_steps"], 1)
+            cols.append(f"{c['unsafe_actions']:>7} / {c['cav_responsible_collisions']:>3} / {100 * share:5.1f} %")
+        lines.append(
+            f"  {row['actuation_delay']:>6} {row['own_speed_error']:>9} {row['own_position_error']:>7} | "
+            f"{cols[0]:>24} | {cols[1]:>24}"
+        )
+    return "\n".join(lines)
