@@ -1203,16 +1203,16 @@ def l14_after_from_f10(ops: Any, p: ParamEnv) -> Obligation:
 def nc_delay_ignored(ops: Any, p: ParamEnv) -> Obligation:
     """Negative control: a shield that ignores the delay (its check at δ = 0) while the ego's pending
     commands hold a_max for δ > 0 and the leader brakes at b_other: the check after the delay fails."""
-    g, ve, vl, a = _vars(ops, "gap", "v_e", "v_l", "a")
-    q = p.with_delay()
+    g, ve, vl, a, delay = _vars(ops, "gap", "v_e", "v_l", "a", "delta_world")  # the world's delay, free
+    q = p.with_delay(delay)
     premises = p.assumptions() + [
-        p.delay > 0,
+        delay > 0,
         ve >= 0,
         vl >= 0,
         a >= 0 - p.brake_ego,
         sd.is_safe_distance(g, ve, vl, a, p.response_time, p, ops),
     ]
-    xl, wl = travel(vl, 0 - p.brake_other, p.delay, ops), speed_after(vl, 0 - p.brake_other, p.delay, ops)
+    xl, wl = travel(vl, 0 - p.brake_other, delay, ops), speed_after(vl, 0 - p.brake_other, delay, ops)
     x, w = sd.delay_travel(ve, q, ops), sd.delayed_speed(ve, q, ops)
     return premises, sd.is_safe_distance(g + xl - x, w, wl, a, p.response_time, p, ops)
 
