@@ -4,7 +4,7 @@ The fixed-profile rule (rule 1, :func:`cavshield.shield.lane_change.lane_change_
 change only if braking at ``-b_normal`` for the whole manoeuvre stays safe when every leader brakes at
 b_other *from now on*: the change must complete without ES under the worst case. Safety itself needs less:
 the shield re-checks the executed acceleration at every control step against fresh measurements and
-falls back to ES (Lemma L14, ``proofs/``). This module plans the change for a proposal that rule 1 refuses:
+falls back to ES (its lemma is not written yet). This module plans the change for a proposal that rule 1 refuses:
 
 **Prediction** (the planning assumption; :class:`PlanConfig`): over the manoeuvre each leader decelerates at
 most ``planning_brake`` (lower bounds of its reachable set under ``[-planning_brake, a_other_max]``):
@@ -415,7 +415,7 @@ def committed_acceleration(
 
     ``-b_normal <= a_k <= a_max`` and ``is_safe_distance(g_i, v_e, v_li, a_k, ρ)`` with ``numeric_margin``
     against the leader of each occupied lane (source and target; worst case b_other). Where it passes the
-    CAV executes ``a_k``; elsewhere Φ's running-change decision stands (clip or ES; Lemma L14).
+    CAV executes ``a_k``; elsewhere Φ's running-change decision stands (clip or ES).
 
     Args:
         speed: ``S`` ego speeds. [m/s]
