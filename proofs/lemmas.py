@@ -1303,6 +1303,73 @@ def nc_own_error_ignored(ops: Any, p: ParamEnv) -> Obligation:
 # =================================================================================================
 # Registry
 # =================================================================================================
+# =================================================================================================
+# L16 rule 2': a shielded CAV follower (and its negative control NC9)
+# =================================================================================================
+_L16_NAMES = ("gap_f", "v_f", "v_e", "a", "t", "x_e", "w_e")
+
+
+def _l16(ops: Any, p: ParamEnv, cruising: bool = False) -> Obligation:
+    """L16's obligation; ``cruising``: rule 2' evaluated as if the follower held a = 0 (negative control)."""
+    g, vf, ve, a, t, xe, we = _vars(ops, *_L16_NAMES)
+    assumed = 0 * g if cruising else 0 * g + p.accel_max
+    rule = sd.is_safe_distance(g, vf, ve, assumed, 0 * g + p.response_time, p, ops)
+    hyps = [
+        vf >= 0,
+        ve >= 0,
+        t >= 0,
+        t <= p.control_period,
+        a >= 0 - p.brake_ego,
+        a <= 0 * g + p.accel_max,
+        rule,
+    ] + leader_reachable(ops, ve, t, xe, we, p.brake_other)
+    gap_t = g + xe - travel(vf, a, t, ops)
+    return p.assumptions() + hyps, sd.invariant_holds(gap_t, speed_after(vf, a, t, ops), we, p, ops)
+
+
+def l16_shielded_follower(ops: Any, p: ParamEnv) -> Obligation:
+    """L16 (rule 2'): the ego cuts in at a follower gap where the follower's own KL predicate holds at a_max
+    (``is_safe_distance(g_f, v_f, v_e, a_max, ρ)``, :func:`cavshield.shield.lane_change.is_safe_cut_in_shielded`).
+    The follower, a CAV running the same shield, holds any acceleration a ∈ [-b_ego, a_max] it committed to
+    before it sees the ego, for t ∈ [0, ε]; the ego (its new leader) does anything L1 allows with braking
+    <= b_other. Claim: the follower is inside its invariant w.r.t. the ego at every t ∈ [0, ε] (so the
+    headway is > D_s, and from its next decision on its own shield keeps it there: L9)."""
+    return _l16(ops, p)
+
+
+def l16_start_invariant(ops: Any, p: ParamEnv) -> Obligation:
+    """L16 (start): braking at -b_ego is safe to hold for ρ ⇒ the invariant holds (both say v^2 / (2 b_ego))."""
+    g, vf, ve = _vars(ops, "gap_f", "v_f", "v_e")
+    rho = 0 * g + p.response_time
+    premises = p.assumptions() + [vf >= 0, ve >= 0, sd.is_safe_distance(g, vf, ve, 0 * g - p.brake_ego, rho, p, ops)]
+    return premises, sd.invariant_holds(g, vf, ve, p, ops)
+
+
+def _l7_at(ops: Any, p: ParamEnv, g: Any, ve: Any, vl: Any, a1: Any, a2: Any, tau: Any) -> Obligation:
+    """L7 (monotonicity) at given terms: a_1 <= a_2 and a_2 safe to hold for τ ⇒ a_1 safe."""
+    premises = [ve >= 0, vl >= 0, tau >= 0, a1 <= a2, sd.is_safe_distance(g, ve, vl, a2, tau, p, ops)]
+    return premises, sd.is_safe_distance(g, ve, vl, a1, tau, p, ops)
+
+
+def l16_from_facts(ops: Any, p: ParamEnv) -> Obligation:
+    """L16 from L7 at a and at -b_ego (a_max safe ⇒ both safe), the start invariant and L3 at the follower."""
+    premises, claim = l16_shielded_follower(ops, p)
+    g, vf, ve, a, t, xe, we = _vars(ops, *_L16_NAMES)
+    rho, a_max = 0 * g + p.response_time, 0 * g + p.accel_max
+    return premises + [
+        _inst(ops, _l7_at(ops, p, g, vf, ve, a, a_max, rho)),
+        _inst(ops, _l7_at(ops, p, g, vf, ve, 0 * g - p.brake_ego, a_max, rho)),
+        _inst(ops, l16_start_invariant(ops, p)),
+        _inst(ops, _l3(ops, p, g, vf, ve, a, t, xe, we)),
+    ], claim
+
+
+def nc_follower_assumed_cruising(ops: Any, p: ParamEnv) -> Obligation:
+    """Negative control: rule 2' evaluated as if the follower cruised (a = 0) during its response time, while
+    it may hold up to a_max, is refuted: the follower can leave its invariant."""
+    return _l16(ops, p, cruising=True)
+
+
 @dataclasses.dataclass(frozen=True)
 class Step:
     """One solver query of a lemma's proof: ``build(ops, p) -> (premises, claim)``; ``linear``: decide it
@@ -1594,6 +1661,23 @@ LEMMAS: tuple[Lemma, ...] = (
         l15_own_state_error,
         tuple(Step(f"{part}, from F10, F11, F2", _l15_step(part)) for part in _L15_PARTS),
         uses=("F2", "F10", "F11"),
+    ),
+    Lemma(
+        "L16",
+        "rule 2': shielded follower safe at a_max => its invariant behind the ego",
+        l16_shielded_follower,
+        (
+            Step("start: safe braking => invariant", l16_start_invariant),
+            Step("from L7, the start, L3", l16_from_facts, linear=True),
+        ),
+        uses=("L3", "L7"),
+    ),
+    Lemma(
+        "NC9",
+        "negative control: rule 2' with the follower assumed cruising",
+        nc_follower_assumed_cruising,
+        _single(nc_follower_assumed_cruising),
+        expect="counterexample",
     ),
     Lemma(
         "NC7",

@@ -129,6 +129,10 @@ def map_actions_compiled(inputs, params, lane_change_verifier=None):
         np.zeros((1, NUM_ROLES)) if inputs.brake_leader is None else flat(inputs.brake_leader, f8, roles),
         inputs.visible_distance is not None,
         np.zeros((1, 3)) if inputs.visible_distance is None else flat(inputs.visible_distance, f8, (3,)),
+        inputs.follower_shielded is not None,
+        np.zeros((1, NUM_ROLES), dtype=bool)
+        if inputs.follower_shielded is None
+        else flat(inputs.follower_shielded, np.bool_, roles),
         _param_vector(params),
     ]
     out = dict(

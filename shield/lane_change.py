@@ -17,6 +17,11 @@ forward one-hop neighbours are the leaders of both lanes. A lane change is accep
    acceleration at most ``accel_other_max`` and then braking at ``follower_brake``, keeps
    ``follower_min_headway`` behind the ego, which may brake at ``brake_ego``
    (:func:`is_safe_cut_in`, the RSS safe longitudinal distance of Shalev-Shwartz et al.);
+   For a follower that is itself a *shielded CAV* (``ShieldInput.follower_shielded``, with the same
+   :class:`cavshield.shield.params.ShieldParams`) rule 2 may be met instead by rule 2'
+   (:func:`is_safe_cut_in_shielded`): the follower, holding any acceleration up to ``accel_max`` for its
+   response time ρ while the ego brakes at most b_other, stays inside its own shield's safe set w.r.t. the
+   ego. Its shield takes over from there (Lemma L16, ``proofs/``);
 3. the target lane exists (checked in :mod:`cavshield.shield.mapping`);
 4. an MPC plan exists that the exact per-step predicate accepts (:mod:`cavshield.shield.mpc`).
 
@@ -95,6 +100,32 @@ def is_safe_cut_in(
         ops,
     )
     return follower_gap > params.follower_min_headway + distance + margin
+
+
+def is_safe_cut_in_shielded(
+    follower_gap: Any, speed_ego: Any, speed_follower: Any, params: ShieldParams, ops: Ops = NUMPY, margin: Any = 0
+) -> Any:
+    """Rule 2' for a shielded CAV follower: the ego cuts in where the follower's own KL predicate holds at a_max.
+
+    ``is_safe_distance(follower_gap, v_f, v_e, accel_max, ρ, params, margin)``, i.e.::
+
+        follower_gap > D_s + max(0, d(v_f, a_max, ρ) - v_e^2 / (2 b_other)) + margin
+
+    with d the follower's distance to a standstill holding a_max for ρ, then braking at b_ego
+    (:func:`cavshield.shield.safe_distance.safe_distance`, δ included). The follower may have committed to any
+    acceleration <= a_max before it sees the ego (monotone in the acceleration, Lemma L7); the ego brakes at
+    most b_ego <= b_other. Then the headway stays > D_s for the whole hold and the follower is inside its
+    invariant at its next decision (L4, L3), from where its own shield keeps it so (L9): Lemma L16. Worst
+    case: the lowest gap, the follower's highest speed and the ego's lowest speed. Sound only for a follower
+    that runs the shield with these parameters; for any other the RSS rule :func:`is_safe_cut_in` applies.
+
+    >>> p = ShieldParams()  # 20 m/s both: 18.5 + 20 ρ + a ρ²/2 + ((20 + a ρ)² - 20²)/(2 b) = 21.5225 m
+    >>> bool(is_safe_cut_in_shielded(21.6, 20.0, 20.0, p)), bool(is_safe_cut_in_shielded(21.5, 20.0, 20.0, p))
+    (True, False)
+    """
+    return is_safe_distance(
+        follower_gap, speed_follower, speed_ego, params.accel_max, params.response_time, params, ops, margin
+    )
 
 
 def lane_change_leader_safe(

@@ -78,7 +78,7 @@ import numpy as np
 
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
 from cavshield.shield.emergency import ACCEL_MARGIN, emergency_acceleration, normal_range_acceleration
-from cavshield.shield.lane_change import is_safe_cut_in
+from cavshield.shield.lane_change import is_safe_cut_in, is_safe_cut_in_shielded
 from cavshield.shield.ops import NUMPY
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
@@ -175,6 +175,10 @@ class ShieldInput:
             :func:`cavshield.shield.visibility.phantom_leader` on the leader roles. [m]
         speed_error: float64 ``S`` (or scalar) or None, bound e_v >= 0 on the error of ``speed`` (None: exact);
             Φ is sound for every true speed in ``[max(v - e_v, 0), v + e_v]`` (module docstring). [m/s]
+        follower_shielded: optional bool ``S + (5,)``, the follower of each follower role is a CAV running this
+            shield with the same parameters (leader roles ignored); with ``params.shielded_followers`` rule 2
+            then also accepts rule 2' (:func:`cavshield.shield.lane_change.is_safe_cut_in_shielded`, Lemma L16).
+            None: every follower is held to the RSS rule.
     """
 
     speed: Any
@@ -188,6 +192,7 @@ class ShieldInput:
     brake_leader: Any = None
     visible_distance: Any = None
     speed_error: Any = None
+    follower_shielded: Any = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -314,6 +319,13 @@ def validate_input(inputs: ShieldInput) -> None:
             raise ValueError(f"ShieldInput.speed_error must broadcast to {shape}, got {error.shape}") from None
         if not np.all(np.isfinite(error)) or np.any(error < 0):
             raise ValueError("ShieldInput.speed_error must be finite and >= 0")
+    if inputs.follower_shielded is not None:
+        shielded = np.asarray(inputs.follower_shielded)
+        if shielded.dtype != np.bool_ or shielded.shape != role_shape:
+            raise ValueError(
+                f"ShieldInput.follower_shielded must be a bool array of shape {role_shape}, got "
+                f"{shielded.dtype} {shielded.shape}"
+            )
     if inputs.visible_distance is not None:
         visible = _as_float("visible_distance", inputs.visible_distance)
         if visible.shape != shape + (3,):
@@ -349,6 +361,7 @@ class _Rows:
         leader_brake: ``S + (3,)`` (or scalar b_other) the braking bound b_l of each leader role
             (:func:`cavshield.shield.safe_distance.leader_brake_bound`). [m/s^2]
         speed_lo: ``S`` lower end of the ego's speed box (the followers' worst case); None: ``speed``. [m/s]
+        follower_shielded: bool ``S + (2,)`` (FOLLOWER_LEFT, FOLLOWER_RIGHT) or None: ``ShieldInput.follower_shielded``.
     """
 
     ok: np.ndarray
@@ -363,6 +376,7 @@ class _Rows:
     follower_speed: np.ndarray
     leader_brake: Any
     speed_lo: Any = None
+    follower_shielded: Any = None
 
 
 def _row_ok(
@@ -420,6 +434,9 @@ def worst_case_rows(inputs: ShieldInput, params: ShieldParams | None = None) -> 
         with np.errstate(invalid="ignore"):
             ok = ok & np.isfinite(error) & (error >= 0)
             speed_lo, speed = own_speed_bounds(speed, error, NUMPY)
+    shielded = None
+    if inputs.follower_shielded is not None:
+        shielded = np.asarray(inputs.follower_shielded, dtype=bool)[..., 3:]
     if inputs.brake_leader is None:
         leader_brake: Any = np.nan if params is None else params.brake_other
     else:
@@ -436,7 +453,9 @@ def worst_case_rows(inputs: ShieldInput, params: ShieldParams | None = None) -> 
         gap_lo = np.concatenate([lead_gap, gap_lo[..., 3:]], axis=-1)
         v_lo = np.concatenate([lead_v, v_lo[..., 3:]], axis=-1)
     if np.all(ok) and np.all(np.isfinite(v_lo)) and np.all(np.isfinite(v_hi)):
-        return _Rows(ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi, leader_brake, speed_lo)
+        return _Rows(
+            ok, speed, desired, lane, n_lanes, proposed, running, gap_lo, v_lo, v_hi, leader_brake, speed_lo, shielded
+        )
     # Absent neighbours' speeds are ignored (every use is masked by the gap's +inf), so they are zeroed too.
     ok_role = ok[..., None]
     return _Rows(
@@ -452,6 +471,7 @@ def worst_case_rows(inputs: ShieldInput, params: ShieldParams | None = None) -> 
         follower_speed=np.where(ok_role & np.isfinite(v_hi), v_hi, 0.0),
         leader_brake=leader_brake,
         speed_lo=None if speed_lo is None else np.where(ok, speed_lo, 0.0),
+        follower_shielded=shielded,
     )
 
 
@@ -584,8 +604,10 @@ def lane_change_leader_rule(rows: _Rows, leaders: _Leaders, params: ShieldParams
 
 def cut_in_rule(rows: _Rows, params: ShieldParams) -> np.ndarray:
     """Rule 2 per follower role (``S + (2,)``: FOLLOWER_LEFT, FOLLOWER_RIGHT): the RSS cut-in rule
-    (:func:`cavshield.shield.lane_change.is_safe_cut_in` with ``numeric_margin``, follower at its highest speed);
-    true where the follower is absent. The ego is at the lower end of its speed box (``_Rows.speed_lo``)."""
+    (:func:`cavshield.shield.lane_change.is_safe_cut_in` with ``numeric_margin``, follower at its highest speed),
+    or, for a shielded CAV follower (``_Rows.follower_shielded`` and ``params.shielded_followers``), rule 2'
+    (:func:`cavshield.shield.lane_change.is_safe_cut_in_shielded`); true where the follower is absent. The ego
+    is at the lower end of its speed box (``_Rows.speed_lo``)."""
     present = np.isfinite(rows.gap[..., 3:])
     gap = np.where(present, rows.gap[..., 3:], _ABSENT_GAP)
     speed = rows.speed if rows.speed_lo is None else rows.speed_lo
@@ -593,6 +615,11 @@ def cut_in_rule(rows: _Rows, params: ShieldParams) -> np.ndarray:
         holds = is_safe_cut_in(
             gap, speed[..., None], rows.follower_speed[..., 3:], params, NUMPY, params.numeric_margin
         )
+        if rows.follower_shielded is not None and params.shielded_followers:
+            shielded = is_safe_cut_in_shielded(
+                gap, speed[..., None], rows.follower_speed[..., 3:], params, NUMPY, params.numeric_margin
+            )
+            holds = holds | (rows.follower_shielded & shielded)
     return np.asarray(holds | ~present)
 
 

@@ -6,7 +6,7 @@ import dataclasses
 import math
 
 #: ShieldParams fields that are switches, not numbers.
-BOOL_FIELDS = ("use_declared_brake", "allow_unsound", "lane_change_plans")
+BOOL_FIELDS = ("use_declared_brake", "allow_unsound", "lane_change_plans", "shielded_followers")
 
 #: Minimum headway of the paper (Arechiga 2019 via Han et al., AAAI-23, Sec. "Safety Guarantee"). [m]
 PAPER_MIN_HEADWAY = 18.5
@@ -62,6 +62,10 @@ class ShieldParams:
     an older, lost or other-sender message falls back to b_other. 0.3 s = three 10 Hz messages."""
     use_declared_brake: bool = True
     """Use fresh declared leader bounds at all (False: every leader brakes up to b_other; comparison runs)."""
+    shielded_followers: bool = True
+    """Let a target-lane follower that is a shielded CAV (same parameters) be cut in front of by rule 2'
+    (:func:`cavshield.shield.lane_change.is_safe_cut_in_shielded`, Lemma L16) instead of the RSS rule;
+    False: every follower is held to the RSS rule (comparison runs)."""
     allow_unsound: bool = False
     """Skip the side conditions (only for planted-bug verification runs)."""
     lane_change_plans: bool = False

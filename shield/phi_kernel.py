@@ -15,6 +15,7 @@ kernel                                         reference (:mod:`cavshield.shield
 :func:`_distance_accelerate_then_brake`        ``safe_distance.distance_accelerate_then_brake``
 :func:`_gap_exceeds`                           ``gap_exceeds_safe_distance`` (rule 1, the re-check)
 :func:`_cut_in_holds`                          ``cut_in_rule`` (``is_safe_cut_in``)
+:func:`_shielded_cut_in_holds`                 ``cut_in_rule`` (``is_safe_cut_in_shielded``, rule 2')
 reason codes in :func:`phi_rows`               ``keep_lane_rejection``, ``lane_change_rejection``
 :func:`_select`                                ``select_action``
 :func:`_execute`                               ``_execute`` (the acceleration clip and the re-check)
@@ -37,9 +38,22 @@ from cavshield.shield.emergency import ACCEL_MARGIN
 from cavshield.shield.params import ShieldParams
 
 #: Indices into the parameter vector of :func:`param_vector`.
-P_RHO, P_DS, P_B_EGO, P_B_OTHER, P_B_NORMAL, P_A_MAX, P_A_OTHER, P_T_LC, P_RHO_F, P_B_F, P_D_F, P_MARGIN, P_DELTA = (
-    range(13)
-)
+(
+    P_RHO,
+    P_DS,
+    P_B_EGO,
+    P_B_OTHER,
+    P_B_NORMAL,
+    P_A_MAX,
+    P_A_OTHER,
+    P_T_LC,
+    P_RHO_F,
+    P_B_F,
+    P_D_F,
+    P_MARGIN,
+    P_DELTA,
+    P_SHIELDED_FOLLOWERS,
+) = range(14)
 
 #: Placeholder gap of an absent neighbour inside the formulas (``mapping._ABSENT_GAP``). [m]
 ABSENT_GAP = 1e9
@@ -74,6 +88,7 @@ def param_vector(params: ShieldParams) -> np.ndarray:
             params.follower_min_headway,
             params.numeric_margin,
             ACCEL_MARGIN,
+            1.0 if params.shielded_followers else 0.0,
         ],
         dtype=np.float64,
     )
@@ -138,6 +153,16 @@ def _cut_in_holds(gap, speed, follower_speed, p):
     return gap > p[P_D_F] + distance + p[P_MARGIN]
 
 
+def _shielded_cut_in_holds(gap, speed, follower_speed, p):
+    """``mapping.cut_in_rule``'s rule 2' for one shielded follower: the follower's KL predicate at a_max (true if
+    absent)."""
+    if not math.isfinite(gap):
+        return True
+    distance = _distance_accelerate_then_brake_nb(follower_speed, p[P_A_MAX], p[P_RHO], p[P_B_EGO])
+    stop = speed * speed / (2 * p[P_B_OTHER])
+    return _gap_exceeds_nb(gap, distance, stop, p[P_DS], p[P_MARGIN])
+
+
 def _select(r0, r1, r2, proposed):
     """``mapping.select_action`` of one ego: the proposal if safe, else KL, CL, CR in turn, else ES."""
     best, best_rank = ES, 4
@@ -191,6 +216,8 @@ def phi_rows(
     brake_declared,
     has_visible,
     visible,
+    has_shielded,
+    shielded,
     p,
     mode,
     behaviour,
@@ -203,7 +230,8 @@ def phi_rows(
     safe,
     reason,
 ):  # pragma: no cover - compiled by numba (the bit-identity tests run it)
-    """Φ over ``n`` flat egos (``speed (n,)``, boxes ``(n, 5)``, ``brake_declared (n, 5)``, ``visible (n, 3)``).
+    """Φ over ``n`` flat egos (``speed (n,)``, boxes ``(n, 5)``, ``brake_declared (n, 5)``, ``visible (n, 3)``,
+    ``shielded (n, 5)`` bool: ``ShieldInput.follower_shielded``).
 
     Writes the fields of :class:`cavshield.shield.mapping.ShieldDecision` into the output arrays. ``mode``:
     :data:`MODE_FULL` all of Φ; :data:`MODE_REASONS` only ``reason`` and the selected ``behaviour`` (before the
@@ -308,7 +336,12 @@ def phi_rows(
                     rs[a] = R_LANE_CHANGE_LEADER  # role LEADER_SOURCE = 0
                 elif lead_present[a] and not _gap_exceeds_nb(lead_gap[a], dist1, lead_stop[a], p[P_DS], p[P_MARGIN]):
                     rs[a] = R_LANE_CHANGE_LEADER | a  # LEADER_LEFT = 1 for CL, LEADER_RIGHT = 2 for CR
-                elif not _cut_in_holds_nb(g[2 + a], sp, vh[2 + a], p):
+                elif not _cut_in_holds_nb(g[2 + a], sp, vh[2 + a], p) and not (
+                    has_shielded
+                    and p[P_SHIELDED_FOLLOWERS] != 0
+                    and shielded[i, 2 + a]
+                    and _shielded_cut_in_holds_nb(g[2 + a], sp, vh[2 + a], p)
+                ):
                     rs[a] = R_CUT_IN | (a + 2)  # FOLLOWER_LEFT = 3 for CL, FOLLOWER_RIGHT = 4 for CR
         beh = _select_nb(rs[0], rs[1], rs[2], pr)
         if mode == MODE_REASONS:
@@ -348,6 +381,7 @@ _distance_accelerate_then_brake_nb = _distance_accelerate_then_brake
 _gap_exceeds_nb = _gap_exceeds
 _sup_acceleration_nb = _sup_acceleration
 _cut_in_holds_nb = _cut_in_holds
+_shielded_cut_in_holds_nb = _shielded_cut_in_holds
 _select_nb = _select
 _execute_nb = _execute
 
@@ -359,6 +393,7 @@ HELPERS = (
     "_gap_exceeds",
     "_sup_acceleration",
     "_cut_in_holds",
+    "_shielded_cut_in_holds",
     "_select",
     "_execute",
 )

@@ -93,6 +93,7 @@ def inject_commitments(
     v_lo = np.array(inputs.neighbour_speed.lo, dtype=np.float64, copy=True)
     v_hi = np.array(inputs.neighbour_speed.hi, dtype=np.float64, copy=True)
     brake_leader = None if inputs.brake_leader is None else np.array(inputs.brake_leader, dtype=np.float64, copy=True)
+    shielded = None if inputs.follower_shielded is None else np.array(inputs.follower_shielded, dtype=bool, copy=True)
     n_commit = commits.sum(axis=1)
     m = int(n_commit.max()) if b else 0
     if m == 0:
@@ -130,8 +131,14 @@ def inject_commitments(
         v_hi[..., role] = np.where(closer, v_i + shared_speed_error, v_hi[..., role])
         if brake_leader is not None:  # an injected neighbour declared nothing to this CAV: b_other
             brake_leader[..., role] = np.where(closer, np.nan, brake_leader[..., role])
+        if shielded is not None and not _ROLE_IS_LEADER[role]:  # a committer is a shielded CAV
+            shielded[..., role] = np.where(closer, True, shielded[..., role])
     return dataclasses.replace(
-        inputs, gap=Box(gap_lo, gap_hi), neighbour_speed=Box(v_lo, v_hi), brake_leader=brake_leader
+        inputs,
+        gap=Box(gap_lo, gap_hi),
+        neighbour_speed=Box(v_lo, v_hi),
+        brake_leader=brake_leader,
+        follower_shielded=shielded,
     )
 
 
@@ -156,6 +163,7 @@ def take_rows(inputs: ShieldInput, rows: np.ndarray) -> ShieldInput:
         brake_leader=None if inputs.brake_leader is None else flat(inputs.brake_leader, roles),
         visible_distance=None if inputs.visible_distance is None else flat(inputs.visible_distance, (3,)),
         speed_error=None if inputs.speed_error is None else flat(inputs.speed_error),
+        follower_shielded=None if inputs.follower_shielded is None else flat(inputs.follower_shielded, roles),
     )
 
 

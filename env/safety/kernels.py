@@ -140,6 +140,11 @@ def _audit_kernel(
                     front = v_e * v_e / (2 * b_ego)
                     distance = _pk._maximum_nb(rear - front, 0 * rear)
                     rule2_used = f_gap > p[_pk.P_D_F] + distance + 0.0
+                    j = index[b, i, f]
+                    if not rule2_used and p[_pk.P_SHIELDED_FOLLOWERS] != 0 and j >= 0 and is_cav[b, j] and valid[b, j]:
+                        # rule 2' (is_safe_cut_in_shielded, margin 0): the follower's KL predicate at a_max
+                        d_f = _pk._distance_accelerate_then_brake_nb(role_speed[b, i, f], a_max, rho, b_ego)
+                        rule2_used = _pk._gap_exceeds_nb(f_gap, d_f, v_e * v_e / (2 * b_other), d_s, 0.0)
             change_ok = (not new_change) or (lane_ok and rule1_all and rule2_used)
             action_ok = (accel_ok and normal_ok and change_ok) if beh != _ES else accel_ok
             best_effort = out and beh == _ES and acc <= -b_ego + tolerance

@@ -47,7 +47,7 @@ from cavshield.env.neighbours import Neighbours, gather
 from cavshield.env.safety.hook import ShieldOutput, hook_inputs
 from cavshield.env.state import TrafficState
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
+from cavshield.shield.lane_change import is_safe_cut_in, is_safe_cut_in_shielded, lane_change_leader_safe
 from cavshield.shield.mapping import ShieldInput
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.priority import SceneDecision, map_scene
@@ -165,7 +165,20 @@ def build_inputs(
         desired_accel=np.asarray(desired_accel, dtype=np.float64),
         brake_leader=brake_leader,
         speed_error=None if bounds.own_speed_error == 0 else np.float64(bounds.own_speed_error),
+        follower_shielded=shielded_followers(state, index) if params.shielded_followers else None,
     )
+
+
+def shielded_followers(state: TrafficState, index: np.ndarray) -> np.ndarray:
+    """bool ``(B, N, 5)``: the follower roles (3, 4) whose vehicle is a valid CAV, i.e. runs this very shield
+    (every CAV of the simulation does, with the same parameters: rule 2' of
+    :func:`cavshield.shield.lane_change.is_safe_cut_in_shielded`); False for the leader roles and absent roles."""
+    cav = state.is_cav & state.valid
+    if state.is_obstacle is not None:
+        cav = cav & ~state.is_obstacle
+    out = gather(cav, index, False).astype(bool)
+    out[..., :3] = False
+    return out
 
 
 def check_sim_config(params: ShieldParams, sim_config: Any) -> None:
@@ -532,7 +545,13 @@ def audit_executed_actions(
     rule1 = lane_change_leader_safe(g, v_e[..., None], v_l, params, brake_leader=b_l) | ~present | ~occupied
     f_gap = gap[..., 3:]
     f_present = np.isfinite(f_gap)
-    rule2 = is_safe_cut_in(np.where(f_present, f_gap, 1e9), v_e[..., None], speed[..., 3:], params) | ~f_present
+    rule2 = is_safe_cut_in(np.where(f_present, f_gap, 1e9), v_e[..., None], speed[..., 3:], params)
+    if params.shielded_followers:  # rule 2' for a shielded CAV follower (true state: exact speeds)
+        shielded = shielded_followers(state_before, index)[..., 3:]
+        rule2 = rule2 | (
+            shielded & is_safe_cut_in_shielded(np.where(f_present, f_gap, 1e9), v_e[..., None], speed[..., 3:], params)
+        )
+    rule2 = rule2 | ~f_present
     rule2_used = np.where(behaviour == _CL, rule2[..., 0], np.where(behaviour == _CR, rule2[..., 1], True))
     rule1_all = np.all(rule1, -1)
     if planned is not None and np.any(planned[0] & new_change):

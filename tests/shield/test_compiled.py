@@ -49,8 +49,8 @@ def _spoil(rng: np.random.Generator, x: np.ndarray, probability: float, values: 
 @st.composite
 def adversarial_inputs(draw, shape: tuple[int, ...] = (64,)) -> ShieldInput:
     """:func:`tests.strategies.shield_inputs` plus rows outside the domain (NaN, inf, negative speeds, bad codes,
-    crossed boxes), declared braking bounds inside and outside [b_ego, b_other], and visibility limits
-    (the phantom leader) including 0, +inf, NaN and negative values."""
+    crossed boxes), declared braking bounds inside and outside [b_ego, b_other], visibility limits
+    (the phantom leader) including 0, +inf, NaN and negative values, and shielded followers (rule 2')."""
     inputs = draw(shield_inputs(shape))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     spoil = draw(st.sampled_from([0.0, 0.02, 0.1]))
@@ -66,6 +66,7 @@ def adversarial_inputs(draw, shape: tuple[int, ...] = (64,)) -> ShieldInput:
     if draw(st.booleans()):
         visible = rng.choice([0.0, 5.0, 18.5, 40.0, 90.0, 300.0, np.inf], size=shape + (3,))
         visible = _spoil(rng, visible, spoil, [np.nan, -1.0])
+    shielded = rng.random(role_shape) < 0.5 if draw(st.booleans()) else None
     return ShieldInput(
         speed=_spoil(rng, inputs.speed, spoil, bad),
         lane=codes(inputs.lane),
@@ -79,6 +80,7 @@ def adversarial_inputs(draw, shape: tuple[int, ...] = (64,)) -> ShieldInput:
         desired_accel=_spoil(rng, inputs.desired_accel, spoil, bad),
         brake_leader=brake_leader,
         visible_distance=visible,
+        follower_shielded=shielded,
     )
 
 
@@ -87,7 +89,8 @@ def any_params(draw) -> ShieldParams:
     """:func:`tests.strategies.shield_params`, sometimes with a numeric margin large enough (metres) that the float
     re-check rejects accelerations the envelope admitted (reason ``ACCEL_RECHECK``, ES by demotion)."""
     params = draw(shield_params())
-    return dataclasses.replace(params, numeric_margin=draw(st.sampled_from([1e-6, 1e-6, 0.5, 5.0])))
+    margin = draw(st.sampled_from([1e-6, 1e-6, 0.5, 5.0]))
+    return dataclasses.replace(params, numeric_margin=margin, shielded_followers=draw(st.booleans()))
 
 
 @settings(max_examples=200, deadline=None)
@@ -108,6 +111,43 @@ def test_batch_shapes(shape):
     reference, fast = both(inputs, ShieldParams())
     assert fast.behaviour.shape == shape and fast.reason.shape == shape + (3,)
     assert_bit_identical(reference, fast)
+
+
+def test_shielded_follower_rule_is_bit_identical_at_its_boundary():
+    """Lane changes whose target follower sits within +-1 m of rule 2''s threshold (the follower's KL predicate at
+    a_max, :func:`cavshield.shield.lane_change.is_safe_cut_in_shielded`), half of them shielded: both backends agree,
+    and rule 2' decides some of them both ways (so a kernel that drops the rule or its a_max term disagrees)."""
+    from cavshield.shield.lane_change import is_safe_cut_in_shielded
+
+    rng = np.random.default_rng(11)
+    shape = (4000,)
+    params = ShieldParams()
+    v_e, v_f = rng.uniform(0, 35, shape), rng.uniform(0, 35, shape)
+    threshold = params.min_headway + np.maximum(
+        v_f * params.response_time
+        + params.accel_max * params.response_time**2 / 2
+        + (v_f + params.accel_max * params.response_time) ** 2 / (2 * params.brake_ego)
+        - v_e**2 / (2 * params.brake_other),
+        0.0,
+    )
+    follower_gap = threshold + rng.uniform(-1.0, 1.0, shape)
+    inputs = make_input(
+        v_e,
+        np.full(shape, int(Behaviour.CR)),
+        lane=np.zeros(shape, dtype=np.int64),
+        desired_accel=np.zeros(shape),
+        right_follower_gap=follower_gap,
+        right_follower_speed=v_f,
+    )
+    shielded = np.zeros(shape + (5,), dtype=bool)
+    shielded[:, 4] = rng.random(shape) < 0.5
+    inputs = dataclasses.replace(inputs, follower_shielded=shielded)
+    numpy_decision, numba_decision = both(inputs, params)
+    assert_bit_identical(numpy_decision, numba_decision)
+    rule = is_safe_cut_in_shielded(follower_gap, v_e, v_f, params, margin=params.numeric_margin)
+    executed = numpy_decision.behaviour == Behaviour.CR
+    assert np.any(executed & shielded[:, 4]) and np.any(~executed & shielded[:, 4])
+    assert not np.any(executed & shielded[:, 4] & ~rule)  # rule 2' is what admits them
 
 
 def test_every_rejection_reason_is_covered():
