@@ -159,7 +159,7 @@ def run(
     if default_backend() == "numba":
         map_actions(inputs, params, check=False, backend="numba")  # compile (or load the cache) outside the timing
         # Interleave the two paths over several rounds so that load from other processes hits both alike.
-        rounds = {"numba": [], "numpy": [], "numba_cpu": [], "numba_checked": []}
+        rounds: dict[str, list[float]] = {"numba": [], "numpy": [], "numba_cpu": [], "numba_checked": []}
         for _ in range(5):
             rounds["numba"].append(
                 median_time(lambda: map_actions(inputs, params, check=False, backend="numba"), repeats)

@@ -15,6 +15,7 @@ import importlib.util
 import os
 import threading
 from types import ModuleType
+from typing import Any
 
 #: Environment variable that disables every compiled kernel (shared with ``cavshield.env.compiled``).
 DISABLE_VARIABLE = "CAVSHIELD_NO_NUMBA"
@@ -79,7 +80,7 @@ def phi_kernels() -> ModuleType:
 
 
 @functools.lru_cache(maxsize=64)
-def _param_vector(params):
+def _param_vector(params: Any) -> Any:
     """:func:`cavshield.shield.phi_kernel.param_vector`, once per (frozen, hashable) parameter set; read-only."""
     from cavshield.shield.phi_kernel import param_vector
 
@@ -88,7 +89,7 @@ def _param_vector(params):
     return vector
 
 
-def map_actions_compiled(inputs, params, lane_change_verifier=None):
+def map_actions_compiled(inputs: Any, params: Any, lane_change_verifier: Any = None) -> Any:
     """Φ through the compiled kernel: :func:`cavshield.shield.mapping.map_actions` without validation
     (``check=False`` semantics; the caller validates first if it wants the checked API).
 
@@ -107,7 +108,7 @@ def map_actions_compiled(inputs, params, lane_change_verifier=None):
     shape = np.shape(inputs.speed)
     n = int(np.prod(shape, dtype=np.int64))
 
-    def flat(x, dtype, trailing=()):
+    def flat(x: Any, dtype: Any, trailing: tuple[int, ...] = ()) -> Any:
         want = shape + trailing
         if not (isinstance(x, np.ndarray) and x.dtype == dtype and x.shape == want and x.flags.c_contiguous):
             x = np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=dtype), want))
@@ -151,7 +152,7 @@ def map_actions_compiled(inputs, params, lane_change_verifier=None):
     else:
         kernel(*args, MODE_REASONS, *out.values())
         behaviour = out["behaviour"].reshape(shape)
-        rows = types.SimpleNamespace(running=args[5].reshape(shape), proposed=args[4].reshape(shape))
+        rows: Any = types.SimpleNamespace(running=args[5].reshape(shape), proposed=args[4].reshape(shape))
         _, reason = verify_lane_changes(
             behaviour, out["reason"].reshape(shape + (3,)), rows, inputs, lane_change_verifier
         )

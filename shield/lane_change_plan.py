@@ -210,7 +210,9 @@ class LaneChangePlanner:
         p, c, n = self.params, self.config, self.n
         rho, b_e, b_o, dt = p.response_time, p.brake_ego, p.brake_other, p.control_period
         t = self._t
-        rows, lo, hi = [np.eye(n)], [np.full(n, -p.brake_normal)], [np.full(n, p.accel_max)]
+        rows: list[Any] = [np.eye(n)]
+        lo: list[Any] = [np.full(n, -p.brake_normal)]
+        hi: list[Any] = [np.full(n, p.accel_max)]
         jerk = c.jerk_max * dt
         rows.append((np.eye(n) - np.eye(n, k=-1))[1:])
         lo.append(np.full(n - 1, -jerk))

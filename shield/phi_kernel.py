@@ -31,6 +31,7 @@ them with their compiled dispatchers (the pattern of ``cavshield.env.sensing.occ
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -94,21 +95,21 @@ def param_vector(params: ShieldParams) -> np.ndarray:
     )
 
 
-def _maximum(a, b):
+def _maximum(a: float, b: float) -> float:
     """``np.maximum`` of two floats: NaN if either is NaN, else ``a`` if ``a > b`` else ``b`` (ties give ``b``)."""
     if a != a:
         return a
     return a if a > b else b
 
 
-def _minimum(a, b):
+def _minimum(a: float, b: float) -> float:
     """``np.minimum`` of two floats: NaN if either is NaN, else ``a`` if ``a < b`` else ``b`` (ties give ``b``)."""
     if a != a:
         return a
     return a if a < b else b
 
 
-def _distance_accelerate_then_brake(speed, accel, duration, brake):
+def _distance_accelerate_then_brake(speed: float, accel: float, duration: float, brake: float) -> float:
     """``safe_distance.distance_accelerate_then_brake`` of one ego [m] (same operations, same order)."""
     speed_end = speed + accel * duration
     if speed_end >= 0:
@@ -116,12 +117,12 @@ def _distance_accelerate_then_brake(speed, accel, duration, brake):
     return speed * speed / (2 * (0 - accel))
 
 
-def _gap_exceeds(gap, distance, leader_stop, min_headway, margin):
+def _gap_exceeds(gap: float, distance: float, leader_stop: float, min_headway: float, margin: float) -> bool:
     """``mapping.gap_exceeds_safe_distance``: ``gap > D_s + max(distance - leader_stop, 0 distance) + margin``."""
     return gap > min_headway + _maximum_nb(distance - leader_stop, 0 * distance) + margin
 
 
-def _sup_acceleration(gap, speed, leader_stop, p):
+def _sup_acceleration(gap: float, speed: float, leader_stop: float, p: np.ndarray) -> float:
     """``mapping.leader_sup_acceleration`` of one leader [m/s^2] (+inf absent, -inf at gap <= D_s).
 
     ``leader_stop`` is the leader's ``stopping_distance(v_l, b_l)`` (the same value the reference computes
@@ -143,7 +144,7 @@ def _sup_acceleration(gap, speed, leader_stop, p):
     return sup if gap > p[P_DS] else -math.inf
 
 
-def _cut_in_holds(gap, speed, follower_speed, p):
+def _cut_in_holds(gap: float, speed: float, follower_speed: float, p: np.ndarray) -> bool:
     """``mapping.cut_in_rule`` for one follower role: the RSS cut-in rule with ``numeric_margin`` (true if absent)."""
     if not math.isfinite(gap):
         return True
@@ -153,7 +154,7 @@ def _cut_in_holds(gap, speed, follower_speed, p):
     return gap > p[P_D_F] + distance + p[P_MARGIN]
 
 
-def _shielded_cut_in_holds(gap, speed, follower_speed, p):
+def _shielded_cut_in_holds(gap: float, speed: float, follower_speed: float, p: np.ndarray) -> bool:
     """``mapping.cut_in_rule``'s rule 2' for one shielded follower: the follower's KL predicate at a_max (true if
     absent)."""
     if not math.isfinite(gap):
@@ -163,7 +164,7 @@ def _shielded_cut_in_holds(gap, speed, follower_speed, p):
     return _gap_exceeds_nb(gap, distance, stop, p[P_DS], p[P_MARGIN])
 
 
-def _select(r0, r1, r2, proposed):
+def _select(r0: int, r1: int, r2: int, proposed: int) -> int:
     """``mapping.select_action`` of one ego: the proposal if safe, else KL, CL, CR in turn, else ES."""
     best, best_rank = ES, 4
     for action in range(3):
@@ -176,7 +177,18 @@ def _select(r0, r1, r2, proposed):
     return best
 
 
-def _execute(behaviour, running, speed, desired, upper, lead_gap, lead_stop, lead_present, ok, p):
+def _execute(
+    behaviour: int,
+    running: int,
+    speed: float,
+    desired: float,
+    upper: np.ndarray,
+    lead_gap: np.ndarray,
+    lead_stop: np.ndarray,
+    lead_present: np.ndarray,
+    ok: bool,
+    p: np.ndarray,
+) -> tuple[float, float, bool]:
     """``mapping._execute`` of one ego: ``(accel, upper, passes)`` of ``behaviour`` (clip, envelope, re-check)."""
     left = behaviour == CL or (behaviour == ES and running == CL)
     right = behaviour == CR or (behaviour == ES and running == CR)
@@ -202,34 +214,34 @@ def _execute(behaviour, running, speed, desired, upper, lead_gap, lead_stop, lea
 
 
 def phi_rows(
-    speed,
-    desired,
-    lane,
-    n_lanes,
-    proposed,
-    running,
-    gap_lo,
-    gap_hi,
-    v_lo,
-    v_hi,
-    has_brake,
-    brake_declared,
-    has_visible,
-    visible,
-    has_shielded,
-    shielded,
-    p,
-    mode,
-    behaviour,
-    accel,
-    emergency,
-    changed,
-    accel_lower,
-    accel_upper,
-    envelope_nonempty,
-    safe,
-    reason,
-):  # pragma: no cover - compiled by numba (the bit-identity tests run it)
+    speed: Any,
+    desired: Any,
+    lane: Any,
+    n_lanes: Any,
+    proposed: Any,
+    running: Any,
+    gap_lo: Any,
+    gap_hi: Any,
+    v_lo: Any,
+    v_hi: Any,
+    has_brake: Any,
+    brake_declared: Any,
+    has_visible: Any,
+    visible: Any,
+    has_shielded: Any,
+    shielded: Any,
+    p: Any,
+    mode: Any,
+    behaviour: Any,
+    accel: Any,
+    emergency: Any,
+    changed: Any,
+    accel_lower: Any,
+    accel_upper: Any,
+    envelope_nonempty: Any,
+    safe: Any,
+    reason: Any,
+) -> None:  # pragma: no cover - compiled by numba (the bit-identity tests run it)
     """Φ over ``n`` flat egos (``speed (n,)``, boxes ``(n, 5)``, ``brake_declared (n, 5)``, ``visible (n, 3)``,
     ``shielded (n, 5)`` bool: ``ShieldInput.follower_shielded``).
 
