@@ -447,7 +447,7 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
             planned = mobil_proposals(state, neighbours, sim)
         proposed = planned
         if has_obstacles:  # ... and a CAV whose lane is blocked ahead proposes to leave it
-            known = None if visibility is None else known_obstacle_ahead(state, neighbours, visibility)
+            known = None if visibility is None else visibility.obstacle_ahead(state, neighbours)
             offset, _ = forced_merge(state, neighbours, n_cav, known=known)
             merge = np.where(offset < 0, int(Behaviour.CL), np.where(offset > 0, int(Behaviour.CR), 0))
             proposed = planned.copy()  # (the merge rule is re-evaluated every step, never remembered)
@@ -566,19 +566,6 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
         write_json_atomic(args.json, payload)
         print(f"metrics written to {args.json}")
     return 0
-
-
-def known_obstacle_ahead(state, neighbours, visibility):
-    """bool ``(B, C)``: the CAV's leader in its own lane is an obstacle that the CAV knows of (own sight, or
-    shared reports: :class:`cavshield.env.sensing.free_space.KnownFreeRoad`), the forced merge's ``known``."""
-    import numpy as np
-
-    c = visibility.n_cav
-    if visibility.known is None:
-        return np.zeros((state.shape[0], c), dtype=bool)
-    lead = np.take_along_axis(neighbours.leader_index[:, :c], state.lane[:, :c, None], -1)[..., 0]
-    known = np.concatenate([visibility.known, np.zeros(visibility.known.shape[:2] + (1,), bool)], -1)
-    return np.take_along_axis(known, np.where(lead >= 0, lead, known.shape[-1] - 1)[..., None], -1)[..., 0]
 
 
 #: Metric rows of the --compare-v2v table: (label, row name in run_simulate's table).

@@ -302,7 +302,9 @@ class ForcedMerge:
     proposes to leave it, towards the free neighbour lane with the longer gap; a proposal that would enter
     a blocked lane becomes KL; every other proposal is the wrapped policy's. Without obstacles in the
     state the wrapped policy's actions are returned unchanged. What the rule knows: a closure's position
-    (a signed work zone, map knowledge) and a stalled vehicle within ``horizon`` (announced).
+    (a signed work zone, map knowledge) and a stalled vehicle within ``horizon`` (announced); in an
+    environment with occlusion (``env.visibility``, ``BatchedEnv(shared_vision=...)``) only the obstacles the
+    CAV knows of, from its own sight and, with sharing, the reports it received.
     """
 
     def __init__(self, policy, n_agents: int, horizon: float = MERGE_HORIZON) -> None:
@@ -326,7 +328,9 @@ class ForcedMerge:
         if state is None or not state.is_obstacle.any():
             return actions
         neighbours = find_neighbours(state, env.sim.n_lanes)
-        offset, refuse = forced_merge(state, neighbours, self.n_agents, self.merge_horizon)
+        visibility = getattr(env, "visibility", None)
+        known = None if visibility is None else visibility.obstacle_ahead(state, neighbours)
+        offset, refuse = forced_merge(state, neighbours, self.n_agents, self.merge_horizon, known=known)
         refused = np.take_along_axis(refuse, np.clip(actions, 0, 2)[:, None, :], 1)[:, 0]
         actions = np.where(refused, int(Behaviour.KL), actions)
         return np.where(offset != 0, offsets_to_actions(offset), actions).astype(np.int64)

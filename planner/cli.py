@@ -150,6 +150,20 @@ def register(subparsers) -> None:
         default=None,
         help="scenario name: freeway, lane-drop, trucks, obstacle-corner (default: the checkpoint's; freeway)",
     )
+    evaluate.add_argument(
+        "--v2v",
+        choices=["on", "off"],
+        default=None,
+        help="on a road with curves (obstacle-corner): line-of-sight occlusion for the CAVs' sight and the "
+        "shield, with (on) or without (off) shared free-space and obstacle reports (default: the checkpoint's; "
+        "no occlusion)",
+    )
+    evaluate.add_argument(
+        "--compare-v2v",
+        action="store_true",
+        help="evaluate with --v2v off and on on the same seeds and print them side by side (v̄ gain with its "
+        "paired standard error, jam change)",
+    )
     evaluate.add_argument("--episodes", type=int, default=8, help="evaluation episodes (default: 8)")
     evaluate.add_argument("--steps", type=int, default=60, help="decision steps per episode (default: 60)")
     evaluate.add_argument("--num-envs", type=int, default=8, help="environments stepped together (default: 8)")
@@ -200,7 +214,14 @@ def run_train(namespace: argparse.Namespace) -> int:
 
 def run_evaluate(namespace: argparse.Namespace) -> int:
     """Handler of ``cavshield evaluate``."""
-    from cavshield.planner.evaluate import EvalConfig, evaluate, format_metrics, write_json
+    from cavshield.planner.evaluate import (
+        EvalConfig,
+        compare_v2v,
+        evaluate,
+        format_metrics,
+        format_v2v_comparison,
+        write_json,
+    )
     from cavshield.shield.files import require_parent_folder
 
     if namespace.json:
@@ -222,6 +243,7 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
             cav_ratio=namespace.cav_ratio,
             density=namespace.density,
             scenario=namespace.scenario,
+            v2v=namespace.v2v,
             episodes=namespace.episodes,
             steps=namespace.steps,
             num_envs=namespace.num_envs,
@@ -231,11 +253,18 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
             shield_config=namespace.shield_config,
             allow_shield_config_mismatch=namespace.allow_shield_config_mismatch,
         )
-        metrics = evaluate(config)
+        if namespace.compare_v2v:
+            if namespace.v2v is not None:
+                raise ValueError("--compare-v2v runs --v2v off and on itself: drop --v2v")
+            if namespace.video:
+                raise ValueError("--compare-v2v writes no --video (two runs)")
+            metrics = compare_v2v(config)
+        else:
+            metrics = evaluate(config)
     except ValueError as error:
         error.args = (flag_message(str(error)),)
         raise
-    print(format_metrics(metrics))
+    print(format_v2v_comparison(metrics) if namespace.compare_v2v else format_metrics(metrics))
     if namespace.json:
         write_json(metrics, namespace.json)
     return 0

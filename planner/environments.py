@@ -19,6 +19,7 @@ import numpy as np
 TASK_DEFAULTS: dict[str, Any] = {
     "algo": "safe-ac",
     "scenario": "freeway",
+    "v2v": None,
     "seed": 1,
     "cav_ratio": 0.6,
     "density": 0.3,  # [vehicles / 10 m]
@@ -89,6 +90,7 @@ def make_env(args: Any, batch_size: int | None = None, seed: int | None = None, 
         collision_penalty=args.collision_penalty,
         scenario=args.scenario,
         shield_config=shield,
+        shared_vision=args.v2v,
     )
     if args.reward_weight is not None:
         kwargs["reward_weight"] = args.reward_weight

@@ -130,6 +130,9 @@ class EvalConfig:
     """ρ [vehicles / 10 m]; None = the checkpoint's (0.3 for baselines)."""
     scenario: str | None = None
     """Scenario name (``cavshield.env.scenarios.registry``); None = the checkpoint's (freeway for baselines)."""
+    v2v: str | None = None
+    """Shared vision (``on`` / ``off``, :class:`cavshield.env.agents.batched.BatchedEnv` ``shared_vision``); None =
+    the checkpoint's (no occlusion for the baselines)."""
     episodes: int = 8
     """Evaluation episodes."""
     steps: int = 60
@@ -157,6 +160,8 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.cav_ratio must be in [0, 1], got {self.cav_ratio}")
         if self.density is not None and not (math.isfinite(self.density) and self.density > 0):
             raise ValueError(f"EvalConfig.density must be a finite number > 0, got {self.density}")
+        if self.v2v not in (None, "on", "off"):
+            raise ValueError(f"EvalConfig.v2v must be 'on', 'off' or None, got {self.v2v!r}")
 
 
 def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str, Any]:
@@ -193,6 +198,8 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         overrides["density"] = config.density
     if config.scenario is not None:
         overrides["scenario"] = config.scenario
+    if config.v2v is not None:
+        overrides["v2v"] = config.v2v
     if algo in BASELINES or algo == "rule":
         overrides["algo"] = "safe-ac"
     shielded = config.shielded if config.shielded is not None else algo != "maddpg"
@@ -241,6 +248,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         "algo": algo,
         "shielded": bool(shielded),
         "scenario": args.scenario,
+        "v2v": args.v2v,
         "cav_ratio": args.cav_ratio,
         "density": args.density,
         **metrics,
@@ -354,6 +362,56 @@ def rollout(env, policy, episodes: int, steps: int, num_envs: int, seed: int, de
         "per_episode_velocity_mps": per_scenario["velocity"],
         "per_episode_comfort": per_scenario["comfort"],
     }
+
+
+#: Rows of :func:`format_v2v_comparison`: (label, metrics key).
+V2V_ROWS = (
+    ("v̄ [m/s]", "average_velocity_mps"),
+    ("comfort [0-3]", "comfort"),
+    ("jam [veh-s per episode]", "jam_vehicle_seconds"),
+    ("time lost [s/veh]", "time_lost_per_vehicle_s"),
+    ("lane changes", "lane_changes"),
+    ("ES steps", "emergency_stops"),
+    ("unsafe actions", "unsafe_actions"),
+    ("CAV-at-fault collisions", "cav_at_fault_collisions"),
+)
+
+
+def compare_v2v(config: EvalConfig) -> dict[str, Any]:
+    """``config`` evaluated with shared vision off and on, same seeds: ``{"off": metrics, "on": metrics,
+    "velocity_gain": Δv̄ / v̄_off, "velocity_gain_se": its paired standard error, "jam_cut": 1 - jam_on /
+    jam_off}`` (the paired difference of each scenario's v̄, divided by v̄_off)."""
+    results = {v2v: evaluate(dataclasses.replace(config, v2v=v2v)) for v2v in ("off", "on")}
+    off, on = results["off"], results["on"]
+    diff = np.asarray(on["per_episode_velocity_mps"]) - np.asarray(off["per_episode_velocity_mps"])
+    v_off = off["average_velocity_mps"]
+    se = float(np.std(diff, ddof=1) / np.sqrt(diff.size)) if diff.size > 1 else float("nan")
+    jam_off = off["jam_vehicle_seconds"]
+    return {
+        **results,
+        "velocity_gain": float(np.mean(diff)) / v_off,
+        "velocity_gain_se": se / v_off,
+        "jam_cut": 1 - on["jam_vehicle_seconds"] / jam_off if jam_off > 0 else float("nan"),
+    }
+
+
+def format_v2v_comparison(result: dict[str, Any]) -> str:
+    """The table of :func:`compare_v2v`: off and on side by side, then the relative changes."""
+    off, on = result["off"], result["on"]
+    lines = [
+        f"policy {off['policy']}, {off['scenario']}, ρ={off['density']}, CAV ratio {off['cav_ratio']}, "
+        f"{off['episodes']} paired episodes × {off['steps']} steps; shared vision off vs on",
+        f"  {'metric':<26} {'off':>10} {'on':>10}",
+    ]
+    for label, key in V2V_ROWS:
+        a, b = off[key], on[key]
+        shown = [f"{x:>10.3f}" if isinstance(x, float) else f"{x:>10}" for x in (a, b)]
+        lines.append(f"  {label:<26} {shown[0]} {shown[1]}")
+    lines.append(
+        f"  v̄ with sharing: {100 * result['velocity_gain']:+.1f} % ± {100 * result['velocity_gain_se']:.1f} % (paired SE); "
+        f"jam {-100 * result['jam_cut']:+.1f} %"
+    )
+    return "\n".join(lines)
 
 
 def format_metrics(metrics: dict[str, Any]) -> str:

@@ -89,6 +89,10 @@ class Args:
     # --- scenario, reward and observation (freeway ring road, cavshield.env.scenarios.freeway) -----------------------
     scenario: str = "freeway"
     """Scenario name (cavshield.env.scenarios.registry: freeway, lane-drop, trucks, obstacle-corner)."""
+    v2v: str | None = None
+    """Shared vision on a road with curves (obstacle-corner): ``on`` (line-of-sight occlusion for the CAVs' sight
+    and the shield, shared free-space and obstacle reports), ``off`` (occlusion, own sensors only); None: no
+    occlusion (every road known free)."""
     cav_ratio: float = 0.6
     """Fraction of the vehicles that are CAVs."""
     density: float = 0.3
@@ -319,6 +323,8 @@ class Args:
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"Args.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.v2v not in (None, "on", "off"):
+            raise ValueError(f"Args.v2v must be 'on', 'off' or None, got {self.v2v!r}")
         positive_ints = ("episodes", "steps", "num_envs", "buffer_size", "hidden_size", "batch_size", "n_step")
         positive_ints += ("target_update_frequency", "sequence_length", "train_frequency", "updates_per_train")
         positive_ints += ("checkpoint_every", "n_vehicles", "n_lanes", "torch_threads", "eval_episodes")

@@ -258,6 +258,7 @@ class BatchedEnv:
         road: Any | None = None,
         scenario: str | None = None,
         shield_config: Any = None,
+        shared_vision: str | None = None,
     ) -> None:
         """Build the environment.
 
@@ -289,6 +290,11 @@ class BatchedEnv:
                 them and the sensors' error bounds). Stored as ``self.shield_config``. The initial states are
                 placed inside ``freeway.shield``'s invariant: give ``FreewayConfig(shield=...)`` the same
                 parameters (``cavshield.planner.environments.make_env`` does).
+            shared_vision: on a road with curves, ``"on"`` or ``"off"`` turns on line-of-sight occlusion for the
+                CAVs' own sight and the shield (unknown road is not free road: Φ's phantom obstacle, Lemma L13)
+                with (``"on"``) or without (``"off"``) the shared free-space and obstacle reports
+                (:class:`cavshield.env.sensing.free_space.KnownFreeRoad`, kept as ``self.visibility``; rule
+                policies read what each CAV knows from it); None: no occlusion. Needs ``shielded``.
 
         Every CAV declares its shield's b_ego in its V2V messages; with ``shielded`` the shield (and the
         audit) use a fresh declaration of a CAV leader in place of b_other (``use_declared_brake``).
@@ -365,6 +371,22 @@ class BatchedEnv:
         self.n_vehicles = registry.n_slots(freeway)  # vehicle slots: moving vehicles + obstacles
         if road is None and freeway.road.curves:
             road = freeway.road
+        self.visibility = None
+        if shared_vision is not None:
+            if shared_vision not in ("on", "off"):
+                raise ValueError(f"BatchedEnv.shared_vision must be 'on', 'off' or None, got {shared_vision!r}")
+            if not freeway.road.curves:
+                raise ValueError(
+                    f"BatchedEnv.shared_vision needs a road with curves (occlusion); scenario "
+                    f"{registry.scenario_of(freeway).name!r} has none"
+                )
+            if not self.shielded:
+                raise ValueError("BatchedEnv.shared_vision needs shielded=True (occlusion acts through the shield)")
+            from cavshield.env.sensing.free_space import FreeSpaceConfig, KnownFreeRoad
+
+            self.visibility = KnownFreeRoad(
+                freeway.road, self.batch_size, freeway.n_cav, FreeSpaceConfig(share=shared_vision == "on")
+            )
         self._noisy_shield = False
         if self.shielded:
             from cavshield.env.safety.proven_shield import ShieldedHook
@@ -381,7 +403,7 @@ class BatchedEnv:
                     message_age=configured.message_age,
                 )
             # replaced by a seeded noisy hook in reset()
-            self.hook = ShieldedHook(params, self._shield_bounds, sim_config=sim)
+            self.hook = ShieldedHook(params, self._shield_bounds, sim_config=sim, visibility=self.visibility)
         else:
             self.hook = Unshielded(brake_max=params.brake_ego, accel_max=params.accel_max)
         self.layer = SensingAndV2V(
@@ -447,12 +469,15 @@ class BatchedEnv:
                 self._shield_bounds,
                 sim_config=self.sim,
                 noise_seed=int(self._rng.integers(2**63 - 1)),
+                visibility=self.visibility,
             )
         self._state = registry.initial_state(self.freeway, self.batch_size, self._rng)
         self._neighbours = find_neighbours(self._state, self.sim.n_lanes)
         self._responsibility = CutInResponsibility.start(self._state, self._neighbours, self.shield_params)
         self._episode_step[:] = 0
         self._last_info = None
+        if self.visibility is not None:
+            self.visibility.reset()
         self.layer.reset()
         self.layer.step(self._state, self._neighbours, self._rng)
         return self.layer.observe(self._state)
@@ -558,6 +583,8 @@ class BatchedEnv:
             state = _replace_rows(state, done, fresh)
             neighbours = find_neighbours(state, self.sim.n_lanes)
             responsibility = responsibility.restart(state, neighbours, done)
+            if self.visibility is not None:
+                self.visibility.reset(done)
             self._episode_step[done] = 0
             self.layer.step(state, neighbours, rng, restart=done)
             obs = self.layer.observe(state)

@@ -11,11 +11,14 @@ turning left, so lane 0 is the inner lane)::
 
 With the defaults (N = 30, ρ = 0.3, f = 0.5): a 1000 m loop, two 250 m straights, two 250 m bends of
 radius 79.6 m (reference line), the stalled 5 m × 2 m car in lane 0 with its rear 20 m past bend 1. The
-obstacle is a stationary leader for its lane (IDM, MOBIL's mandatory change, the shield). Line-of-sight
-occlusion by the bend is not modelled yet: the own sensors follow the occlusion rule of
-:mod:`cavshield.env.sensing.sensors` (nearest vehicle per lane, 100 m range), so what this scenario
-measures now is how far upstream each CAV first sees the obstacle with those sensors
-(:class:`cavshield.env.metrics.FirstKnowledge`).
+obstacle is a stationary leader for its lane (IDM, MOBIL's mandatory change, the shield).
+
+With ``--v2v on|off`` (``cavshield simulate``, ``cavshield evaluate``; ``BatchedEnv(shared_vision=...)``) the
+bends' inside boundary and the vehicles occlude the CAVs' own sight
+(:mod:`cavshield.env.sensing.occlusion`), Φ assumes a stationary obstacle at the end of the known-free road
+(Lemma L13), and with ``on`` the CAVs share what they see to be free and the obstacles they detect
+(:mod:`cavshield.env.sensing.free_space`). :class:`cavshield.env.metrics.FirstKnowledge` measures how far
+upstream each CAV first knows of the obstacle, from each source.
 """
 
 from __future__ import annotations

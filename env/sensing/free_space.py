@@ -236,6 +236,16 @@ class KnownFreeRoad:
                 free = np.where(usable, end[:, :, m], free)
         return free
 
+    def obstacle_ahead(self, state: Any, neighbours: Any) -> np.ndarray:
+        """bool ``(B, C)``: the CAV's immediate leader in its own lane is an obstacle it knows of (own sight, or
+        with sharing received reports): the ``known`` of :func:`cavshield.env.scenarios.obstacles.forced_merge`."""
+        c = self.n_cav
+        if self.known is None:
+            return np.zeros((state.shape[0], c), dtype=bool)
+        lead = np.take_along_axis(neighbours.leader_index[:, :c], state.lane[:, :c, None], -1)[..., 0]
+        known = np.concatenate([self.known, np.zeros(self.known.shape[:2] + (1,), bool)], -1)
+        return np.take_along_axis(known, np.where(lead >= 0, lead, known.shape[-1] - 1)[..., None], -1)[..., 0]
+
     def role_distances(self, state: Any) -> np.ndarray:
         """``(B, N, 3)`` [m] known-free distance in the (source, left, right) lane of every slot; +inf for
         slots that are not tracked CAVs (non-CAVs, slots >= C) and for lanes that do not exist (Φ refuses
