@@ -183,7 +183,7 @@ class EvalCell:
     scenario: str | None = None
     """Scenario name of the registry (None: the freeway); needs a build with ``cavshield.env.scenarios.registry``."""
     sharing: bool | None = None
-    """With / without V2V sharing (None: the environment's default); needs an ``EvalConfig.sharing`` field."""
+    """With / without shared vision (``EvalConfig.v2v`` ``on`` / ``off``; None: no occlusion, the default)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.policy, (str, TrainCell)):
@@ -380,12 +380,12 @@ def run_evaluate(cell: EvalCell, deps: tuple[dict[str, Any], ...]) -> dict[str, 
 
     fields = {f.name for f in dataclasses.fields(EvalConfig)}
     extra: dict[str, Any] = {}
-    for name in ("scenario", "sharing"):
+    for name, field in (("scenario", "scenario"), ("sharing", "v2v")):
         value = getattr(cell, name)
         if value is not None:
-            if name not in fields:
-                raise ValueError(f"EvalCell.{name}={value!r}: this build's EvalConfig has no field {name!r}")
-            extra[name] = value
+            if field not in fields:
+                raise ValueError(f"EvalCell.{name}={value!r}: this build's EvalConfig has no field {field!r}")
+            extra[field] = ("on" if value else "off") if name == "sharing" else value
     with tempfile.TemporaryDirectory(prefix="cavshield-eval-") as tmp:
         policy = cell.policy if isinstance(cell.policy, str) else str(_policy_file(deps[0], Path(tmp)))
         config = EvalConfig(

@@ -186,8 +186,8 @@ def obstacle_scenario_status() -> str | None:
     """None when this build can run the obstacle-corner artefact, else the reason it cannot.
 
     It needs the scenario registry (``cavshield.env.scenarios.registry`` with ``"obstacle-corner"`` in
-    ``SCENARIOS``) and ``cavshield.planner.evaluate.EvalConfig`` fields ``scenario`` and ``sharing`` (V2V on /
-    off)."""
+    ``SCENARIOS``) and ``cavshield.planner.evaluate.EvalConfig`` fields ``scenario`` and ``v2v`` (shared vision
+    on / off)."""
     try:
         registry = importlib.import_module("cavshield.env.scenarios.registry")
     except ImportError:
@@ -196,7 +196,7 @@ def obstacle_scenario_status() -> str | None:
         return "scenario obstacle-corner not in this build (not in cavshield.env.scenarios.registry.SCENARIOS)"
     from cavshield.planner.evaluate import EvalConfig
 
-    missing = [f for f in ("scenario", "sharing") if f not in {x.name for x in dataclasses.fields(EvalConfig)}]
+    missing = [f for f in ("scenario", "v2v") if f not in {x.name for x in dataclasses.fields(EvalConfig)}]
     if missing:
         return f"scenario obstacle-corner is registered, but EvalConfig has no field {', '.join(missing)}"
     return None
@@ -271,7 +271,9 @@ def build_artefacts(preset: Preset) -> list[Artefact]:
                     "policy": pol if isinstance(pol, str) else "safe-ac",
                     "seed": getattr(pol, "seed", None),
                 },
-                dataclasses.replace(evaluation(pol, p.densities[0]), scenario="obstacle-corner", sharing=share),
+                dataclasses.replace(  # all CAVs, as the paper's scenario (its Fig. 'obstacle')
+                    evaluation(pol, p.densities[0]), scenario="obstacle-corner", sharing=share, cav_ratio=1.0
+                ),
             )
             for share in (False, True)
             for pol in policies

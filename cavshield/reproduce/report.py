@@ -539,6 +539,7 @@ def obstacle_section(artefact: Artefact, grid: GridRun, preset: Preset) -> Secti
             cells = [r for c, r in results if c["sharing"] == share and c["policy"] == policy]
             if cells:
                 v, c = mean_se([r["average_velocity_mph"] for r in cells]), mean_se([r["comfort"] for r in cells])
+                jam = mean_se([r.get("jam_vehicle_seconds", float("nan")) for r in cells])
                 rows.append(
                     dict(
                         sharing=share,
@@ -547,10 +548,12 @@ def obstacle_section(artefact: Artefact, grid: GridRun, preset: Preset) -> Secti
                         velocity_mph_se=v[1],
                         comfort=c[0],
                         comfort_se=c[1],
+                        jam_vehicle_seconds=jam[0],
+                        jam_vehicle_seconds_se=jam[1],
                     )
                 )
-                table.append(["on" if share else "off", policy, fmt(*v), fmt(*c, digits=3)])
-    text = _table(["sharing", "policy", "v̄ [mph]", "comfort"], table)
+                table.append(["on" if share else "off", policy, fmt(*v), fmt(*c, digits=3), fmt(*jam)])
+    text = _table(["sharing", "policy", "v̄ [mph]", "comfort", "jam [veh-s]"], table)
     text += "\n\nPaper (text, no numbers): " + "; ".join(paper.OBSTACLE_CLAIMS) + "."
     return Section(text, rows, None, [])
 
