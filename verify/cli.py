@@ -30,7 +30,7 @@ QUICK_SENSITIVITY = 2
 DEFAULT_DELAY_CAMPAIGN = 10_000_000
 QUICK_DELAY_CAMPAIGN = 20_000
 
-PARTS = ("proofs", "grid", "properties", "falsify", "cut-in")
+PARTS = ("proofs", "grid", "visibility", "properties", "falsify", "cut-in")
 
 #: Default process count: the two cores the defaults are sized for (fewer if the machine has fewer).
 DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
@@ -76,6 +76,12 @@ def register(subparsers: Any) -> None:
         metavar="N",
         help=f"run the multi-lane cut-in campaign (scripted HDVs, V2V attackers) with N episodes "
         f"(default {DEFAULT_CUT_IN}, --quick {QUICK_CUT_IN})",
+    )
+    parser.add_argument(
+        "--visibility",
+        action="store_true",
+        help="grid of the phantom obstacle at the end of the known-free road (Lemma L13), with its negative "
+        "control (a shield that treats unknown road as free must fail)",
     )
     parser.add_argument(
         "--trust-unsigned",
@@ -129,6 +135,7 @@ def _selected_parts(args: argparse.Namespace) -> list[str]:
         for name, on in (
             ("proofs", args.proofs),
             ("grid", args.grid),
+            ("visibility", getattr(args, "visibility", False)),
             ("properties", args.properties is not None),
             ("falsify", args.falsify is not None),
             ("cut-in", args.cut_in is not None),
@@ -295,6 +302,10 @@ def _run_part(
             from cavshield.verify.grid import run_grid
 
             return run_grid(config, workers=args.workers, progress=progress)
+        if part == "visibility":
+            from cavshield.verify.visibility_grid import run_visibility
+
+            return run_visibility(config, quick=args.quick, progress=progress)
         if part == "properties":
             from cavshield.verify.properties import run_properties
 
