@@ -401,6 +401,13 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="short windows (smoke test)")
     parser.add_argument("--repeats", type=int, default=5, help="timed windows per configuration (median)")
     args = parser.parse_args(argv)
+    if args.json:  # a missing folder fails now, not after the measurement
+        from cavshield.shield.files import require_parent_folder
+
+        try:
+            require_parent_folder(args.json, "--json")
+        except ValueError as error:
+            parser.error(str(error))
     if args.repeats < 1:
         print("error: --repeats must be >= 1", file=sys.stderr)
         return 2

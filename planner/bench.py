@@ -147,6 +147,13 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
     ns = parser.parse_args(argv)
+    if ns.json:  # a missing folder fails now, not after the measurement
+        from cavshield.shield.files import require_parent_folder
+
+        try:
+            require_parent_folder(ns.json, "--json")
+        except ValueError as error:
+            parser.error(str(error))
     r = run(ns.num_envs, ns.repeats, ns.threads)
     print(
         f"cavshield.planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "

@@ -332,6 +332,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
     ns = parser.parse_args(argv)
+    if ns.json:  # a missing folder fails now, not after the measurement
+        from cavshield.shield.files import require_parent_folder
+
+        try:
+            require_parent_folder(ns.json, "--json")
+        except ValueError as error:
+            parser.error(str(error))
     result = run(
         ns.episodes,
         ns.num_envs,

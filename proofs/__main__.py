@@ -40,7 +40,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.json:  # a missing folder fails now, not after the proofs
+        from cavshield.shield.files import require_parent_folder
+
+        try:
+            require_parent_folder(args.json, "--json")
+        except ValueError as error:
+            parser.error(str(error))
     solvers = tuple(s.strip() for s in args.solvers.split(",") if s.strip())
     lemmas = None if args.lemmas is None else [s.strip() for s in args.lemmas.split(",") if s.strip()]
     try:

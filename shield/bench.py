@@ -343,6 +343,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--qp-repeats", type=int, default=5, help="repeats of the OSQP / cvxpy QP timing")
     parser.add_argument("--phi-only", action="store_true", help="only Φ's throughput (skip the MPC and the QP)")
     args = parser.parse_args(argv)
+    if args.json:  # a missing folder fails now, not after the measurement
+        from cavshield.shield.files import require_parent_folder
+
+        try:
+            require_parent_folder(args.json, "--json")
+        except ValueError as error:
+            parser.error(str(error))
     if args.batch < 30 or args.repeats < 1 or args.qp_repeats < 1:
         raise SystemExit("--batch must be >= 30, --repeats >= 1 and --qp-repeats >= 1")
     r = run(batch=args.batch, repeats=args.repeats, seed=args.seed, qp_repeats=args.qp_repeats, phi_only=args.phi_only)
