@@ -14,6 +14,12 @@ right, lane ``k`` is centred at ``d = k w``, lane 0 is leftmost, as in ``docs/de
     boundary j (j = 0 … K) lies at d = (j - 1/2) w    → coefficients (c0, c1, c2) of y = c0 + c1 x + c2 x²
 
 Boundary 0 is the left road edge, boundary K the right edge; the inner ones separate lanes.
+
+**Occluding wall** (optional, ``Scene.wall``): on a curve, a vertical wall of height :data:`WALL_HEIGHT`
+(buildings, a cutting) on the inside of the bend at lateral distance e from the inner lane's centre,
+``y = w0 + w1 x + w2 x²`` in the same parabolic model. It is the occluder of the simulator's own-sensor line
+of sight (:mod:`cavshield.env.sensing.occlusion`, ``OcclusionConfig.boundary_offset`` = e = 4 m), so the
+camera and the LIDAR hide what the simulator's sensors cannot see (:func:`cavshield.perception.sensors.ray_wall_intersection`).
 """
 
 from __future__ import annotations
@@ -26,6 +32,10 @@ import numpy as np
 LANE_WIDTH = 4.0
 #: Default vehicle height; the simulator's state has no height. [m]
 VEHICLE_HEIGHT = 1.5
+#: Height of the occluding wall on the inside of a curve (module docstring). [m]
+WALL_HEIGHT = 4.0
+#: Default distance from the inner lane's centre to the wall (``cavshield.env.sensing.occlusion.OcclusionConfig``). [m]
+WALL_OFFSET = 4.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +50,8 @@ class Scene:
         lane: int64 (M,): absolute lane index of the lane holding each box centre (0 = leftmost).
         ego_lane: absolute lane index of the ego vehicle.
         dash_phase: phase of the dashed inner lane marks along ``x``. [m]
+        wall: float64 (3,) or None, coefficients (w0, w1, w2) of the occluding wall's base ``y = w0 + w1 x + w2 x²``
+            (module docstring); None: no wall.
     """
 
     lane_coeffs: np.ndarray
@@ -47,6 +59,7 @@ class Scene:
     lane: np.ndarray
     ego_lane: int
     dash_phase: float = 0.0
+    wall: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.lane_coeffs.ndim != 2 or self.lane_coeffs.shape[1] != 3 or len(self.lane_coeffs) < 2:
@@ -59,6 +72,8 @@ class Scene:
             raise ValueError("Scene.boxes and Scene.lane_coeffs must be finite")
         if not 0 <= self.ego_lane < self.n_lanes:
             raise ValueError(f"Scene.ego_lane must be in [0, {self.n_lanes}), got {self.ego_lane}")
+        if self.wall is not None and (np.shape(self.wall) != (3,) or not np.all(np.isfinite(self.wall))):
+            raise ValueError(f"Scene.wall must be None or 3 finite coefficients, got {self.wall!r}")
 
     @property
     def n_lanes(self) -> int:
@@ -93,6 +108,29 @@ def road_lane_coeffs(
     coeffs[:, 1] = -np.tan(heading)
     coeffs[:, 2] = 0.5 * curvature
     return coeffs
+
+
+def wall_coeffs(
+    n_lanes: int,
+    ego_d: float,
+    heading: float,
+    curvature: float,
+    offset: float = WALL_OFFSET,
+    lane_width: float = LANE_WIDTH,
+) -> np.ndarray | None:
+    """Coefficients (3,) of the occluding wall on the inside of a curve (module docstring); None on a straight.
+
+    A left bend (κ > 0) has its inside at lane 0 (the wall at d = -e), a right bend at lane K - 1 (d = (K - 1) w + e).
+
+    >>> wall_coeffs(3, 0.0, 0.0, 1 / 80)  # ego in lane 0 of a left bend: the wall 4 m to its left
+    array([4.     , 0.     , 0.00625])
+    """
+    if curvature == 0:
+        return None
+    if not offset > 0:
+        raise ValueError(f"wall_coeffs: offset must be > 0, got {offset!r}")
+    d_wall = -offset if curvature > 0 else (n_lanes - 1) * lane_width + offset
+    return np.array([-(d_wall - ego_d), -np.tan(heading), 0.5 * curvature])
 
 
 def place_on_road(
@@ -214,6 +252,7 @@ def scene_from_traffic(
     curvature: float = 0.0,
     height: float = VEHICLE_HEIGHT,
     max_range: float = 120.0,
+    wall_offset: float | None = None,
 ) -> Scene:
     """The :class:`Scene` seen by vehicle ``ego`` of episode ``batch`` of a simulator state.
 
@@ -225,6 +264,8 @@ def scene_from_traffic(
         curvature: road curvature at the ego (0 on straight sections). [1/m]
         height: box height given to every vehicle (the state has none). [m]
         max_range: vehicles farther than this along the road (either way) are left out. [m]
+        wall_offset: on a curve, the occluding wall at this distance inside the inner lane's centre
+            (:func:`wall_coeffs`; :data:`WALL_OFFSET` is the simulator's occluder); None: no wall. [m]
 
     The ring wrap-around is resolved (``Δs`` in ``[-L/2, L/2)``); the simulator has no yaw, so
     vehicles are aligned with the road (ego heading 0). Each vehicle's lane is the lane holding its
@@ -256,4 +297,5 @@ def scene_from_traffic(
         lane=lane,
         ego_lane=ego_lane,
         dash_phase=float(state.s[b, ego] % 12.0),
+        wall=None if wall_offset is None else wall_coeffs(n_lanes, ego_d, 0.0, curvature, wall_offset),
     )

@@ -1,7 +1,9 @@
 """Synthetic sensors: a forward pinhole camera and a rotating LIDAR, ray-cast against a :class:`Scene`.
 
-Both are vectorised numpy ray casters over the same geometry: the flat ground ``z = 0`` and the
-vehicles' yawed 3D boxes (:func:`ray_box_intersection`, slab method in each box's frame).
+Both are vectorised numpy ray casters over the same geometry: the flat ground ``z = 0``, the
+vehicles' yawed 3D boxes (:func:`ray_box_intersection`, slab method in each box's frame) and, on a curve,
+the occluding wall on its inside (``Scene.wall``, :func:`ray_wall_intersection`: the simulator's
+own-sensor occluder), which hides what lies beyond it.
 
 **Camera** (pinhole, KITTI-like). The intrinsics are those of a KITTI colour camera on the original
 375×1242 image (focal 721.5 px, principal point (609.6, 172.9) px, mounted 1.65 m above the ground,
@@ -28,7 +30,7 @@ import math
 
 import numpy as np
 
-from cavshield.perception.scene import Scene
+from cavshield.perception.scene import WALL_HEIGHT, Scene
 
 #: Width of a painted lane mark. [m]
 MARK_WIDTH = 0.15
@@ -95,6 +97,37 @@ def ray_box_intersection(
     index = np.where(none, -1, index)
     axis = np.where(none, -1, axis)
     return t, index.astype(np.int64), axis.astype(np.int64)
+
+
+def ray_wall_intersection(origin: np.ndarray, dirs: np.ndarray, wall: np.ndarray | None) -> np.ndarray:
+    """Smallest t > 0 [m per unit direction] at which rays ``origin + t · dirs`` meet the wall surface
+    ``y = w0 + w1 x + w2 x²``, ``0 <= z <= WALL_HEIGHT``; +inf where they do not (or ``wall`` is None).
+
+    Along a ray, f(t) = y(t) - (w0 + w1 x(t) + w2 x(t)²) = A t² + B t + C with A = -w2 dx²,
+    B = dy - w1 dx - 2 w2 o_x dx, C = o_y - w0 - w1 o_x - w2 o_x²: both roots are tried, the smaller
+    valid one is the hit.
+    """
+    r = len(dirs)
+    if wall is None or r == 0:
+        return np.full(r, np.inf)
+    w0, w1, w2 = (float(c) for c in wall)
+    ox, oy, oz = (float(c) for c in origin)
+    dx, dy, dz = dirs[:, 0], dirs[:, 1], dirs[:, 2]
+    a = -w2 * dx * dx
+    b = dy - w1 * dx - 2 * w2 * ox * dx
+    c = oy - w0 - w1 * ox - w2 * ox * ox
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = b * b - 4 * a * c
+        root = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        quadratic = np.abs(a) > 1e-12
+        t1 = np.where(quadratic, (-b - root) / (2 * a), np.where(b != 0, -c / b, np.nan))
+        t2 = np.where(quadratic, (-b + root) / (2 * a), np.nan)
+    best = np.full(r, np.inf)
+    for cand in (t1, t2):
+        z = oz + cand * dz
+        ok = np.isfinite(cand) & (cand > 1e-9) & (z >= 0) & (z <= WALL_HEIGHT)
+        best = np.where(ok & (cand < best), cand, best)
+    return best
 
 
 def first_hits(
@@ -288,7 +321,14 @@ def render_camera(scene: Scene, config: CameraConfig, rng: np.random.Generator) 
         shadow = np.any((lx < b[:, 3] / 2 + 0.3) & (ly < b[:, 4] / 2 + 0.3), axis=1)
         color = np.where(shadow[:, None], color * 0.45, color)
     img[ground] = color
-    # Vehicles (they occlude ground and sky).
+    # The wall on the inside of a curve (it occludes ground and sky behind it).
+    t_wall = ray_wall_intersection(origin, rays, scene.wall)
+    wall_hit = np.isfinite(t_wall) & (t_wall < t_ground)
+    if np.any(wall_hit):
+        wz = origin[2] + t_wall[wall_hit] * rays[wall_hit, 2]
+        img[wall_hit] = np.array([0.55, 0.5, 0.45]) * (0.8 + 0.2 * (wz / WALL_HEIGHT))[:, None]
+    t_ground = np.minimum(t_ground, t_wall)
+    # Vehicles (they occlude ground, sky and the wall).
     t_box, index, axis = first_hits(origin, rays, scene.boxes, _camera_candidates(scene.boxes, config))
     hit = np.isfinite(t_box) & (t_box < t_ground)
     if np.any(hit):
@@ -373,14 +413,17 @@ def scan_lidar(scene: Scene, config: LidarConfig, rng: np.random.Generator, nois
     t_box, index, _ = first_hits(origin, dirs, scene.boxes, _lidar_candidates(scene.boxes, config))
     down = dirs[:, 2] < 0
     t_ground = np.where(down, config.mount_height / np.where(down, -dirs[:, 2], 1.0), np.inf)
-    t = np.minimum(t_box, t_ground)
-    on_box = t_box <= t_ground
+    t_wall = ray_wall_intersection(origin, dirs, scene.wall)
+    t = np.minimum(np.minimum(t_box, t_ground), t_wall)
+    on_box = (t_box <= t_ground) & (t_box <= t_wall)
+    on_wall = (t_wall < t_box) & (t_wall < t_ground)
     keep = t <= config.max_range
     if not noiseless:
         keep &= rng.random(len(t)) >= config.dropout
     t = t[keep]
     dirs_k = dirs[keep]
     on_box = on_box[keep]
+    on_wall = on_wall[keep]
     index = index[keep]
     if not noiseless:
         t = t + rng.normal(0.0, config.range_noise_std, size=t.shape)
@@ -389,7 +432,8 @@ def scan_lidar(scene: Scene, config: LidarConfig, rng: np.random.Generator, nois
     if len(scene.boxes):
         box_refl = rng.uniform(0.3, 0.9, size=len(scene.boxes))
         refl = np.where(on_box, box_refl[np.maximum(index, 0)], refl)
-    ground_pts = ~on_box
+    refl = np.where(on_wall, 0.25, refl)  # concrete
+    ground_pts = ~on_box & ~on_wall
     if np.any(ground_pts):
         gp = points[ground_pts]
         paint = lane_mark_coverage(scene, gp[:, 0], gp[:, 1], np.full(len(gp), MARK_WIDTH)) > 0.5
