@@ -34,7 +34,7 @@ def test_train_help_is_short_grouped_and_points_to_help_all(capsys, monkeypatch)
     with_common = [title for title, names in field_sections() if set(names) & set(COMMON_FIELDS)]
     assert headings == ["options"] + with_common and len(with_common) >= 6
     assert "--help-all" in text and "every flag" in text
-    shown = set(re.findall(r"^  (--[a-z-]+)", text, re.M))
+    shown = set(re.findall(r"^  (--[a-z0-9-]+)", text, re.M))
     assert {flag(name) for name in COMMON_FIELDS} <= shown
     assert "--gumbel-temperature" not in shown and "--stop-after-episodes" not in shown
     assert not RST.search(text)
@@ -43,7 +43,7 @@ def test_train_help_is_short_grouped_and_points_to_help_all(capsys, monkeypatch)
 def test_train_help_all_lists_every_field_in_plain_text(capsys, monkeypatch):
     """--help-all lists a flag for every Args field (the computed ones excepted), with no RST markup."""
     text = help_text(capsys, monkeypatch, "train", "--help-all")
-    shown = set(re.findall(r"^  (--[a-z-]+)", text, re.M))
+    shown = set(re.findall(r"^  (--[a-z0-9-]+)", text, re.M))
     fields = {f.name for f in dataclasses.fields(Args)} - set(COMPUTED_FIELDS)
     assert {flag(name) for name in fields} <= shown
     assert sum(len(names) for _, names in field_sections()) == len(fields)

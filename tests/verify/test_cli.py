@@ -175,5 +175,5 @@ def test_quick_preset_planted_bug_fails_naming_the_part(tmp_path):
 def test_quick_preset_subprocess(tmp_path):
     """`cavshield verify --quick` (full preset, every part) runs as a console command and writes its JSON."""
     result, data = _verify_quick(tmp_path, None)
-    assert {p["part"] for p in data["parts"]} == {"proofs", "grid", "properties", "falsify", "cut-in"}
+    assert {p["part"] for p in data["parts"]} == {"proofs", "grid", "visibility", "properties", "falsify", "cut-in"}
     assert result.returncode == (0 if data["ok"] else 1), result.stdout + result.stderr
