@@ -580,8 +580,13 @@ def _policy_action(policy: str, env: Any, t: int, rng: np.random.Generator, para
     return 0 if offset < 0 else 2 if offset > 0 else 3
 
 
-def run_highway_episode(policy: str, seed: int, shielded: bool, config: dict | None = None) -> dict[str, float]:
+def run_highway_episode(
+    policy: str, seed: int, shielded: bool, config: dict | None = None, decider: Any = None
+) -> dict[str, float]:
     """One highway-v0 episode of ``policy`` (:data:`HIGHWAY_POLICIES`) on seed ``seed``; its metrics.
+
+    ``decider``: instead of a named policy, a picklable ``decider(env, t, params) -> meta-action`` (``policy``
+    is then only its label; e.g. :class:`cavshield.planner.highway_policies.ObservationDecider`).
 
     Returns ``crashed`` (0/1), ``at_fault`` (0/1: the controlled vehicle hit a vehicle ahead in a lane it
     occupies, with no premise violation active when shielded), ``mean_speed`` [m/s] of the controlled
@@ -590,7 +595,7 @@ def run_highway_episode(policy: str, seed: int, shielded: bool, config: dict | N
     import gymnasium
     import highway_env  # noqa: F401  (registers highway-v0)
 
-    if policy not in HIGHWAY_POLICIES:
+    if decider is None and policy not in HIGHWAY_POLICIES:
         raise ValueError(f"--policy with --backend highway-env must be one of {HIGHWAY_POLICIES}, got {policy!r}")
     cfg = dict(HIGHWAY_CONFIG, **(config or {}))
     env = gymnasium.make("highway-v0", config=cfg)
@@ -602,7 +607,7 @@ def run_highway_episode(policy: str, seed: int, shielded: bool, config: dict | N
     speeds, info, t = [], {}, 0
     done = False
     while not done:
-        action = _policy_action(policy, env, t, rng, params)
+        action = decider(env, t, params) if decider is not None else _policy_action(policy, env, t, rng, params)
         _, _, terminated, truncated, info = env.step(action)
         speeds.append(float(env.unwrapped.vehicle.speed))
         done, t = terminated or truncated, t + 1
@@ -623,18 +628,24 @@ def run_highway_episode(policy: str, seed: int, shielded: bool, config: dict | N
 
 
 def evaluate_highway(
-    policy: str, episodes: int = 200, seed: int = 0, workers: int = 1, config: dict | None = None
+    policy: str,
+    episodes: int = 200,
+    seed: int = 0,
+    workers: int = 1,
+    config: dict | None = None,
+    decider: Any = None,
 ) -> dict[str, dict[str, float]]:
-    """Shielded and unshielded runs of ``policy`` on the same ``episodes`` seeds; sums / means per run."""
+    """Shielded and unshielded runs of ``policy`` (or of ``decider``, :func:`run_highway_episode`) on the same
+    ``episodes`` seeds; sums / means per run."""
     from concurrent.futures import ProcessPoolExecutor
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"--episodes must be an int >= 1, got {episodes!r}")
-    if policy not in HIGHWAY_POLICIES:
+    if decider is None and policy not in HIGHWAY_POLICIES:
         raise ValueError(f"--policy with --backend highway-env must be one of {HIGHWAY_POLICIES}, got {policy!r}")
     out = {}
     for shielded in (True, False):
-        jobs = [(policy, seed + e, shielded, config) for e in range(episodes)]
+        jobs = [(policy, seed + e, shielded, config, decider) for e in range(episodes)]
         if workers > 1:
             with ProcessPoolExecutor(workers) as pool:
                 rows = list(pool.map(run_highway_episode, *zip(*jobs)))

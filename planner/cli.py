@@ -14,6 +14,7 @@ import argparse
 import dataclasses
 import json
 import re
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -193,7 +194,8 @@ def register(subparsers) -> None:
         choices=["cavshield", "highway-env"],
         default="cavshield",
         help="simulator: cavshield's freeway, or highway-v0 through the shield's adapter (policies random, "
-        "aggressive, idm-mobil; shielded beside unshielded on the same seeds)",
+        "aggressive, idm-mobil, speed-gain or a run directory of 'cavshield train', the last two on cavshield's "
+        "observation of the controlled vehicle; shielded beside unshielded on the same seeds)",
     )
     evaluate.add_argument("--workers", type=int, default=1, help="processes for --backend highway-env")
     evaluate.set_defaults(func=run_evaluate)
@@ -227,9 +229,23 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
     if namespace.json:
         require_parent_folder(namespace.json, "--json")
     if namespace.backend == "highway-env":
-        from cavshield.env.highway_env_adapter import evaluate_highway, format_highway
+        from cavshield.env.highway_env_adapter import HIGHWAY_POLICIES, evaluate_highway, format_highway
 
-        result = evaluate_highway(namespace.policy, namespace.episodes, namespace.seed, namespace.workers)
+        decider = None
+        if namespace.policy not in HIGHWAY_POLICIES:  # speed-gain or a run directory: cavshield's observation
+            from cavshield.env.highway_env_adapter import HIGHWAY_CONFIG
+            from cavshield.planner.highway_policies import ObservationDecider
+
+            if namespace.policy != "speed-gain" and not Path(namespace.policy).exists():
+                raise ValueError(
+                    f"--policy with --backend highway-env must be one of {HIGHWAY_POLICIES}, speed-gain or a run "
+                    f"directory / checkpoint, got {namespace.policy!r}"
+                )
+            period = 1.0 / HIGHWAY_CONFIG["policy_frequency"]
+            decider = ObservationDecider(namespace.policy, int(HIGHWAY_CONFIG["duration"] / period), period)
+        result = evaluate_highway(
+            namespace.policy, namespace.episodes, namespace.seed, namespace.workers, decider=decider
+        )
         print(format_highway(namespace.policy, result))
         if namespace.json:
             from cavshield.shield.files import write_json_atomic
