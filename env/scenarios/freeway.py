@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from cavshield.env.road import ring_length_from_density
+from cavshield.env.road import RingRoad, ring_length_from_density
 from cavshield.env.state import LANE_WIDTH, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficState
 from cavshield.env.vehicles.idm import IDMParams, desired_gap, free_road_acceleration
 from cavshield.shield.actions import Behaviour
@@ -74,29 +74,33 @@ class DesiredSpeed:
 
 
 @dataclasses.dataclass(frozen=True)
-class FreewayConfig:
-    """The ``freeway`` scenario; validated in ``__post_init__``."""
+class RingConfig:
+    """Fields every ring scenario has (``freeway`` and :class:`cavshield.env.scenarios.traffic.TrafficConfig`).
+
+    Validated in ``__post_init__``; errors name the concrete class (``FreewayConfig.density ...``). A
+    scenario's own obstacles are extra vehicle slots: N, ρ and the ring length count moving vehicles only.
+    """
 
     n_vehicles: int = 30
-    """N, vehicles on the ring (CAVs + HDVs)."""
+    """N, moving vehicles on the ring (CAVs + HDVs; a scenario's obstacles are extra slots)."""
     cav_ratio: float = 0.5
-    """CAVs / all vehicles, in [0, 1]; n_cav = round(cav_ratio * N)."""
+    """CAVs / moving vehicles, in [0, 1]; n_cav = round(cav_ratio * N)."""
     density: float = 0.3  # [vehicles / 10 m]
-    """ρ, vehicles per 10 m of road, all lanes together (``docs/design.md``)."""
+    """ρ, moving vehicles per 10 m of road, all lanes together (``docs/design.md``)."""
     n_lanes: int = 3
     """Number of lanes K."""
     vehicle_length: float = VEHICLE_LENGTH  # [m]
-    """Footprint length of every vehicle."""
+    """Footprint length of the cars."""
     vehicle_width: float = VEHICLE_WIDTH  # [m]
-    """Footprint width of every vehicle (<= lane width)."""
+    """Footprint width of the cars (<= lane width)."""
     lane_width: float = LANE_WIDTH  # [m]
     """Lane width w."""
     desired_speed: DesiredSpeed = DesiredSpeed()
-    """Distribution of desired speeds."""
+    """Distribution of the cars' desired speeds."""
     jitter: float = 0.3  # []
     """Random shift of each vehicle, as a fraction of the free space to its lane neighbours, in [0, 0.5)."""
     speed_factor_low: float = 0.9  # []
-    """Initial speed is min(v0, v_eq) times U(speed_factor_low, 1), speed_factor_low in (0, 1]."""
+    """Initial speed is min(v0, v_eq) (and, behind an obstacle, v_stop) times U(speed_factor_low, 1), in (0, 1]."""
     min_initial_headway: float = 2.0  # [m]
     """Smallest bumper-to-bumper headway the placement may produce (validation of N, ρ, K)."""
     idm: IDMParams = IDMParams()
@@ -105,10 +109,11 @@ class FreewayConfig:
     """Shield parameters whose invariant the initial CAV speeds satisfy (where the headway allows it)."""
 
     def __post_init__(self) -> None:
+        owner = type(self).__name__
         for name in ("n_vehicles", "n_lanes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"FreewayConfig.{name} must be an int >= 1, got {value!r}")
+                raise ValueError(f"{owner}.{name} must be an int >= 1, got {value!r}")
         for name in (
             "cav_ratio",
             "density",
@@ -119,26 +124,91 @@ class FreewayConfig:
             "speed_factor_low",
             "min_initial_headway",
         ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"FreewayConfig.{name} must be a finite number, got {value!r}")
+            check_finite(self, name)
         if not 0.0 <= self.cav_ratio <= 1.0:
-            raise ValueError(f"FreewayConfig.cav_ratio must be in [0, 1], got {self.cav_ratio!r}")
+            raise ValueError(f"{owner}.cav_ratio must be in [0, 1], got {self.cav_ratio!r}")
         for name in ("density", "vehicle_length", "vehicle_width", "lane_width"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"FreewayConfig.{name} must be > 0, got {getattr(self, name)!r}")
+                raise ValueError(f"{owner}.{name} must be > 0, got {getattr(self, name)!r}")
         if self.vehicle_width > self.lane_width:
             raise ValueError(
-                f"FreewayConfig.vehicle_width ({self.vehicle_width}) must not exceed lane_width ({self.lane_width})"
+                f"{owner}.vehicle_width ({self.vehicle_width}) must not exceed lane_width ({self.lane_width})"
             )
         if not 0.0 <= self.jitter < 0.5:
-            raise ValueError(f"FreewayConfig.jitter must be in [0, 0.5), got {self.jitter!r}")
+            raise ValueError(f"{owner}.jitter must be in [0, 0.5), got {self.jitter!r}")
         if not 0.0 < self.speed_factor_low <= 1.0:
-            raise ValueError(f"FreewayConfig.speed_factor_low must be in (0, 1], got {self.speed_factor_low!r}")
-        if self.min_initial_headway < 0:
-            raise ValueError(f"FreewayConfig.min_initial_headway must be >= 0, got {self.min_initial_headway!r}")
+            raise ValueError(f"{owner}.speed_factor_low must be in (0, 1], got {self.speed_factor_low!r}")
+        check_non_negative(self, "min_initial_headway")
         if not isinstance(self.desired_speed, DesiredSpeed):
-            raise ValueError("FreewayConfig.desired_speed must be a DesiredSpeed")
+            raise ValueError(f"{owner}.desired_speed must be a DesiredSpeed")
+        if not isinstance(self.idm, IDMParams) or not isinstance(self.shield, ShieldParams):
+            raise ValueError(f"{owner}.idm must be IDMParams and {owner}.shield ShieldParams")
+
+    @property
+    def road_length(self) -> float:
+        """Ring length [m] = 10 N / ρ (N moving vehicles)."""
+        return ring_length_from_density(self.n_vehicles, self.density)
+
+    @property
+    def road(self) -> RingRoad:
+        """The road map: the straight :class:`cavshield.env.road.RingRoad` (length, lanes, lane width)."""
+        return RingRoad.straight(self.road_length, self.n_lanes, self.lane_width)
+
+    @property
+    def n_cav(self) -> int:
+        """Number of CAVs = round(cav_ratio * N)."""
+        return int(round(self.cav_ratio * self.n_vehicles))
+
+
+def check_finite(config: object, name: str) -> None:
+    """Raise ``ValueError`` naming ``Class.name`` unless ``config.name`` is a finite real number (not a bool)."""
+    value = getattr(config, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{type(config).__name__}.{name} must be a finite number, got {value!r}")
+
+
+def check_non_negative(config: object, name: str) -> None:
+    """Raise ``ValueError`` naming ``Class.name`` if ``config.name`` < 0."""
+    if getattr(config, name) < 0:
+        raise ValueError(f"{type(config).__name__}.{name} must be >= 0, got {getattr(config, name)!r}")
+
+
+def check_sampler_arguments(batch_size: int, rng: np.random.Generator) -> None:
+    """Raise ``ValueError`` unless ``batch_size`` is an int >= 1 and ``rng`` a ``numpy.random.Generator``."""
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"initial_state: batch_size must be an int >= 1, got {batch_size!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError("initial_state: rng must be a numpy.random.Generator")
+
+
+def own_lane_leaders(state: TrafficState, n_lanes: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(leader slot, bumper headway [m])`` of every vehicle in its own lane, ``(B, N)`` each (-1 / inf if none)."""
+    from cavshield.env.neighbours import find_neighbours  # local: keeps the module import light
+
+    nb = find_neighbours(state, n_lanes)
+    lane_col = state.lane[..., None]
+    leader = np.take_along_axis(nb.leader_index, lane_col, -1)[..., 0]
+    gap = np.take_along_axis(nb.leader_gap, lane_col, -1)[..., 0]
+    return leader, gap
+
+
+def place_by_permutation(
+    s_pos: np.ndarray, lane_pos: np.ndarray, perm: np.ndarray, road_length: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(s [m], lane)`` ``(B, N)``: slot ``perm[b, p]`` takes position ``(s_pos, lane_pos)[b, p]``; s wrapped to [0, L)."""
+    s = np.empty(perm.shape)
+    lane = np.empty(perm.shape, dtype=np.int64)
+    np.put_along_axis(s, perm, s_pos, axis=1)
+    np.put_along_axis(lane, perm, lane_pos, axis=1)
+    return np.where(s >= road_length, s - road_length, s), lane
+
+
+@dataclasses.dataclass(frozen=True)
+class FreewayConfig(RingConfig):
+    """The ``freeway`` scenario (fields: :class:`RingConfig`); validated in ``__post_init__``."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
         per_lane = -(-self.n_vehicles // self.n_lanes)
         spacing = self.road_length / per_lane
         if spacing - self.vehicle_length < self.min_initial_headway:
@@ -148,23 +218,6 @@ class FreewayConfig:
                 f"on a {self.road_length:.1f} m ring leave less than min_initial_headway="
                 f"{self.min_initial_headway} m between bumpers (max density {max_density:.3f})"
             )
-
-    @property
-    def road_length(self) -> float:
-        """Ring length [m] = 10 N / ρ."""
-        return ring_length_from_density(self.n_vehicles, self.density)
-
-    @property
-    def road(self):
-        """The straight :class:`cavshield.env.road.RingRoad` of this scenario (length, lanes, lane width)."""
-        from cavshield.env.road import RingRoad
-
-        return RingRoad.straight(self.road_length, self.n_lanes, self.lane_width)
-
-    @property
-    def n_cav(self) -> int:
-        """Number of CAVs = round(cav_ratio * N)."""
-        return int(round(self.cav_ratio * self.n_vehicles))
 
 
 def idm_equilibrium_speed(gap: np.ndarray, desired_speed: np.ndarray, length: float, idm: IDMParams) -> np.ndarray:
@@ -186,10 +239,7 @@ def idm_equilibrium_speed(gap: np.ndarray, desired_speed: np.ndarray, length: fl
 
 def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generator) -> TrafficState:
     """Sample ``batch_size`` independent initial states of the scenario (module docstring)."""
-    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
-        raise ValueError(f"initial_state: batch_size must be an int >= 1, got {batch_size!r}")
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError("initial_state: rng must be a numpy.random.Generator")
+    check_sampler_arguments(batch_size, rng)
     n, k, b = config.n_vehicles, config.n_lanes, int(batch_size)
     road_length = config.road_length
     # Lanes: a random permutation of slots dealt round-robin; position index within the lane.
@@ -209,11 +259,7 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
     jitter = rng.uniform(-1.0, 1.0, size=(b, n)) * amplitude[None, :]
     s_pos = np.mod(phase[:, lane_of_pos] + rank_in_lane[None, :] * spacing[None, :] + jitter, road_length)
     lane_pos = np.broadcast_to(lane_of_pos, (b, n))
-    s = np.empty((b, n))
-    lane = np.empty((b, n), dtype=np.int64)
-    np.put_along_axis(s, perm, s_pos, axis=1)
-    np.put_along_axis(lane, perm, lane_pos, axis=1)
-    s = np.where(s >= road_length, s - road_length, s)
+    s, lane = place_by_permutation(s_pos, lane_pos, perm, road_length)
 
     desired = config.desired_speed.sample(rng, (b, n))
     length = np.full((b, n), float(config.vehicle_length))
@@ -237,12 +283,7 @@ def initial_state(config: FreewayConfig, batch_size: int, rng: np.random.Generat
         time=np.zeros(b),
     )
 
-    from cavshield.env.neighbours import find_neighbours  # local: keeps the module import light
-
-    nb = find_neighbours(state, k)
-    lane_col = lane[..., None]
-    leader = np.take_along_axis(nb.leader_index, lane_col, -1)[..., 0]
-    gap = np.take_along_axis(nb.leader_gap, lane_col, -1)[..., 0]
+    leader, gap = own_lane_leaders(state, k)
     finite_gap = np.where(np.isfinite(gap), gap, road_length)
     v_eq = idm_equilibrium_speed(np.maximum(finite_gap, 0.0), desired, config.vehicle_length, config.idm)
     speed = np.minimum(desired, v_eq) * rng.uniform(config.speed_factor_low, 1.0, size=(b, n))

@@ -1,7 +1,7 @@
 """Shared configuration and initial-state sampler of the ring scenarios with obstacles or mixed vehicles.
 
-:class:`TrafficConfig` holds the fields every such scenario has (the same names and meanings as
-:class:`cavshield.env.scenarios.freeway.FreewayConfig`, plus ``clearance`` and ``extra_obstacles``);
+:class:`TrafficConfig` holds the fields every such scenario has (those of every ring scenario,
+:class:`cavshield.env.scenarios.freeway.RingConfig`, plus ``clearance`` and ``extra_obstacles``);
 the scenarios (``lane-drop``, ``trucks``, ``obstacle-corner``) subclass it and add their geometry.
 :func:`sample_traffic` draws their initial states:
 
@@ -28,94 +28,39 @@ the scenarios (``lane-drop``, ``trucks``, ``obstacle-corner``) subclass it and a
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
-from cavshield.env.road import RingRoad, ring_length_from_density
-from cavshield.env.scenarios.freeway import INVARIANT_SLACK, DesiredSpeed, idm_equilibrium_speed, lower_into_invariant
+from cavshield.env.scenarios.freeway import (
+    INVARIANT_SLACK,
+    RingConfig,
+    check_finite,
+    check_non_negative,
+    check_sampler_arguments,
+    idm_equilibrium_speed,
+    lower_into_invariant,
+    own_lane_leaders,
+    place_by_permutation,
+)
 from cavshield.env.scenarios.obstacles import Obstacle, obstacle_fields, validate_obstacles
-from cavshield.env.state import LANE_WIDTH, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficState
-from cavshield.env.vehicles.idm import REFERENCE_LENGTH, IDMParams
+from cavshield.env.state import TrafficState
+from cavshield.env.vehicles.idm import REFERENCE_LENGTH
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.params import ShieldParams
 
 
 @dataclasses.dataclass(frozen=True)
-class TrafficConfig:
-    """Fields shared by the ring scenarios with obstacles / mixed vehicles; validated in ``__post_init__``."""
+class TrafficConfig(RingConfig):
+    """Fields shared by the ring scenarios with obstacles / mixed vehicles (:class:`RingConfig`, plus these)."""
 
-    n_vehicles: int = 30
-    """N, moving vehicles on the ring (CAVs + HDVs; obstacles are extra slots)."""
-    cav_ratio: float = 0.5
-    """CAVs / moving vehicles, in [0, 1]; n_cav = round(cav_ratio * N)."""
-    density: float = 0.3  # [vehicles / 10 m]
-    """ρ, moving vehicles per 10 m of road, all lanes together (DESIGN.md)."""
-    n_lanes: int = 3
-    """Number of lanes K."""
-    vehicle_length: float = VEHICLE_LENGTH  # [m]
-    """Footprint length of the cars."""
-    vehicle_width: float = VEHICLE_WIDTH  # [m]
-    """Footprint width of the cars (<= lane width)."""
-    lane_width: float = LANE_WIDTH  # [m]
-    """Lane width w."""
-    desired_speed: DesiredSpeed = DesiredSpeed()
-    """Distribution of the cars' desired speeds."""
-    jitter: float = 0.3  # []
-    """Random shift of each vehicle, as a fraction of the free space to its lane neighbours, in [0, 0.5)."""
-    speed_factor_low: float = 0.9  # []
-    """Initial speed is min(v0, v_eq, v_stop) times U(speed_factor_low, 1), speed_factor_low in (0, 1]."""
-    min_initial_headway: float = 2.0  # [m]
-    """Smallest bumper-to-bumper headway the placement may produce (validation of N, ρ, K)."""
     clearance: float = 150.0  # [m]
     """Free road kept at t = 0 upstream of every obstacle in its lane (module docstring)."""
     extra_obstacles: tuple[Obstacle, ...] = ()
     """Obstacles added to the scenario's own (tests, variants)."""
-    idm: IDMParams = IDMParams()
-    """IDM used for the equilibrium initial speeds."""
-    shield: ShieldParams = ShieldParams()
-    """Shield parameters whose invariant the initial CAV speeds satisfy (where the headway allows it)."""
 
     def __post_init__(self) -> None:
-        owner = type(self).__name__
-        for name in ("n_vehicles", "n_lanes"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{owner}.{name} must be an int >= 1, got {value!r}")
-        for name in (
-            "cav_ratio",
-            "density",
-            "vehicle_length",
-            "vehicle_width",
-            "lane_width",
-            "jitter",
-            "speed_factor_low",
-            "min_initial_headway",
-            "clearance",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
-        if not 0.0 <= self.cav_ratio <= 1.0:
-            raise ValueError(f"{owner}.cav_ratio must be in [0, 1], got {self.cav_ratio!r}")
-        for name in ("density", "vehicle_length", "vehicle_width", "lane_width"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{owner}.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.vehicle_width > self.lane_width:
-            raise ValueError(
-                f"{owner}.vehicle_width ({self.vehicle_width}) must not exceed lane_width ({self.lane_width})"
-            )
-        if not 0.0 <= self.jitter < 0.5:
-            raise ValueError(f"{owner}.jitter must be in [0, 0.5), got {self.jitter!r}")
-        if not 0.0 < self.speed_factor_low <= 1.0:
-            raise ValueError(f"{owner}.speed_factor_low must be in (0, 1], got {self.speed_factor_low!r}")
-        for name in ("min_initial_headway", "clearance"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{owner}.{name} must be >= 0, got {getattr(self, name)!r}")
-        if not isinstance(self.desired_speed, DesiredSpeed):
-            raise ValueError(f"{owner}.desired_speed must be a DesiredSpeed")
-        if not isinstance(self.idm, IDMParams) or not isinstance(self.shield, ShieldParams):
-            raise ValueError(f"{owner}.idm must be IDMParams and {owner}.shield ShieldParams")
+        super().__post_init__()
+        check_finite(self, "clearance")
+        check_non_negative(self, "clearance")
 
     def check_placement(self) -> None:
         """Raise ``ValueError`` unless the obstacles fit and every lane's spacing leaves ``min_initial_headway``.
@@ -137,21 +82,6 @@ class TrafficConfig:
             )
 
     # ----- derived -------------------------------------------------------------------------------
-    @property
-    def road_length(self) -> float:
-        """Ring length [m] = 10 N / ρ (N moving vehicles)."""
-        return ring_length_from_density(self.n_vehicles, self.density)
-
-    @property
-    def road(self) -> RingRoad:
-        """The road map (straight ring unless a scenario says otherwise)."""
-        return RingRoad.straight(self.road_length, self.n_lanes, self.lane_width)
-
-    @property
-    def n_cav(self) -> int:
-        """Number of CAVs = round(cav_ratio * N)."""
-        return int(round(self.cav_ratio * self.n_vehicles))
-
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
         """Every obstacle of the scenario (its own, then ``extra_obstacles``)."""
@@ -245,10 +175,7 @@ def lane_counts(free_length: np.ndarray, n_vehicles: int) -> np.ndarray:
 
 def sample_traffic(config: TrafficConfig, batch_size: int, rng: np.random.Generator) -> TrafficState:
     """Sample ``batch_size`` initial states of ``config`` (module docstring); ``n_slots`` slots each."""
-    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
-        raise ValueError(f"initial_state: batch_size must be an int >= 1, got {batch_size!r}")
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError("initial_state: rng must be a numpy.random.Generator")
+    check_sampler_arguments(batch_size, rng)
     b, n, k_lanes = int(batch_size), config.n_vehicles, config.n_lanes
     ring = config.road_length
     length, width, desired = config.vehicle_properties(b, rng)
@@ -287,11 +214,7 @@ def sample_traffic(config: TrafficConfig, batch_size: int, rng: np.random.Genera
         ranked = np.concatenate([np.broadcast_to(slots, (b, len(slots))), rest], axis=1)
         perm = np.empty((b, n), dtype=np.int64)
         np.put_along_axis(perm, order, ranked, axis=1)
-    s = np.empty((b, n))
-    lane = np.empty((b, n), dtype=np.int64)
-    np.put_along_axis(s, perm, s_pos, axis=1)
-    np.put_along_axis(lane, perm, lane_pos, axis=1)
-    s = np.where(s >= ring, s - ring, s)
+    s, lane = place_by_permutation(s_pos, lane_pos, perm, ring)
 
     # Obstacle slots after the moving vehicles.
     obstacles = config.obstacles
@@ -328,12 +251,9 @@ def sample_traffic(config: TrafficConfig, batch_size: int, rng: np.random.Genera
         is_obstacle=is_obstacle,
     )
 
-    from cavshield.env.neighbours import find_neighbours, gather  # local: keeps the module import light
+    from cavshield.env.neighbours import gather  # local: keeps the module import light
 
-    nb = find_neighbours(state, k_lanes)
-    lane_col = state.lane[..., None]
-    leader = np.take_along_axis(nb.leader_index, lane_col, -1)[..., 0]
-    gap = np.take_along_axis(nb.leader_gap, lane_col, -1)[..., 0]
+    leader, gap = own_lane_leaders(state, k_lanes)
     finite_gap = np.maximum(np.where(np.isfinite(gap), gap, ring), 0.0)
     v_eq = idm_equilibrium_speed(finite_gap, state.desired_speed, REFERENCE_LENGTH, config.idm)
     behind_obstacle = gather(is_obstacle, leader, False)
