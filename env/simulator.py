@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.compiled import backend_of, compile_kernel, resolve_backend
 from cavshield.env.neighbours import Neighbours, find_neighbours
 from cavshield.env.safety.collision import detect_collisions
 from cavshield.env.safety.hook import ShieldHook, ShieldOutput
@@ -251,12 +251,8 @@ def occupied_lane_idm(
 
     ``backend``: ``"numba"`` (compiled loop, bit-identical), ``"numpy"`` or None (numba when installed).
     """
-    backend = DEFAULT_BACKEND if backend is None else backend
-    if backend not in ("numba", "numpy"):
-        raise ValueError(f"occupied_lane_idm: backend must be 'numba' or 'numpy', got {backend!r}")
+    backend = resolve_backend("occupied_lane_idm", backend, _idm_kernel)
     if backend == "numba":
-        if _idm_kernel is None:
-            raise ValueError("occupied_lane_idm: backend 'numba' requested but numba is not installed")
         out = np.empty(state.shape)
         _idm_kernel(
             state.speed,

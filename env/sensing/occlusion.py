@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.compiled import backend_of, compile_kernel, resolve_backend
 
 
 @dataclasses.dataclass(frozen=True)
@@ -358,13 +358,9 @@ def visible_distance(
     """
     s0, d0, dk = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (s0, d0, dk)))
     shape = s0.shape
-    backend = DEFAULT_BACKEND if backend is None else backend
-    if backend not in ("numba", "numpy"):
-        raise ValueError(f"visible_distance: backend must be 'numba' or 'numpy', got {backend!r}")
+    backend = resolve_backend("visible_distance", backend, _numba_visibility)
     flat = [np.ascontiguousarray(x.reshape(-1)) for x in (s0, d0, dk)]
     if backend == "numba":
-        if _numba_visibility is None:
-            raise ValueError("visible_distance: backend 'numba' requested but numba is not installed")
         out = np.empty(flat[0].shape[0])
         _numba_visibility(
             *flat,

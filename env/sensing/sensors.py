@@ -61,7 +61,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.env.compiled import backend_of, compile_kernel
+from cavshield.env.compiled import backend_of, compile_kernel, resolve_backend
 from cavshield.env.neighbours import Neighbours
 from cavshield.env.state import TrafficState
 
@@ -169,13 +169,11 @@ class SensorConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class Detections:
-    """Detections of ``E`` egos (the first ``E`` vehicle slots), ``S = N_SLOTS`` slots each.
+class VisionArrays:
+    """Per-slot vision of :class:`Detections` (an ego's own) and :class:`cavshield.env.sensing.v2v.SharedVision`.
 
-    Array fields are ``(B, E, S)``:
+    Array fields, one entry per (…, slot), zero where ``present`` is False:
         present: bool, a vehicle is detected in the slot (use it as the mask of every other field).
-        index: int64, ground-truth slot of the detected vehicle (``-1`` if none). Bookkeeping for the
-            V2V oracle, the shield audit and tests; never part of an agent's observation.
         lane: int64, absolute lane index of the slot (``ego lane + SLOT_LANE_OFFSET``).
         distance: float64, centre-to-centre Euclidean distance. [m]
         alpha: float64, observation angle. [rad]
@@ -189,7 +187,6 @@ class Detections:
     """
 
     present: np.ndarray
-    index: np.ndarray
     lane: np.ndarray
     distance: np.ndarray
     alpha: np.ndarray
@@ -200,6 +197,18 @@ class Detections:
     distance_error_bound: Any = 0.0
     angle_error_bound: Any = 0.0
     speed_error_bound: Any = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Detections(VisionArrays):
+    """Detections of ``E`` egos (the first ``E`` vehicle slots), ``S = N_SLOTS`` slots each.
+
+    The :class:`VisionArrays` fields are ``(B, E, S)``, relative to the ego; and (keyword only):
+        index: int64 ``(B, E, S)``, ground-truth slot of the detected vehicle (``-1`` if none). Bookkeeping
+            for the V2V oracle, the shield audit and tests; never part of an agent's observation.
+    """
+
+    index: np.ndarray = dataclasses.field(kw_only=True)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -444,12 +453,8 @@ def detections_from_neighbours(
         )
     if lateral_speed is not None and np.shape(lateral_speed) != state.shape:
         raise ValueError(f"detections_from_neighbours: lateral_speed must have shape {state.shape}")
-    backend = DEFAULT_BACKEND if backend is None else backend
-    if backend not in ("numba", "numpy"):
-        raise ValueError(f"detections_from_neighbours: backend must be 'numba' or 'numpy', got {backend!r}")
+    backend = resolve_backend("detections_from_neighbours", backend, _numba_geometry)
     if backend == "numba":
-        if _numba_geometry is None:
-            raise ValueError("detections_from_neighbours: backend 'numba' requested but numba is not installed")
         return _detections_numba(state, neighbours, n_egos, road, lateral_speed)
     # Flat indexing (np.take on raveled arrays) is several times cheaper than 2-D fancy indexing.
     rows, row_base = _flat_rows(batch, n_vehicles, n_egos)  # (B, E, 1): flat ego slot, flat row start

@@ -52,6 +52,7 @@ from cavshield.env.sensing.sensors import (
     N_SLOTS,
     Detections,
     SensorConfig,
+    VisionArrays,
     ahead_candidates,
     apply_range,
     perturb,
@@ -159,25 +160,14 @@ class OracleFeatures:
 
 
 @dataclasses.dataclass(frozen=True)
-class SharedVision:
+class SharedVision(VisionArrays):
     """Detections received from the senders; array fields ``(B, C, N_SENDERS, N_SLOTS)``.
 
-    Same meaning as :class:`cavshield.env.sensing.sensors.Detections` but *relative to the sender* (``distance``,
-    ``alpha``, ``rotation``, ``rel_speed``, ``gap``, ``arc_offset``) and as sent (``age`` steps ago).
-    ``lane`` is the absolute lane index. Zero where ``present`` is False.
+    The fields of :class:`cavshield.env.sensing.sensors.VisionArrays` (as in
+    :class:`cavshield.env.sensing.sensors.Detections`) but *relative to the sender* (``distance``, ``alpha``,
+    ``rotation``, ``rel_speed``, ``gap``, ``arc_offset``) and as sent (``age`` steps ago). ``lane`` is the
+    absolute lane index. Zero where ``present`` is False.
     """
-
-    present: np.ndarray
-    lane: np.ndarray
-    distance: np.ndarray
-    alpha: np.ndarray
-    rotation: np.ndarray
-    rel_speed: np.ndarray
-    gap: np.ndarray
-    arc_offset: np.ndarray
-    distance_error_bound: Any = 0.0
-    angle_error_bound: Any = 0.0
-    speed_error_bound: Any = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
