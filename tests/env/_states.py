@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from hypothesis import strategies as st
 
@@ -62,6 +64,32 @@ def freeze(state: TrafficState) -> TrafficState:
     for name in state.__dataclass_fields__:
         getattr(state, name).flags.writeable = False
     return state
+
+
+def assert_backends_agree(start: TrafficState, config, steps: int, info_fields: tuple[str, ...]) -> list:
+    """Run ``steps`` unshielded steps with random proposals (same seeds) on ``backend="numba"`` and ``"numpy"``.
+
+    Asserts that every state field and every info field named in ``info_fields`` is bit-identical at every
+    step, and returns the numba run's ``[(state, info), ...]`` for further checks.
+    """
+    from cavshield.env.safety.hook import Unshielded
+    from cavshield.env.simulator import step
+
+    runs = {}
+    for backend in ("numba", "numpy"):
+        rng, proposals = np.random.default_rng(1), np.random.default_rng(2)
+        state, trace = start, []
+        for _ in range(steps):
+            proposed = proposals.integers(0, 3, size=state.shape)
+            state, info = step(freeze(state), proposed, config, rng, Unshielded(), backend=backend)
+            trace.append((state, info))
+        runs[backend] = trace
+    for (sa, ia), (sb, ib) in zip(runs["numba"], runs["numpy"]):
+        for field in dataclasses.fields(sa):
+            np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name), err_msg=field.name)
+        for name in info_fields:
+            np.testing.assert_array_equal(getattr(ia, name), getattr(ib, name), err_msg=name)
+    return runs["numba"]
 
 
 @st.composite

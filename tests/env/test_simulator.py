@@ -12,7 +12,7 @@ from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.actions import Behaviour
 from tests.env._highway import add_vehicle, highway_road
-from tests.env._states import freeze, make_state
+from tests.env._states import assert_backends_agree, freeze, make_state
 
 KL, CL, CR, ES = (int(b) for b in Behaviour)
 
@@ -249,29 +249,16 @@ def test_backends_give_identical_runs(density):
         pytest.skip("numba not installed: only the numpy path exists")
     config = SimConfig(hard_brake_rate=0.2)
     start = initial_state(FreewayConfig(density=density), 6, np.random.default_rng(9))
-    runs = {}
-    for backend in ("numba", "numpy"):
-        rng, proposals = np.random.default_rng(1), np.random.default_rng(2)
-        state, trace = start, []
-        for _ in range(120):
-            proposed = proposals.integers(0, 3, size=state.shape)
-            state, info = step(freeze(state), proposed, config, rng, Unshielded(), backend=backend)
-            trace.append((state, info))
-        runs[backend] = trace
-    started = 0
-    for (sa, ia), (sb, ib) in zip(runs["numba"], runs["numpy"]):
-        for field in dataclasses.fields(sa):
-            np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name), err_msg=field.name)
-        for name in (
-            "behaviour",
-            "accel",
-            "collision",
-            "at_fault",
-            "lane_change_started",
-            "lane_change_completed",
-            "hard_braking",
-            "realised_accel",
-        ):
-            np.testing.assert_array_equal(getattr(ia, name), getattr(ib, name), err_msg=name)
-        started += int(ia.lane_change_started.sum())
+    info_fields = (
+        "behaviour",
+        "accel",
+        "collision",
+        "at_fault",
+        "lane_change_started",
+        "lane_change_completed",
+        "hard_braking",
+        "realised_accel",
+    )
+    trace = assert_backends_agree(start, config, 120, info_fields)
+    started = sum(int(info.lane_change_started.sum()) for _, info in trace)
     assert started > 0

@@ -22,7 +22,7 @@ from cavshield.env.vehicles.idm import IDMParams, idm_acceleration
 from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.params import ShieldParams
-from tests.env._states import freeze, make_state, random_states
+from tests.env._states import assert_backends_agree, freeze, make_state, random_states
 from tests.env.test_neighbours import brute_force
 
 KL, CL, CR, ES = (int(b) for b in Behaviour)
@@ -271,24 +271,9 @@ def test_backends_give_identical_runs_with_obstacles(name):
     changes, closures, trucks, hard braking, random proposals)."""
     config = registry.make_config(name)
     start = registry.initial_state(config, 3, np.random.default_rng(11))
-    runs = {}
-    for backend in ("numba", "numpy"):
-        rng, proposals = np.random.default_rng(1), np.random.default_rng(2)
-        state, trace = start, []
-        for _ in range(150):
-            proposed = proposals.integers(0, 3, size=state.shape)
-            state, info = step(
-                freeze(state), proposed, SimConfig(hard_brake_rate=0.1), rng, Unshielded(), backend=backend
-            )
-            trace.append((state, info))
-        runs[backend] = trace
-    changes = 0
-    for (sa, ia), (sb, ib) in zip(runs["numba"], runs["numpy"]):
-        for field in dataclasses.fields(sa):
-            np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name), err_msg=field.name)
-        for key in ("behaviour", "accel", "collision", "at_fault", "lane_change_started"):
-            np.testing.assert_array_equal(getattr(ia, key), getattr(ib, key), err_msg=key)
-        changes += int(ia.lane_change_started[~sa.is_cav].sum())
+    info_fields = ("behaviour", "accel", "collision", "at_fault", "lane_change_started")
+    trace = assert_backends_agree(start, SimConfig(hard_brake_rate=0.1), 150, info_fields)
+    changes = sum(int(info.lane_change_started[~state.is_cav].sum()) for state, info in trace)
     assert changes > 0  # MOBIL decided something
 
 
