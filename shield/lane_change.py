@@ -128,6 +128,35 @@ def is_safe_cut_in_shielded(
     )
 
 
+def follower_rule_holds(
+    follower_gap: Any,
+    speed_ego: Any,
+    speed_follower: Any,
+    shielded: Any,
+    params: ShieldParams,
+    ops: Ops = NUMPY,
+    margin: Any = 0,
+) -> Any:
+    """Rule 2 as Φ applies it to one target-lane follower: the RSS cut-in rule, or rule 2' for a shielded one.
+
+    ``is_safe_cut_in(...) or (shielded and params.shielded_followers and is_safe_cut_in_shielded(...))``,
+    both with ``margin``. ``shielded``: the follower is a CAV running this shield with the same parameters
+    (``ShieldInput.follower_shielded``; a bool, array or back-end boolean, or None: not shielded). Worst
+    case: the lowest gap, the follower's highest speed and the ego's lowest speed (L10, L15). One definition
+    for :func:`cavshield.shield.mapping.cut_in_rule` and the lane-change planner's follower term
+    (:func:`cavshield.shield.lane_change_plan.plan_passes_per_step`), so both accept the same cut-ins.
+
+    >>> p = ShieldParams()  # 20 m/s both, 30 m behind: the RSS rule needs 72.8 m, rule 2' 21.5 m
+    >>> bool(follower_rule_holds(30.0, 20.0, 20.0, False, p)), bool(follower_rule_holds(30.0, 20.0, 20.0, True, p))
+    (False, True)
+    """
+    holds = is_safe_cut_in(follower_gap, speed_ego, speed_follower, params, ops, margin)
+    if shielded is None or not params.shielded_followers:
+        return holds
+    shielded_ok = is_safe_cut_in_shielded(follower_gap, speed_ego, speed_follower, params, ops, margin)
+    return ops.or_(holds, ops.and_(shielded, shielded_ok))
+
+
 def lane_change_leader_safe(
     gap: Any,
     speed_ego: Any,

@@ -4,7 +4,7 @@ The fixed-profile rule (rule 1, :func:`cavshield.shield.lane_change.lane_change_
 change only if braking at ``-b_normal`` for the whole manoeuvre stays safe when every leader brakes at
 b_other *from now on*: the change must complete without ES under the worst case. Safety itself needs less:
 the shield re-checks the executed acceleration at every control step against fresh measurements and
-falls back to ES (its lemma is not written yet). This module plans the change for a proposal that rule 1 refuses:
+falls back to ES (Lemma L17). This module plans the change for a proposal that rule 1 refuses:
 
 **Prediction** (the planning assumption; :class:`PlanConfig`): over the manoeuvre each leader decelerates at
 most ``planning_brake`` (lower bounds of its reachable set under ``[-planning_brake, a_other_max]``):
@@ -20,11 +20,17 @@ satisfies, for every step k::
     -b_normal <= a_k <= a_max,   |a_k - a_{k-1}| <= jerk_max ε                      (normal range, jerk)
     is_safe_distance(g_L(t_k) - s_k, v_k, v_L(t_k), a_k, ρ)     source and target leader, k < N
     invariant_holds(g_T(t_N) - s_N, v_N, v_T(t_N))                   target leader at the end
-    is_safe_cut_in(g_f + s_k - x_f(t_k), v_k, v_f(t_k))              target follower, k <= N
+    follower_rule_holds(g_f + s'_k - x_f(t_k), v'_k, v_f(t_k))       target follower, k <= N
 
 where each leader's future beyond ``t_k`` is still its worst case (braking at b_other): a plan that passes
 never needs ES while the leaders decelerate no harder than ``planning_brake``. With ``planning_brake =
 b_other`` and no follower term this is the rule-1 certificate (braking throughout passes where rule 1 does).
+The follower term is Φ's rule 2 itself (:func:`cavshield.shield.lane_change.follower_rule_holds`): the RSS
+cut-in rule, or rule 2' (the follower's own KL predicate at a_max, Lemma L16) where the follower is a
+shielded CAV (``Neighbours.follower_shielded``) and ``ShieldParams.shielded_followers`` is on; ``s'_k, v'_k``
+roll the plan out from the low end of the ego's speed box (``Neighbours.ego_speed_lo``, own-speed error
+L15), the follower's worst case. At k = 0 it is exactly the rule-2 check that Φ skips for a planned change
+(Φ's refusal reason was rule 1, which the plan replaces).
 
 **Planner** (:class:`LaneChangePlanner`): a QP over the longitudinal accelerations (convex for the fixed
 lane timing), solved by OSQP: cost ``Σ w_track (a_k - a_des)^2 + w_jerk (a_k - a_{k-1})^2``; the leader
@@ -35,9 +41,12 @@ re-centres both on the first solution. Candidates that fail the per-step check a
 constant desired acceleration and braking at ``-b_normal`` are tried last. Only an accepted plan counts.
 
 **Commitment** (:func:`committed_acceleration`): during the change the CAV executes the planned ``a_k``
-when it passes the shield's re-check on the *fresh* inputs (normal range, ``is_safe_distance`` with
-``numeric_margin`` against the leaders of both lanes, their worst case b_other); otherwise Φ's own
-running-change decision stands (the envelope clip, or ES). numpy at import; OSQP and scipy inside
+when it passes the shield's re-check on the *fresh* inputs (:func:`commitment_step_safe`: normal range,
+``is_safe_distance`` with ``numeric_margin`` against the leaders of both lanes, their worst case b_other);
+otherwise Φ's own running-change decision stands (the envelope clip, or ES). Lemma L17 (``proofs/``): a
+plan that passes the per-step check starts inside the invariant w.r.t. both lanes' leaders, and each
+committed step, executed or replaced by Φ's decision, keeps it (ES at any step as the fallback); NC10: the
+plan executed without the re-check leaves it. numpy at import; OSQP and scipy inside
 :class:`LaneChangePlanner` only.
 """
 
@@ -48,11 +57,17 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.shield.lane_change import is_safe_cut_in
+from cavshield.shield.lane_change import follower_rule_holds
 from cavshield.shield.mpc_problem import lane_change_steps, rollout
+from cavshield.shield.ops import NUMPY, Ops
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import braking_travel
-from cavshield.shield.safe_distance import distance_accelerate_then_brake, invariant_holds, is_safe_distance
+from cavshield.shield.safe_distance import (
+    distance_accelerate_then_brake,
+    ego_distance_to_standstill,
+    invariant_holds,
+    is_safe_distance,
+)
 
 #: OSQP's "no bound".
 _NO_BOUND = 1e20
@@ -102,6 +117,10 @@ class Neighbours:
         source_gap, source_speed: the source lane's leader, lowest gap and speed. [m, m/s]
         target_gap, target_speed: the target lane's leader, lowest gap and speed. [m, m/s]
         follower_gap, follower_speed: the target lane's follower, lowest gap and *highest* speed. [m, m/s]
+        follower_shielded: the follower is a CAV running this shield with the same parameters: rule 2' may
+            replace the RSS cut-in rule (:func:`cavshield.shield.lane_change.follower_rule_holds`).
+        ego_speed_lo: the low end of the ego's speed box (own-speed error), the follower term's worst case;
+            None: the ego's speed is exact. [m/s]
     """
 
     source_gap: float
@@ -110,6 +129,8 @@ class Neighbours:
     target_speed: float
     follower_gap: float = np.inf
     follower_speed: float = 0.0
+    follower_shielded: bool = False
+    ego_speed_lo: float | None = None
 
 
 def predicted_leader(gap: float, speed: float, t: np.ndarray, brake: float) -> tuple[np.ndarray, np.ndarray]:
@@ -161,8 +182,14 @@ def plan_passes_per_step(
     if not np.isposinf(nb.follower_gap):
         if not (np.isfinite(nb.follower_gap) and np.isfinite(nb.follower_speed) and nb.follower_speed >= 0):
             return False
+        s_lo, v_lo = s, v
+        if nb.ego_speed_lo is not None:
+            if not (np.isfinite(nb.ego_speed_lo) and 0 <= nb.ego_speed_lo <= speed):
+                return False
+            s_lo, v_lo = rollout(float(nb.ego_speed_lo), accel, dt)
         x_f, w_f = predicted_follower(nb.follower_speed, t, config.follower_accel)
-        if not np.all(is_safe_cut_in(nb.follower_gap + s - x_f, v, w_f, params, margin=m)):
+        gap_f = nb.follower_gap + s_lo - x_f
+        if not np.all(follower_rule_holds(gap_f, v_lo, w_f, bool(nb.follower_shielded), params, margin=m)):
             return False
     return True
 
@@ -252,14 +279,21 @@ class LaneChangePlanner:
             hi.append([stop - p.min_headway - c.backoff - const])
         if not np.isposinf(nb.follower_gap):
             x_f, w_f = predicted_follower(nb.follower_speed, t, c.follower_accel)
-            d_f = distance_accelerate_then_brake(w_f, p.accel_other_max, p.follower_response_time, p.follower_brake)
-            need = x_f - nb.follower_gap + p.follower_min_headway + c.backoff  # s_k >= need (+ the RSS term)
+            if nb.follower_shielded and p.shielded_followers:  # rule 2': the follower's KL predicate at a_max
+                headway, b_cut = p.min_headway, b_o
+                d_f = ego_distance_to_standstill(w_f, p.accel_max, p.response_time, p)
+            else:  # the RSS cut-in rule
+                headway, b_cut = p.follower_min_headway, b_e
+                d_f = distance_accelerate_then_brake(w_f, p.accel_other_max, p.follower_response_time, p.follower_brake)
+            v_f0 = v0 if nb.ego_speed_lo is None else min(float(nb.ego_speed_lo), v0)  # the ego's lowest speed
+            v_bar = np.maximum(v_ref - (v0 - v_f0), 0.0)
+            need = x_f - nb.follower_gap + headway + c.backoff  # s_k >= need (+ the distance term)
             rows.append(self._su)
-            lo.append(need - v0 * self._s0)
+            lo.append(need - v_f0 * self._s0)
             hi.append(np.full(n + 1, _NO_BOUND))
-            # s_k + (2 v̄ v_k - v̄^2)/(2 b_e) >= need + d_f  (tangent of v_k^2 at v̄: a lower bound)
-            rows.append(self._su + (v_ref / b_e)[:, None] * self._vu)
-            const = v0 * self._s0 + (2 * v_ref * v0 - v_ref * v_ref) / (2 * b_e)
+            # s_k + (2 v̄ v_k - v̄^2)/(2 b) >= need + d_f  (tangent of v_k^2 at v̄: a lower bound)
+            rows.append(self._su + (v_bar / b_cut)[:, None] * self._vu)
+            const = v_f0 * self._s0 + (2 * v_bar * v_f0 - v_bar * v_bar) / (2 * b_cut)
             lo.append(need + d_f - const)
             hi.append(np.full(n + 1, _NO_BOUND))
         return np.vstack(rows), np.concatenate(lo), np.concatenate(hi)
@@ -335,15 +369,33 @@ class LaneChangePlanner:
         return RefusedPlanner(self)
 
 
+def _row_speed_lo(rows: Any, i: int) -> float | None:
+    """The low end of ego ``i``'s speed box (``_Rows.speed_lo``), None without own-speed error."""
+    if getattr(rows, "speed_lo", None) is None:
+        return None
+    return float(np.asarray(rows.speed_lo, dtype=np.float64).reshape(-1)[i])
+
+
+def _row_shielded(rows: Any, i: int) -> np.ndarray:
+    """bool ``(2,)``: ego ``i``'s left / right followers are shielded CAVs (``_Rows.follower_shielded``)."""
+    if getattr(rows, "follower_shielded", None) is None:
+        return np.zeros(2, dtype=bool)
+    return np.asarray(rows.follower_shielded, dtype=bool).reshape(-1, 2)[i]
+
+
 def row_key(rows: Any, i: int, action: int) -> bytes:
-    """Key of ego ``i`` (flat index) of worst-case rows ``rows`` for ``action``: speed, desired acceleration,
-    every role's gap and speeds (the plan is a function of them)."""
+    """Key of ego ``i`` (flat index) of worst-case rows ``rows`` for ``action``: speed (and its low end),
+    desired acceleration, every role's gap and speeds, which followers are shielded (the plan and its
+    acceptance are a function of them)."""
+    speed_lo = _row_speed_lo(rows, i)
     parts = [
         np.asarray(rows.speed, dtype=np.float64).reshape(-1)[i : i + 1],
+        np.array([np.nan if speed_lo is None else speed_lo]),
         np.asarray(rows.desired, dtype=np.float64).reshape(-1)[i : i + 1],
         np.asarray(rows.gap, dtype=np.float64).reshape(-1, 5)[i],
         np.asarray(rows.leader_speed, dtype=np.float64).reshape(-1, 5)[i],
         np.asarray(rows.follower_speed, dtype=np.float64).reshape(-1, 5)[i],
+        _row_shielded(rows, i).astype(np.float64),
         np.array([float(action)]),
     ]
     return np.concatenate(parts).tobytes()
@@ -356,7 +408,14 @@ def row_neighbours(rows: Any, i: int, action: int) -> Neighbours:
     v_hi = np.asarray(rows.follower_speed, dtype=np.float64).reshape(-1, 5)[i]
     lead, follow = (1, 3) if action == 1 else (2, 4)
     return Neighbours(
-        float(gap[0]), float(v_lo[0]), float(gap[lead]), float(v_lo[lead]), float(gap[follow]), float(v_hi[follow])
+        float(gap[0]),
+        float(v_lo[0]),
+        float(gap[lead]),
+        float(v_lo[lead]),
+        float(gap[follow]),
+        float(v_hi[follow]),
+        follower_shielded=bool(_row_shielded(rows, i)[follow - 3]),
+        ego_speed_lo=_row_speed_lo(rows, i),
     )
 
 
@@ -374,7 +433,8 @@ class RefusedPlanner:
         self.accepted = 0
         """Plans accepted (diagnostics)."""
         self.calls_cut_in_ok = 0
-        """Refused proposals that pass the RSS cut-in rule at the start (no plan can help the others)."""
+        """Refused proposals that pass rule 2 at the start (the RSS cut-in rule, or rule 2' for a shielded
+        follower: :func:`cavshield.shield.lane_change.follower_rule_holds`); no plan can help the others."""
         self.accepted_cut_in_ok = 0
         """Plans accepted among those."""
 
@@ -393,8 +453,16 @@ class RefusedPlanner:
                 continue
             self.calls += 1
             nb = row_neighbours(rows, int(i), action)
+            v_lo = speed[i] if nb.ego_speed_lo is None else nb.ego_speed_lo
             cut_in_ok = np.isposinf(nb.follower_gap) or bool(
-                is_safe_cut_in(nb.follower_gap, speed[i], nb.follower_speed, self.planner.params)
+                follower_rule_holds(
+                    nb.follower_gap,
+                    v_lo,
+                    nb.follower_speed,
+                    nb.follower_shielded,
+                    self.planner.params,
+                    margin=self.planner.params.numeric_margin,
+                )
             )
             self.calls_cut_in_ok += int(cut_in_ok)
             plan = self.planner.plan(float(speed[i]), float(desired[i]), nb)
@@ -406,6 +474,28 @@ class RefusedPlanner:
         return out
 
 
+def commitment_step_safe(
+    gap: Any, speed: Any, leader_speed: Any, planned: Any, params: ShieldParams, ops: Ops = NUMPY
+) -> Any:
+    """The re-check of one committed plan step w.r.t. one leader, on fresh inputs (boolean).
+
+    ``-b_normal <= a_k <= a_max`` and ``is_safe_distance(g, v_e, v_l, a_k, ρ, margin=numeric_margin)`` (the
+    leader's worst case b_other): the planned acceleration is admissible now, exactly as Φ's own acceptance
+    of an action of A. :func:`committed_acceleration` applies it to the leader of each occupied lane; the
+    proofs (L17) call it with the symbolic back-end.
+
+    Args:
+        gap: lowest headway to the leader. [m]
+        speed: ego speed (the top of its box). [m/s]
+        leader_speed: the leader's lowest speed. [m/s]
+        planned: the plan's acceleration for this step. [m/s^2]
+    """
+    normal = ops.and_(planned >= 0 * planned - params.brake_normal, planned <= 0 * planned + params.accel_max)
+    rho = 0 * planned + params.response_time
+    safe = is_safe_distance(gap, speed, leader_speed, planned, rho, params, ops, params.numeric_margin)
+    return ops.and_(normal, safe)
+
+
 def committed_acceleration(
     speed: np.ndarray,
     leader_gap: np.ndarray,
@@ -415,9 +505,10 @@ def committed_acceleration(
 ) -> np.ndarray:
     """Whether each committed plan step passes the shield's re-check on fresh inputs (bool ``S``).
 
-    ``-b_normal <= a_k <= a_max`` and ``is_safe_distance(g_i, v_e, v_li, a_k, ρ)`` with ``numeric_margin``
-    against the leader of each occupied lane (source and target; worst case b_other). Where it passes the
-    CAV executes ``a_k``; elsewhere Φ's running-change decision stands (clip or ES).
+    :func:`commitment_step_safe` (``-b_normal <= a_k <= a_max`` and ``is_safe_distance(g_i, v_e, v_li, a_k, ρ)``
+    with ``numeric_margin``) against the leader of each occupied lane (source and target; worst case
+    b_other); absent leaders (+inf gap) are skipped. Where it passes the CAV executes ``a_k``; elsewhere Φ's
+    running-change decision stands (clip or ES).
 
     Args:
         speed: ``S`` ego speeds. [m/s]
@@ -427,15 +518,10 @@ def committed_acceleration(
     """
     present = np.isfinite(leader_gap)
     gap = np.where(present, leader_gap, 1e9)
+    planned = np.asarray(planned, dtype=np.float64)
     with np.errstate(invalid="ignore", over="ignore"):
-        safe = is_safe_distance(
-            gap,
-            speed[..., None],
-            np.where(present, leader_speed, 0.0),
-            planned[..., None],
-            params.response_time,
-            params,
-            margin=params.numeric_margin,
+        safe = commitment_step_safe(
+            gap, speed[..., None], np.where(present, leader_speed, 0.0), planned[..., None], params
         )
     normal = (planned >= -params.brake_normal) & (planned <= params.accel_max) & np.isfinite(planned)
     return np.asarray(np.all(safe | ~present, axis=-1) & normal & np.isfinite(speed))

@@ -78,7 +78,7 @@ import numpy as np
 
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
 from cavshield.shield.emergency import ACCEL_MARGIN, emergency_acceleration, normal_range_acceleration
-from cavshield.shield.lane_change import is_safe_cut_in, is_safe_cut_in_shielded
+from cavshield.shield.lane_change import follower_rule_holds
 from cavshield.shield.ops import NUMPY
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.reachability import Box
@@ -612,14 +612,15 @@ def cut_in_rule(rows: _Rows, params: ShieldParams) -> np.ndarray:
     gap = np.where(present, rows.gap[..., 3:], _ABSENT_GAP)
     speed = rows.speed if rows.speed_lo is None else rows.speed_lo
     with np.errstate(invalid="ignore", over="ignore"):
-        holds = is_safe_cut_in(
-            gap, speed[..., None], rows.follower_speed[..., 3:], params, NUMPY, params.numeric_margin
+        holds = follower_rule_holds(
+            gap,
+            speed[..., None],
+            rows.follower_speed[..., 3:],
+            rows.follower_shielded,
+            params,
+            NUMPY,
+            params.numeric_margin,
         )
-        if rows.follower_shielded is not None and params.shielded_followers:
-            shielded = is_safe_cut_in_shielded(
-                gap, speed[..., None], rows.follower_speed[..., 3:], params, NUMPY, params.numeric_margin
-            )
-            holds = holds | (rows.follower_shielded & shielded)
     return np.asarray(holds | ~present)
 
 
@@ -768,7 +769,9 @@ def plan_refused_lane_changes(
     """Rule 1': a proposed CL / CR that only rule 1 refused (reason ``LANE_CHANGE_LEADER``, a new change) is
     safe if ``planner`` finds a plan that passes the per-step check
     (:func:`cavshield.shield.lane_change_plan.plan_passes_per_step`; executed as a commitment, re-checked at
-    every step, ES as the fallback: Lemma L14).
+    every step, ES as the fallback: Lemma L17). Φ's rule 2 is not evaluated for such a proposal (its reason
+    is rule 1's); the per-step check contains it at step 0, through the same
+    :func:`cavshield.shield.lane_change.follower_rule_holds` (rule 2' for a shielded CAV follower included).
 
     Returns:
         ``(reason, planned)``: a new reason array with 0 where a plan was accepted, and bool ``S`` planned.

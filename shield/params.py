@@ -70,7 +70,7 @@ class ShieldParams:
     """Skip the side conditions (only for planted-bug verification runs)."""
     lane_change_plans: bool = False
     """Plan the lane changes that rule 1 refuses (:mod:`cavshield.shield.lane_change_plan`): a plan that passes
-    the per-step check is executed as a commitment, re-checked every step, ES as the fallback (its lemma is not written yet).
+    the per-step check is executed as a commitment, re-checked every step, ES as the fallback (Lemma L17).
     Off by default: it trades the rule-1 guarantee "no ES during a change, whatever the leaders do" for
     more lane changes (safety is unchanged; the batched fast path never calls the planner when off)."""
     actuation_delay: float = 0.0  # [s]

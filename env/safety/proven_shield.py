@@ -558,6 +558,7 @@ def audit_executed_actions(
         from cavshield.shield.lane_change_plan import Neighbours, plan_passes_per_step
 
         rule1_all = rule1_all.copy()
+        follower_cav = shielded_followers(state_before, index) if params.shielded_followers else None
         for b, i in zip(*np.nonzero(planned[0] & new_change)):
             lead, follow = (1, 3) if behaviour[b, i] == _CL else (2, 4)
             nb = Neighbours(
@@ -567,6 +568,7 @@ def audit_executed_actions(
                 float(speed[b, i, lead]),
                 float(gap[b, i, follow]),
                 float(speed[b, i, follow]),
+                follower_shielded=follower_cav is not None and bool(follower_cav[b, i, follow]),
             )
             rule1_all[b, i] = plan_passes_per_step(planned[1][b, i], float(v_e[b, i]), nb, params)
     change_ok = ~new_change | (lane_ok & rule1_all & rule2_used)

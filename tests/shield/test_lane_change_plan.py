@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.lane_change import lane_change_leader_safe
+from cavshield.shield.lane_change import follower_rule_holds, lane_change_leader_safe
 from cavshield.shield.lane_change_plan import (
     LaneChangePlanner,
     Neighbours,
     PlanConfig,
+    commitment_step_safe,
     committed_acceleration,
     plan_passes_per_step,
 )
@@ -133,3 +136,80 @@ def test_committed_acceleration_recheck():
     v_l = np.array([[30.0, 0.0], [10.0, 0.0]])
     ok = committed_acceleration(speed, gap, v_l, np.array([-1.0, -1.0]), P)
     assert ok.tolist() == [True, False]
+
+
+def _cut_in_case() -> tuple[np.ndarray, Neighbours]:
+    """20 m/s, a free road ahead and a follower 30 m behind at 20 m/s: the RSS rule needs 72.8 m, rule 2'
+    21.5 m (``follower_rule_holds``' doctest), so cruising passes the per-step check only for a shielded CAV."""
+    return np.zeros(N), Neighbours(np.inf, 0.0, np.inf, 0.0, 30.0, 20.0)
+
+
+def test_follower_term_is_rule_2_prime_for_a_shielded_follower():
+    """The per-step follower term accepts rule 2' for a shielded CAV follower, only for it, and only while
+    ``ShieldParams.shielded_followers`` is on (the same predicate as Φ's rule 2)."""
+    accel, nb = _cut_in_case()
+    assert not plan_passes_per_step(accel, 20.0, nb, P)
+    shielded = dataclasses.replace(nb, follower_shielded=True)
+    assert plan_passes_per_step(accel, 20.0, shielded, P)
+    assert not plan_passes_per_step(accel, 20.0, shielded, dataclasses.replace(P, shielded_followers=False))
+    tight = dataclasses.replace(shielded, follower_gap=21.0)  # below rule 2''s 21.5 m at step 0
+    assert not plan_passes_per_step(accel, 20.0, tight, P)
+
+
+def test_follower_term_at_step_zero_is_phis_rule_2():
+    """Sweep of the follower gap: the per-step follower term at step 0 (an absent leader, a follower that the
+    prediction lets fall back) accepts exactly where Φ's rule 2 (``follower_rule_holds``) does."""
+    for shielded in (False, True):
+        for gap in np.linspace(18.0, 80.0, 63):
+            nb = Neighbours(np.inf, 0.0, np.inf, 0.0, float(gap), 20.0, follower_shielded=shielded)
+            rule2 = bool(follower_rule_holds(gap, 20.0, 20.0, shielded, P, margin=P.numeric_margin))
+            # both cruise at 20 m/s (the prediction's follower_accel = 0): every step repeats step 0
+            assert plan_passes_per_step(np.zeros(N), 20.0, nb, P) == rule2
+
+
+def test_follower_term_uses_the_low_end_of_the_own_speed_box():
+    """With own-speed error the follower term is evaluated from the ego's lowest speed (the cut-in rule's
+    worst case, L15): a gap that passes at the measured speed fails from 1 m/s less."""
+    accel = np.zeros(N)
+    gap = 21.6  # rule 2' at 20 m/s both needs 21.5225 m; from 19 m/s (the ego) 18.5 + ... > 21.6
+    nb = Neighbours(np.inf, 0.0, np.inf, 0.0, gap, 20.0, follower_shielded=True)
+    assert plan_passes_per_step(accel, 20.0, nb, P)
+    assert not plan_passes_per_step(accel, 20.0, dataclasses.replace(nb, ego_speed_lo=19.0), P)
+    assert not plan_passes_per_step(accel, 20.0, dataclasses.replace(nb, ego_speed_lo=21.0), P)  # above speed
+
+
+def test_planner_meets_rule_2_prime(planner):
+    """A refusal of rule 1 (leader 35 m ahead at 30 m/s, ego 30 m/s) with a CAV follower 60 m behind at 30 m/s:
+    the RSS rule needs 18.5 + 30 + 1.5 + 33^2/8 - 30^2/12 = 111 m, rule 2' 18.5 + 3.15 + 30.3^2/12 - 75 =
+    22.2 m, and the plan brakes (about -1.9 m/s^2, the follower keeps 30 m/s): planned only for a shielded one."""
+    nb = Neighbours(35.0, 30.0, np.inf, 0.0, 60.0, 30.0)
+    assert not planner.plan(30.0, 0.0, nb).accepted
+    plan = planner.plan(30.0, 0.0, dataclasses.replace(nb, follower_shielded=True))
+    assert plan.accepted and plan_passes_per_step(plan.accel, 30.0, dataclasses.replace(nb, follower_shielded=True), P)
+
+
+def test_phi_plans_with_a_shielded_follower():
+    """Φ with the planner: a rule-1 refusal with a CAV follower close behind is planned only when the input
+    marks that follower shielded (``ShieldInput.follower_shielded``), and never for an HDV there."""
+    inputs = make_input(
+        30.0, int(Behaviour.CL), leader_gap=35.0, leader_speed=30.0, left_follower_gap=60.0, left_follower_speed=30.0
+    )
+    roles = np.zeros(5, dtype=bool)
+    roles[Role.FOLLOWER_LEFT] = True
+    decisions = {}
+    for label, shielded in (("hdv", None), ("cav", roles)):
+        planner = LaneChangePlanner(P).refused_planner()
+        d = map_actions(dataclasses.replace(inputs, follower_shielded=shielded), P, lane_change_planner=planner)
+        decisions[label] = int(d.behaviour)
+    assert decisions == {"hdv": int(Behaviour.KL), "cav": int(Behaviour.CL)}
+
+
+def test_commitment_step_safe_matches_committed_acceleration():
+    """The scalar re-check (the proofs' L17 calls it) and the batched one agree on a sweep of gaps."""
+    gaps = np.linspace(19.0, 60.0, 42)
+    for a in (-3.0, -1.0, 0.0, 1.5, 3.5):
+        batched = committed_acceleration(
+            np.full(42, 25.0), np.stack([gaps, np.full(42, np.inf)], -1), np.full((42, 2), 20.0), np.full(42, a), P
+        )
+        scalar = [bool(commitment_step_safe(g, 25.0, 20.0, a, P)) for g in gaps]
+        assert batched.tolist() == scalar
