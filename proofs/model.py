@@ -18,6 +18,7 @@ import dataclasses
 from typing import Any
 
 from cavshield.shield import emergency as em
+from cavshield.shield import lane_change_plan as lcp
 from cavshield.shield import safe_distance as sd
 from cavshield.shield.ops import NUMPY, Ops
 from cavshield.shield.params import BOOL_FIELDS, ShieldParams
@@ -201,6 +202,21 @@ def phi_acceleration(
     kept = ops.and_(normal_ok, passes(normal))
     es_ok = ops.and_(passes(emergency), sup - accel_margin > brake)
     return ops.where(kept, normal, ops.where(es_ok, emergency, brake))
+
+
+def committed_step_acceleration(
+    leaders: Any, speed_ego: Any, planned: Any, execute: Any, params: Any, ops: Ops = NUMPY
+) -> Any:
+    """The acceleration [m/s^2] a CAV applies at a step of a committed lane-change plan
+    (:meth:`cavshield.env.safety.proven_shield.ShieldedHook.__call__`): the plan's ``planned`` a_k where
+    ``execute`` (any further condition of the hook, e.g. Φ's behaviour is not ES) and the fresh re-check
+    :func:`cavshield.shield.lane_change_plan.commitment_step_safe` passes w.r.t. every leader ``(gap, v_l)``
+    of the occupied lanes; elsewhere Φ's own decision for the running change with a_k as the desired
+    acceleration (:func:`phi_acceleration`: the envelope clip, ES, or -b_ego)."""
+    passes = execute
+    for gap, v_l in leaders:
+        passes = ops.and_(passes, lcp.commitment_step_safe(gap, speed_ego, v_l, planned, params, ops))
+    return ops.where(passes, planned, phi_acceleration(leaders, speed_ego, planned, params, ops))
 
 
 def phi_acceleration_one_leader(

@@ -140,3 +140,20 @@ def test_phi_without_recheck_and_es_floor_breaks_l12(monkeypatch):
     monkeypatch.setattr(em, "emergency_acceleration", no_floor)
     results = _run(["L12"])
     assert not results["L12"].passed and results["L12"].status == "counterexample"
+
+
+def test_commitment_recheck_without_the_safe_distance_breaks_l17(monkeypatch):
+    """A committed step re-checked only for the normal range (no safe distance w.r.t. the leaders) fails L17;
+    the unmodified re-check proves it."""
+    from cavshield.shield import lane_change_plan as lcp
+
+    original = lcp.commitment_step_safe
+
+    def normal_range_only(gap, speed, leader_speed, planned, params, ops=sd.NUMPY):
+        return ops.and_(planned >= 0 * planned - params.brake_normal, planned <= 0 * planned + params.accel_max)
+
+    monkeypatch.setattr(lcp, "commitment_step_safe", normal_range_only)
+    results = _run(["L17"])
+    assert not results["L17"].passed and results["L17"].status == "counterexample"
+    monkeypatch.setattr(lcp, "commitment_step_safe", original)
+    assert _run(["L17"])["L17"].passed

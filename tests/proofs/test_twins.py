@@ -356,3 +356,73 @@ def test_l11_l12_declared_bound_with_map_actions(data, params, desired):
     x_e = np.array([float(ego_plan_travel(v_e, a, params.response_time, params.brake_ego, ti)) for ti in t])
     x_l = braking_travel(v_l, b_l, t)
     assert np.all(gap + x_l - x_e > params.min_headway - TOL)
+
+
+@SETTINGS
+@given(
+    data=st.data(),
+    params=shield_params(),
+    planned=finite_floats(-4.0, 4.0),
+    execute=st.booleans(),
+)
+def test_l17_committed_step_with_the_hooks_recheck_and_map_actions(data, params, planned, execute):
+    """L17 twin (step): inside the invariant w.r.t. both lanes' leaders, the proofs' committed-step model equals
+    the hook's composition (``committed_acceleration``'s re-check, else map_actions' running-change decision
+    with a_k as the desired acceleration), is >= -b_ego, and keeps the invariant w.r.t. both at ε."""
+    from cavshield.proofs.model import committed_step_acceleration
+    from cavshield.shield.lane_change_plan import committed_acceleration
+
+    v_e = data.draw(speeds(TWIN_MAX_SPEED))
+    states = []
+    for _ in range(2):
+        v_l = data.draw(speeds(TWIN_MAX_SPEED))
+        slack = data.draw(finite_floats(1e-3, 60.0))
+        gap = params.min_headway + max(0.0, v_e**2 / (2 * params.brake_ego) - v_l**2 / (2 * params.brake_other)) + slack
+        states.append((gap, v_l))
+    (g1, v1), (g2, v2) = states
+    decision = map_actions(
+        make_input(
+            v_e,
+            Behaviour.CL,
+            lane=1,
+            n_lanes=3,
+            running=Behaviour.CL,
+            leader_gap=g1,
+            leader_speed=v1,
+            left_leader_gap=g2,
+            left_leader_speed=v2,
+            desired_accel=planned,
+        ),
+        params,
+    )
+    passes = committed_acceleration(
+        np.array([v_e]), np.array([[g1, g2]]), np.array([[v1, v2]]), np.array([planned]), params
+    )[0]
+    executes = execute and int(decision.behaviour) != Behaviour.ES  # the hook's extra condition
+    hook = planned if (executes and passes) else float(decision.accel)
+    model = float(committed_step_acceleration(states, v_e, planned, executes, params, NUMPY))
+    assert np.isclose(hook, model, rtol=0, atol=1e-12), "the proofs' committed step differs from the hook"
+    assert hook >= -params.brake_ego - 1e-12
+    eps = params.control_period
+    x_e, v = float(travel(v_e, hook, eps)), float(speed_after(v_e, hook, eps))
+    for gap, v_l in states:
+        accels = data.draw(leader_accel_profiles(params, 5))
+        x_l, w = _simulate(v_l, accels, eps / 5)
+        assert bool(sd.invariant_holds(gap + x_l[-1] - x_e + TOL, v, w[-1], params))
+
+
+@SETTINGS
+@given(
+    params=shield_params(),
+    v_e=speeds(TWIN_MAX_SPEED),
+    v_l=speeds(TWIN_MAX_SPEED),
+    gap=finite_floats(0.0, 150.0),
+    a0=finite_floats(-6.0, 4.0),
+)
+def test_l17_start_step_zero_implies_the_invariant(params, v_e, v_l, gap, a0):
+    """L17 twin (start): a plan whose step 0 passes the per-step check w.r.t. a leader (normal range, safe for
+    ρ with the margin) starts inside the invariant w.r.t. it."""
+    normal = -params.brake_normal <= a0 <= params.accel_max
+    step0 = bool(sd.is_safe_distance(gap, v_e, v_l, a0, params.response_time, params, margin=params.numeric_margin))
+    if normal and step0:
+        assert bool(sd.invariant_holds(gap, v_e, v_l, params))
