@@ -17,8 +17,16 @@ Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 
   (:class:`cavshield.shield.mpc_reference.CvxpyLaneChangeQP`, Clarabel, DPP re-solve), median and p99 per repeat, the
   medians over repeats, and the cvxpy / OSQP ratio of each (both at their default tolerances).
 
+* the lane-change planner of rule 1' (:class:`cavshield.shield.lane_change_plan.LaneChangePlanner`, OSQP) per
+  decision on proposals that rule 1 refuses (the only ones Φ sends to it; a random half of the target-lane
+  followers are shielded CAVs: rule 2'), median and p99, beside the fixed rule's cost on the same cases (rules
+  1 and 2 as Φ evaluates them, scalar numpy), with the planner / fixed-rule ratios of the medians and p99s
+  measured in the same run, interleaved; and one Φ decision (``map_actions``, a single ego) on those cases
+  with the planner and without it (numpy path both, and the default backend without).
+
 Targets: >= 1e6 analytic decisions/s batched (issue 3), >= 1e7 on the compiled path (issue 20), at batch 10^4;
-MPC verification p99 <= 10 ms. ``--phi-only`` skips the single-decision, MPC and QP parts.
+MPC verification p99 <= 10 ms; lane-change planner p99 <= 10 ms per decision (issue 21). ``--phi-only`` skips
+the single-decision, MPC, QP and planner parts; ``--plans-only`` measures the planner part alone.
 Inputs are random but seeded (``--seed``).
 """
 
@@ -35,8 +43,8 @@ import numpy as np
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.compiled import default_backend
 from cavshield.shield.files import write_json_atomic
-from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
-from cavshield.shield.mapping import NUM_ROLES, ShieldInput, map_actions
+from cavshield.shield.lane_change import follower_rule_holds, is_safe_cut_in, lane_change_leader_safe
+from cavshield.shield.mapping import NUM_ROLES, Constraint, Role, ShieldInput, make_input, map_actions, reason_code
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.priority import map_scene
 from cavshield.shield.reachability import Box
@@ -134,6 +142,125 @@ def qp_solve_times(mpc: LaneChangeMPC, cases: list[tuple], repeats: int) -> dict
     out["cvxpy_vs_osqp_p99"] = out["cvxpy_p99"] / out["osqp_p99"]
     out["feasibility_agreement"] = agree / (repeats * len(data))
     return out
+
+
+#: Φ's reason codes of a CL that rule 1 refuses (source or target leader): the proposals it plans.
+_RULE_1_REASONS = tuple(
+    int(reason_code(Constraint.LANE_CHANGE_LEADER, role)) for role in (Role.LEADER_SOURCE, Role.LEADER_LEFT)
+)
+
+
+def refused_cases(params: ShieldParams, rng: np.random.Generator, count: int) -> list[dict]:
+    """``count`` lane-change proposals whose refusal reason in Φ is rule 1 (source or target leader): what Φ
+    sends to the planner. Ego 5–35 m/s, leaders 19–120 m
+    ahead, follower 5–120 m behind (a shielded CAV with probability 1/2), every speed 0–35 m/s."""
+    cases: list[dict] = []
+    while len(cases) < count:
+        v0 = rng.uniform(5.0, 35.0)
+        g_s, g_t = rng.uniform(19.0, 120.0, 2)
+        g_f = rng.uniform(5.0, 120.0)
+        v_s, v_t, v_f = rng.uniform(0.0, 35.0, 3)
+        rule1 = lane_change_leader_safe(
+            np.array([g_s, g_t]), v0, np.array([v_s, v_t]), params, margin=params.numeric_margin
+        )
+        if np.all(rule1):
+            continue
+        case = dict(v0=v0, desired=rng.uniform(-2.0, 2.0), g_s=g_s, v_s=v_s, g_t=g_t, v_t=v_t, g_f=g_f, v_f=v_f)
+        case["shielded"] = bool(rng.random() < 0.5)
+        reason = int(map_actions(_case_input(case), params, check=False, backend="numpy").reason[Behaviour.CL])
+        if reason in _RULE_1_REASONS:  # Φ plans exactly these
+            cases.append(case)
+    return cases
+
+
+def _case_input(case: dict) -> ShieldInput:
+    """One ego proposing CL in lane 1 of 3 (:func:`refused_cases`' case)."""
+    inputs = make_input(
+        case["v0"],
+        int(Behaviour.CL),
+        desired_accel=case["desired"],
+        leader_gap=case["g_s"],
+        leader_speed=case["v_s"],
+        left_leader_gap=case["g_t"],
+        left_leader_speed=case["v_t"],
+        left_follower_gap=case["g_f"],
+        left_follower_speed=case["v_f"],
+    )
+    shielded = np.zeros(NUM_ROLES, dtype=bool)
+    shielded[Role.FOLLOWER_LEFT] = case["shielded"]
+    return ShieldInput(**{**inputs.__dict__, "follower_shielded": shielded})
+
+
+def plan_figures(params: ShieldParams, seed: int, samples: int = 500, n_cases: int = 64) -> dict:
+    """The lane-change planner's cost per decision beside the fixed rule's (module docstring); seconds → ms."""
+    from cavshield.shield.lane_change_plan import LaneChangePlanner, Neighbours  # OSQP only here
+
+    planner = LaneChangePlanner(params)
+    cases = refused_cases(params, np.random.default_rng(seed + 11), n_cases)
+    neighbours = [
+        Neighbours(c["g_s"], c["v_s"], c["g_t"], c["v_t"], c["g_f"], c["v_f"], follower_shielded=c["shielded"])
+        for c in cases
+    ]
+    m = params.numeric_margin
+
+    def fixed(i: int) -> object:  # rules 1 and 2 as Φ evaluates them for one proposal
+        c = cases[i % len(cases)]
+        rule1 = lane_change_leader_safe(
+            np.array([c["g_s"], c["g_t"]]), c["v0"], np.array([c["v_s"], c["v_t"]]), params, margin=m
+        )
+        return bool(np.all(rule1)) and bool(
+            follower_rule_holds(c["g_f"], c["v0"], c["v_f"], c["shielded"], params, margin=m)
+        )
+
+    def plan(i: int) -> object:
+        c = cases[i % len(cases)]
+        return planner.plan(c["v0"], c["desired"], neighbours[i % len(cases)])
+
+    accepted = [plan(i).accepted for i in range(len(cases))]
+    # Interleave the two in rounds so that load from other processes hits both alike.
+    rounds: dict[str, list[np.ndarray]] = {"plan": [], "fixed": [], "plan_cpu": []}
+    per_round = max(samples // 5, len(cases))
+    for _ in range(5):
+        rounds["plan"].append(latencies(plan, per_round))
+        rounds["plan_cpu"].append(_LAST_CPU[-1])
+        rounds["fixed"].append(latencies(fixed, per_round))
+    plan_t, fixed_t = np.concatenate(rounds["plan"]), np.concatenate(rounds["fixed"])
+    plan_cpu = np.concatenate(rounds["plan_cpu"])
+    inputs = [_case_input(c) for c in cases]
+    refused = planner.refused_planner()
+
+    def phi_with(i: int) -> object:
+        refused.clear()  # every decision plans afresh (the hook clears once per control step)
+        return map_actions(inputs[i % len(cases)], params, check=False, lane_change_planner=refused)
+
+    phi_plan = latencies(phi_with, per_round)
+    phi_plan_cpu = _LAST_CPU[-1]
+    phi_numpy = latencies(
+        lambda i: map_actions(inputs[i % len(cases)], params, check=False, backend="numpy"), per_round
+    )
+    phi_numpy_cpu = _LAST_CPU[-1]
+    phi_default = latencies(lambda i: map_actions(inputs[i % len(cases)], params, check=False), per_round)
+    ms = 1e3
+    return {
+        "plan_cases": len(cases),
+        "plan_accept_rate": float(np.mean(accepted)),
+        "plan_median_ms": ms * float(np.median(plan_t)),
+        "plan_p99_ms": ms * float(np.percentile(plan_t, 99)),
+        "plan_p99_fraction_of_period": float(np.percentile(plan_t, 99)) / params.control_period,
+        "plan_cpu_median_ms": ms * float(np.median(plan_cpu)),
+        "plan_cpu_p99_ms": ms * float(np.percentile(plan_cpu, 99)),
+        "fixed_rule_median_ms": ms * float(np.median(fixed_t)),
+        "fixed_rule_p99_ms": ms * float(np.percentile(fixed_t, 99)),
+        "plan_vs_fixed_rule_median": float(np.median(plan_t) / np.median(fixed_t)),
+        "plan_vs_fixed_rule_p99": float(np.percentile(plan_t, 99) / np.percentile(fixed_t, 99)),
+        "phi_with_plans_median_ms": ms * float(np.median(phi_plan)),
+        "phi_with_plans_p99_ms": ms * float(np.percentile(phi_plan, 99)),
+        "phi_without_plans_numpy_median_ms": ms * float(np.median(phi_numpy)),
+        "phi_without_plans_default_median_ms": ms * float(np.median(phi_default)),
+        "phi_with_vs_without_plans_median": float(np.median(phi_plan) / np.median(phi_numpy)),
+        "phi_with_plans_cpu_median_ms": ms * float(np.median(phi_plan_cpu)),
+        "phi_without_plans_numpy_cpu_median_ms": ms * float(np.median(phi_numpy_cpu)),
+    }
 
 
 def run(
@@ -259,6 +386,7 @@ def run(
 
     return {
         **head,
+        **plan_figures(params, seed),
         "mpc_median_ms": ms(float(np.median(mpc_times))),
         "mpc_p99_ms": ms(float(np.percentile(mpc_times, 99))),
         "mpc_p99_fraction_of_period": float(np.percentile(mpc_times, 99)) / period,
@@ -277,6 +405,25 @@ def run(
         "qp_cvxpy_vs_osqp_p99": qp["cvxpy_vs_osqp_p99"],
         "qp_feasibility_agreement": qp["feasibility_agreement"],
     }
+
+
+def plan_report(r: dict) -> list[str]:
+    """The planner part of :func:`report` (empty without it)."""
+    if "plan_median_ms" not in r:
+        return []
+    return [
+        f"  lane-change planner, rule 1' ({r['plan_cases']} rule-1 refusals, accepted"
+        f" {100 * r['plan_accept_rate']:.0f} %)  median {r['plan_median_ms']:.3f} ms  p99 {r['plan_p99_ms']:.3f} ms"
+        f" = {r['plan_p99_fraction_of_period']:.4f} ε (CPU time: median {r['plan_cpu_median_ms']:.3f},"
+        f" p99 {r['plan_cpu_p99_ms']:.3f} ms);  fixed rule (rules 1, 2) median {r['fixed_rule_median_ms']:.4f} ms"
+        f"  p99 {r['fixed_rule_p99_ms']:.4f} ms;  planner / fixed rule: {r['plan_vs_fixed_rule_median']:.0f}x (medians),"
+        f" {r['plan_vs_fixed_rule_p99']:.0f}x (p99s)",
+        f"  one Φ decision on those cases: with the planner median {r['phi_with_plans_median_ms']:.3f} ms"
+        f"  p99 {r['phi_with_plans_p99_ms']:.3f} ms; without it {r['phi_without_plans_numpy_median_ms']:.3f} ms (numpy),"
+        f" {r['phi_without_plans_default_median_ms']:.3f} ms (default backend);"
+        f" with / without (numpy): {r['phi_with_vs_without_plans_median']:.1f}x (medians; CPU time: with"
+        f" {r['phi_with_plans_cpu_median_ms']:.3f} ms, without {r['phi_without_plans_numpy_cpu_median_ms']:.3f} ms)",
+    ]
 
 
 def report(r: dict) -> str:
@@ -325,11 +472,14 @@ def report(r: dict) -> str:
             f" ({r['qp_cvxpy_vs_osqp_p99']:.1f}x OSQP); same feasibility verdict in"
             f" {100 * r['qp_feasibility_agreement']:.0f} % of solves",
         ]
+    lines += plan_report(r)
     targets = [f">= 1e6 decisions/s numpy: {'met' if r['phi_fast_decisions_per_s'] >= 1e6 else 'NOT met'}"]
     if "phi_compiled_s" in r:
         targets.append(f">= 1e7 compiled: {'met' if r['phi_compiled_decisions_per_s'] >= 1e7 else 'NOT met'}")
     if "mpc_p99_ms" in r:
         targets.append(f"MPC p99 <= 10 ms: {'met' if r['mpc_p99_ms'] <= 10 else 'NOT met'}")
+    if "plan_p99_ms" in r:
+        targets.append(f"planner p99 <= 10 ms: {'met' if r['plan_p99_ms'] <= 10 else 'NOT met'}")
     lines.append("  targets (on medians, batch 10^4 on one core): " + "; ".join(targets))
     return "\n".join(lines)
 
@@ -342,9 +492,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the random inputs")
     parser.add_argument("--qp-repeats", type=int, default=5, help="repeats of the OSQP / cvxpy QP timing")
     parser.add_argument("--phi-only", action="store_true", help="only Φ's throughput (skip the MPC and the QP)")
+    parser.add_argument("--plans-only", action="store_true", help="only the lane-change planner vs the fixed rule")
     args = parser.parse_args(argv)
     if args.batch < 30 or args.repeats < 1 or args.qp_repeats < 1:
         raise SystemExit("--batch must be >= 30, --repeats >= 1 and --qp-repeats >= 1")
+    if args.plans_only:
+        params = ShieldParams()
+        r = {"control_period_s": params.control_period, "load_average_1min": os.getloadavg()[0]}
+        r |= plan_figures(params, args.seed)
+        print(f"shield benchmark, planner part (load average {r['load_average_1min']:.1f} at the start)")
+        print("\n".join(plan_report(r)))
+        print(
+            f"  target: planner p99 <= 10 ms: {'met' if r['plan_p99_ms'] <= 10 else 'NOT met'} (wall time);"
+            f" {'met' if r['plan_cpu_p99_ms'] <= 10 else 'NOT met'} (CPU time)"
+        )
+        if args.json:
+            write_json_atomic(args.json, r)
+        return 0
     r = run(batch=args.batch, repeats=args.repeats, seed=args.seed, qp_repeats=args.qp_repeats, phi_only=args.phi_only)
     print(report(r))
     if args.json:

@@ -94,8 +94,12 @@ class PlanConfig:
     """Tightening of the speed constraints (v_k >= backoff)."""
     eps: float = 1e-5
     """OSQP absolute and relative tolerance."""
-    max_iter: int = 2000
-    """OSQP iteration limit."""
+    max_iter: int = 400
+    """OSQP iteration limit (a solve that reaches it counts as no plan; the constant candidates are still tried).
+    400 iterations are ~2 ms of CPU time; on the bench's rule-1 refusals no accepted plan needs more."""
+    rho_interval: int = 25
+    """OSQP's adaptive-rho interval in iterations, fixed: OSQP's default (0) derives it from the measured setup
+    time, so that the same decision could get different plans on different machines."""
 
     def __post_init__(self) -> None:
         for name in ("planning_brake", "follower_accel", "weight_track", "weight_jerk", "backoff", "speed_backoff"):
@@ -105,8 +109,9 @@ class PlanConfig:
         for name in ("jerk_max", "eps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"PlanConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.max_iter < 1:
-            raise ValueError(f"PlanConfig.max_iter must be >= 1, got {self.max_iter!r}")
+        for name in ("max_iter", "rho_interval"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"PlanConfig.{name} must be an int >= 1, got {getattr(self, name)!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -231,6 +236,7 @@ class LaneChangePlanner:
         diff = np.eye(n) - np.eye(n, k=-1)
         self._p = 2 * (config.weight_track * np.eye(n) + config.weight_jerk * diff.T @ diff)
         self._zu = self._vu[:n] + params.response_time * np.eye(n)
+        self._solvers: dict[tuple[bool, ...], Any] = {}  # one OSQP workspace per constraint structure
 
     def _rows(self, v0: float, desired: float, nb: Neighbours, z_box: tuple, v_ref: np.ndarray) -> tuple:
         """Dense ``(A, l, u)`` of the QP for one decision (secant box ``z_box``, tangent points ``v_ref``)."""
@@ -299,32 +305,78 @@ class LaneChangePlanner:
         return np.vstack(rows), np.concatenate(lo), np.concatenate(hi)
 
     def _solve(self, v0: float, desired: float, nb: Neighbours, z_box: tuple, v_ref: np.ndarray) -> np.ndarray | None:
-        import osqp
-        from scipy import sparse
-
         a_mat, lo, hi = self._rows(v0, desired, nb, z_box, v_ref)
         if np.any(lo > hi) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             return None
         n, c = self.n, self.config
         q = np.full(n, -2 * c.weight_track * desired)
         q[0] -= 2 * c.weight_jerk * desired
-        solver = osqp.OSQP()
-        solver.setup(
-            sparse.csc_matrix(self._p),
-            q,
-            sparse.csc_matrix(a_mat),
-            np.maximum(lo, -_NO_BOUND),
-            np.minimum(hi, _NO_BOUND),
-            verbose=False,
-            eps_abs=c.eps,
-            eps_rel=c.eps,
-            max_iter=c.max_iter,
-            polishing=True,
-        )
+        lo, hi = np.maximum(lo, -_NO_BOUND), np.minimum(hi, _NO_BOUND)
+        # The rows present depend only on which neighbours are (the QP's structure): one workspace each, set up
+        # once on the structural sparsity pattern of A (explicit zeros kept), then updated (a numeric
+        # re-factorisation): no symbolic analysis and no allocation per decision.
+        key = tuple(not np.isposinf(g) for g in (nb.source_gap, nb.target_gap, nb.follower_gap))
+        entry = self._solvers.get(key)
+        if entry is None:
+            entry = self._setup(key, nb, a_mat, q, lo, hi)
+        solver, (rows, cols) = entry
+        if np.count_nonzero(a_mat) != np.count_nonzero(a_mat[rows, cols]):  # outside the pattern: never expected
+            return None
+        solver.update(q=q, l=lo, u=hi, Ax=a_mat[rows, cols])
         res = solver.solve(raise_error=False)
         if res.info.status_val not in (1, 2) or res.x is None or not np.all(np.isfinite(res.x)):
             return None
         return np.clip(res.x, -self.params.brake_normal, self.params.accel_max)
+
+    def _setup(self, key: tuple, nb: Neighbours, a_mat: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+        """Set up (and cache under ``key``) the OSQP workspace of one constraint structure.
+
+        The pattern is that of A built at generic values (v0 = 10 m/s, secant box [1, 2], tangent speeds 10 m/s:
+        every coefficient that multiplies a block is then > 0 and every block entry >= 0 or a ±1 difference, so
+        no entry cancels): a superset of the nonzeros of A at any decision with this structure.
+        """
+        import osqp
+        from scipy import sparse
+
+        n, c = self.n, self.config
+        generic = self._rows(10.0, 0.0, nb, (np.ones(n), np.full(n, 2.0)), np.full(n + 1, 10.0))[0]
+        mask = (generic != 0) | (a_mat != 0)
+        cols, rows = np.nonzero(mask.T)  # column-major: CSC order
+        pattern = sparse.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=a_mat.shape)
+        pattern.data[:] = a_mat[rows, cols]  # explicit zeros stay in the pattern
+        solver = osqp.OSQP()
+        solver.setup(
+            sparse.csc_matrix(self._p),
+            q,
+            pattern,
+            lo,
+            hi,
+            verbose=False,
+            eps_abs=c.eps,
+            eps_rel=c.eps,
+            max_iter=c.max_iter,
+            adaptive_rho_interval=c.rho_interval,
+            polishing=True,
+            warm_starting=False,  # a plan is a function of its decision's inputs, not of the previous solve
+        )
+        entry = (solver, (rows, cols))
+        self._solvers[key] = entry
+        return entry
+
+    def step_zero_possible(self, speed: float, nb: Neighbours) -> bool:
+        """Whether any plan can pass step 0 of :func:`plan_passes_per_step`: step 0 does not depend on the plan
+        but through a_0, and the leaders' terms are monotone in it (L7), so braking at ``-b_normal`` is its best
+        case; the follower's term (Φ's rule 2) does not depend on the plan at all. False: no plan exists."""
+        p, m = self.params, self.params.numeric_margin
+        for gap, v_l in ((nb.source_gap, nb.source_speed), (nb.target_gap, nb.target_speed)):
+            if np.isposinf(gap):
+                continue
+            if not bool(is_safe_distance(gap, speed, v_l, -p.brake_normal, p.response_time, p, margin=m)):
+                return False
+        if np.isposinf(nb.follower_gap):
+            return True
+        v_lo = speed if nb.ego_speed_lo is None else nb.ego_speed_lo
+        return bool(follower_rule_holds(nb.follower_gap, v_lo, nb.follower_speed, nb.follower_shielded, p, margin=m))
 
     def plan(self, speed: float, desired_accel: float, nb: Neighbours) -> Plan:
         """Plan a lane change starting now; accepted only if :func:`plan_passes_per_step` holds.
@@ -348,6 +400,8 @@ class LaneChangePlanner:
         def check(accel: np.ndarray) -> bool:
             return plan_passes_per_step(accel, v0, nb, p, c)
 
+        if not self.step_zero_possible(v0, nb):  # nothing can pass: skip the solver
+            return Plan(np.full(n, -p.brake_normal), False, "none")
         x = self._solve(v0, desired, nb, z_box, v_ref)
         if x is not None:
             if check(x):

@@ -213,3 +213,22 @@ def test_commitment_step_safe_matches_committed_acceleration():
         )
         scalar = [bool(commitment_step_safe(g, 25.0, 20.0, a, P)) for g in gaps]
         assert batched.tolist() == scalar
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    v0=st.floats(0.0, 35.0),
+    gaps=st.lists(st.floats(5.0, 120.0), min_size=3, max_size=3),
+    speeds=st.lists(st.floats(0.0, 35.0), min_size=3, max_size=3),
+    shielded=st.booleans(),
+    level=st.floats(-P.brake_normal, P.accel_max),
+)
+def test_step_zero_screen_never_rejects_a_passing_plan(v0, gaps, speeds, shielded, level):
+    """The planner's step-0 screen (which skips the solver) is implied by the per-step check: a constant plan
+    that passes is never screened out."""
+    nb = Neighbours(gaps[0], speeds[0], gaps[1], speeds[1], gaps[2], speeds[2], follower_shielded=shielded)
+    planner = LaneChangePlanner(P)
+    if plan_passes_per_step(np.full(N, level), v0, nb, P) or plan_passes_per_step(
+        np.full(N, -P.brake_normal), v0, nb, P
+    ):
+        assert planner.step_zero_possible(v0, nb)
