@@ -19,6 +19,7 @@ from collections.abc import Sequence
 #: Every sub-command module, in help order.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "cavshield.env.cli",  # simulate
+    "cavshield.env.plan_study",  # plan-study
     "cavshield.planner.cli",  # train, evaluate
     "cavshield.perception.cli",  # perception generate|train|prune|evaluate
     "cavshield.verify.cli",  # verify

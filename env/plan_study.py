@@ -1,7 +1,10 @@
 """What the lane-change planner buys: refused proposals it makes safe (freeway), merges before a lane end (lane-drop).
 
-``python -m cavshield.env.plan_study [--episodes 4] [--steps 300] [--seed 0]`` runs, with the same seeds,
-the shield without and with ``ShieldParams.lane_change_plans`` (:mod:`cavshield.shield.lane_change_plan`):
+``cavshield plan-study [--episodes 4] [--steps 300] [--seed 0] [--json PATH]`` (or ``python -m
+cavshield.env.plan_study``) runs, with the same seeds, the shield in three configurations: ``rule 1`` (without
+``ShieldParams.lane_change_plans``), ``plans`` (with it, :mod:`cavshield.shield.lane_change_plan`, no speed
+adaptation: ``PlanConfig.adaptation_horizon = 0``) and ``plans + adapt`` (with the speed-adaptation phase
+before a refused change, :func:`cavshield.shield.lane_change_plan.adaptation_acceleration`, default settings):
 
 * **freeway** (ρ = 0.3, CAV ratio 0.5, random proposals KL / CL / CR at every decision): how many proposed
   lane changes rule 1 refused and sent to the planner, how many it accepted (the fraction), how many were
@@ -19,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from typing import Any
 
@@ -51,13 +53,18 @@ def _sim(params: Any, n_lanes: int) -> Any:
     )
 
 
-def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int) -> dict[str, Any]:
-    """One run (``plans``: the planner on); the counts of the module docstring."""
+#: The configurations compared: label → (lane_change_plans, speed adaptation).
+MODES = {"rule 1": (False, False), "plans": (True, False), "plans + adapt": (True, True)}
+
+
+def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int, adapt: bool = False) -> dict[str, Any]:
+    """One run (``plans``: the planner on; ``adapt``: with its speed adaptation); the counts of the module docstring."""
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
     from cavshield.env.scenarios.registry import initial_state, make_config
     from cavshield.env.simulator import step
     from cavshield.shield.actions import Behaviour
+    from cavshield.shield.lane_change_plan import PlanConfig
     from cavshield.shield.params import ShieldParams
 
     params = ShieldParams(lane_change_plans=plans)
@@ -68,7 +75,8 @@ def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int) -> dic
     state = initial_state(config, episodes, rng)
     proposal_rng = np.random.default_rng(seeds[1])
     sim_rng = np.random.default_rng(seeds[2])
-    hook = ShieldedHook(params, sim_config=sim, mpc=False)
+    plan_config = PlanConfig() if adapt else PlanConfig(adaptation_horizon=0.0)
+    hook = ShieldedHook(params, sim_config=sim, mpc=False, plan_config=plan_config)
     neighbours = find_neighbours(state, config.n_lanes)
     cav = state.is_cav & state.valid
     closed = getattr(config, "lane_closed", None)
@@ -113,6 +121,7 @@ def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int) -> dic
     out["accepted_passing_cut_in"] = 0 if planner is None else planner.accepted_cut_in_ok
     out["commitments"] = hook.commitments
     out["committed_steps"] = hook.committed_steps
+    out["adapted_steps"] = hook.adapted_steps
     if start_closed is not None:
         n_start = int(np.count_nonzero(start_closed))
         left = start_closed & (state.lane != closed) & (state.target_lane != closed)
@@ -121,40 +130,65 @@ def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int) -> dic
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run both scenarios without and with the planner and print the comparison."""
-    parser = argparse.ArgumentParser(prog="python -m cavshield.env.plan_study", description=__doc__.splitlines()[0])
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The study's flags (shared by ``python -m`` and the ``cavshield plan-study`` sub-command)."""
     parser.add_argument("--episodes", type=int, default=4, help="episodes per run (one batch)")
     parser.add_argument("--steps", type=int, default=300, help="control steps per episode")
     parser.add_argument("--seed", type=int, default=0, help="seed of states, proposals and the simulator")
-    parser.add_argument("--json", default=None, help="write the numbers to this file")
-    args = parser.parse_args(argv)
+    parser.add_argument("--json", default=None, help="write the numbers to this file (its folder must exist)")
+
+
+def study(args: argparse.Namespace) -> int:
+    """Run both scenarios in every configuration of :data:`MODES` and print the comparison."""
+    from cavshield.shield.files import require_parent_folder, write_json_atomic
+
     for name in ("episodes", "steps"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.json:
+        require_parent_folder(args.json, "--json")
     report: dict[str, Any] = {}
     for scenario in ("freeway", "lane-drop"):
         rows = {
-            label: run(scenario, on, args.episodes, args.steps, args.seed)
-            for label, on in (("rule 1", False), ("plans", True))
+            label: run(scenario, on, args.episodes, args.steps, args.seed, adapt)
+            for label, (on, adapt) in MODES.items()
         }
         report[scenario] = rows
         print(f"{scenario} (rho 0.3, {args.episodes} episodes x {args.steps} steps, seed {args.seed})")
-        keys = list(rows["plans"])
-        for key in keys:
+        print(f"  {'':<30} " + "  ".join(f"{label:>13}" for label in rows))
+        for key in rows["plans"]:
             vals = [rows[label].get(key, "") for label in rows]
-            text = "  ".join(f"{v:>10.3f}" if isinstance(v, float) else f"{v!s:>10}" for v in vals)
+            text = "  ".join(f"{v:>13.3f}" if isinstance(v, float) else f"{v!s:>13}" for v in vals)
             print(f"  {key:<30} {text}")
-        plans = rows["plans"]
-        if plans["refused_to_planner"]:
-            share = plans["planner_accepted"] / plans["refused_to_planner"]
-            print(
-                f"  planner accepted {plans['planner_accepted']} / {plans['refused_to_planner']} = {share:.1%} of rule-1 refusals"
-            )
+        for label in ("plans", "plans + adapt"):
+            plans = rows[label]
+            if plans["refused_to_planner"]:
+                share = plans["planner_accepted"] / plans["refused_to_planner"]
+                print(
+                    f"  {label}: planner accepted {plans['planner_accepted']} / {plans['refused_to_planner']}"
+                    f" = {share:.1%} of rule-1 refusals"
+                )
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump(report, handle, indent=2)
+        write_json_atomic(args.json, report)
     return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``plan-study`` sub-command (:func:`study`)."""
+    parser = subparsers.add_parser(
+        "plan-study",
+        help="what the lane-change planner buys: freeway refusals it makes safe, lane-drop merges",
+        description=__doc__.splitlines()[0],
+    )
+    add_arguments(parser)
+    parser.set_defaults(func=study)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cavshield.env.plan_study``: the same as ``cavshield plan-study``."""
+    parser = argparse.ArgumentParser(prog="python -m cavshield.env.plan_study", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return study(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.shield.lane_change import follower_rule_holds
+from cavshield.shield.lane_change import follower_rule_holds, lane_change_leader_safe
 from cavshield.shield.mpc_problem import lane_change_steps, rollout
 from cavshield.shield.ops import NUMPY, Ops
 from cavshield.shield.params import ShieldParams
@@ -97,6 +97,26 @@ class PlanConfig:
     max_iter: int = 400
     """OSQP iteration limit (a solve that reaches it counts as no plan; the constant candidates are still tried).
     400 iterations are ~2 ms of CPU time; on the bench's rule-1 refusals no accepted plan needs more."""
+    adaptation_horizon: float = 5.0  # [s]
+    """Longest speed-adaptation phase searched before a refused change (:func:`adaptation_acceleration`);
+    0 disables it. 5 s at 3 m/s^2 shifts the ego by up to 37.5 m against a target-lane vehicle."""
+    adaptation_step: float = 0.5  # [s]
+    """Time grid of the adaptation search (the phase lengths tried: step, 2 step, ..., horizon)."""
+    adaptation_levels: int = 6
+    """Number of constant accelerations tried in [-adaptation_brake, a_max] (6: steps of 1 m/s^2 by default)."""
+    adaptation_brake: float = 2.0  # [m/s^2]
+    """Strongest deceleration of the adaptation phase (<= b_normal, checked by the planner). Milder than
+    b_normal: a CAV following the adapting one at its certified gap then keeps a normal-range response
+    (measured on lane-drop: -3 m/s^2 doubled the followers' ES steps)."""
+    adaptation_weight: float = 1.0  # [s/(m/s^2)]
+    """Cost of departing from the controller's acceleration in the adaptation search, in seconds of delay per
+    m/s^2: the search minimises τ + weight |a - a_des| (1: one second sooner is worth 1 m/s^2 harder)."""
+    adaptation_hold: float = 1.0  # [s]
+    """How long a refused proposal keeps its adaptation phase going (re-planned at every control step): the
+    simulator takes proposals once per decision period (1 s by default), so the phase lasts until the next."""
+    vehicle_length: float = 5.0  # [m]
+    """Length assumed for the ego and a target-lane vehicle when the prediction lets one pass the other
+    (the roles' gaps are bumper to bumper; 5 m: the design's vehicle)."""
     rho_interval: int = 25
     """OSQP's adaptive-rho interval in iterations, fixed: OSQP's default (0) derives it from the measured setup
     time, so that the same decision could get different plans on different machines."""
@@ -106,6 +126,21 @@ class PlanConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise ValueError(f"PlanConfig.{name} must be finite and >= 0, got {value!r}")
+        for name in (
+            "adaptation_horizon",
+            "adaptation_step",
+            "adaptation_weight",
+            "adaptation_hold",
+            "adaptation_brake",
+            "vehicle_length",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"PlanConfig.{name} must be finite and >= 0, got {value!r}")
+        if self.adaptation_horizon > 0 and not self.adaptation_step > 0:
+            raise ValueError(f"PlanConfig.adaptation_step must be > 0, got {self.adaptation_step!r}")
+        if not (isinstance(self.adaptation_levels, int) and self.adaptation_levels >= 2):
+            raise ValueError(f"PlanConfig.adaptation_levels must be an int >= 2, got {self.adaptation_levels!r}")
         for name in ("jerk_max", "eps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"PlanConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -197,6 +232,92 @@ def plan_passes_per_step(
         if not np.all(follower_rule_holds(gap_f, v_lo, w_f, bool(nb.follower_shielded), params, margin=m)):
             return False
     return True
+
+
+def adaptation_acceleration(
+    speed: float, desired_accel: float, nb: Neighbours, params: ShieldParams, config: PlanConfig = PlanConfig()
+) -> float | None:
+    """Speed adaptation before a refused lane change: the constant acceleration [m/s^2] that makes the change
+    startable soonest (drop back behind a target-lane vehicle, or speed up into a gap), or None.
+
+    Grid search over accelerations a in ``adaptation_levels`` values of [-min(adaptation_brake, b_normal),
+    a_max] and phase lengths
+    τ = ``adaptation_step``, 2 ``adaptation_step``, ..., ``adaptation_horizon``. Prediction (a phase that is
+    re-planned at every control step): the ego holds a (speed clamped at 0: travel s(τ), speed v(τ)), every
+    neighbour keeps its speed. The target lane's follower at ``g_f(τ) = g_f + s(τ) - v_f τ`` is then
+
+    * still behind (g_f(τ) >= 0): the follower;
+    * alongside (-2 L < g_f(τ) < 0, L = ``vehicle_length``): the change cannot start;
+    * passed (g_f(τ) <= -2 L): the target leader at headway ``-g_f(τ) - 2 L`` (the nearer one: it was behind
+      the old target leader), its own follower unknown (treated as absent: optimistic, re-planned next step).
+
+    The change is *startable* at τ when step 0 of the per-step check can pass there w.r.t. the target lane
+    (:meth:`LaneChangePlanner.step_zero_possible`'s conditions: the target leader safe at -b_normal for ρ, Φ's
+    rule 2 for the follower) and rule 1 holds w.r.t. the source leader (braking at -b_normal through the
+    change suffices: the phase never aims at a state where only ES stops the ego before the end of a closed
+    lane). Returns the a of the startable (a, τ) of least cost ``τ + adaptation_weight |a -
+    desired_accel|`` (ties: the smaller τ, then the smaller a); None when nothing is startable within the
+    horizon (or the horizon is 0). The result is a *proposal* for a KL step: the caller applies it only after
+    the shield's re-check w.r.t. the source leader (:func:`adaptation_step_safe`), so safety never rests on
+    this prediction.
+    """
+    c, p = config, params
+    if c.adaptation_horizon <= 0:
+        return None
+    if not (np.isfinite(speed) and speed >= 0 and np.isfinite(desired_accel)):
+        raise ValueError(f"adaptation_acceleration: speed must be finite and >= 0, got {speed!r}")
+    m = p.numeric_margin
+    accel = np.linspace(-min(c.adaptation_brake, p.brake_normal), p.accel_max, c.adaptation_levels)[:, None]
+    steps = max(int(np.floor(c.adaptation_horizon / c.adaptation_step + 1e-9)), 1)
+    tau = (np.arange(1, steps + 1) * c.adaptation_step)[None, :]
+    v_end = speed + accel * tau
+    with np.errstate(divide="ignore", invalid="ignore"):
+        travel = np.where(v_end >= 0, speed * tau + accel * tau * tau / 2, speed * speed / (2 * np.abs(accel)))
+    v = np.maximum(v_end, 0.0)
+    ok = np.ones(v.shape, dtype=bool)
+    brake_hold = np.full(v.shape, -p.brake_normal)
+    leaders = [(nb.source_gap, nb.source_speed)]
+    target_gap = nb.target_gap + nb.target_speed * tau - travel
+    target_speed = np.full(v.shape, float(nb.target_speed))
+    follower_present = not np.isposinf(nb.follower_gap)
+    if follower_present:
+        gap_f = nb.follower_gap + travel - nb.follower_speed * tau
+        passed = gap_f <= -2 * c.vehicle_length
+        ok &= (gap_f >= 0) | passed
+        target_gap = np.where(passed, -gap_f - 2 * c.vehicle_length, target_gap)
+        target_speed = np.where(passed, float(nb.follower_speed), target_speed)
+        rule2 = follower_rule_holds(
+            np.maximum(gap_f, 0.0), v, np.full(v.shape, float(nb.follower_speed)), nb.follower_shielded, p, margin=m
+        )
+        ok &= passed | rule2
+    for gap, v_l in leaders:  # the source leader (or the lane end): rule 1 there, braking at -b_normal suffices
+        if not np.isposinf(gap):
+            ok &= lane_change_leader_safe(gap + v_l * tau - travel, v, np.full(v.shape, float(v_l)), p, margin=m)
+    target_present = ~np.isposinf(target_gap)
+    finite_target = np.where(target_present, target_gap, 1e9)
+    ok &= ~target_present | is_safe_distance(finite_target, v, target_speed, brake_hold, p.response_time, p, margin=m)
+    if not np.any(ok):
+        return None
+    cost = np.where(ok, tau + c.adaptation_weight * np.abs(accel - desired_accel), np.inf)
+    best = np.unravel_index(np.argmin(cost.T), cost.T.shape)  # τ-major: ties go to the smaller τ, then a
+    return float(accel[best[1], 0])
+
+
+def adaptation_step_safe(
+    gap: Any, speed: Any, leader_speed: Any, accel: Any, params: ShieldParams, config: PlanConfig = PlanConfig()
+) -> Any:
+    """The re-check of one adaptation step w.r.t. the source lane's leader (boolean): ``-b_normal <= a <= a_max``
+    and ``is_safe_distance(g, v_e, v_l, a, max(ε, adaptation_hold) + ρ, margin)`` (leader's worst case b_other).
+
+    Holding a for T + ρ (T >= ε) covers "a for ε, then -b_normal for ρ" (the distance to a standstill is
+    non-decreasing in the held acceleration and the hold composes, L7 and F4): the step is safe (L3), and
+    for T more the normal range stays admissible, so the phase never drives the ego to the envelope's edge
+    w.r.t. its leader, where only ES is left (a bare ``is_safe_distance(a, ρ)`` would let it).
+    """
+    hold = max(params.control_period, config.adaptation_hold) + params.response_time
+    normal = (accel >= -params.brake_normal) & (accel <= params.accel_max)
+    safe = is_safe_distance(gap, speed, leader_speed, accel, hold, params, margin=params.numeric_margin)
+    return np.asarray(normal & safe)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -230,6 +230,14 @@ class ShieldedHook:
         visibility: optional known-free road (:class:`cavshield.env.sensing.free_space.KnownFreeRoad`), updated
             at every call; its per-role distances become ``ShieldInput.visible_distance`` (the phantom
             stationary obstacle beyond them). None: no occlusion (every road known free).
+        plan_config: the lane-change planner's settings (:class:`cavshield.shield.lane_change_plan.PlanConfig`)
+            when ``params.lane_change_plans`` is on. Its speed adaptation (``adaptation_horizon`` > 0): a CAV
+            whose proposed CL / CR Φ refused keeps, for ``PlanConfig.adaptation_hold`` seconds (until the next
+            decision) and while it keeps lane outside ES, the acceleration of
+            :func:`cavshield.shield.lane_change_plan.adaptation_acceleration` (re-planned every step on fresh
+            inputs, towards the refused target lane) instead of Φ's, where that passes the re-check w.r.t. its
+            lane's leader (:func:`~cavshield.shield.lane_change_plan.adaptation_step_safe` on the worst-case
+            rows: normal range, safe distance held for the phase's hold + ρ with margin, b_other); elsewhere Φ's stands.
 
     The attribute ``last`` holds the :class:`cavshield.shield.priority.SceneDecision` of the latest call (diagnostics).
     """
@@ -248,6 +256,7 @@ class ShieldedHook:
         noise_seed: int | None = None,
         visibility: Any = None,
         noise_bounds: UncertaintyBounds | None = None,
+        plan_config: Any = None,
     ) -> None:
         if not isinstance(params, ShieldParams):
             raise ValueError(f"ShieldedHook: params must be ShieldParams, got {type(params).__name__}")
@@ -266,6 +275,11 @@ class ShieldedHook:
         self.visibility = visibility
         self.last: SceneDecision | None = None
         self._planner = None  # the refused-lane-change planner (params.lane_change_plans), built lazily
+        self.plan_config = plan_config
+        self._adapt_until: np.ndarray | None = None  # (B, N) end time of the adaptation phase, NaN: none
+        self._adapt_action: np.ndarray | None = None  # (B, N) the refused action it prepares (CL / CR)
+        self.adapted_steps = 0
+        """CAV-steps that held the speed-adaptation acceleration before a refused change (diagnostics)."""
         self._plan: np.ndarray | None = None  # (B, N, n) committed accelerations
         self._plan_start: np.ndarray | None = None  # (B, N) start time of the committed change, NaN: none
         self.committed_steps = 0
@@ -284,9 +298,10 @@ class ShieldedHook:
     def lane_change_planner(self):
         """The :class:`cavshield.shield.lane_change_plan.RefusedPlanner` (None unless ``params.lane_change_plans``)."""
         if self.params.lane_change_plans and self._planner is None:
-            from cavshield.shield.lane_change_plan import LaneChangePlanner
+            from cavshield.shield.lane_change_plan import LaneChangePlanner, PlanConfig
 
-            self._planner = LaneChangePlanner(self.params).refused_planner()
+            config = PlanConfig() if self.plan_config is None else self.plan_config
+            self._planner = LaneChangePlanner(self.params, config).refused_planner()
         return self._planner
 
     def _committed(self, state: TrafficState) -> tuple[np.ndarray, np.ndarray]:
@@ -315,6 +330,7 @@ class ShieldedHook:
         state = self.__dict__.copy()
         state["_verifier"] = None
         state["_planner"] = None
+        state["_adapt_until"] = None
         state["last"] = None
         return state
 
@@ -374,7 +390,52 @@ class ShieldedHook:
         accel = np.where(cav, d.accel, desired_accel)
         if planner is not None:
             accel = self._execute_plans(state, scene, behaviour, accel, committed, planned, planner)
+            if planner.planner.config.adaptation_horizon > 0:
+                accel = self._adapt_speed(state, scene, proposed, behaviour, accel, planner)
         return ShieldOutput(behaviour=behaviour, accel=accel, changed=cav & d.changed, emergency=cav & d.emergency)
+
+    def _adapt_speed(self, state, scene, proposed, behaviour, accel, planner) -> np.ndarray:
+        """The speed-adaptation phase (``plan_config``): refused CL / CR kept in lane get
+        :func:`adaptation_acceleration` where it passes the shield's re-check w.r.t. the lane's leader."""
+        from cavshield.shield.lane_change_plan import adaptation_acceleration, adaptation_step_safe, row_neighbours
+        from cavshield.shield.mapping import worst_case_rows
+
+        d = scene.decision
+        running = running_code(state)
+        keeping = state.is_cav & state.valid & (running == _KL) & (behaviour == _KL) & ~d.emergency
+        if self._adapt_until is None or self._adapt_until.shape != state.shape:
+            self._adapt_until = np.full(state.shape, np.nan)
+            self._adapt_action = np.zeros(state.shape, dtype=np.int64)
+        now = np.broadcast_to(state.time[:, None], state.shape)
+        start = keeping & ((proposed == _CL) | (proposed == _CR))  # refused now: (re)start the phase
+        self._adapt_until = np.where(start, now + planner.planner.config.adaptation_hold, self._adapt_until)
+        self._adapt_action = np.where(start, proposed, self._adapt_action)
+        with np.errstate(invalid="ignore"):
+            refused = keeping & (now < self._adapt_until - 1e-9)
+        self._adapt_until = np.where(keeping, self._adapt_until, np.nan)  # a change, ES or a gap ends it
+        if not np.any(refused):
+            return accel
+        rows = worst_case_rows(scene.inputs, self.params)
+        accel = np.array(accel, dtype=np.float64, copy=True)
+        flat_accel = accel.reshape(-1)
+        speed = np.asarray(rows.speed, dtype=np.float64).reshape(-1)
+        desired = np.asarray(rows.desired, dtype=np.float64).reshape(-1)
+        gap = np.asarray(rows.gap, dtype=np.float64).reshape(-1, 5)[:, 0]
+        v_l = np.asarray(rows.leader_speed, dtype=np.float64).reshape(-1, 5)[:, 0]
+        config = planner.planner.config
+        for flat in np.flatnonzero(refused):  # the few refused proposals of this step
+            nb = row_neighbours(rows, int(flat), int(self._adapt_action.reshape(-1)[flat]))
+            target = adaptation_acceleration(float(speed[flat]), float(desired[flat]), nb, self.params, config)
+            if target is None:
+                continue
+            present = np.isfinite(gap[flat])
+            passes = adaptation_step_safe(
+                gap[flat] if present else 1e9, speed[flat], v_l[flat] if present else 0.0, target, self.params, config
+            )
+            if bool(passes):
+                flat_accel[flat] = target
+                self.adapted_steps += 1
+        return accel
 
     def _execute_plans(self, state, scene, behaviour, accel, committed, planned, planner) -> np.ndarray:
         """Start new commitments and execute committed steps that pass the re-check (else Φ's decision)."""

@@ -15,6 +15,8 @@ from cavshield.shield.lane_change_plan import (
     LaneChangePlanner,
     Neighbours,
     PlanConfig,
+    adaptation_acceleration,
+    adaptation_step_safe,
     commitment_step_safe,
     committed_acceleration,
     plan_passes_per_step,
@@ -232,3 +234,48 @@ def test_step_zero_screen_never_rejects_a_passing_plan(v0, gaps, speeds, shielde
         np.full(N, -P.brake_normal), v0, nb, P
     ):
         assert planner.step_zero_possible(v0, nb)
+
+
+def test_adaptation_drops_behind_a_target_lane_leader():
+    """Target leader 10 m ahead at 20 m/s, a shielded follower 60 m behind: slowing down (the phase's strongest
+    braking, -2 m/s^2) opens the gap ahead within 3 s (10 + τ^2 > 18.5 m) while the follower keeps rule 2'."""
+    nb = Neighbours(np.inf, 0.0, 10.0, 20.0, 60.0, 20.0, follower_shielded=True)
+    a = adaptation_acceleration(20.0, 0.0, nb, P)
+    assert a is not None and a < 0 and a >= -PlanConfig().adaptation_brake
+
+
+def test_adaptation_speeds_up_into_a_gap():
+    """A slower shielded follower 2 m behind, the target leader 80 m ahead: speeding up opens the gap behind."""
+    nb = Neighbours(np.inf, 0.0, 80.0, 25.0, 2.0, 18.0, follower_shielded=True)
+    a = adaptation_acceleration(20.0, 0.0, nb, P)
+    assert a is not None and a > 0
+
+
+def test_adaptation_lets_a_faster_vehicle_alongside_pass():
+    """A faster target-lane vehicle alongside (gap -4 m), the lane end 150 m ahead: the phase does not
+    accelerate against the lane end; it lets the vehicle pass (a <= 0)."""
+    nb = Neighbours(150.0, 0.0, np.inf, 0.0, -4.0, 22.0, follower_shielded=True)
+    a = adaptation_acceleration(20.0, 0.0, nb, P)
+    assert a is not None and a <= 0
+
+
+def test_adaptation_none_when_nothing_is_startable_or_disabled():
+    """The lane end 25 m ahead at 20 m/s (rule 1 w.r.t. it fails at every phase), or a horizon of 0: None."""
+    alongside = Neighbours(25.0, 0.0, np.inf, 0.0, -4.0, 20.0, follower_shielded=True)
+    assert adaptation_acceleration(20.0, 0.0, alongside, P) is None
+    free = Neighbours(np.inf, 0.0, 10.0, 20.0, 60.0, 20.0, follower_shielded=True)
+    assert adaptation_acceleration(20.0, 0.0, free, P, PlanConfig(adaptation_horizon=0.0)) is None
+    with pytest.raises(ValueError, match="adaptation_brake"):
+        PlanConfig(adaptation_brake=-1.0)
+    with pytest.raises(ValueError, match="adaptation_levels"):
+        PlanConfig(adaptation_levels=1)
+
+
+def test_adaptation_step_recheck_looks_ahead():
+    """A standing leader 40 m ahead at 10 m/s: -2 m/s^2 passes the adaptation re-check (18.5 + d(10, -2, 1.1) =
+    33.4 m); +3 m/s^2 fails it (46.0 m) although the bare one-step predicate accepts it (28.4 m), because the
+    ego would then have to leave the normal range within the phase."""
+    assert bool(adaptation_step_safe(40.0, 10.0, 0.0, -2.0, P))
+    assert not bool(adaptation_step_safe(40.0, 10.0, 0.0, 3.0, P))
+    assert bool(commitment_step_safe(40.0, 10.0, 0.0, 3.0, P))
+    assert not bool(adaptation_step_safe(40.0, 10.0, 0.0, -3.5, P))  # outside the normal range
