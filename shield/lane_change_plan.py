@@ -10,7 +10,9 @@ falls back to ES (Lemma L17). This module plans the change for a proposal that r
 most ``planning_brake`` (lower bounds of its reachable set under ``[-planning_brake, a_other_max]``):
 ``g_L(t) = g_0 + braking_travel(v_L, planning_brake, t)``, ``v_L(t) = max(0, v_L - planning_brake t)``; the
 target lane's follower accelerates at most ``follower_accel`` from its highest speed:
-``x_f(t) = v_f t + follower_accel t^2 / 2``, ``v_f(t) = v_f + follower_accel t``. A stationary leader (the end
+``x_f(t) = v_f t + follower_accel t^2 / 2``, ``v_f(t) = v_f + follower_accel t``; a shielded CAV follower is
+predicted to answer the cut-in braking at ``shielded_follower_brake`` (its own shield answers for it, L16; the
+follower term at step 0 does not depend on the prediction). A stationary leader (the end
 of a closed lane, the phantom obstacle at the visibility limit) stays where it is for every value.
 
 **Per-step check** (:func:`plan_passes_per_step`, the shield's own predicates with ``numeric_margin``): the
@@ -82,6 +84,11 @@ class PlanConfig:
     b_normal of the default parameters. Safety never rests on it (the per-step re-check and ES do)."""
     follower_accel: float = 0.0  # [m/s^2]
     """Acceleration of the target lane's follower assumed by the prediction (<= a_other_max)."""
+    shielded_follower_brake: float = 1.5  # [m/s^2]
+    """Deceleration a *shielded CAV* follower is predicted to answer the cut-in with (instead of
+    ``follower_accel``): half of b_normal, a comfortable response. The prediction only shapes the plan: at
+    step 0 the follower term is Φ's rule 2' itself, and from there the follower's own shield answers for its
+    safety (Lemma L16); an HDV follower is held to ``follower_accel``."""
     jerk_max: float = 10.0  # [m/s^3]
     """Largest change of the planned acceleration per second (1 m/s^2 per 0.1 s step)."""
     weight_track: float = 1.0  # [1/(m/s^2)^2]
@@ -122,7 +129,15 @@ class PlanConfig:
     time, so that the same decision could get different plans on different machines."""
 
     def __post_init__(self) -> None:
-        for name in ("planning_brake", "follower_accel", "weight_track", "weight_jerk", "backoff", "speed_backoff"):
+        for name in (
+            "planning_brake",
+            "follower_accel",
+            "shielded_follower_brake",
+            "weight_track",
+            "weight_jerk",
+            "backoff",
+            "speed_backoff",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise ValueError(f"PlanConfig.{name} must be finite and >= 0, got {value!r}")
@@ -181,8 +196,19 @@ def predicted_leader(gap: float, speed: float, t: np.ndarray, brake: float) -> t
 
 
 def predicted_follower(speed: float, t: np.ndarray, accel: float) -> tuple[np.ndarray, np.ndarray]:
-    """The follower's predicted upper bounds at ``t`` [s]: travel from its start [m], speed [m/s]."""
+    """The follower's predicted state at ``t`` [s] holding ``accel`` [m/s^2] (speed clamped at 0): travel from
+    its start [m], speed [m/s]."""
+    if accel < 0:
+        return braking_travel(speed, -accel, t), np.maximum(speed + accel * t, 0.0)
     return speed * t + accel * t * t / 2, speed + accel * t
+
+
+def follower_prediction_accel(nb: Neighbours, params: ShieldParams, config: PlanConfig) -> float:
+    """The follower's predicted acceleration [m/s^2]: ``-shielded_follower_brake`` for a shielded CAV follower
+    (with ``params.shielded_followers``), else ``follower_accel``."""
+    if nb.follower_shielded and params.shielded_followers:
+        return -config.shielded_follower_brake
+    return config.follower_accel
 
 
 def plan_passes_per_step(
@@ -227,7 +253,7 @@ def plan_passes_per_step(
             if not (np.isfinite(nb.ego_speed_lo) and 0 <= nb.ego_speed_lo <= speed):
                 return False
             s_lo, v_lo = rollout(float(nb.ego_speed_lo), accel, dt)
-        x_f, w_f = predicted_follower(nb.follower_speed, t, config.follower_accel)
+        x_f, w_f = predicted_follower(nb.follower_speed, t, follower_prediction_accel(nb, params, config))
         gap_f = nb.follower_gap + s_lo - x_f
         if not np.all(follower_rule_holds(gap_f, v_lo, w_f, bool(nb.follower_shielded), params, margin=m)):
             return False
@@ -405,7 +431,7 @@ class LaneChangePlanner:
             lo.append([-_NO_BOUND])
             hi.append([stop - p.min_headway - c.backoff - const])
         if not np.isposinf(nb.follower_gap):
-            x_f, w_f = predicted_follower(nb.follower_speed, t, c.follower_accel)
+            x_f, w_f = predicted_follower(nb.follower_speed, t, follower_prediction_accel(nb, p, c))
             if nb.follower_shielded and p.shielded_followers:  # rule 2': the follower's KL predicate at a_max
                 headway, b_cut = p.min_headway, b_o
                 d_f = ego_distance_to_standstill(w_f, p.accel_max, p.response_time, p)

@@ -279,3 +279,14 @@ def test_adaptation_step_recheck_looks_ahead():
     assert not bool(adaptation_step_safe(40.0, 10.0, 0.0, 3.0, P))
     assert bool(commitment_step_safe(40.0, 10.0, 0.0, 3.0, P))
     assert not bool(adaptation_step_safe(40.0, 10.0, 0.0, -3.5, P))  # outside the normal range
+
+
+def test_shielded_follower_is_predicted_to_answer_the_cut_in():
+    """Braking at -2 m/s^2 for the change in front of a shielded follower 25 m behind (both 20 m/s): rule 2' holds
+    at step 0; the plan passes when the follower is predicted to answer at -1.5 m/s^2 (the default), not when it
+    is predicted to keep its speed; an HDV follower is never given that prediction."""
+    accel = np.full(N, -2.0)
+    nb = Neighbours(np.inf, 0.0, np.inf, 0.0, 25.0, 20.0, follower_shielded=True)
+    assert plan_passes_per_step(accel, 20.0, nb, P)
+    assert not plan_passes_per_step(accel, 20.0, nb, P, PlanConfig(shielded_follower_brake=0.0))
+    assert not plan_passes_per_step(accel, 20.0, dataclasses.replace(nb, follower_shielded=False), P)
