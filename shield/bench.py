@@ -193,7 +193,7 @@ def _case_input(case: dict) -> ShieldInput:
 
 def plan_figures(params: ShieldParams, seed: int, samples: int = 500, n_cases: int = 64) -> dict:
     """The lane-change planner's cost per decision beside the fixed rule's (module docstring); seconds → ms."""
-    from cavshield.shield.lane_change_plan import LaneChangePlanner, Neighbours  # OSQP only here
+    from cavshield.shield.lane_change_plan import LaneChangePlanner, Neighbours, Plan  # OSQP only here
 
     planner = LaneChangePlanner(params)
     cases = refused_cases(params, np.random.default_rng(seed + 11), n_cases)
@@ -212,7 +212,7 @@ def plan_figures(params: ShieldParams, seed: int, samples: int = 500, n_cases: i
             follower_rule_holds(c["g_f"], c["v0"], c["v_f"], c["shielded"], params, margin=m)
         )
 
-    def plan(i: int) -> object:
+    def plan(i: int) -> Plan:
         c = cases[i % len(cases)]
         return planner.plan(c["v0"], c["desired"], neighbours[i % len(cases)])
 

@@ -475,7 +475,9 @@ class LaneChangePlanner:
             return None
         return np.clip(res.x, -self.params.brake_normal, self.params.accel_max)
 
-    def _setup(self, key: tuple, nb: Neighbours, a_mat: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    def _setup(
+        self, key: tuple, nb: Neighbours, a_mat: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> tuple[Any, tuple[np.ndarray, np.ndarray]]:
         """Set up (and cache under ``key``) the OSQP workspace of one constraint structure.
 
         The pattern is that of A built at generic values (v0 = 10 m/s, secant box [1, 2], tangent speeds 10 m/s:
