@@ -12,10 +12,16 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import math
 import os
 import threading
+import types
 from types import ModuleType
 from typing import Any
+
+import numpy as np
+
+from cavshield.shield.phi_kernel import MODE_FROM_REASONS, MODE_FULL, MODE_REASONS
 
 #: Environment variable that disables every compiled kernel (shared with ``cavshield.env.compiled``).
 DISABLE_VARIABLE = "CAVSHIELD_NO_NUMBA"
@@ -24,14 +30,20 @@ _LOCK = threading.Lock()
 _COMPILED: ModuleType | None = None
 
 
+@functools.cache
+def _numba_installed() -> bool:
+    """Whether numba can be imported (looked up once per process, without importing it)."""
+    return importlib.util.find_spec("numba") is not None
+
+
 def numba_enabled() -> bool:
     """Whether the compiled path is available: numba is installed and ``CAVSHIELD_NO_NUMBA`` is not set.
 
-    Looks numba up without importing it.
+    Looks numba up without importing it (once per process); reads the environment variable at every call.
     """
     if os.environ.get(DISABLE_VARIABLE):
         return False
-    return importlib.util.find_spec("numba") is not None
+    return _numba_installed()
 
 
 def default_backend() -> str:
@@ -89,73 +101,109 @@ def _param_vector(params: Any) -> Any:
     return vector
 
 
+#: ``[params, vector]`` of the latest call (an identity check is cheaper than hashing the dataclass).
+_LAST_PARAMS: list[Any] = [None, None]
+
+
+def _remember_params(params: Any) -> np.ndarray:
+    """:func:`_param_vector` of ``params``, remembered as the latest call's."""
+    vector = _param_vector(params)
+    _LAST_PARAMS[:] = [params, vector]
+    return vector
+
+
+#: The absent optional inputs of :func:`cavshield.shield.phi_kernel.phi_rows`: zero rows (read-only).
+_NO_ROLES = np.zeros((0, 5))
+_NO_VISIBLE = np.zeros((0, 3))
+_NO_SHIELDED = np.zeros((0, 5), dtype=np.bool_)
+for _absent in (_NO_ROLES, _NO_VISIBLE, _NO_SHIELDED):
+    _absent.flags.writeable = False
+
+
+@functools.lru_cache(maxsize=16)
+def _one_value(n_lanes: int) -> np.ndarray:
+    """A read-only int64 ``(1,)`` array holding ``n_lanes``: the kernel's form of one lane count for all egos."""
+    out = np.full(1, n_lanes, dtype=np.int64)
+    out.flags.writeable = False
+    return out
+
+
+def _flat(x: Any, dtype: Any, shape: tuple[int, ...], n: int, trailing: tuple[int, ...] = ()) -> np.ndarray:
+    """``x`` as a C-contiguous ``(n,) + trailing`` array of ``dtype``: a view (no copy) when ``x`` already is a
+    C-contiguous array of that dtype and of shape ``shape + trailing``, else a broadcast copy."""
+    if type(x) is np.ndarray and x.dtype == dtype and x.flags.c_contiguous:
+        if x.ndim == 1 + len(trailing) and x.shape[0] == n and x.shape[1:] == trailing:
+            return x
+        if x.shape == shape + trailing:
+            return x.reshape((n,) + trailing)
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=dtype), shape + trailing)).reshape((n,) + trailing)
+
+
 def map_actions_compiled(inputs: Any, params: Any, lane_change_verifier: Any = None) -> Any:
     """Φ through the compiled kernel: :func:`cavshield.shield.mapping.map_actions` without validation
     (``check=False`` semantics; the caller validates first if it wants the checked API).
 
-    With a rule-4 ``lane_change_verifier`` the kernel runs twice: once for the reasons and the selection,
-    then (after :func:`cavshield.shield.mapping.verify_lane_changes` has asked the verifier in Python) from the
-    edited reasons on.
+    Inputs that already are C-contiguous arrays of the kernel's dtype and the batch's shape go to the kernel as
+    views (no copy); a scalar ``n_lanes`` goes as one value. The outputs are written into three flat buffers
+    (int64, float64, bool) whose views are the fields of the returned
+    :class:`cavshield.shield.mapping.ShieldDecision` (layout: :func:`cavshield.shield.phi_kernel.phi_rows`).
+
+    With a rule-4 ``lane_change_verifier`` and at least one new lane change selected by the first (full) pass,
+    the kernel runs twice more: once for the reasons and the selection, then (after
+    :func:`cavshield.shield.mapping.verify_lane_changes` has asked the verifier in Python) from the edited
+    reasons on. Without such a change the verifier would be asked nothing, and the first pass is the answer.
     """
-    import types
+    from cavshield.shield.mapping import ShieldDecision, verify_lane_changes
 
-    import numpy as np
-
-    from cavshield.shield.mapping import NUM_ROLES, ShieldDecision, verify_lane_changes
-    from cavshield.shield.phi_kernel import MODE_FROM_REASONS, MODE_FULL, MODE_REASONS
-
-    kernel = phi_kernels().phi_rows
-    shape = np.shape(inputs.speed)
-    n = int(np.prod(shape, dtype=np.int64))
-
-    def flat(x: Any, dtype: Any, trailing: tuple[int, ...] = ()) -> Any:
-        want = shape + trailing
-        if not (isinstance(x, np.ndarray) and x.dtype == dtype and x.shape == want and x.flags.c_contiguous):
-            x = np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=dtype), want))
-        return x.reshape((n,) + trailing)
-
-    f8, i8, roles = np.float64, np.int64, (NUM_ROLES,)
-    args = [
-        flat(inputs.speed, f8),
-        flat(inputs.desired_accel, f8),
-        flat(inputs.lane, i8),
-        flat(inputs.n_lanes, i8),
-        flat(inputs.proposed, i8),
-        flat(inputs.running, i8),
-        flat(inputs.gap.lo, f8, roles),
-        flat(inputs.gap.hi, f8, roles),
-        flat(inputs.neighbour_speed.lo, f8, roles),
-        flat(inputs.neighbour_speed.hi, f8, roles),
-        inputs.brake_leader is not None,
-        np.zeros((1, NUM_ROLES)) if inputs.brake_leader is None else flat(inputs.brake_leader, f8, roles),
-        inputs.visible_distance is not None,
-        np.zeros((1, 3)) if inputs.visible_distance is None else flat(inputs.visible_distance, f8, (3,)),
-        inputs.follower_shielded is not None,
-        np.zeros((1, NUM_ROLES), dtype=bool)
-        if inputs.follower_shielded is None
-        else flat(inputs.follower_shielded, np.bool_, roles),
-        _param_vector(params),
-    ]
-    out = dict(
-        behaviour=np.empty(n, dtype=np.int64),
-        accel=np.empty(n),
-        emergency=np.empty(n, dtype=bool),
-        changed=np.empty(n, dtype=bool),
-        accel_lower=np.empty(n),
-        accel_upper=np.empty(n),
-        envelope_nonempty=np.empty(n, dtype=bool),
-        safe=np.empty((n, 3), dtype=bool),
-        reason=np.empty((n, 3), dtype=np.int64),
-    )
-    if lane_change_verifier is None:
-        kernel(*args, MODE_FULL, *out.values())
+    kernel = (_COMPILED or phi_kernels()).phi_rows
+    speed = inputs.speed
+    shape = speed.shape if type(speed) is np.ndarray else np.shape(speed)
+    n = math.prod(shape)
+    f8, i8, roles = np.float64, np.int64, (5,)
+    n_lanes = inputs.n_lanes
+    if isinstance(n_lanes, (int, np.integer)):
+        n_lanes = _one_value(int(n_lanes))
+    elif np.ndim(n_lanes) == 0:
+        n_lanes = np.asarray(n_lanes, dtype=i8).reshape(1)
     else:
-        kernel(*args, MODE_REASONS, *out.values())
-        behaviour = out["behaviour"].reshape(shape)
-        rows: Any = types.SimpleNamespace(running=args[5].reshape(shape), proposed=args[4].reshape(shape))
-        _, reason = verify_lane_changes(
-            behaviour, out["reason"].reshape(shape + (3,)), rows, inputs, lane_change_verifier
-        )
-        out["reason"] = np.ascontiguousarray(reason).reshape(n, 3)
-        kernel(*args, MODE_FROM_REASONS, *out.values())
-    return ShieldDecision(**{k: v.reshape(shape + v.shape[1:]) for k, v in out.items()})
+        n_lanes = _flat(n_lanes, i8, shape, n)
+    brake, visible, shielded = inputs.brake_leader, inputs.visible_distance, inputs.follower_shielded
+    gap, neighbour_speed = inputs.gap, inputs.neighbour_speed
+    running, proposed = _flat(inputs.running, i8, shape, n), _flat(inputs.proposed, i8, shape, n)
+    args = (
+        _flat(speed, f8, shape, n),
+        _flat(inputs.desired_accel, f8, shape, n),
+        _flat(inputs.lane, i8, shape, n),
+        n_lanes,
+        proposed,
+        running,
+        _flat(gap.lo, f8, shape, n, roles),
+        _flat(gap.hi, f8, shape, n, roles),
+        _flat(neighbour_speed.lo, f8, shape, n, roles),
+        _flat(neighbour_speed.hi, f8, shape, n, roles),
+        _NO_ROLES if brake is None else _flat(brake, f8, shape, n, roles),
+        _NO_VISIBLE if visible is None else _flat(visible, f8, shape, n, (3,)),
+        _NO_SHIELDED if shielded is None else _flat(shielded, np.bool_, shape, n, roles),
+        _LAST_PARAMS[1] if params is _LAST_PARAMS[0] else _remember_params(params),
+    )
+    ints, floats, flags = np.empty(4 * n, dtype=i8), np.empty(3 * n), np.empty(6 * n, dtype=np.bool_)
+    reason = ints[n:].reshape(shape + (3,))
+    pending = kernel(*args, MODE_FULL, ints, floats, flags)
+    if lane_change_verifier is not None and pending > 0:  # with no new lane change selected, rule 4 asks nothing
+        kernel(*args, MODE_REASONS, ints, floats, flags)
+        behaviour = ints[:n].reshape(shape)
+        rows: Any = types.SimpleNamespace(running=running.reshape(shape), proposed=proposed.reshape(shape))
+        _, edited = verify_lane_changes(behaviour, reason, rows, inputs, lane_change_verifier)
+        reason[...] = edited
+        kernel(*args, MODE_FROM_REASONS, ints, floats, flags)
+    return ShieldDecision(
+        behaviour=ints[:n].reshape(shape),
+        accel=floats[:n].reshape(shape),
+        emergency=flags[:n].reshape(shape),
+        changed=flags[n : 2 * n].reshape(shape),
+        accel_lower=floats[n : 2 * n].reshape(shape),
+        accel_upper=floats[2 * n :].reshape(shape),
+        envelope_nonempty=flags[2 * n : 3 * n].reshape(shape),
+        safe=flags[3 * n :].reshape(shape + (3,)),
+        reason=reason,
+    )

@@ -122,16 +122,16 @@ def _gap_exceeds(gap: float, distance: float, leader_stop: float, min_headway: f
     return gap > min_headway + _maximum_nb(distance - leader_stop, 0 * distance) + margin
 
 
-def _sup_acceleration(gap: float, speed: float, leader_stop: float, p: np.ndarray) -> float:
+def _sup_acceleration(gap: float, speed: float, leader_stop: float, rho: float, d_s: float, b_ego: float) -> float:
     """``mapping.leader_sup_acceleration`` of one leader [m/s^2] (+inf absent, -inf at gap <= D_s).
 
     ``leader_stop`` is the leader's ``stopping_distance(v_l, b_l)`` (the same value the reference computes
-    inside ``distance_budget``; the sanitised ``v_l`` is always finite).
+    inside ``distance_budget``; the sanitised ``v_l`` is always finite); ``rho`` = ρ [s], ``d_s`` = D_s [m],
+    ``b_ego`` [m/s^2].
     """
     if not math.isfinite(gap):
         return math.inf
-    rho, b_ego = p[P_RHO], p[P_B_EGO]
-    budget = gap - p[P_DS] + leader_stop
+    budget = gap - d_s + leader_stop
     half_b_tau = b_ego * rho / 2
     if budget >= rho * speed / 2:
         x = half_b_tau * half_b_tau + 2 * b_ego * (budget - rho * speed / 2)
@@ -141,27 +141,51 @@ def _sup_acceleration(gap: float, speed: float, leader_stop: float, p: np.ndarra
         sup = 0 - speed * speed / (2 * budget)
     else:
         sup = 0 - (speed + 1) / rho - b_ego
-    return sup if gap > p[P_DS] else -math.inf
+    return sup if gap > d_s else -math.inf
 
 
-def _cut_in_holds(gap: float, speed: float, follower_speed: float, p: np.ndarray) -> bool:
+def _cut_in_holds(
+    gap: float, speed: float, follower_speed: float, a_other: float, rho_f: float, b_f: float, d_f: float,
+    margin: float, b_ego: float,
+) -> bool:  # fmt: skip
     """``mapping.cut_in_rule`` for one follower role: the RSS cut-in rule with ``numeric_margin`` (true if absent)."""
     if not math.isfinite(gap):
         return True
-    rear = _distance_accelerate_then_brake_nb(follower_speed, p[P_A_OTHER], p[P_RHO_F], p[P_B_F])
-    front = speed * speed / (2 * p[P_B_EGO])
+    rear = _distance_accelerate_then_brake_nb(follower_speed, a_other, rho_f, b_f)
+    front = speed * speed / (2 * b_ego)
     distance = _maximum_nb(rear - front, 0 * rear)
-    return gap > p[P_D_F] + distance + p[P_MARGIN]
+    return gap > d_f + distance + margin
 
 
-def _shielded_cut_in_holds(gap: float, speed: float, follower_speed: float, p: np.ndarray) -> bool:
+def _shielded_cut_in_holds(
+    gap: float, speed: float, follower_speed: float, a_max: float, rho: float, b_ego: float, b_other: float,
+    d_s: float, margin: float,
+) -> bool:  # fmt: skip
     """``mapping.cut_in_rule``'s rule 2' for one shielded follower: the follower's KL predicate at a_max (true if
     absent)."""
     if not math.isfinite(gap):
         return True
-    distance = _distance_accelerate_then_brake_nb(follower_speed, p[P_A_MAX], p[P_RHO], p[P_B_EGO])
-    stop = speed * speed / (2 * p[P_B_OTHER])
-    return _gap_exceeds_nb(gap, distance, stop, p[P_DS], p[P_MARGIN])
+    distance = _distance_accelerate_then_brake_nb(follower_speed, a_max, rho, b_ego)
+    stop = speed * speed / (2 * b_other)
+    return _gap_exceeds_nb(gap, distance, stop, d_s, margin)
+
+
+def _neighbour_ok(gap_lo: float, gap_hi: float, v_lo: float, v_hi: float) -> bool:
+    """``worst_case_rows``' domain check of one role: a finite, well-ordered box with speeds >= 0, or absent (+inf)."""
+    # Bitwise & and | (no short circuit): the same truth value, without a branch per comparison.
+    nb_ok = math.isfinite(gap_lo) & (v_lo >= 0) & math.isfinite(v_hi) & (v_lo <= v_hi) & (gap_lo <= gap_hi)
+    return nb_ok | (gap_lo == math.inf)
+
+
+def _leader(
+    gap: float, v_lo: float, brake: float, speed: float, rho: float, d_s: float, b_ego: float
+) -> tuple[bool, float, float, float]:
+    """``(present, gap or ABSENT_GAP, stopping distance [m], a* [m/s^2])`` of one sanitised leader role
+    (``mapping._leaders`` and ``leader_sup_acceleration``)."""
+    present = math.isfinite(gap)
+    lead_gap = gap if present else ABSENT_GAP
+    lead_stop = v_lo * v_lo / (2 * brake) if present else 0.0  # read only where present
+    return present, lead_gap, lead_stop, _sup_acceleration_nb(gap, speed, lead_stop, rho, d_s, b_ego)
 
 
 def _select(r0: int, r1: int, r2: int, proposed: int) -> int:
@@ -178,37 +202,35 @@ def _select(r0: int, r1: int, r2: int, proposed: int) -> int:
 
 
 def _execute(
-    behaviour: int,
-    running: int,
-    speed: float,
-    desired: float,
-    upper: np.ndarray,
-    lead_gap: np.ndarray,
-    lead_stop: np.ndarray,
-    lead_present: np.ndarray,
-    ok: bool,
-    p: np.ndarray,
-) -> tuple[float, float, bool]:
-    """``mapping._execute`` of one ego: ``(accel, upper, passes)`` of ``behaviour`` (clip, envelope, re-check)."""
+    behaviour: int, running: int, speed: float, desired: float, ok: bool,
+    up0: float, up1: float, up2: float,
+    present0: bool, present1: bool, present2: bool,
+    gap0: float, gap1: float, gap2: float,
+    stop0: float, stop1: float, stop2: float,
+    rho: float, d_s: float, b_ego: float, b_normal: float, a_max: float, margin: float, delta: float,
+) -> tuple[float, float, bool]:  # fmt: skip
+    """``mapping._execute`` of one ego: ``(accel, upper, passes)`` of ``behaviour`` (clip, envelope, re-check)
+    against the three leaders (``present*``, ``gap*`` [m], stopping distance ``stop*`` [m]) and the per-action
+    envelope upper ends ``up*`` [m/s^2]."""
     left = behaviour == CL or (behaviour == ES and running == CL)
     right = behaviour == CR or (behaviour == ES and running == CR)
-    up = upper[1] if left else (upper[2] if right else upper[0])
-    delta = p[P_DELTA]
+    up = up1 if left else (up2 if right else up0)
     if behaviour == ES:
-        brake = 0 * desired - p[P_B_EGO]
+        brake = 0 * desired - b_ego
         capped = _minimum_nb(desired, up - delta)
         accel = _maximum_nb(brake, capped) if up - delta > brake else brake
     else:
-        cap = _minimum_nb(0 * desired + p[P_A_MAX], up - delta)
-        accel = _maximum_nb(0 * desired - p[P_B_NORMAL], _minimum_nb(desired, cap))
-    passes = ok and accel >= -p[P_B_EGO]
-    distance = math.nan  # the ego's distance to a standstill under ``accel``, computed on first use
-    for r in range(3):
-        if not passes or not lead_present[r] or (r == 1 and not left) or (r == 2 and not right):
-            continue
-        if distance != distance:
-            distance = _distance_accelerate_then_brake_nb(speed, accel, p[P_RHO], p[P_B_EGO])
-        if not _gap_exceeds_nb(lead_gap[r], distance, lead_stop[r], p[P_DS], p[P_MARGIN]):
+        cap = _minimum_nb(0 * desired + a_max, up - delta)
+        accel = _maximum_nb(0 * desired - b_normal, _minimum_nb(desired, cap))
+    passes = ok and accel >= -b_ego
+    check1, check2 = present1 and left, present2 and right
+    if passes and (present0 or check1 or check2):
+        distance = _distance_accelerate_then_brake_nb(speed, accel, rho, b_ego)
+        if present0 and not _gap_exceeds_nb(gap0, distance, stop0, d_s, margin):
+            passes = False
+        if passes and check1 and not _gap_exceeds_nb(gap1, distance, stop1, d_s, margin):
+            passes = False
+        if passes and check2 and not _gap_exceeds_nb(gap2, distance, stop2, d_s, margin):
             passes = False
     return accel, up, passes
 
@@ -224,166 +246,188 @@ def phi_rows(
     gap_hi: Any,
     v_lo: Any,
     v_hi: Any,
-    has_brake: Any,
     brake_declared: Any,
-    has_visible: Any,
     visible: Any,
-    has_shielded: Any,
     shielded: Any,
     p: Any,
     mode: Any,
-    behaviour: Any,
-    accel: Any,
-    emergency: Any,
-    changed: Any,
-    accel_lower: Any,
-    accel_upper: Any,
-    envelope_nonempty: Any,
-    safe: Any,
-    reason: Any,
-) -> None:  # pragma: no cover - compiled by numba (the bit-identity tests run it)
-    """Φ over ``n`` flat egos (``speed (n,)``, boxes ``(n, 5)``, ``brake_declared (n, 5)``, ``visible (n, 3)``,
-    ``shielded (n, 5)`` bool: ``ShieldInput.follower_shielded``).
+    ints: Any,
+    floats: Any,
+    flags: Any,
+) -> int:  # pragma: no cover - compiled by numba (the bit-identity tests run it)
+    """Φ over ``n`` flat egos: ``speed, desired, lane, proposed, running (n,)``, ``n_lanes`` ``(n,)`` or ``(1,)``
+    (one for all), boxes ``(n, 5)``; the optional inputs ``brake_declared (n, 5)``, ``visible (n, 3)``,
+    ``shielded (n, 5)`` bool (``ShieldInput.follower_shielded``) have 0 rows where absent.
 
-    Writes the fields of :class:`cavshield.shield.mapping.ShieldDecision` into the output arrays. ``mode``:
-    :data:`MODE_FULL` all of Φ; :data:`MODE_REASONS` only ``reason`` and the selected ``behaviour`` (before the
-    re-check), for rule 4 (the MPC verifier, asked in Python); :data:`MODE_FROM_REASONS` reads the ``(n, 3)``
-    ``reason`` array (as rule 4 left it) instead of computing it and goes on from :func:`_select`.
+    Writes the fields of :class:`cavshield.shield.mapping.ShieldDecision` into three flat output buffers (the
+    layout :func:`cavshield.shield.compiled.map_actions_compiled` unpacks into views): ``ints (4n,)`` int64 =
+    ``behaviour (n,)`` then ``reason (n, 3)``; ``floats (3n,)`` = ``accel, accel_lower, accel_upper`` ``(n,)``
+    each; ``flags (6n,)`` bool = ``emergency, changed, envelope_nonempty`` ``(n,)`` each, then ``safe (n, 3)``.
+    ``mode``: :data:`MODE_FULL` all of Φ; :data:`MODE_REASONS` only ``reason`` and the selected ``behaviour``
+    (before the re-check), for rule 4 (the MPC verifier, asked in Python); :data:`MODE_FROM_REASONS` reads
+    ``reason`` (as rule 4 left it) instead of computing it and goes on from :func:`_select`.
+
+    Returns the number of egos whose selected action (before the re-check) is a new lane change (CL / CR with
+    ``running`` KL): the ones rule 4 would ask its verifier about; none means that rule 4 changes nothing.
     """
     n = speed.shape[0]
-    g = np.empty(5)
-    vl = np.empty(5)
-    vh = np.empty(5)
-    b_l = np.empty(3)
-    sup = np.empty(3)
-    upper = np.empty(3)
-    worst = np.zeros(3, dtype=np.int64)
-    lead_gap = np.empty(3)
-    lead_stop = np.empty(3)
-    lead_present = np.zeros(3, dtype=np.bool_)
-    rs = np.zeros(3, dtype=np.int64)
-    b_ego, b_other = p[P_B_EGO], p[P_B_OTHER]
+    lane_stride = 1 if n_lanes.shape[0] == n else 0
+    has_brake = brake_declared.shape[0] > 0
+    has_visible = visible.shape[0] > 0
+    rho, d_s, b_ego, b_other = p[P_RHO], p[P_DS], p[P_B_EGO], p[P_B_OTHER]
+    b_normal, a_max, a_other, t_lc = p[P_B_NORMAL], p[P_A_MAX], p[P_A_OTHER], p[P_T_LC]
+    rho_f, b_f, d_f, margin, delta = p[P_RHO_F], p[P_B_F], p[P_D_F], p[P_MARGIN], p[P_DELTA]
+    use_shielded = shielded.shape[0] > 0 and p[P_SHIELDED_FOLLOWERS] != 0
+    pending = 0
     for i in range(n):
         # worst_case_rows: the domain check, the phantom leader, the sanitised worst cases.
         sp, de = speed[i], desired[i]
-        ln, nl, pr, ru = lane[i], n_lanes[i], proposed[i], running[i]
-        ok = math.isfinite(sp) and sp >= 0 and math.isfinite(de)
-        ok = ok and 0 <= ln < nl and 0 <= pr < 3 and 0 <= ru < 3
-        for r in range(5):
-            glo, ghi, lo, hi = gap_lo[i, r], gap_hi[i, r], v_lo[i, r], v_hi[i, r]
-            present = math.isfinite(glo)
-            nb_ok = present and lo >= 0 and math.isfinite(hi) and lo <= hi and glo <= ghi
-            if not (nb_ok or glo == math.inf):
-                ok = False
-            g[r], vl[r], vh[r] = glo, lo, hi
+        ln, nl, pr, ru = lane[i], n_lanes[i * lane_stride], proposed[i], running[i]
+        ok = math.isfinite(sp) & (sp >= 0) & math.isfinite(de)
+        ok = ok & (0 <= ln) & (ln < nl) & (0 <= pr) & (pr < 3) & (0 <= ru) & (ru < 3)
+        ok = ok & _neighbour_ok_nb(gap_lo[i, 0], gap_hi[i, 0], v_lo[i, 0], v_hi[i, 0])
+        ok = ok & _neighbour_ok_nb(gap_lo[i, 1], gap_hi[i, 1], v_lo[i, 1], v_hi[i, 1])
+        ok = ok & _neighbour_ok_nb(gap_lo[i, 2], gap_hi[i, 2], v_lo[i, 2], v_hi[i, 2])
+        ok = ok & _neighbour_ok_nb(gap_lo[i, 3], gap_hi[i, 3], v_lo[i, 3], v_hi[i, 3])
+        ok = ok & _neighbour_ok_nb(gap_lo[i, 4], gap_hi[i, 4], v_lo[i, 4], v_hi[i, 4])
+        g0, g1, g2, g3, g4 = gap_lo[i, 0], gap_lo[i, 1], gap_lo[i, 2], gap_lo[i, 3], gap_lo[i, 4]
+        vl0, vl1, vl2 = v_lo[i, 0], v_lo[i, 1], v_lo[i, 2]
+        vh3, vh4 = v_hi[i, 3], v_hi[i, 4]
         if has_visible:
-            for k in range(3):
-                if not visible[i, k] >= 0:
-                    ok = False
-                if visible[i, k] < g[k]:
-                    g[k] = visible[i, k]
-                    vl[k] = 0 * vl[k]
+            w0, w1, w2 = visible[i, 0], visible[i, 1], visible[i, 2]
+            if not (w0 >= 0 and w1 >= 0 and w2 >= 0):
+                ok = False
+            if w0 < g0:
+                g0, vl0 = w0, 0 * vl0
+            if w1 < g1:
+                g1, vl1 = w1, 0 * vl1
+            if w2 < g2:
+                g2, vl2 = w2, 0 * vl2
         if not ok:
             sp, de = 0.0, 0.0
-        for r in range(5):
-            if not ok:
-                g[r] = math.inf
-            if not (ok and math.isfinite(vl[r])):
-                vl[r] = 0.0
-            if not (ok and math.isfinite(vh[r])):
-                vh[r] = 0.0
-        for r in range(3):
-            b_l[r] = b_other
-            if has_brake:
-                d = brake_declared[i, r]
-                if d >= b_ego and d <= b_other:
-                    b_l[r] = d
+            g0 = g1 = g2 = g3 = g4 = math.inf
+        vl0 = vl0 if ok and math.isfinite(vl0) else 0.0
+        vl1 = vl1 if ok and math.isfinite(vl1) else 0.0
+        vl2 = vl2 if ok and math.isfinite(vl2) else 0.0
+        vh3 = vh3 if ok and math.isfinite(vh3) else 0.0
+        vh4 = vh4 if ok and math.isfinite(vh4) else 0.0
+        bl0 = bl1 = bl2 = b_other
+        if has_brake:
+            d = brake_declared[i, 0]
+            if d >= b_ego and d <= b_other:
+                bl0 = d
+            d = brake_declared[i, 1]
+            if d >= b_ego and d <= b_other:
+                bl1 = d
+            d = brake_declared[i, 2]
+            if d >= b_ego and d <= b_other:
+                bl2 = d
         # admissible_envelopes and the leaders prepared for the distance checks.
-        for r in range(3):
-            lead_present[r] = math.isfinite(g[r])
-            lead_gap[r] = g[r] if lead_present[r] else ABSENT_GAP
-            lead_stop[r] = vl[r] * vl[r] / (2 * b_l[r]) if lead_present[r] else 0.0  # read only where present
-            sup[r] = _sup_acceleration_nb(g[r], sp, lead_stop[r], p)
-        upper[0] = sup[0]
-        upper[1] = _minimum_nb(sup[0], sup[1])
-        upper[2] = _minimum_nb(sup[0], sup[2])
-        worst[1] = 1 if sup[1] < sup[0] else 0
-        worst[2] = 2 if sup[2] < sup[0] else 0
+        pres0, lg0, ls0, sup0 = _leader_nb(g0, vl0, bl0, sp, rho, d_s, b_ego)
+        pres1, lg1, ls1, sup1 = _leader_nb(g1, vl1, bl1, sp, rho, d_s, b_ego)
+        pres2, lg2, ls2, sup2 = _leader_nb(g2, vl2, bl2, sp, rho, d_s, b_ego)
+        up0 = sup0
+        up1 = _minimum_nb(sup0, sup1)
+        up2 = _minimum_nb(sup0, sup2)
         if mode == MODE_FROM_REASONS:
-            for a in range(3):
-                rs[a] = reason[i, a]
+            rs0, rs1, rs2 = ints[n + 3 * i], ints[n + 3 * i + 1], ints[n + 3 * i + 2]
         else:
             # keep_lane_rejection, lane_change_rejection; rules 1 and 2 are evaluated only where reached.
-            admits0 = upper[0] - p[P_DELTA] >= -p[P_B_NORMAL]
             if not ok:
-                rs[0] = R_NON_FINITE
+                rs0 = R_NON_FINITE
             elif ru != KL:
-                rs[0] = R_BUSY
-            elif not admits0:
-                rs[0] = R_ENVELOPE  # role LEADER_SOURCE = 0
+                rs0 = R_BUSY
+            elif not (up0 - delta >= -b_normal):
+                rs0 = R_ENVELOPE  # role LEADER_SOURCE = 0
             else:
-                rs[0] = 0
+                rs0 = 0
             new = ru == KL
-            dist1 = math.nan  # the ego's distance under rule 1's braking profile, computed on first use
+            dist1 = 0.0  # the ego's distance under rule 1's braking profile (read only where ok and new)
+            if ok and new:
+                dist1 = _distance_accelerate_then_brake_nb(sp, -b_normal, t_lc + rho, b_ego)
+            rs1 = rs2 = 0
             for a in range(1, 3):
                 target = ln + (-1 if a == CL else 1)
+                up_a = up1 if a == CL else up2
                 if not ok:
-                    rs[a] = R_NON_FINITE
-                    continue
-                if (not new) and ru != a:
-                    rs[a] = R_BUSY
-                    continue
-                if new and (target < 0 or target >= nl):
-                    rs[a] = R_NO_LANE
-                    continue
-                if not (upper[a] - p[P_DELTA] >= -p[P_B_NORMAL]):
-                    rs[a] = R_ENVELOPE | worst[a]
-                    continue
-                rs[a] = 0
-                if not new:
-                    continue
-                if dist1 != dist1:
-                    dist1 = _distance_accelerate_then_brake_nb(sp, -p[P_B_NORMAL], p[P_T_LC] + p[P_RHO], b_ego)
-                if lead_present[0] and not _gap_exceeds_nb(lead_gap[0], dist1, lead_stop[0], p[P_DS], p[P_MARGIN]):
-                    rs[a] = R_LANE_CHANGE_LEADER  # role LEADER_SOURCE = 0
-                elif lead_present[a] and not _gap_exceeds_nb(lead_gap[a], dist1, lead_stop[a], p[P_DS], p[P_MARGIN]):
-                    rs[a] = R_LANE_CHANGE_LEADER | a  # LEADER_LEFT = 1 for CL, LEADER_RIGHT = 2 for CR
-                elif not _cut_in_holds_nb(g[2 + a], sp, vh[2 + a], p) and not (
-                    has_shielded
-                    and p[P_SHIELDED_FOLLOWERS] != 0
-                    and shielded[i, 2 + a]
-                    and _shielded_cut_in_holds_nb(g[2 + a], sp, vh[2 + a], p)
+                    r = R_NON_FINITE
+                elif (not new) and ru != a:
+                    r = R_BUSY
+                elif new and (target < 0 or target >= nl):
+                    r = R_NO_LANE
+                elif not (up_a - delta >= -b_normal):
+                    worst = (1 if sup1 < sup0 else 0) if a == CL else (2 if sup2 < sup0 else 0)
+                    r = R_ENVELOPE | worst
+                elif not new:
+                    r = 0
+                elif pres0 and not _gap_exceeds_nb(lg0, dist1, ls0, d_s, margin):
+                    r = R_LANE_CHANGE_LEADER  # role LEADER_SOURCE = 0
+                elif (
+                    (pres1 and not _gap_exceeds_nb(lg1, dist1, ls1, d_s, margin))
+                    if a == CL
+                    else (pres2 and not _gap_exceeds_nb(lg2, dist1, ls2, d_s, margin))
                 ):
-                    rs[a] = R_CUT_IN | (a + 2)  # FOLLOWER_LEFT = 3 for CL, FOLLOWER_RIGHT = 4 for CR
-        beh = _select_nb(rs[0], rs[1], rs[2], pr)
+                    r = R_LANE_CHANGE_LEADER | a  # LEADER_LEFT = 1 for CL, LEADER_RIGHT = 2 for CR
+                else:
+                    gf, vf = (g3, vh3) if a == CL else (g4, vh4)
+                    if not _cut_in_holds_nb(gf, sp, vf, a_other, rho_f, b_f, d_f, margin, b_ego) and not (
+                        use_shielded
+                        and shielded[i, 2 + a]
+                        and _shielded_cut_in_holds_nb(gf, sp, vf, a_max, rho, b_ego, b_other, d_s, margin)
+                    ):
+                        r = R_CUT_IN | (a + 2)  # FOLLOWER_LEFT = 3 for CL, FOLLOWER_RIGHT = 4 for CR
+                    else:
+                        r = 0
+                if a == CL:
+                    rs1 = r
+                else:
+                    rs2 = r
+        beh = _select_nb(rs0, rs1, rs2, pr)
+        if (beh == CL or beh == CR) and ru == KL:
+            pending += 1
         if mode == MODE_REASONS:
-            behaviour[i] = beh
-            for a in range(3):
-                reason[i, a] = rs[a]
+            ints[i] = beh
+            ints[n + 3 * i] = rs0
+            ints[n + 3 * i + 1] = rs1
+            ints[n + 3 * i + 2] = rs2
             continue
         # The applied acceleration; an action whose acceleration fails the re-check becomes ES.
-        acc, up, passes = _execute_nb(beh, ru, sp, de, upper, lead_gap, lead_stop, lead_present, ok, p)
+        acc, up, passes = _execute_nb(
+            beh, ru, sp, de, ok, up0, up1, up2, pres0, pres1, pres2, lg0, lg1, lg2, ls0, ls1, ls2,
+            rho, d_s, b_ego, b_normal, a_max, margin, delta,
+        )  # fmt: skip
         if beh != ES and not passes:
-            if rs[beh] == 0:
-                rs[beh] = R_ACCEL_RECHECK
+            if beh == KL and rs0 == 0:
+                rs0 = R_ACCEL_RECHECK
+            elif beh == CL and rs1 == 0:
+                rs1 = R_ACCEL_RECHECK
+            elif beh == CR and rs2 == 0:
+                rs2 = R_ACCEL_RECHECK
             beh = ES
-            acc, up, passes = _execute_nb(beh, ru, sp, de, upper, lead_gap, lead_stop, lead_present, ok, p)
-        nonempty = up - p[P_DELTA] > -b_ego and ok
+            acc, up, passes = _execute_nb(
+                beh, ru, sp, de, ok, up0, up1, up2, pres0, pres1, pres2, lg0, lg1, lg2, ls0, ls1, ls2,
+                rho, d_s, b_ego, b_normal, a_max, margin, delta,
+            )  # fmt: skip
+        nonempty = up - delta > -b_ego and ok
         if beh == ES and not (passes and nonempty):
             acc = -b_ego
         if not ok:
             beh = ES
             acc = -b_ego
-        behaviour[i] = beh
-        accel[i] = acc
-        emergency[i] = beh == ES
-        changed[i] = beh != pr
-        accel_lower[i] = -b_ego if beh == ES else -p[P_B_NORMAL]
-        accel_upper[i] = _minimum_nb(p[P_A_MAX], up) if ok else -math.inf
-        envelope_nonempty[i] = nonempty
-        for a in range(3):
-            reason[i, a] = rs[a]
-            safe[i, a] = rs[a] == 0 and ok
+        ints[i] = beh
+        ints[n + 3 * i] = rs0
+        ints[n + 3 * i + 1] = rs1
+        ints[n + 3 * i + 2] = rs2
+        floats[i] = acc
+        floats[n + i] = -b_ego if beh == ES else -b_normal
+        floats[2 * n + i] = _minimum_nb(a_max, up) if ok else -math.inf
+        flags[i] = beh == ES
+        flags[n + i] = beh != pr
+        flags[2 * n + i] = nonempty
+        flags[3 * n + 3 * i] = rs0 == 0 and ok
+        flags[3 * n + 3 * i + 1] = rs1 == 0 and ok
+        flags[3 * n + 3 * i + 2] = rs2 == 0 and ok
+    return pending
 
 
 # The compiled dispatchers replace these names (cavshield.shield.compiled.phi_kernels); until then, plain Python.
@@ -394,6 +438,8 @@ _gap_exceeds_nb = _gap_exceeds
 _sup_acceleration_nb = _sup_acceleration
 _cut_in_holds_nb = _cut_in_holds
 _shielded_cut_in_holds_nb = _shielded_cut_in_holds
+_neighbour_ok_nb = _neighbour_ok
+_leader_nb = _leader
 _select_nb = _select
 _execute_nb = _execute
 
@@ -406,6 +452,8 @@ HELPERS = (
     "_sup_acceleration",
     "_cut_in_holds",
     "_shielded_cut_in_holds",
+    "_neighbour_ok",
+    "_leader",
     "_select",
     "_execute",
 )

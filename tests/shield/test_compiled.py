@@ -249,3 +249,25 @@ print(compiled.default_backend(), before, "numba" in sys.modules, raised)
         results[disabled] = done.stdout.split()
     assert results[True] == ["numpy", "False", "False", "True"]
     assert results[False] == ["numba", "False", "True", "False"]
+
+
+def test_verifier_is_not_asked_when_no_lane_change_is_selected():
+    """With only KL proposals and no running change, the compiled path asks the verifier nothing (one kernel
+    pass) and still agrees bit for bit with the numpy reference, which asks nothing either."""
+    from cavshield.shield.bench import random_inputs
+
+    inputs = random_inputs((500,), np.random.default_rng(3))
+    inputs = dataclasses.replace(inputs, proposed=np.zeros(500, dtype=np.int64), running=np.zeros(500, dtype=np.int64))
+    calls: list = []
+
+    def verifier(indices, _inputs, action):
+        calls.append(action)
+        return np.zeros(len(indices), dtype=bool)
+
+    params = ShieldParams()
+    reference = map_actions(inputs, params, check=False, backend="numpy", lane_change_verifier=verifier)
+    assert not calls
+    fast = map_actions(inputs, params, check=False, backend="numba", lane_change_verifier=verifier)
+    assert not calls
+    assert_bit_identical(reference, fast)
+    assert np.any(fast.behaviour == Behaviour.KL) and np.any(fast.behaviour == Behaviour.ES)
