@@ -215,13 +215,14 @@ def peak_memory(batch: int, steps: int, with_layer: bool, seed: int = 0) -> dict
 def shield_breakdown(batch: int, repeats: int, seed: int = 0) -> dict:
     """Median milliseconds of each part of the shielded step at ``batch`` x 30, per backend (numpy, numba).
 
-    Parts, all on the same freeway state and its neighbour table: ``glue`` (:func:`build_inputs`: role table,
+    Parts, all on the same freeway state and its neighbour table, as the hook runs them (over the leading CAV
+    slots, :func:`cavshield.env.safety.proven_shield.cav_slots`): ``glue`` (:func:`build_inputs`: role table,
     boxes), ``phi`` (:func:`cavshield.shield.priority.map_scene` on those inputs), ``hook`` (the whole
     :class:`ShieldedHook` call), ``audit`` (:func:`audit_executed_actions` of the hook's output). Proposals are
     KL, as in the full-model loop, so the lane-change MPC (about 1 ms per verified change) is not in the table.
     """
     from cavshield.env.safety import kernels
-    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, build_inputs
+    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, build_inputs, cav_slots
     from cavshield.shield import compiled
     from cavshield.shield.params import ShieldParams
     from cavshield.shield.priority import map_scene
@@ -230,7 +231,8 @@ def shield_breakdown(batch: int, repeats: int, seed: int = 0) -> dict:
     params = ShieldParams()
     proposed = np.zeros(state.shape, dtype=np.int64)  # KL, as in the full-model loop (no MPC verifications)
     desired = rng.uniform(-2.0, 2.0, state.shape)
-    cav = state.is_cav & state.valid
+    c = cav_slots(state)
+    cav = (state.is_cav & state.valid)[:, :c]
     out: dict = {}
     backends = ["numpy"] + (
         ["numba"] if compiled.default_backend() == "numba" and kernels.DEFAULT_BACKEND == "numba" else []
@@ -241,12 +243,13 @@ def shield_breakdown(batch: int, repeats: int, seed: int = 0) -> dict:
             compiled.default_backend = lambda b=backend: b  # the default of map_actions / map_scene
             kernels._role_table_nb = saved_kernel if backend == "numba" else None  # the default of the env glue
             hook = ShieldedHook(params, sim_config=sim)
-            inputs = build_inputs(state, nb, proposed, desired, params)
+            inputs = build_inputs(state, nb, proposed, desired, params, slots=c)
             output = hook(state, nb, proposed, desired)
             parts = {
-                "glue": lambda: build_inputs(state, nb, proposed, desired, params),
+                "glue": lambda: build_inputs(state, nb, proposed, desired, params, slots=c),
                 "phi": lambda inputs=inputs, hook=hook: map_scene(
-                    inputs, state.s, state.length, state.road_length, params, participates=cav, check=False,
+                    inputs, state.s[:, :c], state.length[:, :c], state.road_length, params, participates=cav,
+                    check=False,
                     lane_change_verifier=hook.lane_change_verifier,
                 ),
                 "hook": lambda hook=hook: hook(state, nb, proposed, desired),

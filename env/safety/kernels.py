@@ -27,8 +27,8 @@ _KL, _CL, _CR, _ES = 0, 1, 2, 3
 def _role_table_kernel(
     lane, leader_gap, leader_index, follower_gap, follower_index, speed, gap, role_speed, index
 ):  # pragma: no cover - compiled by numba
-    """Roles (source leader, left / right leader, left / right follower) of every slot ``(B, N)``."""
-    batch, n = lane.shape
+    """Roles (source leader, left / right leader, left / right follower) of the first ``gap.shape[1]`` slots."""
+    batch, n = gap.shape[0], gap.shape[1]
     k = leader_gap.shape[2]
     for b in range(batch):
         for i in range(n):
@@ -57,9 +57,11 @@ _role_table_nb = compile_kernel(_role_table_kernel)
 DEFAULT_BACKEND = backend_of(_role_table_nb)
 
 
-def role_table_compiled(state, neighbours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`cavshield.env.safety.proven_shield.role_table` on the compiled kernel (same arrays, same values)."""
-    shape = state.shape + (5,)
+def role_table_compiled(state, neighbours, slots: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cavshield.env.safety.proven_shield.role_table` on the compiled kernel (same arrays, same values);
+    ``slots``: only the first ``slots`` vehicle slots (arrays ``(B, slots, 5)``), None: all."""
+    batch, n = state.shape
+    shape = (batch, n if slots is None else slots, 5)
     gap, speed, index = np.empty(shape), np.empty(shape), np.empty(shape, dtype=np.int64)
     _role_table_nb(
         np.ascontiguousarray(state.lane, dtype=np.int64),
@@ -80,13 +82,16 @@ def _audit_kernel(
     has_brake, brake_declared, p, tolerance, unsafe, outside, cut_in,
 ):  # fmt: skip  # pragma: no cover - compiled by numba
     """Per slot: ``unsafe``, ``outside`` (invariant broken before the step), ``cut_in`` (the HDV-leader rule)."""
-    batch, n = lane.shape
+    batch, n = gap.shape[0], gap.shape[1]  # the first n slots (the role table's); the rest stay False
     rho, d_s, b_ego, b_other = p[_pk.P_RHO], p[_pk.P_DS], p[_pk.P_B_EGO], p[_pk.P_B_OTHER]
     b_normal, a_max = p[_pk.P_B_NORMAL], p[_pk.P_A_MAX]
     lc_duration = p[_pk.P_T_LC] + rho
     for b in range(batch):
         for i in range(n):
             cav = is_cav[b, i] and valid[b, i]
+            if not cav:  # every flag is False for a non-CAV slot (each is ``cav and ...``)
+                unsafe[b, i] = outside[b, i] = cut_in[b, i] = False
+                continue
             beh, acc, v_e = behaviour[b, i], accel[b, i], speed[b, i]
             running = _CL if target_lane[b, i] < lane[b, i] else (_CR if target_lane[b, i] > lane[b, i] else _KL)
             new_change = running == _KL and (beh == _CL or beh == _CR)
@@ -164,9 +169,10 @@ def _audit_nb():
 
 def audit_compiled(state, neighbours, behaviour, accel, params, brake_leader, gap, speed, index, tolerance):
     """``(unsafe, outside_invariant, cut_in)`` of :func:`cavshield.env.safety.proven_shield.audit_executed_actions`
-    without the responsibility refinement, on the compiled kernel; ``(gap, speed, index)`` is the role table."""
+    without the responsibility refinement, on the compiled kernel; ``(gap, speed, index)`` is the role table of
+    the first ``gap.shape[1]`` slots (the CAV slots: every flag of a slot after them is False)."""
     shape = state.shape
-    unsafe, outside, cut_in = np.empty(shape, bool), np.empty(shape, bool), np.empty(shape, bool)
+    unsafe, outside, cut_in = np.zeros(shape, bool), np.zeros(shape, bool), np.zeros(shape, bool)
     has_brake = brake_leader is not None
     declared = np.zeros((1, 1, 5)) if not has_brake else np.ascontiguousarray(brake_leader, dtype=np.float64)
     _audit_nb()(

@@ -69,19 +69,29 @@ def running_code(state: TrafficState) -> np.ndarray:
     return np.where(state.target_lane < state.lane, _CL, np.where(state.target_lane > state.lane, _CR, _KL))
 
 
+def cav_slots(state: TrafficState) -> int:
+    """The number of leading vehicle slots that hold every valid CAV of the batch (CAV slots come first, so
+    usually ``n_cav``); at least 1. Φ and the audit only need these slots: every other slot passes through."""
+    used = np.flatnonzero(np.any(state.is_cav & state.valid, axis=0))
+    return max(int(used[-1]) + 1 if used.size else 0, 1)
+
+
 def role_table(
-    state: TrafficState, neighbours: Neighbours, backend: str | None = None
+    state: TrafficState, neighbours: Neighbours, backend: str | None = None, slots: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gap ``(B, N, 5)`` [m], speed ``(B, N, 5)`` [m/s] and slot index ``(B, N, 5)`` of every role's neighbour.
 
     Absent neighbours (no vehicle, or the lane does not exist) have gap +inf, speed 0 and index -1.
     ``backend``: ``"numpy"`` (this function's body, the reference), ``"numba"``
     (:func:`cavshield.env.safety.kernels.role_table_compiled`, equal values), None: numba when installed.
+    ``slots``: the roles of the first ``slots`` vehicle slots only (arrays ``(B, slots, 5)``); None: all ``N``.
     """
     from cavshield.env.safety import kernels
 
     if resolve_backend("role_table", backend, kernels._role_table_nb) == "numba":
-        return kernels.role_table_compiled(state, neighbours)
+        return kernels.role_table_compiled(state, neighbours, slots)
+    if slots is not None:
+        return tuple(x[:, :slots] for x in role_table(state, neighbours, "numpy"))  # type: ignore[return-value]
     k = neighbours.n_lanes
     role_lane = state.lane[..., None] + _ROLE_OFFSET
     exists = (role_lane >= 0) & (role_lane < k)
@@ -121,24 +131,32 @@ def build_inputs(
     rng: np.random.Generator | None = None,
     broadcast: Any = None,
     noise_bounds: UncertaintyBounds | None = None,
+    slots: int | None = None,
 ) -> ShieldInput:
     """The shield's inputs for every slot ``(B, N)`` (module docstring); ``rng`` perturbs the measurements
     within ``noise_bounds`` (default ``bounds``), ``broadcast`` (a
-    :class:`cavshield.env.vehicles.cooperative.LeaderBroadcast`) gives the declared bounds."""
-    gap, speed, index = role_table(state, neighbours)
+    :class:`cavshield.env.vehicles.cooperative.LeaderBroadcast`) gives the declared bounds. ``slots``: the
+    inputs of the first ``slots`` vehicle slots only, shape ``(B, slots)`` (the noise is still drawn for all
+    ``N`` slots, so that a seed gives the same measurements either way); None: all."""
+    c = state.shape[1] if slots is None else slots
+    gap, speed, index = role_table(state, neighbours, slots=slots)
     brake_leader = declared_leader_brake(state, neighbours, broadcast, params)
+    if brake_leader is not None:
+        brake_leader = brake_leader[:, :c]
     present = index >= 0
     noise = bounds if noise_bounds is None else noise_bounds
     pos_err, spd_err, age = bounds.position_error, bounds.speed_error, bounds.message_age
-    own_speed = state.speed
+    own_speed = state.speed[:, :c]
+    roles = state.shape + (5,)
     if rng is not None and (noise.position_error > 0 or noise.speed_error > 0):
-        gap = np.where(present, gap + rng.uniform(-noise.position_error, noise.position_error, gap.shape), gap)
-        speed = np.maximum(speed + rng.uniform(-noise.speed_error, noise.speed_error, speed.shape), 0.0)
+        gap_noise = rng.uniform(-noise.position_error, noise.position_error, roles)[:, :c]
+        gap = np.where(present, gap + gap_noise, gap)
+        speed = np.maximum(speed + rng.uniform(-noise.speed_error, noise.speed_error, roles)[:, :c], 0.0)
     if rng is not None and (noise.own_position_error > 0 or noise.own_speed_error > 0):
-        shift = rng.uniform(-noise.own_position_error, noise.own_position_error, state.shape)
+        shift = rng.uniform(-noise.own_position_error, noise.own_position_error, state.shape)[:, :c]
         gap = np.where(present, gap + np.where(_ROLE_OFFSET_IS_LEADER, -1.0, 1.0) * shift[..., None], gap)
         own_speed = np.maximum(
-            state.speed + rng.uniform(-noise.own_speed_error, noise.own_speed_error, state.shape), 0.0
+            own_speed + rng.uniform(-noise.own_speed_error, noise.own_speed_error, state.shape)[:, :c], 0.0
         )
     v_lo = np.maximum(speed - spd_err, 0.0)
     v_hi = speed + spd_err
@@ -152,17 +170,18 @@ def build_inputs(
         gap_lo, gap_hi = own_gap_box(gap, bounds.own_position_error)
         gap_lo = np.where(present, gap_lo - pos_err - spread, np.inf)
         gap_hi = np.where(present, gap_hi + pos_err + spread, np.inf)
-    proposed = np.asarray(proposed, dtype=np.int64)
+    proposed = np.asarray(proposed, dtype=np.int64)[:, :c]
     proposed = np.where((proposed >= 0) & (proposed <= _CR), proposed, _KL)
+    lane = state.lane if slots is None else np.ascontiguousarray(state.lane[:, :c])
     return ShieldInput(
-        speed=own_speed,
-        lane=state.lane,
+        speed=own_speed if slots is None else np.ascontiguousarray(own_speed),
+        lane=lane,
         n_lanes=np.int64(neighbours.n_lanes),
-        running=running_code(state),
+        running=running_code(state) if slots is None else np.ascontiguousarray(running_code(state)[:, :c]),
         gap=Box(gap_lo, gap_hi),
         neighbour_speed=Box(v_lo, v_hi),
         proposed=proposed,
-        desired_accel=np.asarray(desired_accel, dtype=np.float64),
+        desired_accel=np.ascontiguousarray(np.asarray(desired_accel, dtype=np.float64)[:, :c]),
         brake_leader=brake_leader,
         speed_error=None if bounds.own_speed_error == 0 else np.float64(bounds.own_speed_error),
         follower_shielded=shielded_followers(state, index) if params.shielded_followers else None,
@@ -339,6 +358,8 @@ class ShieldedHook:
             desired_accel = np.where(committed, planned, desired_accel)
         if planner is not None:
             planner.clear()
+        # Φ runs over the leading CAV slots only (all slots with plans, whose bookkeeping is per slot).
+        c = state.shape[1] if planner is not None else cav_slots(state)
         inputs = build_inputs(
             state,
             neighbours,
@@ -349,19 +370,20 @@ class ShieldedHook:
             self._rng,
             broadcast=broadcast,
             noise_bounds=self.noise_bounds,
+            slots=c,
         )
         if self.visibility is not None:
             self.visibility.update(state, neighbours)
             visible = self.visibility.role_distances(state)  # known free up to there, less the own position error
-            visible = np.maximum(visible - self.bounds.own_position_error, 0.0)
+            visible = np.maximum(visible[:, :c] - self.bounds.own_position_error, 0.0)
             inputs = dataclasses.replace(inputs, visible_distance=visible)
         scene = map_scene(
             inputs,
-            state.s,
-            state.length,
+            state.s[:, :c],
+            state.length[:, :c],
             state.road_length,
             self.params,
-            participates=cav,
+            participates=cav[:, :c],
             check=False,
             lane_change_verifier=self.lane_change_verifier,
             lane_change_planner=planner,
@@ -370,11 +392,16 @@ class ShieldedHook:
         )
         self.last = scene
         d = scene.decision
-        behaviour = np.where(cav, d.behaviour, proposed).astype(np.int64)
-        accel = np.where(cav, d.accel, desired_accel)
+        sub = cav[:, :c]
+        behaviour, accel = proposed.copy(), desired_accel.copy()
+        changed, emergency = np.zeros(state.shape, dtype=bool), np.zeros(state.shape, dtype=bool)
+        behaviour[:, :c] = np.where(sub, d.behaviour, proposed[:, :c])
+        accel[:, :c] = np.where(sub, d.accel, desired_accel[:, :c])
+        changed[:, :c] = sub & d.changed
+        emergency[:, :c] = sub & d.emergency
         if planner is not None:
             accel = self._execute_plans(state, scene, behaviour, accel, committed, planned, planner)
-        return ShieldOutput(behaviour=behaviour, accel=accel, changed=cav & d.changed, emergency=cav & d.emergency)
+        return ShieldOutput(behaviour=behaviour, accel=accel, changed=changed, emergency=emergency)
 
     def _execute_plans(self, state, scene, behaviour, accel, committed, planned, planner) -> np.ndarray:
         """Start new commitments and execute committed steps that pass the re-check (else Φ's decision)."""
@@ -468,8 +495,9 @@ def audit_executed_actions(
     from cavshield.env.safety import kernels
 
     backend = resolve_backend("audit_executed_actions", backend, kernels._role_table_nb)
-    gap, speed, index = role_table(state_before, neighbours, backend)
     if backend == "numba" and responsibility is None and planned is None and params.actuation_delay == 0:
+        # Only the leading CAV slots are audited (every flag of another slot is False).
+        gap, speed, index = role_table(state_before, neighbours, backend, slots=cav_slots(state_before))
         unsafe, outside, cut_in = kernels.audit_compiled(
             state_before,
             neighbours,
@@ -489,6 +517,7 @@ def audit_executed_actions(
             start_state=np.zeros_like(outside),
             cav_attributable=outside & ~cut_in,
         )
+    gap, speed, index = role_table(state_before, neighbours, backend)
     b_l = None if brake_leader is None else leader_brake_bound(np.asarray(brake_leader)[..., :3], params)
     cav = state_before.is_cav & state_before.valid
     behaviour = np.asarray(output.behaviour, dtype=np.int64)

@@ -107,3 +107,38 @@ def test_shielded_closed_loop_is_identical_on_both_backends(monkeypatch):
     flags_nb, speeds_nb = run("numba")
     np.testing.assert_array_equal(speeds_np.view(np.int64), speeds_nb.view(np.int64))
     np.testing.assert_array_equal(flags_np, flags_nb)
+
+
+@pytest.mark.parametrize("cav_first", [True, False])
+@pytest.mark.parametrize("noise_seed", [None, 7])
+def test_hook_on_the_cav_slots_equals_phi_over_all_slots(cav_first, noise_seed):
+    """The hook runs Φ over the leading CAV slots only; its output equals scene-level Φ over every slot (the
+    non-CAV slots passing through), with and without measurement noise (the same seed, the same draws)."""
+    from cavshield.env.safety.proven_shield import build_inputs, cav_slots
+    from cavshield.shield.priority import map_scene
+    from cavshield.shield.uncertainty import UncertaintyBounds
+
+    rng = np.random.default_rng(11)
+    state = initial_state(FreewayConfig(n_vehicles=20, cav_ratio=0.4), 16, rng)
+    if not cav_first:  # CAVs anywhere: the leading block is then (nearly) every slot
+        state = dataclasses.replace(state, is_cav=rng.random(state.shape) < 0.4)
+    nb = find_neighbours(state, N_LANES)
+    params = ShieldParams()
+    bounds = UncertaintyBounds(position_error=0.5, speed_error=0.3)
+    proposed = rng.integers(0, 3, state.shape)
+    desired = rng.uniform(-3.0, 2.0, state.shape)
+    c = cav_slots(state)
+    assert (c == 8) if cav_first else (c > 8)
+    hook = ShieldedHook(params, bounds, mpc=False, noise_seed=noise_seed)
+    out = hook(state, nb, proposed, desired)
+    full = build_inputs(
+        state, nb, proposed, desired, params, bounds, None if noise_seed is None else np.random.default_rng(noise_seed)
+    )
+    cav = state.is_cav & state.valid
+    scene = map_scene(full, state.s, state.length, state.road_length, params, participates=cav, check=False)
+    d = scene.decision
+    np.testing.assert_array_equal(out.behaviour, np.where(cav, d.behaviour, proposed))
+    np.testing.assert_array_equal(out.accel.view(np.int64), np.where(cav, d.accel, desired).view(np.int64))
+    np.testing.assert_array_equal(out.changed, cav & d.changed)
+    np.testing.assert_array_equal(out.emergency, cav & d.emergency)
+    assert np.any(out.changed)  # random proposals: the shield does intervene
