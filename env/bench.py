@@ -24,6 +24,10 @@
 7. V2V authentication (:mod:`cavshield.env.sensing.authentication`): Ed25519 sign / verify / certificate
    check per message, and the authenticated channel step against the plain one in the same run.
 
+``--scaling`` prints only the scaling curves (:func:`scaling`): the cost per vehicle-step of the core step and
+of the shielded step over batch 1 ... 4096 (30 vehicles) and over N = 30 ... 300 vehicles on a proportionally
+longer ring (same density, batch 64), where each curve stops being flat, and the N = 300 / N = 30 ratio.
+
 Figures are medians over ``--repeats`` timed windows (wall clock, ``time.perf_counter``); CPU time
 (``time.process_time``) is printed too because the benchmark machine may be shared. A vehicle-step is
 one vehicle advanced by one 0.1 s step. Ratios are against highway-env measured in this run.
@@ -110,12 +114,12 @@ def bench_highway_env(steps: int, repeats: int, seed: int = 0) -> dict:
     }
 
 
-def _make(batch: int, seed: int, scenario: str = "freeway"):
+def _make(batch: int, seed: int, scenario: str = "freeway", n_vehicles: int = N_VEHICLES):
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.scenarios import registry
     from cavshield.env.simulator import SimConfig
 
-    freeway = registry.make_config(scenario, n_vehicles=N_VEHICLES, n_lanes=N_LANES)
+    freeway = registry.make_config(scenario, n_vehicles=n_vehicles, n_lanes=N_LANES)
     sim = SimConfig(n_lanes=N_LANES)
     rng = np.random.default_rng(seed)
     state = registry.initial_state(freeway, batch, rng)
@@ -123,13 +127,19 @@ def _make(batch: int, seed: int, scenario: str = "freeway"):
 
 
 def _full_model_loop(
-    batch: int, seed: int, with_layer: bool, shielded: bool, v2v_period: int = 1, scenario: str = "freeway"
+    batch: int,
+    seed: int,
+    with_layer: bool,
+    shielded: bool,
+    v2v_period: int = 1,
+    scenario: str = "freeway",
+    n_vehicles: int = N_VEHICLES,
 ):
     """A closure doing one full control step, and a label of the parts included."""
     from cavshield.env.safety.hook import Unshielded
     from cavshield.env.simulator import step
 
-    freeway, sim, rng, state, neighbours = _make(batch, seed, scenario)
+    freeway, sim, rng, state, neighbours = _make(batch, seed, scenario, n_vehicles)
     parts = ["IDM", "MOBIL", "CAV car following", "collisions"]
     hook, audit = Unshielded(), None
     if shielded:
@@ -261,6 +271,98 @@ def shield_breakdown(batch: int, repeats: int, seed: int = 0) -> dict:
                 out[backend][name] = 1e3 * _timed(fn, 10, repeats)[0]
     finally:
         compiled.default_backend, kernels._role_table_nb = saved_default, saved_kernel
+    return out
+
+
+#: Batch sizes of the ``--scaling`` batch sweep (30 vehicles). []
+SCALING_BATCHES = (1, 4, 16, 64, 256, 1024, 4096)
+#: Vehicle counts of the ``--scaling`` ring sweep (same density: the ring grows with N). []
+SCALING_VEHICLES = (30, 60, 120, 300)
+#: Batch of the ring sweep. []
+SCALING_RING_BATCH = 64
+#: A point is "flat" while its cost per vehicle-step is within this factor of the sweep's best. []
+FLAT_FACTOR = 1.5
+
+
+def _cost_per_vehicle_step(batch: int, n_vehicles: int, shielded: bool, repeats: int, seed: int = 0) -> dict:
+    """Nanoseconds per vehicle-step (wall, CPU) of the core step (or core + shield + audit) at ``batch`` x N."""
+    one_step, parts = _full_model_loop(batch, seed, False, shielded, n_vehicles=n_vehicles)
+    for _ in range(2):  # warm-up (compilation, caches)
+        one_step()
+    vehicle_steps = batch * n_vehicles
+    steps = int(min(200, max(3, 2_000_000 // (vehicle_steps * (3 if shielded else 1)))))
+    wall, cpu = _timed(one_step, steps, repeats)
+    return {
+        "batch": batch,
+        "vehicles": n_vehicles,
+        "parts": parts,
+        "ns_per_vehicle_step": 1e9 * wall / vehicle_steps,
+        "cpu_ns_per_vehicle_step": 1e9 * cpu / vehicle_steps,
+    }
+
+
+def _flat_until(points: list[dict], key: str) -> tuple[int, int]:
+    """``(first, last)`` indices of the flat stretch of a sweep: the points within :data:`FLAT_FACTOR` of the
+    best CPU cost per vehicle-step, grown from the best point in both directions while they stay within."""
+    cost = np.array([p["cpu_ns_per_vehicle_step"] for p in points])
+    best = int(np.argmin(cost))
+    lo = hi = best
+    while lo > 0 and cost[lo - 1] <= FLAT_FACTOR * cost[best]:
+        lo -= 1
+    while hi < len(cost) - 1 and cost[hi + 1] <= FLAT_FACTOR * cost[best]:
+        hi += 1
+    return lo, hi
+
+
+def scaling(repeats: int = 3) -> dict:
+    """Cost per vehicle-step of the core step and of the shielded step (core + shield + audit) over the batch
+    (:data:`SCALING_BATCHES`, 30 vehicles) and over the ring (:data:`SCALING_VEHICLES` at batch
+    :data:`SCALING_RING_BATCH`, density fixed so that the ring's length grows with N); prints both tables, the
+    flat stretch of each sweep and the N = 300 / N = 30 ratio (target <= 2)."""
+    have_shield = _module_available("cavshield.env.safety.proven_shield")
+    models = [False, True] if have_shield else [False]
+    out: dict = {"batch_sweep": {}, "ring_sweep": {}, "flat_factor": FLAT_FACTOR}
+    print(f"cavshield.env.bench --scaling: {N_LANES} lanes, 10 Hz; ns per vehicle-step, medians of {repeats} windows")
+    for shielded in models:
+        name = "shielded" if shielded else "core"
+        batch_points = [_cost_per_vehicle_step(b, N_VEHICLES, shielded, repeats) for b in SCALING_BATCHES]
+        ring_points = [_cost_per_vehicle_step(SCALING_RING_BATCH, n, shielded, repeats) for n in SCALING_VEHICLES]
+        out["batch_sweep"][name], out["ring_sweep"][name] = batch_points, ring_points
+        print(f"  {name} step [{', '.join(batch_points[0]['parts'])}]")
+        for label, points, key in (
+            (f"batch sweep ({N_VEHICLES} vehicles)", batch_points, "batch"),
+            (f"ring sweep (batch {SCALING_RING_BATCH}, same density)", ring_points, "vehicles"),
+        ):
+            print(f"    {label}:")
+            print(f"      {key:>8} {'ns/veh-step':>12} {'CPU ns':>10}")
+            for pt in points:
+                print(f"      {pt[key]:>8} {pt['ns_per_vehicle_step']:12.1f} {pt['cpu_ns_per_vehicle_step']:10.1f}")
+            lo, hi = _flat_until(points, key)
+            out[f"{name}_{key}_flat"] = [points[lo][key], points[hi][key]]
+            print(
+                f"      flat (within {FLAT_FACTOR}x of the best CPU cost) from {key} {points[lo][key]} "
+                f"to {points[hi][key]}"
+            )
+        fixed_us = 1e-3 * batch_points[0]["cpu_ns_per_vehicle_step"] * N_VEHICLES
+        out[f"{name}_fixed_cost_per_step_us"] = fixed_us
+        print(
+            f"    why: one step at batch 1 costs {fixed_us:.0f} us of CPU, almost all of it fixed per step (Python"
+            f" and numpy call overhead of the ~dozens of array operations), so the cost per vehicle-step falls as"
+            f" 1/B until the arrays are large enough for that overhead to vanish (from batch"
+            f" {out[f'{name}_batch_flat'][0]} on)"
+        )
+        growth = ring_points[-1]["cpu_ns_per_vehicle_step"] / ring_points[0]["cpu_ns_per_vehicle_step"]
+        out[f"{name}_n300_over_n30"] = growth
+        print(
+            f"    N = {SCALING_VEHICLES[-1]} / N = {SCALING_VEHICLES[0]} cost per vehicle-step (CPU): {growth:.2f}x "
+            f"(target <= 2x: {'met' if growth <= 2 else 'NOT met'})"
+        )
+    print(
+        "  why the ring sweep stays flat: no part does per-pair work (neighbours: one argsort per lane, O(N log N);"
+        " collisions walk each vehicle's leader chain while it is within a footprint; Φ and the audit run per"
+        " vehicle), and a longer ring at the same density keeps every vehicle's neighbourhood the same size; the"
+        " larger arrays also amortise the fixed per-step cost, so the cost per vehicle-step falls a little with N"
+    )
     return out
 
 
@@ -403,11 +505,14 @@ def main(argv=None) -> int:
     parser.add_argument("--json", metavar="PATH", default=None, help="write the results as JSON")
     parser.add_argument("--quick", action="store_true", help="short windows (smoke test)")
     parser.add_argument("--repeats", type=int, default=5, help="timed windows per configuration (median)")
+    parser.add_argument(
+        "--scaling", action="store_true", help="only the scaling curves (batch 1..4096; N = 30..300 at fixed density)"
+    )
     args = parser.parse_args(argv)
     if args.repeats < 1:
         print("error: --repeats must be >= 1", file=sys.stderr)
         return 2
-    results = run(quick=args.quick, repeats=args.repeats)
+    results = scaling(repeats=min(args.repeats, 3)) if args.scaling else run(quick=args.quick, repeats=args.repeats)
     if args.json:
         from cavshield.shield.files import write_json_atomic
 
