@@ -15,6 +15,13 @@ Measured in one run, medians over ``repeats``:
 
 Figures: seconds per call, decision steps per second (×``num_envs`` transitions), control steps per
 second, and ratios to ``env_unshielded``. ``torch.set_num_threads`` is set explicitly (default 1).
+
+``--train-profile EPISODES`` instead runs ``cavshield train``'s loop (:func:`cavshield.planner.train_maddpg.main`
+on the default ``Args``, only ``episodes`` shortened; the validation and checkpoint cadence stay the defaults)
+in a temporary directory and prints where its time goes (:func:`train_profile`): the env step (simulator,
+sensors, V2V, observations), the shield hook, the ground-truth audit, acting (features, prior, actor),
+the replay buffer, the gradient updates, and the phases validation (the comfort bar's reference run included)
+and checkpointing, each as exclusive CPU and wall time and as a share of the run.
 """
 
 from __future__ import annotations
@@ -139,6 +146,115 @@ def run(num_envs: int | None = None, repeats: int = 5, threads: int = 1, inner: 
     return results
 
 
+class _ExclusiveTimers:
+    """Exclusive wall and CPU time per ``(phase, part)`` of wrapped functions (nested calls subtract from their
+    caller); a call under a *phase* wrapper (validation, checkpointing) counts to that phase."""
+
+    PHASES = ("validation", "checkpointing")
+
+    def __init__(self) -> None:
+        self.totals: dict[tuple[str, str], list[float]] = {}
+        self._stack: list[list] = []  # [part, wall0, cpu0, child_wall, child_cpu]
+
+    def wrap(self, part: str, fn):
+        import functools
+
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            self._stack.append([part, time.perf_counter(), time.process_time(), 0.0, 0.0])
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                name, wall0, cpu0, child_wall, child_cpu = self._stack.pop()
+                wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+                phase = next((f[0] for f in self._stack if f[0] in self.PHASES), "training")
+                if name in self.PHASES:
+                    phase = name
+                key = (phase, name)
+                total = self.totals.setdefault(key, [0.0, 0.0])
+                total[0] += wall - child_wall
+                total[1] += cpu - child_cpu
+                if self._stack:
+                    self._stack[-1][3] += wall
+                    self._stack[-1][4] += cpu
+
+        return timed
+
+
+def train_profile(episodes: int = 6, threads: int = 1) -> dict:
+    """Profile ``cavshield train`` (module docstring): returns ``{"parts": {phase/part: [wall, cpu] s}, ...}``."""
+    import tempfile
+
+    from cavshield.env.agents import batched
+    from cavshield.env.safety import proven_shield
+    from cavshield.planner import train_maddpg
+    from cavshield.planner.buffer import SequenceReplayBuffer
+    from cavshield.planner.learner import Learner
+
+    timers = _ExclusiveTimers()
+    patches = [
+        (batched.BatchedEnv, "step", "env step"),
+        (proven_shield.ShieldedHook, "__call__", "shield hook"),
+        (proven_shield, "audit_executed_actions", "audit"),
+        (train_maddpg, "select_actions", "acting"),
+        (train_maddpg, "policy_features", "acting"),
+        (train_maddpg, "prior_proposals", "acting"),
+        (train_maddpg, "prior_logit_bias", "acting"),
+        (SequenceReplayBuffer, "add", "replay buffer"),
+        (SequenceReplayBuffer, "sample", "replay buffer"),
+        (Learner, "update", "gradient updates"),
+        (train_maddpg, "validate", "validation"),
+        (train_maddpg, "required_comfort", "validation"),
+        (train_maddpg, "save_checkpoint", "checkpointing"),
+        (train_maddpg, "save_best_policy", "checkpointing"),
+    ]
+    saved = [
+        (owner, name, owner.__dict__[name] if isinstance(owner, type) else getattr(owner, name))
+        for owner, name, _ in patches
+    ]
+    try:
+        for owner, name, part in patches:
+            setattr(owner, name, timers.wrap(part, getattr(owner, name)))
+        with tempfile.TemporaryDirectory() as out:
+            args = train_maddpg.Args(episodes=episodes, out=out, progress=False, torch_threads=threads)
+            wall0, cpu0 = time.perf_counter(), time.process_time()
+            summary = train_maddpg.main(args)
+            wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    finally:
+        for owner, name, original in saved:
+            setattr(owner, name, original)
+    parts = {f"{phase}/{part}": value for (phase, part), value in timers.totals.items()}
+    accounted = [sum(v[i] for v in parts.values()) for i in (0, 1)]
+    parts["training/other (loop, logging, statistics)"] = [wall - accounted[0], cpu - accounted[1]]
+    return {
+        "episodes": episodes,
+        "default_episodes": train_maddpg.Args().episodes,
+        "eval_every": args.eval_every,
+        "checkpoint_every": args.checkpoint_every,
+        "torch_threads": threads,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "transitions": summary["transitions"],
+        "updates": summary["updates"],
+        "parts": parts,
+    }
+
+
+def print_train_profile(r: dict) -> None:
+    """The table of :func:`train_profile`."""
+    scale = r["default_episodes"] / r["episodes"]
+    print(
+        f"cavshield.planner.bench --train-profile: `cavshield train` defaults, {r['episodes']} of "
+        f"{r['default_episodes']} episodes (validation every {r['eval_every']}, checkpoint every "
+        f"{r['checkpoint_every']} steps), torch threads {r['torch_threads']}: {r['wall_s']:.1f} s wall, "
+        f"{r['cpu_s']:.1f} s CPU ({r['transitions']} transitions, {r['updates']} updates; x{scale:.0f} for the "
+        f"default run: ~{r['cpu_s'] * scale / 60:.1f} min CPU, the one-off comfort bar included once here)"
+    )
+    print(f"  {'phase / part':<48} {'CPU s':>8} {'share':>7} {'wall s':>8}")
+    for key, (wall, cpu) in sorted(r["parts"].items(), key=lambda kv: -kv[1][1]):
+        print(f"  {key:<48} {cpu:8.2f} {100 * cpu / r['cpu_s']:6.1f}% {wall:8.2f}")
+
+
 def main(argv=None) -> int:
     """Print the figures (and write them as JSON with ``--json``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -146,7 +262,24 @@ def main(argv=None) -> int:
     parser.add_argument("--num-envs", type=int, default=None, help="default: the training default")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--train-profile",
+        type=int,
+        default=None,
+        metavar="EPISODES",
+        help="profile `cavshield train` (defaults, EPISODES episodes) instead of the throughput figures",
+    )
     ns = parser.parse_args(argv)
+    if ns.train_profile is not None:
+        if ns.train_profile < 1:
+            parser.error("--train-profile must be >= 1")
+        r = train_profile(ns.train_profile, ns.threads)
+        print_train_profile(r)
+        if ns.json:
+            from cavshield.shield.files import write_text_atomic
+
+            write_text_atomic(ns.json, json.dumps(r, indent=2) + "\n")
+        return 0
     r = run(ns.num_envs, ns.repeats, ns.threads)
     print(
         f"cavshield.planner.bench: {r['num_envs']} envs × {r['n_vehicles']} vehicles ({r['n_agents']} CAVs, "

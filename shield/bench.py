@@ -159,7 +159,13 @@ def run(
     if default_backend() == "numba":
         map_actions(inputs, params, check=False, backend="numba")  # compile (or load the cache) outside the timing
         # Interleave the two paths over several rounds so that load from other processes hits both alike.
-        rounds: dict[str, list[float]] = {"numba": [], "numpy": [], "numba_cpu": [], "numba_checked": []}
+        rounds: dict[str, list[float]] = {
+            "numba": [],
+            "numpy": [],
+            "numba_cpu": [],
+            "numpy_cpu": [],
+            "numba_checked": [],
+        }
         for _ in range(5):
             rounds["numba"].append(
                 median_time(lambda: map_actions(inputs, params, check=False, backend="numba"), repeats)
@@ -168,6 +174,7 @@ def run(
             rounds["numpy"].append(
                 median_time(lambda: map_actions(inputs, params, check=False, backend="numpy"), repeats)
             )
+            rounds["numpy_cpu"].append(_CPU[-1])
             rounds["numba_checked"].append(
                 median_time(lambda: map_actions(inputs, params, check=True, backend="numba"), repeats)
             )
@@ -179,6 +186,7 @@ def run(
             "phi_compiled_cpu_decisions_per_s": batch / float(np.median(rounds["numba_cpu"])),
             "phi_compiled_numpy_same_rounds_decisions_per_s": batch / numpy_s,
             "phi_compiled_vs_numpy": numpy_s / compiled_s,
+            "phi_compiled_vs_numpy_cpu": float(np.median(rounds["numpy_cpu"])) / float(np.median(rounds["numba_cpu"])),
             "phi_compiled_checked_decisions_per_s": batch / float(np.median(rounds["numba_checked"])),
         }
     n_cav = 30
@@ -297,7 +305,8 @@ def report(r: dict) -> str:
             f"  Φ fast path, compiled (numba, one core) {r['phi_compiled_decisions_per_s']:12.3e} decisions/s"
             f"  {r['phi_compiled_s'] * 1e3:8.3f} ms/batch = {r['phi_compiled_vs_numpy']:.1f}x the numpy path"
             f" ({r['phi_compiled_numpy_same_rounds_decisions_per_s']:.3e}/s in the same interleaved rounds);"
-            f" by CPU time {r['phi_compiled_cpu_decisions_per_s']:.3e}/s; bit-identical (tests)",
+            f" by CPU time {r['phi_compiled_cpu_decisions_per_s']:.3e}/s ="
+            f" {r['phi_compiled_vs_numpy_cpu']:.1f}x the numpy path's CPU time; bit-identical (tests)",
             f"  Φ checked, compiled (numpy validation + kernel) {r['phi_compiled_checked_decisions_per_s']:12.3e} decisions/s",
         ]
     else:

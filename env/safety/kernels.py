@@ -2,6 +2,8 @@
 
 * :func:`role_table_compiled` -- :func:`cavshield.env.safety.proven_shield.role_table`: each role's gap, speed and
   slot index read straight from the neighbour table into three ``(B, N, 5)`` arrays, one pass, no temporaries.
+* :func:`shield_inputs_compiled` -- :func:`cavshield.env.safety.proven_shield.build_inputs` without noise and
+  message age: role table, boxes, shielded followers, running code and proposals in one pass (equal values).
 * :func:`audit_compiled` -- the arithmetic of :func:`cavshield.env.safety.proven_shield.audit_executed_actions`
   (invariant, re-check of the executed acceleration, normal range, rules 1 / 2, missing lane), per vehicle
   slot, through the shield's own scalar formulas (:mod:`cavshield.shield.phi_kernel`, compiled by
@@ -75,6 +77,90 @@ def role_table_compiled(state, neighbours, slots: int | None = None) -> tuple[np
         index,
     )
     return gap, speed, index
+
+
+def _shield_inputs_kernel(
+    lane, target_lane, leader_gap, leader_index, follower_gap, follower_index, speed, shields, proposed_in,
+    own_position_error, position_error, speed_error, want_shielded,
+    gap_lo, gap_hi, v_lo, v_hi, shielded, running, proposed,
+):  # fmt: skip  # pragma: no cover - compiled by numba
+    """The role table and the boxes of ``build_inputs`` without noise and message age, one pass over the first
+    ``gap_lo.shape[1]`` slots: ``gap_lo = (g - e_s) - e_p - 0``, ``gap_hi = (g + e_s) + e_p + 0`` where present
+    (+inf elsewhere), ``v_lo = max(v - e_v, 0)``, ``v_hi = v + e_v``, the follower roles' ``shielded`` flags,
+    the running code and the sanitised proposal."""
+    batch, n = gap_lo.shape[0], gap_lo.shape[1]
+    k = leader_gap.shape[2]
+    for b in range(batch):
+        for i in range(n):
+            for r in range(5):
+                offset = 0 if r == 0 else (-1 if r == 1 or r == 3 else 1)
+                lane_r = lane[b, i] + offset
+                j = -1
+                g = math.inf
+                if 0 <= lane_r < k:
+                    if r < 3:
+                        j = leader_index[b, i, lane_r]
+                        g = leader_gap[b, i, lane_r]
+                    else:
+                        j = follower_index[b, i, lane_r]
+                        g = follower_gap[b, i, lane_r]
+                present = j >= 0
+                v = speed[b, j] if present else 0.0
+                v_lo[b, i, r] = _pk._maximum_nb(v - speed_error, 0.0)
+                v_hi[b, i, r] = v + speed_error
+                gap_lo[b, i, r] = (g - own_position_error) - position_error - 0.0 if present else math.inf
+                gap_hi[b, i, r] = (g + own_position_error) + position_error + 0.0 if present else math.inf
+                if want_shielded:
+                    shielded[b, i, r] = r >= 3 and present and shields[b, j]
+            tl, ln = target_lane[b, i], lane[b, i]
+            running[b, i] = _CL if tl < ln else (_CR if tl > ln else _KL)
+            p = proposed_in[b, i]
+            proposed[b, i] = p if 0 <= p <= _CR else _KL
+
+
+@functools.cache
+def _shield_inputs_nb():
+    """The compiled kernel of :func:`shield_inputs_compiled` (the shield's scalar helpers compiled first)."""
+    from cavshield.shield.compiled import phi_kernels
+
+    phi_kernels()
+    return compile_kernel(_shield_inputs_kernel)
+
+
+def shield_inputs_compiled(state, neighbours, proposed, slots, bounds, want_shielded):
+    """``(gap_lo, gap_hi, v_lo, v_hi, shielded or None, running, proposed)`` of the first ``slots`` slots: what
+    :func:`cavshield.env.safety.proven_shield.build_inputs` computes without noise and message age (equal values)."""
+    batch = state.shape[0]
+    roles = (batch, slots, 5)
+    gap_lo, gap_hi, v_lo, v_hi = np.empty(roles), np.empty(roles), np.empty(roles), np.empty(roles)
+    shielded = np.empty(roles if want_shielded else (1, 1, 5), dtype=np.bool_)
+    running, out_proposed = np.empty((batch, slots), dtype=np.int64), np.empty((batch, slots), dtype=np.int64)
+    shields = state.is_cav & state.valid
+    if state.is_obstacle is not None:
+        shields = shields & ~state.is_obstacle
+    _shield_inputs_nb()(
+        np.ascontiguousarray(state.lane, dtype=np.int64),
+        np.ascontiguousarray(state.target_lane, dtype=np.int64),
+        np.ascontiguousarray(neighbours.leader_gap, dtype=np.float64),
+        np.ascontiguousarray(neighbours.leader_index, dtype=np.int64),
+        np.ascontiguousarray(neighbours.follower_gap, dtype=np.float64),
+        np.ascontiguousarray(neighbours.follower_index, dtype=np.int64),
+        np.ascontiguousarray(state.speed, dtype=np.float64),
+        shields,
+        np.ascontiguousarray(proposed, dtype=np.int64),
+        float(bounds.own_position_error),
+        float(bounds.position_error),
+        float(bounds.speed_error),
+        bool(want_shielded),
+        gap_lo,
+        gap_hi,
+        v_lo,
+        v_hi,
+        shielded,
+        running,
+        out_proposed,
+    )
+    return gap_lo, gap_hi, v_lo, v_hi, (shielded if want_shielded else None), running, out_proposed
 
 
 def _audit_kernel(

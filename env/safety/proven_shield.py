@@ -71,9 +71,9 @@ def running_code(state: TrafficState) -> np.ndarray:
 
 def cav_slots(state: TrafficState) -> int:
     """The number of leading vehicle slots that hold every valid CAV of the batch (CAV slots come first, so
-    usually ``n_cav``); at least 1. Φ and the audit only need these slots: every other slot passes through."""
+    usually ``n_cav``); at least 1 (unless there are no slots). Φ and the audit only need these slots: every other slot passes through."""
     used = np.flatnonzero(np.any(state.is_cav & state.valid, axis=0))
-    return max(int(used[-1]) + 1 if used.size else 0, 1)
+    return min(max(int(used[-1]) + 1 if used.size else 0, 1), state.shape[1])
 
 
 def role_table(
@@ -137,14 +137,39 @@ def build_inputs(
     within ``noise_bounds`` (default ``bounds``), ``broadcast`` (a
     :class:`cavshield.env.vehicles.cooperative.LeaderBroadcast`) gives the declared bounds. ``slots``: the
     inputs of the first ``slots`` vehicle slots only, shape ``(B, slots)`` (the noise is still drawn for all
-    ``N`` slots, so that a seed gives the same measurements either way); None: all."""
+    ``N`` slots, so that a seed gives the same measurements either way); None: all. Without noise and message
+    age, and with numba, one compiled pass builds everything (:func:`cavshield.env.safety.kernels.shield_inputs_compiled`,
+    equal values); else the numpy steps below (the reference)."""
+    from cavshield.env.safety import kernels
+
     c = state.shape[1] if slots is None else slots
-    gap, speed, index = role_table(state, neighbours, slots=slots)
     brake_leader = declared_leader_brake(state, neighbours, broadcast, params)
     if brake_leader is not None:
         brake_leader = brake_leader[:, :c]
-    present = index >= 0
     noise = bounds if noise_bounds is None else noise_bounds
+    noisy = rng is not None and (
+        noise.position_error > 0 or noise.speed_error > 0 or noise.own_position_error > 0 or noise.own_speed_error > 0
+    )
+    if not noisy and bounds.message_age == 0 and kernels._role_table_nb is not None:
+        # One compiled pass: role table, boxes, shielded followers, running code, proposals (equal values).
+        gap_lo, gap_hi, v_lo, v_hi, shielded, running, proposed = kernels.shield_inputs_compiled(
+            state, neighbours, proposed, c, bounds, params.shielded_followers
+        )
+        return ShieldInput(
+            speed=state.speed if slots is None else np.ascontiguousarray(state.speed[:, :c]),
+            lane=state.lane if slots is None else np.ascontiguousarray(state.lane[:, :c]),
+            n_lanes=np.int64(neighbours.n_lanes),
+            running=running,
+            gap=Box(gap_lo, gap_hi),
+            neighbour_speed=Box(v_lo, v_hi),
+            proposed=proposed,
+            desired_accel=np.ascontiguousarray(np.asarray(desired_accel, dtype=np.float64)[:, :c]),
+            brake_leader=brake_leader,
+            speed_error=None if bounds.own_speed_error == 0 else np.float64(bounds.own_speed_error),
+            follower_shielded=shielded,
+        )
+    gap, speed, index = role_table(state, neighbours, slots=slots)
+    present = index >= 0
     pos_err, spd_err, age = bounds.position_error, bounds.speed_error, bounds.message_age
     own_speed = state.speed[:, :c]
     roles = state.shape + (5,)
@@ -486,8 +511,9 @@ def audit_executed_actions(
     (RSS cut-in responsibility, kept after a lane change completes); None: the stateless HDV-leader rule.
 
     ``backend``: ``"numpy"`` (this function's body, the reference), ``"numba"``
-    (:func:`cavshield.env.safety.kernels.audit_compiled`, the same flags; used without ``responsibility`` only,
-    whose refinement needs the per-role invariant), None: numba when installed.
+    (:func:`cavshield.env.safety.kernels.audit_compiled`, the same flags; with ``responsibility`` it serves the
+    steps where no CAV is outside the invariant, where every refined flag is False, and hands the others to the
+    numpy body, whose refinement needs the per-role invariant), None: numba when installed.
     ``planned``: ``(mask (B, N), accel (B, N, n))`` of the changes started on a plan (``ShieldedHook.last_planned``,
     ``ShieldedHook.plans``): such a new change is audited with the per-step check of its plan on the true
     state (:func:`cavshield.shield.lane_change_plan.plan_passes_per_step`) in place of rule 1.
@@ -495,7 +521,7 @@ def audit_executed_actions(
     from cavshield.env.safety import kernels
 
     backend = resolve_backend("audit_executed_actions", backend, kernels._role_table_nb)
-    if backend == "numba" and responsibility is None and planned is None and params.actuation_delay == 0:
+    if backend == "numba" and planned is None and params.actuation_delay == 0:
         # Only the leading CAV slots are audited (every flag of another slot is False).
         gap, speed, index = role_table(state_before, neighbours, backend, slots=cav_slots(state_before))
         unsafe, outside, cut_in = kernels.audit_compiled(
@@ -510,6 +536,12 @@ def audit_executed_actions(
             index,
             AUDIT_ACCEL_TOLERANCE,
         )
+        if responsibility is not None and np.any(outside):
+            # The responsibility refinement needs the per-role invariant: the numpy steps below (rare: only in
+            # steps where some CAV is outside the invariant; every refined flag is ``outside & ...``).
+            return audit_executed_actions(
+                state_before, neighbours, output, params, brake_leader, responsibility, "numpy", planned
+            )
         return Audit(
             unsafe=unsafe,
             outside_invariant=outside,

@@ -142,3 +142,78 @@ def test_hook_on_the_cav_slots_equals_phi_over_all_slots(cav_first, noise_seed):
     np.testing.assert_array_equal(out.changed, cav & d.changed)
     np.testing.assert_array_equal(out.emergency, cav & d.emergency)
     assert np.any(out.changed)  # random proposals: the shield does intervene
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    random_states(max_batch=3, max_vehicles=10, n_lanes=N_LANES),
+    st.integers(0, 2**32 - 1),
+    st.sampled_from([(0.0, 0.0, 0.0), (0.5, 0.3, 0.0), (0.0, 0.0, 0.7), (1.0, 2.0, 0.25)]),
+    st.booleans(),
+    st.booleans(),
+)
+def test_fused_shield_inputs_equal_the_numpy_steps(state, seed, errors, shielded, prefix):
+    """Without noise and message age, the one-pass compiled build_inputs gives the numpy steps' inputs bit for bit
+    (boxes widened by the position, speed and own-position errors; shielded followers; running; proposals)."""
+    from cavshield.env.safety.proven_shield import build_inputs, cav_slots
+    from cavshield.shield.mapping import ShieldInput
+    from cavshield.shield.uncertainty import UncertaintyBounds
+
+    rng = np.random.default_rng(seed)
+    state = _with_speeds_and_cavs(state, rng)
+    nb = find_neighbours(state, N_LANES)
+    params = ShieldParams(shielded_followers=shielded)
+    bounds = UncertaintyBounds(position_error=errors[0], speed_error=errors[1], own_position_error=errors[2])
+    proposed = rng.integers(-1, 5, state.shape)  # out-of-range codes become KL
+    desired = rng.uniform(-3.0, 2.0, state.shape)
+    slots = cav_slots(state) if prefix else None
+    fused = build_inputs(state, nb, proposed, desired, params, bounds, slots=slots)
+    saved = kernels._role_table_nb
+    try:
+        kernels._role_table_nb = None  # the numpy reference of the glue
+        reference = build_inputs(state, nb, proposed, desired, params, bounds, slots=slots)
+    finally:
+        kernels._role_table_nb = saved
+    for field in dataclasses.fields(ShieldInput):
+        x, y = getattr(fused, field.name), getattr(reference, field.name)
+        if x is None or y is None:
+            assert x is None and y is None, field.name
+            continue
+        pairs = [(x.lo, y.lo), (x.hi, y.hi)] if hasattr(x, "lo") else [(x, y)]
+        for a, b in pairs:
+            a, b = np.asarray(a), np.asarray(b)
+            assert a.dtype == b.dtype and a.shape == b.shape, field.name
+            if a.dtype.kind == "f":
+                a, b = a.view(np.int64), b.view(np.int64)
+            np.testing.assert_array_equal(a, b, err_msg=field.name)
+
+
+def test_audit_with_responsibility_agrees_on_both_backends():
+    """With the RSS responsibility state, the compiled audit (numpy refinement in the steps where some CAV is
+    outside the invariant) raises the same flags as the numpy reference over a shielded closed loop."""
+    from cavshield.env.safety.responsibility import CutInResponsibility
+
+    rng = np.random.default_rng(5)
+    cfg = FreewayConfig(n_vehicles=30, n_lanes=N_LANES, density=0.5)
+    state = initial_state(cfg, 8, rng)
+    state = dataclasses.replace(state, speed=rng.uniform(15.0, 40.0, state.shape))  # some start outside
+    params = ShieldParams()
+    sim = SimConfig(n_lanes=N_LANES)
+    hook = ShieldedHook(params, sim_config=sim, mpc=False)
+    nb = find_neighbours(state, N_LANES)
+    responsibility = CutInResponsibility.start(state, nb, params)
+    outside_steps = 0
+    for _ in range(40):
+        proposed = rng.integers(0, 3, state.shape)
+        new, info = step(state, proposed, sim, rng, hook, neighbours=nb, responsibility=responsibility)
+        reference = audit_executed_actions(
+            state, info.neighbours, info.shield_output, params, responsibility=responsibility, backend="numpy"
+        )
+        fast = audit_executed_actions(
+            state, info.neighbours, info.shield_output, params, responsibility=responsibility, backend="numba"
+        )
+        for field in dataclasses.fields(Audit):
+            np.testing.assert_array_equal(getattr(reference, field.name), getattr(fast, field.name), err_msg=field.name)
+        outside_steps += int(reference.outside_invariant.any())
+        state, nb, responsibility = new, info.neighbours_after, info.responsibility
+    assert 0 < outside_steps < 40  # both branches are exercised (nobody outside; some CAV outside)
