@@ -247,8 +247,9 @@ def print_train_profile(r: dict) -> None:
         f"cavshield.planner.bench --train-profile: `cavshield train` defaults, {r['episodes']} of "
         f"{r['default_episodes']} episodes (validation every {r['eval_every']}, checkpoint every "
         f"{r['checkpoint_every']} steps), torch threads {r['torch_threads']}: {r['wall_s']:.1f} s wall, "
-        f"{r['cpu_s']:.1f} s CPU ({r['transitions']} transitions, {r['updates']} updates; x{scale:.0f} for the "
-        f"default run: ~{r['cpu_s'] * scale / 60:.1f} min CPU, the one-off comfort bar included once here)"
+        f"{r['cpu_s']:.1f} s CPU ({r['transitions']} transitions, {r['updates']} updates); x{scale:.0f} for the "
+        f"default run: <= {r['cpu_s'] * scale / 60:.1f} min CPU (an upper estimate: the one-off comfort bar and "
+        f"start-up are scaled too)"
     )
     print(f"  {'phase / part':<48} {'CPU s':>8} {'share':>7} {'wall s':>8}")
     for key, (wall, cpu) in sorted(r["parts"].items(), key=lambda kv: -kv[1][1]):
