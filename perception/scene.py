@@ -130,7 +130,7 @@ def wall_coeffs(
     if not offset > 0:
         raise ValueError(f"wall_coeffs: offset must be > 0, got {offset!r}")
     d_wall = -offset if curvature > 0 else (n_lanes - 1) * lane_width + offset
-    return np.array([-(d_wall - ego_d), -np.tan(heading), 0.5 * curvature])
+    return np.array([-(d_wall - ego_d), 0.0 - np.tan(heading), 0.5 * curvature])
 
 
 def place_on_road(
