@@ -77,7 +77,13 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--list-scenarios", action="store_true", help="print every scenario with its description and geometry, exit"
     )
-    parser.add_argument("--cav-ratio", type=float, default=0.5, help="CAVs / all vehicles, in [0, 1]")
+    parser.add_argument(
+        "--cav-ratio",
+        type=float,
+        default=None,
+        help="CAVs / all vehicles, in [0, 1] (default: the scenario's, 0.5; obstacle-corner 1, the paper's all-CAV "
+        "scenario)",
+    )
     parser.add_argument(
         "--density",
         default=None,
@@ -358,7 +364,7 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
         raise ValueError(f"--hard-brake-rate must be a finite number >= 0, got {args.hard_brake_rate}")
     if args.batch < 1:
         raise ValueError(f"--batch must be >= 1, got {args.batch}")
-    if not 0.0 <= args.cav_ratio <= 1.0:
+    if args.cav_ratio is not None and not 0.0 <= args.cav_ratio <= 1.0:
         raise ValueError(f"--cav-ratio must be in [0, 1], got {args.cav_ratio}")
     if not (math.isfinite(args.density) and args.density > 0):
         raise ValueError(f"--density must be > 0, got {args.density}")
@@ -382,7 +388,7 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
         freeway = registry.make_config(
             scenario.name,
             n_vehicles=args.n_vehicles,
-            cav_ratio=args.cav_ratio,
+            **({} if args.cav_ratio is None else {"cav_ratio": args.cav_ratio}),
             density=args.density,
             n_lanes=args.lanes,
             shield=shield.shield,
@@ -534,7 +540,7 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
     if args.json:
         payload = {
             "scenario": args.scenario,
-            "cav_ratio": args.cav_ratio,
+            "cav_ratio": freeway.cav_ratio,
             "density": args.density,
             "n_vehicles": freeway.n_vehicles,
             "n_cav": freeway.n_cav,

@@ -36,6 +36,10 @@ from cavshield.env.state import VEHICLE_LENGTH, VEHICLE_WIDTH
 class ObstacleCornerConfig(TrafficConfig):
     """The ``obstacle-corner`` scenario (module docstring); validated in ``__post_init__``."""
 
+    cav_ratio: float = 1.0
+    """CAVs / moving vehicles: all CAVs by default, as in the paper's obstacle-at-corner scenario ("the vehicles
+    on the road are autonomous vehicles"); lower it for mixed traffic."""
+
     straight_fraction: float = 0.5  # []
     """Fraction of the loop that is straight (two equal straights), in [0, 1)."""
     obstacle_lane: int = 0

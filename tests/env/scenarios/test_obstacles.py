@@ -269,7 +269,7 @@ def test_shielded_audit_is_clean(name):
 def test_backends_give_identical_runs_with_obstacles(name):
     """step(backend="numba") and the numpy reference are bit-identical on the new scenarios (MOBIL's mandatory
     changes, closures, trucks, hard braking, random proposals)."""
-    config = registry.make_config(name)
+    config = registry.make_config(name, cav_ratio=0.5)  # mixed traffic: the HDVs use MOBIL
     start = registry.initial_state(config, 3, np.random.default_rng(11))
     info_fields = ("behaviour", "accel", "collision", "at_fault", "lane_change_started")
     trace = assert_backends_agree(start, SimConfig(hard_brake_rate=0.1), 150, info_fields)
