@@ -698,7 +698,8 @@ def step(
             (clipped to the HDV bounds ``[-idm.accel_limit, idm.accel_comfort]``; NaN keeps it) and lane-change starts of
             the HDVs it selects, after IDM / MOBIL / hard braking (adversarial drivers).
         responsibility: optional :class:`cavshield.env.safety.responsibility.CutInResponsibility` of ``state``:
-            collisions are attributed with the RSS cut-in rule and ``StepInfo.responsibility`` is its update.
+            collisions are attributed with the RSS cut-in rule and ``StepInfo.responsibility`` is its update
+            (its inherited and revealed pairs excuse a braking follower; a CAV brakes when its command does).
         actuation: the CAVs' :class:`cavshield.env.vehicles.actuation.ActuationPipeline` (``(B, N, m)``,
             m = ``config.actuation_delay_steps``; required when m > 0): the CAVs apply its oldest command and
             the hook's command joins it (``StepInfo.actuation``). None with m = 0: commands act at once.
@@ -803,7 +804,12 @@ def step(
         from cavshield.env.safety.responsibility import proper_response
 
         responsibility = responsibility.update(new_state, neighbours_after, started & valid)
-        fault = {"responsible": responsibility.responsible, "proper": proper_response(accel)}
+        # A CAV whose command brakes responds properly while its actuator still applies older commands (delay).
+        proper = proper_response(accel) | (cav_mask & proper_response(commanded.accel))
+        excused = responsibility.inherited
+        if responsibility.revealed is not None:
+            excused = excused | responsibility.revealed
+        fault = {"responsible": responsibility.responsible, "proper": proper, "excused": excused}
     collisions = detect_collisions(new_state, neighbours_after, config.lane_width, backend=backend, **fault)
     info = StepInfo(
         behaviour=behaviour,

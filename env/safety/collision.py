@@ -23,9 +23,14 @@ With the RSS responsibility state (``responsible``, :class:`cavshield.env.safety
 the cut-in test is the pair's state instead: the front vehicle is at fault iff it entered the rear one's
 lane inside the rear one's safe distance and the distance has not been restored since (also after its
 lane change completed); the rear one is then not at fault as long as it brakes (``proper``: its proper
-response), else both are. A front vehicle faster than the rear one in an overlapping pair arrived from
-behind within the step (it overtook into the other, or passed through it: this simulator does not stop
-colliding vehicles), so it is the striking vehicle and at fault alone.
+response), else both are. Pairs in ``excused`` (the start state put them inside the safe distance, or they
+were revealed when the vehicle between left the lane or was driven through: ``inherited`` / ``revealed`` of
+the responsibility state) have nobody responsible for the danger: the rear vehicle is not at fault as long
+as it brakes, the front one is not at fault. A rear vehicle that changes lane into the lane the front one
+keeps moved sideways into it and is at fault (also when it is slower: the front one passed it in its own
+lane while the rear one was not yet across). Otherwise a front vehicle faster than the rear one in an
+overlapping pair arrived from behind within the step (it overtook into the other, or passed through it: this
+simulator does not stop colliding vehicles), so it is the striking vehicle and at fault alone.
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ def detect_collisions(
     backend: str | None = None,
     responsible: np.ndarray | None = None,
     proper: np.ndarray | None = None,
+    excused: np.ndarray | None = None,
 ) -> Collisions:
     """Overlapping footprints and fault (module docstring), using the neighbour table of ``state``.
 
@@ -72,6 +78,8 @@ def detect_collisions(
         responsible: optional bool ``(B, N, N)`` ``[episode, front, rear]`` RSS cut-in responsibility
             (module docstring); None: the stateless cut-in rule.
         proper: bool ``(B, N)``, the vehicle brakes (its proper response); required with ``responsible``.
+        excused: optional bool ``(B, N, N)`` ``[episode, front, rear]``, pairs inside the safe distance that nobody
+            is responsible for (module docstring); only with ``responsible``. None: no such pair.
     """
     use_resp = responsible is not None
     if use_resp:
@@ -81,6 +89,13 @@ def detect_collisions(
                 f"detect_collisions: responsible must have shape {state.shape + state.shape[1:]} and comes with proper"
             )
         proper = np.asarray(proper, dtype=bool)
+        if excused is None:
+            excused = np.zeros_like(responsible)
+        excused = np.asarray(excused, dtype=bool)
+        if excused.shape != responsible.shape:
+            raise ValueError(f"detect_collisions: excused must have shape {responsible.shape}")
+    elif excused is not None:
+        raise ValueError("detect_collisions: excused needs responsible and proper")
     backend = resolve_backend("detect_collisions", backend, _collision_kernel)
     batch, n_vehicles = state.s.shape
     collided = np.zeros((batch, n_vehicles), dtype=bool)
@@ -107,6 +122,7 @@ def detect_collisions(
             use_resp,
             responsible if use_resp else np.zeros((1, 1, 1), dtype=bool),
             proper if use_resp else np.zeros((1, 1), dtype=bool),
+            excused if use_resp else np.zeros((1, 1, 1), dtype=bool),
         )
         return Collisions(collided, at_fault, at_fault & state.is_cav)
     n_lanes = neighbours.n_lanes
@@ -147,9 +163,16 @@ def detect_collisions(
             )
             rear_fault = ~front_cuts_in
             if use_resp:
-                overtook = state.speed[b, front] > state.speed[b, i]  # the front one came from behind
+                # The rear one changes into the lane the front one keeps: it moved sideways into it.
+                sideways = (
+                    rear_changing[b, i]
+                    & (state.target_lane[b, front] == state.lane[b, front])
+                    & (state.target_lane[b, i] == state.lane[b, front])
+                )
+                overtook = (state.speed[b, front] > state.speed[b, i]) & ~sideways  # the front one came from behind
                 front_cuts_in = responsible[b, front, i] | overtook
-                rear_fault = ~overtook & (~front_cuts_in | ~proper[b, i])
+                covered = responsible[b, front, i] | excused[b, front, i]
+                rear_fault = sideways | (~overtook & (~covered | ~proper[b, i]))
             at_fault[b[front_cuts_in], front[front_cuts_in]] = True
             at_fault[b[rear_fault], i[rear_fault]] = True
         # Next vehicle of the chain in lane k: the leader of j in lane k.
@@ -180,6 +203,7 @@ def _collision_kernel_py(
     use_resp,
     resp,
     proper,
+    excused,
 ):  # pragma: no cover - compiled by numba
     """Compiled chain walk: the numpy algorithm above, one (episode, vehicle, lane) at a time."""
     n_batch, n_vehicles, n_lanes = lead_i.shape
@@ -215,9 +239,11 @@ def _collision_kernel_py(
                         )
                         rear_fault = not cuts_in
                         if use_resp:
-                            overtook = speed[b, cur] > speed[b, i]
+                            sideways = rear_changing and target[b, cur] == lane[b, cur] and target[b, i] == lane[b, cur]
+                            overtook = speed[b, cur] > speed[b, i] and not sideways
                             cuts_in = resp[b, cur, i] or overtook
-                            rear_fault = (not overtook) and ((not cuts_in) or (not proper[b, i]))
+                            covered = resp[b, cur, i] or excused[b, cur, i]
+                            rear_fault = sideways or ((not overtook) and ((not covered) or (not proper[b, i])))
                         if cuts_in:
                             at_fault[b, cur] = valid[b, cur]
                         if rear_fault:

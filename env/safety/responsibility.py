@@ -13,14 +13,18 @@ the vehicle that enters a lane at an unsafe distance is responsible; ``docs/desi
   safe distance is restored (or ``c`` is no longer ahead of ``f``).
 * **Proper response.** The follower's proper response is braking within its bounds: while
   ``responsible[b, c, f]`` holds, ``f`` is not at fault in a collision with ``c`` as long as its
-  acceleration is ``<= 0`` (:func:`proper_response`; the simulator never brakes beyond a vehicle's bound).
+  acceleration is ``<= 0`` (:func:`proper_response`; the simulator never brakes beyond a vehicle's bound). A
+  CAV also responds properly while its command is ``<= 0`` and its actuator still applies earlier commands
+  (actuation delay δ: its response time is ρ + δ, as in the shield's model).
 * **Start states.** Pairs outside the invariant in an episode's initial state are ``inherited``: nobody
-  entered; the scenario put them there. They follow the same keep rule and are reported separately.
+  entered; the scenario put them there. They follow the same keep rule and are reported separately; in a
+  collision of such a pair the braking follower is not at fault (nor the leader).
 * **Revealed.** A pair that becomes leader and follower outside the invariant without the follower
   starting a lane change and without the leader cutting in -- the vehicle between them left the lane
   (a cut-out: the follower could not see the leader behind it, occlusion), or the new leader came from
   behind through the follower or the one between (a collision, which this simulator does not stop) --
-  is ``revealed``: the follower is not responsible for that gap until it is restored. Same keep rule.
+  is ``revealed``: the follower is not responsible for that gap until it is restored (in a collision: not
+  at fault while it brakes). Same keep rule.
 
 Arrays are ``(B, N, N)`` bool, indexed ``[episode, front vehicle, rear vehicle]``; the update is vectorised
 over the ``(B, N, 2)`` (follower, occupied lane) pairs, no loop over vehicles.

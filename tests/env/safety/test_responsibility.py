@@ -161,3 +161,113 @@ def test_faster_front_vehicle_came_from_behind(backend):
         state, nb, backend=backend, responsible=np.zeros((1, 2, 2), bool), proper=proper_response([[0.0, -6.0]])
     )
     assert out.collided[0].all() and out.at_fault[0].tolist() == [False, True]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Command:
+    """A hook commanding one constant acceleration to every CAV (the test's controller). [m/s^2]"""
+
+    accel: float
+
+    def __call__(self, state, neighbours, proposed, desired_accel):
+        return ShieldOutput(
+            behaviour=np.zeros(state.shape, np.int64),
+            accel=np.full(state.shape, self.accel),
+            changed=np.zeros(state.shape, bool),
+            emergency=np.zeros(state.shape, bool),
+        )
+
+
+def _closing_pair():
+    """CAV 0 at 20 m/s 1.5 m (bumper) behind a standing HDV 1 in lane 0: after one 0.1 s step at any
+    acceleration >= -b_ego their footprints overlap (20 * 0.1 - 6 * 0.1^2 / 2 = 1.97 m > 1.5 m)."""
+    state = make_state([[0.0, 6.5]], [[0, 0]], speed=[[20.0, 0.0]], is_cav=[[True, False]], desired_speed=[[30.0, 0.0]])
+    return state, find_neighbours(state, 1)
+
+
+def _step_fault(state, nb, resp, accel, delay=0.0, pending=None):
+    from cavshield.env.simulator import SimConfig, step
+    from cavshield.env.vehicles.actuation import ActuationPipeline
+
+    sim = SimConfig(n_lanes=1, hdv_lane_changes=False, actuation_delay=delay)
+    pipeline = None
+    if sim.actuation_delay_steps > 0:
+        pipeline = ActuationPipeline.initial(np.full(state.shape, pending), sim.actuation_delay_steps)
+    _, info = step(
+        state, np.zeros((1, 2), np.int64), sim, np.random.default_rng(0), _Command(accel), nb,
+        responsibility=resp, actuation=pipeline,
+    )  # fmt: skip
+    assert info.collision[0].all()
+    return info
+
+
+def test_revealed_or_start_state_pair_does_not_blame_the_braking_follower():
+    """A pair inside the safe distance that nobody entered (the start state: inherited; a vehicle between
+    left the lane or was driven through: revealed) is nobody's fault while the follower brakes at b_ego; an
+    accelerating follower is at fault; a pair with no such excuse blames the follower (the check can fail).
+    (Regression: the delay campaign blamed CAVs braking fully behind a revealed standing vehicle.)"""
+    state, nb = _closing_pair()
+    start = CutInResponsibility.start(state, nb, PARAMS)
+    assert start.inherited[0, 1, 0]
+    info = _step_fault(state, nb, start, -6.0)
+    assert not info.at_fault[0].any() and info.responsibility.inherited[0, 1, 0]
+    zeros = np.zeros((1, 2, 2), bool)
+    revealed = CutInResponsibility(zeros, zeros, PARAMS, revealed=start.inherited, leader=start.leader)
+    info = _step_fault(state, nb, revealed, -6.0)
+    assert not info.at_fault[0].any() and info.responsibility.revealed[0, 1, 0]
+    assert _step_fault(state, nb, revealed, 1.0).cav_at_fault[0, 0]
+    own = CutInResponsibility(zeros, zeros, PARAMS, revealed=zeros, leader=start.leader)
+    assert _step_fault(state, nb, own, -6.0).cav_at_fault[0, 0]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_excused_pairs_in_detect_collisions(backend):
+    """``excused`` clears a braking rear vehicle and never blames the front one; it needs ``responsible``."""
+    state, nb = _pair(3.0, changing=False)
+    zeros = np.zeros((1, 2, 2), bool)
+    excused = zeros.copy()
+    excused[0, 1, 0] = True
+    braking = detect_collisions(state, nb, backend=backend, responsible=zeros, proper=[[True, True]], excused=excused)
+    assert braking.collided[0].all() and not braking.at_fault.any()
+    pushing = detect_collisions(state, nb, backend=backend, responsible=zeros, proper=[[False, True]], excused=excused)
+    assert pushing.at_fault[0].tolist() == [True, False]
+    with pytest.raises(ValueError, match="excused"):
+        detect_collisions(state, nb, backend=backend, excused=excused)
+    with pytest.raises(ValueError, match="excused"):
+        detect_collisions(state, nb, backend=backend, responsible=zeros, proper=[[True, True]], excused=excused[0])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_rear_vehicle_moving_sideways_into_a_faster_one_is_at_fault(backend):
+    """An HDV changing from lane 1 into lane 0 slides into the side of a faster CAV that passed it in lane 0:
+    the HDV moved into it and is at fault, the CAV (front, faster, keeping its lane) is not. (Regression: the
+    faster-front rule blamed the CAV as having come from behind.) The same overlap with the rear one keeping its
+    lane stays the front one's (test_faster_front_vehicle_came_from_behind)."""
+    state = make_state(
+        [[1.0, 0.0]], [[0, 1]], target_lane=[[0, 0]], speed=[[17.0, 8.0]], is_cav=[[True, False]],
+        lane_change_elapsed=1.6, readonly=False,
+    )  # fmt: skip
+    state = freeze(dataclasses.replace(state, d=np.array([[0.0, 1.63]])))  # 1.63 m < (2 + 2) / 2: overlapping
+    nb = find_neighbours(state, 2)
+    zeros = np.zeros((1, 2, 2), bool)
+    out = detect_collisions(state, nb, backend=backend, responsible=zeros, proper=proper_response([[0.0, -5.3]]))
+    assert out.collided[0].all() and out.at_fault[0].tolist() == [False, True] and not out.cav_at_fault.any()
+    stateless = detect_collisions(state, nb, backend=backend)
+    assert stateless.at_fault[0].tolist() == [False, True]
+
+
+def test_delayed_cav_braking_by_command_is_its_proper_response():
+    """With actuation delay δ = 0.3 s a CAV that commands full braking when an HDV has cut in front of it still
+    applies its earlier +3 m/s^2 commands: it responds properly (response time ρ + δ) and is not at fault; one
+    that commands +1 m/s^2 is. (Regression: the proper response was judged on the applied acceleration.)"""
+    state, nb = _closing_pair()
+    cut = np.zeros((1, 2, 2), bool)
+    cut[0, 1, 0] = True
+    zeros = np.zeros((1, 2, 2), bool)
+    resp = CutInResponsibility(
+        cut, zeros, PARAMS, revealed=zeros, leader=CutInResponsibility.start(state, nb, PARAMS).leader
+    )
+    braking = _step_fault(state, nb, resp, -6.0, delay=0.3, pending=3.0)
+    assert braking.accel[0, 0] == pytest.approx(3.0) and braking.at_fault[0].tolist() == [False, True]
+    pushing = _step_fault(state, nb, resp, 1.0, delay=0.3, pending=3.0)
+    assert pushing.at_fault[0].tolist() == [True, True]
