@@ -108,8 +108,9 @@ class SimConfig:
     hard_brake_mean_duration: float = 2.0  # [s]
     """Mean duration of a hard-braking event."""
     actuation_delay: float = 0.0  # [s]
-    """δ: a CAV's commanded acceleration acts round(δ / dt) steps later (a command pipeline per CAV,
-    :mod:`cavshield.env.vehicles.actuation`; ``step`` then needs its ``actuation``). 0: immediate."""
+    """δ: a CAV's commanded acceleration acts δ / dt steps later (a command pipeline per CAV,
+    :mod:`cavshield.env.vehicles.actuation`; ``step`` then needs its ``actuation``); an integer multiple of
+    ``dt`` (a rounded-up pipeline would be a longer delay than the shield is told). 0: immediate."""
 
     def __post_init__(self) -> None:
         numbers = (
@@ -140,6 +141,11 @@ class SimConfig:
                 raise ValueError(f"SimConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if self.actuation_delay < 0:
             raise ValueError(f"SimConfig.actuation_delay must be >= 0, got {self.actuation_delay!r}")
+        delay_ratio = self.actuation_delay / self.dt  # m = round(δ / dt) must be δ itself, not a longer delay
+        if abs(delay_ratio - round(delay_ratio)) > 1e-6 * max(1.0, delay_ratio):
+            raise ValueError(
+                f"SimConfig.actuation_delay ({self.actuation_delay} s) must be an integer multiple of dt ({self.dt} s)"
+            )
         if self.hard_brake_rate < 0:
             raise ValueError(f"SimConfig.hard_brake_rate must be >= 0, got {self.hard_brake_rate!r}")
         if isinstance(self.n_lanes, bool) or not isinstance(self.n_lanes, int) or self.n_lanes < 1:
