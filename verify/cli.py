@@ -32,6 +32,9 @@ QUICK_DELAY_CAMPAIGN = 20_000
 
 PARTS = ("proofs", "grid", "properties", "falsify", "cut-in")
 
+#: What a campaign flag given without N holds (its default size); any number given is checked (>= 1).
+_DEFAULT_SIZE = "default"
+
 #: Default process count: the two cores the defaults are sized for (fewer if the machine has fewer).
 DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
 
@@ -53,7 +56,7 @@ def register(subparsers: Any) -> None:
         "--properties",
         type=int,
         nargs="?",
-        const=-1,
+        const=_DEFAULT_SIZE,
         default=None,
         metavar="N",
         help=f"run the hypothesis campaign with N examples (default {DEFAULT_PROPERTIES}, --quick {QUICK_PROPERTIES})",
@@ -62,7 +65,7 @@ def register(subparsers: Any) -> None:
         "--falsify",
         type=int,
         nargs="?",
-        const=-1,
+        const=_DEFAULT_SIZE,
         default=None,
         metavar="N",
         help=f"run N falsification episodes (default {DEFAULT_FALSIFY}, --quick {QUICK_FALSIFY})",
@@ -71,7 +74,7 @@ def register(subparsers: Any) -> None:
         "--cut-in",
         type=int,
         nargs="?",
-        const=-1,
+        const=_DEFAULT_SIZE,
         default=None,
         metavar="N",
         help=f"run the multi-lane cut-in campaign (scripted HDVs, V2V attackers) with N episodes "
@@ -86,7 +89,7 @@ def register(subparsers: Any) -> None:
         "--sensitivity",
         type=int,
         nargs="?",
-        const=-1,
+        const=_DEFAULT_SIZE,
         default=None,
         metavar="N",
         help=f"actuation delay / own-state error table, compensation on vs off, N episodes per cell "
@@ -96,7 +99,7 @@ def register(subparsers: Any) -> None:
         "--delay-campaign",
         type=int,
         nargs="?",
-        const=-1,
+        const=_DEFAULT_SIZE,
         default=None,
         metavar="VEHICLE_STEPS",
         help=f"long campaign at delta = 0.3 s, own error 0.5 m/s / 0.5 m, compensated, of at least VEHICLE_STEPS "
@@ -141,7 +144,7 @@ def _selected_parts(args: argparse.Namespace) -> list[str]:
 
 
 def _campaign_size(value: int | None, default: int, quick: int, use_quick: bool, flag: str) -> int:
-    if value is None or value == -1:
+    if value is None or value == _DEFAULT_SIZE:
         return quick if use_quick else default
     if value < 1:
         raise ValueError(f"{flag} must be >= 1, got {value}")
@@ -229,11 +232,9 @@ def main(args: argparse.Namespace) -> int:
 
             print(format_table(result))
         if result.part == "delay-campaign" and result.details.get("counts"):
-            d = result.details
-            print(
-                f"delay campaign: {d['vehicle_steps']:,} vehicle-steps at {d['cell']}, {d['wall_seconds']:.1f} s wall "
-                f"({d['workers']} workers): " + ", ".join(f"{k} {v}" for k, v in d["counts"].items())
-            )
+            from cavshield.verify.sensitivity import format_counts as format_delay_counts
+
+            print(format_delay_counts(result))
     saved = {}
     for result in results:
         if result.counterexample is not None:

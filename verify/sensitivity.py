@@ -8,9 +8,11 @@ speed and position measured within ±e_v, ±e_s (:class:`cavshield.env.safety.pr
 ``own_speed_error = e_v``, ``own_position_error = e_s``; Lemmas L14, L15) or not (the negative control:
 δ = 0 and no own error in the shield). Every step is audited on the ground truth under the *world's*
 model (:func:`cavshield.env.safety.proven_shield.audit_executed_actions` with the world's δ, the RSS cut-in
-responsibility threaded through): ``unsafe_actions`` counts commands the true-state check rejects,
-``cav_responsible_collisions`` collisions with a CAV responsible. The compensated column must be 0; the
-uncompensated one shows that the check can fail.
+responsibility threaded through, and each CAV's actuation pipeline as part of the true state):
+``unsafe_actions`` counts commands the true-state check rejects, ``cav_responsible_collisions`` collisions
+with a CAV responsible, ``cav_attributable_outside_invariant`` CAV-steps outside the invariant that no HDV's
+cut-in, start state or reveal excuses (:data:`PASS_COUNTS`). The compensated column must be 0; the
+uncompensated one shows that the check can fail. Every other fault type is counted too (:data:`COUNTS`).
 
 :func:`run_delay_campaign` is the long run: δ = 0.3 s, own-speed error 0.5 m/s, own-position error 0.5 m,
 perception error and V2V age of the configuration, compensation on, in batches of :data:`UNIT_EPISODES`.
@@ -31,7 +33,21 @@ from cavshield.verify.report import PartResult
 #: Episodes per work unit (one simulator batch).
 UNIT_EPISODES = 16
 #: Counts of every cell (sums over its episodes); the first two must be 0 where compensated.
-COUNTS = ("unsafe_actions", "cav_responsible_collisions", "collisions", "emergency_steps", "cav_steps")
+COUNTS = (
+    "unsafe_actions",
+    "cav_responsible_collisions",
+    "cav_attributable_outside_invariant",
+    "collisions",
+    "hdv_responsible_collisions",
+    "outside_invariant",
+    "outside_invariant_hdv_cut_in",
+    "outside_invariant_start_state",
+    "outside_invariant_revealed",
+    "emergency_steps",
+    "cav_steps",
+)
+#: The counts that must be 0 where compensated.
+PASS_COUNTS = COUNTS[:3]
 #: The table's rows: (δ [s], e_v [m/s], e_s [m]) of the world.
 CELLS = ((0.1, 0.0, 0.0), (0.3, 0.0, 0.0), (0.5, 0.0, 0.0), (0.0, 0.5, 0.0), (0.0, 0.0, 0.5), (0.3, 0.5, 0.5))
 #: The long campaign's world error (δ [s], e_v [m/s], e_s [m]).
@@ -117,14 +133,25 @@ def run_unit(
             responsibility=responsibility,
             actuation=pipeline,
         )
-        audit = audit_executed_actions(state, neighbours, info.shield_output, world, responsibility=responsibility)
+        audit = audit_executed_actions(
+            state, neighbours, info.shield_output, world, responsibility=responsibility, pending=pipeline.pending
+        )
         counts["unsafe_actions"] += int(np.count_nonzero(audit.unsafe[:, cav]))
         counts["emergency_steps"] += int(np.count_nonzero(info.emergency[:, cav]))
         counts["cav_steps"] += int(np.count_nonzero((state.is_cav & state.valid)[:, cav]))
-        onset = info.collision & ~in_contact
+        outside = audit.outside_invariant[:, cav]
+        attributable = audit.cav_attributable[:, cav]
+        counts["outside_invariant"] += int(np.count_nonzero(outside))
+        counts["cav_attributable_outside_invariant"] += int(np.count_nonzero(attributable))
+        counts["outside_invariant_hdv_cut_in"] += int(np.count_nonzero(audit.cut_in[:, cav] & ~attributable))
+        counts["outside_invariant_start_state"] += int(np.count_nonzero(audit.start_state[:, cav]))
+        revealed = outside & ~audit.cut_in[:, cav] & ~audit.start_state[:, cav] & ~attributable
+        counts["outside_invariant_revealed"] += int(np.count_nonzero(revealed))
+        onset = info.collision & ~in_contact  # a vehicle newly in contact
         in_contact = info.collision
         counts["collisions"] += int((np.count_nonzero(onset) + 1) // 2)
         counts["cav_responsible_collisions"] += int(np.count_nonzero(onset & info.cav_at_fault))
+        counts["hdv_responsible_collisions"] += int(np.count_nonzero(onset & info.at_fault & ~new_state.is_cav))
         state, neighbours, responsibility, pipeline = (
             new_state,
             info.neighbours_after,
@@ -161,8 +188,9 @@ def run_sensitivity(
 ) -> PartResult:
     """The table: every cell of ``cells`` with the compensation on and off, ``n_episodes`` each.
 
-    ``violations`` counts the compensated cells' unsafe actions and CAV-responsible collisions; the part
-    also fails if no uncompensated cell shows a failure (the check must be able to fail).
+    ``violations`` sums the compensated cells' :data:`PASS_COUNTS` (unsafe actions, CAV-responsible collisions,
+    CAV-attributable steps outside the invariant); the part also fails if no uncompensated cell shows a
+    failure (the check must be able to fail).
     """
     if n_episodes < 1:
         raise ValueError(f"--sensitivity must be >= 1 episode per cell, got {n_episodes}")
@@ -174,8 +202,8 @@ def run_sensitivity(
             counts = _run_cell(config, spec, cell, compensated, n_episodes, workers, seed, tag, progress)
             row["on" if compensated else "off"] = counts
         rows.append(row)
-    violations = sum(r["on"]["unsafe_actions"] + r["on"]["cav_responsible_collisions"] for r in rows)
-    off_fails = sum(r["off"]["unsafe_actions"] + r["off"]["cav_responsible_collisions"] for r in rows)
+    violations = sum(r["on"][k] for r in rows for k in PASS_COUNTS)
+    off_fails = sum(r["off"][k] for r in rows for k in PASS_COUNTS)
     details: dict[str, Any] = {
         "episodes_per_cell": n_episodes,
         "vehicle_steps_per_cell": n_episodes * spec.steps * spec.n_vehicles,
@@ -214,25 +242,43 @@ def run_delay_campaign(
         "wall_seconds": seconds,
         "workers": workers,
     }
-    violations = counts["unsafe_actions"] + counts["cav_responsible_collisions"]
+    violations = sum(counts[k] for k in PASS_COUNTS)
     return PartResult("delay-campaign", n_episodes, violations, float("nan"), seconds, details, None)
 
 
 def format_table(result: PartResult) -> str:
-    """The sensitivity table: per cell, unsafe actions / CAV-responsible collisions with compensation on and off."""
+    """The sensitivity table: per cell, with compensation on and off, unsafe actions / CAV-responsible collisions /
+    CAV-attributable steps outside the invariant / ES share of CAV-steps."""
     lines = [
-        f"sensitivity ({result.details['vehicle_steps_per_cell']:,} vehicle-steps per cell and column; "
-        "unsafe actions / CAV-responsible collisions / ES share of CAV-steps)",
-        f"  {'δ [s]':>6} {'e_v [m/s]':>9} {'e_s [m]':>7} | {'compensated':>24} | {'not compensated':>24}",
+        f"sensitivity ({result.details['vehicle_steps_per_cell']:,} vehicle-steps per cell and column; unsafe "
+        "actions / CAV-responsible collisions / CAV-attributable steps outside the invariant / ES share of CAV-steps)",
+        f"  {'δ [s]':>6} {'e_v [m/s]':>9} {'e_s [m]':>7} | {'compensated':>30} | {'not compensated':>30}",
     ]
     for row in result.details["rows"]:
         cols = []
         for key in ("on", "off"):
             c = row[key]
             share = c["emergency_steps"] / max(c["cav_steps"], 1)
-            cols.append(f"{c['unsafe_actions']:>7} / {c['cav_responsible_collisions']:>3} / {100 * share:5.1f} %")
+            cols.append(
+                f"{c['unsafe_actions']:>6} / {c['cav_responsible_collisions']:>3} / "
+                f"{c['cav_attributable_outside_invariant']:>5} / {100 * share:5.1f} %"
+            )
         lines.append(
             f"  {row['actuation_delay']:>6} {row['own_speed_error']:>9} {row['own_position_error']:>7} | "
-            f"{cols[0]:>24} | {cols[1]:>24}"
+            f"{cols[0]:>30} | {cols[1]:>30}"
         )
+    return "\n".join(lines)
+
+
+def format_counts(result: PartResult) -> str:
+    """The delay campaign's fault types and counts, one per line (:data:`PASS_COUNTS` must be 0)."""
+    d = result.details
+    lines = [
+        f"delay campaign: {d['vehicle_steps']:,} vehicle-steps at {d['cell']}, {d['wall_seconds']:.1f} s wall "
+        f"({d['workers']} workers)"
+    ]
+    width = max(len(k) for k in COUNTS)
+    for key in COUNTS:
+        mark = " (must be 0)" if key in PASS_COUNTS else ""
+        lines.append(f"  {key:<{width}}  {d['counts'][key]:>10,}{mark}")
     return "\n".join(lines)

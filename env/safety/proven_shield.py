@@ -52,7 +52,13 @@ from cavshield.shield.mapping import ShieldInput
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.priority import SceneDecision, map_scene
 from cavshield.shield.reachability import Box, braking_travel
-from cavshield.shield.safe_distance import invariant_holds, is_safe_distance, leader_brake_bound
+from cavshield.shield.safe_distance import (
+    distance_accelerate_then_brake,
+    invariant_holds,
+    is_safe_distance,
+    leader_brake_bound,
+    stopping_distance,
+)
 from cavshield.shield.uncertainty import UncertaintyBounds, own_gap_box
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
@@ -449,6 +455,7 @@ def audit_executed_actions(
     responsibility: Any = None,
     backend: str | None = None,
     planned: tuple[np.ndarray, np.ndarray] | None = None,
+    pending: np.ndarray | None = None,
 ) -> Audit:
     """Re-check what every CAV executed against the *true* state before the step (see :class:`Audit`).
 
@@ -464,6 +471,13 @@ def audit_executed_actions(
     ``planned``: ``(mask (B, N), accel (B, N, n))`` of the changes started on a plan (``ShieldedHook.last_planned``,
     ``ShieldedHook.plans``): such a new change is audited with the per-step check of its plan on the true
     state (:func:`cavshield.shield.lane_change_plan.plan_passes_per_step`) in place of rule 1.
+    ``pending``: ``(B, N, m)`` the commands in each CAV's actuation pipeline
+    (:attr:`cavshield.env.vehicles.actuation.ActuationPipeline.pending`, m = δ / ε): with an actuation delay the
+    pipeline is part of the true state, so the invariant and the executed acceleration's safe distance are
+    evaluated with those very commands acting during δ (:func:`pending_travel`) instead of the shield's worst
+    case a_max (``ShieldParams.actuation_delay``); None: the worst case. The worst case is not forward
+    invariant under an accepted a < a_max (the next step assumes a_max again where a acts), so without
+    ``pending`` a delayed CAV shows steps outside the invariant that are its own yet safe.
     """
     from cavshield.env.safety import kernels
 
@@ -503,7 +517,12 @@ def audit_executed_actions(
     present = np.isfinite(lead_gap)
     g = np.where(present, lead_gap, 1e9)
     v_l = speed[..., :3]
-    inv = invariant_holds(g, v_e[..., None], v_l, params, brake_leader=b_l) | ~present | ~before
+    known = None
+    if pending is not None:
+        known = _known_pipeline_check(g, v_e, v_l, pending, params, b_l)
+        inv = known(0.0, 0.0) | ~present | ~before
+    else:
+        inv = invariant_holds(g, v_e[..., None], v_l, params, brake_leader=b_l) | ~present | ~before
     outside = cav & ~np.all(inv, -1)
     hdv_leader = (index[..., :3] >= 0) & ~gather(state_before.is_cav, index[..., :3], 0).astype(bool)
     cut_in = outside & np.any(~inv & hdv_leader, -1)
@@ -525,9 +544,12 @@ def audit_executed_actions(
         start_state = outside & np.any(violated & inherited, -1)
         excused = (resp & hdv_leader) | inherited | revealed
         cav_attributable = outside & np.any(violated & ~excused, -1)
-    accel_safe = is_safe_distance(
-        g, v_e[..., None], v_l, accel[..., None], params.response_time, params, brake_leader=b_l
-    )
+    if known is not None:
+        accel_safe = known(accel[..., None], params.response_time)
+    else:
+        accel_safe = is_safe_distance(
+            g, v_e[..., None], v_l, accel[..., None], params.response_time, params, brake_leader=b_l
+        )
     accel_ok = (
         np.all(accel_safe | ~present | ~occupied, -1)
         & np.isfinite(accel)
@@ -580,3 +602,41 @@ def audit_executed_actions(
         start_state=start_state,
         cav_attributable=cav_attributable,
     )
+
+
+def pending_travel(speed: np.ndarray, pending: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(travel [m], speed_after [m/s])`` ``(B, N)``: the distance covered and the speed reached while the
+    commands ``pending`` ``(B, N, m)`` [m/s^2] act for ``dt`` [s] each, oldest first, from ``speed`` [m/s]
+    (the speed stops at 0: a braking command brings the vehicle to a standstill and holds it there)."""
+    v = np.asarray(speed, dtype=np.float64)
+    travel = np.zeros_like(v)
+    for j in range(pending.shape[-1]):  # m <= 5 pipeline stages, vectorised over the vehicles
+        u = pending[..., j]
+        end = v + u * dt
+        with np.errstate(divide="ignore", invalid="ignore"):
+            stopped = np.where(u < 0, v * v / (2 * np.abs(u)), 0.0)
+        travel = travel + np.where(end >= 0, dt * (v + end) / 2, stopped)
+        v = np.maximum(end, 0.0)
+    return travel, v
+
+
+def _known_pipeline_check(g, v_e, v_l, pending, params: ShieldParams, b_l):
+    """``check(accel, duration)``: gap > D_s + max(0, X + d(v_δ, a, τ) - v_l^2 / (2 b_l)) per leader role, where
+    X, v_δ are :func:`pending_travel` of the CAV's own pipeline (the closed form of
+    :func:`cavshield.shield.safe_distance.safe_distance` with the known commands in place of a_max during δ;
+    exact because every command is >= -b_ego >= -b_l: the speed difference to a braking leader never
+    decreases, so the smallest gap is at the start or at the ego's standstill)."""
+    pending = np.asarray(pending, dtype=np.float64)
+    m = int(round(params.actuation_delay / params.control_period))
+    if pending.shape != v_e.shape + (m,):
+        raise ValueError(
+            f"audit_executed_actions: pending must have shape {v_e.shape + (m,)} (m = δ / ε), got {pending.shape}"
+        )
+    travel, v_after = pending_travel(v_e, pending, params.control_period)
+    leader = stopping_distance(v_l, params.brake_other if b_l is None else b_l)
+
+    def check(accel, duration):
+        ego = travel[..., None] + distance_accelerate_then_brake(v_after[..., None], accel, duration, params.brake_ego)
+        return g > params.min_headway + np.maximum(ego - leader, 0.0)
+
+    return check
