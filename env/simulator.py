@@ -809,13 +809,21 @@ def step(
     if responsibility is not None:
         from cavshield.env.safety.responsibility import proper_response
 
-        responsibility = responsibility.update(new_state, neighbours_after, started & valid)
+        seen = np.clip(new_state.target_lane, 0, config.n_lanes - 1)[..., None]  # target-lane leader at the decision
+        chosen = np.take_along_axis(neighbours.leader_index, seen, -1)[..., 0]
+        responsibility = responsibility.update(new_state, neighbours_after, started & valid, chosen=chosen)
         # A CAV whose command brakes responds properly while its actuator still applies older commands (delay).
         proper = proper_response(accel) | (cav_mask & proper_response(commanded.accel))
         excused = responsibility.inherited
         if responsibility.revealed is not None:
             excused = excused | responsibility.revealed
-        fault = {"responsible": responsibility.responsible, "proper": proper, "excused": excused}
+        moved = np.mod(s_new - state.s, state.road_length[:, None])  # distance covered in the step (ring)
+        fault = {
+            "responsible": responsibility.responsible,
+            "proper": proper,
+            "excused": excused,
+            "mean_speed": moved / dt,
+        }
     collisions = detect_collisions(new_state, neighbours_after, config.lane_width, backend=backend, **fault)
     info = StepInfo(
         behaviour=behaviour,

@@ -29,7 +29,7 @@ the responsibility state) have nobody responsible for the danger: the rear vehic
 as it brakes, the front one is not at fault. A rear vehicle that changes lane into the lane the front one
 keeps moved sideways into it and is at fault (also when it is slower: the front one passed it in its own
 lane while the rear one was not yet across). Otherwise a front vehicle faster than the rear one in an
-overlapping pair arrived from behind within the step (it overtook into the other, or passed through it: this
+overlapping pair (faster over the step: ``mean_speed``) arrived from behind within the step (it overtook into the other, or passed through it: this
 simulator does not stop colliding vehicles), so it is the striking vehicle and at fault alone.
 """
 
@@ -67,6 +67,7 @@ def detect_collisions(
     responsible: np.ndarray | None = None,
     proper: np.ndarray | None = None,
     excused: np.ndarray | None = None,
+    mean_speed: np.ndarray | None = None,
 ) -> Collisions:
     """Overlapping footprints and fault (module docstring), using the neighbour table of ``state``.
 
@@ -80,6 +81,9 @@ def detect_collisions(
         proper: bool ``(B, N)``, the vehicle brakes (its proper response); required with ``responsible``.
         excused: optional bool ``(B, N, N)`` ``[episode, front, rear]``, pairs inside the safe distance that nobody
             is responsible for (module docstring); only with ``responsible``. None: no such pair.
+        mean_speed: optional float ``(B, N)``, each vehicle's distance covered in the step over dt [m/s]: the
+            came-from-behind rule compares these (which one closed the gap during the step) instead of the
+            speeds at its end (a rear vehicle that braked hard while ramming can end slower than the front one).
     """
     use_resp = responsible is not None
     if use_resp:
@@ -96,6 +100,9 @@ def detect_collisions(
             raise ValueError(f"detect_collisions: excused must have shape {responsible.shape}")
     elif excused is not None:
         raise ValueError("detect_collisions: excused needs responsible and proper")
+    compared = state.speed if mean_speed is None else np.asarray(mean_speed, dtype=np.float64)
+    if compared.shape != state.shape:
+        raise ValueError(f"detect_collisions: mean_speed must have shape {state.shape}")
     backend = resolve_backend("detect_collisions", backend, _collision_kernel)
     batch, n_vehicles = state.s.shape
     collided = np.zeros((batch, n_vehicles), dtype=bool)
@@ -106,7 +113,7 @@ def detect_collisions(
         raise ValueError("detect_collisions: vehicle widths must not exceed the lane width")
     if backend == "numba":
         _collision_kernel(
-            state.speed,
+            compared,
             state.s,
             state.d,
             state.length,
@@ -169,7 +176,7 @@ def detect_collisions(
                     & (state.target_lane[b, front] == state.lane[b, front])
                     & (state.target_lane[b, i] == state.lane[b, front])
                 )
-                overtook = (state.speed[b, front] > state.speed[b, i]) & ~sideways  # the front one came from behind
+                overtook = (compared[b, front] > compared[b, i]) & ~sideways  # the front one came from behind
                 front_cuts_in = responsible[b, front, i] | overtook
                 covered = responsible[b, front, i] | excused[b, front, i]
                 rear_fault = sideways | (~overtook & (~covered | ~proper[b, i]))

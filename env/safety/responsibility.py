@@ -23,7 +23,8 @@ the vehicle that enters a lane at an unsafe distance is responsible; ``docs/desi
   starting a lane change and without the leader cutting in -- the vehicle between them left the lane
   (a cut-out: the follower could not see the leader behind it, occlusion), or the new leader came from
   behind through the follower or the one between (a collision, which this simulator does not stop) --
-  is ``revealed``: the follower is not responsible for that gap until it is restored (in a collision: not
+  is ``revealed`` (also in the follower's source lane when it starts a lane change in that step; the
+  gap it changes into is its own choice): the follower is not responsible for that gap until it is restored (in a collision: not
   at fault while it brakes). Same keep rule.
 
 Arrays are ``(B, N, N)`` bool, indexed ``[episode, front vehicle, rear vehicle]``; the update is vectorised
@@ -119,6 +120,7 @@ class CutInResponsibility:
         neighbours_after: Neighbours,
         started: np.ndarray,
         reset: np.ndarray | None = None,
+        chosen: np.ndarray | None = None,
     ) -> CutInResponsibility:
         """The state after a simulator step (module docstring: set, keep).
 
@@ -126,6 +128,10 @@ class CutInResponsibility:
             state_after, neighbours_after: the state after the step and its neighbour table.
             started: bool ``(B, N)``, the vehicle started a lane change in this step.
             reset: bool ``(B,)``, episodes to restart from :meth:`start` (auto-reset), or None.
+            chosen: int ``(B, N)``, for a vehicle that started a lane change, the leader it saw in its target
+                lane when it decided (the neighbour table before the step; -1 none). A different leader there
+                after the step, revealed by that one leaving, is not its choice. None: every leader in the
+                target lane of a started change is its choice.
         """
         leader, broken = broken_pairs(state_after, neighbours_after, self.params)
         started = np.asarray(started, dtype=bool)
@@ -136,7 +142,11 @@ class CutInResponsibility:
         # left the lane, or the new leader came from behind through f (a collision the simulator does not stop).
         before = self.leader if self.leader is not None else leader
         new = (leader >= 0) & ~np.any(leader[..., :, None] == before[..., None, :], -1)
-        exposed = broken & new & ~entered & ~started[..., None]
+        # The follower's own choice is the gap it changes into (slot 1, the target lane), not its source lane's.
+        chose = started[..., None] & (np.arange(2) == 1)
+        if chosen is not None:
+            chose = chose & (leader == np.asarray(chosen)[..., None])
+        exposed = broken & new & ~entered & ~chose
         old_revealed = self.revealed if self.revealed is not None else np.zeros_like(self.responsible)
         keep = broken & ~entered
         out = dataclasses.replace(

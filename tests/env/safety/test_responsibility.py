@@ -271,3 +271,48 @@ def test_delayed_cav_braking_by_command_is_its_proper_response():
     assert braking.accel[0, 0] == pytest.approx(3.0) and braking.at_fault[0].tolist() == [False, True]
     pushing = _step_fault(state, nb, resp, 1.0, delay=0.3, pending=3.0)
     assert pushing.at_fault[0].tolist() == [True, True]
+
+
+def test_cut_out_in_the_source_lane_is_revealed_when_the_follower_starts_a_change():
+    """The vehicle between leaves the lane in the very step the follower starts its own lane change: the close
+    leader revealed in the follower's source lane is still revealed (the follower chose only the gap it changes
+    into). (Regression: any started change denied the excuse; the delay campaign then counted a CAV braking
+    behind a standing CAV revealed by an HDV's cut-out as outside the invariant by its own doing.)"""
+    before = make_state([[0.0, 8.0, 16.0]], [[0, 0, 0]], target_lane=[[0, 0, 0]])
+    resp = CutInResponsibility.start(before, find_neighbours(before, 2), PARAMS)
+    after = make_state([[0.0, 8.0, 16.0]], [[0, 1, 0]], target_lane=[[1, 1, 0]], lane_change_elapsed=0.1)
+    out = resp.update(after, find_neighbours(after, 2), started=np.array([[True, False, False]]))
+    assert out.leader[0, 0].tolist() == [2, 1] and out.revealed[0, 2, 0]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_came_from_behind_compares_the_speeds_over_the_step(backend):
+    """An HDV rams a CAV from behind while braking hard, ending the step 0.2 m/s slower than it: over the step it
+    was the faster one and is at fault, not the CAV. (Regression: the end-of-step speeds made the CAV the
+    'faster front vehicle that came from behind'.)"""
+    state = make_state([[4.995, 0.0]], [[0, 0]], speed=[[21.4, 21.2]], is_cav=[[True, False]])
+    nb = find_neighbours(state, 1)
+    zeros = np.zeros((1, 2, 2), bool)
+    proper = proper_response([[0.8, -6.0]])
+    ends = detect_collisions(state, nb, backend=backend, responsible=zeros, proper=proper)
+    assert ends.collided[0].all() and ends.at_fault[0].tolist() == [True, False]  # by end speeds: the CAV
+    over = detect_collisions(state, nb, backend=backend, responsible=zeros, proper=proper, mean_speed=[[21.36, 21.5]])
+    assert over.at_fault[0].tolist() == [False, True] and not over.cav_at_fault.any()
+    with pytest.raises(ValueError, match="mean_speed"):
+        detect_collisions(state, nb, backend=backend, responsible=zeros, proper=proper, mean_speed=[[1.0]])
+
+
+def test_leader_revealed_in_the_target_lane_is_not_the_followers_choice():
+    """The follower starts a change into lane 1 behind vehicle 1 (its choice); in the same step 1 leaves lane 1,
+    revealing a slow vehicle 2 close ahead: revealed, not the follower's own gap. Had it seen 2 when deciding, 2
+    is its choice (no excuse). (Regression: the delay campaign counted such a CAV as outside the invariant by its
+    own doing.)"""
+    speed = [[20.0, 20.0, 5.0]]  # 2 at 25 m (bumper) and 5 m/s: the invariant needs 49.7 m
+    before = make_state([[0.0, 20.0, 30.0]], [[0, 1, 1]], target_lane=[[0, 1, 1]], speed=speed)
+    resp = CutInResponsibility.start(before, find_neighbours(before, 3), PARAMS)
+    after = make_state([[0.0, 20.0, 30.0]], [[0, 2, 1]], target_lane=[[1, 2, 1]], speed=speed, lane_change_elapsed=0.1)
+    started = np.array([[True, False, False]])
+    seen = resp.update(after, find_neighbours(after, 3), started=started, chosen=np.array([[1, -1, -1]]))
+    assert seen.leader[0, 0].tolist() == [-1, 2] and seen.revealed[0, 2, 0]
+    mine = resp.update(after, find_neighbours(after, 3), started=started, chosen=np.array([[2, -1, -1]]))
+    assert not mine.revealed[0, 2, 0]
