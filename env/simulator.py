@@ -108,8 +108,9 @@ class SimConfig:
     hard_brake_mean_duration: float = 2.0  # [s]
     """Mean duration of a hard-braking event."""
     actuation_delay: float = 0.0  # [s]
-    """δ: a CAV's commanded acceleration acts round(δ / dt) steps later (a command pipeline per CAV,
-    :mod:`cavshield.env.vehicles.actuation`; ``step`` then needs its ``actuation``). 0: immediate."""
+    """δ: a CAV's commanded acceleration acts δ / dt steps later (a command pipeline per CAV,
+    :mod:`cavshield.env.vehicles.actuation`; ``step`` then needs its ``actuation``); an integer multiple of
+    ``dt`` (a rounded-up pipeline would be a longer delay than the shield is told). 0: immediate."""
 
     def __post_init__(self) -> None:
         numbers = (
@@ -140,6 +141,11 @@ class SimConfig:
                 raise ValueError(f"SimConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if self.actuation_delay < 0:
             raise ValueError(f"SimConfig.actuation_delay must be >= 0, got {self.actuation_delay!r}")
+        delay_ratio = self.actuation_delay / self.dt  # m = round(δ / dt) must be δ itself, not a longer delay
+        if abs(delay_ratio - round(delay_ratio)) > 1e-6 * max(1.0, delay_ratio):
+            raise ValueError(
+                f"SimConfig.actuation_delay ({self.actuation_delay} s) must be an integer multiple of dt ({self.dt} s)"
+            )
         if self.hard_brake_rate < 0:
             raise ValueError(f"SimConfig.hard_brake_rate must be >= 0, got {self.hard_brake_rate!r}")
         if isinstance(self.n_lanes, bool) or not isinstance(self.n_lanes, int) or self.n_lanes < 1:
@@ -694,7 +700,8 @@ def step(
             (clipped to the HDV bounds ``[-idm.accel_limit, idm.accel_comfort]``; NaN keeps it) and lane-change starts of
             the HDVs it selects, after IDM / MOBIL / hard braking (adversarial drivers).
         responsibility: optional :class:`cavshield.env.safety.responsibility.CutInResponsibility` of ``state``:
-            collisions are attributed with the RSS cut-in rule and ``StepInfo.responsibility`` is its update.
+            collisions are attributed with the RSS cut-in rule and ``StepInfo.responsibility`` is its update
+            (its inherited and revealed pairs excuse a braking follower; a CAV brakes when its command does).
         actuation: the CAVs' :class:`cavshield.env.vehicles.actuation.ActuationPipeline` (``(B, N, m)``,
             m = ``config.actuation_delay_steps``; required when m > 0): the CAVs apply its oldest command and
             the hook's command joins it (``StepInfo.actuation``). None with m = 0: commands act at once.
@@ -798,8 +805,21 @@ def step(
     if responsibility is not None:
         from cavshield.env.safety.responsibility import proper_response
 
-        responsibility = responsibility.update(new_state, neighbours_after, started & valid)
-        fault = {"responsible": responsibility.responsible, "proper": proper_response(accel)}
+        seen = np.clip(new_state.target_lane, 0, config.n_lanes - 1)[..., None]  # target-lane leader at the decision
+        chosen = np.take_along_axis(neighbours.leader_index, seen, -1)[..., 0]
+        responsibility = responsibility.update(new_state, neighbours_after, started & valid, chosen=chosen)
+        # A CAV whose command brakes responds properly while its actuator still applies older commands (delay).
+        proper = proper_response(accel) | (cav_mask & proper_response(commanded.accel))
+        excused = responsibility.inherited
+        if responsibility.revealed is not None:
+            excused = excused | responsibility.revealed
+        moved = np.mod(s_new - state.s, state.road_length[:, None])  # distance covered in the step (ring)
+        fault = {
+            "responsible": responsibility.responsible,
+            "proper": proper,
+            "excused": excused,
+            "mean_speed": moved / dt,
+        }
     collisions = detect_collisions(new_state, neighbours_after, config.lane_width, backend=backend, **fault)
     info = StepInfo(
         behaviour=behaviour,
