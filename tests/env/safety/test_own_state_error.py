@@ -112,13 +112,14 @@ def _noise_inputs(noise: UncertaintyBounds, told: UncertaintyBounds, seed: int =
 
 def _box_misses(state, nb, inputs) -> int:
     """Present roles whose gap box misses the true gap, plus egos whose true speed is outside the told box."""
-    gap, _, index = role_table(state, nb)
+    c = np.shape(inputs.speed)[1]  # the hook's inputs cover the leading CAV slots only
+    gap, _, index = (x[:, :c] for x in role_table(state, nb))
     present = index >= 0
     missed = present & ((gap < inputs.gap.lo - 1e-9) | (gap > inputs.gap.hi + 1e-9))
     e = 0.0 if inputs.speed_error is None else np.asarray(inputs.speed_error)
-    slow = state.speed < np.maximum(inputs.speed - e, 0.0) - 1e-9
-    fast = state.speed > inputs.speed + e + 1e-9
-    cav = state.is_cav & state.valid
+    slow = state.speed[:, :c] < np.maximum(inputs.speed - e, 0.0) - 1e-9
+    fast = state.speed[:, :c] > inputs.speed + e + 1e-9
+    cav = (state.is_cav & state.valid)[:, :c]
     return int(np.count_nonzero(missed[cav]) + np.count_nonzero((slow | fast)[cav]))
 
 
@@ -128,11 +129,12 @@ def test_hook_own_state_noise_is_within_the_bounds_and_the_boxes_contain_the_tru
     speed_error = e_v and boxes widened by e_s that contain every true gap; the same seed measures the same."""
     bounds = UncertaintyBounds(own_speed_error=0.5, own_position_error=0.4)
     state, nb, inputs = _noise_inputs(bounds, bounds)
-    ego = state.is_cav & state.valid
-    error = inputs.speed - state.speed
+    c = np.shape(inputs.speed)[1]  # the hook's inputs cover the leading CAV slots only
+    ego = (state.is_cav & state.valid)[:, :c]
+    error = inputs.speed - state.speed[:, :c]
     assert np.all(np.abs(error[ego]) <= 0.5 + 1e-12) and np.count_nonzero(np.abs(error[ego]) > 1e-3) > 0.9 * ego.sum()
     assert float(inputs.speed_error) == 0.5
-    gap, _, index = role_table(state, nb)
+    gap, _, index = (x[:, :c] for x in role_table(state, nb))
     present = (index >= 0) & ego[..., None]
     lo, hi = inputs.gap.lo[present], inputs.gap.hi[present]
     assert np.allclose(hi - lo, 0.8)
