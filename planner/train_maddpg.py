@@ -93,6 +93,9 @@ class Args:
     """Shared vision on a road with curves (obstacle-corner): ``on`` (line-of-sight occlusion for the CAVs' sight
     and the shield, shared free-space and obstacle reports), ``off`` (occlusion, own sensors only); None: no
     occlusion (every road known free)."""
+    share_vision: bool = True
+    """Include the received shared vision (the leaders' processed detections over V2V) in the observation; False
+    zeroes it (ObservationConfig.share_vision): the "no shared features" ablation."""
     cav_ratio: float = 0.6
     """Fraction of the vehicles that are CAVs."""
     density: float = 0.3

@@ -80,3 +80,24 @@ def test_evaluate_cli_compare_v2v_prints_the_table():
     assert "shared vision off vs on" in done.stdout and "v̄ with sharing" in done.stdout
     bad = subprocess.run(base + small + ["--compare-v2v", "--v2v", "on"], capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "--compare-v2v" in bad.stderr
+
+
+def test_share_vision_flag_zeroes_the_shared_vision_features():
+    """``Args.share_vision = False`` (``train --no-share-vision``) builds the environment whose observation has the
+    received shared vision zeroed (the "no shared features" ablation); the default keeps it."""
+    from cavshield.env.sensing.observation import N_SENDERS, ObservationLayout
+    from cavshield.planner.environments import make_env, task_args
+
+    layout = ObservationLayout()
+    shared = np.zeros(layout.size, dtype=bool)
+    for sender in range(N_SENDERS):
+        shared[layout.shared_vision(sender)] = True
+    nonzero = {}
+    for share in (True, False):
+        env = make_env(task_args({}, scenario="freeway", share_vision=share), batch_size=2, seed=1, shielded=True)
+        obs = env.reset(seed=4)
+        for _ in range(2):
+            obs, *_ = env.step(np.zeros((2, env.n_agents), dtype=np.int64))
+        assert env.layer.config.share_vision is share
+        nonzero[share] = int(np.count_nonzero(obs.features[..., shared]))
+    assert nonzero[True] > 0 and nonzero[False] == 0
