@@ -173,3 +173,22 @@ def load_config(path: str | os.PathLike[str] | None) -> VerifyConfig:
         return config_from_mapping({"preset": path}, source=f"preset {path!r}")
     path = os.fspath(path)
     return config_from_mapping(read_config_file(path, "--config"), source=path)
+
+
+@dataclasses.dataclass(frozen=True)
+class CampaignTraffic:
+    """The traffic of a campaign episode (the cut-in and the sensitivity campaigns): a short ring, half CAVs,
+    scripted adversarial HDVs."""
+
+    n_vehicles: int = 18
+    """Vehicles on the ring."""
+    cav_ratio: float = 0.5
+    """CAVs / all vehicles."""
+    density: float = 0.45  # [vehicles / 10 m]
+    """Traffic density (ring length 10 N / ρ = 400 m, 6 vehicles per lane)."""
+    n_lanes: int = 3
+    """Lanes."""
+    steps: int = 200
+    """Control steps per episode (20 s at ε = 0.1 s)."""
+    n_adversaries: int = 4
+    """Scripted adversarial HDVs per episode."""

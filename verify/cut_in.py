@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import VerifyConfig
+from cavshield.verify.config import CampaignTraffic, VerifyConfig
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
 
@@ -64,21 +64,9 @@ PASS_COUNTS = COUNTS[:4]
 
 
 @dataclasses.dataclass(frozen=True)
-class CutInSpec:
-    """The traffic and adversaries of a cut-in episode."""
+class CutInSpec(CampaignTraffic):
+    """The traffic (:class:`cavshield.verify.config.CampaignTraffic`) and adversaries of a cut-in episode."""
 
-    n_vehicles: int = 18
-    """Vehicles on the ring."""
-    cav_ratio: float = 0.5
-    """CAVs / all vehicles."""
-    density: float = 0.45  # [vehicles / 10 m]
-    """Traffic density (ring length 10 N / ρ = 400 m, 6 vehicles per lane)."""
-    n_lanes: int = 3
-    """Lanes."""
-    steps: int = 200
-    """Control steps per episode (20 s at ε = 0.1 s)."""
-    n_adversaries: int = 4
-    """Scripted HDVs per episode."""
     attack_rate: float = 0.2
     """Probability per V2V link and step of an attacker's packet."""
     authenticate: bool = True

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import VerifyConfig
+from cavshield.verify.config import CampaignTraffic, VerifyConfig
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
 
@@ -55,21 +55,8 @@ CAMPAIGN_CELL = (0.3, 0.5, 0.5)
 
 
 @dataclasses.dataclass(frozen=True)
-class SensitivitySpec:
-    """Traffic of a sensitivity episode."""
-
-    n_vehicles: int = 18
-    """Vehicles on the ring."""
-    cav_ratio: float = 0.5
-    """CAVs / all vehicles."""
-    density: float = 0.45  # [vehicles / 10 m]
-    """Traffic density."""
-    n_lanes: int = 3
-    """Lanes."""
-    steps: int = 200
-    """Control steps per episode (20 s at ε = 0.1 s)."""
-    n_adversaries: int = 4
-    """Scripted adversarial HDVs per episode."""
+class SensitivitySpec(CampaignTraffic):
+    """Traffic of a sensitivity episode (:class:`cavshield.verify.config.CampaignTraffic`)."""
 
 
 def _params(config: VerifyConfig, delay: float, e_v: float, e_s: float, compensated: bool) -> tuple[Any, Any, Any]:
