@@ -87,6 +87,12 @@ def register(subparsers: Any) -> None:
         "control (a shield that treats unknown road as free must fail)",
     )
     parser.add_argument(
+        "--scenario",
+        default="freeway",
+        help="scenario of the falsification episodes (cavshield.env.scenarios.registry: freeway, lane-drop, "
+        "trucks, obstacle-corner; default freeway)",
+    )
+    parser.add_argument(
         "--trust-unsigned",
         action="store_true",
         help="negative control of the cut-in campaign: V2V authentication off, attacker packets trusted (must fail)",
@@ -312,9 +318,13 @@ def _run_part(
 
             return run_properties(config, n_properties, workers=args.workers, seed=args.seed, progress=progress)
         if part == "falsify":
-            from cavshield.verify.falsify import run_falsify
+            from cavshield.env.scenarios import registry
+            from cavshield.verify.falsify import EpisodeSpec, run_falsify
 
-            return run_falsify(config, n_falsify, workers=args.workers, seed=args.seed, progress=progress)
+            scenario = getattr(args, "scenario", "freeway")
+            registry.get_scenario(scenario)  # ValueError naming the known scenarios
+            spec = EpisodeSpec(scenario=scenario)
+            return run_falsify(config, n_falsify, workers=args.workers, seed=args.seed, progress=progress, spec=spec)
         if part == "cut-in":
             from cavshield.verify.cut_in import CutInSpec, run_cut_in
 

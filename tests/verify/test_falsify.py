@@ -79,3 +79,20 @@ def test_results_identical_for_any_worker_count():
     two = run_falsify(config, 16, workers=2, progress=False, spec=spec)
     assert (one.cases, one.violations, one.margin) == (two.cases, two.violations, two.margin)
     assert one.counterexample == two.counterexample
+
+
+@pytest.mark.parametrize("scenario", ["lane-drop", "trucks", "obstacle-corner"])
+def test_falsification_runs_on_every_scenario(scenario, tmp_path, capsys):
+    """``cavshield verify --falsify N --scenario S`` runs the adversarial episodes on the other scenarios (their
+    obstacles, closures and trucks included) and the shield passes; an unknown scenario is a clear error."""
+    import json
+
+    from cavshield.cli import main
+
+    report = tmp_path / "report.json"
+    argv = ["verify", "--falsify", "4", "--scenario", scenario, "--no-progress", "--workers", "1"]
+    assert main(argv + ["--json", str(report)]) == 0
+    part = json.loads(report.read_text())["parts"][0]
+    assert part["part"] == "falsify" and part["cases"] == 4 and part["violations"] == 0
+    assert main(["verify", "--falsify", "2", "--scenario", "nowhere", "--no-progress"]) == 2
+    assert "unknown scenario 'nowhere'" in capsys.readouterr().err
