@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from cavshield.verify.config import CampaignTraffic, VerifyConfig
+from cavshield.verify.fault_counts import add_step_counts
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
 
@@ -156,23 +157,8 @@ def run_unit(config: VerifyConfig, spec: CutInSpec, episodes: int, seed: int) ->
             responsibility=responsibility,
         )
         audit = audit_executed_actions(state, neighbours, info.shield_output, params, responsibility=responsibility)
-        cav = slice(0, n_cav)
-        counts["unsafe_actions"] += int(np.count_nonzero(audit.unsafe[:, cav]))
-        counts["outside_invariant"] += int(np.count_nonzero(audit.outside_invariant[:, cav]))
-        counts["outside_invariant_hdv_cut_in"] += int(
-            np.count_nonzero(audit.cut_in[:, cav] & ~audit.cav_attributable[:, cav])
-        )
-        counts["outside_invariant_start_state"] += int(np.count_nonzero(audit.start_state[:, cav]))
-        other = audit.outside_invariant & ~audit.cut_in & ~audit.start_state & ~audit.cav_attributable
-        counts["outside_invariant_revealed"] += int(np.count_nonzero(other[:, cav]))
-        counts["cav_attributable_outside_invariant"] += int(np.count_nonzero(audit.cav_attributable[:, cav]))
-        counts["emergency_steps"] += int(np.count_nonzero(info.emergency[:, cav]))
-        counts["cav_lane_changes"] += int(np.count_nonzero(info.lane_change_started[:, cav]))
-        onset = info.collision & ~in_contact  # a vehicle newly in contact
-        in_contact = info.collision
-        counts["collisions"] += int((np.count_nonzero(onset) + 1) // 2)
-        counts["cav_responsible_collisions"] += int(np.count_nonzero(onset & info.cav_at_fault))
-        counts["hdv_responsible_collisions"] += int(np.count_nonzero(onset & info.at_fault & ~new_state.is_cav))
+        in_contact = add_step_counts(counts, audit, info, new_state, in_contact, n_cav)
+        counts["cav_lane_changes"] += int(np.count_nonzero(info.lane_change_started[:, :n_cav]))
         state, neighbours, responsibility = new_state, info.neighbours_after, info.responsibility
         channel.step(state, neighbours, rng)
     counts["scripted_cut_ins"] = int(drivers.cut_ins.sum())

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from cavshield.verify.config import CampaignTraffic, VerifyConfig
+from cavshield.verify.fault_counts import add_step_counts
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
 
@@ -123,22 +124,8 @@ def run_unit(
         audit = audit_executed_actions(
             state, neighbours, info.shield_output, world, responsibility=responsibility, pending=pipeline.pending
         )
-        counts["unsafe_actions"] += int(np.count_nonzero(audit.unsafe[:, cav]))
-        counts["emergency_steps"] += int(np.count_nonzero(info.emergency[:, cav]))
+        in_contact = add_step_counts(counts, audit, info, new_state, in_contact, n_cav)
         counts["cav_steps"] += int(np.count_nonzero((state.is_cav & state.valid)[:, cav]))
-        outside = audit.outside_invariant[:, cav]
-        attributable = audit.cav_attributable[:, cav]
-        counts["outside_invariant"] += int(np.count_nonzero(outside))
-        counts["cav_attributable_outside_invariant"] += int(np.count_nonzero(attributable))
-        counts["outside_invariant_hdv_cut_in"] += int(np.count_nonzero(audit.cut_in[:, cav] & ~attributable))
-        counts["outside_invariant_start_state"] += int(np.count_nonzero(audit.start_state[:, cav]))
-        revealed = outside & ~audit.cut_in[:, cav] & ~audit.start_state[:, cav] & ~attributable
-        counts["outside_invariant_revealed"] += int(np.count_nonzero(revealed))
-        onset = info.collision & ~in_contact  # a vehicle newly in contact
-        in_contact = info.collision
-        counts["collisions"] += int((np.count_nonzero(onset) + 1) // 2)
-        counts["cav_responsible_collisions"] += int(np.count_nonzero(onset & info.cav_at_fault))
-        counts["hdv_responsible_collisions"] += int(np.count_nonzero(onset & info.at_fault & ~new_state.is_cav))
         state, neighbours, responsibility, pipeline = (
             new_state,
             info.neighbours_after,
