@@ -26,6 +26,25 @@ from cavshield.shield import phi_kernel as _pk
 _KL, _CL, _CR, _ES = 0, 1, 2, 3
 
 
+def _role_neighbour(lane, leader_gap, leader_index, follower_gap, follower_index, b, i, r, k):
+    """``(slot, gap)`` of role ``r`` (source leader, left / right leader, left / right follower) of vehicle ``i``
+    in episode ``b``: ``(-1, +inf)`` where the lane does not exist or nobody is there."""
+    offset = 0 if r == 0 else (-1 if r == 1 or r == 3 else 1)
+    lane_r = lane[b, i] + offset
+    if not 0 <= lane_r < k:
+        return -1, math.inf
+    if r < 3:
+        j, g = leader_index[b, i, lane_r], leader_gap[b, i, lane_r]
+    else:
+        j, g = follower_index[b, i, lane_r], follower_gap[b, i, lane_r]
+    if j < 0:
+        return -1, math.inf
+    return j, g
+
+
+_role_neighbour_nb = compile_kernel(_role_neighbour) or _role_neighbour
+
+
 def _role_table_kernel(
     lane, leader_gap, leader_index, follower_gap, follower_index, speed, gap, role_speed, index
 ):  # pragma: no cover - compiled by numba
@@ -35,20 +54,7 @@ def _role_table_kernel(
     for b in range(batch):
         for i in range(n):
             for r in range(5):
-                offset = 0 if r == 0 else (-1 if r == 1 or r == 3 else 1)
-                lane_r = lane[b, i] + offset
-                j = -1
-                g = math.inf
-                if 0 <= lane_r < k:
-                    if r < 3:
-                        j = leader_index[b, i, lane_r]
-                        g = leader_gap[b, i, lane_r]
-                    else:
-                        j = follower_index[b, i, lane_r]
-                        g = follower_gap[b, i, lane_r]
-                if j < 0:
-                    j = -1
-                    g = math.inf
+                j, g = _role_neighbour_nb(lane, leader_gap, leader_index, follower_gap, follower_index, b, i, r, k)
                 gap[b, i, r] = g
                 index[b, i, r] = j
                 role_speed[b, i, r] = speed[b, j] if j >= 0 else 0.0
@@ -93,17 +99,7 @@ def _shield_inputs_kernel(
     for b in range(batch):
         for i in range(n):
             for r in range(5):
-                offset = 0 if r == 0 else (-1 if r == 1 or r == 3 else 1)
-                lane_r = lane[b, i] + offset
-                j = -1
-                g = math.inf
-                if 0 <= lane_r < k:
-                    if r < 3:
-                        j = leader_index[b, i, lane_r]
-                        g = leader_gap[b, i, lane_r]
-                    else:
-                        j = follower_index[b, i, lane_r]
-                        g = follower_gap[b, i, lane_r]
+                j, g = _role_neighbour_nb(lane, leader_gap, leader_index, follower_gap, follower_index, b, i, r, k)
                 present = j >= 0
                 v = speed[b, j] if present else 0.0
                 v_lo[b, i, r] = _pk._maximum_nb(v - speed_error, 0.0)
