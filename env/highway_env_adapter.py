@@ -555,6 +555,8 @@ HIGHWAY_CONFIG = {
 #: other decision (left, then right); ``idm-mobil`` MOBIL's lane choice on the adapter's snapshot
 #: (:func:`cavshield.env.vehicles.mobil.mobil_decision`), FASTER otherwise (the shield does the following).
 HIGHWAY_POLICIES = ("random", "aggressive", "idm-mobil")
+#: The meta-action of each behaviour code KL, CL, CR (KL: FASTER, the shield does the following).
+META_ACTION = {_KL: 3, _CL: 0, _CR: 2}
 _AGGRESSIVE_CYCLE = (3, 0, 3, 2)
 
 
@@ -577,7 +579,7 @@ def _policy_action(policy: str, env: Any, t: int, rng: np.random.Generator, para
         IDMParams(),
         MOBILParams(),
     )[0, 0]
-    return 0 if offset < 0 else 2 if offset > 0 else 3
+    return META_ACTION[_CL if offset < 0 else _CR if offset > 0 else _KL]
 
 
 def run_highway_episode(

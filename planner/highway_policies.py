@@ -20,9 +20,6 @@ from typing import Any
 
 import numpy as np
 
-#: highway-env DiscreteMetaAction indices of the behaviours KL, CL, CR (KL: FASTER, the shield follows).
-META_ACTION = {0: 3, 1: 0, 2: 2}
-
 
 class ObservationDecider:
     """Picklable decision rule ``decider(env, t, params) -> meta-action`` for the adapter's episodes.
@@ -77,4 +74,6 @@ class ObservationDecider:
         prev = np.full((1, 1), self._previous, dtype=np.int64)
         behaviour = int(np.asarray(self._planner.act(None, obs, start, prev)).reshape(-1)[0])
         self._previous = behaviour
+        from cavshield.env.highway_env_adapter import META_ACTION
+
         return META_ACTION[behaviour]

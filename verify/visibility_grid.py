@@ -25,6 +25,7 @@ violate ``stoppable`` (else the check could not fail and the part reports an err
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -67,8 +68,6 @@ def check_visibility(
     """Decide every point with the desired acceleration ``desired`` and check it (module docstring);
     ``phantom=False`` is the negative control (Φ told nothing about the visibility); ``told``: the known-free
     distance Φ is given, if not the true ``visible`` (planted bookkeeping errors)."""
-    import dataclasses
-
     n = speed.size
     inputs = make_input(speed, np.zeros(n, dtype=np.int64), desired_accel=np.full(n, desired))
     if phantom:
