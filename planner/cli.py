@@ -27,6 +27,7 @@ COMMON_FIELDS = (
     "out",
     "resume",
     "cav_ratio",
+    "cav_controller",
     "density",
     "n_vehicles",
     "episodes",
@@ -140,6 +141,13 @@ def register(subparsers) -> None:
         "speed-gain / keep-lane",
     )
     evaluate.add_argument("--cav-ratio", type=float, default=None, help="CAV fraction (default: the checkpoint's; 0.6)")
+    evaluate.add_argument(
+        "--cav-controller",
+        choices=["cooperative", "idm"],
+        default=None,
+        help="CAV car following: the shield-gap law with V2V feed-forward, or the HDVs' IDM (default: the "
+        "checkpoint's; cooperative)",
+    )
     evaluate.add_argument(
         "--density",
         type=float,
@@ -257,6 +265,7 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
         config = EvalConfig(
             policy=namespace.policy,
             cav_ratio=namespace.cav_ratio,
+            cav_controller=namespace.cav_controller,
             density=namespace.density,
             scenario=namespace.scenario,
             v2v=namespace.v2v,

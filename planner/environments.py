@@ -7,6 +7,7 @@ object that has them: a ``cavshield.planner.train_maddpg.Args``, or :func:`task_
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from types import SimpleNamespace
 from typing import Any
@@ -23,6 +24,7 @@ TASK_DEFAULTS: dict[str, Any] = {
     "share_vision": True,
     "seed": 1,
     "cav_ratio": 0.6,
+    "cav_controller": "cooperative",
     "density": 0.3,  # [vehicles / 10 m]
     "n_vehicles": 30,
     "n_lanes": 3,
@@ -37,6 +39,10 @@ TASK_DEFAULTS: dict[str, Any] = {
     "shield_config": None,
     "shield_config_values": None,
 }
+#: CAV car-following laws of a run (``Args.cav_controller``).
+CAV_CONTROLLERS = ("cooperative", "idm")
+#: ``cav_controller`` of a saved run that does not record it: runs before the field existed followed with IDM.
+LEGACY_CAV_CONTROLLER = "idm"
 #: File of a run directory holding its resolved shield configuration (JSON, the configuration-file keys).
 SHIELD_CONFIG_FILE = "shield_config.json"
 
@@ -55,7 +61,10 @@ def resolved_shield_config(args: Any):
 def task_args(saved_args: dict[str, Any], **overrides: Any) -> SimpleNamespace:
     """The task fields (:data:`TASK_DEFAULTS`) of a run's saved ``args`` dict, then ``overrides``; with
     ``shielded`` (as ``Args.shielded``: ``algo == 'safe-ac'``) unless an override sets it."""
-    values = {**TASK_DEFAULTS, **{k: v for k, v in saved_args.items() if k in TASK_DEFAULTS}, **overrides}
+    recorded = {k: v for k, v in saved_args.items() if k in TASK_DEFAULTS}
+    if saved_args and "cav_controller" not in saved_args:
+        recorded["cav_controller"] = LEGACY_CAV_CONTROLLER
+    values = {**TASK_DEFAULTS, **recorded, **overrides}
     values.setdefault("shielded", values["algo"] == "safe-ac")
     return SimpleNamespace(**values)
 
@@ -69,6 +78,7 @@ def make_env(args: Any, batch_size: int | None = None, seed: int | None = None, 
     from cavshield.env.scenarios.freeway import FreewayConfig
     from cavshield.env.sensing.observation import ObservationConfig
     from cavshield.env.simulator import SimConfig
+    from cavshield.env.vehicles.cooperative import CooperativeParams
 
     shield = resolved_shield_config(args)
     freeway = FreewayConfig(
@@ -78,7 +88,12 @@ def make_env(args: Any, batch_size: int | None = None, seed: int | None = None, 
         n_lanes=args.n_lanes,
         shield=shield.shield,
     )
+    controller = getattr(args, "cav_controller", TASK_DEFAULTS["cav_controller"])
+    if controller not in CAV_CONTROLLERS:
+        raise ValueError(f"cav_controller must be one of {CAV_CONTROLLERS}, got {controller!r}")
     sim = SimConfig(decision_period=args.decision_period, n_lanes=args.n_lanes)
+    if controller == "cooperative":
+        sim = dataclasses.replace(sim, cav_controller=CooperativeParams(shield=shield.shield))
     kwargs: dict[str, Any] = dict(
         freeway=freeway,
         sim=sim,

@@ -126,6 +126,9 @@ class EvalConfig:
     """Run directory / checkpoint file of a trained policy, or ``idm-gap`` / ``idm-mobil`` / ``keep-lane``."""
     cav_ratio: float | None = None
     """CAV fraction; None = the checkpoint's (0.6 for baselines)."""
+    cav_controller: str | None = None
+    """CAV car following, ``cooperative`` or ``idm`` (``Args.cav_controller``); None = the checkpoint's (runs that
+    do not record it: ``idm``), or ``cooperative`` for a baseline."""
     density: float | None = None
     """ρ [vehicles / 10 m]; None = the checkpoint's (0.3 for baselines)."""
     scenario: str | None = None
@@ -160,6 +163,10 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.cav_ratio must be in [0, 1], got {self.cav_ratio}")
         if self.density is not None and not (math.isfinite(self.density) and self.density > 0):
             raise ValueError(f"EvalConfig.density must be a finite number > 0, got {self.density}")
+        if self.cav_controller not in (None, "cooperative", "idm"):
+            raise ValueError(
+                f"EvalConfig.cav_controller must be 'cooperative', 'idm' or None, got {self.cav_controller!r}"
+            )
         if self.v2v not in (None, "on", "off"):
             raise ValueError(f"EvalConfig.v2v must be 'on', 'off' or None, got {self.v2v!r}")
 
@@ -194,6 +201,8 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
     overrides: dict[str, Any] = dict(num_envs=config.num_envs, steps=config.steps)
     if config.cav_ratio is not None:
         overrides["cav_ratio"] = config.cav_ratio
+    if config.cav_controller is not None:
+        overrides["cav_controller"] = config.cav_controller
     if config.density is not None:
         overrides["density"] = config.density
     if config.scenario is not None:
@@ -250,6 +259,7 @@ def evaluate(config: EvalConfig, env_factory=None, rule_policy=None) -> dict[str
         "scenario": args.scenario,
         "v2v": args.v2v,
         "cav_ratio": args.cav_ratio,
+        "cav_controller": args.cav_controller,
         "density": args.density,
         **metrics,
     }

@@ -40,6 +40,7 @@ import numpy as np
 
 from cavshield.planner.checkpoint import CHECKPOINT_FILE, load_training_state, save_checkpoint
 from cavshield.planner.environments import (
+    CAV_CONTROLLERS,
     SHIELD_CONFIG_FILE,
     check_task,
     episode_seed,
@@ -98,6 +99,9 @@ class Args:
     zeroes it (ObservationConfig.share_vision): the "no shared features" ablation."""
     cav_ratio: float = 0.6
     """Fraction of the vehicles that are CAVs."""
+    cav_controller: str = "cooperative"
+    """CAV car following (``cavshield simulate --cav-controller``): ``cooperative`` (the shield-gap law with V2V
+    feed-forward, :mod:`cavshield.env.vehicles.cooperative`) or ``idm`` (the HDVs' IDM, the control case)."""
     density: float = 0.3
     """Traffic density ρ [vehicles / 10 m of road, all lanes] (DESIGN.md)."""
     n_vehicles: int = 30
@@ -315,6 +319,7 @@ class Args:
 
         choices = {
             "algo": ALGORITHMS,
+            "cav_controller": CAV_CONTROLLERS,
             "actor_update": ("gumbel", "expected", "greedy"),
             "critic_head": ("concat", "per-action"),
             "target_action": ("policy", "stored"),

@@ -32,6 +32,15 @@ from cavshield.shield.files import write_json_atomic
 CELLS_DIR = "cells"
 #: CPUs each kind of cell declares to Ray (every cell runs one torch thread and one simulator).
 CELL_CPUS: dict[str, float] = {"simulate": 1, "train": 1, "evaluate": 1, "headway": 1, "perception": 1}
+#: Submission rank of each kind (lower first): the longest cells, which need no other cell, start first, so the
+#: grid does not end on one long cell while the other CPUs idle.
+SUBMIT_RANK: dict[str, int] = {"perception": 0, "train": 1, "simulate": 2, "evaluate": 2, "headway": 2}
+
+
+def submission_order(cells: list[Any]) -> list[Any]:
+    """``cells`` by :data:`SUBMIT_RANK`, stable; a dependency still precedes the cells that need it, because
+    no kind of a lower rank needs a cell of a higher one."""
+    return sorted(cells, key=lambda cell: SUBMIT_RANK[type(cell).kind])
 
 
 @dataclasses.dataclass
@@ -171,7 +180,7 @@ def run_grid(
         cached = read_cached(out, cell_hash(cell))
         if cached is not None:
             records[cell_hash(cell)] = cached
-    todo = [c for c in cells if cell_hash(c) not in records]
+    todo = submission_order([c for c in cells if cell_hash(c) not in records])
     owned = init_ray(address, num_cpus) if todo else False
     computed: list[str] = []
     try:
