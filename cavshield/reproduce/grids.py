@@ -8,7 +8,8 @@ are the same cell, so they run once.
 Presets (:data:`PRESETS`) fix the sizes; the grid's shape is the same for all of them:
 
 * ``quick``: tiny cells through the same code (CI: the report's structure and the safety invariants);
-* ``standard``: every density of the paper, 3 seeds, short training runs: the shapes with error bars;
+* ``standard``: four of the paper's densities (light, medium, the paper's 0.6, saturated), 3 seeds, short
+  training runs: the shapes with error bars in about an hour and a half on 2 cores;
 * ``full``: the paper's grid at our default training length, 5 seeds: meant for a cluster.
 """
 
@@ -24,6 +25,8 @@ from cavshield.reproduce.cells import EvalCell, HeadwayCell, PerceptionCell, Sim
 #: Rule baselines of the density figure (``cavshield.planner.baselines``): the paper's IDM + gap acceptance,
 #: and IDM + MOBIL, the speed-gain rule and keep-lane beside it.
 DENSITY_BASELINES = ("idm-gap", "idm-mobil", "speed-gain", "keep-lane")
+#: ρ of the standard preset's density figure [vehicles / 10 m]: the ends, the paper's headway density and a light one.
+STANDARD_DENSITIES = (0.1, 0.3, paper.HEADWAY_DENSITY, 0.9)
 #: Algorithms trained (``cavshield train --algo``).
 ALGORITHMS = ("safe-ac", "maddpg")
 #: The paper's CAV ratios, k/30 CAVs of 30 vehicles (Table "tbl:mixed_setting"), exact fractions.
@@ -116,7 +119,7 @@ PRESETS: dict[str, Preset] = {
         ratio_density=0.6,
         ratio_episodes=8,
         ratio_steps=1200,
-        densities=paper.DENSITY_FIGURE_RHO,
+        densities=STANDARD_DENSITIES,
         seeds=(1, 2, 3),
         train_episodes=20,
         train_steps=60,

@@ -99,3 +99,22 @@ def test_a_checkpoint_without_the_newer_fields_still_evaluates(tmp_path):
 def test_eval_config_checks_the_scenario_overrides(field, value):
     with pytest.raises(ValueError, match=f"EvalConfig.{field}"):
         EvalConfig(**{field: value})
+
+
+def test_the_cav_controller_of_a_task_reaches_the_simulator():
+    """cooperative (the default) builds the shield-gap law with the run's shield parameters, idm the HDVs' IDM; a
+    saved run that does not record the field followed with IDM; a bad name is refused naming the field."""
+    from cavshield.env.simulator import IDMParams
+    from cavshield.env.vehicles.cooperative import CooperativeParams
+    from cavshield.planner.environments import make_env
+
+    cooperative = make_env(task_args({}, num_envs=1, steps=2), batch_size=1, seed=0).sim.cav_controller
+    assert isinstance(cooperative, CooperativeParams)
+    assert cooperative.shield == make_env(task_args({}), batch_size=1, seed=0).freeway.shield
+    assert isinstance(make_env(task_args({}, cav_controller="idm"), batch_size=1, seed=0).sim.cav_controller, IDMParams)
+    assert task_args({"density": 0.3}).cav_controller == "idm" and task_args({}).cav_controller == "cooperative"
+    assert task_args({"cav_controller": "cooperative"}).cav_controller == "cooperative"
+    with pytest.raises(ValueError, match="Args.cav_controller"):
+        Args(cav_controller="cacc")
+    with pytest.raises(ValueError, match="EvalConfig.cav_controller"):
+        EvalConfig(cav_controller="cacc")
