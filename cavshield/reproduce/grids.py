@@ -69,13 +69,24 @@ class Preset:
     """The perception benchmark cell, or None to skip it (it trains its models: 20+ minutes)."""
     cav_ratio: float = paper.DENSITY_FIGURE_CAV_RATIO
     """CAV ratio of the trained cells and of the density figure."""
+    learning_train_episodes: int = 12
+    """Training episodes of the obstacle-corner policies of the learning criteria (with and without the shared
+    features in the observation)."""
+    learning_eval_episodes: int = 256
+    """Paired evaluation scenarios of each obstacle-corner policy in the learning criteria."""
+    learning_eval_envs: int = 16
+    """Environments stepped together in those evaluations."""
 
     def __post_init__(self) -> None:
         for name in ("ratio_episodes", "ratio_steps", "train_episodes", "train_steps", "train_envs"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"Preset.{name} must be an int >= 1, got {value!r}")
-        for name in ("eval_episodes", "eval_envs", "headway_steps"):
+        for name in ("eval_episodes", "eval_envs", "headway_steps", "learning_train_episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"Preset.{name} must be an int >= 1, got {value!r}")
+        for name in ("learning_eval_episodes", "learning_eval_envs"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"Preset.{name} must be an int >= 1, got {value!r}")
@@ -113,6 +124,9 @@ PRESETS: dict[str, Preset] = {
         eval_envs=2,
         headway_steps=10,
         train_overrides=_QUICK_TRAINING,
+        learning_train_episodes=3,
+        learning_eval_episodes=2,
+        learning_eval_envs=2,
     ),
     "standard": Preset(
         name="standard",
@@ -145,6 +159,8 @@ PRESETS: dict[str, Preset] = {
         headway_steps=60,
         train_overrides=(("save_buffer", False),),
         perception=PerceptionCell(heldout=200, repeats=30),
+        learning_train_episodes=20,
+        learning_eval_episodes=512,
     ),
 }
 
@@ -300,7 +316,64 @@ def build_artefacts(preset: Preset) -> list[Artefact]:
             f"skipped in --{p.name}: the perception bench trains its three models first (20+ minutes); "
             "run --standard or --full, or `python -m cavshield.perception.bench`",
         )
-    return [ratio, density, unsafe, headway, reward, obstacle, perception]
+    learning = learning_artefact(p, trained, evaluation) if reason is None else None
+    if learning is None:
+        learning = Artefact("learning", "Learning what the rules cannot: the criteria", (), f"not available: {reason}")
+    return [ratio, density, unsafe, headway, reward, obstacle, learning, perception]
+
+
+def learning_artefact(preset: Preset, trained: dict, evaluation) -> Artefact:
+    """The cells of the learning criteria (:mod:`cavshield.reproduce.learning`): the freeway density figure's
+    safe-ac and rule evaluations at ρ = 0.3 and 0.6 (the same cells, run once), the reward curves at the headway
+    density, and policies trained on obstacle-corner (all CAVs, V2V on) with and without the shared features
+    in their observation, evaluated beside the rules on ``learning_eval_episodes`` paired scenarios."""
+    from cavshield.reproduce.learning import FREEWAY_DENSITIES, LEARNING_RULES, OBSTACLE_DENSITY
+
+    p = preset
+    entries = []
+    for rho in (r for r in FREEWAY_DENSITIES if r in p.densities):
+        entries += [
+            Entry(
+                {"world": "freeway", "rho": rho, "policy": "safe-ac", "seed": s},
+                evaluation(trained[("safe-ac", rho, s)], rho),
+            )
+            for s in p.seeds
+        ]
+        entries += [Entry({"world": "freeway", "rho": rho, "policy": b}, evaluation(b, rho)) for b in LEARNING_RULES]
+    entries += [
+        Entry({"curve": f"freeway ρ = {p.headway_density:g}", "seed": s}, trained[("safe-ac", p.headway_density, s)])
+        for s in p.seeds
+    ]
+    obstacle_eval = dict(
+        density=OBSTACLE_DENSITY,
+        episodes=p.learning_eval_episodes,
+        steps=p.train_steps,
+        num_envs=p.learning_eval_envs,
+        cav_ratio=1.0,
+        scenario="obstacle-corner",
+        sharing=True,
+    )
+    for share in (True, False):
+        overrides = dict(p.train_overrides) | {"scenario": "obstacle-corner", "v2v": "on", "share_vision": share}
+        for s in p.seeds:
+            cell = TrainCell(
+                algo="safe-ac",
+                density=OBSTACLE_DENSITY,
+                seed=s,
+                episodes=p.learning_train_episodes,
+                steps=p.train_steps,
+                num_envs=p.train_envs,
+                cav_ratio=1.0,
+                overrides=tuple(sorted(overrides.items())),
+            )
+            if share:
+                entries.append(Entry({"curve": "obstacle-corner", "seed": s}, cell))
+            policy = "safe-ac" if share else "safe-ac without shared features"
+            entries.append(
+                Entry({"world": "obstacle", "policy": policy, "seed": s}, EvalCell(policy=cell, **obstacle_eval))
+            )
+    entries += [Entry({"world": "obstacle", "policy": b}, EvalCell(policy=b, **obstacle_eval)) for b in LEARNING_RULES]
+    return Artefact("learning", "Learning what the rules cannot: the criteria", tuple(entries))
 
 
 def all_cells(artefacts: list[Artefact]) -> list[Any]:

@@ -26,57 +26,16 @@ from cavshield.reproduce import paper
 from cavshield.reproduce.cells import canonical, cell_hash
 from cavshield.reproduce.executor import GridRun
 from cavshield.reproduce.grids import ALGORITHMS, DENSITY_BASELINES, Artefact, Preset
+from cavshield.reproduce.learning import learning_section
+from cavshield.reproduce.tables import Section, fmt, mean_se
+from cavshield.reproduce.tables import results as _results
+from cavshield.reproduce.tables import table as _table
 from cavshield.shield.files import write_json_atomic, write_text_atomic
 
 #: 1 mph in m/s (DESIGN.md).
 MPH = 0.44704  # [m/s]
 #: Minimum headway D_s of the shield and of the paper's safe actor-critic [m].
 D_S = paper.HEADWAY_SAFE_MIN
-
-
-def mean_se(values) -> tuple[float, float]:
-    """Mean and standard error (sample std / √n; NaN for n < 2) of the finite values; NaN, NaN if none.
-
-    >>> mean_se([1.0, 2.0, 3.0])
-    (2.0, 0.5773502691896258)
-    """
-    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
-    if x.size == 0:
-        return math.nan, math.nan
-    return float(x.mean()), float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else math.nan
-
-
-def fmt(mean: float, se: float = math.nan, digits: int = 2) -> str:
-    """``mean ± se`` (``–`` for a missing mean, no ``±`` for a missing SE)."""
-    if mean is None or not math.isfinite(mean):
-        return "–"
-    return f"{mean:.{digits}f}" + (f" ± {se:.{digits}f}" if se is not None and math.isfinite(se) else "")
-
-
-def _table(header: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
-@dataclasses.dataclass
-class Section:
-    """One artefact's part of the report."""
-
-    text: str
-    rows: list[dict[str, Any]]
-    figure: Any = None  # a matplotlib Figure, or None
-    differences: list[str] = dataclasses.field(default_factory=list)
-
-
-def _results(artefact: Artefact, grid: GridRun) -> list[tuple[dict, Any]]:
-    """(coords, result) of each entry whose cell succeeded."""
-    out = []
-    for entry in artefact.entries:
-        result = grid.result(entry.cell)
-        if result is not None:
-            out.append((entry.coords, result))
-    return out
 
 
 def _figure(ncols: int):
@@ -602,6 +561,7 @@ SECTIONS = {
     "headway": headway_section,
     "reward": reward_section,
     "obstacle": obstacle_section,
+    "learning": learning_section,
     "perception": perception_section,
 }
 

@@ -20,6 +20,7 @@ HEADINGS = (
     "## Minimum headway",
     "## Episode reward during training",
     "## Obstacle at corner",
+    "## Learning what the rules cannot",
     "## Shared vision",
     "## Failed cells",
 )
@@ -37,6 +38,7 @@ def check_report(out):
     assert "git revision: `" in text and "[FAIL]" not in text and text.count("[PASS]") == 3
     assert "60.06" in text and "66.15" in text  # the paper's ratio table beside ours
     assert "skipped in --quick" in text  # the perception bench is not run in quick
+    assert "| criterion | world | measured |" in text and "obstacle-corner, sharing on" in text
     assert "| sharing |" in text and "not available: scenario obstacle-corner" not in text
     config = json.loads((out / "config.json").read_text())
     assert config["preset"]["name"] == "quick" and len(config["artefacts"]["ratio"]["cells"]) == 7
@@ -54,7 +56,7 @@ def test_quick_preset_end_to_end(tmp_path, local_ray, capsys):
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     print(f"quick preset: {time.perf_counter() - started:.1f} s")  # shown with -s; CI keeps it well under 5 min
     check_report(out)
-    assert "41 computed" in capsys.readouterr().out
+    assert "51 computed" in capsys.readouterr().out
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     assert "(0 computed, 0 failed)" in capsys.readouterr().out
 
