@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.planner.checkpoint import CHECKPOINT_FILE, load_training_state, save_checkpoint
+from cavshield.planner.checkpoint import BEST_POLICY_FILE, CHECKPOINT_FILE, load_training_state, save_checkpoint
 from cavshield.planner.environments import (
     CAV_CONTROLLERS,
     SHIELD_CONFIG_FILE,
@@ -54,6 +54,8 @@ from cavshield.planner.learner import Learner, reward_baseline, windows_per_batc
 from cavshield.planner.logger import (
     EPISODE_COLUMNS,
     EPISODES_FILE,
+    REWARD_CURVE_FILE,
+    SCALARS_FILE,
     EpisodeStatistics,
     ScalarLogger,
     log_episode,
@@ -436,8 +438,22 @@ PAPER_TABLE = {
 PRESETS = {"default": {}, "paper": PAPER_TABLE}
 
 
+#: Summary of a finished run (JSON).
+SUMMARY_FILE = "summary.json"
+#: Files a run writes before its first checkpoint (logs, the best validated policy, the summary).
+RUN_FILES = (EPISODES_FILE, SCALARS_FILE, BEST_POLICY_FILE, REWARD_CURVE_FILE, SUMMARY_FILE)
+
+
+def discard_unfinished_start(run_dir: Path) -> None:
+    """Delete the :data:`RUN_FILES` of ``run_dir``, which holds no checkpoint: they belong to a start that was
+    killed before its first checkpoint, and a fresh start must not append to (or select from) them."""
+    for name in RUN_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+
+
 def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
-    """Train; returns a summary dict (also written to ``out/summary.json``)."""
+    """Train; returns a summary dict (also written to ``out/summary.json``). A run directory without a
+    checkpoint starts afresh (:func:`discard_unfinished_start`); one with a checkpoint needs ``resume``."""
     import torch
     from tqdm import tqdm
 
@@ -449,6 +465,8 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     if not args.resume and (run_dir / CHECKPOINT_FILE).exists():
         raise ValueError(f"{run_dir} already holds a checkpoint; pass --resume or choose another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
+    if not (run_dir / CHECKPOINT_FILE).exists():
+        discard_unfinished_start(run_dir)
 
     # ---- seeding -----------------------------------------------------------------------------------------
     rng = np.random.default_rng(args.seed)
@@ -625,5 +643,5 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
     if args.eval_every:
         summary.update(best_validation_score=counters["best_score"], best_episode=counters["best_episode"])
     plot_reward_curve(run_dir, title=f"{args.algo}: ρ={args.density}, CAV ratio {args.cav_ratio}")
-    write_text_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_text_atomic(run_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
     return summary

@@ -269,6 +269,22 @@ def test_resume_after_kill_equals_uninterrupted_run(tmp_path):
     assert all(torch.equal(ba[k], bb[k]) for k in ba)
 
 
+def test_a_start_killed_before_its_first_checkpoint_leaves_nothing_behind(tmp_path):
+    """A run killed before it wrote a checkpoint starts afresh in the same directory: its logs and its best
+    policy are those of one uninterrupted run, not the killed start's rows with a second header."""
+    main(tiny(tmp_path, "full", episodes=3), factory())
+    main(tiny(tmp_path, "part", episodes=3, stop_after_episodes=2), factory())
+    for name in ("checkpoint.pt", "buffer.pt"):  # as if killed before the first checkpoint was written
+        (tmp_path / "part" / name).unlink()
+    (tmp_path / "part" / "best_policy.pt").write_bytes(b"stale")
+    main(tiny(tmp_path, "part", episodes=3), factory())
+    full, part = ((tmp_path / run / "episodes.csv").read_text() for run in ("full", "part"))
+    assert part == full and part.count("episode,") == 1
+    assert (tmp_path / "part" / "best_policy.pt").exists() == (tmp_path / "full" / "best_policy.pt").exists()
+    if (tmp_path / "part" / "best_policy.pt").exists():
+        assert (tmp_path / "part" / "best_policy.pt").read_bytes() != b"stale"
+
+
 def test_resume_refuses_a_different_configuration(tmp_path):
     """Resuming with another learning rate is refused with the field named; a fresh run never overwrites."""
     main(tiny(tmp_path, episodes=1), factory())
