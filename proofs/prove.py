@@ -263,7 +263,7 @@ def _check_sat_cvc5_smtlib(ops: SmtOps, assertions: Sequence[Any], timeout_s: fl
 
 def split_facts(premises: Sequence[Any]) -> tuple[list[Any], list[Any]]:
     """Split a premise list into ``(premises, facts)``: items with a ``term`` attribute
-    (:class:`cavshield.proofs.lemmas.Fact`) are fact instances."""
+    (:class:`cavshield.proofs.lemmas.base.Fact`) are fact instances."""
     plain = [p for p in premises if not hasattr(p, "term")]
     return plain, [p.term for p in premises if hasattr(p, "term")]
 

@@ -118,7 +118,7 @@ def test_accepting_a_declared_bound_below_brake_ego_breaks_l11(monkeypatch):
 def test_phi_without_recheck_and_es_floor_breaks_l12(monkeypatch):
     """Φ without its re-check (a >= -b_ego, safe) and with an ES acceleration lacking max(-b_ego, ·) brakes
     harder than b_ego for a desired acceleration below -b_ego: L12 fails. (Either guard alone suffices.)"""
-    from cavshield.proofs import lemmas
+    from cavshield.proofs.lemmas import phi as phi_lemmas
     from cavshield.shield import emergency as em
 
     def no_floor(desired, sup_accel, params, ops=sd.NUMPY, accel_margin=em.ACCEL_MARGIN):
@@ -135,7 +135,7 @@ def test_phi_without_recheck_and_es_floor_breaks_l12(monkeypatch):
         normal = em.normal_range_acceleration(desired, sup, params, ops, accel_margin)
         return ops.where(normal_ok, normal, em.emergency_acceleration(desired, sup, params, ops, accel_margin))
 
-    monkeypatch.setattr(lemmas, "phi_acceleration", phi_without_recheck)
+    monkeypatch.setattr(phi_lemmas, "phi_acceleration", phi_without_recheck)
     assert _run(["L12"])["L12"].passed  # the ES floor alone keeps a >= -b_ego
     monkeypatch.setattr(em, "emergency_acceleration", no_floor)
     results = _run(["L12"])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cavshield.proofs import lemmas as L
+from cavshield.proofs.lemmas import longitudinal as L
 from cavshield.proofs.model import ParamEnv
 from cavshield.proofs.prove import (
     COUNTEREXAMPLE,

@@ -11,7 +11,7 @@ import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from cavshield.proofs.lemmas import rss_reference
+from cavshield.proofs.lemmas.longitudinal import rss_reference
 from cavshield.proofs.model import ego_plan_travel, phi_acceleration_one_leader, speed_after, travel
 from cavshield.shield import emergency as em
 from cavshield.shield import lane_change as lc
