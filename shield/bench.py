@@ -44,8 +44,9 @@ from cavshield.shield.actions import Behaviour
 from cavshield.shield.compiled import default_backend
 from cavshield.shield.files import write_json_atomic
 from cavshield.shield.lane_change import follower_rule_holds, is_safe_cut_in, lane_change_leader_safe
-from cavshield.shield.mapping import NUM_ROLES, Constraint, Role, ShieldInput, make_input, map_actions, reason_code
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import NUM_ROLES, Constraint, Role, ShieldInput, make_input, reason_code
 from cavshield.shield.priority import map_scene
 from cavshield.shield.reachability import Box
 

@@ -3,8 +3,8 @@
 :func:`phi_kernels` compiles :mod:`cavshield.shield.phi_kernel` with ``numba.njit(cache=True, nogil=True, error_model="numpy")``
 (IEEE division: x / 0 gives ±inf or NaN as in numpy, never an exception) the
 first time a compiled decision is asked for (the object code is cached in ``__pycache__``, so later
-processes load it in well under a second). The numpy functions of :mod:`cavshield.shield.mapping` stay the
-reference; the kernels agree with them bit for bit (tested). ``CAVSHIELD_NO_NUMBA=1`` in the environment,
+processes load it in well under a second). The numpy functions of :mod:`cavshield.shield.phi_rules` and
+:mod:`cavshield.shield.mapping` stay the reference; the kernels agree with them bit for bit (tested). ``CAVSHIELD_NO_NUMBA=1`` in the environment,
 or a missing numba, selects the numpy reference everywhere (the same variable as ``cavshield.env.compiled``).
 """
 
@@ -146,14 +146,15 @@ def map_actions_compiled(inputs: Any, params: Any, lane_change_verifier: Any = N
     Inputs that already are C-contiguous arrays of the kernel's dtype and the batch's shape go to the kernel as
     views (no copy); a scalar ``n_lanes`` goes as one value. The outputs are written into three flat buffers
     (int64, float64, bool) whose views are the fields of the returned
-    :class:`cavshield.shield.mapping.ShieldDecision` (layout: :func:`cavshield.shield.phi_kernel.phi_rows`).
+    :class:`cavshield.shield.phi_types.ShieldDecision` (layout: :func:`cavshield.shield.phi_kernel.phi_rows`).
 
     With a rule-4 ``lane_change_verifier`` and at least one new lane change selected by the first (full) pass,
     the kernel runs twice more: once for the reasons and the selection, then (after
     :func:`cavshield.shield.mapping.verify_lane_changes` has asked the verifier in Python) from the edited
     reasons on. Without such a change the verifier would be asked nothing, and the first pass is the answer.
     """
-    from cavshield.shield.mapping import ShieldDecision, verify_lane_changes
+    from cavshield.shield.mapping import verify_lane_changes
+    from cavshield.shield.phi_types import ShieldDecision
 
     kernel = (_COMPILED or phi_kernels()).phi_rows
     speed = inputs.speed

@@ -503,7 +503,7 @@ class LaneChangeMPC:
     def verifier(self) -> Callable[[np.ndarray, Any, int], np.ndarray]:
         """A :data:`cavshield.shield.mapping.LaneChangeVerifier` for :func:`cavshield.shield.mapping.map_actions`."""
         from cavshield.shield.actions import Behaviour
-        from cavshield.shield.mapping import Role
+        from cavshield.shield.phi_types import Role
 
         def verify_batch(indices: np.ndarray, inputs: Any, action: int) -> np.ndarray:
             role = Role.LEADER_LEFT if action == Behaviour.CL else Role.LEADER_RIGHT

@@ -2,13 +2,13 @@
 
 This module imports nothing but ``math`` and numpy: :func:`cavshield.shield.compiled.phi_kernels` compiles
 it with numba on first use (``import cavshield.shield`` never loads numba). The numpy functions of
-:mod:`cavshield.shield.mapping` are the reference; every function here repeats their float operations in
-the same order, with numpy's NaN and signed-zero rules for ``maximum`` / ``minimum`` (:func:`_maximum`), so
+:mod:`cavshield.shield.phi_rules` and :mod:`cavshield.shield.mapping` are the reference; every function here
+repeats their float operations in the same order, with numpy's NaN and signed-zero rules for ``maximum`` / ``minimum`` (:func:`_maximum`), so
 that the compiled decision is bit-identical to the reference (tested with hypothesis, every rejection
 reason and ES included). The steps map one to one:
 
 =============================================  ===================================================
-kernel                                         reference (:mod:`cavshield.shield.mapping`)
+kernel                                         reference (``phi_rules``, ``mapping``)
 =============================================  ===================================================
 ``ok`` / sanitising in :func:`phi_rows`         ``worst_case_rows`` (``_row_ok``, ``phantom_leader``)
 :func:`_sup_acceleration`                      ``leader_sup_acceleration`` (``max_safe_acceleration``)
@@ -56,11 +56,11 @@ from cavshield.shield.params import ShieldParams
     P_SHIELDED_FOLLOWERS,
 ) = range(14)
 
-#: Placeholder gap of an absent neighbour inside the formulas (``mapping._ABSENT_GAP``). [m]
+#: Placeholder gap of an absent neighbour inside the formulas (``phi_rules._ABSENT_GAP``). [m]
 ABSENT_GAP = 1e9
 #: Behaviour codes (``cavshield.shield.actions.Behaviour``).
 KL, CL, CR, ES = 0, 1, 2, 3
-#: Reason codes ``constraint << 3 | role`` (``mapping.reason_code``): constraint numbers of ``mapping.Constraint``.
+#: Reason codes ``constraint << 3 | role`` (``phi_types.reason_code``): constraint numbers of ``phi_types.Constraint``.
 R_NON_FINITE = 1 << 3 | 7
 R_NO_LANE = 2 << 3 | 7
 R_ENVELOPE = 3 << 3
@@ -118,12 +118,12 @@ def _distance_accelerate_then_brake(speed: float, accel: float, duration: float,
 
 
 def _gap_exceeds(gap: float, distance: float, leader_stop: float, min_headway: float, margin: float) -> bool:
-    """``mapping.gap_exceeds_safe_distance``: ``gap > D_s + max(distance - leader_stop, 0 distance) + margin``."""
+    """``phi_rules.gap_exceeds_safe_distance``: ``gap > D_s + max(distance - leader_stop, 0 distance) + margin``."""
     return gap > min_headway + _maximum_nb(distance - leader_stop, 0 * distance) + margin
 
 
 def _sup_acceleration(gap: float, speed: float, leader_stop: float, rho: float, d_s: float, b_ego: float) -> float:
-    """``mapping.leader_sup_acceleration`` of one leader [m/s^2] (+inf absent, -inf at gap <= D_s).
+    """``phi_rules.leader_sup_acceleration`` of one leader [m/s^2] (+inf absent, -inf at gap <= D_s).
 
     ``leader_stop`` is the leader's ``stopping_distance(v_l, b_l)`` (the same value the reference computes
     inside ``distance_budget``; the sanitised ``v_l`` is always finite); ``rho`` = ρ [s], ``d_s`` = D_s [m],
@@ -148,7 +148,7 @@ def _cut_in_holds(
     gap: float, speed: float, follower_speed: float, a_other: float, rho_f: float, b_f: float, d_f: float,
     margin: float, b_ego: float,
 ) -> bool:  # fmt: skip
-    """``mapping.cut_in_rule`` for one follower role: the RSS cut-in rule with ``numeric_margin`` (true if absent)."""
+    """``phi_rules.cut_in_rule`` for one follower role: the RSS cut-in rule with ``numeric_margin`` (true if absent)."""
     if not math.isfinite(gap):
         return True
     rear = _distance_accelerate_then_brake_nb(follower_speed, a_other, rho_f, b_f)
@@ -161,7 +161,7 @@ def _shielded_cut_in_holds(
     gap: float, speed: float, follower_speed: float, a_max: float, rho: float, b_ego: float, b_other: float,
     d_s: float, margin: float,
 ) -> bool:  # fmt: skip
-    """``mapping.cut_in_rule``'s rule 2' for one shielded follower: the follower's KL predicate at a_max (true if
+    """``phi_rules.cut_in_rule``'s rule 2' for one shielded follower: the follower's KL predicate at a_max (true if
     absent)."""
     if not math.isfinite(gap):
         return True
@@ -181,7 +181,7 @@ def _leader(
     gap: float, v_lo: float, brake: float, speed: float, rho: float, d_s: float, b_ego: float
 ) -> tuple[bool, float, float, float]:
     """``(present, gap or ABSENT_GAP, stopping distance [m], a* [m/s^2])`` of one sanitised leader role
-    (``mapping._leaders`` and ``leader_sup_acceleration``)."""
+    (``phi_rules._leaders`` and ``leader_sup_acceleration``)."""
     present = math.isfinite(gap)
     lead_gap = gap if present else ABSENT_GAP
     lead_stop = v_lo * v_lo / (2 * brake) if present else 0.0  # read only where present
@@ -259,7 +259,7 @@ def phi_rows(
     (one for all), boxes ``(n, 5)``; the optional inputs ``brake_declared (n, 5)``, ``visible (n, 3)``,
     ``shielded (n, 5)`` bool (``ShieldInput.follower_shielded``) have 0 rows where absent.
 
-    Writes the fields of :class:`cavshield.shield.mapping.ShieldDecision` into three flat output buffers (the
+    Writes the fields of :class:`cavshield.shield.phi_types.ShieldDecision` into three flat output buffers (the
     layout :func:`cavshield.shield.compiled.map_actions_compiled` unpacks into views): ``ints (4n,)`` int64 =
     ``behaviour (n,)`` then ``reason (n, 3)``; ``floats (3n,)`` = ``accel, accel_lower, accel_upper`` ``(n,)``
     each; ``flags (6n,)`` bool = ``emergency, changed, envelope_nonempty`` ``(n,)`` each, then ``safe (n, 3)``.

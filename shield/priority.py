@@ -31,16 +31,9 @@ from typing import Any
 import numpy as np
 
 from cavshield.shield.actions import LANE_OFFSET, Behaviour
-from cavshield.shield.mapping import (
-    NUM_ROLES,
-    LaneChangePlannerFn,
-    LaneChangeVerifier,
-    ShieldDecision,
-    ShieldInput,
-    map_actions,
-    validate_input,
-)
+from cavshield.shield.mapping import LaneChangePlannerFn, LaneChangeVerifier, map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import NUM_ROLES, ShieldDecision, ShieldInput, validate_input
 from cavshield.shield.reachability import Box
 
 #: Lane of each role relative to the ego's lane, and whether the role is a leader.

@@ -15,8 +15,8 @@ import numpy as np
 from hypothesis import strategies as st
 
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import NUM_ROLES, ShieldInput
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import NUM_ROLES, ShieldInput
 from cavshield.shield.reachability import Box
 
 #: Largest speed drawn (≈ 180 km/h). [m/s]

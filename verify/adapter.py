@@ -21,8 +21,9 @@ from typing import Any
 import numpy as np
 
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import NUM_ROLES, Role, ShieldInput
 from cavshield.shield.reachability import Box, neighbour_box_now
 from cavshield.shield.uncertainty import UncertaintyBounds
 

@@ -35,8 +35,9 @@ from typing import Any
 import numpy as np
 
 from cavshield.shield.actions import LANE_OFFSET, Behaviour
-from cavshield.shield.mapping import NUM_ROLES, Role, ShieldInput, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import NUM_ROLES, Role, ShieldInput
 from cavshield.shield.reachability import Box
 from cavshield.shield.uncertainty import UncertaintyBounds
 from cavshield.verify.adapter import measured_shield_input

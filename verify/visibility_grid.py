@@ -32,8 +32,9 @@ from typing import Any
 import numpy as np
 
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import make_input, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import make_input
 from cavshield.verify.config import VerifyConfig
 from cavshield.verify.kinematics import advance
 from cavshield.verify.report import PartResult

@@ -48,8 +48,8 @@ from cavshield.env.safety.hook import ShieldOutput, hook_inputs
 from cavshield.env.state import TrafficState
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.lane_change import is_safe_cut_in, is_safe_cut_in_shielded, lane_change_leader_safe
-from cavshield.shield.mapping import ShieldInput
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import ShieldInput
 from cavshield.shield.priority import SceneDecision, map_scene
 from cavshield.shield.reachability import Box, braking_travel
 from cavshield.shield.safe_distance import (
@@ -456,7 +456,7 @@ class ShieldedHook:
         """The speed-adaptation phase (``plan_config``): refused CL / CR kept in lane get
         :func:`adaptation_acceleration` where it passes the shield's re-check w.r.t. the lane's leader."""
         from cavshield.shield.lane_change_plan import adaptation_acceleration, adaptation_step_safe, row_neighbours
-        from cavshield.shield.mapping import worst_case_rows
+        from cavshield.shield.phi_rules import worst_case_rows
 
         d = scene.decision
         running = running_code(state)
@@ -498,7 +498,7 @@ class ShieldedHook:
     def _execute_plans(self, state, scene, behaviour, accel, committed, planned, planner) -> np.ndarray:
         """Start new commitments and execute committed steps that pass the re-check (else Φ's decision)."""
         from cavshield.shield.lane_change_plan import committed_acceleration, row_key
-        from cavshield.shield.mapping import worst_case_rows
+        from cavshield.shield.phi_rules import worst_case_rows
 
         rows = worst_case_rows(scene.inputs, self.params)
         running = running_code(state)

@@ -17,9 +17,10 @@ from cavshield.shield import emergency as em
 from cavshield.shield import lane_change as lc
 from cavshield.shield import safe_distance as sd
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import make_input, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.ops import NUMPY
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import make_input
 from cavshield.shield.reachability import braking_travel
 from cavshield.verify.strategies import invariant_states, leader_accel_profiles
 from tests.proofs.strategies import TWIN_MAX_SPEED, ego_holds, safe_states

@@ -14,8 +14,9 @@ from hypothesis import strategies as st
 
 from cavshield.shield import compiled
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import Constraint, ShieldDecision, ShieldInput, make_input, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import Constraint, ShieldDecision, ShieldInput, make_input
 from cavshield.shield.reachability import Box
 from tests.strategies import shield_inputs, shield_params
 
@@ -229,7 +230,8 @@ def test_disable_variable_selects_the_reference_and_never_loads_numba():
     code = """
 import sys
 from cavshield.shield import compiled
-from cavshield.shield.mapping import make_input, map_actions
+from cavshield.shield.mapping import map_actions
+from cavshield.shield.phi_types import make_input
 from cavshield.shield.params import ShieldParams
 before = "numba" in sys.modules
 map_actions(make_input(20.0, 1, leader_gap=60.0, leader_speed=20.0), ShieldParams())

@@ -21,9 +21,10 @@ from cavshield.shield.lane_change_plan import (
     committed_acceleration,
     plan_passes_per_step,
 )
-from cavshield.shield.mapping import Constraint, Role, make_input, map_actions, reason_code
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.mpc_problem import rollout
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import Constraint, Role, make_input, reason_code
 from cavshield.shield.safe_distance import distance_accelerate_then_brake, stopping_distance
 
 P = ShieldParams()

@@ -13,17 +13,9 @@ from hypothesis import strategies as st
 from cavshield.shield import ops
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.lane_change import is_safe_cut_in, lane_change_leader_safe
-from cavshield.shield.mapping import (
-    NO_ROLE,
-    Constraint,
-    Role,
-    ShieldInput,
-    decode_reason,
-    make_input,
-    map_actions,
-    reason_code,
-)
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import NO_ROLE, Constraint, Role, ShieldInput, decode_reason, make_input, reason_code
 from cavshield.shield.reachability import Box
 from cavshield.shield.safe_distance import is_safe_distance
 from tests.strategies import exact_params, shield_inputs
@@ -246,7 +238,7 @@ def test_verifier_rejection_falls_back():
 @given(shield_inputs((16,)), st.floats(-6, 3))
 def test_hoisted_predicates_are_bit_identical(inputs, accel):
     """Φ's hoisted checks equal lane_change_leader_safe / is_safe_distance bit for bit."""
-    from cavshield.shield.mapping import gap_exceeds_safe_distance
+    from cavshield.shield.phi_rules import gap_exceeds_safe_distance
     from cavshield.shield.safe_distance import distance_accelerate_then_brake, stopping_distance
 
     g = np.where(np.isfinite(inputs.gap.lo[:, :3]), inputs.gap.lo[:, :3], 1e9)

@@ -12,10 +12,11 @@ from hypothesis import strategies as st
 from cavshield.shield import ops
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.lane_change import lane_change_leader_safe
-from cavshield.shield.mapping import make_input, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.mpc import LaneChangeMPC, plan_is_safe
 from cavshield.shield.mpc_problem import MPCConfig, lane_change_cost, rollout
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import make_input
 from cavshield.shield.reachability import Box
 from tests.strategies import exact_params, finite_floats, speeds
 

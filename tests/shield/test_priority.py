@@ -8,8 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import Role, make_input, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import Role, make_input
 from cavshield.shield.priority import inject_commitments, map_scene
 
 P = ShieldParams()

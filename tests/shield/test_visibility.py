@@ -11,8 +11,9 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import make_input, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import make_input
 from cavshield.shield.safe_distance import invariant_holds, is_safe_distance
 from cavshield.shield.visibility import phantom_leader
 

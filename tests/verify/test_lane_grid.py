@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavshield.shield.mapping import Role
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import Role
 from cavshield.verify import lane_grid
 from cavshield.verify.config import GridSpec, VerifyConfig
 from cavshield.verify.kinematics import advance, advance_bang_bang

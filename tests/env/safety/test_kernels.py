@@ -156,7 +156,7 @@ def test_fused_shield_inputs_equal_the_numpy_steps(state, seed, errors, shielded
     """Without noise and message age, the one-pass compiled build_inputs gives the numpy steps' inputs bit for bit
     (boxes widened by the position, speed and own-position errors; shielded followers; running; proposals)."""
     from cavshield.env.safety.proven_shield import build_inputs, cav_slots
-    from cavshield.shield.mapping import ShieldInput
+    from cavshield.shield.phi_types import ShieldInput
     from cavshield.shield.uncertainty import UncertaintyBounds
 
     rng = np.random.default_rng(seed)

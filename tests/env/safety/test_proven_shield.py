@@ -17,8 +17,8 @@ from cavshield.env.safety.proven_shield import (
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import Role
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import Role
 from cavshield.shield.uncertainty import UncertaintyBounds
 from tests.env._states import make_state
 
