@@ -17,7 +17,7 @@ Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 
   (:class:`cavshield.shield.mpc_reference.CvxpyLaneChangeQP`, Clarabel, DPP re-solve), median and p99 per repeat, the
   medians over repeats, and the cvxpy / OSQP ratio of each (both at their default tolerances).
 
-* the lane-change planner of rule 1' (:class:`cavshield.shield.lane_change_plan.LaneChangePlanner`, OSQP) per
+* the lane-change planner of rule 1' (:class:`cavshield.shield.lane_change_planner.LaneChangePlanner`, OSQP) per
   decision on proposals that rule 1 refuses (the only ones Φ sends to it; a random half of the target-lane
   followers are shielded CAVs: rule 2'), median and p99, beside the fixed rule's cost on the same cases (rules
   1 and 2 as Φ evaluates them, scalar numpy), with the planner / fixed-rule ratios of the medians and p99s
@@ -194,7 +194,8 @@ def _case_input(case: dict) -> ShieldInput:
 
 def plan_figures(params: ShieldParams, seed: int, samples: int = 500, n_cases: int = 64) -> dict:
     """The lane-change planner's cost per decision beside the fixed rule's (module docstring); seconds → ms."""
-    from cavshield.shield.lane_change_plan import LaneChangePlanner, Neighbours, Plan  # OSQP only here
+    from cavshield.shield.lane_change_plan import Neighbours
+    from cavshield.shield.lane_change_planner import LaneChangePlanner, Plan
 
     planner = LaneChangePlanner(params)
     cases = refused_cases(params, np.random.default_rng(seed + 11), n_cases)

@@ -296,7 +296,7 @@ def map_actions(
             installed and ``CAVSHIELD_NO_NUMBA`` is not set (:func:`cavshield.shield.compiled.default_backend`).
         lane_change_planner: optional planner of the proposals that rule 1 refuses (Φ then runs the numpy path,
             as it does with ``inputs.speed_error`` or ``params.actuation_delay > 0``)
-            (:func:`plan_refused_lane_changes`; e.g. :meth:`cavshield.shield.lane_change_plan.LaneChangePlanner.refused_planner`).
+            (:func:`plan_refused_lane_changes`; e.g. :meth:`cavshield.shield.lane_change_planner.LaneChangePlanner.refused_planner`).
 
     Returns:
         :class:`ShieldDecision`.

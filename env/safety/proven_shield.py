@@ -346,9 +346,10 @@ class ShieldedHook:
 
     @property
     def lane_change_planner(self):
-        """The :class:`cavshield.shield.lane_change_plan.RefusedPlanner` (None unless ``params.lane_change_plans``)."""
+        """The :class:`cavshield.shield.lane_change_planner.RefusedPlanner` (None unless ``params.lane_change_plans``)."""
         if self.params.lane_change_plans and self._planner is None:
-            from cavshield.shield.lane_change_plan import LaneChangePlanner, PlanConfig
+            from cavshield.shield.lane_change_plan import PlanConfig
+            from cavshield.shield.lane_change_planner import LaneChangePlanner
 
             config = PlanConfig() if self.plan_config is None else self.plan_config
             self._planner = LaneChangePlanner(self.params, config).refused_planner()
@@ -455,7 +456,8 @@ class ShieldedHook:
     def _adapt_speed(self, state, scene, proposed, behaviour, accel, planner) -> np.ndarray:
         """The speed-adaptation phase (``plan_config``): refused CL / CR kept in lane get
         :func:`adaptation_acceleration` where it passes the shield's re-check w.r.t. the lane's leader."""
-        from cavshield.shield.lane_change_plan import adaptation_acceleration, adaptation_step_safe, row_neighbours
+        from cavshield.shield.lane_change_plan import adaptation_acceleration, adaptation_step_safe
+        from cavshield.shield.lane_change_planner import row_neighbours
         from cavshield.shield.phi_rules import worst_case_rows
 
         d = scene.decision
@@ -497,7 +499,8 @@ class ShieldedHook:
 
     def _execute_plans(self, state, scene, behaviour, accel, committed, planned, planner) -> np.ndarray:
         """Start new commitments and execute committed steps that pass the re-check (else Φ's decision)."""
-        from cavshield.shield.lane_change_plan import committed_acceleration, row_key
+        from cavshield.shield.lane_change_plan import committed_acceleration
+        from cavshield.shield.lane_change_planner import row_key
         from cavshield.shield.phi_rules import worst_case_rows
 
         rows = worst_case_rows(scene.inputs, self.params)

@@ -1,4 +1,4 @@
-"""Tests of :mod:`cavshield.shield.lane_change_plan`: the per-step check, the planner, Φ's rule 1'."""
+"""Tests of :mod:`cavshield.shield.lane_change_plan` (the per-step check) and :mod:`cavshield.shield.lane_change_planner` (the planner), Φ's rule 1'."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.lane_change import follower_rule_holds, lane_change_leader_safe
 from cavshield.shield.lane_change_plan import (
-    LaneChangePlanner,
     Neighbours,
     PlanConfig,
     adaptation_acceleration,
@@ -21,6 +20,7 @@ from cavshield.shield.lane_change_plan import (
     committed_acceleration,
     plan_passes_per_step,
 )
+from cavshield.shield.lane_change_planner import LaneChangePlanner
 from cavshield.shield.mapping import map_actions
 from cavshield.shield.mpc_problem import rollout
 from cavshield.shield.params import ShieldParams
