@@ -42,13 +42,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.json:  # a missing folder fails now, not after the proofs
-        from cavshield.shield.files import require_parent_folder
+    from cavshield.shield.files import require_output_folder
 
-        try:
-            require_parent_folder(args.json, "--json")
-        except ValueError as error:
-            parser.error(str(error))
+    require_output_folder(parser, args.json, "--json")  # a missing folder fails now, not after the work
     solvers = tuple(s.strip() for s in args.solvers.split(",") if s.strip())
     lemmas = None if args.lemmas is None else [s.strip() for s in args.lemmas.split(",") if s.strip()]
     try:

@@ -505,13 +505,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--phi-only", action="store_true", help="only Φ's throughput (skip the MPC and the QP)")
     parser.add_argument("--plans-only", action="store_true", help="only the lane-change planner vs the fixed rule")
     args = parser.parse_args(argv)
-    if args.json:  # a missing folder fails now, not after the measurement
-        from cavshield.shield.files import require_parent_folder
+    from cavshield.shield.files import require_output_folder
 
-        try:
-            require_parent_folder(args.json, "--json")
-        except ValueError as error:
-            parser.error(str(error))
+    require_output_folder(parser, args.json, "--json")  # a missing folder fails now, not after the work
     if args.batch < 30 or args.repeats < 1 or args.qp_repeats < 1:
         raise SystemExit("--batch must be >= 30, --repeats >= 1 and --qp-repeats >= 1")
     if args.plans_only:

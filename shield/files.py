@@ -8,6 +8,7 @@ It lives in ``shield/`` because ``shield`` is the one package every other packag
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import tempfile
@@ -35,6 +36,18 @@ def require_parent_folder(path: PathLike, flag: str) -> Path:
     if not path.parent.is_dir():
         raise ValueError(f"{flag}: folder {str(path.parent)!r} does not exist (create it first)")
     return path
+
+
+def require_output_folder(parser: argparse.ArgumentParser, path: PathLike | None, flag: str) -> None:
+    """:func:`require_parent_folder` for a command-line output: ``parser.error`` (exit status 2, naming
+    ``flag``) where the folder of ``path`` does not exist, so that the command fails before its work, not
+    after it; nothing to check when ``path`` is None or empty (the output was not asked for)."""
+    if not path:
+        return
+    try:
+        require_parent_folder(path, flag)
+    except ValueError as error:
+        parser.error(str(error))
 
 
 def write_atomic(path: PathLike, write: Callable[[str], object]) -> None:

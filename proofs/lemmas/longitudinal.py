@@ -147,22 +147,18 @@ def _l4_case(which: str) -> Callable[[Any, ParamEnv], Obligation]:
             hyps = hyps + [t > h]
             v_rear = speed_after(speed_after(vr, a, h, ops), 0 - br, t - h, ops)
         faster = v_rear >= v_front
-        if which == "hold/rear-faster":
+        if which in ("hold/rear-faster", "brake/rear-faster"):  # the stopping points are ordered
+            rear_stop = (
+                _l2(ops, br, vr, a, t, h) if which.startswith("hold") else f_plan_stop_point(ops, br, vr, a, h, t)
+            )
             hyps += [
                 faster,
-                _inst(ops, _l2(ops, br, vr, a, t, h)),
+                _inst(ops, rear_stop),
                 _inst(ops, f_braking_stop_point(ops, bf, vf, t)),
                 _inst(ops, f_stopping_distance_order(ops, br, bf, v_rear, v_front)),
             ]
         elif which == "hold/rear-slower":
             hyps += [ops.not_(faster), _inst(ops, f_slower_rear_travels_less(ops, br, bf, vr, vf, a, t))]
-        elif which == "brake/rear-faster":
-            hyps += [
-                faster,
-                _inst(ops, f_plan_stop_point(ops, br, vr, a, h, t)),
-                _inst(ops, f_braking_stop_point(ops, bf, vf, t)),
-                _inst(ops, f_stopping_distance_order(ops, br, bf, v_rear, v_front)),
-            ]
         elif which == "brake/rear-slower":
             v_h = speed_after(vr, a, h, ops)
             vf_h = speed_after(vf, 0 - bf, h, ops)

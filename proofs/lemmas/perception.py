@@ -142,16 +142,19 @@ def l11_headway(ops: Any, p: ParamEnv) -> Obligation:
     return p.assumptions() + hyps, concl
 
 
-def l11_headway_from_f5(ops: Any, p: ParamEnv) -> Obligation:
-    """L11 (L4 at b_l) from F5 at b_rear = b_ego, b_front = b_l (b_ego <= b_l: L11's side condition)."""
-    premises, claim = l11_headway(ops, p)
+def _f5_at_declared_bound(ops: Any, p: ParamEnv) -> list[Fact]:
+    """L11's side condition (b_ego <= b_l <= b_other) and F5 at b_rear = b_ego, b_front = b_l, D = D_s, h = ρ,
+    instantiated at the terms of :data:`_L11_NAMES`."""
     _, b_l = _declared(ops, p)
     g, ve, vl, a, t, xl, _ = _vars(ops, *_L11_NAMES)
     q = p.replace(brake_other=b_l)
-    return premises + [
-        _inst(ops, l11_bound_in_range(ops, p)),
-        _inst(ops, _l4(ops, q, g, ve, vl, a, p.response_time, t, xl)),
-    ], claim
+    return [_inst(ops, l11_bound_in_range(ops, p)), _inst(ops, _l4(ops, q, g, ve, vl, a, p.response_time, t, xl))]
+
+
+def l11_headway_from_f5(ops: Any, p: ParamEnv) -> Obligation:
+    """L11 (L4 at b_l) from F5 at b_rear = b_ego, b_front = b_l (b_ego <= b_l: L11's side condition)."""
+    premises, claim = l11_headway(ops, p)
+    return premises + _f5_at_declared_bound(ops, p), claim
 
 
 def l11_full_brake(ops: Any, p: ParamEnv) -> Obligation:
@@ -172,13 +175,9 @@ def l11_invariant(ops: Any, p: ParamEnv) -> Obligation:
 def l11_invariant_from_facts(ops: Any, p: ParamEnv) -> Obligation:
     """L11 (L3 at b_l) from L11's side condition, F5 at b_front = b_l and L2."""
     premises, claim = l11_invariant(ops, p)
-    _, b_l = _declared(ops, p)
-    g, ve, vl, a, t, xl, _ = _vars(ops, *_L11_NAMES)
-    q = p.replace(brake_other=b_l)
-    return premises + [
-        _inst(ops, l11_bound_in_range(ops, p)),
-        _inst(ops, _l4(ops, q, g, ve, vl, a, p.response_time, t, xl)),
-        _inst(ops, _l2(ops, p.brake_ego, ve, a, t, p.response_time)),
+    _, ve, _, a, t, _, _ = _vars(ops, *_L11_NAMES)
+    return premises + _f5_at_declared_bound(ops, p) + [
+        _inst(ops, _l2(ops, p.brake_ego, ve, a, t, p.response_time))
     ], claim
 
 

@@ -60,6 +60,31 @@ def _phi_accepts_safe(ops: Any, p: ParamEnv, leaders: list, ve: Any, desired: An
     return p.assumptions() + hyps + facts, concl
 
 
+def _inside_the_invariants(ops: Any, p: ParamEnv, leaders: list, ve: Any, states: list) -> list[Any]:
+    """Premises of an induction step: the ego (speed v_e >= 0) inside the invariant w.r.t. each leader
+    ``(gap, v_l)``, and each leader at ε at a state ``(x_l, w)`` that L1 allows (braking at most b_other)."""
+    eps = p.control_period
+    premises = [ve >= 0]
+    for (g, vl), (xl, w) in zip(leaders, states):
+        premises += [vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)]
+        premises += leader_reachable(ops, vl, eps, xl, w, p.brake_other)
+    return premises
+
+
+def _invariants_after_one_period(ops: Any, p: ParamEnv, leaders: list, ve: Any, states: list, a: Any) -> Any:
+    """Claim of an induction step: a >= -b_ego and, with the ego holding a for ε,
+    ``invariant_holds(gap_i + x_li - travel(v_e, a, ε), v_e(ε), w_i)`` w.r.t. each leader."""
+    eps = p.control_period
+    v_next = speed_after(ve, a, eps, ops)
+    return ops.all_(
+        a >= 0 - p.brake_ego,
+        *[
+            sd.invariant_holds(g + xl - travel(ve, a, eps, ops), v_next, w, p, ops)
+            for (g, vl), (xl, w) in zip(leaders, states)
+        ],
+    )
+
+
 def l9_induction_step(ops: Any, p: ParamEnv) -> Obligation:
     """L9: invariant + Φ's applied acceleration + any admissible leaders over ε ⇒ invariant at the next instant.
 
@@ -71,22 +96,9 @@ def l9_induction_step(ops: Any, p: ParamEnv) -> Obligation:
     the invariant; L3/L4: every instant in between), headway > D_s forever.
     """
     leaders, ve, desired, states = _l9_vars(ops)
-    eps = p.control_period
-    premises = p.assumptions() + [ve >= 0]
-    for (g, vl), (xl, w) in zip(leaders, states):
-        premises += [vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)] + leader_reachable(
-            ops, vl, eps, xl, w, p.brake_other
-        )
+    premises = p.assumptions() + _inside_the_invariants(ops, p, leaders, ve, states)
     a = phi_acceleration(leaders, ve, desired, p, ops)
-    v_next = speed_after(ve, a, eps, ops)
-    claim = ops.all_(
-        a >= 0 - p.brake_ego,
-        *[
-            sd.invariant_holds(g + xl - travel(ve, a, eps, ops), v_next, w, p, ops)
-            for (g, vl), (xl, w) in zip(leaders, states)
-        ],
-    )
-    return premises, claim
+    return premises, _invariants_after_one_period(ops, p, leaders, ve, states, a)
 
 
 def l9_from_facts(ops: Any, p: ParamEnv) -> Obligation:

@@ -11,14 +11,16 @@ from typing import Any
 from cavshield.proofs.lemmas.base import Obligation, _inst, _vars
 from cavshield.proofs.lemmas.facts import f_safe_congruence, f_stopping_distance_order
 from cavshield.proofs.lemmas.longitudinal import _l2, _l3
-from cavshield.proofs.lemmas.phi import _phi_accepts_safe, _phi_sound
+from cavshield.proofs.lemmas.phi import (
+    _inside_the_invariants,
+    _invariants_after_one_period,
+    _phi_accepts_safe,
+    _phi_sound,
+)
 from cavshield.proofs.model import (
     ParamEnv,
     committed_step_acceleration,
-    leader_reachable,
     phi_acceleration,
-    speed_after,
-    travel,
 )
 from cavshield.shield import lane_change_plan as lcp
 from cavshield.shield import safe_distance as sd
@@ -51,26 +53,13 @@ def _l17_step(ops: Any, p: ParamEnv, checked: bool = True) -> Obligation:
     """The committed step: inside the invariant w.r.t. both leaders, the hook's acceleration (``checked``) or
     the plan's a_k executed without the re-check (negative control) held for ε, leaders as L1 allows."""
     leaders, ve, planned, execute, states = _l17_vars(ops)
-    eps = p.control_period
-    premises = p.assumptions() + [ve >= 0]
-    for (g, vl), (xl, w) in zip(leaders, states):
-        premises += [vl >= 0, sd.invariant_holds(g, ve, vl, p, ops)] + leader_reachable(
-            ops, vl, eps, xl, w, p.brake_other
-        )
+    premises = p.assumptions() + _inside_the_invariants(ops, p, leaders, ve, states)
     if checked:
         a = committed_step_acceleration(leaders, ve, planned, execute, p, ops)
     else:  # the plan's step executed as planned: normal range, no re-check
         premises += [planned >= 0 - p.brake_normal, planned <= 0 * planned + p.accel_max]
         a = planned
-    v_next = speed_after(ve, a, eps, ops)
-    claim = ops.all_(
-        a >= 0 - p.brake_ego,
-        *[
-            sd.invariant_holds(g + xl - travel(ve, a, eps, ops), v_next, w, p, ops)
-            for (g, vl), (xl, w) in zip(leaders, states)
-        ],
-    )
-    return premises, claim
+    return premises, _invariants_after_one_period(ops, p, leaders, ve, states, a)
 
 
 def l17_plan_commitment(ops: Any, p: ParamEnv) -> Obligation:

@@ -40,6 +40,49 @@ def _simulate(v0: float, accels: np.ndarray, dt: float) -> tuple[np.ndarray, np.
     return np.array(x), np.array(w)
 
 
+def _ego_inside_the_invariant_of_two_leaders(data, params: ShieldParams) -> tuple[float, list[tuple[float, float]]]:
+    """Draw an ego speed [m/s] and two leaders ``(gap [m], speed [m/s])`` with the invariant w.r.t. each:
+    gap = D_s + max(0, v_e^2/(2 b_ego) - v_l^2/(2 b_other)) + slack, slack in [1 mm, 60 m]."""
+    v_e = data.draw(speeds(TWIN_MAX_SPEED))
+    states = []
+    for _ in range(2):
+        v_l = data.draw(speeds(TWIN_MAX_SPEED))
+        slack = data.draw(finite_floats(1e-3, 60.0))
+        gap = params.min_headway + max(0.0, v_e**2 / (2 * params.brake_ego) - v_l**2 / (2 * params.brake_other)) + slack
+        states.append((gap, v_l))
+    return v_e, states
+
+
+def _running_change_decision(v_e: float, states: list[tuple[float, float]], desired: float, params: ShieldParams):
+    """map_actions for an ego in the middle lane during a running CL: source leader ``states[0]``, target
+    leader ``states[1]``, desired acceleration ``desired`` [m/s^2]."""
+    (g1, v1), (g2, v2) = states
+    inputs = make_input(
+        v_e,
+        Behaviour.CL,
+        lane=1,
+        n_lanes=3,
+        running=Behaviour.CL,
+        leader_gap=g1,
+        leader_speed=v1,
+        left_leader_gap=g2,
+        left_leader_speed=v2,
+        desired_accel=desired,
+    )
+    return map_actions(inputs, params)
+
+
+def _assert_invariant_after_one_period(data, params: ShieldParams, states, v_e: float, accel: float) -> None:
+    """The ego holding ``accel`` [m/s^2] for ε is inside the invariant w.r.t. each leader at ε, whatever
+    piecewise-constant behaviour in [-b_other, a_other_max] (5 pieces) the leader drew."""
+    eps = params.control_period
+    x_e, v = float(travel(v_e, accel, eps)), float(speed_after(v_e, accel, eps))
+    for gap, v_l in states:
+        accels = data.draw(leader_accel_profiles(params, 5))
+        x_l, w = _simulate(v_l, accels, eps / 5)
+        assert bool(sd.invariant_holds(gap + x_l[-1] - x_e + TOL, v, w[-1], params))
+
+
 @SETTINGS
 @given(data=st.data(), params=shield_params(), v0=speeds(TWIN_MAX_SPEED))
 def test_l1_any_admissible_neighbour_stays_ahead_of_braking(data, params, v0):
@@ -262,37 +305,11 @@ def test_l9_two_leaders_running_lane_change_with_map_actions(data, params, desir
     leaders, and keeps the invariant w.r.t. both at the next control instant."""
     from cavshield.proofs.model import phi_acceleration
 
-    v_e = data.draw(speeds(TWIN_MAX_SPEED))
-    states = []
-    for _ in range(2):
-        v_l = data.draw(speeds(TWIN_MAX_SPEED))
-        slack = data.draw(finite_floats(1e-3, 60.0))
-        gap = params.min_headway + max(0.0, v_e**2 / (2 * params.brake_ego) - v_l**2 / (2 * params.brake_other)) + slack
-        states.append((gap, v_l))
-    (g1, v1), (g2, v2) = states
-    decision = map_actions(
-        make_input(
-            v_e,
-            Behaviour.CL,
-            lane=1,
-            n_lanes=3,
-            running=Behaviour.CL,
-            leader_gap=g1,
-            leader_speed=v1,
-            left_leader_gap=g2,
-            left_leader_speed=v2,
-            desired_accel=desired,
-        ),
-        params,
-    )
+    v_e, states = _ego_inside_the_invariant_of_two_leaders(data, params)
+    decision = _running_change_decision(v_e, states, desired, params)
     a = float(decision.accel)
     assert np.isclose(a, float(phi_acceleration(states, v_e, desired, params, NUMPY)), rtol=0, atol=1e-12)
-    eps = params.control_period
-    x_e, v = float(travel(v_e, a, eps)), float(speed_after(v_e, a, eps))
-    for gap, v_l in states:
-        accels = data.draw(leader_accel_profiles(params, 5))
-        x_l, w = _simulate(v_l, accels, eps / 5)
-        assert bool(sd.invariant_holds(gap + x_l[-1] - x_e + TOL, v, w[-1], params))
+    _assert_invariant_after_one_period(data, params, states, v_e, a)
 
 
 @SETTINGS
@@ -373,29 +390,9 @@ def test_l17_committed_step_with_the_hooks_recheck_and_map_actions(data, params,
     from cavshield.proofs.model import committed_step_acceleration
     from cavshield.shield.lane_change_plan import committed_acceleration
 
-    v_e = data.draw(speeds(TWIN_MAX_SPEED))
-    states = []
-    for _ in range(2):
-        v_l = data.draw(speeds(TWIN_MAX_SPEED))
-        slack = data.draw(finite_floats(1e-3, 60.0))
-        gap = params.min_headway + max(0.0, v_e**2 / (2 * params.brake_ego) - v_l**2 / (2 * params.brake_other)) + slack
-        states.append((gap, v_l))
+    v_e, states = _ego_inside_the_invariant_of_two_leaders(data, params)
     (g1, v1), (g2, v2) = states
-    decision = map_actions(
-        make_input(
-            v_e,
-            Behaviour.CL,
-            lane=1,
-            n_lanes=3,
-            running=Behaviour.CL,
-            leader_gap=g1,
-            leader_speed=v1,
-            left_leader_gap=g2,
-            left_leader_speed=v2,
-            desired_accel=planned,
-        ),
-        params,
-    )
+    decision = _running_change_decision(v_e, states, planned, params)
     passes = committed_acceleration(
         np.array([v_e]), np.array([[g1, g2]]), np.array([[v1, v2]]), np.array([planned]), params
     )[0]
@@ -404,12 +401,7 @@ def test_l17_committed_step_with_the_hooks_recheck_and_map_actions(data, params,
     model = float(committed_step_acceleration(states, v_e, planned, executes, params, NUMPY))
     assert np.isclose(hook, model, rtol=0, atol=1e-12), "the proofs' committed step differs from the hook"
     assert hook >= -params.brake_ego - 1e-12
-    eps = params.control_period
-    x_e, v = float(travel(v_e, hook, eps)), float(speed_after(v_e, hook, eps))
-    for gap, v_l in states:
-        accels = data.draw(leader_accel_profiles(params, 5))
-        x_l, w = _simulate(v_l, accels, eps / 5)
-        assert bool(sd.invariant_holds(gap + x_l[-1] - x_e + TOL, v, w[-1], params))
+    _assert_invariant_after_one_period(data, params, states, v_e, hook)
 
 
 @SETTINGS

@@ -18,6 +18,7 @@ from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.phi_types import Constraint, ShieldDecision, ShieldInput, make_input
 from cavshield.shield.reachability import Box
+from tests.shield.random_inputs import random_neighbours
 from tests.strategies import shield_inputs, shield_params
 
 pytestmark = pytest.mark.skipif(not compiled.numba_enabled(), reason="numba not installed or disabled")
@@ -162,16 +163,7 @@ def test_every_rejection_reason_is_covered():
         lane=rng.integers(0, 3, shape),
         running=np.where(rng.random(shape) < 0.15, rng.integers(1, 3, shape), 0),
         desired_accel=rng.uniform(-8, 4, shape),
-        leader_gap=rng.uniform(0, 150, shape),
-        leader_speed=rng.uniform(0, 40, shape),
-        left_leader_gap=rng.uniform(0, 150, shape),
-        left_leader_speed=rng.uniform(0, 40, shape),
-        right_leader_gap=rng.uniform(0, 150, shape),
-        right_leader_speed=rng.uniform(0, 40, shape),
-        left_follower_gap=rng.uniform(0, 150, shape),
-        left_follower_speed=rng.uniform(0, 40, shape),
-        right_follower_gap=rng.uniform(0, 150, shape),
-        right_follower_speed=rng.uniform(0, 40, shape),
+        **random_neighbours(rng, shape, gap=(0, 150), speed=(0, 40)),
     )
     speed = np.where(rng.random(shape) < 0.01, np.nan, base.speed)
     inputs = dataclasses.replace(base, speed=speed)

@@ -76,3 +76,19 @@ def test_require_parent_folder_names_the_flag_and_folder(tmp_path):
     assert require_parent_folder(tmp_path / "a.json", "--json") == tmp_path / "a.json"
     with pytest.raises(ValueError, match=r"--json: folder .*missing.* does not exist"):
         require_parent_folder(tmp_path / "missing" / "a.json", "--json")
+
+
+def test_require_output_folder_exits_naming_the_flag(tmp_path, capsys):
+    """A command-line output in a missing folder ends the command (exit status 2) with the flag named; an
+    existing folder, or no output asked for, passes."""
+    import argparse
+
+    from cavshield.shield.files import require_output_folder
+
+    parser = argparse.ArgumentParser(prog="demo")
+    require_output_folder(parser, None, "--json")
+    require_output_folder(parser, tmp_path / "out.json", "--json")
+    with pytest.raises(SystemExit) as exit_info:
+        require_output_folder(parser, tmp_path / "missing" / "out.json", "--json")
+    assert exit_info.value.code == 2
+    assert "--json: folder" in capsys.readouterr().err

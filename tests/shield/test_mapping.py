@@ -18,6 +18,7 @@ from cavshield.shield.params import ShieldParams
 from cavshield.shield.phi_types import NO_ROLE, Constraint, Role, ShieldInput, decode_reason, make_input, reason_code
 from cavshield.shield.reachability import Box
 from cavshield.shield.safe_distance import is_safe_distance
+from tests.shield.random_inputs import random_neighbours
 from tests.strategies import exact_params, shield_inputs
 
 P = ShieldParams()
@@ -274,10 +275,7 @@ def test_no_usable_declaration_equals_no_message(declared):
     kw = dict(
         speed=rng.uniform(0, 35, n),
         proposed=rng.integers(0, 3, n),
-        leader_gap=rng.uniform(15, 120, n),
-        leader_speed=rng.uniform(0, 35, n),
-        left_leader_gap=rng.uniform(15, 120, n),
-        left_leader_speed=rng.uniform(0, 35, n),
+        **random_neighbours(rng, n, gap=(15, 120), speed=(0, 35), roles=("leader", "left_leader")),
         desired_accel=rng.uniform(-3, 3, n),
     )
     base = map_actions(make_input(**kw), REALISTIC)
