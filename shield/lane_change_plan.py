@@ -129,11 +129,6 @@ class PlanConfig:
             "weight_jerk",
             "backoff",
             "speed_backoff",
-        ):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise ValueError(f"PlanConfig.{name} must be finite and >= 0, got {value!r}")
-        for name in (
             "adaptation_horizon",
             "adaptation_step",
             "adaptation_weight",
