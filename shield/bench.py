@@ -17,7 +17,7 @@ Run ``python -m cavshield.shield.bench [--json PATH] [--batch 10000] [--repeats 
   (:class:`cavshield.shield.mpc_reference.CvxpyLaneChangeQP`, Clarabel, DPP re-solve), median and p99 per repeat, the
   medians over repeats, and the cvxpy / OSQP ratio of each (both at their default tolerances).
 
-* the lane-change planner of rule 1' (:class:`cavshield.shield.lane_change_plan.LaneChangePlanner`, OSQP) per
+* the lane-change planner of rule 1' (:class:`cavshield.shield.lane_change_planner.LaneChangePlanner`, OSQP) per
   decision on proposals that rule 1 refuses (the only ones Φ sends to it; a random half of the target-lane
   followers are shielded CAVs: rule 2'), median and p99, beside the fixed rule's cost on the same cases (rules
   1 and 2 as Φ evaluates them, scalar numpy), with the planner / fixed-rule ratios of the medians and p99s
@@ -44,8 +44,9 @@ from cavshield.shield.actions import Behaviour
 from cavshield.shield.compiled import default_backend
 from cavshield.shield.files import write_json_atomic
 from cavshield.shield.lane_change import follower_rule_holds, is_safe_cut_in, lane_change_leader_safe
-from cavshield.shield.mapping import NUM_ROLES, Constraint, Role, ShieldInput, make_input, map_actions, reason_code
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import NUM_ROLES, Constraint, Role, ShieldInput, make_input, reason_code
 from cavshield.shield.priority import map_scene
 from cavshield.shield.reachability import Box
 
@@ -193,7 +194,8 @@ def _case_input(case: dict) -> ShieldInput:
 
 def plan_figures(params: ShieldParams, seed: int, samples: int = 500, n_cases: int = 64) -> dict:
     """The lane-change planner's cost per decision beside the fixed rule's (module docstring); seconds → ms."""
-    from cavshield.shield.lane_change_plan import LaneChangePlanner, Neighbours, Plan  # OSQP only here
+    from cavshield.shield.lane_change_plan import Neighbours
+    from cavshield.shield.lane_change_planner import LaneChangePlanner, Plan
 
     planner = LaneChangePlanner(params)
     cases = refused_cases(params, np.random.default_rng(seed + 11), n_cases)
@@ -503,13 +505,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--phi-only", action="store_true", help="only Φ's throughput (skip the MPC and the QP)")
     parser.add_argument("--plans-only", action="store_true", help="only the lane-change planner vs the fixed rule")
     args = parser.parse_args(argv)
-    if args.json:  # a missing folder fails now, not after the measurement
-        from cavshield.shield.files import require_parent_folder
+    from cavshield.shield.files import require_output_folder
 
-        try:
-            require_parent_folder(args.json, "--json")
-        except ValueError as error:
-            parser.error(str(error))
+    require_output_folder(parser, args.json, "--json")  # a missing folder fails now, not after the work
     if args.batch < 30 or args.repeats < 1 or args.qp_repeats < 1:
         raise SystemExit("--batch must be >= 30, --repeats >= 1 and --qp-repeats >= 1")
     if args.plans_only:

@@ -14,9 +14,11 @@ from hypothesis import strategies as st
 
 from cavshield.shield import compiled
 from cavshield.shield.actions import Behaviour
-from cavshield.shield.mapping import Constraint, ShieldDecision, ShieldInput, make_input, map_actions
+from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
+from cavshield.shield.phi_types import Constraint, ShieldDecision, ShieldInput, make_input
 from cavshield.shield.reachability import Box
+from tests.shield.random_inputs import random_neighbours
 from tests.strategies import shield_inputs, shield_params
 
 pytestmark = pytest.mark.skipif(not compiled.numba_enabled(), reason="numba not installed or disabled")
@@ -161,16 +163,7 @@ def test_every_rejection_reason_is_covered():
         lane=rng.integers(0, 3, shape),
         running=np.where(rng.random(shape) < 0.15, rng.integers(1, 3, shape), 0),
         desired_accel=rng.uniform(-8, 4, shape),
-        leader_gap=rng.uniform(0, 150, shape),
-        leader_speed=rng.uniform(0, 40, shape),
-        left_leader_gap=rng.uniform(0, 150, shape),
-        left_leader_speed=rng.uniform(0, 40, shape),
-        right_leader_gap=rng.uniform(0, 150, shape),
-        right_leader_speed=rng.uniform(0, 40, shape),
-        left_follower_gap=rng.uniform(0, 150, shape),
-        left_follower_speed=rng.uniform(0, 40, shape),
-        right_follower_gap=rng.uniform(0, 150, shape),
-        right_follower_speed=rng.uniform(0, 40, shape),
+        **random_neighbours(rng, shape, gap=(0, 150), speed=(0, 40)),
     )
     speed = np.where(rng.random(shape) < 0.01, np.nan, base.speed)
     inputs = dataclasses.replace(base, speed=speed)
@@ -229,7 +222,8 @@ def test_disable_variable_selects_the_reference_and_never_loads_numba():
     code = """
 import sys
 from cavshield.shield import compiled
-from cavshield.shield.mapping import make_input, map_actions
+from cavshield.shield.mapping import map_actions
+from cavshield.shield.phi_types import make_input
 from cavshield.shield.params import ShieldParams
 before = "numba" in sys.modules
 map_actions(make_input(20.0, 1, leader_gap=60.0, leader_speed=20.0), ShieldParams())
