@@ -8,7 +8,7 @@
    feature ``presence``), no rendering; episodes that end are reset outside the timed window;
 2. our core step (IDM + MOBIL + CAV car following through the ``Unshielded`` hook + collisions) at
    batch 1, 256 and 1024, 30 vehicles, 3 lanes;
-3. our full model: core + sensors + V2V (``cavshield.env.agents.batched.SensingAndV2V``, env-comm's layer, when installed)
+3. our full model: core + sensors + V2V (``cavshield.env.agents.sensing_v2v.SensingAndV2V``, env-comm's layer, when installed)
    at batch 256, sensing and broadcasting every control step (the target's configuration) and, for
    information, once per decision (``V2VConfig.period_steps = 10``); and the full model with the
    shield (``cavshield.env.safety.proven_shield.ShieldedHook`` + ground-truth audit) when installed;
@@ -143,7 +143,8 @@ def _full_model_loop(
     parts = ["IDM", "MOBIL", "CAV car following", "collisions"]
     hook, audit = Unshielded(), None
     if shielded:
-        from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+        from cavshield.env.safety.audit import audit_executed_actions
+        from cavshield.env.safety.proven_shield import ShieldedHook
         from cavshield.shield.params import ShieldParams
 
         params = ShieldParams()
@@ -152,8 +153,8 @@ def _full_model_loop(
         parts.append("shield + audit")
     layer = None
     if with_layer:
-        from cavshield.env.agents.batched import SensingAndV2V
-        from cavshield.env.sensing.observation import ObservationConfig
+        from cavshield.env.agents.sensing_v2v import SensingAndV2V
+        from cavshield.env.sensing.observation_layout import ObservationConfig
 
         layer = SensingAndV2V(
             ObservationConfig(), batch, freeway.n_cav, sim.n_lanes, sim.lane_change_duration, sim.lane_width
@@ -226,13 +227,15 @@ def shield_breakdown(batch: int, repeats: int, seed: int = 0) -> dict:
     """Median milliseconds of each part of the shielded step at ``batch`` x 30, per backend (numpy, numba).
 
     Parts, all on the same freeway state and its neighbour table, as the hook runs them (over the leading CAV
-    slots, :func:`cavshield.env.safety.proven_shield.cav_slots`): ``glue`` (:func:`build_inputs`: role table,
+    slots, :func:`cavshield.env.safety.shield_inputs.cav_slots`): ``glue`` (:func:`build_inputs`: role table,
     boxes), ``phi`` (:func:`cavshield.shield.priority.map_scene` on those inputs), ``hook`` (the whole
     :class:`ShieldedHook` call), ``audit`` (:func:`audit_executed_actions` of the hook's output). Proposals are
     KL, as in the full-model loop, so the lane-change MPC (about 1 ms per verified change) is not in the table.
     """
     from cavshield.env.safety import kernels
-    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, build_inputs, cav_slots
+    from cavshield.env.safety.audit import audit_executed_actions
+    from cavshield.env.safety.proven_shield import ShieldedHook
+    from cavshield.env.safety.shield_inputs import build_inputs, cav_slots
     from cavshield.shield import compiled
     from cavshield.shield.params import ShieldParams
     from cavshield.shield.priority import map_scene

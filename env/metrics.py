@@ -308,7 +308,7 @@ def step_metrics(
     Args:
         state_after: the state returned by ``step``.
         info: its ``StepInfo``.
-        unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.safety.proven_shield.audit_executed_actions(...).unsafe``),
+        unsafe: optional bool ``(B, N)`` audit flags (``cavshield.env.safety.audit.audit_executed_actions(...).unsafe``),
             or the whole ``Audit`` (then its ``outside_invariant`` is counted too).
         comfort_threshold: Θ [m/s^2]; reward_weight: w [s/m]; dt: the step's control period [s] (``SimConfig.dt``).
     """

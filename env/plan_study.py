@@ -60,7 +60,8 @@ MODES = {"rule 1": (False, False), "plans": (True, False), "plans + adapt": (Tru
 def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int, adapt: bool = False) -> dict[str, Any]:
     """One run (``plans``: the planner on; ``adapt``: with its speed adaptation); the counts of the module docstring."""
     from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+    from cavshield.env.safety.audit import audit_executed_actions
+    from cavshield.env.safety.proven_shield import ShieldedHook
     from cavshield.env.scenarios.registry import initial_state, make_config
     from cavshield.env.simulator import step
     from cavshield.shield.actions import Behaviour

@@ -262,7 +262,9 @@ def mobil_proposals(
 def _run_controller(
     config: SweepConfig, controller: str, progress: Callable[[int], None] | None
 ) -> tuple[list[CellResult], TrafficState]:
-    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, declared_leader_brake
+    from cavshield.env.safety.audit import audit_executed_actions
+    from cavshield.env.safety.proven_shield import ShieldedHook
+    from cavshield.env.safety.shield_inputs import declared_leader_brake
 
     sim = config.sim_config(controller)
     hook = ShieldedHook(config.shield, sim_config=sim, mpc=config.mpc)

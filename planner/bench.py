@@ -186,7 +186,7 @@ def train_profile(episodes: int = 6, threads: int = 1) -> dict:
     import tempfile
 
     from cavshield.env.agents import batched
-    from cavshield.env.safety import proven_shield
+    from cavshield.env.safety import audit, proven_shield
     from cavshield.planner import train_maddpg
     from cavshield.planner.buffer import SequenceReplayBuffer
     from cavshield.planner.learner import Learner
@@ -195,7 +195,7 @@ def train_profile(episodes: int = 6, threads: int = 1) -> dict:
     patches = [
         (batched.BatchedEnv, "step", "env step"),
         (proven_shield.ShieldedHook, "__call__", "shield hook"),
-        (proven_shield, "audit_executed_actions", "audit"),
+        (audit, "audit_executed_actions", "audit"),
         (train_maddpg, "select_actions", "acting"),
         (train_maddpg, "policy_features", "acting"),
         (train_maddpg, "prior_proposals", "acting"),

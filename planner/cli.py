@@ -237,11 +237,11 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
     if namespace.json:
         require_parent_folder(namespace.json, "--json")
     if namespace.backend == "highway-env":
-        from cavshield.env.highway_env_adapter import HIGHWAY_POLICIES, evaluate_highway, format_highway
+        from cavshield.env.highway_env_episodes import HIGHWAY_POLICIES, evaluate_highway, format_highway
 
         decider = None
         if namespace.policy not in HIGHWAY_POLICIES:  # speed-gain or a run directory: cavshield's observation
-            from cavshield.env.highway_env_adapter import HIGHWAY_CONFIG
+            from cavshield.env.highway_env_episodes import HIGHWAY_CONFIG
             from cavshield.planner.highway_policies import ObservationDecider
 
             if namespace.policy != "speed-gain" and not Path(namespace.policy).exists():
@@ -327,7 +327,8 @@ def add_arguments(parser: argparse.ArgumentParser, full: bool = False) -> None:
     in one argument group per section of ``Args`` (:func:`field_sections`), and ``--preset``
     (``PRESETS``). ``full``: every flag shows its whole docstring; else only :data:`COMMON_FIELDS` show, with
     their first sentence (the others still parse), and ``--help-all`` prints the full help."""
-    from cavshield.planner.train_maddpg import PRESETS, Args
+    from cavshield.planner.presets import PRESETS
+    from cavshield.planner.train_maddpg import Args
 
     docs = field_docs()
     names = set(docs)
@@ -361,7 +362,8 @@ def add_arguments(parser: argparse.ArgumentParser, full: bool = False) -> None:
 def args_from_namespace(namespace: argparse.Namespace) -> Args:
     """``Args`` from a parsed namespace (unknown attributes such as ``func`` are ignored): the ``--preset``'s
     values for the fields not given on the command line, the flags' values for the others."""
-    from cavshield.planner.train_maddpg import PRESETS, Args
+    from cavshield.planner.presets import PRESETS
+    from cavshield.planner.train_maddpg import Args
 
     names = {f.name for f in dataclasses.fields(Args)} - set(COMPUTED_FIELDS)
     values = {name: getattr(namespace, name) for name in names if hasattr(namespace, name)}

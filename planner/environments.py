@@ -76,7 +76,7 @@ def make_env(args: Any, batch_size: int | None = None, seed: int | None = None, 
     ``batch_size``, ``seed`` and ``shielded`` default to ``args.num_envs``, ``args.seed``, ``args.shielded``."""
     from cavshield.env.agents.batched import BatchedEnv
     from cavshield.env.scenarios.freeway import FreewayConfig
-    from cavshield.env.sensing.observation import ObservationConfig
+    from cavshield.env.sensing.observation_layout import ObservationConfig
     from cavshield.env.simulator import SimConfig
     from cavshield.env.vehicles.cooperative import CooperativeParams
 
@@ -131,7 +131,7 @@ def check_task(args: Any, env) -> None:
     """Refuse an environment the run cannot train on: one without CAVs, or one whose observation is not the
     freeway layout (``cavshield.env.sensing.observation``, F features) that ``incentive_features``,
     ``policy_prior`` and ``explore_guide`` decode."""
-    from cavshield.env.sensing.observation import OBS_SIZE
+    from cavshield.env.sensing.observation_layout import OBS_SIZE
 
     if int(env.n_agents) == 0:
         raise ValueError(

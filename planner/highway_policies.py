@@ -6,7 +6,7 @@ features it was trained with). At every decision, :class:`ObservationDecider` co
 adapter's :class:`cavshield.env.highway_env_adapter.Snapshot` (the controlled vehicle in slot 0, the only
 CAV; positions along the lane, speeds along the lane, lanes and running changes), builds the 215-feature
 observation of that vehicle with the simulator's own sensing layer
-(:class:`cavshield.env.agents.batched.SensingAndV2V`: sensor range, noise, the decoded slots; no V2V, as
+(:class:`cavshield.env.agents.sensing_v2v.SensingAndV2V`: sensor range, noise, the decoded slots; no V2V, as
 there is no other CAV) and maps the policy's behaviour to a highway-env meta-action: CL → LANE_LEFT,
 CR → LANE_RIGHT, KL → FASTER (the shield does the following, as for ``idm-mobil``).
 
@@ -45,9 +45,9 @@ class ObservationDecider:
 
     def observe(self, env: Any, params: Any) -> Any:
         """cavshield's observation ``AgentObs`` (B = 1, C = 1) of highway-env's controlled vehicle."""
-        from cavshield.env.agents.batched import SensingAndV2V
+        from cavshield.env.agents.sensing_v2v import SensingAndV2V
         from cavshield.env.highway_env_adapter import traffic_state
-        from cavshield.env.sensing.observation import ObservationConfig
+        from cavshield.env.sensing.observation_layout import ObservationConfig
 
         base = env.unwrapped
         snap, _ = traffic_state(base.road, base.controlled_vehicles[:1], params)
@@ -74,6 +74,6 @@ class ObservationDecider:
         prev = np.full((1, 1), self._previous, dtype=np.int64)
         behaviour = int(np.asarray(self._planner.act(None, obs, start, prev)).reshape(-1)[0])
         self._previous = behaviour
-        from cavshield.env.highway_env_adapter import META_ACTION
+        from cavshield.env.highway_env_episodes import META_ACTION
 
         return META_ACTION[behaviour]

@@ -6,7 +6,7 @@ deceleration the target lane's follower would need behind the ego. A recurrent n
 compute these from the raw observation, but from the few thousand gradient steps a run affords here it
 learns them poorly (a critic's lane-change advantages came out ~40 times smaller than counterfactual
 roll-outs measure). These features give both networks the quantities directly. They are a deterministic
-function of the observation vector itself, read through ``cavshield.env.sensing.observation.ObservationLayout.decode``
+function of the observation vector itself, read through ``cavshield.env.sensing.observation_layout.ObservationLayout.decode``
 (own speed and desired speed, and the own-sensor slots ahead/behind in the own/left/right lane), so the policy stays decentralised and uses
 exactly what its own sensors report, noise included — not the ground truth the rule baselines read.
 
@@ -39,8 +39,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.sensing.observation import OBS_SIZE, DecodedObservation, ObservationConfig, ObservationLayout
-from cavshield.env.sensing.sensors import Slot
+from cavshield.env.sensing.detections import Slot
+from cavshield.env.sensing.observation_layout import OBS_SIZE, DecodedObservation, ObservationConfig, ObservationLayout
 from cavshield.env.state import VEHICLE_LENGTH
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration, not_zero
 
@@ -50,7 +50,7 @@ INCENTIVE_SIZE = 8
 
 def sensed_neighbour(obs: DecodedObservation, slot: int):
     """``(present, bumper gap [m], speed [m/s])`` of the vehicle in own-sensor ``slot``
-    (``cavshield.env.sensing.sensors.Slot``) of decoded observations (float64, shape ``(...)``); the gap is
+    (``cavshield.env.sensing.detections.Slot``) of decoded observations (float64, shape ``(...)``); the gap is
     ``+inf`` where nothing is sensed, the speed is own speed plus the sensed relative speed."""
     present = obs.sensor_present[..., slot]
     gap = np.where(present, obs.sensor_gap[..., slot], np.inf)

@@ -30,7 +30,7 @@ def prior_proposals(args: Any, features: np.ndarray) -> np.ndarray:
     observation first; with ``time_feature`` the remaining episode fraction last, from which ``speed-gain``
     reads the time left τ = (T - t) Δt). ``args``: an ``Args`` or :func:`saved_prior_args`, with ``policy_prior``,
     ``prior_threshold`` Δa_th [m/s²], ``prior_gain_threshold`` θ [m], ``steps`` T and ``decision_period`` Δt [s]."""
-    from cavshield.env.sensing.observation import OBS_SIZE
+    from cavshield.env.sensing.observation_layout import OBS_SIZE
 
     observation = features[..., :OBS_SIZE]  # the rules decode the observation alone (ObservationLayout)
     if args.policy_prior == "speed-gain":

@@ -32,7 +32,7 @@ sensed closing speed), clipped to [v, v + ``speed_cap``]; a follower closer than
 least ``speed_cap``. Safety (as MOBIL's b_safe): neither the CAV behind the new leader nor the new
 follower behind the CAV may need to brake harder than ``max_braking`` (IDM accelerations; Φ still checks
 every change). Everything comes from the own sensor slots (read with
-``cavshield.env.sensing.observation.ObservationLayout.decode``), noise and range included, so this is a rule a CAV runs without ground truth; the sensor range (100 m) covers L.
+``cavshield.env.sensing.observation_layout.ObservationLayout.decode``), noise and range included, so this is a rule a CAV runs without ground truth; the sensor range (100 m) covers L.
 
 On validation scenarios (seed 777, 256 episodes) the same rule on the ground truth with the true desired
 speeds is +0.0245 m/s faster than IDM + MOBIL at +0.0005 of gap acceptance's comfort; from the own
@@ -43,8 +43,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavshield.env.sensing.observation import OBS_SIZE, DecodedObservation, ObservationConfig, ObservationLayout
-from cavshield.env.sensing.sensors import Slot
+from cavshield.env.sensing.detections import Slot
+from cavshield.env.sensing.observation_layout import OBS_SIZE, DecodedObservation, ObservationConfig, ObservationLayout
 from cavshield.env.state import VEHICLE_LENGTH
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
 from cavshield.planner.incentive_features import sensed_neighbour

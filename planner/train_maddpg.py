@@ -3,7 +3,8 @@
 Read top to bottom (CleanRL style): ``Args``, then ``main(args)``. The parts have modules of their own, as
 in Stable-Baselines3: ``learner`` (the gradient step), ``losses`` (its terms), ``prior`` (the policy prior),
 ``exploration`` (ε-greedy acting), ``rewards`` (per-CAV reward), ``selection`` (validation, model
-selection), ``environments``, ``checkpoint`` and ``logger`` (the run's files), all in ``cavshield.planner``.
+selection), ``environments``, ``checkpoint`` and ``logger`` (the run's files), ``args_checks`` (the checks of
+``Args``) and ``presets`` (``--preset``), all in ``cavshield.planner``.
 
 Algorithm 1 made practical:
 - ``E`` environments (``cavshield.env.agents.batched.BatchedEnv``) are stepped as one batch; one step is one
@@ -38,9 +39,9 @@ from typing import Any
 
 import numpy as np
 
+from cavshield.planner.args_checks import check_args
 from cavshield.planner.checkpoint import CHECKPOINT_FILE, load_training_state, save_checkpoint
 from cavshield.planner.environments import (
-    CAV_CONTROLLERS,
     SHIELD_CONFIG_FILE,
     check_task,
     episode_seed,
@@ -61,16 +62,16 @@ from cavshield.planner.logger import (
     truncate_episodes_csv,
     truncate_scalars,
 )
-from cavshield.planner.prior import POLICY_PRIORS, prior_logit_bias, prior_proposals
+from cavshield.planner.prior import prior_logit_bias, prior_proposals
 from cavshield.planner.rewards import agent_rewards
-from cavshield.planner.selection import SELECTIONS, required_comfort, save_best_policy, validate
+from cavshield.planner.selection import required_comfort, save_best_policy, validate
 from cavshield.planner.speed_gain import DEFAULT_THRESHOLD as DEFAULT_GAIN_THRESHOLD
 
 
 @dataclasses.dataclass
 @dataclasses.dataclass
 class Args:
-    """Training configuration. The defaults are the configuration that trained best here; ``PAPER_TABLE``
+    """Training configuration. The defaults are the configuration that trained best here; ``cavshield.planner.presets.PAPER_TABLE``
     (``cavshield train --preset paper``) holds the paper's Table "Safe Actor-Critic Hyperparameters" and
     Algorithm 1 where they differ (README "Defaults": each departure and its measured effect)."""
 
@@ -314,85 +315,10 @@ class Args:
     that a checkpoint's ``args`` hold plain values only)."""
 
     def __post_init__(self) -> None:
-        """Check every field; a bad value raises ``ValueError`` naming it (``Args.<field>``)."""
-        from cavshield.planner.baselines import BASELINES
-
-        choices = {
-            "algo": ALGORITHMS,
-            "cav_controller": CAV_CONTROLLERS,
-            "actor_update": ("gumbel", "expected", "greedy"),
-            "critic_head": ("concat", "per-action"),
-            "target_action": ("policy", "stored"),
-            "critic_action": ("proposed", "executed"),
-            "policy_prior": POLICY_PRIORS,
-            "selection": SELECTIONS,
-            "selection_reference": tuple(sorted(BASELINES)),
-        }
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"Args.{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        if self.v2v not in (None, "on", "off"):
-            raise ValueError(f"Args.v2v must be 'on', 'off' or None, got {self.v2v!r}")
-        positive_ints = ("episodes", "steps", "num_envs", "buffer_size", "hidden_size", "batch_size", "n_step")
-        positive_ints += ("target_update_frequency", "sequence_length", "train_frequency", "updates_per_train")
-        positive_ints += ("checkpoint_every", "n_vehicles", "n_lanes", "torch_threads", "eval_episodes")
-        for name in positive_ints + ("eval_every", "eval_seed", "learning_starts"):
-            value, least = getattr(self, name), 1 if name in positive_ints else 0
-            if isinstance(value, bool) or not isinstance(value, int) or value < least:
-                raise ValueError(f"Args.{name} must be an int >= {least}, got {value!r}")
-        # real-valued fields: (name, lowest, highest, lowest allowed, highest allowed)
-        intervals = [
-            ("cav_ratio", 0.0, 1.0, True, True),
-            ("density", 0.0, math.inf, False, False),
-            ("decision_period", 0.0, math.inf, False, False),
-            ("collision_penalty", 0.0, math.inf, True, False),
-            ("reward_mix", 0.0, 1.0, True, True),
-            ("reward_politeness", 0.0, math.inf, True, False),
-            ("politeness_range", 0.0, math.inf, True, False),
-            ("learning_rate", 0.0, math.inf, False, False),
-            ("gamma", 0.0, 1.0, False, False),
-            ("tau", 0.0, 1.0, False, True),
-            ("actor_entropy", 0.0, math.inf, True, False),
-            ("prior_threshold", 0.0, math.inf, True, False),
-            ("prior_gain_threshold", 0.0, math.inf, True, False),
-            ("prior_bonus", 0.0, math.inf, True, False),
-            ("change_margin", 0.0, math.inf, True, False),
-            ("prior_warmup", 0.0, 1.0, True, True),
-            ("explore_guide", 0.0, 1.0, True, True),
-            ("exploration_fraction", 0.0, 1.0, False, True),
-            ("selection_weight", 0.0, math.inf, True, False),
-            ("selection_margin", -math.inf, math.inf, False, False),
-        ]
-        for name, low, high, low_in, high_in in intervals:
-            value = getattr(self, name)
-            number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
-            if not (
-                number and (low <= value if low_in else low < value) and (value <= high if high_in else value < high)
-            ):
-                span = f"{'[' if low_in else '('}{low}, {high}{']' if high_in else ')'}"
-                raise ValueError(f"Args.{name} must be a finite number in {span}, got {value!r}")
-        if not 0 <= self.end_e <= self.start_e <= 1:
-            raise ValueError(
-                f"Args.end_e and Args.start_e need 0 <= end_e <= start_e <= 1, got {self.end_e}, {self.start_e}"
-            )
-        if not 0 <= self.burn_in < self.sequence_length - 1:
-            raise ValueError(f"Args.burn_in must be in [0, Args.sequence_length - 1), got {self.burn_in}")
-        if self.policy_prior == "speed-gain" and not self.time_feature:
-            raise ValueError(
-                "Args.policy_prior='speed-gain' needs Args.time_feature (the rule weighs a lane change by the "
-                "time left in the episode)"
-            )
-        if self.policy_prior != "none" and self.actor_update != "greedy":
-            raise ValueError(
-                f"Args.policy_prior={self.policy_prior!r} needs Args.actor_update='greedy', got {self.actor_update!r}"
-            )
+        """Check every field (:func:`cavshield.planner.args_checks.check_args`), then default ``out``."""
+        check_args(self)
         if self.out is None:
             self.out = f"runs/{self.algo}-seed{self.seed}"
-        if self.buffer_size < self.num_envs * self.sequence_length:
-            raise ValueError(
-                f"Args.buffer_size must hold at least one window per environment "
-                f"({self.num_envs * self.sequence_length}), got {self.buffer_size}"
-            )
 
     @property
     def total_steps(self) -> int:
@@ -403,37 +329,6 @@ class Args:
     def shielded(self) -> bool:
         """Whether Φ filters every executed action."""
         return self.algo == "safe-ac"
-
-
-#: Algorithms ``--algo`` accepts.
-ALGORITHMS = ("safe-ac", "maddpg")
-
-#: The paper's Table "Safe Actor-Critic Hyperparameters" and Algorithm 1 as written: the fields where ``Args``'
-#: defaults depart from them (README "Defaults" says why and by how much each departure trains better).
-PAPER_TABLE = {
-    "learning_rate": 0.01,
-    "hidden_size": 128,
-    "actor_update": "gumbel",
-    "critic_head": "concat",
-    "critic_action": "proposed",
-    "target_action": "policy",
-    "n_step": 1,
-    "reward_weight": None,
-    "reward_mix": 0.0,
-    "reward_politeness": 0.0,
-    "reward_centering": False,
-    "incentive_features": False,
-    "time_feature": False,
-    "explore_guide": 0.0,
-    "policy_prior": "none",
-    "change_margin": 0.0,
-    "prior_warmup": 0.0,
-    "updates_per_train": 1,
-    "eval_every": 0,
-}
-
-#: ``cavshield train --preset NAME``: field values applied before the explicit flags.
-PRESETS = {"default": {}, "paper": PAPER_TABLE}
 
 
 def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:

@@ -99,7 +99,7 @@ class TrainCell:
 
     kind: ClassVar[str] = "train"
     algo: str
-    """``safe-ac`` or ``maddpg`` (``cavshield.planner.train_maddpg.ALGORITHMS``)."""
+    """``safe-ac`` or ``maddpg`` (``cavshield.planner.args_checks.ALGORITHMS``)."""
     density: float  # [vehicles / 10 m]
     """Traffic density ρ."""
     seed: int

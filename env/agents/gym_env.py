@@ -34,7 +34,7 @@ from gymnasium import spaces
 
 from cavshield.env.agents.batched import BatchedEnv
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.sensing.observation import OBS_BOUND
+from cavshield.env.sensing.observation_layout import OBS_BOUND
 from cavshield.env.vehicles.idm import IDMParams
 from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour

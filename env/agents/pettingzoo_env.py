@@ -41,7 +41,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from cavshield.env.agents.batched import BatchedEnv
-from cavshield.env.sensing.observation import OBS_BOUND
+from cavshield.env.sensing.observation_layout import OBS_BOUND
 from cavshield.shield.actions import NUM_PROPOSABLE, Behaviour
 
 ENV_NAME = "cavshield_highway_v0"

@@ -1,10 +1,10 @@
 """Compiled (numba) twins of the shield hook's glue and of the ground-truth audit (:mod:`cavshield.env.safety.proven_shield`).
 
-* :func:`role_table_compiled` -- :func:`cavshield.env.safety.proven_shield.role_table`: each role's gap, speed and
+* :func:`role_table_compiled` -- :func:`cavshield.env.safety.shield_inputs.role_table`: each role's gap, speed and
   slot index read straight from the neighbour table into three ``(B, N, 5)`` arrays, one pass, no temporaries.
-* :func:`shield_inputs_compiled` -- :func:`cavshield.env.safety.proven_shield.build_inputs` without noise and
+* :func:`shield_inputs_compiled` -- :func:`cavshield.env.safety.shield_inputs.build_inputs` without noise and
   message age: role table, boxes, shielded followers, running code and proposals in one pass (equal values).
-* :func:`audit_compiled` -- the arithmetic of :func:`cavshield.env.safety.proven_shield.audit_executed_actions`
+* :func:`audit_compiled` -- the arithmetic of :func:`cavshield.env.safety.audit.audit_executed_actions`
   (invariant, re-check of the executed acceleration, normal range, rules 1 / 2, missing lane), per vehicle
   slot, through the shield's own scalar formulas (:mod:`cavshield.shield.phi_kernel`, compiled by
   :func:`cavshield.shield.compiled.phi_kernels`). The RSS responsibility refinement stays on numpy.
@@ -65,19 +65,26 @@ _role_table_nb = compile_kernel(_role_table_kernel)
 DEFAULT_BACKEND = backend_of(_role_table_nb)
 
 
+def _neighbour_arrays(state, neighbours) -> tuple[np.ndarray, ...]:
+    """``(leader_gap, leader_index, follower_gap, follower_index, speed)`` as contiguous kernel arguments."""
+    return (
+        np.ascontiguousarray(neighbours.leader_gap, dtype=np.float64),
+        np.ascontiguousarray(neighbours.leader_index, dtype=np.int64),
+        np.ascontiguousarray(neighbours.follower_gap, dtype=np.float64),
+        np.ascontiguousarray(neighbours.follower_index, dtype=np.int64),
+        np.ascontiguousarray(state.speed, dtype=np.float64),
+    )
+
+
 def role_table_compiled(state, neighbours, slots: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`cavshield.env.safety.proven_shield.role_table` on the compiled kernel (same arrays, same values);
+    """:func:`cavshield.env.safety.shield_inputs.role_table` on the compiled kernel (same arrays, same values);
     ``slots``: only the first ``slots`` vehicle slots (arrays ``(B, slots, 5)``), None: all."""
     batch, n = state.shape
     shape = (batch, n if slots is None else slots, 5)
     gap, speed, index = np.empty(shape), np.empty(shape), np.empty(shape, dtype=np.int64)
     _role_table_nb(
         np.ascontiguousarray(state.lane, dtype=np.int64),
-        np.ascontiguousarray(neighbours.leader_gap, dtype=np.float64),
-        np.ascontiguousarray(neighbours.leader_index, dtype=np.int64),
-        np.ascontiguousarray(neighbours.follower_gap, dtype=np.float64),
-        np.ascontiguousarray(neighbours.follower_index, dtype=np.int64),
-        np.ascontiguousarray(state.speed, dtype=np.float64),
+        *_neighbour_arrays(state, neighbours),
         gap,
         speed,
         index,
@@ -125,7 +132,7 @@ def _shield_inputs_nb():
 
 def shield_inputs_compiled(state, neighbours, proposed, slots, bounds, want_shielded):
     """``(gap_lo, gap_hi, v_lo, v_hi, shielded or None, running, proposed)`` of the first ``slots`` slots: what
-    :func:`cavshield.env.safety.proven_shield.build_inputs` computes without noise and message age (equal values)."""
+    :func:`cavshield.env.safety.shield_inputs.build_inputs` computes without noise and message age (equal values)."""
     batch = state.shape[0]
     roles = (batch, slots, 5)
     gap_lo, gap_hi, v_lo, v_hi = np.empty(roles), np.empty(roles), np.empty(roles), np.empty(roles)
@@ -137,11 +144,7 @@ def shield_inputs_compiled(state, neighbours, proposed, slots, bounds, want_shie
     _shield_inputs_nb()(
         np.ascontiguousarray(state.lane, dtype=np.int64),
         np.ascontiguousarray(state.target_lane, dtype=np.int64),
-        np.ascontiguousarray(neighbours.leader_gap, dtype=np.float64),
-        np.ascontiguousarray(neighbours.leader_index, dtype=np.int64),
-        np.ascontiguousarray(neighbours.follower_gap, dtype=np.float64),
-        np.ascontiguousarray(neighbours.follower_index, dtype=np.int64),
-        np.ascontiguousarray(state.speed, dtype=np.float64),
+        *_neighbour_arrays(state, neighbours),
         shields,
         np.ascontiguousarray(proposed, dtype=np.int64),
         float(bounds.own_position_error),
@@ -250,7 +253,7 @@ def _audit_nb():
 
 
 def audit_compiled(state, neighbours, behaviour, accel, params, brake_leader, gap, speed, index, tolerance):
-    """``(unsafe, outside_invariant, cut_in)`` of :func:`cavshield.env.safety.proven_shield.audit_executed_actions`
+    """``(unsafe, outside_invariant, cut_in)`` of :func:`cavshield.env.safety.audit.audit_executed_actions`
     without the responsibility refinement, on the compiled kernel; ``(gap, speed, index)`` is the role table of
     the first ``gap.shape[1]`` slots (the CAV slots: every flag of a slot after them is False)."""
     shape = state.shape

@@ -65,252 +65,32 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-import struct
 import time
 from typing import Any
 
 import numpy as np
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives import serialization
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from cavshield.env.sensing.sensors import N_SLOTS, SensorConfig, ahead_candidates
+from cavshield.env.sensing.attacks import Attacker, AttackKind
+from cavshield.env.sensing.certificates import (
+    RECORD,
+    STATE_INDEX,
+    Certificate,
+    CertificateAuthority,
+    decode_message,
+    encode_messages,
+    sign_message,
+    vehicle_id,
+    verify_signature,
+)
+from cavshield.env.sensing.detections import N_SLOTS
+from cavshield.env.sensing.plausibility import PlausibilityBounds, plausible
+from cavshield.env.sensing.sensors import SensorConfig, ahead_candidates
 from cavshield.env.sensing.v2v import MESSAGE_FIELDS, N_SENDERS, VISION_FIELDS
 from cavshield.shield.params import ShieldParams
-from cavshield.shield.reachability import braking_travel
 
-#: Domain-separation prefix of every signed V2V record (a signature can never be reused out of context).
-DOMAIN = b"cavshield-v2v-message-v1"
-#: Domain-separation prefix of the CA's certificate signatures.
-CERT_DOMAIN = b"cavshield-v2v-certificate-v1"
-#: Canonical byte layout of one message (little-endian; ``state`` in MESSAGE_FIELDS order, ``vision`` in
-#: VISION_FIELDS order per detection slot, booleans and lanes as float64).
-RECORD = np.dtype(
-    [
-        ("sender", "<i8"),
-        ("seq", "<i8"),
-        ("timestamp", "<f8"),
-        ("state", "<f8", (len(MESSAGE_FIELDS),)),
-        ("vision", "<f8", (N_SLOTS, len(VISION_FIELDS))),
-    ]
-)
-#: Float tolerance of the plausibility comparisons of positions. [m]
-POSITION_TOLERANCE = 1e-3
-#: Float tolerance of the plausibility comparisons of speeds. [m/s]
-SPEED_TOLERANCE = 1e-6
 #: Float tolerance of the timestamp comparisons (timestamps are multiples of the V2V step). [s]
 TIME_TOLERANCE = 1e-9
-#: Last validity step of the certificates the CA issues by default (no expiry within a simulation). [V2V steps]
-NO_EXPIRY = 2**62
-
-_STATE = {name: k for k, name in enumerate(MESSAGE_FIELDS)}
-
-
-def vehicle_id(batch_row: Any, slot: Any, n_vehicles: int) -> Any:
-    """The vehicle id ``b * N + j`` of slot ``j`` of episode ``b`` (ids unique within a batch)."""
-    return np.asarray(batch_row, dtype=np.int64) * int(n_vehicles) + np.asarray(slot, dtype=np.int64)
-
-
-def _raw_public(key: Ed25519PublicKey) -> bytes:
-    return key.public_bytes(encoding=serialization.Encoding.Raw, format=serialization.PublicFormat.Raw)
-
-
-@dataclasses.dataclass(frozen=True)
-class Certificate:
-    """A vehicle's certificate: the CA's signature over ``(vehicle_id, public_key, not_before, not_after)``.
-
-    Fields:
-        vehicle_id: the id the key is bound to (:func:`vehicle_id`).
-        public_key: raw Ed25519 public key (32 bytes).
-        not_before, not_after: validity, inclusive. [V2V steps]
-        signature: the issuer's Ed25519 signature over :meth:`to_be_signed` (64 bytes).
-    """
-
-    vehicle_id: int
-    public_key: bytes
-    not_before: int
-    not_after: int
-    signature: bytes
-
-    def to_be_signed(self) -> bytes:
-        """The bytes the issuer signs: domain, id, key, validity."""
-        return CERT_DOMAIN + struct.pack("<q32sqq", self.vehicle_id, self.public_key, self.not_before, self.not_after)
-
-
-class CertificateAuthority:
-    """Simulated CA: seeded Ed25519 keys per vehicle id, certificates signed by the CA key.
-
-    Keys are derived from ``(seed, vehicle_id)`` so that every run with the same seed uses the same keys
-    (reproducible simulation; a real CA draws them from a secure generator). ``issue`` caches: one key per id.
-    """
-
-    def __init__(self, seed: int = 0) -> None:
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"CertificateAuthority.seed must be an int >= 0, got {seed!r}")
-        self.seed = int(seed)
-        self._key = Ed25519PrivateKey.from_private_bytes(np.random.default_rng([self.seed, 2**32]).bytes(32))
-        self.public_key = self._key.public_key()
-        self._issued: dict[int, tuple[Ed25519PrivateKey, Certificate]] = {}
-
-    def issue(self, vehicle: int) -> tuple[Ed25519PrivateKey, Certificate]:
-        """The key pair and certificate of ``vehicle`` (a :func:`vehicle_id`), valid from step 0 on."""
-        vehicle = int(vehicle)
-        if vehicle < 0:
-            raise ValueError(f"CertificateAuthority.issue: vehicle id must be >= 0, got {vehicle}")
-        if vehicle not in self._issued:
-            key = Ed25519PrivateKey.from_private_bytes(np.random.default_rng([self.seed, vehicle]).bytes(32))
-            unsigned = Certificate(vehicle, _raw_public(key.public_key()), 0, NO_EXPIRY, b"")
-            cert = dataclasses.replace(unsigned, signature=self._key.sign(unsigned.to_be_signed()))
-            self._issued[vehicle] = (key, cert)
-        return self._issued[vehicle]
-
-    def verify_certificate(self, cert: Certificate, now: int) -> bool:
-        """The CA signed ``cert`` and ``not_before <= now <= not_after``."""
-        if not cert.not_before <= now <= cert.not_after:
-            return False
-        try:
-            self.public_key.verify(cert.signature, cert.to_be_signed())
-        except InvalidSignature:
-            return False
-        return True
-
-
-def encode_messages(
-    sender: np.ndarray, seq: np.ndarray, timestamp: np.ndarray, state: np.ndarray, vision: np.ndarray
-) -> list[bytes]:
-    """Canonical records (:data:`RECORD`) of ``P`` messages; ``state (P, 8)``, ``vision (P, N_SLOTS, 8)``."""
-    records = np.zeros(len(sender), dtype=RECORD)
-    records["sender"] = sender
-    records["seq"] = seq
-    records["timestamp"] = timestamp
-    records["state"] = state
-    records["vision"] = vision
-    raw = records.tobytes()
-    size = RECORD.itemsize
-    return [raw[k * size : (k + 1) * size] for k in range(len(records))]
-
-
-def decode_message(payload: bytes) -> np.ndarray:
-    """The :data:`RECORD` of one encoded message (raises ``ValueError`` on a wrong length)."""
-    if len(payload) != RECORD.itemsize:
-        raise ValueError(f"decode_message: payload must have {RECORD.itemsize} bytes, got {len(payload)}")
-    return np.frombuffer(payload, dtype=RECORD)[0]
-
-
-def sign_message(key: Ed25519PrivateKey, payload: bytes) -> bytes:
-    """Ed25519 signature (64 bytes) over :data:`DOMAIN` + ``payload``."""
-    return key.sign(DOMAIN + payload)
-
-
-def verify_signature(public_key: bytes, signature: bytes, payload: bytes) -> bool:
-    """The Ed25519 ``signature`` over :data:`DOMAIN` + ``payload`` verifies under the raw ``public_key``."""
-    try:
-        Ed25519PublicKey.from_public_bytes(public_key).verify(signature, DOMAIN + payload)
-    except (InvalidSignature, ValueError):
-        return False
-    return True
-
-
-@dataclasses.dataclass(frozen=True)
-class PlausibilityBounds:
-    """Kinematic bounds of every vehicle for the plausibility checks (module docstring)."""
-
-    accel_max: float = 6.0  # [m/s^2]
-    """a_up: largest acceleration of any vehicle."""
-    brake_max: float = 6.0  # [m/s^2]
-    """a_dn: largest braking of any vehicle."""
-    position_error: float = 0.0  # [m]
-    """Error bound of the own sensor's distances (gap, arc offset)."""
-    speed_error: float = 0.0  # [m/s]
-    """Error bound of the own sensor's (relative) speeds."""
-    sensor_range: float = 100.0  # [m]
-    """Own detection range (centre-to-centre)."""
-    lateral_max: float = 8.0  # [m]
-    """Largest lateral offset of a neighbouring lane's leader (two lane widths: both may be changing lane)."""
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"PlausibilityBounds.{f.name} must be a finite number >= 0, got {value!r}")
-        if self.brake_max <= 0 or self.sensor_range <= 0:
-            raise ValueError("PlausibilityBounds.brake_max and sensor_range must be > 0")
-
-    @classmethod
-    def from_shield(cls, params: ShieldParams, sensors: SensorConfig = SensorConfig()) -> PlausibilityBounds:
-        """Bounds of the shield's model: a_up = max(a_max, a_other_max), a_dn = max(b_ego, b_other)."""
-        return cls(
-            accel_max=max(params.accel_max, params.accel_other_max),
-            brake_max=max(params.brake_ego, params.brake_other),
-            position_error=sensors.distance_error_bound,
-            speed_error=sensors.speed_error_bound,
-            sensor_range=sensors.sensor_range,
-        )
-
-
-def _reach(s: np.ndarray, v: np.ndarray, tau: np.ndarray, bounds: PlausibilityBounds):
-    """Position interval ``[lo, hi]`` [m] and speed interval [m/s] after ``tau`` [s] (module docstring)."""
-    tau = np.maximum(tau, 0.0)
-    v = np.maximum(v, 0.0)
-    lo = s + braking_travel(v, bounds.brake_max, tau)
-    hi = s + v * tau + bounds.accel_max * tau * tau / 2
-    return lo, hi, np.maximum(v - bounds.brake_max * tau, 0.0), v + bounds.accel_max * tau
-
-
-def _signed_wrap(x: np.ndarray, ring: np.ndarray) -> np.ndarray:
-    """``x`` wrapped to ``[-ring/2, ring/2)``. [m]"""
-    return np.mod(x + ring / 2, ring) - ring / 2
-
-
-def plausible(
-    bounds: PlausibilityBounds,
-    receiver_s: np.ndarray,
-    ring: np.ndarray,
-    age: np.ndarray,
-    msg_s: np.ndarray,
-    msg_speed: np.ndarray,
-    msg_accel: np.ndarray,
-    detected: np.ndarray,
-    detected_arc: np.ndarray,
-    detected_speed: np.ndarray,
-    prev_valid: np.ndarray,
-    prev_dt: np.ndarray,
-    prev_s: np.ndarray,
-    prev_speed: np.ndarray,
-) -> np.ndarray:
-    """Plausibility of messages against own sensors and kinematics (module docstring); bool, broadcast shape.
-
-    Args:
-        bounds: :class:`PlausibilityBounds`.
-        receiver_s: receiver's position now [m]; ring: road length [m].
-        age: now - the message's timestamp [s].
-        msg_s, msg_speed, msg_accel: the message's claim [m, m/s, m/s^2].
-        detected: the own sensor detects a vehicle ahead in the slot's lane within range.
-        detected_arc, detected_speed: its arc offset from the receiver (> 0 ahead) [m] and speed [m/s].
-        prev_valid: a message of the same sender was accepted before; prev_dt: time since its
-            timestamp to this one's [s]; prev_s, prev_speed: its claim [m, m/s].
-    """
-    with np.errstate(invalid="ignore", over="ignore"):
-        finite = np.isfinite(msg_s) & np.isfinite(msg_speed) & np.isfinite(msg_accel)
-        ok = finite & (msg_speed >= 0) & (msg_accel >= -bounds.brake_max - SPEED_TOLERANCE)
-        ok &= msg_accel <= bounds.accel_max + SPEED_TOLERANCE
-        s0 = np.where(finite, msg_s, 0.0)
-        v0 = np.where(finite, msg_speed, 0.0)
-        offset = _signed_wrap(s0 - receiver_s, ring)
-        lo, hi, v_lo, v_hi = _reach(offset, v0, age, bounds)
-        pos_tol = bounds.position_error + POSITION_TOLERANCE
-        spd_tol = bounds.speed_error + SPEED_TOLERANCE
-        seen = (detected_arc >= lo - pos_tol) & (detected_arc <= hi + pos_tol)
-        seen &= (detected_speed >= v_lo - spd_tol) & (detected_speed <= v_hi + spd_tol)
-        # Not detected: the claimed vehicle must be able to lie out of range (Euclidean, lateral offset counted).
-        unseen = np.hypot(np.maximum(hi, 0.0), bounds.lateral_max) + pos_tol >= bounds.sensor_range
-        ok &= np.where(detected, seen, unseen)
-        p_lo, p_hi, pv_lo, pv_hi = _reach(np.zeros_like(offset), np.where(prev_valid, prev_speed, 0.0), prev_dt, bounds)
-        moved = _signed_wrap(s0 - np.where(prev_valid, prev_s, 0.0), ring)
-        chain = (moved >= p_lo - POSITION_TOLERANCE) & (moved <= p_hi + POSITION_TOLERANCE)
-        chain &= (v0 >= pv_lo - SPEED_TOLERANCE) & (v0 <= pv_hi + SPEED_TOLERANCE)
-        ok &= ~prev_valid | chain
-    return ok
 
 
 class Rejection(enum.IntEnum):
@@ -321,43 +101,6 @@ class Rejection(enum.IntEnum):
     SIGNATURE = 2
     REPLAY = 3
     IMPLAUSIBLE = 4
-
-
-class AttackKind(enum.IntEnum):
-    """The attacker's packet types (:class:`Attacker`)."""
-
-    FORGED = 0
-    """A "road is clear" report (no detections) under a self-made certificate (not the CA's)."""
-    REPLAYED = 1
-    """An authentic older packet of the slot's sender, re-sent verbatim (a stale commitment)."""
-    REFRESHED = 2
-    """An authentic older packet with its sequence number and timestamp rewritten to look fresh."""
-    SPOOFED = 3
-    """An insider's valid key claiming the slot sender's id (with its own or the victim's certificate)."""
-    SPEED_JUMP = 4
-    """The sender's own (compromised) key, its speed raised beyond ``a_max * age``."""
-    POSITION_SHIFT = 5
-    """The sender's own (compromised) key, its position moved ahead, inconsistent with the own detection."""
-
-
-@dataclasses.dataclass
-class Packets:
-    """Packets put on links at one V2V step; each replaces the genuine packet of its link.
-
-    Fields:
-        link: bool ``(B, C, 3)``, the link carries an attacker's packet.
-        claimed: int64 ``(B, C, 3)``, the vehicle slot the packet claims as sender.
-        kind: int64 ``(B, C, 3)``, :class:`AttackKind` (-1 where no packet).
-        payload, signature, certificate: one per True entry of ``link`` in ``np.nonzero`` order; a
-            payload of ``None`` means the link's packet is lost (a jammer: :attr:`Attacker.deliver`).
-    """
-
-    link: np.ndarray
-    claimed: np.ndarray
-    kind: np.ndarray
-    payload: list[bytes | None]
-    signature: list[bytes]
-    certificate: list[Certificate | None]
 
 
 class AuthenticationLayer:
@@ -620,8 +363,8 @@ class AuthenticationLayer:
             ab, ai, am = np.nonzero(accepted)
             aj = j[ab, ai, am]
             self._last_seq[ab, ai, aj] = seq[ab, ai, am]
-            self._last_s[ab, ai, aj] = content[ab, ai, am, _STATE["s"]]
-            self._last_speed[ab, ai, aj] = content[ab, ai, am, _STATE["speed"]]
+            self._last_s[ab, ai, aj] = content[ab, ai, am, STATE_INDEX["s"]]
+            self._last_speed[ab, ai, aj] = content[ab, ai, am, STATE_INDEX["speed"]]
             self._last_stamp[ab, ai, aj] = stamp[ab, ai, am]
         for k in AttackKind:
             self.counts[f"accepted_{k.name.lower()}"] += int(np.count_nonzero(accepted & attacked & (kind == int(k))))
@@ -661,9 +404,9 @@ class AuthenticationLayer:
             state.s[:, :c, None],
             state.road_length[:, None, None],
             age,
-            content[..., _STATE["s"]],
-            content[..., _STATE["speed"]],
-            content[..., _STATE["accel"]],
+            content[..., STATE_INDEX["s"]],
+            content[..., STATE_INDEX["speed"]],
+            content[..., STATE_INDEX["accel"]],
             detected,
             np.where(detected, arc, 0.0),
             np.where(detected, state.speed[b_idx, lead], 0.0),
@@ -683,7 +426,7 @@ class AuthenticationLayer:
 
     def override_field(self, name: str, value: np.ndarray) -> np.ndarray:
         """``value`` ``(B, C, 3)`` of message field ``name`` with the trusted attacker content where held."""
-        return np.where(self.overridden(), self._ov_state[..., _STATE[name]], value)
+        return np.where(self.overridden(), self._ov_state[..., STATE_INDEX[name]], value)
 
     def apply(self, received: Any) -> Any:
         """:class:`cavshield.env.sensing.v2v.Received` with the trusted attacker content where held."""
@@ -692,7 +435,7 @@ class AuthenticationLayer:
             return received
         fields = {}
         for name in MESSAGE_FIELDS:
-            value = np.where(active, self._ov_state[..., _STATE[name]], getattr(received, name))
+            value = np.where(active, self._ov_state[..., STATE_INDEX[name]], getattr(received, name))
             fields[name] = value.astype(getattr(received, name).dtype)
         shared = {}
         present = active[..., None] & (self._ov_vision[..., 0] > 0.5)
@@ -701,134 +444,6 @@ class AuthenticationLayer:
             new = present if k == 0 else np.where(present, self._ov_vision[..., k], 0).astype(old.dtype)
             shared[name] = np.where(active[..., None], new, old)
         return dataclasses.replace(received, vision=dataclasses.replace(received.vision, **shared), **fields)
-
-
-@dataclasses.dataclass
-class Attacker:
-    """Puts attacker packets (:class:`AttackKind`) on links; seeded and batched over the links.
-
-    At every V2V step, each link ``(b, i, m)`` whose lane has a leader within ``comm_range`` carries an
-    attacker's packet with probability ``rate`` (claiming that leader's id), its kind drawn uniformly from
-    ``kinds``; kinds that need the claimed vehicle's key or old packets (replays, implausible content) fall
-    back to :attr:`AttackKind.FORGED` where the leader is not a CAV or no older packet exists.
-    ``deliver=False`` jams instead: the same links lose their packet (the no-message reference).
-    """
-
-    kinds: tuple[AttackKind, ...] = tuple(AttackKind)
-    """Packet types to use."""
-    rate: float = 0.2
-    """Probability per link and V2V step of an attacker's packet."""
-    seed: int = 0
-    """Seed of the attacker's generator (and of its own Ed25519 key)."""
-    replay_lag: int = 5  # [V2V steps]
-    """Age of the authentic packet a replay re-sends."""
-    speed_jump: float = 8.0  # [m/s]
-    """Added to the claimed speed (SPEED_JUMP)."""
-    position_shift: float = 25.0  # [m]
-    """Added to the claimed position (POSITION_SHIFT)."""
-    forged_accel: float = 2.0  # [m/s^2]
-    """Acceleration a forged / spoofed report claims (a cooperative follower's feed-forward)."""
-    deliver: bool = True
-    """False: jam the chosen links instead (their packets are lost)."""
-
-    def __post_init__(self) -> None:
-        if not self.kinds or any(not isinstance(k, AttackKind) for k in self.kinds):
-            raise ValueError(f"Attacker.kinds must be a non-empty tuple of AttackKind, got {self.kinds!r}")
-        if not 0.0 <= self.rate <= 1.0:
-            raise ValueError(f"Attacker.rate must be in [0, 1], got {self.rate!r}")
-        if isinstance(self.replay_lag, bool) or not isinstance(self.replay_lag, int) or self.replay_lag < 1:
-            raise ValueError(f"Attacker.replay_lag must be an int >= 1, got {self.replay_lag!r}")
-        self._rng = np.random.default_rng([self.seed, 1])
-        self._key = Ed25519PrivateKey.from_private_bytes(np.random.default_rng([self.seed, 2]).bytes(32))
-
-    def _self_signed(self, vehicle: int) -> Certificate:
-        unsigned = Certificate(vehicle, _raw_public(self._key.public_key()), 0, NO_EXPIRY, b"")
-        return dataclasses.replace(unsigned, signature=self._key.sign(unsigned.to_be_signed()))
-
-    def packets(self, layer: AuthenticationLayer, state: Any, neighbours: Any, sender: np.ndarray) -> Packets:
-        """The packets of this V2V step (the draws are the same for the same call sequence and states)."""
-        channel = layer.channel
-        c = channel.n_cav
-        shape = layer._shape
-        leaders, distance = ahead_candidates(state, neighbours, c, channel.road)
-        target = (leaders >= 0) & (distance <= channel.config.comm_range) & (state.is_cav & state.valid)[:, :c, None]
-        draws = self._rng.random(shape)
-        kinds = np.asarray(self.kinds, dtype=np.int64)[self._rng.integers(len(self.kinds), size=shape)]
-        link = target & (draws < self.rate)
-        kind = np.where(link, kinds, -1)
-        tick = channel.tick
-        sent = tick - channel.config.latency_steps
-        old = sent - self.replay_lag
-        start = channel.episode_start
-        payloads: list[bytes | None] = []
-        signatures: list[bytes] = []
-        certificates: list[Certificate | None] = []
-        for b, i, m in zip(*np.nonzero(link)):
-            j = int(leaders[b, i, m])
-            k = int(kind[b, i, m])
-            is_cav = j < c and bool(state.is_cav[b, j])
-            has_old = is_cav and old >= start[b] and old > tick - channel.depth and sent >= start[b]
-            needs_key = k in (
-                AttackKind.SPEED_JUMP,
-                AttackKind.POSITION_SHIFT,
-                AttackKind.REPLAYED,
-                AttackKind.REFRESHED,
-            )
-            if needs_key and not (has_old if k in (AttackKind.REPLAYED, AttackKind.REFRESHED) else is_cav):
-                k = int(AttackKind.FORGED)
-            if k == AttackKind.SPOOFED and c < 2:
-                k = int(AttackKind.FORGED)
-            if sent < start[b]:
-                k = int(AttackKind.FORGED)
-            kind[b, i, m] = k
-            if not self.deliver:
-                payloads.append(None)
-                signatures.append(b"")
-                certificates.append(None)
-                continue
-            victim = int(vehicle_id(b, j, layer.n_vehicles))
-            if k in (AttackKind.REPLAYED, AttackKind.REFRESHED):
-                payload, sig, cert = layer.signed_message(b, j, old)
-                if k == AttackKind.REFRESHED:
-                    record = decode_message(payload).copy()
-                    record["seq"] = sent
-                    record["timestamp"] = sent * layer.step_seconds
-                    payload = record.tobytes()
-            else:
-                fields, vision = layer._content(max(sent, int(start[b])), np.array([b]), np.array([j]))
-                fields = fields[0]
-                if k in (AttackKind.FORGED, AttackKind.SPOOFED):
-                    fields[_STATE["accel"]] = self.forged_accel
-                    vision = np.zeros_like(vision)  # "the road is clear": no detections
-                elif k == AttackKind.SPEED_JUMP:
-                    fields[_STATE["speed"]] += self.speed_jump
-                else:
-                    fields[_STATE["s"]] = np.mod(fields[_STATE["s"]] + self.position_shift, state.road_length[b])
-                payload = encode_messages(
-                    np.array([victim]), np.array([sent]), np.array([sent * layer.step_seconds]), fields[None], vision
-                )[0]
-                if k == AttackKind.FORGED:
-                    cert = self._self_signed(victim)
-                    sig = sign_message(self._key, payload)
-                elif k == AttackKind.SPOOFED:
-                    insider = 0 if j != 0 else 1
-                    key, insider_cert = layer.key_of(b, insider)
-                    sig = sign_message(key, payload)
-                    cert = insider_cert if (b + i + m) % 2 == 0 else layer.key_of(b, j)[1]
-                else:
-                    key, cert = layer.key_of(b, j)
-                    sig = sign_message(key, payload)
-            payloads.append(payload)
-            signatures.append(sig)
-            certificates.append(cert)
-        return Packets(
-            link=link,
-            claimed=np.where(link, leaders, -1),
-            kind=kind,
-            payload=payloads,
-            signature=signatures,
-            certificate=certificates,
-        )
 
 
 def protect(

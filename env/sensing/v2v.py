@@ -29,7 +29,7 @@ Semantics (``docs/design.md`` "Shared information (V2V)"; Han et al., AAAI-23, S
 * **Declared braking bound.** With ``declared_brake`` every message also declares the sender's braking
   bound [m/s^2]: its own shield's ``ShieldParams.brake_ego``, which its Φ never exceeds, emergency stop
   included (Lemma L12 of ``proofs/``). A follower's shield may use it for that one leader in place of
-  b_other while the message is fresh (:func:`cavshield.env.safety.proven_shield.declared_leader_brake`,
+  b_other while the message is fresh (:func:`cavshield.env.safety.shield_inputs.declared_leader_brake`,
   Lemma L11). ``Received.declared_brake`` is NaN where no message is held.
 
 The V2V step is the control step by default (period ε = 0.1 s, i.e. 10 Hz, the DSRC basic-safety-message
@@ -48,16 +48,8 @@ import numpy as np
 
 from cavshield.env.compiled import backend_of, compile_kernel
 from cavshield.env.neighbours import Neighbours
-from cavshield.env.sensing.sensors import (
-    N_SLOTS,
-    Detections,
-    SensorConfig,
-    VisionArrays,
-    ahead_candidates,
-    apply_range,
-    perturb,
-    road_is_planar_loop,
-)
+from cavshield.env.sensing.detections import N_SLOTS, Detections, VisionArrays
+from cavshield.env.sensing.sensors import SensorConfig, ahead_candidates, apply_range, perturb, road_is_planar_loop
 from cavshield.env.state import TrafficState
 
 #: Number of sender slots per receiver: immediate leader in the (own, left, right) lane.
@@ -142,7 +134,7 @@ class FeatureSource(Protocol):
             rng: the env's generator (the only source of randomness).
 
         Returns:
-            :class:`cavshield.env.sensing.sensors.Detections` of the same shape, with honest error bounds.
+            :class:`cavshield.env.sensing.detections.Detections` of the same shape, with honest error bounds.
         """
         ...
 
@@ -163,8 +155,8 @@ class OracleFeatures:
 class SharedVision(VisionArrays):
     """Detections received from the senders; array fields ``(B, C, N_SENDERS, N_SLOTS)``.
 
-    The fields of :class:`cavshield.env.sensing.sensors.VisionArrays` (as in
-    :class:`cavshield.env.sensing.sensors.Detections`) but *relative to the sender* (``distance``, ``alpha``,
+    The fields of :class:`cavshield.env.sensing.detections.VisionArrays` (as in
+    :class:`cavshield.env.sensing.detections.Detections`) but *relative to the sender* (``distance``, ``alpha``,
     ``rotation``, ``rel_speed``, ``gap``, ``arc_offset``) and as sent (``age`` steps ago). ``lane`` is the
     absolute lane index. Zero where ``present`` is False.
     """

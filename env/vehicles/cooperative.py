@@ -55,7 +55,7 @@ the shield applies it) and changes by at most ``jerk_limit`` · dt per
 step against the acceleration applied in the previous step (``state.accel``, clipped into [-b_c, a_c]
 first, so that after an emergency stop the law resumes from its own range). During a lane change the
 follower occupies two lanes; a_follow is taken towards the leader of each and the minimum wins (as
-:func:`cavshield.env.simulator.occupied_lane_idm` does for IDM).
+:func:`cavshield.env.vehicles.occupied_lanes.occupied_lane_idm` does for IDM).
 
 **Stationary obstacles** (a stalled vehicle, the end of a closed lane) are not followed with the gap law,
 whose relative-speed term would brake at b_c from far upstream; the CAV cruises until stopping at

@@ -13,6 +13,7 @@ import highway_env  # noqa: E402, F401
 from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
 from cavshield.env import highway_env_adapter as hw  # noqa: E402
+from cavshield.env import highway_env_episodes as episodes  # noqa: E402
 
 FAST = {"lanes_count": 3, "vehicles_count": 12, "simulation_frequency": 10, "policy_frequency": 1, "duration": 4}
 
@@ -144,7 +145,7 @@ def test_redraw_of_spawns_outside_the_invariant():
 def test_shielded_episodes_have_no_at_fault_crash_and_no_unsafe_action(policy):
     """Two short highway-v0 episodes through the adapter: no crash with the controlled vehicle at fault."""
     for seed in (0, 1):
-        result = hw.run_highway_episode(policy, seed, shielded=True, config={"duration": 8})
+        result = episodes.run_highway_episode(policy, seed, shielded=True, config={"duration": 8})
         assert result["at_fault"] == 0 and result["unsafe"] == 0
         assert result["steps"] == result["decisions"] * 10 or result["crashed"]
 
@@ -152,7 +153,7 @@ def test_shielded_episodes_have_no_at_fault_crash_and_no_unsafe_action(policy):
 def test_bad_input():
     """Unknown policy, a road the adapter does not support, mismatched frequency: ValueError naming them."""
     with pytest.raises(ValueError, match="--policy"):
-        hw.run_highway_episode("mystery", 0, True)
+        episodes.run_highway_episode("mystery", 0, True)
     merge = gymnasium.make("merge-v0")
     merge.reset(seed=0)
     with pytest.raises(ValueError, match="road"):

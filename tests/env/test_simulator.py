@@ -198,8 +198,8 @@ def test_platoon_trajectory_matches_highway_env():
 def test_idm_backends_agree(delta, clamp):
     """Compiled and numpy occupied-lane IDM agree: bit-identical for δ = 4, to 1e-14 relative otherwise (pow)."""
     from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.simulator import DEFAULT_BACKEND, occupied_lane_idm
     from cavshield.env.vehicles.idm import IDMParams
+    from cavshield.env.vehicles.occupied_lanes import DEFAULT_BACKEND, occupied_lane_idm
 
     if DEFAULT_BACKEND != "numba":
         pytest.skip("numba not installed: only the numpy path exists")
@@ -228,7 +228,7 @@ def test_idm_backends_agree(delta, clamp):
 def test_simultaneous_starts_into_one_lane_are_cancelled_for_hdvs():
     """Two HDVs starting into lane 1 in the same step 10 m apart both yield (< d0 + v T = 10 + 1.5*20 m);
     500 m apart both go; a CAV start is never cancelled (the shield decides for CAVs)."""
-    from cavshield.env.simulator import _cancel_conflicting_hdv_starts
+    from cavshield.env.step_advance import _cancel_conflicting_hdv_starts
 
     config = SimConfig()
     near = make_state([[0.0, 10.0]], [[0, 2]], speed=[[20.0, 20.0]])
@@ -243,7 +243,7 @@ def test_simultaneous_starts_into_one_lane_are_cancelled_for_hdvs():
 def test_backends_give_identical_runs(density):
     """step(backend="numba") and the pure-numpy reference path produce identical trajectories and infos
     (random CAV proposals incl. impossible lane changes, MOBIL, hard braking, conflicts, collisions)."""
-    from cavshield.env.simulator import DEFAULT_BACKEND
+    from cavshield.env.vehicles.occupied_lanes import DEFAULT_BACKEND
 
     if DEFAULT_BACKEND != "numba":
         pytest.skip("numba not installed: only the numpy path exists")

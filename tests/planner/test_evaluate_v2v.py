@@ -85,7 +85,8 @@ def test_evaluate_cli_compare_v2v_prints_the_table():
 def test_share_vision_flag_zeroes_the_shared_vision_features():
     """``Args.share_vision = False`` (``train --no-share-vision``) builds the environment whose observation has the
     received shared vision zeroed (the "no shared features" ablation); the default keeps it."""
-    from cavshield.env.sensing.observation import N_SENDERS, ObservationLayout
+    from cavshield.env.sensing.observation import N_SENDERS
+    from cavshield.env.sensing.observation_layout import ObservationLayout
     from cavshield.planner.environments import make_env, task_args
 
     layout = ObservationLayout()

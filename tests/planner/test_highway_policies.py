@@ -9,7 +9,8 @@ import gymnasium  # noqa: E402
 import highway_env  # noqa: E402, F401
 
 from cavshield.env import highway_env_adapter as hw  # noqa: E402
-from cavshield.env.sensing.observation import ObservationConfig, OwnFeature  # noqa: E402
+from cavshield.env import highway_env_episodes as episodes  # noqa: E402
+from cavshield.env.sensing.observation_layout import ObservationConfig, OwnFeature
 from cavshield.planner.highway_policies import ObservationDecider  # noqa: E402
 
 FAST = {"lanes_count": 3, "vehicles_count": 12, "simulation_frequency": 10, "policy_frequency": 1, "duration": 4}
@@ -27,11 +28,11 @@ def test_observation_of_the_controlled_vehicle_is_cavshields():
     snap, _ = hw.traffic_state(env.unwrapped.road, env.unwrapped.controlled_vehicles[:1], params)
     scale = ObservationConfig().speed_scale
     assert obs.features[0, 0, OwnFeature.SPEED] == pytest.approx(snap.state.speed[0, 0] / scale, abs=0.02)
-    assert decider(env, 0, params) in set(hw.META_ACTION.values())
+    assert decider(env, 0, params) in set(episodes.META_ACTION.values())
 
 
 def test_speed_gain_episode_through_the_shield_has_no_at_fault_crash():
     """A short shielded highway-v0 episode of the speed-gain rule: no at-fault crash, no unsafe action."""
     decider = ObservationDecider("speed-gain", horizon=8, decision_period=1.0)
-    result = hw.run_highway_episode("speed-gain", 0, shielded=True, config={"duration": 8}, decider=decider)
+    result = episodes.run_highway_episode("speed-gain", 0, shielded=True, config={"duration": 8}, decider=decider)
     assert result["at_fault"] == 0 and result["unsafe"] == 0 and result["decisions"] >= 1

@@ -380,7 +380,7 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
     ``mobil_proposals`` of the window's observations (checked on an actor with constant logits, where the
     loss is a closed form of the targets), at the prior's threshold Δa_th, and without a prior the same batch
     gives the loss towards KL."""
-    from cavshield.env.sensing.observation import OBS_SIZE
+    from cavshield.env.sensing.observation_layout import OBS_SIZE
     from cavshield.planner.buffer import SequenceReplayBuffer, add_rollout
     from cavshield.planner.environments import make_env
     from cavshield.planner.incentive_features import INCENTIVE_SIZE, mobil_proposals, policy_features
@@ -762,7 +762,7 @@ def test_preset_paper_sets_the_table_and_explicit_flags_win():
     import argparse
 
     from cavshield.planner.cli import add_arguments, args_from_namespace
-    from cavshield.planner.train_maddpg import PAPER_TABLE
+    from cavshield.planner.presets import PAPER_TABLE
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavshield.env.agents.batched import BatchedEnv, lateral_speed
+from cavshield.env.agents.batched import BatchedEnv
+from cavshield.env.agents.sensing_v2v import lateral_speed
 from cavshield.env.scenarios.freeway import FreewayConfig
-from cavshield.env.sensing.observation import OBS_SIZE, V2V_START, ObservationConfig
+from cavshield.env.sensing.observation_layout import OBS_SIZE, V2V_START, ObservationConfig
 from cavshield.env.sensing.v2v import V2VConfig
 from cavshield.env.simulator import SimConfig
 from cavshield.shield.actions import Behaviour
@@ -240,7 +241,7 @@ def test_feature_source_is_pluggable():
     """A FeatureSource that detects nothing empties the own-sensor and shared-vision blocks, nothing else."""
     import dataclasses
 
-    from cavshield.env.sensing.observation import SENDER_HEADER, SENDER_SIZE, SENSOR_START
+    from cavshield.env.sensing.observation_layout import SENDER_HEADER, SENDER_SIZE, SENSOR_START
 
     def blind(state, geometry, rng):
         return dataclasses.replace(geometry, present=np.zeros_like(geometry.present))
@@ -317,7 +318,7 @@ def test_absent_entries_may_hold_nan():
 
 def test_shared_vision_is_the_senders_own_noisy_vision():
     """With latency 0 a receiver's shared vision from sender j is exactly j's own (noisy) detections."""
-    from cavshield.env.agents.batched import SensingAndV2V
+    from cavshield.env.agents.sensing_v2v import SensingAndV2V
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.scenarios.freeway import initial_state
     from cavshield.env.sensing.sensors import SensorConfig
@@ -379,7 +380,7 @@ def test_one_step_is_one_decision_period_of_simulator_steps():
 )
 def test_fused_observation_equals_numpy_reference(config):
     """The compiled one-pass observation equals build_observation over received() (float32 round-off)."""
-    from cavshield.env.agents.batched import SensingAndV2V
+    from cavshield.env.agents.sensing_v2v import SensingAndV2V
     from cavshield.env.neighbours import find_neighbours
     from cavshield.env.scenarios.freeway import initial_state
     from cavshield.env.sensing import observation

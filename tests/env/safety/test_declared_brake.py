@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, build_inputs, declared_leader_brake
+from cavshield.env.safety.audit import audit_executed_actions
+from cavshield.env.safety.proven_shield import ShieldedHook
+from cavshield.env.safety.shield_inputs import build_inputs, declared_leader_brake
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.sensing.v2v import V2VChannel, V2VConfig
 from cavshield.env.simulator import SimConfig, step

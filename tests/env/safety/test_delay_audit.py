@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+from cavshield.env.safety.audit import audit_executed_actions, pending_travel
 from cavshield.env.safety.hook import ShieldOutput
-from cavshield.env.safety.proven_shield import audit_executed_actions, pending_travel
 from cavshield.shield.params import ShieldParams
 from tests.env.safety.test_own_state_error import _scenes
 

@@ -11,8 +11,10 @@ from hypothesis import strategies as st
 
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.safety import kernels
+from cavshield.env.safety.audit import Audit, audit_executed_actions
 from cavshield.env.safety.hook import ShieldOutput
-from cavshield.env.safety.proven_shield import Audit, ShieldedHook, audit_executed_actions, role_table
+from cavshield.env.safety.proven_shield import ShieldedHook
+from cavshield.env.safety.shield_inputs import role_table
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.params import ShieldParams
@@ -114,7 +116,7 @@ def test_shielded_closed_loop_is_identical_on_both_backends(monkeypatch):
 def test_hook_on_the_cav_slots_equals_phi_over_all_slots(cav_first, noise_seed):
     """The hook runs Φ over the leading CAV slots only; its output equals scene-level Φ over every slot (the
     non-CAV slots passing through), with and without measurement noise (the same seed, the same draws)."""
-    from cavshield.env.safety.proven_shield import build_inputs, cav_slots
+    from cavshield.env.safety.shield_inputs import build_inputs, cav_slots
     from cavshield.shield.priority import map_scene
     from cavshield.shield.uncertainty import UncertaintyBounds
 
@@ -155,7 +157,7 @@ def test_hook_on_the_cav_slots_equals_phi_over_all_slots(cav_first, noise_seed):
 def test_fused_shield_inputs_equal_the_numpy_steps(state, seed, errors, shielded, prefix):
     """Without noise and message age, the one-pass compiled build_inputs gives the numpy steps' inputs bit for bit
     (boxes widened by the position, speed and own-position errors; shielded followers; running; proposals)."""
-    from cavshield.env.safety.proven_shield import build_inputs, cav_slots
+    from cavshield.env.safety.shield_inputs import build_inputs, cav_slots
     from cavshield.shield.mapping import ShieldInput
     from cavshield.shield.uncertainty import UncertaintyBounds
 

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
+from cavshield.env.safety.audit import audit_executed_actions
 from cavshield.env.safety.hook import ShieldOutput
-from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, build_inputs, role_table
+from cavshield.env.safety.proven_shield import ShieldedHook
+from cavshield.env.safety.shield_inputs import build_inputs, role_table
 from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.uncertainty import UncertaintyBounds

@@ -6,14 +6,10 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
+from cavshield.env.safety.audit import audit_executed_actions
 from cavshield.env.safety.hook import ShieldOutput, Unshielded
-from cavshield.env.safety.proven_shield import (
-    ShieldedHook,
-    audit_executed_actions,
-    build_inputs,
-    check_sim_config,
-    role_table,
-)
+from cavshield.env.safety.proven_shield import ShieldedHook, check_sim_config
+from cavshield.env.safety.shield_inputs import build_inputs, role_table
 from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
 from cavshield.env.simulator import SimConfig, step
 from cavshield.shield.actions import Behaviour

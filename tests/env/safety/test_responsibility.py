@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
+from cavshield.env.safety.audit import audit_executed_actions
 from cavshield.env.safety.collision import DEFAULT_BACKEND, detect_collisions
 from cavshield.env.safety.hook import ShieldOutput
-from cavshield.env.safety.proven_shield import audit_executed_actions
 from cavshield.env.safety.responsibility import CutInResponsibility, proper_response
 from cavshield.shield.params import ShieldParams
 from tests.env._states import freeze, make_state

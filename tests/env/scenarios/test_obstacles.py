@@ -12,14 +12,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavshield.env.neighbours import DEFAULT_BACKEND, find_neighbours
+from cavshield.env.safety.audit import audit_executed_actions
 from cavshield.env.safety.hook import Unshielded
-from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions, build_inputs, role_table
+from cavshield.env.safety.proven_shield import ShieldedHook
+from cavshield.env.safety.shield_inputs import build_inputs, role_table
 from cavshield.env.scenarios import registry
 from cavshield.env.scenarios.lane_drop import LaneDropConfig
 from cavshield.env.scenarios.obstacles import Obstacle, forced_merge, lane_closure, validate_obstacles
-from cavshield.env.simulator import SimConfig, occupied_lane_idm, step
+from cavshield.env.simulator import SimConfig, step
 from cavshield.env.vehicles.idm import IDMParams, idm_acceleration
 from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
+from cavshield.env.vehicles.occupied_lanes import occupied_lane_idm
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.params import ShieldParams
 from tests.env._states import assert_backends_agree, freeze, make_state, random_states

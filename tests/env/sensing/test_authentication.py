@@ -9,23 +9,18 @@ import pytest
 
 from cavshield.env.agents.batched import BatchedEnv
 from cavshield.env.scenarios.freeway import FreewayConfig
-from cavshield.env.sensing.authentication import (
+from cavshield.env.sensing.attacks import Attacker, AttackKind
+from cavshield.env.sensing.authentication import AuthenticationLayer, Rejection, crypto_cost, protect
+from cavshield.env.sensing.certificates import (
     RECORD,
-    Attacker,
-    AttackKind,
-    AuthenticationLayer,
     CertificateAuthority,
-    PlausibilityBounds,
-    Rejection,
-    crypto_cost,
     decode_message,
     encode_messages,
-    plausible,
-    protect,
     sign_message,
     verify_signature,
 )
-from cavshield.env.sensing.observation import ObservationConfig
+from cavshield.env.sensing.observation_layout import ObservationConfig
+from cavshield.env.sensing.plausibility import PlausibilityBounds, plausible
 from cavshield.env.sensing.v2v import MESSAGE_FIELDS, V2VChannel, V2VConfig
 from cavshield.env.simulator import SimConfig
 from cavshield.env.vehicles.cooperative import CooperativeParams, LeaderBroadcast

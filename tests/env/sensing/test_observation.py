@@ -8,19 +8,8 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.sensing.observation import (
-    DESIRED_SPEED_INDEX,
-    OBS_SIZE,
-    OWN_SIZE,
-    SENDER_HEADER,
-    SENDER_SIZE,
-    SENSOR_FEATURES,
-    SENSOR_START,
-    SHARED_FEATURES,
-    V2V_START,
-    ObservationConfig,
-    obs_size,
-)
+from cavshield.env.sensing import observation_layout as sizes
+from cavshield.env.sensing.observation_layout import ObservationConfig, obs_size
 from cavshield.env.sensing.sensors import SensorConfig
 from cavshield.env.sensing.v2v import V2VConfig
 from cavshield.env.state import LANE_WIDTH
@@ -32,7 +21,7 @@ LC_DURATION = 2.0
 
 def observe(state, n_cav, config=ObservationConfig(), steps=1):
     """Run the sensing + V2V layer ``steps`` times on a fixed state and build the observation."""
-    from cavshield.env.agents.batched import SensingAndV2V
+    from cavshield.env.agents.sensing_v2v import SensingAndV2V
 
     rng = np.random.default_rng(0)
     layer = SensingAndV2V(config, state.shape[0], n_cav, N_LANES, LC_DURATION, LANE_WIDTH)
@@ -45,10 +34,10 @@ def observe(state, n_cav, config=ObservationConfig(), steps=1):
 
 def test_size_and_layout_constants():
     """obs_size = 14 own + 6 slots x 7 + 3 senders x (11 + 6 x 7) = 215 and the blocks tile it."""
-    assert OBS_SIZE == obs_size() == ObservationConfig().obs_size == 14 + 6 * 7 + 3 * (11 + 6 * 7) == 215
-    assert DESIRED_SPEED_INDEX == 13 and OWN_SIZE == 14 and SENSOR_START == OWN_SIZE
-    assert V2V_START == SENSOR_START + 6 * SENSOR_FEATURES
-    assert OBS_SIZE == V2V_START + 3 * SENDER_SIZE
+    assert sizes.OBS_SIZE == obs_size() == ObservationConfig().obs_size == 14 + 6 * 7 + 3 * (11 + 6 * 7) == 215
+    assert sizes.DESIRED_SPEED_INDEX == 13 and sizes.OWN_SIZE == 14 and sizes.SENSOR_START == sizes.OWN_SIZE
+    assert sizes.V2V_START == sizes.SENSOR_START + 6 * sizes.SENSOR_FEATURES
+    assert sizes.OBS_SIZE == sizes.V2V_START + 3 * sizes.SENDER_SIZE
 
 
 def test_own_state_and_sensor_anchors():
@@ -59,14 +48,16 @@ def test_own_state_and_sensor_anchors():
     assert f[0] == pytest.approx(20.0 / 40.0) and f[2] == pytest.approx(0.5)
     assert f[9] == 1.0 and f[10:13].sum() == 0  # behaviour KL one-hot
     assert f[7] == 1.0 and f[8] == 1.0  # lanes exist on both sides of lane 1
-    slot = f[SENSOR_START:V2V_START].reshape(SENSOR_FEATURES, 6)[:, 0]  # feature-major, slot 0
+    slot = f[sizes.SENSOR_START : sizes.V2V_START].reshape(sizes.SENSOR_FEATURES, 6)[:, 0]  # feature-major, slot 0
     np.testing.assert_allclose(slot[:5], [1.0, 0.3, 0.25, 0.3, 4.0 / 40.0], rtol=1e-6)
     # V2V own-lane sender (vehicle 1): present, age 0, offset 30 / (200 + 100), same lane, +4 m/s.
-    sender = f[V2V_START : V2V_START + SENDER_HEADER]
+    sender = f[sizes.V2V_START : sizes.V2V_START + sizes.SENDER_HEADER]
     np.testing.assert_allclose(sender[:5], [1.0, 0.0, 30.0 / 300.0, 0.0, 4.0 / 40.0], rtol=1e-6)
     # Vehicle 1 sees the ego 30 m behind: shared detection slot 3 (behind own) at offset 30 - 30 = 0
     # from the receiver, relative speed to the receiver (20 - 24) + 24 - 20 = 0.
-    shared = f[V2V_START + SENDER_HEADER : V2V_START + SENDER_SIZE].reshape(SHARED_FEATURES, 6)[:, 3]
+    shared = f[sizes.V2V_START + sizes.SENDER_HEADER : sizes.V2V_START + sizes.SENDER_SIZE].reshape(
+        sizes.SHARED_FEATURES, 6
+    )[:, 3]
     np.testing.assert_allclose(shared[:5], [1.0, 0.0, 0.0, 0.3, 0.0], atol=1e-6)
 
 
@@ -90,11 +81,11 @@ def test_masks_zero_and_range():
     state = _ring_state(rng, (4, 12), 6, 600.0, hdv=(0, 5), invalid=(1, 2))
     config = ObservationConfig(sensors=SensorConfig(distance_noise_std=0.3, angle_noise_std=0.01))
     obs, det = observe(state, 6, config, steps=3)
-    assert obs.features.shape == (4, 6, OBS_SIZE) and obs.features.dtype == np.float32
+    assert obs.features.shape == (4, 6, sizes.OBS_SIZE) and obs.features.dtype == np.float32
     assert np.all(np.isfinite(obs.features)) and np.abs(obs.features).max() <= 1.0
     assert not obs.mask[0, 5] and not obs.mask[1, 2] and obs.mask.sum() == 4 * 6 - 2
     assert np.all(obs.features[~obs.mask] == 0)
-    presence = obs.features[..., SENSOR_START : SENSOR_START + 6]  # feature 0 (present) of the 6 slots
+    presence = obs.features[..., sizes.SENSOR_START : sizes.SENSOR_START + 6]  # feature 0 (present) of the 6 slots
     np.testing.assert_array_equal(presence.astype(bool), det.present & obs.mask[..., None])
 
 
@@ -104,10 +95,10 @@ def test_sharing_flags_zero_their_blocks():
     cfg = ObservationConfig(v2v=V2VConfig(latency_steps=0))
     full, _ = observe(state, 3, cfg)
     off, _ = observe(state, 3, ObservationConfig(v2v=cfg.v2v, share_vision=False, share_actions=False))
-    sender = slice(V2V_START, V2V_START + SENDER_SIZE)
+    sender = slice(sizes.V2V_START, sizes.V2V_START + sizes.SENDER_SIZE)
     a, b = full.features[0, 0, sender], off.features[0, 0, sender]
     assert a[7] == 1.0 and b[7:11].sum() == 0  # KL one-hot of the shared action
-    assert np.any(a[SENDER_HEADER:] != 0) and np.all(b[SENDER_HEADER:] == 0)
+    assert np.any(a[sizes.SENDER_HEADER :] != 0) and np.all(b[sizes.SENDER_HEADER :] == 0)
     np.testing.assert_array_equal(a[:7], b[:7])
 
 
@@ -116,8 +107,8 @@ def test_no_v2v_when_disabled():
     state = make_state([[0.0, 30.0]], [[0, 0]], is_cav=True)
     on, _ = observe(state, 2, ObservationConfig(v2v=V2VConfig(latency_steps=0)))
     off, _ = observe(state, 2, ObservationConfig(v2v=V2VConfig(latency_steps=0, enabled=False)))
-    assert np.any(on.features[..., V2V_START:] != 0) and np.all(off.features[..., V2V_START:] == 0)
-    np.testing.assert_array_equal(on.features[..., :V2V_START], off.features[..., :V2V_START])
+    assert np.any(on.features[..., sizes.V2V_START :] != 0) and np.all(off.features[..., sizes.V2V_START :] == 0)
+    np.testing.assert_array_equal(on.features[..., : sizes.V2V_START], off.features[..., : sizes.V2V_START])
 
 
 def test_lane_change_progress():
@@ -148,7 +139,7 @@ def test_own_desired_speed_feature(backend):
     state = _ring_state(rng, shape, n_cav, 500.0, hdv=(2, 4), invalid=(1, 1), desired_speed=desired)
     is_cav, valid = state.is_cav, state.valid
     config = ObservationConfig(speed_scale=40.0, v2v=V2VConfig(latency_steps=0))
-    from cavshield.env.agents.batched import SensingAndV2V
+    from cavshield.env.agents.sensing_v2v import SensingAndV2V
 
     layer = SensingAndV2V(config, shape[0], n_cav, N_LANES, LC_DURATION, LANE_WIDTH)
     layer.reset()
@@ -156,8 +147,8 @@ def test_own_desired_speed_feature(backend):
     obs = layer.observe(state, backend=backend)
     live = is_cav[:, :n_cav] & valid[:, :n_cav]
     expected = np.where(live, np.clip(desired[:, :n_cav] / 40.0, -1.0, 1.0), 0.0)
-    np.testing.assert_allclose(obs.features[..., DESIRED_SPEED_INDEX], expected, rtol=1e-6, atol=0)
-    assert obs.features[0, 0, DESIRED_SPEED_INDEX] == 1.0
+    np.testing.assert_allclose(obs.features[..., sizes.DESIRED_SPEED_INDEX], expected, rtol=1e-6, atol=0)
+    assert obs.features[0, 0, sizes.DESIRED_SPEED_INDEX] == 1.0
     # The feature is its own column: the own speed (index 0) is unaffected.
     np.testing.assert_allclose(obs.features[..., 0], np.where(live, state.speed[:, :n_cav] / 40.0, 0.0), rtol=1e-6)
 
@@ -174,20 +165,15 @@ def test_config_validation(field, value):
 def test_module_doctests():
     """The doctests of the env-comm modules pass (env/ is outside pytest's doctest paths)."""
     import doctest
+    import importlib
 
-    import cavshield.env.agents.batched
-    import cavshield.env.sensing.sensors
-    import cavshield.env.sensing.v2v
-
-    for module in (
-        cavshield.env.sensing.sensors,
-        cavshield.env.sensing.v2v,
-        cavshield.env.agents.batched,
-        __import__("cavshield.env.sensing.observation", fromlist=["x"]),
-    ):
+    names = ("sensing.sensors", "sensing.detections", "sensing.v2v", "agents.batched", "agents.sensing_v2v")
+    names += ("sensing.observation", "sensing.observation_layout")
+    for name in names:
+        module = importlib.import_module(f"cavshield.env.{name}")
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.failed == 0, module.__name__
-    assert doctest.testmod(cavshield.env.sensing.sensors).attempted >= 3
+    assert doctest.testmod(importlib.import_module("cavshield.env.sensing.detections")).attempted >= 3
 
 
 # ---- ObservationLayout / decode ---------------------------------------------------------------------
@@ -205,7 +191,8 @@ ROUND_TRIP_CONFIGS = [
 
 def moving_layer(config, seed, batch=3):
     """A sensing + V2V layer that has followed 12 control steps of moving freeway traffic (random actions)."""
-    from cavshield.env.agents.batched import BatchedEnv, SensingAndV2V
+    from cavshield.env.agents.batched import BatchedEnv
+    from cavshield.env.agents.sensing_v2v import SensingAndV2V
     from cavshield.env.scenarios.freeway import FreewayConfig
 
     freeway = FreewayConfig(n_vehicles=20, cav_ratio=0.6, density=0.4)
@@ -232,7 +219,7 @@ def test_decode_returns_what_build_observation_encoded(config_index, backend):
     """decode(observe(state)) gives back, in SI units, the own state, detections and received messages that were
     encoded (up to float32 round-off and the [-1, 1] clip), for several configurations, on both backends."""
     from cavshield.env.sensing import observation
-    from cavshield.env.sensing.observation import ObservationLayout
+    from cavshield.env.sensing.observation_layout import ObservationLayout
 
     if backend == "numba" and observation.DEFAULT_BACKEND != "numba":
         pytest.skip("numba is not installed or disabled: only the numpy observation exists")
@@ -308,17 +295,17 @@ def test_decode_returns_what_build_observation_encoded(config_index, backend):
 
 def test_layout_indices_address_what_decode_reads():
     """Each index helper points at the feature that decode reads into the matching named field."""
-    from cavshield.env.sensing.observation import (
+    from cavshield.env.sensing.detections import Slot
+    from cavshield.env.sensing.observation_layout import (
         ObservationLayout,
         OwnFeature,
         SenderFeature,
         SensorFeature,
         SharedFeature,
     )
-    from cavshield.env.sensing.sensors import Slot
 
     layout = ObservationLayout(ObservationConfig(sensors=SensorConfig(sensor_range=80.0)))
-    f = np.zeros(OBS_SIZE, np.float32)
+    f = np.zeros(sizes.OBS_SIZE, np.float32)
     f[OwnFeature.DESIRED_SPEED] = 0.75  # 30 m/s at speed_scale 40
     f[layout.sensor_index(SensorFeature.GAP, Slot.BEHIND_LEFT)] = 0.25  # 20 m at R_s = 80 m
     f[layout.sender_index(2, SenderFeature.ACCEL)] = -0.5  # -3 m/s^2 at accel_scale 6
@@ -353,7 +340,7 @@ def test_layout_indices_address_what_decode_reads():
 )
 def test_layout_rejects_bad_indices_and_shapes(call, pattern):
     """Out-of-range indices and vectors of the wrong length raise ValueError naming what is wrong."""
-    from cavshield.env.sensing.observation import ObservationLayout
+    from cavshield.env.sensing.observation_layout import ObservationLayout
 
     with pytest.raises(ValueError, match=pattern):
         call(ObservationLayout())

@@ -11,18 +11,14 @@ from hypothesis import strategies as st
 
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.road import RingRoad
+from cavshield.env.sensing.detections import N_SLOTS, SLOT_AHEAD, SLOT_LANE_OFFSET, to_kitti, wrap_angle
 from cavshield.env.sensing.sensors import (
     DEFAULT_BACKEND,
-    N_SLOTS,
-    SLOT_AHEAD,
-    SLOT_LANE_OFFSET,
     SensorConfig,
     apply_range,
     detections_from_neighbours,
     perturb,
     sense,
-    to_kitti,
-    wrap_angle,
 )
 from cavshield.env.state import LANE_WIDTH
 from tests.env._states import make_state, random_states

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+from cavshield.env.safety.audit import audit_executed_actions
+from cavshield.env.safety.proven_shield import ShieldedHook
 from cavshield.env.sensing.v2v import V2VChannel, V2VConfig
 from cavshield.env.simulator import SimConfig, step
 from cavshield.env.vehicles.cooperative import (

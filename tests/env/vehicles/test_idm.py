@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cavshield.env.neighbours import find_neighbours
-from cavshield.env.simulator import occupied_lane_idm
 from cavshield.env.vehicles.idm import IDMParams, desired_gap, free_road_acceleration, idm_acceleration, not_zero
+from cavshield.env.vehicles.occupied_lanes import occupied_lane_idm
 from tests.env._highway import add_vehicle, highway_road
 from tests.env._states import make_state
 
