@@ -24,7 +24,6 @@ from cavshield.shield.params import ShieldParams
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
 
-# ----- evaluation on highway-v0 (``cavshield evaluate --backend highway-env``) ------------------------------
 #: highway-v0 as the acceptance run uses it: 3 lanes, 30 vehicles, 10 Hz simulation, one decision per second.
 HIGHWAY_CONFIG = {
     "lanes_count": 3,

@@ -140,7 +140,7 @@ def mobil_proposals(
     threshold`` Δa_th [m/s^2]; right wins when both are (MOBIL's order in highway-env). Everything is read
     from the sensor slots, noise and range included, so this is the rule a CAV without ground truth can run.
 
-    >>> from cavshield.env.sensing.observation import OwnFeature as Own, SensorFeature as Sensor
+    >>> from cavshield.env.sensing.observation_layout import OwnFeature as Own, SensorFeature as Sensor
     >>> layout = ObservationLayout(); f = np.zeros(layout.size, np.float32)
     >>> f[Own.SPEED], f[Own.DESIRED_SPEED], f[Own.LEFT_LANE_EXISTS] = 0.5, 0.75, 1.0  # 20 m/s, wants 30, a left lane
     >>> for feature, value in ((Sensor.PRESENT, 1.0), (Sensor.GAP, 0.2), (Sensor.REL_SPEED, -5 / 40)):

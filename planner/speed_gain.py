@@ -185,7 +185,7 @@ def speed_gain_proposals(
     """``(..., )`` int64 behaviour proposals: the adjacent lane with the largest V_k if V_k > ``threshold`` θ
     [m] (left on a tie), else KL; CAVs already changing lane keep proposing KL.
 
-    >>> from cavshield.env.sensing.observation import OwnFeature as Own, SensorFeature as Sensor
+    >>> from cavshield.env.sensing.observation_layout import OwnFeature as Own, SensorFeature as Sensor
     >>> layout = ObservationLayout(); f = np.zeros(layout.size, np.float32)
     >>> f[Own.SPEED], f[Own.DESIRED_SPEED], f[Own.LEFT_LANE_EXISTS] = 0.5, 0.75, 1.0  # 20 m/s, wants 30, a left lane
     >>> f[layout.sensor_index(Sensor.PRESENT, Slot.AHEAD_OWN)] = 1.0  # a leader 20 m ahead at 20 m/s

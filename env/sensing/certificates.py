@@ -22,12 +22,8 @@ from cavshield.env.sensing.v2v import MESSAGE_FIELDS, VISION_FIELDS
 
 #: Domain-separation prefix of every signed V2V record (a signature can never be reused out of context).
 DOMAIN = b"cavshield-v2v-message-v1"
-
-
 #: Domain-separation prefix of the CA's certificate signatures.
 CERT_DOMAIN = b"cavshield-v2v-certificate-v1"
-
-
 #: Canonical byte layout of one message (little-endian; ``state`` in MESSAGE_FIELDS order, ``vision`` in
 #: VISION_FIELDS order per detection slot, booleans and lanes as float64).
 RECORD = np.dtype(
@@ -39,8 +35,6 @@ RECORD = np.dtype(
         ("vision", "<f8", (N_SLOTS, len(VISION_FIELDS))),
     ]
 )
-
-
 #: Last validity step of the certificates the CA issues by default (no expiry within a simulation). [V2V steps]
 NO_EXPIRY = 2**62
 #: Index of each :data:`cavshield.env.sensing.v2v.MESSAGE_FIELDS` entry in a record's ``state``.

@@ -118,44 +118,24 @@ class SharedFeature(enum.IntEnum):
 
 #: Index of the own desired (cruise set) speed / speed_scale, the last feature of the own-state block.
 DESIRED_SPEED_INDEX = int(OwnFeature.DESIRED_SPEED)
-
-
 #: Own-state block size.
 OWN_SIZE = DESIRED_SPEED_INDEX + 1
-
-
 #: Features per own-sensor slot.
 SENSOR_FEATURES = len(SensorFeature)
-
-
 #: Features of a sender's header (state + shared action).
 SENDER_HEADER = int(SenderFeature.ACTION) + len(Behaviour)
-
-
 #: Features per shared detection.
 SHARED_FEATURES = len(SharedFeature)
-
-
 #: Size of one sender block.
 SENDER_SIZE = SENDER_HEADER + N_SLOTS * SHARED_FEATURES
-
-
 #: Start of the own-sensor block.
 SENSOR_START = OWN_SIZE
-
-
 #: Start of the V2V block.
 V2V_START = SENSOR_START + N_SLOTS * SENSOR_FEATURES
-
-
 #: Observation size.
 OBS_SIZE = V2V_START + N_SENDERS * SENDER_SIZE
-
-
 #: Every feature is clipped to ``[-OBS_BOUND, OBS_BOUND]``.
 OBS_BOUND = 1.0
-
-
 #: Number of behaviour codes (KL, CL, CR, ES) in the one-hot blocks.
 N_BEHAVIOURS = len(Behaviour)
 

@@ -19,8 +19,6 @@ from cavshield.shield.reachability import braking_travel
 
 #: Float tolerance of the plausibility comparisons of positions. [m]
 POSITION_TOLERANCE = 1e-3
-
-
 #: Float tolerance of the plausibility comparisons of speeds. [m/s]
 SPEED_TOLERANCE = 1e-6
 

@@ -106,7 +106,5 @@ def _idm_kernel_py(
 
 # Optional compiled IDM over the neighbour table; the numpy path is the fallback and the reference.
 _idm_kernel = compile_kernel(_idm_kernel_py) if idm_scalar_jit is not None else None
-
-
 #: Backend of :func:`occupied_lane_idm` when None: numba when installed, else numpy.
 DEFAULT_BACKEND = backend_of(_idm_kernel)
