@@ -159,6 +159,7 @@ class ShieldedHook:
         """CAV-steps that held the speed-adaptation acceleration before a refused change (diagnostics)."""
         self._plan: np.ndarray | None = None  # (B, N, n) committed accelerations
         self._plan_start: np.ndarray | None = None  # (B, N) start time of the committed change, NaN: none
+        self._plan_kept: np.ndarray | None = None  # (B, N) every step of the commitment so far was executed
         self.committed_steps = 0
         """Control steps executed on a committed plan (diagnostics)."""
         self.commitments = 0
@@ -170,6 +171,23 @@ class ShieldedHook:
     def plans(self) -> np.ndarray | None:
         """``(B, N, n)`` the committed accelerations per slot (valid where a commitment runs). [m/s^2]"""
         return self._plan
+
+    def commitment_broadcast(self, state: TrafficState) -> tuple[np.ndarray, np.ndarray]:
+        """What each CAV broadcasts of its commitment at ``state`` (after the step that led to it):
+        ``(profile (B, N, n), valid (B, N))``, ``profile[..., j]`` the planned acceleration of the control
+        period starting at ``state.time + j dt`` (NaN past the manoeuvre's end) [m/s^2]; ``valid``: a
+        commitment runs and every one of its steps so far executed the plan (one not executed -- re-check
+        failed, Φ's clip or ES -- withdraws it for good). See :mod:`cavshield.env.sensing.commitments`:
+        a prediction for the followers' feed-forward, never a safety bound."""
+        n = int(round(self.params.lane_change_duration / self.params.control_period))
+        if self._plan is None or self._plan.shape[:2] != state.shape:
+            return np.full(state.shape + (n,), np.nan), np.zeros(state.shape, dtype=bool)
+        committed, k = self._committed(state)
+        valid = committed & self._plan_kept
+        index = k[..., None] + np.arange(n)
+        profile = np.take_along_axis(self._plan, np.minimum(index, n - 1), -1)
+        profile = np.where((index < n) & valid[..., None], profile, np.nan)
+        return profile, valid
 
     @property
     def lane_change_planner(self):
@@ -344,6 +362,7 @@ class ShieldedHook:
             n = int(round(self.params.lane_change_duration / self.params.control_period))
             self._plan = np.zeros(state.shape + (n,))
             self._plan_start = np.full(state.shape, np.nan)
+            self._plan_kept = np.zeros(state.shape, dtype=bool)
         if planner.plans and np.any(new):
             for flat in np.flatnonzero(new):
                 b, i = np.unravel_index(flat, state.shape)
@@ -352,11 +371,13 @@ class ShieldedHook:
                     continue
                 self._plan[b, i] = plan
                 self._plan_start[b, i] = state.time[b]
+                self._plan_kept[b, i] = True
                 committed[b, i] = True
                 self.last_planned[b, i] = True
                 planned[b, i] = plan[0]
                 self.commitments += 1
         passes = committed_acceleration(rows.speed, gap, v_l, planned, self.params)
         execute = committed & passes & (behaviour != _ES)
+        self._plan_kept &= ~(committed & ~execute)  # a step not executed withdraws the broadcast commitment
         self.committed_steps += int(np.count_nonzero(execute))
         return np.where(execute, planned, accel)

@@ -45,6 +45,12 @@ The time gap ``h`` depends on what the follower knows about its leader:
   k_p h) s + k_p)); :class:`CooperativeParams` enforces it for ``time_gap_acc`` (with the 1-step holds of
   the simulator the margin matters; the platoon test checks the sampled system).
 
+* **Committed feed-forward**: where the fresh message of the leader carries a standing lane-change commitment
+  (``LeaderBroadcast.committed_accel``, :mod:`cavshield.env.sensing.commitments`: the acceleration its
+  verified plan applies now), the feed-forward is ``gain_commitment`` times it instead of k_ff a_l: no lag.
+  It only shapes the law's request; the shield's bound on the leader stays its declared b_l (or b_other),
+  since the leader may abandon the plan (ES) at any step.
+
 A lost or stale message therefore only lengthens the target gap and drops the feed-forward: it never
 asks for anything the shield has not checked — the shield clips every acceleration to its envelope.
 
@@ -111,6 +117,11 @@ class CooperativeParams:
     """k_d: acceleration per m/s of relative speed v_l - v."""
     gain_feedforward: float = 0.5  # []
     """k_ff: weight of the leader's broadcast acceleration (CACC only)."""
+    gain_commitment: float = 1.0  # []
+    """Weight of a leader's broadcast *committed* acceleration (a verified lane-change plan,
+    :mod:`cavshield.env.sensing.commitments`), which replaces k_ff a_l where a fresh message carries one: it is
+    the leader's acceleration now, without the two-step lag of a_l, so the undelayed feed-forward k_ff = 1 of
+    the string-stability result applies. Performance only: the shield never reads it."""
     gain_cruise: float = 0.4  # [1/s]
     """k_v: acceleration per m/s below the desired speed on a free road."""
     accel_limit: float = 1.5  # [m/s^2]
@@ -179,30 +190,49 @@ class LeaderBroadcast:
         age: float64, time since the message was sent. [s]
         declared_brake: optional float64, the braking bound declared in the message (the sender's shield's
             b_ego), NaN where none; None: no message declares a bound. [m/s^2]
+        committed_accel: optional float64, the acceleration the sender committed to for *now* in a verified
+            lane-change plan (:mod:`cavshield.env.sensing.commitments`), NaN where none or withdrawn; None: no
+            commitments are broadcast. A prediction for the feed-forward only, never a safety bound. [m/s^2]
     """
 
     sender: np.ndarray
     accel: np.ndarray
     age: np.ndarray
     declared_brake: np.ndarray | None = None
+    committed_accel: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         shape = np.shape(self.sender)
         if len(shape) != 3 or shape[2] != N_SENDER_SLOTS:
             raise ValueError(f"LeaderBroadcast.sender must have shape (B, C, {N_SENDER_SLOTS}), got {shape}")
-        names = ("accel", "age") if self.declared_brake is None else ("accel", "age", "declared_brake")
+        names = ("accel", "age") + tuple(
+            name for name in ("declared_brake", "committed_accel") if getattr(self, name) is not None
+        )
         for name in names:
             if np.shape(getattr(self, name)) != shape:
                 raise ValueError(f"LeaderBroadcast.{name} must have shape {shape}, got {np.shape(getattr(self, name))}")
 
     @classmethod
-    def from_channel(cls, channel: Any, step_seconds: float) -> LeaderBroadcast:
+    def from_channel(
+        cls, channel: Any, step_seconds: float, commitments: Any = None, control_period: float | None = None
+    ) -> LeaderBroadcast:
         """What a :class:`cavshield.env.sensing.v2v.V2VChannel` delivers now (its links and history ring).
 
         Args:
             channel: the channel, stepped with the latest state (latency, loss and age are its own).
             step_seconds: length of one V2V step (``period_steps * dt``). [s]
+            commitments: optional :class:`cavshield.env.sensing.commitments.CommitmentRing` of the channel: the
+                broadcast then carries ``committed_accel``.
+            control_period: the profiles' step dt (required with ``commitments``). [s]
         """
+        if commitments is not None:
+            from cavshield.env.sensing.commitments import committed_accelerations
+
+            if control_period is None:
+                raise ValueError("LeaderBroadcast.from_channel: control_period is required with commitments")
+            committed = committed_accelerations(channel, commitments, step_seconds, control_period)
+            out = cls.from_channel(channel, step_seconds)
+            return dataclasses.replace(out, committed_accel=committed)
         if not (math.isfinite(step_seconds) and step_seconds > 0):
             raise ValueError(f"LeaderBroadcast.from_channel: step_seconds must be > 0, got {step_seconds!r}")
         sender, age, slot, _, _ = channel.links()
@@ -300,8 +330,12 @@ def following_acceleration(
     cooperative: Any,
     params: CooperativeParams,
     brake_leader: Any = None,
+    committed_accel: Any = None,
 ) -> Any:
     """Following law a_follow = k_p (gap - g*) + k_d (v_l - v) + k_ff a_l [m/s^2] (unclipped).
+
+    Where ``committed_accel`` a_c is finite (and ``cooperative``) the feed-forward is k_c a_c instead
+    (``gain_commitment``): the leader's committed acceleration now (:mod:`cavshield.env.sensing.commitments`).
 
     Args:
         gap: bumper-to-bumper headway to the leader [m]; ``+inf`` without a leader (gives ``+inf``).
@@ -312,6 +346,7 @@ def following_acceleration(
             h = h_acc and no feed-forward.
         params: :class:`CooperativeParams`.
         brake_leader: the leader's bound b_l in g* (:func:`desired_gap`); None: b_other. [m/s^2]
+        committed_accel: the leader's broadcast committed acceleration, NaN where none; None: none. [m/s^2]
 
     >>> p = CooperativeParams()
     >>> float(following_acceleration(25.5, 20.0, 20.0, 0.0, True, p))  # steady state: gap = g*
@@ -324,6 +359,10 @@ def following_acceleration(
     time_gap = np.where(cooperative, params.time_gap_cacc, params.time_gap_acc)
     error = np.where(present, gap, 0.0) - desired_gap(speed, v_l, time_gap, params, brake_leader)
     feedforward = np.where(cooperative, params.gain_feedforward * np.asarray(leader_accel, dtype=np.float64), 0.0)
+    if committed_accel is not None:
+        committed = np.asarray(committed_accel, dtype=np.float64)
+        use = cooperative & np.isfinite(committed)
+        feedforward = np.where(use, params.gain_commitment * np.where(use, committed, 0.0), feedforward)
     accel = params.gain_gap * error + params.gain_speed * (v_l - speed) + feedforward
     return np.where(present, accel, np.inf)
 
@@ -389,6 +428,7 @@ def cooperative_acceleration(
         fresh = np.zeros(state.shape, dtype=bool)
         leader_accel = np.zeros(state.shape)
         leader_declared = np.full(state.shape, np.nan)
+        leader_committed = np.full(state.shape, np.nan)
         if broadcast is not None and b_shape[1] > 0:
             c = b_shape[1]
             offset = lane[:, :c] - state.lane[:, :c]
@@ -405,10 +445,15 @@ def cooperative_acceleration(
             )
             fresh[:, :c] = ok
             leader_accel[:, :c] = np.where(ok, np.take_along_axis(broadcast.accel, slot, -1)[..., 0], 0.0)
+            if broadcast.committed_accel is not None:  # a standing commitment replaces the lagged a_l
+                committed = np.take_along_axis(broadcast.committed_accel, slot, -1)[..., 0]
+                leader_committed[:, :c] = np.where(ok, committed, np.nan)
             in_range = np.abs(offset) <= 1
             leader_declared[:, :c] = np.where(in_range, np.take_along_axis(declared[:, :c], slot, -1)[..., 0], np.nan)
         brake_leader = leader_brake_bound(leader_declared, params.shield)
-        follow = following_acceleration(gap, speed, leader_speed, leader_accel, fresh, params, brake_leader)
+        follow = following_acceleration(
+            gap, speed, leader_speed, leader_accel, fresh, params, brake_leader, committed_accel=leader_committed
+        )
         stationary = gather(state.is_obstacle & state.valid, leader, False).astype(bool)
         if stationary.any():
             follow = np.where(stationary, stopping_acceleration(gap, speed, params), follow)
