@@ -74,6 +74,10 @@ class GridSpec:
     "absent" (7^4 x 8^3 = 1.2 x 10^6 lane-change points)."""
     lc_gap_max: float = 120.0  # [m]
     """Lane-change grid: largest gap."""
+    lc_plan_samples: int = 64
+    """Lane-change grid with ``shield.lane_change_plans``: grid points per chunk and desired acceleration, drawn
+    (seeded by the chunk) among those where the fixed-profile rule refuses CL, that the planner plans; every
+    accepted plan is checked step by step (:func:`cavshield.verify.lane_grid.plan_margins`). 0: none."""
 
     def __post_init__(self) -> None:
         for name in ("speed_max", "gap_max", "lc_gap_max"):
@@ -84,6 +88,12 @@ class GridSpec:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"grid.{name} must be an integer >= 1, got {value!r}")
+        if (
+            isinstance(self.lc_plan_samples, bool)
+            or not isinstance(self.lc_plan_samples, int)
+            or self.lc_plan_samples < 0
+        ):
+            raise ValueError(f"grid.lc_plan_samples must be an integer >= 0, got {self.lc_plan_samples!r}")
         for name in ("n_speed", "n_gap", "lc_n_speed", "lc_n_gap"):
             if getattr(self, name) < 2:
                 raise ValueError(f"grid.{name} must be >= 2, got {getattr(self, name)!r}")

@@ -19,11 +19,21 @@ The lane to the right is empty. Checked on the ground truth (:mod:`cavshield.ver
 * ``lane_change_follower`` (rule 2, RSS cut-in): the target follower, accelerating at a_other_max for its
   response time ρ_f and then braking at b_f, keeps follower_min_headway behind the ego braking at b_ego
   (exact minimum over all time);
-* ``lane_keep_period``: where Φ executes KL instead, the period check w.r.t. the source leader.
+* ``lane_keep_period``: where Φ executes KL instead, the period check w.r.t. the source leader;
+* ``lane_change_plan`` (with ``shield.lane_change_plans``; ``GridSpec.lc_plan_samples`` points per chunk
+  and desired acceleration, drawn among those where the fixed-profile rule keeps the ego in lane): the
+  planner (:class:`cavshield.shield.lane_change_planner.LaneChangePlanner`) plans the change, and every
+  accepted plan a_0..a_{N-1} is checked step by step on its exact roll-out against the planning prediction
+  (:func:`plan_margins`), with the oracle's own kinematics: at every step k the period check w.r.t. both
+  leaders from their predicted state (every bang-bang corner of [-b_other, a_other_max] over the period,
+  headway > D_s at every sampled instant and the invariant at its end), the RSS cut-in check of the
+  target follower from its predicted state (exact all-time minimum), and the invariant w.r.t. the target
+  leader at the manoeuvre's end.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -38,6 +48,8 @@ from cavshield.verify.config import GridSpec, VerifyConfig
 from cavshield.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
 
 CHECKS = ("lane_change_period", "lane_change_manoeuvre", "lane_change_follower", "lane_keep_period")
+#: The planned-change check, run with ``shield.lane_change_plans`` (module docstring).
+PLAN_CHECK = "lane_change_plan"
 
 
 def lane_grid_shape(spec: GridSpec) -> tuple[int, ...]:
@@ -267,6 +279,119 @@ def lane_checks(points: dict[str, np.ndarray], config: VerifyConfig):
         )
 
 
+def _corner_margin(
+    gap: np.ndarray, v_e: np.ndarray, v_l: np.ndarray, accel: np.ndarray, params: ShieldParams, spec: GridSpec
+) -> np.ndarray:
+    """:func:`_period_margin` for arbitrary (off-grid) leader speeds ``v_l``: the smallest margin [m] over the
+    bang-bang corners of the leader in one period (absent gap: +inf)."""
+    from cavshield.verify.grid import neighbour_profiles
+
+    profiles = neighbour_profiles(params, spec)
+    present = np.isfinite(gap)
+    g = np.where(present, gap, 1e9)
+    times = params.control_period * np.arange(1, spec.substeps + 1) / spec.substeps
+    a1 = np.array([q.accel_first for q in profiles])[None, :, None]
+    a2 = np.array([q.accel_second for q in profiles])[None, :, None]
+    switch = np.array([q.switch_time for q in profiles])[None, :, None]
+    x_l, w_l = advance_bang_bang(v_l[:, None, None], a1, a2, switch, times[None, None, :])  # (n, M, S)
+    x_e, s_e = advance(v_e[:, None], accel[:, None], times[None, :])  # (n, S)
+    headway = g[:, None, None] + x_l - x_e[:, None, :]
+    slack = invariant_margin(headway[:, :, -1], s_e[:, -1:], w_l[:, :, -1], params)
+    best = np.min(np.minimum(np.min(headway, axis=2) - params.min_headway, slack), axis=1)
+    return np.where(present, best, np.inf)
+
+
+def plan_margins(
+    accel: np.ndarray, speed: float, nb: Any, params: ShieldParams, spec: GridSpec, config: Any = None
+) -> np.ndarray:
+    """Per-step margins [m] ``(N + 1,)`` of a planned lane change (module docstring, ``lane_change_plan``):
+    entry k < N is the smallest margin of step k over the source and target leaders and the target follower,
+    entry N the target leader's invariant and the follower's cut-in margin at the end. Independent of the
+    shield's predicates: the ego's roll-out and every neighbour's motion use the oracle's kinematics
+    (:mod:`cavshield.verify.kinematics`); only the prediction of the neighbours' states at t_k is the planner's
+    (:func:`cavshield.shield.lane_change_plan.predicted_leader` / ``predicted_follower``).
+
+    Args:
+        accel: ``(N,)`` the plan. [m/s^2]
+        speed: ego speed at the start. [m/s]
+        nb: :class:`cavshield.shield.lane_change_plan.Neighbours` (point values; the follower not shielded).
+        config: the planner's :class:`cavshield.shield.lane_change_plan.PlanConfig` (None: its defaults).
+    """
+    from cavshield.shield.lane_change_plan import PlanConfig, predicted_follower, predicted_leader
+
+    config = PlanConfig() if config is None else config
+    accel = np.asarray(accel, dtype=np.float64)
+    n, dt = accel.size, params.control_period
+    t = np.arange(n + 1) * dt
+    s, v = np.zeros(n + 1), np.zeros(n + 1)
+    s[0], v[0] = 0.0, float(speed)
+    for k in range(n):  # the exact roll-out, speed clamped at 0 (advance)
+        travel, v[k + 1] = advance(v[k], accel[k], dt)
+        s[k + 1] = s[k] + travel
+    margin = np.full(n + 1, np.inf)
+    for gap, v_l in ((nb.source_gap, nb.source_speed), (nb.target_gap, nb.target_speed)):
+        if np.isposinf(gap):
+            continue
+        g_l, w_l = predicted_leader(gap, v_l, t, config.planning_brake)
+        margin[:n] = np.minimum(margin[:n], _corner_margin(g_l[:n] - s[:n], v[:n], w_l[:n], accel, params, spec))
+    if not np.isposinf(nb.target_gap):
+        g_l, w_l = predicted_leader(nb.target_gap, nb.target_speed, t, config.planning_brake)
+        margin[n] = min(margin[n], float(invariant_margin(g_l[n] - s[n], v[n], w_l[n], params)))
+    if not np.isposinf(nb.follower_gap):
+        x_f, w_f = predicted_follower(nb.follower_speed, t, config.follower_accel)
+        low = min_gap_all_time(
+            nb.follower_gap + s - x_f,
+            w_f,
+            np.full(n + 1, params.accel_other_max),
+            np.full(n + 1, params.follower_response_time),
+            np.full(n + 1, -params.follower_brake),
+            v,
+            params.brake_ego,
+        )
+        margin = np.minimum(margin, low - params.follower_min_headway)
+    return margin
+
+
+def plan_checks(points: dict[str, np.ndarray], config: VerifyConfig, seed: int, planner: Any = None):
+    """Yield ``(PLAN_CHECK, desired, mask, margin, behaviour, accel)`` per desired acceleration: up to
+    ``lc_plan_samples`` points (seeded by ``seed``) where the fixed-profile rule keeps the ego in lane are
+    planned; ``mask`` marks the accepted plans, ``margin`` their smallest :func:`plan_margins` (+inf elsewhere),
+    ``behaviour`` CL there and ``accel`` their first acceleration. ``planner``: the
+    :class:`cavshield.shield.lane_change_planner.LaneChangePlanner` (default: one on ``config.shield``)."""
+    from cavshield.shield.lane_change_plan import Neighbours
+    from cavshield.shield.lane_change_planner import LaneChangePlanner
+
+    params, spec = config.shield, config.grid
+    planner = LaneChangePlanner(params) if planner is None else planner
+    size = points["speed_ego"].shape[0]
+    rng = np.random.default_rng(seed)
+    for desired in (params.accel_max, -params.brake_normal):
+        decision = map_actions(lane_change_input(points, desired), params, check=False)
+        behaviour, accel = np.array(decision.behaviour), np.array(decision.accel, dtype=np.float64)
+        refused = np.flatnonzero(behaviour == int(Behaviour.KL))
+        if refused.size > spec.lc_plan_samples:
+            refused = np.sort(rng.choice(refused, spec.lc_plan_samples, replace=False))
+        mask = np.zeros(size, dtype=bool)
+        margin = np.full(size, np.inf)
+        for p in refused:  # one QP per sampled point
+            nb = Neighbours(
+                float(points["gap_source"][p]),
+                float(points["speed_source"][p]),
+                float(points["gap_target"][p]),
+                float(points["speed_target"][p]),
+                float(points["gap_follower"][p]),
+                float(points["speed_follower"][p]),
+            )
+            speed = float(points["speed_ego"][p])
+            plan = planner.plan(speed, desired, nb)
+            if not plan.accepted:
+                continue
+            mask[p] = True
+            margin[p] = float(np.min(plan_margins(plan.accel, speed, nb, params, spec, planner.config)))
+            behaviour[p], accel[p] = int(Behaviour.CL), float(plan.accel[0])
+        yield PLAN_CHECK, desired, mask, margin, behaviour, accel
+
+
 def _lane_case(
     points: dict[str, np.ndarray],
     p: int,
@@ -295,7 +420,11 @@ def check_lane_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, A
     counts = {c: 0 for c in CHECKS}
     violations = {c: 0 for c in CHECKS}
     state: dict[str, Any] = {"min_margin": math.inf, "min_case": None, "worst": None, "worst_margin": math.inf}
-    for check, desired, mask, margin, behaviour, accel in lane_checks(points, config):
+    results = lane_checks(points, config)
+    if config.shield.lane_change_plans and config.grid.lc_plan_samples > 0:
+        counts[PLAN_CHECK] = violations[PLAN_CHECK] = 0
+        results = itertools.chain(results, plan_checks(points, config, seed=start))
+    for check, desired, mask, margin, behaviour, accel in results:
         counts[check] += int(np.count_nonzero(mask))
         bad = mask & (margin <= -ORACLE_TOLERANCE)
         violations[check] += int(np.count_nonzero(bad))
@@ -316,7 +445,8 @@ def replay_lane_case(config: VerifyConfig, case: dict[str, Any]) -> bool:
     names = ("speed_ego", "gap_source", "speed_source", "gap_target", "speed_target", "gap_follower", "speed_follower")
     points = {name: np.array([float(case[name])]) for name in names}
     print("lane-change case: " + ", ".join(f"{name} {case[name]!r}" for name in names))
-    for check, desired, mask, margin, behaviour, accel in lane_checks(points, config):
+    results = plan_checks(points, config, seed=0) if case["check"] == PLAN_CHECK else lane_checks(points, config)
+    for check, desired, mask, margin, behaviour, accel in results:
         if check == case["check"] and desired == case["desired_accel"]:
             print(
                 f"  desired {desired!r} m/s^2 -> {Behaviour(int(behaviour[0])).name} at {float(accel[0])!r} m/s^2; "

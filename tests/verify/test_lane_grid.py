@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -70,3 +72,58 @@ def test_planted_epsilon_bug_in_lane_keeping_is_found():
     config = VerifyConfig(shield=ShieldParams(response_time=0.0, allow_unsound=True), grid=SMALL)
     result = check_lane_chunk(config, 0, lane_grid_size(SMALL))
     assert result["violations"]["lane_keep_period"] + result["violations"]["lane_change_period"] > 0
+
+
+#: The small grid with planned changes of up to 40 refused points per desired acceleration.
+PLANS = VerifyConfig(shield=ShieldParams(lane_change_plans=True), grid=dataclasses.replace(SMALL, lc_plan_samples=40))
+
+
+def test_plan_margins_match_the_per_step_check_on_random_plans():
+    """The oracle's per-step margins agree with the shield's per-step check on random plans (drawn near the
+    boundary): a plan passes the check only where every margin is >= 0 (the check may be stricter by its
+    numeric margin)."""
+    from cavshield.shield.lane_change_plan import Neighbours, plan_passes_per_step
+
+    params = ShieldParams()
+    rng = np.random.default_rng(1)
+    n = round(params.lane_change_duration / params.control_period)
+    passed = 0
+    for _ in range(200):
+        speed = rng.uniform(5, 30)
+        nb = Neighbours(
+            rng.uniform(20, 80),
+            rng.uniform(5, 30),
+            rng.uniform(20, 80),
+            rng.uniform(5, 30),
+            rng.uniform(5, 60),
+            rng.uniform(5, 30),
+        )
+        level = rng.uniform(-params.brake_normal, params.accel_max)
+        accel = np.clip(level + np.cumsum(rng.uniform(-0.3, 0.3, n)), -params.brake_normal, params.accel_max)
+        ok = plan_passes_per_step(accel, speed, nb, params)
+        low = float(np.min(lane_grid.plan_margins(accel, speed, nb, params, SMALL)))
+        passed += ok
+        if ok:
+            assert low > -1e-9, (speed, nb, accel)
+    assert passed > 0
+
+
+def test_grid_plans_refused_changes_and_every_accepted_plan_passes():
+    """With lane_change_plans the grid plans sampled refused points; the accepted plans have 0 violations."""
+    result = check_lane_chunk(PLANS, 0, lane_grid_size(SMALL))
+    assert result["counts"][lane_grid.PLAN_CHECK] > 0
+    assert sum(result["violations"].values()) == 0, result["worst"]
+    off = check_lane_chunk(VerifyConfig(grid=SMALL), 0, lane_grid_size(SMALL))
+    assert lane_grid.PLAN_CHECK not in off["counts"]
+
+
+def test_planted_skipped_per_step_check_is_found(monkeypatch):
+    """A planner that accepts its plans without the per-step re-check makes violating plans, and the grid finds
+    them (the saved case replays)."""
+    from cavshield.shield import lane_change_planner
+
+    monkeypatch.setattr(lane_change_planner, "plan_passes_per_step", lambda *args, **kwargs: True)
+    result = check_lane_chunk(PLANS, 0, lane_grid_size(SMALL))
+    assert result["violations"][lane_grid.PLAN_CHECK] > 0
+    assert result["worst"]["check"] == lane_grid.PLAN_CHECK or result["violations"][lane_grid.PLAN_CHECK] > 0
+    assert replay_lane_case(PLANS, result["worst"]) is True
