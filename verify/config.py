@@ -76,8 +76,9 @@ class GridSpec:
     """Lane-change grid: largest gap."""
     lc_plan_samples: int = 64
     """Lane-change grid with ``shield.lane_change_plans``: grid points per chunk and desired acceleration, drawn
-    (seeded by the chunk) among those where the fixed-profile rule refuses CL, that the planner plans; every
-    accepted plan is checked step by step (:func:`cavshield.verify.lane_grid.plan_margins`). 0: none."""
+    (seeded by the chunk) among those where the fixed-profile rule refuses CL and a plan can pass step 0, that
+    the planner plans; every accepted plan is checked step by step
+    (:func:`cavshield.verify.lane_grid.plan_margins`). 0: none."""
 
     def __post_init__(self) -> None:
         for name in ("speed_max", "gap_max", "lc_gap_max"):

@@ -22,7 +22,8 @@ The lane to the right is empty. Checked on the ground truth (:mod:`cavshield.ver
 * ``lane_keep_period``: where Φ executes KL instead, the period check w.r.t. the source leader;
 * ``lane_change_plan`` (with ``shield.lane_change_plans``; ``GridSpec.lc_plan_samples`` points per chunk
   and desired acceleration, drawn among those where the fixed-profile rule keeps the ego in lane): the
-  planner (:class:`cavshield.shield.lane_change_planner.LaneChangePlanner`) plans the change, and every
+  planner (:class:`cavshield.shield.lane_change_planner.LaneChangePlanner`) plans the change (points where
+  no plan can pass step 0 are skipped), and every
   accepted plan a_0..a_{N-1} is checked step by step on its exact roll-out against the planning prediction
   (:func:`plan_margins`), with the oracle's own kinematics: at every step k the period check w.r.t. both
   leaders from their predicted state (every bang-bang corner of [-b_other, a_other_max] over the period,
@@ -354,8 +355,8 @@ def plan_margins(
 
 def plan_checks(points: dict[str, np.ndarray], config: VerifyConfig, seed: int, planner: Any = None):
     """Yield ``(PLAN_CHECK, desired, mask, margin, behaviour, accel)`` per desired acceleration: up to
-    ``lc_plan_samples`` points (seeded by ``seed``) where the fixed-profile rule keeps the ego in lane are
-    planned; ``mask`` marks the accepted plans, ``margin`` their smallest :func:`plan_margins` (+inf elsewhere),
+    ``lc_plan_samples`` points (in an order seeded by ``seed``) where the fixed-profile rule keeps the ego in
+    lane and some plan can pass step 0 (``LaneChangePlanner.step_zero_possible``) are planned; ``mask`` marks the accepted plans, ``margin`` their smallest :func:`plan_margins` (+inf elsewhere),
     ``behaviour`` CL there and ``accel`` their first acceleration. ``planner``: the
     :class:`cavshield.shield.lane_change_planner.LaneChangePlanner` (default: one on ``config.shield``)."""
     from cavshield.shield.lane_change_plan import Neighbours
@@ -368,12 +369,13 @@ def plan_checks(points: dict[str, np.ndarray], config: VerifyConfig, seed: int, 
     for desired in (params.accel_max, -params.brake_normal):
         decision = map_actions(lane_change_input(points, desired), params, check=False)
         behaviour, accel = np.array(decision.behaviour), np.array(decision.accel, dtype=np.float64)
-        refused = np.flatnonzero(behaviour == int(Behaviour.KL))
-        if refused.size > spec.lc_plan_samples:
-            refused = np.sort(rng.choice(refused, spec.lc_plan_samples, replace=False))
+        refused = rng.permutation(np.flatnonzero(behaviour == int(Behaviour.KL)))
         mask = np.zeros(size, dtype=bool)
         margin = np.full(size, np.inf)
-        for p in refused:  # one QP per sampled point
+        planned = 0
+        for p in refused:  # one QP per sampled point, until lc_plan_samples are planned
+            if planned >= spec.lc_plan_samples:
+                break
             nb = Neighbours(
                 float(points["gap_source"][p]),
                 float(points["speed_source"][p]),
@@ -383,6 +385,9 @@ def plan_checks(points: dict[str, np.ndarray], config: VerifyConfig, seed: int, 
                 float(points["speed_follower"][p]),
             )
             speed = float(points["speed_ego"][p])
+            if not planner.step_zero_possible(speed, nb):  # no plan can pass step 0: not a sample
+                continue
+            planned += 1
             plan = planner.plan(speed, desired, nb)
             if not plan.accepted:
                 continue
