@@ -358,12 +358,12 @@ def plan_checks(points: dict[str, np.ndarray], config: VerifyConfig, seed: int, 
     ``lc_plan_samples`` points (in an order seeded by ``seed``) where the fixed-profile rule keeps the ego in
     lane and some plan can pass step 0 (``LaneChangePlanner.step_zero_possible``) are planned; ``mask`` marks the accepted plans, ``margin`` their smallest :func:`plan_margins` (+inf elsewhere),
     ``behaviour`` CL there and ``accel`` their first acceleration. ``planner``: the
-    :class:`cavshield.shield.lane_change_planner.LaneChangePlanner` (default: one on ``config.shield``)."""
+    :class:`cavshield.shield.lane_change_planner.LaneChangePlanner`; default: a fresh one on ``config.shield``
+    per point (its OSQP workspaces then hold no other point's setup, so a saved case replays exactly)."""
     from cavshield.shield.lane_change_plan import Neighbours
     from cavshield.shield.lane_change_planner import LaneChangePlanner
 
     params, spec = config.shield, config.grid
-    planner = LaneChangePlanner(params) if planner is None else planner
     size = points["speed_ego"].shape[0]
     rng = np.random.default_rng(seed)
     for desired in (params.accel_max, -params.brake_normal):
@@ -385,14 +385,15 @@ def plan_checks(points: dict[str, np.ndarray], config: VerifyConfig, seed: int, 
                 float(points["speed_follower"][p]),
             )
             speed = float(points["speed_ego"][p])
-            if not planner.step_zero_possible(speed, nb):  # no plan can pass step 0: not a sample
+            solver = LaneChangePlanner(params) if planner is None else planner
+            if not solver.step_zero_possible(speed, nb):  # no plan can pass step 0: not a sample
                 continue
             planned += 1
-            plan = planner.plan(speed, desired, nb)
+            plan = solver.plan(speed, desired, nb)
             if not plan.accepted:
                 continue
             mask[p] = True
-            margin[p] = float(np.min(plan_margins(plan.accel, speed, nb, params, spec, planner.config)))
+            margin[p] = float(np.min(plan_margins(plan.accel, speed, nb, params, spec, solver.config)))
             behaviour[p], accel[p] = int(Behaviour.CL), float(plan.accel[0])
         yield PLAN_CHECK, desired, mask, margin, behaviour, accel
 
