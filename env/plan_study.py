@@ -15,7 +15,11 @@ before a refused change, :func:`cavshield.shield.lane_change_plan.adaptation_acc
   others KL): the CAVs' merge success (share of the CAVs that start in the closed lane and leave it), ES
   steps in the closed lane within 100 m of its end, CAV-steps standing there, unsafe actions, collisions.
 
-Prints one table per scenario; ``--json PATH`` writes the numbers.
+Prints one table per scenario and seed; ``--seeds K`` runs the seeds ``seed .. seed + K - 1`` and prints, per
+planner configuration, the freeway acceptance pooled over them (:func:`pooled_acceptance`: share of rule-1
+refusals accepted, its binomial standard error, the standard error of the per-seed shares) beside the *plannable*
+share: refusals where some plan can pass step 0 (``RefusedPlanner.calls_plannable``), an upper bound on the
+acceptance of any plan that starts at the proposal's step. ``--json PATH`` writes the numbers.
 """
 
 from __future__ import annotations
@@ -120,6 +124,7 @@ def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int, adapt:
     out["planner_accepted"] = 0 if planner is None else planner.accepted
     out["refused_passing_cut_in"] = 0 if planner is None else planner.calls_cut_in_ok
     out["accepted_passing_cut_in"] = 0 if planner is None else planner.accepted_cut_in_ok
+    out["refused_plannable"] = 0 if planner is None else planner.calls_plannable
     out["commitments"] = hook.commitments
     out["committed_steps"] = hook.committed_steps
     out["adapted_steps"] = hook.adapted_steps
@@ -131,11 +136,43 @@ def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int, adapt:
     return out
 
 
+def pooled_acceptance(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """Acceptance pooled over runs (seeds): ``share`` = Σ accepted / Σ refused, ``se`` its binomial standard
+    error sqrt(share (1 - share) / Σ refused), ``se_seeds`` the standard error of the per-seed shares (sample
+    standard deviation / sqrt(K); NaN for one seed), ``bound`` = Σ plannable / Σ refused, ``refused``.
+
+    >>> r = pooled_acceptance([dict(planner_accepted=1, refused_to_planner=4, refused_plannable=2),
+    ...                        dict(planner_accepted=3, refused_to_planner=4, refused_plannable=4)])
+    >>> r["share"], r["bound"], round(r["se"], 4), round(r["se_seeds"], 4)
+    (0.5, 0.75, 0.1768, 0.25)
+    """
+    refused = sum(r["refused_to_planner"] for r in runs)
+    if refused == 0:
+        return {
+            "share": float("nan"),
+            "se": float("nan"),
+            "se_seeds": float("nan"),
+            "bound": float("nan"),
+            "refused": 0,
+        }
+    share = sum(r["planner_accepted"] for r in runs) / refused
+    shares = [r["planner_accepted"] / r["refused_to_planner"] for r in runs if r["refused_to_planner"]]
+    se_seeds = float(np.std(shares, ddof=1) / np.sqrt(len(shares))) if len(shares) > 1 else float("nan")
+    return {
+        "share": share,
+        "se": float(np.sqrt(share * (1 - share) / refused)),
+        "se_seeds": se_seeds,
+        "bound": sum(r["refused_plannable"] for r in runs) / refused,
+        "refused": refused,
+    }
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The study's flags (shared by ``python -m`` and the ``cavshield plan-study`` sub-command)."""
     parser.add_argument("--episodes", type=int, default=4, help="episodes per run (one batch)")
     parser.add_argument("--steps", type=int, default=300, help="control steps per episode")
     parser.add_argument("--seed", type=int, default=0, help="seed of states, proposals and the simulator")
+    parser.add_argument("--seeds", type=int, default=1, help="run the seeds seed .. seed + K - 1 and pool them")
     parser.add_argument("--json", default=None, help="write the numbers to this file (its folder must exist)")
 
 
@@ -143,19 +180,24 @@ def study(args: argparse.Namespace) -> int:
     """Run both scenarios in every configuration of :data:`MODES` and print the comparison."""
     from cavshield.shield.files import require_parent_folder, write_json_atomic
 
-    for name in ("episodes", "steps"):
+    for name in ("episodes", "steps", "seeds"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
     if args.json:
         require_parent_folder(args.json, "--json")
     report: dict[str, Any] = {}
-    for scenario in ("freeway", "lane-drop"):
+    freeway: dict[str, list[dict[str, Any]]] = {label: [] for label in MODES}
+    for seed, scenario in (
+        (seed, sc) for seed in range(args.seed, args.seed + args.seeds) for sc in ("freeway", "lane-drop")
+    ):
         rows = {
-            label: run(scenario, on, args.episodes, args.steps, args.seed, adapt)
-            for label, (on, adapt) in MODES.items()
+            label: run(scenario, on, args.episodes, args.steps, seed, adapt) for label, (on, adapt) in MODES.items()
         }
-        report[scenario] = rows
-        print(f"{scenario} (rho 0.3, {args.episodes} episodes x {args.steps} steps, seed {args.seed})")
+        report[scenario if args.seeds == 1 else f"{scenario} seed {seed}"] = rows
+        if scenario == "freeway":
+            for label in MODES:
+                freeway[label].append(rows[label])
+        print(f"{scenario} (rho 0.3, {args.episodes} episodes x {args.steps} steps, seed {seed})")
         print(f"  {'':<30} " + "  ".join(f"{label:>13}" for label in rows))
         for key in rows["plans"]:
             vals = [rows[label].get(key, "") for label in rows]
@@ -169,6 +211,15 @@ def study(args: argparse.Namespace) -> int:
                     f"  {label}: planner accepted {plans['planner_accepted']} / {plans['refused_to_planner']}"
                     f" = {share:.1%} of rule-1 refusals"
                 )
+    seeds = f"seeds {args.seed}..{args.seed + args.seeds - 1}"
+    for label in ("plans", "plans + adapt"):
+        pooled = pooled_acceptance(freeway[label])
+        report.setdefault("freeway pooled", {})[label] = pooled
+        print(
+            f"freeway {label}, {seeds} pooled: accepted {pooled['share']:.1%} +- {pooled['se']:.1%} (binomial se;"
+            f" se of the per-seed shares {pooled['se_seeds']:.1%}) of {pooled['refused']} rule-1 refusals;"
+            f" plannable (some plan passes step 0: the bound) {pooled['bound']:.1%}"
+        )
     if args.json:
         write_json_atomic(args.json, report)
     return 0

@@ -336,6 +336,11 @@ class RefusedPlanner:
         follower: :func:`cavshield.shield.lane_change.follower_rule_holds`); no plan can help the others."""
         self.accepted_cut_in_ok = 0
         """Plans accepted among those."""
+        self.calls_plannable = 0
+        """Refused proposals for which some plan can pass step 0 (:meth:`LaneChangePlanner.step_zero_possible`:
+        rule 2 at the start, and both leaders' terms at a_0 = -b_normal, their best case). Every accepted plan is
+        among them, so ``calls_plannable / calls`` bounds the acceptance share of any plan that starts at the
+        proposal's step, whatever the solver."""
 
     def clear(self) -> None:
         """Forget the stored plans (call once per control step)."""
@@ -364,6 +369,7 @@ class RefusedPlanner:
                 )
             )
             self.calls_cut_in_ok += int(cut_in_ok)
+            self.calls_plannable += int(self.planner.step_zero_possible(float(speed[i]), nb))
             plan = self.planner.plan(float(speed[i]), float(desired[i]), nb)
             if plan.accepted:
                 self.plans[key] = plan.accel
