@@ -366,6 +366,7 @@ def plan_checks(points: dict[str, np.ndarray], config: VerifyConfig, seed: int, 
     params, spec = config.shield, config.grid
     size = points["speed_ego"].shape[0]
     rng = np.random.default_rng(seed)
+    screen = LaneChangePlanner(params) if planner is None else planner  # step_zero_possible needs no solver
     for desired in (params.accel_max, -params.brake_normal):
         decision = map_actions(lane_change_input(points, desired), params, check=False)
         behaviour, accel = np.array(decision.behaviour), np.array(decision.accel, dtype=np.float64)
@@ -385,10 +386,10 @@ def plan_checks(points: dict[str, np.ndarray], config: VerifyConfig, seed: int, 
                 float(points["speed_follower"][p]),
             )
             speed = float(points["speed_ego"][p])
-            solver = LaneChangePlanner(params) if planner is None else planner
-            if not solver.step_zero_possible(speed, nb):  # no plan can pass step 0: not a sample
+            if not screen.step_zero_possible(speed, nb):  # no plan can pass step 0: not a sample
                 continue
             planned += 1
+            solver = LaneChangePlanner(params) if planner is None else planner
             plan = solver.plan(speed, desired, nb)
             if not plan.accepted:
                 continue
