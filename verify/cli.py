@@ -1,7 +1,7 @@
 """`cavshield verify`: run the verification parts for one shield configuration and report.
 
     cavshield verify [--config FILE] [--proofs] [--grid] [--properties [N]] [--falsify [N]] [--cut-in [N]]
-                     [--trust-unsigned] [--json PATH] [--workers K] [--quick] [--replay FILE]
+                     [--sensitivity [N]] [--delay-campaign [STEPS]] [--combined-campaign [STEPS]] [--trust-unsigned] [--json PATH] [--workers K] [--quick] [--replay FILE]
 
 No part flag runs every part. Exit status: 0 if every selected part passes, 1 if any finds a violation
 (or cannot run), 2 for bad input (e.g. a configuration key that does not exist). Every violating part
@@ -29,6 +29,9 @@ QUICK_SENSITIVITY = 2
 #: Vehicle-steps of ``--delay-campaign`` (the acceptance run of the actuation-delay issue).
 DEFAULT_DELAY_CAMPAIGN = 10_000_000
 QUICK_DELAY_CAMPAIGN = 20_000
+#: Vehicle-steps of ``--combined-campaign`` (the acceptance run of the robustness issue: every model error at once).
+DEFAULT_COMBINED_CAMPAIGN = 10_000_000
+QUICK_COMBINED_CAMPAIGN = 20_000
 
 PARTS = ("proofs", "grid", "visibility", "properties", "falsify", "cut-in")
 
@@ -117,6 +120,18 @@ def register(subparsers: Any) -> None:
         help=f"long campaign at delta = 0.3 s, own error 0.5 m/s / 0.5 m, compensated, of at least VEHICLE_STEPS "
         f"vehicle-steps (default {DEFAULT_DELAY_CAMPAIGN:.0e}, --quick {QUICK_DELAY_CAMPAIGN:.0e})",
     )
+    parser.add_argument(
+        "--combined-campaign",
+        type=int,
+        nargs="?",
+        const=_DEFAULT_SIZE,
+        default=None,
+        metavar="VEHICLE_STEPS",
+        help="the combined robustness campaign (delta = 0.3 s, own error 0.5 m/s / 0.5 m, perception error at its "
+        "bounds, V2V loss 50 %% latency 1 s, forged / replayed / spoofed packets, HDV braking up to b_other, "
+        f"scripted cut-ins) of at least VEHICLE_STEPS vehicle-steps (default {DEFAULT_COMBINED_CAMPAIGN:.0e}, "
+        f"--quick {QUICK_COMBINED_CAMPAIGN:.0e}); with --trust-unsigned its negative control",
+    )
     parser.add_argument("--json", metavar="PATH", help="write the report as JSON (atomically)")
     parser.add_argument(
         "--workers",
@@ -150,6 +165,7 @@ def _selected_parts(args: argparse.Namespace) -> list[str]:
             ("cut-in", args.cut_in is not None),
             ("sensitivity", getattr(args, "sensitivity", None) is not None),
             ("delay-campaign", getattr(args, "delay_campaign", None) is not None),
+            ("combined-campaign", getattr(args, "combined_campaign", None) is not None),
         )
         if on
     ]
@@ -195,6 +211,13 @@ def main(args: argparse.Namespace) -> int:
         QUICK_DELAY_CAMPAIGN,
         args.quick,
         "--delay-campaign",
+    )
+    args.n_combined_campaign = _campaign_size(
+        getattr(args, "combined_campaign", None),
+        DEFAULT_COMBINED_CAMPAIGN,
+        QUICK_COMBINED_CAMPAIGN,
+        args.quick,
+        "--combined-campaign",
     )
 
     print(
@@ -248,6 +271,10 @@ def main(args: argparse.Namespace) -> int:
             from cavshield.verify.sensitivity import format_counts as format_delay_counts
 
             print(format_delay_counts(result))
+        if result.part == "combined-campaign" and result.details.get("counts"):
+            from cavshield.verify.combined import format_counts as format_combined_counts
+
+            print(format_combined_counts(result))
     saved = {}
     for result in results:
         if result.counterexample is not None:
@@ -339,6 +366,13 @@ def _run_part(
 
             return run_delay_campaign(
                 config, args.n_delay_campaign, workers=args.workers, seed=args.seed, progress=progress
+            )
+        if part == "combined-campaign":
+            from cavshield.verify.combined import CombinedSpec, run_combined_campaign
+
+            spec = CombinedSpec(authenticate=not args.trust_unsigned)
+            return run_combined_campaign(
+                config, args.n_combined_campaign, workers=args.workers, seed=args.seed, progress=progress, spec=spec
             )
     except ImportError as error:
         return PartResult(part, 0, 0, float("nan"), time.perf_counter() - began, error=f"cannot run: {error}")

@@ -84,27 +84,49 @@ def run_unit(
     from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
     from cavshield.env.simulator import step
     from cavshield.env.vehicles.actuation import ActuationPipeline
-    from cavshield.env.vehicles.scripted import AdversarialDrivers
+    from cavshield.env.vehicles.scripted import AdversarialDrivers, AdversaryParams
+    from cavshield.verify.combined import CombinedSpec
     from cavshield.verify.cut_in import _sim_config
 
+    combined = isinstance(spec, CombinedSpec)  # the combined campaign's world (cavshield.verify.combined)
     delay, e_v, e_s = cell
     world, shield, bounds = _params(config, delay, e_v, e_s, compensated)
+    noise = dataclasses.replace(config.bounds, own_speed_error=e_v, own_position_error=e_s)
+    if combined:
+        from cavshield.verify.combined import adversary_params, sim_config, world_bounds
+
+        noise = world_bounds(config, spec)
+        own = (e_v, e_s) if compensated else (0.0, 0.0)
+        bounds = dataclasses.replace(noise, own_speed_error=own[0], own_position_error=own[1])
     sim = dataclasses.replace(_sim_config(dataclasses.replace(config, shield=world), spec), actuation_delay=delay)
+    if combined:
+        sim = sim_config(sim, world, spec)
     freeway = FreewayConfig(
         n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density, n_lanes=spec.n_lanes, shield=world
     )
-    seeds = np.random.SeedSequence(seed).spawn(4)
+    seeds = np.random.SeedSequence(seed).spawn(6 if combined else 4)
     rng = np.random.default_rng(seeds[0])
     state = initial_state(freeway, episodes, rng)
     proposal_rng = np.random.default_rng(seeds[1])
-    noise = dataclasses.replace(config.bounds, own_speed_error=e_v, own_position_error=e_s)
     noise_seed = int(seeds[2].generate_state(1)[0])
     hook = ShieldedHook(shield, bounds, mpc=False, noise_seed=noise_seed, noise_bounds=noise)
-    drivers = AdversarialDrivers(state, spec.n_adversaries, seed=int(seeds[3].generate_state(1)[0]))
+    if combined:
+        from cavshield.verify.falsify import ExtremeErrors
+
+        hook._rng = ExtremeErrors(noise_seed)  # every measurement error exactly at its bound (random sign)
+    adversaries = adversary_params(world) if combined else AdversaryParams()
+    drivers = AdversarialDrivers(state, spec.n_adversaries, seed=int(seeds[3].generate_state(1)[0]), params=adversaries)
     neighbours = find_neighbours(state, spec.n_lanes)
     responsibility = CutInResponsibility.start(state, neighbours, world)
     pipeline = ActuationPipeline.initial(np.minimum(state.accel, world.accel_max), sim.actuation_delay_steps)
     counts = dict.fromkeys(COUNTS, 0)
+    v2v = None
+    if combined:
+        from cavshield.verify.combined import COUNTS as COMBINED_COUNTS
+        from cavshield.verify.combined import V2VWorld
+
+        counts = dict.fromkeys(COMBINED_COUNTS, 0)
+        v2v = V2VWorld(spec, world, state, neighbours, freeway.n_cav, sim.dt, int(seeds[4].generate_state(1)[0]), rng)
     in_contact = np.zeros(state.shape, dtype=bool)
     n_cav = freeway.n_cav
     cav = slice(0, n_cav)
@@ -117,6 +139,7 @@ def run_unit(
             rng,
             hook,
             neighbours,
+            broadcast=None if v2v is None else v2v.broadcast(),
             scripted=drivers,
             responsibility=responsibility,
             actuation=pipeline,
@@ -126,12 +149,25 @@ def run_unit(
         )
         in_contact = add_step_counts(counts, audit, info, new_state, in_contact, n_cav)
         counts["cav_steps"] += int(np.count_nonzero((state.is_cav & state.valid)[:, cav]))
+        if combined:
+            hdv = state.valid & ~state.is_cav
+            counts["hdv_hard_brake_steps"] += int(np.count_nonzero(info.hard_braking & hdv))
+            counts["hdv_steps_braking_at_b_other"] += int(
+                np.count_nonzero(hdv & (info.accel <= -world.brake_other + 1e-9))
+            )
         state, neighbours, responsibility, pipeline = (
             new_state,
             info.neighbours_after,
             info.responsibility,
             info.actuation,
         )
+        if v2v is not None:
+            v2v.step(state, neighbours, rng)
+    if combined:
+        counts["scripted_cut_ins"] = int(drivers.cut_ins.sum())
+        counts["scripted_brake_steps"] = int(drivers.brake_steps.sum())
+        counts["scripted_speed_up_steps"] = int(drivers.speed_up_steps.sum())
+        counts.update(v2v.counts())
     return counts
 
 
@@ -144,10 +180,10 @@ def _run_cell(config, spec, cell, compensated, n_episodes, workers, seed, tag, p
     units = [(config, spec, cell, compensated, size, _unit_seed(seed, tag, u)) for u, size in enumerate(sizes)]
     label = f"δ={cell[0]} e_v={cell[1]} e_s={cell[2]} {'on' if compensated else 'off'}"
     outs = run_units(run_unit, units, workers, label, unit_weights=sizes, progress=progress, unit="episode")
-    totals = dict.fromkeys(COUNTS, 0)
+    totals: dict[str, int] = {}
     for out in outs:
         for key, value in out.items():
-            totals[key] += int(value)
+            totals[key] = totals.get(key, 0) + int(value)
     return totals
 
 
