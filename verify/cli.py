@@ -1,7 +1,8 @@
 """`cavshield verify`: run the verification parts for one shield configuration and report.
 
     cavshield verify [--config FILE] [--proofs] [--grid] [--properties [N]] [--falsify [N]] [--cut-in [N]]
-                     [--sensitivity [N]] [--delay-campaign [STEPS]] [--combined-campaign [STEPS]] [--trust-unsigned] [--json PATH] [--workers K] [--quick] [--replay FILE]
+                     [--sensitivity [N]] [--delay-campaign [STEPS]] [--combined-campaign [STEPS]] [--budget]
+                     [--trust-unsigned] [--json PATH] [--workers K] [--quick] [--replay FILE]
 
 No part flag runs every part. Exit status: 0 if every selected part passes, 1 if any finds a violation
 (or cannot run), 2 for bad input (e.g. a configuration key that does not exist). Every violating part
@@ -121,6 +122,12 @@ def register(subparsers: Any) -> None:
         f"vehicle-steps (default {DEFAULT_DELAY_CAMPAIGN:.0e}, --quick {QUICK_DELAY_CAMPAIGN:.0e})",
     )
     parser.add_argument(
+        "--budget",
+        action="store_true",
+        help="the margin budget: how much extra leader braking, delay, own-state and perception error the "
+        "configuration tolerates (closed form, checked by simulation just inside and just outside each limit)",
+    )
+    parser.add_argument(
         "--combined-campaign",
         type=int,
         nargs="?",
@@ -166,6 +173,7 @@ def _selected_parts(args: argparse.Namespace) -> list[str]:
             ("sensitivity", getattr(args, "sensitivity", None) is not None),
             ("delay-campaign", getattr(args, "delay_campaign", None) is not None),
             ("combined-campaign", getattr(args, "combined_campaign", None) is not None),
+            ("budget", getattr(args, "budget", False)),
         )
         if on
     ]
@@ -271,6 +279,10 @@ def main(args: argparse.Namespace) -> int:
             from cavshield.verify.sensitivity import format_counts as format_delay_counts
 
             print(format_delay_counts(result))
+        if result.part == "budget" and result.details.get("rows"):
+            from cavshield.verify.budget import format_table as format_budget
+
+            print(format_budget(result))
         if result.part == "combined-campaign" and result.details.get("counts"):
             from cavshield.verify.combined import format_counts as format_combined_counts
 
@@ -367,6 +379,10 @@ def _run_part(
             return run_delay_campaign(
                 config, args.n_delay_campaign, workers=args.workers, seed=args.seed, progress=progress
             )
+        if part == "budget":
+            from cavshield.verify.budget import run_budget
+
+            return run_budget(config, progress=progress)
         if part == "combined-campaign":
             from cavshield.verify.combined import CombinedSpec, run_combined_campaign
 
