@@ -170,7 +170,8 @@ class V2VWorld:
         seed: int,
         rng: np.random.Generator,
     ) -> None:
-        from cavshield.env.sensing.authentication import Attacker, PlausibilityBounds
+        from cavshield.env.sensing.attacks import Attacker
+        from cavshield.env.sensing.plausibility import PlausibilityBounds
         from cavshield.env.sensing.sensors import SensorConfig
         from cavshield.env.sensing.v2v import V2VChannel, V2VConfig
 

@@ -100,10 +100,12 @@ def _sim_config(config: VerifyConfig, spec: CutInSpec) -> Any:
 def run_unit(config: VerifyConfig, spec: CutInSpec, episodes: int, seed: int) -> dict[str, int]:
     """Run ``episodes`` cut-in episodes as one simulator batch; the summed counts (:data:`COUNTS`)."""
     from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+    from cavshield.env.safety.audit import audit_executed_actions
+    from cavshield.env.safety.proven_shield import ShieldedHook
     from cavshield.env.safety.responsibility import CutInResponsibility
     from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-    from cavshield.env.sensing.authentication import Attacker, protect
+    from cavshield.env.sensing.attacks import Attacker
+    from cavshield.env.sensing.authentication import protect
     from cavshield.env.sensing.sensors import SensorConfig
     from cavshield.env.sensing.v2v import V2VChannel, V2VConfig
     from cavshield.env.simulator import step

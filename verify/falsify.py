@@ -24,7 +24,7 @@ CAV to its leader in each lane it occupies, while the CAV is *responsible* for i
 with that very leader at some earlier instant without that leader changing since, or the CAV started the
 lane change that made it its leader (a headway lost to an HDV cutting in is not the CAV's; once the CAV
 is back inside the invariant it is again). Violations: a
-responsible headway <= D_s, an action the audit (:func:`cavshield.env.safety.proven_shield.audit_executed_actions`) finds
+responsible headway <= D_s, an action the audit (:func:`cavshield.env.safety.audit.audit_executed_actions`) finds
 unsafe on the true state, or a CAV-at-fault collision.
 
 Search: random search, then the cross-entropy method over θ ∈ [0, 1]^D (normalised): generation 0 is
@@ -149,7 +149,8 @@ def _sim_config(config: VerifyConfig, spec: EpisodeSpec) -> Any:
 def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: int) -> dict[str, Any]:
     """Run ``len(thetas)`` adversarial episodes as one simulator batch; per-episode results (lists)."""
     from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+    from cavshield.env.safety.audit import audit_executed_actions
+    from cavshield.env.safety.proven_shield import ShieldedHook
     from cavshield.env.scenarios import registry
     from cavshield.env.simulator import step
     from cavshield.env.vehicles.dynamics import step_distance

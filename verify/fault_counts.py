@@ -1,6 +1,6 @@
 """The fault counts of one control step of a campaign (the cut-in and the sensitivity campaigns).
 
-From the ground-truth audit (:func:`cavshield.env.safety.proven_shield.audit_executed_actions`, with the RSS
+From the ground-truth audit (:func:`cavshield.env.safety.audit.audit_executed_actions`, with the RSS
 responsibility state) and the simulator's step info, over the CAV slots ``0 .. C-1``:
 
 * ``unsafe_actions``: executed actions the exact predicate rejects;

@@ -7,7 +7,7 @@ speed and position measured within ±e_v, ±e_s (:class:`cavshield.env.safety.pr
 ``noise_bounds``) -- and the shield either told that error (``compensated``: ``actuation_delay = δ``,
 ``own_speed_error = e_v``, ``own_position_error = e_s``; Lemmas L14, L15) or not (the negative control:
 δ = 0 and no own error in the shield). Every step is audited on the ground truth under the *world's*
-model (:func:`cavshield.env.safety.proven_shield.audit_executed_actions` with the world's δ, the RSS cut-in
+model (:func:`cavshield.env.safety.audit.audit_executed_actions` with the world's δ, the RSS cut-in
 responsibility threaded through, and each CAV's actuation pipeline as part of the true state):
 ``unsafe_actions`` counts commands the true-state check rejects, ``cav_responsible_collisions`` collisions
 with a CAV responsible, ``cav_attributable_outside_invariant`` CAV-steps outside the invariant that no HDV's
@@ -79,7 +79,8 @@ def run_unit(
 ) -> dict[str, int]:
     """``episodes`` episodes of one cell as one simulator batch; the summed counts (:data:`COUNTS`)."""
     from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.safety.proven_shield import ShieldedHook, audit_executed_actions
+    from cavshield.env.safety.audit import audit_executed_actions
+    from cavshield.env.safety.proven_shield import ShieldedHook
     from cavshield.env.safety.responsibility import CutInResponsibility
     from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
     from cavshield.env.simulator import step

@@ -42,7 +42,6 @@ from typing import Any
 import numpy as np
 
 from cavshield.env.neighbours import Neighbours
-from cavshield.env.safety.audit import audit_executed_actions  # noqa: F401  (verify/ imports it from here)
 from cavshield.env.safety.hook import ShieldOutput, hook_inputs
 from cavshield.env.safety.shield_inputs import (
     build_inputs,
