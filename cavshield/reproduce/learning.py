@@ -156,7 +156,8 @@ def learning_rows(
             dict(
                 criterion=f"reward curve: last {CURVE_WINDOW} − first {CURVE_WINDOW} episodes ≥ 3 SE",
                 world=world,
-                measured=f"{rise:+.2f} ± {se:.2f} ({n} seeds)",
+                measured=(f"{rise:+.2f} ± {se:.2f}" if math.isfinite(se) else f"{rise:+.2f}, SE undefined")
+                + f" ({n} seeds)",
                 met=met,
                 gain=rise,
                 se=se,
