@@ -121,8 +121,6 @@ def evaluate_highway(
 ) -> dict[str, dict[str, float]]:
     """Shielded and unshielded runs of ``policy`` (or of ``decider``, :func:`run_highway_episode`) on the same
     ``episodes`` seeds; sums / means per run."""
-    from concurrent.futures import ProcessPoolExecutor
-
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"--episodes must be an int >= 1, got {episodes!r}")
     if decider is None and policy not in HIGHWAY_POLICIES:
@@ -131,8 +129,9 @@ def evaluate_highway(
     for shielded in (True, False):
         jobs = [(policy, seed + e, shielded, config, decider) for e in range(episodes)]
         if workers > 1:
-            with ProcessPoolExecutor(workers) as pool:
-                rows = list(pool.map(run_highway_episode, *zip(*jobs)))
+            from cavshield.env.ray_pool import map_tasks
+
+            rows = map_tasks(run_highway_episode, jobs, workers)
         else:
             rows = [run_highway_episode(*job) for job in jobs]
         keys = rows[0].keys()

@@ -1,4 +1,4 @@
-"""Spread independent work units over processes with :class:`concurrent.futures.ProcessPoolExecutor`.
+"""Spread independent work units over Ray tasks (:func:`cavshield.env.ray_pool.map_tasks`, one CPU each).
 
 Work is always cut into the same units whatever the number of workers (the unit boundaries depend on
 the problem size only), every unit is a pure function of its arguments (seeds included), and results
@@ -7,8 +7,6 @@ are returned in unit order: a run gives identical results for any ``--workers K`
 
 from __future__ import annotations
 
-import concurrent.futures
-import multiprocessing
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -24,12 +22,13 @@ def run_units(
     progress: bool = True,
     unit: str = "case",
 ) -> list[Any]:
-    """``[function(*unit) for unit in units]``, over ``workers`` processes, with a tqdm progress bar.
+    """``[function(*unit) for unit in units]``, over ``workers`` Ray tasks at a time, with a tqdm progress bar.
 
     Args:
         function: a module-level (picklable) function.
         units: argument tuples, one per work unit.
-        workers: number of processes; ``<= 1`` runs in this process.
+        workers: CPUs of the local Ray cluster (the units run as Ray tasks of one CPU each); ``1`` runs them
+            in this process.
         description: label of the progress bar.
         unit_weights: progress increment of each unit (e.g. its number of cases); default 1 each.
         progress: show the progress bar (on stderr).
@@ -53,11 +52,10 @@ def run_units(
                 results[index] = function(*unit)
                 bar.update(weights[index])
             return results
-        context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = {pool.submit(function, *unit): index for index, unit in enumerate(units)}
-            for future in concurrent.futures.as_completed(futures):
-                index = futures[future]
-                results[index] = future.result()
-                bar.update(weights[index])
+        from cavshield.env.ray_pool import map_tasks
+
+        def advance(index: int, _result: Any) -> None:
+            bar.update(weights[index])
+
+        results = map_tasks(function, units, workers, on_result=advance)
     return results

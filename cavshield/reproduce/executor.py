@@ -25,6 +25,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from cavshield.env.ray_pool import init_local_ray as init_ray
 from cavshield.reproduce.cells import canonical, cell_hash, dependencies
 from cavshield.shield.files import write_json_atomic
 
@@ -117,44 +118,6 @@ def execute_cell(cell: Any, workdir: str, *deps: dict[str, Any]) -> dict[str, An
         record["traceback"] = traceback.format_exc()
     record["wall_s"] = time.perf_counter() - started
     return record
-
-
-def _source_checkout_root() -> str | None:
-    """The repository root when ``cavshield`` is imported from a source checkout (its parts are folders beside
-    the package), so that Ray's workers import the same code as the driver; None for an installed wheel."""
-    import cavshield
-
-    package = Path(cavshield.__file__).resolve().parent
-    root = package.parent
-    return str(root) if (root / "shield" / "__init__.py").is_file() and not (package / "shield").is_dir() else None
-
-
-#: Address of every service of a local cluster.
-LOOPBACK = "127.0.0.1"
-
-
-def init_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
-    """``ray.init`` unless Ray is already initialised: a local cluster (``num_cpus`` CPUs, all by default) or
-    the cluster at ``address``. Returns whether this call initialised Ray (the caller then shuts it down)."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int) or num_cpus < 1):
-        raise ValueError(f"--num-cpus must be an int >= 1, got {num_cpus!r}")
-    env_vars = {}
-    root = _source_checkout_root()
-    if root is not None:
-        env_vars["PYTHONPATH"] = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
-    kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
-    if env_vars:
-        kwargs["runtime_env"] = {"env_vars": env_vars}
-    if address is not None:
-        ray.init(address=address, **kwargs)
-    else:
-        # A local cluster talks over loopback only (Ray would otherwise pick the machine's outward address).
-        ray.init(num_cpus=num_cpus, _node_ip_address=LOOPBACK, **kwargs)
-    return True
 
 
 def run_grid(

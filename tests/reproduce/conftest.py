@@ -10,10 +10,10 @@ def local_ray():
     """``ray.init(num_cpus=2, include_dashboard=False)`` for the module, shut down after it."""
     import ray
 
-    from cavshield.reproduce.executor import init_ray
+    from cavshield.env.ray_pool import init_local_ray
 
     if ray.is_initialized():
         ray.shutdown()
-    init_ray(num_cpus=2)
+    init_local_ray(num_cpus=2)
     yield ray
     ray.shutdown()
