@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import CampaignTraffic, VerifyConfig
+from cavshield.verify.config import CampaignTraffic, VerifyConfig, campaign_sim_config
 from cavshield.verify.fault_counts import add_step_counts
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
@@ -76,27 +76,6 @@ class CutInSpec(CampaignTraffic):
     """The proven shield on every CAV (False: the unshielded negative control, physical clipping only)."""
 
 
-def _sim_config(config: VerifyConfig, spec: CutInSpec) -> Any:
-    from cavshield.env.simulator import SimConfig
-    from cavshield.env.vehicles.cooperative import CooperativeParams
-    from cavshield.env.vehicles.idm import IDMParams
-
-    params = config.shield
-    limit = min(IDMParams().accel_limit, params.brake_other)
-    idm = dataclasses.replace(
-        IDMParams(), accel_limit=limit, accel_comfort=min(IDMParams().accel_comfort, params.accel_other_max, limit)
-    )
-    return SimConfig(
-        dt=params.control_period,
-        lane_change_duration=params.lane_change_duration,
-        n_lanes=spec.n_lanes,
-        idm=idm,
-        cav_controller=CooperativeParams(shield=params),
-        hard_brake_rate=0.0,
-        hard_brake_decel=limit,
-    )
-
-
 def run_unit(config: VerifyConfig, spec: CutInSpec, episodes: int, seed: int) -> dict[str, int]:
     """Run ``episodes`` cut-in episodes as one simulator batch; the summed counts (:data:`COUNTS`)."""
     from cavshield.env.neighbours import find_neighbours
@@ -113,7 +92,7 @@ def run_unit(config: VerifyConfig, spec: CutInSpec, episodes: int, seed: int) ->
     from cavshield.env.vehicles.scripted import AdversarialDrivers
 
     params, bounds = config.shield, config.bounds
-    sim = _sim_config(config, spec)
+    sim = campaign_sim_config(config.shield, spec.n_lanes, cooperative=True)
     freeway = FreewayConfig(
         n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density, n_lanes=spec.n_lanes, shield=params
     )

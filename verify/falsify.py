@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import VerifyConfig
+from cavshield.verify.config import VerifyConfig, campaign_sim_config
 from cavshield.verify.kinematics import invariant_margin
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
@@ -126,26 +126,6 @@ def _stack_states(states: list[Any]) -> Any:
     )
 
 
-def _sim_config(config: VerifyConfig, spec: EpisodeSpec) -> Any:
-    from cavshield.env.simulator import SimConfig
-    from cavshield.env.vehicles.idm import IDMParams
-
-    params = config.shield
-    limit = min(IDMParams().accel_limit, params.brake_other)
-    idm = dataclasses.replace(
-        IDMParams(), accel_limit=limit, accel_comfort=min(IDMParams().accel_comfort, params.accel_other_max, limit)
-    )
-    return SimConfig(
-        dt=params.control_period,
-        lane_change_duration=params.lane_change_duration,
-        n_lanes=spec.n_lanes,
-        idm=idm,
-        cav_controller=IDMParams(),
-        hard_brake_rate=0.0,
-        hard_brake_decel=limit,
-    )
-
-
 def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: int) -> dict[str, Any]:
     """Run ``len(thetas)`` adversarial episodes as one simulator batch; per-episode results (lists)."""
     from cavshield.env.neighbours import find_neighbours
@@ -160,7 +140,7 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
     params, bounds = config.shield, config.bounds
     thetas = np.atleast_2d(np.asarray(thetas, dtype=np.float64))
     batch = thetas.shape[0]
-    sim = _sim_config(config, spec)
+    sim = campaign_sim_config(config.shield, spec.n_lanes, cooperative=False)
     freeway = registry.make_config(
         spec.scenario,
         n_vehicles=spec.n_vehicles,

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import CampaignTraffic, VerifyConfig
+from cavshield.verify.config import CampaignTraffic, VerifyConfig, campaign_sim_config
 from cavshield.verify.fault_counts import add_step_counts
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
@@ -87,7 +87,6 @@ def run_unit(
     from cavshield.env.vehicles.actuation import ActuationPipeline
     from cavshield.env.vehicles.scripted import AdversarialDrivers, AdversaryParams
     from cavshield.verify.combined import CombinedSpec
-    from cavshield.verify.cut_in import _sim_config
 
     combined = isinstance(spec, CombinedSpec)  # the combined campaign's world (cavshield.verify.combined)
     delay, e_v, e_s = cell
@@ -99,7 +98,7 @@ def run_unit(
         noise = world_bounds(config, spec)
         own = (e_v, e_s) if compensated else (0.0, 0.0)
         bounds = dataclasses.replace(noise, own_speed_error=own[0], own_position_error=own[1])
-    sim = dataclasses.replace(_sim_config(dataclasses.replace(config, shield=world), spec), actuation_delay=delay)
+    sim = dataclasses.replace(campaign_sim_config(world, spec.n_lanes, cooperative=True), actuation_delay=delay)
     if combined:
         sim = sim_config(sim, world, spec)
     freeway = FreewayConfig(
