@@ -25,7 +25,6 @@ acceptance of any plan that starts at the proposal's step. ``--json PATH`` write
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from typing import Any
 
@@ -35,26 +34,6 @@ import numpy as np
 LANE_END_ZONE = 100.0
 #: Speed below which a CAV counts as standing. [m/s]
 STANDING_SPEED = 1.0
-
-
-def _sim(params: Any, n_lanes: int) -> Any:
-    from cavshield.env.simulator import SimConfig
-    from cavshield.env.vehicles.cooperative import CooperativeParams
-    from cavshield.env.vehicles.idm import IDMParams
-
-    limit = min(IDMParams().accel_limit, params.brake_other)
-    idm = dataclasses.replace(
-        IDMParams(), accel_limit=limit, accel_comfort=min(IDMParams().accel_comfort, params.accel_other_max, limit)
-    )
-    return SimConfig(
-        dt=params.control_period,
-        lane_change_duration=params.lane_change_duration,
-        n_lanes=n_lanes,
-        idm=idm,
-        cav_controller=CooperativeParams(shield=params),
-        hard_brake_rate=0.0,
-        hard_brake_decel=limit,
-    )
 
 
 #: The configurations compared: label → (lane_change_plans, speed adaptation).
@@ -74,7 +53,9 @@ def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int, adapt:
 
     params = ShieldParams(lane_change_plans=plans)
     config = make_config(scenario, density=0.3, cav_ratio=0.5, shield=params)
-    sim = _sim(params, config.n_lanes)
+    from cavshield.env.simulator import bounded_hdv_sim_config
+
+    sim = bounded_hdv_sim_config(params, config.n_lanes, cooperative=True)
     seeds = np.random.SeedSequence(seed).spawn(3)
     rng = np.random.default_rng(seeds[0])
     state = initial_state(config, episodes, rng)

@@ -64,6 +64,7 @@ from cavshield.env.vehicles.idm import IDMParams
 from cavshield.env.vehicles.mobil import MOBILParams, mobil_decision
 from cavshield.env.vehicles.occupied_lanes import DEFAULT_BACKEND, occupied_lane_idm
 from cavshield.shield.actions import Behaviour
+from cavshield.shield.params import ShieldParams
 
 _KL, _CL, _CR, _ES = int(Behaviour.KL), int(Behaviour.CL), int(Behaviour.CR), int(Behaviour.ES)
 #: Tolerance when checking that one period is an integer number of steps. []
@@ -464,3 +465,23 @@ def step(
         actuation=actuation,
     )
     return new_state, info
+
+
+def bounded_hdv_sim_config(params: ShieldParams, n_lanes: int, cooperative: bool) -> SimConfig:
+    """The simulator of the closed-loop campaigns and studies: ``params``' control period and lane-change
+    duration, HDVs whose IDM brakes and accelerates no harder than the shield assumes of other vehicles (a_max ≤ b_other,
+    comfort ≤ a_other_max), no random hard braking (the campaigns script their adversaries), CAVs following
+    with the cooperative law (``cooperative``) or the HDVs' IDM."""
+    limit = min(IDMParams().accel_limit, params.brake_other)
+    idm = dataclasses.replace(
+        IDMParams(), accel_limit=limit, accel_comfort=min(IDMParams().accel_comfort, params.accel_other_max, limit)
+    )
+    return SimConfig(
+        dt=params.control_period,
+        lane_change_duration=params.lane_change_duration,
+        n_lanes=n_lanes,
+        idm=idm,
+        cav_controller=CooperativeParams(shield=params) if cooperative else IDMParams(),
+        hard_brake_rate=0.0,
+        hard_brake_decel=limit,
+    )

@@ -186,30 +186,6 @@ def load_config(path: str | os.PathLike[str] | None) -> VerifyConfig:
     return config_from_mapping(read_config_file(path, "--config"), source=path)
 
 
-def campaign_sim_config(params: ShieldParams, n_lanes: int, cooperative: bool) -> Any:
-    """The simulator of the closed-loop campaigns: control period and lane-change duration of ``params``, HDVs
-    whose IDM brakes and accelerates no harder than the shield assumes of other vehicles (a_max ≤ b_other,
-    comfort ≤ a_other_max), no random hard braking (the campaigns script their adversaries), CAVs following
-    with the cooperative law (``cooperative``) or the HDVs' IDM."""
-    from cavshield.env.simulator import SimConfig
-    from cavshield.env.vehicles.cooperative import CooperativeParams
-    from cavshield.env.vehicles.idm import IDMParams
-
-    limit = min(IDMParams().accel_limit, params.brake_other)
-    idm = dataclasses.replace(
-        IDMParams(), accel_limit=limit, accel_comfort=min(IDMParams().accel_comfort, params.accel_other_max, limit)
-    )
-    return SimConfig(
-        dt=params.control_period,
-        lane_change_duration=params.lane_change_duration,
-        n_lanes=n_lanes,
-        idm=idm,
-        cav_controller=CooperativeParams(shield=params) if cooperative else IDMParams(),
-        hard_brake_rate=0.0,
-        hard_brake_decel=limit,
-    )
-
-
 @dataclasses.dataclass(frozen=True)
 class CampaignTraffic:
     """The traffic of a campaign episode (the cut-in and the sensitivity campaigns): a short ring, half CAVs,

@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import CampaignTraffic, VerifyConfig, campaign_sim_config
+from cavshield.env.simulator import bounded_hdv_sim_config
+from cavshield.verify.config import CampaignTraffic, VerifyConfig
 from cavshield.verify.fault_counts import add_step_counts
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
@@ -92,7 +93,7 @@ def run_unit(config: VerifyConfig, spec: CutInSpec, episodes: int, seed: int) ->
     from cavshield.env.vehicles.scripted import AdversarialDrivers
 
     params, bounds = config.shield, config.bounds
-    sim = campaign_sim_config(config.shield, spec.n_lanes, cooperative=True)
+    sim = bounded_hdv_sim_config(config.shield, spec.n_lanes, cooperative=True)
     freeway = FreewayConfig(
         n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density, n_lanes=spec.n_lanes, shield=params
     )

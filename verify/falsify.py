@@ -43,7 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import VerifyConfig, campaign_sim_config
+from cavshield.env.simulator import bounded_hdv_sim_config
+from cavshield.verify.config import VerifyConfig
 from cavshield.verify.kinematics import invariant_margin
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
@@ -140,7 +141,7 @@ def run_unit(config: VerifyConfig, spec: EpisodeSpec, thetas: np.ndarray, seed: 
     params, bounds = config.shield, config.bounds
     thetas = np.atleast_2d(np.asarray(thetas, dtype=np.float64))
     batch = thetas.shape[0]
-    sim = campaign_sim_config(config.shield, spec.n_lanes, cooperative=False)
+    sim = bounded_hdv_sim_config(config.shield, spec.n_lanes, cooperative=False)
     freeway = registry.make_config(
         spec.scenario,
         n_vehicles=spec.n_vehicles,

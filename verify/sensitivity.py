@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.verify.config import CampaignTraffic, VerifyConfig, campaign_sim_config
+from cavshield.env.simulator import bounded_hdv_sim_config
+from cavshield.verify.config import CampaignTraffic, VerifyConfig
 from cavshield.verify.fault_counts import add_step_counts
 from cavshield.verify.parallel import run_units
 from cavshield.verify.report import PartResult
@@ -98,7 +99,7 @@ def run_unit(
         noise = world_bounds(config, spec)
         own = (e_v, e_s) if compensated else (0.0, 0.0)
         bounds = dataclasses.replace(noise, own_speed_error=own[0], own_position_error=own[1])
-    sim = dataclasses.replace(campaign_sim_config(world, spec.n_lanes, cooperative=True), actuation_delay=delay)
+    sim = dataclasses.replace(bounded_hdv_sim_config(world, spec.n_lanes, cooperative=True), actuation_delay=delay)
     if combined:
         sim = sim_config(sim, world, spec)
     freeway = FreewayConfig(
