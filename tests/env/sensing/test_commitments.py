@@ -172,13 +172,12 @@ def test_closed_loop_commitment_predicts_the_leaders_acceleration():
     """Freeway with plans and V2V (latency 1): wherever a follower holds a commitment of its leader and the leader
     keeps it through the step, the leader applies exactly the delivered acceleration (index alignment of send
     time, latency and plan step); an abandoned one is withdrawn from the next message on."""
-    from cavshield.env.plan_study import _sim
     from cavshield.env.scenarios.registry import initial_state, make_config
-    from cavshield.env.simulator import step
+    from cavshield.env.simulator import bounded_hdv_sim_config, step
 
     params = ShieldParams(lane_change_plans=True)
     config = make_config("freeway", density=0.3, cav_ratio=0.5, shield=params)
-    sim = _sim(params, config.n_lanes)
+    sim = bounded_hdv_sim_config(params, config.n_lanes, cooperative=True)
     rng = np.random.default_rng(3)
     state = initial_state(config, 2, rng)
     hook = ShieldedHook(params, sim_config=sim, mpc=False)
