@@ -240,7 +240,10 @@ def run_combined_campaign(
     per_episode = spec.steps * spec.n_vehicles
     n_episodes = -(-vehicle_steps // per_episode)
     began = time.perf_counter()
-    counts = _run_cell(config, spec, spec.cell, spec.compensated, n_episodes, workers, seed, 190, progress)
+    failing_units: list[dict[str, Any]] = []
+    counts = _run_cell(
+        config, spec, spec.cell, spec.compensated, n_episodes, workers, seed, 190, progress, failing_units, PASS_COUNTS
+    )
     seconds = time.perf_counter() - began
     bounds = world_bounds(config, spec)
     failing = {k: counts[k] for k in PASS_COUNTS if counts[k] > 0}
@@ -263,6 +266,7 @@ def run_combined_campaign(
         "vehicle_steps": n_episodes * per_episode,
         "counts": counts,
         "failing": failing,
+        "failing_units": failing_units,
         "wall_seconds": seconds,
         "workers": workers,
     }
@@ -292,4 +296,11 @@ def format_counts(result: PartResult) -> str:
         if key in counts:
             mark = " (must be 0)" if key in PASS_COUNTS else ""
             lines.append(f"  {key:<{width}}  {counts[key]:>12,}{mark}")
+    for unit in d.get("failing_units", []):
+        found = ", ".join(f"{k} {v}" for k, v in unit["counts"].items())
+        lines.append(
+            f"  FAILING unit {unit['unit']} ({unit['episodes']} episodes, seed {unit['seed']}): {found}; replay: "
+            f"cavshield.verify.sensitivity.run_unit(config, spec, spec.cell, {w['compensated']}, "
+            f"{unit['episodes']}, {unit['seed']}) with the campaign's CombinedSpec"
+        )
     return "\n".join(lines)

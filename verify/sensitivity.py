@@ -176,15 +176,23 @@ def _unit_seed(seed: int, tag: int, unit: int) -> int:
     return int(np.random.SeedSequence([seed, 1914, tag, unit]).generate_state(1)[0])
 
 
-def _run_cell(config, spec, cell, compensated, n_episodes, workers, seed, tag, progress) -> dict[str, int]:
+def _run_cell(
+    config, spec, cell, compensated, n_episodes, workers, seed, tag, progress, failing_units=None, failing_keys=()
+) -> dict[str, int]:
+    """The summed counts of ``n_episodes`` episodes in units of :data:`UNIT_EPISODES`; each unit with a count of
+    ``failing_keys`` above 0 is appended to ``failing_units`` (when a list) with its index, episodes and seed:
+    ``run_unit(config, spec, cell, compensated, episodes, seed)`` replays it."""
     sizes = [min(UNIT_EPISODES, n_episodes - i) for i in range(0, n_episodes, UNIT_EPISODES)]
     units = [(config, spec, cell, compensated, size, _unit_seed(seed, tag, u)) for u, size in enumerate(sizes)]
     label = f"δ={cell[0]} e_v={cell[1]} e_s={cell[2]} {'on' if compensated else 'off'}"
     outs = run_units(run_unit, units, workers, label, unit_weights=sizes, progress=progress, unit="episode")
     totals: dict[str, int] = {}
-    for out in outs:
+    for u, out in enumerate(outs):
         for key, value in out.items():
             totals[key] = totals.get(key, 0) + int(value)
+        failed = {k: int(out[k]) for k in failing_keys if out.get(k, 0) > 0}
+        if failing_units is not None and failed:
+            failing_units.append({"unit": u, "episodes": units[u][4], "seed": units[u][5], "counts": failed})
     return totals
 
 

@@ -28,7 +28,9 @@ were revealed when the vehicle between left the lane or was driven through: ``in
 the responsibility state) have nobody responsible for the danger: the rear vehicle is not at fault as long
 as it brakes, the front one is not at fault. A rear vehicle that changes lane into the lane the front one
 keeps moved sideways into it and is at fault (also when it is slower: the front one passed it in its own
-lane while the rear one was not yet across). Otherwise a front vehicle faster than the rear one in an
+lane while the rear one was not yet across). A rear vehicle responsible towards the front one (a *flipped*
+pair, ``responsible[b, rear, front]``: it cut in ahead of the faster one, which then passed it alongside) is at
+fault, the front one only if it was not braking. Otherwise a front vehicle faster than the rear one in an
 overlapping pair (faster over the step: ``mean_speed``) arrived from behind within the step (it overtook into the other, or passed through it: this
 simulator does not stop colliding vehicles), so it is the striking vehicle and at fault alone.
 """
@@ -176,10 +178,12 @@ def detect_collisions(
                     & (state.target_lane[b, front] == state.lane[b, front])
                     & (state.target_lane[b, i] == state.lane[b, front])
                 )
-                overtook = (compared[b, front] > compared[b, i]) & ~sideways  # the front one came from behind
-                front_cuts_in = responsible[b, front, i] | overtook
+                # The rear one had cut in ahead of the front one, which then passed it alongside (a flipped pair).
+                flipped = responsible[b, i, front]
+                overtook = (compared[b, front] > compared[b, i]) & ~sideways & ~flipped  # the front came from behind
+                front_cuts_in = responsible[b, front, i] | overtook | (flipped & ~proper[b, front])
                 covered = responsible[b, front, i] | excused[b, front, i]
-                rear_fault = sideways | (~overtook & (~covered | ~proper[b, i]))
+                rear_fault = sideways | flipped | (~overtook & (~covered | ~proper[b, i]))
             at_fault[b[front_cuts_in], front[front_cuts_in]] = True
             at_fault[b[rear_fault], i[rear_fault]] = True
         # Next vehicle of the chain in lane k: the leader of j in lane k.
@@ -247,10 +251,13 @@ def _collision_kernel_py(
                         rear_fault = not cuts_in
                         if use_resp:
                             sideways = rear_changing and target[b, cur] == lane[b, cur] and target[b, i] == lane[b, cur]
-                            overtook = speed[b, cur] > speed[b, i] and not sideways
-                            cuts_in = resp[b, cur, i] or overtook
+                            flipped = resp[b, i, cur]
+                            overtook = speed[b, cur] > speed[b, i] and not sideways and not flipped
+                            cuts_in = resp[b, cur, i] or overtook or (flipped and not proper[b, cur])
                             covered = resp[b, cur, i] or excused[b, cur, i]
-                            rear_fault = sideways or ((not overtook) and ((not covered) or (not proper[b, i])))
+                            rear_fault = (
+                                sideways or flipped or ((not overtook) and ((not covered) or (not proper[b, i])))
+                            )
                         if cuts_in:
                             at_fault[b, cur] = valid[b, cur]
                         if rear_fault:

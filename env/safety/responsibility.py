@@ -10,7 +10,13 @@ the vehicle that enters a lane at an unsafe distance is responsible; ``docs/desi
   then ``c`` is responsible for the danger to ``f``: ``responsible[b, c, f]``.
 * **Keep.** The pair stays responsible, also after the lane change completes, while ``c`` is ``f``'s
   leader in a lane ``f`` occupies and the invariant from ``f`` to ``c`` still fails; it ends when the
-  safe distance is restored (or ``c`` is no longer ahead of ``f``).
+  safe distance is restored (or the two are no longer leader and follower in a shared lane).
+* **Order flips.** Footprints may overlap along the lane without touching laterally: a fast ``f`` and a
+  slow ``c`` that change into the same lane from both sides drive alongside while ``f`` brakes, and ``f``'s
+  centre can pass ``c``'s. Then ``c`` is the follower of ``f``, and the pair stays ``responsible[b, c, f]``
+  (``c`` still entered ``f``'s lane at an unsafe distance) while the invariant from ``c`` to ``f`` fails. In
+  a collision of such a flipped pair the rear one ``c`` is at fault, not the faster front one that "came
+  from behind" (:mod:`cavshield.env.safety.collision`).
 * **Proper response.** The follower's proper response is braking within its bounds: while
   ``responsible[b, c, f]`` holds, ``f`` is not at fault in a collision with ``c`` as long as its
   acceleration is ``<= 0`` (:func:`proper_response`; the simulator never brakes beyond a vehicle's bound). A
@@ -27,7 +33,8 @@ the vehicle that enters a lane at an unsafe distance is responsible; ``docs/desi
   gap it changes into is its own choice): the follower is not responsible for that gap until it is restored (in a collision: not
   at fault while it brakes). Same keep rule.
 
-Arrays are ``(B, N, N)`` bool, indexed ``[episode, front vehicle, rear vehicle]``; the update is vectorised
+Arrays are ``(B, N, N)`` bool, indexed ``[episode, front vehicle, rear vehicle]`` (for ``responsible``: the
+vehicle that entered, then the one it endangered -- front and rear unless the order flipped); the update is vectorised
 over the ``(B, N, 2)`` (follower, occupied lane) pairs, no loop over vehicles.
 """
 
@@ -149,9 +156,13 @@ class CutInResponsibility:
         exposed = broken & new & ~entered & ~chose
         old_revealed = self.revealed if self.revealed is not None else np.zeros_like(self.responsible)
         keep = broken & ~entered
+        # A responsible pair whose order flipped (module docstring): f is now behind the c it endangered.
+        flipped = broken & _gather(self.responsible.transpose(0, 2, 1), leader)
+        responsible = _scatter(state_after.shape, leader, broken & (_gather(self.responsible, leader) | entered))
+        responsible |= _scatter(state_after.shape, leader, flipped).transpose(0, 2, 1)
         out = dataclasses.replace(
             self,
-            responsible=_scatter(state_after.shape, leader, broken & (_gather(self.responsible, leader) | entered)),
+            responsible=responsible,
             inherited=_scatter(state_after.shape, leader, keep & _gather(self.inherited, leader)),
             revealed=_scatter(state_after.shape, leader, keep & (_gather(old_revealed, leader) | exposed)),
             leader=leader,

@@ -9,6 +9,7 @@ import pytest
 from cavshield.cli import main
 from cavshield.verify import combined
 from cavshield.verify.config import load_config
+from cavshield.verify.sensitivity import run_unit
 
 QUIET = ["--no-progress", "--workers", "1"]
 
@@ -45,6 +46,13 @@ def test_planted_shield_ignoring_the_delay_fails_the_combined_campaign():
     counts = result.details["counts"]
     assert not result.ok and result.violations > 0
     assert counts["unsafe_actions"] > 0 and "unsafe_actions" in result.details["failing"]
+    # The failing units are saved with their seeds, and replaying one reproduces its counts.
+    units = result.details["failing_units"]
+    assert sum(u["counts"].get("unsafe_actions", 0) for u in units) == counts["unsafe_actions"]
+    first = units[0]
+    replay = run_unit(load_config(None), spec, spec.cell, False, first["episodes"], first["seed"])
+    assert {k: replay[k] for k in first["counts"]} == first["counts"]
+    assert f"FAILING unit {first['unit']}" in combined.format_counts(result)
 
 
 def test_trusting_unsigned_messages_fails_the_combined_campaign(capsys):

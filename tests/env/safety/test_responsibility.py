@@ -316,3 +316,51 @@ def test_leader_revealed_in_the_target_lane_is_not_the_followers_choice():
     assert seen.leader[0, 0].tolist() == [-1, 2] and seen.revealed[0, 2, 0]
     mine = resp.update(after, find_neighbours(after, 3), started=started, chosen=np.array([[2, -1, -1]]))
     assert not mine.revealed[0, 2, 0]
+
+
+def _alongside(cav_s, hdv_s, cav_d, hdv_d):
+    """CAV 0 changing 0 -> 1 at 17 m/s and HDV 1 changing 2 -> 1 at 9 m/s, both into lane 1, at the given
+    arc positions and lateral offsets (3 lanes)."""
+    state = make_state(
+        [[cav_s, hdv_s]], [[0, 2]], target_lane=[[1, 1]], speed=[[17.0, 9.0]], is_cav=[[True, False]],
+        lane_change_elapsed=1.0, readonly=False,
+    )  # fmt: skip
+    state = freeze(dataclasses.replace(state, d=np.array([[cav_d, hdv_d]])))
+    return state, find_neighbours(state, 3)
+
+
+def test_cut_in_stays_responsible_when_the_pair_flips_alongside():
+    """The slow HDV cut into lane 1 just ahead of the fast CAV changing into it too; the braking CAV drives
+    alongside and its centre passes the HDV's (no lateral contact yet). The HDV is now the follower, and it
+    stays responsible towards the CAV until the distance is restored. (Regression: the combined campaign at
+    10^7 vehicle-steps lost the pair at the flip and blamed the CAV for the side collision that followed.)"""
+    before, nb_before = _alongside(0.0, 6.0, 1.0, 7.0)  # HDV ahead, bumper gap 1 m
+    assert nb_before.leader_index[0, 0, 1] == 1
+    cut = np.zeros((1, 2, 2), bool)
+    cut[0, 1, 0] = True  # [cutter, endangered]
+    resp = CutInResponsibility(cut, np.zeros_like(cut), PARAMS, revealed=np.zeros_like(cut), leader=None)
+    resp = dataclasses.replace(resp, leader=CutInResponsibility.start(before, nb_before, PARAMS).leader)
+    after, nb_after = _alongside(8.0, 7.0, 2.0, 6.0)  # the CAV's centre 1 m ahead; |d| 4 m: no contact
+    assert nb_after.leader_index[0, 1, 1] == 0  # the HDV now follows the CAV in lane 1
+    flipped = resp.update(after, nb_after, started=np.zeros((1, 2), bool))
+    assert flipped.responsible[0, 1, 0] and flipped.responsible.sum() == 1
+    far, nb_far = _alongside(80.0, 7.0, 4.0, 4.0)  # CAV 68 m ahead at 17 m/s of a 9 m/s HDV: restored
+    assert not flipped.update(far, nb_far, started=np.zeros((1, 2), bool)).responsible.any()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_flipped_pair_collision_blames_the_cutter(backend):
+    """The HDV that cut in slides into the side of the faster CAV that passed it alongside while braking: the HDV
+    (rear, ``responsible[b, rear, front]``) is at fault, the braking CAV is not; a CAV that did not brake is at
+    fault too; without the pair state the faster front CAV 'came from behind' and alone is at fault."""
+    state, nb = _alongside(8.0, 7.0, 3.0, 4.5)  # |d| 1.5 m < 2 m: overlapping
+    flipped = np.zeros((1, 2, 2), bool)
+    flipped[0, 1, 0] = True
+    braking = detect_collisions(state, nb, backend=backend, responsible=flipped, proper=proper_response([[-6, 2.7]]))
+    assert braking.collided[0].all() and braking.at_fault[0].tolist() == [False, True]
+    assert not braking.cav_at_fault.any()
+    pushing = detect_collisions(state, nb, backend=backend, responsible=flipped, proper=proper_response([[1.0, 2.7]]))
+    assert pushing.at_fault[0].tolist() == [True, True]
+    zeros = np.zeros((1, 2, 2), bool)
+    unaware = detect_collisions(state, nb, backend=backend, responsible=zeros, proper=proper_response([[-6, 2.7]]))
+    assert unaware.at_fault[0].tolist() == [True, False]
