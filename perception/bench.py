@@ -14,7 +14,15 @@ forces it), then on ``--heldout`` frames of the held-out seed prints
   round-robin so that a load change on the shared machine hits all alike:
   detector network forward (pillar features → boxes' raw outputs) and end-to-end detection
   (voxelisation + network + decoding + NMS), unpruned vs pruned — target ratio ≥ 3.5 on the network;
-  lane net; whole shared-vision step (lane net + pruned detector + fusion) — target ≥ 10 frames/s.
+  lane net; whole shared-vision step (lane net + pruned detector + fusion) — target ≥ 10 frames/s;
+* the per-stage frame profile of :mod:`cavshield.perception.profile` (voxelisation, pillar feature
+  net, scatter, backbone, head, decoding, NMS, lane net, lane post-processing, fusion), unpruned vs
+  pruned, reference vs fast paths, one thread, in the same run.
+
+``--profile`` prints only that profile (no training, no evaluation; ``--profile-frames`` frames of the
+held-out seed): with the three checkpoints in ``--models`` it uses them, otherwise freshly initialised
+models of the recipes' architectures (the pruned one with the widths of
+:data:`cavshield.perception.profile.PRUNED_CONFIG`) and planted NMS candidates (see that module).
 """
 
 from __future__ import annotations
@@ -29,11 +37,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cavshield.perception import profile as frame_profile
 from cavshield.perception import recipes
 from cavshield.perception.data import atomic_write, generate_frames
-from cavshield.perception.detector import collate_pillars
+from cavshield.perception.detector import Detector, collate_pillars
 from cavshield.perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes, shared_vision_step
 from cavshield.perception.features import PerceptionBounds
+from cavshield.perception.lanes import LaneDetector
 from cavshield.perception.prune import count_parameters, prune_detector
 from cavshield.perception.train import load_detector, load_lanes, save_detector, save_lanes, train_detector, train_lanes
 from cavshield.perception.voxel import voxelize
@@ -95,6 +105,56 @@ def ensure_models(models: Path, retrain: bool, progress: bool) -> tuple:
     return load_lanes(lane_path), detector, load_detector(pruned_path), timings
 
 
+def run_profile(detector, pruned, lanes, frames, repeats: int, planted: bool) -> tuple[dict, str]:
+    """Per-stage profile (one torch thread, subnormals flushed, both restored) and its table."""
+    previous_threads = torch.get_num_threads()
+    torch.set_flush_denormal(True)
+    torch.set_num_threads(1)
+    try:
+        result = frame_profile.profile_frames(
+            {"unpruned": detector, "pruned": pruned}, lanes, frames, repeats=repeats, planted=planted
+        )
+    finally:
+        torch.set_flush_denormal(False)
+        torch.set_num_threads(previous_threads)
+    flat = {f"{name}/{path}": v for (name, path), v in result.items()}
+    return flat, frame_profile.format_profile(result)
+
+
+def profile_main(args) -> int:
+    """``--profile``: the per-stage profile alone (module docstring)."""
+    paths = [args.models / n for n in ("lanes.pt", "detector.pt", "detector_pruned.pt")]
+    trained = all(p.exists() for p in paths)
+    if trained:
+        lanes, detector, pruned = load_lanes(paths[0]), load_detector(paths[1]), load_detector(paths[2])
+        lanes.model.eval()
+        detector.model.eval()
+        pruned.model.eval()
+    else:
+        torch.manual_seed(0)
+        lanes = LaneDetector(recipes.LANE_CONFIG)
+        detector = Detector(recipes.DETECTOR_CONFIG)
+        pruned = Detector(frame_profile.PRUNED_CONFIG)
+        for m in (lanes.model, detector.model, pruned.model):
+            m.eval()
+    frames = generate_frames(args.profile_frames, recipes.HELDOUT_SEED, camera=lanes.config.camera)
+    flat, table = run_profile(detector, pruned, lanes, frames, args.repeats, planted=not trained)
+    source = (
+        f"trained models from {args.models}"
+        if trained
+        else "freshly initialised models (no checkpoints in --models), planted NMS candidates and true lane points"
+    )
+    print(
+        f"perception frame profile — {len(frames)} held-out frames x {args.repeats} repeats, torch threads 1, "
+        f"medians; {source}; parameters {count_parameters(detector.model)} / {count_parameters(pruned.model)}"
+    )
+    print(table)
+    if args.json is not None:
+        out = {"trained": trained, "frames": len(frames), "repeats": args.repeats, "profile_s": flat}
+        atomic_write(args.json, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2)))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m cavshield.perception.bench", description=__doc__.split("\n\n")[0])
     parser.add_argument("--models", type=Path, default=Path("runs/perception"))
@@ -110,7 +170,11 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--json", type=Path)
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--profile", action="store_true", help="print only the per-stage frame profile")
+    parser.add_argument("--profile-frames", type=int, default=10, help="held-out frames of the profile")
     args = parser.parse_args(argv)
+    if args.repeats < 1 or args.profile_frames < 1:
+        raise SystemExit("error: --repeats and --profile-frames must be >= 1")
     progress = not args.no_progress
     try:
         thread_counts = [int(t) for t in str(args.threads).split(",") if t.strip()]
@@ -120,6 +184,8 @@ def main(argv=None) -> int:
         raise SystemExit("error: --threads must list positive integers")
     if args.json is not None and not args.json.parent.exists():
         raise SystemExit(f"error: directory {args.json.parent} does not exist")
+    if args.profile:
+        return profile_main(args)
 
     lanes, detector, pruned, train_times = ensure_models(args.models, args.retrain, progress)
     frames = generate_frames(args.heldout, recipes.HELDOUT_SEED, camera=lanes.config.camera, progress=progress)
@@ -172,6 +238,7 @@ def main(argv=None) -> int:
         torch.set_flush_denormal(False)
         torch.set_num_threads(previous_threads)
     net, e2e = timings[thread_counts[0]]
+    profile_s, profile_table = run_profile(detector, pruned, lanes, sample, args.repeats, planted=False)
 
     bev_drop = det["bev"]["AP_R40"] - det_p["bev"]["AP_R40"]
     result = {
@@ -213,6 +280,7 @@ def main(argv=None) -> int:
             "shared_vision_step": 1 / e2e["step"],
         },
     }
+    result["profile_s"] = profile_s
     checks = {
         "lane accuracy >= 95 %": result["lane_accuracy_pct"] >= TARGETS["lane_accuracy"],
         "detector BEV AP_R40@0.7 >= 75": det["bev"]["AP_R40"] >= TARGETS["bev_ap_r40"],
@@ -277,6 +345,8 @@ def main(argv=None) -> int:
             f"({r['speedup_net']:.2f}x), end-to-end {r['speedup_e2e']:.2f}x, lane net {r['lanes_fps']:.1f} "
             f"frames/s, shared-vision step {r['step_fps']:.1f} frames/s"
         )
+    print("  frame profile (threads 1, medians; the models' own boxes reach NMS):")
+    print(profile_table)
     for k, v in train_times.items():
         print(f"  {k:<22} {v:7.0f} s")
     for k, ok in checks.items():

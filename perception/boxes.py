@@ -21,6 +21,9 @@ import numpy as np
 from cavshield.perception.sensors import box_corners_bev
 
 _EPS = 1e-9
+#: Margin of the NMS pre-filter: a pair is skipped only when its IoU bound is below the threshold by
+#: more than rounding.
+_BOUND_MARGIN = 1e-9
 
 
 def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -66,6 +69,62 @@ def polygon_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     pts = np.where(valid[..., None], pts, last[:, None, :])
     area = 0.5 * np.abs(_cross2(pts, np.roll(pts, -1, axis=1)).sum(axis=1))
     return np.where(count >= 3, area, 0.0)
+
+
+#: Index of the next corner of a quadrilateral.
+_NEXT = np.array([1, 2, 3, 0])
+
+
+def _boundary_inside(
+    poly: np.ndarray, other: np.ndarray, keep_same_direction: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Part of each edge of ``poly`` inside the convex ``other`` (both (P, 4, 2), counter-clockwise).
+
+    Cyrus–Beck clipping: edge ``p + t r``, ``t ∈ [0, 1]``, against the half-planes
+    ``d_k(x) = e_k × (x − o_k) ≥ 0`` of ``other``; ``d_k`` is linear in ``t``, so each half-plane
+    bounds ``t`` from below (entering, ``d_k(0) < 0 ≤ d_k(1)``) or above (leaving) at
+    ``t* = d_k(0) / (d_k(0) − d_k(1))``. An edge lying on an edge line of ``other`` (both distances
+    exactly 0) counts as inside only where ``keep_same_direction`` (P,) and the two edges point the
+    same way, so that a shared boundary piece is counted once, from one side, and a boundary that the
+    two polygons touch from opposite sides not at all.
+
+    Returns the edges' starts (P, 4, 2), vectors (P, 4, 2) and the inside interval ``[lo, hi]``
+    (P, 4) each; empty when ``lo >= hi``.
+    """
+    vec = poly[:, _NEXT] - poly
+    o = other[:, None, :, :]  # (P, 1, K, 2)
+    e = (other[:, _NEXT] - other)[:, None, :, :]
+    d0 = _cross2(e, poly[:, :, None, :] - o)  # (P, I, K)
+    d1 = _cross2(e, poly[:, _NEXT][:, :, None, :] - o)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = d0 / (d0 - d1)
+    lo = np.where((d0 < 0) & (d1 >= 0), t, 0.0).max(axis=2)
+    hi = np.where((d0 >= 0) & (d1 < 0), t, 1.0).min(axis=2)
+    same_way = ((vec[:, :, None, :] * e).sum(axis=-1) > 0) & keep_same_direction[:, None, None]
+    empty = np.any(((d0 < 0) & (d1 < 0)) | ((d0 == 0) & (d1 == 0) & ~same_way), axis=2)
+    return poly, vec, np.where(empty, 1.0, lo), np.where(empty, 0.0, hi)
+
+
+def polygon_intersection_area_clipped(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Area of the intersection of counter-clockwise convex quads a, b (P, 4, 2): (P,). [m²]
+
+    Green's theorem: the boundary of ``a ∩ b`` is the part of ``a``'s edges inside ``b`` plus the
+    part of ``b``'s edges inside ``a`` (:func:`_boundary_inside`, both in one batch), so
+    ``area = ½ Σ_segments (P₀ × P₁)`` over those segments — no vertex ordering needed. Coordinates
+    are taken relative to the first corner of ``b`` for rounding. Equal, up to rounding, to the
+    reference :func:`polygon_intersection_area` (vertex set sorted by angle).
+    """
+    P = len(a)
+    if P == 0:
+        return np.zeros(0)
+    origin = b[:, :1, :]
+    a, b = a - origin, b - origin
+    keep = np.arange(2 * P) < P  # a's edges keep a shared, same-direction boundary piece
+    start, vec, lo, hi = _boundary_inside(np.concatenate([a, b]), np.concatenate([b, a]), keep)
+    p0 = start + lo[..., None] * vec
+    p1 = start + hi[..., None] * vec
+    seg = np.where(hi > lo, _cross2(p0, p1), 0.0).sum(axis=1)
+    return np.maximum(0.5 * (seg[:P] + seg[P:]), 0.0)
 
 
 def bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
@@ -118,16 +177,67 @@ def standup_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area_a[:, None] + area_b[None] - inter, _EPS)
 
 
+def _check_nms_threshold(iou_threshold: float) -> None:
+    if not 0.0 <= iou_threshold <= 1.0:
+        raise ValueError(f"iou_threshold must be in [0, 1], got {iou_threshold}")
+
+
 def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Greedy non-maximum suppression with rotated BEV IoU; indices of kept boxes, best first.
+
+    A box is dropped when its IoU with an already kept, higher-scoring box exceeds ``iou_threshold``.
+    Boxes sorted by score, box ``i`` *may* suppress a later ``j`` unless the upper bound
+    ``I ≤ min(area of the intersection of the bounding rectangles, area_i, area_j)`` already gives
+    ``IoU ≤ I / (area_i + area_j − I) < threshold`` (an exact pre-filter, one (n, n) batch). The
+    greedy result is then built in rounds: every undecided box that no undecided higher-scoring box
+    may suppress is certainly kept (the kept ones have already removed what they suppress); the
+    exact rotated IoUs of these keepers with the undecided boxes they may suppress are computed in
+    one vectorised batch (:func:`polygon_intersection_area_clipped`) and remove the suppressed ones.
+    The first undecided box is always certain, so every round decides at least one box; clusters
+    of overlapping boxes take a few rounds, not one per kept box. Same kept indices
+    as :func:`nms_bev_reference` (which uses the reference intersection
+    :func:`polygon_intersection_area`; the two differ only by rounding, so only a pair whose IoU lies
+    within rounding of the threshold could be decided differently).
+    """
+    _check_nms_threshold(iou_threshold)
+    order = np.argsort(-scores, kind="stable")
+    n = len(order)
+    if n == 0:
+        return order.astype(np.int64)
+    b = boxes[order]
+    area = b[:, 3] * b[:, 4]
+    corners = box_corners_bev(b)
+    lo, hi = corners.min(axis=1), corners.max(axis=1)
+    # Exact pre-filter: a ∩ b lies inside the intersection of the bounding rectangles, so that area
+    # (and the smaller box's area) bounds the intersection, and IoU is increasing in it.
+    bound = np.prod(np.maximum(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0.0), axis=2)
+    bound = np.minimum(bound, np.minimum(area[:, None], area[None]))
+    possible = bound / np.maximum(area[:, None] + area[None] - bound, _EPS) >= iou_threshold - _BOUND_MARGIN
+    possible = np.triu(possible, 1)  # possible[i, j]: i (higher score) may suppress j
+    undecided = np.ones(n, bool)
+    kept = np.zeros(n, bool)
+    while undecided.any():
+        # Certainly kept: no undecided, higher-scoring box may suppress it (the kept ones already have).
+        certain = undecided & ~np.any(possible & undecided[:, None], axis=0)
+        kept |= certain
+        undecided &= ~certain
+        ci, uj = np.nonzero(possible & certain[:, None] & undecided[None, :])
+        if len(ci):
+            inter = polygon_intersection_area_clipped(corners[ci], corners[uj])
+            iou = inter / np.maximum(area[uj] + area[ci] - inter, _EPS)
+            undecided[uj[iou > iou_threshold]] = False
+    return order[np.flatnonzero(kept)]
+
+
+def nms_bev_reference(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Reference implementation of :func:`nms_bev` (one IoU batch per kept box).
 
     A box is dropped when its IoU with an already kept, higher-scoring box exceeds ``iou_threshold``.
     IoUs are computed lazily, only between each newly kept box and the remaining boxes whose
     circumscribed circle overlaps its own (all other pairs have IoU 0): the same result as the full
     greedy algorithm at a fraction of the cost.
     """
-    if not 0.0 <= iou_threshold <= 1.0:
-        raise ValueError(f"iou_threshold must be in [0, 1], got {iou_threshold}")
+    _check_nms_threshold(iou_threshold)
     order = np.argsort(-scores, kind="stable")
     if len(order) == 0:
         return order.astype(np.int64)

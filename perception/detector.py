@@ -153,14 +153,21 @@ class DenseNet(nn.Module):
         self.dir = nn.Conv2d(head_in, k * 2, 1)
         nn.init.constant_(self.cls.bias, -math.log((1 - 0.01) / 0.01))  # prior 0.01 (focal loss)
 
-    def forward(self, canvas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def backbone(self, canvas: torch.Tensor) -> torch.Tensor:
+        """Down blocks + up-sampling + concatenation: the head's input (B, Σ up, rows, cols)."""
         x = canvas
         ups = []
         for block, up in zip(self.blocks, self.ups):
             x = block(x)
             ups.append(up(x))
-        feat = torch.cat(ups, dim=1)
+        return torch.cat(ups, dim=1)
+
+    def head(self, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """1×1 anchor head: score, box-code and direction maps."""
         return self.cls(feat), self.box(feat), self.dir(feat)
+
+    def forward(self, canvas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.head(self.backbone(canvas))
 
 
 class PointPillars(nn.Module):
@@ -173,27 +180,47 @@ class PointPillars(nn.Module):
         self.pfn_bn = nn.BatchNorm1d(config.pfn_channels)
         self.dense = DenseNet(config)
 
+    def pillar_net(self, features: torch.Tensor) -> torch.Tensor:
+        """Per-point pillar features ``ReLU(BN(Linear(f)))`` (Q, C) of the point features (Q, 9)."""
+        return F.relu(self.pfn_bn(self.pfn_linear(features)))
+
+    def scatter_pillars(
+        self, h: torch.Tensor, point_pillar: torch.Tensor, pillar_cell: torch.Tensor, batch_size: int
+    ) -> torch.Tensor:
+        """Pseudo-image (B, C, ny, nx): the max of the point features ``h`` (Q, C) over each pillar
+        (point→pillar index (Q,)), written at the flat cell ``b·ny·nx + row·nx + col`` of each
+        pillar (P,); one ``scatter_reduce`` straight into the canvas (ReLU outputs are ≥ 0, so the
+        zero canvas is neutral for the max). Equal to :meth:`scatter_pillars_reference`."""
+        ny, nx = self.config.pillars.grid_shape
+        C = h.shape[1]
+        # Rows are (b, row, col) cells: the NCHW view of this buffer is in channels-last memory
+        # format (no transposing copy); the convolutions run channels-last.
+        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype).scatter_reduce_(
+            0, pillar_cell[point_pillar][:, None].expand(-1, C), h, "amax", include_self=True
+        )
+        return canvas.view(batch_size, ny, nx, C).permute(0, 3, 1, 2)
+
+    def scatter_pillars_reference(
+        self, h: torch.Tensor, point_pillar: torch.Tensor, pillar_cell: torch.Tensor, batch_size: int
+    ) -> torch.Tensor:
+        """Reference of :meth:`scatter_pillars`: per-pillar max into a (P, C) buffer, then copied to its cells."""
+        ny, nx = self.config.pillars.grid_shape
+        C = h.shape[1]
+        pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype).scatter_reduce(
+            0, point_pillar[:, None].expand(-1, C), h, "amax", include_self=True
+        )
+        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype).index_copy(0, pillar_cell, pillar_feat)
+        return canvas.view(batch_size, ny, nx, C).permute(0, 3, 1, 2)
+
     def scatter(
         self, features: torch.Tensor, point_pillar: torch.Tensor, pillar_cell: torch.Tensor, batch_size: int
     ) -> torch.Tensor:
         """Pseudo-image (B, C, ny, nx) from point features (Q, 9), point→pillar index (Q,) and
         the flat cell ``b·ny·nx + row·nx + col`` of each pillar (P,)."""
-        ny, nx = self.config.pillars.grid_shape
-        h = F.relu(self.pfn_bn(self.pfn_linear(features)))
-        C = h.shape[1]
-        # Max over each pillar's points (ReLU outputs are >= 0, so the zero initial value is neutral).
-        # (scatter_reduce is several times faster than index_reduce_ for narrow, pruned C.)
-        pillar_feat = torch.zeros(len(pillar_cell), C, dtype=h.dtype).scatter_reduce(
-            0, point_pillar[:, None].expand(-1, C), h, "amax", include_self=True
-        )
-        # Rows are (b, row, col) cells: the NCHW view of this buffer is in channels-last memory
-        # format (no transposing copy); the convolutions run channels-last.
-        canvas = torch.zeros(batch_size * ny * nx, C, dtype=h.dtype).index_copy(0, pillar_cell, pillar_feat)
-        return canvas.view(batch_size, ny, nx, C).permute(0, 3, 1, 2)
+        return self.scatter_pillars(self.pillar_net(features), point_pillar, pillar_cell, batch_size)
 
-    def forward(self, features, point_pillar, pillar_cell, batch_size: int):
-        """Head outputs ``(cls (B, A), box (B, A, 7), dir (B, A, 2))`` in anchor order."""
-        cls, box, dr = self.dense(self.scatter(features, point_pillar, pillar_cell, batch_size))
+    def anchor_outputs(self, cls: torch.Tensor, box: torch.Tensor, dr: torch.Tensor) -> tuple:
+        """Head maps reordered to anchor order: ``(cls (B, A), box (B, A, 7), dir (B, A, 2))``."""
         B = cls.shape[0]
         k = self.config.num_anchor_yaws
         rows, cols = cls.shape[2:]
@@ -201,6 +228,10 @@ class PointPillars(nn.Module):
         box = box.view(B, k, 7, rows, cols).permute(0, 3, 4, 1, 2).reshape(B, -1, 7)
         dr = dr.view(B, k, 2, rows, cols).permute(0, 3, 4, 1, 2).reshape(B, -1, 2)
         return cls, box, dr
+
+    def forward(self, features, point_pillar, pillar_cell, batch_size: int):
+        """Head outputs ``(cls (B, A), box (B, A, 7), dir (B, A, 2))`` in anchor order."""
+        return self.anchor_outputs(*self.dense(self.scatter(features, point_pillar, pillar_cell, batch_size)))
 
 
 def collate_pillars(frames: Sequence[Pillars], config: DetectorConfig) -> tuple:
@@ -292,8 +323,9 @@ def detection_loss(outputs, targets: Sequence[Targets]) -> tuple[torch.Tensor, d
     return total, {"cls": float(cls_loss.detach()), "reg": float(reg_loss.detach()), "dir": float(dir_loss.detach())}
 
 
-def decode_detections(outputs, anchors: np.ndarray, config: DetectorConfig) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per frame ``(boxes (D, 7), scores (D,))`` after thresholding, top-k and rotated-BEV NMS."""
+def decode_candidates(outputs, anchors: np.ndarray, config: DetectorConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per frame the NMS candidates ``(boxes (N, 7), scores (N,))``: sigmoid score above
+    ``score_threshold``, the ``pre_nms`` best, boxes decoded and their yaw resolved by the direction bin."""
     cls, box, dr = outputs
     scores = torch.sigmoid(cls).detach().numpy()
     box = box.detach().numpy()
@@ -306,9 +338,23 @@ def decode_detections(outputs, anchors: np.ndarray, config: DetectorConfig) -> l
             cand = cand[np.argsort(-s[cand], kind="stable")[: config.pre_nms]]
         boxes = bx.decode_boxes(box[b, cand].astype(np.float64), anchors[cand])
         boxes[:, 6] = bx.wrap_angle(bx.apply_direction(boxes[:, 6], np.argmax(dr[b, cand], axis=1), DIR_OFFSET))
-        keep = bx.nms_bev(boxes, s[cand], config.nms_iou)[: config.max_detections]
-        out.append((boxes[keep], s[cand][keep].astype(np.float64)))
+        out.append((boxes, s[cand].astype(np.float64)))
     return out
+
+
+def suppress(
+    boxes: np.ndarray, scores: np.ndarray, config: DetectorConfig, reference: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotated-BEV NMS of one frame's candidates, at most ``max_detections`` kept (best first);
+    ``reference`` runs :func:`cavshield.perception.boxes.nms_bev_reference`."""
+    nms = bx.nms_bev_reference if reference else bx.nms_bev
+    keep = nms(boxes, scores, config.nms_iou)[: config.max_detections]
+    return boxes[keep], scores[keep]
+
+
+def decode_detections(outputs, anchors: np.ndarray, config: DetectorConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per frame ``(boxes (D, 7), scores (D,))`` after thresholding, top-k and rotated-BEV NMS."""
+    return [suppress(b, s, config) for b, s in decode_candidates(outputs, anchors, config)]
 
 
 @torch.no_grad()

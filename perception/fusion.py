@@ -30,6 +30,8 @@ from cavshield.perception.scene import LANE_WIDTH
 #: Fitting range limits of the boundary polynomials (nearest/farthest lane points used). [m]
 FIT_X_MIN = 3.0
 FIT_X_MAX = 80.0
+#: Least x span of a boundary's points for a quadratic fit (a line below it). [m]
+QUADRATIC_SPAN = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +55,57 @@ class FusedVehicle:
 def fit_boundaries(
     points: np.ndarray, valid: np.ndarray, lane_width: float = LANE_WIDTH
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quadratic fit of every boundary (module docstring step 1).
+    """Quadratic fit of every boundary (module docstring step 1), all boundaries in one batch.
+
+    A boundary with ``n ≥ 4`` usable points spanning more than ``QUADRATIC_SPAN`` gets
+    ``y = c0 + c1 x + c2 x²``, one with 2–3 points (or a shorter span) the line ``c0 + c1 x``; both
+    are least-squares fits solved together as masked, column-scaled Vandermonde systems (unused
+    points are zero rows, the x² column is zero for a line) through a batched pseudo-inverse, as
+    ``np.polyfit`` scales and solves its one system (:func:`fit_boundaries_reference`; equal up to
+    rounding).
+
+    Args:
+        points: (R, L, 2) ground points ``x, y`` [m].
+        valid: (R, L) bool.
+
+    Returns:
+        coefficients (L, 3), ``found`` (L,) bool (fitted from its own points or filled in), and the
+        x range (L, 2) of the points used [m].
+    """
+    R, L, _ = points.shape
+    x, y = points[..., 0].T, points[..., 1].T  # (L, R)
+    ok = (valid.T & (x >= FIT_X_MIN) & (x <= FIT_X_MAX)).astype(float)
+    n = ok.sum(axis=1)
+    own = n >= 2
+    x_lo = np.where(ok > 0, x, np.inf).min(axis=1)
+    x_hi = np.where(ok > 0, x, -np.inf).max(axis=1)
+    quadratic = own & (n >= 4) & (x_hi - x_lo > QUADRATIC_SPAN)
+    xs = np.where(ok > 0, x, 0.0)
+    A = np.stack([ok, ok * xs, ok * xs * xs * quadratic[:, None]], axis=-1)  # (L, R, 3)
+    scale = np.sqrt((A * A).sum(axis=1))
+    scale = np.where(scale > 0, scale, 1.0)
+    coeffs = (np.linalg.pinv(A / scale[:, None, :]) @ (ok * np.where(ok > 0, y, 0.0))[..., None])[..., 0] / scale
+    coeffs[:, 2] = np.where(quadratic, coeffs[:, 2], 0.0)
+    coeffs = np.where(own[:, None], coeffs, 0.0)
+    x_range = np.where(own[:, None], np.stack([x_lo, x_hi], axis=1), np.array([FIT_X_MIN, FIT_X_MAX], float))
+    if not own.any():
+        return coeffs, own, x_range
+    shared_c2 = coeffs[own, 2].mean()
+    own_idx = np.flatnonzero(own)
+    # Boundary j lies (j - k) lane widths right of its nearest fitted boundary k (first on ties).
+    k = own_idx[np.argmin(np.abs(own_idx[None, :] - np.arange(L)[:, None]), axis=1)]
+    filled = coeffs[k].copy()
+    filled[:, 0] -= (np.arange(L) - k) * lane_width
+    filled[:, 2] = shared_c2
+    coeffs = np.where(own[:, None], coeffs, filled)
+    x_range = np.where(own[:, None], x_range, x_range[k])
+    return coeffs, np.ones(L, bool), x_range
+
+
+def fit_boundaries_reference(
+    points: np.ndarray, valid: np.ndarray, lane_width: float = LANE_WIDTH
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference of :func:`fit_boundaries`: one ``np.polyfit`` per boundary.
 
     Args:
         points: (R, L, 2) ground points ``x, y`` [m].
@@ -75,7 +127,7 @@ def fit_boundaries(
             continue
         x, y = points[ok, j, 0], points[ok, j, 1]
         x_range[j] = (x.min(), x.max())
-        if n >= 4 and x.max() - x.min() > 10.0:
+        if n >= 4 and x.max() - x.min() > QUADRATIC_SPAN:
             coeffs[j] = np.polyfit(x, y, 2)[::-1]
         else:
             coeffs[j, :2] = np.polyfit(x, y, 1)[::-1]
@@ -114,6 +166,7 @@ def fuse(
     lane_points: np.ndarray,
     lane_valid: np.ndarray,
     lane_width: float = LANE_WIDTH,
+    fit=fit_boundaries,
 ) -> tuple[FusedVehicle, int]:
     """Fused features of one frame and the ego's own lane index (-1 when unknown).
 
@@ -122,8 +175,9 @@ def fuse(
         scores: (D,) detection scores.
         lane_points: (R, L, 2) ground points of the boundaries from the lane net [m].
         lane_valid: (R, L) bool.
+        fit: the boundary fit, :func:`fit_boundaries` or its reference :func:`fit_boundaries_reference`.
     """
-    coeffs, found, x_range = fit_boundaries(lane_points, lane_valid, lane_width)
+    coeffs, found, x_range = fit(lane_points, lane_valid, lane_width)
     x, y, yaw = boxes[:, 0], boxes[:, 1], boxes[:, 6]
     lane = lane_index_of(x, y, coeffs, found, x_range)
     ego_lane = int(lane_index_of(np.zeros(1), np.zeros(1), coeffs, found, x_range)[0])
@@ -139,6 +193,17 @@ def fuse(
         score=np.asarray(scores, float),
     )
     return fused, ego_lane
+
+
+def fuse_reference(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    lane_points: np.ndarray,
+    lane_valid: np.ndarray,
+    lane_width: float = LANE_WIDTH,
+) -> tuple[FusedVehicle, int]:
+    """:func:`fuse` with the reference boundary fit :func:`fit_boundaries_reference`."""
+    return fuse(boxes, scores, lane_points, lane_valid, lane_width, fit=fit_boundaries_reference)
 
 
 def match_by_centre(pred_xy: np.ndarray, gt_xy: np.ndarray, gate: float) -> np.ndarray:

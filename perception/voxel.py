@@ -11,6 +11,11 @@ pillar (paper: 100; the first ones in scan order). Each point gets PointPillars'
 The pillar feature net (in :mod:`cavshield.perception.detector`) reduces them per pillar with a max, so the
 points are kept as a flat list with their pillar index instead of a padded (P, N, 9) tensor; the
 two are equivalent (padding rows are zeros that a ReLU + max ignores).
+
+Two implementations give identical pillars: :func:`voxelize` (one stable sort of the flat cell
+index, run boundaries from a shifted comparison, per-pillar sums by ``np.bincount``, features written
+into one preallocated float32 array) and the readable :func:`voxelize_reference` (``np.unique`` and
+``np.add.at``), kept as the reference that the tests compare against.
 """
 
 from __future__ import annotations
@@ -80,10 +85,72 @@ class Pillars:
     num_points: np.ndarray
 
 
-def voxelize(points: np.ndarray, config: PillarConfig) -> Pillars:
-    """Group a point cloud (P, 4) ``x, y, z, r`` into pillars (module docstring)."""
+def _check_points(points: np.ndarray) -> None:
     if points.ndim != 2 or points.shape[1] < 4:
         raise ValueError(f"points must have shape (P, 4), got {points.shape}")
+
+
+def _point_cells(points: np.ndarray, config: PillarConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (Q,) of the points inside the range and their flat cells ``row·nx + col`` (Q,)."""
+    ny, nx = config.grid_shape
+    (x0, _), (y0, _), (z0, z1) = config.x_range, config.y_range, config.z_range
+    ix = np.floor((points[:, 0] - x0) / config.pillar_size).astype(np.int64)
+    iy = np.floor((points[:, 1] - y0) / config.pillar_size).astype(np.int64)
+    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & (points[:, 2] >= z0) & (points[:, 2] < z1)
+    idx = np.flatnonzero(ok)
+    return idx, iy[idx] * nx + ix[idx]
+
+
+def voxelize(points: np.ndarray, config: PillarConfig) -> Pillars:
+    """Group a point cloud (P, 4) ``x, y, z, r`` into pillars (module docstring); equal to
+    :func:`voxelize_reference`."""
+    _check_points(points)
+    nx = config.grid_shape[1]
+    idx, cell = _point_cells(points, config)
+    order = np.argsort(cell, kind="stable")  # scan order kept within a pillar
+    idx, cell = idx[order], cell[order]
+    n = len(cell)
+    new_run = np.empty(n, bool)
+    new_run[:1] = True
+    np.not_equal(cell[1:], cell[:-1], out=new_run[1:])
+    first = np.flatnonzero(new_run)
+    pillar_of_point = np.cumsum(new_run) - 1
+    rank = np.arange(n) - first[pillar_of_point]
+    counts = np.minimum(np.diff(np.append(first, n)), config.max_points)
+    keep = rank < config.max_points
+    if len(first) > config.max_pillars:
+        chosen = np.sort(np.argsort(-counts, kind="stable")[: config.max_pillars])
+        new_index = np.full(len(first), -1, np.int64)
+        new_index[chosen] = np.arange(len(chosen))
+        keep &= new_index[pillar_of_point] >= 0
+        pp = new_index[pillar_of_point[keep]]
+        first, counts = first[chosen], counts[chosen]
+    else:
+        pp = pillar_of_point[keep]
+    uniq = cell[first]
+    pts = points[idx[keep], :4].astype(np.float64)
+    P = len(uniq)
+    row, col = uniq // nx, uniq % nx
+    feats = np.empty((len(pts), NUM_POINT_FEATURES), np.float32)
+    feats[:, :4] = pts
+    for k in range(3):  # the three coordinates: offset from the pillar mean
+        mean = np.bincount(pp, weights=pts[:, k], minlength=P) / counts
+        feats[:, 4 + k] = pts[:, k] - mean[pp]
+    lo = (config.x_range[0], config.y_range[0])
+    for k, grid in ((0, col), (1, row)):  # offset from the pillar centre
+        centre = lo[k] + (grid + 0.5) * config.pillar_size
+        feats[:, 7 + k] = pts[:, k] - centre[pp]
+    return Pillars(
+        features=feats,
+        point_pillar=pp.astype(np.int64),
+        coords=np.stack([row, col], axis=1).astype(np.int64),
+        num_points=counts.astype(np.int64),
+    )
+
+
+def voxelize_reference(points: np.ndarray, config: PillarConfig) -> Pillars:
+    """Reference implementation of :func:`voxelize` (``np.unique`` + ``np.add.at``)."""
+    _check_points(points)
     ny, nx = config.grid_shape
     (x0, _), (y0, _), (z0, z1) = config.x_range, config.y_range, config.z_range
     ix = np.floor((points[:, 0] - x0) / config.pillar_size).astype(np.int64)

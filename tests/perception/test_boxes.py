@@ -105,3 +105,90 @@ def test_direction_bin_resolves_pi_ambiguity():
     ambiguous = yaw + np.pi * (np.arange(50) % 2)
     rec = bx.wrap_angle(bx.apply_direction(ambiguous, label, np.pi / 4))
     assert np.allclose(np.abs(bx.wrap_angle(rec - yaw)), 0.0, atol=1e-9)
+
+
+def _corners(boxes):
+    from cavshield.perception.sensors import box_corners_bev
+
+    return box_corners_bev(boxes)
+
+
+def test_clipped_intersection_equals_the_reference_and_the_raster():
+    """Green's-theorem clipping gives the reference vertex-set area (to 1e-9 m²) and the 2 cm raster's IoU."""
+    rng = np.random.default_rng(3)
+    a, b = _random_boxes(rng, 400), _random_boxes(rng, 400)
+    ca, cb = _corners(a), _corners(b)
+    fast = bx.polygon_intersection_area_clipped(ca, cb)
+    assert np.allclose(fast, bx.polygon_intersection_area(ca, cb), atol=1e-9)
+    area = a[:, 3] * a[:, 4] + b[:, 3] * b[:, 4]
+    for i in range(12):
+        assert fast[i] / (area[i] - fast[i]) == pytest.approx(_raster_iou(a[i], b[i]), abs=0.01)
+
+
+@pytest.mark.parametrize(
+    "a, b, expected",
+    [
+        # identical rotated boxes: the whole 4 x 2 area (every edge shared, same direction)
+        ([0.3, -0.2, 0, 4, 2, 1, 0.7], [0.3, -0.2, 0, 4, 2, 1, 0.7], 8.0),
+        # axis-aligned, offset 1 m along x: shared top and bottom edge lines, overlap 3 x 2
+        ([0, 0, 0, 4, 2, 1, 0], [1, 0, 0, 4, 2, 1, 0], 6.0),
+        # touching along a whole edge from opposite sides: zero area
+        ([0, 0, 0, 4, 2, 1, 0], [0, 2, 0, 4, 2, 1, 0], 0.0),
+        # touching at a corner only
+        ([0, 0, 0, 4, 2, 1, 0], [4, 2, 0, 4, 2, 1, 0], 0.0),
+        # b inside a (no edge crossings): area of b
+        ([0, 0, 0, 6, 4, 1, 0.2], [0.1, 0.1, 0, 2, 1, 1, 1.0], 2.0),
+        # disjoint
+        ([0, 0, 0, 4, 2, 1, 0.3], [10, 0, 0, 4, 2, 1, -0.3], 0.0),
+        # a cross: two 4 x 2 boxes at right angles about one centre overlap in a 2 x 2 square
+        ([0, 0, 0, 4, 2, 1, 0], [0, 0, 0, 4, 2, 1, np.pi / 2], 4.0),
+    ],
+)
+def test_clipped_intersection_degenerate_cases(a, b, expected):
+    """Shared, touching and nested boundaries: the closed-form areas, both argument orders."""
+    ca, cb = _corners(np.array([a], float)), _corners(np.array([b], float))
+    assert bx.polygon_intersection_area_clipped(ca, cb)[0] == pytest.approx(expected, abs=1e-9)
+    assert bx.polygon_intersection_area_clipped(cb, ca)[0] == pytest.approx(expected, abs=1e-9)
+    assert bx.polygon_intersection_area(ca, cb)[0] == pytest.approx(expected, abs=1e-9)
+
+
+def _clustered_boxes(rng, n_objects, per_object, spread):
+    centres = np.column_stack([rng.uniform(0, 40, n_objects), rng.uniform(-10, 10, n_objects)])
+    base = np.column_stack(
+        [
+            centres,
+            np.full(n_objects, 0.8),
+            rng.uniform(3.5, 5.5, n_objects),
+            rng.uniform(1.6, 2.2, n_objects),
+            np.full(n_objects, 1.5),
+            rng.uniform(-0.3, 0.3, n_objects) + np.pi * (rng.random(n_objects) < 0.2),
+        ]
+    )
+    boxes = np.repeat(base, per_object, axis=0)
+    boxes[:, :2] += rng.normal(0, spread, (len(boxes), 2))
+    boxes[:, 3:5] *= 1 + rng.normal(0, 0.05, (len(boxes), 2))
+    boxes[:, 6] += rng.normal(0, 0.1, len(boxes))
+    return boxes
+
+
+@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize("threshold", [0.0, 0.1, 0.3, 0.5, 0.7, 1.0])
+def test_fast_nms_keeps_the_reference_indices(seed, threshold):
+    """Round-based NMS with the bounding-rectangle pre-filter keeps exactly the reference's indices, in order."""
+    rng = np.random.default_rng(seed)
+    boxes = _clustered_boxes(rng, int(rng.integers(1, 12)), int(rng.integers(1, 15)), float(rng.uniform(0.05, 1.5)))
+    scores = rng.random(len(boxes))
+    if seed % 4 == 0:
+        scores = np.round(scores, 1)  # ties: the stable order decides
+    assert np.array_equal(bx.nms_bev(boxes, scores, threshold), bx.nms_bev_reference(boxes, scores, threshold))
+
+
+def test_fast_nms_edge_cases():
+    """No boxes → none kept; one box → kept; exact duplicates → the first of equal scores kept; bad threshold raises."""
+    assert len(bx.nms_bev(np.zeros((0, 7)), np.zeros(0), 0.5)) == 0
+    one = np.array([[1.0, 2, 0.8, 4, 2, 1.5, 0.3]])
+    assert bx.nms_bev(one, np.ones(1), 0.5).tolist() == [0]
+    assert bx.nms_bev(np.repeat(one, 3, axis=0), np.ones(3), 0.5).tolist() == [0]
+    for nms in (bx.nms_bev, bx.nms_bev_reference):
+        with pytest.raises(ValueError, match="iou_threshold"):
+            nms(one, np.ones(1), 1.5)

@@ -90,3 +90,20 @@ def test_batchnorm_folding_preserves_outputs():
     with torch.no_grad():
         for a, b in zip(m(*inputs), fused(*inputs)):
             assert torch.allclose(a, b, atol=1e-4)
+
+
+def test_fast_scatter_equals_the_reference():
+    """The one-pass scatter into the canvas equals the reference (per-pillar max, then copy) bit for bit."""
+    from cavshield.perception.detector import PointPillars, collate_pillars
+    from cavshield.perception.voxel import voxelize
+
+    torch.manual_seed(2)
+    m = PointPillars(TINY_DETECTOR).eval()
+    frames = generate_frames(3, 9, camera=None, lidar=TINY_LIDAR)
+    feats, pp, cells, batch = collate_pillars([voxelize(f.cloud, TINY_DETECTOR.pillars) for f in frames], TINY_DETECTOR)
+    with torch.no_grad():
+        h = m.pillar_net(feats)
+        fast = m.scatter_pillars(h, pp, cells, batch)
+        ref = m.scatter_pillars_reference(h, pp, cells, batch)
+    assert fast.shape == ref.shape and torch.equal(fast, ref)
+    assert int((ref.abs().sum(dim=1) > 0).sum()) <= len(cells)  # only pillar cells are non-zero

@@ -67,3 +67,22 @@ def test_matching_and_error_statistics():
     assert list(m) == [0, -1]
     stats = perception_error_statistics({"x": [-1.0, 1.0, 3.0]})
     assert stats["x"]["max"] == 3.0 and stats["x"]["p50"] == 1.0
+
+
+@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize("drop", [0.0, 0.5, 0.85, 0.97, 1.0])
+def test_batched_boundary_fit_equals_the_reference(seed, drop):
+    """The batched fit gives np.polyfit's coefficients (to 1e-9), the same found flags, ranges and lanes."""
+    from cavshield.perception.fusion import fit_boundaries_reference, fuse_reference
+
+    rng = np.random.default_rng(seed)
+    scene = SceneSampler().sample(rng)
+    pts, ok = _gt_lane_points(scene, TINY_LANES)
+    pts = pts + rng.normal(0, 0.05, pts.shape)  # a lane net's noise: no exact fit
+    ok = ok & (rng.random(ok.shape) >= drop)
+    for fast, ref in zip(fit_boundaries(pts, ok), fit_boundaries_reference(pts, ok)):
+        assert fast.shape == ref.shape and np.allclose(fast, ref, rtol=1e-9, atol=1e-9)
+    boxes = scene.boxes
+    fused, ego = fuse(boxes, np.ones(len(boxes)), pts, ok)
+    fused_ref, ego_ref = fuse_reference(boxes, np.ones(len(boxes)), pts, ok)
+    assert ego == ego_ref and np.array_equal(fused.lane, fused_ref.lane)

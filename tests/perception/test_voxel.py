@@ -2,8 +2,10 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from cavshield.perception.voxel import PillarConfig, voxelize
+from cavshield.perception.voxel import PillarConfig, voxelize, voxelize_reference
 
 
 def _cloud(n, seed=0):
@@ -55,3 +57,43 @@ def test_bad_config_raises():
     """A range that is not a whole number of pillars is rejected."""
     with pytest.raises(ValueError, match="whole number"):
         PillarConfig(x_range=(0.0, 10.0), pillar_size=0.16)
+
+
+def _assert_same_pillars(a, b):
+    for field in ("features", "point_pillar", "coords", "num_points"):
+        x, y = getattr(a, field), getattr(b, field)
+        assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), field
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("max_pillars", [40, 150, 100000])
+def test_fast_voxelisation_equals_the_reference(seed, max_pillars):
+    """voxelize gives bit-identical pillars to voxelize_reference, with and without the pillar and point caps."""
+    rng = np.random.default_rng(seed)
+    pts = _cloud(int(rng.integers(1, 5000)), seed)
+    pts = pts[rng.permutation(len(pts))]  # the dense cluster interleaved with the rest
+    cfg = PillarConfig(**{**CFG.__dict__, "max_pillars": max_pillars})
+    _assert_same_pillars(voxelize(pts, cfg), voxelize_reference(pts, cfg))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 400), st.integers(1, 8))
+def test_fast_voxelisation_equals_the_reference_on_random_clouds(seed, n, max_points):
+    """Property: for any cloud (possibly empty, many points per pillar) both voxelisers agree bit for bit."""
+    rng = np.random.default_rng(seed)
+    pts = np.column_stack(
+        [rng.uniform(-1, 3, n), rng.uniform(-1, 1, n), rng.uniform(-1, 3, n), rng.uniform(0, 1, n)]
+    ).astype(np.float32)
+    cfg = PillarConfig(
+        x_range=(0.0, 1.28), y_range=(-0.64, 0.64), pillar_size=0.32, max_pillars=5, max_points=max_points
+    )
+    _assert_same_pillars(voxelize(pts, cfg), voxelize_reference(pts, cfg))
+
+
+def test_fast_voxelisation_equals_the_reference_on_a_lidar_frame():
+    """On a full simulated LIDAR scan with the detector's default grid both voxelisers agree bit for bit."""
+    from cavshield.perception.data import generate_frames
+
+    cloud = generate_frames(1, 3, camera=None)[0].cloud
+    cfg = PillarConfig()
+    _assert_same_pillars(voxelize(cloud, cfg), voxelize_reference(cloud, cfg))
