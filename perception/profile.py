@@ -177,13 +177,16 @@ def profile_frames(
                 st = frame_stages(detectors[name], lanes, f, path == "fast", extra[name][i])
                 if r >= warmup:
                     samples[(name, path)].append(st)
-    out = {}
-    for v, rows in samples.items():
-        med = {s: float(np.median([row[s] for row in rows])) for s in STAGES}
-        for d, parts in DERIVED.items():
-            med[d] = float(np.median([sum(row[s] for s in parts) for row in rows]))
-        out[v] = med
-    return out
+    return {v: summarise(rows) for v, rows in samples.items()}
+
+
+def summarise(rows: Sequence[dict]) -> dict:
+    """Median of each stage over the calls ``rows`` (dicts of stage seconds) and, for each derived
+    row (:data:`DERIVED`), the median of the per-call sums of its stages. [s]"""
+    med = {s: float(np.median([row[s] for row in rows])) for s in STAGES}
+    for d, parts in DERIVED.items():
+        med[d] = float(np.median([sum(row[s] for s in parts) for row in rows]))
+    return med
 
 
 def format_profile(result: dict, names: tuple = ("unpruned", "pruned")) -> str:
