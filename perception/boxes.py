@@ -177,6 +177,38 @@ def standup_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area_a[:, None] + area_b[None] - inter, _EPS)
 
 
+def bev_iou_lower_bound(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """Lower bound (P,) of the rotated BEV IoU of the box pairs (P, 7), (P, 7).
+
+    Let ``Δθ`` be the yaw of b relative to a, taken modulo π into ``[-π/2, π/2)``, ``c = |cos Δθ|``,
+    ``s = |sin Δθ|``. The rectangle aligned with a's axes, centred at b's centre, with half-extents
+
+        l' = (c·l_b/2 − s·w_b/2) / (c² − s²),   w' = (c·w_b/2 − s·l_b/2) / (c² − s²)
+
+    is the largest such rectangle inside b (its corners touch b's edges: ``c l' + s w' = l_b/2``,
+    ``s l' + c w' = w_b/2``); it exists when ``|Δθ| < π/4`` and both are > 0, else the bound is 0.
+    Its intersection with a is a product of interval overlaps in a's frame and lies inside
+    ``a ∩ b``, so ``I' ≤ I`` and ``I' / (A_a + A_b − I') ≤ IoU``.
+    """
+    dth = np.mod(boxes_b[:, 6] - boxes_a[:, 6] + np.pi / 2, np.pi) - np.pi / 2
+    c, s = np.abs(np.cos(dth)), np.abs(np.sin(dth))
+    det = c * c - s * s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hl = (c * boxes_b[:, 3] - s * boxes_b[:, 4]) / (2 * det)
+        hw = (c * boxes_b[:, 4] - s * boxes_b[:, 3]) / (2 * det)
+    ok = (det > 0) & (hl > 0) & (hw > 0)
+    hl, hw = np.where(ok, hl, 0.0), np.where(ok, hw, 0.0)
+    ca, sa = np.cos(boxes_a[:, 6]), np.sin(boxes_a[:, 6])
+    dx, dy = boxes_b[:, 0] - boxes_a[:, 0], boxes_b[:, 1] - boxes_a[:, 1]
+    u, v = ca * dx + sa * dy, -sa * dx + ca * dy  # b's centre in a's frame
+    la, wa = boxes_a[:, 3] / 2, boxes_a[:, 4] / 2
+    ox = np.maximum(np.minimum(la, u + hl) - np.maximum(-la, u - hl), 0.0)
+    oy = np.maximum(np.minimum(wa, v + hw) - np.maximum(-wa, v - hw), 0.0)
+    inter = ox * oy
+    union = boxes_a[:, 3] * boxes_a[:, 4] + boxes_b[:, 3] * boxes_b[:, 4] - inter
+    return inter / np.maximum(union, _EPS)
+
+
 def _check_nms_threshold(iou_threshold: float) -> None:
     if not 0.0 <= iou_threshold <= 1.0:
         raise ValueError(f"iou_threshold must be in [0, 1], got {iou_threshold}")
@@ -191,8 +223,9 @@ def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.n
     ``IoU ≤ I / (area_i + area_j − I) < threshold`` (an exact pre-filter, one (n, n) batch). The
     greedy result is then built in rounds: every undecided box that no undecided higher-scoring box
     may suppress is certainly kept (the kept ones have already removed what they suppress); the
-    exact rotated IoUs of these keepers with the undecided boxes they may suppress are computed in
-    one vectorised batch (:func:`polygon_intersection_area_clipped`) and remove the suppressed ones.
+    keepers suppress the undecided boxes whose IoU lower bound (:func:`bev_iou_lower_bound`) with
+    one of them already exceeds the threshold, and the exact rotated IoUs of the remaining pairs are
+    computed in one vectorised batch (:func:`polygon_intersection_area_clipped`).
     The first undecided box is always certain, so every round decides at least one box; clusters
     of overlapping boxes take a few rounds, not one per kept box. Same kept indices
     as :func:`nms_bev_reference` (which uses the reference intersection
@@ -222,6 +255,12 @@ def nms_bev(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.n
         kept |= certain
         undecided &= ~certain
         ci, uj = np.nonzero(possible & certain[:, None] & undecided[None, :])
+        if len(ci):
+            # Pairs whose IoU lower bound already exceeds the threshold suppress without the exact IoU.
+            sure = bev_iou_lower_bound(b[ci], b[uj]) > iou_threshold + _BOUND_MARGIN
+            undecided[uj[sure]] = False
+            ci, uj = ci[~sure], uj[~sure]
+            ci, uj = ci[undecided[uj]], uj[undecided[uj]]
         if len(ci):
             inter = polygon_intersection_area_clipped(corners[ci], corners[uj])
             iou = inter / np.maximum(area[uj] + area[ci] - inter, _EPS)

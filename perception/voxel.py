@@ -107,7 +107,9 @@ def voxelize(points: np.ndarray, config: PillarConfig) -> Pillars:
     _check_points(points)
     nx = config.grid_shape[1]
     idx, cell = _point_cells(points, config)
-    order = np.argsort(cell, kind="stable")  # scan order kept within a pillar
+    # Stable sort keeps the scan order within a pillar; 16-bit keys sort by radix when the grid allows.
+    key = cell.astype(np.uint16) if config.grid_shape[0] * nx <= 2**16 else cell
+    order = np.argsort(key, kind="stable")
     idx, cell = idx[order], cell[order]
     n = len(cell)
     new_run = np.empty(n, bool)

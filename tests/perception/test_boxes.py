@@ -192,3 +192,28 @@ def test_fast_nms_edge_cases():
     for nms in (bx.nms_bev, bx.nms_bev_reference):
         with pytest.raises(ValueError, match="iou_threshold"):
             nms(one, np.ones(1), 1.5)
+
+
+def test_iou_lower_bound_never_exceeds_the_iou():
+    """The inscribed-rectangle bound lies in [0, IoU] for random and near-duplicate pairs, and is tight (= IoU)
+    for a box with itself and for equal-yaw, equal-size boxes shifted along their axis."""
+    rng = np.random.default_rng(4)
+    a = _random_boxes(rng, 2000)
+    b = _random_boxes(rng, 2000)
+    near = a.copy()
+    near[:, :2] += rng.normal(0, 0.3, (2000, 2))
+    near[:, 6] += rng.normal(0, 0.1, 2000) + np.pi * (rng.random(2000) < 0.5)  # yaw modulo π
+
+    def pair_iou(p, q):
+        inter = bx.polygon_intersection_area(_corners(p), _corners(q))
+        return inter / (p[:, 3] * p[:, 4] + q[:, 3] * q[:, 4] - inter)
+
+    for other in (b, near):
+        lb = bx.bev_iou_lower_bound(a, other)
+        assert np.all(lb >= 0) and np.all(lb <= pair_iou(a, other) + 1e-12)
+    assert np.mean(bx.bev_iou_lower_bound(a, near) > 0.3) > 0.3  # not vacuous on near-duplicates
+    assert np.allclose(bx.bev_iou_lower_bound(a, a), 1.0)
+    shifted = a.copy()
+    shifted[:, 0] += 0.5 * np.cos(a[:, 6])
+    shifted[:, 1] += 0.5 * np.sin(a[:, 6])
+    assert np.allclose(bx.bev_iou_lower_bound(a, shifted), pair_iou(a, shifted))
