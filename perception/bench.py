@@ -15,14 +15,14 @@ forces it), then on ``--heldout`` frames of the held-out seed prints
   detector network forward (pillar features → boxes' raw outputs) and end-to-end detection
   (voxelisation + network + decoding + NMS), unpruned vs pruned — target ratio ≥ 3.5 on the network;
   lane net; whole shared-vision step (lane net + pruned detector + fusion) — target ≥ 10 frames/s;
-* the per-stage frame profile of :mod:`cavshield.perception.profile` (voxelisation, pillar feature
+* the per-stage frame profile of :mod:`cavshield.perception.frame_profile` (voxelisation, pillar feature
   net, scatter, backbone, head, decoding, NMS, lane net, lane post-processing, fusion), unpruned vs
   pruned, reference vs fast paths, one thread, in the same run.
 
 ``--profile`` prints only that profile (no training, no evaluation; ``--profile-frames`` frames of the
 held-out seed): with the three checkpoints in ``--models`` it uses them, otherwise freshly initialised
 models of the recipes' architectures (the pruned one with the widths of
-:data:`cavshield.perception.profile.PRUNED_CONFIG`) and planted NMS candidates (see that module).
+:data:`cavshield.perception.frame_profile.PRUNED_CONFIG`) and planted NMS candidates (see that module).
 """
 
 from __future__ import annotations
@@ -37,8 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cavshield.perception import profile as frame_profile
-from cavshield.perception import recipes
+from cavshield.perception import frame_profile, recipes
 from cavshield.perception.data import atomic_write, generate_frames
 from cavshield.perception.detector import Detector, collate_pillars
 from cavshield.perception.evaluation import evaluate_detector, evaluate_fusion, evaluate_lanes, shared_vision_step

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from cavshield.perception import bench
-from cavshield.perception import profile as pf
+from cavshield.perception import frame_profile as pf
 from cavshield.perception.data import generate_frames
 from cavshield.perception.detector import Detector
 from cavshield.perception.lanes import LaneDetector
