@@ -32,7 +32,7 @@ from typing import Any
 
 from cavshield.shield.config import BOUND_KEYS as BOUND_KEYS  # re-exported: the file keys of the bounds
 from cavshield.shield.config import PRESETS, ShieldConfig, read_config_file, shield_config_from_mapping
-from cavshield.shield.params import ShieldParams
+from cavshield.shield.params import MAX_ACTUATION_DELAY, ShieldParams
 from cavshield.shield.uncertainty import UncertaintyBounds
 
 #: Offsets [m] added to each boundary gap of the grid (see :class:`GridSpec.boundary_offsets`).
@@ -74,6 +74,10 @@ class GridSpec:
     "absent" (7^4 x 8^3 = 1.2 x 10^6 lane-change points)."""
     lc_gap_max: float = 120.0  # [m]
     """Lane-change grid: largest gap."""
+    delays: tuple[float, ...] = (0.1, 0.3, 0.5)  # [s]
+    """Actuation delays δ of the delay grid (:mod:`cavshield.verify.delay_grid`); empty: no delay grid."""
+    delay_fraction: float = 0.25
+    """Delay grid resolution: this fraction of ``n_speed`` and ``n_gap`` (at least 2 values each)."""
     lc_plan_samples: int = 64
     """Lane-change grid with ``shield.lane_change_plans``: grid points per chunk and desired acceleration, drawn
     (seeded by the chunk) among those where the fixed-profile rule refuses CL and a plan can pass step 0, that
@@ -104,6 +108,16 @@ class GridSpec:
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values
             ):
                 raise ValueError(f"grid.{name} must be a list of finite numbers, got {values!r}")
+        if not isinstance(self.delays, tuple) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= MAX_ACTUATION_DELAY
+            for v in self.delays
+        ):
+            raise ValueError(
+                f"grid.delays must be a list of delays in [0, {MAX_ACTUATION_DELAY}] s, got {self.delays!r}"
+            )
+        fraction = self.delay_fraction
+        if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction <= 1:
+            raise ValueError(f"grid.delay_fraction must be a number in (0, 1], got {fraction!r}")
         if not all(0 < f < 1 for f in self.switch_fractions):
             raise ValueError(f"grid.switch_fractions must lie in (0, 1), got {self.switch_fractions!r}")
 

@@ -353,13 +353,18 @@ def chunk_bounds(spec: GridSpec) -> list[tuple[int, int]]:
     return [(start, min(start + spec.chunk_points, total)) for start in range(0, total, spec.chunk_points)]
 
 
-def check_unit(kind: str, config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
-    """One work unit: ``kind`` "longitudinal" (:func:`check_chunk`) or "lane_change"
-    (:func:`cavshield.verify.lane_grid.check_lane_chunk`)."""
+def check_unit(kind: str, config: VerifyConfig, start: int, stop: int, delay_index: int = 0) -> dict[str, Any]:
+    """One work unit: ``kind`` "longitudinal" (:func:`check_chunk`), "lane_change"
+    (:func:`cavshield.verify.lane_grid.check_lane_chunk`) or "delay" (the δ = ``grid.delays[delay_index]`` grid,
+    :func:`cavshield.verify.delay_grid.check_delay_chunk`)."""
     if kind == "lane_change":
         from cavshield.verify.lane_grid import check_lane_chunk
 
         return check_lane_chunk(config, start, stop)
+    if kind == "delay":
+        from cavshield.verify.delay_grid import check_delay_chunk
+
+        return check_delay_chunk(config, delay_index, start, stop)
     return check_chunk(config, start, stop)
 
 
@@ -392,22 +397,25 @@ def merge_all(chunks: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run_grid(config: VerifyConfig, workers: int = 1, progress: bool = True, lane_changes: bool = True) -> PartResult:
-    """The grid part: every chunk of the longitudinal and the lane-change grids, over ``workers`` processes."""
+    """The grid part: every chunk of the longitudinal, the lane-change and the delay grids, over ``workers``
+    processes."""
+    from cavshield.verify.delay_grid import delay_chunk_bounds, delay_grid_size
     from cavshield.verify.lane_grid import lane_grid_size
 
     began = time.perf_counter()
-    units = [("longitudinal", config, start, stop) for start, stop in chunk_bounds(config.grid)]
+    units: list[tuple[Any, ...]] = [("longitudinal", config, start, stop) for start, stop in chunk_bounds(config.grid)]
     lane_points = lane_grid_size(config.grid) if lane_changes else 0
     units += [
         ("lane_change", config, start, min(start + config.grid.chunk_points, lane_points))
         for start in range(0, lane_points, config.grid.chunk_points)
     ]
+    units += [("delay", config, start, stop, i) for i, start, stop in delay_chunk_bounds(config.grid)]
     chunks = run_units(
         check_unit,
         units,
         workers,
         "grid",
-        unit_weights=[stop - start for _, _, start, stop in units],
+        unit_weights=[u[3] - u[2] for u in units],
         progress=progress,
         unit="point",
     )
@@ -418,6 +426,8 @@ def run_grid(config: VerifyConfig, workers: int = 1, progress: bool = True, lane
         "points": merged["points"],
         "longitudinal_points": grid_size(config.grid),
         "lane_change_points": lane_points,
+        "delay_points": delay_grid_size(config.grid),
+        "delays": list(config.grid.delays),
         "grid_shape": list(grid_shape(config.grid)),
         "neighbour_behaviours": [p.name for p in neighbour_profiles(config.shield, config.grid)],
         "cases_by_check": merged["counts"],

@@ -45,6 +45,10 @@ def replay_grid(config: VerifyConfig, case: dict[str, Any]) -> bool:
     from cavshield.verify.grid import NeighbourProfile, exact_case_margin
     from cavshield.verify.kinematics import advance, advance_bang_bang, invariant_margin
 
+    if case.get("delay") is not None:
+        from cavshield.verify.delay_grid import replay_delay_case
+
+        return replay_delay_case(config, case)
     if case.get("lane_change"):
         from cavshield.verify.lane_grid import replay_lane_case
 
