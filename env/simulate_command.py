@@ -79,13 +79,21 @@ def _load_shield(force_unshielded: bool, sim_config=None, config=None, visibilit
                 hook,
                 (
                     lambda s, nb, out, bc=None: audit_executed_actions(
-                        s, nb, out, params, declared_leader_brake(s, nb, bc, params)
+                        s, nb, out, params, declared_leader_brake(s, nb, bc, params), planned=planned_changes(hook)
                     )
                 ),
                 "shielded (cavshield.env.safety.proven_shield.ShieldedHook)",
             )
     brake_max = 6.0 if config is None else config.shield.brake_ego
     return Unshielded(brake_max=brake_max), None, "UNSHIELDED"
+
+
+def planned_changes(hook) -> tuple | None:
+    """``(mask, accel)`` of the lane changes the hook started on a verified plan in its last step (the audit checks
+    those per step against their plan instead of rule 1's fixed profile), or None."""
+    if getattr(hook, "last_planned", None) is None:
+        return None
+    return hook.last_planned, hook.plans
 
 
 def _json_value(value):
@@ -312,8 +320,17 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
         renderer = renderer_for(freeway.road)
         video.append(renderer.render(state))
     started = time.perf_counter()
+    # CAVs executing a verified lane-change plan broadcast it (cavshield.env.sensing.commitments): feed-forward
+    commitments = None
+    if channel is not None and shielded and shield.shield.lane_change_plans and hasattr(hook, "commitment_broadcast"):
+        from cavshield.env.sensing.commitments import CommitmentRing
+
+        commitments = CommitmentRing(channel)
+    feed_forward_steps = 0  # CAV-steps whose leader's message carried a standing commitment
     if channel is not None:
         channel.step(state, neighbours, rng)
+        if commitments is not None:
+            commitments.record(*hook.commitment_broadcast(state))
     for k in tqdm(range(args.steps), desc="simulate", unit="step", disable=args.no_progress, file=sys.stderr):
         before = state
         if lanes == "mobil" and k % sim.decision_steps == 0:
@@ -330,11 +347,19 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
             elif visibility.known is not None:  # what the CAV knows: own sight, and with --v2v on shared reports
                 knowledge.update(state, visibility.own_known, "own")
                 knowledge.update(state, visibility.known, "shared")
-        broadcast = LeaderBroadcast.from_channel(channel, sim.dt) if channel is not None else None
+        broadcast = None
+        if channel is not None:
+            broadcast = LeaderBroadcast.from_channel(
+                channel, sim.dt, commitments=commitments, control_period=sim.dt if commitments is not None else None
+            )
+        if commitments is not None and broadcast is not None and broadcast.committed_accel is not None:
+            feed_forward_steps += int(np.count_nonzero(np.isfinite(broadcast.committed_accel[:, :n_cav])))
         state, info = step(state, proposed, sim, rng, hook, neighbours=neighbours, broadcast=broadcast)
         neighbours = info.neighbours_after
         if channel is not None:
             channel.step(state, neighbours, rng)
+            if commitments is not None:
+                commitments.record(*hook.commitment_broadcast(state))
         unsafe = None
         if audit is not None:
             checked = audit(before, info.neighbours, info.shield_output, broadcast)
@@ -398,6 +423,9 @@ def run_simulate(args: argparse.Namespace, collect: list | None = None) -> int:
         collect.append(dict(rows))
     if audit is not None:
         rows.append(("CAV steps outside the invariant", outside_steps))
+    if commitments is not None:
+        rows.append(("verified lane-change plans committed", int(hook.commitments)))
+        rows.append(("CAV-steps with a leader's commitment as feed-forward", feed_forward_steps))
     width = max(len(name) for name, _ in rows)
     print(f"{'metric':<{width}}  value")
     for name, value in rows:

@@ -342,7 +342,27 @@ class BatchedEnv:
             self.visibility.reset()
         self.layer.reset()
         self.layer.step(self._state, self._neighbours, self._rng)
+        self._commitments = None
+        if self.shielded and self.shield_params.lane_change_plans:
+            from cavshield.env.sensing.commitments import CommitmentRing
+
+            self._commitments = CommitmentRing(self.layer.channel)  # verified plans broadcast with the messages
+            self._record_commitments(self._state)
         return self.layer.observe(self._state)
+
+    def _record_commitments(self, state: TrafficState) -> None:
+        """After a V2V step: what each CAV executing a verified lane-change plan broadcasts of it
+        (:mod:`cavshield.env.sensing.commitments`; the followers' cooperative feed-forward, never the shield's)."""
+        if self._commitments is not None:
+            self._commitments.record(*self.hook.commitment_broadcast(state))
+
+    def _broadcast(self, seconds: float) -> LeaderBroadcast:
+        """What the CAVs hold from the V2V channel now, commitments included when plans run."""
+        if self._commitments is None:
+            return LeaderBroadcast.from_channel(self.layer.channel, seconds)
+        return LeaderBroadcast.from_channel(
+            self.layer.channel, seconds, commitments=self._commitments, control_period=self.sim.dt
+        )
 
     def _validate_actions(self, actions: Any) -> np.ndarray:
         actions = np.asarray(actions)
@@ -390,9 +410,7 @@ class BatchedEnv:
         cooperative = isinstance(self.sim.cav_controller, CooperativeParams)
         with_broadcast = cooperative or self.shielded
         for k in range(n_control):
-            broadcast = (
-                LeaderBroadcast.from_channel(self.layer.channel, self.sim.dt * comm_period) if with_broadcast else None
-            )
+            broadcast = self._broadcast(self.sim.dt * comm_period) if with_broadcast else None
             new_state, info = simulator_step(
                 state,
                 proposed,
@@ -407,8 +425,17 @@ class BatchedEnv:
                 behaviour=info.behaviour, accel=info.accel, changed=info.changed, emergency=info.emergency
             )
             declared = declared_leader_brake(state, info.neighbours, broadcast, self.shield_params)
+            planned = None
+            if getattr(self.hook, "last_planned", None) is not None:  # changes started on a verified plan
+                planned = (self.hook.last_planned, self.hook.plans)
             audit = audit_executed_actions(
-                state, info.neighbours, executed_out, self.shield_params, declared, responsibility=responsibility
+                state,
+                info.neighbours,
+                executed_out,
+                self.shield_params,
+                declared,
+                responsibility=responsibility,
+                planned=planned,
             )
             unsafe += audit.unsafe[:, :c]
             cut_in += audit.cut_in[:, :c]
@@ -430,6 +457,7 @@ class BatchedEnv:
                 self.control_step_callback(state, info)
             if (k + 1) % comm_period == 0:  # the decision state is always a V2V step (validated)
                 self.layer.step(state, neighbours, rng)
+                self._record_commitments(state)
         executed = np.where(emergency, _ES, executed)
         mean_speed = speed_sum / n_control
         comfort = comfort_sum / n_control
@@ -450,6 +478,7 @@ class BatchedEnv:
                 self.visibility.reset(done)
             self._episode_step[done] = 0
             self.layer.step(state, neighbours, rng, restart=done)
+            self._record_commitments(state)
             obs = self.layer.observe(state)
         self._state, self._neighbours, self._responsibility = state, neighbours, responsibility
         info_out: dict[str, Any] = {

@@ -105,3 +105,20 @@ def test_shield_config_flag_reaches_the_run_and_the_sweep(tmp_path):
     assert shield["brake_other"] == 9.0 and shield["use_declared_brake"] is False
     bad = run_cli("--shield-config", str(tmp_path / "missing.toml"), "--steps", "1", "--no-progress")
     assert bad.returncode == 2 and "--shield-config" in bad.stderr
+
+
+def test_simulate_with_lane_change_plans_broadcasts_commitments_and_audits_plans(tmp_path):
+    """With ``lane_change_plans`` the CAVs merging out of the dropped lane start verified plans, broadcast them as
+    commitments (their followers' feed-forward) and the audit judges each planned step by its plan: 0 unsafe
+    actions. (Regression: simulate audited planned steps by rule 1's fixed profile and printed 25 unsafe.)"""
+    path = tmp_path / "plans.toml"
+    path.write_text('preset = "paper"\nlane_change_plans = true\n')
+    result = run_cli(
+        "--scenario", "lane-drop", "--shield-config", str(path), "--cav-lanes", "mobil", "--batch", "2",
+        "--steps", "400", "--no-progress",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    rows = {line.rsplit(None, 1)[0].strip(): line.rsplit(None, 1)[1] for line in result.stdout.splitlines()[3:]}
+    assert int(rows["unsafe actions executed"]) == 0
+    assert int(rows["verified lane-change plans committed"]) > 0
+    assert int(rows["CAV-steps with a leader's commitment as feed-forward"]) > 0

@@ -411,3 +411,28 @@ def test_fused_observation_equals_numpy_reference(config):
     np.testing.assert_array_equal(a.mask, b.mask)
     np.testing.assert_allclose(b.features, a.features, rtol=0, atol=1e-6)
     assert np.count_nonzero(a.features[..., V2V_START:]) > 0
+
+
+def test_lane_change_plans_are_broadcast_and_audited_in_the_batched_env():
+    """Shielded with ``lane_change_plans``: CAVs leaving the dropped lane start verified plans, the env broadcasts
+    them as commitments over its V2V channel (a follower's feed-forward), and its audit passes every planned step."""
+    from cavshield.env.scenarios.registry import make_config
+    from cavshield.env.vehicles.cooperative import CooperativeParams
+    from cavshield.shield.params import ShieldParams
+
+    params = ShieldParams(lane_change_plans=True)
+    freeway = make_config("lane-drop", density=0.3, cav_ratio=0.5, shield=params)
+    env = BatchedEnv(
+        freeway=freeway, sim=SimConfig(n_lanes=freeway.n_lanes, cav_controller=CooperativeParams()),
+        batch_size=4, episode_steps=60, shield_params=params,
+    )  # fmt: skip
+    env.reset(seed=3)
+    broadcasting = unsafe = 0
+    for _ in range(40):
+        lane = env._state.lane[:, : env.n_agents]
+        actions = np.where(lane == freeway.lane_closed, int(Behaviour.CL), int(Behaviour.KL))
+        _, _, _, _, info = env.step(actions)
+        unsafe += int(np.asarray(info["unsafe"]).sum())
+        broadcasting += int(env._commitments.valid.any(axis=(1, 2)).sum())
+    assert env.hook.commitments > 0 and broadcasting > 0
+    assert unsafe == 0
