@@ -16,6 +16,7 @@ corners (signs of both errors x both behaviours during the age) are the extreme 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,7 @@ from cavshield.shield.mapping import map_actions
 from cavshield.shield.params import ShieldParams
 from cavshield.shield.phi_types import NUM_ROLES, Role, ShieldInput
 from cavshield.shield.reachability import Box, neighbour_box_now
-from cavshield.shield.uncertainty import UncertaintyBounds
+from cavshield.shield.uncertainty import UncertaintyBounds, own_gap_box
 
 #: Which decision function the verification runs call.
 DECISION_SOURCE = "cavshield.shield.mapping.map_actions (single lane, proposal KL)"
@@ -42,6 +43,11 @@ class MeasurementCorner:
     """-1 / 0 / +1: the measured speed is the true one minus / plus the perception bound."""
     braked_during_age: bool
     """The leader braked at b_other since the measurement (else it held its speed)."""
+    own_speed_sign: int = 0
+    """-1 / 0 / +1: the ego's own speed is measured low / high by the own-speed bound e_v."""
+    own_position_sign: int = 0
+    """-1 / 0 / +1: the ego's own position is measured behind / ahead by the own-position bound e_s (the
+    measured gap to the leader is then longer / shorter by e_s)."""
 
 
 def measurement_corners(bounds: UncertaintyBounds) -> list[MeasurementCorner]:
@@ -51,14 +57,14 @@ def measurement_corners(bounds: UncertaintyBounds) -> list[MeasurementCorner]:
     gap_signs = (-1, 1) if bounds.position_error > 0 else (0,)
     speed_signs = (-1, 1) if bounds.speed_error > 0 else (0,)
     ages = (False, True) if bounds.message_age > 0 else (False,)
+    own_speed_signs = (-1, 1) if bounds.own_speed_error > 0 else (0,)
+    own_position_signs = (-1, 1) if bounds.own_position_error > 0 else (0,)
     corners = []
-    for gs in gap_signs:
-        for vs in speed_signs:
-            for braked in ages:
-                name = f"gap{gs:+d}e,speed{vs:+d}e" + (
-                    (",braked" if braked else ",held") if bounds.message_age > 0 else ""
-                )
-                corners.append(MeasurementCorner(name, gs, vs, braked))
+    for gs, vs, braked, os, ps in itertools.product(gap_signs, speed_signs, ages, own_speed_signs, own_position_signs):
+        name = f"gap{gs:+d}e,speed{vs:+d}e" + ((",braked" if braked else ",held") if bounds.message_age > 0 else "")
+        name += f",own_speed{os:+d}e" if bounds.own_speed_error > 0 else ""
+        name += f",own_position{ps:+d}e" if bounds.own_position_error > 0 else ""
+        corners.append(MeasurementCorner(name, gs, vs, braked, os, ps))
     return corners
 
 
@@ -76,6 +82,9 @@ def measured_shield_input(
 
     The measurement is widened by the configured perception bounds and propagated over ``age`` with the
     shield's :func:`cavshield.shield.reachability.neighbour_box_now`; ``ego_travel`` [m] is the ego's own travel since.
+    ``speed_ego`` is the ego's *measured* own speed; with own-state bounds the shield is told them as
+    :class:`cavshield.env.safety.proven_shield.ShieldedHook` tells it: ``speed_error = e_v`` and the gap box
+    widened by e_s on both sides (:func:`cavshield.shield.uncertainty.own_gap_box`).
     """
     gap_box, speed_box = neighbour_box_now(
         measured_gap,
@@ -93,7 +102,7 @@ def measured_shield_input(
     v_lo = np.zeros(shape + (NUM_ROLES,))
     v_hi = np.zeros(shape + (NUM_ROLES,))
     role = int(Role.LEADER_SOURCE)
-    gap_lo[..., role], gap_hi[..., role] = gap_box.lo, gap_box.hi
+    gap_lo[..., role], gap_hi[..., role] = own_gap_box_widened(gap_box, bounds.own_position_error)
     v_lo[..., role], v_hi[..., role] = speed_box.lo, speed_box.hi
     zeros = np.zeros(shape, dtype=np.int64)
     return ShieldInput(
@@ -105,7 +114,15 @@ def measured_shield_input(
         neighbour_speed=Box(v_lo, v_hi),
         proposed=zeros + int(Behaviour.KL),
         desired_accel=np.asarray(desired_accel, dtype=np.float64),
+        speed_error=None if bounds.own_speed_error == 0 else np.float64(bounds.own_speed_error),
     )
+
+
+def own_gap_box_widened(gap_box: Box, own_position_error: float) -> tuple[Any, Any]:
+    """``(lo, hi)`` of a gap box widened by the own-position bound e_s on both sides. [m]"""
+    if own_position_error == 0:
+        return gap_box.lo, gap_box.hi
+    return own_gap_box(gap_box.lo, own_position_error)[0], own_gap_box(gap_box.hi, own_position_error)[1]
 
 
 def shield_input(
@@ -127,10 +144,13 @@ def shield_input(
         travel = speed_leader * age
     ego_travel = speed_ego * age  # the ego held its speed during the age (any known value is exact)
     gap_then = gap - travel + ego_travel
-    measured_gap = gap_then + corner.gap_sign * bounds.position_error
+    measured_gap = (
+        gap_then + corner.gap_sign * bounds.position_error - corner.own_position_sign * bounds.own_position_error
+    )
     measured_speed = np.maximum(speed_then + corner.speed_sign * bounds.speed_error, 0.0)
+    own_speed = np.maximum(speed_ego + corner.own_speed_sign * bounds.own_speed_error, 0.0)
     return measured_shield_input(
-        measured_gap, measured_speed, speed_ego, desired_accel, params, bounds, age, ego_travel
+        measured_gap, measured_speed, own_speed, desired_accel, params, bounds, age, ego_travel
     )
 
 

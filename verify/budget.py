@@ -163,17 +163,10 @@ def cost_per_unit(config: VerifyConfig, speed: float) -> dict[str, float]:
 def _decide(params, bounds, gap, own_speed, leader_speed):
     """Φ's decision on one lane for measured (gap, own speed, leader speed), arrays, desired a_max."""
     from cavshield.shield.mapping import map_actions
-    from cavshield.shield.reachability import Box
     from cavshield.verify.adapter import measured_shield_input
 
     desired = np.full(np.shape(gap), params.accel_max)
-    inputs = measured_shield_input(gap, leader_speed, own_speed, desired, params, bounds)
-    e_s = bounds.own_position_error
-    inputs = dataclasses.replace(
-        inputs,
-        gap=Box(inputs.gap.lo - e_s, inputs.gap.hi + e_s),
-        speed_error=np.full(np.shape(gap), bounds.own_speed_error),
-    )
+    inputs = measured_shield_input(gap, leader_speed, own_speed, desired, params, bounds)  # own-state bounds told
     return map_actions(inputs, params, check=False)
 
 

@@ -5,7 +5,9 @@ every control step (within [-b_other, a_other_max]), the ego controller's desire
 step, and the perception error at every step as fractions in [-1, 1] of the configured bounds. Each
 step the shield (:func:`cavshield.shield.mapping.map_actions`, via :mod:`cavshield.verify.adapter`) is told the
 *measured* gap and leader speed -- taken ``floor(v2v_max_age / ε)`` periods ago when a V2V age is
-configured (stale information, with the ego's own travel since), off by the perception error --, decides, and both vehicles move exactly (:mod:`cavshield.verify.kinematics`)
+configured (stale information, with the ego's own travel since), off by the perception error -- and its own
+speed and position off by the own-state error (fractions of ``own_speed_error`` / ``own_position_error``;
+the measured gap shifts with the own position) --, decides, and both vehicles move exactly (:mod:`cavshield.verify.kinematics`)
 for one control period ε; the headway is checked at ``substeps`` instants of every period and the
 invariant at every control instant, on the true state.
 
@@ -62,6 +64,11 @@ class Scenarios:
     """(B, T) perception error of the gap, as a fraction in [-1, 1] of the position bound."""
     speed_error: np.ndarray
     """(B, T) perception error of the leader speed, as a fraction in [-1, 1] of the speed bound."""
+    own_speed_error: np.ndarray | None = None
+    """(B, T) error of the ego's measured own speed, as a fraction in [-1, 1] of the own-speed bound (None: 0)."""
+    own_position_error: np.ndarray | None = None
+    """(B, T) error of the ego's measured own position, a fraction in [-1, 1] of the own-position bound (None: 0);
+    positive: measured ahead, so the measured gap to the leader is shorter."""
 
     @property
     def n_steps(self) -> int:
@@ -70,7 +77,11 @@ class Scenarios:
 
     def to_dict(self, index: int) -> dict[str, Any]:
         """Scenario ``index`` as JSON-serialisable lists (exact float64 round trip)."""
-        return {f.name: (getattr(self, f.name)[index].tolist()) for f in dataclasses.fields(self)}
+        return {
+            f.name: getattr(self, f.name)[index].tolist()
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) is not None
+        }
 
     @staticmethod
     def from_dicts(items: list[dict[str, Any]]) -> Scenarios:
@@ -79,6 +90,7 @@ class Scenarios:
             **{
                 f.name: np.array([item[f.name] for item in items], dtype=np.float64)
                 for f in dataclasses.fields(Scenarios)
+                if all(f.name in item for item in items)  # own-state errors: optional (older files have none)
             }
         )
 
@@ -125,10 +137,15 @@ def run_closed_loop(
         lag = min(age_steps, t)  # the information is `lag` periods old (none older exists at the start)
         measured_gap = history_gap[t - lag] + scenarios.gap_error[:, t] * bounds.position_error
         measured_speed = np.maximum(history_speed[t - lag] + scenarios.speed_error[:, t] * bounds.speed_error, 0.0)
+        own_speed = v_e
+        if scenarios.own_speed_error is not None:
+            own_speed = np.maximum(v_e + scenarios.own_speed_error[:, t] * bounds.own_speed_error, 0.0)
+        if scenarios.own_position_error is not None:
+            measured_gap = measured_gap - scenarios.own_position_error[:, t] * bounds.own_position_error
         inputs = measured_shield_input(
             measured_gap,
             measured_speed,
-            v_e,
+            own_speed,
             scenarios.desired_accel[:, t],
             params,
             bounds,

@@ -96,6 +96,8 @@ def scenario_specs(draw: Any, params: ShieldParams, n_steps: int) -> dict[str, A
         "gap_sign": draw(st.sampled_from((1.0, -1.0))),
         "speed_sign": draw(st.sampled_from((1.0, -1.0))),
         "seed": draw(st.integers(0, 2**32 - 1)),
+        "own_speed_sign": draw(st.sampled_from((1.0, -1.0))),
+        "own_position_sign": draw(st.sampled_from((1.0, -1.0))),
     }
 
 
@@ -138,6 +140,12 @@ def expand(spec: dict[str, Any], params: ShieldParams, n_steps: int) -> dict[str
     else:
         gap_error = rng.uniform(-1.0, 1.0, n_steps)
         speed_error = rng.uniform(-1.0, 1.0, n_steps)
+    if spec["errors"] == "corner":
+        own_speed_error = np.full(n_steps, spec.get("own_speed_sign", 1.0))
+        own_position_error = np.full(n_steps, spec.get("own_position_sign", 1.0))
+    else:
+        own_speed_error = rng.uniform(-1.0, 1.0, n_steps)
+        own_position_error = rng.uniform(-1.0, 1.0, n_steps)
     return {
         "gap": spec["gap"],
         "speed_ego": spec["speed_ego"],
@@ -146,4 +154,6 @@ def expand(spec: dict[str, Any], params: ShieldParams, n_steps: int) -> dict[str
         "desired_accel": desired.tolist(),
         "gap_error": gap_error.tolist(),
         "speed_error": speed_error.tolist(),
+        "own_speed_error": own_speed_error.tolist(),
+        "own_position_error": own_position_error.tolist(),
     }

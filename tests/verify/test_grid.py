@@ -130,3 +130,31 @@ def test_default_chunk_arrays_fit_the_memory_budget():
     largest = spec.chunk_points * len(neighbour_profiles(ShieldParams(), spec)) * spec.substeps * 8
     assert largest == 32768 * 8 * 20 * 8
     assert 10 * largest * 2 < 2 * 1024**3  # ten temporaries in each of two workers
+
+
+def test_own_state_error_corners_pass_and_are_needed():
+    """Own-speed and own-position bounds add the own-error measurement corners (x 4); the shield told them passes
+    every case of the grid (delay grid included); one that ignores them while its own speed and position are
+    measured off by them accepts unsafe cases."""
+    from cavshield.verify import adapter
+
+    bounds = UncertaintyBounds(own_speed_error=0.5, own_position_error=0.5)
+    corners = adapter.measurement_corners(bounds)
+    assert len(corners) == 4 and {(c.own_speed_sign, c.own_position_sign) for c in corners} == {
+        (-1, -1), (-1, 1), (1, -1), (1, 1)
+    }  # fmt: skip
+    config = VerifyConfig(bounds=bounds, grid=SMALL)
+    result = run_grid(config, progress=False, lane_changes=False)
+    assert result.violations == 0, result.counterexample
+    original = adapter.measured_shield_input
+
+    def ignores_own_error(gap, speed, v_e, desired, params, told, age=0.0, ego_travel=0.0):
+        told = dataclasses.replace(told, own_speed_error=0.0, own_position_error=0.0)
+        return original(gap, speed, v_e, desired, params, told, age, ego_travel)
+
+    try:
+        adapter.measured_shield_input = ignores_own_error
+        planted = run_grid(config, progress=False, lane_changes=False)
+    finally:
+        adapter.measured_shield_input = original
+    assert planted.violations > 0

@@ -106,3 +106,39 @@ def test_stale_information_is_handled_and_ignoring_its_age_is_not():
     finally:
         closed_loop.measured_shield_input = original
     assert np.any(blind.margin <= 0)
+
+
+def test_own_state_error_is_handled_and_ignoring_it_is_not():
+    """The ego's own speed measured 0.5 m/s low and its position 0.5 m behind (the measured gap 0.5 m long) at
+    every step: the shield told those bounds keeps every margin > 0 from states at its acceptance boundary (the
+    aggressive ego asks for a_max, the leader brakes to a standstill); one that is not told them does not.
+    Saved scenarios without own-state errors still load (the errors are then 0)."""
+    import cavshield.verify.closed_loop as closed_loop
+
+    params = ShieldParams()
+    bounds = UncertaintyBounds(own_speed_error=0.5, own_position_error=0.5)
+    from cavshield.verify.kinematics import invariant_margin
+
+    specs = []
+    for v in (15.0, 25.0, 35.0):
+        boundary = 60.0 - float(invariant_margin(60.0, v, 0.75 * v, params))  # the true invariant's boundary gap
+        for offset in (0.05, 1.0, 5.0, 20.0):
+            specs.append(_spec(gap=boundary + offset, speed_ego=v, speed_leader=0.75 * v, own_speed_sign=-1.0,
+                               own_position_sign=-1.0, start=0))  # fmt: skip
+    rows = [expand(s, params, 80) for s in specs]
+    assert all(r["own_speed_error"][0] == -1.0 for r in rows)
+    ok = run_closed_loop(Scenarios.from_dicts(rows), params, bounds)
+    assert np.all(ok.margin > 0)
+    original = closed_loop.measured_shield_input
+
+    def ignores_own_error(gap, speed, v_e, desired, p, b, age=0.0, ego_travel=0.0):
+        return original(gap, speed, v_e, desired, p, UncertaintyBounds(), age, ego_travel)
+
+    try:
+        closed_loop.measured_shield_input = ignores_own_error
+        blind = run_closed_loop(Scenarios.from_dicts(rows), params, bounds)
+    finally:
+        closed_loop.measured_shield_input = original
+    assert np.any(blind.margin <= 0)
+    old = [{k: v for k, v in r.items() if not k.startswith("own_")} for r in rows]
+    assert Scenarios.from_dicts(old).own_speed_error is None
