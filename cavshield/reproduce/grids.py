@@ -325,9 +325,10 @@ def build_artefacts(preset: Preset) -> list[Artefact]:
 def learning_artefact(preset: Preset, trained: dict, evaluation) -> Artefact:
     """The cells of the learning criteria (:mod:`cavshield.reproduce.learning`): the freeway density figure's
     safe-ac and rule evaluations at ρ = 0.3 and 0.6 (the same cells, run once), the reward curves at the headway
-    density, and policies trained on obstacle-corner (all CAVs, V2V on) with and without the shared features
-    in their observation, evaluated beside the rules on ``learning_eval_episodes`` paired scenarios."""
-    from cavshield.reproduce.learning import FREEWAY_DENSITIES, LEARNING_RULES, OBSTACLE_DENSITY
+    density, and policies trained on obstacle-corner with the stalled car placed at random per episode
+    (``OBSTACLE_SCENARIO``; all CAVs, V2V on) with and without the shared features in their observation,
+    evaluated beside the rules on ``learning_eval_episodes`` paired scenarios."""
+    from cavshield.reproduce.learning import FREEWAY_DENSITIES, LEARNING_RULES, OBSTACLE_DENSITY, OBSTACLE_SCENARIO
 
     p = preset
     entries = []
@@ -350,11 +351,11 @@ def learning_artefact(preset: Preset, trained: dict, evaluation) -> Artefact:
         steps=p.train_steps,
         num_envs=p.learning_eval_envs,
         cav_ratio=1.0,
-        scenario="obstacle-corner",
+        scenario=OBSTACLE_SCENARIO,
         sharing=True,
     )
     for share in (True, False):
-        overrides = dict(p.train_overrides) | {"scenario": "obstacle-corner", "v2v": "on", "share_vision": share}
+        overrides = dict(p.train_overrides) | {"scenario": OBSTACLE_SCENARIO, "v2v": "on", "share_vision": share}
         for s in p.seeds:
             cell = TrainCell(
                 algo="safe-ac",
@@ -367,7 +368,7 @@ def learning_artefact(preset: Preset, trained: dict, evaluation) -> Artefact:
                 overrides=tuple(sorted(overrides.items())),
             )
             if share:
-                entries.append(Entry({"curve": "obstacle-corner", "seed": s}, cell))
+                entries.append(Entry({"curve": OBSTACLE_SCENARIO, "seed": s}, cell))
             policy = "safe-ac" if share else "safe-ac without shared features"
             entries.append(
                 Entry({"world": "obstacle", "policy": policy, "seed": s}, EvalCell(policy=cell, **obstacle_eval))

@@ -15,7 +15,10 @@ Three questions, each answered by a paired statistic over ≥ 3 training seeds:
      paired comfort difference ≥ 0.
 
    Worlds: the freeway at ρ = 0.3 and 0.6 (CAV ratio 0.6, cooperative CAVs; the density figure's cells), and
-   obstacle-at-corner with sharing (all CAVs; policies trained there, :func:`learning_artefact`).
+   obstacle-at-corner with sharing (all CAVs; policies trained there, :func:`learning_artefact`), in its variant
+   :data:`OBSTACLE_SCENARIO`, where the stalled car's lane, bend and offset are drawn per episode: with the car
+   always in one place a policy may learn that lane 0 is blocked from its own lane feature alone, and criterion 3
+   could not tell whether the shared features matter.
 3. **Shared features matter** (obstacle-at-corner): the same paired gain of the policy trained with the shared
    vision in its observation over the one trained without it (``share_vision`` False), both evaluated with
    V2V on; criterion gain ≥ 3 SE.
@@ -39,6 +42,9 @@ SIGNIFICANCE = 3.0
 FREEWAY_DENSITIES = (0.3, 0.6)
 #: Density argument of the obstacle-corner cells [vehicles / 10 m] (the training default).
 OBSTACLE_DENSITY = 0.3
+#: Scenario of the obstacle-corner cells of criteria 2 and 3: the car's placement drawn per episode
+#: (:class:`cavshield.env.scenarios.obstacle_corner.RandomObstacleCornerConfig`).
+OBSTACLE_SCENARIO = "obstacle-corner-random"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,6 +11,8 @@ train / evaluate --scenario``, :class:`cavshield.env.agents.batched.BatchedEnv` 
 ``lane-drop``      :mod:`cavshield.env.scenarios.lane_drop`: a work zone closes a lane over 200 m
 ``trucks``         :mod:`cavshield.env.scenarios.trucks`: 30 % of the HDVs are slow 12–16 m trucks
 ``obstacle-corner`` :mod:`cavshield.env.scenarios.obstacle_corner`: a stalled car just past a bend
+``obstacle-corner-random`` the same with the car's lane, bend and offset drawn per episode
+                   (:class:`cavshield.env.scenarios.obstacle_corner.RandomObstacleCornerConfig`)
 =================  =================================================================================
 
 Every config has the common fields ``n_vehicles``, ``cav_ratio``, ``density``, ``n_lanes``,
@@ -83,8 +85,16 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario(
             "obstacle-corner",
             obstacle_corner.ObstacleCornerConfig,
-            traffic.sample_traffic,
+            obstacle_corner.sample_obstacle_corner,
             "stadium loop with a stalled vehicle in one lane just past a bend (the paper's obstacle-at-corner)",
+            obstacle_corner.ObstacleCornerConfig.geometry,
+        ),
+        Scenario(
+            "obstacle-corner-random",
+            obstacle_corner.RandomObstacleCornerConfig,
+            obstacle_corner.sample_obstacle_corner,
+            "obstacle-corner with the stalled vehicle's lane, bend and offset drawn per episode: only what is "
+            "seen or shared tells where it is",
             obstacle_corner.ObstacleCornerConfig.geometry,
         ),
     )

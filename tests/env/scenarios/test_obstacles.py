@@ -110,7 +110,7 @@ def test_obstacles_are_neighbours_like_any_vehicle(backend, state, data):
 
 
 # ----- the step: obstacles never move ---------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["lane-drop", "obstacle-corner"])
+@pytest.mark.parametrize("name", ["lane-drop", "obstacle-corner", "obstacle-corner-random"])
 def test_obstacles_never_move(name):
     """Over 200 steps with hard braking and random proposals, every obstacle's fields stay exactly as they were."""
     config = registry.make_config(name)
@@ -246,7 +246,7 @@ def test_shield_refuses_a_change_into_the_closed_stretch(ego_s):
     assert out.behaviour[0, 0] == KL and out.changed[0, 0]
 
 
-@pytest.mark.parametrize("name", ["lane-drop", "trucks", "obstacle-corner"])
+@pytest.mark.parametrize("name", ["lane-drop", "trucks", "obstacle-corner", "obstacle-corner-random"])
 def test_shielded_audit_is_clean(name):
     """Random CAV proposals through the shield: 0 unsafe actions, 0 CAV-at-fault collisions, and no CAV ever
     overlaps an obstacle."""

@@ -16,11 +16,11 @@ from cavshield.env.scenarios.traffic import lane_counts
 from cavshield.env.scenarios.trucks import TrucksConfig
 from cavshield.shield.safe_distance import invariant_holds
 
-NAMES = ["freeway", "lane-drop", "trucks", "obstacle-corner"]
+NAMES = ["freeway", "lane-drop", "trucks", "obstacle-corner", "obstacle-corner-random"]
 
 
 def test_names_in_order():
-    """The four scenarios are registered, freeway first."""
+    """The five scenarios are registered, freeway first."""
     assert registry.scenario_names() == NAMES
 
 
@@ -70,7 +70,7 @@ def test_describe_lists_every_scenario():
     text = registry.describe()
     for name in NAMES:
         assert f"{name}\n" in text
-    assert text.count("geometry:") == 4 and "closed over" in text and "stalled" in text and "trucks" in text
+    assert text.count("geometry:") == 5 and "closed over" in text and "stalled" in text and "trucks" in text
 
 
 def test_lane_counts_follow_free_length():
