@@ -56,7 +56,7 @@ def test_quick_preset_end_to_end(tmp_path, local_ray, capsys):
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     print(f"quick preset: {time.perf_counter() - started:.1f} s")  # shown with -s; CI keeps it well under 5 min
     check_report(out)
-    assert "51 computed" in capsys.readouterr().out
+    assert "52 computed" in capsys.readouterr().out
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     assert "(0 computed, 0 failed)" in capsys.readouterr().out
 
