@@ -63,7 +63,7 @@ class PlannerPolicy:
         from cavshield.planner.incentive_features import policy_features
 
         features = policy_features(obs.features, self.clock.tick(start), self.incentives, self.time_horizon)
-        with torch.no_grad():
+        with torch.inference_mode():
             logits, self.state = self.actor(
                 torch.from_numpy(np.ascontiguousarray(features))[None],
                 torch.from_numpy(prev_action)[None],

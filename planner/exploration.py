@@ -42,7 +42,7 @@ def select_actions(
     """
     import torch
 
-    with torch.no_grad():
+    with torch.inference_mode():
         logits, state = actor(
             torch.from_numpy(obs_features)[None],
             torch.from_numpy(prev_action)[None],

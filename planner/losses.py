@@ -105,11 +105,16 @@ def actor_action_vector(logits, mode: str, temperature: float):
 
 
 def action_values(critic, hidden, embed, others_action, mask):
-    """Q(o, a) ``(..., C, 3)`` of each proposable action a ∈ {KL, CL, CR} for agent i, the others' fixed."""
+    """Q(o, a) ``(..., C, 3)`` of each proposable action a ∈ {KL, CL, CR} for agent i, the others' fixed.
+
+    A ``per_action_head`` critic gives all of them from one head evaluation (``<Q(o, ·), onehot(a)>`` is the
+    a-th entry: the other terms are exact zeros); any other head is evaluated once per action."""
     import torch
 
     from cavshield.planner.networks import NUM_EXECUTABLE, NUM_PROPOSABLE, one_hot_or_zero
 
+    if getattr(critic, "per_action_head", False):
+        return critic.action_head(hidden, embed, others_action, mask)[..., :NUM_PROPOSABLE]
     shape = mask.shape
     return torch.stack(
         [

@@ -81,9 +81,11 @@ def unroll_lstm(
     steps, batch, agents, size = x.shape
     h, c = state
     outputs = []
+    resets = start.reshape(steps, -1).any(-1).tolist() if steps else []  # one host sync for the whole window
     for t in range(steps):
-        reset = start[t].unsqueeze(-1).expand(batch, agents)
-        h, c = mask_hidden(h, reset), mask_hidden(c, reset)
+        if resets[t]:  # (1 - 0) * h is h bit for bit: a step without a reset skips the two masks
+            reset = start[t].unsqueeze(-1).expand(batch, agents)
+            h, c = mask_hidden(h, reset), mask_hidden(c, reset)
         h_flat, c_flat = cell(
             x[t].reshape(batch * agents, size), (h.reshape(batch * agents, size), c.reshape(batch * agents, size))
         )
@@ -219,12 +221,22 @@ class CentralisedCritic(nn.Module):
         Returns:
             ``(..., C)`` Q-values.
         """
-        others = masked_mean_of_others(torch.relu(self.pool_act(torch.cat([embed, others_action], -1))), mask)
         if self.per_action_head:
-            z = torch.relu(self.fc_head(torch.cat([hidden, others], dim=-1)))
-            return (self.out(z) * own_action).sum(-1)
+            return (self.action_head(hidden, embed, others_action, mask) * own_action).sum(-1)
+        others = masked_mean_of_others(torch.relu(self.pool_act(torch.cat([embed, others_action], -1))), mask)
         z = torch.relu(self.fc_head(torch.cat([hidden, own_action, others], dim=-1)))
         return self.out(z).squeeze(-1)
+
+    def action_head(
+        self, hidden: torch.Tensor, embed: torch.Tensor, others_action: torch.Tensor, mask: torch.Tensor
+    ) -> torch.Tensor:
+        """``Q(o, ·)`` ``(..., C, 4)`` of the ``per_action_head`` critic: one value per executable action of agent
+        i, the others' actions fixed (:meth:`head` is its dot product with the own action vector)."""
+        if not self.per_action_head:
+            raise ValueError("CentralisedCritic.action_head needs per_action_head=True")
+        others = masked_mean_of_others(torch.relu(self.pool_act(torch.cat([embed, others_action], -1))), mask)
+        z = torch.relu(self.fc_head(torch.cat([hidden, others], dim=-1)))
+        return self.out(z)
 
     def forward(self, features, mask, start, action, state=None) -> torch.Tensor:
         """``Q^i(o, a)`` ``(T, B, C)`` for one action vector ``(T, B, C, 4)`` used as own and others' actions."""

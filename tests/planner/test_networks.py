@@ -11,6 +11,7 @@ from cavshield.planner.networks import (
     masked_mean_of_others,
     one_hot_or_zero,
     pad_proposal,
+    unroll_lstm,
 )
 
 F, H = 5, 16
@@ -85,6 +86,26 @@ def test_mask_hidden_is_one_minus_done_times_h():
     h = torch.randn(3, 2, 4)
     start = torch.tensor([[True, False], [False, False], [False, True]])
     assert torch.equal(mask_hidden(h, start), (1.0 - start.float()).unsqueeze(-1) * h)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_unroll_lstm_equals_masking_every_step(seed):
+    """unroll_lstm skips the state masks at steps without a reset; bit for bit the loop that applies
+    h, c <- (1 - start_t) h, (1 - start_t) c before every LSTMCell step (starts at random steps and envs)."""
+    g = torch.Generator().manual_seed(seed)
+    T, B, C = 7, 3, 4
+    cell = torch.nn.LSTMCell(H, H)
+    x = torch.randn(T, B, C, H, generator=g)
+    start = torch.rand(T, B, generator=g) < 0.2
+    state = (torch.randn(B, C, H, generator=g), torch.randn(B, C, H, generator=g))
+    hidden, (h_end, c_end) = unroll_lstm(cell, x, start, state)
+    h, c = state
+    for t in range(T):
+        keep = (1.0 - start[t].float())[:, None, None]
+        h, c = cell(x[t].reshape(B * C, H), ((keep * h).reshape(B * C, H), (keep * c).reshape(B * C, H)))
+        h, c = h.reshape(B, C, H), c.reshape(B, C, H)
+        assert torch.equal(hidden[t], h)
+    assert torch.equal(h_end, h) and torch.equal(c_end, c)
 
 
 @pytest.mark.parametrize("network", ["actor", "critic"])

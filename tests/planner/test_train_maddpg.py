@@ -459,13 +459,15 @@ def test_policy_prior_sets_the_actor_targets_to_mobil_on_the_observation(tmp_pat
         assert learner.update(batch)["losses/actor_loss"] == pytest.approx(expected, rel=1e-5), (prior, threshold)
 
 
-def test_action_values_score_each_proposable_action():
-    """action_values(...)[..., a] equals the critic head evaluated at the one-hot of a."""
+@pytest.mark.parametrize("per_action", [True, False])
+def test_action_values_score_each_proposable_action(per_action):
+    """action_values(...)[..., a] equals the critic head evaluated at the one-hot of a, bit for bit (the
+    per-action head's single evaluation included)."""
     from cavshield.planner.losses import action_values
     from cavshield.planner.networks import CentralisedCritic, one_hot_or_zero
 
     torch.manual_seed(0)
-    critic = CentralisedCritic(5, 8, per_action_head=True)
+    critic = CentralisedCritic(5, 8, per_action_head=per_action)
     features, mask = torch.randn(3, 2, 4, 5), torch.ones(3, 2, 4, dtype=torch.bool)
     start = torch.zeros(3, 2, dtype=torch.bool)
     hidden, embed, _ = critic.recurrent(features, mask, start)
@@ -474,7 +476,7 @@ def test_action_values_score_each_proposable_action():
     assert values.shape == (3, 2, 4, 3)
     for a in range(3):
         own = one_hot_or_zero(torch.full((3, 2, 4), a), 4)
-        assert torch.allclose(values[..., a], critic.head(hidden, embed, own, others, mask))
+        assert torch.equal(values[..., a], critic.head(hidden, embed, own, others, mask))
 
 
 def test_greedy_actor_update_learns_to_overtake(tmp_path):
