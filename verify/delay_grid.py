@@ -70,8 +70,9 @@ def delayed_invariant_margin(
     """gap - D_s - max(0, X + W^2 / (2 b_ego) - v_l^2 / (2 b_other)) [m] with ``X = v_e δ + a_max δ^2 / 2`` and
     ``W = v_e + a_max δ`` (module docstring): > 0 exactly inside the delayed invariant.
 
-    >>> float(delayed_invariant_margin(60.0, 20.0, 20.0, ShieldParams(), 0.3))  # X = 6.135, W = 20.9
-    -0.3091666666666768
+    >>> # X = 6.135 m, W = 20.9 m/s: 60 - 18.5 - (6.135 + 20.9^2 / 12 - 20^2 / 12) = 32.2975
+    >>> round(float(delayed_invariant_margin(60.0, 20.0, 20.0, ShieldParams(), 0.3)), 6)
+    32.2975
     """
     travel = speed_ego * delay + params.accel_max * delay * delay / 2
     speed = speed_ego + params.accel_max * delay

@@ -72,7 +72,7 @@ def test_quick_grid_on_a_ray_cluster(tmp_path, capsys):
         assert main(["reproduce", "--quick", "--out", str(out), "--address", address, "--no-progress"]) == 0
         text = check_report(out)
         assert f"cluster at {address}" in text
-        assert "51 computed, 0 failed" in capsys.readouterr().out
+        assert "52 computed, 0 failed" in capsys.readouterr().out
     finally:
         if ray.is_initialized():
             ray.shutdown()
