@@ -91,7 +91,9 @@ def run(num_envs: int | None = None, repeats: int = 5, threads: int = 1, inner: 
     horizon = args.steps if args.time_feature else None
 
     def features_at(obs, t):
-        return policy_features(obs.features, np.full(num_envs, t), args.incentive_features, horizon)
+        return policy_features(
+            obs.features, np.full(num_envs, t), args.incentive_features, horizon, args.shared_leaders
+        )
 
     state = learner.actor.initial_state(num_envs, env.n_agents)
     prev = np.full((num_envs, env.n_agents), -1, dtype=np.int64)

@@ -36,18 +36,26 @@ class PlannerPolicy:
     """Greedy recurrent actor from a training checkpoint."""
 
     def __init__(
-        self, actor, algo: str, time_horizon: int | None = None, incentives: bool = False, prior_args=None
+        self,
+        actor,
+        algo: str,
+        time_horizon: int | None = None,
+        incentives: bool = False,
+        prior_args=None,
+        shared_leaders: bool = False,
     ) -> None:
         """``time_horizon``: the training episode length T of a policy trained with ``--time-feature``
         (its observation ends with the remaining fraction of the episode), else None; ``incentives``:
         trained with ``--incentive-features`` (``cavshield.planner.incentive_features``); ``prior_args``: the
         training fields whose ``prior_bonus`` β and ``policy_prior`` make the actor a residual policy on the
         prior (:func:`cavshield.planner.prior.prior_logit_bias`, :func:`cavshield.planner.prior.saved_prior_args`;
-        None or β = 0: the actor alone)."""
+        None or β = 0: the actor alone); ``shared_leaders``: trained with ``--shared-leaders``
+        (:func:`cavshield.planner.incentive_features.with_shared_leaders`)."""
         self.actor, self.algo, self.name = actor, algo, f"checkpoint:{algo}"
         from cavshield.planner.incentive_features import EpisodeClock
 
         self.time_horizon, self.incentives, self.prior_args = time_horizon, bool(incentives), prior_args
+        self.shared_leaders = bool(shared_leaders)
         self.state = None
         self.clock = EpisodeClock()
 
@@ -62,7 +70,9 @@ class PlannerPolicy:
 
         from cavshield.planner.incentive_features import policy_features
 
-        features = policy_features(obs.features, self.clock.tick(start), self.incentives, self.time_horizon)
+        features = policy_features(
+            obs.features, self.clock.tick(start), self.incentives, self.time_horizon, self.shared_leaders
+        )
         with torch.inference_mode():
             logits, self.state = self.actor(
                 torch.from_numpy(np.ascontiguousarray(features))[None],
@@ -113,6 +123,7 @@ def load_policy(path: str):
         horizon,
         saved["args"].get("incentive_features", False),
         prior_args=saved_prior_args(saved["args"]),
+        shared_leaders=bool(saved["args"].get("shared_leaders", False)),
     )
     policy.name = f"{file.name}:{saved['args']['algo']}"
     return policy, saved

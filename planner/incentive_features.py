@@ -185,10 +185,69 @@ class EpisodeClock:
         return self.step
 
 
-def policy_features(features: np.ndarray, episode_step: np.ndarray, incentives: bool, time_horizon) -> np.ndarray:
-    """The networks' input ``(B, C, F')``: the observation, then the incentive features (if ``incentives``),
-    then the remaining episode fraction (if ``time_horizon`` is not None; ``episode_step`` ``(B,)``)."""
+#: Shared detections within this distance along the road of the receiver are alongside it, not ahead of it. [m]
+ALONGSIDE = VEHICLE_LENGTH
+#: Own-sensor ahead slots and their lane offsets (detected lane - own lane; left is lane - 1).
+AHEAD_SLOTS = ((Slot.AHEAD_OWN, 0), (Slot.AHEAD_LEFT, -1), (Slot.AHEAD_RIGHT, 1))
+
+
+def with_shared_leaders(
+    features: np.ndarray, config: ObservationConfig = ObservationConfig(), vehicle_length: float = VEHICLE_LENGTH
+) -> np.ndarray:
+    """Observations ``(..., F)`` whose own-sensor *ahead* slots (own, left, right lane) hold the nearest vehicle
+    ahead in that lane that the own sensors or the leaders' shared detections report (``Args.shared_leaders``).
+
+    A shared detection counts for the lane offset ``o`` if it is present, its lane offset rounds to ``o`` and
+    its centre is more than :data:`ALONGSIDE` ahead of the receiver's (arc offset ``x``); its bumper gap is
+    ``x - vehicle_length`` (both 5 m long) and its speed the receiver's plus the shared relative speed. Where
+    it is nearer than the own slot's vehicle (or the slot is empty) it replaces the slot's present flag, gap,
+    distance, arc offset and relative speed (angles are left as they are). Without shared detections
+    (``share_vision`` False, no V2V) the observation is returned unchanged, so the "no shared features" ablation
+    keeps exactly its own sensors. What the leaders share can so reach the MOBIL / speed-gain quantities the
+    prior rule and the incentive features compute from the own-sensor slots: a stalled car hidden behind a bend.
+    """
+    from cavshield.env.sensing.observation_layout import SensorFeature
+
+    out = np.array(features, dtype=np.float32, copy=True)
+    layout = ObservationLayout(config)
+    obs = layout.decode(out[..., :OBS_SIZE])
+    present = obs.shared_present
+    if not np.any(present):
+        return out
+    arc, lane = obs.shared_arc_offset, obs.shared_lane_offset
+    flat = present.shape[:-2] + (-1,)
+    for slot, offset in AHEAD_SLOTS:
+        candidate = present & (np.abs(lane - offset) < 0.5) & (arc > ALONGSIDE)
+        gap = np.where(candidate, arc - vehicle_length, np.inf).reshape(flat)
+        best = np.argmin(gap, axis=-1)
+        shared_gap = np.take_along_axis(gap, best[..., None], -1)[..., 0]
+        shared_arc = np.take_along_axis(arc.reshape(flat), best[..., None], -1)[..., 0]
+        shared_rel = np.take_along_axis(obs.shared_rel_speed.reshape(flat), best[..., None], -1)[..., 0]
+        own_gap = np.where(obs.sensor_present[..., slot], obs.sensor_gap[..., slot], np.inf)
+        nearer = np.isfinite(shared_gap) & (shared_gap < own_gap)
+        scale = layout.sensor_length_scale
+        values = {
+            SensorFeature.PRESENT: 1.0,
+            SensorFeature.GAP: shared_gap / scale,
+            SensorFeature.DISTANCE: shared_arc / scale,
+            SensorFeature.ARC_OFFSET: shared_arc / scale,
+            SensorFeature.REL_SPEED: shared_rel / config.speed_scale,
+        }
+        for feature, value in values.items():
+            index = layout.sensor_index(feature, slot)
+            out[..., index] = np.where(nearer, value, out[..., index])
+    return out
+
+
+def policy_features(
+    features: np.ndarray, episode_step: np.ndarray, incentives: bool, time_horizon, shared_leaders: bool = False
+) -> np.ndarray:
+    """The networks' input ``(B, C, F')``: the observation (with :func:`with_shared_leaders` if ``shared_leaders``),
+    then the incentive features (if ``incentives``), then the remaining episode fraction (if ``time_horizon`` is
+    not None; ``episode_step`` ``(B,)``)."""
     out = np.asarray(features, dtype=np.float32)
+    if shared_leaders:
+        out = with_shared_leaders(out)
     if incentives:
         out = np.concatenate([out, incentive_features(out)], axis=-1)
     if time_horizon is not None:

@@ -87,7 +87,12 @@ def validate(
 
     env, num_envs = validation_env(args, env_factory)
     policy = PlannerPolicy(
-        actor, args.algo, args.steps if args.time_feature else None, args.incentive_features, prior_args=args
+        actor,
+        args.algo,
+        args.steps if args.time_feature else None,
+        args.incentive_features,
+        prior_args=args,
+        shared_leaders=args.shared_leaders,
     )
     metrics = rollout(env, policy, args.eval_episodes, args.steps, num_envs, args.eval_seed, args.density)
     metrics["score"] = selection_score(

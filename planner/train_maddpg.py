@@ -100,6 +100,12 @@ class Args:
     share_vision: bool = True
     """Include the received shared vision (the leaders' processed detections over V2V) in the observation; False
     zeroes it (ObservationConfig.share_vision): the "no shared features" ablation."""
+    shared_leaders: bool = False
+    """Complete the own-sensor slots ahead (own, left and right lane) with the nearest vehicle the leaders'
+    shared detections report there, where it is nearer than what the own sensors see
+    (``cavshield.planner.incentive_features.with_shared_leaders``), before the incentive features and the prior
+    rule read them: what the leaders share (a stalled car hidden behind a bend) reaches MOBIL's and speed-gain's
+    quantities. Nothing changes where no shared detections are received (``share_vision`` False: the ablation)."""
     cav_ratio: float = 0.6
     """Fraction of the vehicles that are CAVs."""
     cav_controller: str = "cooperative"
@@ -415,7 +421,11 @@ def main(args: Args, env_factory: Callable[[Args], Any] | None = None) -> dict:
         for t in range(args.steps):
             epsilon = linear_schedule(args.start_e, args.end_e, exploration_steps, counters["global_step"])
             features = policy_features(
-                obs.features, episode_step, args.incentive_features, args.steps if args.time_feature else None
+                obs.features,
+                episode_step,
+                args.incentive_features,
+                args.steps if args.time_feature else None,
+                args.shared_leaders,
             )
             prior_action = (
                 prior_proposals(args, features)

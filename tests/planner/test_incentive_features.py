@@ -6,9 +6,16 @@ import pytest
 from cavshield.env.agents.batched import BatchedEnv
 from cavshield.env.neighbours import find_neighbours
 from cavshield.env.scenarios.freeway import FreewayConfig
+from cavshield.env.sensing.detections import Slot
+from cavshield.env.sensing.observation_layout import ObservationLayout
 from cavshield.env.state import VEHICLE_LENGTH
 from cavshield.env.vehicles.idm import IDMParams, centre_distance, desired_gap, idm_acceleration
-from cavshield.planner.incentive_features import INCENTIVE_SIZE, incentive_features, policy_features
+from cavshield.planner.incentive_features import (
+    INCENTIVE_SIZE,
+    incentive_features,
+    mobil_proposals,
+    policy_features,
+)
 from tests.env._states import without_neighbours
 
 
@@ -199,3 +206,55 @@ def test_select_actions_takes_the_guide_when_exploring():
         got, _ = select_actions(actor, obs, prev, start, None, 1.0, np.random.default_rng(1), guide, 1.0)
         uniform, _ = select_actions(actor, obs, prev, start, None, 1.0, np.random.default_rng(1), guide, 0.0)
     assert np.array_equal(got, guide) and not np.array_equal(uniform, guide)
+
+
+def _observation_with_shared(own_leader_gap=None, shared=()):
+    """One observation: own speed 20 m/s (wants 30), a left and a right lane; an own-lane leader ``own_leader_gap``
+    m ahead at 20 m/s (None: nothing sensed); ``shared``: (sender, slot, lane offset, arc offset [m], relative
+    speed [m/s]) detections received from the leaders."""
+    from cavshield.env.sensing.observation_layout import OwnFeature, SensorFeature, SharedFeature
+
+    layout = ObservationLayout()
+    f = np.zeros(layout.size, np.float32)
+    f[OwnFeature.SPEED], f[OwnFeature.DESIRED_SPEED] = 0.5, 0.75
+    f[OwnFeature.LEFT_LANE_EXISTS] = f[OwnFeature.RIGHT_LANE_EXISTS] = 1.0
+    if own_leader_gap is not None:
+        f[layout.sensor_index(SensorFeature.PRESENT, Slot.AHEAD_OWN)] = 1.0
+        f[layout.sensor_index(SensorFeature.GAP, Slot.AHEAD_OWN)] = own_leader_gap / layout.sensor_length_scale
+    for sender, slot, lane, arc, rel in shared:
+        for feature, value in (
+            (SharedFeature.PRESENT, 1.0),
+            (SharedFeature.LANE_OFFSET, lane / 2.0),
+            (SharedFeature.ARC_OFFSET, arc / layout.v2v_length_scale),
+            (SharedFeature.REL_SPEED, rel / 40.0),
+        ):
+            f[layout.shared_index(sender, feature, slot)] = value
+    return f[None]
+
+
+def test_shared_leaders_fill_the_ahead_slots_only_where_nearer():
+    """A car standing 120 m ahead in the own lane, reported only by a leader, becomes the own-lane leader (gap
+    115 m, speed 0); one reported farther than the own-sensed leader, one alongside (arc 3 m) and one behind are
+    ignored; without shared detections the observation is returned bit for bit."""
+    from cavshield.planner.incentive_features import sensed_neighbour, with_shared_leaders
+
+    alone = _observation_with_shared(None)
+    assert np.array_equal(with_shared_leaders(alone), alone)
+    hidden = with_shared_leaders(_observation_with_shared(None, [(0, 0, 0, 120.0, -20.0)]))
+    present, gap, speed = sensed_neighbour(ObservationLayout().decode(hidden), Slot.AHEAD_OWN)
+    assert present[0] and gap[0] == pytest.approx(115.0, abs=1e-3) and speed[0] == pytest.approx(0.0, abs=1e-4)
+    far = _observation_with_shared(40.0, [(0, 0, 0, 120.0, -20.0), (1, 2, -1, 3.0, -20.0), (2, 3, 1, -30.0, 0.0)])
+    merged = ObservationLayout().decode(with_shared_leaders(far))
+    assert sensed_neighbour(merged, Slot.AHEAD_OWN)[1][0] == pytest.approx(40.0, abs=1e-3)  # own leader nearer
+    assert not merged.sensor_present[0, Slot.AHEAD_LEFT] and not merged.sensor_present[0, Slot.AHEAD_RIGHT]
+
+
+def test_mobil_leaves_a_lane_blocked_out_of_sight_only_with_shared_leaders():
+    """The own lane is blocked 60 m ahead by a standing car that only a leader's detection reports: MOBIL on the
+    completed slots changes lane, on the own sensors alone (the ablation) it keeps its lane."""
+    from cavshield.planner.incentive_features import with_shared_leaders
+    from cavshield.shield.actions import Behaviour
+
+    observation = _observation_with_shared(None, [(0, 0, 0, 60.0, -20.0)])
+    assert mobil_proposals(observation).tolist() == [int(Behaviour.KL)]
+    assert mobil_proposals(with_shared_leaders(observation)).tolist() in ([int(Behaviour.CL)], [int(Behaviour.CR)])
