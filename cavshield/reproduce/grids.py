@@ -356,7 +356,6 @@ def learning_artefact(preset: Preset, trained: dict, evaluation) -> Artefact:
     )
     for share in (True, False):
         overrides = dict(p.train_overrides) | {"scenario": OBSTACLE_SCENARIO, "v2v": "on", "share_vision": share}
-        overrides["shared_leaders"] = True  # the leaders' detections reach the prior and the incentive features
         for s in p.seeds:
             cell = TrainCell(
                 algo="safe-ac",
