@@ -12,10 +12,13 @@ The pillar feature net (in :mod:`cavshield.perception.detector`) reduces them pe
 points are kept as a flat list with their pillar index instead of a padded (P, N, 9) tensor; the
 two are equivalent (padding rows are zeros that a ReLU + max ignores).
 
-Two implementations give identical pillars: :func:`voxelize` (one stable sort of the flat cell
-index, run boundaries from a shifted comparison, per-pillar sums by ``np.bincount``, features written
-into one preallocated float32 array) and the readable :func:`voxelize_reference` (``np.unique`` and
-``np.add.at``), kept as the reference that the tests compare against.
+Three implementations give identical pillars (bit for bit): :func:`voxelize` (one stable sort of the flat
+cell index, run boundaries from a shifted comparison, per-pillar sums by ``np.bincount``, features written
+into one preallocated float32 array), its compiled twin (``backend="numba"``: a counting sort by cell, O(points +
+cells), the sums accumulated in the same order) and the readable :func:`voxelize_reference` (``np.unique`` and
+``np.add.at``), kept as the reference that the tests compare against. The compiled path needs numba (optional,
+loaded lazily; ``CAVSHIELD_NO_NUMBA=1`` selects numpy) and serves frames with at most ``max_pillars`` pillars;
+the rare frame with more goes to the numpy path.
 """
 
 from __future__ import annotations
@@ -101,12 +104,112 @@ def _point_cells(points: np.ndarray, config: PillarConfig) -> tuple[np.ndarray, 
     return idx, iy[idx] * nx + ix[idx]
 
 
-def voxelize(points: np.ndarray, config: PillarConfig) -> Pillars:
+def _counting_voxelize_py(cell, idx, points, n_cells, max_points, x0, y0, size, nx):  # pragma: no cover - numba
+    """Compiled voxelisation of in-range points (``cell`` flat cells, ``idx`` their rows in ``points``, scan
+    order): a stable counting sort by cell, then per pillar the first ``max_points`` points, their mean and the
+    pillar centre offsets. Returns ``(features (Q, 9) float32, point_pillar (Q,), uniq cells (P,), counts (P,))``."""
+    n = cell.shape[0]
+    per_cell = np.zeros(n_cells + 1, np.int64)
+    for q in range(n):
+        per_cell[cell[q] + 1] += 1
+    n_pillars = 0
+    for c in range(n_cells):
+        if per_cell[c + 1] > 0:
+            n_pillars += 1
+        per_cell[c + 1] += per_cell[c]
+    order = np.empty(n, np.int64)
+    fill = per_cell[:n_cells].copy()
+    for q in range(n):
+        order[fill[cell[q]]] = idx[q]
+        fill[cell[q]] += 1
+    uniq = np.empty(n_pillars, np.int64)
+    counts = np.empty(n_pillars, np.int64)
+    kept = 0
+    p = 0
+    for c in range(n_cells):
+        m = per_cell[c + 1] - per_cell[c]
+        if m > 0:
+            uniq[p] = c
+            counts[p] = min(m, max_points)
+            kept += counts[p]
+            p += 1
+    features = np.empty((kept, 9), np.float32)
+    pillar = np.empty(kept, np.int64)
+    out = 0
+    for p in range(n_pillars):
+        start = per_cell[uniq[p]]
+        k = counts[p]
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        for j in range(k):
+            row = order[start + j]
+            sx += np.float64(points[row, 0])
+            sy += np.float64(points[row, 1])
+            sz += np.float64(points[row, 2])
+        mx, my, mz = sx / k, sy / k, sz / k
+        cx = x0 + (uniq[p] % nx + 0.5) * size
+        cy = y0 + (uniq[p] // nx + 0.5) * size
+        for j in range(k):
+            row = order[start + j]
+            x, y, z = np.float64(points[row, 0]), np.float64(points[row, 1]), np.float64(points[row, 2])
+            features[out, 0] = x
+            features[out, 1] = y
+            features[out, 2] = z
+            features[out, 3] = np.float64(points[row, 3])
+            features[out, 4] = x - mx
+            features[out, 5] = y - my
+            features[out, 6] = z - mz
+            features[out, 7] = x - cx
+            features[out, 8] = y - cy
+            pillar[out] = p
+            out += 1
+    return features, pillar, uniq, counts
+
+
+_counting_voxelize = None
+_counting_loaded = False
+
+
+def _compiled_voxelizer():
+    """The numba-compiled :func:`_counting_voxelize_py` (compiled on first use), or None without numba."""
+    global _counting_voxelize, _counting_loaded
+    if not _counting_loaded:
+        from cavshield.env.compiled import compile_kernel
+
+        _counting_voxelize, _counting_loaded = compile_kernel(_counting_voxelize_py), True
+    return _counting_voxelize
+
+
+def default_backend() -> str:
+    """The backend of :func:`voxelize` when None: ``"numba"`` when installed (and not disabled), else ``"numpy"``."""
+    from cavshield.env.compiled import backend_of
+
+    return backend_of(_compiled_voxelizer())
+
+
+def voxelize(points: np.ndarray, config: PillarConfig, backend: str | None = None) -> Pillars:
     """Group a point cloud (P, 4) ``x, y, z, r`` into pillars (module docstring); equal to
-    :func:`voxelize_reference`."""
+    :func:`voxelize_reference`. ``backend``: ``"numba"`` (the compiled counting sort), ``"numpy"``, or None (numba
+    when installed)."""
+    from cavshield.env.compiled import resolve_backend
+
     _check_points(points)
-    nx = config.grid_shape[1]
+    backend = resolve_backend("voxelize", backend, _compiled_voxelizer())
+    ny, nx = config.grid_shape
     idx, cell = _point_cells(points, config)
+    if backend == "numba":
+        kernel = _compiled_voxelizer()
+        features, pillar, uniq, counts = kernel(
+            cell, idx, points, ny * nx, config.max_points, config.x_range[0], config.y_range[0], config.pillar_size, nx
+        )
+        if len(uniq) <= config.max_pillars:
+            return Pillars(
+                features=features,
+                point_pillar=pillar,
+                coords=np.stack([uniq // nx, uniq % nx], axis=1).astype(np.int64),
+                num_points=counts,
+            )
     # Stable sort keeps the scan order within a pillar; 16-bit keys sort by radix when the grid allows.
     key = cell.astype(np.uint16) if config.grid_shape[0] * nx <= 2**16 else cell
     order = np.argsort(key, kind="stable")

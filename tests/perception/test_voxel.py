@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cavshield.perception.voxel import PillarConfig, voxelize, voxelize_reference
+from cavshield.perception.voxel import PillarConfig, default_backend, voxelize, voxelize_reference
 
 
 def _cloud(n, seed=0):
@@ -65,20 +65,25 @@ def _assert_same_pillars(a, b):
         assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), field
 
 
+BACKENDS = ["numpy"] + (["numba"] if default_backend() == "numba" else [])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("seed", range(8))
 @pytest.mark.parametrize("max_pillars", [40, 150, 100000])
-def test_fast_voxelisation_equals_the_reference(seed, max_pillars):
-    """voxelize gives bit-identical pillars to voxelize_reference, with and without the pillar and point caps."""
+def test_fast_voxelisation_equals_the_reference(seed, max_pillars, backend):
+    """voxelize (numpy and compiled) gives bit-identical pillars to voxelize_reference, with and without the pillar
+    and point caps."""
     rng = np.random.default_rng(seed)
     pts = _cloud(int(rng.integers(1, 5000)), seed)
     pts = pts[rng.permutation(len(pts))]  # the dense cluster interleaved with the rest
     cfg = PillarConfig(**{**CFG.__dict__, "max_pillars": max_pillars})
-    _assert_same_pillars(voxelize(pts, cfg), voxelize_reference(pts, cfg))
+    _assert_same_pillars(voxelize(pts, cfg, backend=backend), voxelize_reference(pts, cfg))
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.integers(0, 400), st.integers(1, 8))
-def test_fast_voxelisation_equals_the_reference_on_random_clouds(seed, n, max_points):
+@given(st.integers(0, 2**32 - 1), st.integers(0, 400), st.integers(1, 8), st.sampled_from(BACKENDS))
+def test_fast_voxelisation_equals_the_reference_on_random_clouds(seed, n, max_points, backend):
     """Property: for any cloud (possibly empty, many points per pillar) both voxelisers agree bit for bit."""
     rng = np.random.default_rng(seed)
     pts = np.column_stack(
@@ -87,13 +92,19 @@ def test_fast_voxelisation_equals_the_reference_on_random_clouds(seed, n, max_po
     cfg = PillarConfig(
         x_range=(0.0, 1.28), y_range=(-0.64, 0.64), pillar_size=0.32, max_pillars=5, max_points=max_points
     )
-    _assert_same_pillars(voxelize(pts, cfg), voxelize_reference(pts, cfg))
+    _assert_same_pillars(voxelize(pts, cfg, backend=backend), voxelize_reference(pts, cfg))
 
 
-def test_fast_voxelisation_equals_the_reference_on_a_lidar_frame():
-    """On a full simulated LIDAR scan with the detector's default grid both voxelisers agree bit for bit."""
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fast_voxelisation_equals_the_reference_on_a_lidar_frame(backend):
+    """On a full simulated LIDAR scan with the detector's default grid every voxeliser agrees bit for bit."""
     from cavshield.perception.data import generate_frames
 
     cloud = generate_frames(1, 3, camera=None)[0].cloud
     cfg = PillarConfig()
-    _assert_same_pillars(voxelize(cloud, cfg), voxelize_reference(cloud, cfg))
+    _assert_same_pillars(voxelize(cloud, cfg, backend=backend), voxelize_reference(cloud, cfg))
+
+
+def test_bad_backend_names_the_function():
+    with pytest.raises(ValueError, match="voxelize: backend"):
+        voxelize(_cloud(10, 0), CFG, backend="cuda")
