@@ -38,8 +38,9 @@ def local_cluster():
 def test_results_come_back_in_unit_order_and_errors_are_raised(local_cluster):
     """Units that finish in reverse order still return in unit order; every unit reports once; a failing unit's
     exception reaches the caller; workers must be a positive int."""
+    map_tasks(slow_square, [(x, 0.2) for x in range(4)], 2)  # warm both workers: start-up times under load vary
     seen = []
-    units = [(x, 0.3 * (3 - x)) for x in range(4)]
+    units = [(x, 0.6 * (3 - x)) for x in range(4)]
     assert map_tasks(slow_square, units, 2, on_result=lambda i, r: seen.append((i, r))) == [0, 1, 4, 9]
     assert sorted(seen) == [(0, 0), (1, 1), (2, 4), (3, 9)]
     assert seen[0][0] != 0  # unit 0 (the slowest) did not finish first: the order is restored, not given
