@@ -78,9 +78,7 @@ def run(scenario: str, plans: bool, episodes: int, steps: int, seed: int, adapt:
             merge = int(Behaviour.CL) if closed > 0 else int(Behaviour.CR)
             proposed = np.where(state.lane == closed, merge, int(Behaviour.KL)).astype(np.int64)
         new_state, info = step(state, proposed, sim, sim_rng, hook, neighbours)
-        planned = None
-        if plans and hook.last_planned is not None:
-            planned = (hook.last_planned, hook.plans)
+        planned = hook.planned_changes if plans else None
         audit = audit_executed_actions(state, neighbours, info.shield_output, params, planned=planned)
         counts["unsafe"] += int(np.count_nonzero(audit.unsafe & cav))
         counts["cav_at_fault"] += int(np.count_nonzero(info.cav_at_fault & cav))

@@ -79,21 +79,13 @@ def _load_shield(force_unshielded: bool, sim_config=None, config=None, visibilit
                 hook,
                 (
                     lambda s, nb, out, bc=None: audit_executed_actions(
-                        s, nb, out, params, declared_leader_brake(s, nb, bc, params), planned=planned_changes(hook)
+                        s, nb, out, params, declared_leader_brake(s, nb, bc, params), planned=hook.planned_changes
                     )
                 ),
                 "shielded (cavshield.env.safety.proven_shield.ShieldedHook)",
             )
     brake_max = 6.0 if config is None else config.shield.brake_ego
     return Unshielded(brake_max=brake_max), None, "UNSHIELDED"
-
-
-def planned_changes(hook) -> tuple | None:
-    """``(mask, accel)`` of the lane changes the hook started on a verified plan in its last step (the audit checks
-    those per step against their plan instead of rule 1's fixed profile), or None."""
-    if getattr(hook, "last_planned", None) is None:
-        return None
-    return hook.last_planned, hook.plans
 
 
 def _json_value(value):

@@ -102,7 +102,8 @@ def measured_shield_input(
     v_lo = np.zeros(shape + (NUM_ROLES,))
     v_hi = np.zeros(shape + (NUM_ROLES,))
     role = int(Role.LEADER_SOURCE)
-    gap_lo[..., role], gap_hi[..., role] = own_gap_box_widened(gap_box, bounds.own_position_error)
+    e_s = bounds.own_position_error  # the own position error widens the gap box on both sides (own_gap_box)
+    gap_lo[..., role], gap_hi[..., role] = own_gap_box(gap_box.lo, e_s)[0], own_gap_box(gap_box.hi, e_s)[1]
     v_lo[..., role], v_hi[..., role] = speed_box.lo, speed_box.hi
     zeros = np.zeros(shape, dtype=np.int64)
     return ShieldInput(
@@ -116,13 +117,6 @@ def measured_shield_input(
         desired_accel=np.asarray(desired_accel, dtype=np.float64),
         speed_error=None if bounds.own_speed_error == 0 else np.float64(bounds.own_speed_error),
     )
-
-
-def own_gap_box_widened(gap_box: Box, own_position_error: float) -> tuple[Any, Any]:
-    """``(lo, hi)`` of a gap box widened by the own-position bound e_s on both sides. [m]"""
-    if own_position_error == 0:
-        return gap_box.lo, gap_box.hi
-    return own_gap_box(gap_box.lo, own_position_error)[0], own_gap_box(gap_box.hi, own_position_error)[1]
 
 
 def shield_input(

@@ -53,7 +53,13 @@ from cavshield.shield.params import ShieldParams
 from cavshield.shield.safe_distance import acceleration_envelope
 from cavshield.verify import adapter
 from cavshield.verify.config import GridSpec, VerifyConfig
-from cavshield.verify.grid import ES_START_MARGIN, NeighbourProfile, _exact_params, desired_accelerations
+from cavshield.verify.grid import (
+    ES_START_MARGIN,
+    NeighbourProfile,
+    _exact_params,
+    desired_accelerations,
+    neighbour_profiles,
+)
 from cavshield.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
 
 #: Checks of the delay grid, in report order.
@@ -83,17 +89,6 @@ def delayed_invariant_margin(
 def pending_commands(params: ShieldParams) -> tuple[float, ...]:
     """The commands still acting during δ [m/s^2]: a_max (the worst), 0 and -b_ego."""
     return (params.accel_max, 0.0, -params.brake_ego)
-
-
-def horizon_profiles(params: ShieldParams, spec: GridSpec, horizon: float) -> list[NeighbourProfile]:
-    """The extreme leader behaviours over ``[0, horizon]``: the constant corners of [-b_other, a_other_max]
-    and both switched orders at each of ``spec.switch_fractions`` of the horizon."""
-    brake, accel = -params.brake_other, params.accel_other_max
-    profiles = [NeighbourProfile("brake", brake, brake, horizon), NeighbourProfile("accelerate", accel, accel, horizon)]
-    for f in spec.switch_fractions:
-        profiles.append(NeighbourProfile(f"brake-then-accelerate@{f:g}H", brake, accel, f * horizon))
-        profiles.append(NeighbourProfile(f"accelerate-then-brake@{f:g}H", accel, brake, f * horizon))
-    return profiles
 
 
 def delay_axes(spec: GridSpec) -> tuple[int, int]:
@@ -191,7 +186,7 @@ def check_delay_chunk(
     gap, speed_ego, speed_leader = delay_point_states(start, stop, spec, params, delay)
     points = gap.size
     times = sample_times(params, spec, delay)
-    profiles = horizon_profiles(params, spec, float(times[-1]))
+    profiles = neighbour_profiles(params, spec, float(times[-1]))
     a1, a2, switch = (np.array([getattr(p, f) for p in profiles])[None, :, None] for f in ("accel_first",
                       "accel_second", "switch_time"))  # fmt: skip
     x_l, v_l_end = advance_bang_bang(speed_leader[:, None, None], a1, a2, switch, times[None, None, :])  # (P, M, S)

@@ -75,9 +75,11 @@ class NeighbourProfile:
     switch_time: float  # [s]
 
 
-def neighbour_profiles(params: ShieldParams, spec: GridSpec) -> list[NeighbourProfile]:
-    """The extreme neighbour behaviours over one control period (corners of [-b_other, a_other_max])."""
-    brake, accel, period = -params.brake_other, params.accel_other_max, params.control_period
+def neighbour_profiles(params: ShieldParams, spec: GridSpec, horizon: float | None = None) -> list[NeighbourProfile]:
+    """The extreme neighbour behaviours over one control period, or over ``horizon`` [s] when given (corners of
+    [-b_other, a_other_max], switched at ``spec.switch_fractions`` of that time)."""
+    brake, accel = -params.brake_other, params.accel_other_max
+    period = params.control_period if horizon is None else horizon
     profiles = [NeighbourProfile("brake", brake, brake, period), NeighbourProfile("accelerate", accel, accel, period)]
     for fraction in spec.switch_fractions:
         profiles.append(NeighbourProfile(f"brake-then-accelerate@{fraction:g}", brake, accel, fraction * period))

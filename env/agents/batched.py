@@ -425,9 +425,7 @@ class BatchedEnv:
                 behaviour=info.behaviour, accel=info.accel, changed=info.changed, emergency=info.emergency
             )
             declared = declared_leader_brake(state, info.neighbours, broadcast, self.shield_params)
-            planned = None
-            if getattr(self.hook, "last_planned", None) is not None:  # changes started on a verified plan
-                planned = (self.hook.last_planned, self.hook.plans)
+            planned = getattr(self.hook, "planned_changes", None)  # changes started on a verified plan
             audit = audit_executed_actions(
                 state,
                 info.neighbours,

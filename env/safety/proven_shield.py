@@ -167,6 +167,13 @@ class ShieldedHook:
         """bool ``(B, N)``: the latest call started a change on a plan (its accelerations: ``plans``)."""
 
     @property
+    def planned_changes(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(mask, accel)`` of the lane changes the latest call started on a verified plan, the ``planned`` input
+        of :func:`cavshield.env.safety.audit.audit_executed_actions` (which then checks them per step against
+        their plan instead of rule 1's fixed profile); None before any plan."""
+        return None if self.last_planned is None else (self.last_planned, self._plan)
+
+    @property
     def plans(self) -> np.ndarray | None:
         """``(B, N, n)`` the committed accelerations per slot (valid where a commitment runs). [m/s^2]"""
         return self._plan
