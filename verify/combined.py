@@ -1,7 +1,8 @@
 """The combined robustness campaign: every model error and attacker of the robustness issue in one world.
 
 `cavshield verify --combined-campaign [VEHICLE_STEPS]`. The closed loop, traffic and fault counting are the
-sensitivity campaign's (:func:`cavshield.verify.sensitivity.run_unit`: freeway ring, 3 lanes, half CAVs
+sensitivity campaign's (:func:`cavshield.verify.sensitivity.run_unit` on
+:func:`cavshield.verify.campaign.run_campaign_steps`: freeway ring, 3 lanes, half CAVs
 proposing random actions with the cooperative law and the proven shield, RSS cut-in responsibility threaded,
 the ground-truth audit with each CAV's actuation pipeline); :class:`CombinedSpec` adds, all at once:
 
@@ -32,8 +33,9 @@ Reported: every fault type with its count (:data:`COUNTS`, then the V2V counters
 attacker packets per kind, rejections per reason, packets accepted per kind). PASS iff :data:`PASS_COUNTS`
 are all 0: unsafe actions (ground-truth audit), CAV-responsible collisions, CAV-attributable steps outside
 the invariant, and attacker packets that authentication must stop (forged / replayed / refreshed / spoofed)
-accepted. Negative controls (planted bugs the tests require to fail): ``compensated=False`` (the shield told
-δ = 0 and no own-state error) and ``authenticate=False`` (unsigned messages trusted).
+accepted (:class:`cavshield.verify.campaign.V2VWorld`). Negative controls (planted bugs the tests require to
+fail): ``compensated=False`` (the shield told δ = 0 and no own-state error) and ``authenticate=False``
+(unsigned messages trusted).
 """
 
 from __future__ import annotations
@@ -44,29 +46,19 @@ from typing import Any
 
 import numpy as np
 
-from cavshield.env.sensing.authentication import AuthenticationLayer
+from cavshield.verify.campaign import SCRIPTED_COUNTS, V2V_ATTACK_COUNTS, count_lines, failing_counts
 from cavshield.verify.config import VerifyConfig
+from cavshield.verify.fault_counts import CAV_FAULT_COUNTS, OBSERVED_STEP_COUNTS
 from cavshield.verify.report import PartResult
 from cavshield.verify.sensitivity import CAMPAIGN_CELL, SensitivitySpec
 
 #: The counts of the campaign (sums over its episodes) before the V2V counters; the first four must be 0.
 COUNTS = (
-    "unsafe_actions",
-    "cav_responsible_collisions",
-    "cav_attributable_outside_invariant",
-    "attacker_packets_accepted",
-    "insider_content_accepted",
-    "collisions",
-    "hdv_responsible_collisions",
-    "outside_invariant",
-    "outside_invariant_hdv_cut_in",
-    "outside_invariant_start_state",
-    "outside_invariant_revealed",
-    "emergency_steps",
+    *CAV_FAULT_COUNTS,
+    *V2V_ATTACK_COUNTS,
+    *OBSERVED_STEP_COUNTS,
     "cav_steps",
-    "scripted_cut_ins",
-    "scripted_brake_steps",
-    "scripted_speed_up_steps",
+    *SCRIPTED_COUNTS,
     "hdv_hard_brake_steps",
     "hdv_steps_braking_at_b_other",
     "v2v_packets_due",
@@ -75,8 +67,6 @@ COUNTS = (
 )
 #: The counts that must be 0.
 PASS_COUNTS = COUNTS[:4]
-#: Attacker packet kinds authentication must stop (an insider's authentic lie is counted apart).
-OUTSIDER_KINDS = ("forged", "replayed", "refreshed", "spoofed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,84 +133,26 @@ def adversary_params(world: Any) -> Any:
     return dataclasses.replace(default, brake=(min(default.brake[0], world.brake_other), world.brake_other))
 
 
-class CountingLayer(AuthenticationLayer):
-    """The authentication layer that also counts the genuine packets due on the links and those lost."""
+def v2v_config(spec: CombinedSpec, dt: float) -> Any:
+    """The world's V2V channel (:class:`cavshield.env.sensing.v2v.V2VConfig`): latency and maximum age in whole
+    control periods of ``dt`` [s], the spec's loss and authentication."""
+    from cavshield.env.sensing.v2v import V2VConfig
 
-    def filter(self, channel, state, neighbours, sender, success, rows):  # noqa: D102 (the layer's filter)
-        sent = channel.tick - channel.config.latency_steps
-        due = (sender >= 0) & (sent >= channel.episode_start)[:, None, None]
-        if rows is not None:
-            due &= np.asarray(rows, dtype=bool)[:, None, None]
-        self.counts["packets_due"] = self.counts.get("packets_due", 0) + int(np.count_nonzero(due))
-        self.counts["packets_lost"] = self.counts.get("packets_lost", 0) + int(np.count_nonzero(due & ~success))
-        return super().filter(channel, state, neighbours, sender, success, rows)
+    latency = int(round(spec.latency / dt))
+    max_age = int(round(spec.max_age / dt))
+    if abs(latency * dt - spec.latency) > 1e-9 or abs(max_age * dt - spec.max_age) > 1e-9:
+        raise ValueError(f"CombinedSpec.latency / max_age must be multiples of the control period {dt} s")
+    return V2VConfig(
+        latency_steps=latency, max_age_steps=max_age, loss_prob=spec.loss_prob, authenticate=spec.authenticate
+    )
 
 
-class V2VWorld:
-    """The campaign's V2V: channel (loss, latency), authentication layer and attacker, stepped with the state."""
-
-    def __init__(
-        self,
-        spec: CombinedSpec,
-        world: Any,
-        state: Any,
-        neighbours: Any,
-        n_cav: int,
-        dt: float,
-        seed: int,
-        rng: np.random.Generator,
-    ) -> None:
-        from cavshield.env.sensing.attacks import Attacker
-        from cavshield.env.sensing.plausibility import PlausibilityBounds
-        from cavshield.env.sensing.sensors import SensorConfig
-        from cavshield.env.sensing.v2v import V2VChannel, V2VConfig
-
-        latency = int(round(spec.latency / dt))
-        max_age = int(round(spec.max_age / dt))
-        if abs(latency * dt - spec.latency) > 1e-9 or abs(max_age * dt - spec.max_age) > 1e-9:
-            raise ValueError(f"CombinedSpec.latency / max_age must be multiples of the control period {dt} s")
-        config = V2VConfig(
-            latency_steps=latency, max_age_steps=max_age, loss_prob=spec.loss_prob, authenticate=spec.authenticate
-        )
-        self.dt = dt
-        self.channel = V2VChannel(config, state.shape[0], n_cav, backend="numpy")
-        self.guard = CountingLayer(
-            self.channel,
-            PlausibilityBounds.from_shield(world, SensorConfig()),
-            dt,
-            verify=spec.authenticate,
-            attacker=Attacker(rate=spec.attack_rate, seed=seed),
-        )
-        self.channel.step(state, neighbours, rng)
-
-    def broadcast(self) -> Any:
-        """What the CAVs hold now (:class:`cavshield.env.vehicles.cooperative.LeaderBroadcast`)."""
-        from cavshield.env.vehicles.cooperative import LeaderBroadcast
-
-        return LeaderBroadcast.from_channel(self.channel, self.dt)
-
-    def step(self, state: Any, neighbours: Any, rng: np.random.Generator) -> None:
-        """Advance the channel to ``state`` (broadcast, loss, attacker, authentication)."""
-        self.channel.step(state, neighbours, rng)
-
-    def counts(self) -> dict[str, int]:
-        """The V2V counters (module docstring)."""
-        c = self.guard.counts
-        out = {
-            "attacker_packets_accepted": int(sum(c[f"accepted_{k}"] for k in OUTSIDER_KINDS)),
-            "insider_content_accepted": int(
-                sum(
-                    v for k, v in c.items() if k.startswith("accepted_") and k[len("accepted_") :] not in OUTSIDER_KINDS
-                )
-            ),
-            "v2v_packets_due": int(c.get("packets_due", 0)),
-            "v2v_packets_lost": int(c.get("packets_lost", 0)),
-            "v2v_messages_verified": int(c["verified"]),
-        }
-        for key, value in c.items():
-            if key.startswith(("attack_", "rejected_", "accepted_")):
-                out[f"v2v_{key}"] = int(value)
-        return out
+def count_hdv_braking(counts: dict[str, int], state: Any, info: Any, world: Any) -> None:
+    """Add the step's HDV-steps in a hard-braking event (``hdv_hard_brake_steps``) and HDV-steps braking at
+    b_other (``hdv_steps_braking_at_b_other``, acceleration <= -b_other within 1e-9 m/s^2)."""
+    hdv = state.valid & ~state.is_cav
+    counts["hdv_hard_brake_steps"] += int(np.count_nonzero(info.hard_braking & hdv))
+    counts["hdv_steps_braking_at_b_other"] += int(np.count_nonzero(hdv & (info.accel <= -world.brake_other + 1e-9)))
 
 
 def run_combined_campaign(
@@ -246,7 +178,7 @@ def run_combined_campaign(
     )
     seconds = time.perf_counter() - began
     bounds = world_bounds(config, spec)
-    failing = {k: counts[k] for k in PASS_COUNTS if counts[k] > 0}
+    failing = failing_counts(counts, PASS_COUNTS)
     details: dict[str, Any] = {
         "world": {
             "actuation_delay": spec.cell[0],
@@ -289,13 +221,7 @@ def format_counts(result: PartResult) -> str:
         + ("" if w["authenticate"] else "; NEGATIVE CONTROL: unsigned messages trusted")
         + ("" if w["compensated"] else "; NEGATIVE CONTROL: the shield ignores delta and own error"),
     ]
-    counts = d["counts"]
-    keys = list(COUNTS) + sorted(k for k in counts if k not in COUNTS)
-    width = max(len(k) for k in keys)
-    for key in keys:
-        if key in counts:
-            mark = " (must be 0)" if key in PASS_COUNTS else ""
-            lines.append(f"  {key:<{width}}  {counts[key]:>12,}{mark}")
+    lines += count_lines(d["counts"], COUNTS, PASS_COUNTS, ">12,")
     for unit in d.get("failing_units", []):
         found = ", ".join(f"{k} {v}" for k, v in unit["counts"].items())
         lines.append(

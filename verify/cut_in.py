@@ -34,9 +34,19 @@ from typing import Any
 import numpy as np
 
 from cavshield.env.simulator import bounded_hdv_sim_config
+from cavshield.verify.campaign import (
+    SCRIPTED_COUNTS,
+    V2V_ATTACK_COUNTS,
+    V2VWorld,
+    add_scripted_counts,
+    count_lines,
+    failing_counts,
+    run_campaign_steps,
+    run_counted_units,
+    start_batch,
+)
 from cavshield.verify.config import CampaignTraffic, VerifyConfig
-from cavshield.verify.fault_counts import add_step_counts
-from cavshield.verify.parallel import run_units
+from cavshield.verify.fault_counts import OBSERVED_STEP_COUNTS
 from cavshield.verify.report import PartResult
 
 #: Episodes per work unit (one simulator batch).
@@ -47,18 +57,9 @@ COUNTS = (
     "cav_responsible_collisions",
     "cav_attributable_outside_invariant",
     "unsafe_actions",
-    "attacker_packets_accepted",
-    "insider_content_accepted",
-    "collisions",
-    "hdv_responsible_collisions",
-    "outside_invariant",
-    "outside_invariant_hdv_cut_in",
-    "outside_invariant_start_state",
-    "outside_invariant_revealed",
-    "emergency_steps",
-    "scripted_cut_ins",
-    "scripted_brake_steps",
-    "scripted_speed_up_steps",
+    *V2V_ATTACK_COUNTS,
+    *OBSERVED_STEP_COUNTS,
+    *SCRIPTED_COUNTS,
     "cav_lane_changes",
 )
 #: The counts that must be 0.
@@ -79,82 +80,33 @@ class CutInSpec(CampaignTraffic):
 
 def run_unit(config: VerifyConfig, spec: CutInSpec, episodes: int, seed: int) -> dict[str, int]:
     """Run ``episodes`` cut-in episodes as one simulator batch; the summed counts (:data:`COUNTS`)."""
-    from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.safety.audit import audit_executed_actions
     from cavshield.env.safety.proven_shield import ShieldedHook
-    from cavshield.env.safety.responsibility import CutInResponsibility
-    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-    from cavshield.env.sensing.attacks import Attacker
-    from cavshield.env.sensing.authentication import protect
-    from cavshield.env.sensing.sensors import SensorConfig
-    from cavshield.env.sensing.v2v import V2VChannel, V2VConfig
-    from cavshield.env.simulator import step
-    from cavshield.env.vehicles.cooperative import LeaderBroadcast
+    from cavshield.env.sensing.v2v import V2VConfig
     from cavshield.env.vehicles.scripted import AdversarialDrivers
 
     params, bounds = config.shield, config.bounds
     sim = bounded_hdv_sim_config(config.shield, spec.n_lanes, cooperative=True)
-    freeway = FreewayConfig(
-        n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density, n_lanes=spec.n_lanes, shield=params
-    )
-    seeds = np.random.SeedSequence(seed).spawn(4)
-    rng = np.random.default_rng(seeds[0])
-    state = initial_state(freeway, episodes, rng)
-    proposal_rng = np.random.default_rng(seeds[1])
-    n_cav = freeway.n_cav
+    batch = start_batch(spec, params, episodes, seed, 4)
+    n_cav = batch.n_cav
     if spec.shielded:
         hook = ShieldedHook(params, bounds, sim_config=sim)
     else:
         from cavshield.env.safety.hook import Unshielded
 
         hook = Unshielded(brake_max=params.brake_ego, accel_max=params.accel_max)
-    channel = V2VChannel(V2VConfig(authenticate=spec.authenticate), episodes, n_cav, backend="numpy")
-    seed_of = [int(s.generate_state(1)[0]) for s in seeds[2:]]
-    guard = protect(
-        channel,
-        params,
-        SensorConfig(),
-        sim.dt,
-        attacker=Attacker(rate=spec.attack_rate, seed=seed_of[0]),
-        verify=spec.authenticate,
+    seed_of = [int(s.generate_state(1)[0]) for s in batch.seeds[2:]]
+    v2v = V2VWorld(
+        V2VConfig(authenticate=spec.authenticate), params, episodes, n_cav, sim.dt, spec.attack_rate, seed_of[0]
     )
-    drivers = AdversarialDrivers(state, spec.n_adversaries, seed=seed_of[1])
-    neighbours = find_neighbours(state, spec.n_lanes)
-    responsibility = CutInResponsibility.start(state, neighbours, params)
-    channel.step(state, neighbours, rng)
+    drivers = AdversarialDrivers(batch.state, spec.n_adversaries, seed=seed_of[1])
     counts = dict.fromkeys(COUNTS, 0)
-    in_contact = np.zeros(state.shape, dtype=bool)
-    for _ in range(spec.steps):
-        broadcast = LeaderBroadcast.from_channel(channel, sim.dt)
-        proposed = proposal_rng.integers(0, 3, state.shape).astype(np.int64)
-        new_state, info = step(
-            state,
-            proposed,
-            sim,
-            rng,
-            hook,
-            neighbours,
-            broadcast=broadcast,
-            scripted=drivers,
-            responsibility=responsibility,
-        )
-        audit = audit_executed_actions(state, neighbours, info.shield_output, params, responsibility=responsibility)
-        in_contact = add_step_counts(counts, audit, info, new_state, in_contact, n_cav)
+
+    def count_lane_changes(counts: dict[str, int], _state: Any, info: Any) -> None:
         counts["cav_lane_changes"] += int(np.count_nonzero(info.lane_change_started[:, :n_cav]))
-        state, neighbours, responsibility = new_state, info.neighbours_after, info.responsibility
-        channel.step(state, neighbours, rng)
-    counts["scripted_cut_ins"] = int(drivers.cut_ins.sum())
-    counts["scripted_brake_steps"] = int(drivers.brake_steps.sum())
-    counts["scripted_speed_up_steps"] = int(drivers.speed_up_steps.sum())
-    outsider = ("forged", "replayed", "refreshed", "spoofed")  # what authentication must stop
-    counts["attacker_packets_accepted"] = int(sum(guard.counts[f"accepted_{k}"] for k in outsider))
-    counts["insider_content_accepted"] = int(
-        sum(v for k, v in guard.counts.items() if k.startswith("accepted_") and k[len("accepted_") :] not in outsider)
-    )
-    for key, value in guard.counts.items():
-        if key.startswith(("attack_", "rejected_", "accepted_")):
-            counts[f"v2v_{key}"] = int(value)
-    counts["v2v_messages_verified"] = int(guard.counts["verified"])
+
+    run_campaign_steps(batch, spec.steps, sim, params, hook, drivers, counts, v2v=v2v, count_step=count_lane_changes)
+    add_scripted_counts(counts, drivers)
+    counts.update(v2v.counts())
     return counts
 
 
@@ -175,14 +127,11 @@ def run_cut_in(
     if n_episodes < 1:
         raise ValueError(f"run_cut_in: n_episodes must be >= 1, got {n_episodes}")
     began = time.perf_counter()
-    sizes = [min(UNIT_EPISODES, n_episodes - i) for i in range(0, n_episodes, UNIT_EPISODES)]
-    units = [(config, spec, size, _unit_seed(seed, u)) for u, size in enumerate(sizes)]
-    outs = run_units(run_unit, units, workers, "cut-in campaign", unit_weights=sizes, progress=progress, unit="episode")
-    totals: dict[str, int] = {}
-    for out in outs:
-        for key, value in out.items():
-            totals[key] = totals.get(key, 0) + int(value)
-    failing = {k: totals[k] for k in PASS_COUNTS if totals[k] > 0}
+    head = (config, spec)
+    totals, _, _ = run_counted_units(
+        run_unit, head, n_episodes, UNIT_EPISODES, lambda u: _unit_seed(seed, u), workers, "cut-in campaign", progress
+    )
+    failing = failing_counts(totals, PASS_COUNTS)
     details: dict[str, Any] = {
         "episodes": n_episodes,
         "vehicle_steps": n_episodes * spec.steps * spec.n_vehicles,
@@ -200,10 +149,5 @@ def run_cut_in(
 def format_counts(result: PartResult) -> str:
     """The campaign's fault types and counts, one per line (the first four must be 0)."""
     counts = result.details.get("counts", {})
-    width = max((len(k) for k in counts), default=0)
     lines = [f"cut-in campaign: {result.details.get('vehicle_steps', 0):,} vehicle-steps"]
-    for key in list(COUNTS) + sorted(k for k in counts if k not in COUNTS):
-        if key in counts:
-            mark = " (must be 0)" if key in PASS_COUNTS else ""
-            lines.append(f"  {key:<{width}}  {counts[key]:>8}{mark}")
-    return "\n".join(lines)
+    return "\n".join(lines + count_lines(counts, COUNTS, PASS_COUNTS, ">8"))

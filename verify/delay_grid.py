@@ -50,7 +50,6 @@ import numpy as np
 from cavshield.shield.actions import Behaviour
 from cavshield.shield.ops import EXACT, NUMPY, Ops
 from cavshield.shield.params import ShieldParams
-from cavshield.shield.safe_distance import acceleration_envelope
 from cavshield.verify import adapter
 from cavshield.verify.config import GridSpec, VerifyConfig
 from cavshield.verify.grid import (
@@ -58,6 +57,7 @@ from cavshield.verify.grid import (
     NeighbourProfile,
     _exact_params,
     desired_accelerations,
+    empty_envelope,
     neighbour_profiles,
 )
 from cavshield.verify.kinematics import ORACLE_TOLERANCE, advance, advance_bang_bang, invariant_margin
@@ -265,9 +265,7 @@ def check_delay_chunk(
     full_brake = np.full(points, -params.brake_ego)
     for pending in pending_commands(params):
         record("delay_emergency_available", inside, full_brake, pending, "exact")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        _, nonempty = acceleration_envelope(gap, speed_ego, speed_leader, told.response_time, told)
-    empty = inside & ~np.asarray(nonempty, dtype=bool)
+    empty = empty_envelope(inside, gap, speed_ego, speed_leader, told)
     violations["delay_emergency_available"] += int(np.count_nonzero(empty))
     if np.any(empty) and found["worst"] is None:
         p = int(np.argmax(empty))

@@ -1,4 +1,4 @@
-"""The fault counts of one control step of a campaign (the cut-in and the sensitivity campaigns).
+"""The fault counts of one control step of a campaign (the cut-in, sensitivity and combined campaigns).
 
 From the ground-truth audit (:func:`cavshield.env.safety.audit.audit_executed_actions`, with the RSS
 responsibility state) and the simulator's step info, over the CAV slots ``0 .. C-1``:
@@ -31,6 +31,18 @@ STEP_COUNTS = (
     "collisions",
     "cav_responsible_collisions",
     "hdv_responsible_collisions",
+)
+#: The step counts that must be 0 where the CAVs and their shield are sound (a campaign's pass condition).
+CAV_FAULT_COUNTS = ("unsafe_actions", "cav_responsible_collisions", "cav_attributable_outside_invariant")
+#: The other step counts, in the order the campaigns report them (not faults of the CAVs).
+OBSERVED_STEP_COUNTS = (
+    "collisions",
+    "hdv_responsible_collisions",
+    "outside_invariant",
+    "outside_invariant_hdv_cut_in",
+    "outside_invariant_start_state",
+    "outside_invariant_revealed",
+    "emergency_steps",
 )
 
 

@@ -136,6 +136,17 @@ def point_states(
     return gap, speed_ego, speed_leader
 
 
+def empty_envelope(
+    inside: np.ndarray, gap: np.ndarray, speed_ego: np.ndarray, speed_leader: np.ndarray, params: ShieldParams
+) -> np.ndarray:
+    """The points of ``inside`` whose admissible accelerations [-b_ego, upper) for the leader are empty
+    (:func:`cavshield.shield.safe_distance.acceleration_envelope` over ``params``' response time: gap [m] <= D_s
+    or a* <= -b_ego at the ego / leader speeds [m/s]); inside the invariant none is (Lemma L5)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        _, nonempty = acceleration_envelope(gap, speed_ego, speed_leader, params.response_time, params)
+    return inside & ~np.asarray(nonempty, dtype=bool)
+
+
 def _exact_params(params: ShieldParams) -> types.SimpleNamespace:
     return types.SimpleNamespace(
         min_headway=Fraction(params.min_headway),
@@ -338,9 +349,7 @@ def check_chunk(config: VerifyConfig, start: int, stop: int) -> dict[str, Any]:
     inside = start_slack > ES_START_MARGIN
     full_brake = np.full(points, -params.brake_ego)
     record("emergency_available", inside, full_brake, np.full(points, es), None)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        _, nonempty = acceleration_envelope(gap, speed_ego, speed_leader, params.response_time, params)
-    empty = inside & ~np.asarray(nonempty, dtype=bool)
+    empty = empty_envelope(inside, gap, speed_ego, speed_leader, params)
     violations["emergency_available"] += int(np.count_nonzero(empty))
     if np.any(empty) and state["worst"] is None:
         p = int(np.argmax(empty))

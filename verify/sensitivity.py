@@ -27,27 +27,22 @@ from typing import Any
 import numpy as np
 
 from cavshield.env.simulator import bounded_hdv_sim_config
+from cavshield.verify.campaign import (
+    V2VWorld,
+    add_scripted_counts,
+    count_lines,
+    run_campaign_steps,
+    run_counted_units,
+    start_batch,
+)
 from cavshield.verify.config import CampaignTraffic, VerifyConfig
-from cavshield.verify.fault_counts import add_step_counts
-from cavshield.verify.parallel import run_units
+from cavshield.verify.fault_counts import CAV_FAULT_COUNTS, OBSERVED_STEP_COUNTS
 from cavshield.verify.report import PartResult
 
 #: Episodes per work unit (one simulator batch).
 UNIT_EPISODES = 16
 #: Counts of every cell (sums over its episodes); the first two must be 0 where compensated.
-COUNTS = (
-    "unsafe_actions",
-    "cav_responsible_collisions",
-    "cav_attributable_outside_invariant",
-    "collisions",
-    "hdv_responsible_collisions",
-    "outside_invariant",
-    "outside_invariant_hdv_cut_in",
-    "outside_invariant_start_state",
-    "outside_invariant_revealed",
-    "emergency_steps",
-    "cav_steps",
-)
+COUNTS = (*CAV_FAULT_COUNTS, *OBSERVED_STEP_COUNTS, "cav_steps")
 #: The counts that must be 0 where compensated.
 PASS_COUNTS = COUNTS[:3]
 #: The table's rows: (δ [s], e_v [m/s], e_s [m]) of the world.
@@ -78,14 +73,9 @@ def run_unit(
     episodes: int,
     seed: int,
 ) -> dict[str, int]:
-    """``episodes`` episodes of one cell as one simulator batch; the summed counts (:data:`COUNTS`)."""
-    from cavshield.env.neighbours import find_neighbours
-    from cavshield.env.safety.audit import audit_executed_actions
+    """``episodes`` episodes of one cell as one simulator batch; the summed counts (:data:`COUNTS`; with a
+    :class:`cavshield.verify.combined.CombinedSpec` the combined world and its counts)."""
     from cavshield.env.safety.proven_shield import ShieldedHook
-    from cavshield.env.safety.responsibility import CutInResponsibility
-    from cavshield.env.scenarios.freeway import FreewayConfig, initial_state
-    from cavshield.env.simulator import step
-    from cavshield.env.vehicles.actuation import ActuationPipeline
     from cavshield.env.vehicles.scripted import AdversarialDrivers, AdversaryParams
     from cavshield.verify.combined import CombinedSpec
 
@@ -102,13 +92,8 @@ def run_unit(
     sim = dataclasses.replace(bounded_hdv_sim_config(world, spec.n_lanes, cooperative=True), actuation_delay=delay)
     if combined:
         sim = sim_config(sim, world, spec)
-    freeway = FreewayConfig(
-        n_vehicles=spec.n_vehicles, cav_ratio=spec.cav_ratio, density=spec.density, n_lanes=spec.n_lanes, shield=world
-    )
-    seeds = np.random.SeedSequence(seed).spawn(6 if combined else 4)
-    rng = np.random.default_rng(seeds[0])
-    state = initial_state(freeway, episodes, rng)
-    proposal_rng = np.random.default_rng(seeds[1])
+    batch = start_batch(spec, world, episodes, seed, 6 if combined else 4)
+    seeds = batch.seeds
     noise_seed = int(seeds[2].generate_state(1)[0])
     hook = ShieldedHook(shield, bounds, mpc=False, noise_seed=noise_seed, noise_bounds=noise)
     if combined:
@@ -116,58 +101,32 @@ def run_unit(
 
         hook._rng = ExtremeErrors(noise_seed)  # every measurement error exactly at its bound (random sign)
     adversaries = adversary_params(world) if combined else AdversaryParams()
-    drivers = AdversarialDrivers(state, spec.n_adversaries, seed=int(seeds[3].generate_state(1)[0]), params=adversaries)
-    neighbours = find_neighbours(state, spec.n_lanes)
-    responsibility = CutInResponsibility.start(state, neighbours, world)
-    pipeline = ActuationPipeline.initial(np.minimum(state.accel, world.accel_max), sim.actuation_delay_steps)
+    drivers = AdversarialDrivers(
+        batch.state, spec.n_adversaries, seed=int(seeds[3].generate_state(1)[0]), params=adversaries
+    )
+    n_cav = batch.n_cav
     counts = dict.fromkeys(COUNTS, 0)
     v2v = None
     if combined:
         from cavshield.verify.combined import COUNTS as COMBINED_COUNTS
-        from cavshield.verify.combined import V2VWorld
+        from cavshield.verify.combined import count_hdv_braking, v2v_config
 
         counts = dict.fromkeys(COMBINED_COUNTS, 0)
-        v2v = V2VWorld(spec, world, state, neighbours, freeway.n_cav, sim.dt, int(seeds[4].generate_state(1)[0]), rng)
-    in_contact = np.zeros(state.shape, dtype=bool)
-    n_cav = freeway.n_cav
-    cav = slice(0, n_cav)
-    for _ in range(spec.steps):
-        proposed = proposal_rng.integers(0, 3, state.shape).astype(np.int64)
-        new_state, info = step(
-            state,
-            proposed,
-            sim,
-            rng,
-            hook,
-            neighbours,
-            broadcast=None if v2v is None else v2v.broadcast(),
-            scripted=drivers,
-            responsibility=responsibility,
-            actuation=pipeline,
+        v2v_seed = int(seeds[4].generate_state(1)[0])
+        v2v = V2VWorld(
+            v2v_config(spec, sim.dt), world, episodes, n_cav, sim.dt, spec.attack_rate, v2v_seed, count_due=True
         )
-        audit = audit_executed_actions(
-            state, neighbours, info.shield_output, world, responsibility=responsibility, pending=pipeline.pending
-        )
-        in_contact = add_step_counts(counts, audit, info, new_state, in_contact, n_cav)
-        counts["cav_steps"] += int(np.count_nonzero((state.is_cav & state.valid)[:, cav]))
+
+    def count_cav_steps(counts: dict[str, int], state: Any, info: Any) -> None:
+        counts["cav_steps"] += int(np.count_nonzero((state.is_cav & state.valid)[:, :n_cav]))
         if combined:
-            hdv = state.valid & ~state.is_cav
-            counts["hdv_hard_brake_steps"] += int(np.count_nonzero(info.hard_braking & hdv))
-            counts["hdv_steps_braking_at_b_other"] += int(
-                np.count_nonzero(hdv & (info.accel <= -world.brake_other + 1e-9))
-            )
-        state, neighbours, responsibility, pipeline = (
-            new_state,
-            info.neighbours_after,
-            info.responsibility,
-            info.actuation,
-        )
-        if v2v is not None:
-            v2v.step(state, neighbours, rng)
+            count_hdv_braking(counts, state, info, world)
+
+    run_campaign_steps(
+        batch, spec.steps, sim, world, hook, drivers, counts, v2v=v2v, actuation=True, count_step=count_cav_steps
+    )
     if combined:
-        counts["scripted_cut_ins"] = int(drivers.cut_ins.sum())
-        counts["scripted_brake_steps"] = int(drivers.brake_steps.sum())
-        counts["scripted_speed_up_steps"] = int(drivers.speed_up_steps.sum())
+        add_scripted_counts(counts, drivers)
         counts.update(v2v.counts())
     return counts
 
@@ -182,14 +141,18 @@ def _run_cell(
     """The summed counts of ``n_episodes`` episodes in units of :data:`UNIT_EPISODES`; each unit with a count of
     ``failing_keys`` above 0 is appended to ``failing_units`` (when a list) with its index, episodes and seed:
     ``run_unit(config, spec, cell, compensated, episodes, seed)`` replays it."""
-    sizes = [min(UNIT_EPISODES, n_episodes - i) for i in range(0, n_episodes, UNIT_EPISODES)]
-    units = [(config, spec, cell, compensated, size, _unit_seed(seed, tag, u)) for u, size in enumerate(sizes)]
     label = f"δ={cell[0]} e_v={cell[1]} e_s={cell[2]} {'on' if compensated else 'off'}"
-    outs = run_units(run_unit, units, workers, label, unit_weights=sizes, progress=progress, unit="episode")
-    totals: dict[str, int] = {}
+    totals, units, outs = run_counted_units(
+        run_unit,
+        (config, spec, cell, compensated),
+        n_episodes,
+        UNIT_EPISODES,
+        lambda u: _unit_seed(seed, tag, u),
+        workers,
+        label,
+        progress,
+    )
     for u, out in enumerate(outs):
-        for key, value in out.items():
-            totals[key] = totals.get(key, 0) + int(value)
         failed = {k: int(out[k]) for k in failing_keys if out.get(k, 0) > 0}
         if failing_units is not None and failed:
             failing_units.append({"unit": u, "episodes": units[u][4], "seed": units[u][5], "counts": failed})
@@ -296,8 +259,4 @@ def format_counts(result: PartResult) -> str:
         f"delay campaign: {d['vehicle_steps']:,} vehicle-steps at {d['cell']}, {d['wall_seconds']:.1f} s wall "
         f"({d['workers']} workers)"
     ]
-    width = max(len(k) for k in COUNTS)
-    for key in COUNTS:
-        mark = " (must be 0)" if key in PASS_COUNTS else ""
-        lines.append(f"  {key:<{width}}  {d['counts'][key]:>10,}{mark}")
-    return "\n".join(lines)
+    return "\n".join(lines + count_lines({k: d["counts"][k] for k in COUNTS}, COUNTS, PASS_COUNTS, ">10,"))
