@@ -512,13 +512,9 @@ def main(argv=None) -> int:
         "--scaling", action="store_true", help="only the scaling curves (batch 1..4096; N = 30..300 at fixed density)"
     )
     args = parser.parse_args(argv)
-    if args.json:  # a missing folder fails now, not after the measurement
-        from cavshield.shield.files import require_parent_folder
+    from cavshield.shield.files import require_output_folder
 
-        try:
-            require_parent_folder(args.json, "--json")
-        except ValueError as error:
-            parser.error(str(error))
+    require_output_folder(parser, args.json, "--json")  # a missing folder fails now, not after the measurement
     if args.repeats < 1:
         print("error: --repeats must be >= 1", file=sys.stderr)
         return 2

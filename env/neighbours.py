@@ -41,6 +41,40 @@ from cavshield.env.state import TrafficState
 NO_VEHICLE = -1
 
 
+def _sweep_py(
+    b, order, wrap_rank, upcoming, leaders, valid, s, length, ring, occupies, out_index, out_gap
+):  # pragma: no cover - compiled by numba
+    """One sweep of :func:`_kernel` over the ranks of episode ``b``: for ``leaders`` from the last rank down,
+    the neighbour is the next occupied rank after r (else ``wrap_rank[k]``, the first); otherwise from the
+    first rank up, the previous occupied rank (else the last). Gap = s_front − s_rear (+ ring if it wraps)
+    − (l_front + l_rear) / 2, the front being the leader, or ``i`` itself for a follower."""
+    n, n_lanes = order.shape[0], upcoming.shape[0]
+    for k in range(n_lanes):
+        upcoming[k] = -1
+    for step in range(n):
+        r = n - 1 - step if leaders else step
+        i = order[r]
+        for k in range(n_lanes):
+            out_index[b, i, k] = -1
+            out_gap[b, i, k] = np.inf
+            if valid[b, i] and wrap_rank[k] >= 0:
+                wraps = upcoming[k] < 0
+                other_rank = wrap_rank[k] if wraps else upcoming[k]
+                if other_rank != r:
+                    j = order[other_rank]
+                    front, rear = (j, i) if leaders else (i, j)
+                    out_index[b, i, k] = j
+                    out_gap[b, i, k] = (
+                        s[b, front] - s[b, rear] + (ring if wraps else 0.0) - (length[b, front] + length[b, rear]) / 2
+                    )
+        for k in range(n_lanes):
+            if occupies[b, i, k]:
+                upcoming[k] = r
+
+
+_sweep = compile_kernel(_sweep_py)
+
+
 def _kernel(
     s,
     lane,
@@ -93,45 +127,9 @@ def _kernel(
                         first[k] = r
                     last[k] = r
         # Backward sweep: the leader is the next occupied rank strictly after r (else wrap to the first).
-        for k in range(n_lanes):
-            upcoming[k] = -1
-        for r in range(n - 1, -1, -1):
-            i = order[r]
-            for k in range(n_lanes):
-                leader_index[b, i, k] = -1
-                leader_gap[b, i, k] = np.inf
-                if valid[b, i] and first[k] >= 0:
-                    wraps = upcoming[k] < 0
-                    lead_rank = first[k] if wraps else upcoming[k]
-                    if lead_rank != r:
-                        j = order[lead_rank]
-                        leader_index[b, i, k] = j
-                        leader_gap[b, i, k] = (
-                            s[b, j] - s[b, i] + (ring if wraps else 0.0) - (length[b, j] + length[b, i]) / 2
-                        )
-            for k in range(n_lanes):
-                if occupies[b, i, k]:
-                    upcoming[k] = r
+        _sweep(b, order, first, upcoming, True, valid, s, length, ring, occupies, leader_index, leader_gap)
         # Forward sweep: the follower is the previous occupied rank strictly before r (else wrap to the last).
-        for k in range(n_lanes):
-            upcoming[k] = -1
-        for r in range(n):
-            i = order[r]
-            for k in range(n_lanes):
-                follower_index[b, i, k] = -1
-                follower_gap[b, i, k] = np.inf
-                if valid[b, i] and last[k] >= 0:
-                    wraps = upcoming[k] < 0
-                    follow_rank = last[k] if wraps else upcoming[k]
-                    if follow_rank != r:
-                        j = order[follow_rank]
-                        follower_index[b, i, k] = j
-                        follower_gap[b, i, k] = (
-                            s[b, i] - s[b, j] + (ring if wraps else 0.0) - (length[b, i] + length[b, j]) / 2
-                        )
-            for k in range(n_lanes):
-                if occupies[b, i, k]:
-                    upcoming[k] = r
+        _sweep(b, order, last, upcoming, False, valid, s, length, ring, occupies, follower_index, follower_gap)
 
 
 _numba_kernel = compile_kernel(_kernel)  # optional; the numpy path is the reference

@@ -105,16 +105,7 @@ def fit_boundaries(
 def fit_boundaries_reference(
     points: np.ndarray, valid: np.ndarray, lane_width: float = LANE_WIDTH
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reference of :func:`fit_boundaries`: one ``np.polyfit`` per boundary.
-
-    Args:
-        points: (R, L, 2) ground points ``x, y`` [m].
-        valid: (R, L) bool.
-
-    Returns:
-        coefficients (L, 3), ``found`` (L,) bool (fitted from its own points or filled in), and the
-        x range (L, 2) of the points used [m].
-    """
+    """Reference of :func:`fit_boundaries` (same arguments and returns): one ``np.polyfit`` per boundary."""
     R, L, _ = points.shape
     coeffs = np.zeros((L, 3))
     own = np.zeros(L, bool)

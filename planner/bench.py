@@ -273,13 +273,9 @@ def main(argv=None) -> int:
         help="profile `cavshield train` (defaults, EPISODES episodes) instead of the throughput figures",
     )
     ns = parser.parse_args(argv)
-    if ns.json:  # a missing folder fails now, not after the measurement
-        from cavshield.shield.files import require_parent_folder
+    from cavshield.shield.files import require_output_folder
 
-        try:
-            require_parent_folder(ns.json, "--json")
-        except ValueError as error:
-            parser.error(str(error))
+    require_output_folder(parser, ns.json, "--json")  # a missing folder fails now, not after the measurement
     if ns.train_profile is not None:
         if ns.train_profile < 1:
             parser.error("--train-profile must be >= 1")

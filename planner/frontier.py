@@ -332,13 +332,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
     ns = parser.parse_args(argv)
-    if ns.json:  # a missing folder fails now, not after the measurement
-        from cavshield.shield.files import require_parent_folder
+    from cavshield.shield.files import require_output_folder
 
-        try:
-            require_parent_folder(ns.json, "--json")
-        except ValueError as error:
-            parser.error(str(error))
+    require_output_folder(parser, ns.json, "--json")  # a missing folder fails now, not after the measurement
     result = run(
         ns.episodes,
         ns.num_envs,
