@@ -9,6 +9,9 @@ sums the :class:`cavshield.env.highway_env_adapter.PremiseMonitor` counts.
 
 from __future__ import annotations
 
+import hashlib
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,6 +23,7 @@ from cavshield.env.highway_env_adapter import (
     traffic_state,
 )
 from cavshield.shield.actions import Behaviour
+from cavshield.shield.files import write_json_atomic
 from cavshield.shield.params import ShieldParams
 
 _KL, _CL, _CR, _ES = (int(b) for b in Behaviour)
@@ -111,6 +115,23 @@ def run_highway_episode(
     return result
 
 
+def episode_key(policy: str, seed: int, shielded: bool, config: dict | None) -> str:
+    """The cache key of one episode: a SHA-256 prefix of the policy label, seed, shielded flag and the full
+    highway-env configuration (:data:`HIGHWAY_CONFIG` updated by ``config``)."""
+    cfg = dict(HIGHWAY_CONFIG, **(config or {}))
+    text = json.dumps([policy, int(seed), bool(shielded), cfg], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def _cached_episode(cache: Path, key: str) -> dict[str, float] | None:
+    """The cached result of episode ``key``, or None (missing or unreadable: run it again)."""
+    try:
+        row = json.loads((cache / f"{key}.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return row if isinstance(row, dict) else None
+
+
 def evaluate_highway(
     policy: str,
     episodes: int = 200,
@@ -118,25 +139,54 @@ def evaluate_highway(
     workers: int = 1,
     config: dict | None = None,
     decider: Any = None,
+    cache: str | Path | None = None,
+    progress: bool = False,
 ) -> dict[str, dict[str, float]]:
     """Shielded and unshielded runs of ``policy`` (or of ``decider``, :func:`run_highway_episode`) on the same
-    ``episodes`` seeds; sums / means per run."""
+    ``episodes`` seeds; sums / means per run.
+
+    ``cache``: a folder where each finished episode is written atomically as ``<key>.json``
+    (:func:`episode_key`); episodes found there are not run again, so an interrupted evaluation resumes
+    where it stopped and a longer one reuses the shorter one's episodes. ``progress``: a tqdm bar of the
+    episodes (cached ones counted as done).
+    """
+    from tqdm import tqdm
+
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"--episodes must be an int >= 1, got {episodes!r}")
     if decider is None and policy not in HIGHWAY_POLICIES:
         raise ValueError(f"--policy with --backend highway-env must be one of {HIGHWAY_POLICIES}, got {policy!r}")
-    out = {}
-    for shielded in (True, False):
-        jobs = [(policy, seed + e, shielded, config, decider) for e in range(episodes)]
-        if workers > 1:
+    folder = None if cache is None else Path(cache)
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+    jobs = [(policy, seed + e, shielded, config, decider) for shielded in (True, False) for e in range(episodes)]
+    keys = [episode_key(policy, job[1], job[2], config) for job in jobs]
+    rows: list[dict[str, float] | None] = [None if folder is None else _cached_episode(folder, key) for key in keys]
+    todo = [index for index, row in enumerate(rows) if row is None]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="episode", disable=not progress, desc=policy)
+
+    def finished(position: int, row: dict[str, float]) -> None:
+        index = todo[position]
+        rows[index] = row
+        if folder is not None:
+            write_json_atomic(folder / f"{keys[index]}.json", row)
+        bar.update(1)
+
+    try:
+        if workers > 1 and len(todo) > 1:
             from cavshield.env.ray_pool import map_tasks
 
-            rows = map_tasks(run_highway_episode, jobs, workers)
+            map_tasks(run_highway_episode, [jobs[i] for i in todo], workers, on_result=finished)
         else:
-            rows = [run_highway_episode(*job) for job in jobs]
-        keys = rows[0].keys()
-        total = {key: float(sum(row[key] for row in rows)) for key in keys}
-        total["mean_speed"] = float(np.mean([row["mean_speed"] for row in rows]))
+            for position, index in enumerate(todo):
+                finished(position, run_highway_episode(*jobs[index]))
+    finally:
+        bar.close()
+    out = {}
+    for half, shielded in enumerate((True, False)):
+        part = [row for row in rows[half * episodes : (half + 1) * episodes] if row is not None]
+        total = {key: float(sum(row[key] for row in part)) for key in part[0]}
+        total["mean_speed"] = float(np.mean([row["mean_speed"] for row in part]))
         total["episodes"] = float(episodes)
         out["shielded" if shielded else "unshielded"] = total
     return out

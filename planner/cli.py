@@ -206,6 +206,12 @@ def register(subparsers) -> None:
         "observation of the controlled vehicle; shielded beside unshielded on the same seeds)",
     )
     evaluate.add_argument("--workers", type=int, default=1, help="processes for --backend highway-env")
+    evaluate.add_argument(
+        "--cache",
+        default=None,
+        metavar="DIR",
+        help="--backend highway-env: keep each finished episode in DIR (one JSON each), so that a rerun resumes",
+    )
     evaluate.set_defaults(func=run_evaluate)
 
 
@@ -236,6 +242,8 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
 
     if namespace.json:
         require_parent_folder(namespace.json, "--json")
+    if namespace.cache is not None and namespace.backend != "highway-env":
+        raise ValueError("--cache is an option of --backend highway-env")
     if namespace.backend == "highway-env":
         from cavshield.env.highway_env_episodes import HIGHWAY_POLICIES, evaluate_highway, format_highway
 
@@ -252,7 +260,13 @@ def run_evaluate(namespace: argparse.Namespace) -> int:
             period = 1.0 / HIGHWAY_CONFIG["policy_frequency"]
             decider = ObservationDecider(namespace.policy, int(HIGHWAY_CONFIG["duration"] / period), period)
         result = evaluate_highway(
-            namespace.policy, namespace.episodes, namespace.seed, namespace.workers, decider=decider
+            namespace.policy,
+            namespace.episodes,
+            namespace.seed,
+            namespace.workers,
+            decider=decider,
+            cache=namespace.cache,
+            progress=True,
         )
         print(format_highway(namespace.policy, result))
         if namespace.json:

@@ -174,3 +174,30 @@ def test_readme_example_is_short_and_runs():
     scope: dict = {}
     exec(compile(code, "README.md", "exec"), scope)  # noqa: S102
     assert scope["info"]["shield"]["steps"] == 100 and scope["info"]["shield"]["unsafe"] == 0
+
+
+def test_evaluation_cache_resumes_and_reuses_episodes(tmp_path, monkeypatch):
+    """With ``cache``, each finished episode is kept: a rerun runs nothing and returns the same sums; a longer
+    run runs only the missing episodes; a torn cache file is run again."""
+    short = {"duration": 2}
+    first = episodes.evaluate_highway("aggressive", 2, seed=5, config=short, cache=tmp_path)
+    assert len(list(tmp_path.glob("*.json"))) == 4  # 2 seeds, shielded and unshielded
+    calls = []
+    real = episodes.run_highway_episode
+
+    def counted(*job):
+        calls.append(job[1:3])
+        return real(*job)
+
+    monkeypatch.setattr(episodes, "run_highway_episode", counted)
+    assert episodes.evaluate_highway("aggressive", 2, seed=5, config=short, cache=tmp_path) == first
+    assert calls == []
+    longer = episodes.evaluate_highway("aggressive", 3, seed=5, config=short, cache=tmp_path)
+    assert sorted(calls) == [(7, False), (7, True)]
+    assert longer["shielded"]["episodes"] == 3
+    key = episodes.episode_key("aggressive", 5, True, short)
+    (tmp_path / f"{key}.json").write_text("{torn")
+    calls.clear()
+    episodes.evaluate_highway("aggressive", 1, seed=5, config=short, cache=tmp_path)
+    assert calls == [(5, True)]
+    assert episodes.episode_key("aggressive", 5, True, short) != episodes.episode_key("aggressive", 5, True, None)

@@ -74,6 +74,7 @@ def test_hidden_flags_still_parse(tmp_path):
         (["evaluate", "--policy", "keep-lane", "--episodes", "0"], "--episodes"),
         (["evaluate", "--policy", "keep-lane", "--density", "-1"], "--density"),
         (["evaluate", "--policy", "keep-lane", "--cav-ratio", "2"], "--cav-ratio"),
+        (["evaluate", "--policy", "keep-lane", "--cache", "cells"], "--cache"),
     ],
 )
 def test_a_bad_value_names_the_flag_and_exits_2(argv, named, capsys, tmp_path):
