@@ -304,11 +304,47 @@ class ForcedMerge:
     state the wrapped policy's actions are returned unchanged. What the rule knows: a closure's position
     (a signed work zone, map knowledge) and a stalled vehicle within ``horizon`` (announced); in an
     environment with occlusion (``env.visibility``, ``BatchedEnv(shared_vision=...)``) only the obstacles the
-    CAV knows of, from its own sight and, with sharing, the reports it received.
+    CAV knows of, from its own sight and, with sharing, the reports it received (``knowledge="sensed"``, the
+    default).
+
+    ``knowledge="omniscient"`` is the upper bound of what knowing the obstacles can be worth to this rule:
+    every obstacle within ``horizon`` is known, hidden or not (``known=None`` of ``forced_merge``, whatever
+    ``env.visibility`` has seen). In both modes the refusal to *enter* a blocked lane reads the ground truth
+    (``forced_merge``'s ``refuse``), and the wrapped policy sees what it always sees (MOBIL and gap acceptance
+    the ground-truth state, speed-gain the CAV's observation).
+
+    ``reach="leader"`` (the default) applies the rule to the obstacle's immediate follower only: the CAVs
+    queued behind it follow their leaders and leave when they become that follower. ``reach="lane"`` makes
+    every CAV with an obstacle within ``horizon`` ahead in its lane leave, whatever vehicles lie between
+    (``forced_merge(through_traffic=True)``), knowing the obstacles of ``env.visibility.known`` (own sight and
+    received reports) when ``sensed``, all of them when ``omniscient``.
     """
 
-    def __init__(self, policy, n_agents: int, horizon: float = MERGE_HORIZON) -> None:
+    #: Values of ``knowledge``: what the rule knows of the obstacles ahead (class docstring).
+    KNOWLEDGE = ("sensed", "omniscient")
+    #: Values of ``reach``: which CAVs behind an obstacle the rule moves (class docstring).
+    REACH = ("leader", "lane")
+
+    def __init__(
+        self,
+        policy,
+        n_agents: int,
+        horizon: float = MERGE_HORIZON,
+        knowledge: str = "sensed",
+        reach: str = "leader",
+    ) -> None:
+        if knowledge not in self.KNOWLEDGE:
+            raise ValueError(f"ForcedMerge.knowledge must be one of {self.KNOWLEDGE}, got {knowledge!r}")
+        if reach not in self.REACH:
+            raise ValueError(f"ForcedMerge.reach must be one of {self.REACH}, got {reach!r}")
+        if (
+            isinstance(horizon, bool)
+            or not isinstance(horizon, (int, float))
+            or not (math.isfinite(horizon) and horizon > 0)
+        ):
+            raise ValueError(f"ForcedMerge.horizon must be a finite number > 0 [m], got {horizon!r}")
         self.policy, self.n_agents, self.merge_horizon = policy, int(n_agents), float(horizon)
+        self.knowledge, self.reach = knowledge, reach
         self.name = policy.name
 
     def __getattr__(self, name: str):
@@ -329,8 +365,22 @@ class ForcedMerge:
             return actions
         neighbours = find_neighbours(state, env.sim.n_lanes)
         visibility = getattr(env, "visibility", None)
-        known = None if visibility is None else visibility.obstacle_ahead(state, neighbours)
-        offset, refuse = forced_merge(state, neighbours, self.n_agents, self.merge_horizon, known=known)
+        omniscient = self.knowledge == "omniscient" or visibility is None
+        known = None if omniscient else visibility.obstacle_ahead(state, neighbours)
+        known_slots = None
+        if not omniscient and self.reach == "lane":
+            slots = getattr(visibility, "known", None)  # None before the first update: nothing known yet
+            shape = (state.shape[0], self.n_agents, state.shape[1])
+            known_slots = np.zeros(shape, bool) if slots is None else np.asarray(slots)[:, : self.n_agents]
+        offset, refuse = forced_merge(
+            state,
+            neighbours,
+            self.n_agents,
+            self.merge_horizon,
+            known=known,
+            through_traffic=self.reach == "lane",
+            known_slots=known_slots,
+        )
         refused = np.take_along_axis(refuse, np.clip(actions, 0, 2)[:, None, :], 1)[:, 0]
         actions = np.where(refused, int(Behaviour.KL), actions)
         return np.where(offset != 0, offsets_to_actions(offset), actions).astype(np.int64)

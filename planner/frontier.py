@@ -1,7 +1,9 @@
 """Lane-change headroom: the velocity–comfort frontier of rule-based lane policies on one scenario.
 
-    python -m cavshield.planner.frontier [--episodes 32] [--steps 60] [--num-envs 8] [--density 0.3] [--cav-ratio 0.6]
-                               [--seed 12345] [--policy RUN_DIR ...] [--quick | --no-grid] [--json PATH]
+    python -m cavshield.planner.frontier [--scenario NAME] [--v2v on|off] [--episodes 32] [--steps 60]
+                               [--num-envs 8] [--density 0.3] [--cav-ratio 0.6] [--seed 12345] [--policy RUN_DIR ...]
+                               [--quick | --no-grid | --merge-only] [--merge-rules R,..] [--merge-horizons M,..]
+                               [--json PATH]
 
 The acceptance test of the planner asks a learned policy for a higher average velocity than both
 IDM + gap acceptance and IDM + MOBIL at equal or better comfort. How much room that leaves depends on the
@@ -36,6 +38,29 @@ the required comfort, as a mean over the episodes ± its standard error (all pol
 scenarios; :func:`paired_difference`). A margin within about two standard errors is not a result.
 ``--no-grid`` skips the rule grid: keep-lane, the references, the learner's prior rule and the ``--policy``
 checkpoints, which is the acceptance check of the README.
+
+**Other scenarios** (``--scenario NAME``, any name of :mod:`cavshield.env.scenarios.registry`; default the
+freeway, whose figures are unchanged). A scenario with stationary obstacles (a stalled car, a lane closure)
+is measured in the set-up of the obstacle cells of the learning criteria
+(:func:`cavshield.reproduce.grids.learning_artefact`): every vehicle a CAV (:data:`OBSTACLE_SETUP`), V2V on with
+shared vision (so occlusion hides what neither the own sensors nor the received reports show), 16 envs;
+``--cav-ratio``, ``--num-envs`` and ``--v2v`` override it. The baselines are wrapped, as in
+``cavshield evaluate``, in :class:`cavshield.planner.baselines.ForcedMerge`, which leaves a blocked lane as
+soon as the CAV knows of the obstacle (within ``MERGE_HORIZON`` = 300 m). On such a scenario the grid adds the
+*merge variants* (:func:`merge_grid`), upper bounds on what the knowledge of the obstacles is still worth
+beyond what the rules extract from it: speed-gain, MOBIL and gap acceptance with the forced merge given
+
+* (a) the knowledge the environment gives (own sight and received reports: ``sensed``), with other merge
+  horizons than 300 m;
+* (b) every obstacle, hidden or not (``omniscient``), at each horizon;
+* (c) speed-gain with no forced merge at all (what the merge rule itself is worth).
+
+Every point then also gets its paired velocity difference to speed-gain (``dv_prior_mps``, ``dv_prior_se``),
+and the headline is the best merge variant's margin over speed-gain ± SE: since no CAV's observation holds
+more about the obstacles than the omniscient rule knows, a learner that chooses lanes as these rules do
+can gain about that much over speed-gain here, and a larger gain would have to come from elsewhere
+(gaps, timing). ``--merge-only`` runs keep-lane, the references, the prior and the merge variants without
+the rule grid; ``--merge-rules`` and ``--merge-horizons`` narrow or widen the merge variants.
 """
 
 from __future__ import annotations
@@ -46,6 +71,15 @@ import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from cavshield.planner.merge_variants import (
+    FREEWAY_SETUP,
+    MERGE_HORIZONS,
+    MERGE_REACHES,
+    MERGE_RULES,
+    OBSTACLE_SETUP,
+    has_obstacles,
+    merge_grid,
+)
 from cavshield.planner.speed_gain import DEFAULT_THRESHOLD
 
 #: Reference policies that define the acceptance region.
@@ -207,15 +241,31 @@ def run(
     steps: int = 60,
     progress: Callable[[Point], None] | None = None,
     grid: bool = True,
+    scenario: str | None = None,
+    v2v: str | None = None,
+    merge: bool | None = None,
+    merge_rules: Sequence[str] = MERGE_RULES,
+    merge_horizons: Sequence[float] = MERGE_HORIZONS,
+    merge_reaches: Sequence[str] = MERGE_REACHES,
+    progress_paired: Callable[[str, float, float], None] | None = None,
 ) -> dict[str, Any]:
     """Evaluate the references, the rule grid (``grid``; ``quick``: its short form) and ``policies`` (run
-    directories); return the figures. Each point also carries its paired difference to the reference that
-    sets the required velocity (``dv_mps``, ``dv_se``) and to the one that sets the required comfort (``dc``,
-    ``dc_se``): means and standard errors over the episodes (:func:`paired_difference`)."""
+    directories) on ``scenario`` (None: the freeway) with V2V ``v2v`` (``on`` / ``off``; None: no occlusion);
+    return the figures. Each point also carries its paired difference to the reference that sets the
+    required velocity (``dv_mps``, ``dv_se``) and to the one that sets the required comfort (``dc``,
+    ``dc_se``): means and standard errors over the episodes (:func:`paired_difference`). ``merge`` (None: when
+    the scenario has obstacles, :func:`has_obstacles`) adds the merge variants of :func:`merge_grid` and every
+    point's paired velocity difference to speed-gain (``dv_prior_mps``, ``dv_prior_se``), also reported as
+    each point is done to ``progress_paired(name, mean, se)``."""
     import torch
 
     from cavshield.planner.evaluate import EvalConfig, evaluate
 
+    obstacles = has_obstacles(scenario)
+    if v2v not in (None, "on", "off"):
+        raise ValueError(f"--v2v must be 'on' or 'off', got {v2v!r}")
+    merge = obstacles if merge is None else bool(merge)
+    variants = merge_grid(steps, merge_rules, merge_horizons, merge_reaches) if merge else []
     torch.set_num_threads(1)
 
     episodes_of: dict[str, tuple[list[float], list[float]]] = {}
@@ -231,6 +281,8 @@ def run(
         episodes_of[name] = (metrics["per_episode_velocity_mps"], metrics["per_episode_comfort"])
         if progress is not None:
             progress(result)
+        if merge and progress_paired is not None and PRIOR_NAME in episodes_of:
+            progress_paired(name, *paired_difference(episodes_of[name][0], episodes_of[PRIOR_NAME][0]))
         return result
 
     def config(policy: str) -> EvalConfig:
@@ -242,12 +294,15 @@ def run(
             steps=steps,
             num_envs=num_envs,
             seed=seed,
+            scenario=scenario,
+            v2v=v2v,
         )
 
     points = [point(evaluate(config(name)), name) for name in ("keep-lane",) + REFERENCES]
     points.append(point(evaluate(config("speed-gain")), PRIOR_NAME))
     rules = rule_grid(quick, steps) if grid else []
     points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in rules]
+    points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in variants]
     points += [point(evaluate(config(path)), f"trained {path}") for path in policies]
     references = [p for p in points if p.name in REFERENCES]
     region = acceptance_region(references)
@@ -259,14 +314,27 @@ def run(
     def paired(p: Point) -> dict[str, float]:
         dv, dv_se = paired_difference(episodes_of[p.name][0], episodes_of[fastest][0])
         dc, dc_se = paired_difference(episodes_of[p.name][1], episodes_of[smoothest][1])
-        return {"dv_mps": dv, "dv_se": dv_se, "dc": dc, "dc_se": dc_se}
+        extra = {}
+        if merge:
+            extra["dv_prior_mps"], extra["dv_prior_se"] = paired_difference(
+                episodes_of[p.name][0], episodes_of[PRIOR_NAME][0]
+            )
+        return {"dv_mps": dv, "dv_se": dv_se, "dc": dc, "dc_se": dc_se, **extra}
 
+    where: dict[str, Any] = {} if scenario is None else {"scenario": scenario, "v2v": v2v, "num_envs": num_envs}
+    if merge:
+        names = {name for name, _ in variants}
+        best_variant = max((p for p in points if p.name in names), key=lambda p: p.velocity, default=None)
+        if best_variant is not None:
+            gain, gain_se = paired_difference(episodes_of[best_variant.name][0], episodes_of[PRIOR_NAME][0])
+            where |= {"best_merge_variant": best_variant.name, "headroom_mps": gain, "headroom_se": gain_se}
     return {
         "episodes": episodes,
         "steps": steps,
         "density": density,
         "cav_ratio": cav_ratio,
         "seed": seed,
+        **where,
         "required_velocity_mps": region[0],
         "required_comfort": region[1],
         "velocity_reference": fastest,
@@ -282,8 +350,11 @@ def run(
 
 def format_result(result: dict[str, Any]) -> str:
     """The table and headline of :func:`run`'s result."""
+    world = "freeway"
+    if "scenario" in result:
+        world = f"{result['scenario']}, V2V {result['v2v'] or 'off (no occlusion)'}, {result['num_envs']} envs,"
     lines = [
-        f"freeway ρ={result['density']}, CAV ratio {result['cav_ratio']}, {result['episodes']} episodes "
+        f"{world} ρ={result['density']}, CAV ratio {result['cav_ratio']}, {result['episodes']} episodes "
         f"(seed {result['seed']}), every policy shielded",
         f"  {'policy':<42} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted  "
         f"{'Δv̄ vs ' + result['velocity_reference']:>18}  {'Δc̄ vs ' + result['comfort_reference']:>18}",
@@ -304,17 +375,44 @@ def format_result(result: dict[str, Any]) -> str:
         if name is None
         else f"best velocity at the required comfort: {name}, margin {margin:+.4f} m/s over the required v̄"
     )
+    if "dv_prior_mps" in result["points"][0]:
+        lines += [
+            f"headroom over speed-gain ({PRIOR_NAME}; the baselines merge with sensed knowledge within 300 m):",
+            f"  {'policy':<42} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  {'Δv̄ vs speed-gain':>18}",
+        ]
+        for p in sorted(result["points"], key=lambda q: -q["dv_prior_mps"]):
+            lines.append(
+                f"  {p['name']:<42} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
+                f"{p['dv_prior_mps']:+9.4f} ± {p['dv_prior_se']:.4f}"
+            )
+        if "best_merge_variant" in result:
+            gain, se = result["headroom_mps"], result["headroom_se"]
+            lines.append(
+                f"headroom: best merge variant {result['best_merge_variant']}, {gain:+.4f} ± {se:.4f} m/s over "
+                f"speed-gain ({gain / se if se > 0 else float('nan'):+.1f} SE, {result['episodes']} paired scenarios)"
+            )
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line of the module."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of :func:`main`."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME",
+        help="a registered scenario (cavshield simulate --list-scenarios; default: the freeway); one with "
+        "obstacles runs in the learning criteria's obstacle set-up (all CAVs, V2V on, 16 envs) and adds the "
+        "merge variants",
+    )
+    parser.add_argument(
+        "--v2v", choices=("on", "off"), default=None, help="shared vision (default: on with obstacles, else none)"
+    )
     parser.add_argument("--episodes", type=int, default=32)
     parser.add_argument("--steps", type=int, default=60, help="decisions per episode")
-    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--num-envs", type=int, default=None, help="default 8 (16 with obstacles)")
     parser.add_argument("--density", type=float, default=0.3)
-    parser.add_argument("--cav-ratio", type=float, default=0.6)
+    parser.add_argument("--cav-ratio", type=float, default=None, help="default 0.6 (1.0 with obstacles)")
     parser.add_argument("--seed", type=int, default=12345)
     parser.add_argument(
         "--policy",
@@ -330,8 +428,60 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="no rule grid: only keep-lane, the two references, the learner's prior rule and the "
         "--policy checkpoints (the acceptance check)",
     )
+    parser.add_argument(
+        "--merge-only",
+        action="store_true",
+        help="no rule grid: keep-lane, the references, the prior and the merge variants (a scenario with obstacles)",
+    )
+    parser.add_argument(
+        "--merge-rules",
+        default=",".join(MERGE_RULES),
+        metavar="R,..",
+        help=f"rules of the merge variants (default {','.join(MERGE_RULES)})",
+    )
+    parser.add_argument(
+        "--merge-horizons",
+        default=",".join(f"{h:g}" for h in MERGE_HORIZONS),
+        metavar="M,..",
+        help="merge horizons of the merge variants [m] (default %(default)s)",
+    )
+    parser.add_argument(
+        "--merge-reach",
+        default=",".join(MERGE_REACHES),
+        metavar="R,..",
+        help="reaches of the merge variants: leader (the obstacle's immediate follower), lane (every CAV with the "
+        "obstacle within the horizon in its lane) (default %(default)s)",
+    )
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line of the module."""
+    parser = build_parser()
     ns = parser.parse_args(argv)
+    try:
+        obstacles = has_obstacles(ns.scenario)
+    except ValueError as error:
+        parser.error(str(error))
+    if ns.merge_only and not obstacles:
+        parser.error(f"--merge-only needs a --scenario with obstacles, got {ns.scenario or 'the freeway'}")
+    if ns.merge_only and (ns.quick or ns.no_grid):
+        parser.error("--merge-only excludes --quick and --no-grid")
+    try:
+        horizons = tuple(float(h) for h in ns.merge_horizons.split(","))
+    except ValueError:
+        parser.error(f"--merge-horizons must be comma-separated numbers [m], got {ns.merge_horizons!r}")
+    rules = tuple(r for r in ns.merge_rules.split(",") if r)
+    reaches = tuple(r for r in ns.merge_reach.split(",") if r)
+    try:
+        merge_grid(ns.steps, rules, horizons, reaches)
+    except ValueError as error:
+        parser.error(str(error))
+    setup = OBSTACLE_SETUP if obstacles else FREEWAY_SETUP
+    cav_ratio = setup["cav_ratio"] if ns.cav_ratio is None else ns.cav_ratio
+    num_envs = setup["num_envs"] if ns.num_envs is None else ns.num_envs
+    v2v = setup["v2v"] if ns.v2v is None else ns.v2v
     if ns.json:  # a missing folder fails now, not after the measurement
         from cavshield.shield.files import require_parent_folder
 
@@ -341,15 +491,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(str(error))
     result = run(
         ns.episodes,
-        ns.num_envs,
+        num_envs,
         ns.density,
-        ns.cav_ratio,
+        cav_ratio,
         ns.policy,
         ns.quick,
         ns.seed,
         ns.steps,
         progress=lambda p: print(f"  … {p.name}: v̄ {p.velocity:.4f}, c̄ {p.comfort:.4f}", flush=True),
-        grid=not ns.no_grid,
+        progress_paired=lambda name, d, se: print(f"      Δv̄ vs speed-gain {d:+.4f} ± {se:.4f}", flush=True),
+        grid=not (ns.no_grid or ns.merge_only),
+        scenario=ns.scenario,
+        v2v=v2v,
+        merge=obstacles and not ns.no_grid,
+        merge_rules=rules,
+        merge_horizons=horizons,
+        merge_reaches=reaches,
     )
     print(format_result(result))
     if ns.json:

@@ -147,8 +147,36 @@ def lane_blocked(state, neighbours, lane: np.ndarray, n_agents: int, horizon: fl
     return ~exists | ahead | overlap
 
 
+def obstacle_in_lane_ahead(
+    state, lane: np.ndarray, n_agents: int, horizon: float = MERGE_HORIZON, known: np.ndarray | None = None
+) -> np.ndarray:
+    """bool ``(B, C)``: for CAV slots ``0 .. C-1``, some obstacle in ``lane`` (int ``(B, C)``) has its rear less
+    than ``horizon`` [m] ahead of the CAV's front bumper along the ring, whatever vehicles lie between::
+
+        lane k   [CAV]-->  [car]  [car]   [## obstacle ##]
+                      |<---- gap < horizon -->|
+
+    gap = (s_j − L_j / 2 − (s_c + L_c / 2)) mod road length; ``known`` (bool ``(B, C, N)``, optional: CAV c
+    knows of slot j, :class:`cavshield.env.sensing.free_space.KnownFreeRoad` ``known``) limits it to the
+    obstacles each CAV knows of."""
+    c = n_agents
+    front = (state.s + state.length / 2)[:, :c, None]
+    rear = (state.s - state.length / 2)[:, None, :]
+    gap = np.mod(rear - front, state.road_length[:, None, None])
+    hit = (state.is_obstacle & state.valid)[:, None, :] & (state.lane[:, None, :] == lane[..., None]) & (gap < horizon)
+    if known is not None:
+        hit &= np.asarray(known, dtype=bool)
+    return hit.any(-1)
+
+
 def forced_merge(
-    state, neighbours, n_agents: int, horizon: float = MERGE_HORIZON, known: np.ndarray | None = None
+    state,
+    neighbours,
+    n_agents: int,
+    horizon: float = MERGE_HORIZON,
+    known: np.ndarray | None = None,
+    through_traffic: bool = False,
+    known_slots: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The forced-merge rule of a CAV planner: ``(offset int64 (B, C), refuse bool (B, 3, C))``.
 
@@ -158,6 +186,11 @@ def forced_merge(
     (KL, CL, CR) would *enter* a blocked lane, so a planner never proposes moving into a closed lane.
     ``known`` (bool ``(B, C)``, optional) limits the rule to CAVs that know of the obstacle ahead (None:
     a work zone is signed and a stalled vehicle announced within ``horizon``).
+
+    ``through_traffic``: a lane also counts as blocked where an obstacle lies within ``horizon`` ahead behind
+    other vehicles (:func:`obstacle_in_lane_ahead`), so the whole queue behind it leaves, not only its
+    immediate follower; ``known_slots`` (bool ``(B, C, N)``, optional) limits that part to the obstacles each
+    CAV knows of, in all three lanes.
     """
     c = n_agents
     lane = state.lane[:, :c]
@@ -167,6 +200,10 @@ def forced_merge(
     right = lane_blocked(state, neighbours, lane + 1, c, horizon)
     if known is not None:
         own = own & np.asarray(known, dtype=bool)
+    if through_traffic:
+        own = own | obstacle_in_lane_ahead(state, lane, c, horizon, known_slots)
+        left = left | obstacle_in_lane_ahead(state, lane - 1, c, horizon, known_slots)
+        right = right | obstacle_in_lane_ahead(state, lane + 1, c, horizon, known_slots)
     column = np.clip(lane - 1, 0, neighbours.n_lanes - 1)[..., None]
     gap_left = np.take_along_axis(neighbours.leader_gap[:, :c], column, -1)[..., 0]
     column = np.clip(lane + 1, 0, neighbours.n_lanes - 1)[..., None]
