@@ -248,6 +248,7 @@ def run(
     merge_horizons: Sequence[float] = MERGE_HORIZONS,
     merge_reaches: Sequence[str] = MERGE_REACHES,
     progress_paired: Callable[[str, float, float], None] | None = None,
+    references: bool = True,
 ) -> dict[str, Any]:
     """Evaluate the references, the rule grid (``grid``; ``quick``: its short form) and ``policies`` (run
     directories) on ``scenario`` (None: the freeway) with V2V ``v2v`` (``on`` / ``off``; None: no occlusion);
@@ -256,7 +257,8 @@ def run(
     ``dc_se``): means and standard errors over the episodes (:func:`paired_difference`). ``merge`` (None: when
     the scenario has obstacles, :func:`has_obstacles`) adds the merge variants of :func:`merge_grid` and every
     point's paired velocity difference to speed-gain (``dv_prior_mps``, ``dv_prior_se``), also reported as
-    each point is done to ``progress_paired(name, mean, se)``."""
+    each point is done to ``progress_paired(name, mean, se)``. ``references`` False: no keep-lane and no
+    ``REFERENCES``; speed-gain is the reference of both columns and of the region (the headroom alone)."""
     import torch
 
     from cavshield.planner.evaluate import EvalConfig, evaluate
@@ -298,17 +300,18 @@ def run(
             v2v=v2v,
         )
 
-    points = [point(evaluate(config(name)), name) for name in ("keep-lane",) + REFERENCES]
+    reference_names = REFERENCES if references else (PRIOR_NAME,)
+    points = [point(evaluate(config(name)), name) for name in ("keep-lane",) + REFERENCES] if references else []
     points.append(point(evaluate(config("speed-gain")), PRIOR_NAME))
     rules = rule_grid(quick, steps) if grid else []
     points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in rules]
     points += [point(evaluate(config("rule"), rule_policy=build), name) for name, build in variants]
     points += [point(evaluate(config(path)), f"trained {path}") for path in policies]
-    references = [p for p in points if p.name in REFERENCES]
-    region = acceptance_region(references)
-    fastest = max(references, key=lambda p: p.velocity).name
-    smoothest = max(references, key=lambda p: p.comfort).name
-    best, margin = best_margin([p for p in points if p.name not in REFERENCES], region)
+    reference_points = [p for p in points if p.name in reference_names]
+    region = acceptance_region(reference_points)
+    fastest = max(reference_points, key=lambda p: p.velocity).name
+    smoothest = max(reference_points, key=lambda p: p.comfort).name
+    best, margin = best_margin([p for p in points if p.name not in reference_names], region)
     front = pareto_front(points)
 
     def paired(p: Point) -> dict[str, float]:
@@ -434,6 +437,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="no rule grid: keep-lane, the references, the prior and the merge variants (a scenario with obstacles)",
     )
     parser.add_argument(
+        "--headroom-only",
+        action="store_true",
+        help="with --merge-only: no keep-lane and no idm-gap / idm-mobil references; speed-gain is the reference",
+    )
+    parser.add_argument(
         "--merge-rules",
         default=",".join(MERGE_RULES),
         metavar="R,..",
@@ -468,6 +476,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--merge-only needs a --scenario with obstacles, got {ns.scenario or 'the freeway'}")
     if ns.merge_only and (ns.quick or ns.no_grid):
         parser.error("--merge-only excludes --quick and --no-grid")
+    if ns.headroom_only and not ns.merge_only:
+        parser.error("--headroom-only needs --merge-only")
     try:
         horizons = tuple(float(h) for h in ns.merge_horizons.split(","))
     except ValueError:
@@ -507,6 +517,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         merge_rules=rules,
         merge_horizons=horizons,
         merge_reaches=reaches,
+        references=not ns.headroom_only,
     )
     print(format_result(result))
     if ns.json:

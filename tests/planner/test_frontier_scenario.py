@@ -219,6 +219,18 @@ def test_scenario_changes_the_world_and_adds_the_headroom():
         (by_name[best]["dv_prior_mps"], by_name[best]["dv_prior_se"]), nan_ok=True
     )
     assert f"headroom: best merge variant {best}" in format_result(result)
+    alone = run(
+        **kwargs,
+        scenario=SCENARIO,
+        v2v="on",
+        merge_rules=("speed-gain",),
+        merge_horizons=(300.0,),
+        merge_reaches=("leader",),
+        references=False,
+    )  # the headroom alone: speed-gain is the reference
+    assert [p["name"] for p in alone["points"]] == [PRIOR_NAME, *(p["name"] for p in result["points"][4:])]
+    assert alone["velocity_reference"] == alone["comfort_reference"] == PRIOR_NAME
+    assert [p["velocity"] for p in alone["points"]] == [p["velocity"] for p in result["points"][3:]]
     on_freeway = run(**kwargs)  # no --scenario: no merge variants, no speed-gain column
     assert len(on_freeway["points"]) == 4 and "dv_prior_mps" not in on_freeway["points"][0]
 
@@ -248,6 +260,7 @@ def test_obstacle_setup_is_the_learning_cells():
     [
         (["--scenario", "city"], "--scenario"),
         (["--merge-only"], "--merge-only"),
+        (["--scenario", SCENARIO, "--headroom-only"], "--headroom-only"),
         (["--scenario", SCENARIO, "--merge-rules", "teleport"], "--merge-rules"),
         (["--scenario", SCENARIO, "--merge-horizons", "far"], "--merge-horizons"),
     ],
