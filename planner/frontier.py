@@ -2,8 +2,8 @@
 
     python -m cavshield.planner.frontier [--scenario NAME] [--v2v on|off] [--episodes 32] [--steps 60]
                                [--num-envs 8] [--density 0.3] [--cav-ratio 0.6] [--seed 12345] [--policy RUN_DIR ...]
-                               [--quick | --no-grid | --merge-only] [--merge-rules R,..] [--merge-horizons M,..]
-                               [--json PATH]
+                               [--quick | --no-grid | --merge-only [--headroom-only]] [--merge-rules R,..]
+                               [--merge-horizons M,..] [--merge-reach R,..] [--json PATH]
 
 The acceptance test of the planner asks a learned policy for a higher average velocity than both
 IDM + gap acceptance and IDM + MOBIL at equal or better comfort. How much room that leaves depends on the
@@ -53,14 +53,17 @@ beyond what the rules extract from it: speed-gain, MOBIL and gap acceptance with
 * (a) the knowledge the environment gives (own sight and received reports: ``sensed``), with other merge
   horizons than 300 m;
 * (b) every obstacle, hidden or not (``omniscient``), at each horizon;
-* (c) speed-gain with no forced merge at all (what the merge rule itself is worth).
+* (c) speed-gain with no forced merge at all (what the merge rule itself is worth);
 
-Every point then also gets its paired velocity difference to speed-gain (``dv_prior_mps``, ``dv_prior_se``),
-and the headline is the best merge variant's margin over speed-gain ± SE: since no CAV's observation holds
-more about the obstacles than the omniscient rule knows, a learner that chooses lanes as these rules do
-can gain about that much over speed-gain here, and a larger gain would have to come from elsewhere
-(gaps, timing). ``--merge-only`` runs keep-lane, the references, the prior and the merge variants without
-the rule grid; ``--merge-rules`` and ``--merge-horizons`` narrow or widen the merge variants.
+and (a) and (b) also with the merge applied to every CAV with the obstacle within the horizon in its lane,
+not only to the obstacle's immediate follower (reach ``lane``, "whole lane"). Every point then also gets its
+paired velocity difference to speed-gain (``dv_prior_mps``, ``dv_prior_se``), and the headline is the best
+merge variant's margin over speed-gain ± SE: how much better lane choice around the obstacles, with at most
+the knowledge of the omniscient rule, does than the best rule, i.e. the room the obstacle information leaves
+a learner that changes nothing else (gaps and timing are the rules' in every variant). ``--merge-only``
+runs keep-lane, the references, the prior and the merge variants without the rule grid; ``--headroom-only``
+(with it) only the prior and the merge variants, speed-gain then being the reference of both columns;
+``--merge-rules``, ``--merge-horizons`` and ``--merge-reach`` narrow or widen the merge variants.
 """
 
 from __future__ import annotations
@@ -352,19 +355,20 @@ def run(
 
 
 def format_result(result: dict[str, Any]) -> str:
-    """The table and headline of :func:`run`'s result."""
+    """The table and headline of :func:`run`'s result (the name column widens for names over 42 characters)."""
+    w = max([42] + [len(p["name"]) for p in result["points"]])
     world = "freeway"
     if "scenario" in result:
         world = f"{result['scenario']}, V2V {result['v2v'] or 'off (no occlusion)'}, {result['num_envs']} envs,"
     lines = [
         f"{world} ρ={result['density']}, CAV ratio {result['cav_ratio']}, {result['episodes']} episodes "
         f"(seed {result['seed']}), every policy shielded",
-        f"  {'policy':<42} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted  "
+        f"  {'policy':<{w}} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  frontier  accepted  "
         f"{'Δv̄ vs ' + result['velocity_reference']:>18}  {'Δc̄ vs ' + result['comfort_reference']:>18}",
     ]
     for p in sorted(result["points"], key=lambda q: -q["velocity"]):
         lines.append(
-            f"  {p['name']:<42} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
+            f"  {p['name']:<{w}} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
             f"{'*' if p['pareto'] else ' ':^8}  {'yes' if p['accepted'] else '':^8}  "
             f"{p['dv_mps']:+9.4f} ± {p['dv_se']:.4f}  {p['dc']:+9.4f} ± {p['dc_se']:.4f}"
         )
@@ -381,11 +385,11 @@ def format_result(result: dict[str, Any]) -> str:
     if "dv_prior_mps" in result["points"][0]:
         lines += [
             f"headroom over speed-gain ({PRIOR_NAME}; the baselines merge with sensed knowledge within 300 m):",
-            f"  {'policy':<42} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  {'Δv̄ vs speed-gain':>18}",
+            f"  {'policy':<{w}} {'v̄ [m/s]':>9} {'c̄':>7} {'LCs':>5}  {'Δv̄ vs speed-gain':>18}",
         ]
         for p in sorted(result["points"], key=lambda q: -q["dv_prior_mps"]):
             lines.append(
-                f"  {p['name']:<42} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
+                f"  {p['name']:<{w}} {p['velocity']:9.4f} {p['comfort']:7.4f} {p['lane_changes']:5d}  "
                 f"{p['dv_prior_mps']:+9.4f} ± {p['dv_prior_se']:.4f}"
             )
         if "best_merge_variant" in result:
