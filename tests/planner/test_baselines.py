@@ -11,6 +11,7 @@ import cavshield.planner.exploration
 import cavshield.planner.frontier
 import cavshield.planner.incentive_features
 import cavshield.planner.losses
+import cavshield.planner.merge_variants
 import cavshield.planner.networks
 import cavshield.planner.rewards
 import cavshield.planner.selection
@@ -30,6 +31,7 @@ from cavshield.planner.baselines import (
         cavshield.planner.baselines,
         cavshield.planner.incentive_features,
         cavshield.planner.frontier,
+        cavshield.planner.merge_variants,
         cavshield.planner.networks,
         cavshield.planner.train_maddpg,
         cavshield.planner.losses,
