@@ -3,8 +3,9 @@
 * ``generate --out DATA.npz [--frames N] [--seed S] [--sensors camera,lidar]`` renders a data set.
 * ``train --model lanes|detector --out MODEL.pt [--data DATA.npz | --frames N --seed S] [--epochs E]``
   trains from scratch (defaults: :mod:`cavshield.perception.recipes`).
-* ``prune --detector MODEL.pt --out PRUNED.pt [--data ...] [--keep-ratio r]`` runs ADMM pruning,
-  physical channel removal and fine-tuning.
+* ``prune --detector MODEL.pt | --lanes MODEL.pt --out PRUNED.pt [--data ...] [--keep-ratio r]`` runs
+  ADMM pruning, physical channel removal and fine-tuning (for the lane net ``--keep-ratio`` is that of
+  its conv groups; the hidden layer keeps the recipe's ratio).
 * ``evaluate [--lanes L.pt] [--detector D.pt] [--data ...] [--json OUT.json] [--bounds B.json]`` prints
   lane accuracy, BEV/3D AP, fusion lane-index accuracy and the error quantiles; ``--bounds`` writes
   them as :class:`cavshield.perception.features.PerceptionBounds` (the shield's perception bounds).
@@ -50,8 +51,10 @@ def register(subparsers) -> None:
     data_args(t, None)
     t.set_defaults(func=_train)
 
-    p = sub.add_parser("prune", help="ADMM channel pruning + removal + fine-tuning of a detector")
-    p.add_argument("--detector", type=Path, required=True)
+    p = sub.add_parser("prune", help="ADMM channel pruning + removal + fine-tuning of a detector or lane net")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--detector", type=Path)
+    which.add_argument("--lanes", type=Path)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--keep-ratio", type=float, default=None)
     p.add_argument("--admm-epochs", type=int, default=None)
@@ -168,6 +171,8 @@ def _prune(args) -> int:
     _check_counts(args, {"admm_epochs": 0, "finetune_epochs": 0, "threads": 1, "frames": 1, "seed": 0})
     if args.keep_ratio is not None and not 0.0 < args.keep_ratio <= 1.0:
         raise ValueError(f"--keep-ratio must be in (0, 1], got {args.keep_ratio}")
+    if args.lanes is not None:
+        return _prune_lanes(args)
     detector = load_detector(args.detector)
     cfg = recipes.PRUNE_CONFIG
     changes = {"threads": args.threads}
@@ -180,6 +185,32 @@ def _prune(args) -> int:
     save_detector(args.out, pruned, {"prune_report": json.dumps(report)})
     print(
         f"pruned {count_parameters(detector.model)} -> {count_parameters(pruned.model)} parameters; "
+        f"widths {report['widths_before']} -> {report['widths_after']}; saved to {args.out}"
+    )
+    return 0
+
+
+def _prune_lanes(args) -> int:
+    import dataclasses
+
+    from cavshield.perception import recipes
+    from cavshield.perception.lane_prune import prune_lanes
+    from cavshield.perception.prune import count_parameters
+    from cavshield.perception.train import load_lanes, save_lanes
+
+    lanes = load_lanes(args.lanes)
+    changes = {"threads": args.threads}
+    for name, field in (("keep_ratio", "conv_keep_ratio"), ("admm_epochs", "admm_epochs")):
+        if getattr(args, name) is not None:
+            changes[field] = getattr(args, name)
+    if args.finetune_epochs is not None:
+        changes["finetune_epochs"] = args.finetune_epochs
+    cfg = dataclasses.replace(recipes.LANE_PRUNE_CONFIG, **changes)
+    frames = _frames(args, recipes.LANE_RECIPE.frames, recipes.LANE_RECIPE.seed, camera=True, lidar=False)
+    pruned, report = prune_lanes(lanes, frames, cfg, progress=not args.no_progress)
+    save_lanes(args.out, pruned, {"prune_report": json.dumps(report)})
+    print(
+        f"pruned {count_parameters(lanes.model)} -> {count_parameters(pruned.model)} parameters; "
         f"widths {report['widths_before']} -> {report['widths_after']}; saved to {args.out}"
     )
     return 0

@@ -358,7 +358,7 @@ def decode_detections(outputs, anchors: np.ndarray, config: DetectorConfig) -> l
 
 
 @torch.no_grad()
-def _fold_bn(layer: nn.Module, bn: nn.Module) -> nn.Module:
+def fold_bn(layer: nn.Module, bn: nn.Module) -> nn.Module:
     """A copy of ``layer`` (Linear, Conv2d or ConvTranspose2d) with the eval-mode BatchNorm ``bn`` folded in:
     ``W' = W · γ/σ`` per output channel, ``b' = β − γ μ / σ`` (+ ``b γ/σ``), ``σ = sqrt(var + eps)``."""
     scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
@@ -377,13 +377,13 @@ def fuse_for_inference(model: PointPillars) -> PointPillars:
     """An eval-only copy with every BatchNorm folded into the preceding layer (same outputs up to
     rounding); applied alike to unpruned and pruned models before timing or detection."""
     model = copy.deepcopy(model).eval()
-    model.pfn_linear = _fold_bn(model.pfn_linear, model.pfn_bn)
+    model.pfn_linear = fold_bn(model.pfn_linear, model.pfn_bn)
     model.pfn_bn = nn.Identity()
     for seq in list(model.dense.blocks) + list(model.dense.ups):
         mods = list(seq)
         for i in range(len(mods) - 1):
             if isinstance(mods[i + 1], nn.BatchNorm2d):
-                seq[i] = _fold_bn(mods[i], mods[i + 1])
+                seq[i] = fold_bn(mods[i], mods[i + 1])
                 seq[i + 1] = nn.Identity()
     return model
 

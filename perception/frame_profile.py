@@ -10,14 +10,17 @@ backbone                    down blocks + up-sampling + concatenation
 head                        1×1 anchor convs + reordering to anchor order
 decoding                    sigmoid, threshold, top ``pre_nms``, box decoding, direction bins
 NMS                         rotated-BEV greedy NMS
-lane net                    the lane network's forward pass
+lane net                    the lane network's forward pass (reference: the training module;
+                            fast: its BatchNorm-folded copy)
 lane post-processing        UFLD expectation decoding + lifting the points to the ground
 fusion                      boundary fits, lane index and the shared-vision features
 ==========================  =================================================================
 
 ``network`` = pillar feature net + scatter + backbone + head; ``detector end to end`` = voxelisation
 + network + decoding + NMS; ``frame`` = all stages (the shared-vision step: lane net + detector +
-fusion). Each variant (unpruned / pruned detector × reference / fast paths) times every stage with
+fusion). The lane net may differ per variant (``lanes`` a dict by detector name: the unpruned
+detector with the unpruned lane net, the pruned one with the pruned lane net). Each variant
+(unpruned / pruned × reference / fast paths) times every stage with
 ``time.perf_counter`` inside one call per frame; the variants run interleaved round-robin over the
 frames, ``repeats`` times, and every row is the median over those calls (derived rows: the median of
 the per-call sums). Ratios (unpruned / pruned, reference / fast) come from the same run.
@@ -43,7 +46,7 @@ from cavshield.perception import boxes as bx
 from cavshield.perception.data import Frame
 from cavshield.perception.detector import Detector, DetectorConfig, collate_pillars, decode_candidates, suppress
 from cavshield.perception.fusion import fuse, fuse_reference
-from cavshield.perception.lanes import LaneDetector, boundary_columns, decode_lanes
+from cavshield.perception.lanes import LaneDetector, boundary_columns, decode_lanes, decode_lanes_reference
 from cavshield.perception.voxel import voxelize, voxelize_reference
 
 DETECTOR_STAGES = ("voxelisation", "pillar feature net", "scatter", "backbone", "head", "decoding", "NMS")
@@ -112,8 +115,8 @@ def frame_stages(
     """Seconds spent in every stage (:data:`STAGES`) on one frame.
 
     Args:
-        fast: the fast paths (else the reference ones) of voxelisation, scatter, NMS and the
-            boundary fits of fusion.
+        fast: the fast paths (else the reference ones) of voxelisation, scatter, NMS, the lane net
+            (BatchNorm folded), its decoding and the boundary fits of fusion.
         planted: ``(candidates, lane points)`` replacing the models' own NMS input and the lane
             points reaching fusion (module docstring); ``None`` uses the models' outputs.
     """
@@ -137,10 +140,14 @@ def frame_stages(
         boxes, scores = planted[0]
     boxes, scores = suppress(boxes, scores, cfg, reference=not fast)
     t.append(time.perf_counter())
-    lanes.model.eval()
-    logits = lanes.model(torch.from_numpy(frame.image[None]))
+    image = torch.from_numpy(np.ascontiguousarray(frame.image[None]))
+    if fast:
+        logits = lanes.inference_model(image)
+    else:
+        lanes.model.eval()
+        logits = lanes.model(image)
     t.append(time.perf_counter())
-    cols, exist = decode_lanes(logits, lanes.config)
+    cols, exist = (decode_lanes if fast else decode_lanes_reference)(logits, lanes.config)
     pts, ok = lanes.ground_points(cols[0], exist[0])
     t.append(time.perf_counter())
     if planted is not None:
@@ -152,7 +159,7 @@ def frame_stages(
 
 def profile_frames(
     detectors: dict,
-    lanes: LaneDetector,
+    lanes: LaneDetector | dict,
     frames: Sequence[Frame],
     repeats: int,
     planted: bool,
@@ -164,17 +171,18 @@ def profile_frames(
     if repeats < 1 or not frames:
         raise ValueError(f"repeats must be >= 1 and frames non-empty, got {repeats}, {len(frames)}")
     rng = np.random.default_rng(seed)
+    lanes_of = lanes if isinstance(lanes, dict) else {name: lanes for name in detectors}
     extra = {}
     for name, det in detectors.items():
         extra[name] = [
-            (planted_candidates(f, det, rng), true_lane_points(f, lanes)) if planted else None for f in frames
+            (planted_candidates(f, det, rng), true_lane_points(f, lanes_of[name])) if planted else None for f in frames
         ]
     variants = [(name, path) for path in ("reference", "fast") for name in detectors]
     samples = {v: [] for v in variants}
     for r in range(warmup + repeats):
         for i, f in enumerate(frames):
             for name, path in variants:
-                st = frame_stages(detectors[name], lanes, f, path == "fast", extra[name][i])
+                st = frame_stages(detectors[name], lanes_of[name], f, path == "fast", extra[name][i])
                 if r >= warmup:
                     samples[(name, path)].append(st)
     return {v: summarise(rows) for v, rows in samples.items()}

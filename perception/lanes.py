@@ -20,6 +20,7 @@ cells; the boundary is present when the arg-max class is not "no lane".
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -52,6 +53,9 @@ class LaneConfig:
     """Widths of the stem and the three residual stages (each stride 2)."""
     hidden: int = 256
     """Width of the classification MLP."""
+    mid_channels: tuple = ()
+    """Widths of the first conv of the three residual blocks (``()``: the block's output width;
+    channel pruning makes them smaller)."""
     aux_weight: float = 1.0
     """Weight of the auxiliary segmentation loss."""
 
@@ -60,10 +64,13 @@ class LaneConfig:
             object.__setattr__(self, "camera", CameraConfig(**self.camera))
         object.__setattr__(self, "row_anchors_orig", tuple(int(r) for r in self.row_anchors_orig))
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        object.__setattr__(self, "mid_channels", tuple(int(c) for c in self.mid_channels))
         if self.n_lanes < 1 or self.griding_num < 2:
             raise ValueError("LaneConfig.n_lanes must be >= 1 and griding_num >= 2")
         if len(self.channels) != 4 or min(self.channels) < 1:
             raise ValueError("LaneConfig.channels must be 4 positive widths")
+        if self.mid_channels and (len(self.mid_channels) != 3 or min(self.mid_channels) < 1):
+            raise ValueError("LaneConfig.mid_channels must be empty or 3 positive widths")
         if self.camera.height_px % 16 or self.camera.width_px % 16:
             raise ValueError("LaneConfig: camera height_px and width_px must be multiples of 16")
         if not self.row_anchors_orig or min(self.row_anchors_orig) < 0:
@@ -77,6 +84,11 @@ class LaneConfig:
     @property
     def num_boundaries(self) -> int:
         return self.n_lanes + 1
+
+    @property
+    def block_mid_channels(self) -> tuple:
+        """Width of the first conv of each residual block."""
+        return self.mid_channels or tuple(self.channels[1:])
 
     @property
     def row_anchors(self) -> np.ndarray:
@@ -121,13 +133,14 @@ def lane_targets(scene: Scene, config: LaneConfig) -> tuple[np.ndarray, np.ndarr
 
 
 class BasicBlock(nn.Module):
-    """ResNet basic block: two 3×3 convs with BN, identity (or 1×1-projected) shortcut."""
+    """ResNet basic block: two 3×3 convs with BN (``cin → cmid → cout``), identity (or 1×1-projected) shortcut."""
 
-    def __init__(self, cin: int, cout: int, stride: int):
+    def __init__(self, cin: int, cout: int, stride: int, cmid: int | None = None):
         super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
-        self.bn1 = nn.BatchNorm2d(cout)
-        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        cmid = cout if cmid is None else cmid
+        self.conv1 = nn.Conv2d(cin, cmid, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cmid)
+        self.conv2 = nn.Conv2d(cmid, cout, 3, 1, 1, bias=False)
         self.bn2 = nn.BatchNorm2d(cout)
         self.short = None
         if stride != 1 or cin != cout:
@@ -146,10 +159,11 @@ class LaneNet(nn.Module):
         super().__init__()
         self.config = config
         c0, c1, c2, c3 = config.channels
+        m1, m2, m3 = config.block_mid_channels
         self.stem = nn.Sequential(nn.Conv2d(3, c0, 3, 2, 1, bias=False), nn.BatchNorm2d(c0), nn.ReLU())
-        self.layer1 = BasicBlock(c0, c1, 2)  # stride 4
-        self.layer2 = BasicBlock(c1, c2, 2)  # stride 8
-        self.layer3 = BasicBlock(c2, c3, 2)  # stride 16
+        self.layer1 = BasicBlock(c0, c1, 2, m1)  # stride 4
+        self.layer2 = BasicBlock(c1, c2, 2, m2)  # stride 8
+        self.layer3 = BasicBlock(c2, c3, 2, m3)  # stride 16
         H, W = config.camera.height_px, config.camera.width_px
         self.pool = nn.Conv2d(c3, 8, 1)
         n_out = (config.griding_num + 1) * len(config.row_anchors_orig) * config.num_boundaries
@@ -196,8 +210,11 @@ def lane_loss(model: LaneNet, images: torch.Tensor, labels: torch.Tensor, seg: t
     return loss
 
 
-def decode_lanes(logits: torch.Tensor, config: LaneConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Columns (B, R, L) [px] and existence (B, R, L) from logits (UFLD expectation decoding)."""
+def decode_lanes_reference(logits: torch.Tensor, config: LaneConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Columns (B, R, L) [px] and existence (B, R, L) from logits (UFLD expectation decoding).
+
+    ``col = cell_width · (Σ_g g · softmax_g(logits[:G]) + 0.5)``; present when ``argmax_c logits ≠ G``.
+    """
     G = config.griding_num
     prob = torch.softmax(logits[:, :G], dim=1)
     idx = torch.arange(G, dtype=prob.dtype).view(1, G, 1, 1)
@@ -206,24 +223,82 @@ def decode_lanes(logits: torch.Tensor, config: LaneConfig) -> tuple[np.ndarray, 
     return (loc * config.cell_width).numpy(), exist.numpy()
 
 
+def decode_lanes(logits: torch.Tensor, config: LaneConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`decode_lanes_reference` as one (G+1, B·R·L) matrix: the softmax expectation is a
+    matrix-vector product of the exponentials with the cell indices, ``argmax ≠ G`` is
+    ``max over the cells < the "no lane" logit`` (ties go to the first index, the cells, as in arg-max)."""
+    G = config.griding_num
+    B, _, R, L = logits.shape
+    z = logits.detach().numpy().reshape(B, G + 1, R * L).transpose(1, 0, 2).reshape(G + 1, B * R * L)
+    cells = z[:G]
+    top = cells.max(axis=0)
+    e = np.exp(cells - top)
+    loc = (_cell_index(G) @ e) / e.sum(axis=0) + 0.5
+    exist = top >= z[G]
+    return (loc * config.cell_width).reshape(B, R, L), exist.reshape(B, R, L)
+
+
+def _cell_index(G: int) -> np.ndarray:
+    return np.arange(G, dtype=np.float32)
+
+
+@torch.no_grad()
+def fuse_lanes_for_inference(model: LaneNet) -> LaneNet:
+    """An eval-only copy with every BatchNorm folded into its conv (same logits up to rounding) and
+    the training-only auxiliary branch dropped."""
+    from cavshield.perception.detector import fold_bn
+
+    model = copy.deepcopy(model).eval()
+    model.stem[0] = fold_bn(model.stem[0], model.stem[1])
+    model.stem[1] = nn.Identity()
+    for block in (model.layer1, model.layer2, model.layer3):
+        block.conv1, block.bn1 = fold_bn(block.conv1, block.bn1), nn.Identity()
+        block.conv2, block.bn2 = fold_bn(block.conv2, block.bn2), nn.Identity()
+        if block.short is not None:
+            block.short[0], block.short[1] = fold_bn(block.short[0], block.short[1]), nn.Identity()
+    model.aux = None
+    return model
+
+
 class LaneDetector:
-    """A trained :class:`LaneNet`: images in, boundary points out."""
+    """A trained :class:`LaneNet`: images in, boundary points out.
+
+    :meth:`detect` runs a BatchNorm-folded copy (:func:`fuse_lanes_for_inference`) and the matrix
+    decoding :func:`decode_lanes`; ``reference=True`` runs the training module and
+    :func:`decode_lanes_reference`. After changing the weights in place call :meth:`refresh`.
+    """
 
     def __init__(self, config: LaneConfig, model: LaneNet | None = None):
         self.config = config
         self.model = model if model is not None else LaneNet(config)
+        self._inference = None
+        cam = config.camera
+        x = cam.ground_distance_of_row(config.row_anchors)  # (R,)
+        self._row_x = np.where(np.isfinite(x), x, 0.0)[:, None]  # [m]
+        self._row_finite = np.isfinite(x)[:, None]
+
+    def refresh(self) -> None:
+        """Drop the cached inference copy (call after changing the weights in place)."""
+        self._inference = None
+
+    @property
+    def inference_model(self) -> LaneNet:
+        """The BatchNorm-folded eval copy used by :meth:`detect`."""
+        if self._inference is None:
+            self._inference = fuse_lanes_for_inference(self.model)
+        return self._inference
 
     @torch.no_grad()
-    def detect(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def detect(self, images: np.ndarray, reference: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Columns (B, R, L) [px] and existence (B, R, L) for images (B, 3, H, W) in [0, 1]."""
-        self.model.eval()
-        return decode_lanes(self.model(torch.as_tensor(np.asarray(images, np.float32))), self.config)
+        x = torch.from_numpy(np.ascontiguousarray(images, dtype=np.float32))
+        if reference:
+            self.model.eval()
+            return decode_lanes_reference(self.model(x), self.config)
+        return decode_lanes(self.inference_model(x), self.config)
 
     def ground_points(self, cols: np.ndarray, exist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat-ground ego-frame points (R, L, 2) ``x, y`` [m] of one image's boundary points and their validity."""
-        cam = self.config.camera
-        x = cam.ground_distance_of_row(self.config.row_anchors)  # (R,)
-        ok = exist & np.isfinite(x)[:, None]
-        xs = np.where(np.isfinite(x), x, 0.0)[:, None]
-        y = (cam.cx - cols) * xs / cam.fx
-        return np.stack([np.broadcast_to(xs, y.shape), y], axis=-1), ok
+        xs = self._row_x
+        y = (self.config.camera.cx - cols) * xs / self.config.camera.fx
+        return np.stack([np.broadcast_to(xs, y.shape), y], axis=-1), exist & self._row_finite

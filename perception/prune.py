@@ -85,10 +85,22 @@ def _out_dim(conv: nn.Module) -> int:
     return 1 if isinstance(conv, nn.ConvTranspose2d) else 0
 
 
-def channel_params(conv: nn.Module, bn: nn.BatchNorm2d) -> torch.Tensor:
-    """Parameters of each output channel as rows (C_out, n): filter, BN weight, BN bias."""
+def channel_params(conv: nn.Module, bn: nn.Module | None) -> torch.Tensor:
+    """Parameters of each output channel as rows (C_out, n): filter, BN weight, BN bias (without a
+    BatchNorm: filter and the layer's own bias)."""
     w = conv.weight.transpose(0, 1) if _out_dim(conv) == 1 else conv.weight
-    return torch.cat([w.reshape(w.shape[0], -1), bn.weight[:, None], bn.bias[:, None]], dim=1)
+    parts = [w.reshape(w.shape[0], -1)]
+    if bn is not None:
+        parts += [bn.weight[:, None], bn.bias[:, None]]
+    elif conv.bias is not None:
+        parts.append(conv.bias[:, None])
+    return torch.cat(parts, dim=1)
+
+
+def group_params(group: Sequence[tuple[nn.Module, nn.Module | None]]) -> torch.Tensor:
+    """Rows (C_out, n) of a channel group: layers whose outputs are added (a residual block's last
+    conv and its shortcut) share their channel indices, so their rows are concatenated."""
+    return torch.cat([channel_params(c, b) for c, b in group], dim=1)
 
 
 def project_channels(rows: torch.Tensor, keep: int) -> torch.Tensor:
@@ -110,28 +122,35 @@ def n_keep(channels: int, keep_ratio: float) -> int:
 
 
 class ADMM:
-    """State ``Z_i, U_i`` of the ADMM splitting for the pruned layers of a :class:`PointPillars`."""
+    """State ``Z_i, U_i`` of the ADMM splitting for the pruned channel groups of a model.
 
-    def __init__(self, model: PointPillars, keep_ratio: float, rho: float):
-        self.layers = prunable_layers(model)
-        self.keep = [n_keep(channel_params(c, b).shape[0], keep_ratio) for c, b in self.layers]
+    ``groups`` (default: every layer of :func:`prunable_layers` of a :class:`PointPillars`, each its
+    own group) lists the channel groups; ``keep_ratio`` is one ratio or one per group.
+    """
+
+    def __init__(self, model: nn.Module, keep_ratio, rho: float, groups=None):
+        self.groups = [[layer] for layer in prunable_layers(model)] if groups is None else [list(g) for g in groups]
+        ratios = [keep_ratio] * len(self.groups) if np.isscalar(keep_ratio) else list(keep_ratio)
+        if len(ratios) != len(self.groups):
+            raise ValueError(f"ADMM: {len(ratios)} keep ratios for {len(self.groups)} groups")
+        self.keep = [n_keep(group_params(g).shape[0], r) for g, r in zip(self.groups, ratios)]
         self.rho = rho
         with torch.no_grad():
-            self.Z = [project_channels(channel_params(c, b), k) for (c, b), k in zip(self.layers, self.keep)]
+            self.Z = [project_channels(group_params(g), k) for g, k in zip(self.groups, self.keep)]
         self.U = [torch.zeros_like(z) for z in self.Z]
 
     def penalty(self) -> torch.Tensor:
         """``Σ_i ρ/2 ‖W_i − Z_i + U_i‖²`` (differentiable in W)."""
         total = 0.0
-        for (c, b), z, u in zip(self.layers, self.Z, self.U):
-            total = total + (channel_params(c, b) - z + u).pow(2).sum()
+        for g, z, u in zip(self.groups, self.Z, self.U):
+            total = total + (group_params(g) - z + u).pow(2).sum()
         return 0.5 * self.rho * total
 
     @torch.no_grad()
     def update(self, rho_growth: float) -> None:
         """Z ← Π(W + U); U ← U + W − Z; ρ ← growth · ρ."""
-        for i, ((c, b), k) in enumerate(zip(self.layers, self.keep)):
-            w = channel_params(c, b)
+        for i, (g, k) in enumerate(zip(self.groups, self.keep)):
+            w = group_params(g)
             self.Z[i] = project_channels(w + self.U[i], k)
             self.U[i] = self.U[i] + w - self.Z[i]
         self.rho *= rho_growth
@@ -140,31 +159,51 @@ class ADMM:
     def primal_residual(self) -> float:
         """``Σ ‖W_i − Z_i‖² / Σ ‖W_i‖²`` (0 when the weights satisfy the constraint)."""
         num = den = 0.0
-        for (c, b), z in zip(self.layers, self.Z):
-            w = channel_params(c, b)
+        for g, z in zip(self.groups, self.Z):
+            w = group_params(g)
             num += float((w - z).pow(2).sum())
             den += float(w.pow(2).sum())
         return num / max(den, 1e-12)
 
 
 @torch.no_grad()
-def hard_prune_indices(model: PointPillars, keep_ratio: float) -> list[tuple[nn.Module, list[int]]]:
-    """Zero all but the largest-norm channels of every pruned layer; return the zeroed indices."""
+def zero_channels(layer: nn.Module, bn: nn.Module | None, drop: list[int]) -> None:
+    """Zero output channels ``drop`` of a layer: filter, BN scale and shift (or the layer's bias)."""
+    if not drop:
+        return
+    if _out_dim(layer) == 1:
+        layer.weight[:, drop] = 0
+    else:
+        layer.weight[drop] = 0
+    if bn is not None:
+        bn.weight[drop] = 0
+        bn.bias[drop] = 0
+    elif layer.bias is not None:
+        layer.bias[drop] = 0
+
+
+@torch.no_grad()
+def hard_prune_groups(groups, keep_ratios) -> list[list[int]]:
+    """Zero all but the largest-norm channels of every group (``keep_ratios`` one per group); the
+    zeroed indices of each group."""
     out = []
-    for conv, bn in prunable_layers(model):
-        rows = channel_params(conv, bn)
-        k = n_keep(rows.shape[0], keep_ratio)
+    for group, ratio in zip(groups, keep_ratios):
+        rows = group_params(group)
+        k = n_keep(rows.shape[0], ratio)
         order = torch.argsort(rows.norm(dim=1), descending=True, stable=True)
         drop = sorted(int(i) for i in order[k:])
-        if drop:
-            if _out_dim(conv) == 1:
-                conv.weight[:, drop] = 0
-            else:
-                conv.weight[drop] = 0
-            bn.weight[drop] = 0
-            bn.bias[drop] = 0
-        out.append((conv, drop))
+        for layer, bn in group:
+            zero_channels(layer, bn, drop)
+        out.append(drop)
     return out
+
+
+@torch.no_grad()
+def hard_prune_indices(model: PointPillars, keep_ratio: float) -> list[tuple[nn.Module, list[int]]]:
+    """Zero all but the largest-norm channels of every pruned layer; return the zeroed indices."""
+    layers = prunable_layers(model)
+    drops = hard_prune_groups([[layer] for layer in layers], [keep_ratio] * len(layers))
+    return [(conv, drop) for (conv, _), drop in zip(layers, drops)]
 
 
 @torch.no_grad()

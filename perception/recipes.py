@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 from cavshield.perception.detector import DetectorConfig
+from cavshield.perception.lane_prune import LanePruneConfig
 from cavshield.perception.lanes import LaneConfig
 from cavshield.perception.prune import PruneConfig
 from cavshield.perception.train import TrainConfig
@@ -34,6 +35,7 @@ class Recipe:
 
 LANE_RECIPE = Recipe(frames=1500, train=TrainConfig(epochs=8, batch_size=16, lr=2e-3), seed=TRAIN_SEED_LANES)
 DETECTOR_RECIPE = Recipe(frames=800, train=TrainConfig(epochs=8, batch_size=4, lr=2e-3), seed=TRAIN_SEED_DETECTOR)
-PRUNE_CONFIG = PruneConfig(admm_epochs=2, finetune_epochs=3)
+PRUNE_CONFIG = PruneConfig(admm_epochs=2, finetune_epochs=4)
+LANE_PRUNE_CONFIG = LanePruneConfig(conv_keep_ratio=0.5, hidden_keep_ratio=0.25, admm_epochs=2, finetune_epochs=3)
 LANE_CONFIG = LaneConfig()
 DETECTOR_CONFIG = DetectorConfig()

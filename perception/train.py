@@ -275,7 +275,9 @@ class LaneBatcher:
         self.seg = np.stack([t[1] for t in targets])
 
     def loss(self, model: LaneNet, idx: np.ndarray) -> torch.Tensor:
-        images = torch.from_numpy(self.images[idx].astype(np.float32) / 255.0)
+        # C-contiguous (the renderer's images are channels-last in memory; the CPU conv backward of a
+        # channel-pruned net corrupts the heap on channels-last input in torch 2.13)
+        images = torch.from_numpy(np.ascontiguousarray(self.images[idx], dtype=np.float32) / 255.0)
         return lane_loss(model, images, torch.from_numpy(self.labels[idx]), torch.from_numpy(self.seg[idx]))
 
 

@@ -4,6 +4,7 @@ import json
 
 from cavshield.perception import bench
 from cavshield.perception.detector import Detector
+from cavshield.perception.lane_prune import LanePruneConfig, pruned_lane_config
 from cavshield.perception.lanes import LaneDetector
 from cavshield.perception.train import save_detector, save_lanes
 from tests.perception._tiny import TINY_DETECTOR, TINY_LANES
@@ -12,6 +13,7 @@ from tests.perception._tiny import TINY_DETECTOR, TINY_LANES
 def test_bench_runs_on_stored_models(tmp_path, capsys):
     """With the three models present the bench evaluates, times and writes every figure to JSON."""
     save_lanes(tmp_path / "lanes.pt", LaneDetector(TINY_LANES))
+    save_lanes(tmp_path / "lanes_pruned.pt", LaneDetector(pruned_lane_config(TINY_LANES, LanePruneConfig())))
     save_detector(tmp_path / "detector.pt", Detector(TINY_DETECTOR))
     save_detector(tmp_path / "detector_pruned.pt", Detector(TINY_DETECTOR))
     out = tmp_path / "b.json"

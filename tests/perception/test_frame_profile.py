@@ -9,6 +9,7 @@ from cavshield.perception import bench
 from cavshield.perception import frame_profile as pf
 from cavshield.perception.data import generate_frames
 from cavshield.perception.detector import Detector
+from cavshield.perception.lane_prune import LanePruneConfig, pruned_lane_config
 from cavshield.perception.lanes import LaneDetector
 from cavshield.perception.train import save_detector, save_lanes
 from tests.perception._tiny import TINY_CAMERA, TINY_DETECTOR, TINY_LANES, TINY_LIDAR
@@ -60,6 +61,7 @@ def test_profile_times_every_stage_of_every_variant():
 def test_bench_profile_flag_runs_alone(tmp_path, capsys):
     """`bench --profile` with stored models prints the stage table and writes the medians to JSON."""
     save_lanes(tmp_path / "lanes.pt", LaneDetector(TINY_LANES))
+    save_lanes(tmp_path / "lanes_pruned.pt", LaneDetector(pruned_lane_config(TINY_LANES, LanePruneConfig())))
     save_detector(tmp_path / "detector.pt", Detector(TINY_DETECTOR))
     save_detector(tmp_path / "detector_pruned.pt", Detector(TINY_DETECTOR))
     out = tmp_path / "p.json"
