@@ -64,17 +64,24 @@ TARGETS = {
 MODEL_FILES = ("lanes.pt", "lanes_pruned.pt", "detector.pt", "detector_pruned.pt")
 
 
-def interleaved_medians(fns: dict, repeats: int, warmup: int = 3) -> dict:
-    """Median wall time [s] of each callable, calls interleaved round-robin."""
+def interleaved_medians(fns: dict, repeats: int, warmup: int = 3, cpu: dict | None = None) -> dict:
+    """Median wall time [s] of each callable, calls interleaved round-robin; with ``cpu`` (a dict) it
+    also receives the median thread CPU time [s] of each (``time.thread_time``: on a shared machine
+    the time this thread ran, without the waits for the other jobs' processes)."""
     for _ in range(warmup):
         for fn in fns.values():
             fn()
     times = {k: [] for k in fns}
+    cpu_times = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
+            c = time.thread_time()
             t = time.perf_counter()
             fn()
             times[k].append(time.perf_counter() - t)
+            cpu_times[k].append(time.thread_time() - c)
+    if cpu is not None:
+        cpu.update({k: float(np.median(v)) for k, v in cpu_times.items()})
     return {k: float(np.median(v)) for k, v in times.items()}
 
 
@@ -237,6 +244,7 @@ def main(argv=None) -> int:
     torch.set_flush_denormal(True)
     try:
         timings = {}
+        step_cpu = {}
         for threads in thread_counts:
             torch.set_num_threads(threads)
             with torch.no_grad():
@@ -262,6 +270,7 @@ def main(argv=None) -> int:
                         ),
                     },
                     args.repeats,
+                    cpu=step_cpu.setdefault(threads, {}),
                 )
             timings[threads] = (net, e2e)
     finally:
@@ -324,6 +333,7 @@ def main(argv=None) -> int:
         },
     }
     result["profile_s"] = profile_s
+    result["thread_cpu_s"] = step_cpu[thread_counts[0]]
     checks = {
         "pruned lane net accuracy >= 95 %": result["lane_accuracy_pct"] >= TARGETS["lane_accuracy"],
         "detector BEV AP_R40@0.7 >= 75": det["bev"]["AP_R40"] >= TARGETS["bev_ap_r40"],
@@ -392,6 +402,12 @@ def main(argv=None) -> int:
         f"  shared-vision step     {1e3 * L['shared_vision_step_unpruned']:7.1f} ms   "
         f"pruned {1e3 * L['shared_vision_step']:7.1f} ms   "
         f"{result['fps']['shared_vision_step']:.1f} frames/s  (pruned lane net + pruned detector + fusion)"
+    )
+    C = result["thread_cpu_s"]
+    print(
+        f"  thread CPU time        step {1e3 * C['step_unpruned']:7.1f} ms   pruned {1e3 * C['step']:7.1f} ms   "
+        f"{1 / C['step']:.1f} frames/s  (lane net {1e3 * C['lanes']:.1f} -> {1e3 * C['lanes_pruned']:.1f} ms; "
+        f"detector end to end {1e3 * C['unpruned']:.1f} -> {1e3 * C['pruned']:.1f} ms)"
     )
     for t, r in result["by_threads"].items():
         print(
