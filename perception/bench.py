@@ -285,8 +285,8 @@ def main(argv=None) -> int:
         "threads": thread_counts[0],
         "heldout_frames": len(frames),
         "train_times_s": train_times,
-        "lane_accuracy_pct": 100 * lane["accuracy"],
-        "lane_accuracy_unpruned_pct": 100 * lane_full["accuracy"],
+        "lane_accuracy_pct": 100 * lane_full["accuracy"],
+        "lane_accuracy_pruned_pct": 100 * lane["accuracy"],
         "lane_threshold_px": lane["threshold_px"],
         "detector_ap": det,
         "pruned_detector_ap": det_p,
@@ -335,7 +335,7 @@ def main(argv=None) -> int:
     result["profile_s"] = profile_s
     result["thread_cpu_s"] = step_cpu[thread_counts[0]]
     checks = {
-        "pruned lane net accuracy >= 95 %": result["lane_accuracy_pct"] >= TARGETS["lane_accuracy"],
+        "pruned lane net accuracy >= 95 %": result["lane_accuracy_pruned_pct"] >= TARGETS["lane_accuracy"],
         "detector BEV AP_R40@0.7 >= 75": det["bev"]["AP_R40"] >= TARGETS["bev_ap_r40"],
         "fusion lane index >= 95 %": result["fusion_lane_accuracy_pct"] >= TARGETS["fusion_lane"],
         "pruned net >= 3.5x faster": result["speedup_net"] >= TARGETS["speedup"],
@@ -364,7 +364,7 @@ def main(argv=None) -> int:
         f"torch threads {thread_counts[0]} (checked), also timed: {thread_counts[1:]}"
     )
     print(
-        f"  lane accuracy          {result['lane_accuracy_unpruned_pct']:6.2f} %  pruned {result['lane_accuracy_pct']:6.2f} %"
+        f"  lane accuracy          {result['lane_accuracy_pct']:6.2f} %  pruned {result['lane_accuracy_pruned_pct']:6.2f} %"
         f"  (TuSimple rule, {lane['threshold_px']:.1f} px)"
     )
     for name, ap in (("detector", det), ("pruned detector", det_p)):

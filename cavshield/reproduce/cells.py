@@ -239,7 +239,7 @@ class HeadwayCell:
 
 @dataclasses.dataclass(frozen=True)
 class PerceptionCell:
-    """The perception benchmark (``cavshield.perception.bench``), which trains the three models first."""
+    """The perception benchmark (``cavshield.perception.bench``), which trains the four models first."""
 
     kind: ClassVar[str] = "perception"
     heldout: int = 200
