@@ -36,8 +36,12 @@ def test_generate_train_prune_evaluate_smoke(tmp_path, capsys):
         )
         == 0
     )
+    lanes_pruned = tmp_path / "lp.pt"
+    prune_lanes = ["perception", "prune", "--lanes", str(lanes), "--data", str(data), "--out", str(lanes_pruned)]
+    assert main([*prune_lanes, "--admm-epochs", "1", "--finetune-epochs", "1", "--no-progress"]) == 0
+    assert "hidden" in capsys.readouterr().out and lanes_pruned.is_file()
     out = tmp_path / "r.json"
-    evaluate = ["perception", "evaluate", "--lanes", str(lanes), "--detector", str(pruned), "--data", str(data)]
+    evaluate = ["perception", "evaluate", "--lanes", str(lanes_pruned), "--detector", str(pruned), "--data", str(data)]
     assert main([*evaluate, "--json", str(out), "--no-progress"]) == 0
     # A 1-epoch model detects nothing: no errors can be measured, which --bounds reports clearly.
     assert main([*evaluate, "--bounds", str(tmp_path / "b.json"), "--no-progress"]) in (0, 2)
