@@ -38,44 +38,30 @@ from torch import nn
 
 from cavshield.perception.data import Frame
 from cavshield.perception.lanes import LaneConfig, LaneDetector, LaneNet
-from cavshield.perception.prune import ADMM, group_params, hard_prune_groups, n_keep
+from cavshield.perception.prune import ADMM, ADMMSchedule, group_params, hard_prune_groups, n_keep, run_admm_epochs
 from cavshield.perception.train import LaneBatcher, TrainConfig, flush_denormal_weights, run_epochs
 
 
 @dataclasses.dataclass(frozen=True)
-class LanePruneConfig:
-    """ADMM and fine-tuning settings of the lane net."""
+class LanePruneConfig(ADMMSchedule):
+    """The lane net's pruning: :class:`cavshield.perception.prune.ADMMSchedule` and the kept fractions."""
 
+    admm_epochs: int = 2
+    """Epochs of ADMM training on the unpruned net."""
     conv_keep_ratio: float = 0.5
     """Fraction of output channels kept in the stem and in every block's mid and output group."""
     hidden_keep_ratio: float = 0.25
     """Fraction of the classification MLP's hidden units kept."""
-    rho: float = 1e-3
-    """Initial ADMM penalty ρ."""
-    rho_growth: float = 1.6
-    """Factor applied to ρ at every Z/U update."""
-    admm_epochs: int = 2
-    """Epochs of ADMM training on the unpruned net."""
-    updates_per_epoch: int = 2
-    """Z/U updates per epoch."""
-    finetune_epochs: int = 3
-    """Epochs of fine-tuning of the physically pruned net."""
-    lr: float = 1e-3
-    """Peak learning rate of both phases."""
     batch_size: int = 16
     """Images per step."""
-    threads: int = 1
-    """``torch.set_num_threads`` during training."""
-    seed: int = 0
 
     def __post_init__(self) -> None:
         for name in ("conv_keep_ratio", "hidden_keep_ratio"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"LanePruneConfig.{name} must be in (0, 1], got {getattr(self, name)}")
-        if self.rho <= 0 or self.rho_growth < 1.0:
-            raise ValueError("LanePruneConfig.rho must be > 0 and rho_growth >= 1")
-        if self.admm_epochs < 0 or self.finetune_epochs < 0 or self.updates_per_epoch < 1 or self.batch_size < 1:
-            raise ValueError("LanePruneConfig epochs must be >= 0, updates_per_epoch and batch_size >= 1")
+        self.check_schedule()
+        if self.batch_size < 1:
+            raise ValueError("LanePruneConfig.batch_size must be >= 1")
 
 
 def lane_channel_groups(model: LaneNet) -> list[tuple[str, list[tuple[nn.Module, nn.Module | None]]]]:
@@ -197,24 +183,10 @@ def prune_lanes(
 
     if config.admm_epochs > 0:
         admm = ADMM(model, ratios, config.rho, groups=[g for _, g in groups])
-        steps_per_epoch = max(1, int(np.ceil(len(frames) / config.batch_size)))
-        every = max(1, steps_per_epoch // config.updates_per_epoch)
-
-        def after(step: int) -> None:
-            if (step + 1) % every == 0:
-                admm.update(config.rho_growth)
-
-        report["admm_history"] = run_epochs(
-            model,
-            len(frames),
-            lambda idx: batcher.loss(model, idx),
-            train(config.admm_epochs, config.seed),
-            progress,
-            "lanes admm",
-            extra_loss=admm.penalty,
-            after_step=after,
-        )
-        report["admm_primal_residual"] = admm.primal_residual()
+        loss = lambda idx: batcher.loss(model, idx)  # noqa: E731
+        phase = train(config.admm_epochs, config.seed)
+        history, residual = run_admm_epochs(model, admm, len(frames), loss, phase, config, progress, "lanes admm")
+        report["admm_history"], report["admm_primal_residual"] = history, residual
     model.zero_grad(set_to_none=True)  # the last step's gradients have the unpruned shapes
     drops = hard_prune_groups([g for _, g in groups], ratios)
     model = remove_lane_channels(model, groups, drops)

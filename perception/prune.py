@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -39,11 +39,9 @@ from cavshield.perception.train import DetectionBatcher, TrainConfig, run_epochs
 
 
 @dataclasses.dataclass(frozen=True)
-class PruneConfig:
-    """ADMM and fine-tuning settings."""
+class ADMMSchedule:
+    """The ADMM and fine-tuning schedule shared by the detector's and the lane net's pruning."""
 
-    keep_ratio: float = 0.2
-    """Fraction of output channels kept in every pruned layer (l_i / n_i, channel cardinality)."""
     rho: float = 1e-3
     """Initial ADMM penalty ρ."""
     rho_growth: float = 1.6
@@ -60,13 +58,27 @@ class PruneConfig:
     """``torch.set_num_threads`` during training."""
     seed: int = 0
 
+    def check_schedule(self) -> None:
+        """``ValueError`` naming the configuration class for ρ ≤ 0, ρ growth < 1, negative epochs, or fewer than
+        one Z/U update per epoch."""
+        name = type(self).__name__
+        if self.rho <= 0 or self.rho_growth < 1.0:
+            raise ValueError(f"{name}.rho must be > 0 and rho_growth >= 1")
+        if self.admm_epochs < 0 or self.finetune_epochs < 0 or self.updates_per_epoch < 1:
+            raise ValueError(f"{name} epochs must be >= 0 and updates_per_epoch >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class PruneConfig(ADMMSchedule):
+    """The detector's pruning: :class:`ADMMSchedule` and the channel cardinality."""
+
+    keep_ratio: float = 0.2
+    """Fraction of output channels kept in every pruned layer (l_i / n_i, channel cardinality)."""
+
     def __post_init__(self) -> None:
         if not 0.0 < self.keep_ratio <= 1.0:
             raise ValueError(f"PruneConfig.keep_ratio must be in (0, 1], got {self.keep_ratio}")
-        if self.rho <= 0 or self.rho_growth < 1.0:
-            raise ValueError("PruneConfig.rho must be > 0 and rho_growth >= 1")
-        if self.admm_epochs < 0 or self.finetune_epochs < 0 or self.updates_per_epoch < 1:
-            raise ValueError("PruneConfig epochs must be >= 0 and updates_per_epoch >= 1")
+        self.check_schedule()
 
 
 def prunable_layers(model: PointPillars) -> list[tuple[nn.Module, nn.Module]]:
@@ -259,6 +271,33 @@ def remove_channels(model: PointPillars, drops: Sequence[tuple[nn.Module, list[i
     return config
 
 
+def run_admm_epochs(
+    model: nn.Module,
+    admm: ADMM,
+    n_frames: int,
+    loss: Callable[[np.ndarray], torch.Tensor],
+    train: TrainConfig,
+    schedule: ADMMSchedule,
+    progress: bool,
+    label: str,
+) -> tuple[list, float]:
+    """The ADMM phase: ``train.epochs`` epochs of ``loss`` + ``admm.penalty`` (the W-step), with
+    ``schedule.updates_per_epoch`` Z/U updates per epoch, each growing ρ by ``schedule.rho_growth``.
+
+    Returns the loss history of :func:`cavshield.perception.train.run_epochs` and the final primal residual
+    ‖W − Z‖²/‖W‖².
+    """
+    steps_per_epoch = max(1, int(np.ceil(n_frames / train.batch_size)))
+    every = max(1, steps_per_epoch // schedule.updates_per_epoch)
+
+    def after(step: int) -> None:
+        if (step + 1) % every == 0:
+            admm.update(schedule.rho_growth)
+
+    history = run_epochs(model, n_frames, loss, train, progress, label, extra_loss=admm.penalty, after_step=after)
+    return history, admm.primal_residual()
+
+
 def prune_detector(
     detector: Detector, frames: Sequence[Frame], config: PruneConfig = PruneConfig(), progress: bool = False
 ) -> tuple[Detector, dict]:
@@ -272,28 +311,13 @@ def prune_detector(
     batcher = DetectionBatcher(frames, detector.config)
     report = {"widths_before": _widths(detector.config)}
     if config.admm_epochs > 0:
-        admm = ADMM(model, config.keep_ratio, config.rho)
-        steps_per_epoch = max(1, int(np.ceil(len(frames) / 4)))
-        every = max(1, steps_per_epoch // config.updates_per_epoch)
         train = TrainConfig(
             epochs=config.admm_epochs, batch_size=4, lr=config.lr, seed=config.seed, threads=config.threads
         )
-
-        def after(step: int) -> None:
-            if (step + 1) % every == 0:
-                admm.update(config.rho_growth)
-
-        report["admm_history"] = run_epochs(
-            model,
-            len(frames),
-            lambda idx: batcher.loss(model, idx),
-            train,
-            progress,
-            "admm",
-            extra_loss=admm.penalty,
-            after_step=after,
-        )
-        report["admm_primal_residual"] = admm.primal_residual()
+        admm = ADMM(model, config.keep_ratio, config.rho)
+        loss = lambda idx: batcher.loss(model, idx)  # noqa: E731
+        history, residual = run_admm_epochs(model, admm, len(frames), loss, train, config, progress, "admm")
+        report["admm_history"], report["admm_primal_residual"] = history, residual
     drops = hard_prune_indices(model, config.keep_ratio)
     new_config = remove_channels(model, drops)
     pruned = Detector(new_config, model)

@@ -16,9 +16,9 @@ from cavshield.perception.lane_prune import (
     remove_lane_channels,
 )
 from cavshield.perception.lanes import LaneConfig, LaneDetector, LaneNet, decode_lanes, decode_lanes_reference
-from cavshield.perception.prune import ADMM, count_parameters, group_params, hard_prune_groups
+from cavshield.perception.prune import ADMM, PruneConfig, count_parameters, group_params, hard_prune_groups
 from cavshield.perception.train import load_lanes, save_lanes
-from tests.perception._tiny import TINY_CAMERA, TINY_LANES
+from tests.perception._tiny import TINY_CAMERA, TINY_LANES, assert_admm_reaches_the_constraint_set
 
 
 def _randomised_lanes(config: LaneConfig = TINY_LANES, seed: int = 0) -> LaneNet:
@@ -137,16 +137,7 @@ def test_admm_on_lane_groups_reaches_the_constraint_set():
     m = _randomised_lanes()
     groups = [g for _, g in lane_channel_groups(m)]
     admm = ADMM(m, [0.5] * len(groups), rho=1.0, groups=groups)
-    opt = torch.optim.SGD(m.parameters(), lr=0.05)
-    admm.update(1.0)
-    r0 = admm.primal_residual()
-    for _ in range(8):
-        for _ in range(20):
-            opt.zero_grad()
-            admm.penalty().backward()
-            opt.step()
-        admm.update(1.3)
-    assert admm.primal_residual() < 0.05 * r0
+    assert_admm_reaches_the_constraint_set(m, admm)
 
 
 def test_prune_lanes_end_to_end(tmp_path):
@@ -165,3 +156,22 @@ def test_prune_lanes_end_to_end(tmp_path):
     c, e = again.detect(x.numpy())
     c_ref, e_ref = pruned.detect(x.numpy(), reference=True)
     assert np.array_equal(e, e_ref) and np.allclose(c, c_ref, atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    "make,named",
+    [
+        (lambda: LanePruneConfig(conv_keep_ratio=0.0), "LanePruneConfig.conv_keep_ratio"),
+        (lambda: LanePruneConfig(rho=0.0), "LanePruneConfig.rho"),
+        (lambda: LanePruneConfig(updates_per_epoch=0), "LanePruneConfig epochs"),
+        (lambda: LanePruneConfig(batch_size=0), "LanePruneConfig.batch_size"),
+        (lambda: PruneConfig(keep_ratio=1.5), "PruneConfig.keep_ratio"),
+        (lambda: PruneConfig(rho_growth=0.5), "PruneConfig.rho"),
+        (lambda: PruneConfig(finetune_epochs=-1), "PruneConfig epochs"),
+    ],
+)
+def test_prune_configurations_name_the_bad_field(make, named):
+    """Both pruning configurations share one ADMM schedule; a bad value names the configuration and field."""
+    with pytest.raises(ValueError, match=named):
+        make()
+    assert LanePruneConfig().admm_epochs == 2 and PruneConfig().admm_epochs == 3

@@ -15,7 +15,7 @@ from cavshield.perception.prune import (
 )
 from cavshield.perception.train import load_detector, save_detector
 from cavshield.perception.voxel import voxelize
-from tests.perception._tiny import TINY_DETECTOR, TINY_LIDAR
+from tests.perception._tiny import TINY_DETECTOR, TINY_LIDAR, assert_admm_reaches_the_constraint_set
 
 
 def test_projection_keeps_largest_norm_rows():
@@ -60,16 +60,7 @@ def test_admm_pulls_weights_onto_the_constraint_set():
     """The proximal term drives the primal residual ‖W − Z‖²/‖W‖² down while ρ grows."""
     m = _randomised_model()
     admm = ADMM(m, 0.5, rho=1.0)
-    opt = torch.optim.SGD(m.parameters(), lr=0.05)
-    admm.update(1.0)
-    r0 = admm.primal_residual()
-    for _ in range(8):  # W-step (descent on the augmented term), then Z/U updates
-        for _ in range(20):
-            opt.zero_grad()
-            admm.penalty().backward()
-            opt.step()
-        admm.update(1.3)
-    assert admm.primal_residual() < 0.05 * r0
+    assert_admm_reaches_the_constraint_set(m, admm)
 
 
 def test_prune_detector_end_to_end(tmp_path):
