@@ -164,53 +164,42 @@ def _prune(args) -> int:
     import dataclasses
 
     from cavshield.perception import recipes
+    from cavshield.perception.lane_prune import prune_lanes
     from cavshield.perception.prune import count_parameters, prune_detector
-    from cavshield.perception.train import load_detector, save_detector
+    from cavshield.perception.train import load_detector, load_lanes, save_detector, save_lanes
 
     _check_out(args.out)
     _check_counts(args, {"admm_epochs": 0, "finetune_epochs": 0, "threads": 1, "frames": 1, "seed": 0})
     if args.keep_ratio is not None and not 0.0 < args.keep_ratio <= 1.0:
         raise ValueError(f"--keep-ratio must be in (0, 1], got {args.keep_ratio}")
-    if args.lanes is not None:
-        return _prune_lanes(args)
-    detector = load_detector(args.detector)
-    cfg = recipes.PRUNE_CONFIG
+    lanes = args.lanes is not None
+    # flag -> field of the pruning configuration (--keep-ratio is the lane net's conv_keep_ratio)
+    fields = {"keep_ratio": "conv_keep_ratio" if lanes else "keep_ratio"}
+    fields.update(admm_epochs="admm_epochs", finetune_epochs="finetune_epochs")
+    if lanes:
+        model, base, recipe, prune, save = (
+            load_lanes(args.lanes),
+            recipes.LANE_PRUNE_CONFIG,
+            recipes.LANE_RECIPE,
+            prune_lanes,
+            save_lanes,
+        )
+    else:
+        model, base, recipe, prune, save = (
+            load_detector(args.detector),
+            recipes.PRUNE_CONFIG,
+            recipes.DETECTOR_RECIPE,
+            prune_detector,
+            save_detector,
+        )
     changes = {"threads": args.threads}
-    for name in ("keep_ratio", "admm_epochs", "finetune_epochs"):
-        if getattr(args, name) is not None:
-            changes[name] = getattr(args, name)
-    cfg = dataclasses.replace(cfg, **changes)
-    frames = _frames(args, recipes.DETECTOR_RECIPE.frames, recipes.DETECTOR_RECIPE.seed, camera=False, lidar=True)
-    pruned, report = prune_detector(detector, frames, cfg, progress=not args.no_progress)
-    save_detector(args.out, pruned, {"prune_report": json.dumps(report)})
+    changes.update({field: getattr(args, flag) for flag, field in fields.items() if getattr(args, flag) is not None})
+    cfg = dataclasses.replace(base, **changes)
+    frames = _frames(args, recipe.frames, recipe.seed, camera=lanes, lidar=not lanes)
+    pruned, report = prune(model, frames, cfg, progress=not args.no_progress)
+    save(args.out, pruned, {"prune_report": json.dumps(report)})
     print(
-        f"pruned {count_parameters(detector.model)} -> {count_parameters(pruned.model)} parameters; "
-        f"widths {report['widths_before']} -> {report['widths_after']}; saved to {args.out}"
-    )
-    return 0
-
-
-def _prune_lanes(args) -> int:
-    import dataclasses
-
-    from cavshield.perception import recipes
-    from cavshield.perception.lane_prune import prune_lanes
-    from cavshield.perception.prune import count_parameters
-    from cavshield.perception.train import load_lanes, save_lanes
-
-    lanes = load_lanes(args.lanes)
-    changes = {"threads": args.threads}
-    for name, field in (("keep_ratio", "conv_keep_ratio"), ("admm_epochs", "admm_epochs")):
-        if getattr(args, name) is not None:
-            changes[field] = getattr(args, name)
-    if args.finetune_epochs is not None:
-        changes["finetune_epochs"] = args.finetune_epochs
-    cfg = dataclasses.replace(recipes.LANE_PRUNE_CONFIG, **changes)
-    frames = _frames(args, recipes.LANE_RECIPE.frames, recipes.LANE_RECIPE.seed, camera=True, lidar=False)
-    pruned, report = prune_lanes(lanes, frames, cfg, progress=not args.no_progress)
-    save_lanes(args.out, pruned, {"prune_report": json.dumps(report)})
-    print(
-        f"pruned {count_parameters(lanes.model)} -> {count_parameters(pruned.model)} parameters; "
+        f"pruned {count_parameters(model.model)} -> {count_parameters(pruned.model)} parameters; "
         f"widths {report['widths_before']} -> {report['widths_after']}; saved to {args.out}"
     )
     return 0
