@@ -181,9 +181,11 @@ def prune_lanes(
     def train(epochs: int, seed: int) -> TrainConfig:
         return TrainConfig(epochs=epochs, batch_size=config.batch_size, lr=config.lr, seed=seed, threads=config.threads)
 
+    def loss(idx: np.ndarray) -> torch.Tensor:  # reads ``model`` when called: the pruned net after removal
+        return batcher.loss(model, idx)
+
     if config.admm_epochs > 0:
         admm = ADMM(model, ratios, config.rho, groups=[g for _, g in groups])
-        loss = lambda idx: batcher.loss(model, idx)  # noqa: E731
         phase = train(config.admm_epochs, config.seed)
         history, residual = run_admm_epochs(model, admm, len(frames), loss, phase, config, progress, "lanes admm")
         report["admm_history"], report["admm_primal_residual"] = history, residual
@@ -193,14 +195,8 @@ def prune_lanes(
     new_config = model.config
     report["widths_after"] = lane_widths(model)
     if config.finetune_epochs > 0:
-        report["finetune_history"] = run_epochs(
-            model,
-            len(frames),
-            lambda idx: batcher.loss(model, idx),
-            train(config.finetune_epochs, config.seed + 1),
-            progress,
-            "lanes finetune",
-        )
+        phase = train(config.finetune_epochs, config.seed + 1)
+        report["finetune_history"] = run_epochs(model, len(frames), loss, phase, progress, "lanes finetune")
     report["denormals_zeroed"] = flush_denormal_weights(model)
     model.eval()
     return LaneDetector(new_config, model), report

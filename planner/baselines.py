@@ -398,14 +398,17 @@ BASELINES = {
 TIME_AWARE_BASELINES = ("speed-gain",)
 
 
-def build_baseline(name: str, n_agents: int, n_lanes: int, horizon: int, decision_period: float = 1.0):
+def bare_baseline(name: str, n_agents: int, n_lanes: int, horizon: int, decision_period: float = 1.0):
     """The baseline ``name`` of :data:`BASELINES` for ``n_agents`` CAV slots on ``n_lanes`` lanes, in episodes of
-    ``horizon`` decisions of ``decision_period`` [s] (used by the time-aware ones), wrapped in
-    :class:`ForcedMerge` (a no-op without obstacles)."""
+    ``horizon`` decisions of ``decision_period`` [s] (used by the time-aware ones), without the forced merge."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}: one of {sorted(BASELINES)}")
     if name in TIME_AWARE_BASELINES:
-        policy = BASELINES[name](n_agents, n_lanes, horizon=int(horizon), decision_period=decision_period)
-    else:
-        policy = BASELINES[name](n_agents, n_lanes)
-    return ForcedMerge(policy, n_agents)
+        return BASELINES[name](n_agents, n_lanes, horizon=int(horizon), decision_period=decision_period)
+    return BASELINES[name](n_agents, n_lanes)
+
+
+def build_baseline(name: str, n_agents: int, n_lanes: int, horizon: int, decision_period: float = 1.0):
+    """:func:`bare_baseline` wrapped in :class:`ForcedMerge` (a no-op without obstacles): the baselines of
+    ``cavshield evaluate``."""
+    return ForcedMerge(bare_baseline(name, n_agents, n_lanes, horizon, decision_period), n_agents)

@@ -76,7 +76,7 @@ def merge_grid(
     ``reaches``, with ``sensed`` and with ``omniscient`` knowledge, except the sensed leader-reach one at
     ``MERGE_HORIZON``, which is the baseline itself; and speed-gain (when in ``rules``) with no forced merge."""
     from cavshield.env.scenarios.obstacles import MERGE_HORIZON
-    from cavshield.planner.baselines import BASELINES, TIME_AWARE_BASELINES, ForcedMerge
+    from cavshield.planner.baselines import BASELINES, ForcedMerge, bare_baseline
 
     unknown = [r for r in rules if r not in BASELINES]
     if unknown:
@@ -88,9 +88,7 @@ def merge_grid(
         raise ValueError(f"--merge-reach: one or more of {ForcedMerge.REACH}, got {list(reaches)}")
 
     def bare(rule: str, n_agents: int, n_lanes: int):
-        if rule in TIME_AWARE_BASELINES:
-            return BASELINES[rule](n_agents, n_lanes, horizon=steps)
-        return BASELINES[rule](n_agents, n_lanes)
+        return bare_baseline(rule, n_agents, n_lanes, steps)
 
     def wrapped(rule: str, knowledge: str, horizon: float, reach: str):
         def build(n_agents: int, n_lanes: int):
